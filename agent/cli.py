@@ -1,0 +1,131 @@
+"""The ``stepagent`` command.
+
+Every sub-command turns a :class:`agent.errors.StepAgentError` into one line on
+standard error and exit status 2; nothing else is caught here, so a real bug still
+shows its traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import contextlib
+import signal
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+
+from agent.errors import StepAgentError
+from agent.logs import configure_logging
+from agent.settings import Settings, load_settings
+
+__all__ = ["main"]
+
+
+def _default_plant(settings: Settings) -> Path:
+    return settings.config_dir / "plants" / "fired_heater.yaml"
+
+
+def _build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="stepagent", description="Automated step tests for process plants over OPC UA."
+    )
+    sub = parser.add_subparsers(dest="command", required=True)
+    sim = sub.add_parser("sim", help="serve a simulated plant over OPC UA")
+    sim.add_argument("--plant", type=Path, help="plant file (default: the fired heater)")
+    sim.add_argument("--host", default="127.0.0.1", help="address to listen on")
+    sim.add_argument("--port", type=int, default=4840, help="TCP port")
+    clock = sim.add_mutually_exclusive_group()
+    clock.add_argument(
+        "--speed", type=float, default=1.0, help="plant seconds per wall second (free-running)"
+    )
+    clock.add_argument(
+        "--lockstep", action="store_true", help="advance only through Simulation.Advance"
+    )
+    sim.add_argument(
+        "--allow-insecure",
+        action="store_true",
+        help="also serve the None policy with anonymous access (loopback development only)",
+    )
+    sim.add_argument(
+        "--once", action="store_true", help="start, print the endpoint and tags, and stop"
+    )
+    return parser
+
+
+async def _run_sim(args: argparse.Namespace, settings: Settings) -> None:
+    from agent.sim import NAMESPACE_URI, Plant, SimServer, load_plant_file
+    from agent.sim.security import ensure_users
+
+    plant = Plant(load_plant_file(args.plant or _default_plant(settings)))
+    users, cred_file = ensure_users(settings.sim_users, settings.data_dir)
+    server = SimServer(
+        plant,
+        host=args.host,
+        port=args.port,
+        lockstep=args.lockstep,
+        speed=args.speed,
+        allow_insecure=args.allow_insecure,
+        users=users,
+        pki_dir=settings.data_dir / "sim" / "pki",
+    )
+    async with server:
+        print(f"stepagent simulated plant '{plant.spec.name}'")
+        print(f"  endpoint : {server.endpoint}")
+        print(f"  namespace: {NAMESPACE_URI}")
+        print(f"  security : {', '.join(server.policies)}")
+        print(f"  users    : {', '.join(sorted(users))}", end="")
+        print(f" (password in {cred_file})" if cred_file else " (from STEPAGENT_SIM_USERS)")
+        clock = "lockstep (call Simulation.Advance)" if args.lockstep else f"x{args.speed:g}"
+        print(f"  clock    : {clock}, plant time {plant.now.isoformat()}")
+        print(f"  {'tag':<16}{'units':>6}  {'range':<16}{'access':<7}description")
+        for name, info in plant.tags.items():
+            rng = f"{info.eu_range[0]:g} .. {info.eu_range[1]:g}" if info.eu_range else ""
+            access = "rw" if info.writable else "r"
+            print(f"  {name:<16}{info.units:>6}  {rng:<16}{access:<7}{info.description}")
+        sys.stdout.flush()
+        if args.once:
+            return
+        stop = asyncio.Event()
+        loop = asyncio.get_running_loop()
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            loop.add_signal_handler(sig, stop.set)
+        async with asyncio.TaskGroup() as tg:
+            if not args.lockstep:
+                runner = tg.create_task(server.run_free())
+            await stop.wait()
+            if not args.lockstep:
+                runner.cancel()
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of the ``stepagent`` console script.
+
+    Parameters
+    ----------
+    argv
+        Arguments without the program name (default: ``sys.argv[1:]``).
+
+    Returns
+    -------
+    int
+        Exit status: 0 on success, 2 on a reported error.
+    """
+    args = _build_parser().parse_args(argv)
+    try:
+        settings = load_settings()
+        configure_logging(settings.log_format, settings.log_level)
+        if args.command == "sim":
+            with contextlib.suppress(KeyboardInterrupt):
+                asyncio.run(_run_sim(args, settings))
+    except StepAgentError as exc:
+        print(f"stepagent: {exc}", file=sys.stderr)
+        return 2
+    except OSError as exc:
+        print(f"stepagent: {exc.strerror or exc}", file=sys.stderr)
+        return 2
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

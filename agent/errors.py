@@ -1,0 +1,111 @@
+"""The exception tree of stepagent.
+
+Every error the agent raises on purpose derives from :class:`StepAgentError`, so a
+caller (the CLI, the service) can catch one type and print one clear message::
+
+    StepAgentError
+    ├── ConfigError                 bad input: names the field, the value and why
+    │   ├── PlantFileError          a simulated plant definition (config/plants/*.yaml)
+    │   └── SettingsError           STEPAGENT_* environment or .env
+    ├── DcsError                    talking to the DCS / OPC UA server
+    │   ├── TransportError          the connection failed, timed out or was lost
+    │   └── PlantRejectedError      the server answered with a bad status code
+    ├── GuardRefusedError           the guard refused a write before it was sent
+    └── SimulationError             the simulated plant was asked something impossible
+
+"Refused by the guard", "rejected by the plant" and "transport failed" are kept apart
+on purpose: they lead to different actions (do not retry, report the plant's reason,
+reconnect and re-check).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+__all__ = [
+    "ConfigError",
+    "DcsError",
+    "GuardRefusedError",
+    "PlantFileError",
+    "PlantRejectedError",
+    "SettingsError",
+    "SimulationError",
+    "StepAgentError",
+    "TransportError",
+]
+
+
+class StepAgentError(Exception):
+    """Root of every error stepagent raises on purpose."""
+
+
+class ConfigError(StepAgentError):
+    """Bad input: a file or setting that cannot be used as given.
+
+    Parameters
+    ----------
+    source
+        The file or setting group the input came from (e.g. ``config/plants/x.yaml``).
+    field
+        Dotted path of the offending field (``loops.0.kc``), or ``""`` for the whole input.
+    value
+        The offending value, as given.
+    reason
+        Why it cannot be used, in words an engineer understands.
+    """
+
+    def __init__(self, source: str, field: str, value: Any, reason: str) -> None:
+        self.source = source
+        self.field = field
+        self.value = value
+        self.reason = reason
+        where = f"{source}: {field}" if field else source
+        shown = repr(value)
+        if len(shown) > 80:
+            shown = shown[:77] + "..."
+        super().__init__(f"{where} = {shown}: {reason}")
+
+
+class PlantFileError(ConfigError):
+    """A simulated plant definition is invalid."""
+
+
+class SettingsError(ConfigError):
+    """A STEPAGENT_* setting is invalid."""
+
+
+class DcsError(StepAgentError):
+    """Talking to the DCS failed."""
+
+
+class TransportError(DcsError):
+    """The connection to the OPC UA server failed, timed out or was lost."""
+
+
+class PlantRejectedError(DcsError):
+    """The OPC UA server answered a request with a bad status code.
+
+    Parameters
+    ----------
+    node
+        The NodeId (as a string) the request was for.
+    status
+        The OPC UA status code name, e.g. ``BadTypeMismatch``.
+    detail
+        What was asked.
+    """
+
+    def __init__(self, node: str, status: str, detail: str = "") -> None:
+        self.node = node
+        self.status = status
+        self.detail = detail
+        text = f"{node}: the server answered {status}"
+        super().__init__(f"{text} ({detail})" if detail else text)
+
+
+class GuardRefusedError(StepAgentError):
+    """The guard refused a write before it was sent to the plant."""
+
+
+class SimulationError(StepAgentError):
+    """The simulated plant was asked for something it cannot do."""

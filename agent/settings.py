@@ -1,0 +1,83 @@
+"""Process settings, from ``STEPAGENT_*`` environment variables and an optional ``.env``.
+
+Secrets are :class:`pydantic.SecretStr`: they print as ``**********`` and are never
+logged. Settings are read once at the edge (the CLI) and passed down; the pure
+packages (``identify``, ``signals``, the numerics of ``checks``) never import this.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Literal
+
+from pydantic import Field, SecretStr, ValidationError
+from pydantic_settings import BaseSettings, SettingsConfigDict
+
+from agent.errors import SettingsError
+
+__all__ = ["Settings", "load_settings", "repo_config_dir"]
+
+
+def repo_config_dir() -> Path:
+    """Return the ``config/`` directory to use when none is configured.
+
+    ``./config`` when it exists (a checkout or the container's working directory), else
+    the one beside the ``agent`` package (an editable install run from elsewhere).
+    """
+    here = Path.cwd() / "config"
+    if here.is_dir():
+        return here
+    return Path(__file__).resolve().parents[1] / "config"
+
+
+class Settings(BaseSettings):
+    """Settings of one stepagent process."""
+
+    model_config = SettingsConfigDict(
+        env_prefix="STEPAGENT_",
+        env_file=".env",
+        env_file_encoding="utf-8",
+        extra="ignore",
+        frozen=True,
+    )
+
+    data_dir: Path = Field(
+        default=Path("var"),
+        description="Run directories, certificates and generated credentials live here.",
+    )
+    config_dir: Path = Field(default_factory=repo_config_dir)
+    log_format: Literal["console", "json"] = "console"
+    log_level: Literal["debug", "info", "warning", "error"] = "info"
+    sim_users: dict[str, SecretStr] = Field(
+        default_factory=dict,
+        description=(
+            "Users of the simulated plant's OPC UA server, as a JSON object "
+            '{"name": "password"}. When empty, one user is generated on first start.'
+        ),
+    )
+
+
+def load_settings() -> Settings:
+    """Read the settings, turning a validation failure into one :class:`SettingsError`.
+
+    Returns
+    -------
+    Settings
+        The validated, frozen settings.
+
+    Raises
+    ------
+    SettingsError
+        Naming the first bad variable, its value and why.
+    """
+    try:
+        return Settings()
+    except ValidationError as exc:
+        first = exc.errors()[0]
+        field = ".".join(str(p) for p in first["loc"])
+        value = first.get("input")
+        if "password" in field or field.startswith("sim_users"):
+            value = "**********"
+        raise SettingsError(
+            "environment", f"STEPAGENT_{field.upper()}", value, first["msg"]
+        ) from None

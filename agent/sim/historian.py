@@ -1,0 +1,105 @@
+"""The simulated plant's historian: every tag stored at the scan interval.
+
+The simulation itself records each scan (not a data-change subscription, so unchanged
+values are stored too). With compression off a tag's archive holds every scan; with it
+on, the archive holds what the exception and swinging-door tests keep
+(:mod:`agent.sim.compression`), so history reads are really distorted, as on a plant
+whose historian was never set up for step testing. The held (not yet archived) point is
+served as the newest value, as PI serves its snapshot.
+"""
+
+from __future__ import annotations
+
+import bisect
+from dataclasses import dataclass, field
+
+from agent.sim.compression import CompressionSpec, Compressor
+
+__all__ = ["Historian", "HistoryPoint", "TagArchive"]
+
+
+@dataclass(frozen=True)
+class HistoryPoint:
+    """One archived value.
+
+    Attributes
+    ----------
+    t_s
+        Simulation time, s since the plant's start.
+    value
+        Engineering units (NaN when the status was bad).
+    good
+        Status was good.
+    """
+
+    t_s: float
+    value: float
+    good: bool
+
+
+@dataclass
+class TagArchive:
+    """Archive of one tag."""
+
+    spec: CompressionSpec
+    times: list[float] = field(default_factory=list)
+    values: list[float] = field(default_factory=list)
+    good: list[bool] = field(default_factory=list)
+    _compressor: Compressor = field(init=False)
+    _last_good: bool = True
+
+    def __post_init__(self) -> None:
+        self._compressor = Compressor(self.spec)
+
+    def _append(self, t: float, v: float, good: bool) -> None:
+        if self.times and t <= self.times[-1]:
+            return  # a point already archived (the held point flushed twice)
+        self.times.append(t)
+        self.values.append(v)
+        self.good.append(good)
+
+    def record(self, t: float, value: float, good: bool) -> None:
+        """Store one scan."""
+        if good != self._last_good:
+            # A change of status is always archived, with the held point before it.
+            for pt, pv in self._compressor.reset(self.spec):
+                self._append(pt, pv, self._last_good)
+            self._last_good = good
+        if not good:
+            self._append(t, float("nan"), False)
+            return
+        for pt, pv in self._compressor.offer(t, value):
+            self._append(pt, pv, True)
+
+    def set_spec(self, spec: CompressionSpec) -> None:
+        """Change the compression settings; applies to scans from now on."""
+        for pt, pv in self._compressor.reset(spec):
+            self._append(pt, pv, self._last_good)
+        self.spec = spec
+
+    def read(self, start_s: float, end_s: float) -> list[HistoryPoint]:
+        """Points with ``start_s <= t <= end_s``, in time order, snapshot included."""
+        lo = bisect.bisect_left(self.times, start_s)
+        hi = bisect.bisect_right(self.times, end_s)
+        out = [HistoryPoint(self.times[i], self.values[i], self.good[i]) for i in range(lo, hi)]
+        held = self._compressor.pending
+        if (
+            held is not None
+            and start_s <= held[0] <= end_s
+            and (not self.times or held[0] > self.times[-1])
+        ):
+            out.append(HistoryPoint(held[0], held[1], True))
+        return out
+
+
+class Historian:
+    """Archives of every historised tag of a plant, keyed by ``TAG.PARAM``."""
+
+    def __init__(self, specs: dict[str, CompressionSpec]) -> None:
+        self.archives = {tag: TagArchive(spec) for tag, spec in specs.items()}
+
+    def record(self, t: float, snapshot: dict[str, tuple[float, bool]]) -> None:
+        """Store one scan of every historised tag from ``{tag: (value, good)}``."""
+        for tag, archive in self.archives.items():
+            value, good = snapshot[tag]
+            archive.record(t, value, good)

@@ -1,0 +1,640 @@
+"""The simulated plant served over OPC UA (asyncua).
+
+Address space (namespace ``urn:stepagent:sim``, see the README):
+
+- ``Objects/<TAG>``: an object per loop or indicator, with variables whose string NodeIds
+  are ``TAG.PARAM`` — ``PV``, ``SP``, ``OP`` (AnalogItemType, Double, with EURange and
+  EngineeringUnits), ``MODE`` (Int32 with EnumStrings ``MAN``, ``AUTO``, ``CAS`` = 0, 1,
+  2) and the tuning ``KC``, ``TI``, ``TD``. Historised variables carry an
+  ``HA Configuration`` object (Part 11) and PI-like properties ``Compressing``,
+  ``CompDev`` and ``ExcDev``.
+- ``Objects/Simulation``: ``SimTime`` (DateTime) and ``SimSeconds`` (Double) and the
+  methods ``Advance``, ``InjectDisturbance``, ``SetStatus``, ``Freeze``, ``SetMode``,
+  ``OperatorWrite`` and ``SetCompression``.
+
+Writes go to the plant under the DCS rules; a write the mode forbids is answered
+``BadNotWritable``, a value outside its range ``BadOutOfRange``, and a value of another
+VariantType than the node's ``BadTypeMismatch``.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import math
+from collections.abc import Awaitable, Callable
+from datetime import datetime
+from pathlib import Path
+from types import TracebackType
+from typing import Any, Self
+
+from asyncua import Server, ua
+from asyncua.common.instantiate_util import instantiate
+from asyncua.common.node import Node
+from asyncua.crypto.permission_rules import User, UserRole
+from asyncua.server.address_space import AddressSpace, AttributeService
+from pydantic import SecretStr
+
+from agent.errors import SimulationError
+from agent.logs import get_logger
+from agent.sim.compression import CompressionSpec
+from agent.sim.history_storage import PlantHistoryStorage
+from agent.sim.pid import Mode
+from agent.sim.plant import Plant, TagInfo, TagKind, WriteOutcome
+from agent.sim.security import (
+    INSECURE_POLICIES,
+    SECURE_POLICIES,
+    PasswordUserManager,
+    ensure_certificate,
+)
+from agent.sim.units import eu_information
+
+__all__ = ["NAMESPACE_URI", "SimServer"]
+
+NAMESPACE_URI = "urn:stepagent:sim"
+_log = get_logger(__name__)
+# Instantiating AnalogItemType copies attributes a VariableType lacks (AccessLevel, ...);
+# asyncua warns for each although the instance then gets them set. Keep errors only.
+logging.getLogger("asyncua.common.copy_node_util").setLevel(logging.ERROR)
+
+_OUTCOME_STATUS = {
+    WriteOutcome.OK: ua.StatusCodes.Good,
+    WriteOutcome.NOT_WRITABLE: ua.StatusCodes.BadNotWritable,
+    WriteOutcome.OUT_OF_RANGE: ua.StatusCodes.BadOutOfRange,
+    WriteOutcome.UNKNOWN: ua.StatusCodes.BadNodeIdUnknown,
+}
+
+_ADMIN = User(role=UserRole.Admin)  # the base class's default caller (server-side writes)
+_ACCESS_RO = ua.AccessLevel.CurrentRead.mask
+_ACCESS_HIST = ua.AccessLevel.HistoryRead.mask
+_ACCESS_RW = ua.AccessLevel.CurrentRead.mask | ua.AccessLevel.CurrentWrite.mask
+
+
+def _variant_type(info: TagInfo) -> ua.VariantType:
+    return ua.VariantType.Int32 if info.kind is TagKind.MODE else ua.VariantType.Double
+
+
+class _PlantAttributeService(AttributeService):  # type: ignore[misc]  # asyncua is Any to mypy
+    """Attribute service that sends writes of plant values to the plant."""
+
+    def __init__(
+        self,
+        aspace: AddressSpace,
+        tags: dict[ua.NodeId, TagInfo],
+        on_write: Callable[[TagInfo, float], Awaitable[ua.StatusCode]],
+    ) -> None:
+        super().__init__(aspace)
+        self._tags = tags
+        self._on_write = on_write
+
+    async def write(self, params: ua.WriteParameters, user: User = _ADMIN) -> list[ua.StatusCode]:
+        results: list[ua.StatusCode] = []
+        for wv in params.NodesToWrite:
+            info = self._tags.get(wv.NodeId)
+            if info is None or wv.AttributeId != ua.AttributeIds.Value:
+                results.extend(await super().write(ua.WriteParameters([wv]), user))
+                continue
+            results.append(await self._write_plant_value(info, wv))
+        return results
+
+    async def _write_plant_value(self, info: TagInfo, wv: ua.WriteValue) -> ua.StatusCode:
+        if not info.writable:
+            return ua.StatusCode(ua.StatusCodes.BadNotWritable)
+        if wv.IndexRange:
+            return ua.StatusCode(ua.StatusCodes.BadIndexRangeInvalid)
+        variant = wv.Value.Value if wv.Value is not None else None
+        if variant is None or variant.VariantType != _variant_type(info) or variant.is_array:
+            return ua.StatusCode(ua.StatusCodes.BadTypeMismatch)
+        return await self._on_write(info, float(variant.Value))
+
+
+class SimServer:
+    """The simulated plant behind a real OPC UA server.
+
+    Parameters
+    ----------
+    plant
+        The plant to serve.
+    host, port
+        Where to listen. Use a loopback address except inside a container.
+    lockstep
+        Time advances only through ``Simulation.Advance`` (tests, the demo).
+    speed
+        Free-running speed factor: plant seconds per wall second (ignored in lockstep).
+    allow_insecure
+        Add the None security policy and anonymous access (loopback development only).
+    users
+        ``{name: password}`` for the username/password user manager.
+    pki_dir
+        Where the server's certificate and key are kept (generated on first start).
+    """
+
+    def __init__(
+        self,
+        plant: Plant,
+        *,
+        host: str = "127.0.0.1",
+        port: int = 4840,
+        lockstep: bool = False,
+        speed: float = 1.0,
+        allow_insecure: bool = False,
+        users: dict[str, SecretStr] | None = None,
+        pki_dir: Path | None = None,
+    ) -> None:
+        if not (math.isfinite(speed) and speed > 0.0):
+            raise SimulationError(f"speed must be > 0, got {speed!r}")
+        if not allow_insecure and pki_dir is None:
+            raise SimulationError("a secure server needs pki_dir for its certificate")
+        if not allow_insecure and not users:
+            raise SimulationError("a secure server needs at least one user")
+        self.plant = plant
+        self.host = host
+        self.port = port
+        self.lockstep = lockstep
+        self.speed = speed
+        self.allow_insecure = allow_insecure
+        self._users = users or {}
+        self._pki_dir = pki_dir
+        self._server = Server(user_manager=PasswordUserManager(self._users, allow_insecure))
+        self._ns = 0
+        self._nodes: dict[str, ua.NodeId] = {}
+        self._by_node: dict[ua.NodeId, TagInfo] = {}
+        self._props: dict[str, dict[str, ua.NodeId]] = {}
+        self._simtime: ua.NodeId | None = None
+        self._simseconds: ua.NodeId | None = None
+        self._lock = asyncio.Lock()
+        self._started = False
+
+    # ---------------------------------------------------------------- lifecycle
+    @property
+    def endpoint(self) -> str:
+        """The endpoint URL clients connect to."""
+        return f"opc.tcp://{self.host}:{self.port}/stepagent/sim"
+
+    @property
+    def policies(self) -> list[str]:
+        """Security offered, as ``Policy/Mode`` strings."""
+        names = [str(p.name).replace("_", "/") for p in SECURE_POLICIES]
+        if self.allow_insecure:
+            names.insert(0, "None/None")
+        return names
+
+    async def start(self) -> None:
+        """Build the address space and start listening."""
+        srv = self._server
+        await srv.init()
+        srv.set_endpoint(self.endpoint)
+        srv.set_server_name(f"stepagent simulated plant: {self.plant.spec.name}")
+        await srv.set_application_uri(f"urn:stepagent:sim:{self.plant.spec.name}")
+        policies = list(SECURE_POLICIES)
+        tokens: list[type] = [ua.UserNameIdentityToken]
+        if self.allow_insecure:
+            policies = INSECURE_POLICIES + policies
+            tokens.append(ua.AnonymousIdentityToken)
+            _log.warning(
+                "insecure endpoint enabled: no security and anonymous access; "
+                "use on loopback for development only",
+                endpoint=self.endpoint,
+            )
+        if self._pki_dir is not None:
+            cert, key = await ensure_certificate(
+                self._pki_dir, f"urn:stepagent:sim:{self.plant.spec.name}"
+            )
+            await srv.load_certificate(str(cert))
+            await srv.load_private_key(str(key))
+        srv.set_security_policy(policies)
+        srv.set_identity_tokens(tokens)
+        self._ns = await srv.register_namespace(NAMESPACE_URI)
+        await self._build()
+        iserver = srv.iserver
+        iserver.attribute_service = _PlantAttributeService(
+            iserver.aspace, self._by_node, self._write_from_client
+        )
+        iserver.history_manager.set_storage(
+            PlantHistoryStorage(
+                self.plant.historian,
+                {self._nodes[n]: n for n, i in self.plant.tags.items() if i.historised},
+                self.plant.start,
+                lambda: self.plant.t_s,
+            )
+        )
+        await self._publish()
+        await srv.start()
+        self._started = True
+        _log.info(
+            "simulated plant serving",
+            plant=self.plant.spec.name,
+            endpoint=self.endpoint,
+            lockstep=self.lockstep,
+            speed=None if self.lockstep else self.speed,
+        )
+
+    async def stop(self) -> None:
+        """Stop listening and close every session."""
+        if self._started:
+            self._started = False
+            await self._server.stop()
+
+    async def __aenter__(self) -> Self:
+        await self.start()
+        return self
+
+    async def __aexit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        await self.stop()
+
+    async def run_free(self, period_s: float = 0.1) -> None:
+        """Advance the plant in real time times ``speed`` until cancelled.
+
+        Parameters
+        ----------
+        period_s
+            Wall-clock interval between advances, s.
+        """
+        loop = asyncio.get_running_loop()
+        t_wall0 = loop.time()
+        t_plant0 = self.plant.t_s
+        while True:
+            await asyncio.sleep(period_s)
+            target = t_plant0 + (loop.time() - t_wall0) * self.speed
+            due = math.floor((target - self.plant.t_s) / self.plant.dt_s) * self.plant.dt_s
+            if due > 0:
+                await self.advance(due)
+
+    # ---------------------------------------------------------------- time
+    async def advance(self, seconds: float) -> float:
+        """Advance the plant and publish the new values.
+
+        Parameters
+        ----------
+        seconds
+            Plant time, s.
+
+        Returns
+        -------
+        float
+            New simulation time, s since the plant's start.
+        """
+        async with self._lock:
+            t = self.plant.advance(seconds)
+            await self._publish()
+            return t
+
+    # ---------------------------------------------------------------- address space
+    async def _build(self) -> None:
+        srv = self._server
+        objects = srv.nodes.objects
+        analog_type = srv.get_node(ua.NodeId(ua.ObjectIds.AnalogItemType))
+        ha_type = srv.get_node(ua.NodeId(ua.ObjectIds.HistoricalDataConfigurationType))
+        tag_objects: dict[str, Node] = {}
+        for name, info in self.plant.tags.items():
+            tag, param = name.rsplit(".", 1)
+            if tag not in tag_objects:
+                tag_objects[tag] = await objects.add_object(
+                    ua.NodeId(tag, self._ns), ua.QualifiedName(tag, self._ns)
+                )
+            parent = tag_objects[tag]
+            nodeid = ua.NodeId(name, self._ns)
+            if info.kind is TagKind.ANALOG:
+                assert info.eu_range is not None  # analog tags always have a range
+                var = (
+                    await instantiate(
+                        parent,
+                        analog_type,
+                        nodeid=nodeid,
+                        bname=ua.QualifiedName(param, self._ns),
+                        dname=ua.LocalizedText(param),
+                        instantiate_optional=False,
+                    )
+                )[0]
+                await var.write_attribute(
+                    ua.AttributeIds.DataType,
+                    ua.DataValue(ua.Variant(ua.NodeId(ua.ObjectIds.Double), ua.VariantType.NodeId)),
+                )
+                eurange = await var.get_child(["0:EURange"])
+                await eurange.write_value(
+                    ua.Range(Low=info.eu_range[0], High=info.eu_range[1]),
+                    ua.VariantType.ExtensionObject,
+                )
+                await var.add_property(
+                    ua.NodeId(f"{name}.EngineeringUnits", self._ns),
+                    ua.QualifiedName("EngineeringUnits", 0),
+                    eu_information(info.units),
+                    ua.VariantType.ExtensionObject,
+                    ua.NodeId(ua.ObjectIds.EUInformation),
+                )
+            elif info.kind is TagKind.MODE:
+                var = await parent.add_variable(
+                    nodeid, ua.QualifiedName(param, self._ns), 0, ua.VariantType.Int32
+                )
+                await var.add_property(
+                    ua.NodeId(f"{name}.EnumStrings", self._ns),
+                    ua.QualifiedName("EnumStrings", 0),
+                    [ua.LocalizedText(m.name) for m in Mode],
+                    ua.VariantType.LocalizedText,
+                )
+            else:
+                var = await parent.add_variable(
+                    nodeid, ua.QualifiedName(param, self._ns), 0.0, ua.VariantType.Double
+                )
+                if info.units:
+                    await var.add_property(
+                        ua.NodeId(f"{name}.EngineeringUnits", self._ns),
+                        ua.QualifiedName("EngineeringUnits", 0),
+                        eu_information(info.units),
+                        ua.VariantType.ExtensionObject,
+                        ua.NodeId(ua.ObjectIds.EUInformation),
+                    )
+            await var.write_attribute(
+                ua.AttributeIds.Description,
+                ua.DataValue(
+                    ua.Variant(ua.LocalizedText(info.description), ua.VariantType.LocalizedText)
+                ),
+            )
+            access = (_ACCESS_RW if info.writable else _ACCESS_RO) | (
+                _ACCESS_HIST if info.historised else 0
+            )
+            for attr in (ua.AttributeIds.AccessLevel, ua.AttributeIds.UserAccessLevel):
+                await var.write_attribute(
+                    attr, ua.DataValue(ua.Variant(access, ua.VariantType.Byte))
+                )
+            if info.historised:
+                await var.write_attribute(
+                    ua.AttributeIds.Historizing,
+                    ua.DataValue(ua.Variant(True, ua.VariantType.Boolean)),
+                )
+                await self._add_history_config(var, name, info, ha_type)
+            self._nodes[name] = nodeid
+            self._by_node[nodeid] = info
+        await self._build_simulation(objects)
+
+    async def _add_history_config(self, var: Node, name: str, info: TagInfo, ha_type: Node) -> None:
+        ha = (
+            await instantiate(
+                var,
+                ha_type,
+                nodeid=ua.NodeId(f"{name}.HAConfiguration", self._ns),
+                bname=ua.QualifiedName("HA Configuration", 0),
+                dname=ua.LocalizedText("HA Configuration"),
+                instantiate_optional=True,
+            )
+        )[0]
+        # Part 11 links the configuration with HasHistoricalConfiguration (a HasComponent subtype).
+        await var.delete_reference(ha, ua.ObjectIds.HasComponent, forward=True, bidirectional=True)
+        await var.add_reference(
+            ha, ua.ObjectIds.HasHistoricalConfiguration, forward=True, bidirectional=True
+        )
+        scan_ms = self.plant.spec.scan_s * 1000.0
+        await (await ha.get_child(["0:Stepped"])).write_value(
+            info.kind is TagKind.MODE, ua.VariantType.Boolean
+        )
+        await (await ha.get_child(["0:MinTimeInterval"])).write_value(
+            scan_ms, ua.VariantType.Double
+        )
+        await (await ha.get_child(["0:MaxTimeInterval"])).write_value(
+            scan_ms, ua.VariantType.Double
+        )
+        await (await ha.get_child(["0:StartOfArchive"])).write_value(
+            self.plant.start, ua.VariantType.DateTime
+        )
+        await (await ha.get_child(["0:StartOfOnlineArchive"])).write_value(
+            self.plant.start, ua.VariantType.DateTime
+        )
+        fmt = await ha.get_child(["0:ExceptionDeviationFormat"])
+        await fmt.write_value(ua.ExceptionDeviationFormat.AbsoluteValue, ua.VariantType.Int32)
+        props = {
+            "ExceptionDeviation": (await ha.get_child(["0:ExceptionDeviation"])).nodeid,
+        }
+        for pname, vtype, value in (
+            ("Compressing", ua.VariantType.Boolean, False),
+            ("CompDev", ua.VariantType.Double, 0.0),
+            ("ExcDev", ua.VariantType.Double, 0.0),
+        ):
+            prop = await var.add_property(
+                ua.NodeId(f"{name}.{pname}", self._ns),
+                ua.QualifiedName(pname, self._ns),
+                value,
+                vtype,
+            )
+            props[pname] = prop.nodeid
+        self._props[name] = props
+        await self._publish_compression(name)
+
+    async def _publish_compression(self, name: str) -> None:
+        spec = self.plant.historian.archives[name].spec
+        props = self._props[name]
+        srv = self._server
+        await srv.write_attribute_value(
+            props["Compressing"], ua.DataValue(ua.Variant(spec.compressing, ua.VariantType.Boolean))
+        )
+        await srv.write_attribute_value(
+            props["CompDev"], ua.DataValue(ua.Variant(spec.comp_dev, ua.VariantType.Double))
+        )
+        await srv.write_attribute_value(
+            props["ExcDev"], ua.DataValue(ua.Variant(spec.exc_dev, ua.VariantType.Double))
+        )
+        await srv.write_attribute_value(
+            props["ExceptionDeviation"],
+            ua.DataValue(
+                ua.Variant(spec.exc_dev if spec.compressing else 0.0, ua.VariantType.Double)
+            ),
+        )
+
+    async def _build_simulation(self, objects: Node) -> None:
+        ns = self._ns
+        sim = await objects.add_object(
+            ua.NodeId("Simulation", ns), ua.QualifiedName("Simulation", ns)
+        )
+        simtime = await sim.add_variable(
+            ua.NodeId("Simulation.SimTime", ns),
+            ua.QualifiedName("SimTime", ns),
+            self.plant.now,
+            ua.VariantType.DateTime,
+        )
+        simsec = await sim.add_variable(
+            ua.NodeId("Simulation.SimSeconds", ns),
+            ua.QualifiedName("SimSeconds", ns),
+            self.plant.t_s,
+            ua.VariantType.Double,
+        )
+        self._simtime, self._simseconds = simtime.nodeid, simsec.nodeid
+        await sim.add_property(
+            ua.NodeId("Simulation.Lockstep", ns),
+            ua.QualifiedName("Lockstep", ns),
+            self.lockstep,
+            ua.VariantType.Boolean,
+        )
+        await sim.add_property(
+            ua.NodeId("Simulation.Plant", ns),
+            ua.QualifiedName("Plant", ns),
+            self.plant.spec.name,
+            ua.VariantType.String,
+        )
+        V = ua.VariantType  # noqa: N806 - a short alias keeps the method table readable
+        methods: list[
+            tuple[str, Callable[..., Awaitable[Any]], list[ua.VariantType], list[ua.VariantType]]
+        ] = [
+            ("Advance", self._m_advance, [V.Double], [V.Double]),
+            ("InjectDisturbance", self._m_disturb, [V.String, V.Double], [V.Double]),
+            ("SetStatus", self._m_status, [V.String, V.Boolean], []),
+            ("Freeze", self._m_freeze, [V.String, V.Boolean], []),
+            ("SetMode", self._m_mode, [V.String, V.Int32], []),
+            ("OperatorWrite", self._m_operator_write, [V.String, V.Double], []),
+            ("SetCompression", self._m_compression, [V.String, V.Boolean, V.Double, V.Double], []),
+        ]
+        for name, func, inputs, outputs in methods:
+            await sim.add_method(
+                ua.NodeId(f"Simulation.{name}", ns),
+                ua.QualifiedName(name, ns),
+                func,
+                inputs,
+                outputs,
+            )
+
+    # ---------------------------------------------------------------- publishing
+    def _datavalue(self, name: str, when: datetime) -> ua.DataValue:
+        info = self.plant.tags[name]
+        if not self.plant.is_good(name):
+            return ua.DataValue(
+                StatusCode=ua.StatusCode(ua.StatusCodes.BadSensorFailure),
+                SourceTimestamp=when,
+                ServerTimestamp=when,
+            )
+        value = self.plant.value(name)
+        variant = (
+            ua.Variant(int(value), ua.VariantType.Int32)
+            if info.kind is TagKind.MODE
+            else ua.Variant(value, ua.VariantType.Double)
+        )
+        return ua.DataValue(
+            variant, ua.StatusCode(ua.StatusCodes.Good), SourceTimestamp=when, ServerTimestamp=when
+        )
+
+    async def _publish(self) -> None:
+        when = self.plant.now
+        srv = self._server
+        for name, nodeid in self._nodes.items():
+            await srv.write_attribute_value(nodeid, self._datavalue(name, when))
+        if self._simtime is not None and self._simseconds is not None:
+            await srv.write_attribute_value(
+                self._simtime, ua.DataValue(ua.Variant(when, ua.VariantType.DateTime))
+            )
+            await srv.write_attribute_value(
+                self._simseconds, ua.DataValue(ua.Variant(self.plant.t_s, ua.VariantType.Double))
+            )
+
+    async def _write_from_client(self, info: TagInfo, value: float) -> ua.StatusCode:
+        async with self._lock:
+            outcome = self.plant.write(info.name, value)
+            if outcome is WriteOutcome.OK:
+                await self._publish()
+        if outcome is not WriteOutcome.OK:
+            _log.info(
+                "write refused by the plant", tag=info.name, value=value, reason=outcome.value
+            )
+        return ua.StatusCode(_OUTCOME_STATUS[outcome])
+
+    # ---------------------------------------------------------------- methods
+    @staticmethod
+    def _args(args: tuple[ua.Variant, ...], types: list[ua.VariantType]) -> list[Any] | None:
+        if len(args) != len(types):
+            return None
+        out = []
+        for a, t in zip(args, types, strict=True):
+            if not isinstance(a, ua.Variant) or a.VariantType != t:
+                return None
+            out.append(a.Value)
+        return out
+
+    async def _guarded(self, action: Callable[[], Awaitable[list[ua.Variant]]]) -> Any:
+        try:
+            return await action()
+        except SimulationError as exc:
+            _log.info("scenario method refused", reason=str(exc))
+            return ua.StatusCode(ua.StatusCodes.BadInvalidArgument)
+
+    async def _m_advance(self, parent: ua.NodeId, *args: ua.Variant) -> Any:
+        a = self._args(args, [ua.VariantType.Double])
+        if a is None:
+            return ua.StatusCode(ua.StatusCodes.BadTypeMismatch)
+        if not self.lockstep:
+            return ua.StatusCode(ua.StatusCodes.BadInvalidState)
+
+        async def run() -> list[ua.Variant]:
+            return [ua.Variant(await self.advance(a[0]), ua.VariantType.Double)]
+
+        return await self._guarded(run)
+
+    async def _m_disturb(self, parent: ua.NodeId, *args: ua.Variant) -> Any:
+        a = self._args(args, [ua.VariantType.String, ua.VariantType.Double])
+        if a is None:
+            return ua.StatusCode(ua.StatusCodes.BadTypeMismatch)
+
+        async def run() -> list[ua.Variant]:
+            value = self.plant.inject_disturbance(a[0], a[1])
+            return [ua.Variant(value, ua.VariantType.Double)]
+
+        return await self._guarded(run)
+
+    async def _m_status(self, parent: ua.NodeId, *args: ua.Variant) -> Any:
+        a = self._args(args, [ua.VariantType.String, ua.VariantType.Boolean])
+        if a is None:
+            return ua.StatusCode(ua.StatusCodes.BadTypeMismatch)
+
+        async def run() -> list[ua.Variant]:
+            self.plant.set_bad(a[0], not a[1])
+            await self._publish()
+            return []
+
+        return await self._guarded(run)
+
+    async def _m_freeze(self, parent: ua.NodeId, *args: ua.Variant) -> Any:
+        a = self._args(args, [ua.VariantType.String, ua.VariantType.Boolean])
+        if a is None:
+            return ua.StatusCode(ua.StatusCodes.BadTypeMismatch)
+
+        async def run() -> list[ua.Variant]:
+            self.plant.freeze(a[0], a[1])
+            return []
+
+        return await self._guarded(run)
+
+    async def _m_mode(self, parent: ua.NodeId, *args: ua.Variant) -> Any:
+        a = self._args(args, [ua.VariantType.String, ua.VariantType.Int32])
+        if a is None:
+            return ua.StatusCode(ua.StatusCodes.BadTypeMismatch)
+        return await self._operator(f"{a[0]}.MODE", float(a[1]))
+
+    async def _m_operator_write(self, parent: ua.NodeId, *args: ua.Variant) -> Any:
+        a = self._args(args, [ua.VariantType.String, ua.VariantType.Double])
+        if a is None:
+            return ua.StatusCode(ua.StatusCodes.BadTypeMismatch)
+        return await self._operator(a[0], a[1])
+
+    async def _operator(self, name: str, value: float) -> Any:
+        async with self._lock:
+            outcome = self.plant.write(name, value)
+            if outcome is WriteOutcome.OK:
+                await self._publish()
+                return []
+        return ua.StatusCode(_OUTCOME_STATUS[outcome])
+
+    async def _m_compression(self, parent: ua.NodeId, *args: ua.Variant) -> Any:
+        V = ua.VariantType  # noqa: N806 - short alias, as in the method table
+        a = self._args(args, [V.String, V.Boolean, V.Double, V.Double])
+        if a is None:
+            return ua.StatusCode(ua.StatusCodes.BadTypeMismatch)
+        name, on, comp_dev, exc_dev = a
+
+        async def run() -> list[ua.Variant]:
+            if not (comp_dev >= 0.0 and exc_dev >= 0.0):
+                raise SimulationError("CompDev and ExcDev must be >= 0")
+            self.plant.set_compression(name, CompressionSpec(on, exc_dev, comp_dev))
+            await self._publish_compression(name)
+            return []
+
+        return await self._guarded(run)
