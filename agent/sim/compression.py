@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Iterable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 __all__ = ["CompressionSpec", "Compressor", "compress"]
 
@@ -42,8 +42,8 @@ class CompressionSpec:
 class Compressor:
     """Streaming exception + swinging-door compressor for one tag.
 
-    ``offer`` returns the points to archive now (zero, one or two); ``pending`` is the
-    point held back (a historian serves it as the latest value).
+    ``offer`` returns the points to archive now (zero, one or two); ``pending`` are the
+    points held back (a historian serves them as the latest values).
     """
 
     spec: CompressionSpec
@@ -52,19 +52,24 @@ class Compressor:
     _held: tuple[float, float] | None = None
     _slope_lo: float = -math.inf
     _slope_hi: float = math.inf
-    _skipped_exc: tuple[float, float] | None = field(default=None)
+    _skipped_exc: tuple[float, float] | None = None
 
     @property
-    def pending(self) -> tuple[float, float] | None:
-        """The newest point not archived yet, if any."""
-        return self._held
+    def pending(self) -> list[tuple[float, float]]:
+        """Points not archived yet, oldest first (a historian serves them as the newest)."""
+        return [p for p in (self._held, self._skipped_exc) if p is not None]
 
-    def reset(self, spec: CompressionSpec) -> list[tuple[float, float]]:
-        """Change the settings; returns the held point, which must be archived first."""
-        out = [self._held] if self._held is not None else []
-        self.spec = spec
+    def flush(self) -> list[tuple[float, float]]:
+        """Archive what is held (a change of settings or status, or the end of a series)."""
+        out = self.pending
         self._last_exc = self._anchor = self._held = self._skipped_exc = None
         self._slope_lo, self._slope_hi = -math.inf, math.inf
+        return out
+
+    def reset(self, spec: CompressionSpec) -> list[tuple[float, float]]:
+        """Change the settings; returns the held points, which must be archived first."""
+        out = self.flush()
+        self.spec = spec
         return out
 
     def offer(self, t: float, v: float) -> list[tuple[float, float]]:
@@ -92,14 +97,15 @@ class Compressor:
             return [(t, v)]
         ta, va = self._anchor
         dt = t - ta
-        lo = max(self._slope_lo, (v - cd - va) / dt)
-        hi = min(self._slope_hi, (v + cd - va) / dt)
-        if lo <= hi:
-            self._slope_lo, self._slope_hi = lo, hi
+        slope = (v - va) / dt
+        if self._slope_lo <= slope <= self._slope_hi:
+            # The line from the anchor to this point passes every point since: hold it.
+            self._slope_lo = max(self._slope_lo, (v - cd - va) / dt)
+            self._slope_hi = min(self._slope_hi, (v + cd - va) / dt)
             self._held = (t, v)
             return []
-        # The doors have opened past parallel: archive the held point, restart from it.
-        assert self._held is not None  # a second point always sets it before this
+        # Outside the doors: archive the held point and restart the doors from it.
+        assert self._held is not None  # the first point after the anchor is always held
         archived = self._held
         self._anchor = archived
         ta, va = archived
@@ -131,6 +137,5 @@ def compress(
     out: list[tuple[float, float]] = []
     for t, v in points:
         out.extend(c.offer(t, v))
-    if c.pending is not None and (not out or out[-1] != c.pending):
-        out.append(c.pending)
+    out.extend(c.flush())
     return out

@@ -4,13 +4,14 @@ The simulation itself records each scan (not a data-change subscription, so unch
 values are stored too). With compression off a tag's archive holds every scan; with it
 on, the archive holds what the exception and swinging-door tests keep
 (:mod:`agent.sim.compression`), so history reads are really distorted, as on a plant
-whose historian was never set up for step testing. The held (not yet archived) point is
-served as the newest value, as PI serves its snapshot.
+whose historian was never set up for step testing. The held (not yet archived) points are
+served as the newest values, as PI serves its snapshot.
 """
 
 from __future__ import annotations
 
 import bisect
+import math
 from dataclasses import dataclass, field
 
 from agent.sim.compression import CompressionSpec, Compressor
@@ -82,13 +83,12 @@ class TagArchive:
         lo = bisect.bisect_left(self.times, start_s)
         hi = bisect.bisect_right(self.times, end_s)
         out = [HistoryPoint(self.times[i], self.values[i], self.good[i]) for i in range(lo, hi)]
-        held = self._compressor.pending
-        if (
-            held is not None
-            and start_s <= held[0] <= end_s
-            and (not self.times or held[0] > self.times[-1])
-        ):
-            out.append(HistoryPoint(held[0], held[1], True))
+        last = self.times[-1] if self.times else -math.inf
+        out.extend(
+            HistoryPoint(t, v, True)
+            for t, v in self._compressor.pending
+            if start_s <= t <= end_s and t > last
+        )
         return out
 
 

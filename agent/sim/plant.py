@@ -94,6 +94,8 @@ class _Loop:
             d.op.initial,
             d.sp_tracks_pv,
         )
+        if d.sp is not None:
+            self.pid.sp = d.sp
         self.valve = (
             Valve(d.op.valve.spec(), plant.dt_s, d.op.initial) if d.op.valve is not None else None
         )

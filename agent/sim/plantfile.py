@@ -230,6 +230,15 @@ class LoopDef(_Strict):
     action: Action
     mode: Literal["MAN", "AUTO", "CAS"] = "AUTO"
     sp_tracks_pv: bool = True
+    sp: Finite | None = Field(
+        default=None, description="initial SP when it is not the PV (a loop started off target)"
+    )
+
+    @model_validator(mode="after")
+    def _sp_in_range(self) -> LoopDef:
+        if self.sp is not None and not self.pv.range[0] <= self.sp <= self.pv.range[1]:
+            raise ValueError(f"sp {self.sp} is outside the PV range {list(self.pv.range)}")
+        return self
 
     @property
     def initial_mode(self) -> Mode:

@@ -96,8 +96,15 @@ class Valve:
                 direction = math.copysign(1.0, v)
                 if self._stuck:
                     moved = abs(x - self._x_stuck)
-                    same_way = direction == self._dir_before_stick
-                    if (same_way and moved > j) or (not same_way and moved > s):
+                    if self._dir_before_stick == 0.0:
+                        # At rest from the start, the demand centred in the band: it must
+                        # cross half the deadband and the stickband, then jumps by J.
+                        threshold = (s + j) / 2.0
+                    elif direction == self._dir_before_stick:
+                        threshold = j
+                    else:
+                        threshold = s
+                    if moved > threshold:
                         self._stuck = False
                         y = x - direction * (s - j) / 2.0
                 else:

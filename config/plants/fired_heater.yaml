@@ -101,9 +101,11 @@ true_models:
     mv: FIC-101.OP
     type: sopdt
     gain: 0.1
-    deadtime_s: 0.0
+    deadtime_s: 0.5
     lag_s: 4.0
     lag2_s: 1.0
     conditions: {FIC-101: MAN}
     tolerance: 0.05
-    note: valve positioner (1 s) in series with the flow lag (4 s)
+    note: >
+      valve positioner (1 s) in series with the flow lag (4 s); the valve position
+      reaches the process once a simulation step, half a step of apparent deadtime
