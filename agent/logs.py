@@ -45,11 +45,17 @@ def configure_logging(
             renderer,
         ],
         wrapper_class=structlog.make_filtering_bound_logger(numeric),
-        logger_factory=structlog.PrintLoggerFactory(file=sys.stderr),
-        cache_logger_on_first_use=True,
+        # Resolve sys.stderr when a logger is made, not once: tests and embedding
+        # applications replace it. Not caching costs microseconds per event.
+        logger_factory=_stderr_logger,
+        cache_logger_on_first_use=False,
     )
     # asyncua logs through the standard library; keep its chatter at warning and above.
     logging.basicConfig(level=max(numeric, logging.WARNING), stream=sys.stderr)
+
+
+def _stderr_logger(*_args: object) -> structlog.PrintLogger:
+    return structlog.PrintLogger(sys.stderr)
 
 
 def get_logger(name: str) -> structlog.stdlib.BoundLogger:
