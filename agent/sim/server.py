@@ -247,21 +247,31 @@ class SimServer:
     ) -> None:
         await self.stop()
 
-    async def run_free(self, period_s: float = 0.1) -> None:
+    async def run_free(
+        self,
+        period_s: float = 0.1,
+        *,
+        wall_clock: Callable[[], float] | None = None,
+        sleep: Callable[[float], Awaitable[None]] = asyncio.sleep,
+    ) -> None:
         """Advance the plant in real time times ``speed`` until cancelled.
 
         Parameters
         ----------
         period_s
             Wall-clock interval between advances, s.
+        wall_clock
+            Monotonic wall time in s (default: the event loop's clock); injected by tests.
+        sleep
+            Awaits the given wall time in s; injected by tests.
         """
-        loop = asyncio.get_running_loop()
-        t_wall0 = loop.time()
+        now = wall_clock or asyncio.get_running_loop().time
+        t_wall0 = now()
         t_plant0 = self.plant.t_s
         while True:
-            await asyncio.sleep(period_s)
-            target = t_plant0 + (loop.time() - t_wall0) * self.speed
-            due = math.floor((target - self.plant.t_s) / self.plant.dt_s) * self.plant.dt_s
+            await sleep(period_s)
+            target = t_plant0 + (now() - t_wall0) * self.speed
+            due = math.floor((target - self.plant.t_s) / self.plant.dt_s + 1e-9) * self.plant.dt_s
             if due > 0:
                 await self.advance(due)
 

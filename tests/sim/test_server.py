@@ -414,3 +414,29 @@ async def test_anonymous_and_wrong_password_are_refused(
     }
     tokens = {t.TokenType.name for e in endpoints for t in e.UserIdentityTokens}
     assert tokens == {"UserName"}
+
+
+async def test_free_running_clock_follows_wall_time_times_speed(heater_spec: PlantFile) -> None:
+    """At speed 60, ten 0.1 s ticks of a fake wall clock advance the plant by 60 s."""
+    srv = SimServer(Plant(heater_spec), port=free_port(), speed=60.0, allow_insecure=True)
+    wall = [0.0]
+    ticks = 0
+    done = asyncio.Event()
+
+    async def fake_sleep(dt: float) -> None:
+        nonlocal ticks
+        if ticks == 10:
+            done.set()
+            await asyncio.Event().wait()  # park until cancelled
+        wall[0] += dt
+        ticks += 1
+
+    async with asyncio.timeout(TIMEOUT), srv, Client(srv.endpoint, timeout=10) as c:
+        async with asyncio.TaskGroup() as tg:
+            runner = tg.create_task(srv.run_free(0.1, wall_clock=lambda: wall[0], sleep=fake_sleep))
+            await done.wait()
+            runner.cancel()
+        assert srv.plant.t_s == pytest.approx(60.0)
+        p = Plantside(c, await c.get_namespace_index(NAMESPACE_URI))
+        with pytest.raises(uaerrors.BadInvalidState):
+            await p.advance(5.0)
