@@ -500,7 +500,7 @@ class SimServer:
             await sim.add_method(
                 ua.NodeId(f"Simulation.{name}", ns),
                 ua.QualifiedName(name, ns),
-                func,
+                self._bind(inputs, func),
                 inputs,
                 outputs,
             )
@@ -549,83 +549,46 @@ class SimServer:
         return ua.StatusCode(_OUTCOME_STATUS[outcome])
 
     # ---------------------------------------------------------------- methods
-    @staticmethod
-    def _args(args: tuple[ua.Variant, ...], types: list[ua.VariantType]) -> list[Any] | None:
-        if len(args) != len(types):
-            return None
-        out = []
-        for a, t in zip(args, types, strict=True):
-            if not isinstance(a, ua.Variant) or a.VariantType != t:
-                return None
-            out.append(a.Value)
-        return out
+    def _bind(
+        self, types: list[ua.VariantType], body: Callable[..., Awaitable[Any]]
+    ) -> Callable[..., Awaitable[Any]]:
+        """An asyncua method callback: check the argument types, run, map refusals."""
 
-    async def _guarded(self, action: Callable[[], Awaitable[list[ua.Variant]]]) -> Any:
-        try:
-            return await action()
-        except SimulationError as exc:
-            _log.info("scenario method refused", reason=str(exc))
-            return ua.StatusCode(ua.StatusCodes.BadInvalidArgument)
+        async def callback(parent: ua.NodeId, *args: ua.Variant) -> Any:
+            if len(args) != len(types) or any(
+                not isinstance(a, ua.Variant) or a.VariantType != t
+                for a, t in zip(args, types, strict=True)
+            ):
+                return ua.StatusCode(ua.StatusCodes.BadTypeMismatch)
+            try:
+                return await body(*(a.Value for a in args))
+            except SimulationError as exc:
+                _log.info("scenario method refused", reason=str(exc))
+                return ua.StatusCode(ua.StatusCodes.BadInvalidArgument)
 
-    async def _m_advance(self, parent: ua.NodeId, *args: ua.Variant) -> Any:
-        a = self._args(args, [ua.VariantType.Double])
-        if a is None:
-            return ua.StatusCode(ua.StatusCodes.BadTypeMismatch)
+        return callback
+
+    async def _m_advance(self, seconds: float) -> Any:
         if not self.lockstep:
             return ua.StatusCode(ua.StatusCodes.BadInvalidState)
+        return [ua.Variant(await self.advance(seconds), ua.VariantType.Double)]
 
-        async def run() -> list[ua.Variant]:
-            return [ua.Variant(await self.advance(a[0]), ua.VariantType.Double)]
+    async def _m_disturb(self, name: str, step: float) -> Any:
+        return [ua.Variant(self.plant.inject_disturbance(name, step), ua.VariantType.Double)]
 
-        return await self._guarded(run)
+    async def _m_status(self, name: str, good: bool) -> Any:
+        self.plant.set_bad(name, not good)
+        await self._publish()
+        return []
 
-    async def _m_disturb(self, parent: ua.NodeId, *args: ua.Variant) -> Any:
-        a = self._args(args, [ua.VariantType.String, ua.VariantType.Double])
-        if a is None:
-            return ua.StatusCode(ua.StatusCodes.BadTypeMismatch)
+    async def _m_freeze(self, name: str, frozen: bool) -> Any:
+        self.plant.freeze(name, frozen)
+        return []
 
-        async def run() -> list[ua.Variant]:
-            value = self.plant.inject_disturbance(a[0], a[1])
-            return [ua.Variant(value, ua.VariantType.Double)]
+    async def _m_mode(self, tag: str, mode: int) -> Any:
+        return await self._m_operator_write(f"{tag}.MODE", float(mode))
 
-        return await self._guarded(run)
-
-    async def _m_status(self, parent: ua.NodeId, *args: ua.Variant) -> Any:
-        a = self._args(args, [ua.VariantType.String, ua.VariantType.Boolean])
-        if a is None:
-            return ua.StatusCode(ua.StatusCodes.BadTypeMismatch)
-
-        async def run() -> list[ua.Variant]:
-            self.plant.set_bad(a[0], not a[1])
-            await self._publish()
-            return []
-
-        return await self._guarded(run)
-
-    async def _m_freeze(self, parent: ua.NodeId, *args: ua.Variant) -> Any:
-        a = self._args(args, [ua.VariantType.String, ua.VariantType.Boolean])
-        if a is None:
-            return ua.StatusCode(ua.StatusCodes.BadTypeMismatch)
-
-        async def run() -> list[ua.Variant]:
-            self.plant.freeze(a[0], a[1])
-            return []
-
-        return await self._guarded(run)
-
-    async def _m_mode(self, parent: ua.NodeId, *args: ua.Variant) -> Any:
-        a = self._args(args, [ua.VariantType.String, ua.VariantType.Int32])
-        if a is None:
-            return ua.StatusCode(ua.StatusCodes.BadTypeMismatch)
-        return await self._operator(f"{a[0]}.MODE", float(a[1]))
-
-    async def _m_operator_write(self, parent: ua.NodeId, *args: ua.Variant) -> Any:
-        a = self._args(args, [ua.VariantType.String, ua.VariantType.Double])
-        if a is None:
-            return ua.StatusCode(ua.StatusCodes.BadTypeMismatch)
-        return await self._operator(a[0], a[1])
-
-    async def _operator(self, name: str, value: float) -> Any:
+    async def _m_operator_write(self, name: str, value: float) -> Any:
         async with self._lock:
             outcome = self.plant.write(name, value)
             if outcome is WriteOutcome.OK:
@@ -633,18 +596,9 @@ class SimServer:
                 return []
         return ua.StatusCode(_OUTCOME_STATUS[outcome])
 
-    async def _m_compression(self, parent: ua.NodeId, *args: ua.Variant) -> Any:
-        V = ua.VariantType  # noqa: N806 - short alias, as in the method table
-        a = self._args(args, [V.String, V.Boolean, V.Double, V.Double])
-        if a is None:
-            return ua.StatusCode(ua.StatusCodes.BadTypeMismatch)
-        name, on, comp_dev, exc_dev = a
-
-        async def run() -> list[ua.Variant]:
-            if not (comp_dev >= 0.0 and exc_dev >= 0.0):
-                raise SimulationError("CompDev and ExcDev must be >= 0")
-            self.plant.set_compression(name, CompressionSpec(on, exc_dev, comp_dev))
-            await self._publish_compression(name)
-            return []
-
-        return await self._guarded(run)
+    async def _m_compression(self, name: str, on: bool, comp_dev: float, exc_dev: float) -> Any:
+        if not (comp_dev >= 0.0 and exc_dev >= 0.0):
+            raise SimulationError("CompDev and ExcDev must be >= 0")
+        self.plant.set_compression(name, CompressionSpec(on, exc_dev, comp_dev))
+        await self._publish_compression(name)
+        return []

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import asyncio
 import itertools
-import socket
 import sys
 from collections.abc import AsyncIterator
 from datetime import timedelta
@@ -20,22 +19,15 @@ from pydantic import SecretStr
 
 from agent.sim import NAMESPACE_URI, Plant, PlantFile, SimServer
 
+from ..conftest import free_port
+
 pytestmark = [pytest.mark.integration, pytest.mark.asyncio]
 
 TIMEOUT = 30.0  # s, for any single await against the server
 
 
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        port: int = s.getsockname()[1]
-        return port
-
-
-@pytest_asyncio.fixture
-async def server(heater_spec: PlantFile) -> AsyncIterator[SimServer]:
-    """The fired heater in lockstep, insecure endpoint allowed, on a free loopback port."""
-    srv = SimServer(Plant(heater_spec), port=free_port(), lockstep=True, allow_insecure=True)
+async def serving(srv: SimServer) -> AsyncIterator[SimServer]:
+    """Start a server, hand it over, stop it; each step under the timeout."""
     async with asyncio.timeout(TIMEOUT):
         await srv.start()
     try:
@@ -43,6 +35,14 @@ async def server(heater_spec: PlantFile) -> AsyncIterator[SimServer]:
     finally:
         async with asyncio.timeout(TIMEOUT):
             await srv.stop()
+
+
+@pytest_asyncio.fixture
+async def server(heater_spec: PlantFile) -> AsyncIterator[SimServer]:
+    """The fired heater in lockstep, insecure endpoint allowed, on a free loopback port."""
+    srv = SimServer(Plant(heater_spec), port=free_port(), lockstep=True, allow_insecure=True)
+    async for s in serving(srv):
+        yield s
 
 
 @pytest_asyncio.fixture
@@ -344,13 +344,8 @@ async def secure_server(heater_spec: PlantFile, tmp_path: Path) -> AsyncIterator
         users={"operator": SecretStr("s3cret-pass")},
         pki_dir=tmp_path / "pki",
     )
-    async with asyncio.timeout(TIMEOUT):
-        await srv.start()
-    try:
-        yield srv
-    finally:
-        async with asyncio.timeout(TIMEOUT):
-            await srv.stop()
+    async for s in serving(srv):
+        yield s
 
 
 async def secure_client(
