@@ -330,13 +330,7 @@ class SimServer:
                     ua.Range(Low=info.eu_range[0], High=info.eu_range[1]),
                     ua.VariantType.ExtensionObject,
                 )
-                await var.add_property(
-                    ua.NodeId(f"{name}.EngineeringUnits", self._ns),
-                    ua.QualifiedName("EngineeringUnits", 0),
-                    eu_information(info.units),
-                    ua.VariantType.ExtensionObject,
-                    ua.NodeId(ua.ObjectIds.EUInformation),
-                )
+                await self._add_units(var, name, info.units)
             elif info.kind is TagKind.MODE:
                 var = await parent.add_variable(
                     nodeid, ua.QualifiedName(param, self._ns), 0, ua.VariantType.Int32
@@ -352,13 +346,7 @@ class SimServer:
                     nodeid, ua.QualifiedName(param, self._ns), 0.0, ua.VariantType.Double
                 )
                 if info.units:
-                    await var.add_property(
-                        ua.NodeId(f"{name}.EngineeringUnits", self._ns),
-                        ua.QualifiedName("EngineeringUnits", 0),
-                        eu_information(info.units),
-                        ua.VariantType.ExtensionObject,
-                        ua.NodeId(ua.ObjectIds.EUInformation),
-                    )
+                    await self._add_units(var, name, info.units)
             await var.write_attribute(
                 ua.AttributeIds.Description,
                 ua.DataValue(
@@ -381,6 +369,15 @@ class SimServer:
             self._nodes[name] = nodeid
             self._by_node[nodeid] = info
         await self._build_simulation(objects)
+
+    async def _add_units(self, var: Node, name: str, units: str) -> None:
+        await var.add_property(
+            ua.NodeId(f"{name}.EngineeringUnits", self._ns),
+            ua.QualifiedName("EngineeringUnits", 0),
+            eu_information(units),
+            ua.VariantType.ExtensionObject,
+            ua.NodeId(ua.ObjectIds.EUInformation),
+        )
 
     async def _add_history_config(self, var: Node, name: str, info: TagInfo, ha_type: Node) -> None:
         ha = (
