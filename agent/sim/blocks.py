@@ -24,10 +24,9 @@ from dataclasses import dataclass
 
 import numpy as np
 import numpy.typing as npt
-from scipy.linalg import expm
-from scipy.signal import tf2ss
 
 from agent.errors import SimulationError
+from agent.lti import sample
 
 __all__ = [
     "Deadtime",
@@ -148,10 +147,8 @@ class Path:
 
     Notes
     -----
-    With total deadtime ``θ = d·dt + ε`` (``0 ≤ ε < dt``) the rational part sees
-    ``u[k-d-1]`` during the first ``ε`` of step ``k`` and ``u[k-d]`` during the rest,
-    so ``x[k+1] = Φ x[k] + e^{A(dt-ε)} Γ(ε) u[k-d-1] + Γ(dt-ε) u[k-d]`` with
-    ``Φ = e^{A dt}`` and ``Γ(h) = ∫₀ʰ e^{Aη} dη B``.
+    The sampling is :func:`agent.lti.sample`'s (exact, fractional deadtime included);
+    this class steps it one sample at a time.
     """
 
     def __init__(self, elements: Sequence[Element], dt_s: float) -> None:
@@ -173,24 +170,11 @@ class Path:
         self.deadtime_s = theta
         self.numerator = num
         self.denominator = den
-        # Whole steps of delay and the fraction left over; guard against 2.9999999 steps.
-        steps = theta / dt_s
-        whole = math.floor(steps + 1e-12)
-        self._d = whole
-        eps = (steps - whole) * dt_s
-        eps = 0.0 if eps < 1e-12 * dt_s else eps
-        a, b, c, dmat = tf2ss(num, den)
-        self._n = a.shape[0]
-        self._c = np.asarray(c, dtype=float).reshape(-1)
-        self._dgain = float(np.asarray(dmat).reshape(-1)[0]) if np.size(dmat) else 0.0
-        if self._n:
-            a = np.asarray(a, dtype=float)
-            b = np.asarray(b, dtype=float).reshape(-1)
-            self._phi = expm(a * dt_s)
-            gam_late = _gamma(a, b, dt_s - eps)
-            gam_early = expm(a * (dt_s - eps)) @ _gamma(a, b, eps)
-            self._g_early = gam_early
-            self._g_late = gam_late
+        sampled = sample(num, den, theta, dt_s)
+        self._d = sampled.delay_steps
+        self._n = sampled.order
+        self._phi, self._c, self._dgain = sampled.phi, sampled.c, sampled.d_gain
+        self._g_early, self._g_late = sampled.g_early, sampled.g_late
         self._x: FloatArray = np.zeros(self._n)
         self._u: deque[float] = deque([0.0] * (self._d + 2), maxlen=self._d + 2)
         self.y = 0.0
@@ -230,16 +214,3 @@ class Path:
         if self.denominator[-1] == 0.0:
             return math.inf
         return float(self.numerator[-1] / self.denominator[-1])
-
-
-def _gamma(a: FloatArray, b: FloatArray, h: float) -> FloatArray:
-    """``∫₀ʰ e^{Aη} dη B`` from one matrix exponential of the augmented matrix."""
-    n = a.shape[0]
-    if h <= 0.0:
-        return np.zeros(n)
-    m = np.zeros((n + 1, n + 1))
-    m[:n, :n] = a
-    m[:n, n] = b
-    e = expm(m * h)
-    out: FloatArray = e[:n, n]
-    return out

@@ -1,0 +1,149 @@
+"""Exact sampling of a linear process with deadtime, for a zero-order-hold input.
+
+Shared by the simulated plant (:mod:`agent.sim.blocks`, which steps it sample by sample)
+and by identification (:mod:`agent.identify`, which filters whole records with it), so
+the plant and the models fitted to it are sampled the same, exact way.
+
+Time-series convention (used throughout stepagent): ``u[k]`` is held over
+``[t_k, t_k + ts)`` and ``y[k]`` is the output at ``t_k``. For a process
+``G(s) e^{-θ s}`` with ``θ = d·ts + ε`` (``0 ≤ ε < ts``) and state space ``(A, B, C, D)``
+of ``G``, the rational part sees ``u[k-d-1]`` during the first ``ε`` of step ``k`` and
+``u[k-d]`` during the rest, so (modified z-transform)
+
+``x[k+1] = Φ x[k] + Γe u[k-d-1] + Γl u[k-d]``,  ``y[k+1] = C x[k+1] + D u[k-d]``
+
+with ``Φ = e^{A ts}``, ``Γl = Γ(ts-ε)``, ``Γe = e^{A(ts-ε)} Γ(ε)`` and
+``Γ(h) = ∫₀ʰ e^{Aη} dη B``. The result is continuous in θ (at ``ε → ts`` it meets
+``d + 1`` whole steps), so θ can be fitted by a gradient method.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import numpy.typing as npt
+from scipy.linalg import expm
+from scipy.signal import lfilter, ss2tf, tf2ss
+
+__all__ = ["SampledLti", "sample"]
+
+FloatArray = npt.NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class SampledLti:
+    """A process sampled exactly at interval ``ts`` (see the module's convention).
+
+    Attributes
+    ----------
+    phi, g_early, g_late, c
+        State matrices; ``g_*`` and ``c`` are vectors (single input, single output).
+    d_gain
+        Direct feedthrough ``D``.
+    delay_steps
+        Whole sample intervals ``d`` of deadtime.
+    ts
+        Sample interval, s.
+    """
+
+    phi: FloatArray
+    g_early: FloatArray
+    g_late: FloatArray
+    c: FloatArray
+    d_gain: float
+    delay_steps: int
+    ts: float
+
+    @property
+    def order(self) -> int:
+        """Number of states."""
+        return int(self.phi.shape[0])
+
+    def transfer_function(self) -> tuple[FloatArray, FloatArray]:
+        """Numerator and denominator in powers of ``z^-1``, deadtime included.
+
+        Returns
+        -------
+        tuple of ndarray
+            ``(b, a)`` with ``a[0] == 1``, for ``scipy.signal.lfilter(b, a, u)``.
+        """
+        n = self.order
+        if n == 0:
+            b = np.zeros(self.delay_steps + 2)
+            b[self.delay_steps + 1] = self.d_gain
+            return b, np.array([1.0])
+        both = np.column_stack([self.g_late, self.g_early])
+        num, den = ss2tf(self.phi, both, self.c.reshape(1, -1), np.zeros((1, 2)), input=0)
+        num_e, _ = ss2tf(self.phi, both, self.c.reshape(1, -1), np.zeros((1, 2)), input=1)
+        # Polynomials of degree n in z over den(z): divide by z^n for z^-1 form.
+        b = np.zeros(n + 2)
+        b[: n + 1] += np.asarray(num, dtype=float).reshape(-1)
+        b[1 : n + 2] += np.asarray(num_e, dtype=float).reshape(-1)
+        b[1 : n + 2] += self.d_gain * np.asarray(den, dtype=float)
+        b = np.concatenate([np.zeros(self.delay_steps), b])
+        return b, np.asarray(den, dtype=float)
+
+    def filter(self, u: npt.ArrayLike) -> FloatArray:
+        """Response from rest to the input deviations ``u`` (``y[0] = 0``).
+
+        Parameters
+        ----------
+        u
+            Input deviations, one per sample; ``u[k]`` is held over ``[t_k, t_k + ts)``.
+        """
+        b, a = self.transfer_function()
+        out: FloatArray = np.asarray(lfilter(b, a, np.asarray(u, dtype=float)), dtype=float)
+        return out
+
+
+def _gamma(a: FloatArray, b: FloatArray, h: float) -> FloatArray:
+    """``∫₀ʰ e^{Aη} dη B`` from one matrix exponential of the augmented matrix."""
+    n = a.shape[0]
+    if h <= 0.0:
+        return np.zeros(n)
+    m = np.zeros((n + 1, n + 1))
+    m[:n, :n] = a
+    m[:n, n] = b
+    out: FloatArray = expm(m * h)[:n, n]
+    return out
+
+
+def sample(num: npt.ArrayLike, den: npt.ArrayLike, theta_s: float, ts: float) -> SampledLti:
+    """Sample ``num(s)/den(s)·e^{-θs}`` exactly for a zero-order-hold input.
+
+    Parameters
+    ----------
+    num, den
+        Polynomial coefficients in ``s``, highest power first; ``den`` of at least the
+        degree of ``num`` (proper).
+    theta_s
+        Deadtime, s (≥ 0, any real value).
+    ts
+        Sample interval, s (> 0).
+
+    Returns
+    -------
+    SampledLti
+        The exact sampled process.
+    """
+    steps = theta_s / ts
+    whole = math.floor(steps + 1e-12)  # guard against 2.9999999 steps
+    eps = max(0.0, (steps - whole) * ts)
+    if eps < 1e-12 * ts:
+        eps = 0.0
+    a, b, c, dmat = tf2ss(np.atleast_1d(np.asarray(num, dtype=float)), np.asarray(den, dtype=float))
+    n = a.shape[0]
+    d_gain = float(np.asarray(dmat).reshape(-1)[0]) if np.size(dmat) else 0.0
+    if n == 0:
+        empty = np.zeros((0, 0))
+        return SampledLti(empty, np.zeros(0), np.zeros(0), np.zeros(0), d_gain, whole, ts)
+    a = np.asarray(a, dtype=float)
+    bv = np.asarray(b, dtype=float).reshape(-1)
+    phi = expm(a * ts)
+    g_late = _gamma(a, bv, ts - eps)
+    g_early = expm(a * (ts - eps)) @ _gamma(a, bv, eps)
+    return SampledLti(
+        phi, g_early, g_late, np.asarray(c, dtype=float).reshape(-1), d_gain, whole, ts
+    )
