@@ -147,3 +147,40 @@ def sample(num: npt.ArrayLike, den: npt.ArrayLike, theta_s: float, ts: float) ->
     return SampledLti(
         phi, g_early, g_late, np.asarray(c, dtype=float).reshape(-1), d_gain, whole, ts
     )
+
+
+def _split(theta_s: float, ts: float) -> tuple[int, float]:
+    steps = theta_s / ts
+    whole = math.floor(steps + 1e-12)
+    eps = max(0.0, (steps - whole) * ts)
+    return whole, 0.0 if eps < 1e-12 * ts else eps
+
+
+def first_order_tf(tau_s: float, theta_s: float, ts: float) -> tuple[FloatArray, FloatArray]:
+    """Closed form of ``e^{-θs}/(τs+1)`` sampled exactly: ``(b, a)`` in ``z^-1``.
+
+    ``y[k+1] = a·y[k] + b1·u[k-d] + b2·u[k-d-1]`` with ``a = e^{-ts/τ}``,
+    ``b1 = 1 − e^{-(ts−ε)/τ}``, ``b2 = e^{-(ts−ε)/τ} − a`` (the same as :func:`sample`,
+    about fifty times faster; identification calls it in every residual).
+    """
+    d, eps = _split(theta_s, ts)
+    a = math.exp(-ts / tau_s)
+    late = math.exp(-(ts - eps) / tau_s)
+    b = np.zeros(d + 3)
+    b[d + 1], b[d + 2] = 1.0 - late, late - a
+    return b, np.array([1.0, -a])
+
+
+def integrating_tf(tau_s: float, theta_s: float, ts: float) -> tuple[FloatArray, FloatArray]:
+    """Closed form of ``e^{-θs}/(s(τs+1))`` sampled exactly: ``(b, a)`` in ``z^-1``.
+
+    Uses ``1/(s(τs+1)) = 1/s − τ/(τs+1)``; the integrator alone is
+    ``y[k+1] = y[k] + (ts−ε)·u[k-d] + ε·u[k-d-1]``.
+    """
+    d, eps = _split(theta_s, ts)
+    b_lag, a_lag = first_order_tf(tau_s, theta_s, ts)
+    b_int = np.zeros(d + 3)
+    b_int[d + 1], b_int[d + 2] = ts - eps, eps
+    a_int = np.array([1.0, -1.0])
+    num = np.convolve(b_int, a_lag) - tau_s * np.convolve(b_lag, a_int)
+    return num, np.convolve(a_int, a_lag)

@@ -1,0 +1,840 @@
+"""Output-error identification of FOPDT, second-order and integrating models.
+
+The fit, for one PV against one or more MVs (MISO: each path its own model, fitted
+jointly; recorded DVs are paths like any other):
+
+1. **Initial guess** from an ARX regression scanned over whole-sample delays (King eq.
+   2.19), per path. ARX alone is biased by output noise: it is only the start.
+2. **Output-error nonlinear least squares** (``scipy.optimize.least_squares``) on the
+   exact sampled model (:mod:`agent.lti`), continuous in the deadtime. The problem is
+   separable: gains, bias, the initial state (so a test that did not start at steady
+   state still fits, provided the MVs were constant for one deadtime before the record
+   starts, or ``burn_in_s`` leaves that part out) and, for integrating paths, the
+   initial ramp (the balance point, King eq. 2.52-2.58) are solved by linear least
+   squares inside every residual; only the dynamics are searched (variable projection).
+3. **Deadtime scan**: the profile of the fit over the whole deadtime range, to catch a
+   better minimum the gradient missed and to report a near-equal competitor (King Fig.
+   2.12: regular steps fit Kp = +1, θ = 3 min and Kp = −1, θ = 33 min almost equally).
+4. **How sure**: covariance from the Jacobian, corrected for autocorrelated residuals
+   (:func:`agent.identify.quality.hac_covariance`); 95 % intervals; a profile interval for
+   each deadtime; metrics; validation on the last quarter when the record allows; a grade.
+
+Closed-loop data fit the same way: the model is PV against the controller output (OP),
+never PV against SP.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, replace
+from typing import Literal
+
+import numpy as np
+import numpy.typing as npt
+from scipy import optimize, stats
+
+from agent.identify.models import ModelType, ProcessModel
+from agent.identify.quality import grade, hac_covariance, metrics
+from agent.identify.results import FitResult, PathResult, StructureChoice
+from agent.identify.structures import Structure, structure
+
+__all__ = ["FitOptions", "IdentificationError", "fit"]
+
+FloatArray = npt.NDArray[np.float64]
+ModelChoice = Literal["auto", "fopdt", "sopdt", "integrating"]
+
+_CHI2_95 = 3.841458820694124  # chi-square, one degree of freedom, 95 %
+
+
+class IdentificationError(ValueError):
+    """The data cannot be fitted as asked (too short, no movement, bad shapes)."""
+
+
+@dataclass(frozen=True)
+class FitOptions:
+    """Settings of a fit; the defaults suit a step test.
+
+    Attributes
+    ----------
+    theta_max_s
+        Largest deadtime searched, s; default half the record.
+    tau_max_s
+        Largest lag searched, s; default twice the record.
+    scan_points
+        Points of the deadtime scan over ``[0, theta_max_s]``.
+    ambiguity_tolerance
+        A competing deadtime whose fit is within this fraction of the best is reported.
+    validation_fraction
+        Share of the record held back to validate a separate fit.
+    min_validation_samples
+        Fewest samples held back for validation; shorter records are not validated.
+    burn_in_s
+        Time at the start of the record left out of the fit (the model still runs from
+        the first sample). Set it to at least one deadtime when the MVs were moving just
+        before the record starts (moves still in flight are not part of a state).
+    """
+
+    theta_max_s: float | None = None
+    tau_max_s: float | None = None
+    scan_points: int = 40
+    ambiguity_tolerance: float = 0.10
+    validation_fraction: float = 0.25
+    min_validation_samples: int = 100
+    burn_in_s: float = 0.0
+
+
+# --------------------------------------------------------------------------- problem
+class _Separable:
+    """The separable least-squares problem for fixed structures."""
+
+    def __init__(
+        self,
+        y: FloatArray,
+        dus: list[FloatArray],
+        ts: float,
+        structs: list[Structure],
+        start: int = 0,
+    ) -> None:
+        self.y, self.dus, self.ts, self.structs = y, dus, ts, structs
+        self.n = len(y)
+        self.rows = slice(start, None)  # the samples the fit weighs
+        self.k = np.arange(self.n, dtype=float)
+        self.has_ramp = any(s.kind == "integrating" for s in structs)
+        self.sizes = [len(s.names) for s in structs]
+
+    def split(self, q: FloatArray) -> list[FloatArray]:
+        out, i = [], 0
+        for size in self.sizes:
+            out.append(q[i : i + size])
+            i += size
+        return out
+
+    def design(self, nats: list[FloatArray]) -> tuple[FloatArray, list[slice]]:
+        cols: list[FloatArray] = [np.ones(self.n)]
+        slices: list[slice] = []
+        for s, nat, du in zip(self.structs, nats, self.dus, strict=True):
+            c = s.columns(nat, du, self.ts)
+            slices.append(slice(len(cols), len(cols) + len(c)))
+            cols.extend(c)
+        for s, nat in zip(self.structs, nats, strict=True):
+            for pole in s.modes(nat, self.ts):
+                if pole < 1.0 - 1e-9:
+                    cols.append(np.power(pole, self.k))
+        if self.has_ramp:
+            cols.append(self.k * self.ts)
+        return np.column_stack(cols), slices
+
+    def solve(
+        self, nats: list[FloatArray], rows: slice | None = None
+    ) -> tuple[FloatArray, FloatArray, list[slice]]:
+        rows = self.rows if rows is None else rows
+        x, slices = self.design(nats)
+        xs, ys = x[rows], self.y[rows]
+        scale = np.linalg.norm(xs, axis=0)
+        scale[scale == 0.0] = 1.0
+        xn = xs / scale
+        gram = xn.T @ xn
+        # Normal equations are several times faster than an SVD for these thin
+        # problems; fall back to the SVD when the columns are nearly dependent.
+        if np.linalg.cond(gram) < 1e10:
+            beta_s = np.linalg.solve(gram, xn.T @ ys)
+        else:
+            beta_s, *_ = np.linalg.lstsq(xn, ys, rcond=None)
+        return beta_s / scale, x, slices
+
+    def residual(self, nats: list[FloatArray], rows: slice | None = None) -> FloatArray:
+        rows = self.rows if rows is None else rows
+        beta, x, _ = self.solve(nats, rows)
+        r: FloatArray = (self.y - x @ beta)[rows]
+        return r
+
+    def residual_q(self, q: FloatArray, rows: slice | None = None) -> FloatArray:
+        nats = [s.natural(qi) for s, qi in zip(self.structs, self.split(q), strict=True)]
+        return self.residual(nats, rows)
+
+    def sse(self, nats: list[FloatArray]) -> float:
+        r = self.residual(nats)
+        return float(r @ r)
+
+
+# --------------------------------------------------------------------------- initial
+def _arx_init(
+    target: FloatArray,
+    dus: list[FloatArray],
+    i: int,
+    delays: list[int],
+    ts: float,
+    d_max: int,
+) -> tuple[float, float, int]:
+    """Delay, lag and whole delay of path ``i`` from ARX regressions (King eq. 2.19).
+
+    ``target[k+1] = a·target[k] + Σ_j (b1_j du_j[k-d_j] + b2_j du_j[k-d_j-1]) + c``,
+    scanning ``d_i`` over whole samples with the other paths' delays held.
+    """
+    n = len(target)
+    # Every whole delay up to 600 samples, then a coarse pass refined around its best:
+    # a periodic input (PRBS) has narrow minima, one per period, that a coarse grid misses.
+    step = max(1, d_max // 600)
+    best: tuple[float, int, FloatArray] | None = None
+
+    def regress(d_i: int) -> tuple[float, FloatArray] | None:
+        ds = list(delays)
+        ds[i] = d_i
+        start = max(ds) + 1
+        if n - start < 10:
+            return None
+        rows = np.arange(start, n - 1)
+        cols = [target[rows]]
+        for du, d in zip(dus, ds, strict=True):
+            cols.append(du[rows - d])
+            cols.append(du[rows - d - 1])
+        cols.append(np.ones(len(rows)))
+        x = np.column_stack(cols)
+        coef, *_ = np.linalg.lstsq(x, target[rows + 1], rcond=None)
+        e = target[rows + 1] - x @ coef
+        return float(e @ e) / len(rows), np.asarray(coef, dtype=float)
+
+    def scan(candidates: range) -> None:
+        nonlocal best
+        for d in candidates:
+            got = regress(d)
+            if got is not None and (best is None or got[0] < best[0]):
+                best = (got[0], d, got[1])
+
+    scan(range(0, d_max + 1, step))
+    if best is not None and step > 1:
+        centre = best[1]
+        scan(range(max(0, centre - step + 1), min(d_max, centre + step - 1) + 1))
+    if best is None:
+        return 0.0, 10.0 * ts, 0
+    _, d, coef = best
+    a = float(coef[0])
+    b1, b2 = float(coef[1 + 2 * i]), float(coef[2 + 2 * i])
+    tau = -ts / math.log(a) if 0.0 < a < 1.0 else 20.0 * ts
+    eps = 0.0
+    if b1 + b2 != 0.0 and 0.0 < a < 1.0:
+        f = b1 / (b1 + b2)
+        inner = 1.0 - f * (1.0 - a)
+        if 0.0 < inner < 1.0:
+            eps = min(max(ts + tau * math.log(inner), 0.0), 0.999 * ts)
+    return d * ts + eps, tau, d
+
+
+def _initial(
+    y: FloatArray, dus: list[FloatArray], ts: float, structs: list[Structure], theta_max: float
+) -> list[FloatArray]:
+    """Natural parameters to start from, one array per path."""
+    d_max = max(0, math.floor(theta_max / ts))
+    delays = [0] * len(dus)
+    guesses: list[tuple[float, float]] = [(0.0, 10.0 * ts)] * len(dus)
+    for i, s in enumerate(structs):
+        target = np.concatenate([[0.0], np.diff(y) / ts]) if s.kind == "integrating" else y
+        theta, tau, d = _arx_init(target, dus, i, delays, ts, d_max)
+        delays[i] = d
+        guesses[i] = (theta, tau)
+    out = []
+    for s, (theta, tau) in zip(structs, guesses, strict=True):
+        if s.kind == "sopdt":
+            out.append(np.array([theta * 0.8, tau * 0.8, tau * 0.25]))
+        else:
+            out.append(np.array([theta, tau]))
+    return out
+
+
+# --------------------------------------------------------------------------- search
+def _bounds(prob: _Separable, theta_max: float, tau_max: float) -> tuple[list[float], list[float]]:
+    lo: list[float] = []
+    hi: list[float] = []
+    for s in prob.structs:
+        a, b = s.bounds(prob.ts, theta_max, tau_max)
+        lo += a
+        hi += b
+    return lo, hi
+
+
+def _clip(q: FloatArray, lo: list[float], hi: list[float]) -> FloatArray:
+    span = np.array(hi) - np.array(lo)
+    return np.clip(q, np.array(lo) + 1e-9 * span, np.array(hi) - 1e-9 * span)
+
+
+def _nls(
+    prob: _Separable,
+    nats: list[FloatArray],
+    lo: list[float],
+    hi: list[float],
+    rows: slice | None = None,
+) -> list[FloatArray]:
+    q0 = np.concatenate([s.internal(n) for s, n in zip(prob.structs, nats, strict=True)])
+    sol = optimize.least_squares(
+        prob.residual_q,
+        _clip(q0, lo, hi),
+        bounds=(lo, hi),
+        method="trf",
+        ftol=1e-13,
+        xtol=1e-13,
+        gtol=1e-13,
+        max_nfev=400,
+        kwargs={"rows": rows},
+    )
+    return [s.natural(qi) for s, qi in zip(prob.structs, prob.split(sol.x), strict=True)]
+
+
+def _profile_point(
+    prob: _Separable,
+    nats: list[FloatArray],
+    i: int,
+    theta: float,
+    tau_max: float,
+    window: float | None = None,
+) -> tuple[float, list[FloatArray]]:
+    """Best fit with path ``i``'s deadtime held at ``theta`` (its lag re-optimised).
+
+    ``window`` limits the lag search to ``τ·e^{±window}`` around the starting lag (a warm
+    start when stepping along a profile).
+    """
+    s = prob.structs[i]
+    trial = [n.copy() for n in nats]
+    lo_tau, hi_tau = math.log(prob.ts / 50.0), math.log(tau_max)
+    if window is not None:
+        centre = math.log(float(nats[i][1]))
+        lo_tau, hi_tau = max(lo_tau, centre - window), min(hi_tau, centre + window)
+
+    def sse_at(log_tau: float) -> float:
+        nat = trial[i].copy()
+        ratio = nat[2] / nat[1] if s.kind == "sopdt" else 0.0
+        nat[0], nat[1] = theta, math.exp(log_tau)
+        if s.kind == "sopdt":
+            nat[2] = nat[1] * ratio
+        trial[i] = nat
+        return prob.sse(trial)
+
+    res = optimize.minimize_scalar(
+        sse_at, bounds=(lo_tau, hi_tau), method="bounded", options={"xatol": 0.02}
+    )
+    sse = sse_at(float(res.x))
+    return sse, [n.copy() for n in trial]
+
+
+@dataclass(frozen=True)
+class _Scan:
+    thetas: FloatArray
+    sse: FloatArray
+    nats: list[list[FloatArray]]
+
+
+def _scan(
+    prob: _Separable, nats: list[FloatArray], i: int, theta_max: float, tau_max: float, points: int
+) -> _Scan:
+    step = max(prob.ts, theta_max / max(points - 1, 1))
+    thetas = np.arange(0.0, theta_max + 1e-9, step)
+    # Walk out from the fitted deadtime both ways, each point warm-started from its
+    # neighbour with a narrow lag window (a profile is smooth between its minima).
+    start = int(np.argmin(np.abs(thetas - float(nats[i][0]))))
+    results: dict[int, tuple[float, list[FloatArray]]] = {}
+    results[start] = _profile_point(prob, nats, i, float(thetas[start]), tau_max)
+    for direction in (-1, 1):
+        j, prev = start + direction, results[start][1]
+        while 0 <= j < len(thetas):
+            results[j] = _profile_point(prob, prev, i, float(thetas[j]), tau_max, window=1.5)
+            prev = results[j][1]
+            j += direction
+    order = range(len(thetas))
+    return _Scan(thetas, np.array([results[j][0] for j in order]), [results[j][1] for j in order])
+
+
+def _local_minima(values: FloatArray) -> list[int]:
+    out = []
+    for j in range(len(values)):
+        left = values[j - 1] if j > 0 else math.inf
+        right = values[j + 1] if j + 1 < len(values) else math.inf
+        if values[j] <= left and values[j] <= right:
+            out.append(j)
+    return out
+
+
+# --------------------------------------------------------------------------- figures
+def _jacobian(prob: _Separable, nats: list[FloatArray], beta: FloatArray) -> FloatArray:
+    """Model output's derivative w.r.t. every parameter: natural dynamics, then linear."""
+    x, _ = prob.design(nats)
+    cols = []
+    for i, nat in enumerate(nats):
+        for j in range(len(nat)):
+            h = 1e-5 * max(abs(float(nat[j])), prob.ts)
+            up = [n.copy() for n in nats]
+            dn = [n.copy() for n in nats]
+            up[i][j] += h
+            dn[i][j] = max(dn[i][j] - h, 0.0) if j == 0 else dn[i][j] - h
+            xu, _ = prob.design(up)
+            xd, _ = prob.design(dn)
+            cols.append((xu @ beta - xd @ beta) / (up[i][j] - dn[i][j]))
+    return np.column_stack([*cols, x]) if cols else x
+
+
+def _profile_ci(
+    prob: _Separable,
+    nats: list[FloatArray],
+    i: int,
+    sse_min: float,
+    threshold: float,
+    se: float,
+    theta_max: float,
+    tau_max: float,
+) -> tuple[float, float]:
+    """Where the deadtime profile rises ``threshold`` above its minimum (interpolated)."""
+    theta_hat = float(nats[i][0])
+    half = max(4.0 * se, prob.ts / 4.0) if math.isfinite(se) else theta_max / 4.0
+    ends = []
+    for direction in (-1.0, 1.0):
+        prev_t, prev_d = theta_hat, 0.0
+        found = None
+        for step in np.linspace(half / 6.0, half, 6):
+            t = min(max(theta_hat + direction * step, 0.0), theta_max)
+            sse, _ = _profile_point(prob, nats, i, t, tau_max, window=1.0)
+            d = sse - sse_min
+            if d >= threshold:
+                frac = (threshold - prev_d) / (d - prev_d) if d != prev_d else 1.0
+                found = prev_t + frac * (t - prev_t)
+                break
+            prev_t, prev_d = t, d
+            if t in (0.0, theta_max):
+                found = t
+                break
+        ends.append(found if found is not None else theta_hat + direction * half)
+    return (max(ends[0], 0.0), ends[1])
+
+
+def _fit_structures(
+    y: FloatArray,
+    dus: list[FloatArray],
+    ts: float,
+    structs: list[Structure],
+    opts: FitOptions,
+    scan: bool,
+) -> tuple[_Separable, list[FloatArray], float, list[_Scan | None]]:
+    n = len(y)
+    duration = n * ts
+    theta_max = opts.theta_max_s if opts.theta_max_s is not None else 0.5 * duration
+    tau_max = opts.tau_max_s if opts.tau_max_s is not None else 2.0 * duration
+    prob = _Separable(y, dus, ts, structs, start=round(opts.burn_in_s / ts))
+    lo, hi = _bounds(prob, theta_max, tau_max)
+    if any(s.kind == "sopdt" for s in structs):
+        nats = _initial_second_order(y, dus, ts, structs, opts, prob, lo, hi)
+    else:
+        nats = _nls(prob, _initial(y, dus, ts, structs, theta_max), lo, hi)
+    sse = prob.sse(nats)
+    scans: list[_Scan | None] = [None] * len(structs)
+    if scan:
+        for i in range(len(structs)):
+            sc = _scan(prob, nats, i, theta_max, tau_max, opts.scan_points)
+            j = int(np.argmin(sc.sse))
+            if sc.sse[j] < sse * (1.0 - 1e-9):
+                better = _nls(prob, sc.nats[j], lo, hi)
+                better_sse = prob.sse(better)
+                if better_sse < sse:
+                    nats, sse = better, better_sse
+            scans[i] = sc
+    return prob, nats, sse, scans
+
+
+def _initial_second_order(
+    y: FloatArray,
+    dus: list[FloatArray],
+    ts: float,
+    structs: list[Structure],
+    opts: FitOptions,
+    prob: _Separable,
+    lo: list[float],
+    hi: list[float],
+) -> list[FloatArray]:
+    """Start second-order paths from a first-order fit and a few spread-out guesses.
+
+    An inverse response or a second lag shows in a first-order fit as extra deadtime, and
+    a lead (overshoot) as a short lag, so the starts take fractions of that deadtime,
+    multiples of that lag and several lag ratios; the best three by residual are refined
+    and the best refinement kept.
+    """
+    first = [structure("fopdt") if s.kind == "sopdt" else s for s in structs]
+    _, base, _, _ = _fit_structures(y, dus, ts, first, opts, scan=False)
+    nats = [
+        np.array([n[0], n[1], 0.3 * n[1]]) if s.kind == "sopdt" else n
+        for s, n in zip(structs, base, strict=True)
+    ]
+    for i, s in enumerate(structs):
+        if s.kind != "sopdt":
+            continue
+        theta_f, tau_f = float(base[i][0]), float(base[i][1])
+        starts = []
+        for a in (0.0, 0.5, 0.9):
+            for b in (0.6, 1.0, 3.0, 8.0):
+                for r in (0.1, 0.3, 0.7):
+                    trial = [n.copy() for n in nats]
+                    trial[i] = np.array([a * theta_f, b * tau_f, b * r * tau_f])
+                    starts.append((prob.sse(trial), trial))
+        starts.sort(key=lambda st: st[0])
+        refined = [_nls(prob, st[1], lo, hi) for st in starts[:3]]
+        nats = min(refined, key=prob.sse)
+    return nats
+
+
+def _aic(sse: float, n: int, p: int, floor: float) -> float:
+    return n * math.log(max(sse, floor) / n) + 2.0 * p
+
+
+def _n_params(prob: _Separable, nats: list[FloatArray]) -> int:
+    x, _ = prob.design(nats)
+    return int(x.shape[1]) + sum(prob.sizes)
+
+
+def _choose(
+    y: FloatArray, dus: list[FloatArray], ts: float, opts: FitOptions
+) -> tuple[list[Structure], StructureChoice]:
+    """Fit the single-path candidates and choose by AIC, preferring the simpler on a tie."""
+    n = len(y)
+    floor = n * (1e-9 * max(float(np.std(y)), 1e-12)) ** 2
+    fitted: dict[str, tuple[float, ProcessModel]] = {}
+    kinds: tuple[ModelType, ...] = ("fopdt", "integrating", "sopdt")
+    for kind in kinds:
+        structs = [structure(kind)]
+        prob, nats, sse, _ = _fit_structures(y, dus, ts, structs, opts, scan=False)
+        beta, _, slices = prob.solve(nats)
+        model = structs[0].model(nats[0], beta[slices[0]])
+        fitted[kind] = (_aic(sse, n, _n_params(prob, nats), floor), model)
+    aic = {k: v[0] for k, v in fitted.items()}
+    # Lowest AIC, but a candidate earlier in (fopdt, integrating, sopdt) within 2 of it
+    # wins: a more complex model must earn its parameters.
+    best = min(aic.values())
+    chosen = next(k for k in ("fopdt", "integrating", "sopdt") if aic[k] - best < 2.0)
+    model = fitted[chosen][1]
+    others = ", ".join(f"{k} {v:.1f}" for k, v in aic.items() if k != chosen)
+    if chosen == "integrating":
+        why = "the PV keeps ramping while the MV is held: integrating (non-self-regulating)"
+    elif chosen == "sopdt" and model.lead_s < 0:
+        why = f"the PV first moves the wrong way: inverse response (lead {model.lead_s:.1f} s)"
+    elif chosen == "sopdt" and model.lead_s > model.lag_s:
+        why = f"the PV overshoots its final value: lead {model.lead_s:.1f} s above the lag"
+    elif chosen == "sopdt":
+        why = "a second lag describes the response better than one"
+    else:
+        why = "self-regulating; a second lag or a lead does not improve the fit enough"
+    reason = f"{why} (AIC {aic[chosen]:.1f}; {others})"
+    return [structure(chosen)], StructureChoice(chosen, reason, aic)  # type: ignore[arg-type]  # chosen is a ModelType
+
+
+# --------------------------------------------------------------------------- public
+def fit(
+    y: npt.ArrayLike,
+    inputs: Mapping[str, npt.ArrayLike],
+    ts: float,
+    *,
+    model: ModelChoice | Sequence[ModelType] = "auto",
+    pv: str = "pv",
+    ranges: Mapping[str, tuple[float, float]] | None = None,
+    options: FitOptions | None = None,
+) -> FitResult:
+    """Fit the models of one PV against one or more MVs.
+
+    Parameters
+    ----------
+    y
+        PV record, PV units, one value per sample, shape ``(N,)``.
+    inputs
+        ``{name: record}`` of the MVs (and DVs), same length; with several, the paths
+        are fitted jointly (MISO).
+    ts
+        Sample interval, s.
+    model
+        ``auto`` (choose by AIC among FOPDT, integrating and second order with lead for
+        one MV; FOPDT or integrating per path for several), one structure for every path,
+        or a sequence of one structure per path.
+    pv
+        Name of the PV, for the result.
+    ranges
+        Instrument ranges ``{name: (low, high)}`` of the PV and MVs, for dimensionless
+        gains (King eq. 2.2).
+    options
+        Search and reporting settings.
+
+    Returns
+    -------
+    FitResult
+        The models, their intervals, metrics, grade and warnings.
+
+    Raises
+    ------
+    IdentificationError
+        When the records are too short, of unequal length, not finite, or an MV never moves.
+
+    References
+    ----------
+    Golub, G. and Pereyra, V. (1973), "The differentiation of pseudo-inverses and
+    nonlinear least squares problems whose variables separate", SIAM J. Numer. Anal. 10.
+    King, M. (2016), *Process Control: A Practical Approach*, 2nd ed., ch. 2.
+    """
+    opts = options or FitOptions()
+    yy = np.asarray(y, dtype=float)
+    names = list(inputs)
+    if not names:
+        raise IdentificationError("at least one MV is needed")
+    us = [np.asarray(inputs[n], dtype=float) for n in names]
+    if yy.ndim != 1 or any(u.shape != yy.shape for u in us):
+        raise IdentificationError("the PV and every MV must be 1-D records of the same length")
+    if len(yy) < 20:
+        raise IdentificationError(f"{len(yy)} samples are too few to fit a model (need 20)")
+    if not (np.all(np.isfinite(yy)) and all(np.all(np.isfinite(u)) for u in us)):
+        raise IdentificationError("the records contain NaN or infinite values; drop or fill them")
+    if not (math.isfinite(ts) and ts > 0):
+        raise IdentificationError(f"the sample interval must be > 0 s, got {ts!r}")
+    dus = [u - u[0] for u in us]
+    for n, du in zip(names, dus, strict=True):
+        if not np.any(du != 0.0):
+            raise IdentificationError(f"MV {n!r} never moves: nothing to identify")
+
+    choice: StructureChoice | None = None
+    if isinstance(model, str) and model == "auto":
+        if len(names) == 1:
+            structs, choice = _choose(yy, dus, ts, opts)
+        else:
+            structs = _choose_miso(yy, dus, ts, opts)
+    elif isinstance(model, str):
+        structs = [structure(model)] * len(names)  # type: ignore[arg-type]  # a ModelType here
+    else:
+        if len(model) != len(names):
+            raise IdentificationError(f"{len(model)} structures given for {len(names)} MVs")
+        structs = [structure(k) for k in model]
+
+    prob, nats, sse, scans = _fit_structures(yy, dus, ts, structs, opts, scan=True)
+    result = _report(prob, nats, sse, scans, names, pv, ranges or {}, opts, choice)
+    return replace(result, u0=tuple(float(u[0]) for u in us))
+
+
+def _choose_miso(
+    y: FloatArray, dus: list[FloatArray], ts: float, opts: FitOptions
+) -> list[Structure]:
+    """Greedy per path: FOPDT unless integrating lowers the AIC."""
+    n = len(y)
+    floor = n * (1e-9 * max(float(np.std(y)), 1e-12)) ** 2
+    structs = [structure("fopdt") for _ in dus]
+    prob, nats, sse, _ = _fit_structures(y, dus, ts, structs, opts, scan=False)
+    best = _aic(sse, n, _n_params(prob, nats), floor)
+    for i in range(len(dus)):
+        trial = list(structs)
+        trial[i] = structure("integrating")
+        prob, nats, sse, _ = _fit_structures(y, dus, ts, trial, opts, scan=False)
+        aic = _aic(sse, n, _n_params(prob, nats), floor)
+        if aic < best - 2.0:
+            structs, best = trial, aic
+    return structs
+
+
+def _report(
+    prob: _Separable,
+    nats: list[FloatArray],
+    sse: float,
+    scans: list[_Scan | None],
+    names: list[str],
+    pv: str,
+    ranges: Mapping[str, tuple[float, float]],
+    opts: FitOptions,
+    choice: StructureChoice | None,
+) -> FitResult:
+    ts, n = prob.ts, prob.n
+    duration = n * ts
+    theta_max = opts.theta_max_s if opts.theta_max_s is not None else 0.5 * duration
+    tau_max = opts.tau_max_s if opts.tau_max_s is not None else 2.0 * duration
+    beta, x, slices = prob.solve(nats)
+    rows = prob.rows
+    y_fit = prob.y[rows]
+    y_hat = (x @ beta)[rows]
+    resid = y_fit - y_hat
+    n = len(y_fit)
+    jac = _jacobian(prob, nats, beta)[rows]
+    n_par = jac.shape[1]
+    dof = max(n - n_par, 1)
+    sigma2 = sse / dof
+    cov = hac_covariance(jac, resid)
+    naive = sigma2 * np.linalg.pinv(jac.T @ jac)
+    se_all = np.sqrt(np.maximum(np.diag(cov), 0.0))
+    tq = float(stats.t.ppf(0.975, dof))
+
+    # Parameter names, in Jacobian order.
+    pnames: list[str] = []
+    for name, s in zip(names, prob.structs, strict=True):
+        pnames += [f"{name}.{p}" for p in s.names]
+    n_nat = len(pnames)
+    lin_names = ["bias"] + [""] * (x.shape[1] - 1)
+    for name, s, sl in zip(names, prob.structs, slices, strict=True):
+        lin_names[sl.start] = f"{name}.gain"
+        if s.kind == "sopdt":
+            lin_names[sl.start + 1] = f"{name}.gain_x_lead"
+    lin_names = [ln or f"initial_state.{j}" for j, ln in enumerate(lin_names)]
+    pnames += lin_names
+    std = np.where(se_all > 0, se_all, 1.0)
+    corr = cov / np.outer(std, std)
+
+    # Validation on the last part of the record.
+    validation: float | None = None
+    n_val = round(opts.validation_fraction * n)
+    if n_val >= opts.min_validation_samples and n - n_val >= 20:
+        lo, hi = _bounds(prob, theta_max, tau_max)
+        first = prob.rows.start or 0
+        v_rows = slice(first, first + n - n_val)
+        try:
+            v_nats = _nls(prob, nats, lo, hi, v_rows)
+            v_beta, v_x, _ = prob.solve(v_nats, v_rows)
+            yv, yv_hat = prob.y[v_rows.stop :], (v_x @ v_beta)[v_rows.stop :]
+            denom = float(np.linalg.norm(yv - yv.mean()))
+            if denom > 0:
+                validation = 100.0 * (1.0 - float(np.linalg.norm(yv - yv_hat)) / denom)
+        except (ValueError, np.linalg.LinAlgError):
+            validation = None
+    fit_metrics = metrics(y_fit, y_hat, validation)
+    noise = fit_metrics.noise_sd
+
+    paths: list[PathResult] = []
+    offset = 0
+    for i, (name, s, nat, sl) in enumerate(zip(names, prob.structs, nats, slices, strict=True)):
+        pm = s.model(nat, beta[sl])
+        idx_nat = list(range(offset, offset + len(nat)))
+        offset += len(nat)
+        idx_k = n_nat + sl.start
+        est = {"gain": pm.gain, "deadtime_s": pm.deadtime_s, "lag_s": pm.lag_s}
+        se = {"gain": se_all[idx_k], "deadtime_s": se_all[idx_nat[0]], "lag_s": se_all[idx_nat[1]]}
+        if s.kind == "sopdt":
+            est["lag2_s"] = pm.lag2_s
+            se["lag2_s"] = se_all[idx_nat[2]]
+            k, kt = beta[sl.start], beta[sl.start + 1]
+            i1, i2 = idx_k, idx_k + 1
+            grad = np.array([-kt / k**2, 1.0 / k])
+            sub = cov[np.ix_([i1, i2], [i1, i2])]
+            est["lead_s"] = pm.lead_s
+            se["lead_s"] = float(math.sqrt(max(grad @ sub @ grad, 0.0)))
+        ci = {p: (est[p] - tq * se[p], est[p] + tq * se[p]) for p in est}
+        for p in ("deadtime_s", "lag_s", "lag2_s"):
+            if p in ci:
+                ci[p] = (max(ci[p][0], 0.0), ci[p][1])
+        # Profile interval of the deadtime, its threshold widened as the HAC variance is.
+        th = idx_nat[0]
+        inflation = max(1.0, cov[th, th] / naive[th, th]) if naive[th, th] > 0 else 1.0
+        prof = _profile_ci(
+            prob, nats, i, sse, _CHI2_95 * sigma2 * inflation, se["deadtime_s"], theta_max, tau_max
+        )
+        warnings, alternative = _path_warnings(
+            prob, nats, i, s, pm, x[:, sl] @ beta[sl], scans[i], sse, noise, theta_max, opts, name
+        )
+        capped = any(w.startswith(("deadtime-ambiguity", "short-data")) for w in warnings)
+        gfrac = None
+        if name in ranges and pv in ranges:
+            gfrac = pm.gain_fraction(ranges[name], ranges[pv])
+        paths.append(
+            PathResult(
+                mv=name,
+                model=pm,
+                stderr={p: float(v) for p, v in se.items()},
+                ci95={p: (float(a), float(b)) for p, (a, b) in ci.items()},
+                deadtime_profile_ci95=(float(prof[0]), float(prof[1])),
+                grade=grade(est, ci, capped),
+                warnings=tuple(warnings),
+                alternative=alternative,
+                gain_fraction=gfrac,
+            )
+        )
+    return FitResult(
+        pv=pv,
+        ts=ts,
+        method="output-error",
+        paths=tuple(paths),
+        bias=float(beta[0]),
+        metrics=fit_metrics,
+        parameter_names=tuple(pnames),
+        correlation=tuple(tuple(float(v) for v in row) for row in corr),
+        warnings=tuple(_global_warnings(prob, names, fit_metrics.residual_white_p)),
+        choice=choice,
+    )
+
+
+def _path_warnings(
+    prob: _Separable,
+    nats: list[FloatArray],
+    i: int,
+    s: Structure,
+    pm: ProcessModel,
+    response: FloatArray,
+    scan: _Scan | None,
+    sse: float,
+    noise: float,
+    theta_max: float,
+    opts: FitOptions,
+    name: str,
+) -> tuple[list[str], ProcessModel | None]:
+    out: list[str] = []
+    ts = prob.ts
+    du = prob.dus[i]
+    moved = np.nonzero(du != 0.0)[0]
+    after = (prob.n - int(moved[0])) * ts if moved.size else 0.0
+    taus = pm.lag_s + pm.lag2_s
+    needed = pm.deadtime_s + 4.0 * taus
+    if after < needed:
+        out.append(
+            f"short-data: {name} moved {after / 60:.1f} min before the record ends, less "
+            f"than deadtime + 4 lags = {needed / 60:.1f} min of response"
+        )
+    amplitude = float(np.ptp(response))
+    if noise > 0 and amplitude < 5.0 * noise:
+        out.append(
+            f"small-moves: {name} moved the PV by {amplitude:.3g}, {amplitude / noise:.1f} "
+            f"times the noise (sd {noise:.3g}); King asks for at least five"
+        )
+    if name.upper().endswith(".SP"):
+        out.append(
+            f"mv-is-sp: {name} looks like a set-point; the model must be PV against the "
+            "controller output (OP), never against SP"
+        )
+    alternative = None
+    if scan is not None:
+        theta_hat = float(nats[i][0])
+        sep = max(3.0 * ts, 0.25 * (theta_hat + pm.lag_s))
+        best_alt: tuple[float, int] | None = None
+        for j in _local_minima(scan.sse):
+            th = float(scan.thetas[j])
+            near = scan.sse[j] <= sse * (1.0 + opts.ambiguity_tolerance)
+            if (
+                abs(th - theta_hat) > sep
+                and near
+                and (best_alt is None or scan.sse[j] < best_alt[0])
+            ):
+                best_alt = (float(scan.sse[j]), j)
+        if best_alt is not None:
+            alt_nats = scan.nats[best_alt[1]]
+            beta, _, slices = prob.solve(alt_nats)
+            alternative = s.model(alt_nats[i], beta[slices[i]])
+            out.append(
+                f"deadtime-ambiguity: gain {alternative.gain:.3g}, deadtime "
+                f"{alternative.deadtime_s / 60:.1f} min, lag {alternative.lag_s / 60:.1f} min fits "
+                f"almost as well (residual {best_alt[0] / sse:.3f} times the best) as gain "
+                f"{pm.gain:.3g}, deadtime {pm.deadtime_s / 60:.1f} min; move the MV less "
+                "regularly (King Fig. 2.12)"
+            )
+    return out, alternative
+
+
+def _global_warnings(prob: _Separable, names: list[str], white_p: float) -> list[str]:
+    out: list[str] = []
+    for a in range(len(names)):
+        for b in range(a + 1, len(names)):
+            da, db = np.diff(prob.dus[a]), np.diff(prob.dus[b])
+            if np.std(da) > 0 and np.std(db) > 0:
+                r = float(np.corrcoef(da, db)[0, 1])
+                level = float(np.corrcoef(prob.dus[a], prob.dus[b])[0, 1])
+                if abs(r) > 0.5 or abs(level) > 0.8:
+                    out.append(
+                        f"correlated-mvs: {names[a]} and {names[b]} moved together "
+                        f"(correlation of moves {r:.2f}, of values {level:.2f}); their "
+                        "gains cannot be told apart well"
+                    )
+    if white_p < 0.01:
+        out.append(
+            "coloured-residuals: the residuals are autocorrelated (unmeasured disturbance "
+            "or model error); the intervals are corrected for it"
+        )
+    return out

@@ -1,0 +1,212 @@
+"""Result objects of identification: named, frozen, with ``to_dict``."""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+from agent.identify.models import ModelType, ProcessModel
+
+__all__ = ["FitMetrics", "FitResult", "PathResult", "StructureChoice"]
+
+FloatArray = npt.NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class FitMetrics:
+    """How well the model reproduces the data.
+
+    Attributes
+    ----------
+    r2
+        Coefficient of determination on the fitted data.
+    fit_percent
+        NRMSE fit, ``100·(1 − ‖y − ŷ‖ / ‖y − ȳ‖)``, %.
+    noise_sd
+        Standard deviation of the residuals, PV units.
+    residual_max_acf
+        Largest residual autocorrelation over lags 1-25.
+    residual_white_p
+        Ljung-Box p-value that the residuals are white (small: they are not).
+    validation_fit_percent
+        Fit % on the last part of the record, held back from a separate fit; ``None``
+        when the record is too short to spare it.
+    n_samples
+        Samples fitted.
+    """
+
+    r2: float
+    fit_percent: float
+    noise_sd: float
+    residual_max_acf: float
+    residual_white_p: float
+    validation_fit_percent: float | None
+    n_samples: int
+
+
+@dataclass(frozen=True)
+class StructureChoice:
+    """Why a structure was chosen over the other candidates.
+
+    Attributes
+    ----------
+    chosen
+        The structure.
+    reason
+        A sentence for the engineer.
+    aic
+        Akaike information criterion of each candidate fitted.
+    """
+
+    chosen: ModelType
+    reason: str
+    aic: Mapping[str, float]
+
+
+@dataclass(frozen=True)
+class PathResult:
+    """One MV → PV model with its confidence figures.
+
+    Attributes
+    ----------
+    mv
+        Name of the MV (or DV) column.
+    model
+        The fitted model.
+    stderr
+        Standard error of each parameter (``gain``, ``deadtime_s``, ``lag_s``, ...),
+        corrected for autocorrelated residuals.
+    ci95
+        95 % intervals ``(low, high)`` of the same parameters.
+    deadtime_profile_ci95
+        95 % interval of the deadtime from its likelihood profile.
+    grade
+        A, B, C or D (see :func:`agent.identify.quality.grade`).
+    warnings
+        Causes for caution, each a sentence starting with its code.
+    alternative
+        A near-equal model with another deadtime (King Fig. 2.12), when one exists.
+    gain_fraction
+        Dimensionless gain (fraction of PV range per fraction of MV range), when the
+        ranges are known.
+    """
+
+    mv: str
+    model: ProcessModel
+    stderr: Mapping[str, float]
+    ci95: Mapping[str, tuple[float, float]]
+    deadtime_profile_ci95: tuple[float, float] | None
+    grade: str
+    warnings: tuple[str, ...] = ()
+    alternative: ProcessModel | None = None
+    gain_fraction: float | None = None
+
+
+@dataclass(frozen=True)
+class FitResult:
+    """All paths into one PV, fitted together.
+
+    Attributes
+    ----------
+    pv
+        Name of the PV column.
+    ts
+        Sample interval, s.
+    method
+        ``output-error`` or the textbook method's name.
+    paths
+        One result per MV.
+    bias
+        Fitted PV at the operating point (the MVs at their first values), PV units.
+    metrics
+        Fit metrics.
+    parameter_names
+        Names of every estimated parameter, in the order of ``correlation``.
+    correlation
+        Parameter correlation matrix.
+    warnings
+        Warnings about the whole fit (correlated MVs, ...).
+    choice
+        Why the structure was chosen (``--model auto``), else ``None``.
+    """
+
+    pv: str
+    ts: float
+    method: str
+    paths: tuple[PathResult, ...]
+    bias: float
+    metrics: FitMetrics
+    parameter_names: tuple[str, ...] = ()
+    correlation: tuple[tuple[float, ...], ...] = ()
+    warnings: tuple[str, ...] = ()
+    choice: StructureChoice | None = None
+    u0: tuple[float, ...] = field(default=())
+
+    def simulate(self, u: Sequence[npt.ArrayLike]) -> FloatArray:
+        """Predicted PV for MV records ``u`` (one array per path), from the operating point.
+
+        Parameters
+        ----------
+        u
+            MV values (not deviations), one array per path, in path order.
+        """
+        if len(u) != len(self.paths):
+            raise ValueError(f"need {len(self.paths)} MV records, got {len(u)}")
+        total: FloatArray | None = None
+        for path, ui, u0 in zip(self.paths, u, self.u0, strict=True):
+            y = path.model.simulate(np.asarray(ui, dtype=float) - u0, self.ts)
+            total = y if total is None else total + y
+        assert total is not None  # a fit has at least one path
+        return self.bias + total
+
+    def to_dict(self) -> dict[str, Any]:
+        """One entry per path in the ``models.json`` layout, plus the fit's figures."""
+        models = []
+        for p in self.paths:
+            m = p.model
+            entry: dict[str, Any] = {
+                "pv": self.pv,
+                "mv": p.mv,
+                "type": m.type,
+                "gain": m.gain,
+                "deadtime_s": m.deadtime_s,
+                "lag_s": m.lag_s,
+            }
+            if m.type == "sopdt":
+                entry["lag2_s"] = m.lag2_s
+                entry["lead_s"] = m.lead_s
+            entry.update(
+                {
+                    "gain_fraction": p.gain_fraction,
+                    "ci95": {k: list(v) for k, v in p.ci95.items()},
+                    "stderr": dict(p.stderr),
+                    "deadtime_profile_ci95": (
+                        list(p.deadtime_profile_ci95) if p.deadtime_profile_ci95 else None
+                    ),
+                    "grade": p.grade,
+                    "warnings": list(p.warnings) + list(self.warnings),
+                    "alternative": p.alternative.to_dict() if p.alternative else None,
+                    "method": self.method,
+                    "fit": {
+                        "r2": self.metrics.r2,
+                        "fit_percent": self.metrics.fit_percent,
+                        "validation_fit_percent": self.metrics.validation_fit_percent,
+                        "noise_sd": self.metrics.noise_sd,
+                        "residual_white_p": self.metrics.residual_white_p,
+                        "n_samples": self.metrics.n_samples,
+                        "ts_s": self.ts,
+                    },
+                }
+            )
+            if self.choice is not None:
+                entry["structure"] = {
+                    "chosen": self.choice.chosen,
+                    "reason": self.choice.reason,
+                    "aic": dict(self.choice.aic),
+                }
+            models.append(entry)
+        return {"models": models}

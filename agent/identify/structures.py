@@ -1,0 +1,113 @@
+"""Model structures for fitting: nonlinear parameters, linear columns, free-response modes.
+
+Every structure is linear in its gain (and, for second order, in gain × lead), so the
+fit is separable (variable projection, Golub and Pereyra 1973): for given dynamics
+``q`` the gains, the bias and the initial state are solved by linear least squares, and
+only ``q`` is searched by nonlinear least squares. Parametrisation keeps ``τ > 0`` (log)
+and ``τ1 ≥ τ2`` without label switching (``τ2 = r·τ1``, ``0 < r ≤ 1``).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import numpy.typing as npt
+from scipy.signal import lfilter
+
+from agent.identify.models import ModelType, ProcessModel
+from agent.lti import first_order_tf, integrating_tf, sample
+
+__all__ = ["Structure", "structure"]
+
+FloatArray = npt.NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class Structure:
+    """How one path is parametrised.
+
+    Attributes
+    ----------
+    kind
+        ``fopdt``, ``sopdt`` or ``integrating``.
+    names
+        Names of the nonlinear parameters in natural units.
+    """
+
+    kind: ModelType
+
+    @property
+    def names(self) -> tuple[str, ...]:
+        """Natural nonlinear parameter names."""
+        return (
+            ("deadtime_s", "lag_s", "lag2_s") if self.kind == "sopdt" else ("deadtime_s", "lag_s")
+        )
+
+    @property
+    def n_linear(self) -> int:
+        """Linear parameters of the path: K (and K·T_a for second order)."""
+        return 2 if self.kind == "sopdt" else 1
+
+    def natural(self, q: FloatArray) -> FloatArray:
+        """Internal ``q`` → natural (θ, τ[, τ2]) in seconds."""
+        theta, tau = q[0], math.exp(q[1])
+        if self.kind == "sopdt":
+            return np.array([theta, tau, tau * float(q[2])])
+        return np.array([theta, tau])
+
+    def internal(self, nat: FloatArray) -> FloatArray:
+        """Natural → internal."""
+        if self.kind == "sopdt":
+            return np.array([nat[0], math.log(nat[1]), nat[2] / nat[1]])
+        return np.array([nat[0], math.log(nat[1])])
+
+    def bounds(
+        self, ts: float, theta_max: float, tau_max: float
+    ) -> tuple[list[float], list[float]]:
+        """Bounds on ``q`` for ``scipy.optimize.least_squares``."""
+        lo = [0.0, math.log(ts / 50.0)]
+        hi = [theta_max, math.log(tau_max)]
+        if self.kind == "sopdt":
+            lo.append(1e-3)
+            hi.append(1.0)
+        return lo, hi
+
+    def columns(self, nat: FloatArray, du: FloatArray, ts: float) -> list[FloatArray]:
+        """Responses of the path for unit linear parameters."""
+        theta = float(nat[0])
+        if self.kind == "fopdt":
+            return [_filter(first_order_tf(float(nat[1]), theta, ts), du)]
+        if self.kind == "integrating":
+            return [_filter(integrating_tf(float(nat[1]), theta, ts), du)]
+        den = [nat[1] * nat[2], nat[1] + nat[2], 1.0]
+        return [
+            sample([1.0], den, theta, ts).filter(du),
+            sample([1.0, 0.0], den, theta, ts).filter(du),
+        ]
+
+    def modes(self, nat: FloatArray, ts: float) -> list[float]:
+        """Discrete poles whose powers make up the free response (initial state)."""
+        poles = [math.exp(-ts / float(nat[1]))]
+        if self.kind == "sopdt":
+            poles.append(math.exp(-ts / float(nat[2])))
+        return poles
+
+    def model(self, nat: FloatArray, beta: FloatArray) -> ProcessModel:
+        """The process model for natural parameters and the path's linear parameters."""
+        k = float(beta[0])
+        if self.kind == "sopdt":
+            lead = float(beta[1]) / k if k != 0.0 else 0.0
+            return ProcessModel("sopdt", k, float(nat[0]), float(nat[1]), float(nat[2]), lead)
+        return ProcessModel(self.kind, k, float(nat[0]), float(nat[1]))
+
+
+def _filter(tf: tuple[FloatArray, FloatArray], du: FloatArray) -> FloatArray:
+    out: FloatArray = np.asarray(lfilter(tf[0], tf[1], du), dtype=float)
+    return out
+
+
+def structure(kind: ModelType) -> Structure:
+    """The structure for a model type."""
+    return Structure(kind)

@@ -1,0 +1,68 @@
+"""Textbook step-response methods, and the model objects' responses and exports."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy.signal import lfilter
+
+from agent.identify import IdentificationError, ProcessModel
+from agent.identify.textbook import METHODS, textbook
+
+from .signals import steps
+
+TRUE = ProcessModel("fopdt", 2.0, 47.3, 60.0)
+
+
+@pytest.mark.parametrize("method", sorted(METHODS))
+def test_textbook_methods_read_a_clean_fopdt_step(method: str) -> None:
+    """On a clean, finely sampled FOPDT step each method lands within a few percent."""
+    u = 50.0 + steps(900, 20, 5.0)
+    y = 10.0 + TRUE.simulate(u - 50.0, 1.0)
+    result = textbook(method, y, u, 1.0, pv="TIC-101.PV", mv="TIC-101.OP")  # type: ignore[arg-type]  # method is one of METHODS
+    m = result.paths[0].model
+    assert result.method == method
+    assert m.gain == pytest.approx(2.0, rel=1e-3)
+    tol = 0.06 if method in ("tangent", "sundaresan") else 0.01
+    assert m.lag_s == pytest.approx(60.0, rel=tol)
+    assert m.deadtime_s == pytest.approx(47.3, rel=tol)
+    assert result.paths[0].grade == "D"
+    assert result.paths[0].warnings[0].startswith("no-confidence")
+    assert result.metrics.fit_percent > 90.0
+
+
+def test_textbook_refuses_data_without_a_step() -> None:
+    """No MV move, or no PV response, is an IdentificationError."""
+    with pytest.raises(IdentificationError, match="never moves"):
+        textbook("smith", np.zeros(100), np.ones(100), 1.0)
+    with pytest.raises(IdentificationError, match="did not move"):
+        textbook("smith", np.zeros(100), steps(100, 10, 1.0), 1.0)
+
+
+def test_simulate_matches_the_discrete_transfer_function() -> None:
+    """simulate() and lfilter on discrete_tf() agree for every structure."""
+    u = np.random.default_rng(0).normal(size=300)
+    for m in (
+        TRUE,
+        ProcessModel("integrating", 0.01, 12.5, 20.0),
+        ProcessModel("integrating", 0.01, 12.5, 0.0),
+        ProcessModel("sopdt", 1.0, 7.7, 30.0, 10.0, -5.0),
+    ):
+        b, a = m.discrete_tf(2.0)
+        np.testing.assert_allclose(m.simulate(u, 2.0), lfilter(b, a, u), atol=1e-12)
+
+
+def test_step_response_coefficients_settle_at_the_gain() -> None:
+    """DMC coefficients: zero during the deadtime, the gain at settling."""
+    sr = TRUE.step_response(10.0)
+    c = np.array(sr.coefficients)
+    assert sr.interval_s == 10.0
+    assert len(c) * 10.0 >= TRUE.settling_time_s()
+    assert c[3] == 0.0  # at 40 s the 47.3 s deadtime has not passed
+    assert c[-1] == pytest.approx(2.0, rel=0.01)
+    assert sr.to_dict()["coefficients"][-1] == c[-1]
+
+
+def test_gain_fraction_uses_the_instrument_ranges() -> None:
+    """2 degC/% on a 200 degC PV range and a 100 % MV range is 1.0 (King eq. 2.2)."""
+    assert TRUE.gain_fraction((0.0, 100.0), (250.0, 450.0)) == pytest.approx(1.0)
