@@ -50,7 +50,35 @@ def _build_parser() -> argparse.ArgumentParser:
     sim.add_argument(
         "--once", action="store_true", help="start, print the endpoint and tags, and stop"
     )
+    fit = sub.add_parser("fit", help="fit models to recorded data (CSV or parquet)")
+    fit.add_argument("data", type=Path, help="CSV or parquet file")
+    fit.add_argument("--mv", action="append", required=True, help="MV column (repeat for MISO)")
+    fit.add_argument("--pv", required=True, help="PV column")
+    fit.add_argument("--time-col", help="column of timestamps or seconds")
+    fit.add_argument("--ts", type=float, help="sample interval in s, without a time column")
+    fit.add_argument("--model", choices=["auto", "fopdt", "integrating", "sopdt"], default="auto")
+    fit.add_argument("--json", action="store_true", help="print one JSON object")
+    fit.add_argument("--time-unit", choices=["min", "s"], default="min", help="for the summary")
     return parser
+
+
+def _run_fit(args: argparse.Namespace) -> None:
+    import json
+
+    from agent.datafile import read_records
+    from agent.errors import DataFileError
+    from agent.identify import IdentificationError, fit
+    from agent.identify.report import summary
+
+    records = read_records(args.data, args.pv, args.mv, args.time_col, args.ts)
+    try:
+        result = fit(records.pv, records.mvs, records.ts, model=args.model, pv=args.pv)
+    except IdentificationError as exc:
+        raise DataFileError(str(args.data), "", args.pv, str(exc)) from None
+    if args.json:
+        print(json.dumps(result.to_dict(), allow_nan=False, default=float))
+    else:
+        print(summary(result, args.time_unit))
 
 
 async def _run_sim(args: argparse.Namespace, settings: Settings) -> None:
@@ -118,6 +146,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         if args.command == "sim":
             with contextlib.suppress(KeyboardInterrupt):
                 asyncio.run(_run_sim(args, settings))
+        elif args.command == "fit":
+            _run_fit(args)
     except StepAgentError as exc:
         print(f"stepagent: {exc}", file=sys.stderr)
         return 2

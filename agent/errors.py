@@ -6,6 +6,7 @@ caller (the CLI, the service) can catch one type and print one clear message::
     StepAgentError
     ├── ConfigError                 bad input: names the field, the value and why
     │   ├── PlantFileError          a simulated plant definition (config/plants/*.yaml)
+    │   ├── DataFileError           a data file to fit (CSV or parquet)
     │   └── SettingsError           STEPAGENT_* environment or .env
     ├── DcsError                    talking to the DCS / OPC UA server
     │   ├── TransportError          the connection failed, timed out or was lost
@@ -24,6 +25,7 @@ from typing import Any
 
 __all__ = [
     "ConfigError",
+    "DataFileError",
     "DcsError",
     "GuardRefusedError",
     "PlantFileError",
@@ -68,6 +70,10 @@ class ConfigError(StepAgentError):
 
 class PlantFileError(ConfigError):
     """A simulated plant definition is invalid."""
+
+
+class DataFileError(ConfigError):
+    """A data file cannot be read or does not hold what was asked of it."""
 
 
 class SettingsError(ConfigError):

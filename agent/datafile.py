@@ -1,0 +1,137 @@
+"""Reading a data file to fit: a historian export or a recorded run (CSV or parquet).
+
+The edge between files and the pure numerics of :mod:`agent.identify`: every problem
+with the file becomes one :class:`agent.errors.DataFileError` naming the file, the
+column and the reason.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import numpy.typing as npt
+import pandas as pd
+
+from agent.errors import DataFileError
+
+__all__ = ["Records", "read_records", "read_table"]
+
+FloatArray = npt.NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class Records:
+    """Regularly sampled records of a PV and its MVs.
+
+    Attributes
+    ----------
+    pv
+        PV record, shape ``(N,)``.
+    mvs
+        ``{column: record}``, in the order asked.
+    ts
+        Sample interval, s.
+    """
+
+    pv: FloatArray
+    mvs: dict[str, FloatArray]
+    ts: float
+
+
+def read_table(path: Path) -> pd.DataFrame:
+    """Read a CSV or parquet file (by its suffix).
+
+    Raises
+    ------
+    DataFileError
+        When the file is missing or cannot be parsed.
+    """
+    source = str(path)
+    if not path.is_file():
+        raise DataFileError(source, "", source, "no such file")
+    try:
+        if path.suffix.lower() in (".parquet", ".pq"):
+            return pd.read_parquet(path)
+        return pd.read_csv(path)
+    except (ValueError, OSError, pd.errors.ParserError) as exc:
+        reason = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        raise DataFileError(source, "", path.name, f"cannot read it: {reason}") from None
+
+
+def _column(df: pd.DataFrame, name: str, source: str) -> FloatArray:
+    if name not in df.columns:
+        shown = ", ".join(map(str, list(df.columns)[:12]))
+        raise DataFileError(source, "column", name, f"no such column (columns: {shown})")
+    values = pd.to_numeric(df[name], errors="coerce")
+    bad = int(values.isna().sum())
+    if bad:
+        first = int(np.nonzero(values.isna().to_numpy())[0][0])
+        raise DataFileError(
+            source, name, df[name].iloc[first], f"{bad} value(s) missing or not numeric"
+        )
+    out: FloatArray = values.to_numpy(dtype=float)
+    return out
+
+
+def _interval(df: pd.DataFrame, time_col: str, source: str) -> float:
+    if time_col not in df.columns:
+        shown = ", ".join(map(str, list(df.columns)[:12]))
+        raise DataFileError(source, "--time-col", time_col, f"no such column (columns: {shown})")
+    raw = df[time_col]
+    if pd.api.types.is_numeric_dtype(raw):
+        seconds = raw.to_numpy(dtype=float)
+    else:
+        stamps = pd.to_datetime(raw, utc=True, errors="coerce")
+        if stamps.isna().any():
+            first = int(np.nonzero(stamps.isna().to_numpy())[0][0])
+            raise DataFileError(source, time_col, raw.iloc[first], "not a timestamp")
+        seconds = (stamps - stamps.iloc[0]).dt.total_seconds().to_numpy(dtype=float)
+    steps = np.diff(seconds)
+    if steps.size == 0 or np.any(steps <= 0):
+        raise DataFileError(source, time_col, "", "times must increase from row to row")
+    ts = float(np.median(steps))
+    worst = float(np.max(np.abs(steps - ts)))
+    if worst > 0.01 * ts:
+        raise DataFileError(
+            source, time_col, f"{worst + ts:g} s", f"irregular sampling (median {ts:g} s): resample"
+        )
+    return ts
+
+
+def read_records(
+    path: Path, pv: str, mvs: Sequence[str], time_col: str | None, ts: float | None
+) -> Records:
+    """The PV and MV records and the sample interval from a data file.
+
+    Parameters
+    ----------
+    path
+        CSV or parquet file.
+    pv, mvs
+        Column names.
+    time_col
+        Column of timestamps (ISO 8601) or seconds; its spacing gives the interval.
+    ts
+        Sample interval, s, when there is no time column.
+
+    Raises
+    ------
+    DataFileError
+        Unknown columns, non-numeric values, irregular or missing times.
+    """
+    source = str(path)
+    df = read_table(path)
+    if time_col is not None:
+        interval = _interval(df, time_col, source)
+    elif ts is not None and ts > 0:
+        interval = ts
+    else:
+        raise DataFileError(source, "--time-col", None, "give a time column or --ts SECONDS")
+    return Records(
+        pv=_column(df, pv, source),
+        mvs={m: _column(df, m, source) for m in mvs},
+        ts=interval,
+    )

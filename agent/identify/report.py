@@ -1,0 +1,76 @@
+"""A readable one-screen summary of a fit, in minutes or seconds as asked."""
+
+from __future__ import annotations
+
+from typing import Literal
+
+from agent.identify.results import FitResult, PathResult
+
+__all__ = ["summary"]
+
+TimeUnit = Literal["min", "s"]
+
+_KIND = {"fopdt": "FOPDT", "sopdt": "second order with lead", "integrating": "integrating"}
+
+
+def _t(seconds: float, unit: TimeUnit) -> str:
+    return f"{seconds / 60.0:.4g} min" if unit == "min" else f"{seconds:.4g} s"
+
+
+def _ci(path: PathResult, name: str, unit: TimeUnit | None) -> str:
+    if name not in path.ci95:
+        return ""
+    lo, hi = path.ci95[name]
+    if unit is None:
+        return f"95% [{lo:.4g}, {hi:.4g}]"
+    return f"95% [{_t(lo, unit)}, {_t(hi, unit)}]"
+
+
+def summary(result: FitResult, unit: TimeUnit = "min") -> str:
+    """The fit as text an engineer reads at a glance.
+
+    Parameters
+    ----------
+    result
+        A fit.
+    unit
+        Show times in minutes (``min``) or seconds (``s``).
+    """
+    m = result.metrics
+    lines = []
+    for path in result.paths:
+        model = path.model
+        head = f"{result.pv} against {path.mv}: {_KIND[model.type]} ({result.method})"
+        lines.append(head)
+        if result.choice is not None:
+            lines.append(f"  chosen because {result.choice.reason}")
+        gain_unit = "per s" if model.type == "integrating" else ""
+        frac = (
+            f"   dimensionless {path.gain_fraction:.4g}" if path.gain_fraction is not None else ""
+        )
+        lines.append(
+            f"  gain      {model.gain:<10.4g}{gain_unit:<7}{_ci(path, 'gain', None)}{frac}"
+        )
+        prof = ""
+        if path.deadtime_profile_ci95 is not None:
+            lo, hi = path.deadtime_profile_ci95
+            prof = f"   profile [{_t(lo, unit)}, {_t(hi, unit)}]"
+        lines.append(
+            f"  deadtime  {_t(model.deadtime_s, unit):<17}{_ci(path, 'deadtime_s', unit)}{prof}"
+        )
+        if model.lag_s > 0 or model.type != "integrating":
+            lines.append(f"  lag       {_t(model.lag_s, unit):<17}{_ci(path, 'lag_s', unit)}")
+        if model.type == "sopdt":
+            lines.append(f"  lag 2     {_t(model.lag2_s, unit):<17}{_ci(path, 'lag2_s', unit)}")
+            lines.append(f"  lead      {_t(model.lead_s, unit):<17}{_ci(path, 'lead_s', unit)}")
+        val = (
+            f"   validation {m.validation_fit_percent:.1f} %"
+            if m.validation_fit_percent is not None
+            else ""
+        )
+        lines.append(
+            f"  grade {path.grade}   fit {m.fit_percent:.1f} %{val}   noise sd {m.noise_sd:.3g}"
+            f"   {m.n_samples} samples of {result.ts:g} s"
+        )
+        lines.extend(f"  warning: {w}" for w in (*path.warnings, *result.warnings))
+    return "\n".join(lines)

@@ -1,0 +1,102 @@
+"""``stepagent fit``: CSV and parquet in, a summary or one JSON object out."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from agent.cli import main
+from agent.identify import ProcessModel
+
+from .identify.signals import prbs
+
+TRUE = ProcessModel("fopdt", 2.0, 267.0, 186.0)
+
+
+def frame(n: int = 1500) -> pd.DataFrame:
+    u = 50.0 + prbs(n, 8, 5.0)
+    y = 350.0 + TRUE.simulate(u - 50.0, 6.0) + np.random.default_rng(0).normal(0, 0.25, n)
+    t = pd.date_range("2026-01-05T06:00:00Z", periods=n, freq="6s")
+    return pd.DataFrame(
+        {"time": t.strftime("%Y-%m-%dT%H:%M:%SZ"), "TIC-101.OP": u, "TIC-101.PV": y}
+    )
+
+
+@pytest.mark.parametrize("suffix", [".csv", ".parquet"])
+def test_fit_json_from_csv_and_parquet(
+    tmp_path: Path, suffix: str, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """A historian export fits to the true model and prints the documented JSON keys."""
+    path = tmp_path / f"export{suffix}"
+    df = frame()
+    if suffix == ".csv":
+        df.to_csv(path, index=False)
+    else:
+        df.to_parquet(path)
+    args = [str(path), "--mv", "TIC-101.OP", "--pv", "TIC-101.PV", "--time-col", "time"]
+    assert main(["fit", *args, "--json", "--model", "fopdt"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    (model,) = out["models"]
+    assert model["pv"] == "TIC-101.PV"
+    assert model["mv"] == "TIC-101.OP"
+    assert model["type"] == "fopdt"
+    assert model["gain"] == pytest.approx(2.0, rel=0.02)
+    assert model["deadtime_s"] == pytest.approx(267.0, rel=0.02)
+    assert model["lag_s"] == pytest.approx(186.0, rel=0.03)
+    assert set(model["ci95"]) == {"gain", "deadtime_s", "lag_s"}
+    assert model["grade"] in "AB"
+    assert isinstance(model["warnings"], list)
+
+
+def test_fit_summary_is_readable(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """Without --json: a few lines with the structure, the figures and the grade."""
+    path = tmp_path / "export.csv"
+    frame(800).to_csv(path, index=False)
+    args = ["fit", str(path), "--mv", "TIC-101.OP", "--pv", "TIC-101.PV", "--ts", "6"]
+    assert main([*args, "--time-unit", "s"]) == 0
+    out = capsys.readouterr().out
+    assert "TIC-101.PV against TIC-101.OP: FOPDT" in out
+    assert "chosen because" in out
+    assert "deadtime" in out
+    assert " s " in out
+    assert "grade" in out
+
+
+@pytest.mark.parametrize(
+    ("write", "args", "expect"),
+    [
+        (None, ["--mv", "TIC-101.OP", "--pv", "TIC-101.PV", "--ts", "6"], "no such file"),
+        ("ok", ["--mv", "OP", "--pv", "TIC-101.PV", "--ts", "6"], "no such column"),
+        ("ok", ["--mv", "TIC-101.OP", "--pv", "TIC-101.PV"], "give a time column"),
+        ("text", ["--mv", "TIC-101.OP", "--pv", "TIC-101.PV", "--ts", "6"], "not numeric"),
+        ("gap", ["--mv", "TIC-101.OP", "--pv", "TIC-101.PV", "--time-col", "time"], "irregular"),
+        ("flat", ["--mv", "TIC-101.OP", "--pv", "TIC-101.PV", "--ts", "6"], "never moves"),
+    ],
+)
+def test_bad_data_gets_one_line(
+    tmp_path: Path,
+    write: str | None,
+    args: list[str],
+    expect: str,
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    """Missing files, unknown columns, text, irregular times, no movement: one line, exit 2."""
+    path = tmp_path / "data.csv"
+    df = frame(300)
+    if write == "text":
+        df["TIC-101.PV"] = df["TIC-101.PV"].astype(object)
+        df.loc[5, "TIC-101.PV"] = "n/a"
+    elif write == "gap":
+        df = df.drop(index=range(100, 110))
+    elif write == "flat":
+        df["TIC-101.OP"] = 50.0
+    if write is not None:
+        df.to_csv(path, index=False)
+    assert main(["fit", str(path), *args]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1
+    assert expect in err[0]
