@@ -27,7 +27,7 @@ import numpy.typing as npt
 from scipy.linalg import expm
 from scipy.signal import lfilter, ss2tf, tf2ss
 
-__all__ = ["SampledLti", "sample"]
+__all__ = ["SampledLti", "filter_delayed", "first_order_tf", "integrating_tf", "sample"]
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -94,8 +94,22 @@ class SampledLti:
             Input deviations, one per sample; ``u[k]`` is held over ``[t_k, t_k + ts)``.
         """
         b, a = self.transfer_function()
-        out: FloatArray = np.asarray(lfilter(b, a, np.asarray(u, dtype=float)), dtype=float)
-        return out
+        return filter_delayed(b, a, np.asarray(u, dtype=float))
+
+
+def filter_delayed(b: FloatArray, a: FloatArray, u: FloatArray) -> FloatArray:
+    """``lfilter(b, a, u)`` with the leading zeros of ``b`` applied as a shift.
+
+    A deadtime of ``d`` samples puts ``d`` zeros in front of ``b``; filtering with them
+    costs ``O(N·d)``, shifting costs ``O(N)``.
+    """
+    nz = np.flatnonzero(b)
+    lead = int(nz[0]) if nz.size else len(b)
+    n = len(u)
+    out = np.zeros(n)
+    if lead < n and nz.size:
+        out[lead:] = lfilter(b[lead:], a, u[: n - lead])
+    return out
 
 
 def _gamma(a: FloatArray, b: FloatArray, h: float) -> FloatArray:

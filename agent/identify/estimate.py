@@ -51,6 +51,17 @@ class IdentificationError(ValueError):
     """The data cannot be fitted as asked (too short, no movement, bad shapes)."""
 
 
+_THETA_CAP_S = 7200.0  # deadtimes beyond two hours are not a step test's business
+_TAU_CAP_S = 86400.0
+
+
+def _limits(opts: FitOptions, duration: float) -> tuple[float, float]:
+    """Largest deadtime and lag searched, s."""
+    theta = opts.theta_max_s if opts.theta_max_s is not None else min(0.5 * duration, _THETA_CAP_S)
+    tau = opts.tau_max_s if opts.tau_max_s is not None else min(2.0 * duration, _TAU_CAP_S)
+    return theta, tau
+
+
 @dataclass(frozen=True)
 class FitOptions:
     """Settings of a fit; the defaults suit a step test.
@@ -58,9 +69,9 @@ class FitOptions:
     Attributes
     ----------
     theta_max_s
-        Largest deadtime searched, s; default half the record.
+        Largest deadtime searched, s; default half the record, at most two hours.
     tau_max_s
-        Largest lag searched, s; default twice the record.
+        Largest lag searched, s; default twice the record, at most a day.
     scan_points
         Points of the deadtime scan over ``[0, theta_max_s]``.
     ambiguity_tolerance
@@ -110,27 +121,32 @@ class _Separable:
             i += size
         return out
 
-    def design(self, nats: list[FloatArray]) -> tuple[FloatArray, list[slice]]:
-        cols: list[FloatArray] = [np.ones(self.n)]
+    def design(
+        self, nats: list[FloatArray], rows: slice = slice(None)
+    ) -> tuple[FloatArray, list[slice]]:
+        """Columns of the linear parameters at ``rows``; the responses run from sample 0."""
+        k = self.k[rows]
+        cols: list[FloatArray] = [np.ones(len(k))]
         slices: list[slice] = []
         for s, nat, du in zip(self.structs, nats, self.dus, strict=True):
-            c = s.columns(nat, du, self.ts)
+            c = [col[rows] for col in s.columns(nat, du, self.ts)]
             slices.append(slice(len(cols), len(cols) + len(c)))
             cols.extend(c)
         for s, nat in zip(self.structs, nats, strict=True):
             for pole in s.modes(nat, self.ts):
                 if pole < 1.0 - 1e-9:
-                    cols.append(np.power(pole, self.k))
+                    cols.append(np.power(pole, k))
         if self.has_ramp:
-            cols.append(self.k * self.ts)
+            cols.append(k * self.ts)
         return np.column_stack(cols), slices
 
     def solve(
         self, nats: list[FloatArray], rows: slice | None = None
     ) -> tuple[FloatArray, FloatArray, list[slice]]:
+        """Linear parameters for given dynamics, and the design at ``rows``."""
         rows = self.rows if rows is None else rows
-        x, slices = self.design(nats)
-        xs, ys = x[rows], self.y[rows]
+        xs, slices = self.design(nats, rows)
+        ys = self.y[rows]
         scale = np.linalg.norm(xs, axis=0)
         scale[scale == 0.0] = 1.0
         xn = xs / scale
@@ -141,21 +157,27 @@ class _Separable:
             beta_s = np.linalg.solve(gram, xn.T @ ys)
         else:
             beta_s, *_ = np.linalg.lstsq(xn, ys, rcond=None)
-        return beta_s / scale, x, slices
+        return beta_s / scale, xs, slices
 
     def residual(self, nats: list[FloatArray], rows: slice | None = None) -> FloatArray:
         rows = self.rows if rows is None else rows
         beta, x, _ = self.solve(nats, rows)
-        r: FloatArray = (self.y - x @ beta)[rows]
+        r: FloatArray = self.y[rows] - x @ beta
         return r
 
     def residual_q(self, q: FloatArray, rows: slice | None = None) -> FloatArray:
         nats = [s.natural(qi) for s, qi in zip(self.structs, self.split(q), strict=True)]
         return self.residual(nats, rows)
 
-    def sse(self, nats: list[FloatArray]) -> float:
-        r = self.residual(nats)
+    def sse(self, nats: list[FloatArray], rows: slice | None = None) -> float:
+        r = self.residual(nats, rows)
         return float(r @ r)
+
+    @property
+    def scan_rows(self) -> slice:
+        """Every m-th fitted sample, at most about 5,000: enough to locate minima."""
+        start = self.rows.start or 0
+        return slice(start, None, max(1, (self.n - start) // 5000))
 
 
 # --------------------------------------------------------------------------- initial
@@ -173,9 +195,9 @@ def _arx_init(
     scanning ``d_i`` over whole samples with the other paths' delays held.
     """
     n = len(target)
-    # Every whole delay up to 600 samples, then a coarse pass refined around its best:
+    # Every whole delay while that is cheap, else a coarse pass refined around its best:
     # a periodic input (PRBS) has narrow minima, one per period, that a coarse grid misses.
-    step = max(1, d_max // 600)
+    step = max(1, d_max // 600, math.ceil(min(n, 5000) * d_max / 3e6))
     best: tuple[float, int, FloatArray] | None = None
 
     def regress(d_i: int) -> tuple[float, FloatArray] | None:
@@ -184,7 +206,8 @@ def _arx_init(
         start = max(ds) + 1
         if n - start < 10:
             return None
-        rows = np.arange(start, n - 1)
+        # At most 5,000 equations: plenty for a starting guess, and fast.
+        rows = np.arange(start, n - 1, max(1, (n - 1 - start) // 5000))
         cols = [target[rows]]
         for du, d in zip(dus, ds, strict=True):
             cols.append(du[rows - d])
@@ -287,6 +310,7 @@ def _profile_point(
     theta: float,
     tau_max: float,
     window: float | None = None,
+    rows: slice | None = None,
 ) -> tuple[float, list[FloatArray]]:
     """Best fit with path ``i``'s deadtime held at ``theta`` (its lag re-optimised).
 
@@ -307,7 +331,7 @@ def _profile_point(
         if s.kind == "sopdt":
             nat[2] = nat[1] * ratio
         trial[i] = nat
-        return prob.sse(trial)
+        return prob.sse(trial, rows)
 
     res = optimize.minimize_scalar(
         sse_at, bounds=(lo_tau, hi_tau), method="bounded", options={"xatol": 0.02}
@@ -318,9 +342,12 @@ def _profile_point(
 
 @dataclass(frozen=True)
 class _Scan:
+    """A deadtime profile on the scan rows; ``reference`` is the fit's SSE on them."""
+
     thetas: FloatArray
     sse: FloatArray
     nats: list[list[FloatArray]]
+    reference: float
 
 
 def _scan(
@@ -330,17 +357,25 @@ def _scan(
     thetas = np.arange(0.0, theta_max + 1e-9, step)
     # Walk out from the fitted deadtime both ways, each point warm-started from its
     # neighbour with a narrow lag window (a profile is smooth between its minima).
+    rows = prob.scan_rows
     start = int(np.argmin(np.abs(thetas - float(nats[i][0]))))
     results: dict[int, tuple[float, list[FloatArray]]] = {}
-    results[start] = _profile_point(prob, nats, i, float(thetas[start]), tau_max)
+    results[start] = _profile_point(prob, nats, i, float(thetas[start]), tau_max, rows=rows)
     for direction in (-1, 1):
         j, prev = start + direction, results[start][1]
         while 0 <= j < len(thetas):
-            results[j] = _profile_point(prob, prev, i, float(thetas[j]), tau_max, window=1.5)
+            results[j] = _profile_point(
+                prob, prev, i, float(thetas[j]), tau_max, window=1.5, rows=rows
+            )
             prev = results[j][1]
             j += direction
     order = range(len(thetas))
-    return _Scan(thetas, np.array([results[j][0] for j in order]), [results[j][1] for j in order])
+    return _Scan(
+        thetas,
+        np.array([results[j][0] for j in order]),
+        [results[j][1] for j in order],
+        prob.sse(nats, rows),
+    )
 
 
 def _local_minima(values: FloatArray) -> list[int]:
@@ -356,7 +391,8 @@ def _local_minima(values: FloatArray) -> list[int]:
 # --------------------------------------------------------------------------- figures
 def _jacobian(prob: _Separable, nats: list[FloatArray], beta: FloatArray) -> FloatArray:
     """Model output's derivative w.r.t. every parameter: natural dynamics, then linear."""
-    x, _ = prob.design(nats)
+    rows = prob.rows
+    x, _ = prob.design(nats, rows)
     cols = []
     for i, nat in enumerate(nats):
         for j in range(len(nat)):
@@ -365,8 +401,8 @@ def _jacobian(prob: _Separable, nats: list[FloatArray], beta: FloatArray) -> Flo
             dn = [n.copy() for n in nats]
             up[i][j] += h
             dn[i][j] = max(dn[i][j] - h, 0.0) if j == 0 else dn[i][j] - h
-            xu, _ = prob.design(up)
-            xd, _ = prob.design(dn)
+            xu, _ = prob.design(up, rows)
+            xd, _ = prob.design(dn, rows)
             cols.append((xu @ beta - xd @ beta) / (up[i][j] - dn[i][j]))
     return np.column_stack([*cols, x]) if cols else x
 
@@ -381,27 +417,31 @@ def _profile_ci(
     theta_max: float,
     tau_max: float,
 ) -> tuple[float, float]:
-    """Where the deadtime profile rises ``threshold`` above its minimum (interpolated)."""
+    """Where the deadtime profile rises ``threshold`` above its minimum.
+
+    Each side is probed at 2 and, if needed, 4 standard errors, and the crossing taken
+    from a quadratic through the minimum (the profile's shape near it), so an interval
+    costs a handful of profile points.
+    """
     theta_hat = float(nats[i][0])
-    half = max(4.0 * se, prob.ts / 4.0) if math.isfinite(se) else theta_max / 4.0
-    ends = []
+    base = 2.0 * se if math.isfinite(se) and se > 0 else prob.ts
+    base = max(base, prob.ts / 20.0)
+    ends: list[float] = []
     for direction in (-1.0, 1.0):
-        prev_t, prev_d = theta_hat, 0.0
-        found = None
-        for step in np.linspace(half / 6.0, half, 6):
-            t = min(max(theta_hat + direction * step, 0.0), theta_max)
+        end = theta_hat + direction * 2.0 * base
+        for mult in (1.0, 2.0):
+            t = min(max(theta_hat + direction * mult * base, 0.0), theta_max)
+            if t == theta_hat:
+                end = t
+                break
             sse, _ = _profile_point(prob, nats, i, t, tau_max, window=1.0)
-            d = sse - sse_min
-            if d >= threshold:
-                frac = (threshold - prev_d) / (d - prev_d) if d != prev_d else 1.0
-                found = prev_t + frac * (t - prev_t)
+            rise = sse - sse_min
+            if rise >= threshold or mult == 2.0:
+                reach = abs(t - theta_hat) * math.sqrt(threshold / rise) if rise > 0 else math.inf
+                end = theta_hat + direction * min(reach, 10.0 * base)
                 break
-            prev_t, prev_d = t, d
-            if t in (0.0, theta_max):
-                found = t
-                break
-        ends.append(found if found is not None else theta_hat + direction * half)
-    return (max(ends[0], 0.0), ends[1])
+        ends.append(min(max(end, 0.0), theta_max))
+    return ends[0], ends[1]
 
 
 def _fit_structures(
@@ -412,10 +452,7 @@ def _fit_structures(
     opts: FitOptions,
     scan: bool,
 ) -> tuple[_Separable, list[FloatArray], float, list[_Scan | None]]:
-    n = len(y)
-    duration = n * ts
-    theta_max = opts.theta_max_s if opts.theta_max_s is not None else 0.5 * duration
-    tau_max = opts.tau_max_s if opts.tau_max_s is not None else 2.0 * duration
+    theta_max, tau_max = _limits(opts, len(y) * ts)
     prob = _Separable(y, dus, ts, structs, start=round(opts.burn_in_s / ts))
     lo, hi = _bounds(prob, theta_max, tau_max)
     if any(s.kind == "sopdt" for s in structs):
@@ -428,7 +465,7 @@ def _fit_structures(
         for i in range(len(structs)):
             sc = _scan(prob, nats, i, theta_max, tau_max, opts.scan_points)
             j = int(np.argmin(sc.sse))
-            if sc.sse[j] < sse * (1.0 - 1e-9):
+            if sc.sse[j] < sc.reference * (1.0 - 1e-9):
                 better = _nls(prob, sc.nats[j], lo, hi)
                 better_sse = prob.sse(better)
                 if better_sse < sse:
@@ -638,17 +675,15 @@ def _report(
     opts: FitOptions,
     choice: StructureChoice | None,
 ) -> FitResult:
-    ts, n = prob.ts, prob.n
-    duration = n * ts
-    theta_max = opts.theta_max_s if opts.theta_max_s is not None else 0.5 * duration
-    tau_max = opts.tau_max_s if opts.tau_max_s is not None else 2.0 * duration
+    ts = prob.ts
+    theta_max, tau_max = _limits(opts, prob.n * ts)
     beta, x, slices = prob.solve(nats)
     rows = prob.rows
     y_fit = prob.y[rows]
-    y_hat = (x @ beta)[rows]
+    y_hat = x @ beta
     resid = y_fit - y_hat
     n = len(y_fit)
-    jac = _jacobian(prob, nats, beta)[rows]
+    jac = _jacobian(prob, nats, beta)
     n_par = jac.shape[1]
     dof = max(n - n_par, 1)
     sigma2 = sse / dof
@@ -681,8 +716,9 @@ def _report(
         v_rows = slice(first, first + n - n_val)
         try:
             v_nats = _nls(prob, nats, lo, hi, v_rows)
-            v_beta, v_x, _ = prob.solve(v_nats, v_rows)
-            yv, yv_hat = prob.y[v_rows.stop :], (v_x @ v_beta)[v_rows.stop :]
+            v_beta, _, _ = prob.solve(v_nats, v_rows)
+            v_x, _ = prob.design(v_nats, slice(v_rows.stop, None))
+            yv, yv_hat = prob.y[v_rows.stop :], v_x @ v_beta
             denom = float(np.linalg.norm(yv - yv.mean()))
             if denom > 0:
                 validation = 100.0 * (1.0 - float(np.linalg.norm(yv - yv_hat)) / denom)
@@ -797,7 +833,7 @@ def _path_warnings(
         best_alt: tuple[float, int] | None = None
         for j in _local_minima(scan.sse):
             th = float(scan.thetas[j])
-            near = scan.sse[j] <= sse * (1.0 + opts.ambiguity_tolerance)
+            near = scan.sse[j] <= scan.reference * (1.0 + opts.ambiguity_tolerance)
             if (
                 abs(th - theta_hat) > sep
                 and near
@@ -811,7 +847,8 @@ def _path_warnings(
             out.append(
                 f"deadtime-ambiguity: gain {alternative.gain:.3g}, deadtime "
                 f"{alternative.deadtime_s / 60:.1f} min, lag {alternative.lag_s / 60:.1f} min fits "
-                f"almost as well (residual {best_alt[0] / sse:.3f} times the best) as gain "
+                f"almost as well (residual {best_alt[0] / scan.reference:.3f} times the best) "
+                "as gain "
                 f"{pm.gain:.3g}, deadtime {pm.deadtime_s / 60:.1f} min; move the MV less "
                 "regularly (King Fig. 2.12)"
             )

@@ -42,7 +42,7 @@ def hac_covariance(jac: FloatArray, resid: FloatArray, lags: int | None = None) 
         Residuals, shape ``(N,)``.
     lags
         Bartlett truncation lag; default ``⌈4 (N/100)^{2/9}⌉`` widened to the first lag at
-        which the residual autocorrelation falls below ``2/√N``.
+        which the residual autocorrelation falls below ``2/√N`` (at most 200).
 
     Returns
     -------
@@ -54,7 +54,7 @@ def hac_covariance(jac: FloatArray, resid: FloatArray, lags: int | None = None) 
         acf = residual_acf(resid, min(200, n // 4))
         below = np.nonzero(np.abs(acf) < 2.0 / math.sqrt(n))[0]
         first = int(below[0]) + 1 if below.size else len(acf)
-        lags = max(math.ceil(4.0 * (n / 100.0) ** (2.0 / 9.0)), min(first * 2, n // 4))
+        lags = max(math.ceil(4.0 * (n / 100.0) ** (2.0 / 9.0)), min(first * 2, n // 4, 200))
     g = jac * resid[:, None]
     s = g.T @ g
     for lag in range(1, lags + 1):

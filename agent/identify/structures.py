@@ -14,10 +14,9 @@ from dataclasses import dataclass
 
 import numpy as np
 import numpy.typing as npt
-from scipy.signal import lfilter
 
 from agent.identify.models import ModelType, ProcessModel
-from agent.lti import first_order_tf, integrating_tf, sample
+from agent.lti import filter_delayed, first_order_tf, integrating_tf, sample
 
 __all__ = ["Structure", "structure"]
 
@@ -104,8 +103,7 @@ class Structure:
 
 
 def _filter(tf: tuple[FloatArray, FloatArray], du: FloatArray) -> FloatArray:
-    out: FloatArray = np.asarray(lfilter(tf[0], tf[1], du), dtype=float)
-    return out
+    return filter_delayed(tf[0], tf[1], du)
 
 
 def structure(kind: ModelType) -> Structure:
