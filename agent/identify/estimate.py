@@ -110,6 +110,7 @@ class _Separable:
         self.y, self.dus, self.ts, self.structs = y, dus, ts, structs
         self.n = len(y)
         self.rows = slice(start, None)  # the samples the fit weighs
+        self._cache: dict[int, tuple[object, tuple[list[FloatArray], list[FloatArray]]]] = {}
         self.k = np.arange(self.n, dtype=float)
         self.has_ramp = any(s.kind == "integrating" for s in structs)
         self.sizes = [len(s.names) for s in structs]
@@ -128,17 +129,34 @@ class _Separable:
         k = self.k[rows]
         cols: list[FloatArray] = [np.ones(len(k))]
         slices: list[slice] = []
-        for s, nat, du in zip(self.structs, nats, self.dus, strict=True):
-            c = [col[rows] for col in s.columns(nat, du, self.ts)]
-            slices.append(slice(len(cols), len(cols) + len(c)))
-            cols.extend(c)
-        for s, nat in zip(self.structs, nats, strict=True):
-            for pole in s.modes(nat, self.ts):
-                if pole < 1.0 - 1e-9:
-                    cols.append(np.power(pole, k))
+        parts = [self._columns(i, nat, rows) for i, nat in enumerate(nats)]
+        for response, _ in parts:
+            slices.append(slice(len(cols), len(cols) + len(response)))
+            cols.extend(response)
+        for _, modes in parts:
+            cols.extend(modes)
         if self.has_ramp:
             cols.append(k * self.ts)
         return np.column_stack(cols), slices
+
+    def _columns(
+        self, i: int, nat: FloatArray, rows: slice
+    ) -> tuple[list[FloatArray], list[FloatArray]]:
+        """Path ``i``'s response and free-response columns at ``rows``, remembered.
+
+        A scan or a finite difference moves one path at a time; the other paths'
+        columns are then not computed again.
+        """
+        key = (tuple(float(v) for v in nat), rows.start, rows.stop, rows.step)
+        hit = self._cache.get(i)
+        if hit is not None and hit[0] == key:
+            return hit[1]
+        s = self.structs[i]
+        response = [col[rows] for col in s.columns(nat, self.dus[i], self.ts)]
+        k = self.k[rows]
+        modes = [np.power(p, k) for p in s.modes(nat, self.ts) if p < 1.0 - 1e-9]
+        self._cache[i] = (key, (response, modes))
+        return response, modes
 
     def solve(
         self, nats: list[FloatArray], rows: slice | None = None
@@ -147,16 +165,17 @@ class _Separable:
         rows = self.rows if rows is None else rows
         xs, slices = self.design(nats, rows)
         ys = self.y[rows]
-        scale = np.linalg.norm(xs, axis=0)
+        # Normal equations with the columns scaled to unit norm are several times faster
+        # than an SVD for these thin problems; the SVD takes over when the columns are
+        # nearly dependent.
+        g = xs.T @ xs
+        scale = np.sqrt(np.diag(g))
         scale[scale == 0.0] = 1.0
-        xn = xs / scale
-        gram = xn.T @ xn
-        # Normal equations are several times faster than an SVD for these thin
-        # problems; fall back to the SVD when the columns are nearly dependent.
+        gram = g / np.outer(scale, scale)
         if np.linalg.cond(gram) < 1e10:
-            beta_s = np.linalg.solve(gram, xn.T @ ys)
+            beta_s = np.linalg.solve(gram, (xs.T @ ys) / scale)
         else:
-            beta_s, *_ = np.linalg.lstsq(xn, ys, rcond=None)
+            beta_s, *_ = np.linalg.lstsq(xs / scale, ys, rcond=None)
         return beta_s / scale, xs, slices
 
     def residual(self, nats: list[FloatArray], rows: slice | None = None) -> FloatArray:
@@ -197,7 +216,7 @@ def _arx_init(
     n = len(target)
     # Every whole delay while that is cheap, else a coarse pass refined around its best:
     # a periodic input (PRBS) has narrow minima, one per period, that a coarse grid misses.
-    step = max(1, d_max // 600, math.ceil(min(n, 5000) * d_max / 3e6))
+    step = max(1, d_max // 600, math.ceil(min(n, 5000) * d_max * len(dus) ** 2 / 1e6))
     best: tuple[float, int, FloatArray] | None = None
 
     def regress(d_i: int) -> tuple[float, FloatArray] | None:
@@ -294,9 +313,9 @@ def _nls(
         _clip(q0, lo, hi),
         bounds=(lo, hi),
         method="trf",
-        ftol=1e-13,
-        xtol=1e-13,
-        gtol=1e-13,
+        ftol=1e-12,
+        xtol=1e-10,
+        gtol=1e-10,
         max_nfev=400,
         kwargs={"rows": rows},
     )
@@ -457,6 +476,15 @@ def _fit_structures(
     lo, hi = _bounds(prob, theta_max, tau_max)
     if any(s.kind == "sopdt" for s in structs):
         nats = _initial_second_order(y, dus, ts, structs, opts, prob, lo, hi)
+    elif len(structs) > 1:
+        # Each path alone first, the other MVs acting as disturbances (they are moved
+        # independently), then all together: ARX has one pole for every path and
+        # starts a joint fit badly.
+        alone = []
+        for du, s in zip(dus, structs, strict=True):
+            _, nat, _, _ = _fit_structures(y, [du], ts, [s], opts, scan=False)
+            alone.append(nat[0])
+        nats = _nls(prob, alone, lo, hi)
     else:
         nats = _nls(prob, _initial(y, dus, ts, structs, theta_max), lo, hi)
     sse = prob.sse(nats)
