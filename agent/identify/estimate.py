@@ -35,7 +35,7 @@ import numpy.typing as npt
 from scipy import optimize, stats
 
 from agent.identify.models import ModelType, ProcessModel
-from agent.identify.quality import grade, hac_covariance, metrics
+from agent.identify.quality import grade, hac_covariance, metrics, residual_acf
 from agent.identify.results import FitResult, PathResult, StructureChoice
 from agent.identify.structures import Structure, structure
 
@@ -477,14 +477,13 @@ def _fit_structures(
     if any(s.kind == "sopdt" for s in structs):
         nats = _initial_second_order(y, dus, ts, structs, opts, prob, lo, hi)
     elif len(structs) > 1:
-        # Each path alone first, the other MVs acting as disturbances (they are moved
-        # independently), then all together: ARX has one pole for every path and
-        # starts a joint fit badly.
-        alone = []
-        for du, s in zip(dus, structs, strict=True):
-            _, nat, _, _ = _fit_structures(y, [du], ts, [s], opts, scan=False)
-            alone.append(nat[0])
-        nats = _nls(prob, alone, lo, hi)
+        # Single-path fits first (good when the MVs move independently); when that
+        # leaves structure in the residuals, the joint ARX start too, the better kept.
+        nats = _nls(prob, _backfit(y, dus, ts, structs, opts), lo, hi)
+        acf = residual_acf(prob.residual(nats), 10)
+        if np.max(np.abs(acf)) > 3.0 / math.sqrt(prob.n):
+            other = _nls(prob, _initial(y, dus, ts, structs, theta_max), lo, hi)
+            nats = min((nats, other), key=prob.sse)
     else:
         nats = _nls(prob, _initial(y, dus, ts, structs, theta_max), lo, hi)
     sse = prob.sse(nats)
@@ -500,6 +499,31 @@ def _fit_structures(
                     nats, sse = better, better_sse
             scans[i] = sc
     return prob, nats, sse, scans
+
+
+def _backfit(
+    y: FloatArray, dus: list[FloatArray], ts: float, structs: list[Structure], opts: FitOptions
+) -> list[FloatArray]:
+    """Start a joint fit from single-path fits, each against what the others leave.
+
+    Two Gauss-Seidel sweeps, integrating paths first: path ``i`` is fitted alone to the
+    PV less the other paths' current responses. ARX has one pole for every path and
+    starts a joint fit badly; this start brings it to a handful of iterations.
+    """
+    m = len(dus)
+    nats: list[FloatArray | None] = [None] * m
+    responses = [np.zeros_like(y) for _ in range(m)]
+    # Integrating paths first: their ramps would otherwise be taken for a slow lag.
+    order = sorted(range(m), key=lambda i: structs[i].kind != "integrating")
+    for _ in range(2):
+        for i in order:
+            target = y - sum((responses[j] for j in range(m) if j != i), np.zeros_like(y))
+            prob, nat, _, _ = _fit_structures(target, [dus[i]], ts, [structs[i]], opts, scan=False)
+            beta, _, slices = prob.solve(nat, slice(None))
+            x, _ = prob.design(nat)
+            responses[i] = x[:, slices[0]] @ beta[slices[0]]
+            nats[i] = nat[0]
+    return [n for n in nats if n is not None]
 
 
 def _initial_second_order(
