@@ -313,9 +313,9 @@ def _nls(
         _clip(q0, lo, hi),
         bounds=(lo, hi),
         method="trf",
-        ftol=1e-12,
-        xtol=1e-10,
-        gtol=1e-10,
+        ftol=1e-13,
+        xtol=1e-13,
+        gtol=1e-13,
         max_nfev=400,
         kwargs={"rows": rows},
     )
@@ -372,7 +372,10 @@ class _Scan:
 def _scan(
     prob: _Separable, nats: list[FloatArray], i: int, theta_max: float, tau_max: float, points: int
 ) -> _Scan:
-    step = max(prob.ts, theta_max / max(points - 1, 1))
+    # At least `points` points, and no coarser than half the fitted lag (up to 200
+    # points): a minimum narrower than the grid is a minimum the scan cannot see.
+    lag = float(nats[i][1])
+    step = max(prob.ts, min(theta_max / max(points - 1, 1), lag / 2.0), theta_max / 199.0)
     thetas = np.arange(0.0, theta_max + 1e-9, step)
     # Walk out from the fitted deadtime both ways, each point warm-started from its
     # neighbour with a narrow lag window (a profile is smooth between its minima).
@@ -491,13 +494,22 @@ def _fit_structures(
     if scan:
         for i in range(len(structs)):
             sc = _scan(prob, nats, i, theta_max, tau_max, opts.scan_points)
-            j = int(np.argmin(sc.sse))
-            if sc.sse[j] < sc.reference * (1.0 - 1e-9):
+            # Refine from the three lowest minima of the profile: a grid point beside a
+            # narrow minimum can look worse than the fit the gradient found.
+            minima = sorted(_local_minima(sc.sse), key=lambda j: sc.sse[j])[:3]
+            improved = False
+            for j in minima:
+                if abs(float(sc.thetas[j]) - float(nats[i][0])) <= sc.thetas[1] - sc.thetas[0]:
+                    continue
                 better = _nls(prob, sc.nats[j], lo, hi)
                 better_sse = prob.sse(better)
                 if better_sse < sse:
-                    nats, sse = better, better_sse
-            scans[i] = sc
+                    nats, sse, improved = better, better_sse, True
+            # The profile warm-started from a worse fit; walk it again from the best one
+            # so the competitors reported are judged against the fit reported.
+            scans[i] = (
+                _scan(prob, nats, i, theta_max, tau_max, opts.scan_points) if improved else sc
+            )
     return prob, nats, sse, scans
 
 

@@ -281,3 +281,18 @@ def test_bad_records_are_refused_clearly(
     """Unusable records raise IdentificationError saying what is wrong."""
     with pytest.raises(IdentificationError, match=match):
         fit(y, inputs, TS)
+
+
+@settings(max_examples=15, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(
+    gain=st.floats(0.001, 0.05) | st.floats(-0.05, -0.001),
+    theta=st.floats(0.0, 120.0),
+    tau=st.floats(5.0, 120.0),
+)
+def test_property_random_integrating_recovered(gain: float, theta: float, tau: float) -> None:
+    """Any integrating process with a lag, in a plausible range, is recovered exactly."""
+    true = ProcessModel("integrating", gain, theta, tau)
+    u = prbs(1000, max(2, math.ceil(tau / TS)), 2.0, nbits=6)
+    y = true.simulate(u, TS)
+    result = fit(y, {"mv": u}, TS, model="integrating")
+    assert_recovered(result.paths[0].model, true, tol=1e-5)
