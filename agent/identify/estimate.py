@@ -372,10 +372,12 @@ class _Scan:
 def _scan(
     prob: _Separable, nats: list[FloatArray], i: int, theta_max: float, tau_max: float, points: int
 ) -> _Scan:
-    # At least `points` points, and no coarser than half the fitted lag (up to 200
-    # points): a minimum narrower than the grid is a minimum the scan cannot see.
+    # At least `points` points, and no coarser than half the fitted lag (up to 100
+    # points, 60 for each path of a MISO fit): a minimum narrower than the grid is a
+    # minimum the scan cannot see.
     lag = float(nats[i][1])
-    step = max(prob.ts, min(theta_max / max(points - 1, 1), lag / 2.0), theta_max / 199.0)
+    cap = 100 if len(nats) == 1 else 60
+    step = max(prob.ts, min(theta_max / max(points - 1, 1), lag / 2.0), theta_max / (cap - 1))
     thetas = np.arange(0.0, theta_max + 1e-9, step)
     # Walk out from the fitted deadtime both ways, each point warm-started from its
     # neighbour with a narrow lag window (a profile is smooth between its minima).
@@ -496,7 +498,9 @@ def _fit_structures(
             sc = _scan(prob, nats, i, theta_max, tau_max, opts.scan_points)
             # Refine from the three lowest minima of the profile: a grid point beside a
             # narrow minimum can look worse than the fit the gradient found.
+            # Minima more than 1.5 times worse than the fit are not worth the refinement.
             minima = sorted(_local_minima(sc.sse), key=lambda j: sc.sse[j])[:3]
+            minima = [j for j in minima if sc.sse[j] < 1.5 * sc.reference]
             improved = False
             for j in minima:
                 if abs(float(sc.thetas[j]) - float(nats[i][0])) <= sc.thetas[1] - sc.thetas[0]:
