@@ -12,6 +12,7 @@ caller (the CLI, the service) can catch one type and print one clear message::
     │   ├── TransportError          the connection failed, timed out or was lost
     │   └── PlantRejectedError      the server answered with a bad status code
     ├── GuardRefusedError           the guard refused a write before it was sent
+    ├── SignalDesignError           a test signal cannot be designed inside the limits
     └── SimulationError             the simulated plant was asked something impossible
 
 "Refused by the guard", "rejected by the plant" and "transport failed" are kept apart
@@ -31,6 +32,7 @@ __all__ = [
     "PlantFileError",
     "PlantRejectedError",
     "SettingsError",
+    "SignalDesignError",
     "SimulationError",
     "StepAgentError",
     "TransportError",
@@ -111,6 +113,10 @@ class PlantRejectedError(DcsError):
 
 class GuardRefusedError(StepAgentError):
     """The guard refused a write before it was sent to the plant."""
+
+
+class SignalDesignError(StepAgentError):
+    """A test signal cannot be designed within the approved envelope; says why."""
 
 
 class SimulationError(StepAgentError):
