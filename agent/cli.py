@@ -14,6 +14,7 @@ import signal
 import sys
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 from agent.errors import StepAgentError
 from agent.logs import configure_logging
@@ -59,7 +60,84 @@ def _build_parser() -> argparse.ArgumentParser:
     fit.add_argument("--model", choices=["auto", "fopdt", "integrating", "sopdt"], default="auto")
     fit.add_argument("--json", action="store_true", help="print one JSON object")
     fit.add_argument("--time-unit", choices=["min", "s"], default="min", help="for the summary")
+    design = sub.add_parser("design", help="design the test signals of a plan")
+    design.add_argument("plan", type=Path, help="plan file (YAML)")
+    design.add_argument("--json", action="store_true", help="print one JSON object")
+    design.add_argument("--plot", type=Path, help="draw the schedules into this PNG")
     return parser
+
+
+def _run_design(args: argparse.Namespace) -> None:
+    import json
+    from dataclasses import asdict
+
+    from agent.plan import load_plan
+    from agent.signals.plan_design import design_plan
+
+    plan = load_plan(args.plan)
+    designs = design_plan(plan)
+    if args.json:
+        out = {
+            "plan": plan.name,
+            "mvs": [
+                {
+                    "mv": d.mv,
+                    "schedule": asdict(d.schedule),
+                    "report": asdict(d.report),
+                    "alternatives": {
+                        k: (asdict(v) if not isinstance(v, str) else {"refused": v})
+                        for k, v in d.alternatives.items()
+                    },
+                }
+                for d in designs
+            ],
+        }
+        print(json.dumps(out))
+    else:
+        for d in designs:
+            print(f"{d.mv}: {d.schedule.kind}, {d.schedule.rule}")
+            print(
+                f"  {'kind':<10}{'duration':>10}{'moves':>7}{'largest':>9}"
+                f"{'PV excursion':>14}{'gain ±95% (CRB)':>17}"
+            )
+            rows = {d.schedule.kind: d.report, **d.alternatives}
+            for kind, rep in rows.items():
+                mark = "*" if kind == d.schedule.kind else " "
+                if isinstance(rep, str):
+                    print(f"  {kind:<8}{mark} refused: {rep}")
+                    continue
+                exc = f"{rep.pv_excursion:.3g}" if rep.pv_excursion is not None else "-"
+                ci = (
+                    f"{rep.gain_ci95_halfwidth:.3g}" if rep.gain_ci95_halfwidth is not None else "-"
+                )
+                print(
+                    f"  {kind:<8}{mark} {rep.duration_s / 3600:>8.2f} h{rep.moves:>7}"
+                    f"{rep.largest_move:>9.3g}{exc:>14}{ci:>17}"
+                )
+    if args.plot:
+        _plot_designs(designs, plan.scan_s, args.plot)
+        print(f"schedules drawn in {args.plot}")
+
+
+def _plot_designs(designs: list[Any], scan_s: float, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    fig, axes = plt.subplots(len(designs), 1, figsize=(10, 2.6 * len(designs)), squeeze=False)
+    for ax, d in zip(axes[:, 0], designs, strict=True):
+        u = d.schedule.sample(scan_s)
+        t = np.arange(len(u)) * scan_s / 60.0
+        ax.step(t, u, where="post")
+        ax.set_title(f"{d.mv}: {d.schedule.kind}")
+        ax.set_xlabel("time (min)")
+        ax.set_ylabel(d.mv)
+        ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
 
 
 def _run_fit(args: argparse.Namespace) -> None:
@@ -148,6 +226,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                 asyncio.run(_run_sim(args, settings))
         elif args.command == "fit":
             _run_fit(args)
+        elif args.command == "design":
+            _run_design(args)
     except StepAgentError as exc:
         print(f"stepagent: {exc}", file=sys.stderr)
         return 2

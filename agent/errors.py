@@ -7,6 +7,7 @@ caller (the CLI, the service) can catch one type and print one clear message::
     ├── ConfigError                 bad input: names the field, the value and why
     │   ├── PlantFileError          a simulated plant definition (config/plants/*.yaml)
     │   ├── DataFileError           a data file to fit (CSV or parquet)
+    │   ├── PlanError               a test plan (config/plans/*.yaml)
     │   └── SettingsError           STEPAGENT_* environment or .env
     ├── DcsError                    talking to the DCS / OPC UA server
     │   ├── TransportError          the connection failed, timed out or was lost
@@ -29,6 +30,7 @@ __all__ = [
     "DataFileError",
     "DcsError",
     "GuardRefusedError",
+    "PlanError",
     "PlantFileError",
     "PlantRejectedError",
     "SettingsError",
@@ -72,6 +74,10 @@ class ConfigError(StepAgentError):
 
 class PlantFileError(ConfigError):
     """A simulated plant definition is invalid."""
+
+
+class PlanError(ConfigError):
+    """A test plan is invalid or asks for what its limits cannot allow."""
 
 
 class DataFileError(ConfigError):

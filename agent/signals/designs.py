@@ -53,7 +53,9 @@ def _schedule(kind: str, base: float, slot_s: float, levels: FloatArray, rule: s
     return Schedule(kind, base, tuple(times), tuple(values), len(levels) * slot_s, rule)
 
 
-def _amplitude_fits(base: float, amplitude: float, env: MvEnvelope, name: str) -> None:
+def _amplitude_fits(
+    base: float, amplitude: float, env: MvEnvelope, name: str, swing: float = 2.0
+) -> None:
     if amplitude <= 0:
         raise SignalDesignError(f"{name}: the amplitude must be > 0, got {amplitude}")
     if base - amplitude < env.low - 1e-9 or base + amplitude > env.high + 1e-9:
@@ -61,10 +63,10 @@ def _amplitude_fits(base: float, amplitude: float, env: MvEnvelope, name: str) -
             f"{name}: base {base:g} ± amplitude {amplitude:g} does not fit inside the limits "
             f"{env.low:g} .. {env.high:g}"
         )
-    if 2.0 * amplitude > env.max_move + 1e-9:
+    if swing * amplitude > env.max_move + 1e-9:
         raise SignalDesignError(
-            f"{name}: a swing of 2 × {amplitude:g} exceeds the maximum move {env.max_move:g}; "
-            f"use an amplitude of at most {env.max_move / 2:g}"
+            f"{name}: a swing of {swing:g} × {amplitude:g} exceeds the maximum move "
+            f"{env.max_move:g}; use an amplitude of at most {env.max_move / swing:g}"
         )
 
 
@@ -217,9 +219,9 @@ def steps(
     ------
     SignalDesignError
         When the duration does not allow one hold to steady state, or the amplitude
-        does not fit.
+        does not fit. A move from one step to the next is limited to the maximum move.
     """
-    _amplitude_fits(base, amplitude, env, name)
+    _amplitude_fits(base, amplitude, env, name, swing=1.0)
     steady = deadtime_s + 5.0 * lag_s
     if steady > duration_s or duration_s > env.max_duration_s + 1e-9:
         raise SignalDesignError(

@@ -1,0 +1,252 @@
+"""The test plan an operator approves: what may move, how far, and what is watched.
+
+A plan (``config/plans/*.yaml``) names the server, the tag map and the DCS's mode
+numbers, each MV with its envelope and signal, the CVs with hard limits, the DVs to
+record, the scan, the longest test and the checks' settings. It is validated with one
+message per bad field (name, value, why), including combinations no engineer should
+approve: inverted limits, an amplitude that cannot fit, a hold shorter than the scan, a
+closed-loop test that writes an OP, an open-loop test that writes an SP.
+
+Tag convention: a logical tag ``TAG.PARAM`` maps to the string NodeId ``TAG.PARAM`` in
+the plan's namespace URI unless the tag map says otherwise.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated, Any, Literal
+
+import yaml
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+
+from agent.errors import PlanError
+from agent.identify.models import ProcessModel
+from agent.signals.schedule import MvEnvelope
+
+__all__ = ["MvPlan", "Plan", "load_plan", "parse_plan"]
+
+Positive = Annotated[float, Field(gt=0.0, allow_inf_nan=False)]
+NonNegative = Annotated[float, Field(ge=0.0, allow_inf_nan=False)]
+Finite = Annotated[float, Field(allow_inf_nan=False)]
+ModeName = Literal["MAN", "AUTO", "CAS"]
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class ServerPlan(_Strict):
+    """Where the DCS is and how to talk to it (the password comes from settings)."""
+
+    endpoint: str = "opc.tcp://127.0.0.1:4840/stepagent/sim"
+    namespace_uri: str = "urn:stepagent:sim"
+    policy: Literal["Basic256Sha256", "Aes256Sha256RsaPss", "None"] = "Basic256Sha256"
+    mode: Literal["Sign", "SignAndEncrypt", "None"] = "SignAndEncrypt"
+    username: str | None = "operator"
+    server_certificate: Path | None = None
+    trust_on_first_use: bool = False
+
+    @model_validator(mode="after")
+    def _consistent(self) -> ServerPlan:
+        if (self.policy == "None") != (self.mode == "None"):
+            raise ValueError("policy None goes with mode None, and only with it")
+        if not self.endpoint.startswith("opc.tcp://"):
+            raise ValueError(f"endpoint must be opc.tcp://..., got {self.endpoint!r}")
+        return self
+
+
+class PriorPlan(_Strict):
+    """Prior dynamics, when known (from an earlier test or a process engineer)."""
+
+    type: Literal["fopdt", "integrating"] = "fopdt"
+    gain: Finite
+    deadtime_s: NonNegative
+    lag_s: NonNegative
+    noise_sd: Positive | None = Field(
+        default=None, description="expected PV noise, for the predicted gain interval"
+    )
+
+    def model(self) -> ProcessModel:
+        """As a :class:`ProcessModel`."""
+        return ProcessModel(self.type, self.gain, self.deadtime_s, self.lag_s)
+
+
+class SignalPlan(_Strict):
+    """The test signal of one MV."""
+
+    kind: Literal["prbs", "gbn", "steps", "doublets"] = "prbs"
+    amplitude: Positive
+    periods: Annotated[int, Field(ge=2)] = 2
+    seed: int = 0
+    pv_margin: Positive | None = None
+
+
+class MvPlan(_Strict):
+    """One MV: the node written, the loop's mode, the envelope and the signal."""
+
+    tag: str
+    write: Literal["OP", "SP"]
+    mode: ModeName
+    low: Finite
+    high: Finite
+    max_move: Positive
+    min_hold_s: Positive
+    signal: SignalPlan
+    prior: PriorPlan | None = None
+
+    @property
+    def node(self) -> str:
+        """The logical tag written: ``TAG.OP`` or ``TAG.SP``."""
+        return f"{self.tag}.{self.write}"
+
+    @model_validator(mode="after")
+    def _consistent(self) -> MvPlan:
+        if not self.low < self.high:
+            raise ValueError(f"low {self.low:g} must be below high {self.high:g}")
+        if self.write == "OP" and self.mode != "MAN":
+            raise ValueError(
+                f"an open-loop test writes the OP of a loop in MAN; {self.mode} writes the SP "
+                "(a closed-loop test must not write an OP)"
+            )
+        if self.write == "SP" and self.mode != "AUTO":
+            raise ValueError(f"a closed-loop test writes the SP of a loop in AUTO, not {self.mode}")
+        a = self.signal.amplitude
+        if 2.0 * a > self.high - self.low:
+            raise ValueError(
+                f"amplitude {a:g} cannot fit inside {self.low:g} .. {self.high:g} "
+                f"(a swing of {2 * a:g})"
+            )
+        if self.signal.kind in ("prbs", "gbn") and 2.0 * a > self.max_move:
+            raise ValueError(f"a ±{a:g} {self.signal.kind} swings {2 * a:g}, above max_move")
+        if self.signal.kind == "doublets" and self.signal.pv_margin is None:
+            raise ValueError("doublets need signal.pv_margin (the level excursion allowed)")
+        if self.signal.kind != "steps" and self.prior is None:
+            raise ValueError(f"a {self.signal.kind} is timed from the prior dynamics: give prior")
+        return self
+
+    def envelope(self, scan_s: float, max_duration_s: float) -> MvEnvelope:
+        """The envelope for signal design."""
+        return MvEnvelope(
+            self.low, self.high, self.max_move, self.min_hold_s, max_duration_s, scan_s
+        )
+
+
+class CvPlan(_Strict):
+    """A CV watched during the test, with hard limits."""
+
+    tag: str
+    low: Finite
+    high: Finite
+
+    @model_validator(mode="after")
+    def _ordered(self) -> CvPlan:
+        if not self.low < self.high:
+            raise ValueError(f"low {self.low:g} must be below high {self.high:g}")
+        return self
+
+
+class ChecksPlan(_Strict):
+    """Settings of the pre-test gate, with sensible defaults."""
+
+    window_s: Positive | None = Field(
+        default=None, description="steady-state and oscillation window; default the settling time"
+    )
+    r_steady: Positive = 2.0
+    r_unsteady: Positive = 2.5
+    regularity_limit: Positive = 1.0
+    compression_unknown: Literal["WARN", "FAIL"] = "FAIL"
+    cv_margin_fraction: Annotated[float, Field(ge=0.0, lt=0.5)] = 0.05
+    max_bad_fraction: Annotated[float, Field(ge=0.0, le=1.0)] = 0.0
+
+
+def _default_modes() -> dict[ModeName, int]:
+    return {"MAN": 0, "AUTO": 1, "CAS": 2}
+
+
+class Plan(_Strict):
+    """The whole plan."""
+
+    name: str
+    description: str = ""
+    server: ServerPlan = ServerPlan()
+    modes: dict[ModeName, int] = Field(default_factory=_default_modes)
+    tags: dict[str, str] = Field(default_factory=dict, description="logical tag -> NodeId")
+    mvs: list[MvPlan] = Field(min_length=1)
+    cvs: list[CvPlan] = Field(default_factory=list)
+    dvs: list[str] = Field(default_factory=list)
+    required_modes: dict[str, ModeName] = Field(default_factory=dict)
+    scan_s: Positive
+    max_duration_s: Positive
+    checks: ChecksPlan = ChecksPlan()
+
+    @model_validator(mode="after")
+    def _consistent(self) -> Plan:
+        for i, mv in enumerate(self.mvs):
+            if mv.min_hold_s < self.scan_s:
+                raise ValueError(
+                    f"mvs.{i}: min_hold_s {mv.min_hold_s:g} s is below the scan {self.scan_s:g} s"
+                )
+        tags = [mv.tag for mv in self.mvs]
+        if len(set(tags)) != len(tags):
+            raise ValueError(f"an MV is listed twice: {tags}")
+        if len(set(self.modes.values())) != len(self.modes):
+            raise ValueError(f"two modes share a number: {self.modes}")
+        for mv in self.mvs:
+            if mv.tag in self.required_modes and self.required_modes[mv.tag] != mv.mode:
+                raise ValueError(
+                    f"required_modes says {mv.tag} {self.required_modes[mv.tag]}, its MV says "
+                    f"{mv.mode}"
+                )
+        return self
+
+    def node_id(self, logical: str) -> str:
+        """The NodeId string for a logical tag (``ns`` filled in by the client)."""
+        return self.tags.get(logical, logical)
+
+    def recorded_tags(self) -> list[str]:
+        """Every tag recorded: MVs (and their loops' PV, SP, OP, MODE), CVs, DVs."""
+        out: list[str] = []
+        for mv in self.mvs:
+            out += [f"{mv.tag}.{p}" for p in ("PV", "SP", "OP", "MODE")]
+        out += [cv.tag for cv in self.cvs] + list(self.dvs)
+        out += [f"{t}.MODE" for t in self.required_modes]
+        return list(dict.fromkeys(out))
+
+
+def parse_plan(data: Any, source: str = "<plan>") -> Plan:
+    """Validate a plan already loaded from YAML.
+
+    Raises
+    ------
+    PlanError
+        Naming the first bad field, its value and why.
+    """
+    if not isinstance(data, dict):
+        raise PlanError(source, "", type(data).__name__, "a plan is a YAML mapping")
+    try:
+        return Plan.model_validate(data)
+    except ValidationError as exc:
+        err = exc.errors()[0]
+        msg = err["msg"].removeprefix("Value error, ")
+        field = ".".join(str(p) for p in err["loc"])
+        raise PlanError(source, field, err.get("input"), msg) from None
+
+
+def load_plan(path: Path | str) -> Plan:
+    """Read and validate a plan file.
+
+    Raises
+    ------
+    PlanError
+        When the file is missing, not YAML, or not a valid plan.
+    """
+    p = Path(path)
+    try:
+        text = p.read_text(encoding="utf-8")
+    except OSError as exc:
+        raise PlanError(str(p), "", str(p), f"cannot read the file ({exc.strerror})") from None
+    try:
+        data = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        raise PlanError(str(p), "", p.name, f"not valid YAML: {exc}") from None
+    return parse_plan(data, str(p))

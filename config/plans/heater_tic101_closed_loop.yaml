@@ -1,0 +1,20 @@
+# Closed-loop test of TIC-101: the loop stays in AUTO and its SP is stepped. The model
+# fitted afterwards is still PV against OP, never PV against SP.
+name: TIC-101 closed loop
+description: Heater outlet temperature, TIC-101 in AUTO, SP steps
+mvs:
+  - tag: TIC-101
+    write: SP
+    mode: AUTO
+    low: 340.0
+    high: 360.0
+    max_move: 8.0
+    min_hold_s: 300.0
+    signal: {kind: steps, amplitude: 6.0, seed: 1}
+    prior: {gain: 2.0, deadtime_s: 270.0, lag_s: 180.0, noise_sd: 0.25}
+cvs:
+  - {tag: TIC-101.PV, low: 320.0, high: 380.0}
+dvs: [FI-102.PV]
+required_modes: {TIC-101: AUTO, FIC-101: CAS, AIC-103: MAN}
+scan_s: 6.0
+max_duration_s: 21600.0

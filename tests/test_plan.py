@@ -1,0 +1,108 @@
+"""Test plans: the shipped ones load; bad ones get one clear message; design from a plan."""
+
+from __future__ import annotations
+
+import copy
+import json
+from pathlib import Path
+from typing import Any
+
+import pytest
+import yaml
+
+from agent.cli import main
+from agent.errors import PlanError
+from agent.plan import load_plan, parse_plan
+from agent.signals.plan_design import design_plan
+
+PLANS = Path(__file__).resolve().parents[1] / "config" / "plans"
+SHIPPED = sorted(PLANS.glob("*.yaml"))
+
+
+@pytest.mark.parametrize("path", SHIPPED, ids=lambda p: p.stem)
+def test_shipped_plans_load_and_design(path: Path) -> None:
+    """Open loop, closed loop and the cascade secondary: each validates and designs."""
+    plan = load_plan(path)
+    (design,) = design_plan(plan)
+    assert design.schedule.duration_s <= plan.max_duration_s
+    design.schedule.check(plan.mvs[0].envelope(plan.scan_s, plan.max_duration_s))
+
+
+def base() -> dict[str, Any]:
+    data: dict[str, Any] = yaml.safe_load((PLANS / "heater_tic101_open_loop.yaml").read_text())
+    return data
+
+
+CASES = [
+    ("limits inverted", lambda d: d["mvs"][0].update(low=70.0), "mvs.0", "below high"),
+    (
+        "amplitude too big",
+        lambda d: d["mvs"][0]["signal"].update(amplitude=11.0),
+        "mvs.0",
+        "cannot fit",
+    ),
+    ("hold below scan", lambda d: d["mvs"][0].update(min_hold_s=3.0), "", "below the scan"),
+    (
+        "closed loop writes OP",
+        lambda d: d["mvs"][0].update(mode="AUTO"),
+        "mvs.0",
+        "must not write an OP",
+    ),
+    (
+        "open loop writes SP",
+        lambda d: d["mvs"][0].update(write="SP", mode="MAN"),
+        "mvs.0",
+        "in AUTO",
+    ),
+    ("unknown field", lambda d: d["mvs"][0].update(amplitud=3), "mvs.0.amplitud", "Extra inputs"),
+    ("no prior for prbs", lambda d: d["mvs"][0].pop("prior"), "mvs.0", "give prior"),
+    (
+        "bad policy pair",
+        lambda d: d.setdefault("server", {}).update(policy="None"),
+        "server",
+        "policy None",
+    ),
+    ("mode clash", lambda d: d["required_modes"].update({"TIC-101": "AUTO"}), "", "required_modes"),
+]
+
+
+@pytest.mark.parametrize(("name", "mutate", "field", "why"), CASES, ids=[c[0] for c in CASES])
+def test_bad_plan_gets_one_clear_message(name: str, mutate: Any, field: str, why: str) -> None:
+    """The error names the field and says why, on one line."""
+    data = copy.deepcopy(base())
+    mutate(data)
+    with pytest.raises(PlanError) as info:
+        parse_plan(data, "plan.yaml")
+    assert info.value.field == field
+    assert why in str(info.value)
+    assert "\n" not in str(info.value)
+
+
+def test_design_command_prints_and_draws(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """`stepagent design` compares the kinds, marks the plan's, and draws the schedule."""
+    png = tmp_path / "design.png"
+    plan = str(PLANS / "heater_tic101_open_loop.yaml")
+    assert main(["design", plan, "--plot", str(png)]) == 0
+    out = capsys.readouterr().out
+    assert "prbs    *" in out
+    assert "gbn" in out
+    assert "steps" in out
+    assert png.stat().st_size > 1000
+    assert main(["design", plan, "--json"]) == 0
+    data = json.loads(capsys.readouterr().out)
+    assert data["mvs"][0]["report"]["kind"] == "prbs"
+    assert data["mvs"][0]["report"]["gain_ci95_halfwidth"] > 0
+
+
+def test_design_command_bad_plan_is_one_line(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """A bad plan is one line on stderr and exit status 2."""
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("name: x\nscan_s: 6\nmax_duration_s: 100\nmvs: []\n")
+    assert main(["design", str(bad)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1
+    assert "mvs" in err[0]
