@@ -16,12 +16,12 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
-import yaml
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from agent.errors import PlanError
 from agent.identify.models import ProcessModel
 from agent.signals.schedule import MvEnvelope
+from agent.yamlfile import load_model, parse_model
 
 __all__ = ["MvPlan", "Plan", "load_plan", "parse_plan"]
 
@@ -221,32 +221,15 @@ def parse_plan(data: Any, source: str = "<plan>") -> Plan:
     PlanError
         Naming the first bad field, its value and why.
     """
-    if not isinstance(data, dict):
-        raise PlanError(source, "", type(data).__name__, "a plan is a YAML mapping")
-    try:
-        return Plan.model_validate(data)
-    except ValidationError as exc:
-        err = exc.errors()[0]
-        msg = err["msg"].removeprefix("Value error, ")
-        field = ".".join(str(p) for p in err["loc"])
-        raise PlanError(source, field, err.get("input"), msg) from None
+    return parse_model(data, Plan, PlanError, source, "a plan")
 
 
 def load_plan(path: Path | str) -> Plan:
-    """Read and validate a plan file.
+    """Read and validate a plan file (``config/plans/*.yaml``).
 
     Raises
     ------
     PlanError
         When the file is missing, not YAML, or not a valid plan.
     """
-    p = Path(path)
-    try:
-        text = p.read_text(encoding="utf-8")
-    except OSError as exc:
-        raise PlanError(str(p), "", str(p), f"cannot read the file ({exc.strerror})") from None
-    try:
-        data = yaml.safe_load(text)
-    except yaml.YAMLError as exc:
-        raise PlanError(str(p), "", p.name, f"not valid YAML: {exc}") from None
-    return parse_plan(data, str(p))
+    return load_model(path, Plan, PlanError, "a plan")

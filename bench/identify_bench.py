@@ -32,6 +32,7 @@ import numpy.typing as npt
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from agent.identify import ProcessModel, fit
+from agent.identify.crb import cramer_rao
 from agent.identify.textbook import METHODS, textbook
 from tests.identify.signals import prbs, steps
 
@@ -47,29 +48,6 @@ def designs() -> dict[str, FloatArray]:
         "PRBS (6 bits, 48 s switching)": prbs(N, 8, 5.0, nbits=6),
         "single step at 10 min": steps(N, 100, 5.0),
     }
-
-
-def crb(u: FloatArray, sigma: float) -> FloatArray:
-    """Cramér-Rao bound of (K, θ, τ) for the output-error problem with bias and x0."""
-    base = np.array([TRUE.gain, TRUE.deadtime_s, TRUE.lag_s])
-
-    def out(p: FloatArray) -> FloatArray:
-        return ProcessModel("fopdt", float(p[0]), float(p[1]), float(p[2])).simulate(u, TS)
-
-    cols = []
-    for j in range(3):
-        h = 1e-4 * base[j]
-        up, dn = base.copy(), base.copy()
-        up[j] += h
-        dn[j] -= h
-        cols.append((out(up) - out(dn)) / (2 * h))
-    k = np.arange(len(u))
-    cols.append(np.ones(len(u)))
-    cols.append(math.exp(-TS / TRUE.lag_s) ** k)
-    j_mat = np.column_stack(cols)
-    cov = sigma**2 * np.linalg.inv(j_mat.T @ j_mat)
-    out_diag: FloatArray = np.diag(cov)[:3]
-    return out_diag
 
 
 def sippy_arx(y: FloatArray, u: FloatArray) -> ProcessModel | None:
@@ -103,7 +81,8 @@ def monte_carlo(runs: int) -> None:
     for name, u in designs().items():
         clean = TRUE.simulate(u, TS)
         sigma = float(np.std(clean)) / 10.0
-        bound = crb(u, sigma)
+        b = cramer_rao(TRUE, u, TS, sigma)
+        bound = np.array([b.gain, b.deadtime_s, b.lag_s]) ** 2
         est = np.zeros((runs, 3))
         t0 = time.perf_counter()
         for r in range(runs):

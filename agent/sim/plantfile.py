@@ -22,8 +22,7 @@ from datetime import UTC, datetime
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
-import yaml
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
 from agent.errors import PlantFileError
 from agent.sim.blocks import (
@@ -39,6 +38,7 @@ from agent.sim.compression import CompressionSpec
 from agent.sim.measurement import MeasurementSpec
 from agent.sim.pid import Action, Mode, PidTuning
 from agent.sim.valve import ValveSpec
+from agent.yamlfile import load_model, parse_model
 
 __all__ = [
     "IndicatorDef",
@@ -386,55 +386,23 @@ class PlantFile(_Strict):
         return self.model_copy(update={"loops": loops, "indicators": inds})
 
 
-def _field_path(loc: tuple[int | str, ...]) -> str:
-    return ".".join(str(p) for p in loc)
-
-
 def parse_plant(data: Any, source: str = "<plant>") -> PlantFile:
     """Validate a plant description already loaded from YAML.
-
-    Parameters
-    ----------
-    data
-        The mapping read from the file.
-    source
-        Where it came from, for messages.
 
     Raises
     ------
     PlantFileError
         Naming the first bad field, its value and why.
     """
-    if not isinstance(data, dict):
-        raise PlantFileError(source, "", type(data).__name__, "a plant file is a YAML mapping")
-    try:
-        return PlantFile.model_validate(data)
-    except ValidationError as exc:
-        err = exc.errors()[0]
-        msg = err["msg"].removeprefix("Value error, ")
-        raise PlantFileError(source, _field_path(err["loc"]), err.get("input"), msg) from None
+    return parse_model(data, PlantFile, PlantFileError, source, "a plant file")
 
 
 def load_plant_file(path: Path | str) -> PlantFile:
-    """Read and validate a plant file.
-
-    Parameters
-    ----------
-    path
-        A YAML file, e.g. ``config/plants/fired_heater.yaml``.
+    """Read and validate a plant file (``config/plants/*.yaml``).
 
     Raises
     ------
     PlantFileError
         When the file is missing, is not YAML, or does not describe a valid plant.
     """
-    p = Path(path)
-    try:
-        text = p.read_text(encoding="utf-8")
-    except OSError as exc:
-        raise PlantFileError(str(p), "", str(p), f"cannot read the file ({exc.strerror})") from None
-    try:
-        data = yaml.safe_load(text)
-    except yaml.YAMLError as exc:
-        raise PlantFileError(str(p), "", p.name, f"not valid YAML: {exc}") from None
-    return parse_plant(data, str(p))
+    return load_model(path, PlantFile, PlantFileError, "a plant file")
