@@ -60,11 +60,46 @@ def _build_parser() -> argparse.ArgumentParser:
     fit.add_argument("--model", choices=["auto", "fopdt", "integrating", "sopdt"], default="auto")
     fit.add_argument("--json", action="store_true", help="print one JSON object")
     fit.add_argument("--time-unit", choices=["min", "s"], default="min", help="for the summary")
+    check = sub.add_parser("check", help="run the pre-test gate of a plan against its server")
+    check.add_argument("plan", type=Path, help="plan file (YAML)")
+    check.add_argument("--json", action="store_true", help="print one JSON object")
     design = sub.add_parser("design", help="design the test signals of a plan")
     design.add_argument("plan", type=Path, help="plan file (YAML)")
     design.add_argument("--json", action="store_true", help="print one JSON object")
     design.add_argument("--plot", type=Path, help="draw the schedules into this PNG")
     return parser
+
+
+def dcs_client(plan: Any, settings: Settings) -> Any:
+    """A DCS client for a plan's server, credentials from settings."""
+    from agent.dcs.client import DcsClient
+
+    srv = plan.server
+    return DcsClient(
+        srv.endpoint,
+        srv.namespace_uri,
+        policy=srv.policy,
+        mode=srv.mode,
+        username=srv.username,
+        password=settings.opcua_password,
+        pki_dir=settings.data_dir / "pki",
+        server_certificate=srv.server_certificate,
+        trust_on_first_use=srv.trust_on_first_use,
+        node_ids=plan.tags,
+    )
+
+
+async def _run_check(args: argparse.Namespace, settings: Settings) -> int:
+    import json
+
+    from agent.checks.gate import run_gate
+    from agent.plan import load_plan
+
+    plan = load_plan(args.plan)
+    async with dcs_client(plan, settings) as dcs:
+        report = await run_gate(plan, dcs)
+    print(json.dumps(report.to_dict(), default=float) if args.json else report.table())
+    return 0 if report.go else 1
 
 
 def _run_design(args: argparse.Namespace) -> None:
@@ -215,7 +250,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     Returns
     -------
     int
-        Exit status: 0 on success, 2 on a reported error.
+        Exit status: 0 on success, 1 when the pre-test gate says NO-GO, 2 on a reported
+        error.
     """
     args = _build_parser().parse_args(argv)
     try:
@@ -228,6 +264,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             _run_fit(args)
         elif args.command == "design":
             _run_design(args)
+        elif args.command == "check":
+            return asyncio.run(_run_check(args, settings))
     except StepAgentError as exc:
         print(f"stepagent: {exc}", file=sys.stderr)
         return 2

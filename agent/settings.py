@@ -48,6 +48,9 @@ class Settings(BaseSettings):
     config_dir: Path = Field(default_factory=repo_config_dir)
     log_format: Literal["console", "json"] = "console"
     log_level: Literal["debug", "info", "warning", "error"] = "info"
+    opcua_password: SecretStr | None = Field(
+        default=None, description="Password of the plan's OPC UA user (the agent's login)."
+    )
     sim_users: dict[str, SecretStr] = Field(
         default_factory=dict,
         description=(

@@ -7,6 +7,7 @@ import json
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pytest
 import yaml
 
@@ -106,3 +107,23 @@ def test_design_command_bad_plan_is_one_line(
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1
     assert "mvs" in err[0]
+
+
+@pytest.mark.parametrize("kind", ["prbs", "gbn", "steps"])
+def test_several_mvs_in_one_plan_are_designed_uncorrelated(kind: str) -> None:
+    """Two MVs moved together: below 2/√N cross-correlation at the switching rate."""
+    from agent.signals import correlation_bound
+
+    data = base()
+    second = copy.deepcopy(data["mvs"][0])
+    second["tag"] = "AIC-103"
+    data["mvs"].append(second)
+    for mv in data["mvs"]:
+        mv["signal"]["kind"] = kind
+    data["required_modes"] = {"TIC-101": "MAN", "AIC-103": "MAN", "FIC-101": "CAS"}
+    plan = parse_plan(data, "two.yaml")
+    designs = design_plan(plan)
+    dt = 60.0  # the plan's minimum hold
+    n = min(len(d.schedule.sample(dt)) for d in designs)
+    lags = round((270.0 + 4 * 180.0) / dt)
+    assert correlation_bound([d.schedule for d in designs], dt, lags) < 2.0 / np.sqrt(n)

@@ -10,6 +10,7 @@ external disturbance.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 
 import numpy as np
@@ -153,6 +154,16 @@ def room_to_move(
 
     For an MV, ``needed`` is the planned amplitude; for a CV, the predicted excursion.
     """
+    if not math.isfinite(value):
+        return CheckResult(
+            "room-to-move",
+            tag,
+            Status.FAIL,
+            value,
+            needed,
+            "",
+            f"{tag} has no good value: cannot tell where it is",
+        )
     room = min(value - low, high - value) - margin
     if room < needed:
         return CheckResult(

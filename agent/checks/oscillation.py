@@ -126,7 +126,8 @@ def oscillation(
             o.regularity,
             regularity_limit,
             "",
-            f"{tag} oscillates regularly: period {o.period_s / 60:.1f} min, amplitude "
+            f"{tag} oscillates regularly: period {o.period_s:.0f} s ({o.period_s / 60:.1f} min), "
+            f"amplitude "
             f"{o.amplitude:.3g} (regularity {o.regularity:.2f} > {regularity_limit:g})",
         )
     if error is not None and iae_limit is not None:

@@ -6,11 +6,12 @@ The one place that turns a plan's ``signal`` section into a :class:`Schedule`; t
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 from agent.errors import SignalDesignError
 from agent.plan import MvPlan, Plan
-from agent.signals.analysis import DesignReport, report
+from agent.signals.analysis import DesignReport, correlation_bound, report
 from agent.signals.designs import doublets, gbn, prbs, steps
 from agent.signals.schedule import Schedule
 
@@ -40,9 +41,17 @@ class MvDesign:
 
 
 def design_mv(
-    plan: Plan, mv: MvPlan, kind: str, base: float, duration_s: float | None = None
+    plan: Plan,
+    mv: MvPlan,
+    kind: str,
+    base: float,
+    duration_s: float | None = None,
+    index: int = 0,
 ) -> Schedule:
     """The schedule of one kind for one MV of the plan, centred on ``base``.
+
+    ``index`` is the MV's place in the plan: each MV gets its own PRBS shift and GBN or
+    step seed, so several MVs moved together stay uncorrelated.
 
     Raises
     ------
@@ -55,12 +64,17 @@ def design_mv(
     lag = mv.prior.lag_s if mv.prior else plan.scan_s
     length = duration_s if duration_s is not None else plan.max_duration_s
     name = mv.node
+    seed = sig.seed + 7919 * index
     if kind == "prbs":
-        return prbs(name, base, sig.amplitude, env, theta, lag, periods=sig.periods)
+        # Shifted copies of one m-sequence: uncorrelated at lags below the shift.
+        shift = index * max(1, round((theta + 4.0 * lag) / max(env.min_hold_s, 1.0)) + 1)
+        return prbs(
+            name, base, sig.amplitude, env, theta, lag, periods=sig.periods, shift_bits=shift
+        )
     if kind == "gbn":
-        return gbn(name, base, sig.amplitude, env, theta, lag, length, seed=sig.seed)
+        return gbn(name, base, sig.amplitude, env, theta, lag, length, seed=seed)
     if kind == "steps":
-        return steps(name, base, sig.amplitude, env, theta, lag, length, seed=sig.seed)
+        return steps(name, base, sig.amplitude, env, theta, lag, length, seed=seed)
     if kind == "doublets":
         if mv.prior is None or sig.pv_margin is None:
             raise SignalDesignError(f"{name}: doublets need a prior and signal.pv_margin")
@@ -69,6 +83,27 @@ def design_mv(
 
 
 def design_plan(plan: Plan, bases: dict[str, float] | None = None) -> list[MvDesign]:
+    """Schedules of every MV (see :func:`_design_once`); for several MVs with random
+    signals, seeds are tried until the schedules are uncorrelated (at most 20 tries).
+
+    Raises
+    ------
+    SignalDesignError
+        When a signal cannot fit, or no seed makes the MVs uncorrelated.
+    """
+    last: SignalDesignError | None = None
+    for attempt in range(20 if len(plan.mvs) > 1 else 1):
+        try:
+            return _design_once(plan, bases, attempt)
+        except SignalDesignError as exc:
+            if "correlate" not in str(exc):
+                raise
+            last = exc
+    assert last is not None  # the loop ran and every try correlated
+    raise last
+
+
+def _design_once(plan: Plan, bases: dict[str, float] | None, attempt: int) -> list[MvDesign]:
     """Schedules of every MV, each centred on its current value (default: mid-range).
 
     Parameters
@@ -77,21 +112,18 @@ def design_plan(plan: Plan, bases: dict[str, float] | None = None) -> list[MvDes
         The plan.
     bases
         ``{node: current value}`` read from the DCS; offline, the middle of the limits.
-
-    Raises
-    ------
-    SignalDesignError
-        When the plan's own signal kind cannot fit.
+    attempt
+        Added to every seed (a new try when MVs correlate).
     """
-    out = []
-    for mv in plan.mvs:
+    out: list[MvDesign] = []
+    for index, mv in enumerate(plan.mvs):
         base = (bases or {}).get(mv.node, (mv.low + mv.high) / 2.0)
         # The prior is PV against OP: it predicts an open-loop test. In a closed-loop
         # test the PV follows the SP, so no prediction is made from it.
         open_loop = mv.prior is not None and mv.write == "OP"
         prior = mv.prior.model() if open_loop and mv.prior else None
         noise = mv.prior.noise_sd if open_loop and mv.prior else None
-        chosen = design_mv(plan, mv, mv.signal.kind, base)
+        chosen = design_mv(plan, mv, mv.signal.kind, base, index=index + 101 * attempt)
         rep = report(mv.node, chosen, plan.scan_s, prior, noise)
         alternatives: dict[str, DesignReport | str] = {}
         kinds = ["prbs", "gbn", "steps"] + (["doublets"] if mv.signal.pv_margin else [])
@@ -99,9 +131,34 @@ def design_plan(plan: Plan, bases: dict[str, float] | None = None) -> list[MvDes
             if kind == mv.signal.kind:
                 continue
             try:
-                alt = design_mv(plan, mv, kind, base, chosen.duration_s)
+                alt = design_mv(plan, mv, kind, base, chosen.duration_s, index + 101 * attempt)
                 alternatives[kind] = report(mv.node, alt, plan.scan_s, prior, noise)
             except SignalDesignError as exc:
                 alternatives[kind] = str(exc)
         out.append(MvDesign(mv.node, chosen, rep, alternatives))
+    _check_uncorrelated(plan, out)
     return out
+
+
+def _check_uncorrelated(plan: Plan, designs: list[MvDesign]) -> None:
+    """Refuse MVs whose schedules correlate above 2/√N over the lags that matter."""
+    if len(designs) < 2:
+        return
+    settle = max(
+        (mv.prior.deadtime_s + 4.0 * mv.prior.lag_s for mv in plan.mvs if mv.prior),
+        default=10.0 * plan.scan_s,
+    )
+    # Judged at the fastest the signals can switch (the shortest minimum hold): samples
+    # closer than that are not independent, and N counts independent samples.
+    dt = max(plan.scan_s, min(mv.min_hold_s for mv in plan.mvs))
+    dt = round(dt / plan.scan_s) * plan.scan_s
+    lags = max(1, round(settle / dt))
+    scheds = [d.schedule for d in designs]
+    n = min(len(s.sample(dt)) for s in scheds)
+    bound = 2.0 / math.sqrt(n)
+    worst = correlation_bound(scheds, dt, lags)
+    if worst >= bound:
+        raise SignalDesignError(
+            f"the MVs' schedules correlate up to {worst:.3f} over {lags} lags of {dt:g} s, "
+            f"above 2/√N = {bound:.3f}; use PRBS (shifted copies) or GBN for several MVs"
+        )

@@ -596,6 +596,16 @@ class SimServer:
     async def _m_compression(self, name: str, on: bool, comp_dev: float, exc_dev: float) -> Any:
         if not (comp_dev >= 0.0 and exc_dev >= 0.0):
             raise SimulationError("CompDev and ExcDev must be >= 0")
-        self.plant.set_compression(name, CompressionSpec(on, exc_dev, comp_dev))
-        await self._publish_compression(name)
+        await self.set_compression(name, CompressionSpec(on, exc_dev, comp_dev))
         return []
+
+    async def set_compression(self, name: str, spec: CompressionSpec) -> None:
+        """Switch a tag's historian compression and publish its properties.
+
+        Raises
+        ------
+        SimulationError
+            For a tag that is not historised.
+        """
+        self.plant.set_compression(name, spec)
+        await self._publish_compression(name)

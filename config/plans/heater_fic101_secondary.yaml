@@ -15,6 +15,6 @@ mvs:
 cvs:
   - {tag: FIC-101.PV, low: 3.0, high: 7.0}
   - {tag: TIC-101.PV, low: 320.0, high: 380.0}
-required_modes: {FIC-101: AUTO, AIC-103: MAN}
+required_modes: {FIC-101: AUTO, AIC-103: AUTO}
 scan_s: 1.0
 max_duration_s: 3600.0

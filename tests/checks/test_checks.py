@@ -84,7 +84,7 @@ def test_problem_loops_fail_oscillation_with_the_right_period(
         _, x = history(problems, f"{tag}.{param}", 3600)
         result = oscillation(f"{tag}.{param}", x, 1.0)
         assert result.status is Status.FAIL
-        got = float(result.message.split("period ")[1].split(" min")[0]) * 60.0
+        got = float(result.message.split("period ")[1].split(" s")[0])
         assert got == pytest.approx(period_s, rel=0.10)
 
 

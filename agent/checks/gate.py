@@ -1,0 +1,237 @@
+"""The pre-test gate: gather live values and history from the DCS, run every check.
+
+The only async part of ``agent/checks``; the checks themselves are the pure functions
+beside it. The gate says GO only when nothing FAILs.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from datetime import datetime, timedelta
+from typing import Any
+
+import numpy as np
+
+from agent.checks.compression import compression_from_data, compression_from_properties
+from agent.checks.health import (
+    frozen,
+    in_range,
+    quality,
+    room_to_move,
+    saturated,
+    stiction_suspected,
+)
+from agent.checks.oscillation import oscillation
+from agent.checks.result import CheckResult, Status
+from agent.checks.steady import SteadyStateSettings, steady_state
+from agent.dcs.client import DcsClient, Reading
+from agent.errors import PlantRejectedError
+from agent.plan import Plan
+
+__all__ = ["GateReport", "run_gate"]
+
+
+@dataclass(frozen=True)
+class GateReport:
+    """The gate's verdict.
+
+    Attributes
+    ----------
+    plan
+        The plan's name.
+    go
+        True when no check FAILed.
+    results
+        Every check's result, in the order run.
+    window_s
+        The history window the checks looked at, s.
+    """
+
+    plan: str
+    go: bool
+    results: tuple[CheckResult, ...]
+    window_s: float
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain data for JSON."""
+        return {
+            "plan": self.plan,
+            "verdict": "GO" if self.go else "NO-GO",
+            "window_s": self.window_s,
+            "results": [r.to_dict() for r in self.results],
+        }
+
+    def table(self) -> str:
+        """A readable table, the failures first."""
+        order = {Status.FAIL: 0, Status.WARN: 1, Status.PASS: 2}
+        rows = sorted(self.results, key=lambda r: order[r.status])
+        lines = [
+            f"{self.plan}: {'GO' if self.go else 'NO-GO'} (window {self.window_s / 60:.0f} min)"
+        ]
+        lines += [f"  {r.status.value:<5} {r.check:<18} {r.message}" for r in rows]
+        return "\n".join(lines)
+
+
+def _window(plan: Plan) -> float:
+    if plan.checks.window_s is not None:
+        return plan.checks.window_s
+    settle = [mv.prior.deadtime_s + 4.0 * mv.prior.lag_s for mv in plan.mvs if mv.prior]
+    return max([600.0, *settle])
+
+
+def _series(readings: list[Reading]) -> tuple[np.ndarray, np.ndarray, list[bool]]:
+    t0 = next((r.source_time for r in readings if r.source_time is not None), None)
+    times = np.array(
+        [(r.source_time - t0).total_seconds() if r.source_time and t0 else 0.0 for r in readings]
+    )
+    values = np.array([r.value for r in readings])
+    return times, values, [r.good for r in readings]
+
+
+async def _control_error(
+    dcs: DcsClient,
+    loop: str,
+    tag: str,
+    pv: np.ndarray,
+    start: datetime,
+    end: datetime,
+    eu_range: tuple[float, float] | None,
+    live: dict[str, Reading],
+) -> tuple[np.ndarray | None, float | None]:
+    """SP − PV of a loop in AUTO and Hägglund's IAE limit, for the second opinion.
+
+    Hägglund's limit is ``2a/ω_u`` with ``a`` one percent of the PV range and, the
+    ultimate frequency being unknown, ``ω_u = 2π/Ti`` from the loop's integral time.
+    """
+    if not tag.endswith(".PV") or eu_range is None or f"{loop}.SP" not in live:
+        return None, None
+    ti = (await dcs.read([f"{loop}.TI"]))[f"{loop}.TI"]
+    if not ti.good or not ti.value > 0:
+        return None, None
+    _, sp, _ = _series(await dcs.history(f"{loop}.SP", start, end))
+    n = min(len(sp), len(pv))
+    a = 0.01 * (eu_range[1] - eu_range[0])
+    return sp[-n:] - pv[-n:], 2.0 * a * ti.value / (2.0 * math.pi)
+
+
+async def run_gate(plan: Plan, dcs: DcsClient) -> GateReport:
+    """Run the gate against the plan's server.
+
+    Parameters
+    ----------
+    plan
+        The plan (its tags, limits and check settings).
+    dcs
+        A connected client.
+    """
+    results: list[CheckResult] = []
+    window = _window(plan)
+    tags = plan.recorded_tags()
+    live = await dcs.read(tags)
+    stamps = [r.source_time for r in live.values() if r.source_time is not None]
+    if not stamps:
+        raise PlantRejectedError(plan.server.endpoint, "no source timestamps", "live read")
+    end = max(stamps)
+    start = end - timedelta(seconds=window)
+    names = {v: k for k, v in plan.modes.items()}
+
+    # Modes, live.
+    for tag, mode in plan.required_modes.items():
+        r = live[f"{tag}.MODE"]
+        have = names.get(int(r.value), f"{r.value:g}") if r.good else r.status
+        status = Status.PASS if r.good and int(r.value) == plan.modes[mode] else Status.FAIL
+        results.append(
+            CheckResult(
+                "mode",
+                tag,
+                status,
+                r.value,
+                float(plan.modes[mode]),
+                "",
+                f"{tag} is in {have}"
+                + ("" if status is Status.PASS else f"; the plan needs {mode}"),
+            )
+        )
+
+    steady_settings = SteadyStateSettings(
+        r_steady=plan.checks.r_steady, r_unsteady=plan.checks.r_unsteady
+    )
+    loop_tags = {mv.tag for mv in plan.mvs}
+    analog = [t for t in tags if not t.endswith(".MODE")]
+    for tag in analog:
+        reading = live[tag]
+        results.append(quality(tag, [reading.good], 0.0))
+        history = await dcs.history(tag, start, end)
+        t, x, good = _series(history)
+        results.append(quality(tag, good, plan.checks.max_bad_fraction))
+        # Compression: what the server says, else what the data shows.
+        info = await dcs.compression(tag)
+        if info.compressing is not None:
+            results.append(compression_from_properties(tag, info.compressing, info.comp_dev or 0.0))
+        else:
+            data = compression_from_data(tag, t, plan.scan_s)
+            if data.status is Status.PASS:
+                results.append(data)
+            else:
+                unknown = Status(plan.checks.compression_unknown)
+                results.append(
+                    CheckResult(
+                        data.check,
+                        tag,
+                        unknown,
+                        data.value,
+                        data.threshold,
+                        data.unit,
+                        data.message + " (no compression properties)",
+                    )
+                )
+        ok = np.isfinite(x)
+        if ok.sum() < 20:
+            continue
+        xs, ts_ = x[ok], t[ok]
+        param = tag.rsplit(".", 1)[-1]
+        if param == "PV":  # a held SP or a MAN loop's OP is meant to stand still
+            results.append(frozen(tag, xs))
+        meta = await dcs.meta(tag)
+        if meta.eu_range is not None:
+            results.append(in_range(tag, xs, meta.eu_range))
+        dt = float(np.median(np.diff(ts_))) if len(ts_) > 1 else plan.scan_s
+        if param in ("PV", "OP", "SP"):
+            loop = tag.rsplit(".", 1)[0]
+            error, iae = await _control_error(dcs, loop, tag, xs, start, end, meta.eu_range, live)
+            osc = oscillation(
+                tag,
+                xs,
+                dt,
+                regularity_limit=plan.checks.regularity_limit,
+                error=error,
+                iae_limit=iae,
+            )
+            results.append(osc)
+            if param == "PV" and loop in loop_tags:
+                results.append(steady_state(tag, ts_, xs, steady_settings))
+            if param == "OP" and osc.status is Status.FAIL:
+                pv = await dcs.history(f"{loop}.PV", start, end)
+                _, pvx, _ = _series(pv)
+                n = min(len(pvx), len(xs))
+                results.append(stiction_suspected(loop, xs[-n:], pvx[-n:]))
+            if param == "OP" and meta.eu_range is not None:
+                results.append(saturated(tag, xs, meta.eu_range))
+
+    # Room to move: each MV around its current value, each CV inside its limits.
+    for mv in plan.mvs:
+        r = live[mv.node]
+        results.append(
+            room_to_move(
+                mv.node, r.value if r.good else math.nan, mv.low, mv.high, mv.signal.amplitude
+            )
+        )
+    for cv in plan.cvs:
+        r = live[cv.tag]
+        margin = plan.checks.cv_margin_fraction * (cv.high - cv.low)
+        results.append(
+            room_to_move(cv.tag, r.value if r.good else math.nan, cv.low, cv.high, 0.0, margin)
+        )
+    go = not any(r.status is Status.FAIL for r in results)
+    return GateReport(plan.name, go, tuple(results), window)

@@ -1,0 +1,450 @@
+"""The read side of the DCS connection (asyncua), with security and a trust list.
+
+Everything that talks OPC UA as a client lives in ``agent/dcs``. Reads return value,
+status and source timestamp together (``Client.read_values`` drops the status: no
+decision rests on it), in batches within the server's ``MaxNodesPerRead``. EURange and
+units are read once per tag. History reads are raw, over a time window, following
+continuation points. asyncua's status-code errors become
+:class:`~agent.errors.PlantRejectedError`; refused, lost or timed-out connections become
+:class:`~agent.errors.TransportError`.
+
+Security: Basic256Sha256 or Aes256Sha256RsaPss in Sign or SignAndEncrypt, user and
+password; the client certificate is generated once into ``DATA_DIR/pki``; the server's
+certificate must match one in ``DATA_DIR/pki/trusted`` (or the plan's file), unless the
+plan allows trust on first use, which stores it there. The None policy only when the
+plan says so.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import hashlib
+import math
+import socket
+from collections.abc import Awaitable, Callable, Sequence
+from dataclasses import dataclass
+from datetime import UTC, datetime
+from pathlib import Path
+from types import TracebackType
+from typing import Any, Self
+
+from asyncua import Client, ua
+from asyncua.crypto import security_policies
+from asyncua.crypto.cert_gen import setup_self_signed_certificate
+from asyncua.ua import uaerrors
+from cryptography.x509.oid import ExtendedKeyUsageOID
+from pydantic import SecretStr
+
+from agent.errors import PlantRejectedError, TransportError
+from agent.logs import get_logger
+
+__all__ = ["CompressionInfo", "DcsClient", "Reading", "TagMeta"]
+
+_log = get_logger(__name__)
+_POLICIES = {
+    "Basic256Sha256": security_policies.SecurityPolicyBasic256Sha256,
+    "Aes256Sha256RsaPss": security_policies.SecurityPolicyAes256Sha256RsaPss,
+}
+_MODES = {
+    "Sign": ua.MessageSecurityMode.Sign,
+    "SignAndEncrypt": ua.MessageSecurityMode.SignAndEncrypt,
+}
+APP_URI = "urn:stepagent:agent"
+
+
+@dataclass(frozen=True)
+class Reading:
+    """One value as the server gave it.
+
+    Attributes
+    ----------
+    value
+        The value (NaN when the status is bad or the value is not a number).
+    status
+        Status code name (``Good``, ``BadSensorFailure``, ...).
+    good
+        The status is good.
+    source_time
+        Source timestamp (UTC), or ``None`` when the server sent none.
+    """
+
+    value: float
+    status: str
+    good: bool
+    source_time: datetime | None
+
+
+@dataclass(frozen=True)
+class TagMeta:
+    """Static facts of an analog tag: instrument range and units."""
+
+    eu_range: tuple[float, float] | None
+    units: str
+
+
+@dataclass(frozen=True)
+class CompressionInfo:
+    """What the server says about a tag's historian compression (``None``: not said)."""
+
+    compressing: bool | None
+    comp_dev: float | None
+    exception_deviation: float | None
+
+
+def _reading(dv: ua.DataValue) -> Reading:
+    code = dv.StatusCode
+    good = code is None or code.is_good()
+    name = "Good" if code is None else code.name
+    raw = dv.Value.Value if dv.Value is not None else None
+    try:
+        value = float(raw) if good and raw is not None else math.nan
+    except (TypeError, ValueError):
+        value = math.nan
+    return Reading(value, name, good, dv.SourceTimestamp)
+
+
+class DcsClient:
+    """An OPC UA client for the agent's reads (writes come with the guard).
+
+    Parameters
+    ----------
+    endpoint
+        ``opc.tcp://host:port/path``.
+    namespace_uri
+        Namespace of the tags' string NodeIds.
+    policy, mode
+        Security policy and mode names (``None``/``None`` for the unsecured endpoint).
+    username, password
+        Credentials; ``None`` for anonymous (refused by a well-configured server).
+    pki_dir
+        Client certificate and the ``trusted`` folder of server certificates.
+    server_certificate
+        A server certificate file to trust besides the folder.
+    trust_on_first_use
+        Store an unknown server certificate in the trusted folder instead of refusing.
+    node_ids
+        Logical tag -> NodeId string overrides (default: the tag itself).
+    timeout_s
+        Per-request timeout, s.
+    """
+
+    def __init__(
+        self,
+        endpoint: str,
+        namespace_uri: str,
+        *,
+        policy: str = "Basic256Sha256",
+        mode: str = "SignAndEncrypt",
+        username: str | None = None,
+        password: SecretStr | None = None,
+        pki_dir: Path | None = None,
+        server_certificate: Path | None = None,
+        trust_on_first_use: bool = False,
+        node_ids: dict[str, str] | None = None,
+        timeout_s: float = 10.0,
+    ) -> None:
+        self.endpoint = endpoint
+        self.namespace_uri = namespace_uri
+        self.policy, self.mode = policy, mode
+        self._username, self._password = username, password
+        self._pki = pki_dir
+        self._server_cert_file = server_certificate
+        self._tofu = trust_on_first_use
+        self._node_ids = dict(node_ids or {})
+        self._timeout = timeout_s
+        self._client: Client | None = None
+        self._ns = 0
+        self._max_read = 0
+        self._meta: dict[str, TagMeta] = {}
+        self.lost = asyncio.Event()
+
+    # ------------------------------------------------------------------ connection
+    async def connect(self) -> None:
+        """Connect, check the server's certificate, log in, and learn the limits.
+
+        Raises
+        ------
+        TransportError
+            Server unreachable, certificate not trusted, or the session refused.
+        """
+        client = Client(self.endpoint, timeout=self._timeout)
+        client.application_uri = APP_URI
+        client.name = "stepagent"
+        if self.policy != "None":
+            cert, key = await self._client_certificate()
+            server_der = await self._trusted_server_certificate()
+            await client.set_security(
+                _POLICIES[self.policy],
+                str(cert),
+                str(key),
+                server_certificate=server_der,
+                mode=_MODES[self.mode],
+            )
+        if self._username is not None:
+            client.set_user(self._username)
+        if self._password is not None:
+            client.set_password(self._password.get_secret_value())
+
+        async def on_lost(exc: Exception) -> None:
+            _log.warning("connection to the DCS lost", endpoint=self.endpoint, reason=str(exc))
+            self.lost.set()
+
+        client.connection_lost_callback = on_lost
+        try:
+            async with asyncio.timeout(self._timeout * 2):
+                await client.connect()
+        except uaerrors.BadUserAccessDenied:
+            raise TransportError(
+                f"{self.endpoint}: the server refused user {self._username!r} "
+                "(wrong user or password)"
+            ) from None
+        except uaerrors.UaStatusCodeError as exc:
+            raise TransportError(f"{self.endpoint}: session refused ({exc})") from None
+        except (OSError, TimeoutError, ConnectionError) as exc:
+            raise TransportError(
+                f"{self.endpoint}: cannot connect ({exc or 'timed out'})"
+            ) from None
+        self._client = client
+        self.lost.clear()
+        try:
+            self._ns = await client.get_namespace_index(self.namespace_uri)
+        except ValueError:
+            await client.disconnect()
+            self._client = None
+            raise TransportError(
+                f"{self.endpoint}: the server has no namespace {self.namespace_uri!r}"
+            ) from None
+        limit = await self._read_raw(
+            [ua.NodeId(ua.ObjectIds.Server_ServerCapabilities_OperationLimits_MaxNodesPerRead)]
+        )
+        self._max_read = int(limit[0].Value.Value or 0) if limit[0].StatusCode.is_good() else 0
+
+    async def close(self) -> None:
+        """Disconnect (quietly when the connection is already gone)."""
+        client, self._client = self._client, None
+        if client is not None:
+            try:
+                async with asyncio.timeout(self._timeout):
+                    await client.disconnect()
+            except (OSError, TimeoutError, ConnectionError, uaerrors.UaError) as exc:
+                _log.info("disconnect did not complete", reason=str(exc))
+
+    async def reconnect(
+        self,
+        attempts: int = 5,
+        first_delay_s: float = 1.0,
+        sleep: Callable[[float], Awaitable[None]] = asyncio.sleep,
+    ) -> None:
+        """Reconnect with exponential backoff.
+
+        Raises
+        ------
+        TransportError
+            When every attempt failed.
+        """
+        await self.close()
+        delay = first_delay_s
+        last: TransportError | None = None
+        for attempt in range(1, attempts + 1):
+            try:
+                await self.connect()
+                _log.info("reconnected to the DCS", endpoint=self.endpoint, attempt=attempt)
+                return
+            except TransportError as exc:
+                last = exc
+                _log.warning("reconnect failed", attempt=attempt, reason=str(exc))
+                await sleep(delay)
+                delay *= 2.0
+        raise TransportError(f"{self.endpoint}: {attempts} reconnect attempts failed ({last})")
+
+    async def __aenter__(self) -> Self:
+        await self.connect()
+        return self
+
+    async def __aexit__(
+        self, et: type[BaseException] | None, e: BaseException | None, tb: TracebackType | None
+    ) -> None:
+        await self.close()
+
+    async def _client_certificate(self) -> tuple[Path, Path]:
+        if self._pki is None:
+            raise TransportError("a secure connection needs a PKI directory for its certificate")
+        await asyncio.to_thread(self._pki.mkdir, parents=True, exist_ok=True)
+        cert, key = self._pki / "client-cert.der", self._pki / "client-key.pem"
+        await setup_self_signed_certificate(
+            key,
+            cert,
+            APP_URI,
+            socket.gethostname(),
+            [ExtendedKeyUsageOID.CLIENT_AUTH],
+            {"commonName": "stepagent"},
+        )
+        return cert, key
+
+    async def _trusted_server_certificate(self) -> bytes:
+        """The server's certificate from its endpoints, if it is on the trust list."""
+        probe = Client(self.endpoint, timeout=self._timeout)
+        try:
+            async with asyncio.timeout(self._timeout * 2):
+                endpoints = await probe.connect_and_get_server_endpoints()
+        except (OSError, TimeoutError, ConnectionError, uaerrors.UaError) as exc:
+            raise TransportError(
+                f"{self.endpoint}: cannot connect ({exc or 'timed out'})"
+            ) from None
+        uri = _POLICIES[self.policy].URI
+        match = [
+            e
+            for e in endpoints
+            if e.SecurityPolicyUri == uri and e.SecurityMode == _MODES[self.mode]
+        ]
+        if not match:
+            offered = sorted(
+                {
+                    f"{e.SecurityPolicyUri.rsplit('#', 1)[-1]}/{e.SecurityMode.name}"
+                    for e in endpoints
+                }
+            )
+            raise TransportError(
+                f"{self.endpoint}: no endpoint with {self.policy}/{self.mode} (offered: {offered})"
+            )
+        der: bytes = match[0].ServerCertificate
+        fingerprint = hashlib.sha256(der).hexdigest()
+        assert self._pki is not None  # _client_certificate ran first
+        trusted_dir = self._pki / "trusted"
+        known = (
+            {p.read_bytes() for p in trusted_dir.glob("*.der")} if trusted_dir.is_dir() else set()
+        )
+        if self._server_cert_file is not None:
+            known.add(self._server_cert_file.read_bytes())
+        if der in known:
+            return der
+        if self._tofu:
+            trusted_dir.mkdir(parents=True, exist_ok=True)
+            (trusted_dir / f"{fingerprint[:16]}.der").write_bytes(der)
+            _log.warning("server certificate trusted on first use", sha256=fingerprint)
+            return der
+        raise TransportError(
+            f"{self.endpoint}: server certificate not trusted (SHA-256 {fingerprint}); put it "
+            f"in {trusted_dir} or set trust_on_first_use in the plan"
+        )
+
+    # ------------------------------------------------------------------ reads
+    def node(self, tag: str) -> ua.NodeId:
+        """The NodeId of a logical tag (``TAG.PARAM`` by default)."""
+        given = self._node_ids.get(tag)
+        if given is not None and given.startswith(("ns=", "i=", "s=")):
+            return ua.NodeId.from_string(given)
+        return ua.NodeId(given or tag, self._ns)
+
+    def _require(self) -> Client:
+        if self._client is None:
+            raise TransportError(f"{self.endpoint}: not connected")
+        return self._client
+
+    async def _read_raw(
+        self, nodes: Sequence[ua.NodeId], attr: int = ua.AttributeIds.Value
+    ) -> list[ua.DataValue]:
+        client = self._require()
+        out: list[ua.DataValue] = []
+        size = self._max_read or len(nodes) or 1
+        for start in range(0, len(nodes), size):
+            params = ua.ReadParameters()
+            for nid in nodes[start : start + size]:
+                rv = ua.ReadValueId()
+                rv.NodeId = nid
+                rv.AttributeId = attr
+                params.NodesToRead.append(rv)
+            try:
+                async with asyncio.timeout(self._timeout):
+                    out.extend(await client.uaclient.read(params))
+            except (OSError, TimeoutError, ConnectionError) as exc:
+                self.lost.set()
+                raise TransportError(
+                    f"{self.endpoint}: read failed ({exc or 'timed out'})"
+                ) from None
+            except uaerrors.UaStatusCodeError as exc:
+                raise PlantRejectedError(str(nodes[start]), type(exc).__name__, "read") from None
+        return out
+
+    async def read(self, tags: Sequence[str]) -> dict[str, Reading]:
+        """Current value, status and source timestamp of each tag, in batches.
+
+        Raises
+        ------
+        TransportError
+            When the read cannot be sent or answered.
+        """
+        values = await self._read_raw([self.node(t) for t in tags])
+        return {t: _reading(dv) for t, dv in zip(tags, values, strict=True)}
+
+    async def meta(self, tag: str) -> TagMeta:
+        """EURange and engineering units of an analog tag, read once and remembered."""
+        if tag not in self._meta:
+            client = self._require()
+            node = client.get_node(self.node(tag))
+            rng: tuple[float, float] | None = None
+            units = ""
+            try:
+                async with asyncio.timeout(self._timeout):
+                    r = await (await node.get_child(["0:EURange"])).read_value()
+                    rng = (float(r.Low), float(r.High))
+            except (uaerrors.UaError, TimeoutError):
+                rng = None
+            try:
+                async with asyncio.timeout(self._timeout):
+                    eu = await (await node.get_child(["0:EngineeringUnits"])).read_value()
+                    units = str(eu.DisplayName.Text or "")
+            except (uaerrors.UaError, TimeoutError):
+                units = ""
+            self._meta[tag] = TagMeta(rng, units)
+        return self._meta[tag]
+
+    async def history(self, tag: str, start: datetime, end: datetime) -> list[Reading]:
+        """Raw history of a tag between two UTC times, continuation points followed.
+
+        Raises
+        ------
+        PlantRejectedError
+            When the server refuses the history read (not historised, ...).
+        """
+        client = self._require()
+        node = client.get_node(self.node(tag))
+        try:
+            async with asyncio.timeout(self._timeout * 6):
+                values = await node.read_raw_history(start, end)
+        except uaerrors.UaStatusCodeError as exc:
+            raise PlantRejectedError(tag, type(exc).__name__, "history read") from None
+        except (OSError, TimeoutError, ConnectionError) as exc:
+            self.lost.set()
+            raise TransportError(
+                f"{self.endpoint}: history read failed ({exc or 'timed out'})"
+            ) from None
+        return [_reading(dv) for dv in values]
+
+    async def compression(self, tag: str) -> CompressionInfo:
+        """Compression settings from the HA Configuration and vendor properties, if any."""
+        client = self._require()
+        node = client.get_node(self.node(tag))
+
+        async def child(path: list[str]) -> Any:
+            try:
+                async with asyncio.timeout(self._timeout):
+                    return await (await node.get_child(path)).read_value()
+            except (uaerrors.UaError, TimeoutError):
+                return None
+
+        ns = self._ns
+        compressing = await child([f"{ns}:Compressing"])
+        comp_dev = await child([f"{ns}:CompDev"])
+        exc_dev = await child(["0:HA Configuration", "0:ExceptionDeviation"])
+        return CompressionInfo(
+            bool(compressing) if compressing is not None else None,
+            float(comp_dev) if comp_dev is not None else None,
+            float(exc_dev) if exc_dev is not None else None,
+        )
+
+    async def server_time(self) -> datetime:
+        """The server's current time (``Server.ServerStatus.CurrentTime``), UTC."""
+        values = await self._read_raw([ua.NodeId(ua.ObjectIds.Server_ServerStatus_CurrentTime)])
+        t = values[0].Value.Value if values[0].Value is not None else None
+        return t if isinstance(t, datetime) else datetime.now(UTC)
