@@ -107,13 +107,21 @@ def _run_design(args: argparse.Namespace) -> None:
     from dataclasses import asdict
 
     from agent.plan import load_plan
+    from agent.signals import correlation_bound
     from agent.signals.plan_design import design_plan
 
     plan = load_plan(args.plan)
     designs = design_plan(plan)
+    cross = (
+        correlation_bound([d.schedule for d in designs], plan.scan_s, 50)
+        if len(designs) > 1
+        else None
+    )
+    cv_limits = {cv.tag: (cv.low, cv.high) for cv in plan.cvs}
     if args.json:
         out = {
             "plan": plan.name,
+            "cross_correlation": cross,
             "mvs": [
                 {
                     "mv": d.mv,
@@ -131,6 +139,10 @@ def _run_design(args: argparse.Namespace) -> None:
     else:
         for d in designs:
             print(f"{d.mv}: {d.schedule.kind}, {d.schedule.rule}")
+            pv = d.mv.rsplit(".", 1)[0] + ".PV"
+            if pv in cv_limits:
+                lo, hi = cv_limits[pv]
+                print(f"  {pv} limits {lo:g} .. {hi:g}: room for ±{(hi - lo) / 2:g} at most")
             print(
                 f"  {'kind':<10}{'duration':>10}{'moves':>7}{'largest':>9}"
                 f"{'PV excursion':>14}{'gain ±95% (CRB)':>17}"
@@ -149,6 +161,8 @@ def _run_design(args: argparse.Namespace) -> None:
                     f"  {kind:<8}{mark} {rep.duration_s / 3600:>8.2f} h{rep.moves:>7}"
                     f"{rep.largest_move:>9.3g}{exc:>14}{ci:>17}"
                 )
+        if cross is not None:
+            print(f"largest cross-correlation between MVs: {cross:.3f}")
     if args.plot:
         _plot_designs(designs, plan.scan_s, args.plot)
         print(f"schedules drawn in {args.plot}")

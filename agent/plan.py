@@ -151,6 +151,9 @@ class ChecksPlan(_Strict):
     window_s: Positive | None = Field(
         default=None, description="steady-state and oscillation window; default the settling time"
     )
+    lambda1: Annotated[float, Field(gt=0.0, le=1.0)] = 0.2
+    lambda2: Annotated[float, Field(gt=0.0, le=1.0)] = 0.1
+    lambda3: Annotated[float, Field(gt=0.0, le=1.0)] = 0.1
     r_steady: Positive = 2.0
     r_unsteady: Positive = 2.5
     regularity_limit: Positive = 1.0

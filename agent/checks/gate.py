@@ -154,9 +154,8 @@ async def run_gate(plan: Plan, dcs: DcsClient) -> GateReport:
             )
         )
 
-    steady_settings = SteadyStateSettings(
-        r_steady=plan.checks.r_steady, r_unsteady=plan.checks.r_unsteady
-    )
+    c = plan.checks
+    steady_settings = SteadyStateSettings(c.lambda1, c.lambda2, c.lambda3, c.r_steady, c.r_unsteady)
     loop_tags = {mv.tag for mv in plan.mvs}
     analog = [t for t in tags if not t.endswith(".MODE")]
     for tag in analog:

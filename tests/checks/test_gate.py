@@ -276,3 +276,20 @@ async def test_reconnect_after_the_server_restarts(tmp_path: Path) -> None:
     finally:
         await asyncio.wait_for(client.close(), TIMEOUT)
         await asyncio.wait_for(srv2.stop(), TIMEOUT)
+
+
+async def test_reads_are_batched_within_the_servers_limit(heater: SimServer) -> None:
+    """With MaxNodesPerRead 5, 22 tags are read in five requests, in order, with status."""
+    client = DcsClient(heater.endpoint, "urn:stepagent:sim", policy="None", mode="None")
+    tags = list(heater.plant.tags)
+    async with asyncio.timeout(TIMEOUT), client:
+        client._max_read = 5  # as a server announcing OperationLimits.MaxNodesPerRead = 5
+        readings = await client.read(tags)
+        history = await client.history("FI-102.PV", heater.plant.start, heater.plant.now)
+        info = await client.compression("FI-102.PV")
+    assert list(readings) == tags
+    assert all(r.good for r in readings.values())
+    assert readings["TIC-101.KC"].value == pytest.approx(0.35)
+    assert len(history) == 1801
+    assert info.compressing is False
+    assert info.exception_deviation == 0.0
