@@ -2,7 +2,13 @@
 
 from __future__ import annotations
 
+import asyncio
 import socket
+from collections.abc import AsyncIterator
+
+from agent.sim import SimServer
+
+SERVER_TIMEOUT = 60.0  # s, to start or stop a simulated server
 
 
 def free_port() -> int:
@@ -11,3 +17,14 @@ def free_port() -> int:
         s.bind(("127.0.0.1", 0))
         port: int = s.getsockname()[1]
         return port
+
+
+async def serving(srv: SimServer) -> AsyncIterator[SimServer]:
+    """Start a simulated server, hand it over, stop it; each step under a timeout."""
+    async with asyncio.timeout(SERVER_TIMEOUT):
+        await srv.start()
+    try:
+        yield srv
+    finally:
+        async with asyncio.timeout(SERVER_TIMEOUT):
+            await srv.stop()

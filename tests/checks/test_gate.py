@@ -21,7 +21,7 @@ from agent.errors import TransportError
 from agent.plan import Plan, parse_plan
 from agent.sim import Mode, Plant, SimServer, load_plant_file
 
-from ..conftest import free_port
+from ..conftest import free_port, serving
 
 pytestmark = [pytest.mark.integration, pytest.mark.asyncio]
 TIMEOUT = 60.0
@@ -40,13 +40,8 @@ async def heater() -> AsyncIterator[SimServer]:
     plant = Plant(load_plant_file(ROOT / "config" / "plants" / "fired_heater.yaml"))
     plant.advance(1800.0)
     srv = SimServer(plant, port=free_port(), lockstep=True, allow_insecure=True)
-    async with asyncio.timeout(TIMEOUT):
-        await srv.start()
-    try:
-        yield srv
-    finally:
-        async with asyncio.timeout(TIMEOUT):
-            await srv.stop()
+    async for s in serving(srv):
+        yield s
 
 
 async def gate(plan: Plan) -> GateReport:
@@ -190,13 +185,8 @@ async def secure(tmp_path: Path) -> AsyncIterator[SimServer]:
         users={"agent": SecretStr("agent-pass-1234")},
         pki_dir=tmp_path / "server-pki",
     )
-    async with asyncio.timeout(TIMEOUT):
-        await srv.start()
-    try:
-        yield srv
-    finally:
-        async with asyncio.timeout(TIMEOUT):
-            await srv.stop()
+    async for s in serving(srv):
+        yield s
 
 
 def secure_client(srv: SimServer, pki: Path, password: str, tofu: bool) -> DcsClient:

@@ -19,22 +19,11 @@ from pydantic import SecretStr
 
 from agent.sim import NAMESPACE_URI, Plant, PlantFile, SimServer
 
-from ..conftest import free_port
+from ..conftest import free_port, serving
 
 pytestmark = [pytest.mark.integration, pytest.mark.asyncio]
 
 TIMEOUT = 30.0  # s, for any single await against the server
-
-
-async def serving(srv: SimServer) -> AsyncIterator[SimServer]:
-    """Start a server, hand it over, stop it; each step under the timeout."""
-    async with asyncio.timeout(TIMEOUT):
-        await srv.start()
-    try:
-        yield srv
-    finally:
-        async with asyncio.timeout(TIMEOUT):
-            await srv.stop()
 
 
 @pytest_asyncio.fixture
