@@ -13,6 +13,7 @@ caller (the CLI, the service) can catch one type and print one clear message::
     │   ├── TransportError          the connection failed, timed out or was lost
     │   └── PlantRejectedError      the server answered with a bad status code
     ├── GuardRefusedError           the guard refused a write before it was sent
+    │   └── OperatorTookOverError   the MV or the mode is no longer what the agent set
     ├── SignalDesignError           a test signal cannot be designed inside the limits
     └── SimulationError             the simulated plant was asked something impossible
 
@@ -30,6 +31,7 @@ __all__ = [
     "DataFileError",
     "DcsError",
     "GuardRefusedError",
+    "OperatorTookOverError",
     "PlanError",
     "PlantFileError",
     "PlantRejectedError",
@@ -119,6 +121,10 @@ class PlantRejectedError(DcsError):
 
 class GuardRefusedError(StepAgentError):
     """The guard refused a write before it was sent to the plant."""
+
+
+class OperatorTookOverError(GuardRefusedError):
+    """The operator changed the MV or the loop's mode: the agent must not write again."""
 
 
 class SignalDesignError(StepAgentError):

@@ -586,12 +586,16 @@ class SimServer:
         return await self._m_operator_write(f"{tag}.MODE", float(mode))
 
     async def _m_operator_write(self, name: str, value: float) -> Any:
+        outcome = await self.operator_write(name, value)
+        return [] if outcome is WriteOutcome.OK else ua.StatusCode(_OUTCOME_STATUS[outcome])
+
+    async def operator_write(self, name: str, value: float) -> WriteOutcome:
+        """Write a tag as the operator at the console would (DCS rules), and publish it."""
         async with self._lock:
             outcome = self.plant.write(name, value)
             if outcome is WriteOutcome.OK:
                 await self._publish()
-                return []
-        return ua.StatusCode(_OUTCOME_STATUS[outcome])
+        return outcome
 
     async def _m_compression(self, name: str, on: bool, comp_dev: float, exc_dev: float) -> Any:
         if not (comp_dev >= 0.0 and exc_dev >= 0.0):

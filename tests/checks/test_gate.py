@@ -283,3 +283,30 @@ async def test_reads_are_batched_within_the_servers_limit(heater: SimServer) -> 
     assert len(history) == 1801
     assert info.compressing is False
     assert info.exception_deviation == 0.0
+
+
+async def test_guard_and_gateway_write_to_the_simulated_plant(
+    heater: SimServer, tmp_path: Path
+) -> None:
+    """Through the guard: a write in MAN reads back; the operator's change stops the next."""
+    from agent.dcs.gateway import WriteGateway
+    from agent.errors import OperatorTookOverError, PlantRejectedError
+    from agent.run import Guard, Journal
+
+    await heater.operator_write("TIC-101.MODE", float(Mode.MAN))
+    plan = plan_for("heater_tic101_open_loop", heater)
+    client = DcsClient(heater.endpoint, "urn:stepagent:sim", policy="None", mode="None")
+    async with asyncio.timeout(TIMEOUT), client:
+        gateway = WriteGateway(client)
+        guard = Guard(plan, gateway, Journal(tmp_path / "journal.jsonl"))
+        assert await guard.start() == {"TIC-101.OP": pytest.approx(50.0, abs=1.0)}
+        record = await guard.write("TIC-101.OP", 54.0)
+        assert record.read_back == 54.0
+        assert heater.plant.value("TIC-101.OP") == 54.0
+        await heater.operator_write("TIC-101.OP", 47.0)  # the operator moves the MV
+        with pytest.raises(OperatorTookOverError):
+            await guard.write("TIC-101.OP", 50.0)
+        assert heater.plant.value("TIC-101.OP") == 47.0
+        await heater.operator_write("TIC-101.MODE", float(Mode.AUTO))
+        with pytest.raises(PlantRejectedError, match="BadNotWritable"):
+            await gateway.write("TIC-101.OP", 50.0)  # the plant refuses an OP in AUTO

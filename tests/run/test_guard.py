@@ -1,0 +1,178 @@
+"""The guard against a fake gateway: no write ever leaves the envelope."""
+
+from __future__ import annotations
+
+import asyncio
+import math
+from pathlib import Path
+
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from agent.errors import GuardRefusedError, OperatorTookOverError
+from agent.plan import Plan, parse_plan
+from agent.run import Guard, Journal
+
+
+class FakeGateway:
+    """A DCS with one loop: the operator may move the MV or the mode at any time."""
+
+    def __init__(self, value: float, mode: int) -> None:
+        self.value, self.mode_number = value, mode
+        self.writes: list[tuple[float, float, int]] = []  # (before, after, mode at write)
+
+    async def current(self, node: str) -> float:
+        return self.value
+
+    async def mode(self, loop: str) -> int:
+        return self.mode_number
+
+    async def write(self, node: str, value: float) -> float:
+        self.writes.append((self.value, value, self.mode_number))
+        self.value = value
+        return value
+
+
+def plan(low: float, high: float, max_move: float) -> Plan:
+    return parse_plan(
+        {
+            "name": "p",
+            "mvs": [
+                {
+                    "tag": "TIC-101",
+                    "write": "OP",
+                    "mode": "MAN",
+                    "low": low,
+                    "high": high,
+                    "max_move": max_move,
+                    "min_hold_s": 6.0,
+                    "signal": {"kind": "steps", "amplitude": (high - low) / 4},
+                }
+            ],
+            "scan_s": 6.0,
+            "max_duration_s": 3600.0,
+        },
+        "p",
+    )
+
+
+actions = st.lists(
+    st.one_of(
+        st.tuples(st.just("write"), st.floats(-50.0, 150.0) | st.just(math.nan)),
+        st.tuples(st.just("operator-value"), st.floats(0.0, 100.0)),
+        st.tuples(st.just("operator-mode"), st.sampled_from([0, 1, 2])),
+    ),
+    max_size=30,
+)
+
+
+@settings(max_examples=2000, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(
+    low=st.floats(0.0, 60.0),
+    span=st.floats(1.0, 40.0),
+    move=st.floats(0.1, 20.0),
+    start=st.floats(0.0, 1.0),
+    acts=actions,
+)
+def test_no_write_ever_leaves_the_envelope(
+    tmp_path_factory: pytest.TempPathFactory,
+    low: float,
+    span: float,
+    move: float,
+    start: float,
+    acts: list[tuple[str, float]],
+) -> None:
+    """Random plans, requests and operator interference: every write that reaches the
+    DCS is inside the limits, within the maximum move, with the loop in MAN, and none
+    follows an operator's change the guard could see (the run's monitor sees the rest)."""
+    p = plan(low, low + span, move)
+    gw = FakeGateway(low + start * span, 0)
+    journal = Journal(tmp_path_factory.mktemp("j") / "journal.jsonl")
+    guard = Guard(p, gw, journal)
+
+    async def run() -> None:
+        await guard.start()
+        agent_value = gw.value
+        taken = False  # what the guard can see at a write: another value or mode
+        for kind, x in acts:
+            if kind == "write":
+                moved = abs(gw.value - agent_value) > 1e-6 * max(span, 1.0)  # guard's tolerance
+                taken = taken or gw.mode_number != 0 or moved
+                before = len(gw.writes)
+                try:
+                    await guard.write("TIC-101.OP", x)
+                    agent_value = gw.value
+                except OperatorTookOverError:
+                    assert taken
+                except GuardRefusedError:
+                    pass
+                if taken:
+                    assert len(gw.writes) == before  # never a write once taken over
+            elif kind == "operator-value":
+                gw.value = x
+            else:
+                gw.mode_number = int(x)
+
+    asyncio.run(run())
+    journal.close()
+    for before, after, mode in gw.writes:
+        assert math.isfinite(after)
+        assert low - 1e-9 <= after <= low + span + 1e-9
+        assert abs(after - before) <= move * (1 + 1e-9) + 1e-12
+        assert mode == 0
+
+
+def test_each_write_is_journalled_before_it_is_sent(tmp_path: Path) -> None:
+    """The intent (with the value replaced) is on disk before the gateway is called."""
+    p = plan(40.0, 60.0, 10.0)
+    path = tmp_path / "journal.jsonl"
+    journal = Journal(path)
+
+    class Checking(FakeGateway):
+        async def write(self, node: str, value: float) -> float:
+            last = Journal.read(path)[-1]
+            assert last == {
+                **last,
+                "event": "intent",
+                "node": node,
+                "value": value,
+                "replaces": self.value,
+            }
+            return await super().write(node, value)
+
+    gw = Checking(50.0, 0)
+    guard = Guard(p, gw, journal)
+
+    async def run() -> None:
+        await guard.start()
+        await guard.write("TIC-101.OP", 55.0)
+        await guard.write("TIC-101.OP", 50.0, returning=True)
+
+    asyncio.run(run())
+    events = [r["event"] for r in Journal.read(path)]
+    assert events == ["initial", "intent", "written", "intent", "written"]
+    assert guard.initial == {"TIC-101.OP": 50.0}
+
+
+@pytest.mark.parametrize(
+    ("node", "value", "match"),
+    [
+        ("FIC-101.OP", 50.0, "not an MV of the plan"),
+        ("TIC-101.OP", 61.0, "outside the approved"),
+        ("TIC-101.OP", 39.0, "outside the approved"),
+        ("TIC-101.OP", float("nan"), "not a number"),
+    ],
+)
+def test_refusals_say_why(tmp_path: Path, node: str, value: float, match: str) -> None:
+    """Off the allow-list, outside the limits, not a number: refused, nothing sent."""
+    gw = FakeGateway(50.0, 0)
+    guard = Guard(plan(40.0, 60.0, 30.0), gw, Journal(tmp_path / "j.jsonl"))
+
+    async def run() -> None:
+        await guard.start()
+        await guard.write(node, value)
+
+    with pytest.raises(GuardRefusedError, match=match):
+        asyncio.run(run())
+    assert gw.writes == []
