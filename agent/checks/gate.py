@@ -136,8 +136,10 @@ async def run_gate(plan: Plan, dcs: DcsClient) -> GateReport:
     start = end - timedelta(seconds=window)
     names = {v: k for k, v in plan.modes.items()}
 
-    # Modes, live.
-    for tag, mode in plan.required_modes.items():
+    # Modes, live: each tested loop in its MV's mode, and the loops the plan names.
+    wanted = {mv.tag: mv.mode for mv in plan.mvs}
+    wanted.update(plan.required_modes)
+    for tag, mode in wanted.items():
         r = live[f"{tag}.MODE"]
         have = names.get(int(r.value), f"{r.value:g}") if r.good else r.status
         status = Status.PASS if r.good and int(r.value) == plan.modes[mode] else Status.FAIL

@@ -310,3 +310,9 @@ async def test_guard_and_gateway_write_to_the_simulated_plant(
         await heater.operator_write("TIC-101.MODE", float(Mode.AUTO))
         with pytest.raises(PlantRejectedError, match="BadNotWritable"):
             await gateway.write("TIC-101.OP", 50.0)  # the plant refuses an OP in AUTO
+
+
+async def test_the_tested_loop_mode_is_checked_even_when_not_listed(heater: SimServer) -> None:
+    """An open-loop MV needs its loop in MAN, whether or not required_modes names it."""
+    report = await gate(plan_for("heater_tic101_open_loop", heater, required_modes={}))
+    assert failed(report, "mode", "TIC-101") == ["TIC-101 is in AUTO; the plan needs MAN"]
