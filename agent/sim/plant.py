@@ -19,6 +19,7 @@ from dataclasses import dataclass
 from datetime import datetime, timedelta
 
 from agent.errors import SimulationError
+from agent.logs import get_logger
 from agent.sim.blocks import Path
 from agent.sim.compression import CompressionSpec
 from agent.sim.historian import Historian
@@ -26,8 +27,11 @@ from agent.sim.measurement import Measurement, tag_seed
 from agent.sim.pid import Mode, PidController, PidTuning
 from agent.sim.plantfile import LoopDef, MeasurementDef, PlantFile
 from agent.sim.valve import Valve
+from agent.sim.watchdog import Watchdog
 
 __all__ = ["Plant", "TagInfo", "WriteOutcome"]
+
+_log = get_logger(__name__)
 
 
 class WriteOutcome(enum.Enum):
@@ -45,6 +49,7 @@ class TagKind(enum.Enum):
     ANALOG = "analog"
     MODE = "mode"
     TUNING = "tuning"
+    COUNTER = "counter"
 
 
 @dataclass(frozen=True)
@@ -167,6 +172,14 @@ class Plant:
         }
         self._bad: set[str] = set()
         self._frozen: dict[str, float] = {}
+        self.watchdog = (
+            Watchdog(
+                spec.watchdog.timeout_s,
+                {tag: self._loops[tag].pid for tag in spec.watchdog.loops},
+            )
+            if spec.watchdog
+            else None
+        )
         self.tags: dict[str, TagInfo] = self._tag_infos()
         self.historian = Historian(
             {n: self._compression_of(n) for n, info in self.tags.items() if info.historised}
@@ -230,6 +243,41 @@ class Plant:
                     f"{desc}: derivative time",
                 )
             )
+        if self.spec.watchdog is not None:
+            loops = ", ".join(self.spec.watchdog.loops)
+            add(
+                TagInfo(
+                    "WATCHDOG.COUNT",
+                    TagKind.COUNTER,
+                    "",
+                    None,
+                    True,
+                    False,
+                    f"APC watchdog counter; stale for the timeout, {loops} are shed",
+                )
+            )
+            add(
+                TagInfo(
+                    "WATCHDOG.STATE",
+                    TagKind.COUNTER,
+                    "",
+                    None,
+                    False,
+                    False,
+                    "APC watchdog: 0 idle, 1 armed, 2 tripped",
+                )
+            )
+            add(
+                TagInfo(
+                    "WATCHDOG.TIMEOUT",
+                    TagKind.TUNING,
+                    "s",
+                    None,
+                    False,
+                    False,
+                    "APC watchdog timeout",
+                )
+            )
         for i in self.spec.indicators:
             add(
                 TagInfo(
@@ -286,6 +334,8 @@ class Plant:
         for s in self.spec.signals:
             v[s.name] = s.base + increments[s.name]
         self._k += 1
+        if self.watchdog is not None and self.watchdog.check(self.t_s):
+            _log.warning("watchdog tripped: loops returned to their state when armed", t_s=self.t_s)
         self._measure_and_control()
         if self._k % self._scan_every == 0:
             self.historian.record(self.t_s, self.snapshot())
@@ -322,6 +372,11 @@ class Plant:
         tag, _, param = name.rpartition(".")
         if name in self._frozen:
             return self._frozen[name]
+        if tag == "WATCHDOG" and self.watchdog is not None:
+            wd = self.watchdog
+            by_param = {"COUNT": float(wd.count), "STATE": float(wd.state), "TIMEOUT": wd.timeout_s}
+            if param in by_param:
+                return by_param[param]
         if tag in self._indicators and param == "PV":
             return self._ind_shown[tag]
         lp = self._loops.get(tag)
@@ -378,6 +433,13 @@ class Plant:
         tag, _, param = name.rpartition(".")
         lp = self._loops.get(tag)
         info = self.tags.get(name)
+        if name == "WATCHDOG.COUNT" and self.watchdog is not None:
+            if not (math.isfinite(value) and value == int(value) and value >= 0):
+                return WriteOutcome.OUT_OF_RANGE
+            self.watchdog.write(int(value), self.t_s)
+            return WriteOutcome.OK
+        if info is not None and not info.writable:
+            return WriteOutcome.NOT_WRITABLE
         if lp is None or info is None:
             return WriteOutcome.UNKNOWN
         if not info.writable:

@@ -298,6 +298,13 @@ class ExpectedDef(_Strict):
     oscillations: list[OscillationDef] = Field(default_factory=list)
 
 
+class WatchdogDef(_Strict):
+    """The DCS's watchdog of an advanced-control application (see agent.sim.watchdog)."""
+
+    timeout_s: PositiveS = 60.0
+    loops: list[str] = Field(min_length=1)
+
+
 class PlantFile(_Strict):
     name: str
     description: str = ""
@@ -311,6 +318,7 @@ class PlantFile(_Strict):
     indicators: list[IndicatorDef] = Field(default_factory=list)
     true_models: list[TrueModel] = Field(default_factory=list)
     expected: ExpectedDef = ExpectedDef()
+    watchdog: WatchdogDef | None = None
 
     @field_validator("start")
     @classmethod
@@ -373,6 +381,9 @@ class PlantFile(_Strict):
             for tag in tm.conditions:
                 if tag not in loops:
                     raise ValueError(f"true model condition names {tag!r}, which is not a loop")
+        for tag in self.watchdog.loops if self.watchdog else []:
+            if tag not in loops:
+                raise ValueError(f"the watchdog names {tag!r}, which is not a loop")
         return self
 
     def without_noise(self) -> PlantFile:

@@ -71,7 +71,9 @@ _ACCESS_RW = ua.AccessLevel.CurrentRead.mask | ua.AccessLevel.CurrentWrite.mask
 
 
 def _variant_type(info: TagInfo) -> ua.VariantType:
-    return ua.VariantType.Int32 if info.kind is TagKind.MODE else ua.VariantType.Double
+    if info.kind in (TagKind.MODE, TagKind.COUNTER):
+        return ua.VariantType.Int32
+    return ua.VariantType.Double
 
 
 class _PlantAttributeService(AttributeService):  # type: ignore[misc]  # asyncua is Any to mypy
@@ -341,6 +343,10 @@ class SimServer:
                     [ua.LocalizedText(m.name) for m in Mode],
                     ua.VariantType.LocalizedText,
                 )
+            elif info.kind is TagKind.COUNTER:
+                var = await parent.add_variable(
+                    nodeid, ua.QualifiedName(param, self._ns), 0, ua.VariantType.Int32
+                )
             else:
                 var = await parent.add_variable(
                     nodeid, ua.QualifiedName(param, self._ns), 0.0, ua.VariantType.Double
@@ -512,10 +518,9 @@ class SimServer:
                 ServerTimestamp=when,
             )
         value = self.plant.value(name)
-        variant = (
-            ua.Variant(int(value), ua.VariantType.Int32)
-            if info.kind is TagKind.MODE
-            else ua.Variant(value, ua.VariantType.Double)
+        variant = ua.Variant(
+            int(value) if _variant_type(info) is ua.VariantType.Int32 else value,
+            _variant_type(info),
         )
         return ua.DataValue(
             variant, ua.StatusCode(ua.StatusCodes.Good), SourceTimestamp=when, ServerTimestamp=when

@@ -73,6 +73,12 @@ indicators:
     description: Heater feed flow
     pv: {signal: feed_flow, range: [0.0, 200.0], units: m3/h, noise_sd: 0.3}
 
+# The APC watchdog: if the agent stops refreshing WATCHDOG.COUNT for a minute, the DCS
+# puts these loops back to the mode, OP and SP they had when the watchdog was armed.
+watchdog:
+  timeout_s: 60.0
+  loops: [TIC-101, FIC-101]
+
 # What a step test should find. TIC-101.OP is in % of FIC-101's range (0-10 t/h), so
 # 20 degC per t/h is 2 degC per % (dimensionless gain 1.0). The closed fuel flow loop adds
 # a few seconds of apparent lag; the tolerance covers it.
