@@ -121,8 +121,9 @@ class Guard:
         value
             The value asked, MV units.
         returning
-            A move back towards the value before the test (still within the maximum
-            move; the limits may then be the approved ones or the initial value).
+            A move back towards the value before the test: it must lie between the
+            agent's last value and the initial one (still within the maximum move), and
+            may then leave the approved limits only to reach the initial value.
 
         Raises
         ------
@@ -136,11 +137,19 @@ class Guard:
             raise GuardRefusedError(f"{node} is not an MV of the plan: refused")
         if node in self.taken_over:
             raise OperatorTookOverError(f"{node}: the operator has taken over; no more writes")
+        if node not in self.last:
+            raise GuardRefusedError(f"{node}: the guard was not started (no initial value)")
         if not math.isfinite(value):
             raise GuardRefusedError(f"{node}: {value!r} is not a number")
         low, high = mv.low, mv.high
         if returning:
-            low, high = min(low, self.initial[node]), max(high, self.initial[node])
+            a, b = sorted((self.last[node], self.initial[node]))
+            if not a <= value <= b:
+                raise GuardRefusedError(
+                    f"{node}: {value:g} is not on the way back from {self.last[node]:g} to "
+                    f"{self.initial[node]:g}"
+                )
+            low, high = min(low, a), max(high, b)
         if not low <= value <= high:
             raise GuardRefusedError(
                 f"{node}: {value:g} is outside the approved {low:g} .. {high:g}"
@@ -159,6 +168,9 @@ class Guard:
                 "taken over"
             )
         current = await self._gw.current(node)
+        if not math.isfinite(current):
+            # Bad quality is not a takeover; the run's monitor decides when to abort.
+            raise GuardRefusedError(f"{node} has no good value now: not written")
         if not self._same(current, last, high - low):
             self.taken_over.add(node)
             raise OperatorTookOverError(

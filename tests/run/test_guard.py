@@ -176,3 +176,43 @@ def test_refusals_say_why(tmp_path: Path, node: str, value: float, match: str) -
     with pytest.raises(GuardRefusedError, match=match):
         asyncio.run(run())
     assert gw.writes == []
+
+
+def test_returning_goes_only_towards_the_initial_value(tmp_path: Path) -> None:
+    """A return write must lie between the last value and the one before the test."""
+    gw = FakeGateway(50.0, 0)
+    guard = Guard(plan(40.0, 60.0, 10.0), gw, Journal(tmp_path / "j.jsonl"))
+
+    async def run() -> None:
+        await guard.start()
+        await guard.write("TIC-101.OP", 58.0)
+        with pytest.raises(GuardRefusedError, match="not on the way back"):
+            await guard.write("TIC-101.OP", 59.0, returning=True)
+        await guard.write("TIC-101.OP", 50.0, returning=True)
+
+    asyncio.run(run())
+    assert gw.value == 50.0
+
+
+def test_bad_quality_refuses_without_taking_over(tmp_path: Path) -> None:
+    """A NaN read refuses this write but a later good read lets the next through."""
+    gw = FakeGateway(50.0, 0)
+    guard = Guard(plan(40.0, 60.0, 10.0), gw, Journal(tmp_path / "j.jsonl"))
+
+    async def run() -> None:
+        await guard.start()
+        gw.value = math.nan
+        with pytest.raises(GuardRefusedError, match="no good value"):
+            await guard.write("TIC-101.OP", 55.0)
+        gw.value = 50.0
+        await guard.write("TIC-101.OP", 55.0)
+
+    asyncio.run(run())
+    assert guard.taken_over == set()
+
+
+def test_writes_before_start_are_refused(tmp_path: Path) -> None:
+    """Without the initial values there is nothing to return to: no write."""
+    guard = Guard(plan(40.0, 60.0, 10.0), FakeGateway(50.0, 0), Journal(tmp_path / "j.jsonl"))
+    with pytest.raises(GuardRefusedError, match="not started"):
+        asyncio.run(guard.write("TIC-101.OP", 55.0))
