@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from datetime import datetime, timedelta
+from datetime import timedelta
 from typing import Any
 
 import numpy as np
@@ -94,22 +94,20 @@ async def _control_error(
     loop: str,
     tag: str,
     pv: np.ndarray,
-    start: datetime,
-    end: datetime,
     eu_range: tuple[float, float] | None,
-    live: dict[str, Reading],
+    series: dict[str, tuple[np.ndarray, np.ndarray, list[bool]]],
 ) -> tuple[np.ndarray | None, float | None]:
     """SP − PV of a loop in AUTO and Hägglund's IAE limit, for the second opinion.
 
     Hägglund's limit is ``2a/ω_u`` with ``a`` one percent of the PV range and, the
     ultimate frequency being unknown, ``ω_u = 2π/Ti`` from the loop's integral time.
     """
-    if not tag.endswith(".PV") or eu_range is None or f"{loop}.SP" not in live:
+    if not tag.endswith(".PV") or eu_range is None or f"{loop}.SP" not in series:
         return None, None
     ti = (await dcs.read([f"{loop}.TI"]))[f"{loop}.TI"]
     if not ti.good or not ti.value > 0:
         return None, None
-    _, sp, _ = _series(await dcs.history(f"{loop}.SP", start, end))
+    sp = series[f"{loop}.SP"][1]
     n = min(len(sp), len(pv))
     a = 0.01 * (eu_range[1] - eu_range[0])
     return sp[-n:] - pv[-n:], 2.0 * a * ti.value / (2.0 * math.pi)
@@ -160,12 +158,13 @@ async def run_gate(plan: Plan, dcs: DcsClient) -> GateReport:
     steady_settings = SteadyStateSettings(c.lambda1, c.lambda2, c.lambda3, c.r_steady, c.r_unsteady)
     loop_tags = {mv.tag for mv in plan.mvs}
     analog = [t for t in tags if not t.endswith(".MODE")]
+    # Each tag's history is read once; the checks of a loop share its PV and SP.
+    series = {tag: _series(await dcs.history(tag, start, end)) for tag in analog}
     for tag in analog:
         reading = live[tag]
         results.append(quality(tag, [reading.good], 0.0))
-        history = await dcs.history(tag, start, end)
-        t, x, good = _series(history)
-        results.append(quality(tag, good, plan.checks.max_bad_fraction))
+        t, x, good = series[tag]
+        results.append(quality(tag, good, c.max_bad_fraction))
         # Compression: what the server says, else what the data shows.
         info = await dcs.compression(tag)
         if info.compressing is not None:
@@ -175,7 +174,7 @@ async def run_gate(plan: Plan, dcs: DcsClient) -> GateReport:
             if data.status is Status.PASS:
                 results.append(data)
             else:
-                unknown = Status(plan.checks.compression_unknown)
+                unknown = Status(c.compression_unknown)
                 results.append(
                     CheckResult(
                         data.check,
@@ -200,21 +199,20 @@ async def run_gate(plan: Plan, dcs: DcsClient) -> GateReport:
         dt = float(np.median(np.diff(ts_))) if len(ts_) > 1 else plan.scan_s
         if param in ("PV", "OP", "SP"):
             loop = tag.rsplit(".", 1)[0]
-            error, iae = await _control_error(dcs, loop, tag, xs, start, end, meta.eu_range, live)
+            error, iae = await _control_error(dcs, loop, tag, xs, meta.eu_range, series)
             osc = oscillation(
                 tag,
                 xs,
                 dt,
-                regularity_limit=plan.checks.regularity_limit,
+                regularity_limit=c.regularity_limit,
                 error=error,
                 iae_limit=iae,
             )
             results.append(osc)
             if param == "PV" and loop in loop_tags:
                 results.append(steady_state(tag, ts_, xs, steady_settings))
-            if param == "OP" and osc.status is Status.FAIL:
-                pv = await dcs.history(f"{loop}.PV", start, end)
-                _, pvx, _ = _series(pv)
+            if param == "OP" and osc.status is Status.FAIL and f"{loop}.PV" in series:
+                pvx = series[f"{loop}.PV"][1]
                 n = min(len(pvx), len(xs))
                 results.append(stiction_suspected(loop, xs[-n:], pvx[-n:]))
             if param == "OP" and meta.eu_range is not None:
@@ -230,7 +228,7 @@ async def run_gate(plan: Plan, dcs: DcsClient) -> GateReport:
         )
     for cv in plan.cvs:
         r = live[cv.tag]
-        margin = plan.checks.cv_margin_fraction * (cv.high - cv.low)
+        margin = c.cv_margin_fraction * (cv.high - cv.low)
         results.append(
             room_to_move(cv.tag, r.value if r.good else math.nan, cv.low, cv.high, 0.0, margin)
         )

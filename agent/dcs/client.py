@@ -23,7 +23,7 @@ import math
 import socket
 from collections.abc import Awaitable, Callable, Sequence
 from dataclasses import dataclass
-from datetime import UTC, datetime
+from datetime import datetime
 from pathlib import Path
 from types import TracebackType
 from typing import Any, Self
@@ -442,9 +442,3 @@ class DcsClient:
             float(comp_dev) if comp_dev is not None else None,
             float(exc_dev) if exc_dev is not None else None,
         )
-
-    async def server_time(self) -> datetime:
-        """The server's current time (``Server.ServerStatus.CurrentTime``), UTC."""
-        values = await self._read_raw([ua.NodeId(ua.ObjectIds.Server_ServerStatus_CurrentTime)])
-        t = values[0].Value.Value if values[0].Value is not None else None
-        return t if isinstance(t, datetime) else datetime.now(UTC)

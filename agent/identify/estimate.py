@@ -824,7 +824,7 @@ def _report(
             prob, nats, i, sse, _CHI2_95 * sigma2 * inflation, se["deadtime_s"], theta_max, tau_max
         )
         warnings, alternative = _path_warnings(
-            prob, nats, i, s, pm, x[:, sl] @ beta[sl], scans[i], sse, noise, theta_max, opts, name
+            prob, nats, i, s, pm, x[:, sl] @ beta[sl], scans[i], noise, opts, name
         )
         capped = any(w.startswith(("deadtime-ambiguity", "short-data")) for w in warnings)
         gfrac = None
@@ -865,9 +865,7 @@ def _path_warnings(
     pm: ProcessModel,
     response: FloatArray,
     scan: _Scan | None,
-    sse: float,
     noise: float,
-    theta_max: float,
     opts: FitOptions,
     name: str,
 ) -> tuple[list[str], ProcessModel | None]:

@@ -44,11 +44,6 @@ class Structure:
             ("deadtime_s", "lag_s", "lag2_s") if self.kind == "sopdt" else ("deadtime_s", "lag_s")
         )
 
-    @property
-    def n_linear(self) -> int:
-        """Linear parameters of the path: K (and K·T_a for second order)."""
-        return 2 if self.kind == "sopdt" else 1
-
     def natural(self, q: FloatArray) -> FloatArray:
         """Internal ``q`` → natural (θ, τ[, τ2]) in seconds."""
         theta, tau = q[0], math.exp(q[1])

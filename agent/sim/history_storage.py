@@ -9,7 +9,6 @@ simulation time, in the order asked, with continuation points for long reads.
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
 from datetime import datetime, timedelta
 from typing import Any
 
@@ -32,8 +31,6 @@ class PlantHistoryStorage(HistoryStorageInterface):  # type: ignore[misc]  # asy
         NodeId -> ``TAG.PARAM`` for every historised node.
     start
         The plant's time zero (UTC).
-    now_s
-        Returns the present simulation time, s.
     max_values
         Values per response before a continuation point is returned.
     """
@@ -43,14 +40,12 @@ class PlantHistoryStorage(HistoryStorageInterface):  # type: ignore[misc]  # asy
         historian: Historian,
         node_to_tag: dict[ua.NodeId, str],
         start: datetime,
-        now_s: Callable[[], float],
         max_values: int = 10_000,
     ) -> None:
         super().__init__(max_values)
         self._historian = historian
         self._tags = node_to_tag
         self._start = start
-        self._now_s = now_s
 
     async def init(self) -> None:
         """Nothing to open: the archive lives in the plant."""

@@ -217,7 +217,6 @@ class SimServer:
                 self.plant.historian,
                 {self._nodes[n]: n for n, i in self.plant.tags.items() if i.historised},
                 self.plant.start,
-                lambda: self.plant.t_s,
             )
         )
         await self._publish()
