@@ -10,6 +10,7 @@ from __future__ import annotations
 import argparse
 import asyncio
 import contextlib
+import os
 import signal
 import sys
 from collections.abc import Sequence
@@ -51,10 +52,12 @@ def _build_parser() -> argparse.ArgumentParser:
     sim.add_argument(
         "--once", action="store_true", help="start, print the endpoint and tags, and stop"
     )
-    fit = sub.add_parser("fit", help="fit models to recorded data (CSV or parquet)")
-    fit.add_argument("data", type=Path, help="CSV or parquet file")
-    fit.add_argument("--mv", action="append", required=True, help="MV column (repeat for MISO)")
-    fit.add_argument("--pv", required=True, help="PV column")
+    fit = sub.add_parser(
+        "fit", help="fit models to a run directory, or to recorded data (CSV or parquet)"
+    )
+    fit.add_argument("data", type=Path, help="run directory, or CSV or parquet file")
+    fit.add_argument("--mv", action="append", help="MV column (repeat for MISO); files only")
+    fit.add_argument("--pv", help="PV column; files only")
     fit.add_argument("--time-col", help="column of timestamps or seconds")
     fit.add_argument("--ts", type=float, help="sample interval in s, without a time column")
     fit.add_argument("--model", choices=["auto", "fopdt", "integrating", "sopdt"], default="auto")
@@ -67,6 +70,23 @@ def _build_parser() -> argparse.ArgumentParser:
     design.add_argument("plan", type=Path, help="plan file (YAML)")
     design.add_argument("--json", action="store_true", help="print one JSON object")
     design.add_argument("--plot", type=Path, help="draw the schedules into this PNG")
+    run = sub.add_parser("run", help="run a step test of a plan (a manual trigger)")
+    run.add_argument("plan", type=Path, help="plan file (YAML)")
+    run.add_argument("--approve-as", required=True, metavar="NAME", help="the approving operator")
+    run.add_argument("--yes", action="store_true", help="approve without the interactive prompt")
+    run.add_argument(
+        "--valid-for", type=float, default=8.0, metavar="HOURS", help="approval lifetime"
+    )
+    run.add_argument(
+        "--lockstep",
+        action="store_true",
+        help="drive a simulated server's clock (stepagent sim --lockstep); simulation only",
+    )
+    recover = sub.add_parser("recover", help="return the MVs of runs that did not finish")
+    recover.add_argument("runs", type=Path, nargs="*", help="run directories (default: all)")
+    recover.add_argument("--lockstep", action="store_true", help="simulated server in lockstep")
+    demo = sub.add_parser("demo", help="the whole job on the simulated fired heater")
+    demo.add_argument("--out", type=Path, help="where the run directories go")
     return parser
 
 
@@ -197,6 +217,20 @@ def _run_fit(args: argparse.Namespace) -> None:
     from agent.identify import IdentificationError, fit
     from agent.identify.report import summary
 
+    if args.data.is_dir():
+        from agent.run.fitting import fit_run
+        from agent.run.rundir import RunDir
+
+        rd = RunDir(args.data)
+        doc = fit_run(rd, args.model)
+        if args.json:
+            print(json.dumps(doc, allow_nan=False, default=float))
+        else:
+            print((rd.path / "summary.txt").read_text(encoding="utf-8"), end="")
+            print(f"models, step responses and report written in {rd.path}")
+        return
+    if not args.pv or not args.mv:
+        raise DataFileError(str(args.data), "--pv/--mv", None, "a data file needs --pv and --mv")
     records = read_records(args.data, args.pv, args.mv, args.time_col, args.ts)
     try:
         result = fit(records.pv, records.mvs, records.ts, model=args.model, pv=args.pv)
@@ -253,6 +287,159 @@ async def _run_sim(args: argparse.Namespace, settings: Settings) -> None:
                 runner.cancel()
 
 
+class _ProgressPrinter:
+    """Progress of a running test: one updating line on a terminal, else every tenth."""
+
+    def __init__(self) -> None:
+        import time
+
+        self._tty = sys.stdout.isatty()
+        self._clock = time.monotonic
+        self._last = -1.0
+        self._tenth = -1
+
+    def __call__(self, p: Any) -> None:
+        total = p.elapsed_s + p.remaining_s
+        if self._tty:
+            if self._clock() - self._last >= 0.2 or p.remaining_s == 0:
+                self._last = self._clock()
+                print(f"\r{p.line()[:200]:<200}", end="", flush=True)
+            return
+        tenth = int(10 * p.elapsed_s / total) if total > 0 else 10
+        if tenth != self._tenth:
+            self._tenth = tenth
+            print(f"  {p.line()}", flush=True)
+
+    def done(self) -> None:
+        if self._tty and self._last >= 0:
+            print()
+        self._last, self._tenth = -1.0, -1
+
+
+def _plan_card(plan: Any) -> str:
+    lines = [f"plan {plan.name!r}: {plan.description}", f"  server {plan.server.endpoint}"]
+    for mv in plan.mvs:
+        lines.append(
+            f"  MV {mv.node} ({mv.tag} in {mv.mode}): {mv.low:g} .. {mv.high:g}, max move "
+            f"{mv.max_move:g}, {mv.signal.kind} ±{mv.signal.amplitude:g}"
+        )
+    for cv in plan.cvs:
+        lines.append(f"  CV {cv.tag}: abort outside {cv.low:g} .. {cv.high:g}")
+    lines.append(f"  at most {plan.max_duration_s / 3600:g} h, scan {plan.scan_s:g} s")
+    return "\n".join(lines)
+
+
+def _outcome_lines(outcome: Any) -> str:
+    lines = [f"{outcome.state}: {outcome.reason}"]
+    lines += [f"  {r.node}: {r.status.value} — {r.message}" for r in outcome.returns]
+    lines.append(f"  run directory: {outcome.run_dir.path}")
+    if outcome.models:
+        summary = outcome.run_dir.path / "summary.txt"
+        lines.append(summary.read_text(encoding="utf-8").rstrip())
+    return "\n".join(lines)
+
+
+def _stop_on_signals(stop: asyncio.Event) -> None:
+    """SIGINT and SIGTERM end the test through its abort path (not by cancelling it)."""
+    loop = asyncio.get_running_loop()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        loop.add_signal_handler(sig, stop.set)
+
+
+async def _clock_for(dcs: Any, lockstep: bool) -> Any:
+    from agent.run.clock import WallClock
+
+    if lockstep:
+        from agent.dcs.simclock import lockstep_clock
+
+        return await lockstep_clock(dcs)
+    return WallClock()
+
+
+def _approve_interactively(args: argparse.Namespace) -> Any:
+    """Load the plan, show it, and have the operator approve it (before any connection)."""
+    from agent.errors import GuardRefusedError
+    from agent.plan import load_plan
+
+    plan = load_plan(args.plan)
+    print(_plan_card(plan))
+    if not args.yes:
+        answer = input(f"approve this test as {args.approve_as!r}? type yes: ")
+        if answer.strip().lower() != "yes":
+            raise GuardRefusedError("not approved: nothing was written")
+    return plan
+
+
+async def _run_run(args: argparse.Namespace, settings: Settings, plan: Any) -> int:
+    from agent.run import RunState, approve, execute, recover_all
+
+    stop = asyncio.Event()
+    _stop_on_signals(stop)
+    runs = settings.data_dir / "runs"
+    async with dcs_client(plan, settings) as dcs:
+        clock = await _clock_for(dcs, args.lockstep)
+        for rec in await recover_all(runs, dcs, clock):
+            print(f"recovered {rec.run_dir.path} (died in {rec.died_in}): {rec.state}")
+        approval = approve(
+            plan, args.approve_as, now=clock.now(), valid_for_s=args.valid_for * 3600
+        )
+        show = _ProgressPrinter()
+        outcome = await execute(plan, approval, dcs, clock, runs, stop=stop, progress=show)
+        show.done()
+    print(_outcome_lines(outcome))
+    return {RunState.DONE: 0, RunState.ABORTED: 1}.get(outcome.state, 2)
+
+
+async def _run_recover(args: argparse.Namespace, settings: Settings) -> int:
+    from agent.run import RunDir, recover
+
+    runs = [RunDir(p) for p in args.runs] or RunDir.unfinished(settings.data_dir / "runs")
+    if not runs:
+        print("no unfinished runs")
+        return 0
+    worst = 0
+    for rd in runs:
+        plan = rd.plan()
+        async with dcs_client(plan, settings) as dcs:
+            rec = await recover(rd, dcs, await _clock_for(dcs, args.lockstep))
+        print(f"{rd.path}: died in {rec.died_in}, now {rec.state}")
+        for r in rec.returns:
+            print(f"  {r.node}: {r.status.value} — {r.message}")
+        worst = max(worst, 0 if rec.state.value == "ABORTED" else 2)
+    return worst
+
+
+async def _run_demo(args: argparse.Namespace, settings: Settings) -> int:
+    import time
+
+    from agent.demo import run_demo
+
+    out = args.out or settings.data_dir / "demo"
+    t0 = time.monotonic()
+    show = _ProgressPrinter()
+
+    def say(line: str) -> None:
+        show.done()
+        print(line, flush=True)
+
+    result = await run_demo(settings.config_dir, out, say=say, progress=show)
+    show.done()
+    print()
+    for outcome in (result.open_loop, result.closed_loop):
+        print(_outcome_lines(outcome))
+        print()
+    print("true models (config/plants/fired_heater.yaml):")
+    for m in result.true_models:
+        cond = ", ".join(f"{k} {v}" for k, v in m["conditions"].items())
+        print(
+            f"  {m['pv']} / {m['mv']}: gain {m['gain']:g}, deadtime {m['deadtime_s'] / 60:.4g} "
+            f"min, lag {m['lag_s'] / 60:.4g} min ({cond})"
+        )
+    print(f"demo finished in {time.monotonic() - t0:.0f} s; run directories under {out}")
+    ok = all(o.state.value == "DONE" for o in (result.open_loop, result.closed_loop))
+    return 0 if ok else 1
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``stepagent`` console script.
 
@@ -264,8 +451,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     Returns
     -------
     int
-        Exit status: 0 on success, 1 when the pre-test gate says NO-GO, 2 on a reported
-        error.
+        Exit status: 0 on success; 1 when the pre-test gate says NO-GO or a test was
+        aborted (the MVs returned or left to the operator); 2 on a reported error or a
+        failed run.
     """
     args = _build_parser().parse_args(argv)
     try:
@@ -280,6 +468,15 @@ def main(argv: Sequence[str] | None = None) -> int:
             _run_design(args)
         elif args.command == "check":
             return asyncio.run(_run_check(args, settings))
+        elif args.command == "run":
+            plan = _approve_interactively(args)
+            return asyncio.run(_run_run(args, settings, plan))
+        elif args.command == "recover":
+            return asyncio.run(_run_recover(args, settings))
+        elif args.command == "demo":
+            if settings.log_level == "info" and "STEPAGENT_LOG_LEVEL" not in os.environ:
+                configure_logging(settings.log_format, "warning")  # the demo prints its story
+            return asyncio.run(_run_demo(args, settings))
     except StepAgentError as exc:
         print(f"stepagent: {exc}", file=sys.stderr)
         return 2

@@ -23,7 +23,7 @@ from agent.identify.models import ProcessModel
 from agent.signals.schedule import MvEnvelope
 from agent.yamlfile import load_model, parse_model
 
-__all__ = ["MvPlan", "Plan", "load_plan", "parse_plan"]
+__all__ = ["CvPlan", "HeartbeatPlan", "MvPlan", "Plan", "RunPlan", "load_plan", "parse_plan"]
 
 Positive = Annotated[float, Field(gt=0.0, allow_inf_nan=False)]
 NonNegative = Annotated[float, Field(ge=0.0, allow_inf_nan=False)]
@@ -162,6 +162,34 @@ class ChecksPlan(_Strict):
     max_bad_fraction: Annotated[float, Field(ge=0.0, le=1.0)] = 0.0
 
 
+class HeartbeatPlan(_Strict):
+    """The DCS watchdog the agent refreshes, so the DCS can shed it if the agent dies."""
+
+    node: str = Field(description="the counter written, e.g. WATCHDOG.COUNT")
+    interval_s: Positive = 10.0
+
+
+class RunPlan(_Strict):
+    """What ends a run early, and how long the way back may take."""
+
+    bad_scans: Annotated[int, Field(ge=1)] = Field(
+        default=3, description="consecutive scans of Bad quality on an MV, CV or mode that abort"
+    )
+    frozen_s: Positive = Field(
+        default=600.0, description="a CV that has not changed at all for this long aborts, s"
+    )
+    connection_lost_s: Positive = Field(
+        default=30.0, description="a connection lost for longer than this aborts, s"
+    )
+    return_timeout_s: Positive = Field(
+        default=120.0, description="wall-clock bound of the return to the initial values, s"
+    )
+    ramp_return: bool = Field(
+        default=True, description="return in steps of max_move, one scan apart (else one write)"
+    )
+    heartbeat: HeartbeatPlan | None = None
+
+
 def _default_modes() -> dict[ModeName, int]:
     return {"MAN": 0, "AUTO": 1, "CAS": 2}
 
@@ -181,6 +209,7 @@ class Plan(_Strict):
     scan_s: Positive
     max_duration_s: Positive
     checks: ChecksPlan = ChecksPlan()
+    run: RunPlan = RunPlan()
 
     @model_validator(mode="after")
     def _consistent(self) -> Plan:
@@ -200,6 +229,8 @@ class Plan(_Strict):
                     f"required_modes says {mv.tag} {self.required_modes[mv.tag]}, its MV says "
                     f"{mv.mode}"
                 )
+        if self.run.heartbeat is not None and self.run.heartbeat.node in {m.node for m in self.mvs}:
+            raise ValueError(f"the heartbeat node {self.run.heartbeat.node} is also an MV")
         return self
 
     def node_id(self, logical: str) -> str:

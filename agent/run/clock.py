@@ -30,6 +30,14 @@ class Clock(Protocol):
         """Return once ``when`` has come."""
         ...
 
+    def join(self) -> None:
+        """A task of the run starts taking part in the clock."""
+        ...
+
+    async def leave(self) -> None:
+        """A task of the run stops taking part."""
+        ...
+
 
 class WallClock:
     """Real time (UTC)."""
@@ -43,6 +51,12 @@ class WallClock:
         delay = (when - self.now()).total_seconds()
         if delay > 0:
             await asyncio.sleep(delay)
+
+    def join(self) -> None:
+        """Nothing to do: real time moves by itself."""
+
+    async def leave(self) -> None:
+        """Nothing to do: real time moves by itself."""
 
 
 class LockstepClock:
@@ -99,7 +113,11 @@ class LockstepClock:
                     pending = [t for t in self._waiting.values() if t > self._now]
                     if len(pending) >= self._participants:
                         target = min(pending)
-                        self._now = await self._advance((target - self._now).total_seconds())
+                        # Shielded: a sibling's abort must not cut an advance in half
+                        # (the plant stepped but its new values not all published).
+                        self._now = await asyncio.shield(
+                            self._advance((target - self._now).total_seconds())
+                        )
                         self._cond.notify_all()
                     else:
                         await self._cond.wait()

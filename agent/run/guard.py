@@ -93,6 +93,8 @@ class Guard:
         self._mvs: dict[str, MvPlan] = {mv.node: mv for mv in plan.mvs}
         self.initial: dict[str, float] = {}
         self.last: dict[str, float] = {}
+        self._replaced: dict[str, float] = {}
+        self._written: set[str] = set()
         self.taken_over: set[str] = set()
 
     def _same(self, a: float, b: float, span: float) -> bool:
@@ -110,6 +112,48 @@ class Guard:
                 {"event": "initial", "node": node, "value": value, "t": self._now().isoformat()}
             )
         return dict(self.initial)
+
+    def resume(self, initial: dict[str, float], last: dict[str, float]) -> None:
+        """Take over a run's MVs from its journal (crash recovery) instead of :meth:`start`."""
+        unknown = set(initial) - set(self._mvs)
+        if unknown:
+            raise GuardRefusedError(f"the journal names MVs the plan does not: {sorted(unknown)}")
+        self.initial, self.last = dict(initial), dict(last)
+        self._written = {n for n in last if last[n] != initial.get(n)}
+
+    def wrote(self, node: str) -> bool:
+        """The agent has written ``node`` (in this run, or before a crash it recovers)."""
+        return node in self._written
+
+    async def current(self, node: str) -> float:
+        """An MV's value now (NaN when its status is bad); a read, never a write."""
+        return await self._gw.current(node)
+
+    def owns(self, node: str, value: float) -> bool:
+        """``value`` is one the agent set: its last write, or the value that write replaced
+        (a scan read just before the write landed)."""
+        mv = self._mvs[node]
+        span = mv.high - mv.low
+        if self._same(value, self.last[node], span):
+            return True
+        old = self._replaced.get(node)
+        return old is not None and self._same(value, old, span)
+
+    async def heartbeat(self, count: int) -> None:
+        """Refresh the DCS watchdog (the plan's heartbeat node only), journalled first.
+
+        Raises
+        ------
+        GuardRefusedError
+            When the plan names no heartbeat.
+        """
+        hb = self.plan.run.heartbeat
+        if hb is None:
+            raise GuardRefusedError("the plan names no heartbeat node: nothing to refresh")
+        self._journal.append(
+            {"event": "heartbeat", "node": hb.node, "value": count, "t": self._now().isoformat()}
+        )
+        await self._gw.write(hb.node, float(count))
 
     async def write(self, node: str, value: float, *, returning: bool = False) -> WriteRecord:
         """Let one write through, or refuse it.
@@ -186,6 +230,8 @@ class Guard:
                 "t": self._now().isoformat(),
             }
         )
+        self._replaced[node] = current
+        self._written.add(node)
         read_back = await self._gw.write(node, value)
         self._journal.append(
             {

@@ -33,6 +33,7 @@ from asyncua.common.instantiate_util import instantiate
 from asyncua.common.node import Node
 from asyncua.crypto.permission_rules import User, UserRole
 from asyncua.server.address_space import AddressSpace, AttributeService
+from asyncua.server.binary_server_asyncio import BinaryServer
 from pydantic import SecretStr
 
 from agent.errors import SimulationError
@@ -235,6 +236,25 @@ class SimServer:
         if self._started:
             self._started = False
             await self._server.stop()
+
+    async def network_down(self) -> None:
+        """Stop listening and drop every connection, the plant still running (an outage
+        as the agent sees it: the server process stopped). :meth:`network_up` restarts."""
+        bserver = self._server.bserver
+        if bserver is not None:
+            await bserver.stop()
+            self._server.bserver = None
+            _log.warning("simulated outage: server not listening", endpoint=self.endpoint)
+
+    async def network_up(self) -> None:
+        """Listen again after :meth:`network_down` (clients must reconnect)."""
+        if self._server.bserver is None:
+            host, port = self._server._get_bind_socket_info()
+            bserver = BinaryServer(self._server.iserver, host, port, self._server.limits)
+            bserver.set_policies(self._server._policies)
+            await bserver.start()
+            self._server.bserver = bserver
+            _log.warning("simulated outage over: server listening", endpoint=self.endpoint)
 
     async def __aenter__(self) -> Self:
         await self.start()

@@ -1,0 +1,42 @@
+"""``models.json``: the fitted models of a run, schema-versioned for MPC and tuning tools.
+
+Layout (``stepagent.models/1``)::
+
+    {"schema": "stepagent.models/1",
+     "run": {"id": ..., "plan": ..., "scan_s": ..., "start": ..., "end": ..., "state": ...},
+     "models": [{"pv": ..., "mv": ..., "type": "fopdt" | "integrating" | "sopdt",
+                 "gain": ..., "gain_fraction": ..., "deadtime_s": ..., "lag_s": ...,
+                 "ci95": {"gain": [lo, hi], ...}, "grade": "A".."D", "warnings": [...],
+                 ...}]}
+
+Gains are in engineering units (PV units per MV unit; integrating: per second);
+``gain_fraction`` is dimensionless (fraction of PV range per fraction of MV range, from
+the tags' EURange), ``null`` when a range is unknown. Times are seconds.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+from agent.identify import FitResult
+
+__all__ = ["SCHEMA", "models_document"]
+
+SCHEMA = "stepagent.models/1"
+
+
+def models_document(run: Mapping[str, Any], results: Sequence[FitResult]) -> dict[str, Any]:
+    """The ``models.json`` document of a run.
+
+    Parameters
+    ----------
+    run
+        Facts of the run (id, plan, scan, start, end, ...).
+    results
+        One fit per CV.
+    """
+    models: list[dict[str, Any]] = []
+    for r in results:
+        models.extend(r.to_dict()["models"])
+    return {"schema": SCHEMA, "run": dict(run), "models": models}

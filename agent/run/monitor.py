@@ -1,0 +1,147 @@
+"""The guard's monitor: what, in one scan, ends the test.
+
+Pure: it is given each scan's readings (or the news that the scan could not be read) and
+says whether to abort and why. It watches every CV against its limits, the mode of every
+loop the plan names, each MV against the value the agent set (the operator's word wins),
+Bad quality held for more than the plan's number of scans, a CV frozen for longer than
+the plan allows, and a connection lost for longer than the plan allows.
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+from datetime import datetime
+
+from agent.dcs.client import Reading
+from agent.plan import Plan
+
+__all__ = ["Abort", "AbortCause", "Monitor"]
+
+
+class AbortCause(enum.StrEnum):
+    """Why a test ended early."""
+
+    CV_LIMIT = "cv_limit"
+    MODE_CHANGED = "mode_changed"
+    MV_CHANGED = "mv_changed"
+    BAD_QUALITY = "bad_quality"
+    FROZEN = "frozen"
+    CONNECTION_LOST = "connection_lost"
+    OPERATOR_ABORT = "operator_abort"
+    INTERNAL_ERROR = "internal_error"
+
+
+@dataclass(frozen=True)
+class Abort:
+    """The monitor's verdict to end the test.
+
+    Attributes
+    ----------
+    cause
+        The kind of trouble.
+    message
+        What happened, for the operator (tag, value, limit).
+    tag
+        The tag concerned, when one is.
+    """
+
+    cause: AbortCause
+    message: str
+    tag: str | None = None
+
+
+class Monitor:
+    """Judges each scan of a running test.
+
+    Parameters
+    ----------
+    plan
+        The approved plan.
+    owns
+        ``owns(node, value)``: the MV value is one the agent set (the guard's
+        :meth:`~agent.run.guard.Guard.owns`).
+    """
+
+    def __init__(self, plan: Plan, owns: Callable[[str, float], bool]) -> None:
+        self.plan = plan
+        self._owns = owns
+        self._modes = {tag: plan.modes[m] for tag, m in plan.required_modes.items()}
+        for mv in plan.mvs:
+            self._modes.setdefault(mv.tag, plan.modes[mv.mode])
+        self._watched = [mv.node for mv in plan.mvs] + [cv.tag for cv in plan.cvs]
+        self._watched += [f"{t}.MODE" for t in self._modes]
+        self._bad_scans = 0
+        self._lost_since: datetime | None = None
+        self._frozen: dict[str, tuple[float, datetime]] = {}
+
+    def scan(self, when: datetime, readings: Mapping[str, Reading]) -> Abort | None:
+        """Judge one scan read at ``when``."""
+        self._lost_since = None
+        for cv in self.plan.cvs:
+            r = readings.get(cv.tag)
+            if r is not None and r.good and not cv.low <= r.value <= cv.high:
+                return Abort(
+                    AbortCause.CV_LIMIT,
+                    f"CV {cv.tag} is {r.value:g}, outside its limits {cv.low:g} .. {cv.high:g}",
+                    cv.tag,
+                )
+        for tag, want in self._modes.items():
+            r = readings.get(f"{tag}.MODE")
+            if r is not None and r.good and round(r.value) != want:
+                name = {v: k for k, v in self.plan.modes.items()}.get(round(r.value), "?")
+                return Abort(
+                    AbortCause.MODE_CHANGED,
+                    f"{tag} went to mode {round(r.value)} ({name}); the plan needs {want}: "
+                    "the operator has taken over",
+                    f"{tag}.MODE",
+                )
+        for mv in self.plan.mvs:
+            r = readings.get(mv.node)
+            if r is not None and r.good and not self._owns(mv.node, r.value):
+                return Abort(
+                    AbortCause.MV_CHANGED,
+                    f"{mv.node} is {r.value:g}, not a value the agent wrote: the operator has "
+                    "taken over",
+                    mv.node,
+                )
+        bad = [t for t in self._watched if (r := readings.get(t)) is None or not r.good]
+        self._bad_scans = self._bad_scans + 1 if bad else 0
+        if self._bad_scans > self.plan.run.bad_scans:
+            statuses = ", ".join(
+                f"{t} {readings[t].status if t in readings else 'missing'}" for t in bad
+            )
+            return Abort(
+                AbortCause.BAD_QUALITY,
+                f"bad quality for {self._bad_scans} scans: {statuses}",
+                bad[0],
+            )
+        for cv in self.plan.cvs:
+            r = readings.get(cv.tag)
+            if r is None or not r.good or not math.isfinite(r.value):
+                continue
+            held = self._frozen.get(cv.tag)
+            if held is None or held[0] != r.value:
+                self._frozen[cv.tag] = (r.value, when)
+            elif (when - held[1]).total_seconds() >= self.plan.run.frozen_s:
+                return Abort(
+                    AbortCause.FROZEN,
+                    f"CV {cv.tag} has stood at exactly {r.value:g} for "
+                    f"{(when - held[1]).total_seconds():.0f} s: the instrument looks frozen",
+                    cv.tag,
+                )
+        return None
+
+    def lost(self, when: datetime, reason: str) -> Abort | None:
+        """A scan at ``when`` that could not be read."""
+        if self._lost_since is None:
+            self._lost_since = when
+        gone = (when - self._lost_since).total_seconds()
+        if gone > self.plan.run.connection_lost_s:
+            return Abort(
+                AbortCause.CONNECTION_LOST,
+                f"the connection to the DCS has been lost for {gone:.0f} s ({reason})",
+            )
+        return None

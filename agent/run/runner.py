@@ -1,0 +1,526 @@
+"""The step test itself: one task group per run, and a shielded way back.
+
+:func:`execute` takes a connected DCS client and an approved plan through the states of
+:mod:`agent.run.state`. While RUNNING, one task group holds
+
+- the **writer**, which makes the designed moves through the guard;
+- the **recorder**, which reads every plan tag at each scan into ``data.csv`` (a failed
+  read is a gap row; it then tries to reconnect);
+- the **monitor**, which judges each recorded scan (:class:`~agent.run.monitor.Monitor`)
+  before the recorder takes the next — so an abort acts on the scan that showed it;
+- the **heartbeat**, which refreshes the DCS watchdog, where the plan names one;
+- the **stop watch**, which turns an operator abort (signal, API) into an abort.
+
+Any of them ending the test (an abort) or failing (an internal error) cancels the
+others; then, shielded from cancellation and bounded in wall time, every moved MV goes
+back to its value before the test — unless the operator has taken over, when the agent
+does not write and says so. A completed test is then fitted and exported.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from datetime import datetime, timedelta
+from pathlib import Path
+from typing import Any
+
+from agent.checks.gate import run_gate
+from agent.dcs.client import DcsClient, Reading
+from agent.dcs.gateway import WriteGateway
+from agent.errors import (
+    DcsError,
+    GuardRefusedError,
+    OperatorTookOverError,
+    StepAgentError,
+    TransportError,
+)
+from agent.logs import get_logger
+from agent.plan import Plan
+from agent.run.approval import Approval
+from agent.run.clock import Clock
+from agent.run.guard import Guard
+from agent.run.journal import Journal
+from agent.run.monitor import Abort, AbortCause, Monitor
+from agent.run.recorder import Recorder
+from agent.run.returning import ReturnOutcome, ReturnStatus, return_mvs, shielded
+from agent.run.rundir import RunDir
+from agent.run.state import RunState, StateMachine
+from agent.signals.plan_design import design_plan
+
+__all__ = ["Move", "Progress", "RunOutcome", "execute", "planned_moves"]
+
+_log = get_logger(__name__)
+
+
+@dataclass(frozen=True)
+class Move:
+    """One planned write: at ``t_s`` seconds from the start, ``node`` to ``value``."""
+
+    t_s: float
+    node: str
+    value: float
+
+
+@dataclass(frozen=True)
+class Progress:
+    """Where a running test is, for a display.
+
+    Attributes
+    ----------
+    elapsed_s, remaining_s
+        Plant time since the start and until the planned end, s.
+    moves_done, moves_total
+        Writes made so far, and planned.
+    last_move
+        The latest write, or ``None`` before the first.
+    mvs, cvs
+        ``(tag, value, low, high)`` of each MV and CV at this scan (value NaN when bad).
+    """
+
+    elapsed_s: float
+    remaining_s: float
+    moves_done: int
+    moves_total: int
+    last_move: Move | None
+    mvs: tuple[tuple[str, float, float, float], ...]
+    cvs: tuple[tuple[str, float, float, float], ...]
+
+    def line(self) -> str:
+        """One line: time, moves, and every MV and CV against its limits."""
+        parts = [
+            f"{self.elapsed_s / 60:6.1f} min done, {self.remaining_s / 60:6.1f} left",
+            f"move {self.moves_done}/{self.moves_total}",
+        ]
+        if self.last_move is not None:
+            parts.append(f"last {self.last_move.node} -> {self.last_move.value:g}")
+        for tag, v, lo, hi in self.mvs + self.cvs:
+            parts.append(f"{tag} {v:.4g} [{lo:g}..{hi:g}]")
+        return " | ".join(parts)
+
+
+@dataclass(frozen=True)
+class RunOutcome:
+    """How a run ended.
+
+    Attributes
+    ----------
+    run_dir
+        Its directory.
+    state
+        DONE, ABORTED or FAILED.
+    reason
+        Why, in words.
+    abort
+        The monitor's (or the operator's) verdict, when the test ended early.
+    returns
+        What became of each MV.
+    models
+        The ``models.json`` document (DONE only).
+    """
+
+    run_dir: RunDir
+    state: RunState
+    reason: str
+    abort: Abort | None = None
+    returns: tuple[ReturnOutcome, ...] = ()
+    models: dict[str, Any] | None = None
+
+
+class _Abort(Exception):  # noqa: N818 — control flow, deliberately not named an error
+    """Control flow inside the task group: the test must end (not an error)."""
+
+    def __init__(self, abort: Abort) -> None:
+        super().__init__(abort.message)
+        self.abort = abort
+
+
+@dataclass(frozen=True)
+class _Scan:
+    when: datetime
+    readings: dict[str, Reading] | None
+    reason: str = ""
+
+
+@dataclass
+class _Live:
+    moves_done: int = 0
+    last_move: Move | None = None
+    finished: bool = False
+    stopper: asyncio.Task[None] | None = field(default=None, repr=False)
+
+
+def planned_moves(schedules: dict[str, Any], initial: dict[str, float]) -> list[Move]:
+    """Every write of the designed schedules, in time order (no write that changes nothing).
+
+    Parameters
+    ----------
+    schedules
+        ``{node: Schedule}``.
+    initial
+        ``{node: value before the test}``.
+    """
+    moves: list[Move] = []
+    for node, sch in schedules.items():
+        level = initial[node]
+        for t, v in zip(sch.times_s, sch.values, strict=True):
+            if v != level:
+                moves.append(Move(float(t), node, float(v)))
+                level = v
+    return sorted(moves, key=lambda m: (m.t_s, m.node))
+
+
+async def _tag_meta(dcs: DcsClient, tags: list[str]) -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for t in tags:
+        m = await dcs.meta(t)
+        out[t] = {"eu_range": list(m.eu_range) if m.eu_range else None, "units": m.units}
+    return out
+
+
+async def execute(
+    plan: Plan,
+    approval: Approval,
+    dcs: DcsClient,
+    clock: Clock,
+    runs: Path,
+    *,
+    stop: asyncio.Event | None = None,
+    progress: Callable[[Progress], None] | None = None,
+    fit: bool = True,
+) -> RunOutcome:
+    """Run one step test from the gate to the models.
+
+    Parameters
+    ----------
+    plan
+        The plan.
+    approval
+        The operator's approval of exactly this plan.
+    dcs
+        A connected client of the plan's server.
+    clock
+        Wall clock on a plant, :class:`~agent.run.clock.LockstepClock` on the simulation.
+    runs
+        Directory under which the run directory is created.
+    stop
+        Set it to abort the test (Ctrl-C, SIGTERM, the API).
+    progress
+        Called after every scan with where the test is.
+    fit
+        Fit and export the models when the test completes.
+
+    Returns
+    -------
+    RunOutcome
+        The final state; the run directory holds the rest.
+    """
+    stop = stop or asyncio.Event()
+    rd = RunDir.create(runs, plan, clock.now())
+    approval.save(rd.path / "approval.json")
+    journal = Journal(rd.journal)
+    sm = StateMachine(journal, clock.now)
+    guard = Guard(plan, WriteGateway(dcs), journal, now=clock.now)
+    abort: Abort | None = None
+    failure: BaseException | None = None
+    try:
+        report = await run_gate(plan, dcs)
+        rd.write_json("precheck.json", report.to_dict())
+        if not report.go:
+            failed = [r.message for r in report.results if r.status.value == "FAIL"]
+            sm.to(RunState.ABORTED, "pre-test gate NO-GO: " + "; ".join(failed))
+            return RunOutcome(rd, sm.state, sm.reason)
+        try:
+            approval.check(plan, clock.now())
+        except GuardRefusedError as exc:
+            sm.to(RunState.ABORTED, str(exc))
+            return RunOutcome(rd, sm.state, sm.reason)
+        sm.to(
+            RunState.APPROVED,
+            f"approved by {approval.approved_by} until {approval.expires_at.isoformat()}",
+        )
+        tags = plan.recorded_tags()
+        rd.write_json("tags.json", await _tag_meta(dcs, tags))
+        initial = await guard.start()
+        designs = design_plan(plan, bases=initial)
+        schedules = {d.mv: d.schedule for d in designs}
+        rd.write_json(
+            "schedule.json",
+            {
+                d.mv: {
+                    "kind": d.schedule.kind,
+                    "rule": d.schedule.rule,
+                    "base": d.schedule.base,
+                    "times_s": list(d.schedule.times_s),
+                    "values": list(d.schedule.values),
+                    "duration_s": d.schedule.duration_s,
+                }
+                for d in designs
+            },
+        )
+        duration = max(s.duration_s for s in schedules.values())
+        moves = planned_moves(schedules, initial)
+        sm.to(RunState.RUNNING, f"{len(moves)} moves over {duration / 3600:.2f} h", start=initial)
+        abort = await _run_tasks(plan, guard, dcs, clock, rd, moves, duration, stop, progress)
+    except asyncio.CancelledError:
+        abort = Abort(AbortCause.OPERATOR_ABORT, "the run was cancelled")
+        raise
+    except Exception as exc:  # any failure must still end in the return below
+        failure = _leaves(exc)[0]
+        if not isinstance(failure, StepAgentError):
+            _log.exception("internal error in the run", run=str(rd.path))
+    finally:
+        outcome = await _finish(plan, guard, dcs, clock, rd, sm, abort, failure, fit)
+        journal.close()
+    if failure is not None and not isinstance(failure, StepAgentError):
+        raise failure  # a bug: the MVs are back, now show its traceback
+    return outcome
+
+
+async def _run_tasks(
+    plan: Plan,
+    guard: Guard,
+    dcs: DcsClient,
+    clock: Clock,
+    rd: RunDir,
+    moves: list[Move],
+    duration: float,
+    stop: asyncio.Event,
+    progress: Callable[[Progress], None] | None,
+) -> Abort | None:
+    """The RUNNING state: the task group. Returns the abort that ended it, if any."""
+    t0 = clock.now()
+    live = _Live()
+    monitor = Monitor(plan, guard.owns)
+    scans: asyncio.Queue[_Scan | None] = asyncio.Queue()
+    recorder = Recorder(rd.data, plan.recorded_tags())
+    scan_s = plan.scan_s
+    hb = plan.run.heartbeat
+
+    async def writer() -> None:
+        try:
+            for move in moves:
+                await clock.sleep_until(t0 + timedelta(seconds=move.t_s))
+                while True:
+                    try:
+                        await guard.write(move.node, move.value)
+                        break
+                    except OperatorTookOverError as exc:
+                        raise _Abort(Abort(AbortCause.MV_CHANGED, str(exc), move.node)) from None
+                    except TransportError as exc:
+                        # The monitor ends the test if the connection stays lost.
+                        _log.warning("move not sent; retrying next scan", reason=str(exc))
+                        await clock.sleep_until(clock.now() + timedelta(seconds=scan_s))
+                live.moves_done += 1
+                live.last_move = move
+            await clock.sleep_until(t0 + timedelta(seconds=duration))
+        finally:
+            await clock.leave()
+        live.finished = True
+        if live.stopper is not None:
+            live.stopper.cancel()
+
+    async def record() -> None:
+        k = 0
+        try:
+            while not live.finished:
+                when = t0 + timedelta(seconds=k * scan_s)
+                await clock.sleep_until(when)
+                if rd.stop_file.exists():
+                    raise _Abort(Abort(AbortCause.OPERATOR_ABORT, f"stop file {rd.stop_file}"))
+                try:
+                    readings = await dcs.read(recorder.tags)
+                except TransportError as exc:
+                    recorder.gap(when, str(exc))
+                    item = _Scan(when, None, str(exc))
+                    # One attempt per scan; the monitor counts how long it has been lost.
+                    with contextlib.suppress(TransportError):
+                        await dcs.reconnect(attempts=1, first_delay_s=0.0, sleep=_no_wait)
+                else:
+                    recorder.record(when, readings)
+                    item = _Scan(when, readings)
+                await scans.put(item)
+                await scans.join()  # the monitor judges this scan before the next is read
+                k += 1
+        finally:
+            recorder.close()
+            scans.put_nowait(None)
+            await clock.leave()
+
+    async def watch() -> None:
+        while (item := await scans.get()) is not None:
+            try:
+                if item.readings is None:
+                    verdict = monitor.lost(item.when, item.reason)
+                else:
+                    verdict = monitor.scan(item.when, item.readings)
+                    if progress is not None:
+                        progress(_progress(plan, item, t0, duration, len(moves), live))
+            finally:
+                scans.task_done()
+            if verdict is not None:
+                raise _Abort(verdict)
+
+    async def heartbeat() -> None:
+        assert hb is not None  # only started when the plan names one
+        k = 0
+        try:
+            while not live.finished:
+                try:
+                    await guard.heartbeat(k % 1_000_000 + 1)
+                except TransportError as exc:
+                    _log.warning("heartbeat not sent", reason=str(exc))
+                k += 1
+                await clock.sleep_until(t0 + timedelta(seconds=k * hb.interval_s))
+        finally:
+            await clock.leave()
+
+    async def stop_watch() -> None:
+        await stop.wait()
+        raise _Abort(Abort(AbortCause.OPERATOR_ABORT, "operator abort"))
+
+    participants = 3 if hb is not None else 2
+    for _ in range(participants):
+        clock.join()
+    try:
+        async with asyncio.TaskGroup() as tg:
+            tg.create_task(writer(), name="writer")
+            tg.create_task(record(), name="recorder")
+            tg.create_task(watch(), name="monitor")
+            if hb is not None:
+                tg.create_task(heartbeat(), name="heartbeat")
+            live.stopper = tg.create_task(stop_watch(), name="stop-watch")
+    except BaseExceptionGroup as group:
+        aborts, rest = group.split(_Abort)
+        if rest is not None:
+            raise rest from None  # an internal error outranks an abort seen at the same time
+        assert aborts is not None  # split of a non-empty group
+        first = _leaves(aborts)[0]
+        assert isinstance(first, _Abort)
+        return first.abort
+    return None
+
+
+def _leaves(exc: BaseException) -> list[BaseException]:
+    """The exceptions inside (nested) exception groups, in order."""
+    if isinstance(exc, BaseExceptionGroup):
+        return [leaf for e in exc.exceptions for leaf in _leaves(e)]
+    return [exc]
+
+
+async def _no_wait(_seconds: float) -> None:
+    return None
+
+
+def _progress(
+    plan: Plan, item: _Scan, t0: datetime, duration: float, total: int, live: _Live
+) -> Progress:
+    readings = item.readings or {}
+
+    def value(tag: str) -> float:
+        r = readings.get(tag)
+        return r.value if r is not None and r.good else math.nan
+
+    elapsed = (item.when - t0).total_seconds()
+    return Progress(
+        elapsed,
+        max(duration - elapsed, 0.0),
+        live.moves_done,
+        total,
+        live.last_move,
+        tuple((m.node, value(m.node), m.low, m.high) for m in plan.mvs),
+        tuple((c.tag, value(c.tag), c.low, c.high) for c in plan.cvs),
+    )
+
+
+async def _finish(
+    plan: Plan,
+    guard: Guard,
+    dcs: DcsClient,
+    clock: Clock,
+    rd: RunDir,
+    sm: StateMachine,
+    abort: Abort | None,
+    failure: BaseException | None,
+    fit: bool,
+) -> RunOutcome:
+    """RETURNING and after: the MVs back (shielded, time-boxed), then the final state."""
+    if sm.state in (RunState.DONE, RunState.ABORTED, RunState.FAILED):
+        return RunOutcome(rd, sm.state, sm.reason)
+    if failure is not None and abort is None:
+        abort = Abort(AbortCause.INTERNAL_ERROR, f"{type(failure).__name__}: {failure}")
+    returns: tuple[ReturnOutcome, ...] = ()
+    if sm.state is RunState.RUNNING:
+        sm.to(RunState.RETURNING, abort.message if abort else "test complete")
+        try:
+            back = _return(plan, guard, dcs, clock)
+            returns = tuple(await shielded(back, plan.run.return_timeout_s))
+        except (TimeoutError, StepAgentError) as exc:
+            why = (
+                f"not confirmed within {plan.run.return_timeout_s:g} s"
+                if isinstance(exc, TimeoutError)
+                else f"not completed ({exc})"
+            )
+            sm.to(
+                RunState.FAILED,
+                f"the return to the initial values was {why}: the operator must check the MVs",
+            )
+            return RunOutcome(rd, sm.state, sm.reason, abort)
+        for r in returns:
+            guard_log = _log.warning if r.status is not ReturnStatus.RETURNED else _log.info
+            guard_log("MV after the test", node=r.node, status=r.status.value, message=r.message)
+        sm_returns = [
+            {"node": r.node, "status": r.status.value, "message": r.message} for r in returns
+        ]
+        failed = [r for r in returns if r.status is ReturnStatus.FAILED]
+        if failed:
+            sm.to(RunState.FAILED, "; ".join(r.message for r in failed), returns=sm_returns)
+            return RunOutcome(rd, sm.state, sm.reason, abort, returns)
+        if abort is not None:
+            internal = abort.cause is AbortCause.INTERNAL_ERROR
+            final = RunState.FAILED if internal else RunState.ABORTED
+            sm.to(final, abort.message, cause=abort.cause.value, returns=sm_returns)
+            return RunOutcome(rd, sm.state, sm.reason, abort, returns)
+        if not fit:
+            sm.to(RunState.FITTING, "fit not asked for")
+            sm.to(RunState.DONE, "test complete, MVs returned", returns=sm_returns)
+            return RunOutcome(rd, sm.state, sm.reason, None, returns)
+        sm.to(RunState.FITTING, "test complete, MVs returned", returns=sm_returns)
+        from agent.run.fitting import fit_run
+
+        try:
+            models = await asyncio.to_thread(fit_run, rd)
+        except Exception as exc:  # the plant is safe; the data stay for a re-fit
+            _log.exception("fit failed", run=str(rd.path))
+            sm.to(RunState.FAILED, f"the fit failed ({type(exc).__name__}: {exc}); data kept")
+            return RunOutcome(rd, sm.state, sm.reason, None, returns)
+        sm.to(RunState.DONE, f"{len(models['models'])} models written")
+        return RunOutcome(rd, sm.state, sm.reason, None, returns, models)
+    reason = abort.message if abort else "ended before any write"
+    sm.to(RunState.FAILED if failure is not None else RunState.ABORTED, reason)
+    return RunOutcome(rd, sm.state, sm.reason, abort)
+
+
+async def _return(plan: Plan, guard: Guard, dcs: DcsClient, clock: Clock) -> list[ReturnOutcome]:
+    """Every MV back, then the DCS watchdog disarmed (the agent returned the loops itself)."""
+
+    async def reconnect() -> None:
+        async def wait(seconds: float) -> None:
+            await clock.sleep_until(clock.now() + timedelta(seconds=seconds))
+
+        await dcs.reconnect(attempts=3, first_delay_s=2.0, sleep=wait)
+
+    clock.join()
+    try:
+        out = await return_mvs(guard, clock, reconnect=reconnect, lost=dcs.lost.is_set)
+        if plan.run.heartbeat is not None:
+            try:
+                await guard.heartbeat(0)
+            except DcsError as exc:
+                _log.warning("watchdog not disarmed", reason=str(exc))
+        return out
+    finally:
+        await clock.leave()
