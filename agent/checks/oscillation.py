@@ -74,9 +74,17 @@ def regularity(x: npt.ArrayLike, ts: float, max_lag: int | None = None) -> Oscil
     if len(times) < 3:
         return Oscillation(0.0, math.nan, amplitude)
     periods = 2.0 * np.diff(times)
+    period = float(np.mean(periods))
+    # Noise is not an oscillation: the autocorrelation of white noise crosses zero at
+    # random lags one or two samples apart, which can look "regular". An oscillation
+    # needs a period of four samples at least and an autocorrelation beyond the first
+    # crossing that stands out of the white-noise band (3/sqrt(N)).
+    beyond = acf[crossings[0] + 1 :]
+    if period < 4.0 * ts or float(np.max(np.abs(beyond), initial=0.0)) < 3.0 / math.sqrt(n):
+        return Oscillation(0.0, period, amplitude)
     spread = float(np.std(periods))
-    r = float(np.mean(periods)) / (3.0 * spread) if spread > 0 else math.inf
-    return Oscillation(r, float(np.mean(periods)), amplitude)
+    r = period / (3.0 * spread) if spread > 0 else math.inf
+    return Oscillation(r, period, amplitude)
 
 
 def hagglund_count(error: npt.ArrayLike, ts: float, iae_limit: float) -> int:

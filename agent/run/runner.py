@@ -35,6 +35,7 @@ from agent.errors import (
     DcsError,
     GuardRefusedError,
     OperatorTookOverError,
+    PlanError,
     StepAgentError,
     TransportError,
 )
@@ -173,6 +174,26 @@ def planned_moves(schedules: dict[str, Any], initial: dict[str, float]) -> list[
     return sorted(moves, key=lambda m: (m.t_s, m.node))
 
 
+async def _check_nodes(plan: Plan, dcs: DcsClient) -> None:
+    """Refuse a plan naming a tag the server does not have, before anything is written.
+
+    Raises
+    ------
+    PlanError
+        Naming the first unknown tag.
+    """
+    tags = plan.recorded_tags() + ([plan.run.heartbeat.node] if plan.run.heartbeat else [])
+    readings = await dcs.read(tags)
+    for tag, r in readings.items():
+        if r.status in ("BadNodeIdUnknown", "BadNodeIdInvalid"):
+            raise PlanError(
+                plan.name,
+                "tags",
+                tag,
+                f"the server at {dcs.endpoint} has no such node ({r.status})",
+            )
+
+
 async def _tag_meta(dcs: DcsClient, tags: list[str]) -> dict[str, Any]:
     out: dict[str, Any] = {}
     for t in tags:
@@ -219,6 +240,7 @@ async def execute(
         The final state; the run directory holds the rest.
     """
     stop = stop or asyncio.Event()
+    await _check_nodes(plan, dcs)
     rd = RunDir.create(runs, plan, clock.now())
     approval.save(rd.path / "approval.json")
     journal = Journal(rd.journal)

@@ -142,3 +142,10 @@ def test_room_to_move() -> None:
     assert result.status is Status.FAIL
     assert "room" in result.message
     assert result.to_dict()["status"] == "FAIL"
+
+
+@pytest.mark.parametrize("seed", range(20))
+def test_white_noise_is_not_an_oscillation(seed: int) -> None:
+    """Noise whose autocorrelation crosses zero every sample or two is not a cycle."""
+    noise = np.random.default_rng(seed).normal(0.0, 0.25, 900)
+    assert oscillation("TIC-101.PV", noise, 1.0).status is Status.PASS

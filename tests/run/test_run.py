@@ -1,0 +1,111 @@
+"""Integration: whole step tests against the simulated heater in lockstep."""
+
+from __future__ import annotations
+
+import asyncio
+import json
+from pathlib import Path
+
+import pytest
+
+from agent.run import Journal, ReturnStatus, RunDir, RunState, execute
+from agent.sim import Mode
+from agent.sim.watchdog import WatchdogState
+
+from .harness import closed_loop_plant, open_loop_plant, rig
+
+pytestmark = [pytest.mark.asyncio, pytest.mark.integration]
+
+RUN_FILES = {
+    "plan.json",
+    "approval.json",
+    "precheck.json",
+    "tags.json",
+    "schedule.json",
+    "journal.jsonl",
+    "data.csv",
+    "models.json",
+    "step_responses.csv",
+    "report.png",
+    "summary.txt",
+}
+AIC_MAN = {"TIC-101": "MAN", "FIC-101": "CAS", "AIC-103": "MAN"}
+
+
+def _states(rd: RunDir) -> list[str]:
+    return [r["state"] for r in Journal.read(rd.journal) if r["event"] == "state"]
+
+
+def _model(doc: dict[str, object], pv: str) -> dict[str, float]:
+    models = doc["models"]
+    assert isinstance(models, list)
+    return next(m for m in models if m["pv"] == pv)
+
+
+async def test_open_loop_test_recovers_the_true_model(tmp_path: Path) -> None:
+    """A full PRBS test on TIC-101.OP finds K 2.0, θ 267 s, τ 186 s within 10 %."""
+    plant = open_loop_plant()
+    plant.set_mode_as_operator("AIC-103", Mode.MAN)
+    plant.advance(1800.0)
+    async with asyncio.timeout(180), rig(plant) as r:
+        plan = r.plan("heater_tic101_open_loop.yaml", required_modes=AIC_MAN)
+        op0 = plant.value("TIC-101.OP")
+        out = await execute(plan, r.approval(plan), r.dcs, r.clock, tmp_path)
+    assert out.state is RunState.DONE, out.reason
+    assert _states(out.run_dir) == [
+        "PRECHECK", "APPROVED", "RUNNING", "RETURNING", "FITTING", "DONE",
+    ]  # fmt: skip
+    assert RUN_FILES <= {p.name for p in out.run_dir.path.iterdir()}
+    assert [ro.status for ro in out.returns] == [ReturnStatus.RETURNED]
+    assert plant.value("TIC-101.OP") == pytest.approx(op0, abs=1e-9)
+    assert plant.watchdog is not None and plant.watchdog.state is WatchdogState.IDLE
+    doc = json.loads((out.run_dir.path / "models.json").read_text())
+    assert doc["schema"] == "stepagent.models/1"
+    m = _model(doc, "TIC-101.PV")
+    assert m["mv"] == "TIC-101.OP"
+    assert m["gain"] == pytest.approx(2.0, rel=0.10)
+    assert m["deadtime_s"] == pytest.approx(267.0, rel=0.10)
+    assert m["lag_s"] == pytest.approx(186.0, rel=0.10)
+    assert m["gain_fraction"] == pytest.approx(1.0, rel=0.10)  # 2 degC/% over 0-200 degC
+    assert m["grade"] in ("A", "B")
+    lo, hi = m["ci95"]["gain"]
+    assert lo < m["gain"] < hi
+
+
+async def test_closed_loop_test_fits_pv_against_op_not_sp(tmp_path: Path) -> None:
+    """SP steps with TIC-101 in AUTO: the model is PV against OP (gain 2), not PV/SP (≈1)."""
+    plant = closed_loop_plant()
+    plant.set_mode_as_operator("AIC-103", Mode.MAN)
+    plant.advance(1800.0)
+    async with asyncio.timeout(180), rig(plant) as r:
+        plan = r.plan(
+            "heater_tic101_closed_loop.yaml",
+            required_modes={"TIC-101": "AUTO", "FIC-101": "CAS", "AIC-103": "MAN"},
+        )
+        sp0 = plant.value("TIC-101.SP")
+        out = await execute(plan, r.approval(plan), r.dcs, r.clock, tmp_path)
+    assert out.state is RunState.DONE, out.reason
+    assert plant.value("TIC-101.SP") == pytest.approx(sp0)
+    doc = out.models
+    assert doc is not None
+    m = _model(doc, "TIC-101.PV")
+    assert m["mv"] == "TIC-101.OP"
+    assert m["gain"] == pytest.approx(2.0, rel=0.10)
+    assert m["deadtime_s"] == pytest.approx(267.0, rel=0.10)
+
+
+async def test_cascade_secondary_test_works(tmp_path: Path) -> None:
+    """FIC-101 out of cascade, its SP moved by a PRBS: the fuel valve's gain is found."""
+    plant = closed_loop_plant()
+    plant.set_mode_as_operator("FIC-101", Mode.AUTO)
+    plant.advance(600.0)
+    async with asyncio.timeout(180), rig(plant) as r:
+        plan = r.plan("heater_fic101_secondary.yaml")
+        sp0 = plant.value("FIC-101.SP")
+        out = await execute(plan, r.approval(plan), r.dcs, r.clock, tmp_path)
+    assert out.state is RunState.DONE, out.reason
+    assert plant.value("FIC-101.SP") == pytest.approx(sp0)
+    assert out.models is not None
+    m = _model(out.models, "FIC-101.PV")
+    assert m["mv"] == "FIC-101.OP"
+    assert m["gain"] == pytest.approx(0.1, rel=0.10)
