@@ -10,6 +10,7 @@ import asyncio
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pytest
 
 from agent.plan import Plan
@@ -54,7 +55,8 @@ async def test_cv_past_its_limit_aborts_and_returns_the_mv(tmp_path: Path) -> No
         r.at(t, disturb)
         out = await _run(r, plan, tmp_path)
     assert out.state is RunState.ABORTED
-    assert out.abort is not None and out.abort.cause is AbortCause.CV_LIMIT
+    assert out.abort is not None
+    assert out.abort.cause is AbortCause.CV_LIMIT
     assert out.abort.tag == "TIC-101.PV"
     assert [x.status for x in out.returns] == [ReturnStatus.RETURNED]
     assert plant.value("TIC-101.OP") == pytest.approx(op0)
@@ -76,7 +78,8 @@ async def test_operator_mode_change_ends_the_test_without_a_write(tmp_path: Path
         r.at(t, to_auto)
         out = await _run(r, plan, tmp_path)
     assert out.state is RunState.ABORTED
-    assert out.abort is not None and out.abort.cause is AbortCause.MODE_CHANGED
+    assert out.abort is not None
+    assert out.abort.cause is AbortCause.MODE_CHANGED
     assert [x.status for x in out.returns] == [ReturnStatus.OPERATOR]
     assert "operator" in out.returns[0].message
     assert _writes_after_returning(out) == []
@@ -97,7 +100,8 @@ async def test_operator_writing_the_mv_wins(tmp_path: Path) -> None:
         r.at(t, operator)
         out = await _run(r, plan, tmp_path)
     assert out.state is RunState.ABORTED
-    assert out.abort is not None and out.abort.cause is AbortCause.MV_CHANGED
+    assert out.abort is not None
+    assert out.abort.cause is AbortCause.MV_CHANGED
     assert [x.status for x in out.returns] == [ReturnStatus.OPERATOR]
     assert _writes_after_returning(out) == []
     assert plant.value("TIC-101.OP") == 57.0
@@ -116,7 +120,8 @@ async def test_bad_quality_for_too_many_scans_aborts(tmp_path: Path) -> None:
 
         r.at(t, bad)
         out = await _run(r, plan, tmp_path)
-    assert out.abort is not None and out.abort.cause is AbortCause.BAD_QUALITY
+    assert out.abort is not None
+    assert out.abort.cause is AbortCause.BAD_QUALITY
     assert out.state is RunState.ABORTED
     assert plant.value("TIC-101.OP") == pytest.approx(op0)
     df = Recorder.read(out.run_dir.data)
@@ -136,7 +141,8 @@ async def test_frozen_cv_aborts(tmp_path: Path) -> None:
 
         r.at(t, freeze)
         out = await _run(r, plan, tmp_path)
-    assert out.abort is not None and out.abort.cause is AbortCause.FROZEN
+    assert out.abort is not None
+    assert out.abort.cause is AbortCause.FROZEN
     assert plant.value("TIC-101.OP") == pytest.approx(op0)
     df = Recorder.read(out.run_dir.data)
     last = (df["time"].iloc[-1] - plant.start).total_seconds()
@@ -154,7 +160,8 @@ async def test_server_outage_longer_than_allowed_aborts_reconnects_and_returns(
         r.at(t, r.server.network_down)
         r.at(t + 45.0, r.server.network_up)
         out = await _run(r, plan, tmp_path)
-    assert out.abort is not None and out.abort.cause is AbortCause.CONNECTION_LOST
+    assert out.abort is not None
+    assert out.abort.cause is AbortCause.CONNECTION_LOST
     assert out.state is RunState.ABORTED
     assert [x.status for x in out.returns] == [ReturnStatus.RETURNED]
     assert plant.value("TIC-101.OP") == pytest.approx(op0)
@@ -175,7 +182,8 @@ async def test_outage_past_the_dcs_watchdog_leaves_the_return_to_the_dcs(
         r.at(t, r.server.network_down)
         r.at(t + 180.0, r.server.network_up)
         out = await _run(r, plan, tmp_path)
-    assert out.abort is not None and out.abort.cause is AbortCause.CONNECTION_LOST
+    assert out.abort is not None
+    assert out.abort.cause is AbortCause.CONNECTION_LOST
     assert [x.status for x in out.returns] == [ReturnStatus.ALREADY_BACK]
     assert _writes_after_returning(out) == []
     assert plant.value("TIC-101.OP") == pytest.approx(op0)
@@ -189,22 +197,21 @@ async def test_short_outage_is_ridden_out_and_a_stop_file_aborts(tmp_path: Path)
         op0, t = plant.value("TIC-101.OP"), plant.t_s + FAULT_AFTER_S
         r.at(t, r.server.network_down)
         r.at(t + 12.0, r.server.network_up)
-        box: list[Path] = []
 
         async def stop_file() -> None:
-            runs = list(tmp_path.iterdir())
-            box.append(runs[0] / "STOP")
-            box[0].touch()
+            (run_dir,) = await asyncio.to_thread(lambda: list(tmp_path.iterdir()))
+            await asyncio.to_thread((run_dir / "STOP").touch)
 
         r.at(t + 600.0, stop_file)
         out = await _run(r, plan, tmp_path)
-    assert out.abort is not None and out.abort.cause is AbortCause.OPERATOR_ABORT
+    assert out.abort is not None
+    assert out.abort.cause is AbortCause.OPERATOR_ABORT
     assert "stop file" in out.abort.message
     assert plant.value("TIC-101.OP") == pytest.approx(op0)
     df = Recorder.read(out.run_dir.data)
     gaps = df["TIC-101.PV.status"].str.startswith("Gap")
     assert 1 <= gaps.sum() <= 3
-    assert (df["TIC-101.PV.status"][gaps.idxmax() + 3 :] == "Good").all()
+    assert (df["TIC-101.PV.status"][int(np.argmax(gaps.to_numpy())) + 3 :] == "Good").all()
 
 
 async def test_operator_abort_returns_the_mv(tmp_path: Path) -> None:
@@ -220,7 +227,8 @@ async def test_operator_abort_returns_the_mv(tmp_path: Path) -> None:
 
         r.at(t, press)
         out = await _run(r, plan, tmp_path, stop=stop)
-    assert out.abort is not None and out.abort.cause is AbortCause.OPERATOR_ABORT
+    assert out.abort is not None
+    assert out.abort.cause is AbortCause.OPERATOR_ABORT
     assert out.state is RunState.ABORTED
     assert plant.value("TIC-101.OP") == pytest.approx(op0)
 
@@ -243,7 +251,7 @@ async def test_internal_error_fails_the_run_after_returning_the_mv(
         r.at(t, break_recorder)
         with pytest.raises(RuntimeError, match="disk on fire"):
             await _run(r, plan, tmp_path)
-    run_dir = next(tmp_path.iterdir())
+    (run_dir,) = await asyncio.to_thread(lambda: list(tmp_path.iterdir()))
     states = [x for x in Journal.read(run_dir / "journal.jsonl") if x["event"] == "state"]
     assert states[-1]["state"] == "FAILED"
     assert "disk on fire" in states[-1]["reason"]

@@ -5,6 +5,7 @@ from __future__ import annotations
 import asyncio
 import json
 from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -36,7 +37,7 @@ def _states(rd: RunDir) -> list[str]:
     return [r["state"] for r in Journal.read(rd.journal) if r["event"] == "state"]
 
 
-def _model(doc: dict[str, object], pv: str) -> dict[str, float]:
+def _model(doc: dict[str, Any], pv: str) -> dict[str, Any]:
     models = doc["models"]
     assert isinstance(models, list)
     return next(m for m in models if m["pv"] == pv)
@@ -55,10 +56,11 @@ async def test_open_loop_test_recovers_the_true_model(tmp_path: Path) -> None:
     assert _states(out.run_dir) == [
         "PRECHECK", "APPROVED", "RUNNING", "RETURNING", "FITTING", "DONE",
     ]  # fmt: skip
-    assert RUN_FILES <= {p.name for p in out.run_dir.path.iterdir()}
+    assert {p.name for p in out.run_dir.path.iterdir()} >= RUN_FILES
     assert [ro.status for ro in out.returns] == [ReturnStatus.RETURNED]
     assert plant.value("TIC-101.OP") == pytest.approx(op0, abs=1e-9)
-    assert plant.watchdog is not None and plant.watchdog.state is WatchdogState.IDLE
+    assert plant.watchdog is not None
+    assert plant.watchdog.state is WatchdogState.IDLE
     doc = json.loads((out.run_dir.path / "models.json").read_text())
     assert doc["schema"] == "stepagent.models/1"
     m = _model(doc, "TIC-101.PV")

@@ -1,0 +1,128 @@
+"""The agent as a process: killed with SIGKILL mid-test and started again, or stopped with
+SIGTERM. The simulated heater is served here in lockstep; the agent process drives its
+clock over OPC UA (``stepagent run --lockstep``)."""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import os
+import signal
+import sys
+from pathlib import Path
+
+import pytest
+import yaml
+
+from agent.run import Journal
+from agent.sim import Plant
+
+from .harness import PLANS, Rig, open_loop_plant, rig
+
+pytestmark = [pytest.mark.asyncio, pytest.mark.integration]
+
+POLL_S = 0.05  # how often the test looks at the agent's journal (a poll, not a timing)
+
+
+def _plan_file(r: Rig, tmp_path: Path) -> Path:
+    data = yaml.safe_load((PLANS / "heater_tic101_open_loop.yaml").read_text())
+    data["server"] = {"endpoint": r.server.endpoint, "policy": "None", "mode": "None"}
+    data["server"]["username"] = None
+    path = tmp_path / "plan.yaml"
+    path.write_text(yaml.safe_dump(data))
+    return path
+
+
+async def _agent(tmp_path: Path, *args: str) -> asyncio.subprocess.Process:
+    env = {
+        **os.environ,
+        "STEPAGENT_DATA_DIR": str(tmp_path / "data"),
+        "STEPAGENT_LOG_LEVEL": "warning",
+    }
+    with (tmp_path / "agent.log").open("ab") as log:
+        return await asyncio.create_subprocess_exec(
+            sys.executable, "-m", "agent.cli", *args, env=env, stdout=log, stderr=log
+        )
+
+
+def _journal(tmp_path: Path) -> Path | None:
+    found = sorted((tmp_path / "data" / "runs").glob("*/journal.jsonl"))
+    return found[0] if found else None
+
+
+async def _until_written(tmp_path: Path, writes: int) -> Path:
+    """Wait until the agent's journal holds ``writes`` confirmed MV writes."""
+    while True:
+        path = await asyncio.to_thread(_journal, tmp_path)
+        if path is not None:
+            records = await asyncio.to_thread(Journal.read, path)
+            if sum(x["event"] == "written" for x in records) >= writes:
+                return path
+        await asyncio.sleep(POLL_S)
+
+
+async def _kill_mid_test(r: Rig, tmp_path: Path) -> Path:
+    plan = _plan_file(r, tmp_path)
+    proc = await _agent(tmp_path, "run", str(plan), "--approve-as", "tester", "--yes", "--lockstep")
+    journal = await _until_written(tmp_path, 3)
+    proc.send_signal(signal.SIGKILL)
+    assert await proc.wait() == -signal.SIGKILL
+    return journal
+
+
+def _last_state(journal: Path) -> dict[str, object]:
+    return [x for x in Journal.read(journal) if x["event"] == "state"][-1]
+
+
+async def test_sigkill_mid_test_then_recover_returns_the_mv(tmp_path: Path) -> None:
+    """Killed mid-test, the run is found from its journal and the OP written back."""
+    plant: Plant = open_loop_plant()
+    op0 = plant.value("TIC-101.OP")
+    async with asyncio.timeout(120), rig(plant) as r:
+        journal = await _kill_mid_test(r, tmp_path)
+        assert _last_state(journal)["state"] == "RUNNING"
+        assert plant.value("TIC-101.OP") != pytest.approx(op0)
+        proc = await _agent(tmp_path, "recover", "--lockstep")
+        assert await proc.wait() == 0, (tmp_path / "agent.log").read_text()
+    assert plant.value("TIC-101.OP") == pytest.approx(op0)
+    last = _last_state(journal)
+    assert last["state"] == "ABORTED"
+    assert "recovered" in str(last["reason"])
+    assert [x["event"] for x in Journal.read(journal)].count("recovery") == 1
+
+
+async def test_sigkill_then_the_dcs_watchdog_returns_and_recovery_writes_nothing(
+    tmp_path: Path,
+) -> None:
+    """The host dies and stays dead: the DCS sheds the agent; recovery finds the loop back."""
+    plant = open_loop_plant()
+    op0 = plant.value("TIC-101.OP")
+    async with asyncio.timeout(120), rig(plant) as r:
+        journal = await _kill_mid_test(r, tmp_path)
+        await r.server.advance(120.0)  # two minutes with nobody refreshing the watchdog
+        assert plant.value("TIC-101.OP") == pytest.approx(op0)
+        proc = await _agent(tmp_path, "recover", "--lockstep")
+        assert await proc.wait() == 0, (tmp_path / "agent.log").read_text()
+    records = Journal.read(journal)
+    after = records[[x["event"] for x in records].index("recovery") :]
+    assert [x for x in after if x["event"] == "intent"] == []
+    assert after[-1]["returns"][0]["status"] == "already_back"
+
+
+async def test_sigterm_aborts_through_the_return(tmp_path: Path) -> None:
+    """SIGTERM is an operator abort: OP back, exit status 1, journal ABORTED."""
+    plant = open_loop_plant()
+    op0 = plant.value("TIC-101.OP")
+    async with asyncio.timeout(120), rig(plant) as r:
+        plan = _plan_file(r, tmp_path)
+        proc = await _agent(
+            tmp_path, "run", str(plan), "--approve-as", "tester", "--yes", "--lockstep"
+        )
+        journal = await _until_written(tmp_path, 3)
+        proc.send_signal(signal.SIGTERM)
+        assert await proc.wait() == 1, (tmp_path / "agent.log").read_text()
+    assert plant.value("TIC-101.OP") == pytest.approx(op0)
+    last = _last_state(journal)
+    assert last["state"] == "ABORTED"
+    assert last["cause"] == "operator_abort"
+    assert json.loads(json.dumps(last))["returns"][0]["status"] == "returned"
