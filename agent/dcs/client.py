@@ -253,8 +253,9 @@ class DcsClient:
             except TransportError as exc:
                 last = exc
                 _log.warning("reconnect failed", attempt=attempt, reason=str(exc))
-                await sleep(delay)
-                delay *= 2.0
+                if attempt < attempts:  # no wait after the last: the caller decides
+                    await sleep(delay)
+                    delay *= 2.0
         raise TransportError(f"{self.endpoint}: {attempts} reconnect attempts failed ({last})")
 
     async def __aenter__(self) -> Self:

@@ -16,7 +16,11 @@ from collections.abc import Awaitable, Callable
 from datetime import UTC, datetime
 from typing import Protocol
 
+from agent.run.shield import shielded
+
 __all__ = ["Clock", "LockstepClock", "WallClock"]
+
+ADVANCE_TIMEOUT_S = 60.0  # wall-clock bound of one advance of the simulation, s
 
 
 class Clock(Protocol):
@@ -98,6 +102,9 @@ class LockstepClock:
             self._participants -= 1
             self._cond.notify_all()
 
+    async def _step(self, target: datetime) -> None:
+        self._now = await self._advance((target - self._now).total_seconds())
+
     async def sleep_until(self, when: datetime) -> None:
         """Wait for plant time ``when``; the last waiter advances the simulation."""
         if when <= self._now:
@@ -114,10 +121,9 @@ class LockstepClock:
                     if len(pending) >= self._participants:
                         target = min(pending)
                         # Shielded: a sibling's abort must not cut an advance in half
-                        # (the plant stepped but its new values not all published).
-                        self._now = await asyncio.shield(
-                            self._advance((target - self._now).total_seconds())
-                        )
+                        # (the plant stepped but its new values not all published), and
+                        # the clock must know where the plant is when it completes.
+                        await shielded(self._step(target), ADVANCE_TIMEOUT_S)
                         self._cond.notify_all()
                     else:
                         await self._cond.wait()

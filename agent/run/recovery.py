@@ -22,8 +22,9 @@ from agent.logs import get_logger
 from agent.run.clock import Clock
 from agent.run.guard import Guard
 from agent.run.journal import Journal
-from agent.run.returning import ReturnOutcome, ReturnStatus, return_mvs, shielded
+from agent.run.returning import ReturnOutcome, ReturnStatus, return_mvs
 from agent.run.rundir import RunDir
+from agent.run.shield import shielded
 from agent.run.state import FINAL, RunState
 
 __all__ = ["JournalFacts", "Recovered", "journal_facts", "recover", "recover_all"]

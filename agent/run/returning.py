@@ -5,28 +5,25 @@ steps no larger than its maximum move, one scan apart (or in one write when the 
 says so), every step through the guard — which refuses to write once the operator has
 taken over (the MV or the mode is no longer what the agent set). A lost connection is
 re-established first, with backoff in the run's clock. The caller bounds the whole walk
-in time and shields it from cancellation (:func:`shielded`).
+in time and shields it from cancellation (:func:`agent.run.shield.shielded`).
 """
 
 from __future__ import annotations
 
-import asyncio
 import enum
 import math
-from collections.abc import Awaitable, Callable, Coroutine
+from collections.abc import Awaitable, Callable
 from dataclasses import dataclass
 from datetime import timedelta
-from typing import Any, TypeVar
 
 from agent.errors import DcsError, GuardRefusedError, OperatorTookOverError, TransportError
 from agent.logs import get_logger
 from agent.run.clock import Clock
 from agent.run.guard import Guard
 
-__all__ = ["ReturnOutcome", "ReturnStatus", "return_mvs", "shielded"]
+__all__ = ["ReturnOutcome", "ReturnStatus", "return_mvs"]
 
 _log = get_logger(__name__)
-T = TypeVar("T")
 
 
 class ReturnStatus(enum.StrEnum):
@@ -161,36 +158,3 @@ async def return_mvs(
                 out.append(ReturnOutcome(node, ReturnStatus.FAILED, initial, guard.last[node], msg))
                 break
     return out
-
-
-async def shielded(coro: Coroutine[Any, Any, T], timeout_s: float) -> T:
-    """Run ``coro`` to its end even if the caller is cancelled, within ``timeout_s``.
-
-    The cleanup of a run must not be cut short by the cancellation that ended the run
-    (Ctrl-C, a failing sibling task); it is bounded in wall time instead. When the caller
-    is cancelled meanwhile, the cleanup still completes, then the cancellation goes on.
-
-    Raises
-    ------
-    TimeoutError
-        When ``coro`` did not finish in time (it is then cancelled).
-    """
-
-    async def bounded() -> T:
-        async with asyncio.timeout(timeout_s):
-            return await coro
-
-    # The one task outside a task group: it is awaited to its end on every path below.
-    task = asyncio.ensure_future(bounded())
-    cancelled = False
-    while True:
-        try:
-            result = await asyncio.shield(task)
-            break
-        except asyncio.CancelledError:
-            if task.done():
-                raise
-            cancelled = True
-    if cancelled:
-        raise asyncio.CancelledError
-    return result

@@ -47,8 +47,9 @@ from agent.run.guard import Guard
 from agent.run.journal import Journal
 from agent.run.monitor import Abort, AbortCause, Monitor
 from agent.run.recorder import Recorder
-from agent.run.returning import ReturnOutcome, ReturnStatus, return_mvs, shielded
+from agent.run.returning import ReturnOutcome, ReturnStatus, return_mvs
 from agent.run.rundir import RunDir
+from agent.run.shield import shielded
 from agent.run.state import RunState, StateMachine
 from agent.signals.plan_design import design_plan
 
@@ -374,17 +375,17 @@ async def _run_tasks(
 
     async def watch() -> None:
         while (item := await scans.get()) is not None:
-            try:
-                if item.readings is None:
-                    verdict = monitor.lost(item.when, item.reason)
-                else:
-                    verdict = monitor.scan(item.when, item.readings)
-                    if progress is not None:
-                        progress(_progress(plan, item, t0, duration, len(moves), live))
-            finally:
-                scans.task_done()
+            if item.readings is None:
+                verdict = monitor.lost(item.when, item.reason)
+            else:
+                verdict = monitor.scan(item.when, item.readings)
+                if progress is not None:
+                    progress(_progress(plan, item, t0, duration, len(moves), live))
             if verdict is not None:
+                # Before task_done: the recorder, still waiting for this verdict, is
+                # cancelled with the others and plant time does not move on.
                 raise _Abort(verdict)
+            scans.task_done()
 
     async def heartbeat() -> None:
         assert hb is not None  # only started when the plan names one

@@ -152,13 +152,14 @@ async def test_frozen_cv_aborts(tmp_path: Path) -> None:
 async def test_server_outage_longer_than_allowed_aborts_reconnects_and_returns(
     tmp_path: Path,
 ) -> None:
-    """The server stops for 45 s (30 s allowed): abort, reconnect when it is back, return."""
+    """The server stops for 40 s (30 s allowed): abort, reconnect when it is back, return
+    (before the DCS watchdog's 60 s)."""
     plant = open_loop_plant()
     async with rig(plant) as r:
         plan = r.plan("heater_tic101_open_loop.yaml", run={"connection_lost_s": 30.0})
         op0, t = plant.value("TIC-101.OP"), plant.t_s + FAULT_AFTER_S
         r.at(t, r.server.network_down)
-        r.at(t + 45.0, r.server.network_up)
+        r.at(t + 40.0, r.server.network_up)
         out = await _run(r, plan, tmp_path)
     assert out.abort is not None
     assert out.abort.cause is AbortCause.CONNECTION_LOST

@@ -14,8 +14,9 @@ from agent.errors import StepAgentError
 from agent.plan import Plan, parse_plan
 from agent.run import AbortCause, Guard, Journal, Monitor, ReturnStatus, RunState
 from agent.run.recovery import journal_facts
-from agent.run.returning import return_mvs, shielded
+from agent.run.returning import return_mvs
 from agent.run.runner import Move, planned_moves
+from agent.run.shield import shielded
 from agent.run.state import StateMachine
 from agent.signals.schedule import Schedule
 
