@@ -3,8 +3,11 @@
 from __future__ import annotations
 
 import asyncio
+import os
 import socket
 from collections.abc import AsyncIterator
+
+from hypothesis import settings
 
 from agent.sim import SimServer
 
@@ -28,3 +31,10 @@ async def serving(srv: SimServer) -> AsyncIterator[SimServer]:
     finally:
         async with asyncio.timeout(SERVER_TIMEOUT):
             await srv.stop()
+
+
+# Property tests are deterministic by default (the same examples every run, no example
+# database); STEPAGENT_HYPOTHESIS=explore searches afresh, e.g. before a release.
+settings.register_profile("deterministic", derandomize=True, database=None, print_blob=True)
+settings.register_profile("explore", derandomize=False)
+settings.load_profile(os.environ.get("STEPAGENT_HYPOTHESIS", "deterministic"))

@@ -7,7 +7,7 @@ The one place that turns a plan's ``signal`` section into a :class:`Schedule`; t
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 from agent.errors import SignalDesignError
 from agent.plan import MvPlan, Plan
@@ -65,21 +65,26 @@ def design_mv(
     length = duration_s if duration_s is not None else plan.max_duration_s
     name = mv.node
     seed = sig.seed + 7919 * index
+    sch: Schedule
     if kind == "prbs":
         # Shifted copies of one m-sequence: uncorrelated at lags below the shift.
         shift = index * max(1, round((theta + 4.0 * lag) / max(env.min_hold_s, 1.0)) + 1)
-        return prbs(
+        sch = prbs(
             name, base, sig.amplitude, env, theta, lag, periods=sig.periods, shift_bits=shift
         )
-    if kind == "gbn":
-        return gbn(name, base, sig.amplitude, env, theta, lag, length, seed=seed)
-    if kind == "steps":
-        return steps(name, base, sig.amplitude, env, theta, lag, length, seed=seed)
-    if kind == "doublets":
+    elif kind == "gbn":
+        sch = gbn(name, base, sig.amplitude, env, theta, lag, length, seed=seed)
+    elif kind == "steps":
+        sch = steps(name, base, sig.amplitude, env, theta, lag, length, seed=seed)
+    elif kind == "doublets":
         if mv.prior is None or sig.pv_margin is None:
             raise SignalDesignError(f"{name}: doublets need a prior and signal.pv_margin")
-        return doublets(name, base, sig.amplitude, env, mv.prior.gain, theta, lag, sig.pv_margin)
-    raise SignalDesignError(f"{name}: unknown signal kind {kind!r}")
+        sch = doublets(name, base, sig.amplitude, env, mv.prior.gain, theta, lag, sig.pv_margin)
+    else:
+        raise SignalDesignError(f"{name}: unknown signal kind {kind!r}")
+    # The designs work within 1e-9 of the limits; the guard allows none: clip the
+    # rounding (base - amplitude landing a hair below low) so every value is inside.
+    return replace(sch, values=tuple(min(max(v, env.low), env.high) for v in sch.values))
 
 
 def design_plan(plan: Plan, bases: dict[str, float] | None = None) -> list[MvDesign]:

@@ -4,15 +4,19 @@ from __future__ import annotations
 
 import asyncio
 import math
+from datetime import UTC, datetime
 from pathlib import Path
 
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from agent.errors import GuardRefusedError, OperatorTookOverError
+from agent.errors import GuardRefusedError, OperatorTookOverError, SignalDesignError
 from agent.plan import Plan, parse_plan
-from agent.run import Guard, Journal
+from agent.run import Guard, Journal, ReturnOutcome
+from agent.run.returning import return_mvs
+from agent.run.runner import planned_moves
+from agent.signals.plan_design import design_plan
 
 
 class FakeGateway:
@@ -98,7 +102,14 @@ def test_no_write_ever_leaves_the_envelope(
         for kind, x in acts:
             if kind == "write":
                 moved = abs(gw.value - agent_value) > 1e-6 * max(span, 1.0)  # guard's tolerance
-                taken = taken or gw.mode_number != 0 or moved
+                # The guard reads mode and value only for a request that passes its own
+                # checks (limits, maximum move); a refused request sees nothing.
+                plausible = (
+                    math.isfinite(x)
+                    and low <= x <= low + span
+                    and abs(x - agent_value) <= move * (1 + 1e-9)
+                )
+                taken = taken or (plausible and (gw.mode_number != 0 or moved))
                 before = len(gw.writes)
                 try:
                     await guard.write("TIC-101.OP", x)
@@ -216,3 +227,112 @@ def test_writes_before_start_are_refused(tmp_path: Path) -> None:
     guard = Guard(plan(40.0, 60.0, 10.0), FakeGateway(50.0, 0), Journal(tmp_path / "j.jsonl"))
     with pytest.raises(GuardRefusedError, match="not started"):
         asyncio.run(guard.write("TIC-101.OP", 55.0))
+
+
+kinds = st.sampled_from(["prbs", "gbn", "steps"])
+
+
+@settings(max_examples=1000, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(
+    low=st.floats(0.0, 60.0),
+    span=st.floats(4.0, 40.0),
+    move_fraction=st.floats(0.3, 1.0),
+    amp_fraction=st.floats(0.05, 0.25),
+    start=st.floats(0.1, 0.9),
+    kind=kinds,
+    seed=st.integers(0, 10_000),
+    interfere_at=st.integers(0, 400),
+    interference=st.sampled_from(["none", "value", "mode"]),
+    stop_at=st.integers(1, 400),
+)
+def test_designed_schedules_and_the_return_never_leave_the_envelope(
+    tmp_path_factory: pytest.TempPathFactory,
+    low: float,
+    span: float,
+    move_fraction: float,
+    amp_fraction: float,
+    start: float,
+    kind: str,
+    seed: int,
+    interfere_at: int,
+    interference: str,
+    stop_at: int,
+) -> None:
+    """A designed schedule written move by move, cut short at a random move and walked
+    back with the run's return: every write is inside the limits (or on the way back to
+    the start), within the maximum move, in MAN, and none after the operator's change."""
+    high = low + span
+    amplitude = amp_fraction * span
+    max_move = max(2.0 * amplitude, move_fraction * span / 2)
+    p = parse_plan(
+        {
+            "name": "p",
+            "mvs": [
+                {
+                    "tag": "TIC-101",
+                    "write": "OP",
+                    "mode": "MAN",
+                    "low": low,
+                    "high": high,
+                    "max_move": max_move,
+                    "min_hold_s": 60.0,
+                    "signal": {"kind": kind, "amplitude": amplitude, "seed": seed},
+                    "prior": {"gain": 1.0, "deadtime_s": 60.0, "lag_s": 120.0},
+                }
+            ],
+            "scan_s": 6.0,
+            "max_duration_s": 7200.0,
+        },
+        "p",
+    )
+    initial = low + start * span
+    try:
+        (design,) = design_plan(p, {"TIC-101.OP": initial})
+    except SignalDesignError:
+        return  # a signal that cannot fit is refused at design; nothing is written
+    gw = FakeGateway(initial, 0)
+    journal = Journal(tmp_path_factory.mktemp("j") / "journal.jsonl")
+    guard = Guard(p, gw, journal)
+    moves = planned_moves({"TIC-101.OP": design.schedule}, {"TIC-101.OP": initial})
+
+    async def run() -> list[ReturnOutcome]:
+        await guard.start()
+        for k, move in enumerate(moves[:stop_at]):
+            if k == interfere_at and interference == "value":
+                gw.value = min(high, gw.value + max_move / 3)
+            if k == interfere_at and interference == "mode":
+                gw.mode_number = 1
+            try:
+                await guard.write(move.node, move.value)
+            except OperatorTookOverError:
+                break
+        return await return_mvs(guard, _NoWaitClock())
+
+    n_before = len(gw.writes)
+    outcome = asyncio.run(run())
+    journal.close()
+    took_over = interference != "none" and interfere_at < min(stop_at, len(moves))
+    for before, after, mode in gw.writes[n_before:]:
+        assert math.isfinite(after)
+        on_way_back = min(before, initial) - 1e-9 <= after <= max(before, initial) + 1e-9
+        assert low - 1e-9 <= after <= high + 1e-9 or on_way_back
+        assert abs(after - before) <= max_move * (1 + 1e-9) + 1e-12
+        assert mode == 0
+    if took_over:
+        assert outcome[0].status.value in ("operator", "already_back")
+    else:
+        assert gw.value == pytest.approx(initial)
+
+
+class _NoWaitClock:
+    def now(self) -> datetime:
+        return datetime(2026, 1, 5, tzinfo=UTC)
+
+    async def sleep_until(self, when: datetime) -> None:
+        return None
+
+    def join(self) -> None:
+        return None
+
+    async def leave(self) -> None:
+        return None
