@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import asyncio
 import math
-from datetime import UTC, datetime
 from pathlib import Path
 
 import pytest
@@ -12,53 +11,17 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from agent.errors import GuardRefusedError, OperatorTookOverError, SignalDesignError
-from agent.plan import Plan, parse_plan
+from agent.plan import Plan
 from agent.run import Guard, Journal, ReturnOutcome
 from agent.run.returning import return_mvs
 from agent.run.runner import planned_moves
 from agent.signals.plan_design import design_plan
 
-
-class FakeGateway:
-    """A DCS with one loop: the operator may move the MV or the mode at any time."""
-
-    def __init__(self, value: float, mode: int) -> None:
-        self.value, self.mode_number = value, mode
-        self.writes: list[tuple[float, float, int]] = []  # (before, after, mode at write)
-
-    async def current(self, node: str) -> float:
-        return self.value
-
-    async def mode(self, loop: str) -> int:
-        return self.mode_number
-
-    async def write(self, node: str, value: float) -> float:
-        self.writes.append((self.value, value, self.mode_number))
-        self.value = value
-        return value
+from .fakes import FakeClock, FakeGateway, one_mv_plan
 
 
 def plan(low: float, high: float, max_move: float) -> Plan:
-    return parse_plan(
-        {
-            "name": "p",
-            "mvs": [
-                {
-                    "tag": "TIC-101",
-                    "write": "OP",
-                    "mode": "MAN",
-                    "low": low,
-                    "high": high,
-                    "max_move": max_move,
-                    "min_hold_s": 6.0,
-                    "signal": {"kind": "steps", "amplitude": (high - low) / 4},
-                }
-            ],
-            "scan_s": 6.0,
-            "max_duration_s": 3600.0,
-        },
-        "p",
-    )
+    return one_mv_plan(low, high, max_move)
 
 
 actions = st.lists(
@@ -264,26 +227,14 @@ def test_designed_schedules_and_the_return_never_leave_the_envelope(
     high = low + span
     amplitude = amp_fraction * span
     max_move = max(2.0 * amplitude, move_fraction * span / 2)
-    p = parse_plan(
-        {
-            "name": "p",
-            "mvs": [
-                {
-                    "tag": "TIC-101",
-                    "write": "OP",
-                    "mode": "MAN",
-                    "low": low,
-                    "high": high,
-                    "max_move": max_move,
-                    "min_hold_s": 60.0,
-                    "signal": {"kind": kind, "amplitude": amplitude, "seed": seed},
-                    "prior": {"gain": 1.0, "deadtime_s": 60.0, "lag_s": 120.0},
-                }
-            ],
-            "scan_s": 6.0,
-            "max_duration_s": 7200.0,
-        },
-        "p",
+    p = one_mv_plan(
+        low,
+        high,
+        max_move,
+        signal={"kind": kind, "amplitude": amplitude, "seed": seed},
+        min_hold_s=60.0,
+        prior={"gain": 1.0, "deadtime_s": 60.0, "lag_s": 120.0},
+        max_duration_s=7200.0,
     )
     initial = low + start * span
     try:
@@ -306,7 +257,7 @@ def test_designed_schedules_and_the_return_never_leave_the_envelope(
                 await guard.write(move.node, move.value)
             except OperatorTookOverError:
                 break
-        return await return_mvs(guard, _NoWaitClock())
+        return await return_mvs(guard, FakeClock())
 
     n_before = len(gw.writes)
     outcome = asyncio.run(run())
@@ -322,17 +273,3 @@ def test_designed_schedules_and_the_return_never_leave_the_envelope(
         assert outcome[0].status.value in ("operator", "already_back")
     else:
         assert gw.value == pytest.approx(initial)
-
-
-class _NoWaitClock:
-    def now(self) -> datetime:
-        return datetime(2026, 1, 5, tzinfo=UTC)
-
-    async def sleep_until(self, when: datetime) -> None:
-        return None
-
-    def join(self) -> None:
-        return None
-
-    async def leave(self) -> None:
-        return None

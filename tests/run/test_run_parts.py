@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import asyncio
-from datetime import UTC, datetime, timedelta
+from datetime import datetime, timedelta
 from pathlib import Path
 from typing import Any
 
@@ -11,7 +11,7 @@ import pytest
 
 from agent.dcs.client import Reading
 from agent.errors import StepAgentError
-from agent.plan import Plan, parse_plan
+from agent.plan import Plan
 from agent.run import AbortCause, Guard, Journal, Monitor, ReturnStatus, RunState
 from agent.run.recovery import journal_facts
 from agent.run.returning import return_mvs
@@ -20,32 +20,19 @@ from agent.run.shield import shielded
 from agent.run.state import StateMachine
 from agent.signals.schedule import Schedule
 
-T0 = datetime(2026, 1, 5, 6, 0, tzinfo=UTC)
+from .fakes import T0, FakeClock, FakeGateway, one_mv_plan
 
 
 def _plan(**run: float) -> Plan:
-    return parse_plan(
-        {
-            "name": "p",
-            "mvs": [
-                {
-                    "tag": "TIC-101",
-                    "write": "OP",
-                    "mode": "MAN",
-                    "low": 40.0,
-                    "high": 60.0,
-                    "max_move": 4.0,
-                    "min_hold_s": 60.0,
-                    "signal": {"kind": "steps", "amplitude": 4.0},
-                }
-            ],
-            "cvs": [{"tag": "TIC-101.PV", "low": 320.0, "high": 380.0}],
-            "required_modes": {"FIC-101": "CAS"},
-            "scan_s": 6.0,
-            "max_duration_s": 3600.0,
-            "run": dict(run),
-        },
-        "p",
+    return one_mv_plan(
+        40.0,
+        60.0,
+        4.0,
+        signal={"kind": "steps", "amplitude": 4.0},
+        min_hold_s=60.0,
+        cvs=[{"tag": "TIC-101.PV", "low": 320.0, "high": 380.0}],
+        required_modes={"FIC-101": "CAS"},
+        run=dict(run),
     )
 
 
@@ -172,42 +159,8 @@ def test_planned_moves_skip_writes_that_change_nothing() -> None:
     ]
 
 
-class _Gateway:
-    def __init__(self, value: float) -> None:
-        self.value, self.mode_number = value, 0
-        self.writes: list[float] = []
-
-    async def current(self, node: str) -> float:
-        return self.value
-
-    async def mode(self, loop: str) -> int:
-        return self.mode_number
-
-    async def write(self, node: str, value: float) -> float:
-        self.writes.append(value)
-        self.value = value
-        return value
-
-
-class _Clock:
-    def __init__(self) -> None:
-        self.t = T0
-
-    def now(self) -> datetime:
-        return self.t
-
-    async def sleep_until(self, when: datetime) -> None:
-        self.t = max(self.t, when)
-
-    def join(self) -> None:
-        return None
-
-    async def leave(self) -> None:
-        return None
-
-
-async def _moved_guard(tmp_path: Path, to: float) -> tuple[Guard, _Gateway]:
-    gw = _Gateway(50.0)
+async def _moved_guard(tmp_path: Path, to: float) -> tuple[Guard, FakeGateway]:
+    gw = FakeGateway(50.0)
     guard = Guard(_plan(), gw, Journal(tmp_path / "j.jsonl"))
     await guard.start()
     while guard.last["TIC-101.OP"] != to:
@@ -221,9 +174,9 @@ async def _moved_guard(tmp_path: Path, to: float) -> tuple[Guard, _Gateway]:
 async def test_the_return_ramps_within_the_maximum_move(tmp_path: Path) -> None:
     """From 59 back to 50 with max_move 4: 55, 51, 50, one scan apart."""
     guard, gw = await _moved_guard(tmp_path, 59.0)
-    clock = _Clock()
+    clock = FakeClock()
     out = await return_mvs(guard, clock)
-    assert gw.writes == [55.0, 51.0, 50.0]
+    assert [after for _, after, _ in gw.writes] == [55.0, 51.0, 50.0]
     assert clock.t - T0 == timedelta(seconds=12)
     assert [o.status for o in out] == [ReturnStatus.RETURNED]
 
@@ -233,7 +186,7 @@ async def test_the_return_does_not_write_once_the_operator_moved_the_mv(tmp_path
     """The operator put 57: no write, and the outcome says the operator is in charge."""
     guard, gw = await _moved_guard(tmp_path, 58.0)
     gw.value = 57.0
-    out = await return_mvs(guard, _Clock())
+    out = await return_mvs(guard, FakeClock())
     assert gw.writes == []
     assert out[0].status is ReturnStatus.OPERATOR
 
@@ -243,7 +196,7 @@ async def test_the_return_sees_an_mv_already_put_back(tmp_path: Path) -> None:
     """The DCS watchdog put the MV back to its initial value: nothing to write."""
     guard, gw = await _moved_guard(tmp_path, 58.0)
     gw.value = 50.0
-    out = await return_mvs(guard, _Clock())
+    out = await return_mvs(guard, FakeClock())
     assert gw.writes == []
     assert out[0].status is ReturnStatus.ALREADY_BACK
 

@@ -1,0 +1,74 @@
+"""Fakes for the run's pure tests: a one-loop DCS, a clock that never waits, a plan."""
+
+from __future__ import annotations
+
+from datetime import UTC, datetime
+from typing import Any
+
+from agent.plan import Plan, parse_plan
+
+T0 = datetime(2026, 1, 5, 6, 0, tzinfo=UTC)
+
+
+class FakeGateway:
+    """A DCS with one loop: the operator may move the MV or the mode at any time."""
+
+    def __init__(self, value: float, mode: int = 0) -> None:
+        self.value, self.mode_number = value, mode
+        self.writes: list[tuple[float, float, int]] = []  # (before, after, mode at write)
+
+    async def current(self, node: str) -> float:
+        return self.value
+
+    async def mode(self, loop: str) -> int:
+        return self.mode_number
+
+    async def write(self, node: str, value: float) -> float:
+        self.writes.append((self.value, value, self.mode_number))
+        self.value = value
+        return value
+
+
+class FakeClock:
+    """Time that jumps to whatever is asked for (no waiting, no other participants)."""
+
+    def __init__(self) -> None:
+        self.t = T0
+
+    def now(self) -> datetime:
+        return self.t
+
+    async def sleep_until(self, when: datetime) -> None:
+        self.t = max(self.t, when)
+
+    def join(self) -> None:
+        return None
+
+    async def leave(self) -> None:
+        return None
+
+
+def one_mv_plan(
+    low: float,
+    high: float,
+    max_move: float,
+    *,
+    signal: dict[str, Any] | None = None,
+    min_hold_s: float = 6.0,
+    **top: Any,
+) -> Plan:
+    """A plan moving TIC-101.OP (MAN) within ``low .. high``; ``top`` adds plan fields."""
+    mv: dict[str, Any] = {
+        "tag": "TIC-101",
+        "write": "OP",
+        "mode": "MAN",
+        "low": low,
+        "high": high,
+        "max_move": max_move,
+        "min_hold_s": min_hold_s,
+        "signal": signal or {"kind": "steps", "amplitude": (high - low) / 4},
+    }
+    if "prior" in top:
+        mv["prior"] = top.pop("prior")
+    data = {"name": "p", "mvs": [mv], "scan_s": 6.0, "max_duration_s": 3600.0, **top}
+    return parse_plan(data, "p")
