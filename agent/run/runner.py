@@ -285,6 +285,15 @@ async def execute(
             },
         )
         duration = max(s.duration_s for s in schedules.values())
+        ends = clock.now() + timedelta(seconds=duration)
+        if ends > approval.expires_at:
+            sm.to(
+                RunState.ABORTED,
+                f"the approval by {approval.approved_by} expires at "
+                f"{approval.expires_at.isoformat()}, before the test would end at "
+                f"{ends.isoformat()}: approve it for longer",
+            )
+            return RunOutcome(rd, sm.state, sm.reason)
         moves = planned_moves(schedules, initial)
         sm.to(RunState.RUNNING, f"{len(moves)} moves over {duration / 3600:.2f} h", start=initial)
         abort = await _run_tasks(plan, guard, dcs, clock, rd, moves, duration, stop, progress)

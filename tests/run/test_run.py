@@ -9,7 +9,7 @@ from typing import Any
 
 import pytest
 
-from agent.run import Journal, ReturnStatus, RunDir, RunState, execute
+from agent.run import Journal, ReturnStatus, RunDir, RunState, approve, execute
 from agent.sim import Mode
 from agent.sim.watchdog import WatchdogState
 
@@ -111,3 +111,17 @@ async def test_cascade_secondary_test_works(tmp_path: Path) -> None:
     m = _model(out.models, "FIC-101.PV")
     assert m["mv"] == "FIC-101.OP"
     assert m["gain"] == pytest.approx(0.1, rel=0.10)
+
+
+async def test_an_approval_that_ends_before_the_test_would_is_refused(tmp_path: Path) -> None:
+    """Approved for one hour, a 4.4-hour test does not start: ABORTED, nothing written."""
+    plant = open_loop_plant()
+    async with asyncio.timeout(120), rig(plant) as r:
+        plan = r.plan("heater_tic101_open_loop.yaml")
+        short = approve(plan, "test operator", now=r.clock.now(), valid_for_s=3600.0)
+        op0 = plant.value("TIC-101.OP")
+        out = await execute(plan, short, r.dcs, r.clock, tmp_path)
+    assert out.state is RunState.ABORTED
+    assert "approve it for longer" in out.reason
+    assert not [x for x in Journal.read(out.run_dir.journal) if x["event"] == "intent"]
+    assert plant.value("TIC-101.OP") == op0
