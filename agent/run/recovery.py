@@ -150,9 +150,8 @@ async def recover(rd: RunDir, dcs: DcsClient, clock: Clock) -> Recovered:
             await clock.leave()
         failed = [r for r in returns if r.status is ReturnStatus.FAILED]
         final = RunState.FAILED if failed else RunState.ABORTED
-        reason = f"recovered after the agent died in {facts.state}: " + "; ".join(
-            r.message for r in returns
-        )
+        told = "; ".join(r.message for r in returns) or "no MV had been moved"
+        reason = f"recovered after the agent died in {facts.state}: {told}"
         journal.append(
             {
                 "event": "state",

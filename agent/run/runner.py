@@ -305,8 +305,10 @@ async def execute(
         if not isinstance(failure, StepAgentError):
             _log.exception("internal error in the run", run=str(rd.path))
     finally:
-        outcome = await _finish(plan, guard, dcs, clock, rd, sm, abort, failure, fit)
-        journal.close()
+        try:
+            outcome = await _finish(plan, guard, dcs, clock, rd, sm, abort, failure, fit)
+        finally:
+            journal.close()
     if failure is not None and not isinstance(failure, StepAgentError):
         raise failure  # a bug: the MVs are back, now show its traceback
     return outcome
