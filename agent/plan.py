@@ -185,7 +185,8 @@ class RunPlan(_Strict):
         default=120.0, description="wall-clock bound of the return to the initial values, s"
     )
     ramp_return: bool = Field(
-        default=True, description="return in steps of max_move, one scan apart (else one write)"
+        default=True,
+        description="return in steps of max_move one scan apart (else the steps back to back)",
     )
     heartbeat: HeartbeatPlan | None = None
 

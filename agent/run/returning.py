@@ -1,8 +1,8 @@
 """The way back: each moved MV to its value before the test, or left to the operator.
 
 Used at the normal end, on every abort, and by crash recovery. Each MV is walked back in
-steps no larger than its maximum move, one scan apart (or in one write when the plan
-says so), every step through the guard — which refuses to write once the operator has
+steps no larger than its maximum move, one scan apart (or back to back when the plan
+says not to ramp), every step through the guard — which refuses to write once the operator has
 taken over (the MV or the mode is no longer what the agent set). A lost connection is
 re-established first, with backoff in the run's clock. The caller bounds the whole walk
 in time and shields it from cancellation (:func:`agent.run.shield.shielded`).
@@ -135,11 +135,11 @@ async def return_mvs(
                     back = ReturnStatus.ALREADY_BACK
                     out.append(ReturnOutcome(node, back, initial, current, msg))
                     break
-                step = initial - last
-                if plan.run.ramp_return:
-                    step = max(-mv.max_move, min(mv.max_move, step))
+                # Every step within the maximum move (the guard's rule for every write);
+                # ramped, they are a scan apart, else written back to back.
+                step = max(-mv.max_move, min(mv.max_move, initial - last))
                 await guard.write(node, last + step, returning=True)
-                if guard.last[node] != initial:
+                if guard.last[node] != initial and plan.run.ramp_return:
                     await clock.sleep_until(clock.now() + timedelta(seconds=plan.scan_s))
             except OperatorTookOverError as exc:
                 msg = f"{node}: not written back — {exc}; the operator is in charge"

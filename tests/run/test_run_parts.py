@@ -23,7 +23,7 @@ from agent.signals.schedule import Schedule
 from .fakes import T0, FakeClock, FakeGateway, one_mv_plan
 
 
-def _plan(**run: float) -> Plan:
+def _plan(**run: float | bool) -> Plan:
     return one_mv_plan(
         40.0,
         60.0,
@@ -233,3 +233,18 @@ async def test_shielded_cleanup_is_bounded_in_time() -> None:
     async with asyncio.timeout(5):
         with pytest.raises(TimeoutError):
             await shielded(asyncio.Event().wait(), timeout_s=0.01)
+
+
+@pytest.mark.asyncio
+async def test_without_ramping_the_steps_back_are_back_to_back(tmp_path: Path) -> None:
+    """ramp_return false: still no step above max_move, but no scan between them."""
+    gw = FakeGateway(50.0)
+    plan = _plan(ramp_return=False)
+    guard = Guard(plan, gw, Journal(tmp_path / "j.jsonl"))
+    await guard.start()
+    for v in (54.0, 58.0):
+        await guard.write("TIC-101.OP", v)
+    clock = FakeClock()
+    await return_mvs(guard, clock)
+    assert [after for _, after, _ in gw.writes][2:] == [54.0, 50.0]
+    assert clock.t == T0
