@@ -10,7 +10,8 @@ Run: ``python -m bench.run_bench`` (prints Markdown tables; takes about three mi
    before the next scan was due. CPU share is the agent process's CPU time over wall time.
 2. Abort latency. A disturbance drives a CV past its limit mid-test; the latency runs
    from the first plant instant the CV is past the limit to the MV confirmed back at its
-   value before the test; each run puts the fault at another phase of the scan. In
+   value before the test; each run puts the fault at another phase of the scan (in
+   lockstep the fault time moves, on the wall clock the agent's start). In
    lockstep (plant time, and the wall time it took) and on the wall clock with the
    server free-running at real speed (wall time, seen from the plant's side by a
    watcher polling the plant every millisecond).
@@ -200,13 +201,16 @@ async def latency_wall(out: Path, phase_s: float) -> Latency:
                 # After the first move has been written, step the feed.
                 while plant.value("TIC-101.OP") == op0:  # noqa: ASYNC110 — watches the plant
                     await asyncio.sleep(0.01)
-                await asyncio.sleep(3.0 + phase_s)
+                await asyncio.sleep(3.0)
                 plant.inject_disturbance("feed_flow", 30.0)
                 while plant.value("FI-102.PV") <= 140.0:  # noqa: ASYNC110 — watches the plant
                     await asyncio.sleep(0.001)
                 crossing.append(time.perf_counter())
 
             tg.create_task(fault())
+            # The agent's scans keep a fixed phase to the plant's 1 s steps within a run;
+            # shift it from run to run (a real agent's phase to its DCS is arbitrary).
+            await asyncio.sleep(phase_s)
             clock = WallClock()
             outcome = await execute(
                 plan, approve(plan, "bench", now=datetime.now(UTC)), dcs, clock, out, fit=False
