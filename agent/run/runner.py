@@ -333,6 +333,23 @@ async def _run_tasks(
     recorder = Recorder(rd.data, plan.recorded_tags())
     scan_s = plan.scan_s
     hb = plan.run.heartbeat
+    # Readiness, before the first move: the DCS watchdog armed (its snapshot is the state
+    # before the test) and the first scan recorded and judged (the data start from that
+    # state, and the monitor is watching). Either failing ends the run with nothing moved.
+    try:
+        if hb is not None:
+            await guard.heartbeat(1)
+        first = await dcs.read(recorder.tags)
+        recorder.record(t0, first)
+        verdict = monitor.scan(t0, first)
+    except BaseException:
+        recorder.close()
+        raise
+    if verdict is not None:
+        recorder.close()
+        return verdict
+    if progress is not None:
+        progress(_progress(plan, _Scan(t0, first), t0, duration, len(moves), live))
 
     async def writer() -> None:
         try:
@@ -358,7 +375,7 @@ async def _run_tasks(
             live.stopper.cancel()
 
     async def record() -> None:
-        k = 0
+        k = 1  # scan 0 was read before the group started
         try:
             while not live.finished:
                 when = t0 + timedelta(seconds=k * scan_s)
@@ -400,15 +417,17 @@ async def _run_tasks(
 
     async def heartbeat() -> None:
         assert hb is not None  # only started when the plan names one
-        k = 0
+        k = 1  # count 1 armed the watchdog before the group started
         try:
             while not live.finished:
+                await clock.sleep_until(t0 + timedelta(seconds=k * hb.interval_s))
+                if live.finished:
+                    break
                 try:
                     await guard.heartbeat(k % 1_000_000 + 1)
                 except TransportError as exc:
                     _log.warning("heartbeat not sent", reason=str(exc))
                 k += 1
-                await clock.sleep_until(t0 + timedelta(seconds=k * hb.interval_s))
         finally:
             await clock.leave()
 
@@ -432,9 +451,9 @@ async def _run_tasks(
         if rest is not None:
             raise rest from None  # an internal error outranks an abort seen at the same time
         assert aborts is not None  # split of a non-empty group
-        first = _leaves(aborts)[0]
-        assert isinstance(first, _Abort)
-        return first.abort
+        leaf = _leaves(aborts)[0]
+        assert isinstance(leaf, _Abort)
+        return leaf.abort
     return None
 
 

@@ -10,6 +10,7 @@ from typing import Any
 import pytest
 
 from agent.run import Journal, ReturnStatus, RunDir, RunState, approve, execute
+from agent.run.recorder import Recorder
 from agent.sim import Mode
 from agent.sim.watchdog import WatchdogState
 
@@ -57,6 +58,11 @@ async def test_open_loop_test_recovers_the_true_model(tmp_path: Path) -> None:
         "PRECHECK", "APPROVED", "RUNNING", "RETURNING", "FITTING", "DONE",
     ]  # fmt: skip
     assert {p.name for p in out.run_dir.path.iterdir()} >= RUN_FILES
+    # Readiness: the watchdog armed and the state before the test recorded, then moves.
+    events = [x["event"] for x in Journal.read(out.run_dir.journal)]
+    assert events.index("heartbeat") < events.index("intent")
+    first = Recorder.read(out.run_dir.data).iloc[0]
+    assert first["TIC-101.OP"] == pytest.approx(op0)
     assert [ro.status for ro in out.returns] == [ReturnStatus.RETURNED]
     assert plant.value("TIC-101.OP") == pytest.approx(op0, abs=1e-9)
     assert plant.watchdog is not None
