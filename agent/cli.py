@@ -10,6 +10,7 @@ from __future__ import annotations
 import argparse
 import asyncio
 import contextlib
+import logging
 import os
 import signal
 import sys
@@ -422,6 +423,8 @@ async def _run_demo(args: argparse.Namespace, settings: Settings) -> int:
         show.done()
         print(line, flush=True)
 
+    # asyncua warns about the demo's loopback-only None endpoint; the demo says it itself.
+    logging.getLogger("asyncua").setLevel(logging.ERROR)
     result = await run_demo(settings.config_dir, out, say=say, progress=show)
     show.done()
     print()
