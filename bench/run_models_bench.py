@@ -1,0 +1,112 @@
+"""Models found by whole step tests through OPC UA, against the plant file's true ones.
+
+Run: ``python -m bench.run_models_bench`` (prints a Markdown table; about half a minute).
+
+Each row is one run of ``stepagent``'s :func:`~agent.run.execute` against the simulated
+fired heater served in lockstep: the shipped plan, with AIC-103 in MAN for the TIC-101
+tests so that the true TIC-101.PV/OP model is exactly FOPDT (K 2.0 °C/%, θ 267 s,
+τ 186 s). "auto" is the structure AIC chose (what ``models.json`` holds), "fopdt" a refit
+of the same run directory with FOPDT forced (``stepagent fit RUN_DIR --model fopdt``).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import socket
+import tempfile
+import time
+from datetime import datetime
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from agent.dcs.client import DcsClient
+from agent.logs import configure_logging
+from agent.plan import parse_plan
+from agent.run import LockstepClock, approve, execute
+from agent.run.fitting import fit_run
+from agent.sim import Mode, Plant, SimServer, load_plant_file
+
+ROOT = Path(__file__).resolve().parents[1]
+AIC_MAN = {"TIC-101": "MAN", "FIC-101": "CAS", "AIC-103": "MAN"}
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port: int = s.getsockname()[1]
+        return port
+
+
+def heater(modes: dict[str, Mode], settle_s: float = 5400.0) -> Plant:
+    plant = Plant(load_plant_file(ROOT / "config" / "plants" / "fired_heater.yaml"))
+    for tag, mode in modes.items():
+        plant.set_mode_as_operator(tag, mode)
+    plant.advance(settle_s)
+    return plant
+
+
+async def one(label: str, plant: Plant, plan_name: str, **changes: Any) -> list[str]:
+    srv = SimServer(plant, port=free_port(), lockstep=True, allow_insecure=True)
+    data = yaml.safe_load((ROOT / "config" / "plans" / plan_name).read_text())
+    data["server"] = {"endpoint": srv.endpoint, "policy": "None", "mode": "None", "username": None}
+    data.update(changes)
+    plan = parse_plan(data, plan_name)
+
+    async def advance(seconds: float) -> datetime:
+        await srv.advance(seconds)
+        return plant.now
+
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp:
+        async with srv:
+            dcs = DcsClient(srv.endpoint, "urn:stepagent:sim", policy="None", mode="None")
+            async with dcs:
+                clock = LockstepClock(plant.now, advance)
+                t0 = time.perf_counter()
+                out = await execute(
+                    plan, approve(plan, "bench", now=clock.now()), dcs, clock, Path(tmp)
+                )
+                wall = time.perf_counter() - t0
+        assert out.models is not None, out.reason
+        for kind, doc in (("auto", out.models), ("fopdt", fit_run(out.run_dir, "fopdt"))):
+            for m in doc["models"]:
+                lo, hi = m["ci95"]["gain"]
+                rows.append(
+                    f"| {label} | {kind} | {m['pv']} / {m['mv']} | {m['type']} | "
+                    f"{m['gain']:.4g} [{lo:.4g}, {hi:.4g}] | {m['deadtime_s']:.1f} | "
+                    f"{m['lag_s']:.1f} | {m['grade']} | {wall:.1f} |"
+                )
+    return rows
+
+
+async def main() -> None:
+    configure_logging("console", "error")
+    logging.getLogger("asyncua").setLevel(logging.ERROR)
+    rows = await one(
+        "open loop (PRBS on OP)",
+        heater({"TIC-101": Mode.MAN, "AIC-103": Mode.MAN}),
+        "heater_tic101_open_loop.yaml",
+        required_modes=AIC_MAN,
+    )
+    rows += await one(
+        "closed loop (steps on SP)",
+        heater({"AIC-103": Mode.MAN}),
+        "heater_tic101_closed_loop.yaml",
+        required_modes={**AIC_MAN, "TIC-101": "AUTO"},
+    )
+    rows += await one(
+        "FIC-101 secondary (PRBS on SP)",
+        heater({"FIC-101": Mode.AUTO}, 600.0),
+        "heater_fic101_secondary.yaml",
+    )
+    print("| test | structure | PV / MV | type | gain [95 %] | deadtime (s) | lag (s) | grade "
+          "| run + fit wall (s) |")  # fmt: skip
+    print("| --- | --- | --- | --- | ---: | ---: | ---: | --- | ---: |")
+    print("\n".join(rows))
+
+
+if __name__ == "__main__":
+    asyncio.run(main())
