@@ -365,7 +365,10 @@ def _approve_interactively(args: argparse.Namespace) -> Any:
     plan = load_plan(args.plan)
     print(_plan_card(plan))
     if not args.yes:
-        answer = input(f"approve this test as {args.approve_as!r}? type yes: ")
+        try:
+            answer = input(f"approve this test as {args.approve_as!r}? type yes: ")
+        except (EOFError, KeyboardInterrupt):
+            answer = ""
         if answer.strip().lower() != "yes":
             raise GuardRefusedError("not approved: nothing was written")
     return plan

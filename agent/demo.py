@@ -10,7 +10,6 @@ run directories are printed with their models beside the plant file's true ones.
 
 from __future__ import annotations
 
-import socket
 from collections.abc import Callable
 from dataclasses import dataclass
 from datetime import datetime
@@ -22,7 +21,7 @@ from agent.plan import Plan, load_plan
 from agent.run.approval import approve
 from agent.run.clock import LockstepClock
 from agent.run.runner import Progress, RunOutcome, execute
-from agent.sim import Mode, Plant, SimServer, load_plant_file
+from agent.sim import Mode, Plant, SimServer, free_loopback_port, load_plant_file
 
 __all__ = ["DemoResult", "run_demo"]
 
@@ -36,13 +35,6 @@ class DemoResult:
     open_loop: RunOutcome
     closed_loop: RunOutcome
     true_models: tuple[dict[str, Any], ...]
-
-
-def _free_loopback_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        port: int = s.getsockname()[1]
-        return port
 
 
 def _pointed_at(plan: Plan, endpoint: str) -> Plan:
@@ -75,7 +67,7 @@ async def run_demo(
     """
     spec = load_plant_file(config_dir / "plants" / "fired_heater.yaml")
     plant = Plant(spec)
-    server = SimServer(plant, port=_free_loopback_port(), lockstep=True, allow_insecure=True)
+    server = SimServer(plant, port=free_loopback_port(), lockstep=True, allow_insecure=True)
 
     async def advance(seconds: float) -> datetime:
         await server.advance(seconds)

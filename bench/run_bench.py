@@ -39,20 +39,11 @@ from agent.logs import configure_logging
 from agent.plan import Plan, parse_plan
 from agent.run import AbortCause, LockstepClock, WallClock, approve, execute
 from agent.run.recorder import Recorder
-from agent.sim import Mode, Plant, SimServer, load_plant_file
+from agent.sim import Mode, Plant, SimServer, free_loopback_port, load_plant_file
 
 ROOT = Path(__file__).resolve().parents[1]
 HEATER = ROOT / "config" / "plants" / "fired_heater.yaml"
 PLAN = ROOT / "config" / "plans" / "heater_tic101_open_loop.yaml"
-
-
-def free_port() -> int:
-    import socket
-
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        port: int = s.getsockname()[1]
-        return port
 
 
 def cpu_s() -> float:
@@ -127,7 +118,7 @@ async def latency_lockstep(out: Path, phase_s: float) -> Latency:
     plant = Plant(load_plant_file(HEATER))
     plant.set_mode_as_operator("TIC-101", Mode.MAN)
     plant.advance(3600.0)
-    srv = SimServer(plant, port=free_port(), lockstep=True, allow_insecure=True)
+    srv = SimServer(plant, port=free_loopback_port(), lockstep=True, allow_insecure=True)
     op0 = plant.value("TIC-101.OP")
     crossing: list[tuple[float, float]] = []
     back: list[tuple[float, float]] = []
@@ -186,7 +177,7 @@ async def latency_wall(out: Path, phase_s: float) -> Latency:
     plant = Plant(load_plant_file(HEATER))
     plant.set_mode_as_operator("TIC-101", Mode.MAN)
     plant.advance(3600.0)
-    srv = SimServer(plant, port=free_port(), allow_insecure=True, speed=1.0)
+    srv = SimServer(plant, port=free_loopback_port(), allow_insecure=True, speed=1.0)
     op0 = plant.value("TIC-101.OP")
     crossing: list[float] = []
     back: list[tuple[float, float]] = []
@@ -229,7 +220,7 @@ async def main() -> None:
     logging.getLogger("asyncua").setLevel(logging.ERROR)
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp)
-        port = free_port()
+        port = free_loopback_port()
         server = serve_subprocess(port, out / "sim")
         try:
             await asyncio.sleep(4.0)  # the server process starts (bench only)

@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import asyncio
 import logging
-import socket
 import tempfile
 import time
 from datetime import datetime
@@ -27,17 +26,10 @@ from agent.logs import configure_logging
 from agent.plan import parse_plan
 from agent.run import LockstepClock, approve, execute
 from agent.run.fitting import fit_run
-from agent.sim import Mode, Plant, SimServer, load_plant_file
+from agent.sim import Mode, Plant, SimServer, free_loopback_port, load_plant_file
 
 ROOT = Path(__file__).resolve().parents[1]
 AIC_MAN = {"TIC-101": "MAN", "FIC-101": "CAS", "AIC-103": "MAN"}
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        port: int = s.getsockname()[1]
-        return port
 
 
 def heater(modes: dict[str, Mode], settle_s: float = 5400.0) -> Plant:
@@ -49,7 +41,7 @@ def heater(modes: dict[str, Mode], settle_s: float = 5400.0) -> Plant:
 
 
 async def one(label: str, plant: Plant, plan_name: str, **changes: Any) -> list[str]:
-    srv = SimServer(plant, port=free_port(), lockstep=True, allow_insecure=True)
+    srv = SimServer(plant, port=free_loopback_port(), lockstep=True, allow_insecure=True)
     data = yaml.safe_load((ROOT / "config" / "plans" / plan_name).read_text())
     data["server"] = {"endpoint": srv.endpoint, "policy": "None", "mode": "None", "username": None}
     data.update(changes)

@@ -11,7 +11,6 @@ with a username and password.
 from __future__ import annotations
 
 import asyncio
-import socket
 import tempfile
 import time
 from dataclasses import dataclass
@@ -23,7 +22,7 @@ from cryptography.x509.oid import ExtendedKeyUsageOID
 from pydantic import SecretStr
 
 from agent.logs import configure_logging
-from agent.sim import NAMESPACE_URI, Plant, SimServer, load_plant_file
+from agent.sim import NAMESPACE_URI, Plant, SimServer, free_loopback_port, load_plant_file
 
 HEATER = Path(__file__).resolve().parents[1] / "config" / "plants" / "fired_heater.yaml"
 TEST_S = 4 * 3600.0
@@ -44,13 +43,6 @@ class Row:
         return self.plant_s / self.wall_s
 
 
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        port: int = s.getsockname()[1]
-        return port
-
-
 def in_process() -> Row:
     plant = Plant(load_plant_file(HEATER))
     t0 = time.perf_counter()
@@ -63,7 +55,7 @@ async def through_opcua(secure: bool, pki: Path) -> Row:
     users = {"bench": SecretStr("bench-password")}
     srv = SimServer(
         plant,
-        port=free_port(),
+        port=free_loopback_port(),
         lockstep=True,
         allow_insecure=not secure,
         users=users,

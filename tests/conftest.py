@@ -4,22 +4,15 @@ from __future__ import annotations
 
 import asyncio
 import os
-import socket
 from collections.abc import AsyncIterator
 
 from hypothesis import settings
 
-from agent.sim import SimServer
+from agent.sim import SimServer, free_loopback_port
+
+free_port = free_loopback_port  # the name the tests use
 
 SERVER_TIMEOUT = 60.0  # s, to start or stop a simulated server
-
-
-def free_port() -> int:
-    """A TCP port on the loopback address that nothing listens on right now."""
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        port: int = s.getsockname()[1]
-        return port
 
 
 async def serving(srv: SimServer) -> AsyncIterator[SimServer]:

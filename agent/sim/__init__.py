@@ -12,7 +12,7 @@ Public surface::
 from agent.sim.pid import Mode
 from agent.sim.plant import Plant, TagInfo, WriteOutcome
 from agent.sim.plantfile import PlantFile, TrueModel, load_plant_file, parse_plant
-from agent.sim.server import NAMESPACE_URI, SimServer
+from agent.sim.server import NAMESPACE_URI, SimServer, free_loopback_port
 
 __all__ = [
     "NAMESPACE_URI",
@@ -23,6 +23,7 @@ __all__ = [
     "TagInfo",
     "TrueModel",
     "WriteOutcome",
+    "free_loopback_port",
     "load_plant_file",
     "parse_plant",
 ]

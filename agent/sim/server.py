@@ -22,6 +22,7 @@ from __future__ import annotations
 import asyncio
 import logging
 import math
+import socket
 from collections.abc import Awaitable, Callable
 from datetime import datetime
 from pathlib import Path
@@ -50,7 +51,7 @@ from agent.sim.security import (
 )
 from agent.sim.units import eu_information
 
-__all__ = ["NAMESPACE_URI", "SimServer"]
+__all__ = ["NAMESPACE_URI", "SimServer", "free_loopback_port"]
 
 NAMESPACE_URI = "urn:stepagent:sim"
 _log = get_logger(__name__)
@@ -109,6 +110,14 @@ class _PlantAttributeService(AttributeService):  # type: ignore[misc]  # asyncua
         if variant is None or variant.VariantType != _variant_type(info) or variant.is_array:
             return ua.StatusCode(ua.StatusCodes.BadTypeMismatch)
         return await self._on_write(info, float(variant.Value))
+
+
+def free_loopback_port() -> int:
+    """A TCP port on 127.0.0.1 that nothing listens on right now (for a test server)."""
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port: int = s.getsockname()[1]
+        return port
 
 
 class SimServer:
