@@ -5,8 +5,10 @@ Run: ``python -m bench.run_models_bench`` (prints a Markdown table; about half a
 Each row is one run of ``stepagent``'s :func:`~agent.run.execute` against the simulated
 fired heater served in lockstep: the shipped plan, with AIC-103 in MAN for the TIC-101
 tests so that the true TIC-101.PV/OP model is exactly FOPDT (K 2.0 °C/%, θ 267 s,
-τ 186 s). "auto" is the structure AIC chose (what ``models.json`` holds), "fopdt" a refit
-of the same run directory with FOPDT forced (``stepagent fit RUN_DIR --model fopdt``).
+τ 186 s); with AIC-103.OP moved too, TIC-101.PV/AIC-103.OP is −0.4 °C/%, θ 267 s,
+τ 186 s plus the damper's 7 s. "auto" is the structure AIC chose (what ``models.json``
+holds), "fopdt" a refit of the same run directory with FOPDT forced (``stepagent fit
+RUN_DIR --model fopdt``).
 """
 
 from __future__ import annotations
@@ -88,6 +90,27 @@ async def main() -> None:
         heater({"AIC-103": Mode.MAN}),
         "heater_tic101_closed_loop.yaml",
         required_modes={**AIC_MAN, "TIC-101": "AUTO"},
+    )
+    heater_plan = yaml.safe_load(
+        (ROOT / "config" / "plans" / "heater_tic101_open_loop.yaml").read_text()
+    )
+    air = {
+        "tag": "AIC-103",
+        "write": "OP",
+        "mode": "MAN",
+        "low": 40.0,
+        "high": 60.0,
+        "max_move": 10.0,
+        "min_hold_s": 60.0,
+        "signal": {"kind": "prbs", "amplitude": 5.0},
+        "prior": {"gain": -0.4, "deadtime_s": 270.0, "lag_s": 190.0, "noise_sd": 0.25},
+    }
+    rows += await one(
+        "two MVs (PRBS on both OPs)",
+        heater({"TIC-101": Mode.MAN, "AIC-103": Mode.MAN}),
+        "heater_tic101_open_loop.yaml",
+        required_modes=AIC_MAN,
+        mvs=[heater_plan["mvs"][0], air],
     )
     rows += await one(
         "FIC-101 secondary (PRBS on SP)",

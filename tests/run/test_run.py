@@ -131,3 +131,42 @@ async def test_an_approval_that_ends_before_the_test_would_is_refused(tmp_path: 
     assert "approve it for longer" in out.reason
     assert not [x for x in Journal.read(out.run_dir.journal) if x["event"] == "intent"]
     assert plant.value("TIC-101.OP") == op0
+
+
+async def test_two_mvs_moved_together_are_fitted_jointly_and_both_returned(
+    tmp_path: Path,
+) -> None:
+    """TIC-101.OP and AIC-103.OP (both MAN) by uncorrelated PRBS: each path's gain within
+    10 % of the plant's (2 and -0.4 °C/%), both OPs back where they were."""
+    plant = open_loop_plant()
+    plant.set_mode_as_operator("AIC-103", Mode.MAN)
+    plant.advance(1800.0)
+    air = {
+        "tag": "AIC-103",
+        "write": "OP",
+        "mode": "MAN",
+        "low": 40.0,
+        "high": 60.0,
+        "max_move": 10.0,
+        "min_hold_s": 60.0,
+        "signal": {"kind": "prbs", "amplitude": 5.0},
+        "prior": {"gain": -0.4, "deadtime_s": 270.0, "lag_s": 190.0, "noise_sd": 0.25},
+    }
+    async with asyncio.timeout(180), rig(plant) as r:
+        base = r.plan("heater_tic101_open_loop.yaml", required_modes=AIC_MAN)
+        plan = r.plan(
+            "heater_tic101_open_loop.yaml",
+            required_modes=AIC_MAN,
+            mvs=[base.mvs[0].model_dump(mode="json"), air],
+        )
+        before = {n: plant.value(n) for n in ("TIC-101.OP", "AIC-103.OP")}
+        out = await execute(plan, r.approval(plan), r.dcs, r.clock, tmp_path)
+    assert out.state is RunState.DONE, out.reason
+    assert [x.status for x in out.returns] == [ReturnStatus.RETURNED] * 2
+    for node, value in before.items():
+        assert plant.value(node) == pytest.approx(value)
+    assert out.models is not None
+    tic = {m["mv"]: m for m in out.models["models"] if m["pv"] == "TIC-101.PV"}
+    assert tic["TIC-101.OP"]["gain"] == pytest.approx(2.0, rel=0.10)
+    assert tic["AIC-103.OP"]["gain"] == pytest.approx(-0.4, rel=0.10)
+    assert tic["AIC-103.OP"]["deadtime_s"] == pytest.approx(267.0, rel=0.10)
