@@ -1,8 +1,9 @@
 """The run's recorder: every plan tag at each scan, with its status, flushed per row.
 
-``data.csv`` in the run directory: a ``time`` column (ISO 8601 UTC, the sample time),
-then for each tag its value and ``<tag>.status``. A bad status leaves the value empty
-(NaN) and names the status; a missed scan is written as a row whose statuses are
+``data.csv`` in the run directory: a ``time`` column (ISO 8601 UTC, the scan time), then
+for each tag its value, ``<tag>.status`` and ``<tag>.source_time`` (the DCS's source
+timestamp, ISO 8601 UTC, empty when the server sent none). A bad status leaves the value
+empty (NaN) and names the status; a missed scan is written as a row whose statuses are
 ``Gap`` with the reason, so a gap is visible in the data and not interpolated away.
 Each row is flushed and fsynced: a crash loses at most the scan being written.
 """
@@ -45,7 +46,7 @@ class Recorder:
         if new:
             header = ["time"]
             for t in self.tags:
-                header += [t, f"{t}.status"]
+                header += [t, f"{t}.status", f"{t}.source_time"]
             self._write(header)
 
     def _write(self, row: list[str]) -> None:
@@ -61,11 +62,11 @@ class Recorder:
         for t in self.tags:
             r = readings.get(t)
             if r is None:
-                row += ["", "Gap: not read"]
-            elif r.good and math.isfinite(r.value):
-                row += [repr(r.value), r.status]
-            else:
-                row += ["", r.status]
+                row += ["", "Gap: not read", ""]
+                continue
+            stamp = r.source_time.isoformat() if r.source_time is not None else ""
+            value = repr(r.value) if r.good and math.isfinite(r.value) else ""
+            row += [value, r.status, stamp]
         self._write(row)
         self.rows += 1
 
@@ -73,7 +74,7 @@ class Recorder:
         """A scan that could not be read (lost connection, ...)."""
         row = [when.isoformat()]
         for _ in self.tags:
-            row += ["", f"Gap: {reason}"]
+            row += ["", f"Gap: {reason}", ""]
         self._write(row)
         self.rows += 1
 

@@ -46,6 +46,8 @@ def test_rows_survive_a_crash_and_mark_bad_and_gaps(tmp_path: Path) -> None:
     assert df["TIC-101.PV.status"].iloc[1] == "BadSensorFailure"
     assert df["TIC-101.OP.status"].iloc[2] == "Gap: connection lost"
     assert df["time"].iloc[2] == T0 + timedelta(seconds=12)
+    assert df["TIC-101.PV.source_time"].iloc[1] == t1.isoformat()
+    assert df["TIC-101.PV.source_time"].isna().iloc[2]  # a gap has no source time
     rec.close()
     again = Recorder(path, ["TIC-101.PV", "TIC-101.OP"])  # reopened after a restart
     again.record(T0 + timedelta(seconds=18), {})

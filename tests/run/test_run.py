@@ -63,6 +63,8 @@ async def test_open_loop_test_recovers_the_true_model(tmp_path: Path) -> None:
     assert events.index("heartbeat") < events.index("intent")
     first = Recorder.read(out.run_dir.data).iloc[0]
     assert first["TIC-101.OP"] == pytest.approx(op0)
+    # Each value carries the DCS's source timestamp (plant time), not the agent's clock.
+    assert first["TIC-101.PV.source_time"] == first["time"].isoformat()
     assert [ro.status for ro in out.returns] == [ReturnStatus.RETURNED]
     assert plant.value("TIC-101.OP") == pytest.approx(op0, abs=1e-9)
     assert plant.watchdog is not None
