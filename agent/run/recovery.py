@@ -136,11 +136,18 @@ async def recover(rd: RunDir, dcs: DcsClient, clock: Clock) -> Recovered:
         guard.resume(facts.initial, last)
         clock.join()
         try:
-            returns = tuple(
-                await shielded(
-                    return_mvs(guard, clock, lost=dcs.lost.is_set), plan.run.return_timeout_s
+            try:
+                returns = tuple(
+                    await shielded(
+                        return_mvs(guard, clock, lost=dcs.lost.is_set), plan.run.return_timeout_s
+                    )
                 )
-            )
+            except TimeoutError:
+                raise StepAgentError(
+                    f"{rd.path}: the return was not confirmed within "
+                    f"{plan.run.return_timeout_s:g} s; the run stays unfinished — check the "
+                    "MVs and recover again"
+                ) from None
             if plan.run.heartbeat is not None:
                 try:
                     await guard.heartbeat(0)
