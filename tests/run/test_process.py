@@ -126,3 +126,36 @@ async def test_sigterm_aborts_through_the_return(tmp_path: Path) -> None:
     assert last["state"] == "ABORTED"
     assert last["cause"] == "operator_abort"
     assert json.loads(json.dumps(last))["returns"][0]["status"] == "returned"
+
+
+async def _until_finished(journal: Path) -> dict[str, object]:
+    """Wait until the journal's last state is a final one; return that record."""
+    while True:
+        last = await asyncio.to_thread(_last_state, journal)
+        if last["state"] in ("DONE", "ABORTED", "FAILED"):
+            return last
+        await asyncio.sleep(POLL_S)
+
+
+async def test_the_next_run_recovers_a_killed_one_before_it_starts(tmp_path: Path) -> None:
+    """`stepagent run` after a SIGKILL first returns the dead run's OP, then tests anew."""
+    plant = open_loop_plant()
+    op0 = plant.value("TIC-101.OP")
+    async with asyncio.timeout(120), rig(plant) as r:
+        journal = await _kill_mid_test(r, tmp_path)
+        plan = tmp_path / "plan.yaml"
+        proc = await _agent(
+            tmp_path, "run", str(plan), "--approve-as", "tester", "--yes", "--lockstep"
+        )
+        last = await _until_finished(journal)
+        proc.send_signal(signal.SIGTERM)
+        assert await proc.wait() == 1, (tmp_path / "agent.log").read_text()
+    assert last["state"] == "ABORTED"
+    records = Journal.read(journal)
+    after = records[[x["event"] for x in records].index("recovery") :]
+    back = [x for x in after if x["event"] == "written"]
+    assert back
+    assert back[-1]["read_back"] == pytest.approx(op0)
+    assert plant.value("TIC-101.OP") == pytest.approx(op0)  # and the new run's own return
+    runs = sorted((tmp_path / "data" / "runs").iterdir())
+    assert len(runs) == 2  # the dead run, and the new one that then started
