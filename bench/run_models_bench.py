@@ -91,26 +91,10 @@ async def main() -> None:
         "heater_tic101_closed_loop.yaml",
         required_modes={**AIC_MAN, "TIC-101": "AUTO"},
     )
-    heater_plan = yaml.safe_load(
-        (ROOT / "config" / "plans" / "heater_tic101_open_loop.yaml").read_text()
-    )
-    air = {
-        "tag": "AIC-103",
-        "write": "OP",
-        "mode": "MAN",
-        "low": 40.0,
-        "high": 60.0,
-        "max_move": 10.0,
-        "min_hold_s": 60.0,
-        "signal": {"kind": "prbs", "amplitude": 5.0},
-        "prior": {"gain": -0.4, "deadtime_s": 270.0, "lag_s": 190.0, "noise_sd": 0.25},
-    }
     rows += await one(
         "two MVs (PRBS on both OPs)",
         heater({"TIC-101": Mode.MAN, "AIC-103": Mode.MAN}),
-        "heater_tic101_open_loop.yaml",
-        required_modes=AIC_MAN,
-        mvs=[heater_plan["mvs"][0], air],
+        "heater_two_mv_open_loop.yaml",
     )
     rows += await one(
         "FIC-101 secondary (PRBS on SP)",

@@ -22,11 +22,13 @@ SHIPPED = sorted(PLANS.glob("*.yaml"))
 
 @pytest.mark.parametrize("path", SHIPPED, ids=lambda p: p.stem)
 def test_shipped_plans_load_and_design(path: Path) -> None:
-    """Open loop, closed loop and the cascade secondary: each validates and designs."""
+    """Every shipped plan validates and designs, each MV inside its envelope."""
     plan = load_plan(path)
-    (design,) = design_plan(plan)
-    assert design.schedule.duration_s <= plan.max_duration_s
-    design.schedule.check(plan.mvs[0].envelope(plan.scan_s, plan.max_duration_s))
+    designs = design_plan(plan)
+    assert [d.mv for d in designs] == [mv.node for mv in plan.mvs]
+    for design, mv in zip(designs, plan.mvs, strict=True):
+        assert design.schedule.duration_s <= plan.max_duration_s
+        design.schedule.check(mv.envelope(plan.scan_s, plan.max_duration_s))
 
 
 def base() -> dict[str, Any]:

@@ -138,29 +138,13 @@ async def test_an_approval_that_ends_before_the_test_would_is_refused(tmp_path: 
 async def test_two_mvs_moved_together_are_fitted_jointly_and_both_returned(
     tmp_path: Path,
 ) -> None:
-    """TIC-101.OP and AIC-103.OP (both MAN) by uncorrelated PRBS: each path's gain within
-    10 % of the plant's (2 and -0.4 °C/%), both OPs back where they were."""
+    """The shipped two-MV plan: TIC-101.OP and AIC-103.OP (both MAN) by uncorrelated PRBS;
+    each path's gain within 10 % of the plant's (2 and -0.4 °C/%), both OPs returned."""
     plant = open_loop_plant()
     plant.set_mode_as_operator("AIC-103", Mode.MAN)
     plant.advance(1800.0)
-    air = {
-        "tag": "AIC-103",
-        "write": "OP",
-        "mode": "MAN",
-        "low": 40.0,
-        "high": 60.0,
-        "max_move": 10.0,
-        "min_hold_s": 60.0,
-        "signal": {"kind": "prbs", "amplitude": 5.0},
-        "prior": {"gain": -0.4, "deadtime_s": 270.0, "lag_s": 190.0, "noise_sd": 0.25},
-    }
     async with asyncio.timeout(180), rig(plant) as r:
-        base = r.plan("heater_tic101_open_loop.yaml", required_modes=AIC_MAN)
-        plan = r.plan(
-            "heater_tic101_open_loop.yaml",
-            required_modes=AIC_MAN,
-            mvs=[base.mvs[0].model_dump(mode="json"), air],
-        )
+        plan = r.plan("heater_two_mv_open_loop.yaml")
         before = {n: plant.value(n) for n in ("TIC-101.OP", "AIC-103.OP")}
         out = await execute(plan, r.approval(plan), r.dcs, r.clock, tmp_path)
     assert out.state is RunState.DONE, out.reason
