@@ -112,8 +112,14 @@ async def recover(rd: RunDir, dcs: DcsClient, clock: Clock) -> Recovered:
     Raises
     ------
     StepAgentError
-        When the run already finished, or its plan cannot be read.
+        When the run already finished, its agent is still alive (it holds the run's
+        lock), or its plan cannot be read.
     """
+    with rd.hold():  # refuses a run whose agent is alive
+        return await _recover(rd, dcs, clock)
+
+
+async def _recover(rd: RunDir, dcs: DcsClient, clock: Clock) -> Recovered:
     facts = journal_facts(Journal.read(rd.journal))
     if facts.state in FINAL:
         raise StepAgentError(f"{rd.path}: the run finished ({facts.state}); nothing to recover")

@@ -5,18 +5,26 @@ approved plan, validated content), ``approval.json``, ``precheck.json`` (the gat
 report), ``tags.json`` (ranges and units of the recorded tags), ``schedule.json`` (the
 designed moves), ``journal.jsonl``, ``data.csv``, and at the end ``models.json``,
 ``step_responses.csv``, ``report.png`` and ``summary.txt``.
+
+While an agent runs (or recovers) a test it holds an exclusive lock on the directory's
+``LOCK`` file; the kernel drops it when the process dies, however it dies. A run whose
+lock is held is alive and is never "recovered" by another agent.
 """
 
 from __future__ import annotations
 
+import fcntl
 import json
+import os
 import re
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 from datetime import datetime
 from pathlib import Path
 from typing import Any
 
-from agent.errors import DataFileError
+from agent.errors import DataFileError, StepAgentError
 from agent.plan import Plan, parse_plan
 from agent.run.journal import Journal
 from agent.run.state import FINAL, RunState
@@ -103,6 +111,35 @@ class RunDir:
         except json.JSONDecodeError as exc:
             raise DataFileError(str(p), "", None, f"not JSON ({exc.msg})") from None
 
+    @contextmanager
+    def hold(self) -> Iterator[None]:
+        """Hold the run's lock for the ``with`` block.
+
+        Raises
+        ------
+        StepAgentError
+            When another process holds it (that agent is running this test).
+        """
+        fd = os.open(self.path / "LOCK", os.O_RDWR | os.O_CREAT, 0o640)
+        try:
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except BlockingIOError:
+                raise StepAgentError(
+                    f"{self.path}: another agent is running this test (its lock is held)"
+                ) from None
+            yield
+        finally:
+            os.close(fd)  # closing the descriptor releases the lock
+
+    def alive(self) -> bool:
+        """Another process holds the run's lock."""
+        try:
+            with self.hold():
+                return False
+        except StepAgentError:
+            return True
+
     def state(self) -> RunState | None:
         """The last state in the journal (``None`` when the journal is empty)."""
         states = [r for r in Journal.read(self.journal) if r.get("event") == "state"]
@@ -114,12 +151,13 @@ class RunDir:
 
     @staticmethod
     def unfinished(runs: Path) -> list[RunDir]:
-        """Run directories under ``runs`` whose journal does not end in a final state."""
+        """Run directories under ``runs`` whose journal does not end in a final state and
+        whose agent is gone (no process holds the lock)."""
         if not runs.is_dir():
             return []
         out = []
         for p in sorted(runs.iterdir()):
             rd = RunDir(p)
-            if rd.journal.is_file() and not rd.finished():
+            if rd.journal.is_file() and not rd.finished() and not rd.alive():
                 out.append(rd)
         return out

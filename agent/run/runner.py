@@ -243,6 +243,20 @@ async def execute(
     stop = stop or asyncio.Event()
     await _check_nodes(plan, dcs)
     rd = RunDir.create(runs, plan, clock.now())
+    with rd.hold():  # alive while this runs: no other agent will "recover" it
+        return await _execute(plan, approval, dcs, clock, rd, stop, progress, fit)
+
+
+async def _execute(
+    plan: Plan,
+    approval: Approval,
+    dcs: DcsClient,
+    clock: Clock,
+    rd: RunDir,
+    stop: asyncio.Event,
+    progress: Callable[[Progress], None] | None,
+    fit: bool,
+) -> RunOutcome:
     approval.save(rd.path / "approval.json")
     journal = Journal(rd.journal)
     sm = StateMachine(journal, clock.now)

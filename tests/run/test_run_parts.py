@@ -12,7 +12,7 @@ import pytest
 from agent.dcs.client import Reading
 from agent.errors import StepAgentError
 from agent.plan import Plan
-from agent.run import AbortCause, Guard, Journal, Monitor, ReturnStatus, RunState
+from agent.run import AbortCause, Guard, Journal, Monitor, ReturnStatus, RunDir, RunState
 from agent.run.recovery import journal_facts
 from agent.run.returning import return_mvs
 from agent.run.runner import Move, planned_moves
@@ -248,3 +248,20 @@ async def test_without_ramping_the_steps_back_are_back_to_back(tmp_path: Path) -
     await return_mvs(guard, clock)
     assert [after for _, after, _ in gw.writes][2:] == [54.0, 50.0]
     assert clock.t == T0
+
+
+def test_a_run_whose_agent_holds_its_lock_is_not_recovered(tmp_path: Path) -> None:
+    """An unfinished journal of a live agent (lock held) is left alone; once the agent is
+    gone (lock released) the run is found for recovery."""
+    plan = _plan()
+    rd = RunDir.create(tmp_path, plan, T0)
+    journal = Journal(rd.journal)
+    StateMachine(journal, lambda: T0).to(RunState.APPROVED)
+    journal.close()
+    with rd.hold():
+        assert rd.alive()  # another descriptor cannot take it either
+        assert RunDir.unfinished(tmp_path) == []
+        with pytest.raises(StepAgentError, match="another agent"), rd.hold():
+            pass
+    assert RunDir.unfinished(tmp_path) == [rd]
+    assert not rd.alive()
