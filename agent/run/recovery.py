@@ -17,12 +17,12 @@ from typing import Any
 
 from agent.dcs.client import DcsClient
 from agent.dcs.gateway import WriteGateway
-from agent.errors import DcsError, StepAgentError
+from agent.errors import StepAgentError
 from agent.logs import get_logger
 from agent.run.clock import Clock
 from agent.run.guard import Guard
 from agent.run.journal import Journal
-from agent.run.returning import ReturnOutcome, ReturnStatus, return_mvs
+from agent.run.returning import ReturnOutcome, ReturnStatus, return_and_release
 from agent.run.rundir import RunDir
 from agent.run.shield import shielded
 from agent.run.state import FINAL, RunState
@@ -140,27 +140,19 @@ async def _recover(rd: RunDir, dcs: DcsClient, clock: Clock) -> Recovered:
             )
         guard = Guard(plan, gw, journal, now=clock.now)
         guard.resume(facts.initial, last)
-        clock.join()
         try:
-            try:
-                returns = tuple(
-                    await shielded(
-                        return_mvs(guard, clock, lost=dcs.lost.is_set), plan.run.return_timeout_s
-                    )
+            returns = tuple(
+                await shielded(
+                    return_and_release(guard, clock, lost=dcs.lost.is_set),
+                    plan.run.return_timeout_s,
                 )
-            except TimeoutError:
-                raise StepAgentError(
-                    f"{rd.path}: the return was not confirmed within "
-                    f"{plan.run.return_timeout_s:g} s; the run stays unfinished — check the "
-                    "MVs and recover again"
-                ) from None
-            if plan.run.heartbeat is not None:
-                try:
-                    await guard.heartbeat(0)
-                except DcsError as exc:
-                    _log.warning("watchdog not disarmed", reason=str(exc))
-        finally:
-            await clock.leave()
+            )
+        except TimeoutError:
+            raise StepAgentError(
+                f"{rd.path}: the return was not confirmed within "
+                f"{plan.run.return_timeout_s:g} s; the run stays unfinished — check the "
+                "MVs and recover again"
+            ) from None
         failed = [r for r in returns if r.status is ReturnStatus.FAILED]
         final = RunState.FAILED if failed else RunState.ABORTED
         told = "; ".join(r.message for r in returns) or "no MV had been moved"

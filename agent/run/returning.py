@@ -21,7 +21,7 @@ from agent.logs import get_logger
 from agent.run.clock import Clock
 from agent.run.guard import Guard
 
-__all__ = ["ReturnOutcome", "ReturnStatus", "return_mvs"]
+__all__ = ["ReturnOutcome", "ReturnStatus", "return_and_release", "return_mvs"]
 
 _log = get_logger(__name__)
 
@@ -158,3 +158,34 @@ async def return_mvs(
                 out.append(ReturnOutcome(node, ReturnStatus.FAILED, initial, guard.last[node], msg))
                 break
     return out
+
+
+async def return_and_release(
+    guard: Guard,
+    clock: Clock,
+    *,
+    reconnect: Callable[[], Awaitable[None]] | None = None,
+    lost: Callable[[], bool] = lambda: False,
+) -> list[ReturnOutcome]:
+    """:func:`return_mvs` as a participant of the clock, then the DCS watchdog disarmed —
+    unless an MV could not be returned: then it stays armed, the last way back.
+
+    Disarmed also when the operator took over, or the watchdog would later put the loop
+    back against the operator's will.
+    """
+    clock.join()
+    try:
+        out = await return_mvs(guard, clock, reconnect=reconnect, lost=lost)
+        if guard.plan.run.heartbeat is None:
+            return out
+        stuck = [o.node for o in out if o.status is ReturnStatus.FAILED]
+        if stuck:
+            _log.warning("DCS watchdog left armed: MVs not returned", nodes=stuck)
+            return out
+        try:
+            await guard.heartbeat(0)
+        except DcsError as exc:
+            _log.warning("watchdog not disarmed", reason=str(exc))
+        return out
+    finally:
+        await clock.leave()

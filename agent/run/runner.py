@@ -32,7 +32,6 @@ from agent.checks.gate import run_gate
 from agent.dcs.client import DcsClient, Reading
 from agent.dcs.gateway import WriteGateway
 from agent.errors import (
-    DcsError,
     GuardRefusedError,
     OperatorTookOverError,
     PlanError,
@@ -47,7 +46,7 @@ from agent.run.guard import Guard
 from agent.run.journal import Journal
 from agent.run.monitor import Abort, AbortCause, Monitor
 from agent.run.recorder import Recorder
-from agent.run.returning import ReturnOutcome, ReturnStatus, return_mvs
+from agent.run.returning import ReturnOutcome, ReturnStatus, return_and_release
 from agent.run.rundir import RunDir
 from agent.run.shield import shielded
 from agent.run.state import RunState, StateMachine
@@ -523,7 +522,7 @@ async def _finish(
     if sm.state is RunState.RUNNING:
         sm.to(RunState.RETURNING, abort.message if abort else "test complete")
         try:
-            back = _return(plan, guard, dcs, clock)
+            back = _return(guard, dcs, clock)
             returns = tuple(await shielded(back, plan.run.return_timeout_s))
         except (TimeoutError, StepAgentError) as exc:
             why = (
@@ -571,8 +570,8 @@ async def _finish(
     return RunOutcome(rd, sm.state, sm.reason, abort)
 
 
-async def _return(plan: Plan, guard: Guard, dcs: DcsClient, clock: Clock) -> list[ReturnOutcome]:
-    """Every MV back, then the DCS watchdog disarmed (the agent returned the loops itself)."""
+async def _return(guard: Guard, dcs: DcsClient, clock: Clock) -> list[ReturnOutcome]:
+    """Every MV back (reconnecting first when the connection was lost), watchdog released."""
 
     async def reconnect() -> None:
         async def wait(seconds: float) -> None:
@@ -580,14 +579,4 @@ async def _return(plan: Plan, guard: Guard, dcs: DcsClient, clock: Clock) -> lis
 
         await dcs.reconnect(attempts=3, first_delay_s=2.0, sleep=wait)
 
-    clock.join()
-    try:
-        out = await return_mvs(guard, clock, reconnect=reconnect, lost=dcs.lost.is_set)
-        if plan.run.heartbeat is not None:
-            try:
-                await guard.heartbeat(0)
-            except DcsError as exc:
-                _log.warning("watchdog not disarmed", reason=str(exc))
-        return out
-    finally:
-        await clock.leave()
+    return await return_and_release(guard, clock, reconnect=reconnect, lost=dcs.lost.is_set)

@@ -10,11 +10,11 @@ from typing import Any
 import pytest
 
 from agent.dcs.client import Reading
-from agent.errors import StepAgentError
+from agent.errors import PlantRejectedError, StepAgentError
 from agent.plan import Plan
 from agent.run import AbortCause, Guard, Journal, Monitor, ReturnStatus, RunDir, RunState
 from agent.run.recovery import journal_facts
-from agent.run.returning import return_mvs
+from agent.run.returning import return_and_release, return_mvs
 from agent.run.runner import Move, planned_moves
 from agent.run.shield import shielded
 from agent.run.state import StateMachine
@@ -265,3 +265,41 @@ def test_a_run_whose_agent_holds_its_lock_is_not_recovered(tmp_path: Path) -> No
             pass
     assert RunDir.unfinished(tmp_path) == [rd]
     assert not rd.alive()
+
+
+class _RefusingReturn(FakeGateway):
+    """The DCS refuses every write to the MV after ``allowed`` of them (heartbeats pass)."""
+
+    def __init__(self, value: float, allowed: int) -> None:
+        super().__init__(value)
+        self.allowed = allowed
+        self.heartbeats: list[float] = []
+
+    async def write(self, node: str, value: float) -> float:
+        if node == "WATCHDOG.COUNT":
+            self.heartbeats.append(value)
+            return value
+        if self.allowed == 0:
+            raise PlantRejectedError(node, "BadNotWritable", f"write {value:g}")
+        self.allowed -= 1
+        return await super().write(node, value)
+
+
+@pytest.mark.asyncio
+@pytest.mark.parametrize(("refuse", "disarmed"), [(True, False), (False, True)])
+async def test_the_watchdog_stays_armed_when_an_mv_could_not_be_returned(
+    tmp_path: Path, refuse: bool, disarmed: bool
+) -> None:
+    """A return the plant refuses leaves the DCS watchdog armed (its way back still
+    stands); a completed return disarms it (count 0)."""
+    plan = one_mv_plan(
+        40.0, 60.0, 10.0, run={"heartbeat": {"node": "WATCHDOG.COUNT", "interval_s": 10.0}}
+    )
+    gw = _RefusingReturn(50.0, allowed=1 if refuse else 99)
+    guard = Guard(plan, gw, Journal(tmp_path / "j.jsonl"))
+    await guard.start()
+    await guard.heartbeat(1)
+    await guard.write("TIC-101.OP", 54.0)
+    out = await return_and_release(guard, FakeClock())
+    assert (out[0].status is ReturnStatus.FAILED) is refuse
+    assert (0.0 in gw.heartbeats) is disarmed
