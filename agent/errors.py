@@ -11,9 +11,15 @@ caller (the CLI, the service) can catch one type and print one clear message::
     │   └── SettingsError           STEPAGENT_* environment or .env
     ├── DcsError                    talking to the DCS / OPC UA server
     │   ├── TransportError          the connection failed, timed out or was lost
+    │   │   └── WriteUnconfirmedError  a write was sent but its outcome is unknown
     │   └── PlantRejectedError      the server answered with a bad status code
     ├── GuardRefusedError           the guard refused a write before it was sent
-    │   └── OperatorTookOverError   the MV or the mode is no longer what the agent set
+    │   ├── OperatorTookOverError   the MV or the mode is no longer what the agent set
+    │   ├── UnaccountedError        after a DCS restart the MV shows a value the agent
+    │   │                           cannot account for: neither its write nor the operator's
+    │   ├── LeaseError              another run or recovery holds the MV or the watchdog
+    │   └── ApprovalError           no valid, signed approval covers this plan
+    ├── RecordError                 the run's journal or data file could not be written
     ├── SignalDesignError           a test signal cannot be designed inside the limits
     └── SimulationError             the simulated plant was asked something impossible
 
@@ -27,19 +33,24 @@ from __future__ import annotations
 from typing import Any
 
 __all__ = [
+    "ApprovalError",
     "ConfigError",
     "DataFileError",
     "DcsError",
     "GuardRefusedError",
+    "LeaseError",
     "OperatorTookOverError",
     "PlanError",
     "PlantFileError",
     "PlantRejectedError",
+    "RecordError",
     "SettingsError",
     "SignalDesignError",
     "SimulationError",
     "StepAgentError",
     "TransportError",
+    "UnaccountedError",
+    "WriteUnconfirmedError",
 ]
 
 
@@ -98,6 +109,33 @@ class TransportError(DcsError):
     """The connection to the OPC UA server failed, timed out or was lost."""
 
 
+class WriteUnconfirmedError(TransportError):
+    """A write was sent (or may have been) but its outcome is unknown: the reply was lost,
+    or the value read back differs from the one written by more than the node's precision.
+
+    Such a write is *in flight*: the MV may hold the value it replaced or the value asked
+    (or, when read back, the value shown). It is never evidence of an operator takeover.
+
+    Parameters
+    ----------
+    node
+        The node written.
+    value
+        The value asked.
+    read_back
+        The value read back (NaN when none could be read).
+    reason
+        What went wrong, in words.
+    """
+
+    def __init__(self, node: str, value: float, read_back: float, reason: str) -> None:
+        self.node = node
+        self.value = value
+        self.read_back = read_back
+        self.reason = reason
+        super().__init__(f"{node}: write of {value:g} not confirmed ({reason})")
+
+
 class PlantRejectedError(DcsError):
     """The OPC UA server answered a request with a bad status code.
 
@@ -125,6 +163,28 @@ class GuardRefusedError(StepAgentError):
 
 class OperatorTookOverError(GuardRefusedError):
     """The operator changed the MV or the loop's mode: the agent must not write again."""
+
+
+class UnaccountedError(GuardRefusedError):
+    """After a DCS restart the MV or its mode is not what the agent set, and nothing says
+    the operator changed it: the agent does not write, and says the state is unknown."""
+
+
+class LeaseError(GuardRefusedError):
+    """Another run or recovery holds a lease this one needs (an MV or a watchdog)."""
+
+
+class ApprovalError(GuardRefusedError):
+    """No valid, signed approval covers this plan: missing, expired, tampered with, or
+    made for another version of the plan."""
+
+
+class RecordError(StepAgentError):
+    """The run's journal or data file could not be written (disk full, I/O error).
+
+    During a test this ends the test (nothing is written to the plant unjournalled); during
+    the return it is reported, and the return goes on.
+    """
 
 
 class SignalDesignError(StepAgentError):
