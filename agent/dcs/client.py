@@ -157,6 +157,8 @@ class DcsClient:
         self._max_read = 0
         self._meta: dict[str, TagMeta] = {}
         self.lost = asyncio.Event()
+        self.server_started: datetime | None = None
+        self.restarts = 0
 
     # ------------------------------------------------------------------ connection
     async def connect(self) -> None:
@@ -218,6 +220,23 @@ class DcsClient:
             [ua.NodeId(ua.ObjectIds.Server_ServerCapabilities_OperationLimits_MaxNodesPerRead)]
         )
         self._max_read = int(limit[0].Value.Value or 0) if limit[0].StatusCode.is_good() else 0
+        await self._note_server_start()
+
+    async def _note_server_start(self) -> None:
+        """Read ``ServerStatus.StartTime``; a new one after a reconnect is a restart."""
+        dv = (await self._read_raw([ua.NodeId(ua.ObjectIds.Server_ServerStatus_StartTime)]))[0]
+        started = dv.Value.Value if dv.StatusCode.is_good() and dv.Value is not None else None
+        if not isinstance(started, datetime):
+            return  # a server that does not say: restarts are seen in the data only
+        if self.server_started is not None and started != self.server_started:
+            self.restarts += 1
+            _log.warning(
+                "the OPC UA server restarted",
+                endpoint=self.endpoint,
+                was=self.server_started.isoformat(),
+                now=started.isoformat(),
+            )
+        self.server_started = started
 
     async def close(self) -> None:
         """Disconnect (quietly when the connection is already gone)."""

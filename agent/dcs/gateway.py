@@ -1,10 +1,18 @@
 """The one write gateway to the DCS. Only the guard (:mod:`agent.run.guard`) calls it.
 
 A write uses the node's own VariantType (read once per node), carries no client
-timestamps, and is read back and compared. The server's refusal becomes
-:class:`~agent.errors.PlantRejectedError` with the status name; a failed or lost
-connection :class:`~agent.errors.TransportError`. ``write_values`` is not atomic and is
-not used: one node per request.
+timestamps, and is read back and compared at the node's own precision
+(:meth:`WriteGateway.precision`: its DataType — a Float node holds 24 bits — and its
+``ValuePrecision`` property where the server has one). Outcomes are kept apart:
+
+- the server's refusal becomes :class:`~agent.errors.PlantRejectedError` with the status
+  name: the write was not applied;
+- no connection to send it on is :class:`~agent.errors.TransportError`: not sent;
+- a write sent whose reply was lost, whose read-back failed, or whose read-back differs
+  by more than the node's precision is :class:`~agent.errors.WriteUnconfirmedError`:
+  in flight, the MV may hold either value (never a sign of an operator takeover).
+
+``write_values`` is not atomic and is not used: one node per request.
 """
 
 from __future__ import annotations
@@ -12,13 +20,27 @@ from __future__ import annotations
 import asyncio
 import math
 
+import numpy as np
 from asyncua import ua
 from asyncua.ua import uaerrors
 
 from agent.dcs.client import DcsClient
-from agent.errors import PlantRejectedError, TransportError
+from agent.errors import PlantRejectedError, TransportError, WriteUnconfirmedError
 
 __all__ = ["WriteGateway"]
+
+_INTEGER_TYPES = frozenset(
+    {
+        ua.VariantType.SByte,
+        ua.VariantType.Byte,
+        ua.VariantType.Int16,
+        ua.VariantType.UInt16,
+        ua.VariantType.Int32,
+        ua.VariantType.UInt32,
+        ua.VariantType.Int64,
+        ua.VariantType.UInt64,
+    }
+)
 
 
 class WriteGateway:
@@ -33,6 +55,7 @@ class WriteGateway:
     def __init__(self, client: DcsClient) -> None:
         self._client = client
         self._vtypes: dict[str, ua.VariantType] = {}
+        self._decimals: dict[str, int | None] = {}
 
     async def current(self, node: str) -> float:
         """The node's value now, NaN when its status is bad."""
@@ -51,21 +74,61 @@ class WriteGateway:
             self._vtypes[node] = dv.Value.VariantType
         return self._vtypes[node]
 
+    async def _value_precision(self, node: str) -> int | None:
+        """The node's ``ValuePrecision`` property (decimal places), when it has one."""
+        if node not in self._decimals:
+            decimals: int | None = None
+            try:
+                client = self._client._require()
+                async with asyncio.timeout(self._client._timeout):
+                    prop = await client.get_node(self._client.node(node)).get_child(
+                        ["0:ValuePrecision"]
+                    )
+                    raw = await prop.read_value()
+                if raw is not None and math.isfinite(float(raw)) and 0 <= float(raw) <= 15:
+                    decimals = int(raw)
+            except (uaerrors.UaError, TimeoutError, TypeError, ValueError):
+                decimals = None  # no such property: the DataType alone decides
+            self._decimals[node] = decimals
+        return self._decimals[node]
+
+    async def precision(self, node: str, value: float) -> float:
+        """The smallest difference the node can tell apart near ``value``, in its units.
+
+        Two values closer than this are the same value as far as the DCS can hold it:
+        twice the spacing of the node's type at ``value`` (a Float node: 2⁻²³ relative;
+        a Double: 10⁻⁹ relative; an integer: 0.5), or half the last decimal place of its
+        ``ValuePrecision`` property when that is coarser.
+        """
+        vtype = await self._vtype(node)
+        scale = max(abs(value), 1.0)
+        if vtype is ua.VariantType.Float:
+            tol = 2.0 * float(np.spacing(np.float32(scale)))
+        elif vtype in _INTEGER_TYPES:
+            tol = 0.5
+        else:
+            tol = 1e-9 * scale
+        decimals = await self._value_precision(node)
+        if decimals is not None:
+            tol = max(tol, 0.5 * 10.0**-decimals)
+        return tol
+
     async def write(self, node: str, value: float) -> float:
         """Write one value with the node's VariantType and return the value read back.
 
         Raises
         ------
         PlantRejectedError
-            The server answered with a bad status (mode forbids it, out of range, ...),
-            or the read-back differs from what was written.
+            The server answered with a bad status (mode forbids it, out of range, ...):
+            the write was not applied.
         TransportError
-            The request could not be sent or answered.
+            There is no connection to send it on: not sent.
+        WriteUnconfirmedError
+            Sent, but the reply was lost, the read-back failed, or the value read back
+            differs from the one written by more than the node's precision.
         """
         vtype = await self._vtype(node)
-        cast: float | int = (
-            round(value) if vtype in (ua.VariantType.Int32, ua.VariantType.Int16) else value
-        )
+        cast: float | int = round(value) if vtype in _INTEGER_TYPES else value
         dv = ua.DataValue(ua.Variant(cast, vtype))  # no Source/Server timestamps
         client = self._client._require()
         try:
@@ -75,8 +138,15 @@ class WriteGateway:
             raise PlantRejectedError(node, type(exc).__name__, f"write {value:g}") from None
         except (OSError, TimeoutError, ConnectionError) as exc:
             self._client.lost.set()
-            raise TransportError(f"{node}: write not confirmed ({exc or 'timed out'})") from None
-        back = await self.current(node)
-        if not (math.isfinite(back) and abs(back - float(cast)) <= 1e-9 * max(abs(back), 1.0)):
-            raise PlantRejectedError(node, "ReadBackMismatch", f"wrote {value:g}, read {back:g}")
+            raise WriteUnconfirmedError(
+                node, value, math.nan, f"sent, no reply: {exc or 'timed out'}"
+            ) from None
+        try:
+            back = await self.current(node)
+        except TransportError as exc:
+            raise WriteUnconfirmedError(node, value, math.nan, f"read-back failed: {exc}") from None
+        if not math.isfinite(back):
+            raise WriteUnconfirmedError(node, value, math.nan, "read back without a good value")
+        if abs(back - float(cast)) > await self.precision(node, float(cast)):
+            raise WriteUnconfirmedError(node, value, back, f"read back {back:.10g}")
         return back

@@ -2,9 +2,25 @@
 
 Before each write it checks that the node is on the plan's allow-list, the value inside
 the approved limits, the move no larger than the approved maximum, the loop still in the
-mode the plan requires, and the MV still at the value the agent last wrote (otherwise the
+mode the plan requires, and the MV still at a value the agent set (otherwise the
 operator has taken over, and the agent must not write again). Each write is journalled,
 fsynced, with the value it replaces, before it is sent; the read-back is journalled after.
+
+**Writes in flight.** A write whose outcome is unknown (the reply lost, the read-back
+failed or off by more than the node's precision) leaves its MV *in flight*: it may hold
+the value replaced, the value asked, or the value read back. Every one of those is the
+agent's own, never evidence of a takeover; the next read settles which it is. Only a
+value that is none of them — or a mode the agent never sets — is the operator's.
+
+**A DCS restart** (the server's start time changed, or its source timestamps went back)
+makes the same evidence ambiguous: a loop back in its default mode, an MV at a default
+value, were set by the restart, not by the operator. After one, a value or mode the
+agent cannot account for raises :class:`~agent.errors.UnaccountedError` instead of an
+operator takeover, and the guard does not touch the DCS watchdog of the new server.
+
+**The journal on the way back** is best effort: a return write is sent even when the
+journal cannot be written (the failure is logged and kept), so a full disk never leaves
+an MV displaced. During the test a journal failure refuses the write.
 """
 
 from __future__ import annotations
@@ -15,15 +31,33 @@ from dataclasses import dataclass
 from datetime import UTC, datetime
 from typing import Protocol
 
-from agent.errors import GuardRefusedError, OperatorTookOverError
+from agent.errors import (
+    GuardRefusedError,
+    OperatorTookOverError,
+    RecordError,
+    UnaccountedError,
+    WriteUnconfirmedError,
+)
+from agent.logs import get_logger
 from agent.plan import MvPlan, Plan
+from agent.run.events import (
+    Event,
+    HeartbeatEvent,
+    InitialEvent,
+    IntentEvent,
+    ResolvedEvent,
+    UnconfirmedEvent,
+    WrittenEvent,
+)
 from agent.run.journal import Journal
 
 __all__ = ["Gateway", "Guard", "WriteRecord"]
 
+_log = get_logger(__name__)
+
 
 class Gateway(Protocol):
-    """What the guard needs of the DCS: the write gateway and two reads."""
+    """What the guard needs of the DCS: the write gateway, two reads and a precision."""
 
     async def current(self, node: str) -> float:
         """The node's value now (NaN when its status is bad)."""
@@ -34,7 +68,12 @@ class Gateway(Protocol):
         ...
 
     async def write(self, node: str, value: float) -> float:
-        """Write and return the value read back."""
+        """Write and return the value read back (raises WriteUnconfirmedError when the
+        outcome is unknown)."""
+        ...
+
+    async def precision(self, node: str, value: float) -> float:
+        """The smallest difference the node can tell apart near ``value``."""
         ...
 
 
@@ -52,12 +91,16 @@ class WriteRecord:
         The value it replaced.
     read_back
         What the DCS showed after the write.
+    sent
+        False when the MV already held the value (a write in flight had landed): nothing
+        was sent.
     """
 
     node: str
     value: float
     replaced: float
     read_back: float
+    sent: bool = True
 
 
 class Guard:
@@ -73,8 +116,11 @@ class Guard:
         The run's journal.
     now
         The clock (UTC).
+    restarted
+        True once the DCS is known to have restarted since the test started.
     tolerance
-        Relative tolerance of "the value the agent last wrote" (read-back rounding).
+        Relative tolerance (of the approved span) of "a value the agent set", on top of
+        the node's own precision.
     """
 
     def __init__(
@@ -83,77 +129,188 @@ class Guard:
         gateway: Gateway,
         journal: Journal,
         now: Callable[[], datetime] = lambda: datetime.now(UTC),
+        *,
+        restarted: Callable[[], bool] = lambda: False,
         tolerance: float = 1e-6,
     ) -> None:
         self.plan = plan
         self._gw = gateway
         self._journal = journal
         self._now = now
+        self._restarted = restarted
         self._tol = tolerance
         self._mvs: dict[str, MvPlan] = {mv.node: mv for mv in plan.mvs}
         self.initial: dict[str, float] = {}
         self.last: dict[str, float] = {}
+        self._precision: dict[str, float] = {}
         self._replaced: dict[str, float] = {}
+        self.in_flight: dict[str, tuple[float, ...]] = {}
         self._written: set[str] = set()
         self.taken_over: set[str] = set()
+        self.unaccounted: set[str] = set()
+        self.armed = False
+        self.journal_failures: list[str] = []
 
-    def _same(self, a: float, b: float, span: float) -> bool:
-        return abs(a - b) <= self._tol * max(span, 1.0)
+    # ---------------------------------------------------------------- journal
+    def _note(self, event: Event, *, best_effort: bool) -> None:
+        try:
+            self._journal.append(event)
+        except RecordError as exc:
+            if not best_effort:
+                raise
+            self.journal_failures.append(str(exc))
+            _log.error("journal failed; going on with the way back", reason=str(exc))
 
+    # ---------------------------------------------------------------- start
     async def start(self) -> dict[str, float]:
-        """Record every MV's value before the test (what the return goes back to)."""
-        for node in self._mvs:
+        """Record every MV's value before the test (what the return goes back to).
+
+        Raises
+        ------
+        GuardRefusedError
+            When an MV has no good value, or is outside its approved limits already.
+        RecordError
+            When the journal cannot be written.
+        """
+        for node, mv in self._mvs.items():
             value = await self._gw.current(node)
             if not math.isfinite(value):
                 raise GuardRefusedError(f"{node} has no good value: the test cannot start")
+            if not mv.low <= value <= mv.high:
+                raise GuardRefusedError(
+                    f"{node} is {value:g}, outside the approved {mv.low:g} .. {mv.high:g}: "
+                    "the test cannot start"
+                )
+            self._precision[node] = await self._gw.precision(node, value)
             self.initial[node] = value
             self.last[node] = value
-            self._journal.append(
-                {"event": "initial", "node": node, "value": value, "t": self._now().isoformat()}
-            )
+            self._note(InitialEvent(node, value, self._now()), best_effort=False)
         return dict(self.initial)
 
-    def resume(self, initial: dict[str, float], last: dict[str, float]) -> None:
-        """Take over a run's MVs from its journal (crash recovery) instead of :meth:`start`."""
-        unknown = set(initial) - set(self._mvs)
+    async def resume(
+        self,
+        initial: dict[str, float],
+        last: dict[str, float],
+        in_flight: dict[str, tuple[float, ...]],
+        *,
+        armed: bool,
+    ) -> None:
+        """Take over a run's MVs from its journal (crash recovery) instead of :meth:`start`.
+
+        Parameters
+        ----------
+        initial, last
+            Each MV's value before the test and the last value the agent confirmed.
+        in_flight
+            MVs whose last write was not confirmed, with every value they may hold.
+        armed
+            The run had armed the DCS watchdog and not disarmed it.
+        """
+        unknown = (set(initial) | set(last) | set(in_flight)) - set(self._mvs)
         if unknown:
             raise GuardRefusedError(f"the journal names MVs the plan does not: {sorted(unknown)}")
         self.initial, self.last = dict(initial), dict(last)
-        self._written = {n for n in last if last[n] != initial.get(n)}
+        self.in_flight = {n: v for n, v in in_flight.items() if n in initial}
+        self._written = {
+            n for n in initial if n in self.in_flight or not self._same(n, last[n], initial[n])
+        }
+        for node, value in initial.items():
+            self._precision[node] = await self._gw.precision(node, value)
+        self.armed = armed
+
+    # ---------------------------------------------------------------- ownership
+    def _tolerance(self, node: str) -> float:
+        mv = self._mvs[node]
+        return max(self._tol * max(mv.high - mv.low, 1.0), self._precision.get(node, 0.0))
+
+    def _same(self, node: str, a: float, b: float) -> bool:
+        return abs(a - b) <= self._tolerance(node)
 
     def wrote(self, node: str) -> bool:
         """The agent has written ``node`` (in this run, or before a crash it recovers)."""
         return node in self._written
 
+    def at_initial(self, node: str, value: float) -> bool:
+        """``value`` is the MV's value before the test, at the node's precision."""
+        return self._same(node, value, self.initial[node])
+
+    def owns(self, node: str, value: float) -> bool:
+        """``value`` is one the agent set: its last write, the value that write replaced
+        (a scan read just before it landed), or any value a write in flight may have left."""
+        candidates = (self.last[node], *self.in_flight.get(node, ()))
+        old = self._replaced.get(node)
+        if old is not None:
+            candidates += (old,)
+        return any(self._same(node, value, c) for c in candidates)
+
     async def current(self, node: str) -> float:
         """An MV's value now (NaN when its status is bad); a read, never a write."""
         return await self._gw.current(node)
 
-    def owns(self, node: str, value: float) -> bool:
-        """``value`` is one the agent set: its last write, or the value that write replaced
-        (a scan read just before the write landed)."""
-        mv = self._mvs[node]
-        span = mv.high - mv.low
-        if self._same(value, self.last[node], span):
-            return True
-        old = self._replaced.get(node)
-        return old is not None and self._same(value, old, span)
+    def foreign(self, node: str, what: str) -> GuardRefusedError:
+        """The error for an MV (or its mode) that is not what the agent set."""
+        if self._restarted():
+            self.unaccounted.add(node)
+            return UnaccountedError(
+                f"{what} after the DCS restarted: not a value the agent set, nor shown to "
+                "be the operator's; not written — the operator must check it"
+            )
+        self.taken_over.add(node)
+        return OperatorTookOverError(f"{what}: the operator has taken over")
 
+    async def settle(self, node: str) -> float:
+        """Read the MV and, when a write of it is in flight, settle which value it holds.
+
+        Returns
+        -------
+        float
+            The value read (NaN when its status is bad: still in flight).
+
+        Raises
+        ------
+        OperatorTookOverError
+            The MV holds none of the agent's values.
+        UnaccountedError
+            The same, after a DCS restart.
+        """
+        value = await self._gw.current(node)
+        candidates = self.in_flight.get(node)
+        if candidates is None or not math.isfinite(value):
+            return value
+        best = min(candidates, key=lambda c: abs(c - value))
+        ours = self._same(node, value, best)
+        del self.in_flight[node]
+        self._note(ResolvedEvent(node, value, ours, self._now()), best_effort=True)
+        if not ours:
+            shown = ", ".join(f"{c:g}" for c in candidates)
+            raise self.foreign(node, f"{node} is {value:g}, none of {shown} a write left")
+        self.last[node] = value
+        return value
+
+    # ---------------------------------------------------------------- writes
     async def heartbeat(self, count: int) -> None:
-        """Refresh the DCS watchdog (the plan's heartbeat node only), journalled first.
+        """Refresh the DCS watchdog (the plan's heartbeat node only), journalled first;
+        0 disarms it.
 
         Raises
         ------
         GuardRefusedError
-            When the plan names no heartbeat.
+            When the plan names no heartbeat, or the DCS restarted (its watchdog is not
+            the one this run armed).
         """
         hb = self.plan.run.heartbeat
         if hb is None:
             raise GuardRefusedError("the plan names no heartbeat node: nothing to refresh")
-        self._journal.append(
-            {"event": "heartbeat", "node": hb.node, "value": count, "t": self._now().isoformat()}
-        )
+        if self._restarted():
+            raise UnaccountedError(
+                f"{hb.node}: the DCS restarted; its watchdog was not armed by this run: not written"
+            )
+        self._note(HeartbeatEvent(hb.node, count, self._now()), best_effort=count == 0)
+        if count != 0:
+            self.armed = True  # from the moment it may have been sent
         await self._gw.write(hb.node, float(count))
+        if count == 0:
+            self.armed = False
 
     async def write(self, node: str, value: float, *, returning: bool = False) -> WriteRecord:
         """Let one write through, or refuse it.
@@ -167,30 +324,44 @@ class Guard:
         returning
             A move back towards the value before the test: it must lie between the
             agent's last value and the initial one (still within the maximum move), and
-            may then leave the approved limits only to reach the initial value.
+            may then leave the approved limits only to reach the initial value. Its
+            journal records are best effort.
 
         Raises
         ------
         GuardRefusedError
-            Not on the allow-list, outside the limits, too big a move, wrong mode.
+            Not on the allow-list, outside the limits, too big a move, no good value now.
         OperatorTookOverError
             The MV or the mode is no longer what the agent set.
+        UnaccountedError
+            The same after a DCS restart, when it cannot be called the operator's.
+        WriteUnconfirmedError
+            Sent, outcome unknown: the MV is in flight (see :meth:`settle`).
+        RecordError
+            The journal cannot be written (not when ``returning``).
         """
         mv = self._mvs.get(node)
         if mv is None:
             raise GuardRefusedError(f"{node} is not an MV of the plan: refused")
         if node in self.taken_over:
             raise OperatorTookOverError(f"{node}: the operator has taken over; no more writes")
+        if node in self.unaccounted:
+            raise UnaccountedError(f"{node}: its value after the DCS restart is not accounted for")
         if node not in self.last:
             raise GuardRefusedError(f"{node}: the guard was not started (no initial value)")
         if not math.isfinite(value):
             raise GuardRefusedError(f"{node}: {value!r} is not a number")
+        if node in self.in_flight:
+            await self.settle(node)
+            if node in self.in_flight:
+                raise GuardRefusedError(f"{node} has no good value now: its last write unsettled")
+        last = self.last[node]
         low, high = mv.low, mv.high
         if returning:
-            a, b = sorted((self.last[node], self.initial[node]))
+            a, b = sorted((last, self.initial[node]))
             if not a <= value <= b:
                 raise GuardRefusedError(
-                    f"{node}: {value:g} is not on the way back from {self.last[node]:g} to "
+                    f"{node}: {value:g} is not on the way back from {last:g} to "
                     f"{self.initial[node]:g}"
                 )
             low, high = min(low, a), max(high, b)
@@ -198,7 +369,6 @@ class Guard:
             raise GuardRefusedError(
                 f"{node}: {value:g} is outside the approved {low:g} .. {high:g}"
             )
-        last = self.last[node]
         if abs(value - last) > mv.max_move * (1 + 1e-9):
             raise GuardRefusedError(
                 f"{node}: a move of {value - last:+g} exceeds the approved maximum {mv.max_move:g}"
@@ -206,41 +376,29 @@ class Guard:
         want_mode = self.plan.modes[mv.mode]
         mode = await self._gw.mode(mv.tag)
         if mode != want_mode:
-            self.taken_over.add(node)
-            raise OperatorTookOverError(
-                f"{mv.tag} is in mode {mode}, not {mv.mode} ({want_mode}): the operator has "
-                "taken over"
-            )
+            raise self.foreign(node, f"{mv.tag} is in mode {mode}, not {mv.mode} ({want_mode})")
         current = await self._gw.current(node)
         if not math.isfinite(current):
             # Bad quality is not a takeover; the run's monitor decides when to abort.
             raise GuardRefusedError(f"{node} has no good value now: not written")
-        if not self._same(current, last, high - low):
-            self.taken_over.add(node)
-            raise OperatorTookOverError(
-                f"{node} is {current:g}, not the {last:g} the agent wrote: the operator has "
-                "taken over"
-            )
-        self._journal.append(
-            {
-                "event": "intent",
-                "node": node,
-                "value": value,
-                "replaces": current,
-                "t": self._now().isoformat(),
-            }
-        )
+        if not self._same(node, current, last):
+            raise self.foreign(node, f"{node} is {current:g}, not the {last:g} the agent set")
+        if self._same(node, current, value):
+            return WriteRecord(node, value, current, current, sent=False)
+        self._note(IntentEvent(node, value, current, self._now(), returning), best_effort=returning)
         self._replaced[node] = current
         self._written.add(node)
-        read_back = await self._gw.write(node, value)
-        self._journal.append(
-            {
-                "event": "written",
-                "node": node,
-                "value": value,
-                "read_back": read_back,
-                "t": self._now().isoformat(),
-            }
-        )
+        try:
+            read_back = await self._gw.write(node, value)
+        except WriteUnconfirmedError as exc:
+            shown = (exc.read_back,) if math.isfinite(exc.read_back) else ()
+            self.in_flight[node] = (current, value, *shown)
+            self._note(
+                UnconfirmedEvent(node, value, current, exc.read_back, exc.reason, self._now()),
+                best_effort=True,
+            )
+            _log.warning("write in flight", node=node, value=value, reason=exc.reason)
+            raise
         self.last[node] = read_back
+        self._note(WrittenEvent(node, value, read_back, self._now()), best_effort=returning)
         return WriteRecord(node, value, current, read_back)

@@ -28,6 +28,9 @@ class FakeGateway:
         self.value = value
         return value
 
+    async def precision(self, node: str, value: float) -> float:
+        return 1e-9 * max(abs(value), 1.0)
+
 
 class FakeClock:
     """Time that jumps to whatever is asked for (no waiting, no other participants)."""
