@@ -163,10 +163,21 @@ class ChecksPlan(_Strict):
 
 
 class HeartbeatPlan(_Strict):
-    """The DCS watchdog the agent refreshes, so the DCS can shed it if the agent dies."""
+    """The DCS watchdog the agent refreshes, so the DCS can shed it if the agent dies.
+
+    Before arming it the agent makes sure nobody else has: with ``state_node`` it reads
+    that node and refuses while it shows one of ``armed_states``; without, it refuses
+    while the counter is not 0 (the agent writes 0 when it disarms).
+    """
 
     node: str = Field(description="the counter written, e.g. WATCHDOG.COUNT")
     interval_s: Positive = 10.0
+    state_node: str | None = Field(
+        default=None, description="the watchdog's state, read before arming, e.g. WATCHDOG.STATE"
+    )
+    armed_states: list[int] = Field(
+        default_factory=lambda: [1], description="values of state_node that mean armed"
+    )
 
 
 class RunPlan(_Strict):

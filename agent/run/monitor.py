@@ -4,7 +4,9 @@ Pure: it is given each scan's readings (or the news that the scan could not be r
 says whether to abort and why. It watches every CV against its limits, the mode of every
 loop the plan names, each MV against the value the agent set (the operator's word wins),
 Bad quality held for more than the plan's number of scans, a CV frozen for longer than
-the plan allows, and a connection lost for longer than the plan allows.
+the plan allows, a connection lost for longer than the plan allows — and source
+timestamps that go back in time, which only a DCS restart (or its clock jumping) makes:
+after one, a changed mode or MV is the restart's doing, not the operator's.
 """
 
 from __future__ import annotations
@@ -30,7 +32,9 @@ class AbortCause(enum.StrEnum):
     BAD_QUALITY = "bad_quality"
     FROZEN = "frozen"
     CONNECTION_LOST = "connection_lost"
+    SERVER_RESTARTED = "server_restarted"
     OPERATOR_ABORT = "operator_abort"
+    RECORD_FAILED = "record_failed"
     INTERNAL_ERROR = "internal_error"
 
 
@@ -76,10 +80,31 @@ class Monitor:
         self._bad_scans = 0
         self._lost_since: datetime | None = None
         self._frozen: dict[str, tuple[float, datetime]] = {}
+        self._stamps: dict[str, datetime] = {}
+
+    def _went_back(self, readings: Mapping[str, Reading]) -> Abort | None:
+        """A tag whose source timestamp is earlier than the one it had before."""
+        for tag, r in readings.items():
+            if r.source_time is None:
+                continue
+            before = self._stamps.get(tag)
+            self._stamps[tag] = r.source_time
+            if before is not None and r.source_time < before:
+                back = (before - r.source_time).total_seconds()
+                return Abort(
+                    AbortCause.SERVER_RESTARTED,
+                    f"{tag}'s source timestamp went back {back:.3g} s: the DCS restarted or "
+                    "its clock jumped",
+                    tag,
+                )
+        return None
 
     def scan(self, when: datetime, readings: Mapping[str, Reading]) -> Abort | None:
         """Judge one scan read at ``when``."""
         self._lost_since = None
+        restarted = self._went_back(readings)
+        if restarted is not None:
+            return restarted
         for cv in self.plan.cvs:
             r = readings.get(cv.tag)
             if r is not None and r.good and not cv.low <= r.value <= cv.high:

@@ -1,33 +1,78 @@
-"""Crash recovery: a run that died (crash, kill, power loss) is found from its journal and
-the same return-to-initial rule applied.
+"""Crash recovery: a run that died (crash, kill, power loss) or whose return could not
+finish is found from its journal, and the same return-to-initial rule applied.
 
-From the journal: each MV's value before the test (``initial``) and the last value the
-agent set — the read-back of its last ``written`` record, or, when the last ``intent``
-has no ``written`` (the agent died mid-write), either the value intended or the one it
-replaced, whichever the DCS shows now. If the DCS shows neither, someone else moved the
-MV (the operator, or the DCS watchdog putting it back): the agent does not write.
+From the journal: each MV's value before the test (``initial``), the last value the
+agent confirmed, and any write in flight (an ``intent`` without its ``written``, or an
+``unconfirmed`` one) — which counts as every value it may have left. If the DCS shows
+none of the agent's values, someone else moved the MV (the operator, or the DCS
+watchdog putting it back): the agent does not write.
+
+Recovery stays inside the approval. It acts only on a run directory this agent created
+under a genuine approval (the signature verifies with this agent's key, for exactly the
+plan in the directory); it refuses an initial value outside the plan's MV limits or the
+tag's instrument range; it holds the run's leases while it works; it watches the CVs on
+the way back and stops walking when one crosses a limit; and it disarms the DCS watchdog
+only when the journal shows this run armed it. A directory it cannot trust or read is set
+aside with one line saying why, and never stops the recovery of the others.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+import os
+from collections.abc import Iterable
+from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
 
 from agent.dcs.client import DcsClient
 from agent.dcs.gateway import WriteGateway
-from agent.errors import StepAgentError
+from agent.errors import (
+    ApprovalError,
+    DataFileError,
+    DcsError,
+    LeaseError,
+    RecordError,
+    StepAgentError,
+)
 from agent.logs import get_logger
+from agent.plan import Plan
+from agent.run.approval import Approval, ApprovalKeys
 from agent.run.clock import Clock
+from agent.run.events import (
+    Event,
+    HeartbeatEvent,
+    InitialEvent,
+    IntentEvent,
+    RecoveryEvent,
+    ResolvedEvent,
+    StateEvent,
+    UnconfirmedEvent,
+    WrittenEvent,
+)
 from agent.run.guard import Guard
 from agent.run.journal import Journal
-from agent.run.returning import ReturnOutcome, ReturnStatus, return_and_release
+from agent.run.lease import LeaseTable
+from agent.run.returning import (
+    CvWatch,
+    ReturnOutcome,
+    ReturnReport,
+    ReturnStatus,
+    WatchdogFate,
+    return_and_release,
+)
 from agent.run.rundir import RunDir
+from agent.run.runner import RETURN_BACKSTOP_S, lease_keys
 from agent.run.shield import shielded
-from agent.run.state import FINAL, RunState
+from agent.run.state import FINAL, RunState, StateMachine
 
-__all__ = ["JournalFacts", "Recovered", "journal_facts", "recover", "recover_all"]
+__all__ = [
+    "JournalFacts",
+    "Recovered",
+    "RecoveryScan",
+    "journal_facts",
+    "recover",
+    "recover_all",
+]
 
 _log = get_logger(__name__)
 
@@ -43,36 +88,48 @@ class JournalFacts:
     initial
         ``{node: value before the test}``.
     last
-        ``{node: last value read back after an agent write}`` (initial when none).
+        ``{node: last value the agent confirmed}`` (initial when none).
     in_flight
-        ``{node: (replaced, intended)}`` of an intent without its ``written``.
+        ``{node: every value a write in flight may have left}``.
+    armed
+        The run armed the DCS watchdog (a count other than 0 after the last 0).
     """
 
     state: RunState | None
     initial: dict[str, float]
     last: dict[str, float]
-    in_flight: dict[str, tuple[float, float]]
+    in_flight: dict[str, tuple[float, ...]]
+    armed: bool = False
 
 
-def journal_facts(records: list[dict[str, Any]]) -> JournalFacts:
-    """Read the MVs' story out of a run's journal records."""
+def journal_facts(events: Iterable[Event]) -> JournalFacts:
+    """Read the MVs' story out of a run's journal events."""
     state: RunState | None = None
     initial: dict[str, float] = {}
     last: dict[str, float] = {}
-    in_flight: dict[str, tuple[float, float]] = {}
-    for r in records:
-        event = r.get("event")
-        if event == "state":
-            state = RunState(r["state"])
-        elif event == "initial":
-            initial[r["node"]] = float(r["value"])
-            last.setdefault(r["node"], float(r["value"]))
-        elif event == "intent":
-            in_flight[r["node"]] = (float(r["replaces"]), float(r["value"]))
-        elif event == "written":
-            last[r["node"]] = float(r["read_back"])
-            in_flight.pop(r["node"], None)
-    return JournalFacts(state, initial, last, in_flight)
+    in_flight: dict[str, tuple[float, ...]] = {}
+    armed = False
+    for e in events:
+        if isinstance(e, StateEvent):
+            state = e.state
+        elif isinstance(e, InitialEvent):
+            initial[e.node] = e.value
+            last.setdefault(e.node, e.value)
+        elif isinstance(e, IntentEvent):
+            in_flight[e.node] = (e.replaces, e.value)
+        elif isinstance(e, UnconfirmedEvent):
+            shown = (e.read_back,) if math.isfinite(e.read_back) else ()
+            in_flight[e.node] = (e.replaces, e.value, *shown)
+        elif isinstance(e, WrittenEvent):
+            last[e.node] = e.read_back
+            in_flight.pop(e.node, None)
+        elif isinstance(e, ResolvedEvent):
+            in_flight.pop(e.node, None)
+            if e.ours:
+                last[e.node] = e.value
+        elif isinstance(e, HeartbeatEvent):
+            armed = e.value != 0
+    return JournalFacts(state, initial, last, in_flight, armed)
 
 
 @dataclass(frozen=True)
@@ -84,21 +141,90 @@ class Recovered:
     run_dir
         Its directory.
     died_in
-        The state it was in when it died.
+        The state it was in when its agent died (or its return stopped).
     returns
         What became of each MV.
     state
-        The final state journalled now.
+        The state journalled now (ABORTED, FAILED, or RETURN_PENDING again).
+    watchdog
+        What became of the DCS watchdog.
     """
 
     run_dir: RunDir
     died_in: RunState | None
     returns: tuple[ReturnOutcome, ...]
     state: RunState
+    watchdog: WatchdogFate = WatchdogFate.NONE
 
 
-async def recover(rd: RunDir, dcs: DcsClient, clock: Clock) -> Recovered:
-    """Apply the return rule to one unfinished run and close its journal.
+@dataclass(frozen=True)
+class RecoveryScan:
+    """What :func:`recover_all` did.
+
+    Attributes
+    ----------
+    recovered
+        The runs taken up.
+    set_aside
+        ``(run directory, why)`` of those that could not be trusted or read.
+    skipped
+        ``(run directory, why)`` of those left for later (another server, another agent
+        on it, the DCS unreachable).
+    """
+
+    recovered: tuple[Recovered, ...] = ()
+    set_aside: tuple[tuple[RunDir, str], ...] = field(default=())
+    skipped: tuple[tuple[RunDir, str], ...] = field(default=())
+
+
+def _trusted_plan(rd: RunDir, keys: ApprovalKeys) -> Plan:
+    """The run's plan, if the run is this agent's under a genuine approval.
+
+    Raises
+    ------
+    ApprovalError
+        No approval, or one that does not verify for exactly this plan.
+    DataFileError
+        No readable plan.
+    """
+    plan = rd.plan()
+    approval = Approval.load(rd.path / "approval.json")
+    approval.check_genuine(plan, keys)
+    return plan
+
+
+async def _untrusted_initials(plan: Plan, facts: JournalFacts, dcs: DcsClient) -> dict[str, str]:
+    """MVs whose journalled initial value recovery will not walk to, and why."""
+    out: dict[str, str] = {}
+    for mv in plan.mvs:
+        value = facts.initial.get(mv.node)
+        if value is None:
+            continue
+        if not mv.low <= value <= mv.high:
+            out[mv.node] = (
+                f"{mv.node}: the journal's initial value {value:g} is outside the approved "
+                f"{mv.low:g} .. {mv.high:g}: not trusted, not written — the operator must check"
+            )
+            continue
+        meta = await dcs.meta(mv.node)
+        if meta.eu_range is not None and not meta.eu_range[0] <= value <= meta.eu_range[1]:
+            lo, hi = meta.eu_range
+            out[mv.node] = (
+                f"{mv.node}: the journal's initial value {value:g} is outside the instrument "
+                f"range {lo:g} .. {hi:g}: not trusted, not written — the operator must check"
+            )
+    return out
+
+
+async def recover(
+    rd: RunDir,
+    dcs: DcsClient,
+    clock: Clock,
+    keys: ApprovalKeys,
+    *,
+    leases: LeaseTable | None = None,
+) -> Recovered:
+    """Apply the return rule to one unfinished run and journal how it ended.
 
     Parameters
     ----------
@@ -108,79 +234,142 @@ async def recover(rd: RunDir, dcs: DcsClient, clock: Clock) -> Recovered:
         A connected client of the run's server.
     clock
         The clock (steps of the ramp are one scan apart in it).
+    keys
+        The agent's approval key: only runs it approved are touched.
+    leases
+        The lease table (default: ``.leases`` beside the run directory).
 
     Raises
     ------
+    ApprovalError
+        The run is not this agent's under a genuine approval (nothing is written).
+    DataFileError
+        The directory holds no readable plan or approval.
+    LeaseError
+        Another run or recovery holds one of its MVs or its watchdog, or its agent is
+        still alive (it holds the run's lock).
     StepAgentError
-        When the run already finished, its agent is still alive (it holds the run's
-        lock), or its plan cannot be read.
+        When the run already finished.
     """
-    with rd.hold():  # refuses a run whose agent is alive
-        return await _recover(rd, dcs, clock)
-
-
-async def _recover(rd: RunDir, dcs: DcsClient, clock: Clock) -> Recovered:
-    facts = journal_facts(Journal.read(rd.journal))
+    facts = journal_facts(Journal.load(rd.journal).events)
     if facts.state in FINAL:
         raise StepAgentError(f"{rd.path}: the run finished ({facts.state}); nothing to recover")
-    plan = rd.plan()
-    journal = Journal(rd.journal)
+    plan = _trusted_plan(rd, keys)
+    table = leases or LeaseTable(rd.path.parent / ".leases")
+    # The run's lock refuses a run whose agent is alive; the leases, another recovery.
+    with rd.hold(), table.hold(lease_keys(plan), f"recovery of {rd.path.name}"):
+        return await _recover(rd, plan, facts, dcs, clock)
+
+
+async def _recover(
+    rd: RunDir, plan: Plan, facts: JournalFacts, dcs: DcsClient, clock: Clock
+) -> Recovered:
+    refused = await _untrusted_initials(plan, facts, dcs)
+    journal = Journal(rd.journal)  # closes a torn last line before appending
     try:
-        journal.append(
-            {"event": "recovery", "died_in": str(facts.state), "t": clock.now().isoformat()}
-        )
-        gw = WriteGateway(dcs)
-        last = dict(facts.last)
-        for node, (replaced, intended) in facts.in_flight.items():
-            now = await gw.current(node)
-            last[node] = (
-                intended
-                if math.isfinite(now) and abs(now - intended) < abs(now - replaced)
-                else replaced
-            )
-        guard = Guard(plan, gw, journal, now=clock.now)
-        guard.resume(facts.initial, last)
+        died = facts.state or RunState.PRECHECK
         try:
-            returns = tuple(
-                await shielded(
-                    return_and_release(guard, clock, lost=dcs.lost.is_set),
-                    plan.run.return_timeout_s,
-                )
+            journal.append(RecoveryEvent(facts.state, os.getpid(), clock.now()))
+        except RecordError as exc:
+            _log.error("recovery not journalled; going on", run=str(rd.path), reason=str(exc))
+        gw = WriteGateway(dcs)
+        guard = Guard(plan, gw, journal, now=clock.now)
+        trusted = {n: v for n, v in facts.initial.items() if n not in refused}
+        await guard.resume(
+            trusted,
+            {n: facts.last[n] for n in trusted},
+            {n: v for n, v in facts.in_flight.items() if n in trusted},
+            armed=facts.armed,
+        )
+        before_test = died in (RunState.PRECHECK, RunState.APPROVED)
+        if before_test and not any(guard.wrote(n) for n in trusted) and not facts.armed:
+            sm = StateMachine(journal, clock.now, resume=died)
+            why = f"recovered after the agent died in {died}: nothing had been moved"
+            sm.to(RunState.ABORTED, why, best_effort=True)
+            return Recovered(rd, facts.state, (), sm.state)
+        # A journal that moved something before RUNNING is walked back as from RUNNING.
+        sm = StateMachine(journal, clock.now, resume=RunState.RUNNING if before_test else died)
+        if sm.state in (RunState.RUNNING, RunState.RETURN_PENDING):
+            sm.to(RunState.RETURNING, f"recovery of a run that died in {died}", best_effort=True)
+        extra = tuple(
+            ReturnOutcome(n, ReturnStatus.REFUSED, facts.initial[n], math.nan, why)
+            for n, why in refused.items()
+        )
+        try:
+            report = await shielded(
+                return_and_release(
+                    guard,
+                    clock,
+                    lost=dcs.lost.is_set,
+                    watch=CvWatch(plan, dcs.read),
+                    deadline_s=plan.run.return_timeout_s,
+                    also=extra,
+                ),
+                plan.run.return_timeout_s + RETURN_BACKSTOP_S,
             )
         except TimeoutError:
-            raise StepAgentError(
-                f"{rd.path}: the return was not confirmed within "
-                f"{plan.run.return_timeout_s:g} s; the run stays unfinished — check the "
-                "MVs and recover again"
-            ) from None
-        failed = [r for r in returns if r.status is ReturnStatus.FAILED]
-        final = RunState.FAILED if failed else RunState.ABORTED
-        told = "; ".join(r.message for r in returns) or "no MV had been moved"
-        reason = f"recovered after the agent died in {facts.state}: {told}"
-        journal.append(
-            {
-                "event": "state",
-                "state": final.value,
-                "reason": reason,
-                "returns": [
-                    {"node": r.node, "status": r.status.value, "message": r.message}
-                    for r in returns
-                ],
-                "t": clock.now().isoformat(),
-            }
-        )
-        _log.warning("unfinished run recovered", run=str(rd.path), state=final.value, reason=reason)
-        return Recovered(rd, facts.state, returns, final)
+            report = ReturnReport(extra, WatchdogFate.LEFT_ARMED, ())
+            if sm.state is RunState.RETURNING:
+                why = "recovery: the return was not confirmed in time"
+                sm.to(RunState.RETURN_PENDING, why, best_effort=True)
+            return Recovered(rd, facts.state, report.outcomes, sm.state, report.watchdog)
+        return _close(rd, sm, died, facts, report)
     finally:
         journal.close()
 
 
-async def recover_all(runs_dir: Path, dcs: DcsClient, clock: Clock) -> list[Recovered]:
-    """Recover every unfinished run under ``runs_dir`` whose plan names this server."""
-    out = []
-    for rd in RunDir.unfinished(runs_dir):
-        if rd.plan().server.endpoint != dcs.endpoint:
-            _log.warning("unfinished run of another server left alone", run=str(rd.path))
-            continue
-        out.append(await recover(rd, dcs, clock))
-    return out
+def _close(
+    rd: RunDir, sm: StateMachine, died: RunState, facts: JournalFacts, report: ReturnReport
+) -> Recovered:
+    """Journal how the recovery ended (through the state machine's checks)."""
+    told = "; ".join(r.message for r in report.outcomes) or "no MV had been moved"
+    reason = f"recovered after the agent died in {died}: {told}"
+    facts_out = {
+        "returns": [r.to_dict() for r in report.outcomes],
+        "watchdog": report.watchdog.value,
+    }
+    if sm.state is RunState.FITTING:
+        why = f"{reason}; the fit was not made — 'stepagent fit {rd.path}'"
+        sm.to(RunState.FAILED, why, best_effort=True, **facts_out)
+    elif report.retryable:
+        sm.to(RunState.RETURN_PENDING, reason, best_effort=True, **facts_out)
+    elif report.confirmed:
+        sm.to(RunState.ABORTED, reason, best_effort=True, **facts_out)
+    else:
+        sm.to(RunState.FAILED, reason, best_effort=True, **facts_out)
+    log = _log.warning if sm.state is RunState.ABORTED else _log.error
+    log("unfinished run recovered", run=str(rd.path), state=sm.state.value, reason=reason)
+    return Recovered(rd, facts.state, report.outcomes, sm.state, report.watchdog)
+
+
+async def recover_all(
+    runs_dir: Path, dcs: DcsClient, clock: Clock, keys: ApprovalKeys
+) -> RecoveryScan:
+    """Recover every unfinished run under ``runs_dir`` whose plan names this server.
+
+    A directory that cannot be trusted or read is set aside (``SET_ASIDE`` says why) and
+    the others are recovered all the same; one held by another agent is left alone.
+    """
+    recovered: list[Recovered] = []
+    aside: list[tuple[RunDir, str]] = []
+    skipped: list[tuple[RunDir, str]] = []
+    scan = RunDir.scan(runs_dir)
+    for rd, why in scan.unreadable:
+        rd.set_aside(f"unreadable: {why}")
+        aside.append((rd, why))
+    for rd in scan.unfinished:
+        try:
+            endpoint = rd.plan().server.endpoint
+            if endpoint != dcs.endpoint:
+                skipped.append((rd, f"a run on another server ({endpoint})"))
+                continue
+            recovered.append(await recover(rd, dcs, clock, keys))
+        except (ApprovalError, DataFileError) as exc:
+            why = f"not recovered: {exc}"
+            rd.set_aside(why)
+            aside.append((rd, why))
+        except LeaseError as exc:
+            skipped.append((rd, str(exc)))
+        except DcsError as exc:
+            skipped.append((rd, f"the DCS could not be reached ({exc}); try again"))
+    return RecoveryScan(tuple(recovered), tuple(aside), tuple(skipped))

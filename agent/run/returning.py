@@ -2,26 +2,54 @@
 
 Used at the normal end, on every abort, and by crash recovery. Each MV is walked back in
 steps no larger than its maximum move, one scan apart (or back to back when the plan
-says not to ramp), every step through the guard — which refuses to write once the operator has
-taken over (the MV or the mode is no longer what the agent set). A lost connection is
-re-established first, with backoff in the run's clock. The caller bounds the whole walk
-in time and shields it from cancellation (:func:`agent.run.shield.shielded`).
+says not to ramp), every step through the guard — which refuses to write once the
+operator has taken over (the MV or the mode is no longer what the agent set). A lost
+connection is re-established first, with backoff; a write in flight is settled by
+reading the MV before the next step. The CVs are watched on the way: a CV that was
+inside its limits when the return began and is outside them now stops the walk (the
+return itself may be what pushes it), and the operator is told.
+
+The walk is bounded in wall time (``deadline_s``): an MV not back by then is
+``pending``, and the run stays recoverable. The caller also shields it from
+cancellation (:func:`agent.run.shield.shielded`).
+
+The DCS watchdog is disarmed afterwards only if this run armed it and every MV is
+confirmed back or confirmed in the operator's hands; otherwise it stays armed, the last
+way back.
 """
 
 from __future__ import annotations
 
 import enum
 import math
-from collections.abc import Awaitable, Callable
+import time
+from collections.abc import Awaitable, Callable, Mapping, Sequence
 from dataclasses import dataclass
 from datetime import timedelta
 
-from agent.errors import DcsError, GuardRefusedError, OperatorTookOverError, TransportError
+from agent.dcs.client import Reading
+from agent.errors import (
+    DcsError,
+    GuardRefusedError,
+    OperatorTookOverError,
+    TransportError,
+    UnaccountedError,
+)
 from agent.logs import get_logger
+from agent.plan import MvPlan, Plan
 from agent.run.clock import Clock
 from agent.run.guard import Guard
 
-__all__ = ["ReturnOutcome", "ReturnStatus", "return_and_release", "return_mvs"]
+__all__ = [
+    "CONFIRMED",
+    "CvWatch",
+    "ReturnOutcome",
+    "ReturnReport",
+    "ReturnStatus",
+    "WatchdogFate",
+    "return_and_release",
+    "return_mvs",
+]
 
 _log = get_logger(__name__)
 
@@ -33,7 +61,19 @@ class ReturnStatus(enum.StrEnum):
     ALREADY_BACK = "already_back"
     UNMOVED = "unmoved"
     OPERATOR = "operator"
+    UNKNOWN = "unknown"
+    STOPPED = "stopped"
+    REFUSED = "refused"
     FAILED = "failed"
+    PENDING = "pending"
+
+
+#: Statuses that end the agent's responsibility for the MV: back, or the operator's.
+CONFIRMED = frozenset(
+    {ReturnStatus.RETURNED, ReturnStatus.ALREADY_BACK, ReturnStatus.UNMOVED, ReturnStatus.OPERATOR}
+)
+#: Statuses a later recovery may still complete (the run stays RETURN_PENDING).
+RETRYABLE = frozenset({ReturnStatus.STOPPED, ReturnStatus.FAILED, ReturnStatus.PENDING})
 
 
 @dataclass(frozen=True)
@@ -47,8 +87,11 @@ class ReturnOutcome:
     status
         ``returned`` (written back), ``already_back`` (found at its initial value though
         the agent had moved it: the DCS watchdog or the operator put it back),
-        ``unmoved`` (never moved),
-        ``operator`` (the operator has taken over: not written) or ``failed``.
+        ``unmoved`` (never moved), ``operator`` (the operator has taken over: not
+        written), ``unknown`` (after a DCS restart it holds a value nobody can account
+        for: not written), ``stopped`` (a CV crossed its limit on the way back),
+        ``refused`` (recovery would not trust the journal's value), ``failed`` (the
+        plant refused the write) or ``pending`` (not reached in time).
     initial
         Its value before the test.
     final
@@ -62,6 +105,100 @@ class ReturnOutcome:
     initial: float
     final: float
     message: str
+
+    def to_dict(self) -> dict[str, str]:
+        """For the journal."""
+        return {"node": self.node, "status": self.status.value, "message": self.message}
+
+
+class WatchdogFate(enum.StrEnum):
+    """What became of the DCS watchdog after the return."""
+
+    NONE = "none"  # the plan names none, or this run never armed it
+    DISARMED = "disarmed"
+    LEFT_ARMED = "left_armed"  # an MV is not confirmed back: the DCS may still return it
+    NOT_DISARMED = "not_disarmed"  # the disarm write did not get through
+
+
+@dataclass(frozen=True)
+class ReturnReport:
+    """The return as a whole.
+
+    Attributes
+    ----------
+    outcomes
+        One per MV, in plan order.
+    watchdog
+        What became of the DCS watchdog.
+    journal_failures
+        Journal writes that failed on the way (the return went on without them).
+    """
+
+    outcomes: tuple[ReturnOutcome, ...]
+    watchdog: WatchdogFate
+    journal_failures: tuple[str, ...] = ()
+
+    @property
+    def confirmed(self) -> bool:
+        """Every MV is back or the operator's."""
+        return all(o.status in CONFIRMED for o in self.outcomes)
+
+    @property
+    def retryable(self) -> bool:
+        """Some MV may still be returned by a later recovery."""
+        return any(o.status in RETRYABLE for o in self.outcomes)
+
+
+class CvWatch:
+    """The CVs on the way back: which were inside their limits when it began.
+
+    Parameters
+    ----------
+    plan
+        The plan (its CVs and limits).
+    read
+        Reads tags (``DcsClient.read``).
+    """
+
+    def __init__(
+        self, plan: Plan, read: Callable[[Sequence[str]], Awaitable[Mapping[str, Reading]]]
+    ) -> None:
+        self._cvs = list(plan.cvs)
+        self._read = read
+        self._inside: set[str] | None = None
+        self.stopped: str | None = None
+
+    async def _values(self) -> dict[str, float]:
+        try:
+            readings = await self._read([cv.tag for cv in self._cvs])
+        except DcsError:
+            return {}  # no reading, no evidence: the return goes on
+        return {t: r.value for t, r in readings.items() if r.good and math.isfinite(r.value)}
+
+    async def start(self) -> None:
+        """Note the CVs inside their limits now."""
+        values = await self._values()
+        self._inside = {
+            cv.tag for cv in self._cvs if cv.tag in values and cv.low <= values[cv.tag] <= cv.high
+        }
+
+    async def crossed(self) -> str | None:
+        """A CV that was inside its limits when the return began and is outside now
+        (kept in :attr:`stopped`: once crossed, the walk stays stopped)."""
+        if self.stopped is not None:
+            return self.stopped
+        if self._inside is None:
+            await self.start()
+            return None
+        values = await self._values()
+        for cv in self._cvs:
+            v = values.get(cv.tag)
+            if cv.tag in self._inside and v is not None and not cv.low <= v <= cv.high:
+                self.stopped = (
+                    f"CV {cv.tag} went to {v:g} on the way back, outside {cv.low:g} .. {cv.high:g}"
+                )
+                _log.error("the return stopped on a CV limit", reason=self.stopped)
+        return self.stopped
 
 
 async def _connected(
@@ -77,7 +214,10 @@ async def return_mvs(
     *,
     reconnect: Callable[[], Awaitable[None]] | None = None,
     lost: Callable[[], bool] = lambda: False,
+    watch: CvWatch | None = None,
+    deadline_s: float = math.inf,
     retry_s: float = 5.0,
+    wall: Callable[[], float] = time.monotonic,
 ) -> list[ReturnOutcome]:
     """Walk every MV of the guard back to its initial value.
 
@@ -91,73 +231,125 @@ async def return_mvs(
         Re-establishes a lost connection (raises :class:`TransportError` when it cannot).
     lost
         True while the connection is known to be lost.
+    watch
+        The CVs to watch on the way (stops the walk when one crosses a limit).
+    deadline_s
+        Wall-clock seconds the walk may take; an MV not back by then is ``pending``.
     retry_s
-        Wait before retrying a step the DCS could not take (bad quality, transport), s.
+        Wait before retrying a step the DCS could not take (bad quality, transport), s
+        of the run's clock.
+    wall
+        Monotonic wall time, s (injected by tests).
 
     Returns
     -------
     list[ReturnOutcome]
-        One per MV, in plan order.
+        One per MV the guard knows, in plan order.
     """
-    plan = guard.plan
+    walk = _Walk(guard, clock, reconnect, lost, watch, wall() + deadline_s, deadline_s, retry_s)
+    if watch is not None:
+        await watch.start()
     out: list[ReturnOutcome] = []
-    for mv in plan.mvs:
-        node = mv.node
-        initial = guard.initial.get(node)
-        if initial is None:
-            continue
-        while True:
-            try:
-                await _connected(reconnect, lost)
-                if node in guard.taken_over:
-                    raise OperatorTookOverError(f"{node}: the operator has taken over")
-                last = guard.last[node]
-                if math.isclose(last, initial, rel_tol=0.0, abs_tol=1e-9 * max(abs(initial), 1)):
-                    # Nothing to write; still make sure nobody else moved it.
-                    current = await guard.current(node)
-                    if math.isfinite(current) and not guard.owns(node, current):
-                        guard.taken_over.add(node)
-                        raise OperatorTookOverError(f"{node} is {current:g}: moved by someone else")
-                    status = ReturnStatus.RETURNED if guard.wrote(node) else ReturnStatus.UNMOVED
-                    msg = f"{node} is at its initial value {initial:g}"
-                    out.append(ReturnOutcome(node, status, initial, last, msg))
-                    break
-                current = await guard.current(node)
-                if (
-                    math.isfinite(current)
-                    and not guard.owns(node, current)
-                    and abs(current - initial) <= 1e-6 * max(abs(initial), 1.0)
-                ):
-                    msg = (
-                        f"{node} was found back at its initial value {initial:g} (put back by "
-                        "the DCS watchdog or the operator): not written"
-                    )
-                    back = ReturnStatus.ALREADY_BACK
-                    out.append(ReturnOutcome(node, back, initial, current, msg))
-                    break
-                # Every step within the maximum move (the guard's rule for every write);
-                # ramped, they are a scan apart, else written back to back.
-                step = max(-mv.max_move, min(mv.max_move, initial - last))
-                await guard.write(node, last + step, returning=True)
-                if guard.last[node] != initial and plan.run.ramp_return:
-                    await clock.sleep_until(clock.now() + timedelta(seconds=plan.scan_s))
-            except OperatorTookOverError as exc:
-                msg = f"{node}: not written back — {exc}; the operator is in charge"
-                _log.warning("MV left to the operator", node=node, reason=str(exc))
-                left = ReturnStatus.OPERATOR
-                out.append(ReturnOutcome(node, left, initial, guard.last[node], msg))
-                break
-            except (TransportError, GuardRefusedError) as exc:
-                # Lost connection or no good value now: wait and try again (the caller's
-                # time bound ends the attempts).
-                _log.warning("return step not taken; retrying", node=node, reason=str(exc))
-                await clock.sleep_until(clock.now() + timedelta(seconds=retry_s))
-            except DcsError as exc:
-                msg = f"{node}: the plant refused the return write ({exc}); the operator must act"
-                _log.error("return refused by the plant", node=node, reason=str(exc))
-                out.append(ReturnOutcome(node, ReturnStatus.FAILED, initial, guard.last[node], msg))
-                break
+    for mv in guard.plan.mvs:
+        if mv.node in guard.initial:
+            out.append(await walk.back(mv, wall))
     return out
+
+
+@dataclass(frozen=True)
+class _Walk:
+    """The settings of one return, shared by the walk of each MV."""
+
+    guard: Guard
+    clock: Clock
+    reconnect: Callable[[], Awaitable[None]] | None
+    lost: Callable[[], bool]
+    watch: CvWatch | None
+    ends: float
+    deadline_s: float
+    retry_s: float
+
+    def _outcome(
+        self, mv: MvPlan, status: ReturnStatus, msg: str, final: float | None = None
+    ) -> ReturnOutcome:
+        seen = self.guard.last.get(mv.node, math.nan) if final is None else final
+        return ReturnOutcome(mv.node, status, self.guard.initial[mv.node], seen, msg)
+
+    async def back(self, mv: MvPlan, wall: Callable[[], float]) -> ReturnOutcome:
+        """Walk one MV back, step by step, until it is back or cannot be."""
+        guard, node = self.guard, mv.node
+        initial = guard.initial[node]
+        while True:
+            if self.watch is not None and self.watch.stopped is not None:
+                why = f"{node}: not walked back — {self.watch.stopped}; the operator must act"
+                return self._outcome(mv, ReturnStatus.STOPPED, why)
+            if wall() >= self.ends:
+                return self._outcome(
+                    mv,
+                    ReturnStatus.PENDING,
+                    f"{node}: not confirmed back within {self.deadline_s:g} s; the run stays "
+                    "recoverable ('stepagent recover') — check the MV",
+                )
+            try:
+                done = await self._step(mv, initial)
+                if done is not None:
+                    return done
+            except OperatorTookOverError as exc:
+                _log.warning("MV left to the operator", node=node, reason=str(exc))
+                why = f"{node}: not written back — {exc}; the operator is in charge"
+                return self._outcome(mv, ReturnStatus.OPERATOR, why)
+            except UnaccountedError as exc:
+                _log.error("MV not accounted for", node=node, reason=str(exc))
+                return self._outcome(mv, ReturnStatus.UNKNOWN, str(exc))
+            except (TransportError, GuardRefusedError) as exc:
+                # Lost connection, a write in flight or no good value now: wait and try
+                # again (the deadline ends the attempts).
+                _log.warning("return step not taken; retrying", node=node, reason=str(exc))
+                await self.clock.sleep_until(self.clock.now() + timedelta(seconds=self.retry_s))
+            except DcsError as exc:
+                _log.error("return refused by the plant", node=node, reason=str(exc))
+                why = f"{node}: the plant refused the return write ({exc}); the operator must act"
+                return self._outcome(mv, ReturnStatus.FAILED, why)
+
+    async def _step(self, mv: MvPlan, initial: float) -> ReturnOutcome | None:
+        """One step of the walk; the outcome once the MV needs no more."""
+        guard, node, plan = self.guard, mv.node, self.guard.plan
+        await _connected(self.reconnect, self.lost)
+        if node in guard.taken_over:
+            raise OperatorTookOverError(f"{node}: the operator has taken over")
+        if node in guard.unaccounted:
+            raise UnaccountedError(f"{node}: not accounted for after the DCS restarted")
+        current = await guard.settle(node)
+        if node in guard.in_flight:
+            raise GuardRefusedError(f"{node}: no good value to settle its last write")
+        last = guard.last[node]
+        if guard.at_initial(node, last):
+            # Nothing to write; still make sure nobody else moved it.
+            if math.isfinite(current) and not guard.owns(node, current):
+                raise guard.foreign(node, f"{node} is {current:g}, moved by someone else")
+            status = ReturnStatus.RETURNED if guard.wrote(node) else ReturnStatus.UNMOVED
+            return self._outcome(mv, status, f"{node} is at its initial value {initial:g}")
+        foreign = math.isfinite(current) and not guard.owns(node, current)
+        if foreign and guard.at_initial(node, current):
+            return self._outcome(
+                mv,
+                ReturnStatus.ALREADY_BACK,
+                f"{node} was found back at its initial value {initial:g} (put back by "
+                "the DCS watchdog or the operator): not written",
+                current,
+            )
+        if self.watch is not None and await self.watch.crossed() is not None:
+            return None  # the walk stops: the loop reports it
+        # Every step within the maximum move (the guard's rule for every write); ramped,
+        # they are a scan apart, else written back to back.
+        if abs(initial - last) <= mv.max_move:
+            target = initial
+        else:
+            target = last + math.copysign(mv.max_move, initial - last)
+        await guard.write(node, target, returning=True)
+        if not guard.at_initial(node, guard.last[node]) and plan.run.ramp_return:
+            await self.clock.sleep_until(self.clock.now() + timedelta(seconds=plan.scan_s))
+        return None
 
 
 async def return_and_release(
@@ -166,26 +358,39 @@ async def return_and_release(
     *,
     reconnect: Callable[[], Awaitable[None]] | None = None,
     lost: Callable[[], bool] = lambda: False,
-) -> list[ReturnOutcome]:
+    watch: CvWatch | None = None,
+    deadline_s: float = math.inf,
+    also: Sequence[ReturnOutcome] = (),
+) -> ReturnReport:
     """:func:`return_mvs` as a participant of the clock, then the DCS watchdog disarmed —
-    unless an MV could not be returned: then it stays armed, the last way back.
+    only if this run armed it and every MV is confirmed back or the operator's.
 
     Disarmed also when the operator took over, or the watchdog would later put the loop
-    back against the operator's will.
+    back against the operator's will. Left armed when an MV is not confirmed (refused,
+    pending, stopped on a CV, unknown after a restart): the DCS's last way back.
+    ``also`` are outcomes decided before the walk (recovery's refusals), counted too.
     """
     clock.join()
     try:
-        out = await return_mvs(guard, clock, reconnect=reconnect, lost=lost)
-        if guard.plan.run.heartbeat is None:
-            return out
-        stuck = [o.node for o in out if o.status is ReturnStatus.FAILED]
-        if stuck:
-            _log.warning("DCS watchdog left armed: MVs not returned", nodes=stuck)
-            return out
-        try:
-            await guard.heartbeat(0)
-        except DcsError as exc:
-            _log.warning("watchdog not disarmed", reason=str(exc))
-        return out
+        out = list(also) + await return_mvs(
+            guard, clock, reconnect=reconnect, lost=lost, watch=watch, deadline_s=deadline_s
+        )
+        fate = WatchdogFate.NONE
+        if guard.plan.run.heartbeat is not None and guard.armed:
+            fate = await _release(guard, out)
+        return ReturnReport(tuple(out), fate, tuple(guard.journal_failures))
     finally:
         await clock.leave()
+
+
+async def _release(guard: Guard, out: list[ReturnOutcome]) -> WatchdogFate:
+    stuck = [o.node for o in out if o.status not in CONFIRMED]
+    if stuck:
+        _log.warning("DCS watchdog left armed: MVs not confirmed back", nodes=stuck)
+        return WatchdogFate.LEFT_ARMED
+    try:
+        await guard.heartbeat(0)
+    except (DcsError, GuardRefusedError) as exc:
+        _log.warning("watchdog not disarmed", reason=str(exc))
+        return WatchdogFate.NOT_DISARMED
+    return WatchdogFate.DISARMED

@@ -15,6 +15,13 @@ Any of them ending the test (an abort) or failing (an internal error) cancels th
 others; then, shielded from cancellation and bounded in wall time, every moved MV goes
 back to its value before the test — unless the operator has taken over, when the agent
 does not write and says so. A completed test is then fitted and exported.
+
+Before anything is read the run takes its leases (each MV, the watchdog) and refuses an
+MV that another unfinished run has not returned; before the first move it makes sure the
+DCS watchdog is not armed by someone else. A return that cannot finish leaves the run
+RETURN_PENDING for ``stepagent recover``; a full disk ends the test and the return goes
+on without the journal; a DCS restart ends it as what it is, never as an operator
+takeover.
 """
 
 from __future__ import annotations
@@ -33,28 +40,40 @@ from agent.dcs.client import DcsClient, Reading
 from agent.dcs.gateway import WriteGateway
 from agent.errors import (
     GuardRefusedError,
+    LeaseError,
     OperatorTookOverError,
     PlanError,
+    RecordError,
     StepAgentError,
     TransportError,
+    UnaccountedError,
+    WriteUnconfirmedError,
 )
 from agent.logs import get_logger
 from agent.plan import Plan
-from agent.run.approval import Approval
+from agent.run.approval import Approval, ApprovalKeys
 from agent.run.clock import Clock
 from agent.run.guard import Guard
 from agent.run.journal import Journal
+from agent.run.lease import LeaseTable, lease_key
 from agent.run.monitor import Abort, AbortCause, Monitor
 from agent.run.recorder import Recorder
-from agent.run.returning import ReturnOutcome, ReturnStatus, return_and_release
+from agent.run.returning import (
+    CvWatch,
+    ReturnOutcome,
+    ReturnReport,
+    ReturnStatus,
+    return_and_release,
+)
 from agent.run.rundir import RunDir
 from agent.run.shield import shielded
 from agent.run.state import RunState, StateMachine
 from agent.signals.plan_design import design_plan
 
-__all__ = ["Move", "Progress", "RunOutcome", "execute", "planned_moves"]
+__all__ = ["Move", "Progress", "RunOutcome", "execute", "lease_keys", "planned_moves"]
 
 _log = get_logger(__name__)
+RETURN_BACKSTOP_S = 30.0  # wall time past return_timeout_s before the walk is cut, s
 
 
 @dataclass(frozen=True)
@@ -154,6 +173,19 @@ class _Live:
     stopper: asyncio.Task[None] | None = field(default=None, repr=False)
 
 
+class _Restarts:
+    """Whether the DCS restarted since the run began: the server said so on a
+    reconnect, or the monitor saw source timestamps go back."""
+
+    def __init__(self, dcs: DcsClient) -> None:
+        self._dcs = dcs
+        self._mark = dcs.restarts
+        self.seen = False
+
+    def __call__(self) -> bool:
+        return self.seen or self._dcs.restarts != self._mark
+
+
 def planned_moves(schedules: dict[str, Any], initial: dict[str, float]) -> list[Move]:
     """Every write of the designed schedules, in time order (no write that changes nothing).
 
@@ -174,6 +206,36 @@ def planned_moves(schedules: dict[str, Any], initial: dict[str, float]) -> list[
     return sorted(moves, key=lambda m: (m.t_s, m.node))
 
 
+def lease_keys(plan: Plan) -> list[str]:
+    """What a run or recovery of ``plan`` must hold: each MV, and the DCS watchdog."""
+    nodes = [mv.node for mv in plan.mvs]
+    if plan.run.heartbeat is not None:
+        nodes.append(plan.run.heartbeat.node)
+    return [lease_key(plan.server.endpoint, n) for n in nodes]
+
+
+def _unreturned(plan: Plan, runs: Path) -> None:
+    """Refuse an MV that an unfinished run (its agent gone) has not returned.
+
+    Raises
+    ------
+    LeaseError
+        Naming the run and the MV: recover it first.
+    """
+    mine = {mv.node for mv in plan.mvs}
+    for rd in RunDir.scan(runs).unfinished:
+        try:
+            other = rd.plan()
+        except StepAgentError:
+            continue  # unreadable: recovery sets it aside; it never moved this plan's MVs
+        shared = mine & {mv.node for mv in other.mvs}
+        if shared and other.server.endpoint == plan.server.endpoint:
+            raise LeaseError(
+                f"{', '.join(sorted(shared))}: run {rd.path} did not finish its return "
+                f"({rd.state()}); recover it first (stepagent recover)"
+            )
+
+
 async def _check_nodes(plan: Plan, dcs: DcsClient) -> None:
     """Refuse a plan naming a tag the server does not have, before anything is written.
 
@@ -182,7 +244,10 @@ async def _check_nodes(plan: Plan, dcs: DcsClient) -> None:
     PlanError
         Naming the first unknown tag.
     """
-    tags = plan.recorded_tags() + ([plan.run.heartbeat.node] if plan.run.heartbeat else [])
+    hb = plan.run.heartbeat
+    tags = plan.recorded_tags()
+    if hb is not None:
+        tags += [hb.node] + ([hb.state_node] if hb.state_node else [])
     readings = await dcs.read(tags)
     for tag, r in readings.items():
         if r.status in ("BadNodeIdUnknown", "BadNodeIdInvalid"):
@@ -192,6 +257,29 @@ async def _check_nodes(plan: Plan, dcs: DcsClient) -> None:
                 tag,
                 f"the server at {dcs.endpoint} has no such node ({r.status})",
             )
+
+
+async def _watchdog_idle(plan: Plan, dcs: DcsClient) -> None:
+    """Refuse to arm a DCS watchdog somebody else has armed.
+
+    Raises
+    ------
+    LeaseError
+        When the watchdog's state (or, without a state node, its counter) says armed.
+    """
+    hb = plan.run.heartbeat
+    if hb is None:
+        return
+    node = hb.state_node or hb.node
+    r = (await dcs.read([node]))[node]
+    if not r.good or not math.isfinite(r.value):
+        raise LeaseError(f"{node} cannot be read ({r.status}): the watchdog's state is unknown")
+    armed = round(r.value) in hb.armed_states if hb.state_node else round(r.value) != 0
+    if armed:
+        raise LeaseError(
+            f"{node} is {r.value:g}: the DCS watchdog is armed by another agent (or was left "
+            "armed); the test cannot start — see that the other agent has finished"
+        )
 
 
 async def _tag_meta(dcs: DcsClient, tags: list[str]) -> dict[str, Any]:
@@ -209,9 +297,11 @@ async def execute(
     clock: Clock,
     runs: Path,
     *,
+    keys: ApprovalKeys,
     stop: asyncio.Event | None = None,
     progress: Callable[[Progress], None] | None = None,
     fit: bool = True,
+    leases: LeaseTable | None = None,
 ) -> RunOutcome:
     """Run one step test from the gate to the models.
 
@@ -220,35 +310,53 @@ async def execute(
     plan
         The plan.
     approval
-        The operator's approval of exactly this plan.
+        The operator's signed approval of exactly this plan.
     dcs
         A connected client of the plan's server.
     clock
         Wall clock on a plant, :class:`~agent.run.clock.LockstepClock` on the simulation.
     runs
         Directory under which the run directory is created.
+    keys
+        The agent's approval key, which must have signed ``approval``.
     stop
         Set it to abort the test (Ctrl-C, SIGTERM, the API).
     progress
         Called after every scan with where the test is.
     fit
         Fit and export the models when the test completes.
+    leases
+        The lease table (default ``runs/.leases``).
 
     Returns
     -------
     RunOutcome
         The final state; the run directory holds the rest.
+
+    Raises
+    ------
+    ApprovalError
+        The approval does not verify, is not for this plan, or expired: nothing is read.
+    LeaseError
+        Another run holds an MV or the watchdog, or has not returned an MV: nothing read.
+    PlanError
+        The server has no node the plan names (no run directory is made).
     """
     stop = stop or asyncio.Event()
-    await _check_nodes(plan, dcs)
-    rd = RunDir.create(runs, plan, clock.now())
-    with rd.hold():  # alive while this runs: no other agent will "recover" it
-        return await _execute(plan, approval, dcs, clock, rd, stop, progress, fit)
+    approval.check(plan, keys, clock.now())
+    table = leases or LeaseTable(runs / ".leases")
+    with table.hold(lease_keys(plan), f"a run of {plan.name!r}"):
+        _unreturned(plan, runs)
+        await _check_nodes(plan, dcs)
+        rd = RunDir.create(runs, plan, clock.now())
+        with rd.hold():  # alive while this runs: no other agent will "recover" it
+            return await _execute(plan, approval, keys, dcs, clock, rd, stop, progress, fit)
 
 
 async def _execute(
     plan: Plan,
     approval: Approval,
+    keys: ApprovalKeys,
     dcs: DcsClient,
     clock: Clock,
     rd: RunDir,
@@ -259,7 +367,8 @@ async def _execute(
     approval.save(rd.path / "approval.json")
     journal = Journal(rd.journal)
     sm = StateMachine(journal, clock.now)
-    guard = Guard(plan, WriteGateway(dcs), journal, now=clock.now)
+    restarts = _Restarts(dcs)
+    guard = Guard(plan, WriteGateway(dcs), journal, now=clock.now, restarted=restarts)
     abort: Abort | None = None
     failure: BaseException | None = None
     try:
@@ -270,7 +379,7 @@ async def _execute(
             sm.to(RunState.ABORTED, "pre-test gate NO-GO: " + "; ".join(failed))
             return RunOutcome(rd, sm.state, sm.reason)
         try:
-            approval.check(plan, clock.now())
+            approval.check(plan, keys, clock.now())
         except GuardRefusedError as exc:
             sm.to(RunState.ABORTED, str(exc))
             return RunOutcome(rd, sm.state, sm.reason)
@@ -280,6 +389,7 @@ async def _execute(
         )
         tags = plan.recorded_tags()
         rd.write_json("tags.json", await _tag_meta(dcs, tags))
+        await _watchdog_idle(plan, dcs)
         initial = await guard.start()
         designs = design_plan(plan, bases=initial)
         schedules = {d.mv: d.schedule for d in designs}
@@ -309,13 +419,17 @@ async def _execute(
             return RunOutcome(rd, sm.state, sm.reason)
         moves = planned_moves(schedules, initial)
         sm.to(RunState.RUNNING, f"{len(moves)} moves over {duration / 3600:.2f} h", start=initial)
-        abort = await _run_tasks(plan, guard, dcs, clock, rd, moves, duration, stop, progress)
+        abort = await _run_tasks(
+            plan, guard, dcs, clock, rd, moves, duration, stop, progress, restarts
+        )
     except asyncio.CancelledError:
         abort = Abort(AbortCause.OPERATOR_ABORT, "the run was cancelled")
         raise
     except Exception as exc:  # any failure must still end in the return below
         failure = _leaves(exc)[0]
-        if not isinstance(failure, StepAgentError):
+        if isinstance(failure, RecordError):
+            abort = Abort(AbortCause.RECORD_FAILED, str(failure))
+        elif not isinstance(failure, StepAgentError):
             _log.exception("internal error in the run", run=str(rd.path))
     finally:
         try:
@@ -337,6 +451,7 @@ async def _run_tasks(
     duration: float,
     stop: asyncio.Event,
     progress: Callable[[Progress], None] | None,
+    restarts: _Restarts,
 ) -> Abort | None:
     """The RUNNING state: the task group. Returns the abort that ended it, if any."""
     t0 = clock.now()
@@ -353,7 +468,7 @@ async def _run_tasks(
         if hb is not None:
             await guard.heartbeat(1)
         first = await dcs.read(recorder.tags)
-        recorder.record(t0, first)
+        _record(recorder.record, t0, first)
         verdict = monitor.scan(t0, first)
     except BaseException:
         recorder.close()
@@ -374,6 +489,20 @@ async def _run_tasks(
                         break
                     except OperatorTookOverError as exc:
                         raise _Abort(Abort(AbortCause.MV_CHANGED, str(exc), move.node)) from None
+                    except UnaccountedError as exc:
+                        raise _Abort(
+                            Abort(AbortCause.SERVER_RESTARTED, str(exc), move.node)
+                        ) from None
+                    except RecordError as exc:
+                        raise _Abort(Abort(AbortCause.RECORD_FAILED, str(exc))) from None
+                    except WriteUnconfirmedError as exc:
+                        if math.isfinite(exc.read_back):
+                            # The DCS shows another value than asked (it rounded or
+                            # clamped it): that is the move, as the DCS made it.
+                            _log.warning("move read back otherwise", reason=str(exc))
+                            break
+                        _log.warning("move in flight; settled next scan", reason=str(exc))
+                        await clock.sleep_until(clock.now() + timedelta(seconds=scan_s))
                     except TransportError as exc:
                         # The monitor ends the test if the connection stays lost.
                         _log.warning("move not sent; retrying next scan", reason=str(exc))
@@ -398,14 +527,22 @@ async def _run_tasks(
                 try:
                     readings = await dcs.read(recorder.tags)
                 except TransportError as exc:
-                    recorder.gap(when, str(exc))
+                    _record(recorder.gap, when, str(exc))
                     item = _Scan(when, None, str(exc))
                     # One attempt per scan; the monitor counts how long it has been lost.
                     with contextlib.suppress(TransportError):
                         await dcs.reconnect(attempts=1, first_delay_s=0.0, sleep=_no_wait)
                 else:
-                    recorder.record(when, readings)
+                    _record(recorder.record, when, readings)
                     item = _Scan(when, readings)
+                if restarts():
+                    raise _Abort(
+                        Abort(
+                            AbortCause.SERVER_RESTARTED,
+                            f"the OPC UA server at {dcs.endpoint} restarted (its start time "
+                            "changed): what the agent set may have been reset",
+                        )
+                    )
                 await scans.put(item)
                 await scans.join()  # the monitor judges this scan before the next is read
                 k += 1
@@ -423,6 +560,8 @@ async def _run_tasks(
                 if progress is not None:
                     progress(_progress(plan, item, t0, duration, len(moves), live))
             if verdict is not None:
+                if verdict.cause is AbortCause.SERVER_RESTARTED:
+                    restarts.seen = True
                 # Before task_done: the recorder, still waiting for this verdict, is
                 # cancelled with the others and plant time does not move on.
                 raise _Abort(verdict)
@@ -438,6 +577,10 @@ async def _run_tasks(
                     break
                 try:
                     await guard.heartbeat(k % 1_000_000 + 1)
+                except RecordError as exc:
+                    raise _Abort(Abort(AbortCause.RECORD_FAILED, str(exc))) from None
+                except UnaccountedError as exc:
+                    raise _Abort(Abort(AbortCause.SERVER_RESTARTED, str(exc))) from None
                 except TransportError as exc:
                     _log.warning("heartbeat not sent", reason=str(exc))
                 k += 1
@@ -481,6 +624,22 @@ async def _no_wait(_seconds: float) -> None:
     return None
 
 
+def _record(write: Callable[..., None], *args: Any) -> None:
+    """A row of ``data.csv``; a disk that cannot take it ends the test (never the return).
+
+    Raises
+    ------
+    _Abort
+        With cause ``record_failed``.
+    """
+    try:
+        write(*args)
+    except OSError as exc:
+        raise _Abort(
+            Abort(AbortCause.RECORD_FAILED, f"data.csv cannot be written ({exc.strerror or exc})")
+        ) from None
+
+
 def _progress(
     plan: Plan, item: _Scan, t0: datetime, duration: float, total: int, live: _Live
 ) -> Progress:
@@ -513,65 +672,101 @@ async def _finish(
     failure: BaseException | None,
     fit: bool,
 ) -> RunOutcome:
-    """RETURNING and after: the MVs back (shielded, time-boxed), then the final state."""
+    """RETURNING and after: the MVs back (shielded, time-boxed), then the final state.
+
+    Every journal write from here on is best effort: the return never waits on the disk.
+    """
     if sm.state in (RunState.DONE, RunState.ABORTED, RunState.FAILED):
         return RunOutcome(rd, sm.state, sm.reason)
     if failure is not None and abort is None:
         abort = Abort(AbortCause.INTERNAL_ERROR, f"{type(failure).__name__}: {failure}")
-    returns: tuple[ReturnOutcome, ...] = ()
-    if sm.state is RunState.RUNNING:
-        sm.to(RunState.RETURNING, abort.message if abort else "test complete")
-        try:
-            back = _return(guard, dcs, clock)
-            returns = tuple(await shielded(back, plan.run.return_timeout_s))
-        except (TimeoutError, StepAgentError) as exc:
-            why = (
-                f"not confirmed within {plan.run.return_timeout_s:g} s"
-                if isinstance(exc, TimeoutError)
-                else f"not completed ({exc})"
-            )
-            sm.to(
-                RunState.FAILED,
-                f"the return to the initial values was {why}: the operator must check the MVs",
-            )
-            return RunOutcome(rd, sm.state, sm.reason, abort)
-        for r in returns:
-            guard_log = _log.warning if r.status is not ReturnStatus.RETURNED else _log.info
-            guard_log("MV after the test", node=r.node, status=r.status.value, message=r.message)
-        sm_returns = [
-            {"node": r.node, "status": r.status.value, "message": r.message} for r in returns
-        ]
-        failed = [r for r in returns if r.status is ReturnStatus.FAILED]
-        if failed:
-            sm.to(RunState.FAILED, "; ".join(r.message for r in failed), returns=sm_returns)
-            return RunOutcome(rd, sm.state, sm.reason, abort, returns)
-        if abort is not None:
-            internal = abort.cause is AbortCause.INTERNAL_ERROR
-            final = RunState.FAILED if internal else RunState.ABORTED
-            sm.to(final, abort.message, cause=abort.cause.value, returns=sm_returns)
-            return RunOutcome(rd, sm.state, sm.reason, abort, returns)
-        if not fit:
-            sm.to(RunState.FITTING, "fit not asked for")
-            sm.to(RunState.DONE, "test complete, MVs returned", returns=sm_returns)
-            return RunOutcome(rd, sm.state, sm.reason, None, returns)
-        sm.to(RunState.FITTING, "test complete, MVs returned", returns=sm_returns)
-        from agent.run.fitting import fit_run
-
-        try:
-            models = await asyncio.to_thread(fit_run, rd)
-        except Exception as exc:  # the plant is safe; the data stay for a re-fit
-            _log.exception("fit failed", run=str(rd.path))
-            sm.to(RunState.FAILED, f"the fit failed ({type(exc).__name__}: {exc}); data kept")
-            return RunOutcome(rd, sm.state, sm.reason, None, returns)
-        sm.to(RunState.DONE, f"{len(models['models'])} models written")
-        return RunOutcome(rd, sm.state, sm.reason, None, returns, models)
-    reason = abort.message if abort else "ended before any write"
-    sm.to(RunState.FAILED if failure is not None else RunState.ABORTED, reason)
-    return RunOutcome(rd, sm.state, sm.reason, abort)
+    if sm.state is not RunState.RUNNING:
+        # Nothing was moved: refused at the start (an MV outside its limits, the watchdog
+        # armed by another agent) is ABORTED, an agent failure FAILED.
+        reason = abort.message if abort else "ended before any write"
+        refused = isinstance(failure, GuardRefusedError) or failure is None
+        final = RunState.ABORTED if refused else RunState.FAILED
+        sm.to(final, reason, best_effort=True)
+        return RunOutcome(rd, sm.state, sm.reason, abort)
+    sm.to(RunState.RETURNING, abort.message if abort else "test complete", best_effort=True)
+    try:
+        report = await shielded(
+            _return(guard, dcs, clock), plan.run.return_timeout_s + RETURN_BACKSTOP_S
+        )
+    except TimeoutError:
+        sm.to(
+            RunState.RETURN_PENDING,
+            f"the return was not confirmed within {plan.run.return_timeout_s:g} s: check the "
+            "MVs; 'stepagent recover' takes it up again",
+            best_effort=True,
+        )
+        return RunOutcome(rd, sm.state, sm.reason, abort)
+    return await _after_return(plan, rd, sm, abort, report, fit)
 
 
-async def _return(guard: Guard, dcs: DcsClient, clock: Clock) -> list[ReturnOutcome]:
-    """Every MV back (reconnecting first when the connection was lost), watchdog released."""
+async def _after_return(
+    plan: Plan,
+    rd: RunDir,
+    sm: StateMachine,
+    abort: Abort | None,
+    report: ReturnReport,
+    fit: bool,
+) -> RunOutcome:
+    """The final state from what the return achieved."""
+    returns = report.outcomes
+    for r in returns:
+        say = (
+            _log.info if r.status in (ReturnStatus.RETURNED, ReturnStatus.UNMOVED) else _log.warning
+        )
+        say("MV after the test", node=r.node, status=r.status.value, message=r.message)
+    facts: dict[str, Any] = {
+        "returns": [r.to_dict() for r in returns],
+        "watchdog": report.watchdog.value,
+    }
+    disk = (
+        f"; the journal could not be written on the way back ({report.journal_failures[0]})"
+        if report.journal_failures
+        else ""
+    )
+    if report.retryable:
+        stuck = "; ".join(r.message for r in returns if r.status is not ReturnStatus.RETURNED)
+        sm.to(RunState.RETURN_PENDING, stuck + disk, best_effort=True, **facts)
+        return RunOutcome(rd, sm.state, sm.reason, abort, returns)
+    if not report.confirmed:  # unknown after a restart: nothing the agent can do
+        unknown = "; ".join(r.message for r in returns if r.status is ReturnStatus.UNKNOWN)
+        why = abort.message if abort else "the DCS restarted"
+        cause = abort.cause.value if abort else AbortCause.SERVER_RESTARTED.value
+        sm.to(RunState.ABORTED, f"{why}: {unknown}{disk}", best_effort=True, cause=cause, **facts)
+        return RunOutcome(rd, sm.state, sm.reason, abort, returns)
+    if abort is not None:
+        agent_failed = abort.cause in (AbortCause.INTERNAL_ERROR, AbortCause.RECORD_FAILED)
+        final = RunState.FAILED if agent_failed else RunState.ABORTED
+        sm.to(final, abort.message + disk, best_effort=True, cause=abort.cause.value, **facts)
+        return RunOutcome(rd, sm.state, sm.reason, abort, returns)
+    if not fit:
+        sm.to(RunState.FITTING, "fit not asked for", best_effort=True)
+        sm.to(RunState.DONE, "test complete, MVs returned" + disk, best_effort=True, **facts)
+        return RunOutcome(rd, sm.state, sm.reason, None, returns)
+    sm.to(RunState.FITTING, "test complete, MVs returned" + disk, best_effort=True, **facts)
+    from agent.run.fitting import fit_run
+
+    try:
+        models = await asyncio.to_thread(fit_run, rd)
+    except Exception as exc:  # the plant is safe; the data stay for a re-fit
+        _log.exception("fit failed", run=str(rd.path))
+        sm.to(
+            RunState.FAILED,
+            f"the fit failed ({type(exc).__name__}: {exc}); data kept",
+            best_effort=True,
+        )
+        return RunOutcome(rd, sm.state, sm.reason, None, returns)
+    sm.to(RunState.DONE, f"{len(models['models'])} models written", best_effort=True)
+    return RunOutcome(rd, sm.state, sm.reason, None, returns, models)
+
+
+async def _return(guard: Guard, dcs: DcsClient, clock: Clock) -> ReturnReport:
+    """Every MV back (reconnecting with backoff when the connection was lost), the CVs
+    watched on the way, the watchdog released when that is safe."""
 
     async def reconnect() -> None:
         async def wait(seconds: float) -> None:
@@ -579,4 +774,11 @@ async def _return(guard: Guard, dcs: DcsClient, clock: Clock) -> list[ReturnOutc
 
         await dcs.reconnect(attempts=3, first_delay_s=2.0, sleep=wait)
 
-    return await return_and_release(guard, clock, reconnect=reconnect, lost=dcs.lost.is_set)
+    return await return_and_release(
+        guard,
+        clock,
+        reconnect=reconnect,
+        lost=dcs.lost.is_set,
+        watch=CvWatch(guard.plan, dcs.read),
+        deadline_s=guard.plan.run.return_timeout_s,
+    )

@@ -19,4 +19,4 @@ required_modes: {FIC-101: AUTO, AIC-103: AUTO}
 scan_s: 1.0
 max_duration_s: 3600.0
 run:
-  heartbeat: {node: WATCHDOG.COUNT, interval_s: 10.0}
+  heartbeat: {node: WATCHDOG.COUNT, interval_s: 10.0, state_node: WATCHDOG.STATE}

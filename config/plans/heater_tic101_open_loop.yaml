@@ -23,4 +23,4 @@ required_modes: {TIC-101: MAN, FIC-101: CAS, AIC-103: AUTO}
 scan_s: 6.0
 max_duration_s: 21600.0
 run:
-  heartbeat: {node: WATCHDOG.COUNT, interval_s: 10.0}
+  heartbeat: {node: WATCHDOG.COUNT, interval_s: 10.0, state_node: WATCHDOG.STATE}
