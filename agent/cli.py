@@ -71,12 +71,27 @@ def _build_parser() -> argparse.ArgumentParser:
     design.add_argument("plan", type=Path, help="plan file (YAML)")
     design.add_argument("--json", action="store_true", help="print one JSON object")
     design.add_argument("--plot", type=Path, help="draw the schedules into this PNG")
-    run = sub.add_parser("run", help="run a step test of a plan (a manual trigger)")
-    run.add_argument("plan", type=Path, help="plan file (YAML)")
-    run.add_argument("--approve-as", required=True, metavar="NAME", help="the approving operator")
-    run.add_argument("--yes", action="store_true", help="approve without the interactive prompt")
-    run.add_argument(
+    approve = sub.add_parser(
+        "approve", help="sign an operator's approval of a plan file (what 'run' needs)"
+    )
+    approve.add_argument("plan", type=Path, help="plan file (YAML)")
+    approve.add_argument(
+        "--as", dest="approver", required=True, metavar="NAME", help="who approves"
+    )
+    approve.add_argument("--yes", action="store_true", help="without the interactive prompt")
+    approve.add_argument(
         "--valid-for", type=float, default=8.0, metavar="HOURS", help="approval lifetime"
+    )
+    run = sub.add_parser("run", help="run a step test of an approved plan (a manual trigger)")
+    run.add_argument("plan", type=Path, help="plan file (YAML)")
+    run.add_argument(
+        "--approve-as",
+        metavar="NAME",
+        help="approve it here and now (interactive), instead of 'stepagent approve' first",
+    )
+    run.add_argument("--yes", action="store_true", help="with --approve-as: without the prompt")
+    run.add_argument(
+        "--valid-for", type=float, default=8.0, metavar="HOURS", help="with --approve-as: lifetime"
     )
     run.add_argument(
         "--lockstep",
@@ -357,59 +372,117 @@ async def _clock_for(dcs: Any, lockstep: bool) -> Any:
     return WallClock()
 
 
-def _approve_interactively(args: argparse.Namespace) -> Any:
-    """Load the plan, show it, and have the operator approve it (before any connection)."""
-    from agent.errors import GuardRefusedError
+def _confirm(plan: Any, approver: str, yes: bool) -> None:
+    """Show the plan and have the operator type ``yes`` (before any connection).
+
+    Raises
+    ------
+    ApprovalError
+        When anything but ``yes`` is typed (or the prompt is closed).
+    """
+    from agent.errors import ApprovalError
+
+    print(_plan_card(plan))
+    if yes:
+        return
+    try:
+        answer = input(f"approve this test as {approver!r}? type yes: ")
+    except (EOFError, KeyboardInterrupt):
+        answer = ""
+    if answer.strip().lower() != "yes":
+        raise ApprovalError("not approved: nothing was written")
+
+
+def _sign(args: argparse.Namespace, settings: Settings, plan: Any, approver: str, now: Any) -> Any:
+    """Sign and store the approval of ``args.plan`` (valid ``args.valid_for`` hours)."""
+    from agent.run import ApprovalKeys, ApprovalStore, approve, file_sha256
+
+    keys = ApprovalKeys.load_or_create(settings.data_dir / "keys")
+    approval = approve(
+        plan,
+        approver,
+        keys,
+        now=now,
+        valid_for_s=args.valid_for * 3600,
+        plan_file_sha256=file_sha256(args.plan),
+    )
+    path = ApprovalStore(settings.data_dir / "approvals").save(approval)
+    print(f"approved by {approval.approved_by} until {approval.expires_at.isoformat()}: {path}")
+    return approval
+
+
+def _run_approve(args: argparse.Namespace, settings: Settings) -> None:
+    from datetime import UTC, datetime
+
     from agent.plan import load_plan
 
     plan = load_plan(args.plan)
-    print(_plan_card(plan))
-    if not args.yes:
-        try:
-            answer = input(f"approve this test as {args.approve_as!r}? type yes: ")
-        except (EOFError, KeyboardInterrupt):
-            answer = ""
-        if answer.strip().lower() != "yes":
-            raise GuardRefusedError("not approved: nothing was written")
-    return plan
+    _confirm(plan, args.approver, args.yes)
+    _sign(args, settings, plan, args.approver, datetime.now(UTC))
+
+
+def _say_recovery(scan: Any) -> None:
+    for rec in scan.recovered:
+        print(f"recovered {rec.run_dir.path} (died in {rec.died_in}): {rec.state}")
+        for r in rec.returns:
+            print(f"  {r.node}: {r.status.value} — {r.message}")
+    for rd, why in scan.set_aside:
+        print(f"set aside {rd.path}: {why}")
+    for rd, why in scan.skipped:
+        print(f"left alone {rd.path}: {why}")
 
 
 async def _run_run(args: argparse.Namespace, settings: Settings, plan: Any) -> int:
-    from agent.run import RunState, approve, execute, recover_all
+    from agent.run import ApprovalKeys, ApprovalStore, RunState, execute, recover_all
 
+    keys = ApprovalKeys.load_or_create(settings.data_dir / "keys")
+    approval = None
+    if args.approve_as is None:
+        approval = ApprovalStore(settings.data_dir / "approvals").find(args.plan)
+        approval.check_genuine(plan, keys)  # before connecting; expiry in plant time later
     stop = asyncio.Event()
     _stop_on_signals(stop)
     runs = settings.data_dir / "runs"
     async with dcs_client(plan, settings) as dcs:
         clock = await _clock_for(dcs, args.lockstep)
-        for rec in await recover_all(runs, dcs, clock):
-            print(f"recovered {rec.run_dir.path} (died in {rec.died_in}): {rec.state}")
-        approval = approve(
-            plan, args.approve_as, now=clock.now(), valid_for_s=args.valid_for * 3600
-        )
+        _say_recovery(await recover_all(runs, dcs, clock, keys))
+        if approval is None:
+            approval = _sign(args, settings, plan, args.approve_as, clock.now())
         show = _ProgressPrinter()
-        outcome = await execute(plan, approval, dcs, clock, runs, stop=stop, progress=show)
+        outcome = await execute(
+            plan, approval, dcs, clock, runs, keys=keys, stop=stop, progress=show
+        )
         show.done()
     print(_outcome_lines(outcome))
     return {RunState.DONE: 0, RunState.ABORTED: 1}.get(outcome.state, 2)
 
 
 async def _run_recover(args: argparse.Namespace, settings: Settings) -> int:
-    from agent.run import RunDir, recover
+    from agent.run import ApprovalKeys, RunDir, RunState, recover
+    from agent.run.recovery import RecoveryScan
 
-    runs = [RunDir(p) for p in args.runs] or RunDir.unfinished(settings.data_dir / "runs")
+    keys = ApprovalKeys.load_or_create(settings.data_dir / "keys")
+    scan = RunDir.scan(settings.data_dir / "runs")
+    runs = [RunDir(p) for p in args.runs] or list(scan.unfinished)
+    for rd, why in scan.unreadable if not args.runs else ():
+        rd.set_aside(f"unreadable: {why}")
+        print(f"set aside {rd.path}: unreadable: {why}")
     if not runs:
         print("no unfinished runs")
         return 0
     worst = 0
     for rd in runs:
-        plan = rd.plan()
-        async with dcs_client(plan, settings) as dcs:
-            rec = await recover(rd, dcs, await _clock_for(dcs, args.lockstep))
-        print(f"{rd.path}: died in {rec.died_in}, now {rec.state}")
-        for r in rec.returns:
-            print(f"  {r.node}: {r.status.value} — {r.message}")
-        worst = max(worst, 0 if rec.state.value == "ABORTED" else 2)
+        try:
+            plan = rd.plan()
+            async with dcs_client(plan, settings) as dcs:
+                rec = await recover(rd, dcs, await _clock_for(dcs, args.lockstep), keys)
+        except StepAgentError as exc:
+            # One line per run that cannot be recovered; the others are still tried.
+            print(f"{rd.path}: not recovered — {exc}")
+            worst = 2
+            continue
+        _say_recovery(RecoveryScan((rec,)))
+        worst = max(worst, 0 if rec.state is RunState.ABORTED else 2)
     return worst
 
 
@@ -474,8 +547,14 @@ def main(argv: Sequence[str] | None = None) -> int:
             _run_design(args)
         elif args.command == "check":
             return asyncio.run(_run_check(args, settings))
+        elif args.command == "approve":
+            _run_approve(args, settings)
         elif args.command == "run":
-            plan = _approve_interactively(args)
+            from agent.plan import load_plan
+
+            plan = load_plan(args.plan)
+            if args.approve_as is not None:
+                _confirm(plan, args.approve_as, args.yes)
             return asyncio.run(_run_run(args, settings, plan))
         elif args.command == "recover":
             return asyncio.run(_run_recover(args, settings))

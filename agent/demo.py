@@ -18,7 +18,7 @@ from typing import Any
 
 from agent.dcs.client import DcsClient
 from agent.plan import Plan, load_plan
-from agent.run.approval import approve
+from agent.run.approval import ApprovalKeys, approve
 from agent.run.clock import LockstepClock
 from agent.run.runner import Progress, RunOutcome, execute
 from agent.sim import Mode, Plant, SimServer, free_loopback_port, load_plant_file
@@ -74,6 +74,7 @@ async def run_demo(
         return plant.now
 
     plans = config_dir / "plans"
+    keys = ApprovalKeys.load_or_create(out / "keys")
     results: list[RunOutcome] = []
     async with server:
         say(f"simulated fired heater served at {server.endpoint} (lockstep, loopback only)")
@@ -90,8 +91,10 @@ async def run_demo(
                 plan = _pointed_at(load_plan(plans / name), server.endpoint)
                 say(f"\n{plan.name}: TIC-101 in {mode.name}, heater settled; gate, test, fit")
                 clock = LockstepClock(plant.now, advance)
-                approval = approve(plan, "demo operator", now=clock.now())
-                outcome = await execute(plan, approval, dcs, clock, out, progress=progress)
+                approval = approve(plan, "demo operator", keys, now=clock.now())
+                outcome = await execute(
+                    plan, approval, dcs, clock, out, keys=keys, progress=progress
+                )
                 results.append(outcome)
                 say(f"  {outcome.state}: {outcome.reason}")
                 say(f"  run directory: {outcome.run_dir.path}")

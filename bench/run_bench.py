@@ -37,13 +37,15 @@ import yaml
 from agent.dcs.client import DcsClient
 from agent.logs import configure_logging
 from agent.plan import Plan, parse_plan
-from agent.run import AbortCause, LockstepClock, WallClock, approve, execute
+from agent.run import AbortCause, ApprovalKeys, LockstepClock, WallClock, approve, execute
 from agent.run.recorder import Recorder
 from agent.sim import Mode, Plant, SimServer, free_loopback_port, load_plant_file
 
 ROOT = Path(__file__).resolve().parents[1]
 HEATER = ROOT / "config" / "plants" / "fired_heater.yaml"
 PLAN = ROOT / "config" / "plans" / "heater_tic101_open_loop.yaml"
+
+KEYS = ApprovalKeys.ephemeral()  # benches sign their own approvals
 
 
 def cpu_s() -> float:
@@ -144,7 +146,9 @@ async def latency_lockstep(out: Path, phase_s: float) -> Latency:
             plan = bench_plan(srv.endpoint, 6.0)
             clock = LockstepClock(plant.now, advance)
             gw_write = _watch_return(plant, op0, back)
-            outcome = await execute(plan, approve(plan, "bench", now=clock.now()), dcs, clock, out)
+            outcome = await execute(
+                plan, approve(plan, "bench", KEYS, now=clock.now()), dcs, clock, out, keys=KEYS
+            )
             gw_write()
     assert outcome.abort is not None
     assert outcome.abort.cause is AbortCause.CV_LIMIT
@@ -204,7 +208,13 @@ async def latency_wall(out: Path, phase_s: float) -> Latency:
             await asyncio.sleep(phase_s)
             clock = WallClock()
             outcome = await execute(
-                plan, approve(plan, "bench", now=datetime.now(UTC)), dcs, clock, out, fit=False
+                plan,
+                approve(plan, "bench", KEYS, now=datetime.now(UTC)),
+                dcs,
+                clock,
+                out,
+                keys=KEYS,
+                fit=False,
             )
             runner.cancel()
     restore()

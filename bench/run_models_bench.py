@@ -26,12 +26,14 @@ import yaml
 from agent.dcs.client import DcsClient
 from agent.logs import configure_logging
 from agent.plan import parse_plan
-from agent.run import LockstepClock, approve, execute
+from agent.run import ApprovalKeys, LockstepClock, approve, execute
 from agent.run.fitting import fit_run
 from agent.sim import Mode, Plant, SimServer, free_loopback_port, load_plant_file
 
 ROOT = Path(__file__).resolve().parents[1]
 AIC_MAN = {"TIC-101": "MAN", "FIC-101": "CAS", "AIC-103": "MAN"}
+
+KEYS = ApprovalKeys.ephemeral()  # benches sign their own approvals
 
 
 def heater(modes: dict[str, Mode], settle_s: float = 5400.0) -> Plant:
@@ -61,7 +63,12 @@ async def one(label: str, plant: Plant, plan_name: str, **changes: Any) -> list[
                 clock = LockstepClock(plant.now, advance)
                 t0 = time.perf_counter()
                 out = await execute(
-                    plan, approve(plan, "bench", now=clock.now()), dcs, clock, Path(tmp)
+                    plan,
+                    approve(plan, "bench", KEYS, now=clock.now()),
+                    dcs,
+                    clock,
+                    Path(tmp),
+                    keys=KEYS,
                 )
                 wall = time.perf_counter() - t0
         assert out.models is not None, out.reason

@@ -2,18 +2,29 @@
 
 Public surface::
 
-    from agent.run import approve, execute, recover_all, RunDir, RunState, WallClock
-    outcome = await execute(plan, approve(plan, "J. Smith"), dcs, WallClock(), runs_dir)
+    from agent.run import ApprovalKeys, approve, execute, recover_all, WallClock
+    keys = ApprovalKeys.load_or_create(data_dir / "keys")
+    approval = approve(plan, "J. Smith", keys)
+    outcome = await execute(plan, approval, dcs, WallClock(), runs_dir, keys=keys)
 """
 
-from agent.run.approval import Approval, approve, plan_hash
+from agent.run.approval import (
+    Approval,
+    ApprovalKeys,
+    ApprovalStore,
+    Envelope,
+    approve,
+    file_sha256,
+    plan_hash,
+)
 from agent.run.clock import Clock, LockstepClock, WallClock
 from agent.run.guard import Gateway, Guard, WriteRecord
-from agent.run.journal import Journal
+from agent.run.journal import Journal, JournalRead
+from agent.run.lease import LeaseTable, lease_key
 from agent.run.monitor import Abort, AbortCause, Monitor
-from agent.run.recovery import Recovered, recover, recover_all
-from agent.run.returning import ReturnOutcome, ReturnStatus
-from agent.run.rundir import RunDir
+from agent.run.recovery import Recovered, RecoveryScan, recover, recover_all
+from agent.run.returning import ReturnOutcome, ReturnReport, ReturnStatus, WatchdogFate
+from agent.run.rundir import RunDir, RunScan
 from agent.run.runner import Progress, RunOutcome, execute
 from agent.run.state import RunState
 
@@ -21,23 +32,34 @@ __all__ = [
     "Abort",
     "AbortCause",
     "Approval",
+    "ApprovalKeys",
+    "ApprovalStore",
     "Clock",
+    "Envelope",
     "Gateway",
     "Guard",
     "Journal",
+    "JournalRead",
+    "LeaseTable",
     "LockstepClock",
     "Monitor",
     "Progress",
     "Recovered",
+    "RecoveryScan",
     "ReturnOutcome",
+    "ReturnReport",
     "ReturnStatus",
     "RunDir",
     "RunOutcome",
+    "RunScan",
     "RunState",
     "WallClock",
+    "WatchdogFate",
     "WriteRecord",
     "approve",
     "execute",
+    "file_sha256",
+    "lease_key",
     "plan_hash",
     "recover",
     "recover_all",

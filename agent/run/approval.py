@@ -1,23 +1,55 @@
-"""The operator's approval of a plan: who, when, until when, and for exactly which plan.
+"""The operator's approval of a plan: who, until when, and exactly what — signed.
 
-A run starts only with an approval whose hash matches the plan's content: any change to
-the plan (a limit, a signal, a tag) voids it. Stored as ``approval.json`` in the run
-directory, beside the plan it approves.
+An approval binds the plan's content hash (and the plan file's SHA-256 when it came from
+a file), every MV's node, limits and maximum move, every CV's limits, the longest test,
+the approver's name and the time it expires, and is signed with the agent's Ed25519 key
+(:class:`ApprovalKeys`, created 0600 in ``DATA_DIR/keys``). A run starts only with an
+approval whose signature verifies, whose plan hash and limits are the plan's, and which
+lasts to the test's planned end: any change to the plan — one limit — voids it, and so
+does any change to the approval itself.
+
+``stepagent approve PLAN --as NAME`` writes one into ``DATA_DIR/approvals``;
+``stepagent run PLAN`` finds it there by the plan file's SHA-256 and verifies it. A copy
+goes into each run directory, where recovery checks it again before it writes anything.
+
+The name is the operator's word as typed; the service ties it to an authenticated user.
 """
 
 from __future__ import annotations
 
+import base64
 import hashlib
 import json
-from dataclasses import asdict, dataclass
+import math
+import os
+import stat
+from dataclasses import asdict, dataclass, replace
 from datetime import UTC, datetime, timedelta
 from pathlib import Path
 from typing import Any
 
-from agent.errors import GuardRefusedError
-from agent.plan import Plan
+from cryptography.exceptions import InvalidSignature
+from cryptography.hazmat.primitives import serialization
+from cryptography.hazmat.primitives.asymmetric.ed25519 import (
+    Ed25519PrivateKey,
+    Ed25519PublicKey,
+)
 
-__all__ = ["Approval", "approve", "plan_hash"]
+from agent.errors import ApprovalError
+from agent.plan import Plan
+from agent.run.durable import fsync_dir, write_atomic
+
+__all__ = [
+    "Approval",
+    "ApprovalKeys",
+    "ApprovalStore",
+    "Envelope",
+    "approve",
+    "file_sha256",
+    "plan_hash",
+]
+
+_KEY_FILE = "approval-ed25519.pem"
 
 
 def plan_hash(plan: Plan) -> str:
@@ -26,9 +58,141 @@ def plan_hash(plan: Plan) -> str:
     return hashlib.sha256(text.encode()).hexdigest()
 
 
+def file_sha256(path: Path) -> str:
+    """SHA-256 of a file's bytes (a plan file, as the operator saw it)."""
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+@dataclass(frozen=True)
+class Envelope:
+    """What an approval allows, as plain numbers: the plan's limits.
+
+    Attributes
+    ----------
+    mvs
+        ``(node, low, high, max_move)`` of each MV, engineering units.
+    cvs
+        ``(tag, low, high)`` of each CV.
+    max_duration_s
+        The longest test, s.
+    """
+
+    mvs: tuple[tuple[str, float, float, float], ...]
+    cvs: tuple[tuple[str, float, float], ...]
+    max_duration_s: float
+
+    @classmethod
+    def of(cls, plan: Plan) -> Envelope:
+        """The envelope of a plan."""
+        return cls(
+            tuple((m.node, m.low, m.high, m.max_move) for m in plan.mvs),
+            tuple((c.tag, c.low, c.high) for c in plan.cvs),
+            plan.max_duration_s,
+        )
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain data for JSON."""
+        return {
+            "mvs": [
+                {"node": n, "low": lo, "high": hi, "max_move": mm} for n, lo, hi, mm in self.mvs
+            ],
+            "cvs": [{"tag": t, "low": lo, "high": hi} for t, lo, hi in self.cvs],
+            "max_duration_s": self.max_duration_s,
+        }
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> Envelope:
+        """Back from :meth:`to_dict`."""
+        return cls(
+            tuple(
+                (str(m["node"]), float(m["low"]), float(m["high"]), float(m["max_move"]))
+                for m in d["mvs"]
+            ),
+            tuple((str(c["tag"]), float(c["low"]), float(c["high"])) for c in d["cvs"]),
+            float(d["max_duration_s"]),
+        )
+
+
+class ApprovalKeys:
+    """The agent's Ed25519 key pair that signs and verifies approvals.
+
+    Parameters
+    ----------
+    private
+        The private key.
+    """
+
+    def __init__(self, private: Ed25519PrivateKey) -> None:
+        self._private = private
+        self.public: Ed25519PublicKey = private.public_key()
+        raw = self.public.public_bytes(serialization.Encoding.Raw, serialization.PublicFormat.Raw)
+        self.key_id = hashlib.sha256(raw).hexdigest()[:16]
+
+    @classmethod
+    def ephemeral(cls) -> ApprovalKeys:
+        """A key that lives in memory only (simulations, benches, tests): what it signs
+        verifies in this process alone, so its runs are recovered by nobody else."""
+        return cls(Ed25519PrivateKey.generate())
+
+    @classmethod
+    def load_or_create(cls, directory: Path) -> ApprovalKeys:
+        """The key in ``directory`` (``approval-ed25519.pem``, mode 0600), created when
+        missing (the directory 0700).
+
+        Raises
+        ------
+        ApprovalError
+            When the key file is readable by others, or not an Ed25519 private key.
+        """
+        directory.mkdir(parents=True, exist_ok=True, mode=0o700)
+        path = directory / _KEY_FILE
+        if not path.exists():
+            key = Ed25519PrivateKey.generate()
+            pem = key.private_bytes(
+                serialization.Encoding.PEM,
+                serialization.PrivateFormat.PKCS8,
+                serialization.NoEncryption(),
+            )
+            try:
+                fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
+            except FileExistsError:
+                return cls.load_or_create(directory)  # another process made it meanwhile
+            try:
+                os.write(fd, pem)
+                os.fsync(fd)
+            finally:
+                os.close(fd)
+            fsync_dir(directory)
+            return cls(key)
+        if stat.S_IMODE(path.stat().st_mode) & 0o077:
+            raise ApprovalError(
+                f"{path}: the approval key is readable by others "
+                f"(mode {stat.S_IMODE(path.stat().st_mode):o}); chmod 600 it"
+            )
+        try:
+            loaded = serialization.load_pem_private_key(path.read_bytes(), password=None)
+        except ValueError:
+            raise ApprovalError(f"{path}: not a PEM private key") from None
+        if not isinstance(loaded, Ed25519PrivateKey):
+            raise ApprovalError(f"{path}: not an Ed25519 key")
+        return cls(loaded)
+
+    def sign(self, payload: bytes) -> str:
+        """The signature of ``payload``, base64."""
+        return base64.b64encode(self._private.sign(payload)).decode()
+
+    def verifies(self, payload: bytes, signature: str) -> bool:
+        """The signature is this key's, of exactly ``payload``."""
+        try:
+            self.public.verify(base64.b64decode(signature, validate=True), payload)
+        except (InvalidSignature, ValueError):
+            return False
+        return True
+
+
 @dataclass(frozen=True)
 class Approval:
-    """One approval.
+    """One signed approval.
 
     Attributes
     ----------
@@ -40,6 +204,14 @@ class Approval:
         The plan's name, for people.
     plan_sha256
         Hash of the plan's content (:func:`plan_hash`).
+    plan_file_sha256
+        SHA-256 of the plan file's bytes, when the plan came from a file.
+    envelope
+        The limits approved.
+    key_id
+        Which key signed it.
+    signature
+        Ed25519 signature (base64) of every other field.
     """
 
     approved_by: str
@@ -47,23 +219,48 @@ class Approval:
     expires_at: datetime
     plan_name: str
     plan_sha256: str
+    plan_file_sha256: str | None
+    envelope: Envelope
+    key_id: str
+    signature: str
 
-    def check(self, plan: Plan, now: datetime) -> None:
+    def _payload(self) -> bytes:
+        d = self.to_dict()
+        del d["signature"]
+        return json.dumps(d, sort_keys=True, separators=(",", ":")).encode()
+
+    def check(self, plan: Plan, keys: ApprovalKeys, now: datetime) -> None:
         """Refuse a plan this approval does not cover.
 
         Raises
         ------
-        GuardRefusedError
-            When the plan changed since it was approved, or the approval expired.
+        ApprovalError
+            When the signature does not verify, the plan or its limits changed since it
+            was approved, or the approval expired.
         """
-        if plan_hash(plan) != self.plan_sha256:
-            raise GuardRefusedError(
-                f"plan {plan.name!r} changed after {self.approved_by} approved it: approve it again"
-            )
+        self.check_genuine(plan, keys)
         if now >= self.expires_at:
-            raise GuardRefusedError(
+            raise ApprovalError(
                 f"the approval of {plan.name!r} by {self.approved_by} expired at "
                 f"{self.expires_at.isoformat()}"
+            )
+
+    def check_genuine(self, plan: Plan, keys: ApprovalKeys) -> None:
+        """The approval is this agent's, unaltered, for exactly this plan (expired or not).
+
+        Raises
+        ------
+        ApprovalError
+            When it is not.
+        """
+        if self.key_id != keys.key_id or not keys.verifies(self._payload(), self.signature):
+            raise ApprovalError(
+                f"the approval of {self.plan_name!r} does not verify: altered, or signed by "
+                "another agent's key"
+            )
+        if plan_hash(plan) != self.plan_sha256 or Envelope.of(plan) != self.envelope:
+            raise ApprovalError(
+                f"plan {plan.name!r} changed after {self.approved_by} approved it: approve it again"
             )
 
     def to_dict(self) -> dict[str, Any]:
@@ -71,36 +268,125 @@ class Approval:
         d = asdict(self)
         d["approved_at"] = self.approved_at.isoformat()
         d["expires_at"] = self.expires_at.isoformat()
+        d["envelope"] = self.envelope.to_dict()
         return d
 
     def save(self, path: Path) -> None:
-        """Write ``approval.json``."""
-        path.write_text(json.dumps(self.to_dict(), indent=2), encoding="utf-8")
+        """Write it as JSON, atomically."""
+        write_atomic(path, json.dumps(self.to_dict(), indent=2).encode())
 
     @classmethod
     def load(cls, path: Path) -> Approval:
-        """Read ``approval.json``."""
-        d = json.loads(path.read_text(encoding="utf-8"))
-        return cls(
-            d["approved_by"],
-            datetime.fromisoformat(d["approved_at"]),
-            datetime.fromisoformat(d["expires_at"]),
-            d["plan_name"],
-            d["plan_sha256"],
-        )
+        """Read an approval file.
+
+        Raises
+        ------
+        ApprovalError
+            When it is missing or not an approval.
+        """
+        try:
+            d = json.loads(path.read_text(encoding="utf-8"))
+            return cls(
+                str(d["approved_by"]),
+                _utc(d["approved_at"]),
+                _utc(d["expires_at"]),
+                str(d["plan_name"]),
+                str(d["plan_sha256"]),
+                None if d.get("plan_file_sha256") is None else str(d["plan_file_sha256"]),
+                Envelope.from_dict(d["envelope"]),
+                str(d["key_id"]),
+                str(d["signature"]),
+            )
+        except FileNotFoundError:
+            raise ApprovalError(f"{path}: no approval there") from None
+        except (OSError, UnicodeDecodeError, ValueError, KeyError, TypeError) as exc:
+            raise ApprovalError(f"{path}: not an approval ({type(exc).__name__}: {exc})") from None
+
+
+def _utc(text: Any) -> datetime:
+    t = datetime.fromisoformat(str(text))
+    if t.tzinfo is None:
+        raise ValueError(f"time without a zone: {text!r}")
+    return t
 
 
 def approve(
-    plan: Plan, by: str, now: datetime | None = None, valid_for_s: float = 8 * 3600.0
+    plan: Plan,
+    by: str,
+    keys: ApprovalKeys,
+    *,
+    now: datetime | None = None,
+    valid_for_s: float = 8 * 3600.0,
+    plan_file_sha256: str | None = None,
 ) -> Approval:
-    """An approval of ``plan`` by ``by``, valid for ``valid_for_s`` seconds from ``now``.
+    """A signed approval of ``plan`` by ``by``, valid for ``valid_for_s`` seconds from ``now``.
 
     Raises
     ------
-    GuardRefusedError
-        When no name is given (an approval must say who).
+    ApprovalError
+        When no name is given (an approval must say who), or the validity is not a
+        positive, finite number of seconds.
     """
     if not by.strip():
-        raise GuardRefusedError("an approval needs the approver's name")
+        raise ApprovalError("an approval needs the approver's name")
+    if not (math.isfinite(valid_for_s) and valid_for_s > 0):
+        raise ApprovalError(f"an approval must last a positive time, not {valid_for_s!r} s")
     t = now or datetime.now(UTC)
-    return Approval(by.strip(), t, t + timedelta(seconds=valid_for_s), plan.name, plan_hash(plan))
+    unsigned = Approval(
+        by.strip(),
+        t,
+        t + timedelta(seconds=valid_for_s),
+        plan.name,
+        plan_hash(plan),
+        plan_file_sha256,
+        Envelope.of(plan),
+        keys.key_id,
+        "",
+    )
+    return replace(unsigned, signature=keys.sign(unsigned._payload()))
+
+
+@dataclass(frozen=True)
+class ApprovalStore:
+    """Approvals kept in a directory (``DATA_DIR/approvals``), one file per plan file.
+
+    Attributes
+    ----------
+    root
+        The directory.
+    """
+
+    root: Path
+
+    def path_for(self, plan_file_sha256: str) -> Path:
+        """Where the approval of a plan file with this SHA-256 lives."""
+        return self.root / f"{plan_file_sha256[:32]}.json"
+
+    def save(self, approval: Approval) -> Path:
+        """Keep ``approval`` (it must name its plan file's SHA-256)."""
+        if approval.plan_file_sha256 is None:
+            raise ApprovalError("only the approval of a plan file can be stored")
+        self.root.mkdir(parents=True, exist_ok=True)
+        path = self.path_for(approval.plan_file_sha256)
+        approval.save(path)
+        return path
+
+    def find(self, plan_file: Path) -> Approval:
+        """The stored approval of exactly this plan file.
+
+        Raises
+        ------
+        ApprovalError
+            When there is none (the file was never approved, or changed since).
+        """
+        sha = file_sha256(plan_file)
+        path = self.path_for(sha)
+        if not path.is_file():
+            raise ApprovalError(
+                f"{plan_file} (SHA-256 {sha[:16]}…) has no approval: approve it with "
+                f"'stepagent approve {plan_file} --as NAME' (a changed plan needs a new one)"
+            )
+        approval = Approval.load(path)
+        if approval.plan_file_sha256 != sha:
+            raise ApprovalError(f"{path}: made for another plan file")
+        return approval
