@@ -17,6 +17,13 @@ from agent.cli import main
 from agent.sim import Plant, SimServer, load_plant_file
 
 from .conftest import SERVER_TIMEOUT, free_port
+from .run.harness import run_dirs
+
+
+def no_runs(runs: Path) -> bool:
+    """No run directory was made under ``runs``."""
+    return not runs.exists() or not run_dirs(runs)
+
 
 ROOT = Path(__file__).resolve().parents[1]
 PLAN = ROOT / "config" / "plans" / "heater_tic101_open_loop.yaml"
@@ -54,7 +61,7 @@ def test_a_malformed_plan_is_one_line_and_nothing_written(
     line = _one_line(capsys.readouterr().err)
     assert "mvs.0" in line
     assert "70" in line
-    assert not (data_dir / "runs").exists()
+    assert no_runs(data_dir / "runs")
 
 
 def test_a_plan_not_approved_at_the_prompt_is_not_run(
@@ -67,7 +74,7 @@ def test_a_plan_not_approved_at_the_prompt_is_not_run(
     monkeypatch.setattr("builtins.input", lambda _prompt: "no")
     assert main(["run", str(_plan(tmp_path)), "--approve-as", "me"]) == 2
     assert "not approved" in _one_line(capsys.readouterr().err)
-    assert not (data_dir / "runs").exists()
+    assert no_runs(data_dir / "runs")
 
 
 def test_a_server_that_is_not_there_is_one_line(
@@ -81,7 +88,7 @@ def test_a_server_that_is_not_there_is_one_line(
     line = _one_line(capsys.readouterr().err)
     assert endpoint in line
     assert "cannot connect" in line
-    assert not (data_dir / "runs").exists()
+    assert no_runs(data_dir / "runs")
 
 
 async def _agent(tmp_path: Path, *args: str, password: str | None = None) -> tuple[int, str]:
@@ -123,7 +130,7 @@ async def test_a_wrong_password_is_one_line_and_nothing_written(tmp_path: Path) 
         )
     assert code == 2
     assert "wrong user or password" in _one_line(err)
-    assert not (tmp_path / "data" / "runs").exists()
+    assert no_runs(tmp_path / "data" / "runs")
 
 
 @pytest.mark.asyncio
@@ -142,7 +149,7 @@ async def test_an_unknown_tag_is_one_line_and_nothing_written(tmp_path: Path) ->
     line = _one_line(err)
     assert "TIC-999.PV" in line
     assert "no such node" in line
-    assert not (tmp_path / "data" / "runs").exists()
+    assert no_runs(tmp_path / "data" / "runs")
 
 
 def test_recover_with_nothing_unfinished_says_so(capsys: pytest.CaptureFixture[str]) -> None:
@@ -166,7 +173,7 @@ def test_the_demo_runs_both_tests_and_writes_their_run_directories(
     out = tmp_path / "demo"
     assert main(["demo", "--out", str(out)]) == 0
     printed = capsys.readouterr().out
-    runs = sorted(out.iterdir())
+    runs = run_dirs(out)
     assert len(runs) == 2
     for rd in runs:
         assert str(rd) in printed

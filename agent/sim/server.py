@@ -24,7 +24,7 @@ import logging
 import math
 import socket
 from collections.abc import Awaitable, Callable
-from datetime import datetime
+from datetime import datetime, timedelta
 from pathlib import Path
 from types import TracebackType
 from typing import Any, Self
@@ -72,10 +72,10 @@ _ACCESS_HIST = ua.AccessLevel.HistoryRead.mask
 _ACCESS_RW = ua.AccessLevel.CurrentRead.mask | ua.AccessLevel.CurrentWrite.mask
 
 
-def _variant_type(info: TagInfo) -> ua.VariantType:
+def _variant_type(info: TagInfo, float32: frozenset[str] = frozenset()) -> ua.VariantType:
     if info.kind in (TagKind.MODE, TagKind.COUNTER):
         return ua.VariantType.Int32
-    return ua.VariantType.Double
+    return ua.VariantType.Float if info.name in float32 else ua.VariantType.Double
 
 
 class _PlantAttributeService(AttributeService):  # type: ignore[misc]  # asyncua is Any to mypy
@@ -86,10 +86,12 @@ class _PlantAttributeService(AttributeService):  # type: ignore[misc]  # asyncua
         aspace: AddressSpace,
         tags: dict[ua.NodeId, TagInfo],
         on_write: Callable[[TagInfo, float], Awaitable[ua.StatusCode]],
+        float32: frozenset[str] = frozenset(),
     ) -> None:
         super().__init__(aspace)
         self._tags = tags
         self._on_write = on_write
+        self._float32 = float32
 
     async def write(self, params: ua.WriteParameters, user: User = _ADMIN) -> list[ua.StatusCode]:
         results: list[ua.StatusCode] = []
@@ -107,7 +109,8 @@ class _PlantAttributeService(AttributeService):  # type: ignore[misc]  # asyncua
         if wv.IndexRange:
             return ua.StatusCode(ua.StatusCodes.BadIndexRangeInvalid)
         variant = wv.Value.Value if wv.Value is not None else None
-        if variant is None or variant.VariantType != _variant_type(info) or variant.is_array:
+        vtype = _variant_type(info, self._float32)
+        if variant is None or variant.VariantType != vtype or variant.is_array:
             return ua.StatusCode(ua.StatusCodes.BadTypeMismatch)
         return await self._on_write(info, float(variant.Value))
 
@@ -139,6 +142,9 @@ class SimServer:
         ``{name: password}`` for the username/password user manager.
     pki_dir
         Where the server's certificate and key are kept (generated on first start).
+    float32
+        Tags (``TIC-101.OP``) served as Float instead of Double, as many DCSs keep
+        analog values: a client must write a Float, and reads 24-bit values.
     """
 
     def __init__(
@@ -152,6 +158,7 @@ class SimServer:
         allow_insecure: bool = False,
         users: dict[str, SecretStr] | None = None,
         pki_dir: Path | None = None,
+        float32: frozenset[str] | set[str] = frozenset(),
     ) -> None:
         if not (math.isfinite(speed) and speed > 0.0):
             raise SimulationError(f"speed must be > 0, got {speed!r}")
@@ -167,6 +174,10 @@ class SimServer:
         self.allow_insecure = allow_insecure
         self._users = users or {}
         self._pki_dir = pki_dir
+        unknown = set(float32) - {n for n, i in plant.tags.items() if i.kind is TagKind.ANALOG}
+        if unknown:
+            raise SimulationError(f"only analog tags can be served as Float: {sorted(unknown)}")
+        self._float32 = frozenset(float32)
         self._server = Server(user_manager=PasswordUserManager(self._users, allow_insecure))
         self._ns = 0
         self._nodes: dict[str, ua.NodeId] = {}
@@ -176,6 +187,7 @@ class SimServer:
         self._simseconds: ua.NodeId | None = None
         self._lock = asyncio.Lock()
         self._started = False
+        self._clock_offset = timedelta(0)
 
     # ---------------------------------------------------------------- lifecycle
     @property
@@ -220,7 +232,7 @@ class SimServer:
         await self._build()
         iserver = srv.iserver
         iserver.attribute_service = _PlantAttributeService(
-            iserver.aspace, self._by_node, self._write_from_client
+            iserver.aspace, self._by_node, self._write_from_client, self._float32
         )
         iserver.history_manager.set_storage(
             PlantHistoryStorage(
@@ -351,9 +363,10 @@ class SimServer:
                         instantiate_optional=False,
                     )
                 )[0]
+                dtype = ua.ObjectIds.Float if name in self._float32 else ua.ObjectIds.Double
                 await var.write_attribute(
                     ua.AttributeIds.DataType,
-                    ua.DataValue(ua.Variant(ua.NodeId(ua.ObjectIds.Double), ua.VariantType.NodeId)),
+                    ua.DataValue(ua.Variant(ua.NodeId(dtype), ua.VariantType.NodeId)),
                 )
                 eurange = await var.get_child(["0:EURange"])
                 await eurange.write_value(
@@ -546,22 +559,27 @@ class SimServer:
                 ServerTimestamp=when,
             )
         value = self.plant.value(name)
-        variant = ua.Variant(
-            int(value) if _variant_type(info) is ua.VariantType.Int32 else value,
-            _variant_type(info),
-        )
+        vtype = _variant_type(info, self._float32)
+        variant = ua.Variant(int(value) if vtype is ua.VariantType.Int32 else value, vtype)
         return ua.DataValue(
             variant, ua.StatusCode(ua.StatusCodes.Good), SourceTimestamp=when, ServerTimestamp=when
         )
 
+    async def shift_clock(self, seconds: float) -> None:
+        """The DCS's clock steps by ``seconds`` (an NTP correction, a restart that lost
+        its time): source timestamps move, the plant does not. Published at once."""
+        self._clock_offset += timedelta(seconds=seconds)
+        async with self._lock:
+            await self._publish()
+
     async def _publish(self) -> None:
-        when = self.plant.now
+        when = self.plant.now + self._clock_offset
         srv = self._server
         for name, nodeid in self._nodes.items():
             await srv.write_attribute_value(nodeid, self._datavalue(name, when))
         if self._simtime is not None and self._simseconds is not None:
             await srv.write_attribute_value(
-                self._simtime, ua.DataValue(ua.Variant(when, ua.VariantType.DateTime))
+                self._simtime, ua.DataValue(ua.Variant(self.plant.now, ua.VariantType.DateTime))
             )
             await srv.write_attribute_value(
                 self._simseconds, ua.DataValue(ua.Variant(self.plant.t_s, ua.VariantType.Double))

@@ -18,8 +18,9 @@ import yaml
 
 from agent.dcs.client import DcsClient
 from agent.plan import Plan, parse_plan
-from agent.run.approval import Approval, approve
+from agent.run.approval import Approval, ApprovalKeys, approve
 from agent.run.clock import LockstepClock
+from agent.run.runner import RunOutcome, execute
 from agent.sim import Mode, Plant, SimServer, load_plant_file
 
 from ..conftest import SERVER_TIMEOUT, free_port
@@ -36,7 +37,19 @@ class Rig:
     server: SimServer
     dcs: DcsClient
     clock: LockstepClock
+    keys: ApprovalKeys
     events: list[tuple[float, Callable[[], Awaitable[None]]]] = field(default_factory=list)
+
+    async def restart(self, plant: Plant | None = None) -> None:
+        """The OPC UA server restarts: it stops (every session dropped) and a new server
+        comes up on the same port, serving ``plant`` — by default the same plant (the
+        DCS kept its state; only its OPC UA server restarted)."""
+        port, new_plant = self.server.port, plant or self.plant
+        async with asyncio.timeout(SERVER_TIMEOUT):
+            await self.server.stop()
+            server = SimServer(new_plant, port=port, lockstep=True, allow_insecure=True)
+            await server.start()
+        self.server, self.plant = server, new_plant
 
     def at(self, t_s: float, action: Callable[[], Awaitable[None]]) -> None:
         """Do ``action`` once plant time (s since the plant's start) reaches ``t_s``."""
@@ -59,9 +72,21 @@ class Rig:
                 data[key] = value
         return parse_plan(data, name)
 
-    def approval(self, plan: Plan) -> Approval:
-        """An approval of ``plan`` valid from plant time now."""
-        return approve(plan, "test operator", now=self.clock.now())
+    async def execute(self, plan: Plan, runs: Path, **kw: Any) -> RunOutcome:
+        """:func:`execute` of ``plan`` on this rig, approved now, run directories in ``runs``."""
+        approval = kw.pop("approval", None) or self.approval(plan)
+        return await execute(plan, approval, self.dcs, self.clock, runs, keys=self.keys, **kw)
+
+    def approval(self, plan: Plan, valid_for_s: float = 8 * 3600.0) -> Approval:
+        """A signed approval of ``plan`` valid from plant time now."""
+        return approve(
+            plan, "test operator", self.keys, now=self.clock.now(), valid_for_s=valid_for_s
+        )
+
+
+def run_dirs(runs: Path) -> list[Path]:
+    """The run directories under ``runs`` (not the lease table, keys or approvals)."""
+    return sorted(p for p in runs.iterdir() if p.is_dir() and (p / "plan.json").exists())
 
 
 def open_loop_plant(settle_s: float = 3600.0) -> Plant:
@@ -80,32 +105,34 @@ def closed_loop_plant(settle_s: float = 3600.0) -> Plant:
 
 
 @asynccontextmanager
-async def rig(plant: Plant) -> AsyncIterator[Rig]:
-    """Serve ``plant`` in lockstep and connect a client; all under timeouts."""
-    server = SimServer(plant, port=free_port(), lockstep=True, allow_insecure=True)
+async def rig(plant: Plant, **serve: Any) -> AsyncIterator[Rig]:
+    """Serve ``plant`` in lockstep and connect a client; all under timeouts. ``serve``
+    goes to the :class:`SimServer` (``float32=...``)."""
+    server = SimServer(plant, port=free_port(), lockstep=True, allow_insecure=True, **serve)
     async with asyncio.timeout(SERVER_TIMEOUT):
         await server.start()
     box: list[Rig] = []
 
     async def advance(seconds: float) -> datetime:
-        target = plant.t_s + seconds
         r = box[0]
+        target = r.plant.t_s + seconds
         while r.events and r.events[0][0] <= target:
             t_s, action = r.events.pop(0)
-            if t_s > plant.t_s:
-                await server.advance(t_s - plant.t_s)
+            if t_s > r.plant.t_s:
+                await r.server.advance(t_s - r.plant.t_s)
             await action()
-        if target > plant.t_s:
-            await server.advance(target - plant.t_s)
-        return plant.now
+        if target > r.plant.t_s:
+            await r.server.advance(target - r.plant.t_s)
+        return r.plant.now
 
     dcs = DcsClient(server.endpoint, "urn:stepagent:sim", policy="None", mode="None", timeout_s=5)
     try:
         async with asyncio.timeout(SERVER_TIMEOUT):
             await dcs.connect()
-        box.append(Rig(plant, server, dcs, LockstepClock(plant.now, advance)))
+        keys = ApprovalKeys.ephemeral()
+        box.append(Rig(plant, server, dcs, LockstepClock(plant.now, advance), keys))
         yield box[0]
     finally:
         async with asyncio.timeout(SERVER_TIMEOUT):
             await dcs.close()
-            await server.stop()
+            await (box[0].server if box else server).stop()

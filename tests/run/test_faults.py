@@ -7,84 +7,20 @@ operator took over — and the data recorded up to the fault kept.
 from __future__ import annotations
 
 import asyncio
-from collections.abc import Awaitable, Callable
-from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
 
 import numpy as np
-import pandas as pd
 import pytest
 
-from agent.run import AbortCause, Journal, ReturnStatus, RunOutcome, RunState, execute
+from agent.run import AbortCause, Journal, ReturnStatus, RunState
+from agent.run.events import InitialEvent, StateEvent
 from agent.run.recorder import Recorder
 from agent.sim import Mode, Plant
 
-from .harness import Rig, open_loop_plant, rig
+from .faulting import Action, now, run_with_faults
+from .harness import Rig, run_dirs
 
 pytestmark = [pytest.mark.asyncio, pytest.mark.integration]
-
-FAULT_AFTER_S = 1200.0  # plant time into the test when the fault comes, s
-Action = Callable[[], Awaitable[None]]
-
-
-@dataclass(frozen=True)
-class Faulted:
-    """A run with faults, and what the tests look at afterwards."""
-
-    out: RunOutcome
-    plant: Plant
-    op0: float  # TIC-101.OP before the test
-    t: float  # plant time of the (first) fault, s since the plant's start
-
-    @property
-    def cause(self) -> AbortCause:
-        assert self.out.abort is not None
-        return self.out.abort.cause
-
-    def data(self) -> pd.DataFrame:
-        return Recorder.read(self.out.run_dir.data)
-
-    def last_row_s(self) -> float:
-        """Plant time of the last recorded scan, s since the plant's start."""
-        elapsed: float = (self.data()["time"].iloc[-1] - self.plant.start).total_seconds()
-        return elapsed
-
-    def writes_after_returning(self) -> list[dict[str, Any]]:
-        records = Journal.read(self.out.run_dir.journal)
-        start = next(i for i, x in enumerate(records) if x.get("state") == "RETURNING")
-        return [x for x in records[start:] if x["event"] == "intent"]
-
-
-async def run_with_faults(
-    tmp_path: Path,
-    faults: Callable[[Rig], list[tuple[float, Action]]],
-    *,
-    stop: asyncio.Event | None = None,
-    **plan_changes: Any,
-) -> Faulted:
-    """The open-loop plan on the settled heater, with ``faults(rig)``'s actions at their
-    plant times after the fault time (s)."""
-    plant = open_loop_plant()
-    async with rig(plant) as r:
-        plan = r.plan("heater_tic101_open_loop.yaml", **plan_changes)
-        op0, t = plant.value("TIC-101.OP"), plant.t_s + FAULT_AFTER_S
-        for dt, action in faults(r):
-            r.at(t + dt, action)
-        async with asyncio.timeout(120):
-            out = await execute(plan, r.approval(plan), r.dcs, r.clock, tmp_path, stop=stop)
-    result = Faulted(out, plant, op0, t)
-    assert result.last_row_s() >= t - plan.scan_s, "the data up to the fault are kept"
-    return result
-
-
-def now(fn: Callable[[], object]) -> Action:
-    """An action that calls a plain function."""
-
-    async def act() -> None:
-        fn()
-
-    return act
 
 
 async def test_cv_past_its_limit_aborts_and_returns_the_mv(tmp_path: Path) -> None:
@@ -194,7 +130,7 @@ async def test_short_outage_is_ridden_out_and_a_stop_file_aborts(tmp_path: Path)
     """12 s without the server is a gap, not an abort; the stop file then ends the test."""
 
     async def stop_file() -> None:
-        (run_dir,) = await asyncio.to_thread(lambda: list(tmp_path.iterdir()))
+        (run_dir,) = await asyncio.to_thread(run_dirs, tmp_path)
         await asyncio.to_thread((run_dir / "STOP").touch)
 
     f = await run_with_faults(
@@ -241,11 +177,11 @@ async def test_internal_error_fails_the_run_after_returning_the_mv(
 
     with pytest.raises(RuntimeError, match="disk on fire"):
         await run_with_faults(tmp_path, faults)
-    (run_dir,) = await asyncio.to_thread(lambda: list(tmp_path.iterdir()))
-    states = [x for x in Journal.read(run_dir / "journal.jsonl") if x["event"] == "state"]
-    assert states[-1]["state"] == "FAILED"
-    assert "disk on fire" in states[-1]["reason"]
-    returned = states[-1]["returns"][0]
+    (run_dir,) = await asyncio.to_thread(run_dirs, tmp_path)
+    states = [x for x in Journal.read(run_dir / "journal.jsonl") if isinstance(x, StateEvent)]
+    assert states[-1].state is RunState.FAILED
+    assert "disk on fire" in states[-1].reason
+    returned = states[-1].extra["returns"][0]
     assert returned["status"] == "returned"
     assert plants[0].value("TIC-101.OP") == pytest.approx(returned_initial(run_dir))
 
@@ -253,6 +189,6 @@ async def test_internal_error_fails_the_run_after_returning_the_mv(
 def returned_initial(run_dir: Path) -> float:
     """TIC-101.OP's value before the test, from the journal."""
     initial = [
-        x["value"] for x in Journal.read(run_dir / "journal.jsonl") if x["event"] == "initial"
+        x.value for x in Journal.read(run_dir / "journal.jsonl") if isinstance(x, InitialEvent)
     ]
-    return float(initial[0])
+    return initial[0]

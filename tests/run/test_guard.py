@@ -13,6 +13,7 @@ from hypothesis import strategies as st
 from agent.errors import GuardRefusedError, OperatorTookOverError, SignalDesignError
 from agent.plan import Plan
 from agent.run import Guard, Journal, ReturnOutcome
+from agent.run.events import IntentEvent
 from agent.run.returning import return_mvs
 from agent.run.runner import planned_moves
 from agent.signals.plan_design import design_plan
@@ -106,13 +107,8 @@ def test_each_write_is_journalled_before_it_is_sent(tmp_path: Path) -> None:
     class Checking(FakeGateway):
         async def write(self, node: str, value: float) -> float:
             last = Journal.read(path)[-1]
-            assert last == {
-                **last,
-                "event": "intent",
-                "node": node,
-                "value": value,
-                "replaces": self.value,
-            }
+            assert isinstance(last, IntentEvent)
+            assert (last.node, last.value, last.replaces) == (node, value, self.value)
             return await super().write(node, value)
 
     gw = Checking(50.0, 0)
@@ -124,8 +120,8 @@ def test_each_write_is_journalled_before_it_is_sent(tmp_path: Path) -> None:
         await guard.write("TIC-101.OP", 50.0, returning=True)
 
     asyncio.run(run())
-    events = [r["event"] for r in Journal.read(path)]
-    assert events == ["initial", "intent", "written", "intent", "written"]
+    events = [e.kind for e in Journal.read(path)]
+    assert events == ["state", "initial", "intent", "written", "intent", "written"][1:]
     assert guard.initial == {"TIC-101.OP": 50.0}
 
 

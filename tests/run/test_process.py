@@ -5,7 +5,6 @@ clock over OPC UA (``stepagent run --lockstep``)."""
 from __future__ import annotations
 
 import asyncio
-import json
 import os
 import signal
 import sys
@@ -14,10 +13,12 @@ from pathlib import Path
 import pytest
 import yaml
 
-from agent.run import Journal
+from agent.run import Journal, RunState
+from agent.run.events import Event, IntentEvent, StateEvent, WrittenEvent
+from agent.run.runstate import FINAL
 from agent.sim import Plant
 
-from .harness import PLANS, Rig, open_loop_plant, rig
+from .harness import PLANS, Rig, open_loop_plant, rig, run_dirs
 
 pytestmark = [pytest.mark.asyncio, pytest.mark.integration]
 
@@ -56,7 +57,7 @@ async def _until_written(tmp_path: Path, writes: int) -> Path:
         path = await asyncio.to_thread(_journal, tmp_path)
         if path is not None:
             records = await asyncio.to_thread(Journal.read, path)
-            if sum(x["event"] == "written" for x in records) >= writes:
+            if sum(isinstance(x, WrittenEvent) for x in records) >= writes:
                 return path
         await asyncio.sleep(POLL_S)
 
@@ -70,8 +71,13 @@ async def _kill_mid_test(r: Rig, tmp_path: Path) -> Path:
     return journal
 
 
-def _last_state(journal: Path) -> dict[str, object]:
-    return [x for x in Journal.read(journal) if x["event"] == "state"][-1]
+def _last_state(journal: Path) -> StateEvent:
+    return [x for x in Journal.read(journal) if isinstance(x, StateEvent)][-1]
+
+
+def _after_recovery(journal: Path) -> list[Event]:
+    records = Journal.read(journal)
+    return records[[x.kind for x in records].index("recovery") :]
 
 
 async def test_sigkill_mid_test_then_recover_returns_the_mv(tmp_path: Path) -> None:
@@ -80,15 +86,15 @@ async def test_sigkill_mid_test_then_recover_returns_the_mv(tmp_path: Path) -> N
     op0 = plant.value("TIC-101.OP")
     async with asyncio.timeout(120), rig(plant) as r:
         journal = await _kill_mid_test(r, tmp_path)
-        assert _last_state(journal)["state"] == "RUNNING"
+        assert _last_state(journal).state is RunState.RUNNING
         assert plant.value("TIC-101.OP") != pytest.approx(op0)
         proc = await _agent(tmp_path, "recover", "--lockstep")
         assert await proc.wait() == 0, (tmp_path / "agent.log").read_text()
     assert plant.value("TIC-101.OP") == pytest.approx(op0)
     last = _last_state(journal)
-    assert last["state"] == "ABORTED"
-    assert "recovered" in str(last["reason"])
-    assert [x["event"] for x in Journal.read(journal)].count("recovery") == 1
+    assert last.state is RunState.ABORTED
+    assert "recovered" in last.reason
+    assert [x.kind for x in Journal.read(journal)].count("recovery") == 1
 
 
 async def test_sigkill_then_the_dcs_watchdog_returns_and_recovery_writes_nothing(
@@ -103,10 +109,11 @@ async def test_sigkill_then_the_dcs_watchdog_returns_and_recovery_writes_nothing
         assert plant.value("TIC-101.OP") == pytest.approx(op0)
         proc = await _agent(tmp_path, "recover", "--lockstep")
         assert await proc.wait() == 0, (tmp_path / "agent.log").read_text()
-    records = Journal.read(journal)
-    after = records[[x["event"] for x in records].index("recovery") :]
-    assert [x for x in after if x["event"] == "intent"] == []
-    assert after[-1]["returns"][0]["status"] == "already_back"
+    after = _after_recovery(journal)
+    assert [x for x in after if isinstance(x, IntentEvent)] == []
+    last = after[-1]
+    assert isinstance(last, StateEvent)
+    assert last.extra["returns"][0]["status"] == "already_back"
 
 
 async def test_sigterm_aborts_through_the_return(tmp_path: Path) -> None:
@@ -123,16 +130,16 @@ async def test_sigterm_aborts_through_the_return(tmp_path: Path) -> None:
         assert await proc.wait() == 1, (tmp_path / "agent.log").read_text()
     assert plant.value("TIC-101.OP") == pytest.approx(op0)
     last = _last_state(journal)
-    assert last["state"] == "ABORTED"
-    assert last["cause"] == "operator_abort"
-    assert json.loads(json.dumps(last))["returns"][0]["status"] == "returned"
+    assert last.state is RunState.ABORTED
+    assert last.extra["cause"] == "operator_abort"
+    assert last.extra["returns"][0]["status"] == "returned"
 
 
-async def _until_finished(journal: Path) -> dict[str, object]:
+async def _until_finished(journal: Path) -> StateEvent:
     """Wait until the journal's last state is a final one; return that record."""
     while True:
         last = await asyncio.to_thread(_last_state, journal)
-        if last["state"] in ("DONE", "ABORTED", "FAILED"):
+        if last.state in FINAL:
             return last
         await asyncio.sleep(POLL_S)
 
@@ -150,12 +157,10 @@ async def test_the_next_run_recovers_a_killed_one_before_it_starts(tmp_path: Pat
         last = await _until_finished(journal)
         proc.send_signal(signal.SIGTERM)
         assert await proc.wait() == 1, (tmp_path / "agent.log").read_text()
-    assert last["state"] == "ABORTED"
-    records = Journal.read(journal)
-    after = records[[x["event"] for x in records].index("recovery") :]
-    back = [x for x in after if x["event"] == "written"]
+    assert last.state is RunState.ABORTED
+    back = [x for x in _after_recovery(journal) if isinstance(x, WrittenEvent)]
     assert back
-    assert back[-1]["read_back"] == pytest.approx(op0)
+    assert back[-1].read_back == pytest.approx(op0)
     assert plant.value("TIC-101.OP") == pytest.approx(op0)  # and the new run's own return
-    runs = sorted((tmp_path / "data" / "runs").iterdir())
+    runs = run_dirs(tmp_path / "data" / "runs")
     assert len(runs) == 2  # the dead run, and the new one that then started

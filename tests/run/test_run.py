@@ -9,7 +9,8 @@ from typing import Any
 
 import pytest
 
-from agent.run import Journal, ReturnStatus, RunDir, RunState, approve, execute
+from agent.run import Journal, ReturnStatus, RunDir, RunState
+from agent.run.events import IntentEvent, StateEvent
 from agent.run.recorder import Recorder
 from agent.sim import Mode
 from agent.sim.watchdog import WatchdogState
@@ -35,7 +36,7 @@ AIC_MAN = {"TIC-101": "MAN", "FIC-101": "CAS", "AIC-103": "MAN"}
 
 
 def _states(rd: RunDir) -> list[str]:
-    return [r["state"] for r in Journal.read(rd.journal) if r["event"] == "state"]
+    return [r.state.value for r in Journal.read(rd.journal) if isinstance(r, StateEvent)]
 
 
 def _model(doc: dict[str, Any], pv: str) -> dict[str, Any]:
@@ -52,14 +53,14 @@ async def test_open_loop_test_recovers_the_true_model(tmp_path: Path) -> None:
     async with asyncio.timeout(180), rig(plant) as r:
         plan = r.plan("heater_tic101_open_loop.yaml", required_modes=AIC_MAN)
         op0 = plant.value("TIC-101.OP")
-        out = await execute(plan, r.approval(plan), r.dcs, r.clock, tmp_path)
+        out = await r.execute(plan, tmp_path)
     assert out.state is RunState.DONE, out.reason
     assert _states(out.run_dir) == [
         "PRECHECK", "APPROVED", "RUNNING", "RETURNING", "FITTING", "DONE",
     ]  # fmt: skip
     assert {p.name for p in out.run_dir.path.iterdir()} >= RUN_FILES
     # Readiness: the watchdog armed and the state before the test recorded, then moves.
-    events = [x["event"] for x in Journal.read(out.run_dir.journal)]
+    events = [x.kind for x in Journal.read(out.run_dir.journal)]
     assert events.index("heartbeat") < events.index("intent")
     first = Recorder.read(out.run_dir.data).iloc[0]
     assert first["TIC-101.OP"] == pytest.approx(op0)
@@ -93,7 +94,7 @@ async def test_closed_loop_test_fits_pv_against_op_not_sp(tmp_path: Path) -> Non
             required_modes={"TIC-101": "AUTO", "FIC-101": "CAS", "AIC-103": "MAN"},
         )
         sp0 = plant.value("TIC-101.SP")
-        out = await execute(plan, r.approval(plan), r.dcs, r.clock, tmp_path)
+        out = await r.execute(plan, tmp_path)
     assert out.state is RunState.DONE, out.reason
     assert plant.value("TIC-101.SP") == pytest.approx(sp0)
     doc = out.models
@@ -112,7 +113,7 @@ async def test_cascade_secondary_test_works(tmp_path: Path) -> None:
     async with asyncio.timeout(180), rig(plant) as r:
         plan = r.plan("heater_fic101_secondary.yaml")
         sp0 = plant.value("FIC-101.SP")
-        out = await execute(plan, r.approval(plan), r.dcs, r.clock, tmp_path)
+        out = await r.execute(plan, tmp_path)
     assert out.state is RunState.DONE, out.reason
     assert plant.value("FIC-101.SP") == pytest.approx(sp0)
     assert out.models is not None
@@ -126,12 +127,12 @@ async def test_an_approval_that_ends_before_the_test_would_is_refused(tmp_path: 
     plant = open_loop_plant()
     async with asyncio.timeout(120), rig(plant) as r:
         plan = r.plan("heater_tic101_open_loop.yaml")
-        short = approve(plan, "test operator", now=r.clock.now(), valid_for_s=3600.0)
+        short = r.approval(plan, valid_for_s=3600.0)
         op0 = plant.value("TIC-101.OP")
-        out = await execute(plan, short, r.dcs, r.clock, tmp_path)
+        out = await r.execute(plan, tmp_path, approval=short)
     assert out.state is RunState.ABORTED
     assert "approve it for longer" in out.reason
-    assert not [x for x in Journal.read(out.run_dir.journal) if x["event"] == "intent"]
+    assert not [x for x in Journal.read(out.run_dir.journal) if isinstance(x, IntentEvent)]
     assert plant.value("TIC-101.OP") == op0
 
 
@@ -146,7 +147,7 @@ async def test_two_mvs_moved_together_are_fitted_jointly_and_both_returned(
     async with asyncio.timeout(180), rig(plant) as r:
         plan = r.plan("heater_two_mv_open_loop.yaml")
         before = {n: plant.value(n) for n in ("TIC-101.OP", "AIC-103.OP")}
-        out = await execute(plan, r.approval(plan), r.dcs, r.clock, tmp_path)
+        out = await r.execute(plan, tmp_path)
     assert out.state is RunState.DONE, out.reason
     assert [x.status for x in out.returns] == [ReturnStatus.RETURNED] * 2
     for node, value in before.items():

@@ -5,7 +5,6 @@ from __future__ import annotations
 import asyncio
 from datetime import datetime, timedelta
 from pathlib import Path
-from typing import Any
 
 import pytest
 
@@ -13,6 +12,7 @@ from agent.dcs.client import Reading
 from agent.errors import PlantRejectedError, StepAgentError
 from agent.plan import Plan
 from agent.run import AbortCause, Guard, Journal, Monitor, ReturnStatus, RunDir, RunState
+from agent.run.events import Event, InitialEvent, IntentEvent, StateEvent, WrittenEvent
 from agent.run.recovery import journal_facts
 from agent.run.returning import return_and_release, return_mvs
 from agent.run.runner import Move, planned_moves
@@ -130,18 +130,18 @@ def test_state_machine_allows_only_the_drawn_transitions(tmp_path: Path) -> None
     sm.to(RunState.DONE)
     with pytest.raises(StepAgentError):
         sm.to(RunState.RUNNING)
-    states = [r["state"] for r in Journal.read(journal.path)]
+    states = [r.state.value for r in Journal.read(journal.path) if isinstance(r, StateEvent)]
     assert states == ["PRECHECK", "APPROVED", "RUNNING", "RETURNING", "FITTING", "DONE"]
 
 
 def test_journal_facts_find_an_unconfirmed_write() -> None:
     """An intent without its written record is in flight: both values are possible."""
-    records: list[dict[str, Any]] = [
-        {"event": "state", "state": "RUNNING"},
-        {"event": "initial", "node": "TIC-101.OP", "value": 50.0},
-        {"event": "intent", "node": "TIC-101.OP", "value": 54.0, "replaces": 50.0},
-        {"event": "written", "node": "TIC-101.OP", "value": 54.0, "read_back": 54.0},
-        {"event": "intent", "node": "TIC-101.OP", "value": 46.0, "replaces": 54.0},
+    records: list[Event] = [
+        StateEvent(RunState.RUNNING, "", T0),
+        InitialEvent("TIC-101.OP", 50.0, T0),
+        IntentEvent("TIC-101.OP", 54.0, 50.0, T0),
+        WrittenEvent("TIC-101.OP", 54.0, 54.0, T0),
+        IntentEvent("TIC-101.OP", 46.0, 54.0, T0),
     ]
     facts = journal_facts(records)
     assert facts.state is RunState.RUNNING
@@ -301,5 +301,5 @@ async def test_the_watchdog_stays_armed_when_an_mv_could_not_be_returned(
     await guard.heartbeat(1)
     await guard.write("TIC-101.OP", 54.0)
     out = await return_and_release(guard, FakeClock())
-    assert (out[0].status is ReturnStatus.FAILED) is refuse
+    assert (out.outcomes[0].status is ReturnStatus.FAILED) is refuse
     assert (0.0 in gw.heartbeats) is disarmed

@@ -1,0 +1,95 @@
+"""One fault-run helper: the open-loop plan on the served heater, faults at plant times.
+
+Every fault test uses it, so each asserts the same things of the data: what was recorded
+up to the fault is kept.
+"""
+
+from __future__ import annotations
+
+import asyncio
+from collections.abc import Awaitable, Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import pandas as pd
+
+from agent.run import AbortCause, Journal, RunOutcome, RunState
+from agent.run.events import Event, IntentEvent, StateEvent
+from agent.run.recorder import Recorder
+from agent.sim import Plant
+
+from .harness import Rig, open_loop_plant, rig
+
+FAULT_AFTER_S = 1200.0  # plant time into the test when the fault comes, s
+Action = Callable[[], Awaitable[None]]
+
+
+@dataclass(frozen=True)
+class Faulted:
+    """A run with faults, and what the tests look at afterwards."""
+
+    out: RunOutcome
+    plant: Plant
+    op0: float  # TIC-101.OP before the test
+    t: float  # plant time of the (first) fault, s since the plant's start
+    final: Plant  # the plant served at the end (another one after a restart to defaults)
+
+    @property
+    def cause(self) -> AbortCause:
+        assert self.out.abort is not None
+        return self.out.abort.cause
+
+    def data(self) -> pd.DataFrame:
+        return Recorder.read(self.out.run_dir.data)
+
+    def last_row_s(self) -> float:
+        """Plant time of the last recorded scan, s since the plant's start."""
+        elapsed: float = (self.data()["time"].iloc[-1] - self.plant.start).total_seconds()
+        return elapsed
+
+    def events(self) -> list[Event]:
+        """The run's journal."""
+        return Journal.read(self.out.run_dir.journal)
+
+    def writes_after_returning(self) -> list[IntentEvent]:
+        records = Journal.read(self.out.run_dir.journal)
+        start = next(
+            i
+            for i, x in enumerate(records)
+            if isinstance(x, StateEvent) and x.state is RunState.RETURNING
+        )
+        return [x for x in records[start:] if isinstance(x, IntentEvent)]
+
+
+async def run_with_faults(
+    tmp_path: Path,
+    faults: Callable[[Rig], list[tuple[float, Action]]],
+    *,
+    stop: asyncio.Event | None = None,
+    serve: dict[str, Any] | None = None,
+    **plan_changes: Any,
+) -> Faulted:
+    """The open-loop plan on the settled heater, with ``faults(rig)``'s actions at their
+    plant times after the fault time (s); ``serve`` goes to the simulated server."""
+    plant = open_loop_plant()
+    async with rig(plant, **(serve or {})) as r:
+        plan = r.plan("heater_tic101_open_loop.yaml", **plan_changes)
+        op0, t = plant.value("TIC-101.OP"), plant.t_s + FAULT_AFTER_S
+        for dt, action in faults(r):
+            r.at(t + dt, action)
+        async with asyncio.timeout(120):
+            out = await r.execute(plan, tmp_path, stop=stop)
+        final = r.plant
+    result = Faulted(out, plant, op0, t, final)
+    assert result.last_row_s() >= t - plan.scan_s, "the data up to the fault are kept"
+    return result
+
+
+def now(fn: Callable[[], object]) -> Action:
+    """An action that calls a plain function."""
+
+    async def act() -> None:
+        fn()
+
+    return act

@@ -1,0 +1,99 @@
+"""Fault: the DCS's OPC UA server restarts mid-test.
+
+A restart is told apart from an operator takeover: the server's start time changes
+(seen on the reconnect) and its source timestamps may go back. When the DCS kept its
+state (only its OPC UA server restarted) the agent walks the MV back as after any abort;
+when the restart reset the plant to its defaults, the agent cannot account for what it
+finds, writes nothing, says so, and leaves the DCS watchdog alone.
+"""
+
+from __future__ import annotations
+
+import asyncio
+from pathlib import Path
+
+import pytest
+
+from agent.run import AbortCause, ReturnStatus, RunState, WatchdogFate
+from agent.run.events import HeartbeatEvent, IntentEvent, StateEvent
+from agent.sim import Mode, Plant, load_plant_file
+
+from .faulting import Action, run_with_faults
+from .harness import ROOT, Rig
+
+pytestmark = [pytest.mark.asyncio, pytest.mark.integration]
+
+
+def fresh_plant_behind(r: Rig, behind_s: float) -> Plant:
+    """The heater as its plant file starts it (TIC-101 in AUTO), its clock ``behind_s``
+    behind the plant it replaces: a DCS that restarted from its defaults."""
+    plant = Plant(load_plant_file(ROOT / "config" / "plants" / "fired_heater.yaml"))
+    plant.advance(r.plant.t_s - behind_s)
+    return plant
+
+
+async def test_a_restart_to_defaults_is_not_an_operator_takeover(tmp_path: Path) -> None:
+    """Restarted from its defaults (TIC-101 back in AUTO, timestamps 34 s back): the run
+    ends as a restart, the MV's state is reported unknown (not the operator's), nothing is
+    written after the restart, and the new server's watchdog is not touched."""
+
+    def faults(r: Rig) -> list[tuple[float, Action]]:
+        async def restart() -> None:
+            await r.restart(fresh_plant_behind(r, 34.0))
+
+        return [(0.0, restart)]
+
+    f = await run_with_faults(tmp_path, faults)
+    assert f.out.state is RunState.ABORTED, f.out.reason
+    assert f.cause is AbortCause.SERVER_RESTARTED
+    (ret,) = f.out.returns
+    assert ret.status is ReturnStatus.UNKNOWN
+    assert "restarted" in ret.message
+    assert "operator has taken over" not in f.out.reason
+    events = f.events()
+    restart_at = next(
+        i
+        for i, e in enumerate(events)
+        if isinstance(e, StateEvent) and e.state is RunState.RETURNING
+    )
+    after = events[restart_at:]
+    assert not [e for e in after if isinstance(e, IntentEvent | HeartbeatEvent)]
+    last = after[-1]
+    assert isinstance(last, StateEvent)
+    assert last.extra["watchdog"] == WatchdogFate.LEFT_ARMED.value
+
+
+async def test_a_server_restart_that_kept_the_plant_returns_the_mv(tmp_path: Path) -> None:
+    """Only the OPC UA server restarted (the DCS kept its values): the run ends as a
+    restart, and the OP the agent set is walked back to its value before the test."""
+
+    def faults(r: Rig) -> list[tuple[float, Action]]:
+        async def restart() -> None:
+            await r.restart()
+
+        return [(0.0, restart)]
+
+    f = await run_with_faults(tmp_path, faults)
+    assert f.out.state is RunState.ABORTED, f.out.reason
+    assert f.cause is AbortCause.SERVER_RESTARTED
+    assert [x.status for x in f.out.returns] == [ReturnStatus.RETURNED]
+    assert f.final.value("TIC-101.OP") == pytest.approx(f.op0)
+    assert f.final.value("TIC-101.MODE") == Mode.MAN
+
+
+async def test_source_timestamps_going_back_end_the_test_as_a_restart(
+    tmp_path: Path,
+) -> None:
+    """The DCS's clock jumps back 34 s with no reconnect: the monitor calls it a restart
+    (not a takeover) and the MV, still the agent's, is walked back."""
+
+    def faults(r: Rig) -> list[tuple[float, Action]]:
+        async def jump() -> None:
+            await r.server.shift_clock(-34.0)
+
+        return [(0.0, jump)]
+
+    f = await asyncio.wait_for(run_with_faults(tmp_path, faults), 120)
+    assert f.cause is AbortCause.SERVER_RESTARTED, f.out.reason
+    assert "went back 28 s" in f.out.reason  # 34 s back, 6 s on: one scan later
+    assert [x.status for x in f.out.returns] == [ReturnStatus.RETURNED]
