@@ -15,6 +15,7 @@ caller (the CLI, the service) can catch one type and print one clear message::
     ├── GuardRefusedError           the guard refused a write before it was sent
     │   └── OperatorTookOverError   the MV or the mode is no longer what the agent set
     ├── SignalDesignError           a test signal cannot be designed inside the limits
+    ├── IdentificationError         the records cannot be fitted as asked (also a ValueError)
     └── SimulationError             the simulated plant was asked something impossible
 
 "Refused by the guard", "rejected by the plant" and "transport failed" are kept apart
@@ -31,6 +32,7 @@ __all__ = [
     "DataFileError",
     "DcsError",
     "GuardRefusedError",
+    "IdentificationError",
     "OperatorTookOverError",
     "PlanError",
     "PlantFileError",
@@ -129,6 +131,14 @@ class OperatorTookOverError(GuardRefusedError):
 
 class SignalDesignError(StepAgentError):
     """A test signal cannot be designed within the approved envelope; says why."""
+
+
+class IdentificationError(StepAgentError, ValueError):
+    """The records cannot be fitted as asked (too short, no movement, bad shapes or values).
+
+    Also a :class:`ValueError`, as it was before it joined the tree, so callers that
+    catch ``ValueError`` around the pure numerics keep working.
+    """
 
 
 class SimulationError(StepAgentError):

@@ -2,7 +2,8 @@
 
 Pure numerics (numpy, scipy, pandas): no OPC UA, no settings, no I/O. Times in seconds,
 values in engineering units; ``u[k]`` is held over ``[t_k, t_k + ts)`` and ``y[k]`` is
-sampled at ``t_k`` (see :mod:`agent.lti`).
+sampled at ``t_k`` (see :mod:`agent.lti`). Unusable records raise
+:class:`~agent.errors.IdentificationError` (re-exported here).
 
 Public surface::
 
@@ -11,7 +12,8 @@ Public surface::
     result.paths[0].model.gain, result.paths[0].ci95["gain"], result.paths[0].grade
 """
 
-from agent.identify.estimate import FitOptions, IdentificationError, fit
+from agent.errors import IdentificationError
+from agent.identify.estimate import FitOptions, fit
 from agent.identify.models import ModelType, ProcessModel, StepResponse
 from agent.identify.results import FitMetrics, FitResult, PathResult, StructureChoice
 

@@ -34,6 +34,7 @@ import numpy as np
 import numpy.typing as npt
 from scipy import optimize, stats
 
+from agent.errors import IdentificationError
 from agent.identify.models import ModelType, ProcessModel
 from agent.identify.quality import grade, hac_covariance, metrics, residual_acf
 from agent.identify.results import FitResult, PathResult, StructureChoice
@@ -45,10 +46,6 @@ FloatArray = npt.NDArray[np.float64]
 ModelChoice = Literal["auto", "fopdt", "sopdt", "integrating"]
 
 _CHI2_95 = 3.841458820694124  # chi-square, one degree of freedom, 95 %
-
-
-class IdentificationError(ValueError):
-    """The data cannot be fitted as asked (too short, no movement, bad shapes)."""
 
 
 _THETA_CAP_S = 7200.0  # deadtimes beyond two hours are not a step test's business

@@ -24,7 +24,7 @@ from typing import Literal
 import numpy as np
 import numpy.typing as npt
 
-from agent.identify.estimate import IdentificationError
+from agent.errors import IdentificationError
 from agent.identify.models import ProcessModel
 from agent.identify.quality import metrics
 from agent.identify.results import FitResult, PathResult

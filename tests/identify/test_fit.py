@@ -10,6 +10,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from agent import errors
 from agent.identify import FitOptions, IdentificationError, ProcessModel, fit
 
 from .signals import closed_loop_pi, prbs, steps
@@ -281,6 +282,14 @@ def test_bad_records_are_refused_clearly(
     """Unusable records raise IdentificationError saying what is wrong."""
     with pytest.raises(IdentificationError, match=match):
         fit(y, inputs, TS)
+
+
+def test_identification_error_is_in_the_error_tree() -> None:
+    """IdentificationError is the one in agent.errors, a StepAgentError and still a ValueError."""
+    assert IdentificationError is errors.IdentificationError
+    assert issubclass(IdentificationError, errors.StepAgentError)
+    assert issubclass(IdentificationError, ValueError)
+    assert "IdentificationError" in (errors.__doc__ or "")
 
 
 @settings(max_examples=15, deadline=None, suppress_health_check=[HealthCheck.too_slow])
