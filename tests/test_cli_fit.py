@@ -75,6 +75,7 @@ def test_fit_summary_is_readable(tmp_path: Path, capsys: pytest.CaptureFixture[s
         ("text", ["--mv", "TIC-101.OP", "--pv", "TIC-101.PV", "--ts", "6"], "not numeric"),
         ("gap", ["--mv", "TIC-101.OP", "--pv", "TIC-101.PV", "--time-col", "time"], "irregular"),
         ("flat", ["--mv", "TIC-101.OP", "--pv", "TIC-101.PV", "--ts", "6"], "never moves"),
+        ("huge", ["--mv", "TIC-101.OP", "--pv", "TIC-101.PV", "--ts", "6"], "1e+202"),
     ],
 )
 def test_bad_data_gets_one_line(
@@ -84,7 +85,8 @@ def test_bad_data_gets_one_line(
     expect: str,
     capsys: pytest.CaptureFixture[str],
 ) -> None:
-    """Missing files, unknown columns, text, irregular times, no movement: one line, exit 2."""
+    """Missing files, unknown columns, text, irregular times, no movement, absurd values:
+    one line, exit 2."""
     path = tmp_path / "data.csv"
     df = frame(300)
     if write == "text":
@@ -94,6 +96,8 @@ def test_bad_data_gets_one_line(
         df = df.drop(index=range(100, 110))
     elif write == "flat":
         df["TIC-101.OP"] = 50.0
+    elif write == "huge":
+        df.loc[150, "TIC-101.PV"] = 1e202
     if write is not None:
         df.to_csv(path, index=False)
     assert main(["fit", str(path), *args]) == 2

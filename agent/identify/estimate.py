@@ -48,8 +48,23 @@ ModelChoice = Literal["auto", "fopdt", "sopdt", "integrating"]
 _CHI2_95 = 3.841458820694124  # chi-square, one degree of freedom, 95 %
 
 
+# Largest magnitude of a record value, in engineering units. No instrument reads beyond
+# it, and it stays far below where the fit's sums of squares and the trust-region steps
+# overflow (from about 1e40 on a few hundred samples): a value beyond it is a unit or
+# export error, and the fit would only turn it into an overflow.
+MAX_MAGNITUDE = 1e15
 _THETA_CAP_S = 7200.0  # deadtimes beyond two hours are not a step test's business
 _TAU_CAP_S = 86400.0
+
+
+def _check_magnitude(what: str, record: FloatArray) -> None:
+    """Refuse a finite record holding a value beyond :data:`MAX_MAGNITUDE`."""
+    k = int(np.argmax(np.abs(record)))
+    if abs(record[k]) > MAX_MAGNITUDE:
+        raise IdentificationError(
+            f"{what} sample {k} is {record[k]:g}, beyond ±{MAX_MAGNITUDE:g}: not a value in "
+            "engineering units (a unit or export error?), and the fit would overflow"
+        )
 
 
 def _limits(opts: FitOptions, duration: float) -> tuple[float, float]:
@@ -665,7 +680,8 @@ def fit(
     Raises
     ------
     IdentificationError
-        When the records are too short, of unequal length, not finite, or an MV never moves.
+        When the records are too short, of unequal length, not finite, hold a value beyond
+        ±:data:`MAX_MAGNITUDE`, or an MV never moves.
 
     References
     ----------
@@ -685,6 +701,9 @@ def fit(
         raise IdentificationError(f"{len(yy)} samples are too few to fit a model (need 20)")
     if not (np.all(np.isfinite(yy)) and all(np.all(np.isfinite(u)) for u in us)):
         raise IdentificationError("the records contain NaN or infinite values; drop or fill them")
+    _check_magnitude(f"PV {pv!r}", yy)
+    for n, u in zip(names, us, strict=True):
+        _check_magnitude(f"MV {n!r}", u)
     if not (math.isfinite(ts) and ts > 0):
         raise IdentificationError(f"the sample interval must be > 0 s, got {ts!r}")
     dus = [u - u[0] for u in us]

@@ -274,6 +274,8 @@ def test_warnings_name_their_causes() -> None:
         (np.zeros(50), {"mv": np.arange(40.0)}, "same length"),
         (np.full(50, np.nan), {"mv": np.arange(50.0)}, "NaN"),
         (np.zeros(50), {}, "at least one MV"),
+        (np.r_[np.zeros(49), 1e202], {"mv": np.arange(50.0)}, "PV.*sample 49.*1e\\+202"),
+        (np.zeros(50), {"mv": np.r_[np.arange(49.0), -1e160]}, "'mv'.*sample 49"),
     ],
 )
 def test_bad_records_are_refused_clearly(
