@@ -120,10 +120,15 @@ def read_records(
     Raises
     ------
     DataFileError
-        Unknown columns, non-numeric values, irregular or missing times.
+        No rows, unknown columns, non-numeric values, irregular or missing times.
     """
     source = str(path)
     df = read_table(path)
+    if df.empty:
+        shown = ", ".join(map(str, list(df.columns)[:12]))
+        raise DataFileError(
+            source, "rows", 0, f"the file has no rows of data (only the columns {shown})"
+        )
     if time_col is not None:
         interval = _interval(df, time_col, source)
     elif ts is not None and ts > 0:

@@ -104,3 +104,21 @@ def test_bad_data_gets_one_line(
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1
     assert expect in err[0]
+
+
+@pytest.mark.parametrize(
+    "args",
+    [["--ts", "6"], ["--time-col", "time"]],
+    ids=["ts", "time-col"],
+)
+def test_a_header_only_csv_is_one_line(
+    tmp_path: Path, args: list[str], capsys: pytest.CaptureFixture[str]
+) -> None:
+    """A CSV with its columns but no rows is refused in one line saying it has no rows."""
+    path = tmp_path / "header.csv"
+    frame(30).head(0).to_csv(path, index=False)
+    assert main(["fit", str(path), "--mv", "TIC-101.OP", "--pv", "TIC-101.PV", *args]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1
+    assert err[0].startswith("stepagent: ")
+    assert "no rows" in err[0]
