@@ -17,9 +17,14 @@ import pandas as pd
 
 from agent.errors import DataFileError
 
-__all__ = ["Records", "read_records", "read_table"]
+__all__ = ["MAX_CSV_BYTES", "Records", "read_records", "read_table"]
 
 FloatArray = npt.NDArray[np.float64]
+
+# Largest CSV read, bytes. pandas needs several times a CSV's size in memory while it
+# parses it; a 500 MB export ran out of memory after 14 s. Parquet is not capped: typed
+# and compressed, the same data is several times smaller and reads without a parser.
+MAX_CSV_BYTES = 200 * 1024 * 1024
 
 
 @dataclass(frozen=True)
@@ -41,20 +46,41 @@ class Records:
     ts: float
 
 
+def _is_parquet(path: Path) -> bool:
+    return path.suffix.lower() in (".parquet", ".pq")
+
+
+def _check_csv_size(path: Path) -> None:
+    """Refuse a CSV above :data:`MAX_CSV_BYTES` before reading a byte of it."""
+    size = path.stat().st_size
+    if size > MAX_CSV_BYTES:
+        mb = 1024 * 1024
+        raise DataFileError(
+            str(path),
+            "",
+            f"{size / mb:.0f} MB",
+            f"above the limit of {MAX_CSV_BYTES / mb:g} MB for a CSV file; "
+            "convert it to parquet, or export a shorter time window or fewer columns",
+        )
+
+
 def read_table(path: Path) -> pd.DataFrame:
     """Read a CSV or parquet file (by its suffix).
+
+    A CSV above :data:`MAX_CSV_BYTES` is refused unread.
 
     Raises
     ------
     DataFileError
-        When the file is missing or cannot be parsed.
+        When the file is missing, too large, or cannot be parsed.
     """
     source = str(path)
     if not path.is_file():
         raise DataFileError(source, "", source, "no such file")
     try:
-        if path.suffix.lower() in (".parquet", ".pq"):
+        if _is_parquet(path):
             return pd.read_parquet(path)
+        _check_csv_size(path)
         return pd.read_csv(path)
     except (ValueError, OSError, pd.errors.ParserError) as exc:
         reason = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
