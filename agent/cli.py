@@ -11,6 +11,7 @@ import argparse
 import asyncio
 import contextlib
 import logging
+import math
 import os
 import signal
 import sys
@@ -18,7 +19,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from agent.errors import StepAgentError
+from agent.errors import ConfigError, StepAgentError
 from agent.logs import configure_logging
 from agent.settings import Settings, load_settings
 
@@ -89,6 +90,28 @@ def _build_parser() -> argparse.ArgumentParser:
     demo = sub.add_parser("demo", help="the whole job on the simulated fired heater")
     demo.add_argument("--out", type=Path, help="where the run directories go")
     return parser
+
+
+# Numeric options that must be finite and > 0: (attribute, flag, unit).
+_POSITIVE_OPTIONS = (
+    ("valid_for", "--valid-for", "hours"),
+    ("ts", "--ts", "seconds"),
+    ("speed", "--speed", "plant seconds per wall second"),
+)
+
+
+def _check_options(args: argparse.Namespace) -> None:
+    """Refuse a NaN, infinite, zero or negative number option before anything starts.
+
+    Raises
+    ------
+    ConfigError
+        Naming the option, its value and why.
+    """
+    for attr, flag, unit in _POSITIVE_OPTIONS:
+        value = getattr(args, attr, None)
+        if value is not None and not (math.isfinite(value) and value > 0.0):
+            raise ConfigError("command line", flag, value, f"must be a positive number of {unit}")
 
 
 def dcs_client(plan: Any, settings: Settings) -> Any:
@@ -463,6 +486,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     """
     args = _build_parser().parse_args(argv)
     try:
+        _check_options(args)
         settings = load_settings()
         configure_logging(settings.log_format, settings.log_level)
         if args.command == "sim":

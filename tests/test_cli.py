@@ -79,3 +79,14 @@ def test_secret_users_are_never_shown(
     captured = capsys.readouterr()
     assert "alice" in captured.out
     assert "hunter2" not in captured.out + captured.err
+
+
+def test_a_bad_speed_is_refused_before_anything_is_written(
+    capsys: pytest.CaptureFixture[str], data_dir: Path
+) -> None:
+    """--speed nan is one line naming --speed, and no credentials or certificate are made."""
+    assert main(["sim", "--once", "--port", str(free_port()), "--speed", "nan"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1
+    assert "--speed" in err[0]
+    assert not data_dir.exists()

@@ -142,3 +142,18 @@ def test_a_csv_above_the_size_limit_is_refused_before_reading(
     assert len(err) == 1
     assert "above the limit" in err[0]
     assert "parquet" in err[0]
+
+
+@pytest.mark.parametrize("ts", ["nan", "-6", "0"])
+def test_a_bad_sample_interval_names_ts(
+    tmp_path: Path, ts: str, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """--ts that is not a positive number of seconds is one line naming --ts and the value."""
+    path = tmp_path / "export.csv"
+    frame(300).to_csv(path, index=False)
+    assert main(["fit", str(path), "--mv", "TIC-101.OP", "--pv", "TIC-101.PV", "--ts", ts]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1
+    assert "--ts" in err[0]
+    assert ts in err[0]
+    assert "positive" in err[0]

@@ -70,6 +70,29 @@ def test_a_plan_not_approved_at_the_prompt_is_not_run(
     assert not (data_dir / "runs").exists()
 
 
+@pytest.mark.parametrize("hours", ["nan", "-1", "0", "inf"])
+def test_a_bad_approval_lifetime_is_refused_before_anything(
+    tmp_path: Path,
+    hours: str,
+    data_dir: Path,
+    capsys: pytest.CaptureFixture[str],
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """--valid-for that is not a positive number of hours is one line, before the prompt."""
+
+    def never(*_args: object) -> object:
+        raise AssertionError("went on past the arguments")
+
+    monkeypatch.setattr("builtins.input", never)
+    monkeypatch.setattr("agent.cli.dcs_client", never)
+    args = ["run", str(_plan(tmp_path)), "--approve-as", "me", "--valid-for", hours]
+    assert main(args) == 2
+    line = _one_line(capsys.readouterr().err)
+    assert "--valid-for" in line
+    assert hours in line
+    assert not (data_dir / "runs").exists()
+
+
 def test_a_server_that_is_not_there_is_one_line(
     tmp_path: Path, data_dir: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
