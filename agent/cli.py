@@ -17,11 +17,14 @@ import signal
 import sys
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-from agent.errors import ConfigError, StepAgentError
+from agent.errors import ConfigError, SettingsError, StepAgentError
 from agent.logs import configure_logging
 from agent.settings import Settings, load_settings
+
+if TYPE_CHECKING:
+    from pydantic import SecretStr
 
 __all__ = ["main"]
 
@@ -114,6 +117,32 @@ def _check_options(args: argparse.Namespace) -> None:
             raise ConfigError("command line", flag, value, f"must be a positive number of {unit}")
 
 
+def _opcua_password(plan: Any, settings: Settings) -> SecretStr | None:
+    """The password of the plan's OPC UA user, from settings.
+
+    Returns
+    -------
+    SecretStr or None
+        The password, or ``None`` when the plan logs in anonymously.
+
+    Raises
+    ------
+    SettingsError
+        When the plan names a user and ``STEPAGENT_OPCUA_PASSWORD`` is not set, so the
+        server is never asked to check an empty password.
+    """
+    user = plan.server.username
+    if user is not None and settings.opcua_password is None:
+        raise SettingsError(
+            "environment",
+            "STEPAGENT_OPCUA_PASSWORD",
+            None,
+            f"not set, and plan {plan.name!r} logs in as user {user!r}: "
+            "set it in the environment or .env",
+        )
+    return settings.opcua_password if user is not None else None
+
+
 def dcs_client(plan: Any, settings: Settings) -> Any:
     """A DCS client for a plan's server, credentials from settings."""
     from agent.dcs.client import DcsClient
@@ -125,7 +154,7 @@ def dcs_client(plan: Any, settings: Settings) -> Any:
         policy=srv.policy,
         mode=srv.mode,
         username=srv.username,
-        password=settings.opcua_password,
+        password=_opcua_password(plan, settings),
         pki_dir=settings.data_dir / "pki",
         server_certificate=srv.server_certificate,
         trust_on_first_use=srv.trust_on_first_use,
@@ -380,12 +409,13 @@ async def _clock_for(dcs: Any, lockstep: bool) -> Any:
     return WallClock()
 
 
-def _approve_interactively(args: argparse.Namespace) -> Any:
+def _approve_interactively(args: argparse.Namespace, settings: Settings) -> Any:
     """Load the plan, show it, and have the operator approve it (before any connection)."""
     from agent.errors import GuardRefusedError
     from agent.plan import load_plan
 
     plan = load_plan(args.plan)
+    _opcua_password(plan, settings)  # a missing password is said before the approval
     print(_plan_card(plan))
     if not args.yes:
         try:
@@ -499,7 +529,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         elif args.command == "check":
             return asyncio.run(_run_check(args, settings))
         elif args.command == "run":
-            plan = _approve_interactively(args)
+            plan = _approve_interactively(args, settings)
             return asyncio.run(_run_run(args, settings, plan))
         elif args.command == "recover":
             return asyncio.run(_run_recover(args, settings))

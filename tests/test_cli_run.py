@@ -107,6 +107,32 @@ def test_a_server_that_is_not_there_is_one_line(
     assert not (data_dir / "runs").exists()
 
 
+@pytest.mark.parametrize("command", [["check"], ["run", "--approve-as", "me", "--yes"]])
+def test_an_unset_password_is_named_before_connecting(
+    tmp_path: Path,
+    command: list[str],
+    data_dir: Path,
+    capsys: pytest.CaptureFixture[str],
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """A plan with a user and no STEPAGENT_OPCUA_PASSWORD names both; nothing connects."""
+    monkeypatch.delenv("STEPAGENT_OPCUA_PASSWORD", raising=False)
+    endpoint = f"opc.tcp://127.0.0.1:{free_port()}/stepagent/sim"
+    plan = _plan(
+        tmp_path,
+        endpoint=endpoint,
+        policy="Basic256Sha256",
+        mode="SignAndEncrypt",
+        username="operator",
+    )
+    assert main([command[0], str(plan), *command[1:]]) == 2
+    line = _one_line(capsys.readouterr().err)
+    assert "STEPAGENT_OPCUA_PASSWORD" in line
+    assert "'operator'" in line
+    assert "cannot connect" not in line
+    assert not data_dir.exists()
+
+
 async def _agent(tmp_path: Path, *args: str, password: str | None = None) -> tuple[int, str]:
     env = {**os.environ, "STEPAGENT_DATA_DIR": str(tmp_path / "data")}
     if password is not None:
