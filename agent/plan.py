@@ -16,7 +16,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationInfo, field_validator, model_validator
 
 from agent.errors import PlanError
 from agent.identify.models import ProcessModel
@@ -36,15 +36,31 @@ class _Strict(BaseModel):
 
 
 class ServerPlan(_Strict):
-    """Where the DCS is and how to talk to it (the password comes from settings)."""
+    """Where the DCS is and how to talk to it (the password comes from settings).
+
+    A username needs a secure policy: with policy None the password would cross the
+    network in clear. Anonymous access (``username: null``) is the None policy's only
+    login, for the loopback simulation.
+    """
 
     endpoint: str = "opc.tcp://127.0.0.1:4840/stepagent/sim"
     namespace_uri: str = "urn:stepagent:sim"
     policy: Literal["Basic256Sha256", "Aes256Sha256RsaPss", "None"] = "Basic256Sha256"
     mode: Literal["Sign", "SignAndEncrypt", "None"] = "SignAndEncrypt"
-    username: str | None = "operator"
+    username: str | None = Field(default="operator", validate_default=True)
     server_certificate: Path | None = None
     trust_on_first_use: bool = False
+
+    @field_validator("username")
+    @classmethod
+    def _no_password_in_clear(cls, username: str | None, info: ValidationInfo) -> str | None:
+        # Only for the None/None pair: a mismatched pair is reported by _consistent.
+        if username is not None and info.data.get("policy") == info.data.get("mode") == "None":
+            raise ValueError(
+                "a user logs in with a password, which policy None would send in clear; "
+                "choose Basic256Sha256 or Aes256Sha256RsaPss, or username: null (anonymous)"
+            )
+        return username
 
     @model_validator(mode="after")
     def _consistent(self) -> ServerPlan:

@@ -65,8 +65,27 @@ CASES = [
         "server",
         "policy None",
     ),
+    (
+        "username in clear",
+        lambda d: d["server"].update(policy="None", mode="None", username="operator"),
+        "server.username",
+        "in clear",
+    ),
+    (
+        "default username in clear",
+        lambda d: d["server"].update(policy="None", mode="None"),
+        "server.username",
+        "in clear",
+    ),
     ("mode clash", lambda d: d["required_modes"].update({"TIC-101": "AUTO"}), "", "required_modes"),
 ]
+
+
+def test_anonymous_on_the_none_policy_is_a_valid_plan() -> None:
+    """Policy None with username None (the test harnesses' server) still validates."""
+    data = copy.deepcopy(base())
+    data["server"].update(policy="None", mode="None", username=None)
+    assert parse_plan(data, "plan.yaml").server.username is None
 
 
 @pytest.mark.parametrize(("name", "mutate", "field", "why"), CASES, ids=[c[0] for c in CASES])
