@@ -297,8 +297,10 @@ def _run_fit(args: argparse.Namespace) -> None:
 
 async def _run_sim(args: argparse.Namespace, settings: Settings) -> None:
     from agent.sim import NAMESPACE_URI, Plant, SimServer, load_plant_file
-    from agent.sim.security import ensure_users
+    from agent.sim.security import check_insecure_host, ensure_users
 
+    if args.allow_insecure:
+        check_insecure_host(args.host)  # before the credentials file is written
     plant = Plant(load_plant_file(args.plant or _default_plant(settings)))
     users, cred_file = ensure_users(settings.sim_users, settings.data_dir)
     server = SimServer(

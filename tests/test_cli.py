@@ -90,3 +90,17 @@ def test_a_bad_speed_is_refused_before_anything_is_written(
     assert len(err) == 1
     assert "--speed" in err[0]
     assert not data_dir.exists()
+
+
+def test_sim_insecure_beyond_loopback_is_one_line_and_nothing_written(
+    capsys: pytest.CaptureFixture[str], data_dir: Path
+) -> None:
+    """--allow-insecure with --host 0.0.0.0 is one line, exit 2, and no credentials made."""
+    args = ["sim", "--once", "--allow-insecure", "--host", "0.0.0.0", "--port", str(free_port())]
+    assert main(args) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1
+    assert err[0].startswith("stepagent: ")
+    assert "0.0.0.0" in err[0]
+    assert "loopback" in err[0]
+    assert not data_dir.exists()

@@ -4,13 +4,15 @@ The default serves Basic256Sha256 and Aes256Sha256RsaPss in Sign and SignAndEncr
 with username/password users and anonymous refused. The server's certificate and key
 are generated on first start into ``DATA_DIR/sim/pki``. When no users are configured,
 one user ``operator`` is created with a random password stored (mode 0600) in
-``DATA_DIR/sim/credentials.json``; its path, never the password, is logged.
+``DATA_DIR/sim/credentials.json``; its path, never the password, is logged. The
+insecure endpoint (None policy, anonymous access) listens on loopback only.
 """
 
 from __future__ import annotations
 
 import asyncio
 import hmac
+import ipaddress
 import json
 import os
 import secrets
@@ -24,12 +26,16 @@ from asyncua.crypto.permission_rules import User, UserRole
 from cryptography.x509.oid import ExtendedKeyUsageOID
 from pydantic import SecretStr
 
+from agent.errors import SimulationError
+
 __all__ = [
     "INSECURE_POLICIES",
     "SECURE_POLICIES",
     "PasswordUserManager",
+    "check_insecure_host",
     "ensure_certificate",
     "ensure_users",
+    "is_loopback",
 ]
 
 SECURE_POLICIES = [
@@ -39,6 +45,38 @@ SECURE_POLICIES = [
     ua.SecurityPolicyType.Aes256Sha256RsaPss_SignAndEncrypt,
 ]
 INSECURE_POLICIES = [ua.SecurityPolicyType.NoSecurity]
+
+
+def is_loopback(host: str) -> bool:
+    """Whether a listening address is loopback: 127.0.0.0/8, ``::1`` or ``localhost``.
+
+    Parameters
+    ----------
+    host
+        An IP address or a host name, as given to ``--host``.
+    """
+    if host.lower() == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:  # another host name: not known to stay on this machine
+        return False
+
+
+def check_insecure_host(host: str) -> None:
+    """Refuse to serve the None policy and anonymous access beyond loopback.
+
+    Raises
+    ------
+    SimulationError
+        When ``host`` is not a loopback address (see :func:`is_loopback`).
+    """
+    if not is_loopback(host):
+        raise SimulationError(
+            f"the insecure endpoint (None policy, anonymous access) is served on loopback "
+            f"only (127.0.0.0/8, ::1, localhost), not on host {host!r}: anyone on that "
+            "network could read and write the plant without a password"
+        )
 
 
 class PasswordUserManager:

@@ -47,6 +47,7 @@ from agent.sim.security import (
     INSECURE_POLICIES,
     SECURE_POLICIES,
     PasswordUserManager,
+    check_insecure_host,
     ensure_certificate,
 )
 from agent.sim.units import eu_information
@@ -134,7 +135,7 @@ class SimServer:
     speed
         Free-running speed factor: plant seconds per wall second (ignored in lockstep).
     allow_insecure
-        Add the None security policy and anonymous access (loopback development only).
+        Add the None security policy and anonymous access (loopback ``host`` only).
     users
         ``{name: password}`` for the username/password user manager.
     pki_dir
@@ -155,6 +156,8 @@ class SimServer:
     ) -> None:
         if not (math.isfinite(speed) and speed > 0.0):
             raise SimulationError(f"speed must be > 0, got {speed!r}")
+        if allow_insecure:
+            check_insecure_host(host)
         if not allow_insecure and pki_dir is None:
             raise SimulationError("a secure server needs pki_dir for its certificate")
         if not allow_insecure and not users:
