@@ -9,7 +9,8 @@ continuation points. asyncua's status-code errors become
 :class:`~agent.errors.TransportError`.
 
 Security: Basic256Sha256 or Aes256Sha256RsaPss in Sign or SignAndEncrypt, user and
-password; the client certificate is generated once into ``DATA_DIR/pki``; the server's
+password; the client certificate is generated once into ``DATA_DIR/pki`` (0700, the
+key 0600); the server's
 certificate must match one in ``DATA_DIR/pki/trusted`` (or the plan's file), unless the
 plan allows trust on first use, which stores it there. The None policy only when the
 plan says so.
@@ -20,7 +21,6 @@ from __future__ import annotations
 import asyncio
 import hashlib
 import math
-import socket
 from collections.abc import Awaitable, Callable, Sequence
 from dataclasses import dataclass
 from datetime import datetime
@@ -30,11 +30,10 @@ from typing import Any, Self
 
 from asyncua import Client, ua
 from asyncua.crypto import security_policies
-from asyncua.crypto.cert_gen import setup_self_signed_certificate
 from asyncua.ua import uaerrors
-from cryptography.x509.oid import ExtendedKeyUsageOID
 from pydantic import SecretStr
 
+from agent.dcs.pki import APP_URI, ensure_client_certificate
 from agent.errors import PlantRejectedError, TransportError
 from agent.logs import get_logger
 
@@ -49,7 +48,6 @@ _MODES = {
     "Sign": ua.MessageSecurityMode.Sign,
     "SignAndEncrypt": ua.MessageSecurityMode.SignAndEncrypt,
 }
-APP_URI = "urn:stepagent:agent"
 
 
 @dataclass(frozen=True)
@@ -270,17 +268,7 @@ class DcsClient:
     async def _client_certificate(self) -> tuple[Path, Path]:
         if self._pki is None:
             raise TransportError("a secure connection needs a PKI directory for its certificate")
-        await asyncio.to_thread(self._pki.mkdir, parents=True, exist_ok=True)
-        cert, key = self._pki / "client-cert.der", self._pki / "client-key.pem"
-        await setup_self_signed_certificate(
-            key,
-            cert,
-            APP_URI,
-            socket.gethostname(),
-            [ExtendedKeyUsageOID.CLIENT_AUTH],
-            {"commonName": "stepagent"},
-        )
-        return cert, key
+        return await ensure_client_certificate(self._pki, APP_URI)
 
     async def _trusted_server_certificate(self) -> bytes:
         """The server's certificate from its endpoints, if it is on the trust list."""
