@@ -11,6 +11,8 @@ caller (the CLI, the service) can catch one type and print one clear message::
     │   └── SettingsError           STEPAGENT_* environment or .env
     ├── DcsError                    talking to the DCS / OPC UA server
     │   ├── TransportError          the connection failed, timed out or was lost
+    │   │   └── ServerCertificateError  the server's certificate is not trusted, not valid
+    │   │                               now, or names another application
     │   └── PlantRejectedError      the server answered with a bad status code
     ├── GuardRefusedError           the guard refused a write before it was sent
     │   └── OperatorTookOverError   the MV or the mode is no longer what the agent set
@@ -37,6 +39,7 @@ __all__ = [
     "PlanError",
     "PlantFileError",
     "PlantRejectedError",
+    "ServerCertificateError",
     "SettingsError",
     "SignalDesignError",
     "SimulationError",
@@ -98,6 +101,15 @@ class DcsError(StepAgentError):
 
 class TransportError(DcsError):
     """The connection to the OPC UA server failed, timed out or was lost."""
+
+
+class ServerCertificateError(TransportError):
+    """The server's certificate cannot be used: not trusted, expired or not yet valid, or
+    issued for another application URI than the server announces.
+
+    A :class:`TransportError`, so every caller of ``connect`` handles it as a connection
+    that could not be made.
+    """
 
 
 class PlantRejectedError(DcsError):

@@ -9,21 +9,21 @@ continuation points. asyncua's status-code errors become
 :class:`~agent.errors.TransportError`.
 
 Security: Basic256Sha256 or Aes256Sha256RsaPss in Sign or SignAndEncrypt, user and
-password; the client certificate is generated once into ``DATA_DIR/pki`` (0700, the
-key 0600); the server's
-certificate must match one in ``DATA_DIR/pki/trusted`` (or the plan's file), unless the
-plan allows trust on first use, which stores it there. The None policy only when the
-plan says so.
+password; the client key and certificate are generated once into ``DATA_DIR/pki``
+(0700, the key 0600); the server's certificate must match one in
+``DATA_DIR/pki/trusted`` (or the plan's file), unless the plan allows trust on first
+use, which stores it there once the login succeeded. Either way it must be valid now
+and name the endpoint's application URI (see :mod:`agent.dcs.pki`). The None policy
+only when the plan says so.
 """
 
 from __future__ import annotations
 
 import asyncio
-import hashlib
 import math
 from collections.abc import Awaitable, Callable, Sequence
 from dataclasses import dataclass
-from datetime import datetime
+from datetime import UTC, datetime
 from pathlib import Path
 from types import TracebackType
 from typing import Any, Self
@@ -33,7 +33,13 @@ from asyncua.crypto import security_policies
 from asyncua.ua import uaerrors
 from pydantic import SecretStr
 
-from agent.dcs.pki import APP_URI, ensure_client_certificate
+from agent.dcs.pki import (
+    APP_URI,
+    ServerTrust,
+    ensure_client_certificate,
+    store_trusted,
+    trust_server_certificate,
+)
 from agent.errors import PlantRejectedError, TransportError
 from agent.logs import get_logger
 
@@ -119,7 +125,8 @@ class DcsClient:
     server_certificate
         A server certificate file to trust besides the folder.
     trust_on_first_use
-        Store an unknown server certificate in the trusted folder instead of refusing.
+        Use an unknown (but valid) server certificate instead of refusing it, and store
+        it in the trusted folder once the login succeeded.
     node_ids
         Logical tag -> NodeId string overrides (default: the tag itself).
     timeout_s
@@ -168,14 +175,15 @@ class DcsClient:
         client = Client(self.endpoint, timeout=self._timeout)
         client.application_uri = APP_URI
         client.name = "stepagent"
+        trust: ServerTrust | None = None
         if self.policy != "None":
             cert, key = await self._client_certificate()
-            server_der = await self._trusted_server_certificate()
+            trust = await self._server_trust()
             await client.set_security(
                 _POLICIES[self.policy],
                 str(cert),
                 str(key),
-                server_certificate=server_der,
+                server_certificate=trust.der,
                 mode=_MODES[self.mode],
             )
         if self._username is not None:
@@ -198,10 +206,14 @@ class DcsClient:
             ) from None
         except uaerrors.UaStatusCodeError as exc:
             raise TransportError(f"{self.endpoint}: session refused ({exc})") from None
+        except uaerrors.UaError as exc:  # e.g. another certificate in CreateSession
+            raise TransportError(f"{self.endpoint}: session refused ({exc})") from None
         except (OSError, TimeoutError, ConnectionError) as exc:
             raise TransportError(
                 f"{self.endpoint}: cannot connect ({exc or 'timed out'})"
             ) from None
+        if trust is not None:
+            await self._store_trust(client, trust)
         self._client = client
         self.lost.clear()
         try:
@@ -270,8 +282,8 @@ class DcsClient:
             raise TransportError("a secure connection needs a PKI directory for its certificate")
         return await ensure_client_certificate(self._pki, APP_URI)
 
-    async def _trusted_server_certificate(self) -> bytes:
-        """The server's certificate from its endpoints, if it is on the trust list."""
+    async def _offered_endpoint(self) -> ua.EndpointDescription:
+        """The server's endpoint for this policy and mode, from GetEndpoints."""
         probe = Client(self.endpoint, timeout=self._timeout)
         try:
             async with asyncio.timeout(self._timeout * 2):
@@ -296,26 +308,36 @@ class DcsClient:
             raise TransportError(
                 f"{self.endpoint}: no endpoint with {self.policy}/{self.mode} (offered: {offered})"
             )
-        der: bytes = match[0].ServerCertificate
-        fingerprint = hashlib.sha256(der).hexdigest()
+        return match[0]
+
+    async def _server_trust(self) -> ServerTrust:
+        """The server's certificate, if trusted (or new and trusted on first use) and valid."""
+        endpoint = await self._offered_endpoint()
         assert self._pki is not None  # _client_certificate ran first
-        trusted_dir = self._pki / "trusted"
-        known = (
-            {p.read_bytes() for p in trusted_dir.glob("*.der")} if trusted_dir.is_dir() else set()
-        )
-        if self._server_cert_file is not None:
-            known.add(self._server_cert_file.read_bytes())
-        if der in known:
-            return der
-        if self._tofu:
-            trusted_dir.mkdir(parents=True, exist_ok=True)
-            (trusted_dir / f"{fingerprint[:16]}.der").write_bytes(der)
-            _log.warning("server certificate trusted on first use", sha256=fingerprint)
-            return der
-        raise TransportError(
-            f"{self.endpoint}: server certificate not trusted (SHA-256 {fingerprint}); put it "
-            f"in {trusted_dir} or set trust_on_first_use in the plan"
-        )
+        try:
+            return await asyncio.to_thread(
+                trust_server_certificate,
+                endpoint.ServerCertificate,
+                endpoint.Server.ApplicationUri,
+                self._pki / "trusted",
+                extra=self._server_cert_file,
+                tofu=self._tofu,
+                now=datetime.now(UTC),  # certificates carry real dates: the wall clock
+            )
+        except TransportError as exc:
+            raise type(exc)(f"{self.endpoint}: {exc}") from None
+
+    async def _store_trust(self, client: Client, trust: ServerTrust) -> None:
+        """Store a certificate trusted on first use, now that the login succeeded."""
+        try:
+            await asyncio.to_thread(store_trusted, trust)
+        except OSError as exc:
+            async with asyncio.timeout(self._timeout):
+                await client.disconnect()
+            raise TransportError(
+                f"{self.endpoint}: cannot store the server certificate in {trust.store} "
+                f"({exc.strerror or exc})"
+            ) from None
 
     # ------------------------------------------------------------------ reads
     def node(self, tag: str) -> ua.NodeId:
