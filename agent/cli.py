@@ -11,16 +11,20 @@ import argparse
 import asyncio
 import contextlib
 import logging
+import math
 import os
 import signal
 import sys
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-from agent.errors import StepAgentError
+from agent.errors import ConfigError, SettingsError, StepAgentError
 from agent.logs import configure_logging
 from agent.settings import Settings, load_settings
+
+if TYPE_CHECKING:
+    from pydantic import SecretStr
 
 __all__ = ["main"]
 
@@ -106,6 +110,54 @@ def _build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+# Numeric options that must be finite and > 0: (attribute, flag, unit).
+_POSITIVE_OPTIONS = (
+    ("valid_for", "--valid-for", "hours"),
+    ("ts", "--ts", "seconds"),
+    ("speed", "--speed", "plant seconds per wall second"),
+)
+
+
+def _check_options(args: argparse.Namespace) -> None:
+    """Refuse a NaN, infinite, zero or negative number option before anything starts.
+
+    Raises
+    ------
+    ConfigError
+        Naming the option, its value and why.
+    """
+    for attr, flag, unit in _POSITIVE_OPTIONS:
+        value = getattr(args, attr, None)
+        if value is not None and not (math.isfinite(value) and value > 0.0):
+            raise ConfigError("command line", flag, value, f"must be a positive number of {unit}")
+
+
+def _opcua_password(plan: Any, settings: Settings) -> SecretStr | None:
+    """The password of the plan's OPC UA user, from settings.
+
+    Returns
+    -------
+    SecretStr or None
+        The password, or ``None`` when the plan logs in anonymously.
+
+    Raises
+    ------
+    SettingsError
+        When the plan names a user and ``STEPAGENT_OPCUA_PASSWORD`` is not set, so the
+        server is never asked to check an empty password.
+    """
+    user = plan.server.username
+    if user is not None and settings.opcua_password is None:
+        raise SettingsError(
+            "environment",
+            "STEPAGENT_OPCUA_PASSWORD",
+            None,
+            f"not set, and plan {plan.name!r} logs in as user {user!r}: "
+            "set it in the environment or .env",
+        )
+    return settings.opcua_password if user is not None else None
+
+
 def dcs_client(plan: Any, settings: Settings) -> Any:
     """A DCS client for a plan's server, credentials from settings."""
     from agent.dcs.client import DcsClient
@@ -117,7 +169,7 @@ def dcs_client(plan: Any, settings: Settings) -> Any:
         policy=srv.policy,
         mode=srv.mode,
         username=srv.username,
-        password=settings.opcua_password,
+        password=_opcua_password(plan, settings),
         pki_dir=settings.data_dir / "pki",
         server_certificate=srv.server_certificate,
         trust_on_first_use=srv.trust_on_first_use,
@@ -260,8 +312,10 @@ def _run_fit(args: argparse.Namespace) -> None:
 
 async def _run_sim(args: argparse.Namespace, settings: Settings) -> None:
     from agent.sim import NAMESPACE_URI, Plant, SimServer, load_plant_file
-    from agent.sim.security import ensure_users
+    from agent.sim.security import check_insecure_host, ensure_users
 
+    if args.allow_insecure:
+        check_insecure_host(args.host)  # before the credentials file is written
     plant = Plant(load_plant_file(args.plant or _default_plant(settings)))
     users, cred_file = ensure_users(settings.sim_users, settings.data_dir)
     server = SimServer(
@@ -536,6 +590,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     """
     args = _build_parser().parse_args(argv)
     try:
+        _check_options(args)
         settings = load_settings()
         configure_logging(settings.log_format, settings.log_level)
         if args.command == "sim":
@@ -553,6 +608,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             from agent.plan import load_plan
 
             plan = load_plan(args.plan)
+            _opcua_password(plan, settings)  # a missing password is said before the approval
             if args.approve_as is not None:
                 _confirm(plan, args.approve_as, args.yes)
             return asyncio.run(_run_run(args, settings, plan))

@@ -11,7 +11,9 @@ caller (the CLI, the service) can catch one type and print one clear message::
     │   └── SettingsError           STEPAGENT_* environment or .env
     ├── DcsError                    talking to the DCS / OPC UA server
     │   ├── TransportError          the connection failed, timed out or was lost
-    │   │   └── WriteUnconfirmedError  a write was sent but its outcome is unknown
+    │   │   ├── WriteUnconfirmedError  a write was sent but its outcome is unknown
+    │   │   └── ServerCertificateError  the server's certificate is not trusted, not valid
+    │   │                               now, or names another application
     │   └── PlantRejectedError      the server answered with a bad status code
     ├── GuardRefusedError           the guard refused a write before it was sent
     │   ├── OperatorTookOverError   the MV or the mode is no longer what the agent set
@@ -21,6 +23,7 @@ caller (the CLI, the service) can catch one type and print one clear message::
     │   └── ApprovalError           no valid, signed approval covers this plan
     ├── RecordError                 the run's journal or data file could not be written
     ├── SignalDesignError           a test signal cannot be designed inside the limits
+    ├── IdentificationError         the records cannot be fitted as asked (also a ValueError)
     └── SimulationError             the simulated plant was asked something impossible
 
 "Refused by the guard", "rejected by the plant" and "transport failed" are kept apart
@@ -38,12 +41,14 @@ __all__ = [
     "DataFileError",
     "DcsError",
     "GuardRefusedError",
+    "IdentificationError",
     "LeaseError",
     "OperatorTookOverError",
     "PlanError",
     "PlantFileError",
     "PlantRejectedError",
     "RecordError",
+    "ServerCertificateError",
     "SettingsError",
     "SignalDesignError",
     "SimulationError",
@@ -136,6 +141,15 @@ class WriteUnconfirmedError(TransportError):
         super().__init__(f"{node}: write of {value:g} not confirmed ({reason})")
 
 
+class ServerCertificateError(TransportError):
+    """The server's certificate cannot be used: not trusted, expired or not yet valid, or
+    issued for another application URI than the server announces.
+
+    A :class:`TransportError`, so every caller of ``connect`` handles it as a connection
+    that could not be made.
+    """
+
+
 class PlantRejectedError(DcsError):
     """The OPC UA server answered a request with a bad status code.
 
@@ -189,6 +203,14 @@ class RecordError(StepAgentError):
 
 class SignalDesignError(StepAgentError):
     """A test signal cannot be designed within the approved envelope; says why."""
+
+
+class IdentificationError(StepAgentError, ValueError):
+    """The records cannot be fitted as asked (too short, no movement, bad shapes or values).
+
+    Also a :class:`ValueError`, as it was before it joined the tree, so callers that
+    catch ``ValueError`` around the pure numerics keep working.
+    """
 
 
 class SimulationError(StepAgentError):

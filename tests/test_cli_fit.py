@@ -75,6 +75,7 @@ def test_fit_summary_is_readable(tmp_path: Path, capsys: pytest.CaptureFixture[s
         ("text", ["--mv", "TIC-101.OP", "--pv", "TIC-101.PV", "--ts", "6"], "not numeric"),
         ("gap", ["--mv", "TIC-101.OP", "--pv", "TIC-101.PV", "--time-col", "time"], "irregular"),
         ("flat", ["--mv", "TIC-101.OP", "--pv", "TIC-101.PV", "--ts", "6"], "never moves"),
+        ("huge", ["--mv", "TIC-101.OP", "--pv", "TIC-101.PV", "--ts", "6"], "1e+202"),
     ],
 )
 def test_bad_data_gets_one_line(
@@ -84,7 +85,8 @@ def test_bad_data_gets_one_line(
     expect: str,
     capsys: pytest.CaptureFixture[str],
 ) -> None:
-    """Missing files, unknown columns, text, irregular times, no movement: one line, exit 2."""
+    """Missing files, unknown columns, text, irregular times, no movement, absurd values:
+    one line, exit 2."""
     path = tmp_path / "data.csv"
     df = frame(300)
     if write == "text":
@@ -94,9 +96,64 @@ def test_bad_data_gets_one_line(
         df = df.drop(index=range(100, 110))
     elif write == "flat":
         df["TIC-101.OP"] = 50.0
+    elif write == "huge":
+        df.loc[150, "TIC-101.PV"] = 1e202
     if write is not None:
         df.to_csv(path, index=False)
     assert main(["fit", str(path), *args]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1
     assert expect in err[0]
+
+
+@pytest.mark.parametrize(
+    "args",
+    [["--ts", "6"], ["--time-col", "time"]],
+    ids=["ts", "time-col"],
+)
+def test_a_header_only_csv_is_one_line(
+    tmp_path: Path, args: list[str], capsys: pytest.CaptureFixture[str]
+) -> None:
+    """A CSV with its columns but no rows is refused in one line saying it has no rows."""
+    path = tmp_path / "header.csv"
+    frame(30).head(0).to_csv(path, index=False)
+    assert main(["fit", str(path), "--mv", "TIC-101.OP", "--pv", "TIC-101.PV", *args]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1
+    assert err[0].startswith("stepagent: ")
+    assert "no rows" in err[0]
+
+
+def test_a_csv_above_the_size_limit_is_refused_before_reading(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """A CSV larger than the cap is refused in one line naming the limit and parquet, unread."""
+    path = tmp_path / "export.csv"
+    frame(300).to_csv(path, index=False)
+    monkeypatch.setattr("agent.datafile.MAX_CSV_BYTES", 1000)
+
+    def never(*_args: object, **_kwargs: object) -> pd.DataFrame:
+        raise AssertionError("the file was read")
+
+    monkeypatch.setattr("agent.datafile.pd.read_csv", never)
+    args = ["fit", str(path), "--mv", "TIC-101.OP", "--pv", "TIC-101.PV", "--ts", "6"]
+    assert main(args) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1
+    assert "above the limit" in err[0]
+    assert "parquet" in err[0]
+
+
+@pytest.mark.parametrize("ts", ["nan", "-6", "0"])
+def test_a_bad_sample_interval_names_ts(
+    tmp_path: Path, ts: str, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """--ts that is not a positive number of seconds is one line naming --ts and the value."""
+    path = tmp_path / "export.csv"
+    frame(300).to_csv(path, index=False)
+    assert main(["fit", str(path), "--mv", "TIC-101.OP", "--pv", "TIC-101.PV", "--ts", ts]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1
+    assert "--ts" in err[0]
+    assert ts in err[0]
+    assert "positive" in err[0]

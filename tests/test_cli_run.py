@@ -77,6 +77,29 @@ def test_a_plan_not_approved_at_the_prompt_is_not_run(
     assert no_runs(data_dir / "runs")
 
 
+@pytest.mark.parametrize("hours", ["nan", "-1", "0", "inf"])
+def test_a_bad_approval_lifetime_is_refused_before_anything(
+    tmp_path: Path,
+    hours: str,
+    data_dir: Path,
+    capsys: pytest.CaptureFixture[str],
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """--valid-for that is not a positive number of hours is one line, before the prompt."""
+
+    def never(*_args: object) -> object:
+        raise AssertionError("went on past the arguments")
+
+    monkeypatch.setattr("builtins.input", never)
+    monkeypatch.setattr("agent.cli.dcs_client", never)
+    args = ["run", str(_plan(tmp_path)), "--approve-as", "me", "--valid-for", hours]
+    assert main(args) == 2
+    line = _one_line(capsys.readouterr().err)
+    assert "--valid-for" in line
+    assert hours in line
+    assert not (data_dir / "runs").exists()
+
+
 def test_a_server_that_is_not_there_is_one_line(
     tmp_path: Path, data_dir: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
@@ -89,6 +112,32 @@ def test_a_server_that_is_not_there_is_one_line(
     assert endpoint in line
     assert "cannot connect" in line
     assert no_runs(data_dir / "runs")
+
+
+@pytest.mark.parametrize("command", [["check"], ["run", "--approve-as", "me", "--yes"]])
+def test_an_unset_password_is_named_before_connecting(
+    tmp_path: Path,
+    command: list[str],
+    data_dir: Path,
+    capsys: pytest.CaptureFixture[str],
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """A plan with a user and no STEPAGENT_OPCUA_PASSWORD names both; nothing connects."""
+    monkeypatch.delenv("STEPAGENT_OPCUA_PASSWORD", raising=False)
+    endpoint = f"opc.tcp://127.0.0.1:{free_port()}/stepagent/sim"
+    plan = _plan(
+        tmp_path,
+        endpoint=endpoint,
+        policy="Basic256Sha256",
+        mode="SignAndEncrypt",
+        username="operator",
+    )
+    assert main([command[0], str(plan), *command[1:]]) == 2
+    line = _one_line(capsys.readouterr().err)
+    assert "STEPAGENT_OPCUA_PASSWORD" in line
+    assert "'operator'" in line
+    assert "cannot connect" not in line
+    assert not data_dir.exists()
 
 
 async def _agent(tmp_path: Path, *args: str, password: str | None = None) -> tuple[int, str]:

@@ -10,6 +10,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from agent import errors
 from agent.identify import FitOptions, IdentificationError, ProcessModel, fit
 
 from .signals import closed_loop_pi, prbs, steps
@@ -273,6 +274,8 @@ def test_warnings_name_their_causes() -> None:
         (np.zeros(50), {"mv": np.arange(40.0)}, "same length"),
         (np.full(50, np.nan), {"mv": np.arange(50.0)}, "NaN"),
         (np.zeros(50), {}, "at least one MV"),
+        (np.r_[np.zeros(49), 1e202], {"mv": np.arange(50.0)}, "PV.*sample 49.*1e\\+202"),
+        (np.zeros(50), {"mv": np.r_[np.arange(49.0), -1e160]}, "'mv'.*sample 49"),
     ],
 )
 def test_bad_records_are_refused_clearly(
@@ -281,6 +284,14 @@ def test_bad_records_are_refused_clearly(
     """Unusable records raise IdentificationError saying what is wrong."""
     with pytest.raises(IdentificationError, match=match):
         fit(y, inputs, TS)
+
+
+def test_identification_error_is_in_the_error_tree() -> None:
+    """IdentificationError is the one in agent.errors, a StepAgentError and still a ValueError."""
+    assert IdentificationError is errors.IdentificationError
+    assert issubclass(IdentificationError, errors.StepAgentError)
+    assert issubclass(IdentificationError, ValueError)
+    assert "IdentificationError" in (errors.__doc__ or "")
 
 
 @settings(max_examples=15, deadline=None, suppress_health_check=[HealthCheck.too_slow])
