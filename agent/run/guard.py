@@ -34,7 +34,9 @@ from typing import Protocol
 from agent.errors import (
     GuardRefusedError,
     OperatorTookOverError,
+    PlantRejectedError,
     RecordError,
+    TransportError,
     UnaccountedError,
     WriteUnconfirmedError,
 )
@@ -388,6 +390,9 @@ class Guard:
         self._note(IntentEvent(node, value, current, self._now(), returning), best_effort=returning)
         self._replaced[node] = current
         self._written.add(node)
+        # In flight from before it is sent until it is confirmed: a cancellation at any
+        # point in between (a stop, a sibling task failing) leaves both values the agent's.
+        self.in_flight[node] = (current, value)
         try:
             read_back = await self._gw.write(node, value)
         except WriteUnconfirmedError as exc:
@@ -399,6 +404,10 @@ class Guard:
             )
             _log.warning("write in flight", node=node, value=value, reason=exc.reason)
             raise
+        except (PlantRejectedError, TransportError):
+            del self.in_flight[node]  # refused by the plant, or never sent: not applied
+            raise
+        del self.in_flight[node]
         self.last[node] = read_back
         self._note(WrittenEvent(node, value, read_back, self._now()), best_effort=returning)
         return WriteRecord(node, value, current, read_back)
