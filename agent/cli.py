@@ -417,12 +417,13 @@ def _stop_on_signals(stop: asyncio.Event) -> None:
 
 
 async def _clock_for(dcs: Any, lockstep: bool) -> Any:
-    from agent.run.clock import WallClock
+    from agent.run.clock import LockstepClock, WallClock
 
     if lockstep:
-        from agent.dcs.simclock import lockstep_clock
+        from agent.dcs.simclock import simulation_advance
 
-        return await lockstep_clock(dcs)
+        sim = await simulation_advance(dcs)
+        return LockstepClock(sim.start, sim.advance)
     return WallClock()
 
 

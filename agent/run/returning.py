@@ -20,6 +20,7 @@ way back.
 
 from __future__ import annotations
 
+import asyncio
 import enum
 import math
 import time
@@ -52,6 +53,7 @@ __all__ = [
 ]
 
 _log = get_logger(__name__)
+WALL_BACKOFF_S = 1.0  # wall-clock wait between tries when the run's clock cannot move, s
 
 
 class ReturnStatus(enum.StrEnum):
@@ -305,11 +307,20 @@ class _Walk:
                 # Lost connection, a write in flight or no good value now: wait and try
                 # again (the deadline ends the attempts).
                 _log.warning("return step not taken; retrying", node=node, reason=str(exc))
-                await self.clock.sleep_until(self.clock.now() + timedelta(seconds=self.retry_s))
+                await self._wait()
             except DcsError as exc:
                 _log.error("return refused by the plant", node=node, reason=str(exc))
                 why = f"{node}: the plant refused the return write ({exc}); the operator must act"
                 return self._outcome(mv, ReturnStatus.FAILED, why)
+
+    async def _wait(self) -> None:
+        """Wait ``retry_s`` of the run's clock — or, when the clock itself cannot move (a
+        simulation's lockstep clock with its server away), a moment of wall time."""
+        try:
+            await self.clock.sleep_until(self.clock.now() + timedelta(seconds=self.retry_s))
+        except TransportError as exc:
+            _log.warning("the clock cannot move; waiting in wall time", reason=str(exc))
+            await asyncio.sleep(WALL_BACKOFF_S)
 
     async def _step(self, mv: MvPlan, initial: float) -> ReturnOutcome | None:
         """One step of the walk; the outcome once the MV needs no more."""

@@ -1,0 +1,90 @@
+"""The design's layering, enforced by walking the package (as python-control's
+kwargs_test walks its own): nothing imports upward, asyncua only at the two edges, the
+pure numerics free of event loops and settings, the write gateway reached only from the
+run."""
+
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+import pytest
+
+AGENT = Path(__file__).resolve().parents[1] / "agent"
+
+# Package -> packages of agent it must not import (directly, anywhere in it).
+FORBIDDEN: dict[str, set[str]] = {
+    "identify": {"signals", "plan", "checks", "dcs", "sim", "run", "export", "service", "cli"},
+    "signals": {"checks", "dcs", "sim", "run", "export", "service", "cli"},
+    "sim": {"checks", "dcs", "run", "export", "service", "cli"},
+    "dcs": {"checks", "sim", "run", "export", "service", "cli", "demo"},
+    "checks": {"sim", "run", "export", "service", "cli"},
+    "export": {"checks", "dcs", "sim", "run", "service", "cli"},
+    "run": {"sim", "service", "cli", "demo"},
+}
+PURE = {"identify", "signals"}  # no event loop, no OPC UA, no scheduler, no settings
+PURE_FORBIDDEN = {"asyncua", "apscheduler", "agent.settings"}
+ASYNCUA_ALLOWED = {"dcs", "sim"}
+
+
+def _imports(path: Path) -> list[str]:
+    out: list[str] = []
+    for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+        if isinstance(node, ast.Import):
+            out += [a.name for a in node.names]
+        elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+            out.append(node.module)
+    return out
+
+
+def _package(path: Path) -> str:
+    rel = path.relative_to(AGENT)
+    return rel.parts[0] if len(rel.parts) > 1 else rel.stem
+
+
+MODULES = sorted(AGENT.rglob("*.py"))
+
+
+@pytest.mark.parametrize("path", MODULES, ids=lambda p: str(p.relative_to(AGENT)))
+def test_no_module_imports_upward(path: Path) -> None:
+    """A module imports no package above its own in the design's layering."""
+    pkg = _package(path)
+    banned = FORBIDDEN.get(pkg, set())
+    wrong = [m for m in _imports(path) if m.startswith("agent.") and m.split(".")[1] in banned]
+    assert wrong == [], f"{path.relative_to(AGENT)} ({pkg}) imports {wrong}"
+
+
+@pytest.mark.parametrize("path", MODULES, ids=lambda p: str(p.relative_to(AGENT)))
+def test_asyncua_only_at_the_edges_and_the_numerics_pure(path: Path) -> None:
+    """asyncua is imported only in dcs (client) and sim (server); identify and signals
+    import no asyncua, apscheduler or settings."""
+    pkg = _package(path)
+    imports = _imports(path)
+    if pkg not in ASYNCUA_ALLOWED:
+        assert not [m for m in imports if m.split(".")[0] == "asyncua"], path
+    if pkg in PURE:
+        bad = [m for m in imports if any(m == f or m.startswith(f + ".") for f in PURE_FORBIDDEN)]
+        assert bad == [], f"{path.relative_to(AGENT)} imports {bad}"
+
+
+def test_only_the_run_reaches_the_write_gateway() -> None:
+    """The write gateway is imported by the run's modules alone (the guard writes through
+    it; the runner and recovery only hand it to the guard), and only the guard calls a
+    gateway's write."""
+    users = {
+        str(p.relative_to(AGENT))
+        for p in MODULES
+        if any(m == "agent.dcs.gateway" for m in _imports(p))
+    }
+    assert users <= {"run/runner.py", "run/recovery.py", "run/guard.py"}, users
+    for path in MODULES:
+        for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+            if (
+                isinstance(node, ast.Call)
+                and isinstance(node.func, ast.Attribute)
+                and node.func.attr == "write"
+                and isinstance(node.func.value, ast.Attribute | ast.Name)
+                and getattr(node.func.value, "attr", getattr(node.func.value, "id", ""))
+                in {"_gw", "gw", "gateway"}
+            ):
+                assert path.relative_to(AGENT) == Path("run/guard.py"), path
