@@ -338,7 +338,8 @@ async def execute(
     ApprovalError
         The approval does not verify, is not for this plan, or expired: nothing is read.
     LeaseError
-        Another run holds an MV or the watchdog, or has not returned an MV: nothing read.
+        Another run holds an MV or the watchdog (by lease, or the DCS says its watchdog is
+        armed), or has not returned an MV: nothing moved, no run directory.
     PlanError
         The server has no node the plan names (no run directory is made).
     """
@@ -348,6 +349,7 @@ async def execute(
     with table.hold(lease_keys(plan), f"a run of {plan.name!r}"):
         _unreturned(plan, runs)
         await _check_nodes(plan, dcs)
+        await _watchdog_idle(plan, dcs)
         rd = RunDir.create(runs, plan, clock.now())
         with rd.hold():  # alive while this runs: no other agent will "recover" it
             return await _execute(plan, approval, keys, dcs, clock, rd, stop, progress, fit)
@@ -389,7 +391,6 @@ async def _execute(
         )
         tags = plan.recorded_tags()
         rd.write_json("tags.json", await _tag_meta(dcs, tags))
-        await _watchdog_idle(plan, dcs)
         initial = await guard.start()
         designs = design_plan(plan, bases=initial)
         schedules = {d.mv: d.schedule for d in designs}

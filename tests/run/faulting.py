@@ -68,14 +68,16 @@ async def run_with_faults(
     *,
     stop: asyncio.Event | None = None,
     serve: dict[str, Any] | None = None,
+    fault_after_s: float = FAULT_AFTER_S,
     **plan_changes: Any,
 ) -> Faulted:
     """The open-loop plan on the settled heater, with ``faults(rig)``'s actions at their
-    plant times after the fault time (s); ``serve`` goes to the simulated server."""
+    plant times after the fault time (``fault_after_s`` into the test); ``serve`` goes
+    to the simulated server."""
     plant = open_loop_plant()
     async with rig(plant, **(serve or {})) as r:
         plan = r.plan("heater_tic101_open_loop.yaml", **plan_changes)
-        op0, t = plant.value("TIC-101.OP"), plant.t_s + FAULT_AFTER_S
+        op0, t = plant.value("TIC-101.OP"), plant.t_s + fault_after_s
         for dt, action in faults(r):
             r.at(t + dt, action)
         async with asyncio.timeout(120):

@@ -29,6 +29,18 @@ ROOT = Path(__file__).resolve().parents[2]
 PLANS = ROOT / "config" / "plans"
 
 
+def _pointed(name: str, endpoint: str, changes: dict[str, Any]) -> Plan:
+    """A shipped plan pointed at ``endpoint`` (None security), with top-level changes."""
+    data = yaml.safe_load((PLANS / name).read_text())
+    data["server"] = {"endpoint": endpoint, "policy": "None", "mode": "None", "username": None}
+    for key, value in changes.items():
+        if isinstance(value, dict) and isinstance(data.get(key), dict):
+            data[key] = {**data[key], **value}
+        else:
+            data[key] = value
+    return parse_plan(data, name)
+
+
 @dataclass
 class Rig:
     """Everything a run test needs, wired together."""
@@ -58,19 +70,7 @@ class Rig:
 
     def plan(self, name: str, **changes: Any) -> Plan:
         """A shipped plan pointed at this server (None security), with top-level changes."""
-        data = yaml.safe_load((PLANS / name).read_text())
-        data["server"] = {
-            "endpoint": self.server.endpoint,
-            "policy": "None",
-            "mode": "None",
-            "username": None,
-        }
-        for key, value in changes.items():
-            if isinstance(value, dict) and isinstance(data.get(key), dict):
-                data[key] = {**data[key], **value}
-            else:
-                data[key] = value
-        return parse_plan(data, name)
+        return _pointed(name, self.server.endpoint, changes)
 
     async def execute(self, plan: Plan, runs: Path, **kw: Any) -> RunOutcome:
         """:func:`execute` of ``plan`` on this rig, approved now, run directories in ``runs``."""
@@ -132,6 +132,80 @@ async def rig(plant: Plant, **serve: Any) -> AsyncIterator[Rig]:
         keys = ApprovalKeys.ephemeral()
         box.append(Rig(plant, server, dcs, LockstepClock(plant.now, advance), keys))
         yield box[0]
+    finally:
+        async with asyncio.timeout(SERVER_TIMEOUT):
+            await dcs.close()
+            await (box[0].server if box else server).stop()
+
+
+@dataclass
+class WallRig:
+    """A free-running heater (real time) and a client: for tests on the wall clock."""
+
+    plant: Plant
+    server: SimServer
+    dcs: DcsClient
+    keys: ApprovalKeys
+    writes: asyncio.Queue[tuple[str, float]]  # every client write the plant took
+    tg: asyncio.TaskGroup
+    clock: asyncio.Task[None] | None = None
+
+    def plan(self, name: str, **changes: Any) -> Plan:
+        """A shipped plan pointed at this server (None security), with top-level changes."""
+        return _pointed(name, self.server.endpoint, changes)
+
+    def run_free(self) -> None:
+        """The served plant's own clock, in real time (one task of the rig's group)."""
+        if self.clock is not None:
+            self.clock.cancel()
+        self.clock = self.tg.create_task(self.server.run_free(0.01))
+
+    async def restart(self, plant: Plant) -> None:
+        """The OPC UA server restarts, serving ``plant`` (free-running) on the same port."""
+        port = self.server.port
+        async with asyncio.timeout(SERVER_TIMEOUT):
+            await self.server.stop()
+            self.server = SimServer(plant, port=port, allow_insecure=True)
+            await self.server.start()
+        self.plant = plant
+        _note_writes(plant, self.writes)
+        self.run_free()
+
+
+def _note_writes(plant: Plant, queue: asyncio.Queue[tuple[str, float]]) -> None:
+    original = plant.write
+
+    def write(name: str, value: float) -> Any:
+        outcome = original(name, value)
+        queue.put_nowait((name, value))
+        return outcome
+
+    plant.write = write  # type: ignore[method-assign]  # the test watches the plant's writes
+
+
+@asynccontextmanager
+async def wall_rig(plant: Plant) -> AsyncIterator[WallRig]:
+    """Serve ``plant`` free-running at real speed and connect a client (all under
+    timeouts); the plant's own clock is the only thing that waits in real time."""
+    server = SimServer(plant, port=free_port(), allow_insecure=True)
+    writes: asyncio.Queue[tuple[str, float]] = asyncio.Queue()
+    _note_writes(plant, writes)
+    async with asyncio.timeout(SERVER_TIMEOUT):
+        await server.start()
+    dcs = DcsClient(server.endpoint, "urn:stepagent:sim", policy="None", mode="None", timeout_s=5)
+    box: list[WallRig] = []
+    try:
+        async with asyncio.timeout(SERVER_TIMEOUT):
+            await dcs.connect()
+        async with asyncio.TaskGroup() as tg:
+            r = WallRig(plant, server, dcs, ApprovalKeys.ephemeral(), writes, tg)
+            box.append(r)
+            r.run_free()
+            try:
+                yield r
+            finally:
+                assert r.clock is not None
+                r.clock.cancel()
     finally:
         async with asyncio.timeout(SERVER_TIMEOUT):
             await dcs.close()
