@@ -255,10 +255,20 @@ class SimServer:
             speed=None if self.lockstep else self.speed,
         )
 
+    def _refuse_connections(self) -> None:
+        """Close the listening socket now. asyncua's own stop closes the open connections
+        first and the listening socket a loop turn later, so a client reconnecting at
+        once could land on the half-stopped server (which a real restart never allows)."""
+        bserver = self._server.bserver
+        listening = getattr(bserver, "_server", None) if bserver is not None else None
+        if listening is not None:
+            listening.close()
+
     async def stop(self) -> None:
         """Stop listening and close every session."""
         if self._started:
             self._started = False
+            self._refuse_connections()
             await self._server.stop()
 
     async def network_down(self) -> None:
@@ -266,6 +276,7 @@ class SimServer:
         as the agent sees it: the server process stopped). :meth:`network_up` restarts."""
         bserver = self._server.bserver
         if bserver is not None:
+            self._refuse_connections()
             await bserver.stop()
             self._server.bserver = None
             _log.warning("simulated outage: server not listening", endpoint=self.endpoint)

@@ -146,7 +146,7 @@ class WallRig:
     server: SimServer
     dcs: DcsClient
     keys: ApprovalKeys
-    writes: asyncio.Queue[tuple[str, float]]  # every client write the plant took
+    writes: asyncio.Queue[tuple[str, float]]  # every client write the plant (now) took
     tg: asyncio.TaskGroup
     clock: asyncio.Task[None] | None = None
 
@@ -168,6 +168,7 @@ class WallRig:
             self.server = SimServer(plant, port=port, allow_insecure=True)
             await self.server.start()
         self.plant = plant
+        self.writes = asyncio.Queue()  # from now on, the writes the new plant takes
         _note_writes(plant, self.writes)
         self.run_free()
 

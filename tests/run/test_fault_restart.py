@@ -14,12 +14,20 @@ from pathlib import Path
 
 import pytest
 
-from agent.run import AbortCause, ReturnStatus, RunState, WatchdogFate
+from agent.run import (
+    AbortCause,
+    ReturnStatus,
+    RunState,
+    WallClock,
+    WatchdogFate,
+    approve,
+    execute,
+)
 from agent.run.events import HeartbeatEvent, IntentEvent, StateEvent
 from agent.sim import Mode, Plant, load_plant_file
 
 from .faulting import Action, run_with_faults
-from .harness import ROOT, Rig
+from .harness import ROOT, Rig, open_loop_plant, wall_rig
 
 pytestmark = [pytest.mark.asyncio, pytest.mark.integration]
 
@@ -97,3 +105,35 @@ async def test_source_timestamps_going_back_end_the_test_as_a_restart(
     assert f.cause is AbortCause.SERVER_RESTARTED, f.out.reason
     assert "went back 28 s" in f.out.reason  # 34 s back, 6 s on: one scan later
     assert [x.status for x in f.out.returns] == [ReturnStatus.RETURNED]
+
+
+async def test_a_restart_to_defaults_on_the_wall_clock(tmp_path: Path) -> None:
+    """On the wall clock: the server restarts from its defaults 34 s behind while the OP
+    is moved; the agent reconnects, sees the new start time and ends the test as a
+    restart — the MV's state unknown, not the operator's, nothing written after."""
+    async with asyncio.timeout(60), wall_rig(open_loop_plant()) as r:
+        plan = r.plan("heater_tic101_open_loop.yaml", scan_s=1.0)
+        clock = WallClock()
+        async with asyncio.TaskGroup() as tg:
+            approval = approve(plan, "test operator", r.keys, now=clock.now())
+            run = tg.create_task(execute(plan, approval, r.dcs, clock, tmp_path, keys=r.keys))
+            while (await r.writes.get())[0] != "TIC-101.OP":
+                pass  # the first move has reached the plant
+            fresh = Plant(load_plant_file(ROOT / "config" / "plants" / "fired_heater.yaml"))
+            fresh.advance(r.plant.t_s - 34.0)
+            await r.restart(fresh)
+        out = run.result()
+        writes_after = drain(r.writes)  # what the restarted plant was written
+    assert out.abort is not None
+    assert out.abort.cause is AbortCause.SERVER_RESTARTED, out.reason
+    assert [x.status for x in out.returns] == [ReturnStatus.UNKNOWN]
+    assert "operator has taken over" not in out.reason
+    assert writes_after == []  # no MV write, no watchdog count on the new server
+
+
+def drain(queue: asyncio.Queue[tuple[str, float]]) -> list[tuple[str, float]]:
+    """What is in ``queue`` now."""
+    out = []
+    while not queue.empty():
+        out.append(queue.get_nowait())
+    return out

@@ -164,3 +164,26 @@ async def test_the_next_run_recovers_a_killed_one_before_it_starts(tmp_path: Pat
     assert plant.value("TIC-101.OP") == pytest.approx(op0)  # and the new run's own return
     runs = run_dirs(tmp_path / "data" / "runs")
     assert len(runs) == 2  # the dead run, and the new one that then started
+
+
+async def test_a_server_restart_under_a_lockstep_agent_ends_the_test_and_returns_the_mv(
+    tmp_path: Path,
+) -> None:
+    """`stepagent run --lockstep` drives plant time over OPC UA: the server restarts (the
+    plant kept), the agent reconnects instead of failing, ends the test as a restart and
+    walks the OP back; exit 1, journal ABORTED."""
+    plant = open_loop_plant()
+    op0 = plant.value("TIC-101.OP")
+    async with asyncio.timeout(120), rig(plant) as r:
+        plan = _plan_file(r, tmp_path)
+        proc = await _agent(
+            tmp_path, "run", str(plan), "--approve-as", "tester", "--yes", "--lockstep"
+        )
+        journal = await _until_written(tmp_path, 3)
+        await r.restart()
+        assert await proc.wait() == 1, (tmp_path / "agent.log").read_text()
+    assert plant.value("TIC-101.OP") == pytest.approx(op0)
+    last = _last_state(journal)
+    assert last.state is RunState.ABORTED
+    assert last.extra["cause"] == "server_restarted"
+    assert last.extra["returns"][0]["status"] == "returned"
