@@ -16,6 +16,7 @@ class FakeGateway:
     def __init__(self, value: float, mode: int = 0) -> None:
         self.value, self.mode_number = value, mode
         self.writes: list[tuple[float, float, int]] = []  # (before, after, mode at write)
+        self.heartbeats: list[float] = []  # counts written to the watchdog
 
     async def current(self, node: str) -> float:
         return self.value
@@ -24,6 +25,9 @@ class FakeGateway:
         return self.mode_number
 
     async def write(self, node: str, value: float) -> float:
+        if node == "WATCHDOG.COUNT":
+            self.heartbeats.append(value)
+            return value
         self.writes.append((self.value, value, self.mode_number))
         self.value = value
         return value

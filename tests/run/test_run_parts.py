@@ -273,15 +273,11 @@ class _RefusingReturn(FakeGateway):
     def __init__(self, value: float, allowed: int) -> None:
         super().__init__(value)
         self.allowed = allowed
-        self.heartbeats: list[float] = []
 
     async def write(self, node: str, value: float) -> float:
-        if node == "WATCHDOG.COUNT":
-            self.heartbeats.append(value)
-            return value
-        if self.allowed == 0:
+        if node != "WATCHDOG.COUNT" and self.allowed == 0:
             raise PlantRejectedError(node, "BadNotWritable", f"write {value:g}")
-        self.allowed -= 1
+        self.allowed -= node != "WATCHDOG.COUNT"
         return await super().write(node, value)
 
 
