@@ -238,3 +238,45 @@ def test_the_demo_runs_both_tests_and_writes_their_run_directories(
     refit = json.loads(capsys.readouterr().out)
     assert refit["schema"] == "stepagent.models/1"
     assert {m["type"] for m in refit["models"]} == {"fopdt"}
+
+
+def test_approve_then_run_verifies_the_approval_from_disk(
+    tmp_path: Path, data_dir: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """`stepagent approve PLAN --as NAME --yes` stores a signed approval; after one limit
+    of the plan file is edited, `stepagent run PLAN` refuses it in one line before any
+    connection, and nothing is written."""
+    plan = _plan(tmp_path, endpoint="opc.tcp://127.0.0.1:1/none")
+    assert main(["approve", str(plan), "--as", "J. Operator", "--yes", "--valid-for", "2"]) == 0
+    out = capsys.readouterr().out
+    assert "approved by J. Operator until" in out
+    (stored,) = (data_dir / "approvals").glob("*.json")
+    doc = json.loads(stored.read_text())
+    assert doc["approved_by"] == "J. Operator"
+    assert doc["envelope"]["mvs"][0] == {
+        "node": "TIC-101.OP",
+        "low": 40.0,
+        "high": 60.0,
+        "max_move": 10.0,
+    }
+    assert doc["signature"]
+    plan.write_text(plan.read_text().replace("high: 60.0", "high: 61.0"))
+    assert main(["run", str(plan)]) == 2
+    line = _one_line(capsys.readouterr().err)
+    assert "has no approval" in line
+    assert "stepagent approve" in line
+    assert no_runs(data_dir / "runs")
+
+
+def test_a_tampered_stored_approval_is_refused_before_connecting(
+    tmp_path: Path, data_dir: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """Widening the MV's high limit inside the stored approval breaks its signature."""
+    plan = _plan(tmp_path, endpoint="opc.tcp://127.0.0.1:1/none")
+    assert main(["approve", str(plan), "--as", "J. Operator", "--yes"]) == 0
+    (stored,) = (data_dir / "approvals").glob("*.json")
+    doc = json.loads(stored.read_text())
+    doc["envelope"]["mvs"][0]["high"] = 75.0
+    stored.write_text(json.dumps(doc))
+    assert main(["run", str(plan)]) == 2
+    assert "does not verify" in _one_line(capsys.readouterr().err)

@@ -5,6 +5,7 @@ clock over OPC UA (``stepagent run --lockstep``)."""
 from __future__ import annotations
 
 import asyncio
+import json
 import os
 import signal
 import sys
@@ -187,3 +188,23 @@ async def test_a_server_restart_under_a_lockstep_agent_ends_the_test_and_returns
     assert last.state is RunState.ABORTED
     assert last.extra["cause"] == "server_restarted"
     assert last.extra["returns"][0]["status"] == "returned"
+
+
+async def test_a_plan_approved_beforehand_runs_with_that_approval(tmp_path: Path) -> None:
+    """`stepagent approve` first, then `stepagent run PLAN` (no --approve-as): the run
+    carries exactly the stored, signed approval; SIGTERM still returns the OP."""
+    plant = open_loop_plant()
+    op0 = plant.value("TIC-101.OP")
+    async with asyncio.timeout(120), rig(plant) as r:
+        plan = _plan_file(r, tmp_path)
+        approve = await _agent(tmp_path, "approve", str(plan), "--as", "J. Operator", "--yes")
+        assert await approve.wait() == 0, (tmp_path / "agent.log").read_text()
+        proc = await _agent(tmp_path, "run", str(plan), "--lockstep")
+        journal = await _until_written(tmp_path, 2)
+        proc.send_signal(signal.SIGTERM)
+        assert await proc.wait() == 1, (tmp_path / "agent.log").read_text()
+    assert plant.value("TIC-101.OP") == pytest.approx(op0)
+    (stored,) = (tmp_path / "data" / "approvals").glob("*.json")
+    assert json.loads((journal.parent / "approval.json").read_text()) == json.loads(
+        stored.read_text()
+    )
