@@ -55,6 +55,13 @@ def _build_parser() -> argparse.ArgumentParser:
         help="also serve the None policy with anonymous access (loopback development only)",
     )
     sim.add_argument(
+        "--float32",
+        action="append",
+        default=[],
+        metavar="TAG.PARAM",
+        help="serve this analog tag as Float, as many DCSs do (repeat for several)",
+    )
+    sim.add_argument(
         "--once", action="store_true", help="start, print the endpoint and tags, and stop"
     )
     fit = sub.add_parser(
@@ -327,6 +334,7 @@ async def _run_sim(args: argparse.Namespace, settings: Settings) -> None:
         allow_insecure=args.allow_insecure,
         users=users,
         pki_dir=settings.data_dir / "sim" / "pki",
+        float32=set(args.float32),
     )
     async with server:
         print(f"stepagent simulated plant '{plant.spec.name}'")
@@ -340,7 +348,7 @@ async def _run_sim(args: argparse.Namespace, settings: Settings) -> None:
         print(f"  {'tag':<16}{'units':>6}  {'range':<16}{'access':<7}description")
         for name, info in plant.tags.items():
             rng = f"{info.eu_range[0]:g} .. {info.eu_range[1]:g}" if info.eu_range else ""
-            access = "rw" if info.writable else "r"
+            access = ("rw" if info.writable else "r") + (" F" if name in args.float32 else "")
             print(f"  {name:<16}{info.units:>6}  {rng:<16}{access:<7}{info.description}")
         sys.stdout.flush()
         if args.once:

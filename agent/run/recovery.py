@@ -61,7 +61,7 @@ from agent.run.returning import (
     return_and_release,
 )
 from agent.run.rundir import RunDir
-from agent.run.runner import RETURN_BACKSTOP_S, lease_keys
+from agent.run.runner import RETURN_BACKSTOP_S, lease_keys, reconnector
 from agent.run.shield import shielded
 from agent.run.state import FINAL, RunState, StateMachine
 
@@ -300,6 +300,7 @@ async def _recover(
                 return_and_release(
                     guard,
                     clock,
+                    reconnect=reconnector(dcs, clock),
                     lost=dcs.lost.is_set,
                     watch=CvWatch(plan, dcs.read),
                     deadline_s=plan.run.return_timeout_s,

@@ -29,7 +29,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import math
-from collections.abc import Callable
+from collections.abc import Awaitable, Callable
 from dataclasses import dataclass, field
 from datetime import datetime, timedelta
 from pathlib import Path
@@ -70,7 +70,15 @@ from agent.run.shield import shielded
 from agent.run.state import RunState, StateMachine
 from agent.signals.plan_design import design_plan
 
-__all__ = ["Move", "Progress", "RunOutcome", "execute", "lease_keys", "planned_moves"]
+__all__ = [
+    "Move",
+    "Progress",
+    "RunOutcome",
+    "execute",
+    "lease_keys",
+    "planned_moves",
+    "reconnector",
+]
 
 _log = get_logger(__name__)
 RETURN_BACKSTOP_S = 30.0  # wall time past return_timeout_s before the walk is cut, s
@@ -765,9 +773,9 @@ async def _after_return(
     return RunOutcome(rd, sm.state, sm.reason, None, returns, models)
 
 
-async def _return(guard: Guard, dcs: DcsClient, clock: Clock) -> ReturnReport:
-    """Every MV back (reconnecting with backoff when the connection was lost), the CVs
-    watched on the way, the watchdog released when that is safe."""
+def reconnector(dcs: DcsClient, clock: Clock) -> Callable[[], Awaitable[None]]:
+    """Reconnects ``dcs`` with backoff, waiting in the run's clock (the return's and
+    recovery's way back to a lost DCS)."""
 
     async def reconnect() -> None:
         async def wait(seconds: float) -> None:
@@ -775,10 +783,16 @@ async def _return(guard: Guard, dcs: DcsClient, clock: Clock) -> ReturnReport:
 
         await dcs.reconnect(attempts=3, first_delay_s=2.0, sleep=wait)
 
+    return reconnect
+
+
+async def _return(guard: Guard, dcs: DcsClient, clock: Clock) -> ReturnReport:
+    """Every MV back (reconnecting with backoff when the connection was lost), the CVs
+    watched on the way, the watchdog released when that is safe."""
     return await return_and_release(
         guard,
         clock,
-        reconnect=reconnect,
+        reconnect=reconnector(dcs, clock),
         lost=dcs.lost.is_set,
         watch=CvWatch(guard.plan, dcs.read),
         deadline_s=guard.plan.run.return_timeout_s,
