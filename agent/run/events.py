@@ -1,7 +1,7 @@
 """The journal's events: what a run writes down, as typed records.
 
-One class per kind of record, each a frozen dataclass with :meth:`to_record` (the JSON
-object written) and one :func:`parse_event` that turns a record back into its event —
+One class per kind of record, each a frozen dataclass whose ``to_record`` is the JSON
+object written, and one :func:`parse_event` that turns a record back into its event —
 the journal's only writer and only reader. A record that cannot be understood (an
 unknown kind, a state the state machine does not know, a field missing or of the wrong
 type) is not guessed at: :func:`parse_event` raises :class:`UnreadableRecordError` and the
@@ -23,9 +23,9 @@ Kinds::
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from datetime import datetime
-from typing import Any
+from typing import Any, ClassVar
 
 from agent.run.runstate import RunState
 
@@ -49,13 +49,34 @@ class UnreadableRecordError(ValueError):
     """A journal record that is not one of the events (the reader skips it and warns)."""
 
 
-def _num(x: float) -> float | str:
-    """JSON has no NaN: a missing number is written as the string ``"nan"``."""
-    return x if math.isfinite(x) else "nan"
+def _encode(value: Any) -> Any:
+    """A field as JSON: times ISO 8601, states by name, a missing number as ``"nan"``."""
+    if isinstance(value, datetime):
+        return value.isoformat()
+    if isinstance(value, RunState):
+        return value.value
+    if isinstance(value, float) and not math.isfinite(value):
+        return "nan"  # JSON has no NaN
+    return value
+
+
+class _Record:
+    """What every event shares: it is written as one JSON object, its kind under
+    ``event``, its fields beside it (a state's ``extra`` facts merged in)."""
+
+    kind: ClassVar[str]
+
+    def to_record(self) -> dict[str, Any]:
+        """The JSON object written."""
+        out: dict[str, Any] = {}
+        for f in fields(self):  # type: ignore[arg-type]  # every subclass is a dataclass
+            value = getattr(self, f.name)
+            out.update(value if f.name == "extra" else {f.name: _encode(value)})
+        return {**out, "event": self.kind}
 
 
 @dataclass(frozen=True)
-class StateEvent:
+class StateEvent(_Record):
     """The run entered ``state`` (every transition of :class:`StateMachine`)."""
 
     state: RunState
@@ -64,19 +85,9 @@ class StateEvent:
     extra: dict[str, Any] = field(default_factory=dict)
     kind = "state"
 
-    def to_record(self) -> dict[str, Any]:
-        """The JSON object written."""
-        return {
-            **self.extra,
-            "event": self.kind,
-            "state": self.state.value,
-            "reason": self.reason,
-            "t": self.t.isoformat(),
-        }
-
 
 @dataclass(frozen=True)
-class InitialEvent:
+class InitialEvent(_Record):
     """An MV's value before the test, in engineering units."""
 
     node: str
@@ -84,13 +95,9 @@ class InitialEvent:
     t: datetime
     kind = "initial"
 
-    def to_record(self) -> dict[str, Any]:
-        """The JSON object written."""
-        return {"event": self.kind, "node": self.node, "value": self.value, "t": self.t.isoformat()}
-
 
 @dataclass(frozen=True)
-class IntentEvent:
+class IntentEvent(_Record):
     """A write about to be sent (journalled and fsynced first)."""
 
     node: str
@@ -100,20 +107,9 @@ class IntentEvent:
     returning: bool = False
     kind = "intent"
 
-    def to_record(self) -> dict[str, Any]:
-        """The JSON object written."""
-        return {
-            "event": self.kind,
-            "node": self.node,
-            "value": self.value,
-            "replaces": self.replaces,
-            "returning": self.returning,
-            "t": self.t.isoformat(),
-        }
-
 
 @dataclass(frozen=True)
-class WrittenEvent:
+class WrittenEvent(_Record):
     """A write confirmed by its read-back."""
 
     node: str
@@ -122,19 +118,9 @@ class WrittenEvent:
     t: datetime
     kind = "written"
 
-    def to_record(self) -> dict[str, Any]:
-        """The JSON object written."""
-        return {
-            "event": self.kind,
-            "node": self.node,
-            "value": self.value,
-            "read_back": self.read_back,
-            "t": self.t.isoformat(),
-        }
-
 
 @dataclass(frozen=True)
-class UnconfirmedEvent:
+class UnconfirmedEvent(_Record):
     """A write whose outcome is unknown: the MV may hold ``replaces``, ``value`` or the
     ``read_back`` shown (NaN when none)."""
 
@@ -146,21 +132,9 @@ class UnconfirmedEvent:
     t: datetime
     kind = "unconfirmed"
 
-    def to_record(self) -> dict[str, Any]:
-        """The JSON object written."""
-        return {
-            "event": self.kind,
-            "node": self.node,
-            "value": self.value,
-            "replaces": self.replaces,
-            "read_back": _num(self.read_back),
-            "reason": self.reason,
-            "t": self.t.isoformat(),
-        }
-
 
 @dataclass(frozen=True)
-class ResolvedEvent:
+class ResolvedEvent(_Record):
     """An in-flight write found: the MV was read holding ``value`` (one of its values,
     or — with ``ours`` false — none of them)."""
 
@@ -170,19 +144,9 @@ class ResolvedEvent:
     t: datetime
     kind = "resolved"
 
-    def to_record(self) -> dict[str, Any]:
-        """The JSON object written."""
-        return {
-            "event": self.kind,
-            "node": self.node,
-            "value": self.value,
-            "ours": self.ours,
-            "t": self.t.isoformat(),
-        }
-
 
 @dataclass(frozen=True)
-class HeartbeatEvent:
+class HeartbeatEvent(_Record):
     """A watchdog count about to be sent; 0 disarms the watchdog."""
 
     node: str
@@ -190,13 +154,9 @@ class HeartbeatEvent:
     t: datetime
     kind = "heartbeat"
 
-    def to_record(self) -> dict[str, Any]:
-        """The JSON object written."""
-        return {"event": self.kind, "node": self.node, "value": self.value, "t": self.t.isoformat()}
-
 
 @dataclass(frozen=True)
-class RecoveryEvent:
+class RecoveryEvent(_Record):
     """An agent process took over the run of an agent that died."""
 
     died_in: RunState | None
@@ -204,27 +164,14 @@ class RecoveryEvent:
     t: datetime
     kind = "recovery"
 
-    def to_record(self) -> dict[str, Any]:
-        """The JSON object written."""
-        return {
-            "event": self.kind,
-            "died_in": self.died_in.value if self.died_in else None,
-            "pid": self.pid,
-            "t": self.t.isoformat(),
-        }
-
 
 @dataclass(frozen=True)
-class TornTailEvent:
+class TornTailEvent(_Record):
     """The journal's last line was cut (the agent died mid-write); its bytes kept as text."""
 
     torn: str
     t: datetime
     kind = "torn_tail"
-
-    def to_record(self) -> dict[str, Any]:
-        """The JSON object written."""
-        return {"event": self.kind, "torn": self.torn, "t": self.t.isoformat()}
 
 
 Event = (
