@@ -130,9 +130,14 @@ async def test_sigterm_aborts_through_the_return(tmp_path: Path) -> None:
         proc.send_signal(signal.SIGTERM)
         assert await proc.wait() == 1, (tmp_path / "agent.log").read_text()
     assert plant.value("TIC-101.OP") == pytest.approx(op0)
+    _assert_aborted_and_returned(journal, "operator_abort")
+
+
+def _assert_aborted_and_returned(journal: Path, cause: str) -> None:
+    """The journal ends ABORTED for ``cause`` with the OP returned."""
     last = _last_state(journal)
     assert last.state is RunState.ABORTED
-    assert last.extra["cause"] == "operator_abort"
+    assert last.extra["cause"] == cause
     assert last.extra["returns"][0]["status"] == "returned"
 
 
@@ -184,10 +189,7 @@ async def test_a_server_restart_under_a_lockstep_agent_ends_the_test_and_returns
         await r.restart()
         assert await proc.wait() == 1, (tmp_path / "agent.log").read_text()
     assert plant.value("TIC-101.OP") == pytest.approx(op0)
-    last = _last_state(journal)
-    assert last.state is RunState.ABORTED
-    assert last.extra["cause"] == "server_restarted"
-    assert last.extra["returns"][0]["status"] == "returned"
+    _assert_aborted_and_returned(journal, "server_restarted")
 
 
 async def test_a_plan_approved_beforehand_runs_with_that_approval(tmp_path: Path) -> None:
