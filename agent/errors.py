@@ -19,6 +19,8 @@ caller (the CLI, the service) can catch one type and print one clear message::
     │   ├── OperatorTookOverError   the MV or the mode is no longer what the agent set
     │   ├── UnaccountedError        after a DCS restart the MV shows a value the agent
     │   │                           cannot account for: neither its write nor the operator's
+    │   ├── BadQualityError         the MV or its mode has no good value now: not written,
+    │   │                           try again (never a takeover)
     │   ├── LeaseError              another run or recovery holds the MV or the watchdog
     │   └── ApprovalError           no valid, signed approval covers this plan
     ├── RecordError                 the run's journal or data file could not be written
@@ -177,6 +179,12 @@ class GuardRefusedError(StepAgentError):
 
 class OperatorTookOverError(GuardRefusedError):
     """The operator changed the MV or the loop's mode: the agent must not write again."""
+
+
+class BadQualityError(GuardRefusedError):
+    """The MV or its loop's mode cannot be read good just now: the write is not sent, and
+    may be tried again. Bad quality is never evidence of an operator takeover; the run's
+    monitor decides when it has lasted too long."""
 
 
 class UnaccountedError(GuardRefusedError):

@@ -25,7 +25,7 @@ from asyncua import ua
 from asyncua.ua import uaerrors
 
 from agent.dcs.client import DcsClient
-from agent.errors import PlantRejectedError, TransportError, WriteUnconfirmedError
+from agent.errors import DcsError, PlantRejectedError, TransportError, WriteUnconfirmedError
 
 __all__ = ["WriteGateway"]
 
@@ -61,10 +61,10 @@ class WriteGateway:
         """The node's value now, NaN when its status is bad."""
         return (await self._client.read([node]))[node].value
 
-    async def mode(self, loop: str) -> int:
-        """The loop's mode number now (-1 when it cannot be read good)."""
+    async def mode(self, loop: str) -> int | None:
+        """The loop's mode number now (``None`` when it cannot be read good)."""
         r = (await self._client.read([f"{loop}.MODE"]))[f"{loop}.MODE"]
-        return int(r.value) if r.good and math.isfinite(r.value) else -1
+        return round(r.value) if r.good and math.isfinite(r.value) else None
 
     async def _vtype(self, node: str) -> ua.VariantType:
         if node not in self._vtypes:
@@ -87,8 +87,13 @@ class WriteGateway:
                     raw = await prop.read_value()
                 if raw is not None and math.isfinite(float(raw)) and 0 <= float(raw) <= 15:
                     decimals = int(raw)
-            except (uaerrors.UaError, TimeoutError, TypeError, ValueError):
+            except (uaerrors.UaError, TypeError, ValueError):
                 decimals = None  # no such property: the DataType alone decides
+            except (OSError, TimeoutError, ConnectionError) as exc:
+                self._client.lost.set()
+                raise TransportError(
+                    f"{node}: ValuePrecision not read ({exc or 'timed out'})"
+                ) from None
             self._decimals[node] = decimals
         return self._decimals[node]
 
@@ -129,21 +134,32 @@ class WriteGateway:
         """
         vtype = await self._vtype(node)
         cast: float | int = round(value) if vtype in _INTEGER_TYPES else value
-        dv = ua.DataValue(ua.Variant(cast, vtype))  # no Source/Server timestamps
+        request = ua.WriteValue()
+        request.NodeId = self._client.node(node)
+        request.AttributeId = ua.AttributeIds.Value
+        request.Value = ua.DataValue(ua.Variant(cast, vtype))  # no Source/Server timestamps
+        params = ua.WriteParameters()
+        params.NodesToWrite = [request]
         client = self._client._require()
         try:
             async with asyncio.timeout(self._client._timeout):
-                await client.get_node(self._client.node(node)).write_value(dv)
+                (status,) = await client.uaclient.write(params)
         except uaerrors.UaStatusCodeError as exc:
-            raise PlantRejectedError(node, type(exc).__name__, f"write {value:g}") from None
+            # A service fault (BadServerHalted, BadSessionIdInvalid, BadTimeout, ...)
+            # answers the request, not the write: it may have been applied.
+            raise WriteUnconfirmedError(
+                node, value, math.nan, f"sent, answered {type(exc).__name__}"
+            ) from None
         except (OSError, TimeoutError, ConnectionError) as exc:
             self._client.lost.set()
             raise WriteUnconfirmedError(
                 node, value, math.nan, f"sent, no reply: {exc or 'timed out'}"
             ) from None
+        if not status.is_good():  # the write's own result: the DCS did not apply it
+            raise PlantRejectedError(node, status.name, f"write {value:g}")
         try:
             back = await self.current(node)
-        except TransportError as exc:
+        except DcsError as exc:  # transport or a refused Read: the write did land
             raise WriteUnconfirmedError(node, value, math.nan, f"read-back failed: {exc}") from None
         if not math.isfinite(back):
             raise WriteUnconfirmedError(node, value, math.nan, "read back without a good value")

@@ -32,6 +32,7 @@ from datetime import UTC, datetime
 from typing import Protocol
 
 from agent.errors import (
+    BadQualityError,
     GuardRefusedError,
     OperatorTookOverError,
     PlantRejectedError,
@@ -65,8 +66,8 @@ class Gateway(Protocol):
         """The node's value now (NaN when its status is bad)."""
         ...
 
-    async def mode(self, loop: str) -> int:
-        """The loop's mode number now."""
+    async def mode(self, loop: str) -> int | None:
+        """The loop's mode number now (``None`` when it cannot be read good)."""
         ...
 
     async def write(self, node: str, value: float) -> float:
@@ -151,6 +152,7 @@ class Guard:
         self.taken_over: set[str] = set()
         self.unaccounted: set[str] = set()
         self.armed = False
+        self.count = 0  # the last watchdog count this run sent (0: none, or disarmed)
         self.journal_failures: list[str] = []
 
     # ---------------------------------------------------------------- journal
@@ -196,6 +198,7 @@ class Guard:
         in_flight: dict[str, tuple[float, ...]],
         *,
         armed: bool,
+        count: int = 0,
     ) -> None:
         """Take over a run's MVs from its journal (crash recovery) instead of :meth:`start`.
 
@@ -207,6 +210,8 @@ class Guard:
             MVs whose last write was not confirmed, with every value they may hold.
         armed
             The run had armed the DCS watchdog and not disarmed it.
+        count
+            The last watchdog count the run sent.
         """
         unknown = (set(initial) | set(last) | set(in_flight)) - set(self._mvs)
         if unknown:
@@ -218,7 +223,7 @@ class Guard:
         }
         for node, value in initial.items():
             self._precision[node] = await self._gw.precision(node, value)
-        self.armed = armed
+        self.armed, self.count = armed, count if armed else 0
 
     # ---------------------------------------------------------------- ownership
     def _tolerance(self, node: str) -> float:
@@ -289,30 +294,56 @@ class Guard:
         self.last[node] = value
         return value
 
+    def _made_by_this_write(self, mv: MvPlan, shown: float, replaced: float, asked: float) -> bool:
+        """``shown`` is what this write may have made of the MV: between the value it
+        replaced and the one asked (a DCS clamping it), or within a thousandth of the
+        approved span of the value asked (a DCS rounding it) — and inside the limits."""
+        tol = self._tolerance(mv.node)
+        lo, hi = sorted((replaced, asked))
+        between = lo - tol <= shown <= hi + tol
+        rounded = abs(shown - asked) <= max(tol, 1e-3 * (mv.high - mv.low))
+        return (between or rounded) and mv.low - tol <= shown <= mv.high + tol
+
     # ---------------------------------------------------------------- writes
+    async def watchdog_is_ours(self) -> bool:
+        """The DCS watchdog still shows the last count this run sent: nobody else (another
+        agent, a restart) has written it since."""
+        hb = self.plan.run.heartbeat
+        if hb is None or not self.armed or self.count == 0:
+            return False
+        shown = await self._gw.current(hb.node)
+        return math.isfinite(shown) and round(shown) == self.count
+
     async def heartbeat(self, count: int) -> None:
         """Refresh the DCS watchdog (the plan's heartbeat node only), journalled first;
-        0 disarms it.
+        0 disarms it — only when it still shows this run's last count.
 
         Raises
         ------
         GuardRefusedError
-            When the plan names no heartbeat, or the DCS restarted (its watchdog is not
-            the one this run armed).
+            When the plan names no heartbeat; a refresh after the DCS restarted (it would
+            arm the new server's watchdog on a state nobody checked); a disarm of a
+            watchdog that no longer shows this run's count.
         """
         hb = self.plan.run.heartbeat
         if hb is None:
             raise GuardRefusedError("the plan names no heartbeat node: nothing to refresh")
-        if self._restarted():
+        if count != 0 and self._restarted():
             raise UnaccountedError(
-                f"{hb.node}: the DCS restarted; its watchdog was not armed by this run: not written"
+                f"{hb.node}: the DCS restarted; its watchdog is not refreshed (it would arm "
+                "on a state nobody checked)"
+            )
+        if count == 0 and not await self.watchdog_is_ours():
+            raise GuardRefusedError(
+                f"{hb.node} no longer shows this run's count {self.count}: another agent or a "
+                "restart wrote it; not disarmed"
             )
         self._note(HeartbeatEvent(hb.node, count, self._now()), best_effort=count == 0)
         if count != 0:
-            self.armed = True  # from the moment it may have been sent
+            self.armed, self.count = True, count  # from the moment it may have been sent
         await self._gw.write(hb.node, float(count))
         if count == 0:
-            self.armed = False
+            self.armed, self.count = False, 0
 
     async def write(self, node: str, value: float, *, returning: bool = False) -> WriteRecord:
         """Let one write through, or refuse it.
@@ -356,7 +387,7 @@ class Guard:
         if node in self.in_flight:
             await self.settle(node)
             if node in self.in_flight:
-                raise GuardRefusedError(f"{node} has no good value now: its last write unsettled")
+                raise BadQualityError(f"{node} has no good value now: its last write unsettled")
         last = self.last[node]
         low, high = mv.low, mv.high
         if returning:
@@ -377,12 +408,14 @@ class Guard:
             )
         want_mode = self.plan.modes[mv.mode]
         mode = await self._gw.mode(mv.tag)
+        if mode is None:
+            raise BadQualityError(f"{mv.tag}'s mode has no good value now: {node} not written")
         if mode != want_mode:
             raise self.foreign(node, f"{mv.tag} is in mode {mode}, not {mv.mode} ({want_mode})")
         current = await self._gw.current(node)
         if not math.isfinite(current):
             # Bad quality is not a takeover; the run's monitor decides when to abort.
-            raise GuardRefusedError(f"{node} has no good value now: not written")
+            raise BadQualityError(f"{node} has no good value now: not written")
         if not self._same(node, current, last):
             raise self.foreign(node, f"{node} is {current:g}, not the {last:g} the agent set")
         if self._same(node, current, value):
@@ -396,12 +429,19 @@ class Guard:
         try:
             read_back = await self._gw.write(node, value)
         except WriteUnconfirmedError as exc:
-            shown = (exc.read_back,) if math.isfinite(exc.read_back) else ()
-            self.in_flight[node] = (current, value, *shown)
+            rb = exc.read_back
             self._note(
-                UnconfirmedEvent(node, value, current, exc.read_back, exc.reason, self._now()),
+                UnconfirmedEvent(node, value, current, rb, exc.reason, self._now()),
                 best_effort=True,
             )
+            if math.isfinite(rb) and not self._made_by_this_write(mv, rb, current, value):
+                # Read back far from both the value replaced and the one asked: not the
+                # DCS rounding or clamping this write — somebody else's value.
+                del self.in_flight[node]
+                raise self.foreign(
+                    node, f"{node} read back {rb:g} after a write of {value:g} from {current:g}"
+                ) from None
+            self.in_flight[node] = (current, value, *((rb,) if math.isfinite(rb) else ()))
             _log.warning("write in flight", node=node, value=value, reason=exc.reason)
             raise
         except (PlantRejectedError, TransportError):

@@ -30,6 +30,7 @@ from datetime import timedelta
 
 from agent.dcs.client import Reading
 from agent.errors import (
+    BadQualityError,
     DcsError,
     GuardRefusedError,
     OperatorTookOverError,
@@ -119,6 +120,7 @@ class WatchdogFate(enum.StrEnum):
     NONE = "none"  # the plan names none, or this run never armed it
     DISARMED = "disarmed"
     LEFT_ARMED = "left_armed"  # an MV is not confirmed back: the DCS may still return it
+    NOT_OURS = "not_ours"  # it no longer shows this run's count (a restart, another agent)
     NOT_DISARMED = "not_disarmed"  # the disarm write did not get through
 
 
@@ -170,16 +172,20 @@ class CvWatch:
         self._inside: set[str] | None = None
         self.stopped: str | None = None
 
-    async def _values(self) -> dict[str, float]:
+    async def _values(self) -> dict[str, float] | None:
+        """Each CV read good now; ``None`` when the read failed."""
         try:
             readings = await self._read([cv.tag for cv in self._cvs])
         except DcsError:
-            return {}  # no reading, no evidence: the return goes on
+            return None  # no reading, no evidence: the return goes on
         return {t: r.value for t, r in readings.items() if r.good and math.isfinite(r.value)}
 
     async def start(self) -> None:
-        """Note the CVs inside their limits now."""
+        """Note the CVs inside their limits now (tried again at the next check when the
+        read fails: a return often begins with the connection lost)."""
         values = await self._values()
+        if values is None:
+            return
         self._inside = {
             cv.tag for cv in self._cvs if cv.tag in values and cv.low <= values[cv.tag] <= cv.high
         }
@@ -192,7 +198,7 @@ class CvWatch:
         if self._inside is None:
             await self.start()
             return None
-        values = await self._values()
+        values = await self._values() or {}
         for cv in self._cvs:
             v = values.get(cv.tag)
             if cv.tag in self._inside and v is not None and not cv.low <= v <= cv.high:
@@ -249,9 +255,7 @@ async def return_mvs(
         One per MV the guard knows, in plan order.
     """
     walk = _Walk(guard, clock, reconnect, lost, watch, wall() + deadline_s, deadline_s, retry_s)
-    if watch is not None:
-        await watch.start()
-    out: list[ReturnOutcome] = []
+    out: list[ReturnOutcome] = []  # the CV watch starts at the first step, once connected
     for mv in guard.plan.mvs:
         if mv.node in guard.initial:
             out.append(await walk.back(mv, wall))
@@ -331,23 +335,24 @@ class _Walk:
         if node in guard.unaccounted:
             raise UnaccountedError(f"{node}: not accounted for after the DCS restarted")
         current = await guard.settle(node)
-        if node in guard.in_flight:
-            raise GuardRefusedError(f"{node}: no good value to settle its last write")
+        if node in guard.in_flight or not math.isfinite(current):
+            raise BadQualityError(f"{node} has no good value: not confirmed back yet")
         last = guard.last[node]
-        if guard.at_initial(node, last):
-            # Nothing to write; still make sure nobody else moved it.
-            if math.isfinite(current) and not guard.owns(node, current):
-                raise guard.foreign(node, f"{node} is {current:g}, moved by someone else")
-            status = ReturnStatus.RETURNED if guard.wrote(node) else ReturnStatus.UNMOVED
-            return self._outcome(mv, status, f"{node} is at its initial value {initial:g}")
-        foreign = math.isfinite(current) and not guard.owns(node, current)
-        if foreign and guard.at_initial(node, current):
+        if guard.at_initial(node, current):
+            if guard.at_initial(node, last):
+                status = ReturnStatus.RETURNED if guard.wrote(node) else ReturnStatus.UNMOVED
+                msg = f"{node} is at its initial value {initial:g}"
+                return self._outcome(mv, status, msg, current)
             return self._outcome(
                 mv,
                 ReturnStatus.ALREADY_BACK,
                 f"{node} was found back at its initial value {initial:g} (put back by "
                 "the DCS watchdog or the operator): not written",
                 current,
+            )
+        if guard.at_initial(node, last):  # the agent had left it at initial; now it is not
+            raise guard.foreign(
+                node, f"{node} is {current:g}, not the {initial:g} the agent left it at"
             )
         if self.watch is not None and await self.watch.crossed() is not None:
             return None  # the walk stops: the loop reports it
@@ -395,11 +400,14 @@ async def return_and_release(
 
 
 async def _release(guard: Guard, out: list[ReturnOutcome]) -> WatchdogFate:
-    stuck = [o.node for o in out if o.status not in CONFIRMED]
-    if stuck:
-        _log.warning("DCS watchdog left armed: MVs not confirmed back", nodes=stuck)
-        return WatchdogFate.LEFT_ARMED
     try:
+        if not await guard.watchdog_is_ours():
+            _log.warning("DCS watchdog not this run's any more: not touched", count=guard.count)
+            return WatchdogFate.NOT_OURS
+        stuck = [o.node for o in out if o.status not in CONFIRMED]
+        if stuck:
+            _log.warning("DCS watchdog left armed: MVs not confirmed back", nodes=stuck)
+            return WatchdogFate.LEFT_ARMED
         await guard.heartbeat(0)
     except (DcsError, GuardRefusedError) as exc:
         _log.warning("watchdog not disarmed", reason=str(exc))

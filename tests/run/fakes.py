@@ -19,9 +19,11 @@ class FakeGateway:
         self.heartbeats: list[float] = []  # counts written to the watchdog
 
     async def current(self, node: str) -> float:
+        if node == "WATCHDOG.COUNT":
+            return self.heartbeats[-1] if self.heartbeats else 0.0
         return self.value
 
-    async def mode(self, loop: str) -> int:
+    async def mode(self, loop: str) -> int | None:
         return self.mode_number
 
     async def write(self, node: str, value: float) -> float:
