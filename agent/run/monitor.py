@@ -34,6 +34,7 @@ class AbortCause(enum.StrEnum):
     CONNECTION_LOST = "connection_lost"
     SERVER_RESTARTED = "server_restarted"
     OPERATOR_ABORT = "operator_abort"
+    PLANT_REFUSED = "plant_refused"
     RECORD_FAILED = "record_failed"
     INTERNAL_ERROR = "internal_error"
 

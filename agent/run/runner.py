@@ -39,10 +39,12 @@ from agent.checks.gate import run_gate
 from agent.dcs.client import DcsClient, Reading
 from agent.dcs.gateway import WriteGateway
 from agent.errors import (
+    BadQualityError,
     GuardRefusedError,
     LeaseError,
     OperatorTookOverError,
     PlanError,
+    PlantRejectedError,
     RecordError,
     StepAgentError,
     TransportError,
@@ -53,6 +55,7 @@ from agent.logs import get_logger
 from agent.plan import Plan
 from agent.run.approval import Approval, ApprovalKeys
 from agent.run.clock import Clock
+from agent.run.facts import journal_facts
 from agent.run.guard import Guard
 from agent.run.journal import Journal
 from agent.run.lease import LeaseTable, lease_key
@@ -223,21 +226,29 @@ def lease_keys(plan: Plan) -> list[str]:
 
 
 def _unreturned(plan: Plan, runs: Path) -> None:
-    """Refuse an MV that an unfinished run (its agent gone) has not returned.
+    """Refuse an MV that an unfinished run (its agent gone) has not returned, and a DCS
+    watchdog it left armed (recovering it may disarm that watchdog).
 
     Raises
     ------
     LeaseError
-        Naming the run and the MV: recover it first.
+        Naming the run and the MV or watchdog: recover it first.
     """
     mine = {mv.node for mv in plan.mvs}
+    hb = plan.run.heartbeat
     for rd in RunDir.scan(runs).unfinished:
         try:
             other = rd.plan()
         except StepAgentError:
             continue  # unreadable: recovery sets it aside; it never moved this plan's MVs
+        if other.server.endpoint != plan.server.endpoint:
+            continue
         shared = mine & {mv.node for mv in other.mvs}
-        if shared and other.server.endpoint == plan.server.endpoint:
+        other_hb = other.run.heartbeat
+        same_watchdog = hb is not None and other_hb is not None and other_hb.node == hb.node
+        if same_watchdog and journal_facts(Journal.read(rd.journal)).armed:
+            shared.add(other_hb.node if other_hb else "")
+        if shared:
             raise LeaseError(
                 f"{', '.join(sorted(shared))}: run {rd.path} did not finish its return "
                 f"({rd.state()}); recover it first (stepagent recover)"
@@ -427,7 +438,13 @@ async def _execute(
             )
             return RunOutcome(rd, sm.state, sm.reason)
         moves = planned_moves(schedules, initial)
-        sm.to(RunState.RUNNING, f"{len(moves)} moves over {duration / 3600:.2f} h", start=initial)
+        started = dcs.server_started.isoformat() if dcs.server_started else None
+        sm.to(
+            RunState.RUNNING,
+            f"{len(moves)} moves over {duration / 3600:.2f} h",
+            start=initial,
+            server_started=started,  # how recovery tells a restart since the test began
+        )
         abort = await _run_tasks(
             plan, guard, dcs, clock, rd, moves, duration, stop, progress, restarts
         )
@@ -467,7 +484,11 @@ async def _run_tasks(
     live = _Live()
     monitor = Monitor(plan, guard.owns)
     scans: asyncio.Queue[_Scan | None] = asyncio.Queue()
-    recorder = Recorder(rd.data, plan.recorded_tags())
+    try:
+        recorder = Recorder(rd.data, plan.recorded_tags())
+    except OSError as exc:
+        cannot = f"data.csv cannot be created ({exc.strerror or exc})"
+        return Abort(AbortCause.RECORD_FAILED, cannot)
     scan_s = plan.scan_s
     hb = plan.run.heartbeat
     # Readiness, before the first move: the DCS watchdog armed (its snapshot is the state
@@ -479,6 +500,8 @@ async def _run_tasks(
         first = await dcs.read(recorder.tags)
         _record(recorder.record, t0, first)
         verdict = monitor.scan(t0, first)
+    except _Abort as exc:  # the first row could not be written: nothing moved yet
+        verdict = exc.abort
     except BaseException:
         recorder.close()
         raise
@@ -504,6 +527,13 @@ async def _run_tasks(
                         ) from None
                     except RecordError as exc:
                         raise _Abort(Abort(AbortCause.RECORD_FAILED, str(exc))) from None
+                    except PlantRejectedError as exc:
+                        why = Abort(AbortCause.PLANT_REFUSED, str(exc), move.node)
+                        raise _Abort(why) from None
+                    except BadQualityError as exc:
+                        # Not a takeover; the monitor ends the test if it lasts.
+                        _log.warning("move not sent (bad quality); next scan", reason=str(exc))
+                        await clock.sleep_until(clock.now() + timedelta(seconds=scan_s))
                     except WriteUnconfirmedError as exc:
                         if math.isfinite(exc.read_back):
                             # The DCS shows another value than asked (it rounded or
@@ -698,10 +728,13 @@ async def _finish(
         sm.to(final, reason, best_effort=True)
         return RunOutcome(rd, sm.state, sm.reason, abort)
     sm.to(RunState.RETURNING, abort.message if abort else "test complete", best_effort=True)
+
+    async def way_back() -> RunOutcome:
+        report = await _return(guard, dcs, clock)
+        return _after_return(rd, sm, abort, report, fit)
+
     try:
-        report = await shielded(
-            _return(guard, dcs, clock), plan.run.return_timeout_s + RETURN_BACKSTOP_S
-        )
+        outcome = await shielded(way_back(), plan.run.return_timeout_s + RETURN_BACKSTOP_S)
     except TimeoutError:
         sm.to(
             RunState.RETURN_PENDING,
@@ -710,18 +743,28 @@ async def _finish(
             best_effort=True,
         )
         return RunOutcome(rd, sm.state, sm.reason, abort)
-    return await _after_return(plan, rd, sm, abort, report, fit)
+    except asyncio.CancelledError:
+        # The return and its state were made, shielded; a complete test is not fitted.
+        stopped: RunState = sm.state  # moved on inside way_back()
+        if stopped is RunState.FITTING:
+            why = f"test complete, MVs returned; not fitted (stopped) — 'stepagent fit {rd.path}'"
+            sm.to(RunState.DONE, why, best_effort=True)
+        raise
+    after: RunState = sm.state
+    if after is not RunState.FITTING:
+        return outcome
+    return await _fit(rd, sm, outcome)
 
 
-async def _after_return(
-    plan: Plan,
+def _after_return(
     rd: RunDir,
     sm: StateMachine,
     abort: Abort | None,
     report: ReturnReport,
     fit: bool,
 ) -> RunOutcome:
-    """The final state from what the return achieved."""
+    """The state after the return, from what it achieved: final, or FITTING (journalled
+    here, inside the return's shield, so a cancel cannot leave the run RETURNING)."""
     returns = report.outcomes
     for r in returns:
         say = (
@@ -757,6 +800,12 @@ async def _after_return(
         sm.to(RunState.DONE, "test complete, MVs returned" + disk, best_effort=True, **facts)
         return RunOutcome(rd, sm.state, sm.reason, None, returns)
     sm.to(RunState.FITTING, "test complete, MVs returned" + disk, best_effort=True, **facts)
+    return RunOutcome(rd, sm.state, sm.reason, None, returns)
+
+
+async def _fit(rd: RunDir, sm: StateMachine, returned: RunOutcome) -> RunOutcome:
+    """FITTING: the models of a complete test, then DONE (or FAILED: the data stay)."""
+    returns = returned.returns
     from agent.run.fitting import fit_run
 
     try:

@@ -10,13 +10,16 @@ from __future__ import annotations
 
 import asyncio
 from pathlib import Path
+from typing import Any
 
 import pytest
 
-from agent.run import Guard, Journal, ReturnStatus
+from agent.run import Guard, Journal, ReturnStatus, RunDir, RunState
+from agent.run.events import StateEvent
 from agent.run.returning import return_mvs
 
 from .fakes import FakeClock, FakeGateway, one_mv_plan
+from .harness import open_loop_plant, rig, run_dirs
 
 pytestmark = pytest.mark.asyncio
 
@@ -78,3 +81,35 @@ async def test_a_write_cancelled_before_it_landed_is_not_written_twice(tmp_path:
     assert out.status is ReturnStatus.RETURNED
     assert gw.value == 50.0
     assert gw.writes == []
+
+
+@pytest.mark.integration
+async def test_a_cancel_during_the_return_still_journals_how_the_run_ended(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The run task is cancelled (a service shutting down) while a complete test's OP is
+    walked back: the return finishes, shielded, and the journal ends DONE (not fitted,
+    the way to fit it said) instead of RETURNING — so no later run is refused for it."""
+    plant = open_loop_plant()
+    op0 = plant.value("TIC-101.OP")
+    async with asyncio.timeout(120), rig(plant) as r:
+        plan = r.plan("heater_tic101_open_loop.yaml", max_duration_s=1800.0)
+        task = asyncio.ensure_future(r.execute(plan, tmp_path))
+        real = Guard.write
+
+        async def write(self: Guard, node: str, value: float, *, returning: bool = False) -> Any:
+            if returning:
+                task.cancel()  # arrives while the shielded return is under way
+            return await real(self, node, value, returning=returning)
+
+        monkeypatch.setattr(Guard, "write", write)
+        with pytest.raises(asyncio.CancelledError):
+            await task
+        (run_dir,) = run_dirs(tmp_path)
+        assert plant.value("TIC-101.OP") == pytest.approx(op0)
+    rd = RunDir(run_dir)
+    assert rd.state() is RunState.DONE
+    last = Journal.read(rd.journal)[-1]
+    assert isinstance(last, StateEvent)
+    assert "not fitted" in last.reason
+    assert "stepagent fit" in last.reason

@@ -7,6 +7,7 @@ back with the journal failing, and the failure is reported.
 
 from __future__ import annotations
 
+import asyncio
 import errno
 import os
 from pathlib import Path
@@ -16,9 +17,10 @@ import pytest
 from agent.run import AbortCause, ReturnStatus, RunState
 from agent.run import journal as journal_module
 from agent.run import recorder as recorder_module
+from agent.run.recorder import Recorder
 
 from .faulting import Action, now, run_with_faults
-from .harness import Rig
+from .harness import Rig, open_loop_plant, rig
 
 pytestmark = [pytest.mark.asyncio, pytest.mark.integration]
 
@@ -88,3 +90,26 @@ async def test_a_full_disk_under_the_data_file_ends_the_test_and_returns_the_mv(
     last = f.events()[-1].to_record()
     assert last["state"] == "FAILED"
     assert last["returns"][0]["status"] == "returned"
+
+
+async def test_a_full_disk_at_the_first_scan_ends_the_run_with_nothing_moved(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """data.csv cannot take even its first row: the run ends FAILED record_failed (no
+    traceback), the OP never moved, the watchdog it had just armed disarmed."""
+
+    def full(self: Recorder, when: object, readings: object) -> None:
+        raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+
+    monkeypatch.setattr(Recorder, "record", full)
+    plant = open_loop_plant()
+    op0 = plant.value("TIC-101.OP")
+    async with asyncio.timeout(60), rig(plant) as r:
+        out = await r.execute(r.plan("heater_tic101_open_loop.yaml"), tmp_path)
+    assert out.state is RunState.FAILED
+    assert out.abort is not None
+    assert out.abort.cause is AbortCause.RECORD_FAILED
+    assert [x.status for x in out.returns] == [ReturnStatus.UNMOVED]
+    assert plant.value("TIC-101.OP") == op0
+    assert plant.watchdog is not None
+    assert plant.watchdog.count == 0

@@ -9,15 +9,18 @@ back to its value before the test.
 from __future__ import annotations
 
 import asyncio
-from collections.abc import Callable
+from collections.abc import Awaitable, Callable
 from pathlib import Path
 from typing import Any
 
 import pytest
-from asyncua.common.node import Node
+from asyncua import ua
+from asyncua.client.ua_client import UaClient
+from asyncua.ua import uaerrors
 
+from agent.errors import PlantRejectedError
 from agent.run import AbortCause, ReturnStatus, RunState
-from agent.run.events import ResolvedEvent, UnconfirmedEvent, WrittenEvent
+from agent.run.events import IntentEvent, ResolvedEvent, UnconfirmedEvent, WrittenEvent
 
 from .faulting import Action, Faulted, run_with_faults
 from .harness import Rig
@@ -57,21 +60,22 @@ async def test_a_float32_op_node_is_not_taken_for_an_operator(tmp_path: Path) ->
 def lose_replies(monkeypatch: pytest.MonkeyPatch, *, applied: bool, writes: set[int]) -> list[int]:
     """The replies to the agent's TIC-101.OP writes numbered ``writes`` are lost, after the
     DCS applied them (``applied``) or before it did; returns the numbers lost."""
-    original = Node.write_value
+    original = UaClient.write
     count = [0]
     lost: list[int] = []
 
-    async def write_value(self: Node, value: Any, varianttype: Any = None) -> None:
-        mine = self.nodeid.Identifier == "TIC-101.OP"
+    async def write(self: UaClient, params: ua.WriteParameters) -> list[ua.StatusCode]:
+        mine = params.NodesToWrite[0].NodeId.Identifier == "TIC-101.OP"
         count[0] += mine
         if mine and count[0] in writes:
             lost.append(count[0])
             if applied:
-                await original(self, value, varianttype)
+                await original(self, params)
             raise TimeoutError("the reply was lost")
-        await original(self, value, varianttype)
+        answer: list[ua.StatusCode] = await original(self, params)
+        return answer
 
-    monkeypatch.setattr(Node, "write_value", write_value)
+    monkeypatch.setattr(UaClient, "write", write)
     return lost
 
 
@@ -111,3 +115,114 @@ async def test_the_return_write_itself_in_flight_still_ends_back(
     assert_returned_without_takeover(f)
     assert [e for e in f.events() if isinstance(e, UnconfirmedEvent)]
     assert "disarmed" in str(f.events()[-1].to_record().get("watchdog"))
+
+
+def patch_ua_write(
+    monkeypatch: pytest.MonkeyPatch, after: Callable[[int], Awaitable[None]]
+) -> None:
+    """Every agent write of TIC-101.OP is applied, then ``after(n)`` runs (n counts them)."""
+    original = UaClient.write
+    count = [0]
+
+    async def write(self: UaClient, params: ua.WriteParameters) -> list[ua.StatusCode]:
+        answer: list[ua.StatusCode] = await original(self, params)
+        if params.NodesToWrite[0].NodeId.Identifier == "TIC-101.OP":
+            count[0] += 1
+            await after(count[0])
+        return answer
+
+    monkeypatch.setattr(UaClient, "write", write)
+
+
+async def test_a_write_answered_with_a_service_fault_is_in_flight(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The DCS applies the first OP write, then the request is answered BadServerHalted
+    (its OPC UA server going down): that answers the request, not the write — in flight,
+    settled as the agent's, and the OP walked back at the end."""
+
+    async def halted(n: int) -> None:
+        if n == 1:
+            raise uaerrors.BadServerHalted()
+
+    patch_ua_write(monkeypatch, halted)
+    stop = asyncio.Event()
+    f = await run_with_faults(tmp_path, stop_after(stop, 0.0), stop=stop, fault_after_s=600.0)
+    assert_returned_without_takeover(f)
+    assert [e.reason for e in f.events() if isinstance(e, UnconfirmedEvent)] == [
+        "sent, answered BadServerHalted"
+    ]
+
+
+async def test_a_read_back_refused_by_status_is_in_flight(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The first OP write lands; the Read of its read-back is refused (a bad service
+    status): the write did land — in flight, not 'not applied' — and the OP goes back."""
+
+    def faults(r: Rig) -> list[tuple[float, Action]]:
+        real = r.dcs.read
+        state = {"armed": False, "done": False}
+
+        async def armed(n: int) -> None:
+            state["armed"] = n == 1
+
+        async def read(tags: Any) -> Any:
+            if state["armed"] and not state["done"] and list(tags) == ["TIC-101.OP"]:
+                state["done"] = True
+                raise PlantRejectedError("TIC-101.OP", "BadTooManyOperations", "read")
+            return await real(tags)
+
+        patch_ua_write(monkeypatch, armed)
+        monkeypatch.setattr(r.dcs, "read", read)
+        return stop_after(stop, 600.0)(r)
+
+    stop = asyncio.Event()
+    f = await run_with_faults(tmp_path, faults, stop=stop, fault_after_s=0.0)
+    assert_returned_without_takeover(f)
+    assert [e.node for e in f.events() if isinstance(e, UnconfirmedEvent)] == ["TIC-101.OP"]
+
+
+async def test_the_operators_value_read_back_right_after_a_write_is_a_takeover(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The operator writes TIC-101.OP = 57 just after the agent's second move lands,
+    before its read-back: the read-back 57 is the operator's, the test ends mv_changed,
+    and the agent never writes again (nothing outside 40 .. 60, nothing over 57)."""
+    rigs: list[Rig] = []
+
+    async def operator(n: int) -> None:
+        if n == 2:
+            await rigs[0].server.operator_write("TIC-101.OP", 57.0)
+
+    def faults(r: Rig) -> list[tuple[float, Action]]:
+        rigs.append(r)
+        patch_ua_write(monkeypatch, operator)
+        return []
+
+    f = await run_with_faults(tmp_path, faults, fault_after_s=0.0)
+    assert f.cause is AbortCause.MV_CHANGED, f.out.reason
+    assert "read back 57" in f.out.reason
+    assert [x.status for x in f.out.returns] == [ReturnStatus.OPERATOR]
+    intents = [e.value for e in f.events() if isinstance(e, IntentEvent)]
+    assert len(intents) == 2
+    assert f.final.value("TIC-101.OP") == 57.0
+
+
+async def test_bad_quality_on_the_mode_is_not_a_takeover(tmp_path: Path) -> None:
+    """TIC-101.MODE goes Bad (the loop still in MAN): the test ends bad_quality, and the
+    OP — not the operator's — is walked back once the mode reads good again."""
+
+    def faults(r: Rig) -> list[tuple[float, Action]]:
+        async def bad() -> None:
+            await r.server._m_status("TIC-101.MODE", False)
+
+        async def good() -> None:
+            await r.server._m_status("TIC-101.MODE", True)
+
+        return [(0.0, bad), (60.0, good)]
+
+    f = await run_with_faults(tmp_path, faults)
+    assert f.cause is AbortCause.BAD_QUALITY, f.out.reason
+    assert [x.status for x in f.out.returns] == [ReturnStatus.RETURNED]
+    assert f.final.value("TIC-101.OP") == pytest.approx(f.op0)
