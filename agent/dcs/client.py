@@ -407,25 +407,43 @@ class DcsClient:
         values = await self._read_raw([self.node(t) for t in tags])
         return {t: _reading(dv) for t, dv in zip(tags, values, strict=True)}
 
+    async def _property(self, tag: str, path: list[str]) -> Any:
+        """A property of a tag's node (``None`` when the server has no such property).
+
+        Raises
+        ------
+        TransportError
+            When the connection failed or timed out (nothing is remembered then).
+        """
+        client = self._require()
+        node = client.get_node(self.node(tag))
+        try:
+            async with asyncio.timeout(self._timeout):
+                return await (await node.get_child(path)).read_value()
+        except uaerrors.UaError:
+            return None  # BadNoMatch and kin: the server does not have it
+        except (OSError, TimeoutError, ConnectionError) as exc:
+            self.lost.set()
+            raise TransportError(
+                f"{self.endpoint}: {tag} {'/'.join(path)} not read ({exc or 'timed out'})"
+            ) from None
+
     async def meta(self, tag: str) -> TagMeta:
-        """EURange and engineering units of an analog tag, read once and remembered."""
+        """EURange and engineering units of an analog tag, read once and remembered.
+
+        Raises
+        ------
+        TransportError
+            When they could not be read for want of a connection (not remembered).
+        """
         if tag not in self._meta:
-            client = self._require()
-            node = client.get_node(self.node(tag))
-            rng: tuple[float, float] | None = None
-            units = ""
+            r = await self._property(tag, ["0:EURange"])
+            eu = await self._property(tag, ["0:EngineeringUnits"])
             try:
-                async with asyncio.timeout(self._timeout):
-                    r = await (await node.get_child(["0:EURange"])).read_value()
-                    rng = (float(r.Low), float(r.High))
-            except (uaerrors.UaError, TimeoutError):
-                rng = None
-            try:
-                async with asyncio.timeout(self._timeout):
-                    eu = await (await node.get_child(["0:EngineeringUnits"])).read_value()
-                    units = str(eu.DisplayName.Text or "")
-            except (uaerrors.UaError, TimeoutError):
-                units = ""
+                rng = (float(r.Low), float(r.High)) if r is not None else None
+            except (AttributeError, TypeError, ValueError):
+                rng = None  # not a Range: no instrument range to go by
+            units = str(getattr(getattr(eu, "DisplayName", None), "Text", "") or "")
             self._meta[tag] = TagMeta(rng, units)
         return self._meta[tag]
 
@@ -452,21 +470,17 @@ class DcsClient:
         return [_reading(dv) for dv in values]
 
     async def compression(self, tag: str) -> CompressionInfo:
-        """Compression settings from the HA Configuration and vendor properties, if any."""
-        client = self._require()
-        node = client.get_node(self.node(tag))
+        """Compression settings from the HA Configuration and vendor properties, if any.
 
-        async def child(path: list[str]) -> Any:
-            try:
-                async with asyncio.timeout(self._timeout):
-                    return await (await node.get_child(path)).read_value()
-            except (uaerrors.UaError, TimeoutError):
-                return None
-
+        Raises
+        ------
+        TransportError
+            When the connection failed or timed out.
+        """
         ns = self._ns
-        compressing = await child([f"{ns}:Compressing"])
-        comp_dev = await child([f"{ns}:CompDev"])
-        exc_dev = await child(["0:HA Configuration", "0:ExceptionDeviation"])
+        compressing = await self._property(tag, [f"{ns}:Compressing"])
+        comp_dev = await self._property(tag, [f"{ns}:CompDev"])
+        exc_dev = await self._property(tag, ["0:HA Configuration", "0:ExceptionDeviation"])
         return CompressionInfo(
             bool(compressing) if compressing is not None else None,
             float(comp_dev) if comp_dev is not None else None,

@@ -29,7 +29,7 @@ from agent.logs import get_logger
 from agent.run.durable import fsync_dir
 from agent.run.events import Event, TornTailEvent, UnreadableRecordError, parse_event
 
-__all__ = ["Journal", "JournalRead"]
+__all__ = ["Journal", "JournalRead", "UnwritableJournal"]
 
 _log = get_logger(__name__)
 _TORN_KEEP = 4096  # bytes of a torn line kept in its torn_tail event
@@ -160,3 +160,33 @@ class Journal:
     def read(path: Path) -> list[Event]:
         """The events of a journal (see :meth:`load`), without the warnings."""
         return list(Journal.load(path).events)
+
+
+class UnwritableJournal(Journal):
+    """A journal that cannot be opened (a full or read-only disk): every append fails
+    with :class:`RecordError`, so the best-effort writers of the way back go on without it.
+
+    Parameters
+    ----------
+    path
+        The journal that could not be opened.
+    reason
+        Why, for every refused append.
+    """
+
+    def __init__(self, path: Path, reason: str) -> None:
+        self.path = path
+        self._reason = reason
+
+    def append(self, event: Event) -> None:
+        """Refuse, always.
+
+        Raises
+        ------
+        RecordError
+            With the reason the journal could not be opened.
+        """
+        raise RecordError(self._reason)
+
+    def close(self) -> None:
+        """Nothing to close."""

@@ -20,16 +20,15 @@ from __future__ import annotations
 
 import math
 import os
-from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 
 from agent.dcs.client import DcsClient
 from agent.dcs.gateway import WriteGateway
 from agent.errors import (
-    ApprovalError,
-    DataFileError,
+    ConfigError,
     DcsError,
+    GuardRefusedError,
     LeaseError,
     RecordError,
     StepAgentError,
@@ -38,19 +37,10 @@ from agent.logs import get_logger
 from agent.plan import Plan
 from agent.run.approval import Approval, ApprovalKeys
 from agent.run.clock import Clock
-from agent.run.events import (
-    Event,
-    HeartbeatEvent,
-    InitialEvent,
-    IntentEvent,
-    RecoveryEvent,
-    ResolvedEvent,
-    StateEvent,
-    UnconfirmedEvent,
-    WrittenEvent,
-)
+from agent.run.events import RecoveryEvent
+from agent.run.facts import JournalFacts, journal_facts
 from agent.run.guard import Guard
-from agent.run.journal import Journal
+from agent.run.journal import Journal, UnwritableJournal
 from agent.run.lease import LeaseTable
 from agent.run.returning import (
     CvWatch,
@@ -75,61 +65,6 @@ __all__ = [
 ]
 
 _log = get_logger(__name__)
-
-
-@dataclass(frozen=True)
-class JournalFacts:
-    """What a journal says about the MVs of its run.
-
-    Attributes
-    ----------
-    state
-        The last state journalled.
-    initial
-        ``{node: value before the test}``.
-    last
-        ``{node: last value the agent confirmed}`` (initial when none).
-    in_flight
-        ``{node: every value a write in flight may have left}``.
-    armed
-        The run armed the DCS watchdog (a count other than 0 after the last 0).
-    """
-
-    state: RunState | None
-    initial: dict[str, float]
-    last: dict[str, float]
-    in_flight: dict[str, tuple[float, ...]]
-    armed: bool = False
-
-
-def journal_facts(events: Iterable[Event]) -> JournalFacts:
-    """Read the MVs' story out of a run's journal events."""
-    state: RunState | None = None
-    initial: dict[str, float] = {}
-    last: dict[str, float] = {}
-    in_flight: dict[str, tuple[float, ...]] = {}
-    armed = False
-    for e in events:
-        if isinstance(e, StateEvent):
-            state = e.state
-        elif isinstance(e, InitialEvent):
-            initial[e.node] = e.value
-            last.setdefault(e.node, e.value)
-        elif isinstance(e, IntentEvent):
-            in_flight[e.node] = (e.replaces, e.value)
-        elif isinstance(e, UnconfirmedEvent):
-            shown = (e.read_back,) if math.isfinite(e.read_back) else ()
-            in_flight[e.node] = (e.replaces, e.value, *shown)
-        elif isinstance(e, WrittenEvent):
-            last[e.node] = e.read_back
-            in_flight.pop(e.node, None)
-        elif isinstance(e, ResolvedEvent):
-            in_flight.pop(e.node, None)
-            if e.ours:
-                last[e.node] = e.value
-        elif isinstance(e, HeartbeatEvent):
-            armed = e.value != 0
-    return JournalFacts(state, initial, last, in_flight, armed)
 
 
 @dataclass(frozen=True)
@@ -251,13 +186,13 @@ async def recover(
     StepAgentError
         When the run already finished.
     """
-    facts = journal_facts(Journal.load(rd.journal).events)
-    if facts.state in FINAL:
-        raise StepAgentError(f"{rd.path}: the run finished ({facts.state}); nothing to recover")
     plan = _trusted_plan(rd, keys)
     table = leases or LeaseTable(rd.path.parent / ".leases")
     # The run's lock refuses a run whose agent is alive; the leases, another recovery.
     with rd.hold(), table.hold(lease_keys(plan), f"recovery of {rd.path.name}"):
+        facts = journal_facts(Journal.load(rd.journal).events)  # read under the lock
+        if facts.state in FINAL:
+            raise StepAgentError(f"{rd.path}: the run finished ({facts.state}); nothing to do")
         return await _recover(rd, plan, facts, dcs, clock)
 
 
@@ -265,7 +200,12 @@ async def _recover(
     rd: RunDir, plan: Plan, facts: JournalFacts, dcs: DcsClient, clock: Clock
 ) -> Recovered:
     refused = await _untrusted_initials(plan, facts, dcs)
-    journal = Journal(rd.journal)  # closes a torn last line before appending
+    try:
+        journal: Journal = Journal(rd.journal)  # closes a torn last line before appending
+    except RecordError as exc:
+        # The way back must not depend on the disk: walk anyway, journalling nothing.
+        _log.error("journal cannot be opened; recovering without it", reason=str(exc))
+        journal = UnwritableJournal(rd.journal, str(exc))
     try:
         died = facts.state or RunState.PRECHECK
         try:
@@ -273,13 +213,19 @@ async def _recover(
         except RecordError as exc:
             _log.error("recovery not journalled; going on", run=str(rd.path), reason=str(exc))
         gw = WriteGateway(dcs)
-        guard = Guard(plan, gw, journal, now=clock.now)
+
+        def restarted() -> bool:  # the server's start time differs from the test's
+            now, then = dcs.server_started, facts.server_started
+            return now is not None and then is not None and now != then
+
+        guard = Guard(plan, gw, journal, now=clock.now, restarted=restarted)
         trusted = {n: v for n, v in facts.initial.items() if n not in refused}
         await guard.resume(
             trusted,
             {n: facts.last[n] for n in trusted},
             {n: v for n, v in facts.in_flight.items() if n in trusted},
             armed=facts.armed,
+            count=facts.count,
         )
         before_test = died in (RunState.PRECHECK, RunState.APPROVED)
         if before_test and not any(guard.wrote(n) for n in trusted) and not facts.armed:
@@ -365,12 +311,14 @@ async def recover_all(
                 skipped.append((rd, f"a run on another server ({endpoint})"))
                 continue
             recovered.append(await recover(rd, dcs, clock, keys))
-        except (ApprovalError, DataFileError) as exc:
-            why = f"not recovered: {exc}"
-            rd.set_aside(why)
-            aside.append((rd, why))
         except LeaseError as exc:
             skipped.append((rd, str(exc)))
         except DcsError as exc:
             skipped.append((rd, f"the DCS could not be reached ({exc}); try again"))
+        except (ConfigError, GuardRefusedError, RecordError) as exc:
+            # Not this agent's, not a plan of this version, a journal naming MVs its plan
+            # does not, unreadable: one line, and the others are still recovered.
+            why = f"not recovered: {exc}"
+            rd.set_aside(why)
+            aside.append((rd, why))
     return RecoveryScan(tuple(recovered), tuple(aside), tuple(skipped))

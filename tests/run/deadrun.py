@@ -63,8 +63,10 @@ async def dead_run(
     if approved:
         approve(plan, "test operator", keys or r.keys, now=now).save(rd.path / "approval.json")
     journal = Journal(rd.journal)
+    started = r.dcs.server_started.isoformat() if r.dcs.server_started else None
     for state in (RunState.PRECHECK, RunState.APPROVED, RunState.RUNNING):
-        journal.append(StateEvent(state, "as the dead agent journalled it", now))
+        extra = {"server_started": started} if state is RunState.RUNNING else {}
+        journal.append(StateEvent(state, "as the dead agent journalled it", now, extra))
     journal.append(InitialEvent("TIC-101.OP", before, now))
     if arm:
         journal.append(HeartbeatEvent("WATCHDOG.COUNT", 1, now))

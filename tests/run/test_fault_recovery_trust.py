@@ -13,6 +13,7 @@ from pathlib import Path
 
 import pytest
 
+from agent.dcs.client import DcsClient
 from agent.run import ApprovalKeys, ReturnStatus, RunDir, RunState, recover, recover_all
 from agent.run.events import HeartbeatEvent, IntentEvent
 from agent.run.journal import Journal
@@ -131,3 +132,26 @@ async def test_a_run_whose_mv_another_recovery_holds_is_left_for_later(tmp_path:
     ((rd, why),) = scan.skipped
     assert rd == dead.rd
     assert "another recovery" in why
+
+
+async def test_a_connection_dropped_as_recovery_starts_leaves_the_run_for_later(
+    tmp_path: Path,
+) -> None:
+    """The DCS goes away just as recovery begins: the run is left for a later try (one
+    line), not a traceback, and nothing is set aside."""
+    async with asyncio.timeout(60), rig(open_loop_plant()) as r:
+        dead = await dead_run(r, tmp_path, r.plan("heater_tic101_open_loop.yaml"))
+        dcs = DcsClient(
+            r.server.endpoint, "urn:stepagent:sim", policy="None", mode="None", timeout_s=2
+        )
+        await dcs.connect()
+        await r.server.network_down()
+        try:
+            scan = await recover_all(tmp_path, dcs, r.clock, r.keys)
+        finally:
+            await r.server.network_up()
+            await dcs.close()
+    ((rd, why),) = scan.skipped
+    assert rd == dead.rd
+    assert "could not be reached" in why
+    assert scan.set_aside == ()

@@ -68,7 +68,7 @@ async def test_a_restart_to_defaults_is_not_an_operator_takeover(tmp_path: Path)
     assert not [e for e in after if isinstance(e, IntentEvent | HeartbeatEvent)]
     last = after[-1]
     assert isinstance(last, StateEvent)
-    assert last.extra["watchdog"] == WatchdogFate.LEFT_ARMED.value
+    assert last.extra["watchdog"] == WatchdogFate.NOT_OURS.value  # the new server's: count 0
 
 
 async def test_a_server_restart_that_kept_the_plant_returns_the_mv(tmp_path: Path) -> None:
@@ -93,7 +93,9 @@ async def test_source_timestamps_going_back_end_the_test_as_a_restart(
     tmp_path: Path,
 ) -> None:
     """The DCS's clock jumps back 34 s with no reconnect: the monitor calls it a restart
-    (not a takeover) and the MV, still the agent's, is walked back."""
+    (not a takeover), the MV, still the agent's, is walked back, and the watchdog — still
+    showing this run's count — disarmed, so it cannot trip later and force TIC-101 back
+    to MAN over the operator."""
 
     def faults(r: Rig) -> list[tuple[float, Action]]:
         async def jump() -> None:
@@ -105,6 +107,11 @@ async def test_source_timestamps_going_back_end_the_test_as_a_restart(
     assert f.cause is AbortCause.SERVER_RESTARTED, f.out.reason
     assert "went back 28 s" in f.out.reason  # 34 s back, 6 s on: one scan later
     assert [x.status for x in f.out.returns] == [ReturnStatus.RETURNED]
+    last = f.events()[-1]
+    assert isinstance(last, StateEvent)
+    assert last.extra["watchdog"] == WatchdogFate.DISARMED.value
+    assert f.final.watchdog is not None
+    assert f.final.watchdog.count == 0
 
 
 async def test_a_restart_to_defaults_on_the_wall_clock(tmp_path: Path) -> None:

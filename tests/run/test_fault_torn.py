@@ -9,13 +9,16 @@ directory never stops the recovery of the others, nor a later run.
 from __future__ import annotations
 
 import asyncio
+import errno
 import json
+import os
 from pathlib import Path
 
 import pytest
 
 from agent.run import Journal, ReturnStatus, RunDir, RunState, recover_all
-from agent.run.events import HeartbeatEvent, StateEvent, TornTailEvent
+from agent.run import journal as journal_module
+from agent.run.events import HeartbeatEvent, InitialEvent, StateEvent, TornTailEvent
 
 from .deadrun import dead_run
 from .harness import open_loop_plant, rig
@@ -96,3 +99,60 @@ async def test_an_unreadable_directory_is_set_aside_and_the_others_recovered(
     assert "\n" not in why
     last = [e for e in Journal.read(good.rd.journal) if isinstance(e, StateEvent)][-1]
     assert last.state is RunState.ABORTED
+
+
+@pytest.mark.parametrize("damage", ["plan of another version", "journal naming another MV"])
+async def test_an_odd_directory_never_stops_the_recovery_of_the_others(
+    tmp_path: Path, damage: str
+) -> None:
+    """A plan.json that is JSON but not a plan of this version, or a journal naming an MV
+    its plan does not: that directory is set aside, the other dead run recovered."""
+    async with asyncio.timeout(90), rig(open_loop_plant()) as r:
+        plan = r.plan("heater_tic101_open_loop.yaml")
+        odd = await dead_run(r, tmp_path, plan, arm=False)
+        good = await dead_run(r, tmp_path, plan, arm=False, moved_to=56.0)
+        if damage == "plan of another version":
+            path = odd.rd.path / "plan.json"
+            data = json.loads(path.read_text())
+            data["scan_interval_s"] = data.pop("scan_s")
+            path.write_text(json.dumps(data))
+        else:
+            journal = Journal(odd.rd.journal)
+            journal.append(InitialEvent("FIC-101.SP", 1.0, r.clock.now()))
+            journal.close()
+        scan = await recover_all(tmp_path, r.dcs, r.clock, r.keys)
+        assert r.plant.value("TIC-101.OP") == pytest.approx(good.initial)
+    assert [x.run_dir for x in scan.recovered] == [good.rd]
+    assert [rd for rd, _ in scan.set_aside] == [odd.rd]
+
+
+async def test_a_journal_that_cannot_be_reopened_does_not_stop_the_return(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Power lost mid-record on a disk now full: the torn line cannot be closed (ENOSPC)
+    so the journal cannot be opened for append — recovery walks the OP back anyway."""
+    async with asyncio.timeout(90), rig(open_loop_plant()) as r:
+        plan = r.plan("heater_tic101_open_loop.yaml")
+        dead = await dead_run(r, tmp_path, plan)
+        with dead.rd.journal.open("ab") as fh:
+            fh.write(b'{"event": "intent", "node": "TIC-1')
+        monkeypatch.setattr(journal_module, "os", _FullDisk())
+        scan = await recover_all(tmp_path, r.dcs, r.clock, r.keys)
+        assert r.plant.value("TIC-101.OP") == pytest.approx(dead.initial)
+    (rec,) = scan.recovered
+    assert [x.status for x in rec.returns] == [ReturnStatus.RETURNED]
+
+
+class _FullDisk:
+    """``os`` for the journal module, with every write to a journal failing ENOSPC."""
+
+    def __getattr__(self, attr: str) -> object:
+        if attr == "write":
+            return self._write
+        return getattr(os, attr)
+
+    @staticmethod
+    def _write(fd: int, data: bytes) -> int:
+        if os.readlink(f"/proc/self/fd/{fd}").endswith("journal.jsonl"):
+            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+        return os.write(fd, data)
