@@ -216,13 +216,13 @@ class Guard:
         unknown = (set(initial) | set(last) | set(in_flight)) - set(self._mvs)
         if unknown:
             raise GuardRefusedError(f"the journal names MVs the plan does not: {sorted(unknown)}")
+        for node, value in initial.items():  # first: "the same value" needs it
+            self._precision[node] = await self._gw.precision(node, value)
         self.initial, self.last = dict(initial), dict(last)
         self.in_flight = {n: v for n, v in in_flight.items() if n in initial}
         self._written = {
             n for n in initial if n in self.in_flight or not self._same(n, last[n], initial[n])
         }
-        for node, value in initial.items():
-            self._precision[node] = await self._gw.precision(node, value)
         self.armed, self.count = armed, count if armed else 0
 
     # ---------------------------------------------------------------- ownership

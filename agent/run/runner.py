@@ -742,6 +742,9 @@ async def _finish(
             "MVs; 'stepagent recover' takes it up again",
             best_effort=True,
         )
+        task = asyncio.current_task()
+        if task is not None and task.cancelling():
+            raise asyncio.CancelledError from None  # cancelled meanwhile: not swallowed
         return RunOutcome(rd, sm.state, sm.reason, abort)
     except asyncio.CancelledError:
         # The return and its state were made, shielded; a complete test is not fitted.
@@ -782,6 +785,8 @@ def _after_return(
     )
     if report.retryable:
         stuck = "; ".join(r.message for r in returns if r.status is not ReturnStatus.RETURNED)
+        if abort is not None:
+            facts["cause"] = abort.cause.value
         sm.to(RunState.RETURN_PENDING, stuck + disk, best_effort=True, **facts)
         return RunOutcome(rd, sm.state, sm.reason, abort, returns)
     if not report.confirmed:  # unknown after a restart: nothing the agent can do
