@@ -19,12 +19,13 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from agent.errors import ConfigError, SettingsError, StepAgentError
+from agent.dcs.connect import dcs_client, opcua_password
+from agent.errors import ConfigError, StepAgentError
 from agent.logs import configure_logging
 from agent.settings import Settings, load_settings
 
 if TYPE_CHECKING:
-    from pydantic import SecretStr
+    pass
 
 __all__ = ["main"]
 
@@ -137,51 +138,6 @@ def _check_options(args: argparse.Namespace) -> None:
         value = getattr(args, attr, None)
         if value is not None and not (math.isfinite(value) and value > 0.0):
             raise ConfigError("command line", flag, value, f"must be a positive number of {unit}")
-
-
-def _opcua_password(plan: Any, settings: Settings) -> SecretStr | None:
-    """The password of the plan's OPC UA user, from settings.
-
-    Returns
-    -------
-    SecretStr or None
-        The password, or ``None`` when the plan logs in anonymously.
-
-    Raises
-    ------
-    SettingsError
-        When the plan names a user and ``STEPAGENT_OPCUA_PASSWORD`` is not set, so the
-        server is never asked to check an empty password.
-    """
-    user = plan.server.username
-    if user is not None and settings.opcua_password is None:
-        raise SettingsError(
-            "environment",
-            "STEPAGENT_OPCUA_PASSWORD",
-            None,
-            f"not set, and plan {plan.name!r} logs in as user {user!r}: "
-            "set it in the environment or .env",
-        )
-    return settings.opcua_password if user is not None else None
-
-
-def dcs_client(plan: Any, settings: Settings) -> Any:
-    """A DCS client for a plan's server, credentials from settings."""
-    from agent.dcs.client import DcsClient
-
-    srv = plan.server
-    return DcsClient(
-        srv.endpoint,
-        srv.namespace_uri,
-        policy=srv.policy,
-        mode=srv.mode,
-        username=srv.username,
-        password=_opcua_password(plan, settings),
-        pki_dir=settings.data_dir / "pki",
-        server_certificate=srv.server_certificate,
-        trust_on_first_use=srv.trust_on_first_use,
-        node_ids=plan.tags,
-    )
 
 
 async def _run_check(args: argparse.Namespace, settings: Settings) -> int:
@@ -617,7 +573,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             from agent.plan import load_plan
 
             plan = load_plan(args.plan)
-            _opcua_password(plan, settings)  # a missing password is said before the approval
+            opcua_password(plan, settings)  # a missing password is said before the approval
             if args.approve_as is not None:
                 _confirm(plan, args.approve_as, args.yes)
             return asyncio.run(_run_run(args, settings, plan))

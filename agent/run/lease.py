@@ -19,13 +19,24 @@ import hashlib
 import json
 import os
 from collections.abc import Iterator, Sequence
-from contextlib import contextmanager
+from contextlib import AbstractContextManager, contextmanager
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Protocol
 
 from agent.errors import LeaseError
 
-__all__ = ["LeaseTable", "lease_key"]
+__all__ = ["LeaseTable", "Leases", "lease_key"]
+
+
+class Leases(Protocol):
+    """What a run needs of a lease table: all of some leases, for a ``with`` block, or
+    none (:class:`LeaseTable` on one data directory; the service's database across
+    instances)."""
+
+    def hold(self, keys: Sequence[str], holder: str) -> AbstractContextManager[None]:
+        """Hold every lease of ``keys`` for the block; raise LeaseError taking none."""
+        ...
 
 
 def lease_key(endpoint: str, node: str) -> str:

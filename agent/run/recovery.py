@@ -41,7 +41,7 @@ from agent.run.events import RecoveryEvent
 from agent.run.facts import JournalFacts, journal_facts
 from agent.run.guard import Guard
 from agent.run.journal import Journal, UnwritableJournal
-from agent.run.lease import LeaseTable
+from agent.run.lease import Leases, LeaseTable
 from agent.run.returning import (
     CvWatch,
     ReturnOutcome,
@@ -157,7 +157,7 @@ async def recover(
     clock: Clock,
     keys: ApprovalKeys,
     *,
-    leases: LeaseTable | None = None,
+    leases: Leases | None = None,
 ) -> Recovered:
     """Apply the return rule to one unfinished run and journal how it ended.
 
@@ -290,7 +290,12 @@ def _close(
 
 
 async def recover_all(
-    runs_dir: Path, dcs: DcsClient, clock: Clock, keys: ApprovalKeys
+    runs_dir: Path,
+    dcs: DcsClient,
+    clock: Clock,
+    keys: ApprovalKeys,
+    *,
+    leases: Leases | None = None,
 ) -> RecoveryScan:
     """Recover every unfinished run under ``runs_dir`` whose plan names this server.
 
@@ -310,7 +315,7 @@ async def recover_all(
             if endpoint != dcs.endpoint:
                 skipped.append((rd, f"a run on another server ({endpoint})"))
                 continue
-            recovered.append(await recover(rd, dcs, clock, keys))
+            recovered.append(await recover(rd, dcs, clock, keys, leases=leases))
         except LeaseError as exc:
             skipped.append((rd, str(exc)))
         except DcsError as exc:

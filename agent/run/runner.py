@@ -33,7 +33,9 @@ from collections.abc import Awaitable, Callable
 from dataclasses import dataclass, field
 from datetime import datetime, timedelta
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol
+
+import structlog
 
 from agent.checks.gate import run_gate
 from agent.dcs.client import DcsClient, Reading
@@ -58,7 +60,7 @@ from agent.run.clock import Clock
 from agent.run.facts import journal_facts
 from agent.run.guard import Guard
 from agent.run.journal import Journal
-from agent.run.lease import LeaseTable, lease_key
+from agent.run.lease import Leases, LeaseTable, lease_key
 from agent.run.monitor import Abort, AbortCause, Monitor
 from agent.run.recorder import Recorder
 from agent.run.returning import (
@@ -76,6 +78,7 @@ from agent.signals.plan_design import design_plan
 __all__ = [
     "Move",
     "Progress",
+    "RunObserver",
     "RunOutcome",
     "execute",
     "lease_keys",
@@ -131,6 +134,18 @@ class Progress:
         for tag, v, lo, hi in self.mvs + self.cvs:
             parts.append(f"{tag} {v:.4g} [{lo:g}..{hi:g}]")
         return " | ".join(parts)
+
+
+class RunObserver(Protocol):
+    """Who follows a run from outside (the service): its directory, then every state."""
+
+    def created(self, rd: RunDir) -> None:
+        """The run directory exists (before anything is read from the plant)."""
+        ...
+
+    def state(self, state: RunState, reason: str) -> None:
+        """The run entered ``state``."""
+        ...
 
 
 @dataclass(frozen=True)
@@ -320,7 +335,8 @@ async def execute(
     stop: asyncio.Event | None = None,
     progress: Callable[[Progress], None] | None = None,
     fit: bool = True,
-    leases: LeaseTable | None = None,
+    leases: Leases | None = None,
+    observer: RunObserver | None = None,
 ) -> RunOutcome:
     """Run one step test from the gate to the models.
 
@@ -346,6 +362,8 @@ async def execute(
         Fit and export the models when the test completes.
     leases
         The lease table (default ``runs/.leases``).
+    observer
+        Told of the run directory once it exists and of every state (the service).
 
     Returns
     -------
@@ -370,8 +388,14 @@ async def execute(
         await _check_nodes(plan, dcs)
         await _watchdog_idle(plan, dcs)
         rd = RunDir.create(runs, plan, clock.now())
-        with rd.hold():  # alive while this runs: no other agent will "recover" it
-            return await _execute(plan, approval, keys, dcs, clock, rd, stop, progress, fit)
+        if observer is not None:
+            observer.created(rd)
+        # alive while this runs: no other agent will "recover" it; every log line of it
+        # carries its run_id (the run directory's name)
+        with rd.hold(), structlog.contextvars.bound_contextvars(run_id=rd.path.name):
+            return await _execute(
+                plan, approval, keys, dcs, clock, rd, stop, progress, fit, observer
+            )
 
 
 async def _execute(
@@ -384,10 +408,11 @@ async def _execute(
     stop: asyncio.Event,
     progress: Callable[[Progress], None] | None,
     fit: bool,
+    observer: RunObserver | None = None,
 ) -> RunOutcome:
     approval.save(rd.path / "approval.json")
     journal = Journal(rd.journal)
-    sm = StateMachine(journal, clock.now)
+    sm = StateMachine(journal, clock.now, listener=observer.state if observer else None)
     restarts = _Restarts(dcs)
     guard = Guard(plan, WriteGateway(dcs), journal, now=clock.now, restarted=restarts)
     abort: Abort | None = None

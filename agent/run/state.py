@@ -56,6 +56,8 @@ class StateMachine:
     resume
         The state a journal ended in, to take up a run that did not finish (recovery);
         ``None`` starts a new run in PRECHECK (journalled).
+    listener
+        Called with every new state and its reason (a service's events stream).
     """
 
     def __init__(
@@ -64,9 +66,11 @@ class StateMachine:
         now: Callable[[], datetime],
         *,
         resume: RunState | None = None,
+        listener: Callable[[RunState, str], None] | None = None,
     ) -> None:
         self._journal = journal
         self._now = now
+        self._listener = listener
         self.unrecorded: list[str] = []
         if resume is None:
             self.state = RunState.PRECHECK
@@ -113,3 +117,5 @@ class StateMachine:
             raise StepAgentError(f"run state {self.state} cannot go to {state}")
         self._record(state, reason, best_effort=best_effort, **extra)
         self.state, self.reason = state, reason
+        if self._listener is not None:
+            self._listener(state, reason)
