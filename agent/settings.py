@@ -7,6 +7,7 @@ packages (``identify``, ``signals``, the numerics of ``checks``) never import th
 
 from __future__ import annotations
 
+import socket
 from pathlib import Path
 from typing import Literal
 
@@ -51,6 +52,27 @@ class Settings(BaseSettings):
     opcua_password: SecretStr | None = Field(
         default=None, description="Password of the plan's OPC UA user (the agent's login)."
     )
+    database_url: SecretStr | None = Field(
+        default=None,
+        description=(
+            "The service's database (SQLAlchemy URL, e.g. postgresql+psycopg://host/db); "
+            "unset: an SQLite file in DATA_DIR/service."
+        ),
+    )
+    instance: str = Field(
+        default_factory=socket.gethostname,
+        description="This service instance's name (a unit, a site): its runs and leases.",
+    )
+    dcs_endpoint: str | None = Field(
+        default=None,
+        description=(
+            "The one DCS endpoint this service instance tests; unset: the simulated fired "
+            "heater, served in-process on loopback."
+        ),
+    )
+    service_host: str = Field(default="127.0.0.1", description="Where `stepagent serve` listens.")
+    service_port: int = Field(default=8080, ge=0, le=65535)
+    token_ttl_s: float = Field(default=8 * 3600.0, gt=0.0, description="Bearer token lifetime, s.")
     sim_users: dict[str, SecretStr] = Field(
         default_factory=dict,
         description=(

@@ -1,0 +1,132 @@
+"""The service's database: an engine for the configured URL, sessions, and the
+migrations applied on start.
+
+The default is an SQLite file in ``DATA_DIR/service`` (write-ahead log, so readers never
+wait on the writer); several instances (units, sites) share one PostgreSQL
+(``postgresql+psycopg://...``). SQLAlchemy's calls block: the service makes them from a
+worker thread (:meth:`Database.run`), so no scan of a running test waits on the disk.
+"""
+
+from __future__ import annotations
+
+import asyncio
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Any, TypeVar
+
+from alembic import command
+from alembic.config import Config
+from sqlalchemy import Engine, create_engine, event, text
+from sqlalchemy.engine import make_url
+from sqlalchemy.exc import ArgumentError, OperationalError
+from sqlalchemy.orm import Session, sessionmaker
+
+from agent.errors import SettingsError
+from agent.logs import get_logger
+
+__all__ = ["Database", "default_url"]
+
+_log = get_logger(__name__)
+_MIGRATIONS = Path(__file__).resolve().parent / "migrations"
+T = TypeVar("T")
+
+
+def default_url(data_dir: Path) -> str:
+    """The embedded default: an SQLite file in ``data_dir/service``."""
+    folder = data_dir / "service"
+    folder.mkdir(parents=True, exist_ok=True)
+    return f"sqlite:///{(folder / 'stepagent.db').resolve()}"
+
+
+def _sqlite_pragmas(dbapi_connection: Any, _record: Any) -> None:
+    cursor = dbapi_connection.cursor()
+    cursor.execute("PRAGMA journal_mode=WAL")
+    cursor.execute("PRAGMA foreign_keys=ON")
+    cursor.execute("PRAGMA busy_timeout=10000")
+    cursor.close()
+
+
+class Database:
+    """One database, for one service process.
+
+    Parameters
+    ----------
+    url
+        SQLAlchemy URL (``sqlite:///...`` or ``postgresql+psycopg://...``).
+
+    Raises
+    ------
+    SettingsError
+        When the URL cannot be used.
+    """
+
+    def __init__(self, url: str) -> None:
+        try:
+            parsed = make_url(url)
+        except ArgumentError:
+            raise SettingsError(
+                "environment", "STEPAGENT_DATABASE_URL", "(hidden)", "not a database URL"
+            ) from None
+        self.url = url
+        self.backend = parsed.get_backend_name()
+        self.shown = parsed.render_as_string(hide_password=True)
+        kwargs: dict[str, Any] = {"pool_pre_ping": True}
+        if self.backend == "sqlite":
+            kwargs["connect_args"] = {"check_same_thread": False, "timeout": 10}
+        self.engine: Engine = create_engine(url, **kwargs)
+        if self.backend == "sqlite":
+            event.listen(self.engine, "connect", _sqlite_pragmas)
+        self._sessions = sessionmaker(self.engine, expire_on_commit=False)
+
+    def migrate(self) -> None:
+        """Bring the schema to the newest migration (on every start).
+
+        Raises
+        ------
+        SettingsError
+            When the database cannot be reached.
+        """
+        config = Config()
+        config.set_main_option("script_location", str(_MIGRATIONS))
+        try:
+            with self.engine.begin() as connection:
+                config.attributes["connection"] = connection
+                command.upgrade(config, "head")
+        except OperationalError as exc:
+            raise SettingsError(
+                "environment",
+                "STEPAGENT_DATABASE_URL",
+                self.shown,
+                f"cannot reach the database ({str(exc.orig).strip().splitlines()[0]})",
+            ) from None
+        _log.info("database ready", url=self.shown)
+
+    @contextmanager
+    def session(self) -> Iterator[Session]:
+        """A session in one transaction: committed at the end of the block, rolled back
+        on an exception."""
+        with self._sessions.begin() as session:
+            yield session
+
+    async def run(self, work: Callable[[Session], T]) -> T:
+        """``work(session)`` in one transaction, in a worker thread."""
+
+        def call() -> T:
+            with self.session() as session:
+                return work(session)
+
+        return await asyncio.to_thread(call)
+
+    def ping(self) -> bool:
+        """The database answers."""
+        try:
+            with self.engine.connect() as connection:
+                connection.execute(text("SELECT 1"))
+        except OperationalError:
+            return False
+        return True
+
+    def close(self) -> None:
+        """Close every pooled connection."""
+        self.engine.dispose()
