@@ -113,6 +113,21 @@ def _build_parser() -> argparse.ArgumentParser:
     recover = sub.add_parser("recover", help="return the MVs of runs that did not finish")
     recover.add_argument("runs", type=Path, nargs="*", help="run directories (default: all)")
     recover.add_argument("--lockstep", action="store_true", help="simulated server in lockstep")
+    serve = sub.add_parser(
+        "serve", help="the service: scheduled and approved tests over an HTTP API, a model catalog"
+    )
+    serve.add_argument("--host", help="address to listen on (default STEPAGENT_SERVICE_HOST)")
+    serve.add_argument("--port", type=int, help="TCP port (default STEPAGENT_SERVICE_PORT)")
+    serve.add_argument(
+        "--lockstep",
+        action="store_true",
+        help="embedded simulation only: plant time moves only while tests wait on it",
+    )
+    users = sub.add_parser("users", help="the service's users")
+    users_sub = users.add_subparsers(dest="users_command", required=True)
+    add = users_sub.add_parser("add", help="add a user (password from a prompt, or stdin)")
+    add.add_argument("name", help="the user's name")
+    add.add_argument("--role", required=True, choices=["viewer", "operator", "engineer", "admin"])
     demo = sub.add_parser("demo", help="the whole job on the simulated fired heater")
     demo.add_argument("--out", type=Path, help="where the run directories go")
     return parser
@@ -538,6 +553,27 @@ async def _run_demo(args: argparse.Namespace, settings: Settings) -> int:
     return 0 if ok else 1
 
 
+def _users_add(args: argparse.Namespace, settings: Settings) -> None:
+    import getpass
+
+    from agent.service.db import Database, default_url
+    from agent.service.users import Role, add_user
+
+    if sys.stdin.isatty():
+        password = getpass.getpass(f"password for {args.name}: ")
+    else:
+        password = sys.stdin.readline().rstrip("\n")
+    url = settings.database_url.get_secret_value() if settings.database_url else None
+    db = Database(url or default_url(settings.data_dir))
+    try:
+        db.migrate()
+        with db.session() as session:
+            user = add_user(session, args.name, Role(args.role), password)
+    finally:
+        db.close()
+    print(f"user {user.name!r} added as {user.role.value}")
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``stepagent`` console script.
 
@@ -579,6 +615,19 @@ def main(argv: Sequence[str] | None = None) -> int:
             return asyncio.run(_run_run(args, settings, plan))
         elif args.command == "recover":
             return asyncio.run(_run_recover(args, settings))
+        elif args.command == "serve":
+            from agent.service.server import serve
+
+            asyncio.run(
+                serve(
+                    settings,
+                    host=args.host or settings.service_host,
+                    port=settings.service_port if args.port is None else args.port,
+                    lockstep=args.lockstep,
+                )
+            )
+        elif args.command == "users":
+            _users_add(args, settings)
         elif args.command == "demo":
             if settings.log_level == "info" and "STEPAGENT_LOG_LEVEL" not in os.environ:
                 configure_logging(settings.log_format, "warning")  # the demo prints its story

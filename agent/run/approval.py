@@ -276,16 +276,15 @@ class Approval:
         write_atomic(path, json.dumps(self.to_dict(), indent=2).encode())
 
     @classmethod
-    def load(cls, path: Path) -> Approval:
-        """Read an approval file.
+    def from_dict(cls, d: Any) -> Approval:
+        """Back from :meth:`to_dict`.
 
         Raises
         ------
         ApprovalError
-            When it is missing or not an approval.
+            When ``d`` is not an approval.
         """
         try:
-            d = json.loads(path.read_text(encoding="utf-8"))
             return cls(
                 str(d["approved_by"]),
                 _utc(d["approved_at"]),
@@ -297,10 +296,28 @@ class Approval:
                 str(d["key_id"]),
                 str(d["signature"]),
             )
+        except (ValueError, KeyError, TypeError, AttributeError) as exc:
+            raise ApprovalError(f"not an approval ({type(exc).__name__}: {exc})") from None
+
+    @classmethod
+    def load(cls, path: Path) -> Approval:
+        """Read an approval file.
+
+        Raises
+        ------
+        ApprovalError
+            When it is missing or not an approval.
+        """
+        try:
+            d = json.loads(path.read_text(encoding="utf-8"))
         except FileNotFoundError:
             raise ApprovalError(f"{path}: no approval there") from None
-        except (OSError, UnicodeDecodeError, ValueError, KeyError, TypeError) as exc:
+        except (OSError, UnicodeDecodeError, ValueError) as exc:
             raise ApprovalError(f"{path}: not an approval ({type(exc).__name__}: {exc})") from None
+        try:
+            return cls.from_dict(d)
+        except ApprovalError as exc:
+            raise ApprovalError(f"{path}: {exc}") from None
 
 
 def _utc(text: Any) -> datetime:

@@ -143,7 +143,7 @@ class RunObserver(Protocol):
         """The run directory exists (before anything is read from the plant)."""
         ...
 
-    def state(self, state: RunState, reason: str) -> None:
+    def state_changed(self, state: RunState, reason: str) -> None:
         """The run entered ``state``."""
         ...
 
@@ -412,7 +412,7 @@ async def _execute(
 ) -> RunOutcome:
     approval.save(rd.path / "approval.json")
     journal = Journal(rd.journal)
-    sm = StateMachine(journal, clock.now, listener=observer.state if observer else None)
+    sm = StateMachine(journal, clock.now, listener=observer.state_changed if observer else None)
     restarts = _Restarts(dcs)
     guard = Guard(plan, WriteGateway(dcs), journal, now=clock.now, restarted=restarts)
     abort: Abort | None = None

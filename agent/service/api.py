@@ -1,0 +1,418 @@
+"""The HTTP API (FastAPI): every route but health authenticated, every action audited.
+
+Errors are one sentence in ``{"detail": ...}``: 401 wrong or missing credentials, 403
+wrong role or no valid approval, 404 unknown plan or run, 409 a lease taken, 422 a bad
+body (the field named). No stack trace ever reaches a client; the log has it.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import AsyncIterator, Awaitable, Callable
+from datetime import UTC, datetime, timedelta
+from pathlib import Path
+from typing import Annotated, Any
+
+from fastapi import APIRouter, Depends, FastAPI, HTTPException, Request, Response, status
+from fastapi.responses import FileResponse, JSONResponse, StreamingResponse
+from fastapi.security import OAuth2PasswordBearer, OAuth2PasswordRequestForm
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+from sqlalchemy import select
+from sqlalchemy.orm import Session
+
+from agent.errors import ApprovalError, ConfigError, LeaseError, StepAgentError
+from agent.logs import get_logger
+from agent.service.approvals import approval_dict, grant
+from agent.service.catalog import list_models, list_runs, run_dict
+from agent.service.plans import PlanEntry, UnknownPlanError
+from agent.service.schema import ApprovalRow, AuditRow, RunRow, ScheduleRow
+from agent.service.service import Service
+from agent.service.users import Role, User, authenticate, issue_token, user_for_token
+from agent.service.windows import ScheduleSpec
+
+__all__ = ["RUN_FILES", "create_app"]
+
+_log = get_logger(__name__)
+RUN_FILES = frozenset(
+    {
+        "models.json",
+        "step_responses.csv",
+        "report.png",
+        "summary.txt",
+        "data.csv",
+        "journal.jsonl",
+        "plan.json",
+        "approval.json",
+        "precheck.json",
+        "schedule.json",
+        "tags.json",
+    }
+)
+READ = frozenset(Role)
+OPERATE = frozenset({Role.OPERATOR, Role.ADMIN})
+GATE = frozenset({Role.OPERATOR, Role.ENGINEER, Role.ADMIN})
+ENGINEER = frozenset({Role.ENGINEER, Role.ADMIN})
+
+
+class ApprovalRequest(BaseModel):
+    """An approval: for a manual trigger (``valid_for_h``), or standing for schedules."""
+
+    model_config = ConfigDict(extra="forbid", populate_by_name=True)
+
+    valid_for_h: float | None = Field(default=None, gt=0.0, le=168.0)
+    scheduled: bool = False
+    valid_from: datetime | None = Field(default=None, alias="from")
+    until: datetime | None = None
+    max_runs: int = Field(default=1, ge=1, le=10_000)
+
+    @model_validator(mode="after")
+    def _shape(self) -> ApprovalRequest:
+        if self.scheduled:
+            if self.valid_from is None or self.until is None:
+                raise ValueError("a standing approval needs 'from' and 'until'")
+            if self.valid_from.tzinfo is None or self.until.tzinfo is None:
+                raise ValueError("give 'from' and 'until' with their time zone")
+        elif self.valid_for_h is None:
+            raise ValueError("give valid_for_h (hours) for a manual trigger")
+        return self
+
+
+class RunRequest(BaseModel):
+    """A manual trigger."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    plan: str = Field(min_length=1, max_length=120)
+
+
+def _plan_dict(entry: PlanEntry) -> dict[str, Any]:
+    """A plan's envelope in plain words, for people and MPC engineers alike."""
+    if entry.plan is None:
+        return {"id": entry.id, "valid": False, "error": entry.error}
+    plan = entry.plan
+    return {
+        "id": entry.id,
+        "valid": True,
+        "name": plan.name,
+        "description": plan.description,
+        "file_sha256": entry.file_sha256,
+        "endpoint": plan.server.endpoint,
+        "mvs": [
+            {
+                "node": mv.node,
+                "mode": mv.mode,
+                "low": mv.low,
+                "high": mv.high,
+                "max_move": mv.max_move,
+                "signal": mv.signal.kind,
+                "amplitude": mv.signal.amplitude,
+            }
+            for mv in plan.mvs
+        ],
+        "cvs": [{"tag": c.tag, "low": c.low, "high": c.high} for c in plan.cvs],
+        "scan_s": plan.scan_s,
+        "max_duration_s": plan.max_duration_s,
+    }
+
+
+_oauth2 = OAuth2PasswordBearer(tokenUrl="/api/v1/token", auto_error=False)
+
+
+async def current_user(request: Request, token: Annotated[str | None, Depends(_oauth2)]) -> User:
+    """The user of the request's bearer token (401 without a valid one)."""
+    service: Service = request.app.state.service
+    user = await service.db.run(lambda s: user_for_token(s, token)) if token else None
+    if user is None:
+        raise HTTPException(
+            status.HTTP_401_UNAUTHORIZED,
+            "not signed in, or the token has expired",
+            headers={"WWW-Authenticate": "Bearer"},
+        )
+    request.state.user = user.name
+    return user
+
+
+def role(allowed: frozenset[Role]) -> Callable[..., Awaitable[User]]:
+    """A dependency: the signed-in user, if their role is one of ``allowed`` (else 403)."""
+
+    async def check(user: Annotated[User, Depends(current_user)]) -> User:
+        if user.role not in allowed:
+            names = ", ".join(sorted(r.value for r in allowed))
+            raise HTTPException(
+                status.HTTP_403_FORBIDDEN, f"{user.name} is a {user.role}: this needs {names}"
+            )
+        return user
+
+    return check
+
+
+Reader = Annotated[User, Depends(role(READ))]
+Operator = Annotated[User, Depends(role(OPERATE))]
+Gatekeeper = Annotated[User, Depends(role(GATE))]
+Engineer = Annotated[User, Depends(role(ENGINEER))]
+Health = Callable[[], Awaitable[dict[str, Any]]]
+
+
+def create_app(
+    service: Service, *, token_ttl_s: float, health: Callable[[], Awaitable[dict[str, Any]]]
+) -> FastAPI:
+    """The API of ``service``.
+
+    Parameters
+    ----------
+    service
+        The running service.
+    token_ttl_s
+        Lifetime of a bearer token, s.
+    health
+        Says how the database, the scheduler and the DCS are.
+    """
+    app = FastAPI(
+        title="stepagent",
+        version="1",
+        docs_url="/api/v1/docs",
+        openapi_url="/api/v1/openapi.json",
+        redoc_url=None,
+    )
+    db = service.db
+    app.state.service = service
+
+    @app.middleware("http")
+    async def audit(
+        request: Request, call_next: Callable[[Request], Awaitable[Response]]
+    ) -> Response:
+        response = await call_next(request)
+        if request.url.path.startswith("/api/v1/") and not request.url.path.endswith("/health"):
+            who = getattr(request.state, "user", "-")
+            row = AuditRow(
+                at=datetime.now(UTC),
+                instance=service.instance,
+                user=who,
+                action=f"{request.method} {request.url.path}"[:200],
+                status=response.status_code,
+                detail="",
+            )
+            service.writer.put(lambda s: s.add(row))
+        return response
+
+    @app.exception_handler(StepAgentError)
+    async def agent_error(_request: Request, exc: StepAgentError) -> JSONResponse:
+        code = (
+            status.HTTP_409_CONFLICT
+            if isinstance(exc, LeaseError)
+            else status.HTTP_403_FORBIDDEN
+            if isinstance(exc, ApprovalError)
+            else status.HTTP_422_UNPROCESSABLE_CONTENT
+            if isinstance(exc, ConfigError)
+            else status.HTTP_502_BAD_GATEWAY
+        )
+        return JSONResponse({"detail": str(exc)}, status_code=code)
+
+    @app.exception_handler(UnknownPlanError)
+    async def unknown_plan(_request: Request, exc: UnknownPlanError) -> JSONResponse:
+        return JSONResponse({"detail": f"no plan {exc.args[0]!r} here"}, status_code=404)
+
+    @app.exception_handler(Exception)
+    async def internal(_request: Request, exc: Exception) -> JSONResponse:
+        _log.exception("API error", error=type(exc).__name__)
+        return JSONResponse({"detail": "internal error: it is in the service's log"}, 500)
+
+    api = APIRouter(prefix="/api/v1")
+
+    @api.get("/health")
+    async def get_health() -> dict[str, Any]:
+        return await health()
+
+    @api.post("/token")
+    async def token(
+        request: Request, form: Annotated[OAuth2PasswordRequestForm, Depends()]
+    ) -> dict[str, str]:
+        def login(session: Session) -> tuple[str, User] | None:
+            user = authenticate(session, form.username, form.password)
+            return None if user is None else (issue_token(session, user, token_ttl_s), user)
+
+        got = await db.run(login)
+        request.state.user = form.username
+        if got is None:
+            raise HTTPException(
+                status.HTTP_401_UNAUTHORIZED,
+                "wrong user or password",
+                headers={"WWW-Authenticate": "Bearer"},
+            )
+        return {"access_token": got[0], "token_type": "bearer", "role": got[1].role.value}
+
+    @api.get("/plans")
+    async def get_plans(_user: Reader) -> list[dict[str, Any]]:
+        return [_plan_dict(e) for e in service.plans.all()]
+
+    @api.get("/plans/{plan_id}")
+    async def get_plan(plan_id: str, _user: Reader) -> dict[str, Any]:
+        entry = service.plans.get(plan_id)
+        approvals = await db.run(
+            lambda s: [
+                approval_dict(r)
+                for r in s.scalars(
+                    select(ApprovalRow)
+                    .where(ApprovalRow.plan == plan_id, ApprovalRow.instance == service.instance)
+                    .order_by(ApprovalRow.id.desc())
+                    .limit(20)
+                )
+            ]
+        )
+        return {**_plan_dict(entry), "approvals": approvals}
+
+    @api.post("/plans/{plan_id}/check")
+    async def check(plan_id: str, _user: Gatekeeper) -> dict[str, Any]:
+        return await service.check(plan_id)
+
+    @api.post("/plans/{plan_id}/approvals", status_code=201)
+    async def approve(plan_id: str, body: ApprovalRequest, user: Operator) -> dict[str, Any]:
+        entry = service.plans.get(plan_id)
+        now = service.clock.now()
+
+        def sign(session: Session) -> dict[str, Any]:
+            if body.scheduled:
+                assert body.valid_from is not None  # validated
+                assert body.until is not None
+                row = grant(
+                    session,
+                    entry,
+                    user.name,
+                    service.parts.keys,
+                    instance=service.instance,
+                    now=now,
+                    valid_from=body.valid_from,
+                    valid_until=body.until,
+                    max_runs=body.max_runs,
+                    standing=True,
+                )
+            else:
+                assert body.valid_for_h is not None  # validated
+                row = grant(
+                    session,
+                    entry,
+                    user.name,
+                    service.parts.keys,
+                    instance=service.instance,
+                    now=now,
+                    valid_until=now + timedelta(hours=body.valid_for_h),
+                )
+            return approval_dict(row)
+
+        return await db.run(sign)
+
+    @api.post("/runs", status_code=202)
+    async def start(body: RunRequest, user: Operator) -> dict[str, str]:
+        run_id = await service.start_run(body.plan, user.name)
+        return {"id": run_id}
+
+    @api.get("/runs")
+    async def get_runs(_user: Reader, limit: int = 100) -> list[dict[str, Any]]:
+        return await db.run(lambda s: list_runs(s, min(max(limit, 1), 1000)))
+
+    async def _run(run_id: str) -> dict[str, Any]:
+        got = await db.run(lambda s: (lambda r: run_dict(r) if r else None)(s.get(RunRow, run_id)))
+        if got is None:
+            raise HTTPException(status.HTTP_404_NOT_FOUND, f"no run {run_id!r}")
+        live = service.live.get(run_id)
+        got["live"] = live is not None
+        if live is not None:
+            got["state"] = live.state
+        return got
+
+    @api.get("/runs/{run_id}")
+    async def get_run(run_id: str, _user: Reader) -> dict[str, Any]:
+        return await _run(run_id)
+
+    @api.post("/runs/{run_id}/stop", status_code=202)
+    async def stop(run_id: str, _user: Operator) -> dict[str, Any]:
+        run = await _run(run_id)
+        if not service.stop_run(run_id):
+            raise HTTPException(
+                status.HTTP_409_CONFLICT, f"run {run_id} is not running ({run['state']})"
+            )
+        return {"id": run_id, "stopping": True}
+
+    @api.get("/runs/{run_id}/events")
+    async def events(run_id: str, _user: Reader) -> StreamingResponse:
+        run = await _run(run_id)
+        live = service.live.get(run_id)
+
+        async def stream() -> AsyncIterator[str]:
+            if live is None:
+                yield _sse(
+                    "end",
+                    {"state": run["state"], "reason": run["reason"], "returns": run["returns"]},
+                )
+                return
+            async for event in live.events():
+                kind = event.pop("event")
+                yield _sse(kind, event)
+
+        return StreamingResponse(stream(), media_type="text/event-stream")
+
+    @api.get("/runs/{run_id}/files/{name}")
+    async def run_file(run_id: str, name: str, _user: Reader) -> FileResponse:
+        run = await _run(run_id)
+        if name not in RUN_FILES:
+            raise HTTPException(status.HTTP_404_NOT_FOUND, f"{name!r} is not a run file")
+        if not run["run_dir"]:
+            raise HTTPException(status.HTTP_404_NOT_FOUND, f"run {run_id} has no directory")
+        path = Path(run["run_dir"]) / name
+        if not path.is_file():
+            raise HTTPException(status.HTTP_404_NOT_FOUND, f"run {run_id} has no {name}")
+        return FileResponse(path)
+
+    @api.get("/models")
+    async def models(
+        _user: Reader, pv: str | None = None, mv: str | None = None
+    ) -> list[dict[str, Any]]:
+        return await db.run(lambda s: list_models(s, pv, mv))
+
+    @api.get("/models/{model_id}")
+    async def model(model_id: int, _user: Reader) -> dict[str, Any]:
+        found = await db.run(lambda s: list_models(s, model_id=model_id))
+        if not found:
+            raise HTTPException(status.HTTP_404_NOT_FOUND, f"no model {model_id}")
+        return found[0]
+
+    @api.get("/schedules")
+    async def schedules(_user: Reader) -> list[dict[str, Any]]:
+        return await db.run(
+            lambda s: [
+                _schedule_dict(r, service)
+                for r in s.scalars(
+                    select(ScheduleRow).where(ScheduleRow.instance == service.instance)
+                )
+            ]
+        )
+
+    @api.post("/schedules", status_code=201)
+    async def add_schedule(body: ScheduleSpec, user: Engineer) -> dict[str, Any]:
+        service.plans.get(body.plan)  # 404 for a plan not offered here
+        return await service.add_schedule(body, user.name)
+
+    @api.delete("/schedules/{schedule_id}", status_code=204)
+    async def remove_schedule(schedule_id: int, _user: Engineer) -> Response:
+        if not await service.remove_schedule(schedule_id):
+            raise HTTPException(status.HTTP_404_NOT_FOUND, f"no schedule {schedule_id}")
+        return Response(status_code=204)
+
+    app.include_router(api)
+    return app
+
+
+def _schedule_dict(row: ScheduleRow, service: Service) -> dict[str, Any]:
+    return {
+        "id": row.id,
+        "plan": row.plan,
+        **row.spec,
+        "created_by": row.created_by,
+        "last_fire_at": row.last_fire_at.isoformat() if row.last_fire_at else None,
+        "last_result": row.last_result,
+        "next_fire_at": service.next_fire(row.id),
+    }
+
+
+def _sse(kind: str, data: dict[str, Any]) -> str:
+    return f"event: {kind}\ndata: {json.dumps(data, default=str)}\n\n"

@@ -1,0 +1,158 @@
+"""A run the service is running now, as the API sees it: its stop switch, its events for
+the subscribers of ``/runs/{id}/events``, and its catalog entry kept up to date.
+
+The run tells the service of its directory, states and progress from inside its own
+tasks; none of that may wait on the database. Catalog updates therefore go through one
+:class:`DbWriter` task that applies them in order in a worker thread, and events go to
+each subscriber's queue at once (a slow subscriber loses old progress, never a state).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import math
+import time
+from collections.abc import AsyncIterator, Callable
+from dataclasses import asdict
+from typing import Any
+
+from sqlalchemy.orm import Session
+
+from agent.logs import get_logger
+from agent.run.rundir import RunDir
+from agent.run.runner import Progress
+from agent.run.runstate import FINAL, RunState
+from agent.service.catalog import update_run
+from agent.service.db import Database
+
+__all__ = ["DbWriter", "LiveRun"]
+
+_log = get_logger(__name__)
+PROGRESS_EVERY_S = 2.0  # wall time between progress writes to the catalog, s
+QUEUE_LIMIT = 200  # events a subscriber may fall behind before old progress is dropped
+
+
+class DbWriter:
+    """Applies catalog updates in order, off the event loop (one task of the service)."""
+
+    def __init__(self, db: Database) -> None:
+        self._db = db
+        self._queue: asyncio.Queue[Callable[[Session], None] | None] = asyncio.Queue()
+
+    def put(self, work: Callable[[Session], None]) -> None:
+        """Queue an update (returns at once)."""
+        self._queue.put_nowait(work)
+
+    async def flush(self) -> None:
+        """Wait until every update queued so far is applied."""
+        await self._queue.join()
+
+    async def run(self) -> None:
+        """Apply updates until :meth:`close`; a failed update is logged, not fatal."""
+        while (work := await self._queue.get()) is not None:
+            try:
+                await self._db.run(work)
+            except Exception:  # a catalog update must never stop the service's runs
+                _log.exception("catalog update failed")
+            finally:
+                self._queue.task_done()
+        self._queue.task_done()
+
+    def close(self) -> None:
+        """End :meth:`run` once what is queued is applied."""
+        self._queue.put_nowait(None)
+
+
+def _jsonable(value: Any) -> Any:
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    if isinstance(value, dict):
+        return {k: _jsonable(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_jsonable(v) for v in value]
+    return value
+
+
+def progress_dict(p: Progress) -> dict[str, Any]:
+    """A progress line as JSON: times, moves, every MV and CV against its limits."""
+    d = asdict(p)
+    d["mvs"] = [{"tag": t, "value": v, "low": lo, "high": hi} for t, v, lo, hi in p.mvs]
+    d["cvs"] = [{"tag": t, "value": v, "low": lo, "high": hi} for t, v, lo, hi in p.cvs]
+    return dict(_jsonable(d))
+
+
+class LiveRun:
+    """One run in progress: an observer of the runner, a source of events.
+
+    Parameters
+    ----------
+    run_id
+        The catalog id.
+    plan
+        The plan's id.
+    writer
+        The catalog writer.
+    """
+
+    def __init__(self, run_id: str, plan: str, writer: DbWriter) -> None:
+        self.id = run_id
+        self.plan = plan
+        self.stop = asyncio.Event()
+        self.state = "STARTING"
+        self.run_dir: RunDir | None = None
+        self._writer = writer
+        self._queues: set[asyncio.Queue[dict[str, Any] | None]] = set()
+        self._last_write = -math.inf
+        self.ended = asyncio.Event()
+
+    # ------------------------------------------------------------ the runner's observer
+    def created(self, rd: RunDir) -> None:
+        """The run directory exists."""
+        self.run_dir = rd
+        path = str(rd.path)
+        self._writer.put(lambda s: update_run(s, self.id, run_dir=path))
+
+    def state_changed(self, state: RunState, reason: str) -> None:
+        """The run entered ``state``: to the catalog and every subscriber."""
+        self.state = state.value
+        self._writer.put(lambda s: update_run(s, self.id, state=state.value, reason=reason))
+        self._send({"event": "state", "state": state.value, "reason": reason})
+
+    def progress(self, p: Progress) -> None:
+        """A scan: to every subscriber; to the catalog every few seconds."""
+        d = progress_dict(p)
+        self._send({"event": "progress", **d}, droppable=True)
+        now = time.monotonic()
+        if now - self._last_write >= PROGRESS_EVERY_S or p.remaining_s == 0:
+            self._last_write = now
+            self._writer.put(lambda s: update_run(s, self.id, progress=d))
+
+    # ------------------------------------------------------------ subscribers
+    def _send(self, event: dict[str, Any], *, droppable: bool = False) -> None:
+        for q in list(self._queues):
+            if droppable and q.qsize() >= QUEUE_LIMIT:
+                continue  # this subscriber is behind: skip a progress line, never a state
+            q.put_nowait(event)
+
+    def finish(self, summary: dict[str, Any]) -> None:
+        """The run is over: the last event, then the end of every stream."""
+        self._send({"event": "end", **summary})
+        for q in list(self._queues):
+            q.put_nowait(None)
+        self.ended.set()
+
+    async def events(self) -> AsyncIterator[dict[str, Any]]:
+        """This run's events from now until it ends."""
+        q: asyncio.Queue[dict[str, Any] | None] = asyncio.Queue()
+        self._queues.add(q)
+        try:
+            q.put_nowait({"event": "state", "state": self.state, "reason": ""})
+            while (event := await q.get()) is not None:
+                yield event
+        finally:
+            self._queues.discard(q)
+
+    @property
+    def over(self) -> bool:
+        """The run reached a final state (or ended without one)."""
+        return self.ended.is_set() or self.state in {s.value for s in FINAL}

@@ -1,0 +1,115 @@
+"""The plans a service instance offers: the files of ``config/plans`` (a plan's id is its
+file stem), read afresh each time, pointed at this instance's DCS.
+
+One instance tests one DCS. With ``STEPAGENT_DCS_ENDPOINT`` set, the plans naming that
+endpoint are offered as written; unset, the service serves the simulated heater itself
+and every plan is pointed at it (None security on loopback, as the demo does).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+from agent.errors import ConfigError
+from agent.plan import Plan, load_plan
+from agent.run.approval import file_sha256
+
+__all__ = ["PlanBook", "PlanEntry", "UnknownPlanError"]
+
+
+class UnknownPlanError(KeyError):
+    """No plan of that id is offered here."""
+
+
+@dataclass(frozen=True)
+class PlanEntry:
+    """One plan file.
+
+    Attributes
+    ----------
+    id
+        The file stem (``heater_tic101_open_loop``).
+    path
+        The file.
+    plan
+        The validated plan, pointed at this instance's DCS (``None`` when invalid).
+    file_sha256
+        SHA-256 of the file's bytes (what an approval binds).
+    error
+        Why the file is not a valid plan, in one line.
+    """
+
+    id: str
+    path: Path
+    plan: Plan | None
+    file_sha256: str
+    error: str = ""
+
+
+class PlanBook:
+    """The plan files of one directory, pointed at one DCS.
+
+    Parameters
+    ----------
+    directory
+        ``config/plans``.
+    embedded
+        The endpoint of the simulation this service serves itself, or ``None``.
+    endpoint
+        The configured DCS endpoint (plans naming another are not offered).
+    """
+
+    def __init__(self, directory: Path, *, embedded: str | None, endpoint: str | None) -> None:
+        self.directory = directory
+        self.embedded = embedded
+        self.endpoint = endpoint
+
+    def _pointed(self, plan: Plan) -> Plan:
+        if self.embedded is None:
+            return plan
+        server = plan.server.model_copy(
+            update={"endpoint": self.embedded, "policy": "None", "mode": "None", "username": None}
+        )
+        return plan.model_copy(update={"server": server})
+
+    def _entry(self, path: Path) -> PlanEntry:
+        sha = file_sha256(path)
+        try:
+            plan = self._pointed(load_plan(path))
+        except ConfigError as exc:
+            return PlanEntry(path.stem, path, None, sha, str(exc))
+        return PlanEntry(path.stem, path, plan, sha)
+
+    def all(self) -> list[PlanEntry]:
+        """Every plan file offered here, by id."""
+        out = []
+        for path in sorted(self.directory.glob("*.yaml")):
+            entry = self._entry(path)
+            if self._elsewhere(entry):
+                continue  # another instance's DCS
+            out.append(entry)
+        return out
+
+    def _elsewhere(self, entry: PlanEntry) -> bool:
+        """The plan names another DCS than this instance's."""
+        if self.embedded is not None or self.endpoint is None or entry.plan is None:
+            return False
+        return entry.plan.server.endpoint != self.endpoint
+
+    def get(self, plan_id: str) -> PlanEntry:
+        """The plan of that id.
+
+        Raises
+        ------
+        UnknownPlanError
+            When there is none here.
+        """
+        for entry in self.all():
+            if entry.id == plan_id:
+                return entry
+        raise UnknownPlanError(plan_id)
+
+    def for_plan(self, plan: Plan) -> Plan:
+        """A plan from a run directory, pointed at this DCS as the book's plans are."""
+        return self._pointed(plan)

@@ -1,0 +1,309 @@
+"""``stepagent serve``: one long-running process around a :class:`Service`.
+
+On start, in this order: the database migrated; the instance locked (one process per
+instance name: a file lock on SQLite, an advisory lock on PostgreSQL, both released by
+the kernel or the server when the process dies); an ``admin`` made on a first start; the
+simulated heater served in-process when no DCS endpoint is configured; unfinished runs
+of this instance recovered; the schedules handed to the scheduler; the HTTP API opened.
+On SIGTERM or SIGINT: the scheduler stops, every running test is stopped through its
+return, then the API closes.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import fcntl
+import os
+import signal
+import zlib
+from collections.abc import AsyncIterator, Iterator
+from contextlib import asynccontextmanager, contextmanager
+from dataclasses import dataclass
+from datetime import datetime
+from pathlib import Path
+from typing import Any
+
+import uvicorn
+from sqlalchemy import text
+
+from agent.dcs.client import DcsClient
+from agent.dcs.connect import dcs_client
+from agent.errors import SettingsError
+from agent.logs import get_logger
+from agent.plan import Plan
+from agent.run.approval import ApprovalKeys
+from agent.run.clock import Clock, LockstepClock, WallClock
+from agent.run.lease import LeaseTable
+from agent.service.api import create_app
+from agent.service.db import Database, default_url
+from agent.service.leases import BothLeases, DbLeases
+from agent.service.plans import PlanBook
+from agent.service.scheduler import Scheduling
+from agent.service.service import Service, ServiceParts
+from agent.service.users import ensure_admin
+from agent.settings import Settings
+from agent.sim import NAMESPACE_URI, Plant, SimServer, free_loopback_port, load_plant_file
+
+__all__ = ["Served", "serve", "serving"]
+
+_log = get_logger(__name__)
+
+
+@dataclass(frozen=True)
+class Served:
+    """A service up and listening.
+
+    Attributes
+    ----------
+    service
+        The service.
+    url
+        Its API's base URL (``http://127.0.0.1:8080``).
+    plant, sim
+        The embedded simulated plant and its server, when no DCS is configured.
+    admin_password_file
+        Where a first start wrote the admin's password (``None`` otherwise).
+    recovered
+        One line per unfinished run taken up on start.
+    """
+
+    service: Service
+    url: str
+    plant: Plant | None
+    sim: SimServer | None
+    admin_password_file: Path | None
+    recovered: tuple[str, ...]
+
+
+class _Uvicorn(uvicorn.Server):
+    """uvicorn without its own signal handlers: the service decides how it stops."""
+
+    @contextmanager
+    def capture_signals(self) -> Iterator[None]:
+        yield
+
+
+@contextmanager
+def _instance_lock(db: Database, instance: str, data_dir: Path) -> Iterator[None]:
+    """One process per instance name, released however the process ends.
+
+    Raises
+    ------
+    SettingsError
+        When another process runs this instance.
+    """
+    busy = SettingsError(
+        "environment",
+        "STEPAGENT_INSTANCE",
+        instance,
+        "another stepagent serve runs this instance (its lock is held)",
+    )
+    folder = data_dir / "service"
+    folder.mkdir(parents=True, exist_ok=True)
+    fd = os.open(folder / "instance.lock", os.O_RDWR | os.O_CREAT, 0o640)
+    try:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            raise busy from None
+        if db.backend != "postgresql":
+            yield
+            return
+        key = zlib.crc32(f"stepagent instance {instance}".encode())
+        with db.engine.connect() as connection:  # held open: the lock lives with it
+            if not connection.execute(text("SELECT pg_try_advisory_lock(:k)"), {"k": key}).scalar():
+                raise busy
+            try:
+                yield
+            finally:
+                connection.execute(text("SELECT pg_advisory_unlock(:k)"), {"k": key})
+    finally:
+        os.close(fd)
+
+
+def _plant(settings: Settings) -> Plant:
+    return Plant(load_plant_file(settings.config_dir / "plants" / "fired_heater.yaml"))
+
+
+@asynccontextmanager
+async def serving(
+    settings: Settings,
+    *,
+    host: str | None = None,
+    port: int | None = None,
+    lockstep: bool = False,
+    plant: Plant | None = None,
+) -> AsyncIterator[Served]:
+    """The whole service, for the ``with`` block: built, recovered, scheduled, listening.
+
+    Parameters
+    ----------
+    settings
+        The process's settings (database, instance, DCS endpoint, data directory).
+    host, port
+        Where the API listens (default from settings; port 0: a free one).
+    lockstep
+        With the embedded simulation: plant time moves only while tests wait on it
+        (tests, demonstrations), instead of in real time.
+    plant
+        The embedded simulated plant to serve (default: the fired heater).
+    """
+    url = settings.database_url.get_secret_value() if settings.database_url else None
+    db = Database(url or default_url(settings.data_dir))
+    db.migrate()
+    try:
+        with _instance_lock(db, settings.instance, settings.data_dir):
+            async with _built(settings, db, host, port, lockstep, plant) as served:
+                yield served
+    finally:
+        db.close()
+
+
+@asynccontextmanager
+async def _built(
+    settings: Settings,
+    db: Database,
+    host: str | None,
+    port: int | None,
+    lockstep: bool,
+    plant: Plant | None,
+) -> AsyncIterator[Served]:
+    with db.session() as session:
+        admin_file = ensure_admin(session, settings.data_dir / "service")
+    keys = ApprovalKeys.load_or_create(settings.data_dir / "keys")
+    sim: SimServer | None = None
+    clock: Clock = WallClock()
+    if settings.dcs_endpoint is None:
+        plant = plant or _plant(settings)
+        sim = SimServer(plant, port=free_loopback_port(), lockstep=lockstep, allow_insecure=True)
+        await sim.start()
+        if lockstep:
+            embedded = sim
+
+            async def advance(seconds: float) -> datetime:
+                await embedded.advance(seconds)
+                return embedded.plant.now
+
+            clock = LockstepClock(plant.now, advance)
+    elif lockstep:
+        raise SettingsError(
+            "command line", "--lockstep", True, "lockstep is for the embedded simulation only"
+        )
+    plans = PlanBook(
+        settings.config_dir / "plans",
+        embedded=sim.endpoint if sim else None,
+        endpoint=settings.dcs_endpoint,
+    )
+
+    def dcs(plan: Plan) -> DcsClient:
+        if sim is not None:
+            return DcsClient(sim.endpoint, NAMESPACE_URI, policy="None", mode="None")
+        return dcs_client(plan, settings)
+
+    runs_dir = settings.data_dir / "runs"
+    db_leases = DbLeases(db, settings.instance)
+    parts = ServiceParts(
+        db=db,
+        instance=settings.instance,
+        plans=plans,
+        keys=keys,
+        clock=clock,
+        dcs=dcs,
+        runs_dir=runs_dir,
+        leases=BothLeases(db_leases, LeaseTable(runs_dir / ".leases")),
+        db_leases=db_leases,
+    )
+    service = Service(parts)
+    scheduling = Scheduling(db.url, settings.instance)
+    try:
+        async with service.running():
+            recovered = tuple(await service.recover_unfinished())  # before anything else
+            await service.schedule_all(scheduling)
+            scheduling.start(service)
+
+            async def health() -> dict[str, Any]:
+                return await _health(service, scheduling, sim)
+
+            app = create_app(service, token_ttl_s=settings.token_ttl_s, health=health)
+            config = uvicorn.Config(
+                app,
+                host=host or settings.service_host,
+                port=settings.service_port if port is None else port,
+                log_level="warning",
+                lifespan="off",
+            )
+            server = _Uvicorn(config)
+            background: list[asyncio.Task[None]] = []
+            listening = service.spawn(server.serve(), "http")
+            if sim is not None and not lockstep:
+                background.append(service.spawn(sim.run_free(), "simulated plant"))
+            while not server.started:
+                if listening.done():
+                    listening.result()  # a port that cannot be taken: raise it here
+                await asyncio.sleep(0.01)  # uvicorn has no ready event; startup is ms
+            bound = server.servers[0].sockets[0].getsockname()
+            try:
+                yield Served(
+                    service,
+                    f"http://{bound[0]}:{bound[1]}",
+                    plant if sim else None,
+                    sim,
+                    admin_file,
+                    recovered,
+                )
+            finally:
+                scheduling.shutdown()
+                await service.stop_all("the service is stopping")
+                server.should_exit = True
+                await listening
+                for task in background:
+                    task.cancel()
+    finally:
+        if sim is not None:
+            await sim.stop()
+
+
+async def _health(
+    service: Service, scheduling: Scheduling, sim: SimServer | None
+) -> dict[str, Any]:
+    db_ok = await asyncio.to_thread(service.db.ping)
+    dcs_state: dict[str, Any] = {"embedded": sim is not None}
+    plans = [e for e in service.plans.all() if e.plan is not None]
+    if plans:
+        plan = plans[0].plan
+        assert plan is not None  # filtered above
+        dcs_state["endpoint"] = plan.server.endpoint
+        try:
+            async with asyncio.timeout(5), service.parts.dcs(plan):
+                dcs_state["connected"] = True
+        except Exception as exc:  # health says what failed; it never raises
+            dcs_state["connected"] = False
+            dcs_state["error"] = str(exc) or type(exc).__name__
+    return {
+        "instance": service.instance,
+        "database": {"ok": db_ok, "url": service.db.shown},
+        "scheduler": {"running": scheduling.running},
+        "dcs": dcs_state,
+        "runs": sorted(service.live),
+    }
+
+
+async def serve(settings: Settings, *, host: str, port: int, lockstep: bool) -> None:
+    """Run the service until SIGTERM or SIGINT (``stepagent serve``)."""
+    stop = asyncio.Event()
+    loop = asyncio.get_running_loop()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        loop.add_signal_handler(sig, stop.set)
+    async with serving(settings, host=host, port=port, lockstep=lockstep) as served:
+        print(f"stepagent service '{served.service.instance}' at {served.url}", flush=True)
+        print(f"  API docs : {served.url}/api/v1/docs")
+        print(f"  database : {served.service.db.shown}")
+        if served.sim is not None:
+            clock = "lockstep" if lockstep else "real time"
+            print(f"  DCS      : simulated fired heater at {served.sim.endpoint} ({clock})")
+        if served.admin_password_file is not None:
+            print(f"  first start: user 'admin', password in {served.admin_password_file}")
+        for line in served.recovered:
+            print(f"  {line}")
+        await stop.wait()
+        print("stopping: running tests go back through their return first", flush=True)

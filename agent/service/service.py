@@ -1,0 +1,454 @@
+"""One service instance: its database, its plans, its DCS and clock, and the runs it owns.
+
+Every run is a task of the service's own task group (:meth:`Service.running`); nothing
+is left running when it ends. A run is started only with its leases held (in the
+database, across instances, and in the data directory) and an approval spent; a run
+that cannot start says why at once (409 for a taken lease, 403 without an approval).
+Stopping the service stops every run through its return first. On start, unfinished
+runs of this instance are recovered before anything else happens.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import uuid
+from collections.abc import AsyncIterator, Callable, Coroutine, Iterator, Sequence
+from contextlib import ExitStack, asynccontextmanager, contextmanager
+from dataclasses import dataclass
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Any, TypeVar
+
+from sqlalchemy import select
+from sqlalchemy.orm import Session
+
+from agent.checks.gate import run_gate
+from agent.dcs.client import DcsClient
+from agent.errors import (
+    ApprovalError,
+    ConfigError,
+    DcsError,
+    GuardRefusedError,
+    LeaseError,
+    StepAgentError,
+)
+from agent.logs import get_logger
+from agent.plan import Plan
+from agent.run.approval import Approval, ApprovalKeys
+from agent.run.clock import Clock
+from agent.run.recovery import recover
+from agent.run.rundir import RunDir
+from agent.run.runner import RunOutcome, execute, lease_keys
+from agent.service.approvals import take
+from agent.service.catalog import finish_run, new_run, update_run
+from agent.service.db import Database
+from agent.service.leases import DbLeases
+from agent.service.live import DbWriter, LiveRun
+from agent.service.plans import PlanBook, PlanEntry
+from agent.service.scheduler import Scheduling
+from agent.service.schema import ApprovalRow, RunRow, ScheduleRow
+from agent.service.windows import ScheduleSpec, may_start
+
+__all__ = ["Service"]
+
+_log = get_logger(__name__)
+T = TypeVar("T")
+DcsFactory = Callable[[Plan], DcsClient]
+
+
+class _Held:
+    """Leases the service took for a run before it started: the run's own ``hold``
+    checks it has them and takes nothing more."""
+
+    def __init__(self, keys: Sequence[str]) -> None:
+        self._keys = set(keys)
+
+    @contextmanager
+    def hold(self, keys: Sequence[str], holder: str) -> Iterator[None]:
+        missing = set(keys) - self._keys
+        if missing:
+            raise LeaseError(f"{sorted(missing)} not held for {holder}")
+        yield
+
+
+@dataclass(frozen=True)
+class ServiceParts:
+    """What a service is made of (built by :func:`agent.service.server.serve`, or a test).
+
+    Attributes
+    ----------
+    db
+        The database (migrated).
+    instance
+        This instance's name.
+    plans
+        The plans it offers.
+    keys
+        The key that signs its approvals.
+    clock
+        Plant time (lockstep with an embedded simulation, else the wall clock).
+    dcs
+        Makes a (not yet connected) client for a plan.
+    runs_dir
+        Where run directories go (``DATA_DIR/runs``).
+    leases
+        The leases of the database and of the data directory together.
+    db_leases
+        The database's alone (cleared of this instance's own at start).
+    """
+
+    db: Database
+    instance: str
+    plans: PlanBook
+    keys: ApprovalKeys
+    clock: Clock
+    dcs: DcsFactory
+    runs_dir: Path
+    leases: Any
+    db_leases: DbLeases
+
+
+class Service:
+    """The runs of one instance, and what the API asks of them.
+
+    Parameters
+    ----------
+    parts
+        Its database, plans, keys, clock, DCS and leases.
+    """
+
+    def __init__(self, parts: ServiceParts) -> None:
+        self.parts = parts
+        self.db = parts.db
+        self.instance = parts.instance
+        self.plans = parts.plans
+        self.clock = parts.clock
+        self.live: dict[str, LiveRun] = {}
+        self.writer = DbWriter(parts.db)
+        self.scheduling: Scheduling | None = None
+        self._tg: asyncio.TaskGroup | None = None
+
+    # ------------------------------------------------------------------ lifecycle
+    @asynccontextmanager
+    async def running(self) -> AsyncIterator[Service]:
+        """The service's task group for the ``with`` block: the catalog writer and every
+        run. Leaving it stops every run through its return, then the writer."""
+        async with asyncio.TaskGroup() as tg:
+            self._tg = tg
+            writer = tg.create_task(self.writer.run(), name="catalog writer")
+            try:
+                yield self
+            finally:
+                await self.stop_all("the service is stopping")
+                self.writer.close()
+                await writer
+                self._tg = None
+
+    def spawn(self, work: Coroutine[Any, Any, T], name: str) -> asyncio.Task[T]:
+        """A task of the service's group (the API server, the simulation's clock)."""
+        if self._tg is None:
+            raise StepAgentError("the service is not running")
+        return self._tg.create_task(work, name=name)
+
+    async def stop_all(self, why: str) -> None:
+        """An operator abort of every run; returns once each has ended (its MVs back)."""
+        for live in list(self.live.values()):
+            _log.warning("stopping run", run=live.id, reason=why)
+            live.stop.set()
+        for live in list(self.live.values()):
+            await live.ended.wait()
+
+    # ------------------------------------------------------------------ runs
+    async def start_run(
+        self,
+        plan_id: str,
+        by: str,
+        *,
+        trigger: str = "manual",
+        approval_id: int | None = None,
+    ) -> str:
+        """Take the leases, spend an approval and start a run of ``plan_id``.
+
+        Returns
+        -------
+        str
+            The run's id.
+
+        Raises
+        ------
+        UnknownPlanError
+            No such plan here.
+        ConfigError
+            The plan file is not valid.
+        LeaseError
+            An MV or the watchdog is held by another run (of any instance).
+        ApprovalError
+            No valid approval (none spent then).
+        """
+        if self._tg is None:
+            raise StepAgentError("the service is not running")
+        entry = self.plans.get(plan_id)
+        plan = _valid(entry)
+        run_id = uuid.uuid4().hex
+        held = ExitStack()
+        held.enter_context(self.parts.leases.hold(lease_keys(plan), f"run {run_id[:8]}"))
+        try:
+
+            def begin(session: Session) -> Approval:
+                approval = take(
+                    session,
+                    entry,
+                    self.parts.keys,
+                    instance=self.instance,
+                    now=self.clock.now(),
+                    duration_s=plan.max_duration_s,
+                    approval_id=approval_id,
+                )
+                new_run(
+                    session, run_id, instance=self.instance, plan=plan_id, trigger=trigger, by=by
+                )
+                return approval
+
+            approval = await self.db.run(begin)
+        except BaseException:
+            held.close()
+            raise
+        live = LiveRun(run_id, plan_id, self.writer)
+        self.live[run_id] = live
+        self._tg.create_task(self._run(live, plan, approval, held), name=f"run {run_id[:8]}")
+        _log.info("run started", run=run_id, plan=plan_id, by=by, trigger=trigger)
+        return run_id
+
+    async def _run(self, live: LiveRun, plan: Plan, approval: Approval, held: ExitStack) -> None:
+        """One run, from the connection to its catalog entry; a failure of it never
+        reaches the service's other runs."""
+        summary: dict[str, Any] = {}
+        try:
+            async with self.parts.dcs(plan) as dcs:
+                outcome = await execute(
+                    plan,
+                    approval,
+                    dcs,
+                    self.clock,
+                    self.parts.runs_dir,
+                    keys=self.parts.keys,
+                    stop=live.stop,
+                    progress=live.progress,
+                    leases=_Held(lease_keys(plan)),
+                    observer=_Observer(live),
+                )
+            self.writer.put(lambda s: finish_run(s, live.id, outcome, plan))
+            summary = _summary(outcome)
+        except StepAgentError as exc:
+            state = "ABORTED" if isinstance(exc, GuardRefusedError) else "FAILED"
+            summary = {"state": state, "reason": str(exc)}
+            self._ended(live.id, state, str(exc))
+        except Exception as exc:  # a bug in one run must not end the service's others
+            _log.exception("run failed", run=live.id)
+            summary = {"state": "FAILED", "reason": f"{type(exc).__name__}: {exc}"}
+            self._ended(live.id, "FAILED", summary["reason"])
+        finally:
+            held.close()
+            self.live.pop(live.id, None)
+            await self.writer.flush()
+            live.finish(summary)
+
+    def _ended(self, run_id: str, state: str, reason: str) -> None:
+        now = datetime.now(UTC)
+        self.writer.put(lambda s: update_run(s, run_id, state=state, reason=reason, ended_at=now))
+
+    def stop_run(self, run_id: str) -> bool:
+        """An operator abort of one run (through its return); False when it is not live."""
+        live = self.live.get(run_id)
+        if live is None:
+            return False
+        live.stop.set()
+        return True
+
+    # ------------------------------------------------------------------ the gate
+    async def check(self, plan_id: str) -> dict[str, Any]:
+        """The pre-test gate of a plan, as ``stepagent check --json`` prints it."""
+        plan = _valid(self.plans.get(plan_id))
+        async with self.parts.dcs(plan) as dcs:
+            report = await run_gate(plan, dcs)
+        return dict(report.to_dict())
+
+    # ------------------------------------------------------------------ schedules
+    async def fire(self, schedule_id: int) -> str | None:
+        """A schedule's trigger came: start its test if it may start now (inside its
+        window, clear of blackouts, under its standing approval); record what happened.
+        Never retried: the next fire comes as scheduled."""
+        row = await self.db.run(lambda s: s.get(ScheduleRow, schedule_id))
+        if row is None or row.instance != self.instance:
+            return None
+        spec = ScheduleSpec.model_validate(row.spec)
+        now = self.clock.now()
+        try:
+            plan = _valid(self.plans.get(spec.plan))
+            window = await self.db.run(lambda s: _standing(s, spec.approval_id))
+            decision = may_start(spec, now, plan.max_duration_s, window)
+            if not decision.go:
+                result = f"not started: {decision.reason}"
+                run_id = None
+            else:
+                run_id = await self.start_run(
+                    spec.plan,
+                    "scheduler",
+                    trigger=f"schedule {schedule_id}",
+                    approval_id=spec.approval_id,
+                )
+                result = f"started run {run_id}"
+        except (StepAgentError, KeyError) as exc:
+            run_id, result = None, f"not started: {exc}"
+        _log.info("schedule fired", schedule=schedule_id, result=result)
+
+        def note(session: Session) -> None:
+            r = session.get(ScheduleRow, schedule_id)
+            if r is not None:
+                r.last_fire_at, r.last_result = now, result
+
+        await self.db.run(note)
+        return run_id
+
+    async def add_schedule(self, spec: ScheduleSpec, by: str) -> dict[str, Any]:
+        """Keep a schedule (its standing approval must exist, for this plan) and set its
+        trigger.
+
+        Raises
+        ------
+        ApprovalError
+            When the standing approval is not one of this plan.
+        """
+
+        def keep(session: Session) -> int:
+            approval = session.get(ApprovalRow, spec.approval_id)
+            if approval is None or approval.kind != "standing" or approval.plan != spec.plan:
+                raise ApprovalError(
+                    f"approval {spec.approval_id} is not a standing approval of {spec.plan}"
+                )
+            row = ScheduleRow(
+                instance=self.instance,
+                plan=spec.plan,
+                spec=spec.model_dump(mode="json", by_alias=True),
+                created_by=by,
+                created_at=datetime.now(UTC),
+                last_result="",
+            )
+            session.add(row)
+            session.flush()
+            return row.id
+
+        schedule_id = await self.db.run(keep)
+        if self.scheduling is not None:
+            self.scheduling.put(schedule_id, spec)
+        return {
+            "id": schedule_id,
+            **spec.model_dump(mode="json", by_alias=True),
+            "next_fire_at": self.next_fire(schedule_id),
+        }
+
+    async def remove_schedule(self, schedule_id: int) -> bool:
+        """Forget a schedule of this instance; False when there is none."""
+
+        def drop(session: Session) -> bool:
+            row = session.get(ScheduleRow, schedule_id)
+            if row is None or row.instance != self.instance:
+                return False
+            session.delete(row)
+            return True
+
+        gone = await self.db.run(drop)
+        if gone and self.scheduling is not None:
+            self.scheduling.remove(schedule_id)
+        return gone
+
+    def next_fire(self, schedule_id: int) -> str | None:
+        """When a schedule's trigger comes next, if the scheduler runs."""
+        return self.scheduling.next_fire(schedule_id) if self.scheduling is not None else None
+
+    async def schedule_all(self, scheduling: Scheduling) -> int:
+        """Give the scheduler every schedule of this instance; returns how many."""
+        self.scheduling = scheduling
+        rows = await self.db.run(
+            lambda s: [
+                (r.id, ScheduleSpec.model_validate(r.spec))
+                for r in s.scalars(select(ScheduleRow).where(ScheduleRow.instance == self.instance))
+            ]
+        )
+        for schedule_id, spec in rows:
+            scheduling.put(schedule_id, spec)
+        return len(rows)
+
+    # ------------------------------------------------------------------ recovery
+    async def recover_unfinished(self) -> list[str]:
+        """Take up this instance's runs that did not finish (before anything else on
+        start): each walked back under the same rules as ``stepagent recover``."""
+        cleared = self.parts.db_leases.clear_own()
+        if cleared:
+            _log.warning("leases of this instance's previous process cleared", count=cleared)
+        lines: list[str] = []
+        scan = RunDir.scan(self.parts.runs_dir)
+        for rd, why in scan.unreadable:
+            rd.set_aside(f"unreadable: {why}")
+            lines.append(f"set aside {rd.path.name}: {why}")
+        for rd in scan.unfinished:
+            lines.append(await self._recover_one(rd))
+        return lines
+
+    async def _recover_one(self, rd: RunDir) -> str:
+        try:
+            plan = self.plans.for_plan(rd.plan())
+            async with self.parts.dcs(plan) as dcs:
+                rec = await recover(rd, dcs, self.clock, self.parts.keys, leases=self.parts.leases)
+        except (ApprovalError, ConfigError) as exc:
+            rd.set_aside(f"not recovered: {exc}")
+            return f"set aside {rd.path.name}: {exc}"
+        except (LeaseError, DcsError) as exc:
+            return f"left for later {rd.path.name}: {exc}"
+        path = str(rd.path)
+
+        def note(session: Session) -> None:
+            row = session.scalar(select(RunRow).where(RunRow.run_dir == path))
+            if row is not None:
+                row.state, row.reason = rec.state.value, "recovered on start"
+                row.returns = [r.to_dict() for r in rec.returns]
+                row.ended_at = datetime.now(UTC)
+
+        await self.db.run(note)
+        return f"recovered {rd.path.name}: {rec.state}"
+
+
+class _Observer:
+    """The runner's observer for a live run."""
+
+    def __init__(self, live: LiveRun) -> None:
+        self._live = live
+
+    def created(self, rd: RunDir) -> None:
+        self._live.created(rd)
+
+    def state_changed(self, state: Any, reason: str) -> None:
+        self._live.state_changed(state, reason)
+
+
+def _valid(entry: PlanEntry) -> Plan:
+    if entry.plan is None:
+        raise ConfigError(str(entry.path), "", entry.id, entry.error or "not a valid plan")
+    return entry.plan
+
+
+def _standing(session: Session, approval_id: int) -> tuple[datetime, datetime, int] | None:
+    row = session.get(ApprovalRow, approval_id)
+    if row is None or row.kind != "standing":
+        return None
+    aware = [t if t.tzinfo else t.replace(tzinfo=UTC) for t in (row.valid_from, row.valid_until)]
+    return aware[0], aware[1], row.max_runs - row.runs_used
+
+
+def _summary(outcome: RunOutcome) -> dict[str, Any]:
+    return {
+        "state": outcome.state.value,
+        "reason": outcome.reason,
+        "cause": outcome.abort.cause.value if outcome.abort else None,
+        "returns": [r.to_dict() for r in outcome.returns],
+    }

@@ -1,0 +1,125 @@
+"""The service over HTTP against its embedded heater in lockstep, on SQLite and on
+PostgreSQL: sign in, approve, trigger, watch the events to the end, fetch the models;
+stop a test mid-way (the MV returned); refusals by lease, approval and role."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+from sqlalchemy import func, select
+
+from agent.service.schema import AuditRow
+from agent.service.users import Role
+
+from ..run.harness import open_loop_plant
+from .harness import PLAN, service
+
+pytestmark = [pytest.mark.asyncio, pytest.mark.integration]
+
+
+async def test_the_whole_job_over_http(tmp_path: Path, db_url: str) -> None:
+    """An operator approves the open-loop plan and starts it; the events stream goes
+    through RUNNING to DONE; the run, its models.json and the catalog's model (gain
+    within 10 % of the plant's 1.6 °C/% with AIC-103 in AUTO) are served; the OP is back."""
+    plant = open_loop_plant()
+    op0 = plant.value("TIC-101.OP")
+    async with service(tmp_path, db_url, plant) as api:
+        op = await api.user("op", Role.OPERATOR)
+        r = await api.http.post(
+            f"/api/v1/plans/{PLAN}/approvals", json={"valid_for_h": 8}, headers=op
+        )
+        assert r.status_code == 201, r.text
+        assert r.json()["approved_by"] == "op"
+        r = await api.http.post("/api/v1/runs", json={"plan": PLAN}, headers=op)
+        assert r.status_code == 202, r.text
+        run_id = r.json()["id"]
+        events = await api.events(run_id, op)
+        states = [e["state"] for kind, e in events if kind == "state"]
+        assert "RUNNING" in states
+        assert any(kind == "progress" for kind, _ in events)
+        kind, last = events[-1]
+        assert (kind, last["state"]) == ("end", "DONE"), last
+        run = await api.run(run_id, op)
+        assert run["state"] == "DONE"
+        assert [x["status"] for x in run["returns"]] == ["returned"]
+        models = (await api.http.get(f"/api/v1/runs/{run_id}/files/models.json", headers=op)).json()
+        assert models["schema"] == "stepagent.models/1"
+        catalog = (
+            await api.http.get(
+                "/api/v1/models", params={"pv": "TIC-101.PV", "mv": "TIC-101.OP"}, headers=op
+            )
+        ).json()
+        assert catalog[0]["run_id"] == run_id
+        assert catalog[0]["gain"] == pytest.approx(1.6, rel=0.10)  # AIC-103 in AUTO
+        assert catalog[0]["conditions"]["TIC-101"] == "MAN"
+        assert catalog[0]["drift"] is None  # the first model of the pair
+        single = (await api.http.get(f"/api/v1/models/{catalog[0]['id']}", headers=op)).json()
+        assert single["gain"] == catalog[0]["gain"]
+    assert plant.value("TIC-101.OP") == pytest.approx(op0)
+
+
+async def test_stop_mid_test_returns_the_mv(tmp_path: Path, db_url: str) -> None:
+    """STOP once the test is under way: the run ends ABORTED (operator abort) with the
+    OP walked back, and a second approval is not needed to know it."""
+    plant = open_loop_plant()
+    op0 = plant.value("TIC-101.OP")
+    async with service(tmp_path, db_url, plant) as api:
+        op = await api.user("op", Role.OPERATOR)
+        await api.approve(op)
+        run_id = (await api.start(op)).json()["id"]
+        async with api.http.stream("GET", f"/api/v1/runs/{run_id}/events", headers=op) as r:
+            async for line in r.aiter_lines():
+                if line.startswith("data: ") and '"moves_done": 3' in line:
+                    break  # three moves made
+        r = await api.http.post(f"/api/v1/runs/{run_id}/stop", headers=op)
+        assert r.status_code == 202, r.text
+        await api.served.service.live[
+            run_id
+        ].ended.wait() if run_id in api.served.service.live else None
+        run = (await api.http.get(f"/api/v1/runs/{run_id}", headers=op)).json()
+        assert run["state"] == "ABORTED", run
+        assert run["cause"] == "operator_abort"
+        assert [x["status"] for x in run["returns"]] == ["returned"]
+        assert plant.value("TIC-101.OP") == pytest.approx(op0)
+
+
+async def test_refusals_say_why_with_the_right_status(tmp_path: Path, db_url: str) -> None:
+    """401 without a token or with a wrong password; 403 for a viewer approving and for
+    a run with no approval; 404 for an unknown plan; 409 for a run whose MV another run
+    holds; 422 naming the field of a bad body."""
+    plant = open_loop_plant()
+    async with service(tmp_path, db_url, plant) as api:
+        http = api.http
+        assert (await http.get("/api/v1/runs")).status_code == 401
+        bad = await http.post("/api/v1/token", data={"username": "admin", "password": "nope"})
+        assert bad.status_code == 401
+        assert "wrong user or password" in bad.json()["detail"]
+        viewer = await api.user("view", Role.VIEWER)
+        op = await api.user("op", Role.OPERATOR)
+        r = await http.post(
+            f"/api/v1/plans/{PLAN}/approvals", json={"valid_for_h": 8}, headers=viewer
+        )
+        assert r.status_code == 403
+        assert "needs admin, operator" in r.json()["detail"]
+        r = await api.start(op)
+        assert r.status_code == 403
+        assert "no valid approval" in r.json()["detail"]
+        r = await api.start(op, "no_such_plan")
+        assert r.status_code == 404
+        r = await api.approve(op, valid_for_h=-1)
+        assert r.status_code == 422
+        assert r.json()["detail"][0]["loc"][-1] == "valid_for_h"
+        for _ in range(2):
+            await api.approve(op)
+        first = await api.start(op)
+        assert first.status_code == 202
+        second = await api.start(op)
+        assert second.status_code == 409, second.text
+        assert "TIC-101.OP is held by run" in second.json()["detail"]
+        await http.post(f"/api/v1/runs/{first.json()['id']}/stop", headers=op)
+        audit = await api.served.service.db.run(
+            lambda s: s.scalar(select(func.count()).select_from(AuditRow))
+        )
+        assert audit is not None
+        assert audit > 5
