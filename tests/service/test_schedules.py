@@ -1,0 +1,109 @@
+"""Schedules over the API: an engineer adds one under an operator's standing approval; a
+fire inside its window starts a test, one outside it does not (and says why); the
+scheduler keeps the job in the service's own database; removal takes the job away.
+
+The scheduler says when to look; the service judges against plant time (the lockstep
+clock), so the fires are driven here at chosen plant times, deterministically."""
+
+from __future__ import annotations
+
+from datetime import timedelta
+from pathlib import Path
+from typing import Any
+
+import pytest
+from sqlalchemy import inspect
+
+from agent.service.users import Role
+
+from ..run.harness import open_loop_plant
+from .harness import PLAN, Api, service
+
+pytestmark = [pytest.mark.asyncio, pytest.mark.integration]
+
+
+def window(api: Api, start_h: float, end_h: float) -> dict[str, Any]:
+    """A window from ``start_h`` to ``end_h`` hours after plant time now, every day."""
+    now = api.served.service.clock.now()
+    start = (now + timedelta(hours=start_h)).strftime("%H:%M")
+    end = (now + timedelta(hours=end_h)).strftime("%H:%M")
+    days = ["mon", "tue", "wed", "thu", "fri", "sat", "sun"]
+    return {"days": days, "start": start, "end": end}
+
+
+async def test_a_schedule_fires_inside_its_window_and_not_outside(
+    tmp_path: Path, db_url: str
+) -> None:
+    """Inside a window that can hold the one-hour test: a run starts under the standing
+    approval (one of its runs spent). A window that opens in three hours: not started,
+    the reason recorded, no run. An operator cannot add schedules; removing one works."""
+    plant = open_loop_plant()
+    async with service(tmp_path, db_url, plant) as api:
+        op = await api.user("op", Role.OPERATOR)
+        eng = await api.user("eng", Role.ENGINEER)
+        now = api.served.service.clock.now()
+        r = await api.approve(
+            op,
+            scheduled=True,
+            **{"from": (now - timedelta(hours=1)).isoformat()},
+            until=(now + timedelta(days=2)).isoformat(),
+            max_runs=3,
+        )
+        assert r.status_code == 201, r.text
+        standing = r.json()
+        assert standing["kind"] == "standing"
+        body = {
+            "plan": PLAN,
+            "trigger": {"every_s": 3600},
+            "windows": [window(api, -0.5, 1.5)],
+            "approval_id": standing["id"],
+        }
+        assert (await api.http.post("/api/v1/schedules", json=body, headers=op)).status_code == 403
+        inside = await api.http.post("/api/v1/schedules", json=body, headers=eng)
+        assert inside.status_code == 201, inside.text
+        assert inside.json()["next_fire_at"] is not None
+        later = await api.http.post(
+            "/api/v1/schedules", json={**body, "windows": [window(api, 3.0, 5.0)]}, headers=eng
+        )
+        assert later.status_code == 201
+
+        run_id = await api.served.service.fire(inside.json()["id"])
+        assert run_id is not None
+        assert await api.served.service.fire(later.json()["id"]) is None
+
+        listed = {s["id"]: s for s in (await api.http.get("/api/v1/schedules", headers=eng)).json()}
+        assert listed[inside.json()["id"]]["last_result"] == f"started run {run_id}"
+        assert "outside every window" in listed[later.json()["id"]]["last_result"]
+        run = await api.run(run_id, op)
+        assert run["trigger"] == f"schedule {inside.json()['id']}"
+        assert run["requested_by"] == "scheduler"
+        plan = (await api.http.get(f"/api/v1/plans/{PLAN}", headers=op)).json()
+        (spent,) = [a for a in plan["approvals"] if a["id"] == standing["id"]]
+        assert spent["runs_used"] == 1
+        tables = inspect(api.served.service.db.engine).get_table_names()
+        assert "apscheduler_jobs_unit_a" in tables
+
+        gone = await api.http.delete(f"/api/v1/schedules/{later.json()['id']}", headers=eng)
+        assert gone.status_code == 204
+        left = (await api.http.get("/api/v1/schedules", headers=eng)).json()
+        assert [s["id"] for s in left] == [inside.json()["id"]]
+        await api.http.post(f"/api/v1/runs/{run_id}/stop", headers=op)
+
+
+async def test_a_schedule_needs_a_standing_approval_of_its_plan(
+    tmp_path: Path, db_url: str
+) -> None:
+    """A schedule naming a manual approval is refused (403), naming it."""
+    async with service(tmp_path, db_url, open_loop_plant()) as api:
+        op = await api.user("op", Role.OPERATOR)
+        eng = await api.user("eng", Role.ENGINEER)
+        manual = (await api.approve(op)).json()
+        body = {
+            "plan": PLAN,
+            "trigger": {"cron": "0 9 * * mon-fri"},
+            "windows": [{"start": "09:00", "end": "15:00"}],
+            "approval_id": manual["id"],
+        }
+        r = await api.http.post("/api/v1/schedules", json=body, headers=eng)
+        assert r.status_code == 403
+        assert "not a standing approval" in r.json()["detail"]
