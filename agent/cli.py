@@ -121,7 +121,8 @@ def _build_parser() -> argparse.ArgumentParser:
     serve.add_argument(
         "--lockstep",
         action="store_true",
-        help="embedded simulation only: plant time moves only while tests wait on it",
+        help="simulation only: plant time moves only while tests wait on it (the embedded "
+        "one, or a `stepagent sim --lockstep` at STEPAGENT_DCS_ENDPOINT)",
     )
     users = sub.add_parser("users", help="the service's users")
     users_sub = users.add_subparsers(dest="users_command", required=True)

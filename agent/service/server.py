@@ -28,6 +28,7 @@ from sqlalchemy import text
 
 from agent.dcs.client import DcsClient
 from agent.dcs.connect import dcs_client
+from agent.dcs.simclock import simulation_advance
 from agent.errors import SettingsError
 from agent.logs import get_logger
 from agent.plan import Plan
@@ -185,10 +186,6 @@ async def _built(
                 return embedded.plant.now
 
             clock = LockstepClock(plant.now, advance)
-    elif lockstep:
-        raise SettingsError(
-            "command line", "--lockstep", True, "lockstep is for the embedded simulation only"
-        )
     plans = PlanBook(
         settings.config_dir / "plans",
         embedded=sim.endpoint if sim else None,
@@ -200,6 +197,19 @@ async def _built(
             return DcsClient(sim.endpoint, NAMESPACE_URI, policy="None", mode="None")
         return dcs_client(plan, settings)
 
+    sim_client: DcsClient | None = None
+    if lockstep and sim is None:
+        # A stepagent simulation at the configured endpoint, in lockstep: its clock is
+        # driven over OPC UA (Simulation.Advance), as `stepagent run --lockstep` does.
+        offered = [e.plan for e in plans.all() if e.plan is not None]
+        if not offered:
+            raise SettingsError(
+                "environment", "STEPAGENT_DCS_ENDPOINT", settings.dcs_endpoint, "no plan names it"
+            )
+        sim_client = dcs(offered[0])
+        await sim_client.connect()
+        driven = await simulation_advance(sim_client)
+        clock = LockstepClock(driven.start, driven.advance)
     runs_dir = settings.data_dir / "runs"
     db_leases = DbLeases(db, settings.instance)
     parts = ServiceParts(
@@ -259,6 +269,8 @@ async def _built(
                 for task in background:
                     task.cancel()
     finally:
+        if sim_client is not None:
+            await sim_client.close()
         if sim is not None:
             await sim.stop()
 
