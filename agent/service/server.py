@@ -15,7 +15,6 @@ import asyncio
 import fcntl
 import os
 import signal
-import zlib
 from collections.abc import AsyncIterator, Iterator
 from contextlib import asynccontextmanager, contextmanager
 from dataclasses import dataclass
@@ -110,14 +109,22 @@ def _instance_lock(db: Database, instance: str, data_dir: Path) -> Iterator[None
         if db.backend != "postgresql":
             yield
             return
-        key = zlib.crc32(f"stepagent instance {instance}".encode())
+        # Keyed by database and schema as well: the same name in another schema is
+        # another set of tables, as far as the service is concerned.
+        key = (
+            "hashtext(current_database() || '.' || current_schema() || ' stepagent instance '"
+            " || :name)"
+        )
         with db.engine.connect() as connection:  # held open: the lock lives with it
-            if not connection.execute(text("SELECT pg_try_advisory_lock(:k)"), {"k": key}).scalar():
+            got = connection.execute(
+                text(f"SELECT pg_try_advisory_lock({key})"), {"name": instance}
+            )
+            if not got.scalar():
                 raise busy
             try:
                 yield
             finally:
-                connection.execute(text("SELECT pg_advisory_unlock(:k)"), {"k": key})
+                connection.execute(text(f"SELECT pg_advisory_unlock({key})"), {"name": instance})
     finally:
         os.close(fd)
 

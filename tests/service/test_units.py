@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 
-from agent.errors import LeaseError
+from agent.errors import LeaseError, SettingsError
 from agent.run.runner import lease_keys
 from agent.service.leases import DbLeases
 from agent.service.users import Role
@@ -61,3 +61,14 @@ async def test_two_units_share_one_catalog_and_never_one_lease(tmp_path: Path, p
                 await asyncio.wait_for(live.ended.wait(), 60)
         for api, who, run_id in ((a, op_a, run_a), (b, op_b, run_b)):
             assert (await api.run(run_id, who))["returns"][0]["status"] in ("returned", "unmoved")
+
+
+async def test_one_process_per_instance_name(tmp_path: Path, db_url: str) -> None:
+    """A second service of the same instance on the same database is refused in one line
+    (its lock is held), and starts once the first has stopped."""
+    async with service(tmp_path, db_url, open_loop_plant(), instance="unit-a"):
+        with pytest.raises(SettingsError, match="another stepagent serve runs this instance"):
+            async with service(tmp_path, db_url, open_loop_plant(), instance="unit-a"):
+                pass
+    async with service(tmp_path, db_url, open_loop_plant(), instance="unit-a") as again:
+        assert again.served.service.instance == "unit-a"
