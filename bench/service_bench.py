@@ -1,5 +1,6 @@
-"""API latency of the service while it runs a test: 50 clients poll ``GET /runs/{id}``
-as fast as they can while the test records 1,000 tags every second (the heater's tags
+"""API latency of the service while it runs a test: 50 clients (in a process of their
+own) poll ``GET /runs/{id}`` as fast as they can while the test records 1,000 tags every
+second (the heater's tags
 over and over, through the plan's tag map), on the wall clock against the embedded
 simulated heater in real time.
 
@@ -12,12 +13,14 @@ missing or written as gaps).
 from __future__ import annotations
 
 import asyncio
+import multiprocessing
 import shutil
 import statistics
 import sys
 import tempfile
 import time
 from pathlib import Path
+from typing import Any
 
 import httpx
 import pandas as pd
@@ -35,12 +38,14 @@ PLAN = "heater_tic101_closed_loop"
 
 
 def config(tmp: Path, n_tags: int) -> Path:
-    """The closed-loop plan at a 1 s scan, recording ``n_tags`` DVs."""
+    """The closed-loop plan at a 1 s scan, recording ``n_tags`` DVs (historised tags only:
+    the gate reads their history)."""
     out = tmp / "config"
     shutil.copytree(ROOT / "config" / "plants", out / "plants")
     (out / "plans").mkdir()
     data = yaml.safe_load((ROOT / "config" / "plans" / f"{PLAN}.yaml").read_text())
-    heater = list(Plant(load_plant_file(ROOT / "config" / "plants" / "fired_heater.yaml")).tags)
+    plant = Plant(load_plant_file(ROOT / "config" / "plants" / "fired_heater.yaml"))
+    heater = [name for name, info in plant.tags.items() if info.historised]
     data["tags"] = {f"T{k:05d}": heater[k % len(heater)] for k in range(n_tags)}
     data["dvs"] = list(data["tags"])
     data["scan_s"] = 1.0
@@ -62,6 +67,28 @@ async def poll(http: httpx.AsyncClient, url: str, until: float, out: list[float]
         r = await http.get(url)
         out.append(time.perf_counter() - t0)
         assert r.status_code == 200
+
+
+async def pollers(base: str, token: str, url: str, seconds: float, clients: int) -> list[float]:
+    """``clients`` pollers of ``url`` for ``seconds``; every latency, s."""
+    latencies: list[float] = []
+    until = time.perf_counter() + seconds
+    headers = {"Authorization": f"Bearer {token}"}
+    async with (
+        httpx.AsyncClient(base_url=base, headers=headers, timeout=30) as http,
+        asyncio.TaskGroup() as tg,
+    ):
+        for _ in range(clients):
+            tg.create_task(poll(http, url, until, latencies))
+    return latencies
+
+
+def pollers_process(
+    base: str, token: str, url: str, seconds: float, clients: int, out: Any
+) -> None:
+    """The clients in a process of their own: the latencies are the service's, not the
+    clients' event loop's."""
+    out.put(asyncio.run(pollers(base, token, url, seconds, clients)))
 
 
 async def bench(n_tags: int, seconds: float, clients: int) -> None:
@@ -90,11 +117,17 @@ async def bench(n_tags: int, seconds: float, clients: int) -> None:
                 await http.post(f"/api/v1/plans/{PLAN}/approvals", json={"valid_for_h": 8})
                 run_id = (await http.post("/api/v1/runs", json={"plan": PLAN})).json()["id"]
                 await running(served.service.live[run_id])
-                latencies: list[float] = []
-                until = time.perf_counter() + seconds
-                async with asyncio.TaskGroup() as tg:
-                    for _ in range(clients):
-                        tg.create_task(poll(http, f"/api/v1/runs/{run_id}", until, latencies))
+                if run_id not in served.service.live:
+                    run = (await http.get(f"/api/v1/runs/{run_id}")).json()
+                    raise SystemExit(f"the run ended before it ran: {run['state']} {run['reason']}")
+                results: Any = multiprocessing.get_context("spawn").Queue()
+                process = multiprocessing.get_context("spawn").Process(
+                    target=pollers_process,
+                    args=(served.url, token, f"/api/v1/runs/{run_id}", seconds, clients, results),
+                )
+                process.start()
+                latencies: list[float] = await asyncio.to_thread(results.get)
+                await asyncio.to_thread(process.join)
                 live = served.service.live[run_id]
                 await http.post(f"/api/v1/runs/{run_id}/stop")
                 await live.ended.wait()

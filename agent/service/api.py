@@ -1,4 +1,5 @@
-"""The HTTP API (FastAPI): every route but health authenticated, every action audited.
+"""The HTTP API (FastAPI): every route but health authenticated, every action (every
+request that changes something, and every sign-in) audited with its user.
 
 Errors are one sentence in ``{"detail": ...}``: 401 wrong or missing credentials, 403
 wrong role or no valid approval, 404 unknown plan or run, 409 a lease taken, 422 a bad
@@ -8,6 +9,7 @@ body (the field named). No stack trace ever reaches a client; the log has it.
 from __future__ import annotations
 
 import json
+import time
 from collections.abc import AsyncIterator, Awaitable, Callable
 from datetime import UTC, datetime, timedelta
 from pathlib import Path
@@ -116,12 +118,31 @@ def _plan_dict(entry: PlanEntry) -> dict[str, Any]:
 
 
 _oauth2 = OAuth2PasswordBearer(tokenUrl="/api/v1/token", auto_error=False)
+TOKEN_CACHE_S = 10.0  # a token found valid is trusted this long without the database, s
+_seen: dict[str, tuple[User, float]] = {}
+
+
+async def _user_of(service: Service, token: str) -> User | None:
+    """The token's user, from the database at most every ``TOKEN_CACHE_S`` per token
+    (pollers of a running test would otherwise cost a database read each)."""
+    now = time.monotonic()
+    hit = _seen.get(token)
+    if hit is not None and now - hit[1] < TOKEN_CACHE_S:
+        return hit[0]
+    user = await service.db.run(lambda s: user_for_token(s, token))
+    if user is None:
+        _seen.pop(token, None)
+    else:
+        if len(_seen) > 10_000:
+            _seen.clear()
+        _seen[token] = (user, now)
+    return user
 
 
 async def current_user(request: Request, token: Annotated[str | None, Depends(_oauth2)]) -> User:
     """The user of the request's bearer token (401 without a valid one)."""
     service: Service = request.app.state.service
-    user = await service.db.run(lambda s: user_for_token(s, token)) if token else None
+    user = await _user_of(service, token) if token else None
     if user is None:
         raise HTTPException(
             status.HTTP_401_UNAUTHORIZED,
@@ -182,7 +203,9 @@ def create_app(
         request: Request, call_next: Callable[[Request], Awaitable[Response]]
     ) -> Response:
         response = await call_next(request)
-        if request.url.path.startswith("/api/v1/") and not request.url.path.endswith("/health"):
+        # Every action that changes something, and every sign-in (reads are not actions:
+        # 50 pollers would write 50 rows a second and slow every answer).
+        if request.url.path.startswith("/api/v1/") and request.method != "GET":
             who = getattr(request.state, "user", "-")
             row = AuditRow(
                 at=datetime.now(UTC),

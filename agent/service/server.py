@@ -201,7 +201,9 @@ async def _built(
 
     def dcs(plan: Plan) -> DcsClient:
         if sim is not None:
-            return DcsClient(sim.endpoint, NAMESPACE_URI, policy="None", mode="None")
+            return DcsClient(
+                sim.endpoint, NAMESPACE_URI, policy="None", mode="None", node_ids=plan.tags
+            )
         return dcs_client(plan, settings)
 
     sim_client: DcsClient | None = None
