@@ -1,7 +1,7 @@
 """The step test itself: one task group per run, and a shielded way back.
 
 :func:`execute` takes a connected DCS client and an approved plan through the states of
-:mod:`agent.run.state`. While RUNNING, one task group holds
+:mod:`agent.run.state`. While RUNNING, one task group (:mod:`agent.run.tasks`) holds
 
 - the **writer**, which makes the designed moves through the guard;
 - the **recorder**, which reads every plan tag at each scan into ``data.csv`` (a failed
@@ -27,31 +27,24 @@ takeover.
 from __future__ import annotations
 
 import asyncio
-import contextlib
 import math
 from collections.abc import Awaitable, Callable
-from dataclasses import dataclass, field
-from datetime import datetime, timedelta
+from dataclasses import dataclass
+from datetime import timedelta
 from pathlib import Path
 from typing import Any, Protocol
 
 import structlog
 
 from agent.checks.gate import run_gate
-from agent.dcs.client import DcsClient, Reading
+from agent.dcs.client import DcsClient
 from agent.dcs.gateway import WriteGateway
 from agent.errors import (
-    BadQualityError,
     GuardRefusedError,
     LeaseError,
-    OperatorTookOverError,
     PlanError,
-    PlantRejectedError,
     RecordError,
     StepAgentError,
-    TransportError,
-    UnaccountedError,
-    WriteUnconfirmedError,
 )
 from agent.logs import get_logger
 from agent.plan import Plan
@@ -61,7 +54,7 @@ from agent.run.facts import journal_facts
 from agent.run.guard import Guard
 from agent.run.journal import Journal
 from agent.run.lease import Leases, LeaseTable, lease_key
-from agent.run.monitor import Abort, AbortCause, Monitor
+from agent.run.monitor import Abort, AbortCause
 from agent.run.recorder import Recorder
 from agent.run.returning import (
     CvWatch,
@@ -73,6 +66,15 @@ from agent.run.returning import (
 from agent.run.rundir import RunDir
 from agent.run.shield import shielded
 from agent.run.state import RunState, StateMachine
+from agent.run.tasks import (
+    Move,
+    Progress,
+    Restarts,
+    RunningTest,
+    leaves,
+    planned_moves,
+    run_tasks,
+)
 from agent.signals.plan_design import design_plan
 
 __all__ = [
@@ -88,52 +90,6 @@ __all__ = [
 
 _log = get_logger(__name__)
 RETURN_BACKSTOP_S = 30.0  # wall time past return_timeout_s before the walk is cut, s
-
-
-@dataclass(frozen=True)
-class Move:
-    """One planned write: at ``t_s`` seconds from the start, ``node`` to ``value``."""
-
-    t_s: float
-    node: str
-    value: float
-
-
-@dataclass(frozen=True)
-class Progress:
-    """Where a running test is, for a display.
-
-    Attributes
-    ----------
-    elapsed_s, remaining_s
-        Plant time since the start and until the planned end, s.
-    moves_done, moves_total
-        Writes made so far, and planned.
-    last_move
-        The latest write, or ``None`` before the first.
-    mvs, cvs
-        ``(tag, value, low, high)`` of each MV and CV at this scan (value NaN when bad).
-    """
-
-    elapsed_s: float
-    remaining_s: float
-    moves_done: int
-    moves_total: int
-    last_move: Move | None
-    mvs: tuple[tuple[str, float, float, float], ...]
-    cvs: tuple[tuple[str, float, float, float], ...]
-
-    def line(self) -> str:
-        """One line: time, moves, and every MV and CV against its limits."""
-        parts = [
-            f"{self.elapsed_s / 60:6.1f} min done, {self.remaining_s / 60:6.1f} left",
-            f"move {self.moves_done}/{self.moves_total}",
-        ]
-        if self.last_move is not None:
-            parts.append(f"last {self.last_move.node} -> {self.last_move.value:g}")
-        for tag, v, lo, hi in self.mvs + self.cvs:
-            parts.append(f"{tag} {v:.4g} [{lo:g}..{hi:g}]")
-        return " | ".join(parts)
 
 
 class RunObserver(Protocol):
@@ -174,62 +130,6 @@ class RunOutcome:
     abort: Abort | None = None
     returns: tuple[ReturnOutcome, ...] = ()
     models: dict[str, Any] | None = None
-
-
-class _Abort(Exception):  # noqa: N818 — control flow, deliberately not named an error
-    """Control flow inside the task group: the test must end (not an error)."""
-
-    def __init__(self, abort: Abort) -> None:
-        super().__init__(abort.message)
-        self.abort = abort
-
-
-@dataclass(frozen=True)
-class _Scan:
-    when: datetime
-    readings: dict[str, Reading] | None
-    reason: str = ""
-
-
-@dataclass
-class _Live:
-    moves_done: int = 0
-    last_move: Move | None = None
-    finished: bool = False
-    stopper: asyncio.Task[None] | None = field(default=None, repr=False)
-
-
-class _Restarts:
-    """Whether the DCS restarted since the run began: the server said so on a
-    reconnect, or the monitor saw source timestamps go back."""
-
-    def __init__(self, dcs: DcsClient) -> None:
-        self._dcs = dcs
-        self._mark = dcs.restarts
-        self.seen = False
-
-    def __call__(self) -> bool:
-        return self.seen or self._dcs.restarts != self._mark
-
-
-def planned_moves(schedules: dict[str, Any], initial: dict[str, float]) -> list[Move]:
-    """Every write of the designed schedules, in time order (no write that changes nothing).
-
-    Parameters
-    ----------
-    schedules
-        ``{node: Schedule}``.
-    initial
-        ``{node: value before the test}``.
-    """
-    moves: list[Move] = []
-    for node, sch in schedules.items():
-        level = initial[node]
-        for t, v in zip(sch.times_s, sch.values, strict=True):
-            if v != level:
-                moves.append(Move(float(t), node, float(v)))
-                level = v
-    return sorted(moves, key=lambda m: (m.t_s, m.node))
 
 
 def lease_keys(plan: Plan) -> list[str]:
@@ -413,7 +313,7 @@ async def _execute(
     approval.save(rd.path / "approval.json")
     journal = Journal(rd.journal)
     sm = StateMachine(journal, clock.now, listener=observer.state_changed if observer else None)
-    restarts = _Restarts(dcs)
+    restarts = Restarts(dcs)
     guard = Guard(plan, WriteGateway(dcs), journal, now=clock.now, restarted=restarts)
     abort: Abort | None = None
     failure: BaseException | None = None
@@ -470,14 +370,20 @@ async def _execute(
             start=initial,
             server_started=started,  # how recovery tells a restart since the test began
         )
-        abort = await _run_tasks(
-            plan, guard, dcs, clock, rd, moves, duration, stop, progress, restarts
-        )
+        try:
+            recorder = Recorder(rd.data, plan.recorded_tags())
+        except OSError as exc:
+            abort = Abort(AbortCause.RECORD_FAILED, f"data.csv cannot be created ({exc})")
+        else:
+            test = RunningTest(
+                plan, guard, dcs, clock, rd, moves, duration, stop, progress, restarts, recorder
+            )
+            abort = await run_tasks(test)
     except asyncio.CancelledError:
         abort = Abort(AbortCause.OPERATOR_ABORT, "the run was cancelled")
         raise
     except Exception as exc:  # any failure must still end in the return below
-        failure = _leaves(exc)[0]
+        failure = leaves(exc)[0]
         if isinstance(failure, RecordError):
             abort = Abort(AbortCause.RECORD_FAILED, str(failure))
         elif not isinstance(failure, StepAgentError):
@@ -490,239 +396,6 @@ async def _execute(
     if failure is not None and not isinstance(failure, StepAgentError):
         raise failure  # a bug: the MVs are back, now show its traceback
     return outcome
-
-
-async def _run_tasks(
-    plan: Plan,
-    guard: Guard,
-    dcs: DcsClient,
-    clock: Clock,
-    rd: RunDir,
-    moves: list[Move],
-    duration: float,
-    stop: asyncio.Event,
-    progress: Callable[[Progress], None] | None,
-    restarts: _Restarts,
-) -> Abort | None:
-    """The RUNNING state: the task group. Returns the abort that ended it, if any."""
-    t0 = clock.now()
-    live = _Live()
-    monitor = Monitor(plan, guard.owns)
-    scans: asyncio.Queue[_Scan | None] = asyncio.Queue()
-    try:
-        recorder = Recorder(rd.data, plan.recorded_tags())
-    except OSError as exc:
-        cannot = f"data.csv cannot be created ({exc.strerror or exc})"
-        return Abort(AbortCause.RECORD_FAILED, cannot)
-    scan_s = plan.scan_s
-    hb = plan.run.heartbeat
-    # Readiness, before the first move: the DCS watchdog armed (its snapshot is the state
-    # before the test) and the first scan recorded and judged (the data start from that
-    # state, and the monitor is watching). Either failing ends the run with nothing moved.
-    try:
-        if hb is not None:
-            await guard.heartbeat(1)
-        first = await dcs.read(recorder.tags)
-        _record(recorder.record, t0, first)
-        verdict = monitor.scan(t0, first)
-    except _Abort as exc:  # the first row could not be written: nothing moved yet
-        verdict = exc.abort
-    except BaseException:
-        recorder.close()
-        raise
-    if verdict is not None:
-        recorder.close()
-        return verdict
-    if progress is not None:
-        progress(_progress(plan, _Scan(t0, first), t0, duration, len(moves), live))
-
-    async def writer() -> None:
-        try:
-            for move in moves:
-                await clock.sleep_until(t0 + timedelta(seconds=move.t_s))
-                while True:
-                    try:
-                        await guard.write(move.node, move.value)
-                        break
-                    except OperatorTookOverError as exc:
-                        raise _Abort(Abort(AbortCause.MV_CHANGED, str(exc), move.node)) from None
-                    except UnaccountedError as exc:
-                        raise _Abort(
-                            Abort(AbortCause.SERVER_RESTARTED, str(exc), move.node)
-                        ) from None
-                    except RecordError as exc:
-                        raise _Abort(Abort(AbortCause.RECORD_FAILED, str(exc))) from None
-                    except PlantRejectedError as exc:
-                        why = Abort(AbortCause.PLANT_REFUSED, str(exc), move.node)
-                        raise _Abort(why) from None
-                    except BadQualityError as exc:
-                        # Not a takeover; the monitor ends the test if it lasts.
-                        _log.warning("move not sent (bad quality); next scan", reason=str(exc))
-                        await clock.sleep_until(clock.now() + timedelta(seconds=scan_s))
-                    except WriteUnconfirmedError as exc:
-                        if math.isfinite(exc.read_back):
-                            # The DCS shows another value than asked (it rounded or
-                            # clamped it): that is the move, as the DCS made it.
-                            _log.warning("move read back otherwise", reason=str(exc))
-                            break
-                        _log.warning("move in flight; settled next scan", reason=str(exc))
-                        await clock.sleep_until(clock.now() + timedelta(seconds=scan_s))
-                    except TransportError as exc:
-                        # The monitor ends the test if the connection stays lost.
-                        _log.warning("move not sent; retrying next scan", reason=str(exc))
-                        await clock.sleep_until(clock.now() + timedelta(seconds=scan_s))
-                live.moves_done += 1
-                live.last_move = move
-            await clock.sleep_until(t0 + timedelta(seconds=duration))
-        finally:
-            await clock.leave()
-        live.finished = True
-        if live.stopper is not None:
-            live.stopper.cancel()
-
-    async def record() -> None:
-        k = 1  # scan 0 was read before the group started
-        try:
-            while not live.finished:
-                when = t0 + timedelta(seconds=k * scan_s)
-                await clock.sleep_until(when)
-                if rd.stop_file.exists():
-                    raise _Abort(Abort(AbortCause.OPERATOR_ABORT, f"stop file {rd.stop_file}"))
-                try:
-                    readings = await dcs.read(recorder.tags)
-                except TransportError as exc:
-                    _record(recorder.gap, when, str(exc))
-                    item = _Scan(when, None, str(exc))
-                    # One attempt per scan; the monitor counts how long it has been lost.
-                    with contextlib.suppress(TransportError):
-                        await dcs.reconnect(attempts=1, first_delay_s=0.0, sleep=_no_wait)
-                else:
-                    _record(recorder.record, when, readings)
-                    item = _Scan(when, readings)
-                if restarts():
-                    raise _Abort(
-                        Abort(
-                            AbortCause.SERVER_RESTARTED,
-                            f"the OPC UA server at {dcs.endpoint} restarted (its start time "
-                            "changed): what the agent set may have been reset",
-                        )
-                    )
-                await scans.put(item)
-                await scans.join()  # the monitor judges this scan before the next is read
-                k += 1
-        finally:
-            recorder.close()
-            scans.put_nowait(None)
-            await clock.leave()
-
-    async def watch() -> None:
-        while (item := await scans.get()) is not None:
-            if item.readings is None:
-                verdict = monitor.lost(item.when, item.reason)
-            else:
-                verdict = monitor.scan(item.when, item.readings)
-                if progress is not None:
-                    progress(_progress(plan, item, t0, duration, len(moves), live))
-            if verdict is not None:
-                if verdict.cause is AbortCause.SERVER_RESTARTED:
-                    restarts.seen = True
-                # Before task_done: the recorder, still waiting for this verdict, is
-                # cancelled with the others and plant time does not move on.
-                raise _Abort(verdict)
-            scans.task_done()
-
-    async def heartbeat() -> None:
-        assert hb is not None  # only started when the plan names one
-        k = 1  # count 1 armed the watchdog before the group started
-        try:
-            while not live.finished:
-                await clock.sleep_until(t0 + timedelta(seconds=k * hb.interval_s))
-                if live.finished:
-                    break
-                try:
-                    await guard.heartbeat(k % 1_000_000 + 1)
-                except RecordError as exc:
-                    raise _Abort(Abort(AbortCause.RECORD_FAILED, str(exc))) from None
-                except UnaccountedError as exc:
-                    raise _Abort(Abort(AbortCause.SERVER_RESTARTED, str(exc))) from None
-                except TransportError as exc:
-                    _log.warning("heartbeat not sent", reason=str(exc))
-                k += 1
-        finally:
-            await clock.leave()
-
-    async def stop_watch() -> None:
-        await stop.wait()
-        raise _Abort(Abort(AbortCause.OPERATOR_ABORT, "operator abort"))
-
-    participants = 3 if hb is not None else 2
-    for _ in range(participants):
-        clock.join()
-    try:
-        async with asyncio.TaskGroup() as tg:
-            tg.create_task(writer(), name="writer")
-            tg.create_task(record(), name="recorder")
-            tg.create_task(watch(), name="monitor")
-            if hb is not None:
-                tg.create_task(heartbeat(), name="heartbeat")
-            live.stopper = tg.create_task(stop_watch(), name="stop-watch")
-    except BaseExceptionGroup as group:
-        aborts, rest = group.split(_Abort)
-        if rest is not None:
-            raise rest from None  # an internal error outranks an abort seen at the same time
-        assert aborts is not None  # split of a non-empty group
-        leaf = _leaves(aborts)[0]
-        assert isinstance(leaf, _Abort)
-        return leaf.abort
-    return None
-
-
-def _leaves(exc: BaseException) -> list[BaseException]:
-    """The exceptions inside (nested) exception groups, in order."""
-    if isinstance(exc, BaseExceptionGroup):
-        return [leaf for e in exc.exceptions for leaf in _leaves(e)]
-    return [exc]
-
-
-async def _no_wait(_seconds: float) -> None:
-    return None
-
-
-def _record(write: Callable[..., None], *args: Any) -> None:
-    """A row of ``data.csv``; a disk that cannot take it ends the test (never the return).
-
-    Raises
-    ------
-    _Abort
-        With cause ``record_failed``.
-    """
-    try:
-        write(*args)
-    except OSError as exc:
-        raise _Abort(
-            Abort(AbortCause.RECORD_FAILED, f"data.csv cannot be written ({exc.strerror or exc})")
-        ) from None
-
-
-def _progress(
-    plan: Plan, item: _Scan, t0: datetime, duration: float, total: int, live: _Live
-) -> Progress:
-    readings = item.readings or {}
-
-    def value(tag: str) -> float:
-        r = readings.get(tag)
-        return r.value if r is not None and r.good else math.nan
-
-    elapsed = (item.when - t0).total_seconds()
-    return Progress(
-        elapsed,
-        max(duration - elapsed, 0.0),
-        live.moves_done,
-        total,
-        live.last_move,
-        tuple((m.node, value(m.node), m.low, m.high) for m in plan.mvs),
-        tuple((c.tag, value(c.tag), c.low, c.high) for c in plan.cvs),
-    )
 
 
 async def _finish(

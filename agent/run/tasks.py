@@ -1,0 +1,432 @@
+"""The RUNNING state's task group, as small named parts: the **writer** (the designed
+moves through the guard), the **recorder** (every plan tag each scan into ``data.csv``),
+the **monitor** (judges each scan before the next is read), the **heartbeat** (the DCS
+watchdog) and the **stop watch** (an operator's abort). Any of them ending the test
+raises :class:`TestEnds` with the verdict; the group then cancels the others and
+:func:`run_tasks` returns that verdict (an internal error outranks it).
+
+Each part is a method of :class:`RunningTest`, which holds what they share: the plan,
+the guard, the connection, the clock, the run directory, the moves, the monitor and the
+queue of scans between recorder and monitor.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from datetime import datetime, timedelta
+from typing import Any
+
+from agent.dcs.client import DcsClient, Reading
+from agent.errors import (
+    BadQualityError,
+    OperatorTookOverError,
+    PlantRejectedError,
+    RecordError,
+    StepAgentError,
+    TransportError,
+    UnaccountedError,
+    WriteUnconfirmedError,
+)
+from agent.logs import get_logger
+from agent.plan import Plan
+from agent.run.clock import Clock
+from agent.run.guard import Guard
+from agent.run.monitor import Abort, AbortCause, Monitor
+from agent.run.recorder import Recorder
+from agent.run.rundir import RunDir
+
+__all__ = [
+    "Move",
+    "Progress",
+    "Restarts",
+    "RunningTest",
+    "TestEnds",
+    "leaves",
+    "planned_moves",
+    "run_tasks",
+]
+
+_log = get_logger(__name__)
+
+#: What a refused move means for the test (an exception class -> the cause it ends with).
+MOVE_ENDS_TEST: tuple[tuple[type[StepAgentError], AbortCause], ...] = (
+    (OperatorTookOverError, AbortCause.MV_CHANGED),
+    (UnaccountedError, AbortCause.SERVER_RESTARTED),
+    (RecordError, AbortCause.RECORD_FAILED),
+    (PlantRejectedError, AbortCause.PLANT_REFUSED),
+)
+
+
+@dataclass(frozen=True)
+class Move:
+    """One planned write: at ``t_s`` seconds from the start, ``node`` to ``value``."""
+
+    t_s: float
+    node: str
+    value: float
+
+
+@dataclass(frozen=True)
+class Progress:
+    """Where a running test is, for a display.
+
+    Attributes
+    ----------
+    elapsed_s, remaining_s
+        Plant time since the start and until the planned end, s.
+    moves_done, moves_total
+        Writes made so far, and planned.
+    last_move
+        The latest write, or ``None`` before the first.
+    mvs, cvs
+        ``(tag, value, low, high)`` of each MV and CV at this scan (value NaN when bad).
+    """
+
+    elapsed_s: float
+    remaining_s: float
+    moves_done: int
+    moves_total: int
+    last_move: Move | None
+    mvs: tuple[tuple[str, float, float, float], ...]
+    cvs: tuple[tuple[str, float, float, float], ...]
+
+    def line(self) -> str:
+        """One line: time, moves, and every MV and CV against its limits."""
+        parts = [
+            f"{self.elapsed_s / 60:6.1f} min done, {self.remaining_s / 60:6.1f} left",
+            f"move {self.moves_done}/{self.moves_total}",
+        ]
+        if self.last_move is not None:
+            parts.append(f"last {self.last_move.node} -> {self.last_move.value:g}")
+        for tag, v, lo, hi in self.mvs + self.cvs:
+            parts.append(f"{tag} {v:.4g} [{lo:g}..{hi:g}]")
+        return " | ".join(parts)
+
+
+class TestEnds(Exception):  # noqa: N818 — control flow, deliberately not named an error
+    """Control flow inside the task group: the test must end (not an error)."""
+
+    def __init__(self, abort: Abort) -> None:
+        super().__init__(abort.message)
+        self.abort = abort
+
+
+@dataclass(frozen=True)
+class Scan:
+    when: datetime
+    readings: dict[str, Reading] | None
+    reason: str = ""
+
+
+@dataclass
+class Live:
+    moves_done: int = 0
+    last_move: Move | None = None
+    finished: bool = False
+    stopper: asyncio.Task[None] | None = field(default=None, repr=False)
+
+
+class Restarts:
+    """Whether the DCS restarted since the run began: the server said so on a
+    reconnect, or the monitor saw source timestamps go back."""
+
+    def __init__(self, dcs: DcsClient) -> None:
+        self._dcs = dcs
+        self._mark = dcs.restarts
+        self.seen = False
+
+    def __call__(self) -> bool:
+        return self.seen or self._dcs.restarts != self._mark
+
+
+def planned_moves(schedules: dict[str, Any], initial: dict[str, float]) -> list[Move]:
+    """Every write of the designed schedules, in time order (no write that changes nothing).
+
+    Parameters
+    ----------
+    schedules
+        ``{node: Schedule}``.
+    initial
+        ``{node: value before the test}``.
+    """
+    moves: list[Move] = []
+    for node, sch in schedules.items():
+        level = initial[node]
+        for t, v in zip(sch.times_s, sch.values, strict=True):
+            if v != level:
+                moves.append(Move(float(t), node, float(v)))
+                level = v
+    return sorted(moves, key=lambda m: (m.t_s, m.node))
+
+
+def leaves(exc: BaseException) -> list[BaseException]:
+    """The exceptions inside (nested) exception groups, in order."""
+    if isinstance(exc, BaseExceptionGroup):
+        return [leaf for e in exc.exceptions for leaf in leaves(e)]
+    return [exc]
+
+
+async def _no_wait(_seconds: float) -> None:
+    return None
+
+
+def _record(write: Callable[..., None], *args: Any) -> None:
+    """A row of ``data.csv``; a disk that cannot take it ends the test (never the return).
+
+    Raises
+    ------
+    TestEnds
+        With cause ``record_failed``.
+    """
+    try:
+        write(*args)
+    except OSError as exc:
+        raise TestEnds(
+            Abort(AbortCause.RECORD_FAILED, f"data.csv cannot be written ({exc.strerror or exc})")
+        ) from None
+
+
+def _progress(
+    plan: Plan, item: Scan, t0: datetime, duration: float, total: int, live: Live
+) -> Progress:
+    readings = item.readings or {}
+
+    def value(tag: str) -> float:
+        r = readings.get(tag)
+        return r.value if r is not None and r.good else math.nan
+
+    elapsed = (item.when - t0).total_seconds()
+    return Progress(
+        elapsed,
+        max(duration - elapsed, 0.0),
+        live.moves_done,
+        total,
+        live.last_move,
+        tuple((m.node, value(m.node), m.low, m.high) for m in plan.mvs),
+        tuple((c.tag, value(c.tag), c.low, c.high) for c in plan.cvs),
+    )
+
+
+@dataclass
+class RunningTest:
+    """What the parts of a running test share, and the parts themselves.
+
+    Attributes
+    ----------
+    plan, guard, dcs, clock, rd
+        The plan, its guard, the connection, the run's clock and its directory.
+    moves, duration
+        The designed writes and the planned length of the test, s.
+    stop
+        Set to abort (Ctrl-C, SIGTERM, the API).
+    progress
+        Told of every judged scan.
+    restarts
+        Whether the DCS restarted since the test began.
+    """
+
+    plan: Plan
+    guard: Guard
+    dcs: DcsClient
+    clock: Clock
+    rd: RunDir
+    moves: list[Move]
+    duration: float
+    stop: asyncio.Event
+    progress: Callable[[Progress], None] | None
+    restarts: Restarts
+    recorder: Recorder
+    t0: datetime = field(init=False)
+    live: Live = field(default_factory=Live)
+    scans: asyncio.Queue[Scan | None] = field(default_factory=asyncio.Queue)
+
+    def __post_init__(self) -> None:
+        self.t0 = self.clock.now()
+        self.monitor = Monitor(self.plan, self.guard.owns)
+
+    def _tell(self, scan: Scan) -> None:
+        if self.progress is not None:
+            self.progress(
+                _progress(self.plan, scan, self.t0, self.duration, len(self.moves), self.live)
+            )
+
+    async def _next_scan(self) -> None:
+        await self.clock.sleep_until(self.clock.now() + timedelta(seconds=self.plan.scan_s))
+
+    async def ready(self) -> Abort | None:
+        """Readiness, before the first move: the DCS watchdog armed (its snapshot is the
+        state before the test) and the first scan recorded and judged (the data start
+        from that state, and the monitor is watching). A verdict ends the run with
+        nothing moved."""
+        try:
+            if self.plan.run.heartbeat is not None:
+                await self.guard.heartbeat(1)
+            first = await self.dcs.read(self.recorder.tags)
+            _record(self.recorder.record, self.t0, first)
+            verdict = self.monitor.scan(self.t0, first)
+        except TestEnds as exc:  # the first row could not be written
+            verdict = exc.abort
+        if verdict is None:
+            self._tell(Scan(self.t0, first))
+        return verdict
+
+    async def _move(self, move: Move) -> None:
+        """One designed write, tried each scan until it lands; a refusal that ends the
+        test raises :class:`TestEnds`."""
+        while True:
+            try:
+                await self.guard.write(move.node, move.value)
+                return
+            except WriteUnconfirmedError as exc:
+                if math.isfinite(exc.read_back):
+                    # The DCS shows another value than asked (it rounded or clamped it):
+                    # that is the move, as the DCS made it.
+                    _log.warning("move read back otherwise", reason=str(exc))
+                    return
+                _log.warning("move in flight; settled next scan", reason=str(exc))
+            except BadQualityError as exc:  # not a takeover; the monitor ends it if it lasts
+                _log.warning("move not sent (bad quality); next scan", reason=str(exc))
+            except TransportError as exc:  # the monitor ends it if the connection stays lost
+                _log.warning("move not sent; retrying next scan", reason=str(exc))
+            except StepAgentError as exc:
+                for kind, cause in MOVE_ENDS_TEST:
+                    if isinstance(exc, kind):
+                        raise TestEnds(Abort(cause, str(exc), move.node)) from None
+                raise
+            await self._next_scan()
+
+    async def writer(self) -> None:
+        """The designed moves at their times, then the rest of the test."""
+        try:
+            for move in self.moves:
+                await self.clock.sleep_until(self.t0 + timedelta(seconds=move.t_s))
+                await self._move(move)
+                self.live.moves_done += 1
+                self.live.last_move = move
+            await self.clock.sleep_until(self.t0 + timedelta(seconds=self.duration))
+        finally:
+            await self.clock.leave()
+        self.live.finished = True
+        if self.live.stopper is not None:
+            self.live.stopper.cancel()
+
+    async def _read_scan(self, when: datetime) -> Scan:
+        """One scan recorded (a gap row when it cannot be read, then one reconnect)."""
+        try:
+            readings = await self.dcs.read(self.recorder.tags)
+        except TransportError as exc:
+            _record(self.recorder.gap, when, str(exc))
+            # One attempt per scan; the monitor counts how long it has been lost.
+            with contextlib.suppress(TransportError):
+                await self.dcs.reconnect(attempts=1, first_delay_s=0.0, sleep=_no_wait)
+            return Scan(when, None, str(exc))
+        _record(self.recorder.record, when, readings)
+        return Scan(when, readings)
+
+    async def record(self) -> None:
+        """Every plan tag at each scan into ``data.csv``, each scan judged before the next
+        is read."""
+        k = 1  # scan 0 was read by ready()
+        try:
+            while not self.live.finished:
+                when = self.t0 + timedelta(seconds=k * self.plan.scan_s)
+                await self.clock.sleep_until(when)
+                if self.rd.stop_file.exists():
+                    stopped = Abort(AbortCause.OPERATOR_ABORT, f"stop file {self.rd.stop_file}")
+                    raise TestEnds(stopped)
+                scan = await self._read_scan(when)
+                if self.restarts():
+                    raise TestEnds(
+                        Abort(
+                            AbortCause.SERVER_RESTARTED,
+                            f"the OPC UA server at {self.dcs.endpoint} restarted (its start "
+                            "time changed): what the agent set may have been reset",
+                        )
+                    )
+                await self.scans.put(scan)
+                await self.scans.join()  # the monitor judges it before the next is read
+                k += 1
+        finally:
+            self.recorder.close()
+            self.scans.put_nowait(None)
+            await self.clock.leave()
+
+    async def watch(self) -> None:
+        """The monitor: each recorded scan judged; a verdict ends the test."""
+        while (scan := await self.scans.get()) is not None:
+            if scan.readings is None:
+                verdict = self.monitor.lost(scan.when, scan.reason)
+            else:
+                verdict = self.monitor.scan(scan.when, scan.readings)
+                self._tell(scan)
+            if verdict is not None:
+                if verdict.cause is AbortCause.SERVER_RESTARTED:
+                    self.restarts.seen = True
+                # Before task_done: the recorder, still waiting for this verdict, is
+                # cancelled with the others and plant time does not move on.
+                raise TestEnds(verdict)
+            self.scans.task_done()
+
+    async def heartbeat(self) -> None:
+        """The DCS watchdog refreshed every interval (count 1 was ready()'s)."""
+        hb = self.plan.run.heartbeat
+        assert hb is not None  # only started when the plan names one
+        k = 1
+        try:
+            while not self.live.finished:
+                await self.clock.sleep_until(self.t0 + timedelta(seconds=k * hb.interval_s))
+                if self.live.finished:
+                    break
+                try:
+                    await self.guard.heartbeat(k % 1_000_000 + 1)
+                except RecordError as exc:
+                    raise TestEnds(Abort(AbortCause.RECORD_FAILED, str(exc))) from None
+                except UnaccountedError as exc:
+                    raise TestEnds(Abort(AbortCause.SERVER_RESTARTED, str(exc))) from None
+                except TransportError as exc:
+                    _log.warning("heartbeat not sent", reason=str(exc))
+                k += 1
+        finally:
+            await self.clock.leave()
+
+    async def stop_watch(self) -> None:
+        """An operator's abort (the stop event) ends the test."""
+        await self.stop.wait()
+        raise TestEnds(Abort(AbortCause.OPERATOR_ABORT, "operator abort"))
+
+
+async def run_tasks(test: RunningTest) -> Abort | None:
+    """The RUNNING state: readiness, then the task group. Returns the abort that ended
+    the test, if any (an internal error is raised instead)."""
+    try:
+        verdict = await test.ready()
+    except BaseException:
+        test.recorder.close()
+        raise
+    if verdict is not None:
+        test.recorder.close()
+        return verdict
+    hb = test.plan.run.heartbeat
+    for _ in range(3 if hb is not None else 2):  # writer, recorder (and heartbeat)
+        test.clock.join()
+    try:
+        async with asyncio.TaskGroup() as tg:
+            tg.create_task(test.writer(), name="writer")
+            tg.create_task(test.record(), name="recorder")
+            tg.create_task(test.watch(), name="monitor")
+            if hb is not None:
+                tg.create_task(test.heartbeat(), name="heartbeat")
+            test.live.stopper = tg.create_task(test.stop_watch(), name="stop-watch")
+    except BaseExceptionGroup as group:
+        ends, rest = group.split(TestEnds)
+        if rest is not None:
+            raise rest from None  # an internal error outranks an abort seen at the same time
+        assert ends is not None  # split of a non-empty group
+        leaf = leaves(ends)[0]
+        assert isinstance(leaf, TestEnds)
+        return leaf.abort
+    return None
