@@ -293,33 +293,27 @@ def create_app(
         entry = service.plans.get(plan_id)
         now = service.clock.now()
 
+        if body.scheduled:
+            assert body.valid_from is not None  # validated
+            assert body.until is not None
+            start, until, runs = body.valid_from, body.until, body.max_runs
+        else:
+            assert body.valid_for_h is not None  # validated
+            start, until, runs = now, now + timedelta(hours=body.valid_for_h), 1
+
         def sign(session: Session) -> dict[str, Any]:
-            if body.scheduled:
-                assert body.valid_from is not None  # validated
-                assert body.until is not None
-                row = grant(
-                    session,
-                    entry,
-                    user.name,
-                    service.parts.keys,
-                    instance=service.instance,
-                    now=now,
-                    valid_from=body.valid_from,
-                    valid_until=body.until,
-                    max_runs=body.max_runs,
-                    standing=True,
-                )
-            else:
-                assert body.valid_for_h is not None  # validated
-                row = grant(
-                    session,
-                    entry,
-                    user.name,
-                    service.parts.keys,
-                    instance=service.instance,
-                    now=now,
-                    valid_until=now + timedelta(hours=body.valid_for_h),
-                )
+            row = grant(
+                session,
+                entry,
+                user.name,
+                service.parts.keys,
+                instance=service.instance,
+                now=now,
+                valid_from=start,
+                valid_until=until,
+                max_runs=runs,
+                standing=body.scheduled,
+            )
             return approval_dict(row)
 
         return await db.run(sign)

@@ -4,15 +4,13 @@ watch whose first read failed — each against the fakes, each once a displaced 
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 import pytest
 
-from agent.dcs.client import Reading
-from agent.errors import OperatorTookOverError, TransportError, WriteUnconfirmedError
+from agent.errors import OperatorTookOverError, WriteUnconfirmedError
 from agent.run import Guard, Journal, ReturnStatus, WatchdogFate
-from agent.run.returning import CvWatch, return_and_release, return_mvs
+from agent.run.returning import return_and_release, return_mvs
 
 from .fakes import FakeClock, FakeGateway, one_mv_plan
 
@@ -123,33 +121,3 @@ async def test_a_read_back_the_dcs_clamped_or_rounded_is_the_agents(
     with pytest.raises(WriteUnconfirmedError):
         await guard.write("TIC-101.OP", 54.0)
     assert guard.owns("TIC-101.OP", shown) is ours
-
-
-async def test_the_cv_watch_starts_once_a_read_succeeds(tmp_path: Path) -> None:
-    """The return begins with the connection lost: the CV watch's first read fails, so it
-    takes its reference at the next good read — and still stops the walk at 45 % when
-    the PV crosses 360 °C on the way back."""
-    plan = one_mv_plan(
-        30.0, 70.0, 5.0, cvs=[{"tag": "TIC-101.PV", "low": 320.0, "high": 360.0}], run=HB
-    )
-    gw = FakeGateway(40.0)
-    calls = [0]
-
-    async def read(tags: Sequence[str]) -> Mapping[str, Reading]:
-        calls[0] += 1
-        if calls[0] == 1:
-            raise TransportError("read failed (connection lost)")
-        pv = 330.0 + 2.5 * (60.0 - gw.value)
-        return {t: Reading(pv, "Good", True, None) for t in tags}
-
-    guard = Guard(plan, gw, Journal(tmp_path / "j.jsonl"))
-    await guard.start()
-    await guard.heartbeat(1)
-    for op in (45.0, 50.0, 55.0, 60.0):
-        await guard.write("TIC-101.OP", op)
-    watch = CvWatch(plan, read)
-    await watch.start()  # the first read: it fails
-    report = await return_and_release(guard, FakeClock(), watch=watch)
-    (out,) = report.outcomes
-    assert out.status is ReturnStatus.STOPPED
-    assert gw.value == 45.0

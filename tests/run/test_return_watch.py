@@ -12,6 +12,7 @@ from pathlib import Path
 import pytest
 
 from agent.dcs.client import Reading
+from agent.errors import TransportError
 from agent.run import Guard, Journal, ReturnReport, ReturnStatus, WatchdogFate
 from agent.run.returning import CvWatch, return_and_release
 
@@ -20,8 +21,11 @@ from .fakes import FakeClock, FakeGateway, one_mv_plan
 pytestmark = pytest.mark.asyncio
 
 
-async def walk_back(tmp_path: Path, high: float) -> tuple[FakeGateway, ReturnReport]:
-    """The OP moved 40 -> 60 by the test; the CV follows it at once, 2.5 °C per % down."""
+async def walk_back(
+    tmp_path: Path, high: float, *, first_read_fails: bool = False
+) -> tuple[FakeGateway, ReturnReport]:
+    """The OP moved 40 -> 60 by the test; the CV follows it at once, 2.5 °C per % down
+    (its first read failing, when asked: a return begun with the connection lost)."""
     plan = one_mv_plan(
         30.0,
         70.0,
@@ -30,8 +34,12 @@ async def walk_back(tmp_path: Path, high: float) -> tuple[FakeGateway, ReturnRep
         run={"heartbeat": {"node": "WATCHDOG.COUNT", "interval_s": 10.0}},
     )
     gw = FakeGateway(40.0)
+    reads = [0]
 
     async def read(tags: Sequence[str]) -> Mapping[str, Reading]:
+        reads[0] += 1
+        if first_read_fails and reads[0] == 1:
+            raise TransportError("read failed (connection lost)")
         pv = 330.0 + 2.5 * (60.0 - gw.value)
         return {t: Reading(pv, "Good", True, None) for t in tags}
 
@@ -40,7 +48,9 @@ async def walk_back(tmp_path: Path, high: float) -> tuple[FakeGateway, ReturnRep
     await guard.heartbeat(1)
     for op in (45.0, 50.0, 55.0, 60.0):
         await guard.write("TIC-101.OP", op)
-    report = await return_and_release(guard, FakeClock(), watch=CvWatch(plan, read))
+    watch = CvWatch(plan, read)
+    await watch.start()  # where the return begins (failing, when asked)
+    report = await return_and_release(guard, FakeClock(), watch=watch)
     return gw, report
 
 
@@ -75,3 +85,12 @@ async def test_a_cv_already_outside_when_the_return_began_does_not_stop_it(
     gw, report = await walk_back(tmp_path, high=325.0)
     assert [o.status for o in report.outcomes] == [ReturnStatus.RETURNED]
     assert gw.value == 40.0
+
+
+async def test_the_cv_watch_starts_once_a_read_succeeds(tmp_path: Path) -> None:
+    """The return begins with the connection lost: the CV watch's first read fails, so it
+    takes its reference at the next good read — and still stops the walk at 45 % when
+    the PV crosses 360 °C on the way back."""
+    gw, report = await walk_back(tmp_path, high=360.0, first_read_fails=True)
+    assert [o.status for o in report.outcomes] == [ReturnStatus.STOPPED]
+    assert gw.value == 45.0
