@@ -250,7 +250,11 @@ class Service:
         finally:
             held.close()
             self.live.pop(live.id, None)
-            await self.writer.flush()
+            task = asyncio.current_task()
+            if task is None or not task.cancelling():
+                # The catalog says how it ended before the stream does; when the whole
+                # service is being cancelled the writer may be gone: do not wait on it.
+                await self.writer.flush()
             live.finish(summary)
 
     def _ended(self, run_id: str, state: str, reason: str) -> None:
