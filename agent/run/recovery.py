@@ -18,6 +18,7 @@ aside with one line saying why, and never stops the recovery of the others.
 
 from __future__ import annotations
 
+import asyncio
 import math
 import os
 from dataclasses import dataclass, field
@@ -52,7 +53,7 @@ from agent.run.returning import (
 )
 from agent.run.rundir import RunDir
 from agent.run.runner import RETURN_BACKSTOP_S, lease_keys, reconnector
-from agent.run.shield import shielded
+from agent.run.shield import shielded, timed_out
 from agent.run.state import FINAL, RunState, StateMachine
 
 __all__ = [
@@ -254,11 +255,15 @@ async def _recover(
                 ),
                 plan.run.return_timeout_s + RETURN_BACKSTOP_S,
             )
-        except TimeoutError:
+        except (TimeoutError, asyncio.CancelledError) as exc:
+            if not timed_out(exc):
+                raise
             report = ReturnReport(extra, WatchdogFate.LEFT_ARMED, ())
             if sm.state is RunState.RETURNING:
                 why = "recovery: the return was not confirmed in time"
                 sm.to(RunState.RETURN_PENDING, why, best_effort=True)
+            if isinstance(exc, asyncio.CancelledError):
+                raise  # cancelled meanwhile: journalled, and the cancel goes on
             return Recovered(rd, facts.state, report.outcomes, sm.state, report.watchdog)
         return _close(rd, sm, died, facts, report)
     finally:

@@ -64,7 +64,7 @@ from agent.run.returning import (
     return_and_release,
 )
 from agent.run.rundir import RunDir
-from agent.run.shield import shielded
+from agent.run.shield import shielded, timed_out
 from agent.run.state import RunState, StateMachine
 from agent.run.tasks import (
     Move,
@@ -431,23 +431,25 @@ async def _finish(
         report = await _return(guard, dcs, clock)
         return _after_return(rd, sm, abort, report, fit)
 
-    try:
-        outcome = await shielded(way_back(), plan.run.return_timeout_s + RETURN_BACKSTOP_S)
-    except TimeoutError:
+    def not_confirmed() -> None:
         sm.to(
             RunState.RETURN_PENDING,
             f"the return was not confirmed within {plan.run.return_timeout_s:g} s: check the "
             "MVs; 'stepagent recover' takes it up again",
             best_effort=True,
         )
-        task = asyncio.current_task()
-        if task is not None and task.cancelling():
-            raise asyncio.CancelledError from None  # cancelled meanwhile: not swallowed
+
+    try:
+        outcome = await shielded(way_back(), plan.run.return_timeout_s + RETURN_BACKSTOP_S)
+    except TimeoutError:
+        not_confirmed()
         return RunOutcome(rd, sm.state, sm.reason, abort)
-    except asyncio.CancelledError:
+    except asyncio.CancelledError as exc:
         # The return and its state were made, shielded; a complete test is not fitted.
         stopped: RunState = sm.state  # moved on inside way_back()
-        if stopped is RunState.FITTING:
+        if timed_out(exc):
+            not_confirmed()
+        elif stopped is RunState.FITTING:
             why = f"test complete, MVs returned; not fitted (stopped) — 'stepagent fit {rd.path}'"
             sm.to(RunState.DONE, why, best_effort=True)
         raise

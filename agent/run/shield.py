@@ -11,7 +11,7 @@ import asyncio
 from collections.abc import Awaitable
 from typing import TypeVar
 
-__all__ = ["shielded"]
+__all__ = ["shielded", "timed_out"]
 
 T = TypeVar("T")
 
@@ -21,12 +21,18 @@ async def shielded(coro: Awaitable[T], timeout_s: float) -> T:
 
     The cleanup of a run must not be cut short by the cancellation that ended the run
     (Ctrl-C, a failing sibling task); it is bounded in wall time instead. When the caller
-    is cancelled meanwhile, the cleanup still completes, then the cancellation goes on.
+    is cancelled meanwhile, the cleanup still completes, then the cancellation goes on,
+    however the cleanup ended: a cancel is never swallowed, and the caller never needs
+    ``Task.cancelling()`` to find out (Python 3.11's TaskGroup leaves that count raised
+    after a child fails while the group is exiting, cpython#116720).
 
     Raises
     ------
     TimeoutError
         When ``coro`` did not finish in time (it is then cancelled).
+    asyncio.CancelledError
+        When the caller was cancelled meanwhile, once ``coro`` has ended; its exception,
+        if it raised one (a ``TimeoutError``), is the cause.
     """
 
     async def bounded() -> T:
@@ -44,6 +50,16 @@ async def shielded(coro: Awaitable[T], timeout_s: float) -> T:
             if task.done():
                 raise
             cancelled = True
+        except BaseException as exc:
+            if cancelled:
+                raise asyncio.CancelledError from exc
+            raise
     if cancelled:
         raise asyncio.CancelledError
     return result
+
+
+def timed_out(exc: BaseException) -> bool:
+    """The exception :func:`shielded` raised says its work ran out of time (whether or
+    not the caller was cancelled meanwhile)."""
+    return isinstance(exc, TimeoutError) or isinstance(exc.__cause__, TimeoutError)

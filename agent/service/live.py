@@ -38,25 +38,36 @@ class DbWriter:
     def __init__(self, db: Database) -> None:
         self._db = db
         self._queue: asyncio.Queue[Callable[[Session], None] | None] = asyncio.Queue()
+        self._stopped = asyncio.Event()
 
     def put(self, work: Callable[[Session], None]) -> None:
         """Queue an update (returns at once)."""
         self._queue.put_nowait(work)
 
     async def flush(self) -> None:
-        """Wait until every update queued so far is applied."""
-        await self._queue.join()
+        """Wait until every update queued so far is applied, or until the writer has
+        stopped (closed or cancelled: then nothing more will be applied)."""
+        joined = asyncio.ensure_future(self._queue.join())
+        stopped = asyncio.ensure_future(self._stopped.wait())
+        try:
+            await asyncio.wait({joined, stopped}, return_when=asyncio.FIRST_COMPLETED)
+        finally:
+            joined.cancel()
+            stopped.cancel()
 
     async def run(self) -> None:
         """Apply updates until :meth:`close`; a failed update is logged, not fatal."""
-        while (work := await self._queue.get()) is not None:
-            try:
-                await self._db.run(work)
-            except Exception:  # a catalog update must never stop the service's runs
-                _log.exception("catalog update failed")
-            finally:
-                self._queue.task_done()
-        self._queue.task_done()
+        try:
+            while (work := await self._queue.get()) is not None:
+                try:
+                    await self._db.run(work)
+                except Exception:  # a catalog update must never stop the service's runs
+                    _log.exception("catalog update failed")
+                finally:
+                    self._queue.task_done()
+            self._queue.task_done()
+        finally:
+            self._stopped.set()
 
     def close(self) -> None:
         """End :meth:`run` once what is queued is applied."""

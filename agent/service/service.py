@@ -249,13 +249,15 @@ class Service:
             self._ended(live.id, "FAILED", summary["reason"])
         finally:
             held.close()
-            self.live.pop(live.id, None)
-            task = asyncio.current_task()
-            if task is None or not task.cancelling():
-                # The catalog says how it ended before the stream does; when the whole
-                # service is being cancelled the writer may be gone: do not wait on it.
+            try:
+                # The catalog says how it ended before the stream does, and before the
+                # run stops being live: a reader that finds it not live reads the final
+                # entry. (Not gated on Task.cancelling(): Python 3.11 leaves that count
+                # raised after the test's task group ends on a child's abort.)
                 await self.writer.flush()
-            live.finish(summary)
+            finally:
+                live.finish(summary)
+                self.live.pop(live.id, None)
 
     def _ended(self, run_id: str, state: str, reason: str) -> None:
         now = datetime.now(UTC)

@@ -16,7 +16,7 @@ from agent.run.events import Event, InitialEvent, IntentEvent, StateEvent, Writt
 from agent.run.recovery import journal_facts
 from agent.run.returning import return_and_release, return_mvs
 from agent.run.runner import Move, planned_moves
-from agent.run.shield import shielded
+from agent.run.shield import shielded, timed_out
 from agent.run.state import StateMachine
 from agent.signals.schedule import Schedule
 
@@ -225,6 +225,32 @@ async def test_shielded_cleanup_finishes_when_its_caller_is_cancelled() -> None:
             release.set()
         assert done.is_set()
         assert task.cancelled()
+
+
+@pytest.mark.asyncio
+async def test_a_cleanup_that_times_out_while_its_caller_is_cancelled_still_cancels() -> None:
+    """Both at once: the caller gets CancelledError (the cancel is not swallowed by the
+    timeout), with the TimeoutError as its cause so the caller can still journal it."""
+
+    raised: list[BaseException] = []
+
+    async def caller() -> None:
+        try:
+            await shielded(asyncio.Event().wait(), timeout_s=0.05)
+        except BaseException as exc:
+            raised.append(exc)
+            raise
+
+    async with asyncio.timeout(5):
+        task = asyncio.ensure_future(caller())
+        await asyncio.sleep(0)
+        task.cancel()
+        with pytest.raises(asyncio.CancelledError):
+            await task
+    assert isinstance(raised[0], asyncio.CancelledError)
+    assert isinstance(raised[0].__cause__, TimeoutError)
+    assert timed_out(raised[0])
+    assert not timed_out(asyncio.CancelledError())
 
 
 @pytest.mark.asyncio

@@ -79,6 +79,15 @@ class Api:
         got: dict[str, Any] = r.json()
         return got
 
+    async def stop(self, run_id: str, who: dict[str, str]) -> dict[str, Any]:
+        """STOP a run, then follow its stream to the end: the run's catalog entry once the
+        stream says it ended (the service writes the entry before it ends the stream)."""
+        r = await self.http.post(f"/api/v1/runs/{run_id}/stop", headers=who)
+        assert r.status_code in (202, 409), r.text  # 409: it had ended already
+        kind, _ = (await asyncio.wait_for(self.events(run_id, who), 120))[-1]
+        assert kind == "end"
+        return await self.run(run_id, who)
+
     async def events(self, run_id: str, who: dict[str, str]) -> list[tuple[str, dict[str, Any]]]:
         """Every event of a run's stream, until it ends."""
         out: list[tuple[str, dict[str, Any]]] = []

@@ -4,6 +4,7 @@ stop a test mid-way (the MV returned); refusals by lease, approval and role."""
 
 from __future__ import annotations
 
+import asyncio
 from pathlib import Path
 
 import pytest
@@ -74,12 +75,11 @@ async def test_stop_mid_test_returns_the_mv(tmp_path: Path, db_url: str) -> None
                     break  # three moves made
         r = await api.http.post(f"/api/v1/runs/{run_id}/stop", headers=op)
         assert r.status_code == 202, r.text
-        await api.served.service.live[
-            run_id
-        ].ended.wait() if run_id in api.served.service.live else None
-        run = (await api.http.get(f"/api/v1/runs/{run_id}", headers=op)).json()
+        kind, end = (await asyncio.wait_for(api.events(run_id, op), 120))[-1]
+        assert (kind, end["state"]) == ("end", "ABORTED"), end
+        run = await api.run(run_id, op)
         assert run["state"] == "ABORTED", run
-        assert run["cause"] == "operator_abort"
+        assert run["cause"] == "operator_abort", (run, end)
         assert [x["status"] for x in run["returns"]] == ["returned"]
         assert plant.value("TIC-101.OP") == pytest.approx(op0)
 

@@ -4,7 +4,6 @@ lease one instance holds is refused to the other."""
 
 from __future__ import annotations
 
-import asyncio
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -55,12 +54,8 @@ async def test_two_units_share_one_catalog_and_never_one_lease(tmp_path: Path, p
         ):
             pass
         for api, who, run_id in ((a, op_a, run_a), (b, op_b, run_b)):
-            live = api.served.service.live.get(run_id)
-            await api.http.post(f"/api/v1/runs/{run_id}/stop", headers=who)
-            if live is not None:
-                await asyncio.wait_for(live.ended.wait(), 60)
-        for api, who, run_id in ((a, op_a, run_a), (b, op_b, run_b)):
-            assert (await api.run(run_id, who))["returns"][0]["status"] in ("returned", "unmoved")
+            ended = await api.stop(run_id, who)
+            assert [r["status"] for r in ended["returns"]] in (["returned"], ["unmoved"]), ended
 
 
 async def test_one_process_per_instance_name(tmp_path: Path, db_url: str) -> None:
