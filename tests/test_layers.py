@@ -88,3 +88,18 @@ def test_only_the_run_reaches_the_write_gateway() -> None:
                 in {"_gw", "gw", "gateway"}
             ):
                 assert path.relative_to(AGENT) == Path("run/guard.py"), path
+
+
+def test_no_module_decides_on_a_tasks_cancel_count() -> None:
+    """No ``Task.cancelling()`` in the agent: Python 3.11's TaskGroup leaves the count
+    raised after a child fails while the group exits (cpython#116720), so a decision on
+    it (skip a flush, turn a timeout into a cancel) goes wrong after every STOP."""
+    callers = [
+        f"{p.relative_to(AGENT)}:{node.lineno}"
+        for p in MODULES
+        for node in ast.walk(ast.parse(p.read_text(encoding="utf-8")))
+        if isinstance(node, ast.Call)
+        and isinstance(node.func, ast.Attribute)
+        and node.func.attr in {"cancelling", "uncancel"}
+    ]
+    assert callers == []
