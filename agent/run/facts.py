@@ -41,7 +41,10 @@ class JournalFacts:
     armed
         The run armed the DCS watchdog (a count other than 0 after the last 0).
     count
-        The last watchdog count it sent (0 when none since the last disarm).
+        The last watchdog count it journalled (0 when none since the last disarm); it is
+        journalled before it is sent, so the DCS may still show ``previous_count``.
+    previous_count
+        The count journalled before ``count`` (0 when none).
     server_started
         The OPC UA server's start time when the test began (``None``: not said), to
         tell a restart since then.
@@ -54,6 +57,7 @@ class JournalFacts:
     armed: bool = False
     count: int = 0
     server_started: datetime | None = None
+    previous_count: int = 0
 
 
 def journal_facts(events: Iterable[Event]) -> JournalFacts:
@@ -62,7 +66,7 @@ def journal_facts(events: Iterable[Event]) -> JournalFacts:
     initial: dict[str, float] = {}
     last: dict[str, float] = {}
     in_flight: dict[str, tuple[float, ...]] = {}
-    armed, count = False, 0
+    armed, count, previous = False, 0, 0
     started: datetime | None = None
     for e in events:
         if isinstance(e, StateEvent):
@@ -85,8 +89,8 @@ def journal_facts(events: Iterable[Event]) -> JournalFacts:
             if e.ours:
                 last[e.node] = e.value
         elif isinstance(e, HeartbeatEvent):
-            armed, count = e.value != 0, e.value
-    return JournalFacts(state, initial, last, in_flight, armed, count, started)
+            armed, count, previous = e.value != 0, e.value, count if e.value else 0
+    return JournalFacts(state, initial, last, in_flight, armed, count, started, previous)
 
 
 def _time_or_none(text: Any) -> datetime | None:

@@ -153,6 +153,9 @@ class Guard:
         self.unaccounted: set[str] = set()
         self.armed = False
         self.count = 0  # the last watchdog count this run sent (0: none, or disarmed)
+        # The counts the DCS may show that are this run's: the last one journalled and,
+        # until its write is confirmed, the one before (journalled first, then sent).
+        self._counts: frozenset[int] = frozenset()
         self.journal_failures: list[str] = []
 
     # ---------------------------------------------------------------- journal
@@ -199,6 +202,7 @@ class Guard:
         *,
         armed: bool,
         count: int = 0,
+        previous_count: int = 0,
     ) -> None:
         """Take over a run's MVs from its journal (crash recovery) instead of :meth:`start`.
 
@@ -211,7 +215,9 @@ class Guard:
         armed
             The run had armed the DCS watchdog and not disarmed it.
         count
-            The last watchdog count the run sent.
+            The last watchdog count the run journalled (it may not have been sent).
+        previous_count
+            The one journalled before it (what the DCS shows if the last was not sent).
         """
         unknown = (set(initial) | set(last) | set(in_flight)) - set(self._mvs)
         if unknown:
@@ -224,6 +230,7 @@ class Guard:
             n for n in initial if n in self.in_flight or not self._same(n, last[n], initial[n])
         }
         self.armed, self.count = armed, count if armed else 0
+        self._counts = frozenset({count, previous_count} - {0}) if armed else frozenset()
 
     # ---------------------------------------------------------------- ownership
     def _tolerance(self, node: str) -> float:
@@ -306,13 +313,14 @@ class Guard:
 
     # ---------------------------------------------------------------- writes
     async def watchdog_is_ours(self) -> bool:
-        """The DCS watchdog still shows the last count this run sent: nobody else (another
-        agent, a restart) has written it since."""
+        """The DCS watchdog still shows a count this run sent (the last one, or the one
+        before while the last one's write is unconfirmed): nobody else (another agent, a
+        restart) has written it since."""
         hb = self.plan.run.heartbeat
-        if hb is None or not self.armed or self.count == 0:
+        if hb is None or not self.armed or not self._counts:
             return False
         shown = await self._gw.current(hb.node)
-        return math.isfinite(shown) and round(shown) == self.count
+        return math.isfinite(shown) and round(shown) in self._counts
 
     async def heartbeat(self, count: int) -> None:
         """Refresh the DCS watchdog (the plan's heartbeat node only), journalled first;
@@ -339,11 +347,14 @@ class Guard:
                 "restart wrote it; not disarmed"
             )
         self._note(HeartbeatEvent(hb.node, count, self._now()), best_effort=count == 0)
-        if count != 0:
-            self.armed, self.count = True, count  # from the moment it may have been sent
+        if count != 0:  # from the moment it may have been sent; the last one may still show
+            self.armed, self.count = True, count
+            self._counts = self._counts | {count}
         await self._gw.write(hb.node, float(count))
         if count == 0:
-            self.armed, self.count = False, 0
+            self.armed, self.count, self._counts = False, 0, frozenset()
+        else:
+            self._counts = frozenset({count})  # confirmed: only this one is shown now
 
     async def write(self, node: str, value: float, *, returning: bool = False) -> WriteRecord:
         """Let one write through, or refuse it.

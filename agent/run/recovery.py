@@ -227,6 +227,7 @@ async def _recover(
             {n: v for n, v in facts.in_flight.items() if n in trusted},
             armed=facts.armed,
             count=facts.count,
+            previous_count=facts.previous_count,
         )
         before_test = died in (RunState.PRECHECK, RunState.APPROVED)
         if before_test and not any(guard.wrote(n) for n in trusted) and not facts.armed:

@@ -43,6 +43,7 @@ async def dead_run(
     keys: ApprovalKeys | None = None,
     approved: bool = True,
     arm: bool = True,
+    died_sending_a_count: bool = False,
 ) -> DeadRun:
     """Leave a run that died in RUNNING after moving TIC-101.OP to ``moved_to``.
 
@@ -56,6 +57,8 @@ async def dead_run(
         Write ``approval.json`` at all.
     arm
         The dead agent had armed the DCS watchdog (count 1).
+    died_sending_a_count
+        It then journalled count 2 and died before sending it: the DCS shows 1.
     """
     now = r.clock.now()
     before = r.plant.value("TIC-101.OP") if initial is None else initial
@@ -74,5 +77,7 @@ async def dead_run(
     journal.append(IntentEvent("TIC-101.OP", moved_to, r.plant.value("TIC-101.OP"), now))
     await r.server.operator_write("TIC-101.OP", moved_to)  # what the dead agent's write did
     journal.append(WrittenEvent("TIC-101.OP", moved_to, moved_to, now))
+    if arm and died_sending_a_count:
+        journal.append(HeartbeatEvent("WATCHDOG.COUNT", 2, now))
     journal.close()
     return DeadRun(rd, before, moved_to)

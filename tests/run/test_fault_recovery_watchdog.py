@@ -47,6 +47,28 @@ async def test_recovering_an_older_run_leaves_a_later_runs_watchdog_alone(
     assert rec.watchdog is WatchdogFate.NOT_OURS
 
 
+async def test_an_agent_killed_between_journalling_a_count_and_sending_it_is_recovered_whole(
+    tmp_path: Path,
+) -> None:
+    """The count is journalled before it is sent: killed in between, the journal says 2
+    and the DCS still shows 1, which is the dead run's too. Recovery returns the OP and
+    disarms the watchdog, so the next run can start (CI saw it refused as "armed by
+    another agent")."""
+    plant = open_loop_plant()
+    async with asyncio.timeout(90), rig(plant) as r:
+        plan = r.plan("heater_tic101_open_loop.yaml")
+        dead = await dead_run(r, tmp_path, plan, died_sending_a_count=True)
+        assert plant.watchdog is not None
+        assert plant.watchdog.count == 1
+        rec = await recover(dead.rd, r.dcs, r.clock, r.keys)
+        after = WatchdogState(plant.watchdog.state)
+        op = plant.value("TIC-101.OP")
+    assert [x.status for x in rec.returns] == [ReturnStatus.RETURNED]
+    assert op == pytest.approx(dead.initial)
+    assert rec.watchdog is WatchdogFate.DISARMED
+    assert after is WatchdogState.IDLE
+
+
 async def test_a_new_run_sharing_the_watchdog_of_an_unreturned_run_is_refused(
     tmp_path: Path,
 ) -> None:
