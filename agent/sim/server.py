@@ -20,6 +20,7 @@ VariantType than the node's ``BadTypeMismatch``.
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import logging
 import math
 import socket
@@ -269,7 +270,19 @@ class SimServer:
         if self._started:
             self._started = False
             self._refuse_connections()
+            await self._stop_status_clock()
             await self._server.stop()
+
+    async def _stop_status_clock(self) -> None:
+        """End asyncua's ServerStatus clock (a loop writing CurrentTime every wall second)
+        now: its own stop waits out the loop's sleep, up to a second per server stop."""
+        iserver = self._server.iserver
+        task = iserver.time_task
+        if task is not None and not task.done():
+            task.cancel()
+            with contextlib.suppress(asyncio.CancelledError):
+                await task
+        iserver.time_task = None
 
     async def network_down(self) -> None:
         """Stop listening and drop every connection, the plant still running (an outage
