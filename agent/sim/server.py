@@ -40,6 +40,7 @@ from pydantic import SecretStr
 
 from agent.errors import SimulationError
 from agent.logs import get_logger
+from agent.sim.aspace import use_shared_standard_nodes
 from agent.sim.compression import CompressionSpec
 from agent.sim.history_storage import PlantHistoryStorage
 from agent.sim.pid import Mode
@@ -210,6 +211,7 @@ class SimServer:
     async def start(self) -> None:
         """Build the address space and start listening."""
         srv = self._server
+        use_shared_standard_nodes(srv.iserver)
         await srv.init()
         srv.set_endpoint(self.endpoint)
         srv.set_server_name(f"stepagent simulated plant: {self.plant.spec.name}")
