@@ -114,7 +114,10 @@ async def bench(n_tags: int, seconds: float, clients: int) -> None:
                     )
                 ).json()["access_token"]
                 http.headers["Authorization"] = f"Bearer {token}"
-                await http.post(f"/api/v1/plans/{PLAN}/approvals", json={"valid_for_h": 8})
+                await http.post(
+                    f"/api/v1/plans/{PLAN}/approvals",
+                    json={"valid_for_h": 8, "password": "bench password"},
+                )
                 run_id = (await http.post("/api/v1/runs", json={"plan": PLAN})).json()["id"]
                 await running(served.service.live[run_id])
                 if run_id not in served.service.live:

@@ -18,7 +18,7 @@ from typing import Annotated, Any
 from fastapi import APIRouter, Depends, FastAPI, HTTPException, Request, Response, status
 from fastapi.responses import FileResponse, JSONResponse, StreamingResponse
 from fastapi.security import OAuth2PasswordBearer, OAuth2PasswordRequestForm
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import BaseModel, ConfigDict, Field, SecretStr, model_validator
 from sqlalchemy import select
 from sqlalchemy.orm import Session
 
@@ -61,6 +61,9 @@ class ApprovalRequest(BaseModel):
 
     model_config = ConfigDict(extra="forbid", populate_by_name=True)
 
+    password: SecretStr = Field(
+        description="the approver's own password, entered again: the electronic signature"
+    )
     valid_for_h: float | None = Field(default=None, gt=0.0, le=168.0)
     scheduled: bool = False
     valid_from: datetime | None = Field(default=None, alias="from")
@@ -292,6 +295,14 @@ def create_app(
     async def approve(plan_id: str, body: ApprovalRequest, user: Operator) -> dict[str, Any]:
         entry = service.plans.get(plan_id)
         now = service.clock.now()
+        signer = await db.run(
+            lambda s: authenticate(s, user.name, body.password.get_secret_value())
+        )
+        if signer is None or signer.id != user.id:
+            raise HTTPException(
+                status.HTTP_401_UNAUTHORIZED,
+                f"the password is not {user.name}'s: the approval was not signed",
+            )
 
         if body.scheduled:
             assert body.valid_from is not None  # validated

@@ -8,7 +8,7 @@ import json
 import shutil
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -45,12 +45,15 @@ class Api:
 
     served: Served
     http: httpx.AsyncClient
+    passwords: dict[str, str] = field(default_factory=dict)  # bearer header -> password
 
     async def login(self, name: str, password: str) -> dict[str, str]:
         """Headers with a bearer token of ``name``."""
         r = await self.http.post("/api/v1/token", data={"username": name, "password": password})
         assert r.status_code == 200, r.text
-        return {"Authorization": f"Bearer {r.json()['access_token']}"}
+        bearer = f"Bearer {r.json()['access_token']}"
+        self.passwords[bearer] = password
+        return {"Authorization": bearer}
 
     async def user(self, name: str, role: Role) -> dict[str, str]:
         """A new user of ``role``, signed in."""
@@ -63,10 +66,11 @@ class Api:
         return await self.login(name, password)
 
     async def approve(self, who: dict[str, str], **body: Any) -> httpx.Response:
-        """An approval of the open-loop plan (8 h for a manual trigger by default)."""
-        return await self.http.post(
-            f"/api/v1/plans/{PLAN}/approvals", json=body or {"valid_for_h": 8}, headers=who
-        )
+        """An approval of the open-loop plan (8 h for a manual trigger by default), signed
+        with the approver's password."""
+        manual = {} if body.get("scheduled") else {"valid_for_h": 8}
+        signed = {"password": self.passwords[who["Authorization"]], **manual, **body}
+        return await self.http.post(f"/api/v1/plans/{PLAN}/approvals", json=signed, headers=who)
 
     async def start(self, who: dict[str, str], plan: str = PLAN) -> httpx.Response:
         """A manual trigger."""

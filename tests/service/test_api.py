@@ -28,7 +28,9 @@ async def test_the_whole_job_over_http(tmp_path: Path, db_url: str) -> None:
     async with service(tmp_path, db_url, plant) as api:
         op = await api.user("op", Role.OPERATOR)
         r = await api.http.post(
-            f"/api/v1/plans/{PLAN}/approvals", json={"valid_for_h": 8}, headers=op
+            f"/api/v1/plans/{PLAN}/approvals",
+            json={"valid_for_h": 8, "password": "op has a long password"},
+            headers=op,
         )
         assert r.status_code == 201, r.text
         assert r.json()["approved_by"] == "op"
@@ -97,11 +99,15 @@ async def test_refusals_say_why_with_the_right_status(tmp_path: Path, db_url: st
         assert "wrong user or password" in bad.json()["detail"]
         viewer = await api.user("view", Role.VIEWER)
         op = await api.user("op", Role.OPERATOR)
-        r = await http.post(
-            f"/api/v1/plans/{PLAN}/approvals", json={"valid_for_h": 8}, headers=viewer
-        )
+        r = await api.approve(viewer)
         assert r.status_code == 403
         assert "needs admin, operator" in r.json()["detail"]
+        r = await api.approve(op, password="view has a long password")  # not the signer's
+        assert r.status_code == 401
+        assert r.json()["detail"] == "the password is not op's: the approval was not signed"
+        r = await http.post(f"/api/v1/plans/{PLAN}/approvals", json={"valid_for_h": 8}, headers=op)
+        assert r.status_code == 422
+        assert "password" in r.text
         r = await api.start(op)
         assert r.status_code == 403
         assert "no valid approval" in r.json()["detail"]

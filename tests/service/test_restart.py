@@ -131,7 +131,10 @@ async def test_a_service_killed_mid_test_recovers_the_run_first(
         await svc.start()
         op = await svc.token("op", "op's password")
         async with httpx.AsyncClient(base_url=svc.url, headers=op) as http:
-            approval = await http.post(f"/api/v1/plans/{PLAN}/approvals", json={"valid_for_h": 8})
+            approval = await http.post(
+                f"/api/v1/plans/{PLAN}/approvals",
+                json={"valid_for_h": 8, "password": "op's password"},
+            )
             assert approval.status_code == 201
             run_id = (await http.post("/api/v1/runs", json={"plan": PLAN})).json()["id"]
             assert (await moves(http, run_id, 3))["state"] == "RUNNING"
@@ -163,7 +166,8 @@ async def test_sigterm_stops_a_running_test_through_its_return(tmp_path: Path, d
         await svc.start()
         op = await svc.token("op", "a long pass")
         async with httpx.AsyncClient(base_url=svc.url, headers=op) as http:
-            await http.post(f"/api/v1/plans/{PLAN}/approvals", json={"valid_for_h": 8})
+            signed = {"valid_for_h": 8, "password": "a long pass"}
+            await http.post(f"/api/v1/plans/{PLAN}/approvals", json=signed)
             run_id = (await http.post("/api/v1/runs", json={"plan": PLAN})).json()["id"]
             assert (await moves(http, run_id, 2))["state"] == "RUNNING"
         assert svc.proc is not None
