@@ -373,9 +373,8 @@ def create_app(
                     {"state": run["state"], "reason": run["reason"], "returns": run["returns"]},
                 )
                 return
-            async for event in live.events():
-                kind = event.pop("event")
-                yield _sse(kind, event)
+            async for event in live.events():  # one dict for every subscriber: not changed
+                yield _sse(event["event"], {k: v for k, v in event.items() if k != "event"})
 
         return StreamingResponse(stream(), media_type="text/event-stream")
 

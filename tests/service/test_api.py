@@ -21,8 +21,9 @@ pytestmark = [pytest.mark.asyncio, pytest.mark.integration]
 
 async def test_the_whole_job_over_http(tmp_path: Path, db_url: str) -> None:
     """An operator approves the open-loop plan and starts it; the events stream goes
-    through RUNNING to DONE; the run, its models.json and the catalog's model (gain
-    within 10 % of the plant's 1.6 °C/% with AIC-103 in AUTO) are served; the OP is back."""
+    through RUNNING to DONE (for two subscribers at once); the run, its models.json and
+    the catalog's model (gain within 10 % of the plant's 1.6 °C/% with AIC-103 in AUTO)
+    are served; the OP is back."""
     plant = open_loop_plant()
     op0 = plant.value("TIC-101.OP")
     async with service(tmp_path, db_url, plant) as api:
@@ -37,7 +38,8 @@ async def test_the_whole_job_over_http(tmp_path: Path, db_url: str) -> None:
         r = await api.http.post("/api/v1/runs", json={"plan": PLAN}, headers=op)
         assert r.status_code == 202, r.text
         run_id = r.json()["id"]
-        events = await api.events(run_id, op)
+        events, again = await asyncio.gather(api.events(run_id, op), api.events(run_id, op))
+        assert again[-1] == events[-1]  # two subscribers both get the whole stream
         states = [e["state"] for kind, e in events if kind == "state"]
         assert "RUNNING" in states
         assert any(kind == "progress" for kind, _ in events)
