@@ -18,6 +18,7 @@ from typing import Annotated, Any
 from fastapi import APIRouter, Depends, FastAPI, HTTPException, Request, Response, status
 from fastapi.responses import FileResponse, JSONResponse, StreamingResponse
 from fastapi.security import OAuth2PasswordBearer, OAuth2PasswordRequestForm
+from fastapi.staticfiles import StaticFiles
 from pydantic import BaseModel, ConfigDict, Field, SecretStr, model_validator
 from sqlalchemy import select
 from sqlalchemy.orm import Session
@@ -50,6 +51,12 @@ RUN_FILES = frozenset(
         "tags.json",
     }
 )
+WEB = Path(__file__).with_name("web")  # the operator's page: plain HTML, CSS and JS
+# Nothing but this service may serve the page anything (no script or image from elsewhere).
+PAGE_HEADERS = {
+    "Content-Security-Policy": "default-src 'self'; img-src 'self' blob:; frame-ancestors 'none'",
+    "X-Content-Type-Options": "nosniff",
+}
 READ = frozenset(Role)
 OPERATE = frozenset({Role.OPERATOR, Role.ADMIN})
 GATE = frozenset({Role.OPERATOR, Role.ENGINEER, Role.ADMIN})
@@ -426,6 +433,12 @@ def create_app(
         return Response(status_code=204)
 
     app.include_router(api)
+
+    @app.get("/", include_in_schema=False)
+    async def page() -> FileResponse:
+        return FileResponse(WEB / "index.html", headers=PAGE_HEADERS)
+
+    app.mount("/web", StaticFiles(directory=WEB), name="web")
     return app
 
 

@@ -1,0 +1,457 @@
+// The operator's page: the service's own API, nothing else. Every value from the API is
+// put in the page as text (never as HTML). Roles decide which buttons exist; the API
+// refuses the same actions by itself.
+
+const API = "/api/v1";
+const OPERATE = new Set(["operator", "admin"]);
+const GATE = new Set(["operator", "engineer", "admin"]);
+const ENGINEER = new Set(["engineer", "admin"]);
+const $ = (sel) => document.querySelector(sel);
+let session = JSON.parse(sessionStorage.getItem("stepagent") || "null");
+let closeView = () => {}; // ends the current view's event stream
+
+// ------------------------------------------------------------------ helpers
+function h(tag, attrs = {}, ...children) {
+  const el = document.createElement(tag);
+  for (const [k, v] of Object.entries(attrs)) {
+    if (v === false || v == null) continue;
+    if (k.startsWith("on")) el.addEventListener(k.slice(2), v);
+    else el.setAttribute(k, v === true ? "" : v);
+  }
+  for (const c of children.flat()) {
+    if (c == null || c === false) continue;
+    el.append(c instanceof Node ? c : document.createTextNode(String(c)));
+  }
+  return el;
+}
+
+function num(v, digits = 4) {
+  if (v == null || Number.isNaN(v)) return "–";
+  return Number(v).toPrecision(digits).replace(/\.?0+(e|$)/, "$1");
+}
+
+function minutes(s) { return s == null ? "–" : `${(s / 60).toFixed(1)} min`; }
+
+function say(message) {
+  const el = $("#error");
+  el.textContent = message || "";
+  el.hidden = !message;
+}
+
+const STATUS_WORDS = {
+  401: "You are not signed in, or the password is wrong.",
+  403: "Your role does not allow that.",
+  404: "There is no such thing here.",
+  409: "That is not possible now.",
+  422: "Some of what was entered is not valid.",
+};
+
+class ApiError extends Error {}
+
+async function api(path, { method = "GET", body, form, raw = false } = {}) {
+  const headers = {};
+  if (session) headers.Authorization = `Bearer ${session.token}`;
+  let payload;
+  if (form) payload = new URLSearchParams(form);
+  else if (body !== undefined) {
+    headers["Content-Type"] = "application/json";
+    payload = JSON.stringify(body);
+  }
+  const r = await fetch(API + path, { method, headers, body: payload });
+  if (r.status === 401 && session && !path.endsWith("/approvals")) {
+    signOut("Your sign-in has expired: sign in again.");
+    throw new ApiError("signed out");
+  }
+  if (!r.ok) {
+    let detail = "";
+    try { detail = (await r.json()).detail; } catch { /* not JSON */ }
+    if (Array.isArray(detail)) { // FastAPI's field errors: the first one, in words
+      const e = detail[0];
+      detail = `${(e.loc || []).slice(1).join(".") || "input"}: ${e.msg}`;
+    }
+    throw new ApiError(detail || STATUS_WORDS[r.status] || `The service answered ${r.status}.`);
+  }
+  if (raw) return r;
+  return r.status === 204 ? null : r.json();
+}
+
+async function guarded(work) {
+  try {
+    say("");
+    return await work();
+  } catch (e) {
+    if (e instanceof ApiError) { if (e.message !== "signed out") say(e.message); }
+    else say(`Something went wrong in the page: ${e.message}`);
+    return undefined;
+  }
+}
+
+async function blobUrl(path) {
+  const r = await api(path, { raw: true });
+  return URL.createObjectURL(await r.blob());
+}
+
+function can(roles) { return session && roles.has(session.role); }
+
+// ------------------------------------------------------------------ sign in / out
+function signOut(message) {
+  session = null;
+  sessionStorage.removeItem("stepagent");
+  say(message || "");
+  route();
+}
+
+async function signIn(ev) {
+  ev.preventDefault();
+  const f = new FormData(ev.target);
+  await guarded(async () => {
+    const got = await api("/token", { method: "POST", form: f });
+    session = { token: got.access_token, role: got.role, name: f.get("username") };
+    sessionStorage.setItem("stepagent", JSON.stringify(session));
+    ev.target.reset();
+    route();
+  });
+}
+
+// ------------------------------------------------------------------ plans
+function envelope(plan) {
+  return h("table", {},
+    h("thead", {}, h("tr", {}, h("th", {}, "MV (node written)"), h("th", {}, "mode"),
+      h("th", { class: "num" }, "low .. high"), h("th", { class: "num" }, "max move"),
+      h("th", {}, "signal"))),
+    h("tbody", {}, plan.mvs.map((m) => h("tr", {}, h("td", {}, m.node), h("td", {}, m.mode),
+      h("td", { class: "num" }, `${num(m.low)} .. ${num(m.high)}`),
+      h("td", { class: "num" }, num(m.max_move)),
+      h("td", {}, `${m.signal} ±${num(m.amplitude)}`)))),
+    h("thead", {}, h("tr", {}, h("th", {}, "CV"), h("th", {}, ""),
+      h("th", { class: "num" }, "abort outside"), h("th", {}), h("th", {}))),
+    h("tbody", {}, plan.cvs.map((c) => h("tr", {}, h("td", {}, c.tag), h("td", {}),
+      h("td", { class: "num" }, `${num(c.low)} .. ${num(c.high)}`), h("td", {}), h("td", {})))));
+}
+
+function gateResult(report) {
+  const failing = report.results.filter((r) => r.status !== "PASS");
+  const go = report.verdict === "GO";
+  return h("div", { class: "gate" },
+    h("p", {}, h("strong", { class: go ? "state DONE" : "state FAIL" }, report.verdict),
+      go ? ": the plant may be tested" : ": the failing checks"),
+    failing.length ? h("ul", {}, failing.map((r) =>
+      h("li", { class: r.status }, `${r.status} ${r.check} ${r.tag}: ${r.message}`))) : null);
+}
+
+async function plansView(view) {
+  const plans = await api("/plans");
+  view.append(h("h2", {}, "Plans"));
+  for (const plan of plans) {
+    if (!plan.valid) {
+      view.append(h("div", { class: "card" }, h("h3", {}, plan.id),
+        h("p", { class: "FAIL" }, `This plan cannot be used: ${plan.error}`)));
+      continue;
+    }
+    const gate = h("div", { "aria-live": "polite" });
+    const check = async () => guarded(async () => {
+      gate.replaceChildren(h("p", { class: "muted" }, "Checking the plant…"));
+      gate.replaceChildren(gateResult(await api(`/plans/${plan.id}/check`, { method: "POST" })));
+    });
+    const start = async () => guarded(async () => {
+      const got = await api("/runs", { method: "POST", body: { plan: plan.id } });
+      location.hash = `#/run/${got.id}`;
+    });
+    view.append(h("div", { class: "card", "data-plan": plan.id },
+      h("h3", {}, plan.name), h("p", { class: "muted" }, plan.description || ""),
+      envelope(plan),
+      h("p", {}, `Longest duration ${(plan.max_duration_s / 3600).toFixed(2)} h, scan `,
+        `${num(plan.scan_s)} s. Plan hash `, h("code", {}, plan.file_sha256)),
+      h("div", { class: "buttons" },
+        can(GATE) ? h("button", { type: "button", onclick: check }, "Check now") : null,
+        can(OPERATE) ? h("button", { type: "button", onclick: () => openApprove(plan) },
+          "Approve") : null,
+        can(OPERATE) ? h("button", { type: "button", class: "primary", onclick: start },
+          "Start") : null),
+      gate));
+  }
+}
+
+// ------------------------------------------------------------------ approve
+let approving = null;
+
+function openApprove(plan) {
+  approving = plan;
+  const dlg = $("#approve");
+  const form = $("#approve-form");
+  form.reset();
+  $("#approve-title").textContent = `Approve ${plan.name}`;
+  $("#approve-what").replaceChildren(
+    h("p", {}, "You sign for the MVs to move only within these limits:"), envelope(plan),
+    h("p", {}, "Plan hash ", h("code", {}, plan.file_sha256)));
+  const until = () => {
+    const hours = Number(form.valid_for_h.value);
+    const kind = form.kind.value;
+    $("#approve-until").textContent = kind === "manual"
+      ? `Valid for one start within ${hours} h of signing (the plant's clock).`
+      : "Valid for scheduled runs between the two dates above, at most the runs given.";
+  };
+  form.oninput = until;
+  until();
+  dlg.showModal();
+  form.password.focus();
+}
+
+async function submitApprove(ev) {
+  ev.preventDefault();
+  const form = ev.target;
+  const body = { password: form.password.value };
+  if (form.kind.value === "manual") body.valid_for_h = Number(form.valid_for_h.value);
+  else {
+    body.scheduled = true;
+    body.from = form.from.value ? new Date(form.from.value).toISOString() : null;
+    body.until = form.until.value ? new Date(form.until.value).toISOString() : null;
+    body.max_runs = Number(form.max_runs.value);
+  }
+  const plan = approving;
+  form.password.value = "";
+  $("#approve").close();
+  await guarded(async () => {
+    const got = await api(`/plans/${plan.id}/approvals`, { method: "POST", body });
+    say("");
+    const card = document.querySelector(`[data-plan="${CSS.escape(plan.id)}"]`);
+    if (card) card.append(h("p", { class: "approved", role: "status" },
+      `Approved by ${got.approved_by} until ${new Date(got.valid_until).toLocaleString()}.`));
+  });
+}
+
+// ------------------------------------------------------------------ runs
+async function runsView(view) {
+  const runs = await api("/runs?limit=50");
+  view.append(h("h2", {}, "Runs"), h("table", {},
+    h("thead", {}, h("tr", {}, h("th", {}, "run"), h("th", {}, "plan"), h("th", {}, "state"),
+      h("th", { class: "wide" }, "by"), h("th", { class: "wide" }, "started"))),
+    h("tbody", {}, runs.map((r) => h("tr", {},
+      h("td", {}, h("a", { href: `#/run/${r.id}` }, r.id.slice(0, 8))), h("td", {}, r.plan),
+      h("td", { class: `state ${r.state}` }, r.state),
+      h("td", { class: "wide" }, `${r.requested_by} (${r.trigger})`),
+      h("td", { class: "wide" }, new Date(r.created_at).toLocaleString()))))));
+}
+
+function trendSvg(points, low, high, label) {
+  const ns = "http://www.w3.org/2000/svg";
+  const svg = document.createElementNS(ns, "svg");
+  svg.setAttribute("role", "img");
+  svg.setAttribute("aria-label", label);
+  svg.setAttribute("viewBox", "0 0 400 160");
+  svg.setAttribute("preserveAspectRatio", "none");
+  const values = points.map((p) => p[1]).concat([low, high]).filter((v) => v != null);
+  const lo = Math.min(...values), hi = Math.max(...values);
+  const span = hi - lo || 1;
+  const t0 = points.length ? points[0][0] : 0;
+  const t1 = points.length ? Math.max(points[points.length - 1][0], t0 + 1) : 1;
+  const x = (t) => ((t - t0) / (t1 - t0)) * 400;
+  const y = (v) => 150 - ((v - lo) / span) * 140;
+  for (const lim of [low, high]) {
+    if (lim == null) continue;
+    const l = document.createElementNS(ns, "line");
+    for (const [k, v] of Object.entries({ x1: 0, x2: 400, y1: y(lim), y2: y(lim) })) {
+      l.setAttribute(k, v);
+    }
+    l.setAttribute("class", "limit");
+    svg.append(l);
+  }
+  const path = document.createElementNS(ns, "polyline");
+  path.setAttribute("class", "line");
+  path.setAttribute("points", points.map(([t, v]) => `${x(t)},${y(v)}`).join(" "));
+  svg.append(path);
+  return svg;
+}
+
+function limitsTable(progress) {
+  const rows = [...progress.mvs.map((m) => ["MV", m]), ...progress.cvs.map((c) => ["CV", c])];
+  return h("table", {}, h("thead", {}, h("tr", {}, h("th", {}, ""), h("th", {}, "tag"),
+    h("th", { class: "num" }, "value"), h("th", { class: "num" }, "limits"))),
+  h("tbody", {}, rows.map(([kind, t]) => h("tr", {}, h("td", {}, kind), h("td", {}, t.tag),
+    h("td", { class: "num" }, num(t.value, 5)),
+    h("td", { class: "num" }, `${num(t.low)} .. ${num(t.high)}`)))));
+}
+
+async function results(run, box) {
+  box.replaceChildren(h("h3", {}, "Results"));
+  const files = h("p", { class: "buttons" });
+  for (const name of ["models.json", "step_responses.csv", "data.csv"]) {
+    files.append(h("button", { type: "button", onclick: () => guarded(async () => {
+      const a = h("a", { href: await blobUrl(`/runs/${run.id}/files/${name}`), download: name });
+      document.body.append(a); a.click(); a.remove();
+    }) }, `Download ${name}`));
+  }
+  box.append(files);
+  let models;
+  try { models = await api(`/runs/${run.id}/files/models.json`); } catch { return; }
+  box.append(h("table", { class: "models" },
+    h("thead", {}, h("tr", {}, h("th", {}, "CV / MV"), h("th", {}, "type"),
+      h("th", { class: "num" }, "gain [95 %]"), h("th", { class: "num" }, "deadtime (s)"),
+      h("th", { class: "num" }, "lag (s)"), h("th", {}, "grade"), h("th", {}, "warnings"))),
+    h("tbody", {}, models.models.map((m) => h("tr", {}, h("td", {}, `${m.pv} / ${m.mv}`),
+      h("td", {}, m.type),
+      h("td", { class: "num" }, `${num(m.gain)} [${num(m.ci95?.gain?.[0])}, ${num(m.ci95?.gain?.[1])}]`),
+      h("td", { class: "num" }, num(m.deadtime_s)), h("td", { class: "num" }, num(m.lag_s)),
+      h("td", {}, m.grade || ""), h("td", {}, (m.warnings || []).join("; ")))))));
+  try {
+    box.append(h("img", { class: "report", alt: "the report: data, model, residuals and step responses",
+      src: await blobUrl(`/runs/${run.id}/files/report.png`) }));
+  } catch { /* no report for this run */ }
+}
+
+async function runView(view, id) {
+  const run = await api(`/runs/${id}`);
+  const head = h("p", { role: "status", "aria-live": "polite" });
+  const progressBox = h("div");
+  const trends = h("div", { class: "trends" });
+  const returns = h("div");
+  const resultBox = h("div");
+  const history = new Map(); // tag -> [[elapsed_s, value]]
+  const stop = async () => guarded(async () => {
+    await api(`/runs/${id}/stop`, { method: "POST" });
+    head.append(" — stopping: the MVs are being walked back.");
+  });
+  const stopButton = can(OPERATE) ? h("button", { type: "button", class: "stop", onclick: stop },
+    "STOP") : null;
+  view.append(h("h2", {}, `Run ${id.slice(0, 8)} — ${run.plan}`), head,
+    stopButton ? h("p", {}, stopButton) : null, progressBox, trends, returns, resultBox);
+
+  const showState = (state, reason) => {
+    head.replaceChildren("State ", h("span", { class: `state ${state}`, id: "run-state" }, state),
+      reason ? ` — ${reason}` : "");
+  };
+  const showProgress = (p) => {
+    progressBox.replaceChildren(
+      h("p", { id: "run-progress", "data-moves": p.moves_done }, `${minutes(p.elapsed_s)} done, ${minutes(p.remaining_s)} left, `,
+        `move ${p.moves_done}/${p.moves_total}`),
+      limitsTable(p));
+    trends.replaceChildren(...[...p.mvs, ...p.cvs].map((t) => {
+      const pts = history.get(t.tag) || [];
+      if (t.value != null) pts.push([p.elapsed_s, t.value]);
+      history.set(t.tag, pts.slice(-2000));
+      const words = `trend of ${t.tag} against its limits ${num(t.low)} .. ${num(t.high)}`;
+      return h("figure", { class: "trend" }, trendSvg(pts, t.low, t.high, words),
+        h("figcaption", {}, `${t.tag}: ${num(t.value, 5)} (limits ${num(t.low)} .. ${num(t.high)})`));
+    }));
+  };
+  const showEnd = async (end) => {
+    showState(end.state, end.reason);
+    if (stopButton) stopButton.remove();
+    returns.replaceChildren(h("h3", {}, "Each MV after the test"), h("ul", { id: "returns" },
+      (end.returns || []).map((r) => h("li", { class: r.status }, `${r.node}: ${r.status} — ${r.message}`))));
+    if (end.state === "DONE") await results({ id }, resultBox);
+  };
+
+  showState(run.state, run.reason);
+  if (run.progress && run.progress.mvs) showProgress(run.progress);
+  if (!run.live) { await showEnd(run); return; }
+
+  // The events stream (fetch, not EventSource: it carries the bearer token).
+  const ctl = new AbortController();
+  closeView = () => ctl.abort();
+  const r = await fetch(`${API}/runs/${id}/events`,
+    { headers: { Authorization: `Bearer ${session.token}` }, signal: ctl.signal });
+  const reader = r.body.pipeThrough(new TextDecoderStream()).getReader();
+  let buffer = "";
+  try {
+    for (;;) {
+      const { value, done } = await reader.read();
+      if (done) break;
+      buffer += value;
+      let cut;
+      while ((cut = buffer.indexOf("\n\n")) >= 0) {
+        const block = buffer.slice(0, cut);
+        buffer = buffer.slice(cut + 2);
+        const kind = (block.match(/^event: (.*)$/m) || [])[1];
+        const data = JSON.parse((block.match(/^data: (.*)$/m) || [, "{}"])[1]);
+        if (kind === "state") showState(data.state, data.reason);
+        else if (kind === "progress") showProgress(data);
+        else if (kind === "end") await showEnd(data);
+      }
+    }
+  } catch (e) {
+    if (e.name !== "AbortError") throw e;
+  }
+}
+
+// ------------------------------------------------------------------ models, schedules
+async function modelsView(view) {
+  const models = await api("/models");
+  view.append(h("h2", {}, "Models"), h("p", { class: "muted" },
+    "Every model fitted, newest first, with its drift from the previous model of the same pair."),
+  h("table", {}, h("thead", {}, h("tr", {}, h("th", {}, "CV / MV"), h("th", {}, "type"),
+    h("th", { class: "num" }, "gain"), h("th", { class: "num" }, "deadtime (s)"),
+    h("th", { class: "num" }, "lag (s)"), h("th", {}, "grade"), h("th", { class: "wide" }, "drift"),
+    h("th", { class: "wide" }, "fitted"))),
+  h("tbody", {}, models.map((m) => h("tr", {}, h("td", {}, `${m.pv} / ${m.mv}`),
+    h("td", {}, m.type), h("td", { class: "num" }, num(m.gain)),
+    h("td", { class: "num" }, num(m.deadtime_s)), h("td", { class: "num" }, num(m.lag_s)),
+    h("td", {}, m.grade),
+    h("td", { class: "wide" }, m.drift ? `gain ×${num(m.drift.gain_ratio, 3)}, deadtime ${num(m.drift.deadtime_change_s, 3)} s`
+      : "first of its pair"),
+    h("td", { class: "wide" }, new Date(m.fitted_at).toLocaleString()))))));
+}
+
+async function schedulesView(view) {
+  const schedules = await api("/schedules");
+  view.append(h("h2", {}, "Schedules"));
+  const remove = (s) => guarded(async () => {
+    await api(`/schedules/${s.id}`, { method: "DELETE" });
+    route();
+  });
+  view.append(h("table", {}, h("thead", {}, h("tr", {}, h("th", {}, "id"), h("th", {}, "plan"),
+    h("th", {}, "trigger"), h("th", {}, "next fire"), h("th", {}, "windows"), h("th", {}, ""))),
+  h("tbody", {}, schedules.map((s) => h("tr", {}, h("td", {}, s.id), h("td", {}, s.plan),
+    h("td", {}, s.trigger.cron || `every ${s.trigger.every_s} s`),
+    h("td", {}, s.next_fire_at ? new Date(s.next_fire_at).toLocaleString() : "–"),
+    h("td", {}, s.windows.map((w) => `${w.days.join(",")} ${w.start}–${w.end}`).join("; ")
+      + ` (${s.timezone})`),
+    h("td", {}, can(ENGINEER) ? h("button", { type: "button", onclick: () => remove(s) },
+      `Remove schedule ${s.id}`) : null))))));
+  if (!can(ENGINEER)) return;
+  const form = h("form", { class: "card" }, h("h3", {}, "Add a schedule"),
+    h("label", {}, "Plan ", h("input", { name: "plan", required: true })),
+    h("label", {}, "Cron (minute hour day month weekday) ",
+      h("input", { name: "cron", value: "0 9 * * mon-fri", required: true })),
+    h("label", {}, "Window from ", h("input", { name: "start", type: "time", value: "09:00" }),
+      " to ", h("input", { name: "end", type: "time", value: "15:00" }), " on weekdays"),
+    h("label", {}, "Time zone ", h("input", { name: "timezone", value: "UTC" })),
+    h("label", {}, "Standing approval id ", h("input", { name: "approval_id", type: "number", required: true })),
+    h("button", { type: "submit" }, "Add schedule"));
+  form.addEventListener("submit", (ev) => {
+    ev.preventDefault();
+    const f = new FormData(form);
+    guarded(async () => {
+      await api("/schedules", { method: "POST", body: {
+        plan: f.get("plan"), trigger: { cron: f.get("cron") },
+        windows: [{ start: f.get("start"), end: f.get("end") }],
+        timezone: f.get("timezone"), approval_id: Number(f.get("approval_id")) } });
+      route();
+    });
+  });
+  view.append(form);
+}
+
+// ------------------------------------------------------------------ routing
+async function route() {
+  closeView();
+  closeView = () => {};
+  const signedIn = Boolean(session);
+  $("#sign-in").hidden = signedIn;
+  $("#nav").hidden = !signedIn;
+  const view = $("#view");
+  view.replaceChildren();
+  if (!signedIn) { $("#sign-in").username.focus(); return; }
+  $("#who").textContent = `${session.name} (${session.role})`;
+  const [, page, arg] = (location.hash || "#/plans").split("/");
+  const views = { plans: plansView, runs: runsView, run: runView, models: modelsView,
+    schedules: schedulesView };
+  await guarded(() => (views[page] || plansView)(view, arg));
+}
+
+$("#sign-in").addEventListener("submit", signIn);
+$("#sign-out").addEventListener("click", () => signOut(""));
+$("#approve-form").addEventListener("submit", submitApprove);
+$("#approve-cancel").addEventListener("click", () => $("#approve").close());
+window.addEventListener("hashchange", route);
+route();

@@ -1,0 +1,168 @@
+"""The operator's page against the service and the lockstep simulated heater: sign in,
+approve with the password (a wrong one refused in a sentence), start, watch to DONE, the
+results; STOP mid-test with the MV shown returned and verified on the plant; a viewer
+without the buttons, refused by the API as well. Screenshots go to tests/screenshots/."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+from playwright.async_api import Browser, Page, expect
+
+from agent.service.db import default_url
+from agent.service.users import Role
+
+from ..run.harness import open_loop_plant
+from ..service.harness import PLAN, Api, service
+from .conftest import SCREENSHOTS
+
+pytestmark = [pytest.mark.asyncio, pytest.mark.integration]
+
+RUN_S = 90_000  # ms a lockstep test may take to reach its end in the page
+
+
+def _password(name: str) -> str:
+    return f"{name} has a long password"  # as the service harness makes users
+
+
+async def _signed_in(browser: Browser, api: Api, name: str, width: int = 1280) -> Page:
+    page = await browser.new_page(viewport={"width": width, "height": 800})
+    page.set_default_timeout(30_000)
+    await page.goto(api.served.url + "/")
+    await page.get_by_label("User").fill(name)
+    await page.get_by_label("Password", exact=True).fill(_password(name))
+    await page.get_by_role("button", name="Sign in").click()
+    await expect(page.locator("#who")).to_contain_text(name)
+    return page
+
+
+async def _shot(page: Page, name: str) -> None:
+    SCREENSHOTS.mkdir(exist_ok=True)
+    await page.screenshot(path=str(SCREENSHOTS / f"{name}.png"), full_page=True)
+
+
+async def _approve(page: Page, password: str) -> None:
+    card = page.locator(f'[data-plan="{PLAN}"]')
+    await card.get_by_role("button", name="Approve").click()
+    await page.get_by_label("Your password, as your signature").fill(password)
+    await page.get_by_role("button", name="Sign and approve").click()
+
+
+async def test_approve_start_watch_to_done_and_read_the_results(
+    tmp_path: Path, browser: Browser
+) -> None:
+    """The whole job from the page, and each page's screenshot (desktop and phone)."""
+    plant = open_loop_plant()
+    op0 = plant.value("TIC-101.OP")
+    async with service(tmp_path, default_url(tmp_path / "db"), plant) as api:
+        await api.user("op", Role.OPERATOR)
+        page = await _signed_in(browser, api, "op")
+        card = page.locator(f'[data-plan="{PLAN}"]')
+        await expect(card).to_contain_text("TIC-101.OP")
+        await expect(card).to_contain_text("40 .. 60")
+        await card.get_by_role("button", name="Check now").click()
+        await expect(card.locator(".gate")).to_contain_text("GO", timeout=60_000)
+        await _shot(page, "plans")
+
+        await _approve(page, "not my password")
+        await expect(page.locator("#error")).to_have_text(
+            "the password is not op's: the approval was not signed"
+        )
+        sha = api.served.service.plans.get(PLAN).file_sha256
+        await card.get_by_role("button", name="Approve").click()
+        await expect(page.locator("#approve-what")).to_contain_text(sha)
+        await _shot(page, "approve")
+        await page.get_by_role("button", name="Cancel").click()
+        await _approve(page, _password("op"))
+        await expect(card.locator(".approved")).to_contain_text("Approved by op")
+
+        await card.get_by_role("button", name="Start").click()
+        await expect(page.locator("#run-progress")).to_contain_text("move", timeout=RUN_S)
+        await expect(page.locator(".trend svg polyline").first).to_be_attached()
+        await _shot(page, "run-live")
+        await expect(page.locator("#run-state")).to_have_text("DONE", timeout=RUN_S)
+        await expect(page.locator("#returns")).to_contain_text("TIC-101.OP: returned")
+        models = page.locator("table.models")
+        await expect(models).to_contain_text("TIC-101.PV / TIC-101.OP")
+        await expect(page.locator("img.report")).to_be_visible()
+        await _shot(page, "run-done")
+
+        await page.get_by_role("link", name="Models").click()
+        await expect(page.locator("main table")).to_contain_text("first of its pair")
+        await _shot(page, "models")
+        await page.get_by_role("link", name="Runs").click()
+        await expect(page.locator("main table")).to_contain_text("DONE")
+        await page.get_by_role("link", name="Schedules").click()
+        await expect(page.get_by_role("heading", name="Schedules")).to_be_visible()
+        assert await page.get_by_role("button", name="Add schedule").count() == 0  # engineer's
+
+        phone = await _signed_in(browser, api, "op", width=390)
+        await expect(phone.locator(f'[data-plan="{PLAN}"]')).to_be_visible()
+        width = await phone.evaluate("document.documentElement.scrollWidth")
+        await _shot(phone, "plans-phone")
+    assert width <= 390  # nothing wider than the phone
+    assert plant.value("TIC-101.OP") == pytest.approx(op0)
+
+
+async def test_stop_mid_test_shows_the_mv_returned(tmp_path: Path, browser: Browser) -> None:
+    """STOP after three moves or more: the run ends ABORTED, the page shows the OP returned, and
+    the plant has it at its value before the test."""
+    plant = open_loop_plant()
+    op0 = plant.value("TIC-101.OP")
+    async with service(tmp_path, default_url(tmp_path / "db"), plant) as api:
+        await api.user("op", Role.OPERATOR)
+        page = await _signed_in(browser, api, "op")
+        await _approve(page, _password("op"))
+        await expect(page.locator(".approved")).to_be_visible()
+        await page.locator(f'[data-plan="{PLAN}"]').get_by_role("button", name="Start").click()
+        await page.wait_for_function(  # the page may skip a progress line, not a move count
+            "() => Number(document.querySelector('#run-progress')?.dataset.moves) >= 3",
+            timeout=RUN_S,
+        )
+        await page.get_by_role("button", name="STOP").click()
+        await expect(page.locator("#run-state")).to_have_text("ABORTED", timeout=RUN_S)
+        await expect(page.locator("#returns")).to_contain_text("TIC-101.OP: returned")
+        await expect(page.locator("#run-state")).to_be_visible()
+        assert await page.get_by_role("button", name="STOP").count() == 0
+        await _shot(page, "run-stopped")
+    assert plant.value("TIC-101.OP") == pytest.approx(op0)
+
+
+async def test_a_viewer_has_no_buttons_and_the_api_refuses_them_too(
+    tmp_path: Path, browser: Browser
+) -> None:
+    """No Approve, Start or STOP for a viewer; the same requests from the page's session
+    are refused (403) by the API."""
+    plant = open_loop_plant()
+    async with service(tmp_path, default_url(tmp_path / "db"), plant) as api:
+        op = await api.user("op", Role.OPERATOR)
+        await api.user("view", Role.VIEWER)
+        await api.approve(op)
+        run_id = (await api.start(op)).json()["id"]
+        page = await _signed_in(browser, api, "view")
+        card = page.locator(f'[data-plan="{PLAN}"]')
+        await expect(card).to_contain_text("TIC-101.OP")
+        for name in ("Approve", "Start", "Check now"):
+            assert await card.get_by_role("button", name=name).count() == 0, name
+        await page.goto(f"{api.served.url}/#/run/{run_id}")
+        await expect(page.locator("#run-state")).to_be_visible()
+        assert await page.get_by_role("button", name="STOP").count() == 0
+        refused = await page.evaluate(
+            """async ([plan, run]) => {
+                const token = JSON.parse(sessionStorage.getItem("stepagent")).token;
+                const headers = {Authorization: `Bearer ${token}`,
+                                 "Content-Type": "application/json"};
+                const post = (path, body) => fetch(path, {method: "POST", headers,
+                                                          body: JSON.stringify(body)});
+                return [
+                  (await post(`/api/v1/plans/${plan}/approvals`,
+                              {valid_for_h: 1, password: "view has a long password"})).status,
+                  (await post("/api/v1/runs", {plan})).status,
+                  (await post(`/api/v1/runs/${run}/stop`, {})).status,
+                ];
+            }""",
+            [PLAN, run_id],
+        )
+        assert refused == [403, 403, 403]
+        await api.stop(run_id, op)
