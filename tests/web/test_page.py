@@ -75,7 +75,7 @@ async def test_approve_start_watch_to_done_and_read_the_results(
         await _shot(page, "approve")
         await page.get_by_role("button", name="Cancel").click()
         await _approve(page, _password("op"))
-        await expect(card.locator(".approved")).to_contain_text("Approved by op")
+        await expect(card.locator(".approved")).to_contain_text("(manual) signed by op")
 
         await card.get_by_role("button", name="Start").click()
         await expect(page.locator("#run-progress")).to_contain_text("move", timeout=RUN_S)
@@ -166,3 +166,50 @@ async def test_a_viewer_has_no_buttons_and_the_api_refuses_them_too(
         )
         assert refused == [403, 403, 403]
         await api.stop(run_id, op)
+
+
+async def test_a_standing_approval_then_a_schedule_added_and_removed(
+    tmp_path: Path, browser: Browser
+) -> None:
+    """The operator signs a standing approval (dates and run count) in the page; an
+    engineer, signing in by keyboard alone, adds a schedule under it, sees its next fire
+    and window, and removes it."""
+    plant = open_loop_plant()
+    async with service(tmp_path, default_url(tmp_path / "db"), plant) as api:
+        await api.user("op", Role.OPERATOR)
+        await api.user("eng", Role.ENGINEER)
+        page = await _signed_in(browser, api, "op")
+        card = page.locator(f'[data-plan="{PLAN}"]')
+        await card.get_by_role("button", name="Approve").click()
+        await page.get_by_label("scheduled runs from").check()
+        await page.get_by_label("from", exact=True).fill("2026-01-04T00:00")
+        await page.get_by_label("until", exact=True).fill("2026-01-12T00:00")
+        await page.get_by_label("runs at most").fill("3")
+        await page.get_by_label("Your password, as your signature").fill(_password("op"))
+        await page.get_by_role("button", name="Sign and approve").click()
+        approved = card.locator(".approved")
+        await expect(approved).to_contain_text("(standing) signed by op")
+        await expect(approved).to_contain_text("at most 3 scheduled runs")
+        approval_id = (await approved.inner_text()).split()[1]
+
+        eng = await browser.new_page(viewport={"width": 1280, "height": 800})
+        eng.set_default_timeout(30_000)
+        await eng.goto(api.served.url + "/")
+        await expect(eng.get_by_label("User")).to_be_focused()
+        await eng.keyboard.type("eng")
+        await eng.keyboard.press("Tab")
+        await eng.keyboard.type(_password("eng"))
+        await eng.keyboard.press("Enter")
+        await expect(eng.locator("#who")).to_contain_text("eng (engineer)")
+        await eng.get_by_role("link", name="Schedules").click()
+        await eng.get_by_label("Plan").fill(PLAN)
+        await eng.get_by_label("Cron").fill("0 9 * * mon-fri")
+        await eng.get_by_label("Standing approval id").fill(approval_id)
+        await eng.get_by_role("button", name="Add schedule").click()
+        row = eng.locator("main table tbody tr")
+        await expect(row).to_have_count(1)
+        await expect(row).to_contain_text("0 9 * * mon-fri")
+        await expect(row).to_contain_text("09:00:00–15:00:00 (UTC)")
+        await _shot(eng, "schedules")
+        await row.get_by_role("button", name="Remove schedule").click()
+        await expect(row).to_have_count(0)

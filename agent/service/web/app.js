@@ -216,7 +216,9 @@ async function submitApprove(ev) {
     say("");
     const card = document.querySelector(`[data-plan="${CSS.escape(plan.id)}"]`);
     if (card) card.append(h("p", { class: "approved", role: "status" },
-      `Approved by ${got.approved_by} until ${new Date(got.valid_until).toLocaleString()}.`));
+      `Approval ${got.id} (${got.kind}) signed by ${got.approved_by}, valid until `,
+      `${new Date(got.valid_until).toLocaleString()}`,
+      got.kind === "standing" ? ` for at most ${got.max_runs} scheduled runs.` : "."));
   });
 }
 
