@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import asyncio
 import itertools
+import math
 import sys
 from collections.abc import AsyncIterator
 from datetime import timedelta
@@ -24,6 +25,7 @@ from ..conftest import free_port, serving
 pytestmark = [pytest.mark.integration, pytest.mark.asyncio]
 
 TIMEOUT = 30.0  # s, for any single await against the server
+ADVANCE_CHUNK_S = 1200.0  # plant s per Advance call
 
 
 @pytest_asyncio.fixture
@@ -78,8 +80,14 @@ class Plantside:
             return await sim.call_method(ua.NodeId(f"Simulation.{method}", self.ns), *args)
 
     async def advance(self, seconds: float) -> float:
-        t = await self.call("Advance", ua.Variant(seconds, ua.VariantType.Double))
-        assert isinstance(t, float)
+        """Advance the plant, in calls of at most ``ADVANCE_CHUNK_S`` (a long one would
+        take seconds of CPU inside one request, and a busy machine could time it out)."""
+        t = math.nan
+        while seconds > 0:
+            step = min(seconds, ADVANCE_CHUNK_S)
+            got = await self.call("Advance", ua.Variant(step, ua.VariantType.Double))
+            assert isinstance(got, float)
+            t, seconds = got, seconds - step
         return t
 
 
