@@ -29,7 +29,9 @@ def _password(name: str) -> str:
 async def _signed_in(browser: Browser, api: Api, name: str, width: int = 1280) -> Page:
     page = await browser.new_page(viewport={"width": width, "height": 800})
     page.set_default_timeout(30_000)
-    await page.goto(api.served.url + "/")
+    served = await page.goto(api.served.url + "/")
+    assert served is not None
+    assert "default-src 'self'" in served.headers["content-security-policy"]  # nothing else
     await page.get_by_label("User").fill(name)
     await page.get_by_label("Password", exact=True).fill(_password(name))
     await page.get_by_role("button", name="Sign in").click()
