@@ -276,7 +276,10 @@ def create_app(
 
     @api.get("/plans")
     async def get_plans(_user: Reader) -> list[dict[str, Any]]:
-        return [_plan_dict(e) for e in service.plans.all()]
+        return [
+            {**_plan_dict(e), "last_check": service.last_checks.get(e.id)}
+            for e in service.plans.all()
+        ]
 
     @api.get("/plans/{plan_id}")
     async def get_plan(plan_id: str, _user: Reader) -> dict[str, Any]:

@@ -124,6 +124,7 @@ class Service:
         self.plans = parts.plans
         self.clock = parts.clock
         self.live: dict[str, LiveRun] = {}
+        self.last_checks: dict[str, dict[str, Any]] = {}  # plan id -> its last gate report
         self.writer = DbWriter(parts.db)
         self.scheduling: Scheduling | None = None
         self._tg: asyncio.TaskGroup | None = None
@@ -277,7 +278,9 @@ class Service:
         plan = _valid(self.plans.get(plan_id))
         async with self.parts.dcs(plan) as dcs:
             report = await run_gate(plan, dcs)
-        return dict(report.to_dict())
+        result = {**report.to_dict(), "checked_at": self.clock.now().isoformat()}
+        self.last_checks[plan_id] = result
+        return result
 
     # ------------------------------------------------------------------ schedules
     async def fire(self, schedule_id: int) -> str | None:

@@ -63,8 +63,13 @@ async def test_approve_start_watch_to_done_and_read_the_results(
         card = page.locator(f'[data-plan="{PLAN}"]')
         await expect(card).to_contain_text("TIC-101.OP")
         await expect(card).to_contain_text("40 .. 60")
+        await expect(card).to_contain_text("Not checked yet.")
         await card.get_by_role("button", name="Check now").click()
-        await expect(card.locator(".gate")).to_contain_text("GO", timeout=60_000)
+        go = "GO: the plant may be tested"
+        await expect(card.locator(".gate")).to_contain_text(go, timeout=60_000)
+        await page.reload()  # the last gate result is the plan's, not the page's
+        await expect(card.locator(".gate")).to_contain_text("Last check (")
+        await expect(card.locator(".gate")).to_contain_text(go)
         await _shot(page, "plans")
 
         await _approve(page, "not my password")

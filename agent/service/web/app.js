@@ -133,7 +133,8 @@ function gateResult(report) {
   const failing = report.results.filter((r) => r.status !== "PASS");
   const go = report.verdict === "GO";
   return h("div", { class: "gate" },
-    h("p", {}, h("strong", { class: go ? "state DONE" : "state FAIL" }, report.verdict),
+    h("p", {}, "Last check (", new Date(report.checked_at).toLocaleString(), " plant time): ",
+      h("strong", { class: go ? "state DONE" : "state FAIL" }, report.verdict),
       go ? ": the plant may be tested" : ": the failing checks"),
     failing.length ? h("ul", {}, failing.map((r) =>
       h("li", { class: r.status }, `${r.status} ${r.check} ${r.tag}: ${r.message}`))) : null);
@@ -148,7 +149,8 @@ async function plansView(view) {
         h("p", { class: "FAIL" }, `This plan cannot be used: ${plan.error}`)));
       continue;
     }
-    const gate = h("div", { "aria-live": "polite" });
+    const gate = h("div", { "aria-live": "polite" },
+      plan.last_check ? gateResult(plan.last_check) : h("p", { class: "muted" }, "Not checked yet."));
     const check = async () => guarded(async () => {
       gate.replaceChildren(h("p", { class: "muted" }, "Checking the plant…"));
       gate.replaceChildren(gateResult(await api(`/plans/${plan.id}/check`, { method: "POST" })));
