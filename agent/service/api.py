@@ -28,7 +28,7 @@ from agent.logs import get_logger
 from agent.service.approvals import approval_dict, grant
 from agent.service.catalog import list_models, list_runs, run_dict
 from agent.service.plans import PlanEntry, UnknownPlanError
-from agent.service.schema import ApprovalRow, AuditRow, RunRow, ScheduleRow
+from agent.service.schema import ApprovalRow, AuditRow, RunRow, ScheduleRow, iso
 from agent.service.service import Service
 from agent.service.users import Role, User, authenticate, issue_token, user_for_token
 from agent.service.windows import ScheduleSpec
@@ -451,7 +451,7 @@ def _schedule_dict(row: ScheduleRow, service: Service) -> dict[str, Any]:
         "plan": row.plan,
         **row.spec,
         "created_by": row.created_by,
-        "last_fire_at": row.last_fire_at.isoformat() if row.last_fire_at else None,
+        "last_fire_at": iso(row.last_fire_at),
         "last_result": row.last_result,
         "next_fire_at": service.next_fire(row.id),
     }

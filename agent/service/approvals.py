@@ -19,13 +19,9 @@ from sqlalchemy.orm import Session
 from agent.errors import ApprovalError
 from agent.run.approval import Approval, ApprovalKeys, approve
 from agent.service.plans import PlanEntry
-from agent.service.schema import ApprovalRow
+from agent.service.schema import ApprovalRow, as_utc
 
 __all__ = ["approval_dict", "grant", "take"]
-
-
-def _aware(t: datetime) -> datetime:
-    return t if t.tzinfo is not None else t.replace(tzinfo=UTC)
 
 
 def grant(
@@ -111,7 +107,7 @@ def take(
         if row.runs_used >= row.max_runs:
             problems.append(f"approval {row.id} is spent")
             continue
-        if not _aware(row.valid_from) <= now or ends > _aware(row.valid_until):
+        if not as_utc(row.valid_from) <= now or ends > as_utc(row.valid_until):
             problems.append(
                 f"approval {row.id} does not cover {now.isoformat()} .. {ends.isoformat()}"
             )
@@ -135,8 +131,8 @@ def approval_dict(row: ApprovalRow) -> dict[str, Any]:
         "plan": row.plan,
         "kind": row.kind,
         "approved_by": row.approved_by,
-        "from": _aware(row.valid_from).isoformat(),
-        "until": _aware(row.valid_until).isoformat(),
+        "from": as_utc(row.valid_from).isoformat(),
+        "until": as_utc(row.valid_until).isoformat(),
         "max_runs": row.max_runs,
         "runs_used": row.runs_used,
         "plan_sha256": row.doc.get("plan_sha256"),

@@ -15,15 +15,9 @@ from sqlalchemy.orm import Session
 
 from agent.plan import Plan
 from agent.run.runner import RunOutcome
-from agent.service.schema import ModelRow, RunRow
+from agent.service.schema import ModelRow, RunRow, iso
 
 __all__ = ["finish_run", "list_models", "list_runs", "model_dict", "new_run", "run_dict"]
-
-
-def _iso(t: datetime | None) -> str | None:
-    if t is None:
-        return None
-    return (t if t.tzinfo is not None else t.replace(tzinfo=UTC)).isoformat()
 
 
 def new_run(
@@ -102,8 +96,8 @@ def run_dict(row: RunRow) -> dict[str, Any]:
         "reason": row.reason,
         "cause": row.cause,
         "run_dir": row.run_dir,
-        "created_at": _iso(row.created_at),
-        "ended_at": _iso(row.ended_at),
+        "created_at": iso(row.created_at),
+        "ended_at": iso(row.ended_at),
         "returns": row.returns,
         "progress": row.progress,
     }
@@ -131,7 +125,7 @@ def model_dict(row: ModelRow, previous: ModelRow | None) -> dict[str, Any]:
         "run_id": row.run_id,
         "instance": row.instance,
         "conditions": row.conditions,
-        "fitted_at": _iso(row.created_at),
+        "fitted_at": iso(row.created_at),
         "drift": drift,
     }
 

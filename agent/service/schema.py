@@ -9,7 +9,7 @@ module is what the code and the migrations agree on.
 
 from __future__ import annotations
 
-from datetime import datetime
+from datetime import UTC, datetime
 from typing import Any
 
 from sqlalchemy import JSON, DateTime, Float, ForeignKey, Index, Integer, String, Text
@@ -26,9 +26,22 @@ __all__ = [
     "ScheduleRow",
     "TokenRow",
     "UserRow",
+    "as_utc",
+    "iso",
 ]
 
 UtcDateTime = DateTime(timezone=True)
+
+
+def as_utc(t: datetime) -> datetime:
+    """A time read back from a ``UtcDateTime`` column, aware: SQLite gives it back naive
+    (it was stored as UTC), PostgreSQL aware."""
+    return t if t.tzinfo is not None else t.replace(tzinfo=UTC)
+
+
+def iso(t: datetime | None) -> str | None:
+    """A ``UtcDateTime`` column's value as ISO 8601 with its offset (``None`` stays)."""
+    return None if t is None else as_utc(t).isoformat()
 
 
 class Base(DeclarativeBase):

@@ -31,7 +31,7 @@ from sqlalchemy import delete, select
 from sqlalchemy.orm import Session
 
 from agent.errors import ConfigError
-from agent.service.schema import TokenRow, UserRow
+from agent.service.schema import TokenRow, UserRow, as_utc
 
 __all__ = [
     "Role",
@@ -120,7 +120,7 @@ def issue_token(session: Session, user: User, ttl_s: float) -> str:
 def user_for_token(session: Session, token: str) -> User | None:
     """The user a token belongs to, while it is valid."""
     row = session.get(TokenRow, _digest(token))
-    if row is None or _aware(row.expires_at) <= _now():
+    if row is None or as_utc(row.expires_at) <= _now():
         return None
     user = session.get(UserRow, row.user_id)
     return None if user is None else User(user.id, user.name, Role(user.role))
@@ -149,8 +149,3 @@ def _digest(token: str) -> str:
 
 def _now() -> datetime:
     return datetime.now(UTC)
-
-
-def _aware(t: datetime) -> datetime:
-    """SQLite gives naive datetimes back: they were stored as UTC."""
-    return t if t.tzinfo is not None else t.replace(tzinfo=UTC)

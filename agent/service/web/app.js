@@ -219,7 +219,7 @@ async function submitApprove(ev) {
     const card = document.querySelector(`[data-plan="${CSS.escape(plan.id)}"]`);
     if (card) card.append(h("p", { class: "approved", role: "status" },
       `Approval ${got.id} (${got.kind}) signed by ${got.approved_by}, valid until `,
-      `${new Date(got.valid_until).toLocaleString()}`,
+      `${new Date(got.until).toLocaleString()}`,
       got.kind === "standing" ? ` for at most ${got.max_runs} scheduled runs.` : "."));
   });
 }
