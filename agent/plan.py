@@ -13,6 +13,7 @@ the plan's namespace URI unless the tag map says otherwise.
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
@@ -211,6 +212,13 @@ class RunPlan(_Strict):
     return_timeout_s: Positive = Field(
         default=120.0, description="wall-clock bound of the return to the initial values, s"
     )
+    baseline_s: NonNegative | None = Field(
+        default=None,
+        description=(
+            "scans recorded before the first move, s (the state before the test, in the "
+            "data and in the fit); default one settling time of the priors"
+        ),
+    )
     ramp_return: bool = Field(
         default=True,
         description="return in steps of max_move one scan apart (else the steps back to back)",
@@ -257,9 +265,34 @@ class Plan(_Strict):
                     f"required_modes says {mv.tag} {self.required_modes[mv.tag]}, its MV says "
                     f"{mv.mode}"
                 )
+        if self.signal_duration_s() < 10.0 * self.scan_s:
+            raise ValueError(
+                f"the baseline of {self.baseline_duration_s():g} s leaves "
+                f"{self.signal_duration_s():g} s of max_duration_s {self.max_duration_s:g} s "
+                "for the signal: set run.baseline_s, or allow a longer test"
+            )
         if self.run.heartbeat is not None and self.run.heartbeat.node in {m.node for m in self.mvs}:
             raise ValueError(f"the heartbeat node {self.run.heartbeat.node} is also an MV")
         return self
+
+    def settling_time_s(self) -> float | None:
+        """The slowest prior's settling time (deadtime + 4 lags), s; ``None`` without a prior."""
+        settle = [mv.prior.deadtime_s + 4.0 * mv.prior.lag_s for mv in self.mvs if mv.prior]
+        return max(settle) if settle else None
+
+    def baseline_duration_s(self) -> float:
+        """How long the run records before its first move, s, in whole scans: ``run.
+        baseline_s``, or one settling time of the priors, or the checks' window (600 s
+        without one)."""
+        chosen = self.run.baseline_s
+        if chosen is None:
+            settle = self.settling_time_s()
+            chosen = settle if settle is not None else (self.checks.window_s or 600.0)
+        return math.ceil(chosen / self.scan_s - 1e-9) * self.scan_s
+
+    def signal_duration_s(self) -> float:
+        """The longest signal the designs may use, s: the test less its baseline."""
+        return self.max_duration_s - self.baseline_duration_s()
 
     def node_id(self, logical: str) -> str:
         """The NodeId string for a logical tag (``ns`` filled in by the client)."""

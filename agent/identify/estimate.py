@@ -598,6 +598,13 @@ def _aic(sse: float, n: int, p: int, floor: float) -> float:
     return n * math.log(max(sse, floor) / n) + 2.0 * p
 
 
+def _bic(sse: float, n: int, p: int, floor: float) -> float:
+    """Schwarz's criterion: each parameter costs ``ln n`` (AIC's 2 lets a record of a
+    thousand samples buy a second lag and a lead for a few hundredths of a percent of
+    fit: a structure the process does not have)."""
+    return n * math.log(max(sse, floor) / n) + math.log(n) * p
+
+
 def _n_params(prob: _Separable, nats: list[FloatArray]) -> int:
     x, _ = prob.design(nats)
     return int(x.shape[1]) + sum(prob.sizes)
@@ -606,24 +613,28 @@ def _n_params(prob: _Separable, nats: list[FloatArray]) -> int:
 def _choose(
     y: FloatArray, dus: list[FloatArray], ts: float, opts: FitOptions
 ) -> tuple[list[Structure], StructureChoice]:
-    """Fit the single-path candidates and choose by AIC, preferring the simpler on a tie."""
+    """Fit the single-path candidates and choose by BIC, preferring the simpler on a tie
+    (AIC is reported beside it)."""
     n = len(y)
     floor = n * (1e-9 * max(float(np.std(y)), 1e-12)) ** 2
-    fitted: dict[str, tuple[float, ProcessModel]] = {}
+    fitted: dict[str, ProcessModel] = {}
+    aic: dict[str, float] = {}
+    bic: dict[str, float] = {}
     kinds: tuple[ModelType, ...] = ("fopdt", "integrating", "sopdt")
     for kind in kinds:
         structs = [structure(kind)]
         prob, nats, sse, _ = _fit_structures(y, dus, ts, structs, opts, scan=False)
         beta, _, slices = prob.solve(nats)
-        model = structs[0].model(nats[0], beta[slices[0]])
-        fitted[kind] = (_aic(sse, n, _n_params(prob, nats), floor), model)
-    aic = {k: v[0] for k, v in fitted.items()}
-    # Lowest AIC, but a candidate earlier in (fopdt, integrating, sopdt) within 2 of it
+        fitted[kind] = structs[0].model(nats[0], beta[slices[0]])
+        n_params = _n_params(prob, nats)
+        aic[kind] = _aic(sse, n, n_params, floor)
+        bic[kind] = _bic(sse, n, n_params, floor)
+    # Lowest BIC, but a candidate earlier in (fopdt, integrating, sopdt) within 2 of it
     # wins: a more complex model must earn its parameters.
-    best = min(aic.values())
-    chosen = next(k for k in ("fopdt", "integrating", "sopdt") if aic[k] - best < 2.0)
-    model = fitted[chosen][1]
-    others = ", ".join(f"{k} {v:.1f}" for k, v in aic.items() if k != chosen)
+    best = min(bic.values())
+    chosen = next(k for k in kinds if bic[k] - best < 2.0)
+    model = fitted[chosen]
+    others = ", ".join(f"{k} {v:.1f}" for k, v in bic.items() if k != chosen)
     if chosen == "integrating":
         why = "the PV keeps ramping while the MV is held: integrating (non-self-regulating)"
     elif chosen == "sopdt" and model.lead_s < 0:
@@ -634,8 +645,8 @@ def _choose(
         why = "a second lag describes the response better than one"
     else:
         why = "self-regulating; a second lag or a lead does not improve the fit enough"
-    reason = f"{why} (AIC {aic[chosen]:.1f}; {others})"
-    return [structure(chosen)], StructureChoice(chosen, reason, aic)  # type: ignore[arg-type]  # chosen is a ModelType
+    reason = f"{why} (BIC {bic[chosen]:.1f}; {others})"
+    return [structure(chosen)], StructureChoice(chosen, reason, aic, bic)
 
 
 # --------------------------------------------------------------------------- public
@@ -661,7 +672,7 @@ def fit(
     ts
         Sample interval, s.
     model
-        ``auto`` (choose by AIC among FOPDT, integrating and second order with lead for
+        ``auto`` (choose by BIC among FOPDT, integrating and second order with lead for
         one MV; FOPDT or integrating per path for several), one structure for every path,
         or a sequence of one structure per path.
     pv
@@ -732,19 +743,19 @@ def fit(
 def _choose_miso(
     y: FloatArray, dus: list[FloatArray], ts: float, opts: FitOptions
 ) -> list[Structure]:
-    """Greedy per path: FOPDT unless integrating lowers the AIC."""
+    """Greedy per path: FOPDT unless integrating lowers the BIC."""
     n = len(y)
     floor = n * (1e-9 * max(float(np.std(y)), 1e-12)) ** 2
     structs = [structure("fopdt") for _ in dus]
     prob, nats, sse, _ = _fit_structures(y, dus, ts, structs, opts, scan=False)
-    best = _aic(sse, n, _n_params(prob, nats), floor)
+    best = _bic(sse, n, _n_params(prob, nats), floor)
     for i in range(len(dus)):
         trial = list(structs)
         trial[i] = structure("integrating")
         prob, nats, sse, _ = _fit_structures(y, dus, ts, trial, opts, scan=False)
-        aic = _aic(sse, n, _n_params(prob, nats), floor)
-        if aic < best - 2.0:
-            structs, best = trial, aic
+        bic = _bic(sse, n, _n_params(prob, nats), floor)
+        if bic < best - 2.0:
+            structs, best = trial, bic
     return structs
 
 

@@ -58,13 +58,15 @@ class StructureChoice:
         The structure.
     reason
         A sentence for the engineer.
-    aic
-        Akaike information criterion of each candidate fitted.
+    aic, bic
+        Akaike's and Schwarz's (Bayesian) information criteria of each candidate fitted;
+        the choice is by BIC.
     """
 
     chosen: ModelType
     reason: str
     aic: Mapping[str, float]
+    bic: Mapping[str, float]
 
 
 @dataclass(frozen=True)
@@ -207,6 +209,7 @@ class FitResult:
                     "chosen": self.choice.chosen,
                     "reason": self.choice.reason,
                     "aic": dict(self.choice.aic),
+                    "bic": dict(self.choice.bic),
                 }
             models.append(entry)
         return {"models": models}

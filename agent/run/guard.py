@@ -52,6 +52,7 @@ from agent.run.events import (
     UnconfirmedEvent,
     WrittenEvent,
 )
+from agent.run.inforce import MvTrace
 from agent.run.journal import Journal
 
 __all__ = ["Gateway", "Guard", "WriteRecord"]
@@ -157,6 +158,8 @@ class Guard:
         # until its write is confirmed, the one before (journalled first, then sent).
         self._counts: frozenset[int] = frozenset()
         self.journal_failures: list[str] = []
+        #: Each MV's value in force, from the instants its writes were sent (the data's MV).
+        self.trace = MvTrace()
 
     # ---------------------------------------------------------------- journal
     def _note(self, event: Event, *, best_effort: bool) -> None:
@@ -191,7 +194,9 @@ class Guard:
             self._precision[node] = await self._gw.precision(node, value)
             self.initial[node] = value
             self.last[node] = value
-            self._note(InitialEvent(node, value, self._now()), best_effort=False)
+            t = self._now()
+            self.trace.set(node, t, value)
+            self._note(InitialEvent(node, value, t), best_effort=False)
         return dict(self.initial)
 
     async def resume(
@@ -294,11 +299,13 @@ class Guard:
         best = min(candidates, key=lambda c: abs(c - value))
         ours = self._same(node, value, best)
         del self.in_flight[node]
-        self._note(ResolvedEvent(node, value, ours, self._now()), best_effort=True)
+        t = self._now()
+        self._note(ResolvedEvent(node, value, ours, t), best_effort=True)
         if not ours:
             shown = ", ".join(f"{c:g}" for c in candidates)
             raise self.foreign(node, f"{node} is {value:g}, none of {shown} a write left")
         self.last[node] = value
+        self.trace.set(node, t, value)  # known again from now (unknown since it was sent)
         return value
 
     def _made_by_this_write(self, mv: MvPlan, shown: float, replaced: float, asked: float) -> bool:
@@ -431,7 +438,8 @@ class Guard:
             raise self.foreign(node, f"{node} is {current:g}, not the {last:g} the agent set")
         if self._same(node, current, value):
             return WriteRecord(node, value, current, current, sent=False)
-        self._note(IntentEvent(node, value, current, self._now(), returning), best_effort=returning)
+        sent = self._now()
+        self._note(IntentEvent(node, value, current, sent, returning), best_effort=returning)
         self._replaced[node] = current
         self._written.add(node)
         # In flight from before it is sent until it is confirmed: a cancellation at any
@@ -453,6 +461,8 @@ class Guard:
                     node, f"{node} read back {rb:g} after a write of {value:g} from {current:g}"
                 ) from None
             self.in_flight[node] = (current, value, *((rb,) if math.isfinite(rb) else ()))
+            # A read-back this write made is the move as the DCS made it; none: unknown.
+            self.trace.set(node, sent, rb)
             _log.warning("write in flight", node=node, value=value, reason=exc.reason)
             raise
         except (PlantRejectedError, TransportError):
@@ -460,5 +470,6 @@ class Guard:
             raise
         del self.in_flight[node]
         self.last[node] = read_back
+        self.trace.set(node, sent, read_back)
         self._note(WrittenEvent(node, value, read_back, self._now()), best_effort=returning)
         return WriteRecord(node, value, current, read_back)

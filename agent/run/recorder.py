@@ -1,11 +1,22 @@
 """The run's recorder: every plan tag at each scan, with its status, flushed per row.
 
-``data.csv`` in the run directory: a ``time`` column (ISO 8601 UTC, the scan time), then
+``data.csv`` in the run directory: a ``time`` column (ISO 8601 UTC, the scan time), a
+``phase`` column (``baseline``: the scans before the first move; ``test``), then
 for each tag its value, ``<tag>.status`` and ``<tag>.source_time`` (the DCS's source
 timestamp, ISO 8601 UTC, empty when the server sent none). A bad status leaves the value
 empty (NaN) and names the status; a missed scan is written as a row whose statuses are
 ``Gap`` with the reason, so a gap is visible in the data and not interpolated away.
-Each row is flushed and fsynced: a crash loses at most the scan being written.
+
+**The MVs the run writes** are recorded as the value *in force over* the scan interval
+``[t_k, t_k+1)`` (design: time alignment), taken from the guard's writes
+(:class:`~agent.run.inforce.MvTrace`): a move written at scan ``k`` is in row ``k``,
+whether the read of that scan saw it or not. The value the scan read is kept beside it
+as ``<tag>.read`` (its status and source time are the read's). A row with MVs is
+therefore written once its interval is half over, when the next scan is recorded (or
+the recorder closes).
+
+Each row is flushed and fsynced: a crash loses at most the scans not yet written (one
+when the run writes no MV, two otherwise).
 """
 
 from __future__ import annotations
@@ -15,14 +26,30 @@ import io
 import math
 import os
 from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
 from datetime import datetime
 from pathlib import Path
 
 import pandas as pd
 
 from agent.dcs.client import Reading
+from agent.logs import get_logger
+from agent.run.inforce import MvTrace
 
 __all__ = ["Recorder"]
+
+_log = get_logger(__name__)
+
+
+def _number(value: float) -> str:
+    return repr(value) if math.isfinite(value) else ""
+
+
+@dataclass(frozen=True)
+class _Row:
+    when: datetime
+    readings: Mapping[str, Reading] | None
+    gap: str = ""
 
 
 class Recorder:
@@ -34,19 +61,45 @@ class Recorder:
         ``data.csv`` (created, with its header, when missing; appended to otherwise).
     tags
         The tags, in column order.
+    trace
+        The guard's record of the MVs' values in force; with ``written``.
+    written
+        The tags the run writes (recorded from ``trace``, their reads as ``<tag>.read``).
+    scan_s
+        The scan interval, s (which scan a write belongs to).
+    test_starts
+        The first move's time: with it a ``phase`` column says ``baseline`` before it,
+        ``test`` from it on.
     """
 
-    def __init__(self, path: Path, tags: Sequence[str]) -> None:
+    def __init__(
+        self,
+        path: Path,
+        tags: Sequence[str],
+        *,
+        trace: MvTrace | None = None,
+        written: Sequence[str] = (),
+        scan_s: float = 0.0,
+        test_starts: datetime | None = None,
+    ) -> None:
+        if written and (trace is None or scan_s <= 0.0):
+            raise ValueError("recording written MVs needs the guard's trace and the scan")
         self.path = path
         self.tags = list(tags)
+        self._trace = trace
+        self._written = frozenset(written)
+        self._scan_s = scan_s
+        self._test_starts = test_starts
+        self._pending: _Row | None = None
         new = not path.exists()
         path.parent.mkdir(parents=True, exist_ok=True)
         self._fh = path.open("a", encoding="utf-8", newline="")
         self.rows = 0
         if new:
-            header = ["time"]
+            header = ["time"] + (["phase"] if test_starts is not None else [])
             for t in self.tags:
-                header += [t, f"{t}.status", f"{t}.source_time"]
+                header += [t] + ([f"{t}.read"] if t in self._written else [])
+                header += [f"{t}.status", f"{t}.source_time"]
             self._write(header)
 
     def _write(self, row: list[str]) -> None:
@@ -56,31 +109,56 @@ class Recorder:
         self._fh.flush()
         os.fsync(self._fh.fileno())
 
-    def record(self, when: datetime, readings: Mapping[str, Reading]) -> None:
-        """One scan: every tag's value and status (a tag missing from ``readings`` is a gap)."""
-        row = [when.isoformat()]
+    def _cells(self, row: _Row) -> list[str]:
+        out = [row.when.isoformat()]
+        if self._test_starts is not None:
+            out.append("baseline" if row.when < self._test_starts else "test")
         for t in self.tags:
-            r = readings.get(t)
+            in_force: list[str] = []
+            if t in self._written:
+                assert self._trace is not None  # checked in __init__
+                in_force = [_number(self._trace.over(t, row.when, self._scan_s))]
+            r = None if row.readings is None else row.readings.get(t)
             if r is None:
-                row += ["", "Gap: not read", ""]
+                reason = row.gap or "not read"
+                out += [*in_force, "", f"Gap: {reason}", ""]
                 continue
             stamp = r.source_time.isoformat() if r.source_time is not None else ""
-            value = repr(r.value) if r.good and math.isfinite(r.value) else ""
-            row += [value, r.status, stamp]
-        self._write(row)
+            value = _number(r.value) if r.good else ""
+            out += [*in_force, value, r.status, stamp]
+        return out
+
+    def _add(self, row: _Row) -> None:
+        if not self._written:
+            self._write(self._cells(row))
+        else:
+            self._flush_pending()
+            self._pending = row
         self.rows += 1
+
+    def _flush_pending(self) -> None:
+        if self._pending is not None:
+            self._write(self._cells(self._pending))
+            self._pending = None
+
+    def record(self, when: datetime, readings: Mapping[str, Reading]) -> None:
+        """One scan: every tag's value and status (a tag missing from ``readings`` is a gap)."""
+        self._add(_Row(when, readings))
 
     def gap(self, when: datetime, reason: str) -> None:
         """A scan that could not be read (lost connection, ...)."""
-        row = [when.isoformat()]
-        for _ in self.tags:
-            row += ["", f"Gap: {reason}", ""]
-        self._write(row)
-        self.rows += 1
+        self._add(_Row(when, None, reason))
 
     def close(self) -> None:
-        """Close the file."""
-        self._fh.close()
+        """Write the last row and close the file (once; later calls do nothing)."""
+        if self._fh.closed:
+            return
+        try:
+            self._flush_pending()
+        except OSError as exc:  # the test is over: a lost last row is said, never raised
+            _log.error("last row of data.csv not written", reason=exc.strerror or str(exc))
+        finally:
+            self._fh.close()
 
     @staticmethod
     def read(path: Path) -> pd.DataFrame:

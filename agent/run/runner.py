@@ -338,10 +338,12 @@ async def _execute(
         initial = await guard.start()
         designs = design_plan(plan, bases=initial)
         schedules = {d.mv: d.schedule for d in designs}
+        baseline = plan.baseline_duration_s()
         rd.write_json(
             "schedule.json",
             {
                 d.mv: {
+                    "starts_at_s": baseline,  # the schedule's 0, from the run's first scan
                     "kind": d.schedule.kind,
                     "rule": d.schedule.rule,
                     "base": d.schedule.base,
@@ -352,7 +354,7 @@ async def _execute(
                 for d in designs
             },
         )
-        duration = max(s.duration_s for s in schedules.values())
+        duration = baseline + max(s.duration_s for s in schedules.values())
         ends = clock.now() + timedelta(seconds=duration)
         if ends > approval.expires_at:
             sm.to(
@@ -362,16 +364,24 @@ async def _execute(
                 f"{ends.isoformat()}: approve it for longer",
             )
             return RunOutcome(rd, sm.state, sm.reason)
-        moves = planned_moves(schedules, initial)
+        moves = planned_moves(schedules, initial, starts_at_s=baseline)
         started = dcs.server_started.isoformat() if dcs.server_started else None
         sm.to(
             RunState.RUNNING,
-            f"{len(moves)} moves over {duration / 3600:.2f} h",
+            f"{len(moves)} moves over {duration / 3600:.2f} h, the first after a baseline "
+            f"of {baseline / 60:.1f} min",
             start=initial,
             server_started=started,  # how recovery tells a restart since the test began
         )
         try:
-            recorder = Recorder(rd.data, plan.recorded_tags())
+            recorder = Recorder(
+                rd.data,
+                plan.recorded_tags(),
+                trace=guard.trace,
+                written=[mv.node for mv in plan.mvs],
+                scan_s=plan.scan_s,
+                test_starts=clock.now() + timedelta(seconds=baseline),
+            )
         except OSError as exc:
             abort = Abort(AbortCause.RECORD_FAILED, f"data.csv cannot be created ({exc})")
         else:

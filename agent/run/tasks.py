@@ -143,7 +143,9 @@ class Restarts:
         return self.seen or self._dcs.restarts != self._mark
 
 
-def planned_moves(schedules: dict[str, Any], initial: dict[str, float]) -> list[Move]:
+def planned_moves(
+    schedules: dict[str, Any], initial: dict[str, float], *, starts_at_s: float = 0.0
+) -> list[Move]:
     """Every write of the designed schedules, in time order (no write that changes nothing).
 
     Parameters
@@ -152,13 +154,15 @@ def planned_moves(schedules: dict[str, Any], initial: dict[str, float]) -> list[
         ``{node: Schedule}``.
     initial
         ``{node: value before the test}``.
+    starts_at_s
+        When the schedules' time 0 falls, s from the run's first scan (the baseline).
     """
     moves: list[Move] = []
     for node, sch in schedules.items():
         level = initial[node]
         for t, v in zip(sch.times_s, sch.values, strict=True):
             if v != level:
-                moves.append(Move(float(t), node, float(v)))
+                moves.append(Move(starts_at_s + float(t), node, float(v)))
                 level = v
     return sorted(moves, key=lambda m: (m.t_s, m.node))
 

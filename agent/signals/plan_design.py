@@ -58,11 +58,11 @@ def design_mv(
     SignalDesignError
         When the kind cannot fit the MV's envelope.
     """
-    env = mv.envelope(plan.scan_s, plan.max_duration_s)
+    env = mv.envelope(plan.scan_s, plan.signal_duration_s())
     sig = mv.signal
     theta = mv.prior.deadtime_s if mv.prior else 0.0
     lag = mv.prior.lag_s if mv.prior else plan.scan_s
-    length = duration_s if duration_s is not None else plan.max_duration_s
+    length = duration_s if duration_s is not None else env.max_duration_s
     name = mv.node
     seed = sig.seed + 7919 * index
     sch: Schedule
@@ -87,9 +87,15 @@ def design_mv(
     return replace(sch, values=tuple(min(max(v, env.low), env.high) for v in sch.values))
 
 
+# Seeds tried for several MVs. Two GBNs of a few hundred switches pass the 2/√N bound
+# at every lag in about 1 try in 20 (3 of the first 60 seeds for the heater's plan).
+DESIGN_TRIES = 100
+
+
 def design_plan(plan: Plan, bases: dict[str, float] | None = None) -> list[MvDesign]:
     """Schedules of every MV (see :func:`_design_once`); for several MVs with random
-    signals, seeds are tried until the schedules are uncorrelated (at most 20 tries).
+    signals, seeds are tried until the schedules are uncorrelated (at most
+    :data:`DESIGN_TRIES` tries).
 
     Raises
     ------
@@ -97,7 +103,7 @@ def design_plan(plan: Plan, bases: dict[str, float] | None = None) -> list[MvDes
         When a signal cannot fit, or no seed makes the MVs uncorrelated.
     """
     last: SignalDesignError | None = None
-    for attempt in range(20 if len(plan.mvs) > 1 else 1):
+    for attempt in range(DESIGN_TRIES if len(plan.mvs) > 1 else 1):
         try:
             return _design_once(plan, bases, attempt)
         except SignalDesignError as exc:

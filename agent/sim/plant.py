@@ -1,7 +1,9 @@
 """The simulated plant: signals, paths, loops and instruments stepped in fixed time.
 
 One step of ``dt_s`` runs, in order: every path from ``t`` to ``t + dt`` with its source
-held (valves included), then at ``t + dt`` every instrument is read and every controller
+held (a valve with a positioner at its position at ``t``; one without at the OP in force
+from ``t``, so a write at ``t`` acts over this step and a path's deadtime is exactly
+its own), then at ``t + dt`` every instrument is read and every controller
 executes (cascade primaries before their secondaries), and at each historian scan the
 historian stores every tag. The plant knows nothing of OPC UA: the server in
 :mod:`agent.sim.server` maps its tags to nodes and its write outcomes to status codes.
@@ -326,10 +328,16 @@ class Plant:
         v = self._values
         init = self._initial
         increments: dict[str, float] = dict.fromkeys(self._signals, 0.0)
+        # A valve without a positioner follows the OP the instant it is written: its
+        # position over this step is the OP now. One with a positioner moves over the
+        # step: its position at the start is held, as for any signal.
+        for lp in self._loops.values():
+            if lp.valve is not None and lp.valve.spec.positioner_lag_s == 0.0:
+                v[f"{lp.tag}.valve"] = lp.valve.step(lp.pid.op)
         for target, source, path in self._paths:
             increments[target] += path.step(v[source] - init[source])
         for lp in self._loops.values():
-            if lp.valve is not None:
+            if lp.valve is not None and lp.valve.spec.positioner_lag_s > 0.0:
                 v[f"{lp.tag}.valve"] = lp.valve.step(lp.pid.op)
         for s in self.spec.signals:
             v[s.name] = s.base + increments[s.name]

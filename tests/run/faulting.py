@@ -77,7 +77,8 @@ async def run_with_faults(
     plant = open_loop_plant()
     async with rig(plant, **(serve or {})) as r:
         plan = r.plan("heater_tic101_open_loop.yaml", **plan_changes)
-        op0, t = plant.value("TIC-101.OP"), plant.t_s + fault_after_s
+        # "Into the test": from the first move, after the run's baseline.
+        op0, t = plant.value("TIC-101.OP"), plant.t_s + plan.baseline_duration_s() + fault_after_s
         for dt, action in faults(r):
             r.at(t + dt, action)
         async with asyncio.timeout(120):

@@ -93,7 +93,9 @@ async def test_a_cancel_during_the_return_still_journals_how_the_run_ended(
     plant = open_loop_plant()
     op0 = plant.value("TIC-101.OP")
     async with asyncio.timeout(120), rig(plant) as r:
-        plan = r.plan("heater_tic101_open_loop.yaml", max_duration_s=1800.0)
+        plan = r.plan(
+            "heater_tic101_open_loop.yaml", max_duration_s=1860.0, run={"baseline_s": 60.0}
+        )
         task = asyncio.ensure_future(r.execute(plan, tmp_path))
         real = Guard.write
 

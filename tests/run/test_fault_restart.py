@@ -119,7 +119,7 @@ async def test_a_restart_to_defaults_on_the_wall_clock(tmp_path: Path) -> None:
     is moved; the agent reconnects, sees the new start time and ends the test as a
     restart — the MV's state unknown, not the operator's, nothing written after."""
     async with asyncio.timeout(60), wall_rig(open_loop_plant()) as r:
-        plan = r.plan("heater_tic101_open_loop.yaml", scan_s=1.0)
+        plan = r.plan("heater_tic101_open_loop.yaml", scan_s=1.0, run={"baseline_s": 2.0})
         clock = WallClock()
         async with asyncio.TaskGroup() as tg:
             approval = approve(plan, "test operator", r.keys, now=clock.now())

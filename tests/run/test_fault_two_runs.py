@@ -92,7 +92,7 @@ async def test_two_runs_on_the_wall_clock_the_second_refused(tmp_path: Path) -> 
     once the first's first move has reached the plant is refused; the first, stopped,
     returns the OP to its value before the test."""
     async with asyncio.timeout(60), wall_rig(open_loop_plant()) as r:
-        plan = r.plan("heater_tic101_open_loop.yaml", scan_s=1.0)
+        plan = r.plan("heater_tic101_open_loop.yaml", scan_s=1.0, run={"baseline_s": 2.0})
         op0 = r.plant.value("TIC-101.OP")
         stop = asyncio.Event()
         clock = WallClock()

@@ -13,6 +13,7 @@ import pytest
 from agent.cli import main
 from agent.dcs.client import Reading
 from agent.identify import ProcessModel
+from agent.run.inforce import MvTrace
 from agent.run.recorder import Recorder
 
 from ..identify.signals import prbs
@@ -73,3 +74,52 @@ def test_a_recorded_run_fits_with_stepagent_fit(
     model = json.loads(capsys.readouterr().out)["models"][0]
     assert model["gain"] == pytest.approx(2.0, rel=1e-6)
     assert model["deadtime_s"] == pytest.approx(60.0, rel=1e-6)
+
+
+def test_a_written_mv_is_recorded_as_the_value_in_force_over_each_scan(tmp_path: Path) -> None:
+    """A move sent a hair after its scan's read lands in that scan's row (and one sent
+    after half a scan in the next); the read is kept as ``.read``; a write whose outcome
+    is unknown leaves the row empty; the last row is written at close()."""
+    trace = MvTrace()
+    trace.set("TIC-101.OP", T0, 50.0)
+    path = tmp_path / "data.csv"
+    rec = Recorder(
+        path,
+        ["TIC-101.OP", "TIC-101.PV"],
+        trace=trace,
+        written=["TIC-101.OP"],
+        scan_s=6.0,
+        test_starts=T0 + timedelta(seconds=6),
+    )
+    for k, op_read in enumerate([50.0, 50.0, 54.0, 54.0]):  # what each scan's read saw
+        t = T0 + timedelta(seconds=6 * k)
+        rec.record(t, {"TIC-101.OP": good(op_read, t), "TIC-101.PV": good(350.0, t)})
+        if k == 1:
+            trace.set("TIC-101.OP", t + timedelta(milliseconds=40), 54.0)  # after the read
+        if k == 2:
+            trace.set("TIC-101.OP", t + timedelta(seconds=4), math.nan)  # late, unconfirmed
+    assert len(Recorder.read(path)) == 3  # the last row waits for its interval
+    rec.close()
+    rec.close()  # twice is harmless
+    df = Recorder.read(path)
+    assert list(df["phase"]) == ["baseline", "test", "test", "test"]
+    assert list(df["TIC-101.OP.read"]) == [50.0, 50.0, 54.0, 54.0]
+    assert list(df["TIC-101.OP"][:3]) == [50.0, 54.0, 54.0]
+    assert math.isnan(df["TIC-101.OP"].iloc[3])  # sent 4 s into scan 2: it belongs to scan 3
+    assert list(df.columns[:6]) == [
+        "time", "phase", "TIC-101.OP", "TIC-101.OP.read", "TIC-101.OP.status",
+        "TIC-101.OP.source_time",
+    ]  # fmt: skip
+
+
+def test_the_trace_keeps_changes_in_time_order() -> None:
+    """A change noted out of order (a resolution journalled late) still sorts by time."""
+    trace = MvTrace()
+    trace.set("X", T0 + timedelta(seconds=10), 2.0)
+    trace.set("X", T0, 1.0)
+    assert math.isnan(trace.at("X", T0))  # nothing before the first change
+    assert trace.at("X", T0 + timedelta(seconds=5)) == 1.0
+    assert trace.at("X", T0 + timedelta(seconds=11)) == 2.0
+    assert trace.over("X", T0 + timedelta(seconds=6), 6.0) == 1.0  # 10 s is not before 9 s
+    assert trace.over("X", T0 + timedelta(seconds=8), 6.0) == 2.0
+    assert math.isnan(trace.at("Y", T0))
