@@ -525,6 +525,7 @@ async def _run_demo(args: argparse.Namespace, settings: Settings) -> int:
     import time
 
     from agent.demo import run_demo
+    from agent.identify.report import format_time
 
     out = args.out or settings.data_dir / "demo"
     t0 = time.monotonic()
@@ -546,8 +547,8 @@ async def _run_demo(args: argparse.Namespace, settings: Settings) -> int:
     for m in result.true_models:
         cond = ", ".join(f"{k} {v}" for k, v in m["conditions"].items())
         print(
-            f"  {m['pv']} / {m['mv']}: gain {m['gain']:g}, deadtime {m['deadtime_s'] / 60:.4g} "
-            f"min, lag {m['lag_s'] / 60:.4g} min ({cond})"
+            f"  {m['pv']} / {m['mv']}: gain {m['gain']:g}, deadtime "
+            f"{format_time(m['deadtime_s'], 'min')}, lag {format_time(m['lag_s'], 'min')} ({cond})"
         )
     print(f"demo finished in {time.monotonic() - t0:.0f} s; run directories under {out}")
     ok = all(o.state.value == "DONE" for o in (result.open_loop, result.closed_loop))

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import logging
 from pathlib import Path
 
 import pytest
@@ -55,4 +56,31 @@ def test_json_logs_carry_bound_context(capsys: pytest.CaptureFixture[str]) -> No
     assert event["run_id"] == "run-42"
     assert event["tag"] == "TIC-101"
     assert event["level"] == "info"
+    configure_logging("console", "info")
+
+
+def test_standard_library_logs_come_out_in_the_same_format(
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    """asyncua's own warning (standard-library logging) is one JSON event like ours, with
+    its logger name and the run's bound context; its info chatter stays out; configuring
+    twice does not print a line twice."""
+    configure_logging("json", "info")
+    configure_logging("json", "info")
+    structlog.contextvars.bind_contextvars(run_id="run-42")
+    try:
+        logging.getLogger("asyncua.client.client").warning(
+            "Requested session timeout to be %sms, got %sms instead", 3600000, 600000
+        )
+        logging.getLogger("asyncua.client.ua_client").info("chatter")
+    finally:
+        structlog.contextvars.clear_contextvars()
+    lines = capsys.readouterr().err.strip().splitlines()
+    events = [json.loads(line) for line in lines]
+    assert len(events) == 1, lines
+    (event,) = events
+    assert event["event"] == "Requested session timeout to be 3600000ms, got 600000ms instead"
+    assert event["logger"] == "asyncua.client.client"
+    assert event["level"] == "warning"
+    assert event["run_id"] == "run-42"
     configure_logging("console", "info")

@@ -76,8 +76,8 @@ class GateReport:
 def _window(plan: Plan) -> float:
     if plan.checks.window_s is not None:
         return plan.checks.window_s
-    settle = [mv.prior.deadtime_s + 4.0 * mv.prior.lag_s for mv in plan.mvs if mv.prior]
-    return max([600.0, *settle])
+    settle = plan.settling_time_s()
+    return max(600.0, settle or 0.0)
 
 
 def _series(readings: list[Reading]) -> tuple[np.ndarray, np.ndarray, list[bool]]:
@@ -87,6 +87,28 @@ def _series(readings: list[Reading]) -> tuple[np.ndarray, np.ndarray, list[bool]
     )
     values = np.array([r.value for r in readings])
     return times, values, [r.good for r in readings]
+
+
+def predicted_excursion(plan: Plan, cv: str) -> float:
+    """How far the test is expected to move a CV from where it is, its units.
+
+    The PV of a loop whose SP is moved follows the SP: the amplitude. The PV of a loop
+    whose OP is moved, with a self-regulating prior: ``|gain| × amplitude`` (a PRBS or
+    GBN held long enough reaches it). Doublets on an integrating prior: their PV
+    margin. Any other CV: 0 (no model says how far it goes; its hard limits watch it).
+    """
+    out = 0.0
+    for mv in plan.mvs:
+        if cv != f"{mv.tag}.PV":
+            continue
+        a = mv.signal.amplitude
+        if mv.write == "SP":
+            out += a
+        elif mv.prior is not None and mv.prior.type == "fopdt":
+            out += abs(mv.prior.gain) * a
+        elif mv.signal.pv_margin is not None:
+            out += mv.signal.pv_margin
+    return out
 
 
 async def _control_error(
@@ -162,9 +184,21 @@ async def run_gate(plan: Plan, dcs: DcsClient) -> GateReport:
     series = {tag: _series(await dcs.history(tag, start, end)) for tag in analog}
     for tag in analog:
         reading = live[tag]
-        results.append(quality(tag, [reading.good], 0.0))
         t, x, good = series[tag]
-        results.append(quality(tag, good, c.max_bad_fraction))
+        if reading.good:  # one line per tag: bad now, or how good over the window
+            results.append(quality(tag, good, c.max_bad_fraction))
+        else:
+            results.append(
+                CheckResult(
+                    "health-status",
+                    tag,
+                    Status.FAIL,
+                    1.0,
+                    0.0,
+                    "",
+                    f"{tag}: status {reading.status} now",
+                )
+            )
         # Compression: what the server says, else what the data shows.
         info = await dcs.compression(tag)
         if info.compressing is not None:
@@ -192,7 +226,11 @@ async def run_gate(plan: Plan, dcs: DcsClient) -> GateReport:
         xs, ts_ = x[ok], t[ok]
         param = tag.rsplit(".", 1)[-1]
         if param == "PV":  # a held SP or a MAN loop's OP is meant to stand still
-            results.append(frozen(tag, xs))
+            still = frozen(tag, xs)
+            if still.status is not Status.PASS:  # steady and quantised, or stuck?
+                before = _series(await dcs.history(tag, start - 4 * (end - start), start))[1]
+                still = frozen(tag, xs, before=before, disturbance=tag in plan.dvs)
+            results.append(still)
         meta = await dcs.meta(tag)
         if meta.eu_range is not None:
             results.append(in_range(tag, xs, meta.eu_range))
@@ -230,7 +268,14 @@ async def run_gate(plan: Plan, dcs: DcsClient) -> GateReport:
         r = live[cv.tag]
         margin = c.cv_margin_fraction * (cv.high - cv.low)
         results.append(
-            room_to_move(cv.tag, r.value if r.good else math.nan, cv.low, cv.high, 0.0, margin)
+            room_to_move(
+                cv.tag,
+                r.value if r.good else math.nan,
+                cv.low,
+                cv.high,
+                predicted_excursion(plan, cv.tag),
+                margin,
+            )
         )
     go = not any(r.status is Status.FAIL for r in results)
     return GateReport(plan.name, go, tuple(results), window)

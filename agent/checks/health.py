@@ -41,21 +41,82 @@ def quality(tag: str, good: Sequence[bool], max_bad_fraction: float = 0.0) -> Ch
     )
 
 
-def frozen(tag: str, x: npt.ArrayLike, resolution: float = 0.0) -> CheckResult:
-    """FAIL when the value did not change over the window (a stuck transmitter)."""
+#: Below this chance of so many unchanged scans, an instrument that changed before is stuck.
+STEADY_CHANCE = 1e-3
+
+
+def frozen(
+    tag: str,
+    x: npt.ArrayLike,
+    resolution: float = 0.0,
+    *,
+    before: npt.ArrayLike | None = None,
+    disturbance: bool = False,
+) -> CheckResult:
+    """FAIL when the value did not change over the window (a stuck transmitter).
+
+    A steady, quantised instrument (noise below its resolution) also shows one value
+    for a while; it is told apart by its history *before* the window: if it changed in
+    a fraction ``p`` of the scans there, ``n`` unchanged scans have a chance ``(1 − p)^n``.
+    Above :data:`STEADY_CHANCE` it is steady at its resolution (WARN); below, it moved
+    as a live instrument does and stopped: stuck (FAIL). A DV that stands still explains
+    nothing but endangers nothing (WARN, never a NO-GO).
+
+    Parameters
+    ----------
+    tag
+        The tag.
+    x
+        Its values over the window, its units.
+    resolution
+        Changes up to this are no change, its units.
+    before
+        Its values over a stretch before the window (``None``: not read).
+    disturbance
+        The tag is a DV (recorded to explain the data, not watched).
+    """
     v = np.asarray(x, dtype=float)
     spread = float(np.ptp(v)) if v.size else 0.0
-    if spread <= resolution:
+    if spread > resolution:
         return CheckResult(
-            "health-frozen",
-            tag,
-            Status.FAIL,
-            spread,
-            resolution,
-            "",
-            f"{tag} has not changed over the window ({spread:g}): frozen or stuck",
+            "health-frozen", tag, Status.PASS, spread, resolution, "", f"{tag} is live"
         )
-    return CheckResult("health-frozen", tag, Status.PASS, spread, resolution, "", f"{tag} is live")
+    earlier = np.asarray(before if before is not None else [], dtype=float)
+    earlier = earlier[np.isfinite(earlier)]
+    unchanged = f"{tag} has not changed over the window ({spread:g})"
+    if earlier.size > 1:
+        p_change = float(np.mean(np.abs(np.diff(earlier)) > resolution))
+        chance = (1.0 - p_change) ** max(v.size - 1, 1)
+        if p_change > 0.0 and chance >= STEADY_CHANCE:
+            why = (
+                f"{unchanged}; before it, it changed in {100 * p_change:.2g} % of scans, so "
+                f"{v.size} unchanged scans have a {100 * chance:.2g} % chance: steady at its "
+                "resolution, not stuck"
+            )
+            return CheckResult("health-frozen", tag, Status.WARN, chance, STEADY_CHANCE, "", why)
+        if p_change > 0.0 and not disturbance:
+            return CheckResult(
+                "health-frozen",
+                tag,
+                Status.FAIL,
+                chance,
+                STEADY_CHANCE,
+                "",
+                f"{unchanged}; before it, it changed in {100 * p_change:.2g} % of scans: "
+                "stuck since",
+            )
+    if disturbance:
+        why = f"{unchanged}: a DV that stands still explains nothing (frozen, or just steady)"
+        return CheckResult("health-frozen", tag, Status.WARN, spread, resolution, "", why)
+    return CheckResult(
+        "health-frozen",
+        tag,
+        Status.FAIL,
+        spread,
+        resolution,
+        "",
+        f"{unchanged}, nor before it: frozen or stuck",
+    )
 
 
 def in_range(tag: str, x: npt.ArrayLike, eu_range: tuple[float, float]) -> CheckResult:

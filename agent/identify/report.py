@@ -6,15 +6,32 @@ from typing import Literal
 
 from agent.identify.results import FitResult, PathResult
 
-__all__ = ["summary"]
+__all__ = ["format_time", "summary"]
 
 TimeUnit = Literal["min", "s"]
 
 _KIND = {"fopdt": "FOPDT", "sopdt": "second order with lead", "integrating": "integrating"}
+#: Times shorter than this are shown as 0 (a fit bounded at zero lands a hair above it).
+SHOWN_AS_ZERO_S = 5e-4
 
 
-def _t(seconds: float, unit: TimeUnit) -> str:
+def format_time(seconds: float, unit: TimeUnit) -> str:
+    """A time for people: 4 significant figures in ``unit``, and 0 for anything under a
+    millisecond (a deadtime of ``6.4e-20 min`` is none).
+
+    Parameters
+    ----------
+    seconds
+        The time, s.
+    unit
+        ``min`` or ``s``.
+    """
+    if abs(seconds) < SHOWN_AS_ZERO_S:
+        seconds = 0.0
     return f"{seconds / 60.0:.4g} min" if unit == "min" else f"{seconds:.4g} s"
+
+
+_t = format_time
 
 
 def _ci(path: PathResult, name: str, unit: TimeUnit | None) -> str:

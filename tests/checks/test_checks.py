@@ -135,6 +135,36 @@ def test_frozen_tag_in_the_plant_fails(heater: Plant) -> None:
     assert frozen("TIC-101.PV", x).status is Status.FAIL
 
 
+def quantised(true_value: float, noise_sd: float, n: int, seed: int) -> np.ndarray:
+    """A steady instrument of resolution 0.1 reading ``true_value`` with noise."""
+    rng = np.random.default_rng(seed)
+    out: np.ndarray = np.round((true_value + noise_sd * rng.standard_normal(n)) / 0.1) * 0.1
+    return out
+
+
+def test_a_steady_quantised_instrument_is_not_called_stuck() -> None:
+    """The lab thermistor: resolution 0.1, noise 0.015, sitting near 21.41. Before the
+    window it changed now and then, so 100 unchanged scans are likely: WARN (steady at
+    its resolution). A transmitter that changed every scan before and none since: FAIL."""
+    before = quantised(21.41, 0.015, 2000, 1)
+    p_change = float(np.mean(np.diff(before) != 0))
+    assert 0.0 < p_change < 0.02  # the premise: it does change, rarely
+    window = np.full(100, before[-1])
+    steady = frozen("TI-2.PV", window, before=before)
+    assert steady.status is Status.WARN, steady.message
+    assert "steady at its resolution" in steady.message
+    noisy_before = 21.4 + 0.1 * np.random.default_rng(2).standard_normal(2000)
+    stuck = frozen("TI-2.PV", window, before=noisy_before)
+    assert stuck.status is Status.FAIL
+    assert "stuck since" in stuck.message
+    # Never changed, before or in the window: a CV is NO-GO, a DV a warning.
+    still = np.full(500, 21.4)
+    assert frozen("TI-2.PV", window, before=still).status is Status.FAIL
+    dv = frozen("TI-2.PV", window, before=still, disturbance=True)
+    assert dv.status is Status.WARN
+    assert "DV" in dv.message
+
+
 def test_room_to_move() -> None:
     """An MV at 50 with limits 30-70 has room for ±5 but not for ±25."""
     assert room_to_move("TIC-101.OP", 50.0, 30.0, 70.0, 5.0).status is Status.PASS

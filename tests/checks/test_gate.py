@@ -107,17 +107,45 @@ async def test_compression_on_fails_and_off_passes(heater: SimServer) -> None:
 
 
 async def test_frozen_and_bad_tags_fail_health(heater: SimServer) -> None:
-    """A frozen DV and a PV with bad status each FAIL instrument health."""
+    """A frozen CV and a PV with bad status each FAIL instrument health (one status line
+    per tag); a frozen DV is a warning, not a NO-GO."""
     heater.plant.freeze("FI-102.PV", True)
+    heater.plant.freeze("TIC-101.PV", True)
     await heater.advance(1200.0)
     heater.plant.set_bad("AIC-103.PV", True)
     await heater.advance(60.0)
     plan = plan_for("heater_tic101_closed_loop", heater)
     plan = parse_plan({**plan.model_dump(mode="json"), "dvs": ["FI-102.PV", "AIC-103.PV"]}, "p")
     report = await gate(plan)
-    assert failed(report, "health-frozen", "FI-102.PV")
+    (stuck,) = failed(report, "health-frozen", "TIC-101.PV")
+    assert stuck.startswith("TIC-101.PV has not changed over the window (0); before it, it ")
+    assert stuck.endswith("% of scans: stuck since")
+    assert not failed(report, "health-frozen", "FI-102.PV")
+    (dv,) = [r for r in report.results if r.check == "health-frozen" and r.tag == "FI-102.PV"]
+    assert dv.status is Status.WARN
     assert failed(report, "health-status", "AIC-103.PV")
+    statuses = [r.tag for r in report.results if r.check == "health-status"]
+    assert len(statuses) == len(set(statuses))  # one line per tag, not two
     assert not report.go
+
+
+async def test_a_cv_without_room_for_its_predicted_excursion_is_no_go(heater: SimServer) -> None:
+    """Open-loop plan, TIC-101.PV limits 340 .. 362 around 350: it has 11 of room less
+    the margin, the prior predicts 2 °C/% × 4 % = 8: GO; with a ±6 % signal (12): NO-GO."""
+    heater.plant.set_mode_as_operator("TIC-101", Mode.MAN)
+    await heater.advance(1200.0)
+    plan = plan_for("heater_tic101_open_loop", heater)
+    data = plan.model_dump(mode="json")
+    data["cvs"][0].update(low=340.0, high=362.0)
+    data["checks"]["cv_margin_fraction"] = 0.01
+    report = await gate(parse_plan(data, "p"))
+    (room,) = [r for r in report.results if r.check == "room-to-move" and r.tag == "TIC-101.PV"]
+    assert room.status is Status.PASS, room.message
+    assert room.threshold == pytest.approx(8.0)
+    data["mvs"][0]["signal"]["amplitude"] = 6.0
+    data["mvs"][0]["max_move"] = 12.0
+    report = await gate(parse_plan(data, "p"))
+    assert failed(report, "room-to-move", "TIC-101.PV")
 
 
 @pytest.mark.parametrize(("tag", "period_s"), [("FIC-401", 135.0), ("TIC-501", 143.0)])

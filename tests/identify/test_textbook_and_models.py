@@ -66,3 +66,13 @@ def test_step_response_coefficients_settle_at_the_gain() -> None:
 def test_gain_fraction_uses_the_instrument_ranges() -> None:
     """2 degC/% on a 200 degC PV range and a 100 % MV range is 1.0 (King eq. 2.2)."""
     assert TRUE.gain_fraction((0.0, 100.0), (250.0, 450.0)) == pytest.approx(1.0)
+
+
+def test_a_deadtime_a_hair_above_zero_is_shown_as_zero() -> None:
+    """A fit bounded at zero lands at 6.4e-20 s: shown as 0, not as ``6.417e-20 min``."""
+    from agent.identify.report import format_time
+
+    assert format_time(6.417e-20 * 60, "min") == "0 min"
+    assert format_time(3.85e-18, "s") == "0 s"
+    assert format_time(267.0, "min") == "4.45 min"
+    assert format_time(0.5, "s") == "0.5 s"
