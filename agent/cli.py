@@ -63,6 +63,13 @@ def _build_parser() -> argparse.ArgumentParser:
         help="serve this analog tag as Float, as many DCSs do (repeat for several)",
     )
     sim.add_argument(
+        "--layout",
+        choices=["isa", "fieldbus"],
+        default="isa",
+        help="node names and modes: TAG.PV and mode numbers (isa), or TAG/PV.CV with "
+        "Fieldbus target/actual mode bits, DeltaV style (fieldbus)",
+    )
+    sim.add_argument(
         "--once", action="store_true", help="start, print the endpoint and tags, and stop"
     )
     fit = sub.add_parser(
@@ -307,6 +314,7 @@ async def _run_sim(args: argparse.Namespace, settings: Settings) -> None:
         users=users,
         pki_dir=settings.data_dir / "sim" / "pki",
         float32=set(args.float32),
+        layout=args.layout,
     )
     async with server:
         print(f"stepagent simulated plant '{plant.spec.name}'")
@@ -321,7 +329,8 @@ async def _run_sim(args: argparse.Namespace, settings: Settings) -> None:
         for name, info in plant.tags.items():
             rng = f"{info.eu_range[0]:g} .. {info.eu_range[1]:g}" if info.eu_range else ""
             access = ("rw" if info.writable else "r") + (" F" if name in args.float32 else "")
-            print(f"  {name:<16}{info.units:>6}  {rng:<16}{access:<7}{info.description}")
+            shown = server.served_name(name)  # the NodeId string (the layout's)
+            print(f"  {shown:<16}{info.units:>6}  {rng:<16}{access:<7}{info.description}")
         sys.stdout.flush()
         if args.once:
             return

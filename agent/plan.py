@@ -19,12 +19,29 @@ from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationInfo, field_validator, model_validator
 
+from agent.dcs.loops import (
+    DEFAULT_MODE_NUMBERS,
+    FF_MODE_BITS,
+    LOOP_PARAMS,
+    Loop,
+    LoopMap,
+    ModeCoding,
+)
 from agent.errors import PlanError
 from agent.identify.models import ProcessModel
 from agent.signals.schedule import MvEnvelope
 from agent.yamlfile import load_model, parse_model
 
-__all__ = ["CvPlan", "HeartbeatPlan", "MvPlan", "Plan", "RunPlan", "load_plan", "parse_plan"]
+__all__ = [
+    "CvPlan",
+    "HeartbeatPlan",
+    "LoopPlan",
+    "MvPlan",
+    "Plan",
+    "RunPlan",
+    "load_plan",
+    "parse_plan",
+]
 
 Positive = Annotated[float, Field(gt=0.0, allow_inf_nan=False)]
 NonNegative = Annotated[float, Field(ge=0.0, allow_inf_nan=False)]
@@ -81,6 +98,10 @@ class PriorPlan(_Strict):
     lag_s: NonNegative
     noise_sd: Positive | None = Field(
         default=None, description="expected PV noise, for the predicted gain interval"
+    )
+    pv: str | None = Field(
+        default=None,
+        description="the PV these dynamics are of (default the MV's own loop's PV)",
     )
 
     def model(self) -> ProcessModel:
@@ -226,8 +247,23 @@ class RunPlan(_Strict):
     heartbeat: HeartbeatPlan | None = None
 
 
-def _default_modes() -> dict[ModeName, int]:
-    return {"MAN": 0, "AUTO": 1, "CAS": 2}
+class LoopPlan(_Strict):
+    """A loop that differs from the convention (PV, SP, OP and one MODE node).
+
+    ``absent`` names the nodes it does not have (a hand controller: ``[PV, SP]``; a
+    valve with no mode: ``[PV, SP, MODE]``). ``mode_target``: its target mode is a node
+    of its own, logical tag ``TAG.MODE_TARGET``, and ``TAG.MODE`` is the actual mode
+    (Foundation Fieldbus, DeltaV).
+    """
+
+    absent: list[Literal["PV", "SP", "MODE"]] = Field(default_factory=list)
+    mode_target: bool = False
+
+    @model_validator(mode="after")
+    def _target_needs_mode(self) -> LoopPlan:
+        if self.mode_target and "MODE" in self.absent:
+            raise ValueError("a loop without a MODE node has no target mode node either")
+        return self
 
 
 class Plan(_Strict):
@@ -236,7 +272,18 @@ class Plan(_Strict):
     name: str
     description: str = ""
     server: ServerPlan = ServerPlan()
-    modes: dict[ModeName, int] = Field(default_factory=_default_modes)
+    mode_coding: Literal["numbers", "bitmask"] = Field(
+        default="numbers",
+        description="mode values are numbers (modes says which) or Fieldbus bits",
+    )
+    modes: dict[ModeName, int] | None = Field(
+        default=None,
+        description="mode -> its number (numbers; default MAN 0, AUTO 1, CAS 2) or its bit "
+        "(bitmask; default Foundation Fieldbus: MAN 16, AUTO 8, CAS 4)",
+    )
+    loops: dict[str, LoopPlan] = Field(
+        default_factory=dict, description="loops whose nodes or mode differ from TAG.PARAM"
+    )
     tags: dict[str, str] = Field(default_factory=dict, description="logical tag -> NodeId")
     mvs: list[MvPlan] = Field(min_length=1)
     cvs: list[CvPlan] = Field(default_factory=list)
@@ -257,8 +304,12 @@ class Plan(_Strict):
         tags = [mv.tag for mv in self.mvs]
         if len(set(tags)) != len(tags):
             raise ValueError(f"an MV is listed twice: {tags}")
-        if len(set(self.modes.values())) != len(self.modes):
+        if self.modes is not None and len(set(self.modes.values())) != len(self.modes):
             raise ValueError(f"two modes share a number: {self.modes}")
+        loops = self.loop_map()
+        for mv in self.mvs:
+            if loops.loop(mv.tag).node(mv.write) is None:
+                raise ValueError(f"{mv.tag} has no {mv.write} node (loops.{mv.tag}.absent)")
         for mv in self.mvs:
             if mv.tag in self.required_modes and self.required_modes[mv.tag] != mv.mode:
                 raise ValueError(
@@ -298,13 +349,36 @@ class Plan(_Strict):
         """The NodeId string for a logical tag (``ns`` filled in by the client)."""
         return self.tags.get(logical, logical)
 
+    def loop_map(self) -> LoopMap:
+        """The loops' nodes and how their modes read."""
+        given: dict[str, int] = {str(k): v for k, v in (self.modes or {}).items()}
+        if self.mode_coding == "bitmask":  # every Fieldbus bit named, so IMAN shows as IMAN
+            values = {**FF_MODE_BITS, **given}
+        else:
+            values = given or dict(DEFAULT_MODE_NUMBERS)
+        loops = {
+            tag: Loop(tag, frozenset(LOOP_PARAMS) - set(lp.absent), lp.mode_target)
+            for tag, lp in self.loops.items()
+        }
+        return LoopMap(loops, ModeCoding(self.mode_coding, values))
+
+    def wanted_modes(self) -> dict[str, ModeName]:
+        """Each loop whose mode the test depends on, and the mode: the MVs' loops and the
+        plan's ``required_modes``."""
+        wanted: dict[str, ModeName] = {mv.tag: mv.mode for mv in self.mvs}
+        wanted.update(self.required_modes)
+        return wanted
+
     def recorded_tags(self) -> list[str]:
-        """Every tag recorded: MVs (and their loops' PV, SP, OP, MODE), CVs, DVs."""
+        """Every tag recorded: MVs (and their loops' PV, SP, OP, mode nodes), CVs, DVs,
+        and the OP and mode nodes of the loops in ``required_modes``."""
+        loops = self.loop_map()
         out: list[str] = []
         for mv in self.mvs:
-            out += [f"{mv.tag}.{p}" for p in ("PV", "SP", "OP", "MODE")]
+            out += loops.loop(mv.tag).recorded()
         out += [cv.tag for cv in self.cvs] + list(self.dvs)
-        out += [f"{t}.MODE" for t in self.required_modes]
+        for t in self.required_modes:  # its OP: what moves when a loop in AUTO holds its PV
+            out += loops.loop(t).recorded(("OP", "MODE"))
         return list(dict.fromkeys(out))
 
 

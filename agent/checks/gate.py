@@ -92,22 +92,23 @@ def _series(readings: list[Reading]) -> tuple[np.ndarray, np.ndarray, list[bool]
 def predicted_excursion(plan: Plan, cv: str) -> float:
     """How far the test is expected to move a CV from where it is, its units.
 
-    The PV of a loop whose SP is moved follows the SP: the amplitude. The PV of a loop
-    whose OP is moved, with a self-regulating prior: ``|gain| × amplitude`` (a PRBS or
-    GBN held long enough reaches it). Doublets on an integrating prior: their PV
-    margin. Any other CV: 0 (no model says how far it goes; its hard limits watch it).
+    The PV of a loop whose SP is moved follows the SP: the amplitude. The PV a prior
+    describes (``prior.pv``, default the MV's own loop's PV) when the OP is moved, with a
+    self-regulating prior: ``|gain| × amplitude`` (a PRBS or GBN held long enough reaches
+    it); with an integrating one, the doublets' PV margin. Several MVs add up. Any other
+    CV: 0 (no model says how far it goes; its hard limits watch it).
     """
     out = 0.0
     for mv in plan.mvs:
-        if cv != f"{mv.tag}.PV":
-            continue
         a = mv.signal.amplitude
-        if mv.write == "SP":
+        prior_pv = (mv.prior.pv if mv.prior else None) or f"{mv.tag}.PV"
+        if mv.write == "SP" and cv == f"{mv.tag}.PV":
             out += a
-        elif mv.prior is not None and mv.prior.type == "fopdt":
-            out += abs(mv.prior.gain) * a
-        elif mv.signal.pv_margin is not None:
-            out += mv.signal.pv_margin
+        elif mv.write == "OP" and cv == prior_pv and mv.prior is not None:
+            if mv.prior.type == "fopdt":
+                out += abs(mv.prior.gain) * a
+            elif mv.signal.pv_margin is not None:
+                out += mv.signal.pv_margin
     return out
 
 
@@ -154,24 +155,22 @@ async def run_gate(plan: Plan, dcs: DcsClient) -> GateReport:
         raise PlantRejectedError(plan.server.endpoint, "no source timestamps", "live read")
     end = max(stamps)
     start = end - timedelta(seconds=window)
-    names = {v: k for k, v in plan.modes.items()}
+    loops = plan.loop_map()
 
     # Modes, live: each tested loop in its MV's mode, and the loops the plan names.
-    wanted = {mv.tag: mv.mode for mv in plan.mvs}
-    wanted.update(plan.required_modes)
-    for tag, mode in wanted.items():
-        r = live[f"{tag}.MODE"]
-        have = names.get(int(r.value), f"{r.value:g}") if r.good else r.status
-        status = Status.PASS if r.good and int(r.value) == plan.modes[mode] else Status.FAIL
+    for tag, mode in plan.wanted_modes().items():
+        verdict = loops.judge(tag, mode, live)
+        status = Status.PASS if verdict.ok else Status.FAIL
+        shown = live[verdict.node].value if verdict.node in live else math.nan
         results.append(
             CheckResult(
                 "mode",
                 tag,
                 status,
-                r.value,
-                float(plan.modes[mode]),
+                shown,
+                float(loops.coding.values.get(mode, math.nan)),
                 "",
-                f"{tag} is in {have}"
+                f"{tag} is in {verdict.shown}"
                 + ("" if status is Status.PASS else f"; the plan needs {mode}"),
             )
         )
@@ -179,7 +178,8 @@ async def run_gate(plan: Plan, dcs: DcsClient) -> GateReport:
     c = plan.checks
     steady_settings = SteadyStateSettings(c.lambda1, c.lambda2, c.lambda3, c.r_steady, c.r_unsteady)
     loop_tags = {mv.tag for mv in plan.mvs}
-    analog = [t for t in tags if not t.endswith(".MODE")]
+    mode_nodes = {n for t in plan.wanted_modes() for n in loops.loop(t).mode_nodes}
+    analog = [t for t in tags if t not in mode_nodes]
     # Each tag's history is read once; the checks of a loop share its PV and SP.
     series = {tag: _series(await dcs.history(tag, start, end)) for tag in analog}
     for tag in analog:

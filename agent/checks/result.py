@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import enum
+import math
 from dataclasses import asdict, dataclass
 from typing import Any
 
@@ -51,4 +52,7 @@ class CheckResult:
         """Plain data for JSON."""
         out = asdict(self)
         out["status"] = self.status.value
+        for key in ("value", "threshold"):  # a bad reading's NaN is JSON's null, not a crash
+            if not math.isfinite(out[key]):
+                out[key] = None
         return out

@@ -25,6 +25,7 @@ from asyncua import ua
 from asyncua.ua import uaerrors
 
 from agent.dcs.client import DcsClient
+from agent.dcs.loops import LoopMap, ModeCheck
 from agent.errors import DcsError, PlantRejectedError, TransportError, WriteUnconfirmedError
 
 __all__ = ["WriteGateway"]
@@ -50,10 +51,13 @@ class WriteGateway:
     ----------
     client
         A connected client.
+    loops
+        The plan's loop map (its mode nodes and coding); default the convention.
     """
 
-    def __init__(self, client: DcsClient) -> None:
+    def __init__(self, client: DcsClient, loops: LoopMap | None = None) -> None:
         self._client = client
+        self._loops = loops or LoopMap()
         self._vtypes: dict[str, ua.VariantType] = {}
         self._decimals: dict[str, int | None] = {}
 
@@ -61,10 +65,12 @@ class WriteGateway:
         """The node's value now, NaN when its status is bad."""
         return (await self._client.read([node]))[node].value
 
-    async def mode(self, loop: str) -> int | None:
-        """The loop's mode number now (``None`` when it cannot be read good)."""
-        r = (await self._client.read([f"{loop}.MODE"]))[f"{loop}.MODE"]
-        return round(r.value) if r.good and math.isfinite(r.value) else None
+    async def mode(self, loop: str, want: str) -> ModeCheck:
+        """The loop's mode now (its actual and, where it has one, target mode node)
+        against ``want``, judged by the loop map."""
+        nodes = self._loops.loop(loop).mode_nodes
+        readings = await self._client.read(nodes) if nodes else {}
+        return self._loops.judge(loop, want, readings)
 
     async def _vtype(self, node: str) -> ua.VariantType:
         if node not in self._vtypes:

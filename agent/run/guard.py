@@ -31,6 +31,7 @@ from dataclasses import dataclass
 from datetime import UTC, datetime
 from typing import Protocol
 
+from agent.dcs.loops import ModeCheck
 from agent.errors import (
     BadQualityError,
     GuardRefusedError,
@@ -67,8 +68,8 @@ class Gateway(Protocol):
         """The node's value now (NaN when its status is bad)."""
         ...
 
-    async def mode(self, loop: str) -> int | None:
-        """The loop's mode number now (``None`` when it cannot be read good)."""
+    async def mode(self, loop: str, want: str) -> ModeCheck:
+        """The loop's mode now against ``want`` (the loop map's judgement)."""
         ...
 
     async def write(self, node: str, value: float) -> float:
@@ -424,12 +425,13 @@ class Guard:
             raise GuardRefusedError(
                 f"{node}: a move of {value - last:+g} exceeds the approved maximum {mv.max_move:g}"
             )
-        want_mode = self.plan.modes[mv.mode]
-        mode = await self._gw.mode(mv.tag)
-        if mode is None:
-            raise BadQualityError(f"{mv.tag}'s mode has no good value now: {node} not written")
-        if mode != want_mode:
-            raise self.foreign(node, f"{mv.tag} is in mode {mode}, not {mv.mode} ({want_mode})")
+        mode = await self._gw.mode(mv.tag, mv.mode)
+        if mode.ok is None:
+            raise BadQualityError(
+                f"{mv.tag}'s mode has no good value now ({mode.shown}): {node} not written"
+            )
+        if not mode.ok:
+            raise self.foreign(node, f"{mv.tag} is in {mode.shown}, not {mv.mode}")
         current = await self._gw.current(node)
         if not math.isfinite(current):
             # Bad quality is not a takeover; the run's monitor decides when to abort.

@@ -73,11 +73,10 @@ class Monitor:
     def __init__(self, plan: Plan, owns: Callable[[str, float], bool]) -> None:
         self.plan = plan
         self._owns = owns
-        self._modes = {tag: plan.modes[m] for tag, m in plan.required_modes.items()}
-        for mv in plan.mvs:
-            self._modes.setdefault(mv.tag, plan.modes[mv.mode])
+        self._loops = plan.loop_map()
+        self._modes = plan.wanted_modes()
         self._watched = [mv.node for mv in plan.mvs] + [cv.tag for cv in plan.cvs]
-        self._watched += [f"{t}.MODE" for t in self._modes]
+        self._watched += [n for t in self._modes for n in self._loops.loop(t).mode_nodes]
         self._bad_scans = 0
         self._lost_since: datetime | None = None
         self._frozen: dict[str, tuple[float, datetime]] = {}
@@ -115,14 +114,13 @@ class Monitor:
                     cv.tag,
                 )
         for tag, want in self._modes.items():
-            r = readings.get(f"{tag}.MODE")
-            if r is not None and r.good and round(r.value) != want:
-                name = {v: k for k, v in self.plan.modes.items()}.get(round(r.value), "?")
+            verdict = self._loops.judge(tag, want, readings)
+            if verdict.ok is False:  # None: not read good, counted with the bad scans
                 return Abort(
                     AbortCause.MODE_CHANGED,
-                    f"{tag} went to mode {round(r.value)} ({name}); the plan needs {want}: "
-                    "the operator has taken over",
-                    f"{tag}.MODE",
+                    f"{tag} went to {verdict.shown}; the plan needs {want}: the operator has "
+                    "taken over",
+                    verdict.node,
                 )
         for mv in self.plan.mvs:
             r = readings.get(mv.node)

@@ -213,7 +213,7 @@ async def _recover(
             journal.append(RecoveryEvent(facts.state, os.getpid(), clock.now()))
         except RecordError as exc:
             _log.error("recovery not journalled; going on", run=str(rd.path), reason=str(exc))
-        gw = WriteGateway(dcs)
+        gw = WriteGateway(dcs, plan.loop_map())
 
         def restarted() -> bool:  # the server's start time differs from the test's
             now, then = dcs.server_started, facts.server_started

@@ -314,7 +314,8 @@ async def _execute(
     journal = Journal(rd.journal)
     sm = StateMachine(journal, clock.now, listener=observer.state_changed if observer else None)
     restarts = Restarts(dcs)
-    guard = Guard(plan, WriteGateway(dcs), journal, now=clock.now, restarted=restarts)
+    gateway = WriteGateway(dcs, plan.loop_map())
+    guard = Guard(plan, gateway, journal, now=clock.now, restarted=restarts)
     abort: Abort | None = None
     failure: BaseException | None = None
     try:

@@ -25,10 +25,11 @@ import logging
 import math
 import socket
 from collections.abc import Awaitable, Callable
+from dataclasses import replace
 from datetime import datetime, timedelta
 from pathlib import Path
 from types import TracebackType
-from typing import Any, Self
+from typing import Any, Literal, Self
 
 from asyncua import Server, ua
 from asyncua.common.instantiate_util import instantiate
@@ -69,6 +70,8 @@ _OUTCOME_STATUS = {
     WriteOutcome.UNKNOWN: ua.StatusCodes.BadNodeIdUnknown,
 }
 
+#: The Fieldbus mode bits of the modes the plant's controllers have (the fieldbus layout).
+FIELDBUS_BITS: dict[Mode, int] = {Mode.MAN: 16, Mode.AUTO: 8, Mode.CAS: 4}
 _ADMIN = User(role=UserRole.Admin)  # the base class's default caller (server-side writes)
 _ACCESS_RO = ua.AccessLevel.CurrentRead.mask
 _ACCESS_HIST = ua.AccessLevel.HistoryRead.mask
@@ -148,6 +151,12 @@ class SimServer:
     float32
         Tags (``TIC-101.OP``) served as Float instead of Double, as many DCSs keep
         analog values: a client must write a Float, and reads 24-bit values.
+    layout
+        ``isa``: nodes ``TAG.PV``, ``TAG.MODE`` (a number). ``fieldbus`` (DeltaV style):
+        ``TAG/PV.CV``, ``TAG/OUT.CV``, ``TAG/MODE.ACTUAL`` and ``TAG/MODE.TARGET`` as
+        Fieldbus bits (see :meth:`served_name`).
+    omit
+        Plant tags not served at all (``PIC-301.SP``): a DCS whose loop has no such node.
     """
 
     def __init__(
@@ -162,6 +171,8 @@ class SimServer:
         users: dict[str, SecretStr] | None = None,
         pki_dir: Path | None = None,
         float32: frozenset[str] | set[str] = frozenset(),
+        layout: Literal["isa", "fieldbus"] = "isa",
+        omit: frozenset[str] | set[str] = frozenset(),
     ) -> None:
         if not (math.isfinite(speed) and speed > 0.0):
             raise SimulationError(f"speed must be > 0, got {speed!r}")
@@ -183,6 +194,12 @@ class SimServer:
         if unknown:
             raise SimulationError(f"only analog tags can be served as Float: {sorted(unknown)}")
         self._float32 = frozenset(float32)
+        self.layout = layout
+        unknown = set(omit) - set(plant.tags)
+        if unknown:
+            raise SimulationError(f"cannot omit tags the plant does not have: {sorted(unknown)}")
+        self._omit = frozenset(omit)
+        self._targets: dict[ua.NodeId, str] = {}  # fieldbus: target mode node -> its loop's MODE
         self._server = Server(user_manager=PasswordUserManager(self._users, allow_insecure))
         self._ns = 0
         self._nodes: dict[str, ua.NodeId] = {}
@@ -243,7 +260,11 @@ class SimServer:
         iserver.history_manager.set_storage(
             PlantHistoryStorage(
                 self.plant.historian,
-                {self._nodes[n]: n for n, i in self.plant.tags.items() if i.historised},
+                {
+                    self._nodes[n]: n
+                    for n, i in self.plant.tags.items()
+                    if i.historised and n in self._nodes
+                },
                 self.plant.start,
             )
         )
@@ -373,13 +394,30 @@ class SimServer:
         ha_type = srv.get_node(ua.NodeId(ua.ObjectIds.HistoricalDataConfigurationType))
         tag_objects: dict[str, Node] = {}
         for name, info in self.plant.tags.items():
+            if name in self._omit:
+                continue
             tag, param = name.rsplit(".", 1)
             if tag not in tag_objects:
                 tag_objects[tag] = await objects.add_object(
                     ua.NodeId(tag, self._ns), ua.QualifiedName(tag, self._ns)
                 )
             parent = tag_objects[tag]
-            nodeid = ua.NodeId(name, self._ns)
+            served = self.served_name(name)
+            nodeid = ua.NodeId(served, self._ns)
+            param = served.rsplit("/", 1)[-1] if "/" in served else param
+            if info.kind is TagKind.MODE and self.layout == "fieldbus":
+                # Target (what the operator asks, writable) and actual (what the block
+                # does, read only), each a Fieldbus bit; this plant's blocks never shed.
+                target = await parent.add_variable(
+                    ua.NodeId(f"{tag}/MODE.TARGET", self._ns),
+                    ua.QualifiedName("MODE.TARGET", self._ns),
+                    0,
+                    ua.VariantType.Int32,
+                )
+                await target.set_writable(info.writable)
+                self._targets[target.nodeid] = name
+                self._by_node[target.nodeid] = info
+                info = replace(info, writable=False)
             if info.kind is TagKind.ANALOG:
                 assert info.eu_range is not None  # analog tags always have a range
                 var = (
@@ -407,12 +445,13 @@ class SimServer:
                 var = await parent.add_variable(
                     nodeid, ua.QualifiedName(param, self._ns), 0, ua.VariantType.Int32
                 )
-                await var.add_property(
-                    ua.NodeId(f"{name}.EnumStrings", self._ns),
-                    ua.QualifiedName("EnumStrings", 0),
-                    [ua.LocalizedText(m.name) for m in Mode],
-                    ua.VariantType.LocalizedText,
-                )
+                if self.layout == "isa":  # a Fieldbus mode is a bitmask, not an enumeration
+                    await var.add_property(
+                        ua.NodeId(f"{name}.EnumStrings", self._ns),
+                        ua.QualifiedName("EnumStrings", 0),
+                        [ua.LocalizedText(m.name) for m in Mode],
+                        ua.VariantType.LocalizedText,
+                    )
             elif info.kind is TagKind.COUNTER:
                 var = await parent.add_variable(
                     nodeid, ua.QualifiedName(param, self._ns), 0, ua.VariantType.Int32
@@ -445,6 +484,16 @@ class SimServer:
             self._nodes[name] = nodeid
             self._by_node[nodeid] = info
         await self._build_simulation(objects)
+
+    def served_name(self, name: str) -> str:
+        """The NodeId string a plant tag is served under: ``TAG.PARAM`` (ISA), or in the
+        Fieldbus layout ``TAG/PV.CV``, ``TAG/SP.CV``, ``TAG/OUT.CV``, ``TAG/MODE.ACTUAL``
+        (and ``TAG/MODE.TARGET``), ``TAG/KC.CV`` ... (the watchdog stays as it is)."""
+        tag, param = name.rsplit(".", 1)
+        if self.layout == "isa" or tag == "WATCHDOG":
+            return name
+        fieldbus = {"OP": "OUT.CV", "MODE": "MODE.ACTUAL"}
+        return f"{tag}/{fieldbus.get(param, f'{param}.CV')}"
 
     async def _add_units(self, var: Node, name: str, units: str) -> None:
         await var.add_property(
@@ -588,6 +637,8 @@ class SimServer:
                 ServerTimestamp=when,
             )
         value = self.plant.value(name)
+        if info.kind is TagKind.MODE and self.layout == "fieldbus":
+            value = float(FIELDBUS_BITS[Mode(round(value))])
         vtype = _variant_type(info, self._float32)
         variant = ua.Variant(int(value) if vtype is ua.VariantType.Int32 else value, vtype)
         return ua.DataValue(
@@ -606,6 +657,8 @@ class SimServer:
         srv = self._server
         for name, nodeid in self._nodes.items():
             await srv.write_attribute_value(nodeid, self._datavalue(name, when))
+        for nodeid, name in self._targets.items():
+            await srv.write_attribute_value(nodeid, self._datavalue(name, when))
         if self._simtime is not None and self._simseconds is not None:
             await srv.write_attribute_value(
                 self._simtime, ua.DataValue(ua.Variant(self.plant.now, ua.VariantType.DateTime))
@@ -615,6 +668,9 @@ class SimServer:
             )
 
     async def _write_from_client(self, info: TagInfo, value: float) -> ua.StatusCode:
+        if info.kind is TagKind.MODE and self.layout == "fieldbus":
+            modes = {float(bit): float(mode) for mode, bit in FIELDBUS_BITS.items()}
+            value = modes.get(value, -1.0)  # a bit this plant's blocks do not have: refused
         async with self._lock:
             outcome = self.plant.write(info.name, value)
             if outcome is WriteOutcome.OK:

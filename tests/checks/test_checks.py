@@ -179,3 +179,12 @@ def test_white_noise_is_not_an_oscillation(seed: int) -> None:
     """Noise whose autocorrelation crosses zero every sample or two is not a cycle."""
     noise = np.random.default_rng(seed).normal(0.0, 0.25, 900)
     assert oscillation("TIC-101.PV", noise, 1.0).status is Status.PASS
+
+
+def test_a_check_on_a_bad_value_is_still_json() -> None:
+    """A check of a tag with no good value (NaN) writes null, not invalid JSON."""
+    import json
+
+    result = room_to_move("TIC-101.OP", float("nan"), 30.0, 70.0, 5.0)
+    assert result.status is Status.FAIL
+    assert json.loads(json.dumps(result.to_dict(), allow_nan=False))["value"] is None

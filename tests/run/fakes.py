@@ -5,9 +5,17 @@ from __future__ import annotations
 from datetime import UTC, datetime
 from typing import Any
 
+from agent.dcs.client import Reading
+from agent.dcs.loops import LoopMap, ModeCheck
 from agent.plan import Plan, parse_plan
 
 T0 = datetime(2026, 1, 5, 6, 0, tzinfo=UTC)
+
+
+def mode_check(loop: str, want: str, number: float | None) -> ModeCheck:
+    """The loop map's verdict on a one-node mode showing ``number`` (``None``: read bad)."""
+    reading = None if number is None else Reading(float(number), "Good", True, None)
+    return LoopMap().judge_values(loop, want, reading)
 
 
 class FakeGateway:
@@ -23,8 +31,8 @@ class FakeGateway:
             return self.heartbeats[-1] if self.heartbeats else 0.0
         return self.value
 
-    async def mode(self, loop: str) -> int | None:
-        return self.mode_number
+    async def mode(self, loop: str, want: str) -> ModeCheck:
+        return mode_check(loop, want, self.mode_number)
 
     async def write(self, node: str, value: float) -> float:
         if node == "WATCHDOG.COUNT":

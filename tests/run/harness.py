@@ -105,9 +105,11 @@ def closed_loop_plant(settle_s: float = 3600.0) -> Plant:
 
 
 @asynccontextmanager
-async def rig(plant: Plant, **serve: Any) -> AsyncIterator[Rig]:
-    """Serve ``plant`` in lockstep and connect a client; all under timeouts. ``serve``
-    goes to the :class:`SimServer` (``float32=...``)."""
+async def rig(
+    plant: Plant, *, node_ids: dict[str, str] | None = None, **serve: Any
+) -> AsyncIterator[Rig]:
+    """Serve ``plant`` in lockstep and connect a client (with the tag map ``node_ids``);
+    all under timeouts. ``serve`` goes to the :class:`SimServer` (``float32=...``)."""
     server = SimServer(plant, port=free_port(), lockstep=True, allow_insecure=True, **serve)
     async with asyncio.timeout(SERVER_TIMEOUT):
         await server.start()
@@ -125,7 +127,14 @@ async def rig(plant: Plant, **serve: Any) -> AsyncIterator[Rig]:
             await r.server.advance(target - r.plant.t_s)
         return r.plant.now
 
-    dcs = DcsClient(server.endpoint, "urn:stepagent:sim", policy="None", mode="None", timeout_s=5)
+    dcs = DcsClient(
+        server.endpoint,
+        "urn:stepagent:sim",
+        policy="None",
+        mode="None",
+        timeout_s=5,
+        node_ids=node_ids,
+    )
     try:
         async with asyncio.timeout(SERVER_TIMEOUT):
             await dcs.connect()

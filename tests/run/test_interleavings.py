@@ -23,6 +23,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from agent.dcs.loops import ModeCheck
 from agent.errors import LeaseError, StepAgentError, TransportError, WriteUnconfirmedError
 from agent.plan import Plan
 from agent.run import Guard, Journal, LeaseTable, ReturnStatus
@@ -30,7 +31,7 @@ from agent.run.recovery import journal_facts
 from agent.run.returning import return_mvs
 from agent.run.runner import lease_keys
 
-from .fakes import FakeClock, one_mv_plan
+from .fakes import FakeClock, mode_check, one_mv_plan
 
 V0 = 50.0  # the OP's true initial value, %
 FAULTS = ("ok", "lost_applied", "lost_unapplied", "not_sent")
@@ -54,8 +55,8 @@ class Dcs:
     async def current(self, node: str) -> float:
         return self.plant.value
 
-    async def mode(self, loop: str) -> int:
-        return self.plant.mode
+    async def mode(self, loop: str, want: str) -> ModeCheck:
+        return mode_check(loop, want, self.plant.mode)
 
     async def precision(self, node: str, value: float) -> float:
         return 1e-9 * max(abs(value), 1.0)

@@ -8,11 +8,12 @@ from pathlib import Path
 
 import pytest
 
+from agent.dcs.loops import ModeCheck
 from agent.errors import OperatorTookOverError, WriteUnconfirmedError
 from agent.run import Guard, Journal, ReturnStatus, WatchdogFate
 from agent.run.returning import return_and_release, return_mvs
 
-from .fakes import FakeClock, FakeGateway, one_mv_plan
+from .fakes import FakeClock, FakeGateway, mode_check, one_mv_plan
 
 pytestmark = pytest.mark.asyncio
 HB = {"heartbeat": {"node": "WATCHDOG.COUNT", "interval_s": 10.0}}
@@ -25,11 +26,11 @@ class BadMode(FakeGateway):
         super().__init__(value)
         self.bad = bad
 
-    async def mode(self, loop: str) -> int | None:
+    async def mode(self, loop: str, want: str) -> ModeCheck:
         if self.bad > 0:
             self.bad -= 1
-            return None
-        return self.mode_number
+            return mode_check(loop, want, None)
+        return mode_check(loop, want, self.mode_number)
 
 
 async def test_a_bad_mode_read_is_not_a_takeover(tmp_path: Path) -> None:
