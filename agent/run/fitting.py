@@ -1,7 +1,9 @@
 """At the end of a test: each CV fitted against the moved MVs, and the exports written.
 
 The model is always PV against OP: in a closed-loop test (SP moved) the loop's recorded OP
-is the input, never the SP. The records are the longest stretch of the run with every
+is the input, never the SP. A loop the test keeps in AUTO (``required_modes``) has its OP
+fitted too (what an MPC needs of it); its PV's model is marked ungraded, its steady-state
+gain expected 0. The records are the longest stretch of the run with every
 needed value good (gaps and bad quality are not interpolated).
 """
 
@@ -16,8 +18,10 @@ from agent.errors import DataFileError
 from agent.export import models_document, summary_text, write_report, write_step_responses
 from agent.identify import FitResult, IdentificationError, fit
 from agent.identify.models import ModelType
+from agent.plan import Plan
 from agent.run.recorder import Recorder
 from agent.run.rundir import RunDir
+from agent.run.runstate import RunState
 
 __all__ = ["fit_run"]
 
@@ -33,6 +37,30 @@ def _longest_good(df: pd.DataFrame, columns: list[str]) -> pd.DataFrame:
                 best, best_len = (start, i), i - start
             start = None
     return df.iloc[best[0] : best[1]].reset_index(drop=True)
+
+
+def _controlled(plan: Plan) -> dict[str, str]:
+    """``{PV: loop}`` of the loops the test keeps in AUTO or CAS (not an MV's own loop):
+    their PVs are held at SP by integral action."""
+    own = {mv.tag for mv in plan.mvs}
+    return {
+        f"{tag}.PV": tag
+        for tag, mode in plan.required_modes.items()
+        if mode in ("AUTO", "CAS") and tag not in own
+    }
+
+
+def _mark_controlled(model: dict[str, Any], loop: str, mode: str) -> None:
+    """A controlled PV's model is not graded: its steady-state gain is 0 by design, and a
+    non-zero fitted one is the loop's transient, not a process gain."""
+    model["expected_gain"] = 0.0
+    model["grade"] = "-"
+    model["warnings"] = [
+        *model["warnings"],
+        f"controlled-pv: {loop} is in {mode}: its controller holds {model['pv']} at SP, so "
+        f"its steady-state gain is 0 and this model only describes the transient; the "
+        f"model of {loop} an MPC needs is {loop}.OP against {model['mv']} (fitted beside it)",
+    ]
 
 
 def fit_run(rd: RunDir, model: ModelType | str = "auto") -> dict[str, Any]:
@@ -66,12 +94,20 @@ def fit_run(rd: RunDir, model: ModelType | str = "auto") -> dict[str, Any]:
     if not moved:
         raise DataFileError(str(rd.data), "", inputs, "no MV moved during the recorded test")
     cvs = [cv.tag for cv in plan.cvs if cv.tag in df]
-    good = _longest_good(df, moved + cvs)
+    controlled = {pv: loop for pv, loop in _controlled(plan).items() if pv in cvs}
+    # A CV held at SP by a loop in AUTO: its OP is what moves, the model an MPC needs of
+    # it (the PV's steady-state gain is 0). Fitted beside the CV.
+    outputs = cvs + [
+        op for op in (f"{t}.OP" for t in controlled.values()) if op in df and op not in cvs
+    ]
+    good = _longest_good(df, moved + outputs)
     if len(good) < 20:
         raise DataFileError(str(rd.data), "", len(good), "too few good consecutive samples to fit")
-    ranges = {t: tuple(meta[t]["eu_range"]) for t in moved + cvs if meta.get(t, {}).get("eu_range")}
+    ranges = {
+        t: tuple(meta[t]["eu_range"]) for t in moved + outputs if meta.get(t, {}).get("eu_range")
+    }
     results: list[FitResult] = []
-    for cv in cvs:
+    for cv in outputs:
         try:
             results.append(
                 fit(
@@ -86,6 +122,9 @@ def fit_run(rd: RunDir, model: ModelType | str = "auto") -> dict[str, Any]:
         except IdentificationError as exc:
             raise DataFileError(str(rd.data), "", cv, str(exc)) from None
     t_s = (good["time"] - good["time"].iloc[0]).dt.total_seconds().to_numpy()
+    state = rd.state()  # fitted as the run completes (FITTING, then DONE), or refitted later
+    if state is RunState.FITTING:
+        state = RunState.DONE
     run = {
         "id": rd.path.name,
         "plan": plan.name,
@@ -94,15 +133,20 @@ def fit_run(rd: RunDir, model: ModelType | str = "auto") -> dict[str, Any]:
         "end": good["time"].iloc[-1].isoformat(),
         "samples": len(good),
         "inputs": moved,
+        "state": state.value if state is not None else None,
     }
     doc = models_document(run, results)
+    for m in doc["models"]:
+        loop = controlled.get(m["pv"])
+        if loop is not None:
+            _mark_controlled(m, loop, plan.required_modes[loop])
     rd.write_json("models.json", doc)
     write_step_responses(rd.path / "step_responses.csv", results, plan.scan_s)
     write_report(
         rd.path / "report.png",
         results,
         t_s,
-        {cv: good[cv].to_numpy(dtype=float) for cv in cvs},
+        {cv: good[cv].to_numpy(dtype=float) for cv in outputs},
         {mv: good[mv].to_numpy(dtype=float) for mv in moved},
         f"{plan.name} — {rd.path.name}",
     )

@@ -26,9 +26,9 @@ mvs:
     min_hold_s: 60.0
     signal: {kind: prbs, amplitude: 5.0}
     # The slowest response the damper drives (TIC-101.PV, through the firebox), not its
-    # own loop's fast O2: it times the PRBS. The design's "PV excursion" for AIC-103.PV
-    # is therefore pessimistic (it applies this gain to the O2).
-    prior: {gain: -0.4, deadtime_s: 270.0, lag_s: 190.0, noise_sd: 0.25}
+    # own loop's fast O2: it times the PRBS, and the gate adds its excursion to
+    # TIC-101.PV's (not to the O2's).
+    prior: {gain: -0.4, deadtime_s: 270.0, lag_s: 190.0, noise_sd: 0.25, pv: TIC-101.PV}
 cvs:
   - {tag: TIC-101.PV, low: 320.0, high: 380.0}
   - {tag: AIC-103.PV, low: 1.5, high: 6.0}

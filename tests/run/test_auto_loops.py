@@ -1,0 +1,45 @@
+"""A loop the test keeps in AUTO: its OP is recorded and fitted (what an MPC needs), and
+its PV's model says its steady-state gain is 0 instead of being graded."""
+
+from __future__ import annotations
+
+import asyncio
+import json
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from agent.run import RunState
+
+from .harness import open_loop_plant, rig
+
+pytestmark = [pytest.mark.asyncio, pytest.mark.integration]
+
+
+def _model(doc: dict[str, Any], pv: str) -> dict[str, Any]:
+    found: dict[str, Any] = next(m for m in doc["models"] if m["pv"] == pv)
+    return found
+
+
+async def test_the_op_of_a_loop_in_auto_is_fitted_and_its_pv_not_graded(tmp_path: Path) -> None:
+    """Open loop on TIC-101.OP with AIC-103 (O2 trim) in AUTO, as shipped: AIC-103.OP
+    against TIC-101.OP has the true gain +1 %/% (0.1 t/h fuel per %, 0.8 % O2 per t/h,
+    0.08 % O2 per % air); AIC-103.PV's model expects gain 0 and carries no grade."""
+    plant = open_loop_plant()
+    async with asyncio.timeout(180), rig(plant) as r:
+        plan = r.plan("heater_tic101_open_loop.yaml")
+        assert "AIC-103.OP" in plan.recorded_tags()
+        out = await r.execute(plan, tmp_path)
+    assert out.state is RunState.DONE, out.reason
+    doc = json.loads((out.run_dir.path / "models.json").read_text())
+    assert doc["run"]["state"] == "DONE"
+    op = _model(doc, "AIC-103.OP")
+    assert op["mv"] == "TIC-101.OP"
+    assert op["gain"] == pytest.approx(1.0, rel=0.10)
+    assert op["grade"] in ("A", "B")
+    pv = _model(doc, "AIC-103.PV")
+    assert pv["expected_gain"] == 0.0
+    assert pv["grade"] == "-"
+    assert any(w.startswith("controlled-pv: AIC-103 is in AUTO") for w in pv["warnings"])
+    assert _model(doc, "TIC-101.PV")["grade"] != "-"
