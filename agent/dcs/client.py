@@ -20,8 +20,9 @@ only when the plan says so.
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import math
-from collections.abc import Awaitable, Callable, Sequence
+from collections.abc import Awaitable, Callable, Iterator, Sequence
 from dataclasses import dataclass
 from datetime import UTC, datetime
 from pathlib import Path
@@ -43,7 +44,10 @@ from agent.dcs.pki import (
 from agent.errors import PlantRejectedError, TransportError
 from agent.logs import get_logger
 
-__all__ = ["CompressionInfo", "DcsClient", "Reading", "TagMeta"]
+__all__ = ["TRANSPORT_FAILURES", "CompressionInfo", "DcsClient", "Reading", "TagMeta"]
+
+#: What the network (and asyncio's timeouts) raise when a call is not answered.
+TRANSPORT_FAILURES: tuple[type[BaseException], ...] = (OSError, TimeoutError, ConnectionError)
 
 _log = get_logger(__name__)
 _POLICIES = {
@@ -210,7 +214,7 @@ class DcsClient:
             raise TransportError(f"{self.endpoint}: session refused ({exc})") from None
         except uaerrors.UaError as exc:  # e.g. another certificate in CreateSession
             raise TransportError(f"{self.endpoint}: session refused ({exc})") from None
-        except (OSError, TimeoutError, ConnectionError) as exc:
+        except TRANSPORT_FAILURES as exc:
             raise TransportError(
                 f"{self.endpoint}: cannot connect ({exc or 'timed out'})"
             ) from None
@@ -255,7 +259,7 @@ class DcsClient:
             try:
                 async with asyncio.timeout(self._timeout):
                     await client.disconnect()
-            except (OSError, TimeoutError, ConnectionError, uaerrors.UaError) as exc:
+            except (*TRANSPORT_FAILURES, uaerrors.UaError) as exc:
                 _log.info("disconnect did not complete", reason=str(exc))
 
     async def reconnect(
@@ -307,7 +311,7 @@ class DcsClient:
         try:
             async with asyncio.timeout(self._timeout * 2):
                 endpoints = await probe.connect_and_get_server_endpoints()
-        except (OSError, TimeoutError, ConnectionError, uaerrors.UaError) as exc:
+        except (*TRANSPORT_FAILURES, uaerrors.UaError) as exc:
             raise TransportError(
                 f"{self.endpoint}: cannot connect ({exc or 'timed out'})"
             ) from None
@@ -366,6 +370,36 @@ class DcsClient:
             return ua.NodeId.from_string(given)
         return ua.NodeId(given or tag, self._ns)
 
+    @contextlib.contextmanager
+    def translated(self, what: str, node: str = "") -> Iterator[None]:
+        """asyncua's and the network's failures of one service call, as the project's
+        (one table, as httpx's ``map_httpcore_exceptions``):
+
+        ========================================== ==========================================
+        lower layer                                project
+        ========================================== ==========================================
+        ``UaStatusCodeError`` (a typed Bad status) :class:`PlantRejectedError` (node, status,
+                                                   what): the server answered, and refused
+        ``OSError``, ``TimeoutError``,             :class:`TransportError` ("endpoint: what
+        ``ConnectionError``                        failed (reason)"), and the connection is
+                                                   marked lost
+        ========================================== ==========================================
+
+        Parameters
+        ----------
+        what
+            The call, in words (``read``, ``history read``).
+        node
+            What it was about, for a refusal (default the endpoint).
+        """
+        try:
+            yield
+        except uaerrors.UaStatusCodeError as exc:
+            raise PlantRejectedError(node or self.endpoint, type(exc).__name__, what) from None
+        except TRANSPORT_FAILURES as exc:
+            self.lost.set()
+            raise TransportError(f"{self.endpoint}: {what} failed ({exc or 'timed out'})") from None
+
     def _require(self) -> Client:
         if self._client is None:
             raise TransportError(f"{self.endpoint}: not connected")
@@ -384,16 +418,9 @@ class DcsClient:
                 rv.NodeId = nid
                 rv.AttributeId = attr
                 params.NodesToRead.append(rv)
-            try:
+            with self.translated("read", str(nodes[start])):
                 async with asyncio.timeout(self._timeout):
                     out.extend(await client.uaclient.read(params))
-            except (OSError, TimeoutError, ConnectionError) as exc:
-                self.lost.set()
-                raise TransportError(
-                    f"{self.endpoint}: read failed ({exc or 'timed out'})"
-                ) from None
-            except uaerrors.UaStatusCodeError as exc:
-                raise PlantRejectedError(str(nodes[start]), type(exc).__name__, "read") from None
         return out
 
     async def read(self, tags: Sequence[str]) -> dict[str, Reading]:
@@ -418,15 +445,13 @@ class DcsClient:
         client = self._require()
         node = client.get_node(self.node(tag))
         try:
-            async with asyncio.timeout(self._timeout):
-                return await (await node.get_child(path)).read_value()
-        except uaerrors.UaError:
+            with self.translated(f"{tag} {'/'.join(path)} read", tag):
+                async with asyncio.timeout(self._timeout):
+                    return await (await node.get_child(path)).read_value()
+        except PlantRejectedError:
             return None  # BadNoMatch and kin: the server does not have it
-        except (OSError, TimeoutError, ConnectionError) as exc:
-            self.lost.set()
-            raise TransportError(
-                f"{self.endpoint}: {tag} {'/'.join(path)} not read ({exc or 'timed out'})"
-            ) from None
+        except uaerrors.UaError:
+            return None  # an untyped asyncua error of the same kind
 
     async def meta(self, tag: str) -> TagMeta:
         """EURange and engineering units of an analog tag, read once and remembered.
@@ -457,16 +482,9 @@ class DcsClient:
         """
         client = self._require()
         node = client.get_node(self.node(tag))
-        try:
+        with self.translated("history read", tag):
             async with asyncio.timeout(self._timeout * 6):
                 values = await node.read_raw_history(start, end)
-        except uaerrors.UaStatusCodeError as exc:
-            raise PlantRejectedError(tag, type(exc).__name__, "history read") from None
-        except (OSError, TimeoutError, ConnectionError) as exc:
-            self.lost.set()
-            raise TransportError(
-                f"{self.endpoint}: history read failed ({exc or 'timed out'})"
-            ) from None
         return [_reading(dv) for dv in values]
 
     async def compression(self, tag: str) -> CompressionInfo:

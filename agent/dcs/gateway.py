@@ -24,7 +24,7 @@ import numpy as np
 from asyncua import ua
 from asyncua.ua import uaerrors
 
-from agent.dcs.client import DcsClient
+from agent.dcs.client import TRANSPORT_FAILURES, DcsClient
 from agent.dcs.loops import LoopMap, ModeCheck
 from agent.errors import DcsError, PlantRejectedError, TransportError, WriteUnconfirmedError
 
@@ -95,7 +95,7 @@ class WriteGateway:
                     decimals = int(raw)
             except (uaerrors.UaError, TypeError, ValueError):
                 decimals = None  # no such property: the DataType alone decides
-            except (OSError, TimeoutError, ConnectionError) as exc:
+            except TRANSPORT_FAILURES as exc:
                 self._client.lost.set()
                 raise TransportError(
                     f"{node}: ValuePrecision not read ({exc or 'timed out'})"
@@ -156,7 +156,7 @@ class WriteGateway:
             raise WriteUnconfirmedError(
                 node, value, math.nan, f"sent, answered {type(exc).__name__}"
             ) from None
-        except (OSError, TimeoutError, ConnectionError) as exc:
+        except TRANSPORT_FAILURES as exc:
             self._client.lost.set()
             raise WriteUnconfirmedError(
                 node, value, math.nan, f"sent, no reply: {exc or 'timed out'}"

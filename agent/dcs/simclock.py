@@ -15,7 +15,6 @@ from dataclasses import dataclass
 from datetime import UTC, datetime
 
 from asyncua import ua
-from asyncua.ua import uaerrors
 
 from agent.dcs.client import DcsClient
 from agent.errors import PlantRejectedError, TransportError
@@ -46,17 +45,12 @@ RECONNECT_ATTEMPTS = 6  # reconnects before an advance gives up (1 + 2 + ... + 3
 
 async def _advance_once(dcs: DcsClient, seconds: float) -> datetime:
     client = dcs._require()
-    try:
+    with dcs.translated("Simulation.Advance", "Simulation.Advance"):
         async with asyncio.timeout(dcs._timeout):
             await client.get_node(ua.NodeId("Simulation", dcs._ns)).call_method(
                 ua.NodeId("Simulation.Advance", dcs._ns),
                 ua.Variant(seconds, ua.VariantType.Double),
             )
-    except uaerrors.UaStatusCodeError as exc:
-        raise PlantRejectedError("Simulation.Advance", type(exc).__name__, "advance") from None
-    except (OSError, TimeoutError, ConnectionError) as exc:
-        dcs.lost.set()
-        raise TransportError(f"Simulation.Advance failed ({exc or 'timed out'})") from None
     return await simulation_time(dcs)
 
 
