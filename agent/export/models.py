@@ -6,8 +6,12 @@ Layout (``stepagent.models/1``)::
      "run": {"id": ..., "plan": ..., "scan_s": ..., "start": ..., "end": ..., "state": ...},
      "models": [{"pv": ..., "mv": ..., "type": "fopdt" | "integrating" | "sopdt",
                  "gain": ..., "gain_fraction": ..., "deadtime_s": ..., "lag_s": ...,
-                 "ci95": {"gain": [lo, hi], ...}, "grade": "A".."D", "warnings": [...],
+                 "ci95": {"gain": [lo, hi], ...}, "grade": "A".."D" | "-", "warnings": [...],
                  ...}]}
+
+A run's models also carry ``units``, ``settling_time_s``, ``coefficients``,
+``conditions`` and ``operating_point`` (added by :func:`agent.run.fitting.fit_run`, which
+knows the plan and the data), and a controlled PV ``expected_gain``.
 
 Gains are in engineering units (PV units per MV unit; integrating: per second);
 ``gain_fraction`` is dimensionless (fraction of PV range per fraction of MV range, from

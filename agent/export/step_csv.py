@@ -2,7 +2,9 @@
 
 One row per coefficient interval: ``time_s``, then one column ``<PV>/<MV>`` per model with
 the PV's response to a unit step in the MV (PV units per MV unit), from one interval
-after the step to the longest settling time of the models.
+after the step to *that model's* settling time (its own coefficient count, as
+``models.json`` gives it; the column is empty below it). The table is as long as the
+slowest model.
 """
 
 from __future__ import annotations
@@ -29,10 +31,7 @@ def write_step_responses(path: Path, results: Sequence[FitResult], interval_s: f
         Coefficient interval, s (usually the scan, or the MPC's sample time).
     """
     paths = [(r.pv, p) for r in results for p in r.paths]
-    horizon = max((p.model.settling_time_s() for _, p in paths), default=interval_s)
-    columns = {
-        f"{pv}/{p.mv}": p.model.step_response(interval_s, horizon).coefficients for pv, p in paths
-    }
+    columns = {f"{pv}/{p.mv}": p.model.step_response(interval_s).coefficients for pv, p in paths}
     n = max((len(c) for c in columns.values()), default=0)
     tmp = path.with_suffix(".csv.tmp")
     with tmp.open("w", encoding="utf-8", newline="") as fh:

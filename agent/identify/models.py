@@ -8,7 +8,7 @@ integrating process PV units per second per MV unit).
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from typing import Any, Literal
 
 import numpy as np
@@ -74,7 +74,9 @@ class ProcessModel:
             return [k], [self.lag_s, 1.0]
         if self.type == "sopdt":
             t1, t2 = self.lag_s, self.lag2_s
-            return [k * self.lead_s, k], [t1 * t2, t1 + t2, 1.0]
+            # No lead: no leading zero in the numerator (scipy calls it badly conditioned).
+            num = [k * self.lead_s, k] if self.lead_s else [k]
+            return num, [t1 * t2, t1 + t2, 1.0]
         return [k], [self.lag_s, 1.0, 0.0] if self.lag_s > 0 else [1.0, 0.0]
 
     def sampled(self, ts: float) -> SampledLti:
@@ -98,10 +100,29 @@ class ProcessModel:
         """``(b, a)`` in powers of ``z^-1``, deadtime included (``lfilter`` form)."""
         return self.sampled(ts).transfer_function()
 
-    def settling_time_s(self) -> float:
-        """Time to settle within 1 % of the gain (integrating: θ + 5τ)."""
+    def settling_time_s(self, tolerance: float = 0.01) -> float:
+        """Time from a step until the response stays within ``tolerance`` of the gain, s
+        (integrating: θ + 5τ, the ramp's lag settled).
+
+        Found on the response itself, not from a rule: a lead moves the response's size
+        (an overshoot, an inverse start), not how fast its slowest lag dies away, so a
+        large lead no longer stretches the horizon by its own length (a spurious 6,073 s
+        lead made one step-response table 1,100 rows long).
+        """
         taus = [t for t in (self.lag_s, self.lag2_s) if t > 0]
-        return self.deadtime_s + 5.0 * sum(taus) + abs(self.lead_s) if taus else self.deadtime_s
+        if self.type == "integrating" or not taus:
+            return self.deadtime_s + 5.0 * sum(taus)
+        if self.gain == 0.0:
+            return self.deadtime_s + 5.0 * sum(taus)
+        slow = max(taus)
+        dt = max(min(taus) / 20.0, slow / 2000.0)
+        n = math.ceil(30.0 * slow / dt)
+        lagged = replace(self, deadtime_s=0.0)
+        y = lagged.simulate(np.ones(n + 1), dt)[1:]
+        outside = np.nonzero(np.abs(y - self.gain) > tolerance * abs(self.gain))[0]
+        # y[i] is the response at (i + 1)·dt: inside from the sample after the last outside.
+        settled = (int(outside[-1]) + 2) * dt if outside.size else 0.0
+        return self.deadtime_s + settled
 
     def step_response(self, interval_s: float, horizon_s: float | None = None) -> StepResponse:
         """Unit-step response coefficients up to settling (or ``horizon_s``).

@@ -16,7 +16,7 @@ import pandas as pd
 
 from agent.errors import DataFileError
 from agent.export import models_document, summary_text, write_report, write_step_responses
-from agent.identify import FitResult, IdentificationError, fit
+from agent.identify import FitResult, IdentificationError, PathResult, fit
 from agent.identify.models import ModelType
 from agent.plan import Plan
 from agent.run.recorder import Recorder
@@ -61,6 +61,32 @@ def _mark_controlled(model: dict[str, Any], loop: str, mode: str) -> None:
         f"its steady-state gain is 0 and this model only describes the transient; the "
         f"model of {loop} an MPC needs is {loop}.OP against {model['mv']} (fitted beside it)",
     ]
+
+
+def _add_context(
+    model: dict[str, Any],
+    path: PathResult,
+    plan: Plan,
+    meta: dict[str, Any],
+    good: pd.DataFrame,
+) -> None:
+    """What an MPC engineer needs beside the parameters: the units, the time to steady
+    state and the coefficient count at the scan, the loops' modes the model holds for,
+    and the operating point (the baseline's median PV, the MV before the first move)."""
+    pv, mv = model["pv"], model["mv"]
+    model["units"] = {"pv": meta.get(pv, {}).get("units"), "mv": meta.get(mv, {}).get("units")}
+    model["settling_time_s"] = path.model.settling_time_s()
+    model["coefficients"] = len(path.model.step_response(plan.scan_s).coefficients)
+    model["conditions"] = dict(plan.wanted_modes())
+    base = good[good["phase"] == "baseline"] if "phase" in good else good.iloc[:0]
+    source = "baseline"
+    if base.empty:  # data without a baseline (an older run, a file): the first scan
+        base, source = good.iloc[:1], "first scan"
+    model["operating_point"] = {
+        "pv": float(base[pv].median()),
+        "mv": float(base[mv].iloc[0]),
+        "from": source,
+    }
 
 
 def fit_run(rd: RunDir, model: ModelType | str = "auto") -> dict[str, Any]:
@@ -136,7 +162,9 @@ def fit_run(rd: RunDir, model: ModelType | str = "auto") -> dict[str, Any]:
         "state": state.value if state is not None else None,
     }
     doc = models_document(run, results)
-    for m in doc["models"]:
+    paths = [p for r in results for p in r.paths]  # in the document's order
+    for m, path in zip(doc["models"], paths, strict=True):
+        _add_context(m, path, plan, meta, good)
         loop = controlled.get(m["pv"])
         if loop is not None:
             _mark_controlled(m, loop, plan.required_modes[loop])

@@ -50,8 +50,7 @@ def update_run(session: Session, run_id: str, **fields: Any) -> None:
 
 def conditions(plan: Plan) -> dict[str, str]:
     """The loops' modes a model was fitted under (the plan's required modes)."""
-    modes = {mv.tag: mv.mode for mv in plan.mvs}
-    return {**modes, **dict(plan.required_modes)}
+    return dict(plan.wanted_modes())
 
 
 def finish_run(session: Session, run_id: str, outcome: RunOutcome, plan: Plan) -> None:

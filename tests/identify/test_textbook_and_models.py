@@ -76,3 +76,17 @@ def test_a_deadtime_a_hair_above_zero_is_shown_as_zero() -> None:
     assert format_time(3.85e-18, "s") == "0 s"
     assert format_time(267.0, "min") == "4.45 min"
     assert format_time(0.5, "s") == "0.5 s"
+
+
+def test_the_settling_time_is_found_on_the_response_not_stretched_by_a_lead() -> None:
+    """FOPDT: θ + τ·ln 100 (to a step of the search). A second order with a 6,073 s lead
+    (a spurious fit) settles with its slow lag, ~1,800 s, not θ + 5Στ + lead (7,000 s)."""
+    import math
+
+    from agent.identify.models import ProcessModel
+
+    fopdt = ProcessModel("fopdt", 2.0, 270.0, 186.0)
+    assert fopdt.settling_time_s() == pytest.approx(270.0 + 186.0 * math.log(100.0), abs=10.0)
+    lead = ProcessModel("sopdt", 1.6, 270.0, 186.0, 5.0, 6073.0)
+    assert 1500.0 < lead.settling_time_s() < 2000.0
+    assert ProcessModel("integrating", 0.01, 8.0, 2.0).settling_time_s() == 18.0

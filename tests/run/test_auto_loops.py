@@ -5,9 +5,11 @@ from __future__ import annotations
 
 import asyncio
 import json
+import math
 from pathlib import Path
 from typing import Any
 
+import pandas as pd
 import pytest
 
 from agent.run import RunState
@@ -27,6 +29,7 @@ async def test_the_op_of_a_loop_in_auto_is_fitted_and_its_pv_not_graded(tmp_path
     against TIC-101.OP has the true gain +1 %/% (0.1 t/h fuel per %, 0.8 % O2 per t/h,
     0.08 % O2 per % air); AIC-103.PV's model expects gain 0 and carries no grade."""
     plant = open_loop_plant()
+    plant_op0 = plant.value("TIC-101.OP")
     async with asyncio.timeout(180), rig(plant) as r:
         plan = r.plan("heater_tic101_open_loop.yaml")
         assert "AIC-103.OP" in plan.recorded_tags()
@@ -42,4 +45,16 @@ async def test_the_op_of_a_loop_in_auto_is_fitted_and_its_pv_not_graded(tmp_path
     assert pv["expected_gain"] == 0.0
     assert pv["grade"] == "-"
     assert any(w.startswith("controlled-pv: AIC-103 is in AUTO") for w in pv["warnings"])
-    assert _model(doc, "TIC-101.PV")["grade"] != "-"
+    tic = _model(doc, "TIC-101.PV")
+    assert tic["grade"] != "-"
+    # What an MPC engineer needs beside the parameters.
+    assert tic["units"] == {"pv": "°C", "mv": "%"}
+    assert tic["conditions"] == {"TIC-101": "MAN", "FIC-101": "CAS", "AIC-103": "AUTO"}
+    assert tic["operating_point"]["from"] == "baseline"
+    assert tic["operating_point"]["mv"] == pytest.approx(plant_op0)
+    assert tic["coefficients"] == math.ceil(tic["settling_time_s"] / 6.0)
+    # Each model's step response to its own settling time, not the slowest one's.
+    steps = pd.read_csv(out.run_dir.path / "step_responses.csv")
+    lengths = {c: int(steps[c].notna().sum()) for c in steps.columns if c != "time_s"}
+    assert lengths["TIC-101.PV/TIC-101.OP"] == tic["coefficients"]
+    assert len(set(lengths.values())) > 1

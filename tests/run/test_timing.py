@@ -23,7 +23,7 @@ pytestmark = [pytest.mark.asyncio, pytest.mark.integration]
 
 PURE = ROOT / "config" / "plants" / "pure_deadtime.yaml"
 THETA_S, SCAN_S = 22.7, 3.0
-FAST_THETA_S = 22.7 / 16
+FAST_THETA_S = 22.7 / 32
 
 
 def _model(run_dir: Path) -> dict[str, Any]:
@@ -67,14 +67,14 @@ async def test_a_pure_deadtime_is_found_to_a_tenth_of_a_scan_in_lockstep(tmp_pat
 
 
 def _fast_pure_plant() -> Plant:
-    """The pure-deadtime rig at 1/16 the time scale (θ 1.42 s, τ 2.8 s, step 0.05 s), for
-    a test on the wall clock."""
+    """The pure-deadtime rig at 1/32 the time scale (θ 0.71 s, τ 1.4 s, step 0.025 s),
+    for a test on the wall clock."""
     data = yaml.safe_load(PURE.read_text())
-    data.update(dt_s=0.05, scan_s=0.5)
+    data.update(dt_s=0.025, scan_s=0.25)
     data["signals"][0]["paths"][0]["elements"] = [
         {"gain": 0.8},
         {"deadtime_s": FAST_THETA_S},
-        {"lag_s": 2.8},
+        {"lag_s": 45.0 / 32},
     ]
     data.pop("true_models")
     return Plant(parse_plant(data, "fast pure deadtime"))
@@ -84,8 +84,8 @@ async def test_a_pure_deadtime_is_found_to_a_fraction_of_a_scan_on_the_wall_cloc
     tmp_path: Path,
 ) -> None:
     """The same on the wall clock, the plant running free in real time and the reads and
-    writes racing each other: the deadtime within 0.25 scan (here 0.5 s), interval and
-    all, so the alignment does not rest on the lockstep clock's ordering."""
+    writes racing each other: the deadtime within 0.25 scan (here 0.25 s), so the
+    alignment does not rest on the lockstep clock's ordering."""
     plant = _fast_pure_plant()
     plant.advance(30.0)
     async with asyncio.timeout(120), wall_rig(plant) as r:
@@ -96,22 +96,22 @@ async def test_a_pure_deadtime_is_found_to_a_fraction_of_a_scan_on_the_wall_cloc
             "low": 40.0,
             "high": 60.0,
             "max_move": 10.0,
-            "min_hold_s": 1.0,
+            "min_hold_s": 0.5,
             "signal": {"kind": "prbs", "amplitude": 3.0},
-            "prior": {"gain": 0.8, "deadtime_s": 1.5, "lag_s": 2.8, "noise_sd": 0.05},
+            "prior": {"gain": 0.8, "deadtime_s": 0.75, "lag_s": 1.4, "noise_sd": 0.05},
         }
         plan = r.plan(
             "pure_deadtime_open_loop.yaml",
             mvs=[mv],
-            scan_s=0.5,
-            max_duration_s=60.0,
-            checks={"window_s": 20.0},
-            run={"baseline_s": 6.0},
+            scan_s=0.25,
+            max_duration_s=30.0,
+            checks={"window_s": 10.0},
+            run={"baseline_s": 3.0},
         )
         clock = WallClock()
         approval = approve(plan, "test operator", r.keys, now=clock.now())
         out = await execute(plan, approval, r.dcs, clock, tmp_path, keys=r.keys)
     assert out.state is RunState.DONE, out.reason
     m = _model(out.run_dir.path)
-    assert abs(m["deadtime_s"] - FAST_THETA_S) < 0.25 * 0.5, m["deadtime_s"]
+    assert abs(m["deadtime_s"] - FAST_THETA_S) < 0.25 * 0.25, m["deadtime_s"]
     assert m["gain"] == pytest.approx(0.8, rel=0.05)
