@@ -1,17 +1,21 @@
 """At the end of a test: each CV fitted against the moved MVs, and the exports written.
 
 The model is always PV against OP: in a closed-loop test (SP moved) the loop's recorded OP
-is the input, never the SP. A loop the test keeps in AUTO (``required_modes``) has its OP
-fitted too (what an MPC needs of it); its PV's model is marked ungraded, its steady-state
-gain expected 0. The records are the longest stretch of the run with every
-needed value good (gaps and bad quality are not interpolated).
+is the input, never the SP. A DV that moved during the test is an input too, fitted
+jointly with the MVs (its model is feedforward, ``"input": "dv"``). A loop the test keeps
+in AUTO (``required_modes``) whose PV is a CV has its OP fitted too (what an MPC needs of
+it); its PV's model is marked ungraded, its steady-state gain expected 0. The records are
+the longest stretch of the run with every needed value good (gaps and bad quality are
+not interpolated).
 """
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import numpy as np
+import numpy.typing as npt
 import pandas as pd
 
 from agent.errors import DataFileError
@@ -37,6 +41,40 @@ def _longest_good(df: pd.DataFrame, columns: list[str]) -> pd.DataFrame:
                 best, best_len = (start, i), i - start
             start = None
     return df.iloc[best[0] : best[1]].reset_index(drop=True)
+
+
+#: A DV moved when its smoothed range exceeds this many noise standard deviations.
+DV_MOVED_NOISE_SDS = 5.0
+
+
+def dv_moved(x: npt.NDArray[np.float64], window: int = 10) -> bool:
+    """Whether a DV's record moved beyond its noise.
+
+    The noise is estimated from the scan-to-scan differences (MAD, robust to the steps
+    themselves) and floored at the smallest change (a quantised instrument); the DV
+    moved when the 1-99 % range of its ``window``-scan moving median exceeds
+    :data:`DV_MOVED_NOISE_SDS` of them. A steady DV with noise has a smoothed range of
+    about two noise sds; a step of the feed does not.
+
+    Parameters
+    ----------
+    x
+        The DV's record, its units (NaN for bad scans).
+    window
+        Scans in the moving median.
+    """
+    v = x[np.isfinite(x)]
+    if v.size < 3 * window:
+        return False
+    d = np.diff(v)
+    changes = np.abs(d[d != 0.0])
+    if changes.size == 0:
+        return False
+    noise = 1.4826 * float(np.median(np.abs(d - np.median(d)))) / math.sqrt(2.0)
+    noise = max(noise, float(changes.min()))
+    smooth = pd.Series(v).rolling(window, center=True).median().dropna().to_numpy()
+    spread = float(np.quantile(smooth, 0.99) - np.quantile(smooth, 0.01))
+    return spread > DV_MOVED_NOISE_SDS * noise
 
 
 def _controlled(plan: Plan) -> dict[str, str]:
@@ -126,11 +164,17 @@ def fit_run(rd: RunDir, model: ModelType | str = "auto") -> dict[str, Any]:
     outputs = cvs + [
         op for op in (f"{t}.OP" for t in controlled.values()) if op in df and op not in cvs
     ]
-    good = _longest_good(df, moved + outputs)
+    # A DV that moved beyond its noise is fitted jointly with the MVs (a feedforward
+    # model, and MV models not biased by it); one that stood still explains nothing.
+    dvs = [d for d in plan.dvs if d in df and dv_moved(df[d].to_numpy(dtype=float))]
+    inputs_fitted = moved + dvs
+    good = _longest_good(df, inputs_fitted + outputs)
     if len(good) < 20:
         raise DataFileError(str(rd.data), "", len(good), "too few good consecutive samples to fit")
     ranges = {
-        t: tuple(meta[t]["eu_range"]) for t in moved + outputs if meta.get(t, {}).get("eu_range")
+        t: tuple(meta[t]["eu_range"])
+        for t in inputs_fitted + outputs
+        if meta.get(t, {}).get("eu_range")
     }
     results: list[FitResult] = []
     for cv in outputs:
@@ -138,7 +182,7 @@ def fit_run(rd: RunDir, model: ModelType | str = "auto") -> dict[str, Any]:
             results.append(
                 fit(
                     good[cv].to_numpy(dtype=float),
-                    {mv: good[mv].to_numpy(dtype=float) for mv in moved},
+                    {u: good[u].to_numpy(dtype=float) for u in inputs_fitted},
                     plan.scan_s,
                     model=model,  # type: ignore[arg-type]  # a name; fit validates it
                     pv=cv,
@@ -159,12 +203,14 @@ def fit_run(rd: RunDir, model: ModelType | str = "auto") -> dict[str, Any]:
         "end": good["time"].iloc[-1].isoformat(),
         "samples": len(good),
         "inputs": moved,
+        "dvs": dvs,
         "state": state.value if state is not None else None,
     }
     doc = models_document(run, results)
     paths = [p for r in results for p in r.paths]  # in the document's order
     for m, path in zip(doc["models"], paths, strict=True):
         _add_context(m, path, plan, meta, good)
+        m["input"] = "dv" if m["mv"] in dvs else "mv"  # a DV's model is feedforward
         loop = controlled.get(m["pv"])
         if loop is not None:
             _mark_controlled(m, loop, plan.required_modes[loop])
@@ -175,7 +221,7 @@ def fit_run(rd: RunDir, model: ModelType | str = "auto") -> dict[str, Any]:
         results,
         t_s,
         {cv: good[cv].to_numpy(dtype=float) for cv in outputs},
-        {mv: good[mv].to_numpy(dtype=float) for mv in moved},
+        {u: good[u].to_numpy(dtype=float) for u in inputs_fitted},
         f"{plan.name} — {rd.path.name}",
     )
     (rd.path / "summary.txt").write_text(summary_text(run, results), encoding="utf-8")
