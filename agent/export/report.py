@@ -1,5 +1,6 @@
-"""The run's report: PNG trends of MV and PV with the fitted model, the residuals and the
-step responses, and a one-screen text summary."""
+"""The run's report: PNG trends of MV and PV (and SP) with the fitted model, the
+residuals and their autocorrelation, the step responses with their 95 % bands, and a
+one-screen text summary."""
 
 from __future__ import annotations
 
@@ -11,6 +12,8 @@ import numpy as np
 import numpy.typing as npt
 
 from agent.identify import FitResult
+from agent.identify.band import step_band
+from agent.identify.quality import residual_acf
 from agent.identify.report import summary
 
 __all__ = ["summary_text", "write_report"]
@@ -23,8 +26,12 @@ def write_report(
     pvs: Mapping[str, npt.ArrayLike],
     mvs: Mapping[str, npt.ArrayLike],
     title: str,
+    sps: Mapping[str, npt.ArrayLike] | None = None,
 ) -> Path:
-    """Draw the report PNG: one row per CV — data and model, residuals, step responses.
+    """Draw the report PNG: one row per CV — data and model (with the SP of a loop whose
+    SP was moved), residuals, their autocorrelation, and each path's step response with
+    its 95 % band (and a near-equal alternative, dashed). Legends sit below their panels,
+    never on the data.
 
     Parameters
     ----------
@@ -38,6 +45,8 @@ def write_report(
         The fitted records by name (PV units, MV units).
     title
         Heading of the figure.
+    sps
+        ``{PV: its loop's SP record}`` for the PVs whose SP was moved (closed loop).
     """
     import matplotlib
 
@@ -46,33 +55,63 @@ def write_report(
 
     t = np.asarray(time_s, dtype=float) / 60.0
     rows = max(len(results), 1)
-    fig, axes = plt.subplots(rows, 3, figsize=(15, 3.4 * rows), squeeze=False)
+    fig, axes = plt.subplots(
+        rows, 4, figsize=(19, 4.0 * rows), squeeze=False, width_ratios=[3, 2, 1.3, 2]
+    )
+    below = {"loc": "upper center", "bbox_to_anchor": (0.5, -0.2), "fontsize": 7, "frameon": False}
     for ax_row, r in zip(axes, results, strict=False):
         y = np.asarray(pvs[r.pv], dtype=float)
         u = [np.asarray(mvs[p.mv], dtype=float) for p in r.paths]
         y_hat = r.simulate(u)
         ax = ax_row[0]
-        ax.plot(t, y, lw=0.8, label=f"{r.pv} measured")
-        ax.plot(t, y_hat, lw=1.2, label="model")
+        lines = ax.plot(t, y, lw=0.8, label=f"{r.pv} measured")
+        lines += ax.plot(t, y_hat, lw=1.2, label="model")
+        if sps is not None and r.pv in sps:
+            lines += ax.plot(t, np.asarray(sps[r.pv], dtype=float), lw=1.0, ls="--", label="SP")
         ax.set_ylabel(r.pv)
         ax.set_xlabel("time (min)")
         twin = ax.twinx()
-        for p, ui in zip(r.paths, u, strict=True):
-            twin.step(t, ui, where="post", lw=0.8, color="0.5", label=p.mv)
+        for i, (p, ui) in enumerate(zip(r.paths, u, strict=True)):
+            shade = ("0.5", "C4", "C5", "C6", "C7")[i % 5]  # inputs apart from PV and model
+            lines += twin.step(t, ui, where="post", lw=0.8, color=shade, alpha=0.8, label=p.mv)
         twin.set_ylabel(", ".join(p.mv for p in r.paths))
-        ax.legend(loc="upper left", fontsize=8)
+        ax.legend(lines, [ln.get_label() for ln in lines], ncol=4, **below)
         ax.set_title(f"{r.pv}: data and model")
-        ax_row[1].plot(t, y - y_hat, lw=0.6)
+        resid = y - y_hat
+        ax_row[1].plot(t, resid, lw=0.6)
         ax_row[1].axhline(0.0, color="k", lw=0.5)
         ax_row[1].set_title(f"residuals (noise sd {r.metrics.noise_sd:.3g})")
         ax_row[1].set_xlabel("time (min)")
-        for p in r.paths:
-            sr = p.model.step_response(r.ts)
-            ts = np.arange(1, len(sr.coefficients) + 1) * sr.interval_s / 60.0
-            ax_row[2].plot(ts, sr.coefficients, label=f"{p.mv} ({p.model.type}, grade {p.grade})")
-        ax_row[2].set_title("unit step response")
-        ax_row[2].set_xlabel("time (min)")
-        ax_row[2].legend(fontsize=8)
+        lags = np.arange(1, 26)
+        acf = residual_acf(resid, len(lags))
+        bound = 1.96 / np.sqrt(len(resid))
+        ax_row[2].bar(lags, acf, width=0.7, color="0.4")
+        ax_row[2].axhspan(-bound, bound, color="C0", alpha=0.15, label="95 % if white")
+        ax_row[2].set_title(f"residual ACF (white p {r.metrics.residual_white_p:.2g})")
+        ax_row[2].set_xlabel("lag (scans)")
+        ax_row[2].legend(**below)
+        for i, p in enumerate(r.paths):
+            band = step_band(r, p, r.ts)
+            tm = band.time_s / 60.0
+            color = f"C{i}"
+            ax_row[3].fill_between(tm, band.low, band.high, color=color, alpha=0.2)
+            ax_row[3].plot(
+                tm, band.nominal, color=color, label=f"{p.mv} ({p.model.type}, grade {p.grade})"
+            )
+            if p.alternative is not None:
+                alt = p.alternative.step_response(r.ts, band.time_s[-1])
+                ax_row[3].plot(
+                    tm,
+                    alt.coefficients[: tm.size],
+                    color=color,
+                    ls="--",
+                    lw=0.9,
+                    label=f"{p.mv}: near-equal alternative, deadtime "
+                    f"{p.alternative.deadtime_s / 60:.3g} min",
+                )
+        ax_row[3].set_title("unit step response, 95 % band")
+        ax_row[3].set_xlabel("time (min)")
+        ax_row[3].legend(**below)
         for a in ax_row:
             a.grid(alpha=0.3)
     fig.suptitle(title)

@@ -223,6 +223,11 @@ def fit_run(rd: RunDir, model: ModelType | str = "auto") -> dict[str, Any]:
         {cv: good[cv].to_numpy(dtype=float) for cv in outputs},
         {u: good[u].to_numpy(dtype=float) for u in inputs_fitted},
         f"{plan.name} — {rd.path.name}",
+        sps={
+            f"{mv.tag}.PV": good[mv.node].to_numpy(dtype=float)
+            for mv in plan.mvs
+            if mv.write == "SP" and f"{mv.tag}.PV" in outputs
+        },
     )
     (rd.path / "summary.txt").write_text(summary_text(run, results), encoding="utf-8")
     return doc
