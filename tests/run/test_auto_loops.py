@@ -31,7 +31,7 @@ async def test_the_op_of_a_loop_in_auto_is_fitted_and_its_pv_not_graded(tmp_path
     plant = open_loop_plant()
     plant_op0 = plant.value("TIC-101.OP")
     async with asyncio.timeout(180), rig(plant) as r:
-        plan = r.plan("heater_tic101_open_loop.yaml")
+        plan = r.plan("heater_tic101_open_loop.yaml", max_duration_s=10800.0)  # 5-bit PRBS
         assert "AIC-103.OP" in plan.recorded_tags()
         out = await r.execute(plan, tmp_path)
     assert out.state is RunState.DONE, out.reason

@@ -50,7 +50,9 @@ async def test_a_feed_step_during_the_test_gives_a_feedforward_model(tmp_path: P
     plant.set_mode_as_operator("AIC-103", Mode.MAN)
     plant.advance(1800.0)
     async with asyncio.timeout(240), rig(plant) as r:
-        plan = r.plan("heater_tic101_open_loop.yaml", required_modes=AIC_MAN)
+        plan = r.plan(
+            "heater_tic101_open_loop.yaml", required_modes=AIC_MAN, max_duration_s=10800.0
+        )
         start = plant.t_s + plan.baseline_duration_s()
 
         def feed(step: float) -> Any:
@@ -59,8 +61,8 @@ async def test_a_feed_step_during_the_test_gives_a_feedforward_model(tmp_path: P
 
             return act
 
-        r.at(start + 4000.0, feed(15.0))
-        r.at(start + 9000.0, feed(-15.0))
+        r.at(start + 2500.0, feed(15.0))
+        r.at(start + 5500.0, feed(-15.0))
         out = await r.execute(plan, tmp_path)
     assert out.state is RunState.DONE, out.reason
     doc = json.loads((out.run_dir.path / "models.json").read_text())
