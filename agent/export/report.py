@@ -109,6 +109,20 @@ def write_report(
                     label=f"{p.mv}: near-equal alternative, deadtime "
                     f"{p.alternative.deadtime_s / 60:.3g} min",
                 )
+        choice = r.choice
+        if choice is not None and choice.chosen != "fopdt" and "fopdt" in choice.candidates:
+            fopdt = choice.candidates["fopdt"]  # what the structure changes, beside it
+            alt = fopdt.step_response(r.ts, max(fopdt.settling_time_s(), r.ts))
+            ta = np.arange(1, len(alt.coefficients) + 1) * r.ts / 60.0
+            ax_row[3].plot(
+                ta,
+                alt.coefficients,
+                color="0.3",
+                ls=":",
+                lw=1.0,
+                label=f"FOPDT alternative (BIC {choice.bic['fopdt']:.0f} against "
+                f"{choice.bic[choice.chosen]:.0f})",
+            )
         ax_row[3].set_title("unit step response, 95 % band")
         ax_row[3].set_xlabel("time (min)")
         ax_row[3].legend(**below)

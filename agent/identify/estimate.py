@@ -646,7 +646,7 @@ def _choose(
     else:
         why = "self-regulating; a second lag or a lead does not improve the fit enough"
     reason = f"{why} (BIC {bic[chosen]:.1f}; {others})"
-    return [structure(chosen)], StructureChoice(chosen, reason, aic, bic)
+    return [structure(chosen)], StructureChoice(chosen, reason, aic, bic, fitted)
 
 
 # --------------------------------------------------------------------------- public

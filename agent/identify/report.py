@@ -4,9 +4,12 @@ from __future__ import annotations
 
 from typing import Literal
 
+import numpy as np
+
+from agent.identify.models import ProcessModel
 from agent.identify.results import FitResult, PathResult
 
-__all__ = ["format_time", "summary"]
+__all__ = ["describe_response", "format_time", "summary"]
 
 TimeUnit = Literal["min", "s"]
 
@@ -32,6 +35,48 @@ def format_time(seconds: float, unit: TimeUnit) -> str:
 
 
 _t = format_time
+
+
+def describe_response(model: ProcessModel, pv: str, mv: str) -> str:
+    """A model's step response in words, as an engineer would say it: the deadtime, and
+    an overshoot (a lead above the lag: a fast path the slow one partly undoes, such as an
+    O2 trim taking back some of the fuel's effect) or an inverse start, then where it
+    settles and when.
+
+    Parameters
+    ----------
+    model
+        The model.
+    pv, mv
+        Their names, for the sentence.
+    """
+    gain = model.gain
+    if model.type == "integrating":
+        return (
+            f"{pv} ramps at {gain:.3g} per s per unit of {mv} after "
+            f"{format_time(model.deadtime_s, 'min')}"
+        )
+    settle = model.settling_time_s()
+    horizon = max(settle, model.deadtime_s + 1.0)
+    dt = horizon / 2000.0
+    y = np.asarray(model.step_response(dt, horizon).coefficients, dtype=float)
+    t = dt * np.arange(1, y.size + 1)
+    after = f"after a deadtime of {format_time(model.deadtime_s, 'min')}"
+    ends = f"settles at {gain:.3g} per unit of {mv} within {format_time(settle, 'min')}"
+    if gain != 0.0:
+        k = int(np.argmax(y * np.sign(gain)))
+        low = int(np.argmin(y * np.sign(gain)))
+        if y[k] * np.sign(gain) > 1.02 * abs(gain):
+            return (
+                f"{pv} {after} overshoots to {y[k]:.3g} per unit of {mv} at "
+                f"{format_time(t[k], 'min')}, then {ends}"
+            )
+        if y[low] * np.sign(gain) < -0.02 * abs(gain):
+            return (
+                f"{pv} {after} first moves the wrong way, to {y[low]:.3g} at "
+                f"{format_time(t[low], 'min')}, then {ends}"
+            )
+    return f"{pv} {after} {ends}"
 
 
 def _ci(path: PathResult, name: str, unit: TimeUnit | None) -> str:
@@ -61,6 +106,7 @@ def summary(result: FitResult, unit: TimeUnit = "min") -> str:
         lines.append(head)
         if result.choice is not None:
             lines.append(f"  chosen because {result.choice.reason}")
+        lines.append(f"  response  {describe_response(model, result.pv, path.mv)}")
         gain_unit = "per s" if model.type == "integrating" else ""
         frac = (
             f"   dimensionless {path.gain_fraction:.4g}" if path.gain_fraction is not None else ""

@@ -16,6 +16,14 @@ __all__ = ["FitMetrics", "FitResult", "PathResult", "StructureChoice"]
 FloatArray = npt.NDArray[np.float64]
 
 
+def _params(model: ProcessModel) -> dict[str, float]:
+    """A model's parameters by name (those of its structure)."""
+    out = {"gain": model.gain, "deadtime_s": model.deadtime_s, "lag_s": model.lag_s}
+    if model.type == "sopdt":
+        out |= {"lag2_s": model.lag2_s, "lead_s": model.lead_s}
+    return out
+
+
 @dataclass(frozen=True)
 class FitMetrics:
     """How well the model reproduces the data.
@@ -61,12 +69,16 @@ class StructureChoice:
     aic, bic
         Akaike's and Schwarz's (Bayesian) information criteria of each candidate fitted;
         the choice is by BIC.
+    candidates
+        Each candidate's fitted model (before the final fit's deadtime scan): the FOPDT
+        beside a higher-order choice shows what the structure changes.
     """
 
     chosen: ModelType
     reason: str
     aic: Mapping[str, float]
     bic: Mapping[str, float]
+    candidates: Mapping[str, ProcessModel] = field(default_factory=dict)
 
 
 @dataclass(frozen=True)
@@ -210,6 +222,7 @@ class FitResult:
                     "reason": self.choice.reason,
                     "aic": dict(self.choice.aic),
                     "bic": dict(self.choice.bic),
+                    "candidates": {kind: _params(m) for kind, m in self.choice.candidates.items()},
                 }
             models.append(entry)
         return {"models": models}

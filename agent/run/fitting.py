@@ -22,6 +22,7 @@ from agent.errors import DataFileError
 from agent.export import models_document, summary_text, write_report, write_step_responses
 from agent.identify import FitResult, IdentificationError, PathResult, fit
 from agent.identify.models import ModelType
+from agent.identify.report import describe_response
 from agent.plan import Plan
 from agent.run.recorder import Recorder
 from agent.run.rundir import RunDir
@@ -116,6 +117,7 @@ def _add_context(
     model["settling_time_s"] = path.model.settling_time_s()
     model["coefficients"] = len(path.model.step_response(plan.scan_s).coefficients)
     model["conditions"] = dict(plan.wanted_modes())
+    model["response"] = describe_response(path.model, pv, mv)
     base = good[good["phase"] == "baseline"] if "phase" in good else good.iloc[:0]
     source = "baseline"
     if base.empty:  # data without a baseline (an older run, a file): the first scan

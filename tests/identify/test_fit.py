@@ -329,3 +329,25 @@ def test_the_step_response_band_holds_the_truth_and_is_seeded() -> None:
     assert np.all(band.nominal <= band.high + 1e-12)
     again = step_band(result, result.paths[0], 3.0)
     assert np.array_equal(band.low, again.low)
+
+
+def test_a_higher_order_choice_keeps_its_fopdt_beside_it_and_says_what_it_does() -> None:
+    """An overshooting process (lead 150 s over a 60 s lag, as an O2 trim taking back part
+    of the fuel's effect): BIC picks second order, the FOPDT candidate is kept beside it
+    in models.json, and the response is said in words (overshoot, then the gain)."""
+    from agent.identify.report import describe_response, summary
+
+    rng = np.random.default_rng(5)
+    u = np.repeat(rng.choice([-1.0, 1.0], 50), 16)
+    true = ProcessModel("sopdt", 1.6, 30.0, 60.0, 5.0, 150.0)
+    y = true.simulate(u, 3.0) + 0.02 * rng.standard_normal(u.size)
+    result = fit(y, {"TIC-101.OP": u}, 3.0, pv="TIC-101.PV")
+    assert result.choice is not None
+    assert result.choice.chosen == "sopdt"
+    doc = result.to_dict()["models"][0]["structure"]
+    assert set(doc["candidates"]) == {"fopdt", "integrating", "sopdt"}
+    assert set(doc["candidates"]["fopdt"]) == {"gain", "deadtime_s", "lag_s"}
+    words = describe_response(result.paths[0].model, "TIC-101.PV", "TIC-101.OP")
+    assert "overshoots to" in words
+    assert f"then settles at {result.paths[0].model.gain:.3g} per unit" in words
+    assert "response  TIC-101.PV after a deadtime" in summary(result)
