@@ -258,6 +258,11 @@ class LoopPlan(_Strict):
 
     absent: list[Literal["PV", "SP", "MODE"]] = Field(default_factory=list)
     mode_target: bool = False
+    cascade_to: str | None = Field(
+        default=None,
+        description="the secondary loop whose SP this loop's OP sets (its PV and SP are "
+        "recorded, and the models say the OP's factor to that SP)",
+    )
 
     @model_validator(mode="after")
     def _target_needs_mode(self) -> LoopPlan:
@@ -306,6 +311,9 @@ class Plan(_Strict):
             raise ValueError(f"an MV is listed twice: {tags}")
         if self.modes is not None and len(set(self.modes.values())) != len(self.modes):
             raise ValueError(f"two modes share a number: {self.modes}")
+        for tag, lp in self.loops.items():
+            if lp.cascade_to == tag:
+                raise ValueError(f"loops.{tag}.cascade_to names the loop itself")
         loops = self.loop_map()
         for mv in self.mvs:
             if loops.loop(mv.tag).node(mv.write) is None:
@@ -362,6 +370,11 @@ class Plan(_Strict):
         }
         return LoopMap(loops, ModeCoding(self.mode_coding, values))
 
+    def secondary_of(self, tag: str) -> str | None:
+        """The cascade secondary whose SP loop ``tag``'s OP sets (``loops.TAG.cascade_to``)."""
+        lp = self.loops.get(tag)
+        return lp.cascade_to if lp is not None else None
+
     def wanted_modes(self) -> dict[str, ModeName]:
         """Each loop whose mode the test depends on, and the mode: the MVs' loops and the
         plan's ``required_modes``."""
@@ -376,6 +389,9 @@ class Plan(_Strict):
         out: list[str] = []
         for mv in self.mvs:
             out += loops.loop(mv.tag).recorded()
+            secondary = self.secondary_of(mv.tag)
+            if secondary is not None:  # what the OP moves: the secondary's SP and PV
+                out += loops.loop(secondary).recorded(("PV", "SP"))
         out += [cv.tag for cv in self.cvs] + list(self.dvs)
         for t in self.required_modes:  # its OP: what moves when a loop in AUTO holds its PV
             out += loops.loop(t).recorded(("OP", "MODE"))

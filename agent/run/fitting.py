@@ -122,11 +122,42 @@ def _add_context(
     source = "baseline"
     if base.empty:  # data without a baseline (an older run, a file): the first scan
         base, source = good.iloc[:1], "first scan"
+    secondary = plan.secondary_of(mv.rsplit(".", 1)[0]) if mv.endswith(".OP") else None
+    if secondary is not None and f"{secondary}.SP" in good:
+        factor = _op_to_sp(good[mv].to_numpy(dtype=float), good[f"{secondary}.SP"].to_numpy())
+        if factor is not None:  # an MPC moves the secondary's SP, in its units
+            model["secondary"] = {
+                "sp": f"{secondary}.SP",
+                "sp_per_op": factor,
+                "gain_per_sp": model["gain"] / factor,
+                "units": meta.get(f"{secondary}.SP", {}).get("units"),
+            }
     model["operating_point"] = {
         "pv": float(base[pv].median()),
         "mv": float(base[mv].iloc[0]),
         "from": source,
     }
+
+
+def _op_to_sp(op: npt.NDArray[np.float64], sp: npt.NDArray[np.float64]) -> float | None:
+    """The secondary's SP per % of the primary's OP, by least squares over the test (the
+    DCS maps the OP onto the secondary's range); ``None`` when the OP did not move or the
+    SP did not follow it (r² below 0.99: not a cascade in CAS over the test).
+
+    Only scans whose OP in force equals the one before are used: the SP is *read*, and a
+    scan's read may come before that scan's move (then it shows the SP of the OP before).
+    """
+    held = np.r_[False, op[1:] == op[:-1]]
+    ok = np.isfinite(op) & np.isfinite(sp) & held
+    x, y = op[ok], np.asarray(sp, dtype=float)[ok]
+    if x.size < 3 or np.ptp(x) == 0.0:
+        return None
+    slope, intercept = np.polyfit(x, y, 1)
+    resid = y - (slope * x + intercept)
+    spread = float(np.sum((y - y.mean()) ** 2))
+    if spread == 0.0 or 1.0 - float(resid @ resid) / spread < 0.99:
+        return None
+    return float(slope)
 
 
 def fit_run(rd: RunDir, model: ModelType | str = "auto") -> dict[str, Any]:

@@ -12,7 +12,7 @@ server:
   namespace_uri: urn:stepagent:sim
 mode_coding: bitmask
 loops:
-  TIC-101: {mode_target: true}
+  TIC-101: {mode_target: true, cascade_to: FIC-101}
   FIC-101: {mode_target: true}
   AIC-103: {mode_target: true}
 tags:
@@ -22,6 +22,8 @@ tags:
   TIC-101.TI: TIC-101/TI.CV
   TIC-101.MODE: TIC-101/MODE.ACTUAL
   TIC-101.MODE_TARGET: TIC-101/MODE.TARGET
+  FIC-101.PV: FIC-101/PV.CV
+  FIC-101.SP: FIC-101/SP.CV
   FIC-101.OP: FIC-101/OUT.CV
   FIC-101.MODE: FIC-101/MODE.ACTUAL
   FIC-101.MODE_TARGET: FIC-101/MODE.TARGET

@@ -19,6 +19,9 @@ cvs:
   - {tag: TIC-101.PV, low: 320.0, high: 380.0}
   - {tag: AIC-103.PV, low: 1.5, high: 6.0}
 dvs: [FI-102.PV]
+# TIC-101 is the cascade primary: its OP sets FIC-101.SP (an MPC moves that SP).
+loops:
+  TIC-101: {cascade_to: FIC-101}
 required_modes: {TIC-101: MAN, FIC-101: CAS, AIC-103: AUTO}
 scan_s: 6.0
 max_duration_s: 21600.0

@@ -84,3 +84,16 @@ def test_the_plan_builds_the_map_and_refuses_an_mv_without_its_node() -> None:
     with pytest.raises(PlanError) as err:
         parse_plan(data, "p.yaml")
     assert "TIC-101 has no SP node" in str(err.value)
+
+
+def test_a_cascade_primary_records_its_secondary_and_cannot_cascade_to_itself() -> None:
+    """``cascade_to``: the secondary's PV and SP are recorded with the primary; a loop
+    named as its own secondary is one clear message."""
+    data = base()
+    data["loops"] = {"TIC-101": {"cascade_to": "FIC-101"}}
+    tags = parse_plan(data, "p.yaml").recorded_tags()
+    assert {"FIC-101.PV", "FIC-101.SP"} <= set(tags)
+    data["loops"] = {"TIC-101": {"cascade_to": "TIC-101"}}
+    with pytest.raises(PlanError) as err:
+        parse_plan(data, "p.yaml")
+    assert "cascade_to names the loop itself" in str(err.value)

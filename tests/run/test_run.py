@@ -78,6 +78,12 @@ async def test_open_loop_test_recovers_the_true_model(tmp_path: Path) -> None:
     assert m["deadtime_s"] == pytest.approx(267.0, rel=0.10)
     assert m["lag_s"] == pytest.approx(186.0, rel=0.10)
     assert m["gain_fraction"] == pytest.approx(1.0, rel=0.10)  # 2 degC/% over 0-200 degC
+    # The cascade: TIC-101.OP sets FIC-101.SP at 0.1 t/h per % (its 0-10 t/h range), so
+    # the MPC's model against that SP is 2.0 / 0.1 = 20 degC per t/h (the plant's path).
+    sec = m["secondary"]
+    assert sec["sp"] == "FIC-101.SP"
+    assert sec["sp_per_op"] == pytest.approx(0.1, rel=1e-3)
+    assert sec["gain_per_sp"] == pytest.approx(20.0, rel=0.10)
     assert m["grade"] in ("A", "B")
     lo, hi = m["ci95"]["gain"]
     assert lo < m["gain"] < hi
