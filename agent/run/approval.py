@@ -23,6 +23,7 @@ import json
 import math
 import os
 import stat
+from collections.abc import Mapping
 from dataclasses import asdict, dataclass, replace
 from datetime import UTC, datetime, timedelta
 from pathlib import Path
@@ -45,6 +46,7 @@ __all__ = [
     "ApprovalStore",
     "Envelope",
     "approve",
+    "content_hash",
     "file_sha256",
     "plan_hash",
 ]
@@ -52,10 +54,15 @@ __all__ = [
 _KEY_FILE = "approval-ed25519.pem"
 
 
-def plan_hash(plan: Plan) -> str:
-    """SHA-256 of the plan's validated content (canonical JSON, keys sorted)."""
-    text = json.dumps(plan.model_dump(mode="json"), sort_keys=True, separators=(",", ":"))
+def content_hash(content: Mapping[str, Any]) -> str:
+    """SHA-256 of a plan's content as dumped (canonical JSON, keys sorted)."""
+    text = json.dumps(content, sort_keys=True, separators=(",", ":"))
     return hashlib.sha256(text.encode()).hexdigest()
+
+
+def plan_hash(plan: Plan) -> str:
+    """SHA-256 of the plan's validated content (:func:`content_hash` of its dump)."""
+    return content_hash(plan.model_dump(mode="json"))
 
 
 def file_sha256(path: Path) -> str:
@@ -245,8 +252,22 @@ class Approval:
                 f"{self.expires_at.isoformat()}"
             )
 
-    def check_genuine(self, plan: Plan, keys: ApprovalKeys) -> None:
+    def check_genuine(
+        self, plan: Plan, keys: ApprovalKeys, *, content: Mapping[str, Any] | None = None
+    ) -> None:
         """The approval is this agent's, unaltered, for exactly this plan (expired or not).
+
+        Parameters
+        ----------
+        plan
+            The plan (its envelope is compared).
+        keys
+            This agent's keys.
+        content
+            The plan as it was dumped when approved (a run directory's ``plan.json``):
+            its hash is compared instead of the re-parsed plan's. A plan gains fields
+            with defaults as the agent grows; re-dumped, a run left by the previous
+            version would hash otherwise, and recovery would refuse to return its MVs.
 
         Raises
         ------
@@ -258,7 +279,8 @@ class Approval:
                 f"the approval of {self.plan_name!r} does not verify: altered, or signed by "
                 "another agent's key"
             )
-        if plan_hash(plan) != self.plan_sha256 or Envelope.of(plan) != self.envelope:
+        digest = content_hash(content) if content is not None else plan_hash(plan)
+        if digest != self.plan_sha256 or Envelope.of(plan) != self.envelope:
             raise ApprovalError(
                 f"plan {plan.name!r} changed after {self.approved_by} approved it: approve it again"
             )

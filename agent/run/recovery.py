@@ -125,7 +125,9 @@ def _trusted_plan(rd: RunDir, keys: ApprovalKeys) -> Plan:
     """
     plan = rd.plan()
     approval = Approval.load(rd.path / "approval.json")
-    approval.check_genuine(plan, keys)
+    # The hash of plan.json as written (the approved content), not of its re-parse: a run
+    # left by the previous version, whose plans had fewer fields, is still this agent's.
+    approval.check_genuine(plan, keys, content=rd.read_json("plan.json"))
     return plan
 
 

@@ -9,12 +9,15 @@ aside with one line, and the other runs are recovered all the same.
 from __future__ import annotations
 
 import asyncio
+import json
+from dataclasses import replace
 from pathlib import Path
 
 import pytest
 
 from agent.dcs.client import DcsClient
 from agent.run import ApprovalKeys, ReturnStatus, RunDir, RunState, recover, recover_all
+from agent.run.approval import Approval, content_hash, plan_hash
 from agent.run.events import HeartbeatEvent, IntentEvent
 from agent.run.journal import Journal
 from agent.run.lease import LeaseTable
@@ -155,3 +158,33 @@ async def test_a_connection_dropped_as_recovery_starts_leaves_the_run_for_later(
     assert rd == dead.rd
     assert "could not be reached" in why
     assert scan.set_aside == ()
+
+
+async def test_a_run_left_by_the_previous_version_is_still_recovered(tmp_path: Path) -> None:
+    """A run directory written before plans gained ``mode_coding``, ``loops``,
+    ``run.baseline_s`` and ``prior.pv``: its approval hashed that shorter content. Recovery
+    checks the hash of plan.json as written, so the OP is walked back; re-dumping the
+    re-parsed plan (new defaults and all) gave another hash and set the run aside, its MV
+    displaced, after every upgrade."""
+    async with asyncio.timeout(90), rig(open_loop_plant()) as r:
+        plan = r.plan("heater_tic101_open_loop.yaml")
+        dead = await dead_run(r, tmp_path, plan)
+        path = dead.rd.path / "plan.json"
+        old = json.loads(path.read_text())
+        for key in ("mode_coding", "loops"):
+            old.pop(key)
+        old["modes"] = {"MAN": 0, "AUTO": 1, "CAS": 2}
+        old["run"].pop("baseline_s")
+        for mv in old["mvs"]:
+            mv["prior"].pop("pv")
+        path.write_text(json.dumps(old))
+        approval = Approval.load(dead.rd.path / "approval.json")
+        unsigned = replace(approval, plan_sha256=content_hash(old), signature="")
+        # As the previous version signed it: over that content's hash.
+        payload = unsigned._payload()  # the bytes an approval's signature covers
+        replace(unsigned, signature=r.keys.sign(payload)).save(dead.rd.path / "approval.json")
+        assert plan_hash(dead.rd.plan()) != content_hash(old)  # the trap: a re-dump differs
+        scan = await recover_all(tmp_path, r.dcs, r.clock, r.keys)
+        assert r.plant.value("TIC-101.OP") == pytest.approx(dead.initial)
+    assert scan.set_aside == ()
+    assert [x.run_dir for x in scan.recovered] == [dead.rd]
