@@ -315,6 +315,22 @@ class Plan(_Strict):
             if lp.cascade_to == tag:
                 raise ValueError(f"loops.{tag}.cascade_to names the loop itself")
         loops = self.loop_map()
+        values = loops.coding.values
+        if len(set(values.values())) != len(values):
+            raise ValueError(f"two modes share a value: {dict(values)}")
+        if self.mode_coding == "bitmask":
+            not_bits = {m: v for m, v in values.items() if v <= 0 or v & (v - 1)}
+            if not_bits:
+                raise ValueError(f"a bitmask mode is one bit, not {not_bits}")
+        for tag in self.required_modes:
+            if "MODE" not in loops.loop(tag).params:
+                raise ValueError(
+                    f"required_modes names {tag}, which has no MODE node (loops.{tag}.absent): "
+                    "its mode could not be checked"
+                )
+        both = {cv.tag for cv in self.cvs} & set(self.dvs)
+        if both:
+            raise ValueError(f"{sorted(both)} listed as both CV and DV: a CV is watched")
         for mv in self.mvs:
             if loops.loop(mv.tag).node(mv.write) is None:
                 raise ValueError(f"{mv.tag} has no {mv.write} node (loops.{mv.tag}.absent)")

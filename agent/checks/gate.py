@@ -161,6 +161,8 @@ async def run_gate(plan: Plan, dcs: DcsClient) -> GateReport:
     for tag, mode in plan.wanted_modes().items():
         verdict = loops.judge(tag, mode, live)
         status = Status.PASS if verdict.ok else Status.FAIL
+        if verdict.ok and not verdict.node:  # a hand controller: nothing to check it by
+            status = Status.WARN
         shown = live[verdict.node].value if verdict.node in live else math.nan
         results.append(
             CheckResult(
@@ -170,7 +172,9 @@ async def run_gate(plan: Plan, dcs: DcsClient) -> GateReport:
                 shown,
                 float(loops.coding.values.get(mode, math.nan)),
                 "",
-                f"{tag} is in {verdict.shown}"
+                f"{tag} has no mode node: the plan's {mode} cannot be checked"
+                if status is Status.WARN
+                else f"{tag} is in {verdict.shown}"
                 + ("" if status is Status.PASS else f"; the plan needs {mode}"),
             )
         )

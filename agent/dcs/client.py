@@ -44,8 +44,17 @@ from agent.dcs.pki import (
 from agent.errors import PlantRejectedError, TransportError
 from agent.logs import get_logger
 
-__all__ = ["TRANSPORT_FAILURES", "CompressionInfo", "DcsClient", "Reading", "TagMeta"]
+__all__ = [
+    "NOT_A_NUMBER",
+    "TRANSPORT_FAILURES",
+    "CompressionInfo",
+    "DcsClient",
+    "Reading",
+    "TagMeta",
+]
 
+#: The status of a reading whose status was Good but whose value is not a finite number.
+NOT_A_NUMBER = "GoodButNotANumber"
 #: What the network (and asyncio's timeouts) raise when a call is not answered.
 TRANSPORT_FAILURES: tuple[type[BaseException], ...] = (OSError, TimeoutError, ConnectionError)
 
@@ -108,6 +117,10 @@ def _reading(dv: ua.DataValue) -> Reading:
         value = float(raw) if good and raw is not None else math.nan
     except (TypeError, ValueError):
         value = math.nan
+    if good and not math.isfinite(value):
+        # Good status, but no number (null, a string, NaN): unusable, so bad — never a
+        # value to judge a limit, a mode or a takeover on.
+        return Reading(math.nan, NOT_A_NUMBER, False, dv.SourceTimestamp)
     return Reading(value, name, good, dv.SourceTimestamp)
 
 

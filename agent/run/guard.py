@@ -447,6 +447,9 @@ class Guard:
         # In flight from before it is sent until it is confirmed: a cancellation at any
         # point in between (a stop, a sibling task failing) leaves both values the agent's.
         self.in_flight[node] = (current, value)
+        # Unknown in the data from the instant it is sent until its outcome is known: a
+        # row written meanwhile (a slow or cancelled write) says so instead of the old value.
+        self.trace.set(node, sent, math.nan)
         try:
             read_back = await self._gw.write(node, value)
         except WriteUnconfirmedError as exc:
@@ -469,6 +472,7 @@ class Guard:
             raise
         except (PlantRejectedError, TransportError):
             del self.in_flight[node]  # refused by the plant, or never sent: not applied
+            self.trace.set(node, sent, current)
             raise
         del self.in_flight[node]
         self.last[node] = read_back

@@ -113,9 +113,12 @@ class Monitor:
                     f"CV {cv.tag} is {r.value:g}, outside its limits {cv.low:g} .. {cv.high:g}",
                     cv.tag,
                 )
+        unjudged: list[str] = []
         for tag, want in self._modes.items():
             verdict = self._loops.judge(tag, want, readings)
-            if verdict.ok is False:  # None: not read good, counted with the bad scans
+            if verdict.ok is None:  # not read good: counted with the bad scans below
+                unjudged.append(verdict.node)
+            elif not verdict.ok:
                 return Abort(
                     AbortCause.MODE_CHANGED,
                     f"{tag} went to {verdict.shown}; the plan needs {want}: the operator has "
@@ -132,6 +135,7 @@ class Monitor:
                     mv.node,
                 )
         bad = [t for t in self._watched if (r := readings.get(t)) is None or not r.good]
+        bad += [n for n in unjudged if n not in bad]
         self._bad_scans = self._bad_scans + 1 if bad else 0
         if self._bad_scans > self.plan.run.bad_scans:
             statuses = ", ".join(

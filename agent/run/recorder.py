@@ -29,6 +29,7 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from datetime import datetime
 from pathlib import Path
+from typing import IO
 
 import pandas as pd
 
@@ -93,7 +94,7 @@ class Recorder:
         self._pending: _Row | None = None
         new = not path.exists()
         path.parent.mkdir(parents=True, exist_ok=True)
-        self._fh = path.open("a", encoding="utf-8", newline="")
+        self._fh: IO[str] = path.open("a", encoding="utf-8", newline="")
         self.rows = 0
         if new:
             header = ["time"] + (["phase"] if test_starts is not None else [])
@@ -150,15 +151,19 @@ class Recorder:
         self._add(_Row(when, None, reason))
 
     def close(self) -> None:
-        """Write the last row and close the file (once; later calls do nothing)."""
+        """Write the last row and close the file (once; later calls do nothing). Never
+        raises: it runs as a test ends, aborted or not, and a disk that cannot take the
+        last row must not turn that ending into an internal error."""
         if self._fh.closed:
             return
         try:
             self._flush_pending()
         except OSError as exc:  # the test is over: a lost last row is said, never raised
             _log.error("last row of data.csv not written", reason=exc.strerror or str(exc))
-        finally:
-            self._fh.close()
+        try:
+            self._fh.close()  # flushes what a full disk left in the buffer: may fail again
+        except OSError as exc:
+            _log.error("data.csv not closed cleanly", reason=exc.strerror or str(exc))
 
     @staticmethod
     def read(path: Path) -> pd.DataFrame:

@@ -35,7 +35,7 @@ from agent.errors import (
     StepAgentError,
 )
 from agent.logs import get_logger
-from agent.plan import Plan
+from agent.plan import Plan, parse_plan
 from agent.run.approval import Approval, ApprovalKeys
 from agent.run.clock import Clock
 from agent.run.events import RecoveryEvent
@@ -123,11 +123,14 @@ def _trusted_plan(rd: RunDir, keys: ApprovalKeys) -> Plan:
     DataFileError
         No readable plan.
     """
-    plan = rd.plan()
+    # One read: the content hashed is the content used (a file swapped between two reads
+    # would have an approved copy checked and another one run).
+    content = rd.read_json("plan.json")
+    plan = parse_plan(content, str(rd.path / "plan.json"))
     approval = Approval.load(rd.path / "approval.json")
     # The hash of plan.json as written (the approved content), not of its re-parse: a run
     # left by the previous version, whose plans had fewer fields, is still this agent's.
-    approval.check_genuine(plan, keys, content=rd.read_json("plan.json"))
+    approval.check_genuine(plan, keys, content=content)
     return plan
 
 

@@ -97,3 +97,39 @@ def test_a_cascade_primary_records_its_secondary_and_cannot_cascade_to_itself() 
     with pytest.raises(PlanError) as err:
         parse_plan(data, "p.yaml")
     assert "cascade_to names the loop itself" in str(err.value)
+
+
+@pytest.mark.parametrize(
+    ("change", "why"),
+    [
+        (
+            {"loops": {"AIC-103": {"absent": ["MODE"]}}},
+            "required_modes names AIC-103, which has no MODE node",
+        ),
+        ({"mode_coding": "bitmask", "modes": {"AUTO": 24}}, "a bitmask mode is one bit"),
+        ({"mode_coding": "bitmask", "modes": {"AUTO": 4}}, "two modes share a value"),
+        ({"dvs": ["TIC-101.PV"]}, "listed as both CV and DV"),
+    ],
+)
+def test_a_mode_table_or_loop_that_would_let_a_wrong_mode_pass_is_refused(
+    change: dict[str, object], why: str
+) -> None:
+    """A required mode nothing can check, a bitmask whose AUTO is also MAN's or CAS's bit,
+    a CV that a DV's leniency would cover: each refused in one message."""
+    data = {**base(), **change}
+    with pytest.raises(PlanError) as err:
+        parse_plan(data, "p.yaml")
+    assert why in str(err.value)
+
+
+def test_a_good_status_without_a_number_is_a_bad_reading() -> None:
+    """A node read Good whose value is null or a string is unusable: bad, never a value
+    to judge a limit, a mode or a takeover on."""
+    from asyncua import ua
+
+    from agent.dcs.client import NOT_A_NUMBER, _reading  # the one place readings are made
+
+    for raw in (ua.Variant("AUTO"), ua.Variant(float("nan")), ua.Variant(None)):
+        r = _reading(ua.DataValue(raw))
+        assert (r.good, r.status) == (False, NOT_A_NUMBER)
+    assert _reading(ua.DataValue(ua.Variant(16, ua.VariantType.Int32))).value == 16.0

@@ -269,3 +269,41 @@ def test_designed_schedules_and_the_return_never_leave_the_envelope(
         assert outcome[0].status.value in ("operator", "already_back")
     else:
         assert gw.value == pytest.approx(initial)
+
+
+def test_the_data_say_unknown_while_a_write_is_in_flight(tmp_path: Path) -> None:
+    """From the instant a write is sent until its outcome is known, the MV's value in
+    force is unknown (a row written meanwhile — a slow write — shows no value, not the
+    old one); confirmed, it is the value read back from that instant; a write answered
+    with no reply stays unknown."""
+    from datetime import timedelta
+
+    from agent.errors import WriteUnconfirmedError
+
+    p = plan(40.0, 60.0, 10.0)
+    clock = FakeClock()
+    seen: list[float] = []
+
+    class Slow(FakeGateway):
+        async def write(self, node: str, value: float) -> float:
+            seen.append(guard.trace.at(node, clock.t + timedelta(seconds=1)))
+            if value == 57.0:
+                raise WriteUnconfirmedError(node, value, math.nan, "sent, no reply")
+            return await super().write(node, value)
+
+    guard = Guard(p, Slow(50.0, 0), Journal(tmp_path / "j.jsonl"), now=clock.now)
+
+    async def run() -> None:
+        await guard.start()
+        clock.t += timedelta(seconds=6)
+        await guard.write("TIC-101.OP", 55.0)
+        clock.t += timedelta(seconds=6)
+        with pytest.raises(WriteUnconfirmedError):
+            await guard.write("TIC-101.OP", 57.0)
+
+    asyncio.run(run())
+    assert all(math.isnan(v) for v in seen)  # while each write was under way
+    t0 = clock.t - timedelta(seconds=12)
+    assert guard.trace.at("TIC-101.OP", t0 + timedelta(seconds=1)) == 50.0
+    assert guard.trace.at("TIC-101.OP", t0 + timedelta(seconds=7)) == 55.0
+    assert math.isnan(guard.trace.at("TIC-101.OP", t0 + timedelta(seconds=13)))

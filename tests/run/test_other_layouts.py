@@ -10,6 +10,7 @@ from pathlib import Path
 import pytest
 import yaml
 
+from agent.plan import parse_plan
 from agent.run import AbortCause, ReturnStatus, RunState
 from agent.run.recorder import Recorder
 from agent.sim import Mode, Plant, load_plant_file
@@ -71,11 +72,13 @@ async def test_a_loop_with_only_an_op_is_a_valid_mv(tmp_path: Path) -> None:
     plant = Plant(load_plant_file(ROOT / "config" / "plants" / "pure_deadtime.yaml"))
     plant.advance(600.0)
     async with asyncio.timeout(120), rig(plant, omit={"TIC-601.SP", "TIC-601.MODE"}) as r:
-        plan = r.plan(
-            "pure_deadtime_open_loop.yaml",
-            loops={"TIC-601": {"absent": ["SP", "MODE"]}},
-            required_modes={},
+        data = yaml.safe_load(
+            (ROOT / "config" / "plans" / "pure_deadtime_open_loop.yaml").read_text()
         )
+        data.pop("required_modes")  # nothing could check it: the plan may not ask for it
+        data["loops"] = {"TIC-601": {"absent": ["SP", "MODE"]}}
+        data["server"] = r.plan("pure_deadtime_open_loop.yaml").server.model_dump(mode="json")
+        plan = parse_plan(data, "an OP-only loop")
         assert plan.recorded_tags() == ["TIC-601.PV", "TIC-601.OP"]
         out = await r.execute(plan, tmp_path)
     assert out.state is RunState.DONE, out.reason

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import errno
+import io
 import json
 import math
 from datetime import UTC, datetime, timedelta
@@ -123,3 +125,30 @@ def test_the_trace_keeps_changes_in_time_order() -> None:
     assert trace.over("X", T0 + timedelta(seconds=6), 6.0) == 1.0  # 10 s is not before 9 s
     assert trace.over("X", T0 + timedelta(seconds=8), 6.0) == 2.0
     assert math.isnan(trace.at("Y", T0))
+
+
+class _FullDisk(io.StringIO):
+    """A file on a full disk: every write lands in the buffer, every flush fails."""
+
+    def flush(self) -> None:
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    def close(self) -> None:
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    def fileno(self) -> int:
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+
+def test_close_on_a_full_disk_does_not_raise(tmp_path: Path) -> None:
+    """The last row cannot be written and the file cannot be flushed: close() says so and
+    returns (raised from the recorder's finally it turned an abort into an internal error)."""
+    trace = MvTrace()
+    trace.set("TIC-101.OP", T0, 50.0)
+    rec = Recorder(
+        tmp_path / "data.csv", ["TIC-101.OP"], trace=trace, written=["TIC-101.OP"], scan_s=6.0
+    )
+    rec.record(T0, {"TIC-101.OP": good(50.0, T0)})
+    rec._fh.close()
+    rec._fh = _FullDisk()  # the disk fills (the file handle is the seam)
+    rec.close()

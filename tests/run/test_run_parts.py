@@ -97,6 +97,18 @@ def test_bad_quality_is_tolerated_for_the_plans_number_of_scans() -> None:
     assert "BadSensorFailure" in verdict.message
 
 
+def test_a_mode_read_good_but_not_a_number_counts_as_bad_quality() -> None:
+    """A mode node Good with no number (a reading made elsewhere than the client): not
+    another mode, not ignored either — a bad scan, and enough of them end the test (left
+    out, the writer retried its move for ever and nothing ended the test)."""
+    m = _monitor(_plan(bad_scans=2))
+    odd = {"TIC-101.MODE": Reading(float("nan"), "Good", True, _t(0))}
+    assert [m.scan(_t(k), _scan(more=odd)) for k in range(2)] == [None] * 2
+    verdict = m.scan(_t(2), _scan(more=odd))
+    assert verdict is not None
+    assert verdict.cause is AbortCause.BAD_QUALITY
+
+
 def test_a_cv_frozen_for_frozen_s_aborts() -> None:
     """The same PV value, exactly, for 300 s is a frozen instrument."""
     m = _monitor(_plan(frozen_s=300.0))
