@@ -157,6 +157,8 @@ class SimServer:
         Fieldbus bits (see :meth:`served_name`).
     omit
         Plant tags not served at all (``PIC-301.SP``): a DCS whose loop has no such node.
+    history_page
+        Values per HistoryRead response before a continuation point (servers differ).
     """
 
     def __init__(
@@ -173,6 +175,7 @@ class SimServer:
         float32: frozenset[str] | set[str] = frozenset(),
         layout: Literal["isa", "fieldbus"] = "isa",
         omit: frozenset[str] | set[str] = frozenset(),
+        history_page: int = 10_000,
     ) -> None:
         if not (math.isfinite(speed) and speed > 0.0):
             raise SimulationError(f"speed must be > 0, got {speed!r}")
@@ -199,6 +202,7 @@ class SimServer:
         if unknown:
             raise SimulationError(f"cannot omit tags the plant does not have: {sorted(unknown)}")
         self._omit = frozenset(omit)
+        self._history_page = history_page
         self._targets: dict[ua.NodeId, str] = {}  # fieldbus: target mode node -> its loop's MODE
         self._server = Server(user_manager=PasswordUserManager(self._users, allow_insecure))
         self._ns = 0
@@ -266,6 +270,7 @@ class SimServer:
                     if i.historised and n in self._nodes
                 },
                 self.plant.start,
+                max_values=self._history_page,
             )
         )
         await self._publish()

@@ -173,15 +173,27 @@ async def test_wrong_variant_type_is_bad_type_mismatch(plant: Plantside) -> None
     assert await plant.value("TIC-101.MODE") == 0
 
 
-async def test_history_has_every_scan_when_compression_is_off(
-    client: Client, plant: Plantside, server: SimServer
-) -> None:
-    """HistoryRead returns one value per scan, in order, with simulation timestamps."""
-    await plant.advance(12_000.0)
+async def test_history_has_every_scan_when_compression_is_off(heater_spec: PlantFile) -> None:
+    """HistoryRead returns one value per scan, in order, with simulation timestamps, over
+    several responses (a server paging at 1,000 values: continuation points followed).
+    One 10,000-value response took longer than the client's 10 s timeout on a loaded CI
+    machine; 1,000 at a time do not."""
+    srv = SimServer(
+        Plant(heater_spec), port=free_port(), lockstep=True, allow_insecure=True,
+        history_page=1_000,
+    )  # fmt: skip
+    async for server in serving(srv):
+        async with asyncio.timeout(TIMEOUT), Client(server.endpoint, timeout=10) as client:
+            plant = Plantside(client, await client.get_namespace_index(NAMESPACE_URI))
+            await _every_scan(client, plant, server)
+
+
+async def _every_scan(client: Client, plant: Plantside, server: SimServer) -> None:
+    await plant.advance(3_000.0)
     start = server.plant.start
     node = client.get_node(ua.NodeId("TIC-101.PV", plant.ns))
     async with asyncio.timeout(TIMEOUT):
-        history = await node.read_raw_history(start, start + timedelta(seconds=12_000))
+        history = await node.read_raw_history(start, start + timedelta(seconds=3_000))
         compressing = await (await node.get_child([f"{plant.ns}:Compressing"])).read_value()
         ha = await node.get_child(["0:HA Configuration"])
         exc = await (await ha.get_child(["0:ExceptionDeviation"])).read_value()
@@ -191,7 +203,7 @@ async def test_history_has_every_scan_when_compression_is_off(
     assert exc == 0.0
     assert stepped is False
     assert [r.BrowseName.Name for r in refs] == ["HA Configuration"]
-    assert len(history) == 12_001  # more than one response: continuation points work
+    assert len(history) == 3_001  # four responses: continuation points work
     stamps = [dv.SourceTimestamp for dv in history]
     assert stamps[0] == start
     assert all(b - a == timedelta(seconds=1) for a, b in itertools.pairwise(stamps))
