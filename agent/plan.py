@@ -309,8 +309,6 @@ class Plan(_Strict):
         tags = [mv.tag for mv in self.mvs]
         if len(set(tags)) != len(tags):
             raise ValueError(f"an MV is listed twice: {tags}")
-        if self.modes is not None and len(set(self.modes.values())) != len(self.modes):
-            raise ValueError(f"two modes share a number: {self.modes}")
         for tag, lp in self.loops.items():
             if lp.cascade_to == tag:
                 raise ValueError(f"loops.{tag}.cascade_to names the loop itself")

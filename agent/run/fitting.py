@@ -114,8 +114,9 @@ def _add_context(
     and the operating point (the baseline's median PV, the MV before the first move)."""
     pv, mv = model["pv"], model["mv"]
     model["units"] = {"pv": meta.get(pv, {}).get("units"), "mv": meta.get(mv, {}).get("units")}
-    model["settling_time_s"] = path.model.settling_time_s()
-    model["coefficients"] = len(path.model.step_response(plan.scan_s).coefficients)
+    settle = path.model.settling_time_s()
+    model["settling_time_s"] = settle
+    model["coefficients"] = len(path.model.step_response(plan.scan_s, settle).coefficients)
     model["conditions"] = dict(plan.wanted_modes())
     model["response"] = describe_response(path.model, pv, mv)
     base = good[good["phase"] == "baseline"] if "phase" in good else good.iloc[:0]
