@@ -95,11 +95,14 @@ async def test_approve_start_watch_to_done_and_read_the_results(
         await expect(page.locator("img.report")).to_be_visible()
         await _shot(page, "run-done")
 
+        # each view's table by its own class: a bare "main table" can still match the run
+        # view's two tables before the hash change replaces them, and a strict-mode
+        # violation is not retried
         await page.get_by_role("link", name="Models").click()
-        await expect(page.locator("main table")).to_contain_text("first of its pair")
+        await expect(page.locator("table.catalog")).to_contain_text("first of its pair")
         await _shot(page, "models")
         await page.get_by_role("link", name="Runs").click()
-        await expect(page.locator("main table")).to_contain_text("DONE")
+        await expect(page.locator("table.runs")).to_contain_text("DONE")
         await page.get_by_role("link", name="Schedules").click()
         await expect(page.get_by_role("heading", name="Schedules")).to_be_visible()
         assert await page.get_by_role("button", name="Add schedule").count() == 0  # engineer's
@@ -213,7 +216,7 @@ async def test_a_standing_approval_then_a_schedule_added_and_removed(
         await eng.get_by_label("Cron").fill("0 9 * * mon-fri")
         await eng.get_by_label("Standing approval id").fill(approval_id)
         await eng.get_by_role("button", name="Add schedule").click()
-        row = eng.locator("main table tbody tr")
+        row = eng.locator("table.schedules tbody tr")
         await expect(row).to_have_count(1)
         await expect(row).to_contain_text("0 9 * * mon-fri")
         await expect(row).to_contain_text("09:00:00–15:00:00 (UTC)")

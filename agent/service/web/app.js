@@ -227,7 +227,7 @@ async function submitApprove(ev) {
 // ------------------------------------------------------------------ runs
 async function runsView(view) {
   const runs = await api("/runs?limit=50");
-  view.append(h("h2", {}, "Runs"), h("table", {},
+  view.append(h("h2", {}, "Runs"), h("table", { class: "runs" },
     h("thead", {}, h("tr", {}, h("th", {}, "run"), h("th", {}, "plan"), h("th", {}, "state"),
       h("th", { class: "wide" }, "by"), h("th", { class: "wide" }, "started"))),
     h("tbody", {}, runs.map((r) => h("tr", {},
@@ -383,7 +383,7 @@ async function modelsView(view) {
   const models = await api("/models");
   view.append(h("h2", {}, "Models"), h("p", { class: "muted" },
     "Every model fitted, newest first, with its drift from the previous model of the same pair."),
-  h("table", {}, h("thead", {}, h("tr", {}, h("th", {}, "CV / MV"), h("th", {}, "type"),
+  h("table", { class: "catalog" }, h("thead", {}, h("tr", {}, h("th", {}, "CV / MV"), h("th", {}, "type"),
     h("th", { class: "num" }, "gain"), h("th", { class: "num" }, "deadtime (s)"),
     h("th", { class: "num" }, "lag (s)"), h("th", {}, "grade"), h("th", { class: "wide" }, "drift"),
     h("th", { class: "wide" }, "fitted"))),
@@ -403,7 +403,7 @@ async function schedulesView(view) {
     await api(`/schedules/${s.id}`, { method: "DELETE" });
     route();
   });
-  view.append(h("table", {}, h("thead", {}, h("tr", {}, h("th", {}, "id"), h("th", {}, "plan"),
+  view.append(h("table", { class: "schedules" }, h("thead", {}, h("tr", {}, h("th", {}, "id"), h("th", {}, "plan"),
     h("th", {}, "trigger"), h("th", {}, "next fire"), h("th", {}, "windows"), h("th", {}, ""))),
   h("tbody", {}, schedules.map((s) => h("tr", {}, h("td", {}, s.id), h("td", {}, s.plan),
     h("td", {}, s.trigger.cron || `every ${s.trigger.every_s} s`),
