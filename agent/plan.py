@@ -29,6 +29,7 @@ from agent.dcs.loops import (
 )
 from agent.errors import PlanError
 from agent.identify.models import ProcessModel
+from agent.signals.closed_loop import SignalTiming, closed_loop_timing
 from agent.signals.schedule import MvEnvelope
 from agent.yamlfile import load_model, parse_model
 
@@ -109,6 +110,17 @@ class PriorPlan(_Strict):
         return ProcessModel(self.type, self.gain, self.deadtime_s, self.lag_s)
 
 
+class TuningPlan(_Strict):
+    """A loop's controller, for timing a closed-loop test (how fast the PV follows its SP)."""
+
+    kc: Positive = Field(
+        description="controller gain, % OP per PV unit (a DCS's dimensionless gain × "
+        "100 / PV span); its action is taken to oppose the process"
+    )
+    ti_s: NonNegative = Field(default=0.0, description="integral time, s (0: none)")
+    td_s: NonNegative = Field(default=0.0, description="derivative time, s")
+
+
 class SignalPlan(_Strict):
     """The test signal of one MV."""
 
@@ -131,6 +143,11 @@ class MvPlan(_Strict):
     min_hold_s: Positive
     signal: SignalPlan
     prior: PriorPlan | None = None
+    tuning: TuningPlan | None = Field(
+        default=None,
+        description="the loop's tuning, for a closed-loop (SP) test: its steps are timed "
+        "from the loop's own settling time",
+    )
 
     @property
     def node(self) -> str:
@@ -160,7 +177,21 @@ class MvPlan(_Strict):
             raise ValueError("doublets need signal.pv_margin (the level excursion allowed)")
         if self.signal.kind != "steps" and self.prior is None:
             raise ValueError(f"a {self.signal.kind} is timed from the prior dynamics: give prior")
+        if self.tuning is not None and self.write != "SP":
+            raise ValueError("tuning times a closed-loop (SP) test; an open-loop test has none")
         return self
+
+    def timing(self, scan_s: float) -> SignalTiming:
+        """The dynamics the MV's signal is timed from: the prior's (open loop), the
+        loop's under its tuning (closed loop), or one scan without a prior."""
+        if self.prior is None:
+            return SignalTiming(0.0, scan_s, "no prior: timed from the scan")
+        if self.write == "OP":
+            return SignalTiming(self.prior.deadtime_s, self.prior.lag_s)
+        t = self.tuning
+        if t is None:
+            return closed_loop_timing(self.prior.model(), scan_s)
+        return closed_loop_timing(self.prior.model(), scan_s, t.kc, t.ti_s, t.td_s)
 
     def envelope(self, scan_s: float, max_duration_s: float) -> MvEnvelope:
         """The envelope for signal design."""
@@ -238,6 +269,13 @@ class RunPlan(_Strict):
         description=(
             "scans recorded before the first move, s (the state before the test, in the "
             "data and in the fit); default one settling time of the priors"
+        ),
+    )
+    after_s: NonNegative | None = Field(
+        default=None,
+        description=(
+            "scans recorded after a complete test's return, s (the last moves settling, "
+            "in the data and in the fit); default as the baseline"
         ),
     )
     ramp_return: bool = Field(
@@ -349,15 +387,23 @@ class Plan(_Strict):
         return self
 
     def settling_time_s(self) -> float | None:
-        """The slowest prior's settling time (deadtime + 4 lags), s; ``None`` without a prior."""
-        settle = [mv.prior.deadtime_s + 4.0 * mv.prior.lag_s for mv in self.mvs if mv.prior]
+        """The slowest MV's settling time (deadtime + 4 lags of what its signal is timed
+        from: the prior, or the closed loop), s; ``None`` without a prior."""
+        settle = [mv.timing(self.scan_s).settling_time_s for mv in self.mvs if mv.prior]
         return max(settle) if settle else None
 
     def baseline_duration_s(self) -> float:
         """How long the run records before its first move, s, in whole scans: ``run.
         baseline_s``, or one settling time of the priors, or the checks' window (600 s
         without one)."""
-        chosen = self.run.baseline_s
+        return self._in_scans(self.run.baseline_s)
+
+    def after_duration_s(self) -> float:
+        """How long the run records after a complete test's return, s, in whole scans:
+        ``run.after_s``, or as the baseline's default."""
+        return self._in_scans(self.run.after_s)
+
+    def _in_scans(self, chosen: float | None) -> float:
         if chosen is None:
             settle = self.settling_time_s()
             chosen = settle if settle is not None else (self.checks.window_s or 600.0)

@@ -95,8 +95,13 @@ def write_report(
             tm = band.time_s / 60.0
             color = f"C{i}"
             ax_row[3].fill_between(tm, band.low, band.high, color=color, alpha=0.2)
+            open_gain = not all(np.isfinite(p.ci95["gain"]))
             ax_row[3].plot(
-                tm, band.nominal, color=color, label=f"{p.mv} ({p.model.type}, grade {p.grade})"
+                tm,
+                band.nominal,
+                color=color,
+                label=f"{p.mv} ({p.model.type}, grade {p.grade}"
+                + ("; steady-state gain undetermined)" if open_gain else ")"),
             )
             if p.alternative is not None:
                 alt = p.alternative.step_response(r.ts, band.time_s[-1])

@@ -480,6 +480,117 @@ def _profile_ci(
     return ends[0], ends[1]
 
 
+@dataclass(frozen=True)
+class _GainProfile:
+    """How far a path's gain and slowest lag can go and still fit (profile over the lag).
+
+    ``gain`` and ``lag_s`` are ``(low, high)``; a side is infinite when the longest lag
+    searched still fits as well (``open_ended``: the record is too short for the steady
+    state, and a slower process with a larger gain cannot be told from the one fitted).
+    ``slope`` is the gain over the lag there, PV units per s per MV unit: what such a
+    record does determine; ``gain_at_longest`` the gain fitted with that lag.
+    """
+
+    gain: tuple[float, float]
+    lag_s: tuple[float, float]
+    open_ended: bool
+    slope: float
+    gain_at_longest: float
+
+
+def _gain_profile(
+    prob: _Separable,
+    nats: list[FloatArray],
+    i: int,
+    sse_min: float,
+    threshold: float,
+    se_log_tau: float,
+    tau_max: float,
+    lo: list[float],
+    hi: list[float],
+) -> _GainProfile:
+    """Profile of path ``i``'s slowest lag: held at values further and further from the
+    fit (every other dynamic parameter re-fitted), until the fit is worse by
+    ``threshold``; the gains met on the way bound the gain.
+
+    The Wald interval of the gain holds only where the fit's curvature describes it. A
+    record shorter than the process's settling time leaves a slower lag with a larger
+    gain almost as good (the start of a slow response is a ramp): the profile shows it,
+    and reaching the longest lag searched leaves that side of the gain open.
+
+    Probes are 2 and 4 standard errors of ln τ from the fit, then doubling; a good fit
+    crosses the threshold at the first or second probe on each side.
+    """
+    q_hat = np.concatenate([st.internal(n) for st, n in zip(prob.structs, nats, strict=True)])
+    j = sum(prob.sizes[:i]) + 1  # path i's ln τ (its slowest lag)
+    free = np.array([m for m in range(len(q_hat)) if m != j], dtype=int)
+    lo_a, hi_a = np.array(lo), np.array(hi)
+
+    def gain_of(q: FloatArray) -> tuple[float, float]:
+        pnats = [st.natural(qi) for st, qi in zip(prob.structs, prob.split(q), strict=True)]
+        beta, _, slices = prob.solve(pnats)
+        return float(beta[slices[i].start]), float(pnats[i][1])
+
+    def point(log_tau: float, q0: FloatArray) -> tuple[float, FloatArray]:
+        q = q0.copy()
+        q[j] = log_tau
+        if free.size == 0:
+            r = prob.residual_q(q)
+            return float(r @ r), q
+
+        def resid(qf: FloatArray) -> FloatArray:
+            q[free] = qf
+            return prob.residual_q(q)
+
+        span = hi_a[free] - lo_a[free]
+        start = np.clip(q0[free], lo_a[free] + 1e-9 * span, hi_a[free] - 1e-9 * span)
+        sol = optimize.least_squares(
+            resid, start, bounds=(lo_a[free], hi_a[free]), method="trf", max_nfev=60
+        )
+        q[free] = sol.x
+        r = prob.residual_q(q)
+        return float(r @ r), q
+
+    k_hat, tau_hat = gain_of(q_hat)
+    step = 2.0 * se_log_tau if math.isfinite(se_log_tau) and se_log_tau > 0 else 0.5
+    step = min(max(step, 0.02), 2.0)
+    gains, logs = [k_hat], [float(q_hat[j])]
+    open_ended, slope, top_gain = False, k_hat / tau_hat, k_hat
+    for direction in (1.0, -1.0):
+        limit = hi[j] if direction > 0 else lo[j]
+        q, prev_rise, prev_gain, prev_log = q_hat, 0.0, k_hat, float(q_hat[j])
+        d = step
+        while True:
+            log_tau = float(q_hat[j]) + direction * d
+            at_limit = (log_tau >= limit) if direction > 0 else (log_tau <= limit)
+            if at_limit:
+                log_tau = limit
+            sse, q = point(log_tau, q)
+            rise = sse - sse_min
+            gain, tau = gain_of(q)
+            if rise >= threshold:
+                f = (threshold - prev_rise) / (rise - prev_rise) if rise > prev_rise else 0.0
+                gains.append(prev_gain + f * (gain - prev_gain))
+                logs.append(prev_log + f * (log_tau - prev_log))
+                break
+            gains.append(gain)
+            logs.append(log_tau)
+            if at_limit:
+                if direction > 0:
+                    open_ended, slope, top_gain = True, gain / tau, gain
+                break
+            prev_rise, prev_gain, prev_log = max(rise, 0.0), gain, log_tau
+            d *= 2.0
+    g_lo, g_hi = min(gains), max(gains)
+    t_lo, t_hi = math.exp(min(logs)), math.exp(max(logs))
+    if open_ended:
+        # A slower process with the same initial slope has a proportionally larger gain:
+        # the open side is the gain's own sign.
+        t_hi = math.inf
+        g_lo, g_hi = (g_lo, math.inf) if top_gain > 0 else (-math.inf, g_hi)
+    return _GainProfile((g_lo, g_hi), (t_lo, t_hi), open_ended, slope, top_gain)
+
+
 def _fit_structures(
     y: FloatArray,
     dus: list[FloatArray],
@@ -610,20 +721,33 @@ def _n_params(prob: _Separable, nats: list[FloatArray]) -> int:
     return int(x.shape[1]) + sum(prob.sizes)
 
 
+_Fitted = tuple[_Separable, list[FloatArray], float, list[_Scan | None]]
+
+
 def _choose(
     y: FloatArray, dus: list[FloatArray], ts: float, opts: FitOptions
-) -> tuple[list[Structure], StructureChoice]:
+) -> tuple[list[Structure], StructureChoice, _Fitted | None]:
     """Fit the single-path candidates and choose by BIC, preferring the simpler on a tie
-    (AIC is reported beside it)."""
+    (AIC is reported beside it).
+
+    The FOPDT candidate is the full fit (deadtime scan included; returned when it is
+    the choice): from the ARX start alone it can stop in a poor minimum — on a slow
+    process a 2 h deadtime with a 4 s lag, 500 BIC worse than the integrating model,
+    where a scanned FOPDT is within a few of it.
+    """
     n = len(y)
     floor = n * (1e-9 * max(float(np.std(y)), 1e-12)) ** 2
     fitted: dict[str, ProcessModel] = {}
     aic: dict[str, float] = {}
     bic: dict[str, float] = {}
     kinds: tuple[ModelType, ...] = ("fopdt", "integrating", "sopdt")
+    full: _Fitted | None = None
     for kind in kinds:
         structs = [structure(kind)]
-        prob, nats, sse, _ = _fit_structures(y, dus, ts, structs, opts, scan=False)
+        one = _fit_structures(y, dus, ts, structs, opts, scan=kind == "fopdt")
+        if kind == "fopdt":
+            full = one
+        prob, nats, sse, _ = one
         beta, _, slices = prob.solve(nats)
         fitted[kind] = structs[0].model(nats[0], beta[slices[0]])
         n_params = _n_params(prob, nats)
@@ -646,7 +770,8 @@ def _choose(
     else:
         why = "self-regulating; a second lag or a lead does not improve the fit enough"
     reason = f"{why} (BIC {bic[chosen]:.1f}; {others})"
-    return [structure(chosen)], StructureChoice(chosen, reason, aic, bic, fitted)
+    choice = StructureChoice(chosen, reason, aic, bic, fitted)
+    return [structure(chosen)], choice, full if chosen == "fopdt" else None
 
 
 # --------------------------------------------------------------------------- public
@@ -723,11 +848,12 @@ def fit(
             raise IdentificationError(f"MV {n!r} never moves: nothing to identify")
 
     choice: StructureChoice | None = None
+    fitted: _Fitted | None = None
     if isinstance(model, str) and model == "auto":
         if len(names) == 1:
-            structs, choice = _choose(yy, dus, ts, opts)
+            structs, choice, fitted = _choose(yy, dus, ts, opts)
         else:
-            structs = _choose_miso(yy, dus, ts, opts)
+            structs, fitted = _choose_miso(yy, dus, ts, opts)
     elif isinstance(model, str):
         structs = [structure(model)] * len(names)  # type: ignore[arg-type]  # a ModelType here
     else:
@@ -735,28 +861,39 @@ def fit(
             raise IdentificationError(f"{len(model)} structures given for {len(names)} MVs")
         structs = [structure(k) for k in model]
 
-    prob, nats, sse, scans = _fit_structures(yy, dus, ts, structs, opts, scan=True)
+    if fitted is None:
+        fitted = _fit_structures(yy, dus, ts, structs, opts, scan=True)
+    prob, nats, sse, scans = fitted
     result = _report(prob, nats, sse, scans, names, pv, ranges or {}, opts, choice)
     return replace(result, u0=tuple(float(u[0]) for u in us))
 
 
 def _choose_miso(
     y: FloatArray, dus: list[FloatArray], ts: float, opts: FitOptions
-) -> list[Structure]:
-    """Greedy per path: FOPDT unless integrating lowers the BIC."""
+) -> tuple[list[Structure], _Fitted | None]:
+    """Greedy per path: FOPDT unless integrating lowers the BIC.
+
+    The all-FOPDT fit is the full one (deadtime scans included) and is returned when it
+    stays the choice: a gradient fit alone can stop in a poor minimum, and an
+    integrating path then "improves" on it by fitting what the FOPDT missed (seen on the
+    heater with its feed as a DV: integrating chosen for the feed, the residuals'
+    noise three times the truth).
+    """
     n = len(y)
     floor = n * (1e-9 * max(float(np.std(y)), 1e-12)) ** 2
     structs = [structure("fopdt") for _ in dus]
-    prob, nats, sse, _ = _fit_structures(y, dus, ts, structs, opts, scan=False)
+    full = _fit_structures(y, dus, ts, structs, opts, scan=True)
+    prob, nats, sse, _ = full
     best = _bic(sse, n, _n_params(prob, nats), floor)
+    kept: _Fitted | None = full
     for i in range(len(dus)):
         trial = list(structs)
         trial[i] = structure("integrating")
         prob, nats, sse, _ = _fit_structures(y, dus, ts, trial, opts, scan=False)
         bic = _bic(sse, n, _n_params(prob, nats), floor)
         if bic < best - 2.0:
-            structs, best = trial, bic
-    return structs
+            structs, best, kept = trial, bic, None
+    return structs, kept
 
 
 def _report(
@@ -853,6 +990,23 @@ def _report(
         warnings, alternative = _path_warnings(
             prob, nats, i, s, pm, x[:, sl] @ beta[sl], scans[i], noise, opts, name
         )
+        if s.kind != "integrating":
+            tq_ = idx_nat[1]
+            infl = max(1.0, cov[tq_, tq_] / naive[tq_, tq_]) if naive[tq_, tq_] > 0 else 1.0
+            prof_k = _gain_profile(
+                prob,
+                nats,
+                i,
+                sse,
+                _CHI2_95 * sigma2 * infl,
+                se["lag_s"] / pm.lag_s,
+                tau_max,
+                *_bounds(prob, theta_max, tau_max),
+            )
+            for p, (a, b) in (("gain", prof_k.gain), ("lag_s", prof_k.lag_s)):
+                ci[p] = (min(ci[p][0], a), max(ci[p][1], b))
+            if prof_k.open_ended:
+                warnings.append(_undetermined(name, pm, prof_k, tau_max))
         capped = any(w.startswith(("deadtime-ambiguity", "short-data")) for w in warnings)
         gfrac = None
         if name in ranges and pv in ranges:
@@ -946,6 +1100,19 @@ def _path_warnings(
                 "regularly (King Fig. 2.12)"
             )
     return out, alternative
+
+
+def _undetermined(name: str, pm: ProcessModel, prof: _GainProfile, tau_max: float) -> str:
+    """The warning of a steady-state gain the record cannot determine."""
+    return (
+        f"gain-undetermined: a lag of {tau_max / 3600:.3g} h (the longest searched) with a "
+        f"gain of {prof.gain_at_longest:.3g} fits {name}'s record as well as the "
+        f"{pm.lag_s / 60:.3g} min and {pm.gain:.3g} fitted, and slower lags with larger "
+        "gains would too: the record holds the start of a slower response, not its steady "
+        f"state. It does determine the initial slope, {prof.slope * 60:.3g} PV units per "
+        "min per MV unit (an integrating model). An open-loop step held until "
+        "the PV settles, or a longer hold of the steps, would determine the gain"
+    )
 
 
 def _global_warnings(prob: _Separable, names: list[str], white_p: float) -> list[str]:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
@@ -14,6 +15,10 @@ from agent.identify.models import ModelType, ProcessModel
 __all__ = ["FitMetrics", "FitResult", "PathResult", "StructureChoice"]
 
 FloatArray = npt.NDArray[np.float64]
+
+
+def _finite(value: float) -> float | None:
+    return value if math.isfinite(value) else None
 
 
 def _params(model: ProcessModel) -> dict[str, float]:
@@ -196,7 +201,8 @@ class FitResult:
             entry.update(
                 {
                     "gain_fraction": p.gain_fraction,
-                    "ci95": {k: list(v) for k, v in p.ci95.items()},
+                    # an open side (a gain the record cannot bound) is null
+                    "ci95": {k: [_finite(a), _finite(b)] for k, (a, b) in p.ci95.items()},
                     "stderr": dict(p.stderr),
                     "deadtime_profile_ci95": (
                         list(p.deadtime_profile_ci95) if p.deadtime_profile_ci95 else None

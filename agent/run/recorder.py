@@ -1,7 +1,9 @@
 """The run's recorder: every plan tag at each scan, with its status, flushed per row.
 
 ``data.csv`` in the run directory: a ``time`` column (ISO 8601 UTC, the scan time), a
-``phase`` column (``baseline``: the scans before the first move; ``test``), then
+``phase`` column (``baseline``: the scans before the first move; ``test``; ``return``:
+while the MVs are walked back; ``after``: the settle recorded after a complete test's
+return), then
 for each tag its value, ``<tag>.status`` and ``<tag>.source_time`` (the DCS's source
 timestamp, ISO 8601 UTC, empty when the server sent none). A bad status leaves the value
 empty (NaN) and names the status; a missed scan is written as a row whose statuses are
@@ -51,6 +53,7 @@ class _Row:
     when: datetime
     readings: Mapping[str, Reading] | None
     gap: str = ""
+    phase: str | None = None  # fixed when the row is taken, not when it is written
 
 
 class Recorder:
@@ -71,6 +74,8 @@ class Recorder:
     test_starts
         The first move's time: with it a ``phase`` column says ``baseline`` before it,
         ``test`` from it on.
+    phase
+        Instead, one phase for every row (and :meth:`set_phase` to change it).
     """
 
     def __init__(
@@ -82,6 +87,7 @@ class Recorder:
         written: Sequence[str] = (),
         scan_s: float = 0.0,
         test_starts: datetime | None = None,
+        phase: str | None = None,
     ) -> None:
         if written and (trace is None or scan_s <= 0.0):
             raise ValueError("recording written MVs needs the guard's trace and the scan")
@@ -89,15 +95,19 @@ class Recorder:
         self.tags = list(tags)
         self._trace = trace
         self._written = frozenset(written)
-        self._scan_s = scan_s
+        self.scan_s = scan_s
         self._test_starts = test_starts
+        self._phase = phase
         self._pending: _Row | None = None
+        #: The time of the last row recorded (``None`` before the first).
+        self.last_when: datetime | None = None
         new = not path.exists()
         path.parent.mkdir(parents=True, exist_ok=True)
         self._fh: IO[str] = path.open("a", encoding="utf-8", newline="")
         self.rows = 0
         if new:
-            header = ["time"] + (["phase"] if test_starts is not None else [])
+            phased = test_starts is not None or phase is not None
+            header = ["time"] + (["phase"] if phased else [])
             for t in self.tags:
                 header += [t] + ([f"{t}.read"] if t in self._written else [])
                 header += [f"{t}.status", f"{t}.source_time"]
@@ -111,14 +121,12 @@ class Recorder:
         os.fsync(self._fh.fileno())
 
     def _cells(self, row: _Row) -> list[str]:
-        out = [row.when.isoformat()]
-        if self._test_starts is not None:
-            out.append("baseline" if row.when < self._test_starts else "test")
+        out = [row.when.isoformat()] + ([row.phase] if row.phase is not None else [])
         for t in self.tags:
             in_force: list[str] = []
             if t in self._written:
                 assert self._trace is not None  # checked in __init__
-                in_force = [_number(self._trace.over(t, row.when, self._scan_s))]
+                in_force = [_number(self._trace.over(t, row.when, self.scan_s))]
             r = None if row.readings is None else row.readings.get(t)
             if r is None:
                 reason = row.gap or "not read"
@@ -129,7 +137,15 @@ class Recorder:
             out += [*in_force, value, r.status, stamp]
         return out
 
+    def _phase_at(self, when: datetime) -> str | None:
+        if self._phase is not None:
+            return self._phase
+        if self._test_starts is not None:
+            return "baseline" if when < self._test_starts else "test"
+        return None
+
     def _add(self, row: _Row) -> None:
+        self.last_when = row.when
         if not self._written:
             self._write(self._cells(row))
         else:
@@ -144,11 +160,11 @@ class Recorder:
 
     def record(self, when: datetime, readings: Mapping[str, Reading]) -> None:
         """One scan: every tag's value and status (a tag missing from ``readings`` is a gap)."""
-        self._add(_Row(when, readings))
+        self._add(_Row(when, readings, phase=self._phase_at(when)))
 
     def gap(self, when: datetime, reason: str) -> None:
         """A scan that could not be read (lost connection, ...)."""
-        self._add(_Row(when, None, reason))
+        self._add(_Row(when, None, reason, self._phase_at(when)))
 
     def close(self) -> None:
         """Write the last row and close the file (once; later calls do nothing). Never
@@ -164,6 +180,11 @@ class Recorder:
             self._fh.close()  # flushes what a full disk left in the buffer: may fail again
         except OSError as exc:
             _log.error("data.csv not closed cleanly", reason=exc.strerror or str(exc))
+
+    def set_phase(self, phase: str) -> None:
+        """Every row from now on is in ``phase`` (the return, the settle after it): the
+        file, its columns and the row a written MV holds back go on as they were."""
+        self._phase = phase
 
     @staticmethod
     def read(path: Path) -> pd.DataFrame:

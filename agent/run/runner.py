@@ -66,6 +66,7 @@ from agent.run.returning import (
 from agent.run.rundir import RunDir
 from agent.run.shield import shielded, timed_out
 from agent.run.state import RunState, StateMachine
+from agent.run.tail import record_after, record_while
 from agent.run.tasks import (
     Move,
     Progress,
@@ -318,6 +319,7 @@ async def _execute(
     guard = Guard(plan, gateway, journal, now=clock.now, restarted=restarts)
     abort: Abort | None = None
     failure: BaseException | None = None
+    recorder: Recorder | None = None
     try:
         report = await run_gate(plan, dcs)
         rd.write_json("precheck.json", report.to_dict())
@@ -355,7 +357,9 @@ async def _execute(
                 for d in designs
             },
         )
-        duration = baseline + max(s.duration_s for s in schedules.values())
+        # In whole scans: the test ends on the scan grid, where the return's rows go on.
+        signal_s = max(s.duration_s for s in schedules.values())
+        duration = baseline + math.ceil(signal_s / plan.scan_s - 1e-9) * plan.scan_s
         ends = clock.now() + timedelta(seconds=duration)
         if ends > approval.expires_at:
             sm.to(
@@ -401,8 +405,12 @@ async def _execute(
             _log.exception("internal error in the run", run=str(rd.path))
     finally:
         try:
-            outcome = await _finish(plan, guard, dcs, clock, rd, sm, abort, failure, fit)
+            outcome = await _finish(
+                plan, guard, dcs, clock, rd, sm, abort, failure, fit, recorder, stop
+            )
         finally:
+            if recorder is not None:
+                recorder.close()  # never raises
             journal.close()
     if failure is not None and not isinstance(failure, StepAgentError):
         raise failure  # a bug: the MVs are back, now show its traceback
@@ -419,8 +427,13 @@ async def _finish(
     abort: Abort | None,
     failure: BaseException | None,
     fit: bool,
+    recorder: Recorder | None = None,
+    stop: asyncio.Event | None = None,
 ) -> RunOutcome:
     """RETURNING and after: the MVs back (shielded, time-boxed), then the final state.
+
+    ``data.csv`` goes on through the return (``return`` rows) and, after a complete
+    test, for the settle after it (``after`` rows) before the fit.
 
     Every journal write from here on is best effort: the return never waits on the disk.
     """
@@ -439,7 +452,8 @@ async def _finish(
     sm.to(RunState.RETURNING, abort.message if abort else "test complete", best_effort=True)
 
     async def way_back() -> RunOutcome:
-        report = await _return(guard, dcs, clock)
+        walk = _return(guard, dcs, clock)
+        report = await (walk if recorder is None else record_while(recorder, dcs, clock, walk))
         return _after_return(rd, sm, abort, report, fit)
 
     def not_confirmed() -> None:
@@ -467,7 +481,32 @@ async def _finish(
     after: RunState = sm.state
     if after is not RunState.FITTING:
         return outcome
-    return await _fit(rd, sm, outcome)
+    try:
+        if recorder is not None:
+            await _settle_after(plan, recorder, dcs, clock, stop or asyncio.Event())
+            recorder.close()  # the last row on disk before the fit reads the file
+        return await _fit(rd, sm, outcome)
+    except asyncio.CancelledError:
+        # The MVs are back and journalled; a complete test stopped before its fit is
+        # DONE with its data, for a later 'stepagent fit'.
+        now_in: RunState = sm.state  # moved on since the check above
+        if now_in is RunState.FITTING:
+            why = f"test complete, MVs returned; not fitted (stopped) — 'stepagent fit {rd.path}'"
+            sm.to(RunState.DONE, why, best_effort=True)
+        raise
+
+
+async def _settle_after(
+    plan: Plan, recorder: Recorder, dcs: DcsClient, clock: Clock, stop: asyncio.Event
+) -> None:
+    """The plant settling after a complete test's return, into ``data.csv``."""
+    seconds = plan.after_duration_s()
+    if seconds <= 0:
+        return
+    _log.info("recording the settle after the return", minutes=round(seconds / 60.0, 1))
+    rows, cut = await record_after(recorder, dcs, clock, seconds, stop)
+    if cut:
+        _log.info("settle after the return cut short by a stop", rows=rows)
 
 
 def _after_return(

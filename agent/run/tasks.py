@@ -354,8 +354,7 @@ class RunningTest:
                 await self.scans.put(scan)
                 await self.scans.join()  # the monitor judges it before the next is read
                 k += 1
-        finally:
-            self.recorder.close()
+        finally:  # data.csv stays open: the runner records the return, then closes it
             self.scans.put_nowait(None)
             await self.clock.leave()
 
@@ -406,13 +405,8 @@ class RunningTest:
 async def run_tasks(test: RunningTest) -> Abort | None:
     """The RUNNING state: readiness, then the task group. Returns the abort that ended
     the test, if any (an internal error is raised instead)."""
-    try:
-        verdict = await test.ready()
-    except BaseException:
-        test.recorder.close()
-        raise
+    verdict = await test.ready()
     if verdict is not None:
-        test.recorder.close()
         return verdict
     hb = test.plan.run.heartbeat
     for _ in range(3 if hb is not None else 2):  # writer, recorder (and heartbeat)

@@ -12,8 +12,9 @@ from dataclasses import dataclass, replace
 from agent.errors import SignalDesignError
 from agent.plan import MvPlan, Plan
 from agent.signals.analysis import DesignReport, correlation_bound, report
+from agent.signals.closed_loop import SignalTiming
 from agent.signals.designs import doublets, gbn, prbs, steps
-from agent.signals.schedule import Schedule
+from agent.signals.schedule import MvEnvelope, Schedule
 
 __all__ = ["MvDesign", "design_mv", "design_plan"]
 
@@ -59,10 +60,35 @@ def design_mv(
         When the kind cannot fit the MV's envelope.
     """
     env = mv.envelope(plan.scan_s, plan.signal_duration_s())
-    sig = mv.signal
-    theta = mv.prior.deadtime_s if mv.prior else 0.0
-    lag = mv.prior.lag_s if mv.prior else plan.scan_s
+    timing = mv.timing(plan.scan_s)
     length = duration_s if duration_s is not None else env.max_duration_s
+    try:
+        sch = _design_kind(kind, mv, base, env, timing, length, index)
+    except SignalDesignError as exc:
+        # A duration refusal ("... min allowed") of a closed-loop test: say which
+        # settling time asked for that long.
+        if mv.write == "SP" and timing.note and "allowed" in str(exc):
+            raise SignalDesignError(f"{exc} ({timing.note})") from exc
+        raise
+    # The designs work within 1e-9 of the limits; the guard allows none: clip the
+    # rounding (base - amplitude landing a hair below low) so every value is inside.
+    rule = f"{timing.note}; {sch.rule}" if mv.write == "SP" and timing.note else sch.rule
+    values = tuple(min(max(v, env.low), env.high) for v in sch.values)
+    return replace(sch, values=values, rule=rule)
+
+
+def _design_kind(
+    kind: str,
+    mv: MvPlan,
+    base: float,
+    env: MvEnvelope,
+    timing: SignalTiming,
+    length: float,
+    index: int,
+) -> Schedule:
+    """One kind of schedule for ``mv``, timed from ``timing``."""
+    theta, lag = timing.deadtime_s, timing.lag_s
+    sig = mv.signal
     name = mv.node
     seed = sig.seed + 7919 * index
     sch: Schedule
@@ -82,9 +108,7 @@ def design_mv(
         sch = doublets(name, base, sig.amplitude, env, mv.prior.gain, theta, lag, sig.pv_margin)
     else:
         raise SignalDesignError(f"{name}: unknown signal kind {kind!r}")
-    # The designs work within 1e-9 of the limits; the guard allows none: clip the
-    # rounding (base - amplitude landing a hair below low) so every value is inside.
-    return replace(sch, values=tuple(min(max(v, env.low), env.high) for v in sch.values))
+    return sch
 
 
 # Seeds tried for several MVs. Two GBNs of a few hundred switches pass the 2/√N bound
@@ -155,10 +179,7 @@ def _check_uncorrelated(plan: Plan, designs: list[MvDesign]) -> None:
     """Refuse MVs whose schedules correlate above 2/√N over the lags that matter."""
     if len(designs) < 2:
         return
-    settle = max(
-        (mv.prior.deadtime_s + 4.0 * mv.prior.lag_s for mv in plan.mvs if mv.prior),
-        default=10.0 * plan.scan_s,
-    )
+    settle = plan.settling_time_s() or 10.0 * plan.scan_s
     # Judged at the fastest the signals can switch (the shortest minimum hold): samples
     # closer than that are not independent, and N counts independent samples.
     dt = max(plan.scan_s, min(mv.min_hold_s for mv in plan.mvs))

@@ -12,6 +12,8 @@ mvs:
     min_hold_s: 300.0
     signal: {kind: steps, amplitude: 6.0, seed: 1}
     prior: {gain: 2.0, deadtime_s: 270.0, lag_s: 180.0, noise_sd: 0.25}
+    # TIC-101's own PI (from the DCS): the SP steps are held for the closed loop's settling
+    tuning: {kc: 0.35, ti_s: 200.0}
 cvs:
   - {tag: TIC-101.PV, low: 320.0, high: 380.0}
 dvs: [FI-102.PV]

@@ -111,7 +111,7 @@ async def test_frozen_and_bad_tags_fail_health(heater: SimServer) -> None:
     per tag); a frozen DV is a warning, not a NO-GO."""
     heater.plant.freeze("FI-102.PV", True)
     heater.plant.freeze("TIC-101.PV", True)
-    await heater.advance(1200.0)
+    await heater.advance(3600.0)  # longer than the window (the closed loop's settling)
     heater.plant.set_bad("AIC-103.PV", True)
     await heater.advance(60.0)
     plan = plan_for("heater_tic101_closed_loop", heater)

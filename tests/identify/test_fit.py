@@ -351,3 +351,34 @@ def test_a_higher_order_choice_keeps_its_fopdt_beside_it_and_says_what_it_does()
     assert "overshoots to" in words
     assert f"then settles at {result.paths[0].model.gain:.3g} per unit" in words
     assert "response  TIC-101.PV after a deadtime" in summary(result)
+
+
+def test_a_record_shorter_than_the_process_leaves_the_gain_open() -> None:
+    """Six hours of SP steps on a 16 h process in closed loop: lags up to the longest
+    searched fit as well, so the interval is open on the gain's side (the truth inside),
+    the lag's too, grade D, and the warning says what would determine the gain. The same
+    process stepped open loop and held to steady state keeps a closed interval. (Through
+    the simulation, tests/run/test_slow_loop.py, the Wald interval alone excluded the
+    truth: [-14.1, -1.67] for -18.7.)"""
+    true = ProcessModel("fopdt", -18.7, 120.0, 57600.0)
+    ts = 60.0
+    sp = np.zeros(360)
+    for k, v in ((20, 5.0), (65, -5.0), (110, 4.0), (170, -3.0), (230, 5.0), (300, -4.0)):
+        sp[k:] = v
+    noise = np.random.default_rng(7).normal(0.0, 0.5, sp.size)
+    pv, op = closed_loop_pi(true, sp, ts, kc=-1.5, ti_s=3600.0, noise=noise)
+    path = fit(1500.0 + pv, {"PIC.OP": 50.0 + op}, ts, model="fopdt").paths[0]
+    lo, hi = path.ci95["gain"]
+    assert lo == -math.inf
+    assert hi >= true.gain
+    assert path.ci95["lag_s"][1] == math.inf
+    assert path.grade == "D"
+    assert any(w.startswith("gain-undetermined") for w in path.warnings)
+
+    u = steps(600, 10, 2.0)  # one step held 100 h at a 10 min scan: the steady state seen
+    y = true.simulate(u, 600.0) + np.random.default_rng(8).normal(0.0, 0.5, u.size)
+    settled = fit(1500.0 + y, {"PIC.OP": 50.0 + u}, 600.0, model="fopdt").paths[0]
+    lo, hi = settled.ci95["gain"]
+    assert math.isfinite(lo)
+    assert lo <= true.gain <= hi
+    assert not any(w.startswith("gain-undetermined") for w in settled.warnings)

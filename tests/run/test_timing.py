@@ -55,10 +55,16 @@ async def test_a_pure_deadtime_is_found_to_a_tenth_of_a_scan_in_lockstep(tmp_pat
     index = np.searchsorted(schedule["times_s"], t_s + 1e-9, side="right") - 1
     held = np.where(index >= 0, np.asarray(schedule["values"])[np.clip(index, 0, None)], 50.0)
     recorded = df["TIC-601.OP"].to_numpy()
-    assert np.array_equal(recorded, held), np.nonzero(recorded != held)[0][:5]
+    in_test = t_s < schedule["duration_s"] - 1e-9
+    assert np.array_equal(recorded[in_test], held[in_test]), np.nonzero(recorded != held)[0][:5]
+    # From the test's end: the return (one step, within max_move) and the settle after it.
+    assert np.all(recorded[~in_test] == 50.0)
     baseline = df["phase"] == "baseline"
     assert baseline.sum() * SCAN_S >= 22.7 + 4 * 45.0  # one settling time of the prior
-    assert list(df["phase"][~baseline].unique()) == ["test"]
+    assert set(df["phase"][~baseline]) <= {"test", "return", "after"}
+    after = df["phase"] == "after"
+    assert after.sum() * SCAN_S >= 22.7 + 4 * 45.0  # the last moves settled, in the data
+    assert list(df["phase"][after.idxmax() :].unique()) == ["after"]  # and at the end
     first = int(np.argmax(~baseline.to_numpy()))
     # The scan of the first move read the value before it: the in-force column is what
     # the plant had over that scan, not what the read happened to see.

@@ -46,7 +46,9 @@ def test_documented_true_model_matches_the_simulation(
     pv0, mv0 = plant.value(tm.pv), plant.value(tm.mv)
     assert plant.write(tm.mv, mv0 + delta) is WriteOutcome.OK
     model = Path(tm.elements(), plant.dt_s)
-    n = round(horizon(tm) / plant.dt_s)
+    # At most 20,000 steps: the slow reactor's 16 h lag is matched over its first 11 h
+    # (to 1e-9), eight lags would be 128 h of plant time for nothing more.
+    n = min(round(horizon(tm) / plant.dt_s), 20_000)
     sim, want = np.empty(n), np.empty(n)
     for k in range(n):
         plant.advance(plant.dt_s)

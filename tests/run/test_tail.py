@@ -1,0 +1,115 @@
+"""data.csv past the test: the return walk (``return`` rows) and, after a complete test,
+the settle after it (``after`` rows) — recorded beside the way back, never in its way."""
+
+from __future__ import annotations
+
+import asyncio
+import errno
+import json
+import os
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from agent.run import ReturnStatus, RunState
+from agent.run.recorder import Recorder
+
+from .faulting import now, run_with_faults
+from .harness import open_loop_plant, rig
+
+pytestmark = [pytest.mark.asyncio, pytest.mark.integration]
+
+SCAN_S = 6.0  # the heater plan's scan
+
+
+async def test_a_complete_test_records_its_return_and_the_settle_after_it(
+    tmp_path: Path,
+) -> None:
+    """Baseline, test, then ``after`` rows for one settling time (the plan's default) on
+    the same scan grid with no gap, the OP in force back at its initial value; the fit
+    uses them (its record ends with the data)."""
+    plant = open_loop_plant()
+    op0 = plant.value("TIC-101.OP")
+    async with asyncio.timeout(120), rig(plant) as r:
+        plan = r.plan("heater_tic101_open_loop.yaml")
+        out = await r.execute(plan, tmp_path)
+    assert out.state is RunState.DONE, out.reason
+    df = Recorder.read(out.run_dir.data)
+    steps = df["time"].diff().dt.total_seconds().to_numpy()[1:]
+    assert np.all(steps == SCAN_S)  # one grid from the baseline to the last row
+    assert list(dict.fromkeys(df["phase"])) in (
+        ["baseline", "test", "after"],
+        ["baseline", "test", "return", "after"],
+    )
+    after = df[df["phase"] == "after"]
+    assert len(after) * SCAN_S >= plan.after_duration_s()
+    assert (after["TIC-101.OP"] == op0).all()
+    assert (after["TIC-101.PV.status"] == "Good").all()
+    doc = json.loads((out.run_dir.path / "models.json").read_text())
+    assert doc["run"]["end"] == df["time"].iloc[-1].isoformat()
+
+
+async def test_an_aborted_test_records_its_return_and_no_settle(tmp_path: Path) -> None:
+    """An operator abort: the rows go on through the walk back (the OP in force at its
+    initial value from the return's write on), and stop there — no settle is waited for
+    after an abort."""
+    stop = asyncio.Event()
+    f = await run_with_faults(tmp_path, lambda r: [(0.0, now(stop.set))], stop=stop)
+    assert f.out.state is RunState.ABORTED
+    df = f.data()
+    assert "after" not in set(df["phase"])
+    returning = df[df["phase"] == "return"]
+    assert len(returning) >= 1
+    assert returning["TIC-101.OP"].iloc[-1] == pytest.approx(f.op0)
+    assert f.plant.value("TIC-101.OP") == pytest.approx(f.op0)
+
+
+async def test_a_disk_that_fills_as_the_return_begins_does_not_stop_the_return(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """data.csv refuses every row from the moment the return is recorded: the walk, the
+    settle and the fit go on (the fit on the rows already on disk), the run ends DONE."""
+    real = Recorder.set_phase
+
+    def fills(self: Recorder, phase: str) -> None:
+        real(self, phase)
+
+        def full(*_args: object) -> None:
+            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+
+        monkeypatch.setattr(self, "record", full)
+        monkeypatch.setattr(self, "gap", full)
+
+    monkeypatch.setattr(Recorder, "set_phase", fills)
+    plant = open_loop_plant()
+    op0 = plant.value("TIC-101.OP")
+    async with asyncio.timeout(120), rig(plant) as r:
+        out = await r.execute(r.plan("heater_tic101_open_loop.yaml"), tmp_path)
+    assert out.state is RunState.DONE, out.reason
+    assert [x.status for x in out.returns] == [ReturnStatus.RETURNED]
+    assert plant.value("TIC-101.OP") == pytest.approx(op0)
+    assert set(Recorder.read(out.run_dir.data)["phase"]) <= {"baseline", "test"}
+
+
+async def test_a_stop_during_the_settle_ends_it_and_the_test_is_still_fitted(
+    tmp_path: Path,
+) -> None:
+    """The operator stops the run while it records the settle after a complete test:
+    the settle ends at once, the models are fitted on what was recorded, DONE."""
+    plant = open_loop_plant()
+    stop = asyncio.Event()
+    async with asyncio.timeout(120), rig(plant) as r:
+        plan = r.plan("heater_tic101_open_loop.yaml", run={"after_s": 3600.0})
+        start = plant.t_s
+        # The test's length: the plan's baseline, then the designed schedule.
+        from agent.signals.plan_design import design_plan
+
+        (design,) = design_plan(plan, bases={"TIC-101.OP": plant.value("TIC-101.OP")})
+        ends = start + plan.baseline_duration_s() + design.schedule.duration_s
+        r.at(ends + 600.0, now(stop.set))
+        out = await r.execute(plan, tmp_path, stop=stop)
+    assert out.state is RunState.DONE, out.reason
+    assert out.models is not None
+    after = Recorder.read(out.run_dir.data)["phase"] == "after"
+    assert 0 < after.sum() * SCAN_S <= 600.0 + 2 * SCAN_S
