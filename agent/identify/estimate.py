@@ -730,10 +730,10 @@ def _choose(
     """Fit the single-path candidates and choose by BIC, preferring the simpler on a tie
     (AIC is reported beside it).
 
-    The FOPDT candidate is the full fit (deadtime scan included; returned when it is
-    the choice): from the ARX start alone it can stop in a poor minimum — on a slow
-    process a 2 h deadtime with a 4 s lag, 500 BIC worse than the integrating model,
-    where a scanned FOPDT is within a few of it.
+    When integrating would win, the FOPDT candidate is fitted again in full (deadtime
+    scan included; returned when it then wins): from the ARX start alone it can stop in
+    a poor minimum — on a slow process a 2 h deadtime with a 4 s lag, 500 BIC worse
+    than the integrating model, where the scanned FOPDT is 19 better than it.
     """
     n = len(y)
     floor = n * (1e-9 * max(float(np.std(y)), 1e-12)) ** 2
@@ -741,22 +741,30 @@ def _choose(
     aic: dict[str, float] = {}
     bic: dict[str, float] = {}
     kinds: tuple[ModelType, ...] = ("fopdt", "integrating", "sopdt")
-    full: _Fitted | None = None
-    for kind in kinds:
-        structs = [structure(kind)]
-        one = _fit_structures(y, dus, ts, structs, opts, scan=kind == "fopdt")
-        if kind == "fopdt":
-            full = one
+
+    def candidate(kind: ModelType, scan: bool) -> _Fitted:
+        one = _fit_structures(y, dus, ts, [structure(kind)], opts, scan=scan)
         prob, nats, sse, _ = one
         beta, _, slices = prob.solve(nats)
-        fitted[kind] = structs[0].model(nats[0], beta[slices[0]])
+        fitted[kind] = prob.structs[0].model(nats[0], beta[slices[0]])
         n_params = _n_params(prob, nats)
         aic[kind] = _aic(sse, n, n_params, floor)
         bic[kind] = _bic(sse, n, n_params, floor)
-    # Lowest BIC, but a candidate earlier in (fopdt, integrating, sopdt) within 2 of it
-    # wins: a more complex model must earn its parameters.
-    best = min(bic.values())
-    chosen = next(k for k in kinds if bic[k] - best < 2.0)
+        return one
+
+    for kind in kinds:
+        candidate(kind, scan=False)
+
+    def choose() -> ModelType:
+        # Lowest BIC, but a candidate earlier in (fopdt, integrating, sopdt) within 2 of
+        # it wins: a more complex model must earn its parameters.
+        best = min(bic.values())
+        return next(k for k in kinds if bic[k] - best < 2.0)
+
+    chosen, full = choose(), None
+    if chosen == "integrating":
+        full = candidate("fopdt", scan=True)
+        chosen = choose()
     model = fitted[chosen]
     others = ", ".join(f"{k} {v:.1f}" for k, v in bic.items() if k != chosen)
     if chosen == "integrating":
@@ -873,24 +881,29 @@ def _choose_miso(
 ) -> tuple[list[Structure], _Fitted | None]:
     """Greedy per path: FOPDT unless integrating lowers the BIC.
 
-    The all-FOPDT fit is the full one (deadtime scans included) and is returned when it
-    stays the choice: a gradient fit alone can stop in a poor minimum, and an
-    integrating path then "improves" on it by fitting what the FOPDT missed (seen on the
-    heater with its feed as a DV: integrating chosen for the feed, the residuals'
-    noise three times the truth).
+    Before an integrating path is taken, the structures it would replace are fitted in
+    full (deadtime scans included; returned when they stay the choice): a gradient fit
+    alone can stop in a poor minimum, and an integrating path then "improves" on it by
+    fitting what the FOPDT missed (seen on the heater with its feed as a DV: integrating
+    chosen for the feed, the residuals' noise three times the truth).
     """
     n = len(y)
     floor = n * (1e-9 * max(float(np.std(y)), 1e-12)) ** 2
+
+    def bic_of(fitted: _Fitted) -> float:
+        prob, nats, sse, _ = fitted
+        return _bic(sse, n, _n_params(prob, nats), floor)
+
     structs = [structure("fopdt") for _ in dus]
-    full = _fit_structures(y, dus, ts, structs, opts, scan=True)
-    prob, nats, sse, _ = full
-    best = _bic(sse, n, _n_params(prob, nats), floor)
-    kept: _Fitted | None = full
+    best = bic_of(_fit_structures(y, dus, ts, structs, opts, scan=False))
+    kept: _Fitted | None = None  # the full fit of `structs`, once made
     for i in range(len(dus)):
         trial = list(structs)
         trial[i] = structure("integrating")
-        prob, nats, sse, _ = _fit_structures(y, dus, ts, trial, opts, scan=False)
-        bic = _bic(sse, n, _n_params(prob, nats), floor)
+        bic = bic_of(_fit_structures(y, dus, ts, trial, opts, scan=False))
+        if bic < best - 2.0 and kept is None:
+            kept = _fit_structures(y, dus, ts, structs, opts, scan=True)
+            best = min(best, bic_of(kept))
         if bic < best - 2.0:
             structs, best, kept = trial, bic, None
     return structs, kept

@@ -22,6 +22,10 @@ __all__ = ["Structure", "structure"]
 
 FloatArray = npt.NDArray[np.float64]
 
+# Two lags closer than this (relative) are sampled as one second-order block: the partial
+# fractions would cancel to about 1e-16 / _DISTINCT of the response.
+_DISTINCT = 1e-4
+
 
 @dataclass(frozen=True)
 class Structure:
@@ -75,7 +79,15 @@ class Structure:
             return [_filter(first_order_tf(float(nat[1]), theta, ts), du)]
         if self.kind == "integrating":
             return [_filter(integrating_tf(float(nat[1]), theta, ts), du)]
-        den = [nat[1] * nat[2], nat[1] + nat[2], 1.0]
+        t1, t2 = float(nat[1]), float(nat[2])
+        if t1 - t2 > _DISTINCT * t1:
+            # Partial fractions of two first orders, each sampled in closed form (exact
+            # for a held input, and no matrix exponential in every residual):
+            # 1/den = (τ1/(τ1s+1) − τ2/(τ2s+1))/(τ1−τ2), s/den = (1/(τ2s+1) − 1/(τ1s+1))/(τ1−τ2)
+            y1 = _filter(first_order_tf(t1, theta, ts), du)
+            y2 = _filter(first_order_tf(t2, theta, ts), du)
+            return [(t1 * y1 - t2 * y2) / (t1 - t2), (y2 - y1) / (t1 - t2)]
+        den = [t1 * t2, t1 + t2, 1.0]
         return [
             sample([1.0], den, theta, ts).filter(du),
             sample([1.0, 0.0], den, theta, ts).filter(du),

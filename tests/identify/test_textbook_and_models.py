@@ -90,3 +90,21 @@ def test_the_settling_time_is_found_on_the_response_not_stretched_by_a_lead() ->
     lead = ProcessModel("sopdt", 1.6, 270.0, 186.0, 5.0, 6073.0)
     assert 1500.0 < lead.settling_time_s() < 2000.0
     assert ProcessModel("integrating", 0.01, 8.0, 2.0).settling_time_s() == 18.0
+
+
+@pytest.mark.parametrize("ratio", [0.999, 0.5, 0.01, 1.0 - 1e-5])
+def test_second_order_columns_in_closed_form_match_the_exact_sampler(ratio: float) -> None:
+    """The SOPDT fit's columns from two sampled first orders (partial fractions) equal
+    the matrix-exponential sampling of the second-order block, to rounding, on either
+    side of the distinct-lags threshold."""
+    from agent.identify.structures import structure
+    from agent.lti import sample
+
+    rng = np.random.default_rng(3)
+    du = np.cumsum(rng.normal(0.0, 1.0, 400))
+    nat = np.array([37.3, 120.0, 120.0 * ratio])
+    got = structure("sopdt").columns(nat, du, 6.0)
+    den = [nat[1] * nat[2], nat[1] + nat[2], 1.0]
+    want = [sample(n, den, nat[0], 6.0).filter(du) for n in ([1.0], [1.0, 0.0])]
+    for g, w in zip(got, want, strict=True):
+        np.testing.assert_allclose(g, w, rtol=0, atol=1e-9 * np.max(np.abs(w)))

@@ -14,13 +14,22 @@ import pytest
 
 from agent.run import ReturnStatus, RunState
 from agent.run.recorder import Recorder
+from agent.signals.plan_design import design_plan
+from agent.sim import Plant, load_plant_file
 
 from .faulting import now, run_with_faults
-from .harness import open_loop_plant, rig
+from .harness import ROOT, rig
 
 pytestmark = [pytest.mark.asyncio, pytest.mark.integration]
 
-SCAN_S = 6.0  # the heater plan's scan
+PLAN = "pure_deadtime_open_loop.yaml"  # the rig whose fit takes a second
+SCAN_S = 3.0
+
+
+def pure_plant() -> Plant:
+    plant = Plant(load_plant_file(ROOT / "config" / "plants" / "pure_deadtime.yaml"))
+    plant.advance(600.0)
+    return plant
 
 
 async def test_a_complete_test_records_its_return_and_the_settle_after_it(
@@ -29,10 +38,10 @@ async def test_a_complete_test_records_its_return_and_the_settle_after_it(
     """Baseline, test, then ``after`` rows for one settling time (the plan's default) on
     the same scan grid with no gap, the OP in force back at its initial value; the fit
     uses them (its record ends with the data)."""
-    plant = open_loop_plant()
-    op0 = plant.value("TIC-101.OP")
+    plant = pure_plant()
+    op0 = plant.value("TIC-601.OP")
     async with asyncio.timeout(120), rig(plant) as r:
-        plan = r.plan("heater_tic101_open_loop.yaml")
+        plan = r.plan(PLAN)
         out = await r.execute(plan, tmp_path)
     assert out.state is RunState.DONE, out.reason
     df = Recorder.read(out.run_dir.data)
@@ -44,8 +53,8 @@ async def test_a_complete_test_records_its_return_and_the_settle_after_it(
     )
     after = df[df["phase"] == "after"]
     assert len(after) * SCAN_S >= plan.after_duration_s()
-    assert (after["TIC-101.OP"] == op0).all()
-    assert (after["TIC-101.PV.status"] == "Good").all()
+    assert (after["TIC-601.OP"] == op0).all()
+    assert (after["TIC-601.PV.status"] == "Good").all()
     doc = json.loads((out.run_dir.path / "models.json").read_text())
     assert doc["run"]["end"] == df["time"].iloc[-1].isoformat()
 
@@ -82,13 +91,13 @@ async def test_a_disk_that_fills_as_the_return_begins_does_not_stop_the_return(
         monkeypatch.setattr(self, "gap", full)
 
     monkeypatch.setattr(Recorder, "set_phase", fills)
-    plant = open_loop_plant()
-    op0 = plant.value("TIC-101.OP")
+    plant = pure_plant()
+    op0 = plant.value("TIC-601.OP")
     async with asyncio.timeout(120), rig(plant) as r:
-        out = await r.execute(r.plan("heater_tic101_open_loop.yaml"), tmp_path)
+        out = await r.execute(r.plan(PLAN), tmp_path)
     assert out.state is RunState.DONE, out.reason
     assert [x.status for x in out.returns] == [ReturnStatus.RETURNED]
-    assert plant.value("TIC-101.OP") == pytest.approx(op0)
+    assert plant.value("TIC-601.OP") == pytest.approx(op0)
     assert set(Recorder.read(out.run_dir.data)["phase"]) <= {"baseline", "test"}
 
 
@@ -97,16 +106,13 @@ async def test_a_stop_during_the_settle_ends_it_and_the_test_is_still_fitted(
 ) -> None:
     """The operator stops the run while it records the settle after a complete test:
     the settle ends at once, the models are fitted on what was recorded, DONE."""
-    plant = open_loop_plant()
+    plant = pure_plant()
     stop = asyncio.Event()
     async with asyncio.timeout(120), rig(plant) as r:
-        plan = r.plan("heater_tic101_open_loop.yaml", run={"after_s": 3600.0})
-        start = plant.t_s
+        plan = r.plan(PLAN, run={"after_s": 3600.0})
         # The test's length: the plan's baseline, then the designed schedule.
-        from agent.signals.plan_design import design_plan
-
-        (design,) = design_plan(plan, bases={"TIC-101.OP": plant.value("TIC-101.OP")})
-        ends = start + plan.baseline_duration_s() + design.schedule.duration_s
+        (design,) = design_plan(plan, bases={"TIC-601.OP": plant.value("TIC-601.OP")})
+        ends = plant.t_s + plan.baseline_duration_s() + design.schedule.duration_s
         r.at(ends + 600.0, now(stop.set))
         out = await r.execute(plan, tmp_path, stop=stop)
     assert out.state is RunState.DONE, out.reason
