@@ -27,7 +27,19 @@ import numpy.typing as npt
 from scipy.linalg import expm
 from scipy.signal import lfilter, ss2tf, tf2ss
 
-__all__ = ["SampledLti", "filter_delayed", "first_order_tf", "integrating_tf", "sample"]
+__all__ = [
+    "DISTINCT_LAGS",
+    "SampledLti",
+    "filter_delayed",
+    "first_order_tf",
+    "integrating_tf",
+    "sample",
+    "second_order_tf",
+]
+
+#: Two lags closer than this (relative) are not split into partial fractions
+#: (:func:`second_order_tf`): the difference would cancel to about 1e-16 / 1e-4.
+DISTINCT_LAGS = 1e-4
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -183,6 +195,26 @@ def first_order_tf(tau_s: float, theta_s: float, ts: float) -> tuple[FloatArray,
     b = np.zeros(d + 3)
     b[d + 1], b[d + 2] = 1.0 - late, late - a
     return b, np.array([1.0, -a])
+
+
+def second_order_tf(
+    tau1_s: float, tau2_s: float, lead_s: float, theta_s: float, ts: float
+) -> tuple[FloatArray, FloatArray]:
+    """Closed form of ``(T_a s+1) e^{-θs}/((τ1 s+1)(τ2 s+1))`` sampled exactly, for
+    distinct lags (``τ1 − τ2 > DISTINCT_LAGS·τ1``): ``(b, a)`` in ``z^-1``.
+
+    Partial fractions, ``((τ1 − T_a)/(τ1 s+1) − (τ2 − T_a)/(τ2 s+1))/(τ1 − τ2)``, each
+    first order sampled by :func:`first_order_tf` (exact, as the sum of exact parts; no
+    matrix exponential, which made second-order fits and their bands slow).
+    """
+    if not tau1_s - tau2_s > DISTINCT_LAGS * tau1_s:
+        raise ValueError(f"lags {tau1_s:g} and {tau2_s:g} s are not distinct: use sample()")
+    b1, a1 = first_order_tf(tau1_s, theta_s, ts)
+    b2, a2 = first_order_tf(tau2_s, theta_s, ts)
+    b = ((tau1_s - lead_s) * np.convolve(b1, a2) - (tau2_s - lead_s) * np.convolve(b2, a1)) / (
+        tau1_s - tau2_s
+    )
+    return b, np.convolve(a1, a2)
 
 
 def integrating_tf(tau_s: float, theta_s: float, ts: float) -> tuple[FloatArray, FloatArray]:

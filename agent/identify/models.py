@@ -14,7 +14,14 @@ from typing import Any, Literal
 import numpy as np
 import numpy.typing as npt
 
-from agent.lti import SampledLti, sample
+from agent.lti import (
+    DISTINCT_LAGS,
+    SampledLti,
+    filter_delayed,
+    first_order_tf,
+    sample,
+    second_order_tf,
+)
 
 __all__ = ["ModelType", "ProcessModel", "StepResponse"]
 
@@ -94,10 +101,18 @@ class ProcessModel:
         ts
             Sample interval, s.
         """
-        return self.sampled(ts).filter(u)
+        b, a = self.discrete_tf(ts)
+        return filter_delayed(b, a, np.asarray(u, dtype=float))
 
     def discrete_tf(self, ts: float) -> tuple[FloatArray, FloatArray]:
-        """``(b, a)`` in powers of ``z^-1``, deadtime included (``lfilter`` form)."""
+        """``(b, a)`` in powers of ``z^-1``, deadtime included (``lfilter`` form); in
+        closed form for a first order and for two distinct lags."""
+        if self.type == "fopdt" and self.lag_s > 0:
+            b, a = first_order_tf(self.lag_s, self.deadtime_s, ts)
+            return self.gain * b, a
+        if self.type == "sopdt" and self.lag_s - self.lag2_s > DISTINCT_LAGS * self.lag_s:
+            b, a = second_order_tf(self.lag_s, self.lag2_s, self.lead_s, self.deadtime_s, ts)
+            return self.gain * b, a
         return self.sampled(ts).transfer_function()
 
     def settling_time_s(self, tolerance: float = 0.01) -> float:

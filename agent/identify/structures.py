@@ -16,15 +16,11 @@ import numpy as np
 import numpy.typing as npt
 
 from agent.identify.models import ModelType, ProcessModel
-from agent.lti import filter_delayed, first_order_tf, integrating_tf, sample
+from agent.lti import DISTINCT_LAGS, filter_delayed, first_order_tf, integrating_tf, sample
 
 __all__ = ["Structure", "structure"]
 
 FloatArray = npt.NDArray[np.float64]
-
-# Two lags closer than this (relative) are sampled as one second-order block: the partial
-# fractions would cancel to about 1e-16 / _DISTINCT of the response.
-_DISTINCT = 1e-4
 
 
 @dataclass(frozen=True)
@@ -80,7 +76,7 @@ class Structure:
         if self.kind == "integrating":
             return [_filter(integrating_tf(float(nat[1]), theta, ts), du)]
         t1, t2 = float(nat[1]), float(nat[2])
-        if t1 - t2 > _DISTINCT * t1:
+        if t1 - t2 > DISTINCT_LAGS * t1:
             # Partial fractions of two first orders, each sampled in closed form (exact
             # for a held input, and no matrix exponential in every residual):
             # 1/den = (τ1/(τ1s+1) − τ2/(τ2s+1))/(τ1−τ2), s/den = (1/(τ2s+1) − 1/(τ1s+1))/(τ1−τ2)

@@ -16,6 +16,7 @@ the timing says so.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass, replace
 
@@ -52,6 +53,7 @@ class SignalTiming:
         return self.deadtime_s + 4.0 * self.lag_s
 
 
+@functools.lru_cache(maxsize=256)  # a plan asks for its timing many times; pure in its args
 def closed_loop_settling_s(
     process: ProcessModel, kc: float, ti_s: float, td_s: float, scan_s: float
 ) -> float | None:

@@ -108,3 +108,18 @@ def test_second_order_columns_in_closed_form_match_the_exact_sampler(ratio: floa
     want = [sample(n, den, nat[0], 6.0).filter(du) for n in ([1.0], [1.0, 0.0])]
     for g, w in zip(got, want, strict=True):
         np.testing.assert_allclose(g, w, rtol=0, atol=1e-9 * np.max(np.abs(w)))
+
+
+@pytest.mark.parametrize(
+    "model",
+    [
+        ProcessModel("fopdt", 2.0, 267.3, 186.0),
+        ProcessModel("sopdt", 1.6, 20.0, 186.0, 4.0, 60.0),
+        ProcessModel("sopdt", -0.8, 7.5, 90.0, 30.0, -45.0),  # inverse response
+        ProcessModel("sopdt", 1.0, 0.0, 50.0, 50.0 * (1 - 1e-6)),  # lags not distinct
+    ],
+)
+def test_a_model_simulates_in_closed_form_as_the_exact_sampler_does(model: ProcessModel) -> None:
+    u = np.cumsum(np.random.default_rng(5).normal(0.0, 1.0, 500))
+    want = model.sampled(6.0).filter(u)
+    np.testing.assert_allclose(model.simulate(u, 6.0), want, rtol=0, atol=1e-9 * np.abs(want).max())
