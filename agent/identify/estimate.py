@@ -510,7 +510,7 @@ def _gain_profile(
     hi: list[float],
 ) -> _GainProfile:
     """Profile of path ``i``'s slowest lag: held at values further and further from the
-    fit (every other dynamic parameter re-fitted), until the fit is worse by
+    fit (the path's other dynamics re-fitted), until the fit is worse by
     ``threshold``; the gains met on the way bound the gain.
 
     The Wald interval of the gain holds only where the fit's curvature describes it. A
@@ -522,8 +522,12 @@ def _gain_profile(
     crosses the threshold at the first or second probe on each side.
     """
     q_hat = np.concatenate([st.internal(n) for st, n in zip(prob.structs, nats, strict=True)])
-    j = sum(prob.sizes[:i]) + 1  # path i's ln τ (its slowest lag)
-    free = np.array([m for m in range(len(q_hat)) if m != j], dtype=int)
+    first = sum(prob.sizes[:i])
+    j = first + 1  # path i's ln τ (its slowest lag)
+    # Path i's own other dynamics re-fitted; the other paths' held (their gains and the
+    # initial state are re-solved at every point): with MVs moved independently the
+    # paths barely trade, and a MISO profile stays a one- or two-parameter search.
+    free = np.array([m for m in range(first, first + prob.sizes[i]) if m != j], dtype=int)
     lo_a, hi_a = np.array(lo), np.array(hi)
 
     def gain_of(q: FloatArray) -> tuple[float, float]:
