@@ -877,7 +877,48 @@ def fit(
         fitted = _fit_structures(yy, dus, ts, structs, opts, scan=True)
     prob, nats, sse, scans = fitted
     result = _report(prob, nats, sse, scans, names, pv, ranges or {}, opts, choice)
+    if isinstance(model, str) and model != "auto" and len(names) == 1:
+        result = _structure_checked(result, _choose(yy, dus, ts, opts)[1])
     return replace(result, u0=tuple(float(u[0]) for u in us))
+
+
+#: BIC lead of another structure over a forced one that counts as decisive (Kass and
+#: Raftery 1995: above 10, "very strong").
+STRUCTURE_BIC_DECISIVE = 10.0
+
+
+def _structure_checked(result: FitResult, choice: StructureChoice) -> FitResult:
+    """A forced structure checked against the free choice: when another fits decisively
+    better, the forced model's intervals do not hold its structure's error — its gain
+    interval is widened to hold the better structure's gain, its grade is at most B,
+    and a warning says so with the numbers."""
+    (path,) = result.paths
+    forced = path.model.type
+    best = choice.chosen
+    lead = choice.bic[forced] - choice.bic[best]
+    if best == forced or lead <= STRUCTURE_BIC_DECISIVE:
+        return result
+    other = choice.candidates[best]
+    lo, hi = path.ci95["gain"]
+    ci = {**path.ci95, "gain": (min(lo, other.gain), max(hi, other.gain))}
+    est = {"gain": path.model.gain, "deadtime_s": path.model.deadtime_s, "lag_s": path.model.lag_s}
+    if forced == "sopdt":
+        est["lag2_s"] = path.model.lag2_s
+    capped = any(w.startswith(("deadtime-ambiguity", "short-data")) for w in path.warnings)
+    letter = grade(est, ci, capped)
+    warning = (
+        f"structure-error: {best} fits the record decisively better than the {forced} "
+        f"asked for (BIC {choice.bic[best]:.1f} against {choice.bic[forced]:.1f}); its gain "
+        f"is {other.gain:.4g} against {path.model.gain:.4g}, so the gain interval is "
+        "widened to hold it and the grade is at most B"
+    )
+    checked = replace(
+        path,
+        ci95=ci,
+        grade="B" if letter == "A" else letter,
+        warnings=(*path.warnings, warning),
+    )
+    return replace(result, paths=(checked,))
 
 
 def _choose_miso(

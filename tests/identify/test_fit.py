@@ -382,3 +382,24 @@ def test_a_record_shorter_than_the_process_leaves_the_gain_open() -> None:
     assert math.isfinite(lo)
     assert lo <= true.gain <= hi
     assert not any(w.startswith("gain-undetermined") for w in settled.warnings)
+
+
+def test_a_forced_structure_the_record_refutes_carries_the_structure_error() -> None:
+    """FOPDT forced on a second-order process with a lead: the free choice fits
+    decisively better, so the FOPDT's gain interval is widened to hold the better
+    structure's gain, its grade is at most B, and a warning gives the numbers. FOPDT
+    forced on FOPDT data is left as it was."""
+    true = ProcessModel("sopdt", 2.0, 30.0, 120.0, 40.0, 90.0)
+    u = prbs(1500, 8, 1.0)
+    y = true.simulate(u, TS) + np.random.default_rng(11).normal(0.0, 0.02, u.size)
+    path = fit(y, {"mv": u}, TS, model="fopdt").paths[0]
+    (why,) = [w for w in path.warnings if w.startswith("structure-error")]
+    assert "sopdt fits the record decisively better" in why
+    lo, hi = path.ci95["gain"]
+    assert lo <= 2.0 <= hi  # the truth, which the FOPDT's own interval missed
+    assert path.grade in "BCD"
+
+    plain = ProcessModel("fopdt", 2.0, 30.0, 120.0)
+    y = plain.simulate(u, TS) + np.random.default_rng(12).normal(0.0, 0.02, u.size)
+    path = fit(y, {"mv": u}, TS, model="fopdt").paths[0]
+    assert not any(w.startswith("structure-error") for w in path.warnings)
