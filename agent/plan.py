@@ -275,7 +275,7 @@ class RunPlan(_Strict):
         default=None,
         description=(
             "scans recorded after a complete test's return, s (the last moves settling, "
-            "in the data and in the fit); default as the baseline"
+            "in the data and in the fit); default one settling time of the priors"
         ),
     )
     ramp_return: bool = Field(
@@ -400,7 +400,8 @@ class Plan(_Strict):
 
     def after_duration_s(self) -> float:
         """How long the run records after a complete test's return, s, in whole scans:
-        ``run.after_s``, or as the baseline's default."""
+        ``run.after_s``, or one settling time of the priors (the baseline's default, not
+        ``run.baseline_s``), or the checks' window."""
         return self._in_scans(self.run.after_s)
 
     def _in_scans(self, chosen: float | None) -> float:

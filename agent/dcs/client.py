@@ -384,7 +384,7 @@ class DcsClient:
         return ua.NodeId(given or tag, self._ns)
 
     @contextlib.contextmanager
-    def translated(self, what: str, node: str = "") -> Iterator[None]:
+    def translated(self, what: str, node: str = "", *, marks_lost: bool = True) -> Iterator[None]:
         """asyncua's and the network's failures of one service call, as the project's
         (one table, as httpx's ``map_httpcore_exceptions``):
 
@@ -404,13 +404,17 @@ class DcsClient:
             The call, in words (``read``, ``history read``).
         node
             What it was about, for a refusal (default the endpoint).
+        marks_lost
+            Whether a transport failure marks the connection lost (a bystander's read,
+            as the data recorded beside a return, leaves that to the return's own calls).
         """
         try:
             yield
         except uaerrors.UaStatusCodeError as exc:
             raise PlantRejectedError(node or self.endpoint, type(exc).__name__, what) from None
         except TRANSPORT_FAILURES as exc:
-            self.lost.set()
+            if marks_lost:
+                self.lost.set()
             raise TransportError(f"{self.endpoint}: {what} failed ({exc or 'timed out'})") from None
 
     def _require(self) -> Client:
@@ -419,7 +423,11 @@ class DcsClient:
         return self._client
 
     async def _read_raw(
-        self, nodes: Sequence[ua.NodeId], attr: int = ua.AttributeIds.Value
+        self,
+        nodes: Sequence[ua.NodeId],
+        attr: int = ua.AttributeIds.Value,
+        *,
+        marks_lost: bool = True,
     ) -> list[ua.DataValue]:
         client = self._require()
         out: list[ua.DataValue] = []
@@ -431,20 +439,23 @@ class DcsClient:
                 rv.NodeId = nid
                 rv.AttributeId = attr
                 params.NodesToRead.append(rv)
-            with self.translated("read", str(nodes[start])):
+            with self.translated("read", str(nodes[start]), marks_lost=marks_lost):
                 async with asyncio.timeout(self._timeout):
                     out.extend(await client.uaclient.read(params))
         return out
 
-    async def read(self, tags: Sequence[str]) -> dict[str, Reading]:
+    async def read(self, tags: Sequence[str], *, marks_lost: bool = True) -> dict[str, Reading]:
         """Current value, status and source timestamp of each tag, in batches.
+
+        ``marks_lost=False``: a failure raises but does not mark the connection lost (a
+        bystander's read must not send the return into a reconnect).
 
         Raises
         ------
         TransportError
             When the read cannot be sent or answered.
         """
-        values = await self._read_raw([self.node(t) for t in tags])
+        values = await self._read_raw([self.node(t) for t in tags], marks_lost=marks_lost)
         return {t: _reading(dv) for t, dv in zip(tags, values, strict=True)}
 
     async def _property(self, tag: str, path: list[str]) -> Any:

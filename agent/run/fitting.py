@@ -44,6 +44,47 @@ def _longest_good(df: pd.DataFrame, columns: list[str]) -> pd.DataFrame:
     return df.iloc[best[0] : best[1]].reset_index(drop=True)
 
 
+def _past_the_test_checked(df: pd.DataFrame, plan: Plan) -> pd.DataFrame:
+    """The ``return`` and ``after`` rows with the written MVs' columns blanked where the
+    plant shows otherwise.
+
+    Past the test no monitor watches: an operator who takes an MV (or a loop's mode)
+    during the walk back or the settle, or a DCS watchdog that puts it back, changes
+    what the plant had — but a written MV's column is what the agent put in force. A
+    row there counts only while every written MV's read equals its value in force (this
+    row's or, a write in flight, the last row's) and every loop of ``required_modes``
+    keeps the mode it had at the test's last row.
+    """
+    if "phase" not in df:
+        return df
+    past = df["phase"].isin(["return", "after"]).to_numpy()
+    if not past.any():
+        return df
+    bad = np.zeros(len(df), dtype=bool)
+    for mv in plan.mvs:
+        col, read = mv.node, f"{mv.node}.read"
+        if col not in df or read not in df:
+            continue
+        v, r = df[col].to_numpy(dtype=float), df[read].to_numpy(dtype=float)
+        before = np.concatenate([[np.nan], v[:-1]])
+        tol = 1e-6 * np.maximum(1.0, np.abs(v))
+        bad |= ~((np.abs(r - v) <= tol) | (np.abs(r - before) <= tol))
+    test = np.flatnonzero(df["phase"].to_numpy() == "test")
+    for loop in plan.required_modes:
+        col = f"{loop}.MODE"
+        if col in df and test.size:
+            held = df[col].to_numpy(dtype=float)
+            bad |= held != held[test[-1]]
+    bad &= past
+    if not bad.any():
+        return df
+    out = df.copy()
+    for mv in plan.mvs:
+        if mv.node in out:
+            out.loc[bad, mv.node] = np.nan  # the stretch the fit takes ends before them
+    return out
+
+
 #: A DV moved when its smoothed range exceeds this many noise standard deviations.
 DV_MOVED_NOISE_SDS = 5.0
 
@@ -202,6 +243,7 @@ def fit_run(rd: RunDir, model: ModelType | str = "auto") -> dict[str, Any]:
     # model, and MV models not biased by it); one that stood still explains nothing.
     dvs = [d for d in plan.dvs if d in df and dv_moved(df[d].to_numpy(dtype=float))]
     inputs_fitted = moved + dvs
+    df = _past_the_test_checked(df, plan)
     good = _longest_good(df, inputs_fitted + outputs)
     if len(good) < 20:
         raise DataFileError(str(rd.data), "", len(good), "too few good consecutive samples to fit")

@@ -154,9 +154,11 @@ class Recorder:
         self.rows += 1
 
     def _flush_pending(self) -> None:
-        if self._pending is not None:
-            self._write(self._cells(self._pending))
-            self._pending = None
+        # Taken before it is written: a write that fails part way loses the row, never
+        # writes it twice (a duplicate row would shift every later sample by a scan).
+        row, self._pending = self._pending, None
+        if row is not None:
+            self._write(self._cells(row))
 
     def record(self, when: datetime, readings: Mapping[str, Reading]) -> None:
         """One scan: every tag's value and status (a tag missing from ``readings`` is a gap)."""

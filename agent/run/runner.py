@@ -481,19 +481,18 @@ async def _finish(
     after: RunState = sm.state
     if after is not RunState.FITTING:
         return outcome
-    try:
-        if recorder is not None:
+    if recorder is not None:
+        try:
             await _settle_after(plan, recorder, dcs, clock, stop or asyncio.Event())
-            recorder.close()  # the last row on disk before the fit reads the file
-        return await _fit(rd, sm, outcome)
-    except asyncio.CancelledError:
-        # The MVs are back and journalled; a complete test stopped before its fit is
-        # DONE with its data, for a later 'stepagent fit'.
-        now_in: RunState = sm.state  # moved on since the check above
-        if now_in is RunState.FITTING:
+        except asyncio.CancelledError:
+            # The MVs are back and journalled; a complete test cancelled before its fit
+            # began is DONE with its data, for a later 'stepagent fit'.
             why = f"test complete, MVs returned; not fitted (stopped) — 'stepagent fit {rd.path}'"
             sm.to(RunState.DONE, why, best_effort=True)
-        raise
+            raise
+        finally:
+            recorder.close()  # the last row on disk before the fit reads the file
+    return await _fit(rd, sm, outcome)
 
 
 async def _settle_after(

@@ -16,6 +16,7 @@ each row is read at its own plant instant.
 from __future__ import annotations
 
 import asyncio
+import contextlib
 from collections.abc import Awaitable, Callable
 from datetime import datetime, timedelta
 from typing import TypeVar
@@ -32,6 +33,10 @@ _log = get_logger(__name__)
 T = TypeVar("T")
 
 
+async def _no_wait(_seconds: float) -> None:
+    return None
+
+
 def _next_on_grid(rec: Recorder, now: datetime) -> datetime:
     """The first scan after the last row; scans the test's end skipped (a slow way back
     on a wall clock) are gap rows, so the grid stays regular and nothing is bridged."""
@@ -40,7 +45,7 @@ def _next_on_grid(rec: Recorder, now: datetime) -> datetime:
     step = timedelta(seconds=rec.scan_s)
     when = rec.last_when + step
     while when < now - step / 2:
-        rec.gap(when, "not recorded (between the test and the return)")
+        rec.gap(when, "not recorded (the run was between phases)")
         when += step
     return when
 
@@ -50,18 +55,27 @@ async def _rows(
     dcs: DcsClient,
     clock: Clock,
     done: Callable[[datetime], bool],
+    *,
+    reconnect: bool = False,
 ) -> int:
-    """Rows on the scan grid until ``done(when)``; never raises but to a cancel."""
+    """Rows on the scan grid until ``done(when)``; never raises but to a cancel.
+
+    Reads as a bystander (a failure does not mark the connection lost). ``reconnect``:
+    a lost connection is tried again once a scan (after the return only: during it the
+    walk owns the connection)."""
     rows = 0
     try:
         when = _next_on_grid(rec, clock.now())
         while not done(when):
             await clock.sleep_until(when)
+            if dcs.lost.is_set() and reconnect:
+                with contextlib.suppress(TransportError):
+                    await dcs.reconnect(attempts=1, first_delay_s=0.0, sleep=_no_wait)
             if dcs.lost.is_set():
                 rec.gap(when, "connection lost")
             else:
                 try:
-                    rec.record(when, await dcs.read(rec.tags))
+                    rec.record(when, await dcs.read(rec.tags, marks_lost=False))
                 except TransportError as exc:
                     rec.gap(when, str(exc))
             rows += 1
@@ -88,24 +102,29 @@ async def record_while(
     """
     rec.set_phase(phase)
     clock.join()  # before the walk can wait: the clock must count the recorder
-    joined = True
+    left = False
+
+    async def leave_once() -> None:
+        nonlocal left
+        if not left:  # no await between the test and the mark: one leave, ever
+            left = True
+            await asyncio.shield(clock.leave())  # a cancel cannot cut the decrement
 
     async def beside() -> None:
-        nonlocal joined
         try:
             await _rows(rec, dcs, clock, lambda _when: False)
         finally:
-            joined = False
-            await clock.leave()
+            await leave_once()
 
     task = asyncio.create_task(beside(), name="return-recorder")
     try:
         return await walk
     finally:
         task.cancel()
-        await asyncio.wait([task])  # never raises: the recorder's end is its own
-        if joined:  # cancelled before it ever ran: its place in the clock is given back
-            await clock.leave()
+        try:
+            await asyncio.wait([task])  # never raises: the recorder's end is its own
+        finally:
+            await leave_once()  # cancelled before it ever ran, or we were cancelled here
 
 
 async def record_after(
@@ -124,7 +143,9 @@ async def record_after(
     end = clock.now() + timedelta(seconds=seconds)
     clock.join()
     try:
-        rows = await _rows(rec, dcs, clock, lambda when: when > end or stop.is_set())
+        rows = await _rows(
+            rec, dcs, clock, lambda when: when > end or stop.is_set(), reconnect=True
+        )
     finally:
         await clock.leave()
     return rows, stop.is_set()

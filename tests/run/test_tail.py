@@ -12,13 +12,15 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from agent.run import ReturnStatus, RunState
+from agent.run import Journal, ReturnStatus, RunState
+from agent.run.events import StateEvent
 from agent.run.recorder import Recorder
+from agent.run.rundir import RunDir
 from agent.signals.plan_design import design_plan
 from agent.sim import Plant, load_plant_file
 
 from .faulting import now, run_with_faults
-from .harness import ROOT, rig
+from .harness import ROOT, rig, run_dirs
 
 pytestmark = [pytest.mark.asyncio, pytest.mark.integration]
 
@@ -119,3 +121,54 @@ async def test_a_stop_during_the_settle_ends_it_and_the_test_is_still_fitted(
     assert out.models is not None
     after = Recorder.read(out.run_dir.data)["phase"] == "after"
     assert 0 < after.sum() * SCAN_S <= 600.0 + 2 * SCAN_S
+
+
+async def test_a_cancel_during_the_settle_ends_the_run_done_and_not_fitted(
+    tmp_path: Path,
+) -> None:
+    """The run task is cancelled (a service shutting down) while it records the settle
+    after a complete test: the journal ends DONE "not fitted" with the way to fit it —
+    never FITTING, which no later run would take up — and the data so far are kept."""
+    plant = pure_plant()
+    async with asyncio.timeout(120), rig(plant) as r:
+        plan = r.plan(PLAN, run={"after_s": 3600.0})
+        (design,) = design_plan(plan, bases={"TIC-601.OP": plant.value("TIC-601.OP")})
+        ends = plant.t_s + plan.baseline_duration_s() + design.schedule.duration_s
+        task = asyncio.ensure_future(r.execute(plan, tmp_path))
+        r.at(ends + 300.0, now(task.cancel))
+        with pytest.raises(asyncio.CancelledError):
+            await task
+    (run_dir,) = run_dirs(tmp_path)
+    rd = RunDir(run_dir)
+    assert rd.state() is RunState.DONE
+    last = Journal.read(rd.journal)[-1]
+    assert isinstance(last, StateEvent)
+    assert "not fitted" in last.reason
+    assert "stepagent fit" in last.reason
+    assert (Recorder.read(rd.data)["phase"] == "after").sum() >= 300.0 / SCAN_S - 2
+
+
+async def test_an_operator_move_during_the_settle_ends_the_record_the_fit_takes(
+    tmp_path: Path,
+) -> None:
+    """The operator moves the OP during the settle, when no monitor watches: the OP in
+    force (the agent's) no longer matches the plant's, so the fit's record ends before
+    that row; the model is still the process's (gain 0.8)."""
+    plant = pure_plant()
+    async with asyncio.timeout(120), rig(plant) as r:
+        plan = r.plan(PLAN)
+        (design,) = design_plan(plan, bases={"TIC-601.OP": plant.value("TIC-601.OP")})
+        ends = plant.t_s + plan.baseline_duration_s() + design.schedule.duration_s
+
+        async def operator() -> None:
+            await r.server.operator_write("TIC-601.OP", 57.0)
+
+        r.at(ends + 60.0, operator)
+        out = await r.execute(plan, tmp_path)
+    assert out.state is RunState.DONE, out.reason
+    df = Recorder.read(out.run_dir.data)
+    moved = df[(df["phase"] == "after") & (df["TIC-601.OP.read"] == 57.0)]
+    assert len(moved) > 0
+    doc = json.loads((out.run_dir.path / "models.json").read_text())
+    assert doc["run"]["end"] < moved["time"].iloc[0].isoformat()
+    assert doc["models"][0]["gain"] == pytest.approx(0.8, rel=0.02)
