@@ -900,7 +900,11 @@ def _structure_checked(result: FitResult, choice: StructureChoice) -> FitResult:
         return result
     other = choice.candidates[best]
     lo, hi = path.ci95["gain"]
-    ci = {**path.ci95, "gain": (min(lo, other.gain), max(hi, other.gain))}
+    ci = dict(path.ci95)
+    # An integrating gain is a slope (per s): only a steady-state gain widens another.
+    comparable = "integrating" not in (forced, best)
+    if comparable:
+        ci["gain"] = (min(lo, other.gain), max(hi, other.gain))
     est = {"gain": path.model.gain, "deadtime_s": path.model.deadtime_s, "lag_s": path.model.lag_s}
     if forced == "sopdt":
         est["lag2_s"] = path.model.lag2_s
@@ -909,8 +913,9 @@ def _structure_checked(result: FitResult, choice: StructureChoice) -> FitResult:
     warning = (
         f"structure-error: {best} fits the record decisively better than the {forced} "
         f"asked for (BIC {choice.bic[best]:.1f} against {choice.bic[forced]:.1f}); its gain "
-        f"is {other.gain:.4g} against {path.model.gain:.4g}, so the gain interval is "
-        "widened to hold it and the grade is at most B"
+        f"is {other.gain:.4g} against {path.model.gain:.4g}"
+        + (", so the gain interval is widened to hold it" if comparable else "")
+        + " and the grade is at most B"
     )
     checked = replace(
         path,
@@ -1049,8 +1054,12 @@ def _report(
             prob, nats, i, s, pm, x[:, sl] @ beta[sl], scans[i], noise, opts, name
         )
         if s.kind != "integrating":
-            tq_ = idx_nat[1]
-            infl = max(1.0, cov[tq_, tq_] / naive[tq_, tq_]) if naive[tq_, tq_] > 0 else 1.0
+            lag_i = idx_nat[1]
+            infl = (
+                max(1.0, cov[lag_i, lag_i] / naive[lag_i, lag_i])
+                if naive[lag_i, lag_i] > 0
+                else 1.0
+            )
             prof_k = _gain_profile(
                 prob,
                 nats,
