@@ -1005,8 +1005,8 @@ def _report(
     # Validation on the last part of the record.
     validation: float | None = None
     n_val = round(opts.validation_fraction * n)
+    lo, hi = _bounds(prob, theta_max, tau_max)
     if n_val >= opts.min_validation_samples and n - n_val >= 20:
-        lo, hi = _bounds(prob, theta_max, tau_max)
         first = prob.rows.start or 0
         v_rows = slice(first, first + n - n_val)
         try:
@@ -1068,7 +1068,8 @@ def _report(
                 _CHI2_95 * sigma2 * infl,
                 se["lag_s"] / pm.lag_s,
                 tau_max,
-                *_bounds(prob, theta_max, tau_max),
+                lo,
+                hi,
             )
             for p, (a, b) in (("gain", prof_k.gain), ("lag_s", prof_k.lag_s)):
                 ci[p] = (min(ci[p][0], a), max(ci[p][1], b))

@@ -116,6 +116,9 @@ async def record_while(
         finally:
             await leave_once()
 
+    # A task of its own, not a TaskGroup: a group would wrap the walk's own exception in
+    # an ExceptionGroup and tie the walk's end to the recorder's; here the walk's result
+    # or exception is returned as it is, and the recorder is cancelled and awaited below.
     task = asyncio.create_task(beside(), name="return-recorder")
     try:
         return await walk

@@ -18,8 +18,11 @@ import yaml
 
 from agent.dcs.client import DcsClient
 from agent.plan import Plan, parse_plan
+from agent.run import Journal, RunState
 from agent.run.approval import Approval, ApprovalKeys, approve
 from agent.run.clock import LockstepClock
+from agent.run.events import StateEvent
+from agent.run.rundir import RunDir
 from agent.run.runner import RunOutcome, execute
 from agent.sim import Mode, Plant, SimServer, load_plant_file
 
@@ -82,6 +85,18 @@ class Rig:
         return approve(
             plan, "test operator", self.keys, now=self.clock.now(), valid_for_s=valid_for_s
         )
+
+
+def assert_done_not_fitted(run_dir: Path) -> RunDir:
+    """The run's journal ends DONE "not fitted", naming the way to fit it (a complete test
+    stopped before its fit); the run directory, for more checks."""
+    rd = RunDir(run_dir)
+    assert rd.state() is RunState.DONE
+    last = Journal.read(rd.journal)[-1]
+    assert isinstance(last, StateEvent)
+    assert "not fitted" in last.reason
+    assert "stepagent fit" in last.reason
+    return rd
 
 
 def run_dirs(runs: Path) -> list[Path]:

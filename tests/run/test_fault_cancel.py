@@ -14,12 +14,11 @@ from typing import Any
 
 import pytest
 
-from agent.run import Guard, Journal, ReturnStatus, RunDir, RunState
-from agent.run.events import StateEvent
+from agent.run import Guard, Journal, ReturnStatus
 from agent.run.returning import return_mvs
 
 from .fakes import FakeClock, FakeGateway, one_mv_plan
-from .harness import open_loop_plant, rig, run_dirs
+from .harness import assert_done_not_fitted, open_loop_plant, rig, run_dirs
 
 pytestmark = pytest.mark.asyncio
 
@@ -109,9 +108,4 @@ async def test_a_cancel_during_the_return_still_journals_how_the_run_ended(
             await task
         (run_dir,) = run_dirs(tmp_path)
         assert plant.value("TIC-101.OP") == pytest.approx(op0)
-    rd = RunDir(run_dir)
-    assert rd.state() is RunState.DONE
-    last = Journal.read(rd.journal)[-1]
-    assert isinstance(last, StateEvent)
-    assert "not fitted" in last.reason
-    assert "stepagent fit" in last.reason
+    assert_done_not_fitted(run_dir)

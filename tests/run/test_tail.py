@@ -12,15 +12,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from agent.run import Journal, ReturnStatus, RunState
-from agent.run.events import StateEvent
+from agent.run import ReturnStatus, RunState
 from agent.run.recorder import Recorder
-from agent.run.rundir import RunDir
 from agent.signals.plan_design import design_plan
 from agent.sim import Plant, load_plant_file
 
 from .faulting import now, run_with_faults
-from .harness import ROOT, rig, run_dirs
+from .harness import ROOT, assert_done_not_fitted, rig, run_dirs
 
 pytestmark = [pytest.mark.asyncio, pytest.mark.integration]
 
@@ -139,12 +137,7 @@ async def test_a_cancel_during_the_settle_ends_the_run_done_and_not_fitted(
         with pytest.raises(asyncio.CancelledError):
             await task
     (run_dir,) = run_dirs(tmp_path)
-    rd = RunDir(run_dir)
-    assert rd.state() is RunState.DONE
-    last = Journal.read(rd.journal)[-1]
-    assert isinstance(last, StateEvent)
-    assert "not fitted" in last.reason
-    assert "stepagent fit" in last.reason
+    rd = assert_done_not_fitted(run_dir)
     assert (Recorder.read(rd.data)["phase"] == "after").sum() >= 300.0 / SCAN_S - 2
 
 
