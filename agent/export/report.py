@@ -91,7 +91,7 @@ def write_report(
         ax_row[2].set_xlabel("lag (scans)")
         ax_row[2].legend(**below)
         for i, p in enumerate(r.paths):
-            band = step_band(r, p, r.ts)
+            band = step_band(p, r.ts)
             tm = band.time_s / 60.0
             color = f"C{i}"
             ax_row[3].fill_between(tm, band.low, band.high, color=color, alpha=0.2)

@@ -1,26 +1,37 @@
 """The 95 % band of a fitted path's unit-step response, from its parameters' covariance.
 
-The fit gives each parameter's standard error (corrected for coloured residuals) and the
-correlation of all of them; the band is the 2.5-97.5 % range of the step responses of
-models drawn from that normal distribution (seeded: the same band every time). It is the
-uncertainty of what an MPC uses — the response and its steady-state gain — rather than of
-each parameter alone (a deadtime and a lag that trade against each other give a narrow
-band though each interval is wide).
+The fit gives the covariance of a path's own parameters, in the fit's parametrisation —
+deadtime, lag(s), gain and, for second order, gain × lead (the fit is linear in it) —
+corrected for coloured residuals; the band is the 2.5-97.5 % range of the step responses
+of models drawn from that normal distribution (seeded: the same band every time). It is
+the uncertainty of what an MPC uses — the response and its steady-state gain — rather
+than of each parameter alone: a deadtime and a lag that trade against each other give a
+narrow band though each interval is wide, and a lead's uncertainty is in it.
+
+:func:`dynamics_width` is the same band with each drawn model scaled to its own gain: the
+uncertainty of the response's *shape*, which the grade uses beside the gain's interval.
 """
 
 from __future__ import annotations
 
+import math
+from collections.abc import Sequence
 from dataclasses import dataclass, replace
 
 import numpy as np
 import numpy.typing as npt
 
-from agent.identify.results import FitResult, PathResult
+from agent.identify.models import ProcessModel
+from agent.identify.results import PathResult
 
-__all__ = ["StepBand", "step_band"]
+__all__ = ["StepBand", "draw_models", "dynamics_width", "step_band"]
 
 FloatArray = npt.NDArray[np.float64]
-_PARAMS = ("gain", "deadtime_s", "lag_s", "lag2_s", "lead_s")
+
+#: Models drawn for the band and for the grade's dynamics width.
+DRAWS = 300
+#: Points of the grid the shape's width is integrated on.
+_SHAPE_POINTS = 400
 
 
 @dataclass(frozen=True)
@@ -41,17 +52,79 @@ class StepBand:
     high: FloatArray
 
 
+def draw_models(
+    model: ProcessModel,
+    parameters: Sequence[str],
+    covariance: FloatArray,
+    *,
+    draws: int = DRAWS,
+    seed: int = 0,
+) -> list[ProcessModel]:
+    """Models drawn from the normal distribution of a path's parameters.
+
+    Parameters
+    ----------
+    model
+        The fitted model (the distribution's mean).
+    parameters
+        Names of the parameters, in the order of ``covariance``: ``deadtime_s``,
+        ``lag_s``, ``lag2_s``, ``gain``, ``gain_x_lead`` (those the structure has).
+    covariance
+        Their covariance, square of shape ``len(parameters)``.
+    draws
+        Models drawn.
+    seed
+        Seed of the draws.
+
+    Returns
+    -------
+    list of ProcessModel
+        Physical models: deadtime not below 0, lags positive and ``τ2 ≤ τ1``; a draw
+        whose gain has the other sign (or is 0) gives no lead.
+    """
+    values = {
+        "deadtime_s": model.deadtime_s,
+        "lag_s": model.lag_s,
+        "lag2_s": model.lag2_s,
+        "gain": model.gain,
+        "gain_x_lead": model.gain * model.lead_s,
+    }
+    mean = np.array([values[p] for p in parameters])
+    rng = np.random.default_rng(seed)
+    samples = rng.multivariate_normal(mean, covariance, size=draws, method="eigh")
+    tiny = 1e-6 * max(model.lag_s, model.deadtime_s, 1.0)
+    out = []
+    for row in samples:
+        p = dict(zip(parameters, (float(v) for v in row), strict=True))
+        k = p.get("gain", model.gain)
+        lag = max(p.get("lag_s", model.lag_s), tiny)
+        lead = model.lead_s
+        if "gain_x_lead" in p:
+            lead = p["gain_x_lead"] / k if k * model.gain > 0.0 else 0.0
+        out.append(
+            replace(
+                model,
+                gain=k,
+                deadtime_s=max(p.get("deadtime_s", model.deadtime_s), 0.0),
+                lag_s=lag,
+                lag2_s=min(max(p.get("lag2_s", model.lag2_s), tiny), lag)
+                if model.type == "sopdt"
+                else model.lag2_s,
+                lead_s=lead,
+            )
+        )
+    return out
+
+
 def step_band(
-    result: FitResult, path: PathResult, interval_s: float, *, draws: int = 300, seed: int = 0
+    path: PathResult, interval_s: float, *, draws: int = DRAWS, seed: int = 0
 ) -> StepBand:
     """The unit-step response of ``path`` and its 95 % band.
 
     Parameters
     ----------
-    result
-        The fit the path belongs to (its parameter correlation).
     path
-        One MV's model.
+        One MV's model with its parameters' covariance.
     interval_s
         Step-response interval, s.
     draws
@@ -63,26 +136,69 @@ def step_band(
     nominal = np.asarray(model.step_response(interval_s).coefficients, dtype=float)
     n = nominal.size
     times: FloatArray = interval_s * np.arange(1, n + 1, dtype=float)
-    names = [p for p in _PARAMS if p in path.stderr and np.isfinite(path.stderr[p])]
-    index = {name: i for i, name in enumerate(result.parameter_names)}
-    keys = [f"{path.mv}.{p}" for p in names]
-    if not names or any(k not in index for k in keys):
+    if not path.parameters:  # a model without a covariance (a textbook method's)
         return StepBand(times, nominal, nominal, nominal)
-    sd = np.array([path.stderr[p] for p in names])
-    corr = np.asarray(result.correlation)[
-        np.ix_([index[k] for k in keys], [index[k] for k in keys])
-    ]
-    cov = corr * np.outer(sd, sd)
-    mean = np.array([getattr(model, p) for p in names])
-    rng = np.random.default_rng(seed)
-    samples = rng.multivariate_normal(mean, cov, size=draws, method="eigh")
-    curves = np.empty((draws, n))
-    for j, values in enumerate(samples):
-        params = dict(zip(names, values, strict=True))
-        for lag in ("deadtime_s", "lag_s", "lag2_s"):  # physical: not below zero
-            if lag in params:
-                params[lag] = max(params[lag], 0.0)
-        drawn = replace(model, **params)
-        curves[j] = drawn.step_response(interval_s, n * interval_s).coefficients[:n]
+    cov = np.asarray(path.covariance, dtype=float)
+    drawn = draw_models(model, path.parameters, cov, draws=draws, seed=seed)
+    curves = np.empty((len(drawn), n))
+    for j, m in enumerate(drawn):
+        curves[j] = m.step_response(interval_s, n * interval_s).coefficients[:n]
     low, high = np.percentile(curves, [2.5, 97.5], axis=0)
     return StepBand(times, nominal, low, high)
+
+
+def dynamics_width(
+    model: ProcessModel,
+    parameters: Sequence[str],
+    covariance: FloatArray,
+    *,
+    draws: int = DRAWS,
+    seed: int = 0,
+) -> float:
+    """Relative uncertainty of the response's shape: the grade's dynamics term.
+
+    Each drawn model is scaled to unit gain (for an integrating model, its rate of
+    change is: the shape of how the ramp builds up); the half-width of the 95 % band of
+    those shapes is integrated over time and divided by ``θ + τ1 + τ2``. A deadtime
+    known to ±δ alone gives ``δ/(θ + τ)`` (the area between two shifted steps), as does a
+    lag known to ±δ alone; correlated errors that leave the response where it is count
+    for what they change in it, and a lead counts too.
+
+    Parameters
+    ----------
+    model
+        The fitted model.
+    parameters, covariance
+        As for :func:`draw_models`.
+    draws, seed
+        As for :func:`draw_models`.
+
+    Returns
+    -------
+    float
+        The width, dimensionless (``inf`` when the covariance is not finite).
+    """
+    cov = np.asarray(covariance, dtype=float)
+    if not np.all(np.isfinite(cov)):
+        return math.inf
+    dyn = [p for p in parameters if p != "gain"]
+    if not dyn:
+        return 0.0
+    scale = model.deadtime_s + model.lag_s + model.lag2_s
+    if scale <= 0.0:
+        return math.inf
+    horizon = 2.0 * _shape(model).settling_time_s() + scale
+    dt = horizon / _SHAPE_POINTS
+    shapes = np.empty((draws, _SHAPE_POINTS))
+    for j, m in enumerate(draw_models(model, parameters, cov, draws=draws, seed=seed)):
+        shapes[j] = _shape(m).simulate(np.ones(_SHAPE_POINTS + 1), dt)[1:]
+    low, high = np.percentile(shapes, [2.5, 97.5], axis=0)
+    return float(np.sum(high - low) / 2.0 * dt / scale)
+
+
+def _shape(model: ProcessModel) -> ProcessModel:
+    """The model at unit gain; an integrating one as its rate (first order or none)."""
+    lead = model.lead_s if model.gain != 0.0 else 0.0
+    if model.type == "integrating":
+        return ProcessModel("fopdt", 1.0, model.deadtime_s, model.lag_s)
+    return replace(model, gain=1.0, lead_s=lead)

@@ -35,6 +35,7 @@ import numpy.typing as npt
 from scipy import optimize, stats
 
 from agent.errors import IdentificationError
+from agent.identify.band import dynamics_width
 from agent.identify.models import ModelType, ProcessModel
 from agent.identify.quality import grade, hac_covariance, metrics, residual_acf
 from agent.identify.results import FitResult, PathResult, StructureChoice
@@ -905,11 +906,9 @@ def _structure_checked(result: FitResult, choice: StructureChoice) -> FitResult:
     comparable = "integrating" not in (forced, best)
     if comparable:
         ci["gain"] = (min(lo, other.gain), max(hi, other.gain))
-    est = {"gain": path.model.gain, "deadtime_s": path.model.deadtime_s, "lag_s": path.model.lag_s}
-    if forced == "sopdt":
-        est["lag2_s"] = path.model.lag2_s
     capped = any(w.startswith(("deadtime-ambiguity", "short-data")) for w in path.warnings)
-    letter = grade(est, ci, capped)
+    dyn = dynamics_width(path.model, path.parameters, np.asarray(path.covariance))
+    letter = grade(path.model.gain, ci["gain"], dyn, capped)
     warning = (
         f"structure-error: {best} fits the record decisively better than the {forced} "
         f"asked for (BIC {choice.bic[best]:.1f} against {choice.bic[forced]:.1f}); its gain "
@@ -1076,6 +1075,9 @@ def _report(
             if prof_k.open_ended:
                 warnings.append(_undetermined(name, pm, prof_k, tau_max))
         capped = any(w.startswith(("deadtime-ambiguity", "short-data")) for w in warnings)
+        own = idx_nat + [idx_k] + ([idx_k + 1] if s.kind == "sopdt" else [])
+        own_names = (*s.names, "gain") + (("gain_x_lead",) if s.kind == "sopdt" else ())
+        own_cov = cov[np.ix_(own, own)]
         gfrac = None
         if name in ranges and pv in ranges:
             gfrac = pm.gain_fraction(ranges[name], ranges[pv])
@@ -1086,10 +1088,12 @@ def _report(
                 stderr={p: float(v) for p, v in se.items()},
                 ci95={p: (float(a), float(b)) for p, (a, b) in ci.items()},
                 deadtime_profile_ci95=(float(prof[0]), float(prof[1])),
-                grade=grade(est, ci, capped),
+                grade=grade(pm.gain, ci["gain"], dynamics_width(pm, own_names, own_cov), capped),
                 warnings=tuple(warnings),
                 alternative=alternative,
                 gain_fraction=gfrac,
+                parameters=own_names,
+                covariance=tuple(tuple(float(v) for v in row) for row in own_cov),
             )
         )
     return FitResult(

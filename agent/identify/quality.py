@@ -1,20 +1,23 @@
 """How sure we are: covariance corrected for coloured residuals, metrics, grades.
 
-Grades (in the spirit of Zhu's A-D grades for MPC models) from the relative half-width
-``w`` of the 95 % intervals: ``w_gain = hw(K)/|K|`` and
-``w_dyn = max(hw(θ), hw(τ)[, hw(τ2)]) / (θ + τ [+ τ2])``:
+Grades (in the spirit of Zhu's A-D grades for MPC models) from the uncertainty of what
+the model is used for, its step response: the relative half-width of the gain's 95 %
+interval ``w_gain = hw(K)/|K|`` (that interval holds the gain's profile over slower
+lags and any structure error, not only the parameters' covariance), and the width of
+the 95 % band of the response's shape ``w_dyn`` (:func:`agent.identify.band.dynamics_width`:
+the band's half-width integrated over time, over ``θ + τ1 + τ2``; for a deadtime or a
+lag alone it is ``hw/(θ + τ)``, and it counts a lead and the parameters' correlation):
 
 - **A**: both ≤ 0.10 — use as it is;
 - **B**: both ≤ 0.20 — good enough for PID tuning and most MPC;
 - **C**: both ≤ 0.40 — usable with care; also the best a model with a deadtime
   ambiguity or too short a record can get;
-- **D**: anything worse, or a gain whose interval contains zero.
+- **D**: anything worse, or a gain whose interval contains zero or is open.
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
 
 import numpy as np
 import numpy.typing as npt
@@ -102,31 +105,25 @@ def metrics(y: FloatArray, y_hat: FloatArray, validation_fit_percent: float | No
     )
 
 
-def grade(
-    estimates: Mapping[str, float],
-    ci95: Mapping[str, tuple[float, float]],
-    capped_at_c: bool,
-) -> str:
-    """Grade A-D from the relative widths of the gain and dynamics intervals.
+def grade(gain: float, gain_ci95: tuple[float, float], dynamics: float, capped_at_c: bool) -> str:
+    """Grade A-D from the gain's interval and the width of the response's shape.
 
     Parameters
     ----------
-    estimates
-        ``gain`` and the time parameters (``deadtime_s``, ``lag_s``, optionally ``lag2_s``).
-    ci95
-        95 % intervals of the same.
+    gain
+        The fitted gain, PV units per MV unit (integrating: per second).
+    gain_ci95
+        Its 95 % interval (an open side is infinite).
+    dynamics
+        Relative width of the step response's shape
+        (:func:`agent.identify.band.dynamics_width`), dimensionless.
     capped_at_c
         A warning (deadtime ambiguity, short record) limits the grade to C.
     """
-    k = estimates["gain"]
-    lo, hi = ci95["gain"]
-    if not all(math.isfinite(v) for v in (k, lo, hi)) or lo <= 0.0 <= hi:
+    lo, hi = gain_ci95
+    if not all(math.isfinite(v) for v in (gain, lo, hi)) or lo <= 0.0 <= hi:
         return "D"
-    w_gain = (hi - lo) / 2.0 / abs(k)
-    times = [n for n in ("deadtime_s", "lag_s", "lag2_s") if n in estimates]
-    scale = sum(abs(estimates[n]) for n in times) or 1.0
-    w_dyn = max((ci95[n][1] - ci95[n][0]) / 2.0 for n in times) / scale
-    w = max(w_gain, w_dyn)
+    w = max((hi - lo) / 2.0 / abs(gain), dynamics)
     if not math.isfinite(w):
         return "D"
     for letter, limit in (("A", 0.10), ("B", 0.20), ("C", 0.40)):

@@ -112,6 +112,13 @@ class PathResult:
     gain_fraction
         Dimensionless gain (fraction of PV range per fraction of MV range), when the
         ranges are known.
+    parameters
+        The path's estimated parameters in the fit's own parametrisation (``deadtime_s``,
+        ``lag_s``[, ``lag2_s``], ``gain``[, ``gain_x_lead``]), the order of
+        ``covariance``; empty for a method that gives none.
+    covariance
+        Their covariance (corrected for autocorrelated residuals): what the step
+        response's band and the grade's dynamics term are drawn from.
     """
 
     mv: str
@@ -123,6 +130,8 @@ class PathResult:
     warnings: tuple[str, ...] = ()
     alternative: ProcessModel | None = None
     gain_fraction: float | None = None
+    parameters: tuple[str, ...] = ()
+    covariance: tuple[tuple[float, ...], ...] = ()
 
 
 @dataclass(frozen=True)

@@ -320,14 +320,14 @@ def test_the_step_response_band_holds_the_truth_and_is_seeded() -> None:
     true = ProcessModel("fopdt", 2.0, 30.0, 60.0)
     y = true.simulate(u, 3.0) + 0.05 * rng.standard_normal(u.size)
     result = fit(y, {"OP": u}, 3.0, model="fopdt")
-    band = step_band(result, result.paths[0], 3.0)
+    band = step_band(result.paths[0], 3.0)
     truth = np.asarray(true.step_response(3.0, band.time_s[-1]).coefficients[: band.time_s.size])
     inside = (band.low - 1e-9 <= truth) & (truth <= band.high + 1e-9)
     assert inside[-1]
     assert inside.mean() > 0.9
     assert np.all(band.low <= band.nominal + 1e-12)
     assert np.all(band.nominal <= band.high + 1e-12)
-    again = step_band(result, result.paths[0], 3.0)
+    again = step_band(result.paths[0], 3.0)
     assert np.array_equal(band.low, again.low)
 
 

@@ -1,0 +1,72 @@
+"""The step response's band and the grade's dynamics term drawn from a path's covariance."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from agent.identify import fit
+from agent.identify.band import draw_models, dynamics_width, step_band
+from agent.identify.models import ProcessModel
+from agent.identify.quality import grade
+
+
+def test_a_deadtime_known_to_plus_minus_delta_alone_gives_delta_over_the_settling_scale() -> None:
+    """Only the deadtime uncertain (sd σ): the shape's band is two steps shifted by
+    ±1.96σ, whose area is 1.96σ — the width is 1.96σ/(θ + τ), as the old interval rule."""
+    model = ProcessModel("fopdt", 2.0, 30.0, 60.0)
+    sd = 3.0
+    cov = np.diag([sd**2, 0.0, 0.0])
+    width = dynamics_width(model, ("deadtime_s", "lag_s", "gain"), cov)
+    assert width == pytest.approx(1.96 * sd / 90.0, rel=0.1)
+
+
+def test_the_gain_alone_does_not_widen_the_shape_and_the_same_seed_draws_the_same() -> None:
+    """The shape is each drawn model at its own gain: a gain-only uncertainty leaves it
+    exact. The draws are seeded."""
+    model = ProcessModel("fopdt", 2.0, 30.0, 60.0)
+    cov = np.diag([0.0, 0.0, 0.3**2])
+    assert dynamics_width(model, ("deadtime_s", "lag_s", "gain"), cov) == pytest.approx(0.0)
+    wide = np.diag([4.0, 9.0, 0.01])
+    names = ("deadtime_s", "lag_s", "gain")
+    assert dynamics_width(model, names, wide) == dynamics_width(model, names, wide)
+
+
+def test_a_lead_counts_in_the_dynamics_where_parameter_intervals_ignored_it() -> None:
+    """A second order whose only uncertainty is its lead (through gain × lead, the
+    parameter the fit is linear in): the lags' intervals are exact, the response is not —
+    the width says so, and a lead known to ±50 s on 60 + 20 s of lags is not grade A."""
+    model = ProcessModel("sopdt", 2.0, 20.0, 60.0, 20.0, 150.0)
+    names = ("deadtime_s", "lag_s", "lag2_s", "gain", "gain_x_lead")
+    sd_kl = 2.0 * 25.0  # lead sd 25 s, at gain 2
+    cov = np.diag([0.0, 0.0, 0.0, 0.0, sd_kl**2])
+    width = dynamics_width(model, names, cov)
+    assert width > 0.1
+    assert grade(2.0, (1.99, 2.01), width, capped_at_c=False) != "A"
+
+
+def test_draws_are_physical() -> None:
+    """Drawn models never have a negative deadtime, a lag at or below 0 or τ2 > τ1."""
+    model = ProcessModel("sopdt", 1.0, 2.0, 10.0, 8.0, 0.0)
+    names = ("deadtime_s", "lag_s", "lag2_s", "gain", "gain_x_lead")
+    cov = np.diag([9.0, 36.0, 36.0, 0.01, 1.0])
+    for m in draw_models(model, names, cov, draws=500):
+        assert m.deadtime_s >= 0.0
+        assert 0.0 < m.lag2_s <= m.lag_s
+
+
+def test_a_fitted_second_order_has_a_band_and_it_holds_the_truth() -> None:
+    """The report's band of a second-order fit is drawn (it was the nominal curve when
+    the lead's parameter was missing from the draws), and holds the true response."""
+    rng = np.random.default_rng(7)
+    u = np.r_[np.zeros(60), np.repeat(rng.choice([-1.0, 1.0], 80), 20)]
+    true = ProcessModel("sopdt", 2.0, 20.0, 60.0, 20.0, 150.0)
+    y = true.simulate(u, 3.0) + 0.1 * rng.standard_normal(u.size)
+    result = fit(y, {"OP": u}, 3.0, model="sopdt")
+    path = result.paths[0]
+    band = step_band(path, 3.0)
+    assert np.max(band.high - band.low) > 0.0
+    truth = np.asarray(true.step_response(3.0, band.time_s[-1]).coefficients[: band.time_s.size])
+    inside = (band.low - 1e-9 <= truth) & (truth <= band.high + 1e-9)
+    assert inside.mean() > 0.9
+    assert path.parameters == ("deadtime_s", "lag_s", "lag2_s", "gain", "gain_x_lead")
