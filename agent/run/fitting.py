@@ -12,6 +12,7 @@ not interpolated).
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 from typing import Any
 
 import numpy as np
@@ -130,17 +131,27 @@ def _controlled(plan: Plan) -> dict[str, str]:
     }
 
 
-def _mark_controlled(model: dict[str, Any], loop: str, mode: str) -> None:
-    """A controlled PV's model is not graded: its steady-state gain is 0 by design, and a
-    non-zero fitted one is the loop's transient, not a process gain."""
-    model["expected_gain"] = 0.0
-    model["grade"] = "-"
-    model["warnings"] = [
-        *model["warnings"],
-        f"controlled-pv: {loop} is in {mode}: its controller holds {model['pv']} at SP, so "
-        f"its steady-state gain is 0 and this model only describes the transient; the "
-        f"model of {loop} an MPC needs is {loop}.OP against {model['mv']} (fitted beside it)",
-    ]
+def _mark_controlled(result: FitResult, loop: str, mode: str) -> FitResult:
+    """A controlled PV's models are not graded: its steady-state gain is 0 by design, and
+    a non-zero fitted one is the loop's transient, not a process gain. Marked on the fit
+    itself, so models.json, summary.txt and the report say the same."""
+    return replace(
+        result,
+        paths=tuple(
+            replace(
+                p,
+                grade="-",
+                warnings=(
+                    *p.warnings,
+                    f"controlled-pv: {loop} is in {mode}: its controller holds {result.pv} at "
+                    f"SP, so its steady-state gain is 0 and this model only describes the "
+                    f"transient; the model of {loop} an MPC needs is {loop}.OP against "
+                    f"{p.mv} (fitted beside it)",
+                ),
+            )
+            for p in result.paths
+        ),
+    )
 
 
 def _add_context(
@@ -267,6 +278,12 @@ def fit_run(rd: RunDir, model: ModelType | str = "auto") -> dict[str, Any]:
             )
         except IdentificationError as exc:
             raise DataFileError(str(rd.data), "", cv, str(exc)) from None
+    results = [
+        _mark_controlled(r, controlled[r.pv], plan.required_modes[controlled[r.pv]])
+        if r.pv in controlled
+        else r
+        for r in results
+    ]
     t_s = (good["time"] - good["time"].iloc[0]).dt.total_seconds().to_numpy()
     state = rd.state()  # fitted as the run completes (FITTING, then DONE), or refitted later
     if state is RunState.FITTING:
@@ -287,9 +304,8 @@ def fit_run(rd: RunDir, model: ModelType | str = "auto") -> dict[str, Any]:
     for m, path in zip(doc["models"], paths, strict=True):
         _add_context(m, path, plan, meta, good)
         m["input"] = "dv" if m["mv"] in dvs else "mv"  # a DV's model is feedforward
-        loop = controlled.get(m["pv"])
-        if loop is not None:
-            _mark_controlled(m, loop, plan.required_modes[loop])
+        if m["pv"] in controlled:
+            m["expected_gain"] = 0.0
     rd.write_json("models.json", doc)
     write_step_responses(rd.path / "step_responses.csv", results, plan.scan_s)
     write_report(

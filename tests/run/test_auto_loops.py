@@ -24,6 +24,14 @@ def _model(doc: dict[str, Any], pv: str) -> dict[str, Any]:
     return found
 
 
+def _block(summary: str, head: str) -> str:
+    """One model's lines in summary.txt: its head line and the indented lines under it."""
+    lines = summary.splitlines()
+    start = next(i for i, ln in enumerate(lines) if ln.startswith(head))
+    end = next((i for i in range(start + 1, len(lines)) if not lines[i].startswith("  ")), None)
+    return "\n".join(lines[start:end])
+
+
 async def test_the_op_of_a_loop_in_auto_is_fitted_and_its_pv_not_graded(tmp_path: Path) -> None:
     """Open loop on TIC-101.OP with AIC-103 (O2 trim) in AUTO, as shipped: AIC-103.OP
     against TIC-101.OP has the true gain +1 %/% (0.1 t/h fuel per %, 0.8 % O2 per t/h,
@@ -45,6 +53,11 @@ async def test_the_op_of_a_loop_in_auto_is_fitted_and_its_pv_not_graded(tmp_path
     assert pv["expected_gain"] == 0.0
     assert pv["grade"] == "-"
     assert any(w.startswith("controlled-pv: AIC-103 is in AUTO") for w in pv["warnings"])
+    # summary.txt says what models.json says (it printed a grade D for this model).
+    summary = (out.run_dir.path / "summary.txt").read_text()
+    block = _block(summary, "AIC-103.PV against TIC-101.OP")
+    assert "grade -" in block
+    assert "controlled-pv: AIC-103 is in AUTO" in block
     tic = _model(doc, "TIC-101.PV")
     assert tic["grade"] != "-"
     # What an MPC engineer needs beside the parameters.
