@@ -110,7 +110,13 @@ class FitOptions:
 
 # --------------------------------------------------------------------------- problem
 class _Separable:
-    """The separable least-squares problem for fixed structures."""
+    """The separable least-squares problem for fixed structures.
+
+    The record may be several segments end to end (``starts``: each one's first row):
+    each segment has its own bias, initial state and (integrating) initial rate, and
+    the MVs' responses start from rest at its first row, so a gap, a bad stretch or a
+    record of another day between them is never bridged.
+    """
 
     def __init__(
         self,
@@ -119,12 +125,20 @@ class _Separable:
         ts: float,
         structs: list[Structure],
         start: int = 0,
+        starts: tuple[int, ...] = (0,),
     ) -> None:
         self.y, self.dus, self.ts, self.structs = y, dus, ts, structs
         self.n = len(y)
         self.rows = slice(start, None)  # the samples the fit weighs
         self._cache: dict[int, tuple[object, tuple[list[FloatArray], list[FloatArray]]]] = {}
-        self.k = np.arange(self.n, dtype=float)
+        self.starts = starts
+        self.spans = list(zip(starts, (*starts[1:], self.n), strict=True))
+        segment = np.zeros(self.n, dtype=int)
+        for j, a in enumerate(starts[1:], start=1):
+            segment[a:] = j
+        self.segment = segment
+        # Samples since the segment's start.
+        self.k = np.arange(self.n, dtype=float) - np.asarray(starts, dtype=float)[segment]
         self.has_ramp = any(s.kind == "integrating" for s in structs)
         self.sizes = [len(s.names) for s in structs]
 
@@ -135,21 +149,30 @@ class _Separable:
             i += size
         return out
 
+    def _per_segment(self, col: FloatArray, rows: slice) -> list[FloatArray]:
+        """One column per segment: ``col`` on the segment's rows, 0 elsewhere."""
+        if len(self.starts) == 1:
+            return [col]
+        seg = self.segment[rows]
+        return [np.where(seg == j, col, 0.0) for j in range(len(self.starts))]
+
     def design(
         self, nats: list[FloatArray], rows: slice = slice(None)
     ) -> tuple[FloatArray, list[slice]]:
-        """Columns of the linear parameters at ``rows``; the responses run from sample 0."""
+        """Columns of the linear parameters at ``rows``: the bias of each segment, the
+        paths' responses (from rest at each segment's start), then the free responses."""
         k = self.k[rows]
-        cols: list[FloatArray] = [np.ones(len(k))]
+        cols: list[FloatArray] = self._per_segment(np.ones(len(k)), rows)
         slices: list[slice] = []
         parts = [self._columns(i, nat, rows) for i, nat in enumerate(nats)]
         for response, _ in parts:
             slices.append(slice(len(cols), len(cols) + len(response)))
             cols.extend(response)
         for _, modes in parts:
-            cols.extend(modes)
+            for mode in modes:
+                cols.extend(self._per_segment(mode, rows))
         if self.has_ramp:
-            cols.append(k * self.ts)
+            cols.extend(self._per_segment(k * self.ts, rows))
         return np.column_stack(cols), slices
 
     def _columns(
@@ -165,11 +188,23 @@ class _Separable:
         if hit is not None and hit[0] == key:
             return hit[1]
         s = self.structs[i]
-        response = [col[rows] for col in s.columns(nat, self.dus[i], self.ts)]
+        if len(self.spans) == 1:
+            full = s.columns(nat, self.dus[i], self.ts)
+        else:
+            pieces = [s.columns(nat, self.dus[i][a:b], self.ts) for a, b in self.spans]
+            full = [np.concatenate(c) for c in zip(*pieces, strict=True)]
+        response = [col[rows] for col in full]
         k = self.k[rows]
         modes = [np.power(p, k) for p in s.modes(nat, self.ts) if p < 1.0 - 1e-9]
         self._cache[i] = (key, (response, modes))
         return response, modes
+
+    def moves(self, i: int) -> FloatArray:
+        """Path ``i``'s MV moves from sample to sample, none across a segment's start."""
+        d = np.diff(self.dus[i])
+        for a in self.starts[1:]:
+            d[a - 1] = 0.0
+        return d
 
     def solve(
         self, nats: list[FloatArray], rows: slice | None = None
@@ -220,13 +255,19 @@ def _arx_init(
     delays: list[int],
     ts: float,
     d_max: int,
+    starts: tuple[int, ...] = (0,),
 ) -> tuple[float, float, int]:
     """Delay, lag and whole delay of path ``i`` from ARX regressions (King eq. 2.19).
 
     ``target[k+1] = a·target[k] + Σ_j (b1_j du_j[k-d_j] + b2_j du_j[k-d_j-1]) + c``,
-    scanning ``d_i`` over whole samples with the other paths' delays held.
+    scanning ``d_i`` over whole samples with the other paths' delays held; with several
+    segments, ``c`` is each segment's and no equation reaches across a segment's start.
     """
     n = len(target)
+    segment = np.zeros(n, dtype=int)
+    for j, a0 in enumerate(starts[1:], start=1):
+        segment[a0:] = j
+    first_row = np.asarray(starts)[segment]
     # Every whole delay while that is cheap, else a coarse pass refined around its best:
     # a periodic input (PRBS) has narrow minima, one per period, that a coarse grid misses.
     step = max(1, d_max // 600, math.ceil(min(n, 5000) * d_max * len(dus) ** 2 / 1e6))
@@ -240,11 +281,17 @@ def _arx_init(
             return None
         # At most 5,000 equations: plenty for a starting guess, and fast.
         rows = np.arange(start, n - 1, max(1, (n - 1 - start) // 5000))
+        if len(starts) > 1:
+            inside = (rows - start >= first_row[rows]) & (segment[rows + 1] == segment[rows])
+            rows = rows[inside]
+            if rows.size < 10:
+                return None
         cols = [target[rows]]
         for du, d in zip(dus, ds, strict=True):
             cols.append(du[rows - d])
             cols.append(du[rows - d - 1])
-        cols.append(np.ones(len(rows)))
+        seg = segment[rows]
+        cols.extend((seg == j).astype(float) for j in np.unique(seg))
         x = np.column_stack(cols)
         coef, *_ = np.linalg.lstsq(x, target[rows + 1], rcond=None)
         e = target[rows + 1] - x @ coef
@@ -277,7 +324,12 @@ def _arx_init(
 
 
 def _initial(
-    y: FloatArray, dus: list[FloatArray], ts: float, structs: list[Structure], theta_max: float
+    y: FloatArray,
+    dus: list[FloatArray],
+    ts: float,
+    structs: list[Structure],
+    theta_max: float,
+    starts: tuple[int, ...] = (0,),
 ) -> list[FloatArray]:
     """Natural parameters to start from, one array per path."""
     d_max = max(0, math.floor(theta_max / ts))
@@ -285,7 +337,7 @@ def _initial(
     guesses: list[tuple[float, float]] = [(0.0, 10.0 * ts)] * len(dus)
     for i, s in enumerate(structs):
         target = np.concatenate([[0.0], np.diff(y) / ts]) if s.kind == "integrating" else y
-        theta, tau, d = _arx_init(target, dus, i, delays, ts, d_max)
+        theta, tau, d = _arx_init(target, dus, i, delays, ts, d_max, starts)
         delays[i] = d
         guesses[i] = (theta, tau)
     out = []
@@ -603,22 +655,25 @@ def _fit_structures(
     structs: list[Structure],
     opts: FitOptions,
     scan: bool,
+    starts: tuple[int, ...] = (0,),
 ) -> tuple[_Separable, list[FloatArray], float, list[_Scan | None]]:
-    theta_max, tau_max = _limits(opts, len(y) * ts)
-    prob = _Separable(y, dus, ts, structs, start=round(opts.burn_in_s / ts))
+    # A deadtime or lag is identified within a segment: the longest one bounds them.
+    longest = max(b - a for a, b in zip(starts, (*starts[1:], len(y)), strict=True))
+    theta_max, tau_max = _limits(opts, longest * ts)
+    prob = _Separable(y, dus, ts, structs, start=round(opts.burn_in_s / ts), starts=starts)
     lo, hi = _bounds(prob, theta_max, tau_max)
     if any(s.kind == "sopdt" for s in structs):
         nats = _initial_second_order(y, dus, ts, structs, opts, prob, lo, hi)
     elif len(structs) > 1:
         # Single-path fits first (good when the MVs move independently); when that
         # leaves structure in the residuals, the joint ARX start too, the better kept.
-        nats = _nls(prob, _backfit(y, dus, ts, structs, opts), lo, hi)
+        nats = _nls(prob, _backfit(y, dus, ts, structs, opts, starts), lo, hi)
         acf = residual_acf(prob.residual(nats), 10)
         if np.max(np.abs(acf)) > 3.0 / math.sqrt(prob.n):
-            other = _nls(prob, _initial(y, dus, ts, structs, theta_max), lo, hi)
+            other = _nls(prob, _initial(y, dus, ts, structs, theta_max, starts), lo, hi)
             nats = min((nats, other), key=prob.sse)
     else:
-        nats = _nls(prob, _initial(y, dus, ts, structs, theta_max), lo, hi)
+        nats = _nls(prob, _initial(y, dus, ts, structs, theta_max, starts), lo, hi)
     sse = prob.sse(nats)
     scans: list[_Scan | None] = [None] * len(structs)
     if scan:
@@ -646,7 +701,12 @@ def _fit_structures(
 
 
 def _backfit(
-    y: FloatArray, dus: list[FloatArray], ts: float, structs: list[Structure], opts: FitOptions
+    y: FloatArray,
+    dus: list[FloatArray],
+    ts: float,
+    structs: list[Structure],
+    opts: FitOptions,
+    starts: tuple[int, ...],
 ) -> list[FloatArray]:
     """Start a joint fit from single-path fits, each against what the others leave.
 
@@ -662,7 +722,9 @@ def _backfit(
     for _ in range(2):
         for i in order:
             target = y - sum((responses[j] for j in range(m) if j != i), np.zeros_like(y))
-            prob, nat, _, _ = _fit_structures(target, [dus[i]], ts, [structs[i]], opts, scan=False)
+            prob, nat, _, _ = _fit_structures(
+                target, [dus[i]], ts, [structs[i]], opts, scan=False, starts=starts
+            )
             beta, _, slices = prob.solve(nat, slice(None))
             x, _ = prob.design(nat)
             responses[i] = x[:, slices[0]] @ beta[slices[0]]
@@ -688,7 +750,7 @@ def _initial_second_order(
     and the best refinement kept.
     """
     first = [structure("fopdt") if s.kind == "sopdt" else s for s in structs]
-    _, base, _, _ = _fit_structures(y, dus, ts, first, opts, scan=False)
+    _, base, _, _ = _fit_structures(y, dus, ts, first, opts, scan=False, starts=prob.starts)
     nats = [
         np.array([n[0], n[1], 0.3 * n[1]]) if s.kind == "sopdt" else n
         for s, n in zip(structs, base, strict=True)
@@ -730,7 +792,11 @@ _Fitted = tuple[_Separable, list[FloatArray], float, list[_Scan | None]]
 
 
 def _choose(
-    y: FloatArray, dus: list[FloatArray], ts: float, opts: FitOptions
+    y: FloatArray,
+    dus: list[FloatArray],
+    ts: float,
+    opts: FitOptions,
+    starts: tuple[int, ...] = (0,),
 ) -> tuple[list[Structure], StructureChoice, _Fitted | None]:
     """Fit the single-path candidates and choose by BIC, preferring the simpler on a tie
     (AIC is reported beside it).
@@ -748,7 +814,7 @@ def _choose(
     kinds: tuple[ModelType, ...] = ("fopdt", "integrating", "sopdt")
 
     def candidate(kind: ModelType, scan: bool) -> _Fitted:
-        one = _fit_structures(y, dus, ts, [structure(kind)], opts, scan=scan)
+        one = _fit_structures(y, dus, ts, [structure(kind)], opts, scan=scan, starts=starts)
         prob, nats, sse, _ = one
         beta, _, slices = prob.solve(nats)
         fitted[kind] = prob.structs[0].model(nats[0], beta[slices[0]])
@@ -797,6 +863,7 @@ def fit(
     pv: str = "pv",
     ranges: Mapping[str, tuple[float, float]] | None = None,
     options: FitOptions | None = None,
+    segments: Sequence[tuple[int, int]] | None = None,
 ) -> FitResult:
     """Fit the models of one PV against one or more MVs.
 
@@ -820,6 +887,12 @@ def fit(
         gains (King eq. 2.2).
     options
         Search and reporting settings.
+    segments
+        Rows ``[start, stop)`` of the records to fit, in order and apart (default: all):
+        each segment has its own bias and initial state, and the MVs' responses start
+        from rest at its first row — several good stretches of one record (around a gap,
+        a bad value or a mode change) or several records end to end are fitted as one.
+        Rows outside them may hold NaN.
 
     Returns
     -------
@@ -839,13 +912,16 @@ def fit(
     King, M. (2016), *Process Control: A Practical Approach*, 2nd ed., ch. 2.
     """
     opts = options or FitOptions()
-    yy = np.asarray(y, dtype=float)
+    y_all = np.asarray(y, dtype=float)
     names = list(inputs)
     if not names:
         raise IdentificationError("at least one MV is needed")
-    us = [np.asarray(inputs[n], dtype=float) for n in names]
-    if yy.ndim != 1 or any(u.shape != yy.shape for u in us):
+    u_all = [np.asarray(inputs[n], dtype=float) for n in names]
+    if y_all.ndim != 1 or any(u.shape != y_all.shape for u in u_all):
         raise IdentificationError("the PV and every MV must be 1-D records of the same length")
+    spans = _segments(segments, len(y_all))
+    yy = np.concatenate([y_all[a:b] for a, b in spans])
+    us = [np.concatenate([u[a:b] for a, b in spans]) for u in u_all]
     if len(yy) < 20:
         raise IdentificationError(f"{len(yy)} samples are too few to fit a model (need 20)")
     if not (np.all(np.isfinite(yy)) and all(np.all(np.isfinite(u)) for u in us)):
@@ -855,7 +931,9 @@ def fit(
         _check_magnitude(f"MV {n!r}", u)
     if not (math.isfinite(ts) and ts > 0):
         raise IdentificationError(f"the sample interval must be > 0 s, got {ts!r}")
-    dus = [u - u[0] for u in us]
+    starts = tuple(int(v) for v in np.cumsum([0] + [b - a for a, b in spans[:-1]]))
+    # Each segment's MV deviations from its own first value: its responses start there.
+    dus = [np.concatenate([u_all[j][a:b] - u_all[j][a] for a, b in spans]) for j in range(len(us))]
     for n, du in zip(names, dus, strict=True):
         if not np.any(du != 0.0):
             raise IdentificationError(f"MV {n!r} never moves: nothing to identify")
@@ -864,9 +942,9 @@ def fit(
     fitted: _Fitted | None = None
     if isinstance(model, str) and model == "auto":
         if len(names) == 1:
-            structs, choice, fitted = _choose(yy, dus, ts, opts)
+            structs, choice, fitted = _choose(yy, dus, ts, opts, starts)
         else:
-            structs, fitted = _choose_miso(yy, dus, ts, opts)
+            structs, fitted = _choose_miso(yy, dus, ts, opts, starts)
     elif isinstance(model, str):
         structs = [structure(model)] * len(names)  # type: ignore[arg-type]  # a ModelType here
     else:
@@ -875,17 +953,44 @@ def fit(
         structs = [structure(k) for k in model]
 
     if fitted is None:
-        fitted = _fit_structures(yy, dus, ts, structs, opts, scan=True)
+        fitted = _fit_structures(yy, dus, ts, structs, opts, scan=True, starts=starts)
     prob, nats, sse, scans = fitted
     result = _report(prob, nats, sse, scans, names, pv, ranges or {}, opts, choice)
-    if isinstance(model, str) and model != "auto" and len(names) == 1:
-        result = _structure_checked(result, _choose(yy, dus, ts, opts)[1])
-    return replace(result, u0=tuple(float(u[0]) for u in us))
+    forced = isinstance(model, str) and model != "auto" and len(names) == 1
+    if forced and result.metrics.residual_white_p < STRUCTURE_CHECK_WHITE_P:
+        # Residuals the forced structure leaves white hold nothing another structure
+        # could explain; coloured ones may (and the candidates cost several fits).
+        result = _structure_checked(result, _choose(yy, dus, ts, opts, starts)[1])
+    return replace(
+        result,
+        u0=tuple(float(u[spans[0][0]]) for u in u_all),
+        segments=tuple(spans),
+    )
+
+
+def _segments(segments: Sequence[tuple[int, int]] | None, n: int) -> list[tuple[int, int]]:
+    """The rows to fit, checked: in order, apart, inside the record, none empty."""
+    if segments is None:
+        return [(0, n)]
+    spans = [(int(a), int(b)) for a, b in segments]
+    if not spans:
+        raise IdentificationError("no segment of the record to fit")
+    last = 0
+    for a, b in spans:
+        if not 0 <= a < b <= n or a < last:
+            raise IdentificationError(
+                f"segment rows [{a}, {b}) must lie in [0, {n}), in order and apart"
+            )
+        last = b
+    return spans
 
 
 #: BIC lead of another structure over a forced one that counts as decisive (Kass and
 #: Raftery 1995: above 10, "very strong").
 STRUCTURE_BIC_DECISIVE = 10.0
+#: A forced structure is checked against the others when its residuals' Ljung-Box
+#: p-value is below this.
+STRUCTURE_CHECK_WHITE_P = 0.05
 
 
 def _structure_checked(result: FitResult, choice: StructureChoice) -> FitResult:
@@ -926,7 +1031,11 @@ def _structure_checked(result: FitResult, choice: StructureChoice) -> FitResult:
 
 
 def _choose_miso(
-    y: FloatArray, dus: list[FloatArray], ts: float, opts: FitOptions
+    y: FloatArray,
+    dus: list[FloatArray],
+    ts: float,
+    opts: FitOptions,
+    starts: tuple[int, ...] = (0,),
 ) -> tuple[list[Structure], _Fitted | None]:
     """Greedy per path: FOPDT unless integrating lowers the BIC.
 
@@ -944,14 +1053,14 @@ def _choose_miso(
         return _bic(sse, n, _n_params(prob, nats), floor)
 
     structs = [structure("fopdt") for _ in dus]
-    best = bic_of(_fit_structures(y, dus, ts, structs, opts, scan=False))
+    best = bic_of(_fit_structures(y, dus, ts, structs, opts, scan=False, starts=starts))
     kept: _Fitted | None = None  # the full fit of `structs`, once made
     for i in range(len(dus)):
         trial = list(structs)
         trial[i] = structure("integrating")
-        bic = bic_of(_fit_structures(y, dus, ts, trial, opts, scan=False))
+        bic = bic_of(_fit_structures(y, dus, ts, trial, opts, scan=False, starts=starts))
         if bic < best - 2.0 and kept is None:
-            kept = _fit_structures(y, dus, ts, structs, opts, scan=True)
+            kept = _fit_structures(y, dus, ts, structs, opts, scan=True, starts=starts)
             best = min(best, bic_of(kept))
         if bic < best - 2.0:
             structs, best, kept = trial, bic, None
@@ -970,7 +1079,7 @@ def _report(
     choice: StructureChoice | None,
 ) -> FitResult:
     ts = prob.ts
-    theta_max, tau_max = _limits(opts, prob.n * ts)
+    theta_max, tau_max = _limits(opts, max(b - a for a, b in prob.spans) * ts)
     beta, x, slices = prob.solve(nats)
     rows = prob.rows
     y_fit = prob.y[rows]
@@ -991,7 +1100,9 @@ def _report(
     for name, s in zip(names, prob.structs, strict=True):
         pnames += [f"{name}.{p}" for p in s.names]
     n_nat = len(pnames)
-    lin_names = ["bias"] + [""] * (x.shape[1] - 1)
+    n_seg = len(prob.starts)
+    lin_names = ["bias"] if n_seg == 1 else [f"bias.{j}" for j in range(n_seg)]
+    lin_names += [""] * (x.shape[1] - n_seg)
     for name, s, sl in zip(names, prob.structs, slices, strict=True):
         lin_names[sl.start] = f"{name}.gain"
         if s.kind == "sopdt":
@@ -1003,7 +1114,9 @@ def _report(
 
     # Validation on the last part of the record.
     validation: float | None = None
-    n_val = round(opts.validation_fraction * n)
+    # The rows held back lie in the last segment, which keeps 20 rows in the fit (its
+    # bias and initial state are estimated there).
+    n_val = min(round(opts.validation_fraction * n), prob.n - prob.starts[-1] - 20)
     lo, hi = _bounds(prob, theta_max, tau_max)
     if n_val >= opts.min_validation_samples and n - n_val >= 20:
         first = prob.rows.start or 0
@@ -1107,6 +1220,7 @@ def _report(
         correlation=tuple(tuple(float(v) for v in row) for row in corr),
         warnings=tuple(_global_warnings(prob, names, fit_metrics.residual_white_p)),
         choice=choice,
+        fitted=prob.design(nats)[0] @ beta,
     )
 
 
@@ -1125,8 +1239,11 @@ def _path_warnings(
     out: list[str] = []
     ts = prob.ts
     du = prob.dus[i]
-    moved = np.nonzero(du != 0.0)[0]
-    after = (prob.n - int(moved[0])) * ts if moved.size else 0.0
+    after = 0.0  # the longest response after a first move, over the segments
+    for a, b in prob.spans:
+        moved = np.nonzero(du[a:b] != 0.0)[0]
+        if moved.size:
+            after = max(after, (b - a - int(moved[0])) * ts)
     taus = pm.lag_s + pm.lag2_s
     needed = pm.deadtime_s + 4.0 * taus
     if after < needed:
@@ -1191,7 +1308,7 @@ def _global_warnings(prob: _Separable, names: list[str], white_p: float) -> list
     out: list[str] = []
     for a in range(len(names)):
         for b in range(a + 1, len(names)):
-            da, db = np.diff(prob.dus[a]), np.diff(prob.dus[b])
+            da, db = prob.moves(a), prob.moves(b)
             if np.std(da) > 0 and np.std(db) > 0:
                 r = float(np.corrcoef(da, db)[0, 1])
                 level = float(np.corrcoef(prob.dus[a], prob.dus[b])[0, 1])

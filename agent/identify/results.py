@@ -160,6 +160,13 @@ class FitResult:
         Warnings about the whole fit (correlated MVs, ...).
     choice
         Why the structure was chosen (``--model auto``), else ``None``.
+    u0
+        Each MV at the first fitted row (the operating point of ``bias``).
+    segments
+        Rows ``[start, stop)`` of the records that were fitted.
+    fitted
+        The model's output on those rows, end to end (each segment's bias and initial
+        state included): what the residuals are taken from.
     """
 
     pv: str
@@ -173,6 +180,25 @@ class FitResult:
     warnings: tuple[str, ...] = ()
     choice: StructureChoice | None = None
     u0: tuple[float, ...] = field(default=())
+    segments: tuple[tuple[int, int], ...] = ()
+    fitted: FloatArray | None = field(default=None, compare=False, repr=False)
+
+    def output(self, n: int) -> FloatArray:
+        """The fitted output on a record of ``n`` rows: NaN outside the segments.
+
+        Parameters
+        ----------
+        n
+            Length of the records the fit was given.
+        """
+        out = np.full(n, np.nan)
+        if self.fitted is None:
+            return out
+        at = 0
+        for a, b in self.segments:
+            out[a:b] = self.fitted[at : at + b - a]
+            at += b - a
+        return out
 
     def simulate(self, u: Sequence[npt.ArrayLike]) -> FloatArray:
         """Predicted PV for MV records ``u`` (one array per path), from the operating point.

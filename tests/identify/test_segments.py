@@ -1,0 +1,98 @@
+"""Fitting several segments of a record (or several records) as one."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from agent.errors import IdentificationError
+from agent.identify import fit
+from agent.identify.models import ProcessModel
+
+from .test_fit import assert_recovered
+
+TS = 3.0
+TRUE = ProcessModel("fopdt", 2.0, 30.0, 60.0)
+
+
+def _record(seed: int, n: int, op0: float, pv0: float, sd: float) -> tuple[np.ndarray, np.ndarray]:
+    """A plant at rest at (op0, pv0) moved by a random step sequence, with noise."""
+    rng = np.random.default_rng(seed)
+    u = op0 + np.r_[np.zeros(40), np.repeat(rng.choice([-1.0, 1.0], n // 20), 20)][:n]
+    y = pv0 + TRUE.simulate(u - op0, TS) + sd * rng.standard_normal(u.size)
+    return y, u
+
+
+def _joined(
+    parts: list[tuple[np.ndarray, np.ndarray]], gap: int
+) -> tuple[np.ndarray, np.ndarray, list[tuple[int, int]]]:
+    """Records end to end with ``gap`` rows of NaN between them, and their segments."""
+    ys, us, spans, at = [], [], [], 0
+    for y, u in parts:
+        if ys:
+            ys.append(np.full(gap, np.nan))
+            us.append(np.full(gap, np.nan))
+            at += gap
+        ys.append(y)
+        us.append(u)
+        spans.append((at, at + len(y)))
+        at += len(y)
+    return np.concatenate(ys), np.concatenate(us), spans
+
+
+def test_two_records_at_different_operating_points_are_fitted_exactly() -> None:
+    """Noise-free: two records of the same plant on different days (other operating
+    points, a gap of NaN between them) give the true model, as each alone does. Fitted
+    as one record, the jump between them would be taken for a response."""
+    a = _record(1, 600, 40.0, 300.0, 0.0)
+    b = _record(2, 600, 55.0, 318.0, 0.0)
+    y, u, spans = _joined([a, b], gap=50)
+    result = fit(y, {"OP": u}, TS, model="fopdt", segments=spans)
+    assert_recovered(result.paths[0].model, TRUE, tol=1e-5)
+    assert result.segments == tuple(spans)
+    assert result.u0 == (40.0,)
+    assert result.bias == pytest.approx(300.0, abs=1e-6)
+    out = result.output(len(y))
+    assert np.all(np.isnan(out[600:650]))
+    np.testing.assert_allclose(out[650:], b[0], atol=1e-6)
+    # Bridging the gap (the NaN rows dropped, the records end to end) is wrong.
+    keep = np.isfinite(y)
+    bridged = fit(y[keep], {"OP": u[keep]}, TS, model="fopdt")
+    assert abs(bridged.paths[0].model.gain - TRUE.gain) > 0.05
+
+
+def test_merged_records_give_the_same_model_with_tighter_intervals() -> None:
+    """Two noisy records merged: the gain holds the truth and its interval is narrower
+    than either record's alone. (Over 20 seeds the merged 95 % interval held the true
+    gain 19 times.)"""
+    a = _record(5, 800, 40.0, 300.0, 0.1)
+    b = _record(6, 800, 52.0, 310.0, 0.1)
+    y, u, spans = _joined([a, b], gap=10)
+    merged = fit(y, {"OP": u}, TS, model="fopdt", segments=spans).paths[0]
+    lo, hi = merged.ci95["gain"]
+    assert lo <= TRUE.gain <= hi
+    for part in (a, b):
+        alone = fit(part[0], {"OP": part[1]}, TS, model="fopdt").paths[0]
+        a_lo, a_hi = alone.ci95["gain"]
+        assert hi - lo < a_hi - a_lo
+
+
+def test_one_segment_over_the_whole_record_is_the_plain_fit() -> None:
+    """``segments`` of the whole record changes nothing."""
+    y, u = _record(5, 600, 50.0, 200.0, 0.05)
+    plain = fit(y, {"OP": u}, TS, model="fopdt")
+    seg = fit(y, {"OP": u}, TS, model="fopdt", segments=[(0, len(y))])
+    assert seg.paths[0].model == plain.paths[0].model
+    assert seg.paths[0].ci95 == plain.paths[0].ci95
+
+
+@pytest.mark.parametrize(
+    "segments",
+    [[], [(0, 0)], [(-1, 10)], [(0, 700)], [(100, 200), (150, 300)], [(300, 400), (0, 100)]],
+)
+def test_segments_out_of_order_overlapping_or_outside_are_refused(
+    segments: list[tuple[int, int]],
+) -> None:
+    y, u = _record(6, 600, 50.0, 200.0, 0.05)
+    with pytest.raises(IdentificationError, match="segment"):
+        fit(y, {"OP": u}, TS, model="fopdt", segments=segments)
