@@ -27,7 +27,10 @@ def _joined(
     parts: list[tuple[np.ndarray, np.ndarray]], gap: int
 ) -> tuple[np.ndarray, np.ndarray, list[tuple[int, int]]]:
     """Records end to end with ``gap`` rows of NaN between them, and their segments."""
-    ys, us, spans, at = [], [], [], 0
+    ys: list[np.ndarray] = []
+    us: list[np.ndarray] = []
+    spans: list[tuple[int, int]] = []
+    at = 0
     for y, u in parts:
         if ys:
             ys.append(np.full(gap, np.nan))
