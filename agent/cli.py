@@ -73,9 +73,37 @@ def _build_parser() -> argparse.ArgumentParser:
         "--once", action="store_true", help="start, print the endpoint and tags, and stop"
     )
     fit = sub.add_parser(
-        "fit", help="fit models to a run directory, or to recorded data (CSV or parquet)"
+        "fit",
+        help="fit models to run directories, to recorded data (CSV or parquet), or to the "
+        "historian (--history PLAN --start --end)",
     )
-    fit.add_argument("data", type=Path, help="run directory, or CSV or parquet file")
+    fit.add_argument(
+        "data",
+        type=Path,
+        nargs="*",
+        help="run directory (several: fitted as one, into --out), or CSV or parquet file",
+    )
+    fit.add_argument("--history", type=Path, metavar="PLAN", help="fit the plan's tags' history")
+    fit.add_argument("--start", help="history window start, ISO 8601 (UTC without a zone)")
+    fit.add_argument("--end", help="history window end, ISO 8601 (UTC without a zone)")
+    fit.add_argument(
+        "--exclude",
+        action="append",
+        default=[],
+        metavar="START/END",
+        help="a time slice not to fit (repeatable); history and run directories",
+    )
+    fit.add_argument("--out", type=Path, help="where a history or merged fit writes its files")
+    fit.add_argument(
+        "--allow-compressed",
+        action="store_true",
+        help="fit compressed history anyway (every model then warns of it)",
+    )
+    fit.add_argument(
+        "--max-hold-s",
+        type=float,
+        help="longest a stored history value holds without a newer one (default 3 scans)",
+    )
     fit.add_argument("--mv", action="append", help="MV column (repeat for MISO); files only")
     fit.add_argument("--pv", help="PV column; files only")
     fit.add_argument("--time-col", help="column of timestamps or seconds")
@@ -146,6 +174,7 @@ _POSITIVE_OPTIONS = (
     ("valid_for", "--valid-for", "hours"),
     ("ts", "--ts", "seconds"),
     ("speed", "--speed", "plant seconds per wall second"),
+    ("max_hold_s", "--max-hold-s", "seconds"),
 )
 
 
@@ -270,30 +299,101 @@ def _run_fit(args: argparse.Namespace) -> None:
     from agent.errors import DataFileError
     from agent.identify import IdentificationError, fit
     from agent.identify.report import summary
+    from agent.records import parse_excluded
 
-    if args.data.is_dir():
-        from agent.run.fitting import fit_run
+    if not args.data:
+        raise DataFileError(
+            "command line", "data", None, "give a run directory, a file or --history"
+        )
+    if all(d.is_dir() for d in args.data):
+        from agent.run.fitting import fit_run, fit_runs
         from agent.run.rundir import RunDir
 
-        rd = RunDir(args.data)
-        doc = fit_run(rd, args.model)
+        rds = [RunDir(d) for d in args.data]
+        excluded = [parse_excluded(v) for v in args.exclude]
+        if len(rds) > 1 and args.out is None:
+            raise DataFileError("command line", "--out", None, "several run directories need --out")
+        if len(rds) > 1:
+            doc, where = fit_runs(rds, args.out, args.model, excluded), args.out
+        else:
+            doc, where = fit_run(rds[0], args.model, excluded), rds[0].path
         if args.json:
             print(json.dumps(doc, allow_nan=False, default=float))
         else:
-            print((rd.path / "summary.txt").read_text(encoding="utf-8"), end="")
-            print(f"models, step responses and report written in {rd.path}")
+            print((where / "summary.txt").read_text(encoding="utf-8"), end="")
+            print(f"models, step responses and report written in {where}")
         return
+    if len(args.data) > 1:
+        raise DataFileError(
+            "command line",
+            "data",
+            str(args.data[1]),
+            "one data file at a time (or run directories)",
+        )
+    data = args.data[0]
     if not args.pv or not args.mv:
-        raise DataFileError(str(args.data), "--pv/--mv", None, "a data file needs --pv and --mv")
-    records = read_records(args.data, args.pv, args.mv, args.time_col, args.ts)
+        raise DataFileError(str(data), "--pv/--mv", None, "a data file needs --pv and --mv")
+    records = read_records(data, args.pv, args.mv, args.time_col, args.ts)
     try:
         result = fit(records.pv, records.mvs, records.ts, model=args.model, pv=args.pv)
     except IdentificationError as exc:
-        raise DataFileError(str(args.data), "", args.pv, str(exc)) from None
+        raise DataFileError(str(data), "", args.pv, str(exc)) from None
     if args.json:
         print(json.dumps(result.to_dict(), allow_nan=False, default=float))
     else:
         print(summary(result, args.time_unit))
+
+
+async def _run_fit_history(args: argparse.Namespace, settings: Settings) -> None:
+    import json
+    from datetime import UTC, datetime
+
+    from agent.errors import DataFileError
+    from agent.plan import load_plan
+    from agent.records import parse_excluded
+    from agent.run.history import fit_history
+
+    def when(flag: str, value: str | None) -> datetime:
+        try:
+            t = datetime.fromisoformat(value or "")
+        except ValueError:
+            raise DataFileError("command line", flag, value, "give an ISO 8601 time") from None
+        return t if t.tzinfo is not None else t.replace(tzinfo=UTC)
+
+    start, end = when("--start", args.start), when("--end", args.end)
+    excluded = [parse_excluded(v) for v in args.exclude]
+    plan = load_plan(args.history)
+    out = args.out or settings.data_dir / "fits" / f"{plan.name}-{start:%Y%m%dT%H%M%SZ}"
+    tty = sys.stderr.isatty()
+    shown = [-1]
+
+    def progress(fraction: float, tag: str) -> None:
+        pct = int(100 * fraction)
+        if pct // (1 if tty else 10) != shown[0]:
+            shown[0] = pct // (1 if tty else 10)
+            line = f"reading history: {pct:3d} % ({tag})"
+            print(f"\r{line:<60}" if tty else line, end="" if tty else "\n", file=sys.stderr)
+
+    async with dcs_client(plan, settings) as dcs:
+        doc = await fit_history(
+            plan,
+            dcs,
+            start,
+            end,
+            out,
+            model=args.model,
+            excluded=excluded,
+            allow_compressed=args.allow_compressed,
+            max_hold_s=args.max_hold_s,
+            progress=progress,
+        )
+    if tty:
+        print(file=sys.stderr)
+    if args.json:
+        print(json.dumps(doc, allow_nan=False, default=float))
+    else:
+        print((out / "summary.txt").read_text(encoding="utf-8"), end="")
+        print(f"models, step responses and report written in {out}")
 
 
 async def _run_sim(args: argparse.Namespace, settings: Settings) -> None:
@@ -608,6 +708,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         if args.command == "sim":
             with contextlib.suppress(KeyboardInterrupt):
                 asyncio.run(_run_sim(args, settings))
+        elif args.command == "fit" and args.history is not None:
+            asyncio.run(_run_fit_history(args, settings))
         elif args.command == "fit":
             _run_fit(args)
         elif args.command == "design":

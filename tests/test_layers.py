@@ -21,6 +21,8 @@ FORBIDDEN: dict[str, set[str]] = {
     "checks": {"sim", "run", "export", "service", "cli"},
     "export": {"checks", "dcs", "sim", "run", "service", "cli"},
     "run": {"sim", "service", "cli", "demo"},
+    # the records pipeline: below the checks and the run, which both take its records
+    "records": {"checks", "sim", "run", "export", "service", "cli", "demo"},
 }
 PURE = {"identify", "signals"}  # no event loop, no OPC UA, no scheduler, no settings
 PURE_FORBIDDEN = {"asyncua", "apscheduler", "agent.settings"}

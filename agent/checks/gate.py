@@ -25,9 +25,10 @@ from agent.checks.health import (
 from agent.checks.oscillation import oscillation
 from agent.checks.result import CheckResult, Status
 from agent.checks.steady import SteadyStateSettings, steady_state
-from agent.dcs.client import DcsClient, Reading
+from agent.dcs.client import DcsClient
 from agent.errors import PlantRejectedError
 from agent.plan import Plan
+from agent.records import Series, series
 
 __all__ = ["GateReport", "run_gate"]
 
@@ -80,15 +81,6 @@ def _window(plan: Plan) -> float:
     return max(600.0, settle or 0.0)
 
 
-def _series(readings: list[Reading]) -> tuple[np.ndarray, np.ndarray, list[bool]]:
-    t0 = next((r.source_time for r in readings if r.source_time is not None), None)
-    times = np.array(
-        [(r.source_time - t0).total_seconds() if r.source_time and t0 else 0.0 for r in readings]
-    )
-    values = np.array([r.value for r in readings])
-    return times, values, [r.good for r in readings]
-
-
 def predicted_excursion(plan: Plan, cv: str) -> float:
     """How far the test is expected to move a CV from where it is, its units.
 
@@ -118,19 +110,19 @@ async def _control_error(
     tag: str,
     pv: np.ndarray,
     eu_range: tuple[float, float] | None,
-    series: dict[str, tuple[np.ndarray, np.ndarray, list[bool]]],
+    history: dict[str, Series],
 ) -> tuple[np.ndarray | None, float | None]:
     """SP − PV of a loop in AUTO and Hägglund's IAE limit, for the second opinion.
 
     Hägglund's limit is ``2a/ω_u`` with ``a`` one percent of the PV range and, the
     ultimate frequency being unknown, ``ω_u = 2π/Ti`` from the loop's integral time.
     """
-    if not tag.endswith(".PV") or eu_range is None or f"{loop}.SP" not in series:
+    if not tag.endswith(".PV") or eu_range is None or f"{loop}.SP" not in history:
         return None, None
     ti = (await dcs.read([f"{loop}.TI"]))[f"{loop}.TI"]
     if not ti.good or not ti.value > 0:
         return None, None
-    sp = series[f"{loop}.SP"][1]
+    sp = history[f"{loop}.SP"].values
     n = min(len(sp), len(pv))
     a = 0.01 * (eu_range[1] - eu_range[0])
     return sp[-n:] - pv[-n:], 2.0 * a * ti.value / (2.0 * math.pi)
@@ -185,10 +177,11 @@ async def run_gate(plan: Plan, dcs: DcsClient) -> GateReport:
     mode_nodes = {n for t in plan.wanted_modes() for n in loops.loop(t).mode_nodes}
     analog = [t for t in tags if t not in mode_nodes]
     # Each tag's history is read once; the checks of a loop share its PV and SP.
-    series = {tag: _series(await dcs.history(tag, start, end)) for tag in analog}
+    history = {tag: series(await dcs.history(tag, start, end)) for tag in analog}
     for tag in analog:
         reading = live[tag]
-        t, x, good = series[tag]
+        h = history[tag]
+        t, x, good = h.time_s, h.values, list(h.good)
         if reading.good:  # one line per tag: bad now, or how good over the window
             results.append(quality(tag, good, c.max_bad_fraction))
         else:
@@ -232,7 +225,7 @@ async def run_gate(plan: Plan, dcs: DcsClient) -> GateReport:
         if param == "PV":  # a held SP or a MAN loop's OP is meant to stand still
             still = frozen(tag, xs)
             if still.status is not Status.PASS:  # steady and quantised, or stuck?
-                before = _series(await dcs.history(tag, start - 4 * (end - start), start))[1]
+                before = series(await dcs.history(tag, start - 4 * (end - start), start)).values
                 still = frozen(tag, xs, before=before, disturbance=tag in plan.dvs)
             results.append(still)
         meta = await dcs.meta(tag)
@@ -241,7 +234,7 @@ async def run_gate(plan: Plan, dcs: DcsClient) -> GateReport:
         dt = float(np.median(np.diff(ts_))) if len(ts_) > 1 else plan.scan_s
         if param in ("PV", "OP", "SP"):
             loop = tag.rsplit(".", 1)[0]
-            error, iae = await _control_error(dcs, loop, tag, xs, meta.eu_range, series)
+            error, iae = await _control_error(dcs, loop, tag, xs, meta.eu_range, history)
             osc = oscillation(
                 tag,
                 xs,
@@ -253,8 +246,8 @@ async def run_gate(plan: Plan, dcs: DcsClient) -> GateReport:
             results.append(osc)
             if param == "PV" and loop in loop_tags:
                 results.append(steady_state(tag, ts_, xs, steady_settings))
-            if param == "OP" and osc.status is Status.FAIL and f"{loop}.PV" in series:
-                pvx = series[f"{loop}.PV"][1]
+            if param == "OP" and osc.status is Status.FAIL and f"{loop}.PV" in history:
+                pvx = history[f"{loop}.PV"].values
                 n = min(len(pvx), len(xs))
                 results.append(stiction_suspected(loop, xs[-n:], pvx[-n:]))
             if param == "OP" and meta.eu_range is not None:

@@ -22,9 +22,9 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import math
-from collections.abc import Awaitable, Callable, Iterator, Sequence
+from collections.abc import AsyncIterator, Awaitable, Callable, Iterator, Sequence
 from dataclasses import dataclass
-from datetime import UTC, datetime
+from datetime import UTC, datetime, timedelta
 from pathlib import Path
 from types import TracebackType
 from typing import Any, Self
@@ -510,6 +510,35 @@ class DcsClient:
             async with asyncio.timeout(self._timeout * 6):
                 values = await node.read_raw_history(start, end)
         return [_reading(dv) for dv in values]
+
+    async def history_chunks(
+        self, tag: str, start: datetime, end: datetime, chunk_s: float
+    ) -> AsyncIterator[list[Reading]]:
+        """Raw history of a tag in windows of ``chunk_s`` seconds, one read each, every
+        read with both time bounds (some servers refuse an open-ended read): days of a
+        fast tag arrive a window at a time instead of all at once.
+
+        Parameters
+        ----------
+        tag
+            ``TAG.PARAM``.
+        start, end
+            The window (UTC).
+        chunk_s
+            Length of each read, s.
+
+        Raises
+        ------
+        PlantRejectedError
+            When the server refuses the history read.
+        """
+        if not chunk_s > 0:
+            raise ValueError(f"chunk_s must be > 0, got {chunk_s!r}")
+        t = start
+        while t < end:
+            t1 = min(t + timedelta(seconds=chunk_s), end)
+            yield await self.history(tag, t, t1)
+            t = t1
 
     async def compression(self, tag: str) -> CompressionInfo:
         """Compression settings from the HA Configuration and vendor properties, if any.

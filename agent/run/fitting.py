@@ -4,15 +4,18 @@ The model is always PV against OP: in a closed-loop test (SP moved) the loop's r
 is the input, never the SP. A DV that moved during the test is an input too, fitted
 jointly with the MVs (its model is feedforward, ``"input": "dv"``). A loop the test keeps
 in AUTO (``required_modes``) whose PV is a CV has its OP fitted too (what an MPC needs of
-it); its PV's model is marked ungraded, its steady-state gain expected 0. The records are
-the longest stretch of the run with every needed value good (gaps and bad quality are
-not interpolated).
+it); its PV's model is marked ungraded, its steady-state gain expected 0. Every stretch of
+the records with every needed value good (at least :data:`MIN_SEGMENT_SCANS` scans) is
+a segment of one fit, with its own initial state (gaps and bad quality are never
+interpolated); what was not used is listed in ``run.unused`` with why.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import replace
+from collections.abc import Sequence
+from dataclasses import dataclass, replace
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -25,24 +28,16 @@ from agent.identify import FitResult, IdentificationError, PathResult, fit
 from agent.identify.models import ModelType
 from agent.identify.report import describe_response
 from agent.plan import Plan
+from agent.records import Excluded, excluded_rows, good_segments, unused_slices
 from agent.run.recorder import Recorder
-from agent.run.rundir import RunDir
+from agent.run.rundir import RunDir, write_json_file
 from agent.run.runstate import RunState
 
-__all__ = ["fit_run"]
+__all__ = ["PlanFit", "fit_plan", "fit_run", "fit_runs", "write_fit"]
 
 
-def _longest_good(df: pd.DataFrame, columns: list[str]) -> pd.DataFrame:
-    ok = np.all(np.isfinite(df[columns].to_numpy(dtype=float)), axis=1)
-    best, best_len, start = (0, 0), 0, None
-    for i, good in enumerate([*ok, False]):
-        if good and start is None:
-            start = i
-        elif not good and start is not None:
-            if i - start > best_len:
-                best, best_len = (start, i), i - start
-            start = None
-    return df.iloc[best[0] : best[1]].reset_index(drop=True)
+#: Shortest stretch of good scans fitted as a segment.
+MIN_SEGMENT_SCANS = 20
 
 
 def _past_the_test_checked(df: pd.DataFrame, plan: Plan) -> pd.DataFrame:
@@ -213,7 +208,231 @@ def _op_to_sp(op: npt.NDArray[np.float64], sp: npt.NDArray[np.float64]) -> float
     return float(slope)
 
 
-def fit_run(rd: RunDir, model: ModelType | str = "auto") -> dict[str, Any]:
+@dataclass(frozen=True)
+class PlanFit:
+    """A plan's models fitted from its records, before anything is written.
+
+    Attributes
+    ----------
+    doc
+        The ``models.json`` document.
+    results
+        One fit per output (CV, or the OP of a loop in AUTO), in the document's order.
+    frame
+        The records fitted from, one row per scan (NaN where not good).
+    outputs, inputs
+        The columns fitted as outputs and as inputs (moved MVs, then moved DVs).
+    segments
+        Rows ``[start, stop)`` of ``frame`` that were fitted.
+    """
+
+    doc: dict[str, Any]
+    results: tuple[FitResult, ...]
+    frame: pd.DataFrame
+    outputs: tuple[str, ...]
+    inputs: tuple[str, ...]
+    segments: tuple[tuple[int, int], ...]
+
+
+def fit_plan(
+    plan: Plan,
+    df: pd.DataFrame,
+    meta: dict[str, Any],
+    model: ModelType | str = "auto",
+    *,
+    source: str,
+    run: dict[str, Any],
+    unusable: dict[str, npt.NDArray[np.bool_]] | None = None,
+    tag_warnings: dict[str, str] | None = None,
+) -> PlanFit:
+    """Fit a plan's CVs against its moved MVs (and DVs) from records on the scan grid.
+
+    Parameters
+    ----------
+    plan
+        The plan (its tags, loops, modes and scan).
+    df
+        ``time`` and a column per recorded node, one row per scan, NaN where no good
+        value (a run's ``data.csv``, history on the grid, several end to end with a NaN
+        row between them); optionally ``phase``.
+    meta
+        ``{tag: {"units": ..., "eu_range": [lo, hi]}}`` as ``tags.json`` has it.
+    model
+        ``auto`` or one structure for every path.
+    source
+        Where the records came from, for messages.
+    run
+        The document's ``run`` entry (id, plan, state, ...); the rows' figures are
+        added to it.
+    unusable
+        ``{reason: rows}`` not to fit (excluded by hand, a loop in the wrong mode, ...),
+        in the order the report names them.
+    tag_warnings
+        ``{tag: warning}``: added to every model of which the tag is the PV or the MV
+        (history that was compressed, ...).
+
+    Raises
+    ------
+    DataFileError
+        When no MV moved, or no stretch of good rows is long enough to fit.
+    """
+    inputs = [f"{mv.tag}.OP" for mv in plan.mvs]
+    blocked = np.zeros(len(df), dtype=bool)
+    for mask in (unusable or {}).values():
+        blocked |= np.asarray(mask, dtype=bool)
+    open_rows = df[~blocked]
+    moved = [c for c in inputs if c in df and open_rows[c].dropna().nunique() > 1]
+    if not moved:
+        raise DataFileError(source, "", inputs, "no MV moved during the recorded test")
+    cvs = [cv.tag for cv in plan.cvs if cv.tag in df]
+    controlled = {pv: loop for pv, loop in _controlled(plan).items() if pv in cvs}
+    # A CV held at SP by a loop in AUTO: its OP is what moves, the model an MPC needs of
+    # it (the PV's steady-state gain is 0). Fitted beside the CV.
+    outputs = cvs + [
+        op for op in (f"{t}.OP" for t in controlled.values()) if op in df and op not in cvs
+    ]
+    # A DV that moved beyond its noise is fitted jointly with the MVs (a feedforward
+    # model, and MV models not biased by it); one that stood still explains nothing.
+    dvs = [d for d in plan.dvs if d in df and dv_moved(open_rows[d].to_numpy(dtype=float))]
+    inputs_fitted = moved + dvs
+    df = _past_the_test_checked(df, plan)
+    finite = np.all(np.isfinite(df[inputs_fitted + outputs].to_numpy(dtype=float)), axis=1)
+    segments = good_segments(finite & ~blocked, MIN_SEGMENT_SCANS)
+    if not segments:
+        raise DataFileError(source, "", 0, "too few good consecutive samples to fit")
+    used = np.zeros(len(df), dtype=bool)
+    for a, b in segments:
+        used[a:b] = True
+    good = df[used].reset_index(drop=True)
+    ranges = {
+        t: tuple(meta[t]["eu_range"])
+        for t in inputs_fitted + outputs
+        if meta.get(t, {}).get("eu_range")
+    }
+    results: list[FitResult] = []
+    for cv in outputs:
+        try:
+            result = fit(
+                df[cv].to_numpy(dtype=float),
+                {u: df[u].to_numpy(dtype=float) for u in inputs_fitted},
+                plan.scan_s,
+                model=model,  # type: ignore[arg-type]  # a name; fit validates it
+                pv=cv,
+                ranges=ranges,
+                segments=segments,
+            )
+        except IdentificationError as exc:
+            raise DataFileError(source, "", cv, str(exc)) from None
+        if cv in controlled:
+            result = _mark_controlled(result, controlled[cv], plan.required_modes[controlled[cv]])
+        results.append(_with_tag_warnings(result, tag_warnings or {}))
+    reasons = {**(unusable or {}), "a bad or missing value": ~finite}
+    times = df["time"]
+    run = {
+        **run,
+        "plan": plan.name,
+        "scan_s": plan.scan_s,
+        "start": good["time"].iloc[0].isoformat(),
+        "end": good["time"].iloc[-1].isoformat(),
+        "samples": len(good),
+        "inputs": moved,
+        "dvs": dvs,
+        "segments": [
+            {
+                "start": times.iloc[a].isoformat(),
+                "end": times.iloc[b - 1].isoformat(),
+                "rows": b - a,
+            }
+            for a, b in segments
+        ],
+        "unused": [
+            {
+                "start": times.iloc[u.start].isoformat() if pd.notna(times.iloc[u.start]) else None,
+                "end": _last_time(times, u.start, u.stop),
+                "rows": u.stop - u.start,
+                "reason": u.reason,
+            }
+            for u in unused_slices(len(df), segments, reasons)
+        ],
+    }
+    doc = models_document(run, results)
+    paths = [p for r in results for p in r.paths]  # in the document's order
+    for m, path in zip(doc["models"], paths, strict=True):
+        _add_context(m, path, plan, meta, good)
+        m["input"] = "dv" if m["mv"] in dvs else "mv"  # a DV's model is feedforward
+        if m["pv"] in controlled:
+            m["expected_gain"] = 0.0
+    return PlanFit(doc, tuple(results), df, tuple(outputs), tuple(inputs_fitted), tuple(segments))
+
+
+def _with_tag_warnings(result: FitResult, warnings: dict[str, str]) -> FitResult:
+    """Each path with the warnings of its PV and its MV."""
+    return replace(
+        result,
+        paths=tuple(
+            replace(
+                p,
+                warnings=(*p.warnings, *(warnings[t] for t in (result.pv, p.mv) if t in warnings)),
+            )
+            for p in result.paths
+        ),
+    )
+
+
+def _last_time(times: pd.Series, start: int, stop: int) -> str | None:
+    """The last timestamp of rows ``[start, stop)`` (a separator row has none)."""
+    stamps = times.iloc[start:stop].dropna()
+    return stamps.iloc[-1].isoformat() if len(stamps) else None
+
+
+def write_fit(directory: Path, plan: Plan, fitted: PlanFit, title: str) -> None:
+    """Write ``models.json``, ``step_responses.csv``, ``report.png`` and ``summary.txt``.
+
+    Parameters
+    ----------
+    directory
+        Where they go (a run directory, or a fit's own directory).
+    plan
+        The plan fitted.
+    fitted
+        What :func:`fit_plan` gave.
+    title
+        The report's heading.
+    """
+    df = fitted.frame
+    write_json_file(directory / "models.json", fitted.doc)
+    write_step_responses(directory / "step_responses.csv", list(fitted.results), plan.scan_s)
+    # The report's time is the records' own (rows × scan: records end to end side by
+    # side), and what was not fitted is not drawn (NaN breaks the lines).
+    t_s = plan.scan_s * np.arange(len(df), dtype=float)
+    used = np.zeros(len(df), dtype=bool)
+    for a, b in fitted.segments:
+        used[a:b] = True
+
+    def shown(col: str) -> npt.NDArray[np.float64]:
+        return np.where(used, df[col].to_numpy(dtype=float), np.nan)
+
+    write_report(
+        directory / "report.png",
+        list(fitted.results),
+        t_s,
+        {cv: shown(cv) for cv in fitted.outputs},
+        {u: shown(u) for u in fitted.inputs},
+        title,
+        sps={
+            f"{mv.tag}.PV": shown(mv.node)
+            for mv in plan.mvs
+            if mv.write == "SP" and f"{mv.tag}.PV" in fitted.outputs and mv.node in df
+        },
+    )
+    (directory / "summary.txt").write_text(
+        summary_text(fitted.doc["run"], list(fitted.results)), encoding="utf-8"
+    )
+
+
+def fit_run(
+    rd: RunDir, model: ModelType | str = "auto", excluded: Sequence[Excluded] = ()
+) -> dict[str, Any]:
     """Fit a run directory's data and write ``models.json``, ``step_responses.csv``,
     ``report.png`` and ``summary.txt`` into it.
 
@@ -223,6 +442,8 @@ def fit_run(rd: RunDir, model: ModelType | str = "auto") -> dict[str, Any]:
         The run directory.
     model
         ``auto`` (structure chosen per CV) or one structure for every path.
+    excluded
+        Time slices not to fit.
 
     Returns
     -------
@@ -239,87 +460,73 @@ def fit_run(rd: RunDir, model: ModelType | str = "auto") -> dict[str, Any]:
         raise DataFileError(str(rd.data), "", None, "no recorded data in this run directory")
     df = Recorder.read(rd.data)
     meta: dict[str, Any] = rd.read_json("tags.json") if (rd.path / "tags.json").is_file() else {}
-    inputs = [f"{mv.tag}.OP" for mv in plan.mvs]
-    moved = [c for c in inputs if c in df and df[c].dropna().nunique() > 1]
-    if not moved:
-        raise DataFileError(str(rd.data), "", inputs, "no MV moved during the recorded test")
-    cvs = [cv.tag for cv in plan.cvs if cv.tag in df]
-    controlled = {pv: loop for pv, loop in _controlled(plan).items() if pv in cvs}
-    # A CV held at SP by a loop in AUTO: its OP is what moves, the model an MPC needs of
-    # it (the PV's steady-state gain is 0). Fitted beside the CV.
-    outputs = cvs + [
-        op for op in (f"{t}.OP" for t in controlled.values()) if op in df and op not in cvs
-    ]
-    # A DV that moved beyond its noise is fitted jointly with the MVs (a feedforward
-    # model, and MV models not biased by it); one that stood still explains nothing.
-    dvs = [d for d in plan.dvs if d in df and dv_moved(df[d].to_numpy(dtype=float))]
-    inputs_fitted = moved + dvs
-    df = _past_the_test_checked(df, plan)
-    good = _longest_good(df, inputs_fitted + outputs)
-    if len(good) < 20:
-        raise DataFileError(str(rd.data), "", len(good), "too few good consecutive samples to fit")
-    ranges = {
-        t: tuple(meta[t]["eu_range"])
-        for t in inputs_fitted + outputs
-        if meta.get(t, {}).get("eu_range")
-    }
-    results: list[FitResult] = []
-    for cv in outputs:
-        try:
-            results.append(
-                fit(
-                    good[cv].to_numpy(dtype=float),
-                    {u: good[u].to_numpy(dtype=float) for u in inputs_fitted},
-                    plan.scan_s,
-                    model=model,  # type: ignore[arg-type]  # a name; fit validates it
-                    pv=cv,
-                    ranges=ranges,
-                )
-            )
-        except IdentificationError as exc:
-            raise DataFileError(str(rd.data), "", cv, str(exc)) from None
-    results = [
-        _mark_controlled(r, controlled[r.pv], plan.required_modes[controlled[r.pv]])
-        if r.pv in controlled
-        else r
-        for r in results
-    ]
-    t_s = (good["time"] - good["time"].iloc[0]).dt.total_seconds().to_numpy()
     state = rd.state()  # fitted as the run completes (FITTING, then DONE), or refitted later
     if state is RunState.FITTING:
         state = RunState.DONE
-    run = {
-        "id": rd.path.name,
-        "plan": plan.name,
-        "scan_s": plan.scan_s,
-        "start": good["time"].iloc[0].isoformat(),
-        "end": good["time"].iloc[-1].isoformat(),
-        "samples": len(good),
-        "inputs": moved,
-        "dvs": dvs,
-        "state": state.value if state is not None else None,
-    }
-    doc = models_document(run, results)
-    paths = [p for r in results for p in r.paths]  # in the document's order
-    for m, path in zip(doc["models"], paths, strict=True):
-        _add_context(m, path, plan, meta, good)
-        m["input"] = "dv" if m["mv"] in dvs else "mv"  # a DV's model is feedforward
-        if m["pv"] in controlled:
-            m["expected_gain"] = 0.0
-    rd.write_json("models.json", doc)
-    write_step_responses(rd.path / "step_responses.csv", results, plan.scan_s)
-    write_report(
-        rd.path / "report.png",
-        results,
-        t_s,
-        {cv: good[cv].to_numpy(dtype=float) for cv in outputs},
-        {u: good[u].to_numpy(dtype=float) for u in inputs_fitted},
-        f"{plan.name} — {rd.path.name}",
-        sps={
-            f"{mv.tag}.PV": good[mv.node].to_numpy(dtype=float)
-            for mv in plan.mvs
-            if mv.write == "SP" and f"{mv.tag}.PV" in outputs
-        },
+    run = {"id": rd.path.name, "state": state.value if state is not None else None}
+    fitted = fit_plan(
+        plan, df, meta, model, source=str(rd.data), run=run, unusable=_by_hand(df, excluded)
     )
-    (rd.path / "summary.txt").write_text(summary_text(run, results), encoding="utf-8")
-    return doc
+    write_fit(rd.path, plan, fitted, f"{plan.name} — {rd.path.name}")
+    return fitted.doc
+
+
+def fit_runs(
+    rds: list[RunDir],
+    out: Path,
+    model: ModelType | str = "auto",
+    excluded: Sequence[Excluded] = (),
+) -> dict[str, Any]:
+    """Fit several run directories of one plan as one record (a test interrupted and
+    resumed, tests on different days): each run's good stretches are segments of one fit.
+
+    Parameters
+    ----------
+    rds
+        The run directories, in the order their records are joined.
+    out
+        Directory for the merged fit's files (created; not one of the runs').
+    model
+        ``auto`` or one structure for every path.
+    excluded
+        Time slices not to fit.
+
+    Raises
+    ------
+    DataFileError
+        When the runs are of different plans, or one has no data.
+    """
+    plans = [rd.plan() for rd in rds]
+    plan = plans[0]
+    for rd, other in zip(rds[1:], plans[1:], strict=True):
+        if other.recorded_tags() != plan.recorded_tags() or other.scan_s != plan.scan_s:
+            raise DataFileError(
+                str(rd.path), "plan", other.name, f"records other tags or scan than {plan.name}"
+            )
+    frames: list[pd.DataFrame] = []
+    meta: dict[str, Any] = {}
+    for rd in rds:
+        if not rd.data.is_file():
+            raise DataFileError(str(rd.data), "", None, "no recorded data in this run directory")
+        if frames:  # a row of nothing between two runs: no segment spans them
+            frames.append(pd.DataFrame({"time": [pd.NaT]}))
+        frames.append(Recorder.read(rd.data))
+        if (rd.path / "tags.json").is_file():
+            meta = {**rd.read_json("tags.json"), **meta}
+    df = pd.concat(frames, ignore_index=True)
+    df["time"] = pd.to_datetime(df["time"], utc=True)
+    run = {"id": "+".join(rd.path.name for rd in rds), "runs": [rd.path.name for rd in rds]}
+    source = ", ".join(str(rd.data) for rd in rds)
+    fitted = fit_plan(
+        plan, df, meta, model, source=source, run=run, unusable=_by_hand(df, excluded)
+    )
+    out.mkdir(parents=True, exist_ok=True)
+    write_fit(out, plan, fitted, f"{plan.name} — {len(rds)} runs merged")
+    return fitted.doc
+
+
+def _by_hand(df: pd.DataFrame, excluded: Sequence[Excluded]) -> dict[str, npt.NDArray[np.bool_]]:
+    """The rows excluded by hand, as :func:`fit_plan`'s ``unusable``."""
+    if not excluded:
+        return {}
+    return {"excluded by hand": excluded_rows(df["time"], excluded)}

@@ -38,13 +38,30 @@ from agent.run.events import StateEvent
 from agent.run.journal import Journal
 from agent.run.runstate import FINAL, RunState
 
-__all__ = ["RunDir", "RunScan"]
+__all__ = ["RunDir", "RunScan", "write_json_file"]
 
 _log = get_logger(__name__)
 
 
 def _slug(name: str) -> str:
     return re.sub(r"[^a-z0-9]+", "-", name.lower()).strip("-") or "run"
+
+
+def write_json_file(target: Path, data: Any) -> Path:
+    """Write ``data`` as indented JSON to ``target`` atomically: a crash leaves the old
+    file or the new.
+
+    Raises
+    ------
+    RecordError
+        When it cannot be written (disk full, I/O error).
+    """
+    text = json.dumps(data, indent=2, default=str, allow_nan=False)
+    try:
+        write_atomic(target, text.encode("utf-8"))
+    except OSError as exc:
+        raise RecordError(f"{target}: cannot be written ({exc.strerror or exc})") from None
+    return target
 
 
 @dataclass(frozen=True)
@@ -112,13 +129,7 @@ class RunDir:
         RecordError
             When it cannot be written (disk full, I/O error).
         """
-        target = self.path / name
-        text = json.dumps(data, indent=2, default=str, allow_nan=False)
-        try:
-            write_atomic(target, text.encode("utf-8"))
-        except OSError as exc:
-            raise RecordError(f"{target}: cannot be written ({exc.strerror or exc})") from None
-        return target
+        return write_json_file(self.path / name, data)
 
     def set_aside(self, why: str) -> None:
         """Mark the directory as one no agent may take up again, saying why (logged)."""

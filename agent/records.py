@@ -1,0 +1,274 @@
+"""The records pipeline: readings, history and data files → what the checks and the fit take.
+
+One module turns what the plant gave into records, so the gate, a run's fit and
+``stepagent fit`` agree on what a value at an instant is:
+
+- :func:`series` — readings as they came (history, scans): times from an origin, values
+  (NaN where the status is bad), the good flags. The gate's checks take these: the
+  compression test reads the spacing of the stored points itself.
+- :class:`Grid` — readings put on a regular grid at the scan, chunk by chunk (history
+  of days is read a window at a time; memory is the grid's): row ``k`` holds the value
+  in force at ``start + k·ts`` — the last reading stamped at or before half a scan after
+  that instant (a stored point rounds to its nearest instant and holds), NaN where that
+  reading is bad or older than the longest hold allowed (a gap in the archive is never
+  bridged).
+- :func:`good_segments` — the stretches of rows where every column a fit needs is good,
+  and :func:`unused_slices` — the rest, each with why it was not used; time slices an
+  engineer excludes by hand (:func:`parse_excluded`, :func:`excluded_rows`).
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from datetime import UTC, datetime
+from typing import TYPE_CHECKING
+
+import numpy as np
+import numpy.typing as npt
+import pandas as pd
+
+from agent.errors import DataFileError
+
+if TYPE_CHECKING:  # only its shape: records must not pull asyncua in
+    from agent.dcs.client import Reading
+
+__all__ = [
+    "Excluded",
+    "Grid",
+    "Series",
+    "Unused",
+    "excluded_rows",
+    "good_segments",
+    "parse_excluded",
+    "series",
+    "unused_slices",
+]
+
+FloatArray = npt.NDArray[np.float64]
+BoolArray = npt.NDArray[np.bool_]
+
+
+@dataclass(frozen=True)
+class Series:
+    """One tag's readings as they came.
+
+    Attributes
+    ----------
+    time_s
+        Seconds from the origin, shape ``(n,)`` (0 for a reading without a timestamp).
+    values
+        Values, engineering units; NaN where the status is bad.
+    good
+        Each reading's status was good.
+    """
+
+    time_s: FloatArray
+    values: FloatArray
+    good: BoolArray
+
+
+def series(readings: Sequence[Reading], origin: datetime | None = None) -> Series:
+    """Readings as a :class:`Series`.
+
+    Parameters
+    ----------
+    readings
+        In time order.
+    origin
+        Time zero (UTC); default the first reading's timestamp.
+    """
+    t0 = origin or next((r.source_time for r in readings if r.source_time is not None), None)
+    times = np.array(
+        [
+            (r.source_time - t0).total_seconds() if r.source_time is not None and t0 else 0.0
+            for r in readings
+        ],
+        dtype=float,
+    )
+    good = np.array([r.good for r in readings], dtype=bool)
+    values = np.array([r.value if r.good else math.nan for r in readings], dtype=float)
+    return Series(times, values, good)
+
+
+class Grid:
+    """Columns on a regular grid, filled from readings chunk by chunk.
+
+    Parameters
+    ----------
+    start
+        The instant of row 0 (UTC).
+    ts
+        Grid interval, s.
+    rows
+        Rows of the grid.
+    max_hold_s
+        Longest a stored value holds without a newer one, s (a historian that stores
+        every scan has a point each ``ts``; one that stores on change holds longer).
+    """
+
+    def __init__(self, start: datetime, ts: float, rows: int, max_hold_s: float) -> None:
+        if not (ts > 0 and rows > 0):
+            raise ValueError(f"a grid needs ts > 0 and rows > 0, got {ts!r}, {rows!r}")
+        self.start, self.ts, self.rows, self.max_hold_s = start, ts, rows, max_hold_s
+        self.columns: dict[str, FloatArray] = {}
+        # Per column: the last reading's row, value and goodness (the hold across chunks).
+        self._last: dict[str, tuple[int, float]] = {}
+
+    def add(self, name: str, readings: Sequence[Reading]) -> None:
+        """Put a chunk of a tag's readings (in time order, after any chunk before) on the
+        grid. Rows up to the last reading's are final; later rows hold it until the next
+        chunk (or for :attr:`max_hold_s`)."""
+        col = self.columns.get(name)
+        if col is None:
+            col = self.columns[name] = np.full(self.rows, np.nan)
+        if not readings:
+            return
+        s = series(readings, self.start)
+        # The row each reading lands on: the first instant at most half a scan before it.
+        at = np.ceil(s.time_s / self.ts - 0.5).astype(np.int64)
+        keep = (at >= 0) & (at < self.rows)
+        if not keep.any():
+            return
+        at, values = at[keep], s.values[keep]
+        # The last reading of each row wins.
+        last_of_row = np.r_[at[1:] != at[:-1], True]
+        at, values = at[last_of_row], values[last_of_row]
+        hold = max(1, math.floor(self.max_hold_s / self.ts + 1e-9))
+        prev = self._last.get(name)
+        if prev is not None and prev[0] < at[0]:
+            at = np.r_[prev[0], at]
+            values = np.r_[prev[1], values]
+        for j, (row, value) in enumerate(zip(at, values, strict=True)):
+            nxt = int(at[j + 1]) if j + 1 < len(at) else self.rows
+            col[int(row) : min(nxt, int(row) + hold + 1)] = value
+        self._last[name] = (int(at[-1]), float(values[-1]))
+
+    def time_s(self) -> FloatArray:
+        """Seconds from the start of each row."""
+        out: FloatArray = self.ts * np.arange(self.rows, dtype=float)
+        return out
+
+
+def good_segments(ok: BoolArray, min_samples: int = 20) -> list[tuple[int, int]]:
+    """Stretches ``[start, stop)`` of ``True`` rows at least ``min_samples`` long.
+
+    Parameters
+    ----------
+    ok
+        Each row is usable.
+    min_samples
+        Shortest stretch kept (a shorter one adds its own bias and initial state to the
+        fit and little else).
+    """
+    padded = np.r_[False, np.asarray(ok, dtype=bool), False]
+    edges = np.flatnonzero(padded[1:] != padded[:-1])
+    pairs = zip(edges[::2], edges[1::2], strict=True)
+    return [(int(a), int(b)) for a, b in pairs if b - a >= min_samples]
+
+
+@dataclass(frozen=True)
+class Unused:
+    """Rows of a record the fit did not use, and why.
+
+    Attributes
+    ----------
+    start, stop
+        Rows ``[start, stop)``.
+    reason
+        The first reason that applies to the stretch's first row.
+    """
+
+    start: int
+    stop: int
+    reason: str
+
+
+def unused_slices(
+    rows: int,
+    segments: Sequence[tuple[int, int]],
+    reasons: Mapping[str, BoolArray],
+) -> list[Unused]:
+    """The rows outside ``segments``, in stretches of one reason each.
+
+    Parameters
+    ----------
+    rows
+        Rows of the record.
+    segments
+        The rows used.
+    reasons
+        ``{reason: rows it applies to}``, in order of precedence; a row no reason names
+        was in a stretch too short to fit.
+    """
+    used = np.zeros(rows, dtype=bool)
+    for a, b in segments:
+        used[a:b] = True
+    label = np.full(rows, len(reasons), dtype=int)
+    for j, mask in reversed(list(enumerate(reasons.values()))):
+        label[np.asarray(mask, dtype=bool)] = j
+    names = [*reasons, "a good stretch too short to fit"]
+    label[used] = -1
+    out: list[Unused] = []
+    change = [int(c) for c in np.flatnonzero(np.r_[True, label[1:] != label[:-1], True])]
+    for a, b in itertools.pairwise(change):
+        if label[a] >= 0:
+            out.append(Unused(a, b, names[int(label[a])]))
+    return out
+
+
+@dataclass(frozen=True)
+class Excluded:
+    """A time slice the engineer excluded by hand.
+
+    Attributes
+    ----------
+    start, end
+        The slice (UTC), both ends excluded.
+    """
+
+    start: datetime
+    end: datetime
+
+
+def parse_excluded(value: str) -> Excluded:
+    """``START/END`` (ISO 8601, UTC when no zone is given) as an :class:`Excluded`.
+
+    Raises
+    ------
+    DataFileError
+        When it is not two times in order.
+    """
+    a, _, b = value.partition("/")
+    try:
+        start, end = _utc(datetime.fromisoformat(a)), _utc(datetime.fromisoformat(b))
+    except ValueError:
+        start = end = datetime.min.replace(tzinfo=UTC)
+    if end <= start:
+        raise DataFileError(
+            "command line", "--exclude", value, "give START/END, two ISO 8601 times in order"
+        )
+    return Excluded(start, end)
+
+
+def _utc(when: datetime) -> datetime:
+    return when if when.tzinfo is not None else when.replace(tzinfo=UTC)
+
+
+def excluded_rows(times: pd.Series, excluded: Sequence[Excluded]) -> BoolArray:
+    """Rows whose time lies in one of the slices (a row without a time in none).
+
+    Parameters
+    ----------
+    times
+        Each row's timestamp (UTC).
+    excluded
+        The slices.
+    """
+    out = np.zeros(len(times), dtype=bool)
+    for e in excluded:
+        inside = (times >= pd.Timestamp(e.start)) & (times <= pd.Timestamp(e.end))
+        out |= inside.fillna(False).to_numpy(dtype=bool)
+    return out

@@ -1,0 +1,265 @@
+"""Models from the historian: a plan's tags read over any window of the plant's past.
+
+An engineer with months of plant data (or a test interrupted and resumed) fits it here
+as a run is fitted: each of the plan's recorded tags is read as raw history, a window at
+a time and always with both time bounds, put on the scan grid
+(:class:`agent.records.Grid`: memory is the grid's, however long the window), and the
+rows where a loop the plan depends on was in another mode, or that the engineer
+excluded, are not fitted. History the historian compressed is refused (a compressed
+archive's straight lines between stored points are not the plant's response), or with
+``allow_compressed`` fitted with a warning in every model.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from datetime import datetime
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+import pandas as pd
+
+from agent.checks.compression import compression_from_data, compression_from_properties
+from agent.checks.result import Status
+from agent.dcs.client import DcsClient
+from agent.errors import DataFileError
+from agent.identify.models import ModelType
+from agent.logs import get_logger
+from agent.plan import Plan
+from agent.records import Excluded, Grid, excluded_rows
+from agent.run.fitting import fit_plan, write_fit
+
+__all__ = [
+    "HISTORY_CHUNK_ROWS",
+    "HistoryRecords",
+    "fit_history",
+    "read_history",
+]
+
+_log = get_logger(__name__)
+
+#: Scans of one tag per history read: 50,000 readings (about 10 MB as asyncua holds
+#: them) whatever the window's length.
+HISTORY_CHUNK_ROWS = 50_000
+
+BoolArray = npt.NDArray[np.bool_]
+Progress = Callable[[float, str], None]
+
+
+@dataclass(frozen=True)
+class HistoryRecords:
+    """A plan's tags on the scan grid over a window, with what the history said of them.
+
+    Attributes
+    ----------
+    frame
+        ``time`` and one column per recorded tag, NaN where no good value.
+    compressed
+        ``{tag: why}`` of the tags whose history is compressed.
+    meta
+        ``{tag: {"units", "eu_range"}}``, as a run's ``tags.json``.
+    """
+
+    frame: pd.DataFrame
+    compressed: dict[str, str]
+    meta: dict[str, Any]
+
+
+async def read_history(
+    plan: Plan,
+    dcs: DcsClient,
+    start: datetime,
+    end: datetime,
+    *,
+    max_hold_s: float | None = None,
+    progress: Progress | None = None,
+) -> HistoryRecords:
+    """Read the plan's recorded tags over ``[start, end]`` and put them on the scan grid.
+
+    Parameters
+    ----------
+    plan
+        Its tags, scan and loops.
+    dcs
+        A connected client.
+    start, end
+        The window (UTC).
+    max_hold_s
+        Longest a stored value holds without a newer one, s; default three scans (a
+        historian that stores every scan misses none; raise it for one that stores on
+        change).
+    progress
+        Called with the fraction read and the tag being read.
+
+    Raises
+    ------
+    DataFileError
+        When the window is empty or too long for memory, or a tag has no history.
+    """
+    if end <= start:
+        raise DataFileError("history", "--end", end.isoformat(), "must be after --start")
+    ts = plan.scan_s
+    rows = math.floor((end - start).total_seconds() / ts) + 1
+    tags = plan.recorded_tags()
+    if rows * len(tags) > 400_000_000:  # 3.2 GB of float64
+        raise DataFileError(
+            "history", "--start/--end", f"{rows} scans × {len(tags)} tags", "too long a window"
+        )
+    hold = max_hold_s if max_hold_s is not None else 3.0 * ts
+    grid = Grid(start, ts, rows, hold)
+    chunk_s = HISTORY_CHUNK_ROWS * ts
+    chunks = math.ceil((end - start).total_seconds() / chunk_s) or 1
+    compressed: dict[str, str] = {}
+    meta: dict[str, Any] = {}
+    done = 0
+    for tag in tags:
+        times: list[float] = []
+        async for readings in dcs.history_chunks(tag, start, end, chunk_s):
+            grid.add(tag, readings)
+            times += [
+                (r.source_time - start).total_seconds()
+                for r in readings
+                if r.source_time is not None
+            ]
+            done += 1
+            if progress is not None:
+                progress(done / (chunks * len(tags)), tag)
+            if len(times) > HISTORY_CHUNK_ROWS:  # the spacing test needs a window, not all
+                times = times[-HISTORY_CHUNK_ROWS:]
+        if not times:
+            raise DataFileError("history", tag, None, "the server holds no history in the window")
+        why = await _compression(dcs, tag, times, ts)
+        if why is not None:
+            compressed[tag] = why
+        info = await dcs.meta(tag)
+        meta[tag] = {
+            "units": info.units,
+            "eu_range": list(info.eu_range) if info.eu_range else None,
+        }
+    frame = pd.DataFrame(
+        {"time": pd.date_range(start, periods=rows, freq=pd.Timedelta(seconds=ts)), **grid.columns}
+    )
+    return HistoryRecords(frame, compressed, meta)
+
+
+async def _compression(dcs: DcsClient, tag: str, times: list[float], ts: float) -> str | None:
+    """Why ``tag``'s history is compressed, or ``None``: the server's properties say so
+    now, or the stored points in the window are spaced far beyond the scan."""
+    info = await dcs.compression(tag)
+    if info.compressing is not None:
+        now = compression_from_properties(tag, info.compressing, info.comp_dev or 0.0)
+        if now.status is Status.FAIL:
+            return now.message
+    data = compression_from_data(tag, np.asarray(times), ts)
+    return data.message if data.status is Status.FAIL else None
+
+
+def _mode_rows(plan: Plan, frame: pd.DataFrame) -> dict[str, BoolArray]:
+    """``{"TAG not in MODE": rows}`` for each loop the plan depends on, from its mode
+    history (a row whose mode is not known good counts as not in it)."""
+    loops = plan.loop_map()
+    out: dict[str, BoolArray] = {}
+    for tag, want in plan.wanted_modes().items():
+        wrong = np.zeros(len(frame), dtype=bool)
+        for node in loops.loop(tag).mode_nodes:
+            if node not in frame:
+                continue
+            names = [loops.coding.name(v) for v in frame[node].to_numpy(dtype=float)]
+            wrong |= np.array([n != want for n in names], dtype=bool)
+        if wrong.any():
+            out[f"{tag} not in {want}"] = wrong
+    return out
+
+
+async def fit_history(
+    plan: Plan,
+    dcs: DcsClient,
+    start: datetime,
+    end: datetime,
+    out: Path,
+    *,
+    model: ModelType | str = "auto",
+    excluded: Sequence[Excluded] = (),
+    allow_compressed: bool = False,
+    max_hold_s: float | None = None,
+    progress: Progress | None = None,
+) -> dict[str, Any]:
+    """Fit a plan's models from the historian over ``[start, end]`` and write the files
+    a run's fit writes into ``out``.
+
+    Parameters
+    ----------
+    plan
+        The plan (its tags, modes and scan; it is not run).
+    dcs
+        A connected client.
+    start, end
+        The window (UTC).
+    out
+        Directory for ``models.json``, ``step_responses.csv``, ``report.png``,
+        ``summary.txt`` (created).
+    model
+        ``auto`` or one structure for every path.
+    excluded
+        Time slices not to fit.
+    allow_compressed
+        Fit history the historian compressed (each model then says so) instead of
+        refusing it.
+    max_hold_s, progress
+        As for :func:`read_history`.
+
+    Returns
+    -------
+    dict
+        The ``models.json`` document.
+
+    Raises
+    ------
+    DataFileError
+        Compressed history (without ``allow_compressed``), no MV moved in the window,
+        no good stretch to fit.
+    """
+    records = await read_history(plan, dcs, start, end, max_hold_s=max_hold_s, progress=progress)
+    if records.compressed and not allow_compressed:
+        tag, why = next(iter(records.compressed.items()))
+        raise DataFileError("history", tag, None, f"{why} (fit it anyway with --allow-compressed)")
+    unusable = {"excluded by hand": excluded_rows(records.frame["time"], excluded)}
+    unusable |= _mode_rows(plan, records.frame)
+    run = {
+        "id": f"history {start.isoformat()} .. {end.isoformat()}",
+        "state": None,
+        "source": "history",
+        "window": {"start": start.isoformat(), "end": end.isoformat()},
+        "excluded": [{"start": e.start.isoformat(), "end": e.end.isoformat()} for e in excluded],
+    }
+    warnings = {
+        tag: f"compressed-history: {why} — fitted from it all the same (--allow-compressed)"
+        for tag, why in records.compressed.items()
+    }
+
+    def fit_and_write() -> dict[str, Any]:
+        fitted = fit_plan(
+            plan,
+            records.frame,
+            records.meta,
+            model,
+            source="history",
+            run=run,
+            unusable=unusable,
+            tag_warnings=warnings,
+        )
+        out.mkdir(parents=True, exist_ok=True)
+        title = f"{plan.name} — history {start:%Y-%m-%d %H:%M} .. {end:%Y-%m-%d %H:%M} UTC"
+        write_fit(out, plan, fitted, title)
+        return fitted.doc
+
+    # The fit is numerics for seconds or minutes: off the event loop, so the session's
+    # keep-alive goes on.
+    doc = await asyncio.to_thread(fit_and_write)
+    _log.info("fitted from history", plan=plan.name, out=str(out), rows=len(records.frame))
+    return doc
