@@ -361,6 +361,8 @@ async def _run_fit_history(args: argparse.Namespace, settings: Settings) -> None
         return t if t.tzinfo is not None else t.replace(tzinfo=UTC)
 
     start, end = when("--start", args.start), when("--end", args.end)
+    if end <= start:
+        raise DataFileError("command line", "--end", args.end, "must be after --start")
     excluded = [parse_excluded(v) for v in args.exclude]
     plan = load_plan(args.history)
     out = args.out or settings.data_dir / "fits" / f"{plan.name}-{start:%Y%m%dT%H%M%SZ}"

@@ -157,3 +157,61 @@ def test_a_bad_sample_interval_names_ts(
     assert "--ts" in err[0]
     assert ts in err[0]
     assert "positive" in err[0]
+
+
+PLAN = Path(__file__).resolve().parents[1] / "config" / "plans" / "pure_deadtime_open_loop.yaml"
+
+
+@pytest.mark.parametrize(
+    ("args", "expect"),
+    [
+        ([], "give a run directory, a file or --history"),
+        (["--history", str(PLAN), "--end", "2026-01-05T07:00"], "--start"),
+        (["--history", str(PLAN), "--start", "yesterday", "--end", "2026-01-05"], "ISO 8601"),
+        (
+            ["--history", str(PLAN), "--start", "2026-01-05T07:00", "--end", "2026-01-05T06:00"],
+            "must be after --start",
+        ),
+        (
+            [
+                *("--history", str(PLAN), "--start", "2026-01-05T06:00"),
+                *("--end", "2026-01-05T07:00", "--exclude", "2026-01-05T06:30"),
+            ],
+            "START/END",
+        ),
+        (
+            [
+                *(
+                    "--history",
+                    str(PLAN),
+                    "--start",
+                    "2026-01-05T06:00",
+                    "--end",
+                    "2026-01-05T07:00",
+                ),
+                "--max-hold-s",
+                "-3",
+            ],
+            "--max-hold-s",
+        ),
+    ],
+    ids=["nothing", "no-start", "bad-time", "reversed", "bad-exclude", "bad-hold"],
+)
+def test_bad_history_arguments_get_one_line_before_any_connection(
+    args: list[str], expect: str, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """A window or a slice that is not two ISO times in order: one line, exit 2, and no
+    server asked (the plan's endpoint has none)."""
+    assert main(["fit", *args]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1
+    assert expect in err[0]
+
+
+def test_several_run_directories_need_out(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    (tmp_path / "a").mkdir()
+    (tmp_path / "b").mkdir()
+    assert main(["fit", str(tmp_path / "a"), str(tmp_path / "b")]) == 2
+    assert "--out" in capsys.readouterr().err

@@ -109,13 +109,35 @@ class FitOptions:
 
 
 # --------------------------------------------------------------------------- problem
+@dataclass(frozen=True)
+class _Layout:
+    """How the rows of a record are laid out for the fit.
+
+    Attributes
+    ----------
+    starts
+        First row of each segment (the first is 0).
+    counted
+        Rows whose PV the fit weighs (``None``: all); the others still drive the model
+        through the MVs — a bad PV, or a PV that answers moves made before its
+        segment's start.
+    """
+
+    starts: tuple[int, ...] = (0,)
+    counted: npt.NDArray[np.bool_] | None = None
+
+
+_WHOLE = _Layout()
+
+
 class _Separable:
     """The separable least-squares problem for fixed structures.
 
-    The record may be several segments end to end (``starts``: each one's first row):
-    each segment has its own bias, initial state and (integrating) initial rate, and
-    the MVs' responses start from rest at its first row, so a gap, a bad stretch or a
-    record of another day between them is never bridged.
+    The record may be several segments end to end (``layout.starts``): each segment
+    has its own bias, initial state and (integrating) initial rate, and the MVs'
+    responses start from rest at its first row, so a gap, a bad stretch or a record of
+    another day between them is never bridged. Rows not ``layout.counted`` weigh
+    nothing (weight 0): their PV may be anything, NaN included.
     """
 
     def __init__(
@@ -125,8 +147,14 @@ class _Separable:
         ts: float,
         structs: list[Structure],
         start: int = 0,
-        starts: tuple[int, ...] = (0,),
+        layout: _Layout = _WHOLE,
     ) -> None:
+        self.layout = layout
+        starts = layout.starts
+        self.weight: FloatArray | None = None
+        if layout.counted is not None and not layout.counted.all():
+            self.weight = layout.counted.astype(float)
+            y = np.where(layout.counted, y, 0.0)
         self.y, self.dus, self.ts, self.structs = y, dus, ts, structs
         self.n = len(y)
         self.rows = slice(start, None)  # the samples the fit weighs
@@ -213,6 +241,8 @@ class _Separable:
         rows = self.rows if rows is None else rows
         xs, slices = self.design(nats, rows)
         ys = self.y[rows]
+        if self.weight is not None:
+            xs = xs * self.weight[rows][:, None]  # ys is 0 where the weight is
         # Normal equations with the columns scaled to unit norm are several times faster
         # than an SVD for these thin problems; the SVD takes over when the columns are
         # nearly dependent.
@@ -240,6 +270,19 @@ class _Separable:
         r = self.residual(nats, rows)
         return float(r @ r)
 
+    def counted(self, rows: slice | None = None) -> npt.NDArray[np.bool_]:
+        """Which of ``rows`` the fit weighs."""
+        rows = self.rows if rows is None else rows
+        if self.weight is None:
+            return np.ones(len(self.y[rows]), dtype=bool)
+        out: npt.NDArray[np.bool_] = self.weight[rows] > 0.0
+        return out
+
+    @property
+    def n_counted(self) -> int:
+        """Rows the fit weighs."""
+        return int(self.counted().sum())
+
     @property
     def scan_rows(self) -> slice:
         """Every m-th fitted sample, at most about 5,000: enough to locate minima."""
@@ -255,7 +298,7 @@ def _arx_init(
     delays: list[int],
     ts: float,
     d_max: int,
-    starts: tuple[int, ...] = (0,),
+    layout: _Layout = _WHOLE,
 ) -> tuple[float, float, int]:
     """Delay, lag and whole delay of path ``i`` from ARX regressions (King eq. 2.19).
 
@@ -264,6 +307,8 @@ def _arx_init(
     segments, ``c`` is each segment's and no equation reaches across a segment's start.
     """
     n = len(target)
+    starts = layout.starts
+    ok = layout.counted if layout.counted is not None else np.ones(n, dtype=bool)
     segment = np.zeros(n, dtype=int)
     for j, a0 in enumerate(starts[1:], start=1):
         segment[a0:] = j
@@ -281,9 +326,9 @@ def _arx_init(
             return None
         # At most 5,000 equations: plenty for a starting guess, and fast.
         rows = np.arange(start, n - 1, max(1, (n - 1 - start) // 5000))
-        if len(starts) > 1:
+        if len(starts) > 1 or layout.counted is not None:
             inside = (rows - start >= first_row[rows]) & (segment[rows + 1] == segment[rows])
-            rows = rows[inside]
+            rows = rows[inside & ok[rows] & ok[rows + 1]]
             if rows.size < 10:
                 return None
         cols = [target[rows]]
@@ -329,7 +374,7 @@ def _initial(
     ts: float,
     structs: list[Structure],
     theta_max: float,
-    starts: tuple[int, ...] = (0,),
+    layout: _Layout = _WHOLE,
 ) -> list[FloatArray]:
     """Natural parameters to start from, one array per path."""
     d_max = max(0, math.floor(theta_max / ts))
@@ -337,7 +382,7 @@ def _initial(
     guesses: list[tuple[float, float]] = [(0.0, 10.0 * ts)] * len(dus)
     for i, s in enumerate(structs):
         target = np.concatenate([[0.0], np.diff(y) / ts]) if s.kind == "integrating" else y
-        theta, tau, d = _arx_init(target, dus, i, delays, ts, d_max, starts)
+        theta, tau, d = _arx_init(target, dus, i, delays, ts, d_max, layout)
         delays[i] = d
         guesses[i] = (theta, tau)
     out = []
@@ -655,25 +700,26 @@ def _fit_structures(
     structs: list[Structure],
     opts: FitOptions,
     scan: bool,
-    starts: tuple[int, ...] = (0,),
+    layout: _Layout = _WHOLE,
 ) -> tuple[_Separable, list[FloatArray], float, list[_Scan | None]]:
     # A deadtime or lag is identified within a segment: the longest one bounds them.
+    starts = layout.starts
     longest = max(b - a for a, b in zip(starts, (*starts[1:], len(y)), strict=True))
     theta_max, tau_max = _limits(opts, longest * ts)
-    prob = _Separable(y, dus, ts, structs, start=round(opts.burn_in_s / ts), starts=starts)
+    prob = _Separable(y, dus, ts, structs, start=round(opts.burn_in_s / ts), layout=layout)
     lo, hi = _bounds(prob, theta_max, tau_max)
     if any(s.kind == "sopdt" for s in structs):
         nats = _initial_second_order(y, dus, ts, structs, opts, prob, lo, hi)
     elif len(structs) > 1:
         # Single-path fits first (good when the MVs move independently); when that
         # leaves structure in the residuals, the joint ARX start too, the better kept.
-        nats = _nls(prob, _backfit(y, dus, ts, structs, opts, starts), lo, hi)
+        nats = _nls(prob, _backfit(y, dus, ts, structs, opts, layout), lo, hi)
         acf = residual_acf(prob.residual(nats), 10)
         if np.max(np.abs(acf)) > 3.0 / math.sqrt(prob.n):
-            other = _nls(prob, _initial(y, dus, ts, structs, theta_max, starts), lo, hi)
+            other = _nls(prob, _initial(y, dus, ts, structs, theta_max, layout), lo, hi)
             nats = min((nats, other), key=prob.sse)
     else:
-        nats = _nls(prob, _initial(y, dus, ts, structs, theta_max, starts), lo, hi)
+        nats = _nls(prob, _initial(y, dus, ts, structs, theta_max, layout), lo, hi)
     sse = prob.sse(nats)
     scans: list[_Scan | None] = [None] * len(structs)
     if scan:
@@ -706,7 +752,7 @@ def _backfit(
     ts: float,
     structs: list[Structure],
     opts: FitOptions,
-    starts: tuple[int, ...],
+    layout: _Layout,
 ) -> list[FloatArray]:
     """Start a joint fit from single-path fits, each against what the others leave.
 
@@ -723,7 +769,7 @@ def _backfit(
         for i in order:
             target = y - sum((responses[j] for j in range(m) if j != i), np.zeros_like(y))
             prob, nat, _, _ = _fit_structures(
-                target, [dus[i]], ts, [structs[i]], opts, scan=False, starts=starts
+                target, [dus[i]], ts, [structs[i]], opts, scan=False, layout=layout
             )
             beta, _, slices = prob.solve(nat, slice(None))
             x, _ = prob.design(nat)
@@ -750,7 +796,7 @@ def _initial_second_order(
     and the best refinement kept.
     """
     first = [structure("fopdt") if s.kind == "sopdt" else s for s in structs]
-    _, base, _, _ = _fit_structures(y, dus, ts, first, opts, scan=False, starts=prob.starts)
+    _, base, _, _ = _fit_structures(y, dus, ts, first, opts, scan=False, layout=prob.layout)
     nats = [
         np.array([n[0], n[1], 0.3 * n[1]]) if s.kind == "sopdt" else n
         for s, n in zip(structs, base, strict=True)
@@ -783,6 +829,11 @@ def _bic(sse: float, n: int, p: int, floor: float) -> float:
     return n * math.log(max(sse, floor) / n) + math.log(n) * p
 
 
+def _n_weighed(y: FloatArray, layout: _Layout) -> int:
+    """Samples an information criterion counts: the PVs the fit weighs."""
+    return len(y) if layout.counted is None else int(layout.counted.sum())
+
+
 def _n_params(prob: _Separable, nats: list[FloatArray]) -> int:
     x, _ = prob.design(nats)
     return int(x.shape[1]) + sum(prob.sizes)
@@ -796,7 +847,7 @@ def _choose(
     dus: list[FloatArray],
     ts: float,
     opts: FitOptions,
-    starts: tuple[int, ...] = (0,),
+    layout: _Layout = _WHOLE,
 ) -> tuple[list[Structure], StructureChoice, _Fitted | None]:
     """Fit the single-path candidates and choose by BIC, preferring the simpler on a tie
     (AIC is reported beside it).
@@ -806,7 +857,7 @@ def _choose(
     a poor minimum — on a slow process a 2 h deadtime with a 4 s lag, 500 BIC worse
     than the integrating model, where the scanned FOPDT is 19 better than it.
     """
-    n = len(y)
+    n = _n_weighed(y, layout)
     floor = n * (1e-9 * max(float(np.std(y)), 1e-12)) ** 2
     fitted: dict[str, ProcessModel] = {}
     aic: dict[str, float] = {}
@@ -814,7 +865,7 @@ def _choose(
     kinds: tuple[ModelType, ...] = ("fopdt", "integrating", "sopdt")
 
     def candidate(kind: ModelType, scan: bool) -> _Fitted:
-        one = _fit_structures(y, dus, ts, [structure(kind)], opts, scan=scan, starts=starts)
+        one = _fit_structures(y, dus, ts, [structure(kind)], opts, scan=scan, layout=layout)
         prob, nats, sse, _ = one
         beta, _, slices = prob.solve(nats)
         fitted[kind] = prob.structs[0].model(nats[0], beta[slices[0]])
@@ -864,6 +915,7 @@ def fit(
     ranges: Mapping[str, tuple[float, float]] | None = None,
     options: FitOptions | None = None,
     segments: Sequence[tuple[int, int]] | None = None,
+    ignore: npt.ArrayLike | None = None,
 ) -> FitResult:
     """Fit the models of one PV against one or more MVs.
 
@@ -893,6 +945,10 @@ def fit(
         from rest at its first row — several good stretches of one record (around a gap,
         a bad value or a mode change) or several records end to end are fitted as one.
         Rows outside them may hold NaN.
+    ignore
+        One flag per sample: the PV of a flagged sample is not fitted (a bad value, or a
+        PV still answering moves made before its segment's start), though the MVs there
+        drive the model; it may hold NaN.
 
     Returns
     -------
@@ -920,18 +976,30 @@ def fit(
     if y_all.ndim != 1 or any(u.shape != y_all.shape for u in u_all):
         raise IdentificationError("the PV and every MV must be 1-D records of the same length")
     spans = _segments(segments, len(y_all))
+    skip = np.zeros(len(y_all), dtype=bool) if ignore is None else np.asarray(ignore, dtype=bool)
+    if skip.shape != y_all.shape:
+        raise IdentificationError("ignore must be one flag per sample of the records")
+    counted = np.concatenate([~skip[a:b] for a, b in spans])
     yy = np.concatenate([y_all[a:b] for a, b in spans])
     us = [np.concatenate([u[a:b] for a, b in spans]) for u in u_all]
-    if len(yy) < 20:
-        raise IdentificationError(f"{len(yy)} samples are too few to fit a model (need 20)")
-    if not (np.all(np.isfinite(yy)) and all(np.all(np.isfinite(u)) for u in us)):
+    if int(counted.sum()) < 20:
+        raise IdentificationError(
+            f"{int(counted.sum())} samples are too few to fit a model (need 20)"
+        )
+    if not (np.all(np.isfinite(yy[counted])) and all(np.all(np.isfinite(u)) for u in us)):
         raise IdentificationError("the records contain NaN or infinite values; drop or fill them")
-    _check_magnitude(f"PV {pv!r}", yy)
+    _check_magnitude(f"PV {pv!r}", yy[counted])
     for n, u in zip(names, us, strict=True):
         _check_magnitude(f"MV {n!r}", u)
     if not (math.isfinite(ts) and ts > 0):
         raise IdentificationError(f"the sample interval must be > 0 s, got {ts!r}")
     starts = tuple(int(v) for v in np.cumsum([0] + [b - a for a, b in spans[:-1]]))
+    layout = _Layout(starts, None if counted.all() else counted)
+    if layout.counted is not None:
+        # A PV not fitted weighs nothing, but the starting guesses (ARX regressions) read
+        # every row: they see it bridged.
+        k = np.arange(len(yy))
+        yy = np.interp(k, k[counted], yy[counted])
     # Each segment's MV deviations from its own first value: its responses start there.
     dus = [np.concatenate([u_all[j][a:b] - u_all[j][a] for a, b in spans]) for j in range(len(us))]
     for n, du in zip(names, dus, strict=True):
@@ -942,9 +1010,9 @@ def fit(
     fitted: _Fitted | None = None
     if isinstance(model, str) and model == "auto":
         if len(names) == 1:
-            structs, choice, fitted = _choose(yy, dus, ts, opts, starts)
+            structs, choice, fitted = _choose(yy, dus, ts, opts, layout)
         else:
-            structs, fitted = _choose_miso(yy, dus, ts, opts, starts)
+            structs, fitted = _choose_miso(yy, dus, ts, opts, layout)
     elif isinstance(model, str):
         structs = [structure(model)] * len(names)  # type: ignore[arg-type]  # a ModelType here
     else:
@@ -953,14 +1021,14 @@ def fit(
         structs = [structure(k) for k in model]
 
     if fitted is None:
-        fitted = _fit_structures(yy, dus, ts, structs, opts, scan=True, starts=starts)
+        fitted = _fit_structures(yy, dus, ts, structs, opts, scan=True, layout=layout)
     prob, nats, sse, scans = fitted
     result = _report(prob, nats, sse, scans, names, pv, ranges or {}, opts, choice)
     forced = isinstance(model, str) and model != "auto" and len(names) == 1
     if forced and result.metrics.residual_white_p < STRUCTURE_CHECK_WHITE_P:
         # Residuals the forced structure leaves white hold nothing another structure
         # could explain; coloured ones may (and the candidates cost several fits).
-        result = _structure_checked(result, _choose(yy, dus, ts, opts, starts)[1])
+        result = _structure_checked(result, _choose(yy, dus, ts, opts, layout)[1])
     return replace(
         result,
         u0=tuple(float(u[spans[0][0]]) for u in u_all),
@@ -1035,7 +1103,7 @@ def _choose_miso(
     dus: list[FloatArray],
     ts: float,
     opts: FitOptions,
-    starts: tuple[int, ...] = (0,),
+    layout: _Layout = _WHOLE,
 ) -> tuple[list[Structure], _Fitted | None]:
     """Greedy per path: FOPDT unless integrating lowers the BIC.
 
@@ -1045,7 +1113,7 @@ def _choose_miso(
     fitting what the FOPDT missed (seen on the heater with its feed as a DV: integrating
     chosen for the feed, the residuals' noise three times the truth).
     """
-    n = len(y)
+    n = _n_weighed(y, layout)
     floor = n * (1e-9 * max(float(np.std(y)), 1e-12)) ** 2
 
     def bic_of(fitted: _Fitted) -> float:
@@ -1053,14 +1121,14 @@ def _choose_miso(
         return _bic(sse, n, _n_params(prob, nats), floor)
 
     structs = [structure("fopdt") for _ in dus]
-    best = bic_of(_fit_structures(y, dus, ts, structs, opts, scan=False, starts=starts))
+    best = bic_of(_fit_structures(y, dus, ts, structs, opts, scan=False, layout=layout))
     kept: _Fitted | None = None  # the full fit of `structs`, once made
     for i in range(len(dus)):
         trial = list(structs)
         trial[i] = structure("integrating")
-        bic = bic_of(_fit_structures(y, dus, ts, trial, opts, scan=False, starts=starts))
+        bic = bic_of(_fit_structures(y, dus, ts, trial, opts, scan=False, layout=layout))
         if bic < best - 2.0 and kept is None:
-            kept = _fit_structures(y, dus, ts, structs, opts, scan=True, starts=starts)
+            kept = _fit_structures(y, dus, ts, structs, opts, scan=True, layout=layout)
             best = min(best, bic_of(kept))
         if bic < best - 2.0:
             structs, best, kept = trial, bic, None
@@ -1082,11 +1150,12 @@ def _report(
     theta_max, tau_max = _limits(opts, max(b - a for a, b in prob.spans) * ts)
     beta, x, slices = prob.solve(nats)
     rows = prob.rows
-    y_fit = prob.y[rows]
-    y_hat = x @ beta
+    keep = prob.counted()  # the rows weighed: a PV not fitted is not a residual
+    y_fit = prob.y[rows][keep]
+    y_hat = (x @ beta)[keep]
     resid = y_fit - y_hat
     n = len(y_fit)
-    jac = _jacobian(prob, nats, beta)
+    jac = _jacobian(prob, nats, beta)[keep]
     n_par = jac.shape[1]
     dof = max(n - n_par, 1)
     sigma2 = sse / dof
@@ -1116,16 +1185,19 @@ def _report(
     validation: float | None = None
     # The rows held back lie in the last segment, which keeps 20 rows in the fit (its
     # bias and initial state are estimated there).
-    n_val = min(round(opts.validation_fraction * n), prob.n - prob.starts[-1] - 20)
+    first = prob.rows.start or 0
+    n_rows = prob.n - first
+    n_val = min(round(opts.validation_fraction * n_rows), prob.n - prob.starts[-1] - 20)
     lo, hi = _bounds(prob, theta_max, tau_max)
-    if n_val >= opts.min_validation_samples and n - n_val >= 20:
-        first = prob.rows.start or 0
-        v_rows = slice(first, first + n - n_val)
+    if n_val >= opts.min_validation_samples and n_rows - n_val >= 20:
+        v_rows = slice(first, prob.n - n_val)
+        held = slice(v_rows.stop, None)
         try:
             v_nats = _nls(prob, nats, lo, hi, v_rows)
             v_beta, _, _ = prob.solve(v_nats, v_rows)
-            v_x, _ = prob.design(v_nats, slice(v_rows.stop, None))
-            yv, yv_hat = prob.y[v_rows.stop :], v_x @ v_beta
+            v_x, _ = prob.design(v_nats, held)
+            v_keep = prob.counted(held)
+            yv, yv_hat = prob.y[held][v_keep], (v_x @ v_beta)[v_keep]
             denom = float(np.linalg.norm(yv - yv.mean()))
             if denom > 0:
                 validation = 100.0 * (1.0 - float(np.linalg.norm(yv - yv_hat)) / denom)

@@ -180,11 +180,10 @@ def _add_context(
                 "gain_per_sp": model["gain"] / factor,
                 "units": meta.get(f"{secondary}.SP", {}).get("units"),
             }
-    model["operating_point"] = {
-        "pv": float(base[pv].median()),
-        "mv": float(base[mv].iloc[0]),
-        "from": source,
-    }
+    pvs, mvs = base[pv].dropna(), base[mv].dropna()
+    if pvs.empty or mvs.empty:  # no good PV in the baseline's rows: the first good scan
+        pvs, mvs, source = good[pv].dropna().iloc[:1], good[mv].dropna().iloc[:1], "first scan"
+    model["operating_point"] = {"pv": float(pvs.median()), "mv": float(mvs.iloc[0]), "from": source}
 
 
 def _op_to_sp(op: npt.NDArray[np.float64], sp: npt.NDArray[np.float64]) -> float | None:
@@ -269,7 +268,8 @@ def fit_plan(
         in the order the report names them.
     tag_warnings
         ``{tag: warning}``: added to every model of which the tag is the PV or the MV
-        (history that was compressed, ...).
+        (history that was compressed, ...); such a model's grade is at most C (what
+        the warning is about is not in its intervals).
 
     Raises
     ------
@@ -296,10 +296,16 @@ def fit_plan(
     dvs = [d for d in plan.dvs if d in df and dv_moved(open_rows[d].to_numpy(dtype=float))]
     inputs_fitted = moved + dvs
     df = _past_the_test_checked(df, plan)
-    finite = np.all(np.isfinite(df[inputs_fitted + outputs].to_numpy(dtype=float)), axis=1)
+    # Segments are where every input is known; a CV's bad value is only not fitted (the
+    # MVs go on driving its model), and a segment's first scans, whose PV still answers
+    # moves made before it, are not fitted either.
+    finite = np.all(np.isfinite(df[inputs_fitted].to_numpy(dtype=float)), axis=1)
     segments = good_segments(finite & ~blocked, MIN_SEGMENT_SCANS)
     if not segments:
         raise DataFileError(source, "", 0, "too few good consecutive samples to fit")
+    lead_in = np.zeros(len(df), dtype=bool)
+    for a, b in segments:
+        lead_in[a : min(b, a + _lead_in_scans(plan))] = True
     used = np.zeros(len(df), dtype=bool)
     for a, b in segments:
         used[a:b] = True
@@ -311,22 +317,24 @@ def fit_plan(
     }
     results: list[FitResult] = []
     for cv in outputs:
+        y = df[cv].to_numpy(dtype=float)
         try:
             result = fit(
-                df[cv].to_numpy(dtype=float),
+                y,
                 {u: df[u].to_numpy(dtype=float) for u in inputs_fitted},
                 plan.scan_s,
                 model=model,  # type: ignore[arg-type]  # a name; fit validates it
                 pv=cv,
                 ranges=ranges,
                 segments=segments,
+                ignore=lead_in | ~np.isfinite(y),
             )
         except IdentificationError as exc:
             raise DataFileError(source, "", cv, str(exc)) from None
         if cv in controlled:
             result = _mark_controlled(result, controlled[cv], plan.required_modes[controlled[cv]])
         results.append(_with_tag_warnings(result, tag_warnings or {}))
-    reasons = {**(unusable or {}), "a bad or missing value": ~finite}
+    reasons = {**(unusable or {}), "an input's value bad or missing": ~finite}
     times = df["time"]
     run = {
         **run,
@@ -365,18 +373,21 @@ def fit_plan(
     return PlanFit(doc, tuple(results), df, tuple(outputs), tuple(inputs_fitted), tuple(segments))
 
 
+def _lead_in_scans(plan: Plan) -> int:
+    """Scans at a segment's start whose PVs still answer moves made before it: the
+    longest prior deadtime, half again (a prior is a guess), and a scan."""
+    theta = max((mv.prior.deadtime_s for mv in plan.mvs if mv.prior is not None), default=0.0)
+    return math.ceil(1.5 * theta / plan.scan_s) + 1
+
+
 def _with_tag_warnings(result: FitResult, warnings: dict[str, str]) -> FitResult:
-    """Each path with the warnings of its PV and its MV."""
-    return replace(
-        result,
-        paths=tuple(
-            replace(
-                p,
-                warnings=(*p.warnings, *(warnings[t] for t in (result.pv, p.mv) if t in warnings)),
-            )
-            for p in result.paths
-        ),
-    )
+    """Each path with the warnings of its PV and its MV, its grade then at most C."""
+    paths = []
+    for p in result.paths:
+        extra = tuple(warnings[t] for t in (result.pv, p.mv) if t in warnings)
+        grade = "C" if extra and p.grade in ("A", "B") else p.grade
+        paths.append(replace(p, warnings=(*p.warnings, *extra), grade=grade))
+    return replace(result, paths=tuple(paths))
 
 
 def _last_time(times: pd.Series, start: int, stop: int) -> str | None:
@@ -505,21 +516,23 @@ def fit_runs(
             )
     frames: list[pd.DataFrame] = []
     meta: dict[str, Any] = {}
+    between: list[bool] = []
     for rd in rds:
         if not rd.data.is_file():
             raise DataFileError(str(rd.data), "", None, "no recorded data in this run directory")
         if frames:  # a row of nothing between two runs: no segment spans them
             frames.append(pd.DataFrame({"time": [pd.NaT]}))
+            between.append(True)
         frames.append(Recorder.read(rd.data))
+        between += [False] * len(frames[-1])
         if (rd.path / "tags.json").is_file():
             meta = {**rd.read_json("tags.json"), **meta}
     df = pd.concat(frames, ignore_index=True)
     df["time"] = pd.to_datetime(df["time"], utc=True)
     run = {"id": "+".join(rd.path.name for rd in rds), "runs": [rd.path.name for rd in rds]}
     source = ", ".join(str(rd.data) for rd in rds)
-    fitted = fit_plan(
-        plan, df, meta, model, source=source, run=run, unusable=_by_hand(df, excluded)
-    )
+    unusable = {"between two runs": np.array(between), **_by_hand(df, excluded)}
+    fitted = fit_plan(plan, df, meta, model, source=source, run=run, unusable=unusable)
     out.mkdir(parents=True, exist_ok=True)
     write_fit(out, plan, fitted, f"{plan.name} — {len(rds)} runs merged")
     return fitted.doc

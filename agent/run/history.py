@@ -228,7 +228,11 @@ async def fit_history(
     if records.compressed and not allow_compressed:
         tag, why = next(iter(records.compressed.items()))
         raise DataFileError("history", tag, None, f"{why} (fit it anyway with --allow-compressed)")
-    unusable = {"excluded by hand": excluded_rows(records.frame["time"], excluded)}
+    frame = records.frame
+    for tag in records.compressed:
+        # A compressed archive is read as its straight lines between stored points.
+        frame[tag] = frame[tag].interpolate(limit_area="inside")
+    unusable = {"excluded by hand": excluded_rows(frame["time"], excluded)}
     unusable |= _mode_rows(plan, records.frame)
     run = {
         "id": f"history {start.isoformat()} .. {end.isoformat()}",
@@ -238,7 +242,8 @@ async def fit_history(
         "excluded": [{"start": e.start.isoformat(), "end": e.end.isoformat()} for e in excluded],
     }
     warnings = {
-        tag: f"compressed-history: {why} — fitted from it all the same (--allow-compressed)"
+        tag: f"compressed-history: {why} — fitted from it all the same (--allow-compressed), "
+        "read as straight lines between the points the archive kept"
         for tag, why in records.compressed.items()
     }
 

@@ -72,6 +72,17 @@ class TagArchive:
         for pt, pv in self._compressor.offer(t, value):
             self._append(pt, pv, True)
 
+    def note_change(self, t: float, value: float, good: bool) -> None:
+        """A value changed at ``t`` between scans (a client's write): with compression
+        off, archived at ``t`` — replacing the scan archived at that very instant, which
+        showed the value before the change. A compressing archive goes on as it does."""
+        if self.spec.compressing:
+            return
+        if self.times and self.times[-1] == t:
+            self.values[-1], self.good[-1] = (value if good else float("nan")), good
+        elif not self.times or t > self.times[-1]:
+            self._append(t, value if good else float("nan"), good)
+
     def set_spec(self, spec: CompressionSpec) -> None:
         """Change the compression settings; applies to scans from now on."""
         for pt, pv in self._compressor.reset(spec):
@@ -97,6 +108,10 @@ class Historian:
 
     def __init__(self, specs: dict[str, CompressionSpec]) -> None:
         self.archives = {tag: TagArchive(spec) for tag, spec in specs.items()}
+
+    def note_change(self, tag: str, t: float, value: float, good: bool) -> None:
+        """A client changed ``tag`` at ``t``: see :meth:`TagArchive.note_change`."""
+        self.archives[tag].note_change(t, value, good)
 
     def record(self, t: float, snapshot: dict[str, tuple[float, bool]]) -> None:
         """Store one scan of every historised tag from ``{tag: (value, good)}``."""

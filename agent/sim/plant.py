@@ -431,6 +431,10 @@ class Plant:
     def write(self, name: str, value: float) -> WriteOutcome:
         """Write a tag as a client would, under the DCS mode rules.
 
+        The historian stores a written value stamped at the write's instant, as a DCS's
+        historian stores a value from the time it changed (its source timestamp): the
+        archive says the value in force from then, not from the next scan.
+
         Parameters
         ----------
         name
@@ -438,6 +442,12 @@ class Plant:
         value
             New value in the tag's units (a mode as its integer).
         """
+        outcome = self._write(name, value)
+        if outcome is WriteOutcome.OK and name in self.historian.archives:
+            self.historian.note_change(name, self.t_s, self.value(name), self.is_good(name))
+        return outcome
+
+    def _write(self, name: str, value: float) -> WriteOutcome:
         tag, _, param = name.rpartition(".")
         lp = self._loops.get(tag)
         info = self.tags.get(name)

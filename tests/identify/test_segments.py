@@ -99,3 +99,31 @@ def test_segments_out_of_order_overlapping_or_outside_are_refused(
     y, u = _record(6, 600, 50.0, 200.0, 0.05)
     with pytest.raises(IdentificationError, match="segment"):
         fit(y, {"OP": u}, TS, model="fopdt", segments=segments)
+
+
+def test_a_bad_pv_stretch_is_not_fitted_and_the_state_carries_across_it() -> None:
+    """Noise-free: the PV is bad (NaN) for 60 scans in the middle while the MV keeps
+    moving; ignored there, the fit is exact — one segment, no new initial state."""
+    y, u = _record(7, 900, 50.0, 200.0, 0.0)
+    bad = np.zeros(len(y), dtype=bool)
+    bad[400:460] = True
+    y[bad] = np.nan
+    result = fit(y, {"OP": u}, TS, model="fopdt", ignore=bad)
+    assert_recovered(result.paths[0].model, TRUE, tol=1e-5)
+    assert result.metrics.n_samples == len(y) - 60
+
+
+def test_a_record_that_starts_mid_transient_is_exact_once_its_lead_in_is_ignored() -> None:
+    """Moves made just before a record's start are still in the deadtime when it starts:
+    no initial state explains that, so the first deadtime of rows is ignored. Noise-free:
+    exact with it, and a misfit without it (what a history window cut at an arbitrary
+    instant does)."""
+    y, u = _record(8, 1000, 50.0, 200.0, 0.0)
+    move = int(np.flatnonzero(np.diff(u))[5]) + 1
+    y, u = y[move + 2 :], u[move + 2 :]  # a move 2 scans before the record starts
+    lead_in = np.zeros(len(y), dtype=bool)
+    lead_in[: int(np.ceil(TRUE.deadtime_s / TS)) + 1] = True
+    exact = fit(y, {"OP": u}, TS, model="fopdt", ignore=lead_in)
+    assert_recovered(exact.paths[0].model, TRUE, tol=1e-5)
+    off = fit(y, {"OP": u}, TS, model="fopdt")
+    assert off.metrics.noise_sd > 1e-3
