@@ -236,7 +236,7 @@ def test_the_demo_runs_both_tests_and_writes_their_run_directories(
     # stepagent fit RUN_DIR re-fits a finished run
     assert main(["fit", str(runs[0]), "--model", "fopdt", "--json"]) == 0
     refit = json.loads(capsys.readouterr().out)
-    assert refit["schema"] == "stepagent.models/1"
+    assert refit["schema"] == "stepagent.models/2"
     assert {m["type"] for m in refit["models"]} == {"fopdt"}
 
 

@@ -1,13 +1,17 @@
 """``models.json``: the fitted models of a run, schema-versioned for MPC and tuning tools.
 
-Layout (``stepagent.models/1``)::
+Layout (``stepagent.models/2``)::
 
-    {"schema": "stepagent.models/1",
+    {"schema": "stepagent.models/2",
      "run": {"id": ..., "plan": ..., "scan_s": ..., "start": ..., "end": ..., "state": ...},
      "models": [{"pv": ..., "mv": ..., "type": "fopdt" | "integrating" | "sopdt",
                  "gain": ..., "gain_fraction": ..., "deadtime_s": ..., "lag_s": ...,
-                 "ci95": {"gain": [lo, hi], ...}, "grade": "A".."D" | "-", "warnings": [...],
+                 "ci95": {"gain": [lo, hi], ...}, "grade": "A".."D" | "-",
+                 "warnings": [{"code": ..., "message": ..., "numbers": {...}}, ...],
                  ...}]}
+
+Version 2 (this): each warning is an object — its ``code`` to act on, its ``message`` to
+read and the ``numbers`` it quotes; version 1 had ``"code: message"`` strings.
 
 A run's models also carry ``units``, ``settling_time_s``, ``coefficients``,
 ``conditions`` and ``operating_point`` (added by :func:`agent.run.fitting.fit_run`, which
@@ -27,7 +31,7 @@ from agent.identify import FitResult
 
 __all__ = ["SCHEMA", "models_document"]
 
-SCHEMA = "stepagent.models/1"
+SCHEMA = "stepagent.models/2"
 
 
 def models_document(run: Mapping[str, Any], results: Sequence[FitResult]) -> dict[str, Any]:

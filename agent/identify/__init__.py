@@ -15,12 +15,13 @@ Public surface::
 from agent.errors import IdentificationError
 from agent.identify.estimate import FitOptions, fit
 from agent.identify.models import ModelType, ProcessModel, StepResponse
-from agent.identify.results import FitMetrics, FitResult, PathResult, StructureChoice
+from agent.identify.results import FitMetrics, FitResult, FitWarning, PathResult, StructureChoice
 
 __all__ = [
     "FitMetrics",
     "FitOptions",
     "FitResult",
+    "FitWarning",
     "IdentificationError",
     "ModelType",
     "PathResult",

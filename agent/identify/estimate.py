@@ -38,7 +38,7 @@ from agent.errors import IdentificationError
 from agent.identify.band import dynamics_width
 from agent.identify.models import ModelType, ProcessModel
 from agent.identify.quality import grade, hac_covariance, metrics, residual_acf
-from agent.identify.results import FitResult, PathResult, StructureChoice
+from agent.identify.results import FitResult, FitWarning, PathResult, StructureChoice
 from agent.identify.structures import Structure, structure
 
 __all__ = ["FitOptions", "IdentificationError", "fit"]
@@ -1053,6 +1053,9 @@ def _segments(segments: Sequence[tuple[int, int]] | None, n: int) -> list[tuple[
     return spans
 
 
+#: Warnings that cap a grade at C: the intervals do not hold what they are about.
+_CAPPING = frozenset({"deadtime-ambiguity", "short-data"})
+
 #: BIC lead of another structure over a forced one that counts as decisive (Kass and
 #: Raftery 1995: above 10, "very strong").
 STRUCTURE_BIC_DECISIVE = 10.0
@@ -1079,15 +1082,22 @@ def _structure_checked(result: FitResult, choice: StructureChoice) -> FitResult:
     comparable = "integrating" not in (forced, best)
     if comparable:
         ci["gain"] = (min(lo, other.gain), max(hi, other.gain))
-    capped = any(w.startswith(("deadtime-ambiguity", "short-data")) for w in path.warnings)
+    capped = any(w.code in _CAPPING for w in path.warnings)
     dyn = dynamics_width(path.model, path.parameters, np.asarray(path.covariance))
     letter = grade(path.model.gain, ci["gain"], dyn, capped)
-    warning = (
-        f"structure-error: {best} fits the record decisively better than the {forced} "
-        f"asked for (BIC {choice.bic[best]:.1f} against {choice.bic[forced]:.1f}); its gain "
-        f"is {other.gain:.4g} against {path.model.gain:.4g}"
+    warning = FitWarning(
+        "structure-error",
+        f"{best} fits the record decisively better than the {forced} asked for (BIC "
+        f"{choice.bic[best]:.1f} against {choice.bic[forced]:.1f}); its gain is "
+        f"{other.gain:.4g} against {path.model.gain:.4g}"
         + (", so the gain interval is widened to hold it" if comparable else "")
-        + " and the grade is at most B"
+        + " and the grade is at most B",
+        {
+            "bic_better": choice.bic[best],
+            "bic_forced": choice.bic[forced],
+            "gain_better": other.gain,
+            "gain_forced": path.model.gain,
+        },
     )
     checked = replace(
         path,
@@ -1259,7 +1269,7 @@ def _report(
                 ci[p] = (min(ci[p][0], a), max(ci[p][1], b))
             if prof_k.open_ended:
                 warnings.append(_undetermined(name, pm, prof_k, tau_max))
-        capped = any(w.startswith(("deadtime-ambiguity", "short-data")) for w in warnings)
+        capped = any(w.code in _CAPPING for w in warnings)
         own = idx_nat + [idx_k] + ([idx_k + 1] if s.kind == "sopdt" else [])
         own_names = (*s.names, "gain") + (("gain_x_lead",) if s.kind == "sopdt" else ())
         own_cov = cov[np.ix_(own, own)]
@@ -1307,8 +1317,8 @@ def _path_warnings(
     noise: float,
     opts: FitOptions,
     name: str,
-) -> tuple[list[str], ProcessModel | None]:
-    out: list[str] = []
+) -> tuple[list[FitWarning], ProcessModel | None]:
+    out: list[FitWarning] = []
     ts = prob.ts
     du = prob.dus[i]
     after = 0.0  # the longest response after a first move, over the segments
@@ -1320,19 +1330,30 @@ def _path_warnings(
     needed = pm.deadtime_s + 4.0 * taus
     if after < needed:
         out.append(
-            f"short-data: {name} moved {after / 60:.1f} min before the record ends, less "
-            f"than deadtime + 4 lags = {needed / 60:.1f} min of response"
+            FitWarning(
+                "short-data",
+                f"{name} moved {after / 60:.1f} min before the record ends, less than "
+                f"deadtime + 4 lags = {needed / 60:.1f} min of response",
+                {"response_s": after, "needed_s": needed},
+            )
         )
     amplitude = float(np.ptp(response))
     if noise > 0 and amplitude < 5.0 * noise:
         out.append(
-            f"small-moves: {name} moved the PV by {amplitude:.3g}, {amplitude / noise:.1f} "
-            f"times the noise (sd {noise:.3g}); King asks for at least five"
+            FitWarning(
+                "small-moves",
+                f"{name} moved the PV by {amplitude:.3g}, {amplitude / noise:.1f} times the "
+                f"noise (sd {noise:.3g}); King asks for at least five",
+                {"pv_movement": amplitude, "noise_sd": noise},
+            )
         )
     if name.upper().endswith(".SP"):
         out.append(
-            f"mv-is-sp: {name} looks like a set-point; the model must be PV against the "
-            "controller output (OP), never against SP"
+            FitWarning(
+                "mv-is-sp",
+                f"{name} looks like a set-point; the model must be PV against the "
+                "controller output (OP), never against SP",
+            )
         )
     alternative = None
     if scan is not None:
@@ -1352,32 +1373,46 @@ def _path_warnings(
             alt_nats = scan.nats[best_alt[1]]
             beta, _, slices = prob.solve(alt_nats)
             alternative = s.model(alt_nats[i], beta[slices[i]])
+            ratio = best_alt[0] / scan.reference
             out.append(
-                f"deadtime-ambiguity: gain {alternative.gain:.3g}, deadtime "
-                f"{alternative.deadtime_s / 60:.1f} min, lag {alternative.lag_s / 60:.1f} min fits "
-                f"almost as well (residual {best_alt[0] / scan.reference:.3f} times the best) "
-                "as gain "
-                f"{pm.gain:.3g}, deadtime {pm.deadtime_s / 60:.1f} min; move the MV less "
-                "regularly (King Fig. 2.12)"
+                FitWarning(
+                    "deadtime-ambiguity",
+                    f"gain {alternative.gain:.3g}, deadtime {alternative.deadtime_s / 60:.1f} "
+                    f"min, lag {alternative.lag_s / 60:.1f} min fits almost as well (residual "
+                    f"{ratio:.3f} times the best) as gain {pm.gain:.3g}, deadtime "
+                    f"{pm.deadtime_s / 60:.1f} min; move the MV less regularly (King Fig. 2.12)",
+                    {
+                        "gain": alternative.gain,
+                        "deadtime_s": alternative.deadtime_s,
+                        "lag_s": alternative.lag_s,
+                        "residual_ratio": ratio,
+                    },
+                )
             )
     return out, alternative
 
 
-def _undetermined(name: str, pm: ProcessModel, prof: _GainProfile, tau_max: float) -> str:
+def _undetermined(name: str, pm: ProcessModel, prof: _GainProfile, tau_max: float) -> FitWarning:
     """The warning of a steady-state gain the record cannot determine."""
-    return (
-        f"gain-undetermined: a lag of {tau_max / 3600:.3g} h (the longest searched) with a "
-        f"gain of {prof.gain_at_longest:.3g} fits {name}'s record as well as the "
+    return FitWarning(
+        "gain-undetermined",
+        f"a lag of {tau_max / 3600:.3g} h (the longest searched) with a gain of "
+        f"{prof.gain_at_longest:.3g} fits {name}'s record as well as the "
         f"{pm.lag_s / 60:.3g} min and {pm.gain:.3g} fitted, and slower lags with larger "
         "gains would too: the record holds the start of a slower response, not its steady "
         f"state. It does determine the initial slope, {prof.slope * 60:.3g} PV units per "
         "min per MV unit (an integrating model). An open-loop step held until "
-        "the PV settles, or a longer hold of the steps, would determine the gain"
+        "the PV settles, or a longer hold of the steps, would determine the gain",
+        {
+            "longest_lag_s": tau_max,
+            "gain_at_longest_lag": prof.gain_at_longest,
+            "initial_slope_per_s": prof.slope,
+        },
     )
 
 
-def _global_warnings(prob: _Separable, names: list[str], white_p: float) -> list[str]:
-    out: list[str] = []
+def _global_warnings(prob: _Separable, names: list[str], white_p: float) -> list[FitWarning]:
+    out: list[FitWarning] = []
     for a in range(len(names)):
         for b in range(a + 1, len(names)):
             da, db = prob.moves(a), prob.moves(b)
@@ -1386,13 +1421,21 @@ def _global_warnings(prob: _Separable, names: list[str], white_p: float) -> list
                 level = float(np.corrcoef(prob.dus[a], prob.dus[b])[0, 1])
                 if abs(r) > 0.5 or abs(level) > 0.8:
                     out.append(
-                        f"correlated-mvs: {names[a]} and {names[b]} moved together "
-                        f"(correlation of moves {r:.2f}, of values {level:.2f}); their "
-                        "gains cannot be told apart well"
+                        FitWarning(
+                            "correlated-mvs",
+                            f"{names[a]} and {names[b]} moved together (correlation of "
+                            f"moves {r:.2f}, of values {level:.2f}); their gains cannot be "
+                            "told apart well",
+                            {"move_correlation": r, "value_correlation": level},
+                        )
                     )
     if white_p < 0.01:
         out.append(
-            "coloured-residuals: the residuals are autocorrelated (unmeasured disturbance "
-            "or model error); the intervals are corrected for it"
+            FitWarning(
+                "coloured-residuals",
+                "the residuals are autocorrelated (unmeasured disturbance or model error); "
+                "the intervals are corrected for it",
+                {"residual_white_p": white_p},
+            )
         )
     return out

@@ -12,7 +12,7 @@ import numpy.typing as npt
 
 from agent.identify.models import ModelType, ProcessModel
 
-__all__ = ["FitMetrics", "FitResult", "PathResult", "StructureChoice"]
+__all__ = ["FitMetrics", "FitResult", "FitWarning", "PathResult", "StructureChoice"]
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -27,6 +27,40 @@ def _params(model: ProcessModel) -> dict[str, float]:
     if model.type == "sopdt":
         out |= {"lag2_s": model.lag2_s, "lead_s": model.lead_s}
     return out
+
+
+@dataclass(frozen=True)
+class FitWarning:
+    """A cause for caution about a model: a code to act on, a sentence to read, and the
+    numbers behind the sentence.
+
+    Attributes
+    ----------
+    code
+        ``short-data``, ``small-moves``, ``mv-is-sp``, ``deadtime-ambiguity``,
+        ``gain-undetermined``, ``structure-error``, ``correlated-mvs``,
+        ``coloured-residuals``, ``no-confidence``, ``controlled-pv``,
+        ``compressed-history``.
+    message
+        What it means and what to do, for the engineer.
+    numbers
+        The figures the message quotes, by name (units in the name: ``_s``, ``_min``).
+    """
+
+    code: str
+    message: str
+    numbers: Mapping[str, float] = field(default_factory=dict)
+
+    def __str__(self) -> str:
+        return f"{self.code}: {self.message}"
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain data for JSON (a number that is not finite is ``null``)."""
+        return {
+            "code": self.code,
+            "message": self.message,
+            "numbers": {k: _finite(float(v)) for k, v in self.numbers.items()},
+        }
 
 
 @dataclass(frozen=True)
@@ -106,7 +140,7 @@ class PathResult:
     grade
         A, B, C or D (see :func:`agent.identify.quality.grade`).
     warnings
-        Causes for caution, each a sentence starting with its code.
+        Causes for caution.
     alternative
         A near-equal model with another deadtime (King Fig. 2.12), when one exists.
     gain_fraction
@@ -127,7 +161,7 @@ class PathResult:
     ci95: Mapping[str, tuple[float, float]]
     deadtime_profile_ci95: tuple[float, float] | None
     grade: str
-    warnings: tuple[str, ...] = ()
+    warnings: tuple[FitWarning, ...] = ()
     alternative: ProcessModel | None = None
     gain_fraction: float | None = None
     parameters: tuple[str, ...] = ()
@@ -177,7 +211,7 @@ class FitResult:
     metrics: FitMetrics
     parameter_names: tuple[str, ...] = ()
     correlation: tuple[tuple[float, ...], ...] = ()
-    warnings: tuple[str, ...] = ()
+    warnings: tuple[FitWarning, ...] = ()
     choice: StructureChoice | None = None
     u0: tuple[float, ...] = field(default=())
     segments: tuple[tuple[int, int], ...] = ()
@@ -243,7 +277,7 @@ class FitResult:
                         list(p.deadtime_profile_ci95) if p.deadtime_profile_ci95 else None
                     ),
                     "grade": p.grade,
-                    "warnings": list(p.warnings) + list(self.warnings),
+                    "warnings": [w.to_dict() for w in (*p.warnings, *self.warnings)],
                     "alternative": p.alternative.to_dict() if p.alternative else None,
                     "method": self.method,
                     "fit": {

@@ -27,7 +27,7 @@ import numpy.typing as npt
 from agent.errors import IdentificationError
 from agent.identify.models import ProcessModel
 from agent.identify.quality import metrics
-from agent.identify.results import FitResult, PathResult
+from agent.identify.results import FitResult, FitWarning, PathResult
 
 __all__ = ["METHODS", "TextbookMethod", "textbook"]
 
@@ -137,7 +137,7 @@ def textbook(
         ci95={},
         deadtime_profile_ci95=None,
         grade="D",
-        warnings=(f"no-confidence: the {method} method gives no confidence figures",),
+        warnings=(FitWarning("no-confidence", f"the {method} method gives no confidence figures"),),
     )
     return FitResult(
         pv=pv,

@@ -24,7 +24,7 @@ import pandas as pd
 
 from agent.errors import DataFileError
 from agent.export import models_document, summary_text, write_report, write_step_responses
-from agent.identify import FitResult, IdentificationError, PathResult, fit
+from agent.identify import FitResult, FitWarning, IdentificationError, PathResult, fit
 from agent.identify.models import ModelType
 from agent.identify.report import describe_response
 from agent.plan import Plan
@@ -138,10 +138,14 @@ def _mark_controlled(result: FitResult, loop: str, mode: str) -> FitResult:
                 grade="-",
                 warnings=(
                     *p.warnings,
-                    f"controlled-pv: {loop} is in {mode}: its controller holds {result.pv} at "
-                    f"SP, so its steady-state gain is 0 and this model only describes the "
-                    f"transient; the model of {loop} an MPC needs is {loop}.OP against "
-                    f"{p.mv} (fitted beside it)",
+                    FitWarning(
+                        "controlled-pv",
+                        f"{loop} is in {mode}: its controller holds {result.pv} at SP, so "
+                        "its steady-state gain is 0 and this model only describes the "
+                        f"transient; the model of {loop} an MPC needs is {loop}.OP against "
+                        f"{p.mv} (fitted beside it)",
+                        {"expected_gain": 0.0},
+                    ),
                 ),
             )
             for p in result.paths
@@ -242,7 +246,7 @@ def fit_plan(
     source: str,
     run: dict[str, Any],
     unusable: dict[str, npt.NDArray[np.bool_]] | None = None,
-    tag_warnings: dict[str, str] | None = None,
+    tag_warnings: dict[str, FitWarning] | None = None,
 ) -> PlanFit:
     """Fit a plan's CVs against its moved MVs (and DVs) from records on the scan grid.
 
@@ -380,7 +384,7 @@ def _lead_in_scans(plan: Plan) -> int:
     return math.ceil(1.5 * theta / plan.scan_s) + 1
 
 
-def _with_tag_warnings(result: FitResult, warnings: dict[str, str]) -> FitResult:
+def _with_tag_warnings(result: FitResult, warnings: dict[str, FitWarning]) -> FitResult:
     """Each path with the warnings of its PV and its MV, its grade then at most C."""
     paths = []
     for p in result.paths:

@@ -28,6 +28,7 @@ from agent.checks.compression import compression_from_data, compression_from_pro
 from agent.checks.result import Status
 from agent.dcs.client import DcsClient
 from agent.errors import DataFileError
+from agent.identify import FitWarning
 from agent.identify.models import ModelType
 from agent.logs import get_logger
 from agent.plan import Plan
@@ -242,8 +243,11 @@ async def fit_history(
         "excluded": [{"start": e.start.isoformat(), "end": e.end.isoformat()} for e in excluded],
     }
     warnings = {
-        tag: f"compressed-history: {why} — fitted from it all the same (--allow-compressed), "
-        "read as straight lines between the points the archive kept"
+        tag: FitWarning(
+            "compressed-history",
+            f"{why} — fitted from it all the same (--allow-compressed), read as straight "
+            "lines between the points the archive kept",
+        )
         for tag, why in records.compressed.items()
     }
 

@@ -29,7 +29,7 @@ def test_models_document_carries_the_schema_and_every_path() -> None:
     """One entry per path with the fields MPC tools read."""
     _true, result = _fit()
     doc = models_document({"id": "r1", "plan": "p"}, [result])
-    assert doc["schema"] == SCHEMA == "stepagent.models/1"
+    assert doc["schema"] == SCHEMA == "stepagent.models/2"
     assert doc["run"] == {"id": "r1", "plan": "p"}
     (m,) = doc["models"]
     for key in ("pv", "mv", "type", "gain", "gain_fraction", "deadtime_s", "lag_s", "ci95"):

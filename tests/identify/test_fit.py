@@ -11,7 +11,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from agent import errors
-from agent.identify import FitOptions, IdentificationError, ProcessModel, fit
+from agent.identify import FitOptions, FitWarning, IdentificationError, ProcessModel, fit
 
 from .signals import closed_loop_pi, prbs, steps
 
@@ -86,7 +86,7 @@ def test_closed_loop_data_recover_pv_against_op() -> None:
     assert_recovered(result.paths[0].model, true)
     vs_sp = fit(350.0 + pv, {"TIC-101.SP": 350.0 + sp}, TS, model="fopdt")
     assert abs(vs_sp.paths[0].model.gain - 2.0) > 0.5  # the closed loop's gain is ~1
-    assert any(w.startswith("mv-is-sp") for w in vs_sp.paths[0].warnings)
+    assert any(w.code == "mv-is-sp" for w in vs_sp.paths[0].warnings)
 
 
 def test_miso_two_mvs_moved_by_independent_signals() -> None:
@@ -100,7 +100,7 @@ def test_miso_two_mvs_moved_by_independent_signals() -> None:
     result = fit(y, {"FIC-101.SP": 50.0 + u1, "FI-102.PV": 120.0 + u2}, TS, model="fopdt")
     assert_recovered(result.paths[0].model, a, tol=1e-5)
     assert_recovered(result.paths[1].model, b, tol=1e-5)
-    assert not any(w.startswith("correlated-mvs") for w in result.warnings)
+    assert not any(w.code == "correlated-mvs" for w in result.warnings)
 
 
 def test_miso_mixed_structures() -> None:
@@ -168,7 +168,7 @@ def test_king_deadtime_ambiguity_is_flagged() -> None:
     result = fit(y, {"mv": u}, ts, model="fopdt", options=opts)
     path = result.paths[0]
     best, alt = path.model, path.alternative
-    assert any(w.startswith("deadtime-ambiguity") for w in path.warnings)
+    assert any(w.code == "deadtime-ambiguity" for w in path.warnings)
     assert alt is not None
     pair = sorted([(best.gain, best.deadtime_s), (alt.gain, alt.deadtime_s)], key=lambda p: p[1])
     assert pair[0][0] == pytest.approx(1.0, rel=0.05)
@@ -188,7 +188,7 @@ def test_a_record_with_its_first_move_resolves_the_ambiguity() -> None:
     path = result.paths[0]
     assert path.model.gain == pytest.approx(1.0, rel=0.05)
     assert path.model.deadtime_s == pytest.approx(180.0, abs=30.0)
-    assert not any(w.startswith("deadtime-ambiguity") for w in path.warnings)
+    assert not any(w.code == "deadtime-ambiguity" for w in path.warnings)
 
 
 def test_irregular_steps_have_no_ambiguity() -> None:
@@ -198,7 +198,7 @@ def test_irregular_steps_have_no_ambiguity() -> None:
     rng = np.random.default_rng(7)
     y = true.simulate(u, 60.0) + rng.normal(0.0, 0.1, 600)
     result = fit(y, {"mv": u}, 60.0, model="fopdt", options=FitOptions(theta_max_s=3000.0))
-    assert not any(w.startswith("deadtime-ambiguity") for w in result.paths[0].warnings)
+    assert not any(w.code == "deadtime-ambiguity" for w in result.paths[0].warnings)
 
 
 def test_intervals_cover_the_truth_at_the_stated_rate() -> None:
@@ -254,16 +254,23 @@ def test_warnings_name_their_causes() -> None:
     u = steps(120, 20, 1.0)
     rng = np.random.default_rng(2)
     short = fit(true.simulate(u, TS) + rng.normal(0, 0.01, 120), {"mv": u}, TS, model="fopdt")
-    assert any(w.startswith("short-data") for w in short.paths[0].warnings)
+    assert any(w.code == "short-data" for w in short.paths[0].warnings)
     u = prbs(800, 10, 0.2)
     small = fit(true.simulate(u, TS) + rng.normal(0, 0.2, 800), {"mv": u}, TS, model="fopdt")
-    assert any(w.startswith("small-moves") for w in small.paths[0].warnings)
+    assert any(w.code == "small-moves" for w in small.paths[0].warnings)
     assert small.paths[0].grade in "CD"
     u1 = prbs(800, 10, 1.0)
     u2 = 0.9 * u1 + 0.1 * prbs(800, 7, 1.0)
     y = true.simulate(u1, TS) + true.simulate(u2, TS) + rng.normal(0, 0.01, 800)
     together = fit(y, {"a": u1, "b": u2}, TS, model="fopdt")
-    assert any(w.startswith("correlated-mvs") for w in together.warnings)
+    assert any(w.code == "correlated-mvs" for w in together.warnings)
+    # Each is an object: the code, the sentence, and the numbers the sentence quotes.
+    (data,) = [w for w in short.paths[0].warnings if w.code == "short-data"]
+    assert data.numbers["response_s"] < data.numbers["needed_s"]
+    assert str(data) == f"short-data: {data.message}"
+    entry = short.to_dict()["models"][0]["warnings"][0]
+    assert set(entry) == {"code", "message", "numbers"}
+    assert FitWarning("x", "y", {"open": math.inf}).to_dict()["numbers"] == {"open": None}
 
 
 @pytest.mark.parametrize(
@@ -373,7 +380,7 @@ def test_a_record_shorter_than_the_process_leaves_the_gain_open() -> None:
     assert hi >= true.gain
     assert path.ci95["lag_s"][1] == math.inf
     assert path.grade == "D"
-    assert any(w.startswith("gain-undetermined") for w in path.warnings)
+    assert any(w.code == "gain-undetermined" for w in path.warnings)
 
     u = steps(600, 10, 2.0)  # one step held 100 h at a 10 min scan: the steady state seen
     y = true.simulate(u, 600.0) + np.random.default_rng(8).normal(0.0, 0.5, u.size)
@@ -381,7 +388,7 @@ def test_a_record_shorter_than_the_process_leaves_the_gain_open() -> None:
     lo, hi = settled.ci95["gain"]
     assert math.isfinite(lo)
     assert lo <= true.gain <= hi
-    assert not any(w.startswith("gain-undetermined") for w in settled.warnings)
+    assert not any(w.code == "gain-undetermined" for w in settled.warnings)
 
 
 def test_a_forced_structure_the_record_refutes_carries_the_structure_error() -> None:
@@ -393,13 +400,14 @@ def test_a_forced_structure_the_record_refutes_carries_the_structure_error() -> 
     u = prbs(1500, 8, 1.0)
     y = true.simulate(u, TS) + np.random.default_rng(11).normal(0.0, 0.02, u.size)
     path = fit(y, {"mv": u}, TS, model="fopdt").paths[0]
-    (why,) = [w for w in path.warnings if w.startswith("structure-error")]
-    assert "sopdt fits the record decisively better" in why
+    (why,) = [w for w in path.warnings if w.code == "structure-error"]
+    assert "sopdt fits the record decisively better" in why.message
     lo, hi = path.ci95["gain"]
     assert lo <= 2.0 <= hi  # the truth, which the FOPDT's own interval missed
+    assert lo <= why.numbers["gain_better"] <= hi  # the numbers the message quotes
     assert path.grade in "BCD"
 
     plain = ProcessModel("fopdt", 2.0, 30.0, 120.0)
     y = plain.simulate(u, TS) + np.random.default_rng(12).normal(0.0, 0.02, u.size)
     path = fit(y, {"mv": u}, TS, model="fopdt").paths[0]
-    assert not any(w.startswith("structure-error") for w in path.warnings)
+    assert not any(w.code == "structure-error" for w in path.warnings)

@@ -27,7 +27,7 @@ def test_textbook_methods_read_a_clean_fopdt_step(method: str) -> None:
     assert m.lag_s == pytest.approx(60.0, rel=tol)
     assert m.deadtime_s == pytest.approx(47.3, rel=tol)
     assert result.paths[0].grade == "D"
-    assert result.paths[0].warnings[0].startswith("no-confidence")
+    assert result.paths[0].warnings[0].code == "no-confidence"
     assert result.metrics.fit_percent > 90.0
 
 

@@ -52,7 +52,10 @@ async def test_the_op_of_a_loop_in_auto_is_fitted_and_its_pv_not_graded(tmp_path
     pv = _model(doc, "AIC-103.PV")
     assert pv["expected_gain"] == 0.0
     assert pv["grade"] == "-"
-    assert any(w.startswith("controlled-pv: AIC-103 is in AUTO") for w in pv["warnings"])
+    assert any(
+        w["code"] == "controlled-pv" and w["message"].startswith("AIC-103 is in AUTO")
+        for w in pv["warnings"]
+    )
     # summary.txt says what models.json says (it printed a grade D for this model).
     summary = (out.run_dir.path / "summary.txt").read_text()
     block = _block(summary, "AIC-103.PV against TIC-101.OP")

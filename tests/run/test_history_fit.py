@@ -134,7 +134,10 @@ async def test_compressed_history_is_refused_or_fitted_with_a_warning(tmp_path: 
     m = model_of(doc)
     warnings = m["warnings"]
     assert isinstance(warnings, list)
-    assert any(w.startswith("compressed-history: TIC-601.PV") for w in warnings)
+    assert any(
+        w["code"] == "compressed-history" and w["message"].startswith("TIC-601.PV")
+        for w in warnings
+    )
     assert m["grade"] in ("C", "D")  # the distortion is not in its intervals
     assert "compressed-history" in (tmp_path / "fit" / "summary.txt").read_text()
 

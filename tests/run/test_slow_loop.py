@@ -42,8 +42,8 @@ async def test_a_six_hour_test_of_a_sixteen_hour_loop_leaves_its_gain_open(
     assert hi >= TRUE_GAIN  # the truth inside
     assert m["ci95"]["lag_s"][1] is None  # and the lag open above
     assert m["grade"] == "D", m
-    (why,) = [w for w in m["warnings"] if w.startswith("gain-undetermined")]
-    assert "open-loop step held until the PV settles" in why
+    (why,) = [w for w in m["warnings"] if w["code"] == "gain-undetermined"]
+    assert "open-loop step held until the PV settles" in why["message"]
     # What the record does determine: the initial slope K/τ, to within a factor 2.
-    slope = float(why.split("initial slope, ")[1].split(" ")[0]) / 60.0
+    slope = why["numbers"]["initial_slope_per_s"]
     assert 0.5 < slope / (TRUE_GAIN / TRUE_LAG_S) < 2.0, slope

@@ -49,7 +49,7 @@ async def test_the_whole_job_over_http(tmp_path: Path, db_url: str) -> None:
         assert run["state"] == "DONE"
         assert [x["status"] for x in run["returns"]] == ["returned"]
         models = (await api.http.get(f"/api/v1/runs/{run_id}/files/models.json", headers=op)).json()
-        assert models["schema"] == "stepagent.models/1"
+        assert models["schema"] == "stepagent.models/2"
         catalog = (
             await api.http.get(
                 "/api/v1/models", params={"pv": "TIC-101.PV", "mv": "TIC-101.OP"}, headers=op

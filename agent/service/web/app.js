@@ -31,6 +31,8 @@ function num(v, digits = 4) {
 }
 
 function minutes(s) { return s == null ? "–" : `${(s / 60).toFixed(1)} min`; }
+// A model's warning: {code, message, numbers}; a catalog of older runs holds "code: text".
+function warningText(w) { return typeof w === "string" ? w : `${w.code}: ${w.message}`; }
 
 function say(message) {
   const el = $("#error");
@@ -296,7 +298,7 @@ async function results(run, box) {
       h("td", {}, m.type),
       h("td", { class: "num" }, `${num(m.gain)} [${num(m.ci95?.gain?.[0])}, ${num(m.ci95?.gain?.[1])}]`),
       h("td", { class: "num" }, num(m.deadtime_s)), h("td", { class: "num" }, num(m.lag_s)),
-      h("td", {}, m.grade || ""), h("td", {}, (m.warnings || []).join("; ")))))));
+      h("td", {}, m.grade || ""), h("td", {}, (m.warnings || []).map(warningText).join("; ")))))));
   try {
     box.append(h("img", { class: "report", alt: "the report: data, model, residuals and step responses",
       src: await blobUrl(`/runs/${run.id}/files/report.png`) }));
