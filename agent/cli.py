@@ -295,9 +295,9 @@ def _plot_designs(designs: list[Any], scan_s: float, path: Path) -> None:
 def _run_fit(args: argparse.Namespace) -> None:
     import json
 
-    from agent.datafile import read_records
+    from agent.datafile import fit_records, read_records
     from agent.errors import DataFileError
-    from agent.identify import IdentificationError, fit
+    from agent.identify import IdentificationError
     from agent.identify.report import summary
     from agent.records import parse_excluded
 
@@ -335,7 +335,7 @@ def _run_fit(args: argparse.Namespace) -> None:
         raise DataFileError(str(data), "--pv/--mv", None, "a data file needs --pv and --mv")
     records = read_records(data, args.pv, args.mv, args.time_col, args.ts)
     try:
-        result = fit(records.pv, records.mvs, records.ts, model=args.model, pv=args.pv)
+        result = fit_records(records, args.model, args.pv)
     except IdentificationError as exc:
         raise DataFileError(str(data), "", args.pv, str(exc)) from None
     if args.json:

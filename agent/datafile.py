@@ -7,6 +7,7 @@ column and the reason.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -16,8 +17,10 @@ import numpy.typing as npt
 import pandas as pd
 
 from agent.errors import DataFileError
+from agent.identify import FitResult, IdentificationError, fit
+from agent.records import FitRows, fit_rows
 
-__all__ = ["MAX_CSV_BYTES", "Records", "read_records", "read_table"]
+__all__ = ["MAX_CSV_BYTES", "Records", "fit_records", "read_records", "read_table"]
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -44,6 +47,52 @@ class Records:
     pv: FloatArray
     mvs: dict[str, FloatArray]
     ts: float
+
+
+def fit_records(records: Records, model: str = "auto", pv: str = "pv") -> FitResult:
+    """Fit a data file's records as a run's are fitted (:func:`agent.records.fit_rows`):
+    each stretch where every MV is known is a segment, a missing PV is not fitted.
+
+    A file brings no prior deadtime, so when the record has more than one segment (an
+    MV missing somewhere), it is fitted twice: the second time without the first 1.5
+    fitted deadtimes of each segment, whose PV still answers moves made before it.
+
+    Parameters
+    ----------
+    records
+        From :func:`read_records` (NaN where a cell was missing).
+    model
+        ``auto`` or one structure for every path.
+    pv
+        The PV's name, for the result.
+
+    Raises
+    ------
+    IdentificationError
+        As :func:`agent.identify.fit`, or no stretch of known MVs long enough.
+    """
+    good = np.all(np.isfinite(np.column_stack(list(records.mvs.values()))), axis=1)
+    blocked = np.zeros(len(records.pv), dtype=bool)
+    rows = fit_rows(good, blocked, 0)
+    if not rows.segments:
+        raise IdentificationError("no stretch of 20 samples with every MV known")
+
+    def once(fr: FitRows) -> FitResult:
+        return fit(
+            records.pv,
+            records.mvs,
+            records.ts,
+            model=model,  # type: ignore[arg-type]  # a name; fit validates it
+            pv=pv,
+            segments=fr.segments,
+            ignore=fr.ignore(records.pv),
+        )
+
+    result = once(rows)
+    if len(rows.segments) > 1:
+        theta = max(p.model.deadtime_s for p in result.paths)
+        result = once(fit_rows(good, blocked, math.ceil(1.5 * theta / records.ts) + 1))
+    return result
 
 
 def _is_parquet(path: Path) -> bool:
@@ -88,16 +137,17 @@ def read_table(path: Path) -> pd.DataFrame:
 
 
 def _column(df: pd.DataFrame, name: str, source: str) -> FloatArray:
+    """A column as numbers: a missing cell (blank, ``n/a``, ``NaN``) is a gap (NaN), a
+    cell of other text is refused (a wrong column, or an export's error text)."""
     if name not in df.columns:
         shown = ", ".join(map(str, list(df.columns)[:12]))
         raise DataFileError(source, "column", name, f"no such column (columns: {shown})")
     values = pd.to_numeric(df[name], errors="coerce")
-    bad = int(values.isna().sum())
+    text = values.isna() & df[name].notna()
+    bad = int(text.sum())
     if bad:
-        first = int(np.nonzero(values.isna().to_numpy())[0][0])
-        raise DataFileError(
-            source, name, df[name].iloc[first], f"{bad} value(s) missing or not numeric"
-        )
+        first = int(np.nonzero(text.to_numpy())[0][0])
+        raise DataFileError(source, name, df[name].iloc[first], f"{bad} value(s) not numeric")
     out: FloatArray = values.to_numpy(dtype=float)
     return out
 

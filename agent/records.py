@@ -37,10 +37,12 @@ if TYPE_CHECKING:  # only its shape: records must not pull asyncua in
 
 __all__ = [
     "Excluded",
+    "FitRows",
     "Grid",
     "Series",
     "Unused",
     "excluded_rows",
+    "fit_rows",
     "good_segments",
     "parse_excluded",
     "series",
@@ -167,6 +169,52 @@ def good_segments(ok: BoolArray, min_samples: int = 20) -> list[tuple[int, int]]
     edges = np.flatnonzero(padded[1:] != padded[:-1])
     pairs = zip(edges[::2], edges[1::2], strict=True)
     return [(int(a), int(b)) for a, b in pairs if b - a >= min_samples]
+
+
+@dataclass(frozen=True)
+class FitRows:
+    """Which rows of a record a fit takes: its segments, and the PVs it does not weigh.
+
+    Attributes
+    ----------
+    segments
+        Rows ``[start, stop)`` where every input is good and nothing blocks them.
+    lead_in
+        Rows at each segment's start whose PV still answers moves made before it (the
+        fit does not weigh a PV there; the MVs drive the model).
+    """
+
+    segments: tuple[tuple[int, int], ...]
+    lead_in: BoolArray
+
+    def ignore(self, pv: FloatArray) -> BoolArray:
+        """The rows of ``pv`` the fit does not weigh: its lead-ins and its bad values."""
+        out: BoolArray = self.lead_in | ~np.isfinite(pv)
+        return out
+
+
+def fit_rows(
+    inputs_good: BoolArray, blocked: BoolArray, lead_in_rows: int, min_samples: int = 20
+) -> FitRows:
+    """The segments and lead-ins of a record, the same for a run, a data file and history.
+
+    Parameters
+    ----------
+    inputs_good
+        Each row has every input (MV, DV) good: a segment never spans a row without.
+    blocked
+        Rows not to fit at all (excluded by hand, a loop in another mode, between runs).
+    lead_in_rows
+        Rows at each segment's start whose PV is not weighed (about the deadtime: moves
+        made before the segment are still arriving).
+    min_samples
+        Shortest segment.
+    """
+    segments = good_segments(np.asarray(inputs_good, dtype=bool) & ~blocked, min_samples)
+    lead_in = np.zeros(len(blocked), dtype=bool)
+    for a, b in segments:
+        lead_in[a : min(b, a + lead_in_rows)] = True
+    return FitRows(tuple(segments), lead_in)
 
 
 @dataclass(frozen=True)

@@ -91,7 +91,7 @@ def test_bad_data_gets_one_line(
     df = frame(300)
     if write == "text":
         df["TIC-101.PV"] = df["TIC-101.PV"].astype(object)
-        df.loc[5, "TIC-101.PV"] = "n/a"
+        df.loc[5, "TIC-101.PV"] = "I/O Timeout"  # an export's error text, not a gap
     elif write == "gap":
         df = df.drop(index=range(100, 110))
     elif write == "flat":
@@ -215,3 +215,25 @@ def test_several_run_directories_need_out(
     (tmp_path / "b").mkdir()
     assert main(["fit", str(tmp_path / "a"), str(tmp_path / "b")]) == 2
     assert "--out" in capsys.readouterr().err
+
+
+def test_missing_cells_are_gaps_and_the_fit_goes_on_around_them(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """Blank and ``n/a`` PV cells are not fitted; an MV missing for a while splits the
+    record into two segments (the second's first deadtimes not fitted either): the true
+    model all the same."""
+    df = frame()
+    df["TIC-101.PV"] = df["TIC-101.PV"].astype(object)
+    df.loc[200:230, "TIC-101.PV"] = ""
+    df.loc[400, "TIC-101.PV"] = "n/a"
+    df["TIC-101.OP"] = df["TIC-101.OP"].astype(object)
+    df.loc[700:720, "TIC-101.OP"] = ""
+    path = tmp_path / "gappy.csv"
+    df.to_csv(path, index=False)
+    args = ["fit", str(path), "--mv", "TIC-101.OP", "--pv", "TIC-101.PV", "--time-col", "time"]
+    assert main([*args, "--model", "fopdt", "--json"]) == 0
+    (model,) = json.loads(capsys.readouterr().out)["models"]
+    assert model["gain"] == pytest.approx(TRUE.gain, rel=0.02)
+    assert model["deadtime_s"] == pytest.approx(TRUE.deadtime_s, abs=6.0)
+    assert model["fit"]["n_samples"] < len(df) - 21 - 32

@@ -28,7 +28,7 @@ from agent.identify import FitResult, FitWarning, IdentificationError, PathResul
 from agent.identify.models import ModelType
 from agent.identify.report import describe_response
 from agent.plan import Plan
-from agent.records import Excluded, excluded_rows, good_segments, unused_slices
+from agent.records import Excluded, excluded_rows, fit_rows, unused_slices
 from agent.run.recorder import Recorder
 from agent.run.rundir import RunDir, write_json_file
 from agent.run.runstate import RunState
@@ -304,12 +304,10 @@ def fit_plan(
     # MVs go on driving its model), and a segment's first scans, whose PV still answers
     # moves made before it, are not fitted either.
     finite = np.all(np.isfinite(df[inputs_fitted].to_numpy(dtype=float)), axis=1)
-    segments = good_segments(finite & ~blocked, MIN_SEGMENT_SCANS)
+    rows = fit_rows(finite, blocked, _lead_in_scans(plan), MIN_SEGMENT_SCANS)
+    segments = list(rows.segments)
     if not segments:
         raise DataFileError(source, "", 0, "too few good consecutive samples to fit")
-    lead_in = np.zeros(len(df), dtype=bool)
-    for a, b in segments:
-        lead_in[a : min(b, a + _lead_in_scans(plan))] = True
     used = np.zeros(len(df), dtype=bool)
     for a, b in segments:
         used[a:b] = True
@@ -331,7 +329,7 @@ def fit_plan(
                 pv=cv,
                 ranges=ranges,
                 segments=segments,
-                ignore=lead_in | ~np.isfinite(y),
+                ignore=rows.ignore(y),
             )
         except IdentificationError as exc:
             raise DataFileError(source, "", cv, str(exc)) from None
