@@ -87,6 +87,13 @@ def _build_parser() -> argparse.ArgumentParser:
     fit.add_argument("--start", help="history window start, ISO 8601 (UTC without a zone)")
     fit.add_argument("--end", help="history window end, ISO 8601 (UTC without a zone)")
     fit.add_argument(
+        "--window",
+        action="append",
+        default=[],
+        metavar="START/END",
+        help="a history window (repeatable; several are fitted as one, with --start/--end)",
+    )
+    fit.add_argument(
         "--exclude",
         action="append",
         default=[],
@@ -299,7 +306,7 @@ def _run_fit(args: argparse.Namespace) -> None:
     from agent.errors import DataFileError
     from agent.identify import IdentificationError
     from agent.identify.report import summary
-    from agent.records import parse_excluded
+    from agent.records import parse_slice
 
     if not args.data:
         raise DataFileError(
@@ -310,7 +317,7 @@ def _run_fit(args: argparse.Namespace) -> None:
         from agent.run.rundir import RunDir
 
         rds = [RunDir(d) for d in args.data]
-        excluded = [parse_excluded(v) for v in args.exclude]
+        excluded = [parse_slice(v) for v in args.exclude]
         if len(rds) > 1 and args.out is None:
             raise DataFileError("command line", "--out", None, "several run directories need --out")
         if len(rds) > 1:
@@ -350,7 +357,7 @@ async def _run_fit_history(args: argparse.Namespace, settings: Settings) -> None
 
     from agent.errors import DataFileError
     from agent.plan import load_plan
-    from agent.records import parse_excluded
+    from agent.records import TimeSlice, parse_slice
     from agent.run.history import fit_history
 
     def when(flag: str, value: str | None) -> datetime:
@@ -360,12 +367,17 @@ async def _run_fit_history(args: argparse.Namespace, settings: Settings) -> None
             raise DataFileError("command line", flag, value, "give an ISO 8601 time") from None
         return t if t.tzinfo is not None else t.replace(tzinfo=UTC)
 
-    start, end = when("--start", args.start), when("--end", args.end)
-    if end <= start:
-        raise DataFileError("command line", "--end", args.end, "must be after --start")
-    excluded = [parse_excluded(v) for v in args.exclude]
+    windows: list[TimeSlice] = []
+    if args.start is not None or args.end is not None or not args.window:
+        start, end = when("--start", args.start), when("--end", args.end)
+        if end <= start:
+            raise DataFileError("command line", "--end", args.end, "must be after --start")
+        windows.append(TimeSlice(start, end))
+    windows += [parse_slice(v, "--window") for v in args.window]
+    excluded = [parse_slice(v) for v in args.exclude]
     plan = load_plan(args.history)
-    out = args.out or settings.data_dir / "fits" / f"{plan.name}-{start:%Y%m%dT%H%M%SZ}"
+    first = windows[0].start
+    out = args.out or settings.data_dir / "fits" / f"{plan.name}-{first:%Y%m%dT%H%M%SZ}"
     tty = sys.stderr.isatty()
     shown = [-1]
 
@@ -380,8 +392,7 @@ async def _run_fit_history(args: argparse.Namespace, settings: Settings) -> None
         doc = await fit_history(
             plan,
             dcs,
-            start,
-            end,
+            windows,
             out,
             model=args.model,
             excluded=excluded,

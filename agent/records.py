@@ -14,7 +14,7 @@ One module turns what the plant gave into records, so the gate, a run's fit and
   bridged).
 - :func:`good_segments` — the stretches of rows where every column a fit needs is good,
   and :func:`unused_slices` — the rest, each with why it was not used; time slices an
-  engineer excludes by hand (:func:`parse_excluded`, :func:`excluded_rows`).
+  engineer excludes by hand (:func:`parse_slice`, :func:`excluded_rows`).
 """
 
 from __future__ import annotations
@@ -36,15 +36,15 @@ if TYPE_CHECKING:  # only its shape: records must not pull asyncua in
     from agent.dcs.client import Reading
 
 __all__ = [
-    "Excluded",
     "FitRows",
     "Grid",
     "Series",
+    "TimeSlice",
     "Unused",
     "excluded_rows",
     "fit_rows",
     "good_segments",
-    "parse_excluded",
+    "parse_slice",
     "series",
     "unused_slices",
 ]
@@ -268,21 +268,28 @@ def unused_slices(
 
 
 @dataclass(frozen=True)
-class Excluded:
-    """A time slice the engineer excluded by hand.
+class TimeSlice:
+    """A slice of time: a window of history to fit, or one excluded by hand.
 
     Attributes
     ----------
     start, end
-        The slice (UTC), both ends excluded.
+        The slice (UTC), both ends in it.
     """
 
     start: datetime
     end: datetime
 
 
-def parse_excluded(value: str) -> Excluded:
-    """``START/END`` (ISO 8601, UTC when no zone is given) as an :class:`Excluded`.
+def parse_slice(value: str, flag: str = "--exclude") -> TimeSlice:
+    """``START/END`` (ISO 8601, UTC when no zone is given) as a :class:`TimeSlice`.
+
+    Parameters
+    ----------
+    value
+        The text.
+    flag
+        The option it came with, for the message.
 
     Raises
     ------
@@ -296,16 +303,16 @@ def parse_excluded(value: str) -> Excluded:
         start = end = datetime.min.replace(tzinfo=UTC)
     if end <= start:
         raise DataFileError(
-            "command line", "--exclude", value, "give START/END, two ISO 8601 times in order"
+            "command line", flag, value, "give START/END, two ISO 8601 times in order"
         )
-    return Excluded(start, end)
+    return TimeSlice(start, end)
 
 
 def _utc(when: datetime) -> datetime:
     return when if when.tzinfo is not None else when.replace(tzinfo=UTC)
 
 
-def excluded_rows(times: pd.Series, excluded: Sequence[Excluded]) -> BoolArray:
+def excluded_rows(times: pd.Series, excluded: Sequence[TimeSlice]) -> BoolArray:
     """Rows whose time lies in one of the slices (a row without a time in none).
 
     Parameters

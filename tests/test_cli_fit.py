@@ -194,8 +194,9 @@ PLAN = Path(__file__).resolve().parents[1] / "config" / "plans" / "pure_deadtime
             ],
             "--max-hold-s",
         ),
+        (["--history", str(PLAN), "--window", "2026-01-05T07:00/2026-01-05T06:00"], "--window"),
     ],
-    ids=["nothing", "no-start", "bad-time", "reversed", "bad-exclude", "bad-hold"],
+    ids=["nothing", "no-start", "bad-time", "reversed", "bad-exclude", "bad-hold", "bad-window"],
 )
 def test_bad_history_arguments_get_one_line_before_any_connection(
     args: list[str], expect: str, capsys: pytest.CaptureFixture[str]

@@ -28,7 +28,7 @@ from agent.identify import FitResult, FitWarning, IdentificationError, PathResul
 from agent.identify.models import ModelType
 from agent.identify.report import describe_response
 from agent.plan import Plan
-from agent.records import Excluded, excluded_rows, fit_rows, unused_slices
+from agent.records import TimeSlice, excluded_rows, fit_rows, unused_slices
 from agent.run.recorder import Recorder
 from agent.run.rundir import RunDir, write_json_file
 from agent.run.runstate import RunState
@@ -444,7 +444,7 @@ def write_fit(directory: Path, plan: Plan, fitted: PlanFit, title: str) -> None:
 
 
 def fit_run(
-    rd: RunDir, model: ModelType | str = "auto", excluded: Sequence[Excluded] = ()
+    rd: RunDir, model: ModelType | str = "auto", excluded: Sequence[TimeSlice] = ()
 ) -> dict[str, Any]:
     """Fit a run directory's data and write ``models.json``, ``step_responses.csv``,
     ``report.png`` and ``summary.txt`` into it.
@@ -488,7 +488,7 @@ def fit_runs(
     rds: list[RunDir],
     out: Path,
     model: ModelType | str = "auto",
-    excluded: Sequence[Excluded] = (),
+    excluded: Sequence[TimeSlice] = (),
 ) -> dict[str, Any]:
     """Fit several run directories of one plan as one record (a test interrupted and
     resumed, tests on different days): each run's good stretches are segments of one fit.
@@ -540,7 +540,7 @@ def fit_runs(
     return fitted.doc
 
 
-def _by_hand(df: pd.DataFrame, excluded: Sequence[Excluded]) -> dict[str, npt.NDArray[np.bool_]]:
+def _by_hand(df: pd.DataFrame, excluded: Sequence[TimeSlice]) -> dict[str, npt.NDArray[np.bool_]]:
     """The rows excluded by hand, as :func:`fit_plan`'s ``unusable``."""
     if not excluded:
         return {}

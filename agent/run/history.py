@@ -32,7 +32,7 @@ from agent.identify import FitWarning
 from agent.identify.models import ModelType
 from agent.logs import get_logger
 from agent.plan import Plan
-from agent.records import Excluded, Grid, excluded_rows
+from agent.records import Grid, TimeSlice, excluded_rows
 from agent.run.fitting import fit_plan, write_fit
 
 __all__ = [
@@ -180,18 +180,21 @@ def _mode_rows(plan: Plan, frame: pd.DataFrame) -> dict[str, BoolArray]:
 async def fit_history(
     plan: Plan,
     dcs: DcsClient,
-    start: datetime,
-    end: datetime,
+    windows: Sequence[TimeSlice],
     out: Path,
     *,
     model: ModelType | str = "auto",
-    excluded: Sequence[Excluded] = (),
+    excluded: Sequence[TimeSlice] = (),
     allow_compressed: bool = False,
     max_hold_s: float | None = None,
     progress: Progress | None = None,
 ) -> dict[str, Any]:
-    """Fit a plan's models from the historian over ``[start, end]`` and write the files
-    a run's fit writes into ``out``.
+    """Fit a plan's models from the historian over one or more windows and write the
+    files a run's fit writes into ``out``.
+
+    Several windows (a test interrupted and resumed, tests on different days) are one
+    fit: each window's good stretches are segments of it, a row of nothing between two
+    windows.
 
     Parameters
     ----------
@@ -199,8 +202,8 @@ async def fit_history(
         The plan (its tags, modes and scan; it is not run).
     dcs
         A connected client.
-    start, end
-        The window (UTC).
+    windows
+        The windows (UTC), in the order their records are joined.
     out
         Directory for ``models.json``, ``step_responses.csv``, ``report.png``,
         ``summary.txt`` (created).
@@ -212,7 +215,7 @@ async def fit_history(
         Fit history the historian compressed (each model then says so) instead of
         refusing it.
     max_hold_s, progress
-        As for :func:`read_history`.
+        As for :func:`read_history` (the progress is per window).
 
     Returns
     -------
@@ -222,24 +225,43 @@ async def fit_history(
     Raises
     ------
     DataFileError
-        Compressed history (without ``allow_compressed``), no MV moved in the window,
-        no good stretch to fit.
+        No window, compressed history (without ``allow_compressed``), no MV moved in
+        the windows, no good stretch to fit.
     """
-    records = await read_history(plan, dcs, start, end, max_hold_s=max_hold_s, progress=progress)
-    if records.compressed and not allow_compressed:
-        tag, why = next(iter(records.compressed.items()))
+    if not windows:
+        raise DataFileError("history", "--start/--end", None, "give a window to fit")
+    parts = [
+        await read_history(plan, dcs, w.start, w.end, max_hold_s=max_hold_s, progress=progress)
+        for w in windows
+    ]
+    compressed = {tag: why for p in parts for tag, why in p.compressed.items()}
+    if compressed and not allow_compressed:
+        tag, why = next(iter(compressed.items()))
         raise DataFileError("history", tag, None, f"{why} (fit it anyway with --allow-compressed)")
-    frame = records.frame
-    for tag in records.compressed:
-        # A compressed archive is read as its straight lines between stored points.
-        frame[tag] = frame[tag].interpolate(limit_area="inside")
+    frames: list[pd.DataFrame] = []
+    between: list[bool] = []
+    for p in parts:
+        for tag in compressed:
+            if tag in p.frame:  # a compressed archive is read as its lines between points
+                p.frame[tag] = p.frame[tag].interpolate(limit_area="inside")
+        if frames:
+            frames.append(pd.DataFrame({"time": [pd.NaT]}))
+            between.append(True)
+        frames.append(p.frame)
+        between += [False] * len(p.frame)
+    frame = pd.concat(frames, ignore_index=True)
+    frame["time"] = pd.to_datetime(frame["time"], utc=True)
+    meta = {tag: m for p in parts for tag, m in p.meta.items()}
     unusable = {"excluded by hand": excluded_rows(frame["time"], excluded)}
-    unusable |= _mode_rows(plan, records.frame)
+    if len(parts) > 1:
+        unusable["between two windows"] = np.array(between)
+    unusable |= _mode_rows(plan, frame)
+    spans = [{"start": w.start.isoformat(), "end": w.end.isoformat()} for w in windows]
     run = {
-        "id": f"history {start.isoformat()} .. {end.isoformat()}",
+        "id": "history " + ", ".join(f"{w['start']} .. {w['end']}" for w in spans),
         "state": None,
         "source": "history",
-        "window": {"start": start.isoformat(), "end": end.isoformat()},
+        "windows": spans,
         "excluded": [{"start": e.start.isoformat(), "end": e.end.isoformat()} for e in excluded],
     }
     warnings = {
@@ -248,14 +270,19 @@ async def fit_history(
             f"{why} — fitted from it all the same (--allow-compressed), read as straight "
             "lines between the points the archive kept",
         )
-        for tag, why in records.compressed.items()
+        for tag, why in compressed.items()
     }
+    first, last = windows[0], windows[-1]
+    title = (
+        f"{plan.name} — history {first.start:%Y-%m-%d %H:%M} .. {last.end:%Y-%m-%d %H:%M} UTC"
+        + (f", {len(windows)} windows" if len(windows) > 1 else "")
+    )
 
     def fit_and_write() -> dict[str, Any]:
         fitted = fit_plan(
             plan,
-            records.frame,
-            records.meta,
+            frame,
+            meta,
             model,
             source="history",
             run=run,
@@ -263,12 +290,11 @@ async def fit_history(
             tag_warnings=warnings,
         )
         out.mkdir(parents=True, exist_ok=True)
-        title = f"{plan.name} — history {start:%Y-%m-%d %H:%M} .. {end:%Y-%m-%d %H:%M} UTC"
         write_fit(out, plan, fitted, title)
         return fitted.doc
 
     # The fit is numerics for seconds or minutes: off the event loop, so the session's
     # keep-alive goes on.
     doc = await asyncio.to_thread(fit_and_write)
-    _log.info("fitted from history", plan=plan.name, out=str(out), rows=len(records.frame))
+    _log.info("fitted from history", plan=plan.name, out=str(out), rows=len(frame))
     return doc

@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 
 from agent.errors import DataFileError
-from agent.records import Excluded
+from agent.records import TimeSlice
 from agent.run import RunState
 from agent.run.fitting import fit_runs
 from agent.run.history import HISTORY_CHUNK_ROWS, fit_history, read_history
@@ -64,7 +64,11 @@ async def test_the_pure_deadtime_plant_is_fitted_from_its_history(tmp_path: Path
         plan = r.plan(PLAN)
         seen: list[float] = []
         doc = await fit_history(
-            plan, r.dcs, start, end, tmp_path / "fit", progress=lambda f, _: seen.append(f)
+            plan,
+            r.dcs,
+            [TimeSlice(start, end)],
+            tmp_path / "fit",
+            progress=lambda f, _: seen.append(f),
         )
     m = model_of(doc)
     assert m["type"] == "fopdt"
@@ -128,9 +132,11 @@ async def test_compressed_history_is_refused_or_fitted_with_a_warning(tmp_path: 
     async with asyncio.timeout(120), rig(plant) as r:
         plan = r.plan(PLAN)
         with pytest.raises(DataFileError, match=r"TIC-601\.PV.*compress.*--allow-compressed"):
-            await fit_history(plan, r.dcs, start, end, tmp_path / "refused")
+            await fit_history(plan, r.dcs, [TimeSlice(start, end)], tmp_path / "refused")
         assert not (tmp_path / "refused").exists()  # nothing half-written
-        doc = await fit_history(plan, r.dcs, start, end, tmp_path / "fit", allow_compressed=True)
+        doc = await fit_history(
+            plan, r.dcs, [TimeSlice(start, end)], tmp_path / "fit", allow_compressed=True
+        )
     m = model_of(doc)
     warnings = m["warnings"]
     assert isinstance(warnings, list)
@@ -171,11 +177,13 @@ async def test_a_mode_change_a_bad_stretch_and_an_excluded_slice_are_left_out(
     moves(120)
     cut_from = plant.now
     moves(20)
-    cut = Excluded(cut_from, plant.now)
+    cut = TimeSlice(cut_from, plant.now)
     moves(40)
     end = plant.now
     async with asyncio.timeout(120), rig(plant) as r:
-        doc = await fit_history(r.plan(PLAN), r.dcs, start, end, tmp_path / "fit", excluded=[cut])
+        doc = await fit_history(
+            r.plan(PLAN), r.dcs, [TimeSlice(start, end)], tmp_path / "fit", excluded=[cut]
+        )
     run = doc["run"]
     assert isinstance(run, dict)
     assert len(run["segments"]) == 3  # before AUTO, between AUTO and the cut, after it
@@ -254,3 +262,39 @@ async def test_stepagent_fit_history_on_the_command_line(
     assert abs(model_of(doc)["deadtime_s"] - TRUE["deadtime_s"]) < 0.3
     assert "reading history: 100 %" in out.err
     assert (tmp_path / "fit" / "models.json").is_file()
+
+
+async def test_two_windows_of_history_are_one_fit(tmp_path: Path) -> None:
+    """Two windows with an hour between them (the loop in AUTO then, so not one window
+    minus a slice): one fit, a segment each, ``between two windows`` in ``run.unused``,
+    the gain's interval narrower than the first window's alone."""
+    spec = load_plant_file(ROOT / "config" / "plants" / "pure_deadtime.yaml")
+    plant = Plant(spec.model_copy(update={"seed": 4}))
+    plant.advance(600.0)
+    rng = np.random.default_rng(4)
+
+    def moves(n: int) -> TimeSlice:
+        start = plant.now
+        for _ in range(n):
+            plant.write("TIC-601.OP", 50.0 + 3.0 * float(rng.choice([-1.0, 1.0])))
+            plant.advance(float(rng.choice([9.0, 30.0, 60.0])))
+        return TimeSlice(start, plant.now)
+
+    first = moves(150)
+    plant.set_mode_as_operator("TIC-601", Mode.AUTO)
+    plant.advance(3600.0)
+    plant.set_mode_as_operator("TIC-601", Mode.MAN)
+    second = moves(150)
+    async with asyncio.timeout(120), rig(plant) as r:
+        plan = r.plan(PLAN)
+        both = await fit_history(plan, r.dcs, [first, second], tmp_path / "both")
+        one = await fit_history(plan, r.dcs, [first], tmp_path / "one")
+    run = both["run"]
+    assert len(run["windows"]) == 2
+    assert len(run["segments"]) == 2
+    # (and the first window's last scan, the instant the loop went to AUTO)
+    assert [u["reason"] for u in run["unused"]] == ["TIC-601 not in MAN", "between two windows"]
+    m, alone = model_of(both), model_of(one)
+    assert abs(m["deadtime_s"] - TRUE["deadtime_s"]) < 0.3
+    width = m["ci95"]["gain"][1] - m["ci95"]["gain"][0]
+    assert width < alone["ci95"]["gain"][1] - alone["ci95"]["gain"][0]
