@@ -71,7 +71,7 @@ async def test_open_loop_test_recovers_the_true_model(tmp_path: Path) -> None:
     assert plant.watchdog is not None
     assert plant.watchdog.state is WatchdogState.IDLE
     doc = json.loads((out.run_dir.path / "models.json").read_text())
-    assert doc["schema"] == "stepagent.models/1"
+    assert doc["schema"] == "stepagent.models/2"
     m = _model(doc, "TIC-101.PV")
     assert m["mv"] == "TIC-101.OP"
     assert m["gain"] == pytest.approx(2.0, rel=0.10)
