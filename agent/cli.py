@@ -111,8 +111,10 @@ def _build_parser() -> argparse.ArgumentParser:
         type=float,
         help="longest a stored history value holds without a newer one (default 3 scans)",
     )
-    fit.add_argument("--mv", action="append", help="MV column (repeat for MISO); files only")
-    fit.add_argument("--pv", help="PV column; files only")
+    fit.add_argument(
+        "--mv", action="append", help="MV column (repeat for MISO); for a plan: only these inputs"
+    )
+    fit.add_argument("--pv", help="PV column; for a plan: only this CV")
     fit.add_argument("--time-col", help="column of timestamps or seconds")
     fit.add_argument("--ts", type=float, help="sample interval in s, without a time column")
     fit.add_argument("--model", choices=["auto", "fopdt", "integrating", "sopdt"], default="auto")
@@ -320,10 +322,11 @@ def _run_fit(args: argparse.Namespace) -> None:
         excluded = [parse_slice(v) for v in args.exclude]
         if len(rds) > 1 and args.out is None:
             raise DataFileError("command line", "--out", None, "several run directories need --out")
+        pvs, mvs = ([args.pv] if args.pv else []), (args.mv or [])
         if len(rds) > 1:
-            doc, where = fit_runs(rds, args.out, args.model, excluded), args.out
+            doc, where = fit_runs(rds, args.out, args.model, excluded, pvs, mvs), args.out
         else:
-            doc, where = fit_run(rds[0], args.model, excluded), rds[0].path
+            doc, where = fit_run(rds[0], args.model, excluded, pvs, mvs), rds[0].path
         if args.json:
             print(json.dumps(doc, allow_nan=False, default=float))
         else:
@@ -399,6 +402,8 @@ async def _run_fit_history(args: argparse.Namespace, settings: Settings) -> None
             allow_compressed=args.allow_compressed,
             max_hold_s=args.max_hold_s,
             progress=progress,
+            pvs=[args.pv] if args.pv else [],
+            mvs=args.mv or [],
         )
     if tty:
         print(file=sys.stderr)

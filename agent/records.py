@@ -36,6 +36,7 @@ if TYPE_CHECKING:  # only its shape: records must not pull asyncua in
     from agent.dcs.client import Reading
 
 __all__ = [
+    "STEADY_CHANCE",
     "FitRows",
     "Grid",
     "Series",
@@ -43,6 +44,7 @@ __all__ = [
     "Unused",
     "excluded_rows",
     "fit_rows",
+    "frozen_rows",
     "good_segments",
     "parse_slice",
     "series",
@@ -51,6 +53,10 @@ __all__ = [
 
 FloatArray = npt.NDArray[np.float64]
 BoolArray = npt.NDArray[np.bool_]
+
+#: Below this chance of so many unchanged scans, an instrument that changes elsewhere is
+#: stuck there (the gate's frozen check and the fit's both).
+STEADY_CHANCE = 1e-3
 
 
 @dataclass(frozen=True)
@@ -169,6 +175,40 @@ def good_segments(ok: BoolArray, min_samples: int = 20) -> list[tuple[int, int]]
     edges = np.flatnonzero(padded[1:] != padded[:-1])
     pairs = zip(edges[::2], edges[1::2], strict=True)
     return [(int(a), int(b)) for a, b in pairs if b - a >= min_samples]
+
+
+def frozen_rows(x: FloatArray, chance: float = STEADY_CHANCE) -> BoolArray:
+    """Rows where a live instrument's value stood exactly still for longer than chance
+    allows (a stuck transmitter, a held last value): each repeat after the first.
+
+    If the value changes from one scan to the next in a fraction ``p`` of the record,
+    ``n`` unchanged scans in a row have a chance ``(1 − p)^n``; below ``chance`` they are
+    stuck. A value that never changes is not judged (a quantised steady PV, or nothing
+    to fit: the fit says so).
+
+    Parameters
+    ----------
+    x
+        The record (NaN where bad).
+    chance
+        The chance below which a still stretch is stuck.
+    """
+    v = np.asarray(x, dtype=float)
+    out = np.zeros(len(v), dtype=bool)
+    both = np.isfinite(v[1:]) & np.isfinite(v[:-1])
+    same = both & (v[1:] == v[:-1])
+    if not both.any():
+        return out
+    p = float(np.mean(~same[both]))
+    if p == 0.0:
+        return out
+    longest = math.log(chance) / math.log1p(-p) if p < 1.0 else 0.0
+    padded = np.r_[False, same, False]
+    edges = np.flatnonzero(padded[1:] != padded[:-1])
+    for a, b in zip(edges[::2], edges[1::2], strict=True):
+        if b - a > longest:  # same[a:b]: rows a+1 .. b repeat row a
+            out[a + 1 : b + 1] = True
+    return out
 
 
 @dataclass(frozen=True)

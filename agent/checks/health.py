@@ -17,6 +17,7 @@ import numpy as np
 import numpy.typing as npt
 
 from agent.checks.result import CheckResult, Status
+from agent.records import STEADY_CHANCE
 
 __all__ = ["frozen", "in_range", "quality", "room_to_move", "saturated", "stiction_suspected"]
 
@@ -39,10 +40,6 @@ def quality(tag: str, good: Sequence[bool], max_bad_fraction: float = 0.0) -> Ch
     return CheckResult(
         "health-status", tag, Status.PASS, frac, max_bad_fraction, "", f"{tag}: status good"
     )
-
-
-#: Below this chance of so many unchanged scans, an instrument that changed before is stuck.
-STEADY_CHANCE = 1e-3
 
 
 def frozen(

@@ -147,5 +147,12 @@ def summary_text(run: Mapping[str, Any], results: Sequence[FitResult]) -> str:
         f"  {run.get('start', '')} .. {run.get('end', '')}, scan {run.get('scan_s', 0):g} s, "
         f"{run.get('samples', 0)} samples",
     ]
+    segments = run.get("segments") or []
+    unused = run.get("unused") or []
+    if len(segments) > 1 or unused:
+        left = "; ".join(f"{u['rows']} scans {u['reason']}" for u in unused)
+        head.append(
+            f"  fitted in {len(segments)} segment(s)" + (f"; not used: {left}" if left else "")
+        )
     body = [summary(r, "min") for r in results]
     return "\n".join(head + body) + "\n"

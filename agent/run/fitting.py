@@ -28,7 +28,14 @@ from agent.identify import FitResult, FitWarning, IdentificationError, PathResul
 from agent.identify.models import ModelType
 from agent.identify.report import describe_response
 from agent.plan import Plan
-from agent.records import TimeSlice, excluded_rows, fit_rows, unused_slices
+from agent.records import (
+    STEADY_CHANCE,
+    TimeSlice,
+    excluded_rows,
+    fit_rows,
+    frozen_rows,
+    unused_slices,
+)
 from agent.run.recorder import Recorder
 from agent.run.rundir import RunDir, write_json_file
 from agent.run.runstate import RunState
@@ -247,6 +254,8 @@ def fit_plan(
     run: dict[str, Any],
     unusable: dict[str, npt.NDArray[np.bool_]] | None = None,
     tag_warnings: dict[str, FitWarning] | None = None,
+    pvs: Sequence[str] = (),
+    mvs: Sequence[str] = (),
 ) -> PlanFit:
     """Fit a plan's CVs against its moved MVs (and DVs) from records on the scan grid.
 
@@ -274,6 +283,8 @@ def fit_plan(
         ``{tag: warning}``: added to every model of which the tag is the PV or the MV
         (history that was compressed, ...); such a model's grade is at most C (what
         the warning is about is not in its intervals).
+    pvs, mvs
+        Only these outputs and inputs (``--pv``, ``--mv``; empty: all the plan's).
 
     Raises
     ------
@@ -298,6 +309,12 @@ def fit_plan(
     # A DV that moved beyond its noise is fitted jointly with the MVs (a feedforward
     # model, and MV models not biased by it); one that stood still explains nothing.
     dvs = [d for d in plan.dvs if d in df and dv_moved(open_rows[d].to_numpy(dtype=float))]
+    if pvs:
+        outputs = _chosen(pvs, outputs, "--pv", source)
+        cvs = [c for c in cvs if c in outputs]
+    if mvs:
+        chosen = _chosen(mvs, moved + dvs, "--mv", source)
+        moved, dvs = [m for m in moved if m in chosen], [d for d in dvs if d in chosen]
     inputs_fitted = moved + dvs
     df = _past_the_test_checked(df, plan)
     # Segments are where every input is known; a CV's bad value is only not fitted (the
@@ -320,6 +337,11 @@ def fit_plan(
     results: list[FitResult] = []
     for cv in outputs:
         y = df[cv].to_numpy(dtype=float)
+        # A PV that stands still where a live one would not (over the whole record, so
+        # the chance is per record); an OP at a limit is a real value, not a stuck one.
+        stuck = np.zeros(len(y), dtype=bool)
+        if not cv.endswith(".OP"):
+            stuck = frozen_rows(y, STEADY_CHANCE / max(len(y), 1))
         try:
             result = fit(
                 y,
@@ -329,12 +351,14 @@ def fit_plan(
                 pv=cv,
                 ranges=ranges,
                 segments=segments,
-                ignore=rows.ignore(y),
+                ignore=rows.ignore(y) | stuck,
             )
         except IdentificationError as exc:
             raise DataFileError(source, "", cv, str(exc)) from None
         if cv in controlled:
             result = _mark_controlled(result, controlled[cv], plan.required_modes[controlled[cv]])
+        if stuck.any():
+            result = _with_frozen(result, stuck, df["time"])
         results.append(_with_tag_warnings(result, tag_warnings or {}))
     reasons = {**(unusable or {}), "an input's value bad or missing": ~finite}
     times = df["time"]
@@ -375,11 +399,37 @@ def fit_plan(
     return PlanFit(doc, tuple(results), df, tuple(outputs), tuple(inputs_fitted), tuple(segments))
 
 
+def _chosen(names: Sequence[str], among: list[str], flag: str, source: str) -> list[str]:
+    """``names`` in the order of ``among``, each checked to be one of them."""
+    for name in names:
+        if name not in among:
+            raise DataFileError(
+                source, flag, name, f"not one the plan fits here (it fits {', '.join(among)})"
+            )
+    return [a for a in among if a in names]
+
+
 def _lead_in_scans(plan: Plan) -> int:
     """Scans at a segment's start whose PVs still answer moves made before it: the
     longest prior deadtime, half again (a prior is a guess), and a scan."""
     theta = max((mv.prior.deadtime_s for mv in plan.mvs if mv.prior is not None), default=0.0)
     return math.ceil(1.5 * theta / plan.scan_s) + 1
+
+
+def _with_frozen(result: FitResult, stuck: npt.NDArray[np.bool_], times: pd.Series) -> FitResult:
+    """Each path with a ``frozen-pv`` warning: the PV stood still where a live one would
+    not, and those scans were not fitted."""
+    first = int(np.flatnonzero(stuck)[0])
+    warning = FitWarning(
+        "frozen-pv",
+        f"{result.pv} stood exactly still for {int(stuck.sum())} scans in all (first from "
+        f"{times.iloc[first]:%Y-%m-%d %H:%M:%S}), longer than its own changes make likely: "
+        "a stuck transmitter or a held value, not fitted there",
+        {"scans": float(stuck.sum())},
+    )
+    return replace(
+        result, paths=tuple(replace(p, warnings=(*p.warnings, warning)) for p in result.paths)
+    )
 
 
 def _with_tag_warnings(result: FitResult, warnings: dict[str, FitWarning]) -> FitResult:
@@ -444,7 +494,11 @@ def write_fit(directory: Path, plan: Plan, fitted: PlanFit, title: str) -> None:
 
 
 def fit_run(
-    rd: RunDir, model: ModelType | str = "auto", excluded: Sequence[TimeSlice] = ()
+    rd: RunDir,
+    model: ModelType | str = "auto",
+    excluded: Sequence[TimeSlice] = (),
+    pvs: Sequence[str] = (),
+    mvs: Sequence[str] = (),
 ) -> dict[str, Any]:
     """Fit a run directory's data and write ``models.json``, ``step_responses.csv``,
     ``report.png`` and ``summary.txt`` into it.
@@ -457,6 +511,8 @@ def fit_run(
         ``auto`` (structure chosen per CV) or one structure for every path.
     excluded
         Time slices not to fit.
+    pvs, mvs
+        Only these outputs and inputs (empty: all).
 
     Returns
     -------
@@ -478,7 +534,15 @@ def fit_run(
         state = RunState.DONE
     run = {"id": rd.path.name, "state": state.value if state is not None else None}
     fitted = fit_plan(
-        plan, df, meta, model, source=str(rd.data), run=run, unusable=_by_hand(df, excluded)
+        plan,
+        df,
+        meta,
+        model,
+        source=str(rd.data),
+        run=run,
+        unusable=_by_hand(df, excluded),
+        pvs=pvs,
+        mvs=mvs,
     )
     write_fit(rd.path, plan, fitted, f"{plan.name} — {rd.path.name}")
     return fitted.doc
@@ -489,6 +553,8 @@ def fit_runs(
     out: Path,
     model: ModelType | str = "auto",
     excluded: Sequence[TimeSlice] = (),
+    pvs: Sequence[str] = (),
+    mvs: Sequence[str] = (),
 ) -> dict[str, Any]:
     """Fit several run directories of one plan as one record (a test interrupted and
     resumed, tests on different days): each run's good stretches are segments of one fit.
@@ -503,6 +569,8 @@ def fit_runs(
         ``auto`` or one structure for every path.
     excluded
         Time slices not to fit.
+    pvs, mvs
+        Only these outputs and inputs (empty: all).
 
     Raises
     ------
@@ -534,7 +602,9 @@ def fit_runs(
     run = {"id": "+".join(rd.path.name for rd in rds), "runs": [rd.path.name for rd in rds]}
     source = ", ".join(str(rd.data) for rd in rds)
     unusable = {"between two runs": np.array(between), **_by_hand(df, excluded)}
-    fitted = fit_plan(plan, df, meta, model, source=source, run=run, unusable=unusable)
+    fitted = fit_plan(
+        plan, df, meta, model, source=source, run=run, unusable=unusable, pvs=pvs, mvs=mvs
+    )
     out.mkdir(parents=True, exist_ok=True)
     write_fit(out, plan, fitted, f"{plan.name} — {len(rds)} runs merged")
     return fitted.doc

@@ -188,6 +188,8 @@ async def fit_history(
     allow_compressed: bool = False,
     max_hold_s: float | None = None,
     progress: Progress | None = None,
+    pvs: Sequence[str] = (),
+    mvs: Sequence[str] = (),
 ) -> dict[str, Any]:
     """Fit a plan's models from the historian over one or more windows and write the
     files a run's fit writes into ``out``.
@@ -216,6 +218,8 @@ async def fit_history(
         refusing it.
     max_hold_s, progress
         As for :func:`read_history` (the progress is per window).
+    pvs, mvs
+        Only these outputs and inputs (empty: all the plan's).
 
     Returns
     -------
@@ -288,6 +292,8 @@ async def fit_history(
             run=run,
             unusable=unusable,
             tag_warnings=warnings,
+            pvs=pvs,
+            mvs=mvs,
         )
         out.mkdir(parents=True, exist_ok=True)
         write_fit(out, plan, fitted, title)

@@ -151,10 +151,11 @@ async def test_compressed_history_is_refused_or_fitted_with_a_warning(tmp_path: 
 async def test_a_mode_change_a_bad_stretch_and_an_excluded_slice_are_left_out(
     tmp_path: Path,
 ) -> None:
-    """In the window: the PV bad for 5 min (not fitted, the model's state carried
-    across), the loop in AUTO for 10 min (the rows before and after are two segments),
-    and a slice excluded by hand. Both segments are used, the model is still the true
-    one, and ``run.unused`` says what was left out and why."""
+    """In the window: the PV bad for 5 min and stuck for a while (neither fitted, the
+    model's state carried across), the loop in AUTO for 10 min (the rows before and after
+    are two segments), and a slice excluded by hand. The segments are used, the model is
+    still the true one, ``run.unused`` says what was left out and why, and the model
+    warns of the stuck PV."""
     spec = load_plant_file(ROOT / "config" / "plants" / "pure_deadtime.yaml")
     plant = Plant(spec.model_copy(update={"seed": 3}))
     plant.advance(600.0)
@@ -170,7 +171,11 @@ async def test_a_mode_change_a_bad_stretch_and_an_excluded_slice_are_left_out(
     plant.set_bad("TIC-601.PV", True)
     moves(10)
     plant.set_bad("TIC-601.PV", False)
-    moves(60)
+    moves(30)
+    plant.freeze("TIC-601.PV", True)
+    moves(15)
+    plant.freeze("TIC-601.PV", False)
+    moves(30)
     plant.set_mode_as_operator("TIC-601", Mode.AUTO)
     plant.advance(600.0)
     plant.set_mode_as_operator("TIC-601", Mode.MAN)
@@ -197,6 +202,11 @@ async def test_a_mode_change_a_bad_stretch_and_an_excluded_slice_are_left_out(
     assert isinstance(fitted, dict)
     used = sum(s["rows"] for s in run["segments"])
     assert fitted["n_samples"] < used  # the bad PV and the segments' lead-ins not fitted
+    summary = (tmp_path / "fit" / "summary.txt").read_text()
+    assert "fitted in 3 segment(s); not used:" in summary
+    assert "scans TIC-601 not in MAN" in summary
+    (stuck,) = [w for w in m["warnings"] if w["code"] == "frozen-pv"]
+    assert stuck["numbers"]["scans"] > 100  # 15 moves of 9-60 s, at 3 s
 
 
 async def test_two_runs_merged_give_one_model_with_a_tighter_interval(tmp_path: Path) -> None:
@@ -254,7 +264,9 @@ async def test_stepagent_fit_history_on_the_command_line(
             *("--end", end.isoformat(), "--out", str(tmp_path / "fit"), "--json"),
         ]
         code = await asyncio.to_thread(main, args)
-    out = capsys.readouterr()
+        out = capsys.readouterr()
+        wrong = await asyncio.to_thread(main, [*args, "--pv", "TIC-999.PV"])
+        refused = capsys.readouterr().err.strip().splitlines()
     assert code == 0, out.err
     # The JSON document is the command's one line on stdout (the lines before it are the
     # served plant's own log, which this test's process logs before the command runs).
@@ -262,6 +274,8 @@ async def test_stepagent_fit_history_on_the_command_line(
     assert abs(model_of(doc)["deadtime_s"] - TRUE["deadtime_s"]) < 0.3
     assert "reading history: 100 %" in out.err
     assert (tmp_path / "fit" / "models.json").is_file()
+    assert wrong == 2
+    assert "--pv = 'TIC-999.PV': not one the plan fits here (it fits TIC-601.PV)" in refused[-1]
 
 
 async def test_two_windows_of_history_are_one_fit(tmp_path: Path) -> None:
