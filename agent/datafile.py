@@ -7,6 +7,7 @@ column and the reason.
 
 from __future__ import annotations
 
+import contextlib
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -91,7 +92,9 @@ def fit_records(records: Records, model: str = "auto", pv: str = "pv") -> FitRes
     result = once(rows)
     if len(rows.segments) > 1:
         theta = max(p.model.deadtime_s for p in result.paths)
-        result = once(fit_rows(good, blocked, math.ceil(1.5 * theta / records.ts) + 1))
+        # When the lead-ins leave too little (a long first deadtime), the first pass stands.
+        with contextlib.suppress(IdentificationError):
+            result = once(fit_rows(good, blocked, math.ceil(1.5 * theta / records.ts) + 1))
     return result
 
 

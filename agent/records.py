@@ -36,6 +36,7 @@ if TYPE_CHECKING:  # only its shape: records must not pull asyncua in
     from agent.dcs.client import Reading
 
 __all__ = [
+    "MAX_SEGMENTS",
     "STEADY_CHANCE",
     "FitRows",
     "Grid",
@@ -122,6 +123,8 @@ class Grid:
             raise ValueError(f"a grid needs ts > 0 and rows > 0, got {ts!r}, {rows!r}")
         self.start, self.ts, self.rows, self.max_hold_s = start, ts, rows, max_hold_s
         self.columns: dict[str, FloatArray] = {}
+        # Rows a stored point landed on (its value is the column's there).
+        self.kept: dict[str, BoolArray] = {}
         # Per column: the last reading's row, value and goodness (the hold across chunks).
         self._last: dict[str, tuple[int, float]] = {}
 
@@ -132,11 +135,17 @@ class Grid:
         col = self.columns.get(name)
         if col is None:
             col = self.columns[name] = np.full(self.rows, np.nan)
+            self.kept[name] = np.zeros(self.rows, dtype=bool)
         if not readings:
             return
         s = series(readings, self.start)
         # The row each reading lands on: the first instant at most half a scan before it.
         at = np.ceil(s.time_s / self.ts - 0.5).astype(np.int64)
+        # A value stored before the grid's start (a server's bounding value) is the one
+        # in force at row 0, if it is recent enough to hold.
+        before = np.flatnonzero(at < 0)
+        if before.size and -s.time_s[before[-1]] <= self.max_hold_s:
+            at[before[-1]] = 0
         keep = (at >= 0) & (at < self.rows)
         if not keep.any():
             return
@@ -144,6 +153,7 @@ class Grid:
         # The last reading of each row wins.
         last_of_row = np.r_[at[1:] != at[:-1], True]
         at, values = at[last_of_row], values[last_of_row]
+        self.kept[name][at] = True
         hold = max(1, math.floor(self.max_hold_s / self.ts + 1e-9))
         prev = self._last.get(name)
         if prev is not None and prev[0] < at[0]:
@@ -153,6 +163,27 @@ class Grid:
             nxt = int(at[j + 1]) if j + 1 < len(at) else self.rows
             col[int(row) : min(nxt, int(row) + hold + 1)] = value
         self._last[name] = (int(at[-1]), float(values[-1]))
+
+    def reconstructed(self, name: str, interpolate: bool) -> FloatArray:
+        """The column as a compressed archive is read: from the points it kept, straight
+        lines between them (``interpolate``: an analog value) or each held to the next (a
+        value that steps: an OP, a mode), however far apart; never across a bad point,
+        which is in force (NaN) until the next point.
+
+        Parameters
+        ----------
+        name
+            The column.
+        interpolate
+            Lines between points; else steps.
+        """
+        col, kept = self.columns[name], self.kept[name]
+        points = pd.Series(np.where(kept, col, np.nan))
+        filled = points.interpolate(limit_area="inside") if interpolate else points.ffill()
+        marker = pd.Series(np.where(kept, np.where(np.isfinite(col), 1.0, -1.0), np.nan))
+        in_bad = marker.ffill().to_numpy() == -1.0
+        out: FloatArray = np.where(in_bad, np.nan, filled.to_numpy(dtype=float))
+        return out
 
     def time_s(self) -> FloatArray:
         """Seconds from the start of each row."""
@@ -177,14 +208,32 @@ def good_segments(ok: BoolArray, min_samples: int = 20) -> list[tuple[int, int]]
     return [(int(a), int(b)) for a, b in pairs if b - a >= min_samples]
 
 
-def frozen_rows(x: FloatArray, chance: float = STEADY_CHANCE) -> BoolArray:
+#: Fewest repeats of one value that can count as stuck.
+FROZEN_MIN_REPEATS = 10
+#: Scans on each side of a still stretch its instrument's liveliness is judged from.
+FROZEN_CONTEXT = 100
+
+
+def frozen_rows(
+    x: FloatArray,
+    chance: float = STEADY_CHANCE,
+    moves: BoolArray | None = None,
+    answer_rows: int = 0,
+) -> BoolArray:
     """Rows where a live instrument's value stood exactly still for longer than chance
     allows (a stuck transmitter, a held last value): each repeat after the first.
 
-    If the value changes from one scan to the next in a fraction ``p`` of the record,
-    ``n`` unchanged scans in a row have a chance ``(1 − p)^n``; below ``chance`` they are
-    stuck. A value that never changes is not judged (a quantised steady PV, or nothing
-    to fit: the fit says so).
+    With ``moves`` (rows where an input changed), a still stretch counts only if an
+    input moved in it at least ``answer_rows`` before its end: a live PV must have
+    answered that move, and a PV without noise, settled between moves, is not stuck.
+
+    The instrument's liveliness is judged beside each still stretch: if, in the
+    :data:`FROZEN_CONTEXT` scans before it *and* those after it, the value changed from
+    one scan to the next in a fraction ``p`` of them (the smaller of the two), ``n``
+    unchanged scans in a row have a chance ``(1 − p)^n``; below ``chance`` (and at least
+    :data:`FROZEN_MIN_REPEATS` repeats) they are stuck. So a quiet or quantised PV
+    that stands still in its baseline or in the deadtime after a step is not taken for
+    stuck because it changes every scan during a transient.
 
     Parameters
     ----------
@@ -192,21 +241,33 @@ def frozen_rows(x: FloatArray, chance: float = STEADY_CHANCE) -> BoolArray:
         The record (NaN where bad).
     chance
         The chance below which a still stretch is stuck.
+    moves
+        Rows where an input (MV, DV) changed; ``None``: judged on the noise alone.
+    answer_rows
+        Rows within which a PV answers a move (its deadtime, and a little).
     """
     v = np.asarray(x, dtype=float)
     out = np.zeros(len(v), dtype=bool)
+    moved_at = np.flatnonzero(moves) if moves is not None else None
     both = np.isfinite(v[1:]) & np.isfinite(v[:-1])
     same = both & (v[1:] == v[:-1])
-    if not both.any():
-        return out
-    p = float(np.mean(~same[both]))
-    if p == 0.0:
-        return out
-    longest = math.log(chance) / math.log1p(-p) if p < 1.0 else 0.0
     padded = np.r_[False, same, False]
     edges = np.flatnonzero(padded[1:] != padded[:-1])
     for a, b in zip(edges[::2], edges[1::2], strict=True):
-        if b - a > longest:  # same[a:b]: rows a+1 .. b repeat row a
+        n = int(b - a)  # same[a:b]: rows a+1 .. b repeat row a
+        if n < FROZEN_MIN_REPEATS:
+            continue
+        if moved_at is not None and not np.any((moved_at >= a) & (moved_at <= b - answer_rows)):
+            continue  # nothing it had to answer
+        sides = []
+        for lo, hi in ((max(0, a - FROZEN_CONTEXT), a), (b, b + FROZEN_CONTEXT)):
+            judged = both[lo:hi]
+            if judged.sum() >= 20:
+                sides.append(float(np.mean(~same[lo:hi][judged])))
+        if not sides or min(sides) == 0.0:
+            continue
+        p = min(sides)
+        if p >= 1.0 or n * math.log1p(-p) < math.log(chance):
             out[a + 1 : b + 1] = True
     return out
 
@@ -222,15 +283,23 @@ class FitRows:
     lead_in
         Rows at each segment's start whose PV still answers moves made before it (the
         fit does not weigh a PV there; the MVs drive the model).
+    dropped
+        Rows of good stretches beyond the :data:`MAX_SEGMENTS` longest.
     """
 
     segments: tuple[tuple[int, int], ...]
     lead_in: BoolArray
+    dropped: BoolArray
 
     def ignore(self, pv: FloatArray) -> BoolArray:
         """The rows of ``pv`` the fit does not weigh: its lead-ins and its bad values."""
         out: BoolArray = self.lead_in | ~np.isfinite(pv)
         return out
+
+
+#: Most segments one fit takes (the longest): each brings its own bias, initial state and
+#: columns over the whole record, so the fit's cost grows with their number.
+MAX_SEGMENTS = 20
 
 
 def fit_rows(
@@ -251,10 +320,17 @@ def fit_rows(
         Shortest segment.
     """
     segments = good_segments(np.asarray(inputs_good, dtype=bool) & ~blocked, min_samples)
+    dropped = np.zeros(len(blocked), dtype=bool)
+    if len(segments) > MAX_SEGMENTS:
+        longest = sorted(segments, key=lambda ab: ab[0] - ab[1])[:MAX_SEGMENTS]
+        for a, b in segments:
+            if (a, b) not in longest:
+                dropped[a:b] = True
+        segments = sorted(longest)
     lead_in = np.zeros(len(blocked), dtype=bool)
     for a, b in segments:
         lead_in[a : min(b, a + lead_in_rows)] = True
-    return FitRows(tuple(segments), lead_in)
+    return FitRows(tuple(segments), lead_in, dropped)
 
 
 @dataclass(frozen=True)

@@ -64,6 +64,17 @@ def test_chunks_give_the_grid_one_read_gives() -> None:
     assert np.isnan(whole.columns["x"][9])  # 4 s after it, more than the hold: a gap
 
 
+def test_a_bounding_value_before_the_start_is_in_force_at_row_0() -> None:
+    """A server's bounding value stored before the window holds into it (within the
+    hold); one older than the hold does not."""
+    recent = Grid(T0, 1.0, 4, max_hold_s=10.0)
+    recent.add("x", [reading(-5.0, 7.0), reading(2.0, 8.0)])
+    np.testing.assert_array_equal(recent.columns["x"], [7.0, 7.0, 8.0, 8.0])
+    old = Grid(T0, 1.0, 4, max_hold_s=3.0)
+    old.add("x", [reading(-5.0, 7.0), reading(2.0, 8.0)])
+    assert np.isnan(old.columns["x"][:2]).all()
+
+
 def test_series_keeps_the_stamps_and_blanks_bad_values() -> None:
     s = series([reading(0.0, 1.0), reading(3.0, 2.0, good=False)])
     np.testing.assert_array_equal(s.time_s, [0.0, 3.0])
@@ -101,6 +112,18 @@ def test_a_stuck_value_is_flagged_and_a_quantised_steady_one_is_not() -> None:
     quantised = np.repeat(rng.standard_normal(100), 10)
     assert not frozen_rows(quantised).any()
     assert not frozen_rows(np.full(50, 3.0)).any()  # never changes: not judged
+    # A PV without noise, quantised, settled between two steps: still, but alive — no
+    # move it had to answer (judged on noise alone, 901 of 1200 rows were taken for stuck).
+    from agent.identify.models import ProcessModel
+
+    u = np.zeros(1200)
+    u[200:700] = 1.0
+    quiet = np.round(ProcessModel("fopdt", 10.0, 10.0, 19.5).simulate(u, 1.0), 2)
+    moves = np.r_[False, u[1:] != u[:-1]]
+    assert not frozen_rows(quiet, 1e-3 / 1200, moves, 16).any()
+    x = rng.standard_normal(1200)
+    x[150:400] = x[150]  # stuck across the move at 200
+    assert frozen_rows(x, 1e-3 / 1200, moves, 16)[151:400].all()
 
 
 def test_time_slices_parse_and_select_rows() -> None:
@@ -110,3 +133,38 @@ def test_time_slices_parse_and_select_rows() -> None:
     assert np.flatnonzero(excluded_rows(times, [cut])).tolist() == list(range(10, 21))
     with pytest.raises(DataFileError, match=r"--window.*START/END"):
         parse_slice("2026-01-05T06:00:20/2026-01-05T06:00:10", "--window")
+
+
+def test_a_compressed_archive_is_read_as_lines_or_steps_between_its_points() -> None:
+    """Points 10 scans apart: a PV is the line between them, an OP the step; a bad point
+    is not bridged."""
+    grid = Grid(T0, 1.0, 31, max_hold_s=3.0)
+    grid.add(
+        "x",
+        [
+            reading(0.0, 0.0),
+            reading(10.0, 10.0),
+            reading(20.0, 0.0, good=False),
+            reading(30.0, 5.0),
+        ],
+    )
+    line = grid.reconstructed("x", interpolate=True)
+    np.testing.assert_allclose(line[:11], np.arange(11.0))
+    assert np.isnan(line[20:30]).all()
+    assert line[30] == 5.0
+    steps = grid.reconstructed("x", interpolate=False)
+    assert (steps[:10] == 0.0).all()
+    assert (steps[10:20] == 10.0).all()
+
+
+def test_a_fit_takes_the_longest_segments_and_says_which_it_left() -> None:
+    from agent.records import MAX_SEGMENTS
+
+    good = np.ones(40 * (MAX_SEGMENTS + 5), dtype=bool)
+    good[39::40] = False  # a bad input every 40 rows: 25 stretches of 39
+    good[:39] = True
+    good[39] = True  # the first stretch twice as long
+    rows = fit_rows(good, np.zeros(len(good), dtype=bool), 0)
+    assert len(rows.segments) == MAX_SEGMENTS
+    assert rows.segments[0] == (0, 79)
+    assert rows.dropped.sum() == 39 * 4  # the four shortest (the last ones) left out

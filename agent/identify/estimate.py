@@ -1193,14 +1193,15 @@ def _report(
 
     # Validation on the last part of the record.
     validation: float | None = None
-    # The rows held back lie in the last segment, which keeps 20 rows in the fit (its
-    # bias and initial state are estimated there).
+    # The rows held back lie in the last segment, which keeps 20 weighed rows in the fit
+    # (its bias and initial state are estimated there); counted in weighed rows.
     first = prob.rows.start or 0
-    n_rows = prob.n - first
-    n_val = min(round(opts.validation_fraction * n_rows), prob.n - prob.starts[-1] - 20)
+    weighed = np.flatnonzero(prob.counted(slice(first, None))) + first
+    last_seg = weighed[weighed >= prob.starts[-1]]
+    n_val = min(round(opts.validation_fraction * len(weighed)), len(last_seg) - 20)
     lo, hi = _bounds(prob, theta_max, tau_max)
-    if n_val >= opts.min_validation_samples and n_rows - n_val >= 20:
-        v_rows = slice(first, prob.n - n_val)
+    if n_val >= opts.min_validation_samples and len(weighed) - n_val >= 20:
+        v_rows = slice(first, int(weighed[-n_val]))
         held = slice(v_rows.stop, None)
         try:
             v_nats = _nls(prob, nats, lo, hi, v_rows)
@@ -1208,7 +1209,7 @@ def _report(
             v_x, _ = prob.design(v_nats, held)
             v_keep = prob.counted(held)
             yv, yv_hat = prob.y[held][v_keep], (v_x @ v_beta)[v_keep]
-            denom = float(np.linalg.norm(yv - yv.mean()))
+            denom = float(np.linalg.norm(yv - yv.mean())) if yv.size else 0.0
             if denom > 0:
                 validation = 100.0 * (1.0 - float(np.linalg.norm(yv - yv_hat)) / denom)
         except (ValueError, np.linalg.LinAlgError):

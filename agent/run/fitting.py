@@ -29,6 +29,7 @@ from agent.identify.models import ModelType
 from agent.identify.report import describe_response
 from agent.plan import Plan
 from agent.records import (
+    MAX_SEGMENTS,
     STEADY_CHANCE,
     TimeSlice,
     excluded_rows,
@@ -320,11 +321,21 @@ def fit_plan(
     # Segments are where every input is known; a CV's bad value is only not fitted (the
     # MVs go on driving its model), and a segment's first scans, whose PV still answers
     # moves made before it, are not fitted either.
-    finite = np.all(np.isfinite(df[inputs_fitted].to_numpy(dtype=float)), axis=1)
-    rows = fit_rows(finite, blocked, _lead_in_scans(plan), MIN_SEGMENT_SCANS)
+    # An input that moves only outside every segment (between two runs, in a stretch too
+    # short) explains nothing there: dropped, and the segments found again without it.
+    for _ in range(2):
+        finite = np.all(np.isfinite(df[inputs_fitted].to_numpy(dtype=float)), axis=1)
+        rows = fit_rows(finite, blocked, _lead_in_scans(plan), MIN_SEGMENT_SCANS)
+        moving = [c for c in inputs_fitted if _moves_within(df[c], rows.segments)]
+        if moving == inputs_fitted:
+            break
+        inputs_fitted = moving
+    moved, dvs = [m for m in moved if m in inputs_fitted], [d for d in dvs if d in inputs_fitted]
     segments = list(rows.segments)
     if not segments:
         raise DataFileError(source, "", 0, "too few good consecutive samples to fit")
+    if not moved:
+        raise DataFileError(source, "", inputs, "no MV moved within a good stretch of the data")
     used = np.zeros(len(df), dtype=bool)
     for a, b in segments:
         used[a:b] = True
@@ -334,14 +345,17 @@ def fit_plan(
         for t in inputs_fitted + outputs
         if meta.get(t, {}).get("eu_range")
     }
+    u = df[inputs_fitted].to_numpy(dtype=float)
+    moves = np.r_[False, np.any(u[1:] != u[:-1], axis=1) & np.all(np.isfinite(u[1:]), axis=1)]
     results: list[FitResult] = []
+    not_fitted: list[dict[str, str]] = []
     for cv in outputs:
         y = df[cv].to_numpy(dtype=float)
         # A PV that stands still where a live one would not (over the whole record, so
         # the chance is per record); an OP at a limit is a real value, not a stuck one.
         stuck = np.zeros(len(y), dtype=bool)
         if not cv.endswith(".OP"):
-            stuck = frozen_rows(y, STEADY_CHANCE / max(len(y), 1))
+            stuck = frozen_rows(y, STEADY_CHANCE / max(len(y), 1), moves, _lead_in_scans(plan))
         try:
             result = fit(
                 y,
@@ -354,13 +368,23 @@ def fit_plan(
                 ignore=rows.ignore(y) | stuck,
             )
         except IdentificationError as exc:
-            raise DataFileError(source, "", cv, str(exc)) from None
+            # One CV that cannot be fitted (its PV bad throughout, ...) does not cost the
+            # others their models: it is named in run.not_fitted.
+            not_fitted.append({"pv": cv, "reason": str(exc)})
+            continue
         if cv in controlled:
             result = _mark_controlled(result, controlled[cv], plan.required_modes[controlled[cv]])
         if stuck.any():
             result = _with_frozen(result, stuck, df["time"])
         results.append(_with_tag_warnings(result, tag_warnings or {}))
-    reasons = {**(unusable or {}), "an input's value bad or missing": ~finite}
+    if not results:
+        raise DataFileError(source, "", not_fitted[0]["pv"], not_fitted[0]["reason"])
+    outputs = [r.pv for r in results]
+    reasons = {
+        **(unusable or {}),
+        "an input's value bad or missing": ~finite,
+        f"beyond the {MAX_SEGMENTS} longest good stretches one fit takes": rows.dropped,
+    }
     times = df["time"]
     run = {
         **run,
@@ -371,6 +395,7 @@ def fit_plan(
         "samples": len(good),
         "inputs": moved,
         "dvs": dvs,
+        "not_fitted": not_fitted,
         "segments": [
             {
                 "start": times.iloc[a].isoformat(),
@@ -397,6 +422,11 @@ def fit_plan(
         if m["pv"] in controlled:
             m["expected_gain"] = 0.0
     return PlanFit(doc, tuple(results), df, tuple(outputs), tuple(inputs_fitted), tuple(segments))
+
+
+def _moves_within(x: pd.Series, segments: Sequence[tuple[int, int]]) -> bool:
+    """The record takes more than one value inside some segment."""
+    return any(x.iloc[a:b].nunique() > 1 for a, b in segments)
 
 
 def _chosen(names: Sequence[str], among: list[str], flag: str, source: str) -> list[str]:

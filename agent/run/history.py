@@ -64,11 +64,16 @@ class HistoryRecords:
         ``{tag: why}`` of the tags whose history is compressed.
     meta
         ``{tag: {"units", "eu_range"}}``, as a run's ``tags.json``.
+    as_compressed
+        ``{tag: record}`` of the compressed tags read as their archive is meant to be
+        (:meth:`agent.records.Grid.reconstructed`: lines between the points kept for a
+        PV, steps for an OP, SP or mode).
     """
 
     frame: pd.DataFrame
     compressed: dict[str, str]
     meta: dict[str, Any]
+    as_compressed: dict[str, npt.NDArray[np.float64]]
 
 
 async def read_history(
@@ -145,7 +150,8 @@ async def read_history(
     frame = pd.DataFrame(
         {"time": pd.date_range(start, periods=rows, freq=pd.Timedelta(seconds=ts)), **grid.columns}
     )
-    return HistoryRecords(frame, compressed, meta)
+    as_compressed = {t: grid.reconstructed(t, t.endswith(".PV")) for t in compressed}
+    return HistoryRecords(frame, compressed, meta, as_compressed)
 
 
 async def _compression(dcs: DcsClient, tag: str, times: list[float], ts: float) -> str | None:
@@ -245,9 +251,8 @@ async def fit_history(
     frames: list[pd.DataFrame] = []
     between: list[bool] = []
     for p in parts:
-        for tag in compressed:
-            if tag in p.frame:  # a compressed archive is read as its lines between points
-                p.frame[tag] = p.frame[tag].interpolate(limit_area="inside")
+        for tag, record in p.as_compressed.items():
+            p.frame[tag] = record
         if frames:
             frames.append(pd.DataFrame({"time": [pd.NaT]}))
             between.append(True)

@@ -127,3 +127,15 @@ def test_a_record_that_starts_mid_transient_is_exact_once_its_lead_in_is_ignored
     assert_recovered(exact.paths[0].model, TRUE, tol=1e-5)
     off = fit(y, {"OP": u}, TS, model="fopdt")
     assert off.metrics.noise_sd > 1e-3
+
+
+def test_validation_holds_back_weighed_rows_of_the_last_segment() -> None:
+    """The last segment's first rows ignored (its lead-in): the validation fit still
+    estimates its bias from weighed rows (it set it to 0 and reported −965 %)."""
+    y, u = _record(9, 1100, 50.0, 200.0, 0.05)
+    ignore = np.zeros(len(y), dtype=bool)
+    ignore[:50] = True
+    ignore[801:851] = True
+    result = fit(y, {"OP": u}, TS, model="fopdt", segments=[(0, 800), (801, 1100)], ignore=ignore)
+    assert result.metrics.validation_fit_percent is not None
+    assert result.metrics.validation_fit_percent > 80.0
