@@ -326,7 +326,7 @@ def fit_plan(
     for _ in range(2):
         finite = np.all(np.isfinite(df[inputs_fitted].to_numpy(dtype=float)), axis=1)
         rows = fit_rows(finite, blocked, _lead_in_scans(plan), MIN_SEGMENT_SCANS)
-        moving = [c for c in inputs_fitted if _moves_within(df[c], rows.segments)]
+        moving = [c for c in inputs_fitted if _moves_within(df[c], rows.segments, c in dvs)]
         if moving == inputs_fitted:
             break
         inputs_fitted = moving
@@ -424,8 +424,12 @@ def fit_plan(
     return PlanFit(doc, tuple(results), df, tuple(outputs), tuple(inputs_fitted), tuple(segments))
 
 
-def _moves_within(x: pd.Series, segments: Sequence[tuple[int, int]]) -> bool:
-    """The record takes more than one value inside some segment."""
+def _moves_within(x: pd.Series, segments: Sequence[tuple[int, int]], dv: bool) -> bool:
+    """An MV takes more than one value inside some segment; a DV moves beyond its noise
+    inside one (:func:`dv_moved`: a level that differs between segments is no move)."""
+    if dv:
+        values = x.to_numpy(dtype=float)
+        return any(dv_moved(values[a:b]) for a, b in segments)
     return any(x.iloc[a:b].nunique() > 1 for a, b in segments)
 
 
