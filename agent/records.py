@@ -47,6 +47,7 @@ __all__ = [
     "fit_rows",
     "frozen_rows",
     "good_segments",
+    "joined",
     "parse_slice",
     "series",
     "unused_slices",
@@ -443,3 +444,25 @@ def excluded_rows(times: pd.Series, excluded: Sequence[TimeSlice]) -> BoolArray:
         inside = (times >= pd.Timestamp(e.start)) & (times <= pd.Timestamp(e.end))
         out |= inside.fillna(False).to_numpy(dtype=bool)
     return out
+
+
+def joined(frames: Sequence[pd.DataFrame]) -> tuple[pd.DataFrame, BoolArray]:
+    """Records end to end (several runs, several windows), a row of nothing between two
+    of them so that no segment spans the join; and which rows are those.
+
+    Parameters
+    ----------
+    frames
+        Each with a ``time`` column (UTC) and the same other columns.
+    """
+    parts: list[pd.DataFrame] = []
+    between: list[bool] = []
+    for frame in frames:
+        if parts:
+            parts.append(pd.DataFrame({"time": [pd.NaT]}))
+            between.append(True)
+        parts.append(frame)
+        between += [False] * len(frame)
+    out = pd.concat(parts, ignore_index=True)
+    out["time"] = pd.to_datetime(out["time"], utc=True)
+    return out, np.array(between, dtype=bool)

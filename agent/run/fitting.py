@@ -35,6 +35,7 @@ from agent.records import (
     excluded_rows,
     fit_rows,
     frozen_rows,
+    joined,
     unused_slices,
 )
 from agent.run.recorder import Recorder
@@ -620,22 +621,16 @@ def fit_runs(
             )
     frames: list[pd.DataFrame] = []
     meta: dict[str, Any] = {}
-    between: list[bool] = []
     for rd in rds:
         if not rd.data.is_file():
             raise DataFileError(str(rd.data), "", None, "no recorded data in this run directory")
-        if frames:  # a row of nothing between two runs: no segment spans them
-            frames.append(pd.DataFrame({"time": [pd.NaT]}))
-            between.append(True)
         frames.append(Recorder.read(rd.data))
-        between += [False] * len(frames[-1])
         if (rd.path / "tags.json").is_file():
             meta = {**rd.read_json("tags.json"), **meta}
-    df = pd.concat(frames, ignore_index=True)
-    df["time"] = pd.to_datetime(df["time"], utc=True)
+    df, between = joined(frames)
     run = {"id": "+".join(rd.path.name for rd in rds), "runs": [rd.path.name for rd in rds]}
     source = ", ".join(str(rd.data) for rd in rds)
-    unusable = {"between two runs": np.array(between), **_by_hand(df, excluded)}
+    unusable = {"between two runs": between, **_by_hand(df, excluded)}
     fitted = fit_plan(
         plan, df, meta, model, source=source, run=run, unusable=unusable, pvs=pvs, mvs=mvs
     )

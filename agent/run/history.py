@@ -32,7 +32,7 @@ from agent.identify import FitWarning
 from agent.identify.models import ModelType
 from agent.logs import get_logger
 from agent.plan import Plan
-from agent.records import Grid, TimeSlice, excluded_rows
+from agent.records import Grid, TimeSlice, excluded_rows, joined
 from agent.run.fitting import fit_plan, write_fit
 
 __all__ = [
@@ -248,22 +248,14 @@ async def fit_history(
     if compressed and not allow_compressed:
         tag, why = next(iter(compressed.items()))
         raise DataFileError("history", tag, None, f"{why} (fit it anyway with --allow-compressed)")
-    frames: list[pd.DataFrame] = []
-    between: list[bool] = []
     for p in parts:
         for tag, record in p.as_compressed.items():
             p.frame[tag] = record
-        if frames:
-            frames.append(pd.DataFrame({"time": [pd.NaT]}))
-            between.append(True)
-        frames.append(p.frame)
-        between += [False] * len(p.frame)
-    frame = pd.concat(frames, ignore_index=True)
-    frame["time"] = pd.to_datetime(frame["time"], utc=True)
+    frame, between = joined([p.frame for p in parts])
     meta = {tag: m for p in parts for tag, m in p.meta.items()}
     unusable = {"excluded by hand": excluded_rows(frame["time"], excluded)}
     if len(parts) > 1:
-        unusable["between two windows"] = np.array(between)
+        unusable["between two windows"] = between
     unusable |= _mode_rows(plan, frame)
     spans = [{"start": w.start.isoformat(), "end": w.end.isoformat()} for w in windows]
     run = {
