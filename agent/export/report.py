@@ -27,6 +27,7 @@ def write_report(
     mvs: Mapping[str, npt.ArrayLike],
     title: str,
     sps: Mapping[str, npt.ArrayLike] | None = None,
+    left_out: Sequence[tuple[float, float, str]] = (),
 ) -> Path:
     """Draw the report PNG: one row per CV — data and model (with the SP of a loop whose
     SP was moved), residuals, their autocorrelation, and each path's step response with
@@ -47,6 +48,9 @@ def write_report(
         Heading of the figure.
     sps
         ``{PV: its loop's SP record}`` for the PVs whose SP was moved (closed loop).
+    left_out
+        ``(start_s, end_s, why)`` of the slices of the records not fitted, shaded on the
+        data panels.
     """
     import matplotlib
 
@@ -62,8 +66,14 @@ def write_report(
     for ax_row, r in zip(axes, results, strict=False):
         y = np.asarray(pvs[r.pv], dtype=float)
         u = [np.asarray(mvs[p.mv], dtype=float) for p in r.paths]
-        y_hat = r.simulate(u)
+        # The fit's own output where it has one (each segment's bias and initial state in
+        # it, as the residuals are); else the model run from the operating point.
+        y_hat = r.output(len(y)) if r.fitted is not None and r.segments else r.simulate(u)
         ax = ax_row[0]
+        spans: dict[str, Any] = {}  # one legend entry per reason
+        for a, b, why in left_out:
+            patch = ax.axvspan(a / 60.0, b / 60.0, color="0.88", lw=0)
+            spans.setdefault(why, patch)
         lines = ax.plot(t, y, lw=0.8, label=f"{r.pv} measured")
         lines += ax.plot(t, y_hat, lw=1.2, label="model")
         if sps is not None and r.pv in sps:
@@ -75,16 +85,20 @@ def write_report(
             shade = ("0.5", "C4", "C5", "C6", "C7")[i % 5]  # inputs apart from PV and model
             lines += twin.step(t, ui, where="post", lw=0.8, color=shade, alpha=0.8, label=p.mv)
         twin.set_ylabel(", ".join(p.mv for p in r.paths))
-        ax.legend(lines, [ln.get_label() for ln in lines], ncol=4, **below)
+        handles = [*lines, *spans.values()]
+        labels = [ln.get_label() for ln in lines] + [f"not fitted: {w}" for w in spans]
+        ax.legend(handles, labels, ncol=4, **below)
         ax.set_title(f"{r.pv}: data and model")
-        resid = y - y_hat
+        # The residuals the fit weighed: NaN where the PV was not fitted (and not drawn).
+        resid = r.residuals(y) if r.fitted is not None and r.segments else y - y_hat
         ax_row[1].plot(t, resid, lw=0.6)
         ax_row[1].axhline(0.0, color="k", lw=0.5)
         ax_row[1].set_title(f"residuals (noise sd {r.metrics.noise_sd:.3g})")
         ax_row[1].set_xlabel("time (min)")
         lags = np.arange(1, 26)
-        acf = residual_acf(resid, len(lags))
-        bound = 1.96 / np.sqrt(len(resid))
+        weighed = resid[np.isfinite(resid)]
+        acf = residual_acf(weighed, len(lags))
+        bound = 1.96 / np.sqrt(max(len(weighed), 1))
         ax_row[2].bar(lags, acf, width=0.7, color="0.4")
         ax_row[2].axhspan(-bound, bound, color="C0", alpha=0.15, label="95 % if white")
         ax_row[2].set_title(f"residual ACF (white p {r.metrics.residual_white_p:.2g})")

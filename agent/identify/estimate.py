@@ -1033,6 +1033,7 @@ def fit(
         result,
         u0=tuple(float(u[spans[0][0]]) for u in u_all),
         segments=tuple(spans),
+        ignored=skip if ignore is not None else None,
     )
 
 

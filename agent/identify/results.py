@@ -201,6 +201,9 @@ class FitResult:
     fitted
         The model's output on those rows, end to end (each segment's bias and initial
         state included): what the residuals are taken from.
+    ignored
+        One flag per row of the records given: the PV there was not fitted (``None``:
+        every row of the segments was).
     """
 
     pv: str
@@ -216,6 +219,7 @@ class FitResult:
     u0: tuple[float, ...] = field(default=())
     segments: tuple[tuple[int, int], ...] = ()
     fitted: FloatArray | None = field(default=None, compare=False, repr=False)
+    ignored: npt.NDArray[np.bool_] | None = field(default=None, compare=False, repr=False)
 
     def output(self, n: int) -> FloatArray:
         """The fitted output on a record of ``n`` rows: NaN outside the segments.
@@ -232,6 +236,21 @@ class FitResult:
         for a, b in self.segments:
             out[a:b] = self.fitted[at : at + b - a]
             at += b - a
+        return out
+
+    def residuals(self, y: npt.ArrayLike) -> FloatArray:
+        """``y`` less the fitted output, NaN where the PV was not fitted (outside the
+        segments, or ignored).
+
+        Parameters
+        ----------
+        y
+            The PV record the fit was given.
+        """
+        yy = np.asarray(y, dtype=float)
+        out: FloatArray = yy - self.output(len(yy))
+        if self.ignored is not None:
+            out[self.ignored] = np.nan
         return out
 
     def simulate(self, u: Sequence[npt.ArrayLike]) -> FloatArray:

@@ -32,6 +32,7 @@ from agent.records import (
     MAX_SEGMENTS,
     STEADY_CHANCE,
     TimeSlice,
+    Unused,
     excluded_rows,
     fit_rows,
     frozen_rows,
@@ -236,6 +237,8 @@ class PlanFit:
         The columns fitted as outputs and as inputs (moved MVs, then moved DVs).
     segments
         Rows ``[start, stop)`` of ``frame`` that were fitted.
+    unused
+        The rows not fitted, in slices, each with why.
     """
 
     doc: dict[str, Any]
@@ -244,6 +247,7 @@ class PlanFit:
     outputs: tuple[str, ...]
     inputs: tuple[str, ...]
     segments: tuple[tuple[int, int], ...]
+    unused: tuple[Unused, ...] = ()
 
 
 def fit_plan(
@@ -387,6 +391,7 @@ def fit_plan(
         f"beyond the {MAX_SEGMENTS} longest good stretches one fit takes": rows.dropped,
     }
     times = df["time"]
+    unused = unused_slices(len(df), segments, reasons)
     run = {
         **run,
         "plan": plan.name,
@@ -412,7 +417,7 @@ def fit_plan(
                 "rows": u.stop - u.start,
                 "reason": u.reason,
             }
-            for u in unused_slices(len(df), segments, reasons)
+            for u in unused
         ],
     }
     doc = models_document(run, results)
@@ -422,7 +427,15 @@ def fit_plan(
         m["input"] = "dv" if m["mv"] in dvs else "mv"  # a DV's model is feedforward
         if m["pv"] in controlled:
             m["expected_gain"] = 0.0
-    return PlanFit(doc, tuple(results), df, tuple(outputs), tuple(inputs_fitted), tuple(segments))
+    return PlanFit(
+        doc,
+        tuple(results),
+        df,
+        tuple(outputs),
+        tuple(inputs_fitted),
+        tuple(segments),
+        tuple(unused),
+    )
 
 
 def _moves_within(x: pd.Series, segments: Sequence[tuple[int, int]], dv: bool) -> bool:
@@ -501,7 +514,7 @@ def write_fit(directory: Path, plan: Plan, fitted: PlanFit, title: str) -> None:
     write_json_file(directory / "models.json", fitted.doc)
     write_step_responses(directory / "step_responses.csv", list(fitted.results), plan.scan_s)
     # The report's time is the records' own (rows × scan: records end to end side by
-    # side), and what was not fitted is not drawn (NaN breaks the lines).
+    # side); what was not fitted is not drawn (NaN breaks the lines) and is shaded.
     t_s = plan.scan_s * np.arange(len(df), dtype=float)
     used = np.zeros(len(df), dtype=bool)
     for a, b in fitted.segments:
@@ -522,6 +535,7 @@ def write_fit(directory: Path, plan: Plan, fitted: PlanFit, title: str) -> None:
             for mv in plan.mvs
             if mv.write == "SP" and f"{mv.tag}.PV" in fitted.outputs and mv.node in df
         },
+        left_out=[(u.start * plan.scan_s, u.stop * plan.scan_s, u.reason) for u in fitted.unused],
     )
     (directory / "summary.txt").write_text(
         summary_text(fitted.doc["run"], list(fitted.results)), encoding="utf-8"

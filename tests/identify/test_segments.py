@@ -111,6 +111,9 @@ def test_a_bad_pv_stretch_is_not_fitted_and_the_state_carries_across_it() -> Non
     result = fit(y, {"OP": u}, TS, model="fopdt", ignore=bad)
     assert_recovered(result.paths[0].model, TRUE, tol=1e-5)
     assert result.metrics.n_samples == len(y) - 60
+    resid = result.residuals(y)  # what the report draws: the weighed residuals only
+    assert np.isnan(resid[bad]).all()
+    assert np.abs(resid[~bad]).max() < 1e-6
 
 
 def test_a_record_that_starts_mid_transient_is_exact_once_its_lead_in_is_ignored() -> None:
