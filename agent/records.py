@@ -126,6 +126,8 @@ class Grid:
         self.columns: dict[str, FloatArray] = {}
         # Rows a stored point landed on (its value is the column's there).
         self.kept: dict[str, BoolArray] = {}
+        # The value stored last before the grid's start (a server's bounding value).
+        self.before: dict[str, float] = {}
         # Per column: the last reading's row, value and goodness (the hold across chunks).
         self._last: dict[str, tuple[int, float]] = {}
 
@@ -145,8 +147,10 @@ class Grid:
         # A value stored before the grid's start (a server's bounding value) is the one
         # in force at row 0, if it is recent enough to hold.
         before = np.flatnonzero(at < 0)
-        if before.size and -s.time_s[before[-1]] <= self.max_hold_s:
-            at[before[-1]] = 0
+        if before.size:
+            self.before[name] = float(s.values[before[-1]])
+            if -s.time_s[before[-1]] <= self.max_hold_s:
+                at[before[-1]] = 0
         keep = (at >= 0) & (at < self.rows)
         if not keep.any():
             return
@@ -168,8 +172,9 @@ class Grid:
     def reconstructed(self, name: str, interpolate: bool) -> FloatArray:
         """The column as a compressed archive is read: from the points it kept, straight
         lines between them (``interpolate``: an analog value) or each held to the next (a
-        value that steps: an OP, a mode), however far apart; never across a bad point,
-        which is in force (NaN) until the next point.
+        value that steps: an OP, a mode), however far apart, the value stored before the
+        grid's start in force until the first; never across a bad point, which is in
+        force (NaN) until the next point.
 
         Parameters
         ----------
@@ -178,7 +183,10 @@ class Grid:
         interpolate
             Lines between points; else steps.
         """
-        col, kept = self.columns[name], self.kept[name]
+        col, kept = self.columns[name], self.kept[name].copy()
+        if not kept[0] and name in self.before:  # in force from before the start
+            col = col.copy()
+            col[0], kept[0] = self.before[name], True
         points = pd.Series(np.where(kept, col, np.nan))
         filled = points.interpolate(limit_area="inside") if interpolate else points.ffill()
         marker = pd.Series(np.where(kept, np.where(np.isfinite(col), 1.0, -1.0), np.nan))

@@ -59,6 +59,9 @@ NOT_A_NUMBER = "GoodButNotANumber"
 TRANSPORT_FAILURES: tuple[type[BaseException], ...] = (OSError, TimeoutError, ConnectionError)
 
 _log = get_logger(__name__)
+
+#: How far back a history read looks for the value in force at its start, days.
+HISTORY_LOOKBACK_DAYS = 31
 _POLICIES = {
     "Basic256Sha256": security_policies.SecurityPolicyBasic256Sha256,
     "Aes256Sha256RsaPss": security_policies.SecurityPolicyAes256Sha256RsaPss,
@@ -516,7 +519,9 @@ class DcsClient:
     ) -> AsyncIterator[list[Reading]]:
         """Raw history of a tag in windows of ``chunk_s`` seconds, one read each, every
         read with both time bounds (some servers refuse an open-ended read): days of a
-        fast tag arrive a window at a time instead of all at once.
+        fast tag arrive a window at a time instead of all at once. The first window
+        begins with the value stored last before ``start`` (within
+        :data:`HISTORY_LOOKBACK_DAYS`), the one in force there.
 
         Parameters
         ----------
@@ -534,11 +539,24 @@ class DcsClient:
         """
         if not chunk_s > 0:
             raise ValueError(f"chunk_s must be > 0, got {chunk_s!r}")
+        # The value in force at the start: the last one stored before it (a value stored
+        # on change — a mode — may be days old), read backwards, one value, both bounds.
+        client = self._require()
+        node = client.get_node(self.node(tag))
+        with self.translated("history read", tag):
+            async with asyncio.timeout(self._timeout * 6):
+                last = await node.read_raw_history(
+                    start, start - timedelta(days=HISTORY_LOOKBACK_DAYS), numvalues=1
+                )
+        before = [_reading(dv) for dv in last[:1]]
+        before = [r for r in before if r.source_time is not None and r.source_time < start]
         t = start
+        first = True
         while t < end:
             t1 = min(t + timedelta(seconds=chunk_s), end)
-            yield await self.history(tag, t, t1)
-            t = t1
+            chunk = await self.history(tag, t, t1)
+            yield before + chunk if first else chunk
+            t, first = t1, False
 
     async def compression(self, tag: str) -> CompressionInfo:
         """Compression settings from the HA Configuration and vendor properties, if any.

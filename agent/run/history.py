@@ -121,26 +121,30 @@ async def read_history(
     chunk_s = HISTORY_CHUNK_ROWS * ts
     chunks = math.ceil((end - start).total_seconds() / chunk_s) or 1
     compressed: dict[str, str] = {}
+    stepped: list[str] = []  # mode nodes stored on change: exact as steps
+    loops = plan.loop_map()
+    mode_nodes = {n for t in tags for n in loops.loop(t.rsplit(".", 1)[0]).mode_nodes}
     meta: dict[str, Any] = {}
     done = 0
     for tag in tags:
-        times: list[float] = []
+        points = 0
+        spaced: str | None = None  # the first chunk whose stored points are far apart
         async for readings in dcs.history_chunks(tag, start, end, chunk_s):
             grid.add(tag, readings)
-            times += [
-                (r.source_time - start).total_seconds()
-                for r in readings
-                if r.source_time is not None
-            ]
+            times = [(r.source_time - start).total_seconds() for r in readings if r.source_time]
+            points += len(times)
+            if spaced is None and len(times) > 1:
+                data = compression_from_data(tag, np.asarray(times), ts)
+                spaced = data.message if data.status is Status.FAIL else None
             done += 1
             if progress is not None:
                 progress(done / (chunks * len(tags)), tag)
-            if len(times) > HISTORY_CHUNK_ROWS:  # the spacing test needs a window, not all
-                times = times[-HISTORY_CHUNK_ROWS:]
-        if not times:
+        if not points:
             raise DataFileError("history", tag, None, "the server holds no history in the window")
-        why = await _compression(dcs, tag, times, ts)
-        if why is not None:
+        why = await _compression(dcs, tag) or spaced
+        if why is not None and tag in mode_nodes:
+            stepped.append(tag)  # a mode is a step signal: its stored changes are all of it
+        elif why is not None:
             compressed[tag] = why
         info = await dcs.meta(tag)
         meta[tag] = {
@@ -150,20 +154,21 @@ async def read_history(
     frame = pd.DataFrame(
         {"time": pd.date_range(start, periods=rows, freq=pd.Timedelta(seconds=ts)), **grid.columns}
     )
+    for tag in stepped:
+        frame[tag] = grid.reconstructed(tag, interpolate=False)
     as_compressed = {t: grid.reconstructed(t, t.endswith(".PV")) for t in compressed}
     return HistoryRecords(frame, compressed, meta, as_compressed)
 
 
-async def _compression(dcs: DcsClient, tag: str, times: list[float], ts: float) -> str | None:
-    """Why ``tag``'s history is compressed, or ``None``: the server's properties say so
-    now, or the stored points in the window are spaced far beyond the scan."""
+async def _compression(dcs: DcsClient, tag: str) -> str | None:
+    """Why the server's properties say ``tag``'s history is compressed now, or ``None``
+    (the stored points' spacing is judged chunk by chunk as they are read)."""
     info = await dcs.compression(tag)
     if info.compressing is not None:
         now = compression_from_properties(tag, info.compressing, info.comp_dev or 0.0)
         if now.status is Status.FAIL:
             return now.message
-    data = compression_from_data(tag, np.asarray(times), ts)
-    return data.message if data.status is Status.FAIL else None
+    return None
 
 
 def _mode_rows(plan: Plan, frame: pd.DataFrame) -> dict[str, BoolArray]:

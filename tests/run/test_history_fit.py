@@ -312,3 +312,23 @@ async def test_two_windows_of_history_are_one_fit(tmp_path: Path) -> None:
     assert abs(m["deadtime_s"] - TRUE["deadtime_s"]) < 0.3
     width = m["ci95"]["gain"][1] - m["ci95"]["gain"][0]
     assert width < alone["ci95"]["gain"][1] - alone["ci95"]["gain"][0]
+
+
+async def test_a_mode_stored_on_change_is_read_as_steps_not_refused(tmp_path: Path) -> None:
+    """A mode node archived only when it changes (compression on: far-apart points) is
+    a step signal the archive holds exactly: read as steps, not refused as compressed."""
+    spec = load_plant_file(ROOT / "config" / "plants" / "pure_deadtime.yaml")
+    plant = Plant(spec.model_copy(update={"seed": 5}))
+    plant.set_compression("TIC-601.MODE", CompressionSpec(True, 0.5, 0.5))
+    plant.advance(600.0)
+    start = plant.now
+    rng = np.random.default_rng(5)
+    for _ in range(150):
+        plant.write("TIC-601.OP", 50.0 + 3.0 * float(rng.choice([-1.0, 1.0])))
+        plant.advance(float(rng.choice([9.0, 30.0, 60.0])))
+    async with asyncio.timeout(120), rig(plant) as r:
+        doc = await fit_history(r.plan(PLAN), r.dcs, [TimeSlice(start, plant.now)], tmp_path)
+    m = model_of(doc)
+    assert not any(w["code"] == "compressed-history" for w in m["warnings"])
+    assert doc["run"]["unused"] == []  # the mode known (MAN) on every row
+    assert abs(m["deadtime_s"] - TRUE["deadtime_s"]) < 0.3
