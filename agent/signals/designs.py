@@ -139,6 +139,7 @@ def prbs(
         raise SignalDesignError(f"{name}: a PRBS needs at least two periods, got {periods}")
     _amplitude_fits(base, amplitude, env, name)
     switch, nbits = prbs_timing(deadtime_s, lag_s, env, uncertainty)
+    rule_bits = nbits
     length = 2**nbits - 1
     # Shorten the register when the duration does not allow the rule's length.
     while periods * length * switch > env.max_duration_s and nbits > 3:
@@ -153,10 +154,16 @@ def prbs(
     seq = max_len_seq(nbits)[0].astype(float) * 2.0 - 1.0
     seq = np.roll(seq, shift_bits % length)
     levels = base + amplitude * np.tile(seq, periods)
-    rule = (
-        f"Rivera-Jun: switch {switch:g} s (≤ 2.78·τL/2, ≥ min hold), {nbits} bits "
-        f"(2^n−1 ≥ 6π·τH/Tsw), {periods} periods"
+    bits = (
+        f"{nbits} bits (2^n−1 ≥ 6π·τH/Tsw)"
+        if nbits == rule_bits
+        else f"{nbits} bits, CUT from the {rule_bits} the rule 2^n−1 ≥ 6π·τH/Tsw needs to fit "
+        f"the {env.max_duration_s / 60:g} min allowed: its lowest frequency is "
+        f"{(2**rule_bits - 1) / (2**nbits - 1):.1f} times the rule's, so the slowest dynamics "
+        "and the steady-state gain are less well determined (a longer test, or fewer "
+        "periods, keeps the rule)"
     )
+    rule = f"Rivera-Jun: switch {switch:g} s (≤ 2.78·τL/2, ≥ min hold), {bits}, {periods} periods"
     sched = _schedule("prbs", base, switch, levels, rule)
     sched.check(env, name)
     return sched

@@ -101,11 +101,18 @@ def test_prbs_period_and_autocorrelation_follow_theory() -> None:
 
 
 def test_prbs_is_shortened_to_fit_the_duration() -> None:
-    """When the rule's register is too long for the time allowed, fewer bits are used."""
+    """When the rule's register is too long for the time allowed, fewer bits are used,
+    and the design says it cut the rule (it printed "6 bits (2^n−1 ≥ …)" as if it held)."""
     short = MvEnvelope(30.0, 70.0, 10.0, 12.0, 3 * 3600.0, 6.0)
     s = prbs("MV", 50.0, 5.0, short, 267.0, 186.0)
     assert s.duration_s <= 3 * 3600.0
     assert_inside(s, short)
+    # ... and the design says so plainly, with the rule's own length.
+    day = MvEnvelope(30.0, 70.0, 10.0, 12.0, 24 * 3600.0, 6.0)
+    full = prbs("MV", 50.0, 5.0, day, 267.0, 186.0)
+    assert "CUT" not in full.rule
+    assert "CUT from the" in s.rule
+    assert "the 180 min allowed" in s.rule
 
 
 def test_gbn_switches_with_the_chosen_probability() -> None:
