@@ -194,11 +194,6 @@ class Grid:
         out: FloatArray = np.where(in_bad, np.nan, filled.to_numpy(dtype=float))
         return out
 
-    def time_s(self) -> FloatArray:
-        """Seconds from the start of each row."""
-        out: FloatArray = self.ts * np.arange(self.rows, dtype=float)
-        return out
-
 
 def good_segments(ok: BoolArray, min_samples: int = 20) -> list[tuple[int, int]]:
     """Stretches ``[start, stop)`` of ``True`` rows at least ``min_samples`` long.

@@ -279,11 +279,6 @@ class _Separable:
         return out
 
     @property
-    def n_counted(self) -> int:
-        """Rows the fit weighs."""
-        return int(self.counted().sum())
-
-    @property
     def scan_rows(self) -> slice:
         """Every m-th fitted sample, at most about 5,000: enough to locate minima."""
         start = self.rows.start or 0

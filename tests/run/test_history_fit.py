@@ -33,20 +33,33 @@ PLAN = "pure_deadtime_open_loop.yaml"
 TRUE = {"gain": 0.8, "deadtime_s": 22.7, "lag_s": 45.0}
 
 
-def driven_plant(moves: int = 400, seed: int = 1) -> tuple[Plant, datetime, datetime]:
-    """The rig settled, then its OP moved ±3 % every 9, 30 or 60 s (seeded), as an
-    operator would; the window of the moves. (The plant's noise is seeded with ``seed``
-    too: over twelve seeds the fitted deadtime's 95 % interval held 22.7 s each time,
-    mean error −0.007 s.)"""
+def rig_plant(seed: int, compressed: dict[str, CompressionSpec] | None = None) -> Plant:
+    """The pure-deadtime rig with its noise seeded, archives compressed as asked, settled."""
     spec = load_plant_file(ROOT / "config" / "plants" / "pure_deadtime.yaml")
     plant = Plant(spec.model_copy(update={"seed": seed}))
+    for tag, compression in (compressed or {}).items():
+        plant.set_compression(tag, compression)
     plant.advance(600.0)
+    return plant
+
+
+def operate(plant: Plant, rng: np.random.Generator, moves: int) -> TimeSlice:
+    """The OP moved ±3 % ``moves`` times, each held 9, 30 or 60 s (seeded), as an operator
+    would; the window of the moves."""
     start = plant.now
-    rng = np.random.default_rng(seed)
     for _ in range(moves):
         plant.write("TIC-601.OP", 50.0 + 3.0 * float(rng.choice([-1.0, 1.0])))
         plant.advance(float(rng.choice([9.0, 30.0, 60.0])))
-    return plant, start, plant.now
+    return TimeSlice(start, plant.now)
+
+
+def driven_plant(moves: int = 400, seed: int = 1) -> tuple[Plant, datetime, datetime]:
+    """The rig operated for ``moves`` moves; the window of the moves. (The plant's noise
+    is seeded with ``seed`` too: over twelve seeds the fitted deadtime's 95 % interval
+    held 22.7 s each time, mean error −0.007 s.)"""
+    plant = rig_plant(seed)
+    window = operate(plant, np.random.default_rng(seed), moves)
+    return plant, window.start, window.end
 
 
 def model_of(doc: dict[str, Any], pv: str = "TIC-601.PV") -> dict[str, Any]:
@@ -119,16 +132,9 @@ async def test_compressed_history_is_refused_or_fitted_with_a_warning(tmp_path: 
     """The PV archived with compression on: refused in one line naming the tag; with
     ``allow_compressed`` fitted, and every model of that PV says so (models.json and
     summary.txt)."""
-    spec = load_plant_file(ROOT / "config" / "plants" / "pure_deadtime.yaml")
-    plant = Plant(spec.model_copy(update={"seed": 1}))
-    plant.set_compression("TIC-601.PV", CompressionSpec(True, 0.05, 0.2))
-    plant.advance(600.0)
-    start = plant.now
-    rng = np.random.default_rng(2)
-    for _ in range(200):
-        plant.write("TIC-601.OP", 50.0 + 3.0 * float(rng.choice([-1.0, 1.0])))
-        plant.advance(float(rng.choice([9.0, 30.0, 60.0])))
-    end = plant.now
+    plant = rig_plant(1, {"TIC-601.PV": CompressionSpec(True, 0.05, 0.2)})
+    window = operate(plant, np.random.default_rng(2), 200)
+    start, end = window.start, window.end
     async with asyncio.timeout(120), rig(plant) as r:
         plan = r.plan(PLAN)
         with pytest.raises(DataFileError, match=r"TIC-601\.PV.*compress.*--allow-compressed"):
@@ -156,34 +162,24 @@ async def test_a_mode_change_a_bad_stretch_and_an_excluded_slice_are_left_out(
     are two segments), and a slice excluded by hand. The segments are used, the model is
     still the true one, ``run.unused`` says what was left out and why, and the model
     warns of the stuck PV."""
-    spec = load_plant_file(ROOT / "config" / "plants" / "pure_deadtime.yaml")
-    plant = Plant(spec.model_copy(update={"seed": 3}))
-    plant.advance(600.0)
+    plant = rig_plant(3)
     start = plant.now
     rng = np.random.default_rng(3)
-
-    def moves(n: int) -> None:
-        for _ in range(n):
-            plant.write("TIC-601.OP", 50.0 + 3.0 * float(rng.choice([-1.0, 1.0])))
-            plant.advance(float(rng.choice([9.0, 30.0, 60.0])))
-
-    moves(120)
+    operate(plant, rng, 120)
     plant.set_bad("TIC-601.PV", True)
-    moves(10)
+    operate(plant, rng, 10)
     plant.set_bad("TIC-601.PV", False)
-    moves(30)
+    operate(plant, rng, 30)
     plant.freeze("TIC-601.PV", True)
-    moves(15)
+    operate(plant, rng, 15)
     plant.freeze("TIC-601.PV", False)
-    moves(30)
+    operate(plant, rng, 30)
     plant.set_mode_as_operator("TIC-601", Mode.AUTO)
     plant.advance(600.0)
     plant.set_mode_as_operator("TIC-601", Mode.MAN)
-    moves(120)
-    cut_from = plant.now
-    moves(20)
-    cut = TimeSlice(cut_from, plant.now)
-    moves(40)
+    operate(plant, rng, 120)
+    cut = operate(plant, rng, 20)
+    operate(plant, rng, 40)
     end = plant.now
     async with asyncio.timeout(120), rig(plant) as r:
         doc = await fit_history(
@@ -282,23 +278,13 @@ async def test_two_windows_of_history_are_one_fit(tmp_path: Path) -> None:
     """Two windows with an hour between them (the loop in AUTO then, so not one window
     minus a slice): one fit, a segment each, ``between two windows`` in ``run.unused``,
     the gain's interval narrower than the first window's alone."""
-    spec = load_plant_file(ROOT / "config" / "plants" / "pure_deadtime.yaml")
-    plant = Plant(spec.model_copy(update={"seed": 4}))
-    plant.advance(600.0)
+    plant = rig_plant(4)
     rng = np.random.default_rng(4)
-
-    def moves(n: int) -> TimeSlice:
-        start = plant.now
-        for _ in range(n):
-            plant.write("TIC-601.OP", 50.0 + 3.0 * float(rng.choice([-1.0, 1.0])))
-            plant.advance(float(rng.choice([9.0, 30.0, 60.0])))
-        return TimeSlice(start, plant.now)
-
-    first = moves(150)
+    first = operate(plant, rng, 150)
     plant.set_mode_as_operator("TIC-601", Mode.AUTO)
     plant.advance(3600.0)
     plant.set_mode_as_operator("TIC-601", Mode.MAN)
-    second = moves(150)
+    second = operate(plant, rng, 150)
     async with asyncio.timeout(120), rig(plant) as r:
         plan = r.plan(PLAN)
         both = await fit_history(plan, r.dcs, [first, second], tmp_path / "both")
@@ -317,17 +303,10 @@ async def test_two_windows_of_history_are_one_fit(tmp_path: Path) -> None:
 async def test_a_mode_stored_on_change_is_read_as_steps_not_refused(tmp_path: Path) -> None:
     """A mode node archived only when it changes (compression on: far-apart points) is
     a step signal the archive holds exactly: read as steps, not refused as compressed."""
-    spec = load_plant_file(ROOT / "config" / "plants" / "pure_deadtime.yaml")
-    plant = Plant(spec.model_copy(update={"seed": 5}))
-    plant.set_compression("TIC-601.MODE", CompressionSpec(True, 0.5, 0.5))
-    plant.advance(600.0)
-    start = plant.now
-    rng = np.random.default_rng(5)
-    for _ in range(150):
-        plant.write("TIC-601.OP", 50.0 + 3.0 * float(rng.choice([-1.0, 1.0])))
-        plant.advance(float(rng.choice([9.0, 30.0, 60.0])))
+    plant = rig_plant(5, {"TIC-601.MODE": CompressionSpec(True, 0.5, 0.5)})
+    window = operate(plant, np.random.default_rng(5), 150)
     async with asyncio.timeout(120), rig(plant) as r:
-        doc = await fit_history(r.plan(PLAN), r.dcs, [TimeSlice(start, plant.now)], tmp_path)
+        doc = await fit_history(r.plan(PLAN), r.dcs, [window], tmp_path)
     m = model_of(doc)
     assert not any(w["code"] == "compressed-history" for w in m["warnings"])
     assert doc["run"]["unused"] == []  # the mode known (MAN) on every row
