@@ -503,6 +503,18 @@ def _plan_card(plan: Any) -> str:
     for cv in plan.cvs:
         lines.append(f"  CV {cv.tag}: abort outside {cv.low:g} .. {cv.high:g}")
     lines.append(f"  at most {plan.max_duration_s / 3600:g} h, scan {plan.scan_s:g} s")
+    stop = plan.stop_when
+    if stop is not None:
+        more = (
+            f"; if not, on up to {stop.max_duration_s / 3600:g} h"
+            if stop.max_duration_s is not None and stop.max_duration_s > plan.max_duration_s
+            else ""
+        )
+        lines.append(
+            f"  ends early once every gain is known to ±{100 * stop.gain_ci95_rel:g} % and "
+            f"every response to ±{100 * stop.dynamics_ci95_rel:g} % (after at least "
+            f"{stop.min_duration_s / 60:g} min){more}"
+        )
     return "\n".join(lines)
 
 

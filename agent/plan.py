@@ -40,6 +40,7 @@ __all__ = [
     "MvPlan",
     "Plan",
     "RunPlan",
+    "StopPlan",
     "load_plan",
     "parse_plan",
 ]
@@ -285,6 +286,37 @@ class RunPlan(_Strict):
     heartbeat: HeartbeatPlan | None = None
 
 
+class StopPlan(_Strict):
+    """When a test may end before its planned end: the models good enough.
+
+    The run refits the data so far every ``refit_every_s`` of plant time; once every
+    CV/MV pair's gain and dynamics are known to the relative 95 % half-widths asked (and
+    the test has run ``min_duration_s``, one full signal period and one settling time of
+    each pair), it ends DONE as after a complete test, ``ended: sufficient``.
+    """
+
+    gain_ci95_rel: Annotated[float, Field(gt=0.0, le=1.0)] = Field(
+        description="largest 95 % half-width of each gain, as a fraction of the gain"
+    )
+    dynamics_ci95_rel: Annotated[float, Field(gt=0.0, le=1.0)] = Field(
+        default=0.25,
+        description="largest 95 % half-width of each step response's shape, as a fraction "
+        "of deadtime + lags (the grade's dynamics term)",
+    )
+    min_duration_s: NonNegative = Field(
+        default=0.0, description="the test runs at least this long from its first move, s"
+    )
+    max_duration_s: Positive | None = Field(
+        default=None,
+        description="when the planned end comes and the target is not met, the test goes "
+        "on (its signal repeated) up to this long in all, s, as the plan's max_duration_s "
+        "counts (default: no extension)",
+    )
+    refit_every_s: Positive = Field(
+        default=300.0, description="plant time between refits of the data so far, s"
+    )
+
+
 class LoopPlan(_Strict):
     """A loop that differs from the convention (PV, SP, OP and one MODE node).
 
@@ -336,6 +368,10 @@ class Plan(_Strict):
     max_duration_s: Positive
     checks: ChecksPlan = ChecksPlan()
     run: RunPlan = RunPlan()
+    stop_when: StopPlan | None = Field(
+        default=None,
+        description="end the test once the models are good enough (online identification)",
+    )
 
     @model_validator(mode="after")
     def _consistent(self) -> Plan:
@@ -384,7 +420,41 @@ class Plan(_Strict):
             )
         if self.run.heartbeat is not None and self.run.heartbeat.node in {m.node for m in self.mvs}:
             raise ValueError(f"the heartbeat node {self.run.heartbeat.node} is also an MV")
+        stop = self.stop_when
+        if stop is not None:
+            if stop.max_duration_s is not None and stop.max_duration_s < self.max_duration_s:
+                raise ValueError(
+                    f"stop_when.max_duration_s {stop.max_duration_s:g} s is below max_duration_s "
+                    f"{self.max_duration_s:g} s: an extension cannot end before the planned end"
+                )
+            if stop.max_duration_s is not None and stop.max_duration_s > self.max_duration_s:
+                once = [mv.tag for mv in self.mvs if mv.signal.kind not in ("prbs", "gbn")]
+                if once:
+                    raise ValueError(
+                        f"stop_when.max_duration_s extends the test by playing its signal "
+                        f"again; {', '.join(once)} has a signal that is not repeated (only "
+                        "prbs and gbn are)"
+                    )
+            longest = self.longest_duration_s() - self.baseline_duration_s()
+            if stop.min_duration_s > longest:
+                raise ValueError(
+                    f"stop_when.min_duration_s {stop.min_duration_s:g} s is longer than the "
+                    f"{longest:g} s the test may last after its baseline"
+                )
+            if stop.refit_every_s < self.scan_s:
+                raise ValueError(
+                    f"stop_when.refit_every_s {stop.refit_every_s:g} s is below the scan "
+                    f"{self.scan_s:g} s"
+                )
         return self
+
+    def longest_duration_s(self) -> float:
+        """The longest the test may last, s: ``stop_when.max_duration_s`` when the plan
+        allows an extension, else ``max_duration_s``."""
+        stop = self.stop_when
+        if stop is not None and stop.max_duration_s is not None:
+            return stop.max_duration_s
+        return self.max_duration_s
 
     def settling_time_s(self) -> float | None:
         """The slowest MV's settling time (deadtime + 4 lags of what its signal is timed

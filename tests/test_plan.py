@@ -78,6 +78,39 @@ CASES = [
         "in clear",
     ),
     ("mode clash", lambda d: d["required_modes"].update({"TIC-101": "AUTO"}), "", "required_modes"),
+    (
+        "extension ends before the planned end",
+        lambda d: d.update(stop_when={"gain_ci95_rel": 0.1, "max_duration_s": 3600.0}),
+        "",
+        "cannot end before the planned end",
+    ),
+    (
+        "extension of a signal that is not repeated",
+        lambda d: (
+            d["mvs"][0]["signal"].update(kind="steps"),
+            d.update(stop_when={"gain_ci95_rel": 0.1, "max_duration_s": 40000.0}),
+        ),
+        "",
+        "only prbs and gbn are",
+    ),
+    (
+        "stop rule's minimum longer than the test",
+        lambda d: d.update(stop_when={"gain_ci95_rel": 0.1, "min_duration_s": 1e6}),
+        "",
+        "longer than the",
+    ),
+    (
+        "refit faster than the scan",
+        lambda d: d.update(stop_when={"gain_ci95_rel": 0.1, "refit_every_s": 1.0}),
+        "",
+        "below the scan",
+    ),
+    (
+        "gain target of zero",
+        lambda d: d.update(stop_when={"gain_ci95_rel": 0.0}),
+        "stop_when.gain_ci95_rel",
+        "greater than 0",
+    ),
 ]
 
 

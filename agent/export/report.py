@@ -168,5 +168,14 @@ def summary_text(run: Mapping[str, Any], results: Sequence[FitResult]) -> str:
         head.append(
             f"  fitted in {len(segments)} segment(s)" + (f"; not used: {left}" if left else "")
         )
+    stop = run.get("stop_when")
+    if stop:
+        how = {
+            "sufficient": "ended early: the models were good enough",
+            "planned_end": "ran to its planned end",
+            "extended_end": "ran to the end of its extension",
+        }.get(str(run.get("ended")), "did not end on its own (aborted or stopped)")
+        met = "met" if stop["met"] else "NOT met"
+        head.append(f"  the test {how}; the target is {met} on the whole test: {stop['reason']}")
     body = [summary(r, "min") for r in results]
     return "\n".join(head + body) + "\n"

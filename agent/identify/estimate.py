@@ -1079,8 +1079,7 @@ def _structure_checked(result: FitResult, choice: StructureChoice) -> FitResult:
     if comparable:
         ci["gain"] = (min(lo, other.gain), max(hi, other.gain))
     capped = any(w.code in _CAPPING for w in path.warnings)
-    dyn = dynamics_width(path.model, path.parameters, np.asarray(path.covariance))
-    letter = grade(path.model.gain, ci["gain"], dyn, capped)
+    letter = grade(path.model.gain, ci["gain"], path.dynamics_ci95_rel, capped)
     warning = FitWarning(
         "structure-error",
         f"{best} fits the record decisively better than the {forced} asked for (BIC "
@@ -1273,6 +1272,7 @@ def _report(
         gfrac = None
         if name in ranges and pv in ranges:
             gfrac = pm.gain_fraction(ranges[name], ranges[pv])
+        dyn = dynamics_width(pm, own_names, own_cov)
         paths.append(
             PathResult(
                 mv=name,
@@ -1280,12 +1280,13 @@ def _report(
                 stderr={p: float(v) for p, v in se.items()},
                 ci95={p: (float(a), float(b)) for p, (a, b) in ci.items()},
                 deadtime_profile_ci95=(float(prof[0]), float(prof[1])),
-                grade=grade(pm.gain, ci["gain"], dynamics_width(pm, own_names, own_cov), capped),
+                grade=grade(pm.gain, ci["gain"], dyn, capped),
                 warnings=tuple(warnings),
                 alternative=alternative,
                 gain_fraction=gfrac,
                 parameters=own_names,
                 covariance=tuple(tuple(float(v) for v in row) for row in own_cov),
+                dynamics_ci95_rel=dyn,
             )
         )
     return FitResult(

@@ -153,6 +153,10 @@ class PathResult:
     covariance
         Their covariance (corrected for autocorrelated residuals): what the step
         response's band and the grade's dynamics term are drawn from.
+    dynamics_ci95_rel
+        The grade's dynamics term: the 95 % band of the step response's shape, its
+        half-width integrated over time and divided by deadtime + lags, dimensionless
+        (:func:`agent.identify.band.dynamics_width`; NaN for a method that gives none).
     """
 
     mv: str
@@ -166,6 +170,16 @@ class PathResult:
     gain_fraction: float | None = None
     parameters: tuple[str, ...] = ()
     covariance: tuple[tuple[float, ...], ...] = ()
+    dynamics_ci95_rel: float = math.nan
+
+    @property
+    def gain_ci95_rel(self) -> float:
+        """The gain's 95 % half-width as a fraction of the gain (``inf`` at gain 0 or an
+        open side)."""
+        lo, hi = self.ci95["gain"]
+        half = (hi - lo) / 2.0
+        gain = abs(self.model.gain)
+        return half / gain if gain > 0.0 and math.isfinite(half) else math.inf
 
 
 @dataclass(frozen=True)
@@ -296,6 +310,8 @@ class FitResult:
                         list(p.deadtime_profile_ci95) if p.deadtime_profile_ci95 else None
                     ),
                     "grade": p.grade,
+                    "gain_ci95_rel": _finite(p.gain_ci95_rel),
+                    "dynamics_ci95_rel": _finite(p.dynamics_ci95_rel),
                     "warnings": [w.to_dict() for w in (*p.warnings, *self.warnings)],
                     "alternative": p.alternative.to_dict() if p.alternative else None,
                     "method": self.method,

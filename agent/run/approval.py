@@ -81,7 +81,7 @@ class Envelope:
     cvs
         ``(tag, low, high)`` of each CV.
     max_duration_s
-        The longest test, s.
+        The longest test, s (an extension a ``stop_when`` allows included).
     """
 
     mvs: tuple[tuple[str, float, float, float], ...]
@@ -94,7 +94,7 @@ class Envelope:
         return cls(
             tuple((m.node, m.low, m.high, m.max_move) for m in plan.mvs),
             tuple((c.tag, c.low, c.high) for c in plan.cvs),
-            plan.max_duration_s,
+            plan.longest_duration_s(),
         )
 
     def to_dict(self) -> dict[str, Any]:

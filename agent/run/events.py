@@ -18,6 +18,7 @@ Kinds::
     heartbeat    a watchdog count about to be sent (0 disarms)
     recovery     another agent process took the run over after its agent died
     torn_tail    the journal's last line was cut (power loss); the bytes are kept
+    model        a refit of the data so far (a plan's stop_when): each pair's figures
 """
 
 from __future__ import annotations
@@ -34,6 +35,7 @@ __all__ = [
     "HeartbeatEvent",
     "InitialEvent",
     "IntentEvent",
+    "ModelEvent",
     "RecoveryEvent",
     "ResolvedEvent",
     "StateEvent",
@@ -174,6 +176,22 @@ class TornTailEvent(_Record):
     kind = "torn_tail"
 
 
+@dataclass(frozen=True)
+class ModelEvent(_Record):
+    """A refit of the data so far while the test runs: is the model good enough yet?
+
+    ``pairs`` holds each CV/MV pair's figures as
+    :meth:`agent.run.sufficiency.PairStatus.to_dict` gives them.
+    """
+
+    sufficient: bool
+    reason: str
+    tested_s: float
+    pairs: list[dict[str, Any]]
+    t: datetime
+    kind = "model"
+
+
 Event = (
     StateEvent
     | InitialEvent
@@ -184,6 +202,7 @@ Event = (
     | HeartbeatEvent
     | RecoveryEvent
     | TornTailEvent
+    | ModelEvent
 )
 
 
@@ -295,4 +314,12 @@ def parse_event(record: Any) -> Event:
         )
     if kind == "torn_tail":
         return TornTailEvent(_get(record, "torn", str), _time(record))
+    if kind == "model":
+        return ModelEvent(
+            bool(record.get("sufficient", False)),
+            _get(record, "reason", str),
+            _get(record, "tested_s", float),
+            _get(record, "pairs", list),
+            _time(record),
+        )
     raise UnreadableRecordError(f"unknown event {kind!r}")

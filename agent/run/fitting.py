@@ -39,9 +39,12 @@ from agent.records import (
     joined,
     unused_slices,
 )
+from agent.run.events import StateEvent
+from agent.run.journal import Journal
 from agent.run.recorder import Recorder
 from agent.run.rundir import RunDir, write_json_file
 from agent.run.runstate import RunState
+from agent.run.sufficiency import periods_s, target_status
 
 __all__ = ["PlanFit", "fit_plan", "fit_run", "fit_runs", "write_fit"]
 
@@ -593,8 +596,50 @@ def fit_run(
         pvs=pvs,
         mvs=mvs,
     )
+    if plan.stop_when is not None:
+        fitted = _with_stop_status(rd, plan, fitted)
     write_fit(rd.path, plan, fitted, f"{plan.name} — {rd.path.name}")
     return fitted.doc
+
+
+def _with_stop_status(rd: RunDir, plan: Plan, fitted: PlanFit) -> PlanFit:
+    """A run of a plan with ``stop_when``: how its test ended (the journal's ``ended``:
+    ``sufficient``, ``planned_end``, ``extended_end``; ``None`` for an aborted test) and
+    the target judged on the fit of the whole test, pair by pair."""
+    stop = plan.stop_when
+    assert stop is not None  # only called for such a plan
+    ended = None
+    for event in Journal.read(rd.journal) if rd.journal.is_file() else []:
+        if isinstance(event, StateEvent) and event.state is RunState.RETURNING:
+            ended = event.extra.get("ended")
+    schedule = rd.read_json("schedule.json") if (rd.path / "schedule.json").is_file() else {}
+    kinds = {mv: (str(d["kind"]), float(d["duration_s"])) for mv, d in schedule.items()}
+    planned = max((d for _, d in kinds.values()), default=0.0)
+    df = fitted.frame
+    tested = float((df["phase"] == "test").sum()) * plan.scan_s if "phase" in df else 0.0
+    not_fitted = {str(n["pv"]): str(n["reason"]) for n in fitted.doc["run"]["not_fitted"]}
+    status = target_status(
+        plan,
+        fitted.results,
+        fitted.outputs,
+        not_fitted,
+        tested_s=tested,
+        planned_s=planned,
+        periods_s=periods_s(plan, kinds),
+        data_until=df["time"].iloc[-1].to_pydatetime(),
+    )
+    doc = dict(fitted.doc)
+    doc["run"] = {
+        **doc["run"],
+        "ended": ended,
+        "stop_when": {
+            "target": stop.model_dump(),
+            "met": status.sufficient,
+            "reason": status.reason,
+            "pairs": [p.to_dict() for p in status.pairs],
+        },
+    }
+    return replace(fitted, doc=doc)
 
 
 def fit_runs(

@@ -66,9 +66,11 @@ from agent.run.returning import (
 from agent.run.rundir import RunDir
 from agent.run.shield import shielded, timed_out
 from agent.run.state import RunState, StateMachine
+from agent.run.sufficiency import Sufficiency, periods_s
 from agent.run.tail import record_after, record_while
 from agent.run.tasks import (
     Move,
+    Online,
     Progress,
     Restarts,
     RunningTest,
@@ -320,6 +322,7 @@ async def _execute(
     abort: Abort | None = None
     failure: BaseException | None = None
     recorder: Recorder | None = None
+    end_facts: dict[str, Any] = {}  # how a complete test ended (a plan with stop_when)
     try:
         report = await run_gate(plan, dcs)
         rd.write_json("precheck.json", report.to_dict())
@@ -337,26 +340,12 @@ async def _execute(
             f"approved by {approval.approved_by} until {approval.expires_at.isoformat()}",
         )
         tags = plan.recorded_tags()
-        rd.write_json("tags.json", await _tag_meta(dcs, tags))
+        meta = await _tag_meta(dcs, tags)
+        rd.write_json("tags.json", meta)
         initial = await guard.start()
         designs = design_plan(plan, bases=initial)
         schedules = {d.mv: d.schedule for d in designs}
         baseline = plan.baseline_duration_s()
-        rd.write_json(
-            "schedule.json",
-            {
-                d.mv: {
-                    "starts_at_s": baseline,  # the schedule's 0, from the run's first scan
-                    "kind": d.schedule.kind,
-                    "rule": d.schedule.rule,
-                    "base": d.schedule.base,
-                    "times_s": list(d.schedule.times_s),
-                    "values": list(d.schedule.values),
-                    "duration_s": d.schedule.duration_s,
-                }
-                for d in designs
-            },
-        )
         # In whole scans: the test ends on the scan grid, where the return's rows go on.
         signal_s = max(s.duration_s for s in schedules.values())
         duration = baseline + math.ceil(signal_s / plan.scan_s - 1e-9) * plan.scan_s
@@ -369,12 +358,48 @@ async def _execute(
                 f"{ends.isoformat()}: approve it for longer",
             )
             return RunOutcome(rd, sm.state, sm.reason)
-        moves = planned_moves(schedules, initial, starts_at_s=baseline)
+        extended = _extension_s(plan, duration, (approval.expires_at - clock.now()).total_seconds())
+        played = (
+            {mv: sch.repeated(extended - baseline) for mv, sch in schedules.items()}
+            if extended > duration
+            else schedules
+        )
+        rd.write_json(
+            "schedule.json",
+            {
+                d.mv: {
+                    "starts_at_s": baseline,  # the schedule's 0, from the run's first scan
+                    "kind": d.schedule.kind,
+                    "rule": d.schedule.rule,
+                    "base": d.schedule.base,
+                    "times_s": list(d.schedule.times_s),
+                    "values": list(d.schedule.values),
+                    "duration_s": d.schedule.duration_s,
+                    # played again from its start up to this, when the plan's target is
+                    # not met at the planned end (stop_when.max_duration_s)
+                    "extends_to_s": extended - baseline if extended > duration else None,
+                }
+                for d in designs
+            },
+        )
+        moves = planned_moves(played, initial, starts_at_s=baseline)
+        online = None
+        if plan.stop_when is not None:
+            kinds = {mv: (sch.kind, sch.duration_s) for mv, sch in schedules.items()}
+            online = Online(duration - baseline, periods_s(plan, kinds), meta)
         started = dcs.server_started.isoformat() if dcs.server_started else None
+        planned_moves_n = sum(1 for m in moves if m.t_s < duration)
+        going_on = (
+            f"; up to {len(moves)} moves over {extended / 3600:.2f} h while the models are "
+            "not good enough"
+            if extended > duration
+            else ""
+        )
+        early = "; it ends early once the models are good enough" if plan.stop_when else ""
         sm.to(
             RunState.RUNNING,
-            f"{len(moves)} moves over {duration / 3600:.2f} h, the first after a baseline "
-            f"of {baseline / 60:.1f} min",
+            f"{planned_moves_n} moves over {duration / 3600:.2f} h, the first after a baseline "
+            f"of {baseline / 60:.1f} min{early}{going_on}",
             start=initial,
             server_started=started,  # how recovery tells a restart since the test began
         )
@@ -391,9 +416,25 @@ async def _execute(
             abort = Abort(AbortCause.RECORD_FAILED, f"data.csv cannot be created ({exc})")
         else:
             test = RunningTest(
-                plan, guard, dcs, clock, rd, moves, duration, stop, progress, restarts, recorder
+                plan,
+                guard,
+                dcs,
+                clock,
+                rd,
+                moves,
+                duration,
+                stop,
+                progress,
+                restarts,
+                recorder,
+                extended_s=extended if extended > duration else 0.0,
+                online=online,
+                journal=journal,
             )
-            abort = await run_tasks(test)
+            ended = await run_tasks(test)
+            abort, sufficient = ended.abort, ended.sufficient
+            if abort is None and plan.stop_when is not None:
+                end_facts = _end_facts(sufficient, test.live.verdict, extended > duration)
     except asyncio.CancelledError:
         abort = Abort(AbortCause.OPERATOR_ABORT, "the run was cancelled")
         raise
@@ -406,7 +447,7 @@ async def _execute(
     finally:
         try:
             outcome = await _finish(
-                plan, guard, dcs, clock, rd, sm, abort, failure, fit, recorder, stop
+                plan, guard, dcs, clock, rd, sm, abort, failure, fit, recorder, stop, end_facts
             )
         finally:
             if recorder is not None:
@@ -429,8 +470,13 @@ async def _finish(
     fit: bool,
     recorder: Recorder | None = None,
     stop: asyncio.Event | None = None,
+    end_facts: dict[str, Any] | None = None,
 ) -> RunOutcome:
     """RETURNING and after: the MVs back (shielded, time-boxed), then the final state.
+
+    ``end_facts`` (a complete test of a plan with ``stop_when``) are journalled with
+    RETURNING: ``ended`` (``sufficient``, ``planned_end`` or ``extended_end``) and the
+    last refit's verdict.
 
     ``data.csv`` goes on through the return (``return`` rows) and, after a complete
     test, for the settle after it (``after`` rows) before the fit.
@@ -449,7 +495,9 @@ async def _finish(
         final = RunState.ABORTED if refused else RunState.FAILED
         sm.to(final, reason, best_effort=True)
         return RunOutcome(rd, sm.state, sm.reason, abort)
-    sm.to(RunState.RETURNING, abort.message if abort else "test complete", best_effort=True)
+    facts = {} if abort else dict(end_facts or {})
+    complete = str(facts.pop("reason", "test complete"))
+    sm.to(RunState.RETURNING, abort.message if abort else complete, best_effort=True, **facts)
 
     async def way_back() -> RunOutcome:
         walk = _return(guard, dcs, clock)
@@ -506,6 +554,47 @@ async def _settle_after(
     rows, cut = await record_after(recorder, dcs, clock, seconds, stop)
     if cut:
         _log.info("settle after the return cut short by a stop", rows=rows)
+
+
+def _extension_s(plan: Plan, duration: float, approved_s: float) -> float:
+    """How long the test may go on in all when its target is not met at the planned end,
+    s from the run's first scan, in whole scans: ``stop_when.max_duration_s``, cut to
+    what the approval still allows (``duration`` when there is no extension)."""
+    longest = plan.longest_duration_s()
+    if plan.stop_when is None or longest <= plan.max_duration_s:
+        return duration
+    scan = plan.scan_s
+    extended = math.ceil(longest / scan - 1e-9) * scan
+    allowed = math.floor(approved_s / scan + 1e-9) * scan
+    if allowed < extended:
+        _log.warning(
+            "the extension is cut to the approval",
+            asked_h=round(extended / 3600.0, 2),
+            approved_h=round(allowed / 3600.0, 2),
+        )
+    return max(duration, min(extended, allowed))
+
+
+def _end_facts(
+    sufficient: Sufficiency | None, last: Sufficiency | None, extended: bool
+) -> dict[str, Any]:
+    """How a complete test of a plan with ``stop_when`` ended, for the journal (and
+    ``models.json``): early with its models good enough, or at its (extended) end with
+    the pairs that were not, from the last refit."""
+    if sufficient is not None:
+        return {
+            "reason": f"test complete, models sufficient: {sufficient.reason}",
+            "ended": "sufficient",
+            "verdict": sufficient.to_dict(),
+        }
+    ended = "extended_end" if extended else "planned_end"
+    where = "the extension's end" if extended else "the planned end"
+    why = "no refit had a verdict yet" if last is None else last.reason
+    return {
+        "reason": f"test complete at {where}, target not met ({why})",
+        "ended": ended,
+        "verdict": last.to_dict() if last is not None else None,
+    }
 
 
 def _after_return(

@@ -34,16 +34,21 @@ from agent.errors import (
 from agent.logs import get_logger
 from agent.plan import Plan
 from agent.run.clock import Clock
+from agent.run.events import ModelEvent
 from agent.run.guard import Guard
+from agent.run.journal import Journal
 from agent.run.monitor import Abort, AbortCause, Monitor
 from agent.run.recorder import Recorder
 from agent.run.rundir import RunDir
+from agent.run.sufficiency import Sufficiency
 
 __all__ = [
     "Move",
+    "Online",
     "Progress",
     "Restarts",
     "RunningTest",
+    "Sufficient",
     "TestEnds",
     "leaves",
     "planned_moves",
@@ -84,6 +89,8 @@ class Progress:
         The latest write, or ``None`` before the first.
     mvs, cvs
         ``(tag, value, low, high)`` of each MV and CV at this scan (value NaN when bad).
+    model
+        The latest refit of the data so far (a plan with ``stop_when``), else ``None``.
     """
 
     elapsed_s: float
@@ -93,6 +100,7 @@ class Progress:
     last_move: Move | None
     mvs: tuple[tuple[str, float, float, float], ...]
     cvs: tuple[tuple[str, float, float, float], ...]
+    model: Sufficiency | None = None
 
     def line(self) -> str:
         """One line: time, moves, and every MV and CV against its limits."""
@@ -104,6 +112,8 @@ class Progress:
             parts.append(f"last {self.last_move.node} -> {self.last_move.value:g}")
         for tag, v, lo, hi in self.mvs + self.cvs:
             parts.append(f"{tag} {v:.4g} [{lo:g}..{hi:g}]")
+        if self.model is not None:
+            parts.append(self.model.line())
         return " | ".join(parts)
 
 
@@ -113,6 +123,40 @@ class TestEnds(Exception):  # noqa: N818 — control flow, deliberately not name
     def __init__(self, abort: Abort) -> None:
         super().__init__(abort.message)
         self.abort = abort
+
+
+class Sufficient(Exception):  # noqa: N818 — control flow, deliberately not named an error
+    """Control flow inside the task group: the models are good enough, the test is
+    complete (an abort seen at the same time outranks it)."""
+
+    def __init__(self, verdict: Sufficiency) -> None:
+        super().__init__(verdict.reason)
+        self.verdict = verdict
+
+
+@dataclass(frozen=True)
+class Online:
+    """What the identifier of a test with ``stop_when`` needs.
+
+    Attributes
+    ----------
+    planned_s
+        The planned length of the test from its first move, s.
+    periods_s
+        ``{MV node: one period of its signal, s}``.
+    meta
+        ``tags.json`` (units and ranges).
+    """
+
+    planned_s: float
+    periods_s: dict[str, float]
+    meta: dict[str, Any]
+
+
+#: Plant time between taking the data for a refit and acting on its verdict, s (at most
+#: the refit interval): the fit runs in a worker thread meanwhile, and in lockstep the
+#: verdict is applied at that instant, so a run is the same every time.
+FIT_ALLOWANCE_S = 60.0
 
 
 @dataclass(frozen=True)
@@ -128,6 +172,8 @@ class Live:
     last_move: Move | None = None
     finished: bool = False
     stopper: asyncio.Task[None] | None = field(default=None, repr=False)
+    identifier: asyncio.Task[None] | None = field(default=None, repr=False)
+    verdict: Sufficiency | None = None  # the latest refit's
 
 
 class Restarts:
@@ -195,7 +241,7 @@ def _record(write: Callable[..., None], *args: Any) -> None:
 
 
 def _progress(
-    plan: Plan, item: Scan, t0: datetime, duration: float, total: int, live: Live
+    plan: Plan, item: Scan, t0: datetime, ends: tuple[float, float], total: int, live: Live
 ) -> Progress:
     readings = item.readings or {}
 
@@ -204,14 +250,17 @@ def _progress(
         return r.value if r is not None and r.good else math.nan
 
     elapsed = (item.when - t0).total_seconds()
+    planned, extended = ends  # past the planned end, the time left is the extension's
+    end = planned if elapsed < planned else extended
     return Progress(
         elapsed,
-        max(duration - elapsed, 0.0),
+        max(end - elapsed, 0.0),
         live.moves_done,
         total,
         live.last_move,
         tuple((m.node, value(m.node), m.low, m.high) for m in plan.mvs),
         tuple((c.tag, value(c.tag), c.low, c.high) for c in plan.cvs),
+        live.verdict,
     )
 
 
@@ -225,6 +274,13 @@ class RunningTest:
         The plan, its guard, the connection, the run's clock and its directory.
     moves, duration
         The designed writes and the planned length of the test, s.
+    extended_s
+        How long the test may go on when the planned end comes with the models not good
+        enough (``stop_when.max_duration_s``, its signal repeated), s; 0: no extension.
+    online
+        What the identifier needs (a plan with ``stop_when``), else ``None``.
+    journal
+        The run's journal, for the identifier's verdicts.
     stop
         Set to abort (Ctrl-C, SIGTERM, the API).
     progress
@@ -244,6 +300,9 @@ class RunningTest:
     progress: Callable[[Progress], None] | None
     restarts: Restarts
     recorder: Recorder
+    extended_s: float = 0.0
+    online: Online | None = None
+    journal: Journal | None = None
     t0: datetime = field(init=False)
     live: Live = field(default_factory=Live)
     scans: asyncio.Queue[Scan | None] = field(default_factory=asyncio.Queue)
@@ -252,11 +311,16 @@ class RunningTest:
         self.t0 = self.clock.now()
         self.monitor = Monitor(self.plan, self.guard.owns)
 
+    @property
+    def end_s(self) -> float:
+        """When the writer's last move has been held, s from the start: the planned end,
+        or the extension's."""
+        return max(self.duration, self.extended_s)
+
     def _tell(self, scan: Scan) -> None:
         if self.progress is not None:
-            self.progress(
-                _progress(self.plan, scan, self.t0, self.duration, len(self.moves), self.live)
-            )
+            ends = (self.duration, self.end_s)
+            self.progress(_progress(self.plan, scan, self.t0, ends, len(self.moves), self.live))
 
     async def _next_scan(self) -> None:
         await self.clock.sleep_until(self.clock.now() + timedelta(seconds=self.plan.scan_s))
@@ -306,17 +370,39 @@ class RunningTest:
     async def writer(self) -> None:
         """The designed moves at their times, then the rest of the test."""
         try:
+            extending = self.end_s > self.duration
             for move in self.moves:
+                if extending and move.t_s >= self.duration:
+                    await self._planned_end()
+                    extending = False
                 await self.clock.sleep_until(self.t0 + timedelta(seconds=move.t_s))
                 await self._move(move)
                 self.live.moves_done += 1
                 self.live.last_move = move
-            await self.clock.sleep_until(self.t0 + timedelta(seconds=self.duration))
+            if extending:
+                await self._planned_end()
+            await self.clock.sleep_until(self.t0 + timedelta(seconds=self.end_s))
         finally:
             await self.clock.leave()
         self.live.finished = True
-        if self.live.stopper is not None:
-            self.live.stopper.cancel()
+        # Neither waits on: the stop watch for an abort, the identifier for a refit (in
+        # lockstep it would move plant time on before the return).
+        for task in (self.live.stopper, self.live.identifier):
+            if task is not None:
+                task.cancel()
+
+    async def _planned_end(self) -> None:
+        """The planned end of a test that may be extended: it has come with the target
+        not met (it would have ended the test otherwise), and the test goes on — said
+        pair by pair, from the latest refit."""
+        await self.clock.sleep_until(self.t0 + timedelta(seconds=self.duration))
+        last = self.live.verdict
+        _log.warning(
+            "the planned end has come with the models not good enough; the test goes on",
+            until_min=round(self.end_s / 60.0, 1),
+            short=last.reason if last is not None else "no refit had a verdict yet",
+            pairs=[p.text() for p in last.pairs] if last is not None else [],
+        )
 
     async def _read_scan(self, when: datetime) -> Scan:
         """One scan recorded (a gap row when it cannot be read, then one reconnect)."""
@@ -396,20 +482,112 @@ class RunningTest:
         finally:
             await self.clock.leave()
 
+    async def identify(self) -> None:
+        """Online identification: every ``refit_every_s`` the data so far are refitted
+        in a worker thread and, :data:`FIT_ALLOWANCE_S` later, its verdict is journalled,
+        shown, and ends the test when every pair is known well enough.
+
+        The data are taken in the event loop (whole rows) up to one scan before the
+        refit's instant, so in lockstep the same rows are fitted whatever the order the
+        tasks wake in, and the verdict acts at the same plant instant every time. A
+        refit that fails (a bug, a numerical corner) is logged and the test goes on to
+        its planned end: it never ends a test early by failing.
+
+        Raises
+        ------
+        Sufficient
+            When the target is met.
+        """
+        from agent.run.online import judge  # the fit's stack, only for such a plan
+
+        online, stop = self.online, self.plan.stop_when
+        assert online is not None
+        assert stop is not None
+        scan = self.plan.scan_s
+        every = max(scan, round(stop.refit_every_s / scan) * scan)
+        allowance = min(every, max(scan, math.ceil(FIT_ALLOWANCE_S / scan - 1e-9) * scan))
+        first = self.plan.baseline_duration_s()
+        k = 1
+        try:
+            while not self.live.finished:
+                taken = self.t0 + timedelta(seconds=first + k * every)
+                k += 1
+                await self.clock.sleep_until(taken)
+                if self.live.finished:
+                    break
+                # A written MV's row goes to disk when the next scan is recorded: every
+                # row stamped before `taken - scan` is there, whichever task woke first.
+                before = taken - timedelta(seconds=scan)
+                data = self.rd.data.read_bytes()
+                job = asyncio.ensure_future(
+                    asyncio.to_thread(
+                        judge,
+                        self.plan,
+                        data,
+                        online.meta,
+                        before,
+                        planned_s=online.planned_s,
+                        periods_s=online.periods_s,
+                    )
+                )
+                await self.clock.sleep_until(taken + timedelta(seconds=allowance))
+                try:
+                    verdict = await job
+                except Exception:  # a refit never ends a test; the test goes on as planned
+                    _log.exception("the refit of the data so far failed; the test goes on")
+                    continue
+                self._verdict(verdict)
+        finally:
+            await self.clock.leave()
+
+    def _verdict(self, verdict: Sufficiency) -> None:
+        """A refit's verdict: kept for the progress line, journalled, logged; the test
+        ends when it says sufficient."""
+        self.live.verdict = verdict
+        pairs = [p.to_dict() for p in verdict.pairs]
+        if self.journal is not None:
+            event = ModelEvent(
+                verdict.sufficient, verdict.reason, verdict.tested_s, pairs, self.clock.now()
+            )
+            try:
+                self.journal.append(event)
+            except RecordError as exc:  # the next write through the guard ends the test
+                _log.warning("refit's verdict not journalled", reason=str(exc))
+        _log.info(
+            "refit of the data so far",
+            sufficient=verdict.sufficient,
+            tested_min=round(verdict.tested_s / 60.0, 1),
+            model=verdict.line(),
+        )
+        if verdict.sufficient:
+            raise Sufficient(verdict)
+
     async def stop_watch(self) -> None:
         """An operator's abort (the stop event) ends the test."""
         await self.stop.wait()
         raise TestEnds(Abort(AbortCause.OPERATOR_ABORT, "operator abort"))
 
 
-async def run_tasks(test: RunningTest) -> Abort | None:
+@dataclass(frozen=True)
+class TestOutcome:
+    """How the RUNNING state ended: an abort, or complete (at its end, or early with the
+    models good enough)."""
+
+    abort: Abort | None = None
+    sufficient: Sufficiency | None = None
+
+
+async def run_tasks(test: RunningTest) -> TestOutcome:
     """The RUNNING state: readiness, then the task group. Returns the abort that ended
-    the test, if any (an internal error is raised instead)."""
+    the test, if any, or the verdict that ended it early (an internal error is raised
+    instead)."""
     verdict = await test.ready()
     if verdict is not None:
-        return verdict
+        return TestOutcome(verdict)
     hb = test.plan.run.heartbeat
-    for _ in range(3 if hb is not None else 2):  # writer, recorder (and heartbeat)
+    identifying = test.online is not None and test.plan.stop_when is not None
+    # writer, recorder (and heartbeat, identifier)
+    for _ in range(2 + (hb is not None) + identifying):
         test.clock.join()
     try:
         async with asyncio.TaskGroup() as tg:
@@ -418,13 +596,20 @@ async def run_tasks(test: RunningTest) -> Abort | None:
             tg.create_task(test.watch(), name="monitor")
             if hb is not None:
                 tg.create_task(test.heartbeat(), name="heartbeat")
+            if identifying:
+                test.live.identifier = tg.create_task(test.identify(), name="identifier")
             test.live.stopper = tg.create_task(test.stop_watch(), name="stop-watch")
     except BaseExceptionGroup as group:
-        ends, rest = group.split(TestEnds)
+        ends, rest = group.split((TestEnds, Sufficient))
         if rest is not None:
             raise rest from None  # an internal error outranks an abort seen at the same time
         assert ends is not None  # split of a non-empty group
-        leaf = leaves(ends)[0]
-        assert isinstance(leaf, TestEnds)
-        return leaf.abort
-    return None
+        found = leaves(ends)
+        # An abort seen at the same time outranks the models being good enough.
+        abort = next((e.abort for e in found if isinstance(e, TestEnds)), None)
+        if abort is not None:
+            return TestOutcome(abort)
+        leaf = found[0]
+        assert isinstance(leaf, Sufficient)
+        return TestOutcome(sufficient=leaf.verdict)
+    return TestOutcome()

@@ -85,10 +85,12 @@ def _jsonable(value: Any) -> Any:
 
 
 def progress_dict(p: Progress) -> dict[str, Any]:
-    """A progress line as JSON: times, moves, every MV and CV against its limits."""
+    """A progress line as JSON: times, moves, every MV and CV against its limits, and
+    the latest refit of the data so far (``model``: a plan with ``stop_when``)."""
     d = asdict(p)
     d["mvs"] = [{"tag": t, "value": v, "low": lo, "high": hi} for t, v, lo, hi in p.mvs]
     d["cvs"] = [{"tag": t, "value": v, "low": lo, "high": hi} for t, v, lo, hi in p.cvs]
+    d["model"] = p.model.to_dict() if p.model is not None else None  # the latest refit's
     return dict(_jsonable(d))
 
 

@@ -202,7 +202,7 @@ class Service:
                     self.parts.keys,
                     instance=self.instance,
                     now=self.clock.now(),
-                    duration_s=plan.max_duration_s,
+                    duration_s=plan.longest_duration_s(),
                     approval_id=approval_id,
                 )
                 new_run(
@@ -295,7 +295,7 @@ class Service:
         try:
             plan = _valid(self.plans.get(spec.plan))
             window = await self.db.run(lambda s: _standing(s, spec.approval_id))
-            decision = may_start(spec, now, plan.max_duration_s, window)
+            decision = may_start(spec, now, plan.longest_duration_s(), window)
             if not decision.go:
                 result = f"not started: {decision.reason}"
                 run_id = None

@@ -8,7 +8,7 @@ seconds from the start of the test; values are in the MV's engineering units.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 import numpy.typing as npt
@@ -90,6 +90,34 @@ class Schedule:
         idx = np.searchsorted(np.asarray(self.times_s), t + 1e-9, side="right") - 1
         out: FloatArray = np.asarray(self.values, dtype=float)[np.clip(idx, 0, None)]
         return out
+
+    def repeated(self, duration_s: float) -> Schedule:
+        """The schedule played again from its start, up to ``duration_s`` (a test
+        extended past its planned end: a PRBS repeated is more of its periods).
+
+        Parameters
+        ----------
+        duration_s
+            Length of the extended schedule, s (no longer than the schedule: itself).
+        """
+        length = self.duration_s
+        if duration_s <= length or length <= 0.0:
+            return self
+        times: list[float] = []
+        values: list[float] = []
+        k = 0
+        while k * length < duration_s - 1e-9:
+            for t, v in zip(self.times_s, self.values, strict=True):
+                at = t + k * length
+                if at >= duration_s - 1e-9:
+                    break
+                times.append(at)
+                values.append(v)
+            k += 1
+        rule = f"{self.rule}; played again up to {duration_s / 60:.1f} min"
+        return replace(
+            self, times_s=tuple(times), values=tuple(values), duration_s=duration_s, rule=rule
+        )
 
     @property
     def moves(self) -> FloatArray:

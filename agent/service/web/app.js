@@ -278,6 +278,23 @@ function limitsTable(progress) {
     h("td", { class: "num" }, `${num(t.low)} .. ${num(t.high)}`)))));
 }
 
+function pct(v) { return v == null ? "–" : `±${num(100 * v, 3)} %`; }
+
+// The latest refit of the data so far (a plan with stop_when): each pair against the target.
+function modelTable(model) {
+  if (!model) return "";
+  return h("div", { id: "run-model" },
+    h("p", {}, model.sufficient ? "Models good enough: the test ends." : `Models not yet good enough: ${model.reason}`),
+    h("table", {}, h("thead", {}, h("tr", {}, h("th", {}, "CV / MV"), h("th", { class: "num" }, "gain"),
+      h("th", { class: "num" }, "gain 95 %"), h("th", { class: "num" }, "at planned end"),
+      h("th", { class: "num" }, "response 95 %"), h("th", {}, "grade"), h("th", {}, "target"))),
+    h("tbody", {}, model.pairs.map((m) => h("tr", {}, h("td", {}, `${m.pv} / ${m.mv}`),
+      h("td", { class: "num" }, num(m.gain)), h("td", { class: "num" }, pct(m.gain_ci95_rel)),
+      h("td", { class: "num" }, pct(m.gain_ci95_rel_at_end)),
+      h("td", { class: "num" }, pct(m.dynamics_ci95_rel)), h("td", {}, m.grade),
+      h("td", {}, m.met ? "met" : m.short))))));
+}
+
 async function results(run, box) {
   box.replaceChildren(h("h3", {}, "Results"));
   const files = h("p", { class: "buttons" });
@@ -330,7 +347,7 @@ async function runView(view, id) {
     progressBox.replaceChildren(
       h("p", { id: "run-progress", "data-moves": p.moves_done }, `${minutes(p.elapsed_s)} done, ${minutes(p.remaining_s)} left, `,
         `move ${p.moves_done}/${p.moves_total}`),
-      limitsTable(p));
+      limitsTable(p), modelTable(p.model));
     trends.replaceChildren(...[...p.mvs, ...p.cvs].map((t) => {
       const pts = history.get(t.tag) || [];
       if (t.value != null) pts.push([p.elapsed_s, t.value]);

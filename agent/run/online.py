@@ -1,0 +1,105 @@
+"""Online identification: the data so far refitted while a test runs.
+
+The refit is the fit a complete test gets (:func:`agent.run.fitting.fit_plan`) on the
+rows of ``data.csv`` recorded before a given plant instant, judged against the plan's
+``stop_when`` by :func:`agent.run.sufficiency.target_status`. The run calls
+:func:`judge` in a worker thread every ``refit_every_s`` of plant time.
+"""
+
+from __future__ import annotations
+
+import io
+from collections.abc import Mapping
+from datetime import datetime
+from typing import Any
+
+import pandas as pd
+
+from agent.errors import DataFileError
+from agent.plan import Plan
+from agent.run.fitting import PlanFit, fit_plan
+from agent.run.sufficiency import Sufficiency, target_status
+
+__all__ = ["fit_so_far", "judge", "tested_s"]
+
+
+def fit_so_far(plan: Plan, data: bytes, meta: dict[str, Any], before: datetime) -> PlanFit:
+    """The fit of a running test's data recorded before ``before``.
+
+    Parameters
+    ----------
+    plan
+        The plan.
+    data
+        ``data.csv`` as it stands (whole rows: the recorder writes them in the event
+        loop, where this snapshot is taken).
+    meta
+        ``tags.json``.
+    before
+        Only rows stamped before this plant instant are taken (a row with MVs is
+        written a scan late, so the caller takes an instant every row before which is
+        on disk: the same rows whatever the tasks' order, so a lockstep run is the same
+        every time).
+
+    Raises
+    ------
+    DataFileError
+        When nothing can be fitted yet (no MV moved, too few rows).
+    """
+    df = pd.read_csv(io.BytesIO(data))
+    df["time"] = pd.to_datetime(df["time"], utc=True)
+    df = df[df["time"] < pd.Timestamp(before)].reset_index(drop=True)
+    if df.empty:
+        raise DataFileError("data.csv", "", 0, "no rows recorded yet")
+    run = {"id": "online", "state": "RUNNING"}
+    return fit_plan(plan, df, meta, source="the data so far", run=run)
+
+
+def tested_s(df: pd.DataFrame, scan_s: float) -> float:
+    """Test time in a frame of ``data.csv`` rows (its ``test`` rows), s."""
+    if "phase" not in df:
+        return len(df) * scan_s
+    return float((df["phase"] == "test").sum()) * scan_s
+
+
+def judge(
+    plan: Plan,
+    data: bytes,
+    meta: dict[str, Any],
+    before: datetime,
+    *,
+    planned_s: float,
+    periods_s: Mapping[str, float],
+) -> Sufficiency:
+    """Refit the data so far and judge it against the plan's ``stop_when`` (what the run
+    does every ``refit_every_s``; run in a worker thread).
+
+    Parameters
+    ----------
+    plan, data, meta, before
+        As for :func:`fit_so_far`.
+    planned_s
+        The test's planned length from its first move, s.
+    periods_s
+        ``{MV node: one period of its signal, s}``.
+
+    Returns
+    -------
+    Sufficiency
+        Not sufficient, with why, when nothing can be fitted yet.
+    """
+    try:
+        fitted = fit_so_far(plan, data, meta, before)
+    except DataFileError as exc:
+        return Sufficiency(before, 0.0, (), False, f"nothing to fit yet ({exc.reason})")
+    not_fitted = {str(n["pv"]): str(n["reason"]) for n in fitted.doc["run"]["not_fitted"]}
+    return target_status(
+        plan,
+        fitted.results,
+        fitted.outputs,
+        not_fitted,
+        tested_s=tested_s(fitted.frame, plan.scan_s),
+        planned_s=planned_s,
+        periods_s=periods_s,
+        data_until=before,
+    )

@@ -1,0 +1,279 @@
+"""The rule that ends a test once its models are good enough (a plan's ``stop_when``).
+
+:func:`target_status` judges a fit (of the data so far, while the test runs, or of the
+whole test after it) as a :class:`Sufficiency`: every CV/MV pair with its gain and
+dynamics half-widths, the gain's predicted at the planned end, and whether the target is
+met. A pair counts as known when
+
+- its gain's 95 % half-width is within ``gain_ci95_rel`` of the gain and its step
+  response's within ``dynamics_ci95_rel`` (the grade's two terms,
+  :attr:`~agent.identify.PathResult.gain_ci95_rel` and ``dynamics_ci95_rel``);
+- no warning says its intervals do not hold what they are about (:data:`UNTRUSTED`);
+- the test has run ``min_duration_s``, one full period of the MV's signal (a PRBS) and
+  one settling time of the pair's current model (deadtime + 4 lags).
+
+A CV left unfitted, or an MV not yet moved (or dropped from the fit), is a pair not
+known. Controlled PVs (a loop the test keeps in AUTO) are judged through their loop's
+OP, which is fitted beside them; a DV's feedforward model is not the test's to finish.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from datetime import datetime
+from typing import Any
+
+from agent.identify import FitResult, PathResult
+from agent.plan import Plan, StopPlan
+
+__all__ = ["PairStatus", "Sufficiency", "periods_s", "target_status"]
+
+#: Warnings that say a path's intervals do not hold what they are about: no stop on them.
+UNTRUSTED = frozenset({"deadtime-ambiguity", "short-data", "gain-undetermined", "controlled-pv"})
+
+
+@dataclass(frozen=True)
+class PairStatus:
+    """How well one CV/MV pair is known.
+
+    Attributes
+    ----------
+    pv, mv
+        The pair (an MV as its OP node, the column fitted).
+    gain
+        The current gain, PV units per MV unit (NaN when not fitted).
+    gain_rel, dynamics_rel
+        Its gain's and its step response's 95 % half-widths, fractions (``inf`` when
+        not fitted).
+    gain_rel_at_end
+        The gain's half-width predicted at the planned end (shrinking as 1/√time), or
+        ``None`` once the planned end has passed.
+    grade
+        The current grade (``-`` when not fitted).
+    met
+        The target is met for this pair.
+    short
+        What it still lacks, in words (empty when met).
+    """
+
+    pv: str
+    mv: str
+    gain: float
+    gain_rel: float
+    dynamics_rel: float
+    gain_rel_at_end: float | None
+    grade: str
+    met: bool
+    short: str = ""
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain data for JSON (a figure that is not finite is ``null``)."""
+
+        def num(v: float | None) -> float | None:
+            return v if v is not None and math.isfinite(v) else None
+
+        return {
+            "pv": self.pv,
+            "mv": self.mv,
+            "gain": num(self.gain),
+            "gain_ci95_rel": num(self.gain_rel),
+            "dynamics_ci95_rel": num(self.dynamics_rel),
+            "gain_ci95_rel_at_end": num(self.gain_rel_at_end),
+            "grade": self.grade,
+            "met": self.met,
+            "short": self.short,
+        }
+
+    def text(self) -> str:
+        """``TIC-101.PV/TIC-101.OP K 1.6 ±3.2 % (end ±1.4 %) dyn ±8 % A``."""
+        if not math.isfinite(self.gain):
+            return f"{self.pv}/{self.mv} not fitted"
+        end = f" (end ±{_pct(self.gain_rel_at_end)} %)" if self.gain_rel_at_end else ""
+        return (
+            f"{self.pv}/{self.mv} K {self.gain:.4g} ±{_pct(self.gain_rel)} %{end} "
+            f"dyn ±{_pct(self.dynamics_rel)} % {self.grade}"
+        )
+
+
+@dataclass(frozen=True)
+class Sufficiency:
+    """The verdict of one refit: is every pair known well enough to stop?
+
+    Attributes
+    ----------
+    data_until
+        The fit took the rows recorded before this plant instant.
+    tested_s
+        Test time in those rows (from the first move), s.
+    pairs
+        Every CV/MV pair the test is for.
+    sufficient
+        Every pair meets the target.
+    reason
+        Why (not), in words.
+    """
+
+    data_until: datetime
+    tested_s: float
+    pairs: tuple[PairStatus, ...]
+    sufficient: bool
+    reason: str
+
+    def line(self) -> str:
+        """The verdict in one line, for the progress display."""
+        head = "sufficient" if self.sufficient else "not yet"
+        return f"model {head}: " + "; ".join(p.text() for p in self.pairs)
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain data for JSON."""
+        return {
+            "data_until": self.data_until.isoformat(),
+            "tested_s": self.tested_s,
+            "sufficient": self.sufficient,
+            "reason": self.reason,
+            "pairs": [p.to_dict() for p in self.pairs],
+        }
+
+
+def _pct(fraction: float) -> str:
+    """A fraction as a percentage to three figures (``0.00208`` -> ``0.208``)."""
+    return f"{100.0 * fraction:.3g}"
+
+
+def _settling_s(path: PathResult) -> float:
+    m = path.model
+    return m.deadtime_s + 4.0 * (m.lag_s + m.lag2_s)
+
+
+def _pair(
+    path: PathResult,
+    pv: str,
+    target: StopPlan,
+    tested_s: float,
+    planned_s: float,
+    period_s: float,
+) -> PairStatus:
+    gain_rel, dyn_rel = path.gain_ci95_rel, path.dynamics_ci95_rel
+    short: list[str] = []
+    if not gain_rel <= target.gain_ci95_rel:
+        short.append(f"gain ±{_pct(gain_rel)} % > ±{_pct(target.gain_ci95_rel)} %")
+    if not dyn_rel <= target.dynamics_ci95_rel:
+        short.append(f"dynamics ±{_pct(dyn_rel)} % > ±{_pct(target.dynamics_ci95_rel)} %")
+    untrusted = sorted({w.code for w in path.warnings} & UNTRUSTED)
+    if untrusted:
+        short.append("its intervals are not trusted (" + ", ".join(untrusted) + ")")
+    settle = _settling_s(path)
+    if tested_s < settle:
+        short.append(
+            f"{tested_s / 60:.1f} min tested, less than one settling time ({settle / 60:.1f} min)"
+        )
+    if tested_s < period_s:
+        short.append(
+            f"{tested_s / 60:.1f} min tested, less than one signal period ({period_s / 60:.1f} min)"
+        )
+    at_end = None
+    if tested_s < planned_s and math.isfinite(gain_rel) and tested_s > 0:
+        at_end = gain_rel * math.sqrt(tested_s / planned_s)
+    return PairStatus(
+        pv,
+        path.mv,
+        path.model.gain,
+        gain_rel,
+        dyn_rel,
+        at_end,
+        path.grade,
+        not short,
+        "; ".join(short),
+    )
+
+
+def _missing(pv: str, mv: str, why: str) -> PairStatus:
+    return PairStatus(pv, mv, math.nan, math.inf, math.inf, None, "-", False, why)
+
+
+def target_status(
+    plan: Plan,
+    results: Sequence[FitResult],
+    outputs: Sequence[str],
+    not_fitted: Mapping[str, str],
+    *,
+    tested_s: float,
+    planned_s: float,
+    periods_s: Mapping[str, float],
+    data_until: datetime,
+) -> Sufficiency:
+    """Every pair of a refit judged against the plan's ``stop_when``.
+
+    Parameters
+    ----------
+    plan
+        The plan (its ``stop_when``, MVs and CVs).
+    results, outputs
+        The fit's results and the outputs they are of.
+    not_fitted
+        ``{output: why}`` of the outputs the fit could not fit.
+    tested_s
+        Test time in the data, from the first move, s.
+    planned_s
+        The test's planned length from its first move, s.
+    periods_s
+        ``{MV node: one period of its signal, s}`` (0 for a signal without one).
+    data_until
+        The plant instant the data end before.
+    """
+    target = plan.stop_when
+    assert target is not None  # only a plan with a stop_when is judged
+    controlled = {
+        r.pv for r in results if any(w.code == "controlled-pv" for p in r.paths for w in p.warnings)
+    }
+    judged = [o for o in outputs if o not in controlled]
+    judged += [pv for pv in not_fitted if pv not in judged]
+    by_pv = {r.pv: r for r in results}
+    pairs: list[PairStatus] = []
+    for pv in judged:
+        for mv in plan.mvs:
+            node = f"{mv.tag}.OP"
+            result = by_pv.get(pv)
+            if result is None:
+                pairs.append(_missing(pv, node, not_fitted.get(pv, "not fitted")))
+                continue
+            path = next((p for p in result.paths if p.mv == node), None)
+            if path is None:
+                pairs.append(_missing(pv, node, f"{node} has not moved within the data yet"))
+                continue
+            pairs.append(_pair(path, pv, target, tested_s, planned_s, periods_s.get(mv.node, 0.0)))
+    if tested_s < target.min_duration_s:
+        reason = (
+            f"{tested_s / 60:.1f} min tested of the {target.min_duration_s / 60:g} min "
+            "the plan asks for at least"
+        )
+        return Sufficiency(data_until, tested_s, tuple(pairs), False, reason)
+    shortfall = [p for p in pairs if not p.met]
+    if shortfall:
+        reason = "; ".join(f"{p.pv}/{p.mv}: {p.short}" for p in shortfall)
+        return Sufficiency(data_until, tested_s, tuple(pairs), False, reason)
+    reason = (
+        f"every gain within ±{_pct(target.gain_ci95_rel)} % and every response within "
+        f"±{_pct(target.dynamics_ci95_rel)} % after {tested_s / 60:.1f} min of test"
+    )
+    return Sufficiency(data_until, tested_s, tuple(pairs), True, reason)
+
+
+def periods_s(plan: Plan, kinds: Mapping[str, tuple[str, float]]) -> dict[str, float]:
+    """One period of each MV's signal, s: a PRBS's length over its periods; 0 for a
+    signal without one.
+
+    Parameters
+    ----------
+    plan
+        The plan (each MV's ``signal.periods``).
+    kinds
+        ``{MV node: (signal kind, designed length s)}``.
+    """
+    out: dict[str, float] = {}
+    for mv in plan.mvs:
+        kind, length = kinds.get(mv.node, ("", 0.0))
+        out[mv.node] = length / mv.signal.periods if kind == "prbs" else 0.0
+    return out
