@@ -133,12 +133,15 @@ async def test_sigterm_aborts_through_the_return(tmp_path: Path) -> None:
     _assert_aborted_and_returned(journal, "operator_abort")
 
 
-def _assert_aborted_and_returned(journal: Path, cause: str) -> None:
-    """The journal ends ABORTED for ``cause`` with the OP returned."""
+def _assert_aborted_and_returned(
+    journal: Path, cause: str, back: tuple[str, ...] = ("returned",)
+) -> None:
+    """The journal ends ABORTED for ``cause`` with the OP back (``back``: the statuses
+    that say so)."""
     last = _last_state(journal)
     assert last.state is RunState.ABORTED
     assert last.extra["cause"] == cause
-    assert last.extra["returns"][0]["status"] == "returned"
+    assert last.extra["returns"][0]["status"] in back
 
 
 async def _until_finished(journal: Path) -> StateEvent:
@@ -189,7 +192,10 @@ async def test_a_server_restart_under_a_lockstep_agent_ends_the_test_and_returns
         await r.restart()
         assert await proc.wait() == 1, (tmp_path / "agent.log").read_text()
     assert plant.value("TIC-101.OP") == pytest.approx(op0)
-    _assert_aborted_and_returned(journal, "server_restarted")
+    # After a DCS restart the agent no longer refreshes the watchdog (by design): whether
+    # its walk or the DCS's watchdog puts the OP back first depends on where in the
+    # heartbeat cycle the restart lands (wall-clock timing of this test); back it is.
+    _assert_aborted_and_returned(journal, "server_restarted", back=("returned", "already_back"))
 
 
 async def test_a_plan_approved_beforehand_runs_with_that_approval(tmp_path: Path) -> None:
