@@ -23,8 +23,9 @@ import numpy.typing as npt
 
 from agent.identify.models import ProcessModel
 from agent.identify.results import PathResult
+from agent.lti import DISTINCT_LAGS
 
-__all__ = ["StepBand", "draw_models", "dynamics_width", "step_band"]
+__all__ = ["StepBand", "draw_models", "dynamics_width", "step_band", "unit_steps"]
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -140,9 +141,7 @@ def step_band(
         return StepBand(times, nominal, nominal, nominal)
     cov = np.asarray(path.covariance, dtype=float)
     drawn = draw_models(model, path.parameters, cov, draws=draws, seed=seed)
-    curves = np.empty((len(drawn), n))
-    for j, m in enumerate(drawn):
-        curves[j] = m.step_response(interval_s, n * interval_s).coefficients[:n]
+    curves = unit_steps(drawn, times)
     low, high = np.percentile(curves, [2.5, 97.5], axis=0)
     return StepBand(times, nominal, low, high)
 
@@ -189,11 +188,56 @@ def dynamics_width(
         return math.inf
     horizon = 2.0 * _shape(model).settling_time_s() + scale
     dt = horizon / _SHAPE_POINTS
-    shapes = np.empty((draws, _SHAPE_POINTS))
-    for j, m in enumerate(draw_models(model, parameters, cov, draws=draws, seed=seed)):
-        shapes[j] = _shape(m).simulate(np.ones(_SHAPE_POINTS + 1), dt)[1:]
+    drawn = [_shape(m) for m in draw_models(model, parameters, cov, draws=draws, seed=seed)]
+    shapes = unit_steps(drawn, dt * np.arange(1, _SHAPE_POINTS + 1, dtype=float))
     low, high = np.percentile(shapes, [2.5, 97.5], axis=0)
     return float(np.sum(high - low) / 2.0 * dt / scale)
+
+
+def unit_steps(models: Sequence[ProcessModel], times_s: FloatArray) -> FloatArray:
+    """Unit-step responses of many models at once, shape ``(len(models), len(times_s))``.
+
+    A first order and a second order with distinct lags (and any lead) in closed form,
+    all models of a kind in one array operation; any other model simulated. The same
+    values as ``model.simulate(np.ones(n + 1), dt)[1:]`` at ``times_s = dt·(1..n)``: a
+    step held from 0 is sampled exactly by the zero-order hold.
+
+    Parameters
+    ----------
+    models
+        Self-regulating models (``fopdt`` or ``sopdt``).
+    times_s
+        Times after the step, s, evenly spaced from one interval on.
+    """
+    out = np.empty((len(models), len(times_s)))
+    first = [j for j, m in enumerate(models) if m.type == "fopdt" and m.lag_s > 0.0]
+    second = [
+        j
+        for j, m in enumerate(models)
+        if m.type == "sopdt" and m.lag_s - m.lag2_s > DISTINCT_LAGS * m.lag_s and m.lag2_s > 0.0
+    ]
+    if first:
+        k, theta, tau = (np.array([[getattr(models[j], a)] for j in first]) for a in _FOPDT)
+        after = np.maximum(times_s[None, :] - theta, 0.0)
+        out[first] = k * -np.expm1(-after / tau)
+    if second:
+        k, theta, t1, t2, lead = (
+            np.array([[getattr(models[j], a)] for j in second]) for a in _SOPDT
+        )
+        after = np.maximum(times_s[None, :] - theta, 0.0)
+        c1, c2 = (lead - t1) / (t1 - t2), (lead - t2) / (t1 - t2)
+        out[second] = k * (1.0 + c1 * np.exp(-after / t1) - c2 * np.exp(-after / t2))
+    done = set(first) | set(second)
+    if len(times_s):
+        dt = float(times_s[0])
+        for j, m in enumerate(models):
+            if j not in done:
+                out[j] = m.simulate(np.ones(len(times_s) + 1), dt)[1:]
+    return out
+
+
+_FOPDT = ("gain", "deadtime_s", "lag_s")
+_SOPDT = ("gain", "deadtime_s", "lag_s", "lag2_s", "lead_s")
 
 
 def _shape(model: ProcessModel) -> ProcessModel:

@@ -696,6 +696,7 @@ def _fit_structures(
     opts: FitOptions,
     scan: bool,
     layout: _Layout = _WHOLE,
+    start: list[FloatArray] | None = None,
 ) -> tuple[_Separable, list[FloatArray], float, list[_Scan | None]]:
     # A deadtime or lag is identified within a segment: the longest one bounds them.
     starts = layout.starts
@@ -703,7 +704,9 @@ def _fit_structures(
     theta_max, tau_max = _limits(opts, longest * ts)
     prob = _Separable(y, dus, ts, structs, start=round(opts.burn_in_s / ts), layout=layout)
     lo, hi = _bounds(prob, theta_max, tau_max)
-    if any(s.kind == "sopdt" for s in structs):
+    if start is not None:  # warm: from a fit of (part of) the same record
+        nats = _nls(prob, start, lo, hi)
+    elif any(s.kind == "sopdt" for s in structs):
         nats = _initial_second_order(y, dus, ts, structs, opts, prob, lo, hi)
     elif len(structs) > 1:
         # Single-path fits first (good when the MVs move independently); when that
@@ -911,6 +914,7 @@ def fit(
     options: FitOptions | None = None,
     segments: Sequence[tuple[int, int]] | None = None,
     ignore: npt.ArrayLike | None = None,
+    warm: FitResult | None = None,
 ) -> FitResult:
     """Fit the models of one PV against one or more MVs.
 
@@ -944,6 +948,13 @@ def fit(
         One flag per sample: the PV of a flagged sample is not fitted (a bad value, or a
         PV still answering moves made before its segment's start), though the MVs there
         drive the model; it may hold NaN.
+    warm
+        A fit of (the first part of) the same record, of the same MVs in the same order:
+        its structures are kept and its dynamics are the start, so neither the structure
+        search, the ARX start nor the deadtime scan is redone (a refit while the test
+        runs). Its ``choice`` is carried over; a deadtime ambiguity is not looked for
+        again. A fit of other MVs, or of another structure than ``model`` asks for, is
+        no start: the fit is then cold.
 
     Returns
     -------
@@ -1003,7 +1014,14 @@ def fit(
 
     choice: StructureChoice | None = None
     fitted: _Fitted | None = None
-    if isinstance(model, str) and model == "auto":
+    start = _warm_start(warm, names, model)
+    if start is not None and warm is not None:
+        structs = [structure(kind) for kind, _ in start]
+        fitted = _fit_structures(
+            yy, dus, ts, structs, opts, scan=False, layout=layout, start=[n for _, n in start]
+        )
+        choice = warm.choice
+    elif isinstance(model, str) and model == "auto":
         if len(names) == 1:
             structs, choice, fitted = _choose(yy, dus, ts, opts, layout)
         else:
@@ -1020,7 +1038,7 @@ def fit(
     prob, nats, sse, scans = fitted
     result = _report(prob, nats, sse, scans, names, pv, ranges or {}, opts, choice)
     forced = isinstance(model, str) and model != "auto" and len(names) == 1
-    if forced and result.metrics.residual_white_p < STRUCTURE_CHECK_WHITE_P:
+    if forced and start is None and result.metrics.residual_white_p < STRUCTURE_CHECK_WHITE_P:
         # Residuals the forced structure leaves white hold nothing another structure
         # could explain; coloured ones may (and the candidates cost several fits).
         result = _structure_checked(result, _choose(yy, dus, ts, opts, layout)[1])
@@ -1030,6 +1048,27 @@ def fit(
         segments=tuple(spans),
         ignored=skip if ignore is not None else None,
     )
+
+
+def _warm_start(
+    warm: FitResult | None, names: list[str], model: ModelChoice | Sequence[ModelType]
+) -> list[tuple[ModelType, FloatArray]] | None:
+    """Each path's structure and dynamics from ``warm``, when it is a start for this fit:
+    the same MVs in the same order, and the structures ``model`` asks for."""
+    if warm is None or [p.mv for p in warm.paths] != names:
+        return None
+    kinds = [p.model.type for p in warm.paths]
+    if isinstance(model, str):
+        if model != "auto" and any(k != model for k in kinds):
+            return None
+    elif list(model) != kinds:
+        return None
+    out: list[tuple[ModelType, FloatArray]] = []
+    for p in warm.paths:
+        m = p.model
+        nat = [m.deadtime_s, m.lag_s] + ([m.lag2_s] if m.type == "sopdt" else [])
+        out.append((m.type, np.asarray(nat, dtype=float)))
+    return out
 
 
 def _segments(segments: Sequence[tuple[int, int]] | None, n: int) -> list[tuple[int, int]]:

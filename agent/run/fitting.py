@@ -13,7 +13,7 @@ interpolated); what was not used is listed in ``run.unused`` with why.
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
@@ -265,6 +265,7 @@ def fit_plan(
     tag_warnings: dict[str, FitWarning] | None = None,
     pvs: Sequence[str] = (),
     mvs: Sequence[str] = (),
+    warm: Mapping[str, FitResult] | None = None,
 ) -> PlanFit:
     """Fit a plan's CVs against its moved MVs (and DVs) from records on the scan grid.
 
@@ -294,6 +295,9 @@ def fit_plan(
         the warning is about is not in its intervals).
     pvs, mvs
         Only these outputs and inputs (``--pv``, ``--mv``; empty: all the plan's).
+    warm
+        ``{output: an earlier fit}`` of the same records' first part (a refit while the
+        test runs): each output's fit starts from it (see :func:`agent.identify.fit`).
 
     Raises
     ------
@@ -374,6 +378,7 @@ def fit_plan(
                 ranges=ranges,
                 segments=segments,
                 ignore=rows.ignore(y) | stuck,
+                warm=(warm or {}).get(cv),
             )
         except IdentificationError as exc:
             # One CV that cannot be fitted (its PV bad throughout, ...) does not cost the

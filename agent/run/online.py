@@ -1,15 +1,18 @@
 """Online identification: the data so far refitted while a test runs.
 
 The refit is the fit a complete test gets (:func:`agent.run.fitting.fit_plan`) on the
-rows of ``data.csv`` recorded before a given plant instant, judged against the plan's
-``stop_when`` by :func:`agent.run.sufficiency.target_status`. The run calls
-:func:`judge` in a worker thread every ``refit_every_s`` of plant time.
+rows of ``data.csv`` recorded before a given plant instant, warm-started from the
+previous refit (structures kept, no deadtime scan), judged against the plan's
+``stop_when`` by :func:`agent.run.sufficiency.target_status`; a verdict that the target
+is met is confirmed by a cold fit of the same rows. The run calls :func:`judge` in a
+worker thread every ``refit_every_s`` of plant time.
 """
 
 from __future__ import annotations
 
 import io
 from collections.abc import Mapping
+from dataclasses import dataclass
 from datetime import datetime
 from typing import Any
 
@@ -20,10 +23,16 @@ from agent.plan import Plan
 from agent.run.fitting import PlanFit, fit_plan
 from agent.run.sufficiency import Sufficiency, target_status
 
-__all__ = ["fit_so_far", "judge", "tested_s"]
+__all__ = ["Refit", "fit_so_far", "judge", "tested_s"]
 
 
-def fit_so_far(plan: Plan, data: bytes, meta: dict[str, Any], before: datetime) -> PlanFit:
+def fit_so_far(
+    plan: Plan,
+    data: bytes,
+    meta: dict[str, Any],
+    before: datetime,
+    warm: PlanFit | None = None,
+) -> PlanFit:
     """The fit of a running test's data recorded before ``before``.
 
     Parameters
@@ -40,6 +49,9 @@ def fit_so_far(plan: Plan, data: bytes, meta: dict[str, Any], before: datetime) 
         written a scan late, so the caller takes an instant every row before which is
         on disk: the same rows whatever the tasks' order, so a lockstep run is the same
         every time).
+    warm
+        The previous refit: each output's fit starts from it (its structure kept, no
+        deadtime scan), where its MVs are the same.
 
     Raises
     ------
@@ -52,7 +64,8 @@ def fit_so_far(plan: Plan, data: bytes, meta: dict[str, Any], before: datetime) 
     if df.empty:
         raise DataFileError("data.csv", "", 0, "no rows recorded yet")
     run = {"id": "online", "state": "RUNNING"}
-    return fit_plan(plan, df, meta, source="the data so far", run=run)
+    starts = {r.pv: r for r in warm.results} if warm is not None else None
+    return fit_plan(plan, df, meta, source="the data so far", run=run, warm=starts)
 
 
 def tested_s(df: pd.DataFrame, scan_s: float) -> float:
@@ -60,6 +73,26 @@ def tested_s(df: pd.DataFrame, scan_s: float) -> float:
     if "phase" not in df:
         return len(df) * scan_s
     return float((df["phase"] == "test").sum()) * scan_s
+
+
+@dataclass(frozen=True)
+class Refit:
+    """One refit of the data so far: its verdict, and the fit the next one starts from.
+
+    Attributes
+    ----------
+    verdict
+        Whether the target is met.
+    fitted
+        The fit (``None`` when nothing could be fitted yet).
+    warm
+        Whether it was warm-started (a sufficient verdict never is: it is confirmed by
+        a cold fit of the same rows).
+    """
+
+    verdict: Sufficiency
+    fitted: PlanFit | None
+    warm: bool
 
 
 def judge(
@@ -70,9 +103,16 @@ def judge(
     *,
     planned_s: float,
     periods_s: Mapping[str, float],
-) -> Sufficiency:
+    warm: PlanFit | None = None,
+) -> Refit:
     """Refit the data so far and judge it against the plan's ``stop_when`` (what the run
     does every ``refit_every_s``; run in a worker thread).
+
+    A warm-started refit (from ``warm``) keeps the structures and skips the deadtime
+    scan; when it says the target is met, the same rows are fitted again cold (the
+    structure search and the scan, as the final fit does) and that fit's verdict is the
+    one returned: a test never ends on a fit that did not look for another structure or
+    a competing deadtime.
 
     Parameters
     ----------
@@ -82,24 +122,35 @@ def judge(
         The test's planned length from its first move, s.
     periods_s
         ``{MV node: one period of its signal, s}``.
+    warm
+        The previous refit's fit.
 
     Returns
     -------
-    Sufficiency
+    Refit
         Not sufficient, with why, when nothing can be fitted yet.
     """
+
+    def verdict_of(fitted: PlanFit) -> Sufficiency:
+        not_fitted = {str(n["pv"]): str(n["reason"]) for n in fitted.doc["run"]["not_fitted"]}
+        return target_status(
+            plan,
+            fitted.results,
+            fitted.outputs,
+            not_fitted,
+            tested_s=tested_s(fitted.frame, plan.scan_s),
+            planned_s=planned_s,
+            periods_s=periods_s,
+            data_until=before,
+        )
+
     try:
-        fitted = fit_so_far(plan, data, meta, before)
+        fitted = fit_so_far(plan, data, meta, before, warm)
     except DataFileError as exc:
-        return Sufficiency(before, 0.0, (), False, f"nothing to fit yet ({exc.reason})")
-    not_fitted = {str(n["pv"]): str(n["reason"]) for n in fitted.doc["run"]["not_fitted"]}
-    return target_status(
-        plan,
-        fitted.results,
-        fitted.outputs,
-        not_fitted,
-        tested_s=tested_s(fitted.frame, plan.scan_s),
-        planned_s=planned_s,
-        periods_s=periods_s,
-        data_until=before,
-    )
+        nothing = Sufficiency(before, 0.0, (), False, f"nothing to fit yet ({exc.reason})")
+        return Refit(nothing, None, False)
+    verdict = verdict_of(fitted)
+    if warm is None or not verdict.sufficient:
+        return Refit(verdict, fitted, warm is not None)
+    cold = fit_so_far(plan, data, meta, before)
+    return Refit(verdict_of(cold), cold, False)

@@ -508,6 +508,7 @@ class RunningTest:
         allowance = min(every, max(scan, math.ceil(FIT_ALLOWANCE_S / scan - 1e-9) * scan))
         first = self.plan.baseline_duration_s()
         k = 1
+        previous = None  # the last refit's fit: the next one starts from it
         try:
             while not self.live.finished:
                 taken = self.t0 + timedelta(seconds=first + k * every)
@@ -528,15 +529,18 @@ class RunningTest:
                         before,
                         planned_s=online.planned_s,
                         periods_s=online.periods_s,
+                        warm=previous,
                     )
                 )
                 await self.clock.sleep_until(taken + timedelta(seconds=allowance))
                 try:
-                    verdict = await job
+                    refit = await job
                 except Exception:  # a refit never ends a test; the test goes on as planned
                     _log.exception("the refit of the data so far failed; the test goes on")
+                    previous = None  # the next one cold
                     continue
-                self._verdict(verdict)
+                previous = refit.fitted
+                self._verdict(refit.verdict)
         finally:
             await self.clock.leave()
 

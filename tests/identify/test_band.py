@@ -70,3 +70,22 @@ def test_a_fitted_second_order_has_a_band_and_it_holds_the_truth() -> None:
     inside = (band.low - 1e-9 <= truth) & (truth <= band.high + 1e-9)
     assert inside.mean() > 0.9
     assert path.parameters == ("deadtime_s", "lag_s", "lag2_s", "gain", "gain_x_lead")
+
+
+def test_unit_steps_in_closed_form_equal_the_simulated_responses() -> None:
+    """The closed forms (first order; two distinct lags with a lead, an inverse response
+    and an overshoot) and the fallback (equal lags) give what simulation gives."""
+    from agent.identify.band import unit_steps
+
+    models = [
+        ProcessModel("fopdt", 2.0, 22.7, 45.0),
+        ProcessModel("fopdt", -0.5, 0.0, 3.1),
+        ProcessModel("sopdt", 1.5, 12.0, 60.0, 20.0, 0.0),
+        ProcessModel("sopdt", 1.0, 5.0, 40.0, 10.0, -15.0),
+        ProcessModel("sopdt", 0.7, 0.4, 30.0, 8.0, 90.0),
+        ProcessModel("sopdt", 1.0, 3.0, 20.0, 20.0, 0.0),
+    ]
+    dt, n = 1.7, 300
+    got = unit_steps(models, dt * np.arange(1, n + 1, dtype=float))
+    for row, m in zip(got, models, strict=True):
+        np.testing.assert_allclose(row, m.simulate(np.ones(n + 1), dt)[1:], rtol=1e-9, atol=1e-9)

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import asyncio
 import json
+from datetime import datetime, timedelta
 from pathlib import Path
 from typing import Any
 
@@ -14,6 +15,7 @@ import pytest
 
 from agent.run import Journal, RunState
 from agent.run.events import ModelEvent, StateEvent
+from agent.run.online import judge
 from agent.run.recorder import Recorder
 from agent.run.returning import ReturnStatus
 from agent.run.runner import RunOutcome
@@ -35,6 +37,12 @@ async def _run(tmp: Path, stop: dict[str, Any], **changes: Any) -> RunOutcome:
     async with asyncio.timeout(240), rig(plant) as r:
         plan = r.plan(PLAN, stop_when=stop, **changes)
         return await r.execute(plan, tmp)
+
+
+def _until(verdict: ModelEvent) -> str:
+    """The instant a journalled verdict's rows end before: its refit took the data one
+    scan before the instant the data were taken, 60 s before the verdict."""
+    return (verdict.t - timedelta(seconds=60.0 + SCAN_S)).isoformat()
 
 
 def _verdicts(out: RunOutcome) -> list[ModelEvent]:
@@ -109,6 +117,23 @@ async def test_good_enough_models_end_the_test_early_the_same_way_every_time(
         (v.t, v.tested_s, v.sufficient, v.reason, v.pairs) for v in b
     ]
     assert first.run_dir.data.read_bytes() == second.run_dir.data.read_bytes()
+    # The verdict that ended the test is a cold fit's: refitting the same rows warm from
+    # the verdict before it says sufficient, and the cold confirmation is what came out.
+    rd = first.run_dir
+    plan, meta, data = rd.plan(), rd.read_json("tags.json"), rd.data.read_bytes()
+    schedule = json.loads((rd.path / "schedule.json").read_text())["TIC-601.OP"]
+    kw: dict[str, Any] = {
+        "planned_s": schedule["duration_s"],
+        "periods_s": {"TIC-601.OP": schedule["duration_s"] / 2},
+    }
+    last, before = a[-1], a[-2]
+    earlier = judge(plan, data, meta, datetime.fromisoformat(_until(before)), **kw)
+    assert earlier.warm is False
+    assert earlier.fitted is not None
+    again = judge(plan, data, meta, datetime.fromisoformat(_until(last)), warm=earlier.fitted, **kw)
+    assert again.verdict.sufficient
+    assert again.warm is False  # confirmed cold
+    assert [p.to_dict() for p in again.verdict.pairs] == last.pairs
 
 
 async def test_a_target_not_met_runs_to_the_planned_end_and_says_which_pair_is_short(
