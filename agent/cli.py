@@ -501,7 +501,12 @@ def _plan_card(plan: Any) -> str:
             f"{mv.max_move:g}, {mv.signal.kind} ±{mv.signal.amplitude:g}"
         )
     for cv in plan.cvs:
-        lines.append(f"  CV {cv.tag}: abort outside {cv.low:g} .. {cv.high:g}")
+        soft = ""
+        if cv.soft_low is not None or cv.soft_high is not None:
+            lo = f"{cv.soft_low:g}" if cv.soft_low is not None else "-"
+            hi = f"{cv.soft_high:g}" if cv.soft_high is not None else "-"
+            soft = f"; moves held or reversed beyond {lo} .. {hi}"
+        lines.append(f"  CV {cv.tag}: abort outside {cv.low:g} .. {cv.high:g}{soft}")
     lines.append(f"  at most {plan.max_duration_s / 3600:g} h, scan {plan.scan_s:g} s")
     stop = plan.stop_when
     if stop is not None:

@@ -202,16 +202,30 @@ class MvPlan(_Strict):
 
 
 class CvPlan(_Strict):
-    """A CV watched during the test, with hard limits."""
+    """A CV watched during the test: hard limits (outside them the test aborts and the
+    MVs go back) and, optionally, soft limits inside them (beyond one, now or predicted
+    one deadtime ahead, a designed move that would push it further is held or reversed
+    instead; see :mod:`agent.run.relief`)."""
 
     tag: str
     low: Finite
     high: Finite
+    soft_low: Finite | None = None
+    soft_high: Finite | None = None
 
     @model_validator(mode="after")
     def _ordered(self) -> CvPlan:
         if not self.low < self.high:
             raise ValueError(f"low {self.low:g} must be below high {self.high:g}")
+        for name in ("soft_low", "soft_high"):
+            v = getattr(self, name)
+            if v is not None and not self.low < v < self.high:
+                raise ValueError(
+                    f"{name} {v:g} must lie inside the hard limits {self.low:g} .. {self.high:g}"
+                )
+        lo, hi = self.soft_low, self.soft_high
+        if lo is not None and hi is not None and not lo < hi:
+            raise ValueError(f"soft_low {lo:g} must be below soft_high {hi:g}")
         return self
 
 

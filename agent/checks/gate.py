@@ -272,6 +272,7 @@ async def run_gate(plan: Plan, dcs: DcsClient) -> GateReport:
                 cv.high,
                 predicted_excursion(plan, cv.tag),
                 margin,
+                (cv.soft_low, cv.soft_high),
             )
         )
     go = not any(r.status is Status.FAIL for r in results)

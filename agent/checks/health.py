@@ -207,10 +207,16 @@ def room_to_move(
     high: float,
     needed: float,
     margin: float = 0.0,
+    soft: tuple[float | None, float | None] = (None, None),
 ) -> CheckResult:
     """FAIL unless ``value ± needed`` (plus ``margin``) fits inside ``low .. high``.
 
     For an MV, ``needed`` is the planned amplitude; for a CV, the predicted excursion.
+    On a side where a CV has a soft limit (``soft``: low and high) the test holds it
+    there (:mod:`agent.run.relief`): that side needs only ``margin`` between the soft
+    limit and the hard one, for what is in flight when the soft limit is crossed. The
+    result's value is the smallest room (a soft side's counted as passing exactly when
+    it has that margin), its threshold ``needed``.
     """
     if not math.isfinite(value):
         return CheckResult(
@@ -222,24 +228,46 @@ def room_to_move(
             "",
             f"{tag} has no good value: cannot tell where it is",
         )
-    room = min(value - low, high - value) - margin
-    if room < needed:
+    soft_low, soft_high = soft
+    short: list[str] = []
+    rooms: list[float] = []
+    for side, distance, hard, limit in (
+        ("low", value - low, low, soft_low),
+        ("high", high - value, high, soft_high),
+    ):
+        if limit is None:
+            room = distance - margin
+            rooms.append(room)
+            if room < needed:
+                short.append(
+                    f"{max(room, 0.0):g} of room to its {side} limit {hard:g} (margin "
+                    f"{margin:g}); {needed:g} is needed"
+                )
+        else:
+            beyond = abs(hard - limit)
+            rooms.append(needed + beyond - margin)  # passes, as a room, when ≥ needed
+            if beyond < margin:
+                short.append(
+                    f"its soft {side} limit {limit:g} leaves {beyond:g} to the hard one "
+                    f"{hard:g}, less than the margin {margin:g} for what is in flight"
+                )
+    if short:
         return CheckResult(
             "room-to-move",
             tag,
             Status.FAIL,
-            room,
+            min(rooms),
             needed,
             "",
-            f"{tag} at {value:g} has {max(room, 0.0):g} of room inside {low:g} .. {high:g} "
-            f"(margin {margin:g}); {needed:g} is needed",
+            f"{tag} at {value:g} inside {low:g} .. {high:g}: " + "; ".join(short),
         )
+    held = " (held inside its soft limits)" if soft != (None, None) else ""
     return CheckResult(
         "room-to-move",
         tag,
         Status.PASS,
-        room,
+        min(rooms),
         needed,
         "",
-        f"{tag} at {value:g} has room ({room:g} ≥ {needed:g})",
+        f"{tag} at {value:g} has room for {needed:g}{held}",
     )

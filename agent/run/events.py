@@ -19,6 +19,7 @@ Kinds::
     recovery     another agent process took the run over after its agent died
     torn_tail    the journal's last line was cut (power loss); the bytes are kept
     model        a refit of the data so far (a plan's stop_when): each pair's figures
+    relief       a designed move held or reversed for a CV's soft limit
 """
 
 from __future__ import annotations
@@ -37,6 +38,7 @@ __all__ = [
     "IntentEvent",
     "ModelEvent",
     "RecoveryEvent",
+    "ReliefEvent",
     "ResolvedEvent",
     "StateEvent",
     "TornTailEvent",
@@ -192,6 +194,24 @@ class ModelEvent(_Record):
     kind = "model"
 
 
+@dataclass(frozen=True)
+class ReliefEvent(_Record):
+    """A designed move held (``made`` NaN) or reversed (``made`` the value written
+    instead) because a CV was beyond a soft limit (:mod:`agent.run.relief`)."""
+
+    node: str
+    asked: float
+    made: float
+    cv: str
+    side: str
+    limit: float
+    value: float
+    predicted: float
+    why: str
+    t: datetime
+    kind = "relief"
+
+
 Event = (
     StateEvent
     | InitialEvent
@@ -203,6 +223,7 @@ Event = (
     | RecoveryEvent
     | TornTailEvent
     | ModelEvent
+    | ReliefEvent
 )
 
 
@@ -314,6 +335,19 @@ def parse_event(record: Any) -> Event:
         )
     if kind == "torn_tail":
         return TornTailEvent(_get(record, "torn", str), _time(record))
+    if kind == "relief":
+        return ReliefEvent(
+            _get(record, "node", str),
+            _finite(record, "asked"),
+            _get(record, "made", float),
+            _get(record, "cv", str),
+            _get(record, "side", str),
+            _finite(record, "limit"),
+            _get(record, "value", float),
+            _get(record, "predicted", float),
+            _get(record, "why", str),
+            _time(record),
+        )
     if kind == "model":
         return ModelEvent(
             bool(record.get("sufficient", False)),

@@ -39,9 +39,10 @@ from agent.records import (
     joined,
     unused_slices,
 )
-from agent.run.events import StateEvent
+from agent.run.events import ReliefEvent, StateEvent
 from agent.run.journal import Journal
 from agent.run.recorder import Recorder
+from agent.run.relief import as_written
 from agent.run.rundir import RunDir, write_json_file
 from agent.run.runstate import RunState
 from agent.run.sufficiency import periods_s, target_status
@@ -601,20 +602,80 @@ def fit_run(
         pvs=pvs,
         mvs=mvs,
     )
+    events = Journal.read(rd.journal) if rd.journal.is_file() else []
+    reliefs = [e for e in events if isinstance(e, ReliefEvent)]
+    if reliefs:
+        fitted = _with_reliefs(plan, fitted, reliefs)
     if plan.stop_when is not None:
-        fitted = _with_stop_status(rd, plan, fitted)
+        fitted = _with_stop_status(rd, plan, fitted, events)
     write_fit(rd.path, plan, fitted, f"{plan.name} — {rd.path.name}")
     return fitted.doc
 
 
-def _with_stop_status(rd: RunDir, plan: Plan, fitted: PlanFit) -> PlanFit:
+def _with_reliefs(plan: Plan, fitted: PlanFit, events: Sequence[ReliefEvent]) -> PlanFit:
+    """A test whose signal soft CV limits changed: the moves held and reversed, and the
+    MVs' cross-correlation as written, in ``run.signal_as_written``; each model of a
+    relieved MV warns of it with the numbers (its intervals are the data's: honest, but
+    the design's statistics no longer hold as planned)."""
+    reliefs = [
+        {
+            "t": e.t.isoformat(),
+            "node": e.node,
+            "asked": e.asked,
+            "made": e.made if math.isfinite(e.made) else None,
+            "cv": e.cv,
+            "side": e.side,
+            "limit": e.limit,
+            "why": e.why,
+        }
+        for e in events
+    ]
+    written = as_written(plan, fitted.frame, reliefs)
+    cross, bound = written["cross_correlation"], written["bound"]
+    warnings: dict[str, FitWarning] = {}
+    for node, counts in written["mvs"].items():
+        if not (counts["held"] or counts["reversed"]):
+            continue
+        extra = (
+            f"; the MVs as written correlate up to {cross:.3f} (bound 2/√N {bound:.3f})"
+            if cross is not None
+            else ""
+        )
+        figures = {"held": counts["held"], "reversed": counts["reversed"]}
+        if cross is not None:
+            figures |= {"cross_correlation": cross, "bound": bound}
+        warnings[node] = FitWarning(
+            "soft-limit-relief",
+            f"{counts['held']} designed moves of {node} were held and {counts['reversed']} "
+            f"reversed for soft CV limits: the signal was not the one designed{extra}",
+            figures,
+        )
+    results = tuple(
+        replace(
+            r,
+            paths=tuple(
+                replace(p, warnings=(*p.warnings, warnings[p.mv])) if p.mv in warnings else p
+                for p in r.paths
+            ),
+        )
+        for r in fitted.results
+    )
+    for m in fitted.doc["models"]:  # the document's models, in the results' order
+        if m["mv"] in warnings:
+            m["warnings"] = [*m["warnings"], warnings[m["mv"]].to_dict()]
+    doc = dict(fitted.doc)
+    doc["run"] = {**doc["run"], "signal_as_written": {**written, "reliefs": reliefs}}
+    return replace(fitted, doc=doc, results=results)
+
+
+def _with_stop_status(rd: RunDir, plan: Plan, fitted: PlanFit, events: Sequence[object]) -> PlanFit:
     """A run of a plan with ``stop_when``: how its test ended (the journal's ``ended``:
     ``sufficient``, ``planned_end``, ``extended_end``; ``None`` for an aborted test) and
     the target judged on the fit of the whole test, pair by pair."""
     stop = plan.stop_when
     assert stop is not None  # only called for such a plan
     ended = None
-    for event in Journal.read(rd.journal) if rd.journal.is_file() else []:
+    for event in events:
         if isinstance(event, StateEvent) and event.state is RunState.RETURNING:
             ended = event.extra.get("ended")
     schedule = rd.read_json("schedule.json") if (rd.path / "schedule.json").is_file() else {}

@@ -430,6 +430,7 @@ async def _execute(
                 extended_s=extended if extended > duration else 0.0,
                 online=online,
                 journal=journal,
+                initial=initial,
             )
             ended = await run_tasks(test)
             abort, sufficient = ended.abort, ended.sufficient

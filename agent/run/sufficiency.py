@@ -25,7 +25,7 @@ from dataclasses import dataclass
 from datetime import datetime
 from typing import Any
 
-from agent.identify import FitResult, PathResult
+from agent.identify import FitResult, PathResult, ProcessModel
 from agent.plan import Plan, StopPlan
 
 __all__ = ["PairStatus", "Sufficiency", "periods_s", "target_status"]
@@ -56,6 +56,8 @@ class PairStatus:
         The target is met for this pair.
     short
         What it still lacks, in words (empty when met).
+    model
+        The current model (``None`` when not fitted): what soft CV limits predict with.
     """
 
     pv: str
@@ -67,6 +69,7 @@ class PairStatus:
     grade: str
     met: bool
     short: str = ""
+    model: ProcessModel | None = None
 
     def to_dict(self) -> dict[str, Any]:
         """Plain data for JSON (a figure that is not finite is ``null``)."""
@@ -84,6 +87,7 @@ class PairStatus:
             "grade": self.grade,
             "met": self.met,
             "short": self.short,
+            "model": self.model.to_dict() if self.model is not None else None,
         }
 
     def text(self) -> str:
@@ -186,6 +190,7 @@ def _pair(
         path.grade,
         not short,
         "; ".join(short),
+        path.model,
     )
 
 

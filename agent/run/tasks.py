@@ -31,14 +31,16 @@ from agent.errors import (
     UnaccountedError,
     WriteUnconfirmedError,
 )
+from agent.identify.models import ProcessModel
 from agent.logs import get_logger
 from agent.plan import Plan
 from agent.run.clock import Clock
-from agent.run.events import ModelEvent
+from agent.run.events import ModelEvent, ReliefEvent
 from agent.run.guard import Guard
 from agent.run.journal import Journal
 from agent.run.monitor import Abort, AbortCause, Monitor
 from agent.run.recorder import Recorder
+from agent.run.relief import Relief, model_map, relieve, reversal
 from agent.run.rundir import RunDir
 from agent.run.sufficiency import Sufficiency
 
@@ -174,6 +176,12 @@ class Live:
     stopper: asyncio.Task[None] | None = field(default=None, repr=False)
     identifier: asyncio.Task[None] | None = field(default=None, repr=False)
     verdict: Sufficiency | None = None  # the latest refit's
+    # For soft CV limits: each MV's value in force and its changes (s from the start),
+    # the CVs' latest good values, and the moves held or reversed.
+    in_force: dict[str, float] = field(default_factory=dict)
+    histories: dict[str, list[tuple[float, float]]] = field(default_factory=dict)
+    cv_values: dict[str, float] = field(default_factory=dict)
+    reliefs: list[Relief] = field(default_factory=list)
 
 
 class Restarts:
@@ -280,7 +288,9 @@ class RunningTest:
     online
         What the identifier needs (a plan with ``stop_when``), else ``None``.
     journal
-        The run's journal, for the identifier's verdicts.
+        The run's journal, for the identifier's verdicts and the reliefs.
+    initial
+        Each MV's value before the test (the signal's centre, the soft limits' start).
     stop
         Set to abort (Ctrl-C, SIGTERM, the API).
     progress
@@ -303,6 +313,7 @@ class RunningTest:
     extended_s: float = 0.0
     online: Online | None = None
     journal: Journal | None = None
+    initial: dict[str, float] = field(default_factory=dict)
     t0: datetime = field(init=False)
     live: Live = field(default_factory=Live)
     scans: asyncio.Queue[Scan | None] = field(default_factory=asyncio.Queue)
@@ -310,6 +321,10 @@ class RunningTest:
     def __post_init__(self) -> None:
         self.t0 = self.clock.now()
         self.monitor = Monitor(self.plan, self.guard.owns)
+        self.soft = any(c.soft_low is not None or c.soft_high is not None for c in self.plan.cvs)
+        for node, value in self.initial.items():
+            self.live.in_force[node] = value
+            self.live.histories[node] = [(0.0, value)]
 
     @property
     def end_s(self) -> float:
@@ -342,19 +357,20 @@ class RunningTest:
             self._tell(Scan(self.t0, first))
         return verdict
 
-    async def _move(self, move: Move) -> None:
+    async def _move(self, move: Move) -> float:
         """One designed write, tried each scan until it lands; a refusal that ends the
-        test raises :class:`TestEnds`."""
+        test raises :class:`TestEnds`. Returns the value in force (the one asked, or the
+        one the DCS shows when it rounded or clamped it)."""
         while True:
             try:
                 await self.guard.write(move.node, move.value)
-                return
+                return move.value
             except WriteUnconfirmedError as exc:
                 if math.isfinite(exc.read_back):
                     # The DCS shows another value than asked (it rounded or clamped it):
                     # that is the move, as the DCS made it.
                     _log.warning("move read back otherwise", reason=str(exc))
-                    return
+                    return exc.read_back
                 _log.warning("move in flight; settled next scan", reason=str(exc))
             except BadQualityError as exc:  # not a takeover; the monitor ends it if it lasts
                 _log.warning("move not sent (bad quality); next scan", reason=str(exc))
@@ -368,20 +384,26 @@ class RunningTest:
             await self._next_scan()
 
     async def writer(self) -> None:
-        """The designed moves at their times, then the rest of the test."""
+        """The designed moves at their times (soft CV limits holding, reversing or, for
+        an MV's minimum hold after a reversal, delaying them), then the rest of the
+        test."""
         try:
             extending = self.end_s > self.duration
             for move in self.moves:
                 if extending and move.t_s >= self.duration:
                     await self._planned_end()
                     extending = False
-                await self.clock.sleep_until(self.t0 + timedelta(seconds=move.t_s))
-                await self._move(move)
+                await self._until(self.t0 + timedelta(seconds=move.t_s))
+                made = self._soft_limited(move) if self.soft else move
+                while made is not None and (wait := self._hold_left(made.node)) > 0.0:
+                    await self._until(self.clock.now() + timedelta(seconds=wait))
+                    made = self._soft_limited(move)
+                if made is not None:
+                    await self._make(made)
                 self.live.moves_done += 1
-                self.live.last_move = move
             if extending:
                 await self._planned_end()
-            await self.clock.sleep_until(self.t0 + timedelta(seconds=self.end_s))
+            await self._until(self.t0 + timedelta(seconds=self.end_s))
         finally:
             await self.clock.leave()
         self.live.finished = True
@@ -390,6 +412,116 @@ class RunningTest:
         for task in (self.live.stopper, self.live.identifier):
             if task is not None:
                 task.cancel()
+
+    async def _make(self, move: Move) -> None:
+        """A write through the guard, and what it leaves in force."""
+        value = await self._move(move)
+        self.live.in_force[move.node] = value
+        now_s = (self.clock.now() - self.t0).total_seconds()
+        self.live.histories.setdefault(move.node, []).append((now_s, value))
+        self.live.last_move = move
+
+    def _hold_left(self, node: str) -> float:
+        """How long the MV must still hold its value after the agent's last change of it
+        (its minimum hold), s; 0 when free to move."""
+        history = self.live.histories.get(node, [])
+        if len(history) < 2:  # only its value before the test
+            return 0.0
+        mv = next(m for m in self.plan.mvs if m.node == node)
+        now_s = (self.clock.now() - self.t0).total_seconds()
+        left = history[-1][0] + mv.min_hold_s - now_s
+        return math.ceil(left / self.plan.scan_s - 1e-9) * self.plan.scan_s if left > 0 else 0.0
+
+    async def _until(self, when: datetime) -> None:
+        """Wait for ``when``; with soft CV limits, scan by scan, reversing an MV whose
+        level pushes a CV beyond one (:func:`agent.run.relief.reversal`)."""
+        if not self.soft:
+            await self.clock.sleep_until(when)
+            return
+        scan = self.plan.scan_s
+        while True:
+            k = math.floor((self.clock.now() - self.t0).total_seconds() / scan + 1e-9) + 1
+            next_scan = self.t0 + timedelta(seconds=k * scan)
+            if next_scan >= when:
+                break
+            await self.clock.sleep_until(next_scan)
+            await self._reverse_where_pushing()
+        await self.clock.sleep_until(when)
+
+    async def _reverse_where_pushing(self) -> None:
+        now_s = (self.clock.now() - self.t0).total_seconds()
+        for mv in self.plan.mvs:
+            if self._hold_left(mv.node) > 0.0 or mv.node not in self.live.in_force:
+                continue
+            current = self.live.in_force[mv.node]
+            relief = reversal(
+                self.plan,
+                mv,
+                current,
+                self.initial.get(mv.node, current),
+                self.live.cv_values,
+                self.live.histories,
+                self._models(),
+                now_s,
+            )
+            if relief is not None and relief.made is not None:
+                self._note_relief(relief)
+                await self._make(Move(now_s, mv.node, relief.made))
+
+    def _models(self) -> dict[tuple[str, str], ProcessModel]:
+        """The models soft limits predict with: the latest refit's over the priors."""
+        verdict = self.live.verdict
+        fitted = {
+            (p.pv, p.mv): p.model for p in (verdict.pairs if verdict else ()) if p.model is not None
+        }
+        return model_map(self.plan, fitted)
+
+    def _soft_limited(self, move: Move) -> Move | None:
+        """The move to make for a designed one, the CVs' soft limits considered: as
+        designed, reversed, or ``None`` (held, or nothing to change after a hold)."""
+        current = self.live.in_force.get(move.node, math.nan)
+        if move.value == current:
+            return None  # an earlier hold or reversal left the MV where this move goes
+        mv = next(m for m in self.plan.mvs if m.node == move.node)
+        relief = relieve(
+            self.plan,
+            mv,
+            move.value,
+            current,
+            self.initial.get(move.node, current),
+            self.live.cv_values,
+            self.live.histories,
+            self._models(),
+            (self.clock.now() - self.t0).total_seconds(),
+        )
+        if relief is None:
+            return move
+        self._note_relief(relief)
+        return None if relief.made is None else Move(move.t_s, move.node, relief.made)
+
+    def _note_relief(self, relief: Relief) -> None:
+        """A move held or reversed: kept, logged and journalled (a journal that cannot
+        take it ends the test, as a write's would)."""
+        self.live.reliefs.append(relief)
+        _log.warning("designed move changed for a soft CV limit", reason=relief.why)
+        if self.journal is None:
+            return
+        event = ReliefEvent(
+            relief.node,
+            relief.asked,
+            relief.made if relief.made is not None else math.nan,
+            relief.cv,
+            relief.side,
+            relief.limit,
+            relief.value,
+            relief.predicted,
+            relief.why,
+            self.clock.now(),
+        )
+        try:
+            self.journal.append(event)
+        except RecordError as exc:
+            raise TestEnds(Abort(AbortCause.RECORD_FAILED, str(exc))) from None
 
     async def _planned_end(self) -> None:
         """The planned end of a test that may be extended: it has come with the target
@@ -451,6 +583,12 @@ class RunningTest:
                 verdict = self.monitor.lost(scan.when, scan.reason)
             else:
                 verdict = self.monitor.scan(scan.when, scan.readings)
+                for cv in self.plan.cvs:  # what soft limits judge the next move on
+                    r = scan.readings.get(cv.tag)
+                    if r is not None and r.good and math.isfinite(r.value):
+                        self.live.cv_values[cv.tag] = r.value
+                    else:
+                        self.live.cv_values.pop(cv.tag, None)
                 self._tell(scan)
             if verdict is not None:
                 if verdict.cause is AbortCause.SERVER_RESTARTED:

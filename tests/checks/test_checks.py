@@ -188,3 +188,20 @@ def test_a_check_on_a_bad_value_is_still_json() -> None:
     result = room_to_move("TIC-101.OP", float("nan"), 30.0, 70.0, 5.0)
     assert result.status is Status.FAIL
     assert json.loads(json.dumps(result.to_dict(), allow_nan=False))["value"] is None
+
+
+def test_room_to_move_beside_a_soft_limit_needs_only_the_margin() -> None:
+    """A CV at 60.1 with a hard high of 62: no room for ±2.4 on its own; with a soft high
+    of 61.2 the test holds it there, and the 0.8 left to the hard limit covers a margin
+    of 0.6 but not one of 1.0 (the low side still needs its full room)."""
+    bare = room_to_move("TIC-601.PV", 60.1, 50.0, 62.0, 2.4, 0.6)
+    assert bare.status is Status.FAIL
+    soft = room_to_move("TIC-601.PV", 60.1, 50.0, 62.0, 2.4, 0.6, (None, 61.2))
+    assert soft.status is Status.PASS, soft.message
+    assert "soft limits" in soft.message
+    tight = room_to_move("TIC-601.PV", 60.1, 50.0, 62.0, 2.4, 1.0, (None, 61.2))
+    assert tight.status is Status.FAIL
+    assert "soft high limit 61.2 leaves 0.8" in tight.message
+    low_side = room_to_move("TIC-601.PV", 60.1, 59.0, 62.0, 2.4, 0.6, (None, 61.2))
+    assert low_side.status is Status.FAIL
+    assert "low limit 59" in low_side.message
