@@ -527,7 +527,7 @@ class RunningTest:
         """The planned end of a test that may be extended: it has come with the target
         not met (it would have ended the test otherwise), and the test goes on — said
         pair by pair, from the latest refit."""
-        await self.clock.sleep_until(self.t0 + timedelta(seconds=self.duration))
+        await self._until(self.t0 + timedelta(seconds=self.duration))
         last = self.live.verdict
         _log.warning(
             "the planned end has come with the models not good enough; the test goes on",
