@@ -4,20 +4,22 @@ For white Gaussian output noise of standard deviation σ, the covariance of any 
 estimate of the model's parameters is at least ``σ² (JᵀJ)⁻¹``, with ``J`` the
 derivative of the noise-free output with respect to the parameters, here the gain,
 deadtime and lag and the nuisance parameters the fit estimates too (bias, initial
-state). Signal design uses it to predict how well a planned test will pin the gain.
+state). Signal design uses it to predict how well a planned test will pin the gain, and
+:func:`bounds_over_time` how that narrows as the test goes on.
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 import numpy.typing as npt
 
 from agent.identify.models import ProcessModel
 
-__all__ = ["ParameterBound", "cramer_rao"]
+__all__ = ["BoundsOverTime", "ParameterBound", "bounds_over_time", "cramer_rao", "sensitivity"]
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -44,19 +46,43 @@ class ParameterBound:
         return 1.959963984540054 * self.gain
 
 
-def cramer_rao(model: ProcessModel, u: npt.ArrayLike, ts: float, noise_sd: float) -> ParameterBound:
-    """Cramér-Rao bound of the gain, deadtime and lag for an MV record ``u``.
+class BoundsOverTime(NamedTuple):
+    """The bound after each of several lengths of a planned record.
+
+    Attributes
+    ----------
+    times_s
+        The lengths, s from the start, increasing, the last the whole record; shape
+        ``(M,)``.
+    bounds
+        The bound on the first ``times_s[i]`` of the record, one per length.
+    """
+
+    times_s: FloatArray
+    bounds: list[ParameterBound]
+
+
+def sensitivity(model: ProcessModel, u: npt.ArrayLike, ts: float) -> FloatArray:
+    """The ``J`` of the bound: the noise-free output's derivative with respect to each
+    parameter a fit estimates.
+
+    Columns: the gain, deadtime and lag (those three first, by central differences),
+    then the bias, the initial state and, for an integrating model, the initial ramp.
 
     Parameters
     ----------
     model
-        The prior model (FOPDT or integrating), the point the bound is evaluated at.
+        The prior model (FOPDT or integrating), the point the derivative is taken at.
     u
         Planned MV deviations, one per sample, shape ``(N,)``.
     ts
         Sample interval, s.
-    noise_sd
-        Expected PV noise, standard deviation in PV units.
+
+    Returns
+    -------
+    numpy.ndarray
+        Shape ``(N, p)``, ``p`` 5 (6 for an integrating model); column ``j`` in PV units
+        per unit of parameter ``j``.
     """
     du = np.asarray(u, dtype=float)
     base = np.array([model.gain, model.deadtime_s, max(model.lag_s, ts / 10.0)])
@@ -76,7 +102,77 @@ def cramer_rao(model: ProcessModel, u: npt.ArrayLike, ts: float, noise_sd: float
     cols.append(math.exp(-ts / base[2]) ** k)
     if model.type == "integrating":
         cols.append(k * ts)
-    j_mat = np.column_stack(cols)
-    cov = noise_sd**2 * np.linalg.pinv(j_mat.T @ j_mat)
-    se = np.sqrt(np.maximum(np.diag(cov)[:3], 0.0))
+    j_mat: FloatArray = np.column_stack(cols)
+    return j_mat
+
+
+def cramer_rao(model: ProcessModel, u: npt.ArrayLike, ts: float, noise_sd: float) -> ParameterBound:
+    """Cramér-Rao bound of the gain, deadtime and lag for an MV record ``u``.
+
+    Parameters
+    ----------
+    model
+        The prior model (FOPDT or integrating), the point the bound is evaluated at.
+    u
+        Planned MV deviations, one per sample, shape ``(N,)``.
+    ts
+        Sample interval, s.
+    noise_sd
+        Expected PV noise, standard deviation in PV units.
+    """
+    j_mat = sensitivity(model, u, ts)
+    return _bound(j_mat.T @ j_mat, noise_sd)
+
+
+def bounds_over_time(
+    model: ProcessModel, u: npt.ArrayLike, ts: float, noise_sd: float, points: int = 200
+) -> BoundsOverTime:
+    """The bound after each of ``points`` lengths of the record: how the intervals
+    narrow as the planned test goes on.
+
+    One sensitivity of the whole record; the information ``JᵀJ`` of each prefix is
+    the running sum of its blocks of rows, so the last equals :func:`cramer_rao`'s.
+
+    Parameters
+    ----------
+    model, u, ts, noise_sd
+        As for :func:`cramer_rao`.
+    points
+        Lengths evaluated, evenly spaced up to the whole record (fewer when the record
+        has fewer samples).
+
+    Raises
+    ------
+    ValueError
+        For an empty record or ``points`` below 1.
+    """
+    j_mat = sensitivity(model, u, ts)
+    n = len(j_mat)
+    if n == 0 or points < 1:
+        raise ValueError(f"a bound over time needs samples and points, got {n} and {points}")
+    stops = np.unique(np.clip(np.rint(np.linspace(n / points, n, points)), 1, n).astype(int))
+    info = np.zeros((j_mat.shape[1], j_mat.shape[1]))
+    bounds: list[ParameterBound] = []
+    start = 0
+    for stop in stops:
+        block = j_mat[start:stop]
+        info = info + block.T @ block
+        start = stop
+        bounds.append(_bound(info, noise_sd))
+    return BoundsOverTime(stops.astype(float) * ts, bounds)
+
+
+def _bound(info: FloatArray, noise_sd: float) -> ParameterBound:
+    """The bound from an information matrix ``JᵀJ``: ``σ²`` times the first three
+    diagonal entries of its (pseudo-)inverse.
+
+    A parameter the record does not determine (its direction outside the matrix's
+    range: the gain before the PV has answered at all) is unbounded, ``inf``, where the
+    pseudo-inverse alone would say 0.
+    """
+    inv = np.linalg.pinv(info)
+    var = noise_sd**2 * np.diag(inv)[:3]
+    # info @ pinv(info) projects onto the range: e_i is inside it when its entry is 1.
+    seen = np.abs(np.diag(info @ inv)[:3] - 1.0) < 1e-6
+    se = np.where(seen, np.sqrt(np.maximum(var, 0.0)), math.inf)
     return ParameterBound(float(se[0]), float(se[1]), float(se[2]))
