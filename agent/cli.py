@@ -25,7 +25,7 @@ from agent.logs import configure_logging
 from agent.settings import Settings, load_settings
 
 if TYPE_CHECKING:
-    pass
+    from agent.signals.plan_design import MvDesign
 
 __all__ = ["main"]
 
@@ -243,6 +243,8 @@ def _run_design(args: argparse.Namespace) -> None:
                         k: (asdict(v) if not isinstance(v, str) else {"refused": v})
                         for k, v in d.alternatives.items()
                     },
+                    "recommended": d.recommended,
+                    "recommendation": d.recommendation,
                 }
                 for d in designs
             ],
@@ -273,11 +275,51 @@ def _run_design(args: argparse.Namespace) -> None:
                     f"  {kind:<8}{mark} {rep.duration_s / 3600:>8.2f} h{rep.moves:>7}"
                     f"{rep.largest_move:>9.3g}{exc:>14}{ci:>17}"
                 )
+            _print_precision(d, "stop_when" if plan.stop_when else "default")
         if cross is not None:
             print(f"largest cross-correlation between MVs: {cross:.3f}")
     if args.plot:
         _plot_designs(designs, plan.scan_s, args.plot)
         print(f"schedules drawn in {args.plot}")
+
+
+def _print_precision(design: MvDesign, source: str) -> None:
+    """The predicted intervals of each kind against the target, and the kind recommended."""
+    rows = {design.schedule.kind: design.report, **design.alternatives}
+    judged = {
+        k: r.precision
+        for k, r in rows.items()
+        if not isinstance(r, str) and r.precision is not None
+    }
+    if not judged:
+        print(f"  {design.recommendation}")
+        return
+
+    def pct(fraction: float | None) -> str:
+        if fraction is None:
+            return "-"
+        v = 100.0 * fraction
+        return f"{v:.0f}" if v >= 10.0 or not math.isfinite(v) else f"{v:.2g}"
+
+    first = next(iter(judged.values()))
+    print(
+        f"  predicted 95 % half-widths (CRB) against the target ({source}): gain "
+        f"±{100 * first.gain_target:g} %, response ±{100 * first.dynamics_target:g} %"
+    )
+    print(
+        f"  {'kind':<10}{'gain ±% end':>12}{'after 1 h':>11}{'response ±%':>13}"
+        f"{'to target':>11}{'moves':>7}{'amplitude for target':>22}"
+    )
+    for kind, p in judged.items():
+        mark = "*" if kind == design.schedule.kind else " "
+        when = "-" if p.time_to_target_s is None else f"{p.time_to_target_s / 60:.1f} min"
+        moves = "-" if p.moves_to_target is None else str(p.moves_to_target)
+        amp = f"±{p.amplitude_for_target:.3g}"
+        print(
+            f"  {kind:<8}{mark} {pct(p.gain_ci95_rel):>12}{pct(p.gain_ci95_rel_1h):>11}"
+            f"{pct(p.dynamics_ci95_rel):>13}{when:>11}{moves:>7}{amp:>22}"
+        )
+    print(f"  recommended {design.recommendation}")
 
 
 def _plot_designs(designs: list[Any], scan_s: float, path: Path) -> None:

@@ -151,6 +151,34 @@ def test_design_command_prints_and_draws(
     assert data["mvs"][0]["report"]["gain_ci95_halfwidth"] > 0
 
 
+def test_design_command_sizes_for_a_precision(capsys: pytest.CaptureFixture[str]) -> None:
+    """Under each MV's table: the predicted intervals of each kind against the target, and
+    the kind recommended with its reason; the JSON carries the same."""
+    plan = str(PLANS / "heater_tic101_open_loop.yaml")
+    assert main(["design", plan]) == 0
+    out = capsys.readouterr().out
+    assert "against the target (default): gain ±10 %, response ±25 %" in out
+    header = next(line for line in out.splitlines() if "gain ±% end" in line)
+    for column in ("after 1 h", "response ±%", "to target", "moves", "amplitude for target"):
+        assert column in header
+    below = out.splitlines()[out.splitlines().index(header) + 1 :][:3]
+    rows = [line.split() for line in below]
+    assert [r[0] for r in rows] == ["prbs", "gbn", "steps"]
+    # ±4 % for 4.4 h: every kind is within the target after one settling time (16.5 min).
+    assert all("16.5" in r for r in rows)
+    (line,) = [line for line in out.splitlines() if line.startswith("  recommended ")]
+    assert "reaches gain ±10 % and response ±25 % in 16.5 min" in line
+    assert all(kind in line for kind in ("prbs", "gbn", "steps"))
+    assert main(["design", plan, "--json"]) == 0
+    (mv,) = json.loads(capsys.readouterr().out)["mvs"]
+    assert line == f"  recommended {mv['recommendation']}"
+    assert mv["recommended"] == line.split()[1].rstrip(":")
+    prec = mv["report"]["precision"]
+    assert prec["time_to_target_s"] == pytest.approx(270.0 + 4 * 180.0)
+    assert 0.0 < prec["amplitude_for_target"] < prec["amplitude"] == 4.0
+    assert mv["alternatives"]["gbn"]["precision"]["gain_ci95_rel"] > 0.0
+
+
 def test_design_command_bad_plan_is_one_line(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:

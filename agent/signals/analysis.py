@@ -1,4 +1,5 @@
-"""What a planned test will do: correlations, predicted PV excursion and gain interval.
+"""What a planned test will do: correlations, predicted PV excursion and gain interval,
+and how precisely it will know the model against a target (:mod:`agent.signals.precision`).
 
 For the engineer choosing between signal kinds, before anything moves.
 """
@@ -14,6 +15,7 @@ import numpy.typing as npt
 
 from agent.identify.crb import cramer_rao
 from agent.identify.models import ProcessModel
+from agent.signals.precision import DEFAULT_TARGET, Precision, precision
 from agent.signals.schedule import Schedule
 
 __all__ = ["DesignReport", "autocorrelation", "max_cross_correlation", "report"]
@@ -68,6 +70,9 @@ class DesignReport:
     gain_ci95_halfwidth
         Narrowest 95 % half-interval of the gain at the expected noise (Cramér-Rao),
         gain units (``None`` without a prior).
+    precision
+        The predicted intervals against the target as the test goes on (``None``
+        without a prior, its noise or the signal's amplitude).
     """
 
     mv: str
@@ -79,6 +84,7 @@ class DesignReport:
     autocorrelation_lag1: float
     pv_excursion: float | None
     gain_ci95_halfwidth: float | None
+    precision: Precision | None = None
 
 
 def report(
@@ -87,6 +93,8 @@ def report(
     ts: float,
     prior: ProcessModel | None = None,
     noise_sd: float | None = None,
+    amplitude: float | None = None,
+    target: tuple[float, float] = DEFAULT_TARGET,
 ) -> DesignReport:
     """Figures of a schedule and, with a prior, its predicted outcome.
 
@@ -102,14 +110,21 @@ def report(
         Prior model of the PV against this MV.
     noise_sd
         Expected PV noise (standard deviation, PV units), for the gain interval.
+    amplitude
+        The signal's amplitude, MV units, for the precision against ``target``.
+    target
+        Relative 95 % half-widths of the gain and of the response aimed at (fractions).
     """
     u = schedule.sample(ts) - schedule.base
     excursion = None
     halfwidth = None
+    predicted = None
     if prior is not None:
         excursion = float(np.max(np.abs(prior.simulate(u, ts))))
         if noise_sd is not None and noise_sd > 0:
             halfwidth = cramer_rao(prior, u, ts, noise_sd).gain_ci95_halfwidth
+            if amplitude is not None:
+                predicted = precision(schedule, amplitude, ts, prior, noise_sd, target)
     moves = schedule.moves
     return DesignReport(
         mv=mv,
@@ -121,6 +136,7 @@ def report(
         autocorrelation_lag1=float(autocorrelation(u, 1)[1]) if len(u) > 1 else 1.0,
         pv_excursion=excursion,
         gain_ci95_halfwidth=halfwidth,
+        precision=predicted,
     )
 
 

@@ -14,6 +14,8 @@ from agent.plan import MvPlan, Plan
 from agent.signals.analysis import DesignReport, correlation_bound, report
 from agent.signals.closed_loop import SignalTiming
 from agent.signals.designs import doublets, gbn, prbs, steps
+from agent.signals.precision import DEFAULT_TARGET
+from agent.signals.recommend import recommend
 from agent.signals.schedule import MvEnvelope, Schedule
 
 __all__ = ["MvDesign", "design_mv", "design_plan"]
@@ -33,12 +35,21 @@ class MvDesign:
         Its figures.
     alternatives
         The other kinds, designed for the same duration: ``{kind: report or refusal}``.
+    recommended
+        The kind that reaches the plan's target (``stop_when``, default gain ±10 % and
+        response ±25 %) soonest, or the closest when none does; ``None`` when no
+        interval is predicted (no prior noise, a closed-loop test).
+    recommendation
+        Why, in words and numbers: when each kind reaches the target, or the amplitude
+        and the length each would need.
     """
 
     mv: str
     schedule: Schedule
     report: DesignReport
     alternatives: dict[str, DesignReport | str]
+    recommended: str | None
+    recommendation: str
 
 
 def design_mv(
@@ -139,7 +150,8 @@ def design_plan(plan: Plan, bases: dict[str, float] | None = None) -> list[MvDes
 
 
 def _design_once(plan: Plan, bases: dict[str, float] | None, attempt: int) -> list[MvDesign]:
-    """Schedules of every MV, each centred on its current value (default: mid-range).
+    """Schedules of every MV, each centred on its current value (default: mid-range);
+    once they are uncorrelated, each compared with the other kinds.
 
     Parameters
     ----------
@@ -150,34 +162,51 @@ def _design_once(plan: Plan, bases: dict[str, float] | None, attempt: int) -> li
     attempt
         Added to every seed (a new try when MVs correlate).
     """
-    out: list[MvDesign] = []
-    for index, mv in enumerate(plan.mvs):
-        base = (bases or {}).get(mv.node, (mv.low + mv.high) / 2.0)
-        # The prior is PV against OP: it predicts an open-loop test. In a closed-loop
-        # test the PV follows the SP, so no prediction is made from it.
-        open_loop = mv.prior is not None and mv.write == "OP"
-        prior = mv.prior.model() if open_loop and mv.prior else None
-        noise = mv.prior.noise_sd if open_loop and mv.prior else None
-        chosen = design_mv(plan, mv, mv.signal.kind, base, index=index + 101 * attempt)
-        rep = report(mv.node, chosen, plan.scan_s, prior, noise)
-        alternatives: dict[str, DesignReport | str] = {}
-        kinds = ["prbs", "gbn", "steps"] + (["doublets"] if mv.signal.pv_margin else [])
-        for kind in kinds:
-            if kind == mv.signal.kind:
-                continue
-            try:
-                alt = design_mv(plan, mv, kind, base, chosen.duration_s, index + 101 * attempt)
-                alternatives[kind] = report(mv.node, alt, plan.scan_s, prior, noise)
-            except SignalDesignError as exc:
-                alternatives[kind] = str(exc)
-        out.append(MvDesign(mv.node, chosen, rep, alternatives))
-    _check_uncorrelated(plan, out)
-    return out
+    centres = [(bases or {}).get(mv.node, (mv.low + mv.high) / 2.0) for mv in plan.mvs]
+    chosen = [
+        design_mv(plan, mv, mv.signal.kind, base, index=index + 101 * attempt)
+        for index, (mv, base) in enumerate(zip(plan.mvs, centres, strict=True))
+    ]
+    _check_uncorrelated(plan, chosen)
+    return [
+        _compare(plan, mv, base, sch, index + 101 * attempt)
+        for index, (mv, base, sch) in enumerate(zip(plan.mvs, centres, chosen, strict=True))
+    ]
 
 
-def _check_uncorrelated(plan: Plan, designs: list[MvDesign]) -> None:
+def _compare(plan: Plan, mv: MvPlan, base: float, chosen: Schedule, index: int) -> MvDesign:
+    """The chosen schedule's figures beside the other kinds' (designed for its duration),
+    and the kind recommended for the plan's target."""
+    # The prior is PV against OP: it predicts an open-loop test. In a closed-loop
+    # test the PV follows the SP, so no prediction is made from it.
+    open_loop = mv.prior is not None and mv.write == "OP"
+    prior = mv.prior.model() if open_loop and mv.prior else None
+    noise = mv.prior.noise_sd if open_loop and mv.prior else None
+    stop = plan.stop_when
+    target = (stop.gain_ci95_rel, stop.dynamics_ci95_rel) if stop else DEFAULT_TARGET
+    amplitude = mv.signal.amplitude
+
+    def figures(sch: Schedule) -> DesignReport:
+        return report(mv.node, sch, plan.scan_s, prior, noise, amplitude, target)
+
+    rep = figures(chosen)
+    alternatives: dict[str, DesignReport | str] = {}
+    kinds = ["prbs", "gbn", "steps"] + (["doublets"] if mv.signal.pv_margin else [])
+    for kind in kinds:
+        if kind == mv.signal.kind:
+            continue
+        try:
+            alternatives[kind] = figures(design_mv(plan, mv, kind, base, chosen.duration_s, index))
+        except SignalDesignError as exc:
+            alternatives[kind] = str(exc)
+    env = mv.envelope(plan.scan_s, plan.signal_duration_s())
+    choice = recommend({chosen.kind: rep, **alternatives}, env, base)
+    return MvDesign(mv.node, chosen, rep, alternatives, choice.kind, choice.reason)
+
+
+def _check_uncorrelated(plan: Plan, scheds: list[Schedule]) -> None:
     """Refuse MVs whose schedules correlate above 2/√N over the lags that matter."""
-    if len(designs) < 2:
+    if len(scheds) < 2:
         return
     settle = plan.settling_time_s() or 10.0 * plan.scan_s
     # Judged at the fastest the signals can switch (the shortest minimum hold): samples
@@ -185,7 +214,6 @@ def _check_uncorrelated(plan: Plan, designs: list[MvDesign]) -> None:
     dt = max(plan.scan_s, min(mv.min_hold_s for mv in plan.mvs))
     dt = round(dt / plan.scan_s) * plan.scan_s
     lags = max(1, round(settle / dt))
-    scheds = [d.schedule for d in designs]
     n = min(len(s.sample(dt)) for s in scheds)
     bound = 2.0 / math.sqrt(n)
     worst = correlation_bound(scheds, dt, lags)
