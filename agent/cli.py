@@ -245,6 +245,7 @@ def _run_design(args: argparse.Namespace) -> None:
                     },
                     "recommended": d.recommended,
                     "recommendation": d.recommendation,
+                    "early_end": d.early_end,
                 }
                 for d in designs
             ],
@@ -320,6 +321,8 @@ def _print_precision(design: MvDesign, source: str) -> None:
             f"{pct(p.dynamics_ci95_rel):>13}{when:>11}{moves:>7}{amp:>22}"
         )
     print(f"  recommended {design.recommendation}")
+    if design.early_end:
+        print(f"  {design.early_end}")
 
 
 def _plot_designs(designs: list[Any], scan_s: float, path: Path) -> None:

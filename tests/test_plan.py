@@ -209,3 +209,22 @@ def test_several_mvs_in_one_plan_are_designed_uncorrelated(kind: str) -> None:
     n = min(len(d.schedule.sample(dt)) for d in designs)
     lags = round((270.0 + 4 * 180.0) / dt)
     assert correlation_bound([d.schedule for d in designs], dt, lags) < 2.0 / np.sqrt(n)
+
+
+def test_design_says_when_a_stop_when_test_would_end_and_which_periods_end_it_sooner(
+    capsys: pytest.CaptureFixture[str], tmp_path: Path
+) -> None:
+    """The heater's PRBS with stop_when: the target is predicted well within the test,
+    but one of its two periods (about 132 min) must pass first; more periods (at most
+    6) would let it end sooner. Without stop_when nothing is said."""
+    data = base()
+    data["stop_when"] = {"gain_ci95_rel": 0.1, "min_duration_s": 1200.0}
+    path = tmp_path / "plan.yaml"
+    path.write_text(yaml.safe_dump(data))
+    (design,) = design_plan(load_plan(path))
+    assert "with stop_when it would end after about 132 min" in design.early_end
+    assert "signal.periods 6" in design.early_end
+    assert main(["design", str(path)]) == 0
+    assert "with stop_when it would end" in capsys.readouterr().out
+    (plain,) = design_plan(load_plan(PLANS / "heater_tic101_open_loop.yaml"))
+    assert plain.early_end == ""

@@ -42,6 +42,11 @@ class MvDesign:
     recommendation
         Why, in words and numbers: when each kind reaches the target, or the amplitude
         and the length each would need.
+    early_end
+        A plan with ``stop_when`` and a PRBS: when its test would end on its own (the
+        target reached, one signal period and ``min_duration_s`` passed), and, when the
+        period is what holds it back, how many periods would let it end sooner; empty
+        otherwise.
     """
 
     mv: str
@@ -50,6 +55,7 @@ class MvDesign:
     alternatives: dict[str, DesignReport | str]
     recommended: str | None
     recommendation: str
+    early_end: str = ""
 
 
 def design_mv(
@@ -201,7 +207,43 @@ def _compare(plan: Plan, mv: MvPlan, base: float, chosen: Schedule, index: int) 
             alternatives[kind] = str(exc)
     env = mv.envelope(plan.scan_s, plan.signal_duration_s())
     choice = recommend({chosen.kind: rep, **alternatives}, env, base)
-    return MvDesign(mv.node, chosen, rep, alternatives, choice.kind, choice.reason)
+    early = _early_end(plan, mv, chosen, rep)
+    return MvDesign(mv.node, chosen, rep, alternatives, choice.kind, choice.reason, early)
+
+
+#: Most PRBS periods suggested for a test that may end early: more, in the same length,
+#: cut the register to a few bits (a period of a few switches, poor low frequencies).
+MAX_PERIODS = 6
+
+
+def _early_end(plan: Plan, mv: MvPlan, chosen: Schedule, rep: DesignReport) -> str:
+    """When a PRBS test with ``stop_when`` would end on its own, predicted: the latest of
+    the target (Cramér-Rao), one signal period and ``min_duration_s``; and, when the
+    period holds it back, the periods that would let it end sooner (each still one
+    settling time long at least)."""
+    stop, p = plan.stop_when, rep.precision
+    if stop is None or p is None or chosen.kind != "prbs":
+        return ""
+    period = chosen.duration_s / mv.signal.periods
+    if p.time_to_target_s is None:
+        return (
+            f"with stop_when it would not end early: the target is not predicted within the "
+            f"{chosen.duration_s / 60:.0f} min of its signal"
+        )
+    needed = max(p.time_to_target_s, stop.min_duration_s, p.settling_time_s)
+    ends = max(needed, period)
+    text = (
+        f"with stop_when it would end after about {ends / 60:.0f} min of its "
+        f"{chosen.duration_s / 60:.0f} (target predicted at {p.time_to_target_s / 60:.0f} min, "
+        f"one signal period {period / 60:.0f} min, min_duration {stop.min_duration_s / 60:g} min)"
+    )
+    k = min(MAX_PERIODS, math.floor(chosen.duration_s / needed))
+    if period > needed and k > mv.signal.periods:
+        text += (
+            f"; signal.periods {k} (about {chosen.duration_s / k / 60:.0f} min each) would let "
+            f"it end after about {max(needed, chosen.duration_s / k) / 60:.0f} min"
+        )
+    return text
 
 
 def _check_uncorrelated(plan: Plan, scheds: list[Schedule]) -> None:

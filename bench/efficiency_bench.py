@@ -1,0 +1,350 @@
+"""Plant time to a good enough model: the textbook's manual steps, a fixed PRBS, a GBN,
+and the adaptive test (a plan's ``stop_when``).
+
+Run: ``python -m bench.efficiency_bench [--seeds 20]`` (prints Markdown tables; about
+a minute per seed on two cores).
+
+"Good enough" is the issue's figure: every CV/MV pair's gain 95 % interval within ±10 %
+of the gain, and its deadtime's and lag's within ±25 % of theirs. Every method moves the
+MV by the plan's amplitude (the same MV budget) on the same plant with the same noise
+seed; every seed is another noise record.
+
+- **manual**: the textbook's protocol (King, ch. 2): after the baseline, step up by the
+  amplitude, wait for steady state, step back down, wait, three times; "steady" is the
+  agent's own test (:func:`agent.checks.steady.steady_state`, the R-statistic and a
+  slope test over one settling time of the prior, every CV).
+- **prbs**, **gbn**: the plan's designs played whole (a fixed plan cannot stop
+  itself).
+- **adaptive**: the agent itself (:func:`agent.run.execute` over OPC UA in lockstep)
+  running the plan's PRBS with ``stop_when`` (gain ±10 %, response ±25 %, refit every
+  5 min), ending when its own rule says the models are good enough; its time is the
+  test's length in ``data.csv``. The rule waits for one whole signal period, so a
+  second row runs the same PRBS design with :data:`ADAPTIVE_PERIODS` periods.
+
+The in-process methods are simulated scan by scan on the same plant model (each move at
+its scan, each row the value in force over the scan, as the recorder writes) and fitted
+by the run's own pipeline (:func:`agent.run.fitting.fit_plan`, warm-started from the
+previous refit) every 5 min of test. A method's plant time is from its first move to
+its end (the manual protocol's last settle, the fixed plan's end, the adaptive test's
+stop); its final intervals are the worst pair's at that end. "First met" is when a refit
+first showed the figure met, an oracle no fixed protocol has (the adaptive test also
+waits for one signal period and one settling time before it believes it).
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import logging
+import math
+import statistics
+import sys
+import tempfile
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+import yaml
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from agent.checks.steady import steady_state
+from agent.errors import DataFileError
+from agent.logs import configure_logging
+from agent.plan import Plan, parse_plan
+from agent.run.fitting import PlanFit, fit_plan
+from agent.run.recorder import Recorder
+from agent.signals.plan_design import design_mv
+from agent.sim import Mode, Plant, load_plant_file
+from bench.run_models_bench import AIC_MAN, run_once
+
+ROOT = Path(__file__).resolve().parents[1]
+GAIN_REL, DYN_REL = 0.10, 0.25
+REFIT_S = 300.0
+STOP = {"gain_ci95_rel": GAIN_REL, "dynamics_ci95_rel": DYN_REL, "refit_every_s": REFIT_S}
+#: The adaptive test waits for one whole signal period: a PRBS of more, shorter periods
+#: lets it stop sooner (the variant's rows).
+ADAPTIVE_PERIODS = 6
+
+
+@dataclass(frozen=True)
+class Case:
+    """One plant and plan."""
+
+    name: str
+    plant_file: str
+    plan_file: str
+    changes: dict[str, Any]
+    modes: dict[str, Mode]
+    settle_s: float
+
+
+CASES = (
+    Case(
+        "fired heater, TIC-101.OP (AIC-103 in MAN)",
+        "fired_heater.yaml",
+        "heater_tic101_open_loop.yaml",
+        {"required_modes": AIC_MAN},
+        {"TIC-101": Mode.MAN, "AIC-103": Mode.MAN},
+        5400.0,
+    ),
+    Case(
+        "pure-deadtime rig, TIC-601.OP",
+        "pure_deadtime.yaml",
+        "pure_deadtime_open_loop.yaml",
+        {},
+        {},
+        600.0,
+    ),
+)
+
+
+@dataclass(frozen=True)
+class Trial:
+    """One method on one seed: when the figure was first met (s of test, ``None``:
+    never), and the worst pair's relative half-widths at the method's end."""
+
+    met_s: float | None
+    end_s: float
+    gain: float
+    deadtime: float
+    lag: float
+
+
+def _plant(case: Case, seed: int) -> Plant:
+    spec = load_plant_file(ROOT / "config" / "plants" / case.plant_file)
+    plant = Plant(spec.model_copy(update={"seed": seed}))
+    for tag, mode in case.modes.items():
+        plant.set_mode_as_operator(tag, mode)
+    plant.advance(case.settle_s)
+    return plant
+
+
+def _plan(case: Case, **more: Any) -> Plan:
+    data = yaml.safe_load((ROOT / "config" / "plans" / case.plan_file).read_text())
+    data["server"] = {"endpoint": "opc.tcp://127.0.0.1:4840", "policy": "None", "mode": "None"}
+    data["server"]["username"] = None
+    data.update(case.changes, **more)
+    return parse_plan(data, case.plan_file)
+
+
+def _rel(ci: list[float | None], value: float) -> float:
+    lo, hi = ci
+    return math.inf if lo is None or hi is None or value <= 0 else (hi - lo) / 2.0 / value
+
+
+def worst(doc: dict[str, Any], controlled: set[str]) -> tuple[float, float, float]:
+    """The worst pair's gain, deadtime and lag 95 % half-widths, relative (``inf`` when
+    a side is open); DVs' and controlled PVs' models are not the test's pairs."""
+    g = d = t = 0.0
+    for m in doc["models"]:
+        if m["pv"] in controlled or m.get("input") == "dv":
+            continue
+        g = max(g, _rel(m["ci95"]["gain"], abs(m["gain"])))
+        d = max(d, _rel(m["ci95"]["deadtime_s"], m["deadtime_s"]))
+        t = max(t, _rel(m["ci95"]["lag_s"], m["lag_s"]))
+    return g, d, t
+
+
+def _met(figures: tuple[float, float, float]) -> bool:
+    g, d, t = figures
+    return g <= GAIN_REL and d <= DYN_REL and t <= DYN_REL
+
+
+def simulate(
+    case: Case, plan: Plan, seed: int, level: Callable[[float, list[dict[str, Any]]], float | None]
+) -> Trial:
+    """Record the plant scan by scan with the MV at ``level(t from the first move, rows)``
+    (``None``: the method is done), refitting every :data:`REFIT_S` of test."""
+    plant = _plant(case, seed)
+    tags = plan.recorded_tags()
+    node = plan.mvs[0].node
+    base = plant.value(node)
+    baseline = plan.baseline_duration_s()
+    scan = plan.scan_s
+    rows: list[dict[str, Any]] = []
+    previous: PlanFit | None = None
+    met: float | None = None
+    figures = (math.inf, math.inf, math.inf)
+    k = 0
+    next_fit = REFIT_S
+    while True:
+        t = k * scan - baseline  # from the first move
+        value = base if t < 0 else level(t, rows)
+        if value is None:
+            break
+        if value != plant.value(node):
+            plant.write(node, value)
+        row = {"time": plant.now, "phase": "baseline" if t < 0 else "test"}
+        row.update({tag: plant.value(tag) for tag in tags})
+        rows.append(row)
+        if t >= next_fit:
+            next_fit += REFIT_S
+            previous, figures = _refit(plan, rows, previous)
+            if met is None and _met(figures):
+                met = t
+        plant.advance(scan)
+        k += 1
+    end = max(0.0, (k - 1) * scan - baseline)
+    previous, figures = _refit(plan, rows, previous)
+    if met is None and _met(figures):
+        met = end
+    return Trial(met, end, *figures)
+
+
+def _refit(
+    plan: Plan, rows: list[dict[str, Any]], previous: PlanFit | None
+) -> tuple[PlanFit | None, tuple[float, float, float]]:
+    df = pd.DataFrame(rows)
+    df["time"] = pd.to_datetime(df["time"], utc=True)
+    warm = {r.pv: r for r in previous.results} if previous is not None else None
+    try:
+        fitted = fit_plan(plan, df, {}, source="bench", run={}, warm=warm)
+    except DataFileError:
+        return previous, (math.inf, math.inf, math.inf)
+    controlled = {r.pv for r in fitted.results for p in r.paths if p.grade == "-"}
+    return fitted, worst(fitted.doc, controlled)
+
+
+def manual(case: Case, plan: Plan, seed: int) -> Trial:
+    """Up, settle, down, settle, three times; a step has settled when every CV passes the
+    agent's steady-state test on the scans since the step (at most one settling time of
+    the prior), checked every scan once a deadtime and a lag have passed."""
+    mv = plan.mvs[0]
+    prior = mv.prior
+    assert prior is not None
+    window = math.ceil((prior.deadtime_s + 4.0 * prior.lag_s) / plan.scan_s)
+    a = mv.signal.amplitude
+    steps = 6
+    state = {"step": 0, "at": 0, "base": math.nan}
+
+    def settled(rows: list[dict[str, Any]]) -> bool:
+        recent = rows[max(int(state["at"]), len(rows) - window) :]
+        times = np.arange(len(recent)) * plan.scan_s
+        return all(
+            steady_state(cv.tag, times, np.array([r[cv.tag] for r in recent])).status.value
+            == "PASS"
+            for cv in plan.cvs
+        )
+
+    def level(t: float, rows: list[dict[str, Any]]) -> float | None:
+        if state["step"] == 0:  # the first move: up from where the MV is
+            state.update(step=1, at=len(rows), base=float(rows[-1][mv.node]))
+        since = (len(rows) - int(state["at"])) * plan.scan_s
+        if since >= prior.deadtime_s + prior.lag_s and settled(rows):
+            if state["step"] == steps:
+                return None  # the last step down has settled
+            state.update(step=int(state["step"]) + 1, at=len(rows))
+        return state["base"] + a if int(state["step"]) % 2 == 1 else state["base"]
+
+    return simulate(case, plan, seed, level)
+
+
+def designed(kind: str) -> Callable[[Case, Plan, int], Trial]:
+    """The plan's design of ``kind``, played whole."""
+
+    def run(case: Case, plan: Plan, seed: int) -> Trial:
+        mv = plan.mvs[0]
+        base = _plant(case, seed).value(mv.node)
+        sch = design_mv(plan, mv, kind, base)
+        times = np.asarray(sch.times_s)
+        values = np.asarray(sch.values)
+
+        def level(t: float, _: list[dict[str, Any]]) -> float | None:
+            if t >= sch.duration_s:
+                return None
+            i = int(np.searchsorted(times, t + 1e-9, side="right")) - 1
+            return float(values[i]) if i >= 0 else base
+
+        return simulate(case, plan, seed, level)
+
+    return run
+
+
+async def adaptive(case: Case, seed: int, periods: int | None = None) -> Trial:
+    """The agent's own run with ``stop_when``, over OPC UA in lockstep (its PRBS with
+    ``periods`` periods instead of the plan's, when given)."""
+    plant = _plant(case, seed)
+    changes: dict[str, Any] = {"stop_when": STOP, **case.changes}
+    if periods is not None:
+        data = yaml.safe_load((ROOT / "config" / "plans" / case.plan_file).read_text())
+        for mv in data["mvs"]:
+            mv["signal"]["periods"] = periods
+        changes["mvs"] = data["mvs"]
+    with tempfile.TemporaryDirectory() as tmp:
+        out, _ = await run_once(plant, case.plan_file, Path(tmp), **changes)
+        assert out.models is not None, out.reason
+        df = Recorder.read(out.run_dir.data)
+        plan = out.run_dir.plan()
+        tested = float((df["phase"] == "test").sum()) * plan.scan_s
+        ended = out.models["run"].get("ended")
+        controlled = {m["pv"] for m in out.models["models"] if m.get("grade") == "-"}
+        figures = worst(out.models, controlled)
+    return Trial(tested if ended == "sufficient" else None, tested, *figures)
+
+
+def _minutes(v: float | None) -> str:
+    return "never" if v is None else f"{v / 60:.0f}"
+
+
+def _median(values: list[float]) -> float:
+    return statistics.median(values) if values else math.nan
+
+
+def table(case: Case, trials: dict[str, list[Trial]]) -> list[str]:
+    """One row per method: its plant time (median and worst over the seeds), against the
+    manual protocol's, its final intervals, and when the figure was first met."""
+    lines = [
+        f"### {case.name}\n",
+        "| method | plant time, min (median) | worst | × manual | final gain ± % | "
+        "deadtime ± % | lag ± % | figure met (of seeds) | first met, min (median) |",
+        "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |",
+    ]
+    reference = _median([t.end_s for t in trials["manual"]])
+    for name, ts in trials.items():
+        ends = [t.end_s for t in ts]
+        met = [t.met_s for t in ts if t.met_s is not None]
+        final_met = sum(1 for t in ts if _met((t.gain, t.deadtime, t.lag)))
+        lines.append(
+            f"| {name} | {_median(ends) / 60:.0f} | {max(ends) / 60:.0f} | "
+            f"{_median(ends) / reference:.2f} | "
+            f"{100 * _median([t.gain for t in ts]):.2f} | "
+            f"{100 * _median([t.deadtime for t in ts]):.2f} | "
+            f"{100 * _median([t.lag for t in ts]):.2f} | {final_met}/{len(ts)} | "
+            f"{_minutes(_median(met) if met else None)} |"
+        )
+    return lines
+
+
+async def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0] if __doc__ else "")
+    parser.add_argument("--seeds", type=int, default=20)
+    args = parser.parse_args()
+    configure_logging("console", "error")
+    logging.getLogger("asyncua").setLevel(logging.ERROR)
+    print("## Plant time until every pair's gain is within ±10 % and its deadtime and lag")
+    print("## within ±25 % (95 % intervals)\n")
+    for case in CASES:
+        plan = _plan(case)
+        adaptive_6 = f"adaptive, PRBS of {ADAPTIVE_PERIODS} periods"
+        trials: dict[str, list[Trial]] = {
+            "manual": [],
+            "prbs": [],
+            "gbn": [],
+            "adaptive": [],
+            adaptive_6: [],
+        }
+        for seed in range(1, args.seeds + 1):
+            trials["manual"].append(manual(case, plan, seed))
+            trials["prbs"].append(designed("prbs")(case, plan, seed))
+            trials["gbn"].append(designed("gbn")(case, plan, seed))
+            trials["adaptive"].append(await adaptive(case, seed))
+            trials[adaptive_6].append(await adaptive(case, seed, ADAPTIVE_PERIODS))
+        print("\n".join(table(case, trials)) + "\n")
+
+
+if __name__ == "__main__":
+    asyncio.run(main())
