@@ -245,8 +245,16 @@ def room_to_move(
                 )
         else:
             beyond = abs(hard - limit)
-            rooms.append(needed + beyond - margin)  # passes, as a room, when ≥ needed
-            if beyond < margin:
+            inside = (value - limit) if side == "low" else (limit - value)
+            # As a room, ≥ needed exactly when it passes: inside the soft limit, with
+            # the margin between the soft limit and the hard one.
+            rooms.append(needed + (inside if inside <= 0 else beyond - margin))
+            if inside <= 0:
+                short.append(
+                    f"it is already beyond its soft {side} limit {limit:g}: the test would "
+                    "start by holding its moves"
+                )
+            elif beyond < margin:
                 short.append(
                     f"its soft {side} limit {limit:g} leaves {beyond:g} to the hard one "
                     f"{hard:g}, less than the margin {margin:g} for what is in flight"

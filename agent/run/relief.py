@@ -31,7 +31,15 @@ from agent.identify.models import ProcessModel
 from agent.plan import CvPlan, MvPlan, Plan
 from agent.signals.analysis import max_cross_correlation
 
-__all__ = ["Relief", "as_written", "model_map", "predicted_change", "relieve", "reversal"]
+__all__ = [
+    "Relief",
+    "as_written",
+    "model_map",
+    "predicted_change",
+    "relieve",
+    "reversal",
+    "trusted_models",
+]
 
 
 @dataclass(frozen=True)
@@ -110,6 +118,23 @@ def model_map(
     return out
 
 
+def trusted_models(pairs: Sequence[Any]) -> dict[tuple[str, str], ProcessModel]:
+    """The refit's models soft limits may predict with: those whose gain is known to be
+    of its sign (the 95 % interval does not reach 0) and whose intervals are trusted; an
+    early or doubtful refit could have the sign wrong, and a relief would then push.
+
+    Parameters
+    ----------
+    pairs
+        The latest verdict's :class:`~agent.run.sufficiency.PairStatus` entries.
+    """
+    return {
+        (p.pv, p.mv): p.model
+        for p in pairs
+        if p.model is not None and p.trusted and p.gain_rel < 1.0
+    }
+
+
 @lru_cache(maxsize=256)
 def _steps(model: ProcessModel, scan_s: float, n: int) -> tuple[float, ...]:
     """The model's unit-step response at ``k·scan_s``, ``k = 0..n``."""
@@ -144,8 +169,11 @@ def predicted_change(
     for i in range(1, len(history)):
         t_i, v_i = history[i]
         k = round((now_s - t_i) / scan_s)
-        if 0 <= k <= horizon:  # older moves have settled: nothing more to come of them
-            total += (v_i - history[i - 1][1]) * (steps[k + ahead] - steps[k])
+        if k < 0 or (k > horizon and model.type != "integrating"):
+            continue  # not made yet, or settled: nothing more to come of it
+        # An integrating response goes on at the rate it has reached.
+        k = min(k, horizon)
+        total += (v_i - history[i - 1][1]) * (steps[k + ahead] - steps[k])
     return total
 
 

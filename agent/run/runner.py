@@ -360,7 +360,10 @@ async def _execute(
             return RunOutcome(rd, sm.state, sm.reason)
         extended = _extension_s(plan, duration, (approval.expires_at - clock.now()).total_seconds())
         played = (
-            {mv: sch.repeated(extended - baseline) for mv, sch in schedules.items()}
+            {
+                mv: sch.repeated(extended - baseline, duration - baseline)
+                for mv, sch in schedules.items()
+            }
             if extended > duration
             else schedules
         )

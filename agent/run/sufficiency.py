@@ -58,6 +58,8 @@ class PairStatus:
         What it still lacks, in words (empty when met).
     model
         The current model (``None`` when not fitted): what soft CV limits predict with.
+    trusted
+        No warning says its intervals do not hold what they are about.
     """
 
     pv: str
@@ -70,6 +72,7 @@ class PairStatus:
     met: bool
     short: str = ""
     model: ProcessModel | None = None
+    trusted: bool = False
 
     def to_dict(self) -> dict[str, Any]:
         """Plain data for JSON (a figure that is not finite is ``null``)."""
@@ -191,6 +194,7 @@ def _pair(
         not short,
         "; ".join(short),
         path.model,
+        not untrusted,
     )
 
 

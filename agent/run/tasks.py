@@ -18,7 +18,7 @@ import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from datetime import datetime, timedelta
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from agent.dcs.client import DcsClient, Reading
 from agent.errors import (
@@ -40,9 +40,12 @@ from agent.run.guard import Guard
 from agent.run.journal import Journal
 from agent.run.monitor import Abort, AbortCause, Monitor
 from agent.run.recorder import Recorder
-from agent.run.relief import Relief, model_map, relieve, reversal
+from agent.run.relief import Relief, model_map, relieve, reversal, trusted_models
 from agent.run.rundir import RunDir
 from agent.run.sufficiency import Sufficiency
+
+if TYPE_CHECKING:
+    from agent.run.online import Refit
 
 __all__ = [
     "Move",
@@ -50,7 +53,6 @@ __all__ = [
     "Progress",
     "Restarts",
     "RunningTest",
-    "Sufficient",
     "TestEnds",
     "leaves",
     "planned_moves",
@@ -127,15 +129,6 @@ class TestEnds(Exception):  # noqa: N818 — control flow, deliberately not name
         self.abort = abort
 
 
-class Sufficient(Exception):  # noqa: N818 — control flow, deliberately not named an error
-    """Control flow inside the task group: the models are good enough, the test is
-    complete (an abort seen at the same time outranks it)."""
-
-    def __init__(self, verdict: Sufficiency) -> None:
-        super().__init__(verdict.reason)
-        self.verdict = verdict
-
-
 @dataclass(frozen=True)
 class Online:
     """What the identifier of a test with ``stop_when`` needs.
@@ -176,6 +169,13 @@ class Live:
     stopper: asyncio.Task[None] | None = field(default=None, repr=False)
     identifier: asyncio.Task[None] | None = field(default=None, repr=False)
     verdict: Sufficiency | None = None  # the latest refit's
+    # A verdict that the models are good enough, and its plant instant: the writer ends
+    # the test at its first wake strictly after it.
+    sufficient: Sufficiency | None = None
+    sufficient_at: datetime | None = None
+    ended_early: Sufficiency | None = None  # the verdict that ended it
+    # The instant of each MV's last reversal (its minimum hold counts from there).
+    relieved_at: dict[str, float] = field(default_factory=dict)
     # For soft CV limits: each MV's value in force and its changes (s from the start),
     # the CVs' latest good values, and the moves held or reversed.
     in_force: dict[str, float] = field(default_factory=dict)
@@ -386,24 +386,35 @@ class RunningTest:
     async def writer(self) -> None:
         """The designed moves at their times (soft CV limits holding, reversing or, for
         an MV's minimum hold after a reversal, delaying them), then the rest of the
-        test."""
+        test; with ``stop_when``, the test ends at the first wake after a verdict that
+        the models are good enough (no move is cut in the middle, and in lockstep the
+        same scan every time)."""
         try:
             extending = self.end_s > self.duration
             for move in self.moves:
+                if move.t_s >= self.end_s:
+                    break  # a move delayed past the end is never made
                 if extending and move.t_s >= self.duration:
                     await self._planned_end()
                     extending = False
-                await self._until(self.t0 + timedelta(seconds=move.t_s))
+                if await self._until(self.t0 + timedelta(seconds=move.t_s)):
+                    break
                 made = self._soft_limited(move) if self.soft else move
                 while made is not None and (wait := self._hold_left(made.node)) > 0.0:
-                    await self._until(self.clock.now() + timedelta(seconds=wait))
+                    if await self._until(self.clock.now() + timedelta(seconds=wait)):
+                        made = None
+                        break
                     made = self._soft_limited(move)
-                if made is not None:
+                if self.live.ended_early is not None:
+                    break
+                now_s = (self.clock.now() - self.t0).total_seconds()
+                if made is not None and now_s < self.end_s - 1e-9:  # none past the end
                     await self._make(made)
                 self.live.moves_done += 1
-            if extending:
+            if extending and self.live.ended_early is None:
                 await self._planned_end()
-            await self._until(self.t0 + timedelta(seconds=self.end_s))
+            if self.live.ended_early is None:
+                await self._until(self.t0 + timedelta(seconds=self.end_s))
         finally:
             await self.clock.leave()
         self.live.finished = True
@@ -413,46 +424,69 @@ class RunningTest:
             if task is not None:
                 task.cancel()
 
+    def _ends_early(self) -> bool:
+        """Whether a verdict of good enough models, made before now, ends the test."""
+        at = self.live.sufficient_at
+        if at is not None and at < self.clock.now() and self.live.ended_early is None:
+            self.live.ended_early = self.live.sufficient
+        return self.live.ended_early is not None
+
     async def _make(self, move: Move) -> None:
-        """A write through the guard, and what it leaves in force."""
+        """A write through the guard, and what it leaves in force, stamped at the scan it
+        was made at (the grid instant, not when the write landed)."""
         value = await self._move(move)
         self.live.in_force[move.node] = value
+        scan = self.plan.scan_s
         now_s = (self.clock.now() - self.t0).total_seconds()
-        self.live.histories.setdefault(move.node, []).append((now_s, value))
+        self.live.histories.setdefault(move.node, []).append((round(now_s / scan) * scan, value))
         self.live.last_move = move
 
     def _hold_left(self, node: str) -> float:
-        """How long the MV must still hold its value after the agent's last change of it
-        (its minimum hold), s; 0 when free to move."""
-        history = self.live.histories.get(node, [])
-        if len(history) < 2:  # only its value before the test
+        """How long the MV must still hold its value after the agent reversed it for a
+        soft limit (its minimum hold, to the next scan), s; 0 when free to move. The
+        designed moves keep the minimum hold among themselves: only a reversal, made
+        between them, can bring one too close."""
+        relieved = self.live.relieved_at.get(node)
+        if relieved is None:
             return 0.0
         mv = next(m for m in self.plan.mvs if m.node == node)
+        scan = self.plan.scan_s
+        free = math.ceil((relieved + mv.min_hold_s) / scan - 1e-9) * scan
         now_s = (self.clock.now() - self.t0).total_seconds()
-        left = history[-1][0] + mv.min_hold_s - now_s
-        return math.ceil(left / self.plan.scan_s - 1e-9) * self.plan.scan_s if left > 0 else 0.0
+        return max(free - now_s, 0.0)
 
-    async def _until(self, when: datetime) -> None:
-        """Wait for ``when``; with soft CV limits, scan by scan, reversing an MV whose
-        level pushes a CV beyond one (:func:`agent.run.relief.reversal`)."""
-        if not self.soft:
+    async def _until(self, when: datetime) -> bool:
+        """Wait for ``when``; with soft CV limits or ``stop_when``, scan by scan —
+        reversing an MV whose level pushes a CV beyond a soft limit
+        (:func:`agent.run.relief.reversal`), and returning ``True`` at once when a
+        verdict of good enough models ends the test."""
+        if not (self.soft or self.online is not None):
             await self.clock.sleep_until(when)
-            return
+            return False
         scan = self.plan.scan_s
         while True:
+            if self._ends_early():
+                return True
             k = math.floor((self.clock.now() - self.t0).total_seconds() / scan + 1e-9) + 1
             next_scan = self.t0 + timedelta(seconds=k * scan)
             if next_scan >= when:
                 break
             await self.clock.sleep_until(next_scan)
-            await self._reverse_where_pushing()
+            if self.soft and not self._ends_early():
+                await self._reverse_where_pushing()
         await self.clock.sleep_until(when)
+        return self._ends_early()
 
     async def _reverse_where_pushing(self) -> None:
         now_s = (self.clock.now() - self.t0).total_seconds()
+        scan = self.plan.scan_s
+        grid = round(now_s / scan) * scan  # the scan this wake is for
         for mv in self.plan.mvs:
             if self._hold_left(mv.node) > 0.0 or mv.node not in self.live.in_force:
                 continue
+            history = self.live.histories.get(mv.node, [])
+            if len(history) > 1 and grid - history[-1][0] < mv.min_hold_s - 1e-9:
+                continue  # the designed move just made keeps its minimum hold too
             current = self.live.in_force[mv.node]
             relief = reversal(
                 self.plan,
@@ -462,19 +496,18 @@ class RunningTest:
                 self.live.cv_values,
                 self.live.histories,
                 self._models(),
-                now_s,
+                grid,
             )
             if relief is not None and relief.made is not None:
                 self._note_relief(relief)
-                await self._make(Move(now_s, mv.node, relief.made))
+                self.live.relieved_at[mv.node] = grid
+                await self._make(Move(grid, mv.node, relief.made))
 
     def _models(self) -> dict[tuple[str, str], ProcessModel]:
-        """The models soft limits predict with: the latest refit's over the priors."""
+        """The models soft limits predict with: the latest refit's trusted ones over the
+        priors."""
         verdict = self.live.verdict
-        fitted = {
-            (p.pv, p.mv): p.model for p in (verdict.pairs if verdict else ()) if p.model is not None
-        }
-        return model_map(self.plan, fitted)
+        return model_map(self.plan, trusted_models(verdict.pairs if verdict else ()))
 
     def _soft_limited(self, move: Move) -> Move | None:
         """The move to make for a designed one, the CVs' soft limits considered: as
@@ -497,7 +530,10 @@ class RunningTest:
         if relief is None:
             return move
         self._note_relief(relief)
-        return None if relief.made is None else Move(move.t_s, move.node, relief.made)
+        if relief.made is None:
+            return None
+        self.live.relieved_at[move.node] = move.t_s
+        return Move(move.t_s, move.node, relief.made)
 
     def _note_relief(self, relief: Relief) -> None:
         """A move held or reversed: kept, logged and journalled (a journal that cannot
@@ -527,7 +563,8 @@ class RunningTest:
         """The planned end of a test that may be extended: it has come with the target
         not met (it would have ended the test otherwise), and the test goes on — said
         pair by pair, from the latest refit."""
-        await self._until(self.t0 + timedelta(seconds=self.duration))
+        if await self._until(self.t0 + timedelta(seconds=self.duration)):
+            return  # ended early meanwhile
         last = self.live.verdict
         _log.warning(
             "the planned end has come with the models not good enough; the test goes on",
@@ -622,32 +659,30 @@ class RunningTest:
 
     async def identify(self) -> None:
         """Online identification: every ``refit_every_s`` the data so far are refitted
-        in a worker thread and, :data:`FIT_ALLOWANCE_S` later, its verdict is journalled,
-        shown, and ends the test when every pair is known well enough.
+        in a worker thread and, :data:`FIT_ALLOWANCE_S` later, its verdict is journalled
+        and shown; a verdict that every pair is known well enough is kept for the writer,
+        which ends the test at its first wake after it (:meth:`writer`).
 
         The data are taken in the event loop (whole rows) up to one scan before the
         refit's instant, so in lockstep the same rows are fitted whatever the order the
-        tasks wake in, and the verdict acts at the same plant instant every time. A
-        refit that fails (a bug, a numerical corner) is logged and the test goes on to
-        its planned end: it never ends a test early by failing.
-
-        Raises
-        ------
-        Sufficient
-            When the target is met.
+        tasks wake in, and the verdict is there at the same plant instant every time
+        (the clock cannot pass that instant while this task awaits the fit). A refit
+        that fails (a bug, a numerical corner) is logged and the test goes on to its
+        planned end: it never ends a test early by failing.
         """
-        from agent.run.online import judge  # the fit's stack, only for such a plan
-
-        online, stop = self.online, self.plan.stop_when
-        assert online is not None
-        assert stop is not None
-        scan = self.plan.scan_s
-        every = max(scan, round(stop.refit_every_s / scan) * scan)
-        allowance = min(every, max(scan, math.ceil(FIT_ALLOWANCE_S / scan - 1e-9) * scan))
-        first = self.plan.baseline_duration_s()
-        k = 1
-        previous = None  # the last refit's fit: the next one starts from it
+        job: asyncio.Future[Refit] | None = None
         try:
+            from agent.run.online import judge  # the fit's stack, only for such a plan
+
+            online, stop = self.online, self.plan.stop_when
+            assert online is not None
+            assert stop is not None
+            scan = self.plan.scan_s
+            every = max(scan, round(stop.refit_every_s / scan) * scan)
+            allowance = min(every, max(scan, math.ceil(FIT_ALLOWANCE_S / scan - 1e-9) * scan))
+            first = self.plan.baseline_duration_s()
+            k = 1
+            previous = None  # the last refit's fit: the next one starts from it
             while not self.live.finished:
                 taken = self.t0 + timedelta(seconds=first + k * every)
                 k += 1
@@ -677,14 +712,20 @@ class RunningTest:
                     _log.exception("the refit of the data so far failed; the test goes on")
                     previous = None  # the next one cold
                     continue
+                finally:
+                    job = None
                 previous = refit.fitted
                 self._verdict(refit.verdict)
+                if refit.verdict.sufficient:
+                    break  # the writer ends the test at its next wake
         finally:
-            await self.clock.leave()
+            if job is not None:  # cancelled while a fit runs: its result is not wanted
+                job.cancel()
+            await asyncio.shield(self.clock.leave())  # a second cancel cannot cut it
 
     def _verdict(self, verdict: Sufficiency) -> None:
-        """A refit's verdict: kept for the progress line, journalled, logged; the test
-        ends when it says sufficient."""
+        """A refit's verdict: kept for the progress line, journalled, logged; one that
+        says sufficient is kept, with its instant, for the writer."""
         self.live.verdict = verdict
         pairs = [p.to_dict() for p in verdict.pairs]
         if self.journal is not None:
@@ -702,7 +743,8 @@ class RunningTest:
             model=verdict.line(),
         )
         if verdict.sufficient:
-            raise Sufficient(verdict)
+            self.live.sufficient = verdict
+            self.live.sufficient_at = self.clock.now()
 
     async def stop_watch(self) -> None:
         """An operator's abort (the stop event) ends the test."""
@@ -742,16 +784,11 @@ async def run_tasks(test: RunningTest) -> TestOutcome:
                 test.live.identifier = tg.create_task(test.identify(), name="identifier")
             test.live.stopper = tg.create_task(test.stop_watch(), name="stop-watch")
     except BaseExceptionGroup as group:
-        ends, rest = group.split((TestEnds, Sufficient))
+        ends, rest = group.split(TestEnds)
         if rest is not None:
             raise rest from None  # an internal error outranks an abort seen at the same time
         assert ends is not None  # split of a non-empty group
-        found = leaves(ends)
-        # An abort seen at the same time outranks the models being good enough.
-        abort = next((e.abort for e in found if isinstance(e, TestEnds)), None)
-        if abort is not None:
-            return TestOutcome(abort)
-        leaf = found[0]
-        assert isinstance(leaf, Sufficient)
-        return TestOutcome(sufficient=leaf.verdict)
-    return TestOutcome()
+        leaf = leaves(ends)[0]
+        assert isinstance(leaf, TestEnds)
+        return TestOutcome(leaf.abort)  # an abort outranks the models being good enough
+    return TestOutcome(sufficient=test.live.ended_early)

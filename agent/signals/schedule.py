@@ -91,7 +91,7 @@ class Schedule:
         out: FloatArray = np.asarray(self.values, dtype=float)[np.clip(idx, 0, None)]
         return out
 
-    def repeated(self, duration_s: float) -> Schedule:
+    def repeated(self, duration_s: float, cycle_s: float | None = None) -> Schedule:
         """The schedule played again from its start, up to ``duration_s`` (a test
         extended past its planned end: a PRBS repeated is more of its periods).
 
@@ -99,20 +99,29 @@ class Schedule:
         ----------
         duration_s
             Length of the extended schedule, s (no longer than the schedule: itself).
+        cycle_s
+            When each play starts again, s (default the schedule's length): the test's
+            planned length, so that several MVs of different lengths keep their planned
+            part as designed, each back at its base from its own end to the cycle's.
         """
         length = self.duration_s
+        cycle = max(length, cycle_s or length)
         if duration_s <= length or length <= 0.0:
             return self
         times: list[float] = []
         values: list[float] = []
         k = 0
-        while k * length < duration_s - 1e-9:
+        while k * cycle < duration_s - 1e-9:
+            start = k * cycle
             for t, v in zip(self.times_s, self.values, strict=True):
-                at = t + k * length
-                if at >= duration_s - 1e-9:
+                if start + t >= duration_s - 1e-9:
                     break
-                times.append(at)
+                times.append(start + t)
                 values.append(v)
+            rest = start + length
+            if cycle > length + 1e-9 and rest < duration_s - 1e-9 and values[-1] != self.base:
+                times.append(rest)  # at its base until the cycle starts again
+                values.append(self.base)
             k += 1
         rule = f"{self.rule}; played again up to {duration_s / 60:.1f} min"
         return replace(

@@ -205,3 +205,12 @@ def test_room_to_move_beside_a_soft_limit_needs_only_the_margin() -> None:
     low_side = room_to_move("TIC-601.PV", 60.1, 59.0, 62.0, 2.4, 0.6, (None, 61.2))
     assert low_side.status is Status.FAIL
     assert "low limit 59" in low_side.message
+
+
+def test_a_cv_already_beyond_its_soft_limit_or_its_hard_one_has_no_room() -> None:
+    """Beside a soft limit the CV must still start inside it (and so inside the hard
+    limit): 63.4 and 70 are beyond a soft high of 62.5."""
+    for value in (63.4, 70.0):
+        result = room_to_move("TIC-601.PV", value, 50.0, 63.5, 2.4, 0.5, (None, 62.5))
+        assert result.status is Status.FAIL, value
+        assert "already beyond its soft high limit 62.5" in result.message

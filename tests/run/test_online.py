@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import asyncio
 import json
+import time
 from datetime import datetime, timedelta
 from pathlib import Path
 from typing import Any
@@ -79,14 +80,26 @@ def _assert_returned(out: RunOutcome) -> None:
 
 
 async def test_good_enough_models_end_the_test_early_the_same_way_every_time(
-    tmp_path: Path,
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     """Gain to ±5 %, response to ±25 %: the rig's low noise meets that once one PRBS
     period has been played (31.5 min of the 63 planned). The test ends DONE with
     ``ended: sufficient`` in the journal and models.json, its MV returned, the final
-    fit holding the true process; run twice, the refits and the data are identical."""
+    fit holding the true process. Run twice — the second time with every refit slowed
+    by a quarter of a second of wall time, so that it is still running when plant time
+    reaches its verdict's instant — the refits, the last move and the data are the same
+    to the byte."""
+    import agent.run.online as online
+
     stop = {"gain_ci95_rel": 0.05, "dynamics_ci95_rel": 0.25, "refit_every_s": 300.0}
     first = await _run(tmp_path / "a", stop)
+    fast = online.judge
+
+    def slow(*args: Any, **kwargs: Any) -> Any:
+        time.sleep(0.25)  # in the worker thread: plant time may not wait for it
+        return fast(*args, **kwargs)
+
+    monkeypatch.setattr(online, "judge", slow)
     second = await _run(tmp_path / "b", stop)
     for out in (first, second):
         assert out.state is RunState.DONE, out.reason
@@ -184,7 +197,8 @@ async def test_an_extension_plays_the_signal_again_until_the_target_is_met(
     cycle = np.mod(t_s, schedule["duration_s"])
     index = np.searchsorted(schedule["times_s"], cycle + 1e-9, side="right") - 1
     expected = np.asarray(schedule["values"])[index]
-    later = test & (t_s >= planned)
+    # (the scan the test ended at holds the return's first write, in force over it)
+    later = test & (t_s >= planned) & (t_s < t_s[test].max())
     assert later.sum() > 100
     assert np.array_equal(df["TIC-601.OP"].to_numpy()[later], expected[later])
 

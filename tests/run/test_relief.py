@@ -115,3 +115,30 @@ def test_soft_limits_outside_the_hard_ones_are_refused(cv: dict[str, Any], why: 
     with pytest.raises(PlanError) as info:
         _plan(**cv)
     assert why in str(info.value)
+
+
+def test_an_integrating_cvs_prediction_goes_on_ramping_from_a_move_long_made() -> None:
+    """A level (0.01 /s per %, θ 15 s, τ 30 s): a +5 move made an hour ago still raises
+    it by 0.01 · 5 · 15 (its ramp over the next deadtime, five scans of 3 s)."""
+    level = ProcessModel("integrating", 0.01, 15.0, 30.0)
+    history = [(0.0, 50.0), (60.0, 55.0)]
+    got = predicted_change(level, history, 3660.0, 3.0)
+    assert got == pytest.approx(0.01 * 5.0 * 15.0, rel=1e-3)
+
+
+def test_an_early_refit_of_doubtful_sign_does_not_replace_the_prior() -> None:
+    """A refit whose gain interval reaches 0, or whose intervals are not trusted, is not
+    what soft limits predict with; a confident one is."""
+    from agent.run.relief import trusted_models
+    from agent.run.sufficiency import PairStatus
+
+    wrong = ProcessModel("fopdt", -0.3, 22.0, 45.0)
+
+    def pair(gain_rel: float, trusted: bool) -> PairStatus:
+        return PairStatus(PV, OP, -0.3, gain_rel, 0.1, None, "C", False, "", wrong, trusted)
+
+    assert trusted_models([pair(1.4, True)]) == {}
+    assert trusted_models([pair(0.2, False)]) == {}
+    assert trusted_models([pair(0.2, True)]) == {(PV, OP): wrong}
+    plan = _plan(soft_high=62.5)
+    assert model_map(plan, trusted_models([pair(1.4, True)]))[(PV, OP)].gain == 0.8

@@ -156,3 +156,12 @@ def test_a_schedule_played_again_repeats_its_moves_and_ends_where_asked() -> Non
     assert longer.duration_s == 250.0
     assert "played again up to 4.2 min" in longer.rule
     assert sch.repeated(80.0) is sch
+
+
+def test_a_shorter_schedule_played_again_keeps_its_planned_part_and_the_common_cycle() -> None:
+    """A 100 s schedule in a 120 s planned test, played to 300 s: its planned part as
+    designed, back at its base from 100 s to 120 s, again from 120 s and 240 s."""
+    sch = Schedule("prbs", 50.0, (0.0, 30.0, 60.0), (53.0, 47.0, 53.0), 100.0, "rule")
+    longer = sch.repeated(300.0, 120.0)
+    assert longer.times_s == (0.0, 30.0, 60.0, 100.0, 120.0, 150.0, 180.0, 220.0, 240.0, 270.0)
+    assert longer.values == (53.0, 47.0, 53.0, 50.0) * 2 + (53.0, 47.0)
