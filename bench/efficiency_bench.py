@@ -178,7 +178,7 @@ def simulate(
             break
         if value != plant.value(node):
             plant.write(node, value)
-        row = {"time": plant.now, "phase": "baseline" if t < 0 else "test"}
+        row: dict[str, Any] = {"time": plant.now, "phase": "baseline" if t < 0 else "test"}
         row.update({tag: plant.value(tag) for tag in tags})
         rows.append(row)
         if t >= next_fit:
