@@ -15,7 +15,12 @@ read and the ``numbers`` it quotes; version 1 had ``"code: message"`` strings.
 
 A run's models also carry ``units``, ``settling_time_s``, ``coefficients``,
 ``conditions`` and ``operating_point`` (added by :func:`agent.run.fitting.fit_run`, which
-knows the plan and the data), and a controlled PV ``expected_gain``.
+knows the plan and the data), and a controlled PV ``expected_gain``. Each model has
+``gain_ci95_rel`` and ``dynamics_ci95_rel``, the grade's two terms. The ``run`` of a plan
+with ``stop_when`` says how the test ``ended`` (``sufficient``, ``planned_end``,
+``extended_end``) and ``stop_when`` (the target, whether the whole test's fit meets it,
+pair by pair); a test whose signal soft CV limits changed has ``signal_as_written``.
+These are additions: version 2 still.
 
 Gains are in engineering units (PV units per MV unit; integrating: per second);
 ``gain_fraction`` is dimensionless (fraction of PV range per fraction of MV range, from
