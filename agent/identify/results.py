@@ -12,13 +12,21 @@ import numpy.typing as npt
 
 from agent.identify.models import ModelType, ProcessModel
 
-__all__ = ["FitMetrics", "FitResult", "FitWarning", "PathResult", "StructureChoice"]
+__all__ = [
+    "FitMetrics",
+    "FitResult",
+    "FitWarning",
+    "PathResult",
+    "StructureChoice",
+    "finite_or_none",
+]
 
 FloatArray = npt.NDArray[np.float64]
 
 
-def _finite(value: float) -> float | None:
-    return value if math.isfinite(value) else None
+def finite_or_none(value: float | None) -> float | None:
+    """A number for JSON: ``None`` for NaN, an infinity, or no number (JSON has none)."""
+    return value if value is not None and math.isfinite(value) else None
 
 
 def _params(model: ProcessModel) -> dict[str, float]:
@@ -59,7 +67,7 @@ class FitWarning:
         return {
             "code": self.code,
             "message": self.message,
-            "numbers": {k: _finite(float(v)) for k, v in self.numbers.items()},
+            "numbers": {k: finite_or_none(float(v)) for k, v in self.numbers.items()},
         }
 
 
@@ -304,14 +312,16 @@ class FitResult:
                 {
                     "gain_fraction": p.gain_fraction,
                     # an open side (a gain the record cannot bound) is null
-                    "ci95": {k: [_finite(a), _finite(b)] for k, (a, b) in p.ci95.items()},
+                    "ci95": {
+                        k: [finite_or_none(a), finite_or_none(b)] for k, (a, b) in p.ci95.items()
+                    },
                     "stderr": dict(p.stderr),
                     "deadtime_profile_ci95": (
                         list(p.deadtime_profile_ci95) if p.deadtime_profile_ci95 else None
                     ),
                     "grade": p.grade,
-                    "gain_ci95_rel": _finite(p.gain_ci95_rel),
-                    "dynamics_ci95_rel": _finite(p.dynamics_ci95_rel),
+                    "gain_ci95_rel": finite_or_none(p.gain_ci95_rel),
+                    "dynamics_ci95_rel": finite_or_none(p.dynamics_ci95_rel),
                     "warnings": [w.to_dict() for w in (*p.warnings, *self.warnings)],
                     "alternative": p.alternative.to_dict() if p.alternative else None,
                     "method": self.method,

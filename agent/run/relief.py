@@ -28,11 +28,13 @@ import numpy as np
 import pandas as pd
 
 from agent.identify.models import ProcessModel
+from agent.identify.results import finite_or_none
 from agent.plan import CvPlan, MvPlan, Plan
 from agent.signals.analysis import max_cross_correlation
 
 __all__ = [
     "Relief",
+    "SoftState",
     "as_written",
     "model_map",
     "predicted_change",
@@ -75,9 +77,6 @@ class Relief:
     def to_dict(self) -> dict[str, Any]:
         """Plain data for JSON (NaN as ``None``)."""
 
-        def num(v: float | None) -> float | None:
-            return v if v is not None and math.isfinite(v) else None
-
         return {
             "node": self.node,
             "asked": self.asked,
@@ -85,10 +84,32 @@ class Relief:
             "cv": self.cv,
             "side": self.side,
             "limit": self.limit,
-            "value": num(self.value),
-            "predicted": num(self.predicted),
+            "value": finite_or_none(self.value),
+            "predicted": finite_or_none(self.predicted),
             "why": self.why,
         }
+
+
+@dataclass(frozen=True)
+class SoftState:
+    """What the soft limits judge a move on, at one scan.
+
+    Attributes
+    ----------
+    values
+        The latest good value of each CV (a CV missing is not judged).
+    histories
+        Every MV's changes in force, as for :func:`predicted_change`.
+    models
+        :func:`model_map`.
+    now_s
+        Now, s from the run's start (the histories' clock).
+    """
+
+    values: Mapping[str, float]
+    histories: Mapping[str, Sequence[tuple[float, float]]]
+    models: Mapping[tuple[str, str], ProcessModel]
+    now_s: float
 
 
 def model_map(
@@ -197,14 +218,9 @@ class _Trouble:
     ahead: float  # one deadtime ahead (NaN: no model predicts it)
 
 
-def _troubles(
-    plan: Plan,
-    values: Mapping[str, float],
-    histories: Mapping[str, Sequence[tuple[float, float]]],
-    models: Mapping[tuple[str, str], ProcessModel],
-    now_s: float,
-) -> list[_Trouble]:
+def _troubles(plan: Plan, state: SoftState) -> list[_Trouble]:
     """Every CV beyond a soft limit, now or one deadtime ahead."""
+    values, histories, models, now_s = state.values, state.histories, state.models, state.now_s
     out: list[_Trouble] = []
     for cv in plan.cvs:
         if (cv.soft_low is None and cv.soft_high is None) or cv.tag not in values:
@@ -255,15 +271,7 @@ def _mirror(mv: MvPlan, current: float, base: float, level: float) -> float | No
 
 
 def relieve(
-    plan: Plan,
-    mv: MvPlan,
-    asked: float,
-    current: float,
-    base: float,
-    values: Mapping[str, float],
-    histories: Mapping[str, Sequence[tuple[float, float]]],
-    models: Mapping[tuple[str, str], ProcessModel],
-    now_s: float,
+    plan: Plan, mv: MvPlan, asked: float, current: float, base: float, state: SoftState
 ) -> Relief | None:
     """Whether a designed move must be held or reversed for a soft CV limit.
 
@@ -276,14 +284,8 @@ def relieve(
     asked, current, base
         The designed value, the MV's value in force, and its value before the test
         (the signal's centre), MV units.
-    values
-        The latest good value of each CV (a CV missing is not judged).
-    histories
-        Every MV's changes in force, as for :func:`predicted_change`.
-    models
-        :func:`model_map`.
-    now_s
-        Now, s from the run's start (the histories' clock).
+    state
+        The CVs, the MVs' histories and the models, now.
 
     Returns
     -------
@@ -293,7 +295,8 @@ def relieve(
     step = asked - current
     if step == 0.0:
         return None
-    troubles = _troubles(plan, values, histories, models, now_s)
+    models = state.models
+    troubles = _troubles(plan, state)
     if not troubles or not _pushes(troubles, mv.node, step, models):
         return None
     t = troubles[0]
@@ -306,14 +309,7 @@ def relieve(
 
 
 def reversal(
-    plan: Plan,
-    mv: MvPlan,
-    current: float,
-    base: float,
-    values: Mapping[str, float],
-    histories: Mapping[str, Sequence[tuple[float, float]]],
-    models: Mapping[tuple[str, str], ProcessModel],
-    now_s: float,
+    plan: Plan, mv: MvPlan, current: float, base: float, state: SoftState
 ) -> Relief | None:
     """Between designed moves: whether an MV whose level pushes a CV beyond a soft
     limit (its deviation from the base worsens it) must be reversed now, to the other
@@ -322,7 +318,7 @@ def reversal(
 
     Parameters
     ----------
-    plan, mv, current, base, values, histories, models, now_s
+    plan, mv, current, base, state
         As for :func:`relieve`.
 
     Returns
@@ -332,7 +328,8 @@ def reversal(
     """
     if current == base:
         return None
-    troubles = _troubles(plan, values, histories, models, now_s)
+    models = state.models
+    troubles = _troubles(plan, state)
     if not troubles or not _pushes(troubles, mv.node, current - base, models):
         return None
     mirror = _mirror(mv, current, base, current)

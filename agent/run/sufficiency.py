@@ -26,6 +26,7 @@ from datetime import datetime
 from typing import Any
 
 from agent.identify import FitResult, PathResult, ProcessModel
+from agent.identify.results import finite_or_none
 from agent.plan import Plan, StopPlan
 
 __all__ = ["PairStatus", "Sufficiency", "periods_s", "target_status"]
@@ -77,16 +78,13 @@ class PairStatus:
     def to_dict(self) -> dict[str, Any]:
         """Plain data for JSON (a figure that is not finite is ``null``)."""
 
-        def num(v: float | None) -> float | None:
-            return v if v is not None and math.isfinite(v) else None
-
         return {
             "pv": self.pv,
             "mv": self.mv,
-            "gain": num(self.gain),
-            "gain_ci95_rel": num(self.gain_rel),
-            "dynamics_ci95_rel": num(self.dynamics_rel),
-            "gain_ci95_rel_at_end": num(self.gain_rel_at_end),
+            "gain": finite_or_none(self.gain),
+            "gain_ci95_rel": finite_or_none(self.gain_rel),
+            "dynamics_ci95_rel": finite_or_none(self.dynamics_rel),
+            "gain_ci95_rel_at_end": finite_or_none(self.gain_rel_at_end),
             "grade": self.grade,
             "met": self.met,
             "short": self.short,

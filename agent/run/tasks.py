@@ -31,7 +31,6 @@ from agent.errors import (
     UnaccountedError,
     WriteUnconfirmedError,
 )
-from agent.identify.models import ProcessModel
 from agent.logs import get_logger
 from agent.plan import Plan
 from agent.run.clock import Clock
@@ -40,7 +39,14 @@ from agent.run.guard import Guard
 from agent.run.journal import Journal
 from agent.run.monitor import Abort, AbortCause, Monitor
 from agent.run.recorder import Recorder
-from agent.run.relief import Relief, model_map, relieve, reversal, trusted_models
+from agent.run.relief import (
+    Relief,
+    SoftState,
+    model_map,
+    relieve,
+    reversal,
+    trusted_models,
+)
 from agent.run.rundir import RunDir
 from agent.run.sufficiency import Sufficiency
 
@@ -488,26 +494,19 @@ class RunningTest:
             if len(history) > 1 and grid - history[-1][0] < mv.min_hold_s - 1e-9:
                 continue  # the designed move just made keeps its minimum hold too
             current = self.live.in_force[mv.node]
-            relief = reversal(
-                self.plan,
-                mv,
-                current,
-                self.initial.get(mv.node, current),
-                self.live.cv_values,
-                self.live.histories,
-                self._models(),
-                grid,
-            )
+            base = self.initial.get(mv.node, current)
+            relief = reversal(self.plan, mv, current, base, self._soft_state(grid))
             if relief is not None and relief.made is not None:
                 self._note_relief(relief)
                 self.live.relieved_at[mv.node] = grid
                 await self._make(Move(grid, mv.node, relief.made))
 
-    def _models(self) -> dict[tuple[str, str], ProcessModel]:
-        """The models soft limits predict with: the latest refit's trusted ones over the
-        priors."""
+    def _soft_state(self, now_s: float) -> SoftState:
+        """What soft limits judge on now: the CVs' latest values, the MVs' histories and
+        the models (the latest refit's trusted ones over the priors)."""
         verdict = self.live.verdict
-        return model_map(self.plan, trusted_models(verdict.pairs if verdict else ()))
+        models = model_map(self.plan, trusted_models(verdict.pairs if verdict else ()))
+        return SoftState(self.live.cv_values, self.live.histories, models, now_s)
 
     def _soft_limited(self, move: Move) -> Move | None:
         """The move to make for a designed one, the CVs' soft limits considered: as
@@ -516,17 +515,9 @@ class RunningTest:
         if move.value == current:
             return None  # an earlier hold or reversal left the MV where this move goes
         mv = next(m for m in self.plan.mvs if m.node == move.node)
-        relief = relieve(
-            self.plan,
-            mv,
-            move.value,
-            current,
-            self.initial.get(move.node, current),
-            self.live.cv_values,
-            self.live.histories,
-            self._models(),
-            (self.clock.now() - self.t0).total_seconds(),
-        )
+        base = self.initial.get(move.node, current)
+        now_s = (self.clock.now() - self.t0).total_seconds()
+        relief = relieve(self.plan, mv, move.value, current, base, self._soft_state(now_s))
         if relief is None:
             return move
         self._note_relief(relief)

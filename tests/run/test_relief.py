@@ -13,7 +13,7 @@ import yaml
 from agent.errors import PlanError
 from agent.identify.models import ProcessModel
 from agent.plan import Plan, parse_plan
-from agent.run.relief import model_map, predicted_change, relieve, reversal
+from agent.run.relief import SoftState, model_map, predicted_change, relieve, reversal
 
 PLANS = Path(__file__).resolve().parents[2] / "config" / "plans"
 MODEL = ProcessModel("fopdt", 0.8, 22.7, 45.0)
@@ -44,7 +44,8 @@ def _relieve(plan: Plan, asked: float, current: float, value: float, **kw: Any) 
     mv = plan.mvs[0]
     models = kw.pop("models", model_map(plan))
     history = kw.pop("history", [(0.0, 50.0)])
-    return relieve(plan, mv, asked, current, 50.0, {PV: value}, {OP: history}, models, 600.0)
+    state = SoftState({PV: value}, {OP: history}, models, 600.0)
+    return relieve(plan, mv, asked, current, 50.0, state)
 
 
 def test_a_move_that_would_push_a_cv_beyond_its_soft_limit_further_is_held() -> None:
@@ -96,11 +97,12 @@ def test_between_moves_the_level_pushing_a_cv_is_reversed_inside_the_envelope() 
     mv = plan.mvs[0]
     models = model_map(plan)
     hist = {OP: [(0.0, 50.0), (300.0, 53.0)]}
-    r = reversal(plan, mv, 53.0, 50.0, {PV: 62.7}, hist, models, 900.0)
+    state = SoftState({PV: 62.7}, hist, models, 900.0)
+    r = reversal(plan, mv, 53.0, 50.0, state)
     assert r is not None
     assert r.made == 47.0
-    assert reversal(plan, mv, 50.0, 50.0, {PV: 62.7}, hist, models, 900.0) is None
-    assert reversal(plan, mv, 53.0, 42.0, {PV: 62.7}, hist, models, 900.0) is None  # 31 < 40
+    assert reversal(plan, mv, 50.0, 50.0, state) is None
+    assert reversal(plan, mv, 53.0, 42.0, state) is None  # its mirror 31 is below 40
 
 
 @pytest.mark.parametrize(
