@@ -92,7 +92,7 @@ def draw_models(
     }
     mean = np.array([values[p] for p in parameters])
     rng = np.random.default_rng(seed)
-    samples = rng.multivariate_normal(mean, covariance, size=draws, method="eigh")
+    samples = rng.multivariate_normal(mean, _psd(covariance), size=draws, method="eigh")
     tiny = 1e-6 * max(model.lag_s, model.deadtime_s, 1.0)
     out = []
     for row in samples:
@@ -114,6 +114,19 @@ def draw_models(
                 lead_s=lead,
             )
         )
+    return out
+
+
+def _psd(covariance: FloatArray) -> FloatArray:
+    """The covariance made symmetric and positive semi-definite: a HAC estimate (or its
+    rounding) can have a slightly negative eigenvalue, which says nothing about the
+    spread and would make the draws warn; it counts as 0."""
+    raw = np.asarray(covariance, dtype=float)
+    cov: FloatArray = (raw + raw.T) / 2.0
+    w, v = np.linalg.eigh(cov)
+    if w.min() >= 0.0:
+        return cov
+    out: FloatArray = (v * np.clip(w, 0.0, None)) @ v.T
     return out
 
 

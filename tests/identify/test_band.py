@@ -89,3 +89,16 @@ def test_unit_steps_in_closed_form_equal_the_simulated_responses() -> None:
     got = unit_steps(models, dt * np.arange(1, n + 1, dtype=float))
     for row, m in zip(got, models, strict=True):
         np.testing.assert_allclose(row, m.simulate(np.ones(n + 1), dt)[1:], rtol=1e-9, atol=1e-9)
+
+
+def test_a_covariance_with_a_slightly_negative_eigenvalue_draws_without_a_warning() -> None:
+    """A HAC covariance can round to a tiny negative eigenvalue: it counts as 0, the
+    draws do not warn, and they keep the spread of the other direction."""
+    import warnings
+
+    cov = np.array([[4.0, 2.0], [2.0, 1.0 - 1e-5]])  # eigenvalues 5 and about -8e-6
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        drawn = draw_models(ProcessModel("fopdt", 1.0, 10.0, 20.0), ("deadtime_s", "gain"), cov)
+    thetas = np.array([m.deadtime_s for m in drawn])
+    assert np.std(thetas) == pytest.approx(2.0, rel=0.15)
