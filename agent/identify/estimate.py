@@ -440,11 +440,12 @@ def _profile_point(
     tau_max: float,
     window: float | None = None,
     rows: slice | None = None,
+    xatol: float = 0.02,
 ) -> tuple[float, list[FloatArray]]:
     """Best fit with path ``i``'s deadtime held at ``theta`` (its lag re-optimised).
 
     ``window`` limits the lag search to ``τ·e^{±window}`` around the starting lag (a warm
-    start when stepping along a profile).
+    start when stepping along a profile); ``xatol`` is the search's tolerance on ln τ.
     """
     s = prob.structs[i]
     trial = [n.copy() for n in nats]
@@ -463,10 +464,16 @@ def _profile_point(
         return prob.sse(trial, rows)
 
     res = optimize.minimize_scalar(
-        sse_at, bounds=(lo_tau, hi_tau), method="bounded", options={"xatol": 0.02}
+        sse_at, bounds=(lo_tau, hi_tau), method="bounded", options={"xatol": xatol}
     )
     sse = sse_at(float(res.x))
     return sse, [n.copy() for n in trial]
+
+
+#: The deadtime scan's tolerance on ln τ at each point: the scan only locates minima (each
+#: is then refined by the full fit), so a lag within 6 % is enough there; the profile
+#: interval keeps the default 2 %.
+SCAN_XATOL = 0.06
 
 
 @dataclass(frozen=True)
@@ -499,7 +506,7 @@ def _scan(
         j, prev = start + direction, results[start][1]
         while 0 <= j < len(thetas):
             results[j] = _profile_point(
-                prob, prev, i, float(thetas[j]), tau_max, window=1.5, rows=rows
+                prob, prev, i, float(thetas[j]), tau_max, window=1.5, rows=rows, xatol=SCAN_XATOL
             )
             prev = results[j][1]
             j += direction
