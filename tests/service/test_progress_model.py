@@ -1,0 +1,40 @@
+"""The service's progress events carry the latest refit (a plan with stop_when) as JSON."""
+
+from __future__ import annotations
+
+import json
+import math
+from datetime import UTC, datetime
+
+from agent.identify.models import ProcessModel
+from agent.run.sufficiency import PairStatus, Sufficiency
+from agent.run.tasks import Progress
+from agent.service.live import progress_dict
+
+
+def test_a_progress_line_with_a_refit_is_json_with_each_pairs_figures() -> None:
+    """The verdict's pairs, their figures (an infinite one as null) and the model."""
+    pair = PairStatus(
+        "TIC-601.PV",
+        "TIC-601.OP",
+        0.8,
+        0.004,
+        math.inf,
+        0.003,
+        "A",
+        False,
+        "dynamics ±inf % > ±25 %",
+        ProcessModel("fopdt", 0.8, 22.7, 45.0),
+        True,
+    )
+    verdict = Sufficiency(datetime(2026, 1, 5, 6, 40, tzinfo=UTC), 1800.0, (pair,), False, "x")
+    p = Progress(1800.0, 1980.0, 30, 64, None, (), (), verdict)
+    d = json.loads(json.dumps(progress_dict(p), allow_nan=False))
+    (shown,) = d["model"]["pairs"]
+    assert shown["gain"] == 0.8
+    assert shown["gain_ci95_rel"] == 0.004
+    assert shown["dynamics_ci95_rel"] is None
+    assert shown["model"]["deadtime_s"] == 22.7
+    assert d["model"]["sufficient"] is False
+    assert "model not yet: TIC-601.PV/TIC-601.OP K 0.8 ±0.4 %" in p.line()
+    assert progress_dict(Progress(0.0, 1.0, 0, 1, None, (), ()))["model"] is None
