@@ -15,6 +15,7 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, replace
+from datetime import datetime
 from pathlib import Path
 from typing import Any
 
@@ -45,9 +46,9 @@ from agent.run.recorder import Recorder
 from agent.run.relief import as_written
 from agent.run.rundir import RunDir, write_json_file
 from agent.run.runstate import RunState
-from agent.run.sufficiency import periods_s, target_status
+from agent.run.sufficiency import Sufficiency, periods_s, target_status
 
-__all__ = ["PlanFit", "fit_plan", "fit_run", "fit_runs", "write_fit"]
+__all__ = ["PlanFit", "fit_plan", "fit_run", "fit_runs", "plan_status", "write_fit"]
 
 
 #: Shortest stretch of good scans fitted as a segment.
@@ -668,6 +669,45 @@ def _with_reliefs(plan: Plan, fitted: PlanFit, events: Sequence[ReliefEvent]) ->
     return replace(fitted, doc=doc, results=results)
 
 
+def plan_status(
+    plan: Plan,
+    fitted: PlanFit,
+    *,
+    planned_s: float,
+    periods_s: Mapping[str, float],
+    data_until: datetime,
+) -> Sufficiency:
+    """A plan's fit judged against its ``stop_when``, pair by pair (while the test runs,
+    or on the whole test after it).
+
+    Parameters
+    ----------
+    plan
+        The plan, with a ``stop_when``.
+    fitted
+        The fit; its frame's ``test`` rows are the test time judged.
+    planned_s
+        The test's planned length from its first move, s.
+    periods_s
+        ``{MV node: one period of its signal, s}``.
+    data_until
+        The plant instant the data end before.
+    """
+    frame = fitted.frame
+    rows = (frame["phase"] == "test").sum() if "phase" in frame else len(frame)
+    not_fitted = {str(n["pv"]): str(n["reason"]) for n in fitted.doc["run"]["not_fitted"]}
+    return target_status(
+        plan,
+        fitted.results,
+        fitted.outputs,
+        not_fitted,
+        tested_s=float(rows) * plan.scan_s,
+        planned_s=planned_s,
+        periods_s=periods_s,
+        data_until=data_until,
+    )
+
+
 def _with_stop_status(rd: RunDir, plan: Plan, fitted: PlanFit, events: Sequence[object]) -> PlanFit:
     """A run of a plan with ``stop_when``: how its test ended (the journal's ``ended``:
     ``sufficient``, ``planned_end``, ``extended_end``; ``None`` for an aborted test) and
@@ -681,18 +721,12 @@ def _with_stop_status(rd: RunDir, plan: Plan, fitted: PlanFit, events: Sequence[
     schedule = rd.read_json("schedule.json") if (rd.path / "schedule.json").is_file() else {}
     kinds = {mv: (str(d["kind"]), float(d["duration_s"])) for mv, d in schedule.items()}
     planned = max((d for _, d in kinds.values()), default=0.0)
-    df = fitted.frame
-    tested = float((df["phase"] == "test").sum()) * plan.scan_s if "phase" in df else 0.0
-    not_fitted = {str(n["pv"]): str(n["reason"]) for n in fitted.doc["run"]["not_fitted"]}
-    status = target_status(
+    status = plan_status(
         plan,
-        fitted.results,
-        fitted.outputs,
-        not_fitted,
-        tested_s=tested,
+        fitted,
         planned_s=planned,
         periods_s=periods_s(plan, kinds),
-        data_until=df["time"].iloc[-1].to_pydatetime(),
+        data_until=fitted.frame["time"].iloc[-1].to_pydatetime(),
     )
     doc = dict(fitted.doc)
     doc["run"] = {

@@ -3,7 +3,7 @@
 The refit is the fit a complete test gets (:func:`agent.run.fitting.fit_plan`) on the
 rows of ``data.csv`` recorded before a given plant instant, warm-started from the
 previous refit (structures kept, no deadtime scan), judged against the plan's
-``stop_when`` by :func:`agent.run.sufficiency.target_status`; a verdict that the target
+``stop_when`` by :func:`agent.run.fitting.plan_status`; a verdict that the target
 is met is confirmed by a cold fit of the same rows. The run calls :func:`judge` in a
 worker thread every ``refit_every_s`` of plant time.
 """
@@ -20,10 +20,10 @@ import pandas as pd
 
 from agent.errors import DataFileError
 from agent.plan import Plan
-from agent.run.fitting import PlanFit, fit_plan
-from agent.run.sufficiency import Sufficiency, target_status
+from agent.run.fitting import PlanFit, fit_plan, plan_status
+from agent.run.sufficiency import Sufficiency
 
-__all__ = ["Refit", "fit_so_far", "judge", "tested_s"]
+__all__ = ["Refit", "fit_so_far", "judge"]
 
 
 def fit_so_far(
@@ -66,13 +66,6 @@ def fit_so_far(
     run = {"id": "online", "state": "RUNNING"}
     starts = {r.pv: r for r in warm.results} if warm is not None else None
     return fit_plan(plan, df, meta, source="the data so far", run=run, warm=starts)
-
-
-def tested_s(df: pd.DataFrame, scan_s: float) -> float:
-    """Test time in a frame of ``data.csv`` rows (its ``test`` rows), s."""
-    if "phase" not in df:
-        return len(df) * scan_s
-    return float((df["phase"] == "test").sum()) * scan_s
 
 
 @dataclass(frozen=True)
@@ -132,16 +125,8 @@ def judge(
     """
 
     def verdict_of(fitted: PlanFit) -> Sufficiency:
-        not_fitted = {str(n["pv"]): str(n["reason"]) for n in fitted.doc["run"]["not_fitted"]}
-        return target_status(
-            plan,
-            fitted.results,
-            fitted.outputs,
-            not_fitted,
-            tested_s=tested_s(fitted.frame, plan.scan_s),
-            planned_s=planned_s,
-            periods_s=periods_s,
-            data_until=before,
+        return plan_status(
+            plan, fitted, planned_s=planned_s, periods_s=periods_s, data_until=before
         )
 
     try:
