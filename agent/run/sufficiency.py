@@ -20,7 +20,7 @@ OP, which is fitted beside them; a DV's feedforward model is not the test's to f
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from datetime import datetime
 from typing import Any
@@ -29,7 +29,14 @@ from agent.identify import FitResult, PathResult, ProcessModel
 from agent.identify.results import finite_or_none
 from agent.plan import Plan, StopPlan
 
-__all__ = ["PairStatus", "Sufficiency", "periods_s", "target_status"]
+__all__ = [
+    "PairStatus",
+    "Sufficiency",
+    "earliest_stop_s",
+    "periods_s",
+    "refit_instants",
+    "target_status",
+]
 
 #: Warnings that say a path's intervals do not hold what they are about: no stop on them.
 UNTRUSTED = frozenset({"deadtime-ambiguity", "short-data", "gain-undetermined", "controlled-pv"})
@@ -284,3 +291,63 @@ def periods_s(plan: Plan, kinds: Mapping[str, tuple[str, float]]) -> dict[str, f
         kind, length = kinds.get(mv.node, ("", 0.0))
         out[mv.node] = length / mv.signal.periods if kind == "prbs" else 0.0
     return out
+
+
+def earliest_stop_s(stop: StopPlan, periods: Mapping[str, float]) -> float:
+    """The test time before which no verdict can say "sufficient", whatever the fit:
+    the plan's ``min_duration_s`` and one period of every MV's signal, s (the settling
+    rule depends on the models, so it is not known in advance)."""
+    return max([stop.min_duration_s, *periods.values()])
+
+
+def refit_instants(
+    first_s: float, every_s: float, earliest_s: float, scan_s: float, allowance_s: float
+) -> Iterator[float]:
+    """When the data so far are taken for a refit, s from the run's start.
+
+    Every ``every_s`` after the first move (at ``first_s``), and once more as soon as
+    the data can hold ``earliest_s`` of test (:func:`earliest_stop_s`): the test time
+    fitted is the rows stamped from the first move to one scan before the instant, so
+    that instant is ``first_s + earliest_s`` rounded up to a scan, plus a scan. A test
+    that its models allow to end then is not kept waiting for the next instant of the
+    grid. An instant of the grid less than ``allowance_s`` (a refit's time to run)
+    before or after it is left out.
+
+    Parameters
+    ----------
+    first_s
+        The first move, s from the start (the baseline's length).
+    every_s
+        The plan's ``refit_every_s``, a whole number of scans, s.
+    earliest_s
+        Test time before which no verdict can be sufficient, s (0: no extra instant).
+    scan_s
+        The scan interval, s.
+    allowance_s
+        Plant time a refit has before its verdict is applied, s.
+
+    Yields
+    ------
+    float
+        Instants in increasing order, s from the run's start, without end.
+    """
+    extra: float | None = None
+    if earliest_s > 0.0:
+        extra = first_s + (math.ceil(earliest_s / scan_s - 1e-9) + 1) * scan_s
+    last = -math.inf
+    k = 1
+    while True:
+        grid = first_s + k * every_s
+        if extra is not None and extra < grid - 1e-9:
+            last, extra = extra, None
+            yield last
+            continue
+        k += 1
+        if extra is not None and abs(extra - grid) <= 1e-9:
+            extra = None
+        if grid < last + allowance_s - 1e-9:
+            continue
+        if extra is not None and grid > extra - allowance_s + 1e-9:
+            continue  # its verdict would come after the extra instant's data are taken
+        last = grid
+        yield grid

@@ -48,7 +48,7 @@ from agent.run.relief import (
     trusted_models,
 )
 from agent.run.rundir import RunDir
-from agent.run.sufficiency import Sufficiency
+from agent.run.sufficiency import Sufficiency, earliest_stop_s, refit_instants
 
 if TYPE_CHECKING:
     from agent.run.online import Refit
@@ -649,10 +649,12 @@ class RunningTest:
             await self.clock.leave()
 
     async def identify(self) -> None:
-        """Online identification: every ``refit_every_s`` the data so far are refitted
-        in a worker thread and, :data:`FIT_ALLOWANCE_S` later, its verdict is journalled
-        and shown; a verdict that every pair is known well enough is kept for the writer,
-        which ends the test at its first wake after it (:meth:`writer`).
+        """Online identification: every ``refit_every_s`` (and once as soon as the
+        plan's time rules allow a stop, :func:`~agent.run.sufficiency.refit_instants`)
+        the data so far are refitted in a worker thread and, :data:`FIT_ALLOWANCE_S`
+        later, its verdict is journalled and shown; a verdict that every pair is known
+        well enough is kept for the writer, which ends the test at its first wake after
+        it (:meth:`writer`).
 
         The data are taken in the event loop (whole rows) up to one scan before the
         refit's instant, so in lockstep the same rows are fitted whatever the order the
@@ -671,12 +673,16 @@ class RunningTest:
             scan = self.plan.scan_s
             every = max(scan, round(stop.refit_every_s / scan) * scan)
             allowance = min(every, max(scan, math.ceil(FIT_ALLOWANCE_S / scan - 1e-9) * scan))
-            first = self.plan.baseline_duration_s()
-            k = 1
+            instants = refit_instants(
+                self.plan.baseline_duration_s(),
+                every,
+                earliest_stop_s(stop, online.periods_s),
+                scan,
+                allowance,
+            )
             previous = None  # the last refit's fit: the next one starts from it
             while not self.live.finished:
-                taken = self.t0 + timedelta(seconds=first + k * every)
-                k += 1
+                taken = self.t0 + timedelta(seconds=next(instants))
                 await self.clock.sleep_until(taken)
                 if self.live.finished:
                     break

@@ -20,6 +20,7 @@ from agent.run.online import judge
 from agent.run.recorder import Recorder
 from agent.run.returning import ReturnStatus
 from agent.run.runner import RunOutcome
+from agent.run.tasks import FIT_ALLOWANCE_S
 from agent.sim import Plant, load_plant_file
 
 from .harness import ROOT, rig
@@ -113,9 +114,13 @@ async def test_good_enough_models_end_the_test_early_the_same_way_every_time(
         verdicts = _verdicts(out)
         assert verdicts[-1].sufficient
         assert not any(v.sufficient for v in verdicts[:-1])
-        # Ended on the first verdict after one signal period, well before the planned end.
+        # Ended on the verdict of the refit taken as soon as one signal period was in
+        # the data (not at the next 5-min instant), well before the planned end.
         period = _planned_test_s(out) / 2
-        assert verdicts[-2].tested_s < period <= verdicts[-1].tested_s
+        assert verdicts[-2].tested_s < period <= verdicts[-1].tested_s < period + SCAN_S
+        # the refit taken a scan after the period's rows, its verdict an allowance
+        # later, the writer's stop at its next scan, and that scan's row
+        assert _test_s(out) == period + FIT_ALLOWANCE_S + 3 * SCAN_S
         assert _test_s(out) < 0.7 * _planned_test_s(out)
         m = json.loads((out.run_dir.path / "models.json").read_text())["models"][0]
         lo, hi = m["ci95"]["gain"]

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 from dataclasses import replace
 from datetime import UTC, datetime
 from pathlib import Path
@@ -13,8 +14,8 @@ import yaml
 
 from agent.identify import FitResult, FitWarning, fit
 from agent.identify.models import ProcessModel
-from agent.plan import Plan, parse_plan
-from agent.run.sufficiency import periods_s, target_status
+from agent.plan import Plan, StopPlan, parse_plan
+from agent.run.sufficiency import earliest_stop_s, periods_s, refit_instants, target_status
 from agent.signals.schedule import Schedule
 
 PLANS = Path(__file__).resolve().parents[2] / "config" / "plans"
@@ -165,3 +166,30 @@ def test_a_shorter_schedule_played_again_keeps_its_planned_part_and_the_common_c
     longer = sch.repeated(300.0, 120.0)
     assert longer.times_s == (0.0, 30.0, 60.0, 100.0, 120.0, 150.0, 180.0, 220.0, 240.0, 270.0)
     assert longer.values == (53.0, 47.0, 53.0, 50.0) * 2 + (53.0, 47.0)
+
+
+def test_refits_come_every_interval_and_once_as_soon_as_a_stop_is_allowed() -> None:
+    """The grid every 300 s after the first move, plus one instant whose data hold the
+    earliest test time a stop needs (rounded up to a scan, one scan of rows still to be
+    written); a grid instant less than the allowance before or after it is left out."""
+    first = list(itertools.islice(refit_instants(120.0, 300.0, 1890.0, 6.0, 60.0), 8))
+    assert first == [420.0, 720.0, 1020.0, 1320.0, 1620.0, 1920.0, 2016.0, 2220.0]
+    # the rows stamped from the first move to one scan before hold 1890 s of test
+    assert 2016.0 - 6.0 - 120.0 == 1890.0
+    # a period on the scan grid: the extra instant 6 s after a grid one that is too
+    # early for it, which is then left out
+    near = list(itertools.islice(refit_instants(120.0, 300.0, 1800.0, 6.0, 60.0), 7))
+    assert near == [420.0, 720.0, 1020.0, 1320.0, 1620.0, 1926.0, 2220.0]
+    # a grid instant within the allowance after the extra one is left out
+    after = list(itertools.islice(refit_instants(120.0, 300.0, 1760.0, 6.0, 60.0), 7))
+    assert after == [420.0, 720.0, 1020.0, 1320.0, 1620.0, 1890.0, 2220.0]
+    # no time rule: the grid alone
+    grid = list(itertools.islice(refit_instants(120.0, 300.0, 0.0, 6.0, 60.0), 3))
+    assert grid == [420.0, 720.0, 1020.0]
+
+
+def test_the_earliest_stop_is_the_longest_of_min_duration_and_the_signal_periods() -> None:
+    stop = StopPlan(gain_ci95_rel=0.1, min_duration_s=1800.0)
+    assert earliest_stop_s(stop, {"A.OP": 1890.0, "B.OP": 0.0}) == 1890.0
+    assert earliest_stop_s(stop, {"A.OP": 600.0}) == 1800.0
+    assert earliest_stop_s(StopPlan(gain_ci95_rel=0.1), {}) == 0.0
