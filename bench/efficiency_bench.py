@@ -264,15 +264,15 @@ def designed(kind: str) -> Callable[[Case, Plan, int], Trial]:
     return run
 
 
-async def adaptive(case: Case, seed: int, periods: int | None = None) -> Trial:
-    """The agent's own run with ``stop_when``, over OPC UA in lockstep (its PRBS with
-    ``periods`` periods instead of the plan's, when given)."""
+async def adaptive(case: Case, seed: int, signal: dict[str, Any] | None = None) -> Trial:
+    """The agent's own run with ``stop_when``, over OPC UA in lockstep (with ``signal``'s
+    fields instead of the plan's, when given: another kind, more periods)."""
     plant = _plant(case, seed)
     changes: dict[str, Any] = {"stop_when": STOP, **case.changes}
-    if periods is not None:
+    if signal:
         data = yaml.safe_load((ROOT / "config" / "plans" / case.plan_file).read_text())
         for mv in data["mvs"]:
-            mv["signal"]["periods"] = periods
+            mv["signal"].update(signal)
         changes["mvs"] = data["mvs"]
     with tempfile.TemporaryDirectory() as tmp:
         out, _ = await run_once(plant, case.plan_file, Path(tmp), **changes)
@@ -342,7 +342,7 @@ async def main() -> None:
             trials["prbs"].append(designed("prbs")(case, plan, seed))
             trials["gbn"].append(designed("gbn")(case, plan, seed))
             trials["adaptive"].append(await adaptive(case, seed))
-            trials[adaptive_6].append(await adaptive(case, seed, ADAPTIVE_PERIODS))
+            trials[adaptive_6].append(await adaptive(case, seed, {"periods": ADAPTIVE_PERIODS}))
         print("\n".join(table(case, trials)) + "\n")
 
 

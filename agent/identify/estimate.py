@@ -862,10 +862,13 @@ def _choose(
     """Fit the single-path candidates and choose by BIC, preferring the simpler on a tie
     (AIC is reported beside it).
 
-    When integrating would win, the FOPDT candidate is fitted again in full (deadtime
-    scan included; returned when it then wins): from the ARX start alone it can stop in
-    a poor minimum — on a slow process a 2 h deadtime with a 4 s lag, 500 BIC worse
-    than the integrating model, where the scanned FOPDT is 19 better than it.
+    When another structure would win, the FOPDT candidate is fitted again in full
+    (deadtime scan included; returned when it then wins): from the ARX start alone it
+    can stop in a poor minimum — on a slow process a 2 h deadtime with a 4 s lag, 500
+    BIC worse than the integrating model, where the scanned FOPDT is 19 better than it;
+    on the fired heater's two steps and their return, 1,700 BIC worse than a second
+    order model with a slow lead-lag pair (lag 2 h, gain undetermined), where the
+    scanned FOPDT is 17 better than it and holds the true process.
     """
     n = _n_weighed(y, layout)
     floor = n * (1e-9 * max(float(np.std(y)), 1e-12)) ** 2
@@ -894,7 +897,7 @@ def _choose(
         return next(k for k in kinds if bic[k] - best < 2.0)
 
     chosen, full = choose(), None
-    if chosen == "integrating":
+    if chosen != "fopdt":
         full = candidate("fopdt", scan=True)
         chosen = choose()
     model = fitted[chosen]

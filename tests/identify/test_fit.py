@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -411,3 +412,24 @@ def test_a_forced_structure_the_record_refutes_carries_the_structure_error() -> 
     y = plain.simulate(u, TS) + np.random.default_rng(12).normal(0.0, 0.02, u.size)
     path = fit(y, {"mv": u}, TS, model="fopdt").paths[0]
     assert not any(w.code == "structure-error" for w in path.warnings)
+
+
+def test_a_fopdt_stuck_in_a_poor_minimum_is_scanned_before_a_second_order_model_wins() -> None:
+    """The fired heater's two steps, recorded by a run that stopped 6.5 min after the
+    second and returned the OP: from the ARX start the FOPDT candidate stops 1,700 BIC
+    worse than a second order model with a slow lead-lag pair (lag 2 h, its gain
+    undetermined, grade D). The FOPDT fitted in full, deadtime scan included, wins and
+    holds the true process (2 degC/%, deadtime 267 s and lag 186 s, plus the fuel
+    loop's few seconds)."""
+    path = Path(__file__).parent / "data" / "heater_two_steps_and_return.csv"
+    record = np.loadtxt(path, delimiter=",", skiprows=4)
+    op, pv, ignored = record[:, 0], record[:, 1], record[:, 2].astype(bool)
+    result = fit(pv, {"TIC-101.OP": op}, 6.0, ignore=ignored, pv="TIC-101.PV")
+    assert result.choice is not None
+    assert result.choice.chosen == "fopdt", result.choice.reason
+    assert result.choice.bic["fopdt"] < result.choice.bic["sopdt"]
+    path_result = result.paths[0]
+    assert path_result.grade == "A"
+    assert path_result.model.gain == pytest.approx(2.0, rel=0.02)
+    assert path_result.model.deadtime_s == pytest.approx(272.0, abs=8.0)
+    assert path_result.model.lag_s == pytest.approx(186.0, rel=0.05)
