@@ -206,7 +206,15 @@ def _compare(plan: Plan, mv: MvPlan, base: float, chosen: Schedule, index: int) 
         except SignalDesignError as exc:
             alternatives[kind] = str(exc)
     env = mv.envelope(plan.scan_s, plan.signal_duration_s())
-    choice = recommend({chosen.kind: rep, **alternatives}, env, base)
+    reports = {chosen.kind: rep, **alternatives}
+    earliest = None
+    if stop is not None:  # a PRBS stops only after a whole period
+        earliest = {
+            k: max(stop.min_duration_s, r.duration_s / mv.signal.periods if k == "prbs" else 0.0)
+            for k, r in reports.items()
+            if not isinstance(r, str)
+        }
+    choice = recommend(reports, env, base, earliest)
     early = _early_end(plan, mv, chosen, rep)
     return MvDesign(mv.node, chosen, rep, alternatives, choice.kind, choice.reason, early)
 

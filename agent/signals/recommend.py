@@ -58,7 +58,10 @@ def _amplitude_allowed(kind: str, env: MvEnvelope, base: float) -> tuple[float, 
 
 
 def recommend(
-    reports: Mapping[str, DesignReport | str], env: MvEnvelope, base: float
+    reports: Mapping[str, DesignReport | str],
+    env: MvEnvelope,
+    base: float,
+    earliest_stop_s: Mapping[str, float] | None = None,
 ) -> Recommendation:
     """The kind reaching the target soonest (ties: fewer moves), with its reason.
 
@@ -70,6 +73,11 @@ def recommend(
         The MV's envelope (what amplitude and length it allows).
     base
         The MV's value the schedules are centred on, MV units.
+    earliest_stop_s
+        For a plan with ``stop_when``: ``{kind: test time before which its stop rule
+        cannot end the test, s}`` (one signal period of a PRBS, ``min_duration_s``).
+        Kinds are then ranked by when the test would end, the later of that and the
+        target: a PRBS of long periods reaches the target early but is not let stop.
     """
     judged = {
         k: r.precision
@@ -87,9 +95,11 @@ def recommend(
     goal = f"gain ±{_pct(first.gain_target)} % and response ±{_pct(first.dynamics_target)} %"
     reached = {k: p for k, p in judged.items() if p.time_to_target_s is not None}
     if reached:
-        best = min(reached, key=lambda k: _soonest(reached[k]))
+        ends = {k: _stop_s(p, (earliest_stop_s or {}).get(k, 0.0)) for k, p in reached.items()}
+        best = min(reached, key=lambda k: (ends[k], reached[k].moves_to_target or 0))
         p = reached[best]
-        others = [_when(k, q, reports) for k, q in judged.items() if k != best] + refused
+        others = [_when(k, q, reports, ends.get(k)) for k, q in judged.items() if k != best]
+        others += refused
         spare = ""
         if p.amplitude_for_target < p.amplitude:
             spare = (
@@ -98,9 +108,13 @@ def recommend(
             )
         at = p.time_to_target_s or 0.0
         settled = ", one settling time," if at <= p.settling_time_s else ""
+        held = ""
+        if ends[best] > at:
+            held = f", its stop_when letting it end after {_span(ends[best])}"
         return Recommendation(
             best,
             f"{best}: reaches {goal} in {_span(at)}{settled} after {_moves(p.moves_to_target)}"
+            + held
             + (f" ({', '.join(others)})" if others else "")
             + spare,
         )
@@ -116,16 +130,23 @@ def recommend(
     )
 
 
-def _soonest(p: Precision) -> tuple[float, int]:
-    """The order of kinds that reach the target: sooner, then fewer moves."""
-    return (p.time_to_target_s or 0.0, p.moves_to_target or 0)
+def _stop_s(p: Precision, earliest_s: float) -> float:
+    """When a test of this kind would end: at the target, or later if its stop rule
+    holds it (a whole signal period, ``min_duration_s``), s."""
+    return max(p.time_to_target_s or 0.0, earliest_s)
 
 
-def _when(kind: str, p: Precision, reports: Mapping[str, DesignReport | str]) -> str:
-    """When another kind reaches the target, or that it does not."""
+def _when(
+    kind: str, p: Precision, reports: Mapping[str, DesignReport | str], ends_s: float | None
+) -> str:
+    """When another kind reaches the target (and ends, when its stop rule holds it
+    longer), or that it does not."""
     if p.time_to_target_s is None:
         return f"{kind} not within the {_span(_duration(reports[kind]))} planned"
-    return f"{kind} {_span(p.time_to_target_s)} after {_moves(p.moves_to_target)}"
+    text = f"{kind} {_span(p.time_to_target_s)} after {_moves(p.moves_to_target)}"
+    if ends_s is not None and ends_s > p.time_to_target_s:
+        text += f", ending after {_span(ends_s)}"
+    return text
 
 
 def _need(kind: str, p: Precision, env: MvEnvelope, base: float, planned_s: float) -> str:

@@ -195,6 +195,22 @@ def test_a_tie_goes_to_fewer_moves() -> None:
     assert recommend(reports, ENV, 50.0).kind == "gbn"
 
 
+def test_with_stop_when_a_prbs_is_ranked_by_when_its_period_lets_it_end() -> None:
+    """A PRBS first at the target (20 min) but of 31.5 min periods ends after a period
+    under stop_when; a GBN at the target after 25 min ends then and is recommended."""
+    reports: dict[str, DesignReport | str] = {
+        "prbs": _report("prbs", 3780.0, replace(BASE, time_to_target_s=1200.0)),
+        "gbn": _report("gbn", 3780.0, replace(BASE, time_to_target_s=1500.0)),
+    }
+    assert recommend(reports, ENV, 50.0).kind == "prbs"  # without stop_when
+    choice = recommend(reports, ENV, 50.0, {"prbs": 1890.0, "gbn": 0.0})
+    assert choice.kind == "gbn"
+    assert "prbs 20.0 min after 12 moves, ending after 31.5 min" in choice.reason
+    # min_duration holds both: then the earlier target no longer decides, fewer moves do
+    held = recommend(reports, ENV, 50.0, {"prbs": 3000.0, "gbn": 3000.0})
+    assert "its stop_when letting it end after 50.0 min" in held.reason
+
+
 def test_out_of_reach_the_closest_is_named_with_what_each_would_need() -> None:
     """At 3.0 noise no kind reaches ±10 % in the plan's hour: the closest is recommended,
     with the amplitude (and whether the envelope allows it) and the length of each."""
