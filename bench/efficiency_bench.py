@@ -19,7 +19,9 @@ seed; every seed is another noise record.
   running the plan's PRBS with ``stop_when`` (gain ±10 %, response ±25 %, refit every
   5 min), ending when its own rule says the models are good enough; its time is the
   test's length in ``data.csv``. The rule waits for one whole signal period, so a
-  second row runs the same PRBS design with :data:`ADAPTIVE_PERIODS` periods.
+  second row runs the same PRBS design with :data:`ADAPTIVE_PERIODS` periods; the
+  last two play the plan's GBN and steps designs instead (neither has a period to
+  wait for).
 
 The in-process methods are simulated scan by scan on the same plant model (each move at
 its scan, each row the value in force over the scan, as the recorder writes) and fitted
@@ -329,20 +331,20 @@ async def main() -> None:
     print("## within ±25 % (95 % intervals)\n")
     for case in CASES:
         plan = _plan(case)
-        adaptive_6 = f"adaptive, PRBS of {ADAPTIVE_PERIODS} periods"
-        trials: dict[str, list[Trial]] = {
-            "manual": [],
-            "prbs": [],
-            "gbn": [],
-            "adaptive": [],
-            adaptive_6: [],
+        variants: dict[str, dict[str, Any]] = {
+            "adaptive": {},
+            f"adaptive, PRBS of {ADAPTIVE_PERIODS} periods": {"periods": ADAPTIVE_PERIODS},
+            "adaptive, GBN": {"kind": "gbn"},
+            "adaptive, steps": {"kind": "steps"},
         }
+        trials: dict[str, list[Trial]] = {"manual": [], "prbs": [], "gbn": []}
+        trials.update({name: [] for name in variants})
         for seed in range(1, args.seeds + 1):
             trials["manual"].append(manual(case, plan, seed))
             trials["prbs"].append(designed("prbs")(case, plan, seed))
             trials["gbn"].append(designed("gbn")(case, plan, seed))
-            trials["adaptive"].append(await adaptive(case, seed))
-            trials[adaptive_6].append(await adaptive(case, seed, {"periods": ADAPTIVE_PERIODS}))
+            for name, signal in variants.items():
+                trials[name].append(await adaptive(case, seed, signal))
         print("\n".join(table(case, trials)) + "\n")
 
 
