@@ -311,13 +311,15 @@ async def test_asyncua_command_line_tools_work(server: SimServer, plant: Plantsi
         )
         async with asyncio.timeout(TIMEOUT):
             out, err = await proc.communicate()
-        assert proc.returncode == 0, err.decode()
+        assert proc.returncode == 0, (out + err).decode()  # a timeout is told on stdout
         return out.decode()
 
-    listing = await tool(str(bindir / "uals"), "-u", server.endpoint, "-n", "i=85")
+    # The tools' socket timeout is 1 s by default: too short on a loaded CI machine.
+    wait = ("--timeout", str(int(TIMEOUT)))
+    listing = await tool(str(bindir / "uals"), *wait, "-u", server.endpoint, "-n", "i=85")
     assert "TIC-101" in listing
     value = await tool(
-        str(bindir / "uaread"), "-u", server.endpoint, "-n", f"ns={plant.ns};s=TIC-101.PV"
+        str(bindir / "uaread"), *wait, "-u", server.endpoint, "-n", f"ns={plant.ns};s=TIC-101.PV"
     )
     assert float(value.strip()) == pytest.approx(350.0, abs=2.0)
 
