@@ -15,7 +15,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from datetime import datetime, timedelta
 from typing import TYPE_CHECKING, Any
@@ -101,6 +101,9 @@ class Progress:
         ``(tag, value, low, high)`` of each MV and CV at this scan (value NaN when bad).
     model
         The latest refit of the data so far (a plan with ``stop_when``), else ``None``.
+    soft
+        ``{CV tag: (soft low, soft high)}`` of the CVs with a soft limit (``None``: that
+        side has none).
     """
 
     elapsed_s: float
@@ -111,6 +114,7 @@ class Progress:
     mvs: tuple[tuple[str, float, float, float], ...]
     cvs: tuple[tuple[str, float, float, float], ...]
     model: Sufficiency | None = None
+    soft: Mapping[str, tuple[float | None, float | None]] = field(default_factory=dict)
 
     def line(self) -> str:
         """One line: time, moves, and every MV and CV against its limits."""
@@ -121,10 +125,18 @@ class Progress:
         if self.last_move is not None:
             parts.append(f"last {self.last_move.node} -> {self.last_move.value:g}")
         for tag, v, lo, hi in self.mvs + self.cvs:
-            parts.append(f"{tag} {v:.4g} [{lo:g}..{hi:g}]")
+            parts.append(f"{tag} {v:.4g} [{lo:g}..{hi:g}{_soft_text(self.soft.get(tag))}]")
         if self.model is not None:
             parts.append(self.model.line())
         return " | ".join(parts)
+
+
+def _soft_text(soft: tuple[float | None, float | None] | None) -> str:
+    """`` soft 335..365`` (a side without a soft limit as ``-``), or nothing."""
+    if soft is None:
+        return ""
+    lo, hi = ("-" if v is None else f"{v:g}" for v in soft)
+    return f" soft {lo}..{hi}"
 
 
 class TestEnds(Exception):  # noqa: N818 — control flow, deliberately not named an error
@@ -275,6 +287,11 @@ def _progress(
         tuple((m.node, value(m.node), m.low, m.high) for m in plan.mvs),
         tuple((c.tag, value(c.tag), c.low, c.high) for c in plan.cvs),
         live.verdict,
+        {
+            c.tag: (c.soft_low, c.soft_high)
+            for c in plan.cvs
+            if c.soft_low is not None or c.soft_high is not None
+        },
     )
 
 

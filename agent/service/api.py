@@ -121,9 +121,20 @@ def _plan_dict(entry: PlanEntry) -> dict[str, Any]:
             }
             for mv in plan.mvs
         ],
-        "cvs": [{"tag": c.tag, "low": c.low, "high": c.high} for c in plan.cvs],
+        "cvs": [
+            {
+                "tag": c.tag,
+                "low": c.low,
+                "high": c.high,
+                "soft_low": c.soft_low,
+                "soft_high": c.soft_high,
+            }
+            for c in plan.cvs
+        ],
         "scan_s": plan.scan_s,
         "max_duration_s": plan.max_duration_s,
+        # when it may end early (or go on past its planned end, up to its max_duration_s)
+        "stop_when": plan.stop_when.model_dump() if plan.stop_when is not None else None,
     }
 
 

@@ -84,12 +84,22 @@ def _jsonable(value: Any) -> Any:
     return value
 
 
+def _soft_dict(soft: tuple[float | None, float | None] | None) -> dict[str, float | None]:
+    lo, hi = soft if soft is not None else (None, None)
+    return {"soft_low": lo, "soft_high": hi}
+
+
 def progress_dict(p: Progress) -> dict[str, Any]:
-    """A progress line as JSON: times, moves, every MV and CV against its limits, and
-    the latest refit of the data so far (``model``: a plan with ``stop_when``)."""
+    """A progress line as JSON: times, moves, every MV and CV against its limits (a CV's
+    soft limits too, ``null`` where it has none), and the latest refit of the data so
+    far (``model``: a plan with ``stop_when``)."""
     d = asdict(p)
     d["mvs"] = [{"tag": t, "value": v, "low": lo, "high": hi} for t, v, lo, hi in p.mvs]
-    d["cvs"] = [{"tag": t, "value": v, "low": lo, "high": hi} for t, v, lo, hi in p.cvs]
+    d["cvs"] = [
+        {"tag": t, "value": v, "low": lo, "high": hi, **_soft_dict(p.soft.get(t))}
+        for t, v, lo, hi in p.cvs
+    ]
+    del d["soft"]  # in each CV's entry
     d["model"] = p.model.to_dict() if p.model is not None else None  # the latest refit's
     return dict(_jsonable(d))
 

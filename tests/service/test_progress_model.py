@@ -38,3 +38,26 @@ def test_a_progress_line_with_a_refit_is_json_with_each_pairs_figures() -> None:
     assert d["model"]["sufficient"] is False
     assert "model not yet: TIC-601.PV/TIC-601.OP K 0.8 ±0.4 %" in p.line()
     assert progress_dict(Progress(0.0, 1.0, 0, 1, None, (), ()))["model"] is None
+
+
+def test_a_cvs_soft_limits_are_in_its_progress_entry_and_line() -> None:
+    """A CV with soft limits carries them (a side without one as null); one without has
+    both null; the progress line shows them beside the hard limits."""
+    p = Progress(
+        60.0,
+        600.0,
+        1,
+        10,
+        None,
+        (),
+        (("TIC-101.PV", 350.0, 320.0, 380.0), ("AIC-103.PV", 3.0, 1.5, 6.0)),
+        None,
+        {"TIC-101.PV": (335.0, None)},
+    )
+    d = json.loads(json.dumps(progress_dict(p), allow_nan=False))
+    heater, o2 = d["cvs"]
+    assert (heater["soft_low"], heater["soft_high"]) == (335.0, None)
+    assert (o2["soft_low"], o2["soft_high"]) == (None, None)
+    assert "soft" not in d
+    assert "TIC-101.PV 350 [320..380 soft 335..-]" in p.line()
+    assert "AIC-103.PV 3 [1.5..6]" in p.line()

@@ -14,7 +14,7 @@ from agent.service.db import default_url
 from agent.service.users import Role
 
 from ..run.harness import open_loop_plant
-from ..service.harness import PLAN, Api, service
+from ..service.harness import PLAN, Api, config_dir, service
 from .conftest import SCREENSHOTS
 
 pytestmark = [pytest.mark.asyncio, pytest.mark.integration]
@@ -51,18 +51,33 @@ async def _approve(page: Page, password: str) -> None:
     await page.get_by_role("button", name="Sign and approve").click()
 
 
+#: The whole job's plan ends early once its models are good enough, and relieves the
+#: outlet temperature at soft limits: the page shows both, and each refit's verdict.
+STOP_WHEN = {"gain_ci95_rel": 0.10, "dynamics_ci95_rel": 0.25, "refit_every_s": 300.0}
+CVS = [
+    {"tag": "TIC-101.PV", "low": 320.0, "high": 380.0, "soft_low": 335.0, "soft_high": 365.0},
+    {"tag": "AIC-103.PV", "low": 1.5, "high": 6.0},
+]
+
+
 async def test_approve_start_watch_to_done_and_read_the_results(
     tmp_path: Path, browser: Browser
 ) -> None:
-    """The whole job from the page, and each page's screenshot (desktop and phone)."""
+    """The whole job from the page, and each page's screenshot (desktop and phone); the
+    plan with a stop_when and soft limits, each refit's verdict shown as the test runs."""
     plant = open_loop_plant()
     op0 = plant.value("TIC-101.OP")
-    async with service(tmp_path, default_url(tmp_path / "db"), plant) as api:
+    config = config_dir(tmp_path, stop_when=STOP_WHEN, cvs=CVS)
+    async with service(tmp_path, default_url(tmp_path / "db"), plant, config=config) as api:
         await api.user("op", Role.OPERATOR)
         page = await _signed_in(browser, api, "op")
         card = page.locator(f'[data-plan="{PLAN}"]')
         await expect(card).to_contain_text("TIC-101.OP")
         await expect(card).to_contain_text("40 .. 60")
+        await expect(card).to_contain_text("335 .. 365")  # relieve outside
+        await expect(card.locator(".stop-when")).to_contain_text(
+            "Ends early once every gain is within ±10 % and every response within ±25 %"
+        )
         await expect(card).to_contain_text("Not checked yet.")
         await card.get_by_role("button", name="Check now").click()
         go = "GO: the plant may be tested"
@@ -87,8 +102,16 @@ async def test_approve_start_watch_to_done_and_read_the_results(
         await card.get_by_role("button", name="Start").click()
         await expect(page.locator("#run-progress")).to_contain_text("move", timeout=RUN_S)
         await expect(page.locator(".trend svg polyline").first).to_be_attached()
+        await expect(page.locator("main")).to_contain_text("320 .. 380 (soft 335 .. 365)")
+        heater = page.get_by_role("img", name="trend of TIC-101.PV", exact=False)
+        await expect(heater.locator("line.soft-limit")).to_have_count(2)
+        refit = page.locator("#run-model")
+        await expect(refit).to_contain_text("TIC-101.PV / TIC-101.OP", timeout=RUN_S)
+        await expect(refit).to_contain_text("AIC-103.OP / TIC-101.OP")  # AIC-103 in AUTO
         await _shot(page, "run-live")
         await expect(page.locator("#run-state")).to_have_text("DONE", timeout=RUN_S)
+        # it ended on the models, before its planned end, the last verdict on the page
+        await expect(refit).to_contain_text("Models good enough: the test ends.")
         await expect(page.locator("#returns")).to_contain_text("TIC-101.OP: returned")
         models = page.locator("table.models")
         await expect(models).to_contain_text("TIC-101.PV / TIC-101.OP")

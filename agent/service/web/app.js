@@ -117,7 +117,7 @@ async function signIn(ev) {
 
 // ------------------------------------------------------------------ plans
 function envelope(plan) {
-  return h("table", {},
+  return h("table", {}, stopWhen(plan.stop_when),
     h("thead", {}, h("tr", {}, h("th", {}, "MV (node written)"), h("th", {}, "mode"),
       h("th", { class: "num" }, "low .. high"), h("th", { class: "num" }, "max move"),
       h("th", {}, "signal"))),
@@ -126,9 +126,22 @@ function envelope(plan) {
       h("td", { class: "num" }, num(m.max_move)),
       h("td", {}, `${m.signal} ±${num(m.amplitude)}`)))),
     h("thead", {}, h("tr", {}, h("th", {}, "CV"), h("th", {}, ""),
-      h("th", { class: "num" }, "abort outside"), h("th", {}), h("th", {}))),
+      h("th", { class: "num" }, "abort outside"), h("th", { class: "num" }, "relieve outside"),
+      h("th", {}))),
     h("tbody", {}, plan.cvs.map((c) => h("tr", {}, h("td", {}, c.tag), h("td", {}),
-      h("td", { class: "num" }, `${num(c.low)} .. ${num(c.high)}`), h("td", {}), h("td", {})))));
+      h("td", { class: "num" }, `${num(c.low)} .. ${num(c.high)}`),
+      h("td", { class: "num" }, c.soft_low == null && c.soft_high == null ? "" :
+        `${num(c.soft_low)} .. ${num(c.soft_high)}`), h("td", {})))));
+}
+
+// A plan's stop_when in words: when the test may end early, and how long it may go on.
+function stopWhen(stop) {
+  if (!stop) return null;
+  const longest = stop.max_duration_s ? `; if not met by its planned end it goes on up to ${minutes(stop.max_duration_s)} in all` : "";
+  return h("caption", { class: "stop-when" },
+    `Ends early once every gain is within ±${num(100 * stop.gain_ci95_rel, 3)} % and every response ` +
+    `within ±${num(100 * stop.dynamics_ci95_rel, 3)} % (refit every ${minutes(stop.refit_every_s)}` +
+    `${stop.min_duration_s > 0 ? `, at least ${minutes(stop.min_duration_s)}` : ""})${longest}.`);
 }
 
 function gateResult(report) {
@@ -239,7 +252,7 @@ async function runsView(view) {
       h("td", { class: "wide" }, new Date(r.created_at).toLocaleString()))))));
 }
 
-function trendSvg(points, low, high, label) {
+function trendSvg(points, low, high, label, soft = [null, null]) {
   const ns = "http://www.w3.org/2000/svg";
   const svg = document.createElementNS(ns, "svg");
   svg.setAttribute("role", "img");
@@ -247,19 +260,20 @@ function trendSvg(points, low, high, label) {
   svg.setAttribute("viewBox", "0 0 400 160");
   svg.setAttribute("preserveAspectRatio", "none");
   const values = points.map((p) => p[1]).concat([low, high]).filter((v) => v != null);
+  // a soft limit lies inside the hard ones: it needs no room of its own
   const lo = Math.min(...values), hi = Math.max(...values);
   const span = hi - lo || 1;
   const t0 = points.length ? points[0][0] : 0;
   const t1 = points.length ? Math.max(points[points.length - 1][0], t0 + 1) : 1;
   const x = (t) => ((t - t0) / (t1 - t0)) * 400;
   const y = (v) => 150 - ((v - lo) / span) * 140;
-  for (const lim of [low, high]) {
+  for (const [lim, cls] of [[low, "limit"], [high, "limit"], [soft[0], "soft-limit"], [soft[1], "soft-limit"]]) {
     if (lim == null) continue;
     const l = document.createElementNS(ns, "line");
     for (const [k, v] of Object.entries({ x1: 0, x2: 400, y1: y(lim), y2: y(lim) })) {
       l.setAttribute(k, v);
     }
-    l.setAttribute("class", "limit");
+    l.setAttribute("class", cls);
     svg.append(l);
   }
   const path = document.createElementNS(ns, "polyline");
@@ -275,7 +289,13 @@ function limitsTable(progress) {
     h("th", { class: "num" }, "value"), h("th", { class: "num" }, "limits"))),
   h("tbody", {}, rows.map(([kind, t]) => h("tr", {}, h("td", {}, kind), h("td", {}, t.tag),
     h("td", { class: "num" }, num(t.value, 5)),
-    h("td", { class: "num" }, `${num(t.low)} .. ${num(t.high)}`)))));
+    h("td", { class: "num" }, `${num(t.low)} .. ${num(t.high)}${softText(t)}`)))));
+}
+
+// A CV's soft limits (the writer relieves it there instead of ending the test).
+function softText(t) {
+  if (t.soft_low == null && t.soft_high == null) return "";
+  return ` (soft ${num(t.soft_low)} .. ${num(t.soft_high)})`;
 }
 
 function pct(v) { return v == null ? "–" : `±${num(100 * v, 3)} %`; }
@@ -352,9 +372,9 @@ async function runView(view, id) {
       const pts = history.get(t.tag) || [];
       if (t.value != null) pts.push([p.elapsed_s, t.value]);
       history.set(t.tag, pts.slice(-2000));
-      const words = `trend of ${t.tag} against its limits ${num(t.low)} .. ${num(t.high)}`;
-      return h("figure", { class: "trend" }, trendSvg(pts, t.low, t.high, words),
-        h("figcaption", {}, `${t.tag}: ${num(t.value, 5)} (limits ${num(t.low)} .. ${num(t.high)})`));
+      const words = `trend of ${t.tag} against its limits ${num(t.low)} .. ${num(t.high)}${softText(t)}`;
+      return h("figure", { class: "trend" }, trendSvg(pts, t.low, t.high, words, [t.soft_low, t.soft_high]),
+        h("figcaption", {}, `${t.tag}: ${num(t.value, 5)} (limits ${num(t.low)} .. ${num(t.high)})${softText(t)}`));
     }));
   };
   const showEnd = async (end) => {
