@@ -63,7 +63,8 @@ def recommend(
     base: float,
     earliest_stop_s: Mapping[str, float] | None = None,
 ) -> Recommendation:
-    """The kind reaching the target soonest (ties: fewer moves), with its reason.
+    """The kind reaching the target soonest (ties: the tighter intervals at the end, then
+    fewer moves), with its reason.
 
     Parameters
     ----------
@@ -96,7 +97,14 @@ def recommend(
     reached = {k: p for k, p in judged.items() if p.time_to_target_s is not None}
     if reached:
         ends = {k: _stop_s(p, (earliest_stop_s or {}).get(k, 0.0)) for k, p in reached.items()}
-        best = min(reached, key=lambda k: (ends[k], reached[k].moves_to_target or 0))
+        # Sooner; then the tighter intervals at the schedule's end (where both reach
+        # the target after one settling time the bound alone cannot tell them apart:
+        # the efficiency bench's steps ended as soon as a GBN, with intervals 1.5 to 3
+        # times as wide, and one test in 20 ran 2.8 h instead of 21 min); then fewer moves.
+        best = min(
+            reached,
+            key=lambda k: (ends[k], reached[k].worst_ratio, reached[k].moves_to_target or 0),
+        )
         p = reached[best]
         others = [_when(k, q, reports, ends.get(k)) for k, q in judged.items() if k != best]
         others += refused

@@ -1,8 +1,9 @@
 # The heater's open-loop test of TIC-101.OP, ending early once its models are good
-# enough (stop_when), with soft limits on the outlet temperature. The PRBS has six
-# periods instead of two: the stop rule waits for one whole period, and at the prior's
-# noise the Cramér-Rao bound is within the target well before one period of the
-# two-period design (`stepagent design` says so; bench/efficiency_bench measures it).
+# enough (stop_when), with soft limits on the outlet temperature. The signal is a GBN:
+# the stop rule waits for one whole period of a PRBS, and a GBN has none, so the test
+# may end after min_duration and one settling time. `stepagent design` recommends it
+# (at the prior's noise every kind is within the target after one settling time; the
+# GBN ends first with the tightest intervals), and bench/efficiency_bench measures it.
 name: TIC-101 open loop, adaptive
 description: Heater outlet temperature against TIC-101.OP, stopping when the models are good enough
 server:
@@ -16,7 +17,7 @@ mvs:
     high: 60.0
     max_move: 10.0
     min_hold_s: 60.0
-    signal: {kind: prbs, amplitude: 4.0, periods: 6}
+    signal: {kind: gbn, amplitude: 4.0}
     prior: {gain: 2.0, deadtime_s: 270.0, lag_s: 180.0, noise_sd: 0.25}
 cvs:
   - {tag: TIC-101.PV, low: 320.0, high: 380.0, soft_low: 335.0, soft_high: 365.0}

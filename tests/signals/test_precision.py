@@ -187,6 +187,16 @@ def test_the_recommendation_is_the_kind_first_at_the_target() -> None:
     assert "doublets refused" in choice.reason
 
 
+def test_a_tie_goes_to_the_tighter_intervals_at_the_end() -> None:
+    """Both at the target after one settling time: the kind whose intervals are tighter
+    at the end wins, though it moves more."""
+    reports: dict[str, DesignReport | str] = {
+        "gbn": _report("gbn", 3780.0, replace(BASE, moves_to_target=6, gain_ci95_rel=0.01)),
+        "steps": _report("steps", 3780.0, replace(BASE, moves_to_target=1, gain_ci95_rel=0.03)),
+    }
+    assert recommend(reports, ENV, 50.0).kind == "gbn"
+
+
 def test_a_tie_goes_to_fewer_moves() -> None:
     reports: dict[str, DesignReport | str] = {
         "prbs": _report("prbs", 3780.0, replace(BASE, moves_to_target=9)),
