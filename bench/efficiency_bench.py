@@ -21,7 +21,8 @@ seed; every seed is another noise record.
   test's length in ``data.csv``. The rule waits for one whole signal period, so a
   second row runs the same PRBS design with :data:`ADAPTIVE_PERIODS` periods; the
   last two play the plan's GBN and steps designs instead (neither has a period to
-  wait for).
+  wait for). With this ``stop_when`` ``stepagent design`` recommends the GBN on both
+  plants: "adaptive, GBN" is the adaptive test as the agent would design it.
 
 The in-process methods are simulated scan by scan on the same plant model (each move at
 its scan, each row the value in force over the scan, as the recorder writes) and fitted
