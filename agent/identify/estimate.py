@@ -129,6 +129,21 @@ class _Layout:
 
 _WHOLE = _Layout()
 
+#: ln of the smallest free-response value the design keeps (``e^-345 ≈ 1e-150``): the
+#: square of anything smaller can be subnormal.
+MODE_FLOOR_LN = -345.0
+#: Largest condition number of the scaled Gram matrix solved by the normal equations.
+_MAX_COND = 1e10
+
+
+def _well_conditioned(gram: FloatArray) -> bool:
+    """Whether the scaled Gram matrix's condition number (2-norm) is below
+    :data:`_MAX_COND`: ``numpy.linalg.cond`` without its wrapper's cost (a solve in a
+    scan is a few tens of microseconds, and the wrapper was a fifth of it)."""
+    sv = np.linalg.svd(gram, compute_uv=False)
+    low = float(sv[-1])
+    return low > 0.0 and float(sv[0]) / low < _MAX_COND
+
 
 class _Separable:
     """The separable least-squares problem for fixed structures.
@@ -159,6 +174,7 @@ class _Separable:
         self.n = len(y)
         self.rows = slice(start, None)  # the samples the fit weighs
         self._cache: dict[int, tuple[object, tuple[list[FloatArray], list[FloatArray]]]] = {}
+        self._fixed_cache: dict[object, tuple[list[FloatArray], list[FloatArray]]] = {}
         self.starts = starts
         self.spans = list(zip(starts, (*starts[1:], self.n), strict=True))
         segment = np.zeros(self.n, dtype=int)
@@ -167,6 +183,7 @@ class _Separable:
         self.segment = segment
         # Samples since the segment's start.
         self.k = np.arange(self.n, dtype=float) - np.asarray(starts, dtype=float)[segment]
+        self.k_max = float(self.k.max())
         self.has_ramp = any(s.kind == "integrating" for s in structs)
         self.sizes = [len(s.names) for s in structs]
 
@@ -189,24 +206,35 @@ class _Separable:
     ) -> tuple[FloatArray, list[slice]]:
         """Columns of the linear parameters at ``rows``: the bias of each segment, the
         paths' responses (from rest at each segment's start), then the free responses."""
-        k = self.k[rows]
-        cols: list[FloatArray] = self._per_segment(np.ones(len(k)), rows)
+        bias, ramp = self._fixed(rows)
+        cols: list[FloatArray] = list(bias)
         slices: list[slice] = []
         parts = [self._columns(i, nat, rows) for i, nat in enumerate(nats)]
         for response, _ in parts:
             slices.append(slice(len(cols), len(cols) + len(response)))
             cols.extend(response)
         for _, modes in parts:
-            for mode in modes:
-                cols.extend(self._per_segment(mode, rows))
-        if self.has_ramp:
-            cols.extend(self._per_segment(k * self.ts, rows))
+            cols.extend(modes)
+        cols.extend(ramp)
         return np.column_stack(cols), slices
+
+    def _fixed(self, rows: slice) -> tuple[list[FloatArray], list[FloatArray]]:
+        """The bias columns and (integrating paths) the initial-rate columns at ``rows``:
+        the same for any dynamics, so built once per ``rows``."""
+        key = (rows.start, rows.stop, rows.step)
+        hit = self._fixed_cache.get(key)
+        if hit is None:
+            k = self.k[rows]
+            bias = self._per_segment(np.ones(len(k)), rows)
+            ramp = self._per_segment(k * self.ts, rows) if self.has_ramp else []
+            hit = self._fixed_cache[key] = (bias, ramp)
+        return hit
 
     def _columns(
         self, i: int, nat: FloatArray, rows: slice
     ) -> tuple[list[FloatArray], list[FloatArray]]:
-        """Path ``i``'s response and free-response columns at ``rows``, remembered.
+        """Path ``i``'s response and free-response columns at ``rows`` (the free
+        responses one per segment), remembered.
 
         A scan or a finite difference moves one path at a time; the other paths'
         columns are then not computed again.
@@ -223,14 +251,30 @@ class _Separable:
             full = [np.concatenate(c) for c in zip(*pieces, strict=True)]
         response = [col[rows] for col in full]
         k = self.k[rows]
-        # p**k as exp(k·ln p): the same to rounding, four times faster than power.
-        modes = [
-            np.exp(k * math.log(p)) if p > 0.0 else np.power(p, k)
-            for p in s.modes(nat, self.ts)
-            if p < 1.0 - 1e-9
-        ]
+        modes: list[FloatArray] = []
+        for p in s.modes(nat, self.ts):
+            if p < 1.0 - 1e-9:
+                modes.extend(self._per_segment(self._mode(p, k), rows))
         self._cache[i] = (key, (response, modes))
         return response, modes
+
+    def _mode(self, p: float, k: FloatArray) -> FloatArray:
+        """``p**k``, the free response of a pole ``p`` after ``k`` samples.
+
+        As ``exp(k·ln p)``: the same to rounding, four times faster than power. Values
+        below ``e^MODE_FLOOR_LN`` are 0: they weigh nothing beside a column of unit
+        scale, and as subnormal numbers (their squares in the Gram matrix among them)
+        they made every product with the design several times slower.
+        """
+        if p <= 0.0:
+            out: FloatArray = np.power(p, k)
+            return out
+        log_p = math.log(p)
+        e = k * log_p
+        out = np.exp(e)
+        if log_p * self.k_max < MODE_FLOOR_LN:
+            out[e < MODE_FLOOR_LN] = 0.0
+        return out
 
     def moves(self, i: int) -> FloatArray:
         """Path ``i``'s MV moves from sample to sample, none across a segment's start."""
@@ -252,10 +296,10 @@ class _Separable:
         # than an SVD for these thin problems; the SVD takes over when the columns are
         # nearly dependent.
         g = xs.T @ xs
-        scale = np.sqrt(np.diag(g))
+        scale = np.sqrt(g.diagonal())
         scale[scale == 0.0] = 1.0
-        gram = g / np.outer(scale, scale)
-        if np.linalg.cond(gram) < 1e10:
+        gram = g / (scale[:, None] * scale)
+        if _well_conditioned(gram):
             beta_s = np.linalg.solve(gram, (xs.T @ ys) / scale)
         else:
             beta_s, *_ = np.linalg.lstsq(xs / scale, ys, rcond=None)
