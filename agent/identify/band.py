@@ -201,10 +201,55 @@ def dynamics_width(
         return math.inf
     horizon = 2.0 * _shape(model).settling_time_s() + scale
     dt = horizon / _SHAPE_POINTS
-    drawn = [_shape(m) for m in draw_models(model, parameters, cov, draws=draws, seed=seed)]
-    shapes = unit_steps(drawn, dt * np.arange(1, _SHAPE_POINTS + 1, dtype=float))
+    times = dt * np.arange(1, _SHAPE_POINTS + 1, dtype=float)
+    if model.type in ("fopdt", "integrating"):
+        shapes = _first_order_shapes(model, parameters, cov, times, draws, seed)
+    else:
+        drawn = [_shape(m) for m in draw_models(model, parameters, cov, draws=draws, seed=seed)]
+        shapes = unit_steps(drawn, times)
     low, high = np.percentile(shapes, [2.5, 97.5], axis=0)
     return float(np.sum(high - low) / 2.0 * dt / scale)
+
+
+def _first_order_shapes(
+    model: ProcessModel,
+    parameters: Sequence[str],
+    covariance: FloatArray,
+    times_s: FloatArray,
+    draws: int,
+    seed: int,
+) -> FloatArray:
+    """Unit-gain step responses of the first-order shapes of models drawn as
+    :func:`draw_models` draws them, from an FOPDT or integrating ``model``.
+
+    The same values as ``unit_steps([_shape(m) for m in draw_models(...)], times_s)``
+    (the same draws and the same operations on them), without a model object per draw:
+    the grade of every fitted path calls it, and the objects were most of its time.
+    """
+    rng = np.random.default_rng(seed)
+    mean = np.array([_value(model, p) for p in parameters])
+    samples = rng.multivariate_normal(mean, _psd(covariance), size=draws, method="eigh")
+
+    def drawn(name: str) -> FloatArray:
+        if name in parameters:
+            col: FloatArray = samples[:, list(parameters).index(name)]
+            return col
+        return np.full(draws, getattr(model, name), dtype=float)
+
+    tiny = 1e-6 * max(model.lag_s, model.deadtime_s, 1.0)
+    theta = np.maximum(drawn("deadtime_s"), 0.0)[:, None]
+    tau = np.maximum(drawn("lag_s"), tiny)[:, None]
+    after = np.maximum(times_s[None, :] - theta, 0.0)
+    out: FloatArray = 1.0 * -np.expm1(-after / tau)
+    return out
+
+
+def _value(model: ProcessModel, name: str) -> float:
+    """The fitted value of one of :func:`draw_models`'s parameters."""
+    if name == "gain_x_lead":
+        return model.gain * model.lead_s
+    value: float = getattr(model, name)
+    return value
 
 
 def unit_steps(models: Sequence[ProcessModel], times_s: FloatArray) -> FloatArray:
