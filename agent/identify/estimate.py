@@ -498,6 +498,11 @@ def _profile_point(
         centre = math.log(float(nats[i][1]))
         lo_tau, hi_tau = max(lo_tau, centre - window), min(hi_tau, centre + window)
 
+    # The dynamics of each lag tried, to return the best without solving it again (a
+    # second lag's ratio to the first is carried from the lag tried last: it is solved
+    # again).
+    tried: dict[float, tuple[float, FloatArray]] = {}
+
     def sse_at(log_tau: float) -> float:
         nat = trial[i].copy()
         ratio = nat[2] / nat[1] if s.kind == "sopdt" else 0.0
@@ -505,12 +510,19 @@ def _profile_point(
         if s.kind == "sopdt":
             nat[2] = nat[1] * ratio
         trial[i] = nat
-        return prob.sse(trial, rows)
+        value = prob.sse(trial, rows)
+        if s.kind != "sopdt":
+            tried[log_tau] = (value, nat)  # a new array at every lag tried
+        return value
 
     res = optimize.minimize_scalar(
         sse_at, bounds=(lo_tau, hi_tau), method="bounded", options={"xatol": xatol}
     )
-    sse = sse_at(float(res.x))
+    best = float(res.x)
+    if best in tried:
+        sse, trial[i] = tried[best]
+    else:
+        sse = sse_at(best)
     return sse, [n.copy() for n in trial]
 
 
