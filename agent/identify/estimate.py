@@ -379,8 +379,11 @@ def _arx_init(
         for du, d in zip(dus, ds, strict=True):
             cols.append(du[rows - d])
             cols.append(du[rows - d - 1])
-        seg = segment[rows]
-        cols.extend((seg == j).astype(float) for j in np.unique(seg))
+        if len(starts) == 1:
+            cols.append(np.ones(len(rows)))
+        else:
+            seg = segment[rows]
+            cols.extend((seg == j).astype(float) for j in np.unique(seg))
         x = np.column_stack(cols)
         coef, *_ = np.linalg.lstsq(x, target[rows + 1], rcond=None)
         e = target[rows + 1] - x @ coef
