@@ -31,6 +31,7 @@ __all__ = [
     "DISTINCT_LAGS",
     "SampledLti",
     "filter_delayed",
+    "first_order_response",
     "first_order_tf",
     "integrating_tf",
     "sample",
@@ -195,6 +196,41 @@ def first_order_tf(tau_s: float, theta_s: float, ts: float) -> tuple[FloatArray,
     b = np.zeros(d + 3)
     b[d + 1], b[d + 2] = 1.0 - late, late - a
     return b, np.array([1.0, -a])
+
+
+def first_order_response(tau_s: float, theta_s: float, ts: float, u: FloatArray) -> FloatArray:
+    """Response of ``e^{-θs}/(τs+1)`` to ``u`` from rest: the same values as
+    ``filter_delayed(*first_order_tf(tau_s, theta_s, ts), u)``.
+
+    Without padding the numerator with the deadtime's zeros and searching it for its
+    first non-zero coefficient: identification computes this in every residual, and that
+    bookkeeping was a third of its cost on a short record.
+
+    Parameters
+    ----------
+    tau_s
+        Lag, s (> 0).
+    theta_s
+        Deadtime, s (≥ 0).
+    ts
+        Sample interval, s (> 0).
+    u
+        Input, one value per sample, shape ``(N,)``.
+
+    Returns
+    -------
+    numpy.ndarray
+        Output, shape ``(N,)``.
+    """
+    d, eps = _split(theta_s, ts)
+    a = math.exp(-ts / tau_s)
+    late = math.exp(-(ts - eps) / tau_s)
+    n = len(u)
+    out = np.zeros(n)
+    lead = d + 1
+    if lead < n:
+        out[lead:] = lfilter(np.array([1.0 - late, late - a]), np.array([1.0, -a]), u[: n - lead])
+    return out
 
 
 def second_order_tf(

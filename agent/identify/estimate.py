@@ -239,7 +239,7 @@ class _Separable:
         A scan or a finite difference moves one path at a time; the other paths'
         columns are then not computed again.
         """
-        key = (tuple(float(v) for v in nat), rows.start, rows.stop, rows.step)
+        key = (tuple(nat.tolist()), rows.start, rows.stop, rows.step)
         hit = self._cache.get(i)
         if hit is not None and hit[0] == key:
             return hit[1]
@@ -297,7 +297,8 @@ class _Separable:
         # nearly dependent.
         g = xs.T @ xs
         scale = np.sqrt(g.diagonal())
-        scale[scale == 0.0] = 1.0
+        if not scale.all():
+            scale[scale == 0.0] = 1.0
         gram = g / (scale[:, None] * scale)
         if _well_conditioned(gram):
             beta_s = np.linalg.solve(gram, (xs.T @ ys) / scale)

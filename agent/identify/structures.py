@@ -16,7 +16,13 @@ import numpy as np
 import numpy.typing as npt
 
 from agent.identify.models import ModelType, ProcessModel
-from agent.lti import DISTINCT_LAGS, filter_delayed, first_order_tf, integrating_tf, sample
+from agent.lti import (
+    DISTINCT_LAGS,
+    filter_delayed,
+    first_order_response,
+    integrating_tf,
+    sample,
+)
 
 __all__ = ["Structure", "structure"]
 
@@ -72,7 +78,7 @@ class Structure:
         """Responses of the path for unit linear parameters."""
         theta = float(nat[0])
         if self.kind == "fopdt":
-            return [_filter(first_order_tf(float(nat[1]), theta, ts), du)]
+            return [first_order_response(float(nat[1]), theta, ts, du)]
         if self.kind == "integrating":
             return [_filter(integrating_tf(float(nat[1]), theta, ts), du)]
         t1, t2 = float(nat[1]), float(nat[2])
@@ -80,8 +86,8 @@ class Structure:
             # Partial fractions of two first orders, each sampled in closed form (exact
             # for a held input, and no matrix exponential in every residual):
             # 1/den = (τ1/(τ1s+1) − τ2/(τ2s+1))/(τ1−τ2), s/den = (1/(τ2s+1) − 1/(τ1s+1))/(τ1−τ2)
-            y1 = _filter(first_order_tf(t1, theta, ts), du)
-            y2 = _filter(first_order_tf(t2, theta, ts), du)
+            y1 = first_order_response(t1, theta, ts, du)
+            y2 = first_order_response(t2, theta, ts, du)
             return [(t1 * y1 - t2 * y2) / (t1 - t2), (y2 - y1) / (t1 - t2)]
         den = [t1 * t2, t1 + t2, 1.0]
         return [
