@@ -108,6 +108,19 @@ class FitOptions:
     burn_in_s: float = 0.0
 
 
+def _trace_det(gram: FloatArray) -> tuple[float, float]:
+    """Trace and determinant of a symmetric matrix of at most three rows, in closed form
+    (each entry at most 1 in magnitude: the determinant's rounding is below 1e-14)."""
+    g = gram.tolist()
+    if len(g) == 1:
+        return g[0][0], g[0][0]
+    if len(g) == 2:
+        (a, b), (_, d) = g
+        return a + d, a * d - b * b
+    (a, b, c), (_, e, f), (_, _, i) = g
+    return a + e + i, a * (e * i - f * f) - b * (b * i - f * c) + c * (b * f - e * c)
+
+
 # --------------------------------------------------------------------------- problem
 @dataclass(frozen=True)
 class _Layout:
@@ -139,7 +152,20 @@ _MAX_COND = 1e10
 def _well_conditioned(gram: FloatArray) -> bool:
     """Whether the scaled Gram matrix's condition number (2-norm) is below
     :data:`_MAX_COND`: ``numpy.linalg.cond`` without its wrapper's cost (a solve in a
-    scan is a few tens of microseconds, and the wrapper was a fifth of it)."""
+    scan is a few tens of microseconds, and the wrapper was a fifth of it).
+
+    A Gram matrix of at most three columns scaled to unit norm is first tried against a
+    bound that needs no decomposition: its eigenvalues are positive and sum to its trace
+    ``t``, so the largest is at most ``t`` and the smallest at least ``det/t^(m-1)``, and
+    the condition number is at most ``t^m/det``. Where that bound is below a tenth of
+    :data:`_MAX_COND` (with room for the determinant's rounding), the SVD would find the
+    same answer; elsewhere it decides.
+    """
+    m = gram.shape[0]
+    if m <= 3:
+        trace, det = _trace_det(gram)
+        if (det - 1e-12) * (0.1 * _MAX_COND) > trace**m:
+            return True
     sv = np.linalg.svd(gram, compute_uv=False)
     low = float(sv[-1])
     return low > 0.0 and float(sv[0]) / low < _MAX_COND
