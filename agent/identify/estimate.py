@@ -142,6 +142,22 @@ class _Layout:
 
 _WHOLE = _Layout()
 
+
+class _Buffer:
+    """The design a :class:`_Separable` solved last: its rows, each path's column counts
+    and columns (``(response, modes)``, as :meth:`_Separable._columns` returned them),
+    and the matrix, C-ordered as :meth:`_Separable.design` builds it."""
+
+    def __init__(
+        self,
+        rows: tuple[int | None, int | None, int | None],
+        counts: list[tuple[int, int]],
+        parts: list[tuple[list[FloatArray], list[FloatArray]]],
+        x: FloatArray,
+    ) -> None:
+        self.rows, self.counts, self.parts, self.x = rows, counts, parts, x
+
+
 #: ln of the smallest free-response value the design keeps (``e^-345 ≈ 1e-150``): the
 #: square of anything smaller can be subnormal.
 MODE_FLOOR_LN = -345.0
@@ -201,6 +217,7 @@ class _Separable:
         self.rows = slice(start, None)  # the samples the fit weighs
         self._cache: dict[int, tuple[object, tuple[list[FloatArray], list[FloatArray]]]] = {}
         self._fixed_cache: dict[object, tuple[list[FloatArray], list[FloatArray]]] = {}
+        self._buffer: _Buffer | None = None
         self.starts = starts
         self.spans = list(zip(starts, (*starts[1:], self.n), strict=True))
         segment = np.zeros(self.n, dtype=int)
@@ -281,8 +298,9 @@ class _Separable:
         for p in s.modes(nat, self.ts):
             if p < 1.0 - 1e-9:
                 modes.extend(self._per_segment(self._mode(p, k), rows))
-        self._cache[i] = (key, (response, modes))
-        return response, modes
+        part = (response, modes)
+        self._cache[i] = (key, part)
+        return part
 
     def _mode(self, p: float, k: FloatArray) -> FloatArray:
         """``p**k``, the free response of a pole ``p`` after ``k`` samples.
@@ -315,6 +333,11 @@ class _Separable:
         """Linear parameters for given dynamics, and the design at ``rows``."""
         rows = self.rows if rows is None else rows
         xs, slices = self.design(nats, rows)
+        beta, xs = self._linear(xs, rows)
+        return beta, xs, slices
+
+    def _linear(self, xs: FloatArray, rows: slice) -> tuple[FloatArray, FloatArray]:
+        """The linear parameters of design ``xs`` at ``rows``, and the design weighed."""
         ys = self.y[rows]
         if self.weight is not None:
             xs = xs * self.weight[rows][:, None]  # ys is 0 where the weight is
@@ -330,11 +353,42 @@ class _Separable:
             beta_s = np.linalg.solve(gram, (xs.T @ ys) / scale)
         else:
             beta_s, *_ = np.linalg.lstsq(xs / scale, ys, rcond=None)
-        return beta_s / scale, xs, slices
+        beta: FloatArray = beta_s / scale
+        return beta, xs
+
+    def _reused_design(self, nats: list[FloatArray], rows: slice) -> FloatArray:
+        """:meth:`design`'s matrix, in a buffer kept from the last call: only the columns
+        of the paths whose dynamics changed are written again (a scan or a finite
+        difference moves one path at a time, and rebuilding all the columns was a
+        seventh of a solve on 5,000 rows). The buffer never leaves this class: a caller
+        that keeps a design gets :meth:`design`'s own.
+        """
+        parts = [self._columns(i, nat, rows) for i, nat in enumerate(nats)]
+        counts = [(len(response), len(modes)) for response, modes in parts]
+        key = (rows.start, rows.stop, rows.step)
+        buf = self._buffer
+        if buf is None or buf.rows != key or buf.counts != counts:
+            x, _ = self.design(nats, rows)
+            self._buffer = _Buffer(key, counts, parts, x)
+            return x
+        n_bias = len(self._fixed(rows)[0])
+        first_mode = n_bias + sum(r for r, _ in counts)
+        at_response, at_mode = n_bias, first_mode
+        for part, old, (n_r, n_m) in zip(parts, buf.parts, counts, strict=True):
+            if part is not old:
+                response, modes = part
+                for j, col in enumerate(response):
+                    buf.x[:, at_response + j] = col
+                for j, col in enumerate(modes):
+                    buf.x[:, at_mode + j] = col
+            at_response += n_r
+            at_mode += n_m
+        buf.parts = parts
+        return buf.x
 
     def residual(self, nats: list[FloatArray], rows: slice | None = None) -> FloatArray:
         rows = self.rows if rows is None else rows
-        beta, x, _ = self.solve(nats, rows)
+        beta, x = self._linear(self._reused_design(nats, rows), rows)
         r: FloatArray = self.y[rows] - x @ beta
         return r
 
