@@ -315,9 +315,18 @@ class _Separable:
             return out
         log_p = math.log(p)
         e = k * log_p
-        out = np.exp(e)
-        if log_p * self.k_max < MODE_FLOOR_LN:
+        if log_p * self.k_max >= MODE_FLOOR_LN:
+            return np.exp(e)
+        if len(self.starts) > 1:
+            out = np.exp(e)
             out[e < MODE_FLOOR_LN] = 0.0
+            return out
+        # One segment: k increases along the rows, e decreases, and the values below
+        # the floor are the tail; the exponential is taken before it only (a fast mode
+        # on a long record is mostly tail).
+        head = len(e) - int(np.searchsorted(e[::-1], MODE_FLOOR_LN, side="left"))
+        out = np.zeros(len(e))
+        out[:head] = np.exp(e[:head])
         return out
 
     def moves(self, i: int) -> FloatArray:
