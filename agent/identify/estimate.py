@@ -459,25 +459,36 @@ def _arx_init(
         if n - start < 10:
             return None
         # At most 5,000 equations: plenty for a starting guess, and fast.
-        rows = np.arange(start, n - 1, max(1, (n - 1 - start) // 5000))
-        if len(starts) > 1 or layout.counted is not None:
+        every = max(1, (n - 1 - start) // 5000)
+        if len(starts) == 1 and layout.counted is None:
+            # Every equation is kept: the rows are a slice, and so are their lags (the
+            # same values as indexing by rows, without gathering them).
+            def at(lag: int) -> slice:
+                return slice(start - lag, n - 1 - lag, every)
+
+            cols = [target[at(0)]]
+            for du, d in zip(dus, ds, strict=True):
+                cols.append(du[at(d)])
+                cols.append(du[at(d + 1)])
+            nxt = target[at(-1)]
+            cols.append(np.ones(len(nxt)))
+        else:
+            rows = np.arange(start, n - 1, every)
             inside = (rows - start >= first_row[rows]) & (segment[rows + 1] == segment[rows])
             rows = rows[inside & ok[rows] & ok[rows + 1]]
             if rows.size < 10:
                 return None
-        cols = [target[rows]]
-        for du, d in zip(dus, ds, strict=True):
-            cols.append(du[rows - d])
-            cols.append(du[rows - d - 1])
-        if len(starts) == 1:
-            cols.append(np.ones(len(rows)))
-        else:
+            cols = [target[rows]]
+            for du, d in zip(dus, ds, strict=True):
+                cols.append(du[rows - d])
+                cols.append(du[rows - d - 1])
             seg = segment[rows]
             cols.extend((seg == j).astype(float) for j in np.unique(seg))
+            nxt = target[rows + 1]
         x = np.column_stack(cols)
-        coef, *_ = np.linalg.lstsq(x, target[rows + 1], rcond=None)
-        e = target[rows + 1] - x @ coef
-        return float(e @ e) / len(rows), np.asarray(coef, dtype=float)
+        coef, *_ = np.linalg.lstsq(x, nxt, rcond=None)
+        e = nxt - x @ coef
+        return float(e @ e) / len(nxt), np.asarray(coef, dtype=float)
 
     def scan(candidates: range) -> None:
         nonlocal best
