@@ -249,10 +249,15 @@ class _Separable:
     ) -> tuple[FloatArray, list[slice]]:
         """Columns of the linear parameters at ``rows``: the bias of each segment, the
         paths' responses (from rest at each segment's start), then the free responses."""
+        return self._assemble([self._columns(i, nat, rows) for i, nat in enumerate(nats)], rows)
+
+    def _assemble(
+        self, parts: list[tuple[list[FloatArray], list[FloatArray]]], rows: slice
+    ) -> tuple[FloatArray, list[slice]]:
+        """:meth:`design` from the paths' columns (as :meth:`_columns` returns them)."""
         bias, ramp = self._fixed(rows)
         cols: list[FloatArray] = list(bias)
         slices: list[slice] = []
-        parts = [self._columns(i, nat, rows) for i, nat in enumerate(nats)]
         for response, _ in parts:
             slices.append(slice(len(cols), len(cols) + len(response)))
             cols.extend(response)
@@ -373,11 +378,13 @@ class _Separable:
         that keeps a design gets :meth:`design`'s own.
         """
         parts = [self._columns(i, nat, rows) for i, nat in enumerate(nats)]
+        if len(parts) == 1:  # one path: every new solve is a new design
+            return self._assemble(parts, rows)[0]
         counts = [(len(response), len(modes)) for response, modes in parts]
         key = (rows.start, rows.stop, rows.step)
         buf = self._buffer
         if buf is None or buf.rows != key or buf.counts != counts:
-            x, _ = self.design(nats, rows)
+            x, _ = self._assemble(parts, rows)
             self._buffer = _Buffer(key, counts, parts, x)
             return x
         n_bias = len(self._fixed(rows)[0])
