@@ -240,7 +240,7 @@ def _first_order_shapes(
     theta = np.maximum(drawn("deadtime_s"), 0.0)[:, None]
     tau = np.maximum(drawn("lag_s"), tiny)[:, None]
     after = np.maximum(times_s[None, :] - theta, 0.0)
-    out: FloatArray = 1.0 * -np.expm1(-after / tau)
+    out: FloatArray = -np.expm1(-after / tau)  # unit_steps' k·(1 − e^…) at k = 1
     return out
 
 

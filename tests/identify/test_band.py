@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from agent.identify import fit
-from agent.identify.band import draw_models, dynamics_width, step_band
+from agent.identify.band import draw_models, dynamics_width, step_band, unit_steps
 from agent.identify.models import ProcessModel
 from agent.identify.quality import grade
 
@@ -102,3 +102,23 @@ def test_a_covariance_with_a_slightly_negative_eigenvalue_draws_without_a_warnin
         drawn = draw_models(ProcessModel("fopdt", 1.0, 10.0, 20.0), ("deadtime_s", "gain"), cov)
     thetas = np.array([m.deadtime_s for m in drawn])
     assert np.std(thetas) == pytest.approx(2.0, rel=0.15)
+
+
+@pytest.mark.parametrize(
+    "model",
+    [ProcessModel("fopdt", 2.0, 30.0, 60.0), ProcessModel("integrating", -0.01, 0.0, 45.0)],
+)
+def test_a_first_order_width_is_that_of_the_drawn_models_own_shapes(model: ProcessModel) -> None:
+    """A first order's (and an integrating model's) width, drawn as arrays, is the width
+    of the models draw_models draws, each at unit gain, to the last bit."""
+    names = ("deadtime_s", "lag_s", "gain")
+    cov = np.array([[16.0, -6.0, 0.01], [-6.0, 64.0, 0.02], [0.01, 0.02, 0.04]])
+    scale = model.deadtime_s + model.lag_s
+    unit = ProcessModel("fopdt", 1.0, model.deadtime_s, model.lag_s)
+    dt = (2.0 * unit.settling_time_s() + scale) / 400
+    shapes = unit_steps(
+        [ProcessModel("fopdt", 1.0, m.deadtime_s, m.lag_s) for m in draw_models(model, names, cov)],
+        dt * np.arange(1, 401, dtype=float),
+    )
+    low, high = np.percentile(shapes, [2.5, 97.5], axis=0)
+    assert dynamics_width(model, names, cov) == float(np.sum(high - low) / 2.0 * dt / scale)

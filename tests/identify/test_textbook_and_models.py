@@ -123,3 +123,15 @@ def test_a_model_simulates_in_closed_form_as_the_exact_sampler_does(model: Proce
     u = np.cumsum(np.random.default_rng(5).normal(0.0, 1.0, 500))
     want = model.sampled(6.0).filter(u)
     np.testing.assert_allclose(model.simulate(u, 6.0), want, rtol=0, atol=1e-9 * np.abs(want).max())
+
+
+@pytest.mark.parametrize("theta", [0.0, 6.0, 37.3, 5.9999999999999, 600.0, 3000.0])
+def test_a_first_order_response_is_the_padded_filters_exactly(theta: float) -> None:
+    """The fit's first-order column, filtered without the deadtime's padded zeros, is the
+    padded filter's to the last bit (a deadtime beyond the record included)."""
+    from agent.lti import filter_delayed, first_order_response, first_order_tf
+
+    u = np.cumsum(np.random.default_rng(7).normal(0.0, 1.0, 400))
+    for tau in (0.13, 6.0, 186.0, 86400.0):
+        want = filter_delayed(*first_order_tf(tau, theta, 6.0), u)
+        assert np.array_equal(first_order_response(tau, theta, 6.0, u), want)
