@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import math
+from collections.abc import Callable
+
 import numpy as np
 import pytest
 from scipy.signal import lfilter
@@ -135,3 +138,44 @@ def test_a_first_order_response_is_the_padded_filters_exactly(theta: float) -> N
     for tau in (0.13, 6.0, 186.0, 86400.0):
         want = filter_delayed(*first_order_tf(tau, theta, 6.0), u)
         assert np.array_equal(first_order_response(tau, theta, 6.0, u), want)
+
+
+class _Recorded:
+    """A function of one float that remembers where it was called."""
+
+    def __init__(self, shape: Callable[[float, float], float], c: float) -> None:
+        self.shape, self.c, self.tried = shape, c, list[float]()
+
+    def __call__(self, x: float) -> float:
+        self.tried.append(float(x))
+        return float(self.shape(float(x), self.c))
+
+
+def test_the_lag_search_tries_the_points_scipys_bounded_search_tries() -> None:
+    """The profile's lag search (Brent's bounded method on Python floats) tries the same
+    points in the same order as scipy.optimize.minimize_scalar's and returns the same
+    one: on smooth, multimodal, kinked, flat and tied functions, and degenerate bounds."""
+    from scipy import optimize
+
+    from agent.identify.estimate import _bounded_minimum
+
+    rng = np.random.default_rng(0)
+    shapes: list[Callable[[float, float], float]] = [
+        lambda x, c: (x - c) ** 2,
+        lambda x, c: math.sin(3.0 * x + c) + 0.1 * (x - c) ** 2,
+        lambda x, c: abs(x - c),
+        lambda x, c: round((x - c) ** 2, 2),
+        lambda x, c: 1.0,
+    ]
+    for trial in range(500):
+        shape, c = shapes[trial % len(shapes)], float(rng.normal())
+        lo = float(rng.uniform(-5.0, 0.0))
+        hi = lo + float(rng.choice([0.0, 1e-9, float(rng.uniform(0.0, 10.0))]))
+        tol = float(rng.choice([1e-5, 0.02, 0.06, 1.0]))
+        theirs, ours = _Recorded(shape, c), _Recorded(shape, c)
+        res = optimize.minimize_scalar(
+            theirs, bounds=(lo, hi), method="bounded", options={"xatol": tol}
+        )
+        best = _bounded_minimum(ours, lo, hi, tol)
+        assert ours.tried == theirs.tried
+        assert best == float(res.x)
