@@ -26,7 +26,7 @@ never PV against SP.
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, replace
 from typing import Literal
 
@@ -108,6 +108,19 @@ class FitOptions:
     burn_in_s: float = 0.0
 
 
+def _trace_det(gram: FloatArray) -> tuple[float, float]:
+    """Trace and determinant of a symmetric matrix of at most three rows, in closed form
+    (each entry at most 1 in magnitude: the determinant's rounding is below 1e-14)."""
+    g = gram.tolist()
+    if len(g) == 1:
+        return g[0][0], g[0][0]
+    if len(g) == 2:
+        (a, b), (_, d) = g
+        return a + d, a * d - b * b
+    (a, b, c), (_, e, f), (_, _, i) = g
+    return a + e + i, a * (e * i - f * f) - b * (b * i - f * c) + c * (b * f - e * c)
+
+
 # --------------------------------------------------------------------------- problem
 @dataclass(frozen=True)
 class _Layout:
@@ -128,6 +141,50 @@ class _Layout:
 
 
 _WHOLE = _Layout()
+
+
+class _Buffer:
+    """The design a :class:`_Separable` solved last: its rows, each path's column counts
+    and columns (``(response, modes)``, as :meth:`_Separable._columns` returned them),
+    and the matrix, C-ordered as :meth:`_Separable.design` builds it."""
+
+    def __init__(
+        self,
+        rows: tuple[int | None, int | None, int | None],
+        counts: list[tuple[int, int]],
+        parts: list[tuple[list[FloatArray], list[FloatArray]]],
+        x: FloatArray,
+    ) -> None:
+        self.rows, self.counts, self.parts, self.x = rows, counts, parts, x
+
+
+#: ln of the smallest free-response value the design keeps (``e^-345 ≈ 1e-150``): the
+#: square of anything smaller can be subnormal.
+MODE_FLOOR_LN = -345.0
+#: Largest condition number of the scaled Gram matrix solved by the normal equations.
+_MAX_COND = 1e10
+
+
+def _well_conditioned(gram: FloatArray) -> bool:
+    """Whether the scaled Gram matrix's condition number (2-norm) is below
+    :data:`_MAX_COND`: ``numpy.linalg.cond`` without its wrapper's cost (a solve in a
+    scan is a few tens of microseconds, and the wrapper was a fifth of it).
+
+    A Gram matrix of at most three columns scaled to unit norm is first tried against a
+    bound that needs no decomposition: its eigenvalues are positive and sum to its trace
+    ``t``, so the largest is at most ``t`` and the smallest at least ``det/t^(m-1)``, and
+    the condition number is at most ``t^m/det``. Where that bound is below a tenth of
+    :data:`_MAX_COND` (with room for the determinant's rounding), the SVD would find the
+    same answer; elsewhere it decides.
+    """
+    m = gram.shape[0]
+    if m <= 3:
+        trace, det = _trace_det(gram)
+        if (det - 1e-12) * (0.1 * _MAX_COND) > trace**m:
+            return True
+    sv = np.linalg.svd(gram, compute_uv=False)
+    low = float(sv[-1])
+    return low > 0.0 and float(sv[0]) / low < _MAX_COND
 
 
 class _Separable:
@@ -159,6 +216,8 @@ class _Separable:
         self.n = len(y)
         self.rows = slice(start, None)  # the samples the fit weighs
         self._cache: dict[int, tuple[object, tuple[list[FloatArray], list[FloatArray]]]] = {}
+        self._fixed_cache: dict[object, tuple[list[FloatArray], list[FloatArray]]] = {}
+        self._buffer: _Buffer | None = None
         self.starts = starts
         self.spans = list(zip(starts, (*starts[1:], self.n), strict=True))
         segment = np.zeros(self.n, dtype=int)
@@ -167,6 +226,7 @@ class _Separable:
         self.segment = segment
         # Samples since the segment's start.
         self.k = np.arange(self.n, dtype=float) - np.asarray(starts, dtype=float)[segment]
+        self.k_max = float(self.k.max())
         self.has_ramp = any(s.kind == "integrating" for s in structs)
         self.sizes = [len(s.names) for s in structs]
 
@@ -189,29 +249,45 @@ class _Separable:
     ) -> tuple[FloatArray, list[slice]]:
         """Columns of the linear parameters at ``rows``: the bias of each segment, the
         paths' responses (from rest at each segment's start), then the free responses."""
-        k = self.k[rows]
-        cols: list[FloatArray] = self._per_segment(np.ones(len(k)), rows)
+        return self._assemble([self._columns(i, nat, rows) for i, nat in enumerate(nats)], rows)
+
+    def _assemble(
+        self, parts: list[tuple[list[FloatArray], list[FloatArray]]], rows: slice
+    ) -> tuple[FloatArray, list[slice]]:
+        """:meth:`design` from the paths' columns (as :meth:`_columns` returns them)."""
+        bias, ramp = self._fixed(rows)
+        cols: list[FloatArray] = list(bias)
         slices: list[slice] = []
-        parts = [self._columns(i, nat, rows) for i, nat in enumerate(nats)]
         for response, _ in parts:
             slices.append(slice(len(cols), len(cols) + len(response)))
             cols.extend(response)
         for _, modes in parts:
-            for mode in modes:
-                cols.extend(self._per_segment(mode, rows))
-        if self.has_ramp:
-            cols.extend(self._per_segment(k * self.ts, rows))
+            cols.extend(modes)
+        cols.extend(ramp)
         return np.column_stack(cols), slices
+
+    def _fixed(self, rows: slice) -> tuple[list[FloatArray], list[FloatArray]]:
+        """The bias columns and (integrating paths) the initial-rate columns at ``rows``:
+        the same for any dynamics, so built once per ``rows``."""
+        key = (rows.start, rows.stop, rows.step)
+        hit = self._fixed_cache.get(key)
+        if hit is None:
+            k = self.k[rows]
+            bias = self._per_segment(np.ones(len(k)), rows)
+            ramp = self._per_segment(k * self.ts, rows) if self.has_ramp else []
+            hit = self._fixed_cache[key] = (bias, ramp)
+        return hit
 
     def _columns(
         self, i: int, nat: FloatArray, rows: slice
     ) -> tuple[list[FloatArray], list[FloatArray]]:
-        """Path ``i``'s response and free-response columns at ``rows``, remembered.
+        """Path ``i``'s response and free-response columns at ``rows`` (the free
+        responses one per segment), remembered.
 
         A scan or a finite difference moves one path at a time; the other paths'
         columns are then not computed again.
         """
-        key = (tuple(float(v) for v in nat), rows.start, rows.stop, rows.step)
+        key = (tuple(nat.tolist()), rows.start, rows.stop, rows.step)
         hit = self._cache.get(i)
         if hit is not None and hit[0] == key:
             return hit[1]
@@ -223,14 +299,40 @@ class _Separable:
             full = [np.concatenate(c) for c in zip(*pieces, strict=True)]
         response = [col[rows] for col in full]
         k = self.k[rows]
-        # p**k as exp(k·ln p): the same to rounding, four times faster than power.
-        modes = [
-            np.exp(k * math.log(p)) if p > 0.0 else np.power(p, k)
-            for p in s.modes(nat, self.ts)
-            if p < 1.0 - 1e-9
-        ]
-        self._cache[i] = (key, (response, modes))
-        return response, modes
+        modes: list[FloatArray] = []
+        for p in s.modes(nat, self.ts):
+            if p < 1.0 - 1e-9:
+                modes.extend(self._per_segment(self._mode(p, k), rows))
+        part = (response, modes)
+        self._cache[i] = (key, part)
+        return part
+
+    def _mode(self, p: float, k: FloatArray) -> FloatArray:
+        """``p**k``, the free response of a pole ``p`` after ``k`` samples.
+
+        As ``exp(k·ln p)``: the same to rounding, four times faster than power. Values
+        below ``e^MODE_FLOOR_LN`` are 0: they weigh nothing beside a column of unit
+        scale, and as subnormal numbers (their squares in the Gram matrix among them)
+        they made every product with the design several times slower.
+        """
+        if p <= 0.0:
+            out: FloatArray = np.power(p, k)
+            return out
+        log_p = math.log(p)
+        e = k * log_p
+        if log_p * self.k_max >= MODE_FLOOR_LN:
+            return np.exp(e)
+        if len(self.starts) > 1:
+            out = np.exp(e)
+            out[e < MODE_FLOOR_LN] = 0.0
+            return out
+        # One segment: k increases along the rows, e decreases, and the values below
+        # the floor are the tail; the exponential is taken before it only (a fast mode
+        # on a long record is mostly tail).
+        head = len(e) - int(np.searchsorted(e[::-1], MODE_FLOOR_LN, side="left"))
+        out = np.zeros(len(e))
+        out[:head] = np.exp(e[:head])
+        return out
 
     def moves(self, i: int) -> FloatArray:
         """Path ``i``'s MV moves from sample to sample, none across a segment's start."""
@@ -245,6 +347,11 @@ class _Separable:
         """Linear parameters for given dynamics, and the design at ``rows``."""
         rows = self.rows if rows is None else rows
         xs, slices = self.design(nats, rows)
+        beta, xs = self._linear(xs, rows)
+        return beta, xs, slices
+
+    def _linear(self, xs: FloatArray, rows: slice) -> tuple[FloatArray, FloatArray]:
+        """The linear parameters of design ``xs`` at ``rows``, and the design weighed."""
         ys = self.y[rows]
         if self.weight is not None:
             xs = xs * self.weight[rows][:, None]  # ys is 0 where the weight is
@@ -252,18 +359,52 @@ class _Separable:
         # than an SVD for these thin problems; the SVD takes over when the columns are
         # nearly dependent.
         g = xs.T @ xs
-        scale = np.sqrt(np.diag(g))
-        scale[scale == 0.0] = 1.0
-        gram = g / np.outer(scale, scale)
-        if np.linalg.cond(gram) < 1e10:
+        scale = np.sqrt(g.diagonal())
+        if not scale.all():
+            scale[scale == 0.0] = 1.0
+        gram = g / (scale[:, None] * scale)
+        if _well_conditioned(gram):
             beta_s = np.linalg.solve(gram, (xs.T @ ys) / scale)
         else:
             beta_s, *_ = np.linalg.lstsq(xs / scale, ys, rcond=None)
-        return beta_s / scale, xs, slices
+        beta: FloatArray = beta_s / scale
+        return beta, xs
+
+    def _reused_design(self, nats: list[FloatArray], rows: slice) -> FloatArray:
+        """:meth:`design`'s matrix, in a buffer kept from the last call: only the columns
+        of the paths whose dynamics changed are written again (a scan or a finite
+        difference moves one path at a time, and rebuilding all the columns was a
+        seventh of a solve on 5,000 rows). The buffer never leaves this class: a caller
+        that keeps a design gets :meth:`design`'s own.
+        """
+        parts = [self._columns(i, nat, rows) for i, nat in enumerate(nats)]
+        if len(parts) == 1:  # one path: every new solve is a new design
+            return self._assemble(parts, rows)[0]
+        counts = [(len(response), len(modes)) for response, modes in parts]
+        key = (rows.start, rows.stop, rows.step)
+        buf = self._buffer
+        if buf is None or buf.rows != key or buf.counts != counts:
+            x, _ = self._assemble(parts, rows)
+            self._buffer = _Buffer(key, counts, parts, x)
+            return x
+        n_bias = len(self._fixed(rows)[0])
+        first_mode = n_bias + sum(r for r, _ in counts)
+        at_response, at_mode = n_bias, first_mode
+        for part, old, (n_r, n_m) in zip(parts, buf.parts, counts, strict=True):
+            if part is not old:
+                response, modes = part
+                for j, col in enumerate(response):
+                    buf.x[:, at_response + j] = col
+                for j, col in enumerate(modes):
+                    buf.x[:, at_mode + j] = col
+            at_response += n_r
+            at_mode += n_m
+        buf.parts = parts
+        return buf.x
 
     def residual(self, nats: list[FloatArray], rows: slice | None = None) -> FloatArray:
         rows = self.rows if rows is None else rows
-        beta, x, _ = self.solve(nats, rows)
+        beta, x = self._linear(self._reused_design(nats, rows), rows)
         r: FloatArray = self.y[rows] - x @ beta
         return r
 
@@ -325,22 +466,36 @@ def _arx_init(
         if n - start < 10:
             return None
         # At most 5,000 equations: plenty for a starting guess, and fast.
-        rows = np.arange(start, n - 1, max(1, (n - 1 - start) // 5000))
-        if len(starts) > 1 or layout.counted is not None:
+        every = max(1, (n - 1 - start) // 5000)
+        if len(starts) == 1 and layout.counted is None:
+            # Every equation is kept: the rows are a slice, and so are their lags (the
+            # same values as indexing by rows, without gathering them).
+            def at(lag: int) -> slice:
+                return slice(start - lag, n - 1 - lag, every)
+
+            cols = [target[at(0)]]
+            for du, d in zip(dus, ds, strict=True):
+                cols.append(du[at(d)])
+                cols.append(du[at(d + 1)])
+            nxt = target[at(-1)]
+            cols.append(np.ones(len(nxt)))
+        else:
+            rows = np.arange(start, n - 1, every)
             inside = (rows - start >= first_row[rows]) & (segment[rows + 1] == segment[rows])
             rows = rows[inside & ok[rows] & ok[rows + 1]]
             if rows.size < 10:
                 return None
-        cols = [target[rows]]
-        for du, d in zip(dus, ds, strict=True):
-            cols.append(du[rows - d])
-            cols.append(du[rows - d - 1])
-        seg = segment[rows]
-        cols.extend((seg == j).astype(float) for j in np.unique(seg))
+            cols = [target[rows]]
+            for du, d in zip(dus, ds, strict=True):
+                cols.append(du[rows - d])
+                cols.append(du[rows - d - 1])
+            seg = segment[rows]
+            cols.extend((seg == j).astype(float) for j in np.unique(seg))
+            nxt = target[rows + 1]
         x = np.column_stack(cols)
-        coef, *_ = np.linalg.lstsq(x, target[rows + 1], rcond=None)
-        e = target[rows + 1] - x @ coef
-        return float(e @ e) / len(rows), np.asarray(coef, dtype=float)
+        coef, *_ = np.linalg.lstsq(x, nxt, rcond=None)
+        e = nxt - x @ coef
+        return float(e @ e) / len(nxt), np.asarray(coef, dtype=float)
 
     def scan(candidates: range) -> None:
         nonlocal best
@@ -454,6 +609,11 @@ def _profile_point(
         centre = math.log(float(nats[i][1]))
         lo_tau, hi_tau = max(lo_tau, centre - window), min(hi_tau, centre + window)
 
+    # The dynamics of each lag tried, to return the best without solving it again (a
+    # second lag's ratio to the first is carried from the lag tried last: it is solved
+    # again).
+    tried: dict[float, tuple[float, FloatArray]] = {}
+
     def sse_at(log_tau: float) -> float:
         nat = trial[i].copy()
         ratio = nat[2] / nat[1] if s.kind == "sopdt" else 0.0
@@ -461,13 +621,123 @@ def _profile_point(
         if s.kind == "sopdt":
             nat[2] = nat[1] * ratio
         trial[i] = nat
-        return prob.sse(trial, rows)
+        value = prob.sse(trial, rows)
+        if s.kind != "sopdt":
+            tried[log_tau] = (value, nat)  # a new array at every lag tried
+        return value
 
-    res = optimize.minimize_scalar(
-        sse_at, bounds=(lo_tau, hi_tau), method="bounded", options={"xatol": xatol}
-    )
-    sse = sse_at(float(res.x))
+    best = _bounded_minimum(sse_at, lo_tau, hi_tau, xatol)
+    if best in tried:
+        sse, trial[i] = tried[best]
+    else:
+        sse = sse_at(best)
     return sse, [n.copy() for n in trial]
+
+
+def _sign(v: float) -> float:
+    """``numpy.sign`` of a float: -1, 0, 1, or NaN."""
+    if v > 0.0:
+        return 1.0
+    if v < 0.0:
+        return -1.0
+    return v  # 0 (of either sign) or NaN
+
+
+def _bounded_minimum(
+    func: Callable[[float], float], x1: float, x2: float, xatol: float, maxfun: int = 500
+) -> float:
+    """Where ``func`` is least on ``[x1, x2]``: Brent's bounded search, step for step
+    ``scipy.optimize.minimize_scalar(method="bounded")`` (SciPy's ``fminbound``), on
+    Python floats.
+
+    The same points are tried in the same order and the same one is returned; only the
+    cost of each step differs (NumPy scalars and the result object cost a fifth of a
+    deadtime scan's time on a short record, where each point tries about eight lags).
+
+    Parameters
+    ----------
+    func
+        The function, of one float.
+    x1, x2
+        The bounds, ``x1 ≤ x2``, finite.
+    xatol
+        Absolute tolerance on the minimum's location.
+    maxfun
+        Most calls of ``func``.
+
+    Returns
+    -------
+    float
+        The best point tried.
+    """
+    if not (math.isfinite(x1) and math.isfinite(x2)):
+        raise ValueError("Optimization bounds must be finite scalars.")
+    if x1 > x2:
+        raise ValueError("The lower bound exceeds the upper bound.")
+    sqrt_eps = math.sqrt(2.2e-16)
+    golden_mean = 0.5 * (3.0 - math.sqrt(5.0))
+    a, b = x1, x2
+    fulc = a + golden_mean * (b - a)
+    nfc, xf = fulc, fulc
+    rat = e = 0.0
+    fx = func(xf)
+    num = 1
+    ffulc = fnfc = fx
+    xm = 0.5 * (a + b)
+    tol1 = sqrt_eps * abs(xf) + xatol / 3.0
+    tol2 = 2.0 * tol1
+    while abs(xf - xm) > (tol2 - 0.5 * (b - a)):
+        golden = True
+        if abs(e) > tol1:  # try a parabola through the three best points
+            golden = False
+            r = (xf - nfc) * (fx - ffulc)
+            q = (xf - fulc) * (fx - fnfc)
+            p = (xf - fulc) * q - (xf - nfc) * r
+            q = 2.0 * (q - r)
+            if q > 0.0:
+                p = -p
+            q = abs(q)
+            r = e
+            e = rat
+            if abs(p) < abs(0.5 * q * r) and p > q * (a - xf) and p < q * (b - xf):
+                rat = (p + 0.0) / q
+                x = xf + rat
+                if (x - a) < tol2 or (b - x) < tol2:
+                    rat = tol1 * (_sign(xm - xf) + float(xm - xf == 0.0))
+            else:
+                golden = True
+        if golden:
+            e = (a - xf) if xf >= xm else (b - xf)
+            rat = golden_mean * e
+        size = abs(rat)
+        reach = math.nan if math.isnan(size) or math.isnan(tol1) else max(size, tol1)
+        x = xf + (_sign(rat) + float(rat == 0.0)) * reach
+        fu = func(x)
+        num += 1
+        if fu <= fx:
+            if x >= xf:
+                a = xf
+            else:
+                b = xf
+            fulc, ffulc = nfc, fnfc
+            nfc, fnfc = xf, fx
+            xf, fx = x, fu
+        else:
+            if x < xf:
+                a = x
+            else:
+                b = x
+            if (fu <= fnfc) or (nfc == xf):
+                fulc, ffulc = nfc, fnfc
+                nfc, fnfc = x, fu
+            elif fu <= ffulc or fulc == xf or fulc == nfc:  # noqa: SIM109  # SciPy's ==, not in
+                fulc, ffulc = x, fu
+        xm = 0.5 * (a + b)
+        tol1 = sqrt_eps * abs(xf) + xatol / 3.0
+        tol2 = 2.0 * tol1
+        if num >= maxfun:
+            break
+    return xf
 
 
 #: The deadtime scan's tolerance on ln τ at each point: the scan only locates minima (each
