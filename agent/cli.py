@@ -19,6 +19,12 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+# One BLAS thread, set before NumPy loads (a value set outside wins): the agent's fits run
+# in worker threads beside the event loop, and OpenBLAS's own threads contend with them —
+# a 4-MV, 20,000-sample fit took 1.21 s with one and 1.48 s with two on a quiet 2-core
+# machine, 1.4 s against 4-7 s with the other core busy.
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
 from agent.dcs.connect import dcs_client, opcua_password
 from agent.errors import ConfigError, StepAgentError
 from agent.logs import configure_logging

@@ -6,6 +6,12 @@ import asyncio
 import os
 from collections.abc import AsyncIterator
 
+# One BLAS thread per process, set before NumPy loads: the suite runs a worker per core
+# and fits in threads beside the event loop, and OpenBLAS's own threads then fight them
+# (a 4-MV, 20,000-sample fit measured 1.48 s with two threads and 1.21 s with one on a
+# quiet machine, 4-7 s against 1.4 s with the other core busy). A value set outside wins.
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
 from hypothesis import settings
 
 from agent.sim import SimServer, free_loopback_port
