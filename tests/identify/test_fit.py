@@ -433,3 +433,22 @@ def test_a_fopdt_stuck_in_a_poor_minimum_is_scanned_before_a_second_order_model_
     assert path_result.model.gain == pytest.approx(2.0, rel=0.02)
     assert path_result.model.deadtime_s == pytest.approx(272.0, abs=8.0)
     assert path_result.model.lag_s == pytest.approx(186.0, rel=0.05)
+
+
+def test_a_single_step_is_fitted_as_the_fopdt_it_is_not_a_slow_second_order() -> None:
+    """One step at 10 min, 4 h recorded, SNR 10: the FOPDT from the ARX start stops
+    some 2,700 BIC worse than a second order with two 8 h lags and a gain of about
+    -4,600, which the search chose on every noise seed tried. Scanned in full, the
+    FOPDT wins and holds the truth."""
+    true = ProcessModel("fopdt", 2.0, 267.0, 186.0)
+    u = steps(2400, 100, 5.0)
+    clean = true.simulate(u, 6.0)
+    y = 350.0 + clean + np.random.default_rng(5).normal(0.0, float(np.std(clean)) / 10.0, 2400)
+    result = fit(y, {"mv": 50.0 + u}, 6.0)
+    assert result.choice is not None
+    assert result.choice.chosen == "fopdt", result.choice.reason
+    model = result.paths[0].model
+    assert model.gain == pytest.approx(2.0, rel=0.01)
+    assert model.deadtime_s == pytest.approx(267.0, abs=6.0)
+    assert model.lag_s == pytest.approx(186.0, rel=0.03)
+    assert result.paths[0].grade == "A"
