@@ -731,8 +731,14 @@ async def _run_demo(args: argparse.Namespace, settings: Settings) -> int:
         print(line, flush=True)
 
     # asyncua warns about the demo's loopback-only None endpoint; the demo says it itself.
-    logging.getLogger("asyncua").setLevel(logging.ERROR)
-    result = await run_demo(settings.config_dir, out, say=say, progress=show)
+    # Only for the demo: the level is the process's, and main() may be called in-process.
+    asyncua_log = logging.getLogger("asyncua")
+    level = asyncua_log.level
+    asyncua_log.setLevel(logging.ERROR)
+    try:
+        result = await run_demo(settings.config_dir, out, say=say, progress=show)
+    finally:
+        asyncua_log.setLevel(level)
     show.done()
     print()
     for outcome in (result.open_loop, result.closed_loop):

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import asyncio
 import json
+import logging
 import os
 import sys
 from pathlib import Path
@@ -218,9 +219,13 @@ def test_fit_of_a_directory_that_is_no_run_is_one_line(
 def test_the_demo_runs_both_tests_and_writes_their_run_directories(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    """The README's main command: two DONE runs with models, reports and summaries."""
+    """The README's main command: two DONE runs with models, reports and summaries; the
+    asyncua log level it quietens for itself is the process's as before afterwards (a
+    later test in the same worker once found asyncua's warnings silenced)."""
     out = tmp_path / "demo"
+    before = logging.getLogger("asyncua").level
     assert main(["demo", "--out", str(out)]) == 0
+    assert logging.getLogger("asyncua").level == before
     printed = capsys.readouterr().out
     runs = run_dirs(out)
     assert len(runs) == 2
