@@ -216,7 +216,7 @@ def test_with_stop_when_a_prbs_is_ranked_by_when_its_period_lets_it_end() -> Non
     choice = recommend(reports, ENV, 50.0, {"prbs": 1890.0, "gbn": 0.0})
     assert choice.kind == "gbn"
     assert "prbs 20.0 min after 12 moves, ending after 31.5 min" in choice.reason
-    # min_duration holds both: then the earlier target no longer decides, fewer moves do
+    # min_duration holds both: the earlier target no longer decides, the tie-breaks do
     held = recommend(reports, ENV, 50.0, {"prbs": 3000.0, "gbn": 3000.0})
     assert "its stop_when letting it end after 50.0 min" in held.reason
 
