@@ -553,7 +553,7 @@ def _plan_card(plan: Any) -> str:
         )
     for cv in plan.cvs:
         soft = ""
-        if cv.soft_low is not None or cv.soft_high is not None:
+        if cv.has_soft:
             lo = f"{cv.soft_low:g}" if cv.soft_low is not None else "-"
             hi = f"{cv.soft_high:g}" if cv.soft_high is not None else "-"
             soft = f"; moves held or reversed beyond {lo} .. {hi}"

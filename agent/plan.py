@@ -213,6 +213,11 @@ class CvPlan(_Strict):
     soft_low: Finite | None = None
     soft_high: Finite | None = None
 
+    @property
+    def has_soft(self) -> bool:
+        """Whether either side has a soft limit."""
+        return self.soft_low is not None or self.soft_high is not None
+
     @model_validator(mode="after")
     def _ordered(self) -> CvPlan:
         if not self.low < self.high:

@@ -223,7 +223,7 @@ def _troubles(plan: Plan, state: SoftState) -> list[_Trouble]:
     values, histories, models, now_s = state.values, state.histories, state.models, state.now_s
     out: list[_Trouble] = []
     for cv in plan.cvs:
-        if (cv.soft_low is None and cv.soft_high is None) or cv.tag not in values:
+        if not cv.has_soft or cv.tag not in values:
             continue
         value = values[cv.tag]
         if not math.isfinite(value):

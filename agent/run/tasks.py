@@ -267,7 +267,13 @@ def _record(write: Callable[..., None], *args: Any) -> None:
 
 
 def _progress(
-    plan: Plan, item: Scan, t0: datetime, ends: tuple[float, float], total: int, live: Live
+    plan: Plan,
+    item: Scan,
+    t0: datetime,
+    ends: tuple[float, float],
+    total: int,
+    live: Live,
+    soft: Mapping[str, tuple[float | None, float | None]],
 ) -> Progress:
     readings = item.readings or {}
 
@@ -287,11 +293,7 @@ def _progress(
         tuple((m.node, value(m.node), m.low, m.high) for m in plan.mvs),
         tuple((c.tag, value(c.tag), c.low, c.high) for c in plan.cvs),
         live.verdict,
-        {
-            c.tag: (c.soft_low, c.soft_high)
-            for c in plan.cvs
-            if c.soft_low is not None or c.soft_high is not None
-        },
+        soft,
     )
 
 
@@ -344,7 +346,9 @@ class RunningTest:
     def __post_init__(self) -> None:
         self.t0 = self.clock.now()
         self.monitor = Monitor(self.plan, self.guard.owns)
-        self.soft = any(c.soft_low is not None or c.soft_high is not None for c in self.plan.cvs)
+        self.soft_limits = {c.tag: (c.soft_low, c.soft_high) for c in self.plan.cvs if c.has_soft}
+        self.soft = bool(self.soft_limits)
+        self.mv_plans = {m.node: m for m in self.plan.mvs}
         for node, value in self.initial.items():
             self.live.in_force[node] = value
             self.live.histories[node] = [(0.0, value)]
@@ -358,7 +362,11 @@ class RunningTest:
     def _tell(self, scan: Scan) -> None:
         if self.progress is not None:
             ends = (self.duration, self.end_s)
-            self.progress(_progress(self.plan, scan, self.t0, ends, len(self.moves), self.live))
+            self.progress(
+                _progress(
+                    self.plan, scan, self.t0, ends, len(self.moves), self.live, self.soft_limits
+                )
+            )
 
     async def _next_scan(self) -> None:
         await self.clock.sleep_until(self.clock.now() + timedelta(seconds=self.plan.scan_s))
@@ -472,7 +480,7 @@ class RunningTest:
         relieved = self.live.relieved_at.get(node)
         if relieved is None:
             return 0.0
-        mv = next(m for m in self.plan.mvs if m.node == node)
+        mv = self.mv_plans[node]
         scan = self.plan.scan_s
         free = math.ceil((relieved + mv.min_hold_s) / scan - 1e-9) * scan
         now_s = (self.clock.now() - self.t0).total_seconds()
@@ -531,7 +539,7 @@ class RunningTest:
         current = self.live.in_force.get(move.node, math.nan)
         if move.value == current:
             return None  # an earlier hold or reversal left the MV where this move goes
-        mv = next(m for m in self.plan.mvs if m.node == move.node)
+        mv = self.mv_plans[move.node]
         base = self.initial.get(move.node, current)
         now_s = (self.clock.now() - self.t0).total_seconds()
         relief = relieve(self.plan, mv, move.value, current, base, self._soft_state(now_s))
