@@ -1,10 +1,11 @@
 """The guard: the only caller of the DCS write gateway.
 
-Before each write it checks that the node is on the plan's allow-list, the value inside
-the approved limits, the move no larger than the approved maximum, the loop still in the
-mode the plan requires, and the MV still at a value the agent set (otherwise the
-operator has taken over, and the agent must not write again). Each write is journalled,
-fsynced, with the value it replaces, before it is sent; the read-back is journalled after.
+Before each write it checks that the approval has not expired (after it, only the way
+back is written), the node is on the plan's allow-list, the value inside the approved
+limits, the move no larger than the approved maximum, the loop still in the mode the
+plan requires, and the MV still at a value the agent set (otherwise the operator has
+taken over, and the agent must not write again). Each write is journalled, fsynced, with
+the value it replaces, before it is sent; the read-back is journalled after.
 
 **Writes in flight.** A write whose outcome is unknown (the reply lost, the read-back
 failed or off by more than the node's precision) leaves its MV *in flight*: it may hold
@@ -33,6 +34,7 @@ from typing import Protocol
 
 from agent.dcs.loops import ModeCheck
 from agent.errors import (
+    ApprovalError,
     BadQualityError,
     GuardRefusedError,
     OperatorTookOverError,
@@ -126,6 +128,9 @@ class Guard:
     tolerance
         Relative tolerance (of the approved span) of "a value the agent set", on top of
         the node's own precision.
+    approved_until
+        When the run's approval expires (UTC): from then on only writes on the way back
+        go through. ``None``: no window (recovery, which only returns).
     """
 
     def __init__(
@@ -137,6 +142,7 @@ class Guard:
         *,
         restarted: Callable[[], bool] = lambda: False,
         tolerance: float = 1e-6,
+        approved_until: datetime | None = None,
     ) -> None:
         self.plan = plan
         self._gw = gateway
@@ -144,6 +150,7 @@ class Guard:
         self._now = now
         self._restarted = restarted
         self._tol = tolerance
+        self._approved_until = approved_until
         self._mvs: dict[str, MvPlan] = {mv.node: mv for mv in plan.mvs}
         self.initial: dict[str, float] = {}
         self.last: dict[str, float] = {}
@@ -383,6 +390,8 @@ class Guard:
         ------
         GuardRefusedError
             Not on the allow-list, outside the limits, too big a move, no good value now.
+        ApprovalError
+            A move that is not ``returning`` once the approval has expired.
         OperatorTookOverError
             The MV or the mode is no longer what the agent set.
         UnaccountedError
@@ -401,6 +410,11 @@ class Guard:
             raise UnaccountedError(f"{node}: its value after the DCS restart is not accounted for")
         if node not in self.last:
             raise GuardRefusedError(f"{node}: the guard was not started (no initial value)")
+        until = self._approved_until
+        if not returning and until is not None and self._now() >= until:
+            raise ApprovalError(
+                f"{node}: the approval expired at {until.isoformat()}; only the way back is written"
+            )
         if not math.isfinite(value):
             raise GuardRefusedError(f"{node}: {value!r} is not a number")
         if node in self.in_flight:

@@ -318,7 +318,14 @@ async def _execute(
     sm = StateMachine(journal, clock.now, listener=observer.state_changed if observer else None)
     restarts = Restarts(dcs)
     gateway = WriteGateway(dcs, plan.loop_map())
-    guard = Guard(plan, gateway, journal, now=clock.now, restarted=restarts)
+    guard = Guard(
+        plan,
+        gateway,
+        journal,
+        now=clock.now,
+        restarted=restarts,
+        approved_until=approval.expires_at,
+    )
     abort: Abort | None = None
     failure: BaseException | None = None
     recorder: Recorder | None = None

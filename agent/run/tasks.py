@@ -22,6 +22,7 @@ from typing import TYPE_CHECKING, Any
 
 from agent.dcs.client import DcsClient, Reading
 from agent.errors import (
+    ApprovalError,
     BadQualityError,
     OperatorTookOverError,
     PlantRejectedError,
@@ -73,6 +74,7 @@ MOVE_ENDS_TEST: tuple[tuple[type[StepAgentError], AbortCause], ...] = (
     (UnaccountedError, AbortCause.SERVER_RESTARTED),
     (RecordError, AbortCause.RECORD_FAILED),
     (PlantRejectedError, AbortCause.PLANT_REFUSED),
+    (ApprovalError, AbortCause.APPROVAL_EXPIRED),
 )
 
 
@@ -388,10 +390,15 @@ class RunningTest:
             self._tell(Scan(self.t0, first))
         return verdict
 
-    async def _move(self, move: Move) -> float:
-        """One designed write, tried each scan until it lands; a refusal that ends the
-        test raises :class:`TestEnds`. Returns the value in force (the one asked, or the
-        one the DCS shows when it rounded or clamped it)."""
+    async def _move(self, move: Move) -> float | None:
+        """One designed write, tried each scan until it lands or the test ends; a refusal
+        that ends the test raises :class:`TestEnds`. Returns the value in force (the one
+        asked, or the one the DCS shows when it rounded or clamped it), or ``None`` when
+        the test's end (planned, or early on good enough models) came first: the move is
+        not made, and the way back starts on time. Retrying past the end would hold the
+        MV displaced, and write outside the approved window, for as long as the DCS kept
+        refusing (a service fault on every write is neither a lost connection nor bad
+        quality, so the monitor never ends the test for it)."""
         while True:
             try:
                 await self.guard.write(move.node, move.value)
@@ -413,6 +420,17 @@ class RunningTest:
                         raise TestEnds(Abort(cause, str(exc), move.node)) from None
                 raise
             await self._next_scan()
+            now_s = (self.clock.now() - self.t0).total_seconds()
+            if now_s >= self.end_s - 1e-9 or self._ends_early():
+                _log.warning(
+                    "move not made: not landed by the end of the test",
+                    node=move.node,
+                    value=move.value,
+                    planned_s=move.t_s,
+                    at_s=now_s,
+                    end_s=self.end_s,
+                )
+                return None
 
     async def writer(self) -> None:
         """The designed moves at their times (soft CV limits holding, reversing or, for
@@ -466,6 +484,8 @@ class RunningTest:
         """A write through the guard, and what it leaves in force, stamped at the scan it
         was made at (the grid instant, not when the write landed)."""
         value = await self._move(move)
+        if value is None:
+            return
         self.live.in_force[move.node] = value
         scan = self.plan.scan_s
         now_s = (self.clock.now() - self.t0).total_seconds()

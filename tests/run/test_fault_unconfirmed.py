@@ -9,6 +9,8 @@ back to its value before the test.
 from __future__ import annotations
 
 import asyncio
+import json
+import math
 from collections.abc import Awaitable, Callable
 from pathlib import Path
 from typing import Any
@@ -20,7 +22,13 @@ from asyncua.ua import uaerrors
 
 from agent.errors import PlantRejectedError
 from agent.run import AbortCause, ReturnStatus, RunState
-from agent.run.events import IntentEvent, ResolvedEvent, UnconfirmedEvent, WrittenEvent
+from agent.run.events import (
+    IntentEvent,
+    ResolvedEvent,
+    StateEvent,
+    UnconfirmedEvent,
+    WrittenEvent,
+)
 
 from .faulting import Action, Faulted, run_with_faults
 from .harness import Rig
@@ -224,5 +232,68 @@ async def test_bad_quality_on_the_mode_is_not_a_takeover(tmp_path: Path) -> None
 
     f = await run_with_faults(tmp_path, faults)
     assert f.cause is AbortCause.BAD_QUALITY, f.out.reason
+    assert [x.status for x in f.out.returns] == [ReturnStatus.RETURNED]
+    assert f.final.value("TIC-101.OP") == pytest.approx(f.op0)
+
+
+async def test_a_move_the_dcs_never_takes_is_dropped_at_the_end_not_retried_past_it(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """From 20 min into a one-hour test, the DCS answers every OP write that does not
+    bring the OP nearer its value before the test with a service fault, without applying
+    it. Each such move is in flight, settled as the agent's, and tried again next scan;
+    none is tried past the planned end, where the test ends and the OP is walked back (the
+    way back's writes go through). Before, the writer retried the move each scan for as
+    long as the DCS refused it, holding the OP displaced past the test's end and past the
+    approved window: nothing else ends the test, since the connection is up and every
+    value good."""
+    original = UaClient.write
+    rigs: list[Rig] = []
+    refused: list[float] = []
+
+    async def write(self: UaClient, params: ua.WriteParameters) -> list[ua.StatusCode]:
+        request = params.NodesToWrite[0]
+        if rigs and request.NodeId.Identifier == "TIC-101.OP":
+            plant = rigs[0].plant
+            value = float(request.Value.Value.Value)
+            start = plant_op0[0]
+            if abs(value - start) >= abs(plant.value("TIC-101.OP") - start) - 1e-9:
+                refused.append(value)
+                raise uaerrors.BadTooManyOperations()
+        answer: list[ua.StatusCode] = await original(self, params)
+        return answer
+
+    monkeypatch.setattr(UaClient, "write", write)
+    plant_op0: list[float] = []
+
+    def faults(r: Rig) -> list[tuple[float, Action]]:
+        plant_op0.append(r.plant.value("TIC-101.OP"))
+
+        async def refuse() -> None:
+            rigs.append(r)
+
+        return [(0.0, refuse)]
+
+    f = await run_with_faults(tmp_path, faults, fault_after_s=1200.0, max_duration_s=3600.0)
+    assert f.out.state is RunState.DONE, f.out.reason
+    assert refused, "no move was refused: the fault did not come"
+    events = f.events()
+    returning = next(
+        e for e in events if isinstance(e, StateEvent) and e.state is RunState.RETURNING
+    )
+    schedule = json.loads((f.out.run_dir.path / "schedule.json").read_text())
+    (only,) = schedule.values()
+    planned_end_s = only["starts_at_s"] + math.ceil(only["duration_s"] / 6.0 - 1e-9) * 6.0
+    first_scan = f.data()["time"].iloc[0].to_pydatetime()
+    # The way back starts at the planned end (its last row a scan later), not when the
+    # DCS takes the move; no move of the signal is sent from the planned end on.
+    ended_s = (returning.t - first_scan).total_seconds()
+    assert planned_end_s <= ended_s <= planned_end_s + 6.0
+    sent_s = [
+        (e.t - first_scan).total_seconds()
+        for e in events
+        if isinstance(e, IntentEvent) and not e.returning
+    ]
+    assert max(sent_s) < planned_end_s
     assert [x.status for x in f.out.returns] == [ReturnStatus.RETURNED]
     assert f.final.value("TIC-101.OP") == pytest.approx(f.op0)

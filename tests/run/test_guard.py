@@ -4,13 +4,14 @@ from __future__ import annotations
 
 import asyncio
 import math
+from datetime import timedelta
 from pathlib import Path
 
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from agent.errors import GuardRefusedError, OperatorTookOverError, SignalDesignError
+from agent.errors import ApprovalError, GuardRefusedError, OperatorTookOverError, SignalDesignError
 from agent.plan import Plan
 from agent.run import Guard, Journal, ReturnOutcome
 from agent.run.events import IntentEvent
@@ -18,7 +19,7 @@ from agent.run.returning import return_mvs
 from agent.run.runner import planned_moves
 from agent.signals.plan_design import design_plan
 
-from .fakes import FakeClock, FakeGateway, one_mv_plan
+from .fakes import T0, FakeClock, FakeGateway, one_mv_plan
 
 
 def plan(low: float, high: float, max_move: float) -> Plan:
@@ -162,6 +163,29 @@ def test_returning_goes_only_towards_the_initial_value(tmp_path: Path) -> None:
 
     asyncio.run(run())
     assert gw.value == 50.0
+
+
+def test_after_the_approval_expires_only_the_way_back_is_written(tmp_path: Path) -> None:
+    """At the instant the approval expires a move of the signal is refused (nothing
+    journalled, nothing sent), and the way back still goes through: expiry ends the
+    test, it never leaves the MV where the test put it."""
+    clock = FakeClock()
+    gw = FakeGateway(50.0, 0)
+    path = tmp_path / "j.jsonl"
+    until = T0 + timedelta(hours=1)
+    guard = Guard(plan(40.0, 60.0, 10.0), gw, Journal(path), now=clock.now, approved_until=until)
+
+    async def run() -> None:
+        await guard.start()
+        await guard.write("TIC-101.OP", 55.0)
+        clock.t = until
+        with pytest.raises(ApprovalError, match="approval expired at 2026-01-05T07:00:00"):
+            await guard.write("TIC-101.OP", 58.0)
+        assert [e.kind for e in Journal.read(path)] == ["initial", "intent", "written"]
+        await guard.write("TIC-101.OP", 50.0, returning=True)
+
+    asyncio.run(run())
+    assert [after for _, after, _ in gw.writes] == [55.0, 50.0]
 
 
 def test_bad_quality_refuses_without_taking_over(tmp_path: Path) -> None:
