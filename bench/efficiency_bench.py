@@ -27,9 +27,15 @@ seed; every seed is another noise record.
 The in-process methods are simulated scan by scan on the same plant model (each move at
 its scan, each row the value in force over the scan, as the recorder writes) and fitted
 by the run's own pipeline (:func:`agent.run.fitting.fit_plan`, warm-started from the
-previous refit) every 5 min of test. A method's plant time is from its first move to
+previous refit) every 5 min of test. A method's test time is from its first move to
 its end (the manual protocol's last settle, the fixed plan's end, the adaptive test's
-stop); its final intervals are the worst pair's at that end. "First met" is when a refit
+stop); its final intervals are the worst pair's at that end. "Until settled at base"
+adds what a test ending away from its base still costs the plant: the return and one
+settling time of the priors (the agent records it, and its final fit uses those rows;
+the manual protocol's last step is its return, so both columns are the same for it).
+
+``--to-manual`` instead asks the adaptive GBN, on each seed, for the manual protocol's
+own final gain interval on that seed. "First met" is when a refit
 first showed the figure met, an oracle no fixed protocol has (the adaptive test also
 waits for one signal period and one settling time before it believes it).
 """
@@ -108,13 +114,19 @@ CASES = (
 @dataclass(frozen=True)
 class Trial:
     """One method on one seed: when the figure was first met (s of test, ``None``:
-    never), and the worst pair's relative half-widths at the method's end."""
+    never), and the worst pair's relative half-widths at the method's end.
+
+    ``end_s`` is the test's length from the first move; ``settled_s`` the plant time
+    from the first move until the MV is back at its base and the plant has settled (the
+    manual protocol's last step is that return; the agent returns the MV and records one
+    settling time after it, which its final fit uses)."""
 
     met_s: float | None
     end_s: float
     gain: float
     deadtime: float
     lag: float
+    settled_s: float
 
 
 def _plant(case: Case, seed: int) -> Plant:
@@ -195,7 +207,9 @@ def simulate(
     previous, figures = _refit(plan, rows, previous)
     if met is None and _met(figures):
         met = end
-    return Trial(met, end, *figures)
+    # Ended away from its base, the MV still has to go back and the plant to settle.
+    back = 0.0 if abs(plant.value(node) - base) < 1e-9 else plan.after_duration_s()
+    return Trial(met, end, *figures, settled_s=end + back)
 
 
 def _refit(
@@ -267,11 +281,17 @@ def designed(kind: str) -> Callable[[Case, Plan, int], Trial]:
     return run
 
 
-async def adaptive(case: Case, seed: int, signal: dict[str, Any] | None = None) -> Trial:
-    """The agent's own run with ``stop_when``, over OPC UA in lockstep (with ``signal``'s
-    fields instead of the plan's, when given: another kind, more periods)."""
+async def adaptive(
+    case: Case,
+    seed: int,
+    signal: dict[str, Any] | None = None,
+    stop: dict[str, Any] | None = None,
+) -> Trial:
+    """The agent's own run with ``stop_when`` (``stop``, default :data:`STOP`), over OPC
+    UA in lockstep (with ``signal``'s fields instead of the plan's, when given: another
+    kind, more periods)."""
     plant = _plant(case, seed)
-    changes: dict[str, Any] = {"stop_when": STOP, **case.changes}
+    changes: dict[str, Any] = {"stop_when": stop or STOP, **case.changes}
     if signal:
         data = yaml.safe_load((ROOT / "config" / "plans" / case.plan_file).read_text())
         for mv in data["mvs"]:
@@ -283,10 +303,11 @@ async def adaptive(case: Case, seed: int, signal: dict[str, Any] | None = None) 
         df = Recorder.read(out.run_dir.data)
         plan = out.run_dir.plan()
         tested = float((df["phase"] == "test").sum()) * plan.scan_s
+        settled = float((df["phase"] != "baseline").sum()) * plan.scan_s
         ended = out.models["run"].get("ended")
         controlled = {m["pv"] for m in out.models["models"] if m.get("grade") == "-"}
         figures = worst(out.models, controlled)
-    return Trial(tested if ended == "sufficient" else None, tested, *figures)
+    return Trial(tested if ended == "sufficient" else None, tested, *figures, settled_s=settled)
 
 
 def _minutes(v: float | None) -> str:
@@ -302,18 +323,20 @@ def table(case: Case, trials: dict[str, list[Trial]]) -> list[str]:
     manual protocol's, its final intervals, and when the figure was first met."""
     lines = [
         f"### {case.name}\n",
-        "| method | plant time, min (median) | worst | × manual | final gain ± % | "
-        "deadtime ± % | lag ± % | figure met (of seeds) | first met, min (median) |",
-        "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |",
+        "| method | test, min (median) | worst | × manual | until settled at base, min "
+        "(median) | × manual | final gain ± % | deadtime ± % | lag ± % | figure met (of "
+        "seeds) | first met, min (median) |",
+        "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |",
     ]
     reference = _median([t.end_s for t in trials["manual"]])
     for name, ts in trials.items():
         ends = [t.end_s for t in ts]
+        settled = _median([t.settled_s for t in ts])
         met = [t.met_s for t in ts if t.met_s is not None]
         final_met = sum(1 for t in ts if _met((t.gain, t.deadtime, t.lag)))
         lines.append(
             f"| {name} | {_median(ends) / 60:.0f} | {max(ends) / 60:.0f} | "
-            f"{_median(ends) / reference:.2f} | "
+            f"{_median(ends) / reference:.2f} | {settled / 60:.0f} | {settled / reference:.2f} | "
             f"{100 * _median([t.gain for t in ts]):.2f} | "
             f"{100 * _median([t.deadtime for t in ts]):.2f} | "
             f"{100 * _median([t.lag for t in ts]):.2f} | {final_met}/{len(ts)} | "
@@ -322,12 +345,74 @@ def table(case: Case, trials: dict[str, list[Trial]]) -> list[str]:
     return lines
 
 
+async def to_manual(seeds: int) -> None:
+    """On each seed, the adaptive GBN asked for the manual protocol's own final gain
+    interval on that seed (``stop_when.gain_ci95_rel``; its response's ±25 %, which both
+    meet long before): how long it takes, against the manual protocol's length."""
+    print("## The adaptive GBN asked for the manual protocol's final gain interval\n")
+    for case in CASES:
+        plan = _plan(case)
+        rows: list[tuple[Trial, Trial]] = []
+        for seed in range(1, seeds + 1):
+            by_hand = manual(case, plan, seed)
+            asked = STOP | {"gain_ci95_rel": by_hand.gain}
+            rows.append((by_hand, await adaptive(case, seed, {"kind": "gbn"}, asked)))
+        ratios = [a.end_s / m.end_s for m, a in rows]
+        settled = [a.settled_s / m.settled_s for m, a in rows]
+        good = [_as_good(m, a) for m, a in rows]
+        within = sum(1 for g, r in zip(good, ratios, strict=True) if g and r <= 0.4)
+        print(f"### {case.name}\n")
+        print(
+            "| method | test, min (median) | worst | × manual, per seed (median) | worst × | "
+            "until settled at base, × manual (median) | final gain ± % | deadtime ± % | "
+            "lag ± % |"
+        )
+        print("| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |")
+        for name, pick in (("manual", 0), ("adaptive GBN, to the manual's gain", 1)):
+            ts = [r[pick] for r in rows]
+            ends = [t.end_s for t in ts]
+            ratio = (
+                f"{_median(ratios):.2f} | {max(ratios):.2f} | {_median(settled):.2f}"
+                if pick
+                else "1.00 | 1.00 | 1.00"
+            )
+            print(
+                f"| {name} | {_median(ends) / 60:.0f} | {max(ends) / 60:.0f} | {ratio} | "
+                f"{100 * _median([t.gain for t in ts]):.2f} | "
+                f"{100 * _median([t.deadtime for t in ts]):.2f} | "
+                f"{100 * _median([t.lag for t in ts]):.2f} |"
+            )
+        print(
+            f"\nSeeds where the adaptive test ended on its rule with its gain, deadtime and "
+            f"lag intervals all as narrow as the manual's or narrower: {sum(good)}/{seeds}; "
+            f"and within 0.4× the manual's time: {within}/{seeds}.\n"
+        )
+
+
+def _as_good(by_hand: Trial, adapted: Trial) -> bool:
+    """The adaptive test ended on its rule, every interval as narrow as the manual's."""
+    return (
+        adapted.met_s is not None
+        and adapted.gain <= by_hand.gain
+        and adapted.deadtime <= by_hand.deadtime
+        and adapted.lag <= by_hand.lag
+    )
+
+
 async def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0] if __doc__ else "")
     parser.add_argument("--seeds", type=int, default=20)
+    parser.add_argument(
+        "--to-manual",
+        action="store_true",
+        help="instead: the adaptive GBN asked for the manual protocol's gain interval",
+    )
     args = parser.parse_args()
     configure_logging("console", "error")
     logging.getLogger("asyncua").setLevel(logging.ERROR)
+    if args.to_manual:
+        await to_manual(args.seeds)
+        return
     print("## Plant time until every pair's gain is within ±10 % and its deadtime and lag")
     print("## within ±25 % (95 % intervals)\n")
     for case in CASES:
