@@ -675,7 +675,10 @@ async def _run_run(args: argparse.Namespace, settings: Settings, plan: Any) -> i
     runs = settings.data_dir / "runs"
     async with dcs_client(plan, settings) as dcs:
         clock = await _clock_for(dcs, args.lockstep)
-        _say_recovery(await recover_all(runs, dcs, clock, keys))
+        scan = await recover_all(runs, dcs, clock, keys)
+        _say_recovery(scan)
+        for rd in scan.mapped_otherwise:  # another unit's plan: through its own tag map
+            await _recover_one(rd, settings, keys, args.lockstep)
         if approval is None:
             approval = _sign(args, settings, plan, args.approve_as, clock.now())
         show = _ProgressPrinter()
@@ -688,8 +691,7 @@ async def _run_run(args: argparse.Namespace, settings: Settings, plan: Any) -> i
 
 
 async def _run_recover(args: argparse.Namespace, settings: Settings) -> int:
-    from agent.run import ApprovalKeys, RunDir, RunState, recover
-    from agent.run.recovery import RecoveryScan
+    from agent.run import ApprovalKeys, RunDir, RunState
 
     keys = ApprovalKeys.load_or_create(settings.data_dir / "keys")
     scan = RunDir.scan(settings.data_dir / "runs")
@@ -702,18 +704,27 @@ async def _run_recover(args: argparse.Namespace, settings: Settings) -> int:
         return 0
     worst = 0
     for rd in runs:
-        try:
-            plan = rd.plan()
-            async with dcs_client(plan, settings) as dcs:
-                rec = await recover(rd, dcs, await _clock_for(dcs, args.lockstep), keys)
-        except StepAgentError as exc:
-            # One line per run that cannot be recovered; the others are still tried.
-            print(f"{rd.path}: not recovered — {exc}")
-            worst = 2
-            continue
-        _say_recovery(RecoveryScan((rec,)))
-        worst = max(worst, 0 if rec.state is RunState.ABORTED else 2)
+        state = await _recover_one(rd, settings, keys, args.lockstep)
+        worst = max(worst, 0 if state is RunState.ABORTED else 2)
     return worst
+
+
+async def _recover_one(rd: Any, settings: Settings, keys: Any, lockstep: bool) -> Any:
+    """Recover one run through a client of its own plan (its server, its tag map) and
+    say how it ended; the state it ended in, ``None`` when it could not be recovered."""
+    from agent.run import recover
+    from agent.run.recovery import RecoveryScan
+
+    try:
+        plan = rd.plan()
+        async with dcs_client(plan, settings) as dcs:
+            rec = await recover(rd, dcs, await _clock_for(dcs, lockstep), keys)
+    except StepAgentError as exc:
+        # One line per run that cannot be recovered; the others are still tried.
+        print(f"{rd.path}: not recovered — {exc}")
+        return None
+    _say_recovery(RecoveryScan((rec,)))
+    return rec.state
 
 
 async def _run_demo(args: argparse.Namespace, settings: Settings) -> int:

@@ -22,7 +22,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import math
-from collections.abc import AsyncIterator, Awaitable, Callable, Iterator, Sequence
+from collections.abc import AsyncIterator, Awaitable, Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from datetime import UTC, datetime, timedelta
 from pathlib import Path
@@ -45,12 +45,14 @@ from agent.errors import PlantRejectedError, TransportError
 from agent.logs import get_logger
 
 __all__ = [
+    "EXPLICIT_NODE_ID",
     "NOT_A_NUMBER",
     "TRANSPORT_FAILURES",
     "CompressionInfo",
     "DcsClient",
     "Reading",
     "TagMeta",
+    "node_identity",
 ]
 
 #: The status of a reading whose status was Good but whose value is not a finite number.
@@ -125,6 +127,23 @@ def _reading(dv: ua.DataValue) -> Reading:
         # value to judge a limit, a mode or a takeover on.
         return Reading(math.nan, NOT_A_NUMBER, False, dv.SourceTimestamp)
     return Reading(value, name, good, dv.SourceTimestamp)
+
+
+#: How a tag map writes a NodeId in full (its namespace index, or ns=0): taken as it is.
+#: Any other mapping, and a tag not in the map, is a string identifier in the server's
+#: namespace (``namespace_uri``).
+EXPLICIT_NODE_ID = ("ns=", "i=", "s=")
+
+
+def node_identity(tag: str, node_ids: Mapping[str, str], namespace_uri: str) -> str:
+    """Which node a logical tag names, as :meth:`DcsClient.node` resolves it, written as
+    an (expanded) NodeId string: the tag map's NodeId when it is written in full, else
+    ``nsu=NAMESPACE;s=ID``. Two plans that call one node by different logical tags get
+    the same string (the same lease, the same "did not finish its return")."""
+    given = node_ids.get(tag)
+    if given is not None and given.startswith(EXPLICIT_NODE_ID):
+        return given
+    return f"nsu={namespace_uri};s={given or tag}"
 
 
 class DcsClient:
@@ -379,10 +398,15 @@ class DcsClient:
             ) from None
 
     # ------------------------------------------------------------------ reads
+    @property
+    def node_ids(self) -> dict[str, str]:
+        """The tag map this client reads and writes through (logical tag -> NodeId)."""
+        return dict(self._node_ids)
+
     def node(self, tag: str) -> ua.NodeId:
         """The NodeId of a logical tag (``TAG.PARAM`` by default)."""
         given = self._node_ids.get(tag)
-        if given is not None and given.startswith(("ns=", "i=", "s=")):
+        if given is not None and given.startswith(EXPLICIT_NODE_ID):
             return ua.NodeId.from_string(given)
         return ua.NodeId(given or tag, self._ns)
 

@@ -61,6 +61,7 @@ __all__ = [
     "Recovered",
     "RecoveryScan",
     "journal_facts",
+    "mapped_otherwise",
     "recover",
     "recover_all",
 ]
@@ -105,12 +106,16 @@ class RecoveryScan:
         ``(run directory, why)`` of those that could not be trusted or read.
     skipped
         ``(run directory, why)`` of those left for later (another server, another agent
-        on it, the DCS unreachable).
+        on it, the DCS unreachable, another tag map).
+    mapped_otherwise
+        Those of ``skipped`` whose plan maps its tags onto other nodes than the client
+        given: each is recovered through a client of its own plan, never this one.
     """
 
     recovered: tuple[Recovered, ...] = ()
     set_aside: tuple[tuple[RunDir, str], ...] = field(default=())
     skipped: tuple[tuple[RunDir, str], ...] = field(default=())
+    mapped_otherwise: tuple[RunDir, ...] = field(default=())
 
 
 def _trusted_plan(rd: RunDir, keys: ApprovalKeys) -> Plan:
@@ -172,7 +177,7 @@ async def recover(
     rd
         A run directory whose journal does not end in a final state.
     dcs
-        A connected client of the run's server.
+        A connected client of the run's server, through the run's own tag map.
     clock
         The clock (steps of the ramp are one scan apart in it).
     keys
@@ -189,10 +194,14 @@ async def recover(
     LeaseError
         Another run or recovery holds one of its MVs or its watchdog, or its agent is
         still alive (it holds the run's lock).
+    GuardRefusedError
+        ``dcs`` maps the run's tags onto other nodes than its plan does (nothing is read).
     StepAgentError
         When the run already finished.
     """
     plan = _trusted_plan(rd, keys)
+    if (why := mapped_otherwise(plan, dcs)) is not None:
+        raise GuardRefusedError(f"{rd.path.name}: {why}")
     table = leases or LeaseTable(rd.path.parent / ".leases")
     # The run's lock refuses a run whose agent is alive; the leases, another recovery.
     with rd.hold(), table.hold(lease_keys(plan), f"recovery of {rd.path.name}"):
@@ -300,6 +309,19 @@ def _close(
     return Recovered(rd, facts.state, report.outcomes, sm.state, report.watchdog)
 
 
+def mapped_otherwise(plan: Plan, dcs: DcsClient) -> str | None:
+    """Why ``dcs`` must not recover a run of ``plan``: it reads the plan's logical tags
+    from other nodes (another unit's plan, with its own tag map, on the same server),
+    so the walk back would take another loop's values for this one's; ``None`` when it
+    reads them as the plan does."""
+    if dict(plan.tags) == dcs.node_ids:
+        return None
+    return (
+        "its plan maps its tags onto other nodes than this connection does; it is "
+        "recovered through a connection of its own plan"
+    )
+
+
 async def recover_all(
     runs_dir: Path,
     dcs: DcsClient,
@@ -320,11 +342,17 @@ async def recover_all(
     for rd, why in scan.unreadable:
         rd.set_aside(f"unreadable: {why}")
         aside.append((rd, why))
+    otherwise: list[RunDir] = []
     for rd in scan.unfinished:
         try:
-            endpoint = rd.plan().server.endpoint
+            plan = rd.plan()
+            endpoint = plan.server.endpoint
             if endpoint != dcs.endpoint:
                 skipped.append((rd, f"a run on another server ({endpoint})"))
+                continue
+            if (mapped := mapped_otherwise(plan, dcs)) is not None:
+                skipped.append((rd, mapped))
+                otherwise.append(rd)
                 continue
             recovered.append(await recover(rd, dcs, clock, keys, leases=leases))
         except LeaseError as exc:
@@ -337,4 +365,4 @@ async def recover_all(
             why = f"not recovered: {exc}"
             rd.set_aside(why)
             aside.append((rd, why))
-    return RecoveryScan(tuple(recovered), tuple(aside), tuple(skipped))
+    return RecoveryScan(tuple(recovered), tuple(aside), tuple(skipped), tuple(otherwise))

@@ -37,7 +37,7 @@ from typing import Any, Protocol
 import structlog
 
 from agent.checks.gate import run_gate
-from agent.dcs.client import DcsClient
+from agent.dcs.client import DcsClient, node_identity
 from agent.dcs.gateway import WriteGateway
 from agent.errors import (
     GuardRefusedError,
@@ -87,6 +87,7 @@ __all__ = [
     "RunOutcome",
     "execute",
     "lease_keys",
+    "plan_node",
     "planned_moves",
     "reconnector",
 ]
@@ -135,12 +136,20 @@ class RunOutcome:
     models: dict[str, Any] | None = None
 
 
+def plan_node(plan: Plan, tag: str) -> str:
+    """The node a logical tag of ``plan`` names on its server, through its tag map (see
+    :func:`~agent.dcs.client.node_identity`): what leases and pending returns compare,
+    so that two plans calling one node by different names are held apart."""
+    return node_identity(tag, plan.tags, plan.server.namespace_uri)
+
+
 def lease_keys(plan: Plan) -> list[str]:
-    """What a run or recovery of ``plan`` must hold: each MV, and the DCS watchdog."""
+    """What a run or recovery of ``plan`` must hold: each MV's node, and the DCS
+    watchdog's (by the node, not the plan's logical name)."""
     nodes = [mv.node for mv in plan.mvs]
     if plan.run.heartbeat is not None:
         nodes.append(plan.run.heartbeat.node)
-    return [lease_key(plan.server.endpoint, n) for n in nodes]
+    return [lease_key(plan.server.endpoint, plan_node(plan, n)) for n in nodes]
 
 
 def _unreturned(plan: Plan, runs: Path) -> None:
@@ -152,7 +161,8 @@ def _unreturned(plan: Plan, runs: Path) -> None:
     LeaseError
         Naming the run and the MV or watchdog: recover it first.
     """
-    mine = {mv.node for mv in plan.mvs}
+    # By node, not by logical name: another plan may call the same node otherwise.
+    mine = {plan_node(plan, mv.node): mv.node for mv in plan.mvs}
     hb = plan.run.heartbeat
     for rd in RunDir.scan(runs).unfinished:
         try:
@@ -161,11 +171,15 @@ def _unreturned(plan: Plan, runs: Path) -> None:
             continue  # unreadable: recovery sets it aside; it never moved this plan's MVs
         if other.server.endpoint != plan.server.endpoint:
             continue
-        shared = mine & {mv.node for mv in other.mvs}
+        shared = {mine[n] for n in mine.keys() & {plan_node(other, mv.node) for mv in other.mvs}}
         other_hb = other.run.heartbeat
-        same_watchdog = hb is not None and other_hb is not None and other_hb.node == hb.node
+        same_watchdog = (
+            hb is not None
+            and other_hb is not None
+            and plan_node(other, other_hb.node) == plan_node(plan, hb.node)
+        )
         if same_watchdog and journal_facts(Journal.read(rd.journal)).armed:
-            shared.add(other_hb.node if other_hb else "")
+            shared.add(hb.node if hb else "")
         if shared:
             raise LeaseError(
                 f"{', '.join(sorted(shared))}: run {rd.path} did not finish its return "
