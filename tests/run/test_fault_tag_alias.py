@@ -33,7 +33,7 @@ ALIAS = "HTR-TIC"  # plan B's logical name of the loop the served heater calls T
 def aliased(endpoint: str) -> dict[str, Any]:
     """The shipped open-loop plan with TIC-101 called HTR-TIC, its tag map pointing each
     HTR-TIC parameter at the TIC-101 node (no DCS watchdog, a 2 s return)."""
-    data = yaml.safe_load((PLANS / "heater_tic101_open_loop.yaml").read_text())
+    data: dict[str, Any] = yaml.safe_load((PLANS / "heater_tic101_open_loop.yaml").read_text())
     data["server"] = {"endpoint": endpoint, "policy": "None", "mode": "None", "username": None}
     data["name"] = "heater outlet, plan B"
     data["run"] = {"heartbeat": None, "return_timeout_s": 2.0}
