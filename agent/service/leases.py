@@ -7,6 +7,11 @@ it ends. The file leases of the data directory are held as well (:class:`BothLea
 so a CLI ``stepagent run`` on the same machine is refused too. A lease outlives a
 crashed process: only the same instance, starting again, clears its own before it
 recovers its runs (another instance never takes a lease it does not hold).
+
+A run whose return could not finish (RETURN_PENDING) keeps its database leases
+(:meth:`DbLeases.keep`): its MVs may still be where the test left them, and another
+instance, which cannot see this one's run directories, must not take them for values
+before a test of its own. They go when the run is recovered.
 """
 
 from __future__ import annotations
@@ -15,7 +20,7 @@ from collections.abc import Iterator, Sequence
 from contextlib import ExitStack, contextmanager
 from datetime import UTC, datetime
 
-from sqlalchemy import delete, select
+from sqlalchemy import delete, select, update
 from sqlalchemy.exc import IntegrityError
 
 from agent.errors import LeaseError
@@ -50,6 +55,25 @@ class DbLeases:
         LeaseError
             Naming the node and who holds it (which instance), when one is taken.
         """
+        wanted = self.take(keys, holder)
+        try:
+            yield
+        finally:
+            self.release(wanted, holder)
+
+    def take(self, keys: Sequence[str], holder: str) -> list[str]:
+        """Take every lease of ``keys`` for ``holder`` until :meth:`release`, or none.
+
+        Returns
+        -------
+        list of str
+            The keys taken, sorted.
+
+        Raises
+        ------
+        LeaseError
+            Naming the node and who holds it (which instance), when one is taken.
+        """
         wanted = sorted(set(keys))
         try:
             with self._db.session() as session:
@@ -61,10 +85,7 @@ class DbLeases:
                 session.flush()
         except IntegrityError:
             raise self._taken(wanted) from None
-        try:
-            yield
-        finally:
-            self.release(wanted, holder)
+        return wanted
 
     def _taken(self, keys: list[str]) -> LeaseError:
         with self._db.session() as session:
@@ -87,6 +108,21 @@ class DbLeases:
                     LeaseRow.holder == holder,
                     LeaseRow.instance == self._instance,
                 )
+            )
+
+    def keep(self, keys: Sequence[str], holder: str, kept_as: str) -> None:
+        """Keep this holder's leases of ``keys`` past the end of its ``hold`` block, held
+        from now on by ``kept_as`` (in one update: no instant without them), until
+        :meth:`release` of ``kept_as`` or this instance's next start."""
+        with self._db.session() as session:
+            session.execute(
+                update(LeaseRow)
+                .where(
+                    LeaseRow.key.in_(list(keys)),
+                    LeaseRow.holder == holder,
+                    LeaseRow.instance == self._instance,
+                )
+                .values(holder=kept_as)
             )
 
     def clear_own(self) -> int:

@@ -39,6 +39,7 @@ from agent.run.clock import Clock
 from agent.run.recovery import recover
 from agent.run.rundir import RunDir
 from agent.run.runner import RunOutcome, execute, lease_keys
+from agent.run.runstate import RunState
 from agent.service.approvals import take
 from agent.service.catalog import finish_run, new_run, update_run
 from agent.service.db import Database
@@ -128,6 +129,8 @@ class Service:
         self.writer = DbWriter(parts.db)
         self.scheduling: Scheduling | None = None
         self._tg: asyncio.TaskGroup | None = None
+        #: Runs whose return did not finish: run directory -> (lease keys, kept as).
+        self._pending: dict[Path, tuple[list[str], str]] = {}
 
     # ------------------------------------------------------------------ lifecycle
     @asynccontextmanager
@@ -191,6 +194,7 @@ class Service:
         entry = self.plans.get(plan_id)
         plan = _valid(entry)
         run_id = uuid.uuid4().hex
+        self._release_recovered()
         held = ExitStack()
         held.enter_context(self.parts.leases.hold(lease_keys(plan), f"run {run_id[:8]}"))
         try:
@@ -240,6 +244,8 @@ class Service:
                 )
             self.writer.put(lambda s: finish_run(s, live.id, outcome, plan))
             summary = _summary(outcome)
+            if outcome.state is RunState.RETURN_PENDING:
+                self._keep_leases(live.id, plan, outcome.run_dir.path)
         except StepAgentError as exc:
             state = "ABORTED" if isinstance(exc, GuardRefusedError) else "FAILED"
             summary = {"state": state, "reason": str(exc)}
@@ -388,6 +394,42 @@ class Service:
             scheduling.put(schedule_id, spec)
         return len(rows)
 
+    # ------------------------------------------------------------------ pending returns
+    def _hold_pending(self, rd: RunDir, plan: Plan) -> None:
+        """Hold the database leases of a run left unrecovered on start (its agent gone,
+        so they were cleared), as a pending return's are kept."""
+        keys = lease_keys(plan)
+        kept = f"run {rd.path.name}, its return pending (stepagent recover)"
+        try:
+            self.parts.db_leases.take(keys, kept)
+        except LeaseError as exc:  # held already, by whoever else: refused to others anyway
+            _log.warning("leases of a run not taken", run_dir=str(rd.path), why=str(exc))
+            return
+        self._pending[rd.path] = (keys, kept)
+
+    def _keep_leases(self, run_id: str, plan: Plan, run_dir: Path) -> None:
+        """A run's return did not finish: its database leases stay held (every instance
+        is refused its MVs) until the run is recovered. The file leases go with the run,
+        so that ``stepagent recover`` on this machine can take it up."""
+        keys = lease_keys(plan)
+        kept = f"run {run_id[:8]}, its return pending (stepagent recover)"
+        self.parts.db_leases.keep(keys, f"run {run_id[:8]}", kept)
+        self._pending[run_dir] = (keys, kept)
+        _log.warning("leases kept: the return did not finish", run=run_id, keys=keys)
+
+    def _release_recovered(self) -> None:
+        """Give back the leases of pending returns that have since been recovered (the
+        run directory's journal now ends in a final state)."""
+        for path, (keys, kept) in list(self._pending.items()):
+            try:
+                recovered = RunDir(path).finished()
+            except StepAgentError:  # its journal cannot be read now: keep them
+                continue
+            if recovered:
+                self.parts.db_leases.release(keys, kept)
+                del self._pending[path]
+                _log.info("leases of a recovered run released", run_dir=str(path))
+
     # ------------------------------------------------------------------ recovery
     async def recover_unfinished(self) -> list[str]:
         """Take up this instance's runs that did not finish (before anything else on
@@ -412,8 +454,15 @@ class Service:
         except (ApprovalError, ConfigError) as exc:
             rd.set_aside(f"not recovered: {exc}")
             return f"set aside {rd.path.name}: {exc}"
-        except (LeaseError, DcsError) as exc:
+        except LeaseError as exc:
             return f"left for later {rd.path.name}: {exc}"
+        except DcsError as exc:
+            # Not walked back: its MVs stay refused to every instance, as after a return
+            # that did not finish, until it is recovered.
+            self._hold_pending(rd, plan)
+            return f"left for later {rd.path.name}: {exc}"
+        if rec.state is RunState.RETURN_PENDING:
+            self._hold_pending(rd, plan)
         path = str(rd.path)
 
         def note(session: Session) -> None:
