@@ -297,12 +297,16 @@ class _Separable:
         else:
             pieces = [s.columns(nat, self.dus[i][a:b], self.ts) for a, b in self.spans]
             full = [np.concatenate(c) for c in zip(*pieces, strict=True)]
-        response = [col[rows] for col in full]
-        k = self.k[rows]
+        every_row = (rows.start or 0) == 0 and rows.stop is None and (rows.step or 1) == 1
+        response = full if every_row else [col[rows] for col in full]
+        k = self.k if every_row else self.k[rows]
         modes: list[FloatArray] = []
         for p in s.modes(nat, self.ts):
             if p < 1.0 - 1e-9:
-                modes.extend(self._per_segment(self._mode(p, k), rows))
+                if len(self.starts) == 1:
+                    modes.append(self._mode(p, k))
+                else:
+                    modes.extend(self._per_segment(self._mode(p, k), rows))
         part = (response, modes)
         self._cache[i] = (key, part)
         return part
@@ -377,9 +381,9 @@ class _Separable:
         seventh of a solve on 5,000 rows). The buffer never leaves this class: a caller
         that keeps a design gets :meth:`design`'s own.
         """
+        if len(nats) == 1:
+            return self._reused_one(self._columns(0, nats[0], rows), rows)
         parts = [self._columns(i, nat, rows) for i, nat in enumerate(nats)]
-        if len(parts) == 1:  # one path: every new solve is a new design
-            return self._assemble(parts, rows)[0]
         counts = [(len(response), len(modes)) for response, modes in parts]
         key = (rows.start, rows.stop, rows.step)
         buf = self._buffer
@@ -401,6 +405,31 @@ class _Separable:
             at_mode += n_m
         buf.parts = parts
         return buf.x
+
+    def _reused_one(
+        self, part: tuple[list[FloatArray], list[FloatArray]], rows: slice
+    ) -> FloatArray:
+        """:meth:`_reused_design` of a single path: its columns written into the buffer,
+        the bias (and initial-rate) columns left in place (fewer steps than building the
+        matrix anew, which was a tenth of a solve on a short record)."""
+        response, modes = part
+        key = (rows.start, rows.stop, rows.step)
+        buf = self._buffer
+        if buf is not None and buf.rows == key and buf.counts[0] == (len(response), len(modes)):
+            if part is not buf.parts[0]:
+                x = buf.x
+                at = len(self._fixed(rows)[0])
+                for col in response:
+                    x[:, at] = col
+                    at += 1
+                for col in modes:
+                    x[:, at] = col
+                    at += 1
+                buf.parts = [part]
+            return buf.x
+        x, _ = self._assemble([part], rows)
+        self._buffer = _Buffer(key, [(len(response), len(modes))], [part], x)
+        return x
 
     def residual(self, nats: list[FloatArray], rows: slice | None = None) -> FloatArray:
         rows = self.rows if rows is None else rows
