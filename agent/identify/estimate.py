@@ -487,6 +487,12 @@ def _arx_init(
     # a periodic input (PRBS) has narrow minima, one per period, that a coarse grid misses.
     step = max(1, d_max // 600, math.ceil(min(n, 5000) * d_max * len(dus) ** 2 / 1e6))
     best: tuple[float, int, FloatArray] | None = None
+    # The regressors of the whole-record case, written into the first rows of one
+    # buffer (C-ordered, as column_stack builds it; fewer than 10,000 equations): a
+    # short record makes a hundred regressions of some twenty microseconds each, and
+    # building each matrix anew was a fifth of one.
+    buffer = np.empty((min(n, 10_000), 2 * len(dus) + 2))
+    buffer[:, -1] = 1.0
 
     def regress(d_i: int) -> tuple[float, FloatArray] | None:
         ds = list(delays)
@@ -502,12 +508,12 @@ def _arx_init(
             def at(lag: int) -> slice:
                 return slice(start - lag, n - 1 - lag, every)
 
-            cols = [target[at(0)]]
-            for du, d in zip(dus, ds, strict=True):
-                cols.append(du[at(d)])
-                cols.append(du[at(d + 1)])
             nxt = target[at(-1)]
-            cols.append(np.ones(len(nxt)))
+            x = buffer[: len(nxt)]  # len(nxt) < 10,000 by the choice of every
+            x[:, 0] = target[at(0)]
+            for j, (du, d) in enumerate(zip(dus, ds, strict=True)):
+                x[:, 1 + 2 * j] = du[at(d)]
+                x[:, 2 + 2 * j] = du[at(d + 1)]
         else:
             rows = np.arange(start, n - 1, every)
             inside = (rows - start >= first_row[rows]) & (segment[rows + 1] == segment[rows])
@@ -521,7 +527,7 @@ def _arx_init(
             seg = segment[rows]
             cols.extend((seg == j).astype(float) for j in np.unique(seg))
             nxt = target[rows + 1]
-        x = np.column_stack(cols)
+            x = np.column_stack(cols)
         coef, *_ = np.linalg.lstsq(x, nxt, rcond=None)
         e = nxt - x @ coef
         return float(e @ e) / len(nxt), np.asarray(coef, dtype=float)
