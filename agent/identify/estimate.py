@@ -32,7 +32,7 @@ from typing import Literal
 
 import numpy as np
 import numpy.typing as npt
-from scipy import optimize, stats
+from scipy import optimize, special
 
 from agent.errors import IdentificationError
 from agent.identify.band import dynamics_width
@@ -1526,7 +1526,9 @@ def _report(
     cov = hac_covariance(jac, resid)
     naive = sigma2 * np.linalg.pinv(jac.T @ jac)
     se_all = np.sqrt(np.maximum(np.diag(cov), 0.0))
-    tq = float(stats.t.ppf(0.975, dof))
+    # Student's t quantile: scipy.stats.t.ppf's own function, without the distribution
+    # machinery around it (forty times the cost of the function, twice per fit).
+    tq = float(special.stdtrit(dof, 0.975))
 
     # Parameter names, in Jacobian order.
     pnames: list[str] = []

@@ -21,7 +21,7 @@ import math
 
 import numpy as np
 import numpy.typing as npt
-from scipy import stats
+from scipy import special
 
 from agent.identify.results import FitMetrics
 
@@ -93,7 +93,8 @@ def metrics(y: FloatArray, y_hat: FloatArray, validation_fit_percent: float | No
     lags = min(25, max(1, n // 4))
     acf = residual_acf(e, lags)
     q = n * (n + 2) * float(np.sum(acf**2 / (n - np.arange(1, lags + 1))))
-    p_white = float(stats.chi2.sf(q, lags)) if sse > 0 else 1.0
+    # scipy.stats.chi2.sf's own function, without the distribution machinery around it.
+    p_white = float(special.chdtrc(lags, q)) if sse > 0 else 1.0
     return FitMetrics(
         r2=r2,
         fit_percent=fit,

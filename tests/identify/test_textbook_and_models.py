@@ -179,3 +179,16 @@ def test_the_lag_search_tries_the_points_scipys_bounded_search_tries() -> None:
         best = _bounded_minimum(ours, lo, hi, tol)
         assert ours.tried == theirs.tried
         assert best == float(res.x)
+
+
+def test_the_quantiles_the_fit_takes_from_scipy_special_are_scipy_stats_own() -> None:
+    """The t quantile of the intervals and the chi-square tail of the whiteness test,
+    taken from scipy.special, are scipy.stats' values to the last bit."""
+    from scipy import special, stats
+
+    for dof in [*range(1, 400), 1_000, 9_996, 99_996, 1_000_000]:
+        assert float(special.stdtrit(dof, 0.975)) == float(stats.t.ppf(0.975, dof))
+    rng = np.random.default_rng(3)
+    for lags in range(1, 26):
+        for q in [0.0, 1e-3, *rng.exponential(2.0 * lags, 40).tolist(), 1e4]:
+            assert float(special.chdtrc(lags, q)) == float(stats.chi2.sf(q, lags))
