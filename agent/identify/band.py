@@ -239,8 +239,15 @@ def _first_order_shapes(
     tiny = 1e-6 * max(model.lag_s, model.deadtime_s, 1.0)
     theta = np.maximum(drawn("deadtime_s"), 0.0)[:, None]
     tau = np.maximum(drawn("lag_s"), tiny)[:, None]
-    after = np.maximum(times_s[None, :] - theta, 0.0)
-    out: FloatArray = -np.expm1(-after / tau)  # unit_steps' k·(1 − e^…) at k = 1
+    # unit_steps' k·(1 − e^{-max(t − θ, 0)/τ}) at k = 1, as -expm1(-after/τ), each step
+    # in place in one array (a sign change commutes exactly with the division): a
+    # temporary per step was a fifth of the width's time.
+    out: FloatArray = np.subtract(times_s[None, :], theta)
+    np.maximum(out, 0.0, out=out)
+    np.divide(out, tau, out=out)
+    np.negative(out, out=out)
+    np.expm1(out, out=out)
+    np.negative(out, out=out)
     return out
 
 
