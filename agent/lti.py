@@ -38,6 +38,16 @@ __all__ = [
     "second_order_tf",
 ]
 
+try:
+    # lfilter's own C filter. lfilter checks and converts its arguments (array-API
+    # namespaces, shapes, dtypes) before it calls this: 60 % of a call on a record of a few
+    # hundred samples, and identification filters a first order in every residual. It is
+    # private to SciPy, so it is looked up once, with lfilter as the fallback;
+    # test_a_first_order_response_is_the_padded_filters_exactly holds the two equal.
+    from scipy.signal._sigtools import _linear_filter as _c_filter
+except ImportError:  # pragma: no cover - a SciPy that moved it
+    _c_filter = None
+
 #: Two lags closer than this (relative) are not split into partial fractions
 #: (:func:`second_order_tf`): the difference would cancel to about 1e-16 / 1e-4.
 DISTINCT_LAGS = 1e-4
@@ -229,7 +239,8 @@ def first_order_response(tau_s: float, theta_s: float, ts: float, u: FloatArray)
     out = np.zeros(n)
     lead = d + 1
     if lead < n:
-        out[lead:] = lfilter(np.array([1.0 - late, late - a]), np.array([1.0, -a]), u[: n - lead])
+        b, den, x = np.array([1.0 - late, late - a]), np.array([1.0, -a]), u[: n - lead]
+        out[lead:] = lfilter(b, den, x) if _c_filter is None else _c_filter(b, den, x, -1)
     return out
 
 
