@@ -158,6 +158,27 @@ class _Buffer:
         self.rows, self.counts, self.parts, self.x = rows, counts, parts, x
 
 
+try:
+    # numpy.linalg.solve's own gufunc (one right-hand side, float64). solve checks,
+    # converts and sets an error state around it: three quarters of a call on a scaled
+    # Gram matrix of three columns, which a scan solves some 400 times. Only matrices
+    # found well conditioned reach it (:func:`_well_conditioned`), so it meets no singular
+    # one, where solve would raise. It is private to NumPy, so it is looked up once, with
+    # solve as the fallback; test_the_fit_solves_as_numpy_linalg_solve holds them equal.
+    from numpy.linalg import _umath_linalg
+
+    _solve1: Callable[..., FloatArray] | None = _umath_linalg.solve1
+except (ImportError, AttributeError):  # pragma: no cover - a NumPy that moved it
+    _solve1 = None
+
+
+def _solve(gram: FloatArray, rhs: FloatArray) -> npt.NDArray[np.floating]:
+    """``numpy.linalg.solve(gram, rhs)`` of a well-conditioned float64 matrix."""
+    if _solve1 is None:  # pragma: no cover - a NumPy that moved it
+        return np.linalg.solve(gram, rhs)
+    return _solve1(gram, rhs, signature="dd->d")
+
+
 #: ln of the smallest free-response value the design keeps (``e^-345 ≈ 1e-150``): the
 #: square of anything smaller can be subnormal.
 MODE_FLOOR_LN = -345.0
@@ -368,7 +389,7 @@ class _Separable:
             scale[scale == 0.0] = 1.0
         gram = g / (scale[:, None] * scale)
         if _well_conditioned(gram):
-            beta_s = np.linalg.solve(gram, (xs.T @ ys) / scale)
+            beta_s = _solve(gram, (xs.T @ ys) / scale)
         else:
             beta_s, *_ = np.linalg.lstsq(xs / scale, ys, rcond=None)
         beta: FloatArray = beta_s / scale

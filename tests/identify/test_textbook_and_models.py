@@ -192,3 +192,19 @@ def test_the_quantiles_the_fit_takes_from_scipy_special_are_scipy_stats_own() ->
     for lags in range(1, 26):
         for q in [0.0, 1e-3, *rng.exponential(2.0 * lags, 40).tolist(), 1e4]:
             assert float(special.chdtrc(lags, q)) == float(stats.chi2.sf(q, lags))
+
+
+def test_the_fit_solves_as_numpy_linalg_solve() -> None:
+    """The fit's solve of a scaled Gram matrix (NumPy's gufunc, called directly) is
+    numpy.linalg.solve's to the last bit, from one to six columns."""
+    from agent.identify.estimate import _solve
+
+    rng = np.random.default_rng(11)
+    for trial in range(600):
+        m = 1 + trial % 6
+        x = rng.normal(size=(50, m)) * rng.uniform(1e-3, 1e3, m)
+        g = x.T @ x
+        scale = np.sqrt(g.diagonal())
+        gram = g / (scale[:, None] * scale)
+        rhs = (x.T @ rng.normal(size=50)) / scale
+        assert np.array_equal(_solve(gram, rhs), np.linalg.solve(gram, rhs))
