@@ -159,17 +159,20 @@ class _Buffer:
 
 
 try:
-    # numpy.linalg.solve's own gufunc (one right-hand side, float64). solve checks,
-    # converts and sets an error state around it: three quarters of a call on a scaled
-    # Gram matrix of three columns, which a scan solves some 400 times. Only matrices
-    # found well conditioned reach it (:func:`_well_conditioned`), so it meets no singular
-    # one, where solve would raise. It is private to NumPy, so it is looked up once, with
-    # solve as the fallback; test_the_fit_solves_as_numpy_linalg_solve holds them equal.
+    # numpy.linalg.solve's and lstsq's own gufuncs (float64). solve and lstsq check,
+    # convert and set an error state around them: three quarters of a solve of a scaled
+    # Gram matrix of three columns, which a scan makes some 400 times, and a third of one
+    # of the ARX start's hundred regressions. Only matrices found well conditioned reach
+    # solve's (:func:`_well_conditioned`), so it meets no singular one, where solve would
+    # raise; lstsq's runs in lstsq's error state (:func:`_lstsq_errors`). They are private
+    # to NumPy, so they are looked up once, with solve and lstsq as the fallback;
+    # test_the_fit_solves_as_numpy_linalg_does holds them equal.
     from numpy.linalg import _umath_linalg
 
     _solve1: Callable[..., FloatArray] | None = _umath_linalg.solve1
+    _lstsq_m: Callable[..., tuple[FloatArray, ...]] | None = _umath_linalg.lstsq
 except (ImportError, AttributeError):  # pragma: no cover - a NumPy that moved it
-    _solve1 = None
+    _solve1 = _lstsq_m = None
 
 
 def _solve(gram: FloatArray, rhs: FloatArray) -> npt.NDArray[np.floating]:
@@ -177,6 +180,31 @@ def _solve(gram: FloatArray, rhs: FloatArray) -> npt.NDArray[np.floating]:
     if _solve1 is None:  # pragma: no cover - a NumPy that moved it
         return np.linalg.solve(gram, rhs)
     return _solve1(gram, rhs, signature="dd->d")
+
+
+def _svd_failed(err: str, flag: int) -> None:
+    raise np.linalg.LinAlgError("SVD did not converge in Linear Least Squares")
+
+
+def _lstsq_errors() -> np.errstate:
+    """numpy.linalg.lstsq's error state, for :func:`_lstsq`: an SVD that does not
+    converge raises ``LinAlgError`` (entered once around many calls)."""
+    return np.errstate(
+        call=_svd_failed, invalid="call", over="ignore", divide="ignore", under="ignore"
+    )
+
+
+def _lstsq(x: FloatArray, y: FloatArray) -> FloatArray:
+    """``numpy.linalg.lstsq(x, y, rcond=None)[0]`` for a float64 matrix ``x`` and vector
+    ``y``, inside :func:`_lstsq_errors`."""
+    if _lstsq_m is None:  # pragma: no cover - a NumPy that moved it
+        return np.asarray(np.linalg.lstsq(x, y, rcond=None)[0], dtype=np.float64)
+    rcond = _EPS * max(x.shape)
+    got = _lstsq_m(x, y[:, None], rcond, signature="ddd->ddid")[0]
+    return got[:, 0]
+
+
+_EPS = float(np.finfo(np.float64).eps)
 
 
 #: ln of the smallest free-response value the design keeps (``e^-345 ≈ 1e-150``): the
@@ -549,7 +577,7 @@ def _arx_init(
             cols.extend((seg == j).astype(float) for j in np.unique(seg))
             nxt = target[rows + 1]
             x = np.column_stack(cols)
-        coef, *_ = np.linalg.lstsq(x, nxt, rcond=None)
+        coef = _lstsq(x, nxt)
         e = nxt - x @ coef
         return float(e @ e) / len(nxt), np.asarray(coef, dtype=float)
 
@@ -560,10 +588,11 @@ def _arx_init(
             if got is not None and (best is None or got[0] < best[0]):
                 best = (got[0], d, got[1])
 
-    scan(range(0, d_max + 1, step))
-    if best is not None and step > 1:
-        centre = best[1]
-        scan(range(max(0, centre - step + 1), min(d_max, centre + step - 1) + 1))
+    with _lstsq_errors():
+        scan(range(0, d_max + 1, step))
+        if best is not None and step > 1:
+            centre = best[1]
+            scan(range(max(0, centre - step + 1), min(d_max, centre + step - 1) + 1))
     if best is None:
         return 0.0, 10.0 * ts, 0
     _, d, coef = best

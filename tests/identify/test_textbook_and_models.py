@@ -194,17 +194,27 @@ def test_the_quantiles_the_fit_takes_from_scipy_special_are_scipy_stats_own() ->
             assert float(special.chdtrc(lags, q)) == float(stats.chi2.sf(q, lags))
 
 
-def test_the_fit_solves_as_numpy_linalg_solve() -> None:
-    """The fit's solve of a scaled Gram matrix (NumPy's gufunc, called directly) is
-    numpy.linalg.solve's to the last bit, from one to six columns."""
-    from agent.identify.estimate import _solve
+def test_the_fit_solves_as_numpy_linalg_does() -> None:
+    """The fit's solves of scaled Gram matrices and its ARX regressions (NumPy's gufuncs,
+    called directly) are numpy.linalg.solve's and lstsq's to the last bit, from one to
+    six columns, and an SVD that does not converge raises as lstsq does."""
+    from agent.identify.estimate import _lstsq, _lstsq_errors, _solve
 
     rng = np.random.default_rng(11)
     for trial in range(600):
         m = 1 + trial % 6
-        x = rng.normal(size=(50, m)) * rng.uniform(1e-3, 1e3, m)
+        x = rng.normal(size=(50 + trial, m)) * rng.uniform(1e-3, 1e3, m)
+        y = rng.normal(size=50 + trial)
         g = x.T @ x
         scale = np.sqrt(g.diagonal())
         gram = g / (scale[:, None] * scale)
-        rhs = (x.T @ rng.normal(size=50)) / scale
+        rhs = (x.T @ y) / scale
         assert np.array_equal(_solve(gram, rhs), np.linalg.solve(gram, rhs))
+        with _lstsq_errors():
+            coef = _lstsq(x, y)
+        assert np.array_equal(coef, np.linalg.lstsq(x, y, rcond=None)[0])
+    bad = np.full((20, 3), np.nan)
+    with pytest.raises(np.linalg.LinAlgError), _lstsq_errors():
+        _lstsq(bad, np.ones(20))
+    with pytest.raises(np.linalg.LinAlgError):
+        np.linalg.lstsq(bad, np.ones(20), rcond=None)
