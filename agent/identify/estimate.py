@@ -236,6 +236,32 @@ def _well_conditioned(gram: FloatArray) -> bool:
     return low > 0.0 and float(sv[0]) / low < _MAX_COND
 
 
+def _scaled_solve_3(g: FloatArray, xty: FloatArray) -> FloatArray | None:
+    """:meth:`_Separable._linear`'s solve of a Gram matrix ``g`` of three columns (a
+    single first-order path's bias, response and free response), when the bound of
+    :func:`_well_conditioned` finds it well conditioned; ``None`` when the bound does not
+    decide.
+
+    The same operations on the same values as the general code: the scale, the scaled
+    matrix's entries ``g_ij/(s_i s_j)``, its trace and determinant on Python floats
+    (``g`` is symmetric to the bit), and NumPy's solve. A third cheaper than NumPy's
+    elementwise steps on a 3 × 3 matrix: the deadtime scan of a short record solves
+    some 400 of them.
+    """
+    (a, b, c), (_, e, f), (_, _, i) = g.tolist()
+    s0, s1, s2 = math.sqrt(a) or 1.0, math.sqrt(e) or 1.0, math.sqrt(i) or 1.0
+    a, e, i = a / (s0 * s0), e / (s1 * s1), i / (s2 * s2)
+    b, c, f = b / (s0 * s1), c / (s0 * s2), f / (s1 * s2)
+    trace = a + e + i
+    det = a * (e * i - f * f) - b * (b * i - f * c) + c * (b * f - e * c)
+    if not (det - 1e-12) * (0.1 * _MAX_COND) > trace**3:
+        return None
+    scale = np.array([s0, s1, s2])
+    gram = np.array([[a, b, c], [b, e, f], [c, f, i]])
+    beta: FloatArray = _solve(gram, xty / scale) / scale
+    return beta
+
+
 class _Separable:
     """The separable least-squares problem for fixed structures.
 
@@ -412,6 +438,10 @@ class _Separable:
         # than an SVD for these thin problems; the SVD takes over when the columns are
         # nearly dependent.
         g = xs.T @ xs
+        if g.shape[0] == 3:
+            beta3 = _scaled_solve_3(g, xs.T @ ys)
+            if beta3 is not None:
+                return beta3, xs
         scale = np.sqrt(g.diagonal())
         if not scale.all():
             scale[scale == 0.0] = 1.0

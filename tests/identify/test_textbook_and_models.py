@@ -218,3 +218,31 @@ def test_the_fit_solves_as_numpy_linalg_does() -> None:
         _lstsq(bad, np.ones(20))
     with pytest.raises(np.linalg.LinAlgError):
         np.linalg.lstsq(bad, np.ones(20), rcond=None)
+
+
+def test_a_three_column_design_is_solved_as_the_general_code_solves_it() -> None:
+    """The normal equations of a three-column design, scaled on Python floats, give the
+    general code's (NumPy's) coefficients to the last bit, zero columns included, and
+    leave a matrix the bound does not find well conditioned to the SVD."""
+    from agent.identify.estimate import _scaled_solve_3, _well_conditioned
+
+    rng = np.random.default_rng(12)
+    undecided = 0
+    for trial in range(2000):
+        x = rng.normal(size=(40, 3)) * rng.uniform(1e-3, 1e3, 3)
+        if trial % 7 == 0:
+            x[:, trial % 3] = 0.0
+        if trial % 5 == 0:  # nearly dependent columns
+            x[:, 2] = x[:, 1] + rng.uniform(1e-9, 1e-3) * rng.normal(size=40)
+        y = rng.normal(size=40)
+        g = x.T @ x
+        scale = np.sqrt(g.diagonal())
+        scale[scale == 0.0] = 1.0
+        gram = g / (scale[:, None] * scale)
+        got = _scaled_solve_3(g, x.T @ y)
+        if got is None:
+            undecided += 1
+            continue
+        assert _well_conditioned(gram)
+        assert np.array_equal(got, np.linalg.solve(gram, (x.T @ y) / scale) / scale)
+    assert 0 < undecided < 2000
