@@ -158,26 +158,28 @@ class _Buffer:
         self.rows, self.counts, self.parts, self.x = rows, counts, parts, x
 
 
+# numpy.linalg.solve's and lstsq's own gufuncs (float64). solve and lstsq check, convert
+# and set an error state around them: three quarters of a solve of a scaled Gram matrix of
+# three columns, which a scan makes some 400 times, and a third of one of the ARX start's
+# hundred regressions. Only matrices found well conditioned reach solve's
+# (:func:`_well_conditioned`), so it meets no singular one, where solve would raise;
+# lstsq's runs in lstsq's error state (:func:`_lstsq_errors`). They are private to NumPy,
+# so each is looked up once, with solve or lstsq as the fallback (NumPy 1 has no single
+# lstsq gufunc); test_the_fit_solves_as_numpy_linalg_does holds them equal.
+_solve1: Callable[..., FloatArray] | None = None
+_lstsq_m: Callable[..., tuple[FloatArray, ...]] | None = None
 try:
-    # numpy.linalg.solve's and lstsq's own gufuncs (float64). solve and lstsq check,
-    # convert and set an error state around them: three quarters of a solve of a scaled
-    # Gram matrix of three columns, which a scan makes some 400 times, and a third of one
-    # of the ARX start's hundred regressions. Only matrices found well conditioned reach
-    # solve's (:func:`_well_conditioned`), so it meets no singular one, where solve would
-    # raise; lstsq's runs in lstsq's error state (:func:`_lstsq_errors`). They are private
-    # to NumPy, so they are looked up once, with solve and lstsq as the fallback;
-    # test_the_fit_solves_as_numpy_linalg_does holds them equal.
     from numpy.linalg import _umath_linalg
-
-    _solve1: Callable[..., FloatArray] | None = _umath_linalg.solve1
-    _lstsq_m: Callable[..., tuple[FloatArray, ...]] | None = _umath_linalg.lstsq
-except (ImportError, AttributeError):  # pragma: no cover - a NumPy that moved it
-    _solve1 = _lstsq_m = None
+except ImportError:  # pragma: no cover - a NumPy that moved it
+    pass
+else:
+    _solve1 = getattr(_umath_linalg, "solve1", None)
+    _lstsq_m = getattr(_umath_linalg, "lstsq", None)
 
 
 def _solve(gram: FloatArray, rhs: FloatArray) -> npt.NDArray[np.floating]:
     """``numpy.linalg.solve(gram, rhs)`` of a well-conditioned float64 matrix."""
-    if _solve1 is None:  # pragma: no cover - a NumPy that moved it
+    if _solve1 is None:  # a NumPy that moved it
         return np.linalg.solve(gram, rhs)
     return _solve1(gram, rhs, signature="dd->d")
 
@@ -197,7 +199,7 @@ def _lstsq_errors() -> np.errstate:
 def _lstsq(x: FloatArray, y: FloatArray) -> FloatArray:
     """``numpy.linalg.lstsq(x, y, rcond=None)[0]`` for a float64 matrix ``x`` and vector
     ``y``, inside :func:`_lstsq_errors`."""
-    if _lstsq_m is None:  # pragma: no cover - a NumPy that moved it
+    if _lstsq_m is None:  # NumPy 1, or one that moved it
         return np.asarray(np.linalg.lstsq(x, y, rcond=None)[0], dtype=np.float64)
     rcond = _EPS * max(x.shape)
     got = _lstsq_m(x, y[:, None], rcond, signature="ddd->ddid")[0]

@@ -246,3 +246,26 @@ def test_a_three_column_design_is_solved_as_the_general_code_solves_it() -> None
         assert _well_conditioned(gram)
         assert np.array_equal(got, np.linalg.solve(gram, (x.T @ y) / scale) / scale)
     assert 0 < undecided < 2000
+
+
+def test_a_fit_without_the_private_shortcuts_is_the_same_to_the_last_bit(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """Where NumPy or SciPy moved the gufuncs or the C filter the fit calls directly, it
+    falls back to solve, lstsq and lfilter, and fits the same, to the last bit."""
+    from agent import lti
+    from agent.identify import estimate, fit
+
+    from .signals import prbs
+
+    u = prbs(250, 8, 1.0, nbits=9)
+    y = TRUE.simulate(u, 6.0) + np.random.default_rng(2).normal(0.0, 0.05, 250)
+    fast = fit(y, {"mv": u}, 6.0, model="fopdt")
+    monkeypatch.setattr(estimate, "_solve1", None)
+    monkeypatch.setattr(estimate, "_lstsq_m", None)
+    monkeypatch.setattr(lti, "_c_filter", None)
+    slow = fit(y, {"mv": u}, 6.0, model="fopdt")
+    assert repr(slow) == repr(fast)
+    assert slow.fitted is not None
+    assert fast.fitted is not None
+    assert np.array_equal(slow.fitted, fast.fitted)
