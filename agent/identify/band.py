@@ -207,7 +207,9 @@ def dynamics_width(
     else:
         drawn = [_shape(m) for m in draw_models(model, parameters, cov, draws=draws, seed=seed)]
         shapes = unit_steps(drawn, times)
-    low, high = np.percentile(shapes, [2.5, 97.5], axis=0)
+    # The shapes are this function's own: percentile may partition them in place rather
+    # than copy them first (the copy of 120,000 values was a quarter of the width's time).
+    low, high = np.percentile(shapes, [2.5, 97.5], axis=0, overwrite_input=True)
     return float(np.sum(high - low) / 2.0 * dt / scale)
 
 
