@@ -242,12 +242,12 @@ def _first_order_shapes(
     theta = np.maximum(drawn("deadtime_s"), 0.0)[:, None]
     tau = np.maximum(drawn("lag_s"), tiny)[:, None]
     # unit_steps' k·(1 − e^{-max(t − θ, 0)/τ}) at k = 1, as -expm1(-after/τ), each step
-    # in place in one array (a sign change commutes exactly with the division): a
-    # temporary per step was a fifth of the width's time.
+    # in place in one array, the sign taken by the divisor (a sign change commutes
+    # exactly with the division, zeros' signs included): a temporary per step was a
+    # fifth of the width's time.
     out: FloatArray = np.subtract(times_s[None, :], theta)
     np.maximum(out, 0.0, out=out)
-    np.divide(out, tau, out=out)
-    np.negative(out, out=out)
+    np.divide(out, -tau, out=out)
     np.expm1(out, out=out)
     np.negative(out, out=out)
     return out
