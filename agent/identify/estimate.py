@@ -731,16 +731,20 @@ def _profile_point(
     # again).
     tried: dict[float, tuple[float, FloatArray]] = {}
 
+    second = s.kind == "sopdt"
+
     def sse_at(log_tau: float) -> float:
-        nat = trial[i].copy()
-        ratio = nat[2] / nat[1] if s.kind == "sopdt" else 0.0
-        nat[0], nat[1] = theta, math.exp(log_tau)
-        if s.kind == "sopdt":
+        if second:
+            nat = trial[i].copy()
+            ratio = nat[2] / nat[1]
+            nat[0], nat[1] = theta, math.exp(log_tau)
             nat[2] = nat[1] * ratio
+        else:  # a new array at every lag tried
+            nat = np.array([theta, math.exp(log_tau)])
         trial[i] = nat
         value = prob.sse(trial, rows)
-        if s.kind != "sopdt":
-            tried[log_tau] = (value, nat)  # a new array at every lag tried
+        if not second:
+            tried[log_tau] = (value, nat)
         return value
 
     best = _bounded_minimum(sse_at, lo_tau, hi_tau, xatol)
