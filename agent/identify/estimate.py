@@ -196,6 +196,9 @@ def _lstsq_errors() -> np.errstate:
     )
 
 
+_EPS = float(np.finfo(np.float64).eps)
+
+
 def _lstsq(x: FloatArray, y: FloatArray) -> FloatArray:
     """``numpy.linalg.lstsq(x, y, rcond=None)[0]`` for a float64 matrix ``x`` and vector
     ``y``, inside :func:`_lstsq_errors`."""
@@ -204,9 +207,6 @@ def _lstsq(x: FloatArray, y: FloatArray) -> FloatArray:
     rcond = _EPS * max(x.shape)
     got = _lstsq_m(x, y[:, None], rcond, signature="ddd->ddid")[0]
     return got[:, 0]
-
-
-_EPS = float(np.finfo(np.float64).eps)
 
 
 #: ln of the smallest free-response value the design keeps (``e^-345 ≈ 1e-150``): the
@@ -620,6 +620,8 @@ def _arx_init(
             if got is not None and (best is None or got[0] < best[0]):
                 best = (got[0], d, got[1])
 
+    # lstsq's error state for the whole scan (the regressions' residuals, of values below
+    # MAX_MAGNITUDE, neither overflow nor meet an invalid operation in it).
     with _lstsq_errors():
         scan(range(0, d_max + 1, step))
         if best is not None and step > 1:
