@@ -32,7 +32,7 @@ from typing import Literal
 
 import numpy as np
 import numpy.typing as npt
-from scipy import optimize, stats
+from scipy import optimize, special
 
 from agent.errors import IdentificationError
 from agent.identify.band import dynamics_width
@@ -158,6 +158,57 @@ class _Buffer:
         self.rows, self.counts, self.parts, self.x = rows, counts, parts, x
 
 
+# numpy.linalg.solve's and lstsq's own gufuncs (float64). solve and lstsq check, convert
+# and set an error state around them: three quarters of a solve of a scaled Gram matrix of
+# three columns, which a scan makes some 400 times, and a third of one of the ARX start's
+# hundred regressions. Only matrices found well conditioned reach solve's
+# (:func:`_well_conditioned`), so it meets no singular one, where solve would raise;
+# lstsq's runs in lstsq's error state (:func:`_lstsq_errors`). They are private to NumPy,
+# so each is looked up once, with solve or lstsq as the fallback (NumPy 1 has no single
+# lstsq gufunc); test_the_fit_solves_as_numpy_linalg_does holds them equal.
+_solve1: Callable[..., FloatArray] | None = None
+_lstsq_m: Callable[..., tuple[FloatArray, ...]] | None = None
+try:
+    from numpy.linalg import _umath_linalg
+except ImportError:  # pragma: no cover - a NumPy that moved it
+    pass
+else:
+    _solve1 = getattr(_umath_linalg, "solve1", None)
+    _lstsq_m = getattr(_umath_linalg, "lstsq", None)
+
+
+def _solve(gram: FloatArray, rhs: FloatArray) -> npt.NDArray[np.floating]:
+    """``numpy.linalg.solve(gram, rhs)`` of a well-conditioned float64 matrix."""
+    if _solve1 is None:  # a NumPy that moved it
+        return np.linalg.solve(gram, rhs)
+    return _solve1(gram, rhs, signature="dd->d")
+
+
+def _svd_failed(err: str, flag: int) -> None:
+    raise np.linalg.LinAlgError("SVD did not converge in Linear Least Squares")
+
+
+def _lstsq_errors() -> np.errstate:
+    """numpy.linalg.lstsq's error state, for :func:`_lstsq`: an SVD that does not
+    converge raises ``LinAlgError`` (entered once around many calls)."""
+    return np.errstate(
+        call=_svd_failed, invalid="call", over="ignore", divide="ignore", under="ignore"
+    )
+
+
+_EPS = float(np.finfo(np.float64).eps)
+
+
+def _lstsq(x: FloatArray, y: FloatArray) -> FloatArray:
+    """``numpy.linalg.lstsq(x, y, rcond=None)[0]`` for a float64 matrix ``x`` and vector
+    ``y``, inside :func:`_lstsq_errors`."""
+    if _lstsq_m is None:  # NumPy 1, or one that moved it
+        return np.asarray(np.linalg.lstsq(x, y, rcond=None)[0], dtype=np.float64)
+    rcond = _EPS * max(x.shape)
+    got = _lstsq_m(x, y[:, None], rcond, signature="ddd->ddid")[0]
+    return got[:, 0]
+
+
 #: ln of the smallest free-response value the design keeps (``e^-345 ≈ 1e-150``): the
 #: square of anything smaller can be subnormal.
 MODE_FLOOR_LN = -345.0
@@ -185,6 +236,32 @@ def _well_conditioned(gram: FloatArray) -> bool:
     sv = np.linalg.svd(gram, compute_uv=False)
     low = float(sv[-1])
     return low > 0.0 and float(sv[0]) / low < _MAX_COND
+
+
+def _scaled_solve_3(g: FloatArray, xty: FloatArray) -> FloatArray | None:
+    """:meth:`_Separable._linear`'s solve of a Gram matrix ``g`` of three columns (a
+    single first-order path's bias, response and free response), when the bound of
+    :func:`_well_conditioned` finds it well conditioned; ``None`` when the bound does not
+    decide.
+
+    The same operations on the same values as the general code: the scale, the scaled
+    matrix's entries ``g_ij/(s_i s_j)``, its trace and determinant on Python floats
+    (``g`` is symmetric to the bit), and NumPy's solve. A third cheaper than NumPy's
+    elementwise steps on a 3 × 3 matrix: the deadtime scan of a short record solves
+    some 400 of them.
+    """
+    (a, b, c), (_, e, f), (_, _, i) = g.tolist()
+    s0, s1, s2 = math.sqrt(a) or 1.0, math.sqrt(e) or 1.0, math.sqrt(i) or 1.0
+    a, e, i = a / (s0 * s0), e / (s1 * s1), i / (s2 * s2)
+    b, c, f = b / (s0 * s1), c / (s0 * s2), f / (s1 * s2)
+    trace = a + e + i
+    det = a * (e * i - f * f) - b * (b * i - f * c) + c * (b * f - e * c)
+    if not (det - 1e-12) * (0.1 * _MAX_COND) > trace**3:
+        return None
+    scale = np.array([s0, s1, s2])
+    gram = np.array([[a, b, c], [b, e, f], [c, f, i]])
+    beta: FloatArray = _solve(gram, xty / scale) / scale
+    return beta
 
 
 class _Separable:
@@ -297,12 +374,16 @@ class _Separable:
         else:
             pieces = [s.columns(nat, self.dus[i][a:b], self.ts) for a, b in self.spans]
             full = [np.concatenate(c) for c in zip(*pieces, strict=True)]
-        response = [col[rows] for col in full]
-        k = self.k[rows]
+        every_row = (rows.start or 0) == 0 and rows.stop is None and (rows.step or 1) == 1
+        response = full if every_row else [col[rows] for col in full]
+        k = self.k if every_row else self.k[rows]
         modes: list[FloatArray] = []
         for p in s.modes(nat, self.ts):
             if p < 1.0 - 1e-9:
-                modes.extend(self._per_segment(self._mode(p, k), rows))
+                if len(self.starts) == 1:
+                    modes.append(self._mode(p, k))
+                else:
+                    modes.extend(self._per_segment(self._mode(p, k), rows))
         part = (response, modes)
         self._cache[i] = (key, part)
         return part
@@ -359,12 +440,16 @@ class _Separable:
         # than an SVD for these thin problems; the SVD takes over when the columns are
         # nearly dependent.
         g = xs.T @ xs
+        if g.shape[0] == 3:
+            beta3 = _scaled_solve_3(g, xs.T @ ys)
+            if beta3 is not None:
+                return beta3, xs
         scale = np.sqrt(g.diagonal())
         if not scale.all():
             scale[scale == 0.0] = 1.0
         gram = g / (scale[:, None] * scale)
         if _well_conditioned(gram):
-            beta_s = np.linalg.solve(gram, (xs.T @ ys) / scale)
+            beta_s = _solve(gram, (xs.T @ ys) / scale)
         else:
             beta_s, *_ = np.linalg.lstsq(xs / scale, ys, rcond=None)
         beta: FloatArray = beta_s / scale
@@ -377,9 +462,9 @@ class _Separable:
         seventh of a solve on 5,000 rows). The buffer never leaves this class: a caller
         that keeps a design gets :meth:`design`'s own.
         """
+        if len(nats) == 1:
+            return self._reused_one(self._columns(0, nats[0], rows), rows)
         parts = [self._columns(i, nat, rows) for i, nat in enumerate(nats)]
-        if len(parts) == 1:  # one path: every new solve is a new design
-            return self._assemble(parts, rows)[0]
         counts = [(len(response), len(modes)) for response, modes in parts]
         key = (rows.start, rows.stop, rows.step)
         buf = self._buffer
@@ -401,6 +486,31 @@ class _Separable:
             at_mode += n_m
         buf.parts = parts
         return buf.x
+
+    def _reused_one(
+        self, part: tuple[list[FloatArray], list[FloatArray]], rows: slice
+    ) -> FloatArray:
+        """:meth:`_reused_design` of a single path: its columns written into the buffer,
+        the bias (and initial-rate) columns left in place (fewer steps than building the
+        matrix anew, which was a tenth of a solve on a short record)."""
+        response, modes = part
+        key = (rows.start, rows.stop, rows.step)
+        buf = self._buffer
+        if buf is not None and buf.rows == key and buf.counts[0] == (len(response), len(modes)):
+            if part is not buf.parts[0]:
+                x = buf.x
+                at = len(self._fixed(rows)[0])
+                for col in response:
+                    x[:, at] = col
+                    at += 1
+                for col in modes:
+                    x[:, at] = col
+                    at += 1
+                buf.parts = [part]
+            return buf.x
+        x, _ = self._assemble([part], rows)
+        self._buffer = _Buffer(key, [(len(response), len(modes))], [part], x)
+        return x
 
     def residual(self, nats: list[FloatArray], rows: slice | None = None) -> FloatArray:
         rows = self.rows if rows is None else rows
@@ -458,6 +568,12 @@ def _arx_init(
     # a periodic input (PRBS) has narrow minima, one per period, that a coarse grid misses.
     step = max(1, d_max // 600, math.ceil(min(n, 5000) * d_max * len(dus) ** 2 / 1e6))
     best: tuple[float, int, FloatArray] | None = None
+    # The regressors of the whole-record case, written into the first rows of one
+    # buffer (C-ordered, as column_stack builds it; fewer than 10,000 equations): a
+    # short record makes a hundred regressions of some twenty microseconds each, and
+    # building each matrix anew was a fifth of one.
+    buffer = np.empty((min(n, 10_000), 2 * len(dus) + 2))
+    buffer[:, -1] = 1.0
 
     def regress(d_i: int) -> tuple[float, FloatArray] | None:
         ds = list(delays)
@@ -473,12 +589,12 @@ def _arx_init(
             def at(lag: int) -> slice:
                 return slice(start - lag, n - 1 - lag, every)
 
-            cols = [target[at(0)]]
-            for du, d in zip(dus, ds, strict=True):
-                cols.append(du[at(d)])
-                cols.append(du[at(d + 1)])
             nxt = target[at(-1)]
-            cols.append(np.ones(len(nxt)))
+            x = buffer[: len(nxt)]  # len(nxt) < 10,000 by the choice of every
+            x[:, 0] = target[at(0)]
+            for j, (du, d) in enumerate(zip(dus, ds, strict=True)):
+                x[:, 1 + 2 * j] = du[at(d)]
+                x[:, 2 + 2 * j] = du[at(d + 1)]
         else:
             rows = np.arange(start, n - 1, every)
             inside = (rows - start >= first_row[rows]) & (segment[rows + 1] == segment[rows])
@@ -492,8 +608,8 @@ def _arx_init(
             seg = segment[rows]
             cols.extend((seg == j).astype(float) for j in np.unique(seg))
             nxt = target[rows + 1]
-        x = np.column_stack(cols)
-        coef, *_ = np.linalg.lstsq(x, nxt, rcond=None)
+            x = np.column_stack(cols)
+        coef = _lstsq(x, nxt)
         e = nxt - x @ coef
         return float(e @ e) / len(nxt), np.asarray(coef, dtype=float)
 
@@ -504,10 +620,13 @@ def _arx_init(
             if got is not None and (best is None or got[0] < best[0]):
                 best = (got[0], d, got[1])
 
-    scan(range(0, d_max + 1, step))
-    if best is not None and step > 1:
-        centre = best[1]
-        scan(range(max(0, centre - step + 1), min(d_max, centre + step - 1) + 1))
+    # lstsq's error state for the whole scan (the regressions' residuals, of values below
+    # MAX_MAGNITUDE, neither overflow nor meet an invalid operation in it).
+    with _lstsq_errors():
+        scan(range(0, d_max + 1, step))
+        if best is not None and step > 1:
+            centre = best[1]
+            scan(range(max(0, centre - step + 1), min(d_max, centre + step - 1) + 1))
     if best is None:
         return 0.0, 10.0 * ts, 0
     _, d, coef = best
@@ -614,16 +733,20 @@ def _profile_point(
     # again).
     tried: dict[float, tuple[float, FloatArray]] = {}
 
+    second = s.kind == "sopdt"
+
     def sse_at(log_tau: float) -> float:
-        nat = trial[i].copy()
-        ratio = nat[2] / nat[1] if s.kind == "sopdt" else 0.0
-        nat[0], nat[1] = theta, math.exp(log_tau)
-        if s.kind == "sopdt":
+        if second:
+            nat = trial[i].copy()
+            ratio = nat[2] / nat[1]
+            nat[0], nat[1] = theta, math.exp(log_tau)
             nat[2] = nat[1] * ratio
+        else:  # a new array at every lag tried
+            nat = np.array([theta, math.exp(log_tau)])
         trial[i] = nat
         value = prob.sse(trial, rows)
-        if s.kind != "sopdt":
-            tried[log_tau] = (value, nat)  # a new array at every lag tried
+        if not second:
+            tried[log_tau] = (value, nat)
         return value
 
     best = _bounded_minimum(sse_at, lo_tau, hi_tau, xatol)
@@ -1491,7 +1614,9 @@ def _report(
     cov = hac_covariance(jac, resid)
     naive = sigma2 * np.linalg.pinv(jac.T @ jac)
     se_all = np.sqrt(np.maximum(np.diag(cov), 0.0))
-    tq = float(stats.t.ppf(0.975, dof))
+    # Student's t quantile: scipy.stats.t.ppf's own function, without the distribution
+    # machinery around it (forty times the cost of the function, twice per fit).
+    tq = float(special.stdtrit(dof, 0.975))
 
     # Parameter names, in Jacobian order.
     pnames: list[str] = []

@@ -179,3 +179,93 @@ def test_the_lag_search_tries_the_points_scipys_bounded_search_tries() -> None:
         best = _bounded_minimum(ours, lo, hi, tol)
         assert ours.tried == theirs.tried
         assert best == float(res.x)
+
+
+def test_the_quantiles_the_fit_takes_from_scipy_special_are_scipy_stats_own() -> None:
+    """The t quantile of the intervals and the chi-square tail of the whiteness test,
+    taken from scipy.special, are scipy.stats' values to the last bit."""
+    from scipy import special, stats
+
+    for dof in [*range(1, 400), 1_000, 9_996, 99_996, 1_000_000]:
+        assert float(special.stdtrit(dof, 0.975)) == float(stats.t.ppf(0.975, dof))
+    rng = np.random.default_rng(3)
+    for lags in range(1, 26):
+        for q in [0.0, 1e-3, *rng.exponential(2.0 * lags, 40).tolist(), 1e4]:
+            assert float(special.chdtrc(lags, q)) == float(stats.chi2.sf(q, lags))
+
+
+def test_the_fit_solves_as_numpy_linalg_does() -> None:
+    """The fit's solves of scaled Gram matrices and its ARX regressions (NumPy's gufuncs,
+    called directly) are numpy.linalg.solve's and lstsq's to the last bit, from one to
+    six columns, and an SVD that does not converge raises as lstsq does."""
+    from agent.identify.estimate import _lstsq, _lstsq_errors, _solve
+
+    rng = np.random.default_rng(11)
+    for trial in range(600):
+        m = 1 + trial % 6
+        x = rng.normal(size=(50 + trial, m)) * rng.uniform(1e-3, 1e3, m)
+        y = rng.normal(size=50 + trial)
+        g = x.T @ x
+        scale = np.sqrt(g.diagonal())
+        gram = g / (scale[:, None] * scale)
+        rhs = (x.T @ y) / scale
+        assert np.array_equal(_solve(gram, rhs), np.linalg.solve(gram, rhs))
+        with _lstsq_errors():
+            coef = _lstsq(x, y)
+        assert np.array_equal(coef, np.linalg.lstsq(x, y, rcond=None)[0])
+    bad = np.full((20, 3), np.nan)
+    with pytest.raises(np.linalg.LinAlgError), _lstsq_errors():
+        _lstsq(bad, np.ones(20))
+    with pytest.raises(np.linalg.LinAlgError):
+        np.linalg.lstsq(bad, np.ones(20), rcond=None)
+
+
+def test_a_three_column_design_is_solved_as_the_general_code_solves_it() -> None:
+    """The normal equations of a three-column design, scaled on Python floats, give the
+    general code's (NumPy's) coefficients to the last bit, zero columns included, and
+    leave a matrix the bound does not find well conditioned to the SVD."""
+    from agent.identify.estimate import _scaled_solve_3, _well_conditioned
+
+    rng = np.random.default_rng(12)
+    undecided = 0
+    for trial in range(2000):
+        x = rng.normal(size=(40, 3)) * rng.uniform(1e-3, 1e3, 3)
+        if trial % 7 == 0:
+            x[:, trial % 3] = 0.0
+        if trial % 5 == 0:  # nearly dependent columns
+            x[:, 2] = x[:, 1] + rng.uniform(1e-9, 1e-3) * rng.normal(size=40)
+        y = rng.normal(size=40)
+        g = x.T @ x
+        scale = np.sqrt(g.diagonal())
+        scale[scale == 0.0] = 1.0
+        gram = g / (scale[:, None] * scale)
+        got = _scaled_solve_3(g, x.T @ y)
+        if got is None:
+            undecided += 1
+            continue
+        assert _well_conditioned(gram)
+        assert np.array_equal(got, np.linalg.solve(gram, (x.T @ y) / scale) / scale)
+    assert 0 < undecided < 2000
+
+
+def test_a_fit_without_the_private_shortcuts_is_the_same_to_the_last_bit(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """Where NumPy or SciPy moved the gufuncs or the C filter the fit calls directly, it
+    falls back to solve, lstsq and lfilter, and fits the same, to the last bit."""
+    from agent import lti
+    from agent.identify import estimate, fit
+
+    from .signals import prbs
+
+    u = prbs(250, 8, 1.0, nbits=9)
+    y = TRUE.simulate(u, 6.0) + np.random.default_rng(2).normal(0.0, 0.05, 250)
+    fast = fit(y, {"mv": u}, 6.0, model="fopdt")
+    monkeypatch.setattr(estimate, "_solve1", None)
+    monkeypatch.setattr(estimate, "_lstsq_m", None)
+    monkeypatch.setattr(lti, "_c_filter", None)
+    slow = fit(y, {"mv": u}, 6.0, model="fopdt")
+    assert repr(slow) == repr(fast)
+    assert slow.fitted is not None
+    assert fast.fitted is not None
+    assert np.array_equal(slow.fitted, fast.fitted)
