@@ -20,6 +20,7 @@ with ``Φ = e^{A ts}``, ``Γl = Γ(ts-ε)``, ``Γe = e^{A(ts-ε)} Γ(ε)`` and
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -38,15 +39,33 @@ __all__ = [
     "second_order_tf",
 ]
 
-try:
-    # lfilter's own C filter. lfilter checks and converts its arguments (array-API
-    # namespaces, shapes, dtypes) before it calls this: 60 % of a call on a record of a few
-    # hundred samples, and identification filters a first order in every residual. It is
-    # private to SciPy, so it is looked up once, with lfilter as the fallback;
-    # test_a_first_order_response_is_the_padded_filters_exactly holds the two equal.
-    from scipy.signal._sigtools import _linear_filter as _c_filter
-except ImportError:  # pragma: no cover - a SciPy that moved it
-    _c_filter = None
+
+def _private_filter() -> Callable[..., FloatArray] | None:
+    """lfilter's own C filter, when it is there and filters as lfilter does.
+
+    lfilter checks and converts its arguments (array-API namespaces, shapes, dtypes)
+    before it calls this: 60 % of a call on a record of a few hundred samples, and
+    identification filters a first order in every residual. It is private to SciPy, so
+    it is looked up once and tried on a probe whose answer is known exactly (not taken
+    from lfilter, which calls the same function); a SciPy that moved it, or changed what
+    it takes or gives, gets lfilter. The tests hold the two equal
+    (test_a_first_order_response_is_the_padded_filters_exactly)."""
+    try:
+        from scipy.signal._sigtools import _linear_filter
+
+        # Every value a dyadic fraction: exact in any order of the sums.
+        b, a = np.array([0.5, 0.25]), np.array([1.0, -0.5])
+        x = np.array([1.0, 2.0, 3.0, 0.0, 0.0, -1.0, 4.0])
+        want = [0.5, 1.5, 2.75, 2.125, 1.0625, 0.03125, 1.765625]
+        if np.array_equal(_linear_filter(b, a, x, -1), want):
+            found: Callable[..., FloatArray] = _linear_filter
+            return found
+    except Exception:  # any failure of a private function means: not the one we know
+        return None
+    return None  # pragma: no cover - one that filters otherwise
+
+
+_c_filter = _private_filter()
 
 #: Two lags closer than this (relative) are not split into partial fractions
 #: (:func:`second_order_tf`): the difference would cancel to about 1e-16 / 1e-4.

@@ -177,6 +177,32 @@ else:
     _lstsq_m = getattr(_umath_linalg, "lstsq", None)
 
 
+def _probed(
+    solve1: Callable[..., FloatArray] | None, lstsq_m: Callable[..., tuple[FloatArray, ...]] | None
+) -> tuple[Callable[..., FloatArray] | None, Callable[..., tuple[FloatArray, ...]] | None]:
+    """Each private gufunc, kept only when it gives on a probe what its public function
+    gives: a NumPy that changed what one takes or returns gets solve or lstsq."""
+    x = np.array([[2.0, 1.0, 0.5], [1.0, 3.0, 0.2], [0.5, 0.2, 4.0], [1.0, 0.0, 1.0]])
+    y = np.array([1.0, -2.0, 0.5, 3.0])
+    gram, rhs = x.T @ x, x.T @ y
+    try:
+        same = solve1 is not None and np.array_equal(
+            solve1(gram, rhs, signature="dd->d"), np.linalg.solve(gram, rhs)
+        )
+    except Exception:  # any failure of a private function means: not the one we know
+        same = False
+    if not same:
+        solve1 = None
+    try:
+        if lstsq_m is not None:
+            with _lstsq_errors():
+                got = lstsq_m(x, y[:, None], _EPS * 4, signature="ddd->ddid")[0][:, 0]
+            same = np.array_equal(got, np.linalg.lstsq(x, y, rcond=None)[0])
+    except Exception:  # any failure of a private function means: not the one we know
+        same = False
+    return solve1, (lstsq_m if same else None)
+
+
 def _solve(gram: FloatArray, rhs: FloatArray) -> npt.NDArray[np.floating]:
     """``numpy.linalg.solve(gram, rhs)`` of a well-conditioned float64 matrix."""
     if _solve1 is None:  # a NumPy that moved it
@@ -197,6 +223,7 @@ def _lstsq_errors() -> np.errstate:
 
 
 _EPS = float(np.finfo(np.float64).eps)
+_solve1, _lstsq_m = _probed(_solve1, _lstsq_m)
 
 
 def _lstsq(x: FloatArray, y: FloatArray) -> FloatArray:

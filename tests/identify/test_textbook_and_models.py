@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
+from typing import Any
 
 import numpy as np
 import pytest
@@ -269,3 +270,34 @@ def test_a_fit_without_the_private_shortcuts_is_the_same_to_the_last_bit(
     assert slow.fitted is not None
     assert fast.fitted is not None
     assert np.array_equal(slow.fitted, fast.fitted)
+
+
+def test_a_private_shortcut_that_answers_otherwise_is_not_used(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """A NumPy or SciPy whose private gufunc or C filter takes or gives something else
+    (it raises, or it answers another value) gets the public function instead: the
+    probes at import keep only what equals it. This NumPy's and SciPy's pass them."""
+    import scipy.signal._sigtools as sigtools
+    from numpy.linalg import _umath_linalg
+
+    from agent import lti
+    from agent.identify import estimate
+
+    def raises(*args: object, **kwargs: object) -> Any:
+        raise TypeError("another signature")
+
+    def wrong(*args: object, **kwargs: object) -> Any:
+        return np.zeros(3)
+
+    def wrong_lstsq(*args: object, **kwargs: object) -> Any:
+        return (np.zeros((3, 1)),)
+
+    assert estimate._probed(raises, raises) == (None, None)
+    assert estimate._probed(wrong, wrong_lstsq) == (None, None)
+    assert estimate._solve1 is _umath_linalg.solve1
+    assert estimate._lstsq_m is getattr(_umath_linalg, "lstsq", None)
+    assert lti._private_filter() is sigtools._linear_filter
+    for fake in (raises, wrong):
+        monkeypatch.setattr(sigtools, "_linear_filter", fake)
+        assert lti._private_filter() is None
