@@ -15,6 +15,7 @@ caller (the CLI, the service) can catch one type and print one clear message::
     │   │   └── ServerCertificateError  the server's certificate is not trusted, not valid
     │   │                               now, or names another application
     │   └── PlantRejectedError      the server answered with a bad status code
+    │       └── WriteRejectedError  a write's own result was bad: not applied
     ├── GuardRefusedError           the guard refused a write before it was sent
     │   ├── OperatorTookOverError   the MV or the mode is no longer what the agent set
     │   ├── UnaccountedError        after a DCS restart the MV shows a value the agent
@@ -57,6 +58,7 @@ __all__ = [
     "StepAgentError",
     "TransportError",
     "UnaccountedError",
+    "WriteRejectedError",
     "WriteUnconfirmedError",
 ]
 
@@ -171,6 +173,16 @@ class PlantRejectedError(DcsError):
         self.detail = detail
         text = f"{node}: the server answered {status}"
         super().__init__(f"{text} ({detail})" if detail else text)
+
+
+class WriteRejectedError(PlantRejectedError):
+    """The server refused a write: the write's own result was a bad status code (the mode
+    forbids it, out of range, not writable), so it was not applied.
+
+    The plant's refusal of the write itself, kept apart from a request the server refused
+    as a whole (a service fault, a refused Read: a plain :class:`PlantRejectedError`),
+    which says nothing of the node and may be answered a moment later.
+    """
 
 
 class GuardRefusedError(StepAgentError):

@@ -5,8 +5,9 @@ timestamps, and is read back and compared at the node's own precision
 (:meth:`WriteGateway.precision`: its DataType — a Float node holds 24 bits — and its
 ``ValuePrecision`` property where the server has one). Outcomes are kept apart:
 
-- the server's refusal becomes :class:`~agent.errors.PlantRejectedError` with the status
-  name: the write was not applied;
+- the server's refusal of the write becomes :class:`~agent.errors.WriteRejectedError`
+  with the status name: the write was not applied (a refused *read* stays a plain
+  :class:`~agent.errors.PlantRejectedError`: it says nothing of a write);
 - no connection to send it on is :class:`~agent.errors.TransportError`: not sent;
 - a write sent whose reply was lost, whose read-back failed, or whose read-back differs
   by more than the node's precision is :class:`~agent.errors.WriteUnconfirmedError`:
@@ -26,7 +27,13 @@ from asyncua.ua import uaerrors
 
 from agent.dcs.client import TRANSPORT_FAILURES, DcsClient
 from agent.dcs.loops import LoopMap, ModeCheck
-from agent.errors import DcsError, PlantRejectedError, TransportError, WriteUnconfirmedError
+from agent.errors import (
+    DcsError,
+    PlantRejectedError,
+    TransportError,
+    WriteRejectedError,
+    WriteUnconfirmedError,
+)
 
 __all__ = ["WriteGateway"]
 
@@ -129,9 +136,11 @@ class WriteGateway:
 
         Raises
         ------
-        PlantRejectedError
-            The server answered with a bad status (mode forbids it, out of range, ...):
+        WriteRejectedError
+            The write's own result was a bad status (mode forbids it, out of range, ...):
             the write was not applied.
+        PlantRejectedError
+            The node's type could not be read (before anything was sent).
         TransportError
             There is no connection to send it on: not sent.
         WriteUnconfirmedError
@@ -162,7 +171,7 @@ class WriteGateway:
                 node, value, math.nan, f"sent, no reply: {exc or 'timed out'}"
             ) from None
         if not status.is_good():  # the write's own result: the DCS did not apply it
-            raise PlantRejectedError(node, status.name, f"write {value:g}")
+            raise WriteRejectedError(node, status.name, f"write {value:g}")
         try:
             back = await self.current(node)
         except DcsError as exc:  # transport or a refused Read: the write did land

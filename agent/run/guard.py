@@ -76,7 +76,7 @@ class Gateway(Protocol):
 
     async def write(self, node: str, value: float) -> float:
         """Write and return the value read back (raises WriteUnconfirmedError when the
-        outcome is unknown)."""
+        outcome is unknown, WriteRejectedError when the plant refused the write)."""
         ...
 
     async def precision(self, node: str, value: float) -> float:
@@ -398,6 +398,10 @@ class Guard:
             The same after a DCS restart, when it cannot be called the operator's.
         WriteUnconfirmedError
             Sent, outcome unknown: the MV is in flight (see :meth:`settle`).
+        WriteRejectedError
+            The plant refused the write: not applied.
+        DcsError
+            A read before it (the MV, its mode) failed: nothing sent.
         RecordError
             The journal cannot be written (not when ``returning``).
         """

@@ -5,9 +5,11 @@ steps no larger than its maximum move, one scan apart (or back to back when the 
 says not to ramp), every step through the guard — which refuses to write once the
 operator has taken over (the MV or the mode is no longer what the agent set). A lost
 connection is re-established first, with backoff; a write in flight is settled by
-reading the MV before the next step. The CVs are watched on the way: a CV that was
-inside its limits when the return began and is outside them now stops the walk (the
-return itself may be what pushes it), and the operator is told.
+reading the MV before the next step. A read the DCS cannot answer just now (the
+connection, or a Read it refuses while busy) is tried again like a lost connection;
+only a write the plant refuses gives the MV up (``failed``). The CVs are watched on the
+way: a CV that was inside its limits when the return began and is outside them now
+stops the walk (the return itself may be what pushes it), and the operator is told.
 
 The walk is bounded in wall time (``deadline_s``): an MV not back by then is
 ``pending``, and the run stays recoverable. The caller also shields it from
@@ -36,6 +38,7 @@ from agent.errors import (
     OperatorTookOverError,
     TransportError,
     UnaccountedError,
+    WriteRejectedError,
 )
 from agent.logs import get_logger
 from agent.plan import MvPlan, Plan
@@ -244,8 +247,8 @@ async def return_mvs(
     deadline_s
         Wall-clock seconds the walk may take; an MV not back by then is ``pending``.
     retry_s
-        Wait before retrying a step the DCS could not take (bad quality, transport), s
-        of the run's clock.
+        Wait before retrying a step the DCS could not take (bad quality, transport, a
+        refused read), s of the run's clock.
     wall
         Monotonic wall time, s (injected by tests).
 
@@ -307,15 +310,16 @@ class _Walk:
             except UnaccountedError as exc:
                 _log.error("MV not accounted for", node=node, reason=str(exc))
                 return self._outcome(mv, ReturnStatus.UNKNOWN, str(exc))
-            except (TransportError, GuardRefusedError) as exc:
-                # Lost connection, a write in flight or no good value now: wait and try
-                # again (the deadline ends the attempts).
-                _log.warning("return step not taken; retrying", node=node, reason=str(exc))
-                await self._wait()
-            except DcsError as exc:
+            except WriteRejectedError as exc:
                 _log.error("return refused by the plant", node=node, reason=str(exc))
                 why = f"{node}: the plant refused the return write ({exc}); the operator must act"
                 return self._outcome(mv, ReturnStatus.FAILED, why)
+            except (DcsError, GuardRefusedError) as exc:
+                # Lost connection, a write in flight, a read the DCS refused just now (a
+                # service fault: busy) or no good value now: wait and try again (the
+                # deadline ends the attempts).
+                _log.warning("return step not taken; retrying", node=node, reason=str(exc))
+                await self._wait()
 
     async def _wait(self) -> None:
         """Wait ``retry_s`` of the run's clock — or, when the clock itself cannot move (a

@@ -1,6 +1,7 @@
-"""The way back in the cases a fault hunt found it wrong: a Bad mode read, an MV found
-away from where the agent left it, a read-back that is somebody else's value, a CV
-watch whose first read failed — each against the fakes, each once a displaced MV."""
+"""The way back in the cases a fault hunt found it wrong: a Bad mode read, a Read the DCS
+refused while busy, an MV found away from where the agent left it, a read-back that is
+somebody else's value, a CV watch whose first read failed — each against the fakes, each
+once a displaced MV."""
 
 from __future__ import annotations
 
@@ -9,7 +10,7 @@ from pathlib import Path
 import pytest
 
 from agent.dcs.loops import ModeCheck
-from agent.errors import OperatorTookOverError, WriteUnconfirmedError
+from agent.errors import OperatorTookOverError, PlantRejectedError, WriteUnconfirmedError
 from agent.run import Guard, Journal, ReturnStatus, WatchdogFate
 from agent.run.returning import return_and_release, return_mvs
 
@@ -47,6 +48,45 @@ async def test_a_bad_mode_read_is_not_a_takeover(tmp_path: Path) -> None:
     assert [o.status for o in report.outcomes] == [ReturnStatus.RETURNED]
     assert gw.value == 50.0
     assert report.watchdog is WatchdogFate.DISARMED
+
+
+class BusyReads(FakeGateway):
+    """The DCS refuses the next ``busy`` Reads of ``what`` (``current`` or ``mode``) with
+    a service fault, as a busy server does, then answers again."""
+
+    def __init__(self, value: float, what: str) -> None:
+        super().__init__(value)
+        self.what, self.busy = what, 0
+
+    def _refuse(self, what: str, node: str) -> None:
+        if what == self.what and self.busy > 0:
+            self.busy -= 1
+            raise PlantRejectedError(node, "BadTooManyOperations", "read")
+
+    async def current(self, node: str) -> float:
+        self._refuse("current", node)
+        return await super().current(node)
+
+    async def mode(self, loop: str, want: str) -> ModeCheck:
+        self._refuse("mode", loop)
+        return await super().mode(loop, want)
+
+
+@pytest.mark.parametrize("what", ["current", "mode"])
+async def test_a_read_the_dcs_refuses_on_the_way_back_is_tried_again(
+    tmp_path: Path, what: str
+) -> None:
+    """Three Reads of the OP (or of its mode) refused on the way back: not the plant
+    refusing the return write — the walk waits them out and writes the OP back."""
+    gw = BusyReads(50.0, what)
+    guard = Guard(one_mv_plan(40.0, 60.0, 10.0), gw, Journal(tmp_path / "j.jsonl"))
+    await guard.start()
+    await guard.write("TIC-101.OP", 54.0)
+    gw.busy = 3
+    (out,) = await return_mvs(guard, FakeClock(), deadline_s=5.0)
+    assert out.status is ReturnStatus.RETURNED, out.message
+    assert gw.busy == 0
+    assert gw.value == 50.0
 
 
 async def test_an_mv_moved_after_the_agent_put_it_back_is_the_operators(tmp_path: Path) -> None:

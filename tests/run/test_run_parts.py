@@ -9,7 +9,7 @@ from pathlib import Path
 import pytest
 
 from agent.dcs.client import Reading
-from agent.errors import PlantRejectedError, StepAgentError
+from agent.errors import StepAgentError, WriteRejectedError
 from agent.plan import Plan
 from agent.run import AbortCause, Guard, Journal, Monitor, ReturnStatus, RunDir, RunState
 from agent.run.events import Event, InitialEvent, IntentEvent, StateEvent, WrittenEvent
@@ -314,7 +314,7 @@ class _RefusingReturn(FakeGateway):
 
     async def write(self, node: str, value: float) -> float:
         if node != "WATCHDOG.COUNT" and self.allowed == 0:
-            raise PlantRejectedError(node, "BadNotWritable", f"write {value:g}")
+            raise WriteRejectedError(node, "BadNotWritable", f"write {value:g}")
         self.allowed -= node != "WATCHDOG.COUNT"
         return await super().write(node, value)
 

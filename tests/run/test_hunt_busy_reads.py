@@ -1,0 +1,65 @@
+"""Hunt: the DCS answers Read requests with a service fault for a moment (busy).
+
+A service fault (``BadTooManyOperations``) answers the request, not the node: it says
+nothing about the MV, and a moment later the same Read is answered. On the way back the
+walk takes the refused *read* of the MV for "the plant refused the return write" and gives
+that MV up at once — no retry, no reconnect — although the DCS answers again seconds
+later and nothing stops the write.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+from asyncua import ua
+from asyncua.client.ua_client import UaClient
+from asyncua.ua import uaerrors
+
+from agent.run import ReturnStatus, RunState
+
+from .faulting import Action, run_with_faults
+from .harness import Rig
+
+pytestmark = [pytest.mark.asyncio, pytest.mark.integration]
+
+REFUSED = 3  # Read requests the DCS answers with BadTooManyOperations, once it is busy
+
+
+async def test_a_read_refused_for_a_moment_on_the_way_back_is_tried_again(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """(No DCS watchdog in the plan.) From 20 min into the test the DCS answers the next
+    three Read requests with BadTooManyOperations, then answers again. The test ends
+    there (the scan cannot be read), and the OP must still be walked back once the DCS
+    answers, well within the return's 120 s: no write of it was ever refused. Instead
+    the walk's first read of the OP is refused, the OP is reported ``failed`` ("the
+    plant refused the return write") and left where the test had it, the run
+    RETURN_PENDING."""
+    original = UaClient.read
+    busy: list[int] = []  # the Read requests refused so far, once busy
+
+    async def read(self: UaClient, params: ua.ReadParameters) -> list[ua.DataValue]:
+        if busy and busy[0] < REFUSED:
+            busy[0] += 1
+            raise uaerrors.BadTooManyOperations()
+        answer: list[ua.DataValue] = await original(self, params)
+        return answer
+
+    monkeypatch.setattr(UaClient, "read", read)
+
+    def faults(r: Rig) -> list[tuple[float, Action]]:
+        async def start() -> None:
+            busy.append(0)
+
+        return [(0.0, start)]
+
+    # No DCS watchdog: nothing but the agent puts the OP back.
+    f = await run_with_faults(tmp_path, faults, fault_after_s=1200.0, run={"heartbeat": None})
+    assert busy, "the busy spell did not come"
+    assert f.out.state is not RunState.DONE, f.out.reason
+    assert [x.status for x in f.out.returns] == [ReturnStatus.RETURNED], (
+        f.out.state,
+        f.out.returns,
+    )
+    assert f.final.value("TIC-101.OP") == pytest.approx(f.op0)
