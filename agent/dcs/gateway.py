@@ -13,6 +13,9 @@ timestamps, and is read back and compared at the node's own precision
   by more than the node's precision is :class:`~agent.errors.WriteUnconfirmedError`:
   in flight, the MV may hold either value (never a sign of an operator takeover).
 
+An integer node is sent the value rounded to a whole number; :meth:`WriteGateway.held`
+says so beforehand, so the guard checks the value sent, not the one asked.
+
 ``write_values`` is not atomic and is not used: one node per request.
 """
 
@@ -49,6 +52,12 @@ _INTEGER_TYPES = frozenset(
         ua.VariantType.UInt64,
     }
 )
+
+
+def _cast(vtype: ua.VariantType, value: float) -> float | int:
+    """``value`` as it is sent to a node of type ``vtype``: the nearest whole number (half
+    to even, Python's :func:`round`) for an integer type, else ``value`` itself."""
+    return round(value) if vtype in _INTEGER_TYPES else value
 
 
 class WriteGateway:
@@ -131,6 +140,20 @@ class WriteGateway:
             tol = max(tol, 0.5 * 10.0**-decimals)
         return tol
 
+    async def held(self, node: str, value: float) -> float:
+        """The value ``node`` holds once ``value`` is written to it, as :meth:`write` sends
+        it: rounded to a whole number on an integer node, ``value`` itself otherwise (a
+        Float node's own rounding stays within :meth:`precision`).
+
+        Raises
+        ------
+        PlantRejectedError
+            The node's type could not be read.
+        TransportError
+            There is no connection to read it on.
+        """
+        return float(_cast(await self._vtype(node), value))
+
     async def write(self, node: str, value: float) -> float:
         """Write one value with the node's VariantType and return the value read back.
 
@@ -148,7 +171,7 @@ class WriteGateway:
             differs from the one written by more than the node's precision.
         """
         vtype = await self._vtype(node)
-        cast: float | int = round(value) if vtype in _INTEGER_TYPES else value
+        cast = _cast(vtype, value)
         request = ua.WriteValue()
         request.NodeId = self._client.node(node)
         request.AttributeId = ua.AttributeIds.Value

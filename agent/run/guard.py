@@ -64,7 +64,8 @@ _log = get_logger(__name__)
 
 
 class Gateway(Protocol):
-    """What the guard needs of the DCS: the write gateway, two reads and a precision."""
+    """What the guard needs of the DCS: the write gateway, two reads, a precision and the
+    value a node holds for a value written."""
 
     async def current(self, node: str) -> float:
         """The node's value now (NaN when its status is bad)."""
@@ -72,6 +73,11 @@ class Gateway(Protocol):
 
     async def mode(self, loop: str, want: str) -> ModeCheck:
         """The loop's mode now against ``want`` (the loop map's judgement)."""
+        ...
+
+    async def held(self, node: str, value: float) -> float:
+        """The value ``node`` holds once ``value`` is written to it (rounded to a whole
+        number on an integer node; ``value`` itself on a floating-point one)."""
         ...
 
     async def write(self, node: str, value: float) -> float:
@@ -93,7 +99,8 @@ class WriteRecord:
     node
         The node written.
     value
-        The value asked.
+        The value sent: the value asked as the node holds it (rounded to a whole number
+        on an integer node).
     replaced
         The value it replaced.
     read_back
@@ -274,6 +281,11 @@ class Guard:
         """An MV's value now (NaN when its status is bad); a read, never a write."""
         return await self._gw.current(node)
 
+    async def held(self, node: str, value: float) -> float:
+        """The value ``node`` holds once ``value`` is written (rounded to a whole number on
+        an integer node): the value :meth:`write` checks and sends; never a write."""
+        return await self._gw.held(node, value)
+
     def foreign(self, node: str, what: str) -> GuardRefusedError:
         """The error for an MV (or its mode) that is not what the agent set."""
         if self._restarted():
@@ -379,7 +391,9 @@ class Guard:
         node
             The node (``TIC-101.OP``).
         value
-            The value asked, MV units.
+            The value asked, MV units. Checked, journalled and sent as the node holds it
+            (rounded to a whole number on an integer node): a value whose rounding leaves
+            the limits, the maximum move or the way back is refused.
         returning
             A move back towards the value before the test: it must lie between the
             agent's last value and the initial one (still within the maximum move), and
@@ -421,6 +435,13 @@ class Guard:
             )
         if not math.isfinite(value):
             raise GuardRefusedError(f"{node}: {value!r} is not a number")
+        # Every check on the value the node will hold, the one sent: not the value asked.
+        asked, value = value, await self._gw.held(node, value)
+        shown = (
+            f"{asked:g}"
+            if value == asked
+            else f"{asked:g}, sent as {value:g} (the node rounds it),"
+        )
         if node in self.in_flight:
             await self.settle(node)
             if node in self.in_flight:
@@ -431,17 +452,16 @@ class Guard:
             a, b = sorted((last, self.initial[node]))
             if not a <= value <= b:
                 raise GuardRefusedError(
-                    f"{node}: {value:g} is not on the way back from {last:g} to "
+                    f"{node}: {shown} is not on the way back from {last:g} to "
                     f"{self.initial[node]:g}"
                 )
             low, high = min(low, a), max(high, b)
         if not low <= value <= high:
-            raise GuardRefusedError(
-                f"{node}: {value:g} is outside the approved {low:g} .. {high:g}"
-            )
+            raise GuardRefusedError(f"{node}: {shown} is outside the approved {low:g} .. {high:g}")
         if abs(value - last) > mv.max_move * (1 + 1e-9):
             raise GuardRefusedError(
-                f"{node}: a move of {value - last:+g} exceeds the approved maximum {mv.max_move:g}"
+                f"{node}: a move of {value - last:+g} to {shown} exceeds the approved maximum "
+                f"{mv.max_move:g}"
             )
         mode = await self._gw.mode(mv.tag, mv.mode)
         if mode.ok is None:

@@ -365,7 +365,12 @@ class _Walk:
         if abs(initial - last) <= mv.max_move:
             target = initial
         else:
-            target = last + math.copysign(mv.max_move, initial - last)
+            toward = math.copysign(1.0, initial - last)
+            target = last + toward * mv.max_move
+            if abs(await guard.held(node, target) - last) > mv.max_move:
+                # An integer node rounds the full step past the maximum move: the whole
+                # units inside it (the node holds whole numbers, ``last`` among them).
+                target = last + toward * math.floor(mv.max_move)
         await guard.write(node, target, returning=True)
         if not guard.at_initial(node, guard.last[node]) and plan.run.ramp_return:
             await self.clock.sleep_until(self.clock.now() + timedelta(seconds=plan.scan_s))

@@ -45,6 +45,9 @@ class FakeGateway:
     async def precision(self, node: str, value: float) -> float:
         return 1e-9 * max(abs(value), 1.0)
 
+    async def held(self, node: str, value: float) -> float:
+        return value  # a floating-point node: holds the value asked
+
 
 class FakeClock:
     """Time that jumps to whatever is asked for (no waiting, no other participants)."""

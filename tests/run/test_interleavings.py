@@ -61,6 +61,9 @@ class Dcs:
     async def precision(self, node: str, value: float) -> float:
         return 1e-9 * max(abs(value), 1.0)
 
+    async def held(self, node: str, value: float) -> float:
+        return value  # a floating-point node: holds the value asked
+
     async def write(self, node: str, value: float) -> float:
         fault = "ok" if self.reliable else next(self.plant.faults)
         if fault == "not_sent":
