@@ -393,16 +393,15 @@ class RunningTest:
     async def _move(self, move: Move) -> float | None:
         """One designed write, tried each scan until it lands or the test ends; a refusal
         that ends the test raises :class:`TestEnds`. Returns the value in force (the one
-        asked, or the one the DCS shows when it rounded or clamped it), or ``None`` when
-        the test's end (planned, or early on good enough models) came first: the move is
-        not made, and the way back starts on time. Retrying past the end would hold the
-        MV displaced, and write outside the approved window, for as long as the DCS kept
-        refusing (a service fault on every write is neither a lost connection nor bad
-        quality, so the monitor never ends the test for it)."""
+        asked as the node holds it, or the one the DCS shows when it rounded or clamped
+        it), or ``None`` when the test's end (planned, or early on good enough models)
+        came first: the move is not made, and the way back starts on time. Retrying past
+        the end would hold the MV displaced, and write outside the approved window, for
+        as long as the DCS kept refusing (a service fault on every write is neither a
+        lost connection nor bad quality, so the monitor never ends the test for it)."""
         while True:
             try:
-                await self.guard.write(move.node, move.value)
-                return move.value
+                return (await self.guard.write(move.node, move.value)).value
             except WriteUnconfirmedError as exc:
                 if math.isfinite(exc.read_back):
                     # The DCS shows another value than asked (it rounded or clamped it):
