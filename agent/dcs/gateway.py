@@ -5,12 +5,16 @@ timestamps, and is read back and compared at the node's own precision
 (:meth:`WriteGateway.precision`: its DataType — a Float node holds 24 bits — and its
 ``ValuePrecision`` property where the server has one). Outcomes are kept apart:
 
-- the server's refusal becomes :class:`~agent.errors.PlantRejectedError` with the status
-  name: the write was not applied;
+- the server's refusal of the write becomes :class:`~agent.errors.WriteRejectedError`
+  with the status name: the write was not applied (a refused *read* stays a plain
+  :class:`~agent.errors.PlantRejectedError`: it says nothing of a write);
 - no connection to send it on is :class:`~agent.errors.TransportError`: not sent;
 - a write sent whose reply was lost, whose read-back failed, or whose read-back differs
   by more than the node's precision is :class:`~agent.errors.WriteUnconfirmedError`:
   in flight, the MV may hold either value (never a sign of an operator takeover).
+
+An integer node is sent the value rounded to a whole number; :meth:`WriteGateway.held`
+says so beforehand, so the guard checks the value sent, not the one asked.
 
 ``write_values`` is not atomic and is not used: one node per request.
 """
@@ -26,7 +30,13 @@ from asyncua.ua import uaerrors
 
 from agent.dcs.client import TRANSPORT_FAILURES, DcsClient
 from agent.dcs.loops import LoopMap, ModeCheck
-from agent.errors import DcsError, PlantRejectedError, TransportError, WriteUnconfirmedError
+from agent.errors import (
+    DcsError,
+    PlantRejectedError,
+    TransportError,
+    WriteRejectedError,
+    WriteUnconfirmedError,
+)
 
 __all__ = ["WriteGateway"]
 
@@ -42,6 +52,12 @@ _INTEGER_TYPES = frozenset(
         ua.VariantType.UInt64,
     }
 )
+
+
+def _cast(vtype: ua.VariantType, value: float) -> float | int:
+    """``value`` as it is sent to a node of type ``vtype``: the nearest whole number (half
+    to even, Python's :func:`round`) for an integer type, else ``value`` itself."""
+    return round(value) if vtype in _INTEGER_TYPES else value
 
 
 class WriteGateway:
@@ -124,14 +140,30 @@ class WriteGateway:
             tol = max(tol, 0.5 * 10.0**-decimals)
         return tol
 
+    async def held(self, node: str, value: float) -> float:
+        """The value ``node`` holds once ``value`` is written to it, as :meth:`write` sends
+        it: rounded to a whole number on an integer node, ``value`` itself otherwise (a
+        Float node's own rounding stays within :meth:`precision`).
+
+        Raises
+        ------
+        PlantRejectedError
+            The node's type could not be read.
+        TransportError
+            There is no connection to read it on.
+        """
+        return float(_cast(await self._vtype(node), value))
+
     async def write(self, node: str, value: float) -> float:
         """Write one value with the node's VariantType and return the value read back.
 
         Raises
         ------
-        PlantRejectedError
-            The server answered with a bad status (mode forbids it, out of range, ...):
+        WriteRejectedError
+            The write's own result was a bad status (mode forbids it, out of range, ...):
             the write was not applied.
+        PlantRejectedError
+            The node's type could not be read (before anything was sent).
         TransportError
             There is no connection to send it on: not sent.
         WriteUnconfirmedError
@@ -139,7 +171,7 @@ class WriteGateway:
             differs from the one written by more than the node's precision.
         """
         vtype = await self._vtype(node)
-        cast: float | int = round(value) if vtype in _INTEGER_TYPES else value
+        cast = _cast(vtype, value)
         request = ua.WriteValue()
         request.NodeId = self._client.node(node)
         request.AttributeId = ua.AttributeIds.Value
@@ -162,7 +194,7 @@ class WriteGateway:
                 node, value, math.nan, f"sent, no reply: {exc or 'timed out'}"
             ) from None
         if not status.is_good():  # the write's own result: the DCS did not apply it
-            raise PlantRejectedError(node, status.name, f"write {value:g}")
+            raise WriteRejectedError(node, status.name, f"write {value:g}")
         try:
             back = await self.current(node)
         except DcsError as exc:  # transport or a refused Read: the write did land
