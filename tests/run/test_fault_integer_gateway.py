@@ -1,8 +1,9 @@
-"""Hunt: an MV whose node is an integer type (Int32), behind the real write gateway.
+"""Fault: an MV whose node is an integer type (Int32), behind the real write gateway.
 
-The guard checks the value asked against the approved limits; the gateway then sends the
-value cast to the node's type (``round(value)`` for an integer node) and confirms the
-read-back against that cast. Nothing checks the value actually sent.
+The guard checked the value asked against the approved limits; the gateway then sent the
+value cast to the node's type (``round(value)`` for an integer node) and confirmed the
+read-back against that cast: 58.6 approved as the high limit went out as 59. The guard
+now checks the value the node will hold (``WriteGateway.held``).
 """
 
 from __future__ import annotations

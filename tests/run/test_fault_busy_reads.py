@@ -1,10 +1,10 @@
-"""Hunt: the DCS answers Read requests with a service fault for a moment (busy).
+"""Fault: the DCS answers Read requests with a service fault for a moment (busy).
 
 A service fault (``BadTooManyOperations``) answers the request, not the node: it says
 nothing about the MV, and a moment later the same Read is answered. On the way back the
-walk takes the refused *read* of the MV for "the plant refused the return write" and gives
-that MV up at once — no retry, no reconnect — although the DCS answers again seconds
-later and nothing stops the write.
+walk took the refused *read* of the MV for "the plant refused the return write" and gave
+that MV up at once, although the DCS answered again seconds later and nothing stopped the
+write. Only a write the plant refuses (``WriteRejectedError``) gives an MV up now.
 """
 
 from __future__ import annotations
