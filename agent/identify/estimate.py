@@ -1847,7 +1847,8 @@ def _path_warnings(
             alt_nats = scan.nats[best_alt[1]]
             beta, _, slices = prob.solve(alt_nats)
             alternative = s.model(alt_nats[i], beta[slices[i]])
-            ratio = best_alt[0] / scan.reference
+            # A record the model meets exactly (a PV that never moved): every deadtime does.
+            ratio = best_alt[0] / scan.reference if scan.reference > 0.0 else 1.0
             out.append(
                 FitWarning(
                     "deadtime-ambiguity",

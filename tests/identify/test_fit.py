@@ -452,3 +452,17 @@ def test_a_single_step_is_fitted_as_the_fopdt_it_is_not_a_slow_second_order() ->
     assert model.deadtime_s == pytest.approx(267.0, abs=6.0)
     assert model.lag_s == pytest.approx(186.0, rel=0.03)
     assert result.paths[0].grade == "A"
+
+
+def test_a_pv_that_never_moved_is_fitted_as_no_response_not_a_crash() -> None:
+    """A PV exactly 0.0 throughout (an unwired input reading 0) is met exactly by every
+    deadtime: the fit says so (deadtime-ambiguity, residual ratio 1) with a gain of 0,
+    grade D, instead of dividing by the best fit's zero residual."""
+    u = np.repeat(np.random.default_rng(1).choice([-1.0, 1.0], 25), 10)
+    result = fit(np.zeros(250), {"u": u}, 6.0)
+    (path,) = result.paths
+    assert path.model.gain == 0.0
+    assert path.grade == "D"
+    ambiguity = [w for w in path.warnings if w.code == "deadtime-ambiguity"]
+    assert ambiguity
+    assert ambiguity[0].numbers["residual_ratio"] == 1.0
