@@ -30,6 +30,7 @@ from agent.errors import (
     StepAgentError,
     TransportError,
     UnaccountedError,
+    WriteRejectedError,
     WriteUnconfirmedError,
 )
 from agent.logs import get_logger
@@ -73,7 +74,6 @@ MOVE_ENDS_TEST: tuple[tuple[type[StepAgentError], AbortCause], ...] = (
     (OperatorTookOverError, AbortCause.MV_CHANGED),
     (UnaccountedError, AbortCause.SERVER_RESTARTED),
     (RecordError, AbortCause.RECORD_FAILED),
-    (PlantRejectedError, AbortCause.PLANT_REFUSED),
     (ApprovalError, AbortCause.APPROVAL_EXPIRED),
 )
 
@@ -413,6 +413,13 @@ class RunningTest:
                 _log.warning("move not sent (bad quality); next scan", reason=str(exc))
             except TransportError as exc:  # the monitor ends it if the connection stays lost
                 _log.warning("move not sent; retrying next scan", reason=str(exc))
+            except PlantRejectedError as exc:
+                if isinstance(exc, WriteRejectedError):  # the plant refused the write itself
+                    raise TestEnds(Abort(AbortCause.PLANT_REFUSED, str(exc), move.node)) from None
+                # A read before the write refused (a service fault: the DCS busy), not the
+                # write: nothing was sent. Tried again next scan; a scan read refused for
+                # long ends the test anyway.
+                _log.warning("move not sent (a read refused); next scan", reason=str(exc))
             except StepAgentError as exc:
                 for kind, cause in MOVE_ENDS_TEST:
                     if isinstance(exc, kind):

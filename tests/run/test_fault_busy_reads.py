@@ -9,6 +9,7 @@ write. Only a write the plant refuses (``WriteRejectedError``) gives an MV up no
 
 from __future__ import annotations
 
+import asyncio
 from pathlib import Path
 
 import pytest
@@ -16,7 +17,9 @@ from asyncua import ua
 from asyncua.client.ua_client import UaClient
 from asyncua.ua import uaerrors
 
-from agent.run import ReturnStatus, RunState
+from agent.dcs.gateway import WriteGateway
+from agent.errors import PlantRejectedError
+from agent.run import AbortCause, ReturnStatus, RunState
 
 from .faulting import Action, run_with_faults
 from .harness import Rig
@@ -62,4 +65,40 @@ async def test_a_read_refused_for_a_moment_on_the_way_back_is_tried_again(
         f.out.state,
         f.out.returns,
     )
+    assert f.final.value("TIC-101.OP") == pytest.approx(f.op0)
+
+
+async def test_a_read_refused_before_a_move_is_tried_again_next_scan(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """From 20 min into the test the guard's next two reads of the OP, just before a
+    move, are refused (a service fault: the DCS busy). Nothing was sent: the move is
+    tried again next scan and the test goes on until the operator stops it, the OP then
+    walked back. Before, a refused read ended the test ``plant_refused`` as if the plant
+    had refused the write."""
+    original = WriteGateway.current
+    busy: list[int] = []  # reads refused so far, once busy
+
+    async def current(self: WriteGateway, node: str) -> float:
+        if busy and busy[0] < 2 and node == "TIC-101.OP":
+            busy[0] += 1
+            raise PlantRejectedError(node, "BadTooManyOperations", "read")
+        return await original(self, node)
+
+    monkeypatch.setattr(WriteGateway, "current", current)
+    stop = asyncio.Event()
+
+    def faults(r: Rig) -> list[tuple[float, Action]]:
+        async def start() -> None:
+            busy.append(0)
+
+        async def press() -> None:
+            stop.set()
+
+        return [(0.0, start), (1200.0, press)]
+
+    f = await run_with_faults(tmp_path, faults, stop=stop, fault_after_s=1200.0)
+    assert busy == [2], "the reads were not refused"
+    assert f.cause is AbortCause.OPERATOR_ABORT, f.out.reason
+    assert [x.status for x in f.out.returns] == [ReturnStatus.RETURNED]
     assert f.final.value("TIC-101.OP") == pytest.approx(f.op0)
