@@ -44,6 +44,14 @@ def _pointed(name: str, endpoint: str, changes: dict[str, Any]) -> Plan:
     return parse_plan(data, name)
 
 
+def sim_client(endpoint: str, node_ids: dict[str, str] | None = None) -> DcsClient:
+    """A client (not connected) of a simulated server at ``endpoint``, None security,
+    through the tag map ``node_ids``."""
+    return DcsClient(
+        endpoint, "urn:stepagent:sim", policy="None", mode="None", timeout_s=5, node_ids=node_ids
+    )
+
+
 @dataclass
 class Rig:
     """Everything a run test needs, wired together."""
@@ -70,6 +78,11 @@ class Rig:
         """Do ``action`` once plant time (s since the plant's start) reaches ``t_s``."""
         self.events.append((t_s, action))
         self.events.sort(key=lambda e: e[0])
+
+    def client_for(self, plan: Plan) -> DcsClient:
+        """A client of this server (not connected) through ``plan``'s tag map, as
+        ``stepagent run`` builds one for it."""
+        return sim_client(self.server.endpoint, plan.tags)
 
     def plan(self, name: str, **changes: Any) -> Plan:
         """A shipped plan pointed at this server (None security), with top-level changes."""
@@ -142,14 +155,7 @@ async def rig(
             await r.server.advance(target - r.plant.t_s)
         return r.plant.now
 
-    dcs = DcsClient(
-        server.endpoint,
-        "urn:stepagent:sim",
-        policy="None",
-        mode="None",
-        timeout_s=5,
-        node_ids=node_ids,
-    )
+    dcs = sim_client(server.endpoint, node_ids)
     try:
         async with asyncio.timeout(SERVER_TIMEOUT):
             await dcs.connect()

@@ -18,7 +18,6 @@ from pathlib import Path
 import pytest
 import yaml
 
-from agent.dcs.client import DcsClient
 from agent.errors import GuardRefusedError
 from agent.plan import Plan, parse_plan
 from agent.run import ReturnStatus, RunState, recover, recover_all
@@ -45,18 +44,6 @@ def _unit2(r: Rig) -> Plan:
     return parse_plan(data, "unit 2")
 
 
-def _client(r: Rig, plan: Plan) -> DcsClient:
-    """What ``stepagent run`` builds for ``plan``: its tag map as the node ids."""
-    return DcsClient(
-        r.server.endpoint,
-        "urn:stepagent:sim",
-        policy="None",
-        mode="None",
-        timeout_s=5,
-        node_ids=plan.tags,
-    )
-
-
 async def test_a_run_is_recovered_through_its_own_tag_map_not_another_plans(
     tmp_path: Path,
 ) -> None:
@@ -67,7 +54,7 @@ async def test_a_run_is_recovered_through_its_own_tag_map_not_another_plans(
     async with asyncio.timeout(60), rig(plant) as r:
         unit1 = r.plan("heater_tic101_open_loop.yaml")
         dead = await dead_run(r, tmp_path, unit1)
-        other = _client(r, _unit2(r))
+        other = r.client_for(_unit2(r))
         await other.connect()
         try:
             scan = await recover_all(tmp_path, other, r.clock, r.keys)
@@ -82,7 +69,7 @@ async def test_a_run_is_recovered_through_its_own_tag_map_not_another_plans(
         assert r.plant.value("TIC-101.OP") == pytest.approx(dead.moved_to)
         assert r.plant.value("WATCHDOG.STATE") == WatchdogState.ARMED  # not disarmed
 
-        own = _client(r, unit1)
+        own = r.client_for(unit1)
         await own.connect()
         try:
             rec = await recover(dead.rd, own, r.clock, r.keys)

@@ -18,7 +18,6 @@ from typing import Any
 import pytest
 import yaml
 
-from agent.dcs.client import DcsClient
 from agent.errors import LeaseError
 from agent.plan import parse_plan
 from agent.run import ReturnStatus, RunState
@@ -74,14 +73,7 @@ async def test_a_plan_naming_the_mv_otherwise_is_refused_while_a_return_of_it_is
         await r.dcs.reconnect(attempts=3, first_delay_s=0.1)
         with pytest.raises(LeaseError, match="did not finish its return"):
             await r.execute(plan_a, tmp_path)
-        dcs_b = DcsClient(
-            r.server.endpoint,
-            "urn:stepagent:sim",
-            policy="None",
-            mode="None",
-            timeout_s=5,
-            node_ids=plan_b.tags,
-        )
+        dcs_b = r.client_for(plan_b)
         await dcs_b.connect()
         stop = asyncio.Event()
 
