@@ -245,7 +245,10 @@ class Service:
             self.writer.put(lambda s: finish_run(s, live.id, outcome, plan))
             summary = _summary(outcome)
             if outcome.state is RunState.RETURN_PENDING:
-                self._keep_leases(live.id, plan, outcome.run_dir.path)
+                try:
+                    self._keep_leases(live.id, plan, outcome.run_dir.path)
+                except Exception:  # the run's own end stands; only the cross-check is lost
+                    _log.exception("leases of a pending return not kept", run=live.id)
         except StepAgentError as exc:
             state = "ABORTED" if isinstance(exc, GuardRefusedError) else "FAILED"
             summary = {"state": state, "reason": str(exc)}
