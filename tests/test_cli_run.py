@@ -285,3 +285,44 @@ def test_a_tampered_stored_approval_is_refused_before_connecting(
     stored.write_text(json.dumps(doc))
     assert main(["run", str(plan)]) == 2
     assert "does not verify" in _one_line(capsys.readouterr().err)
+
+
+@pytest.mark.asyncio
+@pytest.mark.integration
+async def test_run_recovers_another_plans_dead_run_through_that_plans_own_tag_map(
+    tmp_path: Path,
+) -> None:
+    """Unit 1's run died with TIC-101.OP moved to 54. ``stepagent run`` of unit 2 (its
+    tag map pointing TIC-101's parameters at FIC-101's nodes) leaves it alone through its
+    own client and recovers it through a client of unit 1's plan: the OP back at its
+    value before the test, before unit 2's own run (whose gate then refuses FIC-101,
+    which is in CAS, not MAN)."""
+    from agent.run import ApprovalKeys
+
+    from .run.deadrun import dead_run
+    from .run.harness import open_loop_plant, rig
+
+    runs = tmp_path / "data" / "runs"
+    keys = ApprovalKeys.load_or_create(tmp_path / "data" / "keys")
+    async with asyncio.timeout(SERVER_TIMEOUT * 4), rig(open_loop_plant()) as r:
+        unit1 = r.plan("heater_tic101_open_loop.yaml")
+        dead = await dead_run(r, runs, unit1, keys=keys, arm=False)
+        data = yaml.safe_load(_plan(tmp_path, endpoint=r.server.endpoint).read_text())
+        data["name"] = "unit 2 heater outlet"
+        data["tags"] = {f"TIC-101.{p}": f"FIC-101.{p}" for p in ("OP", "PV", "SP", "MODE")}
+        unit2 = tmp_path / "unit2.yaml"
+        unit2.write_text(yaml.safe_dump(data))
+        env = {**os.environ, "STEPAGENT_DATA_DIR": str(tmp_path / "data")}
+        proc = await asyncio.create_subprocess_exec(
+            sys.executable, "-m", "agent.cli", "run", str(unit2), "--approve-as", "me",
+            "--yes", "--lockstep", env=env,
+            stdout=asyncio.subprocess.PIPE, stderr=asyncio.subprocess.PIPE,
+        )  # fmt: skip
+        out, err = await proc.communicate()
+        op = r.plant.value("TIC-101.OP")
+    said = out.decode()
+    assert f"left alone {dead.rd.path}: its plan maps its tags onto other nodes" in said, (
+        said + err.decode()
+    )
+    assert f"recovered {dead.rd.path}" in said
+    assert op == pytest.approx(dead.initial)
