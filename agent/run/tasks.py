@@ -74,6 +74,7 @@ MOVE_ENDS_TEST: tuple[tuple[type[StepAgentError], AbortCause], ...] = (
     (OperatorTookOverError, AbortCause.MV_CHANGED),
     (UnaccountedError, AbortCause.SERVER_RESTARTED),
     (RecordError, AbortCause.RECORD_FAILED),
+    (WriteRejectedError, AbortCause.PLANT_REFUSED),
     (ApprovalError, AbortCause.APPROVAL_EXPIRED),
 )
 
@@ -413,20 +414,18 @@ class RunningTest:
                 _log.warning("move not sent (bad quality); next scan", reason=str(exc))
             except TransportError as exc:  # the monitor ends it if the connection stays lost
                 _log.warning("move not sent; retrying next scan", reason=str(exc))
-            except PlantRejectedError as exc:
-                if isinstance(exc, WriteRejectedError):  # the plant refused the write itself
-                    raise TestEnds(Abort(AbortCause.PLANT_REFUSED, str(exc), move.node)) from None
-                # A read before the write refused (a service fault: the DCS busy), not the
-                # write: nothing was sent. Tried again next scan; a scan read refused for
-                # long ends the test anyway.
-                _log.warning("move not sent (a read refused); next scan", reason=str(exc))
             except StepAgentError as exc:
                 for kind, cause in MOVE_ENDS_TEST:
                     if isinstance(exc, kind):
                         raise TestEnds(Abort(cause, str(exc), move.node)) from None
-                raise
+                if not isinstance(exc, PlantRejectedError):
+                    raise
+                # A read before the write refused (a service fault: the DCS busy), not the
+                # write (that is WriteRejectedError, above): nothing was sent. Tried again
+                # next scan; a scan read refused for long ends the test anyway.
+                _log.warning("move not sent (a read refused); next scan", reason=str(exc))
             await self._next_scan()
-            now_s = (self.clock.now() - self.t0).total_seconds()
+            now_s = self._elapsed_s()
             if now_s >= self.end_s - 1e-9 or self._ends_early():
                 _log.warning(
                     "move not made: not landed by the end of the test",
@@ -462,7 +461,7 @@ class RunningTest:
                     made = self._soft_limited(move)
                 if self.live.ended_early is not None:
                     break
-                now_s = (self.clock.now() - self.t0).total_seconds()
+                now_s = self._elapsed_s()
                 if made is not None and now_s < self.end_s - 1e-9:  # none past the end
                     await self._make(made)
                 self.live.moves_done += 1
@@ -479,6 +478,10 @@ class RunningTest:
             if task is not None:
                 task.cancel()
 
+    def _elapsed_s(self) -> float:
+        """Plant time since the run's first scan, s."""
+        return (self.clock.now() - self.t0).total_seconds()
+
     def _ends_early(self) -> bool:
         """Whether a verdict of good enough models, made before now, ends the test."""
         at = self.live.sufficient_at
@@ -494,7 +497,7 @@ class RunningTest:
             return
         self.live.in_force[move.node] = value
         scan = self.plan.scan_s
-        now_s = (self.clock.now() - self.t0).total_seconds()
+        now_s = self._elapsed_s()
         self.live.histories.setdefault(move.node, []).append((round(now_s / scan) * scan, value))
         self.live.last_move = move
 
@@ -509,7 +512,7 @@ class RunningTest:
         mv = self.mv_plans[node]
         scan = self.plan.scan_s
         free = math.ceil((relieved + mv.min_hold_s) / scan - 1e-9) * scan
-        now_s = (self.clock.now() - self.t0).total_seconds()
+        now_s = self._elapsed_s()
         return max(free - now_s, 0.0)
 
     async def _until(self, when: datetime) -> bool:
@@ -524,7 +527,7 @@ class RunningTest:
         while True:
             if self._ends_early():
                 return True
-            k = math.floor((self.clock.now() - self.t0).total_seconds() / scan + 1e-9) + 1
+            k = math.floor(self._elapsed_s() / scan + 1e-9) + 1
             next_scan = self.t0 + timedelta(seconds=k * scan)
             if next_scan >= when:
                 break
@@ -535,7 +538,7 @@ class RunningTest:
         return self._ends_early()
 
     async def _reverse_where_pushing(self) -> None:
-        now_s = (self.clock.now() - self.t0).total_seconds()
+        now_s = self._elapsed_s()
         scan = self.plan.scan_s
         grid = round(now_s / scan) * scan  # the scan this wake is for
         for mv in self.plan.mvs:
@@ -567,7 +570,7 @@ class RunningTest:
             return None  # an earlier hold or reversal left the MV where this move goes
         mv = self.mv_plans[move.node]
         base = self.initial.get(move.node, current)
-        now_s = (self.clock.now() - self.t0).total_seconds()
+        now_s = self._elapsed_s()
         relief = relieve(self.plan, mv, move.value, current, base, self._soft_state(now_s))
         if relief is None:
             return move

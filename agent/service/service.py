@@ -246,7 +246,7 @@ class Service:
             summary = _summary(outcome)
             if outcome.state is RunState.RETURN_PENDING:
                 try:
-                    self._keep_leases(live.id, plan, outcome.run_dir.path)
+                    self._hold_pending(outcome.run_dir.path, plan, held_by=f"run {live.id[:8]}")
                 except Exception:  # the run's own end stands; only the cross-check is lost
                     _log.exception("leases of a pending return not kept", run=live.id)
         except StepAgentError as exc:
@@ -398,27 +398,24 @@ class Service:
         return len(rows)
 
     # ------------------------------------------------------------------ pending returns
-    def _hold_pending(self, rd: RunDir, plan: Plan) -> None:
-        """Hold the database leases of a run left unrecovered on start (its agent gone,
-        so they were cleared), as a pending return's are kept."""
+    def _hold_pending(self, run_dir: Path, plan: Plan, *, held_by: str | None = None) -> None:
+        """A run's MVs may still be where its test left them: its database leases stay
+        held (every instance is refused its MVs) until it is recovered. ``held_by``: the
+        run's own holder, whose leases are kept in place (a return that did not finish);
+        ``None``: taken afresh (a run left unrecovered on start, its leases cleared). The
+        file leases are not held, so that ``stepagent recover`` here can take it up."""
         keys = lease_keys(plan)
-        kept = f"run {rd.path.name}, its return pending (stepagent recover)"
-        try:
-            self.parts.db_leases.take(keys, kept)
-        except LeaseError as exc:  # held already, by whoever else: refused to others anyway
-            _log.warning("leases of a run not taken", run_dir=str(rd.path), why=str(exc))
-            return
-        self._pending[rd.path] = (keys, kept)
-
-    def _keep_leases(self, run_id: str, plan: Plan, run_dir: Path) -> None:
-        """A run's return did not finish: its database leases stay held (every instance
-        is refused its MVs) until the run is recovered. The file leases go with the run,
-        so that ``stepagent recover`` on this machine can take it up."""
-        keys = lease_keys(plan)
-        kept = f"run {run_id[:8]}, its return pending (stepagent recover)"
-        self.parts.db_leases.keep(keys, f"run {run_id[:8]}", kept)
+        kept = f"run {run_dir.name}, its return pending (stepagent recover)"
+        if held_by is not None:
+            self.parts.db_leases.keep(keys, held_by, kept)
+        else:
+            try:
+                self.parts.db_leases.take(keys, kept)
+            except LeaseError as exc:  # held already, by whoever: refused to others anyway
+                _log.warning("leases of a run not taken", run_dir=str(run_dir), why=str(exc))
+                return
         self._pending[run_dir] = (keys, kept)
-        _log.warning("leases kept: the return did not finish", run=run_id, keys=keys)
+        _log.warning("leases held: the run's return did not finish", run_dir=str(run_dir))
 
     def _release_recovered(self) -> None:
         """Give back the leases of pending returns that have since been recovered (the
@@ -462,10 +459,10 @@ class Service:
         except DcsError as exc:
             # Not walked back: its MVs stay refused to every instance, as after a return
             # that did not finish, until it is recovered.
-            self._hold_pending(rd, plan)
+            self._hold_pending(rd.path, plan)
             return f"left for later {rd.path.name}: {exc}"
         if rec.state is RunState.RETURN_PENDING:
-            self._hold_pending(rd, plan)
+            self._hold_pending(rd.path, plan)
         path = str(rd.path)
 
         def note(session: Session) -> None:
