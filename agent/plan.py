@@ -34,6 +34,7 @@ from agent.signals.schedule import MvEnvelope
 from agent.yamlfile import load_model, parse_model
 
 __all__ = [
+    "REFIT_BOUNDS_S",
     "CvPlan",
     "HeartbeatPlan",
     "LoopPlan",
@@ -305,13 +306,22 @@ class RunPlan(_Strict):
     heartbeat: HeartbeatPlan | None = None
 
 
+#: The default refit interval's bounds, s: a third of the priors' settling time, within
+#: them (a refit's verdict is applied a minute after its data are taken).
+REFIT_BOUNDS_S = (60.0, 300.0)
+
+
 class StopPlan(_Strict):
     """When a test may end before its planned end: the models good enough.
 
-    The run refits the data so far every ``refit_every_s`` of plant time; once every
-    CV/MV pair's gain and dynamics are known to the relative 95 % half-widths asked (and
-    the test has run ``min_duration_s``, one full signal period and one settling time of
-    each pair), it ends DONE as after a complete test, ``ended: sufficient``.
+    The run refits the data so far every ``refit_every_s`` of plant time
+    (:meth:`Plan.refit_interval_s`); once every CV/MV pair's gain and dynamics are known
+    to the relative 95 % half-widths asked (and the test has run ``min_duration_s`` and
+    one full signal period, and the record holds one settling time of each pair), it
+    ends DONE as after a complete test, ``ended: sufficient``. With ``count_return``
+    (the default) "known" and "the record" are of what the test will leave once its MVs
+    are back and the plant has settled, as the final fit sees it: the return is the
+    last step of the test.
     """
 
     gain_ci95_rel: Annotated[float, Field(gt=0.0, le=1.0)] = Field(
@@ -331,8 +341,19 @@ class StopPlan(_Strict):
         "on (its signal repeated) up to this long in all, s, as the plan's max_duration_s "
         "counts (default: no extension)",
     )
-    refit_every_s: Positive = Field(
-        default=300.0, description="plant time between refits of the data so far, s"
+    refit_every_s: Positive | None = Field(
+        default=None,
+        description="plant time between refits of the data so far, s (default: a third of "
+        "the priors' settling time, within 1 .. 5 min; 5 min without a prior)",
+    )
+    count_return: bool = Field(
+        default=True,
+        description="judge the record the test will leave: the data so far, then each MV "
+        "written as its OP back at its value before the test and the settle recorded "
+        "after it (run.after_s), whose information is predicted from the current model "
+        "(the Cramér-Rao bound) and whose length counts toward the settling-time rule; "
+        "the return is counted on only for a pair whose present intervals are within "
+        "twice the target (false: the data so far alone)",
     )
 
 
@@ -460,7 +481,7 @@ class Plan(_Strict):
                     f"stop_when.min_duration_s {stop.min_duration_s:g} s is longer than the "
                     f"{longest:g} s the test may last after its baseline"
                 )
-            if stop.refit_every_s < self.scan_s:
+            if stop.refit_every_s is not None and stop.refit_every_s < self.scan_s:
                 raise ValueError(
                     f"stop_when.refit_every_s {stop.refit_every_s:g} s is below the scan "
                     f"{self.scan_s:g} s"
@@ -480,6 +501,19 @@ class Plan(_Strict):
         from: the prior, or the closed loop), s; ``None`` without a prior."""
         settle = [mv.timing(self.scan_s).settling_time_s for mv in self.mvs if mv.prior]
         return max(settle) if settle else None
+
+    def refit_interval_s(self) -> float:
+        """Plant time between refits of a running test's data so far, s, in whole scans:
+        ``stop_when.refit_every_s``, or a third of the priors' settling time within
+        :data:`REFIT_BOUNDS_S` (a fast loop is not kept waiting 5 min for a verdict, a
+        slow one not refitted needlessly), or 5 min without a prior."""
+        stop = self.stop_when
+        chosen = stop.refit_every_s if stop is not None else None
+        if chosen is None:
+            settle = self.settling_time_s()
+            low, high = REFIT_BOUNDS_S
+            chosen = high if settle is None else min(high, max(low, settle / 3.0))
+        return max(self.scan_s, round(chosen / self.scan_s) * self.scan_s)
 
     def baseline_duration_s(self) -> float:
         """How long the run records before its first move, s, in whole scans: ``run.

@@ -13,7 +13,7 @@ import yaml
 
 from agent.cli import main
 from agent.errors import PlanError
-from agent.plan import load_plan, parse_plan
+from agent.plan import REFIT_BOUNDS_S, Plan, load_plan, parse_plan
 from agent.signals.plan_design import design_plan
 
 PLANS = Path(__file__).resolve().parents[1] / "config" / "plans"
@@ -228,3 +228,22 @@ def test_design_says_when_a_stop_when_test_would_end_and_which_periods_end_it_so
     assert "with stop_when it would end" in capsys.readouterr().out
     (plain,) = design_plan(load_plan(PLANS / "heater_tic101_open_loop.yaml"))
     assert plain.early_end == ""
+
+
+def test_the_refit_interval_defaults_to_a_third_of_the_settling_time_within_bounds() -> None:
+    """The rig (θ + 4τ of its prior 202 s, 3 s scan): every 69 s, in whole scans; the
+    heater (990 s): 5 min, the upper bound; a plan's own interval as it says."""
+    rig = _load("pure_deadtime_open_loop.yaml", stop_when={"gain_ci95_rel": 0.1})
+    assert rig.refit_interval_s() == 69.0
+    heater = _load("heater_tic101_open_loop.yaml", stop_when={"gain_ci95_rel": 0.1})
+    assert heater.refit_interval_s() == REFIT_BOUNDS_S[1]
+    own = _load(
+        "pure_deadtime_open_loop.yaml", stop_when={"gain_ci95_rel": 0.1, "refit_every_s": 100.0}
+    )
+    assert own.refit_interval_s() == 99.0
+
+
+def _load(name: str, **changes: Any) -> Plan:
+    data = yaml.safe_load((PLANS / name).read_text())
+    data.update(changes)
+    return parse_plan(data, name)

@@ -19,7 +19,16 @@ import numpy.typing as npt
 
 from agent.identify.models import ProcessModel
 
-__all__ = ["BoundsOverTime", "ParameterBound", "bounds_over_time", "cramer_rao", "sensitivity"]
+__all__ = [
+    "NARROWING_LIMIT",
+    "BoundsOverTime",
+    "Narrowing",
+    "ParameterBound",
+    "bounds_over_time",
+    "cramer_rao",
+    "narrowing",
+    "sensitivity",
+]
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -160,6 +169,65 @@ def bounds_over_time(
         start = stop
         bounds.append(_bound(info, noise_sd))
     return BoundsOverTime(stops.astype(float) * ts, bounds)
+
+
+#: A narrowing predicted from a model is counted on only for a record whose own
+#: intervals are within this many times the target: a linearised prediction holds near
+#: the model it is taken at, not from a fit that has hardly seen the response (the stop
+#: rule's ``count_return``, and signal design's time to the target with it).
+NARROWING_LIMIT = 2.0
+
+
+class Narrowing(NamedTuple):
+    """How much a record's bound narrows when more samples follow it (each a ratio of
+    the longer record's standard error to the record's own, at most 1).
+
+    Attributes
+    ----------
+    gain
+        The gain's.
+    dynamics
+        The response's: the larger of the deadtime's and the lag's standard errors.
+    """
+
+    gain: float
+    dynamics: float
+
+
+def narrowing(model: ProcessModel, u: npt.ArrayLike, ts: float, extra: int) -> Narrowing:
+    """The bound of record ``u`` followed by ``extra`` samples of the MV back at its base
+    (deviation 0: the return and the settle after it), against the bound of ``u`` alone.
+
+    The noise cancels in the ratio. A figure the record alone does not determine, or
+    does not determine after the extra samples either, narrows by 1 (nothing is
+    counted on).
+
+    Parameters
+    ----------
+    model
+        The model the bound is evaluated at (FOPDT or integrating).
+    u
+        The MV's deviations from its base so far, one per sample, shape ``(N,)``.
+    ts
+        Sample interval, s.
+    extra
+        Samples that follow at the base.
+    """
+    du = np.asarray(u, dtype=float)
+    j_mat = sensitivity(model, np.concatenate((du, np.zeros(max(extra, 0)))), ts)
+    head = j_mat[: len(du)]
+    now = _bound(head.T @ head, 1.0)
+    later = _bound(j_mat.T @ j_mat, 1.0)
+
+    def ratio(after: float, before: float) -> float:
+        if not (math.isfinite(after) and math.isfinite(before) and before > 0.0):
+            return 1.0
+        return min(1.0, after / before)
+
+    return Narrowing(
+        ratio(later.gain, now.gain),
+        ratio(max(later.deadtime_s, later.lag_s), max(now.deadtime_s, now.lag_s)),
+    )
 
 
 def _bound(info: FloatArray, noise_sd: float) -> ParameterBound:

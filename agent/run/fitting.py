@@ -46,7 +46,7 @@ from agent.run.recorder import Recorder
 from agent.run.relief import as_written
 from agent.run.rundir import RunDir, write_json_file
 from agent.run.runstate import RunState
-from agent.run.sufficiency import Sufficiency, periods_s, target_status
+from agent.run.sufficiency import Sufficiency, ToCome, periods_s, target_status
 
 __all__ = ["PlanFit", "fit_plan", "fit_run", "fit_runs", "plan_status", "write_fit"]
 
@@ -676,6 +676,7 @@ def plan_status(
     planned_s: float,
     periods_s: Mapping[str, float],
     data_until: datetime,
+    running: bool = False,
 ) -> Sufficiency:
     """A plan's fit judged against its ``stop_when``, pair by pair (while the test runs,
     or on the whole test after it).
@@ -692,10 +693,22 @@ def plan_status(
         ``{MV node: one period of its signal, s}``.
     data_until
         The plant instant the data end before.
+    running
+        The data so far of a running test: with ``stop_when.count_return`` the record
+        judged is the one it will leave, its MVs back and the plant settled
+        (:class:`~agent.run.sufficiency.ToCome`). Of the whole test, with it, the
+        settle recorded after the return counts toward the settling time.
     """
     frame = fitted.frame
     rows = (frame["phase"] == "test").sum() if "phase" in frame else len(frame)
     not_fitted = {str(n["pv"]): str(n["reason"]) for n in fitted.doc["run"]["not_fitted"]}
+    stop = plan.stop_when
+    counting = stop is not None and stop.count_return
+    to_come, settled = None, 0.0
+    if running and counting:
+        to_come = ToCome(plan.after_duration_s(), plan.scan_s, _moves(plan, frame))
+    elif counting and "phase" in frame:
+        settled = float(frame["phase"].isin(["return", "after"]).sum()) * plan.scan_s
     return target_status(
         plan,
         fitted.results,
@@ -705,7 +718,23 @@ def plan_status(
         planned_s=planned_s,
         periods_s=periods_s,
         data_until=data_until,
+        to_come=to_come,
+        settled_s=settled,
     )
+
+
+def _moves(plan: Plan, frame: pd.DataFrame) -> dict[str, npt.NDArray[np.float64]]:
+    """Each MV written as its OP, as deviations from its value in the first row (before
+    the test), one per row of ``frame``; a row not good takes the value before it."""
+    out: dict[str, npt.NDArray[np.float64]] = {}
+    for mv in plan.mvs:
+        if mv.write != "OP" or mv.node not in frame:
+            continue
+        column = pd.to_numeric(frame[mv.node], errors="coerce").ffill().bfill()
+        values = column.to_numpy(dtype=float)
+        if len(values) and np.isfinite(values[0]):
+            out[mv.node] = values - values[0]
+    return out
 
 
 def _with_stop_status(rd: RunDir, plan: Plan, fitted: PlanFit, events: Sequence[object]) -> PlanFit:

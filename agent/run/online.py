@@ -3,9 +3,11 @@
 The refit is the fit a complete test gets (:func:`agent.run.fitting.fit_plan`) on the
 rows of ``data.csv`` recorded before a given plant instant, warm-started from the
 previous refit (structures kept, no deadtime scan), judged against the plan's
-``stop_when`` by :func:`agent.run.fitting.plan_status`; a verdict that the target
-is met is confirmed by a cold fit of the same rows. The run calls :func:`judge` in a
-worker thread every ``refit_every_s`` of plant time.
+``stop_when`` by :func:`agent.run.fitting.plan_status` (with ``count_return``, as the
+record the test will leave once its MVs are back and the plant has settled); a verdict
+that the target is met is confirmed by a cold fit of the same rows. The run calls
+:func:`judge` in a worker thread every refit interval of plant time
+(``Plan.refit_interval_s``).
 """
 
 from __future__ import annotations
@@ -99,7 +101,7 @@ def judge(
     warm: PlanFit | None = None,
 ) -> Refit:
     """Refit the data so far and judge it against the plan's ``stop_when`` (what the run
-    does every ``refit_every_s``; run in a worker thread).
+    does every refit interval; run in a worker thread).
 
     A warm-started refit (from ``warm``) keeps the structures and skips the deadtime
     scan; when it says the target is met, the same rows are fitted again cold (the
@@ -126,7 +128,12 @@ def judge(
 
     def verdict_of(fitted: PlanFit) -> Sufficiency:
         return plan_status(
-            plan, fitted, planned_s=planned_s, periods_s=periods_s, data_until=before
+            plan,
+            fitted,
+            planned_s=planned_s,
+            periods_s=periods_s,
+            data_until=before,
+            running=True,
         )
 
     try:

@@ -9,8 +9,19 @@ met. A pair counts as known when
   response's within ``dynamics_ci95_rel`` (the grade's two terms,
   :attr:`~agent.identify.PathResult.gain_ci95_rel` and ``dynamics_ci95_rel``);
 - no warning says its intervals do not hold what they are about (:data:`UNTRUSTED`);
-- the test has run ``min_duration_s``, one full period of the MV's signal (a PRBS) and
-  one settling time of the pair's current model (deadtime + 4 lags).
+- the test has run ``min_duration_s`` and one full period of the MV's signal (a PRBS),
+  and the record holds one settling time of the pair's current model (deadtime + 4
+  lags).
+
+While the test runs, with ``count_return`` (:class:`ToCome`), the record judged is the
+one the test will leave: the data so far, then the MV back at its value before the test
+and the settle recorded after it, which the final fit sees too. Its intervals are the
+present ones narrowed as the Cramér-Rao bound of the current model says the return and
+the settle narrow them (:func:`agent.identify.crb.narrowing`), and the settle counts
+toward the settling time. That is a prediction from a linearised model, so it is counted
+on only for a pair whose present intervals are within :data:`NARROWING_LIMIT` times the
+target, and only for an MV written as its OP (a set-point's return moves the OP as the
+loop decides). The fit of the whole test is judged on its own data, as before.
 
 A CV left unfitted, or an MV not yet moved (or dropped from the fit), is a pair not
 known. Controlled PVs (a loop the test keeps in AUTO) are judged through their loop's
@@ -21,17 +32,24 @@ from __future__ import annotations
 
 import math
 from collections.abc import Iterator, Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from datetime import datetime
 from typing import Any
 
+import numpy as np
+import numpy.typing as npt
+
 from agent.identify import FitResult, PathResult, ProcessModel
+from agent.identify.crb import NARROWING_LIMIT, Narrowing, narrowing
+from agent.identify.models import ModelType
 from agent.identify.results import finite_or_none
 from agent.plan import Plan, StopPlan
 
 __all__ = [
+    "NARROWING_LIMIT",
     "PairStatus",
     "Sufficiency",
+    "ToCome",
     "earliest_stop_s",
     "periods_s",
     "refit_instants",
@@ -40,6 +58,41 @@ __all__ = [
 
 #: Warnings that say a path's intervals do not hold what they are about: no stop on them.
 UNTRUSTED = frozenset({"deadtime-ambiguity", "short-data", "gain-undetermined", "controlled-pv"})
+
+
+@dataclass(frozen=True)
+class ToCome:
+    """What a running test's record will still hold after its stop (``count_return``):
+    each MV written as its OP back at its value before the test, then ``after_s``
+    recorded.
+
+    Attributes
+    ----------
+    after_s
+        Recorded after the return, s (the plan's ``after_duration_s``).
+    scan_s
+        The scan interval, s.
+    moves
+        ``{MV node: its deviations from its value before the test, one per row of the
+        data so far}``, MV units; an MV not here (a set-point) is judged on the data so
+        far alone.
+    """
+
+    after_s: float
+    scan_s: float
+    moves: Mapping[str, npt.NDArray[np.float64]] = field(default_factory=dict)
+
+    def narrowing(self, path: PathResult) -> Narrowing | None:
+        """How the return and the settle narrow ``path``'s intervals, by the bound of
+        its current model (a FOPDT of its deadtime and summed lags, or an integrator);
+        ``None`` when its MV's return is not this test's to count."""
+        u = self.moves.get(path.mv)
+        if u is None or len(u) == 0:
+            return None
+        m = path.model
+        kind: ModelType = "integrating" if m.type == "integrating" else "fopdt"
+        point = ProcessModel(kind, m.gain, m.deadtime_s, m.lag_s + m.lag2_s)
+        return narrowing(point, u, self.scan_s, round(self.after_s / self.scan_s))
 
 
 @dataclass(frozen=True)
@@ -68,6 +121,9 @@ class PairStatus:
         The current model (``None`` when not fitted): what soft CV limits predict with.
     trusted
         No warning says its intervals do not hold what they are about.
+    gain_rel_after_return, dynamics_rel_after_return
+        The half-widths predicted once the MV is back and the plant has settled
+        (:class:`ToCome`), fractions; ``None`` when the return is not counted.
     """
 
     pv: str
@@ -81,6 +137,8 @@ class PairStatus:
     short: str = ""
     model: ProcessModel | None = None
     trusted: bool = False
+    gain_rel_after_return: float | None = None
+    dynamics_rel_after_return: float | None = None
 
     def to_dict(self) -> dict[str, Any]:
         """Plain data for JSON (a figure that is not finite is ``null``)."""
@@ -92,6 +150,8 @@ class PairStatus:
             "gain_ci95_rel": finite_or_none(self.gain_rel),
             "dynamics_ci95_rel": finite_or_none(self.dynamics_rel),
             "gain_ci95_rel_at_end": finite_or_none(self.gain_rel_at_end),
+            "gain_ci95_rel_after_return": finite_or_none(self.gain_rel_after_return),
+            "dynamics_ci95_rel_after_return": finite_or_none(self.dynamics_rel_after_return),
             "grade": self.grade,
             "met": self.met,
             "short": self.short,
@@ -99,13 +159,19 @@ class PairStatus:
         }
 
     def text(self) -> str:
-        """``TIC-101.PV/TIC-101.OP K 1.6 ±3.2 % (end ±1.4 %) dyn ±8 % A``."""
+        """``TIC-101.PV/TIC-101.OP K 1.6 ±3.2 % (end ±1.4 %) dyn ±8 % A``, with the
+        figures predicted after the return when they are counted (``(returned ±2.1 %)``)."""
         if not math.isfinite(self.gain):
             return f"{self.pv}/{self.mv} not fitted"
         end = f" (end ±{_pct(self.gain_rel_at_end)} %)" if self.gain_rel_at_end else ""
+        gain_back = dyn_back = ""
+        if self.gain_rel_after_return is not None:
+            gain_back = f" (returned ±{_pct(self.gain_rel_after_return)} %)"
+        if self.dynamics_rel_after_return is not None:
+            dyn_back = f" (returned ±{_pct(self.dynamics_rel_after_return)} %)"
         return (
-            f"{self.pv}/{self.mv} K {self.gain:.4g} ±{_pct(self.gain_rel)} %{end} "
-            f"dyn ±{_pct(self.dynamics_rel)} % {self.grade}"
+            f"{self.pv}/{self.mv} K {self.gain:.4g} ±{_pct(self.gain_rel)} %{end}{gain_back} "
+            f"dyn ±{_pct(self.dynamics_rel)} %{dyn_back} {self.grade}"
         )
 
 
@@ -166,20 +232,45 @@ def _pair(
     tested_s: float,
     planned_s: float,
     period_s: float,
+    to_come: ToCome | None,
+    settled_s: float,
 ) -> PairStatus:
     gain_rel, dyn_rel = path.gain_ci95_rel, path.dynamics_ci95_rel
     short: list[str] = []
-    if not gain_rel <= target.gain_ci95_rel:
-        short.append(f"gain ±{_pct(gain_rel)} % > ±{_pct(target.gain_ci95_rel)} %")
-    if not dyn_rel <= target.dynamics_ci95_rel:
-        short.append(f"dynamics ±{_pct(dyn_rel)} % > ±{_pct(target.dynamics_ci95_rel)} %")
-    untrusted = sorted({w.code for w in path.warnings} & UNTRUSTED)
+    narrowed = to_come.narrowing(path) if to_come is not None else None
+    counted = narrowed is not None and (
+        gain_rel <= NARROWING_LIMIT * target.gain_ci95_rel
+        and dyn_rel <= NARROWING_LIMIT * target.dynamics_ci95_rel
+    )
+    gain_back = dyn_back = None
+    judged_gain, judged_dyn, when = gain_rel, dyn_rel, ""
+    if narrowed is not None:
+        gain_back, dyn_back = gain_rel * narrowed.gain, dyn_rel * narrowed.dynamics
+        if counted:
+            judged_gain, judged_dyn, when = gain_back, dyn_back, " once returned"
+    if not judged_gain <= target.gain_ci95_rel:
+        short.append(f"gain ±{_pct(judged_gain)} %{when} > ±{_pct(target.gain_ci95_rel)} %")
+    if not judged_dyn <= target.dynamics_ci95_rel:
+        short.append(f"dynamics ±{_pct(judged_dyn)} %{when} > ±{_pct(target.dynamics_ci95_rel)} %")
+    if narrowed is not None and not counted:
+        short.append(
+            "the return is not counted on while the present intervals are more than "
+            f"{NARROWING_LIMIT:g}× the target"
+        )
+    # The settle recorded after the return is what "short-data" finds missing: with it
+    # counted, the settling-time rule below judges the record that will be left.
+    unheld = UNTRUSTED - {"short-data"} if counted else UNTRUSTED
+    untrusted = sorted({w.code for w in path.warnings} & unheld)
     if untrusted:
         short.append("its intervals are not trusted (" + ", ".join(untrusted) + ")")
     settle = _settling_s(path)
-    if tested_s < settle:
+    recorded_s = tested_s + settled_s
+    if counted and to_come is not None:
+        recorded_s += to_come.after_s
+    if recorded_s < settle:
+        held = "tested" if recorded_s == tested_s else "tested and recorded after the return"
         short.append(
-            f"{tested_s / 60:.1f} min tested, less than one settling time ({settle / 60:.1f} min)"
+            f"{recorded_s / 60:.1f} min {held}, less than one settling time ({settle / 60:.1f} min)"
         )
     if tested_s < period_s:
         short.append(
@@ -200,6 +291,8 @@ def _pair(
         "; ".join(short),
         path.model,
         not untrusted,
+        gain_back,
+        dyn_back,
     )
 
 
@@ -217,6 +310,8 @@ def target_status(
     planned_s: float,
     periods_s: Mapping[str, float],
     data_until: datetime,
+    to_come: ToCome | None = None,
+    settled_s: float = 0.0,
 ) -> Sufficiency:
     """Every pair of a refit judged against the plan's ``stop_when``.
 
@@ -236,6 +331,12 @@ def target_status(
         ``{MV node: one period of its signal, s}`` (0 for a signal without one).
     data_until
         The plant instant the data end before.
+    to_come
+        What the record will still hold after the stop (a running test of a plan
+        with ``count_return``); ``None``: the data are the whole record.
+    settled_s
+        Recorded after the test's return, s (the whole test's record, with
+        ``count_return``): it counts toward the settling time, as ``to_come`` does.
     """
     target = plan.stop_when
     assert target is not None  # only a plan with a stop_when is judged
@@ -257,7 +358,8 @@ def target_status(
             if path is None:
                 pairs.append(_missing(pv, node, f"{node} has not moved within the data yet"))
                 continue
-            pairs.append(_pair(path, pv, target, tested_s, planned_s, periods_s.get(mv.node, 0.0)))
+            period = periods_s.get(mv.node, 0.0)
+            pairs.append(_pair(path, pv, target, tested_s, planned_s, period, to_come, settled_s))
     if tested_s < target.min_duration_s:
         reason = (
             f"{tested_s / 60:.1f} min tested of the {target.min_duration_s / 60:g} min "
@@ -268,9 +370,11 @@ def target_status(
     if shortfall:
         reason = "; ".join(f"{p.pv}/{p.mv}: {p.short}" for p in shortfall)
         return Sufficiency(data_until, tested_s, tuple(pairs), False, reason)
+    returned = any(p.gain_rel_after_return is not None for p in pairs)
     reason = (
         f"every gain within ±{_pct(target.gain_ci95_rel)} % and every response within "
         f"±{_pct(target.dynamics_ci95_rel)} % after {tested_s / 60:.1f} min of test"
+        + (" and the return with its settle" if returned else "")
     )
     return Sufficiency(data_until, tested_s, tuple(pairs), True, reason)
 
@@ -318,7 +422,7 @@ def refit_instants(
     first_s
         The first move, s from the start (the baseline's length).
     every_s
-        The plan's ``refit_every_s``, a whole number of scans, s.
+        The plan's refit interval (:meth:`~agent.plan.Plan.refit_interval_s`), s.
     earliest_s
         Test time before which no verdict can be sufficient, s (0: no extra instant).
     scan_s

@@ -703,8 +703,9 @@ class RunningTest:
             await self.clock.leave()
 
     async def identify(self) -> None:
-        """Online identification: every ``refit_every_s`` (and once as soon as the
-        plan's time rules allow a stop, :func:`~agent.run.sufficiency.refit_instants`)
+        """Online identification: every refit interval (``Plan.refit_interval_s``; and
+        once as soon as the plan's time rules allow a stop,
+        :func:`~agent.run.sufficiency.refit_instants`)
         the data so far are refitted in a worker thread and, :data:`FIT_ALLOWANCE_S`
         later, its verdict is journalled and shown; a verdict that every pair is known
         well enough is kept for the writer, which ends the test at its first wake after
@@ -725,7 +726,7 @@ class RunningTest:
             assert online is not None
             assert stop is not None
             scan = self.plan.scan_s
-            every = max(scan, round(stop.refit_every_s / scan) * scan)
+            every = self.plan.refit_interval_s()
             allowance = min(every, max(scan, math.ceil(FIT_ALLOWANCE_S / scan - 1e-9) * scan))
             instants = refit_instants(
                 self.plan.baseline_duration_s(),

@@ -254,3 +254,48 @@ async def test_an_operator_stop_while_refitting_aborts_and_returns(tmp_path: Pat
     assert out.abort.cause.value == "operator_abort"
     _assert_returned(out)
     assert "ended" not in _returning(out).extra
+
+
+def _gbn_mvs() -> list[dict[str, Any]]:
+    import yaml
+
+    data = yaml.safe_load((ROOT / "config" / "plans" / PLAN).read_text())
+    for mv in data["mvs"]:
+        mv["signal"].update({"kind": "gbn"})
+    return list(data["mvs"])
+
+
+async def test_a_test_counting_its_return_stops_sooner_and_its_final_fit_meets_the_target(
+    tmp_path: Path,
+) -> None:
+    """The rig's GBN, gain to ±10 %, response to ±25 %, refit every minute. Counting
+    the return and its settle (the default), the test stops as soon as the record it
+    will leave is predicted to meet the target, before one settling time of test; on the
+    data so far alone (count_return false) it waits for one settling time. Both end DONE
+    ``sufficient`` with the MV returned; the settle is recorded whole after the return,
+    and the fit of the whole record meets the target itself, its gain interval holding
+    the true gain."""
+    stop = {"gain_ci95_rel": 0.10, "dynamics_ci95_rel": 0.25, "refit_every_s": 60.0}
+    counted = await _run(tmp_path / "a", stop, mvs=_gbn_mvs())
+    alone = await _run(tmp_path / "b", stop | {"count_return": False}, mvs=_gbn_mvs())
+    settle_s = 22.7 + 4 * 45.0
+    for out in (counted, alone):
+        assert out.state is RunState.DONE, out.reason
+        _assert_returned(out)
+        assert _returning(out).extra["ended"] == "sufficient"
+        run = _run_doc(out)
+        assert run["stop_when"]["met"] is True, json.dumps(run["stop_when"])
+        m = json.loads((out.run_dir.path / "models.json").read_text())["models"][0]
+        lo, hi = m["ci95"]["gain"]
+        assert lo <= 0.8 <= hi
+        df = Recorder.read(out.run_dir.data)
+        after = float((df["phase"] == "after").sum()) * SCAN_S
+        assert after == pytest.approx(out.run_dir.plan().after_duration_s(), abs=SCAN_S)
+    assert _test_s(counted) < settle_s < _test_s(alone)
+    last = _verdicts(counted)[-1]
+    assert last.sufficient
+    assert "and the return with its settle" in last.reason
+    (pair,) = last.pairs
+    assert pair["gain_ci95_rel_after_return"] < pair["gain_ci95_rel"]
+    assert pair["gain_ci95_rel_after_return"] <= 0.10
+    assert _verdicts(alone)[-1].pairs[0]["gain_ci95_rel_after_return"] is None

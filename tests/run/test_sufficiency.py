@@ -13,9 +13,17 @@ import pytest
 import yaml
 
 from agent.identify import FitResult, FitWarning, fit
+from agent.identify.crb import narrowing
 from agent.identify.models import ProcessModel
 from agent.plan import Plan, StopPlan, parse_plan
-from agent.run.sufficiency import earliest_stop_s, periods_s, refit_instants, target_status
+from agent.run.sufficiency import (
+    NARROWING_LIMIT,
+    ToCome,
+    earliest_stop_s,
+    periods_s,
+    refit_instants,
+    target_status,
+)
 from agent.signals.schedule import Schedule
 
 PLANS = Path(__file__).resolve().parents[2] / "config" / "plans"
@@ -48,7 +56,23 @@ def _status(plan: Plan, results: list[FitResult], tested_s: float = 3600.0, **kw
         planned_s=kw.pop("planned_s", 7200.0),
         periods_s=kw.pop("periods_s", {MV: 1800.0}),
         data_until=T,
+        to_come=kw.pop("to_come", None),
     )
+
+
+TRUE = ProcessModel("fopdt", 0.8, 22.7, 45.0)
+#: The rig's settle after the return (its prior's θ + 4τ = 202 s), in 3 s scans.
+AFTER = 68
+
+
+def _short_test(seed: int, moves: int = 80, noise: float = 0.05) -> tuple[np.ndarray, np.ndarray]:
+    """The rig's MV (deviations) and PV: 20 scans at base, ``moves`` scans of ±3 steps
+    held 20 scans, then back at base for :data:`AFTER` scans."""
+    rng = np.random.default_rng(seed)
+    steps = 3.0 * np.repeat(rng.choice([-1.0, 1.0], moves // 20 + 1), 20)[:moves]
+    u = np.concatenate((np.zeros(20), steps, np.zeros(AFTER)))
+    y = 60.0 + TRUE.simulate(u, 3.0) + noise * rng.standard_normal(len(u))
+    return u, y
 
 
 def test_a_well_known_pair_is_sufficient_and_its_end_interval_is_predicted() -> None:
@@ -193,3 +217,119 @@ def test_the_earliest_stop_is_the_longest_of_min_duration_and_the_signal_periods
     assert earliest_stop_s(stop, {"A.OP": 1890.0, "B.OP": 0.0}) == 1890.0
     assert earliest_stop_s(stop, {"A.OP": 600.0}) == 1800.0
     assert earliest_stop_s(StopPlan(gain_ci95_rel=0.1), {}) == 0.0
+
+
+def test_the_return_and_its_settle_narrow_the_intervals_as_the_bound_predicts() -> None:
+    """Monte Carlo over 20 noise records: 4 min of ±3 steps fitted alone, and with the
+    MV's return and 3.4 min of settle after it. The fitted gain's half-width narrows by
+    the factor the Cramér-Rao bound of the first fit's model predicts (about 0.7: the
+    median of actual over predicted within 15 %, where a prediction of no narrowing
+    would be 30 % off), and the response's too (within 25 %)."""
+    gain, dynamics, narrowed = [], [], []
+    for seed in range(20):
+        u, y = _short_test(seed)
+        k = len(u) - AFTER
+        so_far = fit(y[:k], {MV: 50.0 + u[:k]}, 3.0, model="fopdt", pv=PV).paths[0]
+        whole = fit(y, {MV: 50.0 + u}, 3.0, model="fopdt", pv=PV).paths[0]
+        n = narrowing(so_far.model, u[:k], 3.0, AFTER)
+        narrowed.append(n.gain)
+        gain.append(whole.gain_ci95_rel / so_far.gain_ci95_rel / n.gain)
+        dynamics.append(whole.dynamics_ci95_rel / so_far.dynamics_ci95_rel / n.dynamics)
+    assert np.median(narrowed) < 0.75  # the settle is worth much: not a 1 against 1
+    assert 0.85 < np.median(gain) < 1.15
+    assert 0.75 < np.median(dynamics) < 1.25
+
+
+def test_a_record_followed_by_nothing_does_not_narrow() -> None:
+    u, _ = _short_test(1)
+    assert narrowing(TRUE, u, 3.0, 0) == (1.0, 1.0)
+    # the noise cancels and the PV's answer scales with the moves: so does nothing else
+    assert narrowing(TRUE, 2.0 * u, 3.0, AFTER) == pytest.approx(narrowing(TRUE, u, 3.0, AFTER))
+    # before the PV has answered, nothing is determined: nothing is counted on
+    assert narrowing(TRUE, np.zeros(40), 3.0, AFTER) == (1.0, 1.0)
+
+
+def _counted(u: np.ndarray, y: np.ndarray, gain_ci95_rel: float) -> tuple[Any, Any]:
+    """The verdict on the data so far alone and with the return to come."""
+    k = len(u) - AFTER
+    result = fit(y[:k], {MV: 50.0 + u[:k]}, 3.0, model="fopdt", pv=PV)
+    plan = _plan(gain_ci95_rel=gain_ci95_rel)
+    tested = (k - 20) * 3.0
+    to_come = ToCome(AFTER * 3.0, 3.0, {MV: u[:k]})
+    alone = _status(plan, [result], tested_s=tested, periods_s={MV: 0.0})
+    later = _status(plan, [result], tested_s=tested, periods_s={MV: 0.0}, to_come=to_come)
+    return alone, later
+
+
+def test_a_test_may_stop_when_the_record_it_leaves_will_meet_the_target() -> None:
+    """2 min of steps: the gain is known to about ±4 %, the record is short of one
+    settling time (short-data). Asked for ±3 %, the data so far alone do not meet it;
+    with the return and its 3.4 min settle to come the gain is predicted within it, the
+    settle completes the settling time, and the verdict is sufficient, saying both."""
+    u, y = _short_test(4, moves=40)
+    alone, later = _counted(u, y, 0.03)
+    (now,) = alone.pairs
+    assert 0.03 < now.gain_rel < 2 * 0.03
+    assert not alone.sufficient
+    assert "short-data" in alone.reason
+    assert "less than one settling time" in alone.reason
+    (pair,) = later.pairs
+    assert later.sufficient, later.reason
+    assert pair.met
+    k = len(u) - AFTER
+    predicted = narrowing(pair.model or TRUE, u[:k], 3.0, AFTER)
+    assert pair.gain_rel_after_return == pytest.approx(pair.gain_rel * predicted.gain)
+    assert pair.dynamics_rel_after_return == pytest.approx(pair.dynamics_rel * predicted.dynamics)
+    assert pair.gain_rel_after_return is not None
+    assert pair.gain_rel_after_return <= 0.03
+    assert "and the return with its settle" in later.reason
+    assert "(returned ±" in pair.text()
+    assert pair.to_dict()["gain_ci95_rel_after_return"] == pair.gain_rel_after_return
+
+
+def test_the_return_is_not_counted_on_from_a_fit_far_from_the_target() -> None:
+    """The same 2 min asked for ±1 %: its ±4 % is more than twice that, so the predicted
+    figure is shown but not judged, and the verdict says why."""
+    u, y = _short_test(4, moves=40)
+    _, later = _counted(u, y, 0.01)
+    (pair,) = later.pairs
+    assert pair.gain_rel > NARROWING_LIMIT * 0.01
+    assert pair.gain_rel_after_return is not None
+    assert pair.gain_rel_after_return < pair.gain_rel
+    assert not later.sufficient
+    assert "the return is not counted on while the present intervals are more than 2×" in (
+        later.reason
+    )
+    assert "short-data" in later.reason  # not counted on: its settle is not either
+    assert "once returned" not in later.reason
+
+
+def test_the_settle_to_come_counts_toward_the_settling_time_but_not_the_signal_period() -> None:
+    """A fit good enough with the return: 1 min tested plus a settle of 1.5 min is less
+    than θ + 4τ (3.4 min); a settle of 3.4 min makes it; a PRBS period still waits for
+    the test itself."""
+    result = _fit(0.05)
+    plan = _plan()
+    u = np.concatenate((np.zeros(20), 3.0 * np.ones(20)))
+    short = ToCome(90.0, 3.0, {MV: u})
+    held = _status(plan, [result], tested_s=60.0, periods_s={MV: 0.0}, to_come=short)
+    assert not held.sufficient
+    assert "2.5 min tested and recorded after the return, less than one settling" in (held.reason)
+    enough = ToCome(AFTER * 3.0, 3.0, {MV: u})
+    met = _status(plan, [result], tested_s=60.0, periods_s={MV: 0.0}, to_come=enough)
+    assert met.sufficient, met.reason
+    period = _status(plan, [result], tested_s=60.0, periods_s={MV: 1800.0}, to_come=enough)
+    assert not period.sufficient
+    assert "less than one signal period" in period.reason
+
+
+def test_a_set_point_or_count_return_false_is_judged_on_the_data_so_far() -> None:
+    """An MV with no moves in the record to come (a set-point: the loop decides how
+    its OP returns) gets no prediction; a plan with count_return false builds none."""
+    result = _fit(0.05)
+    status = _status(_plan(), [result], to_come=ToCome(AFTER * 3.0, 3.0, {}))
+    (pair,) = status.pairs
+    assert pair.gain_rel_after_return is None
+    assert "(returned" not in pair.text()
+    assert StopPlan(gain_ci95_rel=0.1).count_return is True
+    assert StopPlan(gain_ci95_rel=0.1, count_return=False).count_return is False

@@ -140,7 +140,8 @@ function stopWhen(stop) {
   const longest = stop.max_duration_s ? `; if not met by its planned end it goes on up to ${minutes(stop.max_duration_s)} in all` : "";
   return h("caption", { class: "stop-when" },
     `Ends early once every gain is within ±${num(100 * stop.gain_ci95_rel, 3)} % and every response ` +
-    `within ±${num(100 * stop.dynamics_ci95_rel, 3)} % (refit every ${minutes(stop.refit_every_s)}` +
+    `within ±${num(100 * stop.dynamics_ci95_rel, 3)} % (refit every ${stop.refit_every_s ? minutes(stop.refit_every_s) : "third of a settling time"}` +
+    `${stop.count_return === false ? "" : ", judged on the record left once the MVs are back and the plant has settled"}` +
     `${stop.min_duration_s > 0 ? `, at least ${minutes(stop.min_duration_s)}` : ""})${longest}.`);
 }
 
