@@ -95,6 +95,7 @@ def report(
     noise_sd: float | None = None,
     amplitude: float | None = None,
     target: tuple[float, float] = DEFAULT_TARGET,
+    after_s: float = 0.0,
 ) -> DesignReport:
     """Figures of a schedule and, with a prior, its predicted outcome.
 
@@ -114,6 +115,9 @@ def report(
         The signal's amplitude, MV units, for the precision against ``target``.
     target
         Relative 95 % half-widths of the gain and of the response aimed at (fractions).
+    after_s
+        Recorded after a stop with the MV returned, s, counted toward the time to the
+        target (a plan's ``stop_when.count_return``; see :func:`precision`).
     """
     u = schedule.sample(ts) - schedule.base
     excursion = None
@@ -124,7 +128,7 @@ def report(
         if noise_sd is not None and noise_sd > 0:
             halfwidth = cramer_rao(prior, u, ts, noise_sd).gain_ci95_halfwidth
             if amplitude is not None:
-                predicted = precision(schedule, amplitude, ts, prior, noise_sd, target)
+                predicted = precision(schedule, amplitude, ts, prior, noise_sd, target, after_s)
     moves = schedule.moves
     return DesignReport(
         mv=mv,

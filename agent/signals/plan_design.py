@@ -191,9 +191,11 @@ def _compare(plan: Plan, mv: MvPlan, base: float, chosen: Schedule, index: int) 
     stop = plan.stop_when
     target = (stop.gain_ci95_rel, stop.dynamics_ci95_rel) if stop else DEFAULT_TARGET
     amplitude = mv.signal.amplitude
+    # A stop rule counting the return: the record left once the MV is back and settled.
+    after = plan.after_duration_s() if stop is not None and stop.count_return else 0.0
 
     def figures(sch: Schedule) -> DesignReport:
-        return report(mv.node, sch, plan.scan_s, prior, noise, amplitude, target)
+        return report(mv.node, sch, plan.scan_s, prior, noise, amplitude, target, after)
 
     rep = figures(chosen)
     alternatives: dict[str, DesignReport | str] = {}
@@ -238,14 +240,16 @@ def _early_end(plan: Plan, mv: MvPlan, chosen: Schedule, rep: DesignReport) -> s
             f"with stop_when it would not end early: the target is not predicted within the "
             f"{chosen.duration_s / 60:.0f} min of its signal"
         )
-    needed = max(p.time_to_target_s, stop.min_duration_s, p.settling_time_s)
+    # The time to the target holds the settling rule (and, counting the return, the
+    # settle recorded after it); a period is still one settling time long at least.
+    needed = max(p.time_to_target_s, stop.min_duration_s)
     ends = max(needed, period)
     text = (
         f"with stop_when it would end after about {ends / 60:.0f} min of its "
         f"{chosen.duration_s / 60:.0f} (target predicted at {p.time_to_target_s / 60:.0f} min, "
         f"one signal period {period / 60:.0f} min, min_duration {stop.min_duration_s / 60:g} min)"
     )
-    k = min(MAX_PERIODS, math.floor(chosen.duration_s / needed))
+    k = min(MAX_PERIODS, math.floor(chosen.duration_s / max(needed, p.settling_time_s)))
     if period > needed and k > mv.signal.periods:
         text += (
             f"; signal.periods {k} (about {chosen.duration_s / k / 60:.0f} min each) would let "

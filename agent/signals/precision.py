@@ -15,8 +15,9 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+import numpy.typing as npt
 
-from agent.identify.crb import bounds_over_time
+from agent.identify.crb import NARROWING_LIMIT, bounds_over_time, narrowing
 from agent.identify.models import ProcessModel
 from agent.signals.schedule import Schedule
 
@@ -54,7 +55,11 @@ class Precision:
         When both are within the target and one settling time ``θ + 4τ`` of the prior
         has passed, s from the start of the schedule (the settling time itself when the
         bound is met sooner, else to within 1/200 of the schedule's length); ``None``
-        when not within the schedule.
+        when not within the schedule. Counting a return (``after_s``, the stop rule's
+        ``count_return``): when the record left by stopping then, the MV returned and
+        ``after_s`` recorded, is within the target, its own bound within
+        :data:`~agent.identify.crb.NARROWING_LIMIT` times it, and the settle completes
+        one settling time.
     moves_to_target
         Moves made by then (``None`` likewise).
     amplitude_for_target
@@ -99,6 +104,7 @@ def precision(
     prior: ProcessModel,
     noise_sd: float,
     target: tuple[float, float] = DEFAULT_TARGET,
+    after_s: float = 0.0,
 ) -> Precision:
     """The predicted intervals of ``schedule`` as it is played, against ``target``.
 
@@ -116,6 +122,9 @@ def precision(
         Expected PV noise, standard deviation in PV units.
     target
         Relative 95 % half-widths of the gain and of the response aimed at (fractions).
+    after_s
+        Recorded after a stop, the MV back at its base, s: the time to the target
+        counts it, as a plan's ``stop_when.count_return`` does (0: the schedule alone).
 
     Raises
     ------
@@ -142,6 +151,10 @@ def precision(
     met = (g_rel <= gain_target) & (d_rel <= dyn_target)
     first = float(times[int(np.argmax(met))]) if met.any() else math.inf
     when = max(first, settle) if max(first, settle) <= times[-1] else None
+    if after_s > 0.0:
+        returned = _returned_at(prior, u, ts, times, g_rel, d_rel, target, settle, after_s)
+        if returned is not None and (when is None or returned < when):
+            when = returned
     one_hour = None
     if times[-1] >= _HOUR_S:
         at_hour = float(np.interp(_HOUR_S, times, g_rel))
@@ -161,6 +174,34 @@ def precision(
         duration_for_target_s=length,
         settling_time_s=settle,
     )
+
+
+def _returned_at(
+    prior: ProcessModel,
+    u: npt.NDArray[np.float64],
+    ts: float,
+    times: npt.NDArray[np.float64],
+    g_rel: npt.NDArray[np.float64],
+    d_rel: npt.NDArray[np.float64],
+    target: tuple[float, float],
+    settle: float,
+    after_s: float,
+) -> float | None:
+    """The first length of the schedule at which stopping, returning the MV and
+    recording ``after_s`` would leave a record within ``target`` (the stop rule's
+    ``count_return``), s; ``None`` when none does. Only lengths whose own bound is
+    within :data:`NARROWING_LIMIT` times the target are tried, in order."""
+    gain_target, dyn_target = target
+    extra = round(after_s / ts)
+    for at, g, d in zip(times, g_rel, d_rel, strict=True):
+        if at + after_s < settle - 1e-9:
+            continue
+        if not (g <= NARROWING_LIMIT * gain_target and d <= NARROWING_LIMIT * dyn_target):
+            continue
+        n = narrowing(prior, u[: round(at / ts)], ts, extra)
+        if g * n.gain <= gain_target and d * n.dynamics <= dyn_target:
+            return float(at)
+    return None
 
 
 def _moves_before(schedule: Schedule, time_s: float) -> int:

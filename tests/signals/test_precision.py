@@ -274,3 +274,53 @@ def test_the_target_is_the_plans_stop_when() -> None:
     assert p is not None
     assert (p.gain_target, p.dynamics_target) == (0.002, 0.1)
     assert "gain ±0.2 % and response ±10 %" in design.recommendation
+
+
+def test_counting_the_return_the_target_comes_when_the_record_left_would_meet_it() -> None:
+    """The rig's PRBS asked for gain ±2 %: on the schedule alone the bound meets it
+    after some minutes; counting a return and the 202 s settle after it, it is met
+    sooner, at the first length whose own bound is within twice the target and whose
+    record, returned and settled, is within it — and not one length earlier."""
+    sch = pipe_prbs()
+    target = (0.02, 0.25)
+    settle = PIPE.deadtime_s + 4.0 * PIPE.lag_s
+    alone = precision(sch, 3.0, SCAN_S, PIPE, 0.05, target)
+    counted = precision(sch, 3.0, SCAN_S, PIPE, 0.05, target, after_s=settle)
+    assert alone.time_to_target_s is not None
+    assert counted.time_to_target_s is not None
+    assert counted.time_to_target_s < alone.time_to_target_s
+    u = sch.sample(SCAN_S) - 50.0
+    times, bounds = bounds_over_time(PIPE, u, SCAN_S, 0.05)
+
+    def left(i: int) -> float:
+        k = round(times[i] / SCAN_S)
+        b = cramer_rao(
+            PIPE, np.concatenate((u[:k], np.zeros(round(settle / SCAN_S)))), SCAN_S, 0.05
+        )
+        return 1.96 * b.gain / PIPE.gain
+
+    at = int(np.searchsorted(times, counted.time_to_target_s))
+    assert times[at] == counted.time_to_target_s
+    assert left(at) <= 0.02
+    assert 1.96 * bounds[at].gain / PIPE.gain <= 2 * 0.02
+    before = at - 1
+    assert left(before) > 0.02 or 1.96 * bounds[before].gain / PIPE.gain > 2 * 0.02
+    # the figures at the schedule's end are the schedule's own
+    assert counted.gain_ci95_rel == alone.gain_ci95_rel
+
+
+def test_a_plan_counting_its_return_designs_for_the_record_it_leaves() -> None:
+    """stop_when with count_return (the default) against false: the same schedule,
+    the time to the target and the predicted end sooner."""
+    data = pipe_plan()
+    data["stop_when"] = {"gain_ci95_rel": 0.02}
+    (counted,) = design_plan(parse_plan(data, "counted.yaml"))
+    data["stop_when"] = {"gain_ci95_rel": 0.02, "count_return": False}
+    (alone,) = design_plan(parse_plan(data, "alone.yaml"))
+    assert counted.schedule == alone.schedule
+    a, b = counted.report.precision, alone.report.precision
+    assert a is not None
+    assert b is not None
+    assert a.time_to_target_s is not None
+    assert b.time_to_target_s is not None
+    assert a.time_to_target_s < b.time_to_target_s
