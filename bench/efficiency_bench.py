@@ -16,20 +16,28 @@ seed; every seed is another noise record.
 - **prbs**, **gbn**: the plan's designs played whole (a fixed plan cannot stop
   itself).
 - **adaptive**: the agent itself (:func:`agent.run.execute` over OPC UA in lockstep)
-  running the plan's PRBS with ``stop_when`` (gain ±10 %, response ±25 %, refit every
-  5 min), ending when its own rule says the models are good enough; its time is the
-  test's length in ``data.csv``. The rule waits for one whole signal period, so a
-  second row runs the same PRBS design with :data:`ADAPTIVE_PERIODS` periods; the
-  last two play the plan's GBN and steps designs instead (neither has a period to
-  wait for). With this ``stop_when`` ``stepagent design`` recommends the GBN on both
-  plants: "adaptive, GBN" is the adaptive test as the agent would design it.
+  running the plan's PRBS with ``stop_when`` (gain ±10 %, response ±25 %, the plan's
+  default refit interval: a third of the priors' settling time within 1 .. 5 min, so
+  5 min on the heater and 69 s on the rig), ending when its own rule says the models
+  are good enough; its time is the test's length in ``data.csv``. The rule counts the
+  return and the settle recorded after it (``count_return``, the default: the record
+  the test leaves, predicted by the Cramér-Rao bound of the current model). It waits
+  for one whole signal period, so a second row runs the same PRBS design with
+  :data:`ADAPTIVE_PERIODS` periods; the next two play the plan's GBN and steps designs
+  instead (neither has a period to wait for). With this ``stop_when`` ``stepagent
+  design`` recommends the GBN on both plants: "adaptive, GBN" is the adaptive test as
+  the agent would design it. The last row is the GBN judged on the data so far alone
+  (``count_return: false``, refit every 5 min: the rule before the return counted).
 
 The in-process methods are simulated scan by scan on the same plant model (each move at
 its scan, each row the value in force over the scan, as the recorder writes) and fitted
 by the run's own pipeline (:func:`agent.run.fitting.fit_plan`, warm-started from the
 previous refit) every 5 min of test. A method's test time is from its first move to
 its end (the manual protocol's last settle, the fixed plan's end, the adaptive test's
-stop); its final intervals are the worst pair's at that end. "Until settled at base"
+stop); its final intervals are the worst pair's at that end (for the adaptive test, of
+the fit of its whole record, the settle after the return included), and "true gain
+inside" counts the seeds whose final 95 % interval of the first CV's gain holds the
+plant file's true gain. "Until settled at base"
 adds what a test ending away from its base still costs the plant: the return and one
 settling time of the priors (the agent records it, and its final fit uses those rows;
 the manual protocol's last step is its return, so both columns are the same for it).
@@ -73,7 +81,12 @@ from bench.run_models_bench import AIC_MAN, run_once
 ROOT = Path(__file__).resolve().parents[1]
 GAIN_REL, DYN_REL = 0.10, 0.25
 REFIT_S = 300.0
-STOP = {"gain_ci95_rel": GAIN_REL, "dynamics_ci95_rel": DYN_REL, "refit_every_s": REFIT_S}
+#: The adaptive test's stop_when: the figure, the refit interval the plan's default (a
+#: third of the priors' settling time within 1 .. 5 min: 5 min on the heater, 69 s on
+#: the rig), the return and its settle counted (the default).
+STOP: dict[str, Any] = {"gain_ci95_rel": GAIN_REL, "dynamics_ci95_rel": DYN_REL}
+#: The stop rule before it counted the return: the data so far alone, every 5 min.
+ALONE = STOP | {"count_return": False, "refit_every_s": REFIT_S}
 #: The adaptive test waits for one whole signal period: a PRBS of more, shorter periods
 #: lets it stop sooner (the variant's rows).
 ADAPTIVE_PERIODS = 6
@@ -119,7 +132,8 @@ class Trial:
     ``end_s`` is the test's length from the first move; ``settled_s`` the plant time
     from the first move until the MV is back at its base and the plant has settled (the
     manual protocol's last step is that return; the agent returns the MV and records one
-    settling time after it, which its final fit uses)."""
+    settling time after it, which its final fit uses). ``covered``: the final 95 %
+    interval of the first CV's gain holds the plant's true gain."""
 
     met_s: float | None
     end_s: float
@@ -127,6 +141,7 @@ class Trial:
     deadtime: float
     lag: float
     settled_s: float
+    covered: bool = False
 
 
 def _plant(case: Case, seed: int) -> Plant:
@@ -144,6 +159,29 @@ def _plan(case: Case, **more: Any) -> Plan:
     data["server"]["username"] = None
     data.update(case.changes, **more)
     return parse_plan(data, case.plan_file)
+
+
+def true_gain(case: Case, plan: Plan) -> float:
+    """The plant file's true gain of the first CV against the MV, in the case's modes."""
+    spec = load_plant_file(ROOT / "config" / "plants" / case.plant_file)
+    pv, mv = plan.cvs[0].tag, plan.mvs[0].node
+    for tm in spec.true_models:
+        agree = all(
+            tag not in case.modes or case.modes[tag].name == mode
+            for tag, mode in tm.conditions.items()
+        )
+        if tm.pv == pv and tm.mv == mv and agree:
+            return float(tm.gain)
+    raise LookupError(f"{case.plant_file} has no true model of {pv} against {mv}")
+
+
+def covers(doc: dict[str, Any], pv: str, gain: float) -> bool:
+    """The models document's 95 % interval of ``pv``'s gain holds ``gain``."""
+    for m in doc["models"]:
+        if m["pv"] == pv and m.get("input") != "dv":
+            lo, hi = m["ci95"]["gain"]
+            return lo is not None and hi is not None and lo <= gain <= hi
+    return False
 
 
 def _rel(ci: list[float | None], value: float) -> float:
@@ -209,7 +247,8 @@ def simulate(
         met = end
     # Ended away from its base, the MV still has to go back and the plant to settle.
     back = 0.0 if abs(plant.value(node) - base) < 1e-9 else plan.after_duration_s()
-    return Trial(met, end, *figures, settled_s=end + back)
+    covered = previous is not None and covers(previous.doc, plan.cvs[0].tag, true_gain(case, plan))
+    return Trial(met, end, *figures, settled_s=end + back, covered=covered)
 
 
 def _refit(
@@ -307,7 +346,9 @@ async def adaptive(
         ended = out.models["run"].get("ended")
         controlled = {m["pv"] for m in out.models["models"] if m.get("grade") == "-"}
         figures = worst(out.models, controlled)
-    return Trial(tested if ended == "sufficient" else None, tested, *figures, settled_s=settled)
+        covered = covers(out.models, plan.cvs[0].tag, true_gain(case, plan))
+    met = tested if ended == "sufficient" else None
+    return Trial(met, tested, *figures, settled_s=settled, covered=covered)
 
 
 def _minutes(v: float | None) -> str:
@@ -325,8 +366,8 @@ def table(case: Case, trials: dict[str, list[Trial]]) -> list[str]:
         f"### {case.name}\n",
         "| method | test, min (median) | worst | × manual | until settled at base, min "
         "(median) | × manual | final gain ± % | deadtime ± % | lag ± % | figure met (of "
-        "seeds) | first met, min (median) |",
-        "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |",
+        "seeds) | true gain inside its interval (of seeds) | first met, min (median) |",
+        "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |",
     ]
     reference = _median([t.end_s for t in trials["manual"]])
     for name, ts in trials.items():
@@ -340,7 +381,7 @@ def table(case: Case, trials: dict[str, list[Trial]]) -> list[str]:
             f"{100 * _median([t.gain for t in ts]):.2f} | "
             f"{100 * _median([t.deadtime for t in ts]):.2f} | "
             f"{100 * _median([t.lag for t in ts]):.2f} | {final_met}/{len(ts)} | "
-            f"{_minutes(_median(met) if met else None)} |"
+            f"{sum(t.covered for t in ts)}/{len(ts)} | {_minutes(_median(met) if met else None)} |"
         )
     return lines
 
@@ -417,11 +458,15 @@ async def main() -> None:
     print("## within ±25 % (95 % intervals)\n")
     for case in CASES:
         plan = _plan(case)
-        variants: dict[str, dict[str, Any]] = {
-            "adaptive": {},
-            f"adaptive, PRBS of {ADAPTIVE_PERIODS} periods": {"periods": ADAPTIVE_PERIODS},
-            "adaptive, GBN": {"kind": "gbn"},
-            "adaptive, steps": {"kind": "steps"},
+        variants: dict[str, tuple[dict[str, Any], dict[str, Any]]] = {
+            "adaptive": ({}, STOP),
+            f"adaptive, PRBS of {ADAPTIVE_PERIODS} periods": (
+                {"periods": ADAPTIVE_PERIODS},
+                STOP,
+            ),
+            "adaptive, GBN": ({"kind": "gbn"}, STOP),
+            "adaptive, steps": ({"kind": "steps"}, STOP),
+            "adaptive, GBN, on the data so far alone": ({"kind": "gbn"}, ALONE),
         }
         trials: dict[str, list[Trial]] = {"manual": [], "prbs": [], "gbn": []}
         trials.update({name: [] for name in variants})
@@ -429,8 +474,8 @@ async def main() -> None:
             trials["manual"].append(manual(case, plan, seed))
             trials["prbs"].append(designed("prbs")(case, plan, seed))
             trials["gbn"].append(designed("gbn")(case, plan, seed))
-            for name, signal in variants.items():
-                trials[name].append(await adaptive(case, seed, signal))
+            for name, (signal, stop) in variants.items():
+                trials[name].append(await adaptive(case, seed, signal, stop))
         print("\n".join(table(case, trials)) + "\n")
 
 
