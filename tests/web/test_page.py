@@ -78,6 +78,9 @@ async def test_approve_start_watch_to_done_and_read_the_results(
         await expect(card.locator(".stop-when")).to_contain_text(
             "Ends early once every gain is within ±10 % and every response within ±25 %"
         )
+        await expect(card.locator(".stop-when")).to_contain_text(
+            "judged on the record left once the MVs are back and the plant has settled"
+        )
         await expect(card).to_contain_text("Not checked yet.")
         await card.get_by_role("button", name="Check now").click()
         go = "GO: the plant may be tested"
@@ -112,6 +115,8 @@ async def test_approve_start_watch_to_done_and_read_the_results(
         await expect(page.locator("#run-state")).to_have_text("DONE", timeout=RUN_S)
         # it ended on the models, before its planned end, the last verdict on the page
         await expect(refit).to_contain_text("Models good enough: the test ends.")
+        # the verdict that ended it counted the return: its predicted figures shown
+        await expect(refit.locator("td.returned").first).to_contain_text("%")
         await expect(page.locator("#returns")).to_contain_text("TIC-101.OP: returned")
         models = page.locator("table.models")
         await expect(models).to_contain_text("TIC-101.PV / TIC-101.OP")

@@ -308,11 +308,16 @@ function modelTable(model) {
     h("p", {}, model.sufficient ? "Models good enough: the test ends." : `Models not yet good enough: ${model.reason}`),
     h("table", {}, h("thead", {}, h("tr", {}, h("th", {}, "CV / MV"), h("th", { class: "num" }, "gain"),
       h("th", { class: "num" }, "gain 95 %"), h("th", { class: "num" }, "at planned end"),
-      h("th", { class: "num" }, "response 95 %"), h("th", {}, "grade"), h("th", {}, "target"))),
+      h("th", { class: "num" }, "response 95 %"),
+      h("th", { class: "num", title: "gain / response 95 %, predicted once the MVs are back and the plant has settled" }, "once returned"),
+      h("th", {}, "grade"), h("th", {}, "target"))),
     h("tbody", {}, model.pairs.map((m) => h("tr", {}, h("td", {}, `${m.pv} / ${m.mv}`),
       h("td", { class: "num" }, num(m.gain)), h("td", { class: "num" }, pct(m.gain_ci95_rel)),
       h("td", { class: "num" }, pct(m.gain_ci95_rel_at_end)),
-      h("td", { class: "num" }, pct(m.dynamics_ci95_rel)), h("td", {}, m.grade),
+      h("td", { class: "num" }, pct(m.dynamics_ci95_rel)),
+      h("td", { class: "num returned" }, m.gain_ci95_rel_after_return == null ? "–" :
+        `${pct(m.gain_ci95_rel_after_return)} / ${pct(m.dynamics_ci95_rel_after_return)}`),
+      h("td", {}, m.grade),
       h("td", {}, m.met ? "met" : m.short))))));
 }
 
