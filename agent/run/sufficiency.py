@@ -21,7 +21,8 @@ the settle narrow them (:func:`agent.identify.crb.narrowing`), and the settle co
 toward the settling time. That is a prediction from a linearised model, so it is counted
 on only for a pair whose present intervals are within :data:`NARROWING_LIMIT` times the
 target, and only for an MV written as its OP (a set-point's return moves the OP as the
-loop decides). The fit of the whole test is judged on its own data, as before.
+loop decides). The fit of the whole test is judged on its own data, where with
+``count_return`` the settle recorded after the return counts toward the settling time.
 
 A CV left unfitted, or an MV not yet moved (or dropped from the fit), is a pair not
 known. Controlled PVs (a loop the test keeps in AUTO) are judged through their loop's
