@@ -279,7 +279,8 @@ class RunPlan(_Strict):
         default=600.0, description="a CV that has not changed at all for this long aborts, s"
     )
     connection_lost_s: Positive = Field(
-        default=30.0, description="a connection lost for longer than this aborts, s"
+        default=30.0,
+        description="a connection lost (or every scan read refused) for longer than this aborts, s",
     )
     return_timeout_s: Positive = Field(
         default=120.0, description="wall-clock bound of the return to the initial values, s"

@@ -4,9 +4,10 @@ Pure: it is given each scan's readings (or the news that the scan could not be r
 says whether to abort and why. It watches every CV against its limits, the mode of every
 loop the plan names, each MV against the value the agent set (the operator's word wins),
 Bad quality held for more than the plan's number of scans, a CV frozen for longer than
-the plan allows, a connection lost for longer than the plan allows — and source
-timestamps that go back in time, which only a DCS restart (or its clock jumping) makes:
-after one, a changed mode or MV is the restart's doing, not the operator's.
+the plan allows, a connection lost (or every scan read refused) for longer than the plan
+allows — and source timestamps that go back in time, which only a DCS restart (or its
+clock jumping) makes: after one, a changed mode or MV is the restart's doing, not the
+operator's.
 """
 
 from __future__ import annotations
@@ -163,14 +164,20 @@ class Monitor:
                 )
         return None
 
-    def lost(self, when: datetime, reason: str) -> Abort | None:
-        """A scan at ``when`` that could not be read."""
+    def lost(self, when: datetime, reason: str, *, refused: bool = False) -> Abort | None:
+        """A scan at ``when`` that could not be read: the connection failed, or
+        (``refused``) the DCS answered and refused the Read (a service fault, busy). Either
+        leaves the test without data to judge it on; past ``connection_lost_s`` it ends
+        (``connection_lost``, the message saying which it was at the last scan)."""
         if self._lost_since is None:
             self._lost_since = when
         gone = (when - self._lost_since).total_seconds()
         if gone > self.plan.run.connection_lost_s:
-            return Abort(
-                AbortCause.CONNECTION_LOST,
-                f"the connection to the DCS has been lost for {gone:.0f} s ({reason})",
+            what = (
+                f"the DCS has refused the scan reads for {gone:.0f} s ({reason}): no data to "
+                "judge the test on"
+                if refused
+                else f"the connection to the DCS has been lost for {gone:.0f} s ({reason})"
             )
+            return Abort(AbortCause.CONNECTION_LOST, what)
         return None

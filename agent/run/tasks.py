@@ -178,8 +178,9 @@ FIT_ALLOWANCE_S = 60.0
 @dataclass(frozen=True)
 class Scan:
     when: datetime
-    readings: dict[str, Reading] | None
+    readings: dict[str, Reading] | None  # None: not read (a gap)
     reason: str = ""
+    refused: bool = False  # not read because the DCS refused the Read (not lost)
 
 
 @dataclass
@@ -619,7 +620,10 @@ class RunningTest:
         )
 
     async def _read_scan(self, when: datetime) -> Scan:
-        """One scan recorded (a gap row when it cannot be read, then one reconnect)."""
+        """One scan recorded: a gap row when it cannot be read — then one reconnect when
+        the connection failed; none when the DCS answered and refused the Read (a service
+        fault, the DCS busy: the connection stands). The monitor counts either as a lost
+        scan, and ends the test when they last."""
         try:
             readings = await self.dcs.read(self.recorder.tags)
         except TransportError as exc:
@@ -628,6 +632,9 @@ class RunningTest:
             with contextlib.suppress(TransportError):
                 await self.dcs.reconnect(attempts=1, first_delay_s=0.0, sleep=_no_wait)
             return Scan(when, None, str(exc))
+        except PlantRejectedError as exc:
+            _record(self.recorder.gap, when, str(exc))
+            return Scan(when, None, str(exc), refused=True)
         _record(self.recorder.record, when, readings)
         return Scan(when, readings)
 
@@ -662,7 +669,7 @@ class RunningTest:
         """The monitor: each recorded scan judged; a verdict ends the test."""
         while (scan := await self.scans.get()) is not None:
             if scan.readings is None:
-                verdict = self.monitor.lost(scan.when, scan.reason)
+                verdict = self.monitor.lost(scan.when, scan.reason, refused=scan.refused)
             else:
                 verdict = self.monitor.scan(scan.when, scan.readings)
                 for cv in self.plan.cvs:  # what soft limits judge the next move on

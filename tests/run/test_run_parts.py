@@ -130,6 +130,16 @@ def test_a_lost_connection_aborts_only_after_connection_lost_s() -> None:
     assert verdict.cause is AbortCause.CONNECTION_LOST
 
 
+def test_scan_reads_refused_abort_as_lost_ones_and_say_refused() -> None:
+    """Reads the DCS refuses count as lost scans; the abort says they were refused."""
+    m = _monitor(_plan(connection_lost_s=30.0))
+    assert [m.lost(_t(k), "busy", refused=True) for k in range(6)] == [None] * 6
+    verdict = m.lost(_t(6), "BadTooManyOperations", refused=True)
+    assert verdict is not None
+    assert verdict.cause is AbortCause.CONNECTION_LOST
+    assert "refused the scan reads for 36 s (BadTooManyOperations)" in verdict.message
+
+
 def test_state_machine_allows_only_the_drawn_transitions(tmp_path: Path) -> None:
     """The happy path is journalled in order; a jump from RUNNING to DONE is refused."""
     journal = Journal(tmp_path / "j.jsonl")
