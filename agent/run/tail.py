@@ -6,11 +6,12 @@ moves (``after`` rows, one settling time by default: the fit gets the end of the
 response too).
 
 Recording here is a bystander of the return and must never hinder it: it reads on the
-scan grid the test used (a scan it could not take is a gap row), stops at the first
-failure of its own (a full disk, a clock that cannot move) with a log line, never
-raises into the walk, and reads nothing while the connection is known to be lost (the
-walk is reconnecting it). In lockstep it takes part in the clock beside the walk, so
-each row is read at its own plant instant.
+scan grid the test used (a scan it could not take — the connection lost, or the Read
+refused by a busy DCS — is a gap row), stops at the first failure of its own (a full
+disk, a clock that cannot move) with a log line, never raises into the walk, and reads
+nothing while the connection is known to be lost (the walk is reconnecting it). In
+lockstep it takes part in the clock beside the walk, so each row is read at its own
+plant instant.
 """
 
 from __future__ import annotations
@@ -22,7 +23,7 @@ from datetime import datetime, timedelta
 from typing import TypeVar
 
 from agent.dcs.client import DcsClient
-from agent.errors import StepAgentError, TransportError
+from agent.errors import PlantRejectedError, StepAgentError, TransportError
 from agent.logs import get_logger
 from agent.run.clock import Clock
 from agent.run.recorder import Recorder
@@ -76,7 +77,7 @@ async def _rows(
             else:
                 try:
                     rec.record(when, await dcs.read(rec.tags, marks_lost=False))
-                except TransportError as exc:
+                except (TransportError, PlantRejectedError) as exc:  # lost, or refused (busy)
                     rec.gap(when, str(exc))
             rows += 1
             when += timedelta(seconds=rec.scan_s)

@@ -110,8 +110,9 @@ async def test_scan_reads_refused_for_longer_than_allowed_end_the_test_and_the_w
     Read for 60 s (30 s allowed): the test ends ``connection_lost`` naming the refusal,
     and the OP is walked back once the DCS answers, well within the return's 120 s — the
     walk's reads refused meanwhile are tried again, not taken for "the plant refused the
-    return write" (only a refused write gives an MV up). Before, the first refused scan
-    read ended the test ``internal_error``."""
+    return write" (only a refused write gives an MV up), and recorded as gap rows, then
+    rows. Before, the first refused scan read ended the test ``internal_error``, and the
+    first refused read of the return stopped its recording (no ``return`` rows)."""
     busy = Busy(monkeypatch)
     # No DCS watchdog: nothing but the agent puts the OP back.
     f = await run_with_faults(
@@ -126,6 +127,10 @@ async def test_scan_reads_refused_for_longer_than_allowed_end_the_test_and_the_w
     assert max(busy.refused) > f.t + 36.0, "no read of the way back was refused"
     assert [x.status for x in f.out.returns] == [ReturnStatus.RETURNED], f.out.returns
     assert f.final.value("TIC-101.OP") == pytest.approx(f.op0)
+    # The way back is in the data: gap rows while refused, then the scans read again.
+    back = f.data().query("phase == 'return'")["TIC-101.PV.status"]
+    assert back.str.contains("BadTooManyOperations").any(), list(back)
+    assert (back == "Good").any(), list(back)
 
 
 async def test_a_read_refused_before_a_move_is_tried_again_next_scan(
