@@ -466,7 +466,7 @@ class DcsClient:
                 rv.NodeId = nid
                 rv.AttributeId = attr
                 params.NodesToRead.append(rv)
-            with self.translated("read", str(nodes[start]), marks_lost=marks_lost):
+            with self.translated("read", nodes[start].to_string(), marks_lost=marks_lost):
                 async with asyncio.timeout(self._timeout):
                     out.extend(await client.uaclient.read(params))
         return out

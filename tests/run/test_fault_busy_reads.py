@@ -100,6 +100,7 @@ async def test_scan_reads_refused_for_a_moment_are_gaps_and_the_test_goes_on(
     gaps = status[status.str.startswith("Gap")]
     assert len(gaps) == 3, list(gaps)
     assert gaps.str.contains("BadTooManyOperations").all(), list(gaps)
+    assert gaps.str.contains("ns=2;s=").all(), list(gaps)  # the NodeId as OPC UA writes it
     assert reconnects == []
 
 
