@@ -78,8 +78,10 @@ _ACCESS_HIST = ua.AccessLevel.HistoryRead.mask
 _ACCESS_RW = ua.AccessLevel.CurrentRead.mask | ua.AccessLevel.CurrentWrite.mask
 
 
-def _variant_type(info: TagInfo, float32: frozenset[str] = frozenset()) -> ua.VariantType:
-    if info.kind in (TagKind.MODE, TagKind.COUNTER):
+def _variant_type(
+    info: TagInfo, float32: frozenset[str] = frozenset(), int32: frozenset[str] = frozenset()
+) -> ua.VariantType:
+    if info.kind in (TagKind.MODE, TagKind.COUNTER) or info.name in int32:
         return ua.VariantType.Int32
     return ua.VariantType.Float if info.name in float32 else ua.VariantType.Double
 
@@ -93,11 +95,13 @@ class _PlantAttributeService(AttributeService):  # type: ignore[misc]  # asyncua
         tags: dict[ua.NodeId, TagInfo],
         on_write: Callable[[TagInfo, float], Awaitable[ua.StatusCode]],
         float32: frozenset[str] = frozenset(),
+        int32: frozenset[str] = frozenset(),
     ) -> None:
         super().__init__(aspace)
         self._tags = tags
         self._on_write = on_write
         self._float32 = float32
+        self._int32 = int32
 
     async def write(self, params: ua.WriteParameters, user: User = _ADMIN) -> list[ua.StatusCode]:
         results: list[ua.StatusCode] = []
@@ -115,7 +119,7 @@ class _PlantAttributeService(AttributeService):  # type: ignore[misc]  # asyncua
         if wv.IndexRange:
             return ua.StatusCode(ua.StatusCodes.BadIndexRangeInvalid)
         variant = wv.Value.Value if wv.Value is not None else None
-        vtype = _variant_type(info, self._float32)
+        vtype = _variant_type(info, self._float32, self._int32)
         if variant is None or variant.VariantType != vtype or variant.is_array:
             return ua.StatusCode(ua.StatusCodes.BadTypeMismatch)
         return await self._on_write(info, float(variant.Value))
@@ -151,6 +155,9 @@ class SimServer:
     float32
         Tags (``TIC-101.OP``) served as Float instead of Double, as many DCSs keep
         analog values: a client must write a Float, and reads 24-bit values.
+    int32
+        Tags (``TIC-101.OP``) served as Int32, as some DCSs keep an output: a client must
+        write an Int32, and reads the plant's value rounded to a whole number.
     layout
         ``isa``: nodes ``TAG.PV``, ``TAG.MODE`` (a number). ``fieldbus`` (DeltaV style):
         ``TAG/PV.CV``, ``TAG/OUT.CV``, ``TAG/MODE.ACTUAL`` and ``TAG/MODE.TARGET`` as
@@ -173,6 +180,7 @@ class SimServer:
         users: dict[str, SecretStr] | None = None,
         pki_dir: Path | None = None,
         float32: frozenset[str] | set[str] = frozenset(),
+        int32: frozenset[str] | set[str] = frozenset(),
         layout: Literal["isa", "fieldbus"] = "isa",
         omit: frozenset[str] | set[str] = frozenset(),
         history_page: int = 10_000,
@@ -193,10 +201,16 @@ class SimServer:
         self.allow_insecure = allow_insecure
         self._users = users or {}
         self._pki_dir = pki_dir
-        unknown = set(float32) - {n for n, i in plant.tags.items() if i.kind is TagKind.ANALOG}
-        if unknown:
-            raise SimulationError(f"only analog tags can be served as Float: {sorted(unknown)}")
+        analog = {n for n, i in plant.tags.items() if i.kind is TagKind.ANALOG}
+        for kind, names in (("Float", float32), ("Int32", int32)):
+            if unknown := set(names) - analog:
+                raise SimulationError(
+                    f"only analog tags can be served as {kind}: {sorted(unknown)}"
+                )
+        if both := set(float32) & set(int32):
+            raise SimulationError(f"served as Float and as Int32: {sorted(both)}")
         self._float32 = frozenset(float32)
+        self._int32 = frozenset(int32)
         self.layout = layout
         unknown = set(omit) - set(plant.tags)
         if unknown:
@@ -259,7 +273,7 @@ class SimServer:
         await self._build()
         iserver = srv.iserver
         iserver.attribute_service = _PlantAttributeService(
-            iserver.aspace, self._by_node, self._write_from_client, self._float32
+            iserver.aspace, self._by_node, self._write_from_client, self._float32, self._int32
         )
         iserver.history_manager.set_storage(
             PlantHistoryStorage(
@@ -435,7 +449,13 @@ class SimServer:
                         instantiate_optional=False,
                     )
                 )[0]
-                dtype = ua.ObjectIds.Float if name in self._float32 else ua.ObjectIds.Double
+                dtype = (
+                    ua.ObjectIds.Float
+                    if name in self._float32
+                    else ua.ObjectIds.Int32
+                    if name in self._int32
+                    else ua.ObjectIds.Double
+                )
                 await var.write_attribute(
                     ua.AttributeIds.DataType,
                     ua.DataValue(ua.Variant(ua.NodeId(dtype), ua.VariantType.NodeId)),
@@ -644,8 +664,9 @@ class SimServer:
         value = self.plant.value(name)
         if info.kind is TagKind.MODE and self.layout == "fieldbus":
             value = float(FIELDBUS_BITS[Mode(round(value))])
-        vtype = _variant_type(info, self._float32)
-        variant = ua.Variant(int(value) if vtype is ua.VariantType.Int32 else value, vtype)
+        vtype = _variant_type(info, self._float32, self._int32)
+        # An Int32 node holds whole numbers: an analog value is served rounded.
+        variant = ua.Variant(round(value) if vtype is ua.VariantType.Int32 else value, vtype)
         return ua.DataValue(
             variant, ua.StatusCode(ua.StatusCodes.Good), SourceTimestamp=when, ServerTimestamp=when
         )
