@@ -36,6 +36,7 @@ class AbortCause(enum.StrEnum):
     SERVER_RESTARTED = "server_restarted"
     OPERATOR_ABORT = "operator_abort"
     PLANT_REFUSED = "plant_refused"
+    MOVE_OUTSIDE_LIMITS = "move_outside_limits"
     APPROVAL_EXPIRED = "approval_expired"
     RECORD_FAILED = "record_failed"
     INTERNAL_ERROR = "internal_error"

@@ -403,7 +403,8 @@ class RunningTest:
         lost connection nor bad quality, so the monitor never ends the test for it)."""
         while True:
             try:
-                return (await self.guard.write(move.node, move.value)).value
+                value = await self._held_inside(move)
+                return (await self.guard.write(move.node, value)).value
             except WriteUnconfirmedError as exc:
                 if math.isfinite(exc.read_back):
                     # The DCS shows another value than asked (it rounded or clamped it):
@@ -437,6 +438,63 @@ class RunningTest:
                     end_s=self.end_s,
                 )
                 return None
+
+    async def _held_inside(self, move: Move) -> float:
+        """The value to write for ``move``: the value asked — unless the node's rounding
+        (an integer node holds whole numbers, and is sent every value rounded) would take
+        it outside the approved limits or the maximum move from the MV's value now; then
+        the nearest value the node holds inside them (53 for 53.6 against a high limit of
+        53.6, where the node would hold 54). The node rounds every move anyway: this
+        rounds the one at the edge towards the inside. The guard checks whichever it is.
+
+        Raises
+        ------
+        TestEnds
+            With cause ``move_outside_limits``: no value the node holds inside the
+            envelope moves the MV (the envelope narrower than the node's whole numbers).
+        """
+        node, asked = move.node, move.value
+        if node in self.guard.in_flight:
+            await self.guard.settle(node)  # the guard's first step too: from the value now
+        mv, last = self.mv_plans[node], self.guard.last[node]
+        step = mv.max_move * (1 + 1e-9)  # the guard's own allowance
+        low, high = max(mv.low, last - step), min(mv.high, last + step)
+        if not low <= asked <= high:
+            return asked  # outside as asked, not by the rounding: the guard says why
+        held = await self.guard.held(node, asked)
+        if low <= held <= high:
+            return asked
+        near = float(math.floor(high) if held > high else math.ceil(low))
+        if low <= near <= high and near != last and await self.guard.held(node, near) == near:
+            _log.warning(
+                "designed move sent as the nearest value the node holds inside the envelope",
+                node=node,
+                asked=asked,
+                rounded=held,
+                sent=near,
+            )
+            return near
+        if held > high:
+            limit = (
+                f"the approved high limit {mv.high:g}"
+                if mv.high <= last + step
+                else f"the approved maximum move {mv.max_move:g} up from {last:g}"
+            )
+        else:
+            limit = (
+                f"the approved low limit {mv.low:g}"
+                if mv.low >= last - step
+                else f"the approved maximum move {mv.max_move:g} down from {last:g}"
+            )
+        raise TestEnds(
+            Abort(
+                AbortCause.MOVE_OUTSIDE_LIMITS,
+                f"{node}: the designed move to {asked:g} would be sent as {held:g} (the node "
+                f"rounds it), beyond {limit}, and no value the node holds inside moves it "
+                f"from {last:g}: not sent",
+                node,
+            )
+        )
 
     async def writer(self) -> None:
         """The designed moves at their times (soft CV limits holding, reversing or, for
