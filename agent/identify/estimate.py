@@ -1525,6 +1525,11 @@ def _segments(segments: Sequence[tuple[int, int]] | None, n: int) -> list[tuple[
 
 #: Warnings that cap a grade at C: the intervals do not hold what they are about.
 _CAPPING = frozenset({"deadtime-ambiguity", "short-data"})
+#: A path's response smaller than this fraction of the PV's magnitude is none (warning
+#: ``no-response``, grade D): below the smallest difference the agent tells apart on a
+#: Double node (the write gateway's 1e-9 relative), and far above the fit's own rounding
+#: (about 1e-16 relative, which a PV that never moved leaves as its "gain").
+NO_RESPONSE_REL = 1e-9
 
 #: BIC lead of another structure over a forced one that counts as decisive (Kass and
 #: Raftery 1995: above 10, "very strong").
@@ -1553,7 +1558,8 @@ def _structure_checked(result: FitResult, choice: StructureChoice) -> FitResult:
     if comparable:
         ci["gain"] = (min(lo, other.gain), max(hi, other.gain))
     capped = any(w.code in _CAPPING for w in path.warnings)
-    letter = grade(path.model.gain, ci["gain"], path.dynamics_ci95_rel, capped)
+    responded = not any(w.code == "no-response" for w in path.warnings)
+    letter = grade(path.model.gain, ci["gain"], path.dynamics_ci95_rel, capped, responded=responded)
     warning = FitWarning(
         "structure-error",
         f"{best} fits the record decisively better than the {forced} asked for (BIC "
@@ -1742,6 +1748,7 @@ def _report(
             if prof_k.open_ended:
                 warnings.append(_undetermined(name, pm, prof_k, tau_max))
         capped = any(w.code in _CAPPING for w in warnings)
+        responded = not any(w.code == "no-response" for w in warnings)
         own = idx_nat + [idx_k] + ([idx_k + 1] if s.kind == "sopdt" else [])
         own_names = (*s.names, "gain") + (("gain_x_lead",) if s.kind == "sopdt" else ())
         own_cov = cov[np.ix_(own, own)]
@@ -1756,7 +1763,7 @@ def _report(
                 stderr={p: float(v) for p, v in se.items()},
                 ci95={p: (float(a), float(b)) for p, (a, b) in ci.items()},
                 deadtime_profile_ci95=(float(prof[0]), float(prof[1])),
-                grade=grade(pm.gain, ci["gain"], dyn, capped),
+                grade=grade(pm.gain, ci["gain"], dyn, capped, responded=responded),
                 warnings=tuple(warnings),
                 alternative=alternative,
                 gain_fraction=gfrac,
@@ -1812,7 +1819,23 @@ def _path_warnings(
             )
         )
     amplitude = float(np.ptp(response))
-    if noise > 0 and amplitude < 5.0 * noise:
+    finite = prob.y[np.isfinite(prob.y)]
+    scale = float(np.max(np.abs(finite))) if finite.size else 0.0
+    if amplitude <= NO_RESPONSE_REL * scale:
+        # Numerically nothing: a gain of rounding error, with an interval as narrow when
+        # the PV has no noise either; the relative width a grade rests on means nothing.
+        out.append(
+            FitWarning(
+                "no-response",
+                f"the PV did not respond to {name}: the fitted response moves it by "
+                f"{amplitude:.3g}, rounding error against its value {scale:.4g} (at most "
+                f"{NO_RESPONSE_REL:.0e} of it), so the gain {pm.gain:.3g} measures nothing; "
+                "check that the PV is live and the right tag, and that the MV reaches the "
+                "process",
+                {"pv_movement": amplitude, "pv_scale": scale},
+            )
+        )
+    elif noise > 0 and amplitude < 5.0 * noise:
         out.append(
             FitWarning(
                 "small-moves",

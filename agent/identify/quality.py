@@ -12,7 +12,9 @@ lag alone it is ``hw/(θ + τ)``, and it counts a lead and the parameters' corre
 - **B**: both ≤ 0.20 — good enough for PID tuning and most MPC;
 - **C**: both ≤ 0.40 — usable with care; also the best a model with a deadtime
   ambiguity or too short a record can get;
-- **D**: anything worse, or a gain whose interval contains zero or is open.
+- **D**: anything worse, a gain whose interval contains zero or is open, or a PV that
+  did not respond at all (a response of rounding error: its gain and interval, both of
+  rounding error too, have no relative precision).
 """
 
 from __future__ import annotations
@@ -106,7 +108,14 @@ def metrics(y: FloatArray, y_hat: FloatArray, validation_fit_percent: float | No
     )
 
 
-def grade(gain: float, gain_ci95: tuple[float, float], dynamics: float, capped_at_c: bool) -> str:
+def grade(
+    gain: float,
+    gain_ci95: tuple[float, float],
+    dynamics: float,
+    capped_at_c: bool,
+    *,
+    responded: bool = True,
+) -> str:
     """Grade A-D from the gain's interval and the width of the response's shape.
 
     Parameters
@@ -120,8 +129,13 @@ def grade(gain: float, gain_ci95: tuple[float, float], dynamics: float, capped_a
         (:func:`agent.identify.band.dynamics_width`), dimensionless.
     capped_at_c
         A warning (deadtime ambiguity, short record) limits the grade to C.
+    responded
+        False when the PV did not respond to the MV at all (warning ``no-response``):
+        D, whatever the interval says.
     """
     lo, hi = gain_ci95
+    if not responded:
+        return "D"
     if not all(math.isfinite(v) for v in (gain, lo, hi)) or lo <= 0.0 <= hi:
         return "D"
     w = max((hi - lo) / 2.0 / abs(gain), dynamics)

@@ -45,9 +45,9 @@ class FitWarning:
     Attributes
     ----------
     code
-        ``short-data``, ``small-moves``, ``mv-is-sp``, ``deadtime-ambiguity``,
-        ``gain-undetermined``, ``structure-error``, ``correlated-mvs``,
-        ``coloured-residuals``, ``no-confidence``, ``controlled-pv``,
+        ``short-data``, ``small-moves``, ``no-response``, ``mv-is-sp``,
+        ``deadtime-ambiguity``, ``gain-undetermined``, ``structure-error``,
+        ``correlated-mvs``, ``coloured-residuals``, ``no-confidence``, ``controlled-pv``,
         ``compressed-history``.
     message
         What it means and what to do, for the engineer.

@@ -466,3 +466,41 @@ def test_a_pv_that_never_moved_is_fitted_as_no_response_not_a_crash() -> None:
     ambiguity = [w for w in path.warnings if w.code == "deadtime-ambiguity"]
     assert ambiguity
     assert ambiguity[0].numbers["residual_ratio"] == 1.0
+    assert any(w.code == "no-response" for w in path.warnings)
+
+
+@pytest.mark.parametrize("level", [350.0, -3.2, 1e6])
+def test_a_flat_pv_at_any_level_grades_d_and_says_it_did_not_respond(level: float) -> None:
+    """A PV constant at ``level`` with the MV moving fits a gain of rounding error (8e-15
+    at 350, with an interval as narrow, so it graded C): no response, grade D, and a
+    warning that says so."""
+    u = np.repeat(np.random.default_rng(1).choice([-1.0, 1.0], 25), 10)
+    (path,) = fit(np.full(250, level), {"u": u}, 6.0).paths
+    assert path.grade == "D", (path.model.gain, path.ci95["gain"])
+    (none,) = [w for w in path.warnings if w.code == "no-response"]
+    assert "did not respond to u" in none.message
+    assert none.numbers["pv_scale"] == abs(level)
+
+
+def test_a_small_gain_well_determined_grades_by_its_interval_not_as_no_response() -> None:
+    """A gain of 0.01 around a PV of 350 with little noise is a response (0.04 peak to
+    peak, 400 times the noise): graded A by its interval, no no-response warning."""
+    u = prbs(1200, 5, 2.0)
+    true = ProcessModel("fopdt", 0.01, 60.0, 90.0)
+    y = 350.0 + true.simulate(u, TS) + np.random.default_rng(1).normal(0.0, 1e-4, 1200)
+    (path,) = fit(y, {"mv": u}, TS).paths
+    assert path.ci95["gain"][0] < 0.01 < path.ci95["gain"][1]
+    assert path.grade == "A"
+    assert not [w for w in path.warnings if w.code == "no-response"]
+
+
+def test_of_two_mvs_only_the_one_the_pv_did_not_respond_to_grades_d() -> None:
+    """The PV follows ``a`` exactly and not ``b`` at all: ``b``'s rounding-error gain
+    grades D with the no-response warning (not ``small-moves`` against a noise that is
+    rounding error too); ``a`` is untouched."""
+    ua, ub = prbs(1200, 5, 2.0), np.roll(prbs(1200, 7, 1.0, nbits=8), 33)
+    y = 350.0 + ProcessModel("fopdt", 2.0, 60.0, 90.0).simulate(ua, TS)
+    a, b = fit(y, {"a": ua, "b": ub}, TS).paths
+    assert (a.grade, [w.code for w in a.warnings]) == ("A", [])
+    assert b.grade == "D"
+    assert [w.code for w in b.warnings] == ["no-response"]
