@@ -47,6 +47,7 @@ from agent.logs import get_logger
 __all__ = [
     "EXPLICIT_NODE_ID",
     "NOT_A_NUMBER",
+    "SESSION_GONE",
     "TRANSPORT_FAILURES",
     "CompressionInfo",
     "DcsClient",
@@ -59,6 +60,24 @@ __all__ = [
 NOT_A_NUMBER = "GoodButNotANumber"
 #: What the network (and asyncio's timeouts) raise when a call is not answered.
 TRANSPORT_FAILURES: tuple[type[BaseException], ...] = (OSError, TimeoutError, ConnectionError)
+#: Bad statuses that say the session or its channel is gone, not that the server refused
+#: the request: the connection is lost, and reconnecting (a new session) is the cure.
+SESSION_GONE: tuple[type[uaerrors.UaStatusCodeError], ...] = (
+    uaerrors.BadSessionIdInvalid,
+    uaerrors.BadSessionClosed,
+    uaerrors.BadSessionNotActivated,
+    uaerrors.BadSecureChannelIdInvalid,
+    uaerrors.BadSecureChannelClosed,
+    uaerrors.BadSecureChannelTokenUnknown,
+    uaerrors.BadTcpSecureChannelUnknown,
+    uaerrors.BadConnectionClosed,
+    uaerrors.BadNotConnected,
+    uaerrors.BadServerNotConnected,
+    uaerrors.BadCommunicationError,
+    uaerrors.BadServerHalted,
+    uaerrors.BadShutdown,
+    uaerrors.BadDisconnect,
+)
 
 _log = get_logger(__name__)
 
@@ -418,6 +437,9 @@ class DcsClient:
         ========================================== ==========================================
         lower layer                                project
         ========================================== ==========================================
+        a Bad status saying the session or its     :class:`TransportError`, and the
+        channel is gone (:data:`SESSION_GONE`)     connection is marked lost (a new session
+                                                   is the cure, not giving up)
         ``UaStatusCodeError`` (a typed Bad status) :class:`PlantRejectedError` (node, status,
                                                    what): the server answered, and refused
         ``OSError``, ``TimeoutError``,             :class:`TransportError` ("endpoint: what
@@ -437,6 +459,13 @@ class DcsClient:
         """
         try:
             yield
+        except SESSION_GONE as exc:
+            if marks_lost:
+                self.lost.set()
+            raise TransportError(
+                f"{self.endpoint}: {what} failed (the server says {type(exc).__name__}: the "
+                "session is gone)"
+            ) from None
         except uaerrors.UaStatusCodeError as exc:
             raise PlantRejectedError(node or self.endpoint, type(exc).__name__, what) from None
         except TRANSPORT_FAILURES as exc:
