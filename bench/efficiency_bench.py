@@ -18,7 +18,7 @@ seed; every seed is another noise record.
 - **adaptive**: the agent itself (:func:`agent.run.execute` over OPC UA in lockstep)
   running the plan's PRBS with ``stop_when`` (gain ±10 %, response ±25 %, the plan's
   default refit interval: a third of the priors' settling time within 1 .. 5 min, so
-  5 min on the heater and 69 s on the rig), ending when its own rule says the models
+  5 min on the heater and 66 s on the rig), ending when its own rule says the models
   are good enough; its time is the test's length in ``data.csv``. The rule counts the
   return and the settle recorded after it (``count_return``, the default: the record
   the test leaves, predicted by the Cramér-Rao bound of the current model). It waits
@@ -82,7 +82,7 @@ ROOT = Path(__file__).resolve().parents[1]
 GAIN_REL, DYN_REL = 0.10, 0.25
 REFIT_S = 300.0
 #: The adaptive test's stop_when: the figure, the refit interval the plan's default (a
-#: third of the priors' settling time within 1 .. 5 min: 5 min on the heater, 69 s on
+#: third of the priors' settling time within 1 .. 5 min: 5 min on the heater, 66 s on
 #: the rig), the return and its settle counted (the default).
 STOP: dict[str, Any] = {"gain_ci95_rel": GAIN_REL, "dynamics_ci95_rel": DYN_REL}
 #: The stop rule before it counted the return: the data so far alone, every 5 min.

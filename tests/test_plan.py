@@ -231,10 +231,10 @@ def test_design_says_when_a_stop_when_test_would_end_and_which_periods_end_it_so
 
 
 def test_the_refit_interval_defaults_to_a_third_of_the_settling_time_within_bounds() -> None:
-    """The rig (θ + 4τ of its prior 202 s, 3 s scan): every 69 s, in whole scans; the
-    heater (990 s): 5 min, the upper bound; a plan's own interval as it says."""
+    """The rig (θ + 4τ of its prior 202 s, 3 s scan): every 66 s (67 s in whole scans);
+    the heater (990 s): 5 min, the upper bound; a plan's own interval as it says."""
     rig = _load("pure_deadtime_open_loop.yaml", stop_when={"gain_ci95_rel": 0.1})
-    assert rig.refit_interval_s() == 69.0
+    assert rig.refit_interval_s() == 66.0
     heater = _load("heater_tic101_open_loop.yaml", stop_when={"gain_ci95_rel": 0.1})
     assert heater.refit_interval_s() == REFIT_BOUNDS_S[1]
     own = _load(
