@@ -43,7 +43,10 @@ settling time of the priors (the agent records it, and its final fit uses those 
 the manual protocol's last step is its return, so both columns are the same for it).
 
 ``--to-manual`` instead asks the adaptive GBN, on each seed, for the manual protocol's
-own final gain interval on that seed. "First met" is when a refit
+own final gain interval on that seed. ``--bound`` prints what the Cramér-Rao bound at
+the prior allows within 0.4× the manual protocol's time (the best up-down doublet, then
+the return and its settle) against the manual protocol's own bound: whether "the
+manual's intervals in 0.4× its time" is within reach at this amplitude at all. "First met" is when a refit
 first showed the figure met, an oracle no fixed protocol has (the adaptive test also
 waits for one signal period and one settling time before it believes it).
 """
@@ -70,6 +73,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from agent.checks.steady import steady_state
 from agent.errors import DataFileError
+from agent.identify.crb import cramer_rao
+from agent.identify.models import ProcessModel
 from agent.logs import configure_logging
 from agent.plan import Plan, parse_plan
 from agent.run.fitting import PlanFit, fit_plan
@@ -81,6 +86,7 @@ from bench.run_models_bench import AIC_MAN, run_once
 ROOT = Path(__file__).resolve().parents[1]
 GAIN_REL, DYN_REL = 0.10, 0.25
 REFIT_S = 300.0
+_Z95 = 1.959963984540054
 #: The adaptive test's stop_when: the figure, the refit interval the plan's default (a
 #: third of the priors' settling time within 1 .. 5 min: 5 min on the heater, 66 s on
 #: the rig), the return and its settle counted (the default).
@@ -430,6 +436,68 @@ async def to_manual(seeds: int) -> None:
         )
 
 
+def _bound_rel(prior: ProcessModel, u: np.ndarray, ts: float, noise: float) -> tuple[float, float]:
+    """The gain's and the response's relative 95 % bound of record ``u`` (after 20 scans
+    at base)."""
+    b = cramer_rao(prior, np.concatenate((np.zeros(20), u)), ts, noise)
+    dyn = max(b.deadtime_s, b.lag_s) / (prior.deadtime_s + prior.lag_s)
+    return _Z95 * b.gain / abs(prior.gain), _Z95 * dyn
+
+
+def _bound_row(case: Case, seeds: int) -> str:
+    plan = _plan(case)
+    mv = plan.mvs[0]
+    assert mv.prior is not None
+    assert mv.prior.noise_sd is not None
+    prior, noise, ts = mv.prior.model(), mv.prior.noise_sd, plan.scan_s
+    a = mv.signal.amplitude
+    length = _median([manual(case, plan, seed).end_s for seed in range(1, seeds + 1)])
+    hold = round(length / 6 / ts)
+    by_hand = np.concatenate([np.full(hold, a if k % 2 == 0 else 0.0) for k in range(6)])
+    manual_gain, _ = _bound_rel(prior, by_hand, ts, noise)
+    after = plan.after_duration_s()
+    budget = 0.4 * length - after
+    best = (math.inf, math.inf, 0.0, 0.0)
+    step = 10 * ts
+    for t1 in np.arange(step, budget, step):
+        for t2 in np.arange(step, budget - t1 + 1e-9, step):
+            u = np.concatenate(
+                (
+                    np.full(round(t1 / ts), a),
+                    np.full(round(t2 / ts), -a),
+                    np.zeros(round(after / ts)),
+                )
+            )
+            g, d = _bound_rel(prior, u, ts, noise)
+            if g < best[0]:
+                best = (g, d, float(t1), float(t2))
+    g, d, t1, t2 = best
+    return (
+        f"| {case.name} | {length / 60:.0f} | {100 * manual_gain:.2f} | "
+        f"{0.4 * length / 60:.1f} | {after / 60:.1f} | {t1 / 60:.1f} + {t2 / 60:.1f} | "
+        f"{100 * g:.2f} | {100 * d:.2f} | {g / manual_gain:.2f} |"
+    )
+
+
+def bound(seeds: int) -> None:
+    """What the Cramér-Rao bound allows within 0.4× the manual protocol, at the prior
+    and its noise (white): the manual protocol's gain bound (its steps of its median
+    length on ``seeds`` seeds), against the best of the tests that fit in 0.4× of its
+    time until settled — up by the amplitude for ``t1``, down to minus it for ``t2``
+    (twice the amplitude: the most a step can move within the budget), back to the base
+    and the settle the agent records after it (``after_duration_s``)."""
+    print("## The bound within 0.4× the manual protocol (Cramér-Rao, at the prior)\n")
+    print(
+        "| plant | manual, min | its gain bound ± % | 0.4× manual, min | settle after the "
+        "return, min | best doublet t1 + t2, min | its gain bound ± % | its response ± % | "
+        "best / manual |"
+    )
+    print("| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |")
+    for case in CASES:
+        print(_bound_row(case, seeds))
+    print()
+
+
 def _as_good(by_hand: Trial, adapted: Trial) -> bool:
     """The adaptive test ended on its rule, every interval as narrow as the manual's."""
     return (
@@ -448,9 +516,17 @@ async def main() -> None:
         action="store_true",
         help="instead: the adaptive GBN asked for the manual protocol's gain interval",
     )
+    parser.add_argument(
+        "--bound",
+        action="store_true",
+        help="instead: the Cramér-Rao bound of the best doublet within 0.4× the manual",
+    )
     args = parser.parse_args()
     configure_logging("console", "error")
     logging.getLogger("asyncua").setLevel(logging.ERROR)
+    if args.bound:
+        bound(args.seeds)
+        return
     if args.to_manual:
         await to_manual(args.seeds)
         return
