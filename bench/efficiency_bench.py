@@ -46,9 +46,10 @@ the manual protocol's last step is its return, so both columns are the same for 
 own final gain interval on that seed. ``--bound`` prints what the Cramér-Rao bound at
 the prior allows within 0.4× the manual protocol's time (the best up-down doublet, then
 the return and its settle) against the manual protocol's own bound: whether "the
-manual's intervals in 0.4× its time" is within reach at this amplitude at all. "First met" is when a refit
-first showed the figure met, an oracle no fixed protocol has (the adaptive test also
-waits for one signal period and one settling time before it believes it).
+manual's intervals in 0.4× its time" is within reach at this amplitude at all. "First
+met" is when a refit first showed the figure met, an oracle no fixed protocol has (the
+adaptive test also waits for one signal period and one settling time before it
+believes it).
 """
 
 from __future__ import annotations
