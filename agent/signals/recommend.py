@@ -115,7 +115,11 @@ def recommend(
                 f"the end of its {_span(_duration(reports[best]))}"
             )
         at = p.time_to_target_s or 0.0
-        settled = ", one settling time," if at <= p.settling_time_s else ""
+        settled = ""
+        if math.isclose(at, p.settling_time_s):
+            settled = ", one settling time,"
+        elif at < p.settling_time_s:  # counting the return: its settle completes one
+            settled = ", then the return and its settle,"
         held = ""
         if ends[best] > at:
             held = f", its stop_when letting it end after {_span(ends[best])}"

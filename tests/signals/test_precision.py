@@ -324,3 +324,18 @@ def test_a_plan_counting_its_return_designs_for_the_record_it_leaves() -> None:
     assert a.time_to_target_s is not None
     assert b.time_to_target_s is not None
     assert a.time_to_target_s < b.time_to_target_s
+
+
+def test_a_target_reached_before_one_settling_time_is_said_to_need_the_return() -> None:
+    """Gain ±10 % on the rig: counting the return, reached in 1.6 min, less than one
+    settling time (3.4 min); the recommendation says the return and its settle complete
+    it, not that one settling time was played."""
+    data = pipe_plan()
+    data["stop_when"] = {"gain_ci95_rel": 0.10}
+    (design,) = design_plan(parse_plan(data, "counted.yaml"))
+    p = design.report.precision
+    assert p is not None
+    assert p.time_to_target_s is not None
+    assert p.time_to_target_s < p.settling_time_s
+    assert "then the return and its settle" in design.recommendation
+    assert "one settling time," not in design.recommendation
