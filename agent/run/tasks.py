@@ -746,7 +746,10 @@ class RunningTest:
             self.scans.task_done()
 
     async def heartbeat(self) -> None:
-        """The DCS watchdog refreshed every interval (count 1 was ready()'s)."""
+        """The DCS watchdog refreshed every interval (count 1 was ready()'s). A refresh
+        not sent (the connection lost, a read refused, a reply lost) is sent again at the
+        next interval; one the DCS refuses by its own status ends the test
+        ``plant_refused``, the MVs walked back."""
         hb = self.plan.run.heartbeat
         assert hb is not None  # only started when the plan names one
         k = 1
@@ -761,7 +764,16 @@ class RunningTest:
                     raise TestEnds(Abort(AbortCause.RECORD_FAILED, str(exc))) from None
                 except UnaccountedError as exc:
                     raise TestEnds(Abort(AbortCause.SERVER_RESTARTED, str(exc))) from None
-                except TransportError as exc:
+                except WriteRejectedError as exc:
+                    # Never to be delivered: the DCS's watchdog would trip and its own
+                    # fallback take the loops, not put the MVs back. The agent does that.
+                    why = f"the DCS refused the watchdog write, so the test ends: {exc}"
+                    raise TestEnds(Abort(AbortCause.PLANT_REFUSED, why, hb.node)) from None
+                except PlantRejectedError as exc:  # a read before it refused (busy)
+                    _log.warning(
+                        "heartbeat not sent (a read refused); next interval", reason=str(exc)
+                    )
+                except TransportError as exc:  # lost, or sent and its reply lost
                     _log.warning("heartbeat not sent", reason=str(exc))
                 k += 1
         finally:
