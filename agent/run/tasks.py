@@ -16,7 +16,7 @@ import asyncio
 import contextlib
 import math
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from datetime import datetime, timedelta
 from typing import TYPE_CHECKING, Any
 
@@ -558,7 +558,7 @@ class RunningTest:
         scan = self.plan.scan_s
         now_s = self._elapsed_s()
         self.live.histories.setdefault(move.node, []).append((round(now_s / scan) * scan, value))
-        self.live.last_move = move
+        self.live.last_move = replace(move, value=value)  # as in force (an integer node's)
 
     def _hold_left(self, node: str) -> float:
         """How long the MV must still hold its value after the agent reversed it for a

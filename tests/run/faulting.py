@@ -17,6 +17,7 @@ import pandas as pd
 from agent.run import AbortCause, Journal, RunOutcome, RunState
 from agent.run.events import Event, IntentEvent, StateEvent
 from agent.run.recorder import Recorder
+from agent.run.tasks import Progress
 from agent.sim import Plant
 
 from .harness import Rig, open_loop_plant, rig
@@ -69,11 +70,12 @@ async def run_with_faults(
     stop: asyncio.Event | None = None,
     serve: dict[str, Any] | None = None,
     fault_after_s: float = FAULT_AFTER_S,
+    progress: Callable[[Progress], None] | None = None,
     **plan_changes: Any,
 ) -> Faulted:
     """The open-loop plan on the settled heater, with ``faults(rig)``'s actions at their
     plant times after the fault time (``fault_after_s`` into the test); ``serve`` goes
-    to the simulated server."""
+    to the simulated server, and ``progress`` (when given) gets every progress report."""
     plant = open_loop_plant()
     async with rig(plant, **(serve or {})) as r:
         plan = r.plan("heater_tic101_open_loop.yaml", **plan_changes)
@@ -82,7 +84,7 @@ async def run_with_faults(
         for dt, action in faults(r):
             r.at(t + dt, action)
         async with asyncio.timeout(120):
-            out = await r.execute(plan, tmp_path, stop=stop)
+            out = await r.execute(plan, tmp_path, stop=stop, progress=progress)
         final = r.plant
     result = Faulted(out, plant, op0, t, final)
     assert result.last_row_s() >= t - plan.scan_s, "the data up to the fault are kept"

@@ -20,6 +20,7 @@ import yaml
 
 from agent.run import AbortCause, ReturnStatus
 from agent.run.events import IntentEvent
+from agent.run.tasks import Progress
 
 from .faulting import now, run_with_faults
 from .harness import PLANS
@@ -44,11 +45,18 @@ async def test_a_designed_level_the_rounding_takes_out_is_sent_as_the_nearest_wh
     then walked back to 50. Before, the guard's refusal of 54 ended the test
     ``internal_error``."""
     stop = asyncio.Event()
+    shown: list[float] = []
+
+    def progress(p: Progress) -> None:
+        if p.last_move is not None:
+            shown.append(p.last_move.value)
+
     f = await run_with_faults(
         tmp_path,
         lambda r: [(1200.0, now(stop.set))],
         stop=stop,
         serve=INT32_OP,
+        progress=progress,
         fault_after_s=0.0,  # from the first move: the operator stops it 20 min in
         mvs=_mv(high=53.6, signal={"kind": "prbs", "amplitude": 3.6}),
     )
@@ -56,6 +64,9 @@ async def test_a_designed_level_the_rounding_takes_out_is_sent_as_the_nearest_wh
     sent = [e.value for e in f.events() if isinstance(e, IntentEvent)]
     assert 53.0 in sent, sent
     assert all(40.0 <= v <= 53.6 and v == round(v) for v in sent), sent
+    # the progress line shows the value sent, not the one designed
+    assert 53.0 in shown, shown
+    assert all(v == round(v) for v in shown), shown
     assert [x.status for x in f.out.returns] == [ReturnStatus.RETURNED]
     assert f.final.value("TIC-101.OP") == round(f.op0)
 
