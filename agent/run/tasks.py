@@ -379,7 +379,8 @@ class RunningTest:
         """Readiness, before the first move: the DCS watchdog armed (its snapshot is the
         state before the test) and the first scan recorded and judged (the data start
         from that state, and the monitor is watching). A verdict ends the run with
-        nothing moved."""
+        nothing moved: the monitor's, or the DCS refusing the watchdog or the first
+        read (``plant_refused``), or the connection failing (``connection_lost``)."""
         try:
             if self.plan.run.heartbeat is not None:
                 await self.guard.heartbeat(1)
@@ -388,6 +389,12 @@ class RunningTest:
             verdict = self.monitor.scan(self.t0, first)
         except TestEnds as exc:  # the first row could not be written
             verdict = exc.abort
+        except PlantRejectedError as exc:
+            why = f"the DCS refused before the first move, nothing moved: {exc}"
+            verdict = Abort(AbortCause.PLANT_REFUSED, why)
+        except TransportError as exc:
+            why = f"the connection failed before the first move, nothing moved: {exc}"
+            verdict = Abort(AbortCause.CONNECTION_LOST, why)
         if verdict is None:
             self._tell(Scan(self.t0, first))
         return verdict

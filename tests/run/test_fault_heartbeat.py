@@ -18,11 +18,11 @@ from asyncua import ua
 from asyncua.client.ua_client import UaClient
 from asyncua.ua import uaerrors
 
-from agent.run import AbortCause, ReturnStatus, RunState
-from agent.run.events import HeartbeatEvent
+from agent.run import AbortCause, Journal, ReturnStatus, RunState
+from agent.run.events import HeartbeatEvent, IntentEvent
 
 from .faulting import Action, run_with_faults
-from .harness import Rig
+from .harness import Rig, open_loop_plant, rig
 
 pytestmark = [pytest.mark.asyncio, pytest.mark.integration]
 
@@ -102,3 +102,25 @@ async def test_a_watchdog_write_refused_for_a_moment_is_sent_again_next_interval
     assert late  # sent again once the DCS took them
     assert [x.status for x in f.out.returns] == [ReturnStatus.RETURNED]
     assert f.final.value("TIC-101.OP") == pytest.approx(f.op0)
+
+
+async def test_a_watchdog_the_dcs_will_not_arm_ends_the_run_before_anything_moves(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """BadNotWritable on the watchdog from the start: its first count, at readiness,
+    is refused. The run ends ABORTED ``plant_refused`` before the first move, saying so,
+    the OP never written (before, a FAILED run, ``internal_error``)."""
+    state = refuse_watchdog(monkeypatch, ua.StatusCode(ua.StatusCodes.BadNotWritable))
+    state[0] = 1
+    plant = open_loop_plant()
+    op0 = plant.value("TIC-101.OP")
+    async with rig(plant) as r, asyncio.timeout(120):
+        out = await r.execute(r.plan("heater_tic101_open_loop.yaml"), tmp_path)
+    assert out.state is RunState.ABORTED, out.reason
+    assert out.abort is not None
+    assert out.abort.cause is AbortCause.PLANT_REFUSED
+    assert "before the first move" in out.abort.message
+    assert "BadNotWritable" in out.abort.message
+    assert [x.status for x in out.returns] == [ReturnStatus.UNMOVED]
+    assert plant.value("TIC-101.OP") == op0
+    assert not [e for e in Journal.read(out.run_dir.journal) if isinstance(e, IntentEvent)]
