@@ -61,6 +61,8 @@ from agent.run.journal import Journal
 __all__ = ["Gateway", "Guard", "WriteRecord"]
 
 _log = get_logger(__name__)
+#: A move of exactly the approved maximum is let through despite floating-point noise.
+_MOVE_ALLOWANCE = 1e-9
 
 
 class Gateway(Protocol):
@@ -286,6 +288,14 @@ class Guard:
         an integer node): the value :meth:`write` checks and sends; never a write."""
         return await self._gw.held(node, value)
 
+    def reach(self, node: str) -> tuple[float, float]:
+        """The values a designed write of ``node`` (not on the way back) may leave it
+        holding now: the approved limits, within the maximum move of the agent's last
+        value — what :meth:`write` lets through, MV units."""
+        mv, last = self._mvs[node], self.last[node]
+        step = mv.max_move * (1 + _MOVE_ALLOWANCE)
+        return max(mv.low, last - step), min(mv.high, last + step)
+
     def foreign(self, node: str, what: str) -> GuardRefusedError:
         """The error for an MV (or its mode) that is not what the agent set."""
         if self._restarted():
@@ -458,7 +468,7 @@ class Guard:
             low, high = min(low, a), max(high, b)
         if not low <= value <= high:
             raise GuardRefusedError(f"{node}: {shown} is outside the approved {low:g} .. {high:g}")
-        if abs(value - last) > mv.max_move * (1 + 1e-9):
+        if abs(value - last) > mv.max_move * (1 + _MOVE_ALLOWANCE):
             raise GuardRefusedError(
                 f"{node}: a move of {value - last:+g} to {shown} exceeds the approved maximum "
                 f"{mv.max_move:g}"

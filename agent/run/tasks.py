@@ -464,8 +464,7 @@ class RunningTest:
         if node in self.guard.in_flight:
             await self.guard.settle(node)  # the guard's first step too: from the value now
         mv, last = self.mv_plans[node], self.guard.last[node]
-        step = mv.max_move * (1 + 1e-9)  # the guard's own allowance
-        low, high = max(mv.low, last - step), min(mv.high, last + step)
+        low, high = self.guard.reach(node)
         if not low <= asked <= high:
             return asked  # outside as asked, not by the rounding: the guard says why
         held = await self.guard.held(node, asked)
@@ -484,13 +483,13 @@ class RunningTest:
         if held > high:
             limit = (
                 f"the approved high limit {mv.high:g}"
-                if mv.high <= last + step
+                if high == mv.high
                 else f"the approved maximum move {mv.max_move:g} up from {last:g}"
             )
         else:
             limit = (
                 f"the approved low limit {mv.low:g}"
-                if mv.low >= last - step
+                if low == mv.low
                 else f"the approved maximum move {mv.max_move:g} down from {last:g}"
             )
         raise TestEnds(
