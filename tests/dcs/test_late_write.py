@@ -1,0 +1,53 @@
+"""A write whose bytes the network holds and delivers after the client gave up on its
+session: what the server does with it, seen through the fault proxy."""
+
+from __future__ import annotations
+
+import asyncio
+
+import pytest
+
+from agent.dcs.client import DcsClient
+from agent.dcs.gateway import WriteGateway
+from agent.errors import WriteUnconfirmedError
+from agent.sim import Mode, SimServer
+
+from ..conftest import SERVER_TIMEOUT, free_port
+from ..faultproxy import WRITE_REQUEST, FaultProxy, is_request
+from ..run.harness import open_loop_plant
+
+pytestmark = [pytest.mark.integration, pytest.mark.asyncio]
+
+
+async def test_a_held_write_lands_after_the_client_reconnected() -> None:
+    """The proxy holds a write and everything after it; the client times out, reconnects
+    on a new session and reads the old value; the held bytes then land the write: a read
+    cannot prove that a write still in the network will never land."""
+    plant = open_loop_plant(600.0)
+    server = SimServer(plant, port=free_port(), lockstep=True, allow_insecure=True)
+    async with asyncio.timeout(SERVER_TIMEOUT):
+        await server.start()
+        try:
+            async with FaultProxy("127.0.0.1", server.port) as proxy:
+                dcs = DcsClient(
+                    proxy.endpoint, "urn:stepagent:sim", policy="None", mode="None", timeout_s=1
+                )
+                await dcs.connect()
+                gw = WriteGateway(dcs)
+                before = await gw.current("TIC-101.OP")
+                await gw.precision("TIC-101.OP", before)  # the node's type, read beforehand
+                proxy.hold_from(lambda m: is_request(m, WRITE_REQUEST))
+                with pytest.raises(WriteUnconfirmedError):
+                    await gw.write("TIC-101.OP", before + 4.0)
+                await dcs.reconnect(attempts=1, first_delay_s=0.0)
+                assert await gw.current("TIC-101.OP") == pytest.approx(before)
+                await proxy.links[0].release()
+                for _ in range(100):
+                    if plant.value("TIC-101.OP") != pytest.approx(before):
+                        break
+                    await asyncio.sleep(0.01)
+                assert plant.value("TIC-101.OP") == pytest.approx(before + 4.0)
+                assert plant.value("TIC-101.MODE") == float(Mode.MAN)
+                await dcs.close()
+        finally:
+            await server.stop()
