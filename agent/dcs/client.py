@@ -22,6 +22,8 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import math
+import socket
+import struct
 from collections.abc import AsyncIterator, Awaitable, Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from datetime import UTC, datetime, timedelta
@@ -52,6 +54,7 @@ __all__ = [
     "CompressionInfo",
     "DcsClient",
     "Reading",
+    "SessionInfo",
     "TagMeta",
     "node_identity",
 ]
@@ -116,6 +119,25 @@ class Reading:
 
 
 @dataclass(frozen=True)
+class SessionInfo:
+    """The OPC UA session requests go out on now, as far as a late write is concerned.
+
+    Attributes
+    ----------
+    epoch
+        Which connection of the client this is (1 for the first; each connect makes a
+        new channel and session, so a new epoch).
+    timeout_s
+        The session timeout the server granted (its revised ``SessionTimeout``), s: once
+        no request has reached it for this long, a server closes the session and refuses
+        anything still arriving on it.
+    """
+
+    epoch: int
+    timeout_s: float
+
+
+@dataclass(frozen=True)
 class TagMeta:
     """Static facts of an analog tag: instrument range and units."""
 
@@ -130,6 +152,24 @@ class CompressionInfo:
     compressing: bool | None
     comp_dev: float | None
     exception_deviation: float | None
+
+
+def _reset(client: Client) -> None:
+    """Drop a client's TCP connection at once, RST and no retransmission of what the
+    kernel still holds (see :meth:`DcsClient.close`); its tasks are left to end."""
+    protocol = getattr(client.uaclient, "protocol", None)
+    transport = getattr(protocol, "transport", None)
+    if transport is None:
+        return
+    sock = transport.get_extra_info("socket")
+    if sock is not None:
+        with contextlib.suppress(OSError):
+            sock.setsockopt(socket.SOL_SOCKET, socket.SO_LINGER, struct.pack("ii", 1, 0))
+    transport.abort()
+    for name in ("_supervisor_task", "_stale_watchdog_task", "_renew_channel_task"):
+        task = getattr(client, name, None)
+        if isinstance(task, asyncio.Task) and not task.done():
+            task.cancel()
 
 
 def _reading(dv: ua.DataValue) -> Reading:
@@ -189,6 +229,13 @@ class DcsClient:
         Logical tag -> NodeId string overrides (default: the tag itself).
     timeout_s
         Per-request timeout, s.
+    probe_interval_s
+        How often asyncua's health probe reads the server's state, s; the probe waits as
+        long for its answer (asyncua's default, 1 s each, drops a slow but working link).
+    session_timeout_s
+        The session timeout asked of the server, s (it may grant another,
+        :attr:`SessionInfo.timeout_s`): how long a write held in the network can still
+        land after the client gave its session up (asyncua asks for an hour).
     """
 
     def __init__(
@@ -205,6 +252,8 @@ class DcsClient:
         trust_on_first_use: bool = False,
         node_ids: dict[str, str] | None = None,
         timeout_s: float = 10.0,
+        probe_interval_s: float = 5.0,
+        session_timeout_s: float = 120.0,
     ) -> None:
         self.endpoint = endpoint
         self.namespace_uri = namespace_uri
@@ -215,6 +264,8 @@ class DcsClient:
         self._tofu = trust_on_first_use
         self._node_ids = dict(node_ids or {})
         self._timeout = timeout_s
+        self._probe_s = probe_interval_s
+        self._session_timeout_s = session_timeout_s
         self._client: Client | None = None
         self._ns = 0
         self._max_read = 0
@@ -222,6 +273,7 @@ class DcsClient:
         self.lost = asyncio.Event()
         self.server_started: datetime | None = None
         self.restarts = 0
+        self._session = SessionInfo(0, session_timeout_s)
 
     # ------------------------------------------------------------------ connection
     async def connect(self) -> None:
@@ -232,9 +284,10 @@ class DcsClient:
         TransportError
             Server unreachable, certificate not trusted, or the session refused.
         """
-        client = Client(self.endpoint, timeout=self._timeout)
+        client = Client(self.endpoint, timeout=self._timeout, watchdog_intervall=self._probe_s)
         client.application_uri = APP_URI
         client.name = "stepagent"
+        client.session_timeout = round(self._session_timeout_s * 1000.0)  # ms
         trust: ServerTrust | None = None
         if self.policy != "None":
             cert, key = await self._client_certificate()
@@ -252,6 +305,8 @@ class DcsClient:
             client.set_password(self._password.get_secret_value())
 
         async def on_lost(exc: Exception) -> None:
+            if self._client is not client:
+                return  # a connection given up before: its end says nothing of this one
             _log.warning("connection to the DCS lost", endpoint=self.endpoint, reason=str(exc))
             self.lost.set()
 
@@ -276,6 +331,8 @@ class DcsClient:
             await self._store_trust(client, trust)
         self._client = client
         self.lost.clear()
+        granted = float(client.session_timeout) / 1000.0
+        self._session = SessionInfo(self._session.epoch + 1, granted)
         try:
             self._ns = await client.get_namespace_index(self.namespace_uri)
         except ValueError:
@@ -307,8 +364,17 @@ class DcsClient:
         self.server_started = started
 
     async def close(self) -> None:
-        """Disconnect (quietly when the connection is already gone)."""
+        """Disconnect (quietly when the connection is already gone).
+
+        A connection known to be lost is reset, not closed: its socket goes with
+        ``SO_LINGER`` 0, so the kernel drops what it still holds unacknowledged (a
+        write's bytes it would retransmit once the route comes back, landing the write
+        after the agent gave it up) and sends RST; nothing more is sent on it.
+        """
         client, self._client = self._client, None
+        if client is not None and self.lost.is_set():
+            _reset(client)
+            return
         if client is not None:
             try:
                 async with asyncio.timeout(self._timeout):
@@ -472,6 +538,10 @@ class DcsClient:
             if marks_lost:
                 self.lost.set()
             raise TransportError(f"{self.endpoint}: {what} failed ({exc or 'timed out'})") from None
+
+    def session(self) -> SessionInfo:
+        """The session requests go out on now (epoch 0: never connected)."""
+        return self._session
 
     def _require(self) -> Client:
         if self._client is None:

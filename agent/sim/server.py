@@ -15,6 +15,11 @@ Address space (namespace ``urn:stepagent:sim``, see the README):
 Writes go to the plant under the DCS rules; a write the mode forbids is answered
 ``BadNotWritable``, a value outside its range ``BadOutOfRange``, and a value of another
 VariantType than the node's ``BadTypeMismatch``.
+
+Sessions end as a server's should: one closed (by the client, or idle past its timeout,
+which may be as short as :data:`MIN_SESSION_TIMEOUT_S`) refuses whatever still arrives on
+it with ``BadSessionClosed`` — a write the network held back does not land after its
+session has gone (asyncua's own server would still apply it).
 """
 
 from __future__ import annotations
@@ -37,6 +42,7 @@ from asyncua.common.node import Node
 from asyncua.crypto.permission_rules import User, UserRole
 from asyncua.server.address_space import AddressSpace, AttributeService
 from asyncua.server.binary_server_asyncio import BinaryServer
+from asyncua.server.internal_session import InternalSession, SessionState
 from pydantic import SecretStr
 
 from agent.errors import SimulationError
@@ -76,6 +82,43 @@ _ADMIN = User(role=UserRole.Admin)  # the base class's default caller (server-si
 _ACCESS_RO = ua.AccessLevel.CurrentRead.mask
 _ACCESS_HIST = ua.AccessLevel.HistoryRead.mask
 _ACCESS_RW = ua.AccessLevel.CurrentRead.mask | ua.AccessLevel.CurrentWrite.mask
+
+
+_ANONYMOUS = User(role=UserRole.Anonymous)
+#: The shortest session timeout the simulated server grants, s (asyncua's: 5 s).
+MIN_SESSION_TIMEOUT_S = 1.0
+
+
+class _Session(InternalSession):  # type: ignore[misc]  # asyncua is Any to mypy
+    """A session that refuses every service once it is closed."""
+
+    def _open(self) -> None:
+        if self.state is SessionState.Closed:
+            raise ua.uaerrors.BadSessionClosed()
+
+    async def read(self, params: Any) -> Any:
+        self._open()
+        return await super().read(params)
+
+    async def write(self, params: Any) -> Any:
+        self._open()
+        return await super().write(params)
+
+    async def history_read(self, params: Any) -> Any:
+        self._open()
+        return await super().history_read(params)
+
+    async def call(self, params: Any) -> Any:
+        self._open()
+        return await super().call(params)
+
+    async def browse(self, params: Any) -> Any:
+        self._open()
+        return await super().browse(params)
+
+    async def translate_browsepaths_to_nodeids(self, params: Any) -> Any:
+        self._open()
+        return await super().translate_browsepaths_to_nodeids(params)
 
 
 def _variant_type(
@@ -235,6 +278,11 @@ class SimServer:
         """The endpoint URL clients connect to."""
         return f"opc.tcp://{self.host}:{self.port}/stepagent/sim"
 
+    def open_sessions(self) -> int:
+        """Client sessions the server holds open now (closed or timed-out ones not)."""
+        sessions = self._server.iserver._external_sessions.values()
+        return sum(1 for session in sessions if session.state is not SessionState.Closed)
+
     @property
     def policies(self) -> list[str]:
         """Security offered, as ``Policy/Mode`` strings."""
@@ -272,6 +320,19 @@ class SimServer:
         self._ns = await srv.register_namespace(NAMESPACE_URI)
         await self._build()
         iserver = srv.iserver
+        iserver.min_session_timeout_ms = MIN_SESSION_TIMEOUT_S * 1000.0
+
+        def create_session(name: str, user: Any = _ANONYMOUS, external: bool = False) -> Any:
+            return _Session(
+                iserver,
+                iserver.aspace,
+                iserver.subscription_service,
+                name,
+                user=user,
+                external=external,
+            )
+
+        iserver.create_session = create_session
         iserver.attribute_service = _PlantAttributeService(
             iserver.aspace, self._by_node, self._write_from_client, self._float32, self._int32
         )

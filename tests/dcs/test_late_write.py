@@ -51,3 +51,46 @@ async def test_a_held_write_lands_after_the_client_reconnected() -> None:
                 await dcs.close()
         finally:
             await server.stop()
+
+
+async def test_a_held_write_is_refused_once_its_session_timed_out() -> None:
+    """The same held write, delivered after the server closed its idle session (the
+    client asked for 1 s): refused BadSessionClosed, the MV never moves — the old session
+    provably gone is what ends a late write's chance to land."""
+    plant = open_loop_plant(600.0)
+    server = SimServer(plant, port=free_port(), lockstep=True, allow_insecure=True)
+    async with asyncio.timeout(SERVER_TIMEOUT):
+        await server.start()
+        try:
+            async with FaultProxy("127.0.0.1", server.port) as proxy:
+                dcs = DcsClient(
+                    proxy.endpoint,
+                    "urn:stepagent:sim",
+                    policy="None",
+                    mode="None",
+                    timeout_s=0.5,
+                    session_timeout_s=1.0,
+                )
+                await dcs.connect()
+                assert dcs.session().timeout_s == pytest.approx(1.0)
+                gw = WriteGateway(dcs)
+                before = await gw.current("TIC-101.OP")
+                await gw.precision("TIC-101.OP", before)
+                proxy.hold_from(lambda m: is_request(m, WRITE_REQUEST))
+                with pytest.raises(WriteUnconfirmedError):
+                    await gw.write("TIC-101.OP", before + 4.0)
+                await dcs.reconnect(attempts=1, first_delay_s=0.0)
+                assert dcs.session().epoch == 2
+                old = proxy.links[0]
+                for _ in range(100):  # the held one times out on the server (1 s)
+                    if server.open_sessions() == 1:
+                        break
+                    await asyncio.sleep(0.05)
+                assert server.open_sessions() == 1
+                await old.release()
+                await asyncio.sleep(0.2)  # the server's answer to it: a refusal
+                assert plant.value("TIC-101.OP") == pytest.approx(before)
+                assert await gw.current("TIC-101.OP") == pytest.approx(before)
+                await dcs.close()
+        finally:
+            await server.stop()
