@@ -270,6 +270,27 @@ class HeartbeatPlan(_Strict):
     )
 
 
+class ConnectionPlan(_Strict):
+    """The OPC UA connection's own timing, fit for a plant network (asyncua's defaults —
+    a health probe every second that gives up after one, a one-hour session — drop a
+    slow but working link and let a write held in the network land an hour late)."""
+
+    request_timeout_s: Positive = Field(
+        default=10.0, description="how long one read or write waits for its answer, s"
+    )
+    probe_interval_s: Positive = Field(
+        default=5.0,
+        description="how often the connection's health probe reads the server, and how long "
+        "it waits for the answer, s",
+    )
+    session_timeout_s: Annotated[float, Field(ge=1.0, le=3600.0)] = Field(
+        default=120.0,
+        description="the session timeout asked of the server, s: a write whose answer was "
+        "lost counts as the agent's, and may still land, until its session has been idle "
+        "this long",
+    )
+
+
 class RunPlan(_Strict):
     """What ends a run early, and how long the way back may take."""
 
@@ -305,6 +326,7 @@ class RunPlan(_Strict):
         description="return in steps of max_move one scan apart (else the steps back to back)",
     )
     heartbeat: HeartbeatPlan | None = None
+    connection: ConnectionPlan = Field(default_factory=ConnectionPlan)
 
 
 #: The default refit interval's bounds, s: a third of the priors' settling time, within

@@ -4,6 +4,8 @@ both connect with (the password from ``STEPAGENT_OPCUA_PASSWORD``, certificates 
 
 from __future__ import annotations
 
+from typing import TypedDict
+
 from pydantic import SecretStr
 
 from agent.dcs.client import DcsClient
@@ -11,7 +13,7 @@ from agent.errors import SettingsError
 from agent.plan import Plan
 from agent.settings import Settings
 
-__all__ = ["dcs_client", "opcua_password"]
+__all__ = ["connection_timing", "dcs_client", "opcua_password"]
 
 
 def opcua_password(plan: Plan, settings: Settings) -> SecretStr | None:
@@ -60,4 +62,23 @@ def dcs_client(plan: Plan, settings: Settings) -> DcsClient:
         server_certificate=srv.server_certificate,
         trust_on_first_use=srv.trust_on_first_use,
         node_ids=plan.tags,
+        **connection_timing(plan),
+    )
+
+
+class ConnectionTiming(TypedDict):
+    """:class:`DcsClient`'s timing arguments."""
+
+    timeout_s: float
+    probe_interval_s: float
+    session_timeout_s: float
+
+
+def connection_timing(plan: Plan) -> ConnectionTiming:
+    """The plan's connection timing (``run.connection``) as :class:`DcsClient` takes it."""
+    c = plan.run.connection
+    return ConnectionTiming(
+        timeout_s=c.request_timeout_s,
+        probe_interval_s=c.probe_interval_s,
+        session_timeout_s=c.session_timeout_s,
     )

@@ -26,7 +26,7 @@ import uvicorn
 from sqlalchemy import text
 
 from agent.dcs.client import DcsClient
-from agent.dcs.connect import dcs_client
+from agent.dcs.connect import connection_timing, dcs_client
 from agent.dcs.simclock import simulation_advance
 from agent.errors import SettingsError
 from agent.logs import get_logger
@@ -202,7 +202,12 @@ async def _built(
     def dcs(plan: Plan) -> DcsClient:
         if sim is not None:
             return DcsClient(
-                sim.endpoint, NAMESPACE_URI, policy="None", mode="None", node_ids=plan.tags
+                sim.endpoint,
+                NAMESPACE_URI,
+                policy="None",
+                mode="None",
+                node_ids=plan.tags,
+                **connection_timing(plan),
             )
         return dcs_client(plan, settings)
 

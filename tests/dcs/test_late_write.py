@@ -94,3 +94,28 @@ async def test_a_held_write_is_refused_once_its_session_timed_out() -> None:
                 await dcs.close()
         finally:
             await server.stop()
+
+
+async def test_a_slow_but_working_link_stays_connected() -> None:
+    """0.6 s each way (1.2 s round trip): with the plan's default probe (every 5 s, 5 s to
+    answer) the connection stands and reads go through; asyncua's default (1 s, 1 s)
+    dropped it within two seconds and every reconnect after."""
+    plant = open_loop_plant(600.0)
+    server = SimServer(plant, port=free_port(), lockstep=True, allow_insecure=True)
+    async with asyncio.timeout(SERVER_TIMEOUT):
+        await server.start()
+        try:
+            async with FaultProxy("127.0.0.1", server.port) as proxy:
+                dcs = DcsClient(proxy.endpoint, "urn:stepagent:sim", policy="None", mode="None")
+                await dcs.connect()
+                proxy.set_latency(0.6)
+                value = (await dcs.read(["TIC-101.OP"]))["TIC-101.OP"]
+                await asyncio.sleep(2.0)  # two of asyncua's default probe intervals
+                value = (await dcs.read(["TIC-101.OP"]))["TIC-101.OP"]
+                assert value.good
+                assert not dcs.lost.is_set()
+                assert dcs.session().epoch == 1
+                proxy.set_latency(0.0)
+                await dcs.close()
+        finally:
+            await server.stop()
