@@ -42,7 +42,8 @@ def _states(rd: RunDir) -> list[str]:
 def _model(doc: dict[str, Any], pv: str) -> dict[str, Any]:
     models = doc["models"]
     assert isinstance(models, list)
-    return next(m for m in models if m["pv"] == pv)
+    model: dict[str, Any] = next(m for m in models if m["pv"] == pv)
+    return model
 
 
 async def test_open_loop_test_recovers_the_true_model(tmp_path: Path) -> None:
