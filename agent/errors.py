@@ -22,6 +22,10 @@ caller (the CLI, the service) can catch one type and print one clear message::
     │   │                           cannot account for: neither its write nor the operator's
     │   ├── BadQualityError         the MV or its mode has no good value now: not written,
     │   │                           try again (never a takeover)
+    │   ├── WriteDeferredError      a write the network may still deliver late is pending
+    │   │                           on the MV: no other move until its session is gone
+    │   ├── RestoredError           the MV was put back to its value before the test while
+    │   │                           the connection was lost (the DCS watchdog): not written
     │   ├── LeaseError              another run or recovery holds the MV or the watchdog
     │   └── ApprovalError           no valid, signed approval covers this plan
     ├── RecordError                 the run's journal or data file could not be written
@@ -51,6 +55,7 @@ __all__ = [
     "PlantFileError",
     "PlantRejectedError",
     "RecordError",
+    "RestoredError",
     "ServerCertificateError",
     "SettingsError",
     "SignalDesignError",
@@ -58,6 +63,7 @@ __all__ = [
     "StepAgentError",
     "TransportError",
     "UnaccountedError",
+    "WriteDeferredError",
     "WriteRejectedError",
     "WriteUnconfirmedError",
 ]
@@ -197,6 +203,17 @@ class BadQualityError(GuardRefusedError):
     """The MV or its loop's mode cannot be read good just now: the write is not sent, and
     may be tried again. Bad quality is never evidence of an operator takeover; the run's
     monitor decides when it has lasted too long."""
+
+
+class WriteDeferredError(GuardRefusedError):
+    """A write of the MV whose session was given up may still land (the network holds
+    its bytes): no other move is sent until that session is provably gone — try again."""
+
+
+class RestoredError(GuardRefusedError):
+    """The MV was found at its value before the test after the connection was lost:
+    the DCS watchdog put it back (the agent's own fault explains it, not the operator's
+    hand); the test ends ``connection_lost`` and nothing is written to it."""
 
 
 class UnaccountedError(GuardRefusedError):

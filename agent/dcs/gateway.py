@@ -28,7 +28,7 @@ import numpy as np
 from asyncua import ua
 from asyncua.ua import uaerrors
 
-from agent.dcs.client import TRANSPORT_FAILURES, DcsClient
+from agent.dcs.client import TRANSPORT_FAILURES, DcsClient, SessionInfo
 from agent.dcs.loops import LoopMap, ModeCheck
 from agent.errors import (
     DcsError,
@@ -76,6 +76,10 @@ class WriteGateway:
         self._loops = loops or LoopMap()
         self._vtypes: dict[str, ua.VariantType] = {}
         self._decimals: dict[str, int | None] = {}
+
+    def session(self) -> SessionInfo:
+        """The session writes go out on now (the client's)."""
+        return self._client.session()
 
     async def current(self, node: str) -> float:
         """The node's value now, NaN when its status is bad."""

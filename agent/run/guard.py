@@ -13,6 +13,25 @@ the value replaced, the value asked, or the value read back. Every one of those 
 agent's own, never evidence of a takeover; the next read settles which it is. Only a
 value that is none of them — or a mode the agent never sets — is the operator's.
 
+**Writes delivered late.** A read cannot prove that a write still in the network will
+never land: after a reconnect, the write's old session may still be alive on the server,
+and bytes the network held (a retransmission once the route comes back) land the write
+later. So a write in flight that its read-back resolves as *not* landed, on a session
+other than the one it was sent on, stays a :class:`LateWrite` until that session is
+provably gone (its timeout, as the server granted it, passed since the write was sent,
+with :data:`LATE_GRACE` to spare). Meanwhile the value it would leave counts as the
+agent's (:meth:`Guard.owns`), no other designed move of that MV is sent
+(:class:`~agent.errors.WriteDeferredError`: a late landing then makes exactly the move
+the guard checked, from the value it replaced), a landing is recognised as the agent's
+own (:meth:`Guard.observe`) and, after the return, walked back; the DCS watchdog stays
+armed till then (:mod:`agent.run.returning`).
+
+**The DCS watchdog's restoration.** An MV the agent moved, found at its value before the
+test on a connection made since the agent last saw it as it set it, was put back during
+the outage — by the DCS watchdog, the agent's own fault explains it — not by the
+operator: :class:`~agent.errors.RestoredError`, the test ends ``connection_lost``, and the
+return finds it ``already_back``.
+
 **A DCS restart** (the server's start time changed, or its source timestamps went back)
 makes the same evidence ambiguous: a loop back in its default mode, an MV at a default
 value, were set by the restart, not by the operator. After one, a value or mode the
@@ -27,11 +46,13 @@ an MV displaced. During the test a journal failure refuses the write.
 from __future__ import annotations
 
 import math
+import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from datetime import UTC, datetime
 from typing import Protocol
 
+from agent.dcs.client import SessionInfo
 from agent.dcs.loops import ModeCheck
 from agent.errors import (
     ApprovalError,
@@ -40,8 +61,10 @@ from agent.errors import (
     OperatorTookOverError,
     PlantRejectedError,
     RecordError,
+    RestoredError,
     TransportError,
     UnaccountedError,
+    WriteDeferredError,
     WriteUnconfirmedError,
 )
 from agent.logs import get_logger
@@ -58,11 +81,15 @@ from agent.run.events import (
 from agent.run.inforce import MvTrace
 from agent.run.journal import Journal
 
-__all__ = ["Gateway", "Guard", "WriteRecord"]
+__all__ = ["LATE_GRACE", "Gateway", "Guard", "LateWrite", "WriteRecord"]
 
 _log = get_logger(__name__)
 #: A move of exactly the approved maximum is let through despite floating-point noise.
 _MOVE_ALLOWANCE = 1e-9
+#: A given-up session is taken as gone this many of its timeouts after the write was sent
+#: (a server checks idle sessions now and then, not at the instant), plus LATE_SLACK_S.
+LATE_GRACE = 1.5
+LATE_SLACK_S = 2.0
 
 
 class Gateway(Protocol):
@@ -90,6 +117,35 @@ class Gateway(Protocol):
     async def precision(self, node: str, value: float) -> float:
         """The smallest difference the node can tell apart near ``value``."""
         ...
+
+    def session(self) -> SessionInfo:
+        """The session requests go out on now (a new epoch after each reconnect)."""
+        ...
+
+
+@dataclass(frozen=True)
+class LateWrite:
+    """A write given up as not landed whose session may still deliver it.
+
+    Attributes
+    ----------
+    node
+        The MV.
+    value
+        The value it would leave (as sent).
+    replaced
+        The value it would replace.
+    sent
+        When it was sent (the run's clock, UTC).
+    until
+        Monotonic time, s, by which its session is gone (it cannot land after).
+    """
+
+    node: str
+    value: float
+    replaced: float
+    sent: datetime
+    until: float
 
 
 @dataclass(frozen=True)
@@ -140,6 +196,9 @@ class Guard:
     approved_until
         When the run's approval expires (UTC): from then on only writes on the way back
         go through. ``None``: no window (recovery, which only returns).
+    monotonic
+        Monotonic wall time, s: a session's timeout runs on the network's time, not the
+        plant's (injected by tests).
     """
 
     def __init__(
@@ -152,8 +211,10 @@ class Guard:
         restarted: Callable[[], bool] = lambda: False,
         tolerance: float = 1e-6,
         approved_until: datetime | None = None,
+        monotonic: Callable[[], float] = time.monotonic,
     ) -> None:
         self.plan = plan
+        self._mono = monotonic
         self._gw = gateway
         self._journal = journal
         self._now = now
@@ -175,6 +236,12 @@ class Guard:
         # until its write is confirmed, the one before (journalled first, then sent).
         self._counts: frozenset[int] = frozenset()
         self.journal_failures: list[str] = []
+        # The session each write in flight went out on, and when (monotonic s).
+        self._sent_on: dict[str, tuple[SessionInfo, float]] = {}
+        #: Writes given up as not landed that may still land (see the module's doc).
+        self.late: dict[str, list[LateWrite]] = {}
+        # The session on which each MV was last seen holding what the agent set.
+        self._seen_on: dict[str, int] = {}
         #: Each MV's value in force, from the instants its writes were sent (the data's MV).
         self.trace = MvTrace()
 
@@ -211,6 +278,7 @@ class Guard:
             self._precision[node] = await self._gw.precision(node, value)
             self.initial[node] = value
             self.last[node] = value
+            self._seen_on[node] = self._gw.session().epoch
             t = self._now()
             self.trace.set(node, t, value)
             self._note(InitialEvent(node, value, t), best_effort=False)
@@ -274,10 +342,79 @@ class Guard:
         """``value`` is one the agent set: its last write, the value that write replaced
         (a scan read just before it landed), or any value a write in flight may have left."""
         candidates = (self.last[node], *self.in_flight.get(node, ()))
+        candidates += tuple(w.value for w in self.late_writes(node))
         old = self._replaced.get(node)
         if old is not None:
             candidates += (old,)
         return any(self._same(node, value, c) for c in candidates)
+
+    # ---------------------------------------------------------------- late writes
+    def late_writes(self, node: str | None = None) -> list[LateWrite]:
+        """The writes that may still land (of ``node``, or of every MV), those whose
+        session is provably gone dropped first."""
+        now = self._mono()
+        for n in list(self.late):
+            kept = [w for w in self.late[n] if w.until > now]
+            if len(kept) < len(self.late[n]):
+                _log.info("a write given up can no longer land: its session is gone", node=n)
+            if kept:
+                self.late[n] = kept
+            else:
+                del self.late[n]
+        if node is None:
+            return [w for ws in self.late.values() for w in ws]
+        return list(self.late.get(node, ()))
+
+    def late_until(self) -> float | None:
+        """Monotonic time, s, by which every late write's session is gone (``None``: none
+        pending)."""
+        pending = self.late_writes()
+        return max(w.until for w in pending) if pending else None
+
+    def restored(self, node: str, value: float) -> bool:
+        """``value`` is the MV's value before the test, none of the agent's present
+        values, and the connection was replaced since the agent last saw the MV as it
+        set it: put back while the connection was lost (the DCS watchdog)."""
+        return (
+            node in self._written
+            and self.at_initial(node, value)
+            and not self._same(node, value, self.last[node])
+            and self._gw.session().epoch != self._seen_on.get(node)
+        )
+
+    def observe(self, node: str, value: float, when: datetime) -> bool:
+        """A scan's good reading of an MV: a write given up that has landed late is the
+        agent's own (journalled, in force from ``when``, the agent's value from now on);
+        a value as the agent set it is noted as seen on this session.
+
+        Returns
+        -------
+        bool
+            True when it was a late write landing.
+        """
+        if node not in self.last or node in self.in_flight:
+            return False
+        if self._same(node, value, self.last[node]):
+            self._seen_on[node] = self._gw.session().epoch
+            return False
+        landed = [w for w in self.late_writes(node) if self._same(node, value, w.value)]
+        if not landed:
+            return False
+        self.late[node] = [w for w in self.late[node] if w not in landed]
+        if not self.late[node]:
+            del self.late[node]
+        w = landed[-1]
+        self._note(ResolvedEvent(node, value, True, when), best_effort=True)
+        self.last[node] = value
+        self._seen_on[node] = self._gw.session().epoch
+        self.trace.set(node, when, value)
+        _log.warning(
+            "a write delayed by the network landed late: the agent's own, not the operator's",
+            node=node,
+            value=value,
+            sent=w.sent.isoformat(),
+        )
+        return True
 
     async def current(self, node: str) -> float:
         """An MV's value now (NaN when its status is bad); a read, never a write."""
@@ -330,13 +467,41 @@ class Guard:
         ours = self._same(node, value, best)
         del self.in_flight[node]
         t = self._now()
+        self._keep_if_late(node, value, candidates, t)
+        restored = not ours and self.restored(node, value)
         self._note(ResolvedEvent(node, value, ours, t), best_effort=True)
+        if restored:
+            self.trace.set(node, t, value)
+            return value  # put back during the outage: for the caller to judge (restored)
         if not ours:
             shown = ", ".join(f"{c:g}" for c in candidates)
             raise self.foreign(node, f"{node} is {value:g}, none of {shown} a write left")
         self.last[node] = value
+        self._seen_on[node] = self._gw.session().epoch
         self.trace.set(node, t, value)  # known again from now (unknown since it was sent)
         return value
+
+    def _keep_if_late(
+        self, node: str, value: float, candidates: tuple[float, ...], t: datetime
+    ) -> None:
+        """A write read back as not landed (the MV shows another value than it sends)
+        on a session other than its own may still land: kept as a :class:`LateWrite`."""
+        sent_on = self._sent_on.pop(node, None)
+        if sent_on is None or len(candidates) < 2:
+            return
+        session, sent_mono = sent_on
+        asked = candidates[1]
+        if self._same(node, value, asked) or self._gw.session().epoch == session.epoch:
+            return  # landed, or answered on its own session (the server took it in order)
+        until = sent_mono + LATE_GRACE * session.timeout_s + LATE_SLACK_S
+        late = LateWrite(node, asked, candidates[0], t, until)
+        self.late.setdefault(node, []).append(late)
+        _log.warning(
+            "a write given up may still land: its old session may deliver it",
+            node=node,
+            value=asked,
+            for_s=round(until - self._mono(), 1),
+        )
 
     def _made_by_this_write(self, mv: MvPlan, shown: float, replaced: float, asked: float) -> bool:
         """``shown`` is what this write may have made of the MV: between the value it
@@ -456,6 +621,11 @@ class Guard:
             await self.settle(node)
             if node in self.in_flight:
                 raise BadQualityError(f"{node} has no good value now: its last write unsettled")
+        if not returning and (late := self.late_writes(node)):
+            raise WriteDeferredError(
+                f"{node}: the write of {late[-1].value:g} given up at a reconnect may still "
+                f"land for {late[-1].until - self._mono():.0f} s; no other move until then"
+            )
         last = self.last[node]
         low, high = mv.low, mv.high
         if returning:
@@ -485,6 +655,11 @@ class Guard:
             # Bad quality is not a takeover; the run's monitor decides when to abort.
             raise BadQualityError(f"{node} has no good value now: not written")
         if not self._same(node, current, last):
+            if self.restored(node, current):
+                raise RestoredError(
+                    f"{node} is back at its initial value {current:g} after the connection "
+                    "to the DCS was lost: put back by the DCS watchdog; not written"
+                )
             raise self.foreign(node, f"{node} is {current:g}, not the {last:g} the agent set")
         if self._same(node, current, value):
             return WriteRecord(node, value, current, current, sent=False)
@@ -498,6 +673,7 @@ class Guard:
         # Unknown in the data from the instant it is sent until its outcome is known: a
         # row written meanwhile (a slow or cancelled write) says so instead of the old value.
         self.trace.set(node, sent, math.nan)
+        self._sent_on[node] = (self._gw.session(), self._mono())
         try:
             read_back = await self._gw.write(node, value)
         except WriteUnconfirmedError as exc:
@@ -520,9 +696,12 @@ class Guard:
             raise
         except (PlantRejectedError, TransportError):
             del self.in_flight[node]  # refused by the plant, or never sent: not applied
+            del self._sent_on[node]
             self.trace.set(node, sent, current)
             raise
         del self.in_flight[node]
+        del self._sent_on[node]
+        self._seen_on[node] = self._gw.session().epoch
         self.last[node] = read_back
         self.trace.set(node, sent, read_back)
         self._note(WrittenEvent(node, value, read_back, self._now()), best_effort=returning)

@@ -71,11 +71,21 @@ class Monitor:
     owns
         ``owns(node, value)``: the MV value is one the agent set (the guard's
         :meth:`~agent.run.guard.Guard.owns`).
+    restored
+        ``restored(node, value)``: the MV was put back to its value before the test while
+        the connection was lost (the guard's :meth:`~agent.run.guard.Guard.restored`):
+        the DCS watchdog's doing, ``connection_lost``, not the operator's.
     """
 
-    def __init__(self, plan: Plan, owns: Callable[[str, float], bool]) -> None:
+    def __init__(
+        self,
+        plan: Plan,
+        owns: Callable[[str, float], bool],
+        restored: Callable[[str, float], bool] = lambda _node, _value: False,
+    ) -> None:
         self.plan = plan
         self._owns = owns
+        self._restored = restored
         self._loops = plan.loop_map()
         self._modes = plan.wanted_modes()
         self._watched = [mv.node for mv in plan.mvs] + [cv.tag for cv in plan.cvs]
@@ -131,6 +141,13 @@ class Monitor:
         for mv in self.plan.mvs:
             r = readings.get(mv.node)
             if r is not None and r.good and not self._owns(mv.node, r.value):
+                if self._restored(mv.node, r.value):
+                    return Abort(
+                        AbortCause.CONNECTION_LOST,
+                        f"{mv.node} is back at its initial value {r.value:g} after the "
+                        "connection to the DCS was lost: put back by the DCS watchdog",
+                        mv.node,
+                    )
                 return Abort(
                     AbortCause.MV_CHANGED,
                     f"{mv.node} is {r.value:g}, not a value the agent wrote: the operator has "

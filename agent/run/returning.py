@@ -15,6 +15,12 @@ The walk is bounded in wall time (``deadline_s``): an MV not back by then is
 ``pending``, and the run stays recoverable. The caller also shields it from
 cancellation (:func:`agent.run.shield.shielded`).
 
+**Writes that may still land.** A write given up at a reconnect may still be delivered
+by the network until its old session is gone (:class:`~agent.run.guard.LateWrite`). Once
+every MV is back, the walk watches those MVs, within its deadline, until no such write is
+left: one that lands is the agent's own and is walked back again. An MV whose late write
+could still land at the deadline is ``pending`` (the run stays recoverable).
+
 The DCS watchdog is disarmed afterwards only if this run armed it and every MV is
 confirmed back or confirmed in the operator's hands; otherwise it stays armed, the last
 way back.
@@ -23,6 +29,7 @@ way back.
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import enum
 import math
 import time
@@ -58,6 +65,7 @@ __all__ = [
 
 _log = get_logger(__name__)
 WALL_BACKOFF_S = 1.0  # wall-clock wait between tries when the run's clock cannot move, s
+LATE_POLL_S = 0.5  # wall-clock interval of the watch for writes that may still land, s
 
 
 class ReturnStatus(enum.StrEnum):
@@ -262,7 +270,7 @@ async def return_mvs(
     for mv in guard.plan.mvs:
         if mv.node in guard.initial:
             out.append(await walk.back(mv, wall))
-    return out
+    return await walk.late(out, wall)
 
 
 @dataclass(frozen=True)
@@ -320,6 +328,49 @@ class _Walk:
                 # deadline ends the attempts).
                 _log.warning("return step not taken; retrying", node=node, reason=str(exc))
                 await self._wait()
+
+    async def late(
+        self, out: list[ReturnOutcome], wall: Callable[[], float]
+    ) -> list[ReturnOutcome]:
+        """The MVs back (``returned``, ``already_back``) watched while a write of theirs
+        given up at a reconnect may still land; one that lands is walked back again.
+        Waits in wall time (a session's timeout is the network's), within the deadline:
+        an MV whose write could still land then is ``pending``."""
+        back = {ReturnStatus.RETURNED, ReturnStatus.ALREADY_BACK}
+        mvs = {mv.node: mv for mv in self.guard.plan.mvs}
+        landed: set[str] = set()
+        while (until := self.guard.late_until()) is not None:
+            watched = {w.node for w in self.guard.late_writes()}
+            watched &= {o.node for o in out if o.status in back}
+            if not watched:
+                break
+            if wall() >= self.ends:
+                return [self._still_late(o) if o.node in watched else o for o in out]
+            for node in sorted(watched):
+                with contextlib.suppress(DcsError):
+                    await _connected(self.reconnect, self.lost)
+                    value = await self.guard.current(node)
+                    if math.isfinite(value) and self.guard.observe(node, value, self.clock.now()):
+                        landed.add(node)
+                        again = await self.back(mvs[node], wall)
+                        out = [again if o.node == node else o for o in out]
+            await asyncio.sleep(max(0.0, min(LATE_POLL_S, until - wall(), self.ends - wall())))
+        return [self._landed(o) if o.node in landed else o for o in out]
+
+    def _still_late(self, o: ReturnOutcome) -> ReturnOutcome:
+        late = self.guard.late_writes(o.node)
+        shown = ", ".join(f"{w.value:g}" for w in late)
+        why = (
+            f"{o.node} is back at {o.final:g}, but a write of {shown} given up at a reconnect "
+            f"may still land after the {self.deadline_s:g} s the return may take; the run "
+            "stays recoverable ('stepagent recover') — check the MV"
+        )
+        return ReturnOutcome(o.node, ReturnStatus.PENDING, o.initial, o.final, why)
+
+    @staticmethod
+    def _landed(o: ReturnOutcome) -> ReturnOutcome:
+        why = f"{o.message} (a write delayed by the network landed late and was walked back)"
+        return ReturnOutcome(o.node, o.status, o.initial, o.final, why)
 
     async def _wait(self) -> None:
         """Wait ``retry_s`` of the run's clock — or, when the clock itself cannot move (a

@@ -15,6 +15,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import math
+import time
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field, replace
 from datetime import datetime, timedelta
@@ -27,9 +28,11 @@ from agent.errors import (
     OperatorTookOverError,
     PlantRejectedError,
     RecordError,
+    RestoredError,
     StepAgentError,
     TransportError,
     UnaccountedError,
+    WriteDeferredError,
     WriteRejectedError,
     WriteUnconfirmedError,
 )
@@ -72,6 +75,7 @@ _log = get_logger(__name__)
 #: What a refused move means for the test (an exception class -> the cause it ends with).
 MOVE_ENDS_TEST: tuple[tuple[type[StepAgentError], AbortCause], ...] = (
     (OperatorTookOverError, AbortCause.MV_CHANGED),
+    (RestoredError, AbortCause.CONNECTION_LOST),
     (UnaccountedError, AbortCause.SERVER_RESTARTED),
     (RecordError, AbortCause.RECORD_FAILED),
     (WriteRejectedError, AbortCause.PLANT_REFUSED),
@@ -189,6 +193,10 @@ class Live:
     last_move: Move | None = None
     finished: bool = False
     stopper: asyncio.Task[None] | None = field(default=None, repr=False)
+    lost_watch: asyncio.Task[None] | None = field(default=None, repr=False)
+    # Monotonic wall time, s, since which the scan reads have not answered good (the
+    # first read after the last good one began then); None while they do.
+    unanswered_since: float | None = None
     identifier: asyncio.Task[None] | None = field(default=None, repr=False)
     verdict: Sufficiency | None = None  # the latest refit's
     # A verdict that the models are good enough, and its plant instant: the writer ends
@@ -343,13 +351,14 @@ class RunningTest:
     online: Online | None = None
     journal: Journal | None = None
     initial: dict[str, float] = field(default_factory=dict)
+    monotonic: Callable[[], float] = time.monotonic
     t0: datetime = field(init=False)
     live: Live = field(default_factory=Live)
     scans: asyncio.Queue[Scan | None] = field(default_factory=asyncio.Queue)
 
     def __post_init__(self) -> None:
         self.t0 = self.clock.now()
-        self.monitor = Monitor(self.plan, self.guard.owns)
+        self.monitor = Monitor(self.plan, self.guard.owns, self.guard.restored)
         self.soft_limits = {c.tag: (c.soft_low, c.soft_high) for c in self.plan.cvs if c.has_soft}
         self.soft = bool(self.soft_limits)
         self.mv_plans = {m.node: m for m in self.plan.mvs}
@@ -421,6 +430,8 @@ class RunningTest:
                 _log.warning("move in flight; settled next scan", reason=str(exc))
             except BadQualityError as exc:  # not a takeover; the monitor ends it if it lasts
                 _log.warning("move not sent (bad quality); next scan", reason=str(exc))
+            except WriteDeferredError as exc:  # a write given up may still land: wait for it
+                _log.warning("move deferred; next scan", reason=str(exc))
             except TransportError as exc:  # the monitor ends it if the connection stays lost
                 _log.warning("move not sent; retrying next scan", reason=str(exc))
             except StepAgentError as exc:
@@ -537,9 +548,9 @@ class RunningTest:
         finally:
             await self.clock.leave()
         self.live.finished = True
-        # Neither waits on: the stop watch for an abort, the identifier for a refit (in
-        # lockstep it would move plant time on before the return).
-        for task in (self.live.stopper, self.live.identifier):
+        # None waits on: the stop watch for an abort, the identifier for a refit (in
+        # lockstep it would move plant time on before the return), the connection watch.
+        for task in (self.live.stopper, self.live.identifier, self.live.lost_watch):
             if task is not None:
                 task.cancel()
 
@@ -688,6 +699,8 @@ class RunningTest:
         the connection failed; none when the DCS answered and refused the Read (a service
         fault, the DCS busy: the connection stands). The monitor counts either as a lost
         scan, and ends the test when they last."""
+        if self.live.unanswered_since is None:
+            self.live.unanswered_since = self.monotonic()
         try:
             readings = await self.dcs.read(self.recorder.tags)
         except TransportError as exc:
@@ -699,6 +712,7 @@ class RunningTest:
         except PlantRejectedError as exc:
             _record(self.recorder.gap, when, str(exc))
             return Scan(when, None, str(exc), refused=True)
+        self.live.unanswered_since = None
         _record(self.recorder.record, when, readings)
         return Scan(when, readings)
 
@@ -735,6 +749,10 @@ class RunningTest:
             if scan.readings is None:
                 verdict = self.monitor.lost(scan.when, scan.reason, refused=scan.refused)
             else:
+                for mv in self.plan.mvs:  # a write given up that landed late: the agent's
+                    r = scan.readings.get(mv.node)
+                    if r is not None and r.good:
+                        self.guard.observe(mv.node, r.value, scan.when)
                 verdict = self.monitor.scan(scan.when, scan.readings)
                 for cv in self.plan.cvs:  # what soft limits judge the next move on
                     r = scan.readings.get(cv.tag)
@@ -750,6 +768,26 @@ class RunningTest:
                 # cancelled with the others and plant time does not move on.
                 raise TestEnds(verdict)
             self.scans.task_done()
+
+    async def connection_watch(self) -> None:
+        """The lost connection timed in seconds: from the start of the first scan read
+        that has not answered good, on the monotonic wall clock (a session, a route and
+        their timeouts are the network's time), checked here and not by the recorder —
+        which may be stuck in a read or a reconnect for longer than ``connection_lost_s``.
+        Past it the test ends ``connection_lost``, saying how long it has really been,
+        and the way back starts without waiting for the recorder. No read outstanding (in
+        lockstep, while plant time stands still) is not counted."""
+        limit = self.plan.run.connection_lost_s
+        while not self.live.finished:
+            since = self.live.unanswered_since
+            gone = 0.0 if since is None else self.monotonic() - since
+            if gone > limit:
+                why = (
+                    f"no scan read has answered for {gone:.0f} s (the connection to the DCS "
+                    f"lost or too slow; {limit:g} s allowed)"
+                )
+                raise TestEnds(Abort(AbortCause.CONNECTION_LOST, why))
+            await asyncio.sleep(min(max(limit - gone, 0.0) + 0.05, 1.0))
 
     async def heartbeat(self) -> None:
         """The DCS watchdog refreshed every interval (count 1 was ready()'s). A refresh
@@ -918,6 +956,7 @@ async def run_tasks(test: RunningTest) -> TestOutcome:
             if identifying:
                 test.live.identifier = tg.create_task(test.identify(), name="identifier")
             test.live.stopper = tg.create_task(test.stop_watch(), name="stop-watch")
+            test.live.lost_watch = tg.create_task(test.connection_watch(), name="lost-watch")
     except BaseExceptionGroup as group:
         ends, rest = group.split(TestEnds)
         if rest is not None:

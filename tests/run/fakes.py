@@ -5,7 +5,7 @@ from __future__ import annotations
 from datetime import UTC, datetime
 from typing import Any
 
-from agent.dcs.client import Reading
+from agent.dcs.client import Reading, SessionInfo
 from agent.dcs.loops import LoopMap, ModeCheck
 from agent.plan import Plan, parse_plan
 
@@ -25,6 +25,10 @@ class FakeGateway:
         self.value, self.mode_number = value, mode
         self.writes: list[tuple[float, float, int]] = []  # (before, after, mode at write)
         self.heartbeats: list[float] = []  # counts written to the watchdog
+        self.epoch = 1  # the session: a test's reconnect makes a new one
+
+    def session(self) -> SessionInfo:
+        return SessionInfo(self.epoch, 60.0)
 
     async def current(self, node: str) -> float:
         if node == "WATCHDOG.COUNT":

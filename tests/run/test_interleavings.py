@@ -23,6 +23,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from agent.dcs.client import SessionInfo
 from agent.dcs.loops import ModeCheck
 from agent.errors import LeaseError, StepAgentError, TransportError, WriteUnconfirmedError
 from agent.plan import Plan
@@ -51,6 +52,9 @@ class Dcs:
 
     def __init__(self, plant: Plant, reliable: bool = False) -> None:
         self.plant, self.reliable = plant, reliable
+
+    def session(self) -> SessionInfo:
+        return SessionInfo(1, 60.0)
 
     async def current(self, node: str) -> float:
         return self.plant.value
