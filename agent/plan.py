@@ -284,7 +284,7 @@ class ConnectionPlan(_Strict):
         "it waits for the answer, s",
     )
     session_timeout_s: Annotated[float, Field(ge=1.0, le=3600.0)] = Field(
-        default=120.0,
+        default=60.0,
         description="the session timeout asked of the server, s: a write whose answer was "
         "lost counts as the agent's, and may still land, until its session has been idle "
         "this long",

@@ -134,6 +134,7 @@ class FaultProxy:
         self.refusing = False
         self.latency_s = 0.0  # each way, for links made from now on and the open ones
         self._trigger: Callable[[bytes], bool] | None = None
+        self._then: Callable[[], None] | None = None
         self.triggered: asyncio.Event = asyncio.Event()
         self.port = 0
 
@@ -162,10 +163,14 @@ class FaultProxy:
     async def __aexit__(self, *exc: object) -> None:
         await self.stop()
 
-    def hold_from(self, matches: Callable[[bytes], bool]) -> None:
-        """From the first client message that ``matches`` on, hold that link both ways."""
+    def hold_from(
+        self, matches: Callable[[bytes], bool], then: Callable[[], None] | None = None
+    ) -> None:
+        """From the first client message that ``matches`` on, hold that link both ways
+        (and call ``then``, e.g. to refuse new connections from that moment)."""
         self.triggered.clear()
         self._trigger = matches
+        self._then = then
 
     def refuse(self, refusing: bool = True) -> None:
         """Refuse (close at once) new connections, or accept them again."""
@@ -210,6 +215,8 @@ class FaultProxy:
                     self._trigger = None
                     link.hold()
                     self.triggered.set()
+                    if self._then is not None:
+                        self._then()
                 await pipe.carry(message)
         except (asyncio.IncompleteReadError, ConnectionError, OSError):
             pass

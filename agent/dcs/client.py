@@ -253,7 +253,7 @@ class DcsClient:
         node_ids: dict[str, str] | None = None,
         timeout_s: float = 10.0,
         probe_interval_s: float = 5.0,
-        session_timeout_s: float = 120.0,
+        session_timeout_s: float = 60.0,
     ) -> None:
         self.endpoint = endpoint
         self.namespace_uri = namespace_uri

@@ -13,7 +13,7 @@ from agent.errors import SettingsError
 from agent.plan import Plan
 from agent.settings import Settings
 
-__all__ = ["connection_timing", "dcs_client", "opcua_password"]
+__all__ = ["ConnectionTiming", "connection_timing", "dcs_client", "opcua_password"]
 
 
 def opcua_password(plan: Plan, settings: Settings) -> SecretStr | None:
@@ -66,7 +66,7 @@ def dcs_client(plan: Plan, settings: Settings) -> DcsClient:
     )
 
 
-class ConnectionTiming(TypedDict):
+class ConnectionTiming(TypedDict, total=False):
     """:class:`DcsClient`'s timing arguments."""
 
     timeout_s: float

@@ -214,7 +214,7 @@ class Guard:
         monotonic: Callable[[], float] = time.monotonic,
     ) -> None:
         self.plan = plan
-        self._mono = monotonic
+        self._mono = self.monotonic = monotonic
         self._gw = gateway
         self._journal = journal
         self._now = now
@@ -242,6 +242,9 @@ class Guard:
         self.late: dict[str, list[LateWrite]] = {}
         # The session on which each MV was last seen holding what the agent set.
         self._seen_on: dict[str, int] = {}
+        # Watchdog refreshes not confirmed: (their session's epoch, monotonic s by which
+        # that session is gone).
+        self._late_counts: list[tuple[int, float]] = []
         #: Each MV's value in force, from the instants its writes were sent (the data's MV).
         self.trace = MvTrace()
 
@@ -370,6 +373,15 @@ class Guard:
         pending)."""
         pending = self.late_writes()
         return max(w.until for w in pending) if pending else None
+
+    def late_refresh_until(self) -> float | None:
+        """Monotonic time, s, by which no watchdog refresh given up at a reconnect can
+        land any more (``None``: none can). One landing after the disarm would re-arm the
+        DCS watchdog on a state nobody watches, and it would trip a timeout later."""
+        now, epoch = self._mono(), self._gw.session().epoch
+        self._late_counts = [(e, u) for e, u in self._late_counts if u > now]
+        pending = [u for e, u in self._late_counts if e != epoch]
+        return max(pending) if pending else None
 
     def restored(self, node: str, value: float) -> bool:
         """``value`` is the MV's value before the test, none of the agent's present
@@ -552,7 +564,14 @@ class Guard:
         if count != 0:  # from the moment it may have been sent; the last one may still show
             self.armed, self.count = True, count
             self._counts = self._counts | {count}
-        await self._gw.write(hb.node, float(count))
+        session, sent = self._gw.session(), self._mono()
+        try:
+            await self._gw.write(hb.node, float(count))
+        except WriteUnconfirmedError:
+            if count != 0:  # a refresh that may land late: it would re-arm a disarmed watchdog
+                until = sent + LATE_GRACE * session.timeout_s + LATE_SLACK_S
+                self._late_counts.append((session.epoch, until))
+            raise
         if count == 0:
             self.armed, self.count, self._counts = False, 0, frozenset()
         else:

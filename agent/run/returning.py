@@ -449,14 +449,37 @@ async def return_and_release(
     clock.join()
     try:
         out = list(also) + await return_mvs(
-            guard, clock, reconnect=reconnect, lost=lost, watch=watch, deadline_s=deadline_s
+            guard,
+            clock,
+            reconnect=reconnect,
+            lost=lost,
+            watch=watch,
+            deadline_s=deadline_s,
+            wall=guard.monotonic,
         )
         fate = WatchdogFate.NONE
         if guard.plan.run.heartbeat is not None and guard.armed:
-            fate = await _release(guard, out)
+            if await _refreshes_gone(guard, deadline_s):
+                fate = await _release(guard, out)
+            else:
+                _log.warning("DCS watchdog left armed: a refresh given up may still land")
+                fate = WatchdogFate.LEFT_ARMED
         return ReturnReport(tuple(out), fate, tuple(guard.journal_failures))
     finally:
         await clock.leave()
+
+
+async def _refreshes_gone(guard: Guard, deadline_s: float) -> bool:
+    """Wait (the guard's wall time, at most ``deadline_s``) until no watchdog refresh
+    given up at a reconnect can land any more: one landing after the disarm would re-arm
+    it on a state nobody watches, to trip a timeout later."""
+    wall = guard.monotonic
+    ends = wall() + deadline_s
+    while (until := guard.late_refresh_until()) is not None:
+        if wall() >= ends:
+            return False
+        await asyncio.sleep(max(0.0, min(LATE_POLL_S, until - wall(), ends - wall())))
+    return True
 
 
 async def _release(guard: Guard, out: list[ReturnOutcome]) -> WatchdogFate:

@@ -17,6 +17,7 @@ from typing import Any
 import yaml
 
 from agent.dcs.client import DcsClient
+from agent.dcs.connect import ConnectionTiming
 from agent.plan import Plan, parse_plan
 from agent.run import Journal, RunState
 from agent.run.approval import Approval, ApprovalKeys, approve
@@ -27,6 +28,7 @@ from agent.run.runner import RunOutcome, execute
 from agent.sim import Mode, Plant, SimServer, load_plant_file
 
 from ..conftest import SERVER_TIMEOUT, free_port
+from ..faultproxy import FaultProxy
 
 ROOT = Path(__file__).resolve().parents[2]
 PLANS = ROOT / "config" / "plans"
@@ -44,11 +46,25 @@ def _pointed(name: str, endpoint: str, changes: dict[str, Any]) -> Plan:
     return parse_plan(data, name)
 
 
-def sim_client(endpoint: str, node_ids: dict[str, str] | None = None) -> DcsClient:
+def sim_client(
+    endpoint: str,
+    node_ids: dict[str, str] | None = None,
+    *,
+    timeout_s: float = 5.0,
+    probe_interval_s: float = 5.0,
+    session_timeout_s: float = 60.0,
+) -> DcsClient:
     """A client (not connected) of a simulated server at ``endpoint``, None security,
-    through the tag map ``node_ids``."""
+    through the tag map ``node_ids``, with the connection's timing."""
     return DcsClient(
-        endpoint, "urn:stepagent:sim", policy="None", mode="None", timeout_s=5, node_ids=node_ids
+        endpoint,
+        "urn:stepagent:sim",
+        policy="None",
+        mode="None",
+        node_ids=node_ids,
+        timeout_s=timeout_s,
+        probe_interval_s=probe_interval_s,
+        session_timeout_s=session_timeout_s,
     )
 
 
@@ -62,6 +78,7 @@ class Rig:
     clock: LockstepClock
     keys: ApprovalKeys
     events: list[tuple[float, Callable[[], Awaitable[None]]]] = field(default_factory=list)
+    proxy: FaultProxy | None = None  # between the client and the server, when asked
 
     async def restart(self, plant: Plant | None = None) -> None:
         """The OPC UA server restarts: it stops (every session dropped) and a new server
@@ -134,13 +151,23 @@ def closed_loop_plant(settle_s: float = 3600.0) -> Plant:
 
 @asynccontextmanager
 async def rig(
-    plant: Plant, *, node_ids: dict[str, str] | None = None, **serve: Any
+    plant: Plant,
+    *,
+    node_ids: dict[str, str] | None = None,
+    proxied: bool = False,
+    timing: ConnectionTiming | None = None,
+    **serve: Any,
 ) -> AsyncIterator[Rig]:
     """Serve ``plant`` in lockstep and connect a client (with the tag map ``node_ids``);
-    all under timeouts. ``serve`` goes to the :class:`SimServer` (``float32=...``)."""
+    all under timeouts. ``serve`` goes to the :class:`SimServer` (``float32=...``);
+    ``proxied``: the client talks through a :class:`FaultProxy` (``Rig.proxy``), the
+    plant still advanced in-process; ``timing`` goes to the client (``timeout_s=1``)."""
     server = SimServer(plant, port=free_port(), lockstep=True, allow_insecure=True, **serve)
     async with asyncio.timeout(SERVER_TIMEOUT):
         await server.start()
+    proxy = FaultProxy("127.0.0.1", server.port) if proxied else None
+    if proxy is not None:
+        await proxy.start()
     box: list[Rig] = []
 
     async def advance(seconds: float) -> datetime:
@@ -155,16 +182,19 @@ async def rig(
             await r.server.advance(target - r.plant.t_s)
         return r.plant.now
 
-    dcs = sim_client(server.endpoint, node_ids)
+    dcs = sim_client(proxy.endpoint if proxy else server.endpoint, node_ids, **(timing or {}))
     try:
         async with asyncio.timeout(SERVER_TIMEOUT):
             await dcs.connect()
         keys = ApprovalKeys.ephemeral()
-        box.append(Rig(plant, server, dcs, LockstepClock(plant.now, advance), keys))
+        clock = LockstepClock(plant.now, advance)
+        box.append(Rig(plant, server, dcs, clock, keys, proxy=proxy))
         yield box[0]
     finally:
         async with asyncio.timeout(SERVER_TIMEOUT):
             await dcs.close()
+            if proxy is not None:
+                await proxy.stop()
             await (box[0].server if box else server).stop()
 
 
