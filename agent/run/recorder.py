@@ -9,6 +9,15 @@ timestamp, ISO 8601 UTC, empty when the server sent none). A bad status leaves t
 empty (NaN) and names the status; a missed scan is written as a row whose statuses are
 ``Gap`` with the reason, so a gap is visible in the data and not interpolated away.
 
+**A row holds only what was read within its own scan interval** ``[t_k, t_k+1)`` (to
+:data:`LATE_TOLERANCE` of a scan past its end): a read that returned after that (a slow
+link, a reconnect) is a gap row saying how late it returned, and a tag whose source
+timestamp lies after it is a gap cell saying so — never a value read later and stamped
+with the missed scan's time. A source time *before* ``t_k`` is kept: a server stamps a
+value when it changes, and a value unchanged since is the one in force. Scans whose
+interval was over before they could be read are gap rows (:meth:`Recorder.overdue`),
+never read late and back-filled.
+
 **The MVs the run writes** are recorded as the value *in force over* the scan interval
 ``[t_k, t_k+1)`` (design: time alignment), taken from the guard's writes
 (:class:`~agent.run.inforce.MvTrace`): a move written at scan ``k`` is in row ``k``,
@@ -29,7 +38,7 @@ import math
 import os
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
-from datetime import datetime
+from datetime import datetime, timedelta
 from pathlib import Path
 from typing import IO
 
@@ -39,9 +48,14 @@ from agent.dcs.client import Reading
 from agent.logs import get_logger
 from agent.run.inforce import MvTrace
 
-__all__ = ["Recorder"]
+__all__ = ["LATE_TOLERANCE", "Recorder"]
 
 _log = get_logger(__name__)
+
+
+#: How far past the end of its scan interval a read may return (or a value's source
+#: timestamp lie) and still be that scan's, as a fraction of the scan interval.
+LATE_TOLERANCE = 0.05
 
 
 def _number(value: float) -> str:
@@ -54,6 +68,7 @@ class _Row:
     readings: Mapping[str, Reading] | None
     gap: str = ""
     phase: str | None = None  # fixed when the row is taken, not when it is written
+    late: Mapping[str, str] | None = None  # tag -> why its value is not this scan's
 
 
 class Recorder:
@@ -133,6 +148,10 @@ class Recorder:
                 out += [*in_force, "", f"Gap: {reason}", ""]
                 continue
             stamp = r.source_time.isoformat() if r.source_time is not None else ""
+            late = None if row.late is None else row.late.get(t)
+            if late is not None:
+                out += [*in_force, "", f"Gap: {late}", stamp]
+                continue
             value = _number(r.value) if r.good else ""
             out += [*in_force, value, r.status, stamp]
         return out
@@ -160,13 +179,95 @@ class Recorder:
         if row is not None:
             self._write(self._cells(row))
 
-    def record(self, when: datetime, readings: Mapping[str, Reading]) -> None:
-        """One scan: every tag's value and status (a tag missing from ``readings`` is a gap)."""
-        self._add(_Row(when, readings, phase=self._phase_at(when)))
+    def _ends(self, when: datetime) -> datetime:
+        """The end of scan ``when``'s interval, with the tolerance."""
+        return when + timedelta(seconds=self.scan_s * (1.0 + LATE_TOLERANCE))
+
+    def late(self, when: datetime, read_at: datetime) -> str:
+        """Why a read that returned at ``read_at`` is not scan ``when``'s; ``""`` when it is.
+
+        Parameters
+        ----------
+        when
+            The scan's time ``t_k``, UTC.
+        read_at
+            The clock's time when the read returned, UTC.
+        """
+        if self.scan_s <= 0.0:
+            raise ValueError("judging when a read returned needs the scan interval")
+        if read_at < self._ends(when):
+            return ""
+        after = (read_at - when).total_seconds()
+        return (
+            f"not read within its scan: the read returned {after:.3g} s after the scan's "
+            f"time, past its {self.scan_s:g} s interval"
+        )
+
+    def _late_stamps(self, when: datetime, readings: Mapping[str, Reading]) -> dict[str, str]:
+        """The tags whose source timestamp lies after scan ``when``'s interval, and why."""
+        if self.scan_s <= 0.0:
+            return {}
+        ends = self._ends(when)
+        return {
+            tag: (
+                "not read within its scan: its source time is "
+                f"{(r.source_time - when).total_seconds():.3g} s after the scan's time, "
+                f"past its {self.scan_s:g} s interval"
+            )
+            for tag, r in readings.items()
+            if r.source_time is not None and r.source_time >= ends
+        }
+
+    def record(
+        self,
+        when: datetime,
+        readings: Mapping[str, Reading],
+        *,
+        read_at: datetime | None = None,
+    ) -> None:
+        """One scan: every tag's value and status (a tag missing from ``readings`` is a gap).
+
+        Parameters
+        ----------
+        when
+            The scan's time ``t_k``, UTC.
+        readings
+            What the scan's read returned.
+        read_at
+            When that read returned (the clock's time), UTC: a read that returned after
+            the scan's interval (:meth:`late`) makes the row a gap saying so. A tag whose
+            source timestamp lies after the interval is a gap in any case.
+        """
+        why = "" if read_at is None else self.late(when, read_at)
+        if why:
+            self.gap(when, why)
+            return
+        late = self._late_stamps(when, readings)
+        self._add(_Row(when, readings, phase=self._phase_at(when), late=late or None))
 
     def gap(self, when: datetime, reason: str) -> None:
         """A scan that could not be read (lost connection, ...)."""
         self._add(_Row(when, None, reason, self._phase_at(when)))
+
+    def overdue(self, when: datetime, now: datetime, reason: str) -> datetime:
+        """Gap rows for the scans from ``when`` on whose interval was over by ``now`` (they
+        can no longer be read within it); the first scan that still can be.
+
+        Parameters
+        ----------
+        when
+            The next scan due, UTC (on the grid of the rows before).
+        now
+            The clock's time, UTC.
+        reason
+            Why they were not read (what kept the recorder busy), after
+            ``"not read within its scan: "``.
+        """
+        step = timedelta(seconds=self.scan_s)
+        while self._ends(when) <= now:
+            self.gap(when, f"not read within its scan: {reason}")
+            when += step
+        return when
 
     def close(self) -> None:
         """Write the last row and close the file (once; later calls do nothing). Never

@@ -63,7 +63,9 @@ async def _rows(
 
     Reads as a bystander (a failure does not mark the connection lost). ``reconnect``:
     a lost connection is tried again once a scan (after the return only: during it the
-    walk owns the connection)."""
+    walk owns the connection). A read that returns after its scan's interval, and the
+    scans that passed meanwhile, are gap rows (:meth:`Recorder.late`,
+    :meth:`Recorder.overdue`)."""
     rows = 0
     try:
         when = _next_on_grid(rec, clock.now())
@@ -76,11 +78,14 @@ async def _rows(
                 rec.gap(when, "connection lost")
             else:
                 try:
-                    rec.record(when, await dcs.read(rec.tags, marks_lost=False))
+                    readings = await dcs.read(rec.tags, marks_lost=False)
+                    rec.record(when, readings, read_at=clock.now())
                 except (TransportError, PlantRejectedError) as exc:  # lost, or refused (busy)
                     rec.gap(when, str(exc))
             rows += 1
-            when += timedelta(seconds=rec.scan_s)
+            took = (clock.now() - when).total_seconds()
+            why = f"the scan before took until {took:.3g} s after its time"
+            when = rec.overdue(when + timedelta(seconds=rec.scan_s), clock.now(), why)
     except asyncio.CancelledError:
         raise
     except (OSError, StepAgentError) as exc:  # its own failure ends only the recording

@@ -19,7 +19,7 @@ import time
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field, replace
 from datetime import datetime, timedelta
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, TypeVar
 
 from agent.dcs.client import DcsClient, Reading
 from agent.errors import (
@@ -71,6 +71,7 @@ __all__ = [
 ]
 
 _log = get_logger(__name__)
+T = TypeVar("T")
 
 #: What a refused move means for the test (an exception class -> the cause it ends with).
 MOVE_ENDS_TEST: tuple[tuple[type[StepAgentError], AbortCause], ...] = (
@@ -262,8 +263,9 @@ async def _no_wait(_seconds: float) -> None:
     return None
 
 
-def _record(write: Callable[..., None], *args: Any) -> None:
-    """A row of ``data.csv``; a disk that cannot take it ends the test (never the return).
+def _record(write: Callable[..., T], *args: Any, **kwargs: Any) -> T:
+    """Rows of ``data.csv`` (``write``'s result returned); a disk that cannot take them
+    ends the test (never the return).
 
     Raises
     ------
@@ -271,7 +273,7 @@ def _record(write: Callable[..., None], *args: Any) -> None:
         With cause ``record_failed``.
     """
     try:
-        write(*args)
+        return write(*args, **kwargs)
     except OSError as exc:
         raise TestEnds(
             Abort(AbortCause.RECORD_FAILED, f"data.csv cannot be written ({exc.strerror or exc})")
@@ -394,7 +396,7 @@ class RunningTest:
             if self.plan.run.heartbeat is not None:
                 await self.guard.heartbeat(1)
             first = await self.dcs.read(self.recorder.tags)
-            _record(self.recorder.record, self.t0, first)
+            _record(self.recorder.record, self.t0, first, read_at=self.clock.now())
             verdict = self.monitor.scan(self.t0, first)
         except TestEnds as exc:  # the first row could not be written
             verdict = exc.abort
@@ -698,7 +700,9 @@ class RunningTest:
         """One scan recorded: a gap row when it cannot be read — then one reconnect when
         the connection failed; none when the DCS answered and refused the Read (a service
         fault, the DCS busy: the connection stands). The monitor counts either as a lost
-        scan, and ends the test when they last."""
+        scan, and ends the test when they last. A read that returns after the scan's
+        interval is a gap row too (:meth:`Recorder.late`), but the monitor still judges
+        what it read: the values are the plant's, only too late for the row."""
         if self.live.unanswered_since is None:
             self.live.unanswered_since = self.monotonic()
         try:
@@ -713,16 +717,26 @@ class RunningTest:
             _record(self.recorder.gap, when, str(exc))
             return Scan(when, None, str(exc), refused=True)
         self.live.unanswered_since = None
-        _record(self.recorder.record, when, readings)
+        _record(self.recorder.record, when, readings, read_at=self.clock.now())
         return Scan(when, readings)
 
     async def record(self) -> None:
         """Every plan tag at each scan into ``data.csv``, each scan judged before the next
-        is read."""
+        is read. A scan whose interval was over before it could be read (the read or the
+        reconnect before it took that long) is a gap row, not read late: the monitor is
+        not told of it (it judged the scan that took the time, and judges the next)."""
+        step = timedelta(seconds=self.plan.scan_s)
         k = 1  # scan 0 was read by ready()
         try:
             while not self.live.finished:
-                when = self.t0 + timedelta(seconds=k * self.plan.scan_s)
+                when = self.t0 + k * step
+                now = self.clock.now()
+                busy = self.t0 + (k - 1) * step  # the scan whose pass took the time
+                took = (now - busy).total_seconds()
+                why = f"the scan before took until {took:.3g} s after its time"
+                due = _record(self.recorder.overdue, when, now, why)
+                k += round((due - when) / step)
+                when = due
                 await self.clock.sleep_until(when)
                 if self.rd.stop_file.exists():
                     stopped = Abort(AbortCause.OPERATOR_ABORT, f"stop file {self.rd.stop_file}")

@@ -114,6 +114,56 @@ def test_a_written_mv_is_recorded_as_the_value_in_force_over_each_scan(tmp_path:
     ]  # fmt: skip
 
 
+def test_a_row_holds_only_what_was_read_within_its_own_scan(tmp_path: Path) -> None:
+    """A read that returned 36 s after its 6 s scan is a gap row saying so (the MV's
+    value in force, known from the writes, stays); the scans that passed meanwhile are
+    gap rows; a source time after the interval is a gap cell, one before it is kept."""
+    trace = MvTrace()
+    trace.set("TIC-101.OP", T0, 50.0)
+    path = tmp_path / "data.csv"
+    rec = Recorder(
+        path, ["TIC-101.OP", "TIC-101.PV"], trace=trace, written=["TIC-101.OP"], scan_s=6.0
+    )
+
+    def at(s: float) -> datetime:
+        return T0 + timedelta(seconds=s)
+
+    def read(s: float, pv_stamp: float) -> dict[str, Reading]:
+        return {"TIC-101.OP": good(50.0, at(s)), "TIC-101.PV": good(350.0 + s, at(pv_stamp))}
+
+    rec.record(at(0), read(0, -600), read_at=at(0.05))  # PV unchanged for 10 min: kept
+    rec.record(at(6), read(42, 42), read_at=at(42))  # the drip: back 36 s late
+    due = rec.overdue(at(12), at(42.1), "the scan before took until 36.1 s after its time")
+    assert due == at(36)  # 36 + 6 s (and its tolerance) is not over at 42.1 s
+    rec.record(at(36), read(36, 36), read_at=at(36.31))  # within 6 s * 1.05
+    rec.record(at(42), read(42, 48.4), read_at=at(42.01))  # a PV stamped past 48.3 s
+    rec.close()
+    df = Recorder.read(path)
+    assert list((df["time"] - T0).dt.total_seconds()) == [0, 6, 12, 18, 24, 30, 36, 42]
+    pv, status = df["TIC-101.PV"], df["TIC-101.PV.status"]
+    assert pv.iloc[0] == 350.0
+    assert status.iloc[0] == "Good"
+    assert status.iloc[1] == (
+        "Gap: not read within its scan: the read returned 36 s after the scan's time, "
+        "past its 6 s interval"
+    )
+    assert pv.iloc[1:6].isna().all()
+    assert df["TIC-101.OP.status"].iloc[1] == status.iloc[1]
+    assert list(df["TIC-101.OP"]) == [50.0] * 8  # the value in force is the writes'
+    assert list(status.iloc[2:6].unique()) == [
+        "Gap: not read within its scan: the scan before took until 36.1 s after its time"
+    ]
+    assert pv.iloc[6] == 386.0
+    assert status.iloc[6] == "Good"
+    assert math.isnan(pv.iloc[7])
+    assert status.iloc[7] == (
+        "Gap: not read within its scan: its source time is 6.4 s after the scan's time, "
+        "past its 6 s interval"
+    )
+    assert df["TIC-101.PV.source_time"].iloc[7] == at(48.4).isoformat()  # the evidence
+    assert df["TIC-101.OP.read"].iloc[7] == 50.0  # the other tag of that read is kept
+
+
 def test_the_trace_keeps_changes_in_time_order() -> None:
     """A change noted out of order (a resolution journalled late) still sorts by time."""
     trace = MvTrace()

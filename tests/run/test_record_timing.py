@@ -1,0 +1,125 @@
+"""What data.csv says about time, against truths the recorder does not make: a row holds
+only what was read within its own scan (the reads' own return times), and a complete
+test's last level ends in the data when it ended on the plant (the plant file's true
+gain, noise off)."""
+
+from __future__ import annotations
+
+import asyncio
+from collections.abc import Sequence
+from datetime import datetime, timedelta
+from pathlib import Path
+
+import pandas as pd
+import pytest
+import yaml
+
+from agent.dcs.client import DcsClient, Reading
+from agent.run import RunState, WallClock, approve, execute
+from agent.run.recorder import LATE_TOLERANCE, Recorder
+from agent.sim import Plant
+from agent.sim.plantfile import parse_plant
+
+from .harness import ROOT, wall_rig
+
+pytestmark = [pytest.mark.asyncio, pytest.mark.integration]
+
+PURE = ROOT / "config" / "plants" / "pure_deadtime.yaml"
+SCAN_S = 0.2
+SLOW_S = 1.0  # one read blocks this long: five scans
+
+
+def _fast_pure_plant() -> Plant:
+    """The pure-deadtime rig at 1/32 the time scale (θ 0.71 s, τ 1.4 s, step 0.025 s)."""
+    data = yaml.safe_load(PURE.read_text())
+    data.update(dt_s=0.025, scan_s=SCAN_S)
+    data["signals"][0]["paths"][0]["elements"] = [
+        {"gain": 0.8},
+        {"deadtime_s": 22.7 / 32},
+        {"lag_s": 45.0 / 32},
+    ]
+    data.pop("true_models")
+    return Plant(parse_plant(data, "fast pure deadtime"))
+
+
+class _Reads:
+    """Every read of the recorded tags and when it returned (the wall clock), the
+    ``slow``-th of them blocked for :data:`SLOW_S` first (a link that stalls, then
+    delivers)."""
+
+    def __init__(self, dcs: DcsClient, tags: Sequence[str], slow: int) -> None:
+        self._read = dcs.read
+        self._tags = list(tags)
+        self._slow = slow
+        self.returned: list[tuple[datetime, dict[str, Reading]]] = []
+
+    async def __call__(self, tags: Sequence[str], *, marks_lost: bool = True) -> dict[str, Reading]:
+        mine = list(tags) == self._tags
+        if mine and len(self.returned) + 1 == self._slow:
+            await asyncio.sleep(SLOW_S)
+        readings = await self._read(tags, marks_lost=marks_lost)
+        if mine:
+            self.returned.append((WallClock().now(), readings))
+        return readings
+
+
+async def test_a_read_that_returns_scans_late_leaves_gap_rows_not_back_filled_ones(
+    tmp_path: Path,
+) -> None:
+    """On the wall clock, one scan's read blocked for five scans: every row with a value
+    holds a read that returned within that row's own scan interval (matched by the PV's
+    source timestamp), the blocked scan's row is a gap saying how late the read came,
+    and the scans that passed meanwhile are gap rows, never filled from later reads."""
+    plant = _fast_pure_plant()
+    plant.advance(30.0)
+    async with asyncio.timeout(120), wall_rig(plant) as r:
+        mv = {
+            "tag": "TIC-601",
+            "write": "OP",
+            "mode": "MAN",
+            "low": 40.0,
+            "high": 60.0,
+            "max_move": 10.0,
+            "min_hold_s": 0.4,
+            "signal": {"kind": "prbs", "amplitude": 3.0},
+            "prior": {"gain": 0.8, "deadtime_s": 0.75, "lag_s": 1.4, "noise_sd": 0.05},
+        }
+        plan = r.plan(
+            "pure_deadtime_open_loop.yaml",
+            mvs=[mv],
+            scan_s=SCAN_S,
+            max_duration_s=16.0,
+            checks={"window_s": 10.0},
+            run={"baseline_s": 1.0, "after_s": 1.0},
+        )
+        reads = _Reads(r.dcs, plan.recorded_tags(), slow=15)
+        r.dcs.read = reads  # type: ignore[method-assign]  # the test's seam on the link
+        clock = WallClock()
+        approval = approve(plan, "test operator", r.keys, now=clock.now())
+        out = await execute(plan, approval, r.dcs, clock, tmp_path, keys=r.keys)
+    assert out.state is RunState.DONE, out.reason
+    df = Recorder.read(out.run_dir.data)
+    returned = {
+        pd.Timestamp(rd["TIC-601.PV"].source_time): at
+        for at, rd in reads.returned
+        if rd["TIC-601.PV"].source_time is not None
+    }
+    interval = timedelta(seconds=SCAN_S * (1.0 + LATE_TOLERANCE))
+    valued = df[df["TIC-601.PV.status"] == "Good"]
+    assert len(valued) > 0.6 * len(df)
+    for _, row in valued.iterrows():
+        at = returned[pd.Timestamp(row["TIC-601.PV.source_time"])]
+        assert row["time"] <= at < row["time"] + interval, (row["time"], at)
+    status = df["TIC-601.PV.status"]
+    late = df[status.str.contains("the read returned", regex=False)]
+    assert len(late) == 1, list(status)
+    assert (
+        late["TIC-601.PV.status"]
+        .iloc[0]
+        .startswith("Gap: not read within its scan: the read returned 1.")
+    )
+    passed = df[status.str.contains("the scan before took", regex=False)]
+    assert 3 <= len(passed) <= 5, list(status)  # 1 s of 0.2 s scans, less the one read
+    assert passed.index[0] == late.index[0] + 1  # the scans right after the blocked one
+    steps = df["time"].diff().dropna().dt.total_seconds()
+    assert steps.round(6).eq(SCAN_S).all()  # the grid stays regular: nothing bridged
