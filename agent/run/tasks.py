@@ -179,6 +179,11 @@ class Online:
 #: verdict is applied at that instant, so a run is the same every time.
 FIT_ALLOWANCE_S = 60.0
 
+#: How far past a scan instant (a fraction of the scan) the writer may wake at a complete
+#: test's end and still end it at that instant (a wall clock's wake latency); later, the
+#: end waits for the next scan instant.
+GRID_SLACK = 0.05
+
 
 @dataclass(frozen=True)
 class Scan:
@@ -193,12 +198,18 @@ class Live:
     moves_done: int = 0
     last_move: Move | None = None
     finished: bool = False
+    # A complete test's end, on the scan grid (the return starts there), and its news
+    # for the tasks sleeping towards a later instant.
+    ended_at: datetime | None = None
+    ended: asyncio.Event = field(default_factory=asyncio.Event, repr=False)
     stopper: asyncio.Task[None] | None = field(default=None, repr=False)
     lost_watch: asyncio.Task[None] | None = field(default=None, repr=False)
     # Monotonic wall time, s, since which the scan reads have not answered good (the
     # first read after the last good one began then); None while they do.
     unanswered_since: float | None = None
     identifier: asyncio.Task[None] | None = field(default=None, repr=False)
+    recorder: asyncio.Task[None] | None = field(default=None, repr=False)
+    heart: asyncio.Task[None] | None = field(default=None, repr=False)
     verdict: Sufficiency | None = None  # the latest refit's
     # A verdict that the models are good enough, and its plant instant: the writer ends
     # the test at its first wake strictly after it.
@@ -547,14 +558,53 @@ class RunningTest:
                 await self._planned_end()
             if self.live.ended_early is None:
                 await self._until(self.t0 + timedelta(seconds=self.end_s))
+            await self._end_on_the_grid()
         finally:
             await self.clock.leave()
-        self.live.finished = True
-        # None waits on: the stop watch for an abort, the identifier for a refit (in
-        # lockstep it would move plant time on before the return), the connection watch.
-        for task in (self.live.stopper, self.live.identifier, self.live.lost_watch):
+
+    async def _end_on_the_grid(self) -> None:
+        """The test's end at a scan instant (the writer's wake, or the next scan when it
+        woke between scans): the return starts there, so its first write is on the scan
+        grid and in the row of the scan it lands in. The recorder records the scans up to
+        that instant and no further; the heartbeat's next refresh is not waited for; nor
+        the stop watch (the abort it would raise) or the identifier's refit (in lockstep
+        either would move plant time on before the return); the connection watch goes
+        on until the recorder is out (a read it has outstanding is still timed). Until
+        the recorder and the heartbeat are out, this task takes part in the clock without
+        waiting, so plant time cannot move past the end."""
+        scan = self.plan.scan_s
+        k = math.ceil(self._elapsed_s() / scan - GRID_SLACK)
+        end = self.t0 + timedelta(seconds=k * scan)
+        await self.clock.sleep_until(end)
+        live = self.live
+        live.ended_at, live.finished = end, True
+        live.ended.set()
+        for task in (live.stopper, live.identifier):
             if task is not None:
                 task.cancel()
+        out = [t for t in (live.recorder, live.heart) if t is not None]
+        if out:
+            await asyncio.wait(out)
+        if live.lost_watch is not None:  # it timed a read the recorder had outstanding
+            live.lost_watch.cancel()
+
+    async def _sleep_or_end(self, when: datetime) -> bool:
+        """Wait for ``when``; ``False`` as soon as the test ends (:meth:`_end_on_the_grid`)
+        before it: the recorder and the heartbeat do not hold the return back."""
+        live = self.live
+        if not live.ended.is_set():
+            sleeper = asyncio.ensure_future(self.clock.sleep_until(when))
+            ender = asyncio.ensure_future(live.ended.wait())
+            try:
+                await asyncio.wait((sleeper, ender), return_when=asyncio.FIRST_COMPLETED)
+            finally:
+                for f in (sleeper, ender):
+                    f.cancel()
+                await asyncio.wait((sleeper, ender))
+        if live.ended_at is not None and when > live.ended_at:
+            return False
+        await self.clock.sleep_until(when)  # come, or the end came exactly at it
+        return True
 
     def _elapsed_s(self) -> float:
         """Plant time since the run's first scan, s."""
@@ -737,7 +787,8 @@ class RunningTest:
                 due = _record(self.recorder.overdue, when, now, why)
                 k += round((due - when) / step)
                 when = due
-                await self.clock.sleep_until(when)
+                if not await self._sleep_or_end(when):
+                    break  # the test ended before this scan: the return records it
                 if self.rd.stop_file.exists():
                     stopped = Abort(AbortCause.OPERATOR_ABORT, f"stop file {self.rd.stop_file}")
                     raise TestEnds(stopped)
@@ -813,7 +864,8 @@ class RunningTest:
         k = 1
         try:
             while not self.live.finished:
-                await self.clock.sleep_until(self.t0 + timedelta(seconds=k * hb.interval_s))
+                if not await self._sleep_or_end(self.t0 + timedelta(seconds=k * hb.interval_s)):
+                    break
                 if self.live.finished:
                     break
                 try:
@@ -963,10 +1015,10 @@ async def run_tasks(test: RunningTest) -> TestOutcome:
     try:
         async with asyncio.TaskGroup() as tg:
             tg.create_task(test.writer(), name="writer")
-            tg.create_task(test.record(), name="recorder")
+            test.live.recorder = tg.create_task(test.record(), name="recorder")
             tg.create_task(test.watch(), name="monitor")
             if hb is not None:
-                tg.create_task(test.heartbeat(), name="heartbeat")
+                test.live.heart = tg.create_task(test.heartbeat(), name="heartbeat")
             if identifying:
                 test.live.identifier = tg.create_task(test.identify(), name="identifier")
             test.live.stopper = tg.create_task(test.stop_watch(), name="stop-watch")

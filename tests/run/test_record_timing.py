@@ -6,9 +6,11 @@ gain, noise off)."""
 from __future__ import annotations
 
 import asyncio
+import json
 from collections.abc import Sequence
 from datetime import datetime, timedelta
 from pathlib import Path
+from typing import Any
 
 import pandas as pd
 import pytest
@@ -17,10 +19,10 @@ import yaml
 from agent.dcs.client import DcsClient, Reading
 from agent.run import RunState, WallClock, approve, execute
 from agent.run.recorder import LATE_TOLERANCE, Recorder
-from agent.sim import Plant
+from agent.sim import Plant, load_plant_file
 from agent.sim.plantfile import parse_plant
 
-from .harness import ROOT, wall_rig
+from .harness import ROOT, rig, wall_rig
 
 pytestmark = [pytest.mark.asyncio, pytest.mark.integration]
 
@@ -123,3 +125,57 @@ async def test_a_read_that_returns_scans_late_leaves_gap_rows_not_back_filled_on
     assert passed.index[0] == late.index[0] + 1  # the scans right after the blocked one
     steps = df["time"].diff().dropna().dt.total_seconds()
     assert steps.round(6).eq(SCAN_S).all()  # the grid stays regular: nothing bridged
+
+
+def _quiet_pure_plant() -> Plant:
+    """The pure-deadtime rig (gain 0.8, θ 22.7 s, τ 45 s, scan 3 s) with the PV's noise
+    all but off and a DCS watchdog, settled."""
+    data = yaml.safe_load(PURE.read_text())
+    data["loops"][0]["pv"]["noise_sd"] = 1e-6  # not 0: the gate refuses a frozen PV
+    data["watchdog"] = {"timeout_s": 60.0, "loops": ["TIC-601"]}
+    plant = Plant(parse_plant(data, "quiet pure deadtime"))
+    plant.advance(600.0)
+    return plant
+
+
+async def test_a_complete_tests_return_starts_on_the_scan_grid_so_the_gain_is_unbiased(
+    tmp_path: Path,
+) -> None:
+    """A heartbeat every 7 s, off the 3 s scan grid: the return's first write lands at the
+    test's last scan (the plant's own trace), not at the next refresh, so the noise-free
+    record's FOPDT gain is the plant file's to 1e-4 (it was 0.8032 with the return at the
+    heartbeat's wake, the last level cut a second short in the data)."""
+    plant = _quiet_pure_plant()
+    truth = next(m for m in load_plant_file(PURE).true_models if m.mv == "TIC-601.OP")
+    landed: list[tuple[float, str, float]] = []
+    original = plant.write
+
+    def write(name: str, value: float) -> Any:
+        landed.append((plant.t_s, name, value))
+        return original(name, value)
+
+    plant.write = write  # type: ignore[method-assign]  # the plant's trace of its writes
+    async with asyncio.timeout(120), rig(plant) as r:
+        start_s = plant.t_s
+        heartbeat = {"node": "WATCHDOG.COUNT", "interval_s": 7.0}
+        plan = r.plan(
+            "pure_deadtime_open_loop.yaml",
+            max_duration_s=1500.0,
+            run={"baseline_s": 240.0, "after_s": 300.0, "heartbeat": heartbeat},
+        )
+        out = await r.execute(plan, tmp_path)
+    assert out.state is RunState.DONE, out.reason
+    schedule = json.loads((out.run_dir.path / "schedule.json").read_text())["TIC-601.OP"]
+    end_s = start_s + schedule["starts_at_s"] + schedule["duration_s"]
+    back = [t for t, name, v in landed if name == "TIC-601.OP" and v == 50.0]
+    assert back[-1] == pytest.approx(end_s, abs=1e-6)  # the return, at the last scan
+    assert (end_s - start_s) % 7.0 != 0.0  # which is not a heartbeat instant
+    m = _model(out.run_dir.path)
+    assert m["gain"] == pytest.approx(truth.gain, abs=1e-4)
+    assert m["deadtime_s"] == pytest.approx(truth.deadtime_s, abs=0.01)
+
+
+def _model(run_dir: Path) -> dict[str, Any]:
+    doc = json.loads((run_dir / "models.json").read_text())
+    model: dict[str, Any] = doc["models"][0]
+    return model
