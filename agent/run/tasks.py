@@ -19,7 +19,7 @@ import time
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field, replace
 from datetime import datetime, timedelta
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, TypeVar
 
 from agent.dcs.client import DcsClient, Reading
 from agent.errors import (
@@ -71,6 +71,7 @@ __all__ = [
 ]
 
 _log = get_logger(__name__)
+T = TypeVar("T")
 
 #: What a refused move means for the test (an exception class -> the cause it ends with).
 MOVE_ENDS_TEST: tuple[tuple[type[StepAgentError], AbortCause], ...] = (
@@ -178,6 +179,11 @@ class Online:
 #: verdict is applied at that instant, so a run is the same every time.
 FIT_ALLOWANCE_S = 60.0
 
+#: How far past a scan instant (a fraction of the scan) the writer may wake at a complete
+#: test's end and still end it at that instant (a wall clock's wake latency); later, the
+#: end waits for the next scan instant.
+GRID_SLACK = 0.05
+
 
 @dataclass(frozen=True)
 class Scan:
@@ -192,12 +198,18 @@ class Live:
     moves_done: int = 0
     last_move: Move | None = None
     finished: bool = False
+    # A complete test's end, on the scan grid (the return starts there), and its news
+    # for the tasks sleeping towards a later instant.
+    ended_at: datetime | None = None
+    ended: asyncio.Event = field(default_factory=asyncio.Event, repr=False)
     stopper: asyncio.Task[None] | None = field(default=None, repr=False)
     lost_watch: asyncio.Task[None] | None = field(default=None, repr=False)
     # Monotonic wall time, s, since which the scan reads have not answered good (the
     # first read after the last good one began then); None while they do.
     unanswered_since: float | None = None
     identifier: asyncio.Task[None] | None = field(default=None, repr=False)
+    recorder: asyncio.Task[None] | None = field(default=None, repr=False)
+    heart: asyncio.Task[None] | None = field(default=None, repr=False)
     verdict: Sufficiency | None = None  # the latest refit's
     # A verdict that the models are good enough, and its plant instant: the writer ends
     # the test at its first wake strictly after it.
@@ -262,8 +274,9 @@ async def _no_wait(_seconds: float) -> None:
     return None
 
 
-def _record(write: Callable[..., None], *args: Any) -> None:
-    """A row of ``data.csv``; a disk that cannot take it ends the test (never the return).
+def _record(write: Callable[..., T], *args: Any, **kwargs: Any) -> T:
+    """Rows of ``data.csv`` (``write``'s result returned); a disk that cannot take them
+    ends the test (never the return).
 
     Raises
     ------
@@ -271,7 +284,7 @@ def _record(write: Callable[..., None], *args: Any) -> None:
         With cause ``record_failed``.
     """
     try:
-        write(*args)
+        return write(*args, **kwargs)
     except OSError as exc:
         raise TestEnds(
             Abort(AbortCause.RECORD_FAILED, f"data.csv cannot be written ({exc.strerror or exc})")
@@ -394,7 +407,7 @@ class RunningTest:
             if self.plan.run.heartbeat is not None:
                 await self.guard.heartbeat(1)
             first = await self.dcs.read(self.recorder.tags)
-            _record(self.recorder.record, self.t0, first)
+            _record(self.recorder.record, self.t0, first, read_at=self.clock.now())
             verdict = self.monitor.scan(self.t0, first)
         except TestEnds as exc:  # the first row could not be written
             verdict = exc.abort
@@ -545,14 +558,53 @@ class RunningTest:
                 await self._planned_end()
             if self.live.ended_early is None:
                 await self._until(self.t0 + timedelta(seconds=self.end_s))
+            await self._end_on_the_grid()
         finally:
             await self.clock.leave()
-        self.live.finished = True
-        # None waits on: the stop watch for an abort, the identifier for a refit (in
-        # lockstep it would move plant time on before the return), the connection watch.
-        for task in (self.live.stopper, self.live.identifier, self.live.lost_watch):
+
+    async def _end_on_the_grid(self) -> None:
+        """The test's end at a scan instant (the writer's wake, or the next scan when it
+        woke between scans): the return starts there, so its first write is on the scan
+        grid and in the row of the scan it lands in. The recorder records the scans up to
+        that instant and no further; the heartbeat's next refresh is not waited for; nor
+        the stop watch (the abort it would raise) or the identifier's refit (in lockstep
+        either would move plant time on before the return); the connection watch goes
+        on until the recorder is out (a read it has outstanding is still timed). Until
+        the recorder and the heartbeat are out, this task takes part in the clock without
+        waiting, so plant time cannot move past the end."""
+        scan = self.plan.scan_s
+        k = math.ceil(self._elapsed_s() / scan - GRID_SLACK)
+        end = self.t0 + timedelta(seconds=k * scan)
+        await self.clock.sleep_until(end)
+        live = self.live
+        live.ended_at, live.finished = end, True
+        live.ended.set()
+        for task in (live.stopper, live.identifier):
             if task is not None:
                 task.cancel()
+        out = [t for t in (live.recorder, live.heart) if t is not None]
+        if out:
+            await asyncio.wait(out)
+        if live.lost_watch is not None:  # it timed a read the recorder had outstanding
+            live.lost_watch.cancel()
+
+    async def _sleep_or_end(self, when: datetime) -> bool:
+        """Wait for ``when``; ``False`` as soon as the test ends (:meth:`_end_on_the_grid`)
+        before it: the recorder and the heartbeat do not hold the return back."""
+        live = self.live
+        if not live.ended.is_set():
+            sleeper = asyncio.ensure_future(self.clock.sleep_until(when))
+            ender = asyncio.ensure_future(live.ended.wait())
+            try:
+                await asyncio.wait((sleeper, ender), return_when=asyncio.FIRST_COMPLETED)
+            finally:
+                for f in (sleeper, ender):
+                    f.cancel()
+                await asyncio.wait((sleeper, ender))
+        if live.ended_at is not None and when > live.ended_at:
+            return False
+        await self.clock.sleep_until(when)  # come, or the end came exactly at it
+        return True
 
     def _elapsed_s(self) -> float:
         """Plant time since the run's first scan, s."""
@@ -698,7 +750,9 @@ class RunningTest:
         """One scan recorded: a gap row when it cannot be read — then one reconnect when
         the connection failed; none when the DCS answered and refused the Read (a service
         fault, the DCS busy: the connection stands). The monitor counts either as a lost
-        scan, and ends the test when they last."""
+        scan, and ends the test when they last. A read that returns after the scan's
+        interval is a gap row too (:meth:`Recorder.late`), but the monitor still judges
+        what it read: the values are the plant's, only too late for the row."""
         if self.live.unanswered_since is None:
             self.live.unanswered_since = self.monotonic()
         try:
@@ -713,17 +767,28 @@ class RunningTest:
             _record(self.recorder.gap, when, str(exc))
             return Scan(when, None, str(exc), refused=True)
         self.live.unanswered_since = None
-        _record(self.recorder.record, when, readings)
+        _record(self.recorder.record, when, readings, read_at=self.clock.now())
         return Scan(when, readings)
 
     async def record(self) -> None:
         """Every plan tag at each scan into ``data.csv``, each scan judged before the next
-        is read."""
+        is read. A scan whose interval was over before it could be read (the read or the
+        reconnect before it took that long) is a gap row, not read late: the monitor is
+        not told of it (it judged the scan that took the time, and judges the next)."""
+        step = timedelta(seconds=self.plan.scan_s)
         k = 1  # scan 0 was read by ready()
         try:
             while not self.live.finished:
-                when = self.t0 + timedelta(seconds=k * self.plan.scan_s)
-                await self.clock.sleep_until(when)
+                when = self.t0 + k * step
+                now = self.clock.now()
+                busy = self.t0 + (k - 1) * step  # the scan whose pass took the time
+                took = (now - busy).total_seconds()
+                why = f"the scan before took until {took:.3g} s after its time"
+                due = _record(self.recorder.overdue, when, now, why)
+                k += round((due - when) / step)
+                when = due
+                if not await self._sleep_or_end(when):
+                    break  # the test ended before this scan: the return records it
                 if self.rd.stop_file.exists():
                     stopped = Abort(AbortCause.OPERATOR_ABORT, f"stop file {self.rd.stop_file}")
                     raise TestEnds(stopped)
@@ -799,7 +864,8 @@ class RunningTest:
         k = 1
         try:
             while not self.live.finished:
-                await self.clock.sleep_until(self.t0 + timedelta(seconds=k * hb.interval_s))
+                if not await self._sleep_or_end(self.t0 + timedelta(seconds=k * hb.interval_s)):
+                    break
                 if self.live.finished:
                     break
                 try:
@@ -949,10 +1015,10 @@ async def run_tasks(test: RunningTest) -> TestOutcome:
     try:
         async with asyncio.TaskGroup() as tg:
             tg.create_task(test.writer(), name="writer")
-            tg.create_task(test.record(), name="recorder")
+            test.live.recorder = tg.create_task(test.record(), name="recorder")
             tg.create_task(test.watch(), name="monitor")
             if hb is not None:
-                tg.create_task(test.heartbeat(), name="heartbeat")
+                test.live.heart = tg.create_task(test.heartbeat(), name="heartbeat")
             if identifying:
                 test.live.identifier = tg.create_task(test.identify(), name="identifier")
             test.live.stopper = tg.create_task(test.stop_watch(), name="stop-watch")
