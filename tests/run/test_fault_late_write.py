@@ -97,10 +97,10 @@ async def test_an_mv_the_dcs_watchdog_put_back_during_an_outage_is_already_back(
 ) -> None:
     """The link is held with a move's write in it (one from a test value), and new
     connections are refused for four plant-minutes: the DCS watchdog (60 s) puts the OP
-    back to its value before the test. Reconnected, the agent ends the test connection_lost and finds the OP
-    already_back, writing nothing to it; the write it gave up is watched until its
-    session is gone (1 s here). Before: ABORTED mv_changed, "the operator has taken over",
-    the return reported `operator`."""
+    back to its value before the test. Reconnected, the agent ends the test
+    connection_lost and finds the OP already_back, writing nothing to it; the write it
+    gave up is watched until its session is gone (1 s here). Before: ABORTED mv_changed,
+    "the operator has taken over", and the return reported `operator`."""
     plant = open_loop_plant()
     timing: ConnectionTiming = {"timeout_s": 0.5, "session_timeout_s": 1.0}
     async with rig(plant, proxied=True, timing=timing) as r:
