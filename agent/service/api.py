@@ -9,7 +9,6 @@ body (the field named). No stack trace ever reaches a client; the log has it.
 from __future__ import annotations
 
 import json
-import time
 from collections.abc import AsyncIterator, Awaitable, Callable
 from datetime import UTC, datetime, timedelta
 from pathlib import Path
@@ -31,6 +30,7 @@ from agent.service.plans import PlanEntry, UnknownPlanError
 from agent.service.schema import ApprovalRow, AuditRow, RunRow, ScheduleRow, iso
 from agent.service.service import Service
 from agent.service.users import Role, User, authenticate, issue_token, user_for_token
+from agent.service.users_api import users_router
 from agent.service.windows import ScheduleSpec
 
 __all__ = ["RUN_FILES", "create_app"]
@@ -139,25 +139,12 @@ def _plan_dict(entry: PlanEntry) -> dict[str, Any]:
 
 
 _oauth2 = OAuth2PasswordBearer(tokenUrl="/api/v1/token", auto_error=False)
-TOKEN_CACHE_S = 10.0  # a token found valid is trusted this long without the database, s
-_seen: dict[str, tuple[User, float]] = {}
 
 
 async def _user_of(service: Service, token: str) -> User | None:
-    """The token's user, from the database at most every ``TOKEN_CACHE_S`` per token
-    (pollers of a running test would otherwise cost a database read each)."""
-    now = time.monotonic()
-    hit = _seen.get(token)
-    if hit is not None and now - hit[1] < TOKEN_CACHE_S:
-        return hit[0]
-    user = await service.db.run(lambda s: user_for_token(s, token))
-    if user is None:
-        _seen.pop(token, None)
-    else:
-        if len(_seen) > 10_000:
-            _seen.clear()
-        _seen[token] = (user, now)
-    return user
+    """The token's user, from the database on every request: a token expired, revoked
+    or of a removed user is refused at once, and a changed role counts at once."""
+    return await service.db.run(lambda s: user_for_token(s, token))
 
 
 async def current_user(request: Request, token: Annotated[str | None, Depends(_oauth2)]) -> User:
@@ -234,7 +221,7 @@ def create_app(
                 user=who,
                 action=f"{request.method} {request.url.path}"[:200],
                 status=response.status_code,
-                detail="",
+                detail=getattr(request.state, "audit_detail", ""),
             )
             service.writer.put(lambda s: s.add(row))
         return response
@@ -446,6 +433,7 @@ def create_app(
             raise HTTPException(status.HTTP_404_NOT_FOUND, f"no schedule {schedule_id}")
         return Response(status_code=204)
 
+    api.include_router(users_router(signed_in=current_user, admin=role(frozenset({Role.ADMIN}))))
     app.include_router(api)
 
     @app.get("/", include_in_schema=False)

@@ -69,11 +69,11 @@ def test_a_user_logs_in_with_a_token_that_expires(database: Database) -> None:
 def test_bad_users_are_refused_in_one_message(database: Database) -> None:
     """A short password, a taken name: one ConfigError naming the field."""
     with database.session() as s:
-        add_user(s, "eng", Role.ENGINEER, "long enough")
+        add_user(s, "eng", Role.ENGINEER, "long enough, surely")
     with pytest.raises(ConfigError, match="password"), database.session() as s:
         add_user(s, "eng2", Role.ENGINEER, "short")
     with pytest.raises(ConfigError, match="already taken"), database.session() as s:
-        add_user(s, "eng", Role.ENGINEER, "long enough")
+        add_user(s, "eng", Role.ENGINEER, "long enough, surely")
 
 
 def test_the_first_start_makes_an_admin_whose_password_only_the_owner_reads(

@@ -162,11 +162,14 @@ async def test_sigterm_stops_a_running_test_through_its_return(tmp_path: Path, d
     async with AsyncExitStack() as stack, asyncio.timeout(120), rig(plant) as r:
         svc = ServiceProcess(tmp_path, db_url, r.server.endpoint)
         stack.push_async_callback(svc.kill)
-        assert await svc.cli("users", "add", "op", "--role", "operator", stdin="a long pass\n") == 0
+        assert (
+            await svc.cli("users", "add", "op", "--role", "operator", stdin="a long passphrase\n")
+            == 0
+        )
         await svc.start()
-        op = await svc.token("op", "a long pass")
+        op = await svc.token("op", "a long passphrase")
         async with httpx.AsyncClient(base_url=svc.url, headers=op) as http:
-            signed = {"valid_for_h": 8, "password": "a long pass"}
+            signed = {"valid_for_h": 8, "password": "a long passphrase"}
             await http.post(f"/api/v1/plans/{PLAN}/approvals", json=signed)
             run_id = (await http.post("/api/v1/runs", json={"plan": PLAN})).json()["id"]
             assert (await moves(http, run_id, 2))["state"] == "RUNNING"
@@ -175,7 +178,7 @@ async def test_sigterm_stops_a_running_test_through_its_return(tmp_path: Path, d
         assert await svc.proc.wait() == 0, svc.log.read_text()
         assert plant.value("TIC-101.OP") == pytest.approx(op0)
         await svc.start()
-        op = await svc.token("op", "a long pass")
+        op = await svc.token("op", "a long passphrase")
         async with httpx.AsyncClient(base_url=svc.url, headers=op) as http:
             run = (await http.get(f"/api/v1/runs/{run_id}")).json()
         svc.proc.send_signal(signal.SIGTERM)
