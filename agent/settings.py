@@ -73,6 +73,15 @@ class Settings(BaseSettings):
     service_host: str = Field(default="127.0.0.1", description="Where `stepagent serve` listens.")
     service_port: int = Field(default=8080, ge=0, le=65535)
     token_ttl_s: float = Field(default=8 * 3600.0, gt=0.0, description="Bearer token lifetime, s.")
+    standing_max_days: float = Field(
+        default=31.0,
+        gt=0.0,
+        le=3660.0,
+        description="The longest a standing approval may last (and may begin ahead), days.",
+    )
+    standing_max_runs: int = Field(
+        default=100, ge=1, le=10_000, description="The most runs a standing approval may cover."
+    )
     sim_users: dict[str, SecretStr] = Field(
         default_factory=dict,
         description=(

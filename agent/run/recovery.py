@@ -9,7 +9,8 @@ watchdog putting it back): the agent does not write.
 
 Recovery stays inside the approval. It acts only on a run directory this agent created
 under a genuine approval (the signature verifies with this agent's key, for exactly the
-plan in the directory); it refuses an initial value outside the plan's MV limits or the
+plan in the directory; an approval that counts its runs needs the run's signed record of
+one, ``spend.json``, within them); it refuses an initial value outside the plan's MV limits or the
 tag's instrument range; it holds the run's leases while it works; it watches the CVs on
 the way back and stops walking when one crosses a limit; and it disarms the DCS watchdog
 only when the journal shows this run armed it. A directory it cannot trust or read is set
@@ -36,7 +37,7 @@ from agent.errors import (
 )
 from agent.logs import get_logger
 from agent.plan import Plan, parse_plan
-from agent.run.approval import Approval, ApprovalKeys
+from agent.run.approval import Approval, ApprovalKeys, Spend
 from agent.run.clock import Clock
 from agent.run.events import RecoveryEvent
 from agent.run.facts import JournalFacts, journal_facts
@@ -136,6 +137,8 @@ def _trusted_plan(rd: RunDir, keys: ApprovalKeys) -> Plan:
     # The hash of plan.json as written (the approved content), not of its re-parse: a run
     # left by the previous version, whose plans had fewer fields, is still this agent's.
     approval.check_genuine(plan, keys, content=content)
+    if approval.max_runs is not None:  # the service's: the run's use of it signed too
+        Spend.load(rd.path / "spend.json").check(approval, keys)
     return plan
 
 

@@ -1,7 +1,8 @@
 """One run = one directory: the audit record of a test, and what ``stepagent fit`` reads.
 
 ``runs/<UTC start>-<plan slug>/`` under the data directory holds ``plan.json`` (the
-approved plan, validated content), ``approval.json``, ``precheck.json`` (the gate's
+approved plan, validated content), ``approval.json`` (and ``spend.json``, the run's
+signed use of a service approval), ``precheck.json`` (the gate's
 report), ``tags.json`` (ranges and units of the recorded tags), ``schedule.json`` (the
 designed moves), ``journal.jsonl``, ``data.csv``, and at the end ``models.json``,
 ``step_responses.csv``, ``report.png`` and ``summary.txt``.

@@ -40,6 +40,7 @@ from agent.checks.gate import run_gate
 from agent.dcs.client import DcsClient, node_identity
 from agent.dcs.gateway import WriteGateway
 from agent.errors import (
+    ApprovalError,
     GuardRefusedError,
     LeaseError,
     PlanError,
@@ -48,7 +49,7 @@ from agent.errors import (
 )
 from agent.logs import get_logger
 from agent.plan import Plan
-from agent.run.approval import Approval, ApprovalKeys
+from agent.run.approval import Approval, ApprovalKeys, Spend
 from agent.run.clock import Clock
 from agent.run.facts import journal_facts
 from agent.run.guard import Guard
@@ -254,6 +255,7 @@ async def execute(
     fit: bool = True,
     leases: Leases | None = None,
     observer: RunObserver | None = None,
+    spend: Spend | None = None,
 ) -> RunOutcome:
     """Run one step test from the gate to the models.
 
@@ -281,6 +283,9 @@ async def execute(
         The lease table (default ``runs/.leases``).
     observer
         Told of the run directory once it exists and of every state (the service).
+    spend
+        This run's signed use of ``approval``, when the approval counts its runs (the
+        service's): kept in the run directory (``spend.json``) for recovery.
 
     Returns
     -------
@@ -290,7 +295,8 @@ async def execute(
     Raises
     ------
     ApprovalError
-        The approval does not verify, is not for this plan, or expired: nothing is read.
+        The approval does not verify, is not for this plan, has expired or not begun,
+        or counts its runs and ``spend`` is not a genuine one of them: nothing is read.
     LeaseError
         Another run holds an MV or the watchdog (by lease, or the DCS says its watchdog is
         armed), or has not returned an MV: nothing moved, no run directory.
@@ -299,6 +305,13 @@ async def execute(
     """
     stop = stop or asyncio.Event()
     approval.check(plan, keys, clock.now())
+    if approval.max_runs is not None:
+        if spend is None:
+            raise ApprovalError(
+                f"the approval by {approval.approved_by} covers {approval.max_runs} run(s): "
+                "a run needs its signed record of one"
+            )
+        spend.check(approval, keys)
     table = leases or LeaseTable(runs / ".leases")
     with table.hold(lease_keys(plan), f"a run of {plan.name!r}"):
         _unreturned(plan, runs)
@@ -311,7 +324,7 @@ async def execute(
         # carries its run_id (the run directory's name)
         with rd.hold(), structlog.contextvars.bound_contextvars(run_id=rd.path.name):
             return await _execute(
-                plan, approval, keys, dcs, clock, rd, stop, progress, fit, observer
+                plan, approval, keys, dcs, clock, rd, stop, progress, fit, observer, spend
             )
 
 
@@ -326,7 +339,10 @@ async def _execute(
     progress: Callable[[Progress], None] | None,
     fit: bool,
     observer: RunObserver | None = None,
+    spend: Spend | None = None,
 ) -> RunOutcome:
+    if spend is not None:  # before the approval: recovery finds one only with the other
+        spend.save(rd.path / "spend.json")
     approval.save(rd.path / "approval.json")
     journal = Journal(rd.journal)
     sm = StateMachine(journal, clock.now, listener=observer.state_changed if observer else None)

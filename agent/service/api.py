@@ -332,6 +332,7 @@ def create_app(
                 valid_until=until,
                 max_runs=runs,
                 standing=body.scheduled,
+                limits=service.parts.approval_limits,
             )
             return approval_dict(row)
 

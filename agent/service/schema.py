@@ -13,7 +13,7 @@ from datetime import UTC, datetime
 from typing import Any
 
 from sqlalchemy import JSON, DateTime, Float, ForeignKey, Index, Integer, String, Text
-from sqlalchemy.orm import DeclarativeBase, Mapped, mapped_column
+from sqlalchemy.orm import DeclarativeBase, Mapped, mapped_column, relationship
 
 __all__ = [
     "ApprovalRow",
@@ -24,6 +24,7 @@ __all__ = [
     "ModelRow",
     "RunRow",
     "ScheduleRow",
+    "SpendRow",
     "TokenRow",
     "UserRow",
     "as_utc",
@@ -72,7 +73,8 @@ class TokenRow(Base):
 
 class ApprovalRow(Base):
     """A signed approval: for one manual trigger, or standing (scheduled runs between two
-    dates, at most ``max_runs`` of them)."""
+    dates, at most ``max_runs`` of them). The columns are copies for listing; what
+    decides is the signed ``doc`` and the signed spend records (``spends``)."""
 
     __tablename__ = "approvals"
 
@@ -87,6 +89,22 @@ class ApprovalRow(Base):
     runs_used: Mapped[int] = mapped_column(Integer, default=0)
     doc: Mapped[dict[str, Any]] = mapped_column(JSON)  # the signed approval
     created_at: Mapped[datetime] = mapped_column(UtcDateTime)
+    spends: Mapped[list[SpendRow]] = relationship(order_by="SpendRow.n", viewonly=True)
+
+
+class SpendRow(Base):
+    """One run's signed use of an approval: run ``n`` of its ``max_runs`` (one row per
+    ``n``, so two starts never both spend the same run of it)."""
+
+    __tablename__ = "approval_spends"
+
+    approval_id: Mapped[int] = mapped_column(
+        ForeignKey("approvals.id", ondelete="CASCADE"), primary_key=True
+    )
+    n: Mapped[int] = mapped_column(Integer, primary_key=True)
+    run_id: Mapped[str] = mapped_column(String(32))
+    at: Mapped[datetime] = mapped_column(UtcDateTime)
+    doc: Mapped[dict[str, Any]] = mapped_column(JSON)  # the signed spend record
 
 
 class ScheduleRow(Base):

@@ -35,6 +35,7 @@ from agent.run.approval import ApprovalKeys
 from agent.run.clock import Clock, LockstepClock, WallClock
 from agent.run.lease import LeaseTable
 from agent.service.api import create_app
+from agent.service.approvals import ApprovalLimits
 from agent.service.db import Database, default_url
 from agent.service.leases import BothLeases, DbLeases
 from agent.service.plans import PlanBook
@@ -236,6 +237,7 @@ async def _built(
         runs_dir=runs_dir,
         leases=BothLeases(db_leases, LeaseTable(runs_dir / ".leases")),
         db_leases=db_leases,
+        approval_limits=ApprovalLimits(settings.standing_max_days, settings.standing_max_runs),
     )
     service = Service(parts)
     scheduling = Scheduling(db.url, settings.instance)

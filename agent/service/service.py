@@ -14,7 +14,7 @@ import asyncio
 import uuid
 from collections.abc import AsyncIterator, Callable, Coroutine, Iterator, Sequence
 from contextlib import ExitStack, asynccontextmanager, contextmanager
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any, TypeVar
@@ -40,7 +40,7 @@ from agent.run.recovery import recover
 from agent.run.rundir import RunDir
 from agent.run.runner import RunOutcome, execute, lease_keys
 from agent.run.runstate import RunState
-from agent.service.approvals import take
+from agent.service.approvals import ApprovalLimits, Taken, runs_left, take
 from agent.service.catalog import finish_run, new_run, update_run
 from agent.service.db import Database
 from agent.service.leases import DbLeases
@@ -96,6 +96,8 @@ class ServiceParts:
         The leases of the database and of the data directory together.
     db_leases
         The database's alone (cleared of this instance's own at start).
+    approval_limits
+        How far a standing approval may reach.
     """
 
     db: Database
@@ -107,6 +109,7 @@ class ServiceParts:
     runs_dir: Path
     leases: Any
     db_leases: DbLeases
+    approval_limits: ApprovalLimits = field(default_factory=ApprovalLimits)
 
 
 class Service:
@@ -199,12 +202,13 @@ class Service:
         held.enter_context(self.parts.leases.hold(lease_keys(plan), f"run {run_id[:8]}"))
         try:
 
-            def begin(session: Session) -> Approval:
-                approval = take(
+            def begin(session: Session) -> Taken:
+                taken = take(
                     session,
                     entry,
                     self.parts.keys,
                     instance=self.instance,
+                    run_id=run_id,
                     now=self.clock.now(),
                     duration_s=plan.longest_duration_s(),
                     approval_id=approval_id,
@@ -212,19 +216,19 @@ class Service:
                 new_run(
                     session, run_id, instance=self.instance, plan=plan_id, trigger=trigger, by=by
                 )
-                return approval
+                return taken
 
-            approval = await self.db.run(begin)
+            taken = await self.db.run(begin)
         except BaseException:
             held.close()
             raise
         live = LiveRun(run_id, plan_id, self.writer)
         self.live[run_id] = live
-        self._tg.create_task(self._run(live, plan, approval, held), name=f"run {run_id[:8]}")
+        self._tg.create_task(self._run(live, plan, taken, held), name=f"run {run_id[:8]}")
         _log.info("run started", run=run_id, plan=plan_id, by=by, trigger=trigger)
         return run_id
 
-    async def _run(self, live: LiveRun, plan: Plan, approval: Approval, held: ExitStack) -> None:
+    async def _run(self, live: LiveRun, plan: Plan, taken: Taken, held: ExitStack) -> None:
         """One run, from the connection to its catalog entry; a failure of it never
         reaches the service's other runs."""
         summary: dict[str, Any] = {}
@@ -232,7 +236,7 @@ class Service:
             async with self.parts.dcs(plan) as dcs:
                 outcome = await execute(
                     plan,
-                    approval,
+                    taken.approval,
                     dcs,
                     self.clock,
                     self.parts.runs_dir,
@@ -241,6 +245,7 @@ class Service:
                     progress=live.progress,
                     leases=_Held(lease_keys(plan)),
                     observer=_Observer(live),
+                    spend=taken.spend,
                 )
             self.writer.put(lambda s: finish_run(s, live.id, outcome, plan))
             summary = _summary(outcome)
@@ -303,7 +308,7 @@ class Service:
         now = self.clock.now()
         try:
             plan = _valid(self.plans.get(spec.plan))
-            window = await self.db.run(lambda s: _standing(s, spec.approval_id))
+            window = await self.db.run(lambda s: _standing(s, spec.approval_id, self.parts.keys))
             decision = may_start(spec, now, plan.longest_duration_s(), window)
             if not decision.go:
                 result = f"not started: {decision.reason}"
@@ -495,12 +500,15 @@ def _valid(entry: PlanEntry) -> Plan:
     return entry.plan
 
 
-def _standing(session: Session, approval_id: int) -> tuple[datetime, datetime, int] | None:
+def _standing(
+    session: Session, approval_id: int, keys: ApprovalKeys
+) -> tuple[datetime, datetime, int] | None:
+    """A standing approval's window and runs left, as signed."""
     row = session.get(ApprovalRow, approval_id)
     if row is None or row.kind != "standing":
         return None
-    aware = [t if t.tzinfo else t.replace(tzinfo=UTC) for t in (row.valid_from, row.valid_until)]
-    return aware[0], aware[1], row.max_runs - row.runs_used
+    signed = Approval.from_dict(row.doc)
+    return signed.begins_at, signed.expires_at, runs_left(row, keys)
 
 
 def _summary(outcome: RunOutcome) -> dict[str, Any]:

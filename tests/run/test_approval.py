@@ -131,3 +131,58 @@ def test_an_approval_says_who() -> None:
     """An empty name is refused."""
     with pytest.raises(ApprovalError, match="name"):
         approve(load_plan(PLAN), "  ", ApprovalKeys.ephemeral(), now=T0)
+
+
+def test_a_counting_approval_needs_a_genuine_spend_record_at_recovery(tmp_path: Path) -> None:
+    """A run directory under an approval of 2 runs is trusted only with its signed record
+    of one of them: none, one past the count, one of another approval or one altered is
+    refused, naming why."""
+    from agent.run.approval import Spend
+    from agent.run.recovery import _trusted_plan  # the one check recovery makes first
+    from agent.run.rundir import RunDir
+
+    keys = ApprovalKeys.ephemeral()
+    plan = load_plan(PLAN)
+    a = approve(plan, "J. Operator", keys, now=T0, max_runs=2)
+    other = approve(plan, "J. Operator", keys, now=T0 + timedelta(seconds=1), max_runs=2)
+    rd = RunDir.create(tmp_path, plan, T0)
+    a.save(rd.path / "approval.json")
+    with pytest.raises(ApprovalError, match="no record of the run's use"):
+        _trusted_plan(rd, keys)
+    a.spend(keys, "run-1", 2, T0).save(rd.path / "spend.json")
+    assert _trusted_plan(rd, keys) == plan
+    past = Spend(a.digest(), "run-3", 3, T0, keys.key_id, "")
+    replace(past, signature=keys.sign(past._payload())).save(rd.path / "spend.json")
+    with pytest.raises(ApprovalError, match="past the 2 run"):
+        _trusted_plan(rd, keys)
+    other.spend(keys, "run-1", 1, T0).save(rd.path / "spend.json")
+    with pytest.raises(ApprovalError, match="of another approval"):
+        _trusted_plan(rd, keys)
+    altered = replace(a.spend(keys, "run-1", 1, T0), n=2)
+    altered.save(rd.path / "spend.json")
+    with pytest.raises(ApprovalError, match="does not verify"):
+        _trusted_plan(rd, keys)
+    with pytest.raises(ApprovalError, match="all are spent"):
+        a.spend(keys, "run-3", 3, T0)
+
+
+def test_an_approval_signs_its_start_and_run_count_and_old_ones_still_verify() -> None:
+    """``approved_at`` is the signing time, ``valid_from`` and ``max_runs`` are signed
+    (changing either voids it), it is refused before it begins, and an approval signed
+    without them (every one made before) verifies as it did."""
+    keys = ApprovalKeys.ephemeral()
+    plan = load_plan(PLAN)
+    begins = T0 + timedelta(days=2)
+    a = approve(plan, "J. Operator", keys, now=T0, valid_from=begins, valid_for_s=3600.0)
+    assert (a.approved_at, a.begins_at, a.expires_at) == (T0, begins, begins + timedelta(hours=1))
+    with pytest.raises(ApprovalError, match="begins at"):
+        a.check(plan, keys, T0 + timedelta(days=1))
+    a.check(plan, keys, begins)
+    counted = approve(plan, "J. Operator", keys, now=T0, max_runs=3)
+    for forged in (replace(counted, max_runs=30), replace(a, valid_from=T0)):
+        with pytest.raises(ApprovalError, match="does not verify"):
+            Approval.from_dict(forged.to_dict()).check_genuine(plan, keys)
+    old = approve(plan, "J. Operator", keys, now=T0)
+    assert "max_runs" not in old.to_dict()
+    assert "valid_from" not in old.to_dict()
+    Approval.from_dict(old.to_dict()).check(plan, keys, T0)
