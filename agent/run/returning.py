@@ -237,6 +237,7 @@ async def return_mvs(
     deadline_s: float = math.inf,
     retry_s: float = 5.0,
     wall: Callable[[], float] = time.monotonic,
+    pause: Callable[[float], Awaitable[None]] = asyncio.sleep,
 ) -> list[ReturnOutcome]:
     """Walk every MV of the guard back to its initial value.
 
@@ -259,13 +260,18 @@ async def return_mvs(
         refused read), s of the run's clock.
     wall
         Monotonic wall time, s (injected by tests).
+    pause
+        Waits that many seconds of wall time, for the watch of writes that may still
+        land (injected by tests).
 
     Returns
     -------
     list[ReturnOutcome]
         One per MV the guard knows, in plan order.
     """
-    walk = _Walk(guard, clock, reconnect, lost, watch, wall() + deadline_s, deadline_s, retry_s)
+    walk = _Walk(
+        guard, clock, reconnect, lost, watch, wall() + deadline_s, deadline_s, retry_s, pause
+    )
     out: list[ReturnOutcome] = []  # the CV watch starts at the first step, once connected
     for mv in guard.plan.mvs:
         if mv.node in guard.initial:
@@ -285,6 +291,7 @@ class _Walk:
     ends: float
     deadline_s: float
     retry_s: float
+    pause: Callable[[float], Awaitable[None]] = asyncio.sleep
 
     def _outcome(
         self, mv: MvPlan, status: ReturnStatus, msg: str, final: float | None = None
@@ -354,7 +361,7 @@ class _Walk:
                         landed.add(node)
                         again = await self.back(mvs[node], wall)
                         out = [again if o.node == node else o for o in out]
-            await asyncio.sleep(max(0.0, min(LATE_POLL_S, until - wall(), self.ends - wall())))
+            await self.pause(max(0.0, min(LATE_POLL_S, until - wall(), self.ends - wall())))
         return [self._landed(o) if o.node in landed else o for o in out]
 
     def _still_late(self, o: ReturnOutcome) -> ReturnOutcome:

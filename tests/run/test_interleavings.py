@@ -4,9 +4,13 @@ it is where the operator left it.
 
 Each agent takes its leases, starts, moves and returns through its own guard and journal
 against one plant, whose every write may lose its reply (after or before the DCS applied
-it) or never be sent. An agent whose return could not finish in its bound is recovered
-from its own journal, as ``stepagent recover`` would. Without the leases the second agent
-took the first one's test value for its initial and the OP was left displaced.
+it) or never be sent — or be held in the network (not applied, its reply lost, the agent
+reconnecting on a new session) and delivered later, while its old session lives (five
+ticks of the monotonic clock, one tick an action). An agent whose return could not finish
+in its bound is recovered from its own journal, as ``stepagent recover`` would. Without
+the leases the second agent took the first one's test value for its initial and the OP
+was left displaced; without the account of writes that may still land, a held write
+delivered after the return left it displaced too.
 """
 
 from __future__ import annotations
@@ -35,7 +39,8 @@ from agent.run.runner import lease_keys
 from .fakes import FakeClock, mode_check, one_mv_plan
 
 V0 = 50.0  # the OP's true initial value, %
-FAULTS = ("ok", "lost_applied", "lost_unapplied", "not_sent")
+FAULTS = ("ok", "lost_applied", "lost_unapplied", "not_sent", "held")
+SESSION_S = 5.0  # the session timeout the server grants, ticks
 
 
 @dataclass
@@ -45,6 +50,16 @@ class Plant:
     value: float = V0
     mode: int = 0
     faults: itertools.cycle[str] = field(default_factory=lambda: itertools.cycle(["ok"]))
+    tick: float = 0.0  # the monotonic clock every agent reads
+    network: list[tuple[float, float]] = field(default_factory=list)  # held: (sent, value)
+
+    def deliver(self) -> None:
+        """The held writes land, each if its session still lives (else the server,
+        having closed it, refuses it), in a DCS that takes it (MAN)."""
+        for sent, value in self.network:
+            if self.tick - sent <= SESSION_S and self.mode == 0:
+                self.value = value
+        self.network.clear()
 
 
 class Dcs:
@@ -52,9 +67,10 @@ class Dcs:
 
     def __init__(self, plant: Plant, reliable: bool = False) -> None:
         self.plant, self.reliable = plant, reliable
+        self.epoch = 1
 
     def session(self) -> SessionInfo:
-        return SessionInfo(1, 60.0)
+        return SessionInfo(self.epoch, SESSION_S)
 
     async def current(self, node: str) -> float:
         return self.plant.value
@@ -72,6 +88,10 @@ class Dcs:
         fault = "ok" if self.reliable else next(self.plant.faults)
         if fault == "not_sent":
             raise TransportError("not connected")
+        if fault == "held":  # in the network; the agent gives the session up
+            self.plant.network.append((self.plant.tick, value))
+            self.epoch += 1
+            raise WriteUnconfirmedError(node, value, math.nan, "no reply; reconnected")
         if fault != "lost_unapplied" and self.plant.mode == 0:
             self.plant.value = value
         if fault in ("lost_applied", "lost_unapplied"):
@@ -98,13 +118,21 @@ class Agent:
             self.held.enter_context(self.leases.hold(lease_keys(self.plan), self.name))
         except LeaseError:
             return  # refused: the other agent holds the MV
-        guard = Guard(self.plan, Dcs(self.plant), Journal(self.journal_path))
+        guard = Guard(self.plan, Dcs(self.plant), Journal(self.journal_path), monotonic=self._tick)
         try:
             await guard.start()
         except StepAgentError:
             self.held.close()
             return
         self.guard = guard
+
+    def _tick(self) -> float:
+        return self.plant.tick
+
+    async def _pause(self, seconds: float) -> None:
+        """The watch's wait: time passes, and the network may deliver meanwhile."""
+        self.plant.tick += max(seconds, 1.0)
+        self.plant.deliver()
 
     async def move(self, value: float) -> None:
         if self.guard is not None:
@@ -117,9 +145,14 @@ class Agent:
         journal once the DCS answers reliably again; then the leases go."""
         if self.guard is None:
             return
-        ticks = itertools.count()
+        start = self.plant.tick
+
+        def wall() -> float:  # a tick each look, the plant's clock with it
+            self.plant.tick += 1.0
+            return self.plant.tick - start
+
         out = await return_mvs(
-            self.guard, FakeClock(), deadline_s=40, retry_s=1.0, wall=lambda: next(ticks)
+            self.guard, FakeClock(), deadline_s=40, retry_s=1.0, wall=wall, pause=self._pause
         )
         if any(o.status is ReturnStatus.PENDING for o in out):
             facts = journal_facts(Journal.read(self.journal_path))
@@ -132,6 +165,7 @@ class Agent:
 
 # Kinds weighted so that most sequences start both agents and move the OP between.
 KINDS = ["start"] * 3 + ["move"] * 6 + ["finish"] * 2 + ["operator_value", "operator_mode"]
+KINDS += ["deliver"]
 actions = st.lists(
     st.tuples(st.sampled_from(KINDS), st.sampled_from([0, 1]), st.integers(-10, 10)),
     min_size=4,
@@ -160,7 +194,12 @@ def test_two_agents_and_an_operator_never_leave_the_mv_displaced(
         nonlocal after_operator
         for kind, who, x in acts:
             agent = agents[who]
-            if kind == "start":
+            plant.tick += 1.0
+            if kind.startswith("operator") and plant.network:
+                continue  # an agent's write landing late on the operator's value: not here
+            if kind == "deliver":
+                plant.deliver()
+            elif kind == "start":
                 await agent.start()
             elif kind == "finish":
                 await agent.finish()
