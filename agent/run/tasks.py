@@ -766,8 +766,10 @@ class RunningTest:
         except PlantRejectedError as exc:
             _record(self.recorder.gap, when, str(exc))
             return Scan(when, None, str(exc), refused=True)
-        self.live.unanswered_since = None
-        _record(self.recorder.record, when, readings, read_at=self.clock.now())
+        read_at = self.clock.now()
+        if not self.recorder.late(when, read_at):  # a read after its scan is no answer yet
+            self.live.unanswered_since = None
+        _record(self.recorder.record, when, readings, read_at=read_at)
         return Scan(when, readings)
 
     async def record(self) -> None:
@@ -836,20 +838,20 @@ class RunningTest:
 
     async def connection_watch(self) -> None:
         """The lost connection timed in seconds: from the start of the first scan read
-        that has not answered good, on the monotonic wall clock (a session, a route and
-        their timeouts are the network's time), checked here and not by the recorder —
-        which may be stuck in a read or a reconnect for longer than ``connection_lost_s``.
-        Past it the test ends ``connection_lost``, saying how long it has really been,
-        and the way back starts without waiting for the recorder. No read outstanding (in
-        lockstep, while plant time stands still) is not counted."""
+        that has not answered good within its scan, on the monotonic wall clock (a
+        session, a route and their timeouts are the network's time), checked here and not
+        by the recorder — which may be stuck in a read or a reconnect for longer than
+        ``connection_lost_s``. Past it the test ends ``connection_lost``, saying how long
+        it has really been, and the way back starts without waiting for the recorder. No
+        read outstanding (in lockstep, while plant time stands still) is not counted."""
         limit = self.plan.run.connection_lost_s
         while not self.live.finished:
             since = self.live.unanswered_since
             gone = 0.0 if since is None else self.monotonic() - since
             if gone > limit:
                 why = (
-                    f"no scan read has answered for {gone:.0f} s (the connection to the DCS "
-                    f"lost or too slow; {limit:g} s allowed)"
+                    f"no scan read has answered within its scan for {gone:.3g} s (the "
+                    f"connection to the DCS lost or too slow; {limit:g} s allowed)"
                 )
                 raise TestEnds(Abort(AbortCause.CONNECTION_LOST, why))
             await asyncio.sleep(min(max(limit - gone, 0.0) + 0.05, 1.0))

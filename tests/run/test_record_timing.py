@@ -17,7 +17,7 @@ import pytest
 import yaml
 
 from agent.dcs.client import DcsClient, Reading
-from agent.run import RunState, WallClock, approve, execute
+from agent.run import AbortCause, RunState, WallClock, approve, execute
 from agent.run.recorder import LATE_TOLERANCE, Recorder
 from agent.sim import Plant, load_plant_file
 from agent.sim.plantfile import parse_plant
@@ -179,3 +179,65 @@ def _model(run_dir: Path) -> dict[str, Any]:
     doc = json.loads((run_dir / "models.json").read_text())
     model: dict[str, Any] = doc["models"][0]
     return model
+
+
+class _SlowLink:
+    """Every read of the recorded tags, from the ``first``-th on, returns ``delay_s``
+    late: a link that still answers, but never within a scan."""
+
+    def __init__(self, dcs: DcsClient, tags: Sequence[str], first: int, delay_s: float) -> None:
+        self._read = dcs.read
+        self._tags = list(tags)
+        self._first, self._delay = first, delay_s
+        self.count = 0
+
+    async def __call__(self, tags: Sequence[str], *, marks_lost: bool = True) -> dict[str, Reading]:
+        if list(tags) == self._tags:
+            self.count += 1
+            if self.count >= self._first:
+                await asyncio.sleep(self._delay)
+        return await self._read(tags, marks_lost=marks_lost)
+
+
+async def test_a_link_that_answers_every_scan_too_late_ends_the_test_in_seconds(
+    tmp_path: Path,
+) -> None:
+    """On the wall clock, every read from the 15th on returns 0.3 s late (0.2 s scans):
+    no row gets a value, and after ``connection_lost_s`` (1 s) of it the test ends
+    connection_lost, the MV walked back — timed in seconds, not in the reads that kept
+    coming back. Before, a read answering at all reset the count and the test ran on to
+    its end with no data."""
+    plant = _fast_pure_plant()
+    plant.advance(30.0)
+    op0 = plant.value("TIC-601.OP")
+    async with asyncio.timeout(120), wall_rig(plant) as r:
+        mv = {
+            "tag": "TIC-601",
+            "write": "OP",
+            "mode": "MAN",
+            "low": 40.0,
+            "high": 60.0,
+            "max_move": 10.0,
+            "min_hold_s": 0.4,
+            "signal": {"kind": "prbs", "amplitude": 3.0},
+            "prior": {"gain": 0.8, "deadtime_s": 0.75, "lag_s": 1.4, "noise_sd": 0.05},
+        }
+        plan = r.plan(
+            "pure_deadtime_open_loop.yaml",
+            mvs=[mv],
+            scan_s=SCAN_S,
+            max_duration_s=16.0,
+            checks={"window_s": 10.0},
+            run={"baseline_s": 1.0, "after_s": 1.0, "connection_lost_s": 1.0},
+        )
+        r.dcs.read = _SlowLink(r.dcs, plan.recorded_tags(), 15, 0.3)  # type: ignore[method-assign]  # the test's seam on the link
+        clock = WallClock()
+        approval = approve(plan, "test operator", r.keys, now=clock.now())
+        started = clock.now()
+        out = await execute(plan, approval, r.dcs, clock, tmp_path, keys=r.keys)
+        ended = clock.now()
+    assert out.abort is not None, out.reason
+    assert out.abort.cause is AbortCause.CONNECTION_LOST
+    assert "within its scan" in out.abort.message
+    assert (ended - started).total_seconds() < 12.0  # not the 16 s test run to its end
+    assert plant.value("TIC-601.OP") == pytest.approx(op0)
