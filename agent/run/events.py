@@ -20,6 +20,7 @@ Kinds::
     torn_tail    the journal's last line was cut (power loss); the bytes are kept
     model        a refit of the data so far (a plan's stop_when): each pair's figures
     relief       a designed move held or reversed for a CV's soft limit
+    shift        the designed schedule shifted: a move landed late (the writer paused)
 """
 
 from __future__ import annotations
@@ -40,6 +41,7 @@ __all__ = [
     "RecoveryEvent",
     "ReliefEvent",
     "ResolvedEvent",
+    "ShiftEvent",
     "StateEvent",
     "TornTailEvent",
     "UnconfirmedEvent",
@@ -212,6 +214,24 @@ class ReliefEvent(_Record):
     kind = "relief"
 
 
+@dataclass(frozen=True)
+class ShiftEvent(_Record):
+    """The rest of the designed schedule shifted later by ``by_s`` (``shift_s`` in all
+    so far): the move of ``node`` designed for ``planned_s`` (s from the run's first
+    scan) landed at ``made_s`` — the writer paused (a write retried each scan while the
+    connection was lost, a long read) — and every later move keeps its designed hold
+    from it, none sent back to back."""
+
+    node: str
+    planned_s: float
+    made_s: float
+    by_s: float
+    shift_s: float
+    why: str
+    t: datetime
+    kind = "shift"
+
+
 Event = (
     StateEvent
     | InitialEvent
@@ -224,6 +244,7 @@ Event = (
     | TornTailEvent
     | ModelEvent
     | ReliefEvent
+    | ShiftEvent
 )
 
 
@@ -345,6 +366,16 @@ def parse_event(record: Any) -> Event:
             _finite(record, "limit"),
             _get(record, "value", float),
             _get(record, "predicted", float),
+            _get(record, "why", str),
+            _time(record),
+        )
+    if kind == "shift":
+        return ShiftEvent(
+            _get(record, "node", str),
+            _finite(record, "planned_s"),
+            _finite(record, "made_s"),
+            _finite(record, "by_s"),
+            _finite(record, "shift_s"),
             _get(record, "why", str),
             _time(record),
         )

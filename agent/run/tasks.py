@@ -39,7 +39,7 @@ from agent.errors import (
 from agent.logs import get_logger
 from agent.plan import Plan
 from agent.run.clock import Clock
-from agent.run.events import ModelEvent, ReliefEvent
+from agent.run.events import ModelEvent, ReliefEvent, ShiftEvent
 from agent.run.guard import Guard
 from agent.run.journal import Journal
 from agent.run.monitor import Abort, AbortCause, Monitor
@@ -224,6 +224,9 @@ class Live:
     histories: dict[str, list[tuple[float, float]]] = field(default_factory=dict)
     cv_values: dict[str, float] = field(default_factory=dict)
     reliefs: list[Relief] = field(default_factory=list)
+    # How much later than designed the rest of the schedule runs: the sum of the delays
+    # of the moves that landed late (the writer paused), s.
+    shift_s: float = 0.0
 
 
 class Restarts:
@@ -534,8 +537,11 @@ class RunningTest:
         same scan every time)."""
         try:
             extending = self.end_s > self.duration
-            for move in self.moves:
+            for k, designed in enumerate(self.moves):
+                # The schedule as shifted by the moves that landed late so far.
+                move = replace(designed, t_s=designed.t_s + self.live.shift_s)
                 if move.t_s >= self.end_s:
+                    self._not_played(len(self.moves) - k)
                     break  # a move delayed past the end is never made
                 if extending and move.t_s >= self.duration:
                     await self._planned_end()
@@ -543,7 +549,10 @@ class RunningTest:
                 if await self._until(self.t0 + timedelta(seconds=move.t_s)):
                     break
                 made = self._soft_limited(move) if self.soft else move
+                start_s = move.t_s  # from when this move's lateness counts
                 while made is not None and (wait := self._hold_left(made.node)) > 0.0:
+                    if self._relief_hold_left(made.node) >= wait - 1e-9:
+                        start_s = self._elapsed_s() + wait  # a reversal's hold: this move's
                     if await self._until(self.clock.now() + timedelta(seconds=wait)):
                         made = None
                         break
@@ -551,8 +560,9 @@ class RunningTest:
                 if self.live.ended_early is not None:
                     break
                 now_s = self._elapsed_s()
-                if made is not None and now_s < self.end_s - 1e-9:  # none past the end
-                    await self._make(made)
+                in_time = now_s < self.end_s - 1e-9  # none past the end
+                if made is not None and in_time and await self._make(made) is not None:
+                    self._shift_if_late(made, start_s)
                 self.live.moves_done += 1
             if extending and self.live.ended_early is None:
                 await self._planned_end()
@@ -617,23 +627,79 @@ class RunningTest:
             self.live.ended_early = self.live.sufficient
         return self.live.ended_early is not None
 
-    async def _make(self, move: Move) -> None:
+    async def _make(self, move: Move) -> float | None:
         """A write through the guard, and what it leaves in force, stamped at the scan it
-        was made at (the grid instant, not when the write landed)."""
+        was made at (the grid instant, not when the write landed). Returns the value in
+        force, or ``None`` when the test's end came first (:meth:`_move`)."""
         value = await self._move(move)
         if value is None:
-            return
+            return None
         self.live.in_force[move.node] = value
         scan = self.plan.scan_s
         now_s = self._elapsed_s()
         self.live.histories.setdefault(move.node, []).append((round(now_s / scan) * scan, value))
         self.live.last_move = replace(move, value=value)  # as in force (an integer node's)
+        return value
+
+    def _shift_if_late(self, move: Move, start_s: float) -> None:
+        """A move that landed a scan or more after ``start_s`` (its designed time, s from
+        the start: the writer paused — a write retried each scan while the connection was
+        lost, a long read) shifts the rest of the schedule by its delay in whole scans,
+        so every later move keeps its designed hold from it and none is sent back to back
+        (the designed signal's spectrum kept; a move shifted past the end is not made).
+        Logged and journalled (a journal that cannot take it ends the test)."""
+        scan = self.plan.scan_s
+        made_s = self.live.histories[move.node][-1][0]
+        late_s = made_s - start_s
+        if late_s < scan / 2.0:
+            return
+        by_s = math.ceil(late_s / scan - 1e-9) * scan
+        self.live.shift_s += by_s
+        why = (
+            f"{move.node}: the move designed for {start_s:.0f} s landed at {made_s:.0f} s; the "
+            f"rest of the schedule shifted {by_s:.0f} s later ({self.live.shift_s:.0f} s in "
+            "all), each move keeping its designed hold"
+        )
+        _log.warning("designed schedule shifted", reason=why)
+        if self.journal is None:
+            return
+        event = ShiftEvent(
+            move.node, start_s, made_s, by_s, self.live.shift_s, why, self.clock.now()
+        )
+        try:
+            self.journal.append(event)
+        except RecordError as exc:
+            raise TestEnds(Abort(AbortCause.RECORD_FAILED, str(exc))) from None
+
+    def _not_played(self, left: int) -> None:
+        """The designed moves the shifted schedule pushed past the end: not made, said."""
+        if self.live.shift_s > 0.0:
+            _log.warning(
+                "designed moves not made: the shifted schedule passed the end of the test",
+                moves=left,
+                shift_s=self.live.shift_s,
+                end_s=self.end_s,
+            )
 
     def _hold_left(self, node: str) -> float:
+        """How long the MV must still hold its value before its next move, s (to the next
+        scan); 0 when free to move: its minimum hold from the agent's last move of it in
+        force (a designed move that landed late, a reversal for a soft limit), and from a
+        reversal's instant (:meth:`_relief_hold_left`). The designed moves keep the
+        minimum hold among themselves as long as each lands on time; this holds it when
+        one did not."""
+        history = self.live.histories.get(node, [])
+        held = 0.0
+        if len(history) > 1:  # the first entry is the value before the test
+            mv = self.mv_plans[node]
+            scan = self.plan.scan_s
+            free = math.ceil((history[-1][0] + mv.min_hold_s) / scan - 1e-9) * scan
+            held = max(free - self._elapsed_s(), 0.0)
+        return max(held, self._relief_hold_left(node))
+
+    def _relief_hold_left(self, node: str) -> float:
         """How long the MV must still hold its value after the agent reversed it for a
-        soft limit (its minimum hold, to the next scan), s; 0 when free to move. The
-        designed moves keep the minimum hold among themselves: only a reversal, made
-        between them, can bring one too close."""
+        soft limit (its minimum hold, to the next scan), s; 0 when free to move."""
         relieved = self.live.relieved_at.get(node)
         if relieved is None:
             return 0.0
@@ -670,7 +736,7 @@ class RunningTest:
         scan = self.plan.scan_s
         grid = round(now_s / scan) * scan  # the scan this wake is for
         for mv in self.plan.mvs:
-            if self._hold_left(mv.node) > 0.0 or mv.node not in self.live.in_force:
+            if self._relief_hold_left(mv.node) > 0.0 or mv.node not in self.live.in_force:
                 continue
             history = self.live.histories.get(mv.node, [])
             if len(history) > 1 and grid - history[-1][0] < mv.min_hold_s - 1e-9:
