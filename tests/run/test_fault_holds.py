@@ -14,13 +14,12 @@ from pathlib import Path
 
 import pytest
 
-from agent.run import AbortCause
+from agent.run import AbortCause, Journal
 from agent.run.events import ShiftEvent
 
+from .fakes import T0
 from .faulting import now, run_with_faults
 from .harness import Rig
-
-pytestmark = [pytest.mark.asyncio, pytest.mark.integration]
 
 OUTAGE_S = 400.0  # over three designed moves (126 s apart), each held 60 s at least
 FIRST_DUE_S = 82.0  # the first designed move in it, s after it began (882 - 800)
@@ -39,6 +38,8 @@ def _watch_writes(r: Rig, node: str, into: list[tuple[float, float]]) -> None:
     r.plant.write = write  # type: ignore[method-assign]  # the test watches the plant's writes
 
 
+@pytest.mark.asyncio
+@pytest.mark.integration
 async def test_moves_overdue_after_an_outage_keep_their_minimum_hold(tmp_path: Path) -> None:
     """The server away for 400 s over several designed moves of TIC-101.OP: once it is
     back, each move waits out the 60 s minimum hold from the one before (none sent back
@@ -66,3 +67,12 @@ async def test_moves_overdue_after_an_outage_keep_their_minimum_hold(tmp_path: P
     assert shifts, "the shift is journalled"
     assert shifts[0].node == "TIC-101.OP"
     assert shifts[0].shift_s >= OUTAGE_S - FIRST_DUE_S - 1e-6  # landed once it was back
+
+
+def test_a_shift_record_reads_back_as_written(tmp_path: Path) -> None:
+    """A ``shift`` record goes to the journal and comes back the same event."""
+    event = ShiftEvent("TIC-101.OP", 1872.0, 2190.0, 318.0, 318.0, "landed late", T0)
+    journal = Journal(tmp_path / "journal.jsonl")
+    journal.append(event)
+    journal.close()
+    assert Journal.read(tmp_path / "journal.jsonl") == [event]
