@@ -7,18 +7,21 @@ Bad quality held for more than the plan's number of scans, a CV frozen for longe
 the plan allows, a connection lost (or every scan read refused) for longer than the plan
 allows — and source timestamps that go back in time, which only a DCS restart (or its
 clock jumping) makes: after one, a changed mode or MV is the restart's doing, not the
-operator's.
+operator's. Between scans it is given the values the watched modes and MVs took since
+the last scan (:meth:`Monitor.between`): a mode the plan does not allow, or an MV value
+the agent did not set, ends the test even when the scan read shows it back.
 """
 
 from __future__ import annotations
 
 import enum
 import math
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from datetime import datetime
 
 from agent.dcs.client import Reading
+from agent.dcs.watch import Change
 from agent.plan import Plan
 
 __all__ = ["Abort", "AbortCause", "Monitor"]
@@ -90,6 +93,10 @@ class Monitor:
         self._modes = plan.wanted_modes()
         self._watched = [mv.node for mv in plan.mvs] + [cv.tag for cv in plan.cvs]
         self._watched += [n for t in self._modes for n in self._loops.loop(t).mode_nodes]
+        #: What :meth:`between` is given the changes of: the mode nodes and the MVs.
+        self.between_tags = [n for t in self._modes for n in self._loops.loop(t).mode_nodes]
+        self.between_tags += [mv.node for mv in plan.mvs]
+        self._last: dict[str, Reading] = {}  # the watched nodes' readings at the last scan
         self._bad_scans = 0
         self._lost_since: datetime | None = None
         self._frozen: dict[str, tuple[float, datetime]] = {}
@@ -115,6 +122,8 @@ class Monitor:
     def scan(self, when: datetime, readings: Mapping[str, Reading]) -> Abort | None:
         """Judge one scan read at ``when``."""
         self._lost_since = None
+        if not self._last:  # what the first changes start from
+            self._last = {t: r for t, r in readings.items() if t in self.between_tags}
         restarted = self._went_back(readings)
         if restarted is not None:
             return restarted
@@ -182,6 +191,49 @@ class Monitor:
                 )
         return None
 
+    def between(self, changes: Sequence[Change], readings: Mapping[str, Reading]) -> Abort | None:
+        """Judge the values the watched nodes took between the last scan and this one
+        (``changes``, in the order they came; ``readings``: this scan's, already judged
+        by :meth:`scan`). A mode the plan does not allow — even one gone back by the scan
+        — ends the test ``mode_changed``; an MV value the agent did not set (good, not
+        one :meth:`~agent.run.guard.Guard.owns`) ends it ``mv_changed``. The message says
+        what the loop went to, when (source time), and whether it was back at the scan.
+        Modes are judged by the plan's loop map, a target and actual pair together.
+        """
+        state = dict(self._last)  # the mode nodes as they stood, change by change
+        self._last = {t: r for t, r in readings.items() if t in self.between_tags}
+        for change in changes:
+            tag, r = change.tag, change.reading
+            at = _clock(r.source_time)
+            for mv in self.plan.mvs:
+                if tag != mv.node or not r.good or self._owns(tag, r.value):
+                    continue
+                # A value the DCS watchdog put back during an outage is the scan's to
+                # judge (connection_lost), not a takeover.
+                if not self._restored(tag, r.value):
+                    now = readings.get(tag)
+                    back = now is not None and now.good and self._owns(tag, now.value)
+                    return Abort(
+                        AbortCause.MV_CHANGED,
+                        f"{tag} went to {r.value:g} at {at}{' and back' if back else ''}, "
+                        "not a value the agent wrote: the operator has taken over",
+                        tag,
+                    )
+            state[tag] = r
+            for loop, want in self._modes.items():
+                if tag not in self._loops.loop(loop).mode_nodes:
+                    continue
+                verdict = self._loops.judge(loop, want, state)
+                if verdict.ok is False:
+                    back = self._loops.judge(loop, want, readings).ok is True
+                    return Abort(
+                        AbortCause.MODE_CHANGED,
+                        f"{loop} went to {verdict.shown} at {at}{' and back' if back else ''}; "
+                        f"the plan needs {want}: the operator has taken over",
+                        verdict.node,
+                    )
+        return None
+
     def lost(self, when: datetime, reason: str, *, refused: bool = False) -> Abort | None:
         """A scan at ``when`` that could not be read: the connection failed, or
         (``refused``) the DCS answered and refused the Read (a service fault, busy). Either
@@ -199,3 +251,10 @@ class Monitor:
             )
             return Abort(AbortCause.CONNECTION_LOST, what)
         return None
+
+
+def _clock(t: datetime | None) -> str:
+    """A source time as the operator's trend shows it: ``HH:MM:SS.sss`` (UTC)."""
+    if t is None:
+        return "an unknown time (no source timestamp)"
+    return t.strftime("%H:%M:%S.") + f"{t.microsecond // 1000:03d}"

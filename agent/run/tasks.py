@@ -22,6 +22,7 @@ from datetime import datetime, timedelta
 from typing import TYPE_CHECKING, Any, TypeVar
 
 from agent.dcs.client import DcsClient, Reading
+from agent.dcs.watch import Watch
 from agent.errors import (
     ApprovalError,
     BadQualityError,
@@ -375,6 +376,10 @@ class RunningTest:
     def __post_init__(self) -> None:
         self.t0 = self.clock.now()
         self.monitor = Monitor(self.plan, self.guard.owns, self.guard.restored)
+        # What the modes and MVs do between scans (bounded well inside a scan).
+        self.watcher = Watch(
+            self.dcs, self.monitor.between_tags, timeout_s=min(1.0, self.plan.scan_s / 4.0)
+        )
         self.soft_limits = {c.tag: (c.soft_low, c.soft_high) for c in self.plan.cvs if c.has_soft}
         self.soft = bool(self.soft_limits)
         self.mv_plans = {m.node: m for m in self.plan.mvs}
@@ -409,6 +414,7 @@ class RunningTest:
         try:
             if self.plan.run.heartbeat is not None:
                 await self.guard.heartbeat(1)
+            await self.watcher.start(self.t0)  # what the modes and MVs do from now on
             first = await self.dcs.read(self.recorder.tags)
             _record(self.recorder.record, self.t0, first, read_at=self.clock.now())
             verdict = self.monitor.scan(self.t0, first)
@@ -877,7 +883,16 @@ class RunningTest:
             await self.clock.leave()
 
     async def watch(self) -> None:
-        """The monitor: each recorded scan judged; a verdict ends the test."""
+        """The monitor: each recorded scan judged — and what the modes and MVs did since
+        the last one (:class:`~agent.dcs.watch.Watch`, caught up with the scan's read
+        before it is judged, so in lockstep the same scan every time); a verdict ends the
+        test."""
+        try:
+            await self._watch()
+        finally:
+            self.watcher.stop()
+
+    async def _watch(self) -> None:
         while (scan := await self.scans.get()) is not None:
             if scan.readings is None:
                 verdict = self.monitor.lost(scan.when, scan.reason, refused=scan.refused)
@@ -887,6 +902,16 @@ class RunningTest:
                     if r is not None and r.good:
                         self.guard.observe(mv.node, r.value, scan.when)
                 verdict = self.monitor.scan(scan.when, scan.readings)
+                if verdict is None or verdict.cause is AbortCause.MV_CHANGED:
+                    changes = await self.watcher.changes(scan.when, scan.readings)
+                    between = self.monitor.between(changes, scan.readings)
+                    # A mode taken between scans explains an MV the scan found moved
+                    # (the loop's own control moved it meanwhile): that is the cause.
+                    if between is not None and (
+                        verdict is None or between.cause is AbortCause.MODE_CHANGED
+                    ):
+                        verdict = between
+                        self._taken_over(verdict)
                 for cv in self.plan.cvs:  # what soft limits judge the next move on
                     r = scan.readings.get(cv.tag)
                     if r is not None and r.good and math.isfinite(r.value):
@@ -921,6 +946,16 @@ class RunningTest:
                 )
                 raise TestEnds(Abort(AbortCause.CONNECTION_LOST, why))
             await asyncio.sleep(min(max(limit - gone, 0.0) + 0.05, 1.0))
+
+    def _taken_over(self, verdict: Abort) -> None:
+        """A takeover seen between scans, gone back by the scan: the guard told, as if it
+        had seen it itself, so the return writes none of the MVs the operator took (the
+        MV itself, or every MV of the loop whose mode changed)."""
+        loops = self.plan.loop_map()
+        for mv in self.plan.mvs:
+            own = mv.node == verdict.tag or verdict.tag in loops.loop(mv.tag).mode_nodes
+            if own and verdict.cause in (AbortCause.MV_CHANGED, AbortCause.MODE_CHANGED):
+                self.guard.foreign(mv.node, verdict.message)
 
     async def heartbeat(self) -> None:
         """The DCS watchdog refreshed every interval (count 1 was ready()'s). A refresh

@@ -820,6 +820,18 @@ class SimServer:
                 await self._publish()
         return outcome
 
+    async def set_mode_as_operator(self, tag: str, mode: Mode) -> WriteOutcome:
+        """Change a loop's mode from the operator's console and publish it at once, at
+        the plant's instant: a subscriber sees the change even when it goes back before
+        the next advance (:meth:`Plant.set_mode_as_operator` alone is served only with
+        the next advance's values)."""
+        return await self.operator_write(f"{tag}.MODE", float(mode))
+
+    def refuse_subscriptions(self) -> None:
+        """From now on CreateSubscription is answered ``BadTooManySubscriptions``: a DCS
+        that offers no subscriptions to this client."""
+        self._server.iserver.max_subscriptions = 0
+
     async def _m_compression(self, name: str, on: bool, comp_dev: float, exc_dev: float) -> Any:
         if not (comp_dev >= 0.0 and exc_dev >= 0.0):
             raise SimulationError("CompDev and ExcDev must be >= 0")

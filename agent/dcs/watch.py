@@ -1,0 +1,259 @@
+"""What a few nodes did between two scans: the values a takeover shows in (a loop's mode,
+the MV), seen by an OPC UA subscription, so an operator's change and back within one
+scan is not lost between the scan reads.
+
+The subscription asks for every change (sampling interval 0, the fastest the server
+has; a queue of :data:`QUEUE_SIZE` per item, the oldest kept: the first change after a
+scan is the one that shows a takeover), with its source timestamp; a change of the
+timestamp alone counts too, so the watch knows when it has caught up with a scan's read
+(:meth:`Watch.changes`). It is recreated on the new session after a reconnect. Where the
+server refuses it (CreateSubscription or CreateMonitoredItems answered Bad), the nodes'
+history for the last interval is read instead; where that is refused too, the log says
+once that changes between scans cannot be seen, and the scan reads alone judge the test.
+
+Nothing here waits for long: a call is bounded by ``timeout_s`` and a failure leaves the
+changes of that interval unseen, never a scan, a write or the return held up.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import time
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from datetime import datetime
+from typing import Any, Literal
+
+from asyncua import Client, ua
+from asyncua.common.subscription import DataChangeNotif, Subscription
+from asyncua.ua import uaerrors
+
+from agent.dcs.client import TRANSPORT_FAILURES, DcsClient, Reading
+from agent.dcs.client import _reading as reading_of  # the one DataValue -> Reading
+from agent.errors import PlantRejectedError, TransportError
+from agent.logs import get_logger
+
+__all__ = ["QUEUE_SIZE", "Change", "Watch"]
+
+_log = get_logger(__name__)
+
+#: Notifications a server keeps per node between two publishes.
+QUEUE_SIZE = 64
+#: Changes kept between two calls of :meth:`Watch.changes`, per node (a bound, not a
+#: limit a plant should reach: a mode changes a few times a shift).
+KEPT = 1000
+
+
+@dataclass(frozen=True)
+class Change:
+    """One value a watched node took.
+
+    Attributes
+    ----------
+    tag
+        The logical tag (``TIC-101.MODE``).
+    reading
+        Its value, status and source timestamp.
+    """
+
+    tag: str
+    reading: Reading
+
+
+class Watch:
+    """The changes of ``tags`` between scans.
+
+    Parameters
+    ----------
+    dcs
+        The connection (its current session is the one subscribed).
+    tags
+        The logical tags to watch.
+    timeout_s
+        Bound of each call to the server and of the wait to catch up with a scan, s.
+    publishing_ms
+        The publishing interval asked for, ms (0: as fast as the server can).
+    """
+
+    def __init__(
+        self,
+        dcs: DcsClient,
+        tags: Sequence[str],
+        *,
+        timeout_s: float = 1.0,
+        publishing_ms: float = 0.0,
+    ) -> None:
+        self._dcs = dcs
+        self.tags = list(dict.fromkeys(tags))
+        self._timeout = timeout_s
+        self._publishing_ms = publishing_ms
+        self._on: Client | None = None  # the session's client subscribed
+        self._sub: Subscription | None = None
+        self._handles: dict[int, str] = {}
+        self._seen: list[Change] = []
+        self._latest: dict[str, datetime] = {}
+        self._arrived = asyncio.Event()
+        self._since: datetime | None = None
+        #: ``subscription``, ``history`` (the server refused one), or ``none``.
+        self.how: Literal["subscription", "history", "none"] = "subscription"
+        self._told_late = False
+
+    # ------------------------------------------------------------------ subscription
+    def datachange_notification(self, node: Any, val: Any, data: DataChangeNotif) -> None:
+        """asyncua's handler: one notification kept (called in the order they came)."""
+        tag = self._handles.get(data.monitored_item.ClientHandle)
+        if tag is None or self._sub is None:
+            return
+        r = reading_of(data.monitored_item.Value)
+        self._seen.append(Change(tag, r))
+        if len(self._seen) > KEPT * len(self.tags):
+            del self._seen[0]
+        if r.source_time is not None:
+            self._latest[tag] = r.source_time
+        self._arrived.set()
+
+    def status_change_notification(self, status: Any) -> None:
+        """asyncua's handler: the server ended the subscription; the next call makes one."""
+        _log.warning("the DCS ended the subscription of the watched nodes", status=str(status))
+        self._on = None
+
+    async def _subscribe(self) -> None:
+        """A subscription on the current session (the old one went with its session)."""
+        client = self._dcs._client  # this package's own: the session to subscribe on
+        if client is None or client is self._on:
+            return
+        self._on, self._sub, self._handles = client, None, {}
+        params = ua.CreateSubscriptionParameters()
+        params.RequestedPublishingInterval = self._publishing_ms
+        params.RequestedLifetimeCount = 10_000
+        params.RequestedMaxKeepAliveCount = 0  # the server's smallest
+        params.MaxNotificationsPerPublish = 0  # no limit
+        params.PublishingEnabled = True
+        params.Priority = 0
+        try:
+            async with asyncio.timeout(self._timeout):
+                sub = await client.create_subscription(params, self)
+                requests = [self._item(sub, tag, handle) for handle, tag in enumerate(self.tags, 1)]
+                self._handles = dict(enumerate(self.tags, 1))
+                self._sub = sub
+                results = await sub.create_monitored_items(requests)
+        except uaerrors.UaStatusCodeError as exc:
+            self._refused(f"{type(exc).__name__}")
+            return
+        except (*TRANSPORT_FAILURES, uaerrors.UaError) as exc:
+            self._on, self._sub = None, None  # tried again at the next call
+            _log.info("watched nodes not subscribed yet", reason=str(exc) or "timed out")
+            return
+        refused = [r for r in results if isinstance(r, ua.StatusCode)]
+        if refused:
+            self._refused(refused[0].name)
+
+    def _item(self, sub: Subscription, tag: str, handle: int) -> ua.MonitoredItemCreateRequest:
+        rv = ua.ReadValueId()
+        rv.NodeId = self._dcs.node(tag)
+        rv.AttributeId = ua.AttributeIds.Value
+        params = ua.MonitoringParameters()
+        params.ClientHandle = handle
+        params.SamplingInterval = 0.0  # the fastest the server has
+        params.QueueSize = QUEUE_SIZE
+        params.DiscardOldest = False  # the first change after a scan is the telling one
+        flt = ua.DataChangeFilter()
+        flt.Trigger = ua.DataChangeTrigger.StatusValueTimestamp
+        params.Filter = flt
+        item = ua.MonitoredItemCreateRequest()
+        item.ItemToMonitor = rv
+        item.MonitoringMode = ua.MonitoringMode.Reporting
+        item.RequestedParameters = params
+        return item
+
+    def _refused(self, status: str) -> None:
+        _log.warning(
+            "the DCS refused a subscription of the watched nodes; their history is read "
+            "for each scan interval instead",
+            status=status,
+            tags=self.tags,
+        )
+        self.how, self._sub, self._handles = "history", None, {}
+
+    async def start(self, when: datetime) -> None:
+        """Subscribe (before the first scan, read at ``when``): what the nodes do from
+        now on is seen."""
+        self._since = when
+        if self.how == "subscription":
+            await self._subscribe()
+
+    def stop(self) -> None:
+        """Keep no more changes (the subscription ends with its session)."""
+        self._sub, self._handles = None, {}
+        self._seen.clear()
+
+    # ------------------------------------------------------------------ per scan
+    async def changes(self, when: datetime, readings: Mapping[str, Reading]) -> list[Change]:
+        """The values the watched nodes took since the last call, in the order they came.
+
+        With a subscription, the notifications are waited for (at most ``timeout_s``)
+        until each watched tag's is as new as its reading in ``readings`` (the scan just
+        read at ``when``), so the changes before the scan are all there; any later arrive
+        with the next call. Without one, the history of (last call, ``when``].
+        """
+        since, self._since = self._since, when
+        if self.how == "subscription":
+            await self._subscribe()
+            if self._sub is not None:
+                await self._catch_up(readings)
+                out, self._seen = self._seen, []
+                return out
+        if self.how == "history" and since is not None:
+            return await self._history(since, when)
+        return []
+
+    async def _catch_up(self, readings: Mapping[str, Reading]) -> None:
+        def behind() -> bool:
+            for tag in self.tags:
+                r = readings.get(tag)
+                due = r.source_time if r is not None else None
+                seen = self._latest.get(tag)
+                if due is not None and (seen is None or seen < due):
+                    return True
+            return False
+
+        deadline = time.monotonic() + self._timeout
+        while behind():
+            left = deadline - time.monotonic()
+            if left <= 0:
+                if not self._told_late:
+                    _log.warning(
+                        "the watched nodes' notifications came later than their scan read; "
+                        "the rest are judged with the next scan",
+                        waited_s=self._timeout,
+                    )
+                    self._told_late = True
+                return
+            self._arrived.clear()
+            with contextlib.suppress(TimeoutError):
+                async with asyncio.timeout(left):
+                    await self._arrived.wait()
+
+    async def _history(self, since: datetime, when: datetime) -> list[Change]:
+        out: list[Change] = []
+        for tag in self.tags:
+            try:
+                async with asyncio.timeout(self._timeout):
+                    values = await self._dcs.history(tag, since, when)
+            except PlantRejectedError as exc:
+                _log.warning(
+                    "changes between scans cannot be seen: the DCS offers neither a "
+                    "subscription nor the history of the watched nodes; the scan reads "
+                    "alone judge the test",
+                    tag=tag,
+                    reason=str(exc),
+                )
+                self.how = "none"
+                return []
+            except (TransportError, TimeoutError):
+                continue  # that interval unseen; the scan reads still judge it
+            out += [
+                Change(tag, r) for r in values if r.source_time is None or since < r.source_time
+            ]
+        return sorted(out, key=lambda c: c.reading.source_time or when)
