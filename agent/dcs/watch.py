@@ -18,15 +18,20 @@ changes of that interval unseen, never a scan, a write or the return held up.
 from __future__ import annotations
 
 import asyncio
-import contextlib
 import time
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from datetime import datetime
-from typing import Any, Literal
+from typing import Literal
 
 from asyncua import Client, ua
-from asyncua.common.subscription import DataChangeNotif, Subscription
+from asyncua.common.subscription import (
+    DataChangeEvent,
+    DataChangeNotif,
+    OverflowPolicy,
+    StatusChangeEvent,
+    Subscription,
+)
 from asyncua.ua import uaerrors
 
 from agent.dcs.client import TRANSPORT_FAILURES, DcsClient, Reading
@@ -93,17 +98,35 @@ class Watch:
         self._handles: dict[int, str] = {}
         self._seen: list[Change] = []
         self._latest: dict[str, datetime] = {}
-        self._arrived = asyncio.Event()
         self._since: datetime | None = None
         #: ``subscription``, ``history`` (the server refused one), or ``none``.
         self.how: Literal["subscription", "history", "none"] = "subscription"
         self._told_late = False
 
     # ------------------------------------------------------------------ subscription
-    def datachange_notification(self, node: Any, val: Any, data: DataChangeNotif) -> None:
-        """asyncua's handler: one notification kept (called in the order they came)."""
+    def _drain(self) -> None:
+        """Every notification asyncua has buffered, kept in the order they came (read
+        from its iterator-mode queue without a task: no task per notification)."""
+        queue = self._sub._event_queue if self._sub is not None else None  # asyncua's buffer
+        while queue is not None:
+            try:
+                event = queue.get_nowait()
+            except asyncio.QueueEmpty:
+                return
+            if isinstance(event, DataChangeEvent):
+                self._note(event.data)
+            elif isinstance(event, StatusChangeEvent):
+                _log.warning(
+                    "the DCS ended the subscription of the watched nodes",
+                    status=str(event.notification.Status),
+                )
+                self._on = None  # a new one at the next call
+            elif event is None:  # the subscription closed
+                return
+
+    def _note(self, data: DataChangeNotif) -> None:
         tag = self._handles.get(data.monitored_item.ClientHandle)
-        if tag is None or self._sub is None:
+        if tag is None:
             return
         r = reading_of(data.monitored_item.Value)
         self._seen.append(Change(tag, r))
@@ -111,12 +134,6 @@ class Watch:
             del self._seen[0]
         if r.source_time is not None:
             self._latest[tag] = r.source_time
-        self._arrived.set()
-
-    def status_change_notification(self, status: Any) -> None:
-        """asyncua's handler: the server ended the subscription; the next call makes one."""
-        _log.warning("the DCS ended the subscription of the watched nodes", status=str(status))
-        self._on = None
 
     async def _subscribe(self) -> None:
         """A subscription on the current session (the old one went with its session)."""
@@ -133,7 +150,12 @@ class Watch:
         params.Priority = 0
         try:
             async with asyncio.timeout(self._timeout):
-                sub = await client.create_subscription(params, self)
+                sub = await client.create_subscription(
+                    params,
+                    None,
+                    queue_maxsize=KEPT * len(self.tags),
+                    overflow=OverflowPolicy.DROP_NEWEST,
+                )
                 requests = [self._item(sub, tag, handle) for handle, tag in enumerate(self.tags, 1)]
                 self._handles = dict(enumerate(self.tags, 1))
                 self._sub = sub
@@ -219,6 +241,7 @@ class Watch:
             return False
 
         deadline = time.monotonic() + self._timeout
+        self._drain()
         while behind():
             left = deadline - time.monotonic()
             if left <= 0:
@@ -230,10 +253,11 @@ class Watch:
                     )
                     self._told_late = True
                 return
-            self._arrived.clear()
-            with contextlib.suppress(TimeoutError):
-                async with asyncio.timeout(left):
-                    await self._arrived.wait()
+            assert self._sub is not None  # changes() calls this only when subscribed
+            event = await self._sub.next_event(timeout=left)
+            if isinstance(event, DataChangeEvent):
+                self._note(event.data)
+            self._drain()
 
     async def _history(self, since: datetime, when: datetime) -> list[Change]:
         out: list[Change] = []
