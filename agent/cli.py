@@ -174,6 +174,12 @@ def _build_parser() -> argparse.ArgumentParser:
         help="simulation only: plant time moves only while tests wait on it (the embedded "
         "one, or a `stepagent sim --lockstep` at STEPAGENT_DCS_ENDPOINT)",
     )
+    serve.add_argument(
+        "--insecure-http",
+        action="store_true",
+        help="serve plain HTTP on a host beyond loopback (without it: TLS only there, "
+        "STEPAGENT_TLS_CERT and STEPAGENT_TLS_KEY)",
+    )
     users = sub.add_parser("users", help="the service's users")
     users_sub = users.add_subparsers(dest="users_command", required=True)
     roles = ["viewer", "operator", "engineer", "admin"]
@@ -884,6 +890,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                     host=args.host or settings.service_host,
                     port=settings.service_port if args.port is None else args.port,
                     lockstep=args.lockstep,
+                    insecure_http=args.insecure_http,
                 )
             )
         elif args.command == "users":

@@ -72,6 +72,35 @@ class Settings(BaseSettings):
     )
     service_host: str = Field(default="127.0.0.1", description="Where `stepagent serve` listens.")
     service_port: int = Field(default=8080, ge=0, le=65535)
+    service_hosts: tuple[str, ...] = Field(
+        default=(),
+        description=(
+            "Host names the API answers to besides the bound address and localhost, as a "
+            'JSON list (["stepagent.unit-a.example"]); any other Host header is refused.'
+        ),
+    )
+    service_max_body_bytes: int = Field(
+        default=1024 * 1024,
+        ge=1024,
+        description="Largest request body the API reads, bytes (413 beyond it).",
+    )
+    service_max_connections: int = Field(
+        default=100,
+        ge=1,
+        description="Open connections and requests at once beyond which the API answers 503.",
+    )
+    service_request_timeout_s: float = Field(
+        default=10.0,
+        gt=0.0,
+        description=(
+            "Longest a client may take to send a request's head, and again its body, s "
+            "(a half-sent request is closed, or answered 408)."
+        ),
+    )
+    tls_cert: Path | None = Field(
+        default=None, description="The API's TLS certificate (PEM), with TLS_KEY: HTTPS."
+    )
+    tls_key: Path | None = Field(default=None, description="The API's TLS private key (PEM).")
     token_ttl_s: float = Field(default=8 * 3600.0, gt=0.0, description="Bearer token lifetime, s.")
     standing_max_days: float = Field(
         default=31.0,

@@ -9,18 +9,22 @@ body (the field named). No stack trace ever reaches a client; the log has it.
 from __future__ import annotations
 
 import json
-from collections.abc import AsyncIterator, Awaitable, Callable
+import mimetypes
+import os
+import stat
+from collections.abc import AsyncIterator, Awaitable, Callable, Iterator
 from datetime import UTC, datetime, timedelta
 from pathlib import Path
 from typing import Annotated, Any
 
 from fastapi import APIRouter, Depends, FastAPI, HTTPException, Request, Response, status
-from fastapi.responses import FileResponse, JSONResponse, StreamingResponse
+from fastapi.responses import FileResponse, HTMLResponse, JSONResponse, StreamingResponse
 from fastapi.security import OAuth2PasswordBearer, OAuth2PasswordRequestForm
 from fastapi.staticfiles import StaticFiles
 from pydantic import BaseModel, ConfigDict, Field, SecretStr, model_validator
 from sqlalchemy import select
 from sqlalchemy.orm import Session
+from swagger_ui_bundle import swagger_ui_path
 
 from agent.errors import ApprovalError, ConfigError, LeaseError, StepAgentError
 from agent.logs import get_logger
@@ -52,11 +56,9 @@ RUN_FILES = frozenset(
     }
 )
 WEB = Path(__file__).with_name("web")  # the operator's page: plain HTML, CSS and JS
-# Nothing but this service may serve the page anything (no script or image from elsewhere).
-PAGE_HEADERS = {
-    "Content-Security-Policy": "default-src 'self'; img-src 'self' blob:; frame-ancestors 'none'",
-    "X-Content-Type-Options": "nosniff",
-}
+# The security headers of every response (the page's too) are set around the whole app:
+# agent.service.surface. The API docs' Swagger UI is served from its package, not a CDN.
+DOCS_ASSETS = Path(str(swagger_ui_path))
 READ = frozenset(Role)
 OPERATE = frozenset({Role.OPERATOR, Role.ADMIN})
 GATE = frozenset({Role.OPERATOR, Role.ENGINEER, Role.ADMIN})
@@ -199,7 +201,7 @@ def create_app(
     app = FastAPI(
         title="stepagent",
         version="1",
-        docs_url="/api/v1/docs",
+        docs_url=None,  # served below, from the package (Swagger UI's own page uses a CDN)
         openapi_url="/api/v1/openapi.json",
         redoc_url=None,
     )
@@ -251,8 +253,13 @@ def create_app(
     api = APIRouter(prefix="/api/v1")
 
     @api.get("/health")
-    async def get_health() -> dict[str, Any]:
-        return await health()
+    async def get_health(
+        request: Request, token: Annotated[str | None, Depends(_oauth2)]
+    ) -> dict[str, Any]:
+        report = await health()  # from memory: no session, no query (agent.service.health)
+        if token is None or await _user_of(service, token) is None:
+            return {"status": report["status"]}  # the rest is for the signed-in
+        return report
 
     @api.post("/token")
     async def token(
@@ -388,16 +395,17 @@ def create_app(
         return StreamingResponse(stream(), media_type="text/event-stream")
 
     @api.get("/runs/{run_id}/files/{name}")
-    async def run_file(run_id: str, name: str, _user: Reader) -> FileResponse:
+    async def run_file(run_id: str, name: str, _user: Reader) -> StreamingResponse:
         run = await _run(run_id)
         if name not in RUN_FILES:
             raise HTTPException(status.HTTP_404_NOT_FOUND, f"{name!r} is not a run file")
         if not run["run_dir"]:
             raise HTTPException(status.HTTP_404_NOT_FOUND, f"run {run_id} has no directory")
-        path = Path(run["run_dir"]) / name
-        if not path.is_file():
+        own = service.parts.runs_dir if run["instance"] == service.instance else None
+        fd = _open_run_file(Path(run["run_dir"]), name, own)
+        if fd is None:
             raise HTTPException(status.HTTP_404_NOT_FOUND, f"run {run_id} has no {name}")
-        return FileResponse(path)
+        return _file_response(fd, name)
 
     @api.get("/models")
     async def models(
@@ -439,8 +447,13 @@ def create_app(
 
     @app.get("/", include_in_schema=False)
     async def page() -> FileResponse:
-        return FileResponse(WEB / "index.html", headers=PAGE_HEADERS)
+        return FileResponse(WEB / "index.html")
 
+    @app.get("/api/v1/docs", include_in_schema=False)
+    async def docs() -> HTMLResponse:
+        return HTMLResponse((WEB / "docs.html").read_text(encoding="utf-8"))
+
+    app.mount("/api/v1/docs/assets", StaticFiles(directory=DOCS_ASSETS), name="docs")
     app.mount("/web", StaticFiles(directory=WEB), name="web")
     return app
 
@@ -459,3 +472,39 @@ def _schedule_dict(row: ScheduleRow, service: Service) -> dict[str, Any]:
 
 def _sse(kind: str, data: dict[str, Any]) -> str:
     return f"event: {kind}\ndata: {json.dumps(data, default=str)}\n\n"
+
+
+def _open_run_file(run_dir: Path, name: str, own_runs: Path | None) -> int | None:
+    """A run file opened for reading without following a symlink, neither the file's nor
+    the run directory's; ``None`` when it is not a regular file there. ``own_runs``: the
+    runs folder a run of this instance must be in (its directory's real parent)."""
+    try:
+        if own_runs is not None and os.path.realpath(run_dir.parent) != os.path.realpath(own_runs):
+            return None
+        folder = os.open(run_dir, os.O_RDONLY | os.O_DIRECTORY | os.O_NOFOLLOW)
+    except OSError:
+        return None
+    try:
+        fd = os.open(name, os.O_RDONLY | os.O_NOFOLLOW | os.O_NONBLOCK, dir_fd=folder)
+    except OSError:  # missing, or a symlink (ELOOP)
+        return None
+    finally:
+        os.close(folder)
+    if not stat.S_ISREG(os.fstat(fd).st_mode):  # a FIFO or device planted there
+        os.close(fd)
+        return None
+    return fd
+
+
+def _file_response(fd: int, name: str) -> StreamingResponse:
+    """The open file ``fd``, streamed from a worker thread, closed at its end."""
+    size = os.fstat(fd).st_size
+    opened = os.fdopen(fd, "rb")
+
+    def chunks() -> Iterator[bytes]:
+        with opened as f:
+            while chunk := f.read(64 * 1024):
+                yield chunk
+
+    kind = mimetypes.guess_type(name)[0] or "application/octet-stream"
+    return StreamingResponse(chunks(), media_type=kind, headers={"content-length": str(size)})

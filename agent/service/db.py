@@ -2,7 +2,9 @@
 migrations applied on start.
 
 The default is an SQLite file in ``DATA_DIR/service`` (write-ahead log, so readers never
-wait on the writer); several instances (units, sites) share one PostgreSQL
+wait on the writer), readable by the service's own account alone: the folder 0700, the
+file and its ``-wal``/``-shm`` 0600 (they hold password hashes, approvals, the audit
+log); several instances (units, sites) share one PostgreSQL
 (``postgresql+psycopg://...``). SQLAlchemy's calls block: the service makes them from a
 worker thread (:meth:`Database.run`), so no scan of a running test waits on the disk.
 """
@@ -10,6 +12,7 @@ worker thread (:meth:`Database.run`), so no scan of a running test waits on the 
 from __future__ import annotations
 
 import asyncio
+import os
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
@@ -25,18 +28,34 @@ from sqlalchemy.orm import Session, sessionmaker
 from agent.errors import SettingsError
 from agent.logs import get_logger
 
-__all__ = ["Database", "default_url"]
+__all__ = ["Database", "default_url", "private_dir"]
 
 _log = get_logger(__name__)
 _MIGRATIONS = Path(__file__).resolve().parent / "migrations"
 T = TypeVar("T")
 
 
+def private_dir(folder: Path) -> Path:
+    """``folder``, made if missing, for the service's own account alone (0700, also when
+    it was there before with wider rights)."""
+    folder.mkdir(mode=0o700, parents=True, exist_ok=True)
+    os.chmod(folder, 0o700)
+    return folder
+
+
 def default_url(data_dir: Path) -> str:
-    """The embedded default: an SQLite file in ``data_dir/service``."""
-    folder = data_dir / "service"
-    folder.mkdir(parents=True, exist_ok=True)
+    """The embedded default: an SQLite file in ``data_dir/service`` (0700)."""
+    folder = private_dir(data_dir / "service")
     return f"sqlite:///{(folder / 'stepagent.db').resolve()}"
+
+
+def _private_sqlite(path: Path) -> None:
+    """The database file 0600 before SQLite opens it (SQLite gives its ``-wal`` and
+    ``-shm`` the file's own mode), and those of an older start narrowed too."""
+    os.close(os.open(path, os.O_RDWR | os.O_CREAT, 0o600))
+    for name in (path, *(path.with_name(path.name + s) for s in ("-wal", "-shm", "-journal"))):
+        if name.exists():
+            os.chmod(name, 0o600)
 
 
 def _sqlite_pragmas(dbapi_connection: Any, _record: Any) -> None:
@@ -74,6 +93,8 @@ class Database:
         kwargs: dict[str, Any] = {"pool_pre_ping": True}
         if self.backend == "sqlite":
             kwargs["connect_args"] = {"check_same_thread": False, "timeout": 10}
+            if parsed.database and parsed.database != ":memory:":
+                _private_sqlite(Path(parsed.database))
         self.engine: Engine = create_engine(url, **kwargs)
         if self.backend == "sqlite":
             event.listen(self.engine, "connect", _sqlite_pragmas)

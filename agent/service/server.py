@@ -36,11 +36,13 @@ from agent.run.clock import Clock, LockstepClock, WallClock
 from agent.run.lease import LeaseTable
 from agent.service.api import create_app
 from agent.service.approvals import ApprovalLimits
-from agent.service.db import Database, default_url
+from agent.service.db import Database, default_url, private_dir
+from agent.service.health import HealthWatch
 from agent.service.leases import BothLeases, DbLeases
 from agent.service.plans import PlanBook
 from agent.service.scheduler import Scheduling
 from agent.service.service import Service, ServiceParts
+from agent.service.surface import Listening, Surface, head_timeout_protocol, listening
 from agent.service.users import ensure_admin
 from agent.settings import Settings
 from agent.sim import NAMESPACE_URI, Plant, SimServer, free_loopback_port, load_plant_file
@@ -48,6 +50,8 @@ from agent.sim import NAMESPACE_URI, Plant, SimServer, free_loopback_port, load_
 __all__ = ["Served", "serve", "serving"]
 
 _log = get_logger(__name__)
+KEEP_ALIVE_S = 5  # an idle kept-alive connection is closed after this, s (uvicorn's unit)
+MAX_HEAD_BYTES = 16 * 1024  # largest request line and headers h11 buffers, bytes
 
 
 @dataclass(frozen=True)
@@ -59,7 +63,9 @@ class Served:
     service
         The service.
     url
-        Its API's base URL (``http://127.0.0.1:8080``).
+        Its API's base URL (``http://127.0.0.1:8080``, ``https://`` with TLS).
+    listening
+        Where and how it listens (TLS or not, the Host names it answers to).
     plant, sim
         The embedded simulated plant and its server, when no DCS is configured.
     admin_password_file
@@ -70,6 +76,8 @@ class Served:
 
     service: Service
     url: str
+    listening: Listening
+    health: HealthWatch
     plant: Plant | None
     sim: SimServer | None
     admin_password_file: Path | None
@@ -99,8 +107,7 @@ def _instance_lock(db: Database, instance: str, data_dir: Path) -> Iterator[None
         instance,
         "another stepagent serve runs this instance (its lock is held)",
     )
-    folder = data_dir / "service"
-    folder.mkdir(parents=True, exist_ok=True)
+    folder = private_dir(data_dir / "service")
     fd = os.open(folder / "instance.lock", os.O_RDWR | os.O_CREAT, 0o640)
     try:
         try:
@@ -142,6 +149,7 @@ async def serving(
     port: int | None = None,
     lockstep: bool = False,
     plant: Plant | None = None,
+    insecure_http: bool = False,
 ) -> AsyncIterator[Served]:
     """The whole service, for the ``with`` block: built, recovered, scheduled, listening.
 
@@ -156,13 +164,22 @@ async def serving(
         (tests, demonstrations), instead of in real time.
     plant
         The embedded simulated plant to serve (default: the fired heater).
+    insecure_http
+        Serve plain HTTP on a host beyond loopback (``--insecure-http``).
+
+    Raises
+    ------
+    SettingsError
+        A host beyond loopback without TLS (and without ``insecure_http``), a TLS
+        certificate or key that does not load: before anything is opened or written.
     """
+    listen = listening(settings, host or settings.service_host, insecure_http=insecure_http)
     url = settings.database_url.get_secret_value() if settings.database_url else None
     db = Database(url or default_url(settings.data_dir))
     db.migrate()
     try:
         with _instance_lock(db, settings.instance, settings.data_dir):
-            async with _built(settings, db, host, port, lockstep, plant) as served:
+            async with _built(settings, db, listen, port, lockstep, plant) as served:
                 yield served
     finally:
         db.close()
@@ -172,7 +189,7 @@ async def serving(
 async def _built(
     settings: Settings,
     db: Database,
-    host: str | None,
+    listen: Listening,
     port: int | None,
     lockstep: bool,
     plant: Plant | None,
@@ -247,19 +264,38 @@ async def _built(
             await service.schedule_all(scheduling)
             scheduling.start(service)
 
+            valid = [e.plan for e in plans.all() if e.plan is not None]
+            watch = HealthWatch(
+                db,
+                lambda: dcs(valid[0]) if valid else None,
+                endpoint=valid[0].server.endpoint if valid else None,
+            )
+            background: list[asyncio.Task[None]] = [service.spawn(watch.run(), "health")]
+
             async def health() -> dict[str, Any]:
-                return await _health(service, scheduling, sim)
+                return _health(service, scheduling, watch, sim)
 
             app = create_app(service, token_ttl_s=settings.token_ttl_s, health=health)
             config = uvicorn.Config(
-                app,
-                host=host or settings.service_host,
+                Surface(
+                    app,
+                    hosts=listen.hosts,
+                    max_body_bytes=settings.service_max_body_bytes,
+                    timeout_s=settings.service_request_timeout_s,
+                ),
+                host=listen.host,
                 port=settings.service_port if port is None else port,
                 log_level="warning",
                 lifespan="off",
+                http=head_timeout_protocol(settings.service_request_timeout_s),
+                limit_concurrency=settings.service_max_connections,
+                timeout_keep_alive=KEEP_ALIVE_S,
+                h11_max_incomplete_event_size=MAX_HEAD_BYTES,
+                ssl_certfile=listen.tls_cert,
+                ssl_keyfile=listen.tls_key,
+                server_header=False,
             )
             server = _Uvicorn(config)
-            background: list[asyncio.Task[None]] = []
             listening = service.spawn(server.serve(), "http")
             if sim is not None and not lockstep:
                 background.append(service.spawn(sim.run_free(), "simulated plant"))
@@ -269,9 +305,12 @@ async def _built(
                 await asyncio.sleep(0.01)  # uvicorn has no ready event; startup is ms
             bound = server.servers[0].sockets[0].getsockname()
             try:
+                shown = f"[{bound[0]}]" if ":" in bound[0] else bound[0]
                 yield Served(
                     service,
-                    f"http://{bound[0]}:{bound[1]}",
+                    f"{listen.scheme}://{shown}:{bound[1]}",
+                    listen,
+                    watch,
                     plant if sim else None,
                     sim,
                     admin_file,
@@ -291,39 +330,36 @@ async def _built(
             await sim.stop()
 
 
-async def _health(
-    service: Service, scheduling: Scheduling, sim: SimServer | None
+def _health(
+    service: Service, scheduling: Scheduling, watch: HealthWatch, sim: SimServer | None
 ) -> dict[str, Any]:
-    db_ok = await asyncio.to_thread(service.db.ping)
-    dcs_state: dict[str, Any] = {"embedded": sim is not None}
-    plans = [e for e in service.plans.all() if e.plan is not None]
-    if plans:
-        plan = plans[0].plan
-        assert plan is not None  # filtered above
-        dcs_state["endpoint"] = plan.server.endpoint
-        try:
-            async with asyncio.timeout(5), service.parts.dcs(plan):
-                dcs_state["connected"] = True
-        except Exception as exc:  # health says what failed; it never raises
-            dcs_state["connected"] = False
-            dcs_state["error"] = str(exc) or type(exc).__name__
+    """The whole report, from memory (the API shows only ``status`` to the unsigned)."""
+    details = watch.details()
+    details["dcs"]["embedded"] = sim is not None
+    ok = watch.ok and scheduling.running
     return {
+        "status": "ok" if ok else "degraded",
         "instance": service.instance,
-        "database": {"ok": db_ok, "url": service.db.shown},
+        **details,
         "scheduler": {"running": scheduling.running},
-        "dcs": dcs_state,
         "runs": sorted(service.live),
     }
 
 
-async def serve(settings: Settings, *, host: str, port: int, lockstep: bool) -> None:
+async def serve(
+    settings: Settings, *, host: str, port: int, lockstep: bool, insecure_http: bool = False
+) -> None:
     """Run the service until SIGTERM or SIGINT (``stepagent serve``)."""
     stop = asyncio.Event()
     loop = asyncio.get_running_loop()
     for sig in (signal.SIGINT, signal.SIGTERM):
         loop.add_signal_handler(sig, stop.set)
-    async with serving(settings, host=host, port=port, lockstep=lockstep) as served:
+    async with serving(
+        settings, host=host, port=port, lockstep=lockstep, insecure_http=insecure_http
+    ) as served:
         print(f"stepagent service '{served.service.instance}' at {served.url}", flush=True)
+        print(f"  served   : {served.listening.notice}")
+        print(f"  answers  : Host {', '.join(served.listening.hosts)}")
         print(f"  API docs : {served.url}/api/v1/docs")
         print(f"  database : {served.service.db.shown}")
         if served.sim is not None:

@@ -6,6 +6,7 @@ from __future__ import annotations
 import asyncio
 import json
 import shutil
+import ssl
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
 from dataclasses import dataclass, field
@@ -114,8 +115,12 @@ async def service(
     *,
     instance: str = "unit-a",
     config: Path | None = None,
+    verify: ssl.SSLContext | bool = True,
+    **settings_: Any,
 ) -> AsyncIterator[Api]:
-    """The service on ``db_url``, serving ``plant`` in lockstep, and a client of it."""
+    """The service on ``db_url``, serving ``plant`` in lockstep, and a client of it
+    (``settings_``: more settings, e.g. limits or TLS; ``verify``: the client's TLS
+    trust)."""
     settings = Settings(
         data_dir=tmp_path / instance,
         config_dir=config or config_dir(tmp_path),
@@ -123,10 +128,11 @@ async def service(
         instance=instance,
         service_port=0,
         dcs_endpoint=None,
+        **settings_,
     )
     async with (
         asyncio.timeout(TIMEOUT_S),
         serving(settings, port=0, lockstep=True, plant=plant) as served,
-        httpx.AsyncClient(base_url=served.url, timeout=60.0) as http,
+        httpx.AsyncClient(base_url=served.url, timeout=60.0, verify=verify) as http,
     ):
         yield Api(served, http)
