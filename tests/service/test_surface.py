@@ -26,6 +26,7 @@ from cryptography.hazmat.primitives.asymmetric import ec
 from cryptography.x509.oid import NameOID
 from sqlalchemy.orm import Session
 
+from agent.cli import main
 from agent.errors import SettingsError
 from agent.service.catalog import new_run, update_run
 from agent.service.db import Database, default_url
@@ -451,3 +452,19 @@ async def test_the_api_is_served_over_tls_with_its_certificate(tmp_path: Path) -
         with pytest.raises(httpx.TransportError):  # plain HTTP to the TLS port: no answer
             async with httpx.AsyncClient() as plain:
                 await plain.get(api.served.url.replace("https", "http") + "/api/v1/health")
+
+
+def test_serve_beyond_loopback_without_tls_exits_before_writing_anything(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """`stepagent serve --host 0.0.0.0` without TLS exits 2 with the one sentence, and
+    has made no data directory, database or lock (nothing listened either)."""
+    data = tmp_path / "data"
+    monkeypatch.setenv("STEPAGENT_DATA_DIR", str(data))
+    monkeypatch.delenv("STEPAGENT_TLS_CERT", raising=False)
+    monkeypatch.delenv("STEPAGENT_TLS_KEY", raising=False)
+    assert main(["serve", "--host", "0.0.0.0", "--port", "0"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("stepagent: option: --host = '0.0.0.0': beyond loopback the API")
+    assert "--insecure-http" in err
+    assert not data.exists()
