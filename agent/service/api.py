@@ -3,7 +3,8 @@ request that changes something, and every sign-in) audited with its user.
 
 Errors are one sentence in ``{"detail": ...}``: 401 wrong or missing credentials, 403
 wrong role or no valid approval, 404 unknown plan or run, 409 a lease taken, 422 a bad
-body (the field named). No stack trace ever reaches a client; the log has it.
+value (the field, the value and why; :mod:`agent.service.inputs`), and audited even on a
+read. No stack trace ever reaches a client; the log has it.
 """
 
 from __future__ import annotations
@@ -15,6 +16,7 @@ from pathlib import Path
 from typing import Annotated, Any
 
 from fastapi import APIRouter, Depends, FastAPI, HTTPException, Request, Response, status
+from fastapi.exceptions import RequestValidationError
 from fastapi.responses import FileResponse, JSONResponse, StreamingResponse
 from fastapi.security import OAuth2PasswordBearer, OAuth2PasswordRequestForm
 from fastapi.staticfiles import StaticFiles
@@ -26,6 +28,14 @@ from agent.errors import ApprovalError, ConfigError, LeaseError, StepAgentError
 from agent.logs import get_logger
 from agent.service.approvals import approval_dict, grant
 from agent.service.catalog import list_models, list_runs, run_dict
+from agent.service.inputs import (
+    Id,
+    RefusedInput,
+    StrictRoute,
+    cell,
+    refused_input,
+    validation_failed,
+)
 from agent.service.plans import PlanEntry, UnknownPlanError
 from agent.service.schema import ApprovalRow, AuditRow, RunRow, ScheduleRow, iso
 from agent.service.service import Service
@@ -211,23 +221,30 @@ def create_app(
         request: Request, call_next: Callable[[Request], Awaitable[Response]]
     ) -> Response:
         response = await call_next(request)
-        # Every action that changes something, and every sign-in (reads are not actions:
-        # 50 pollers would write 50 rows a second and slow every answer).
-        if request.url.path.startswith("/api/v1/") and request.method != "GET":
-            who = getattr(request.state, "user", "-")
+        # Every action that changes something, every sign-in, and every request refused
+        # as bad input (reads are not actions: 50 pollers would write 50 rows a second
+        # and slow every answer). Each text made to fit its column: the row is kept.
+        refused = getattr(request.state, "refused", None)
+        if request.url.path.startswith("/api/v1/") and (
+            request.method != "GET" or refused is not None
+        ):
+            who = str(getattr(request.state, "user", "-"))
             row = AuditRow(
                 at=datetime.now(UTC),
                 instance=service.instance,
-                user=who,
-                action=f"{request.method} {request.url.path}"[:200],
+                user=cell(who, 80),
+                action=cell(f"{request.method} {request.url.path}", 200),
                 status=response.status_code,
-                detail=getattr(request.state, "audit_detail", ""),
+                detail=cell(str(refused or getattr(request.state, "audit_detail", "")), 2000),
             )
             service.writer.put(lambda s: s.add(row))
         return response
 
+    app.add_exception_handler(RequestValidationError, validation_failed)
+    app.add_exception_handler(RefusedInput, refused_input)
+
     @app.exception_handler(StepAgentError)
-    async def agent_error(_request: Request, exc: StepAgentError) -> JSONResponse:
+    async def agent_error(request: Request, exc: StepAgentError) -> JSONResponse:
         code = (
             status.HTTP_409_CONFLICT
             if isinstance(exc, LeaseError)
@@ -237,6 +254,8 @@ def create_app(
             if isinstance(exc, ConfigError)
             else status.HTTP_502_BAD_GATEWAY
         )
+        if isinstance(exc, ConfigError):
+            request.state.refused = str(exc)  # bad input: audited with its reason
         return JSONResponse({"detail": str(exc)}, status_code=code)
 
     @app.exception_handler(UnknownPlanError)
@@ -248,7 +267,7 @@ def create_app(
         _log.exception("API error", error=type(exc).__name__)
         return JSONResponse({"detail": "internal error: it is in the service's log"}, 500)
 
-    api = APIRouter(prefix="/api/v1")
+    api = APIRouter(prefix="/api/v1", route_class=StrictRoute)
 
     @api.get("/health")
     async def get_health() -> dict[str, Any]:
@@ -406,7 +425,7 @@ def create_app(
         return await db.run(lambda s: list_models(s, pv, mv))
 
     @api.get("/models/{model_id}")
-    async def model(model_id: int, _user: Reader) -> dict[str, Any]:
+    async def model(model_id: Id, _user: Reader) -> dict[str, Any]:
         found = await db.run(lambda s: list_models(s, model_id=model_id))
         if not found:
             raise HTTPException(status.HTTP_404_NOT_FOUND, f"no model {model_id}")
@@ -429,7 +448,7 @@ def create_app(
         return await service.add_schedule(body, user.name)
 
     @api.delete("/schedules/{schedule_id}", status_code=204)
-    async def remove_schedule(schedule_id: int, _user: Engineer) -> Response:
+    async def remove_schedule(schedule_id: Id, _user: Engineer) -> Response:
         if not await service.remove_schedule(schedule_id):
             raise HTTPException(status.HTTP_404_NOT_FOUND, f"no schedule {schedule_id}")
         return Response(status_code=204)
@@ -446,14 +465,17 @@ def create_app(
 
 
 def _schedule_dict(row: ScheduleRow, service: Service) -> dict[str, Any]:
+    # A disabled row's spec may be anything its writer stored: shown as it is.
+    spec = row.spec if isinstance(row.spec, dict) else {"spec": row.spec}
     return {
+        **spec,
         "id": row.id,
         "plan": row.plan,
-        **row.spec,
         "created_by": row.created_by,
         "last_fire_at": iso(row.last_fire_at),
         "last_result": row.last_result,
         "next_fire_at": service.next_fire(row.id),
+        "disabled_reason": row.disabled_reason,
     }
 
 

@@ -11,22 +11,23 @@ even a late one is judged against its window, so no test starts late outside it.
 from __future__ import annotations
 
 import re
-from datetime import UTC
-from typing import TYPE_CHECKING
+from datetime import UTC, datetime
+from typing import TYPE_CHECKING, Any
 
 from apscheduler.jobstores.sqlalchemy import SQLAlchemyJobStore
 from apscheduler.schedulers.asyncio import AsyncIOScheduler
 from apscheduler.triggers.base import BaseTrigger
-from apscheduler.triggers.cron import CronTrigger
-from apscheduler.triggers.interval import IntervalTrigger
+from pydantic import ValidationError
 
+from agent.errors import ConfigError
 from agent.logs import get_logger
+from agent.service.inputs import first_error
 from agent.service.windows import ScheduleSpec
 
 if TYPE_CHECKING:
     from agent.service.service import Service
 
-__all__ = ["Scheduling", "fire_job"]
+__all__ = ["Scheduling", "checked", "fire_job", "trigger_of"]
 
 _log = get_logger(__name__)
 _SERVICES: dict[str, Service] = {}  # instance -> service, for jobs restored from the store
@@ -44,10 +45,31 @@ async def fire_job(instance: str, schedule_id: int) -> None:
 
 def trigger_of(spec: ScheduleSpec) -> BaseTrigger:
     """The APScheduler trigger of a schedule."""
-    if spec.trigger.cron is not None:
-        return CronTrigger.from_crontab(spec.trigger.cron, timezone=spec.timezone)
-    assert spec.trigger.every_s is not None  # exactly one of them, validated
-    return IntervalTrigger(seconds=spec.trigger.every_s, timezone=UTC)
+    return spec.trigger_built()
+
+
+def checked(doc: Any, now: datetime) -> ScheduleSpec:
+    """A schedule (as posted, or as stored), validated as the scheduler will need it: the
+    whole spec, and a trigger that fires at least once after ``now``.
+
+    Blocking for up to a second (a cron that can never match, ``0 0 31 2 *``, is searched
+    to the end of APScheduler's calendar): call it from a worker thread.
+
+    Raises
+    ------
+    ConfigError
+        Naming the field, the value and why, in one sentence.
+    """
+    try:
+        spec = doc if isinstance(doc, ScheduleSpec) else ScheduleSpec.model_validate(doc)
+    except ValidationError as exc:
+        field, value, why = first_error(exc.errors())
+        raise ConfigError("schedule", field, None if value is ... else value, why) from None
+    if trigger_of(spec).get_next_fire_time(None, now) is None:
+        raise ConfigError(
+            "schedule", "trigger.cron", spec.trigger.cron, "it never fires (no such date)"
+        )
+    return spec
 
 
 class Scheduling:

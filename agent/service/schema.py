@@ -108,7 +108,8 @@ class SpendRow(Base):
 
 
 class ScheduleRow(Base):
-    """When a plan may be tested unattended: a trigger, windows, blackouts."""
+    """When a plan may be tested unattended: a trigger, windows, blackouts; disabled
+    (never given to the scheduler) when its spec no longer validates at a start."""
 
     __tablename__ = "schedules"
 
@@ -120,6 +121,7 @@ class ScheduleRow(Base):
     created_at: Mapped[datetime] = mapped_column(UtcDateTime)
     last_fire_at: Mapped[datetime | None] = mapped_column(UtcDateTime, nullable=True)
     last_result: Mapped[str] = mapped_column(Text, default="")
+    disabled_reason: Mapped[str | None] = mapped_column(Text, nullable=True)
 
 
 class RunRow(Base):

@@ -16,6 +16,7 @@ from collections.abc import AsyncIterator, Callable, Coroutine, Iterator, Sequen
 from contextlib import ExitStack, asynccontextmanager, contextmanager
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
+from functools import partial
 from pathlib import Path
 from typing import Any, TypeVar
 
@@ -46,7 +47,7 @@ from agent.service.db import Database
 from agent.service.leases import DbLeases
 from agent.service.live import DbWriter, LiveRun
 from agent.service.plans import PlanBook, PlanEntry
-from agent.service.scheduler import Scheduling
+from agent.service.scheduler import Scheduling, checked
 from agent.service.schema import ApprovalRow, RunRow, ScheduleRow
 from agent.service.windows import ScheduleSpec, may_start
 
@@ -304,6 +305,10 @@ class Service:
         row = await self.db.run(lambda s: s.get(ScheduleRow, schedule_id))
         if row is None or row.instance != self.instance:
             return None
+        if row.disabled_reason is not None:  # a job its store kept from before
+            if self.scheduling is not None:
+                self.scheduling.remove(schedule_id)
+            return None
         spec = ScheduleSpec.model_validate(row.spec)
         now = self.clock.now()
         try:
@@ -335,13 +340,17 @@ class Service:
 
     async def add_schedule(self, spec: ScheduleSpec, by: str) -> dict[str, Any]:
         """Keep a schedule (its standing approval must exist, for this plan) and set its
-        trigger.
+        trigger: validated first (:func:`~agent.service.scheduler.checked`: its trigger
+        fires at least once), and either both the row and its job are kept or neither.
 
         Raises
         ------
+        ConfigError
+            When its trigger never fires.
         ApprovalError
             When the standing approval is not one of this plan.
         """
+        await asyncio.to_thread(checked, spec, datetime.now(UTC))
 
         def keep(session: Session) -> int:
             approval = session.get(ApprovalRow, spec.approval_id)
@@ -363,11 +372,16 @@ class Service:
 
         schedule_id = await self.db.run(keep)
         if self.scheduling is not None:
-            self.scheduling.put(schedule_id, spec)
+            try:
+                self.scheduling.put(schedule_id, spec)
+            except Exception:  # its job store refused it: the row goes too, then it raises
+                await self.db.run(lambda s: _drop_schedule(s, schedule_id))
+                raise
         return {
             "id": schedule_id,
             **spec.model_dump(mode="json", by_alias=True),
             "next_fire_at": self.next_fire(schedule_id),
+            "disabled_reason": None,
         }
 
     async def remove_schedule(self, schedule_id: int) -> bool:
@@ -390,17 +404,34 @@ class Service:
         return self.scheduling.next_fire(schedule_id) if self.scheduling is not None else None
 
     async def schedule_all(self, scheduling: Scheduling) -> int:
-        """Give the scheduler every schedule of this instance; returns how many."""
+        """Give the scheduler every schedule of this instance that validates; returns how
+        many. One that does not (an older version's, or put in by SQL) is disabled with
+        its reason, shown by ``GET /schedules``: never fatal to the service's start."""
         self.scheduling = scheduling
-        rows = await self.db.run(
-            lambda s: [
-                (r.id, ScheduleSpec.model_validate(r.spec))
-                for r in s.scalars(select(ScheduleRow).where(ScheduleRow.instance == self.instance))
-            ]
-        )
-        for schedule_id, spec in rows:
-            scheduling.put(schedule_id, spec)
-        return len(rows)
+        now = datetime.now(UTC)
+
+        def load(session: Session) -> list[tuple[int, Any, str | None]]:
+            query = select(ScheduleRow).where(ScheduleRow.instance == self.instance)
+            return [(r.id, r.spec, r.disabled_reason) for r in session.scalars(query)]
+
+        given = 0
+        for schedule_id, doc, disabled in await self.db.run(load):
+            if disabled is not None:
+                continue
+            try:
+                spec = await asyncio.to_thread(checked, doc, now)
+                scheduling.put(schedule_id, spec)
+            except Exception as exc:  # whatever it holds, the service starts without it
+                why = (
+                    str(exc) if isinstance(exc, StepAgentError) else f"{type(exc).__name__}: {exc}"
+                )
+                await self.db.run(partial(_disable, schedule_id=schedule_id, why=why))
+                _log.warning(
+                    "schedule disabled: it does not validate", schedule=schedule_id, why=why
+                )
+                continue
+            given += 1
+        return given
 
     # ------------------------------------------------------------------ pending returns
     def _hold_pending(self, run_dir: Path, plan: Plan, *, held_by: str | None = None) -> None:
@@ -498,6 +529,18 @@ def _valid(entry: PlanEntry) -> Plan:
     if entry.plan is None:
         raise ConfigError(str(entry.path), "", entry.id, entry.error or "not a valid plan")
     return entry.plan
+
+
+def _drop_schedule(session: Session, schedule_id: int) -> None:
+    row = session.get(ScheduleRow, schedule_id)
+    if row is not None:
+        session.delete(row)
+
+
+def _disable(session: Session, schedule_id: int, why: str) -> None:
+    row = session.get(ScheduleRow, schedule_id)
+    if row is not None:
+        row.disabled_reason = why
 
 
 def _standing(

@@ -17,6 +17,7 @@ from fastapi.security import OAuth2PasswordBearer
 from pydantic import BaseModel, ConfigDict, Field, SecretStr
 from sqlalchemy.orm import Session
 
+from agent.service.inputs import StrictRoute
 from agent.service.users import (
     LastAdminError,
     Role,
@@ -72,7 +73,7 @@ def users_router(*, signed_in: Dependency, admin: Dependency) -> APIRouter:
     admin
         The one that gives it only for an admin (403 otherwise).
     """
-    router = APIRouter()
+    router = APIRouter(route_class=StrictRoute)  # NUL bytes, NaN refused (inputs.py)
     admins = [Depends(admin)]
 
     async def db_run(request: Request, work: Callable[[Session], Any]) -> Any:

@@ -1,6 +1,12 @@
 """When an unattended test may start: the windows a schedule allows, its blackouts, and
 the standing approval it runs under. Pure: no clock of its own, no database.
 
+A schedule is validated whole before anything keeps it: its trigger is built here as
+APScheduler builds it (a cron string it cannot parse, an interval that is not a finite
+number of seconds between a minute and a year, is refused naming the field), every
+window opens on at least one day, every blackout ends after it starts, and its time
+zone is known.
+
 A test may start at ``now`` only if it can also *end* inside the same window: the window
 must still be open at ``now + duration`` (the plan's longest test), no blackout may
 overlap ``[now, now + duration]``, and the standing approval must cover the whole of it
@@ -10,16 +16,31 @@ so it is never started outside its window.
 
 from __future__ import annotations
 
-from datetime import datetime, time, timedelta
+from datetime import UTC, datetime, time, timedelta, tzinfo
 from typing import Annotated, Literal
 from zoneinfo import ZoneInfo, ZoneInfoNotFoundError
 
+from apscheduler.triggers.base import BaseTrigger
+from apscheduler.triggers.cron import CronTrigger
+from apscheduler.triggers.interval import IntervalTrigger
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
-__all__ = ["Blackout", "Decision", "ScheduleSpec", "Trigger", "Window", "may_start"]
+__all__ = [
+    "EVERY_S_MAX",
+    "EVERY_S_MIN",
+    "Blackout",
+    "Decision",
+    "ScheduleSpec",
+    "Trigger",
+    "Window",
+    "may_start",
+]
 
 Day = Literal["mon", "tue", "wed", "thu", "fri", "sat", "sun"]
 DAYS: tuple[Day, ...] = ("mon", "tue", "wed", "thu", "fri", "sat", "sun")
+EVERY_S_MIN = 60.0  # the shortest interval between looks, s (windows are HH:MM)
+EVERY_S_MAX = 366 * 86_400.0  # the longest, s: a year and a day
+INT64_MAX = 2**63 - 1  # the largest id a database keeps
 
 
 class _Strict(BaseModel):
@@ -29,9 +50,16 @@ class _Strict(BaseModel):
 class Window(_Strict):
     """Days of the week and a time of day span, in the schedule's time zone."""
 
-    days: list[Day] = Field(default_factory=lambda: list(DAYS[:5]))
+    days: list[Day] = Field(default_factory=lambda: list(DAYS[:5]), max_length=7)
     start: time
     end: time
+
+    @field_validator("days")
+    @classmethod
+    def _some_day(cls, v: list[Day]) -> list[Day]:
+        if not v:
+            raise ValueError("a window needs at least one day (with none it never opens)")
+        return v
 
     @model_validator(mode="after")
     def _ordered(self) -> Window:
@@ -60,36 +88,65 @@ class Blackout(_Strict):
 class Trigger(_Strict):
     """When the scheduler looks: a cron expression or a fixed interval."""
 
-    cron: str | None = Field(default=None, description="crontab fields, e.g. '0 9 * * mon-fri'")
-    every_s: Annotated[float, Field(gt=0.0)] | None = None
+    cron: str | None = Field(
+        default=None, max_length=200, description="crontab fields, e.g. '0 9 * * mon-fri'"
+    )
+    every_s: Annotated[float, Field(ge=EVERY_S_MIN, le=EVERY_S_MAX, allow_inf_nan=False)] | None = (
+        None
+    )
+
+    @field_validator("cron")
+    @classmethod
+    def _crontab(cls, v: str | None) -> str | None:
+        if v is None:
+            return v
+        if len(v.split()) != 5:
+            raise ValueError(f"cron needs 5 fields (minute hour day month weekday): {v!r}")
+        try:  # refused here, not when the scheduler is given it
+            CronTrigger.from_crontab(v, timezone=UTC)
+        except (ValueError, TypeError, OverflowError) as exc:
+            raise ValueError(f"cron {v!r} is not a crontab: {exc}") from None
+        return v
 
     @model_validator(mode="after")
     def _one(self) -> Trigger:
         if (self.cron is None) == (self.every_s is None):
             raise ValueError("give exactly one of cron or every_s")
-        if self.cron is not None and len(self.cron.split()) != 5:
-            raise ValueError(f"cron needs 5 fields (minute hour day month weekday): {self.cron!r}")
         return self
+
+    def built(self, timezone: tzinfo = UTC) -> BaseTrigger:
+        """The APScheduler trigger (a cron in ``timezone``, an interval in UTC); a
+        validated trigger always builds."""
+        if self.cron is None:
+            assert self.every_s is not None  # exactly one of them, validated
+            return IntervalTrigger(seconds=self.every_s, timezone=UTC)
+        return CronTrigger.from_crontab(self.cron, timezone=timezone)
 
 
 class ScheduleSpec(_Strict):
     """A schedule as an engineer writes it (the API's body, the database's ``spec``)."""
 
-    plan: str
+    plan: str = Field(min_length=1, max_length=120)
     trigger: Trigger
     windows: list[Window] = Field(min_length=1)
     blackouts: list[Blackout] = Field(default_factory=list)
-    timezone: str = "UTC"
-    approval_id: int = Field(description="the standing approval its runs go under")
+    timezone: str = Field(default="UTC", max_length=64)
+    approval_id: int = Field(
+        ge=1, le=INT64_MAX, description="the standing approval its runs go under"
+    )
 
     @field_validator("timezone")
     @classmethod
     def _zone(cls, v: str) -> str:
         try:
             ZoneInfo(v)
-        except (ZoneInfoNotFoundError, ValueError):
+        except (ZoneInfoNotFoundError, ValueError, OSError):  # OSError: not a zone file
             raise ValueError(f"unknown time zone {v!r}") from None
         return v
+
+    def trigger_built(self) -> BaseTrigger:
+        """The APScheduler trigger of the schedule, in its time zone."""
+        return self.trigger.built(ZoneInfo(self.timezone))
 
 
 class Decision(BaseModel):

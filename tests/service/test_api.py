@@ -117,7 +117,8 @@ async def test_refusals_say_why_with_the_right_status(tmp_path: Path, db_url: st
         assert r.status_code == 404
         r = await api.approve(op, valid_for_h=-1)
         assert r.status_code == 422
-        assert r.json()["detail"][0]["loc"][-1] == "valid_for_h"
+        assert r.json()["detail"] == "valid_for_h = -1: Input should be greater than 0"
+        assert r.json()["errors"][0]["loc"] == ["body", "valid_for_h"]
         for _ in range(2):
             await api.approve(op)
         first = await api.start(op)

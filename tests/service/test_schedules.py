@@ -7,13 +7,15 @@ clock), so the fires are driven here at chosen plant times, deterministically.""
 
 from __future__ import annotations
 
-from datetime import timedelta
+from datetime import UTC, datetime, timedelta
 from pathlib import Path
 from typing import Any
 
 import pytest
-from sqlalchemy import inspect
+from sqlalchemy import insert, inspect
 
+from agent.service.db import Database
+from agent.service.schema import ScheduleRow
 from agent.service.users import Role
 
 from ..run.harness import open_loop_plant
@@ -107,3 +109,106 @@ async def test_a_schedule_needs_a_standing_approval_of_its_plan(
         r = await api.http.post("/api/v1/schedules", json=body, headers=eng)
         assert r.status_code == 403
         assert "not a standing approval" in r.json()["detail"]
+
+
+async def standing(api: Api, op: dict[str, str]) -> int:
+    """A standing approval of the plan for two days, by ``op``: its id."""
+    now = api.served.service.clock.now()
+    r = await api.approve(
+        op,
+        scheduled=True,
+        **{"from": (now - timedelta(hours=1)).isoformat()},
+        until=(now + timedelta(days=2)).isoformat(),
+        max_runs=3,
+    )
+    assert r.status_code == 201, r.text
+    approval_id: int = r.json()["id"]
+    return approval_id
+
+
+async def test_a_schedule_that_cannot_fire_is_refused_and_nothing_is_kept(
+    tmp_path: Path, db_url: str
+) -> None:
+    """Under a valid standing approval, a cron APScheduler cannot build, one that never
+    fires, an interval of 1e300 s or Infinity, a window of no days: each 422 naming the
+    field, and no schedule is kept (none listed, no job)."""
+    async with service(tmp_path, db_url, open_loop_plant()) as api:
+        op = await api.user("op", Role.OPERATOR)
+        eng = await api.user("eng", Role.ENGINEER)
+        body = {
+            "plan": PLAN,
+            "trigger": {"cron": "0 9 * * mon-fri"},
+            "windows": [{"start": "09:00", "end": "15:00"}],
+            "approval_id": await standing(api, op),
+        }
+        bad: list[tuple[dict[str, Any], str]] = [
+            ({"trigger": {"cron": "99 99 99 99 99"}}, "trigger.cron"),
+            ({"trigger": {"cron": "a b c d e"}}, "trigger.cron"),
+            ({"trigger": {"cron": "0 0 31 2 *"}}, "never fires"),
+            ({"trigger": {"every_s": 1e300}}, "trigger.every_s"),
+            ({"windows": [{"days": [], "start": "09:00", "end": "15:00"}]}, "at least one day"),
+        ]
+        for change, says in bad:
+            r = await api.http.post("/api/v1/schedules", json=body | change, headers=eng)
+            assert r.status_code == 422, (change, r.text)
+            assert says in r.json()["detail"], r.text
+        raw = '{"plan": "%s", "trigger": {"every_s": Infinity}, "windows": [], "approval_id": 1}'
+        r = await api.http.post(
+            "/api/v1/schedules",
+            content=raw % PLAN,
+            headers={**eng, "Content-Type": "application/json"},
+        )
+        assert r.status_code == 422, r.text
+        assert (await api.http.get("/api/v1/schedules", headers=eng)).json() == []
+        assert api.served.service.scheduling is not None
+        assert api.served.service.scheduling.scheduler.get_jobs() == []
+
+
+async def test_a_stored_schedule_that_no_longer_validates_is_disabled_at_start(
+    tmp_path: Path, db_url: str
+) -> None:
+    """Rows put in by SQL (a cron of 99s, an interval of 1e300 s, a spec that is not an
+    object) do not stop the service starting: each is listed disabled with its reason
+    and no next fire, and a fire of one starts nothing; the valid one beside them is
+    scheduled."""
+    good = {
+        "plan": PLAN,
+        "trigger": {"cron": "0 9 * * mon-fri"},
+        "windows": [{"start": "09:00", "end": "15:00"}],
+        "approval_id": 1,
+    }
+    specs: list[Any] = [
+        good,
+        good | {"trigger": {"cron": "99 99 99 99 99"}},
+        good | {"trigger": {"every_s": 1e300}},
+        ["not", "a", "schedule"],
+    ]
+    db = Database(db_url)
+    db.migrate()
+    with db.session() as session:
+        for spec in specs:
+            session.execute(
+                insert(ScheduleRow).values(
+                    instance="unit-a",
+                    plan=PLAN,
+                    spec=spec,
+                    created_by="sql",
+                    created_at=datetime.now(UTC),
+                    last_result="",
+                )
+            )
+    db.close()
+    async with service(tmp_path, db_url, open_loop_plant()) as api:
+        eng = await api.user("eng", Role.ENGINEER)
+        listed = (await api.http.get("/api/v1/schedules", headers=eng)).json()
+        by_id = {s["id"]: s for s in listed}
+        assert sorted(by_id) == [1, 2, 3, 4]
+        assert by_id[1]["disabled_reason"] is None
+        assert by_id[1]["next_fire_at"] is not None
+        assert "trigger.cron = '99 99 99 99 99'" in by_id[2]["disabled_reason"]
+        assert "trigger.every_s = 1e+300" in by_id[3]["disabled_reason"]
+        assert "Input should be a valid dictionary" in by_id[4]["disabled_reason"]
+        assert by_id[4]["spec"] == ["not", "a", "schedule"]
+        for schedule_id in (2, 3, 4):
+            assert by_id[schedule_id]["next_fire_at"] is None
+            assert await api.served.service.fire(schedule_id) is None

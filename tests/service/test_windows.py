@@ -8,6 +8,8 @@ from datetime import UTC, datetime, timedelta
 import pytest
 from pydantic import ValidationError
 
+from agent.errors import ConfigError
+from agent.service.scheduler import checked
 from agent.service.windows import ScheduleSpec, may_start
 
 SPEC = ScheduleSpec.model_validate(
@@ -80,6 +82,22 @@ def test_windows_follow_the_schedules_time_zone() -> None:
             {"blackouts": [{"from": "2026-01-07T00:00:00", "until": "2026-01-08T00:00:00"}]},
             "time zone",
         ),
+        (
+            {"blackouts": [{"from": "2026-01-08T00:00:00Z", "until": "2026-01-07T00:00:00Z"}]},
+            "must end after it starts",
+        ),
+        ({"trigger": {"cron": "99 99 99 99 99"}}, "higher than the maximum"),
+        ({"trigger": {"cron": "a b c d e"}}, "is not a crontab"),
+        ({"trigger": {"cron": "0 9 * * nope"}}, "is not a crontab"),
+        ({"trigger": {"every_s": 1e300}}, "less than or equal to 31622400"),
+        ({"trigger": {"every_s": float("inf")}}, "finite number"),
+        ({"trigger": {"every_s": float("nan")}}, "finite number"),
+        ({"trigger": {"every_s": 0}}, "greater than or equal to 60"),
+        ({"trigger": {"every_s": -3600}}, "greater than or equal to 60"),
+        ({"windows": [{"days": [], "start": "09:00", "end": "15:00"}]}, "at least one day"),
+        ({"timezone": "a" * 60}, "unknown time zone"),  # too long for a zone file's name
+        ({"timezone": "Europe"}, "unknown time zone"),  # a directory of zones
+        ({"approval_id": 2**63}, "less than or equal to 9223372036854775807"),
     ],
 )
 def test_a_bad_schedule_is_refused_naming_what(change: dict[str, object], field: str) -> None:
@@ -87,3 +105,23 @@ def test_a_bad_schedule_is_refused_naming_what(change: dict[str, object], field:
     data = SPEC.model_dump(mode="json", by_alias=True) | change
     with pytest.raises(ValidationError, match=field):
         ScheduleSpec.model_validate(data)
+
+
+def test_a_cron_that_never_fires_is_refused_by_the_check() -> None:
+    """February 30th never comes: the check refuses it, naming the cron; a weekday cron
+    passes."""
+    never = SPEC.model_dump(mode="json", by_alias=True) | {"trigger": {"cron": "0 0 30 2 *"}}
+    with pytest.raises(ConfigError, match=r"trigger.cron = '0 0 30 2 \*': it never fires"):
+        checked(never, MON)
+    assert checked(SPEC.model_dump(mode="json", by_alias=True), MON) == SPEC
+
+
+def test_the_check_of_a_stored_spec_says_what_in_one_sentence() -> None:
+    """A stored spec that no longer validates is a ConfigError naming its field and
+    value (what the service disables it with), not a pydantic traceback."""
+    stored = SPEC.model_dump(mode="json", by_alias=True) | {"trigger": {"every_s": 1e300}}
+    with pytest.raises(ConfigError) as got:
+        checked(stored, MON)
+    assert str(got.value) == (
+        "schedule: trigger.every_s = 1e+300: Input should be less than or equal to 31622400"
+    )
