@@ -35,6 +35,7 @@ class AbortCause(enum.StrEnum):
     CONNECTION_LOST = "connection_lost"
     SERVER_RESTARTED = "server_restarted"
     OPERATOR_ABORT = "operator_abort"
+    SERVICE_STOPPED = "service_stopped"  # the service stopping (SIGTERM), not an operator
     PLANT_REFUSED = "plant_refused"
     MOVE_OUTSIDE_LIMITS = "move_outside_limits"
     APPROVAL_EXPIRED = "approval_expired"

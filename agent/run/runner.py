@@ -67,6 +67,7 @@ from agent.run.returning import (
 from agent.run.rundir import RunDir
 from agent.run.shield import shielded, timed_out
 from agent.run.state import RunState, StateMachine
+from agent.run.stopswitch import abort_of
 from agent.run.sufficiency import Sufficiency, periods_s
 from agent.run.tail import record_after, record_while
 from agent.run.tasks import (
@@ -477,7 +478,7 @@ async def _execute(
             if abort is None and plan.stop_when is not None:
                 end_facts = _end_facts(sufficient, test.live.verdict, extended > duration)
     except asyncio.CancelledError:
-        abort = Abort(AbortCause.OPERATOR_ABORT, "the run was cancelled")
+        abort = abort_of(stop, "the run was cancelled")  # by whom, if its switch says
         raise
     except Exception as exc:  # any failure must still end in the return below
         failure = leaves(exc)[0]

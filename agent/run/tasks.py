@@ -53,6 +53,7 @@ from agent.run.relief import (
     trusted_models,
 )
 from agent.run.rundir import RunDir
+from agent.run.stopswitch import abort_of
 from agent.run.sufficiency import Sufficiency, earliest_stop_s, refit_instants
 
 if TYPE_CHECKING:
@@ -988,9 +989,10 @@ class RunningTest:
             self.live.sufficient_at = self.clock.now()
 
     async def stop_watch(self) -> None:
-        """An operator's abort (the stop event) ends the test."""
+        """The stop event ends the test: an operator's abort, or what its switch says
+        (:class:`~agent.run.stopswitch.StopSwitch`: who stopped it, the service stopping)."""
         await self.stop.wait()
-        raise TestEnds(Abort(AbortCause.OPERATOR_ABORT, "operator abort"))
+        raise TestEnds(abort_of(self.stop))
 
 
 @dataclass(frozen=True)

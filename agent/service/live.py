@@ -22,6 +22,7 @@ from agent.logs import get_logger
 from agent.run.rundir import RunDir
 from agent.run.runner import Progress
 from agent.run.runstate import FINAL, RunState
+from agent.run.stopswitch import StopSwitch
 from agent.service.catalog import update_run
 from agent.service.db import Database
 
@@ -120,7 +121,7 @@ class LiveRun:
     def __init__(self, run_id: str, plan: str, writer: DbWriter) -> None:
         self.id = run_id
         self.plan = plan
-        self.stop = asyncio.Event()
+        self.stop = StopSwitch()
         self.state = "STARTING"
         self.run_dir: RunDir | None = None
         self._writer = writer

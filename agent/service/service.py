@@ -37,6 +37,7 @@ from agent.logs import get_logger
 from agent.plan import Plan
 from agent.run.approval import Approval, ApprovalKeys
 from agent.run.clock import Clock
+from agent.run.monitor import AbortCause
 from agent.run.recovery import recover
 from agent.run.rundir import RunDir
 from agent.run.runner import RunOutcome, execute, lease_keys
@@ -48,7 +49,7 @@ from agent.service.leases import DbLeases
 from agent.service.live import DbWriter, LiveRun
 from agent.service.plans import PlanBook, PlanEntry
 from agent.service.scheduler import Scheduling, checked
-from agent.service.schema import ApprovalRow, RunRow, ScheduleRow
+from agent.service.schema import ApprovalRow, AuditRow, RunRow, ScheduleRow
 from agent.service.windows import ScheduleSpec, may_start
 
 __all__ = ["Service"]
@@ -159,12 +160,27 @@ class Service:
         return self._tg.create_task(work, name=name)
 
     async def stop_all(self, why: str) -> None:
-        """An operator abort of every run; returns once each has ended (its MVs back)."""
+        """Every run ended as ``service_stopped`` (each audited, by the service); returns
+        once each has ended (its MVs back)."""
         for live in list(self.live.values()):
-            _log.warning("stopping run", run=live.id, reason=why)
-            live.stop.set()
+            if live.stop.abort is None:  # not stopped already (by an operator, or before)
+                _log.warning("stopping run", run=live.id, reason=why)
+                live.stop.request(AbortCause.SERVICE_STOPPED, why)
+                self._audit("service", f"stop run {live.id}", f"{why}: service_stopped")
         for live in list(self.live.values()):
             await live.ended.wait()
+
+    def _audit(self, user: str, action: str, detail: str) -> None:
+        """An audit row of the service's own (not an API request's), queued."""
+        row = AuditRow(
+            at=datetime.now(UTC),
+            instance=self.instance,
+            user=user[:80],
+            action=action[:200],
+            status=0,  # not an HTTP answer: the service acted on its own
+            detail=detail,
+        )
+        self.writer.put(lambda s: s.add(row))
 
     # ------------------------------------------------------------------ runs
     async def start_run(
@@ -279,12 +295,13 @@ class Service:
         now = datetime.now(UTC)
         self.writer.put(lambda s: update_run(s, run_id, state=state, reason=reason, ended_at=now))
 
-    def stop_run(self, run_id: str) -> bool:
-        """An operator abort of one run (through its return); False when it is not live."""
+    def stop_run(self, run_id: str, by: str) -> bool:
+        """An operator abort of one run by ``by`` (through its return; its journal and
+        catalog entry say who); False when it is not live."""
         live = self.live.get(run_id)
         if live is None:
             return False
-        live.stop.set()
+        live.stop.request(AbortCause.OPERATOR_ABORT, f"STOP by {by}")
         return True
 
     # ------------------------------------------------------------------ the gate

@@ -10,13 +10,26 @@ from pathlib import Path
 import pytest
 from sqlalchemy import func, select
 
-from agent.service.schema import AuditRow
+from agent.run.events import StateEvent
+from agent.run.journal import Journal
+from agent.service.db import Database
+from agent.service.schema import AuditRow, RunRow
 from agent.service.users import Role
 
 from ..run.harness import open_loop_plant
 from .harness import PLAN, service
 
 pytestmark = [pytest.mark.asyncio, pytest.mark.integration]
+
+
+def aborted(run_dir: Path) -> tuple[str, str]:
+    """The cause and reason of a run's ABORTED, as its journal records them."""
+    (end,) = [
+        e
+        for e in Journal.read(run_dir / "journal.jsonl")
+        if isinstance(e, StateEvent) and e.state.value == "ABORTED"
+    ]
+    return str(end.extra.get("cause")), end.reason
 
 
 async def test_the_whole_job_over_http(tmp_path: Path, db_url: str) -> None:
@@ -86,6 +99,71 @@ async def test_stop_mid_test_returns_the_mv(tmp_path: Path, db_url: str) -> None
         assert run["cause"] == "operator_abort", (run, end)
         assert [x["status"] for x in run["returns"]] == ["returned"]
         assert plant.value("TIC-101.OP") == pytest.approx(op0)
+
+
+async def test_a_stop_says_who_in_the_run_and_the_audit(tmp_path: Path, db_url: str) -> None:
+    """An operator's STOP: the catalog entry and the journal's ABORTED say
+    ``operator_abort``, STOP by that operator; its audit row carries the operator's name
+    and what was stopped."""
+    async with service(tmp_path, db_url, open_loop_plant()) as api:
+        op = await api.user("op", Role.OPERATOR)
+        await api.approve(op)
+        run_id = (await api.start(op)).json()["id"]
+        run = await api.stop(run_id, op)
+        assert (run["state"], run["cause"], run["reason"]) == (
+            "ABORTED",
+            "operator_abort",
+            "STOP by op",
+        ), run
+        assert aborted(Path(run["run_dir"])) == ("operator_abort", "STOP by op")
+        await api.served.service.writer.flush()
+        rows = await api.served.service.db.run(
+            lambda s: [
+                (r.user, r.status, r.detail)
+                for r in s.scalars(select(AuditRow).where(AuditRow.action.endswith("/stop")))
+            ]
+        )
+        assert rows == [("op", 202, f"STOP of run {run_id} by op")]
+
+
+async def test_the_service_stopping_ends_a_test_as_service_stopped(
+    tmp_path: Path, db_url: str
+) -> None:
+    """The service stopping with a test under way: the test ends ``service_stopped`` (not
+    an operator's abort) with the OP walked back, in its catalog entry and its journal,
+    and the audit log has the service's row for it."""
+    plant = open_loop_plant()
+    op0 = plant.value("TIC-101.OP")
+    async with service(tmp_path, db_url, plant) as api:
+        op = await api.user("op", Role.OPERATOR)
+        await api.approve(op)
+        run_id = (await api.start(op)).json()["id"]
+        async with api.http.stream("GET", f"/api/v1/runs/{run_id}/events", headers=op) as r:
+            async for line in r.aiter_lines():
+                if line.startswith("data: ") and '"moves_done": 2' in line:
+                    break  # two moves made
+    assert plant.value("TIC-101.OP") == pytest.approx(op0)
+    again = Database(db_url)
+    try:
+        with again.session() as s:
+            row = s.get(RunRow, run_id)
+            assert row is not None
+            assert (row.state, row.cause, row.reason) == (
+                "ABORTED",
+                "service_stopped",
+                "the service is stopping",
+            )
+            assert row.run_dir is not None
+            assert aborted(Path(row.run_dir)) == ("service_stopped", "the service is stopping")
+            audit = [
+                (a.user, a.action, a.detail)
+                for a in s.scalars(select(AuditRow).where(AuditRow.user == "service"))
+            ]
+        assert audit == [
+            ("service", f"stop run {run_id}", "the service is stopping: service_stopped")
+        ]
+    finally:
+        again.close()
 
 
 async def test_refusals_say_why_with_the_right_status(tmp_path: Path, db_url: str) -> None:

@@ -155,8 +155,8 @@ async def test_a_service_killed_mid_test_recovers_the_run_first(
 
 
 async def test_sigterm_stops_a_running_test_through_its_return(tmp_path: Path, db_url: str) -> None:
-    """SIGTERM to the service mid-test: the test is stopped as an operator abort, the OP
-    walked back, the catalog says so, and the process exits 0."""
+    """SIGTERM to the service mid-test: the test is stopped as ``service_stopped`` (not an
+    operator's abort), the OP walked back, the catalog says so, and the process exits 0."""
     plant = open_loop_plant()
     op0 = plant.value("TIC-101.OP")
     async with AsyncExitStack() as stack, asyncio.timeout(120), rig(plant) as r:
@@ -184,5 +184,5 @@ async def test_sigterm_stops_a_running_test_through_its_return(tmp_path: Path, d
         svc.proc.send_signal(signal.SIGTERM)
         await svc.proc.wait()
     assert run["state"] == "ABORTED", run
-    assert run["cause"] == "operator_abort"
+    assert (run["cause"], run["reason"]) == ("service_stopped", "the service is stopping")
     assert run["returns"][0]["status"] == "returned"

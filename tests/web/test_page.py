@@ -144,8 +144,9 @@ async def test_approve_start_watch_to_done_and_read_the_results(
 
 
 async def test_stop_mid_test_shows_the_mv_returned(tmp_path: Path, browser: Browser) -> None:
-    """STOP after three moves or more: the run ends ABORTED, the page shows the OP returned, and
-    the plant has it at its value before the test."""
+    """STOP after three moves or more: the run ends ABORTED, the page says by whom (an
+    operator's STOP, by op) and shows the OP returned, and the plant has it at its value
+    before the test."""
     plant = open_loop_plant()
     op0 = plant.value("TIC-101.OP")
     async with service(tmp_path, default_url(tmp_path / "db"), plant) as api:
@@ -160,6 +161,8 @@ async def test_stop_mid_test_shows_the_mv_returned(tmp_path: Path, browser: Brow
         )
         await page.get_by_role("button", name="STOP").click()
         await expect(page.locator("#run-state")).to_have_text("ABORTED", timeout=RUN_S)
+        await expect(page.locator("#run-cause")).to_have_text(" (cause: an operator's STOP)")
+        await expect(page.get_by_text("ABORTED — STOP by op")).to_be_visible()
         await expect(page.locator("#returns")).to_contain_text("TIC-101.OP: returned")
         await expect(page.locator("#run-state")).to_be_visible()
         assert await page.get_by_role("button", name="STOP").count() == 0

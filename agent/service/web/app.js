@@ -241,6 +241,12 @@ async function submitApprove(ev) {
 }
 
 // ------------------------------------------------------------------ runs
+// Who or what ended a test early, in words (the cause codes as the run records them).
+const CAUSE_WORDS = {
+  operator_abort: "an operator's STOP",
+  service_stopped: "the service stopped (SIGTERM)",
+};
+
 async function runsView(view) {
   const runs = await api("/runs?limit=50");
   view.append(h("h2", {}, "Runs"), h("table", { class: "runs" },
@@ -248,7 +254,7 @@ async function runsView(view) {
       h("th", { class: "wide" }, "by"), h("th", { class: "wide" }, "started"))),
     h("tbody", {}, runs.map((r) => h("tr", {},
       h("td", {}, h("a", { href: `#/run/${r.id}` }, r.id.slice(0, 8))), h("td", {}, r.plan),
-      h("td", { class: `state ${r.state}` }, r.state),
+      h("td", { class: `state ${r.state}` }, r.cause ? `${r.state} (${r.cause})` : r.state),
       h("td", { class: "wide" }, `${r.requested_by} (${r.trigger})`),
       h("td", { class: "wide" }, new Date(r.created_at).toLocaleString()))))));
 }
@@ -365,9 +371,10 @@ async function runView(view, id) {
   view.append(h("h2", {}, `Run ${id.slice(0, 8)} — ${run.plan}`), head,
     stopButton ? h("p", {}, stopButton) : null, progressBox, trends, returns, resultBox);
 
-  const showState = (state, reason) => {
+  const showState = (state, reason, cause) => {
     head.replaceChildren("State ", h("span", { class: `state ${state}`, id: "run-state" }, state),
-      reason ? ` — ${reason}` : "");
+      reason ? ` — ${reason}` : "",
+      cause ? h("span", { id: "run-cause" }, ` (cause: ${CAUSE_WORDS[cause] || cause})`) : "");
   };
   const showProgress = (p) => {
     progressBox.replaceChildren(
@@ -384,14 +391,14 @@ async function runView(view, id) {
     }));
   };
   const showEnd = async (end) => {
-    showState(end.state, end.reason);
+    showState(end.state, end.reason, end.cause);
     if (stopButton) stopButton.remove();
     returns.replaceChildren(h("h3", {}, "Each MV after the test"), h("ul", { id: "returns" },
       (end.returns || []).map((r) => h("li", { class: r.status }, `${r.node}: ${r.status} — ${r.message}`))));
     if (end.state === "DONE") await results({ id }, resultBox);
   };
 
-  showState(run.state, run.reason);
+  showState(run.state, run.reason, run.cause);
   if (run.progress && run.progress.mvs) showProgress(run.progress);
   if (!run.live) { await showEnd(run); return; }
 
@@ -450,11 +457,14 @@ async function schedulesView(view) {
   });
   view.append(h("table", { class: "schedules" }, h("thead", {}, h("tr", {}, h("th", {}, "id"), h("th", {}, "plan"),
     h("th", {}, "trigger"), h("th", {}, "next fire"), h("th", {}, "windows"), h("th", {}, ""))),
-  h("tbody", {}, schedules.map((s) => h("tr", {}, h("td", {}, s.id), h("td", {}, s.plan),
-    h("td", {}, s.trigger.cron || `every ${s.trigger.every_s} s`),
-    h("td", {}, s.next_fire_at ? new Date(s.next_fire_at).toLocaleString() : "–"),
-    h("td", {}, s.windows.map((w) => `${w.days.join(",")} ${w.start}–${w.end}`).join("; ")
-      + ` (${s.timezone})`),
+  h("tbody", {}, schedules.map((s) => h("tr", { class: s.disabled_reason ? "disabled" : "" },
+    h("td", {}, s.id), h("td", {}, s.plan),
+    h("td", {}, s.trigger ? s.trigger.cron || `every ${s.trigger.every_s} s` : "–"),
+    h("td", {}, s.disabled_reason ? `disabled: ${s.disabled_reason}`
+      : s.next_fire_at ? new Date(s.next_fire_at).toLocaleString() : "–"),
+    h("td", {}, Array.isArray(s.windows)
+      ? s.windows.map((w) => `${(w.days || []).join(",")} ${w.start}–${w.end}`).join("; ")
+        + ` (${s.timezone})` : "–"),
     h("td", {}, can(ENGINEER) ? h("button", { type: "button", onclick: () => remove(s) },
       `Remove schedule ${s.id}`) : null))))));
   if (!can(ENGINEER)) return;
