@@ -24,6 +24,8 @@ from fastapi.responses import JSONResponse
 from fastapi.routing import APIRoute
 from starlette.datastructures import UploadFile
 
+from agent.service.windows import INT64_MAX
+
 __all__ = [
     "INT64_MAX",
     "Id",
@@ -36,7 +38,6 @@ __all__ = [
     "validation_failed",
 ]
 
-INT64_MAX = 2**63 - 1  # the largest integer either database keeps
 Id = Annotated[int, Path(ge=1, le=INT64_MAX, description="a row's id, 1 … 2⁶³−1")]
 _SHOWN = 60  # characters of a refused value shown in the answer
 

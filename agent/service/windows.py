@@ -28,6 +28,7 @@ from pydantic import BaseModel, ConfigDict, Field, field_validator, model_valida
 __all__ = [
     "EVERY_S_MAX",
     "EVERY_S_MIN",
+    "INT64_MAX",
     "Blackout",
     "Decision",
     "ScheduleSpec",
@@ -40,7 +41,7 @@ Day = Literal["mon", "tue", "wed", "thu", "fri", "sat", "sun"]
 DAYS: tuple[Day, ...] = ("mon", "tue", "wed", "thu", "fri", "sat", "sun")
 EVERY_S_MIN = 60.0  # the shortest interval between looks, s (windows are HH:MM)
 EVERY_S_MAX = 366 * 86_400.0  # the longest, s: a year and a day
-INT64_MAX = 2**63 - 1  # the largest id a database keeps
+INT64_MAX = 2**63 - 1  # the largest integer either database keeps (an id's bound)
 
 
 class _Strict(BaseModel):
