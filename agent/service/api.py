@@ -383,7 +383,7 @@ def create_app(
     @api.post("/runs/{run_id}/stop", status_code=202)
     async def stop(request: Request, run_id: str, user: Operator) -> dict[str, Any]:
         run = await _run(run_id)
-        request.state.audit = f"STOP of run {run_id} by {user.name}"
+        request.state.audit_detail = f"STOP of run {run_id} by {user.name}"
         if not service.stop_run(run_id, user.name):
             raise HTTPException(
                 status.HTTP_409_CONFLICT, f"run {run_id} is not running ({run['state']})"
