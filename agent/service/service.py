@@ -16,6 +16,7 @@ from collections.abc import AsyncIterator, Callable, Coroutine, Iterator, Sequen
 from contextlib import ExitStack, asynccontextmanager, contextmanager
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
+from functools import partial
 from pathlib import Path
 from typing import Any, TypeVar
 
@@ -36,6 +37,7 @@ from agent.logs import get_logger
 from agent.plan import Plan
 from agent.run.approval import Approval, ApprovalKeys
 from agent.run.clock import Clock
+from agent.run.monitor import AbortCause
 from agent.run.recovery import recover
 from agent.run.rundir import RunDir
 from agent.run.runner import RunOutcome, execute, lease_keys
@@ -46,8 +48,8 @@ from agent.service.db import Database
 from agent.service.leases import DbLeases
 from agent.service.live import DbWriter, LiveRun
 from agent.service.plans import PlanBook, PlanEntry
-from agent.service.scheduler import Scheduling
-from agent.service.schema import ApprovalRow, RunRow, ScheduleRow
+from agent.service.scheduler import Scheduling, checked
+from agent.service.schema import ApprovalRow, AuditRow, RunRow, ScheduleRow
 from agent.service.windows import ScheduleSpec, may_start
 
 __all__ = ["Service"]
@@ -158,12 +160,27 @@ class Service:
         return self._tg.create_task(work, name=name)
 
     async def stop_all(self, why: str) -> None:
-        """An operator abort of every run; returns once each has ended (its MVs back)."""
+        """Every run ended as ``service_stopped`` (each audited, by the service); returns
+        once each has ended (its MVs back)."""
         for live in list(self.live.values()):
-            _log.warning("stopping run", run=live.id, reason=why)
-            live.stop.set()
+            if live.stop.abort is None:  # not stopped already (by an operator, or before)
+                _log.warning("stopping run", run=live.id, reason=why)
+                live.stop.request(AbortCause.SERVICE_STOPPED, why)
+                self._audit("service", f"stop run {live.id}", f"{why}: service_stopped")
         for live in list(self.live.values()):
             await live.ended.wait()
+
+    def _audit(self, user: str, action: str, detail: str) -> None:
+        """An audit row of the service's own (not an API request's), queued."""
+        row = AuditRow(
+            at=datetime.now(UTC),
+            instance=self.instance,
+            user=user[:80],
+            action=action[:200],
+            status=0,  # not an HTTP answer: the service acted on its own
+            detail=detail,
+        )
+        self.writer.put(lambda s: s.add(row))
 
     # ------------------------------------------------------------------ runs
     async def start_run(
@@ -278,12 +295,13 @@ class Service:
         now = datetime.now(UTC)
         self.writer.put(lambda s: update_run(s, run_id, state=state, reason=reason, ended_at=now))
 
-    def stop_run(self, run_id: str) -> bool:
-        """An operator abort of one run (through its return); False when it is not live."""
+    def stop_run(self, run_id: str, by: str) -> bool:
+        """An operator abort of one run by ``by`` (through its return; its journal and
+        catalog entry say who); False when it is not live."""
         live = self.live.get(run_id)
         if live is None:
             return False
-        live.stop.set()
+        live.stop.request(AbortCause.OPERATOR_ABORT, f"STOP by {by}")
         return True
 
     # ------------------------------------------------------------------ the gate
@@ -303,6 +321,10 @@ class Service:
         Never retried: the next fire comes as scheduled."""
         row = await self.db.run(lambda s: s.get(ScheduleRow, schedule_id))
         if row is None or row.instance != self.instance:
+            return None
+        if row.disabled_reason is not None:  # a job its store kept from before
+            if self.scheduling is not None:
+                self.scheduling.remove(schedule_id)
             return None
         spec = ScheduleSpec.model_validate(row.spec)
         now = self.clock.now()
@@ -335,13 +357,17 @@ class Service:
 
     async def add_schedule(self, spec: ScheduleSpec, by: str) -> dict[str, Any]:
         """Keep a schedule (its standing approval must exist, for this plan) and set its
-        trigger.
+        trigger: validated first (:func:`~agent.service.scheduler.checked`: its trigger
+        fires at least once), and either both the row and its job are kept or neither.
 
         Raises
         ------
+        ConfigError
+            When its trigger never fires.
         ApprovalError
             When the standing approval is not one of this plan.
         """
+        await asyncio.to_thread(checked, spec, datetime.now(UTC))
 
         def keep(session: Session) -> int:
             approval = session.get(ApprovalRow, spec.approval_id)
@@ -363,11 +389,16 @@ class Service:
 
         schedule_id = await self.db.run(keep)
         if self.scheduling is not None:
-            self.scheduling.put(schedule_id, spec)
+            try:
+                self.scheduling.put(schedule_id, spec)
+            except Exception:  # its job store refused it: the row goes too, then it raises
+                await self.db.run(lambda s: _drop_schedule(s, schedule_id))
+                raise
         return {
             "id": schedule_id,
             **spec.model_dump(mode="json", by_alias=True),
             "next_fire_at": self.next_fire(schedule_id),
+            "disabled_reason": None,
         }
 
     async def remove_schedule(self, schedule_id: int) -> bool:
@@ -390,17 +421,34 @@ class Service:
         return self.scheduling.next_fire(schedule_id) if self.scheduling is not None else None
 
     async def schedule_all(self, scheduling: Scheduling) -> int:
-        """Give the scheduler every schedule of this instance; returns how many."""
+        """Give the scheduler every schedule of this instance that validates; returns how
+        many. One that does not (an older version's, or put in by SQL) is disabled with
+        its reason, shown by ``GET /schedules``: never fatal to the service's start."""
         self.scheduling = scheduling
-        rows = await self.db.run(
-            lambda s: [
-                (r.id, ScheduleSpec.model_validate(r.spec))
-                for r in s.scalars(select(ScheduleRow).where(ScheduleRow.instance == self.instance))
-            ]
-        )
-        for schedule_id, spec in rows:
-            scheduling.put(schedule_id, spec)
-        return len(rows)
+        now = datetime.now(UTC)
+
+        def load(session: Session) -> list[tuple[int, Any, str | None]]:
+            query = select(ScheduleRow).where(ScheduleRow.instance == self.instance)
+            return [(r.id, r.spec, r.disabled_reason) for r in session.scalars(query)]
+
+        given = 0
+        for schedule_id, doc, disabled in await self.db.run(load):
+            if disabled is not None:
+                continue
+            try:
+                spec = await asyncio.to_thread(checked, doc, now)
+                scheduling.put(schedule_id, spec)
+            except Exception as exc:  # whatever it holds, the service starts without it
+                why = (
+                    str(exc) if isinstance(exc, StepAgentError) else f"{type(exc).__name__}: {exc}"
+                )
+                await self.db.run(partial(_disable, schedule_id=schedule_id, why=why))
+                _log.warning(
+                    "schedule disabled: it does not validate", schedule=schedule_id, why=why
+                )
+                continue
+            given += 1
+        return given
 
     # ------------------------------------------------------------------ pending returns
     def _hold_pending(self, run_dir: Path, plan: Plan, *, held_by: str | None = None) -> None:
@@ -498,6 +546,18 @@ def _valid(entry: PlanEntry) -> Plan:
     if entry.plan is None:
         raise ConfigError(str(entry.path), "", entry.id, entry.error or "not a valid plan")
     return entry.plan
+
+
+def _drop_schedule(session: Session, schedule_id: int) -> None:
+    row = session.get(ScheduleRow, schedule_id)
+    if row is not None:
+        session.delete(row)
+
+
+def _disable(session: Session, schedule_id: int, why: str) -> None:
+    row = session.get(ScheduleRow, schedule_id)
+    if row is not None:
+        row.disabled_reason = why
 
 
 def _standing(
