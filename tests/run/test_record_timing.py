@@ -17,12 +17,13 @@ import pytest
 import yaml
 
 from agent.dcs.client import DcsClient, Reading
+from agent.plan import Plan
 from agent.run import AbortCause, RunState, WallClock, approve, execute
 from agent.run.recorder import LATE_TOLERANCE, Recorder
 from agent.sim import Plant, load_plant_file
 from agent.sim.plantfile import parse_plant
 
-from .harness import ROOT, rig, wall_rig
+from .harness import ROOT, WallRig, rig, wall_rig
 
 pytestmark = [pytest.mark.asyncio, pytest.mark.integration]
 
@@ -42,6 +43,30 @@ def _fast_pure_plant() -> Plant:
     ]
     data.pop("true_models")
     return Plant(parse_plant(data, "fast pure deadtime"))
+
+
+def _fast_plan(r: WallRig, **run: float) -> Plan:
+    """The rig's open-loop PRBS plan for the fast plant: 0.2 s scans, 16 s long, a second
+    of baseline and of settle (``run`` adds to the plan's run section)."""
+    mv = {
+        "tag": "TIC-601",
+        "write": "OP",
+        "mode": "MAN",
+        "low": 40.0,
+        "high": 60.0,
+        "max_move": 10.0,
+        "min_hold_s": 0.4,
+        "signal": {"kind": "prbs", "amplitude": 3.0},
+        "prior": {"gain": 0.8, "deadtime_s": 0.75, "lag_s": 1.4, "noise_sd": 0.05},
+    }
+    return r.plan(
+        "pure_deadtime_open_loop.yaml",
+        mvs=[mv],
+        scan_s=SCAN_S,
+        max_duration_s=16.0,
+        checks={"window_s": 10.0},
+        run={"baseline_s": 1.0, "after_s": 1.0, **run},
+    )
 
 
 class _Reads:
@@ -75,25 +100,7 @@ async def test_a_read_that_returns_scans_late_leaves_gap_rows_not_back_filled_on
     plant = _fast_pure_plant()
     plant.advance(30.0)
     async with asyncio.timeout(120), wall_rig(plant) as r:
-        mv = {
-            "tag": "TIC-601",
-            "write": "OP",
-            "mode": "MAN",
-            "low": 40.0,
-            "high": 60.0,
-            "max_move": 10.0,
-            "min_hold_s": 0.4,
-            "signal": {"kind": "prbs", "amplitude": 3.0},
-            "prior": {"gain": 0.8, "deadtime_s": 0.75, "lag_s": 1.4, "noise_sd": 0.05},
-        }
-        plan = r.plan(
-            "pure_deadtime_open_loop.yaml",
-            mvs=[mv],
-            scan_s=SCAN_S,
-            max_duration_s=16.0,
-            checks={"window_s": 10.0},
-            run={"baseline_s": 1.0, "after_s": 1.0},
-        )
+        plan = _fast_plan(r)
         reads = _Reads(r.dcs, plan.recorded_tags(), slow=15)
         r.dcs.read = reads  # type: ignore[method-assign]  # the test's seam on the link
         clock = WallClock()
@@ -211,25 +218,7 @@ async def test_a_link_that_answers_every_scan_too_late_ends_the_test_in_seconds(
     plant.advance(30.0)
     op0 = plant.value("TIC-601.OP")
     async with asyncio.timeout(120), wall_rig(plant) as r:
-        mv = {
-            "tag": "TIC-601",
-            "write": "OP",
-            "mode": "MAN",
-            "low": 40.0,
-            "high": 60.0,
-            "max_move": 10.0,
-            "min_hold_s": 0.4,
-            "signal": {"kind": "prbs", "amplitude": 3.0},
-            "prior": {"gain": 0.8, "deadtime_s": 0.75, "lag_s": 1.4, "noise_sd": 0.05},
-        }
-        plan = r.plan(
-            "pure_deadtime_open_loop.yaml",
-            mvs=[mv],
-            scan_s=SCAN_S,
-            max_duration_s=16.0,
-            checks={"window_s": 10.0},
-            run={"baseline_s": 1.0, "after_s": 1.0, "connection_lost_s": 1.0},
-        )
+        plan = _fast_plan(r, connection_lost_s=1.0)
         r.dcs.read = _SlowLink(r.dcs, plan.recorded_tags(), 15, 0.3)  # type: ignore[method-assign]  # the test's seam on the link
         clock = WallClock()
         approval = approve(plan, "test operator", r.keys, now=clock.now())
