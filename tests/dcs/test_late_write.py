@@ -115,3 +115,17 @@ async def test_a_slow_but_working_link_stays_connected() -> None:
         assert value.good
         assert not link.dcs.lost.is_set()
         assert link.dcs.session().epoch == 1
+
+
+async def test_the_end_of_a_connection_given_up_does_not_mark_the_new_one_lost() -> None:
+    """The old client's lost-connection callback, fired after the reconnect (its socket
+    closing, its probe timing out), says nothing of the new connection: before, it set
+    ``lost`` and the recorder reconnected again at the next scan."""
+    async with _through_proxy(timeout_s=1.0) as link:
+        old = link.dcs._client
+        assert old is not None
+        await _held_write(link)
+        callback = old.connection_lost_callback
+        assert callback is not None
+        await callback(ConnectionError("the old socket closed"))
+        assert not link.dcs.lost.is_set()
