@@ -31,7 +31,10 @@ caller (the CLI, the service) can catch one type and print one clear message::
     ├── RecordError                 the run's journal or data file could not be written
     ├── SignalDesignError           a test signal cannot be designed inside the limits
     ├── IdentificationError         the records cannot be fitted as asked (also a ValueError)
-    └── SimulationError             the simulated plant was asked something impossible
+    ├── SimulationError             the simulated plant was asked something impossible
+    └── SignInRefusedError          a sign-in not even checked: try again after a while
+        ├── SignInLockedError       too many failed sign-ins of this name or address
+        └── SignInBusyError         the password checks' pool is full
 
 "Refused by the guard", "rejected by the plant" and "transport failed" are kept apart
 on purpose: they lead to different actions (do not retry, report the plant's reason,
@@ -58,6 +61,9 @@ __all__ = [
     "RestoredError",
     "ServerCertificateError",
     "SettingsError",
+    "SignInBusyError",
+    "SignInLockedError",
+    "SignInRefusedError",
     "SignalDesignError",
     "SimulationError",
     "StepAgentError",
@@ -252,3 +258,27 @@ class IdentificationError(StepAgentError, ValueError):
 
 class SimulationError(StepAgentError):
     """The simulated plant was asked for something it cannot do."""
+
+
+class SignInRefusedError(StepAgentError):
+    """A sign-in (or an approval's password) refused before its password was checked.
+
+    Attributes
+    ----------
+    retry_after_s
+        When it may be tried again, s from now (the HTTP ``Retry-After``).
+    """
+
+    def __init__(self, message: str, retry_after_s: float) -> None:
+        super().__init__(message)
+        self.retry_after_s = retry_after_s
+
+
+class SignInLockedError(SignInRefusedError):
+    """Too many failed sign-ins of this user name or from this address: locked out for a
+    while, whatever the password (an admin can lift it)."""
+
+
+class SignInBusyError(SignInRefusedError):
+    """Every worker of the password checks is busy and their queue is full: answered at
+    once rather than queued."""

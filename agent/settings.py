@@ -111,6 +111,24 @@ class Settings(BaseSettings):
     standing_max_runs: int = Field(
         default=100, ge=1, le=10_000, description="The most runs a standing approval may cover."
     )
+    signin_max_failures: int = Field(
+        default=5, ge=1, description="Failed sign-ins of one user name that lock it out."
+    )
+    signin_max_failures_per_address: int = Field(
+        default=50, ge=1, description="Failed sign-ins from one client address that lock it out."
+    )
+    signin_window_s: float = Field(
+        default=300.0, gt=0.0, le=86400.0, description="How far back failed sign-ins count, s."
+    )
+    signin_lockout_s: float = Field(
+        default=900.0, gt=0.0, le=86400.0, description="How long a sign-in lockout lasts, s."
+    )
+    signin_workers: int = Field(
+        default=2, ge=1, le=16, description="Threads checking passwords (argon2: 64 MiB each)."
+    )
+    signin_queue: int = Field(
+        default=8, ge=0, le=1000, description="Password checks that may wait; more answer 503."
+    )
     sim_users: dict[str, SecretStr] = Field(
         default_factory=dict,
         description=(

@@ -5,16 +5,22 @@ Errors are one sentence in ``{"detail": ...}``: 401 wrong or missing credentials
 wrong role or no valid approval, 404 unknown plan or run, 409 a lease taken, 422 a bad
 value (the field, the value and why; :mod:`agent.service.inputs`), and audited even on a
 read. No stack trace ever reaches a client; the log has it.
+
+Every password (a sign-in, an approval's signature) is checked through
+:class:`~agent.service.signin.SignIn`, never in the event loop's default thread pool:
+429 a sign-in locked out and 503 the password checks busy (both with ``Retry-After``).
+A STOP of a live run is answered from memory, without the database.
 """
 
 from __future__ import annotations
 
 import json
+import math
 import mimetypes
 import os
 import stat
 from collections.abc import AsyncIterator, Awaitable, Callable, Iterator
-from datetime import UTC, datetime, timedelta
+from datetime import datetime, timedelta
 from pathlib import Path
 from typing import Annotated, Any
 
@@ -28,7 +34,14 @@ from sqlalchemy import select
 from sqlalchemy.orm import Session
 from swagger_ui_bundle import swagger_ui_path
 
-from agent.errors import ApprovalError, ConfigError, LeaseError, StepAgentError
+from agent.errors import (
+    ApprovalError,
+    ConfigError,
+    LeaseError,
+    SignInLockedError,
+    SignInRefusedError,
+    StepAgentError,
+)
 from agent.logs import get_logger
 from agent.service.approvals import approval_dict, grant
 from agent.service.catalog import list_models, list_runs, run_dict
@@ -41,8 +54,9 @@ from agent.service.inputs import (
     validation_failed,
 )
 from agent.service.plans import PlanEntry, UnknownPlanError
-from agent.service.schema import ApprovalRow, AuditRow, RunRow, ScheduleRow, iso
+from agent.service.schema import ApprovalRow, RunRow, ScheduleRow, iso
 from agent.service.service import Service
+from agent.service.signin import Lockout, SignIn, SignInLimits
 from agent.service.users import Role, User, authenticate, issue_token, user_for_token
 from agent.service.users_api import users_router
 from agent.service.windows import ScheduleSpec
@@ -73,6 +87,7 @@ READ = frozenset(Role)
 OPERATE = frozenset({Role.OPERATOR, Role.ADMIN})
 GATE = frozenset({Role.OPERATOR, Role.ENGINEER, Role.ADMIN})
 ENGINEER = frozenset({Role.ENGINEER, Role.ADMIN})
+ADMIN = frozenset({Role.ADMIN})
 
 
 class ApprovalRequest(BaseModel):
@@ -191,11 +206,21 @@ Reader = Annotated[User, Depends(role(READ))]
 Operator = Annotated[User, Depends(role(OPERATE))]
 Gatekeeper = Annotated[User, Depends(role(GATE))]
 Engineer = Annotated[User, Depends(role(ENGINEER))]
+Admin = Annotated[User, Depends(role(ADMIN))]
 Health = Callable[[], Awaitable[dict[str, Any]]]
 
 
+def _address(request: Request) -> str:
+    """The client's address (the proxy's, behind one)."""
+    return request.client.host if request.client is not None else "-"
+
+
 def create_app(
-    service: Service, *, token_ttl_s: float, health: Callable[[], Awaitable[dict[str, Any]]]
+    service: Service,
+    *,
+    token_ttl_s: float,
+    health: Callable[[], Awaitable[dict[str, Any]]],
+    signin: SignInLimits | None = None,
 ) -> FastAPI:
     """The API of ``service``.
 
@@ -207,6 +232,9 @@ def create_app(
         Lifetime of a bearer token, s.
     health
         Says how the database, the scheduler and the DCS are.
+    signin
+        How password checks are held back (default :class:`SignInLimits`); its pool is
+        ``app.state.signin``, closed by whoever serves the app.
     """
     app = FastAPI(
         title="stepagent",
@@ -217,6 +245,18 @@ def create_app(
     )
     db = service.db
     app.state.service = service
+
+    def lockout_started(lock: Lockout, name: str, address: str) -> None:
+        service.audit.put(
+            name,
+            f"lockout of {lock.kind} {lock.key}",
+            status.HTTP_429_TOO_MANY_REQUESTS,
+            f"{lock.failures} failed attempts (the last of {name!r} from {address}); "
+            f"locked {lock.remaining_s:.0f} s",
+        )
+
+    gate = SignIn(signin or SignInLimits(), on_lockout=lockout_started)
+    app.state.signin = gate
 
     @app.middleware("http")
     async def audit(
@@ -230,20 +270,33 @@ def create_app(
         if request.url.path.startswith("/api/v1/") and (
             request.method != "GET" or refused is not None
         ):
-            who = str(getattr(request.state, "user", "-"))
-            row = AuditRow(
-                at=datetime.now(UTC),
-                instance=service.instance,
-                user=cell(who, 80),
-                action=cell(f"{request.method} {request.url.path}", 200),
-                status=response.status_code,
-                detail=cell(str(refused or getattr(request.state, "audit_detail", "")), 2000),
-            )
-            service.writer.put(lambda s: s.add(row))
+            who = cell(str(getattr(request.state, "user", "-")), 80)
+            action = cell(f"{request.method} {request.url.path}", 200)
+            if response.status_code in (429, 503):
+                # Refused before any work (locked out, the password pool full): a flood's
+                # attempts are counted together, not a row each.
+                where = cell(f"{who} from {_address(request)}", 80)
+                service.audit.count(where, action, response.status_code)
+            else:
+                detail = str(refused or getattr(request.state, "audit_detail", ""))
+                service.audit.put(who, action, response.status_code, cell(detail, 2000))
         return response
 
     app.add_exception_handler(RequestValidationError, validation_failed)
     app.add_exception_handler(RefusedInput, refused_input)
+
+    @app.exception_handler(SignInRefusedError)
+    async def signin_refused(_request: Request, exc: SignInRefusedError) -> JSONResponse:
+        code = (
+            status.HTTP_429_TOO_MANY_REQUESTS
+            if isinstance(exc, SignInLockedError)
+            else status.HTTP_503_SERVICE_UNAVAILABLE
+        )
+        return JSONResponse(
+            {"detail": str(exc)},
+            status_code=code,
+            headers={"Retry-After": str(max(1, math.ceil(exc.retry_after_s)))},
+        )
 
     @app.exception_handler(StepAgentError)
     async def agent_error(request: Request, exc: StepAgentError) -> JSONResponse:
@@ -284,12 +337,14 @@ def create_app(
     async def token(
         request: Request, form: Annotated[OAuth2PasswordRequestForm, Depends()]
     ) -> dict[str, str]:
-        def login(session: Session) -> tuple[str, User] | None:
-            user = authenticate(session, form.username, form.password)
-            return None if user is None else (issue_token(session, user, token_ttl_s), user)
-
-        got = await db.run(login)
         request.state.user = form.username
+
+        def login() -> tuple[str, User] | None:  # in the password pool's thread
+            with db.session() as session:
+                user = authenticate(session, form.username, form.password)
+                return None if user is None else (issue_token(session, user, token_ttl_s), user)
+
+        got = await gate.attempt(form.username, _address(request), login)
         if got is None:
             raise HTTPException(
                 status.HTTP_401_UNAUTHORIZED,
@@ -326,12 +381,17 @@ def create_app(
         return await service.check(plan_id)
 
     @api.post("/plans/{plan_id}/approvals", status_code=201)
-    async def approve(plan_id: str, body: ApprovalRequest, user: Operator) -> dict[str, Any]:
+    async def approve(
+        request: Request, plan_id: str, body: ApprovalRequest, user: Operator
+    ) -> dict[str, Any]:
         entry = service.plans.get(plan_id)
         now = service.clock.now()
-        signer = await db.run(
-            lambda s: authenticate(s, user.name, body.password.get_secret_value())
-        )
+
+        def signature() -> User | None:  # in the password pool's thread, as a sign-in
+            with db.session() as session:
+                return authenticate(session, user.name, body.password.get_secret_value())
+
+        signer = await gate.attempt(user.name, _address(request), signature)
         if signer is None or signer.id != user.id:
             raise HTTPException(
                 status.HTTP_401_UNAUTHORIZED,
@@ -389,13 +449,13 @@ def create_app(
 
     @api.post("/runs/{run_id}/stop", status_code=202)
     async def stop(request: Request, run_id: str, user: Operator) -> dict[str, Any]:
-        run = await _run(run_id)
         request.state.audit_detail = f"STOP of run {run_id} by {user.name}"
-        if not service.stop_run(run_id, user.name):
-            raise HTTPException(
-                status.HTTP_409_CONFLICT, f"run {run_id} is not running ({run['state']})"
-            )
-        return {"id": run_id, "stopping": True}
+        if service.stop_run(run_id, user.name):  # a live run: from memory, no database
+            return {"id": run_id, "stopping": True}
+        run = await _run(run_id)  # 404 for no such run
+        raise HTTPException(
+            status.HTTP_409_CONFLICT, f"run {run_id} is not running ({run['state']})"
+        )
 
     @api.get("/runs/{run_id}/events")
     async def events(run_id: str, _user: Reader) -> StreamingResponse:
@@ -460,6 +520,22 @@ def create_app(
     async def remove_schedule(schedule_id: Id, _user: Engineer) -> Response:
         if not await service.remove_schedule(schedule_id):
             raise HTTPException(status.HTTP_404_NOT_FOUND, f"no schedule {schedule_id}")
+        return Response(status_code=204)
+
+    @api.get("/lockouts")
+    async def lockouts(_user: Admin) -> list[dict[str, object]]:
+        return [lock.to_dict() for lock in gate.limiter.lockouts()]
+
+    @api.delete("/lockouts/users/{name}", status_code=204)
+    async def lift_user(name: str, _user: Admin) -> Response:
+        if not gate.limiter.lift("user", name):
+            raise HTTPException(status.HTTP_404_NOT_FOUND, f"user {name!r} is not locked out")
+        return Response(status_code=204)
+
+    @api.delete("/lockouts/addresses/{address}", status_code=204)
+    async def lift_address(address: str, _user: Admin) -> Response:
+        if not gate.limiter.lift("address", address):
+            raise HTTPException(status.HTTP_404_NOT_FOUND, f"address {address} is not locked out")
         return Response(status_code=204)
 
     api.include_router(users_router(signed_in=current_user, admin=role(frozenset({Role.ADMIN}))))

@@ -3,8 +3,12 @@ the subscribers of ``/runs/{id}/events``, and its catalog entry kept up to date.
 
 The run tells the service of its directory, states and progress from inside its own
 tasks; none of that may wait on the database. Catalog updates therefore go through one
-:class:`DbWriter` task that applies them in order in a worker thread, and events go to
-each subscriber's queue at once (a slow subscriber loses old progress, never a state).
+:class:`DbWriter` task that applies them in order in a thread of its own (not the event
+loop's default pool, not the audit log's: nothing a request sends queues in front of a
+run's end), and events go to each subscriber's queue at once (a slow subscriber loses old
+progress, never a state). The writer's backlog is bounded: past :data:`BACKLOG` updates
+waiting, a progress update is dropped (the next one says more); a state or a run's end
+is never dropped.
 """
 
 from __future__ import annotations
@@ -13,6 +17,7 @@ import asyncio
 import math
 import time
 from collections.abc import AsyncIterator, Callable
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import asdict
 from typing import Any
 
@@ -31,19 +36,30 @@ __all__ = ["DbWriter", "LiveRun"]
 _log = get_logger(__name__)
 PROGRESS_EVERY_S = 2.0  # wall time between progress writes to the catalog, s
 QUEUE_LIMIT = 200  # events a subscriber may fall behind before old progress is dropped
+BACKLOG = 1000  # catalog updates waiting past which a progress update is dropped
 
 
 class DbWriter:
-    """Applies catalog updates in order, off the event loop (one task of the service)."""
+    """Applies catalog updates in order, in a thread of its own (one task of the service)."""
 
     def __init__(self, db: Database) -> None:
         self._db = db
         self._queue: asyncio.Queue[Callable[[Session], None] | None] = asyncio.Queue()
         self._stopped = asyncio.Event()
+        self._executor = ThreadPoolExecutor(max_workers=1, thread_name_prefix="catalog")
+        self.dropped = 0  #: progress updates dropped on a full backlog
 
-    def put(self, work: Callable[[Session], None]) -> None:
-        """Queue an update (returns at once)."""
+    def put(self, work: Callable[[Session], None], *, droppable: bool = False) -> None:
+        """Queue an update (returns at once); a ``droppable`` one (progress) is dropped
+        when :data:`BACKLOG` updates are waiting already."""
+        if droppable and self._queue.qsize() >= BACKLOG:
+            self.dropped += 1
+            return
         self._queue.put_nowait(work)
+
+    def _apply(self, work: Callable[[Session], None]) -> None:
+        with self._db.session() as session:
+            work(session)
 
     async def flush(self) -> None:
         """Wait until every update queued so far is applied, or until the writer has
@@ -58,10 +74,11 @@ class DbWriter:
 
     async def run(self) -> None:
         """Apply updates until :meth:`close`; a failed update is logged, not fatal."""
+        loop = asyncio.get_running_loop()
         try:
             while (work := await self._queue.get()) is not None:
                 try:
-                    await self._db.run(work)
+                    await loop.run_in_executor(self._executor, self._apply, work)
                 except Exception:  # a catalog update must never stop the service's runs
                     _log.exception("catalog update failed")
                 finally:
@@ -69,6 +86,7 @@ class DbWriter:
             self._queue.task_done()
         finally:
             self._stopped.set()
+            self._executor.shutdown(wait=False)
 
     def close(self) -> None:
         """End :meth:`run` once what is queued is applied."""
@@ -149,7 +167,7 @@ class LiveRun:
         now = time.monotonic()
         if now - self._last_write >= PROGRESS_EVERY_S or p.remaining_s == 0:
             self._last_write = now
-            self._writer.put(lambda s: update_run(s, self.id, progress=d))
+            self._writer.put(lambda s: update_run(s, self.id, progress=d), droppable=True)
 
     # ------------------------------------------------------------ subscribers
     def _send(self, event: dict[str, Any], *, droppable: bool = False) -> None:

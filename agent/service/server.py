@@ -42,6 +42,7 @@ from agent.service.leases import BothLeases, DbLeases
 from agent.service.plans import PlanBook
 from agent.service.scheduler import Scheduling
 from agent.service.service import Service, ServiceParts
+from agent.service.signin import SignInLimits
 from agent.service.surface import Listening, Surface, head_timeout_protocol, listening
 from agent.service.users import ensure_admin
 from agent.settings import Settings
@@ -275,7 +276,17 @@ async def _built(
             async def health() -> dict[str, Any]:
                 return _health(service, scheduling, watch, sim)
 
-            app = create_app(service, token_ttl_s=settings.token_ttl_s, health=health)
+            limits = SignInLimits(
+                max_failures=settings.signin_max_failures,
+                max_failures_per_address=settings.signin_max_failures_per_address,
+                window_s=settings.signin_window_s,
+                lockout_s=settings.signin_lockout_s,
+                workers=settings.signin_workers,
+                queue=settings.signin_queue,
+            )
+            app = create_app(
+                service, token_ttl_s=settings.token_ttl_s, health=health, signin=limits
+            )
             config = uvicorn.Config(
                 Surface(
                     app,
@@ -320,7 +331,10 @@ async def _built(
                 scheduling.shutdown()
                 await service.stop_all("the service is stopping")
                 server.should_exit = True
-                await listening
+                try:
+                    await listening
+                finally:
+                    app.state.signin.close()
                 for task in background:
                     task.cancel()
     finally:

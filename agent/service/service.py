@@ -43,13 +43,14 @@ from agent.run.rundir import RunDir
 from agent.run.runner import RunOutcome, execute, lease_keys
 from agent.run.runstate import RunState
 from agent.service.approvals import ApprovalLimits, Taken, runs_left, take
+from agent.service.audit import AuditLog
 from agent.service.catalog import finish_run, new_run, update_run
 from agent.service.db import Database
 from agent.service.leases import DbLeases
 from agent.service.live import DbWriter, LiveRun
 from agent.service.plans import PlanBook, PlanEntry
 from agent.service.scheduler import Scheduling, checked
-from agent.service.schema import ApprovalRow, AuditRow, RunRow, ScheduleRow
+from agent.service.schema import ApprovalRow, RunRow, ScheduleRow
 from agent.service.windows import ScheduleSpec, may_start
 
 __all__ = ["Service"]
@@ -131,7 +132,8 @@ class Service:
         self.clock = parts.clock
         self.live: dict[str, LiveRun] = {}
         self.last_checks: dict[str, dict[str, Any]] = {}  # plan id -> its last gate report
-        self.writer = DbWriter(parts.db)
+        self.writer = DbWriter(parts.db)  # the runs' catalog entries alone
+        self.audit = AuditLog(parts.db, parts.instance)  # bounded, a thread of its own
         self.scheduling: Scheduling | None = None
         self._tg: asyncio.TaskGroup | None = None
         #: Runs whose return did not finish: run directory -> (lease keys, kept as).
@@ -140,17 +142,21 @@ class Service:
     # ------------------------------------------------------------------ lifecycle
     @asynccontextmanager
     async def running(self) -> AsyncIterator[Service]:
-        """The service's task group for the ``with`` block: the catalog writer and every
-        run. Leaving it stops every run through its return, then the writer."""
+        """The service's task group for the ``with`` block: the catalog writer, the audit
+        log's and every run. Leaving it stops every run through its return, then the
+        writers (each with a bounded backlog)."""
         async with asyncio.TaskGroup() as tg:
             self._tg = tg
             writer = tg.create_task(self.writer.run(), name="catalog writer")
+            audit = tg.create_task(self.audit.run(), name="audit writer")
             try:
                 yield self
             finally:
                 await self.stop_all("the service is stopping")
                 self.writer.close()
+                self.audit.close()
                 await writer
+                await audit
                 self._tg = None
 
     def spawn(self, work: Coroutine[Any, Any, T], name: str) -> asyncio.Task[T]:
@@ -171,16 +177,9 @@ class Service:
             await live.ended.wait()
 
     def _audit(self, user: str, action: str, detail: str) -> None:
-        """An audit row of the service's own (not an API request's), queued."""
-        row = AuditRow(
-            at=datetime.now(UTC),
-            instance=self.instance,
-            user=user[:80],
-            action=action[:200],
-            status=0,  # not an HTTP answer: the service acted on its own
-            detail=detail,
-        )
-        self.writer.put(lambda s: s.add(row))
+        """An audit row of the service's own (not an API request's), queued in the audit
+        log (not the catalog writer: no run's end waits behind it)."""
+        self.audit.put(user, action, 0, detail)  # 0: not an HTTP answer, the service acted
 
     # ------------------------------------------------------------------ runs
     async def start_run(

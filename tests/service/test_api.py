@@ -116,7 +116,7 @@ async def test_a_stop_says_who_in_the_run_and_the_audit(tmp_path: Path, db_url: 
             "STOP by op",
         ), run
         assert aborted(Path(run["run_dir"])) == ("operator_abort", "STOP by op")
-        await api.served.service.writer.flush()
+        await api.served.service.audit.flush()
         rows = await api.served.service.db.run(
             lambda s: [
                 (r.user, r.status, r.detail)

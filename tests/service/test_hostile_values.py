@@ -204,7 +204,7 @@ async def test_hostile_values_are_a_4xx_sentence_and_an_audit_row(
         eng = await api.user("eng", Role.ENGINEER)
         failures: list[str] = []
         for case in CASES:
-            await api.served.service.writer.flush()
+            await api.served.service.audit.flush()
             before = await api.served.service.db.run(
                 lambda s: s.scalar(select(AuditRow.id).order_by(AuditRow.id.desc()).limit(1))
             )
@@ -231,7 +231,7 @@ async def test_hostile_values_are_a_4xx_sentence_and_an_audit_row(
             if not isinstance(detail, str) or "\n" in detail or case.says not in detail:
                 failures.append(f"{case.name}: detail {detail!r} lacks {case.says!r}")
                 continue
-            await api.served.service.writer.flush()
+            await api.served.service.audit.flush()
             rows = await api.served.service.db.run(partial(audit_after, before or 0))
             if [row.status for row in rows] != [case.status]:
                 failures.append(f"{case.name}: audit rows {[(x.action, x.status) for x in rows]}")

@@ -288,7 +288,7 @@ async def test_an_admin_keeps_the_users_over_http_and_each_change_is_audited(
         assert r.status_code == 409
         assert "the last admin cannot be removed" in r.json()["detail"]
 
-        await api.served.service.writer.flush()
+        await api.served.service.audit.flush()
         rows = await api.served.service.db.run(
             lambda s: [
                 (a.user, a.action, a.status, a.detail)
