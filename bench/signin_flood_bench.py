@@ -60,16 +60,20 @@ def config(tmp: Path) -> Path:
 
 
 # ---------------------------------------------------------------------------- the flood
-async def _flooder(http: httpx.AsyncClient, done: Any, counts: collections.Counter[str]) -> None:
+async def _flooder(
+    http: httpx.AsyncClient, done: Any, started: Any, counts: collections.Counter[str]
+) -> None:
     while not done.is_set():
         try:
             r = await http.post("/api/v1/token", data={"username": "admin", "password": "guess"})
             counts[str(r.status_code)] += 1
         except httpx.HTTPError as exc:
             counts[type(exc).__name__] += 1
+        if counts.total() >= 64:
+            started.set()
 
 
-async def _flood(base: str, clients: int, done: Any) -> dict[str, int]:
+async def _flood(base: str, clients: int, done: Any, started: Any) -> dict[str, int]:
     counts: collections.Counter[str] = collections.Counter()
     limits = httpx.Limits(max_connections=clients, max_keepalive_connections=clients)
     async with (
@@ -77,14 +81,15 @@ async def _flood(base: str, clients: int, done: Any) -> dict[str, int]:
         asyncio.TaskGroup() as tg,
     ):
         for _ in range(clients):
-            tg.create_task(_flooder(http, done, counts))
+            tg.create_task(_flooder(http, done, started, counts))
     return dict(counts)
 
 
-def flood_process(base: str, clients: int, done: Any, out: Any) -> None:
+def flood_process(base: str, clients: int, done: Any, started: Any, out: Any) -> None:
     """``clients`` wrong sign-ins at a time until ``done`` is set, in a process of its own
-    (the service's loop is not the clients'); puts the count of each answer on ``out``."""
-    out.put(asyncio.run(_flood(base, clients, done)))
+    (the service's loop is not the clients'); sets ``started`` after 64 answers; puts the
+    count of each answer on ``out``."""
+    out.put(asyncio.run(_flood(base, clients, done, started)))
 
 
 class Flood:
@@ -93,18 +98,25 @@ class Flood:
     def __init__(self, base: str, clients: int) -> None:
         context = multiprocessing.get_context("spawn")
         self._done: Any = context.Event()
+        self._started: Any = context.Event()
         self._results: Any = context.Queue()
         self._process = context.Process(
-            target=flood_process, args=(base, clients, self._done, self._results)
+            target=flood_process, args=(base, clients, self._done, self._started, self._results)
         )
         self.answers = ""
+        self._clients = clients
 
     async def __aenter__(self) -> Flood:
-        self._process.start()
-        await asyncio.sleep(2.0)  # the flood under way
+        if self._clients:
+            self._process.start()
+            if not await asyncio.to_thread(self._started.wait, WAIT_S):  # 64 answers
+                raise RuntimeError(f"the flood got no 64 answers in {WAIT_S:.0f} s")
         return self
 
     async def __aexit__(self, *_exc: object) -> None:
+        if not self._clients:
+            self.answers = "-"
+            return
         self._done.set()
         counts: dict[str, int] = await asyncio.to_thread(self._results.get, True, WAIT_S)
         await asyncio.to_thread(self._process.join)
@@ -139,9 +151,12 @@ async def _final_row(url: str, run_id: str) -> float:
         engine.dispose()
 
 
-async def stopped_run(served: Any, url: str, http: httpx.AsyncClient) -> dict[str, float]:
-    """Approve, start and (once it runs) STOP one test: the STOP's latency and the times
-    from its return to its final row and to its stream's ``end``, s."""
+async def stopped_run(
+    served: Any, url: str, http: httpx.AsyncClient, clients: int
+) -> tuple[dict[str, float], str]:
+    """Approve, start and (once it runs, and the flood of ``clients`` with it) STOP one
+    test: the STOP's latency and the times from its return to its final row and to its
+    stream's ``end``, s; and the flood's answers."""
     r = await http.post(
         f"/api/v1/plans/{PLAN}/approvals", json={"valid_for_h": 8, "password": PASSWORD}
     )
@@ -164,23 +179,24 @@ async def stopped_run(served: Any, url: str, http: httpx.AsyncClient) -> dict[st
                 break
             if event.get("state") in {s.value for s in FINAL}:
                 raise NotRunError(f"{event['state']} before it ran: {event['reason']}")
-        await asyncio.sleep(3.0)  # under way (and the flood at its height)
-        t0 = time.perf_counter()
-        try:
-            r = await http.post(f"/api/v1/runs/{run_id}/stop", timeout=WAIT_S)
-            stop_s = time.perf_counter() - t0
-            assert r.status_code == 202, r.text
-        except httpx.TimeoutException:
-            stop_s = float("nan")
-        t_return = await asyncio.wait_for(returned, WAIT_S)
-        final = tg.create_task(_final_row(url, run_id))
-        try:
-            await asyncio.wait_for(live.ended.wait(), WAIT_S)
-            end_s = time.perf_counter() - t_return
-        except TimeoutError:
-            end_s = float("nan")
-        final_s = await final - t_return
-    return {"stop": stop_s, "final": final_s, "end": end_s}
+        async with Flood(served.url, clients) as flood:  # 0 clients: no flood
+            await asyncio.sleep(1.0)  # the test under way, the flood at its height
+            t0 = time.perf_counter()
+            try:
+                r = await http.post(f"/api/v1/runs/{run_id}/stop", timeout=WAIT_S)
+                stop_s = time.perf_counter() - t0
+                assert r.status_code == 202, r.text
+            except httpx.TimeoutException:
+                stop_s = float("nan")
+            t_return = await asyncio.wait_for(returned, WAIT_S)
+            final = tg.create_task(_final_row(url, run_id))
+            try:
+                await asyncio.wait_for(live.ended.wait(), WAIT_S)
+                end_s = time.perf_counter() - t_return
+            except TimeoutError:
+                end_s = float("nan")
+            final_s = await final - t_return
+    return {"stop": stop_s, "final": final_s, "end": end_s}, flood.answers
 
 
 async def one_case(case: str, clients: int) -> None:
@@ -204,14 +220,10 @@ async def one_case(case: str, clients: int) -> None:
             async with httpx.AsyncClient(base_url=served.url, timeout=WAIT_S) as http:
                 r = await http.post("/api/v1/token", data={"username": "op", "password": PASSWORD})
                 http.headers["Authorization"] = f"Bearer {r.json()['access_token']}"
-                answers, why = "-", None
+                why = None
                 try:
-                    if case == "no flood":
-                        times = await stopped_run(served, url, http)
-                    else:
-                        async with Flood(served.url, clients) as flood:
-                            times = await stopped_run(served, url, http)
-                        answers = flood.answers
+                    n = 0 if case == "no flood" else clients
+                    times, answers = await stopped_run(served, url, http, n)
                 except* NotRunError as group:
                     why = group.exceptions[0]
     if why is not None:
