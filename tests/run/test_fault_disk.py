@@ -98,7 +98,7 @@ async def test_a_full_disk_at_the_first_scan_ends_the_run_with_nothing_moved(
     """data.csv cannot take even its first row: the run ends FAILED record_failed (no
     traceback), the OP never moved, the watchdog it had just armed disarmed."""
 
-    def full(self: Recorder, when: object, readings: object) -> None:
+    def full(self: Recorder, when: object, readings: object, **_: object) -> None:
         raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
 
     monkeypatch.setattr(Recorder, "record", full)

@@ -18,7 +18,7 @@ import pytest
 from asyncua import ua
 from asyncua.ua import uaerrors
 
-from agent.dcs.client import Reading
+from agent.dcs.client import Reading, SessionInfo
 from agent.dcs.gateway import WriteGateway
 from agent.errors import GuardRefusedError
 from agent.run import Guard, Journal
@@ -67,6 +67,9 @@ class IntDcs:
 
     def node(self, tag: str) -> ua.NodeId:
         return ua.NodeId(tag, 2)
+
+    def session(self) -> SessionInfo:
+        return SessionInfo(1, 60.0)
 
     def _require(self) -> _Client:
         return self._client
