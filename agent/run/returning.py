@@ -454,6 +454,7 @@ async def return_and_release(
     ``also`` are outcomes decided before the walk (recovery's refusals), counted too.
     """
     clock.join()
+    ends = guard.monotonic() + deadline_s  # the walk and the watchdog's release, together
     try:
         out = list(also) + await return_mvs(
             guard,
@@ -466,7 +467,7 @@ async def return_and_release(
         )
         fate = WatchdogFate.NONE
         if guard.plan.run.heartbeat is not None and guard.armed:
-            if await _refreshes_gone(guard, deadline_s):
+            if await _refreshes_gone(guard, ends - guard.monotonic()):
                 fate = await _release(guard, out)
             else:
                 _log.warning("DCS watchdog left armed: a refresh given up may still land")
