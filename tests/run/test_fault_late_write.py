@@ -22,10 +22,10 @@ from .harness import Rig, open_loop_plant, rig
 
 pytestmark = [pytest.mark.integration, pytest.mark.asyncio]
 
-#: A held request is given up after 0.5 s of wall time; the server keeps a session given
-#: up for 8 s (long enough for the held bytes to be released while it lives, short enough
-#: for the agent to wait out a refresh of the watchdog that may still land).
-FAST: ConnectionTiming = {"timeout_s": 0.5, "session_timeout_s": 8.0}
+#: A held request is given up after 2 s of wall time (the gate's history reads get six
+#: times that); the server keeps a session given up for 12 s: long enough for the held
+#: bytes to be released while it lives.
+FAST: ConnectionTiming = {"timeout_s": 2.0, "session_timeout_s": 12.0}
 
 
 def _hold_the_next_write(proxy: FaultProxy) -> None:
@@ -102,7 +102,7 @@ async def test_an_mv_the_dcs_watchdog_put_back_during_an_outage_is_already_back(
     gave up is watched until its session is gone (1 s here). Before: ABORTED mv_changed,
     "the operator has taken over", and the return reported `operator`."""
     plant = open_loop_plant()
-    timing: ConnectionTiming = {"timeout_s": 0.5, "session_timeout_s": 1.0}
+    timing: ConnectionTiming = {"timeout_s": 2.0, "session_timeout_s": 1.0}
     async with rig(plant, proxied=True, timing=timing) as r:
         assert r.proxy is not None
         proxy = r.proxy

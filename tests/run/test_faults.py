@@ -166,7 +166,7 @@ async def test_internal_error_fails_the_run_after_returning_the_mv(
 ) -> None:
     """A bug in a task (here the recorder) still ends with the OP back, then surfaces."""
 
-    def broken(*_args: object) -> None:
+    def broken(*_args: object, **_kwargs: object) -> None:
         raise RuntimeError("disk on fire")
 
     plants: list[Plant] = []

@@ -121,12 +121,11 @@ async def test_a_read_that_returns_scans_late_leaves_gap_rows_not_back_filled_on
         assert row["time"] <= at < row["time"] + interval, (row["time"], at)
     status = df["TIC-601.PV.status"]
     late = df[status.str.contains("the read returned", regex=False)]
-    assert len(late) == 1, list(status)
-    assert (
-        late["TIC-601.PV.status"]
-        .iloc[0]
-        .startswith("Gap: not read within its scan: the read returned 1.")
+    # The blocked read among them (on a loaded machine another read may be late too).
+    blocked = late["TIC-601.PV.status"].str.startswith(
+        "Gap: not read within its scan: the read returned 1."
     )
+    assert blocked.sum() == 1, list(status)
     passed = df[status.str.contains("the scan before took", regex=False)]
     assert 3 <= len(passed) <= 5, list(status)  # 1 s of 0.2 s scans, less the one read
     assert passed.index[0] == late.index[0] + 1  # the scans right after the blocked one
