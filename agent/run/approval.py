@@ -290,7 +290,10 @@ class Approval:
                 f"the approval of {plan.name!r} by {self.approved_by} expired at "
                 f"{self.expires_at.isoformat()}"
             )
-        if now < self.begins_at:
+        # Only a signed start is a start: one without (``stepagent approve``) is valid up to
+        # its expiry from whenever the run's clock stands (a lockstep simulation's plant
+        # time is not the wall time it was signed at).
+        if self.valid_from is not None and now < self.valid_from:
             raise ApprovalError(
                 f"the approval of {plan.name!r} by {self.approved_by} begins at "
                 f"{self.begins_at.isoformat()}"
