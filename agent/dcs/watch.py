@@ -216,19 +216,33 @@ class Watch:
 
         With a subscription, the notifications are waited for (at most ``timeout_s``)
         until each watched tag's is as new as its reading in ``readings`` (the scan just
-        read at ``when``), so the changes before the scan are all there; any later arrive
-        with the next call. Without one, the history of (last call, ``when``].
+        read at ``when``), so the changes before the scan are all there; any later (a
+        source time after the tag's reading: the node changed after it was read) are kept
+        for the next call, to be judged with the scan that shows them. Without one, the
+        history of (last call, ``when``].
         """
         since, self._since = self._since, when
         if self.how == "subscription":
             await self._subscribe()
             if self._sub is not None:
                 await self._catch_up(readings)
-                out, self._seen = self._seen, []
-                return out
+                return self._up_to(readings)
         if self.how == "history" and since is not None:
             return await self._history(since, when)
         return []
+
+    def _up_to(self, readings: Mapping[str, Reading]) -> list[Change]:
+        """The changes seen up to each tag's reading in ``readings``; the later kept."""
+        out: list[Change] = []
+        later: list[Change] = []
+        for change in self._seen:
+            r = readings.get(change.tag)
+            read = r.source_time if r is not None else None
+            stamp = change.reading.source_time
+            after = read is not None and stamp is not None and stamp > read
+            (later if after else out).append(change)
+        self._seen = later
+        return out
 
     async def _catch_up(self, readings: Mapping[str, Reading]) -> None:
         def behind() -> bool:

@@ -209,6 +209,12 @@ class SimServer:
         Plant tags not served at all (``PIC-301.SP``): a DCS whose loop has no such node.
     history_page
         Values per HistoryRead response before a continuation point (servers differ).
+    restamp_held
+        Held values (set points, outputs, modes, tuning: whatever a person, a controller
+        or a client sets) are stamped with the time they last changed, as OPC UA Part 4
+        (7.7.3) asks of a source timestamp, and a node is not written again while its
+        value and status stand; measurements are stamped every plant step, as a DCS
+        scans them. ``True``: every node restamped every step (some servers do).
     """
 
     def __init__(
@@ -227,6 +233,7 @@ class SimServer:
         layout: Literal["isa", "fieldbus"] = "isa",
         omit: frozenset[str] | set[str] = frozenset(),
         history_page: int = 10_000,
+        restamp_held: bool = False,
     ) -> None:
         if not (math.isfinite(speed) and speed > 0.0):
             raise SimulationError(f"speed must be > 0, got {speed!r}")
@@ -260,6 +267,8 @@ class SimServer:
             raise SimulationError(f"cannot omit tags the plant does not have: {sorted(unknown)}")
         self._omit = frozenset(omit)
         self._history_page = history_page
+        self.restamp_held = restamp_held
+        self._held: dict[ua.NodeId, tuple[object, int]] = {}  # node -> (value, status) served
         self._targets: dict[ua.NodeId, str] = {}  # fieldbus: target mode node -> its loop's MODE
         self._server = Server(user_manager=PasswordUserManager(self._users, allow_insecure))
         self._ns = 0
@@ -737,15 +746,26 @@ class SimServer:
         its time): source timestamps move, the plant does not. Published at once."""
         self._clock_offset += timedelta(seconds=seconds)
         async with self._lock:
-            await self._publish()
+            await self._publish(restamp=True)
 
-    async def _publish(self) -> None:
+    def _is_held(self, info: TagInfo) -> bool:
+        """A value someone sets (stamped when it changes), not a measurement."""
+        return not self.restamp_held and (info.writable or info.kind is not TagKind.ANALOG)
+
+    async def _publish(self, restamp: bool = False) -> None:
+        """Serve the plant's values now: measurements stamped now, held values only
+        where they changed (``restamp``: every node stamped now, a clock step)."""
         when = self.plant.now + self._clock_offset
         srv = self._server
-        for name, nodeid in self._nodes.items():
-            await srv.write_attribute_value(nodeid, self._datavalue(name, when))
-        for nodeid, name in self._targets.items():
-            await srv.write_attribute_value(nodeid, self._datavalue(name, when))
+        nodes = [*self._nodes.items(), *((name, node) for node, name in self._targets.items())]
+        for name, nodeid in nodes:
+            dv = self._datavalue(name, when)
+            if self._is_held(self.plant.tags[name]) and not restamp:
+                served = (dv.Value.Value if dv.Value is not None else None, dv.StatusCode.value)
+                if self._held.get(nodeid) == served:
+                    continue  # its value stands: its source timestamp is its last change's
+                self._held[nodeid] = served
+            await srv.write_attribute_value(nodeid, dv)
         if self._simtime is not None and self._simseconds is not None:
             await srv.write_attribute_value(
                 self._simtime, ua.DataValue(ua.Variant(self.plant.now, ua.VariantType.DateTime))

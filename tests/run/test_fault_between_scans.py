@@ -32,6 +32,9 @@ LAYOUTS: dict[str, tuple[str, dict[str, Any]]] = {
         "fieldbus_tic101_open_loop.yaml",
         {"layout": "fieldbus", "node_ids": FIELDBUS_TAGS},
     ),
+    # A DCS that stamps every node at every scan, the modes and the OP too (the watch
+    # then gets a notification per node per scan, and catches up by their timestamps).
+    "isa-restamped": ("heater_tic101_open_loop.yaml", {"restamp_held": True}),
 }
 AWAY_S = 602.0  # plant time into the run when the operator puts TIC-101 in AUTO and at
 # once back in MAN (within one step of the plant: its controller never acted), between

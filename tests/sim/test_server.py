@@ -274,6 +274,34 @@ async def test_simtime_follows_advance(plant: Plantside, server: SimServer) -> N
     )
 
 
+async def test_held_values_keep_the_stamp_of_their_last_change(
+    plant: Plantside, server: SimServer
+) -> None:
+    """Measurements are stamped every step; an output in MAN and a mode keep
+    the source timestamp of their last change (OPC UA Part 4, 7.7.3) until they change."""
+    start = server.plant.start
+    await plant.write("TIC-101.MODE", 0, I32)  # MAN, at plant time 0
+    await plant.advance(60.0)
+    await plant.write("TIC-101.OP", 53.0, D)  # at 60 s
+    await plant.advance(30.0)
+    stamp = {t: (await plant.read(f"TIC-101.{t}")).SourceTimestamp for t in ("PV", "OP", "MODE")}
+    assert stamp["PV"] == start + timedelta(seconds=90)
+    assert stamp["OP"] == start + timedelta(seconds=60)
+    assert stamp["MODE"] == start
+
+
+async def test_a_restamping_dcs_stamps_every_node_every_step(heater_spec: PlantFile) -> None:
+    """``restamp_held``: every node, held values too, carries the time of the last step."""
+    srv = SimServer(
+        Plant(heater_spec), port=free_port(), lockstep=True, allow_insecure=True, restamp_held=True
+    )
+    async with asyncio.timeout(TIMEOUT), srv, Client(srv.endpoint, timeout=10) as c:
+        p = Plantside(c, await c.get_namespace_index(NAMESPACE_URI))
+        await p.advance(90.0)
+        for tag in ("TIC-101.PV", "TIC-101.SP", "TIC-101.MODE"):
+            assert (await p.read(tag)).SourceTimestamp == srv.plant.start + timedelta(seconds=90)
+
+
 async def run_script(heater_spec: PlantFile) -> list[float]:
     """One scripted session: mode change, OP move, disturbance; returns TIC-101 history."""
     srv = SimServer(Plant(heater_spec), port=free_port(), lockstep=True, allow_insecure=True)
