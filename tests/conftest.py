@@ -12,8 +12,11 @@ from collections.abc import AsyncIterator
 # quiet machine, 4-7 s against 1.4 s with the other core busy). A value set outside wins.
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
+import pytest
+from argon2 import PasswordHasher
 from hypothesis import settings
 
+from agent.service import users
 from agent.sim import SimServer, free_loopback_port
 
 free_port = free_loopback_port  # the name the tests use
@@ -37,3 +40,17 @@ async def serving(srv: SimServer) -> AsyncIterator[SimServer]:
 settings.register_profile("deterministic", derandomize=True, database=None, print_blob=True)
 settings.register_profile("explore", derandomize=False)
 settings.load_profile(os.environ.get("STEPAGENT_HYPOTHESIS", "deterministic"))
+
+
+#: argon2id at its smallest (1 pass over 1 MiB, ~1 ms): the tests sign in hundreds of
+#: times, and each check at the service's own cost (3 passes over 64 MiB) took 0.2-0.4 s
+#: of a core, a minute of the suite. The same code hashes and verifies; the service's
+#: own parameters are asserted by the tests marked ``real_argon2``, which keep them.
+QUICK_HASHER = PasswordHasher(time_cost=1, memory_cost=1024, parallelism=1)
+
+
+@pytest.fixture(autouse=True)
+def quick_password_hashing(request: pytest.FixtureRequest, monkeypatch: pytest.MonkeyPatch) -> None:
+    """Every test but those marked ``real_argon2`` hashes passwords at the smallest cost."""
+    if request.node.get_closest_marker("real_argon2") is None:
+        monkeypatch.setattr(users, "_HASHER", QUICK_HASHER)

@@ -134,6 +134,44 @@ def test_a_weak_password_set_before_the_rule_still_signs_in(database: Database) 
         assert authenticate(s, "old", "12345678") is not None
 
 
+SERVICE_COST = "$argon2id$v=19$m=65536,t=3,p=4$"  # RFC 9106's low-memory choice
+
+
+@pytest.mark.real_argon2
+def test_passwords_are_kept_as_argon2id_at_the_services_cost(database: Database) -> None:
+    """A new user's password is stored as an argon2id hash of 3 passes over 64 MiB in 4
+    lanes (the cost the tests elsewhere lower), never as the password."""
+    with database.session() as s:
+        add_user(s, "carol", Role.OPERATOR, GOOD)
+    with database.session() as s:
+        stored = s.execute(select(UserRow.password_hash)).scalar_one()
+    assert stored.startswith(SERVICE_COST)
+    assert GOOD not in stored
+
+
+@pytest.mark.real_argon2
+def test_a_hash_of_a_lower_cost_is_raised_to_the_services_at_the_next_sign_in(
+    database: Database,
+) -> None:
+    """A password kept at a lower cost (an older release's, or these tests') still signs
+    in, and is stored again at the service's cost."""
+    with database.session() as s:
+        s.add(
+            UserRow(
+                name="old",
+                role="operator",
+                password_hash=PasswordHasher(time_cost=1, memory_cost=1024, parallelism=1).hash(
+                    GOOD
+                ),
+                created_at=datetime.now(UTC),
+            )
+        )
+    with database.session() as s:
+        assert authenticate(s, "old", GOOD) is not None
+    with database.session() as s:
+        assert s.execute(select(UserRow.password_hash)).scalar_one().startswith(SERVICE_COST)
+
+
 def test_users_are_listed_demoted_repassworded_and_removed_with_their_tokens(
     database: Database,
 ) -> None:
