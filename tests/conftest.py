@@ -4,7 +4,10 @@ from __future__ import annotations
 
 import asyncio
 import os
+import shutil
+import tempfile
 from collections.abc import AsyncIterator
+from pathlib import Path
 
 # One BLAS thread per process, set before NumPy loads: the suite runs a worker per core
 # and fits in threads beside the event loop, and OpenBLAS's own threads then fight them
@@ -54,3 +57,22 @@ def quick_password_hashing(request: pytest.FixtureRequest, monkeypatch: pytest.M
     """Every test but those marked ``real_argon2`` hashes passwords at the smallest cost."""
     if request.node.get_closest_marker("real_argon2") is None:
         monkeypatch.setattr(users, "_HASHER", QUICK_HASHER)
+
+
+#: Where the tests' temporary directories go when the machine has a RAM disk: the run
+#: writes its journal and data rows with an fsync each (durable on a plant's disk), and on
+#: a disk shared by two test workers those fsyncs took a fifth of a lockstep run's time.
+RAM_DISK = Path("/dev/shm")
+
+
+@pytest.hookimpl(tryfirst=True)
+def pytest_configure(config: pytest.Config) -> None:
+    """The temporary directories on the RAM disk (one of this session's own), unless
+    ``--basetemp`` is given or there is none; xdist's workers get theirs inside it."""
+    if config.option.basetemp or hasattr(config, "workerinput"):
+        return
+    if not (RAM_DISK.is_dir() and os.access(RAM_DISK, os.W_OK)):
+        return
+    base = tempfile.mkdtemp(prefix="stepagent-tests-", dir=RAM_DISK)
+    config.option.basetemp = base
+    config.add_cleanup(lambda: shutil.rmtree(base, ignore_errors=True))
