@@ -26,6 +26,7 @@ from agent.run.events import StateEvent
 from agent.run.rundir import RunDir
 from agent.run.runner import RunOutcome, execute
 from agent.sim import Mode, Plant, SimServer, load_plant_file
+from agent.sim.plantfile import parse_plant
 
 from ..conftest import SERVER_TIMEOUT, free_port
 from ..faultproxy import FaultProxy
@@ -147,6 +148,25 @@ def closed_loop_plant(settle_s: float = 3600.0) -> Plant:
     plant = Plant(load_plant_file(ROOT / "config" / "plants" / "fired_heater.yaml"))
     plant.advance(settle_s)
     return plant
+
+
+#: The pure-deadtime rig's true deadtime and lag at 1/32 of its time scale, s.
+FAST_THETA_S = 22.7 / 32
+FAST_LAG_S = 45.0 / 32
+
+
+def fast_pure_plant(scan_s: float) -> Plant:
+    """The pure-deadtime rig at 1/32 the time scale (θ 0.71 s, τ 1.4 s, step 0.025 s,
+    scans of ``scan_s``), for tests on the wall clock."""
+    data = yaml.safe_load((ROOT / "config" / "plants" / "pure_deadtime.yaml").read_text())
+    data.update(dt_s=0.025, scan_s=scan_s)
+    data["signals"][0]["paths"][0]["elements"] = [
+        {"gain": 0.8},
+        {"deadtime_s": FAST_THETA_S},
+        {"lag_s": FAST_LAG_S},
+    ]
+    data.pop("true_models")
+    return Plant(parse_plant(data, "fast pure deadtime"))
 
 
 @asynccontextmanager

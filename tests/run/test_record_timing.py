@@ -23,26 +23,13 @@ from agent.run.recorder import LATE_TOLERANCE, Recorder
 from agent.sim import Plant, load_plant_file
 from agent.sim.plantfile import parse_plant
 
-from .harness import ROOT, WallRig, rig, wall_rig
+from .harness import ROOT, WallRig, fast_pure_plant, rig, wall_rig
 
 pytestmark = [pytest.mark.asyncio, pytest.mark.integration]
 
 PURE = ROOT / "config" / "plants" / "pure_deadtime.yaml"
 SCAN_S = 0.2
 SLOW_S = 1.0  # one read blocks this long: five scans
-
-
-def _fast_pure_plant() -> Plant:
-    """The pure-deadtime rig at 1/32 the time scale (θ 0.71 s, τ 1.4 s, step 0.025 s)."""
-    data = yaml.safe_load(PURE.read_text())
-    data.update(dt_s=0.025, scan_s=SCAN_S)
-    data["signals"][0]["paths"][0]["elements"] = [
-        {"gain": 0.8},
-        {"deadtime_s": 22.7 / 32},
-        {"lag_s": 45.0 / 32},
-    ]
-    data.pop("true_models")
-    return Plant(parse_plant(data, "fast pure deadtime"))
 
 
 def _fast_plan(r: WallRig, **run: float) -> Plan:
@@ -97,7 +84,7 @@ async def test_a_read_that_returns_scans_late_leaves_gap_rows_not_back_filled_on
     holds a read that returned within that row's own scan interval (matched by the PV's
     source timestamp), the blocked scan's row is a gap saying how late the read came,
     and the scans that passed meanwhile are gap rows, never filled from later reads."""
-    plant = _fast_pure_plant()
+    plant = fast_pure_plant(SCAN_S)
     plant.advance(30.0)
     async with asyncio.timeout(120), wall_rig(plant) as r:
         plan = _fast_plan(r)
@@ -213,7 +200,7 @@ async def test_a_link_that_answers_every_scan_too_late_ends_the_test_in_seconds(
     connection_lost, the MV walked back — timed in seconds, not in the reads that kept
     coming back. Before, a read answering at all reset the count and the test ran on to
     its end with no data."""
-    plant = _fast_pure_plant()
+    plant = fast_pure_plant(SCAN_S)
     plant.advance(30.0)
     op0 = plant.value("TIC-601.OP")
     async with asyncio.timeout(120), wall_rig(plant) as r:

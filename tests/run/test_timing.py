@@ -10,20 +10,17 @@ from typing import Any
 
 import numpy as np
 import pytest
-import yaml
 
 from agent.run import RunState, WallClock, approve, execute
 from agent.run.recorder import Recorder
 from agent.sim import Plant, load_plant_file
-from agent.sim.plantfile import parse_plant
 
-from .harness import ROOT, rig, wall_rig
+from .harness import FAST_THETA_S, ROOT, fast_pure_plant, rig, wall_rig
 
 pytestmark = [pytest.mark.asyncio, pytest.mark.integration]
 
 PURE = ROOT / "config" / "plants" / "pure_deadtime.yaml"
 THETA_S, SCAN_S = 22.7, 3.0
-FAST_THETA_S = 22.7 / 32
 
 
 def _model(run_dir: Path) -> dict[str, Any]:
@@ -72,27 +69,13 @@ async def test_a_pure_deadtime_is_found_to_a_tenth_of_a_scan_in_lockstep(tmp_pat
     assert df["TIC-601.OP"].iloc[first] == schedule["values"][0] != 50.0
 
 
-def _fast_pure_plant() -> Plant:
-    """The pure-deadtime rig at 1/32 the time scale (θ 0.71 s, τ 1.4 s, step 0.025 s),
-    for a test on the wall clock."""
-    data = yaml.safe_load(PURE.read_text())
-    data.update(dt_s=0.025, scan_s=0.25)
-    data["signals"][0]["paths"][0]["elements"] = [
-        {"gain": 0.8},
-        {"deadtime_s": FAST_THETA_S},
-        {"lag_s": 45.0 / 32},
-    ]
-    data.pop("true_models")
-    return Plant(parse_plant(data, "fast pure deadtime"))
-
-
 async def test_a_pure_deadtime_is_found_to_a_fraction_of_a_scan_on_the_wall_clock(
     tmp_path: Path,
 ) -> None:
     """The same on the wall clock, the plant running free in real time and the reads and
     writes racing each other: the deadtime within 0.25 scan (here 0.25 s), so the
     alignment does not rest on the lockstep clock's ordering."""
-    plant = _fast_pure_plant()
+    plant = fast_pure_plant(0.25)
     plant.advance(30.0)
     async with asyncio.timeout(120), wall_rig(plant) as r:
         mv = {
