@@ -13,8 +13,9 @@ Public surface::
 """
 
 from agent.errors import IdentificationError
-from agent.identify.estimate import FitOptions, fit
+from agent.identify.estimate import fit
 from agent.identify.models import ModelType, ProcessModel, StepResponse
+from agent.identify.options import FitOptions
 from agent.identify.results import FitMetrics, FitResult, FitWarning, PathResult, StructureChoice
 
 __all__ = [

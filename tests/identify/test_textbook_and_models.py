@@ -158,7 +158,7 @@ def test_the_lag_search_tries_the_points_scipys_bounded_search_tries() -> None:
     one: on smooth, multimodal, kinked, flat and tied functions, and degenerate bounds."""
     from scipy import optimize
 
-    from agent.identify.estimate import _bounded_minimum
+    from agent.identify.brent import bounded_minimum
 
     rng = np.random.default_rng(0)
     shapes: list[Callable[[float, float], float]] = [
@@ -177,7 +177,7 @@ def test_the_lag_search_tries_the_points_scipys_bounded_search_tries() -> None:
         res = optimize.minimize_scalar(
             theirs, bounds=(lo, hi), method="bounded", options={"xatol": tol}
         )
-        best = _bounded_minimum(ours, lo, hi, tol)
+        best = bounded_minimum(ours, lo, hi, tol)
         assert ours.tried == theirs.tried
         assert best == float(res.x)
 
@@ -199,7 +199,7 @@ def test_the_fit_solves_as_numpy_linalg_does() -> None:
     """The fit's solves of scaled Gram matrices and its ARX regressions (NumPy's gufuncs,
     called directly) are numpy.linalg.solve's and lstsq's to the last bit, from one to
     six columns, and an SVD that does not converge raises as lstsq does."""
-    from agent.identify.estimate import _lstsq, _lstsq_errors, _solve
+    from agent.identify.linalg import gram_solve, lstsq, lstsq_errors
 
     rng = np.random.default_rng(11)
     for trial in range(600):
@@ -210,13 +210,13 @@ def test_the_fit_solves_as_numpy_linalg_does() -> None:
         scale = np.sqrt(g.diagonal())
         gram = g / (scale[:, None] * scale)
         rhs = (x.T @ y) / scale
-        assert np.array_equal(_solve(gram, rhs), np.linalg.solve(gram, rhs))
-        with _lstsq_errors():
-            coef = _lstsq(x, y)
+        assert np.array_equal(gram_solve(gram, rhs), np.linalg.solve(gram, rhs))
+        with lstsq_errors():
+            coef = lstsq(x, y)
         assert np.array_equal(coef, np.linalg.lstsq(x, y, rcond=None)[0])
     bad = np.full((20, 3), np.nan)
-    with pytest.raises(np.linalg.LinAlgError), _lstsq_errors():
-        _lstsq(bad, np.ones(20))
+    with pytest.raises(np.linalg.LinAlgError), lstsq_errors():
+        lstsq(bad, np.ones(20))
     with pytest.raises(np.linalg.LinAlgError):
         np.linalg.lstsq(bad, np.ones(20), rcond=None)
 
@@ -225,7 +225,7 @@ def test_a_three_column_design_is_solved_as_the_general_code_solves_it() -> None
     """The normal equations of a three-column design, scaled on Python floats, give the
     general code's (NumPy's) coefficients to the last bit, zero columns included, and
     leave a matrix the bound does not find well conditioned to the SVD."""
-    from agent.identify.estimate import _scaled_solve_3, _well_conditioned
+    from agent.identify.linalg import scaled_solve_3, well_conditioned
 
     rng = np.random.default_rng(12)
     undecided = 0
@@ -240,11 +240,11 @@ def test_a_three_column_design_is_solved_as_the_general_code_solves_it() -> None
         scale = np.sqrt(g.diagonal())
         scale[scale == 0.0] = 1.0
         gram = g / (scale[:, None] * scale)
-        got = _scaled_solve_3(g, x.T @ y)
+        got = scaled_solve_3(g, x.T @ y)
         if got is None:
             undecided += 1
             continue
-        assert _well_conditioned(gram)
+        assert well_conditioned(gram)
         assert np.array_equal(got, np.linalg.solve(gram, (x.T @ y) / scale) / scale)
     assert 0 < undecided < 2000
 
@@ -255,15 +255,15 @@ def test_a_fit_without_the_private_shortcuts_is_the_same_to_the_last_bit(
     """Where NumPy or SciPy moved the gufuncs or the C filter the fit calls directly, it
     falls back to solve, lstsq and lfilter, and fits the same, to the last bit."""
     from agent import lti
-    from agent.identify import estimate, fit
+    from agent.identify import fit, linalg
 
     from .signals import prbs
 
     u = prbs(250, 8, 1.0, nbits=9)
     y = TRUE.simulate(u, 6.0) + np.random.default_rng(2).normal(0.0, 0.05, 250)
     fast = fit(y, {"mv": u}, 6.0, model="fopdt")
-    monkeypatch.setattr(estimate, "_solve1", None)
-    monkeypatch.setattr(estimate, "_lstsq_m", None)
+    monkeypatch.setattr(linalg, "_solve1", None)
+    monkeypatch.setattr(linalg, "_lstsq_m", None)
     monkeypatch.setattr(lti, "_c_filter", None)
     slow = fit(y, {"mv": u}, 6.0, model="fopdt")
     assert repr(slow) == repr(fast)
@@ -282,7 +282,7 @@ def test_a_private_shortcut_that_answers_otherwise_is_not_used(
     from numpy.linalg import _umath_linalg
 
     from agent import lti
-    from agent.identify import estimate
+    from agent.identify import linalg
 
     def raises(*args: object, **kwargs: object) -> Any:
         raise TypeError("another signature")
@@ -293,10 +293,10 @@ def test_a_private_shortcut_that_answers_otherwise_is_not_used(
     def wrong_lstsq(*args: object, **kwargs: object) -> Any:
         return (np.zeros((3, 1)),)
 
-    assert estimate._probed(raises, raises) == (None, None)
-    assert estimate._probed(wrong, wrong_lstsq) == (None, None)
-    assert estimate._solve1 is _umath_linalg.solve1
-    assert estimate._lstsq_m is getattr(_umath_linalg, "lstsq", None)
+    assert linalg._probed(raises, raises) == (None, None)
+    assert linalg._probed(wrong, wrong_lstsq) == (None, None)
+    assert linalg._solve1 is _umath_linalg.solve1
+    assert linalg._lstsq_m is getattr(_umath_linalg, "lstsq", None)
     assert lti._private_filter() is sigtools._linear_filter
     for fake in (raises, wrong):
         monkeypatch.setattr(sigtools, "_linear_filter", fake)

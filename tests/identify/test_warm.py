@@ -7,8 +7,7 @@ import numpy as np
 import numpy.typing as npt
 import pytest
 
-import agent.identify.estimate as estimate
-from agent.identify import FitResult, fit
+from agent.identify import FitResult, estimate, fit, search, start
 from agent.identify.models import ProcessModel
 
 TS = 3.0
@@ -29,8 +28,14 @@ def _searches_forbidden(monkeypatch: pytest.MonkeyPatch) -> None:
     def refuse(*_: object, **__: object) -> None:
         raise AssertionError("a warm refit searched from nothing")
 
-    for name in ("_scan", "_arx_init", "_initial_second_order", "_choose", "_choose_miso"):
-        monkeypatch.setattr(estimate, name, refuse)
+    for module, name in (
+        (search, "_scan"),
+        (start, "_arx_init"),
+        (search, "_initial_second_order"),
+        (estimate, "choose"),
+        (estimate, "choose_miso"),
+    ):
+        monkeypatch.setattr(module, name, refuse)
 
 
 def _same(warm: FitResult, cold: FitResult) -> None:

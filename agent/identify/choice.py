@@ -1,0 +1,202 @@
+"""The choice of structure: candidates fitted and weighed by BIC (one MV, or greedily per
+path), and a forced structure checked against the free choice."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+
+import numpy as np
+import numpy.typing as npt
+
+from agent.identify.models import ModelType, ProcessModel
+from agent.identify.options import FitOptions
+from agent.identify.problem import WHOLE, Layout, Separable
+from agent.identify.quality import grade
+from agent.identify.results import FitResult, FitWarning, StructureChoice
+from agent.identify.search import Fitted, fit_structures
+from agent.identify.structures import Structure, structure
+from agent.identify.warnings import CAPPING
+
+__all__ = [
+    "STRUCTURE_BIC_DECISIVE",
+    "STRUCTURE_CHECK_WHITE_P",
+    "choose",
+    "choose_miso",
+    "structure_checked",
+]
+
+FloatArray = npt.NDArray[np.float64]
+
+#: Raftery 1995: above 10, "very strong").
+STRUCTURE_BIC_DECISIVE = 10.0
+#: A forced structure is checked against the others when its residuals' Ljung-Box
+#: p-value is below this.
+STRUCTURE_CHECK_WHITE_P = 0.05
+
+
+def _aic(sse: float, n: int, p: int, floor: float) -> float:
+    return n * math.log(max(sse, floor) / n) + 2.0 * p
+
+
+def _bic(sse: float, n: int, p: int, floor: float) -> float:
+    """Schwarz's criterion: each parameter costs ``ln n`` (AIC's 2 lets a record of a
+    thousand samples buy a second lag and a lead for a few hundredths of a percent of
+    fit: a structure the process does not have)."""
+    return n * math.log(max(sse, floor) / n) + math.log(n) * p
+
+
+def _n_weighed(y: FloatArray, layout: Layout) -> int:
+    """Samples an information criterion counts: the PVs the fit weighs."""
+    return len(y) if layout.counted is None else int(layout.counted.sum())
+
+
+def _n_params(prob: Separable, nats: list[FloatArray]) -> int:
+    x, _ = prob.design(nats)
+    return int(x.shape[1]) + sum(prob.sizes)
+
+
+def choose(
+    y: FloatArray,
+    dus: list[FloatArray],
+    ts: float,
+    opts: FitOptions,
+    layout: Layout = WHOLE,
+) -> tuple[list[Structure], StructureChoice, Fitted | None]:
+    """Fit the single-path candidates and choose by BIC, preferring the simpler on a tie
+    (AIC is reported beside it).
+
+    When another structure would win, the FOPDT candidate is fitted again in full
+    (deadtime scan included; returned when it then wins): from the ARX start alone it
+    can stop in a poor minimum — on a slow process a 2 h deadtime with a 4 s lag, 500
+    BIC worse than the integrating model, where the scanned FOPDT is 19 better than it;
+    on the fired heater's two steps and their return, 1,700 BIC worse than a second
+    order model with a slow lead-lag pair (lag 2 h, gain undetermined), where the
+    scanned FOPDT is 17 better than it and holds the true process.
+    """
+    n = _n_weighed(y, layout)
+    floor = n * (1e-9 * max(float(np.std(y)), 1e-12)) ** 2
+    fitted: dict[str, ProcessModel] = {}
+    aic: dict[str, float] = {}
+    bic: dict[str, float] = {}
+    kinds: tuple[ModelType, ...] = ("fopdt", "integrating", "sopdt")
+
+    def candidate(kind: ModelType, scan: bool) -> Fitted:
+        one = fit_structures(y, dus, ts, [structure(kind)], opts, scan=scan, layout=layout)
+        prob, nats, sse, _ = one
+        beta, _, slices = prob.solve(nats)
+        fitted[kind] = prob.structs[0].model(nats[0], beta[slices[0]])
+        n_params = _n_params(prob, nats)
+        aic[kind] = _aic(sse, n, n_params, floor)
+        bic[kind] = _bic(sse, n, n_params, floor)
+        return one
+
+    for kind in kinds:
+        candidate(kind, scan=False)
+
+    def choose() -> ModelType:
+        # Lowest BIC, but a candidate earlier in (fopdt, integrating, sopdt) within 2 of
+        # it wins: a more complex model must earn its parameters.
+        best = min(bic.values())
+        return next(k for k in kinds if bic[k] - best < 2.0)
+
+    chosen, full = choose(), None
+    if chosen != "fopdt":
+        full = candidate("fopdt", scan=True)
+        chosen = choose()
+    model = fitted[chosen]
+    others = ", ".join(f"{k} {v:.1f}" for k, v in bic.items() if k != chosen)
+    if chosen == "integrating":
+        why = "the PV keeps ramping while the MV is held: integrating (non-self-regulating)"
+    elif chosen == "sopdt" and model.lead_s < 0:
+        why = f"the PV first moves the wrong way: inverse response (lead {model.lead_s:.1f} s)"
+    elif chosen == "sopdt" and model.lead_s > model.lag_s:
+        why = f"the PV overshoots its final value: lead {model.lead_s:.1f} s above the lag"
+    elif chosen == "sopdt":
+        why = "a second lag describes the response better than one"
+    else:
+        why = "self-regulating; a second lag or a lead does not improve the fit enough"
+    reason = f"{why} (BIC {bic[chosen]:.1f}; {others})"
+    choice = StructureChoice(chosen, reason, aic, bic, fitted)
+    return [structure(chosen)], choice, full if chosen == "fopdt" else None
+
+
+def structure_checked(result: FitResult, choice: StructureChoice) -> FitResult:
+    """A forced structure checked against the free choice: when another fits decisively
+    better, the forced model's intervals do not hold its structure's error — its gain
+    interval is widened to hold the better structure's gain, its grade is at most B,
+    and a warning says so with the numbers."""
+    (path,) = result.paths
+    forced = path.model.type
+    best = choice.chosen
+    lead = choice.bic[forced] - choice.bic[best]
+    if best == forced or lead <= STRUCTURE_BIC_DECISIVE:
+        return result
+    other = choice.candidates[best]
+    lo, hi = path.ci95["gain"]
+    ci = dict(path.ci95)
+    # An integrating gain is a slope (per s): only a steady-state gain widens another.
+    comparable = "integrating" not in (forced, best)
+    if comparable:
+        ci["gain"] = (min(lo, other.gain), max(hi, other.gain))
+    capped = any(w.code in CAPPING for w in path.warnings)
+    responded = not any(w.code == "no-response" for w in path.warnings)
+    letter = grade(path.model.gain, ci["gain"], path.dynamics_ci95_rel, capped, responded=responded)
+    warning = FitWarning(
+        "structure-error",
+        f"{best} fits the record decisively better than the {forced} asked for (BIC "
+        f"{choice.bic[best]:.1f} against {choice.bic[forced]:.1f}); its gain is "
+        f"{other.gain:.4g} against {path.model.gain:.4g}"
+        + (", so the gain interval is widened to hold it" if comparable else "")
+        + " and the grade is at most B",
+        {
+            "bic_better": choice.bic[best],
+            "bic_forced": choice.bic[forced],
+            "gain_better": other.gain,
+            "gain_forced": path.model.gain,
+        },
+    )
+    checked = replace(
+        path,
+        ci95=ci,
+        grade="B" if letter == "A" else letter,
+        warnings=(*path.warnings, warning),
+    )
+    return replace(result, paths=(checked,))
+
+
+def choose_miso(
+    y: FloatArray,
+    dus: list[FloatArray],
+    ts: float,
+    opts: FitOptions,
+    layout: Layout = WHOLE,
+) -> tuple[list[Structure], Fitted | None]:
+    """Greedy per path: FOPDT unless integrating lowers the BIC.
+
+    Before an integrating path is taken, the structures it would replace are fitted in
+    full (deadtime scans included; returned when they stay the choice): a gradient fit
+    alone can stop in a poor minimum, and an integrating path then "improves" on it by
+    fitting what the FOPDT missed (seen on the heater with its feed as a DV: integrating
+    chosen for the feed, the residuals' noise three times the truth).
+    """
+    n = _n_weighed(y, layout)
+    floor = n * (1e-9 * max(float(np.std(y)), 1e-12)) ** 2
+
+    def bic_of(fitted: Fitted) -> float:
+        prob, nats, sse, _ = fitted
+        return _bic(sse, n, _n_params(prob, nats), floor)
+
+    structs = [structure("fopdt") for _ in dus]
+    best = bic_of(fit_structures(y, dus, ts, structs, opts, scan=False, layout=layout))
+    kept: Fitted | None = None  # the full fit of `structs`, once made
+    for i in range(len(dus)):
+        trial = list(structs)
+        trial[i] = structure("integrating")
+        bic = bic_of(fit_structures(y, dus, ts, trial, opts, scan=False, layout=layout))
+        if bic < best - 2.0 and kept is None:
+            kept = fit_structures(y, dus, ts, structs, opts, scan=True, layout=layout)
+            best = min(best, bic_of(kept))
+        if bic < best - 2.0:
+            structs, best, kept = trial, bic, None
+    return structs, kept

@@ -1,0 +1,188 @@
+"""How far the dynamics can go: the Jacobian for the covariance, the profile interval of
+a deadtime, and the profile of a gain over its slowest lag."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import numpy.typing as npt
+from scipy import optimize
+
+from agent.identify.problem import Separable
+from agent.identify.search import profile_point
+
+__all__ = ["GainProfile", "gain_profile", "jacobian", "profile_ci"]
+
+FloatArray = npt.NDArray[np.float64]
+
+
+def jacobian(prob: Separable, nats: list[FloatArray], beta: FloatArray) -> FloatArray:
+    """Model output's derivative w.r.t. every parameter: natural dynamics, then linear."""
+    rows = prob.rows
+    x, _ = prob.design(nats, rows)
+    cols = []
+    for i, nat in enumerate(nats):
+        for j in range(len(nat)):
+            h = 1e-5 * max(abs(float(nat[j])), prob.ts)
+            up = [n.copy() for n in nats]
+            dn = [n.copy() for n in nats]
+            up[i][j] += h
+            dn[i][j] = max(dn[i][j] - h, 0.0) if j == 0 else dn[i][j] - h
+            xu, _ = prob.design(up, rows)
+            xd, _ = prob.design(dn, rows)
+            cols.append((xu @ beta - xd @ beta) / (up[i][j] - dn[i][j]))
+    return np.column_stack([*cols, x]) if cols else x
+
+
+def profile_ci(
+    prob: Separable,
+    nats: list[FloatArray],
+    i: int,
+    sse_min: float,
+    threshold: float,
+    se: float,
+    theta_max: float,
+    tau_max: float,
+) -> tuple[float, float]:
+    """Where the deadtime profile rises ``threshold`` above its minimum.
+
+    Each side is probed at 2 and, if needed, 4 standard errors, and the crossing taken
+    from a quadratic through the minimum (the profile's shape near it), so an interval
+    costs a handful of profile points.
+    """
+    theta_hat = float(nats[i][0])
+    base = 2.0 * se if math.isfinite(se) and se > 0 else prob.ts
+    base = max(base, prob.ts / 20.0)
+    ends: list[float] = []
+    for direction in (-1.0, 1.0):
+        end = theta_hat + direction * 2.0 * base
+        for mult in (1.0, 2.0):
+            t = min(max(theta_hat + direction * mult * base, 0.0), theta_max)
+            if t == theta_hat:
+                end = t
+                break
+            sse, _ = profile_point(prob, nats, i, t, tau_max, window=1.0)
+            rise = sse - sse_min
+            if rise >= threshold or mult == 2.0:
+                reach = abs(t - theta_hat) * math.sqrt(threshold / rise) if rise > 0 else math.inf
+                end = theta_hat + direction * min(reach, 10.0 * base)
+                break
+        ends.append(min(max(end, 0.0), theta_max))
+    return ends[0], ends[1]
+
+
+@dataclass(frozen=True)
+class GainProfile:
+    """How far a path's gain and slowest lag can go and still fit (profile over the lag).
+
+    ``gain`` and ``lag_s`` are ``(low, high)``; a side is infinite when the longest lag
+    searched still fits as well (``open_ended``: the record is too short for the steady
+    state, and a slower process with a larger gain cannot be told from the one fitted).
+    ``slope`` is the gain over the lag there, PV units per s per MV unit: what such a
+    record does determine; ``gain_at_longest`` the gain fitted with that lag.
+    """
+
+    gain: tuple[float, float]
+    lag_s: tuple[float, float]
+    open_ended: bool
+    slope: float
+    gain_at_longest: float
+
+
+def gain_profile(
+    prob: Separable,
+    nats: list[FloatArray],
+    i: int,
+    sse_min: float,
+    threshold: float,
+    se_log_tau: float,
+    tau_max: float,
+    lo: list[float],
+    hi: list[float],
+) -> GainProfile:
+    """Profile of path ``i``'s slowest lag: held at values further and further from the
+    fit (the path's other dynamics re-fitted), until the fit is worse by
+    ``threshold``; the gains met on the way bound the gain.
+
+    The Wald interval of the gain holds only where the fit's curvature describes it. A
+    record shorter than the process's settling time leaves a slower lag with a larger
+    gain almost as good (the start of a slow response is a ramp): the profile shows it,
+    and reaching the longest lag searched leaves that side of the gain open.
+
+    Probes are 2 and 4 standard errors of ln τ from the fit, then doubling; a good fit
+    crosses the threshold at the first or second probe on each side.
+    """
+    q_hat = np.concatenate([st.internal(n) for st, n in zip(prob.structs, nats, strict=True)])
+    first = sum(prob.sizes[:i])
+    j = first + 1  # path i's ln τ (its slowest lag)
+    # Path i's own other dynamics re-fitted; the other paths' held (their gains and the
+    # initial state are re-solved at every point): with MVs moved independently the
+    # paths barely trade, and a MISO profile stays a one- or two-parameter search.
+    free = np.array([m for m in range(first, first + prob.sizes[i]) if m != j], dtype=int)
+    lo_a, hi_a = np.array(lo), np.array(hi)
+
+    def gain_of(q: FloatArray) -> tuple[float, float]:
+        pnats = [st.natural(qi) for st, qi in zip(prob.structs, prob.split(q), strict=True)]
+        beta, _, slices = prob.solve(pnats)
+        return float(beta[slices[i].start]), float(pnats[i][1])
+
+    def point(log_tau: float, q0: FloatArray) -> tuple[float, FloatArray]:
+        q = q0.copy()
+        q[j] = log_tau
+        if free.size == 0:
+            r = prob.residual_q(q)
+            return float(r @ r), q
+
+        def resid(qf: FloatArray) -> FloatArray:
+            q[free] = qf
+            return prob.residual_q(q)
+
+        span = hi_a[free] - lo_a[free]
+        start = np.clip(q0[free], lo_a[free] + 1e-9 * span, hi_a[free] - 1e-9 * span)
+        sol = optimize.least_squares(
+            resid, start, bounds=(lo_a[free], hi_a[free]), method="trf", max_nfev=60
+        )
+        q[free] = sol.x
+        r = prob.residual_q(q)
+        return float(r @ r), q
+
+    k_hat, tau_hat = gain_of(q_hat)
+    step = 2.0 * se_log_tau if math.isfinite(se_log_tau) and se_log_tau > 0 else 0.5
+    step = min(max(step, 0.02), 2.0)
+    gains, logs = [k_hat], [float(q_hat[j])]
+    open_ended, slope, top_gain = False, k_hat / tau_hat, k_hat
+    for direction in (1.0, -1.0):
+        limit = hi[j] if direction > 0 else lo[j]
+        q, prev_rise, prev_gain, prev_log = q_hat, 0.0, k_hat, float(q_hat[j])
+        d = step
+        while True:
+            log_tau = float(q_hat[j]) + direction * d
+            at_limit = (log_tau >= limit) if direction > 0 else (log_tau <= limit)
+            if at_limit:
+                log_tau = limit
+            sse, q = point(log_tau, q)
+            rise = sse - sse_min
+            gain, tau = gain_of(q)
+            if rise >= threshold:
+                f = (threshold - prev_rise) / (rise - prev_rise) if rise > prev_rise else 0.0
+                gains.append(prev_gain + f * (gain - prev_gain))
+                logs.append(prev_log + f * (log_tau - prev_log))
+                break
+            gains.append(gain)
+            logs.append(log_tau)
+            if at_limit:
+                if direction > 0:
+                    open_ended, slope, top_gain = True, gain / tau, gain
+                break
+            prev_rise, prev_gain, prev_log = max(rise, 0.0), gain, log_tau
+            d *= 2.0
+    g_lo, g_hi = min(gains), max(gains)
+    t_lo, t_hi = math.exp(min(logs)), math.exp(max(logs))
+    if open_ended:
+        # A slower process with the same initial slope has a proportionally larger gain:
+        # the open side is the gain's own sign.
+        t_hi = math.inf
+        g_lo, g_hi = (g_lo, math.inf) if top_gain > 0 else (-math.inf, g_hi)
+    return GainProfile((g_lo, g_hi), (t_lo, t_hi), open_ended, slope, top_gain)

@@ -1,0 +1,311 @@
+"""The search of the dynamics for fixed structures: output-error least squares from a
+start, the deadtime scan, and the refinement from the scan's minima."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import numpy.typing as npt
+from scipy import optimize
+
+from agent.identify.brent import bounded_minimum
+from agent.identify.options import FitOptions, search_limits
+from agent.identify.problem import WHOLE, Layout, Separable
+from agent.identify.quality import residual_acf
+from agent.identify.start import initial_dynamics
+from agent.identify.structures import Structure, structure
+
+__all__ = [
+    "SCAN_XATOL",
+    "Fitted",
+    "Scan",
+    "fit_structures",
+    "local_minima",
+    "nls",
+    "profile_point",
+    "search_bounds",
+]
+
+FloatArray = npt.NDArray[np.float64]
+
+
+def search_bounds(
+    prob: Separable, theta_max: float, tau_max: float
+) -> tuple[list[float], list[float]]:
+    lo: list[float] = []
+    hi: list[float] = []
+    for s in prob.structs:
+        a, b = s.bounds(prob.ts, theta_max, tau_max)
+        lo += a
+        hi += b
+    return lo, hi
+
+
+def _clip(q: FloatArray, lo: list[float], hi: list[float]) -> FloatArray:
+    span = np.array(hi) - np.array(lo)
+    return np.clip(q, np.array(lo) + 1e-9 * span, np.array(hi) - 1e-9 * span)
+
+
+def nls(
+    prob: Separable,
+    nats: list[FloatArray],
+    lo: list[float],
+    hi: list[float],
+    rows: slice | None = None,
+) -> list[FloatArray]:
+    q0 = np.concatenate([s.internal(n) for s, n in zip(prob.structs, nats, strict=True)])
+    sol = optimize.least_squares(
+        prob.residual_q,
+        _clip(q0, lo, hi),
+        bounds=(lo, hi),
+        method="trf",
+        ftol=1e-13,
+        xtol=1e-13,
+        gtol=1e-13,
+        max_nfev=400,
+        kwargs={"rows": rows},
+    )
+    return [s.natural(qi) for s, qi in zip(prob.structs, prob.split(sol.x), strict=True)]
+
+
+def profile_point(
+    prob: Separable,
+    nats: list[FloatArray],
+    i: int,
+    theta: float,
+    tau_max: float,
+    window: float | None = None,
+    rows: slice | None = None,
+    xatol: float = 0.02,
+) -> tuple[float, list[FloatArray]]:
+    """Best fit with path ``i``'s deadtime held at ``theta`` (its lag re-optimised).
+
+    ``window`` limits the lag search to ``τ·e^{±window}`` around the starting lag (a warm
+    start when stepping along a profile); ``xatol`` is the search's tolerance on ln τ.
+    """
+    s = prob.structs[i]
+    trial = [n.copy() for n in nats]
+    lo_tau, hi_tau = math.log(prob.ts / 50.0), math.log(tau_max)
+    if window is not None:
+        centre = math.log(float(nats[i][1]))
+        lo_tau, hi_tau = max(lo_tau, centre - window), min(hi_tau, centre + window)
+
+    # The dynamics of each lag tried, to return the best without solving it again (a
+    # second lag's ratio to the first is carried from the lag tried last: it is solved
+    # again).
+    tried: dict[float, tuple[float, FloatArray]] = {}
+
+    second = s.kind == "sopdt"
+
+    def sse_at(log_tau: float) -> float:
+        if second:
+            nat = trial[i].copy()
+            ratio = nat[2] / nat[1]
+            nat[0], nat[1] = theta, math.exp(log_tau)
+            nat[2] = nat[1] * ratio
+        else:  # a new array at every lag tried
+            nat = np.array([theta, math.exp(log_tau)])
+        trial[i] = nat
+        value = prob.sse(trial, rows)
+        if not second:
+            tried[log_tau] = (value, nat)
+        return value
+
+    best = bounded_minimum(sse_at, lo_tau, hi_tau, xatol)
+    if best in tried:
+        sse, trial[i] = tried[best]
+    else:
+        sse = sse_at(best)
+    return sse, [n.copy() for n in trial]
+
+
+#: is then refined by the full fit), so a lag within 6 % is enough there; the profile
+#: interval keeps the default 2 %.
+SCAN_XATOL = 0.06
+
+
+@dataclass(frozen=True)
+class Scan:
+    """A deadtime profile on the scan rows; ``reference`` is the fit's SSE on them."""
+
+    thetas: FloatArray
+    sse: FloatArray
+    nats: list[list[FloatArray]]
+    reference: float
+
+
+#: A fit of fixed structures: the problem, each path's dynamics, the SSE, each path's scan.
+Fitted = tuple[Separable, list[FloatArray], float, list[Scan | None]]
+
+
+def _scan(
+    prob: Separable, nats: list[FloatArray], i: int, theta_max: float, tau_max: float, points: int
+) -> Scan:
+    # At least `points` points, and no coarser than half the fitted lag (up to 100
+    # points, 60 for each path of a MISO fit): a minimum narrower than the grid is a
+    # minimum the scan cannot see.
+    lag = float(nats[i][1])
+    cap = 100 if len(nats) == 1 else 60
+    step = max(prob.ts, min(theta_max / max(points - 1, 1), lag / 2.0), theta_max / (cap - 1))
+    thetas = np.arange(0.0, theta_max + 1e-9, step)
+    # Walk out from the fitted deadtime both ways, each point warm-started from its
+    # neighbour with a narrow lag window (a profile is smooth between its minima).
+    rows = prob.scan_rows
+    start = int(np.argmin(np.abs(thetas - float(nats[i][0]))))
+    results: dict[int, tuple[float, list[FloatArray]]] = {}
+    results[start] = profile_point(prob, nats, i, float(thetas[start]), tau_max, rows=rows)
+    for direction in (-1, 1):
+        j, prev = start + direction, results[start][1]
+        while 0 <= j < len(thetas):
+            results[j] = profile_point(
+                prob, prev, i, float(thetas[j]), tau_max, window=1.5, rows=rows, xatol=SCAN_XATOL
+            )
+            prev = results[j][1]
+            j += direction
+    order = range(len(thetas))
+    return Scan(
+        thetas,
+        np.array([results[j][0] for j in order]),
+        [results[j][1] for j in order],
+        prob.sse(nats, rows),
+    )
+
+
+def local_minima(values: FloatArray) -> list[int]:
+    out = []
+    for j in range(len(values)):
+        left = values[j - 1] if j > 0 else math.inf
+        right = values[j + 1] if j + 1 < len(values) else math.inf
+        if values[j] <= left and values[j] <= right:
+            out.append(j)
+    return out
+
+
+def fit_structures(
+    y: FloatArray,
+    dus: list[FloatArray],
+    ts: float,
+    structs: list[Structure],
+    opts: FitOptions,
+    scan: bool,
+    layout: Layout = WHOLE,
+    start: list[FloatArray] | None = None,
+) -> tuple[Separable, list[FloatArray], float, list[Scan | None]]:
+    # A deadtime or lag is identified within a segment: the longest one bounds them.
+    starts = layout.starts
+    longest = max(b - a for a, b in zip(starts, (*starts[1:], len(y)), strict=True))
+    theta_max, tau_max = search_limits(opts, longest * ts)
+    prob = Separable(y, dus, ts, structs, start=round(opts.burn_in_s / ts), layout=layout)
+    lo, hi = search_bounds(prob, theta_max, tau_max)
+    if start is not None:  # warm: from a fit of (part of) the same record
+        nats = nls(prob, start, lo, hi)
+    elif any(s.kind == "sopdt" for s in structs):
+        nats = _initial_second_order(y, dus, ts, structs, opts, prob, lo, hi)
+    elif len(structs) > 1:
+        # Single-path fits first (good when the MVs move independently); when that
+        # leaves structure in the residuals, the joint ARX start too, the better kept.
+        nats = nls(prob, _backfit(y, dus, ts, structs, opts, layout), lo, hi)
+        acf = residual_acf(prob.residual(nats), 10)
+        if np.max(np.abs(acf)) > 3.0 / math.sqrt(prob.n):
+            other = nls(prob, initial_dynamics(y, dus, ts, structs, theta_max, layout), lo, hi)
+            nats = min((nats, other), key=prob.sse)
+    else:
+        nats = nls(prob, initial_dynamics(y, dus, ts, structs, theta_max, layout), lo, hi)
+    sse = prob.sse(nats)
+    scans: list[Scan | None] = [None] * len(structs)
+    if scan:
+        for i in range(len(structs)):
+            sc = _scan(prob, nats, i, theta_max, tau_max, opts.scan_points)
+            # Refine from the three lowest minima of the profile: a grid point beside a
+            # narrow minimum can look worse than the fit the gradient found.
+            # Minima more than 1.5 times worse than the fit are not worth the refinement.
+            minima = sorted(local_minima(sc.sse), key=lambda j: sc.sse[j])[:3]
+            minima = [j for j in minima if sc.sse[j] < 1.5 * sc.reference]
+            improved = False
+            for j in minima:
+                if abs(float(sc.thetas[j]) - float(nats[i][0])) <= sc.thetas[1] - sc.thetas[0]:
+                    continue
+                better = nls(prob, sc.nats[j], lo, hi)
+                better_sse = prob.sse(better)
+                if better_sse < sse:
+                    nats, sse, improved = better, better_sse, True
+            # The profile warm-started from a worse fit; walk it again from the best one
+            # so the competitors reported are judged against the fit reported.
+            scans[i] = (
+                _scan(prob, nats, i, theta_max, tau_max, opts.scan_points) if improved else sc
+            )
+    return prob, nats, sse, scans
+
+
+def _backfit(
+    y: FloatArray,
+    dus: list[FloatArray],
+    ts: float,
+    structs: list[Structure],
+    opts: FitOptions,
+    layout: Layout,
+) -> list[FloatArray]:
+    """Start a joint fit from single-path fits, each against what the others leave.
+
+    Two Gauss-Seidel sweeps, integrating paths first: path ``i`` is fitted alone to the
+    PV less the other paths' current responses. ARX has one pole for every path and
+    starts a joint fit badly; this start brings it to a handful of iterations.
+    """
+    m = len(dus)
+    nats: list[FloatArray | None] = [None] * m
+    responses = [np.zeros_like(y) for _ in range(m)]
+    # Integrating paths first: their ramps would otherwise be taken for a slow lag.
+    order = sorted(range(m), key=lambda i: structs[i].kind != "integrating")
+    for _ in range(2):
+        for i in order:
+            target = y - sum((responses[j] for j in range(m) if j != i), np.zeros_like(y))
+            prob, nat, _, _ = fit_structures(
+                target, [dus[i]], ts, [structs[i]], opts, scan=False, layout=layout
+            )
+            beta, _, slices = prob.solve(nat, slice(None))
+            x, _ = prob.design(nat)
+            responses[i] = x[:, slices[0]] @ beta[slices[0]]
+            nats[i] = nat[0]
+    return [n for n in nats if n is not None]
+
+
+def _initial_second_order(
+    y: FloatArray,
+    dus: list[FloatArray],
+    ts: float,
+    structs: list[Structure],
+    opts: FitOptions,
+    prob: Separable,
+    lo: list[float],
+    hi: list[float],
+) -> list[FloatArray]:
+    """Start second-order paths from a first-order fit and a few spread-out guesses.
+
+    An inverse response or a second lag shows in a first-order fit as extra deadtime, and
+    a lead (overshoot) as a short lag, so the starts take fractions of that deadtime,
+    multiples of that lag and several lag ratios; the best three by residual are refined
+    and the best refinement kept.
+    """
+    first = [structure("fopdt") if s.kind == "sopdt" else s for s in structs]
+    _, base, _, _ = fit_structures(y, dus, ts, first, opts, scan=False, layout=prob.layout)
+    nats = [
+        np.array([n[0], n[1], 0.3 * n[1]]) if s.kind == "sopdt" else n
+        for s, n in zip(structs, base, strict=True)
+    ]
+    for i, s in enumerate(structs):
+        if s.kind != "sopdt":
+            continue
+        theta_f, tau_f = float(base[i][0]), float(base[i][1])
+        starts = []
+        for a in (0.0, 0.5, 0.9):
+            for b in (0.6, 1.0, 3.0, 8.0):
+                for r in (0.1, 0.3, 0.7):
+                    trial = [n.copy() for n in nats]
+                    trial[i] = np.array([a * theta_f, b * tau_f, b * r * tau_f])
+                    starts.append((prob.sse(trial), trial))
+        starts.sort(key=lambda st: st[0])
+        refined = [nls(prob, st[1], lo, hi) for st in starts[:3]]
+        nats = min(refined, key=prob.sse)
+    return nats

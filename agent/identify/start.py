@@ -1,0 +1,143 @@
+"""Where the search starts: each path's deadtime and lag from ARX regressions scanned
+over whole-sample delays (King eq. 2.19)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import numpy.typing as npt
+
+from agent.identify.linalg import lstsq, lstsq_errors
+from agent.identify.problem import WHOLE, Layout
+from agent.identify.structures import Structure
+
+__all__ = ["initial_dynamics"]
+
+FloatArray = npt.NDArray[np.float64]
+
+
+def _arx_init(
+    target: FloatArray,
+    dus: list[FloatArray],
+    i: int,
+    delays: list[int],
+    ts: float,
+    d_max: int,
+    layout: Layout = WHOLE,
+) -> tuple[float, float, int]:
+    """Delay, lag and whole delay of path ``i`` from ARX regressions (King eq. 2.19).
+
+    ``target[k+1] = a·target[k] + Σ_j (b1_j du_j[k-d_j] + b2_j du_j[k-d_j-1]) + c``,
+    scanning ``d_i`` over whole samples with the other paths' delays held; with several
+    segments, ``c`` is each segment's and no equation reaches across a segment's start.
+    """
+    n = len(target)
+    starts = layout.starts
+    ok = layout.counted if layout.counted is not None else np.ones(n, dtype=bool)
+    segment = np.zeros(n, dtype=int)
+    for j, a0 in enumerate(starts[1:], start=1):
+        segment[a0:] = j
+    first_row = np.asarray(starts)[segment]
+    # Every whole delay while that is cheap, else a coarse pass refined around its best:
+    # a periodic input (PRBS) has narrow minima, one per period, that a coarse grid misses.
+    step = max(1, d_max // 600, math.ceil(min(n, 5000) * d_max * len(dus) ** 2 / 1e6))
+    best: tuple[float, int, FloatArray] | None = None
+    # The regressors of the whole-record case, written into the first rows of one
+    # buffer (C-ordered, as column_stack builds it; fewer than 10,000 equations): a
+    # short record makes a hundred regressions of some twenty microseconds each, and
+    # building each matrix anew was a fifth of one.
+    buffer = np.empty((min(n, 10_000), 2 * len(dus) + 2))
+    buffer[:, -1] = 1.0
+
+    def regress(d_i: int) -> tuple[float, FloatArray] | None:
+        ds = list(delays)
+        ds[i] = d_i
+        start = max(ds) + 1
+        if n - start < 10:
+            return None
+        # At most 5,000 equations: plenty for a starting guess, and fast.
+        every = max(1, (n - 1 - start) // 5000)
+        if len(starts) == 1 and layout.counted is None:
+            # Every equation is kept: the rows are a slice, and so are their lags (the
+            # same values as indexing by rows, without gathering them).
+            def at(lag: int) -> slice:
+                return slice(start - lag, n - 1 - lag, every)
+
+            nxt = target[at(-1)]
+            x = buffer[: len(nxt)]  # len(nxt) < 10,000 by the choice of every
+            x[:, 0] = target[at(0)]
+            for j, (du, d) in enumerate(zip(dus, ds, strict=True)):
+                x[:, 1 + 2 * j] = du[at(d)]
+                x[:, 2 + 2 * j] = du[at(d + 1)]
+        else:
+            rows = np.arange(start, n - 1, every)
+            inside = (rows - start >= first_row[rows]) & (segment[rows + 1] == segment[rows])
+            rows = rows[inside & ok[rows] & ok[rows + 1]]
+            if rows.size < 10:
+                return None
+            cols = [target[rows]]
+            for du, d in zip(dus, ds, strict=True):
+                cols.append(du[rows - d])
+                cols.append(du[rows - d - 1])
+            seg = segment[rows]
+            cols.extend((seg == j).astype(float) for j in np.unique(seg))
+            nxt = target[rows + 1]
+            x = np.column_stack(cols)
+        coef = lstsq(x, nxt)
+        e = nxt - x @ coef
+        return float(e @ e) / len(nxt), np.asarray(coef, dtype=float)
+
+    def scan(candidates: range) -> None:
+        nonlocal best
+        for d in candidates:
+            got = regress(d)
+            if got is not None and (best is None or got[0] < best[0]):
+                best = (got[0], d, got[1])
+
+    # lstsq's error state for the whole scan (the regressions' residuals, of values below
+    # MAX_MAGNITUDE, neither overflow nor meet an invalid operation in it).
+    with lstsq_errors():
+        scan(range(0, d_max + 1, step))
+        if best is not None and step > 1:
+            centre = best[1]
+            scan(range(max(0, centre - step + 1), min(d_max, centre + step - 1) + 1))
+    if best is None:
+        return 0.0, 10.0 * ts, 0
+    _, d, coef = best
+    a = float(coef[0])
+    b1, b2 = float(coef[1 + 2 * i]), float(coef[2 + 2 * i])
+    tau = -ts / math.log(a) if 0.0 < a < 1.0 else 20.0 * ts
+    eps = 0.0
+    if b1 + b2 != 0.0 and 0.0 < a < 1.0:
+        f = b1 / (b1 + b2)
+        inner = 1.0 - f * (1.0 - a)
+        if 0.0 < inner < 1.0:
+            eps = min(max(ts + tau * math.log(inner), 0.0), 0.999 * ts)
+    return d * ts + eps, tau, d
+
+
+def initial_dynamics(
+    y: FloatArray,
+    dus: list[FloatArray],
+    ts: float,
+    structs: list[Structure],
+    theta_max: float,
+    layout: Layout = WHOLE,
+) -> list[FloatArray]:
+    """Natural parameters to start from, one array per path."""
+    d_max = max(0, math.floor(theta_max / ts))
+    delays = [0] * len(dus)
+    guesses: list[tuple[float, float]] = [(0.0, 10.0 * ts)] * len(dus)
+    for i, s in enumerate(structs):
+        target = np.concatenate([[0.0], np.diff(y) / ts]) if s.kind == "integrating" else y
+        theta, tau, d = _arx_init(target, dus, i, delays, ts, d_max, layout)
+        delays[i] = d
+        guesses[i] = (theta, tau)
+    out = []
+    for s, (theta, tau) in zip(structs, guesses, strict=True):
+        if s.kind == "sopdt":
+            out.append(np.array([theta * 0.8, tau * 0.8, tau * 0.25]))
+        else:
+            out.append(np.array([theta, tau]))
+    return out
