@@ -113,6 +113,3 @@ def bounded_minimum(
         if num >= maxfun:
             break
     return xf
-
-
-#: The deadtime scan's tolerance on ln τ at each point: the scan only locates minima (each

@@ -28,6 +28,7 @@ __all__ = [
 
 FloatArray = npt.NDArray[np.float64]
 
+#: BIC lead of another structure over a forced one that counts as decisive (Kass and
 #: Raftery 1995: above 10, "very strong").
 STRUCTURE_BIC_DECISIVE = 10.0
 #: A forced structure is checked against the others when its residuals' Ljung-Box

@@ -27,7 +27,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping, Sequence
-from dataclasses import replace
+from dataclasses import dataclass, replace
 from typing import Literal
 
 import numpy as np
@@ -41,7 +41,7 @@ from agent.identify.options import FitOptions
 from agent.identify.problem import Layout
 from agent.identify.results import FitResult, StructureChoice
 from agent.identify.search import Fitted, fit_structures
-from agent.identify.structures import structure
+from agent.identify.structures import Structure, structure
 
 __all__ = ["MAX_MAGNITUDE", "fit"]
 
@@ -136,6 +136,68 @@ def fit(
     King, M. (2016), *Process Control: A Practical Approach*, 2nd ed., ch. 2.
     """
     opts = options or FitOptions()
+    rec = _prepared(y, inputs, ts, pv, segments, ignore)
+    names, yy, dus, layout = rec.names, rec.y, rec.dus, rec.layout
+    start = _warm_start(warm, names, model)
+    structs, choice, fitted = _structures(rec, ts, model, opts, start, warm)
+    if fitted is None:
+        fitted = fit_structures(yy, dus, ts, structs, opts, scan=True, layout=layout)
+    prob, nats, sse, scans = fitted
+    result = fit_result(prob, nats, sse, scans, names, pv, ranges or {}, opts, choice)
+    forced = isinstance(model, str) and model != "auto" and len(names) == 1
+    if forced and start is None and result.metrics.residual_white_p < STRUCTURE_CHECK_WHITE_P:
+        # Residuals the forced structure leaves white hold nothing another structure
+        # could explain; coloured ones may (and the candidates cost several fits).
+        result = structure_checked(result, choose(yy, dus, ts, opts, layout)[1])
+    return replace(
+        result,
+        u0=tuple(float(u[rec.spans[0][0]]) for u in rec.u_all),
+        segments=tuple(rec.spans),
+        ignored=rec.skip if ignore is not None else None,
+    )
+
+
+@dataclass(frozen=True)
+class _Records:
+    """The records of a fit, checked and laid out: the segments end to end.
+
+    Attributes
+    ----------
+    names
+        The MVs, in the order of ``inputs``.
+    u_all
+        Each MV's whole record, MV units.
+    spans
+        The rows ``[start, stop)`` fitted, checked.
+    skip
+        One flag per sample of the whole record: its PV is not fitted.
+    y
+        The PV on the fitted rows, end to end, with the rows not fitted bridged, PV units.
+    dus
+        Each MV's deviation from its value at its segment's start, end to end.
+    layout
+        Where the segments start and which rows are weighed.
+    """
+
+    names: list[str]
+    u_all: list[FloatArray]
+    spans: list[tuple[int, int]]
+    skip: npt.NDArray[np.bool_]
+    y: FloatArray
+    dus: list[FloatArray]
+    layout: Layout
+
+
+def _prepared(
+    y: npt.ArrayLike,
+    inputs: Mapping[str, npt.ArrayLike],
+    ts: float,
+    pv: str,
+    segments: Sequence[tuple[int, int]] | None,
+    ignore: npt.ArrayLike | None,
+) -> _Records:
+    """:func:`fit`'s records checked (raising :class:`IdentificationError` as it says) and
+    laid out for the fit."""
     y_all = np.asarray(y, dtype=float)
     names = list(inputs)
     if not names:
@@ -173,10 +235,22 @@ def fit(
     for n, du in zip(names, dus, strict=True):
         if not np.any(du != 0.0):
             raise IdentificationError(f"MV {n!r} never moves: nothing to identify")
+    return _Records(names, u_all, spans, skip, yy, dus, layout)
 
+
+def _structures(
+    rec: _Records,
+    ts: float,
+    model: ModelChoice | Sequence[ModelType],
+    opts: FitOptions,
+    start: list[tuple[ModelType, FloatArray]] | None,
+    warm: FitResult | None,
+) -> tuple[list[Structure], StructureChoice | None, Fitted | None]:
+    """Each path's structure as ``model`` asks (chosen, for ``auto``), the choice made, and
+    the fit when the choice already made it (or when ``start`` warm-starts it)."""
+    names, yy, dus, layout = rec.names, rec.y, rec.dus, rec.layout
     choice: StructureChoice | None = None
     fitted: Fitted | None = None
-    start = _warm_start(warm, names, model)
     if start is not None and warm is not None:
         structs = [structure(kind) for kind, _ in start]
         fitted = fit_structures(
@@ -194,22 +268,7 @@ def fit(
         if len(model) != len(names):
             raise IdentificationError(f"{len(model)} structures given for {len(names)} MVs")
         structs = [structure(k) for k in model]
-
-    if fitted is None:
-        fitted = fit_structures(yy, dus, ts, structs, opts, scan=True, layout=layout)
-    prob, nats, sse, scans = fitted
-    result = fit_result(prob, nats, sse, scans, names, pv, ranges or {}, opts, choice)
-    forced = isinstance(model, str) and model != "auto" and len(names) == 1
-    if forced and start is None and result.metrics.residual_white_p < STRUCTURE_CHECK_WHITE_P:
-        # Residuals the forced structure leaves white hold nothing another structure
-        # could explain; coloured ones may (and the candidates cost several fits).
-        result = structure_checked(result, choose(yy, dus, ts, opts, layout)[1])
-    return replace(
-        result,
-        u0=tuple(float(u[spans[0][0]]) for u in u_all),
-        segments=tuple(spans),
-        ignored=skip if ignore is not None else None,
-    )
+    return structs, choice, fitted
 
 
 def _warm_start(

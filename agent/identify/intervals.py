@@ -114,6 +114,7 @@ def gain_profile(
     Probes are 2 and 4 standard errors of ln τ from the fit, then doubling; a good fit
     crosses the threshold at the first or second probe on each side.
     """
+    # long: one profile walk both ways, its probes closures over this fit's parameters
     q_hat = np.concatenate([st.internal(n) for st, n in zip(prob.structs, nats, strict=True)])
     first = sum(prob.sizes[:i])
     j = first + 1  # path i's ln τ (its slowest lag)

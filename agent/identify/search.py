@@ -121,6 +121,7 @@ def profile_point(
     return sse, [n.copy() for n in trial]
 
 
+#: The deadtime scan's tolerance on ln τ at each point: the scan only locates minima (each
 #: is then refined by the full fit), so a lag within 6 % is enough there; the profile
 #: interval keeps the default 2 %.
 SCAN_XATOL = 0.06

@@ -32,6 +32,7 @@ def _arx_init(
     scanning ``d_i`` over whole samples with the other paths' delays held; with several
     segments, ``c`` is each segment's and no equation reaches across a segment's start.
     """
+    # long: one delay scan, its regressions sharing the buffer and segment rows built once here
     n = len(target)
     starts = layout.starts
     ok = layout.counted if layout.counted is not None else np.ones(n, dtype=bool)

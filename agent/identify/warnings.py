@@ -18,6 +18,7 @@ __all__ = ["CAPPING", "NO_RESPONSE_REL", "global_warnings", "path_warnings", "un
 
 FloatArray = npt.NDArray[np.float64]
 
+#: Warnings that cap a grade at C: the intervals do not hold what they are about.
 CAPPING = frozenset({"deadtime-ambiguity", "short-data"})
 #: A path's response smaller than this fraction of the PV's magnitude is none (warning
 #: ``no-response``, grade D): below the smallest difference the agent tells apart on a
@@ -38,6 +39,33 @@ def path_warnings(
     opts: FitOptions,
     name: str,
 ) -> tuple[list[FitWarning], ProcessModel | None]:
+    """Path ``i``'s warnings, and the competing model of a deadtime ambiguity.
+
+    ``response`` is the path's fitted response, PV units; ``scan`` its deadtime scan;
+    ``noise`` the residuals' standard deviation, PV units.
+    """
+    out: list[FitWarning] = []
+    out += _short_data(prob, i, pm, name)
+    out += _response_size(prob, pm, response, noise, name)
+    if name.upper().endswith(".SP"):
+        out.append(
+            FitWarning(
+                "mv-is-sp",
+                f"{name} looks like a set-point; the model must be PV against the "
+                "controller output (OP), never against SP",
+            )
+        )
+    alternative = None
+    if scan is not None:
+        ambiguity = _ambiguity(prob, nats, i, s, pm, scan, opts)
+        if ambiguity is not None:
+            warning, alternative = ambiguity
+            out.append(warning)
+    return out, alternative
+
+
+def _short_data(prob: Separable, i: int, pm: ProcessModel, name: str) -> list[FitWarning]:
+    """``short-data``: less response after the MV's first move than deadtime + 4 lags."""
     out: list[FitWarning] = []
     ts = prob.ts
     du = prob.dus[i]
@@ -57,6 +85,15 @@ def path_warnings(
                 {"response_s": after, "needed_s": needed},
             )
         )
+    return out
+
+
+def _response_size(
+    prob: Separable, pm: ProcessModel, response: FloatArray, noise: float, name: str
+) -> list[FitWarning]:
+    """``no-response`` (a response of rounding error) or ``small-moves`` (under five
+    times the noise)."""
+    out: list[FitWarning] = []
     amplitude = float(np.ptp(response))
     finite = prob.y[np.isfinite(prob.y)]
     scale = float(np.max(np.abs(finite))) if finite.size else 0.0
@@ -83,50 +120,50 @@ def path_warnings(
                 {"pv_movement": amplitude, "noise_sd": noise},
             )
         )
-    if name.upper().endswith(".SP"):
-        out.append(
-            FitWarning(
-                "mv-is-sp",
-                f"{name} looks like a set-point; the model must be PV against the "
-                "controller output (OP), never against SP",
-            )
-        )
-    alternative = None
-    if scan is not None:
-        theta_hat = float(nats[i][0])
-        sep = max(3.0 * ts, 0.25 * (theta_hat + pm.lag_s))
-        best_alt: tuple[float, int] | None = None
-        for j in local_minima(scan.sse):
-            th = float(scan.thetas[j])
-            near = scan.sse[j] <= scan.reference * (1.0 + opts.ambiguity_tolerance)
-            if (
-                abs(th - theta_hat) > sep
-                and near
-                and (best_alt is None or scan.sse[j] < best_alt[0])
-            ):
-                best_alt = (float(scan.sse[j]), j)
-        if best_alt is not None:
-            alt_nats = scan.nats[best_alt[1]]
-            beta, _, slices = prob.solve(alt_nats)
-            alternative = s.model(alt_nats[i], beta[slices[i]])
-            # A record the model meets exactly (a PV that never moved): every deadtime does.
-            ratio = best_alt[0] / scan.reference if scan.reference > 0.0 else 1.0
-            out.append(
-                FitWarning(
-                    "deadtime-ambiguity",
-                    f"gain {alternative.gain:.3g}, deadtime {alternative.deadtime_s / 60:.1f} "
-                    f"min, lag {alternative.lag_s / 60:.1f} min fits almost as well (residual "
-                    f"{ratio:.3f} times the best) as gain {pm.gain:.3g}, deadtime "
-                    f"{pm.deadtime_s / 60:.1f} min; move the MV less regularly (King Fig. 2.12)",
-                    {
-                        "gain": alternative.gain,
-                        "deadtime_s": alternative.deadtime_s,
-                        "lag_s": alternative.lag_s,
-                        "residual_ratio": ratio,
-                    },
-                )
-            )
-    return out, alternative
+    return out
+
+
+def _ambiguity(
+    prob: Separable,
+    nats: list[FloatArray],
+    i: int,
+    s: Structure,
+    pm: ProcessModel,
+    scan: Scan,
+    opts: FitOptions,
+) -> tuple[FitWarning, ProcessModel] | None:
+    """``deadtime-ambiguity``: another minimum of the scan, apart from the fitted deadtime,
+    within ``opts.ambiguity_tolerance`` of the fit; with that minimum's model."""
+    ts = prob.ts
+    theta_hat = float(nats[i][0])
+    sep = max(3.0 * ts, 0.25 * (theta_hat + pm.lag_s))
+    best_alt: tuple[float, int] | None = None
+    for j in local_minima(scan.sse):
+        th = float(scan.thetas[j])
+        near = scan.sse[j] <= scan.reference * (1.0 + opts.ambiguity_tolerance)
+        if abs(th - theta_hat) > sep and near and (best_alt is None or scan.sse[j] < best_alt[0]):
+            best_alt = (float(scan.sse[j]), j)
+    if best_alt is None:
+        return None
+    alt_nats = scan.nats[best_alt[1]]
+    beta, _, slices = prob.solve(alt_nats)
+    alternative = s.model(alt_nats[i], beta[slices[i]])
+    # A record the model meets exactly (a PV that never moved): every deadtime does.
+    ratio = best_alt[0] / scan.reference if scan.reference > 0.0 else 1.0
+    warning = FitWarning(
+        "deadtime-ambiguity",
+        f"gain {alternative.gain:.3g}, deadtime {alternative.deadtime_s / 60:.1f} "
+        f"min, lag {alternative.lag_s / 60:.1f} min fits almost as well (residual "
+        f"{ratio:.3f} times the best) as gain {pm.gain:.3g}, deadtime "
+        f"{pm.deadtime_s / 60:.1f} min; move the MV less regularly (King Fig. 2.12)",
+        {
+            "gain": alternative.gain,
+            "deadtime_s": alternative.deadtime_s,
+            "lag_s": alternative.lag_s,
+            "residual_ratio": ratio,
+        },
+    )
+    return warning, alternative
 
 
 def undetermined_gain(name: str, pm: ProcessModel, prof: GainProfile, tau_max: float) -> FitWarning:
