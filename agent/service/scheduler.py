@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import re
 from datetime import UTC, datetime
-from typing import TYPE_CHECKING, Any
+from typing import Any, Protocol
 
 from apscheduler.jobstores.sqlalchemy import SQLAlchemyJobStore
 from apscheduler.schedulers.asyncio import AsyncIOScheduler
@@ -24,13 +24,20 @@ from agent.logs import get_logger
 from agent.service.inputs import first_error
 from agent.service.windows import ScheduleSpec
 
-if TYPE_CHECKING:
-    from agent.service.service import Service
+__all__ = ["FireTarget", "Scheduling", "checked", "fire_job", "trigger_of"]
 
-__all__ = ["Scheduling", "checked", "fire_job", "trigger_of"]
+
+class FireTarget(Protocol):
+    """What the scheduler needs of the service: to be told a schedule fired
+    (:meth:`agent.service.service.Service.fire`; it decides whether a test starts)."""
+
+    async def fire(self, schedule_id: int, /) -> object:
+        """A schedule's trigger came; what it returns the scheduler does not read."""
+        ...
+
 
 _log = get_logger(__name__)
-_SERVICES: dict[str, Service] = {}  # instance -> service, for jobs restored from the store
+_SERVICES: dict[str, FireTarget] = {}  # instance -> service, for jobs restored from the store
 MISFIRE_GRACE_S = 60
 
 
@@ -96,7 +103,7 @@ class Scheduling:
             timezone=UTC,
         )
 
-    def start(self, service: Service) -> None:
+    def start(self, service: FireTarget) -> None:
         """Start firing (after the service's recovery)."""
         _SERVICES[self.instance] = service
         self.scheduler.start()
