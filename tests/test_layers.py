@@ -105,3 +105,99 @@ def test_no_module_decides_on_a_tasks_cancel_count() -> None:
         and node.func.attr in {"cancelling", "uncancel"}
     ]
     assert callers == []
+
+
+def _module_name(path: Path, root: Path) -> str:
+    rel = path.relative_to(root.parent).with_suffix("")
+    parts = rel.parts[:-1] if rel.parts[-1] == "__init__" else rel.parts
+    return ".".join(parts)
+
+
+def _module_level_imports(tree: ast.Module, known: set[str]) -> set[str]:
+    """The modules of ``known`` a module imports at its top level: its own statements and
+    those nested in ``if`` (``if TYPE_CHECKING`` included: a circle of annotations is a
+    circle of the design), ``try`` and ``with`` blocks, not in functions or classes.
+    ``from agent.x import y`` is an import of ``agent.x.y`` when that is a module, else
+    of ``agent.x``; a package's ``__init__`` is not counted as imported by its
+    submodules' imports."""
+    out: set[str] = set()
+    stack: list[ast.stmt] = list(tree.body)
+    while stack:
+        node = stack.pop()
+        if isinstance(node, ast.If | ast.With):
+            stack += [*node.body, *getattr(node, "orelse", [])]
+        elif isinstance(node, ast.Try):
+            stack += [*node.body, *node.orelse, *node.finalbody]
+            for handler in node.handlers:
+                stack += handler.body
+        elif isinstance(node, ast.Import):
+            out |= {a.name for a in node.names if a.name in known}
+        elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+            for alias in node.names:
+                full = f"{node.module}.{alias.name}"
+                if full in known:
+                    out.add(full)
+                elif node.module in known:
+                    out.add(node.module)
+    return out
+
+
+def import_cycles(root: Path) -> list[list[str]]:
+    """The import circles among the modules of the package at ``root``: each strongly
+    connected set of more than one module (or a module importing itself) in the graph
+    of :func:`_module_level_imports`, by Tarjan's algorithm."""
+    names = {_module_name(p, root): p for p in sorted(root.rglob("*.py"))}
+    graph = {
+        m: sorted(_module_level_imports(ast.parse(p.read_text(encoding="utf-8")), set(names)))
+        for m, p in names.items()
+    }
+    index: dict[str, int] = {}
+    low: dict[str, int] = {}
+    stack: list[str] = []
+    on_stack: set[str] = set()
+    cycles: list[list[str]] = []
+
+    def connect(v: str) -> None:
+        index[v] = low[v] = len(index)
+        stack.append(v)
+        on_stack.add(v)
+        for w in graph[v]:
+            if w not in index:
+                connect(w)
+                low[v] = min(low[v], low[w])
+            elif w in on_stack:
+                low[v] = min(low[v], index[w])
+        if low[v] == index[v]:
+            part: list[str] = []
+            while not part or part[-1] != v:
+                part.append(stack.pop())
+                on_stack.discard(part[-1])
+            if len(part) > 1 or v in graph[v]:
+                cycles.append(sorted(part))
+
+    for v in sorted(graph):
+        if v not in index:
+            connect(v)
+    return sorted(cycles)
+
+
+def test_no_import_circle_between_the_agents_modules() -> None:
+    """No module of agent imports, through others, itself (module level and ``if
+    TYPE_CHECKING`` imports; the scheduler reaches the service through a protocol)."""
+    assert import_cycles(AGENT) == []
+
+
+def test_the_circle_finder_finds_a_circle(tmp_path: Path) -> None:
+    """The finder sees a circle through a ``TYPE_CHECKING`` import, and none in a chain."""
+    pkg = tmp_path / "agent" / "p"
+    pkg.mkdir(parents=True)
+    (tmp_path / "agent" / "__init__.py").write_text("")
+    (pkg / "__init__.py").write_text("from agent.p.a import A\n")
+    (pkg / "a.py").write_text("from agent.p import b\nA = 1\n")
+    (pkg / "b.py").write_text(
+        "from typing import TYPE_CHECKING\nif TYPE_CHECKING:\n    from agent.p.c import C\n"
+    )
+    (pkg / "c.py").write_text("def f() -> None:\n    from agent.p.a import A\n")
+    assert import_cycles(tmp_path / "agent") == []  # c imports a inside a function only
+    (pkg / "c.py").write_text("import agent.p.a\n")
+    assert import_cycles(tmp_path / "agent") == [["agent.p.a", "agent.p.b", "agent.p.c"]]
