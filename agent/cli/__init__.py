@@ -906,7 +906,3 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"stepagent: {exc.strerror or exc}", file=sys.stderr)
         return 2
     return 0
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())
