@@ -92,7 +92,7 @@ def test_a_bad_approval_lifetime_is_refused_before_anything(
         raise AssertionError("went on past the arguments")
 
     monkeypatch.setattr("builtins.input", never)
-    monkeypatch.setattr("agent.cli.dcs_client", never)
+    monkeypatch.setattr("agent.cli.run.dcs_client", never)
     args = ["run", str(_plan(tmp_path)), "--approve-as", "me", "--valid-for", hours]
     assert main(args) == 2
     line = _one_line(capsys.readouterr().err)

@@ -92,6 +92,24 @@ def test_only_the_run_reaches_the_write_gateway() -> None:
                 assert path.relative_to(AGENT) == Path("run/guard.py"), path
 
 
+def test_the_command_is_the_top_and_each_subcommand_its_own_module() -> None:
+    """No module outside ``agent/cli/`` imports the command, and the command's modules
+    import one another only for what they share: the argument helpers, and the
+    approval's prompt and signature (``run --approve-as``)."""
+    outside = [
+        str(p.relative_to(AGENT))
+        for p in MODULES
+        if _package(p) != "cli" and any(m.split(".")[:2] == ["agent", "cli"] for m in _imports(p))
+    ]
+    assert outside == []
+    shared = {"agent.cli.arguments", "agent.cli.approve"}
+    for path in sorted((AGENT / "cli").glob("*.py")):
+        if path.stem in {"__init__", "__main__"}:
+            continue
+        siblings = {m for m in _imports(path) if m.startswith("agent.cli")}
+        assert siblings <= shared - {f"agent.cli.{path.stem}"}, (path.name, siblings)
+
+
 def test_no_module_decides_on_a_tasks_cancel_count() -> None:
     """No ``Task.cancelling()`` in the agent: Python 3.11's TaskGroup leaves the count
     raised after a child fails while the group exits (cpython#116720), so a decision on
