@@ -219,3 +219,103 @@ def test_the_circle_finder_finds_a_circle(tmp_path: Path) -> None:
     assert import_cycles(tmp_path / "agent") == []  # c imports a inside a function only
     (pkg / "c.py").write_text("import agent.p.a\n")
     assert import_cycles(tmp_path / "agent") == [["agent.p.a", "agent.p.b", "agent.p.c"]]
+
+
+MAX_MODULE_LINES = 600
+MAX_FUNCTION_LINES = 80
+_RUN_PENDING = "issue 25: agent/run/ split into its rooms pending (the lead's, today)"
+#: Modules over MAX_MODULE_LINES, each with its reason.
+LONG_MODULES: dict[str, str] = {
+    "dcs/client.py": "issue 25: not split yet (connection, security, reads, history reads)",
+    "plan.py": "issue 25: not split yet (the plan's models and their cross-field checks)",
+    "run/approval.py": _RUN_PENDING,
+    "run/fitting.py": _RUN_PENDING,
+    "run/guard.py": _RUN_PENDING,
+    "run/runner.py": _RUN_PENDING,
+    "run/tasks.py": "issue 25: RunningTest split pending",
+    "service/api.py": "issue 25: not split yet (routes by concern, as FastAPI's template)",
+    "sim/server.py": "issue 25: not split yet (address space, methods, history, security)",
+}
+#: Functions over MAX_FUNCTION_LINES without a ``# long:`` reason at their top (in files
+#: not for this change to edit, or not yet split), each with its reason.
+LONG_FUNCTIONS: dict[str, str] = {
+    "checks/gate.py::run_gate": "issue 25: not split yet (one check after another)",
+    "export/report.py::write_report": "issue 25: not split yet (one figure, panel by panel)",
+    "run/events.py::parse_event": _RUN_PENDING,
+    "run/fitting.py::fit_plan": _RUN_PENDING,
+    "run/guard.py::Guard.write": _RUN_PENDING,
+    "run/runner.py::_execute": _RUN_PENDING,
+    "service/api.py::create_app": "issue 25: not split yet (routes by concern)",
+    "service/migrations/versions/0001_initial.py::upgrade": (
+        "a migration is the schema as released: never edited, never split"
+    ),
+    "service/server.py::_built": "issue 25: not split yet (the service's parts, in order)",
+    "sim/plant.py::Plant._tag_infos": "the simulated plant's tag table, a TagInfo a line",
+    "sim/server.py::SimServer._build": "issue 25: not split yet (the address space, in one pass)",
+}
+
+
+def _function_sizes(path: Path) -> list[tuple[str, int, bool]]:
+    """Each function's qualified name (``Class.method``, ``outer.inner``), its length
+    from ``def`` to its last line less its docstring, and whether a ``# long:`` comment
+    between its signature and its first statement gives a reason."""
+    lines = path.read_text(encoding="utf-8").splitlines()
+    out: list[tuple[str, int, bool]] = []
+
+    def visit(node: ast.AST, prefix: str) -> None:
+        for child in ast.iter_child_nodes(node):
+            if isinstance(child, ast.FunctionDef | ast.AsyncFunctionDef | ast.ClassDef):
+                name = prefix + child.name
+                if not isinstance(child, ast.ClassDef):
+                    body = child.body
+                    first = body[0]
+                    has_doc = isinstance(first, ast.Expr) and isinstance(first.value, ast.Constant)
+                    doc = (first.end_lineno or first.lineno) - first.lineno + 1 if has_doc else 0
+                    start = body[1].lineno if has_doc and len(body) > 1 else first.lineno
+                    size = (child.end_lineno or child.lineno) - child.lineno + 1 - doc
+                    head = lines[child.lineno - 1 : start - 1]
+                    reason = any(line.strip().startswith("# long: ") for line in head)
+                    out.append((name, size, reason))
+                visit(child, name + ".")
+            else:
+                visit(child, prefix)
+
+    visit(ast.parse("\n".join(lines)), "")
+    return out
+
+
+def test_no_module_over_600_lines_and_no_function_over_80_without_a_reason() -> None:
+    """No module of agent is over 600 lines and no function over 80 (its docstring not
+    counted), except a function that says why at its top (``# long: ...``) and the ones
+    listed above with theirs; a listed one no longer over its limit leaves the list."""
+    long_modules = {
+        str(p.relative_to(AGENT))
+        for p in MODULES
+        if len(p.read_text(encoding="utf-8").splitlines()) > MAX_MODULE_LINES
+    }
+    assert long_modules - set(LONG_MODULES) == set(), "over 600 lines, no reason listed"
+    assert set(LONG_MODULES) - long_modules == set(), "listed, but no longer over 600 lines"
+    long_functions = {
+        f"{p.relative_to(AGENT)}::{name}": reason
+        for p in MODULES
+        for name, size, reason in _function_sizes(p)
+        if size > MAX_FUNCTION_LINES
+    }
+    unexplained = {k for k, said in long_functions.items() if not said}
+    assert unexplained - set(LONG_FUNCTIONS) == set(), "over 80 lines, no reason given"
+    assert set(LONG_FUNCTIONS) - unexplained == set(), "listed, but not over 80 lines unexplained"
+
+
+def test_the_size_rule_counts_what_it_says(tmp_path: Path) -> None:
+    """A function's length is from ``def`` to its last line less its docstring, a method's
+    name is ``Class.method``, and only a ``# long:`` comment at its top is a reason."""
+    lines = [f"x{i} = {i}" for i in range(79)]
+    body, method_body = ("\n".join(" " * n + line for line in lines) for n in (4, 8))
+    path = tmp_path / "m.py"
+    path.write_text(
+        f'def short():\n    """Doc.\n\n    More."""\n{body}\n\n\n'
+        f"class C:\n    def long(self):\n        # long: a reason\n{method_body}\n"
+        f"        y = 1\n\n    def bare(self):\n{method_body}\n        y = 1\n"
+    )
+    sizes = _function_sizes(path)
+    assert sizes == [("short", 80, False), ("C.long", 82, True), ("C.bare", 81, False)]
