@@ -12,7 +12,6 @@ import argparse
 import os
 import sys
 from collections.abc import Callable, Sequence
-from typing import TYPE_CHECKING
 
 # One BLAS thread, set before NumPy loads (a value set outside wins): the agent's fits run
 # in worker threads beside the event loop, and OpenBLAS's own threads contend with them —
@@ -21,13 +20,10 @@ from typing import TYPE_CHECKING
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 from agent.cli import approve, check, design, fit, run, serve, sim, users
-from agent.cli.arguments import check_options
+from agent.cli.arguments import Subcommands, check_options
 from agent.errors import StepAgentError
 from agent.logs import configure_logging
 from agent.settings import Settings, load_settings
-
-if TYPE_CHECKING:
-    from agent.cli.arguments import Subcommands
 
 __all__ = ["main"]
 

@@ -5,12 +5,10 @@ from __future__ import annotations
 
 import argparse
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
+from agent.cli.arguments import Subcommands
 from agent.settings import Settings
-
-if TYPE_CHECKING:
-    from agent.cli.arguments import Subcommands
 
 __all__ = ["add_parser", "command", "confirm", "sign"]
 

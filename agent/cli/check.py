@@ -5,13 +5,10 @@ from __future__ import annotations
 import argparse
 import asyncio
 from pathlib import Path
-from typing import TYPE_CHECKING
 
+from agent.cli.arguments import Subcommands
 from agent.dcs.connect import dcs_client
 from agent.settings import Settings
-
-if TYPE_CHECKING:
-    from agent.cli.arguments import Subcommands
 
 __all__ = ["add_parser", "command"]
 

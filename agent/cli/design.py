@@ -7,10 +7,10 @@ import math
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from agent.cli.arguments import Subcommands
 from agent.settings import Settings
 
 if TYPE_CHECKING:
-    from agent.cli.arguments import Subcommands
     from agent.signals.plan_design import MvDesign
 
 __all__ = ["add_parser", "command"]

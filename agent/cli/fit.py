@@ -6,13 +6,10 @@ import argparse
 import asyncio
 import sys
 from pathlib import Path
-from typing import TYPE_CHECKING
 
+from agent.cli.arguments import Subcommands
 from agent.dcs.connect import dcs_client
 from agent.settings import Settings
-
-if TYPE_CHECKING:
-    from agent.cli.arguments import Subcommands
 
 __all__ = ["add_parser", "command"]
 

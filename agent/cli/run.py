@@ -10,16 +10,14 @@ import os
 import signal
 import sys
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 from agent.cli.approve import confirm, sign
+from agent.cli.arguments import Subcommands
 from agent.dcs.connect import dcs_client, opcua_password
 from agent.errors import StepAgentError
 from agent.logs import configure_logging
 from agent.settings import Settings
-
-if TYPE_CHECKING:
-    from agent.cli.arguments import Subcommands
 
 __all__ = ["add_demo", "add_recover", "add_run", "demo_command", "recover_command", "run_command"]
 

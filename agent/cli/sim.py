@@ -8,13 +8,9 @@ import contextlib
 import signal
 import sys
 from pathlib import Path
-from typing import TYPE_CHECKING
 
-from agent.cli.arguments import default_plant
+from agent.cli.arguments import Subcommands, default_plant
 from agent.settings import Settings
-
-if TYPE_CHECKING:
-    from agent.cli.arguments import Subcommands
 
 __all__ = ["add_parser", "command"]
 

@@ -4,12 +4,9 @@ from __future__ import annotations
 
 import argparse
 import sys
-from typing import TYPE_CHECKING
 
+from agent.cli.arguments import Subcommands
 from agent.settings import Settings
-
-if TYPE_CHECKING:
-    from agent.cli.arguments import Subcommands
 
 __all__ = ["add_parser", "command"]
 
