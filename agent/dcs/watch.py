@@ -206,9 +206,29 @@ class Watch:
             await self._subscribe()
 
     def stop(self) -> None:
-        """Keep no more changes (the subscription ends with its session)."""
+        """Keep no more changes (the subscription is still the server's: :meth:`close`)."""
         self._sub, self._handles = None, {}
         self._seen.clear()
+
+    async def close(self) -> None:
+        """Keep no more changes and end the subscription on the server (at most
+        ``timeout_s``; a failure leaves it to end with its session). A session outlives
+        its tests (the service holds one for all of them): a subscription left would go on
+        costing the DCS a notification per change of its nodes, and count against its
+        subscriptions per session."""
+        sub, on = self._sub, self._on
+        self.stop()
+        self._on = None
+        if sub is None or on is not self._dcs._client:  # none, or gone with its session
+            return
+        try:
+            async with asyncio.timeout(self._timeout):
+                await sub.delete()
+        except Exception as exc:  # after a run's return: nothing here may end it otherwise
+            _log.info(
+                "the watched nodes' subscription is left to end with its session",
+                reason=str(exc) or type(exc).__name__,
+            )
 
     # ------------------------------------------------------------------ per scan
     async def changes(self, when: datetime, readings: Mapping[str, Reading]) -> list[Change]:

@@ -360,6 +360,7 @@ async def _execute(
     abort: Abort | None = None
     failure: BaseException | None = None
     recorder: Recorder | None = None
+    test: RunningTest | None = None
     end_facts: dict[str, Any] = {}  # how a complete test ended (a plan with stop_when)
     try:
         report = await run_gate(plan, dcs)
@@ -495,6 +496,8 @@ async def _execute(
             if recorder is not None:
                 recorder.close()  # never raises
             journal.close()
+            if test is not None:  # after the return, which it must never hold up
+                await test.watcher.close()  # bounded, never raises
     if failure is not None and not isinstance(failure, StepAgentError):
         raise failure  # a bug: the MVs are back, now show its traceback
     return outcome

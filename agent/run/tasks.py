@@ -887,11 +887,8 @@ class RunningTest:
         """The monitor: each recorded scan judged — and what the modes and MVs did since
         the last one (:class:`~agent.dcs.watch.Watch`, caught up with the scan's read
         before it is judged, so in lockstep the same scan every time); a verdict ends the
-        test."""
-        try:
-            await self._watch()
-        finally:
-            self.watcher.stop()
+        test. (Its subscription is ended after the return: :meth:`Watch.close`.)"""
+        await self._watch()
 
     async def _watch(self) -> None:
         while (scan := await self.scans.get()) is not None:

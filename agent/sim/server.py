@@ -292,6 +292,11 @@ class SimServer:
         sessions = self._server.iserver._external_sessions.values()
         return sum(1 for session in sessions if session.state is not SessionState.Closed)
 
+    def client_subscriptions(self) -> int:
+        """Subscriptions the server keeps for its clients (not its own history's)."""
+        subs = self._server.iserver.subscription_service.subscriptions.values()
+        return sum(1 for sub in subs if sub.pub_request_callback is not None)
+
     @property
     def policies(self) -> list[str]:
         """Security offered, as ``Policy/Mode`` strings."""

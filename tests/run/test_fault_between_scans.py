@@ -161,3 +161,26 @@ async def test_the_watch_is_made_again_on_the_new_session_after_a_reconnect(
     assert "went to AUTO at" in out.abort.message
     assert "and back" in out.abort.message
     assert [x.status for x in out.returns] == [ReturnStatus.OPERATOR]
+
+
+async def test_a_run_ends_its_subscription_and_its_session_goes_on(tmp_path: Path) -> None:
+    """The watch's subscription is ended on the server after the run's return, while the
+    session stays for the next run (the service holds one for all its tests): a run
+    leaves the DCS no subscription to keep notifying, nor one more toward its limit.
+    Before, each run left its subscription on the session."""
+    plant = open_loop_plant()
+    stop = asyncio.Event()
+    async with asyncio.timeout(180), rig(plant) as r:
+        plan = r.plan("heater_tic101_open_loop.yaml", run={"baseline_s": 60.0, "heartbeat": None})
+        during: list[int] = []
+
+        async def end() -> None:
+            during.append(r.server.client_subscriptions())
+            stop.set()
+
+        r.at(plant.t_s + 600.0, end)
+        out = await r.execute(plan, tmp_path, stop=stop)
+        assert out.state is RunState.ABORTED, out.reason  # stopped by the test
+        assert during == [1]
+        assert r.server.client_subscriptions() == 0
+        assert r.server.open_sessions() == 1
