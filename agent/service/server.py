@@ -38,6 +38,7 @@ from agent.service.api import create_app
 from agent.service.approvals import ApprovalLimits
 from agent.service.db import Database, default_url, private_dir
 from agent.service.health import HealthWatch
+from agent.service.heap import left_to_exit, settled_heap
 from agent.service.leases import BothLeases, DbLeases
 from agent.service.plans import PlanBook
 from agent.service.scheduler import Scheduling
@@ -317,16 +318,17 @@ async def _built(
             bound = server.servers[0].sockets[0].getsockname()
             try:
                 shown = f"[{bound[0]}]" if ":" in bound[0] else bound[0]
-                yield Served(
-                    service,
-                    f"{listen.scheme}://{shown}:{bound[1]}",
-                    listen,
-                    watch,
-                    plant if sim else None,
-                    sim,
-                    admin_file,
-                    recovered,
-                )
+                with settled_heap():  # no full collection of the start's heap pauses STOP
+                    yield Served(
+                        service,
+                        f"{listen.scheme}://{shown}:{bound[1]}",
+                        listen,
+                        watch,
+                        plant if sim else None,
+                        sim,
+                        admin_file,
+                        recovered,
+                    )
             finally:
                 scheduling.shutdown()
                 await service.stop_all("the service is stopping")
@@ -385,3 +387,6 @@ async def serve(
             print(f"  {line}")
         await stop.wait()
         print("stopping: running tests go back through their return first", flush=True)
+    # Stopped: every run ended, its catalog row and the audit log written, the database
+    # closed. The interpreter's teardown would collect the whole heap again (seconds).
+    left_to_exit()
