@@ -5,7 +5,9 @@ An argon2 check costs about 180 ms of a core and 64 MiB. Run in the event loop's
 thread pool, a flood of wrong sign-ins would queue every database call behind it (a
 STOP, a run's end); here it runs only in :class:`PasswordPool`'s few threads, and when
 they are busy and their queue is full a sign-in is answered at once (503 with
-``Retry-After``), never queued without end. Before any password is checked the limiter
+``Retry-After``), never queued without end. Those threads run at the lowest CPU priority the kernel gives
+(Linux: ``nice`` 19 for the thread alone): on a machine whose cores the hashing could
+fill, the event loop (a STOP, a run's scans and end) is always served first. Before any password is checked the limiter
 refuses a user name or an address locked after too many failures (429 with
 ``Retry-After``, whatever the password); an admin can lift a lockout. Approval
 signatures check a password too: they go through the same pool and the same limiter.
@@ -18,7 +20,10 @@ every client has the proxy's address (one address's threshold then covers them a
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import math
+import os
+import sys
 import threading
 import time
 from collections import deque
@@ -34,6 +39,15 @@ __all__ = ["Limiter", "Lockout", "PasswordPool", "SignIn", "SignInLimits"]
 T = TypeVar("T")
 Kind = Literal["user", "address"]
 MAX_KEYS = 10_000  # names or addresses with failures remembered, each (a flood's bound)
+LOWEST_PRIORITY = 19  # the password threads' nice value (Linux: per thread)
+
+
+def lowest_priority() -> None:
+    """The calling thread to the lowest CPU priority (Linux, where ``setpriority`` of a
+    thread id is that thread's alone; elsewhere it would be the whole process's: left)."""
+    if sys.platform == "linux":
+        with contextlib.suppress(OSError):  # a sandbox may refuse it: hashing still works
+            os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), LOWEST_PRIORITY)
 
 
 @dataclass(frozen=True)
@@ -200,7 +214,8 @@ class Limiter:
 
 
 class PasswordPool:
-    """Password checks in threads of their own, at most ``workers + queue`` at a time.
+    """Password checks in threads of their own (at the lowest CPU priority), at most
+    ``workers + queue`` at a time.
 
     Parameters
     ----------
@@ -211,7 +226,9 @@ class PasswordPool:
     """
 
     def __init__(self, workers: int = 2, queue: int = 8) -> None:
-        self._executor = ThreadPoolExecutor(max_workers=workers, thread_name_prefix="password")
+        self._executor = ThreadPoolExecutor(
+            max_workers=workers, thread_name_prefix="password", initializer=lowest_priority
+        )
         self.capacity = workers + queue
         self._lock = threading.Lock()
         self._taken = 0
