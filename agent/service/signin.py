@@ -5,12 +5,13 @@ An argon2 check costs about 180 ms of a core and 64 MiB. Run in the event loop's
 thread pool, a flood of wrong sign-ins would queue every database call behind it (a
 STOP, a run's end); here it runs only in :class:`PasswordPool`'s few threads, and when
 they are busy and their queue is full a sign-in is answered at once (503 with
-``Retry-After``), never queued without end. Those threads run at the lowest CPU priority the kernel gives
-(Linux: ``nice`` 19 for the thread alone): on a machine whose cores the hashing could
-fill, the event loop (a STOP, a run's scans and end) is always served first. Before any password is checked the limiter
-refuses a user name or an address locked after too many failures (429 with
-``Retry-After``, whatever the password); an admin can lift a lockout. Approval
-signatures check a password too: they go through the same pool and the same limiter.
+``Retry-After``), never queued without end. Those threads run at the lowest CPU priority
+the kernel gives (Linux: ``nice`` 19, for the thread alone): on a machine whose cores the
+hashing could fill, the event loop (a STOP, a run's scans and its end) is served first.
+Before any password is checked the limiter refuses a user name or an address locked
+after too many failures (429 with ``Retry-After``, whatever the password); an admin can
+lift a lockout. Approval signatures check a password too: they go through the same pool
+and the same limiter.
 
 The limiter's state is in the memory of this service process: instances sharing one
 database count their failures apart, and a restart lifts every lockout. Behind a proxy
