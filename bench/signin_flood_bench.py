@@ -11,19 +11,22 @@ its events stream sent ``end`` (``end event``), and what the flood got meanwhile
 flood either meets the sign-in limiter as configured (``limited``) or a limiter whose
 thresholds no flood reaches (``unlimited``: only the bounded hashing pool holds it).
 
-    python -m bench.signin_flood_bench [CLIENTS [CASE ...]]
+    python -m bench.signin_flood_bench [-n RUNS] [CLIENTS [CASE ...]]
 
-CASE: ``no flood``, ``limited``, ``unlimited``, ``sigterm`` (default: all four).
+CASE: ``no flood``, ``limited``, ``unlimited``, ``sigterm`` (default: all four); each
+RUNS times (default 5), each time on a service of its own: the median and the largest.
 """
 
 from __future__ import annotations
 
 import asyncio
 import collections
+import math
 import multiprocessing
 import os
 import shutil
 import signal
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -199,8 +202,9 @@ async def stopped_run(
     return {"stop": stop_s, "final": final_s, "end": end_s}, flood.answers
 
 
-async def one_case(case: str, clients: int) -> None:
-    """One service, one run stopped, under ``case``'s flood; prints its row."""
+async def one_stop(case: str, clients: int) -> tuple[dict[str, float], str] | str:
+    """One service, one run stopped, under ``case``'s flood: its times and the flood's
+    answers, or why the run did not start."""
     with tempfile.TemporaryDirectory() as tmp_name:
         tmp = Path(tmp_name)
         url = f"sqlite:///{tmp / 'service.db'}"
@@ -220,18 +224,34 @@ async def one_case(case: str, clients: int) -> None:
             async with httpx.AsyncClient(base_url=served.url, timeout=WAIT_S) as http:
                 r = await http.post("/api/v1/token", data={"username": "op", "password": PASSWORD})
                 http.headers["Authorization"] = f"Bearer {r.json()['access_token']}"
-                why = None
+                why = ""
                 try:
                     n = 0 if case == "no flood" else clients
-                    times, answers = await stopped_run(served, url, http, n)
+                    got = await stopped_run(served, url, http, n)
                 except* NotRunError as group:
-                    why = group.exceptions[0]
-    if why is not None:
-        print(f"| {case} | the run did not start: {why} | | | |", flush=True)
-        return
+                    why = str(group.exceptions[0])
+    return why or got
+
+
+async def one_case(case: str, clients: int, repeats: int) -> None:
+    """``repeats`` runs stopped under ``case``'s flood, each on a service of its own;
+    prints the row: median and largest of each time, the flood's answers summed."""
+    rows: list[dict[str, float]] = []
+    answers: collections.Counter[str] = collections.Counter()
+    for _ in range(repeats):
+        got = await one_stop(case, clients)
+        if isinstance(got, str):
+            print(f"| {case} | the run did not start: {got} | | | |", flush=True)
+            return
+        times, flood = got
+        rows.append(times)
+        for part in flood.split(", ") if flood != "-" else []:
+            key, n = part.split(": ")
+            answers[key] += int(n)
+    shown = ", ".join(f"{k}: {v}" for k, v in sorted(answers.items())) or "-"
     print(
-        f"| {case} | {_ms(times['stop'])} | {_ms(times['final'])} | {_ms(times['end'])} "
-        f"| {answers} |",
+        f"| {case} | {_spread([r['stop'] for r in rows])} | {_spread([r['final'] for r in rows])}"
+        f" | {_spread([r['end'] for r in rows])} | {shown} |",
         flush=True,
     )
 
@@ -295,37 +315,60 @@ async def sigterm(clients: int) -> tuple[float, str]:
         engine = create_engine(f"sqlite:///{tmp / 'data' / 'service' / 'stepagent.db'}")
         with engine.connect() as c:
             row = c.execute(
-                select(RunRow.state, RunRow.ended_at, RunRow.returns).where(RunRow.id == run_id)
+                select(RunRow.state, RunRow.cause, RunRow.ended_at, RunRow.returns).where(
+                    RunRow.id == run_id
+                )
             ).one()
         engine.dispose()
         returns = ",".join(r["status"] for r in row.returns or []) or "-"
         ended = "ended_at set" if row.ended_at is not None else "ended_at NULL"
-        return exit_s, f"{row.state}, {ended}, returns {returns}"
+        return exit_s, f"{row.state} ({row.cause}), {ended}, returns {returns}"
 
 
 def _ms(seconds: float) -> str:
     return f"> {WAIT_S:.0f} s" if seconds != seconds else f"{seconds * 1e3:.0f} ms"
 
 
-async def bench(clients: int, cases: list[str]) -> None:
+def _spread(values: list[float]) -> str:
+    """Median and largest (a wait that ran out counts as the largest)."""
+    ordered = sorted(values, key=lambda v: math.inf if v != v else v)
+    return f"{_ms(statistics.median_low(ordered))}, {_ms(ordered[-1])}"
+
+
+async def bench(clients: int, cases: list[str], repeats: int) -> None:
+    print(f"load average {' '.join(f'{x:.2f}' for x in os.getloadavg())} before")
     print(
-        f"| flood ({clients} clients) | STOP answered | final row after the return "
-        "| `end` after the return | the flood's answers |"
+        f"| flood ({clients} clients), {repeats} runs | STOP answered (median, max) "
+        "| final row after the return | `end` after the return | the flood's answers |"
     )
     print("| --- | ---: | ---: | ---: | --- |", flush=True)
     for case in cases:
         if case != "sigterm":
-            await one_case(case, clients)
+            await one_case(case, clients, repeats)
     if "sigterm" in cases:
-        exit_s, ended = await sigterm(clients)
-        print(f"\nSIGTERM during the flood: exited after {_ms(exit_s)}; the run's row: {ended}")
+        exits: list[float] = []
+        ends: collections.Counter[str] = collections.Counter()
+        for _ in range(repeats):
+            exit_s, ended = await sigterm(clients)
+            exits.append(exit_s)
+            ends[ended] += 1
+        rows = "; ".join(f"{n} x {e}" for e, n in ends.items())
+        print(
+            f"\nSIGTERM during the flood, {repeats} times: exited after {_spread(exits)}"
+            f" (median, max); the run's row: {rows}"
+        )
+    print(f"load average {' '.join(f'{x:.2f}' for x in os.getloadavg())} after", flush=True)
 
 
 if __name__ == "__main__":
     args = sys.argv[1:]
+    runs = 5
+    if args[:1] == ["-n"]:
+        runs, args = int(args[1]), args[2:]
     asyncio.run(
         bench(
             int(args[0]) if args else 64,
             args[1:] or ["no flood", "limited", "unlimited", "sigterm"],
+            runs,
         )
     )

@@ -18,7 +18,7 @@ import gc
 from collections.abc import Iterator
 from contextlib import contextmanager
 
-__all__ = ["settled_heap", "left_to_exit"]
+__all__ = ["left_to_exit", "settled_heap"]
 
 
 @contextmanager
