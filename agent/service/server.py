@@ -34,6 +34,7 @@ from agent.plan import Plan
 from agent.run.approval import ApprovalKeys
 from agent.run.clock import Clock, LockstepClock, WallClock
 from agent.run.lease import LeaseTable
+from agent.service.admission import STOP_RESERVE, Admission
 from agent.service.api import create_app
 from agent.service.approvals import ApprovalLimits
 from agent.service.db import Database, default_url, private_dir
@@ -54,6 +55,7 @@ __all__ = ["Served", "serve", "serving"]
 _log = get_logger(__name__)
 KEEP_ALIVE_S = 5  # an idle kept-alive connection is closed after this, s (uvicorn's unit)
 MAX_HEAD_BYTES = 16 * 1024  # largest request line and headers h11 buffers, bytes
+CONNECTIONS_PER_REQUEST = 4  # connections kept open per request taken at once (idle ones)
 
 
 @dataclass(frozen=True)
@@ -289,18 +291,25 @@ async def _built(
                 service, token_ttl_s=settings.token_ttl_s, health=health, signin=limits
             )
             config = uvicorn.Config(
-                Surface(
-                    app,
-                    hosts=listen.hosts,
-                    max_body_bytes=settings.service_max_body_bytes,
-                    timeout_s=settings.service_request_timeout_s,
+                Admission(
+                    Surface(
+                        app,
+                        hosts=listen.hosts,
+                        max_body_bytes=settings.service_max_body_bytes,
+                        timeout_s=settings.service_request_timeout_s,
+                    ),
+                    max_requests=settings.service_max_connections,
                 ),
                 host=listen.host,
                 port=settings.service_port if port is None else port,
                 log_level="warning",
                 lifespan="off",
-                http=head_timeout_protocol(settings.service_request_timeout_s),
-                limit_concurrency=settings.service_max_connections,
+                http=head_timeout_protocol(
+                    settings.service_request_timeout_s,
+                    max_connections=CONNECTIONS_PER_REQUEST * settings.service_max_connections
+                    + STOP_RESERVE,
+                ),
+                limit_concurrency=None,  # it would refuse a STOP too: agent.service.admission
                 timeout_keep_alive=KEEP_ALIVE_S,
                 h11_max_incomplete_event_size=MAX_HEAD_BYTES,
                 ssl_certfile=listen.tls_cert,

@@ -36,6 +36,7 @@ __all__ = [
     "HeadTimeoutH11",
     "Listening",
     "Surface",
+    "answer_with_headers",
     "head_timeout_protocol",
     "host_name",
     "listening",
@@ -172,36 +173,68 @@ def _with_headers(send: Send, *, tls: bool) -> Send:
     return sending
 
 
-async def _answer(send: Send, status: int, detail: str) -> None:
+async def _answer(send: Send, status: int, detail: str, retry_after_s: int | None = None) -> None:
     body = json.dumps({"detail": detail}).encode()
-    await send(
-        {
-            "type": "http.response.start",
-            "status": status,
-            "headers": [
-                (b"content-type", b"application/json"),
-                (b"content-length", str(len(body)).encode()),
-                (b"connection", b"close"),
-            ],
-        }
-    )
+    headers = [
+        (b"content-type", b"application/json"),
+        (b"content-length", str(len(body)).encode()),
+        (b"connection", b"close"),
+    ]
+    if retry_after_s is not None:
+        headers.append((b"retry-after", str(retry_after_s).encode()))
+    await send({"type": "http.response.start", "status": status, "headers": headers})
     await send({"type": "http.response.body", "body": body})
+
+
+async def answer_with_headers(
+    scope: Scope, send: Send, status: int, detail: str, *, retry_after_s: int | None = None
+) -> None:
+    """A one-sentence answer (``{"detail": ...}``) with the security headers, from a
+    layer outside :class:`Surface`; the connection is closed after it."""
+    secured = _with_headers(send, tls=scope.get("scheme") == "https")
+    await _answer(secured, status, detail, retry_after_s)
 
 
 class HeadTimeoutH11(H11Protocol):
     """uvicorn's h11 protocol, closing a connection whose next request's head has not
-    arrived within ``HeadTimeoutH11.timeout_s`` of its opening or of the last response.
+    arrived within ``HeadTimeoutH11.timeout_s`` of its opening or of the last response;
+    and, with more than ``HeadTimeoutH11.max_connections`` open, closing the one idle
+    longest (no request in progress: kept alive, or its head half-sent) to make room for
+    the newest. A flood of idle connections then cannot keep an operator's out (as
+    uvicorn's ``limit_concurrency`` did, refusing whatever came next with 503).
 
-    Set the class attribute (a subclass per server, see :func:`head_timeout_protocol`):
+    Set the class attributes (a subclass per server, see :func:`head_timeout_protocol`):
     uvicorn builds the protocol itself from its class.
     """
 
     timeout_s = 10.0
+    max_connections: int | None = None
 
     def __init__(self, *args: Any, **kwargs: Any) -> None:
         super().__init__(*args, **kwargs)
         self._head_timer: asyncio.TimerHandle | None = None
         self._head_cycle: object = None
+        self._idle_since = 0.0
+
+    @property
+    def idle(self) -> bool:
+        """No request in progress on it (none yet, or the last one answered)."""
+        return self.cycle is None or self.cycle.response_complete
+
+    def _make_room(self) -> None:
+        others = [
+            c
+            for c in self.connections
+            if isinstance(c, HeadTimeoutH11)
+            and c is not self
+            and c.idle
+            and not c.transport.is_closing()
+        ]
+        if not others:  # every other one has a request in progress: this one goes
+            self.transport.close()
+            return
+        oldest = min(others, key=lambda c: c._idle_since)
+        oldest.transport.close()
 
     def _arm(self) -> None:
         if self._head_timer is not None:
@@ -217,10 +250,14 @@ class HeadTimeoutH11(H11Protocol):
 
     def connection_made(self, transport: asyncio.BaseTransport) -> None:
         super().connection_made(transport)  # type: ignore[arg-type]  # uvicorn's narrower type
+        self._idle_since = self.loop.time()
         self._arm()
+        if self.max_connections is not None and len(self.connections) > self.max_connections:
+            self._make_room()
 
     def on_response_complete(self) -> None:
         super().on_response_complete()
+        self._idle_since = self.loop.time()
         if not self.transport.is_closing():
             self._arm()
 
@@ -231,9 +268,13 @@ class HeadTimeoutH11(H11Protocol):
         super().connection_lost(exc)
 
 
-def head_timeout_protocol(timeout_s: float) -> type[HeadTimeoutH11]:
-    """An h11 protocol class whose request heads must arrive within ``timeout_s``, s."""
-    return type("HeadTimeoutH11", (HeadTimeoutH11,), {"timeout_s": timeout_s})
+def head_timeout_protocol(
+    timeout_s: float, max_connections: int | None = None
+) -> type[HeadTimeoutH11]:
+    """An h11 protocol class whose request heads must arrive within ``timeout_s``, s,
+    and of which at most ``max_connections`` stay open (the idlest closed for a new one)."""
+    attributes = {"timeout_s": timeout_s, "max_connections": max_connections}
+    return type("HeadTimeoutH11", (HeadTimeoutH11,), attributes)
 
 
 @dataclass(frozen=True)

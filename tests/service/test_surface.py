@@ -1,5 +1,6 @@
 """What the service shows the network: a body limit enforced before any parsing (also
-chunked), half-sent and idle connections closed, a connection limit, the Host allow-list,
+chunked), half-sent and idle connections closed, a limit of requests with room for STOP,
+a connection cap that closes the idlest, the Host allow-list,
 security headers on every response, the API docs from the package, /health from memory
 and terse to the unsigned, run files opened without following symlinks, the SQLite files
 private, and TLS required beyond loopback."""
@@ -28,6 +29,7 @@ from sqlalchemy.orm import Session
 
 from agent.cli import main
 from agent.errors import SettingsError
+from agent.service.admission import STOP_RESERVE
 from agent.service.catalog import new_run, update_run
 from agent.service.db import Database, default_url
 from agent.service.surface import host_name, listening
@@ -141,21 +143,89 @@ async def test_a_half_sent_request_is_closed_or_answered_408(tmp_path: Path) -> 
         assert b"did not arrive within 0.3 s" in answer
 
 
+async def _live_run(api: Api) -> tuple[str, dict[str, str]]:
+    """An operator signed in, and a run of theirs started (live: STOP is answered 202
+    while it runs, 409 once it has ended)."""
+    op = await api.user("op", Role.OPERATOR)
+    assert (await api.approve(op)).status_code == 201
+    started = await api.start(op)
+    assert started.status_code == 202, started.text
+    return started.json()["id"], op
+
+
+def _stopped(r: httpx.Response) -> None:
+    """A STOP answered by its route (not refused before it, 503)."""
+    assert r.status_code in (202, 409), r.text  # 409: the lockstep run had ended already
+    if r.status_code == 202:
+        assert r.json()["stopping"] is True
+
+
 @pytest.mark.asyncio
-async def test_connections_beyond_the_limit_are_answered_503(tmp_path: Path) -> None:
-    """With three connections open (idle), a fourth's request is answered 503 at once
-    instead of queueing behind them."""
+async def test_idle_and_half_sent_connections_do_not_keep_stop_out(tmp_path: Path) -> None:
+    """With the limit's worth of connections held open idle and as many with their
+    request head half-sent, an operator's STOP (and any other request) is answered: a
+    connection is not a request (uvicorn's limit_concurrency answered them all 503)."""
     async with (
         service(
             tmp_path, default_url(tmp_path), open_loop_plant(), service_max_connections=3
         ) as api,
         Raw(api) as raw,
     ):
-        held = [await raw.send(b"") for _ in range(3)]
+        run_id, op = await _live_run(api)
+        for _ in range(3):
+            await raw.send(b"")
+            await raw.send(b"POST /api/v1/token HTTP/1.1\r\nHost: 127.0.0.1\r\n")
         await asyncio.sleep(0.1)  # accepted by the server (a poll, not a timing)
-        r = await api.http.get("/api/v1/health")
-        assert r.status_code == 503
-        assert len(held) == 3
+        _stopped(await api.http.post(f"/api/v1/runs/{run_id}/stop", headers=op))
+        assert (await api.http.get("/api/v1/health")).status_code == 200
+
+
+@pytest.mark.asyncio
+async def test_requests_beyond_the_limit_are_503_but_stop_has_room(tmp_path: Path) -> None:
+    """With the limit's worth of requests in progress (bodies half-sent), another
+    request is answered 503 at once with Retry-After, and an operator's STOP is still
+    answered by its route; a STOP-looking request with a body takes no STOP's place."""
+    async with (
+        service(
+            tmp_path, default_url(tmp_path), open_loop_plant(), service_max_connections=2
+        ) as api,
+        Raw(api) as raw,
+    ):
+        run_id, op = await _live_run(api)
+        for _ in range(2):
+            await raw.send(
+                b"POST /api/v1/token HTTP/1.1\r\nHost: 127.0.0.1\r\nContent-Length: 100\r\n"
+                b"Content-Type: application/x-www-form-urlencoded\r\n\r\nusername=a",
+            )
+        await asyncio.sleep(0.1)  # their heads handled, their bodies awaited
+        busy = await api.http.get("/api/v1/health")
+        assert busy.status_code == 503, busy.text
+        assert busy.headers["retry-after"] == "1"
+        assert busy.headers["x-content-type-options"] == "nosniff"
+        assert "handling 2 requests already" in busy.json()["detail"]
+        with_body = await api.http.post(f"/api/v1/runs/{run_id}/stop", headers=op, content=b"{}")
+        assert with_body.status_code == 503  # counted with the others
+        _stopped(await api.http.post(f"/api/v1/runs/{run_id}/stop", headers=op))
+
+
+@pytest.mark.asyncio
+async def test_a_new_connection_closes_the_longest_idle_one_at_the_cap(tmp_path: Path) -> None:
+    """Past the connection cap (4 per request taken at once, and the STOP reserve), a
+    new connection is served and the connection idle longest is closed for it."""
+    async with (
+        service(
+            tmp_path, default_url(tmp_path), open_loop_plant(), service_max_connections=1
+        ) as api,
+        Raw(api) as raw,
+    ):
+        cap = 4 * 1 + STOP_RESERVE
+        first = await raw.send(b"")
+        for _ in range(cap - 1):
+            await raw.send(b"")
+        await asyncio.sleep(0.1)  # all of them accepted (a poll, not a timing)
+        r = await api.http.get("/api/v1/health")  # one more connection: past the cap
+        assert r.status_code == 200, r.text
+        assert await asyncio.wait_for(first.read(), 5) == b""  # closed, unanswered
 
 
 @pytest.mark.asyncio
