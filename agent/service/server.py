@@ -5,8 +5,10 @@ instance name: a file lock on SQLite, an advisory lock on PostgreSQL, both relea
 the kernel or the server when the process dies); an ``admin`` made on a first start; the
 simulated heater served in-process when no DCS endpoint is configured; unfinished runs
 of this instance recovered; the schedules handed to the scheduler; the HTTP API opened.
-On SIGTERM or SIGINT: the scheduler stops, every running test is stopped through its
-return, then the API closes.
+On SIGTERM or SIGINT: the scheduler stops, and the password checks (those waiting are
+answered 503); every running test is stopped through its return; then the API closes,
+giving requests still in progress :data:`SHUTDOWN_GRACE_S`; the process exits without
+collecting its heap again (:mod:`agent.service.heap`).
 """
 
 from __future__ import annotations
@@ -55,6 +57,7 @@ __all__ = ["Served", "serve", "serving"]
 _log = get_logger(__name__)
 KEEP_ALIVE_S = 5  # an idle kept-alive connection is closed after this, s (uvicorn's unit)
 MAX_HEAD_BYTES = 16 * 1024  # largest request line and headers h11 buffers, bytes
+SHUTDOWN_GRACE_S = 2  # the runs back, requests still in progress get this long, s
 CONNECTIONS_PER_REQUEST = 4  # connections kept open per request taken at once (idle ones)
 
 
@@ -315,6 +318,7 @@ async def _built(
                 ssl_certfile=listen.tls_cert,
                 ssl_keyfile=listen.tls_key,
                 server_header=False,
+                timeout_graceful_shutdown=SHUTDOWN_GRACE_S,
             )
             server = _Uvicorn(config)
             listening = service.spawn(server.serve(), "http")
@@ -340,12 +344,10 @@ async def _built(
                     )
             finally:
                 scheduling.shutdown()
+                app.state.signin.close()  # waiting sign-ins answered 503: none holds on
                 await service.stop_all("the service is stopping")
                 server.should_exit = True
-                try:
-                    await listening
-                finally:
-                    app.state.signin.close()
+                await listening  # within SHUTDOWN_GRACE_S, then what is left is cancelled
                 for task in background:
                     task.cancel()
     finally:

@@ -233,6 +233,7 @@ class PasswordPool:
         self.capacity = workers + queue
         self._lock = threading.Lock()
         self._taken = 0
+        self._closed = False
 
     @property
     def taken(self) -> int:
@@ -245,9 +246,12 @@ class PasswordPool:
         Raises
         ------
         SignInBusyError
-            At once, when ``capacity`` checks are running or waiting already.
+            At once, when ``capacity`` checks are running or waiting already; when the
+            pool is closed (the service stopping), also for a check that was waiting.
         """
         with self._lock:
+            if self._closed:
+                raise _stopping()
             if self._taken >= self.capacity:
                 raise SignInBusyError(
                     "too many sign-ins at once: try again in a second", retry_after_s=1.0
@@ -261,15 +265,28 @@ class PasswordPool:
         # Its slot is given back when the work ends, not when the caller stops waiting:
         # a client that hangs up does not free a thread that is still hashing.
         future.add_done_callback(self._give_back)
-        return await asyncio.wrap_future(future)
+        try:
+            return await asyncio.wrap_future(future)
+        except asyncio.CancelledError:
+            task = asyncio.current_task()
+            if future.cancelled() and (task is None or not task.cancelling()):
+                raise _stopping() from None  # dropped by close(): answered, not cancelled
+            raise
 
     def _give_back(self, _future: Future[Any] | None = None) -> None:
         with self._lock:
             self._taken -= 1
 
     def close(self) -> None:
-        """Stop taking work; waiting checks are dropped, running ones end by themselves."""
+        """Stop taking work: waiting checks are refused (:class:`SignInBusyError`, the
+        service stopping), running ones end by themselves."""
+        with self._lock:
+            self._closed = True
         self._executor.shutdown(wait=False, cancel_futures=True)
+
+
+def _stopping() -> SignInBusyError:
+    return SignInBusyError("the service is stopping: no sign-in now", retry_after_s=5.0)
 
 
 class SignIn:
@@ -317,5 +334,6 @@ class SignIn:
         return got
 
     def close(self) -> None:
-        """Stop the pool (at the service's end)."""
+        """Stop the pool (first thing when the service stops: no check then holds a
+        request open, or a core, while the runs go back and the API closes)."""
         self.pool.close()

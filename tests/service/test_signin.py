@@ -62,6 +62,29 @@ async def test_a_full_password_pool_refuses_at_once() -> None:
         pool.close()
 
 
+async def test_a_closed_pool_answers_its_waiting_checks_and_takes_no_more() -> None:
+    """Closed (the service stopping) with one check running and one waiting: the waiting
+    one is refused with ``SignInBusyError`` at once (an answer, not a cancelled request
+    left hanging), so are new ones, and the running one ends by itself."""
+    pool = PasswordPool(workers=1, queue=1)
+    release = threading.Event()
+    try:
+        async with asyncio.timeout(5):
+            running = asyncio.ensure_future(pool.run(lambda: release.wait(5)))
+            waiting = asyncio.ensure_future(pool.run(lambda: True))
+            await asyncio.sleep(0.01)
+            pool.close()
+            with pytest.raises(SignInBusyError, match="stopping"):
+                await waiting
+            with pytest.raises(SignInBusyError, match="stopping"):
+                await pool.run(lambda: True)
+            release.set()
+            assert await running
+    finally:
+        release.set()
+        pool.close()
+
+
 async def test_the_limiter_locks_a_name_and_an_address_for_their_lockout() -> None:
     """Five failures of one name lock it (the right password refused too) for the
     lockout, not before; fifty from one address lock the address for every name; both
