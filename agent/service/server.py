@@ -344,7 +344,7 @@ async def _built(
                     )
             finally:
                 scheduling.shutdown()
-                app.state.signin.close()  # waiting sign-ins answered 503: none holds on
+                app.state.signin.close()  # its checks answered 503 at once: none holds on
                 await service.stop_all("the service is stopping")
                 server.should_exit = True
                 await listening  # within SHUTDOWN_GRACE_S, then what is left is cancelled

@@ -24,12 +24,13 @@ import asyncio
 import contextlib
 import math
 import os
+import queue
 import sys
 import threading
 import time
 from collections import deque
 from collections.abc import Callable
-from concurrent.futures import Future, ThreadPoolExecutor
+from concurrent.futures import Future
 from dataclasses import dataclass
 from typing import Any, Literal, TypeVar
 
@@ -227,13 +228,12 @@ class PasswordPool:
     """
 
     def __init__(self, workers: int = 2, queue: int = 8) -> None:
-        self._executor = ThreadPoolExecutor(
-            max_workers=workers, thread_name_prefix="password", initializer=lowest_priority
-        )
+        self._executor = _Workers(workers, "password")
         self.capacity = workers + queue
         self._lock = threading.Lock()
         self._taken = 0
         self._closed = False
+        self._closing = asyncio.Event()
 
     @property
     def taken(self) -> int:
@@ -265,24 +265,80 @@ class PasswordPool:
         # Its slot is given back when the work ends, not when the caller stops waiting:
         # a client that hangs up does not free a thread that is still hashing.
         future.add_done_callback(self._give_back)
+        checked: asyncio.Future[Any] = asyncio.wrap_future(future)
+        closing: asyncio.Future[Any] = asyncio.ensure_future(self._closing.wait())
         try:
-            return await asyncio.wrap_future(future)
-        except asyncio.CancelledError:
-            task = asyncio.current_task()
-            if future.cancelled() and (task is None or not task.cancelling()):
-                raise _stopping() from None  # dropped by close(): answered, not cancelled
-            raise
+            await asyncio.wait({checked, closing}, return_when=asyncio.FIRST_COMPLETED)
+        finally:
+            closing.cancel()
+        if not checked.done():  # closed while it waited or ran: answered now, not after
+            checked.cancel()
+            raise _stopping()
+        if checked.cancelled():  # dropped by close() from another thread
+            raise _stopping()
+        got: T = checked.result()
+        return got
 
     def _give_back(self, _future: Future[Any] | None = None) -> None:
         with self._lock:
             self._taken -= 1
 
     def close(self) -> None:
-        """Stop taking work: waiting checks are refused (:class:`SignInBusyError`, the
-        service stopping), running ones end by themselves."""
+        """Stop taking work: the checks waiting or running are answered at once with
+        :class:`SignInBusyError` (the service stopping; a running one's thread ends its
+        hash by itself, its result unused). From the event loop's thread."""
         with self._lock:
             self._closed = True
-        self._executor.shutdown(wait=False, cancel_futures=True)
+        self._closing.set()
+        self._executor.shutdown()
+
+
+class _Workers:
+    """Daemon threads at the lowest priority taking work in order: a
+    :class:`~concurrent.futures.ThreadPoolExecutor` is joined at the interpreter's exit,
+    and a hash at ``nice`` 19 on a loaded machine held the exit of a stopped service for
+    seconds; nobody wants a stopping service's password checks (their transactions end
+    as at a crash: rolled back)."""
+
+    def __init__(self, workers: int, name: str) -> None:
+        self._work: queue.SimpleQueue[tuple[Future[Any], Callable[[], Any]] | None] = (
+            queue.SimpleQueue()
+        )
+        self._threads = [
+            threading.Thread(target=self._serve, name=f"{name}_{k}", daemon=True)
+            for k in range(workers)
+        ]
+        for thread in self._threads:
+            thread.start()
+
+    def _serve(self) -> None:
+        lowest_priority()
+        while (item := self._work.get()) is not None:
+            future, work = item
+            if not future.set_running_or_notify_cancel():
+                continue  # cancelled while it waited
+            try:
+                future.set_result(work())
+            except BaseException as exc:  # handed to the caller, as an executor does
+                future.set_exception(exc)
+
+    def submit(self, work: Callable[[], T]) -> Future[T]:
+        """``work()`` in the next free thread; its future."""
+        future: Future[T] = Future()
+        self._work.put((future, work))
+        return future
+
+    def shutdown(self) -> None:
+        """Waiting work cancelled, each thread ended after what it runs (not waited for)."""
+        while True:
+            try:
+                item = self._work.get_nowait()
+            except queue.Empty:
+                break
+            if item is not None:
+                item[0].cancel()
+        for _ in self._threads:
+            self._work.put(None)
 
 
 def _stopping() -> SignInBusyError:

@@ -62,10 +62,10 @@ async def test_a_full_password_pool_refuses_at_once() -> None:
         pool.close()
 
 
-async def test_a_closed_pool_answers_its_waiting_checks_and_takes_no_more() -> None:
-    """Closed (the service stopping) with one check running and one waiting: the waiting
-    one is refused with ``SignInBusyError`` at once (an answer, not a cancelled request
-    left hanging), so are new ones, and the running one ends by itself."""
+async def test_a_closed_pool_answers_its_checks_at_once_and_takes_no_more() -> None:
+    """Closed (the service stopping) with one check running and one waiting: both are
+    answered ``SignInBusyError`` at once (not a cancelled request, not a wait for the
+    running hash), so are new ones; the running hash's thread ends by itself."""
     pool = PasswordPool(workers=1, queue=1)
     release = threading.Event()
     try:
@@ -74,12 +74,12 @@ async def test_a_closed_pool_answers_its_waiting_checks_and_takes_no_more() -> N
             waiting = asyncio.ensure_future(pool.run(lambda: True))
             await asyncio.sleep(0.01)
             pool.close()
-            with pytest.raises(SignInBusyError, match="stopping"):
-                await waiting
+            for check in (waiting, running):
+                with pytest.raises(SignInBusyError, match="stopping"):
+                    await check
             with pytest.raises(SignInBusyError, match="stopping"):
                 await pool.run(lambda: True)
-            release.set()
-            assert await running
+            assert not release.is_set()  # the running one was answered before its end
     finally:
         release.set()
         pool.close()
