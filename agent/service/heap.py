@@ -8,17 +8,22 @@ seconds after the service has stopped (``bench/signin_flood_bench.py``, ``sigter
 
 Both are avoided the way CPython documents for long-lived servers (:func:`gc.freeze`):
 once started, what is alive is moved to the collector's permanent generation (never
-traversed again; it lives as long as the service anyway), and at the exit everything is
-left to the operating system.
+traversed again; it lives as long as the service anyway), and at the exit of a stopped
+service everything is left to the operating system.
 """
 
 from __future__ import annotations
 
+import contextlib
 import gc
+import logging
+import os
+import sys
 from collections.abc import Iterator
 from contextlib import contextmanager
+from typing import NoReturn
 
-__all__ = ["left_to_exit", "settled_heap"]
+__all__ = ["exit_stopped", "settled_heap"]
 
 
 @contextmanager
@@ -34,7 +39,18 @@ def settled_heap() -> Iterator[None]:
         gc.unfreeze()
 
 
-def left_to_exit() -> None:
-    """The process is about to exit: nothing more is collected, the interpreter's final
-    collections skip the heap (its memory goes back with the process)."""
-    gc.freeze()
+def exit_stopped() -> NoReturn:
+    """End the process of a service that has stopped (every run ended, the database
+    closed): its output flushed, exit status 0, without the interpreter's teardown.
+
+    That teardown deallocates the whole heap module by module (numpy, scipy, pyarrow,
+    asyncua...) and took from 0.1 s to over 4 s on a loaded 2-core machine after the
+    service had stopped (``bench/signin_flood_bench.py``, ``sigterm``); its memory goes
+    back with the process anyway, and nothing is left for it to write.
+    """
+    gc.freeze()  # no collection of it either, while the output is flushed
+    logging.shutdown()
+    for stream in (sys.stdout, sys.stderr):
+        with contextlib.suppress(OSError, ValueError):  # closed or gone: nothing to flush
+            stream.flush()
+    os._exit(0)

@@ -41,7 +41,7 @@ from agent.service.api import create_app
 from agent.service.approvals import ApprovalLimits
 from agent.service.db import Database, default_url, private_dir
 from agent.service.health import HealthWatch
-from agent.service.heap import left_to_exit, settled_heap
+from agent.service.heap import exit_stopped, settled_heap
 from agent.service.leases import BothLeases, DbLeases
 from agent.service.plans import PlanBook
 from agent.service.scheduler import Scheduling
@@ -376,7 +376,9 @@ def _health(
 async def serve(
     settings: Settings, *, host: str, port: int, lockstep: bool, insecure_http: bool = False
 ) -> None:
-    """Run the service until SIGTERM or SIGINT (``stepagent serve``)."""
+    """Run the service until SIGTERM or SIGINT (``stepagent serve``), then end the
+    process (status 0) once it has stopped: :func:`~agent.service.heap.exit_stopped`.
+    An error on the way out is raised as before."""
     stop = asyncio.Event()
     loop = asyncio.get_running_loop()
     for sig in (signal.SIGINT, signal.SIGTERM):
@@ -399,5 +401,5 @@ async def serve(
         await stop.wait()
         print("stopping: running tests go back through their return first", flush=True)
     # Stopped: every run ended, its catalog row and the audit log written, the database
-    # closed. The interpreter's teardown would collect the whole heap again (seconds).
-    left_to_exit()
+    # closed. The interpreter's teardown of the heap would take seconds more.
+    exit_stopped()
