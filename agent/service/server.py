@@ -5,8 +5,10 @@ instance name: a file lock on SQLite, an advisory lock on PostgreSQL, both relea
 the kernel or the server when the process dies); an ``admin`` made on a first start; the
 simulated heater served in-process when no DCS endpoint is configured; unfinished runs
 of this instance recovered; the schedules handed to the scheduler; the HTTP API opened.
-On SIGTERM or SIGINT: the scheduler stops, every running test is stopped through its
-return, then the API closes.
+On SIGTERM or SIGINT: the scheduler stops, and the password checks (those waiting are
+answered 503); every running test is stopped through its return; then the API closes,
+giving requests still in progress :data:`SHUTDOWN_GRACE_S`; the process exits without
+collecting its heap again (:mod:`agent.service.heap`).
 """
 
 from __future__ import annotations
@@ -34,10 +36,12 @@ from agent.plan import Plan
 from agent.run.approval import ApprovalKeys
 from agent.run.clock import Clock, LockstepClock, WallClock
 from agent.run.lease import LeaseTable
+from agent.service.admission import STOP_RESERVE, Admission
 from agent.service.api import create_app
 from agent.service.approvals import ApprovalLimits
 from agent.service.db import Database, default_url, private_dir
 from agent.service.health import HealthWatch
+from agent.service.heap import exit_stopped, settled_heap
 from agent.service.leases import BothLeases, DbLeases
 from agent.service.plans import PlanBook
 from agent.service.scheduler import Scheduling
@@ -53,6 +57,8 @@ __all__ = ["Served", "serve", "serving"]
 _log = get_logger(__name__)
 KEEP_ALIVE_S = 5  # an idle kept-alive connection is closed after this, s (uvicorn's unit)
 MAX_HEAD_BYTES = 16 * 1024  # largest request line and headers h11 buffers, bytes
+SHUTDOWN_GRACE_S = 2  # the runs back, requests still in progress get this long, s
+CONNECTIONS_PER_REQUEST = 4  # connections kept open per request taken at once (idle ones)
 
 
 @dataclass(frozen=True)
@@ -288,23 +294,31 @@ async def _built(
                 service, token_ttl_s=settings.token_ttl_s, health=health, signin=limits
             )
             config = uvicorn.Config(
-                Surface(
-                    app,
-                    hosts=listen.hosts,
-                    max_body_bytes=settings.service_max_body_bytes,
-                    timeout_s=settings.service_request_timeout_s,
+                Admission(
+                    Surface(
+                        app,
+                        hosts=listen.hosts,
+                        max_body_bytes=settings.service_max_body_bytes,
+                        timeout_s=settings.service_request_timeout_s,
+                    ),
+                    max_requests=settings.service_max_connections,
                 ),
                 host=listen.host,
                 port=settings.service_port if port is None else port,
                 log_level="warning",
                 lifespan="off",
-                http=head_timeout_protocol(settings.service_request_timeout_s),
-                limit_concurrency=settings.service_max_connections,
+                http=head_timeout_protocol(
+                    settings.service_request_timeout_s,
+                    max_connections=CONNECTIONS_PER_REQUEST * settings.service_max_connections
+                    + STOP_RESERVE,
+                ),
+                limit_concurrency=None,  # it would refuse a STOP too: agent.service.admission
                 timeout_keep_alive=KEEP_ALIVE_S,
                 h11_max_incomplete_event_size=MAX_HEAD_BYTES,
                 ssl_certfile=listen.tls_cert,
                 ssl_keyfile=listen.tls_key,
                 server_header=False,
+                timeout_graceful_shutdown=SHUTDOWN_GRACE_S,
             )
             server = _Uvicorn(config)
             listening = service.spawn(server.serve(), "http")
@@ -317,24 +331,23 @@ async def _built(
             bound = server.servers[0].sockets[0].getsockname()
             try:
                 shown = f"[{bound[0]}]" if ":" in bound[0] else bound[0]
-                yield Served(
-                    service,
-                    f"{listen.scheme}://{shown}:{bound[1]}",
-                    listen,
-                    watch,
-                    plant if sim else None,
-                    sim,
-                    admin_file,
-                    recovered,
-                )
+                with settled_heap():  # no full collection of the start's heap pauses STOP
+                    yield Served(
+                        service,
+                        f"{listen.scheme}://{shown}:{bound[1]}",
+                        listen,
+                        watch,
+                        plant if sim else None,
+                        sim,
+                        admin_file,
+                        recovered,
+                    )
             finally:
                 scheduling.shutdown()
+                app.state.signin.close()  # its checks answered 503 at once: none holds on
                 await service.stop_all("the service is stopping")
                 server.should_exit = True
-                try:
-                    await listening
-                finally:
-                    app.state.signin.close()
+                await listening  # within SHUTDOWN_GRACE_S, then what is left is cancelled
                 for task in background:
                     task.cancel()
     finally:
@@ -363,7 +376,9 @@ def _health(
 async def serve(
     settings: Settings, *, host: str, port: int, lockstep: bool, insecure_http: bool = False
 ) -> None:
-    """Run the service until SIGTERM or SIGINT (``stepagent serve``)."""
+    """Run the service until SIGTERM or SIGINT (``stepagent serve``), then end the
+    process (status 0) once it has stopped: :func:`~agent.service.heap.exit_stopped`.
+    An error on the way out is raised as before."""
     stop = asyncio.Event()
     loop = asyncio.get_running_loop()
     for sig in (signal.SIGINT, signal.SIGTERM):
@@ -385,3 +400,6 @@ async def serve(
             print(f"  {line}")
         await stop.wait()
         print("stopping: running tests go back through their return first", flush=True)
+    # Stopped: every run ended, its catalog row and the audit log written, the database
+    # closed. The interpreter's teardown of the heap would take seconds more.
+    exit_stopped()

@@ -5,10 +5,13 @@ An argon2 check costs about 180 ms of a core and 64 MiB. Run in the event loop's
 thread pool, a flood of wrong sign-ins would queue every database call behind it (a
 STOP, a run's end); here it runs only in :class:`PasswordPool`'s few threads, and when
 they are busy and their queue is full a sign-in is answered at once (503 with
-``Retry-After``), never queued without end. Before any password is checked the limiter
-refuses a user name or an address locked after too many failures (429 with
-``Retry-After``, whatever the password); an admin can lift a lockout. Approval
-signatures check a password too: they go through the same pool and the same limiter.
+``Retry-After``), never queued without end. Those threads run at the lowest CPU priority
+the kernel gives (Linux: ``nice`` 19, for the thread alone): on a machine whose cores the
+hashing could fill, the event loop (a STOP, a run's scans and its end) is served first.
+Before any password is checked the limiter refuses a user name or an address locked
+after too many failures (429 with ``Retry-After``, whatever the password); an admin can
+lift a lockout. Approval signatures check a password too: they go through the same pool
+and the same limiter.
 
 The limiter's state is in the memory of this service process: instances sharing one
 database count their failures apart, and a restart lifts every lockout. Behind a proxy
@@ -18,12 +21,16 @@ every client has the proxy's address (one address's threshold then covers them a
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import math
+import os
+import queue
+import sys
 import threading
 import time
 from collections import deque
 from collections.abc import Callable
-from concurrent.futures import Future, ThreadPoolExecutor
+from concurrent.futures import Future
 from dataclasses import dataclass
 from typing import Any, Literal, TypeVar
 
@@ -34,6 +41,15 @@ __all__ = ["Limiter", "Lockout", "PasswordPool", "SignIn", "SignInLimits"]
 T = TypeVar("T")
 Kind = Literal["user", "address"]
 MAX_KEYS = 10_000  # names or addresses with failures remembered, each (a flood's bound)
+LOWEST_PRIORITY = 19  # the password threads' nice value (Linux: per thread)
+
+
+def lowest_priority() -> None:
+    """The calling thread to the lowest CPU priority (Linux, where ``setpriority`` of a
+    thread id is that thread's alone; elsewhere it would be the whole process's: left)."""
+    if sys.platform == "linux":
+        with contextlib.suppress(OSError):  # a sandbox may refuse it: hashing still works
+            os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), LOWEST_PRIORITY)
 
 
 @dataclass(frozen=True)
@@ -200,7 +216,8 @@ class Limiter:
 
 
 class PasswordPool:
-    """Password checks in threads of their own, at most ``workers + queue`` at a time.
+    """Password checks in threads of their own (at the lowest CPU priority), at most
+    ``workers + queue`` at a time.
 
     Parameters
     ----------
@@ -211,10 +228,12 @@ class PasswordPool:
     """
 
     def __init__(self, workers: int = 2, queue: int = 8) -> None:
-        self._executor = ThreadPoolExecutor(max_workers=workers, thread_name_prefix="password")
+        self._executor = _Workers(workers, "password")
         self.capacity = workers + queue
         self._lock = threading.Lock()
         self._taken = 0
+        self._closed = False
+        self._closing = asyncio.Event()
 
     @property
     def taken(self) -> int:
@@ -227,9 +246,12 @@ class PasswordPool:
         Raises
         ------
         SignInBusyError
-            At once, when ``capacity`` checks are running or waiting already.
+            At once, when ``capacity`` checks are running or waiting already; when the
+            pool is closed (the service stopping), also for a check that was waiting.
         """
         with self._lock:
+            if self._closed:
+                raise _stopping()
             if self._taken >= self.capacity:
                 raise SignInBusyError(
                     "too many sign-ins at once: try again in a second", retry_after_s=1.0
@@ -243,15 +265,84 @@ class PasswordPool:
         # Its slot is given back when the work ends, not when the caller stops waiting:
         # a client that hangs up does not free a thread that is still hashing.
         future.add_done_callback(self._give_back)
-        return await asyncio.wrap_future(future)
+        checked: asyncio.Future[Any] = asyncio.wrap_future(future)
+        closing: asyncio.Future[Any] = asyncio.ensure_future(self._closing.wait())
+        try:
+            await asyncio.wait({checked, closing}, return_when=asyncio.FIRST_COMPLETED)
+        finally:
+            closing.cancel()
+        if not checked.done():  # closed while it waited or ran: answered now, not after
+            checked.cancel()
+            raise _stopping()
+        if checked.cancelled():  # dropped by close() from another thread
+            raise _stopping()
+        got: T = checked.result()
+        return got
 
     def _give_back(self, _future: Future[Any] | None = None) -> None:
         with self._lock:
             self._taken -= 1
 
     def close(self) -> None:
-        """Stop taking work; waiting checks are dropped, running ones end by themselves."""
-        self._executor.shutdown(wait=False, cancel_futures=True)
+        """Stop taking work: the checks waiting or running are answered at once with
+        :class:`SignInBusyError` (the service stopping; a running one's thread ends its
+        hash by itself, its result unused). From the event loop's thread."""
+        with self._lock:
+            self._closed = True
+        self._closing.set()
+        self._executor.shutdown()
+
+
+class _Workers:
+    """Daemon threads at the lowest priority taking work in order: a
+    :class:`~concurrent.futures.ThreadPoolExecutor` is joined at the interpreter's exit,
+    and a hash at ``nice`` 19 on a loaded machine held the exit of a stopped service for
+    seconds; nobody wants a stopping service's password checks (their transactions end
+    as at a crash: rolled back)."""
+
+    def __init__(self, workers: int, name: str) -> None:
+        self._work: queue.SimpleQueue[tuple[Future[Any], Callable[[], Any]] | None] = (
+            queue.SimpleQueue()
+        )
+        self._threads = [
+            threading.Thread(target=self._serve, name=f"{name}_{k}", daemon=True)
+            for k in range(workers)
+        ]
+        for thread in self._threads:
+            thread.start()
+
+    def _serve(self) -> None:
+        lowest_priority()
+        while (item := self._work.get()) is not None:
+            future, work = item
+            if not future.set_running_or_notify_cancel():
+                continue  # cancelled while it waited
+            try:
+                future.set_result(work())
+            except BaseException as exc:  # handed to the caller, as an executor does
+                future.set_exception(exc)
+
+    def submit(self, work: Callable[[], T]) -> Future[T]:
+        """``work()`` in the next free thread; its future."""
+        future: Future[T] = Future()
+        self._work.put((future, work))
+        return future
+
+    def shutdown(self) -> None:
+        """Waiting work cancelled, each thread ended after what it runs (not waited for)."""
+        while True:
+            try:
+                item = self._work.get_nowait()
+            except queue.Empty:
+                break
+            if item is not None:
+                item[0].cancel()
+        for _ in self._threads:
+            self._work.put(None)
+
+
+def _stopping() -> SignInBusyError:
+    return SignInBusyError("the service is stopping: no sign-in now", retry_after_s=5.0)
 
 
 class SignIn:
@@ -299,5 +390,6 @@ class SignIn:
         return got
 
     def close(self) -> None:
-        """Stop the pool (at the service's end)."""
+        """Stop the pool (first thing when the service stops: no check then holds a
+        request open, or a core, while the runs go back and the API closes)."""
         self.pool.close()

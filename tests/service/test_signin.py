@@ -62,6 +62,29 @@ async def test_a_full_password_pool_refuses_at_once() -> None:
         pool.close()
 
 
+async def test_a_closed_pool_answers_its_checks_at_once_and_takes_no_more() -> None:
+    """Closed (the service stopping) with one check running and one waiting: both are
+    answered ``SignInBusyError`` at once (not a cancelled request, not a wait for the
+    running hash), so are new ones; the running hash's thread ends by itself."""
+    pool = PasswordPool(workers=1, queue=1)
+    release = threading.Event()
+    try:
+        async with asyncio.timeout(5):
+            running = asyncio.ensure_future(pool.run(lambda: release.wait(5)))
+            waiting = asyncio.ensure_future(pool.run(lambda: True))
+            await asyncio.sleep(0.01)
+            pool.close()
+            for check in (waiting, running):
+                with pytest.raises(SignInBusyError, match="stopping"):
+                    await check
+            with pytest.raises(SignInBusyError, match="stopping"):
+                await pool.run(lambda: True)
+            assert not release.is_set()  # the running one was answered before its end
+    finally:
+        release.set()
+        pool.close()
+
+
 async def test_the_limiter_locks_a_name_and_an_address_for_their_lockout() -> None:
     """Five failures of one name lock it (the right password refused too) for the
     lockout, not before; fifty from one address lock the address for every name; both
