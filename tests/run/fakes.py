@@ -96,3 +96,18 @@ def one_mv_plan(
         mv["prior"] = top.pop("prior")
     data = {"name": "p", "mvs": [mv], "scan_s": 6.0, "max_duration_s": 3600.0, **top}
     return parse_plan(data, "p")
+
+
+def steps_plan(**top: Any) -> Plan:
+    """TIC-101.OP stepped by 4 within 40 .. 60, held a minute, TIC-101.PV watched in
+    320 .. 380, FIC-101 in CAS; ``top`` adds plan fields."""
+    return one_mv_plan(
+        40.0,
+        60.0,
+        4.0,
+        signal={"kind": "steps", "amplitude": 4.0},
+        min_hold_s=60.0,
+        cvs=[{"tag": "TIC-101.PV", "low": 320.0, "high": 380.0}],
+        required_modes={"FIC-101": "CAS"},
+        **top,
+    )

@@ -169,6 +169,21 @@ def fast_pure_plant(scan_s: float) -> Plant:
     return Plant(parse_plant(data, "fast pure deadtime"))
 
 
+def fast_mv(min_hold_s: float) -> dict[str, Any]:
+    """The fast plant's MV, TIC-601.OP in MAN, moved by a PRBS of 3 within 40 .. 60."""
+    return {
+        "tag": "TIC-601",
+        "write": "OP",
+        "mode": "MAN",
+        "low": 40.0,
+        "high": 60.0,
+        "max_move": 10.0,
+        "min_hold_s": min_hold_s,
+        "signal": {"kind": "prbs", "amplitude": 3.0},
+        "prior": {"gain": 0.8, "deadtime_s": 0.75, "lag_s": 1.4, "noise_sd": 0.05},
+    }
+
+
 @asynccontextmanager
 async def rig(
     plant: Plant,

@@ -11,20 +11,7 @@ from agent.dcs.watch import Change
 from agent.plan import Plan
 from agent.run import AbortCause, Monitor
 
-from .fakes import T0, one_mv_plan
-
-
-def _plan(**changes: object) -> Plan:
-    return one_mv_plan(
-        40.0,
-        60.0,
-        4.0,
-        signal={"kind": "steps", "amplitude": 4.0},
-        min_hold_s=60.0,
-        cvs=[{"tag": "TIC-101.PV", "low": 320.0, "high": 380.0}],
-        required_modes={"FIC-101": "CAS"},
-        **changes,
-    )
+from .fakes import T0, steps_plan
 
 
 def _at(s: float, v: float, good: bool = True) -> Reading:
@@ -51,7 +38,7 @@ def _owns(node: str, value: float) -> bool:
 
 
 def _monitor(plan: Plan | None = None) -> Monitor:
-    m = Monitor(plan or _plan(), _owns)
+    m = Monitor(plan or steps_plan(), _owns)
     assert m.scan(T0, _scan(0.0)) is None
     return m
 
@@ -117,7 +104,7 @@ def test_a_change_still_in_force_at_the_scan_is_not_said_to_be_back() -> None:
 def test_a_target_mode_alone_gone_between_scans_is_a_takeover() -> None:
     """A Fieldbus loop whose target went to AUTO (bits) while the actual stayed MAN: the
     loop map judges the pair, and the target's request is a takeover."""
-    plan = _plan(
+    plan = steps_plan(
         mode_coding="bitmask",
         loops={"TIC-101": {"mode_target": True}},
     )

@@ -23,7 +23,7 @@ from agent.run.recorder import LATE_TOLERANCE, Recorder
 from agent.sim import Plant, load_plant_file
 from agent.sim.plantfile import parse_plant
 
-from .harness import ROOT, WallRig, fast_pure_plant, rig, wall_rig
+from .harness import ROOT, WallRig, fast_mv, fast_pure_plant, rig, wall_rig
 
 pytestmark = [pytest.mark.asyncio, pytest.mark.integration]
 
@@ -35,17 +35,7 @@ SLOW_S = 1.0  # one read blocks this long: five scans
 def _fast_plan(r: WallRig, **run: float) -> Plan:
     """The rig's open-loop PRBS plan for the fast plant: 0.2 s scans, 16 s long, a second
     of baseline and of settle (``run`` adds to the plan's run section)."""
-    mv = {
-        "tag": "TIC-601",
-        "write": "OP",
-        "mode": "MAN",
-        "low": 40.0,
-        "high": 60.0,
-        "max_move": 10.0,
-        "min_hold_s": 0.4,
-        "signal": {"kind": "prbs", "amplitude": 3.0},
-        "prior": {"gain": 0.8, "deadtime_s": 0.75, "lag_s": 1.4, "noise_sd": 0.05},
-    }
+    mv = fast_mv(0.4)
     return r.plan(
         "pure_deadtime_open_loop.yaml",
         mvs=[mv],

@@ -20,20 +20,11 @@ from agent.run.shield import shielded, timed_out
 from agent.run.state import StateMachine
 from agent.signals.schedule import Schedule
 
-from .fakes import T0, FakeClock, FakeGateway, one_mv_plan
+from .fakes import T0, FakeClock, FakeGateway, one_mv_plan, steps_plan
 
 
 def _plan(**run: float | bool) -> Plan:
-    return one_mv_plan(
-        40.0,
-        60.0,
-        4.0,
-        signal={"kind": "steps", "amplitude": 4.0},
-        min_hold_s=60.0,
-        cvs=[{"tag": "TIC-101.PV", "low": 320.0, "high": 380.0}],
-        required_modes={"FIC-101": "CAS"},
-        run=dict(run),
-    )
+    return steps_plan(run=dict(run))
 
 
 def _good(v: float) -> Reading:

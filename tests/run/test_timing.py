@@ -15,7 +15,7 @@ from agent.run import RunState, WallClock, approve, execute
 from agent.run.recorder import Recorder
 from agent.sim import Plant, load_plant_file
 
-from .harness import FAST_THETA_S, ROOT, fast_pure_plant, rig, wall_rig
+from .harness import FAST_THETA_S, ROOT, fast_mv, fast_pure_plant, rig, wall_rig
 
 pytestmark = [pytest.mark.asyncio, pytest.mark.integration]
 
@@ -78,17 +78,7 @@ async def test_a_pure_deadtime_is_found_to_a_fraction_of_a_scan_on_the_wall_cloc
     plant = fast_pure_plant(0.25)
     plant.advance(30.0)
     async with asyncio.timeout(120), wall_rig(plant) as r:
-        mv = {
-            "tag": "TIC-601",
-            "write": "OP",
-            "mode": "MAN",
-            "low": 40.0,
-            "high": 60.0,
-            "max_move": 10.0,
-            "min_hold_s": 0.5,
-            "signal": {"kind": "prbs", "amplitude": 3.0},
-            "prior": {"gain": 0.8, "deadtime_s": 0.75, "lag_s": 1.4, "noise_sd": 0.05},
-        }
+        mv = fast_mv(0.5)
         plan = r.plan(
             "pure_deadtime_open_loop.yaml",
             mvs=[mv],
