@@ -206,7 +206,7 @@ class CvPlan(_Strict):
     """A CV watched during the test: hard limits (outside them the test aborts and the
     MVs go back) and, optionally, soft limits inside them (beyond one, now or predicted
     one deadtime ahead, a designed move that would push it further is held or reversed
-    instead; see :mod:`agent.run.relief`)."""
+    instead; see :mod:`agent.safety.relief`)."""
 
     tag: str
     low: Finite

@@ -1,7 +1,7 @@
 """The design's layering, enforced by walking the package (as python-control's
 kwargs_test walks its own): nothing imports upward, asyncua only at the two edges, the
 pure numerics free of event loops and settings, the write gateway reached only from the
-run."""
+safety kernel's guard."""
 
 from __future__ import annotations
 
@@ -12,17 +12,27 @@ import pytest
 
 AGENT = Path(__file__).resolve().parents[1] / "agent"
 
-# Package -> packages of agent it must not import (directly, anywhere in it).
+# Package -> packages of agent it must not import (directly, anywhere in it). The run's
+# rooms, bottom to top: the record (what a run writes down), the safety kernel (what a
+# write or a return passes through), the fits (models from records), the run (the runner
+# on top, which the service and the command drive).
+RUN_ROOMS = {"record", "safety", "fits", "run"}
 FORBIDDEN: dict[str, set[str]] = {
-    "identify": {"signals", "plan", "checks", "dcs", "sim", "run", "export", "service", "cli"},
-    "signals": {"checks", "dcs", "sim", "run", "export", "service", "cli"},
-    "sim": {"checks", "dcs", "run", "export", "service", "cli"},
-    "dcs": {"checks", "sim", "run", "export", "service", "cli", "demo"},
-    "checks": {"sim", "run", "export", "service", "cli"},
-    "export": {"checks", "dcs", "sim", "run", "service", "cli"},
-    "run": {"sim", "service", "cli", "demo"},
+    "identify": {"signals", "plan", "checks", "dcs", "sim", "export", "service", "cli"} | RUN_ROOMS,
+    "signals": {"checks", "dcs", "sim", "export", "service", "cli"} | RUN_ROOMS,
+    "sim": {"checks", "dcs", "export", "service", "cli"} | RUN_ROOMS,
+    "dcs": {"checks", "sim", "export", "service", "cli", "demo"} | RUN_ROOMS,
+    "checks": {"sim", "export", "service", "cli"} | RUN_ROOMS,
+    "export": {"checks", "dcs", "sim", "service", "cli"} | RUN_ROOMS,
     # the records pipeline: below the checks and the run, which both take its records
-    "records": {"checks", "sim", "run", "export", "service", "cli", "demo"},
+    "records": {"checks", "sim", "export", "service", "cli", "demo"} | RUN_ROOMS,
+    # the record decides nothing and fits nothing: the kernel writes it, the fits read it
+    "record": {"sim", "checks", "export", "records", "service", "cli", "demo"}
+    | (RUN_ROOMS - {"record"}),
+    # the kernel: below the fits and the runner, and never the simulation
+    "safety": {"sim", "checks", "export", "records", "service", "cli", "demo", "fits", "run"},
+    "fits": {"sim", "service", "cli", "demo", "run"},
+    "run": {"sim", "service", "cli", "demo"},
 }
 PURE = {"identify", "signals"}  # no event loop, no OPC UA, no scheduler, no settings
 PURE_FORBIDDEN = {"asyncua", "apscheduler", "agent.settings"}
@@ -69,16 +79,15 @@ def test_asyncua_only_at_the_edges_and_the_numerics_pure(path: Path) -> None:
         assert bad == [], f"{path.relative_to(AGENT)} imports {bad}"
 
 
-def test_only_the_run_reaches_the_write_gateway() -> None:
-    """The write gateway is imported by the run's modules alone (the guard writes through
-    it; the runner and recovery only hand it to the guard), and only the guard calls a
-    gateway's write."""
+def test_only_the_safety_kernel_reaches_the_write_gateway() -> None:
+    """The write gateway is imported by the guard alone (:func:`plant_guard` builds it, so
+    the runner and recovery never hold one), and only the guard calls a gateway's write."""
     users = {
         str(p.relative_to(AGENT))
         for p in MODULES
-        if any(m == "agent.dcs.gateway" for m in _imports(p))
+        if any(m.startswith("agent.dcs.gateway") for m in _imports(p))
     }
-    assert users <= {"run/runner.py", "run/recovery.py", "run/guard.py"}, users
+    assert users == {"safety/guard.py"}, users
     for path in MODULES:
         for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
             if (
@@ -89,7 +98,7 @@ def test_only_the_run_reaches_the_write_gateway() -> None:
                 and getattr(node.func.value, "attr", getattr(node.func.value, "id", ""))
                 in {"_gw", "gw", "gateway"}
             ):
-                assert path.relative_to(AGENT) == Path("run/guard.py"), path
+                assert path.relative_to(AGENT) == Path("safety/guard.py"), path
 
 
 def test_the_command_is_the_top_and_each_subcommand_its_own_module() -> None:
@@ -228,9 +237,9 @@ _RUN_PENDING = "issue 25: agent/run/ split into its rooms pending (the lead's, t
 LONG_MODULES: dict[str, str] = {
     "dcs/client.py": "issue 25: not split yet (connection, security, reads, history reads)",
     "plan.py": "issue 25: not split yet (the plan's models and their cross-field checks)",
-    "run/approval.py": _RUN_PENDING,
-    "run/fitting.py": _RUN_PENDING,
-    "run/guard.py": _RUN_PENDING,
+    "safety/approval.py": _RUN_PENDING,
+    "fits/fitting.py": _RUN_PENDING,
+    "safety/guard.py": _RUN_PENDING,
     "run/runner.py": _RUN_PENDING,
     "run/tasks.py": "issue 25: RunningTest split pending",
     "service/api.py": "issue 25: not split yet (routes by concern, as FastAPI's template)",
@@ -241,9 +250,9 @@ LONG_MODULES: dict[str, str] = {
 LONG_FUNCTIONS: dict[str, str] = {
     "checks/gate.py::run_gate": "issue 25: not split yet (one check after another)",
     "export/report.py::write_report": "issue 25: not split yet (one figure, panel by panel)",
-    "run/events.py::parse_event": _RUN_PENDING,
-    "run/fitting.py::fit_plan": _RUN_PENDING,
-    "run/guard.py::Guard.write": _RUN_PENDING,
+    "record/events.py::parse_event": _RUN_PENDING,
+    "fits/fitting.py::fit_plan": _RUN_PENDING,
+    "safety/guard.py::Guard.write": _RUN_PENDING,
     "run/runner.py::_execute": _RUN_PENDING,
     "service/api.py::create_app": "issue 25: not split yet (routes by concern)",
     "service/migrations/versions/0001_initial.py::upgrade": (

@@ -8,7 +8,12 @@ Public surface::
     outcome = await execute(plan, approval, dcs, WallClock(), runs_dir, keys=keys)
 """
 
-from agent.run.approval import (
+from agent.record.clock import Clock, LockstepClock, WallClock
+from agent.record.journal import Journal, JournalRead
+from agent.record.rundir import RunDir, RunScan
+from agent.run.recovery import Recovered, RecoveryScan, recover, recover_all
+from agent.run.runner import Progress, RunOutcome, execute
+from agent.safety.approval import (
     Approval,
     ApprovalKeys,
     ApprovalStore,
@@ -17,16 +22,11 @@ from agent.run.approval import (
     file_sha256,
     plan_hash,
 )
-from agent.run.clock import Clock, LockstepClock, WallClock
-from agent.run.guard import Gateway, Guard, WriteRecord
-from agent.run.journal import Journal, JournalRead
-from agent.run.lease import LeaseTable, lease_key
-from agent.run.monitor import Abort, AbortCause, Monitor
-from agent.run.recovery import Recovered, RecoveryScan, recover, recover_all
-from agent.run.returning import ReturnOutcome, ReturnReport, ReturnStatus, WatchdogFate
-from agent.run.rundir import RunDir, RunScan
-from agent.run.runner import Progress, RunOutcome, execute
-from agent.run.state import RunState
+from agent.safety.guard import Gateway, Guard, WriteRecord
+from agent.safety.lease import LeaseTable, lease_key
+from agent.safety.monitor import Abort, AbortCause, Monitor
+from agent.safety.returning import ReturnOutcome, ReturnReport, ReturnStatus, WatchdogFate
+from agent.safety.state import RunState
 
 __all__ = [
     "Abort",

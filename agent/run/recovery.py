@@ -26,7 +26,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from agent.dcs.client import DcsClient
-from agent.dcs.gateway import WriteGateway
 from agent.errors import (
     ConfigError,
     DcsError,
@@ -37,14 +36,17 @@ from agent.errors import (
 )
 from agent.logs import get_logger
 from agent.plan import Plan, parse_plan
-from agent.run.approval import Approval, ApprovalKeys, Spend
-from agent.run.clock import Clock
-from agent.run.events import RecoveryEvent
-from agent.run.facts import JournalFacts, journal_facts
-from agent.run.guard import Guard
-from agent.run.journal import Journal, UnwritableJournal
-from agent.run.lease import Leases, LeaseTable
-from agent.run.returning import (
+from agent.record.clock import Clock
+from agent.record.events import RecoveryEvent
+from agent.record.journal import Journal, UnwritableJournal
+from agent.record.rundir import RunDir
+from agent.record.shield import shielded, timed_out
+from agent.run.runner import RETURN_BACKSTOP_S, lease_keys, reconnector
+from agent.safety.approval import Approval, ApprovalKeys, Spend
+from agent.safety.facts import JournalFacts, journal_facts
+from agent.safety.guard import plant_guard
+from agent.safety.lease import Leases, LeaseTable
+from agent.safety.returning import (
     CvWatch,
     ReturnOutcome,
     ReturnReport,
@@ -52,10 +54,7 @@ from agent.run.returning import (
     WatchdogFate,
     return_and_release,
 )
-from agent.run.rundir import RunDir
-from agent.run.runner import RETURN_BACKSTOP_S, lease_keys, reconnector
-from agent.run.shield import shielded, timed_out
-from agent.run.state import FINAL, RunState, StateMachine
+from agent.safety.state import FINAL, RunState, StateMachine
 
 __all__ = [
     "JournalFacts",
@@ -230,13 +229,12 @@ async def _recover(
             journal.append(RecoveryEvent(facts.state, os.getpid(), clock.now()))
         except RecordError as exc:
             _log.error("recovery not journalled; going on", run=str(rd.path), reason=str(exc))
-        gw = WriteGateway(dcs, plan.loop_map())
 
         def restarted() -> bool:  # the server's start time differs from the test's
             now, then = dcs.server_started, facts.server_started
             return now is not None and then is not None and now != then
 
-        guard = Guard(plan, gw, journal, now=clock.now, restarted=restarted)
+        guard = plant_guard(plan, dcs, journal, clock.now, restarted=restarted)
         trusted = {n: v for n, v in facts.initial.items() if n not in refused}
         await guard.resume(
             trusted,

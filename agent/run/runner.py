@@ -1,12 +1,12 @@
 """The step test itself: one task group per run, and a shielded way back.
 
 :func:`execute` takes a connected DCS client and an approved plan through the states of
-:mod:`agent.run.state`. While RUNNING, one task group (:mod:`agent.run.tasks`) holds
+:mod:`agent.safety.state`. While RUNNING, one task group (:mod:`agent.run.tasks`) holds
 
 - the **writer**, which makes the designed moves through the guard;
 - the **recorder**, which reads every plan tag at each scan into ``data.csv`` (a failed
   read is a gap row; it then tries to reconnect);
-- the **monitor**, which judges each recorded scan (:class:`~agent.run.monitor.Monitor`)
+- the **monitor**, which judges each recorded scan (:class:`~agent.safety.monitor.Monitor`)
   before the recorder takes the next — so an abort acts on the scan that showed it;
 - the **heartbeat**, which refreshes the DCS watchdog, where the plan names one;
 - the **stop watch**, which turns an operator abort (signal, API) into an abort.
@@ -38,7 +38,6 @@ import structlog
 
 from agent.checks.gate import run_gate
 from agent.dcs.client import DcsClient, node_identity
-from agent.dcs.gateway import WriteGateway
 from agent.errors import (
     ApprovalError,
     GuardRefusedError,
@@ -47,29 +46,15 @@ from agent.errors import (
     RecordError,
     StepAgentError,
 )
+from agent.fits.sufficiency import Sufficiency, periods_s
 from agent.logs import get_logger
 from agent.plan import Plan
-from agent.run.approval import Approval, ApprovalKeys, Spend
-from agent.run.clock import Clock
-from agent.run.facts import journal_facts
-from agent.run.guard import Guard
-from agent.run.journal import Journal
-from agent.run.lease import Leases, LeaseTable, lease_key
-from agent.run.monitor import Abort, AbortCause
-from agent.run.recorder import Recorder
-from agent.run.returning import (
-    CvWatch,
-    ReturnOutcome,
-    ReturnReport,
-    ReturnStatus,
-    return_and_release,
-)
-from agent.run.rundir import RunDir
-from agent.run.shield import shielded, timed_out
-from agent.run.state import RunState, StateMachine
-from agent.run.stopswitch import abort_of
-from agent.run.sufficiency import Sufficiency, periods_s
-from agent.run.tail import record_after, record_while
+from agent.record.clock import Clock
+from agent.record.journal import Journal
+from agent.record.recorder import Recorder
+from agent.record.rundir import RunDir
+from agent.record.shield import shielded, timed_out
+from agent.record.tail import record_after, record_while
 from agent.run.tasks import (
     Move,
     Online,
@@ -80,6 +65,20 @@ from agent.run.tasks import (
     planned_moves,
     run_tasks,
 )
+from agent.safety.approval import Approval, ApprovalKeys, Spend
+from agent.safety.facts import journal_facts
+from agent.safety.guard import Guard, plant_guard
+from agent.safety.lease import Leases, LeaseTable, lease_key
+from agent.safety.monitor import Abort, AbortCause
+from agent.safety.returning import (
+    CvWatch,
+    ReturnOutcome,
+    ReturnReport,
+    ReturnStatus,
+    return_and_release,
+)
+from agent.safety.state import RunState, StateMachine
+from agent.safety.stopswitch import abort_of
 from agent.signals.plan_design import design_plan
 
 __all__ = [
@@ -269,7 +268,7 @@ async def execute(
     dcs
         A connected client of the plan's server.
     clock
-        Wall clock on a plant, :class:`~agent.run.clock.LockstepClock` on the simulation.
+        Wall clock on a plant, :class:`~agent.record.clock.LockstepClock` on the simulation.
     runs
         Directory under which the run directory is created.
     keys
@@ -348,14 +347,8 @@ async def _execute(
     journal = Journal(rd.journal)
     sm = StateMachine(journal, clock.now, listener=observer.state_changed if observer else None)
     restarts = Restarts(dcs)
-    gateway = WriteGateway(dcs, plan.loop_map())
-    guard = Guard(
-        plan,
-        gateway,
-        journal,
-        now=clock.now,
-        restarted=restarts,
-        approved_until=approval.expires_at,
+    guard = plant_guard(
+        plan, dcs, journal, clock.now, restarted=restarts, approved_until=approval.expires_at
     )
     abort: Abort | None = None
     failure: BaseException | None = None
@@ -694,7 +687,7 @@ def _after_return(
 async def _fit(rd: RunDir, sm: StateMachine, returned: RunOutcome) -> RunOutcome:
     """FITTING: the models of a complete test, then DONE (or FAILED: the data stay)."""
     returns = returned.returns
-    from agent.run.fitting import fit_run
+    from agent.fits.fitting import fit_run
 
     try:
         models = await asyncio.to_thread(fit_run, rd)

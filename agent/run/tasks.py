@@ -37,15 +37,17 @@ from agent.errors import (
     WriteRejectedError,
     WriteUnconfirmedError,
 )
+from agent.fits.sufficiency import Sufficiency, earliest_stop_s, refit_instants
 from agent.logs import get_logger
 from agent.plan import Plan
-from agent.run.clock import Clock
-from agent.run.events import ModelEvent, ReliefEvent, ShiftEvent
-from agent.run.guard import Guard
-from agent.run.journal import Journal
-from agent.run.monitor import Abort, AbortCause, Monitor
-from agent.run.recorder import Recorder
-from agent.run.relief import (
+from agent.record.clock import Clock
+from agent.record.events import ModelEvent, ReliefEvent, ShiftEvent
+from agent.record.journal import Journal
+from agent.record.recorder import Recorder
+from agent.record.rundir import RunDir
+from agent.safety.guard import Guard
+from agent.safety.monitor import Abort, AbortCause, Monitor
+from agent.safety.relief import (
     Relief,
     SoftState,
     model_map,
@@ -53,12 +55,10 @@ from agent.run.relief import (
     reversal,
     trusted_models,
 )
-from agent.run.rundir import RunDir
-from agent.run.stopswitch import abort_of
-from agent.run.sufficiency import Sufficiency, earliest_stop_s, refit_instants
+from agent.safety.stopswitch import abort_of
 
 if TYPE_CHECKING:
-    from agent.run.online import Refit
+    from agent.fits.online import Refit
 
 __all__ = [
     "Move",
@@ -719,7 +719,7 @@ class RunningTest:
     async def _until(self, when: datetime) -> bool:
         """Wait for ``when``; with soft CV limits or ``stop_when``, scan by scan —
         reversing an MV whose level pushes a CV beyond a soft limit
-        (:func:`agent.run.relief.reversal`), and returning ``True`` at once when a
+        (:func:`agent.safety.relief.reversal`), and returning ``True`` at once when a
         verdict of good enough models ends the test."""
         if not (self.soft or self.online is not None):
             await self.clock.sleep_until(when)
@@ -993,7 +993,7 @@ class RunningTest:
     async def identify(self) -> None:
         """Online identification: every refit interval (``Plan.refit_interval_s``; and
         once as soon as the plan's time rules allow a stop,
-        :func:`~agent.run.sufficiency.refit_instants`)
+        :func:`~agent.fits.sufficiency.refit_instants`)
         the data so far are refitted in a worker thread and, :data:`FIT_ALLOWANCE_S`
         later, its verdict is journalled and shown; a verdict that every pair is known
         well enough is kept for the writer, which ends the test at its first wake after
@@ -1008,7 +1008,7 @@ class RunningTest:
         """
         job: asyncio.Future[Refit] | None = None
         try:
-            from agent.run.online import judge  # the fit's stack, only for such a plan
+            from agent.fits.online import judge  # the fit's stack, only for such a plan
 
             online, stop = self.online, self.plan.stop_when
             assert online is not None
@@ -1088,7 +1088,7 @@ class RunningTest:
 
     async def stop_watch(self) -> None:
         """The stop event ends the test: an operator's abort, or what its switch says
-        (:class:`~agent.run.stopswitch.StopSwitch`: who stopped it, the service stopping)."""
+        (:class:`~agent.safety.stopswitch.StopSwitch`: who stopped it, the service stopping)."""
         await self.stop.wait()
         raise TestEnds(abort_of(self.stop))
 

@@ -33,9 +33,9 @@ from agent.dcs.simclock import simulation_advance
 from agent.errors import SettingsError
 from agent.logs import get_logger
 from agent.plan import Plan
-from agent.run.approval import ApprovalKeys
-from agent.run.clock import Clock, LockstepClock, WallClock
-from agent.run.lease import LeaseTable
+from agent.record.clock import Clock, LockstepClock, WallClock
+from agent.safety.approval import ApprovalKeys
+from agent.safety.lease import LeaseTable
 from agent.service.admission import STOP_RESERVE, Admission
 from agent.service.api import create_app
 from agent.service.approvals import ApprovalLimits

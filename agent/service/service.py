@@ -35,13 +35,13 @@ from agent.errors import (
 )
 from agent.logs import get_logger
 from agent.plan import Plan
-from agent.run.approval import Approval, ApprovalKeys
-from agent.run.clock import Clock
-from agent.run.monitor import AbortCause
+from agent.record.clock import Clock
+from agent.record.rundir import RunDir
+from agent.record.runstate import RunState
 from agent.run.recovery import recover
-from agent.run.rundir import RunDir
 from agent.run.runner import RunOutcome, execute, lease_keys
-from agent.run.runstate import RunState
+from agent.safety.approval import Approval, ApprovalKeys
+from agent.safety.monitor import AbortCause
 from agent.service.approvals import ApprovalLimits, Taken, runs_left, take
 from agent.service.audit import AuditLog
 from agent.service.catalog import finish_run, new_run, update_run

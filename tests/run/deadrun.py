@@ -11,15 +11,15 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from agent.plan import Plan
-from agent.run import ApprovalKeys, RunDir, RunState, approve
-from agent.run.events import (
+from agent.record.events import (
     HeartbeatEvent,
     InitialEvent,
     IntentEvent,
     StateEvent,
     WrittenEvent,
 )
-from agent.run.journal import Journal
+from agent.record.journal import Journal
+from agent.run import ApprovalKeys, RunDir, RunState, approve
 
 from .harness import Rig
 

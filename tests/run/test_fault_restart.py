@@ -14,6 +14,7 @@ from pathlib import Path
 
 import pytest
 
+from agent.record.events import HeartbeatEvent, IntentEvent, StateEvent
 from agent.run import (
     AbortCause,
     ReturnStatus,
@@ -23,7 +24,6 @@ from agent.run import (
     approve,
     execute,
 )
-from agent.run.events import HeartbeatEvent, IntentEvent, StateEvent
 from agent.sim import Mode, Plant, load_plant_file
 
 from .faulting import Action, run_with_faults
