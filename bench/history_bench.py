@@ -3,7 +3,7 @@
 Run: ``python -m bench.history_bench [--days 7] [--tags 20]`` (prints Markdown tables;
 about two minutes for the default week).
 
-1. The records pipeline alone (:func:`agent.run.history.read_history` with a stand-in
+1. The records pipeline alone (:func:`agent.fits.history.read_history` with a stand-in
    client that hands out raw readings a chunk at a time, as HistoryRead does): a week of
    1 s history for 20 tags by default — rows per second, and the process's peak memory
    against the grid's own size.
@@ -27,7 +27,7 @@ import numpy as np
 from agent.dcs.client import CompressionInfo, DcsClient, Reading, TagMeta
 from agent.logs import configure_logging
 from agent.plan import Plan, parse_plan
-from agent.run.history import read_history
+from agent.fits.history import read_history
 from agent.sim import Plant, SimServer, free_loopback_port, load_plant_file
 
 ROOT = Path(__file__).resolve().parents[1]
