@@ -74,11 +74,11 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from agent.checks.steady import steady_state
 from agent.errors import DataFileError
+from agent.fits.fitting import PlanFit, fit_plan
 from agent.identify.crb import cramer_rao
 from agent.identify.models import ProcessModel
 from agent.logs import configure_logging
 from agent.plan import Plan, parse_plan
-from agent.fits.fitting import PlanFit, fit_plan
 from agent.record.recorder import Recorder
 from agent.signals.plan_design import design_mv
 from agent.sim import Mode, Plant, load_plant_file

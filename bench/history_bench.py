@@ -25,9 +25,9 @@ from pathlib import Path
 import numpy as np
 
 from agent.dcs.client import CompressionInfo, DcsClient, Reading, TagMeta
+from agent.fits.history import read_history
 from agent.logs import configure_logging
 from agent.plan import Plan, parse_plan
-from agent.fits.history import read_history
 from agent.sim import Plant, SimServer, free_loopback_port, load_plant_file
 
 ROOT = Path(__file__).resolve().parents[1]
