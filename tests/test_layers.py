@@ -80,14 +80,15 @@ def test_asyncua_only_at_the_edges_and_the_numerics_pure(path: Path) -> None:
 
 
 def test_only_the_safety_kernel_reaches_the_write_gateway() -> None:
-    """The write gateway is imported by the guard alone (:func:`plant_guard` builds it, so
-    the runner and recovery never hold one), and only the guard calls a gateway's write."""
+    """The write gateway is imported by the safety kernel alone, in the one module that
+    builds it (``safety/plant.py``'s :func:`plant_guard`, so the runner and recovery never
+    hold one), and only the guard calls a gateway's write."""
     users = {
         str(p.relative_to(AGENT))
         for p in MODULES
         if any(m.startswith("agent.dcs.gateway") for m in _imports(p))
     }
-    assert users == {"safety/guard.py"}, users
+    assert users == {"safety/plant.py"}, users
     for path in MODULES:
         for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
             if (
@@ -239,7 +240,6 @@ LONG_MODULES: dict[str, str] = {
     "plan.py": "issue 25: not split yet (the plan's models and their cross-field checks)",
     "safety/approval.py": _RUN_PENDING,
     "fits/fitting.py": _RUN_PENDING,
-    "safety/guard.py": _RUN_PENDING,
     "run/runner.py": _RUN_PENDING,
     "run/tasks.py": "issue 25: RunningTest split pending",
     "service/api.py": "issue 25: not split yet (routes by concern, as FastAPI's template)",
@@ -252,7 +252,6 @@ LONG_FUNCTIONS: dict[str, str] = {
     "export/report.py::write_report": "issue 25: not split yet (one figure, panel by panel)",
     "record/events.py::parse_event": _RUN_PENDING,
     "fits/fitting.py::fit_plan": _RUN_PENDING,
-    "safety/guard.py::Guard.write": _RUN_PENDING,
     "run/runner.py::_execute": _RUN_PENDING,
     "service/api.py::create_app": "issue 25: not split yet (routes by concern)",
     "service/migrations/versions/0001_initial.py::upgrade": (

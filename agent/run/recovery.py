@@ -44,8 +44,8 @@ from agent.record.shield import shielded, timed_out
 from agent.run.runner import RETURN_BACKSTOP_S, lease_keys, reconnector
 from agent.safety.approval import Approval, ApprovalKeys, Spend
 from agent.safety.facts import JournalFacts, journal_facts
-from agent.safety.guard import plant_guard
 from agent.safety.lease import Leases, LeaseTable
+from agent.safety.plant import plant_guard
 from agent.safety.returning import (
     CvWatch,
     ReturnOutcome,

@@ -67,9 +67,10 @@ from agent.run.tasks import (
 )
 from agent.safety.approval import Approval, ApprovalKeys, Spend
 from agent.safety.facts import journal_facts
-from agent.safety.guard import Guard, plant_guard
+from agent.safety.guard import Guard
 from agent.safety.lease import Leases, LeaseTable, lease_key
 from agent.safety.monitor import Abort, AbortCause
+from agent.safety.plant import plant_guard
 from agent.safety.returning import (
     CvWatch,
     ReturnOutcome,

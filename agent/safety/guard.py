@@ -13,18 +13,11 @@ the value replaced, the value asked, or the value read back. Every one of those 
 agent's own, never evidence of a takeover; the next read settles which it is. Only a
 value that is none of them — or a mode the agent never sets — is the operator's.
 
-**Writes delivered late.** A read cannot prove that a write still in the network will
-never land: after a reconnect, the write's old session may still be alive on the server,
-and bytes the network held (a retransmission once the route comes back) land the write
-later. So a write in flight that its read-back resolves as *not* landed, on a session
-other than the one it was sent on, stays a :class:`LateWrite` until that session is
-provably gone (its timeout, as the server granted it, passed since the write was sent,
-with :data:`LATE_GRACE` to spare). Meanwhile the value it would leave counts as the
-agent's (:meth:`Guard.owns`), no other designed move of that MV is sent
-(:class:`~agent.errors.WriteDeferredError`: a late landing then makes exactly the move
-the guard checked, from the value it replaced), a landing is recognised as the agent's
-own (:meth:`Guard.observe`) and, after the return, walked back; the DCS watchdog stays
-armed till then (:mod:`agent.safety.returning`).
+**Writes delivered late.** A write read back as not landed, on a session other than the
+one it was sent on, may still land while that session lives: it is kept on the guard's
+:class:`~agent.safety.writes.LateLedger` (the rules are told there), its value counts as
+the agent's (:meth:`Guard.owns`), no other designed move of that MV is sent, a landing
+is the agent's own (:meth:`Guard.observe`), and the return walks it back.
 
 **The DCS watchdog's restoration.** An MV the agent moved, found at its value before the
 test on a connection made since the agent last saw it as it set it, was put back during
@@ -48,13 +41,8 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
 from datetime import UTC, datetime
-from typing import Protocol
 
-from agent.dcs.client import DcsClient, SessionInfo
-from agent.dcs.gateway import WriteGateway
-from agent.dcs.loops import ModeCheck
 from agent.errors import (
     ApprovalError,
     BadQualityError,
@@ -81,99 +69,20 @@ from agent.record.events import (
 )
 from agent.record.inforce import MvTrace
 from agent.record.journal import Journal
+from agent.safety.envelope import check_envelope, check_start, made_by_write, reach
+from agent.safety.writes import (
+    LATE_GRACE,
+    Gateway,
+    LateLedger,
+    LateWrite,
+    WatchdogCounts,
+    WriteRecord,
+)
 
-__all__ = ["LATE_GRACE", "Gateway", "Guard", "LateWrite", "WriteRecord", "plant_guard"]
+__all__ = ["LATE_GRACE", "Gateway", "Guard", "LateWrite", "WriteRecord"]
+
 
 _log = get_logger(__name__)
-#: A move of exactly the approved maximum is let through despite floating-point noise.
-_MOVE_ALLOWANCE = 1e-9
-#: A given-up session is taken as gone this many of its timeouts after the write was sent
-#: (a server checks idle sessions now and then, not at the instant), plus LATE_SLACK_S.
-LATE_GRACE = 1.5
-LATE_SLACK_S = 2.0
-
-
-class Gateway(Protocol):
-    """What the guard needs of the DCS: the write gateway, two reads, a precision and the
-    value a node holds for a value written."""
-
-    async def current(self, node: str) -> float:
-        """The node's value now (NaN when its status is bad)."""
-        ...
-
-    async def mode(self, loop: str, want: str) -> ModeCheck:
-        """The loop's mode now against ``want`` (the loop map's judgement)."""
-        ...
-
-    async def held(self, node: str, value: float) -> float:
-        """The value ``node`` holds once ``value`` is written to it (rounded to a whole
-        number on an integer node; ``value`` itself on a floating-point one)."""
-        ...
-
-    async def write(self, node: str, value: float) -> float:
-        """Write and return the value read back (raises WriteUnconfirmedError when the
-        outcome is unknown, WriteRejectedError when the plant refused the write)."""
-        ...
-
-    async def precision(self, node: str, value: float) -> float:
-        """The smallest difference the node can tell apart near ``value``."""
-        ...
-
-    def session(self) -> SessionInfo:
-        """The session requests go out on now (a new epoch after each reconnect)."""
-        ...
-
-
-@dataclass(frozen=True)
-class LateWrite:
-    """A write given up as not landed whose session may still deliver it.
-
-    Attributes
-    ----------
-    node
-        The MV.
-    value
-        The value it would leave (as sent).
-    replaced
-        The value it would replace.
-    sent
-        When it was sent (the run's clock, UTC).
-    until
-        Monotonic time, s, by which its session is gone (it cannot land after).
-    """
-
-    node: str
-    value: float
-    replaced: float
-    sent: datetime
-    until: float
-
-
-@dataclass(frozen=True)
-class WriteRecord:
-    """A write the guard let through.
-
-    Attributes
-    ----------
-    node
-        The node written.
-    value
-        The value sent: the value asked as the node holds it (rounded to a whole number
-        on an integer node).
-    replaced
-        The value it replaced.
-    read_back
-        What the DCS showed after the write.
-    sent
-        False when the MV already held the value (a write in flight had landed): nothing
-        was sent.
-    """
-
-    node: str
-    value: float
-    replaced: float
-    read_back: float
-    sent: bool = True
 
 
 class Guard:
@@ -231,21 +140,13 @@ class Guard:
         self._written: set[str] = set()
         self.taken_over: set[str] = set()
         self.unaccounted: set[str] = set()
-        self.armed = False
-        self.count = 0  # the last watchdog count this run sent (0: none, or disarmed)
-        # The counts the DCS may show that are this run's: the last one journalled and,
-        # until its write is confirmed, the one before (journalled first, then sent).
-        self._counts: frozenset[int] = frozenset()
+        #: The DCS watchdog as this run left it (armed, its counts).
+        self.watchdog = WatchdogCounts()
         self.journal_failures: list[str] = []
-        # The session each write in flight went out on, and when (monotonic s).
-        self._sent_on: dict[str, tuple[SessionInfo, float]] = {}
         #: Writes given up as not landed that may still land (see the module's doc).
-        self.late: dict[str, list[LateWrite]] = {}
+        self.late = LateLedger(monotonic)
         # The session on which each MV was last seen holding what the agent set.
         self._seen_on: dict[str, int] = {}
-        # Watchdog refreshes not confirmed: (their session's epoch, monotonic s by which
-        # that session is gone).
-        self._late_counts: list[tuple[int, float]] = []
         #: Each MV's value in force, from the instants its writes were sent (the data's MV).
         self.trace = MvTrace()
 
@@ -272,13 +173,7 @@ class Guard:
         """
         for node, mv in self._mvs.items():
             value = await self._gw.current(node)
-            if not math.isfinite(value):
-                raise GuardRefusedError(f"{node} has no good value: the test cannot start")
-            if not mv.low <= value <= mv.high:
-                raise GuardRefusedError(
-                    f"{node} is {value:g}, outside the approved {mv.low:g} .. {mv.high:g}: "
-                    "the test cannot start"
-                )
+            check_start(mv, value)
             self._precision[node] = await self._gw.precision(node, value)
             self.initial[node] = value
             self.last[node] = value
@@ -323,8 +218,7 @@ class Guard:
         self._written = {
             n for n in initial if n in self.in_flight or not self._same(n, last[n], initial[n])
         }
-        self.armed, self.count = armed, count if armed else 0
-        self._counts = frozenset({count, previous_count} - {0}) if armed else frozenset()
+        self.watchdog.resume(armed=armed, count=count, previous_count=previous_count)
 
     # ---------------------------------------------------------------- ownership
     def _tolerance(self, node: str) -> float:
@@ -354,35 +248,19 @@ class Guard:
 
     # ---------------------------------------------------------------- late writes
     def late_writes(self, node: str | None = None) -> list[LateWrite]:
-        """The writes that may still land (of ``node``, or of every MV), those whose
-        session is provably gone dropped first."""
-        now = self._mono()
-        for n in list(self.late):
-            kept = [w for w in self.late[n] if w.until > now]
-            if len(kept) < len(self.late[n]):
-                _log.info("a write given up can no longer land: its session is gone", node=n)
-            if kept:
-                self.late[n] = kept
-            else:
-                del self.late[n]
-        if node is None:
-            return [w for ws in self.late.values() for w in ws]
-        return list(self.late.get(node, ()))
+        """The writes that may still land (of ``node``, or of every MV)."""
+        return self.late.pending(node)
 
     def late_until(self) -> float | None:
         """Monotonic time, s, by which every late write's session is gone (``None``: none
         pending)."""
-        pending = self.late_writes()
-        return max(w.until for w in pending) if pending else None
+        return self.late.until()
 
     def late_refresh_until(self) -> float | None:
         """Monotonic time, s, by which no watchdog refresh given up at a reconnect can
         land any more (``None``: none can). One landing after the disarm would re-arm the
         DCS watchdog on a state nobody watches, and it would trip a timeout later."""
-        now, epoch = self._mono(), self._gw.session().epoch
-        self._late_counts = [(e, u) for e, u in self._late_counts if u > now]
-        pending = [u for e, u in self._late_counts if e != epoch]
-        return max(pending) if pending else None
+        return self.late.refresh_until(self._gw.session().epoch)
 
     def restored(self, node: str, value: float) -> bool:
         """``value`` is the MV's value before the test, none of the agent's present
@@ -410,13 +288,9 @@ class Guard:
         if self._same(node, value, self.last[node]):
             self._seen_on[node] = self._gw.session().epoch
             return False
-        landed = [w for w in self.late_writes(node) if self._same(node, value, w.value)]
-        if not landed:
+        w = self.late.land(node, lambda v: self._same(node, value, v))
+        if w is None:
             return False
-        self.late[node] = [w for w in self.late[node] if w not in landed]
-        if not self.late[node]:
-            del self.late[node]
-        w = landed[-1]
         self._note(ResolvedEvent(node, value, True, when), best_effort=True)
         self.last[node] = value
         self._seen_on[node] = self._gw.session().epoch
@@ -442,9 +316,7 @@ class Guard:
         """The values a designed write of ``node`` (not on the way back) may leave it
         holding now: the approved limits, within the maximum move of the agent's last
         value — what :meth:`write` lets through, MV units."""
-        mv, last = self._mvs[node], self.last[node]
-        step = mv.max_move * (1 + _MOVE_ALLOWANCE)
-        return max(mv.low, last - step), min(mv.high, last + step)
+        return reach(self._mvs[node], self.last[node])
 
     def foreign(self, node: str, what: str) -> GuardRefusedError:
         """The error for an MV (or its mode) that is not what the agent set."""
@@ -480,7 +352,8 @@ class Guard:
         ours = self._same(node, value, best)
         del self.in_flight[node]
         t = self._now()
-        self._keep_if_late(node, value, candidates, t)
+        landed = len(candidates) >= 2 and self._same(node, value, candidates[1])
+        self.late.keep_if_late(node, candidates, t, landed=landed, epoch=self._gw.session().epoch)
         restored = not ours and self.restored(node, value)
         self._note(ResolvedEvent(node, value, ours, t), best_effort=True)
         if restored:
@@ -494,48 +367,15 @@ class Guard:
         self.trace.set(node, t, value)  # known again from now (unknown since it was sent)
         return value
 
-    def _keep_if_late(
-        self, node: str, value: float, candidates: tuple[float, ...], t: datetime
-    ) -> None:
-        """A write read back as not landed (the MV shows another value than it sends)
-        on a session other than its own may still land: kept as a :class:`LateWrite`."""
-        sent_on = self._sent_on.pop(node, None)
-        if sent_on is None or len(candidates) < 2:
-            return
-        session, sent_mono = sent_on
-        asked = candidates[1]
-        if self._same(node, value, asked) or self._gw.session().epoch == session.epoch:
-            return  # landed, or answered on its own session (the server took it in order)
-        until = sent_mono + LATE_GRACE * session.timeout_s + LATE_SLACK_S
-        late = LateWrite(node, asked, candidates[0], t, until)
-        self.late.setdefault(node, []).append(late)
-        _log.warning(
-            "a write given up may still land: its old session may deliver it",
-            node=node,
-            value=asked,
-            for_s=round(until - self._mono(), 1),
-        )
-
-    def _made_by_this_write(self, mv: MvPlan, shown: float, replaced: float, asked: float) -> bool:
-        """``shown`` is what this write may have made of the MV: between the value it
-        replaced and the one asked (a DCS clamping it), or within a thousandth of the
-        approved span of the value asked (a DCS rounding it) — and inside the limits."""
-        tol = self._tolerance(mv.node)
-        lo, hi = sorted((replaced, asked))
-        between = lo - tol <= shown <= hi + tol
-        rounded = abs(shown - asked) <= max(tol, 1e-3 * (mv.high - mv.low))
-        return (between or rounded) and mv.low - tol <= shown <= mv.high + tol
-
     # ---------------------------------------------------------------- writes
     async def watchdog_is_ours(self) -> bool:
         """The DCS watchdog still shows a count this run sent (the last one, or the one
         before while the last one's write is unconfirmed): nobody else (another agent, a
         restart) has written it since."""
         hb = self.plan.run.heartbeat
-        if hb is None or not self.armed or not self._counts:
+        if hb is None or not self.watchdog.armed or not self.watchdog.shown:
             return False
-        shown = await self._gw.current(hb.node)
-        return math.isfinite(shown) and round(shown) in self._counts
+        return self.watchdog.ours(await self._gw.current(hb.node))
 
     async def heartbeat(self, count: int) -> None:
         """Refresh the DCS watchdog (the plan's heartbeat node only), journalled first;
@@ -558,25 +398,20 @@ class Guard:
             )
         if count == 0 and not await self.watchdog_is_ours():
             raise GuardRefusedError(
-                f"{hb.node} no longer shows this run's count {self.count}: another agent or a "
-                "restart wrote it; not disarmed"
+                f"{hb.node} no longer shows this run's count {self.watchdog.count}: another "
+                "agent or a restart wrote it; not disarmed"
             )
         self._note(HeartbeatEvent(hb.node, count, self._now()), best_effort=count == 0)
         if count != 0:  # from the moment it may have been sent; the last one may still show
-            self.armed, self.count = True, count
-            self._counts = self._counts | {count}
+            self.watchdog.sending(count)
         session, sent = self._gw.session(), self._mono()
         try:
             await self._gw.write(hb.node, float(count))
         except WriteUnconfirmedError:
             if count != 0:  # a refresh that may land late: it would re-arm a disarmed watchdog
-                until = sent + LATE_GRACE * session.timeout_s + LATE_SLACK_S
-                self._late_counts.append((session.epoch, until))
+                self.late.refresh_given_up(session, sent)
             raise
-        if count == 0:
-            self.armed, self.count, self._counts = False, 0, frozenset()
-        else:
-            self._counts = frozenset({count})  # confirmed: only this one is shown now
+        self.watchdog.confirmed(count)  # only this one is shown now (0: disarmed)
 
     async def write(self, node: str, value: float, *, returning: bool = False) -> WriteRecord:
         """Let one write through, or refuse it.
@@ -614,6 +449,27 @@ class Guard:
         RecordError
             The journal cannot be written (not when ``returning``).
         """
+        mv = self._admit(node, value, returning=returning)
+        # Every check on the value the node will hold, the one sent: not the value asked.
+        asked, value = value, await self._gw.held(node, value)
+        shown = (
+            f"{asked:g}"
+            if value == asked
+            else f"{asked:g}, sent as {value:g} (the node rounds it),"
+        )
+        await self._clear_to_move(node, returning=returning)
+        last = self.last[node]
+        initial = self.initial[node] if returning else last
+        check_envelope(mv, value, shown, last, initial, returning=returning)
+        current = await self._as_the_agent_left(mv, last)
+        if self._same(node, current, value):
+            return WriteRecord(node, value, current, current, sent=False)
+        return await self._send(mv, value, current, returning=returning)
+
+    def _admit(self, node: str, value: float, *, returning: bool) -> MvPlan:
+        """The checks of a write that need no read: an MV of the plan, not taken over nor
+        unaccounted for, the guard started, the approval not expired (but on the way
+        back), a number. Returns the MV's plan."""
         mv = self._mvs.get(node)
         if mv is None:
             raise GuardRefusedError(f"{node} is not an MV of the plan: refused")
@@ -630,13 +486,11 @@ class Guard:
             )
         if not math.isfinite(value):
             raise GuardRefusedError(f"{node}: {value!r} is not a number")
-        # Every check on the value the node will hold, the one sent: not the value asked.
-        asked, value = value, await self._gw.held(node, value)
-        shown = (
-            f"{asked:g}"
-            if value == asked
-            else f"{asked:g}, sent as {value:g} (the node rounds it),"
-        )
+        return mv
+
+    async def _clear_to_move(self, node: str, *, returning: bool) -> None:
+        """No write of ``node`` unsettled (its last one settled first), and during the
+        test none given up that may still land."""
         if node in self.in_flight:
             await self.settle(node)
             if node in self.in_flight:
@@ -646,23 +500,11 @@ class Guard:
                 f"{node}: the write of {late[-1].value:g} given up at a reconnect may still "
                 f"land for {late[-1].until - self._mono():.0f} s; no other move until then"
             )
-        last = self.last[node]
-        low, high = mv.low, mv.high
-        if returning:
-            a, b = sorted((last, self.initial[node]))
-            if not a <= value <= b:
-                raise GuardRefusedError(
-                    f"{node}: {shown} is not on the way back from {last:g} to "
-                    f"{self.initial[node]:g}"
-                )
-            low, high = min(low, a), max(high, b)
-        if not low <= value <= high:
-            raise GuardRefusedError(f"{node}: {shown} is outside the approved {low:g} .. {high:g}")
-        if abs(value - last) > mv.max_move * (1 + _MOVE_ALLOWANCE):
-            raise GuardRefusedError(
-                f"{node}: a move of {value - last:+g} to {shown} exceeds the approved maximum "
-                f"{mv.max_move:g}"
-            )
+
+    async def _as_the_agent_left(self, mv: MvPlan, last: float) -> float:
+        """The loop in the plan's mode and the MV at the agent's last value, read now;
+        returns that value (else the operator's, the watchdog's, or bad quality)."""
+        node = mv.node
         mode = await self._gw.mode(mv.tag, mv.mode)
         if mode.ok is None:
             raise BadQualityError(
@@ -681,8 +523,14 @@ class Guard:
                     "to the DCS was lost: put back by the DCS watchdog; not written"
                 )
             raise self.foreign(node, f"{node} is {current:g}, not the {last:g} the agent set")
-        if self._same(node, current, value):
-            return WriteRecord(node, value, current, current, sent=False)
+        return current
+
+    async def _send(
+        self, mv: MvPlan, value: float, current: float, *, returning: bool
+    ) -> WriteRecord:
+        """Journal the intent (fsynced), send, read back, journal the outcome: the write
+        in flight from before it is sent until its outcome is known."""
+        node = mv.node
         sent = self._now()
         self._note(IntentEvent(node, value, current, sent, returning), best_effort=returning)
         self._replaced[node] = current
@@ -693,7 +541,7 @@ class Guard:
         # Unknown in the data from the instant it is sent until its outcome is known: a
         # row written meanwhile (a slow or cancelled write) says so instead of the old value.
         self.trace.set(node, sent, math.nan)
-        self._sent_on[node] = (self._gw.session(), self._mono())
+        self.late.sending(node, self._gw.session())
         try:
             read_back = await self._gw.write(node, value)
         except WriteUnconfirmedError as exc:
@@ -702,7 +550,9 @@ class Guard:
                 UnconfirmedEvent(node, value, current, rb, exc.reason, self._now()),
                 best_effort=True,
             )
-            if math.isfinite(rb) and not self._made_by_this_write(mv, rb, current, value):
+            if math.isfinite(rb) and not made_by_write(
+                mv, rb, current, value, self._tolerance(node)
+            ):
                 # Read back far from both the value replaced and the one asked: not the
                 # DCS rounding or clamping this write — somebody else's value.
                 del self.in_flight[node]
@@ -716,48 +566,13 @@ class Guard:
             raise
         except (PlantRejectedError, TransportError):
             del self.in_flight[node]  # refused by the plant, or never sent: not applied
-            del self._sent_on[node]
+            self.late.answered(node)
             self.trace.set(node, sent, current)
             raise
         del self.in_flight[node]
-        del self._sent_on[node]
+        self.late.answered(node)
         self._seen_on[node] = self._gw.session().epoch
         self.last[node] = read_back
         self.trace.set(node, sent, read_back)
         self._note(WrittenEvent(node, value, read_back, self._now()), best_effort=returning)
         return WriteRecord(node, value, current, read_back)
-
-
-def plant_guard(
-    plan: Plan,
-    dcs: DcsClient,
-    journal: Journal,
-    now: Callable[[], datetime],
-    *,
-    restarted: Callable[[], bool] = lambda: False,
-    approved_until: datetime | None = None,
-) -> Guard:
-    """The guard of a plan on a live DCS, writing through the one write gateway.
-
-    The gateway is built here, so that nothing outside the safety kernel holds one.
-
-    Parameters
-    ----------
-    plan
-        The approved plan: the guard's envelope.
-    dcs
-        The connected client the gateway writes through.
-    journal
-        The run's journal: every write is recorded there before it is sent.
-    now
-        Plant time (the run's clock).
-    restarted
-        True once the server's start time differs from the test's (a DCS restart).
-    approved_until
-        The approval's expiry; no write is sent after it (``None``: no expiry checked,
-        as on the way back of a recovery).
-    """
-    gateway = WriteGateway(dcs, plan.loop_map())
-    return Guard(
-        plan, gateway, journal, now=now, restarted=restarted, approved_until=approved_until
-    )

@@ -466,7 +466,7 @@ async def return_and_release(
             wall=guard.monotonic,
         )
         fate = WatchdogFate.NONE
-        if guard.plan.run.heartbeat is not None and guard.armed:
+        if guard.plan.run.heartbeat is not None and guard.watchdog.armed:
             if await _refreshes_gone(guard, ends - guard.monotonic()):
                 fate = await _release(guard, out)
             else:
@@ -493,7 +493,9 @@ async def _refreshes_gone(guard: Guard, deadline_s: float) -> bool:
 async def _release(guard: Guard, out: list[ReturnOutcome]) -> WatchdogFate:
     try:
         if not await guard.watchdog_is_ours():
-            _log.warning("DCS watchdog not this run's any more: not touched", count=guard.count)
+            _log.warning(
+                "DCS watchdog not this run's any more: not touched", count=guard.watchdog.count
+            )
             return WatchdogFate.NOT_OURS
         stuck = [o.node for o in out if o.status not in CONFIRMED]
         if stuck:
