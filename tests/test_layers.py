@@ -238,7 +238,6 @@ _RUN_PENDING = "issue 25: agent/run/ split into its rooms pending (the lead's, t
 LONG_MODULES: dict[str, str] = {
     "dcs/client.py": "issue 25: not split yet (connection, security, reads, history reads)",
     "plan.py": "issue 25: not split yet (the plan's models and their cross-field checks)",
-    "safety/approval.py": _RUN_PENDING,
     "fits/fitting.py": _RUN_PENDING,
     "run/runner.py": _RUN_PENDING,
     "run/tasks.py": "issue 25: RunningTest split pending",

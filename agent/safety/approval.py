@@ -21,28 +21,20 @@ directory, so a run count edited where approvals are stored revives nothing.
 
 from __future__ import annotations
 
-import base64
 import hashlib
 import json
 import math
-import os
-import stat
 from collections.abc import Mapping
 from dataclasses import asdict, dataclass, replace
 from datetime import UTC, datetime, timedelta
 from pathlib import Path
 from typing import Any
 
-from cryptography.exceptions import InvalidSignature
-from cryptography.hazmat.primitives import serialization
-from cryptography.hazmat.primitives.asymmetric.ed25519 import (
-    Ed25519PrivateKey,
-    Ed25519PublicKey,
-)
-
 from agent.errors import ApprovalError
 from agent.plan import Plan
-from agent.record.durable import fsync_dir, write_atomic
+from agent.record.durable import write_atomic
+from agent.safety.envelope import Envelope
+from agent.safety.keys import ApprovalKeys, content_hash, file_sha256, plan_hash
 
 __all__ = [
     "Approval",
@@ -55,151 +47,6 @@ __all__ = [
     "file_sha256",
     "plan_hash",
 ]
-
-_KEY_FILE = "approval-ed25519.pem"
-
-
-def content_hash(content: Mapping[str, Any]) -> str:
-    """SHA-256 of a plan's content as dumped (canonical JSON, keys sorted)."""
-    text = json.dumps(content, sort_keys=True, separators=(",", ":"))
-    return hashlib.sha256(text.encode()).hexdigest()
-
-
-def plan_hash(plan: Plan) -> str:
-    """SHA-256 of the plan's validated content (:func:`content_hash` of its dump)."""
-    return content_hash(plan.model_dump(mode="json"))
-
-
-def file_sha256(path: Path) -> str:
-    """SHA-256 of a file's bytes (a plan file, as the operator saw it)."""
-    return hashlib.sha256(path.read_bytes()).hexdigest()
-
-
-@dataclass(frozen=True)
-class Envelope:
-    """What an approval allows, as plain numbers: the plan's limits.
-
-    Attributes
-    ----------
-    mvs
-        ``(node, low, high, max_move)`` of each MV, engineering units.
-    cvs
-        ``(tag, low, high)`` of each CV.
-    max_duration_s
-        The longest test, s (an extension a ``stop_when`` allows included).
-    """
-
-    mvs: tuple[tuple[str, float, float, float], ...]
-    cvs: tuple[tuple[str, float, float], ...]
-    max_duration_s: float
-
-    @classmethod
-    def of(cls, plan: Plan) -> Envelope:
-        """The envelope of a plan."""
-        return cls(
-            tuple((m.node, m.low, m.high, m.max_move) for m in plan.mvs),
-            tuple((c.tag, c.low, c.high) for c in plan.cvs),
-            plan.longest_duration_s(),
-        )
-
-    def to_dict(self) -> dict[str, Any]:
-        """Plain data for JSON."""
-        return {
-            "mvs": [
-                {"node": n, "low": lo, "high": hi, "max_move": mm} for n, lo, hi, mm in self.mvs
-            ],
-            "cvs": [{"tag": t, "low": lo, "high": hi} for t, lo, hi in self.cvs],
-            "max_duration_s": self.max_duration_s,
-        }
-
-    @classmethod
-    def from_dict(cls, d: dict[str, Any]) -> Envelope:
-        """Back from :meth:`to_dict`."""
-        return cls(
-            tuple(
-                (str(m["node"]), float(m["low"]), float(m["high"]), float(m["max_move"]))
-                for m in d["mvs"]
-            ),
-            tuple((str(c["tag"]), float(c["low"]), float(c["high"])) for c in d["cvs"]),
-            float(d["max_duration_s"]),
-        )
-
-
-class ApprovalKeys:
-    """The agent's Ed25519 key pair that signs and verifies approvals.
-
-    Parameters
-    ----------
-    private
-        The private key.
-    """
-
-    def __init__(self, private: Ed25519PrivateKey) -> None:
-        self._private = private
-        self.public: Ed25519PublicKey = private.public_key()
-        raw = self.public.public_bytes(serialization.Encoding.Raw, serialization.PublicFormat.Raw)
-        self.key_id = hashlib.sha256(raw).hexdigest()[:16]
-
-    @classmethod
-    def ephemeral(cls) -> ApprovalKeys:
-        """A key that lives in memory only (simulations, benches, tests): what it signs
-        verifies in this process alone, so its runs are recovered by nobody else."""
-        return cls(Ed25519PrivateKey.generate())
-
-    @classmethod
-    def load_or_create(cls, directory: Path) -> ApprovalKeys:
-        """The key in ``directory`` (``approval-ed25519.pem``, mode 0600), created when
-        missing (the directory 0700).
-
-        Raises
-        ------
-        ApprovalError
-            When the key file is readable by others, or not an Ed25519 private key.
-        """
-        directory.mkdir(parents=True, exist_ok=True, mode=0o700)
-        path = directory / _KEY_FILE
-        if not path.exists():
-            key = Ed25519PrivateKey.generate()
-            pem = key.private_bytes(
-                serialization.Encoding.PEM,
-                serialization.PrivateFormat.PKCS8,
-                serialization.NoEncryption(),
-            )
-            try:
-                fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
-            except FileExistsError:
-                return cls.load_or_create(directory)  # another process made it meanwhile
-            try:
-                os.write(fd, pem)
-                os.fsync(fd)
-            finally:
-                os.close(fd)
-            fsync_dir(directory)
-            return cls(key)
-        if stat.S_IMODE(path.stat().st_mode) & 0o077:
-            raise ApprovalError(
-                f"{path}: the approval key is readable by others "
-                f"(mode {stat.S_IMODE(path.stat().st_mode):o}); chmod 600 it"
-            )
-        try:
-            loaded = serialization.load_pem_private_key(path.read_bytes(), password=None)
-        except ValueError:
-            raise ApprovalError(f"{path}: not a PEM private key") from None
-        if not isinstance(loaded, Ed25519PrivateKey):
-            raise ApprovalError(f"{path}: not an Ed25519 key")
-        return cls(loaded)
-
-    def sign(self, payload: bytes) -> str:
-        """The signature of ``payload``, base64."""
-        return base64.b64encode(self._private.sign(payload)).decode()
-
-    def verifies(self, payload: bytes, signature: str) -> bool:
-        """The signature is this key's, of exactly ``payload``."""
-        try:
-            self.public.verify(base64.b64decode(signature, validate=True), payload)
-        except (InvalidSignature, ValueError):
-            return False
-        return True
 
 
 @dataclass(frozen=True)

@@ -1,4 +1,6 @@
-"""The approved envelope of an MV: which values a write may leave it holding.
+"""The approved envelope: what an approval allows (:class:`Envelope`, the plan's limits as
+plain numbers, signed into every approval), and which values a write may leave an MV
+holding.
 
 Pure rules, no I/O: the approved limits, the maximum move from the agent's last value,
 and on the way back the stretch between that value and the one before the test (which
@@ -9,14 +11,73 @@ of the value the node will hold — the one sent, not the one asked.
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
+from typing import Any
 
 from agent.errors import GuardRefusedError
-from agent.plan import MvPlan
+from agent.plan import MvPlan, Plan
 
-__all__ = ["MOVE_ALLOWANCE", "check_envelope", "check_start", "made_by_write", "reach"]
+__all__ = [
+    "MOVE_ALLOWANCE",
+    "Envelope",
+    "check_envelope",
+    "check_start",
+    "made_by_write",
+    "reach",
+]
 
 #: A move of exactly the approved maximum is let through despite floating-point noise.
 MOVE_ALLOWANCE = 1e-9
+
+
+@dataclass(frozen=True)
+class Envelope:
+    """What an approval allows, as plain numbers: the plan's limits.
+
+    Attributes
+    ----------
+    mvs
+        ``(node, low, high, max_move)`` of each MV, engineering units.
+    cvs
+        ``(tag, low, high)`` of each CV.
+    max_duration_s
+        The longest test, s (an extension a ``stop_when`` allows included).
+    """
+
+    mvs: tuple[tuple[str, float, float, float], ...]
+    cvs: tuple[tuple[str, float, float], ...]
+    max_duration_s: float
+
+    @classmethod
+    def of(cls, plan: Plan) -> Envelope:
+        """The envelope of a plan."""
+        return cls(
+            tuple((m.node, m.low, m.high, m.max_move) for m in plan.mvs),
+            tuple((c.tag, c.low, c.high) for c in plan.cvs),
+            plan.longest_duration_s(),
+        )
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain data for JSON."""
+        return {
+            "mvs": [
+                {"node": n, "low": lo, "high": hi, "max_move": mm} for n, lo, hi, mm in self.mvs
+            ],
+            "cvs": [{"tag": t, "low": lo, "high": hi} for t, lo, hi in self.cvs],
+            "max_duration_s": self.max_duration_s,
+        }
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> Envelope:
+        """Back from :meth:`to_dict`."""
+        return cls(
+            tuple(
+                (str(m["node"]), float(m["low"]), float(m["high"]), float(m["max_move"]))
+                for m in d["mvs"]
+            ),
+            tuple((str(c["tag"]), float(c["low"]), float(c["high"])) for c in d["cvs"]),
+            float(d["max_duration_s"]),
+        )
 
 
 def reach(mv: MvPlan, last: float) -> tuple[float, float]:
