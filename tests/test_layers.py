@@ -238,7 +238,6 @@ _RUN_PENDING = "issue 25: agent/run/ split into its rooms pending (the lead's, t
 LONG_MODULES: dict[str, str] = {
     "dcs/client.py": "issue 25: not split yet (connection, security, reads, history reads)",
     "plan.py": "issue 25: not split yet (the plan's models and their cross-field checks)",
-    "fits/fitting.py": _RUN_PENDING,
     "run/runner.py": _RUN_PENDING,
     "run/tasks.py": "issue 25: RunningTest split pending",
     "service/api.py": "issue 25: not split yet (routes by concern, as FastAPI's template)",
@@ -250,7 +249,6 @@ LONG_FUNCTIONS: dict[str, str] = {
     "checks/gate.py::run_gate": "issue 25: not split yet (one check after another)",
     "export/report.py::write_report": "issue 25: not split yet (one figure, panel by panel)",
     "record/events.py::parse_event": _RUN_PENDING,
-    "fits/fitting.py::fit_plan": _RUN_PENDING,
     "run/runner.py::_execute": _RUN_PENDING,
     "service/api.py::create_app": "issue 25: not split yet (routes by concern)",
     "service/migrations/versions/0001_initial.py::upgrade": (

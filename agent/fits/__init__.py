@@ -1,6 +1,8 @@
 """The fits: models from a run's record or from a historian window.
 
-A run's fit when its test ends (:mod:`~agent.fits.fitting`), the refit during a test
+A plan's models from records on the scan grid (:mod:`~agent.fits.planfit`, with what each
+model carries for an MPC: :mod:`~agent.fits.context`); a run's fit when its test ends
+(:mod:`~agent.fits.fitting`), the refit during a test
 that may end it early (:mod:`~agent.fits.online`) and the judgement of when its models
 are good enough (:mod:`~agent.fits.sufficiency`); and the fit of a window of the
 historian (:mod:`~agent.fits.history`), read in chunks through the records pipeline

@@ -11,7 +11,7 @@ from typing import Any
 import numpy as np
 import pytest
 
-from agent.fits.fitting import dv_moved
+from agent.fits.planfit import dv_moved
 from agent.run import RunState
 from agent.sim import Mode
 
