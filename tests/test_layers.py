@@ -248,7 +248,6 @@ LONG_MODULES: dict[str, str] = {
 LONG_FUNCTIONS: dict[str, str] = {
     "checks/gate.py::run_gate": "issue 25: not split yet (one check after another)",
     "export/report.py::write_report": "issue 25: not split yet (one figure, panel by panel)",
-    "record/events.py::parse_event": _RUN_PENDING,
     "run/runner.py::_execute": _RUN_PENDING,
     "service/api.py::create_app": "issue 25: not split yet (routes by concern)",
     "service/migrations/versions/0001_initial.py::upgrade": (

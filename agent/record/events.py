@@ -26,6 +26,7 @@ Kinds::
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field, fields
 from datetime import datetime
 from typing import Any, ClassVar
@@ -293,6 +294,81 @@ def _finite(record: dict[str, Any], key: str) -> float:
     return x
 
 
+def _state_event(r: dict[str, Any]) -> Event:
+    known = {"event", "state", "reason", "t"}
+    extra = {k: v for k, v in r.items() if k not in known}
+    return StateEvent(_state(r.get("state")), _get(r, "reason", str), _time(r), extra)
+
+
+def _recovery_event(r: dict[str, Any]) -> Event:
+    died, pid = r.get("died_in"), r.get("pid", 0)
+    return RecoveryEvent(
+        None if died in (None, "None") else _state(died),
+        pid if isinstance(pid, int) else 0,
+        _time(r),
+    )
+
+
+#: How each kind of record is read back: every field checked for its type (a number that
+#: must be finite, finite), none guessed.
+_READERS: dict[str, Callable[[dict[str, Any]], Event]] = {
+    "state": _state_event,
+    "initial": lambda r: InitialEvent(_get(r, "node", str), _finite(r, "value"), _time(r)),
+    "intent": lambda r: IntentEvent(
+        _get(r, "node", str),
+        _finite(r, "value"),
+        _finite(r, "replaces"),
+        _time(r),
+        bool(r.get("returning", False)),
+    ),
+    "written": lambda r: WrittenEvent(
+        _get(r, "node", str), _finite(r, "value"), _finite(r, "read_back"), _time(r)
+    ),
+    "unconfirmed": lambda r: UnconfirmedEvent(
+        _get(r, "node", str),
+        _finite(r, "value"),
+        _finite(r, "replaces"),
+        _get(r, "read_back", float),
+        _get(r, "reason", str),
+        _time(r),
+    ),
+    "resolved": lambda r: ResolvedEvent(
+        _get(r, "node", str), _finite(r, "value"), bool(r.get("ours", False)), _time(r)
+    ),
+    "heartbeat": lambda r: HeartbeatEvent(_get(r, "node", str), _get(r, "value", int), _time(r)),
+    "recovery": _recovery_event,
+    "torn_tail": lambda r: TornTailEvent(_get(r, "torn", str), _time(r)),
+    "relief": lambda r: ReliefEvent(
+        _get(r, "node", str),
+        _finite(r, "asked"),
+        _get(r, "made", float),
+        _get(r, "cv", str),
+        _get(r, "side", str),
+        _finite(r, "limit"),
+        _get(r, "value", float),
+        _get(r, "predicted", float),
+        _get(r, "why", str),
+        _time(r),
+    ),
+    "shift": lambda r: ShiftEvent(
+        _get(r, "node", str),
+        _finite(r, "planned_s"),
+        _finite(r, "made_s"),
+        _finite(r, "by_s"),
+        _finite(r, "shift_s"),
+        _get(r, "why", str),
+        _time(r),
+    ),
+    "model": lambda r: ModelEvent(
+        bool(r.get("sufficient", False)),
+        _get(r, "reason", str),
+        _get(r, "tested_s", float),
+        _get(r, "pairs", list),
+        _time(r),
+    ),
+}
+
+
 def parse_event(record: Any) -> Event:
     """The event a journal record holds.
 
@@ -304,87 +380,7 @@ def parse_event(record: Any) -> Event:
     if not isinstance(record, dict):
         raise UnreadableRecordError(f"not a JSON object: {record!r:.60}")
     kind = record.get("event")
-    if kind == "state":
-        known = {"event", "state", "reason", "t"}
-        extra = {k: v for k, v in record.items() if k not in known}
-        return StateEvent(
-            _state(record.get("state")), _get(record, "reason", str), _time(record), extra
-        )
-    if kind == "initial":
-        return InitialEvent(_get(record, "node", str), _finite(record, "value"), _time(record))
-    if kind == "intent":
-        returning = record.get("returning", False)
-        return IntentEvent(
-            _get(record, "node", str),
-            _finite(record, "value"),
-            _finite(record, "replaces"),
-            _time(record),
-            bool(returning),
-        )
-    if kind == "written":
-        return WrittenEvent(
-            _get(record, "node", str),
-            _finite(record, "value"),
-            _finite(record, "read_back"),
-            _time(record),
-        )
-    if kind == "unconfirmed":
-        return UnconfirmedEvent(
-            _get(record, "node", str),
-            _finite(record, "value"),
-            _finite(record, "replaces"),
-            _get(record, "read_back", float),
-            _get(record, "reason", str),
-            _time(record),
-        )
-    if kind == "resolved":
-        return ResolvedEvent(
-            _get(record, "node", str),
-            _finite(record, "value"),
-            bool(record.get("ours", False)),
-            _time(record),
-        )
-    if kind == "heartbeat":
-        return HeartbeatEvent(_get(record, "node", str), _get(record, "value", int), _time(record))
-    if kind == "recovery":
-        died = record.get("died_in")
-        pid = record.get("pid", 0)
-        return RecoveryEvent(
-            None if died in (None, "None") else _state(died),
-            pid if isinstance(pid, int) else 0,
-            _time(record),
-        )
-    if kind == "torn_tail":
-        return TornTailEvent(_get(record, "torn", str), _time(record))
-    if kind == "relief":
-        return ReliefEvent(
-            _get(record, "node", str),
-            _finite(record, "asked"),
-            _get(record, "made", float),
-            _get(record, "cv", str),
-            _get(record, "side", str),
-            _finite(record, "limit"),
-            _get(record, "value", float),
-            _get(record, "predicted", float),
-            _get(record, "why", str),
-            _time(record),
-        )
-    if kind == "shift":
-        return ShiftEvent(
-            _get(record, "node", str),
-            _finite(record, "planned_s"),
-            _finite(record, "made_s"),
-            _finite(record, "by_s"),
-            _finite(record, "shift_s"),
-            _get(record, "why", str),
-            _time(record),
-        )
-    if kind == "model":
-        return ModelEvent(
-            bool(record.get("sufficient", False)),
-            _get(record, "reason", str),
-            _get(record, "tested_s", float),
-            _get(record, "pairs", list),
-            _time(record),
-        )
-    raise UnreadableRecordError(f"unknown event {kind!r}")
+    reader = _READERS.get(kind) if isinstance(kind, str) else None
+    if reader is None:
+        raise UnreadableRecordError(f"unknown event {kind!r}")
+    return reader(record)
