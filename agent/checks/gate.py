@@ -7,11 +7,13 @@ beside it. The gate says GO only when nothing FAILs.
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass
-from datetime import timedelta
+from datetime import datetime, timedelta
 from typing import Any
 
 import numpy as np
+import numpy.typing as npt
 
 from agent.checks.compression import compression_from_data, compression_from_properties
 from agent.checks.health import (
@@ -25,9 +27,10 @@ from agent.checks.health import (
 from agent.checks.oscillation import oscillation
 from agent.checks.result import CheckResult, Status
 from agent.checks.steady import SteadyStateSettings, steady_state
-from agent.dcs.client import DcsClient
+from agent.dcs.client import DcsClient, Reading
+from agent.dcs.loops import LoopMap
 from agent.errors import PlantRejectedError
-from agent.plan import Plan
+from agent.plan import ChecksPlan, Plan
 from agent.records import Series, series
 
 __all__ = ["GateReport", "run_gate"]
@@ -110,7 +113,7 @@ async def _control_error(
     tag: str,
     pv: np.ndarray,
     eu_range: tuple[float, float] | None,
-    history: dict[str, Series],
+    history: Mapping[str, Series],
 ) -> tuple[np.ndarray | None, float | None]:
     """SP − PV of a loop in AUTO and Hägglund's IAE limit, for the second opinion.
 
@@ -138,7 +141,6 @@ async def run_gate(plan: Plan, dcs: DcsClient) -> GateReport:
     dcs
         A connected client.
     """
-    results: list[CheckResult] = []
     window = _window(plan)
     tags = plan.recorded_tags()
     live = await dcs.read(tags)
@@ -148,8 +150,21 @@ async def run_gate(plan: Plan, dcs: DcsClient) -> GateReport:
     end = max(stamps)
     start = end - timedelta(seconds=window)
     loops = plan.loop_map()
+    results = _mode_checks(plan, loops, live)
+    mode_nodes = {n for t in plan.wanted_modes() for n in loops.loop(t).mode_nodes}
+    analog = [t for t in tags if t not in mode_nodes]
+    # Each tag's history is read once; the checks of a loop share its PV and SP.
+    history = {tag: series(await dcs.history(tag, start, end)) for tag in analog}
+    for tag in analog:
+        results += await _tag_checks(plan, dcs, tag, live[tag], history, (start, end))
+    results += _room_checks(plan, live)
+    go = not any(r.status is Status.FAIL for r in results)
+    return GateReport(plan.name, go, tuple(results), window)
 
-    # Modes, live: each tested loop in its MV's mode, and the loops the plan names.
+
+def _mode_checks(plan: Plan, loops: LoopMap, live: Mapping[str, Reading]) -> list[CheckResult]:
+    """Modes, live: each tested loop in its MV's mode, and the loops the plan names."""
+    results: list[CheckResult] = []
     for tag, mode in plan.wanted_modes().items():
         verdict = loops.judge(tag, mode, live)
         status = Status.PASS if verdict.ok else Status.FAIL
@@ -170,90 +185,92 @@ async def run_gate(plan: Plan, dcs: DcsClient) -> GateReport:
                 + ("" if status is Status.PASS else f"; the plan needs {mode}"),
             )
         )
+    return results
 
+
+def _health_now(tag: str, reading: Reading, good: list[bool], c: ChecksPlan) -> CheckResult:
+    """One line per tag: bad now, or how good over the window."""
+    if reading.good:
+        return quality(tag, good, c.max_bad_fraction)
+    return CheckResult(
+        "health-status", tag, Status.FAIL, 1.0, 0.0, "", f"{tag}: status {reading.status} now"
+    )
+
+
+async def _compression_check(
+    plan: Plan, dcs: DcsClient, tag: str, t: npt.NDArray[np.float64]
+) -> CheckResult:
+    """Compression: what the server says, else what the data shows."""
+    info = await dcs.compression(tag)
+    if info.compressing is not None:
+        return compression_from_properties(tag, info.compressing, info.comp_dev or 0.0)
+    data = compression_from_data(tag, t, plan.scan_s)
+    if data.status is Status.PASS:
+        return data
+    return CheckResult(
+        data.check,
+        tag,
+        Status(plan.checks.compression_unknown),
+        data.value,
+        data.threshold,
+        data.unit,
+        data.message + " (no compression properties)",
+    )
+
+
+async def _tag_checks(
+    plan: Plan,
+    dcs: DcsClient,
+    tag: str,
+    reading: Reading,
+    history: Mapping[str, Series],
+    span: tuple[datetime, datetime],
+) -> list[CheckResult]:
+    """One tag's checks over the window: health, compression and, with 20 good samples,
+    frozen (a PV), range, oscillation (a loop's PV, OP or SP), steady state (a tested
+    loop's PV), stiction and saturation (an oscillating or any OP)."""
     c = plan.checks
-    steady_settings = SteadyStateSettings(c.lambda1, c.lambda2, c.lambda3, c.r_steady, c.r_unsteady)
-    loop_tags = {mv.tag for mv in plan.mvs}
-    mode_nodes = {n for t in plan.wanted_modes() for n in loops.loop(t).mode_nodes}
-    analog = [t for t in tags if t not in mode_nodes]
-    # Each tag's history is read once; the checks of a loop share its PV and SP.
-    history = {tag: series(await dcs.history(tag, start, end)) for tag in analog}
-    for tag in analog:
-        reading = live[tag]
-        h = history[tag]
-        t, x, good = h.time_s, h.values, list(h.good)
-        if reading.good:  # one line per tag: bad now, or how good over the window
-            results.append(quality(tag, good, c.max_bad_fraction))
-        else:
-            results.append(
-                CheckResult(
-                    "health-status",
-                    tag,
-                    Status.FAIL,
-                    1.0,
-                    0.0,
-                    "",
-                    f"{tag}: status {reading.status} now",
-                )
-            )
-        # Compression: what the server says, else what the data shows.
-        info = await dcs.compression(tag)
-        if info.compressing is not None:
-            results.append(compression_from_properties(tag, info.compressing, info.comp_dev or 0.0))
-        else:
-            data = compression_from_data(tag, t, plan.scan_s)
-            if data.status is Status.PASS:
-                results.append(data)
-            else:
-                unknown = Status(c.compression_unknown)
-                results.append(
-                    CheckResult(
-                        data.check,
-                        tag,
-                        unknown,
-                        data.value,
-                        data.threshold,
-                        data.unit,
-                        data.message + " (no compression properties)",
-                    )
-                )
-        ok = np.isfinite(x)
-        if ok.sum() < 20:
-            continue
-        xs, ts_ = x[ok], t[ok]
-        param = tag.rsplit(".", 1)[-1]
-        if param == "PV":  # a held SP or a MAN loop's OP is meant to stand still
-            still = frozen(tag, xs)
-            if still.status is not Status.PASS:  # steady and quantised, or stuck?
-                before = series(await dcs.history(tag, start - 4 * (end - start), start)).values
-                still = frozen(tag, xs, before=before, disturbance=tag in plan.dvs)
-            results.append(still)
-        meta = await dcs.meta(tag)
-        if meta.eu_range is not None:
-            results.append(in_range(tag, xs, meta.eu_range))
-        dt = float(np.median(np.diff(ts_))) if len(ts_) > 1 else plan.scan_s
-        if param in ("PV", "OP", "SP"):
-            loop = tag.rsplit(".", 1)[0]
-            error, iae = await _control_error(dcs, loop, tag, xs, meta.eu_range, history)
-            osc = oscillation(
-                tag,
-                xs,
-                dt,
-                regularity_limit=c.regularity_limit,
-                error=error,
-                iae_limit=iae,
-            )
-            results.append(osc)
-            if param == "PV" and loop in loop_tags:
-                results.append(steady_state(tag, ts_, xs, steady_settings))
-            if param == "OP" and osc.status is Status.FAIL and f"{loop}.PV" in history:
-                pvx = history[f"{loop}.PV"].values
-                n = min(len(pvx), len(xs))
-                results.append(stiction_suspected(loop, xs[-n:], pvx[-n:]))
-            if param == "OP" and meta.eu_range is not None:
-                results.append(saturated(tag, xs, meta.eu_range))
+    h = history[tag]
+    t, x = h.time_s, h.values
+    results = [_health_now(tag, reading, list(h.good), c)]
+    results.append(await _compression_check(plan, dcs, tag, t))
+    ok = np.isfinite(x)
+    if ok.sum() < 20:
+        return results
+    xs, ts_ = x[ok], t[ok]
+    param = tag.rsplit(".", 1)[-1]
+    if param == "PV":  # a held SP or a MAN loop's OP is meant to stand still
+        still = frozen(tag, xs)
+        if still.status is not Status.PASS:  # steady and quantised, or stuck?
+            start, end = span
+            before = series(await dcs.history(tag, start - 4 * (end - start), start)).values
+            still = frozen(tag, xs, before=before, disturbance=tag in plan.dvs)
+        results.append(still)
+    meta = await dcs.meta(tag)
+    if meta.eu_range is not None:
+        results.append(in_range(tag, xs, meta.eu_range))
+    dt = float(np.median(np.diff(ts_))) if len(ts_) > 1 else plan.scan_s
+    if param not in ("PV", "OP", "SP"):
+        return results
+    loop = tag.rsplit(".", 1)[0]
+    error, iae = await _control_error(dcs, loop, tag, xs, meta.eu_range, history)
+    osc = oscillation(tag, xs, dt, regularity_limit=c.regularity_limit, error=error, iae_limit=iae)
+    results.append(osc)
+    if param == "PV" and loop in {mv.tag for mv in plan.mvs}:
+        steady = SteadyStateSettings(c.lambda1, c.lambda2, c.lambda3, c.r_steady, c.r_unsteady)
+        results.append(steady_state(tag, ts_, xs, steady))
+    if param == "OP" and osc.status is Status.FAIL and f"{loop}.PV" in history:
+        pvx = history[f"{loop}.PV"].values
+        n = min(len(pvx), len(xs))
+        results.append(stiction_suspected(loop, xs[-n:], pvx[-n:]))
+    if param == "OP" and meta.eu_range is not None:
+        results.append(saturated(tag, xs, meta.eu_range))
+    return results
 
-    # Room to move: each MV around its current value, each CV inside its limits.
+
+def _room_checks(plan: Plan, live: Mapping[str, Reading]) -> list[CheckResult]:
+    """Room to move: each MV around its current value, each CV inside its limits."""
+    results: list[CheckResult] = []
     for mv in plan.mvs:
         r = live[mv.node]
         results.append(
@@ -261,6 +278,7 @@ async def run_gate(plan: Plan, dcs: DcsClient) -> GateReport:
                 mv.node, r.value if r.good else math.nan, mv.low, mv.high, mv.signal.amplitude
             )
         )
+    c = plan.checks
     for cv in plan.cvs:
         r = live[cv.tag]
         margin = c.cv_margin_fraction * (cv.high - cv.low)
@@ -275,5 +293,4 @@ async def run_gate(plan: Plan, dcs: DcsClient) -> GateReport:
                 (cv.soft_low, cv.soft_high),
             )
         )
-    go = not any(r.status is Status.FAIL for r in results)
-    return GateReport(plan.name, go, tuple(results), window)
+    return results
