@@ -246,7 +246,6 @@ LONG_MODULES: dict[str, str] = {
 #: Functions over MAX_FUNCTION_LINES without a ``# long:`` reason at their top (in files
 #: not for this change to edit, or not yet split), each with its reason.
 LONG_FUNCTIONS: dict[str, str] = {
-    "export/report.py::write_report": "issue 25: not split yet (one figure, panel by panel)",
     "run/runner.py::_execute": _RUN_PENDING,
     "service/api.py::create_app": "issue 25: not split yet (routes by concern)",
     "service/migrations/versions/0001_initial.py::upgrade": (

@@ -62,89 +62,18 @@ def write_report(
     fig, axes = plt.subplots(
         rows, 4, figsize=(19, 4.0 * rows), squeeze=False, width_ratios=[3, 2, 1.3, 2]
     )
-    below = {"loc": "upper center", "bbox_to_anchor": (0.5, -0.2), "fontsize": 7, "frameon": False}
     for ax_row, r in zip(axes, results, strict=False):
         y = np.asarray(pvs[r.pv], dtype=float)
         u = [np.asarray(mvs[p.mv], dtype=float) for p in r.paths]
         # The fit's own output where it has one (each segment's bias and initial state in
         # it, as the residuals are); else the model run from the operating point.
         y_hat = r.output(len(y)) if r.fitted is not None and r.segments else r.simulate(u)
-        ax = ax_row[0]
-        spans: dict[str, Any] = {}  # one legend entry per reason
-        for a, b, why in left_out:
-            patch = ax.axvspan(a / 60.0, b / 60.0, color="0.88", lw=0)
-            spans.setdefault(why, patch)
-        lines = ax.plot(t, y, lw=0.8, label=f"{r.pv} measured")
-        lines += ax.plot(t, y_hat, lw=1.2, label="model")
-        if sps is not None and r.pv in sps:
-            lines += ax.plot(t, np.asarray(sps[r.pv], dtype=float), lw=1.0, ls="--", label="SP")
-        ax.set_ylabel(r.pv)
-        ax.set_xlabel("time (min)")
-        twin = ax.twinx()
-        for i, (p, ui) in enumerate(zip(r.paths, u, strict=True)):
-            shade = ("0.5", "C4", "C5", "C6", "C7")[i % 5]  # inputs apart from PV and model
-            lines += twin.step(t, ui, where="post", lw=0.8, color=shade, alpha=0.8, label=p.mv)
-        twin.set_ylabel(", ".join(p.mv for p in r.paths))
-        handles = [*lines, *spans.values()]
-        labels = [ln.get_label() for ln in lines] + [f"not fitted: {w}" for w in spans]
-        ax.legend(handles, labels, ncol=4, **below)
-        ax.set_title(f"{r.pv}: data and model")
+        sp = None if sps is None or r.pv not in sps else np.asarray(sps[r.pv], dtype=float)
+        _data_panel(ax_row[0], r, t, (y, y_hat, sp), u, left_out)
         # The residuals the fit weighed: NaN where the PV was not fitted (and not drawn).
         resid = r.residuals(y) if r.fitted is not None and r.segments else y - y_hat
-        ax_row[1].plot(t, resid, lw=0.6)
-        ax_row[1].axhline(0.0, color="k", lw=0.5)
-        ax_row[1].set_title(f"residuals (noise sd {r.metrics.noise_sd:.3g})")
-        ax_row[1].set_xlabel("time (min)")
-        lags = np.arange(1, 26)
-        weighed = resid[np.isfinite(resid)]
-        acf = residual_acf(weighed, len(lags))
-        bound = 1.96 / np.sqrt(max(len(weighed), 1))
-        ax_row[2].bar(lags, acf, width=0.7, color="0.4")
-        ax_row[2].axhspan(-bound, bound, color="C0", alpha=0.15, label="95 % if white")
-        ax_row[2].set_title(f"residual ACF (white p {r.metrics.residual_white_p:.2g})")
-        ax_row[2].set_xlabel("lag (scans)")
-        ax_row[2].legend(**below)
-        for i, p in enumerate(r.paths):
-            band = step_band(p, r.ts)
-            tm = band.time_s / 60.0
-            color = f"C{i}"
-            ax_row[3].fill_between(tm, band.low, band.high, color=color, alpha=0.2)
-            open_gain = not all(np.isfinite(p.ci95["gain"]))
-            ax_row[3].plot(
-                tm,
-                band.nominal,
-                color=color,
-                label=f"{p.mv} ({p.model.type}, grade {p.grade}"
-                + ("; steady-state gain undetermined)" if open_gain else ")"),
-            )
-            if p.alternative is not None:
-                alt = p.alternative.step_response(r.ts, band.time_s[-1])
-                ax_row[3].plot(
-                    tm,
-                    alt.coefficients[: tm.size],
-                    color=color,
-                    ls="--",
-                    lw=0.9,
-                    label=f"{p.mv}: near-equal alternative, deadtime "
-                    f"{p.alternative.deadtime_s / 60:.3g} min",
-                )
-        choice = r.choice
-        if choice is not None and choice.chosen != "fopdt" and "fopdt" in choice.candidates:
-            fopdt = choice.candidates["fopdt"]  # what the structure changes, beside it
-            alt = fopdt.step_response(r.ts, max(fopdt.settling_time_s(), r.ts))
-            ta = np.arange(1, len(alt.coefficients) + 1) * r.ts / 60.0
-            ax_row[3].plot(
-                ta,
-                alt.coefficients,
-                color="0.3",
-                ls=":",
-                lw=1.0,
-                label=f"FOPDT alternative (BIC {choice.bic['fopdt']:.0f} against "
-                f"{choice.bic[choice.chosen]:.0f})",
-            )
-        ax_row[3].set_title("unit step response, 95 % band")
-        ax_row[3].set_xlabel("time (min)")
-        ax_row[3].legend(**below)
+        _residual_panels(ax_row[1], ax_row[2], r, t, resid)
+        _step_panel(ax_row[3], r)
         for a in ax_row:
             a.grid(alpha=0.3)
     fig.suptitle(title)
@@ -152,6 +81,112 @@ def write_report(
     fig.savefig(path, dpi=90)
     plt.close(fig)
     return path
+
+
+#: Legends sit below their panels, never on the data.
+_BELOW: dict[str, Any] = {
+    "loc": "upper center",
+    "bbox_to_anchor": (0.5, -0.2),
+    "fontsize": 7,
+    "frameon": False,
+}
+
+
+def _data_panel(
+    ax: Any,
+    r: FitResult,
+    t: npt.NDArray[np.float64],
+    curves: tuple[npt.NDArray[np.float64], npt.NDArray[np.float64], npt.NDArray[np.float64] | None],
+    u: Sequence[npt.NDArray[np.float64]],
+    left_out: Sequence[tuple[float, float, str]],
+) -> None:
+    """The PV measured, the model and the SP (``curves``), the MVs on the right-hand
+    axis, the slices not fitted shaded."""
+    y, y_hat, sp = curves
+    spans: dict[str, Any] = {}  # one legend entry per reason
+    for a, b, why in left_out:
+        patch = ax.axvspan(a / 60.0, b / 60.0, color="0.88", lw=0)
+        spans.setdefault(why, patch)
+    lines = ax.plot(t, y, lw=0.8, label=f"{r.pv} measured")
+    lines += ax.plot(t, y_hat, lw=1.2, label="model")
+    if sp is not None:
+        lines += ax.plot(t, sp, lw=1.0, ls="--", label="SP")
+    ax.set_ylabel(r.pv)
+    ax.set_xlabel("time (min)")
+    twin = ax.twinx()
+    for i, (p, ui) in enumerate(zip(r.paths, u, strict=True)):
+        shade = ("0.5", "C4", "C5", "C6", "C7")[i % 5]  # inputs apart from PV and model
+        lines += twin.step(t, ui, where="post", lw=0.8, color=shade, alpha=0.8, label=p.mv)
+    twin.set_ylabel(", ".join(p.mv for p in r.paths))
+    handles = [*lines, *spans.values()]
+    labels = [ln.get_label() for ln in lines] + [f"not fitted: {w}" for w in spans]
+    ax.legend(handles, labels, ncol=4, **_BELOW)
+    ax.set_title(f"{r.pv}: data and model")
+
+
+def _residual_panels(
+    ax: Any, ax_acf: Any, r: FitResult, t: npt.NDArray[np.float64], resid: npt.NDArray[np.float64]
+) -> None:
+    """The residuals over time, and their autocorrelation against a white bound."""
+    ax.plot(t, resid, lw=0.6)
+    ax.axhline(0.0, color="k", lw=0.5)
+    ax.set_title(f"residuals (noise sd {r.metrics.noise_sd:.3g})")
+    ax.set_xlabel("time (min)")
+    lags = np.arange(1, 26)
+    weighed = resid[np.isfinite(resid)]
+    acf = residual_acf(weighed, len(lags))
+    bound = 1.96 / np.sqrt(max(len(weighed), 1))
+    ax_acf.bar(lags, acf, width=0.7, color="0.4")
+    ax_acf.axhspan(-bound, bound, color="C0", alpha=0.15, label="95 % if white")
+    ax_acf.set_title(f"residual ACF (white p {r.metrics.residual_white_p:.2g})")
+    ax_acf.set_xlabel("lag (scans)")
+    ax_acf.legend(**_BELOW)
+
+
+def _step_panel(ax: Any, r: FitResult) -> None:
+    """Each path's unit step response with its 95 % band, a near-equal alternative
+    dashed, and the FOPDT beside a chosen higher structure."""
+    for i, p in enumerate(r.paths):
+        band = step_band(p, r.ts)
+        tm = band.time_s / 60.0
+        color = f"C{i}"
+        ax.fill_between(tm, band.low, band.high, color=color, alpha=0.2)
+        open_gain = not all(np.isfinite(p.ci95["gain"]))
+        ax.plot(
+            tm,
+            band.nominal,
+            color=color,
+            label=f"{p.mv} ({p.model.type}, grade {p.grade}"
+            + ("; steady-state gain undetermined)" if open_gain else ")"),
+        )
+        if p.alternative is not None:
+            alt = p.alternative.step_response(r.ts, band.time_s[-1])
+            ax.plot(
+                tm,
+                alt.coefficients[: tm.size],
+                color=color,
+                ls="--",
+                lw=0.9,
+                label=f"{p.mv}: near-equal alternative, deadtime "
+                f"{p.alternative.deadtime_s / 60:.3g} min",
+            )
+    choice = r.choice
+    if choice is not None and choice.chosen != "fopdt" and "fopdt" in choice.candidates:
+        fopdt = choice.candidates["fopdt"]  # what the structure changes, beside it
+        alt = fopdt.step_response(r.ts, max(fopdt.settling_time_s(), r.ts))
+        ta = np.arange(1, len(alt.coefficients) + 1) * r.ts / 60.0
+        ax.plot(
+            ta,
+            alt.coefficients,
+            color="0.3",
+            ls=":",
+            lw=1.0,
+            label=f"FOPDT alternative (BIC {choice.bic['fopdt']:.0f} against "
+            f"{choice.bic[choice.chosen]:.0f})",
+        )
+    ax.set_title("unit step response, 95 % band")
+    ax.set_xlabel("time (min)")
+    ax.legend(**_BELOW)
 
 
 def summary_text(run: Mapping[str, Any], results: Sequence[FitResult]) -> str:
