@@ -12,8 +12,8 @@ from playwright.async_api import Browser, ConsoleMessage, Request, expect
 
 from agent.service.db import default_url
 
-from ..run.harness import open_loop_plant
-from ..service.harness import service
+from ...run.harness import open_loop_plant
+from ..harness import service
 
 pytestmark = [pytest.mark.asyncio, pytest.mark.integration]
 

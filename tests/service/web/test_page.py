@@ -13,8 +13,8 @@ from playwright.async_api import Browser, Page, expect
 from agent.service.db import default_url
 from agent.service.users import Role
 
-from ..run.harness import open_loop_plant
-from ..service.harness import PLAN, Api, config_dir, service
+from ...run.harness import open_loop_plant
+from ..harness import PLAN, Api, config_dir, service
 from .conftest import SCREENSHOTS
 
 pytestmark = [pytest.mark.asyncio, pytest.mark.integration]

@@ -13,7 +13,7 @@ import pytest
 import pytest_asyncio
 from playwright.async_api import Browser, async_playwright
 
-SCREENSHOTS = Path(__file__).resolve().parents[1] / "screenshots"  # kept out of git
+SCREENSHOTS = Path(__file__).resolve().parents[2] / "screenshots"  # kept out of git
 
 
 def chromium() -> str | None:
