@@ -30,6 +30,10 @@ def _plan_file(r: Rig, tmp_path: Path) -> Path:
     data = yaml.safe_load((PLANS / "heater_tic101_open_loop.yaml").read_text())
     data["server"] = {"endpoint": r.server.endpoint, "policy": "None", "mode": "None"}
     data["server"]["username"] = None
+    # A write in flight when the server restarts is given up at the reconnect and may
+    # still land until its old session is gone: 1.5 session timeouts (+ 2 s). The default
+    # 60 s made a restart test wait 92 s when the restart met a write (CI, loaded).
+    data.setdefault("run", {})["connection"] = {"session_timeout_s": 10.0}
     path = tmp_path / "plan.yaml"
     path.write_text(yaml.safe_dump(data))
     return path
