@@ -241,7 +241,6 @@ LONG_MODULES: dict[str, str] = {
     "fits/fitting.py": _RUN_PENDING,
     "safety/guard.py": _RUN_PENDING,
     "run/runner.py": _RUN_PENDING,
-    "run/tasks.py": "issue 25: RunningTest split pending",
     "service/api.py": "issue 25: not split yet (routes by concern, as FastAPI's template)",
     "sim/server.py": "issue 25: not split yet (address space, methods, history, security)",
 }

@@ -55,16 +55,10 @@ from agent.record.recorder import Recorder
 from agent.record.rundir import RunDir
 from agent.record.shield import shielded, timed_out
 from agent.record.tail import record_after, record_while
-from agent.run.tasks import (
-    Move,
-    Online,
-    Progress,
-    Restarts,
-    RunningTest,
-    leaves,
-    planned_moves,
-    run_tasks,
-)
+from agent.run.parts.moves import Move, planned_moves
+from agent.run.parts.progress import Progress
+from agent.run.parts.shared import Online, Restarts, RunningTest
+from agent.run.tasks import leaves, run_tasks
 from agent.safety.approval import Approval, ApprovalKeys, Spend
 from agent.safety.facts import journal_facts
 from agent.safety.guard import Guard, plant_guard
