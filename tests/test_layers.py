@@ -240,7 +240,6 @@ LONG_MODULES: dict[str, str] = {
     "safety/approval.py": _RUN_PENDING,
     "fits/fitting.py": _RUN_PENDING,
     "safety/guard.py": _RUN_PENDING,
-    "run/runner.py": _RUN_PENDING,
     "service/api.py": "issue 25: not split yet (routes by concern, as FastAPI's template)",
     "sim/server.py": "issue 25: not split yet (address space, methods, history, security)",
 }
@@ -252,7 +251,6 @@ LONG_FUNCTIONS: dict[str, str] = {
     "record/events.py::parse_event": _RUN_PENDING,
     "fits/fitting.py::fit_plan": _RUN_PENDING,
     "safety/guard.py::Guard.write": _RUN_PENDING,
-    "run/runner.py::_execute": _RUN_PENDING,
     "service/api.py::create_app": "issue 25: not split yet (routes by concern)",
     "service/migrations/versions/0001_initial.py::upgrade": (
         "a migration is the schema as released: never edited, never split"

@@ -41,7 +41,8 @@ from agent.record.events import RecoveryEvent
 from agent.record.journal import Journal, UnwritableJournal
 from agent.record.rundir import RunDir
 from agent.record.shield import shielded, timed_out
-from agent.run.runner import RETURN_BACKSTOP_S, lease_keys, reconnector
+from agent.run.admission import lease_keys
+from agent.run.finish import RETURN_BACKSTOP_S, reconnector
 from agent.safety.approval import Approval, ApprovalKeys, Spend
 from agent.safety.facts import JournalFacts, journal_facts
 from agent.safety.guard import plant_guard

@@ -14,11 +14,14 @@
 Any of them ending the test (an abort) or failing (an internal error) cancels the
 others; then, shielded from cancellation and bounded in wall time, every moved MV goes
 back to its value before the test — unless the operator has taken over, when the agent
-does not write and says so. A completed test is then fitted and exported.
+does not write and says so (:mod:`agent.run.finish`). A completed test is then fitted
+and exported.
 
 Before anything is read the run takes its leases (each MV, the watchdog) and refuses an
 MV that another unfinished run has not returned; before the first move it makes sure the
-DCS watchdog is not armed by someone else. A return that cannot finish leaves the run
+DCS watchdog is not armed by someone else (:mod:`agent.run.admission`). Then its phases,
+each its own function: the gate, the design (baseline and setup), the running, and the
+way back. A return that cannot finish leaves the run
 RETURN_PENDING for ``stepagent recover``; a full disk ends the test and the return goes
 on without the journal; a DCS restart ends it as what it is, never as an operator
 takeover.
@@ -28,8 +31,8 @@ from __future__ import annotations
 
 import asyncio
 import math
-from collections.abc import Awaitable, Callable
-from dataclasses import dataclass
+from collections.abc import Callable
+from dataclasses import dataclass, field
 from datetime import timedelta
 from pathlib import Path
 from typing import Any, Protocol
@@ -37,12 +40,10 @@ from typing import Any, Protocol
 import structlog
 
 from agent.checks.gate import run_gate
-from agent.dcs.client import DcsClient, node_identity
+from agent.dcs.client import DcsClient
 from agent.errors import (
     ApprovalError,
     GuardRefusedError,
-    LeaseError,
-    PlanError,
     RecordError,
     StepAgentError,
 )
@@ -53,27 +54,19 @@ from agent.record.clock import Clock
 from agent.record.journal import Journal
 from agent.record.recorder import Recorder
 from agent.record.rundir import RunDir
-from agent.record.shield import shielded, timed_out
-from agent.record.tail import record_after, record_while
+from agent.run.admission import admit, lease_keys, plan_node
+from agent.run.finish import RunOutcome, finish, reconnector
 from agent.run.parts.moves import Move, planned_moves
 from agent.run.parts.progress import Progress
 from agent.run.parts.shared import Online, Restarts, RunningTest
 from agent.run.tasks import leaves, run_tasks
 from agent.safety.approval import Approval, ApprovalKeys, Spend
-from agent.safety.facts import journal_facts
 from agent.safety.guard import Guard, plant_guard
-from agent.safety.lease import Leases, LeaseTable, lease_key
+from agent.safety.lease import Leases, LeaseTable
 from agent.safety.monitor import Abort, AbortCause
-from agent.safety.returning import (
-    CvWatch,
-    ReturnOutcome,
-    ReturnReport,
-    ReturnStatus,
-    return_and_release,
-)
 from agent.safety.state import RunState, StateMachine
 from agent.safety.stopswitch import abort_of
-from agent.signals.plan_design import design_plan
+from agent.signals.plan_design import MvDesign, design_plan
 
 __all__ = [
     "Move",
@@ -88,7 +81,6 @@ __all__ = [
 ]
 
 _log = get_logger(__name__)
-RETURN_BACKSTOP_S = 30.0  # wall time past return_timeout_s before the walk is cut, s
 
 
 class RunObserver(Protocol):
@@ -101,131 +93,6 @@ class RunObserver(Protocol):
     def state_changed(self, state: RunState, reason: str) -> None:
         """The run entered ``state``."""
         ...
-
-
-@dataclass(frozen=True)
-class RunOutcome:
-    """How a run ended.
-
-    Attributes
-    ----------
-    run_dir
-        Its directory.
-    state
-        DONE, ABORTED or FAILED.
-    reason
-        Why, in words.
-    abort
-        The monitor's (or the operator's) verdict, when the test ended early.
-    returns
-        What became of each MV.
-    models
-        The ``models.json`` document (DONE only).
-    """
-
-    run_dir: RunDir
-    state: RunState
-    reason: str
-    abort: Abort | None = None
-    returns: tuple[ReturnOutcome, ...] = ()
-    models: dict[str, Any] | None = None
-
-
-def plan_node(plan: Plan, tag: str) -> str:
-    """The node a logical tag of ``plan`` names on its server, through its tag map (see
-    :func:`~agent.dcs.client.node_identity`): what leases and pending returns compare,
-    so that two plans calling one node by different names are held apart."""
-    return node_identity(tag, plan.tags, plan.server.namespace_uri)
-
-
-def lease_keys(plan: Plan) -> list[str]:
-    """What a run or recovery of ``plan`` must hold: each MV's node, and the DCS
-    watchdog's (by the node, not the plan's logical name)."""
-    nodes = [mv.node for mv in plan.mvs]
-    if plan.run.heartbeat is not None:
-        nodes.append(plan.run.heartbeat.node)
-    return [lease_key(plan.server.endpoint, plan_node(plan, n)) for n in nodes]
-
-
-def _unreturned(plan: Plan, runs: Path) -> None:
-    """Refuse an MV that an unfinished run (its agent gone) has not returned, and a DCS
-    watchdog it left armed (recovering it may disarm that watchdog).
-
-    Raises
-    ------
-    LeaseError
-        Naming the run and the MV or watchdog: recover it first.
-    """
-    # By node, not by logical name: another plan may call the same node otherwise.
-    mine = {plan_node(plan, mv.node): mv.node for mv in plan.mvs}
-    hb = plan.run.heartbeat
-    for rd in RunDir.scan(runs).unfinished:
-        try:
-            other = rd.plan()
-        except StepAgentError:
-            continue  # unreadable: recovery sets it aside; it never moved this plan's MVs
-        if other.server.endpoint != plan.server.endpoint:
-            continue
-        shared = {mine[n] for n in mine.keys() & {plan_node(other, mv.node) for mv in other.mvs}}
-        other_hb = other.run.heartbeat
-        same_watchdog = (
-            hb is not None
-            and other_hb is not None
-            and plan_node(other, other_hb.node) == plan_node(plan, hb.node)
-        )
-        if same_watchdog and journal_facts(Journal.read(rd.journal)).armed:
-            shared.add(hb.node if hb else "")
-        if shared:
-            raise LeaseError(
-                f"{', '.join(sorted(shared))}: run {rd.path} did not finish its return "
-                f"({rd.state()}); recover it first (stepagent recover)"
-            )
-
-
-async def _check_nodes(plan: Plan, dcs: DcsClient) -> None:
-    """Refuse a plan naming a tag the server does not have, before anything is written.
-
-    Raises
-    ------
-    PlanError
-        Naming the first unknown tag.
-    """
-    hb = plan.run.heartbeat
-    tags = plan.recorded_tags()
-    if hb is not None:
-        tags += [hb.node] + ([hb.state_node] if hb.state_node else [])
-    readings = await dcs.read(tags)
-    for tag, r in readings.items():
-        if r.status in ("BadNodeIdUnknown", "BadNodeIdInvalid"):
-            raise PlanError(
-                plan.name,
-                "tags",
-                tag,
-                f"the server at {dcs.endpoint} has no such node ({r.status})",
-            )
-
-
-async def _watchdog_idle(plan: Plan, dcs: DcsClient) -> None:
-    """Refuse to arm a DCS watchdog somebody else has armed.
-
-    Raises
-    ------
-    LeaseError
-        When the watchdog's state (or, without a state node, its counter) says armed.
-    """
-    hb = plan.run.heartbeat
-    if hb is None:
-        return
-    node = hb.state_node or hb.node
-    r = (await dcs.read([node]))[node]
-    if not r.good or not math.isfinite(r.value):
-        raise LeaseError(f"{node} cannot be read ({r.status}): the watchdog's state is unknown")
-    armed = round(r.value) in hb.armed_states if hb.state_node else round(r.value) != 0
-    if armed:
-        raise LeaseError(
-            f"{node} is {r.value:g}: the DCS watchdog is armed by another agent (or was left "
-            "armed); the test cannot start — see that the other agent has finished"
-        )
 
 
 async def _tag_meta(dcs: DcsClient, tags: list[str]) -> dict[str, Any]:
@@ -308,9 +175,7 @@ async def execute(
         spend.check(approval, keys)
     table = leases or LeaseTable(runs / ".leases")
     with table.hold(lease_keys(plan), f"a run of {plan.name!r}"):
-        _unreturned(plan, runs)
-        await _check_nodes(plan, dcs)
-        await _watchdog_idle(plan, dcs)
+        await admit(plan, dcs, runs)
         rd = RunDir.create(runs, plan, clock.now())
         if observer is not None:
             observer.created(rd)
@@ -320,6 +185,60 @@ async def execute(
             return await _execute(
                 plan, approval, keys, dcs, clock, rd, stop, progress, fit, observer, spend
             )
+
+
+@dataclass  # not frozen: filled in as the run goes, read by its way back whatever happened
+class _Reached:
+    """How far a run got, for its way back: the abort or failure that ended it, the
+    recorder and the running test (closed after the return), and how a complete test of
+    a plan with ``stop_when`` ended (for the journal)."""
+
+    abort: Abort | None = None
+    failure: BaseException | None = None
+    recorder: Recorder | None = None
+    test: RunningTest | None = None
+    end_facts: dict[str, Any] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class _Context:
+    """What every phase of a run uses: the plan, the connection, the clock, the run
+    directory, its state machine and journal, the guard and the DCS's restarts."""
+
+    plan: Plan
+    dcs: DcsClient
+    clock: Clock
+    rd: RunDir
+    sm: StateMachine
+    journal: Journal
+    guard: Guard
+    restarts: Restarts
+
+
+@dataclass(frozen=True)
+class _Design:
+    """The test as designed for the MVs' values before it.
+
+    Attributes
+    ----------
+    initial
+        Each MV's value before the test.
+    moves
+        The designed writes (those of the extension too).
+    baseline, duration, extended
+        The baseline before the first move, the planned length of the test and how
+        long it may go on in all (``duration`` when there is no extension), s from the
+        run's first scan.
+    online
+        What the identifier needs (a plan with ``stop_when``), else ``None``.
+    """
+
+    initial: dict[str, float]
+    moves: list[Move]
+    baseline: float
+    duration: float
+    extended: float
+    online: Online | None
 
 
 async def _execute(
@@ -344,248 +263,205 @@ async def _execute(
     guard = plant_guard(
         plan, dcs, journal, clock.now, restarted=restarts, approved_until=approval.expires_at
     )
-    abort: Abort | None = None
-    failure: BaseException | None = None
-    recorder: Recorder | None = None
-    test: RunningTest | None = None
-    end_facts: dict[str, Any] = {}  # how a complete test ended (a plan with stop_when)
+    ctx = _Context(plan, dcs, clock, rd, sm, journal, guard, restarts)
+    reached = _Reached()
     try:
-        report = await run_gate(plan, dcs)
-        rd.write_json("precheck.json", report.to_dict())
-        if not report.go:
-            failed = [r.message for r in report.results if r.status.value == "FAIL"]
-            sm.to(RunState.ABORTED, "pre-test gate NO-GO: " + "; ".join(failed))
-            return RunOutcome(rd, sm.state, sm.reason)
+        refused = await _gate(ctx, approval, keys)
+        if refused is not None:
+            return refused
+        design = await _design(ctx, approval)
+        if isinstance(design, RunOutcome):
+            return design
+        await _running(ctx, design, stop, progress, reached)
+    except asyncio.CancelledError:
+        reached.abort = abort_of(stop, "the run was cancelled")  # by whom, if its switch says
+        raise
+    except Exception as exc:  # any failure must still end in the return below
+        reached.failure = leaves(exc)[0]
+        if isinstance(reached.failure, RecordError):
+            reached.abort = Abort(AbortCause.RECORD_FAILED, str(reached.failure))
+        elif not isinstance(reached.failure, StepAgentError):
+            _log.exception("internal error in the run", run=str(rd.path))
+    finally:
         try:
-            approval.check(plan, keys, clock.now())
-        except GuardRefusedError as exc:
-            sm.to(RunState.ABORTED, str(exc))
-            return RunOutcome(rd, sm.state, sm.reason)
-        sm.to(
-            RunState.APPROVED,
-            f"approved by {approval.approved_by} until {approval.expires_at.isoformat()}",
-        )
-        tags = plan.recorded_tags()
-        meta = await _tag_meta(dcs, tags)
-        rd.write_json("tags.json", meta)
-        initial = await guard.start()
-        designs = design_plan(plan, bases=initial)
-        schedules = {d.mv: d.schedule for d in designs}
-        baseline = plan.baseline_duration_s()
-        # In whole scans: the test ends on the scan grid, where the return's rows go on.
-        signal_s = max(s.duration_s for s in schedules.values())
-        duration = baseline + math.ceil(signal_s / plan.scan_s - 1e-9) * plan.scan_s
-        ends = clock.now() + timedelta(seconds=duration)
-        if ends > approval.expires_at:
-            sm.to(
-                RunState.ABORTED,
-                f"the approval by {approval.approved_by} expires at "
-                f"{approval.expires_at.isoformat()}, before the test would end at "
-                f"{ends.isoformat()}: approve it for longer",
-            )
-            return RunOutcome(rd, sm.state, sm.reason)
-        extended = _extension_s(plan, duration, (approval.expires_at - clock.now()).total_seconds())
-        played = (
-            {
-                mv: sch.repeated(extended - baseline, duration - baseline)
-                for mv, sch in schedules.items()
-            }
-            if extended > duration
-            else schedules
-        )
-        rd.write_json(
-            "schedule.json",
-            {
-                d.mv: {
-                    "starts_at_s": baseline,  # the schedule's 0, from the run's first scan
-                    "kind": d.schedule.kind,
-                    "rule": d.schedule.rule,
-                    "base": d.schedule.base,
-                    "times_s": list(d.schedule.times_s),
-                    "values": list(d.schedule.values),
-                    "duration_s": d.schedule.duration_s,
-                    # played again from its start up to this, when the plan's target is
-                    # not met at the planned end (stop_when.max_duration_s)
-                    "extends_to_s": extended - baseline if extended > duration else None,
-                }
-                for d in designs
-            },
-        )
-        moves = planned_moves(played, initial, starts_at_s=baseline)
-        online = None
-        if plan.stop_when is not None:
-            kinds = {mv: (sch.kind, sch.duration_s) for mv, sch in schedules.items()}
-            online = Online(duration - baseline, periods_s(plan, kinds), meta)
-        started = dcs.server_started.isoformat() if dcs.server_started else None
-        planned_moves_n = sum(1 for m in moves if m.t_s < duration)
-        going_on = (
-            f"; up to {len(moves)} moves over {extended / 3600:.2f} h while the models are "
-            "not good enough"
-            if extended > duration
-            else ""
-        )
-        early = "; it ends early once the models are good enough" if plan.stop_when else ""
-        sm.to(
-            RunState.RUNNING,
-            f"{planned_moves_n} moves over {duration / 3600:.2f} h, the first after a baseline "
-            f"of {baseline / 60:.1f} min{early}{going_on}",
-            start=initial,
-            server_started=started,  # how recovery tells a restart since the test began
-        )
-        try:
-            recorder = Recorder(
-                rd.data,
-                plan.recorded_tags(),
-                trace=guard.trace,
-                written=[mv.node for mv in plan.mvs],
-                scan_s=plan.scan_s,
-                test_starts=clock.now() + timedelta(seconds=baseline),
-            )
-        except OSError as exc:
-            abort = Abort(AbortCause.RECORD_FAILED, f"data.csv cannot be created ({exc})")
-        else:
-            test = RunningTest(
+            outcome = await finish(
                 plan,
                 guard,
                 dcs,
                 clock,
                 rd,
-                moves,
-                duration,
+                sm,
+                reached.abort,
+                reached.failure,
+                fit,
+                reached.recorder,
                 stop,
-                progress,
-                restarts,
-                recorder,
-                extended_s=extended if extended > duration else 0.0,
-                online=online,
-                journal=journal,
-                initial=initial,
-            )
-            ended = await run_tasks(test)
-            abort, sufficient = ended.abort, ended.sufficient
-            if abort is None and plan.stop_when is not None:
-                end_facts = _end_facts(sufficient, test.live.verdict, extended > duration)
-    except asyncio.CancelledError:
-        abort = abort_of(stop, "the run was cancelled")  # by whom, if its switch says
-        raise
-    except Exception as exc:  # any failure must still end in the return below
-        failure = leaves(exc)[0]
-        if isinstance(failure, RecordError):
-            abort = Abort(AbortCause.RECORD_FAILED, str(failure))
-        elif not isinstance(failure, StepAgentError):
-            _log.exception("internal error in the run", run=str(rd.path))
-    finally:
-        try:
-            outcome = await _finish(
-                plan, guard, dcs, clock, rd, sm, abort, failure, fit, recorder, stop, end_facts
+                reached.end_facts,
             )
         finally:
-            if recorder is not None:
-                recorder.close()  # never raises
+            if reached.recorder is not None:
+                reached.recorder.close()  # never raises
             journal.close()
-            if test is not None:  # after the return, which it must never hold up
-                await test.watcher.close()  # bounded, never raises
-    if failure is not None and not isinstance(failure, StepAgentError):
-        raise failure  # a bug: the MVs are back, now show its traceback
+            if reached.test is not None:  # after the return, which it must never hold up
+                await reached.test.watcher.close()  # bounded, never raises
+    if reached.failure is not None and not isinstance(reached.failure, StepAgentError):
+        raise reached.failure  # a bug: the MVs are back, now show its traceback
     return outcome
 
 
-async def _finish(
-    plan: Plan,
-    guard: Guard,
-    dcs: DcsClient,
-    clock: Clock,
-    rd: RunDir,
-    sm: StateMachine,
-    abort: Abort | None,
-    failure: BaseException | None,
-    fit: bool,
-    recorder: Recorder | None = None,
-    stop: asyncio.Event | None = None,
-    end_facts: dict[str, Any] | None = None,
-) -> RunOutcome:
-    """RETURNING and after: the MVs back (shielded, time-boxed), then the final state.
-
-    ``end_facts`` (a complete test of a plan with ``stop_when``) are journalled with
-    RETURNING: ``ended`` (``sufficient``, ``planned_end`` or ``extended_end``) and the
-    last refit's verdict.
-
-    ``data.csv`` goes on through the return (``return`` rows) and, after a complete
-    test, for the settle after it (``after`` rows) before the fit.
-
-    Every journal write from here on is best effort: the return never waits on the disk.
-    """
-    if sm.state in (RunState.DONE, RunState.ABORTED, RunState.FAILED):
+async def _gate(ctx: _Context, approval: Approval, keys: ApprovalKeys) -> RunOutcome | None:
+    """The pre-test gate and the approval checked again: APPROVED, or the run ABORTED
+    (its outcome returned) with nothing moved."""
+    plan, dcs, clock, rd, sm = ctx.plan, ctx.dcs, ctx.clock, ctx.rd, ctx.sm
+    report = await run_gate(plan, dcs)
+    rd.write_json("precheck.json", report.to_dict())
+    if not report.go:
+        failed = [r.message for r in report.results if r.status.value == "FAIL"]
+        sm.to(RunState.ABORTED, "pre-test gate NO-GO: " + "; ".join(failed))
         return RunOutcome(rd, sm.state, sm.reason)
-    if failure is not None and abort is None:
-        abort = Abort(AbortCause.INTERNAL_ERROR, f"{type(failure).__name__}: {failure}")
-    if sm.state is not RunState.RUNNING:
-        # Nothing was moved: refused at the start (an MV outside its limits, the watchdog
-        # armed by another agent) is ABORTED, an agent failure FAILED.
-        reason = abort.message if abort else "ended before any write"
-        refused = isinstance(failure, GuardRefusedError) or failure is None
-        final = RunState.ABORTED if refused else RunState.FAILED
-        sm.to(final, reason, best_effort=True)
-        return RunOutcome(rd, sm.state, sm.reason, abort)
-    facts = {} if abort else dict(end_facts or {})
-    complete = str(facts.pop("reason", "test complete"))
-    sm.to(RunState.RETURNING, abort.message if abort else complete, best_effort=True, **facts)
-
-    async def way_back() -> RunOutcome:
-        walk = _return(guard, dcs, clock)
-        report = await (walk if recorder is None else record_while(recorder, dcs, clock, walk))
-        return _after_return(rd, sm, abort, report, fit)
-
-    def not_confirmed() -> None:
-        sm.to(
-            RunState.RETURN_PENDING,
-            f"the return was not confirmed within {plan.run.return_timeout_s:g} s: check the "
-            "MVs; 'stepagent recover' takes it up again",
-            best_effort=True,
-        )
-
     try:
-        outcome = await shielded(way_back(), plan.run.return_timeout_s + RETURN_BACKSTOP_S)
-    except TimeoutError:
-        not_confirmed()
-        return RunOutcome(rd, sm.state, sm.reason, abort)
-    except asyncio.CancelledError as exc:
-        # The return and its state were made, shielded; a complete test is not fitted.
-        stopped: RunState = sm.state  # moved on inside way_back()
-        if timed_out(exc):
-            not_confirmed()
-        elif stopped is RunState.FITTING:
-            why = f"test complete, MVs returned; not fitted (stopped) — 'stepagent fit {rd.path}'"
-            sm.to(RunState.DONE, why, best_effort=True)
-        raise
-    after: RunState = sm.state
-    if after is not RunState.FITTING:
-        return outcome
-    if recorder is not None:
-        try:
-            await _settle_after(plan, recorder, dcs, clock, stop or asyncio.Event())
-        except asyncio.CancelledError:
-            # The MVs are back and journalled; a complete test cancelled before its fit
-            # began is DONE with its data, for a later 'stepagent fit'.
-            why = f"test complete, MVs returned; not fitted (stopped) — 'stepagent fit {rd.path}'"
-            sm.to(RunState.DONE, why, best_effort=True)
-            raise
-        finally:
-            recorder.close()  # the last row on disk before the fit reads the file
-    return await _fit(rd, sm, outcome)
+        approval.check(plan, keys, clock.now())
+    except GuardRefusedError as exc:
+        sm.to(RunState.ABORTED, str(exc))
+        return RunOutcome(rd, sm.state, sm.reason)
+    sm.to(
+        RunState.APPROVED,
+        f"approved by {approval.approved_by} until {approval.expires_at.isoformat()}",
+    )
+    return None
 
 
-async def _settle_after(
-    plan: Plan, recorder: Recorder, dcs: DcsClient, clock: Clock, stop: asyncio.Event
+async def _design(ctx: _Context, approval: Approval) -> _Design | RunOutcome:
+    """The baseline and the setup: ``tags.json``, the MVs' values before the test (the
+    guard started), the signals designed about them and ``schedule.json``; or the run
+    ABORTED (its outcome returned) when the approval would expire before the test ends."""
+    plan, dcs, clock, rd, sm = ctx.plan, ctx.dcs, ctx.clock, ctx.rd, ctx.sm
+    tags = plan.recorded_tags()
+    meta = await _tag_meta(dcs, tags)
+    rd.write_json("tags.json", meta)
+    initial = await ctx.guard.start()
+    designs = design_plan(plan, bases=initial)
+    schedules = {d.mv: d.schedule for d in designs}
+    baseline = plan.baseline_duration_s()
+    # In whole scans: the test ends on the scan grid, where the return's rows go on.
+    signal_s = max(s.duration_s for s in schedules.values())
+    duration = baseline + math.ceil(signal_s / plan.scan_s - 1e-9) * plan.scan_s
+    ends = clock.now() + timedelta(seconds=duration)
+    if ends > approval.expires_at:
+        sm.to(
+            RunState.ABORTED,
+            f"the approval by {approval.approved_by} expires at "
+            f"{approval.expires_at.isoformat()}, before the test would end at "
+            f"{ends.isoformat()}: approve it for longer",
+        )
+        return RunOutcome(rd, sm.state, sm.reason)
+    extended = _extension_s(plan, duration, (approval.expires_at - clock.now()).total_seconds())
+    played = (
+        {
+            mv: sch.repeated(extended - baseline, duration - baseline)
+            for mv, sch in schedules.items()
+        }
+        if extended > duration
+        else schedules
+    )
+    _write_schedule(rd, designs, baseline, duration, extended)
+    moves = planned_moves(played, initial, starts_at_s=baseline)
+    online = None
+    if plan.stop_when is not None:
+        kinds = {mv: (sch.kind, sch.duration_s) for mv, sch in schedules.items()}
+        online = Online(duration - baseline, periods_s(plan, kinds), meta)
+    return _Design(initial, moves, baseline, duration, extended, online)
+
+
+def _write_schedule(
+    rd: RunDir, designs: list[MvDesign], baseline: float, duration: float, extended: float
 ) -> None:
-    """The plant settling after a complete test's return, into ``data.csv``."""
-    seconds = plan.after_duration_s()
-    if seconds <= 0:
+    """``schedule.json``: each MV's designed schedule, where its 0 falls and how far it
+    is played again (s)."""
+    rd.write_json(
+        "schedule.json",
+        {
+            d.mv: {
+                "starts_at_s": baseline,  # the schedule's 0, from the run's first scan
+                "kind": d.schedule.kind,
+                "rule": d.schedule.rule,
+                "base": d.schedule.base,
+                "times_s": list(d.schedule.times_s),
+                "values": list(d.schedule.values),
+                "duration_s": d.schedule.duration_s,
+                # played again from its start up to this, when the plan's target is
+                # not met at the planned end (stop_when.max_duration_s)
+                "extends_to_s": extended - baseline if extended > duration else None,
+            }
+            for d in designs
+        },
+    )
+
+
+async def _running(
+    ctx: _Context,
+    design: _Design,
+    stop: asyncio.Event,
+    progress: Callable[[Progress], None] | None,
+    reached: _Reached,
+) -> None:
+    """RUNNING: ``data.csv`` opened and the task group run; ``reached`` told how far it got
+    as it goes (a recorder or a test made is closed after the return, whatever happens
+    next) and how the test ended."""
+    plan, dcs, clock, rd, sm, guard = ctx.plan, ctx.dcs, ctx.clock, ctx.rd, ctx.sm, ctx.guard
+    moves, duration = design.moves, design.duration
+    extended, baseline = design.extended, design.baseline
+    started = dcs.server_started.isoformat() if dcs.server_started else None
+    planned_moves_n = sum(1 for m in moves if m.t_s < duration)
+    going_on = (
+        f"; up to {len(moves)} moves over {extended / 3600:.2f} h while the models are "
+        "not good enough"
+        if extended > duration
+        else ""
+    )
+    early = "; it ends early once the models are good enough" if plan.stop_when else ""
+    sm.to(
+        RunState.RUNNING,
+        f"{planned_moves_n} moves over {duration / 3600:.2f} h, the first after a baseline "
+        f"of {baseline / 60:.1f} min{early}{going_on}",
+        start=design.initial,
+        server_started=started,  # how recovery tells a restart since the test began
+    )
+    try:
+        reached.recorder = Recorder(
+            rd.data,
+            plan.recorded_tags(),
+            trace=guard.trace,
+            written=[mv.node for mv in plan.mvs],
+            scan_s=plan.scan_s,
+            test_starts=clock.now() + timedelta(seconds=baseline),
+        )
+    except OSError as exc:
+        reached.abort = Abort(AbortCause.RECORD_FAILED, f"data.csv cannot be created ({exc})")
         return
-    _log.info("recording the settle after the return", minutes=round(seconds / 60.0, 1))
-    rows, cut = await record_after(recorder, dcs, clock, seconds, stop)
-    if cut:
-        _log.info("settle after the return cut short by a stop", rows=rows)
+    reached.test = RunningTest(
+        plan,
+        guard,
+        dcs,
+        clock,
+        rd,
+        moves,
+        duration,
+        stop,
+        progress,
+        ctx.restarts,
+        reached.recorder,
+        extended_s=extended if extended > duration else 0.0,
+        online=design.online,
+        journal=ctx.journal,
+        initial=design.initial,
+    )
+    ended = await run_tasks(reached.test)
+    reached.abort = ended.abort
+    if ended.abort is None and plan.stop_when is not None:
+        reached.end_facts = _end_facts(
+            ended.sufficient, reached.test.live.verdict, extended > duration
+        )
 
 
 def _extension_s(plan: Plan, duration: float, approved_s: float) -> float:
@@ -627,97 +503,3 @@ def _end_facts(
         "ended": ended,
         "verdict": last.to_dict() if last is not None else None,
     }
-
-
-def _after_return(
-    rd: RunDir,
-    sm: StateMachine,
-    abort: Abort | None,
-    report: ReturnReport,
-    fit: bool,
-) -> RunOutcome:
-    """The state after the return, from what it achieved: final, or FITTING (journalled
-    here, inside the return's shield, so a cancel cannot leave the run RETURNING)."""
-    returns = report.outcomes
-    for r in returns:
-        say = (
-            _log.info if r.status in (ReturnStatus.RETURNED, ReturnStatus.UNMOVED) else _log.warning
-        )
-        say("MV after the test", node=r.node, status=r.status.value, message=r.message)
-    facts: dict[str, Any] = {
-        "returns": [r.to_dict() for r in returns],
-        "watchdog": report.watchdog.value,
-    }
-    disk = (
-        f"; the journal could not be written on the way back ({report.journal_failures[0]})"
-        if report.journal_failures
-        else ""
-    )
-    if report.retryable:
-        stuck = "; ".join(r.message for r in returns if r.status is not ReturnStatus.RETURNED)
-        if abort is not None:
-            facts["cause"] = abort.cause.value
-        sm.to(RunState.RETURN_PENDING, stuck + disk, best_effort=True, **facts)
-        return RunOutcome(rd, sm.state, sm.reason, abort, returns)
-    if not report.confirmed:  # unknown after a restart: nothing the agent can do
-        unknown = "; ".join(r.message for r in returns if r.status is ReturnStatus.UNKNOWN)
-        why = abort.message if abort else "the DCS restarted"
-        cause = abort.cause.value if abort else AbortCause.SERVER_RESTARTED.value
-        sm.to(RunState.ABORTED, f"{why}: {unknown}{disk}", best_effort=True, cause=cause, **facts)
-        return RunOutcome(rd, sm.state, sm.reason, abort, returns)
-    if abort is not None:
-        agent_failed = abort.cause in (AbortCause.INTERNAL_ERROR, AbortCause.RECORD_FAILED)
-        final = RunState.FAILED if agent_failed else RunState.ABORTED
-        sm.to(final, abort.message + disk, best_effort=True, cause=abort.cause.value, **facts)
-        return RunOutcome(rd, sm.state, sm.reason, abort, returns)
-    if not fit:
-        sm.to(RunState.FITTING, "fit not asked for", best_effort=True)
-        sm.to(RunState.DONE, "test complete, MVs returned" + disk, best_effort=True, **facts)
-        return RunOutcome(rd, sm.state, sm.reason, None, returns)
-    sm.to(RunState.FITTING, "test complete, MVs returned" + disk, best_effort=True, **facts)
-    return RunOutcome(rd, sm.state, sm.reason, None, returns)
-
-
-async def _fit(rd: RunDir, sm: StateMachine, returned: RunOutcome) -> RunOutcome:
-    """FITTING: the models of a complete test, then DONE (or FAILED: the data stay)."""
-    returns = returned.returns
-    from agent.fits.fitting import fit_run
-
-    try:
-        models = await asyncio.to_thread(fit_run, rd)
-    except Exception as exc:  # the plant is safe; the data stay for a re-fit
-        _log.exception("fit failed", run=str(rd.path))
-        sm.to(
-            RunState.FAILED,
-            f"the fit failed ({type(exc).__name__}: {exc}); data kept",
-            best_effort=True,
-        )
-        return RunOutcome(rd, sm.state, sm.reason, None, returns)
-    sm.to(RunState.DONE, f"{len(models['models'])} models written", best_effort=True)
-    return RunOutcome(rd, sm.state, sm.reason, None, returns, models)
-
-
-def reconnector(dcs: DcsClient, clock: Clock) -> Callable[[], Awaitable[None]]:
-    """Reconnects ``dcs`` with backoff, waiting in the run's clock (the return's and
-    recovery's way back to a lost DCS)."""
-
-    async def reconnect() -> None:
-        async def wait(seconds: float) -> None:
-            await clock.sleep_until(clock.now() + timedelta(seconds=seconds))
-
-        await dcs.reconnect(attempts=3, first_delay_s=2.0, sleep=wait)
-
-    return reconnect
-
-
-async def _return(guard: Guard, dcs: DcsClient, clock: Clock) -> ReturnReport:
-    """Every MV back (reconnecting with backoff when the connection was lost), the CVs
-    watched on the way, the watchdog released when that is safe."""
-    return await return_and_release(
-        guard,
-        clock,
-        reconnect=reconnector(dcs, clock),
-        lost=dcs.lost.is_set,
-        watch=CvWatch(guard.plan, dcs.read),
-        deadline_s=guard.plan.run.return_timeout_s,
-    )

@@ -3,7 +3,7 @@
 A plan's tag map (``tags``) says which NodeId each logical tag is (a Fieldbus DCS's
 ``TIC-101/OUT.CV``, a numeric NodeId, ...), so two plans written for the same loop may
 call its OP by different logical names. The leases (:func:`~agent.run.runner.lease_keys`)
-and the check for a run that did not finish its return (``runner._unreturned``) compared
+and the check for a run that did not finish its return (``admission._unreturned``) compared
 the logical names: plan B's run took plan A's displaced OP as its value before the test,
 moved it and returned it there. Both now compare the node the names map to
 (:func:`~agent.run.runner.plan_node`).
