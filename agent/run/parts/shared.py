@@ -60,6 +60,8 @@ class Online:
 
 @dataclass(frozen=True)
 class Scan:
+    """One scan as the recorder hands it to the monitor: its instant and what was read."""
+
     when: datetime
     readings: dict[str, Reading] | None  # None: not read (a gap)
     reason: str = ""
@@ -68,6 +70,9 @@ class Scan:
 
 @dataclass
 class Live:
+    """What the parts tell one another as the test goes on (the writer's moves, the end,
+    the tasks the end stops, the refits' verdicts, the soft limits' state)."""
+
     moves_done: int = 0
     last_move: Move | None = None
     finished: bool = False
