@@ -233,20 +233,16 @@ def test_the_circle_finder_finds_a_circle(tmp_path: Path) -> None:
 
 MAX_MODULE_LINES = 600
 MAX_FUNCTION_LINES = 80
-_RUN_PENDING = "issue 25: agent/run/ split into its rooms pending (the lead's, today)"
 #: Modules over MAX_MODULE_LINES, each with its reason.
 LONG_MODULES: dict[str, str] = {
     "dcs/client.py": "issue 25: not split yet (connection, security, reads, history reads)",
     "plan.py": "issue 25: not split yet (the plan's models and their cross-field checks)",
-    "run/runner.py": _RUN_PENDING,
-    "run/tasks.py": "issue 25: RunningTest split pending",
     "service/api.py": "issue 25: not split yet (routes by concern, as FastAPI's template)",
     "sim/server.py": "issue 25: not split yet (address space, methods, history, security)",
 }
 #: Functions over MAX_FUNCTION_LINES without a ``# long:`` reason at their top (in files
 #: not for this change to edit, or not yet split), each with its reason.
 LONG_FUNCTIONS: dict[str, str] = {
-    "run/runner.py::_execute": _RUN_PENDING,
     "service/api.py::create_app": "issue 25: not split yet (routes by concern)",
     "service/migrations/versions/0001_initial.py::upgrade": (
         "a migration is the schema as released: never edited, never split"
