@@ -236,7 +236,6 @@ _RUN_PENDING = "issue 25: agent/run/ split into its rooms pending (the lead's, t
 #: Modules over MAX_MODULE_LINES, each with its reason.
 LONG_MODULES: dict[str, str] = {
     "dcs/client.py": "issue 25: not split yet (connection, security, reads, history reads)",
-    "plan.py": "issue 25: not split yet (the plan's models and their cross-field checks)",
     "safety/approval.py": _RUN_PENDING,
     "fits/fitting.py": _RUN_PENDING,
     "safety/guard.py": _RUN_PENDING,
