@@ -235,7 +235,6 @@ MAX_FUNCTION_LINES = 80
 _RUN_PENDING = "issue 25: agent/run/ split into its rooms pending (the lead's, today)"
 #: Modules over MAX_MODULE_LINES, each with its reason.
 LONG_MODULES: dict[str, str] = {
-    "dcs/client.py": "issue 25: not split yet (connection, security, reads, history reads)",
     "safety/approval.py": _RUN_PENDING,
     "fits/fitting.py": _RUN_PENDING,
     "safety/guard.py": _RUN_PENDING,

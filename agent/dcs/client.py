@@ -15,34 +15,40 @@ password; the client key and certificate are generated once into ``DATA_DIR/pki`
 use, which stores it there once the login succeeded. Either way it must be valid now
 and name the endpoint's application URI (see :mod:`agent.dcs.pki`). The None policy
 only when the plan says so.
+
+:class:`DcsClient` is the connection (connect, reconnect, restarts, the session) and its
+reads; its parts are modules of their own, and their names are importable from here:
+:mod:`~agent.dcs.security` (the secure channel), :mod:`~agent.dcs.failures` (the
+lower layers' failures as the project's), :mod:`~agent.dcs.session` (the session, the
+reset of a lost connection), :mod:`~agent.dcs.reading` (:class:`Reading`),
+:mod:`~agent.dcs.nodes` (the tag map), :mod:`~agent.dcs.history` (chunked history
+reads) and :mod:`~agent.dcs.meta` (:class:`TagMeta`, :class:`CompressionInfo`).
 """
 
 from __future__ import annotations
 
 import asyncio
 import contextlib
-import math
-import socket
-import struct
-from collections.abc import AsyncIterator, Awaitable, Callable, Iterator, Mapping, Sequence
-from dataclasses import dataclass
-from datetime import UTC, datetime, timedelta
+from collections.abc import AsyncIterator, Awaitable, Callable, Iterator, Sequence
+from datetime import datetime
 from pathlib import Path
 from types import TracebackType
 from typing import Any, Self
 
 from asyncua import Client, ua
-from asyncua.crypto import security_policies
 from asyncua.ua import uaerrors
 from pydantic import SecretStr
 
-from agent.dcs.pki import (
-    APP_URI,
-    ServerTrust,
-    ensure_client_certificate,
-    store_trusted,
-    trust_server_certificate,
-)
+from agent.dcs import failures
+from agent.dcs.failures import SESSION_GONE, TRANSPORT_FAILURES
+from agent.dcs.history import HISTORY_LOOKBACK_DAYS as HISTORY_LOOKBACK_DAYS
+from agent.dcs.history import in_force_at, windows
+from agent.dcs.meta import CompressionInfo, TagMeta, compression_info, tag_meta
+from agent.dcs.nodes import EXPLICIT_NODE_ID, node_id, node_identity
+from agent.dcs.pki import APP_URI, ServerTrust
+from agent.dcs.reading import NOT_A_NUMBER, Reading, reading_of
+from agent.dcs.security import ClientSecurity
+from agent.dcs.session import SessionInfo, reset
 from agent.errors import PlantRejectedError, TransportError
 from agent.logs import get_logger
 
@@ -59,150 +65,7 @@ __all__ = [
     "node_identity",
 ]
 
-#: The status of a reading whose status was Good but whose value is not a finite number.
-NOT_A_NUMBER = "GoodButNotANumber"
-#: What the network (and asyncio's timeouts) raise when a call is not answered.
-TRANSPORT_FAILURES: tuple[type[BaseException], ...] = (OSError, TimeoutError, ConnectionError)
-#: Bad statuses that say the session or its channel is gone, not that the server refused
-#: the request: the connection is lost, and reconnecting (a new session) is the cure.
-SESSION_GONE: tuple[type[uaerrors.UaStatusCodeError], ...] = (
-    uaerrors.BadSessionIdInvalid,
-    uaerrors.BadSessionClosed,
-    uaerrors.BadSessionNotActivated,
-    uaerrors.BadSecureChannelIdInvalid,
-    uaerrors.BadSecureChannelClosed,
-    uaerrors.BadSecureChannelTokenUnknown,
-    uaerrors.BadTcpSecureChannelUnknown,
-    uaerrors.BadConnectionClosed,
-    uaerrors.BadNotConnected,
-    uaerrors.BadServerNotConnected,
-    uaerrors.BadCommunicationError,
-    uaerrors.BadServerHalted,
-    uaerrors.BadShutdown,
-    uaerrors.BadDisconnect,
-)
-
 _log = get_logger(__name__)
-
-#: How far back a history read looks for the value in force at its start, days.
-HISTORY_LOOKBACK_DAYS = 31
-_POLICIES = {
-    "Basic256Sha256": security_policies.SecurityPolicyBasic256Sha256,
-    "Aes256Sha256RsaPss": security_policies.SecurityPolicyAes256Sha256RsaPss,
-}
-_MODES = {
-    "Sign": ua.MessageSecurityMode.Sign,
-    "SignAndEncrypt": ua.MessageSecurityMode.SignAndEncrypt,
-}
-
-
-@dataclass(frozen=True)
-class Reading:
-    """One value as the server gave it.
-
-    Attributes
-    ----------
-    value
-        The value (NaN when the status is bad or the value is not a number).
-    status
-        Status code name (``Good``, ``BadSensorFailure``, ...).
-    good
-        The status is good.
-    source_time
-        Source timestamp (UTC), or ``None`` when the server sent none.
-    """
-
-    value: float
-    status: str
-    good: bool
-    source_time: datetime | None
-
-
-@dataclass(frozen=True)
-class SessionInfo:
-    """The OPC UA session requests go out on now, as far as a late write is concerned.
-
-    Attributes
-    ----------
-    epoch
-        Which connection of the client this is (1 for the first; each connect makes a
-        new channel and session, so a new epoch).
-    timeout_s
-        The session timeout the server granted (its revised ``SessionTimeout``), s: once
-        no request has reached it for this long, a server closes the session and refuses
-        anything still arriving on it.
-    """
-
-    epoch: int
-    timeout_s: float
-
-
-@dataclass(frozen=True)
-class TagMeta:
-    """Static facts of an analog tag: instrument range and units."""
-
-    eu_range: tuple[float, float] | None
-    units: str
-
-
-@dataclass(frozen=True)
-class CompressionInfo:
-    """What the server says about a tag's historian compression (``None``: not said)."""
-
-    compressing: bool | None
-    comp_dev: float | None
-    exception_deviation: float | None
-
-
-def _reset(client: Client) -> None:
-    """Drop a client's TCP connection at once, RST and no retransmission of what the
-    kernel still holds (see :meth:`DcsClient.close`); its tasks are left to end."""
-    protocol = getattr(client.uaclient, "protocol", None)
-    transport = getattr(protocol, "transport", None)
-    if transport is None:
-        return
-    sock = transport.get_extra_info("socket")
-    if sock is not None:
-        with contextlib.suppress(OSError):
-            sock.setsockopt(socket.SOL_SOCKET, socket.SO_LINGER, struct.pack("ii", 1, 0))
-    transport.abort()
-    for name in ("_supervisor_task", "_stale_watchdog_task", "_renew_channel_task"):
-        task = getattr(client, name, None)
-        if isinstance(task, asyncio.Task) and not task.done():
-            task.cancel()
-
-
-def _reading(dv: ua.DataValue) -> Reading:
-    code = dv.StatusCode
-    good = code is None or code.is_good()
-    name = "Good" if code is None else code.name
-    raw = dv.Value.Value if dv.Value is not None else None
-    try:
-        value = float(raw) if good and raw is not None else math.nan
-    except (TypeError, ValueError):
-        value = math.nan
-    if good and not math.isfinite(value):
-        # Good status, but no number (null, a string, NaN): unusable, so bad — never a
-        # value to judge a limit, a mode or a takeover on.
-        return Reading(math.nan, NOT_A_NUMBER, False, dv.SourceTimestamp)
-    return Reading(value, name, good, dv.SourceTimestamp)
-
-
-#: How a tag map writes a NodeId in full (its namespace index, or ns=0): taken as it is.
-#: Any other mapping, and a tag not in the map, is a string identifier in the server's
-#: namespace (``namespace_uri``).
-EXPLICIT_NODE_ID = ("ns=", "i=", "s=")
-
-
-def node_identity(tag: str, node_ids: Mapping[str, str], namespace_uri: str) -> str:
-    """Which node a logical tag names, as :meth:`DcsClient.node` resolves it, written as
-    an (expanded) NodeId string: the tag map's NodeId when it is written in full, else
-    ``nsu=NAMESPACE;s=ID``. Two plans that call one node by different logical tags get
-    the same string (the same lease, the same "did not finish its return")."""
-    given = node_ids.get(tag)
-    if given is not None and given.startswith(EXPLICIT_NODE_ID):
-        return given
-    return f"nsu={namespace_uri};s={given or tag}"
 
 
 class DcsClient:
@@ -259,9 +122,15 @@ class DcsClient:
         self.namespace_uri = namespace_uri
         self.policy, self.mode = policy, mode
         self._username, self._password = username, password
-        self._pki = pki_dir
-        self._server_cert_file = server_certificate
-        self._tofu = trust_on_first_use
+        self._security = ClientSecurity(
+            endpoint,
+            policy,
+            mode,
+            pki_dir,
+            server_certificate,
+            trust_on_first_use,
+            timeout_s,
+        )
         self._node_ids = dict(node_ids or {})
         self._timeout = timeout_s
         self._probe_s = probe_interval_s
@@ -290,15 +159,7 @@ class DcsClient:
         client.session_timeout = round(self._session_timeout_s * 1000.0)  # ms
         trust: ServerTrust | None = None
         if self.policy != "None":
-            cert, key = await self._client_certificate()
-            trust = await self._server_trust()
-            await client.set_security(
-                _POLICIES[self.policy],
-                str(cert),
-                str(key),
-                server_certificate=trust.der,
-                mode=_MODES[self.mode],
-            )
+            trust = await self._security.secure(client)
         if self._username is not None:
             client.set_user(self._username)
         if self._password is not None:
@@ -328,7 +189,7 @@ class DcsClient:
                 f"{self.endpoint}: cannot connect ({exc or 'timed out'})"
             ) from None
         if trust is not None:
-            await self._store_trust(client, trust)
+            await self._security.store(client, trust)
         self._client = client
         self.lost.clear()
         granted = float(client.session_timeout) / 1000.0
@@ -373,7 +234,7 @@ class DcsClient:
         """
         client, self._client = self._client, None
         if client is not None and self.lost.is_set():
-            _reset(client)
+            reset(client)
             return
         if client is not None:
             try:
@@ -420,68 +281,6 @@ class DcsClient:
     ) -> None:
         await self.close()
 
-    async def _client_certificate(self) -> tuple[Path, Path]:
-        if self._pki is None:
-            raise TransportError("a secure connection needs a PKI directory for its certificate")
-        return await ensure_client_certificate(self._pki, APP_URI)
-
-    async def _offered_endpoint(self) -> ua.EndpointDescription:
-        """The server's endpoint for this policy and mode, from GetEndpoints."""
-        probe = Client(self.endpoint, timeout=self._timeout)
-        try:
-            async with asyncio.timeout(self._timeout * 2):
-                endpoints = await probe.connect_and_get_server_endpoints()
-        except (*TRANSPORT_FAILURES, uaerrors.UaError) as exc:
-            raise TransportError(
-                f"{self.endpoint}: cannot connect ({exc or 'timed out'})"
-            ) from None
-        uri = _POLICIES[self.policy].URI
-        match = [
-            e
-            for e in endpoints
-            if e.SecurityPolicyUri == uri and e.SecurityMode == _MODES[self.mode]
-        ]
-        if not match:
-            offered = sorted(
-                {
-                    f"{e.SecurityPolicyUri.rsplit('#', 1)[-1]}/{e.SecurityMode.name}"
-                    for e in endpoints
-                }
-            )
-            raise TransportError(
-                f"{self.endpoint}: no endpoint with {self.policy}/{self.mode} (offered: {offered})"
-            )
-        return match[0]
-
-    async def _server_trust(self) -> ServerTrust:
-        """The server's certificate, if trusted (or new and trusted on first use) and valid."""
-        endpoint = await self._offered_endpoint()
-        assert self._pki is not None  # _client_certificate ran first
-        try:
-            return await asyncio.to_thread(
-                trust_server_certificate,
-                endpoint.ServerCertificate,
-                endpoint.Server.ApplicationUri,
-                self._pki / "trusted",
-                extra=self._server_cert_file,
-                tofu=self._tofu,
-                now=datetime.now(UTC),  # certificates carry real dates: the wall clock
-            )
-        except TransportError as exc:
-            raise type(exc)(f"{self.endpoint}: {exc}") from None
-
-    async def _store_trust(self, client: Client, trust: ServerTrust) -> None:
-        """Store a certificate trusted on first use, now that the login succeeded."""
-        try:
-            await asyncio.to_thread(store_trusted, trust)
-        except OSError as exc:
-            async with asyncio.timeout(self._timeout):
-                await client.disconnect()
-            raise TransportError(
-                f"{self.endpoint}: cannot store the server certificate in {trust.store} "
-                f"({exc.strerror or exc})"
-            ) from None
-
     # ------------------------------------------------------------------ reads
     @property
     def node_ids(self) -> dict[str, str]:
@@ -490,54 +289,18 @@ class DcsClient:
 
     def node(self, tag: str) -> ua.NodeId:
         """The NodeId of a logical tag (``TAG.PARAM`` by default)."""
-        given = self._node_ids.get(tag)
-        if given is not None and given.startswith(EXPLICIT_NODE_ID):
-            return ua.NodeId.from_string(given)
-        return ua.NodeId(given or tag, self._ns)
+        return node_id(tag, self._node_ids, self._ns)
 
     @contextlib.contextmanager
     def translated(self, what: str, node: str = "", *, marks_lost: bool = True) -> Iterator[None]:
         """asyncua's and the network's failures of one service call, as the project's
-        (one table, as httpx's ``map_httpcore_exceptions``):
-
-        ========================================== ==========================================
-        lower layer                                project
-        ========================================== ==========================================
-        a Bad status saying the session or its     :class:`TransportError`, and the
-        channel is gone (:data:`SESSION_GONE`)     connection is marked lost (a new session
-                                                   is the cure, not giving up)
-        ``UaStatusCodeError`` (a typed Bad status) :class:`PlantRejectedError` (node, status,
-                                                   what): the server answered, and refused
-        ``OSError``, ``TimeoutError``,             :class:`TransportError` ("endpoint: what
-        ``ConnectionError``                        failed (reason)"), and the connection is
-                                                   marked lost
-        ========================================== ==========================================
-
-        Parameters
-        ----------
-        what
-            The call, in words (``read``, ``history read``).
-        node
-            What it was about, for a refusal (default the endpoint).
-        marks_lost
-            Whether a transport failure marks the connection lost (a bystander's read,
-            as the data recorded beside a return, leaves that to the return's own calls).
+        (one table, :func:`agent.dcs.failures.translated`'s): a Bad status saying the
+        session is gone, and a network failure, are a :class:`TransportError` (the
+        connection marked lost, unless ``marks_lost`` is false); any other Bad status a
+        :class:`PlantRejectedError` naming ``node`` (default the endpoint) and ``what``.
         """
-        try:
+        with failures.translated(self.endpoint, self.lost, what, node, marks_lost=marks_lost):
             yield
-        except SESSION_GONE as exc:
-            if marks_lost:
-                self.lost.set()
-            raise TransportError(
-                f"{self.endpoint}: {what} failed (the server says {type(exc).__name__}: the "
-                "session is gone)"
-            ) from None
-        except uaerrors.UaStatusCodeError as exc:
-            raise PlantRejectedError(node or self.endpoint, type(exc).__name__, what) from None
-        except TRANSPORT_FAILURES as exc:
-            if marks_lost:
-                self.lost.set()
-            raise TransportError(f"{self.endpoint}: {what} failed ({exc or 'timed out'})") from None
 
     def session(self) -> SessionInfo:
         """The session requests go out on now (epoch 0: never connected)."""
@@ -582,7 +345,7 @@ class DcsClient:
             When the read cannot be sent or answered.
         """
         values = await self._read_raw([self.node(t) for t in tags], marks_lost=marks_lost)
-        return {t: _reading(dv) for t, dv in zip(tags, values, strict=True)}
+        return {t: reading_of(dv) for t, dv in zip(tags, values, strict=True)}
 
     async def _property(self, tag: str, path: list[str]) -> Any:
         """A property of a tag's node (``None`` when the server has no such property).
@@ -614,12 +377,7 @@ class DcsClient:
         if tag not in self._meta:
             r = await self._property(tag, ["0:EURange"])
             eu = await self._property(tag, ["0:EngineeringUnits"])
-            try:
-                rng = (float(r.Low), float(r.High)) if r is not None else None
-            except (AttributeError, TypeError, ValueError):
-                rng = None  # not a Range: no instrument range to go by
-            units = str(getattr(getattr(eu, "DisplayName", None), "Text", "") or "")
-            self._meta[tag] = TagMeta(rng, units)
+            self._meta[tag] = tag_meta(r, eu)
         return self._meta[tag]
 
     async def history(self, tag: str, start: datetime, end: datetime) -> list[Reading]:
@@ -635,7 +393,7 @@ class DcsClient:
         with self.translated("history read", tag):
             async with asyncio.timeout(self._timeout * 6):
                 values = await node.read_raw_history(start, end)
-        return [_reading(dv) for dv in values]
+        return [reading_of(dv) for dv in values]
 
     async def history_chunks(
         self, tag: str, start: datetime, end: datetime, chunk_s: float
@@ -667,19 +425,10 @@ class DcsClient:
         client = self._require()
         node = client.get_node(self.node(tag))
         with self.translated("history read", tag):
-            async with asyncio.timeout(self._timeout * 6):
-                last = await node.read_raw_history(
-                    start, start - timedelta(days=HISTORY_LOOKBACK_DAYS), numvalues=1
-                )
-        before = [_reading(dv) for dv in last[:1]]
-        before = [r for r in before if r.source_time is not None and r.source_time < start]
-        t = start
-        first = True
-        while t < end:
-            t1 = min(t + timedelta(seconds=chunk_s), end)
-            chunk = await self.history(tag, t, t1)
-            yield before + chunk if first else chunk
-            t, first = t1, False
+            before = await in_force_at(node, start, self._timeout * 6)
+        for i, (t0, t1) in enumerate(windows(start, end, chunk_s)):
+            chunk = await self.history(tag, t0, t1)
+            yield before + chunk if i == 0 else chunk
 
     async def compression(self, tag: str) -> CompressionInfo:
         """Compression settings from the HA Configuration and vendor properties, if any.
@@ -693,8 +442,4 @@ class DcsClient:
         compressing = await self._property(tag, [f"{ns}:Compressing"])
         comp_dev = await self._property(tag, [f"{ns}:CompDev"])
         exc_dev = await self._property(tag, ["0:HA Configuration", "0:ExceptionDeviation"])
-        return CompressionInfo(
-            bool(compressing) if compressing is not None else None,
-            float(comp_dev) if comp_dev is not None else None,
-            float(exc_dev) if exc_dev is not None else None,
-        )
+        return compression_info(compressing, comp_dev, exc_dev)

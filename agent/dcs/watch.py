@@ -35,7 +35,7 @@ from asyncua.common.subscription import (
 from asyncua.ua import uaerrors
 
 from agent.dcs.client import TRANSPORT_FAILURES, DcsClient, Reading
-from agent.dcs.client import _reading as reading_of  # the one DataValue -> Reading
+from agent.dcs.reading import reading_of  # the one DataValue -> Reading
 from agent.errors import PlantRejectedError, TransportError
 from agent.logs import get_logger
 

@@ -127,9 +127,9 @@ def test_a_good_status_without_a_number_is_a_bad_reading() -> None:
     to judge a limit, a mode or a takeover on."""
     from asyncua import ua
 
-    from agent.dcs.client import NOT_A_NUMBER, _reading  # the one place readings are made
+    from agent.dcs.reading import NOT_A_NUMBER, reading_of  # the one place readings are made
 
     for raw in (ua.Variant("AUTO"), ua.Variant(float("nan")), ua.Variant(None)):
-        r = _reading(ua.DataValue(raw))
+        r = reading_of(ua.DataValue(raw))
         assert (r.good, r.status) == (False, NOT_A_NUMBER)
-    assert _reading(ua.DataValue(ua.Variant(16, ua.VariantType.Int32))).value == 16.0
+    assert reading_of(ua.DataValue(ua.Variant(16, ua.VariantType.Int32))).value == 16.0

@@ -1,0 +1,55 @@
+"""One value as the server gave it (:class:`Reading`): value, status and source
+timestamp together, made from an OPC UA DataValue in one place (:func:`reading_of`)."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from datetime import datetime
+
+from asyncua import ua
+
+__all__ = ["NOT_A_NUMBER", "Reading", "reading_of"]
+
+#: The status of a reading whose status was Good but whose value is not a finite number.
+NOT_A_NUMBER = "GoodButNotANumber"
+
+
+@dataclass(frozen=True)
+class Reading:
+    """One value as the server gave it.
+
+    Attributes
+    ----------
+    value
+        The value (NaN when the status is bad or the value is not a number).
+    status
+        Status code name (``Good``, ``BadSensorFailure``, ...).
+    good
+        The status is good.
+    source_time
+        Source timestamp (UTC), or ``None`` when the server sent none.
+    """
+
+    value: float
+    status: str
+    good: bool
+    source_time: datetime | None
+
+
+def reading_of(dv: ua.DataValue) -> Reading:
+    """A DataValue as a :class:`Reading`: a Good status without a finite number (null, a
+    string, NaN) is bad, :data:`NOT_A_NUMBER`, and never a value to judge on."""
+    code = dv.StatusCode
+    good = code is None or code.is_good()
+    name = "Good" if code is None else code.name
+    raw = dv.Value.Value if dv.Value is not None else None
+    try:
+        value = float(raw) if good and raw is not None else math.nan
+    except (TypeError, ValueError):
+        value = math.nan
+    if good and not math.isfinite(value):
+        # Good status, but no number (null, a string, NaN): unusable, so bad — never a
+        # value to judge a limit, a mode or a takeover on.
+        return Reading(math.nan, NOT_A_NUMBER, False, dv.SourceTimestamp)
+    return Reading(value, name, good, dv.SourceTimestamp)
