@@ -241,7 +241,6 @@ LONG_MODULES: dict[str, str] = {
     "run/runner.py": _RUN_PENDING,
     "run/tasks.py": "issue 25: RunningTest split pending",
     "service/api.py": "issue 25: not split yet (routes by concern, as FastAPI's template)",
-    "sim/server.py": "issue 25: not split yet (address space, methods, history, security)",
 }
 #: Functions over MAX_FUNCTION_LINES without a ``# long:`` reason at their top (in files
 #: not for this change to edit, or not yet split), each with its reason.
@@ -258,7 +257,6 @@ LONG_FUNCTIONS: dict[str, str] = {
     ),
     "service/server.py::_built": "issue 25: not split yet (the service's parts, in order)",
     "sim/plant.py::Plant._tag_infos": "the simulated plant's tag table, a TagInfo a line",
-    "sim/server.py::SimServer._build": "issue 25: not split yet (the address space, in one pass)",
 }
 
 

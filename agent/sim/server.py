@@ -17,9 +17,18 @@ Writes go to the plant under the DCS rules; a write the mode forbids is answered
 VariantType than the node's ``BadTypeMismatch``.
 
 Sessions end as a server's should: one closed (by the client, or idle past its timeout,
-which may be as short as :data:`MIN_SESSION_TIMEOUT_S`) refuses whatever still arrives on
-it with ``BadSessionClosed`` — a write the network held back does not land after its
-session has gone (asyncua's own server would still apply it).
+which may be as short as :data:`~agent.sim.sessions.MIN_SESSION_TIMEOUT_S`) refuses
+whatever still arrives on it with ``BadSessionClosed`` — a write the network held back
+does not land after its session has gone (asyncua's own server would still apply it).
+
+:class:`SimServer` is the server's life (start, stop, outages, the lockstep clock) and the
+plant's side of its writes and methods; its parts are modules of their own:
+:mod:`~agent.sim.served` (layout, node types, the nodes served), :mod:`~agent.sim.tagnodes`
+(the address space from the plant's tags), :mod:`~agent.sim.haconfig` (the history side),
+:mod:`~agent.sim.simulation` (the Simulation object and its methods),
+:mod:`~agent.sim.writes` (client writes), :mod:`~agent.sim.sessions` and
+:mod:`~agent.sim.publishing` (the values served, stamped as a DCS does);
+:mod:`~agent.sim.security` the users and certificates.
 """
 
 from __future__ import annotations
@@ -30,28 +39,24 @@ import logging
 import math
 import socket
 from collections.abc import Awaitable, Callable
-from dataclasses import replace
-from datetime import datetime, timedelta
+from datetime import timedelta
 from pathlib import Path
 from types import TracebackType
 from typing import Any, Literal, Self
 
 from asyncua import Server, ua
-from asyncua.common.instantiate_util import instantiate
-from asyncua.common.node import Node
-from asyncua.crypto.permission_rules import User, UserRole
-from asyncua.server.address_space import AddressSpace, AttributeService
 from asyncua.server.binary_server_asyncio import BinaryServer
-from asyncua.server.internal_session import InternalSession, SessionState
+from asyncua.server.internal_session import SessionState
 from pydantic import SecretStr
 
 from agent.errors import SimulationError
 from agent.logs import get_logger
 from agent.sim.aspace import use_shared_standard_nodes
 from agent.sim.compression import CompressionSpec
-from agent.sim.history_storage import PlantHistoryStorage
+from agent.sim.haconfig import publish_compression, serve_history
 from agent.sim.pid import Mode
 from agent.sim.plant import Plant, TagInfo, TagKind, WriteOutcome
+from agent.sim.publishing import Publisher
 from agent.sim.security import (
     INSECURE_POLICIES,
     SECURE_POLICIES,
@@ -59,7 +64,11 @@ from agent.sim.security import (
     check_insecure_host,
     ensure_certificate,
 )
-from agent.sim.units import eu_information
+from agent.sim.served import FIELDBUS_BITS, ServedLayout, ServedNodes
+from agent.sim.sessions import install_sessions
+from agent.sim.simulation import SimMethod, add_simulation
+from agent.sim.tagnodes import TagNodes
+from agent.sim.writes import OUTCOME_STATUS, PlantAttributeService
 
 __all__ = ["NAMESPACE_URI", "SimServer", "free_loopback_port"]
 
@@ -68,104 +77,6 @@ _log = get_logger(__name__)
 # Instantiating AnalogItemType copies attributes a VariableType lacks (AccessLevel, ...);
 # asyncua warns for each although the instance then gets them set. Keep errors only.
 logging.getLogger("asyncua.common.copy_node_util").setLevel(logging.ERROR)
-
-_OUTCOME_STATUS = {
-    WriteOutcome.OK: ua.StatusCodes.Good,
-    WriteOutcome.NOT_WRITABLE: ua.StatusCodes.BadNotWritable,
-    WriteOutcome.OUT_OF_RANGE: ua.StatusCodes.BadOutOfRange,
-    WriteOutcome.UNKNOWN: ua.StatusCodes.BadNodeIdUnknown,
-}
-
-#: The Fieldbus mode bits of the modes the plant's controllers have (the fieldbus layout).
-FIELDBUS_BITS: dict[Mode, int] = {Mode.MAN: 16, Mode.AUTO: 8, Mode.CAS: 4}
-_ADMIN = User(role=UserRole.Admin)  # the base class's default caller (server-side writes)
-_ACCESS_RO = ua.AccessLevel.CurrentRead.mask
-_ACCESS_HIST = ua.AccessLevel.HistoryRead.mask
-_ACCESS_RW = ua.AccessLevel.CurrentRead.mask | ua.AccessLevel.CurrentWrite.mask
-
-
-_ANONYMOUS = User(role=UserRole.Anonymous)
-#: The shortest session timeout the simulated server grants, s (asyncua's: 5 s).
-MIN_SESSION_TIMEOUT_S = 1.0
-
-
-class _Session(InternalSession):  # type: ignore[misc]  # asyncua is Any to mypy
-    """A session that refuses every service once it is closed."""
-
-    def _open(self) -> None:
-        if self.state is SessionState.Closed:
-            raise ua.uaerrors.BadSessionClosed()
-
-    async def read(self, params: Any) -> Any:
-        self._open()
-        return await super().read(params)
-
-    async def write(self, params: Any) -> Any:
-        self._open()
-        return await super().write(params)
-
-    async def history_read(self, params: Any) -> Any:
-        self._open()
-        return await super().history_read(params)
-
-    async def call(self, params: Any) -> Any:
-        self._open()
-        return await super().call(params)
-
-    async def browse(self, params: Any) -> Any:
-        self._open()
-        return await super().browse(params)
-
-    async def translate_browsepaths_to_nodeids(self, params: Any) -> Any:
-        self._open()
-        return await super().translate_browsepaths_to_nodeids(params)
-
-
-def _variant_type(
-    info: TagInfo, float32: frozenset[str] = frozenset(), int32: frozenset[str] = frozenset()
-) -> ua.VariantType:
-    if info.kind in (TagKind.MODE, TagKind.COUNTER) or info.name in int32:
-        return ua.VariantType.Int32
-    return ua.VariantType.Float if info.name in float32 else ua.VariantType.Double
-
-
-class _PlantAttributeService(AttributeService):  # type: ignore[misc]  # asyncua is Any to mypy
-    """Attribute service that sends writes of plant values to the plant."""
-
-    def __init__(
-        self,
-        aspace: AddressSpace,
-        tags: dict[ua.NodeId, TagInfo],
-        on_write: Callable[[TagInfo, float], Awaitable[ua.StatusCode]],
-        float32: frozenset[str] = frozenset(),
-        int32: frozenset[str] = frozenset(),
-    ) -> None:
-        super().__init__(aspace)
-        self._tags = tags
-        self._on_write = on_write
-        self._float32 = float32
-        self._int32 = int32
-
-    async def write(self, params: ua.WriteParameters, user: User = _ADMIN) -> list[ua.StatusCode]:
-        results: list[ua.StatusCode] = []
-        for wv in params.NodesToWrite:
-            info = self._tags.get(wv.NodeId)
-            if info is None or wv.AttributeId != ua.AttributeIds.Value:
-                results.extend(await super().write(ua.WriteParameters([wv]), user))
-                continue
-            results.append(await self._write_plant_value(info, wv))
-        return results
-
-    async def _write_plant_value(self, info: TagInfo, wv: ua.WriteValue) -> ua.StatusCode:
-        if not info.writable:
-            return ua.StatusCode(ua.StatusCodes.BadNotWritable)
-        if wv.IndexRange:
-            return ua.StatusCode(ua.StatusCodes.BadIndexRangeInvalid)
-        variant = wv.Value.Value if wv.Value is not None else None
-        vtype = _variant_type(info, self._float32, self._int32)
-        if variant is None or variant.VariantType != vtype or variant.is_array:
-            return ua.StatusCode(ua.StatusCodes.BadTypeMismatch)
-        return await self._on_write(info, float(variant.Value))
 
 
 def free_loopback_port() -> int:
@@ -259,8 +170,7 @@ class SimServer:
                 )
         if both := set(float32) & set(int32):
             raise SimulationError(f"served as Float and as Int32: {sorted(both)}")
-        self._float32 = frozenset(float32)
-        self._int32 = frozenset(int32)
+        self._layout = ServedLayout(layout, frozenset(float32), frozenset(int32))
         self.layout = layout
         unknown = set(omit) - set(plant.tags)
         if unknown:
@@ -268,18 +178,12 @@ class SimServer:
         self._omit = frozenset(omit)
         self._history_page = history_page
         self.restamp_held = restamp_held
-        self._held: dict[ua.NodeId, tuple[object, int]] = {}  # node -> (value, status) served
-        self._targets: dict[ua.NodeId, str] = {}  # fieldbus: target mode node -> its loop's MODE
         self._server = Server(user_manager=PasswordUserManager(self._users, allow_insecure))
         self._ns = 0
-        self._nodes: dict[str, ua.NodeId] = {}
-        self._by_node: dict[ua.NodeId, TagInfo] = {}
-        self._props: dict[str, dict[str, ua.NodeId]] = {}
-        self._simtime: ua.NodeId | None = None
-        self._simseconds: ua.NodeId | None = None
+        self._served = ServedNodes()
+        self._publisher = Publisher(self._server, plant, self._layout, self._served, restamp_held)
         self._lock = asyncio.Lock()
         self._started = False
-        self._clock_offset = timedelta(0)
 
     # ---------------------------------------------------------------- lifecycle
     @property
@@ -334,35 +238,12 @@ class SimServer:
         self._ns = await srv.register_namespace(NAMESPACE_URI)
         await self._build()
         iserver = srv.iserver
-        iserver.min_session_timeout_ms = MIN_SESSION_TIMEOUT_S * 1000.0
-
-        def create_session(name: str, user: Any = _ANONYMOUS, external: bool = False) -> Any:
-            return _Session(
-                iserver,
-                iserver.aspace,
-                iserver.subscription_service,
-                name,
-                user=user,
-                external=external,
-            )
-
-        iserver.create_session = create_session
-        iserver.attribute_service = _PlantAttributeService(
-            iserver.aspace, self._by_node, self._write_from_client, self._float32, self._int32
+        install_sessions(iserver)
+        iserver.attribute_service = PlantAttributeService(
+            iserver.aspace, self._served.by_node, self._write_from_client, self._layout
         )
-        iserver.history_manager.set_storage(
-            PlantHistoryStorage(
-                self.plant.historian,
-                {
-                    self._nodes[n]: n
-                    for n, i in self.plant.tags.items()
-                    if i.historised and n in self._nodes
-                },
-                self.plant.start,
-                max_values=self._history_page,
-            )
-        )
-        await self._publish()
+        serve_history(iserver, self.plant, self._served, self._history_page)
+        await self._publisher.publish()
         await srv.start()
         self._started = True
         _log.info(
@@ -477,307 +358,48 @@ class SimServer:
         """
         async with self._lock:
             t = self.plant.advance(seconds)
-            await self._publish()
+            await self._publisher.publish()
             return t
 
     # ---------------------------------------------------------------- address space
     async def _build(self) -> None:
         srv = self._server
-        objects = srv.nodes.objects
-        analog_type = srv.get_node(ua.NodeId(ua.ObjectIds.AnalogItemType))
-        ha_type = srv.get_node(ua.NodeId(ua.ObjectIds.HistoricalDataConfigurationType))
-        tag_objects: dict[str, Node] = {}
-        for name, info in self.plant.tags.items():
-            if name in self._omit:
-                continue
-            tag, param = name.rsplit(".", 1)
-            if tag not in tag_objects:
-                tag_objects[tag] = await objects.add_object(
-                    ua.NodeId(tag, self._ns), ua.QualifiedName(tag, self._ns)
-                )
-            parent = tag_objects[tag]
-            served = self.served_name(name)
-            nodeid = ua.NodeId(served, self._ns)
-            param = served.rsplit("/", 1)[-1] if "/" in served else param
-            if info.kind is TagKind.MODE and self.layout == "fieldbus":
-                # Target (what the operator asks, writable) and actual (what the block
-                # does, read only), each a Fieldbus bit; this plant's blocks never shed.
-                target = await parent.add_variable(
-                    ua.NodeId(f"{tag}/MODE.TARGET", self._ns),
-                    ua.QualifiedName("MODE.TARGET", self._ns),
-                    0,
-                    ua.VariantType.Int32,
-                )
-                await target.set_writable(info.writable)
-                self._targets[target.nodeid] = name
-                self._by_node[target.nodeid] = info
-                info = replace(info, writable=False)
-            if info.kind is TagKind.ANALOG:
-                assert info.eu_range is not None  # analog tags always have a range
-                var = (
-                    await instantiate(
-                        parent,
-                        analog_type,
-                        nodeid=nodeid,
-                        bname=ua.QualifiedName(param, self._ns),
-                        dname=ua.LocalizedText(param),
-                        instantiate_optional=False,
-                    )
-                )[0]
-                dtype = (
-                    ua.ObjectIds.Float
-                    if name in self._float32
-                    else ua.ObjectIds.Int32
-                    if name in self._int32
-                    else ua.ObjectIds.Double
-                )
-                await var.write_attribute(
-                    ua.AttributeIds.DataType,
-                    ua.DataValue(ua.Variant(ua.NodeId(dtype), ua.VariantType.NodeId)),
-                )
-                eurange = await var.get_child(["0:EURange"])
-                await eurange.write_value(
-                    ua.Range(Low=info.eu_range[0], High=info.eu_range[1]),
-                    ua.VariantType.ExtensionObject,
-                )
-                await self._add_units(var, name, info.units)
-            elif info.kind is TagKind.MODE:
-                var = await parent.add_variable(
-                    nodeid, ua.QualifiedName(param, self._ns), 0, ua.VariantType.Int32
-                )
-                if self.layout == "isa":  # a Fieldbus mode is a bitmask, not an enumeration
-                    await var.add_property(
-                        ua.NodeId(f"{name}.EnumStrings", self._ns),
-                        ua.QualifiedName("EnumStrings", 0),
-                        [ua.LocalizedText(m.name) for m in Mode],
-                        ua.VariantType.LocalizedText,
-                    )
-            elif info.kind is TagKind.COUNTER:
-                var = await parent.add_variable(
-                    nodeid, ua.QualifiedName(param, self._ns), 0, ua.VariantType.Int32
-                )
-            else:
-                var = await parent.add_variable(
-                    nodeid, ua.QualifiedName(param, self._ns), 0.0, ua.VariantType.Double
-                )
-                if info.units:
-                    await self._add_units(var, name, info.units)
-            await var.write_attribute(
-                ua.AttributeIds.Description,
-                ua.DataValue(
-                    ua.Variant(ua.LocalizedText(info.description), ua.VariantType.LocalizedText)
-                ),
-            )
-            access = (_ACCESS_RW if info.writable else _ACCESS_RO) | (
-                _ACCESS_HIST if info.historised else 0
-            )
-            for attr in (ua.AttributeIds.AccessLevel, ua.AttributeIds.UserAccessLevel):
-                await var.write_attribute(
-                    attr, ua.DataValue(ua.Variant(access, ua.VariantType.Byte))
-                )
-            if info.historised:
-                await var.write_attribute(
-                    ua.AttributeIds.Historizing,
-                    ua.DataValue(ua.Variant(True, ua.VariantType.Boolean)),
-                )
-                await self._add_history_config(var, name, info, ha_type)
-            self._nodes[name] = nodeid
-            self._by_node[nodeid] = info
-        await self._build_simulation(objects)
+        await TagNodes(srv, self._ns, self.plant, self._layout, self._omit, self._served).build()
+        await add_simulation(
+            srv.nodes.objects, self._ns, self.plant, self.lockstep, self._methods(), self._served
+        )
+
+    def _methods(self) -> list[SimMethod]:
+        """The Simulation object's methods: name, body, input and output types."""
+        V = ua.VariantType  # noqa: N806 - a short alias keeps the method table readable
+        return [
+            SimMethod("Advance", self._m_advance, [V.Double], [V.Double]),
+            SimMethod("InjectDisturbance", self._m_disturb, [V.String, V.Double], [V.Double]),
+            SimMethod("SetStatus", self._m_status, [V.String, V.Boolean], []),
+            SimMethod("Freeze", self._m_freeze, [V.String, V.Boolean], []),
+            SimMethod("SetMode", self._m_mode, [V.String, V.Int32], []),
+            SimMethod("OperatorWrite", self._m_operator_write, [V.String, V.Double], []),
+            SimMethod(
+                "SetCompression",
+                self._m_compression,
+                [V.String, V.Boolean, V.Double, V.Double],
+                [],
+            ),
+        ]
 
     def served_name(self, name: str) -> str:
         """The NodeId string a plant tag is served under: ``TAG.PARAM`` (ISA), or in the
         Fieldbus layout ``TAG/PV.CV``, ``TAG/SP.CV``, ``TAG/OUT.CV``, ``TAG/MODE.ACTUAL``
         (and ``TAG/MODE.TARGET``), ``TAG/KC.CV`` ... (the watchdog stays as it is)."""
-        tag, param = name.rsplit(".", 1)
-        if self.layout == "isa" or tag == "WATCHDOG":
-            return name
-        fieldbus = {"OP": "OUT.CV", "MODE": "MODE.ACTUAL"}
-        return f"{tag}/{fieldbus.get(param, f'{param}.CV')}"
-
-    async def _add_units(self, var: Node, name: str, units: str) -> None:
-        await var.add_property(
-            ua.NodeId(f"{name}.EngineeringUnits", self._ns),
-            ua.QualifiedName("EngineeringUnits", 0),
-            eu_information(units),
-            ua.VariantType.ExtensionObject,
-            ua.NodeId(ua.ObjectIds.EUInformation),
-        )
-
-    async def _add_history_config(self, var: Node, name: str, info: TagInfo, ha_type: Node) -> None:
-        ha = (
-            await instantiate(
-                var,
-                ha_type,
-                nodeid=ua.NodeId(f"{name}.HAConfiguration", self._ns),
-                bname=ua.QualifiedName("HA Configuration", 0),
-                dname=ua.LocalizedText("HA Configuration"),
-                instantiate_optional=True,
-            )
-        )[0]
-        # Part 11 links the configuration with HasHistoricalConfiguration (a HasComponent subtype).
-        await var.delete_reference(ha, ua.ObjectIds.HasComponent, forward=True, bidirectional=True)
-        await var.add_reference(
-            ha, ua.ObjectIds.HasHistoricalConfiguration, forward=True, bidirectional=True
-        )
-        scan_ms = self.plant.spec.scan_s * 1000.0
-        await (await ha.get_child(["0:Stepped"])).write_value(
-            info.kind is TagKind.MODE, ua.VariantType.Boolean
-        )
-        await (await ha.get_child(["0:MinTimeInterval"])).write_value(
-            scan_ms, ua.VariantType.Double
-        )
-        await (await ha.get_child(["0:MaxTimeInterval"])).write_value(
-            scan_ms, ua.VariantType.Double
-        )
-        await (await ha.get_child(["0:StartOfArchive"])).write_value(
-            self.plant.start, ua.VariantType.DateTime
-        )
-        await (await ha.get_child(["0:StartOfOnlineArchive"])).write_value(
-            self.plant.start, ua.VariantType.DateTime
-        )
-        fmt = await ha.get_child(["0:ExceptionDeviationFormat"])
-        await fmt.write_value(ua.ExceptionDeviationFormat.AbsoluteValue, ua.VariantType.Int32)
-        props = {
-            "ExceptionDeviation": (await ha.get_child(["0:ExceptionDeviation"])).nodeid,
-        }
-        for pname, vtype, value in (
-            ("Compressing", ua.VariantType.Boolean, False),
-            ("CompDev", ua.VariantType.Double, 0.0),
-            ("ExcDev", ua.VariantType.Double, 0.0),
-        ):
-            prop = await var.add_property(
-                ua.NodeId(f"{name}.{pname}", self._ns),
-                ua.QualifiedName(pname, self._ns),
-                value,
-                vtype,
-            )
-            props[pname] = prop.nodeid
-        self._props[name] = props
-        await self._publish_compression(name)
-
-    async def _publish_compression(self, name: str) -> None:
-        spec = self.plant.historian.archives[name].spec
-        props = self._props[name]
-        srv = self._server
-        await srv.write_attribute_value(
-            props["Compressing"], ua.DataValue(ua.Variant(spec.compressing, ua.VariantType.Boolean))
-        )
-        await srv.write_attribute_value(
-            props["CompDev"], ua.DataValue(ua.Variant(spec.comp_dev, ua.VariantType.Double))
-        )
-        await srv.write_attribute_value(
-            props["ExcDev"], ua.DataValue(ua.Variant(spec.exc_dev, ua.VariantType.Double))
-        )
-        await srv.write_attribute_value(
-            props["ExceptionDeviation"],
-            ua.DataValue(
-                ua.Variant(spec.exc_dev if spec.compressing else 0.0, ua.VariantType.Double)
-            ),
-        )
-
-    async def _build_simulation(self, objects: Node) -> None:
-        ns = self._ns
-        sim = await objects.add_object(
-            ua.NodeId("Simulation", ns), ua.QualifiedName("Simulation", ns)
-        )
-        simtime = await sim.add_variable(
-            ua.NodeId("Simulation.SimTime", ns),
-            ua.QualifiedName("SimTime", ns),
-            self.plant.now,
-            ua.VariantType.DateTime,
-        )
-        simsec = await sim.add_variable(
-            ua.NodeId("Simulation.SimSeconds", ns),
-            ua.QualifiedName("SimSeconds", ns),
-            self.plant.t_s,
-            ua.VariantType.Double,
-        )
-        self._simtime, self._simseconds = simtime.nodeid, simsec.nodeid
-        await sim.add_property(
-            ua.NodeId("Simulation.Lockstep", ns),
-            ua.QualifiedName("Lockstep", ns),
-            self.lockstep,
-            ua.VariantType.Boolean,
-        )
-        await sim.add_property(
-            ua.NodeId("Simulation.Plant", ns),
-            ua.QualifiedName("Plant", ns),
-            self.plant.spec.name,
-            ua.VariantType.String,
-        )
-        V = ua.VariantType  # noqa: N806 - a short alias keeps the method table readable
-        methods: list[
-            tuple[str, Callable[..., Awaitable[Any]], list[ua.VariantType], list[ua.VariantType]]
-        ] = [
-            ("Advance", self._m_advance, [V.Double], [V.Double]),
-            ("InjectDisturbance", self._m_disturb, [V.String, V.Double], [V.Double]),
-            ("SetStatus", self._m_status, [V.String, V.Boolean], []),
-            ("Freeze", self._m_freeze, [V.String, V.Boolean], []),
-            ("SetMode", self._m_mode, [V.String, V.Int32], []),
-            ("OperatorWrite", self._m_operator_write, [V.String, V.Double], []),
-            ("SetCompression", self._m_compression, [V.String, V.Boolean, V.Double, V.Double], []),
-        ]
-        for name, func, inputs, outputs in methods:
-            await sim.add_method(
-                ua.NodeId(f"Simulation.{name}", ns),
-                ua.QualifiedName(name, ns),
-                self._bind(inputs, func),
-                inputs,
-                outputs,
-            )
+        return self._layout.served_name(name)
 
     # ---------------------------------------------------------------- publishing
-    def _datavalue(self, name: str, when: datetime) -> ua.DataValue:
-        info = self.plant.tags[name]
-        if not self.plant.is_good(name):
-            return ua.DataValue(
-                StatusCode=ua.StatusCode(ua.StatusCodes.BadSensorFailure),
-                SourceTimestamp=when,
-                ServerTimestamp=when,
-            )
-        value = self.plant.value(name)
-        if info.kind is TagKind.MODE and self.layout == "fieldbus":
-            value = float(FIELDBUS_BITS[Mode(round(value))])
-        vtype = _variant_type(info, self._float32, self._int32)
-        # An Int32 node holds whole numbers: an analog value is served rounded.
-        variant = ua.Variant(round(value) if vtype is ua.VariantType.Int32 else value, vtype)
-        return ua.DataValue(
-            variant, ua.StatusCode(ua.StatusCodes.Good), SourceTimestamp=when, ServerTimestamp=when
-        )
-
     async def shift_clock(self, seconds: float) -> None:
         """The DCS's clock steps by ``seconds`` (an NTP correction, a restart that lost
         its time): source timestamps move, the plant does not. Published at once."""
-        self._clock_offset += timedelta(seconds=seconds)
+        self._publisher.clock_offset += timedelta(seconds=seconds)
         async with self._lock:
-            await self._publish(restamp=True)
-
-    def _is_held(self, info: TagInfo) -> bool:
-        """A value someone sets (stamped when it changes), not a measurement."""
-        return not self.restamp_held and (info.writable or info.kind is not TagKind.ANALOG)
-
-    async def _publish(self, restamp: bool = False) -> None:
-        """Serve the plant's values now: measurements stamped now, held values only
-        where they changed (``restamp``: every node stamped now, a clock step)."""
-        when = self.plant.now + self._clock_offset
-        srv = self._server
-        nodes = [*self._nodes.items(), *((name, node) for node, name in self._targets.items())]
-        for name, nodeid in nodes:
-            dv = self._datavalue(name, when)
-            if self._is_held(self.plant.tags[name]) and not restamp:
-                served = (dv.Value.Value if dv.Value is not None else None, dv.StatusCode.value)
-                if self._held.get(nodeid) == served:
-                    continue  # its value stands: its source timestamp is its last change's
-                self._held[nodeid] = served
-            await srv.write_attribute_value(nodeid, dv)
-        if self._simtime is not None and self._simseconds is not None:
-            await srv.write_attribute_value(
-                self._simtime, ua.DataValue(ua.Variant(self.plant.now, ua.VariantType.DateTime))
-            )
-            await srv.write_attribute_value(
-                self._simseconds, ua.DataValue(ua.Variant(self.plant.t_s, ua.VariantType.Double))
-            )
+            await self._publisher.publish(restamp=True)
 
     async def _write_from_client(self, info: TagInfo, value: float) -> ua.StatusCode:
         if info.kind is TagKind.MODE and self.layout == "fieldbus":
@@ -786,33 +408,14 @@ class SimServer:
         async with self._lock:
             outcome = self.plant.write(info.name, value)
             if outcome is WriteOutcome.OK:
-                await self._publish()
+                await self._publisher.publish()
         if outcome is not WriteOutcome.OK:
             _log.info(
                 "write refused by the plant", tag=info.name, value=value, reason=outcome.value
             )
-        return ua.StatusCode(_OUTCOME_STATUS[outcome])
+        return ua.StatusCode(OUTCOME_STATUS[outcome])
 
     # ---------------------------------------------------------------- methods
-    def _bind(
-        self, types: list[ua.VariantType], body: Callable[..., Awaitable[Any]]
-    ) -> Callable[..., Awaitable[Any]]:
-        """An asyncua method callback: check the argument types, run, map refusals."""
-
-        async def callback(parent: ua.NodeId, *args: ua.Variant) -> Any:
-            if len(args) != len(types) or any(
-                not isinstance(a, ua.Variant) or a.VariantType != t
-                for a, t in zip(args, types, strict=True)
-            ):
-                return ua.StatusCode(ua.StatusCodes.BadTypeMismatch)
-            try:
-                return await body(*(a.Value for a in args))
-            except SimulationError as exc:
-                _log.info("scenario method refused", reason=str(exc))
-                return ua.StatusCode(ua.StatusCodes.BadInvalidArgument)
-
-        return callback
-
     async def _m_advance(self, seconds: float) -> Any:
         if not self.lockstep:
             return ua.StatusCode(ua.StatusCodes.BadInvalidState)
@@ -823,7 +426,7 @@ class SimServer:
 
     async def _m_status(self, name: str, good: bool) -> Any:
         self.plant.set_bad(name, not good)
-        await self._publish()
+        await self._publisher.publish()
         return []
 
     async def _m_freeze(self, name: str, frozen: bool) -> Any:
@@ -835,14 +438,14 @@ class SimServer:
 
     async def _m_operator_write(self, name: str, value: float) -> Any:
         outcome = await self.operator_write(name, value)
-        return [] if outcome is WriteOutcome.OK else ua.StatusCode(_OUTCOME_STATUS[outcome])
+        return [] if outcome is WriteOutcome.OK else ua.StatusCode(OUTCOME_STATUS[outcome])
 
     async def operator_write(self, name: str, value: float) -> WriteOutcome:
         """Write a tag as the operator at the console would (DCS rules), and publish it."""
         async with self._lock:
             outcome = self.plant.write(name, value)
             if outcome is WriteOutcome.OK:
-                await self._publish()
+                await self._publisher.publish()
         return outcome
 
     async def set_mode_as_operator(self, tag: str, mode: Mode) -> WriteOutcome:
@@ -872,4 +475,4 @@ class SimServer:
             For a tag that is not historised.
         """
         self.plant.set_compression(name, spec)
-        await self._publish_compression(name)
+        await publish_compression(self._server, self.plant, self._served, name)
