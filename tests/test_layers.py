@@ -6,6 +6,7 @@ safety kernel's guard."""
 from __future__ import annotations
 
 import ast
+import importlib
 from pathlib import Path
 
 import pytest
@@ -33,6 +34,8 @@ FORBIDDEN: dict[str, set[str]] = {
     "safety": {"sim", "checks", "export", "records", "service", "cli", "demo", "fits", "run"},
     "fits": {"sim", "service", "cli", "demo", "run"},
     "run": {"sim", "service", "cli", "demo"},
+    # the plan: what the operator approves, below everything that acts on it
+    "plan": {"sim", "checks", "export", "records", "service", "cli", "demo"} | RUN_ROOMS,
 }
 PURE = {"identify", "signals"}  # no event loop, no OPC UA, no scheduler, no settings
 PURE_FORBIDDEN = {"asyncua", "apscheduler", "agent.settings"}
@@ -77,6 +80,32 @@ def test_asyncua_only_at_the_edges_and_the_numerics_pure(path: Path) -> None:
     if pkg in PURE:
         bad = [m for m in imports if any(m == f or m.startswith(f + ".") for f in PURE_FORBIDDEN)]
         assert bad == [], f"{path.relative_to(AGENT)} imports {bad}"
+
+
+def _is_docstring_only(tree: ast.Module) -> bool:
+    return all(isinstance(n, ast.Expr) and isinstance(n.value, ast.Constant) for n in tree.body)
+
+
+#: Modules walked for their surface: every one but a package's ``__main__`` (running it
+#: runs the command) and the migrations (the schema as released).
+SURFACE = [p for p in MODULES if p.name != "__main__.py" and "migrations" not in p.parts]
+
+
+@pytest.mark.parametrize("path", SURFACE, ids=lambda p: str(p.relative_to(AGENT)))
+def test_each_module_opens_with_its_job_and_says_what_it_offers(path: Path) -> None:
+    """As python-control's meta-tests walk their package: every module has a docstring
+    (its one job), declares ``__all__`` unless it is a package's docstring alone, and
+    every name in ``__all__`` exists — a name moved to another module and not
+    re-exported fails here, not in a user's import."""
+    tree = ast.parse(path.read_text(encoding="utf-8"))
+    assert ast.get_docstring(tree), f"{path.relative_to(AGENT)} has no docstring"
+    rel = path.relative_to(AGENT.parent).with_suffix("")
+    name = ".".join(rel.parts[:-1] if rel.parts[-1] == "__init__" else rel.parts)
+    module = importlib.import_module(name)
+    if not _is_docstring_only(tree):
+        assert hasattr(module, "__all__"), f"{name} declares no __all__"
+    missing = [n for n in getattr(module, "__all__", ()) if not hasattr(module, n)]
+    assert missing == [], f"{name}.__all__ names what it does not have: {missing}"
 
 
 def test_only_the_safety_kernel_reaches_the_write_gateway() -> None:

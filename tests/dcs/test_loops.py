@@ -11,7 +11,7 @@ from agent.dcs.loops import FF_MODE_BITS, Loop, LoopMap, ModeCoding
 from agent.errors import PlanError
 from agent.plan import parse_plan
 
-from ..test_plan import base
+from ..plan.test_plan import base
 
 T0 = datetime(2026, 1, 5, 6, 0, tzinfo=UTC)
 

@@ -16,6 +16,8 @@ from agent.logs import get_logger
 from agent.run.parts.shared import RunningTest, TestEnds
 from agent.safety.monitor import Abort, AbortCause
 
+__all__ = ["Heartbeat"]
+
 _log = get_logger(__name__)
 
 

@@ -18,6 +18,8 @@ from agent.run.parts.shared import RunningTest
 if TYPE_CHECKING:
     from agent.fits.online import Refit
 
+__all__ = ["FIT_ALLOWANCE_S", "Identifier"]
+
 _log = get_logger(__name__)
 
 #: Plant time between taking the data for a refit and acting on its verdict, s (at most

@@ -12,6 +12,8 @@ from agent.run.parts.shared import RunningTest, TestEnds
 from agent.safety.monitor import Abort, AbortCause
 from agent.safety.stopswitch import abort_of
 
+__all__ = ["Judge"]
+
 
 class Judge:
     """What ends ``test`` from the outside of its writes: the scans, the connection, STOP."""

@@ -26,6 +26,8 @@ from agent.run.parts.moves import Move
 from agent.run.parts.shared import RunningTest, TestEnds
 from agent.safety.monitor import Abort, AbortCause
 
+__all__ = ["Landing"]
+
 _log = get_logger(__name__)
 
 #: What a refused move means for the test (an exception class -> the cause it ends with).

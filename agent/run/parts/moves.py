@@ -6,6 +6,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any
 
+__all__ = ["Move", "planned_moves"]
+
 
 @dataclass(frozen=True)
 class Move:

@@ -9,6 +9,8 @@ from dataclasses import dataclass, field
 from agent.fits.sufficiency import Sufficiency
 from agent.run.parts.moves import Move
 
+__all__ = ["Progress"]
+
 
 @dataclass(frozen=True)
 class Progress:

@@ -14,6 +14,8 @@ from agent.errors import PlantRejectedError, TransportError
 from agent.run.parts.shared import RunningTest, Scan, TestEnds
 from agent.safety.monitor import Abort, AbortCause
 
+__all__ = ["Scanner"]
+
 T = TypeVar("T")
 
 

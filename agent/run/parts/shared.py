@@ -30,6 +30,8 @@ from agent.safety.guard import Guard
 from agent.safety.monitor import Abort, Monitor
 from agent.safety.relief import Relief
 
+__all__ = ["Live", "Online", "Restarts", "RunningTest", "Scan", "TestEnds"]
+
 
 class TestEnds(Exception):  # noqa: N818 — control flow, deliberately not named an error
     """Control flow inside the task group: the test must end (not an error)."""

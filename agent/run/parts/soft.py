@@ -22,6 +22,8 @@ from agent.safety.relief import (
     trusted_models,
 )
 
+__all__ = ["SoftLimits"]
+
 _log = get_logger(__name__)
 
 

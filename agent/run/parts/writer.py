@@ -20,6 +20,8 @@ from agent.run.parts.shared import RunningTest, TestEnds
 from agent.run.parts.soft import SoftLimits
 from agent.safety.monitor import Abort, AbortCause
 
+__all__ = ["GRID_SLACK", "Writer"]
+
 _log = get_logger(__name__)
 
 #: How far past a scan instant (a fraction of the scan) the writer may wake at a complete

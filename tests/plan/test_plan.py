@@ -16,7 +16,7 @@ from agent.errors import PlanError
 from agent.plan import REFIT_BOUNDS_S, Plan, load_plan, parse_plan
 from agent.signals.plan_design import design_plan
 
-PLANS = Path(__file__).resolve().parents[1] / "config" / "plans"
+PLANS = Path(__file__).resolve().parents[2] / "config" / "plans"
 SHIPPED = sorted(PLANS.glob("*.yaml"))
 
 
