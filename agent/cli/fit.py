@@ -78,11 +78,11 @@ def command(args: argparse.Namespace, settings: Settings) -> int:
 def _run_fit(args: argparse.Namespace) -> None:
     import json
 
-    from agent.datafile import fit_records, read_records
     from agent.errors import DataFileError
     from agent.identify import IdentificationError
     from agent.identify.report import summary
     from agent.records import parse_slice
+    from agent.records.datafile import fit_records, read_records
 
     if not args.data:
         raise DataFileError(

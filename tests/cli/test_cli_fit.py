@@ -130,12 +130,12 @@ def test_a_csv_above_the_size_limit_is_refused_before_reading(
     """A CSV larger than the cap is refused in one line naming the limit and parquet, unread."""
     path = tmp_path / "export.csv"
     frame(300).to_csv(path, index=False)
-    monkeypatch.setattr("agent.datafile.MAX_CSV_BYTES", 1000)
+    monkeypatch.setattr("agent.records.datafile.MAX_CSV_BYTES", 1000)
 
     def never(*_args: object, **_kwargs: object) -> pd.DataFrame:
         raise AssertionError("the file was read")
 
-    monkeypatch.setattr("agent.datafile.pd.read_csv", never)
+    monkeypatch.setattr("agent.records.datafile.pd.read_csv", never)
     args = ["fit", str(path), "--mv", "TIC-101.OP", "--pv", "TIC-101.PV", "--ts", "6"]
     assert main(args) == 2
     err = capsys.readouterr().err.strip().splitlines()

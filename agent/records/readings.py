@@ -1,0 +1,156 @@
+"""Readings as they came (:func:`series`) and put on the scan grid chunk by chunk
+(:class:`Grid`): row ``k`` holds the value in force at ``start + k·ts``."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+from datetime import datetime
+from typing import TYPE_CHECKING
+
+import numpy as np
+import numpy.typing as npt
+import pandas as pd
+
+if TYPE_CHECKING:  # only its shape: records must not pull asyncua in
+    from agent.dcs.client import Reading
+
+__all__ = ["Grid", "Series", "series"]
+
+FloatArray = npt.NDArray[np.float64]
+BoolArray = npt.NDArray[np.bool_]
+
+
+@dataclass(frozen=True)
+class Series:
+    """One tag's readings as they came.
+
+    Attributes
+    ----------
+    time_s
+        Seconds from the origin, shape ``(n,)`` (0 for a reading without a timestamp).
+    values
+        Values, engineering units; NaN where the status is bad.
+    good
+        Each reading's status was good.
+    """
+
+    time_s: FloatArray
+    values: FloatArray
+    good: BoolArray
+
+
+def series(readings: Sequence[Reading], origin: datetime | None = None) -> Series:
+    """Readings as a :class:`Series`.
+
+    Parameters
+    ----------
+    readings
+        In time order.
+    origin
+        Time zero (UTC); default the first reading's timestamp.
+    """
+    t0 = origin or next((r.source_time for r in readings if r.source_time is not None), None)
+    times = np.array(
+        [
+            (r.source_time - t0).total_seconds() if r.source_time is not None and t0 else 0.0
+            for r in readings
+        ],
+        dtype=float,
+    )
+    good = np.array([r.good for r in readings], dtype=bool)
+    values = np.array([r.value if r.good else math.nan for r in readings], dtype=float)
+    return Series(times, values, good)
+
+
+class Grid:
+    """Columns on a regular grid, filled from readings chunk by chunk.
+
+    Parameters
+    ----------
+    start
+        The instant of row 0 (UTC).
+    ts
+        Grid interval, s.
+    rows
+        Rows of the grid.
+    max_hold_s
+        Longest a stored value holds without a newer one, s (a historian that stores
+        every scan has a point each ``ts``; one that stores on change holds longer).
+    """
+
+    def __init__(self, start: datetime, ts: float, rows: int, max_hold_s: float) -> None:
+        if not (ts > 0 and rows > 0):
+            raise ValueError(f"a grid needs ts > 0 and rows > 0, got {ts!r}, {rows!r}")
+        self.start, self.ts, self.rows, self.max_hold_s = start, ts, rows, max_hold_s
+        self.columns: dict[str, FloatArray] = {}
+        # Rows a stored point landed on (its value is the column's there).
+        self.kept: dict[str, BoolArray] = {}
+        # The value stored last before the grid's start (a server's bounding value).
+        self.before: dict[str, float] = {}
+        # Per column: the last reading's row, value and goodness (the hold across chunks).
+        self._last: dict[str, tuple[int, float]] = {}
+
+    def add(self, name: str, readings: Sequence[Reading]) -> None:
+        """Put a chunk of a tag's readings (in time order, after any chunk before) on the
+        grid. Rows up to the last reading's are final; later rows hold it until the next
+        chunk (or for :attr:`max_hold_s`)."""
+        col = self.columns.get(name)
+        if col is None:
+            col = self.columns[name] = np.full(self.rows, np.nan)
+            self.kept[name] = np.zeros(self.rows, dtype=bool)
+        if not readings:
+            return
+        s = series(readings, self.start)
+        # The row each reading lands on: the first instant at most half a scan before it.
+        at = np.ceil(s.time_s / self.ts - 0.5).astype(np.int64)
+        # A value stored before the grid's start (a server's bounding value) is the one
+        # in force at row 0, if it is recent enough to hold.
+        before = np.flatnonzero(at < 0)
+        if before.size:
+            self.before[name] = float(s.values[before[-1]])
+            if -s.time_s[before[-1]] <= self.max_hold_s:
+                at[before[-1]] = 0
+        keep = (at >= 0) & (at < self.rows)
+        if not keep.any():
+            return
+        at, values = at[keep], s.values[keep]
+        # The last reading of each row wins.
+        last_of_row = np.r_[at[1:] != at[:-1], True]
+        at, values = at[last_of_row], values[last_of_row]
+        self.kept[name][at] = True
+        hold = max(1, math.floor(self.max_hold_s / self.ts + 1e-9))
+        prev = self._last.get(name)
+        if prev is not None and prev[0] < at[0]:
+            at = np.r_[prev[0], at]
+            values = np.r_[prev[1], values]
+        for j, (row, value) in enumerate(zip(at, values, strict=True)):
+            nxt = int(at[j + 1]) if j + 1 < len(at) else self.rows
+            col[int(row) : min(nxt, int(row) + hold + 1)] = value
+        self._last[name] = (int(at[-1]), float(values[-1]))
+
+    def reconstructed(self, name: str, interpolate: bool) -> FloatArray:
+        """The column as a compressed archive is read: from the points it kept, straight
+        lines between them (``interpolate``: an analog value) or each held to the next (a
+        value that steps: an OP, a mode), however far apart, the value stored before the
+        grid's start in force until the first; never across a bad point, which is in
+        force (NaN) until the next point.
+
+        Parameters
+        ----------
+        name
+            The column.
+        interpolate
+            Lines between points; else steps.
+        """
+        col, kept = self.columns[name], self.kept[name].copy()
+        if not kept[0] and name in self.before:  # in force from before the start
+            col = col.copy()
+            col[0], kept[0] = self.before[name], True
+        points = pd.Series(np.where(kept, col, np.nan))
+        filled = points.interpolate(limit_area="inside") if interpolate else points.ffill()
+        marker = pd.Series(np.where(kept, np.where(np.isfinite(col), 1.0, -1.0), np.nan))
+        in_bad = marker.ffill().to_numpy() == -1.0
+        out: FloatArray = np.where(in_bad, np.nan, filled.to_numpy(dtype=float))
+        return out
