@@ -242,7 +242,6 @@ LONG_MODULES: dict[str, str] = {
     "safety/guard.py": _RUN_PENDING,
     "run/runner.py": _RUN_PENDING,
     "run/tasks.py": "issue 25: RunningTest split pending",
-    "service/api.py": "issue 25: not split yet (routes by concern, as FastAPI's template)",
     "sim/server.py": "issue 25: not split yet (address space, methods, history, security)",
 }
 #: Functions over MAX_FUNCTION_LINES without a ``# long:`` reason at their top (in files
@@ -254,7 +253,6 @@ LONG_FUNCTIONS: dict[str, str] = {
     "fits/fitting.py::fit_plan": _RUN_PENDING,
     "safety/guard.py::Guard.write": _RUN_PENDING,
     "run/runner.py::_execute": _RUN_PENDING,
-    "service/api.py::create_app": "issue 25: not split yet (routes by concern)",
     "service/migrations/versions/0001_initial.py::upgrade": (
         "a migration is the schema as released: never edited, never split"
     ),

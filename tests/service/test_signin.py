@@ -16,7 +16,7 @@ import pytest
 from sqlalchemy import create_engine, func, select
 from sqlalchemy.orm import Session
 
-import agent.service.api as api_module
+import agent.service.routes.signin as api_module
 from agent.errors import SignInBusyError, SignInLockedError
 from agent.service.audit import BACKLOG, AuditLog
 from agent.service.db import Database

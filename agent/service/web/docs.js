@@ -1,4 +1,4 @@
-// The API docs: Swagger UI from the package (agent/service/api.py serves its assets),
+// The API docs: Swagger UI from the package (agent/service/routes/page.py serves its assets),
 // started here rather than inline, so the page keeps the service's script-src 'self'.
 window.ui = SwaggerUIBundle({
   url: "/api/v1/openapi.json",

@@ -9,15 +9,15 @@ at once; a changed role counts from the user's next request.
 
 from __future__ import annotations
 
-from collections.abc import Awaitable, Callable
+from collections.abc import Callable
 from typing import Annotated, Any
 
 from fastapi import APIRouter, Depends, HTTPException, Request, Response, status
-from fastapi.security import OAuth2PasswordBearer
 from pydantic import BaseModel, ConfigDict, Field, SecretStr
 from sqlalchemy.orm import Session
 
 from agent.service.inputs import StrictRoute
+from agent.service.routes.deps import ADMIN, bearer, current_user, role
 from agent.service.users import (
     LastAdminError,
     Role,
@@ -32,9 +32,6 @@ from agent.service.users import (
 )
 
 __all__ = ["users_router"]
-
-_bearer = OAuth2PasswordBearer(tokenUrl="/api/v1/token", auto_error=False)
-Dependency = Callable[..., Awaitable[User]]
 
 
 class NewUser(BaseModel):
@@ -63,18 +60,11 @@ class PasswordChange(BaseModel):
     password: SecretStr
 
 
-def users_router(*, signed_in: Dependency, admin: Dependency) -> APIRouter:
-    """The identity routes, under the API's prefix.
-
-    Parameters
-    ----------
-    signed_in
-        The dependency that gives the request's user (401 without one).
-    admin
-        The one that gives it only for an admin (403 otherwise).
-    """
+def users_router() -> APIRouter:
+    """The identity routes, under the API's prefix: signing out needs a signed-in user
+    (401 without one), the users' routes an admin (403 otherwise)."""
     router = APIRouter(route_class=StrictRoute)  # NUL bytes, NaN refused (inputs.py)
-    admins = [Depends(admin)]
+    admins = [Depends(role(ADMIN))]
 
     async def db_run(request: Request, work: Callable[[Session], Any]) -> Any:
         try:
@@ -84,11 +74,9 @@ def users_router(*, signed_in: Dependency, admin: Dependency) -> APIRouter:
         except LastAdminError as exc:
             raise HTTPException(status.HTTP_409_CONFLICT, str(exc)) from None
 
-    @router.post("/token/revoke", status_code=204, dependencies=[Depends(signed_in)])
-    async def sign_out(
-        request: Request, token: Annotated[str | None, Depends(_bearer)]
-    ) -> Response:
-        assert token is not None  # signed_in refused a request without one
+    @router.post("/token/revoke", status_code=204, dependencies=[Depends(current_user)])
+    async def sign_out(request: Request, token: Annotated[str | None, Depends(bearer)]) -> Response:
+        assert token is not None  # current_user refused a request without one
         await db_run(request, lambda s: revoke_token(s, token))
         return Response(status_code=204)
 

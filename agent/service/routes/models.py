@@ -1,0 +1,43 @@
+"""``/api/v1/models``: the model catalog for MPC tools, filtered by PV and MV, and one
+model by its id.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from fastapi import APIRouter, HTTPException, status
+
+from agent.service.catalog import list_models
+from agent.service.inputs import Id, StrictRoute
+from agent.service.routes.deps import Reader
+from agent.service.service import Service
+
+__all__ = ["models_router"]
+
+
+def models_router(service: Service) -> APIRouter:
+    """The model routes, under the API's prefix.
+
+    Parameters
+    ----------
+    service
+        The running service (the catalog's database).
+    """
+    router = APIRouter(route_class=StrictRoute)
+    db = service.db
+
+    @router.get("/models")
+    async def models(
+        _user: Reader, pv: str | None = None, mv: str | None = None
+    ) -> list[dict[str, Any]]:
+        return await db.run(lambda s: list_models(s, pv, mv))
+
+    @router.get("/models/{model_id}")
+    async def model(model_id: Id, _user: Reader) -> dict[str, Any]:
+        found = await db.run(lambda s: list_models(s, model_id=model_id))
+        if not found:
+            raise HTTPException(status.HTTP_404_NOT_FOUND, f"no model {model_id}")
+        return found[0]
+
+    return router

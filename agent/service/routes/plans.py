@@ -1,0 +1,101 @@
+"""``/api/v1/plans``: the plans offered here, each with its envelope in plain words, its
+last pre-test check and its latest approvals; ``POST …/check`` runs the gate now.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from fastapi import APIRouter
+from sqlalchemy import select
+
+from agent.service.approvals import approval_dict
+from agent.service.inputs import StrictRoute
+from agent.service.plans import PlanEntry
+from agent.service.routes.deps import Gatekeeper, Reader
+from agent.service.schema import ApprovalRow
+from agent.service.service import Service
+
+__all__ = ["plans_router"]
+
+
+def _plan_dict(entry: PlanEntry) -> dict[str, Any]:
+    """A plan's envelope in plain words, for people and MPC engineers alike."""
+    if entry.plan is None:
+        return {"id": entry.id, "valid": False, "error": entry.error}
+    plan = entry.plan
+    return {
+        "id": entry.id,
+        "valid": True,
+        "name": plan.name,
+        "description": plan.description,
+        "file_sha256": entry.file_sha256,
+        "endpoint": plan.server.endpoint,
+        "mvs": [
+            {
+                "node": mv.node,
+                "mode": mv.mode,
+                "low": mv.low,
+                "high": mv.high,
+                "max_move": mv.max_move,
+                "signal": mv.signal.kind,
+                "amplitude": mv.signal.amplitude,
+            }
+            for mv in plan.mvs
+        ],
+        "cvs": [
+            {
+                "tag": c.tag,
+                "low": c.low,
+                "high": c.high,
+                "soft_low": c.soft_low,
+                "soft_high": c.soft_high,
+            }
+            for c in plan.cvs
+        ],
+        "scan_s": plan.scan_s,
+        "max_duration_s": plan.max_duration_s,
+        # when it may end early (or go on past its planned end, up to its max_duration_s)
+        "stop_when": plan.stop_when.model_dump() if plan.stop_when is not None else None,
+    }
+
+
+def plans_router(service: Service) -> APIRouter:
+    """The plan routes, under the API's prefix.
+
+    Parameters
+    ----------
+    service
+        The running service (its plans, their last checks, the approvals' database).
+    """
+    router = APIRouter(route_class=StrictRoute)
+    db = service.db
+
+    @router.get("/plans")
+    async def get_plans(_user: Reader) -> list[dict[str, Any]]:
+        return [
+            {**_plan_dict(e), "last_check": service.last_checks.get(e.id)}
+            for e in service.plans.all()
+        ]
+
+    @router.get("/plans/{plan_id}")
+    async def get_plan(plan_id: str, _user: Reader) -> dict[str, Any]:
+        entry = service.plans.get(plan_id)
+        approvals = await db.run(
+            lambda s: [
+                approval_dict(r)
+                for r in s.scalars(
+                    select(ApprovalRow)
+                    .where(ApprovalRow.plan == plan_id, ApprovalRow.instance == service.instance)
+                    .order_by(ApprovalRow.id.desc())
+                    .limit(20)
+                )
+            ]
+        )
+        return {**_plan_dict(entry), "approvals": approvals}
+
+    @router.post("/plans/{plan_id}/check")
+    async def check(plan_id: str, _user: Gatekeeper) -> dict[str, Any]:
+        return await service.check(plan_id)
+
+    return router

@@ -1,0 +1,171 @@
+"""``/api/v1/runs``: a manual trigger, the runs in the catalog, one run (live or not),
+its STOP, its events as they happen and its files.
+
+A STOP of a live run is answered from memory, without the database: nothing but its
+token's check stands in front of it (the admission keeps it places of its own:
+:mod:`agent.service.admission`). A run file is opened without following a symlink and
+only when it is a regular file in the run's own directory.
+"""
+
+from __future__ import annotations
+
+import json
+import mimetypes
+import os
+import stat
+from collections.abc import AsyncIterator, Iterator
+from pathlib import Path
+from typing import Any
+
+from fastapi import APIRouter, HTTPException, Request, status
+from fastapi.responses import StreamingResponse
+from pydantic import BaseModel, ConfigDict, Field
+
+from agent.service.catalog import list_runs, run_dict
+from agent.service.inputs import StrictRoute
+from agent.service.routes.deps import Operator, Reader
+from agent.service.schema import RunRow
+from agent.service.service import Service
+
+__all__ = ["RUN_FILES", "RunRequest", "runs_router"]
+
+RUN_FILES = frozenset(
+    {
+        "models.json",
+        "step_responses.csv",
+        "report.png",
+        "summary.txt",
+        "data.csv",
+        "journal.jsonl",
+        "plan.json",
+        "approval.json",
+        "precheck.json",
+        "schedule.json",
+        "tags.json",
+    }
+)
+
+
+class RunRequest(BaseModel):
+    """A manual trigger."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    plan: str = Field(min_length=1, max_length=120)
+
+
+def runs_router(service: Service) -> APIRouter:
+    """The run routes, under the API's prefix.
+
+    Parameters
+    ----------
+    service
+        The running service (its live runs, the catalog's database, its runs folder).
+    """
+    router = APIRouter(route_class=StrictRoute)
+    db = service.db
+
+    @router.post("/runs", status_code=202)
+    async def start(body: RunRequest, user: Operator) -> dict[str, str]:
+        run_id = await service.start_run(body.plan, user.name)
+        return {"id": run_id}
+
+    @router.get("/runs")
+    async def get_runs(_user: Reader, limit: int = 100) -> list[dict[str, Any]]:
+        return await db.run(lambda s: list_runs(s, min(max(limit, 1), 1000)))
+
+    async def _run(run_id: str) -> dict[str, Any]:
+        got = await db.run(lambda s: (lambda r: run_dict(r) if r else None)(s.get(RunRow, run_id)))
+        if got is None:
+            raise HTTPException(status.HTTP_404_NOT_FOUND, f"no run {run_id!r}")
+        live = service.live.get(run_id)
+        got["live"] = live is not None
+        if live is not None:
+            got["state"] = live.state
+        return got
+
+    @router.get("/runs/{run_id}")
+    async def get_run(run_id: str, _user: Reader) -> dict[str, Any]:
+        return await _run(run_id)
+
+    @router.post("/runs/{run_id}/stop", status_code=202)
+    async def stop(request: Request, run_id: str, user: Operator) -> dict[str, Any]:
+        request.state.audit_detail = f"STOP of run {run_id} by {user.name}"
+        if service.stop_run(run_id, user.name):  # a live run: from memory, no database
+            return {"id": run_id, "stopping": True}
+        run = await _run(run_id)  # 404 for no such run
+        raise HTTPException(
+            status.HTTP_409_CONFLICT, f"run {run_id} is not running ({run['state']})"
+        )
+
+    @router.get("/runs/{run_id}/events")
+    async def events(run_id: str, _user: Reader) -> StreamingResponse:
+        run = await _run(run_id)
+        live = service.live.get(run_id)
+
+        async def stream() -> AsyncIterator[str]:
+            if live is None:
+                yield _sse(
+                    "end",
+                    {"state": run["state"], "reason": run["reason"], "returns": run["returns"]},
+                )
+                return
+            async for event in live.events():  # one dict for every subscriber: not changed
+                yield _sse(event["event"], {k: v for k, v in event.items() if k != "event"})
+
+        return StreamingResponse(stream(), media_type="text/event-stream")
+
+    @router.get("/runs/{run_id}/files/{name}")
+    async def run_file(run_id: str, name: str, _user: Reader) -> StreamingResponse:
+        run = await _run(run_id)
+        if name not in RUN_FILES:
+            raise HTTPException(status.HTTP_404_NOT_FOUND, f"{name!r} is not a run file")
+        if not run["run_dir"]:
+            raise HTTPException(status.HTTP_404_NOT_FOUND, f"run {run_id} has no directory")
+        own = service.parts.runs_dir if run["instance"] == service.instance else None
+        fd = _open_run_file(Path(run["run_dir"]), name, own)
+        if fd is None:
+            raise HTTPException(status.HTTP_404_NOT_FOUND, f"run {run_id} has no {name}")
+        return _file_response(fd, name)
+
+    return router
+
+
+def _sse(kind: str, data: dict[str, Any]) -> str:
+    return f"event: {kind}\ndata: {json.dumps(data, default=str)}\n\n"
+
+
+def _open_run_file(run_dir: Path, name: str, own_runs: Path | None) -> int | None:
+    """A run file opened for reading without following a symlink, neither the file's nor
+    the run directory's; ``None`` when it is not a regular file there. ``own_runs``: the
+    runs folder a run of this instance must be in (its directory's real parent)."""
+    try:
+        if own_runs is not None and os.path.realpath(run_dir.parent) != os.path.realpath(own_runs):
+            return None
+        folder = os.open(run_dir, os.O_RDONLY | os.O_DIRECTORY | os.O_NOFOLLOW)
+    except OSError:
+        return None
+    try:
+        fd = os.open(name, os.O_RDONLY | os.O_NOFOLLOW | os.O_NONBLOCK, dir_fd=folder)
+    except OSError:  # missing, or a symlink (ELOOP)
+        return None
+    finally:
+        os.close(folder)
+    if not stat.S_ISREG(os.fstat(fd).st_mode):  # a FIFO or device planted there
+        os.close(fd)
+        return None
+    return fd
+
+
+def _file_response(fd: int, name: str) -> StreamingResponse:
+    """The open file ``fd``, streamed from a worker thread, closed at its end."""
+    size = os.fstat(fd).st_size
+    opened = os.fdopen(fd, "rb")
+
+    def chunks() -> Iterator[bytes]:
+        with opened as f:
+            while chunk := f.read(64 * 1024):
+                yield chunk
+
+    kind = mimetypes.guess_type(name)[0] or "application/octet-stream"
+    return StreamingResponse(chunks(), media_type=kind, headers={"content-length": str(size)})
