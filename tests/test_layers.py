@@ -256,7 +256,6 @@ LONG_FUNCTIONS: dict[str, str] = {
     "service/migrations/versions/0001_initial.py::upgrade": (
         "a migration is the schema as released: never edited, never split"
     ),
-    "service/server.py::_built": "issue 25: not split yet (the service's parts, in order)",
     "sim/plant.py::Plant._tag_infos": "the simulated plant's tag table, a TagInfo a line",
     "sim/server.py::SimServer._build": "issue 25: not split yet (the address space, in one pass)",
 }

@@ -25,6 +25,7 @@ from pathlib import Path
 from typing import Any
 
 import uvicorn
+from fastapi import FastAPI
 from sqlalchemy import text
 
 from agent.dcs.client import DcsClient
@@ -45,7 +46,7 @@ from agent.service.heap import exit_stopped, settled_heap
 from agent.service.leases import BothLeases, DbLeases
 from agent.service.plans import PlanBook
 from agent.service.scheduler import Scheduling
-from agent.service.service import Service, ServiceParts
+from agent.service.service import DcsFactory, Service, ServiceParts
 from agent.service.signin import SignInLimits
 from agent.service.surface import Listening, Surface, head_timeout_protocol, listening
 from agent.service.users import ensure_admin
@@ -192,6 +193,27 @@ async def serving(
         db.close()
 
 
+@dataclass(frozen=True)
+class _DcsSide:
+    """What the service's runs talk to, made in this order: the embedded simulation
+    (``None`` with a DCS configured), the plans offered, how a plan's client is made,
+    the clock the runs keep, and the client driving a lockstep simulation at the
+    configured endpoint (``None`` otherwise)."""
+
+    sim: SimServer | None
+    plans: PlanBook
+    dcs: DcsFactory
+    clock: Clock
+    sim_client: DcsClient | None
+
+    async def close(self) -> None:
+        """Close the lockstep client, then stop the embedded simulation."""
+        if self.sim_client is not None:
+            await self.sim_client.close()
+        if self.sim is not None:
+            await self.sim.stop()
+
+
 @asynccontextmanager
 async def _built(
     settings: Settings,
@@ -204,38 +226,64 @@ async def _built(
     with db.session() as session:
         admin_file = ensure_admin(session, settings.data_dir / "service")
     keys = ApprovalKeys.load_or_create(settings.data_dir / "keys")
-    sim: SimServer | None = None
-    clock: Clock = WallClock()
-    if settings.dcs_endpoint is None:
-        plant = plant or _plant(settings)
-        sim = SimServer(plant, port=free_loopback_port(), lockstep=lockstep, allow_insecure=True)
-        await sim.start()
-        if lockstep:
-            embedded = sim
+    side = await _dcs_side(settings, lockstep, plant)
+    service = Service(_parts(settings, db, keys, side))
+    scheduling = Scheduling(db.url, settings.instance)
+    try:
+        async with service.running():
+            recovered = tuple(await service.recover_unfinished())  # before anything else
+            await service.schedule_all(scheduling)
+            scheduling.start(service)
 
-            async def advance(seconds: float) -> datetime:
-                await embedded.advance(seconds)
-                return embedded.plant.now
+            watch = _health_watch(db, side)
+            background: list[asyncio.Task[None]] = [service.spawn(watch.run(), "health")]
 
-            clock = LockstepClock(plant.now, advance)
+            async def health() -> dict[str, Any]:
+                return _health(service, scheduling, watch, side.sim)
+
+            app = create_app(
+                service, token_ttl_s=settings.token_ttl_s, health=health, signin=_limits(settings)
+            )
+            server = _Uvicorn(_uvicorn_config(app, settings, listen, port))
+            listening = service.spawn(server.serve(), "http")
+            if side.sim is not None and not lockstep:
+                background.append(service.spawn(side.sim.run_free(), "simulated plant"))
+            url = await _url_once_started(server, listening, listen)
+            try:
+                with settled_heap():  # no full collection of the start's heap pauses STOP
+                    yield Served(
+                        service,
+                        url,
+                        listen,
+                        watch,
+                        side.sim.plant if side.sim else None,
+                        side.sim,
+                        admin_file,
+                        recovered,
+                    )
+            finally:
+                scheduling.shutdown()
+                app.state.signin.close()  # its checks answered 503 at once: none holds on
+                await service.stop_all("the service is stopping")
+                server.should_exit = True
+                await listening  # within SHUTDOWN_GRACE_S, then what is left is cancelled
+                for task in background:
+                    task.cancel()
+    finally:
+        await side.close()
+
+
+async def _dcs_side(settings: Settings, lockstep: bool, plant: Plant | None) -> _DcsSide:
+    """The embedded simulation started (when no DCS endpoint is configured), the plans
+    read, and the clock the runs keep: the simulation's in lockstep, else the wall's."""
+    sim = await _embedded_sim(settings, lockstep, plant)
+    clock: Clock = _lockstep_clock(sim) if sim is not None and lockstep else WallClock()
     plans = PlanBook(
         settings.config_dir / "plans",
         embedded=sim.endpoint if sim else None,
         endpoint=settings.dcs_endpoint,
     )
-
-    def dcs(plan: Plan) -> DcsClient:
-        if sim is not None:
-            return DcsClient(
-                sim.endpoint,
-                NAMESPACE_URI,
-                policy="None",
-                mode="None",
-                node_ids=plan.tags,
-                **connection_timing(plan),
-            )
-        return dcs_client(plan, settings)
-
+    dcs = _dcs_factory(settings, sim)
     sim_client: DcsClient | None = None
     if lockstep and sim is None:
         # A stepagent simulation at the configured endpoint, in lockstep: its clock is
@@ -249,112 +297,136 @@ async def _built(
         await sim_client.connect()
         driven = await simulation_advance(sim_client)
         clock = LockstepClock(driven.start, driven.advance)
+    return _DcsSide(sim, plans, dcs, clock, sim_client)
+
+
+async def _embedded_sim(
+    settings: Settings, lockstep: bool, plant: Plant | None
+) -> SimServer | None:
+    """The simulated plant served in-process, started, when no DCS endpoint is set."""
+    if settings.dcs_endpoint is not None:
+        return None
+    sim = SimServer(
+        plant or _plant(settings), port=free_loopback_port(), lockstep=lockstep, allow_insecure=True
+    )
+    await sim.start()
+    return sim
+
+
+def _lockstep_clock(sim: SimServer) -> LockstepClock:
+    """The embedded simulation's clock: plant time moves only while a run waits on it."""
+
+    async def advance(seconds: float) -> datetime:
+        await sim.advance(seconds)
+        return sim.plant.now
+
+    return LockstepClock(sim.plant.now, advance)
+
+
+def _dcs_factory(settings: Settings, sim: SimServer | None) -> DcsFactory:
+    """How a plan's DCS client is made: to the embedded simulation, or as configured."""
+
+    def dcs(plan: Plan) -> DcsClient:
+        if sim is not None:
+            return DcsClient(
+                sim.endpoint,
+                NAMESPACE_URI,
+                policy="None",
+                mode="None",
+                node_ids=plan.tags,
+                **connection_timing(plan),
+            )
+        return dcs_client(plan, settings)
+
+    return dcs
+
+
+def _parts(settings: Settings, db: Database, keys: ApprovalKeys, side: _DcsSide) -> ServiceParts:
+    """The service's parts: its database, plans, keys, clock, DCS, runs and leases."""
     runs_dir = settings.data_dir / "runs"
     db_leases = DbLeases(db, settings.instance)
-    parts = ServiceParts(
+    return ServiceParts(
         db=db,
         instance=settings.instance,
-        plans=plans,
+        plans=side.plans,
         keys=keys,
-        clock=clock,
-        dcs=dcs,
+        clock=side.clock,
+        dcs=side.dcs,
         runs_dir=runs_dir,
         leases=BothLeases(db_leases, LeaseTable(runs_dir / ".leases")),
         db_leases=db_leases,
         approval_limits=ApprovalLimits(settings.standing_max_days, settings.standing_max_runs),
     )
-    service = Service(parts)
-    scheduling = Scheduling(db.url, settings.instance)
-    try:
-        async with service.running():
-            recovered = tuple(await service.recover_unfinished())  # before anything else
-            await service.schedule_all(scheduling)
-            scheduling.start(service)
 
-            valid = [e.plan for e in plans.all() if e.plan is not None]
-            watch = HealthWatch(
-                db,
-                lambda: dcs(valid[0]) if valid else None,
-                endpoint=valid[0].server.endpoint if valid else None,
-            )
-            background: list[asyncio.Task[None]] = [service.spawn(watch.run(), "health")]
 
-            async def health() -> dict[str, Any]:
-                return _health(service, scheduling, watch, sim)
+def _health_watch(db: Database, side: _DcsSide) -> HealthWatch:
+    """The watch on the database and the DCS of the first valid plan (if any)."""
+    valid = [e.plan for e in side.plans.all() if e.plan is not None]
+    return HealthWatch(
+        db,
+        lambda: side.dcs(valid[0]) if valid else None,
+        endpoint=valid[0].server.endpoint if valid else None,
+    )
 
-            limits = SignInLimits(
-                max_failures=settings.signin_max_failures,
-                max_failures_per_address=settings.signin_max_failures_per_address,
-                window_s=settings.signin_window_s,
-                lockout_s=settings.signin_lockout_s,
-                workers=settings.signin_workers,
-                queue=settings.signin_queue,
-            )
-            app = create_app(
-                service, token_ttl_s=settings.token_ttl_s, health=health, signin=limits
-            )
-            config = uvicorn.Config(
-                Admission(
-                    Surface(
-                        app,
-                        hosts=listen.hosts,
-                        max_body_bytes=settings.service_max_body_bytes,
-                        timeout_s=settings.service_request_timeout_s,
-                    ),
-                    max_requests=settings.service_max_connections,
-                ),
-                host=listen.host,
-                port=settings.service_port if port is None else port,
-                log_level="warning",
-                lifespan="off",
-                http=head_timeout_protocol(
-                    settings.service_request_timeout_s,
-                    max_connections=CONNECTIONS_PER_REQUEST * settings.service_max_connections
-                    + STOP_RESERVE,
-                ),
-                limit_concurrency=None,  # it would refuse a STOP too: agent.service.admission
-                timeout_keep_alive=KEEP_ALIVE_S,
-                h11_max_incomplete_event_size=MAX_HEAD_BYTES,
-                ssl_certfile=listen.tls_cert,
-                ssl_keyfile=listen.tls_key,
-                server_header=False,
-                timeout_graceful_shutdown=SHUTDOWN_GRACE_S,
-            )
-            server = _Uvicorn(config)
-            listening = service.spawn(server.serve(), "http")
-            if sim is not None and not lockstep:
-                background.append(service.spawn(sim.run_free(), "simulated plant"))
-            while not server.started:
-                if listening.done():
-                    listening.result()  # a port that cannot be taken: raise it here
-                await asyncio.sleep(0.01)  # uvicorn has no ready event; startup is ms
-            bound = server.servers[0].sockets[0].getsockname()
-            try:
-                shown = f"[{bound[0]}]" if ":" in bound[0] else bound[0]
-                with settled_heap():  # no full collection of the start's heap pauses STOP
-                    yield Served(
-                        service,
-                        f"{listen.scheme}://{shown}:{bound[1]}",
-                        listen,
-                        watch,
-                        plant if sim else None,
-                        sim,
-                        admin_file,
-                        recovered,
-                    )
-            finally:
-                scheduling.shutdown()
-                app.state.signin.close()  # its checks answered 503 at once: none holds on
-                await service.stop_all("the service is stopping")
-                server.should_exit = True
-                await listening  # within SHUTDOWN_GRACE_S, then what is left is cancelled
-                for task in background:
-                    task.cancel()
-    finally:
-        if sim_client is not None:
-            await sim_client.close()
-        if sim is not None:
-            await sim.stop()
+
+def _limits(settings: Settings) -> SignInLimits:
+    """How password checks are held back, from the settings."""
+    return SignInLimits(
+        max_failures=settings.signin_max_failures,
+        max_failures_per_address=settings.signin_max_failures_per_address,
+        window_s=settings.signin_window_s,
+        lockout_s=settings.signin_lockout_s,
+        workers=settings.signin_workers,
+        queue=settings.signin_queue,
+    )
+
+
+def _uvicorn_config(
+    app: FastAPI, settings: Settings, listen: Listening, port: int | None
+) -> uvicorn.Config:
+    """uvicorn around the app: the admission outermost (with STOP's reserve), then the
+    surface (hosts, body size, request timeout); no uvicorn-wide limit that would
+    refuse a STOP; idle connections bounded by the head-timeout protocol."""
+    return uvicorn.Config(
+        Admission(
+            Surface(
+                app,
+                hosts=listen.hosts,
+                max_body_bytes=settings.service_max_body_bytes,
+                timeout_s=settings.service_request_timeout_s,
+            ),
+            max_requests=settings.service_max_connections,
+        ),
+        host=listen.host,
+        port=settings.service_port if port is None else port,
+        log_level="warning",
+        lifespan="off",
+        http=head_timeout_protocol(
+            settings.service_request_timeout_s,
+            max_connections=CONNECTIONS_PER_REQUEST * settings.service_max_connections
+            + STOP_RESERVE,
+        ),
+        limit_concurrency=None,  # it would refuse a STOP too: agent.service.admission
+        timeout_keep_alive=KEEP_ALIVE_S,
+        h11_max_incomplete_event_size=MAX_HEAD_BYTES,
+        ssl_certfile=listen.tls_cert,
+        ssl_keyfile=listen.tls_key,
+        server_header=False,
+        timeout_graceful_shutdown=SHUTDOWN_GRACE_S,
+    )
+
+
+async def _url_once_started(
+    server: uvicorn.Server, listening: asyncio.Task[None], listen: Listening
+) -> str:
+    """The API's base URL, once uvicorn listens (a port it cannot take raised here)."""
+    while not server.started:
+        if listening.done():
+            listening.result()  # a port that cannot be taken: raise it here
+        await asyncio.sleep(0.01)  # uvicorn has no ready event; startup is ms
+    bound = server.servers[0].sockets[0].getsockname()
+    shown = f"[{bound[0]}]" if ":" in bound[0] else bound[0]
+    return f"{listen.scheme}://{shown}:{bound[1]}"
 
 
 def _health(
