@@ -35,17 +35,17 @@ from agent.errors import (
 from agent.logs import get_logger
 from agent.service.inputs import RefusedInput, StrictRoute, cell, refused_input, validation_failed
 from agent.service.plans import UnknownPlanError
-from agent.service.routes.approvals import approvals_router
+from agent.service.routes.approvals import add_approval_routes
 from agent.service.routes.deps import client_address
-from agent.service.routes.health import health_router
-from agent.service.routes.lockouts import lockouts_router
-from agent.service.routes.models import models_router
+from agent.service.routes.health import add_health_routes
+from agent.service.routes.lockouts import add_lockout_routes
+from agent.service.routes.models import add_model_routes
 from agent.service.routes.page import add_page
-from agent.service.routes.plans import plans_router
-from agent.service.routes.runs import runs_router
-from agent.service.routes.schedules import schedules_router
-from agent.service.routes.signin import signin_gate, signin_router
-from agent.service.routes.users import users_router
+from agent.service.routes.plans import add_plan_routes
+from agent.service.routes.runs import add_run_routes
+from agent.service.routes.schedules import add_schedule_routes
+from agent.service.routes.signin import add_signin_routes, signin_gate
+from agent.service.routes.users import add_user_routes
 from agent.service.service import Service
 from agent.service.signin import SignInLimits
 
@@ -89,16 +89,18 @@ def create_app(
     app.middleware("http")(_audited(service))
     _answer_errors(app)
 
-    api = APIRouter(prefix="/api/v1", route_class=StrictRoute)
-    api.include_router(health_router(service, health))
-    api.include_router(signin_router(service, gate, token_ttl_s=token_ttl_s))
-    api.include_router(plans_router(service))
-    api.include_router(approvals_router(service, gate))
-    api.include_router(runs_router(service))
-    api.include_router(models_router(service))
-    api.include_router(schedules_router(service))
-    api.include_router(lockouts_router(gate))
-    api.include_router(users_router())
+    # One router for the whole API, its routes in this order: each router included in
+    # another is one more level that every request's match walks, STOP's too.
+    api = APIRouter(prefix="/api/v1", route_class=StrictRoute)  # NUL, NaN refused (inputs.py)
+    add_health_routes(api, service, health)
+    add_signin_routes(api, service, gate, token_ttl_s=token_ttl_s)
+    add_plan_routes(api, service)
+    add_approval_routes(api, service, gate)
+    add_run_routes(api, service)
+    add_model_routes(api, service)
+    add_schedule_routes(api, service)
+    add_lockout_routes(api, gate)
+    add_user_routes(api)
     app.include_router(api)
     add_page(app)
     return app

@@ -13,13 +13,12 @@ from pydantic import BaseModel, ConfigDict, Field, SecretStr, model_validator
 from sqlalchemy.orm import Session
 
 from agent.service.approvals import approval_dict, grant
-from agent.service.inputs import StrictRoute
 from agent.service.routes.deps import Operator, client_address
 from agent.service.service import Service
 from agent.service.signin import SignIn
 from agent.service.users import User, authenticate
 
-__all__ = ["ApprovalRequest", "approvals_router"]
+__all__ = ["ApprovalRequest", "add_approval_routes"]
 
 
 class ApprovalRequest(BaseModel):
@@ -48,20 +47,21 @@ class ApprovalRequest(BaseModel):
         return self
 
 
-def approvals_router(service: Service, gate: SignIn) -> APIRouter:
-    """The approval route, under the API's prefix.
+def add_approval_routes(api: APIRouter, service: Service, gate: SignIn) -> None:
+    """Add the approval route to ``api``.
 
     Parameters
     ----------
+    api
+        The API's router (under its prefix).
     service
         The running service (its plans, clock, keys, approval limits and database).
     gate
         The sign-in gate the signature is checked through.
     """
-    router = APIRouter(route_class=StrictRoute)
     db = service.db
 
-    @router.post("/plans/{plan_id}/approvals", status_code=201)
+    @api.post("/plans/{plan_id}/approvals", status_code=201)
     async def approve(
         request: Request, plan_id: str, body: ApprovalRequest, user: Operator
     ) -> dict[str, Any]:
@@ -104,5 +104,3 @@ def approvals_router(service: Service, gate: SignIn) -> APIRouter:
             return approval_dict(row)
 
         return await db.run(sign)
-
-    return router

@@ -9,28 +9,28 @@ from typing import Annotated, Any
 
 from fastapi import APIRouter, Depends, Request
 
-from agent.service.inputs import StrictRoute
 from agent.service.routes.deps import bearer, user_of
 from agent.service.service import Service
 
-__all__ = ["Health", "health_router"]
+__all__ = ["Health", "add_health_routes"]
 
 Health = Callable[[], Awaitable[dict[str, Any]]]
 
 
-def health_router(service: Service, health: Health) -> APIRouter:
-    """The health route, under the API's prefix.
+def add_health_routes(api: APIRouter, service: Service, health: Health) -> None:
+    """Add the health route to ``api``.
 
     Parameters
     ----------
+    api
+        The API's router (under its prefix).
     service
         The running service (whose database says who a token's user is).
     health
         Says how the database, the scheduler and the DCS are.
     """
-    router = APIRouter(route_class=StrictRoute)
 
-    @router.get("/health")
+    @api.get("/health")
     async def get_health(
         request: Request, token: Annotated[str | None, Depends(bearer)]
     ) -> dict[str, Any]:
@@ -38,5 +38,3 @@ def health_router(service: Service, health: Health) -> APIRouter:
         if token is None or await user_of(service, token) is None:
             return {"status": report["status"]}  # the rest is for the signed-in
         return report
-
-    return router

@@ -9,35 +9,34 @@ from typing import Any
 from fastapi import APIRouter, HTTPException, status
 
 from agent.service.catalog import list_models
-from agent.service.inputs import Id, StrictRoute
+from agent.service.inputs import Id
 from agent.service.routes.deps import Reader
 from agent.service.service import Service
 
-__all__ = ["models_router"]
+__all__ = ["add_model_routes"]
 
 
-def models_router(service: Service) -> APIRouter:
-    """The model routes, under the API's prefix.
+def add_model_routes(api: APIRouter, service: Service) -> None:
+    """Add the model routes to ``api``.
 
     Parameters
     ----------
+    api
+        The API's router (under its prefix).
     service
         The running service (the catalog's database).
     """
-    router = APIRouter(route_class=StrictRoute)
     db = service.db
 
-    @router.get("/models")
+    @api.get("/models")
     async def models(
         _user: Reader, pv: str | None = None, mv: str | None = None
     ) -> list[dict[str, Any]]:
         return await db.run(lambda s: list_models(s, pv, mv))
 
-    @router.get("/models/{model_id}")
+    @api.get("/models/{model_id}")
     async def model(model_id: Id, _user: Reader) -> dict[str, Any]:
         found = await db.run(lambda s: list_models(s, model_id=model_id))
         if not found:
             raise HTTPException(status.HTTP_404_NOT_FOUND, f"no model {model_id}")
         return found[0]
-
-    return router

@@ -10,13 +10,12 @@ from fastapi import APIRouter
 from sqlalchemy import select
 
 from agent.service.approvals import approval_dict
-from agent.service.inputs import StrictRoute
 from agent.service.plans import PlanEntry
 from agent.service.routes.deps import Gatekeeper, Reader
 from agent.service.schema import ApprovalRow
 from agent.service.service import Service
 
-__all__ = ["plans_router"]
+__all__ = ["add_plan_routes"]
 
 
 def _plan_dict(entry: PlanEntry) -> dict[str, Any]:
@@ -60,25 +59,26 @@ def _plan_dict(entry: PlanEntry) -> dict[str, Any]:
     }
 
 
-def plans_router(service: Service) -> APIRouter:
-    """The plan routes, under the API's prefix.
+def add_plan_routes(api: APIRouter, service: Service) -> None:
+    """Add the plan routes to ``api``.
 
     Parameters
     ----------
+    api
+        The API's router (under its prefix).
     service
         The running service (its plans, their last checks, the approvals' database).
     """
-    router = APIRouter(route_class=StrictRoute)
     db = service.db
 
-    @router.get("/plans")
+    @api.get("/plans")
     async def get_plans(_user: Reader) -> list[dict[str, Any]]:
         return [
             {**_plan_dict(e), "last_check": service.last_checks.get(e.id)}
             for e in service.plans.all()
         ]
 
-    @router.get("/plans/{plan_id}")
+    @api.get("/plans/{plan_id}")
     async def get_plan(plan_id: str, _user: Reader) -> dict[str, Any]:
         entry = service.plans.get(plan_id)
         approvals = await db.run(
@@ -94,8 +94,6 @@ def plans_router(service: Service) -> APIRouter:
         )
         return {**_plan_dict(entry), "approvals": approvals}
 
-    @router.post("/plans/{plan_id}/check")
+    @api.post("/plans/{plan_id}/check")
     async def check(plan_id: str, _user: Gatekeeper) -> dict[str, Any]:
         return await service.check(plan_id)
-
-    return router

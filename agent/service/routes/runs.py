@@ -22,12 +22,11 @@ from fastapi.responses import StreamingResponse
 from pydantic import BaseModel, ConfigDict, Field
 
 from agent.service.catalog import list_runs, run_dict
-from agent.service.inputs import StrictRoute
 from agent.service.routes.deps import Operator, Reader
 from agent.service.schema import RunRow
 from agent.service.service import Service
 
-__all__ = ["RUN_FILES", "RunRequest", "runs_router"]
+__all__ = ["RUN_FILES", "RunRequest", "add_run_routes"]
 
 RUN_FILES = frozenset(
     {
@@ -54,23 +53,24 @@ class RunRequest(BaseModel):
     plan: str = Field(min_length=1, max_length=120)
 
 
-def runs_router(service: Service) -> APIRouter:
-    """The run routes, under the API's prefix.
+def add_run_routes(api: APIRouter, service: Service) -> None:
+    """Add the run routes to ``api``.
 
     Parameters
     ----------
+    api
+        The API's router (under its prefix).
     service
         The running service (its live runs, the catalog's database, its runs folder).
     """
-    router = APIRouter(route_class=StrictRoute)
     db = service.db
 
-    @router.post("/runs", status_code=202)
+    @api.post("/runs", status_code=202)
     async def start(body: RunRequest, user: Operator) -> dict[str, str]:
         run_id = await service.start_run(body.plan, user.name)
         return {"id": run_id}
 
-    @router.get("/runs")
+    @api.get("/runs")
     async def get_runs(_user: Reader, limit: int = 100) -> list[dict[str, Any]]:
         return await db.run(lambda s: list_runs(s, min(max(limit, 1), 1000)))
 
@@ -84,11 +84,11 @@ def runs_router(service: Service) -> APIRouter:
             got["state"] = live.state
         return got
 
-    @router.get("/runs/{run_id}")
+    @api.get("/runs/{run_id}")
     async def get_run(run_id: str, _user: Reader) -> dict[str, Any]:
         return await _run(run_id)
 
-    @router.post("/runs/{run_id}/stop", status_code=202)
+    @api.post("/runs/{run_id}/stop", status_code=202)
     async def stop(request: Request, run_id: str, user: Operator) -> dict[str, Any]:
         request.state.audit_detail = f"STOP of run {run_id} by {user.name}"
         if service.stop_run(run_id, user.name):  # a live run: from memory, no database
@@ -98,7 +98,7 @@ def runs_router(service: Service) -> APIRouter:
             status.HTTP_409_CONFLICT, f"run {run_id} is not running ({run['state']})"
         )
 
-    @router.get("/runs/{run_id}/events")
+    @api.get("/runs/{run_id}/events")
     async def events(run_id: str, _user: Reader) -> StreamingResponse:
         run = await _run(run_id)
         live = service.live.get(run_id)
@@ -115,7 +115,7 @@ def runs_router(service: Service) -> APIRouter:
 
         return StreamingResponse(stream(), media_type="text/event-stream")
 
-    @router.get("/runs/{run_id}/files/{name}")
+    @api.get("/runs/{run_id}/files/{name}")
     async def run_file(run_id: str, name: str, _user: Reader) -> StreamingResponse:
         run = await _run(run_id)
         if name not in RUN_FILES:
@@ -127,8 +127,6 @@ def runs_router(service: Service) -> APIRouter:
         if fd is None:
             raise HTTPException(status.HTTP_404_NOT_FOUND, f"run {run_id} has no {name}")
         return _file_response(fd, name)
-
-    return router
 
 
 def _sse(kind: str, data: dict[str, Any]) -> str:

@@ -9,27 +9,28 @@ from typing import Any
 from fastapi import APIRouter, HTTPException, Response, status
 from sqlalchemy import select
 
-from agent.service.inputs import Id, StrictRoute
+from agent.service.inputs import Id
 from agent.service.routes.deps import Engineer, Reader
 from agent.service.schema import ScheduleRow, iso
 from agent.service.service import Service
 from agent.service.windows import ScheduleSpec
 
-__all__ = ["schedules_router"]
+__all__ = ["add_schedule_routes"]
 
 
-def schedules_router(service: Service) -> APIRouter:
-    """The schedule routes, under the API's prefix.
+def add_schedule_routes(api: APIRouter, service: Service) -> None:
+    """Add the schedule routes to ``api``.
 
     Parameters
     ----------
+    api
+        The API's router (under its prefix).
     service
         The running service (its plans, its scheduler's next fires, its database).
     """
-    router = APIRouter(route_class=StrictRoute)
     db = service.db
 
-    @router.get("/schedules")
+    @api.get("/schedules")
     async def schedules(_user: Reader) -> list[dict[str, Any]]:
         return await db.run(
             lambda s: [
@@ -40,18 +41,16 @@ def schedules_router(service: Service) -> APIRouter:
             ]
         )
 
-    @router.post("/schedules", status_code=201)
+    @api.post("/schedules", status_code=201)
     async def add_schedule(body: ScheduleSpec, user: Engineer) -> dict[str, Any]:
         service.plans.get(body.plan)  # 404 for a plan not offered here
         return await service.add_schedule(body, user.name)
 
-    @router.delete("/schedules/{schedule_id}", status_code=204)
+    @api.delete("/schedules/{schedule_id}", status_code=204)
     async def remove_schedule(schedule_id: Id, _user: Engineer) -> Response:
         if not await service.remove_schedule(schedule_id):
             raise HTTPException(status.HTTP_404_NOT_FOUND, f"no schedule {schedule_id}")
         return Response(status_code=204)
-
-    return router
 
 
 def _schedule_dict(row: ScheduleRow, service: Service) -> dict[str, Any]:

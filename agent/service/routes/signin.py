@@ -10,13 +10,12 @@ from typing import Annotated
 from fastapi import APIRouter, Depends, HTTPException, Request, status
 from fastapi.security import OAuth2PasswordRequestForm
 
-from agent.service.inputs import StrictRoute
 from agent.service.routes.deps import client_address
 from agent.service.service import Service
 from agent.service.signin import Lockout, SignIn, SignInLimits
 from agent.service.users import User, authenticate, issue_token
 
-__all__ = ["signin_gate", "signin_router"]
+__all__ = ["add_signin_routes", "signin_gate"]
 
 
 def signin_gate(service: Service, limits: SignInLimits) -> SignIn:
@@ -43,11 +42,15 @@ def signin_gate(service: Service, limits: SignInLimits) -> SignIn:
     return SignIn(limits, on_lockout=lockout_started)
 
 
-def signin_router(service: Service, gate: SignIn, *, token_ttl_s: float) -> APIRouter:
-    """The sign-in route, under the API's prefix.
+def add_signin_routes(
+    api: APIRouter, service: Service, gate: SignIn, *, token_ttl_s: float
+) -> None:
+    """Add the sign-in route to ``api``.
 
     Parameters
     ----------
+    api
+        The API's router (under its prefix).
     service
         The running service (its database).
     gate
@@ -55,10 +58,9 @@ def signin_router(service: Service, gate: SignIn, *, token_ttl_s: float) -> APIR
     token_ttl_s
         Lifetime of a bearer token, s.
     """
-    router = APIRouter(route_class=StrictRoute)
     db = service.db
 
-    @router.post("/token")
+    @api.post("/token")
     async def token(
         request: Request, form: Annotated[OAuth2PasswordRequestForm, Depends()]
     ) -> dict[str, str]:
@@ -77,5 +79,3 @@ def signin_router(service: Service, gate: SignIn, *, token_ttl_s: float) -> APIR
                 headers={"WWW-Authenticate": "Bearer"},
             )
         return {"access_token": got[0], "token_type": "bearer", "role": got[1].role.value}
-
-    return router

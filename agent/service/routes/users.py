@@ -16,7 +16,6 @@ from fastapi import APIRouter, Depends, HTTPException, Request, Response, status
 from pydantic import BaseModel, ConfigDict, Field, SecretStr
 from sqlalchemy.orm import Session
 
-from agent.service.inputs import StrictRoute
 from agent.service.routes.deps import ADMIN, bearer, current_user, role
 from agent.service.users import (
     LastAdminError,
@@ -31,7 +30,7 @@ from agent.service.users import (
     set_role,
 )
 
-__all__ = ["users_router"]
+__all__ = ["add_user_routes"]
 
 
 class NewUser(BaseModel):
@@ -60,10 +59,10 @@ class PasswordChange(BaseModel):
     password: SecretStr
 
 
-def users_router() -> APIRouter:
-    """The identity routes, under the API's prefix: signing out needs a signed-in user
-    (401 without one), the users' routes an admin (403 otherwise)."""
-    router = APIRouter(route_class=StrictRoute)  # NUL bytes, NaN refused (inputs.py)
+def add_user_routes(api: APIRouter) -> None:
+    """Add the identity routes to ``api`` (the API's router, under its prefix): signing
+    out needs a signed-in user (401 without one), the users' routes an admin (403
+    otherwise)."""
     admins = [Depends(role(ADMIN))]
 
     async def db_run(request: Request, work: Callable[[Session], Any]) -> Any:
@@ -74,18 +73,18 @@ def users_router() -> APIRouter:
         except LastAdminError as exc:
             raise HTTPException(status.HTTP_409_CONFLICT, str(exc)) from None
 
-    @router.post("/token/revoke", status_code=204, dependencies=[Depends(current_user)])
+    @api.post("/token/revoke", status_code=204, dependencies=[Depends(current_user)])
     async def sign_out(request: Request, token: Annotated[str | None, Depends(bearer)]) -> Response:
         assert token is not None  # current_user refused a request without one
         await db_run(request, lambda s: revoke_token(s, token))
         return Response(status_code=204)
 
-    @router.get("/users", dependencies=admins)
+    @api.get("/users", dependencies=admins)
     async def users(request: Request) -> list[dict[str, object]]:
         entries = await db_run(request, list_users)
         return [e.to_dict() for e in entries]
 
-    @router.post("/users", status_code=201, dependencies=admins)
+    @api.post("/users", status_code=201, dependencies=admins)
     async def add(request: Request, body: NewUser) -> dict[str, str]:
         added: User = await db_run(
             request, lambda s: add_user(s, body.name, body.role, body.password.get_secret_value())
@@ -93,22 +92,20 @@ def users_router() -> APIRouter:
         request.state.audit_detail = f"added {added.name!r} as {added.role.value}"
         return {"name": added.name, "role": added.role.value}
 
-    @router.delete("/users/{name}", status_code=204, dependencies=admins)
+    @api.delete("/users/{name}", status_code=204, dependencies=admins)
     async def remove(request: Request, name: str) -> Response:
         await db_run(request, lambda s: remove_user(s, name))
         request.state.audit_detail = f"removed {name!r}"
         return Response(status_code=204)
 
-    @router.put("/users/{name}/role", dependencies=admins)
+    @api.put("/users/{name}/role", dependencies=admins)
     async def change_role(request: Request, name: str, body: RoleChange) -> dict[str, str]:
         changed: User = await db_run(request, lambda s: set_role(s, name, body.role))
         request.state.audit_detail = f"{changed.name!r} is now {changed.role.value}"
         return {"name": changed.name, "role": changed.role.value}
 
-    @router.put("/users/{name}/password", status_code=204, dependencies=admins)
+    @api.put("/users/{name}/password", status_code=204, dependencies=admins)
     async def change_password(request: Request, name: str, body: PasswordChange) -> Response:
         await db_run(request, lambda s: set_password(s, name, body.password.get_secret_value()))
         request.state.audit_detail = f"new password for {name!r}, signed out everywhere"
         return Response(status_code=204)
-
-    return router
