@@ -195,10 +195,10 @@ async def serving(
 
 @dataclass(frozen=True)
 class _DcsSide:
-    """What the service's runs talk to, made in this order: the embedded simulation
-    (``None`` with a DCS configured), the plans offered, how a plan's client is made,
-    the clock the runs keep, and the client driving a lockstep simulation at the
-    configured endpoint (``None`` otherwise)."""
+    """What the service's runs talk to: the embedded simulation (``None`` with a DCS
+    configured), the plans offered, how a plan's client is made, the clock the runs
+    keep, and the client driving a lockstep simulation at the configured endpoint
+    (``None`` otherwise)."""
 
     sim: SimServer | None
     plans: PlanBook
@@ -223,6 +223,8 @@ async def _built(
     lockstep: bool,
     plant: Plant | None,
 ) -> AsyncIterator[Served]:
+    """The service on ``db``, started in the order the module's docstring gives, and
+    stopped as it says: the runs back through their return before the API closes."""
     with db.session() as session:
         admin_file = ensure_admin(session, settings.data_dir / "service")
     keys = ApprovalKeys.load_or_create(settings.data_dir / "keys")
