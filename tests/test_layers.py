@@ -263,17 +263,13 @@ def test_the_circle_finder_finds_a_circle(tmp_path: Path) -> None:
 MAX_MODULE_LINES = 600
 MAX_FUNCTION_LINES = 80
 #: Modules over MAX_MODULE_LINES, each with its reason.
-LONG_MODULES: dict[str, str] = {
-    "service/api.py": "issue 25: not split yet (routes by concern, as FastAPI's template)",
-}
+LONG_MODULES: dict[str, str] = {}
 #: Functions over MAX_FUNCTION_LINES without a ``# long:`` reason at their top (in files
 #: not for this change to edit, or not yet split), each with its reason.
 LONG_FUNCTIONS: dict[str, str] = {
-    "service/api.py::create_app": "issue 25: not split yet (routes by concern)",
     "service/migrations/versions/0001_initial.py::upgrade": (
         "a migration is the schema as released: never edited, never split"
     ),
-    "service/server.py::_built": "issue 25: not split yet (the service's parts, in order)",
     "sim/plant.py::Plant._tag_infos": "the simulated plant's tag table, a TagInfo a line",
 }
 
