@@ -18,9 +18,9 @@ from typing import Any
 
 from agent.dcs.client import DcsClient
 from agent.plan import Plan, load_plan
-from agent.record.clock import LockstepClock
+from agent.run.kernel.approval import ApprovalKeys, approve
+from agent.run.record.clock import LockstepClock
 from agent.run.runner import Progress, RunOutcome, execute
-from agent.safety.approval import ApprovalKeys, approve
 from agent.sim import Mode, Plant, SimServer, free_loopback_port, load_plant_file
 
 __all__ = ["DemoResult", "run_demo"]

@@ -31,7 +31,7 @@ seed; every seed is another noise record.
 
 The in-process methods are simulated scan by scan on the same plant model (each move at
 its scan, each row the value in force over the scan, as the recorder writes) and fitted
-by the run's own pipeline (:func:`agent.fits.fitting.fit_plan`, warm-started from the
+by the run's own pipeline (:func:`agent.run.fits.fitting.fit_plan`, warm-started from the
 previous refit) every 5 min of test. A method's test time is from its first move to
 its end (the manual protocol's last settle, the fixed plan's end, the adaptive test's
 stop); its final intervals are the worst pair's at that end (for the adaptive test, of
@@ -74,12 +74,12 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from agent.checks.steady import steady_state
 from agent.errors import DataFileError
-from agent.fits.fitting import PlanFit, fit_plan
 from agent.identify.crb import cramer_rao
 from agent.identify.models import ProcessModel
 from agent.logs import configure_logging
 from agent.plan import Plan, parse_plan
-from agent.record.recorder import Recorder
+from agent.run.fits.fitting import PlanFit, fit_plan
+from agent.run.record.recorder import Recorder
 from agent.signals.plan_design import design_mv
 from agent.sim import Mode, Plant, load_plant_file
 from bench.run_models_bench import AIC_MAN, run_once

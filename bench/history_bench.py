@@ -3,7 +3,7 @@
 Run: ``python -m bench.history_bench [--days 7] [--tags 20]`` (prints Markdown tables;
 about two minutes for the default week).
 
-1. The records pipeline alone (:func:`agent.fits.history.read_history` with a stand-in
+1. The records pipeline alone (:func:`agent.history.window.read_history` with a stand-in
    client that hands out raw readings a chunk at a time, as HistoryRead does): a week of
    1 s history for 20 tags by default — rows per second, and the process's peak memory
    against the grid's own size.
@@ -25,7 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from agent.dcs.client import CompressionInfo, DcsClient, Reading, TagMeta
-from agent.fits.history import read_history
+from agent.history.window import read_history
 from agent.logs import configure_logging
 from agent.plan import Plan, parse_plan
 from agent.sim import Plant, SimServer, free_loopback_port, load_plant_file

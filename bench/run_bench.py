@@ -37,8 +37,8 @@ import yaml
 from agent.dcs.client import DcsClient
 from agent.logs import configure_logging
 from agent.plan import Plan, parse_plan
-from agent.record.recorder import Recorder
 from agent.run import AbortCause, ApprovalKeys, LockstepClock, WallClock, approve, execute
+from agent.run.record.recorder import Recorder
 from agent.sim import Mode, Plant, SimServer, free_loopback_port, load_plant_file
 
 ROOT = Path(__file__).resolve().parents[1]

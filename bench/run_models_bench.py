@@ -25,10 +25,10 @@ from typing import Any
 import yaml
 
 from agent.dcs.client import DcsClient
-from agent.fits.fitting import fit_run
 from agent.logs import configure_logging
 from agent.plan import parse_plan
 from agent.run import ApprovalKeys, LockstepClock, approve, execute
+from agent.run.fits.fitting import fit_run
 from agent.sim import Mode, Plant, SimServer, free_loopback_port, load_plant_file
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -39,7 +39,7 @@ import httpx
 from pydantic import SecretStr
 from sqlalchemy import create_engine, select
 
-from agent.record.runstate import FINAL, RunState
+from agent.run.record.runstate import FINAL, RunState
 from agent.service.schema import RunRow
 from agent.service.server import serving
 from agent.service.users import Role, add_user

@@ -13,29 +13,36 @@ import pytest
 
 AGENT = Path(__file__).resolve().parents[1] / "agent"
 
-# Package -> packages of agent it must not import (directly, anywhere in it). The run's
-# rooms, bottom to top: the record (what a run writes down), the safety kernel (what a
-# write or a return passes through), the fits (models from records), the run (the runner
-# on top, which the service and the command drive).
-RUN_ROOMS = {"record", "safety", "fits", "run"}
+# Room -> rooms of agent it must not import (directly, anywhere in it). A room is a
+# top-level package, or one of the run's own rooms, bottom to top: the record (what a run
+# writes down), the safety kernel (what a write or a return passes through), the fits
+# (models from a run's records), and the run itself on top (the runner, its parts, the
+# recovery), which the service and the command drive.
+IN_RUN = ("record", "kernel", "fits")
+RUN_ROOMS = {"run/record", "run/kernel", "run/fits", "run"}
+BELOW_THE_RUN = RUN_ROOMS | {"history"}
 FORBIDDEN: dict[str, set[str]] = {
-    "identify": {"signals", "plan", "checks", "dcs", "sim", "export", "service", "cli"} | RUN_ROOMS,
-    "signals": {"checks", "dcs", "sim", "export", "service", "cli"} | RUN_ROOMS,
-    "sim": {"checks", "dcs", "export", "service", "cli"} | RUN_ROOMS,
-    "dcs": {"checks", "sim", "export", "service", "cli", "demo"} | RUN_ROOMS,
-    "checks": {"sim", "export", "service", "cli"} | RUN_ROOMS,
-    "export": {"checks", "dcs", "sim", "service", "cli"} | RUN_ROOMS,
+    "identify": {"signals", "plan", "checks", "dcs", "sim", "export", "service", "cli"}
+    | BELOW_THE_RUN,
+    "signals": {"checks", "dcs", "sim", "export", "service", "cli"} | BELOW_THE_RUN,
+    "sim": {"checks", "dcs", "export", "service", "cli"} | BELOW_THE_RUN,
+    "dcs": {"checks", "sim", "export", "service", "cli", "demo"} | BELOW_THE_RUN,
+    "checks": {"sim", "export", "service", "cli"} | BELOW_THE_RUN,
+    "export": {"checks", "dcs", "sim", "service", "cli"} | BELOW_THE_RUN,
     # the records pipeline: below the checks and the run, which both take its records
-    "records": {"checks", "sim", "export", "service", "cli", "demo"} | RUN_ROOMS,
-    # the record decides nothing and fits nothing: the kernel writes it, the fits read it
-    "record": {"sim", "checks", "export", "records", "service", "cli", "demo"}
-    | (RUN_ROOMS - {"record"}),
-    # the kernel: below the fits and the runner, and never the simulation
-    "safety": {"sim", "checks", "export", "records", "service", "cli", "demo", "fits", "run"},
-    "fits": {"sim", "service", "cli", "demo", "run"},
-    "run": {"sim", "service", "cli", "demo"},
+    "records": {"checks", "sim", "export", "service", "cli", "demo"} | BELOW_THE_RUN,
     # the plan: what the operator approves, below everything that acts on it
-    "plan": {"sim", "checks", "export", "records", "service", "cli", "demo"} | RUN_ROOMS,
+    "plan": {"sim", "checks", "export", "records", "service", "cli", "demo"} | BELOW_THE_RUN,
+    # the record decides nothing and fits nothing: the kernel writes it, the fits read it
+    "run/record": {"sim", "checks", "export", "records", "service", "cli", "demo", "history"}
+    | (RUN_ROOMS - {"run/record"}),
+    # the kernel: below the fits and the runner, and never the simulation
+    "run/kernel": {"sim", "checks", "export", "records", "service", "cli", "demo", "history"}
+    | {"run/fits", "run"},
+    "run/fits": {"sim", "service", "cli", "demo", "history", "run"},
+    "run": {"sim", "service", "cli", "demo", "history"},
+    # models from the historian: they read, never write (no kernel, no runner)
+    "history": {"sim", "service", "cli", "demo", "run/kernel", "run"},
 }
 PURE = {"identify", "signals"}  # no event loop, no OPC UA, no scheduler, no settings
 PURE_FORBIDDEN = {"asyncua", "apscheduler", "agent.settings"}
@@ -52,9 +59,17 @@ def _imports(path: Path) -> list[str]:
     return out
 
 
+def _room(parts: tuple[str, ...]) -> str:
+    """The room of a module, from its path in ``agent`` (a package's parts, then the
+    module's name): a top-level package or module, or one of the run's own rooms."""
+    if len(parts) > 2 and parts[0] == "run" and parts[1] in IN_RUN:
+        return f"run/{parts[1]}"
+    return parts[0]
+
+
 def _package(path: Path) -> str:
-    rel = path.relative_to(AGENT)
-    return rel.parts[0] if len(rel.parts) > 1 else rel.stem
+    rel = path.relative_to(AGENT).with_suffix("")
+    return _room(rel.parts)
 
 
 MODULES = sorted(AGENT.rglob("*.py"))
@@ -65,7 +80,11 @@ def test_no_module_imports_upward(path: Path) -> None:
     """A module imports no package above its own in the design's layering."""
     pkg = _package(path)
     banned = FORBIDDEN.get(pkg, set())
-    wrong = [m for m in _imports(path) if m.startswith("agent.") and m.split(".")[1] in banned]
+    wrong = [
+        m
+        for m in _imports(path)
+        if m.startswith("agent.") and _room((*m.split(".")[1:], "")) in banned
+    ]
     assert wrong == [], f"{path.relative_to(AGENT)} ({pkg}) imports {wrong}"
 
 
@@ -110,14 +129,14 @@ def test_each_module_opens_with_its_job_and_says_what_it_offers(path: Path) -> N
 
 def test_only_the_safety_kernel_reaches_the_write_gateway() -> None:
     """The write gateway is imported by the safety kernel alone, in the one module that
-    builds it (``safety/plant.py``'s :func:`plant_guard`, so the runner and recovery never
+    builds it (``run/kernel/plant.py``'s :func:`plant_guard`, so the runner and recovery never
     hold one), and only the guard calls a gateway's write."""
     users = {
         str(p.relative_to(AGENT))
         for p in MODULES
         if any(m.startswith("agent.dcs.gateway") for m in _imports(p))
     }
-    assert users == {"safety/plant.py"}, users
+    assert users == {"run/kernel/plant.py"}, users
     for path in MODULES:
         for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
             if (
@@ -128,7 +147,7 @@ def test_only_the_safety_kernel_reaches_the_write_gateway() -> None:
                 and getattr(node.func.value, "attr", getattr(node.func.value, "id", ""))
                 in {"_gw", "gw", "gateway"}
             ):
-                assert path.relative_to(AGENT) == Path("safety/guard.py"), path
+                assert path.relative_to(AGENT) == Path("run/kernel/guard.py"), path
 
 
 def test_the_command_is_the_top_and_each_subcommand_its_own_module() -> None:

@@ -213,7 +213,7 @@ def room_to_move(
 
     For an MV, ``needed`` is the planned amplitude; for a CV, the predicted excursion.
     On a side where a CV has a soft limit (``soft``: low and high) the test holds it
-    there (:mod:`agent.safety.relief`): that side needs only ``margin`` between the soft
+    there (:mod:`agent.run.kernel.relief`): that side needs only ``margin`` between the soft
     limit and the hard one, for what is in flight when the soft limit is crossed. The
     result's value is the smallest room (a soft side's counted as passing exactly when
     it has that margin), its threshold ``needed``.

@@ -89,8 +89,8 @@ def _run_fit(args: argparse.Namespace) -> None:
             "command line", "data", None, "give a run directory, a file or --history"
         )
     if all(d.is_dir() for d in args.data):
-        from agent.fits.fitting import fit_run, fit_runs
-        from agent.record.rundir import RunDir
+        from agent.run.fits.fitting import fit_run, fit_runs
+        from agent.run.record.rundir import RunDir
 
         rds = [RunDir(d) for d in args.data]
         excluded = [parse_slice(v) for v in args.exclude]
@@ -133,7 +133,7 @@ async def _run_fit_history(args: argparse.Namespace, settings: Settings) -> None
     from datetime import UTC, datetime
 
     from agent.errors import DataFileError
-    from agent.fits.history import fit_history
+    from agent.history.window import fit_history
     from agent.plan import load_plan
     from agent.records import TimeSlice, parse_slice
 

@@ -126,7 +126,7 @@ def _stop_on_signals(stop: asyncio.Event) -> None:
 
 
 async def _clock_for(dcs: Any, lockstep: bool) -> Any:
-    from agent.record.clock import LockstepClock, WallClock
+    from agent.run.record.clock import LockstepClock, WallClock
 
     if lockstep:
         from agent.dcs.simclock import simulation_advance

@@ -1,4 +1,4 @@
-"""The one write gateway to the DCS. Only the guard (:mod:`agent.safety.guard`) calls it.
+"""The one write gateway to the DCS. Only the guard (:mod:`agent.run.kernel.guard`) calls it.
 
 A write uses the node's own VariantType (read once per node), carries no client
 timestamps, and is read back and compared at the node's own precision

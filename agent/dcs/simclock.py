@@ -2,7 +2,7 @@
 
 The simulated server (``stepagent sim --lockstep``) moves plant time only when asked
 through its ``Simulation.Advance`` method; :func:`simulation_advance` gives the plant's
-time now and the ``advance`` a :class:`~agent.record.clock.LockstepClock` calls (the run
+time now and the ``advance`` a :class:`~agent.run.record.clock.LockstepClock` calls (the run
 builds the clock: ``dcs`` does not import ``run``). Only for the simulation: a real DCS
 has no such method and the run uses the wall clock.
 """

@@ -130,7 +130,7 @@ class CvPlan(Strict):
     """A CV watched during the test: hard limits (outside them the test aborts and the
     MVs go back) and, optionally, soft limits inside them (beyond one, now or predicted
     one deadtime ahead, a designed move that would push it further is held or reversed
-    instead; see :mod:`agent.safety.relief`)."""
+    instead; see :mod:`agent.run.kernel.relief`)."""
 
     tag: str
     low: Finite

@@ -8,12 +8,7 @@ Public surface::
     outcome = await execute(plan, approval, dcs, WallClock(), runs_dir, keys=keys)
 """
 
-from agent.record.clock import Clock, LockstepClock, WallClock
-from agent.record.journal import Journal, JournalRead
-from agent.record.rundir import RunDir, RunScan
-from agent.run.recovery import Recovered, RecoveryScan, recover, recover_all
-from agent.run.runner import Progress, RunOutcome, execute
-from agent.safety.approval import (
+from agent.run.kernel.approval import (
     Approval,
     ApprovalKeys,
     ApprovalStore,
@@ -22,11 +17,16 @@ from agent.safety.approval import (
     file_sha256,
     plan_hash,
 )
-from agent.safety.guard import Gateway, Guard, WriteRecord
-from agent.safety.lease import LeaseTable, lease_key
-from agent.safety.monitor import Abort, AbortCause, Monitor
-from agent.safety.returning import ReturnOutcome, ReturnReport, ReturnStatus, WatchdogFate
-from agent.safety.state import RunState
+from agent.run.kernel.guard import Gateway, Guard, WriteRecord
+from agent.run.kernel.lease import LeaseTable, lease_key
+from agent.run.kernel.monitor import Abort, AbortCause, Monitor
+from agent.run.kernel.returning import ReturnOutcome, ReturnReport, ReturnStatus, WatchdogFate
+from agent.run.kernel.state import RunState
+from agent.run.record.clock import Clock, LockstepClock, WallClock
+from agent.run.record.journal import Journal, JournalRead
+from agent.run.record.rundir import RunDir, RunScan
+from agent.run.recovery import Recovered, RecoveryScan, recover, recover_all
+from agent.run.runner import Progress, RunOutcome, execute
 
 __all__ = [
     "Abort",

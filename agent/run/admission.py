@@ -10,10 +10,10 @@ from pathlib import Path
 from agent.dcs.client import DcsClient, node_identity
 from agent.errors import LeaseError, PlanError, StepAgentError
 from agent.plan import Plan
-from agent.record.journal import Journal
-from agent.record.rundir import RunDir
-from agent.safety.facts import journal_facts
-from agent.safety.lease import lease_key
+from agent.run.kernel.facts import journal_facts
+from agent.run.kernel.lease import lease_key
+from agent.run.record.journal import Journal
+from agent.run.record.rundir import RunDir
 
 __all__ = ["admit", "lease_keys", "plan_node"]
 

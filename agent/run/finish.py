@@ -17,21 +17,21 @@ from agent.dcs.client import DcsClient
 from agent.errors import GuardRefusedError
 from agent.logs import get_logger
 from agent.plan import Plan
-from agent.record.clock import Clock
-from agent.record.recorder import Recorder
-from agent.record.rundir import RunDir
-from agent.record.shield import shielded, timed_out
-from agent.record.tail import record_after, record_while
-from agent.safety.guard import Guard
-from agent.safety.monitor import Abort, AbortCause
-from agent.safety.returning import (
+from agent.run.kernel.guard import Guard
+from agent.run.kernel.monitor import Abort, AbortCause
+from agent.run.kernel.returning import (
     CvWatch,
     ReturnOutcome,
     ReturnReport,
     ReturnStatus,
     return_and_release,
 )
-from agent.safety.state import RunState, StateMachine
+from agent.run.kernel.state import RunState, StateMachine
+from agent.run.record.clock import Clock
+from agent.run.record.recorder import Recorder
+from agent.run.record.rundir import RunDir
+from agent.run.record.shield import shielded, timed_out
+from agent.run.record.tail import record_after, record_while
 
 __all__ = ["RETURN_BACKSTOP_S", "RunOutcome", "finish", "reconnector"]
 
@@ -217,7 +217,7 @@ def _after_return(
 async def _fit(rd: RunDir, sm: StateMachine, returned: RunOutcome) -> RunOutcome:
     """FITTING: the models of a complete test, then DONE (or FAILED: the data stay)."""
     returns = returned.returns
-    from agent.fits.fitting import fit_run
+    from agent.run.fits.fitting import fit_run
 
     try:
         models = await asyncio.to_thread(fit_run, rd)

@@ -36,18 +36,13 @@ from agent.errors import (
 )
 from agent.logs import get_logger
 from agent.plan import Plan, parse_plan
-from agent.record.clock import Clock
-from agent.record.events import RecoveryEvent
-from agent.record.journal import Journal, UnwritableJournal
-from agent.record.rundir import RunDir
-from agent.record.shield import shielded, timed_out
 from agent.run.admission import lease_keys
 from agent.run.finish import RETURN_BACKSTOP_S, reconnector
-from agent.safety.approval import Approval, ApprovalKeys, Spend
-from agent.safety.facts import JournalFacts, journal_facts
-from agent.safety.lease import Leases, LeaseTable
-from agent.safety.plant import plant_guard
-from agent.safety.returning import (
+from agent.run.kernel.approval import Approval, ApprovalKeys, Spend
+from agent.run.kernel.facts import JournalFacts, journal_facts
+from agent.run.kernel.lease import Leases, LeaseTable
+from agent.run.kernel.plant import plant_guard
+from agent.run.kernel.returning import (
     CvWatch,
     ReturnOutcome,
     ReturnReport,
@@ -55,7 +50,12 @@ from agent.safety.returning import (
     WatchdogFate,
     return_and_release,
 )
-from agent.safety.state import FINAL, RunState, StateMachine
+from agent.run.kernel.state import FINAL, RunState, StateMachine
+from agent.run.record.clock import Clock
+from agent.run.record.events import RecoveryEvent
+from agent.run.record.journal import Journal, UnwritableJournal
+from agent.run.record.rundir import RunDir
+from agent.run.record.shield import shielded, timed_out
 
 __all__ = [
     "JournalFacts",

@@ -1,12 +1,12 @@
 """The step test itself: one task group per run, and a shielded way back.
 
 :func:`execute` takes a connected DCS client and an approved plan through the states of
-:mod:`agent.safety.state`. While RUNNING, one task group (:mod:`agent.run.tasks`) holds
+:mod:`agent.run.kernel.state`. While RUNNING, one task group (:mod:`agent.run.tasks`) holds
 
 - the **writer**, which makes the designed moves through the guard;
 - the **recorder**, which reads every plan tag at each scan into ``data.csv`` (a failed
   read is a gap row; it then tries to reconnect);
-- the **monitor**, which judges each recorded scan (:class:`~agent.safety.monitor.Monitor`)
+- the **monitor**, which judges each recorded scan (:class:`~agent.run.kernel.monitor.Monitor`)
   before the recorder takes the next — so an abort acts on the scan that showed it;
 - the **heartbeat**, which refreshes the DCS watchdog, where the plan names one;
 - the **stop watch**, which turns an operator abort (signal, API) into an abort.
@@ -47,26 +47,26 @@ from agent.errors import (
     RecordError,
     StepAgentError,
 )
-from agent.fits.sufficiency import Sufficiency, periods_s
 from agent.logs import get_logger
 from agent.plan import Plan
-from agent.record.clock import Clock
-from agent.record.journal import Journal
-from agent.record.recorder import Recorder
-from agent.record.rundir import RunDir
 from agent.run.admission import admit, lease_keys, plan_node
 from agent.run.finish import RunOutcome, finish, reconnector
+from agent.run.fits.sufficiency import Sufficiency, periods_s
+from agent.run.kernel.approval import Approval, ApprovalKeys, Spend
+from agent.run.kernel.guard import Guard
+from agent.run.kernel.lease import Leases, LeaseTable
+from agent.run.kernel.monitor import Abort, AbortCause
+from agent.run.kernel.plant import plant_guard
+from agent.run.kernel.state import RunState, StateMachine
+from agent.run.kernel.stopswitch import abort_of
 from agent.run.parts.moves import Move, planned_moves
 from agent.run.parts.progress import Progress
 from agent.run.parts.shared import Online, Restarts, RunningTest
+from agent.run.record.clock import Clock
+from agent.run.record.journal import Journal
+from agent.run.record.recorder import Recorder
+from agent.run.record.rundir import RunDir
 from agent.run.tasks import leaves, run_tasks
-from agent.safety.approval import Approval, ApprovalKeys, Spend
-from agent.safety.guard import Guard
-from agent.safety.lease import Leases, LeaseTable
-from agent.safety.monitor import Abort, AbortCause
-from agent.safety.plant import plant_guard
-from agent.safety.state import RunState, StateMachine
-from agent.safety.stopswitch import abort_of
 from agent.signals.plan_design import MvDesign, design_plan
 
 __all__ = [
@@ -130,7 +130,7 @@ async def execute(
     dcs
         A connected client of the plan's server.
     clock
-        Wall clock on a plant, :class:`~agent.record.clock.LockstepClock` on the simulation.
+        Wall clock on a plant, :class:`~agent.run.record.clock.LockstepClock` on the simulation.
     runs
         Directory under which the run directory is created.
     keys

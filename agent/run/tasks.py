@@ -15,7 +15,8 @@ from __future__ import annotations
 import asyncio
 from dataclasses import dataclass
 
-from agent.fits.sufficiency import Sufficiency
+from agent.run.fits.sufficiency import Sufficiency
+from agent.run.kernel.monitor import Abort
 from agent.run.parts.heartbeat import Heartbeat
 from agent.run.parts.identifier import FIT_ALLOWANCE_S, Identifier
 from agent.run.parts.judging import Judge
@@ -26,7 +27,6 @@ from agent.run.parts.scanning import Scanner
 from agent.run.parts.shared import Online, Restarts, RunningTest, TestEnds
 from agent.run.parts.soft import SoftLimits
 from agent.run.parts.writer import Writer
-from agent.safety.monitor import Abort
 
 __all__ = [
     "FIT_ALLOWANCE_S",

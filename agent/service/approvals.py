@@ -27,7 +27,7 @@ from sqlalchemy import select
 from sqlalchemy.orm import Session
 
 from agent.errors import ApprovalError
-from agent.safety.approval import Approval, ApprovalKeys, Spend, approve
+from agent.run.kernel.approval import Approval, ApprovalKeys, Spend, approve
 from agent.service.plans import PlanEntry
 from agent.service.schema import ApprovalRow, SpendRow
 

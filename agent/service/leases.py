@@ -24,7 +24,7 @@ from sqlalchemy import delete, select, update
 from sqlalchemy.exc import IntegrityError
 
 from agent.errors import LeaseError
-from agent.safety.lease import Leases
+from agent.run.kernel.lease import Leases
 from agent.service.db import Database
 from agent.service.schema import LeaseRow
 

@@ -24,10 +24,10 @@ from typing import Any
 from sqlalchemy.orm import Session
 
 from agent.logs import get_logger
-from agent.record.rundir import RunDir
-from agent.record.runstate import FINAL, RunState
+from agent.run.kernel.stopswitch import StopSwitch
+from agent.run.record.rundir import RunDir
+from agent.run.record.runstate import FINAL, RunState
 from agent.run.runner import Progress
-from agent.safety.stopswitch import StopSwitch
 from agent.service.catalog import update_run
 from agent.service.db import Database
 

@@ -13,7 +13,7 @@ from pathlib import Path
 
 from agent.errors import ConfigError
 from agent.plan import Plan, load_plan
-from agent.safety.approval import file_sha256
+from agent.run.kernel.approval import file_sha256
 
 __all__ = ["PlanBook", "PlanEntry", "UnknownPlanError"]
 

@@ -34,9 +34,9 @@ from agent.dcs.simclock import simulation_advance
 from agent.errors import SettingsError
 from agent.logs import get_logger
 from agent.plan import Plan
-from agent.record.clock import Clock, LockstepClock, WallClock
-from agent.safety.approval import ApprovalKeys
-from agent.safety.lease import LeaseTable
+from agent.run.kernel.approval import ApprovalKeys
+from agent.run.kernel.lease import LeaseTable
+from agent.run.record.clock import Clock, LockstepClock, WallClock
 from agent.service.admission import STOP_RESERVE, Admission
 from agent.service.api import create_app
 from agent.service.approvals import ApprovalLimits

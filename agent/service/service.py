@@ -35,13 +35,13 @@ from agent.errors import (
 )
 from agent.logs import get_logger
 from agent.plan import Plan
-from agent.record.clock import Clock
-from agent.record.rundir import RunDir
-from agent.record.runstate import RunState
+from agent.run.kernel.approval import Approval, ApprovalKeys
+from agent.run.kernel.monitor import AbortCause
+from agent.run.record.clock import Clock
+from agent.run.record.rundir import RunDir
+from agent.run.record.runstate import RunState
 from agent.run.recovery import recover
 from agent.run.runner import RunOutcome, execute, lease_keys
-from agent.safety.approval import Approval, ApprovalKeys
-from agent.safety.monitor import AbortCause
 from agent.service.approvals import ApprovalLimits, Taken, runs_left, take
 from agent.service.audit import AuditLog
 from agent.service.catalog import finish_run, new_run, update_run

@@ -11,15 +11,15 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from agent.plan import Plan
-from agent.record.events import (
+from agent.run import ApprovalKeys, RunDir, RunState, approve
+from agent.run.record.events import (
     HeartbeatEvent,
     InitialEvent,
     IntentEvent,
     StateEvent,
     WrittenEvent,
 )
-from agent.record.journal import Journal
-from agent.run import ApprovalKeys, RunDir, RunState, approve
+from agent.run.record.journal import Journal
 
 from .harness import Rig
 

@@ -14,9 +14,9 @@ from typing import Any
 
 import pandas as pd
 
-from agent.record.events import Event, IntentEvent, StateEvent
-from agent.record.recorder import Recorder
 from agent.run import AbortCause, Journal, RunOutcome, RunState
+from agent.run.record.events import Event, IntentEvent, StateEvent
+from agent.run.record.recorder import Recorder
 from agent.run.tasks import Progress
 from agent.sim import Plant
 

@@ -19,12 +19,12 @@ import yaml
 from agent.dcs.client import DcsClient
 from agent.dcs.connect import ConnectionTiming
 from agent.plan import Plan, parse_plan
-from agent.record.clock import LockstepClock
-from agent.record.events import StateEvent
-from agent.record.rundir import RunDir
 from agent.run import Journal, RunState
+from agent.run.kernel.approval import Approval, ApprovalKeys, approve
+from agent.run.record.clock import LockstepClock
+from agent.run.record.events import StateEvent
+from agent.run.record.rundir import RunDir
 from agent.run.runner import RunOutcome, execute
-from agent.safety.approval import Approval, ApprovalKeys, approve
 from agent.sim import Mode, Plant, SimServer, load_plant_file
 from agent.sim.plantfile import parse_plant
 

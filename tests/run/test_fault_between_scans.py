@@ -15,8 +15,8 @@ from typing import Any
 import pytest
 import yaml
 
-from agent.record.recorder import Recorder
 from agent.run import AbortCause, ReturnStatus, RunState
+from agent.run.record.recorder import Recorder
 from agent.sim import Mode, WriteOutcome
 
 from .harness import PLANS, open_loop_plant, rig

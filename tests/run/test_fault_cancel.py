@@ -15,7 +15,7 @@ from typing import Any
 import pytest
 
 from agent.run import Guard, Journal, ReturnStatus
-from agent.safety.returning import return_mvs
+from agent.run.kernel.returning import return_mvs
 
 from .fakes import FakeClock, FakeGateway, one_mv_plan
 from .harness import assert_done_not_fitted, open_loop_plant, rig, run_dirs

@@ -14,10 +14,10 @@ from pathlib import Path
 
 import pytest
 
-from agent.record import journal as journal_module
-from agent.record import recorder as recorder_module
-from agent.record.recorder import Recorder
 from agent.run import AbortCause, ReturnStatus, RunState
+from agent.run.record import journal as journal_module
+from agent.run.record import recorder as recorder_module
+from agent.run.record.recorder import Recorder
 
 from .faulting import Action, now, run_with_faults
 from .harness import Rig, open_loop_plant, rig

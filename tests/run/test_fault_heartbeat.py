@@ -18,8 +18,8 @@ from asyncua import ua
 from asyncua.client.ua_client import UaClient
 from asyncua.ua import uaerrors
 
-from agent.record.events import HeartbeatEvent, IntentEvent
 from agent.run import AbortCause, Journal, ReturnStatus, RunState
+from agent.run.record.events import HeartbeatEvent, IntentEvent
 
 from .faulting import Action, run_with_faults
 from .harness import Rig, open_loop_plant, rig

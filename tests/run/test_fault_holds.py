@@ -14,8 +14,8 @@ from pathlib import Path
 
 import pytest
 
-from agent.record.events import ShiftEvent
 from agent.run import AbortCause, Journal
+from agent.run.record.events import ShiftEvent
 
 from .fakes import T0
 from .faulting import now, run_with_faults

@@ -18,8 +18,8 @@ from typing import Any
 import pytest
 import yaml
 
-from agent.record.events import IntentEvent
 from agent.run import AbortCause, ReturnStatus
+from agent.run.record.events import IntentEvent
 from agent.run.tasks import Progress
 
 from .faulting import now, run_with_faults

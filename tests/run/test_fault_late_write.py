@@ -11,10 +11,10 @@ from pathlib import Path
 import pytest
 
 from agent.dcs.connect import ConnectionTiming
-from agent.record.events import IntentEvent, ResolvedEvent
 from agent.run import AbortCause, Journal, RunState
+from agent.run.kernel.returning import ReturnStatus
+from agent.run.record.events import IntentEvent, ResolvedEvent
 from agent.run.runner import RunOutcome
-from agent.safety.returning import ReturnStatus
 
 from ..faultproxy import WRITE_REQUEST, FaultProxy, is_request
 from .faulting import now

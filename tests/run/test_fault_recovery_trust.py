@@ -16,11 +16,11 @@ from pathlib import Path
 import pytest
 
 from agent.dcs.client import DcsClient
-from agent.record.events import HeartbeatEvent, IntentEvent
-from agent.record.journal import Journal
 from agent.run import ApprovalKeys, ReturnStatus, RunDir, RunState, recover, recover_all
-from agent.safety.approval import Approval, content_hash, plan_hash
-from agent.safety.lease import LeaseTable
+from agent.run.kernel.approval import Approval, content_hash, plan_hash
+from agent.run.kernel.lease import LeaseTable
+from agent.run.record.events import HeartbeatEvent, IntentEvent
+from agent.run.record.journal import Journal
 from agent.sim.watchdog import WatchdogState
 
 from .deadrun import dead_run

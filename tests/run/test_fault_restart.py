@@ -14,7 +14,6 @@ from pathlib import Path
 
 import pytest
 
-from agent.record.events import HeartbeatEvent, IntentEvent, StateEvent
 from agent.run import (
     AbortCause,
     ReturnStatus,
@@ -24,6 +23,7 @@ from agent.run import (
     approve,
     execute,
 )
+from agent.run.record.events import HeartbeatEvent, IntentEvent, StateEvent
 from agent.sim import Mode, Plant, load_plant_file
 
 from .faulting import Action, run_with_faults

@@ -16,9 +16,9 @@ from pathlib import Path
 
 import pytest
 
-from agent.record import journal as journal_module
-from agent.record.events import HeartbeatEvent, InitialEvent, StateEvent, TornTailEvent
 from agent.run import Journal, ReturnStatus, RunDir, RunState, recover_all
+from agent.run.record import journal as journal_module
+from agent.run.record.events import HeartbeatEvent, InitialEvent, StateEvent, TornTailEvent
 
 from .deadrun import dead_run
 from .harness import open_loop_plant, rig

@@ -21,14 +21,14 @@ from asyncua.client.ua_client import UaClient
 from asyncua.ua import uaerrors
 
 from agent.errors import PlantRejectedError
-from agent.record.events import (
+from agent.run import AbortCause, ReturnStatus, RunState
+from agent.run.record.events import (
     IntentEvent,
     ResolvedEvent,
     StateEvent,
     UnconfirmedEvent,
     WrittenEvent,
 )
-from agent.run import AbortCause, ReturnStatus, RunState
 
 from .faulting import Action, Faulted, run_with_faults
 from .harness import Rig

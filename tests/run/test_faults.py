@@ -12,9 +12,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from agent.record.events import InitialEvent, StateEvent
-from agent.record.recorder import Recorder
 from agent.run import AbortCause, Journal, ReturnStatus, RunState
+from agent.run.record.events import InitialEvent, StateEvent
+from agent.run.record.recorder import Recorder
 from agent.sim import Mode, Plant
 
 from .faulting import Action, now, run_with_faults

@@ -11,8 +11,8 @@ from typing import Any
 import numpy as np
 import pytest
 
-from agent.fits.planfit import dv_moved
 from agent.run import RunState
+from agent.run.fits.planfit import dv_moved
 from agent.sim import Mode
 
 from .harness import open_loop_plant, rig

@@ -9,9 +9,9 @@ from pathlib import Path
 import pytest
 
 from agent.errors import GuardRefusedError
-from agent.record.events import IntentEvent
 from agent.run import Guard, Journal, ReturnStatus
-from agent.safety.returning import return_mvs
+from agent.run.kernel.returning import return_mvs
+from agent.run.record.events import IntentEvent
 
 from .fakes import FakeClock, FakeGateway, one_mv_plan
 

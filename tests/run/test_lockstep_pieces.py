@@ -14,9 +14,9 @@ from agent.dcs.client import DcsClient
 from agent.dcs.gateway import WriteGateway
 from agent.identify import fit
 from agent.plan import parse_plan
-from agent.record.clock import LockstepClock
-from agent.record.recorder import Recorder
 from agent.run import Guard, Journal
+from agent.run.record.clock import LockstepClock
+from agent.run.record.recorder import Recorder
 from agent.sim import Mode, Plant, SimServer, load_plant_file
 
 from ..conftest import free_port

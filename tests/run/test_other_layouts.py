@@ -11,8 +11,8 @@ import pytest
 import yaml
 
 from agent.plan import parse_plan
-from agent.record.recorder import Recorder
 from agent.run import AbortCause, ReturnStatus, RunState
+from agent.run.record.recorder import Recorder
 from agent.sim import Mode, Plant, load_plant_file
 
 from .harness import ROOT, open_loop_plant, rig

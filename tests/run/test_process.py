@@ -14,9 +14,9 @@ from pathlib import Path
 import pytest
 import yaml
 
-from agent.record.events import Event, IntentEvent, StateEvent, WrittenEvent
-from agent.record.runstate import FINAL
 from agent.run import Journal, RunState
+from agent.run.record.events import Event, IntentEvent, StateEvent, WrittenEvent
+from agent.run.record.runstate import FINAL
 from agent.sim import Plant
 
 from .harness import PLANS, Rig, open_loop_plant, rig, run_dirs

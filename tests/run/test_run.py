@@ -9,9 +9,9 @@ from typing import Any
 
 import pytest
 
-from agent.record.events import IntentEvent, StateEvent
-from agent.record.recorder import Recorder
 from agent.run import Journal, ReturnStatus, RunDir, RunState
+from agent.run.record.events import IntentEvent, StateEvent
+from agent.run.record.recorder import Recorder
 from agent.sim import Mode
 from agent.sim.watchdog import WatchdogState
 

@@ -11,13 +11,13 @@ import pytest
 from agent.dcs.client import Reading
 from agent.errors import StepAgentError, WriteRejectedError
 from agent.plan import Plan
-from agent.record.events import Event, InitialEvent, IntentEvent, StateEvent, WrittenEvent
-from agent.record.shield import shielded, timed_out
 from agent.run import AbortCause, Guard, Journal, Monitor, ReturnStatus, RunDir, RunState
+from agent.run.kernel.returning import return_and_release, return_mvs
+from agent.run.kernel.state import StateMachine
+from agent.run.record.events import Event, InitialEvent, IntentEvent, StateEvent, WrittenEvent
+from agent.run.record.shield import shielded, timed_out
 from agent.run.recovery import journal_facts
 from agent.run.runner import Move, planned_moves
-from agent.safety.returning import return_and_release, return_mvs
-from agent.safety.state import StateMachine
 from agent.signals.schedule import Schedule
 
 from .fakes import T0, FakeClock, FakeGateway, one_mv_plan, steps_plan

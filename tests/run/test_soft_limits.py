@@ -13,11 +13,11 @@ from typing import Any
 import pytest
 import yaml
 
-from agent.record.events import ReliefEvent
-from agent.record.recorder import Recorder
 from agent.run import Journal, RunState
+from agent.run.kernel.returning import ReturnStatus
+from agent.run.record.events import ReliefEvent
+from agent.run.record.recorder import Recorder
 from agent.run.runner import RunOutcome
-from agent.safety.returning import ReturnStatus
 from agent.sim import Plant
 from agent.sim.plantfile import parse_plant
 

@@ -10,8 +10,8 @@ from pathlib import Path
 import pytest
 from sqlalchemy import func, select
 
-from agent.record.events import StateEvent
-from agent.record.journal import Journal
+from agent.run.record.events import StateEvent
+from agent.run.record.journal import Journal
 from agent.service.db import Database
 from agent.service.schema import AuditRow, RunRow
 from agent.service.users import Role

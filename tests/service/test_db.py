@@ -12,7 +12,7 @@ from alembic.config import Config
 from sqlalchemy import inspect
 
 from agent.errors import ConfigError, LeaseError
-from agent.safety.lease import LeaseTable, lease_key
+from agent.run.kernel.lease import LeaseTable, lease_key
 from agent.service.db import Database
 from agent.service.leases import BothLeases, DbLeases
 from agent.service.schema import Base

@@ -6,8 +6,8 @@ import json
 import math
 from datetime import UTC, datetime
 
-from agent.fits.sufficiency import PairStatus, Sufficiency
 from agent.identify.models import ProcessModel
+from agent.run.fits.sufficiency import PairStatus, Sufficiency
 from agent.run.tasks import Progress
 from agent.service.live import progress_dict
 

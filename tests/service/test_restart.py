@@ -17,7 +17,7 @@ import httpx
 import pytest
 import yaml
 
-from agent.record.runstate import FINAL
+from agent.run.record.runstate import FINAL
 from agent.sim import free_loopback_port
 
 from ..run.harness import ROOT, open_loop_plant, rig

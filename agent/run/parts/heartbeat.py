@@ -13,8 +13,8 @@ from agent.errors import (
     WriteRejectedError,
 )
 from agent.logs import get_logger
+from agent.run.kernel.monitor import Abort, AbortCause
 from agent.run.parts.shared import RunningTest, TestEnds
-from agent.safety.monitor import Abort, AbortCause
 
 __all__ = ["Heartbeat"]
 

@@ -10,13 +10,13 @@ from datetime import timedelta
 from typing import TYPE_CHECKING
 
 from agent.errors import RecordError
-from agent.fits.sufficiency import Sufficiency, earliest_stop_s, refit_instants
 from agent.logs import get_logger
-from agent.record.events import ModelEvent
+from agent.run.fits.sufficiency import Sufficiency, earliest_stop_s, refit_instants
 from agent.run.parts.shared import RunningTest
+from agent.run.record.events import ModelEvent
 
 if TYPE_CHECKING:
-    from agent.fits.online import Refit
+    from agent.run.fits.online import Refit
 
 __all__ = ["FIT_ALLOWANCE_S", "Identifier"]
 
@@ -37,7 +37,7 @@ class Identifier:
     async def run(self) -> None:
         """Online identification: every refit interval (``Plan.refit_interval_s``; and
         once as soon as the plan's time rules allow a stop,
-        :func:`~agent.fits.sufficiency.refit_instants`)
+        :func:`~agent.run.fits.sufficiency.refit_instants`)
         the data so far are refitted in a worker thread and, :data:`FIT_ALLOWANCE_S`
         later, its verdict is journalled and shown; a verdict that every pair is known
         well enough is kept for the writer, which ends the test at its first wake after
@@ -52,7 +52,7 @@ class Identifier:
         """
         job: asyncio.Future[Refit] | None = None
         try:
-            from agent.fits.online import judge  # the fit's stack, only for such a plan
+            from agent.run.fits.online import judge  # the fit's stack, only for such a plan
 
             online, stop = self.test.online, self.test.plan.stop_when
             assert online is not None

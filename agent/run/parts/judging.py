@@ -8,9 +8,9 @@ from __future__ import annotations
 import asyncio
 import math
 
+from agent.run.kernel.monitor import Abort, AbortCause
+from agent.run.kernel.stopswitch import abort_of
 from agent.run.parts.shared import RunningTest, TestEnds
-from agent.safety.monitor import Abort, AbortCause
-from agent.safety.stopswitch import abort_of
 
 __all__ = ["Judge"]
 
@@ -95,6 +95,6 @@ class Judge:
 
     async def stop_watch(self) -> None:
         """The stop event ends the test: an operator's abort, or what its switch says
-        (:class:`~agent.safety.stopswitch.StopSwitch`: who stopped it, the service stopping)."""
+        (:class:`~agent.run.kernel.stopswitch.StopSwitch`: who stopped it, the service stopping)."""
         await self.test.stop.wait()
         raise TestEnds(abort_of(self.test.stop))

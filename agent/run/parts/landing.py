@@ -22,9 +22,9 @@ from agent.errors import (
     WriteUnconfirmedError,
 )
 from agent.logs import get_logger
+from agent.run.kernel.monitor import Abort, AbortCause
 from agent.run.parts.moves import Move
 from agent.run.parts.shared import RunningTest, TestEnds
-from agent.safety.monitor import Abort, AbortCause
 
 __all__ = ["Landing"]
 

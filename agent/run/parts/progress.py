@@ -6,7 +6,7 @@ from __future__ import annotations
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 
-from agent.fits.sufficiency import Sufficiency
+from agent.run.fits.sufficiency import Sufficiency
 from agent.run.parts.moves import Move
 
 __all__ = ["Progress"]

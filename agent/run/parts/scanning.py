@@ -11,8 +11,8 @@ from datetime import datetime, timedelta
 from typing import Any, TypeVar
 
 from agent.errors import PlantRejectedError, TransportError
+from agent.run.kernel.monitor import Abort, AbortCause
 from agent.run.parts.shared import RunningTest, Scan, TestEnds
-from agent.safety.monitor import Abort, AbortCause
 
 __all__ = ["Scanner"]
 

@@ -18,17 +18,17 @@ from typing import Any
 
 from agent.dcs.client import DcsClient, Reading
 from agent.dcs.watch import Watch
-from agent.fits.sufficiency import Sufficiency
 from agent.plan import Plan
-from agent.record.clock import Clock
-from agent.record.journal import Journal
-from agent.record.recorder import Recorder
-from agent.record.rundir import RunDir
+from agent.run.fits.sufficiency import Sufficiency
+from agent.run.kernel.guard import Guard
+from agent.run.kernel.monitor import Abort, Monitor
+from agent.run.kernel.relief import Relief
 from agent.run.parts.moves import Move
 from agent.run.parts.progress import Progress
-from agent.safety.guard import Guard
-from agent.safety.monitor import Abort, Monitor
-from agent.safety.relief import Relief
+from agent.run.record.clock import Clock
+from agent.run.record.journal import Journal
+from agent.run.record.recorder import Recorder
+from agent.run.record.rundir import RunDir
 
 __all__ = ["Live", "Online", "Restarts", "RunningTest", "Scan", "TestEnds"]
 

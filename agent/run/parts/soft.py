@@ -1,5 +1,5 @@
 """Soft CV limits: a designed move held or reversed when the MV's level would push a CV
-beyond its soft limit (:mod:`agent.safety.relief` decides), a reversal's minimum hold,
+beyond its soft limit (:mod:`agent.run.kernel.relief` decides), a reversal's minimum hold,
 and each relief kept, logged and journalled."""
 
 from __future__ import annotations
@@ -8,12 +8,8 @@ import math
 
 from agent.errors import RecordError
 from agent.logs import get_logger
-from agent.record.events import ReliefEvent
-from agent.run.parts.landing import Landing
-from agent.run.parts.moves import Move
-from agent.run.parts.shared import RunningTest, TestEnds
-from agent.safety.monitor import Abort, AbortCause
-from agent.safety.relief import (
+from agent.run.kernel.monitor import Abort, AbortCause
+from agent.run.kernel.relief import (
     Relief,
     SoftState,
     model_map,
@@ -21,6 +17,10 @@ from agent.safety.relief import (
     reversal,
     trusted_models,
 )
+from agent.run.parts.landing import Landing
+from agent.run.parts.moves import Move
+from agent.run.parts.shared import RunningTest, TestEnds
+from agent.run.record.events import ReliefEvent
 
 __all__ = ["SoftLimits"]
 

@@ -13,12 +13,12 @@ from datetime import datetime, timedelta
 
 from agent.errors import RecordError
 from agent.logs import get_logger
-from agent.record.events import ShiftEvent
+from agent.run.kernel.monitor import Abort, AbortCause
 from agent.run.parts.landing import Landing
 from agent.run.parts.moves import Move
 from agent.run.parts.shared import RunningTest, TestEnds
 from agent.run.parts.soft import SoftLimits
-from agent.safety.monitor import Abort, AbortCause
+from agent.run.record.events import ShiftEvent
 
 __all__ = ["GRID_SLACK", "Writer"]
 
@@ -111,7 +111,7 @@ class Writer:
     async def _until(self, when: datetime) -> bool:
         """Wait for ``when``; with soft CV limits or ``stop_when``, scan by scan —
         reversing an MV whose level pushes a CV beyond a soft limit
-        (:func:`agent.safety.relief.reversal`), and returning ``True`` at once when a
+        (:func:`agent.run.kernel.relief.reversal`), and returning ``True`` at once when a
         verdict of good enough models ends the test."""
         if not (self.test.soft or self.test.online is not None):
             await self.test.clock.sleep_until(when)

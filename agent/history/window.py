@@ -1,0 +1,308 @@
+"""Models from the historian: a plan's tags read over any window of the plant's past.
+
+An engineer with months of plant data (or a test interrupted and resumed) fits it here
+as a run is fitted: each of the plan's recorded tags is read as raw history, a window at
+a time and always with both time bounds, put on the scan grid
+(:class:`agent.records.Grid`: memory is the grid's, however long the window), and the
+rows where a loop the plan depends on was in another mode, or that the engineer
+excluded, are not fitted. History the historian compressed is refused (a compressed
+archive's straight lines between stored points are not the plant's response), or with
+``allow_compressed`` fitted with a warning in every model.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from datetime import datetime
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+import pandas as pd
+
+from agent.checks.compression import compression_from_data, compression_from_properties
+from agent.checks.result import Status
+from agent.dcs.client import DcsClient
+from agent.errors import DataFileError
+from agent.identify import FitWarning
+from agent.identify.models import ModelType
+from agent.logs import get_logger
+from agent.plan import Plan
+from agent.records import Grid, TimeSlice, excluded_rows, joined
+from agent.run.fits.fitting import fit_plan, write_fit
+
+__all__ = [
+    "HISTORY_CHUNK_ROWS",
+    "HistoryRecords",
+    "fit_history",
+    "read_history",
+]
+
+_log = get_logger(__name__)
+
+#: Scans of one tag per history read: 50,000 readings (about 10 MB as asyncua holds
+#: them) whatever the window's length.
+HISTORY_CHUNK_ROWS = 50_000
+
+BoolArray = npt.NDArray[np.bool_]
+Progress = Callable[[float, str], None]
+
+
+@dataclass(frozen=True)
+class HistoryRecords:
+    """A plan's tags on the scan grid over a window, with what the history said of them.
+
+    Attributes
+    ----------
+    frame
+        ``time`` and one column per recorded tag, NaN where no good value.
+    compressed
+        ``{tag: why}`` of the tags whose history is compressed.
+    meta
+        ``{tag: {"units", "eu_range"}}``, as a run's ``tags.json``.
+    as_compressed
+        ``{tag: record}`` of the compressed tags read as their archive is meant to be
+        (:meth:`agent.records.Grid.reconstructed`: lines between the points kept for a
+        PV, steps for an OP, SP or mode).
+    """
+
+    frame: pd.DataFrame
+    compressed: dict[str, str]
+    meta: dict[str, Any]
+    as_compressed: dict[str, npt.NDArray[np.float64]]
+
+
+async def read_history(
+    plan: Plan,
+    dcs: DcsClient,
+    start: datetime,
+    end: datetime,
+    *,
+    max_hold_s: float | None = None,
+    progress: Progress | None = None,
+) -> HistoryRecords:
+    """Read the plan's recorded tags over ``[start, end]`` and put them on the scan grid.
+
+    Parameters
+    ----------
+    plan
+        Its tags, scan and loops.
+    dcs
+        A connected client.
+    start, end
+        The window (UTC).
+    max_hold_s
+        Longest a stored value holds without a newer one, s; default three scans (a
+        historian that stores every scan misses none; raise it for one that stores on
+        change).
+    progress
+        Called with the fraction read and the tag being read.
+
+    Raises
+    ------
+    DataFileError
+        When the window is empty or too long for memory, or a tag has no history.
+    """
+    if end <= start:
+        raise DataFileError("history", "--end", end.isoformat(), "must be after --start")
+    ts = plan.scan_s
+    rows = math.floor((end - start).total_seconds() / ts) + 1
+    tags = plan.recorded_tags()
+    if rows * len(tags) > 400_000_000:  # 3.2 GB of float64
+        raise DataFileError(
+            "history", "--start/--end", f"{rows} scans × {len(tags)} tags", "too long a window"
+        )
+    hold = max_hold_s if max_hold_s is not None else 3.0 * ts
+    grid = Grid(start, ts, rows, hold)
+    chunk_s = HISTORY_CHUNK_ROWS * ts
+    chunks = math.ceil((end - start).total_seconds() / chunk_s) or 1
+    compressed: dict[str, str] = {}
+    stepped: list[str] = []  # mode nodes stored on change: exact as steps
+    loops = plan.loop_map()
+    mode_nodes = {n for t in tags for n in loops.loop(t.rsplit(".", 1)[0]).mode_nodes}
+    meta: dict[str, Any] = {}
+    done = 0
+    for tag in tags:
+        points = 0
+        spaced: str | None = None  # the first chunk whose stored points are far apart
+        async for readings in dcs.history_chunks(tag, start, end, chunk_s):
+            grid.add(tag, readings)
+            times = [(r.source_time - start).total_seconds() for r in readings if r.source_time]
+            points += len(times)
+            if spaced is None and len(times) > 1:
+                data = compression_from_data(tag, np.asarray(times), ts)
+                spaced = data.message if data.status is Status.FAIL else None
+            done += 1
+            if progress is not None:
+                progress(done / (chunks * len(tags)), tag)
+        if not points:
+            raise DataFileError("history", tag, None, "the server holds no history in the window")
+        why = await _compression(dcs, tag) or spaced
+        if why is not None and tag in mode_nodes:
+            stepped.append(tag)  # a mode is a step signal: its stored changes are all of it
+        elif why is not None:
+            compressed[tag] = why
+        info = await dcs.meta(tag)
+        meta[tag] = {
+            "units": info.units,
+            "eu_range": list(info.eu_range) if info.eu_range else None,
+        }
+    frame = pd.DataFrame(
+        {"time": pd.date_range(start, periods=rows, freq=pd.Timedelta(seconds=ts)), **grid.columns}
+    )
+    for tag in stepped:
+        frame[tag] = grid.reconstructed(tag, interpolate=False)
+    as_compressed = {t: grid.reconstructed(t, t.endswith(".PV")) for t in compressed}
+    return HistoryRecords(frame, compressed, meta, as_compressed)
+
+
+async def _compression(dcs: DcsClient, tag: str) -> str | None:
+    """Why the server's properties say ``tag``'s history is compressed now, or ``None``
+    (the stored points' spacing is judged chunk by chunk as they are read)."""
+    info = await dcs.compression(tag)
+    if info.compressing is not None:
+        now = compression_from_properties(tag, info.compressing, info.comp_dev or 0.0)
+        if now.status is Status.FAIL:
+            return now.message
+    return None
+
+
+def _mode_rows(plan: Plan, frame: pd.DataFrame) -> dict[str, BoolArray]:
+    """``{"TAG not in MODE": rows}`` for each loop the plan depends on, from its mode
+    history (a row whose mode is not known good counts as not in it)."""
+    loops = plan.loop_map()
+    out: dict[str, BoolArray] = {}
+    for tag, want in plan.wanted_modes().items():
+        wrong = np.zeros(len(frame), dtype=bool)
+        for node in loops.loop(tag).mode_nodes:
+            if node not in frame:
+                continue
+            names = [loops.coding.name(v) for v in frame[node].to_numpy(dtype=float)]
+            wrong |= np.array([n != want for n in names], dtype=bool)
+        if wrong.any():
+            out[f"{tag} not in {want}"] = wrong
+    return out
+
+
+async def fit_history(
+    plan: Plan,
+    dcs: DcsClient,
+    windows: Sequence[TimeSlice],
+    out: Path,
+    *,
+    model: ModelType | str = "auto",
+    excluded: Sequence[TimeSlice] = (),
+    allow_compressed: bool = False,
+    max_hold_s: float | None = None,
+    progress: Progress | None = None,
+    pvs: Sequence[str] = (),
+    mvs: Sequence[str] = (),
+) -> dict[str, Any]:
+    """Fit a plan's models from the historian over one or more windows and write the
+    files a run's fit writes into ``out``.
+
+    Several windows (a test interrupted and resumed, tests on different days) are one
+    fit: each window's good stretches are segments of it, a row of nothing between two
+    windows.
+
+    Parameters
+    ----------
+    plan
+        The plan (its tags, modes and scan; it is not run).
+    dcs
+        A connected client.
+    windows
+        The windows (UTC), in the order their records are joined.
+    out
+        Directory for ``models.json``, ``step_responses.csv``, ``report.png``,
+        ``summary.txt`` (created).
+    model
+        ``auto`` or one structure for every path.
+    excluded
+        Time slices not to fit.
+    allow_compressed
+        Fit history the historian compressed (each model then says so) instead of
+        refusing it.
+    max_hold_s, progress
+        As for :func:`read_history` (the progress is per window).
+    pvs, mvs
+        Only these outputs and inputs (empty: all the plan's).
+
+    Returns
+    -------
+    dict
+        The ``models.json`` document.
+
+    Raises
+    ------
+    DataFileError
+        No window, compressed history (without ``allow_compressed``), no MV moved in
+        the windows, no good stretch to fit.
+    """
+    if not windows:
+        raise DataFileError("history", "--start/--end", None, "give a window to fit")
+    parts = [
+        await read_history(plan, dcs, w.start, w.end, max_hold_s=max_hold_s, progress=progress)
+        for w in windows
+    ]
+    compressed = {tag: why for p in parts for tag, why in p.compressed.items()}
+    if compressed and not allow_compressed:
+        tag, why = next(iter(compressed.items()))
+        raise DataFileError("history", tag, None, f"{why} (fit it anyway with --allow-compressed)")
+    for p in parts:
+        for tag, record in p.as_compressed.items():
+            p.frame[tag] = record
+    frame, between = joined([p.frame for p in parts])
+    meta = {tag: m for p in parts for tag, m in p.meta.items()}
+    unusable = {"excluded by hand": excluded_rows(frame["time"], excluded)}
+    if len(parts) > 1:
+        unusable["between two windows"] = between
+    unusable |= _mode_rows(plan, frame)
+    spans = [{"start": w.start.isoformat(), "end": w.end.isoformat()} for w in windows]
+    run = {
+        "id": "history " + ", ".join(f"{w['start']} .. {w['end']}" for w in spans),
+        "state": None,
+        "source": "history",
+        "windows": spans,
+        "excluded": [{"start": e.start.isoformat(), "end": e.end.isoformat()} for e in excluded],
+    }
+    warnings = {
+        tag: FitWarning(
+            "compressed-history",
+            f"{why} — fitted from it all the same (--allow-compressed), read as straight "
+            "lines between the points the archive kept",
+        )
+        for tag, why in compressed.items()
+    }
+    first, last = windows[0], windows[-1]
+    title = (
+        f"{plan.name} — history {first.start:%Y-%m-%d %H:%M} .. {last.end:%Y-%m-%d %H:%M} UTC"
+        + (f", {len(windows)} windows" if len(windows) > 1 else "")
+    )
+
+    def fit_and_write() -> dict[str, Any]:
+        fitted = fit_plan(
+            plan,
+            frame,
+            meta,
+            model,
+            source="history",
+            run=run,
+            unusable=unusable,
+            tag_warnings=warnings,
+            pvs=pvs,
+            mvs=mvs,
+        )
+        out.mkdir(parents=True, exist_ok=True)
+        write_fit(out, plan, fitted, title)
+        return fitted.doc
+
+    # The fit is numerics for seconds or minutes: off the event loop, so the session's
+    # keep-alive goes on.
+    doc = await asyncio.to_thread(fit_and_write)
+    _log.info("fitted from history", plan=plan.name, out=str(out), rows=len(frame))
+    return doc

@@ -1,0 +1,100 @@
+"""What a run's journal says about its MVs and its watchdog, read back for recovery and
+for the runs that must not start while it is unfinished."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable
+from dataclasses import dataclass
+from datetime import datetime
+from typing import Any
+
+from agent.run.record.events import (
+    Event,
+    HeartbeatEvent,
+    InitialEvent,
+    IntentEvent,
+    ResolvedEvent,
+    StateEvent,
+    UnconfirmedEvent,
+    WrittenEvent,
+)
+from agent.run.record.runstate import RunState
+
+__all__ = ["JournalFacts", "journal_facts"]
+
+
+@dataclass(frozen=True)
+class JournalFacts:
+    """What a journal says about the MVs of its run.
+
+    Attributes
+    ----------
+    state
+        The last state journalled.
+    initial
+        ``{node: value before the test}``.
+    last
+        ``{node: last value the agent confirmed}`` (initial when none).
+    in_flight
+        ``{node: every value a write in flight may have left}``.
+    armed
+        The run armed the DCS watchdog (a count other than 0 after the last 0).
+    count
+        The last watchdog count it journalled (0 when none since the last disarm); it is
+        journalled before it is sent, so the DCS may still show ``previous_count``.
+    previous_count
+        The count journalled before ``count`` (0 when none).
+    server_started
+        The OPC UA server's start time when the test began (``None``: not said), to
+        tell a restart since then.
+    """
+
+    state: RunState | None
+    initial: dict[str, float]
+    last: dict[str, float]
+    in_flight: dict[str, tuple[float, ...]]
+    armed: bool = False
+    count: int = 0
+    server_started: datetime | None = None
+    previous_count: int = 0
+
+
+def journal_facts(events: Iterable[Event]) -> JournalFacts:
+    """Read the MVs' story out of a run's journal events."""
+    state: RunState | None = None
+    initial: dict[str, float] = {}
+    last: dict[str, float] = {}
+    in_flight: dict[str, tuple[float, ...]] = {}
+    armed, count, previous = False, 0, 0
+    started: datetime | None = None
+    for e in events:
+        if isinstance(e, StateEvent):
+            state = e.state
+            if e.state is RunState.RUNNING:
+                started = _time_or_none(e.extra.get("server_started"))
+        elif isinstance(e, InitialEvent):
+            initial[e.node] = e.value
+            last.setdefault(e.node, e.value)
+        elif isinstance(e, IntentEvent):
+            in_flight[e.node] = (e.replaces, e.value)
+        elif isinstance(e, UnconfirmedEvent):
+            shown = (e.read_back,) if math.isfinite(e.read_back) else ()
+            in_flight[e.node] = (e.replaces, e.value, *shown)
+        elif isinstance(e, WrittenEvent):
+            last[e.node] = e.read_back
+            in_flight.pop(e.node, None)
+        elif isinstance(e, ResolvedEvent):
+            in_flight.pop(e.node, None)
+            if e.ours:
+                last[e.node] = e.value
+        elif isinstance(e, HeartbeatEvent):
+            armed, count, previous = e.value != 0, e.value, count if e.value else 0
+    return JournalFacts(state, initial, last, in_flight, armed, count, started, previous)
+
+
+def _time_or_none(text: Any) -> datetime | None:
+    try:
+        return datetime.fromisoformat(text) if isinstance(text, str) else None
+    except ValueError:
+        return None

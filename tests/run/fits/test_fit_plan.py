@@ -1,0 +1,54 @@
+"""fit_plan on records made here: what it leaves out, and that one CV does not cost another."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import yaml
+
+from agent.identify.models import ProcessModel
+from agent.plan import parse_plan
+from agent.run.fits.fitting import fit_plan
+
+ROOT = Path(__file__).resolve().parents[3]
+TRUE = ProcessModel("fopdt", 0.8, 22.7, 45.0)
+
+
+def _plan() -> object:
+    data = yaml.safe_load((ROOT / "config" / "plans" / "pure_deadtime_open_loop.yaml").read_text())
+    data["server"]["username"] = None
+    data["server"] |= {"policy": "None", "mode": "None"}
+    data["cvs"].append({"tag": "TI-2.PV", "low": 0.0, "high": 100.0})
+    data["dvs"] = ["FI-9.PV"]
+    return parse_plan(data)
+
+
+def test_a_cv_that_cannot_be_fitted_is_named_and_the_others_are_fitted() -> None:
+    """TI-2.PV bad throughout: TIC-601.PV's model is there all the same, and
+    ``run.not_fitted`` names TI-2.PV with why. A DV that moved only inside a stretch too
+    short to be a segment is not fitted as an input."""
+    rng = np.random.default_rng(0)
+    n = 600
+    op = 50.0 + np.r_[np.zeros(50), np.repeat(rng.choice([-3.0, 3.0], n // 15), 15)][:n]
+    pv = 60.0 + TRUE.simulate(op - 50.0, 3.0) + 0.05 * rng.standard_normal(n)
+    dv = 5.0 + 0.01 * rng.standard_normal(n)
+    dv[293:308] += 4.0  # its only move (beyond its noise: a DV that moved) ...
+    op[[290, 310]] = np.nan  # ... inside a stretch of 19 good inputs
+    df = pd.DataFrame(
+        {
+            "time": pd.date_range("2026-01-05T06:00:00Z", periods=n, freq="3s"),
+            "TIC-601.OP": op,
+            "TIC-601.PV": pv,
+            "TI-2.PV": np.full(n, np.nan),
+            "FI-9.PV": dv,
+        }
+    )
+    fitted = fit_plan(_plan(), df, {}, "fopdt", source="test", run={"id": "t"})  # type: ignore[arg-type]
+    run = fitted.doc["run"]
+    assert [m["pv"] for m in fitted.doc["models"]] == ["TIC-601.PV"]
+    assert run["not_fitted"][0]["pv"] == "TI-2.PV"
+    assert run["dvs"] == []
+    (m,) = fitted.doc["models"]
+    assert abs(m["deadtime_s"] - TRUE.deadtime_s) < 0.5
