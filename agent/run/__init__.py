@@ -1,4 +1,15 @@
-"""The test run: approval, guard, journal, recorder, monitor, the run itself, recovery.
+"""The test run, on top of its three rooms.
+
+- :mod:`agent.run.kernel` — the safety kernel: everything a plant write or a return
+  passes through (approval, leases, the guard and the one place the write gateway is
+  built, the monitor, soft limits, the way back, the states), and nothing else;
+- :mod:`agent.run.record` — what a run writes down: clocks, in-force values, the
+  recorder, the journal, the run directory;
+- :mod:`agent.run.fits` — the models from a run's record: final, online, sufficiency.
+
+Here on top: the runner (:mod:`~agent.run.runner`: admission, the run, its finish), the
+RUNNING state's parts (:mod:`agent.run.parts`, grouped by :mod:`~agent.run.tasks`) and
+recovery (:mod:`~agent.run.recovery`).
 
 Public surface::
 
