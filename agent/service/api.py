@@ -46,6 +46,7 @@ from agent.service.routes.runs import add_run_routes
 from agent.service.routes.schedules import add_schedule_routes
 from agent.service.routes.signin import add_signin_routes, signin_gate
 from agent.service.routes.users import add_user_routes
+from agent.service.seen import SeenTokens
 from agent.service.service import Service
 from agent.service.signin import SignInLimits
 
@@ -84,6 +85,7 @@ def create_app(
         redoc_url=None,
     )
     app.state.service = service
+    app.state.seen = SeenTokens()  # STOP's memory of good tokens (agent.service.seen)
     gate = signin_gate(service, signin or SignInLimits())
     app.state.signin = gate
     app.middleware("http")(_audited(service))

@@ -7,6 +7,10 @@ file and its ``-wal``/``-shm`` 0600 (they hold password hashes, approvals, the a
 log); several instances (units, sites) share one PostgreSQL
 (``postgresql+psycopg://...``). SQLAlchemy's calls block: the service makes them from a
 worker thread (:meth:`Database.run`), so no scan of a running test waits on the disk.
+
+STOP's reads have a lane of their own (:meth:`Database.run_reserved`): their own worker
+thread and their own connection, so a STOP waits neither behind the worker threads every
+other request shares nor behind a pool they hold, and for a bounded time only.
 """
 
 from __future__ import annotations
@@ -27,6 +31,7 @@ from sqlalchemy.orm import Session, sessionmaker
 
 from agent.errors import SettingsError
 from agent.logs import get_logger
+from agent.service.workers import Workers
 
 __all__ = ["Database", "default_url", "private_dir"]
 
@@ -96,9 +101,20 @@ class Database:
             if parsed.database and parsed.database != ":memory:":
                 _private_sqlite(Path(parsed.database))
         self.engine: Engine = create_engine(url, **kwargs)
+        # STOP's lane: one connection (and one spare) no other request can hold (an
+        # in-memory SQLite is one database per connection: it shares the engine).
+        self._reserved_engine: Engine = (
+            self.engine
+            if self.backend == "sqlite" and parsed.database in (None, "", ":memory:")
+            else create_engine(url, pool_size=1, max_overflow=1, pool_timeout=5, **kwargs)
+        )
         if self.backend == "sqlite":
             event.listen(self.engine, "connect", _sqlite_pragmas)
+            if self._reserved_engine is not self.engine:
+                event.listen(self._reserved_engine, "connect", _sqlite_pragmas)
         self._sessions = sessionmaker(self.engine, expire_on_commit=False)
+        self._reserved_sessions = sessionmaker(self._reserved_engine, expire_on_commit=False)
+        self._reserved = Workers(2, "stop-lane")
 
     def migrate(self) -> None:
         """Bring the schema to the newest migration (on every start).
@@ -121,6 +137,8 @@ class Database:
                 self.shown,
                 f"cannot reach the database ({str(exc.orig).strip().splitlines()[0]})",
             ) from None
+        with self._reserved_sessions.begin() as session:  # STOP's connection, open now
+            session.execute(text("SELECT 1"))
         _log.info("database ready", url=self.shown)
 
     @contextmanager
@@ -139,6 +157,30 @@ class Database:
 
         return await asyncio.to_thread(call)
 
+    async def run_reserved(self, work: Callable[[Session], T], timeout_s: float) -> T:
+        """``work(session)`` in one transaction on STOP's lane: its own worker threads and
+        connection, for at most ``timeout_s``.
+
+        Parameters
+        ----------
+        work
+            A short read (a token's user).
+        timeout_s
+            How long to wait for it, s.
+
+        Raises
+        ------
+        TimeoutError
+            When the database has not answered in ``timeout_s`` (the read is left to
+            finish in its thread; the caller does not wait for it).
+        """
+
+        def call() -> T:
+            with self._reserved_sessions.begin() as session:
+                return work(session)
+
+        return await asyncio.wait_for(asyncio.wrap_future(self._reserved.submit(call)), timeout_s)
+
     def ping(self) -> bool:
         """The database answers."""
         try:
@@ -149,5 +191,8 @@ class Database:
         return True
 
     def close(self) -> None:
-        """Close every pooled connection."""
+        """Close every pooled connection; STOP's lane lets a read it gave up on finish
+        in its thread, unwaited."""
+        self._reserved.shutdown()
         self.engine.dispose()
+        self._reserved_engine.dispose()

@@ -21,11 +21,7 @@ every client has the proxy's address (one address's threshold then covers them a
 from __future__ import annotations
 
 import asyncio
-import contextlib
 import math
-import os
-import queue
-import sys
 import threading
 import time
 from collections import deque
@@ -35,21 +31,13 @@ from dataclasses import dataclass
 from typing import Any, Literal, TypeVar
 
 from agent.errors import SignInBusyError, SignInLockedError
+from agent.service.workers import Workers
 
 __all__ = ["Limiter", "Lockout", "PasswordPool", "SignIn", "SignInLimits"]
 
 T = TypeVar("T")
 Kind = Literal["user", "address"]
 MAX_KEYS = 10_000  # names or addresses with failures remembered, each (a flood's bound)
-LOWEST_PRIORITY = 19  # the password threads' nice value (Linux: per thread)
-
-
-def lowest_priority() -> None:
-    """The calling thread to the lowest CPU priority (Linux, where ``setpriority`` of a
-    thread id is that thread's alone; elsewhere it would be the whole process's: left)."""
-    if sys.platform == "linux":
-        with contextlib.suppress(OSError):  # a sandbox may refuse it: hashing still works
-            os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), LOWEST_PRIORITY)
 
 
 @dataclass(frozen=True)
@@ -228,7 +216,7 @@ class PasswordPool:
     """
 
     def __init__(self, workers: int = 2, queue: int = 8) -> None:
-        self._executor = _Workers(workers, "password")
+        self._executor = Workers(workers, "password", lowest=True)
         self.capacity = workers + queue
         self._lock = threading.Lock()
         self._taken = 0
@@ -291,54 +279,6 @@ class PasswordPool:
             self._closed = True
         self._closing.set()
         self._executor.shutdown()
-
-
-class _Workers:
-    """Daemon threads at the lowest priority taking work in order: a
-    :class:`~concurrent.futures.ThreadPoolExecutor` is joined at the interpreter's exit,
-    and a hash at ``nice`` 19 on a loaded machine held the exit of a stopped service for
-    seconds; nobody wants a stopping service's password checks (their transactions end
-    as at a crash: rolled back)."""
-
-    def __init__(self, workers: int, name: str) -> None:
-        self._work: queue.SimpleQueue[tuple[Future[Any], Callable[[], Any]] | None] = (
-            queue.SimpleQueue()
-        )
-        self._threads = [
-            threading.Thread(target=self._serve, name=f"{name}_{k}", daemon=True)
-            for k in range(workers)
-        ]
-        for thread in self._threads:
-            thread.start()
-
-    def _serve(self) -> None:
-        lowest_priority()
-        while (item := self._work.get()) is not None:
-            future, work = item
-            if not future.set_running_or_notify_cancel():
-                continue  # cancelled while it waited
-            try:
-                future.set_result(work())
-            except BaseException as exc:  # handed to the caller, as an executor does
-                future.set_exception(exc)
-
-    def submit(self, work: Callable[[], T]) -> Future[T]:
-        """``work()`` in the next free thread; its future."""
-        future: Future[T] = Future()
-        self._work.put((future, work))
-        return future
-
-    def shutdown(self) -> None:
-        """Waiting work cancelled, each thread ended after what it runs (not waited for)."""
-        while True:
-            try:
-                item = self._work.get_nowait()
-            except queue.Empty:
-                break
-            if item is not None:
-                item[0].cancel()
-        for _ in self._threads:
-            self._work.put(None)
 
 
 def _stopping() -> SignInBusyError:

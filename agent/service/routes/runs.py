@@ -22,7 +22,7 @@ from fastapi.responses import StreamingResponse
 from pydantic import BaseModel, ConfigDict, Field
 
 from agent.service.catalog import list_runs, run_dict
-from agent.service.routes.deps import Operator, Reader
+from agent.service.routes.deps import Operator, Reader, StopOperator
 from agent.service.schema import RunRow
 from agent.service.service import Service
 
@@ -89,7 +89,7 @@ def add_run_routes(api: APIRouter, service: Service) -> None:
         return await _run(run_id)
 
     @api.post("/runs/{run_id}/stop", status_code=202)
-    async def stop(request: Request, run_id: str, user: Operator) -> dict[str, Any]:
+    async def stop(request: Request, run_id: str, user: StopOperator) -> dict[str, Any]:
         request.state.audit_detail = f"STOP of run {run_id} by {user.name}"
         if service.stop_run(run_id, user.name):  # a live run: from memory, no database
             return {"id": run_id, "stopping": True}

@@ -77,6 +77,7 @@ def add_user_routes(api: APIRouter) -> None:
     async def sign_out(request: Request, token: Annotated[str | None, Depends(bearer)]) -> Response:
         assert token is not None  # current_user refused a request without one
         await db_run(request, lambda s: revoke_token(s, token))
+        request.app.state.seen.forget(token)
         return Response(status_code=204)
 
     @api.get("/users", dependencies=admins)
@@ -95,17 +96,20 @@ def add_user_routes(api: APIRouter) -> None:
     @api.delete("/users/{name}", status_code=204, dependencies=admins)
     async def remove(request: Request, name: str) -> Response:
         await db_run(request, lambda s: remove_user(s, name))
+        request.app.state.seen.forget_user(name)
         request.state.audit_detail = f"removed {name!r}"
         return Response(status_code=204)
 
     @api.put("/users/{name}/role", dependencies=admins)
     async def change_role(request: Request, name: str, body: RoleChange) -> dict[str, str]:
         changed: User = await db_run(request, lambda s: set_role(s, name, body.role))
+        request.app.state.seen.forget_user(name)
         request.state.audit_detail = f"{changed.name!r} is now {changed.role.value}"
         return {"name": changed.name, "role": changed.role.value}
 
     @api.put("/users/{name}/password", status_code=204, dependencies=admins)
     async def change_password(request: Request, name: str, body: PasswordChange) -> Response:
         await db_run(request, lambda s: set_password(s, name, body.password.get_secret_value()))
+        request.app.state.seen.forget_user(name)
         request.state.audit_detail = f"new password for {name!r}, signed out everywhere"
         return Response(status_code=204)
