@@ -1,46 +1,38 @@
-"""Step-response coefficients as CSV, the way DMC-type MPC packages import them.
-
-One row per coefficient interval: ``time_s``, then one column ``<PV>/<MV>`` per model with
-the PV's response to a unit step in the MV (PV units per MV unit), from one interval
-after the step to *that model's* settling time (its own coefficient count, as
-``models.json`` gives it; the column is empty below it). The table is as long as the
-slowest model.
+"""A run's ``step_responses.csv``: its model matrix at the scan, as the ``csv`` export
+writes it (:mod:`agent.export.matrix_csv`) — columns of one length, each held at its gain
+past its own settling time (a ramp ramping), curves graded D or ``-`` zeroed, units, grade
+and role in the header block.
 """
 
 from __future__ import annotations
 
-import csv
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
+from typing import Any
 
+from agent.export.matrix import Source, build_matrix
+from agent.export.matrix_csv import write_matrix_csv
+from agent.export.models import models_document
 from agent.identify import FitResult
 
 __all__ = ["write_step_responses"]
 
 
-def write_step_responses(path: Path, results: Sequence[FitResult], interval_s: float) -> Path:
-    """Write the unit-step responses of every model of ``results``.
+def write_step_responses(
+    path: Path, models: Mapping[str, Any] | Sequence[FitResult], interval_s: float
+) -> Path:
+    """Write the unit-step responses of a run's models.
 
     Parameters
     ----------
     path
         The CSV file.
-    results
-        Fits (one per CV).
+    models
+        The run's ``models.json`` document (its units and roles go in the header), or
+        its fits (one per CV; then units are blank and every input's role is ``mv``).
     interval_s
         Coefficient interval, s (usually the scan, or the MPC's sample time).
     """
-    paths = [(r.pv, p) for r in results for p in r.paths]
-    columns = {f"{pv}/{p.mv}": p.model.step_response(interval_s).coefficients for pv, p in paths}
-    n = max((len(c) for c in columns.values()), default=0)
-    tmp = path.with_suffix(".csv.tmp")
-    with tmp.open("w", encoding="utf-8", newline="") as fh:
-        w = csv.writer(fh)
-        w.writerow(["time_s", *columns])
-        for k in range(n):
-            w.writerow(
-                [f"{(k + 1) * interval_s:g}"]
-                + [repr(c[k]) if k < len(c) else "" for c in columns.values()]
-            )
-    tmp.replace(path)
-    return path
+    doc = models if isinstance(models, Mapping) else models_document({}, list(models))
+    matrix = build_matrix([Source(str(path), doc)], interval_s)
+    return write_matrix_csv(path, matrix)

@@ -69,8 +69,13 @@ async def test_the_op_of_a_loop_in_auto_is_fitted_and_its_pv_not_graded(tmp_path
     assert tic["operating_point"]["from"] == "baseline"
     assert tic["operating_point"]["mv"] == pytest.approx(plant_op0)
     assert tic["coefficients"] == math.ceil(tic["settling_time_s"] / 6.0)
-    # Each model's step response to its own settling time, not the slowest one's.
-    steps = pd.read_csv(out.run_dir.path / "step_responses.csv")
-    lengths = {c: int(steps[c].notna().sum()) for c in steps.columns if c != "time_s"}
-    assert lengths["TIC-101.PV/TIC-101.OP"] == tic["coefficients"]
-    assert len(set(lengths.values())) > 1
+    # Every column as long as the slowest used curve, held at its gain past its own
+    # settling; the controlled PV's ungraded curve zeroed, and its header says why.
+    steps = pd.read_csv(out.run_dir.path / "step_responses.csv", index_col=0, dtype=str)
+    head, body = steps.iloc[:12], steps.iloc[12:].astype(float)
+    assert body.notna().all().all()
+    assert body["TIC-101.PV/TIC-101.OP"].iloc[-1] == tic["gain"]
+    assert len(body) >= tic["coefficients"]
+    o2 = "AIC-103.PV/TIC-101.OP"
+    assert (head.loc["include", o2], head.loc["reason", o2]) == ("0", "ungraded (-)")
+    assert (body[o2] == 0.0).all()
