@@ -4,9 +4,10 @@
 Each model has its **exact** discrete form at an interval (``ProcessModel.discrete_tf``:
 deadtime included as whole and fractional delays, a ``TransferFunction`` with ``dt``), the
 delay-free continuous form with the deadtime beside it, and — only on request — the
-continuous form times a Padé approximation of the deadtime (3-4 % of K wrong on a heater's
-temperature paths at order 1-2, 15.6 % where deadtime ≈ lag). The grade, the role (``mv``
-or ``dv``) and the cascade ``secondary`` travel with it.
+continuous form times a Padé approximation of the deadtime (its step response off by up
+to 10.9, 5.5, 3.7 % of K at orders 1, 2, 3 for K e^{-60s}/(90s+1); 16.7, 8.5, 5.7 % where
+deadtime = lag, 300 s; the discrete form within 4e-15·K of the exact response). The
+grade, the role (``mv`` or ``dv``) and the cascade ``secondary`` travel with it.
 
 The ``control`` export format is a pickle of plain data (a dict; its layout in
 :func:`write_control`), python-control's own objects inside.

@@ -29,10 +29,15 @@ def write_step_responses(
         The CSV file.
     models
         The run's ``models.json`` document (its units and roles go in the header), or
-        its fits (one per CV; then units are blank and every input's role is ``mv``).
+        its fits (one per CV; then the units and the roles are blank).
     interval_s
         Coefficient interval, s (usually the scan, or the MPC's sample time).
     """
-    doc = models if isinstance(models, Mapping) else models_document({}, list(models))
+    if isinstance(models, Mapping):
+        doc = models
+    else:  # fits do not know which inputs are DVs: the role is left blank, not guessed
+        doc = models_document({}, list(models))
+        for m in doc["models"]:
+            m["input"] = ""
     matrix = build_matrix([Source(str(path), doc)], interval_s)
     return write_matrix_csv(path, matrix)

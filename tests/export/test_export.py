@@ -55,7 +55,9 @@ def test_step_response_csv_settles_at_the_gain(tmp_path: Path) -> None:
     """The unit-step column is zero through the deadtime and ends at the gain exactly."""
     true, result = _fit()
     path = write_step_responses(tmp_path / "s.csv", [result], TS)
-    _head, cols = _read_steps(path)
+    head, cols = _read_steps(path)
+    assert head["role"]["TIC-101.PV/TIC-101.OP"] == ""  # fits do not say MV or DV
+    assert head["grade"]["TIC-101.PV/TIC-101.OP"] == result.paths[0].grade
     col = cols["TIC-101.PV/TIC-101.OP"]
     assert cols["time_s"][0] == TS
     assert col[: int(true.deadtime_s // TS) - 1] == pytest.approx([0.0] * 9, abs=1e-9)
