@@ -74,7 +74,12 @@ class Source:
     def end(self) -> datetime | None:
         """When the run's record ends (``None`` when the document does not say)."""
         end = self.document.get("run", {}).get("end")
-        return datetime.fromisoformat(end) if isinstance(end, str) else None
+        if end is None:
+            return None
+        try:
+            return datetime.fromisoformat(str(end))
+        except ValueError:
+            raise ConfigError(self.name, "run.end", end, "not an ISO 8601 time") from None
 
 
 @dataclass(frozen=True)
@@ -243,7 +248,9 @@ def _newest(sources: Sequence[Source]) -> dict[tuple[str, str], tuple[Source, Ma
     chosen: dict[tuple[str, str], tuple[Source, Mapping[str, Any]]] = {}
     for _, source in order:  # oldest first: a newer run overwrites
         for entry in source.document["models"]:
-            chosen[(entry["pv"], entry["mv"])] = (source, entry)
+            if not isinstance(entry, Mapping) or "pv" not in entry or "mv" not in entry:
+                raise ConfigError(source.name, "models", entry, "an entry without pv and mv")
+            chosen[(str(entry["pv"]), str(entry["mv"]))] = (source, entry)
     return chosen
 
 
@@ -345,9 +352,17 @@ def build_matrix(
     if not (math.isfinite(interval_s) and interval_s > 0):
         raise ConfigError("command line", "--interval", interval_s, "must be > 0 s")
     excluded = set(exclude)
+    newest = _newest(sources)
+    for pair in sorted(excluded - set(newest)):
+        raise ConfigError("command line", "--exclude", "/".join(pair), "no source has this model")
     cells: dict[tuple[str, str], Curve] = {}
-    for (pv, mv), (source, entry) in _newest(sources).items():
-        independent, curve = _cell(source, entry, (pv, mv) in excluded, cascade_sp)
+    for (pv, mv), (source, entry) in newest.items():
+        try:
+            independent, curve = _cell(source, entry, (pv, mv) in excluded, cascade_sp)
+        except (KeyError, TypeError, ValueError) as exc:
+            raise ConfigError(
+                source.name, f"models[{pv}/{mv}]", "", f"not a model ({exc!r})"
+            ) from None
         cells[(pv, independent)] = curve
     if not cells:
         raise ConfigError(sources[0].name, "models", "[]", "no models in the sources")

@@ -258,6 +258,8 @@ def test_interval_and_horizon_rules() -> None:
     assert m.curves[("T", "F")].coefficients == pytest.approx(
         tuple(_expected_curve(TIC_FUEL, 40, 30.0)), abs=1e-12
     )
+    with pytest.raises(ConfigError, match="no source has this model"):
+        build_matrix([a], exclude=[("T", "X")])
     excluded = build_matrix([a], exclude=[("T", "F")])
     assert excluded.curves[("T", "F")].reason == "excluded"
     assert set(excluded.curves[("T", "F")].coefficients) == {0.0}
@@ -286,6 +288,16 @@ def test_bad_input_is_one_line_and_exit_2(
     assert len(err.splitlines()) == 1
     assert message in err
     assert not out.exists()
+
+
+def test_a_malformed_source_is_one_message() -> None:
+    """An entry without its parameters, or a bad end time, is a ConfigError naming it."""
+    bad = _entry("T", "F", TIC_FUEL)
+    del bad["lag_s"]
+    with pytest.raises(ConfigError, match=r"models\[T/F\]"):
+        build_matrix([Source("s", _doc("s", "2026-01-01T00:00:00", [bad]))])
+    with pytest.raises(ConfigError, match=r"run\.end"):
+        build_matrix([Source("s", _doc("s", "yesterday", [_entry("T", "F", TIC_FUEL)]))])
 
 
 def test_load_source_takes_a_run_directory_or_the_file(runs: list[Path]) -> None:
