@@ -18,7 +18,8 @@ Rules (docs/export.md):
   caller, or with no model at all is written as zeros, and says why (``reason``).
 - **Cascade**: with ``cascade_sp`` a model carrying ``secondary`` (a cascade primary's OP)
   is written per unit of the secondary's SP — gain / ``sp_per_op``, the independent named
-  as the SP.
+  as the SP; a model of the same OP without ``secondary`` (a closed-loop run's) borrows
+  the newest conversion of that OP, the loop's and not the CV's.
 """
 
 from __future__ import annotations
@@ -266,16 +267,36 @@ def _reason(entry: Mapping[str, Any], excluded: bool) -> str | None:
     return None
 
 
+def _secondaries(
+    newest: Mapping[tuple[str, str], tuple[Source, Mapping[str, Any]]],
+) -> dict[str, Mapping[str, Any]]:
+    """Per input, the cascade conversion of the newest model that has one (the OP → SP
+    conversion is the loop's, not the CV's: a model without it borrows its input's)."""
+    found: dict[str, tuple[float, Mapping[str, Any]]] = {}
+    for source, entry in newest.values():
+        sec = entry.get("secondary")
+        if isinstance(sec, Mapping) and sec.get("sp_per_op") and sec.get("sp"):
+            when = source.end.timestamp() if source.end else -math.inf
+            if str(entry["mv"]) not in found or when > found[str(entry["mv"])][0]:
+                found[str(entry["mv"])] = (when, sec)
+    return {mv: sec for mv, (_, sec) in found.items()}
+
+
 def _cell(
-    source: Source, entry: Mapping[str, Any], excluded: bool, cascade_sp: bool
+    source: Source,
+    entry: Mapping[str, Any],
+    excluded: bool,
+    cascade: Mapping[str, Mapping[str, Any]] | None,
 ) -> tuple[str, Curve]:
-    """The independent's tag and the curve (coefficients still to come) of one entry."""
+    """The independent's tag and the curve (coefficients still to come) of one entry
+    (``cascade``: per input the secondary to write it against, with ``--cascade-sp``)."""
     model = model_of(entry)
     units = entry.get("units") or {}
     independent = str(entry["mv"])
     ind_units = units.get("mv")
     secondary = entry.get("secondary")
-    if cascade_sp and secondary and secondary.get("sp_per_op"):
+    if cascade is not None and independent in cascade:
+        secondary = cascade[independent]
         model = replace(model, gain=model.gain / float(secondary["sp_per_op"]))
         independent, ind_units = str(secondary["sp"]), secondary.get("units")
     run = str(source.document.get("run", {}).get("id") or source.name)
@@ -356,9 +377,10 @@ def build_matrix(
     for pair in sorted(excluded - set(newest)):
         raise ConfigError("command line", "--exclude", "/".join(pair), "no source has this model")
     cells: dict[tuple[str, str], Curve] = {}
+    cascade = _secondaries(newest) if cascade_sp else None
     for (pv, mv), (source, entry) in newest.items():
         try:
-            independent, curve = _cell(source, entry, (pv, mv) in excluded, cascade_sp)
+            independent, curve = _cell(source, entry, (pv, mv) in excluded, cascade)
         except (KeyError, TypeError, ValueError) as exc:
             raise ConfigError(
                 source.name, f"models[{pv}/{mv}]", "", f"not a model ({exc!r})"

@@ -39,5 +39,6 @@ def write_step_responses(
         doc = models_document({}, list(models))
         for m in doc["models"]:
             m["input"] = ""
-    matrix = build_matrix([Source(str(path), doc)], interval_s)
+    # The run directory names the run (a models.json without an id: the folder it is in).
+    matrix = build_matrix([Source(path.parent.name, doc)], interval_s)
     return write_matrix_csv(path, matrix)

@@ -237,6 +237,13 @@ def test_cascade_sp_writes_the_primary_per_unit_of_the_secondary_sp(tmp_path: Pa
     assert c.units == ("degC", "m3/h")
     assert c.gain == pytest.approx(2.0 / 2.5)
     assert c.coefficients[-1] == pytest.approx(0.8)
+    # A newer model of the same OP without `secondary` borrows the loop's conversion:
+    # the OP is not written twice (once as the OP, once as the SP).
+    o2 = _entry("AIC-103.PV", "TIC-101.OP", O2_AIR)
+    newer = Source("n", _doc("n", "2026-02-01T00:00:00", [o2]))
+    both = build_matrix([Source("s", doc), newer], cascade_sp=True)
+    assert both.independents == ("FIC-101.SP",)
+    assert both.curves[("AIC-103.PV", "FIC-101.SP")].gain == pytest.approx(0.3 / 2.5)
     (plain,) = build_matrix([Source("s", doc)]).ordered()
     assert plain.independent == "TIC-101.OP"
     assert plain.gain == 2.0
