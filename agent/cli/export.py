@@ -79,6 +79,8 @@ def command(args: argparse.Namespace, settings: Settings) -> int:
         raise ConfigError("command line", "--format", args.format, f"not one of {FORMATS}")
     if args.interval is not None and not args.interval > 0:
         raise ConfigError("command line", "--interval", args.interval, "must be > 0 s")
+    if args.pade is not None and args.format != "control":
+        raise ConfigError("command line", "--pade", args.pade, "only with --format control")
     if args.pade is not None and not args.pade >= 1:
         raise ConfigError("command line", "--pade", args.pade, "must be ≥ 1")
     if not args.out.parent.is_dir():

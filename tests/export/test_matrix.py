@@ -7,6 +7,7 @@ import csv
 import json
 import math
 import pickle
+import sys
 from pathlib import Path
 from typing import Any, TextIO
 
@@ -278,6 +279,8 @@ def test_interval_and_horizon_rules() -> None:
         (["missing-run", "--format", "dmc"], "no such run directory or models.json"),
         (["GOOD", "--format", "xls"], "--format"),
         (["GOOD", "GOOD4", "--format", "csv"], "scans clash"),
+        (["GOOD", "--format", "csv", "--pade", "2"], "only with --format control"),
+        (["GOOD", "--format", "csv", "--exclude", "T/NOPE"], "no source has this model"),
     ],
 )
 def test_bad_input_is_one_line_and_exit_2(
@@ -310,3 +313,17 @@ def test_a_malformed_source_is_one_message() -> None:
 def test_load_source_takes_a_run_directory_or_the_file(runs: list[Path]) -> None:
     """A run directory means its models.json."""
     assert load_source(runs[0]).document == load_source(runs[0] / "models.json").document
+
+
+def test_control_without_python_control_is_one_message(
+    runs: list[Path],
+    tmp_path: Path,
+    capsys: pytest.CaptureFixture[str],
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """python-control is an extra: without it the control format says how to install it."""
+    monkeypatch.setitem(sys.modules, "control", None)  # `import control` raises ImportError
+    out = tmp_path / "m.pkl"
+    assert main(["export", str(runs[0]), "--format", "control", "--out", str(out)]) == 2
+    assert "pip install control" in capsys.readouterr().err
+    assert not out.exists()
