@@ -16,7 +16,7 @@ from agent.identify.band import step_band
 from agent.identify.quality import residual_acf
 from agent.identify.report import summary
 
-__all__ = ["summary_text", "write_report"]
+__all__ = ["report_figure", "summary_text", "write_report"]
 
 
 def write_report(
@@ -29,15 +29,50 @@ def write_report(
     sps: Mapping[str, npt.ArrayLike] | None = None,
     left_out: Sequence[tuple[float, float, str]] = (),
 ) -> Path:
-    """Draw the report PNG: one row per CV — data and model (with the SP of a loop whose
-    SP was moved), residuals, their autocorrelation, and each path's step response with
-    its 95 % band (and a near-equal alternative, dashed). Legends sit below their panels,
-    never on the data.
+    """Draw the report PNG (:func:`report_figure`) and save it.
 
     Parameters
     ----------
     path
         The PNG file.
+    results, time_s, pvs, mvs, title, sps, left_out
+        As :func:`report_figure` takes them.
+
+    Returns
+    -------
+    Path
+        ``path``.
+    """
+    import matplotlib.pyplot as plt
+
+    fig = report_figure(results, time_s, pvs, mvs, title, sps, left_out)
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+    return path
+
+
+def report_figure(
+    results: Sequence[FitResult],
+    time_s: npt.ArrayLike,
+    pvs: Mapping[str, npt.ArrayLike],
+    mvs: Mapping[str, npt.ArrayLike],
+    title: str,
+    sps: Mapping[str, npt.ArrayLike] | None = None,
+    left_out: Sequence[tuple[float, float, str]] = (),
+) -> Any:
+    """The report's figure: one row per CV — data and model (with the SP of a loop whose
+    SP was moved), residuals, their autocorrelation, and each path's step response with
+    its 95 % band (and a near-equal alternative, dashed). Legends sit below their panels,
+    never on the data.
+
+    The model is drawn only where the fit weighed the PV: on rows the fit ignored (a PV
+    still answering moves before its segment, a bad value) its initial state is free and
+    its output means nothing, so it is left out there (the rows shaded) and the axes
+    follow the data. Each input has its own axis on the right: inputs of unlike units
+    never share a scale.
+
+    Parameters
+    ----------
     results
         One fit per CV.
     time_s
@@ -51,6 +86,11 @@ def write_report(
     left_out
         ``(start_s, end_s, why)`` of the slices of the records not fitted, shaded on the
         data panels.
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+        The figure, not yet saved (the caller closes it).
     """
     import matplotlib
 
@@ -59,28 +99,47 @@ def write_report(
 
     t = np.asarray(time_s, dtype=float) / 60.0
     rows = max(len(results), 1)
+    inputs = max((len(r.paths) for r in results), default=1)
     fig, axes = plt.subplots(
-        rows, 4, figsize=(19, 4.0 * rows), squeeze=False, width_ratios=[3, 2, 1.3, 2]
+        rows,
+        4,
+        figsize=(19 + 0.8 * (inputs - 1), 4.0 * rows),
+        squeeze=False,
+        width_ratios=[3, 2, 1.3, 2],
     )
     for ax_row, r in zip(axes, results, strict=False):
         y = np.asarray(pvs[r.pv], dtype=float)
         u = [np.asarray(mvs[p.mv], dtype=float) for p in r.paths]
         # The fit's own output where it has one (each segment's bias and initial state in
         # it, as the residuals are); else the model run from the operating point.
-        y_hat = r.output(len(y)) if r.fitted is not None and r.segments else r.simulate(u)
+        fitted = r.fitted is not None and bool(r.segments)
+        y_hat = r.output(len(y)) if fitted else r.simulate(u)
+        ignored = _ignored(r, len(y))
+        y_hat = np.where(ignored, np.nan, y_hat)
         sp = None if sps is None or r.pv not in sps else np.asarray(sps[r.pv], dtype=float)
-        _data_panel(ax_row[0], r, t, (y, y_hat, sp), u, left_out)
+        _data_panel(ax_row[0], r, t, (y, y_hat, sp), u, (left_out, ignored))
         # The residuals the fit weighed: NaN where the PV was not fitted (and not drawn).
-        resid = r.residuals(y) if r.fitted is not None and r.segments else y - y_hat
+        resid = r.residuals(y) if fitted else np.where(ignored, np.nan, y - y_hat)
         _residual_panels(ax_row[1], ax_row[2], r, t, resid)
         _step_panel(ax_row[3], r)
         for a in ax_row:
             a.grid(alpha=0.3)
     fig.suptitle(title)
     fig.tight_layout()
-    fig.savefig(path, dpi=90)
-    plt.close(fig)
-    return path
+    return fig
+
+
+def _ignored(r: FitResult, n: int) -> npt.NDArray[np.bool_]:
+    """One flag per row of the records: the fit did not weigh the PV there."""
+    if r.ignored is None or len(r.ignored) != n:
+        return np.zeros(n, dtype=bool)
+    return np.asarray(r.ignored, dtype=bool)
+
+
+def _runs(flags: npt.NDArray[np.bool_]) -> list[tuple[int, int]]:
+    """The rows ``[start, stop)`` of each run of set flags."""
+    edges = np.diff(np.r_[0, flags.astype(np.int8), 0])
+    return list(zip(np.flatnonzero(edges == 1), np.flatnonzero(edges == -1), strict=True))
 
 
 #: Legends sit below their panels, never on the data.
@@ -98,28 +157,37 @@ def _data_panel(
     t: npt.NDArray[np.float64],
     curves: tuple[npt.NDArray[np.float64], npt.NDArray[np.float64], npt.NDArray[np.float64] | None],
     u: Sequence[npt.NDArray[np.float64]],
-    left_out: Sequence[tuple[float, float, str]],
+    unfitted: tuple[Sequence[tuple[float, float, str]], npt.NDArray[np.bool_]],
 ) -> None:
-    """The PV measured, the model and the SP (``curves``), the MVs on the right-hand
-    axis, the slices not fitted shaded."""
+    """The PV measured, the model and the SP (``curves``), each input on its own
+    right-hand axis, the slices not fitted and the rows the fit ignored shaded."""
     y, y_hat, sp = curves
+    left_out, ignored = unfitted
     spans: dict[str, Any] = {}  # one legend entry per reason
     for a, b, why in left_out:
         patch = ax.axvspan(a / 60.0, b / 60.0, color="0.88", lw=0)
-        spans.setdefault(why, patch)
+        spans.setdefault(f"not fitted: {why}", patch)
+    step = float(np.median(np.diff(t))) if t.size > 1 else 0.0
+    for a, b in _runs(ignored):  # rows the fit did not weigh: the model is not drawn
+        end = t[b] if b < t.size else t[-1] + step
+        patch = ax.axvspan(t[a], end, color="C1", alpha=0.12, lw=0)
+        spans.setdefault("ignored by the fit (model not drawn)", patch)
     lines = ax.plot(t, y, lw=0.8, label=f"{r.pv} measured")
     lines += ax.plot(t, y_hat, lw=1.2, label="model")
     if sp is not None:
         lines += ax.plot(t, sp, lw=1.0, ls="--", label="SP")
     ax.set_ylabel(r.pv)
     ax.set_xlabel("time (min)")
-    twin = ax.twinx()
     for i, (p, ui) in enumerate(zip(r.paths, u, strict=True)):
         shade = ("0.5", "C4", "C5", "C6", "C7")[i % 5]  # inputs apart from PV and model
+        twin = ax.twinx()
+        if i:  # each further input's axis set off to the right of the one before
+            twin.spines["right"].set_position(("axes", 1.0 + 0.16 * i))
         lines += twin.step(t, ui, where="post", lw=0.8, color=shade, alpha=0.8, label=p.mv)
-    twin.set_ylabel(", ".join(p.mv for p in r.paths))
+        twin.set_ylabel(p.mv, color=shade)
+        twin.tick_params(axis="y", colors=shade)
     handles = [*lines, *spans.values()]
-    labels = [ln.get_label() for ln in lines] + [f"not fitted: {w}" for w in spans]
+    labels = [ln.get_label() for ln in lines] + list(spans)
     ax.legend(handles, labels, ncol=4, **_BELOW)
     ax.set_title(f"{r.pv}: data and model")
 
