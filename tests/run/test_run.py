@@ -110,6 +110,12 @@ async def test_closed_loop_test_fits_pv_against_op_not_sp(tmp_path: Path) -> Non
     assert m["mv"] == "TIC-101.OP"
     assert m["gain"] == pytest.approx(2.0, rel=0.10)
     assert m["deadtime_s"] == pytest.approx(267.0, rel=0.10)
+    # In AUTO the OP moves every scan, and the cascade's conversion is still found: the
+    # OP's 0-100 % onto FIC-101's 0-10 t/h is 0.1 t/h per %.
+    sec = m["secondary"]
+    assert sec["sp"] == "FIC-101.SP"
+    assert sec["sp_per_op"] == pytest.approx(0.1, rel=0.01)
+    assert sec["gain_per_sp"] == pytest.approx(20.0, rel=0.10)
 
 
 async def test_cascade_secondary_test_works(tmp_path: Path) -> None:

@@ -41,7 +41,14 @@ def add_context(
         base, source = good.iloc[:1], "first scan"
     secondary = plan.secondary_of(mv.rsplit(".", 1)[0]) if mv.endswith(".OP") else None
     if secondary is not None and f"{secondary}.SP" in good:
-        factor = op_to_sp(good[mv].to_numpy(dtype=float), good[f"{secondary}.SP"].to_numpy())
+        # The OP as the scan read it, beside the SP read with it (an OP the run writes
+        # is recorded as the value in force, its read as ``<OP>.read``).
+        op = good[f"{mv}.read"] if f"{mv}.read" in good else good[mv]
+        step_s = good["time"].diff().dt.total_seconds().to_numpy() if "time" in good else None
+        follows = None if step_s is None else np.isclose(step_s, plan.scan_s, rtol=0.05)
+        factor = op_to_sp(
+            op.to_numpy(dtype=float), good[f"{secondary}.SP"].to_numpy(dtype=float), follows
+        )
         if factor is not None:  # an MPC moves the secondary's SP, in its units
             model["secondary"] = {
                 "sp": f"{secondary}.SP",
@@ -55,22 +62,50 @@ def add_context(
     model["operating_point"] = {"pv": float(pvs.median()), "mv": float(mvs.iloc[0]), "from": source}
 
 
-def op_to_sp(op: npt.NDArray[np.float64], sp: npt.NDArray[np.float64]) -> float | None:
-    """The secondary's SP per % of the primary's OP, by least squares over the test (the
-    DCS maps the OP onto the secondary's range); ``None`` when the OP did not move or the
-    SP did not follow it (r² below 0.99: not a cascade in CAS over the test).
+def op_to_sp(
+    op: npt.NDArray[np.float64],
+    sp: npt.NDArray[np.float64],
+    follows: npt.NDArray[np.bool_] | None = None,
+) -> float | None:
+    """The secondary's SP per % of the primary's OP, by least squares over the whole test
+    (the DCS maps the OP onto the secondary's range); ``None`` when the OP did not move or
+    the SP did not follow it (r² below 0.99: not a cascade in CAS over the test).
 
-    Only scans whose OP in force equals the one before are used: the SP is *read*, and a
-    scan's read may come before that scan's move (then it shows the SP of the OP before).
+    The SP is *read* at the scan, and a read may see the SP of the OP before a move
+    written at that scan (or, on a DCS, of the OP of the controller cycle before). So the
+    SP of each row is regressed on the OP of that row *and* of the row before: whichever
+    of the two the read saw, the SP per % is the sum of the two slopes. Every row with
+    both OPs and the SP counts, so a closed-loop record, whose OP moves every scan, has
+    its conversion as an open-loop one has.
+
+    Parameters
+    ----------
+    op
+        The primary's OP, one value per row of the records, %.
+    sp
+        The secondary's SP read at those rows, its PV units.
+    follows
+        One flag per row: it is the scan right after the row before (rows of several
+        stretches end to end: the first row of each has no row before it). Default: all.
+
+    Returns
+    -------
+    float or None
+        SP units per % of OP.
     """
-    held = np.r_[False, op[1:] == op[:-1]]
-    ok = np.isfinite(op) & np.isfinite(sp) & held
-    x, y = op[ok], np.asarray(sp, dtype=float)[ok]
-    if x.size < 3 or np.ptp(x) == 0.0:
+    x = np.asarray(op, dtype=float)
+    y = np.asarray(sp, dtype=float)
+    now, before, read = x[1:], x[:-1], y[1:]
+    ok = np.isfinite(now) & np.isfinite(before) & np.isfinite(read)
+    if follows is not None:
+        ok &= np.asarray(follows, dtype=bool)[1:]
+    now, before, read = now[ok], before[ok], read[ok]
+    if read.size < 4 or np.ptp(now) == 0.0:
         return None
-    slope, intercept = np.polyfit(x, y, 1)
-    resid = y - (slope * x + intercept)
-    spread = float(np.sum((y - y.mean()) ** 2))
+    design = np.column_stack([now, before, np.ones_like(now)])
+    coef, *_ = np.linalg.lstsq(design, read, rcond=None)
+    resid = read - design @ coef
+    spread = float(np.sum((read - read.mean()) ** 2))
     if spread == 0.0 or 1.0 - float(resid @ resid) / spread < 0.99:
         return None
-    return float(slope)
+    return float(coef[0] + coef[1])
