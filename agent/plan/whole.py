@@ -90,6 +90,7 @@ class Plan(Strict):
         both = {cv.tag for cv in self.cvs} & set(self.dvs)
         if both:
             raise ValueError(f"{sorted(both)} listed as both CV and DV: a CV is watched")
+        self._dvs_independent()
         for mv in self.mvs:
             if loops.loop(mv.tag).node(mv.write) is None:
                 raise ValueError(f"{mv.tag} has no {mv.write} node (loops.{mv.tag}.absent)")
@@ -134,6 +135,34 @@ class Plan(Strict):
                     f"{self.scan_s:g} s"
                 )
         return self
+
+    def _dvs_independent(self) -> None:
+        """No DV is an OP the test writes, or the OP of a loop it keeps in AUTO or CAS: a
+        controller's OP answers its own PV (a model of that PV against it, or of the OP
+        against itself, is the loop's own response, not a disturbance's).
+
+        Raises
+        ------
+        ValueError
+            Naming the DV (``dvs.I``), its value and why.
+        """
+        written = {f"{mv.tag}.OP": i for i, mv in enumerate(self.mvs) if mv.write == "OP"}
+        kept = {f"{mv.tag}.OP": (mv.tag, mv.mode) for mv in self.mvs if mv.mode != "MAN"}
+        for tag, mode in self.required_modes.items():
+            if mode != "MAN":
+                kept.setdefault(f"{tag}.OP", (tag, mode))
+        for i, dv in enumerate(self.dvs):
+            if dv in written:
+                raise ValueError(
+                    f"dvs.{i}: {dv} is the OP the test writes (mvs.{written[dv]}): an MV, not a DV"
+                )
+            if dv in kept:
+                loop, mode = kept[dv]
+                raise ValueError(
+                    f"dvs.{i}: {dv} is the OP of {loop}, kept in {mode}: a controller's OP "
+                    "is not an independent disturbance: it answers its own PV (list its PV "
+                    "as a CV, or put the loop in MAN for the test)"
+                )
 
     def longest_duration_s(self) -> float:
         """The longest the test may last, s: ``stop_when.max_duration_s`` when the plan

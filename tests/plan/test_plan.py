@@ -106,12 +106,48 @@ CASES = [
         "below the scan",
     ),
     (
+        "the OP of a loop kept in AUTO as a DV",
+        lambda d: d["dvs"].append("AIC-103.OP"),
+        "",
+        "dvs.1: AIC-103.OP is the OP of AIC-103, kept in AUTO: a controller's OP is not an "
+        "independent disturbance: it answers its own PV",
+    ),
+    (
+        "the OP of a cascade primary as a DV",
+        lambda d: (d["required_modes"].update({"PIC-7": "CAS"}), d["dvs"].append("PIC-7.OP")),
+        "",
+        "kept in CAS: a controller's OP is not an independent disturbance",
+    ),
+    (
+        "the MV's own OP as a DV",
+        lambda d: d["dvs"].append("TIC-101.OP"),
+        "",
+        "dvs.1: TIC-101.OP is the OP the test writes (mvs.0): an MV, not a DV",
+    ),
+    (
         "gain target of zero",
         lambda d: d.update(stop_when={"gain_ci95_rel": 0.0}),
         "stop_when.gain_ci95_rel",
         "greater than 0",
     ),
 ]
+
+
+def test_the_op_of_a_loop_in_auto_is_refused_as_a_dv_in_a_closed_loop_test() -> None:
+    """A closed-loop test keeps its MV's loop in AUTO: that OP is the model's input
+    already, never a disturbance beside it."""
+    data = yaml.safe_load((PLANS / "heater_tic101_closed_loop.yaml").read_text())
+    data["dvs"].append("TIC-101.OP")
+    with pytest.raises(PlanError, match="kept in AUTO: a controller's OP is not an independent"):
+        parse_plan(data, "plan.yaml")
+
+
+def test_the_op_of_a_loop_in_man_is_a_dv() -> None:
+    """In MAN nothing answers the PV: the operator's OP is a disturbance like any other."""
+    data = copy.deepcopy(base())
+    data["required_modes"]["AIC-103"] = "MAN"
+    data["dvs"].append("AIC-103.OP")
+    assert parse_plan(data, "plan.yaml").dvs == ["FI-102.PV", "AIC-103.OP"]
 
 
 def test_anonymous_on_the_none_policy_is_a_valid_plan() -> None:
