@@ -283,6 +283,12 @@ def _fit_outputs(
     results: list[FitResult] = []
     not_fitted: list[dict[str, str]] = []
     for cv in chosen.outputs:
+        # No model of a variable against itself: an output that is an input too (the OP
+        # of a loop in AUTO listed as a DV) is fitted against the other inputs only.
+        own = [c for c in inputs_fitted if c != cv]
+        if not own:
+            not_fitted.append({"pv": cv, "reason": "its only input is itself"})
+            continue
         y = df[cv].to_numpy(dtype=float)
         # A PV that stands still where a live one would not (over the whole record, so
         # the chance is per record); an OP at a limit is a real value, not a stuck one.
@@ -292,7 +298,7 @@ def _fit_outputs(
         try:
             result = fit(
                 y,
-                {u: df[u].to_numpy(dtype=float) for u in inputs_fitted},
+                {u: df[u].to_numpy(dtype=float) for u in own},
                 plan.scan_s,
                 model=model,  # type: ignore[arg-type]  # a name; fit validates it
                 pv=cv,

@@ -6,10 +6,11 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
+import pytest
 import yaml
 
 from agent.identify.models import ProcessModel
-from agent.plan import parse_plan
+from agent.plan import Plan, parse_plan
 from agent.run.fits.fitting import fit_plan
 
 ROOT = Path(__file__).resolve().parents[3]
@@ -52,3 +53,38 @@ def test_a_cv_that_cannot_be_fitted_is_named_and_the_others_are_fitted() -> None
     assert run["dvs"] == []
     (m,) = fitted.doc["models"]
     assert abs(m["deadtime_s"] - TRUE.deadtime_s) < 0.5
+
+
+def test_no_model_has_the_same_tag_as_pv_and_input() -> None:
+    """A plan that lists the OP of a loop kept in AUTO as a DV (refused by plan validation
+    now; a plan made before, or bypassing it) never yields ``PIC-7.OP against PIC-7.OP``:
+    the OP, fitted as the output an MPC needs of the loop, is not its own input."""
+    plan = _plan()
+    assert isinstance(plan, Plan)
+    plan = plan.model_copy(
+        update={
+            "cvs": [*plan.cvs, plan.cvs[0].model_copy(update={"tag": "PIC-7.PV"})],
+            "dvs": ["PIC-7.OP"],
+            "required_modes": {**plan.required_modes, "PIC-7": "AUTO"},
+        }
+    )
+    rng = np.random.default_rng(1)
+    n = 600
+    op = 50.0 + np.r_[np.zeros(50), np.repeat(rng.choice([-3.0, 3.0], n // 15), 15)][:n]
+    pv = 60.0 + TRUE.simulate(op - 50.0, 3.0) + 0.05 * rng.standard_normal(n)
+    pic_op = 40.0 + ProcessModel("fopdt", -1.5, 9.0, 30.0).simulate(op - 50.0, 3.0)
+    df = pd.DataFrame(
+        {
+            "time": pd.date_range("2026-01-05T06:00:00Z", periods=n, freq="3s"),
+            "TIC-601.OP": op,
+            "TIC-601.PV": pv,
+            "PIC-7.PV": 7.0 + 0.01 * rng.standard_normal(n),
+            "PIC-7.OP": pic_op + 0.05 * rng.standard_normal(n),
+        }
+    )
+    fitted = fit_plan(plan, df, {}, "fopdt", source="test", run={"id": "t"})
+    pairs = [(m["pv"], m["mv"]) for m in fitted.doc["models"]]
+    assert all(pv != mv for pv, mv in pairs), pairs
+    assert ("PIC-7.OP", "TIC-601.OP") in pairs
+    (own,) = [m for m in fitted.doc["models"] if m["pv"] == "PIC-7.OP"]
+    assert own["gain"] == pytest.approx(-1.5, rel=0.05)
