@@ -70,7 +70,11 @@ async def test_a_feed_step_during_the_test_gives_a_feedforward_model(tmp_path: P
     ff = _model(doc, "TIC-101.PV", "FI-102.PV")
     assert ff["input"] == "dv"
     assert ff["gain"] == pytest.approx(-0.5, rel=0.10)
-    assert ff["deadtime_s"] == pytest.approx(120.0, abs=20.0)
+    # FI-102 is sampled at the scan, not held over it: aligned as sampled, its deadtime
+    # is within a quarter scan of the true 120 s (held, it came out 3 s short).
+    assert ff["deadtime_s"] == pytest.approx(120.0, abs=0.25 * plan.scan_s)
+    lo, hi = ff["ci95"]["deadtime_s"]
+    assert lo <= 120.0 <= hi
     op = _model(doc, "TIC-101.PV", "TIC-101.OP")
     assert op["input"] == "mv"
     assert op["gain"] == pytest.approx(2.0, rel=0.03)

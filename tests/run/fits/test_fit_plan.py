@@ -88,3 +88,49 @@ def test_no_model_has_the_same_tag_as_pv_and_input() -> None:
     assert ("PIC-7.OP", "TIC-601.OP") in pairs
     (own,) = [m for m in fitted.doc["models"] if m["pv"] == "PIC-7.OP"]
     assert own["gain"] == pytest.approx(-1.5, rel=0.05)
+
+
+#: The DV's true path into TIC-601.PV: deadtime 30 s, on a 3 s scan.
+DV_PATH = ProcessModel("fopdt", -0.5, 30.0, 40.0)
+
+
+def _sampled_dv_records(seed: int) -> pd.DataFrame:
+    """TIC-601 driven by its OP (written: held over each scan) and by a DV that steps at
+    instants between the scans (sampled at each scan), simulated on a grid 12 times
+    finer than the 3 s scan."""
+    fine, scans = 12, 900
+    rng = np.random.default_rng(seed)
+    op = 50.0 + np.r_[np.zeros(40), np.repeat(rng.choice([-3.0, 3.0], scans // 20), 20)][:scans]
+    dv = np.zeros(scans * fine)
+    for at in np.sort(rng.choice(np.arange(60 * fine, scans * fine), 16, replace=False)):
+        dv[at:] += rng.choice([-1.0, 1.0]) * 8.0 * (1.0 + rng.random())  # off the scan grid
+    dt = 3.0 / fine
+    pv_fine = TRUE.simulate(np.repeat(op - 50.0, fine), dt) + DV_PATH.simulate(dv, dt)
+    return pd.DataFrame(
+        {
+            "time": pd.date_range("2026-01-05T06:00:00Z", periods=scans, freq="3s"),
+            "TIC-601.OP": op,
+            "TIC-601.PV": 60.0 + pv_fine[::fine] + 0.02 * rng.standard_normal(scans),
+            "FI-9.PV": 5.0 + dv[::fine] + 0.02 * rng.standard_normal(scans),
+        }
+    )
+
+
+def test_a_sampled_dv_is_not_taken_as_held_so_its_deadtime_is_unbiased() -> None:
+    """A DV is measured at the scan, not held over it: its changes fall between samples,
+    and a zero-order hold puts each up to a scan late (the deadtime half a scan short on
+    average). Aligned as sampled, the DV's deadtime over seeds is within a quarter scan
+    of the truth, and each seed's within the half scan a change's unknown instant
+    allows; the MV's (held: written) is unchanged by it."""
+    plan = _plan()
+    assert isinstance(plan, Plan)
+    plan = plan.model_copy(update={"cvs": plan.cvs[:1]})
+    errors = []
+    for seed in range(6):
+        fitted = fit_plan(plan, _sampled_dv_records(seed), {}, "fopdt", source="t", run={})
+        models = {m["mv"]: m for m in fitted.doc["models"]}
+        assert models["FI-9.PV"]["input"] == "dv"
+        errors.append(models["FI-9.PV"]["deadtime_s"] - DV_PATH.deadtime_s)
+        assert abs(models["TIC-601.OP"]["deadtime_s"] - TRUE.deadtime_s) < 0.25 * plan.scan_s
+    assert max(abs(e) for e in errors) < 0.5 * plan.scan_s, errors
+    assert abs(float(np.mean(errors))) < 0.25 * plan.scan_s, errors
