@@ -5,6 +5,7 @@ one-screen text summary."""
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -16,7 +17,31 @@ from agent.identify.band import step_band
 from agent.identify.quality import residual_acf
 from agent.identify.report import summary
 
-__all__ = ["report_figure", "summary_text", "write_report"]
+__all__ = ["ReportRecords", "report_figure", "summary_text", "write_report"]
+
+
+@dataclass(frozen=True)
+class ReportRecords:
+    """The records a report draws beside the fits.
+
+    Attributes
+    ----------
+    time_s
+        Sample times of the fitted records, s from the start.
+    pvs, mvs
+        The fitted records by name (PV units, MV units).
+    sps
+        ``{PV: its loop's SP record}`` for the PVs whose SP was moved (closed loop).
+    left_out
+        ``(start_s, end_s, why)`` of the slices of the records not fitted, shaded on the
+        data panels.
+    """
+
+    time_s: npt.ArrayLike
+    pvs: Mapping[str, npt.ArrayLike]
+    mvs: Mapping[str, npt.ArrayLike]
+    sps: Mapping[str, npt.ArrayLike] | None = None
+    left_out: Sequence[tuple[float, float, str]] = ()
 
 
 def write_report(
@@ -35,44 +60,6 @@ def write_report(
     ----------
     path
         The PNG file.
-    results, time_s, pvs, mvs, title, sps, left_out
-        As :func:`report_figure` takes them.
-
-    Returns
-    -------
-    Path
-        ``path``.
-    """
-    import matplotlib.pyplot as plt
-
-    fig = report_figure(results, time_s, pvs, mvs, title, sps, left_out)
-    fig.savefig(path, dpi=90)
-    plt.close(fig)
-    return path
-
-
-def report_figure(
-    results: Sequence[FitResult],
-    time_s: npt.ArrayLike,
-    pvs: Mapping[str, npt.ArrayLike],
-    mvs: Mapping[str, npt.ArrayLike],
-    title: str,
-    sps: Mapping[str, npt.ArrayLike] | None = None,
-    left_out: Sequence[tuple[float, float, str]] = (),
-) -> Any:
-    """The report's figure: one row per CV — data and model (with the SP of a loop whose
-    SP was moved), residuals, their autocorrelation, and each path's step response with
-    its 95 % band (and a near-equal alternative, dashed). Legends sit below their panels,
-    never on the data.
-
-    The model is drawn only where the fit weighed the PV: on rows the fit ignored (a PV
-    still answering moves before its segment, a bad value) its initial state is free and
-    its output means nothing, so it is left out there (the rows shaded) and the axes
-    follow the data. Each input has its own axis on the right: inputs of unlike units
-    never share a scale.
-
-    Parameters
-    ----------
     results
         One fit per CV.
     time_s
@@ -89,6 +76,40 @@ def report_figure(
 
     Returns
     -------
+    Path
+        ``path``.
+    """
+    import matplotlib.pyplot as plt
+
+    fig = report_figure(results, ReportRecords(time_s, pvs, mvs, sps, left_out), title)
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+    return path
+
+
+def report_figure(results: Sequence[FitResult], records: ReportRecords, title: str) -> Any:
+    """The report's figure: one row per CV — data and model (with the SP of a loop whose
+    SP was moved), residuals, their autocorrelation, and each path's step response with
+    its 95 % band (and a near-equal alternative, dashed). Legends sit below their panels,
+    never on the data.
+
+    The model is drawn only where the fit weighed the PV: on rows the fit ignored (a PV
+    still answering moves before its segment, a bad value) its initial state is free and
+    its output means nothing, so it is left out there (the rows shaded) and the axes
+    follow the data. Each input has its own axis on the right: inputs of unlike units
+    never share a scale.
+
+    Parameters
+    ----------
+    results
+        One fit per CV.
+    records
+        The records fitted, and what of them was not.
+    title
+        Heading of the figure.
+
+    Returns
+    -------
     matplotlib.figure.Figure
         The figure, not yet saved (the caller closes it).
     """
@@ -97,7 +118,8 @@ def report_figure(
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    t = np.asarray(time_s, dtype=float) / 60.0
+    t = np.asarray(records.time_s, dtype=float) / 60.0
+    pvs, mvs, sps = records.pvs, records.mvs, records.sps
     rows = max(len(results), 1)
     inputs = max((len(r.paths) for r in results), default=1)
     fig, axes = plt.subplots(
@@ -117,7 +139,7 @@ def report_figure(
         ignored = _ignored(r, len(y))
         y_hat = np.where(ignored, np.nan, y_hat)
         sp = None if sps is None or r.pv not in sps else np.asarray(sps[r.pv], dtype=float)
-        _data_panel(ax_row[0], r, t, (y, y_hat, sp), u, (left_out, ignored))
+        _data_panel(ax_row[0], r, t, (y, y_hat, sp), u, (records.left_out, ignored))
         # The residuals the fit weighed: NaN where the PV was not fitted (and not drawn).
         resid = r.residuals(y) if fitted else np.where(ignored, np.nan, y - y_hat)
         _residual_panels(ax_row[1], ax_row[2], r, t, resid)

@@ -3,14 +3,17 @@ input on its own axis."""
 
 from __future__ import annotations
 
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import replace
 from pathlib import Path
+from typing import Any
 
 import matplotlib.pyplot as plt
 import numpy as np
 
 from agent.export import write_report
-from agent.export.report import report_figure
+from agent.export.report import ReportRecords, report_figure
 from agent.identify import FitResult, ProcessModel, fit
 
 from ..identify.signals import prbs
@@ -48,12 +51,20 @@ def _wild_fit() -> tuple[FitResult, dict[str, np.ndarray], dict[str, np.ndarray]
     return replace(r, fitted=wild), pvs, mvs
 
 
+@contextmanager
+def _figure() -> Iterator[tuple[Any, dict[str, np.ndarray], dict[str, np.ndarray]]]:
+    """The report figure of the wild fit, with its records; closed after."""
+    r, pvs, mvs = _wild_fit()
+    fig = report_figure([r], ReportRecords(TS * np.arange(N, dtype=float), pvs, mvs), "report")
+    try:
+        yield fig, pvs, mvs
+    finally:
+        plt.close(fig)
+
+
 def test_the_model_is_not_drawn_on_rows_the_fit_ignored() -> None:
     """The data panel's y-limits stay within the data's range; the ignored rows shaded."""
-    r, pvs, mvs = _wild_fit()
-    t = TS * np.arange(N, dtype=float)
-    fig = report_figure([r], t, pvs, mvs, "ignored rows")
-    try:
+    with _figure() as (fig, pvs, _mvs):
         ax = fig.axes[0]
         y = pvs["TIC-101.PV"]
         lo, hi = ax.get_ylim()
@@ -71,16 +82,11 @@ def test_the_model_is_not_drawn_on_rows_the_fit_ignored() -> None:
         # The residual panel neither: NaN where ignored, so its scale is the noise's.
         resid_ax = fig.axes[1]
         assert max(abs(v) for v in resid_ax.get_ylim()) < 5.0
-    finally:
-        plt.close(fig)
 
 
 def test_each_input_has_its_own_axis() -> None:
     """An OP in % and a feed in m3/h are not drawn against one right-hand scale."""
-    r, pvs, mvs = _wild_fit()
-    t = TS * np.arange(N, dtype=float)
-    fig = report_figure([r], t, pvs, mvs, "two inputs")
-    try:
+    with _figure() as (fig, _pvs, mvs):
         data_ax = fig.axes[0]
         twins = [a for a in fig.axes if a is not data_ax and a.bbox.bounds == data_ax.bbox.bounds]
         drawn = {ln.get_label(): a for a in twins for ln in a.get_lines()}
@@ -92,8 +98,6 @@ def test_each_input_has_its_own_axis() -> None:
             assert mvs[name].max() <= hi
             assert hi - lo < 3.0 * np.ptp(mvs[name])  # its own scale, not a shared one
             assert a.get_ylabel() == name
-    finally:
-        plt.close(fig)
 
 
 def test_write_report_saves_the_figure(tmp_path: Path) -> None:
