@@ -50,6 +50,7 @@ __all__ = [
     "ConfigError",
     "DataFileError",
     "DcsError",
+    "GateRefusedError",
     "GuardRefusedError",
     "IdentificationError",
     "LeaseError",
@@ -229,6 +230,11 @@ class UnaccountedError(GuardRefusedError):
 
 class LeaseError(GuardRefusedError):
     """Another run or recovery holds a lease this one needs (an MV or a watchdog)."""
+
+
+class GateRefusedError(GuardRefusedError):
+    """The plan's last pre-test gate said NO-GO: no run of it starts (no approval spent)
+    until a check of the plant says otherwise."""
 
 
 class ApprovalError(GuardRefusedError):

@@ -1,7 +1,9 @@
 """The pre-test gate: gather live values and history from the DCS, run every check.
 
 The only async part of ``agent/checks``; the checks themselves are the pure functions
-beside it. The gate says GO only when nothing FAILs.
+beside it. The gate says NO-GO when a check FAILs, WAIT when none FAILs but a check was
+skipped for too little history (the plant may be tested; the engineer knows what was not
+judged), and GO otherwise.
 """
 
 from __future__ import annotations
@@ -45,7 +47,7 @@ class GateReport:
     plan
         The plan's name.
     go
-        True when no check FAILed.
+        True when no check FAILed (a WAIT is a go: nothing found wrong, something unjudged).
     results
         Every check's result, in the order run.
     window_s
@@ -57,22 +59,27 @@ class GateReport:
     results: tuple[CheckResult, ...]
     window_s: float
 
+    @property
+    def verdict(self) -> str:
+        """``NO-GO`` on a FAIL, else ``WAIT`` when a check was skipped, else ``GO``."""
+        if not self.go:
+            return "NO-GO"
+        return "WAIT" if any(r.status is Status.SKIP for r in self.results) else "GO"
+
     def to_dict(self) -> dict[str, Any]:
         """Plain data for JSON."""
         return {
             "plan": self.plan,
-            "verdict": "GO" if self.go else "NO-GO",
+            "verdict": self.verdict,
             "window_s": self.window_s,
             "results": [r.to_dict() for r in self.results],
         }
 
     def table(self) -> str:
         """A readable table, the failures first."""
-        order = {Status.FAIL: 0, Status.WARN: 1, Status.PASS: 2}
+        order = {Status.FAIL: 0, Status.WARN: 1, Status.SKIP: 2, Status.PASS: 3}
         rows = sorted(self.results, key=lambda r: order[r.status])
-        lines = [
-            f"{self.plan}: {'GO' if self.go else 'NO-GO'} (window {self.window_s / 60:.0f} min)"
-        ]
+        lines = [f"{self.plan}: {self.verdict} (window {self.window_s / 60:.0f} min)"]
         lines += [f"  {r.status.value:<5} {r.check:<18} {r.message}" for r in rows]
         return "\n".join(lines)
 
@@ -235,10 +242,10 @@ async def _tag_checks(
     results = [_health_now(tag, reading, list(h.good), c)]
     results.append(await _compression_check(plan, dcs, tag, t))
     ok = np.isfinite(x)
-    if ok.sum() < 20:
-        return results
-    xs, ts_ = x[ok], t[ok]
     param = tag.rsplit(".", 1)[-1]
+    if ok.sum() < MIN_SAMPLES:
+        return results + _skipped(plan, tag, int(ok.sum()))
+    xs, ts_ = x[ok], t[ok]
     if param == "PV":  # a held SP or a MAN loop's OP is meant to stand still
         still = frozen(tag, xs)
         if still.status is not Status.PASS:  # steady and quantised, or stuck?
@@ -266,6 +273,33 @@ async def _tag_checks(
     if param == "OP" and meta.eu_range is not None:
         results.append(saturated(tag, xs, meta.eu_range))
     return results
+
+
+MIN_SAMPLES = 20  # good samples in the window a check of the history needs
+
+
+def _skipped(plan: Plan, tag: str, good: int) -> list[CheckResult]:
+    """The history checks ``tag`` would have had, each SKIP: too few good samples."""
+    param = tag.rsplit(".", 1)[-1]
+    loop = tag.rsplit(".", 1)[0]
+    names = ["health-frozen"] if param == "PV" else []
+    if param in ("PV", "OP", "SP"):
+        names.append("oscillation")
+    if param == "PV" and loop in {mv.tag for mv in plan.mvs}:
+        names.append("steady-state")
+    return [
+        CheckResult(
+            name,
+            tag,
+            Status.SKIP,
+            float(good),
+            float(MIN_SAMPLES),
+            "samples",
+            f"{tag}: {name} not judged, {good} good samples in the window of the "
+            f"{MIN_SAMPLES} it needs (too little history)",
+        )
+        for name in names
+    ]
 
 
 def _room_checks(plan: Plan, live: Mapping[str, Reading]) -> list[CheckResult]:

@@ -11,11 +11,13 @@ __all__ = ["CheckResult", "Status"]
 
 
 class Status(enum.StrEnum):
-    """Outcome of a check; FAIL stops the test, WARN is for the engineer to weigh."""
+    """Outcome of a check; FAIL stops the test, WARN is for the engineer to weigh, SKIP
+    says it could not be judged (too little history) and makes the gate's verdict WAIT."""
 
     PASS = "PASS"
     WARN = "WARN"
     FAIL = "FAIL"
+    SKIP = "SKIP"
 
 
 @dataclass(frozen=True)
@@ -29,7 +31,7 @@ class CheckResult:
     tag
         The tag it looked at.
     status
-        PASS, WARN or FAIL.
+        PASS, WARN, FAIL or SKIP.
     value
         The measured figure.
     threshold

@@ -21,7 +21,7 @@ def add_parser(sub: Subcommands) -> None:
 
 
 def command(args: argparse.Namespace, settings: Settings) -> int:
-    """Run the gate; 0 on GO, 1 on NO-GO."""
+    """Run the gate; 0 on GO or WAIT (nothing failed; the skipped checks listed), 1 on NO-GO."""
     return asyncio.run(_run_check(args, settings))
 
 

@@ -27,6 +27,7 @@ from fastapi.responses import JSONResponse
 from agent.errors import (
     ApprovalError,
     ConfigError,
+    GateRefusedError,
     LeaseError,
     SignInLockedError,
     SignInRefusedError,
@@ -161,7 +162,7 @@ async def _signin_refused(_request: Request, exc: SignInRefusedError) -> JSONRes
 async def _agent_error(request: Request, exc: StepAgentError) -> JSONResponse:
     code = (
         status.HTTP_409_CONFLICT
-        if isinstance(exc, LeaseError)
+        if isinstance(exc, LeaseError | GateRefusedError)
         else status.HTTP_403_FORBIDDEN
         if isinstance(exc, ApprovalError)
         else status.HTTP_422_UNPROCESSABLE_CONTENT

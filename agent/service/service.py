@@ -46,6 +46,7 @@ from agent.service.approvals import ApprovalLimits, Taken, runs_left, take
 from agent.service.audit import AuditLog
 from agent.service.catalog import finish_run, new_run, update_run
 from agent.service.db import Database
+from agent.service.gating import gate_at_start, refuse_no_go, tag_names
 from agent.service.leases import DbLeases
 from agent.service.live import DbWriter, LiveRun
 from agent.service.plans import PlanBook, PlanEntry
@@ -212,10 +213,14 @@ class Service:
             raise StepAgentError("the service is not running")
         entry = self.plans.get(plan_id)
         plan = _valid(entry)
+        refuse_no_go(plan_id, self.last_checks.get(plan_id))  # before a lease or approval
         run_id = uuid.uuid4().hex
         self._release_recovered()
         held = ExitStack()
-        held.enter_context(self.parts.leases.hold(lease_keys(plan), f"run {run_id[:8]}"))
+        try:
+            held.enter_context(self.parts.leases.hold(lease_keys(plan), f"run {run_id[:8]}"))
+        except LeaseError as exc:
+            raise tag_names(plan, exc) from None
         try:
 
             def begin(session: Session) -> Taken:
@@ -260,7 +265,7 @@ class Service:
                     stop=live.stop,
                     progress=live.progress,
                     leases=_Held(lease_keys(plan)),
-                    observer=_Observer(live),
+                    observer=_Observer(live, partial(self._gate_at_start, live.plan)),
                     spend=taken.spend,
                 )
             self.writer.put(lambda s: finish_run(s, live.id, outcome, plan))
@@ -312,6 +317,12 @@ class Service:
         result = {**report.to_dict(), "checked_at": self.clock.now().isoformat()}
         self.last_checks[plan_id] = result
         return result
+
+    def _gate_at_start(self, plan_id: str, rd: RunDir) -> None:
+        """The gate a run of ``plan_id`` ran at its start: the plan's last check now."""
+        report = gate_at_start(rd, self.clock.now())
+        if report is not None:
+            self.last_checks[plan_id] = report
 
     # ------------------------------------------------------------------ schedules
     async def fire(self, schedule_id: int) -> str | None:
@@ -529,15 +540,21 @@ class Service:
 
 
 class _Observer:
-    """The runner's observer for a live run."""
+    """The runner's observer for a live run; ``gated``, once, with its run directory
+    when the run leaves its gate (APPROVED, or ABORTED by it)."""
 
-    def __init__(self, live: LiveRun) -> None:
-        self._live = live
+    def __init__(self, live: LiveRun, gated: Callable[[RunDir], None]) -> None:
+        self._live, self._gated = live, gated
+        self._rd: RunDir | None = None
 
     def created(self, rd: RunDir) -> None:
+        self._rd = rd
         self._live.created(rd)
 
     def state_changed(self, state: Any, reason: str) -> None:
+        if self._rd is not None and state in (RunState.APPROVED, RunState.ABORTED):
+            self._gated(self._rd)
+            self._rd = None
         self._live.state_changed(state, reason)
 
 

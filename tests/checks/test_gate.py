@@ -344,3 +344,24 @@ async def test_the_tested_loop_mode_is_checked_even_when_not_listed(heater: SimS
     """An open-loop MV needs its loop in MAN, whether or not required_modes names it."""
     report = await gate(plan_for("heater_tic101_open_loop", heater, required_modes={}))
     assert failed(report, "mode", "TIC-101") == ["TIC-101 is in AUTO; the plan needs MAN"]
+
+
+async def test_a_fresh_plant_is_wait_with_its_skipped_checks_listed() -> None:
+    """A plant with seconds of history: the history checks are listed as SKIP, each with
+    its sample count, and the verdict is WAIT, not GO (nothing failed: a run may go on)."""
+    plant = Plant(load_plant_file(ROOT / "config" / "plants" / "fired_heater.yaml"))
+    plant.advance(5.0)
+    srv = SimServer(plant, port=free_port(), lockstep=True, allow_insecure=True)
+    async for s in serving(srv):
+        report = await gate(plan_for("heater_tic101_closed_loop", s))
+    skipped = {(r.check, r.tag) for r in report.results if r.status is Status.SKIP}
+    assert {
+        ("health-frozen", "TIC-101.PV"),
+        ("oscillation", "TIC-101.PV"),
+        ("steady-state", "TIC-101.PV"),
+    } <= skipped, report.table()
+    assert report.go
+    assert report.verdict == "WAIT"
+    assert report.to_dict()["verdict"] == "WAIT"
+    assert "too little history" in report.table()
+    assert report.table().startswith(f"{report.plan}: WAIT")

@@ -4,6 +4,7 @@ last pre-test check and its latest approvals; ``POST …/check`` runs the gate n
 
 from __future__ import annotations
 
+from datetime import datetime
 from typing import Any
 
 from fastapi import APIRouter
@@ -71,10 +72,18 @@ def add_plan_routes(api: APIRouter, service: Service) -> None:
     """
     db = service.db
 
+    def aged(report: dict[str, Any] | None) -> dict[str, Any] | None:
+        """A last gate report with its age on the plant's clock, s (the page's clock may
+        not be the plant's)."""
+        if report is None:
+            return None
+        at = datetime.fromisoformat(report["checked_at"])
+        return {**report, "age_s": (service.clock.now() - at).total_seconds()}
+
     @api.get("/plans")
     async def get_plans(_user: Reader) -> list[dict[str, Any]]:
         return [
-            {**_plan_dict(e), "last_check": service.last_checks.get(e.id)}
+            {**_plan_dict(e), "last_check": aged(service.last_checks.get(e.id))}
             for e in service.plans.all()
         ]
 

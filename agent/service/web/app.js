@@ -50,6 +50,56 @@ const STATUS_WORDS = {
 
 class ApiError extends Error {}
 
+// ------------------------------------------------------------------ connection
+// The page's link to the service is part of what it shows: the event stream and the API's
+// answers. Lost, the values are greyed and the page says since when, and what brings the
+// MVs back without it; it reconnects by itself.
+const conn = {
+  lostAt: null,
+  streamDown: false, // a run's event stream is down: only its reconnection clears the loss
+  lost() {
+    if (this.lostAt) return;
+    this.lostAt = new Date();
+    const el = $("#connection");
+    el.textContent = `connection lost at ${clockTime(this.lostAt)} — values stale. ` +
+      "The DCS watchdog (or the agent's return) brings the MVs back; reconnecting…";
+    el.hidden = false;
+    document.body.classList.add("stale");
+    for (const f of this.listeners) f(true);
+  },
+  ok() {
+    if (!this.lostAt) return;
+    this.lostAt = null;
+    $("#connection").hidden = true;
+    document.body.classList.remove("stale");
+    for (const f of this.listeners) f(false);
+  },
+  listeners: new Set(),
+};
+
+function clockTime(d) {
+  return d.toLocaleTimeString("en-GB", { hour12: false });
+}
+
+function sleep(ms, signal) {
+  return new Promise((resolve) => {
+    const t = setTimeout(resolve, ms);
+    signal?.addEventListener("abort", () => { clearTimeout(t); resolve(); }, { once: true });
+  });
+}
+
+// The API's health, every few seconds: a loss seen even with no stream open.
+async function watchHealth() {
+  for (;;) {
+    try {
+      const r = await fetch(`${API}/health`, { cache: "no-store" });
+      if (!r.ok) throw new Error(String(r.status));
+      if (!conn.streamDown) conn.ok();
+    } catch { conn.lost(); }
+    await sleep(conn.lostAt ? 2000 : 5000);
+  }
+}
+
 async function api(path, { method = "GET", body, form, raw = false } = {}) {
   const headers = {};
   if (session) headers.Authorization = `Bearer ${session.token}`;
@@ -59,7 +109,13 @@ async function api(path, { method = "GET", body, form, raw = false } = {}) {
     headers["Content-Type"] = "application/json";
     payload = JSON.stringify(body);
   }
-  const r = await fetch(API + path, { method, headers, body: payload });
+  let r;
+  try {
+    r = await fetch(API + path, { method, headers, body: payload });
+  } catch (e) {
+    conn.lost();
+    throw new ApiError(`The page cannot reach the service (${e.message}).`);
+  }
   if (r.status === 401 && session && !path.endsWith("/approvals")) {
     signOut("Your sign-in has expired: sign in again.");
     throw new ApiError("signed out");
@@ -84,6 +140,20 @@ async function guarded(work) {
   } catch (e) {
     if (e instanceof ApiError) { if (e.message !== "signed out") say(e.message); }
     else say(`Something went wrong in the page: ${e.message}`);
+    return undefined;
+  }
+}
+
+// An action's error beside the button pressed (``where``), not at the top of the page.
+async function inPlace(where, work) {
+  where.textContent = "";
+  where.hidden = true;
+  try {
+    return await work();
+  } catch (e) {
+    if (e instanceof ApiError && e.message === "signed out") return undefined;
+    where.textContent = e instanceof ApiError ? e.message : `The page failed: ${e.message}`;
+    where.hidden = false;
     return undefined;
   }
 }
@@ -145,15 +215,31 @@ function stopWhen(stop) {
     `${stop.min_duration_s > 0 ? `, at least ${minutes(stop.min_duration_s)}` : ""})${longest}.`);
 }
 
+const VERDICT_WORDS = {
+  GO: ": the plant may be tested",
+  WAIT: ": nothing failed, but some checks were skipped for too little history",
+  "NO-GO": ": the failing checks",
+};
+
 function gateResult(report) {
   const failing = report.results.filter((r) => r.status !== "PASS");
   const go = report.verdict === "GO";
-  return h("div", { class: "gate" },
-    h("p", {}, "Last check (", new Date(report.checked_at).toLocaleString(), " plant time): ",
+  return h("div", { class: "gate", "data-verdict": report.verdict },
+    h("p", {}, report.at_start ? "Gate at the start of the last run (" : "Last check (",
+      new Date(report.checked_at).toLocaleString(), " plant time): ",
       h("strong", { class: go ? "state DONE" : "state FAIL" }, report.verdict),
-      go ? ": the plant may be tested" : ": the failing checks"),
+      VERDICT_WORDS[report.verdict] || ""),
     failing.length ? h("ul", {}, failing.map((r) =>
-      h("li", { class: r.status }, `${r.status} ${r.check} ${r.tag}: ${r.message}`))) : null);
+      h("li", { class: r.status }, `${r.status === "SKIP" ? "skipped" : r.status} ${r.check} ${r.tag}: ${r.message}`))) : null);
+}
+
+// Why a plan's last gate should give its approver pause, or "" (fresh and GO).
+function gateWarning(report) {
+  if (!report) return "This plan has not been checked against the plant yet: Check now first.";
+  if (report.verdict === "NO-GO") return "The last check of the plant said NO-GO: a start is refused until a check says otherwise.";
+  if (report.age_s > 3600) return `The last check of the plant is ${(report.age_s / 3600).toFixed(1)} h old: check again before starting.`;
+  if (report.verdict === "WAIT") return "The last check skipped some checks for too little history (WAIT).";
+  return "";
 }
 
 async function plansView(view) {
@@ -167,11 +253,28 @@ async function plansView(view) {
     }
     const gate = h("div", { "aria-live": "polite" },
       plan.last_check ? gateResult(plan.last_check) : h("p", { class: "muted" }, "Not checked yet."));
-    const check = async () => guarded(async () => {
+    const said = h("p", { class: "action-error", role: "alert", hidden: true });
+    const startButton = h("button", { type: "button", class: "primary", onclick: () => start() },
+      "Start");
+    const gated = (report) => { // Start refused on a NO-GO, as the API refuses it
+      plan.last_check = report;
+      const noGo = report?.verdict === "NO-GO";
+      startButton.disabled = noGo;
+      startButton.title = noGo ? "The last check said NO-GO: check the plant again first" : "";
+    };
+    gated(plan.last_check);
+    const check = async () => inPlace(said, async () => {
       gate.replaceChildren(h("p", { class: "muted" }, "Checking the plant…"));
-      gate.replaceChildren(gateResult(await api(`/plans/${plan.id}/check`, { method: "POST" })));
+      try {
+        const report = await api(`/plans/${plan.id}/check`, { method: "POST" });
+        gated(report);
+        gate.replaceChildren(gateResult(report));
+      } catch (e) {
+        gate.replaceChildren(plan.last_check ? gateResult(plan.last_check) : "");
+        throw e;
+      }
     });
-    const start = async () => guarded(async () => {
+    const start = async () => inPlace(said, async () => {
       const got = await api("/runs", { method: "POST", body: { plan: plan.id } });
       location.hash = `#/run/${got.id}`;
     });
@@ -184,9 +287,8 @@ async function plansView(view) {
         can(GATE) ? h("button", { type: "button", onclick: check }, "Check now") : null,
         can(OPERATE) ? h("button", { type: "button", onclick: () => openApprove(plan) },
           "Approve") : null,
-        can(OPERATE) ? h("button", { type: "button", class: "primary", onclick: start },
-          "Start") : null),
-      gate));
+        can(OPERATE) ? startButton : null),
+      said, gate));
   }
 }
 
@@ -199,6 +301,10 @@ function openApprove(plan) {
   const form = $("#approve-form");
   form.reset();
   $("#approve-title").textContent = `Approve ${plan.name}`;
+  const warn = gateWarning(plan.last_check);
+  $("#approve-warn").textContent = warn;
+  $("#approve-warn").hidden = !warn;
+  $("#approve-error").hidden = true;
   $("#approve-what").replaceChildren(
     h("p", {}, "You sign for the MVs to move only within these limits:"), envelope(plan),
     h("p", {}, "Plan hash ", h("code", {}, plan.file_sha256)));
@@ -228,10 +334,9 @@ async function submitApprove(ev) {
   }
   const plan = approving;
   form.password.value = "";
-  $("#approve").close();
-  await guarded(async () => {
+  await inPlace($("#approve-error"), async () => { // an error stays in the open dialog
     const got = await api(`/plans/${plan.id}/approvals`, { method: "POST", body });
-    say("");
+    $("#approve").close();
     const card = document.querySelector(`[data-plan="${CSS.escape(plan.id)}"]`);
     if (card) card.append(h("p", { class: "approved", role: "status" },
       `Approval ${got.id} (${got.kind}) signed by ${got.approved_by}, valid until `,
@@ -357,24 +462,45 @@ async function results(run, box) {
 async function runView(view, id) {
   const run = await api(`/runs/${id}`);
   const head = h("p", { role: "status", "aria-live": "polite" });
-  const progressBox = h("div");
-  const trends = h("div", { class: "trends" });
+  const progressBox = h("div", { class: "values" });
+  const trends = h("div", { class: "trends values" });
   const returns = h("div");
   const resultBox = h("div");
   const history = new Map(); // tag -> [[elapsed_s, value]]
-  const stop = async () => guarded(async () => {
-    await api(`/runs/${id}/stop`, { method: "POST" });
-    head.append(" — stopping: the MVs are being walked back.");
-  });
+  const stopSaid = h("span", { id: "stop-said", role: "alert" });
+  // STOP: its request first, nothing awaited or computed before it; the page never
+  // blocks it, even with the connection lost (it is tried, and says if it failed).
+  const stop = async () => {
+    try {
+      await api(`/runs/${id}/stop`, { method: "POST" });
+      stopSaid.textContent = "";
+      head.append(" — stopping: the MVs are being walked back.");
+    } catch (e) {
+      stopSaid.textContent = conn.lostAt
+        ? `STOP cannot reach the service (${e.message}) — the DCS watchdog (or the agent's return) brings the MVs back; press STOP again once it answers.`
+        : e.message;
+    }
+  };
   const stopButton = can(OPERATE) ? h("button", { type: "button", class: "stop", onclick: stop },
     "STOP") : null;
+  const onConnection = (lost) => {
+    if (!stopButton) return;
+    stopSaid.textContent = lost ? " STOP cannot reach the service now: pressed, it is still tried." : "";
+  };
+  conn.listeners.add(onConnection);
+  if (conn.lostAt) onConnection(true);
+  const runHead = $("#run-head");
   view.append(h("h2", {}, `Run ${id.slice(0, 8)} — ${run.plan}`), head,
-    stopButton ? h("p", {}, stopButton) : null, progressBox, trends, returns, resultBox);
+    stopButton ? h("p", { class: "stop-line" }, stopButton, stopSaid) : null, progressBox, trends,
+    returns, resultBox);
 
   const showState = (state, reason, cause) => {
     head.replaceChildren("State ", h("span", { class: `state ${state}`, id: "run-state" }, state),
       reason ? ` — ${reason}` : "",
       cause ? h("span", { id: "run-cause" }, ` (cause: ${CAUSE_WORDS[cause] || cause})`) : "");
+    runHead.replaceChildren(`Run ${id.slice(0, 8)} (${run.plan}): `,
+      h("span", { class: `state ${state}`, id: "head-state" }, state));
+    runHead.hidden = false;
   };
   const showProgress = (p) => {
     progressBox.replaceChildren(
@@ -392,41 +518,80 @@ async function runView(view, id) {
   };
   const showEnd = async (end) => {
     showState(end.state, end.reason, end.cause);
-    if (stopButton) stopButton.remove();
+    if (stopButton) { stopButton.remove(); stopSaid.remove(); conn.listeners.delete(onConnection); }
     returns.replaceChildren(h("h3", {}, "Each MV after the test"), h("ul", { id: "returns" },
       (end.returns || []).map((r) => h("li", { class: r.status }, `${r.node}: ${r.status} — ${r.message}`))));
     if (end.state === "DONE") await results({ id }, resultBox);
   };
+  // After a reconnection: the run as the service has it now (a state fetch).
+  const reload = async () => {
+    const now = await api(`/runs/${id}`);
+    showState(now.state, now.reason, now.cause);
+    if (now.progress && now.progress.mvs) showProgress(now.progress);
+    if (!now.live) { await showEnd(now); return false; }
+    return true;
+  };
 
   showState(run.state, run.reason, run.cause);
   if (run.progress && run.progress.mvs) showProgress(run.progress);
-  if (!run.live) { await showEnd(run); return; }
-
-  // The events stream (fetch, not EventSource: it carries the bearer token).
   const ctl = new AbortController();
-  closeView = () => ctl.abort();
-  const r = await fetch(`${API}/runs/${id}/events`,
-    { headers: { Authorization: `Bearer ${session.token}` }, signal: ctl.signal });
+  closeView = () => {
+    ctl.abort();
+    conn.listeners.delete(onConnection);
+    conn.streamDown = false;
+    runHead.hidden = true;
+  };
+  if (!run.live) { await showEnd(run); return; }
+  await follow(id, ctl.signal, { state: showState, progress: showProgress, end: showEnd, reload });
+}
+
+// A live run's events, reconnected with backoff (0.5 s doubling to 10 s) whenever the
+// stream breaks; each reconnection reloads the run's state first.
+async function follow(id, signal, on) {
+  let delay = 500;
+  let broken = false;
+  while (!signal.aborted) {
+    try {
+      if (broken && !(await on.reload())) break; // ended meanwhile: shown
+      // fetch, not EventSource: it carries the bearer token
+      const r = await fetch(`${API}/runs/${id}/events`,
+        { headers: { Authorization: `Bearer ${session.token}` }, signal });
+      if (!r.ok) throw new Error(`events answered ${r.status}`);
+      conn.streamDown = false;
+      conn.ok();
+      delay = 500;
+      if (await readEvents(r, on)) break; // its end came
+    } catch (e) {
+      if (signal.aborted) break;
+      if (e instanceof ApiError && e.message === "signed out") break;
+    }
+    if (signal.aborted) break;
+    broken = true;
+    conn.streamDown = true;
+    conn.lost();
+    await sleep(delay, signal);
+    delay = Math.min(2 * delay, 10_000);
+  }
+}
+
+// One event stream read to its close; true when it carried the run's end.
+async function readEvents(r, on) {
   const reader = r.body.pipeThrough(new TextDecoderStream()).getReader();
   let buffer = "";
-  try {
-    for (;;) {
-      const { value, done } = await reader.read();
-      if (done) break;
-      buffer += value;
-      let cut;
-      while ((cut = buffer.indexOf("\n\n")) >= 0) {
-        const block = buffer.slice(0, cut);
-        buffer = buffer.slice(cut + 2);
-        const kind = (block.match(/^event: (.*)$/m) || [])[1];
-        const data = JSON.parse((block.match(/^data: (.*)$/m) || [, "{}"])[1]);
-        if (kind === "state") showState(data.state, data.reason);
-        else if (kind === "progress") showProgress(data);
-        else if (kind === "end") await showEnd(data);
-      }
+  for (;;) {
+    const { value, done } = await reader.read();
+    if (done) return false;
+    buffer += value;
+    let cut;
+    while ((cut = buffer.indexOf("\n\n")) >= 0) {
+      const block = buffer.slice(0, cut);
+      buffer = buffer.slice(cut + 2);
+      const kind = (block.match(/^event: (.*)$/m) || [])[1];
+      const data = JSON.parse((block.match(/^data: (.*)$/m) || [, "{}"])[1]);
+      if (kind === "state") on.state(data.state, data.reason);
+      else if (kind === "progress") on.progress(data);
+      else if (kind === "end") { await on.end(data); return true; }
     }
-  } catch (e) {
-    if (e.name !== "AbortError") throw e;
   }
 }
 
@@ -514,3 +679,4 @@ $("#approve-form").addEventListener("submit", submitApprove);
 $("#approve-cancel").addEventListener("click", () => $("#approve").close());
 window.addEventListener("hashchange", route);
 route();
+watchHealth();

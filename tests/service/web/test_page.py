@@ -91,9 +91,10 @@ async def test_approve_start_watch_to_done_and_read_the_results(
         await _shot(page, "plans")
 
         await _approve(page, "not my password")
-        await expect(page.locator("#error")).to_have_text(
+        await expect(page.locator("#approve-error")).to_have_text(
             "the password is not op's: the approval was not signed"
         )
+        await page.get_by_role("button", name="Cancel").click()
         sha = api.served.service.plans.get(PLAN).file_sha256
         await card.get_by_role("button", name="Approve").click()
         await expect(page.locator("#approve-what")).to_contain_text(sha)

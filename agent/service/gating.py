@@ -1,0 +1,62 @@
+"""The service's side of the pre-test gate: a start refused on a NO-GO (before a lease or
+an approval is touched), the gate a run ran at its start kept as the plan's last check,
+and a lease refusal told in the plan's tag names rather than the server's node ids."""
+
+from __future__ import annotations
+
+import json
+from datetime import datetime
+from typing import Any
+
+from agent.errors import GateRefusedError, LeaseError
+from agent.plan import Plan
+from agent.run.admission import plan_node
+from agent.run.record.rundir import RunDir
+
+__all__ = ["gate_at_start", "refuse_no_go", "tag_names"]
+
+
+def refuse_no_go(plan_id: str, last: dict[str, Any] | None) -> None:
+    """Refuse a start of ``plan_id`` whose last gate report ``last`` said NO-GO.
+
+    Raises
+    ------
+    GateRefusedError
+        Naming when it was checked and the failing checks, in one sentence.
+    """
+    if last is None or last.get("verdict") != "NO-GO":
+        return
+    failing = [
+        f"{r['check']} {r['tag']}" for r in last.get("results", []) if r.get("status") == "FAIL"
+    ]
+    raise GateRefusedError(
+        f"{plan_id} was not started: its last pre-test check ({last.get('checked_at')}, "
+        f"plant time) said NO-GO ({', '.join(failing) or 'a check failed'}); check the "
+        "plant again once it is fit to test — no approval was spent"
+    )
+
+
+def gate_at_start(rd: RunDir, checked_at: datetime) -> dict[str, Any] | None:
+    """The gate report a run wrote at its start (``precheck.json``), with the plant time
+    it was read at; ``None`` before it is written or when it cannot be read."""
+    try:
+        report = json.loads((rd.path / "precheck.json").read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return None
+    if not isinstance(report, dict):
+        return None
+    return {**report, "checked_at": checked_at.isoformat(), "at_start": True}
+
+
+def tag_names(plan: Plan, exc: LeaseError) -> LeaseError:
+    """``exc`` with each node id of ``plan`` (an MV's, the watchdog's) replaced by the
+    name the plan writes it as (``TIC-101.OP``)."""
+    names = [mv.node for mv in plan.mvs]
+    if plan.run.heartbeat is not None:
+        names.append(plan.run.heartbeat.node)
+    message = str(exc)
+    for name in names:
+        node = plan_node(plan, name)
+        if node != name:
+            message = message.replace(node, name)
+    return LeaseError(message)
