@@ -116,6 +116,7 @@ async function api(path, { method = "GET", body, form, raw = false } = {}) {
     conn.lost();
     throw new ApiError(`The page cannot reach the service (${e.message}).`);
   }
+  if (!conn.streamDown) conn.ok();
   if (r.status === 401 && session && !path.endsWith("/approvals")) {
     signOut("Your sign-in has expired: sign in again.");
     throw new ApiError("signed out");
@@ -552,7 +553,12 @@ async function follow(id, signal, on) {
   let broken = false;
   while (!signal.aborted) {
     try {
-      if (broken && !(await on.reload())) break; // ended meanwhile: shown
+      if (broken) { // back: the run as the service has it now, before its events
+        const live = await on.reload();
+        conn.streamDown = false;
+        conn.ok();
+        if (!live) break; // it ended meanwhile: shown
+      }
       // fetch, not EventSource: it carries the bearer token
       const r = await fetch(`${API}/runs/${id}/events`,
         { headers: { Authorization: `Bearer ${session.token}` }, signal });
