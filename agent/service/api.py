@@ -4,7 +4,8 @@ every action (every request that changes something, and every sign-in) audited w
 user, and every error answered as one sentence.
 
 Errors are one sentence in ``{"detail": ...}``: 401 wrong or missing credentials, 403
-wrong role or no valid approval, 404 unknown plan or run, 409 a lease taken, 422 a bad
+wrong role or no valid approval, 404 unknown plan or run, 409 a lease taken or a start
+refused on the plan's last NO-GO gate, 422 a bad
 value (the field, the value and why; :mod:`agent.service.inputs`), and audited even on a
 read. No stack trace ever reaches a client; the log has it.
 
