@@ -4,7 +4,8 @@ every action (every request that changes something, and every sign-in) audited w
 user, and every error answered as one sentence.
 
 Errors are one sentence in ``{"detail": ...}``: 401 wrong or missing credentials, 403
-wrong role or no valid approval, 404 unknown plan or run, 409 a lease taken, 422 a bad
+wrong role or no valid approval, 404 unknown plan or run, 409 a lease taken or a start
+refused on the plan's last NO-GO gate, 422 a bad
 value (the field, the value and why; :mod:`agent.service.inputs`), and audited even on a
 read. No stack trace ever reaches a client; the log has it.
 
@@ -27,6 +28,7 @@ from fastapi.responses import JSONResponse
 from agent.errors import (
     ApprovalError,
     ConfigError,
+    GateRefusedError,
     LeaseError,
     SignInLockedError,
     SignInRefusedError,
@@ -163,7 +165,7 @@ async def _signin_refused(_request: Request, exc: SignInRefusedError) -> JSONRes
 async def _agent_error(request: Request, exc: StepAgentError) -> JSONResponse:
     code = (
         status.HTTP_409_CONFLICT
-        if isinstance(exc, LeaseError)
+        if isinstance(exc, LeaseError | GateRefusedError)
         else status.HTTP_403_FORBIDDEN
         if isinstance(exc, ApprovalError)
         else status.HTTP_422_UNPROCESSABLE_CONTENT
