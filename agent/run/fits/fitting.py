@@ -53,7 +53,7 @@ def write_fit(directory: Path, plan: Plan, fitted: PlanFit, title: str) -> None:
     """
     df = fitted.frame
     write_json_file(directory / "models.json", fitted.doc)
-    write_step_responses(directory / "step_responses.csv", list(fitted.results), plan.scan_s)
+    write_step_responses(directory / "step_responses.csv", fitted.doc, plan.scan_s)
     # The report's time is the records' own (rows × scan: records end to end side by
     # side); what was not fitted is not drawn (NaN breaks the lines) and is shaded.
     t_s = plan.scan_s * np.arange(len(df), dtype=float)
