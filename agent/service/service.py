@@ -208,12 +208,16 @@ class Service:
             An MV or the watchdog is held by another run (of any instance).
         ApprovalError
             No valid approval (none spent then).
+        GateRefusedError
+            A manual start after a NO-GO check (nothing taken); never a schedule's fire
+            (unattended, nothing would check again: its run's gate at the start decides).
         """
         if self._tg is None:
             raise StepAgentError("the service is not running")
         entry = self.plans.get(plan_id)
         plan = _valid(entry)
-        refuse_no_go(plan_id, self.last_checks.get(plan_id))  # before a lease or approval
+        if trigger == "manual":  # a schedule's run checks afresh at its start instead
+            refuse_no_go(plan_id, self.last_checks.get(plan_id))  # before lease, approval
         run_id = uuid.uuid4().hex
         self._release_recovered()
         held = ExitStack()

@@ -212,3 +212,38 @@ async def test_a_stored_schedule_that_no_longer_validates_is_disabled_at_start(
         for schedule_id in (2, 3, 4):
             assert by_id[schedule_id]["next_fire_at"] is None
             assert await api.served.service.fire(schedule_id) is None
+
+
+async def test_a_schedule_fires_after_a_no_go_its_own_gate_decides(
+    tmp_path: Path, db_url: str
+) -> None:
+    """A NO-GO last check (an operator's, or a run's gate at its start) refuses a manual
+    start, but not a schedule's fire: unattended, nothing would ever check the plant
+    again, and the schedule would never try again; its run checks the plant afresh at
+    its start (and aborts with nothing moved if it is still NO-GO)."""
+    async with service(tmp_path, db_url, open_loop_plant()) as api:
+        op = await api.user("op", Role.OPERATOR)
+        eng = await api.user("eng", Role.ENGINEER)
+        now = api.served.service.clock.now()
+        standing = await api.approve(
+            op,
+            scheduled=True,
+            **{"from": (now - timedelta(hours=1)).isoformat()},
+            until=(now + timedelta(days=2)).isoformat(),
+            max_runs=3,
+        )
+        body = {
+            "plan": PLAN,
+            "trigger": {"every_s": 3600},
+            "windows": [window(api, -0.5, 1.5)],
+            "approval_id": standing.json()["id"],
+        }
+        made = await api.http.post("/api/v1/schedules", json=body, headers=eng)
+        assert made.status_code == 201, made.text
+        stale = {"verdict": "NO-GO", "checked_at": now.isoformat(), "results": []}
+        api.served.service.last_checks[PLAN] = stale
+        manual = await api.http.post("/api/v1/runs", json={"plan": PLAN}, headers=op)
+        assert manual.status_code == 409, manual.text
+        run_id = await api.served.service.fire(made.json()["id"])
+        assert run_id is not None
+        await api.http.post(f"/api/v1/runs/{run_id}/stop", headers=op)
