@@ -27,7 +27,11 @@ pytestmark = [pytest.mark.integration, pytest.mark.asyncio]
 PLAN = "heater_tic101_closed_loop"  # as shipped: TIC-101 in AUTO, as the heater starts
 PASSWORD = "the operator's long password"
 CLIENTS = 32  # sign-in clients of the flood, in the test's own process
-EXIT_S = 2.0  # longest wait from SIGTERM to the exit, the run returned in it, s
+# Longest wait from SIGTERM to the exit, the run returned in it, s. Idle, the exit takes
+# 0.2 s (docs/service.md); the API gives requests in progress a 2 s grace, and beside the
+# suite's other worker on 2 cores the flood's answers slow: 2.15 s and 4.94 s were seen at
+# load averages of 3.5 and 8. Before the fix the exit took 6.2 s (median), 11.7 s (max).
+EXIT_S = 4.0
 
 
 def _config(tmp_path: Path) -> Path:
