@@ -7,6 +7,7 @@ engineer pulls, and how they see a model drift.
 from __future__ import annotations
 
 import math
+from collections.abc import Iterable, Mapping
 from datetime import UTC, datetime
 from typing import Any
 
@@ -17,7 +18,16 @@ from agent.plan import Plan
 from agent.run.runner import RunOutcome
 from agent.service.schema import ModelRow, RunRow, iso
 
-__all__ = ["finish_run", "list_models", "list_runs", "model_dict", "new_run", "run_dict"]
+__all__ = [
+    "catalog_entries",
+    "finish_run",
+    "list_models",
+    "list_runs",
+    "model_dict",
+    "new_run",
+    "run_dict",
+    "unlike",
+]
 
 
 def new_run(
@@ -108,16 +118,49 @@ def list_runs(session: Session, limit: int = 100) -> list[dict[str, Any]]:
     return [run_dict(r) for r in rows]
 
 
-def model_dict(row: ModelRow, previous: ModelRow | None) -> dict[str, Any]:
-    """A catalog entry: the models.json entry, where it came from, and its drift."""
+def unlike(row: ModelRow, other: ModelRow) -> list[str]:
+    """What makes ``row`` unlike ``other``, an earlier model of its pair, in words: its
+    instance, its structure, or the modes of the loops it holds for (empty: alike, so
+    the one's drift from the other means the process changed)."""
+    out: list[str] = []
+    if row.instance != other.instance:
+        out.append(f"instance {other.instance} -> {row.instance}")
+    if row.type != other.type:
+        out.append(f"structure {other.type} -> {row.type}")
+    now, then = row.conditions or {}, other.conditions or {}
+    changed = sorted(k for k in set(now) | set(then) if now.get(k) != then.get(k))
+    if changed:
+        shown = ", ".join(f"{k} {then.get(k, '-')} -> {now.get(k, '-')}" for k in changed)
+        out.append(f"conditions {shown}")
+    return out
+
+
+def model_dict(
+    row: ModelRow, alike: ModelRow | None, previous: ModelRow | None = None
+) -> dict[str, Any]:
+    """A catalog entry: the models.json entry, where it came from, and its drift.
+
+    Parameters
+    ----------
+    row
+        The model.
+    alike
+        The newest earlier model of its pair with the same instance, structure and
+        conditions: the one its drift is from (``None``: no drift to say).
+    previous
+        The newest earlier model of its pair whatever it is: when it is unlike ``row``,
+        the entry says what differs (``unlike_previous``), so a change of conditions is
+        not read as the process drifting.
+    """
     drift: dict[str, Any] | None = None
-    if previous is not None:
+    if alike is not None:
         drift = {
-            "previous_id": previous.id,
-            "gain_ratio": row.gain / previous.gain if previous.gain else None,
-            "deadtime_change_s": row.deadtime_s - previous.deadtime_s,
-            "lag_change_s": row.lag_s - previous.lag_s,
+            "previous_id": alike.id,
+            "gain_ratio": row.gain / alike.gain if alike.gain else None,
+            "deadtime_change_s": row.deadtime_s - alike.deadtime_s,
+            "lag_change_s": row.lag_s - alike.lag_s,
         }
+    differs = unlike(row, previous) if previous is not None else []
     return {
         **row.doc,
         "id": row.id,
@@ -126,24 +169,56 @@ def model_dict(row: ModelRow, previous: ModelRow | None) -> dict[str, Any]:
         "conditions": row.conditions,
         "fitted_at": iso(row.created_at),
         "drift": drift,
+        "unlike_previous": (
+            {"previous_id": previous.id, "differs": differs}
+            if previous is not None and differs
+            else None
+        ),
     }
 
 
-def list_models(
-    session: Session, pv: str | None = None, mv: str | None = None, model_id: int | None = None
+def catalog_entries(
+    rows: Iterable[ModelRow],
+    *,
+    instance: str | None = None,
+    conditions: Mapping[str, str] | None = None,
 ) -> list[dict[str, Any]]:
-    """Models, newest first per pair, each with its drift from the one before it."""
+    """Catalog entries of ``rows`` (oldest first within each pair), newest first: each
+    one's drift from the newest earlier model alike it (:func:`unlike`), and those of
+    ``instance`` whose conditions include ``conditions`` kept."""
+    out: list[dict[str, Any]] = []
+    earlier: dict[tuple[str, str], list[ModelRow]] = {}
+    for row in rows:
+        before = earlier.setdefault((row.pv, row.mv), [])
+        alike = next((r for r in reversed(before) if not unlike(row, r)), None)
+        entry = model_dict(row, alike, before[-1] if before else None)
+        before.append(row)
+        if instance is not None and row.instance != instance:
+            continue
+        held = row.conditions or {}
+        if any(held.get(k) != v for k, v in (conditions or {}).items()):
+            continue
+        out.append(entry)
+    out.sort(key=lambda e: e["id"], reverse=True)
+    return out
+
+
+def list_models(
+    session: Session,
+    pv: str | None = None,
+    mv: str | None = None,
+    model_id: int | None = None,
+    *,
+    instance: str | None = None,
+    conditions: Mapping[str, str] | None = None,
+) -> list[dict[str, Any]]:
+    """Models, newest first per pair, each with its drift from the newest earlier one
+    alike it (same instance, structure and conditions); narrowed to one model, a pair,
+    an instance, or conditions (``{loop: mode}``) when given."""
     query = select(ModelRow).order_by(ModelRow.pv, ModelRow.mv, ModelRow.id)
     if pv is not None:
         query = query.where(ModelRow.pv == pv)
     if mv is not None:
         query = query.where(ModelRow.mv == mv)
-    out: list[dict[str, Any]] = []
-    previous: dict[tuple[str, str], ModelRow] = {}
-    for row in session.scalars(query):
-        entry = model_dict(row, previous.get((row.pv, row.mv)))
-        previous[(row.pv, row.mv)] = row
-        if model_id is None or row.id == model_id:
-            out.append(entry)
-    out.sort(key=lambda e: e["id"], reverse=True)
-    return out
+    entries = catalog_entries(session.scalars(query), instance=instance, conditions=conditions)
+    return [e for e in entries if model_id is None or e["id"] == model_id]

@@ -74,6 +74,19 @@ async def test_the_whole_job_over_http(tmp_path: Path, db_url: str) -> None:
         assert catalog[0]["drift"] is None  # the first model of the pair
         single = (await api.http.get(f"/api/v1/models/{catalog[0]['id']}", headers=op)).json()
         assert single["gain"] == catalog[0]["gain"]
+        # The catalog filtered by instance and by the loops' modes a model holds for.
+        for params, n in (
+            ({"instance": "unit-a"}, len(catalog)),
+            ({"instance": "unit-b"}, 0),
+            ({"condition": "AIC-103=AUTO"}, len(catalog)),
+            ({"condition": "AIC-103=MAN"}, 0),
+        ):
+            pair = {"pv": "TIC-101.PV", "mv": "TIC-101.OP", **params}
+            r = await api.http.get("/api/v1/models", params=pair, headers=op)
+            assert (r.status_code, len(r.json())) == (200, n), (params, r.text)
+        bad = await api.http.get("/api/v1/models", params={"condition": "AIC-103"}, headers=op)
+        assert bad.status_code == 422, bad.text
+        assert "LOOP=MODE" in bad.text, bad.text
     assert plant.value("TIC-101.OP") == pytest.approx(op0)
 
 

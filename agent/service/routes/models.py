@@ -4,9 +4,9 @@ model by its id.
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Annotated, Any
 
-from fastapi import APIRouter, HTTPException, status
+from fastapi import APIRouter, HTTPException, Query, status
 
 from agent.service.catalog import list_models
 from agent.service.inputs import Id
@@ -14,6 +14,20 @@ from agent.service.routes.deps import Reader
 from agent.service.service import Service
 
 __all__ = ["add_model_routes"]
+
+
+def _conditions(given: list[str]) -> dict[str, str]:
+    """``["AIC-103=AUTO", ...]`` as ``{loop: mode}`` (422 naming the one that is not)."""
+    out: dict[str, str] = {}
+    for text in given:
+        loop, sep, mode = text.partition("=")
+        if not sep or not loop.strip() or not mode.strip():
+            raise HTTPException(
+                status.HTTP_422_UNPROCESSABLE_CONTENT,
+                f"condition = {text!r}: not LOOP=MODE (e.g. AIC-103=AUTO)",
+            )
+        out[loop.strip()] = mode.strip()
+    return out
 
 
 def add_model_routes(api: APIRouter, service: Service) -> None:
@@ -30,9 +44,14 @@ def add_model_routes(api: APIRouter, service: Service) -> None:
 
     @api.get("/models")
     async def models(
-        _user: Reader, pv: str | None = None, mv: str | None = None
+        _user: Reader,
+        pv: str | None = None,
+        mv: str | None = None,
+        instance: str | None = None,
+        condition: Annotated[list[str] | None, Query()] = None,
     ) -> list[dict[str, Any]]:
-        return await db.run(lambda s: list_models(s, pv, mv))
+        held = _conditions(condition or [])
+        return await db.run(lambda s: list_models(s, pv, mv, instance=instance, conditions=held))
 
     @api.get("/models/{model_id}")
     async def model(model_id: Id, _user: Reader) -> dict[str, Any]:
