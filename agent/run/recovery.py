@@ -39,7 +39,7 @@ from agent.plan import Plan, parse_plan
 from agent.run.admission import lease_keys
 from agent.run.finish import RETURN_BACKSTOP_S, reconnector
 from agent.run.kernel.approval import Approval, ApprovalKeys, Spend
-from agent.run.kernel.facts import JournalFacts, journal_facts
+from agent.run.kernel.facts import JournalFacts, journal_facts, late_writes
 from agent.run.kernel.lease import Leases, LeaseTable
 from agent.run.kernel.plant import plant_guard
 from agent.run.kernel.returning import (
@@ -245,6 +245,7 @@ async def _recover(
             count=facts.count,
             previous_count=facts.previous_count,
         )
+        guard.late.resume(late_writes(facts, trusted, guard.monotonic))
         before_test = died in (RunState.PRECHECK, RunState.APPROVED)
         if before_test and not any(guard.wrote(n) for n in trusted) and not facts.armed:
             sm = StateMachine(journal, clock.now, resume=died)

@@ -4,16 +4,18 @@ for the runs that must not start while it is unfinished."""
 from __future__ import annotations
 
 import math
-from collections.abc import Iterable
+from collections.abc import Callable, Container, Iterable
 from dataclasses import dataclass
-from datetime import datetime
+from datetime import UTC, datetime
 from typing import Any
 
+from agent.run.kernel.writes import LateWrite
 from agent.run.record.events import (
     Event,
     HeartbeatEvent,
     InitialEvent,
     IntentEvent,
+    LateEvent,
     ResolvedEvent,
     StateEvent,
     UnconfirmedEvent,
@@ -21,7 +23,7 @@ from agent.run.record.events import (
 )
 from agent.run.record.runstate import RunState
 
-__all__ = ["JournalFacts", "journal_facts"]
+__all__ = ["JournalFacts", "journal_facts", "late_writes"]
 
 
 @dataclass(frozen=True)
@@ -45,6 +47,9 @@ class JournalFacts:
         journalled before it is sent, so the DCS may still show ``previous_count``.
     previous_count
         The count journalled before ``count`` (0 when none).
+    late
+        The writes read back as not landed that may still land (until each one's
+        ``gone_by``), less those seen landing since.
     server_started
         The OPC UA server's start time when the test began (``None``: not said), to
         tell a restart since then.
@@ -58,6 +63,7 @@ class JournalFacts:
     count: int = 0
     server_started: datetime | None = None
     previous_count: int = 0
+    late: tuple[LateEvent, ...] = ()
 
 
 def journal_facts(events: Iterable[Event]) -> JournalFacts:
@@ -68,6 +74,7 @@ def journal_facts(events: Iterable[Event]) -> JournalFacts:
     in_flight: dict[str, tuple[float, ...]] = {}
     armed, count, previous = False, 0, 0
     started: datetime | None = None
+    late: list[LateEvent] = []
     for e in events:
         if isinstance(e, StateEvent):
             state = e.state
@@ -88,9 +95,19 @@ def journal_facts(events: Iterable[Event]) -> JournalFacts:
             in_flight.pop(e.node, None)
             if e.ours:
                 last[e.node] = e.value
+                late = [w for w in late if not _landed(w, e)]
+        elif isinstance(e, LateEvent):
+            late.append(e)
         elif isinstance(e, HeartbeatEvent):
             armed, count, previous = e.value != 0, e.value, count if e.value else 0
-    return JournalFacts(state, initial, last, in_flight, armed, count, started, previous)
+    return JournalFacts(
+        state, initial, last, in_flight, armed, count, started, previous, tuple(late)
+    )
+
+
+def _landed(w: LateEvent, seen: ResolvedEvent) -> bool:
+    """``seen`` (the agent's own value read after ``w`` was kept) is ``w`` landing."""
+    return seen.node == w.node and abs(seen.value - w.value) <= 1e-9 * max(1.0, abs(w.value))
 
 
 def _time_or_none(text: Any) -> datetime | None:
@@ -98,3 +115,37 @@ def _time_or_none(text: Any) -> datetime | None:
         return datetime.fromisoformat(text) if isinstance(text, str) else None
     except ValueError:
         return None
+
+
+def late_writes(
+    facts: JournalFacts,
+    nodes: Container[str],
+    monotonic: Callable[[], float],
+    wall: Callable[[], datetime] = lambda: datetime.now(UTC),
+) -> list[LateWrite]:
+    """The journalled writes of ``nodes`` that may still land, for a recovery's guard.
+
+    Parameters
+    ----------
+    facts
+        The dead run's journal, read.
+    nodes
+        The MVs the recovery takes over.
+    monotonic
+        The recovering guard's monotonic clock, s: each write's ``gone_by`` (UTC wall
+        time) becomes the instant on it by which its session is gone.
+    wall
+        UTC wall time now.
+
+    Returns
+    -------
+    list of LateWrite
+        Those whose session may still be alive: the return watches them, and walks back
+        one that lands (:mod:`agent.run.kernel.returning`).
+    """
+    now, mono = wall(), monotonic()
+    return [
+        LateWrite(w.node, w.value, w.replaced, w.t, mono + (w.gone_by - now).total_seconds())
+        for w in facts.late
+        if w.node in nodes and w.gone_by > now
+    ]

@@ -41,7 +41,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable
-from datetime import UTC, datetime
+from datetime import UTC, datetime, timedelta
 
 from agent.errors import (
     ApprovalError,
@@ -72,6 +72,7 @@ from agent.run.record.events import (
     HeartbeatEvent,
     InitialEvent,
     IntentEvent,
+    LateEvent,
     ResolvedEvent,
     UnconfirmedEvent,
     WrittenEvent,
@@ -109,6 +110,8 @@ class Guard:
     monotonic
         Monotonic wall time, s: a session's timeout runs on the network's time, not the
         plant's (injected by tests).
+    wall
+        UTC wall time, for what a write that may still land is journalled with.
     """
 
     def __init__(
@@ -122,8 +125,10 @@ class Guard:
         tolerance: float = 1e-6,
         approved_until: datetime | None = None,
         monotonic: Callable[[], float] = time.monotonic,
+        wall: Callable[[], datetime] = lambda: datetime.now(UTC),
     ) -> None:
         self.plan = plan
+        self._wall = wall
         self._mono = self.monotonic = monotonic
         self._gw = gateway
         self._journal = journal
@@ -353,7 +358,11 @@ class Guard:
         del self.in_flight[node]
         t = self._now()
         landed = len(candidates) >= 2 and self._same(node, value, candidates[1])
-        self.late.keep_if_late(node, candidates, t, landed=landed, epoch=self._gw.session().epoch)
+        epoch = self._gw.session().epoch
+        if late := self.late.keep_if_late(node, candidates, t, landed=landed, epoch=epoch):
+            # For a recovery in another process: when its session is gone, in wall time.
+            gone = self._wall() + timedelta(seconds=late.until - self._mono())
+            self._note(LateEvent(node, late.value, late.replaced, gone, t), best_effort=True)
         restored = not ours and self.restored(node, value)
         self._note(ResolvedEvent(node, value, ours, t), best_effort=True)
         if restored:
@@ -517,6 +526,11 @@ class Guard:
             # Bad quality is not a takeover; the run's monitor decides when to abort.
             raise BadQualityError(f"{node} has no good value now: not written")
         if not self._same(node, current, last):
+            if self.observe(node, current, self._now()):  # the agent's own, landed late
+                raise WriteDeferredError(
+                    f"{node}: a write given up at a reconnect landed late ({current:g}): "
+                    "the agent's own; not written, the next step goes from there"
+                )
             if self.restored(node, current):
                 raise RestoredError(
                     f"{node} is back at its initial value {current:g} after the connection "

@@ -399,6 +399,9 @@ class _Walk:
         current = await guard.settle(node)
         if node in guard.in_flight or not math.isfinite(current):
             raise BadQualityError(f"{node} has no good value: not confirmed back yet")
+        # A write given up at a reconnect that lands now is the agent's own, walked back
+        # from where it left the MV (not the operator's: it lands after the walk's write).
+        guard.observe(node, current, self.clock.now())
         last = guard.last[node]
         if guard.at_initial(node, current):
             if guard.at_initial(node, last):

@@ -19,7 +19,7 @@ back; the DCS watchdog stays armed till then (:mod:`agent.run.kernel.returning`)
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from datetime import datetime
 from typing import Protocol
@@ -204,26 +204,34 @@ class LateLedger:
         *,
         landed: bool,
         epoch: int,
-    ) -> None:
+    ) -> LateWrite | None:
         """A write of ``node`` settled: kept as a :class:`LateWrite` when it was read back
         as not landed (``landed`` false) on a session other than its own (``epoch`` is the
         session's now). ``candidates`` are the values replaced and asked (and read back);
-        ``t`` is the run's clock."""
+        ``t`` is the run's clock. Returns the write kept, else ``None``."""
         sent_on = self._sent_on.pop(node, None)
         if sent_on is None or len(candidates) < 2:
-            return
+            return None
         session, sent_mono = sent_on
         if landed or epoch == session.epoch:
-            return  # landed, or answered on its own session (the server took it in order)
+            return None  # landed, or answered on its own session (the server took it in order)
         asked = candidates[1]
         until = gone_by(session, sent_mono)
-        self.writes.setdefault(node, []).append(LateWrite(node, asked, candidates[0], t, until))
+        late = LateWrite(node, asked, candidates[0], t, until)
+        self.writes.setdefault(node, []).append(late)
         _log.warning(
             "a write given up may still land: its old session may deliver it",
             node=node,
             value=asked,
             for_s=round(until - self._mono(), 1),
         )
+        return late
+
+    def resume(self, late: Sequence[LateWrite]) -> None:
+        """Writes a run journalled as possibly still landing (a recovery takes them up;
+        those whose session is gone by now drop at the next :meth:`pending`)."""
+        for w in late:
+            self.writes.setdefault(w.node, []).append(w)
 
     def land(self, node: str, same: Callable[[float], bool]) -> LateWrite | None:
         """The late write of ``node`` whose value ``same`` recognises, taken off the

@@ -38,6 +38,7 @@ __all__ = [
     "HeartbeatEvent",
     "InitialEvent",
     "IntentEvent",
+    "LateEvent",
     "ModelEvent",
     "RecoveryEvent",
     "ReliefEvent",
@@ -153,6 +154,21 @@ class ResolvedEvent(_Record):
 
 
 @dataclass(frozen=True)
+class LateEvent(_Record):
+    """A write read back as not landed, on a session other than its own, that may still
+    land (of ``value``, over ``replaced``) until ``gone_by`` — UTC wall time, for a
+    recovery in another process: a session's life is the network's time, not the
+    plant's."""
+
+    node: str
+    value: float
+    replaced: float
+    gone_by: datetime
+    t: datetime
+    kind = "late"
+
+
+@dataclass(frozen=True)
 class HeartbeatEvent(_Record):
     """A watchdog count about to be sent; 0 disarms the watchdog."""
 
@@ -240,6 +256,7 @@ Event = (
     | WrittenEvent
     | UnconfirmedEvent
     | ResolvedEvent
+    | LateEvent
     | HeartbeatEvent
     | RecoveryEvent
     | TornTailEvent
@@ -269,14 +286,14 @@ def _get(record: dict[str, Any], key: str, kind: type) -> Any:
     return value
 
 
-def _time(record: dict[str, Any]) -> datetime:
-    text = _get(record, "t", str)
+def _time(record: dict[str, Any], key: str = "t") -> datetime:
+    text = _get(record, key, str)
     try:
         t = datetime.fromisoformat(text)
     except ValueError:
-        raise UnreadableRecordError(f"'t' is not a time: {text!r}") from None
+        raise UnreadableRecordError(f"{key!r} is not a time: {text!r}") from None
     if t.tzinfo is None:
-        raise UnreadableRecordError(f"'t' has no time zone: {text!r}")
+        raise UnreadableRecordError(f"{key!r} has no time zone: {text!r}")
     return t
 
 
@@ -334,6 +351,13 @@ _READERS: dict[str, Callable[[dict[str, Any]], Event]] = {
     ),
     "resolved": lambda r: ResolvedEvent(
         _get(r, "node", str), _finite(r, "value"), bool(r.get("ours", False)), _time(r)
+    ),
+    "late": lambda r: LateEvent(
+        _get(r, "node", str),
+        _finite(r, "value"),
+        _finite(r, "replaced"),
+        _time(r, "gone_by"),
+        _time(r),
     ),
     "heartbeat": lambda r: HeartbeatEvent(_get(r, "node", str), _get(r, "value", int), _time(r)),
     "recovery": _recovery_event,

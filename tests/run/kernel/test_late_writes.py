@@ -4,6 +4,7 @@ a watchdog refresh given up likewise, and an MV the DCS watchdog put back meanwh
 from __future__ import annotations
 
 import math
+from datetime import UTC, datetime, timedelta
 from pathlib import Path
 from typing import Any
 
@@ -17,6 +18,7 @@ from agent.errors import (
 )
 from agent.run import Guard, Journal
 from agent.run.kernel.returning import WatchdogFate, return_and_release
+from agent.run.record.events import LateEvent
 
 from ..fakes import FakeClock, FakeGateway, one_mv_plan
 
@@ -182,3 +184,41 @@ async def test_a_watchdog_refresh_given_up_holds_the_disarm_until_its_session_is
     assert report.watchdog is WatchdogFate.DISARMED
     assert wall.t >= 1000.0 + 1.5 * 60.0 + 2.0  # not before the refresh's session was gone
     assert gw.heartbeats[-1] == 0.0
+
+
+async def test_a_write_that_may_still_land_is_journalled_with_when_its_session_is_gone(
+    tmp_path: Path,
+) -> None:
+    """Kept as late, the write is journalled too (a recovery in another process must
+    watch it): its value, the value it would replace, and the wall time by which its
+    session is gone — 1.5 session timeouts (60 s) and 2 s after it was sent."""
+    wall, noon = Wall(), datetime(2026, 12, 23, 12, tzinfo=UTC)
+    gw = Network(50.0)
+    journal = tmp_path / "j"
+    guard = Guard(one_mv_plan(40, 60, 10), gw, Journal(journal), monotonic=wall, wall=lambda: noon)
+    await guard.start()
+    gw.hold = True
+    with pytest.raises(WriteUnconfirmedError):
+        await guard.write("TIC-101.OP", 54.0)
+    wall.t += 3.0  # the reconnect took 3 s
+    gw.reconnect()
+    assert await guard.settle("TIC-101.OP") == 50.0
+    (late,) = [e for e in Journal.read(journal) if isinstance(e, LateEvent)]
+    assert (late.node, late.value, late.replaced) == ("TIC-101.OP", 54.0, 50.0)
+    assert late.gone_by == noon + timedelta(seconds=1.5 * 60.0 + 2.0 - 3.0)
+
+
+async def test_a_late_landing_met_by_a_return_write_is_the_agents_own(tmp_path: Path) -> None:
+    """The write lands between the return's read and its write: the write's own check
+    finds the MV at the late write's value — the agent's, not a takeover (it was taken
+    as the operator's, and the MV left displaced). Not sent; the next step goes from
+    there."""
+    wall = Wall()
+    guard, gw = await _given_up(tmp_path, wall)
+    gw.deliver()  # 54 lands: the guard has not read it yet
+    with pytest.raises(WriteDeferredError, match="landed late"):
+        await guard.write("TIC-101.OP", 50.0, returning=True)
+    assert "TIC-101.OP" not in guard.taken_over
+    assert guard.last["TIC-101.OP"] == 54.0
+    await guard.write("TIC-101.OP", 50.0, returning=True)
+    assert gw.value == 50.0
