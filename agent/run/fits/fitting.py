@@ -25,6 +25,7 @@ from agent.records import (
     excluded_rows,
     joined,
 )
+from agent.run.fits.landing import held_over
 from agent.run.fits.planfit import PlanFit, fit_plan
 from agent.run.fits.sufficiency import Sufficiency, ToCome, periods_s, target_status
 from agent.run.kernel.relief import as_written
@@ -117,7 +118,8 @@ def fit_run(
     plan = rd.plan()
     if not rd.data.is_file():
         raise DataFileError(str(rd.data), "", None, "no recorded data in this run directory")
-    df = Recorder.read(rd.data)
+    events = Journal.read(rd.journal) if rd.journal.is_file() else []
+    df = held_over(Recorder.read(rd.data), events, _written(plan), plan.scan_s)
     meta: dict[str, Any] = rd.read_json("tags.json") if (rd.path / "tags.json").is_file() else {}
     state = rd.state()  # fitted as the run completes (FITTING, then DONE), or refitted later
     if state is RunState.FITTING:
@@ -134,7 +136,6 @@ def fit_run(
         pvs=pvs,
         mvs=mvs,
     )
-    events = Journal.read(rd.journal) if rd.journal.is_file() else []
     reliefs = [e for e in events if isinstance(e, ReliefEvent)]
     if reliefs:
         fitted = _with_reliefs(plan, fitted, reliefs)
@@ -302,6 +303,11 @@ def _with_stop_status(rd: RunDir, plan: Plan, fitted: PlanFit, events: Sequence[
     return replace(fitted, doc=doc)
 
 
+def _written(plan: Plan) -> list[str]:
+    """The MVs the run writes (their columns in data.csv)."""
+    return [mv.node for mv in plan.mvs]
+
+
 def fit_runs(
     rds: list[RunDir],
     out: Path,
@@ -343,7 +349,8 @@ def fit_runs(
     for rd in rds:
         if not rd.data.is_file():
             raise DataFileError(str(rd.data), "", None, "no recorded data in this run directory")
-        frames.append(Recorder.read(rd.data))
+        events = Journal.read(rd.journal) if rd.journal.is_file() else []
+        frames.append(held_over(Recorder.read(rd.data), events, _written(plan), plan.scan_s))
         if (rd.path / "tags.json").is_file():
             meta = {**rd.read_json("tags.json"), **meta}
     df, between = joined(frames)

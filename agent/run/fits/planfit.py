@@ -324,7 +324,9 @@ def _input_record(
 ) -> npt.NDArray[np.float64]:
     """An input as the fit takes it: one value per scan, held over the scan's interval.
 
-    An MV the run writes *is* held: its row is the value in force over ``[t_k, t_k+1)``.
+    An MV the run writes *is* held: its row is the value in force over ``[t_k, t_k+1)``
+    (a write sent inside the interval is taken as the interval's mean before this,
+    :func:`agent.run.fits.landing.held_over`).
     A DV is *sampled*: its row is what the instrument showed at ``t_k``, and holding that
     forward puts every change up to a scan late (half a scan on average: a zero-order
     hold's delay), so its deadtime would come out short by as much. A sampled DV is

@@ -5,8 +5,16 @@ before or just after the read (in lockstep the two happen at one plant instant, 
 plant a few milliseconds apart). What the data must hold for an MV is the value *in
 force over* each scan interval — the input a zero-order-hold model assumes — and that
 is known from the writes themselves: the instant each was sent and the value the DCS
-read back. A change sent at ``t`` belongs to the scan nearest ``t``: row ``k`` of the
-data holds the last change sent before ``t_k + scan/2``.
+read back.
+
+**A change is in the row whose interval holds it, from the row's time on**: row ``k``
+holds the value in force at ``t_k`` — the last change sent before ``t_k`` plus
+:data:`ON_THE_SCAN` of a scan (a move the writer woke to send at the scan instant, sent a
+moment later after the guard's read before it). A change sent later inside the interval
+``[t_k, t_k+1)`` (the way back after a refused step, a stop on a plant's own clock) is
+not row ``k``'s: the value at ``t_k`` was still the old one, and the new one is in force
+from row ``k+1`` on. Before, a change went to the scan *nearest* it, so a write 1 s into
+a 3 s interval showed in a row stamped before it was sent.
 """
 
 from __future__ import annotations
@@ -15,7 +23,12 @@ import bisect
 import math
 from datetime import datetime, timedelta
 
-__all__ = ["MvTrace"]
+__all__ = ["ON_THE_SCAN", "MvTrace"]
+
+#: How long after a scan's instant a change may be sent and still be that scan's, as a
+#: fraction of the scan interval: the writer wakes on the scan and sends after the
+#: guard's checks (a read of the MV) — none in lockstep, a link's round trip on a plant.
+ON_THE_SCAN = 0.25
 
 
 class MvTrace:
@@ -44,7 +57,8 @@ class MvTrace:
         return self._values[node][i - 1] if i > 0 else math.nan
 
     def over(self, node: str, start: datetime, scan_s: float) -> float:
-        """The value in force over the scan interval that starts at ``start``, s.
+        """The value in force at the time ``start`` of a scan row (a change sent within
+        :data:`ON_THE_SCAN` of a scan after it counted as at it).
 
         Parameters
         ----------
@@ -55,4 +69,4 @@ class MvTrace:
         scan_s
             The scan interval, s.
         """
-        return self.at(node, start + timedelta(seconds=scan_s / 2.0))
+        return self.at(node, start + timedelta(seconds=scan_s * ON_THE_SCAN))

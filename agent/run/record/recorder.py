@@ -18,13 +18,15 @@ value when it changes, and a value unchanged since is the one in force. Scans wh
 interval was over before they could be read are gap rows (:meth:`Recorder.overdue`),
 never read late and back-filled.
 
-**The MVs the run writes** are recorded as the value *in force over* the scan interval
-``[t_k, t_k+1)`` (design: time alignment), taken from the guard's writes
+**The MVs the run writes** are recorded as the value *in force at the row's time*
+(design: time alignment), taken from the guard's writes
 (:class:`~agent.run.record.inforce.MvTrace`): a move written at scan ``k`` is in row ``k``,
-whether the read of that scan saw it or not. The value the scan read is kept beside it
-as ``<tag>.read`` (its status and source time are the read's). A row with MVs is
-therefore written once its interval is half over, when the next scan is recorded (or
-the recorder closes).
+whether the read of that scan saw it or not; a write sent later inside the interval
+``[t_k, t_k+1)`` (off the scan grid) is in force from row ``k+1`` on, and the fit takes
+that row's input as the mean over its interval (:mod:`agent.run.fits.landing`). The value
+the scan read is kept beside it as ``<tag>.read`` (its status and source time are the
+read's). A row with MVs is written when the next scan is recorded (or the recorder
+closes): a write meant for its scan may be sent just after the read.
 
 Each row is flushed and fsynced: a crash loses at most the scans not yet written (one
 when the run writes no MV, two otherwise).

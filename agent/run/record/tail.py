@@ -103,8 +103,8 @@ async def record_while(
     The recording runs as its own task, a participant of the clock until the walk is
     over; the walk's result (or exception) is the result. When the walk ends the
     recording is cancelled at once: the way back never waits for a scan or a read of
-    the data. The test's last row, held back until its interval is half over, takes the
-    return's first write if it falls there.
+    the data. The test's last row, held back until the next is recorded, takes the
+    return's first write if it is sent at that row's scan.
     """
     rec.set_phase(phase)
     clock.join()  # before the walk can wait: the clock must count the recorder

@@ -17,8 +17,10 @@ import pytest
 import yaml
 
 from agent.dcs.client import DcsClient, Reading
+from agent.errors import PlantRejectedError
 from agent.plan import Plan
 from agent.run import AbortCause, RunState, WallClock, approve, execute
+from agent.run.kernel.returning import _Walk
 from agent.run.record.recorder import LATE_TOLERANCE, Recorder
 from agent.sim import Plant, load_plant_file
 from agent.sim.plantfile import parse_plant
@@ -30,6 +32,7 @@ pytestmark = [pytest.mark.asyncio, pytest.mark.integration]
 PURE = ROOT / "config" / "plants" / "pure_deadtime.yaml"
 SCAN_S = 0.2
 SLOW_S = 1.0  # one read blocks this long: five scans
+SCAN_PURE_S = 3.0  # the pure-deadtime plan's scan
 
 
 def _fast_plan(r: WallRig, **run: float) -> Plan:
@@ -206,3 +209,65 @@ async def test_a_link_that_answers_every_scan_too_late_ends_the_test_in_seconds(
     assert "within its scan" in out.abort.message
     assert (ended - started).total_seconds() < 12.0  # not the 16 s test run to its end
     assert plant.value("TIC-601.OP") == pytest.approx(op0)
+
+
+REFUSED = 2  # the return's first steps refused (a busy DCS): it lands 10 s late
+
+
+async def test_a_return_write_off_the_scan_grid_is_in_the_row_whose_interval_holds_it(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The walk back's first two steps refused by a busy DCS (it tries again 5 s later
+    each time): the return's write lands 10 s after the test's last scan, 1 s into a 3 s
+    scan interval (the plant's own trace). The row of that interval, stamped before the
+    write, holds the old value (in force at its time); the first row at or after the
+    write, the returned one. Before, the row nearest the write (stamped 1 s before it)
+    already held the returned value. The noise-free record's FOPDT gain is the plant
+    file's to 1e-4: the fit takes the mean in force over the row's interval (0.8033 with
+    the write a scan early, 0.7937 with it a scan late as the rows hold it)."""
+    plant = _quiet_pure_plant()
+    landed: list[tuple[float, str, float]] = []
+    original = plant.write
+
+    def write(name: str, value: float) -> Any:
+        landed.append((plant.t_s, name, value))
+        return original(name, value)
+
+    plant.write = write  # type: ignore[method-assign]  # the plant's trace of its writes
+    refused = [0]
+    step = _Walk._step
+
+    async def busy(self: _Walk, mv: Any, initial: float) -> Any:
+        if refused[0] < REFUSED:
+            refused[0] += 1
+            raise PlantRejectedError("TIC-601.OP", "BadTooManyOperations", "the test's seam")
+        return await step(self, mv, initial)
+
+    monkeypatch.setattr(_Walk, "_step", busy)
+    async with asyncio.timeout(120), rig(plant) as r:
+        start_s = plant.t_s
+        plan = r.plan(
+            "pure_deadtime_open_loop.yaml",
+            max_duration_s=1500.0,
+            run={"baseline_s": 240.0, "after_s": 300.0},
+        )
+        out = await r.execute(plan, tmp_path)
+    assert out.state is RunState.DONE, out.reason
+    assert refused[0] == REFUSED
+    schedule = json.loads((out.run_dir.path / "schedule.json").read_text())["TIC-601.OP"]
+    end_s = start_s + schedule["starts_at_s"] + schedule["duration_s"]
+    back = [t for t, name, v in landed if name == "TIC-601.OP" and v == 50.0]
+    assert back[-1] == pytest.approx(end_s + 5.0 * REFUSED, abs=1e-6)
+    df = Recorder.read(out.run_dir.data)
+    since = (df["time"] - plant.start).dt.total_seconds() - back[-1]
+    before = df[(since < 0.0) & (since > -SCAN_PURE_S)]
+    after = df[since >= 0.0]
+    assert len(before) == 1
+    assert float(since[before.index[0]]) == pytest.approx(-1.0)
+    assert before["TIC-601.OP"].iloc[0] != 50.0  # the old value: the row's time is before
+    assert after["TIC-601.OP"].iloc[0] == 50.0  # from the first row at or after the write
+    assert (after["TIC-601.OP"] == 50.0).all()
+    truth = next(m for m in load_plant_file(PURE).true_models if m.mv == "TIC-601.OP")
+    m = _model(out.run_dir.path)  # the fit takes the mean in force over that interval
+    assert m["gain"] == pytest.approx(truth.gain, abs=1e-4)  # 0.8033 before, 0.7937 held late
+    assert m["deadtime_s"] == pytest.approx(truth.deadtime_s, abs=0.05)

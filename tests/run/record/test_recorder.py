@@ -164,6 +164,17 @@ def test_a_row_holds_only_what_was_read_within_its_own_scan(tmp_path: Path) -> N
     assert df["TIC-101.OP.read"].iloc[7] == 50.0  # the other tag of that read is kept
 
 
+def test_a_change_inside_a_scan_interval_is_in_force_from_the_next_row() -> None:
+    """A change sent 2 s into a 6 s interval (the way back off the scan grid): the row
+    stamped before it holds the old value, in force at its time; the first row at or
+    after it the new one. Before, the row nearest the change (2 s before it) held it."""
+    trace = MvTrace()
+    trace.set("X", T0, 1.0)
+    trace.set("X", T0 + timedelta(seconds=8), 2.0)
+    assert trace.over("X", T0 + timedelta(seconds=6), 6.0) == 1.0
+    assert trace.over("X", T0 + timedelta(seconds=12), 6.0) == 2.0
+
+
 def test_the_trace_keeps_changes_in_time_order() -> None:
     """A change noted out of order (a resolution journalled late) still sorts by time."""
     trace = MvTrace()
@@ -173,7 +184,7 @@ def test_the_trace_keeps_changes_in_time_order() -> None:
     assert trace.at("X", T0 + timedelta(seconds=5)) == 1.0
     assert trace.at("X", T0 + timedelta(seconds=11)) == 2.0
     assert trace.over("X", T0 + timedelta(seconds=6), 6.0) == 1.0  # 10 s is not before 9 s
-    assert trace.over("X", T0 + timedelta(seconds=8), 6.0) == 2.0
+    assert trace.over("X", T0 + timedelta(seconds=9), 6.0) == 2.0  # a quarter scan: its move
     assert math.isnan(trace.at("Y", T0))
 
 
