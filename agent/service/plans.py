@@ -3,7 +3,12 @@ file stem), read afresh each time, pointed at this instance's DCS.
 
 One instance tests one DCS. With ``STEPAGENT_DCS_ENDPOINT`` set, the plans naming that
 endpoint are offered as written; unset, the service serves the simulated heater itself
-and every plan is pointed at it (None security on loopback, as the demo does).
+and every plan is pointed at it (None security on loopback, as the demo does) under one
+stable name, :data:`EMBEDDED_ENDPOINT`, not the simulation's random port: what an
+approval signs is the plan file, its limits and the DCS the service is configured for,
+so a restart (a new port) voids no approval, and a run's leases and pending returns name
+the same plant before and after it. The service's clients of the embedded simulation
+connect to wherever it listens now, whatever the plan names.
 """
 
 from __future__ import annotations
@@ -15,7 +20,11 @@ from agent.errors import ConfigError
 from agent.plan import Plan, load_plan
 from agent.run.kernel.approval import file_sha256
 
-__all__ = ["PlanBook", "PlanEntry", "UnknownPlanError"]
+__all__ = ["EMBEDDED_ENDPOINT", "PlanBook", "PlanEntry", "UnknownPlanError"]
+
+EMBEDDED_ENDPOINT = "opc.tcp://embedded-simulation/stepagent/sim"
+"""The endpoint a plan names when the service serves its own simulation: a name, not
+an address (the simulation listens on a random loopback port, new at every start)."""
 
 
 class UnknownPlanError(KeyError):
@@ -55,21 +64,27 @@ class PlanBook:
     directory
         ``config/plans``.
     embedded
-        The endpoint of the simulation this service serves itself, or ``None``.
+        The service serves its own simulation: every plan is pointed at
+        :data:`EMBEDDED_ENDPOINT`.
     endpoint
         The configured DCS endpoint (plans naming another are not offered).
     """
 
-    def __init__(self, directory: Path, *, embedded: str | None, endpoint: str | None) -> None:
+    def __init__(self, directory: Path, *, embedded: bool, endpoint: str | None) -> None:
         self.directory = directory
         self.embedded = embedded
         self.endpoint = endpoint
 
     def _pointed(self, plan: Plan) -> Plan:
-        if self.embedded is None:
+        if not self.embedded:
             return plan
         server = plan.server.model_copy(
-            update={"endpoint": self.embedded, "policy": "None", "mode": "None", "username": None}
+            update={
+                "endpoint": EMBEDDED_ENDPOINT,
+                "policy": "None",
+                "mode": "None",
+                "username": None,
+            }
         )
         return plan.model_copy(update={"server": server})
 
@@ -93,7 +108,7 @@ class PlanBook:
 
     def _elsewhere(self, entry: PlanEntry) -> bool:
         """The plan names another DCS than this instance's."""
-        if self.embedded is not None or self.endpoint is None or entry.plan is None:
+        if self.embedded or self.endpoint is None or entry.plan is None:
             return False
         return entry.plan.server.endpoint != self.endpoint
 

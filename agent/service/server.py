@@ -282,7 +282,7 @@ async def _dcs_side(settings: Settings, lockstep: bool, plant: Plant | None) -> 
     clock: Clock = _lockstep_clock(sim) if sim is not None and lockstep else WallClock()
     plans = PlanBook(
         settings.config_dir / "plans",
-        embedded=sim.endpoint if sim else None,
+        embedded=sim is not None,
         endpoint=settings.dcs_endpoint,
     )
     dcs = _dcs_factory(settings, sim)
@@ -364,11 +364,11 @@ def _parts(settings: Settings, db: Database, keys: ApprovalKeys, side: _DcsSide)
 def _health_watch(db: Database, side: _DcsSide) -> HealthWatch:
     """The watch on the database and the DCS of the first valid plan (if any)."""
     valid = [e.plan for e in side.plans.all() if e.plan is not None]
-    return HealthWatch(
-        db,
-        lambda: side.dcs(valid[0]) if valid else None,
-        endpoint=valid[0].server.endpoint if valid else None,
-    )
+    if side.sim is not None:  # where it listens now (its plans name it otherwise)
+        endpoint: str | None = side.sim.endpoint
+    else:
+        endpoint = valid[0].server.endpoint if valid else None
+    return HealthWatch(db, lambda: side.dcs(valid[0]) if valid else None, endpoint=endpoint)
 
 
 def _limits(settings: Settings) -> SignInLimits:

@@ -8,6 +8,7 @@ from datetime import timedelta
 from pathlib import Path
 
 import pytest
+import yaml
 from sqlalchemy import select, update
 
 from agent.service.schema import ApprovalRow, SpendRow
@@ -15,7 +16,7 @@ from agent.service.users import Role
 from agent.settings import load_settings
 
 from ..run.harness import open_loop_plant
-from .harness import service
+from .harness import PLAN, config_dir, service
 
 
 @pytest.mark.asyncio
@@ -112,3 +113,35 @@ def test_the_standing_approval_bounds_are_admin_settings(monkeypatch: pytest.Mon
     monkeypatch.setenv("STEPAGENT_STANDING_MAX_DAYS", "7")
     monkeypatch.setenv("STEPAGENT_STANDING_MAX_RUNS", "20")
     assert (load_settings().standing_max_days, load_settings().standing_max_runs) == (7.0, 20)
+
+
+@pytest.mark.asyncio
+@pytest.mark.integration
+async def test_an_approval_survives_a_restart_of_a_lockstep_service(
+    tmp_path: Path, db_url: str
+) -> None:
+    """An approval signed before a restart (same data directory, the embedded simulation
+    on a new random port) still starts a run; a limit changed in the plan file voids it."""
+    config = config_dir(tmp_path)
+    async with service(tmp_path, db_url, open_loop_plant(), config=config) as api:
+        op = await api.user("op", Role.OPERATOR)
+        assert (await api.approve(op)).status_code == 201
+        named = (await api.http.get(f"/api/v1/plans/{PLAN}", headers=op)).json()["endpoint"]
+        port = api.served.sim.endpoint if api.served.sim else ""
+    async with service(tmp_path, db_url, open_loop_plant(), config=config) as api:
+        op = await api.login("op", "op has a long password")
+        assert api.served.sim is not None
+        assert api.served.sim.endpoint != port  # a new port
+        again = (await api.http.get(f"/api/v1/plans/{PLAN}", headers=op)).json()
+        assert again["endpoint"] == named  # the plan names the plant, not the port
+        started = await api.start(op)
+        assert started.status_code == 202, started.text
+        await api.stop(started.json()["id"], op)
+
+        plan_file = config / "plans" / f"{PLAN}.yaml"
+        data = yaml.safe_load(plan_file.read_text())
+        data["mvs"][0]["high"] = data["mvs"][0]["high"] - 1.0
+        plan_file.write_text(yaml.safe_dump(data))
+        refused = await api.start(op)
+        assert refused.status_code == 403, refused.text
+        assert "another version of the plan file" in refused.json()["detail"]
