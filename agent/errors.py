@@ -70,6 +70,7 @@ __all__ = [
     "StepAgentError",
     "TransportError",
     "UnaccountedError",
+    "UnknownNodeError",
     "WriteDeferredError",
     "WriteRejectedError",
     "WriteUnconfirmedError",
@@ -196,6 +197,28 @@ class WriteRejectedError(PlantRejectedError):
     as a whole (a service fault, a refused Read: a plain :class:`PlantRejectedError`),
     which says nothing of the node and may be answered a moment later.
     """
+
+
+class UnknownNodeError(PlantRejectedError):
+    """The server has no node of these tags (``BadNodeIdUnknown``, ``BadNodeIdInvalid``):
+    the plan is of another plant, or its tag map is wrong.
+
+    Parameters
+    ----------
+    nodes
+        The tags as the plan names them, in its order.
+    status
+        The status code name the server answered for the first of them.
+    """
+
+    def __init__(self, nodes: tuple[str, ...], status: str = "BadNodeIdUnknown") -> None:
+        listed = ", ".join(nodes)
+        said = f"node {listed} does not" if len(nodes) == 1 else f"nodes {listed} do not"
+        DcsError.__init__(self, f"{said} exist on this server ({status})")
+        self.node = nodes[0]
+        self.nodes = nodes
+        self.status = status
+        self.detail = "live read"
 
 
 class GuardRefusedError(StepAgentError):

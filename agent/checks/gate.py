@@ -31,7 +31,8 @@ from agent.checks.result import CheckResult, Status
 from agent.checks.steady import SteadyStateSettings, steady_state
 from agent.dcs.client import DcsClient, Reading
 from agent.dcs.loops import LoopMap
-from agent.errors import PlantRejectedError
+from agent.dcs.reading import UNKNOWN_NODE
+from agent.errors import PlantRejectedError, UnknownNodeError
 from agent.plan import ChecksPlan, Plan
 from agent.records import Series, series
 
@@ -147,10 +148,21 @@ async def run_gate(plan: Plan, dcs: DcsClient) -> GateReport:
         The plan (its tags, limits and check settings).
     dcs
         A connected client.
+
+    Raises
+    ------
+    UnknownNodeError
+        Naming every tag of the plan the server has no node for (a plan of another
+        plant): nothing is judged.
+    PlantRejectedError
+        When the server's live values carry no source timestamps.
     """
     window = _window(plan)
     tags = plan.recorded_tags()
     live = await dcs.read(tags)
+    missing = [t for t, r in live.items() if r.status in UNKNOWN_NODE]
+    if missing:
+        raise UnknownNodeError(tuple(missing), live[missing[0]].status)
     stamps = [r.source_time for r in live.values() if r.source_time is not None]
     if not stamps:
         raise PlantRejectedError(plan.server.endpoint, "no source timestamps", "live read")

@@ -9,10 +9,14 @@ from datetime import datetime
 
 from asyncua import ua
 
-__all__ = ["NOT_A_NUMBER", "Reading", "reading_of"]
+__all__ = ["NOT_A_NUMBER", "UNKNOWN_NODE", "Reading", "reading_of"]
 
 #: The status of a reading whose status was Good but whose value is not a finite number.
 NOT_A_NUMBER = "GoodButNotANumber"
+
+#: The statuses of a read of a node the server does not have (a read answers them per
+#: node, as any bad status; the request itself succeeds).
+UNKNOWN_NODE = frozenset({"BadNodeIdUnknown", "BadNodeIdInvalid"})
 
 
 @dataclass(frozen=True)

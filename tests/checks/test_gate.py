@@ -17,7 +17,7 @@ from agent.checks import Status
 from agent.checks.gate import GateReport, run_gate
 from agent.cli import main
 from agent.dcs.client import DcsClient
-from agent.errors import TransportError
+from agent.errors import TransportError, UnknownNodeError
 from agent.plan import Plan, parse_plan
 from agent.sim import Mode, Plant, SimServer, load_plant_file
 
@@ -365,3 +365,17 @@ async def test_a_fresh_plant_is_wait_with_its_skipped_checks_listed() -> None:
     assert report.to_dict()["verdict"] == "WAIT"
     assert "too little history" in report.table()
     assert report.table().startswith(f"{report.plan}: WAIT")
+
+
+async def test_a_node_the_server_does_not_have_is_named(heater: SimServer) -> None:
+    """A plan of another plant (TIC-601) against the heater, and the heater's plan with
+    one DV the heater does not have: the gate names the missing nodes in plain words,
+    not as a want of source timestamps."""
+    with pytest.raises(
+        UnknownNodeError, match=r"^nodes TIC-601\.PV, .* do not exist on this server"
+    ):
+        await gate(plan_for("pure_deadtime_open_loop", heater))
+    with pytest.raises(UnknownNodeError) as caught:
+        await gate(plan_for("heater_tic101_open_loop", heater, dvs=["FI-102.PV", "FI-999.PV"]))
+    assert str(caught.value).startswith("node FI-999.PV does not exist on this server")
+    assert caught.value.nodes == ("FI-999.PV",)

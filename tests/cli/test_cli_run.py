@@ -326,3 +326,32 @@ async def test_run_recovers_another_plans_dead_run_through_that_plans_own_tag_ma
     )
     assert f"recovered {dead.rd.path}" in said
     assert op == pytest.approx(dead.initial)
+
+
+@pytest.mark.asyncio
+@pytest.mark.integration
+async def test_check_names_a_node_the_server_does_not_have(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """``stepagent check`` of another plant's plan (TIC-601) against the heater: one
+    plain line naming the node the server does not have, exit 2."""
+    from ..run.harness import open_loop_plant, rig
+
+    async with asyncio.timeout(SERVER_TIMEOUT * 4), rig(open_loop_plant()) as r:
+        data = yaml.safe_load(
+            (ROOT / "config" / "plans" / "pure_deadtime_open_loop.yaml").read_text()
+        )
+        data["server"] = {
+            "endpoint": r.server.endpoint,
+            "policy": "None",
+            "mode": "None",
+            "username": None,
+        }
+        path = tmp_path / "other_plant.yaml"
+        path.write_text(yaml.safe_dump(data))
+        code = await asyncio.to_thread(main, ["check", str(path)])
+    line = _one_line(capsys.readouterr().err)
+    assert code == 2
+    assert line.startswith("stepagent: nodes TIC-601.PV, "), line
+    assert "do not exist on this server" in line
+    assert "source timestamps" not in line
