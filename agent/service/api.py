@@ -178,7 +178,7 @@ async def _agent_error(request: Request, exc: StepAgentError) -> JSONResponse:
 
 
 async def _unknown_plan(_request: Request, exc: UnknownPlanError) -> JSONResponse:
-    return JSONResponse({"detail": f"no plan {exc.args[0]!r} here"}, status_code=404)
+    return JSONResponse({"detail": exc.message}, status_code=404)
 
 
 async def _internal(_request: Request, exc: Exception) -> JSONResponse:

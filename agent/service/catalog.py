@@ -132,7 +132,8 @@ def model_dict(row: ModelRow, previous: ModelRow | None) -> dict[str, Any]:
 def list_models(
     session: Session, pv: str | None = None, mv: str | None = None, model_id: int | None = None
 ) -> list[dict[str, Any]]:
-    """Models, newest first per pair, each with its drift from the one before it."""
+    """Models, newest first per pair, each with its drift from the one before it and the
+    id of the plan its run tested (``plan``)."""
     query = select(ModelRow).order_by(ModelRow.pv, ModelRow.mv, ModelRow.id)
     if pv is not None:
         query = query.where(ModelRow.pv == pv)
@@ -140,8 +141,9 @@ def list_models(
         query = query.where(ModelRow.mv == mv)
     out: list[dict[str, Any]] = []
     previous: dict[tuple[str, str], ModelRow] = {}
+    plans = {r.id: r.plan for r in session.execute(select(RunRow.id, RunRow.plan))}
     for row in session.scalars(query):
-        entry = model_dict(row, previous.get((row.pv, row.mv)))
+        entry = {**model_dict(row, previous.get((row.pv, row.mv))), "plan": plans.get(row.run_id)}
         previous[(row.pv, row.mv)] = row
         if model_id is None or row.id == model_id:
             out.append(entry)

@@ -1,6 +1,10 @@
 """The service's side of the pre-test gate: a start refused on a NO-GO (before a lease or
 an approval is touched), the gate a run ran at its start kept as the plan's last check,
-and a lease refusal told in the plan's tag names rather than the server's node ids."""
+and a lease refusal told in the plan's tag names rather than the server's node ids.
+
+A plan naming nodes the DCS does not have (a plan of another plant) is **UNAVAILABLE**:
+its check says so in a report of its own (the nodes named, no checks), the page offers
+neither approval nor start, and a start is refused as on a NO-GO."""
 
 from __future__ import annotations
 
@@ -8,12 +12,36 @@ import json
 from datetime import datetime
 from typing import Any
 
-from agent.errors import GateRefusedError, LeaseError
+from agent.checks.gate import run_gate
+from agent.dcs.client import DcsClient
+from agent.errors import GateRefusedError, LeaseError, UnknownNodeError
 from agent.plan import Plan
 from agent.run.admission import plan_node
+from agent.run.record.clock import Clock
 from agent.run.record.rundir import RunDir
 
-__all__ = ["gate_at_start", "refuse_no_go", "tag_names"]
+__all__ = ["UNAVAILABLE", "check_plan", "gate_at_start", "refuse_no_go", "tag_names"]
+
+UNAVAILABLE = "UNAVAILABLE"
+"""The verdict of a plan whose nodes the DCS does not have."""
+
+
+async def check_plan(plan: Plan, dcs: DcsClient, clock: Clock) -> dict[str, Any]:
+    """The pre-test gate of ``plan`` as the API gives it (``stepagent check --json`` with
+    the plant time it was read at), or an UNAVAILABLE report naming the nodes the
+    server does not have (``missing``, and ``unavailable``: the sentence)."""
+    try:
+        report = (await run_gate(plan, dcs)).to_dict()
+    except UnknownNodeError as exc:
+        report = {
+            "plan": plan.name,
+            "verdict": UNAVAILABLE,
+            "window_s": None,
+            "results": [],
+            "missing": list(exc.nodes),
+            "unavailable": str(exc),
+        }
+    return {**report, "checked_at": clock.now().isoformat()}
 
 
 def refuse_no_go(plan_id: str, last: dict[str, Any] | None) -> None:
@@ -22,8 +50,14 @@ def refuse_no_go(plan_id: str, last: dict[str, Any] | None) -> None:
     Raises
     ------
     GateRefusedError
-        Naming when it was checked and the failing checks, in one sentence.
+        Naming when it was checked and the failing checks (or the nodes the DCS does
+        not have), in one sentence.
     """
+    if last is not None and last.get("verdict") == UNAVAILABLE:
+        raise GateRefusedError(
+            f"{plan_id} was not started: {last.get('unavailable')} — a plan of another "
+            "plant, or its tag map is wrong; no approval was spent"
+        )
     if last is None or last.get("verdict") != "NO-GO":
         return
     failing = [

@@ -13,14 +13,16 @@ connect to wherever it listens now, whatever the plan names.
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 from agent.errors import ConfigError
 from agent.plan import Plan, load_plan
 from agent.run.kernel.approval import file_sha256
 
-__all__ = ["EMBEDDED_ENDPOINT", "PlanBook", "PlanEntry", "UnknownPlanError"]
+__all__ = ["EMBEDDED_ENDPOINT", "PlanBook", "PlanEntry", "UnknownPlanError", "titled"]
 
 EMBEDDED_ENDPOINT = "opc.tcp://embedded-simulation/stepagent/sim"
 """The endpoint a plan names when the service serves its own simulation: a name, not
@@ -28,7 +30,20 @@ an address (the simulation listens on a random loopback port, new at every start
 
 
 class UnknownPlanError(KeyError):
-    """No plan of that id is offered here."""
+    """No plan of that id is offered here.
+
+    Parameters
+    ----------
+    plan_id
+        The id asked for.
+    hint
+        What was meant, when ``plan_id`` is a plan's title (``""`` otherwise).
+    """
+
+    def __init__(self, plan_id: str, hint: str = "") -> None:
+        super().__init__(plan_id)
+        self.plan_id = plan_id
+        self.message = f"no plan {plan_id!r} here" + (f": {hint}" if hint else "")
 
 
 @dataclass(frozen=True)
@@ -120,11 +135,26 @@ class PlanBook:
         UnknownPlanError
             When there is none here.
         """
-        for entry in self.all():
+        entries = self.all()
+        for entry in entries:
             if entry.id == plan_id:
                 return entry
-        raise UnknownPlanError(plan_id)
+        titled = [e.id for e in entries if e.plan is not None and e.plan.name == plan_id]
+        hint = f"a plan goes by its id, {titled[0]!r} for {plan_id!r}" if titled else ""
+        raise UnknownPlanError(plan_id, hint)
+
+    def titles(self) -> dict[str, str]:
+        """Each valid plan's title (its ``name``) by its id."""
+        return {e.id: e.plan.name for e in self.all() if e.plan is not None}
 
     def for_plan(self, plan: Plan) -> Plan:
         """A plan from a run directory, pointed at this DCS as the book's plans are."""
         return self._pointed(plan)
+
+
+def titled(
+    entries: list[dict[str, Any]], titles: Mapping[str, str], key: str = "plan"
+) -> list[dict[str, Any]]:
+    """``entries`` (runs, schedules, models) each with ``plan_title``: the title of the
+    plan its ``key`` names (``None`` for a plan no longer offered here)."""
+    return [{**e, "plan_title": titles.get(str(e.get(key)))} for e in entries]

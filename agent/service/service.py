@@ -23,7 +23,6 @@ from typing import Any, TypeVar
 from sqlalchemy import select
 from sqlalchemy.orm import Session
 
-from agent.checks.gate import run_gate
 from agent.dcs.client import DcsClient
 from agent.errors import (
     ApprovalError,
@@ -46,7 +45,7 @@ from agent.service.approvals import ApprovalLimits, Taken, runs_left, take
 from agent.service.audit import AuditLog
 from agent.service.catalog import finish_run, new_run, update_run
 from agent.service.db import Database
-from agent.service.gating import gate_at_start, refuse_no_go, tag_names
+from agent.service.gating import check_plan, gate_at_start, refuse_no_go, tag_names
 from agent.service.leases import DbLeases
 from agent.service.live import DbWriter, LiveRun
 from agent.service.plans import PlanBook, PlanEntry
@@ -314,11 +313,11 @@ class Service:
 
     # ------------------------------------------------------------------ the gate
     async def check(self, plan_id: str) -> dict[str, Any]:
-        """The pre-test gate of a plan, as ``stepagent check --json`` prints it."""
+        """The pre-test gate of a plan, as ``stepagent check --json`` prints it (or
+        UNAVAILABLE: :func:`~agent.service.gating.check_plan`)."""
         plan = _valid(self.plans.get(plan_id))
         async with self.parts.dcs(plan) as dcs:
-            report = await run_gate(plan, dcs)
-        result = {**report.to_dict(), "checked_at": self.clock.now().isoformat()}
+            result = await check_plan(plan, dcs, self.clock)
         self.last_checks[plan_id] = result
         return result
 

@@ -10,6 +10,7 @@ from fastapi import APIRouter, HTTPException, status
 
 from agent.service.catalog import list_models
 from agent.service.inputs import Id
+from agent.service.plans import titled
 from agent.service.routes.deps import Reader
 from agent.service.service import Service
 
@@ -32,11 +33,12 @@ def add_model_routes(api: APIRouter, service: Service) -> None:
     async def models(
         _user: Reader, pv: str | None = None, mv: str | None = None
     ) -> list[dict[str, Any]]:
-        return await db.run(lambda s: list_models(s, pv, mv))
+        models = await db.run(lambda s: list_models(s, pv, mv))
+        return titled(models, service.plans.titles())
 
     @api.get("/models/{model_id}")
     async def model(model_id: Id, _user: Reader) -> dict[str, Any]:
         found = await db.run(lambda s: list_models(s, model_id=model_id))
         if not found:
             raise HTTPException(status.HTTP_404_NOT_FOUND, f"no model {model_id}")
-        return found[0]
+        return titled(found, service.plans.titles())[0]

@@ -22,6 +22,7 @@ from fastapi.responses import StreamingResponse
 from pydantic import BaseModel, ConfigDict, Field
 
 from agent.service.catalog import list_runs, run_dict
+from agent.service.plans import titled
 from agent.service.routes.deps import Operator, Reader, StopOperator
 from agent.service.schema import RunRow
 from agent.service.service import Service
@@ -72,7 +73,8 @@ def add_run_routes(api: APIRouter, service: Service) -> None:
 
     @api.get("/runs")
     async def get_runs(_user: Reader, limit: int = 100) -> list[dict[str, Any]]:
-        return await db.run(lambda s: list_runs(s, min(max(limit, 1), 1000)))
+        runs = await db.run(lambda s: list_runs(s, min(max(limit, 1), 1000)))
+        return titled(runs, service.plans.titles())
 
     async def _run(run_id: str) -> dict[str, Any]:
         got = await db.run(lambda s: (lambda r: run_dict(r) if r else None)(s.get(RunRow, run_id)))
@@ -86,7 +88,7 @@ def add_run_routes(api: APIRouter, service: Service) -> None:
 
     @api.get("/runs/{run_id}")
     async def get_run(run_id: str, _user: Reader) -> dict[str, Any]:
-        return await _run(run_id)
+        return titled([await _run(run_id)], service.plans.titles())[0]
 
     @api.post("/runs/{run_id}/stop", status_code=202)
     async def stop(request: Request, run_id: str, user: StopOperator) -> dict[str, Any]:

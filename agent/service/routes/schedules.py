@@ -10,6 +10,7 @@ from fastapi import APIRouter, HTTPException, Response, status
 from sqlalchemy import select
 
 from agent.service.inputs import Id
+from agent.service.plans import titled
 from agent.service.routes.deps import Engineer, Reader
 from agent.service.schema import ScheduleRow, iso
 from agent.service.service import Service
@@ -32,7 +33,7 @@ def add_schedule_routes(api: APIRouter, service: Service) -> None:
 
     @api.get("/schedules")
     async def schedules(_user: Reader) -> list[dict[str, Any]]:
-        return await db.run(
+        listed = await db.run(
             lambda s: [
                 _schedule_dict(r, service)
                 for r in s.scalars(
@@ -40,6 +41,7 @@ def add_schedule_routes(api: APIRouter, service: Service) -> None:
                 )
             ]
         )
+        return titled(listed, service.plans.titles())
 
     @api.post("/schedules", status_code=201)
     async def add_schedule(body: ScheduleSpec, user: Engineer) -> dict[str, Any]:

@@ -25,6 +25,12 @@ function h(tag, attrs = {}, ...children) {
   return el;
 }
 
+// A plan by its one name, its id (the file stem the API takes), its title beside it.
+function planName(id, title) {
+  return h("span", { class: "plan-name" }, h("code", { class: "plan-id" }, id),
+    title ? [" ", h("span", { class: "plan-title" }, title)] : null);
+}
+
 function num(v, digits = 4) {
   if (v == null || Number.isNaN(v)) return "–";
   return Number(v).toPrecision(digits).replace(/\.?0+(e|$)/, "$1");
@@ -222,7 +228,16 @@ const VERDICT_WORDS = {
   "NO-GO": ": the failing checks",
 };
 
+// A plan whose nodes the DCS does not have: no checks, the nodes named.
+function unavailableResult(report) {
+  return h("div", { class: "gate", "data-verdict": report.verdict },
+    h("p", {}, "Last check (", new Date(report.checked_at).toLocaleString(), " plant time): ",
+      h("strong", { class: "state FAIL" }, "unavailable"),
+      ` — ${report.unavailable}. This plan cannot be approved or started against this DCS.`));
+}
+
 function gateResult(report) {
+  if (report.verdict === "UNAVAILABLE") return unavailableResult(report);
   const failing = report.results.filter((r) => r.status !== "PASS");
   const go = report.verdict === "GO";
   return h("div", { class: "gate", "data-verdict": report.verdict },
@@ -248,7 +263,7 @@ async function plansView(view) {
   view.append(h("h2", {}, "Plans"));
   for (const plan of plans) {
     if (!plan.valid) {
-      view.append(h("div", { class: "card" }, h("h3", {}, plan.id),
+      view.append(h("div", { class: "card" }, h("h3", {}, planName(plan.id)),
         h("p", { class: "FAIL" }, `This plan cannot be used: ${plan.error}`)));
       continue;
     }
@@ -257,11 +272,17 @@ async function plansView(view) {
     const said = h("p", { class: "action-error", role: "alert", hidden: true });
     const startButton = h("button", { type: "button", class: "primary", onclick: () => start() },
       "Start");
+    const approveButton = h("button", { type: "button", onclick: () => openApprove(plan) },
+      "Approve");
     const gated = (report) => { // Start refused on a NO-GO, as the API refuses it
       plan.last_check = report;
       const noGo = report?.verdict === "NO-GO";
-      startButton.disabled = noGo;
-      startButton.title = noGo ? "The last check said NO-GO: check the plant again first" : "";
+      const unavailable = report?.verdict === "UNAVAILABLE"; // nodes the DCS does not have
+      startButton.disabled = noGo || unavailable;
+      approveButton.disabled = unavailable;
+      startButton.title = unavailable ? report.unavailable
+        : noGo ? "The last check said NO-GO: check the plant again first" : "";
+      approveButton.title = unavailable ? report.unavailable : "";
     };
     gated(plan.last_check);
     const check = async () => inPlace(said, async () => {
@@ -280,14 +301,13 @@ async function plansView(view) {
       location.hash = `#/run/${got.id}`;
     });
     view.append(h("div", { class: "card", "data-plan": plan.id },
-      h("h3", {}, plan.name), h("p", { class: "muted" }, plan.description || ""),
+      h("h3", {}, planName(plan.id, plan.name)), h("p", { class: "muted" }, plan.description || ""),
       envelope(plan),
       h("p", {}, `Longest duration ${(plan.max_duration_s / 3600).toFixed(2)} h, scan `,
         `${num(plan.scan_s)} s. Plan hash `, h("code", {}, plan.file_sha256)),
       h("div", { class: "buttons" },
         can(GATE) ? h("button", { type: "button", onclick: check }, "Check now") : null,
-        can(OPERATE) ? h("button", { type: "button", onclick: () => openApprove(plan) },
-          "Approve") : null,
+        can(OPERATE) ? approveButton : null,
         can(OPERATE) ? startButton : null),
       said, gate));
   }
@@ -359,7 +379,7 @@ async function runsView(view) {
     h("thead", {}, h("tr", {}, h("th", {}, "run"), h("th", {}, "plan"), h("th", {}, "state"),
       h("th", { class: "wide" }, "by"), h("th", { class: "wide" }, "started"))),
     h("tbody", {}, runs.map((r) => h("tr", {},
-      h("td", {}, h("a", { href: `#/run/${r.id}` }, r.id.slice(0, 8))), h("td", {}, r.plan),
+      h("td", {}, h("a", { href: `#/run/${r.id}` }, r.id.slice(0, 8))), h("td", {}, planName(r.plan, r.plan_title)),
       h("td", { class: `state ${r.state}` }, r.cause ? `${r.state} (${r.cause})` : r.state),
       h("td", { class: "wide" }, `${r.requested_by} (${r.trigger})`),
       h("td", { class: "wide" }, new Date(r.created_at).toLocaleString()))))));
@@ -491,7 +511,7 @@ async function runView(view, id) {
   conn.listeners.add(onConnection);
   if (conn.lostAt) onConnection(true);
   const runHead = $("#run-head");
-  view.append(h("h2", {}, `Run ${id.slice(0, 8)} — ${run.plan}`), head,
+  view.append(h("h2", {}, `Run ${id.slice(0, 8)} — `, planName(run.plan, run.plan_title)), head,
     stopButton ? h("p", { class: "stop-line" }, stopButton, stopSaid) : null, progressBox, trends,
     returns, resultBox);
 
@@ -606,11 +626,13 @@ async function modelsView(view) {
   const models = await api("/models");
   view.append(h("h2", {}, "Models"), h("p", { class: "muted" },
     "Every model fitted, newest first, with its drift from the previous model of the same pair."),
-  h("table", { class: "catalog" }, h("thead", {}, h("tr", {}, h("th", {}, "CV / MV"), h("th", {}, "type"),
+  h("table", { class: "catalog" }, h("thead", {}, h("tr", {}, h("th", {}, "CV / MV"),
+    h("th", { class: "wide" }, "plan"), h("th", {}, "type"),
     h("th", { class: "num" }, "gain"), h("th", { class: "num" }, "deadtime (s)"),
     h("th", { class: "num" }, "lag (s)"), h("th", {}, "grade"), h("th", { class: "wide" }, "drift"),
     h("th", { class: "wide" }, "fitted"))),
   h("tbody", {}, models.map((m) => h("tr", {}, h("td", {}, `${m.pv} / ${m.mv}`),
+    h("td", { class: "wide" }, m.plan ? planName(m.plan, m.plan_title) : "–"),
     h("td", {}, m.type), h("td", { class: "num" }, num(m.gain)),
     h("td", { class: "num" }, num(m.deadtime_s)), h("td", { class: "num" }, num(m.lag_s)),
     h("td", {}, m.grade),
@@ -629,7 +651,7 @@ async function schedulesView(view) {
   view.append(h("table", { class: "schedules" }, h("thead", {}, h("tr", {}, h("th", {}, "id"), h("th", {}, "plan"),
     h("th", {}, "trigger"), h("th", {}, "next fire"), h("th", {}, "windows"), h("th", {}, ""))),
   h("tbody", {}, schedules.map((s) => h("tr", { class: s.disabled_reason ? "disabled" : "" },
-    h("td", {}, s.id), h("td", {}, s.plan),
+    h("td", {}, s.id), h("td", {}, planName(s.plan, s.plan_title)),
     h("td", {}, s.trigger ? s.trigger.cron || `every ${s.trigger.every_s} s` : "–"),
     h("td", {}, s.disabled_reason ? `disabled: ${s.disabled_reason}`
       : s.next_fire_at ? new Date(s.next_fire_at).toLocaleString() : "–"),
@@ -639,8 +661,11 @@ async function schedulesView(view) {
     h("td", {}, can(ENGINEER) ? h("button", { type: "button", onclick: () => remove(s) },
       `Remove schedule ${s.id}`) : null))))));
   if (!can(ENGINEER)) return;
+  const plans = (await api("/plans")).filter((p) => p.valid);
   const form = h("form", { class: "card" }, h("h3", {}, "Add a schedule"),
-    h("label", {}, "Plan ", h("input", { name: "plan", required: true })),
+    h("label", {}, "Plan (its id) ", h("input", { name: "plan", list: "plan-ids", required: true })),
+    h("datalist", { id: "plan-ids" },
+      plans.map((p) => h("option", { value: p.id, label: `${p.id} — ${p.name}` }))),
     h("label", {}, "Cron (minute hour day month weekday) ",
       h("input", { name: "cron", value: "0 9 * * mon-fri", required: true })),
     h("label", {}, "Window from ", h("input", { name: "start", type: "time", value: "09:00" }),

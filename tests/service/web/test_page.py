@@ -129,6 +129,10 @@ async def test_approve_start_watch_to_done_and_read_the_results(
         # violation is not retried
         await page.get_by_role("link", name="Models").click()
         await expect(page.locator("table.catalog")).to_contain_text("first of its pair")
+        await expect(page.locator("table.catalog .plan-id").first).to_have_text(PLAN)
+        await expect(page.locator("table.catalog .plan-title").first).to_have_text(
+            "TIC-101 open loop"
+        )
         await _shot(page, "models")
         await page.get_by_role("link", name="Runs").click()
         await expect(page.locator("table.runs")).to_contain_text("DONE")
