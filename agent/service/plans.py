@@ -4,7 +4,8 @@ file stem), read afresh each time, pointed at this instance's DCS.
 One instance tests one DCS. With ``STEPAGENT_DCS_ENDPOINT`` set, the plans naming that
 endpoint are offered as written; unset, the service serves the simulated heater itself
 and every plan is pointed at it (None security on loopback, as the demo does) under one
-stable name, :data:`EMBEDDED_ENDPOINT`, not the simulation's random port: what an
+stable name, :func:`embedded_endpoint` of the instance, not the simulation's random
+port: what an
 approval signs is the plan file, its limits and the DCS the service is configured for,
 so a restart (a new port) voids no approval, and a run's leases and pending returns name
 the same plant before and after it. The service's clients of the embedded simulation
@@ -17,16 +18,21 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
+from urllib.parse import quote
 
 from agent.errors import ConfigError
 from agent.plan import Plan, load_plan
 from agent.run.kernel.approval import file_sha256
 
-__all__ = ["EMBEDDED_ENDPOINT", "PlanBook", "PlanEntry", "UnknownPlanError", "titled"]
+__all__ = ["PlanBook", "PlanEntry", "UnknownPlanError", "embedded_endpoint", "titled"]
 
-EMBEDDED_ENDPOINT = "opc.tcp://embedded-simulation/stepagent/sim"
-"""The endpoint a plan names when the service serves its own simulation: a name, not
-an address (the simulation listens on a random loopback port, new at every start)."""
+
+def embedded_endpoint(instance: str) -> str:
+    """The endpoint a plan names when service ``instance`` serves its own simulation: a
+    name, not an address (the simulation listens on a random loopback port, new at every
+    start), and the instance's own (each instance simulates a plant of its own: two never
+    share a lease)."""
+    return f"opc.tcp://embedded-simulation/{quote(instance, safe='')}/stepagent/sim"
 
 
 class UnknownPlanError(KeyError):
@@ -79,23 +85,23 @@ class PlanBook:
     directory
         ``config/plans``.
     embedded
-        The service serves its own simulation: every plan is pointed at
-        :data:`EMBEDDED_ENDPOINT`.
+        When the service serves its own simulation, the name every plan is pointed at
+        (:func:`embedded_endpoint`); else ``None``.
     endpoint
         The configured DCS endpoint (plans naming another are not offered).
     """
 
-    def __init__(self, directory: Path, *, embedded: bool, endpoint: str | None) -> None:
+    def __init__(self, directory: Path, *, embedded: str | None, endpoint: str | None) -> None:
         self.directory = directory
         self.embedded = embedded
         self.endpoint = endpoint
 
     def _pointed(self, plan: Plan) -> Plan:
-        if not self.embedded:
+        if self.embedded is None:
             return plan
         server = plan.server.model_copy(
             update={
-                "endpoint": EMBEDDED_ENDPOINT,
+                "endpoint": self.embedded,
                 "policy": "None",
                 "mode": "None",
                 "username": None,
@@ -123,7 +129,7 @@ class PlanBook:
 
     def _elsewhere(self, entry: PlanEntry) -> bool:
         """The plan names another DCS than this instance's."""
-        if self.embedded or self.endpoint is None or entry.plan is None:
+        if self.embedded is not None or self.endpoint is None or entry.plan is None:
             return False
         return entry.plan.server.endpoint != self.endpoint
 

@@ -44,7 +44,7 @@ from agent.service.db import Database, default_url, private_dir
 from agent.service.health import HealthWatch
 from agent.service.heap import exit_stopped, settled_heap
 from agent.service.leases import BothLeases, DbLeases
-from agent.service.plans import PlanBook
+from agent.service.plans import PlanBook, embedded_endpoint
 from agent.service.scheduler import Scheduling
 from agent.service.service import DcsFactory, Service, ServiceParts
 from agent.service.signin import SignInLimits
@@ -282,7 +282,7 @@ async def _dcs_side(settings: Settings, lockstep: bool, plant: Plant | None) -> 
     clock: Clock = _lockstep_clock(sim) if sim is not None and lockstep else WallClock()
     plans = PlanBook(
         settings.config_dir / "plans",
-        embedded=sim is not None,
+        embedded=embedded_endpoint(settings.instance) if sim is not None else None,
         endpoint=settings.dcs_endpoint,
     )
     dcs = _dcs_factory(settings, sim)
