@@ -213,12 +213,18 @@ def list_models(
     conditions: Mapping[str, str] | None = None,
 ) -> list[dict[str, Any]]:
     """Models, newest first per pair, each with its drift from the newest earlier one
-    alike it (same instance, structure and conditions); narrowed to one model, a pair,
-    an instance, or conditions (``{loop: mode}``) when given."""
+    alike it (same instance, structure and conditions) and the id of the plan its run
+    tested (``plan``); narrowed to one model, a pair, an instance, or conditions
+    (``{loop: mode}``) when given."""
     query = select(ModelRow).order_by(ModelRow.pv, ModelRow.mv, ModelRow.id)
     if pv is not None:
         query = query.where(ModelRow.pv == pv)
     if mv is not None:
         query = query.where(ModelRow.mv == mv)
+    plans = {r.id: r.plan for r in session.execute(select(RunRow.id, RunRow.plan))}
     entries = catalog_entries(session.scalars(query), instance=instance, conditions=conditions)
-    return [e for e in entries if model_id is None or e["id"] == model_id]
+    return [
+        {**e, "plan": plans.get(e["run_id"])}
+        for e in entries
+        if model_id is None or e["id"] == model_id
+    ]

@@ -3,23 +3,53 @@ file stem), read afresh each time, pointed at this instance's DCS.
 
 One instance tests one DCS. With ``STEPAGENT_DCS_ENDPOINT`` set, the plans naming that
 endpoint are offered as written; unset, the service serves the simulated heater itself
-and every plan is pointed at it (None security on loopback, as the demo does).
+and every plan is pointed at it (None security on loopback, as the demo does) under one
+stable name, :func:`embedded_endpoint` of the instance, not the simulation's random
+port: what an
+approval signs is the plan file, its limits and the DCS the service is configured for,
+so a restart (a new port) voids no approval, and a run's leases and pending returns name
+the same plant before and after it. The service's clients of the embedded simulation
+connect to wherever it listens now, whatever the plan names.
 """
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
+from urllib.parse import quote
 
 from agent.errors import ConfigError
 from agent.plan import Plan, load_plan
 from agent.run.kernel.approval import file_sha256
 
-__all__ = ["PlanBook", "PlanEntry", "UnknownPlanError"]
+__all__ = ["PlanBook", "PlanEntry", "UnknownPlanError", "embedded_endpoint", "titled"]
+
+
+def embedded_endpoint(instance: str) -> str:
+    """The endpoint a plan names when service ``instance`` serves its own simulation: a
+    name, not an address (the simulation listens on a random loopback port, new at every
+    start), and the instance's own (each instance simulates a plant of its own: two never
+    share a lease)."""
+    return f"opc.tcp://embedded-simulation/{quote(instance, safe='')}/stepagent/sim"
 
 
 class UnknownPlanError(KeyError):
-    """No plan of that id is offered here."""
+    """No plan of that id is offered here.
+
+    Parameters
+    ----------
+    plan_id
+        The id asked for.
+    hint
+        What was meant, when ``plan_id`` is a plan's title (``""`` otherwise).
+    """
+
+    def __init__(self, plan_id: str, hint: str = "") -> None:
+        super().__init__(plan_id)
+        self.plan_id = plan_id
+        self.message = f"no plan {plan_id!r} here" + (f": {hint}" if hint else "")
 
 
 @dataclass(frozen=True)
@@ -55,7 +85,8 @@ class PlanBook:
     directory
         ``config/plans``.
     embedded
-        The endpoint of the simulation this service serves itself, or ``None``.
+        When the service serves its own simulation, the name every plan is pointed at
+        (:func:`embedded_endpoint`); else ``None``.
     endpoint
         The configured DCS endpoint (plans naming another are not offered).
     """
@@ -69,7 +100,12 @@ class PlanBook:
         if self.embedded is None:
             return plan
         server = plan.server.model_copy(
-            update={"endpoint": self.embedded, "policy": "None", "mode": "None", "username": None}
+            update={
+                "endpoint": self.embedded,
+                "policy": "None",
+                "mode": "None",
+                "username": None,
+            }
         )
         return plan.model_copy(update={"server": server})
 
@@ -105,11 +141,26 @@ class PlanBook:
         UnknownPlanError
             When there is none here.
         """
-        for entry in self.all():
+        entries = self.all()
+        for entry in entries:
             if entry.id == plan_id:
                 return entry
-        raise UnknownPlanError(plan_id)
+        titled = [e.id for e in entries if e.plan is not None and e.plan.name == plan_id]
+        hint = f"a plan goes by its id, {titled[0]!r} for {plan_id!r}" if titled else ""
+        raise UnknownPlanError(plan_id, hint)
+
+    def titles(self) -> dict[str, str]:
+        """Each valid plan's title (its ``name``) by its id."""
+        return {e.id: e.plan.name for e in self.all() if e.plan is not None}
 
     def for_plan(self, plan: Plan) -> Plan:
         """A plan from a run directory, pointed at this DCS as the book's plans are."""
         return self._pointed(plan)
+
+
+def titled(
+    entries: list[dict[str, Any]], titles: Mapping[str, str], key: str = "plan"
+) -> list[dict[str, Any]]:
+    """``entries`` (runs, schedules, models) each with ``plan_title``: the title of the
+    plan its ``key`` names (``None`` for a plan no longer offered here)."""
+    return [{**e, "plan_title": titles.get(str(e.get(key)))} for e in entries]

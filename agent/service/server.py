@@ -44,7 +44,7 @@ from agent.service.db import Database, default_url, private_dir
 from agent.service.health import HealthWatch
 from agent.service.heap import exit_stopped, settled_heap
 from agent.service.leases import BothLeases, DbLeases
-from agent.service.plans import PlanBook
+from agent.service.plans import PlanBook, embedded_endpoint
 from agent.service.scheduler import Scheduling
 from agent.service.service import DcsFactory, Service, ServiceParts
 from agent.service.signin import SignInLimits
@@ -282,7 +282,7 @@ async def _dcs_side(settings: Settings, lockstep: bool, plant: Plant | None) -> 
     clock: Clock = _lockstep_clock(sim) if sim is not None and lockstep else WallClock()
     plans = PlanBook(
         settings.config_dir / "plans",
-        embedded=sim.endpoint if sim else None,
+        embedded=embedded_endpoint(settings.instance) if sim is not None else None,
         endpoint=settings.dcs_endpoint,
     )
     dcs = _dcs_factory(settings, sim)
@@ -364,11 +364,11 @@ def _parts(settings: Settings, db: Database, keys: ApprovalKeys, side: _DcsSide)
 def _health_watch(db: Database, side: _DcsSide) -> HealthWatch:
     """The watch on the database and the DCS of the first valid plan (if any)."""
     valid = [e.plan for e in side.plans.all() if e.plan is not None]
-    return HealthWatch(
-        db,
-        lambda: side.dcs(valid[0]) if valid else None,
-        endpoint=valid[0].server.endpoint if valid else None,
-    )
+    if side.sim is not None:  # where it listens now (its plans name it otherwise)
+        endpoint: str | None = side.sim.endpoint
+    else:
+        endpoint = valid[0].server.endpoint if valid else None
+    return HealthWatch(db, lambda: side.dcs(valid[0]) if valid else None, endpoint=endpoint)
 
 
 def _limits(settings: Settings) -> SignInLimits:

@@ -10,6 +10,7 @@ from fastapi import APIRouter, HTTPException, Query, status
 
 from agent.service.catalog import list_models
 from agent.service.inputs import Id
+from agent.service.plans import titled
 from agent.service.routes.deps import Reader
 from agent.service.service import Service
 
@@ -51,11 +52,12 @@ def add_model_routes(api: APIRouter, service: Service) -> None:
         condition: Annotated[list[str] | None, Query()] = None,
     ) -> list[dict[str, Any]]:
         held = _conditions(condition or [])
-        return await db.run(lambda s: list_models(s, pv, mv, instance=instance, conditions=held))
+        models = await db.run(lambda s: list_models(s, pv, mv, instance=instance, conditions=held))
+        return titled(models, service.plans.titles())
 
     @api.get("/models/{model_id}")
     async def model(model_id: Id, _user: Reader) -> dict[str, Any]:
         found = await db.run(lambda s: list_models(s, model_id=model_id))
         if not found:
             raise HTTPException(status.HTTP_404_NOT_FOUND, f"no model {model_id}")
-        return found[0]
+        return titled(found, service.plans.titles())[0]
