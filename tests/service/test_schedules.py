@@ -224,22 +224,15 @@ async def test_a_schedule_fires_after_a_no_go_its_own_gate_decides(
     async with service(tmp_path, db_url, open_loop_plant()) as api:
         op = await api.user("op", Role.OPERATOR)
         eng = await api.user("eng", Role.ENGINEER)
-        now = api.served.service.clock.now()
-        standing = await api.approve(
-            op,
-            scheduled=True,
-            **{"from": (now - timedelta(hours=1)).isoformat()},
-            until=(now + timedelta(days=2)).isoformat(),
-            max_runs=3,
-        )
         body = {
             "plan": PLAN,
             "trigger": {"every_s": 3600},
             "windows": [window(api, -0.5, 1.5)],
-            "approval_id": standing.json()["id"],
+            "approval_id": await standing(api, op),
         }
         made = await api.http.post("/api/v1/schedules", json=body, headers=eng)
         assert made.status_code == 201, made.text
+        now = api.served.service.clock.now()
         stale = {"verdict": "NO-GO", "checked_at": now.isoformat(), "results": []}
         api.served.service.last_checks[PLAN] = stale
         manual = await api.http.post("/api/v1/runs", json={"plan": PLAN}, headers=op)

@@ -113,6 +113,19 @@ async def test_a_read_that_returns_scans_late_leaves_gap_rows_not_back_filled_on
     assert steps.round(6).eq(SCAN_S).all()  # the grid stays regular: nothing bridged
 
 
+def _traced(plant: Plant) -> list[tuple[float, str, float]]:
+    """The plant's own trace of its writes: ``(plant time s, name, value)`` as each lands."""
+    landed: list[tuple[float, str, float]] = []
+    original = plant.write
+
+    def write(name: str, value: float) -> Any:
+        landed.append((plant.t_s, name, value))
+        return original(name, value)
+
+    plant.write = write  # type: ignore[method-assign]  # the plant's trace of its writes
+    return landed
+
+
 def _quiet_pure_plant() -> Plant:
     """The pure-deadtime rig (gain 0.8, θ 22.7 s, τ 45 s, scan 3 s) with the PV's noise
     all but off and a DCS watchdog, settled."""
@@ -133,14 +146,7 @@ async def test_a_complete_tests_return_starts_on_the_scan_grid_so_the_gain_is_un
     heartbeat's wake, the last level cut a second short in the data)."""
     plant = _quiet_pure_plant()
     truth = next(m for m in load_plant_file(PURE).true_models if m.mv == "TIC-601.OP")
-    landed: list[tuple[float, str, float]] = []
-    original = plant.write
-
-    def write(name: str, value: float) -> Any:
-        landed.append((plant.t_s, name, value))
-        return original(name, value)
-
-    plant.write = write  # type: ignore[method-assign]  # the plant's trace of its writes
+    landed = _traced(plant)
     async with asyncio.timeout(120), rig(plant) as r:
         start_s = plant.t_s
         heartbeat = {"node": "WATCHDOG.COUNT", "interval_s": 7.0}
@@ -226,14 +232,7 @@ async def test_a_return_write_off_the_scan_grid_is_in_the_row_whose_interval_hol
     file's to 1e-4: the fit takes the mean in force over the row's interval (0.8033 with
     the write a scan early, 0.7937 with it a scan late as the rows hold it)."""
     plant = _quiet_pure_plant()
-    landed: list[tuple[float, str, float]] = []
-    original = plant.write
-
-    def write(name: str, value: float) -> Any:
-        landed.append((plant.t_s, name, value))
-        return original(name, value)
-
-    plant.write = write  # type: ignore[method-assign]  # the plant's trace of its writes
+    landed = _traced(plant)
     refused = [0]
     step = _Walk._step
 
