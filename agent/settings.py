@@ -87,7 +87,9 @@ class Settings(BaseSettings):
     service_max_connections: int = Field(
         default=100,
         ge=1,
-        description="Open connections and requests at once beyond which the API answers 503.",
+        description="Requests in progress at once beyond which the API answers 503 (a STOP "
+        "has 16 places of its own beyond it); four times as many connections stay open, the "
+        "idlest closed for a new one.",
     )
     service_request_timeout_s: float = Field(
         default=10.0,
