@@ -27,23 +27,23 @@ from agent.service.routes.deps import Operator, Reader, StopOperator
 from agent.service.schema import RunRow
 from agent.service.service import Service
 
-__all__ = ["RUN_FILES", "RunRequest", "add_run_routes"]
+__all__ = ["FILE_ORDER", "RUN_FILES", "RunRequest", "add_run_routes"]
 
-RUN_FILES = frozenset(
-    {
-        "models.json",
-        "step_responses.csv",
-        "report.png",
-        "summary.txt",
-        "data.csv",
-        "journal.jsonl",
-        "plan.json",
-        "approval.json",
-        "precheck.json",
-        "schedule.json",
-        "tags.json",
-    }
+#: A run directory's files as the page offers them: results first, then the record.
+FILE_ORDER = (
+    "models.json",
+    "step_responses.csv",
+    "report.png",
+    "summary.txt",
+    "data.csv",
+    "journal.jsonl",
+    "plan.json",
+    "approval.json",
+    "precheck.json",
+    "schedule.json",
+    "tags.json",
 )
+RUN_FILES = frozenset(FILE_ORDER)
 
 
 class RunRequest(BaseModel):
@@ -117,6 +117,24 @@ def add_run_routes(api: APIRouter, service: Service) -> None:
 
         return StreamingResponse(stream(), media_type="text/event-stream")
 
+    @api.get("/runs/{run_id}/files")
+    async def run_files(run_id: str, _user: Reader) -> list[dict[str, Any]]:
+        """The run's files there are (an aborted run's data and journal too), in
+        :data:`FILE_ORDER`, each with its size in bytes."""
+        run = await _run(run_id)
+        if not run["run_dir"]:
+            return []
+        own = service.parts.runs_dir if run["instance"] == service.instance else None
+        out: list[dict[str, Any]] = []
+        for name in FILE_ORDER:
+            fd = _open_run_file(Path(run["run_dir"]), name, own)
+            if fd is not None:
+                try:
+                    out.append({"name": name, "bytes": os.fstat(fd).st_size})
+                finally:
+                    os.close(fd)
+        return out
+
     @api.get("/runs/{run_id}/files/{name}")
     async def run_file(run_id: str, name: str, _user: Reader) -> StreamingResponse:
         run = await _run(run_id)
@@ -128,7 +146,7 @@ def add_run_routes(api: APIRouter, service: Service) -> None:
         fd = _open_run_file(Path(run["run_dir"]), name, own)
         if fd is None:
             raise HTTPException(status.HTTP_404_NOT_FOUND, f"run {run_id} has no {name}")
-        return _file_response(fd, name)
+        return _file_response(fd, name, f"{run_id}-{name}")
 
 
 def _sse(kind: str, data: dict[str, Any]) -> str:
@@ -157,8 +175,9 @@ def _open_run_file(run_dir: Path, name: str, own_runs: Path | None) -> int | Non
     return fd
 
 
-def _file_response(fd: int, name: str) -> StreamingResponse:
-    """The open file ``fd``, streamed from a worker thread, closed at its end."""
+def _file_response(fd: int, name: str, saved_as: str) -> StreamingResponse:
+    """The open file ``fd``, streamed from a worker thread, closed at its end; saved as
+    ``saved_as`` (the run's id before the file's name: many runs' files in one folder)."""
     size = os.fstat(fd).st_size
     opened = os.fdopen(fd, "rb")
 
@@ -168,4 +187,8 @@ def _file_response(fd: int, name: str) -> StreamingResponse:
                 yield chunk
 
     kind = mimetypes.guess_type(name)[0] or "application/octet-stream"
-    return StreamingResponse(chunks(), media_type=kind, headers={"content-length": str(size)})
+    headers = {
+        "content-length": str(size),
+        "content-disposition": f'inline; filename="{saved_as}"',
+    }
+    return StreamingResponse(chunks(), media_type=kind, headers=headers)

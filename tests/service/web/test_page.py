@@ -5,6 +5,7 @@ without the buttons, refused by the API as well. Screenshots go to tests/screens
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 
 import pytest
@@ -121,7 +122,16 @@ async def test_approve_start_watch_to_done_and_read_the_results(
         await expect(page.locator("#returns")).to_contain_text("TIC-101.OP: returned")
         models = page.locator("table.models")
         await expect(models).to_contain_text("TIC-101.PV / TIC-101.OP")
-        await expect(page.locator("img.report")).to_be_visible()
+        # Every parameter with its interval; the ungraded PV said so in words.
+        deadtime = models.locator("tbody tr").first.locator("td").nth(3)
+        await expect(deadtime).to_contain_text(re.compile(r"\[[-\d.]+, [-\d.]+\]"))
+        await expect(models).to_contain_text("not graded (see warnings)")
+        report = page.locator("img.report")
+        await expect(report).to_be_visible()
+        await report.click()  # enlarged to its own size, and back
+        await expect(report).to_have_class(re.compile("enlarged"))
+        await report.click()
+        await expect(report).not_to_have_class(re.compile("enlarged"))
         await _shot(page, "run-done")
 
         # each view's table by its own class: a bare "main table" can still match the run
