@@ -122,18 +122,8 @@ def add_run_routes(api: APIRouter, service: Service) -> None:
         """The run's files there are (an aborted run's data and journal too), in
         :data:`FILE_ORDER`, each with its size in bytes."""
         run = await _run(run_id)
-        if not run["run_dir"]:
-            return []
         own = service.parts.runs_dir if run["instance"] == service.instance else None
-        out: list[dict[str, Any]] = []
-        for name in FILE_ORDER:
-            fd = _open_run_file(Path(run["run_dir"]), name, own)
-            if fd is not None:
-                try:
-                    out.append({"name": name, "bytes": os.fstat(fd).st_size})
-                finally:
-                    os.close(fd)
-        return out
+        return _present(run["run_dir"], own)
 
     @api.get("/runs/{run_id}/files/{name}")
     async def run_file(run_id: str, name: str, _user: Reader) -> StreamingResponse:
@@ -151,6 +141,21 @@ def add_run_routes(api: APIRouter, service: Service) -> None:
 
 def _sse(kind: str, data: dict[str, Any]) -> str:
     return f"event: {kind}\ndata: {json.dumps(data, default=str)}\n\n"
+
+
+def _present(run_dir: str | None, own_runs: Path | None) -> list[dict[str, Any]]:
+    """The run files there are in ``run_dir``, in :data:`FILE_ORDER`, with their sizes."""
+    out: list[dict[str, Any]] = []
+    if not run_dir:
+        return out
+    for name in FILE_ORDER:
+        fd = _open_run_file(Path(run_dir), name, own_runs)
+        if fd is not None:
+            try:
+                out.append({"name": name, "bytes": os.fstat(fd).st_size})
+            finally:
+                os.close(fd)
+    return out
 
 
 def _open_run_file(run_dir: Path, name: str, own_runs: Path | None) -> int | None:
