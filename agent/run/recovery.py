@@ -244,8 +244,8 @@ async def _recover(
             armed=facts.armed,
             count=facts.count,
             previous_count=facts.previous_count,
+            late=late_writes(facts, trusted, guard.monotonic),
         )
-        guard.late.resume(late_writes(facts, trusted, guard.monotonic))
         before_test = died in (RunState.PRECHECK, RunState.APPROVED)
         if before_test and not any(guard.wrote(n) for n in trusted) and not facts.armed:
             sm = StateMachine(journal, clock.now, resume=died)

@@ -13,13 +13,12 @@ at once.
 
 from __future__ import annotations
 
-import hashlib
 import time
 from collections import OrderedDict
 from collections.abc import Callable
 from dataclasses import dataclass
 
-from agent.service.users import User
+from agent.service.users import User, token_digest
 
 __all__ = ["MAX_SEEN", "SEEN_FOR_S", "SeenTokens"]
 
@@ -48,13 +47,9 @@ class SeenTokens:
         self._clock = clock
         self._seen: OrderedDict[str, _Seen] = OrderedDict()
 
-    @staticmethod
-    def _key(token: str) -> str:
-        return hashlib.sha256(token.encode()).hexdigest()
-
     def note(self, token: str, user: User) -> None:
         """``token`` was just verified good, as ``user`` (with their role now)."""
-        key = self._key(token)
+        key = token_digest(token)
         self._seen[key] = _Seen(user, self._clock())
         self._seen.move_to_end(key)
         while len(self._seen) > MAX_SEEN:
@@ -62,14 +57,14 @@ class SeenTokens:
 
     def recall(self, token: str) -> User | None:
         """The user ``token`` was verified as within :data:`SEEN_FOR_S`, else ``None``."""
-        seen = self._seen.get(self._key(token))
+        seen = self._seen.get(token_digest(token))
         if seen is None or self._clock() - seen.at > SEEN_FOR_S:
             return None
         return seen.user
 
     def forget(self, token: str) -> None:
         """``token`` signed out: not recalled any more."""
-        self._seen.pop(self._key(token), None)
+        self._seen.pop(token_digest(token), None)
 
     def forget_user(self, name: str) -> None:
         """Every token of user ``name`` (removed, or given another role) forgotten."""

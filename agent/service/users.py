@@ -60,6 +60,7 @@ __all__ = [
     "revoke_token",
     "set_password",
     "set_role",
+    "token_digest",
     "user_for_token",
 ]
 
@@ -190,7 +191,9 @@ def issue_token(session: Session, user: User, ttl_s: float) -> str:
     session.execute(delete(TokenRow).where(TokenRow.expires_at < now))
     token = secrets.token_urlsafe(32)
     session.add(
-        TokenRow(digest=_digest(token), user_id=user.id, expires_at=now + timedelta(seconds=ttl_s))
+        TokenRow(
+            digest=token_digest(token), user_id=user.id, expires_at=now + timedelta(seconds=ttl_s)
+        )
     )
     return token
 
@@ -201,7 +204,7 @@ def user_for_token(session: Session, token: str) -> User | None:
     found = session.execute(
         select(UserRow.id, UserRow.name, UserRow.role, TokenRow.expires_at)
         .join(TokenRow, TokenRow.user_id == UserRow.id)
-        .where(TokenRow.digest == _digest(token))
+        .where(TokenRow.digest == token_digest(token))
     ).first()
     if found is None or as_utc(found.expires_at) <= _now():
         return None
@@ -210,7 +213,7 @@ def user_for_token(session: Session, token: str) -> User | None:
 
 def revoke_token(session: Session, token: str) -> bool:
     """Sign out: the token is refused from now on; False when it was not good anyway."""
-    gone = session.execute(delete(TokenRow).where(TokenRow.digest == _digest(token)))
+    gone = session.execute(delete(TokenRow).where(TokenRow.digest == token_digest(token)))
     return bool(getattr(gone, "rowcount", 0))
 
 
@@ -319,7 +322,8 @@ def ensure_admin(session: Session, service_dir: Path) -> Path | None:
     return path
 
 
-def _digest(token: str) -> str:
+def token_digest(token: str) -> str:
+    """SHA-256 of a bearer token, hex: what is kept of it (never the token itself)."""
     return hashlib.sha256(token.encode()).hexdigest()
 
 

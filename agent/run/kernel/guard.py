@@ -40,7 +40,7 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from datetime import UTC, datetime, timedelta
 
 from agent.errors import (
@@ -197,6 +197,7 @@ class Guard:
         armed: bool,
         count: int = 0,
         previous_count: int = 0,
+        late: Sequence[LateWrite] = (),
     ) -> None:
         """Take over a run's MVs from its journal (crash recovery) instead of :meth:`start`.
 
@@ -212,6 +213,9 @@ class Guard:
             The last watchdog count the run journalled (it may not have been sent).
         previous_count
             The one journalled before it (what the DCS shows if the last was not sent).
+        late
+            Writes the run journalled as possibly still landing (those of its MVs whose
+            session may still live: :func:`~agent.run.kernel.facts.late_writes`).
         """
         unknown = (set(initial) | set(last) | set(in_flight)) - set(self._mvs)
         if unknown:
@@ -224,6 +228,7 @@ class Guard:
             n for n in initial if n in self.in_flight or not self._same(n, last[n], initial[n])
         }
         self.watchdog.resume(armed=armed, count=count, previous_count=previous_count)
+        self.late.resume(late)
 
     # ---------------------------------------------------------------- ownership
     def _tolerance(self, node: str) -> float:
