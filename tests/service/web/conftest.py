@@ -8,10 +8,11 @@ import os
 import shutil
 from collections.abc import AsyncIterator
 from pathlib import Path
+from typing import Any
 
 import pytest
 import pytest_asyncio
-from playwright.async_api import Browser, async_playwright
+from playwright.async_api import Browser, Page, async_playwright
 
 SCREENSHOTS = Path(__file__).resolve().parents[2] / "screenshots"  # kept out of git
 
@@ -34,7 +35,18 @@ async def browser() -> AsyncIterator[Browser]:
         browser = await pw.chromium.launch(
             executable_path=executable, args=["--no-sandbox", "--disable-gpu"]
         )
+        errors: list[str] = []
+        opened = browser.new_page
+
+        async def new_page(**kwargs: Any) -> Page:
+            # every page's uncaught script errors are kept: a test whose page threw fails
+            page = await opened(**kwargs)
+            page.on("pageerror", lambda error: errors.append(f"{page.url}: {error}"))
+            return page
+
+        browser.new_page = new_page  # type: ignore[method-assign]  # the errors watched on every page a test opens
         try:
             yield browser
         finally:
             await browser.close()
+        assert not errors, f"the page threw: {errors}"

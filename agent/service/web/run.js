@@ -1,0 +1,232 @@
+// A run's page: its state, progress, trends, STOP, the return and, at its end, the results.
+import { $, API, ApiError, OPERATE, api, can, conn, h, minutes, num, page, planName, sleep } from "./core.js";
+import { results } from "./results.js";
+
+// Who or what ended a test early, in words (the cause codes as the run records them).
+const CAUSE_WORDS = {
+  operator_abort: "an operator's STOP",
+  service_stopped: "the service stopped (SIGTERM)",
+};
+
+export async function runsView(view) {
+  const runs = await api("/runs?limit=50");
+  view.append(h("h2", {}, "Runs"), h("table", { class: "runs" },
+    h("thead", {}, h("tr", {}, h("th", {}, "run"), h("th", {}, "plan"), h("th", {}, "state"),
+      h("th", { class: "wide" }, "by"), h("th", { class: "wide" }, "started"))),
+    h("tbody", {}, runs.map((r) => h("tr", {},
+      h("td", {}, h("a", { href: `#/run/${r.id}` }, r.id.slice(0, 8))), h("td", {}, planName(r.plan, r.plan_title)),
+      h("td", { class: `state ${r.state}` }, r.cause ? `${r.state} (${r.cause})` : r.state),
+      h("td", { class: "wide" }, `${r.requested_by} (${r.trigger})`),
+      h("td", { class: "wide" }, new Date(r.created_at).toLocaleString()))))));
+}
+
+function trendSvg(points, low, high, label, soft = [null, null]) {
+  const ns = "http://www.w3.org/2000/svg";
+  const svg = document.createElementNS(ns, "svg");
+  svg.setAttribute("role", "img");
+  svg.setAttribute("aria-label", label);
+  svg.setAttribute("viewBox", "0 0 400 160");
+  svg.setAttribute("preserveAspectRatio", "none");
+  const values = points.map((p) => p[1]).concat([low, high]).filter((v) => v != null);
+  // a soft limit lies inside the hard ones: it needs no room of its own
+  const lo = Math.min(...values), hi = Math.max(...values);
+  const span = hi - lo || 1;
+  const t0 = points.length ? points[0][0] : 0;
+  const t1 = points.length ? Math.max(points[points.length - 1][0], t0 + 1) : 1;
+  const x = (t) => ((t - t0) / (t1 - t0)) * 400;
+  const y = (v) => 150 - ((v - lo) / span) * 140;
+  for (const [lim, cls] of [[low, "limit"], [high, "limit"], [soft[0], "soft-limit"], [soft[1], "soft-limit"]]) {
+    if (lim == null) continue;
+    const l = document.createElementNS(ns, "line");
+    for (const [k, v] of Object.entries({ x1: 0, x2: 400, y1: y(lim), y2: y(lim) })) {
+      l.setAttribute(k, v);
+    }
+    l.setAttribute("class", cls);
+    svg.append(l);
+  }
+  const path = document.createElementNS(ns, "polyline");
+  path.setAttribute("class", "line");
+  path.setAttribute("points", points.map(([t, v]) => `${x(t)},${y(v)}`).join(" "));
+  svg.append(path);
+  return svg;
+}
+
+function limitsTable(progress) {
+  const rows = [...progress.mvs.map((m) => ["MV", m]), ...progress.cvs.map((c) => ["CV", c])];
+  return h("table", {}, h("thead", {}, h("tr", {}, h("th", {}, ""), h("th", {}, "tag"),
+    h("th", { class: "num" }, "value"), h("th", { class: "num" }, "limits"))),
+  h("tbody", {}, rows.map(([kind, t]) => h("tr", {}, h("td", {}, kind), h("td", {}, t.tag),
+    h("td", { class: "num" }, num(t.value, 5)),
+    h("td", { class: "num" }, `${num(t.low)} .. ${num(t.high)}${softText(t)}`)))));
+}
+
+// A CV's soft limits (the writer relieves it there instead of ending the test).
+function softText(t) {
+  if (t.soft_low == null && t.soft_high == null) return "";
+  return ` (soft ${num(t.soft_low)} .. ${num(t.soft_high)})`;
+}
+
+function pct(v) { return v == null ? "–" : `±${num(100 * v, 3)} %`; }
+
+// The latest refit of the data so far (a plan with stop_when): each pair against the target.
+function modelTable(model) {
+  if (!model) return "";
+  return h("div", { id: "run-model" },
+    h("p", {}, model.sufficient ? "Models good enough: the test ends." : `Models not yet good enough: ${model.reason}`),
+    h("table", {}, h("thead", {}, h("tr", {}, h("th", {}, "CV / MV"), h("th", { class: "num" }, "gain"),
+      h("th", { class: "num" }, "gain 95 %"), h("th", { class: "num" }, "at planned end"),
+      h("th", { class: "num" }, "response 95 %"),
+      h("th", { class: "num", title: "gain / response 95 %, predicted once the MVs are back and the plant has settled" }, "once returned"),
+      h("th", {}, "grade"), h("th", {}, "target"))),
+    h("tbody", {}, model.pairs.map((m) => h("tr", {}, h("td", {}, `${m.pv} / ${m.mv}`),
+      h("td", { class: "num" }, num(m.gain)), h("td", { class: "num" }, pct(m.gain_ci95_rel)),
+      h("td", { class: "num" }, pct(m.gain_ci95_rel_at_end)),
+      h("td", { class: "num" }, pct(m.dynamics_ci95_rel)),
+      h("td", { class: "num returned" }, m.gain_ci95_rel_after_return == null ? "–" :
+        `${pct(m.gain_ci95_rel_after_return)} / ${pct(m.dynamics_ci95_rel_after_return)}`),
+      h("td", {}, m.grade),
+      h("td", {}, m.met ? "met" : m.short))))));
+}
+
+
+export async function runView(view, id) {
+  const run = await api(`/runs/${id}`);
+  const head = h("p", { role: "status", "aria-live": "polite" });
+  const progressBox = h("div", { class: "values" });
+  const trends = h("div", { class: "trends values" });
+  const returns = h("div");
+  const resultBox = h("div");
+  const history = new Map(); // tag -> [[elapsed_s, value]]
+  const stopSaid = h("span", { id: "stop-said", role: "alert" });
+  // STOP: its request first, nothing awaited or computed before it; the page never
+  // blocks it, even with the connection lost (it is tried, and says if it failed).
+  const stop = async () => {
+    try {
+      await api(`/runs/${id}/stop`, { method: "POST" });
+      stopSaid.textContent = "";
+      head.append(" — stopping: the MVs are being walked back.");
+    } catch (e) {
+      stopSaid.textContent = conn.lostAt
+        ? `STOP cannot reach the service (${e.message}) — the DCS watchdog (or the agent's return) brings the MVs back; press STOP again once it answers.`
+        : e.message;
+    }
+  };
+  const stopButton = can(OPERATE) ? h("button", { type: "button", class: "stop", onclick: stop },
+    "STOP") : null;
+  const onConnection = (lost) => {
+    if (!stopButton) return;
+    stopSaid.textContent = lost ? " STOP cannot reach the service now: pressed, it is still tried." : "";
+  };
+  conn.listeners.add(onConnection);
+  if (conn.lostAt) onConnection(true);
+  const runHead = $("#run-head");
+  view.append(h("h2", {}, `Run ${id.slice(0, 8)} — `, planName(run.plan, run.plan_title)), head,
+    stopButton ? h("p", { class: "stop-line" }, stopButton, stopSaid) : null, progressBox, trends,
+    returns, resultBox);
+
+  const showState = (state, reason, cause) => {
+    head.replaceChildren("State ", h("span", { class: `state ${state}`, id: "run-state" }, state),
+      reason ? ` — ${reason}` : "",
+      cause ? h("span", { id: "run-cause" }, ` (cause: ${CAUSE_WORDS[cause] || cause})`) : "");
+    runHead.replaceChildren(`Run ${id.slice(0, 8)} (${run.plan}): `,
+      h("span", { class: `state ${state}`, id: "head-state" }, state));
+    runHead.hidden = false;
+  };
+  const showProgress = (p) => {
+    progressBox.replaceChildren(
+      h("p", { id: "run-progress", "data-moves": p.moves_done }, `${minutes(p.elapsed_s)} done, ${minutes(p.remaining_s)} left, `,
+        `move ${p.moves_done}/${p.moves_total}`),
+      limitsTable(p), modelTable(p.model));
+    trends.replaceChildren(...[...p.mvs, ...p.cvs].map((t) => {
+      const pts = history.get(t.tag) || [];
+      if (t.value != null) pts.push([p.elapsed_s, t.value]);
+      history.set(t.tag, pts.slice(-2000));
+      const words = `trend of ${t.tag} against its limits ${num(t.low)} .. ${num(t.high)}${softText(t)}`;
+      return h("figure", { class: "trend" }, trendSvg(pts, t.low, t.high, words, [t.soft_low, t.soft_high]),
+        h("figcaption", {}, `${t.tag}: ${num(t.value, 5)} (limits ${num(t.low)} .. ${num(t.high)})${softText(t)}`));
+    }));
+  };
+  const showEnd = async (end) => {
+    showState(end.state, end.reason, end.cause);
+    if (stopButton) { stopButton.remove(); stopSaid.remove(); conn.listeners.delete(onConnection); }
+    returns.replaceChildren(h("h3", {}, "Each MV after the test"), h("ul", { id: "returns" },
+      (end.returns || []).map((r) => h("li", { class: r.status }, `${r.node}: ${r.status} — ${r.message}`))));
+    await results({ id }, resultBox);  // every end: an aborted run's data and journal too
+  };
+  // After a reconnection: the run as the service has it now (a state fetch).
+  const reload = async () => {
+    const now = await api(`/runs/${id}`);
+    showState(now.state, now.reason, now.cause);
+    if (now.progress && now.progress.mvs) showProgress(now.progress);
+    if (!now.live) { await showEnd(now); return false; }
+    return true;
+  };
+
+  showState(run.state, run.reason, run.cause);
+  if (run.progress && run.progress.mvs) showProgress(run.progress);
+  const ctl = new AbortController();
+  page.closeView = () => {
+    ctl.abort();
+    conn.listeners.delete(onConnection);
+    conn.streamDown = false;
+    runHead.hidden = true;
+  };
+  if (!run.live) { await showEnd(run); return; }
+  await follow(id, ctl.signal, { state: showState, progress: showProgress, end: showEnd, reload });
+}
+
+// A live run's events, reconnected with backoff (0.5 s doubling to 10 s) whenever the
+// stream breaks; each reconnection reloads the run's state first.
+async function follow(id, signal, on) {
+  let delay = 500;
+  let broken = false;
+  while (!signal.aborted) {
+    try {
+      if (broken) { // back: the run as the service has it now, before its events
+        const live = await on.reload();
+        conn.streamDown = false;
+        conn.ok();
+        if (!live) break; // it ended meanwhile: shown
+      }
+      // fetch, not EventSource: it carries the bearer token
+      const r = await fetch(`${API}/runs/${id}/events`,
+        { headers: { Authorization: `Bearer ${page.session.token}` }, signal });
+      if (!r.ok) throw new Error(`events answered ${r.status}`);
+      conn.streamDown = false;
+      conn.ok();
+      delay = 500;
+      if (await readEvents(r, on)) break; // its end came
+    } catch (e) {
+      if (signal.aborted) break;
+      if (e instanceof ApiError && e.message === "signed out") break;
+    }
+    if (signal.aborted) break;
+    broken = true;
+    conn.streamDown = true;
+    conn.lost();
+    await sleep(delay, signal);
+    delay = Math.min(2 * delay, 10_000);
+  }
+}
+
+// One event stream read to its close; true when it carried the run's end.
+async function readEvents(r, on) {
+  const reader = r.body.pipeThrough(new TextDecoderStream()).getReader();
+  let buffer = "";
+  for (;;) {
+    const { value, done } = await reader.read();
+    if (done) return false;
+    buffer += value;
+    let cut;
+    while ((cut = buffer.indexOf("\n\n")) >= 0) {
+      const block = buffer.slice(0, cut);
+      buffer = buffer.slice(cut + 2);
+      const kind = (block.match(/^event: (.*)$/m) || [])[1];
+      const data = JSON.parse((block.match(/^data: (.*)$/m) || [, "{}"])[1]);
+      if (kind === "state") on.state(data.state, data.reason);
+      else if (kind === "progress") on.progress(data);
+      else if (kind === "end") { await on.end(data); return true; }
+    }
+  }
+}
+
