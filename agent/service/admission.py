@@ -8,9 +8,9 @@ being read counts), checked as the outermost layer of the app: beyond
 (``POST /api/v1/runs/{id}/stop`` without a body) is not counted against it: STOPs have
 :data:`STOP_RESERVE` places of their own. A STOP holds its place only for the time of a
 token read and a flag set in memory, so whoever fills the reserve has to keep sending
-STOPs of their own (each one answered 401 in milliseconds without a token); a request
-with a body never takes a STOP's place. The route still checks who sends the STOP: the
-reserve decides only that it is let in.
+STOPs of their own, each with a bearer token (answered 401 in milliseconds when it is not
+good); a request with a body, or without a bearer token, never takes a STOP's place. The
+route still checks who sends the STOP: the reserve decides only that it is let in.
 
 Idle and half-sent connections are bounded apart, by :class:`~agent.service.surface.
 HeadTimeoutH11` (closed after the request timeout, the longest-idle one closed to make
@@ -33,10 +33,14 @@ _STOP_PATH = re.compile(r"/api/v1/runs/[^/]+/stop")
 
 
 def is_stop(scope: Scope) -> bool:
-    """The request is a STOP of a run, and sends no body (a STOP has none)."""
+    """The request is a STOP of a run that could be an operator's: it sends no body (a STOP
+    has none) and carries a bearer token (one without cannot stop anything, so it takes
+    no STOP's place: a flood of them waits with the other requests)."""
     if scope.get("method") != "POST" or not _STOP_PATH.fullmatch(scope.get("path", "")):
         return False
     headers = Headers(scope=scope)
+    if not headers.get("authorization", "").lower().startswith("bearer "):
+        return False
     return "transfer-encoding" not in headers and headers.get("content-length", "0") == "0"
 
 

@@ -184,7 +184,8 @@ async def test_idle_and_half_sent_connections_do_not_keep_stop_out(tmp_path: Pat
 async def test_requests_beyond_the_limit_are_503_but_stop_has_room(tmp_path: Path) -> None:
     """With the limit's worth of requests in progress (bodies half-sent), another
     request is answered 503 at once with Retry-After, and an operator's STOP is still
-    answered by its route; a STOP-looking request with a body takes no STOP's place."""
+    answered by its route; a STOP-looking request with a body, or without a bearer token,
+    takes no STOP's place."""
     async with (
         service(
             tmp_path, default_url(tmp_path), open_loop_plant(), service_max_connections=2
@@ -205,6 +206,8 @@ async def test_requests_beyond_the_limit_are_503_but_stop_has_room(tmp_path: Pat
         assert "handling 2 requests already" in busy.json()["detail"]
         with_body = await api.http.post(f"/api/v1/runs/{run_id}/stop", headers=op, content=b"{}")
         assert with_body.status_code == 503  # counted with the others
+        tokenless = await api.http.post(f"/api/v1/runs/{run_id}/stop")
+        assert tokenless.status_code == 503  # it could stop nothing: no STOP's place
         _stopped(await api.http.post(f"/api/v1/runs/{run_id}/stop", headers=op))
 
 
