@@ -16,6 +16,8 @@ import yaml
 
 from agent.cli import main
 from agent.plan import parse_plan
+from agent.sim import Plant
+from agent.sim.plantfile import parse_plant
 
 ROOT = Path(__file__).resolve().parents[1]
 PAGES = [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]
@@ -122,3 +124,21 @@ def test_every_plan_shown_is_a_valid_plan(page: Path) -> None:
         data = yaml.safe_load(body)
         if isinstance(data, dict) and "mvs" in data:
             parse_plan(data, f"{_page_id(page)} example")
+
+
+def test_every_routine_shown_runs_on_the_fired_heater() -> None:
+    """A YAML block with ``routine:`` in the simulator's page builds on the fired heater
+    (its loops, disturbances and paths exist) and acts within a day."""
+    shown = [
+        data
+        for body in _blocks(ROOT / "docs" / "simulator.md", "yaml")
+        if isinstance(data := yaml.safe_load(body), dict) and "routine" in data
+    ]
+    assert shown
+    for data in shown:
+        heater = yaml.safe_load((ROOT / "config" / "plants" / "fired_heater.yaml").read_text())
+        heater.update(data, dt_s=3.0, scan_s=3.0)
+        plant = Plant(parse_plant(heater, "docs/simulator.md routine"))
+        plant.advance(86_400.0)
+        assert plant.routine is not None
+        assert plant.routine.log

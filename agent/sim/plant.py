@@ -26,23 +26,16 @@ from agent.sim.blocks import Path
 from agent.sim.compression import CompressionSpec
 from agent.sim.historian import Historian
 from agent.sim.measurement import Measurement, tag_seed
+from agent.sim.outcome import WriteOutcome
 from agent.sim.pid import Mode, PidController, PidTuning
 from agent.sim.plantfile import LoopDef, MeasurementDef, PlantFile
+from agent.sim.routine import Routine
 from agent.sim.valve import Valve
 from agent.sim.watchdog import Watchdog
 
 __all__ = ["Plant", "TagInfo", "WriteOutcome"]
 
 _log = get_logger(__name__)
-
-
-class WriteOutcome(enum.Enum):
-    """How the plant answered a write."""
-
-    OK = "ok"
-    NOT_WRITABLE = "not writable in this mode"
-    OUT_OF_RANGE = "out of range"
-    UNKNOWN = "unknown tag"
 
 
 class TagKind(enum.Enum):
@@ -160,6 +153,7 @@ class Plant:
             for s in spec.signals
             for p in s.paths
         ]
+        self.path_factor = [1.0] * len(self._paths)  # each path's gain factor (drift)
         self._indicators = {
             i.tag: (
                 i,
@@ -188,6 +182,7 @@ class Plant:
         )
         self._measure_and_control()
         self.historian.record(0.0, self.snapshot())
+        self.routine = Routine(spec.routine, self.seed, self) if spec.routine else None
 
     # ----------------------------------------------------------------- description
     def _measurements(self) -> Iterator[tuple[str, MeasurementDef]]:
@@ -334,14 +329,16 @@ class Plant:
         for lp in self._loops.values():
             if lp.valve is not None and lp.valve.spec.positioner_lag_s == 0.0:
                 v[f"{lp.tag}.valve"] = lp.valve.step(lp.pid.op)
-        for target, source, path in self._paths:
-            increments[target] += path.step(v[source] - init[source])
+        for (target, source, path), factor in zip(self._paths, self.path_factor, strict=True):
+            increments[target] += path.step(factor * (v[source] - init[source]))
         for lp in self._loops.values():
             if lp.valve is not None and lp.valve.spec.positioner_lag_s > 0.0:
                 v[f"{lp.tag}.valve"] = lp.valve.step(lp.pid.op)
         for s in self.spec.signals:
             v[s.name] = s.base + increments[s.name]
         self._k += 1
+        if self.routine is not None:
+            self.routine.due(self)
         if self.watchdog is not None and self.watchdog.check(self.t_s):
             _log.warning("watchdog tripped: loops returned to their state when armed", t_s=self.t_s)
         self._measure_and_control()
@@ -422,6 +419,23 @@ class Plant:
             return self._values[name]
         except KeyError:
             raise SimulationError(f"no signal {name!r} in plant {self.spec.name!r}") from None
+
+    def disturbance(self, name: str) -> float:
+        """A disturbance's value now, its units."""
+        if name not in self._dist:
+            raise SimulationError(
+                f"no disturbance {name!r} (plant {self.spec.name!r} has {sorted(self._dist)})"
+            )
+        return self._dist[name]
+
+    def path_index(self, signal: str, source: str) -> int:
+        """The index of the path into ``signal`` from ``source`` (its ``path_factor``)."""
+        for i, (target, src, _) in enumerate(self._paths):
+            if (target, src) == (signal, source):
+                return i
+        raise SimulationError(
+            f"plant {self.spec.name!r} has no path into {signal!r} from {source!r}"
+        )
 
     def loop_tags(self) -> list[str]:
         """Tags of the loops (TIC-101, ...)."""

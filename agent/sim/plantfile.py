@@ -11,7 +11,8 @@ A plant file (``config/plants/*.yaml``) declares:
   in cascade, a secondary's SP;
 - ``indicators``: measured signals without a controller (FI-102);
 - ``true_models``: the models a step test should find, in a form tests read;
-- ``expected``: other facts a test can check (an oscillation's period).
+- ``expected``: other facts a test can check (an oscillation's period);
+- ``routine``: routine operation, the plant moving by itself (see :mod:`agent.sim.routine`).
 
 All times are seconds; values are in the tag's engineering units.
 """
@@ -37,6 +38,7 @@ from agent.sim.blocks import (
 from agent.sim.compression import CompressionSpec
 from agent.sim.measurement import MeasurementSpec
 from agent.sim.pid import Action, Mode, PidTuning
+from agent.sim.routine import RoutineDef
 from agent.sim.valve import ValveSpec
 from agent.yamlfile import load_model, parse_model
 
@@ -319,6 +321,7 @@ class PlantFile(_Strict):
     true_models: list[TrueModel] = Field(default_factory=list)
     expected: ExpectedDef = ExpectedDef()
     watchdog: WatchdogDef | None = None
+    routine: RoutineDef | None = None
 
     @field_validator("start")
     @classmethod
