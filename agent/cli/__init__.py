@@ -19,7 +19,7 @@ from collections.abc import Callable, Sequence
 # machine, 1.4 s against 4-7 s with the other core busy.
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
-from agent.cli import approve, check, design, export, fit, run, serve, sim, users
+from agent.cli import approve, check, design, discover, export, fit, run, serve, sim, users
 from agent.cli.arguments import Subcommands, check_options
 from agent.errors import StepAgentError
 from agent.logs import configure_logging
@@ -35,6 +35,7 @@ _COMMANDS: dict[
 ] = {
     "sim": (sim.add_parser, sim.command),
     "fit": (fit.add_parser, fit.command),
+    "discover": (discover.add_parser, discover.command),
     "export": (export.add_parser, export.command),
     "check": (check.add_parser, check.command),
     "design": (design.add_parser, design.command),

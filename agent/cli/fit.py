@@ -4,10 +4,9 @@ from __future__ import annotations
 
 import argparse
 import asyncio
-import sys
 from pathlib import Path
 
-from agent.cli.arguments import Subcommands
+from agent.cli.arguments import ProgressLine, Subcommands, iso_time
 from agent.dcs.connect import dcs_client
 from agent.settings import Settings
 
@@ -130,23 +129,15 @@ def _run_fit(args: argparse.Namespace) -> None:
 
 async def _run_fit_history(args: argparse.Namespace, settings: Settings) -> None:
     import json
-    from datetime import UTC, datetime
 
     from agent.errors import DataFileError
     from agent.history.window import fit_history
     from agent.plan import load_plan
     from agent.records import TimeSlice, parse_slice
 
-    def when(flag: str, value: str | None) -> datetime:
-        try:
-            t = datetime.fromisoformat(value or "")
-        except ValueError:
-            raise DataFileError("command line", flag, value, "give an ISO 8601 time") from None
-        return t if t.tzinfo is not None else t.replace(tzinfo=UTC)
-
     windows: list[TimeSlice] = []
     if args.start is not None or args.end is not None or not args.window:
-        start, end = when("--start", args.start), when("--end", args.end)
+        start, end = iso_time("--start", args.start), iso_time("--end", args.end)
         if end <= start:
             raise DataFileError("command line", "--end", args.end, "must be after --start")
         windows.append(TimeSlice(start, end))
@@ -155,16 +146,7 @@ async def _run_fit_history(args: argparse.Namespace, settings: Settings) -> None
     plan = load_plan(args.history)
     first = windows[0].start
     out = args.out or settings.data_dir / "fits" / f"{plan.name}-{first:%Y%m%dT%H%M%SZ}"
-    tty = sys.stderr.isatty()
-    shown = [-1]
-
-    def progress(fraction: float, tag: str) -> None:
-        pct = int(100 * fraction)
-        if pct // (1 if tty else 10) != shown[0]:
-            shown[0] = pct // (1 if tty else 10)
-            line = f"reading history: {pct:3d} % ({tag})"
-            print(f"\r{line:<60}" if tty else line, end="" if tty else "\n", file=sys.stderr)
-
+    progress = ProgressLine("reading history")
     async with dcs_client(plan, settings) as dcs:
         doc = await fit_history(
             plan,
@@ -179,8 +161,7 @@ async def _run_fit_history(args: argparse.Namespace, settings: Settings) -> None
             pvs=[args.pv] if args.pv else [],
             mvs=args.mv or [],
         )
-    if tty:
-        print(file=sys.stderr)
+    progress.close()
     if args.json:
         print(json.dumps(doc, allow_nan=False, default=float))
     else:

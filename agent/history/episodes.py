@@ -207,7 +207,8 @@ def noise_sd(x: FloatArray) -> float:
 def moves_of(x: FloatArray, times: pd.DatetimeIndex, options: EpisodeOptions) -> tuple[Move, ...]:
     """The moves of one input: each run of rows where its level (the median of
     ``level_scans`` rows after against that of as many before) changed by more than
-    ``move_sd`` noise SDs, placed at the row where the change is largest.
+    ``move_sd`` noise SDs, sized by the largest such change and placed at the row where
+    the input itself changed most (the first row of its new value, for a step).
 
     A noise-free input (an OP an operator moves) moves wherever it changes at all
     (beyond 1e-9 of its size)."""
@@ -230,8 +231,13 @@ def moves_of(x: FloatArray, times: pd.DatetimeIndex, options: EpisodeOptions) ->
         end = k
         while end + 1 < n and big[end + 1]:
             end += 1
-        at = k + int(np.argmax(np.abs(change[k : end + 1])))
-        size = float(change[at])
+        # The level's medians see a step a row early (two of three rows after it are
+        # new): the move is placed at the row whose own change is the largest, the first
+        # row holding the new value.
+        steps = np.abs(np.diff(x[max(k - 1, 0) : end + 2]))
+        at = max(k - 1, 0) + 1 + int(np.argmax(np.nan_to_num(steps)))
+        at = min(at, end)
+        size = float(change[int(np.argmax(np.abs(np.nan_to_num(change[k : end + 1])))) + k])
         out.append(Move(times[at], size, abs(size) / sd if sd > 0 else float("inf")))
         k = end + 1
     return tuple(out)
@@ -411,14 +417,9 @@ def _first_move(found: Episode | Refusal) -> pd.Timestamp:
     return found.moves[0].time if isinstance(found, Episode) else found.first_move
 
 
-def find_in_chunks(
-    chunks: Iterable[pd.DataFrame],
-    pairs: Sequence[PairSpec],
-    scan_s: float,
-    modes: Callable[[pd.DataFrame], Mapping[str, BoolArray]] | None = None,
-    options: EpisodeOptions | None = None,
-) -> Episodes:
-    """:func:`find_episodes` over a window read a chunk at a time.
+class EpisodeSearch:
+    """:func:`find_episodes` over a window fed a chunk at a time (:meth:`feed`), for a
+    reader that cannot hold the window (:func:`find_in_chunks` for one that iterates).
 
     Each chunk is searched after the tail of the one before: the rows from the steady
     time of the first move not yet decided on. A stretch is decided in the first chunk
@@ -428,46 +429,79 @@ def find_in_chunks(
 
     Parameters
     ----------
-    chunks
-        Consecutive frames on one scan grid (``time`` and the pairs' columns).
     pairs, scan_s, options
         As :func:`find_episodes`.
     modes
         The ``wrong_mode`` rows of a frame (each frame searched is a chunk after a tail).
     """
-    opts = options or EpisodeOptions()
-    before = round(max(p.settle_s for p in pairs) / scan_s) + 2 * opts.level_scans + 1
-    decided: list[Episode | Refusal] = []
-    decided_until: pd.Timestamp | None = None
-    tail: pd.DataFrame | None = None
-    items = iter(chunks)
-    chunk = next(items, None)
-    while chunk is not None:
-        following = next(items, None)
-        frame = chunk if tail is None else pd.concat([tail, chunk], ignore_index=True)
-        found = find_episodes(frame, pairs, scan_s, modes(frame) if modes else None, opts)
-        last = following is None
-        times = frame["time"]
-        edge = pd.Timestamp(times.iloc[max(len(frame) - opts.level_scans - 1, 0)])
-        open_ = []
+
+    def __init__(
+        self,
+        pairs: Sequence[PairSpec],
+        scan_s: float,
+        modes: Callable[[pd.DataFrame], Mapping[str, BoolArray]] | None = None,
+        options: EpisodeOptions | None = None,
+    ) -> None:
+        self.pairs, self.scan_s, self.modes = pairs, scan_s, modes
+        self.options = options or EpisodeOptions()
+        settle = round(max(p.settle_s for p in pairs) / scan_s)
+        self._before = settle + 2 * self.options.level_scans + 1
+        self._decided: list[Episode | Refusal] = []
+        self._until: pd.Timestamp | None = None
+        self._tail: pd.DataFrame | None = None
+
+    def feed(self, chunk: pd.DataFrame, *, last: bool = False) -> None:
+        """Search the next chunk (``last``: the window ends with it)."""
+        frame = chunk if self._tail is None else pd.concat([self._tail, chunk], ignore_index=True)
+        found = find_episodes(
+            frame, self.pairs, self.scan_s, self.modes(frame) if self.modes else None, self.options
+        )
+        times = pd.DatetimeIndex(frame["time"])
+        edge = times[max(len(frame) - self.options.level_scans - 1, 0)]
+        open_: list[pd.Timestamp] = []
         every: list[Episode | Refusal] = [*found.kept, *found.refused]
         for f in every:
             first = _first_move(f)
-            if decided_until is not None and first < decided_until:
+            if self._until is not None and first < self._until:
                 continue  # decided in a chunk before
             cut = isinstance(f, Refusal) and f.code == "cut-short"
             if not last and (first >= edge or cut):
                 open_.append(first)
             else:
-                decided.append(f)
-        decided_until = min([*open_, edge])
-        start = max(_row(pd.DatetimeIndex(times), decided_until) - before, 0)
-        tail = frame.iloc[start:].reset_index(drop=True)
+                self._decided.append(f)
+        self._until = min([*open_, edge])
+        start = max(_row(times, self._until) - self._before, 0)
+        self._tail = frame.iloc[start:].reset_index(drop=True)
+
+    def result(self) -> Episodes:
+        """What was found, once the last chunk was fed."""
+        kept = sorted(
+            (f for f in self._decided if isinstance(f, Episode)),
+            key=lambda e: (e.start, e.pv, e.mv),
+        )
+        refused = sorted(
+            (f for f in self._decided if isinstance(f, Refusal)),
+            key=lambda r: (r.start, r.pv, r.mv),
+        )
+        return Episodes(
+            tuple(kept), tuple(refused), _unexcited(self.pairs, self._decided, self.options)
+        )
+
+
+def find_in_chunks(
+    chunks: Iterable[pd.DataFrame],
+    pairs: Sequence[PairSpec],
+    scan_s: float,
+    modes: Callable[[pd.DataFrame], Mapping[str, BoolArray]] | None = None,
+    options: EpisodeOptions | None = None,
+) -> Episodes:
+    """:class:`EpisodeSearch` over consecutive frames on one scan grid (``time`` and the
+    pairs' columns)."""
+    search = EpisodeSearch(pairs, scan_s, modes, options)
+    items = iter(chunks)
+    chunk = next(items, None)
+    while chunk is not None:
+        following = next(items, None)
+        search.feed(chunk, last=following is None)
         chunk = following
-    kept = sorted(
-        (f for f in decided if isinstance(f, Episode)), key=lambda e: (e.start, e.pv, e.mv)
-    )
-    refused = sorted(
-        (f for f in decided if isinstance(f, Refusal)), key=lambda r: (r.start, r.pv, r.mv)
-    )
-    return Episodes(tuple(kept), tuple(refused), _unexcited(pairs, decided, opts))
+    return search.result()

@@ -38,7 +38,9 @@ from agent.run.fits.fitting import fit_plan, write_fit
 __all__ = [
     "HISTORY_CHUNK_ROWS",
     "HistoryRecords",
+    "Progress",
     "fit_history",
+    "mode_rows",
     "read_history",
 ]
 
@@ -171,7 +173,7 @@ async def _compression(dcs: DcsClient, tag: str) -> str | None:
     return None
 
 
-def _mode_rows(plan: Plan, frame: pd.DataFrame) -> dict[str, BoolArray]:
+def mode_rows(plan: Plan, frame: pd.DataFrame) -> dict[str, BoolArray]:
     """``{"TAG not in MODE": rows}`` for each loop the plan depends on, from its mode
     history (a row whose mode is not known good counts as not in it)."""
     loops = plan.loop_map()
@@ -261,7 +263,7 @@ async def fit_history(
     unusable = {"excluded by hand": excluded_rows(frame["time"], excluded)}
     if len(parts) > 1:
         unusable["between two windows"] = between
-    unusable |= _mode_rows(plan, frame)
+    unusable |= mode_rows(plan, frame)
     spans = [{"start": w.start.isoformat(), "end": w.end.isoformat()} for w in windows]
     run = {
         "id": "history " + ", ".join(f"{w['start']} .. {w['end']}" for w in spans),

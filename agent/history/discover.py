@@ -1,0 +1,219 @@
+"""Models from routine operation: a plan's pairs found in months of history and fitted
+over the episodes that can identify them (``stepagent discover``, issue 28).
+
+The window is read a chunk at a time through OPC UA Historical Access (each chunk on
+the scan grid, as :func:`~agent.history.window.read_history` reads it), and searched for
+episodes (:mod:`agent.history.episodes`) with the rows where a loop the plan depends on
+was out of its mode refused; memory is a chunk's, whatever the window's length. Each
+pair is then fitted over its kept episodes alone, read again as the windows of one fit
+(:func:`~agent.history.window.fit_history`: each episode a segment with its own initial
+state), into a directory of its own. ``discover.json`` says, for every pair, what was
+kept, what was refused and why, and the model found, or why none could be.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import math
+from collections.abc import Sequence
+from datetime import datetime, timedelta
+from pathlib import Path
+from typing import Any
+
+from agent.dcs.client import DcsClient
+from agent.errors import DataFileError
+from agent.history.episodes import (
+    Episode,
+    EpisodeOptions,
+    Episodes,
+    EpisodeSearch,
+    Move,
+    PairSpec,
+    Refusal,
+)
+from agent.history.window import HISTORY_CHUNK_ROWS, Progress, fit_history, mode_rows, read_history
+from agent.logs import get_logger
+from agent.plan import Plan
+from agent.records import TimeSlice
+
+__all__ = ["DISCOVER_FILE", "discover", "discovery_pairs"]
+
+_log = get_logger(__name__)
+
+#: The file a discovery writes in its directory: every pair's episodes and model.
+DISCOVER_FILE = "discover.json"
+
+
+def discovery_pairs(plan: Plan, pvs: Sequence[str] = (), mvs: Sequence[str] = ()) -> list[PairSpec]:
+    """Every CV of the plan against each of its inputs (the MVs' OPs and the DVs),
+    narrowed to ``pvs`` and ``mvs`` when given; each with its settle time from its
+    MV's prior (deadtime and four lags), a DV's from the longest prior's.
+
+    Raises
+    ------
+    DataFileError
+        When ``pvs`` or ``mvs`` names a tag the plan does not have.
+    """
+    settle = {f"{mv.tag}.OP": _settle_s(mv.prior) for mv in plan.mvs}
+    longest = max([*settle.values(), 0.0]) or 20.0 * plan.scan_s
+    inputs = list(settle) + list(plan.dvs)
+    outputs = [cv.tag for cv in plan.cvs]
+    for asked, known, flag in ((pvs, outputs, "--pv"), (mvs, inputs, "--mv")):
+        unknown = [t for t in asked if t not in known]
+        if unknown:
+            raise DataFileError(
+                "command line", flag, unknown[0], f"not in the plan (it has {known})"
+            )
+    chosen_pvs = [p for p in outputs if not pvs or p in pvs]
+    chosen_mvs = [m for m in inputs if not mvs or m in mvs]
+    return [
+        PairSpec(pv, mv, tuple(i for i in inputs if i != mv), settle.get(mv) or longest)
+        for pv in chosen_pvs
+        for mv in chosen_mvs
+        if pv != mv
+    ]
+
+
+def _settle_s(prior: Any) -> float:
+    return 0.0 if prior is None else float(prior.deadtime_s) + 4.0 * float(prior.lag_s)
+
+
+async def discover(
+    plan: Plan,
+    dcs: DcsClient,
+    start: datetime,
+    end: datetime,
+    out: Path,
+    *,
+    pvs: Sequence[str] = (),
+    mvs: Sequence[str] = (),
+    options: EpisodeOptions | None = None,
+    chunk_s: float | None = None,
+    progress: Progress | None = None,
+) -> dict[str, Any]:
+    """Find the plan's identifiable episodes over ``[start, end]`` and fit each pair over
+    its own, writing ``discover.json`` and one fit directory per pair into ``out``.
+
+    Parameters
+    ----------
+    plan
+        The plan: its tags, loops, modes, scan and priors (it is not run).
+    dcs
+        A connected client.
+    start, end
+        The window (UTC).
+    out
+        The discovery's directory (created).
+    pvs, mvs
+        Only these CVs and inputs (empty: all the plan's).
+    options
+        How moves and episodes are told apart.
+    chunk_s
+        Plant time per chunk read, s (default: :data:`HISTORY_CHUNK_ROWS` scans).
+    progress
+        Called with the fraction of the window searched and what is being done.
+
+    Returns
+    -------
+    dict
+        The ``discover.json`` document.
+    """
+    if end <= start:
+        raise DataFileError("history", "--end", end.isoformat(), "must be after --start")
+    pairs = discovery_pairs(plan, pvs, mvs)
+    step = chunk_s or HISTORY_CHUNK_ROWS * plan.scan_s
+    edges = [
+        start + timedelta(seconds=k * step)
+        for k in range(math.ceil((end - start).total_seconds() / step))
+    ]
+    search = EpisodeSearch(pairs, plan.scan_s, lambda f: mode_rows(plan, f), options)
+    for k, a in enumerate(edges):  # one chunk in memory at a time
+        b = min(a + timedelta(seconds=step - plan.scan_s), end)
+        part = await read_history(plan, dcs, a, b)
+        if part.compressed:
+            tag, why = next(iter(part.compressed.items()))
+            raise DataFileError("history", tag, None, f"{why}: no episode can be judged on it")
+        search.feed(part.frame, last=k == len(edges) - 1)
+        if progress is not None:
+            progress((k + 1) / len(edges), "searching for episodes")
+    return await _fit_pairs(plan, dcs, pairs, search.result(), out, start, end)
+
+
+async def _fit_pairs(
+    plan: Plan,
+    dcs: DcsClient,
+    pairs: Sequence[PairSpec],
+    found: Episodes,
+    out: Path,
+    start: datetime,
+    end: datetime,
+) -> dict[str, Any]:
+    doc: dict[str, Any] = {
+        "plan": plan.name,
+        "window": {"start": start.isoformat(), "end": end.isoformat()},
+        "source": "history",
+        "pairs": [],
+    }
+    for pair in pairs:
+        kept = [e for e in found.kept if (e.pv, e.mv) == (pair.pv, pair.mv)]
+        refused = [r for r in found.refused if (r.pv, r.mv) == (pair.pv, pair.mv)]
+        quiet = [u for u in found.unexcited if (u.pv, u.mv) == (pair.pv, pair.mv)]
+        entry: dict[str, Any] = {
+            "pv": pair.pv,
+            "mv": pair.mv,
+            "kept": [_episode(e) for e in kept],
+            "refused": [_refusal(r) for r in refused],
+        }
+        if quiet:
+            entry["not_identifiable"] = quiet[0].why
+        elif not kept:
+            entry["not_identifiable"] = "every stretch where it moved was refused (see refused)"
+        else:
+            entry["model"], entry["fit"] = await _fit_pair(plan, dcs, pair, kept, out)
+        doc["pairs"].append(entry)
+    await asyncio.to_thread(_write, out, doc)
+    _log.info("discovered", plan=plan.name, pairs=len(pairs), episodes=len(found.kept))
+    return doc
+
+
+async def _fit_pair(
+    plan: Plan, dcs: DcsClient, pair: PairSpec, kept: Sequence[Episode], out: Path
+) -> tuple[dict[str, Any] | None, str]:
+    """The pair fitted over its episodes (with the inputs that moved in them beside it):
+    its model from ``models.json``, and the directory the fit wrote."""
+    where = out / f"{pair.pv}-{pair.mv}".replace("/", "_")
+    windows = [TimeSlice(e.start.to_pydatetime(), e.stop.to_pydatetime()) for e in kept]
+    beside = sorted({i for e in kept for i in e.with_inputs} - {pair.mv})
+    try:
+        doc = await fit_history(plan, dcs, windows, where, pvs=[pair.pv], mvs=[pair.mv, *beside])
+    except DataFileError as exc:
+        return None, f"{where.name}: not fitted: {exc}"
+    model = next((m for m in doc["models"] if m["pv"] == pair.pv and m["mv"] == pair.mv), None)
+    return model, where.name
+
+
+def _write(out: Path, doc: dict[str, Any]) -> None:
+    out.mkdir(parents=True, exist_ok=True)
+    (out / DISCOVER_FILE).write_text(json.dumps(doc, indent=2, default=str), encoding="utf-8")
+
+
+def _episode(e: Episode) -> dict[str, Any]:
+    return {
+        "start": e.start.isoformat(),
+        "stop": e.stop.isoformat(),
+        "kind": e.kind,
+        "moves": [_move(m) for m in e.moves],
+        "with_inputs": list(e.with_inputs),
+    }
+
+
+def _move(m: Move) -> dict[str, Any]:
+    """A move: when, its size, and its size in noise SDs (``None`` for an input with no
+    noise, an OP)."""
+    sds = m.size_sd if math.isfinite(m.size_sd) else None
+    return {"time": m.time.isoformat(), "size": m.size, "size_sd": sds}
+
+
+def _refusal(r: Refusal) -> dict[str, Any]:
+    return {"start": r.start.isoformat(), "stop": r.stop.isoformat(), "code": r.code, "why": r.why}

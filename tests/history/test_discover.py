@@ -1,0 +1,140 @@
+"""``discover``: a plan's models found in routine history read over OPC UA Historical
+Access a chunk at a time, each pair fitted over its kept episodes alone (issue 28).
+
+The plant is the pure-deadtime rig (FOPDT, gain 0.8, deadtime 22.7 s, lag 45 s, 3 s
+scan) operated for a day as an operator would: an OP move now and then in MAN, and once
+the loop put in AUTO for a while, moved then too (refused: not the plan's mode)."""
+
+from __future__ import annotations
+
+import asyncio
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+from agent.errors import DataFileError
+from agent.history.discover import DISCOVER_FILE, discover, discovery_pairs
+from agent.sim import Mode
+
+from ..run.harness import ROOT, rig
+from .test_history_fit import PLAN, TRUE, rig_plant
+
+pytestmark = [pytest.mark.asyncio, pytest.mark.integration]
+
+SCAN_S = 3.0
+
+
+async def test_discover_fits_the_rig_from_its_routine_day(tmp_path: Path) -> None:
+    """OP moves an hour apart in MAN, with the loop in AUTO for two hours (its SP moved):
+    each OP move an episode at its instant, except the one at the window's very start (no
+    steady time before it) and the one whose steady time was still in AUTO; the stretches
+    in AUTO refused for the mode, said so; the model of the kept ones within 5 % in gain
+    and half a scan in deadtime, its intervals holding the truth. Read in chunks of 2 h,
+    each episode is found once. (Seeds 1-6: deadtime 22.66-22.85 s, mean 22.74; the gain's
+    interval held 0.8 each time, the deadtime's five times in six.)"""
+    plant = rig_plant(1)
+    rng = np.random.default_rng(1)
+    start = plant.now
+    written = []
+    for k in range(14):
+        if k == 6:
+            plant.set_mode_as_operator("TIC-601", Mode.AUTO)
+        if k == 8:
+            plant.set_mode_as_operator("TIC-601", Mode.MAN)
+        if k in (6, 7):
+            plant.write("TIC-601.SP", plant.value("TIC-601.SP") + float(rng.choice([-2.0, 2.0])))
+        else:
+            plant.write("TIC-601.OP", 50.0 + float(rng.uniform(2.0, 4.0)) * (1 if k % 2 else -1))
+            written.append(plant.now.isoformat())
+        plant.advance(3600.0)
+    end = plant.now
+    async with asyncio.timeout(240), rig(plant) as r:
+        plan = r.plan(PLAN)
+        doc = await discover(plan, r.dcs, start, end, tmp_path, chunk_s=7200.0)
+    [pair] = doc["pairs"]
+    assert (pair["pv"], pair["mv"]) == ("TIC-601.PV", "TIC-601.OP")
+    kept_moves = [m["time"] for e in pair["kept"] for m in e["moves"]]
+    assert kept_moves == written[1:6] + written[7:]  # not the window's first, nor k = 8
+    assert all(e["kind"] == "open-loop" for e in pair["kept"])
+    modes = [x for x in pair["refused"] if x["code"] == "mode"]
+    assert modes, pair["refused"]
+    assert all("TIC-601 not in MAN" in x["why"] for x in modes)
+    m = pair["model"]
+    assert abs(m["gain"] / TRUE["gain"] - 1.0) < 0.05
+    assert abs(m["deadtime_s"] - TRUE["deadtime_s"]) < 0.5 * SCAN_S
+    for name, value in TRUE.items():
+        lo, hi = m["ci95"][name]
+        assert lo <= value <= hi, (name, lo, hi)
+    on_disk = json.loads((tmp_path / DISCOVER_FILE).read_text())
+    assert on_disk["pairs"][0]["kept"] == pair["kept"]
+    assert (tmp_path / pair["fit"] / "models.json").is_file()
+
+
+async def test_a_pair_never_moved_is_not_identifiable(tmp_path: Path) -> None:
+    """Two quiet hours: no model, and the pair says why (nothing moved beyond its noise)."""
+    plant = rig_plant(3)
+    start = plant.now
+    plant.advance(7200.0)
+    async with asyncio.timeout(120), rig(plant) as r:
+        doc = await discover(r.plan(PLAN), r.dcs, start, plant.now, tmp_path)
+    [pair] = doc["pairs"]
+    assert "model" not in pair
+    assert "never moved by more than 5 noise SDs" in pair["not_identifiable"]
+
+
+async def test_a_tag_the_plan_lacks_is_one_clear_message(tmp_path: Path) -> None:
+    """--mv naming what the plan does not have: the flag, the tag, what it has."""
+    plant = rig_plant(3)
+    async with asyncio.timeout(120), rig(plant) as r:
+        with pytest.raises(DataFileError, match=r"--mv.*FI-9\.PV.*not in the plan"):
+            discovery_pairs(r.plan(PLAN), mvs=["FI-9.PV"])
+
+
+async def test_stepagent_discover_on_the_command_line(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """``stepagent discover PLAN --start --end --out DIR``: the pairs in words (episodes
+    kept, refusals by code, the model), the files in DIR; ``--json`` prints discover.json;
+    a window the wrong way round is one sentence and exit status 2."""
+    from agent.cli import main
+
+    plant = rig_plant(2)
+    start = plant.now
+    plant.advance(600.0)
+    for k in range(4):
+        plant.write("TIC-601.OP", 53.0 if k % 2 == 0 else 47.0)
+        plant.advance(1800.0)
+    end = plant.now
+    async with asyncio.timeout(180), rig(plant) as r:
+        plan = yaml.safe_load((ROOT / "config" / "plans" / PLAN).read_text())
+        plan["server"] = {"endpoint": r.server.endpoint, "policy": "None", "mode": "None"}
+        plan["server"]["username"] = None
+        path = tmp_path / "plan.yaml"
+        path.write_text(yaml.safe_dump(plan))
+        monkeypatch.setenv("STEPAGENT_DATA_DIR", str(tmp_path / "data"))
+        window = ("--start", start.isoformat(), "--end", end.isoformat())
+        args = ["discover", str(path), *window, "--out", str(tmp_path / "d")]
+        code = await asyncio.to_thread(main, args)
+        words = capsys.readouterr()
+        as_json = await asyncio.to_thread(main, [*args, "--json"])
+        printed = capsys.readouterr()
+        assert as_json == 0, printed.err
+        doc = json.loads(printed.out.strip().splitlines()[-1])
+        backwards = ("--start", end.isoformat(), "--end", start.isoformat())
+        wrong = await asyncio.to_thread(main, ["discover", str(path), *backwards])
+        refused = capsys.readouterr().err.strip().splitlines()
+    assert code == 0, words.err
+    assert as_json == 0
+    assert "TIC-601.PV against TIC-601.OP: 4 episodes kept, refused: none" in words.out
+    gain = doc["pairs"][0]["model"]["gain"]
+    assert abs(gain / TRUE["gain"] - 1.0) < 0.05
+    assert f"fopdt: gain {gain:.4g}, deadtime" in words.out
+    assert "searching history: 100 %" in words.err
+    assert len(doc["pairs"][0]["kept"]) == 4
+    assert (tmp_path / "d" / DISCOVER_FILE).is_file()
+    assert wrong == 2
+    assert "--end" in refused[-1]
+    assert "must be after --start" in refused[-1]
