@@ -50,7 +50,15 @@ async def _discover(args: argparse.Namespace, settings: Settings) -> None:
     progress = ProgressLine("searching history")
     async with dcs_client(plan, settings) as dcs:
         doc = await discover(
-            plan, dcs, start, end, out, pvs=args.pv, mvs=args.mv, progress=progress
+            plan,
+            dcs,
+            start,
+            end,
+            out,
+            pvs=args.pv,
+            mvs=args.mv,
+            progress=progress,
+            plan_file=str(args.plan),
         )
     progress.close()
     if args.json:
@@ -77,6 +85,9 @@ def said(doc: dict[str, Any]) -> str:
                 f"  {m['type']}: gain {m['gain']:.4g}, deadtime {m['deadtime_s']:.4g} s, "
                 f"lag {m['lag_s']:.4g} s, grade {m['grade']} (fitted in {p['fit']})"
             )
+            needs = (p.get("excitation") or {}).get("needs")
+            if needs:
+                lines.append(f"  {needs}")
         else:
             lines.append(
                 f"  not identifiable from this window: {p.get('not_identifiable') or p.get('fit')}"

@@ -32,6 +32,7 @@ from agent.history.episodes import (
     PairSpec,
     Refusal,
 )
+from agent.history.excitation import excitation
 from agent.history.window import HISTORY_CHUNK_ROWS, Progress, fit_history, mode_rows, read_history
 from agent.logs import get_logger
 from agent.plan import Plan
@@ -91,6 +92,7 @@ async def discover(
     options: EpisodeOptions | None = None,
     chunk_s: float | None = None,
     progress: Progress | None = None,
+    plan_file: str = "PLAN",
 ) -> dict[str, Any]:
     """Find the plan's identifiable episodes over ``[start, end]`` and fit each pair over
     its own, writing ``discover.json`` and one fit directory per pair into ``out``.
@@ -113,6 +115,8 @@ async def discover(
         Plant time per chunk read, s (default: :data:`HISTORY_CHUNK_ROWS` scans).
     progress
         Called with the fraction of the window searched and what is being done.
+    plan_file
+        The plan's file, as the command that would design a test names it.
 
     Returns
     -------
@@ -137,7 +141,7 @@ async def discover(
         search.feed(part.frame, last=k == len(edges) - 1)
         if progress is not None:
             progress((k + 1) / len(edges), "searching for episodes")
-    return await _fit_pairs(plan, dcs, pairs, search.result(), out, start, end)
+    return await _fit_pairs(plan, dcs, pairs, search.result(), out, (start, end), plan_file)
 
 
 async def _fit_pairs(
@@ -146,12 +150,12 @@ async def _fit_pairs(
     pairs: Sequence[PairSpec],
     found: Episodes,
     out: Path,
-    start: datetime,
-    end: datetime,
+    window: tuple[datetime, datetime],
+    plan_file: str,
 ) -> dict[str, Any]:
     doc: dict[str, Any] = {
         "plan": plan.name,
-        "window": {"start": start.isoformat(), "end": end.isoformat()},
+        "window": {"start": window[0].isoformat(), "end": window[1].isoformat()},
         "source": "history",
         "pairs": [],
     }
@@ -171,6 +175,8 @@ async def _fit_pairs(
             entry["not_identifiable"] = "every stretch where it moved was refused (see refused)"
         else:
             entry["model"], entry["fit"] = await _fit_pair(plan, dcs, pair, kept, out)
+            if entry["model"] is not None:
+                entry["excitation"] = excitation(kept, entry["model"], plan.scan_s, plan_file)
         doc["pairs"].append(entry)
     await asyncio.to_thread(_write, out, doc)
     _log.info("discovered", plan=plan.name, pairs=len(pairs), episodes=len(found.kept))

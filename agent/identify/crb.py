@@ -11,6 +11,7 @@ state). Signal design uses it to predict how well a planned test will pin the ga
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import NamedTuple
 
@@ -26,6 +27,7 @@ __all__ = [
     "ParameterBound",
     "bounds_over_time",
     "cramer_rao",
+    "cramer_rao_segments",
     "narrowing",
     "sensitivity",
 ]
@@ -131,6 +133,37 @@ def cramer_rao(model: ProcessModel, u: npt.ArrayLike, ts: float, noise_sd: float
     """
     j_mat = sensitivity(model, u, ts)
     return _bound(j_mat.T @ j_mat, noise_sd)
+
+
+def cramer_rao_segments(
+    model: ProcessModel, us: Sequence[npt.ArrayLike], ts: float, noise_sd: float
+) -> ParameterBound:
+    """Cramér-Rao bound of the gain, deadtime and lag for several records fitted as the
+    segments of one fit, each with its own bias and initial state (episodes of routine
+    operation, several runs).
+
+    Each segment's nuisance parameters are its own: its information about the gain,
+    deadtime and lag is what is left once they are estimated (the Schur complement of
+    its nuisance block), and the segments' add up.
+
+    Parameters
+    ----------
+    model
+        The model the bound is evaluated at (FOPDT or integrating).
+    us
+        Each segment's MV deviations from its first value, one per sample.
+    ts
+        Sample interval, s.
+    noise_sd
+        PV noise, standard deviation in PV units.
+    """
+    info = np.zeros((3, 3))
+    for u in us:
+        j_mat = sensitivity(model, u, ts)
+        a, b = j_mat[:, :3], j_mat[:, 3:]
+        bb = b.T @ b
+        info += a.T @ a - a.T @ b @ np.linalg.pinv(bb) @ (b.T @ a)
+    return _bound(info, noise_sd)
 
 
 def bounds_over_time(

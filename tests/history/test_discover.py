@@ -68,9 +68,35 @@ async def test_discover_fits_the_rig_from_its_routine_day(tmp_path: Path) -> Non
     for name, value in TRUE.items():
         lo, hi = m["ci95"][name]
         assert lo <= value <= hi, (name, lo, hi)
+    x = pair["excitation"]
+    assert x["moves"] == 10
+    assert x["needs"] is None
+    assert 0 < x["gain_ci95_rel_bound"] <= 1.2 * m["gain_ci95_rel"]  # the bound, near it
     on_disk = json.loads((tmp_path / DISCOVER_FILE).read_text())
     assert on_disk["pairs"][0]["kept"] == pair["kept"]
     assert (tmp_path / pair["fit"] / "models.json").is_file()
+
+
+async def test_a_pair_with_two_small_moves_is_graded_d_and_says_what_it_needs(
+    tmp_path: Path,
+) -> None:
+    """Two OP moves of 0.1 % (a PV effect of 1.6 noise SDs): kept, fitted, graded D, and
+    the pair says how many such moves (or how much larger) would identify its gain."""
+    plant = rig_plant(1)
+    start = plant.now
+    plant.advance(600.0)
+    for op in (50.1, 50.0):
+        plant.write("TIC-601.OP", op)
+        plant.advance(1800.0)
+    async with asyncio.timeout(120), rig(plant) as r:
+        doc = await discover(r.plan(PLAN), r.dcs, start, plant.now, tmp_path, plan_file="p.yaml")
+    [pair] = doc["pairs"]
+    assert len(pair["kept"]) == 2
+    assert pair["model"]["grade"] == "D"
+    x = pair["excitation"]
+    assert x["effect_sd"] < 2.0
+    assert "not identifiable from this window" in x["needs"]
+    assert "stepagent design p.yaml" in x["needs"]
 
 
 async def test_a_pair_never_moved_is_not_identifiable(tmp_path: Path) -> None:
