@@ -229,9 +229,9 @@ async def _built(
         admin_file = ensure_admin(session, settings.data_dir / "service")
     keys = ApprovalKeys.load_or_create(settings.data_dir / "keys")
     side = await _dcs_side(settings, lockstep, plant)
-    service = Service(_parts(settings, db, keys, side))
-    scheduling = Scheduling(db.url, settings.instance)
-    try:
+    try:  # from here on, a failure to start stops the embedded simulation too
+        service = Service(_parts(settings, db, keys, side))
+        scheduling = Scheduling(db.url, settings.instance)
         async with service.running():
             recovered = tuple(await service.recover_unfinished())  # before anything else
             await service.schedule_all(scheduling)
@@ -277,8 +277,19 @@ async def _built(
 
 async def _dcs_side(settings: Settings, lockstep: bool, plant: Plant | None) -> _DcsSide:
     """The embedded simulation started (when no DCS endpoint is configured), the plans
-    read, and the clock the runs keep: the simulation's in lockstep, else the wall's."""
+    read, and the clock the runs keep: the simulation's in lockstep, else the wall's.
+    A failure after the simulation started stops it (its port and task are not left)."""
     sim = await _embedded_sim(settings, lockstep, plant)
+    try:
+        return await _around(settings, lockstep, sim)
+    except BaseException:
+        if sim is not None:
+            await sim.stop()
+        raise
+
+
+async def _around(settings: Settings, lockstep: bool, sim: SimServer | None) -> _DcsSide:
+    """:func:`_dcs_side` once the embedded simulation (if any) runs."""
     clock: Clock = _lockstep_clock(sim) if sim is not None and lockstep else WallClock()
     plans = PlanBook(
         settings.config_dir / "plans",
@@ -296,8 +307,12 @@ async def _dcs_side(settings: Settings, lockstep: bool, plant: Plant | None) -> 
                 "environment", "STEPAGENT_DCS_ENDPOINT", settings.dcs_endpoint, "no plan names it"
             )
         sim_client = dcs(offered[0])
-        await sim_client.connect()
-        driven = await simulation_advance(sim_client)
+        try:
+            await sim_client.connect()
+            driven = await simulation_advance(sim_client)
+        except BaseException:
+            await sim_client.close()  # a server that is no stepagent simulation: let it go
+            raise
         clock = LockstepClock(driven.start, driven.advance)
     return _DcsSide(sim, plans, dcs, clock, sim_client)
 
