@@ -192,7 +192,16 @@ async def _fit_pair(
     windows = [TimeSlice(e.start.to_pydatetime(), e.stop.to_pydatetime()) for e in kept]
     beside = sorted({i for e in kept for i in e.with_inputs} - {pair.mv})
     try:
-        doc = await fit_history(plan, dcs, windows, where, pvs=[pair.pv], mvs=[pair.mv, *beside])
+        try:
+            doc = await fit_history(
+                plan, dcs, windows, where, pvs=[pair.pv], mvs=[pair.mv, *beside]
+            )
+        except DataFileError as exc:
+            if exc.field != "--mv" or not beside:
+                raise
+            # An input seen to move beside it that the fit judges still over the episodes
+            # (its own test of a DV's moves): the pair alone.
+            doc = await fit_history(plan, dcs, windows, where, pvs=[pair.pv], mvs=[pair.mv])
     except DataFileError as exc:
         return None, f"{where.name}: not fitted: {exc}"
     model = next((m for m in doc["models"] if m["pv"] == pair.pv and m["mv"] == pair.mv), None)

@@ -65,7 +65,10 @@ class EpisodeOptions:
     move_sd
         A move is a change of the input's level by more than this many noise SDs.
     level_scans
-        Scans each side of a row whose medians give the level change there.
+        Scans each side of a row whose medians give the level change there (ten: the
+        change of a still, noisy input's level then has an SD of about half its noise,
+        so a move of five noise SDs is nine of them, and a month of 1 s scans shows no
+        false one).
     steady_sd
         The PV's drift over the steady time before the first move, in noise SDs, beyond
         which it was not steady.
@@ -74,7 +77,7 @@ class EpisodeOptions:
     """
 
     move_sd: float = 5.0
-    level_scans: int = 3
+    level_scans: int = 10
     steady_sd: float = 3.0
     together_s: float | None = None
 
@@ -219,7 +222,7 @@ def moves_of(x: FloatArray, times: pd.DatetimeIndex, options: EpisodeOptions) ->
     after = series[::-1].rolling(w, min_periods=w).median()[::-1].to_numpy()
     change = after - before
     floor = 1e-9 * max(float(np.nanmax(np.abs(x))) if np.isfinite(x).any() else 1.0, 1.0)
-    threshold = max(options.move_sd * sd * np.sqrt(2.0 / w), floor)
+    threshold = max(options.move_sd * sd, floor)
     big = np.abs(np.nan_to_num(change)) > threshold
     out: list[Move] = []
     k = 0
