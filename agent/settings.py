@@ -10,8 +10,9 @@ from __future__ import annotations
 import socket
 from pathlib import Path
 from typing import Literal
+from zoneinfo import ZoneInfo, ZoneInfoNotFoundError
 
-from pydantic import Field, SecretStr, ValidationError
+from pydantic import Field, SecretStr, ValidationError, field_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
 from agent.errors import SettingsError
@@ -131,6 +132,13 @@ class Settings(BaseSettings):
     signin_queue: int = Field(
         default=8, ge=0, le=1000, description="Password checks that may wait; more answer 503."
     )
+    site_timezone: str = Field(
+        default="UTC",
+        description=(
+            "The site's time zone (IANA, e.g. Europe/Amsterdam): the page shows every "
+            "absolute time in it, with its zone."
+        ),
+    )
     sim_users: dict[str, SecretStr] = Field(
         default_factory=dict,
         description=(
@@ -138,6 +146,17 @@ class Settings(BaseSettings):
             '{"name": "password"}. When empty, one user is generated on first start.'
         ),
     )
+
+    @field_validator("site_timezone")
+    @classmethod
+    def _known_zone(cls, value: str) -> str:
+        try:
+            ZoneInfo(value)
+        except (ZoneInfoNotFoundError, ValueError):
+            raise ValueError(
+                f"{value!r} is not an IANA time zone (e.g. Europe/Amsterdam)"
+            ) from None
+        return value
 
 
 def load_settings() -> Settings:

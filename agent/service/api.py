@@ -22,8 +22,10 @@ from collections.abc import Awaitable, Callable
 from typing import Any
 
 from fastapi import APIRouter, FastAPI, Request, Response, status
+from fastapi.exception_handlers import http_exception_handler
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
+from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from agent.errors import (
     ApprovalError,
@@ -38,6 +40,7 @@ from agent.logs import get_logger
 from agent.service.inputs import RefusedInput, StrictRoute, cell, refused_input, validation_failed
 from agent.service.plans import UnknownPlanError
 from agent.service.routes.approvals import add_approval_routes
+from agent.service.routes.audit import add_audit_routes
 from agent.service.routes.deps import client_address
 from agent.service.routes.health import add_health_routes
 from agent.service.routes.lockouts import add_lockout_routes
@@ -47,6 +50,7 @@ from agent.service.routes.plans import add_plan_routes
 from agent.service.routes.runs import add_run_routes
 from agent.service.routes.schedules import add_schedule_routes
 from agent.service.routes.signin import add_signin_routes, signin_gate
+from agent.service.routes.site import add_site_routes
 from agent.service.routes.users import add_user_routes
 from agent.service.seen import SeenTokens
 from agent.service.service import Service
@@ -64,6 +68,7 @@ def create_app(
     token_ttl_s: float,
     health: Callable[[], Awaitable[dict[str, Any]]],
     signin: SignInLimits | None = None,
+    site_timezone: str = "UTC",
 ) -> FastAPI:
     """The API of ``service``.
 
@@ -78,6 +83,8 @@ def create_app(
     signin
         How password checks are held back (default :class:`SignInLimits`); its pool is
         ``app.state.signin``, closed by whoever serves the app.
+    site_timezone
+        The site's IANA time zone, as the page shows every time (``GET /api/v1/site``).
     """
     app = FastAPI(
         title="stepagent",
@@ -97,6 +104,7 @@ def create_app(
     # another is one more level that every request's match walks, STOP's too.
     api = APIRouter(prefix="/api/v1", route_class=StrictRoute)  # NUL, NaN refused (inputs.py)
     add_health_routes(api, service, health)
+    add_site_routes(api, service, site_timezone)
     add_signin_routes(api, service, gate, token_ttl_s=token_ttl_s)
     add_plan_routes(api, service)
     add_approval_routes(api, service, gate)
@@ -105,6 +113,7 @@ def create_app(
     add_schedule_routes(api, service)
     add_lockout_routes(api, gate)
     add_user_routes(api)
+    add_audit_routes(api, service)
     app.include_router(api)
     add_page(app)
     return app
@@ -143,10 +152,24 @@ def _answer_errors(app: FastAPI) -> None:
     """Each error answered as one sentence with its status (no stack trace)."""
     app.add_exception_handler(RequestValidationError, validation_failed)
     app.add_exception_handler(RefusedInput, refused_input)
+    app.add_exception_handler(StarletteHTTPException, _http_refused)
     app.exception_handler(SignInRefusedError)(_signin_refused)
     app.exception_handler(StepAgentError)(_agent_error)
     app.exception_handler(UnknownPlanError)(_unknown_plan)
     app.exception_handler(Exception)(_internal)
+
+
+def _audit_detail(request: Request, why: str) -> None:
+    """The refusal's sentence in the request's audit row (after what the route said of
+    the action, if anything): no refused action is audited with an empty detail."""
+    said = getattr(request.state, "audit_detail", "")
+    request.state.audit_detail = f"{said}: {why}" if said else why
+
+
+async def _http_refused(request: Request, exc: Exception) -> Response:
+    assert isinstance(exc, StarletteHTTPException)  # registered for it alone
+    _audit_detail(request, str(exc.detail))
+    return await http_exception_handler(request, exc)
 
 
 async def _signin_refused(_request: Request, exc: SignInRefusedError) -> JSONResponse:
@@ -174,10 +197,12 @@ async def _agent_error(request: Request, exc: StepAgentError) -> JSONResponse:
     )
     if isinstance(exc, ConfigError):
         request.state.refused = str(exc)  # bad input: audited with its reason
+    _audit_detail(request, str(exc))
     return JSONResponse({"detail": str(exc)}, status_code=code)
 
 
-async def _unknown_plan(_request: Request, exc: UnknownPlanError) -> JSONResponse:
+async def _unknown_plan(request: Request, exc: UnknownPlanError) -> JSONResponse:
+    _audit_detail(request, exc.message)
     return JSONResponse({"detail": exc.message}, status_code=404)
 
 

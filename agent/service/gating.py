@@ -4,7 +4,11 @@ and a lease refusal told in the plan's tag names rather than the server's node i
 
 A plan naming nodes the DCS does not have (a plan of another plant) is **UNAVAILABLE**:
 its check says so in a report of its own (the nodes named, no checks), the page offers
-neither approval nor start, and a start is refused as on a NO-GO."""
+neither approval nor start, and a start is refused as on a NO-GO.
+
+A check's report carries the engineering units of the plan's MVs and CVs (``units``):
+static facts of the tags, read by the check's own session, so the plan's envelope is
+shown with them without a DCS read on every listing of the plans."""
 
 from __future__ import annotations
 
@@ -20,7 +24,14 @@ from agent.run.admission import plan_node
 from agent.run.record.clock import Clock
 from agent.run.record.rundir import RunDir
 
-__all__ = ["UNAVAILABLE", "check_plan", "gate_at_start", "refuse_no_go", "tag_names"]
+__all__ = [
+    "UNAVAILABLE",
+    "check_plan",
+    "gate_at_start",
+    "plan_units",
+    "refuse_no_go",
+    "tag_names",
+]
 
 UNAVAILABLE = "UNAVAILABLE"
 """The verdict of a plan whose nodes the DCS does not have."""
@@ -32,6 +43,7 @@ async def check_plan(plan: Plan, dcs: DcsClient, clock: Clock) -> dict[str, Any]
     server does not have (``missing``, and ``unavailable``: the sentence)."""
     try:
         report = (await run_gate(plan, dcs)).to_dict()
+        report["units"] = await plan_units(plan, dcs)
     except UnknownNodeError as exc:
         report = {
             "plan": plan.name,
@@ -42,6 +54,14 @@ async def check_plan(plan: Plan, dcs: DcsClient, clock: Clock) -> dict[str, Any]
             "unavailable": str(exc),
         }
     return {**report, "checked_at": clock.now().isoformat()}
+
+
+async def plan_units(plan: Plan, dcs: DcsClient) -> dict[str, str]:
+    """The engineering units each MV node and CV of ``plan`` publishes (its
+    ``EngineeringUnits``; ``""`` when it has none), read once per client (the gate has
+    read most of them already)."""
+    tags = [mv.node for mv in plan.mvs] + [cv.tag for cv in plan.cvs]
+    return {t: (await dcs.meta(t)).units for t in dict.fromkeys(tags)}
 
 
 def refuse_no_go(plan_id: str, last: dict[str, Any] | None) -> None:

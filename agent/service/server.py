@@ -244,7 +244,11 @@ async def _built(
                 return _health(service, scheduling, watch, side.sim)
 
             app = create_app(
-                service, token_ttl_s=settings.token_ttl_s, health=health, signin=_limits(settings)
+                service,
+                token_ttl_s=settings.token_ttl_s,
+                health=health,
+                signin=_limits(settings),
+                site_timezone=settings.site_timezone,
             )
             server = _Uvicorn(_uvicorn_config(app, settings, listen, port))
             listening = service.spawn(server.serve(), "http")

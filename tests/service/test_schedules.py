@@ -76,6 +76,10 @@ async def test_a_schedule_fires_inside_its_window_and_not_outside(
         listed = {s["id"]: s for s in (await api.http.get("/api/v1/schedules", headers=eng)).json()}
         assert listed[inside.json()["id"]]["last_result"] == f"started run {run_id}"
         assert "outside every window" in listed[later.json()["id"]]["last_result"]
+        last_run = listed[inside.json()["id"]]["last_run"]  # the last result, as a run
+        assert last_run["id"] == run_id
+        assert last_run["state"] in {"STARTING", "PRECHECK", "APPROVED", "RUNNING"}
+        assert listed[later.json()["id"]]["last_run"] is None
         run = await api.run(run_id, op)
         assert run["trigger"] == f"schedule {inside.json()['id']}"
         assert run["requested_by"] == "scheduler"

@@ -1,6 +1,9 @@
 """``POST /api/v1/plans/{id}/approvals``: an operator approves a plan, for a manual
 trigger or standing for schedules, signed with their own password entered again (checked
 through the sign-in gate, as a sign-in: the signature is no second oracle).
+
+``GET /api/v1/plans/{id}/approvals/standing``: the plan's standing approvals a schedule
+may still use (of its file as it is now, not expired, runs left), for the schedule form.
 """
 
 from __future__ import annotations
@@ -10,10 +13,12 @@ from typing import Any
 
 from fastapi import APIRouter, HTTPException, Request, status
 from pydantic import BaseModel, ConfigDict, Field, SecretStr, model_validator
+from sqlalchemy import select
 from sqlalchemy.orm import Session
 
-from agent.service.approvals import approval_dict, grant
-from agent.service.routes.deps import Operator, client_address
+from agent.service.approvals import approval_dict, grant, runs_left
+from agent.service.routes.deps import Engineer, Operator, client_address
+from agent.service.schema import ApprovalRow, as_utc
 from agent.service.service import Service
 from agent.service.signin import SignIn
 from agent.service.users import User, authenticate
@@ -61,6 +66,34 @@ def add_approval_routes(api: APIRouter, service: Service, gate: SignIn) -> None:
     """
     db = service.db
 
+    @api.get("/plans/{plan_id}/approvals/standing")
+    async def standing(plan_id: str, _user: Engineer) -> list[dict[str, Any]]:
+        entry = service.plans.get(plan_id)  # 404 for a plan not offered here
+        now = service.clock.now()
+
+        def usable(session: Session) -> list[dict[str, Any]]:
+            rows = session.scalars(
+                select(ApprovalRow)
+                .where(
+                    ApprovalRow.plan == plan_id,
+                    ApprovalRow.instance == service.instance,
+                    ApprovalRow.kind == "standing",
+                )
+                .order_by(ApprovalRow.id.desc())
+            )
+            out = []
+            for row in rows:
+                got = approval_dict(row)
+                left = runs_left(row, service.parts.keys)
+                if got["plan_file_sha256"] != entry.file_sha256 or left <= 0:
+                    continue  # of the file as it was, or spent
+                if as_utc(row.valid_until) <= now:
+                    continue  # expired
+                out.append({**got, "runs_left": left})
+            return out
+
+        return await db.run(usable)
+
     @api.post("/plans/{plan_id}/approvals", status_code=201)
     async def approve(
         request: Request, plan_id: str, body: ApprovalRequest, user: Operator
@@ -103,4 +136,9 @@ def add_approval_routes(api: APIRouter, service: Service, gate: SignIn) -> None:
             )
             return approval_dict(row)
 
-        return await db.run(sign)
+        got = await db.run(sign)
+        request.state.audit_detail = (
+            f"approval {got['id']} ({got['kind']}) of {plan_id} signed by {user.name}, "
+            f"valid {got['from']} until {got['until']}, {got['max_runs']} run(s)"
+        )
+        return got

@@ -1,5 +1,10 @@
 """``/api/v1/plans``: the plans offered here, each with its envelope in plain words, its
 last pre-test check and its latest approvals; ``POST …/check`` runs the gate now.
+
+Each MV and CV carries its engineering ``units`` as the DCS publishes them, from the
+tag metadata the last check of any plan read (``None`` until a check has read them):
+units are static facts of a tag, so they are remembered, not read again on every
+listing (a listing opens no session with the DCS).
 """
 
 from __future__ import annotations
@@ -7,7 +12,7 @@ from __future__ import annotations
 from datetime import datetime
 from typing import Any
 
-from fastapi import APIRouter
+from fastapi import APIRouter, Request
 from sqlalchemy import select
 
 from agent.service.approvals import approval_dict
@@ -19,8 +24,9 @@ from agent.service.service import Service
 __all__ = ["add_plan_routes"]
 
 
-def _plan_dict(entry: PlanEntry) -> dict[str, Any]:
-    """A plan's envelope in plain words, for people and MPC engineers alike."""
+def _plan_dict(entry: PlanEntry, units: dict[str, str]) -> dict[str, Any]:
+    """A plan's envelope in plain words, for people and MPC engineers alike (``units``:
+    the engineering units of the tags known so far)."""
     if entry.plan is None:
         return {"id": entry.id, "valid": False, "error": entry.error}
     plan = entry.plan
@@ -34,6 +40,7 @@ def _plan_dict(entry: PlanEntry) -> dict[str, Any]:
         "mvs": [
             {
                 "node": mv.node,
+                "units": units.get(mv.node),
                 "mode": mv.mode,
                 "low": mv.low,
                 "high": mv.high,
@@ -46,6 +53,7 @@ def _plan_dict(entry: PlanEntry) -> dict[str, Any]:
         "cvs": [
             {
                 "tag": c.tag,
+                "units": units.get(c.tag),
                 "low": c.low,
                 "high": c.high,
                 "soft_low": c.soft_low,
@@ -71,6 +79,7 @@ def add_plan_routes(api: APIRouter, service: Service) -> None:
         The running service (its plans, their last checks, the approvals' database).
     """
     db = service.db
+    units: dict[str, str] = {}  # tag -> its engineering units, as the last check read them
 
     def aged(report: dict[str, Any] | None) -> dict[str, Any] | None:
         """A last gate report with its age on the plant's clock, s (the page's clock may
@@ -83,7 +92,7 @@ def add_plan_routes(api: APIRouter, service: Service) -> None:
     @api.get("/plans")
     async def get_plans(_user: Reader) -> list[dict[str, Any]]:
         return [
-            {**_plan_dict(e), "last_check": aged(service.last_checks.get(e.id))}
+            {**_plan_dict(e, units), "last_check": aged(service.last_checks.get(e.id))}
             for e in service.plans.all()
         ]
 
@@ -101,8 +110,12 @@ def add_plan_routes(api: APIRouter, service: Service) -> None:
                 )
             ]
         )
-        return {**_plan_dict(entry), "approvals": approvals}
+        return {**_plan_dict(entry, units), "approvals": approvals}
 
     @api.post("/plans/{plan_id}/check")
-    async def check(plan_id: str, _user: Gatekeeper) -> dict[str, Any]:
-        return await service.check(plan_id)
+    async def check(request: Request, plan_id: str, user: Gatekeeper) -> dict[str, Any]:
+        request.state.audit_detail = f"check of {plan_id} by {user.name}"
+        report = await service.check(plan_id)
+        units.update(report.get("units") or {})
+        request.state.audit_detail = f"check of {plan_id} by {user.name}: {report['verdict']}"
+        return report

@@ -67,8 +67,10 @@ def add_run_routes(api: APIRouter, service: Service) -> None:
     db = service.db
 
     @api.post("/runs", status_code=202)
-    async def start(body: RunRequest, user: Operator) -> dict[str, str]:
+    async def start(request: Request, body: RunRequest, user: Operator) -> dict[str, str]:
+        request.state.audit_detail = f"start of {body.plan} by {user.name}"
         run_id = await service.start_run(body.plan, user.name)
+        request.state.audit_detail = f"run {run_id} of {body.plan} started by {user.name}"
         return {"id": run_id}
 
     @api.get("/runs")
