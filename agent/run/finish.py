@@ -229,7 +229,8 @@ async def _fit(rd: RunDir, sm: StateMachine, returned: RunOutcome) -> RunOutcome
             best_effort=True,
         )
         return RunOutcome(rd, sm.state, sm.reason, None, returns)
-    sm.to(RunState.DONE, f"{len(models['models'])} models written", best_effort=True)
+    n = len(models["models"])
+    sm.to(RunState.DONE, f"{n} model{'' if n == 1 else 's'} written", best_effort=True)
     return RunOutcome(rd, sm.state, sm.reason, None, returns, models)
 
 

@@ -141,6 +141,7 @@ class LiveRun:
         self.plan = plan
         self.stop = StopSwitch()
         self.state = "STARTING"
+        self.reason = ""  # the state's summary, as the run said it (a new subscriber's too)
         self.run_dir: RunDir | None = None
         self._writer = writer
         self._queues: set[asyncio.Queue[dict[str, Any] | None]] = set()
@@ -157,6 +158,7 @@ class LiveRun:
     def state_changed(self, state: RunState, reason: str) -> None:
         """The run entered ``state``: to the catalog and every subscriber."""
         self.state = state.value
+        self.reason = reason
         self._writer.put(lambda s: update_run(s, self.id, state=state.value, reason=reason))
         self._send({"event": "state", "state": state.value, "reason": reason})
 
@@ -188,7 +190,7 @@ class LiveRun:
         q: asyncio.Queue[dict[str, Any] | None] = asyncio.Queue()
         self._queues.add(q)
         try:
-            q.put_nowait({"event": "state", "state": self.state, "reason": ""})
+            q.put_nowait({"event": "state", "state": self.state, "reason": self.reason})
             while (event := await q.get()) is not None:
                 yield event
         finally:

@@ -82,6 +82,7 @@ async def test_a_loop_with_only_an_op_is_a_valid_mv(tmp_path: Path) -> None:
         assert plan.recorded_tags() == ["TIC-601.PV", "TIC-601.OP"]
         out = await r.execute(plan, tmp_path)
     assert out.state is RunState.DONE, out.reason
+    assert out.reason == "1 model written"  # one pair: not "1 models written"
     assert [x.status for x in out.returns] == [ReturnStatus.RETURNED]
     model = json.loads((out.run_dir.path / "models.json").read_text())["models"][0]
     assert abs(model["deadtime_s"] - 22.7) < 0.3

@@ -5,13 +5,16 @@ approvals a schedule may still use. Roles other than those named are refused (40
 
 from __future__ import annotations
 
+import asyncio
 from datetime import timedelta
 from pathlib import Path
 
 import pytest
 from pydantic import ValidationError
 
+from agent.run.record.runstate import RunState
 from agent.service.db import default_url
+from agent.service.live import LiveRun
 from agent.service.users import Role
 from agent.settings import Settings
 
@@ -115,3 +118,23 @@ async def test_units_come_with_a_check_and_standing_approvals_are_listed(
         assert usable["runs_left"] == 2
         missing = await api.http.get("/api/v1/plans/no_such_plan/approvals/standing", headers=eng)
         assert missing.status_code == 404
+
+
+class _Writer:
+    """A catalog writer that keeps nothing (a LiveRun's updates are not under test)."""
+
+    def put(self, _work: object, droppable: bool = False) -> None:
+        del _work, droppable
+
+
+async def test_a_new_subscriber_gets_the_state_with_its_summary() -> None:
+    """A page opened (or reloaded) mid-run subscribes: its first event is the state with
+    the run's own summary of it, not an empty one (the state line lost it on a reload)."""
+    live = LiveRun("r1", PLAN, _Writer())  # type: ignore[arg-type]  # put() alone is used
+    live.state_changed(RunState.RUNNING, "8 moves over 0.77 h")
+    got = []
+    async with asyncio.timeout(5):
+        async for event in live.events():
+            got.append(event)
+            break
+    assert got == [{"event": "state", "state": "RUNNING", "reason": "8 moves over 0.77 h"}]

@@ -338,7 +338,8 @@ async def test_an_admin_keeps_the_users_over_http_and_each_change_is_audited(
         assert ("boss", "POST /api/v1/users", 201, "added 'carol' as operator") in rows
         assert ("boss", "PUT /api/v1/users/carol/role", 200, "'carol' is now viewer") in rows
         assert ("boss", "DELETE /api/v1/users/carol", 204, "removed 'carol'") in rows
-        assert ("boss", "DELETE /api/v1/users/boss", 409, "") in rows
+        (last,) = [r for r in rows if r[:3] == ("boss", "DELETE /api/v1/users/boss", 409)]
+        assert "the last admin cannot be removed" in last[3]  # a refusal says why (it was "")
         assert not any(GOOD in r[3] or "a new long" in r[3] for r in rows)
 
 
