@@ -183,3 +183,85 @@ export function signOut(message) {
   say(message || "");
   page.route();
 }
+
+// ------------------------------------------------------------------ times, units, titles
+// The site's time zone (GET /site, a setting, default UTC): every absolute time is shown
+// in it, with its zone, and said to be plant time (the plant's clock: the gate, the
+// approvals) or wall clock (runs, models, schedules) — the two differ in a simulation.
+export const site = { timezone: "UTC", loaded: false };
+
+export async function loadSite() {
+  if (site.loaded) return;
+  try {
+    const got = await api("/site");
+    site.timezone = got.timezone || "UTC";
+    site.loaded = true;
+  } catch { /* the zone stays UTC, still said beside every time */ }
+}
+
+// An absolute time (ISO 8601, or a Date) as "2026-01-05 08:00:00 Europe/Amsterdam, plant
+// time": in ``zone`` (default the site's), its zone named, its clock said.
+export function when(iso, { plant = false, zone } = {}) {
+  if (iso == null || iso === "") return "–";
+  const d = iso instanceof Date ? iso : new Date(iso);
+  if (Number.isNaN(d.getTime())) return String(iso);
+  const tz = zone || site.timezone || "UTC";
+  let parts;
+  try {
+    parts = Object.fromEntries(new Intl.DateTimeFormat("en-GB", {
+      timeZone: tz, year: "numeric", month: "2-digit", day: "2-digit", hour: "2-digit",
+      minute: "2-digit", second: "2-digit", hourCycle: "h23",
+    }).formatToParts(d).map((p) => [p.type, p.value]));
+  } catch { return `${d.toISOString()} (UTC; no zone ${tz} in this browser)`; }
+  const text = `${parts.year}-${parts.month}-${parts.day} ${parts.hour}:${parts.minute}:${parts.second} ${tz}`;
+  return `${text}, ${plant ? "plant time" : "wall clock"}`;
+}
+
+// A value with its engineering units ("350.2 °C"), or the value alone when none are known.
+export function withUnits(text, units) {
+  return units ? `${text} ${units}` : text;
+}
+
+// The tab's title: the view, and what matters in it (a run's state).
+export function title(...what) {
+  document.title = [...what.filter(Boolean), "stepagent"].join(" — ");
+}
+
+// Plural words: "1 model", "2 models".
+export function plural(n, word, many = `${word}s`) {
+  return `${n} ${n === 1 ? word : many}`;
+}
+
+// A question asked in a dialog of the page (not window.confirm): resolves true on yes.
+export function ask(question, yes = "Yes", no = "Cancel") {
+  return new Promise((resolve) => {
+    const dlg = h("dialog", { class: "ask", "aria-label": question });
+    const answer = (v) => { dlg.close(); dlg.remove(); resolve(v); };
+    dlg.append(h("p", {}, question), h("p", { class: "buttons" },
+      h("button", { type: "button", class: "primary", onclick: () => answer(true) }, yes),
+      h("button", { type: "button", onclick: () => answer(false) }, no)));
+    dlg.addEventListener("cancel", () => answer(false));
+    document.body.append(dlg);
+    dlg.showModal();
+  });
+}
+
+// A wall time typed in a form ("2026-01-04T09:00", a datetime-local's value) read in
+// ``zone`` (default the site's), as ISO 8601 UTC: the browser's own zone plays no part.
+export function zonedIso(local, zone) {
+  if (!local) return null;
+  const tz = zone || site.timezone || "UTC";
+  const [date, time = "00:00"] = local.split("T");
+  const [y, mo, d] = date.split("-").map(Number);
+  const [hh, mm, ss = 0] = time.split(":").map(Number);
+  const asUtc = Date.UTC(y, mo - 1, d, hh, mm, ss);
+  const offset = (t) => { // the zone's offset from UTC at instant t, ms
+    const p = Object.fromEntries(new Intl.DateTimeFormat("en-GB", { timeZone: tz, hourCycle: "h23",
+      year: "numeric", month: "2-digit", day: "2-digit", hour: "2-digit", minute: "2-digit",
+      second: "2-digit" }).formatToParts(new Date(t)).map((x) => [x.type, Number(x.value)]));
+    return Date.UTC(p.year, p.month - 1, p.day, p.hour, p.minute, p.second) - t;
+  };
+  let t = asUtc - offset(asUtc);
+  t = asUtc - offset(t); // once more, across a change of offset
+  return new Date(t).toISOString();
+}

@@ -1,5 +1,5 @@
 // The model catalog: every model fitted, with its drift from the last like model.
-import { api, h, num, planName } from "./core.js";
+import { api, h, num, planName, when } from "./core.js";
 
 function driftText(m) {
   const parts = [];
@@ -28,5 +28,5 @@ export async function modelsView(view) {
     h("td", { class: "num" }, num(m.deadtime_s)), h("td", { class: "num" }, num(m.lag_s)),
     h("td", {}, m.grade),
     h("td", { class: "wide" }, driftText(m)),
-    h("td", { class: "wide" }, new Date(m.fitted_at).toLocaleString()))))));
+    h("td", { class: "wide" }, when(m.fitted_at)))))));
 }

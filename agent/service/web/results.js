@@ -1,5 +1,5 @@
 // A finished (or aborted) run's results: its files, its models with their intervals, the report.
-import { api, blobUrl, guarded, h, num, warningText } from "./core.js";
+import { ENGINEER, api, blobUrl, can, guarded, h, num, warningText, withUnits } from "./core.js";
 
 // An interval "[lo, hi]" of a models.json ci95 entry, or nothing.
 function ci(pair) {
@@ -24,16 +24,26 @@ export async function results(run, box) {
     }) }, `Download ${name}`));
   }
   box.append(files);
+  if (can(ENGINEER)) {
+    box.append(h("p", {}, h("a", { href: `#/audit/${run.id}`, id: "run-audit" }, "This run in the audit log")));
+  }
   if (!present.some((f) => f.name === "models.json")) return;
   let models;
   try { models = await api(`/runs/${run.id}/files/models.json`); } catch { return; }
+  // each tag's engineering units as the run read them at its start (tags.json)
+  let tags = {};
+  if (present.some((f) => f.name === "tags.json")) {
+    try { tags = await api(`/runs/${run.id}/files/tags.json`); } catch { /* shown without */ }
+  }
+  const units = (tag) => tags[tag]?.units || "";
+  const gainUnits = (m) => (units(m.pv) || units(m.mv) ? `${units(m.pv) || "?"}/${units(m.mv) || "?"}` : "");
   box.append(h("table", { class: "models" },
     h("thead", {}, h("tr", {}, h("th", {}, "CV / MV"), h("th", {}, "type"),
       h("th", { class: "num" }, "gain [95 %]"), h("th", { class: "num" }, "deadtime (s) [95 %]"),
       h("th", { class: "num" }, "lag (s) [95 %]"), h("th", {}, "grade"), h("th", {}, "warnings"))),
     h("tbody", {}, models.models.map((m) => h("tr", {}, h("td", {}, `${m.pv} / ${m.mv}`),
       h("td", {}, m.type),
-      h("td", { class: "num" }, `${num(m.gain)}${ci(m.ci95?.gain)}`),
+      h("td", { class: "num gain" }, withUnits(`${num(m.gain)}${ci(m.ci95?.gain)}`, gainUnits(m))),
       h("td", { class: "num" }, `${num(m.deadtime_s)}${ci(m.ci95?.deadtime_s)}`),
       h("td", { class: "num" }, `${num(m.lag_s)}${ci(m.ci95?.lag_s)}`),
       h("td", {}, gradeText(m.grade)), h("td", {}, (m.warnings || []).map(warningText).join("; ")))))));

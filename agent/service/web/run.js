@@ -1,5 +1,5 @@
 // A run's page: its state, progress, trends, STOP, the return and, at its end, the results.
-import { $, API, ApiError, OPERATE, api, can, conn, h, minutes, num, page, planName, sleep } from "./core.js";
+import { $, API, ApiError, OPERATE, api, can, conn, h, minutes, num, page, planName, sleep, title, when } from "./core.js";
 import { results } from "./results.js";
 
 // Who or what ended a test early, in words (the cause codes as the run records them).
@@ -17,7 +17,7 @@ export async function runsView(view) {
       h("td", {}, h("a", { href: `#/run/${r.id}` }, r.id.slice(0, 8))), h("td", {}, planName(r.plan, r.plan_title)),
       h("td", { class: `state ${r.state}` }, r.cause ? `${r.state} (${r.cause})` : r.state),
       h("td", { class: "wide" }, `${r.requested_by} (${r.trigger})`),
-      h("td", { class: "wide" }, new Date(r.created_at).toLocaleString()))))));
+      h("td", { class: "wide" }, when(r.created_at)))))));
 }
 
 function trendSvg(points, low, high, label, soft = [null, null]) {
@@ -131,6 +131,7 @@ export async function runView(view, id) {
     runHead.replaceChildren(`Run ${id.slice(0, 8)} (${run.plan}): `,
       h("span", { class: `state ${state}`, id: "head-state" }, state));
     runHead.hidden = false;
+    title(`Run ${id.slice(0, 8)} ${state}`);
   };
   const showProgress = (p) => {
     progressBox.replaceChildren(

@@ -114,7 +114,7 @@ async def test_a_plan_goes_by_its_id_with_its_title_beside_it(
         await expect(scheduled.locator(".plan-id")).to_have_text(PLAN)
         await expect(scheduled.locator(".plan-title")).to_have_text(TITLE)
         # the form offers the plans by id, each titled
-        offered = page.locator("#plan-ids option")
+        offered = page.get_by_label("Plan", exact=True).locator("option")
         await expect(offered).to_have_count(1)
         assert await offered.get_attribute("value") == PLAN
-        assert await offered.get_attribute("label") == f"{PLAN} — {TITLE}"
+        await expect(offered).to_have_text(f"{PLAN} — {TITLE}")

@@ -45,6 +45,11 @@ async def _shot(page: Page, name: str) -> None:
     await page.screenshot(path=str(SCREENSHOTS / f"{name}.png"), full_page=True)
 
 
+async def _width(page: Page) -> int:
+    """How wide the page is laid out, px (wider than its viewport: it scrolls sideways)."""
+    return int(await page.evaluate("document.scrollingElement.scrollWidth"))
+
+
 async def _approve(page: Page, password: str) -> None:
     card = page.locator(f'[data-plan="{PLAN}"]')
     await card.get_by_role("button", name="Approve").click()
@@ -65,7 +70,8 @@ async def test_approve_start_watch_to_done_and_read_the_results(
     tmp_path: Path, browser: Browser
 ) -> None:
     """The whole job from the page, and each page's screenshot (desktop and phone); the
-    plan with a stop_when and soft limits, each refit's verdict shown as the test runs."""
+    plan with a stop_when and soft limits, each refit's verdict shown as the test runs;
+    on a phone, no page (plans, runs, the run, models, schedules) wider than 390 px."""
     plant = open_loop_plant()
     op0 = plant.value("TIC-101.OP")
     config = config_dir(tmp_path, stop_when=STOP_WHEN, cvs=CVS)
@@ -115,6 +121,7 @@ async def test_approve_start_watch_to_done_and_read_the_results(
         await expect(refit).to_contain_text("AIC-103.OP / TIC-101.OP")  # AIC-103 in AUTO
         await _shot(page, "run-live")
         await expect(page.locator("#run-state")).to_have_text("DONE", timeout=RUN_S)
+        run_id = page.url.rsplit("/", 1)[-1]
         # it ended on the models, before its planned end, the last verdict on the page
         await expect(refit).to_contain_text("Models good enough: the test ends.")
         # the verdict that ended it counted the return: its predicted figures shown
@@ -152,21 +159,34 @@ async def test_approve_start_watch_to_done_and_read_the_results(
 
         phone = await _signed_in(browser, api, "op", width=390)
         await expect(phone.locator(f'[data-plan="{PLAN}"]')).to_be_visible()
-        width = await phone.evaluate("document.documentElement.scrollWidth")
+        widths = {"plans": await _width(phone)}
         await _shot(phone, "plans-phone")
-    assert width <= 390  # nothing wider than the phone
+        for view, shown in (
+            ("runs", "table.runs"),
+            (f"run/{run_id}", "table.models"),
+            ("models", "table.catalog"),
+            ("schedules", "table.schedules"),
+        ):
+            await phone.goto(f"{api.served.url}/#/{view}")
+            await expect(phone.locator(shown)).to_be_visible()
+            widths[view.split("/")[0]] = await _width(phone)
+            await _shot(phone, f"{view.split('/')[0]}-phone")
+    # nothing wider than the phone: the tables reflow into cards
+    assert widths == dict.fromkeys(("plans", "runs", "run", "models", "schedules"), 390), widths
     assert plant.value("TIC-101.OP") == pytest.approx(op0)
 
 
 async def test_stop_mid_test_shows_the_mv_returned(tmp_path: Path, browser: Browser) -> None:
-    """STOP after three moves or more: the run ends ABORTED, the page says by whom (an
+    """On a phone (390 px): STOP stays in view scrolled to the page's bottom, nothing is
+    wider than the phone, the tab says the run's state. STOP after three moves or more:
+    the run ends ABORTED, the page says by whom (an
     operator's STOP, by op) and shows the OP returned, and the plant has it at its value
     before the test."""
     plant = open_loop_plant()
     op0 = plant.value("TIC-101.OP")
     async with service(tmp_path, default_url(tmp_path / "db"), plant) as api:
         await api.user("op", Role.OPERATOR)
-        page = await _signed_in(browser, api, "op")
+        page = await _signed_in(browser, api, "op", width=390)  # on a phone
         await _approve(page, _password("op"))
         await expect(page.locator(".approved")).to_be_visible()
         await page.locator(f'[data-plan="{PLAN}"]').get_by_role("button", name="Start").click()
@@ -174,6 +194,11 @@ async def test_stop_mid_test_shows_the_mv_returned(tmp_path: Path, browser: Brow
             "() => Number(document.querySelector('#run-progress')?.dataset.moves) >= 3",
             timeout=RUN_S,
         )
+        await page.evaluate("window.scrollTo(0, document.body.scrollHeight)")
+        await expect(page.get_by_role("button", name="STOP")).to_be_in_viewport()  # sticky
+        assert await page.evaluate("window.scrollY") > 0  # scrolled: the page is longer
+        assert await _width(page) == 390
+        await expect(page).to_have_title(re.compile(r"^Run \w{8} RUNNING — stepagent$"))
         await page.get_by_role("button", name="STOP").click()
         await expect(page.locator("#run-state")).to_have_text("ABORTED", timeout=RUN_S)
         await expect(page.locator("#run-cause")).to_have_text(" (cause: an operator's STOP)")
@@ -258,14 +283,15 @@ async def test_a_standing_approval_then_a_schedule_added_and_removed(
         await eng.keyboard.press("Enter")
         await expect(eng.locator("#who")).to_contain_text("eng (engineer)")
         await eng.get_by_role("link", name="Schedules").click()
-        await eng.get_by_label("Plan").fill(PLAN)
+        await eng.get_by_label("Plan", exact=True).select_option(PLAN)
         await eng.get_by_label("Cron").fill("0 9 * * mon-fri")
-        await eng.get_by_label("Standing approval id").fill(approval_id)
+        await eng.get_by_label("Standing approval", exact=True).select_option(approval_id)
         await eng.get_by_role("button", name="Add schedule").click()
-        row = eng.locator("table.schedules tbody tr")
+        row = eng.locator("table.schedules tbody tr[data-schedule]")
         await expect(row).to_have_count(1)
         await expect(row).to_contain_text("0 9 * * mon-fri")
         await expect(row).to_contain_text("09:00:00–15:00:00 (UTC)")
         await _shot(eng, "schedules")
         await row.get_by_role("button", name="Remove schedule").click()
+        await eng.get_by_role("dialog").get_by_role("button", name="Remove schedule").click()
         await expect(row).to_have_count(0)
