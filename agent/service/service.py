@@ -359,6 +359,7 @@ class Service:
         except (StepAgentError, KeyError) as exc:
             run_id, result = None, f"not started: {exc}"
         _log.info("schedule fired", schedule=schedule_id, result=result)
+        self._audit("scheduler", f"fire of schedule {schedule_id}", result)  # a run's rows too
 
         def note(session: Session) -> None:
             r = session.get(ScheduleRow, schedule_id)

@@ -3,7 +3,8 @@ who did what, when, with what answer and the detail — newest first, filtered b
 paged by row id (``before``).
 
 A run's rows are those whose action or detail names its id: its start (the detail names
-the run it started), its STOP (the path names it), the service's own stop of it.
+the run it started: a manual start's, or the scheduler's ``fire of schedule N``), its
+STOP (the path names it), the service's own stop of it.
 """
 
 from __future__ import annotations

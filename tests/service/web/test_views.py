@@ -108,7 +108,8 @@ async def test_the_audit_view_and_a_schedule_from_pickers(tmp_path: Path, browse
     approval in the form (nothing typed but the trigger), sees the next fire in the
     schedule's zone, then its last run linked once it fired; removing it asks first
     (kept on "Keep it"). The audit view — not in an operator's nav — shows the refused
-    signature with its reason, and filtered by the run only that run's rows."""
+    signature with its reason, and filtered by the run only that run's rows: the
+    scheduler's start of it and the STOP."""
     async with service(tmp_path, default_url(tmp_path / "db"), open_loop_plant()) as api:
         op = await api.user("op", Role.OPERATOR)
         await api.user("eng", Role.ENGINEER)
@@ -181,3 +182,8 @@ async def test_the_audit_view_and_a_schedule_from_pickers(tmp_path: Path, browse
         for text in await rows.all_inner_texts():
             assert run_id in text, text
         await expect(table).to_contain_text(f"POST /api/v1/runs/{run_id}/stop")
+        fired = table.locator("tr", has_text=f"fire of schedule {schedule_id}")
+        await expect(fired).to_contain_text(
+            f"started run {run_id}"
+        )  # who started it: the scheduler
+        await expect(fired).to_contain_text("scheduler")
