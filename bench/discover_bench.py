@@ -24,6 +24,7 @@ import subprocess
 import sys
 import tempfile
 import time
+import zlib
 from collections.abc import AsyncIterator
 from datetime import datetime, timedelta
 from pathlib import Path
@@ -86,7 +87,7 @@ class _Archive:
     async def history_chunks(
         self, tag: str, start: datetime, end: datetime, chunk_s: float
     ) -> AsyncIterator[list[Reading]]:
-        rng = np.random.default_rng([abs(hash(tag)) % 2**32, int(start.timestamp())])
+        rng = np.random.default_rng([zlib.crc32(tag.encode()), int(start.timestamp())])
         t = start
         while t < end:
             t1 = min(t + timedelta(seconds=chunk_s), end)
