@@ -12,20 +12,30 @@ import numpy.typing as npt
 from scipy import special
 
 from agent.identify.band import dynamics_width
-from agent.identify.intervals import gain_profile, jacobian, profile_ci
+from agent.identify.intervals import gain_profile, jacobian, profile_ci, slow_mode
 from agent.identify.models import ProcessModel
 from agent.identify.options import FitOptions, search_limits
 from agent.identify.problem import Separable
 from agent.identify.quality import grade, hac_covariance, metrics
-from agent.identify.results import FitResult, PathResult, StructureChoice
+from agent.identify.results import FitResult, FitWarning, PathResult, StructureChoice
 from agent.identify.search import Scan, nls, search_bounds
-from agent.identify.warnings import CAPPING, global_warnings, path_warnings, undetermined_gain
+from agent.identify.warnings import (
+    CAPPING,
+    global_warnings,
+    hidden_slow_mode,
+    path_warnings,
+    undetermined_gain,
+)
 
 __all__ = ["fit_result"]
 
 FloatArray = npt.NDArray[np.float64]
 
 _CHI2_95 = 3.841458820694124  # chi-square, one degree of freedom, 95 %
+#: Chi-square, two degrees of freedom, 99.9 %: a slow mode (its lead and second lag
+#: beside the first order's) must improve the fit by this many residual variances to be
+#: taken as shown by the record, not fitted to its noise.
+_CHI2_2_999 = 13.815510557964274
 
 
 def fit_result(
@@ -245,6 +255,8 @@ def _path(
             ci[p] = (min(ci[p][0], a), max(ci[p][1], b))
         if prof_k.open_ended:
             warnings.append(undetermined_gain(name, pm, prof_k, at.tau_max))
+        elif s.kind == "fopdt":
+            warnings += _slow_mode(at, i, name, pm, threshold, ci)
     capped = any(w.code in CAPPING for w in warnings)
     responded = not any(w.code == "no-response" for w in warnings)
     own = idx_nat + [idx_k] + ([idx_k + 1] if s.kind == "sopdt" else [])
@@ -266,6 +278,28 @@ def _path(
         covariance=tuple(tuple(float(v) for v in row) for row in own_cov),
         dynamics_ci95_rel=dyn,
     )
+
+
+def _slow_mode(
+    at: _Fit,
+    i: int,
+    name: str,
+    pm: ProcessModel,
+    threshold: float,
+    ci: dict[str, tuple[float, float]],
+) -> list[FitWarning]:
+    """``gain-undetermined`` for a slow mode the record shows beside a first order's lag,
+    with a larger gain (:func:`agent.identify.intervals.slow_mode`); the gain's interval
+    then open on that side, in ``ci``. ``threshold`` is the gain profile's, PV units
+    squared (95 %, one degree of freedom, widened as the HAC variance is)."""
+    record_s = max(b - a for a, b in at.prob.spans) * at.prob.ts
+    evidence = threshold * _CHI2_2_999 / _CHI2_95
+    mode = slow_mode(at.prob, at.nats, i, at.sse, evidence, ci["gain"], record_s)
+    if mode is None:
+        return []
+    lo, hi = ci["gain"]
+    ci["gain"] = (lo, math.inf) if mode.gain > 0 else (-math.inf, hi)
+    return [hidden_slow_mode(name, pm, mode)]
 
 
 def _wald(

@@ -1,5 +1,6 @@
 """How far the dynamics can go: the Jacobian for the covariance, the profile interval of
-a deadtime, and the profile of a gain over its slowest lag."""
+a deadtime, the profile of a gain over its slowest lag, and a slow mode beside a first
+order's lag."""
 
 from __future__ import annotations
 
@@ -12,8 +13,17 @@ from scipy import optimize
 
 from agent.identify.problem import Separable
 from agent.identify.search import profile_point
+from agent.identify.structures import structure
 
-__all__ = ["GainProfile", "gain_profile", "jacobian", "profile_ci"]
+__all__ = [
+    "SLOW_MODE_REACH",
+    "GainProfile",
+    "SlowMode",
+    "gain_profile",
+    "jacobian",
+    "profile_ci",
+    "slow_mode",
+]
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -187,3 +197,84 @@ def gain_profile(
         t_hi = math.inf
         g_lo, g_hi = (g_lo, math.inf) if top_gain > 0 else (-math.inf, g_hi)
     return GainProfile((g_lo, g_hi), (t_lo, t_hi), open_ended, slope, top_gain)
+
+
+#: The slow modes tried beside a first order's lag, in lengths of the record: up to ten
+#: records, as far as a test's data can say anything of a slower process.
+SLOW_MODE_REACH = (2.0, 5.0, 10.0)
+
+
+@dataclass(frozen=True)
+class SlowMode:
+    """A slow mode the record shows beside a first order's lag, its gain undetermined.
+
+    ``lag_s`` is the slow mode's lag, s (held); ``gain`` the path's steady-state gain
+    with it, PV units per MV unit; ``rise`` its fit's sum of squares above the first
+    order's, PV units squared (negative: it fits better).
+    """
+
+    lag_s: float
+    gain: float
+    rise: float
+
+
+def slow_mode(
+    prob: Separable,
+    nats: list[FloatArray],
+    i: int,
+    sse_min: float,
+    evidence: float,
+    gain_ci: tuple[float, float],
+    record_s: float,
+) -> SlowMode | None:
+    """The slowest mode beside first-order path ``i``'s lag that the record shows (the
+    fit's sum of squares lower by at least ``evidence``, PV units squared) with a gain
+    beyond ``gain_ci``, or ``None``.
+
+    The path becomes ``K (T_a s+1) e^{-θs}/((τ1 s+1)(τ2 s+1))`` with ``τ1`` held at
+    :data:`SLOW_MODE_REACH` lengths of the record ``record_s`` (s) and ``θ``, ``τ2``
+    (from the fitted lag), the lead and the gains re-fitted; the other paths held. A
+    first order's own profile over its lag cannot show such a mode: a lag that slow
+    alone misses the fast part of the response. In a closed-loop record the fast part
+    is most of what the PV shows, and the slow one goes into the OP's slow drift, which
+    the first order fits by a smaller gain. A mode that fits as well with a larger gain
+    leaves the gain open: the record does not hold its steady state.
+
+    *Fitting as well* is not enough: a mode far slower than the record, with any gain,
+    fits a record whose moves average out (a PRBS about its mean) as well as the first
+    order does (two more parameters: a little better, by chance). The record shows a
+    slow mode where the fit improves by more than such chance makes likely; that mode's
+    own gain is then undetermined (its lag is held beyond the record).
+    """
+    # long: the probes' closure and the search over the slow lags, in one place
+    structs = list(prob.structs)
+    structs[i] = structure("sopdt")
+    trial = Separable(prob.y, prob.dus, prob.ts, structs, prob.rows.start or 0, prob.layout)
+    theta, tau = float(nats[i][0]), float(nats[i][1])
+    found: SlowMode | None = None
+    for reach in SLOW_MODE_REACH:
+        slow = reach * record_s
+        if slow <= 2.0 * tau:
+            continue
+
+        def resid(p: FloatArray, slow: float = slow) -> FloatArray:
+            pn = list(nats)
+            pn[i] = np.array([p[0], slow, slow * p[1]])
+            return trial.residual(pn)
+
+        start = np.array([theta, min(max(tau / slow, 1e-6), 0.5)])
+        sol = optimize.least_squares(
+            resid,
+            start,
+            bounds=([0.0, 1e-6], [theta + max(theta, 10.0 * prob.ts), 0.5]),
+            max_nfev=60,
+        )
+        sse = float(sol.fun @ sol.fun)
+        pn = list(nats)
+        pn[i] = np.array([sol.x[0], slow, slow * sol.x[1]])
+        beta, _, slices = trial.solve(pn)
+        gain = float(beta[slices[i].start])
+        beyond = gain > gain_ci[1] if gain_ci[1] > 0 else gain < gain_ci[0]
+        if sse_min - sse >= evidence and beyond:
+            found = SlowMode(slow, gain, sse - sse_min)
+    return found

@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import numpy.typing as npt
 
-from agent.identify.intervals import GainProfile
+from agent.identify.intervals import GainProfile, SlowMode
 from agent.identify.models import ProcessModel
 from agent.identify.options import FitOptions
 from agent.identify.problem import Separable
@@ -14,7 +14,14 @@ from agent.identify.results import FitWarning
 from agent.identify.search import Scan, local_minima
 from agent.identify.structures import Structure
 
-__all__ = ["CAPPING", "NO_RESPONSE_REL", "global_warnings", "path_warnings", "undetermined_gain"]
+__all__ = [
+    "CAPPING",
+    "NO_RESPONSE_REL",
+    "global_warnings",
+    "hidden_slow_mode",
+    "path_warnings",
+    "undetermined_gain",
+]
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -181,6 +188,25 @@ def undetermined_gain(name: str, pm: ProcessModel, prof: GainProfile, tau_max: f
             "longest_lag_s": tau_max,
             "gain_at_longest_lag": prof.gain_at_longest,
             "initial_slope_per_s": prof.slope,
+        },
+    )
+
+
+def hidden_slow_mode(name: str, pm: ProcessModel, mode: SlowMode) -> FitWarning:
+    """The warning of a slow mode the first order fitted hides (its gain undetermined)."""
+    return FitWarning(
+        "gain-undetermined",
+        f"a slow mode of lag {mode.lag_s / 3600:.3g} h beside the {pm.lag_s / 60:.3g} min "
+        f"fitted, with a steady-state gain of {mode.gain:.3g} against the {pm.gain:.3g} "
+        f"fitted, fits {name}'s record as well, and slower modes with larger gains would "
+        "too: the record holds the fast part of the response and the start of a slower "
+        "one (in closed loop, the OP's slow drift), not its steady state. An open-loop "
+        "step held until the PV settles, or a longer hold of the steps, would determine "
+        "the gain",
+        {
+            "slow_lag_s": mode.lag_s,
+            "gain_with_slow_lag": mode.gain,
+            "sse_rise": mode.rise,
         },
     )
 

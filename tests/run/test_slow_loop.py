@@ -4,6 +4,9 @@ The slow reactor's PIC-701 (16 h open-loop lag, PI in AUTO) tested for 6 h by SP
 through OPC UA in lockstep (and the settle recorded after the return): the record holds
 the start of the process's response, not its steady state, and the model must say so —
 an open gain interval holding the truth, grade D, and what would determine the gain.
+The vented reactor (a fast part and a 16 h mode, issue 27 item 10) tested for 8 h in
+closed loop: the first order fits the fast part, and the slow mode must still leave the
+gain open.
 """
 
 from __future__ import annotations
@@ -12,19 +15,59 @@ import asyncio
 import json
 from pathlib import Path
 
+import numpy as np
 import pytest
 
+from agent.identify import fit
 from agent.run import RunState
 from agent.sim import Plant, load_plant_file
 
 from .harness import ROOT, rig
 
-pytestmark = [pytest.mark.asyncio, pytest.mark.integration]
-
 SLOW = ROOT / "config" / "plants" / "slow_reactor.yaml"
+VENTED = ROOT / "config" / "plants" / "vented_reactor.yaml"
 TRUE_GAIN, TRUE_LAG_S = -18.7, 57600.0
 
 
+def _closed_loop_record(hours: float, scan_s: float) -> tuple[np.ndarray, np.ndarray]:
+    """PIC-701's PV and OP on the vented reactor, its SP stepped ±5 kPa about 1500 at
+    random every 10 min (seeded) for ``hours``, sampled every ``scan_s`` in lockstep."""
+    plant = Plant(load_plant_file(VENTED))
+    plant.advance(1800.0)
+    signs = np.random.default_rng(3).choice([-1.0, 1.0], size=int(hours * 6) + 1)
+    pv, op = [], []
+    for k in range(round(hours * 3600.0 / scan_s)):
+        t = k * scan_s
+        if t >= 1800.0 and t % 600.0 == 0.0:
+            plant.write("PIC-701.SP", 1500.0 + 5.0 * signs[int(t // 600.0)])
+        pv.append(plant.value("PIC-701.PV"))
+        op.append(plant.value("PIC-701.OP"))
+        plant.advance(scan_s)
+    return np.array(pv), np.array(op)
+
+
+def test_an_eight_hour_closed_loop_test_leaves_a_hidden_slow_modes_gain_open() -> None:
+    """The first order fits the fast part (about -6 kPa/%, lag 20 min; it was reported
+    so, its interval tight and grade B); the slow mode's gain, -18.7 in all, is
+    undetermined: the interval open below (null in models.json), grade D."""
+    pv, op = _closed_loop_record(8.0, 10.0)
+    result = fit(pv, {"PIC-701.OP": op}, 10.0, pv="PIC-701.PV", model="fopdt")
+    (path,) = result.paths
+    assert -8.0 < path.model.gain < -4.0, path.model  # the fast part
+    lo, hi = path.ci95["gain"]
+    assert lo == -np.inf, (lo, hi)  # open below: a slower mode, a larger gain
+    assert hi >= TRUE_GAIN
+    assert path.grade == "D"
+    (why,) = [w for w in path.warnings if w.code == "gain-undetermined"]
+    assert why.numbers["gain_with_slow_lag"] < path.model.gain
+    assert why.numbers["slow_lag_s"] >= 2 * 8 * 3600.0
+    (entry,) = result.to_dict()["models"]
+    assert entry["ci95"]["gain"][0] is None
+    assert entry["grade"] == "D"
+
+
+@pytest.mark.asyncio
+@pytest.mark.integration
 async def test_a_six_hour_test_of_a_sixteen_hour_loop_leaves_its_gain_open(
     tmp_path: Path,
 ) -> None:
