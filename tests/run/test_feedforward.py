@@ -9,13 +9,18 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import pandas as pd
 import pytest
+import yaml
 
+from agent.identify import fit
 from agent.run import RunState
 from agent.run.fits.planfit import dv_moved
-from agent.sim import Mode
+from agent.run.fits.sampled import input_record, with_sampling_time
+from agent.sim import Mode, Plant
+from agent.sim.plantfile import parse_plant
 
-from .harness import open_loop_plant, rig
+from .harness import ROOT, open_loop_plant, rig
 
 AIC_MAN = {"TIC-101": "MAN", "FIC-101": "CAS", "AIC-103": "MAN"}
 
@@ -33,6 +38,54 @@ def test_a_dv_moved_when_it_stepped_beyond_its_noise() -> None:
     small = x.copy()
     small[1500:] += 1.0
     assert not dv_moved(small)
+
+
+SCAN_S, FEED_DEADTIME_S = 6.0, 120.0
+
+
+def _feed_record(seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """The heater's outlet temperature and FI-102 over 2 h at a 6 s scan, its OPs held
+    (TIC-101 and AIC-103 in MAN), the feed stepped ±15 m3/h four times, each at a whole
+    second drawn within its scan (the plant's step is 1 s); noise and times seeded."""
+    data = yaml.safe_load((ROOT / "config" / "plants" / "fired_heater.yaml").read_text())
+    plant = Plant(parse_plant({**data, "seed": seed}))
+    plant.set_mode_as_operator("TIC-101", Mode.MAN)
+    plant.set_mode_as_operator("AIC-103", Mode.MAN)
+    plant.advance(600.0)
+    rng = np.random.default_rng(seed)
+    steps = {k: (step, float(rng.integers(0, 6))) for k, step in ((150, 15.0), (400, -15.0))}
+    steps |= {k: (step, float(rng.integers(0, 6))) for k, step in ((650, 15.0), (900, -15.0))}
+    pv, feed = [], []
+    for k in range(1200):
+        pv.append(plant.value("TIC-101.PV"))
+        feed.append(plant.value("FI-102.PV"))
+        step, within = steps.get(k, (0.0, 0.0))
+        plant.advance(within)
+        if step:
+            plant.inject_disturbance("feed_flow", step)
+        plant.advance(SCAN_S - within)
+    return np.array(pv), np.array(feed)
+
+
+def test_a_sampled_dvs_deadtime_is_unbiased_and_its_interval_covers_the_truth() -> None:
+    """FI-102 → outlet temperature (true deadtime 120 s) over ten seeds: aligned as
+    sampled, the deadtimes' mean is within a quarter scan of 120 s (119.5; held, each
+    change up to a scan late, it was 116.3), and the intervals, widened by where in its
+    scan each change happened, hold 120 s at the rate they state (95 %: at least nine
+    of ten; the fit's own held it in eight, missing by up to 0.3 s)."""
+    deadtimes, covered = [], 0
+    for seed in range(11, 21):
+        pv, feed = _feed_record(seed)
+        rows = [(0, len(pv))]
+        inputs = {"FI-102.PV": input_record(pd.Series(feed), True, rows)}
+        got = fit(pv, inputs, SCAN_S, model="fopdt")
+        (path,) = with_sampling_time(got, {"FI-102.PV"}, SCAN_S).paths
+        assert path.model.gain == pytest.approx(-0.5, rel=0.02)
+        lo, hi = path.ci95["deadtime_s"]
+        covered += lo <= FEED_DEADTIME_S <= hi
+        deadtimes.append(path.model.deadtime_s)
+    assert abs(np.mean(deadtimes) - FEED_DEADTIME_S) <= 0.25 * SCAN_S, deadtimes
+    assert covered >= 9, (covered, deadtimes)
 
 
 def _model(doc: dict[str, Any], pv: str, mv: str) -> dict[str, Any]:

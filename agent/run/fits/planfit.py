@@ -37,6 +37,7 @@ from agent.records import (
     unused_slices,
 )
 from agent.run.fits.context import add_context
+from agent.run.fits.sampled import input_record, with_sampling_time
 
 __all__ = ["DV_MOVED_NOISE_SDS", "MIN_SEGMENT_SCANS", "PlanFit", "dv_moved", "fit_plan"]
 
@@ -298,7 +299,7 @@ def _fit_outputs(
         try:
             result = fit(
                 y,
-                {u: _input_record(df[u], u in found.dvs, found.rows.segments) for u in own},
+                {u: input_record(df[u], u in found.dvs, found.rows.segments) for u in own},
                 plan.scan_s,
                 model=model,  # type: ignore[arg-type]  # a name; fit validates it
                 pv=cv,
@@ -315,43 +316,9 @@ def _fit_outputs(
             result = _mark_controlled(result, loop, plan.required_modes[loop])
         if stuck.any():
             result = _with_frozen(result, stuck, df["time"])
+        result = with_sampling_time(result, found.dvs, plan.scan_s)
         results.append(_with_tag_warnings(result, tag_warnings))
     return _Fitted(tuple(results), not_fitted)
-
-
-def _input_record(
-    column: pd.Series, sampled: bool, segments: Sequence[tuple[int, int]]
-) -> npt.NDArray[np.float64]:
-    """An input as the fit takes it: one value per scan, held over the scan's interval.
-
-    An MV the run writes *is* held: its row is the value in force over ``[t_k, t_k+1)``
-    (a write sent inside the interval is taken as the interval's mean before this,
-    :func:`agent.run.fits.landing.held_over`).
-    A DV is *sampled*: its row is what the instrument showed at ``t_k``, and holding that
-    forward puts every change up to a scan late (half a scan on average: a zero-order
-    hold's delay), so its deadtime would come out short by as much. A sampled DV is
-    taken as the mean of its samples at either end of each interval (the interval's
-    mean of the line through them), so a change seen between two samples is placed
-    between them; the last row of each segment, with no sample after it in the
-    segment, is its own value.
-
-    Parameters
-    ----------
-    column
-        The input's record, its units, one row per scan.
-    sampled
-        ``True`` for a DV (measured, not written).
-    segments
-        The fit's rows ``[start, stop)``.
-    """
-    x = column.to_numpy(dtype=float)
-    if not sampled:
-        return x
-    out = x.copy()
-    for a, b in segments:
-        here, after = x[a : b - 1], x[a + 1 : b]
-        out[a : b - 1] = np.where(np.isfinite(after), 0.5 * (here + after), here)
-    return out
 
 
 def _run_entry(
