@@ -51,6 +51,7 @@ from agent.service.routes.users import add_user_routes
 from agent.service.seen import SeenTokens
 from agent.service.service import Service
 from agent.service.signin import SignInLimits
+from agent.service.trend import TrendReader
 
 __all__ = ["create_app"]
 
@@ -90,6 +91,8 @@ def create_app(
     app.state.seen = SeenTokens()  # STOP's memory of good tokens (agent.service.seen)
     gate = signin_gate(service, signin or SignInLimits())
     app.state.signin = gate
+    trends = TrendReader()  # closed by whoever serves the app, as the sign-in's pool
+    app.state.trends = trends
     app.middleware("http")(_audited(service))
     _answer_errors(app)
 
@@ -100,7 +103,7 @@ def create_app(
     add_signin_routes(api, service, gate, token_ttl_s=token_ttl_s)
     add_plan_routes(api, service)
     add_approval_routes(api, service, gate)
-    add_run_routes(api, service)
+    add_run_routes(api, service, trends)
     add_model_routes(api, service)
     add_schedule_routes(api, service)
     add_lockout_routes(api, gate)

@@ -19,12 +19,14 @@ import time
 from collections.abc import AsyncIterator, Callable
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import asdict
+from datetime import datetime, timedelta
 from typing import Any
 
 from sqlalchemy.orm import Session
 
 from agent.logs import get_logger
 from agent.run.kernel.stopswitch import StopSwitch
+from agent.run.parts.moves import Move
 from agent.run.record.rundir import RunDir
 from agent.run.record.runstate import FINAL, RunState
 from agent.run.runner import Progress
@@ -108,11 +110,26 @@ def _soft_dict(soft: tuple[float | None, float | None] | None) -> dict[str, floa
     return {"soft_low": lo, "soft_high": hi}
 
 
+def _move_dict(move: Move | None, started_at: datetime | None) -> dict[str, Any] | None:
+    """A move as JSON, with its plant time (ISO 8601) beside its seconds from the start."""
+    if move is None:
+        return None
+    when = started_at + timedelta(seconds=move.t_s) if started_at is not None else None
+    return {**asdict(move), "time": when.isoformat() if when is not None else None}
+
+
 def progress_dict(p: Progress) -> dict[str, Any]:
-    """A progress line as JSON: times, moves, every MV and CV against its limits (a CV's
-    soft limits too, ``null`` where it has none), and the latest refit of the data so
-    far (``model``: a plan with ``stop_when``)."""
+    """A progress line as JSON: times (``now`` and ``started_at``: plant time, ISO 8601,
+    in ``zone``), moves (the last made and the next designed, each with its plant
+    time), every MV and CV against its limits (a CV's soft limits too, ``null`` where it
+    has none), and the latest refit of the data so far (``model``: a plan with
+    ``stop_when``)."""
     d = asdict(p)
+    d["last_move"] = _move_dict(p.last_move, p.started_at)
+    d["next_move"] = _move_dict(p.next_move, p.started_at)
+    d["now"] = p.now.isoformat() if p.now is not None else None
+    d["started_at"] = p.started_at.isoformat() if p.started_at is not None else None
+    d["zone"] = "UTC"  # the plant's clock, as the run records it
     d["mvs"] = [{"tag": t, "value": v, "low": lo, "high": hi} for t, v, lo, hi in p.mvs]
     d["cvs"] = [
         {"tag": t, "value": v, "low": lo, "high": hi, **_soft_dict(p.soft.get(t))}

@@ -266,6 +266,7 @@ async def _built(
             finally:
                 scheduling.shutdown()
                 app.state.signin.close()  # its checks answered 503 at once: none holds on
+                app.state.trends.close()
                 await service.stop_all("the service is stopping")
                 server.should_exit = True
                 await listening  # within SHUTDOWN_GRACE_S, then what is left is cancelled

@@ -8,6 +8,7 @@ from datetime import UTC, datetime
 
 from agent.identify.models import ProcessModel
 from agent.run.fits.sufficiency import PairStatus, Sufficiency
+from agent.run.parts.moves import Move
 from agent.run.tasks import Progress
 from agent.service.live import progress_dict
 
@@ -61,3 +62,38 @@ def test_a_cvs_soft_limits_are_in_its_progress_entry_and_line() -> None:
     assert "soft" not in d
     assert "TIC-101.PV 350 [320..380 soft 335..-]" in p.line()
     assert "AIC-103.PV 3 [1.5..6]" in p.line()
+
+
+def test_a_progress_entry_says_what_happens_next_in_plant_time() -> None:
+    """The last move and the next designed one each with its plant time beside its
+    seconds from the start; this scan's plant time and the start's, the zone said; the
+    line names the next move."""
+    t0 = datetime(2026, 1, 5, 7, 0, tzinfo=UTC)
+    p = Progress(
+        1500.0,
+        1254.0,
+        3,
+        8,
+        Move(1494.0, "TIC-101.OP", 54.0),
+        (),
+        (),
+        now=datetime(2026, 1, 5, 7, 25, tzinfo=UTC),
+        started_at=t0,
+        next_move=Move(1872.0, "TIC-101.OP", 46.0),
+    )
+    d = json.loads(json.dumps(progress_dict(p), allow_nan=False))
+    assert d["last_move"] == {
+        "t_s": 1494.0,
+        "node": "TIC-101.OP",
+        "value": 54.0,
+        "time": "2026-01-05T07:24:54+00:00",
+    }
+    assert d["next_move"]["time"] == "2026-01-05T07:31:12+00:00"
+    assert d["next_move"]["value"] == 46.0
+    assert (d["now"], d["started_at"], d["zone"]) == (
+        "2026-01-05T07:25:00+00:00",
+        "2026-01-05T07:00:00+00:00",
+        "UTC",
+    )
+    assert "next TIC-101.OP -> 46 at 31.2 min" in p.line()
+    assert progress_dict(Progress(0.0, 1.0, 0, 1, None, (), ()))["next_move"] is None

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from dataclasses import dataclass, field
+from datetime import datetime
 
 from agent.run.fits.sufficiency import Sufficiency
 from agent.run.parts.moves import Move
@@ -31,6 +32,12 @@ class Progress:
     soft
         ``{CV tag: (soft low, soft high)}`` of the CVs with a soft limit (``None``: that
         side has none).
+    now, started_at
+        This scan's plant time and the run's first scan's (the baseline's start), UTC;
+        ``None`` when not known.
+    next_move
+        The next designed write (its ``t_s`` as the schedule now stands, shifted by the
+        moves that landed late), or ``None`` when none is left.
     """
 
     elapsed_s: float
@@ -42,6 +49,9 @@ class Progress:
     cvs: tuple[tuple[str, float, float, float], ...]
     model: Sufficiency | None = None
     soft: Mapping[str, tuple[float | None, float | None]] = field(default_factory=dict)
+    now: datetime | None = None
+    started_at: datetime | None = None
+    next_move: Move | None = None
 
     def line(self) -> str:
         """One line: time, moves, and every MV and CV against its limits."""
@@ -51,6 +61,9 @@ class Progress:
         ]
         if self.last_move is not None:
             parts.append(f"last {self.last_move.node} -> {self.last_move.value:g}")
+        if self.next_move is not None:
+            m = self.next_move
+            parts.append(f"next {m.node} -> {m.value:g} at {m.t_s / 60:.1f} min")
         for tag, v, lo, hi in self.mvs + self.cvs:
             parts.append(f"{tag} {v:.4g} [{lo:g}..{hi:g}{_soft_text(self.soft.get(tag))}]")
         if self.model is not None:

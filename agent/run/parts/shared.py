@@ -122,12 +122,22 @@ class Restarts:
         return self.seen or self._dcs.restarts != self._mark
 
 
+def _next_move(moves: list[Move], live: Live, end_s: float) -> Move | None:
+    """The next designed write as the schedule now stands (shifted by the moves that
+    landed late), or ``None`` when none is left before the end."""
+    if live.finished or live.moves_done >= len(moves):
+        return None
+    m = moves[live.moves_done]
+    shifted = Move(m.t_s + live.shift_s, m.node, m.value)
+    return shifted if shifted.t_s < end_s else None
+
+
 def _progress(
     plan: Plan,
     item: Scan,
     t0: datetime,
     ends: tuple[float, float],
-    total: int,
+    moves: list[Move],
     live: Live,
     soft: Mapping[str, tuple[float | None, float | None]],
 ) -> Progress:
@@ -144,12 +154,15 @@ def _progress(
         elapsed,
         max(end - elapsed, 0.0),
         live.moves_done,
-        total,
+        len(moves),
         live.last_move,
         tuple((m.node, value(m.node), m.low, m.high) for m in plan.mvs),
         tuple((c.tag, value(c.tag), c.low, c.high) for c in plan.cvs),
         live.verdict,
         soft,
+        now=item.when,
+        started_at=t0,
+        next_move=_next_move(moves, live, extended),
     )
 
 
@@ -225,9 +238,7 @@ class RunningTest:
         if self.progress is not None:
             ends = (self.duration, self.end_s)
             self.progress(
-                _progress(
-                    self.plan, scan, self.t0, ends, len(self.moves), self.live, self.soft_limits
-                )
+                _progress(self.plan, scan, self.t0, ends, self.moves, self.live, self.soft_limits)
             )
 
     async def next_scan(self) -> None:

@@ -1,5 +1,6 @@
 """``/api/v1/runs``: a manual trigger, the runs in the catalog, one run (live or not),
-its STOP, its events as they happen and its files.
+its STOP, its events as they happen, its files and its trend (read by a
+:class:`~agent.service.trend.TrendReader`, never in the event loop).
 
 A STOP of a live run is answered from memory, without the database: nothing but its
 token's check stands in front of it (the admission keeps it places of its own:
@@ -13,21 +14,26 @@ import json
 import mimetypes
 import os
 import stat
-from collections.abc import AsyncIterator, Iterator
+from collections.abc import AsyncIterator, Awaitable, Callable, Iterator
 from pathlib import Path
 from typing import Any
 
-from fastapi import APIRouter, HTTPException, Request, status
+from fastapi import APIRouter, HTTPException, Query, Request, status
 from fastapi.responses import StreamingResponse
 from pydantic import BaseModel, ConfigDict, Field
 
+from agent.errors import DataFileError
+from agent.records.downsample import MAX_WIDTH
 from agent.service.catalog import list_runs, run_dict
 from agent.service.plans import titled
 from agent.service.routes.deps import Operator, Reader, StopOperator
 from agent.service.schema import RunRow
 from agent.service.service import Service
+from agent.service.trend import TrendFiles, TrendReader, empty_trend
 
-__all__ = ["FILE_ORDER", "RUN_FILES", "RunRequest", "add_run_routes"]
+__all__ = ["FILE_ORDER", "RUN_FILES", "TREND_WIDTH", "RunRequest", "add_run_routes"]
+
+TREND_WIDTH = 800  # pixel columns of a trend when the page does not say
 
 #: A run directory's files as the page offers them: results first, then the record.
 FILE_ORDER = (
@@ -54,7 +60,7 @@ class RunRequest(BaseModel):
     plan: str = Field(min_length=1, max_length=120)
 
 
-def add_run_routes(api: APIRouter, service: Service) -> None:
+def add_run_routes(api: APIRouter, service: Service, trends: TrendReader) -> None:
     """Add the run routes to ``api``.
 
     Parameters
@@ -63,6 +69,8 @@ def add_run_routes(api: APIRouter, service: Service) -> None:
         The API's router (under its prefix).
     service
         The running service (its live runs, the catalog's database, its runs folder).
+    trends
+        Reads the runs' trends.
     """
     db = service.db
 
@@ -125,6 +133,8 @@ def add_run_routes(api: APIRouter, service: Service) -> None:
         own = service.parts.runs_dir if run["instance"] == service.instance else None
         return _present(run["run_dir"], own)
 
+    _add_trend_route(api, service, trends, _run)
+
     @api.get("/runs/{run_id}/files/{name}")
     async def run_file(run_id: str, name: str, _user: Reader) -> StreamingResponse:
         run = await _run(run_id)
@@ -137,6 +147,44 @@ def add_run_routes(api: APIRouter, service: Service) -> None:
         if fd is None:
             raise HTTPException(status.HTTP_404_NOT_FOUND, f"run {run_id} has no {name}")
         return _file_response(fd, name, f"{run_id}-{name}")
+
+
+def _add_trend_route(
+    api: APIRouter,
+    service: Service,
+    trends: TrendReader,
+    find: Callable[[str], Awaitable[dict[str, Any]]],
+) -> None:
+    """``GET /runs/{id}/trend`` (``find``: a run's catalog entry, or 404)."""
+
+    @api.get("/runs/{run_id}/trend")
+    async def trend(run_id: str, _user: Reader, width: int = Query(TREND_WIDTH)) -> dict[str, Any]:
+        """The run's recorded series from its first row (the baseline's start) to its
+        last, ``width`` pixel columns wide (:mod:`agent.service.trend`)."""
+        if not 1 <= width <= MAX_WIDTH:
+            raise HTTPException(
+                status.HTTP_422_UNPROCESSABLE_CONTENT,
+                f"width {width}: a trend is 1 .. {MAX_WIDTH} pixel columns wide",
+            )
+        run = await find(run_id)
+        if not run["run_dir"]:  # starting: nothing recorded yet
+            return {"id": run_id, "state": run["state"], **empty_trend()}
+        if trends.busy:
+            raise HTTPException(
+                status.HTTP_503_SERVICE_UNAVAILABLE,
+                "the service is reading other trends: try again in a few seconds",
+            )
+        own = service.parts.runs_dir if run["instance"] == service.instance else None
+        rd = Path(run["run_dir"])
+        names = ("data.csv", "journal.jsonl", "plan.json", "tags.json")
+        files = TrendFiles(*(_open_run_file(rd, n, own) for n in names))
+        try:
+            got = await trends.read(files, width)
+        except DataFileError as exc:
+            raise HTTPException(
+                status.HTTP_500_INTERNAL_SERVER_ERROR, f"run {run_id}'s record: {exc}"
+            ) from None
+        return {"id": run_id, "state": run["state"], **got}
 
 
 def _sse(kind: str, data: dict[str, Any]) -> str:
