@@ -162,6 +162,7 @@ class LiveRun:
         self._writer = writer
         self._queues: set[asyncio.Queue[dict[str, Any] | None]] = set()
         self._last_write = -math.inf
+        self._unwritten: dict[str, Any] | None = None  # the latest progress, not in the catalog
         self.ended = asyncio.Event()
 
     # ------------------------------------------------------------ the runner's observer
@@ -172,8 +173,13 @@ class LiveRun:
         self._writer.put(lambda s: update_run(s, self.id, run_dir=path))
 
     def state_changed(self, state: RunState, reason: str) -> None:
-        """The run entered ``state``: to the catalog and every subscriber."""
+        """The run entered ``state``: to the catalog (the latest progress first, when the
+        catalog's is older: an ended run's entry says where it ended) and every
+        subscriber."""
         self.state = state.value
+        latest, self._unwritten = self._unwritten, None
+        if latest is not None:  # where the test got to, as the run's entry keeps it from now on
+            self._writer.put(lambda s: update_run(s, self.id, progress=latest))
         self._writer.put(lambda s: update_run(s, self.id, state=state.value, reason=reason))
         self._send({"event": "state", "state": state.value, "reason": reason})
 
@@ -182,8 +188,9 @@ class LiveRun:
         d = progress_dict(p)
         self._send({"event": "progress", **d}, droppable=True)
         now = time.monotonic()
+        self._unwritten = d
         if now - self._last_write >= PROGRESS_EVERY_S or p.remaining_s == 0:
-            self._last_write = now
+            self._last_write, self._unwritten = now, None
             self._writer.put(lambda s: update_run(s, self.id, progress=d), droppable=True)
 
     # ------------------------------------------------------------ subscribers

@@ -77,8 +77,12 @@ async def test_a_runs_trend_live_and_after_its_stop(tmp_path: Path) -> None:
         assert live["phases"][0]["phase"] == "baseline"
         assert live["return"] is None
 
-        await api.stop(run_id, op)
+        ended = await api.stop(run_id, op)
         done = await _trend(api, run_id, op)
+        made = [m for m in done["moves"] if not m["returning"]]
+        # the run's entry keeps where the test ended, not a progress up to 2 s older
+        assert ended["progress"]["last_move"]["time"] == made[-1]["time"]
+        assert ended["progress"]["moves_done"] == len(made)
         assert done["state"] == "ABORTED"
         assert (done["start"], done["t_s"][0]) == (first["time"], 0.0)
         back = [m for m in done["moves"] if m["returning"]]

@@ -1,6 +1,7 @@
 // A run's page: its state, progress, trends, STOP, the return and, at its end, the results.
 import { $, API, ApiError, OPERATE, api, can, conn, h, minutes, num, page, planName, sleep } from "./core.js";
 import { results } from "./results.js";
+import { Trends, plantTime } from "./trend.js";
 
 // Who or what ended a test early, in words (the cause codes as the run records them).
 const CAUSE_WORDS = {
@@ -20,37 +21,6 @@ export async function runsView(view) {
       h("td", { class: "wide" }, new Date(r.created_at).toLocaleString()))))));
 }
 
-function trendSvg(points, low, high, label, soft = [null, null]) {
-  const ns = "http://www.w3.org/2000/svg";
-  const svg = document.createElementNS(ns, "svg");
-  svg.setAttribute("role", "img");
-  svg.setAttribute("aria-label", label);
-  svg.setAttribute("viewBox", "0 0 400 160");
-  svg.setAttribute("preserveAspectRatio", "none");
-  const values = points.map((p) => p[1]).concat([low, high]).filter((v) => v != null);
-  // a soft limit lies inside the hard ones: it needs no room of its own
-  const lo = Math.min(...values), hi = Math.max(...values);
-  const span = hi - lo || 1;
-  const t0 = points.length ? points[0][0] : 0;
-  const t1 = points.length ? Math.max(points[points.length - 1][0], t0 + 1) : 1;
-  const x = (t) => ((t - t0) / (t1 - t0)) * 400;
-  const y = (v) => 150 - ((v - lo) / span) * 140;
-  for (const [lim, cls] of [[low, "limit"], [high, "limit"], [soft[0], "soft-limit"], [soft[1], "soft-limit"]]) {
-    if (lim == null) continue;
-    const l = document.createElementNS(ns, "line");
-    for (const [k, v] of Object.entries({ x1: 0, x2: 400, y1: y(lim), y2: y(lim) })) {
-      l.setAttribute(k, v);
-    }
-    l.setAttribute("class", cls);
-    svg.append(l);
-  }
-  const path = document.createElementNS(ns, "polyline");
-  path.setAttribute("class", "line");
-  path.setAttribute("points", points.map(([t, v]) => `${x(t)},${y(v)}`).join(" "));
-  svg.append(path);
-  return svg;
-}
-
 function limitsTable(progress) {
   const rows = [...progress.mvs.map((m) => ["MV", m]), ...progress.cvs.map((c) => ["CV", c])];
   return h("table", {}, h("thead", {}, h("tr", {}, h("th", {}, ""), h("th", {}, "tag"),
@@ -64,6 +34,18 @@ function limitsTable(progress) {
 function softText(t) {
   if (t.soft_low == null && t.soft_high == null) return "";
   return ` (soft ${num(t.soft_low)} .. ${num(t.soft_high)})`;
+}
+
+// What happens next, and what happened: plant time now, the start and by whom, the last
+// move and (while the test runs) the next, each in plant time with its zone.
+function nextLine(run, p, ended) {
+  const zone = p.zone || "UTC";
+  const move = (m) => `${m.node} to ${num(m.value, 5)} at ${plantTime(m.time, zone)}`;
+  return h("p", { id: "run-next" },
+    h("span", { id: "run-now" }, `Plant time ${plantTime(p.now, zone, true)}`), " · ",
+    h("span", { id: "run-started" }, `started ${plantTime(p.started_at, zone, true)} (plant time) by ${run.requested_by} (${run.trigger})`),
+    " · ", h("span", { id: "run-last-move" }, p.last_move ? `last move ${move(p.last_move)}` : "no move yet"),
+    ended ? "" : [" · ", h("span", { id: "run-next-move" }, p.next_move ? `next move ${move(p.next_move)}` : "no move left")]);
 }
 
 function pct(v) { return v == null ? "–" : `±${num(100 * v, 3)} %`; }
@@ -93,10 +75,12 @@ export async function runView(view, id) {
   const run = await api(`/runs/${id}`);
   const head = h("p", { role: "status", "aria-live": "polite" });
   const progressBox = h("div", { class: "values" });
-  const trends = h("div", { class: "trends values" });
+  const trendBox = h("div", { class: "trends charts values", id: "trends" });
+  const trends = new Trends(trendBox, id);
   const returns = h("div");
   const resultBox = h("div");
-  const history = new Map(); // tag -> [[elapsed_s, value]]
+  let lastProgress = null;
+  let ended = !run.live;
   const stopSaid = h("span", { id: "stop-said", role: "alert" });
   // STOP: its request first, nothing awaited or computed before it; the page never
   // blocks it, even with the connection lost (it is tried, and says if it failed).
@@ -121,7 +105,7 @@ export async function runView(view, id) {
   if (conn.lostAt) onConnection(true);
   const runHead = $("#run-head");
   view.append(h("h2", {}, `Run ${id.slice(0, 8)} — `, planName(run.plan, run.plan_title)), head,
-    stopButton ? h("p", { class: "stop-line" }, stopButton, stopSaid) : null, progressBox, trends,
+    stopButton ? h("p", { class: "stop-line" }, stopButton, stopSaid) : null, progressBox, trendBox,
     returns, resultBox);
 
   const showState = (state, reason, cause) => {
@@ -133,21 +117,20 @@ export async function runView(view, id) {
     runHead.hidden = false;
   };
   const showProgress = (p) => {
+    lastProgress = p;
+    const done = `${minutes(p.elapsed_s)} done`;
     progressBox.replaceChildren(
-      h("p", { id: "run-progress", "data-moves": p.moves_done }, `${minutes(p.elapsed_s)} done, ${minutes(p.remaining_s)} left, `,
+      h("p", { id: "run-progress", "data-moves": p.moves_done },
+        ended ? `${done}, ` : `${done}, ${minutes(p.remaining_s)} left, `,
         `move ${p.moves_done}/${p.moves_total}`),
-      limitsTable(p), modelTable(p.model));
-    trends.replaceChildren(...[...p.mvs, ...p.cvs].map((t) => {
-      const pts = history.get(t.tag) || [];
-      if (t.value != null) pts.push([p.elapsed_s, t.value]);
-      history.set(t.tag, pts.slice(-2000));
-      const words = `trend of ${t.tag} against its limits ${num(t.low)} .. ${num(t.high)}${softText(t)}`;
-      return h("figure", { class: "trend" }, trendSvg(pts, t.low, t.high, words, [t.soft_low, t.soft_high]),
-        h("figcaption", {}, `${t.tag}: ${num(t.value, 5)} (limits ${num(t.low)} .. ${num(t.high)})${softText(t)}`));
-    }));
+      nextLine(run, p, ended), limitsTable(p), modelTable(p.model));
+    if (!ended) trends.refresh();
   };
   const showEnd = async (end) => {
+    ended = true;
     showState(end.state, end.reason, end.cause);
+    if (lastProgress) showProgress(lastProgress); // time left and the next move gone
+    await trends.load().catch((e) => trendBox.replaceChildren(h("p", { class: "muted" }, `No trend: ${e.message}`))); // the whole record, its return and settle
     if (stopButton) { stopButton.remove(); stopSaid.remove(); conn.listeners.delete(onConnection); }
     returns.replaceChildren(h("h3", {}, "Each MV after the test"), h("ul", { id: "returns" },
       (end.returns || []).map((r) => h("li", { class: r.status }, `${r.node}: ${r.status} — ${r.message}`))));
@@ -164,9 +147,11 @@ export async function runView(view, id) {
 
   showState(run.state, run.reason, run.cause);
   if (run.progress && run.progress.mvs) showProgress(run.progress);
+  if (run.live) await trends.load().catch((e) => trendBox.replaceChildren(h("p", { class: "muted" }, `No trend: ${e.message}`))); // from the baseline's start, a reload mid-run too
   const ctl = new AbortController();
   page.closeView = () => {
     ctl.abort();
+    trends.close();
     conn.listeners.delete(onConnection);
     conn.streamDown = false;
     runHead.hidden = true;

@@ -106,10 +106,13 @@ async def test_approve_start_watch_to_done_and_read_the_results(
 
         await card.get_by_role("button", name="Start").click()
         await expect(page.locator("#run-progress")).to_contain_text("move", timeout=RUN_S)
-        await expect(page.locator(".trend svg polyline").first).to_be_attached()
+        chart = page.locator('figure[data-chart="TIC-101.PV"]')
+        await expect(chart.locator("canvas")).to_be_attached()  # drawn by uPlot
         await expect(page.locator("main")).to_contain_text("320 .. 380 (soft 335 .. 365)")
         heater = page.get_by_role("img", name="trend of TIC-101.PV", exact=False)
-        await expect(heater.locator("line.soft-limit")).to_have_count(2)
+        await expect(heater).to_be_attached()  # the chart named by what it shows
+        await expect(chart).to_have_attribute("data-soft-limits", "335 .. 365")
+        await expect(chart.locator("figcaption")).to_contain_text("(soft 335 .. 365)")
         refit = page.locator("#run-model")
         await expect(refit).to_contain_text("TIC-101.PV / TIC-101.OP", timeout=RUN_S)
         await expect(refit).to_contain_text("AIC-103.OP / TIC-101.OP")  # AIC-103 in AUTO
