@@ -126,14 +126,15 @@ export async function runView(view, id) {
       nextLine(run, p, ended), limitsTable(p), modelTable(p.model));
     if (!ended) trends.refresh();
   };
+  const noTrend = (e) => trendBox.replaceChildren(h("p", { class: "muted" }, `No trend: ${e.message}`));
   const showEnd = async (end) => {
     ended = true;
     showState(end.state, end.reason, end.cause);
-    if (lastProgress) showProgress(lastProgress); // time left and the next move gone
-    await trends.load().catch((e) => trendBox.replaceChildren(h("p", { class: "muted" }, `No trend: ${e.message}`))); // the whole record, its return and settle
     if (stopButton) { stopButton.remove(); stopSaid.remove(); conn.listeners.delete(onConnection); }
+    if (lastProgress) showProgress(lastProgress); // time left and the next move gone
     returns.replaceChildren(h("h3", {}, "Each MV after the test"), h("ul", { id: "returns" },
       (end.returns || []).map((r) => h("li", { class: r.status }, `${r.node}: ${r.status} — ${r.message}`))));
+    await trends.load().catch(noTrend); // the whole record, its return and settle
     await results({ id }, resultBox);  // every end: an aborted run's data and journal too
   };
   // After a reconnection: the run as the service has it now (a state fetch).
@@ -147,7 +148,7 @@ export async function runView(view, id) {
 
   showState(run.state, run.reason, run.cause);
   if (run.progress && run.progress.mvs) showProgress(run.progress);
-  if (run.live) await trends.load().catch((e) => trendBox.replaceChildren(h("p", { class: "muted" }, `No trend: ${e.message}`))); // from the baseline's start, a reload mid-run too
+  if (run.live) await trends.load().catch(noTrend); // from the baseline's start, after a reload too
   const ctl = new AbortController();
   page.closeView = () => {
     ctl.abort();

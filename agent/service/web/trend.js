@@ -54,13 +54,15 @@ function charts(trend) {
 }
 
 // One chart's data: the trend's times (epoch s) and each series' values; a written
-// series (an MV, an SP) also takes its writes at their own instants, the return's too
-// (undefined in the others there: no gap made, none bridged).
+// series (an MV, an SP) also takes its writes made off the rows' instants (the return's
+// after the last row of an aborted run; a move inside a downsampled column), undefined
+// in the others there: no gap made there, none bridged.
 function chartData(trend, series) {
   const t0 = epoch(trend.start);
   const xs = trend.t_s.map((t) => t0 + t);
   const written = new Set(series.filter((s) => s.role === "MV" || s.role === "SP").map((s) => s.tag));
-  const extra = trend.moves.filter((m) => written.has(m.node) && m.value != null);
+  const seen = new Set(xs); // a write on the scan grid is in its row already
+  const extra = trend.moves.filter((m) => written.has(m.node) && m.value != null && !seen.has(epoch(m.time)));
   if (!extra.length) return [xs, ...series.map((s) => s.values)];
   const rows = xs.map((x, i) => [x, series.map((s) => s.values[i])]);
   for (const m of extra) rows.push([epoch(m.time), series.map((s) => (s.tag === m.node ? m.value : undefined))]);
@@ -168,6 +170,7 @@ export class Trends {
     this.id = id;
     this.plots = [];
     this.busy = false;
+    this.asked = 0;
     this.next = 0; // performance.now() before which no fetch is made again
   }
 
@@ -175,10 +178,11 @@ export class Trends {
 
   async load() {
     const began = performance.now();
+    const asked = ++this.asked; // a later load's answer is never drawn over by an earlier
     this.busy = true;
     try {
       const trend = await api(`/runs/${this.id}/trend?width=${this.width()}`);
-      this.draw(trend);
+      if (asked === this.asked) this.draw(trend);
     } finally {
       this.busy = false;
       this.next = performance.now() + Math.max(2000, 10 * (performance.now() - began));
