@@ -8,9 +8,9 @@ journal its writes the same way. Every instant goes out as ISO 8601 with its off
 as seconds from the first row recorded (the baseline's start), with the zone said.
 
 Reading is blocking work for a worker thread (:class:`TrendReader`): a run's files
-opened by the route (without following a symlink), read to their last full line (a live
-run's recorder may be writing the next), never more than
-:data:`~agent.records.datafile.MAX_CSV_BYTES` of data.
+opened by the route (without following a symlink), ``data.csv`` parsed a chunk at a time
+to its last full line (a live run's recorder may be writing the next), never one above
+:data:`~agent.records.datafile.MAX_CSV_BYTES`.
 """
 
 from __future__ import annotations
@@ -44,6 +44,7 @@ from agent.run.record.runstate import RunState
 from agent.service.workers import Workers
 
 __all__ = [
+    "CHUNK_ROWS",
     "TREND_ZONE",
     "TrendFiles",
     "TrendReader",
@@ -55,6 +56,9 @@ __all__ = [
 
 #: The zone the plant's clock (and so every time of a trend) is kept in.
 TREND_ZONE = "UTC"
+#: Rows of data.csv parsed at a time (a chunk's times are parsed holding the interpreter:
+#: 5000 take a few milliseconds).
+CHUNK_ROWS = 5_000
 
 
 @dataclass(frozen=True)
@@ -161,50 +165,115 @@ class _Table:
     values: dict[str, np.ndarray[Any, np.dtype[np.float64]]]
 
 
-def _table(raw: bytes, tags: list[str]) -> _Table:
-    """The rows of ``data.csv`` (their time, phase and the ``tags`` it has).
+class _Upto(io.RawIOBase):
+    """The bytes of ``fd`` from its start up to ``end`` (a file read to a line's end)."""
+
+    def __init__(self, fd: int, end: int) -> None:
+        self._fd, self._at, self._end = fd, 0, end
+
+    def readable(self) -> bool:
+        return True
+
+    def readinto(self, buffer: Any) -> int:
+        n = min(len(buffer), self._end - self._at)
+        if n <= 0:
+            return 0
+        got = os.pread(self._fd, n, self._at)
+        buffer[: len(got)] = got
+        self._at += len(got)
+        return len(got)
+
+
+def _line_end(fd: int, size: int) -> int:
+    """Where the last full line of ``fd`` ends (0: none): the recorder may be writing
+    the next."""
+    at = size
+    while at > 0:
+        start = max(0, at - 65536)
+        cut = os.pread(fd, at - start, start).rfind(b"\n")
+        if cut >= 0:
+            return start + cut + 1
+        at = start
+    return 0
+
+
+def _no_rows(tags: list[str]) -> _Table:
+    return _Table(pd.DatetimeIndex([], tz="UTC"), [], {t: np.empty(0) for t in tags})
+
+
+def _table(fd: int | None, tags: list[str]) -> _Table:
+    """The rows of ``data.csv`` (their time, phase and the ``tags`` it has), parsed
+    :data:`CHUNK_ROWS` at a time with the numbers as numbers (no text object a cell:
+    the parser lets go of the interpreter between chunks and while it tokenizes).
 
     Raises
     ------
     DataFileError
         A file above the size limit, or one that cannot be parsed.
     """
-    if len(raw) > MAX_CSV_BYTES:
-        raise DataFileError("data.csv", "", f"{len(raw)} bytes", "above the size a trend reads")
-    text = _full_lines(raw)
-    header = text.split(b"\n", 1)[0].decode("utf-8", "replace").strip().split(",")
-    if not text or header[0] != "time":
-        return _Table(pd.DatetimeIndex([], tz="UTC"), [], {t: np.empty(0) for t in tags})
-    have = [t for t in tags if t in header]
-    wanted = ["time"] + (["phase"] if "phase" in header else []) + have
+    if fd is None:
+        return _no_rows(tags)
+    size = os.fstat(fd).st_size
+    if size > MAX_CSV_BYTES:
+        mb = 1024 * 1024
+        raise DataFileError(
+            "data.csv",
+            "",
+            f"{size / mb:.0f} MB",
+            f"above the {MAX_CSV_BYTES / mb:g} MB a trend reads",
+        )
+    end = _line_end(fd, size)
+    header = os.pread(fd, min(end, 65536), 0).split(b"\n", 1)[0].decode("utf-8", "replace")
+    columns = header.strip().split(",")
+    if end == 0 or columns[0] != "time":
+        return _no_rows(tags)
+    have = [t for t in tags if t in columns]
+    phased = "phase" in columns
+    wanted = ["time"] + (["phase"] if phased else []) + have
+    types: dict[str, Any] = {"time": str, "phase": str, **dict.fromkeys(have, np.float64)}
+    times: list[pd.DatetimeIndex] = []
+    phases: list[str] = []
+    parts: dict[str, list[np.ndarray[Any, np.dtype[np.float64]]]] = {t: [] for t in have}
     try:
-        df = pd.read_csv(io.BytesIO(text), usecols=wanted, dtype=str, keep_default_na=False)
-        times = pd.DatetimeIndex(pd.to_datetime(df["time"], utc=True, format="ISO8601"))
+        with pd.read_csv(
+            io.BufferedReader(_Upto(fd, end)), usecols=wanted, dtype=types, chunksize=CHUNK_ROWS
+        ) as chunks:
+            for df in chunks:
+                times.append(
+                    pd.DatetimeIndex(pd.to_datetime(df["time"], utc=True, format="ISO8601"))
+                )
+                phases += list(df["phase"].fillna("")) if phased else ["test"] * len(df)
+                for t in have:
+                    parts[t].append(df[t].to_numpy(dtype=np.float64))
     except (ValueError, pd.errors.ParserError) as exc:
         reason = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
         raise DataFileError("data.csv", "", "", f"cannot read it: {reason}") from None
+    if not times:
+        return _no_rows(tags)
+    index = pd.DatetimeIndex(np.concatenate([t.as_unit("ns").asi8 for t in times]), tz="UTC")
     values = {
-        t: pd.to_numeric(df[t], errors="coerce").to_numpy(dtype=float)
-        if t in have
-        else np.full(len(df), np.nan)
-        for t in tags
+        t: np.concatenate(parts[t]) if t in have else np.full(len(index), np.nan) for t in tags
     }
-    phases = list(df["phase"]) if "phase" in df.columns else ["test"] * len(df)
-    return _Table(times, phases, values)
+    return _Table(index, phases, values)
 
 
 def _phases(table: _Table, t_s: np.ndarray[Any, np.dtype[np.float64]]) -> list[dict[str, Any]]:
     """The stretches of one phase each, in order: ``{phase, from_s, to_s, from, to}``."""
-    out: list[dict[str, Any]] = []
-    for k, phase in enumerate(table.phases):
-        if out and out[-1]["phase"] == phase:
-            out[-1]["to_s"] = float(t_s[k])
-            out[-1]["to"] = table.times[k].isoformat()
-            continue
-        iso = table.times[k].isoformat()
-        out.append({"phase": phase, "from_s": float(t_s[k]), "to_s": float(t_s[k])})
-        out[-1].update({"from": iso, "to": iso})
-    return out
+    if not table.phases:
+        return []
+    names = np.asarray(table.phases, dtype=object)
+    starts = [0, *(np.nonzero(names[1:] != names[:-1])[0] + 1).tolist()]
+    ends = [*(k - 1 for k in starts[1:]), len(names) - 1]
+    return [
+        {
+            "phase": str(names[a]),
+            "from_s": float(t_s[a]),
+            "to_s": float(t_s[b]),
+            "from": table.times[a].isoformat(),
+            "to": table.times[b].isoformat(),
+        }
+        for a, b in zip(starts, ends, strict=True)
+    ]
 
 
 @dataclass(frozen=True)
@@ -334,17 +403,16 @@ def read_trend(files: TrendFiles, width: int) -> dict[str, Any]:
             "plan": _read_fd(files.plan, MAX_CSV_BYTES),
             "tags": _read_fd(files.tags, MAX_CSV_BYTES),
             "journal": _read_fd(files.journal, MAX_CSV_BYTES),
-            "data": _read_fd(files.data, MAX_CSV_BYTES),
         }
+        try:
+            plan = parse_plan(json.loads(raws["plan"].decode("utf-8")), "plan.json")
+        except (UnicodeDecodeError, json.JSONDecodeError):
+            raise DataFileError("plan.json", "", "", "the run has no readable plan") from None
+        series = trend_series(plan)
+        tags = [s.tag for s in series]
+        table = _table(files.data, tags)
     finally:
         files.close()
-    try:
-        plan = parse_plan(json.loads(raws["plan"].decode("utf-8")), "plan.json")
-    except (UnicodeDecodeError, json.JSONDecodeError):
-        raise DataFileError("plan.json", "", "", "the run has no readable plan") from None
-    series = trend_series(plan)
-    tags = [s.tag for s in series]
-    table = _table(raws["data"], tags)
     start = table.times[0].to_pydatetime() if len(table.times) else None
     t_s = (
         (table.times - table.times[0]).total_seconds().to_numpy(dtype=float)
@@ -382,10 +450,15 @@ def read_trend(files: TrendFiles, width: int) -> dict[str, Any]:
 
 
 class TrendReader:
-    """Reads trends in a worker thread of their own, at the lowest CPU priority: a big
-    ``data.csv`` never holds the event loop, the default pool's threads (the token checks
-    every request makes) or a running test's scans; once :data:`WAITING` reads are under
-    way it is :attr:`busy` (the route refuses more at once rather than queue them).
+    """Reads trends in a worker thread of their own: a big ``data.csv`` never holds the
+    event loop or the default pool's threads (the token checks every request makes); once
+    :data:`WAITING` reads are under way it is :attr:`busy` (the route refuses more at
+    once rather than queue them).
+
+    The thread keeps the normal priority: it holds the interpreter's lock between the
+    parser's chunks, and at ``nice`` 19 on a loaded machine it was descheduled holding it
+    (the event loop, STOP's, waited 0.2 s behind a 100 MB file, against 10 ms at the
+    normal priority; ``bench/trend_bench.py``).
 
     Parameters
     ----------
@@ -397,7 +470,7 @@ class TrendReader:
     WAITING = 8
 
     def __init__(self, workers: int = 1) -> None:
-        self._workers = Workers(workers, "trend", lowest=True)
+        self._workers = Workers(workers, "trend")
         self._open = 0
 
     @property
