@@ -7,7 +7,9 @@ from __future__ import annotations
 
 import asyncio
 import csv
+import json
 import threading
+from datetime import datetime, timedelta
 from pathlib import Path
 from typing import Any
 
@@ -43,6 +45,18 @@ async def _trend(api: Api, run_id: str, who: dict[str, str], width: int = 200) -
     return got
 
 
+def _planned(run_dir: str) -> list[float]:
+    """The designed writes' times of the run's one MV, s from its first row."""
+    (sch,) = json.loads((Path(run_dir) / "schedule.json").read_text()).values()
+    out: list[float] = []
+    level = sch["base"]
+    for t, v in zip(sch["times_s"], sch["values"], strict=True):
+        if v != level:
+            out.append(sch["starts_at_s"] + t)
+            level = v
+    return out
+
+
 def _first_row(run_dir: str) -> dict[str, str]:
     with (Path(run_dir) / "data.csv").open(encoding="utf-8") as f:
         return next(csv.DictReader(f))
@@ -76,6 +90,14 @@ async def test_a_runs_trend_live_and_after_its_stop(tmp_path: Path) -> None:
         assert [m["returning"] for m in live["moves"]] == [False, False]
         assert live["phases"][0]["phase"] == "baseline"
         assert live["return"] is None
+        # what happens next: the designed move after those made, in plant time
+        progress = (await api.run(run_id, op))["progress"]
+        planned = _planned(run["run_dir"])
+        t_s = planned[progress["moves_done"]]
+        assert progress["next_move"]["t_s"] == pytest.approx(t_s)
+        when = datetime.fromisoformat(first["time"]) + timedelta(seconds=t_s)
+        assert datetime.fromisoformat(progress["next_move"]["time"]) == when
+        assert progress["started_at"] == first["time"]
 
         ended = await api.stop(run_id, op)
         done = await _trend(api, run_id, op)
