@@ -148,7 +148,9 @@ export async function runView(view, id) {
 
   showState(run.state, run.reason, run.cause);
   if (run.progress && run.progress.mvs) showProgress(run.progress);
-  if (run.live) await trends.load().catch(noTrend); // from the baseline's start, after a reload too
+  // From the baseline's start, after a reload too; not awaited: the events are followed
+  // while a long record is read.
+  if (run.live) trends.load().catch(noTrend);
   const ctl = new AbortController();
   page.closeView = () => {
     ctl.abort();

@@ -195,10 +195,13 @@ export class Trends {
     this.load().catch(() => {}); // a failed fetch: the next progress tries again
   }
 
-  close() { for (const p of this.plots) p.destroy(); this.plots = []; }
+  // The view closed: its charts gone, a fetch under way never drawn.
+  close() { this.asked += 1; this.clear(); }
+
+  clear() { for (const p of this.plots) p.destroy(); this.plots = []; }
 
   draw(trend) {
-    this.close();
+    this.clear();
     if (!trend.start) {
       this.box.replaceChildren(h("p", { class: "muted", id: "trend-empty" }, "Nothing recorded yet."));
       return;
