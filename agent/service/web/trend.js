@@ -4,7 +4,8 @@
 // axis with the zone said; each chart's value axis in its units, the limits drawn, the
 // move instants marked, a closed loop's SP and PV on one chart, the return and the settle
 // after it shaded. A gap in the record (null) stays a gap. Live, the trend is fetched again
-// at a modest rate: never more often than every 2 s, nor than ten times its last read took.
+// at a modest rate: at most every 2 s, and no more often than five times what its last
+// read took (at most 30 s apart).
 import uPlot from "./vendor/uplot/uPlot.esm.js";
 import { api, h, num } from "./core.js";
 
@@ -180,12 +181,17 @@ export class Trends {
     const began = performance.now();
     const asked = ++this.asked; // a later load's answer is never drawn over by an earlier
     this.busy = true;
+    let rows = 0;
     try {
       const trend = await api(`/runs/${this.id}/trend?width=${this.width()}`);
+      rows = trend.rows;
       if (asked === this.asked) this.draw(trend);
     } finally {
       this.busy = false;
-      this.next = performance.now() + Math.max(2000, 10 * (performance.now() - began));
+      // nothing recorded yet: again soon; else after 2 s, or five times what this read
+      // took (a long record), at most 30 s
+      const wait = rows ? Math.min(30_000, Math.max(2000, 5 * (performance.now() - began))) : 1000;
+      this.next = performance.now() + wait;
     }
   }
 

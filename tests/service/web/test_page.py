@@ -107,7 +107,7 @@ async def test_approve_start_watch_to_done_and_read_the_results(
         await card.get_by_role("button", name="Start").click()
         await expect(page.locator("#run-progress")).to_contain_text("move", timeout=RUN_S)
         chart = page.locator('figure[data-chart="TIC-101.PV"]')
-        await expect(chart.locator("canvas")).to_be_attached()  # drawn by uPlot
+        await expect(chart.locator("canvas")).to_be_attached(timeout=RUN_S)  # drawn by uPlot
         await expect(page.locator("main")).to_contain_text("320 .. 380 (soft 335 .. 365)")
         heater = page.get_by_role("img", name="trend of TIC-101.PV", exact=False)
         await expect(heater).to_be_attached()  # the chart named by what it shows

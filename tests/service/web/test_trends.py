@@ -3,7 +3,7 @@ after a reload mid-run the trend's first point is the baseline's start (the page
 only what it had seen since the reload); the next and last moves, plant time and who
 started it shown; once ABORTED no time left and no next move (it still said "min left");
 the aborted run opened from Runs shows its whole trend with the return marked (it
-showed empty boxes)."""
+showed empty boxes); uPlot served from the package, nothing from another origin."""
 
 from __future__ import annotations
 
@@ -33,7 +33,7 @@ def _first_time(run_dir: str) -> datetime:
 
 async def _first_point(page: Page, chart: str) -> datetime:
     figure = page.locator(f'figure[data-chart="{chart}"]')
-    await expect(figure).to_be_attached()
+    await expect(figure).to_be_attached(timeout=RUN_S)  # a read of the record, under load
     first = await figure.get_attribute("data-first")
     assert first is not None
     return datetime.fromisoformat(first.replace("Z", "+00:00"))
@@ -52,6 +52,8 @@ async def test_a_reload_mid_run_then_its_stop_then_the_run_from_runs(
         op = await api.user("op", Role.OPERATOR)
         run_id = await _running(api, op, 2)
         page = await _signed_in(browser, api, "op")
+        asked: list[str] = []
+        page.on("request", lambda r: asked.append(r.url))
         await page.goto(f"{api.served.url}/#/run/{run_id}")
         await expect(page.locator("#run-state")).to_have_text("RUNNING")
         await page.reload()
@@ -89,3 +91,6 @@ async def test_a_reload_mid_run_then_its_stop_then_the_run_from_runs(
         assert await _first_point(page, "TIC-101.OP") == start
         await expect(page.locator("#run-progress")).not_to_contain_text("left")
         await _shot(page, "run-trend-aborted")
+    # uPlot from the package: nothing asked of another origin
+    assert f"{api.served.url}/web/vendor/uplot/uPlot.esm.js" in asked
+    assert [u for u in asked if not u.startswith((api.served.url, "blob:", "data:"))] == []
