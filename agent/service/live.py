@@ -158,6 +158,7 @@ class LiveRun:
         self.plan = plan
         self.stop = StopSwitch()
         self.state = "STARTING"
+        self.reason = ""  # the state's summary, as the run said it (a new subscriber's too)
         self.run_dir: RunDir | None = None
         self._writer = writer
         self._queues: set[asyncio.Queue[dict[str, Any] | None]] = set()
@@ -177,6 +178,7 @@ class LiveRun:
         catalog's is older: an ended run's entry says where it ended) and every
         subscriber."""
         self.state = state.value
+        self.reason = reason
         latest, self._unwritten = self._unwritten, None
         if latest is not None:  # where the test got to, as the run's entry keeps it from now on
             self._writer.put(lambda s: update_run(s, self.id, progress=latest))
@@ -212,7 +214,7 @@ class LiveRun:
         q: asyncio.Queue[dict[str, Any] | None] = asyncio.Queue()
         self._queues.add(q)
         try:
-            q.put_nowait({"event": "state", "state": self.state, "reason": ""})
+            q.put_nowait({"event": "state", "state": self.state, "reason": self.reason})
             while (event := await q.get()) is not None:
                 yield event
         finally:
