@@ -294,7 +294,7 @@ def _slow_mode(
     squared (95 %, one degree of freedom, widened as the HAC variance is)."""
     record_s = max(b - a for a, b in at.prob.spans) * at.prob.ts
     evidence = threshold * _CHI2_2_999 / _CHI2_95
-    mode = slow_mode(at.prob, at.nats, i, at.sse, evidence, ci["gain"], record_s)
+    mode = slow_mode(at.prob, at.nats, i, at.sse, evidence, ci["gain"], record_s, threshold)
     if mode is None:
         return []
     lo, hi = ci["gain"]

@@ -226,6 +226,7 @@ def slow_mode(
     evidence: float,
     gain_ci: tuple[float, float],
     record_s: float,
+    as_well: float,
 ) -> SlowMode | None:
     """The slowest mode beside first-order path ``i``'s lag that the record shows (the
     fit's sum of squares lower by at least ``evidence``, PV units squared) with a gain
@@ -245,6 +246,13 @@ def slow_mode(
     order does (two more parameters: a little better, by chance). The record shows a
     slow mode where the fit improves by more than such chance makes likely; that mode's
     own gain is then undetermined (its lag is held beyond the record).
+
+    Nor is a better fit than the first order's enough: a response that is no first order
+    (a loop's OP under a PI controller, an overshoot) is fitted better by the second
+    order with a lead at any of its lags, slow ones included. The slow mode must also
+    fit within ``as_well`` (PV units squared: the gain profile's threshold) of the best
+    second order whose lags stay within the record: the record then prefers slowness,
+    not only another shape.
     """
     # long: the probes' closure and the search over the slow lags, in one place
     structs = list(prob.structs)
@@ -252,6 +260,7 @@ def slow_mode(
     trial = Separable(prob.y, prob.dus, prob.ts, structs, prob.rows.start or 0, prob.layout)
     theta, tau = float(nats[i][0]), float(nats[i][1])
     found: SlowMode | None = None
+    within: float | None = None  # the best second order within the record, once needed
     for reach in SLOW_MODE_REACH:
         slow = reach * record_s
         if slow <= 2.0 * tau:
@@ -276,5 +285,29 @@ def slow_mode(
         gain = float(beta[slices[i].start])
         beyond = gain > gain_ci[1] if gain_ci[1] > 0 else gain < gain_ci[0]
         if sse_min - sse >= evidence and beyond:
-            found = SlowMode(slow, gain, sse - sse_min)
+            if within is None:
+                within = _within_record_sse(trial, nats, i, record_s)
+            if sse - within <= as_well:
+                found = SlowMode(slow, gain, sse - sse_min)
     return found
+
+
+def _within_record_sse(trial: Separable, nats: list[FloatArray], i: int, record_s: float) -> float:
+    """The sum of squares of the best second order with a lead on path ``i`` whose lags
+    stay within the record (``record_s``, s), from two starts: the first order's lag
+    split, and the record's length beside it."""
+    theta, tau = float(nats[i][0]), float(nats[i][1])
+
+    def resid(p: FloatArray) -> FloatArray:
+        pn = list(nats)
+        pn[i] = np.array([p[0], p[1], p[1] * p[2]])
+        return trial.residual(pn)
+
+    lo = [0.0, trial.ts / 10.0, 1e-6]
+    hi = [theta + max(theta, 10.0 * trial.ts), record_s, 1.0]
+    best = math.inf
+    for tau1, ratio in ((min(1.5 * tau, record_s), 0.3), (record_s, min(tau / record_s, 0.9))):
+        start = np.clip(np.array([theta, tau1, ratio]), np.array(lo) + 1e-9, np.array(hi) - 1e-9)
+        sol = optimize.least_squares(resid, start, bounds=(lo, hi), max_nfev=80)
+        best = min(best, float(sol.fun @ sol.fun))
+    return best

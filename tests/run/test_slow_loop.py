@@ -16,6 +16,7 @@ import json
 from pathlib import Path
 
 import numpy as np
+import pandas as pd
 import pytest
 
 from agent.identify import fit
@@ -90,3 +91,21 @@ async def test_a_six_hour_test_of_a_sixteen_hour_loop_leaves_its_gain_open(
     # What the record does determine: the initial slope K/τ, to within a factor 2.
     slope = why["numbers"]["initial_slope_per_s"]
     assert 0.5 < slope / (TRUE_GAIN / TRUE_LAG_S) < 2.0, slope
+
+
+def test_a_loop_s_op_under_pi_is_no_slow_mode() -> None:
+    """The heater's AIC-103.OP against TIC-101.OP (the O2 trim in AUTO, a PI answering
+    each fuel move within minutes; the first 50 min of an adaptive test through the
+    service, tests/identify/data): no first order, so a second order with a lead fits it
+    better at any slow lag too, but one whose lags stay within the record fits better
+    still. Its gain stays determined: it was left open, grade D, and the adaptive test
+    never ended on its models."""
+    data = pd.read_csv(ROOT / "tests" / "identify" / "data" / "o2_trim_op_under_pi.csv")
+    op, fuel = data["AIC-103.OP"].to_numpy(float), data["TIC-101.OP"].to_numpy(float)
+    result = fit(op, {"TIC-101.OP": fuel}, 6.0, pv="AIC-103.OP", model="fopdt")
+    (path,) = result.paths
+    assert not [w for w in path.warnings if w.code == "gain-undetermined"], path.warnings
+    lo, hi = path.ci95["gain"]
+    assert np.isfinite(lo)
+    assert np.isfinite(hi)
+    assert lo < 1.0 < hi  # the trim's true 10 % of air per t/h, at 0.1 t/h per % of OP
