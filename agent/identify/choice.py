@@ -9,6 +9,7 @@ from dataclasses import replace
 import numpy as np
 import numpy.typing as npt
 
+from agent.identify.band import draw_models, unit_steps
 from agent.identify.models import ModelType, ProcessModel
 from agent.identify.options import FitOptions
 from agent.identify.problem import WHOLE, Layout, Separable
@@ -23,6 +24,7 @@ __all__ = [
     "STRUCTURE_CHECK_WHITE_P",
     "choose",
     "choose_miso",
+    "richer_checked",
     "structure_checked",
 ]
 
@@ -162,6 +164,62 @@ def structure_checked(result: FitResult, choice: StructureChoice) -> FitResult:
         ci95=ci,
         grade="B" if letter == "A" else letter,
         warnings=(*path.warnings, warning),
+    )
+    return replace(result, paths=(checked,))
+
+
+#: The structure richer than each, among the candidates :func:`choose` fits.
+RICHER: dict[str, ModelType] = {"fopdt": "sopdt"}
+
+
+def richer_checked(result: FitResult, choice: StructureChoice | None) -> FitResult:
+    """A chosen structure checked against the richer candidate fitted beside it (FOPDT
+    against the second order with lead): when the record supports the richer one (its
+    AIC lower) and its step response leaves the chosen model's 95 % band, the band and
+    the intervals do not hold the structure's error — the grade is at most B and a
+    ``structure-error`` warning gives the largest difference in % of the gain.
+
+    Costs no fit: the candidate is the one the choice already made, the band is drawn
+    from the path's own covariance (closed-form responses).
+    """
+    if choice is None or len(result.paths) != 1:
+        return result
+    (path,) = result.paths
+    kind = RICHER.get(path.model.type)
+    other = choice.candidates.get(kind) if kind is not None else None
+    if kind is None or other is None or not path.parameters or path.model.gain == 0.0:
+        return result
+    if not choice.aic.get(kind, math.inf) < choice.aic.get(path.model.type, -math.inf):
+        return result
+    pm = path.model
+    horizon = max(pm.settling_time_s(), other.settling_time_s())
+    times = result.ts * np.arange(1, max(10, math.ceil(horizon / result.ts)) + 1, dtype=float)
+    drawn = draw_models(pm, path.parameters, np.asarray(path.covariance, dtype=float))
+    low, high = np.percentile(unit_steps(drawn, times), [2.5, 97.5], axis=0)
+    mine, richer = unit_steps([pm, other], times)
+    outside = np.maximum(richer - high, low - richer)
+    if not np.any(outside > 0.0):
+        return result
+    apart = np.abs(richer - mine)
+    at = int(np.argmax(apart))
+    pct = 100.0 * float(apart[at]) / abs(pm.gain)
+    beyond = 100.0 * float(outside.max()) / abs(pm.gain)
+    warning = FitWarning(
+        "structure-error",
+        f"a {kind} fits the record better (AIC {choice.aic[kind]:.1f} against "
+        f"{choice.aic[pm.type]:.1f}) and its step response differs from this {pm.type}'s by "
+        f"up to {pct:.1f} % of the gain (at {times[at]:g} s), {beyond:.1f} % beyond its 95 % "
+        "band: the structure's error is not in the intervals, so the grade is at most B",
+        {
+            "difference_pct_of_gain": pct,
+            "beyond_band_pct_of_gain": beyond,
+            "at_s": float(times[at]),
+            "aic_richer": choice.aic[kind],
+            "aic_chosen": choice.aic[pm.type],
+        },
+    )
+    checked = replace(
+        path, grade="B" if path.grade == "A" else path.grade, warnings=(*path.warnings, warning)
     )
     return replace(result, paths=(checked,))
 

@@ -34,7 +34,13 @@ import numpy as np
 import numpy.typing as npt
 
 from agent.errors import IdentificationError
-from agent.identify.choice import STRUCTURE_CHECK_WHITE_P, choose, choose_miso, structure_checked
+from agent.identify.choice import (
+    STRUCTURE_CHECK_WHITE_P,
+    choose,
+    choose_miso,
+    richer_checked,
+    structure_checked,
+)
 from agent.identify.figures import fit_result
 from agent.identify.models import ModelType
 from agent.identify.options import FitOptions
@@ -149,6 +155,8 @@ def fit(
         # Residuals the forced structure leaves white hold nothing another structure
         # could explain; coloured ones may (and the candidates cost several fits).
         result = structure_checked(result, choose(yy, dus, ts, opts, layout)[1])
+    elif start is None:  # the structure chosen: checked against the richer one beside it
+        result = richer_checked(result, choice)
     return replace(
         result,
         u0=tuple(float(u[rec.spans[0][0]]) for u in rec.u_all),
