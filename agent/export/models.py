@@ -13,9 +13,10 @@ Layout (``stepagent.models/2``)::
 Version 2 (this): each warning is an object — its ``code`` to act on, its ``message`` to
 read and the ``numbers`` it quotes; version 1 had ``"code: message"`` strings.
 
-A run's models also carry ``units``, ``settling_time_s``, ``coefficients``,
-``conditions`` and ``operating_point`` (added by :func:`agent.run.fits.fitting.fit_run`, which
-knows the plan and the data), and a controlled PV ``expected_gain``. Each model has
+A run's models also carry ``units``, ``settling_time_s``, ``coefficients``, ``test``,
+``conditions``, ``tuning`` and ``operating_point`` (added by
+:func:`agent.run.fits.fitting.fit_run`, which knows the plan and the data), and a
+controlled PV ``expected_gain``. Each model has
 ``gain_ci95_rel`` and ``dynamics_ci95_rel``, the grade's two terms. The ``run`` of a plan
 with ``stop_when`` says how the test ``ended`` (``sufficient``, ``planned_end``,
 ``extended_end``) and ``stop_when`` (the target, whether the whole test's fit meets it,

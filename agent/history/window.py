@@ -16,7 +16,7 @@ import asyncio
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from datetime import datetime
+from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
@@ -34,6 +34,7 @@ from agent.logs import get_logger
 from agent.plan import Plan
 from agent.records import Grid, TimeSlice, excluded_rows, joined
 from agent.run.fits.fitting import fit_plan, write_fit
+from agent.run.record.conditions import RunConditions, read_tuning
 
 __all__ = [
     "HISTORY_CHUNK_ROWS",
@@ -188,6 +189,12 @@ def _mode_rows(plan: Plan, frame: pd.DataFrame) -> dict[str, BoolArray]:
     return out
 
 
+async def _held_now(plan: Plan, dcs: DcsClient) -> RunConditions:
+    """What the models hold for: the tuning as it reads now (its history is not read)."""
+    now = await read_tuning(plan, dcs, datetime.now(UTC))
+    return RunConditions(now, None, "at the fit, not over the window")
+
+
 async def fit_history(
     plan: Plan,
     dcs: DcsClient,
@@ -284,6 +291,8 @@ async def fit_history(
         + (f", {len(windows)} windows" if len(windows) > 1 else "")
     )
 
+    held = await _held_now(plan, dcs)
+
     def fit_and_write() -> dict[str, Any]:
         fitted = fit_plan(
             plan,
@@ -296,6 +305,7 @@ async def fit_history(
             tag_warnings=warnings,
             pvs=pvs,
             mvs=mvs,
+            held=held,
         )
         out.mkdir(parents=True, exist_ok=True)
         write_fit(out, plan, fitted, title)

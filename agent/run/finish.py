@@ -14,7 +14,7 @@ from datetime import timedelta
 from typing import Any
 
 from agent.dcs.client import DcsClient
-from agent.errors import GuardRefusedError
+from agent.errors import GuardRefusedError, StepAgentError
 from agent.logs import get_logger
 from agent.plan import Plan
 from agent.run.kernel.guard import Guard
@@ -28,6 +28,7 @@ from agent.run.kernel.returning import (
 )
 from agent.run.kernel.state import RunState, StateMachine
 from agent.run.record.clock import Clock
+from agent.run.record.conditions import CONDITIONS_FILE, read_tuning
 from agent.run.record.recorder import Recorder
 from agent.run.record.rundir import RunDir
 from agent.run.record.shield import shielded, timed_out
@@ -141,6 +142,7 @@ async def finish(
     if recorder is not None:
         try:
             await _settle_after(plan, recorder, dcs, clock, stop or asyncio.Event())
+            await _tuning_at_end(plan, dcs, clock, rd)
         except asyncio.CancelledError:
             # The MVs are back and journalled; a complete test cancelled before its fit
             # began is DONE with its data, for a later 'stepagent fit'.
@@ -163,6 +165,19 @@ async def _settle_after(
     rows, cut = await record_after(recorder, dcs, clock, seconds, stop)
     if cut:
         _log.info("settle after the return cut short by a stop", rows=rows)
+
+
+async def _tuning_at_end(plan: Plan, dcs: DcsClient, clock: Clock, rd: RunDir) -> None:
+    """The tuning read again at the end of the test (after the return, which it never
+    holds up), beside the start's in ``conditions.json``: the fit says which changed."""
+    if not (rd.path / CONDITIONS_FILE).is_file():
+        return
+    end = await read_tuning(plan, dcs, clock.now())
+    try:
+        held = rd.read_json(CONDITIONS_FILE)
+        rd.write_json(CONDITIONS_FILE, {**held, "end": end.to_dict()})
+    except StepAgentError as exc:  # the models then say the tuning was not checked
+        _log.warning("the tuning at the end not kept", error=str(exc))
 
 
 def _after_return(

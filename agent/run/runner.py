@@ -63,6 +63,7 @@ from agent.run.parts.moves import Move, planned_moves
 from agent.run.parts.progress import Progress
 from agent.run.parts.shared import Online, Restarts, RunningTest
 from agent.run.record.clock import Clock
+from agent.run.record.conditions import CONDITIONS_FILE, read_tuning
 from agent.run.record.journal import Journal
 from agent.run.record.recorder import Recorder
 from agent.run.record.rundir import RunDir
@@ -340,6 +341,9 @@ async def _design(ctx: _Context, approval: Approval) -> _Design | RunOutcome:
     tags = plan.recorded_tags()
     meta = await _tag_meta(dcs, tags)
     rd.write_json("tags.json", meta)
+    # The tuning the models will hold for, before the first move (read again at the end).
+    tuning = await read_tuning(plan, dcs, clock.now())
+    rd.write_json(CONDITIONS_FILE, {"start": tuning.to_dict(), "end": None})
     initial = await ctx.guard.start()
     designs = design_plan(plan, bases=initial)
     schedules = {d.mv: d.schedule for d in designs}

@@ -58,9 +58,20 @@ def update_run(session: Session, run_id: str, **fields: Any) -> None:
             setattr(row, key, value)
 
 
-def conditions(plan: Plan) -> dict[str, str]:
-    """The loops' modes a model was fitted under (the plan's required modes)."""
-    return dict(plan.wanted_modes())
+def conditions(model: Mapping[str, Any], plan: Plan) -> dict[str, str]:
+    """What a model holds for, as the catalog compares and filters it: the modes of the
+    loops it depends on (not its MV's own loop, whose mode is the model's ``test``) and
+    the tuning read of those kept in AUTO or CAS (``"AIC-103.KC": "0.5"``). A model of
+    a run made before models said so: the plan's modes."""
+    held = model.get("conditions")
+    if held is None:
+        return dict(plan.wanted_modes())
+    out = {str(loop): str(mode) for loop, mode in held.items()}
+    for loop, params in (model.get("tuning") or {}).items():
+        for p, v in params.items() if isinstance(params, Mapping) else ():
+            if isinstance(v, int | float):
+                out[f"{loop}.{p}"] = f"{v:g}"
+    return out
 
 
 def finish_run(session: Session, run_id: str, outcome: RunOutcome, plan: Plan) -> None:
@@ -86,7 +97,7 @@ def finish_run(session: Session, run_id: str, outcome: RunOutcome, plan: Plan) -
                 deadtime_s=float(m["deadtime_s"]),
                 lag_s=float(m.get("lag_s", math.nan)),
                 grade=str(m.get("grade", "")),
-                conditions=conditions(plan),
+                conditions=conditions(m, plan),
                 doc=m,
                 created_at=datetime.now(UTC),
             )

@@ -65,7 +65,15 @@ async def test_the_op_of_a_loop_in_auto_is_fitted_and_its_pv_not_graded(tmp_path
     assert tic["grade"] != "-"
     # What an MPC engineer needs beside the parameters.
     assert tic["units"] == {"pv": "°C", "mv": "%"}
-    assert tic["conditions"] == {"TIC-101": "MAN", "FIC-101": "CAS", "AIC-103": "AUTO"}
+    # What it holds for: its test's kind, the other loops' modes and, read at the start
+    # and checked at the end, the tuning of those in AUTO or CAS (the plant file's).
+    assert tic["test"] == "open-loop"
+    assert tic["conditions"] == {"FIC-101": "CAS", "AIC-103": "AUTO"}
+    assert tic["tuning"] == {
+        "FIC-101": {"KC": 0.8, "TI": 5.0, "TD": 0.0},
+        "AIC-103": {"KC": 0.5, "TI": 40.0, "TD": 0.0},
+    }
+    assert not [w for w in tic["warnings"] if w["code"].startswith("tuning")]
     assert tic["operating_point"]["from"] == "baseline"
     assert tic["operating_point"]["mv"] == pytest.approx(plant_op0)
     assert tic["coefficients"] == math.ceil(tic["settling_time_s"] / 6.0)

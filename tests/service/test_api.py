@@ -70,7 +70,9 @@ async def test_the_whole_job_over_http(tmp_path: Path, db_url: str) -> None:
         ).json()
         assert catalog[0]["run_id"] == run_id
         assert catalog[0]["gain"] == pytest.approx(1.6, rel=0.10)  # AIC-103 in AUTO
-        assert catalog[0]["conditions"]["TIC-101"] == "MAN"
+        assert catalog[0]["test"] == "open-loop"  # TIC-101 in MAN: the test's own loop
+        assert catalog[0]["conditions"]["AIC-103"] == "AUTO"
+        assert catalog[0]["conditions"]["AIC-103.KC"] == "0.5"  # its tuning, as read
         assert catalog[0]["drift"] is None  # the first model of the pair
         single = (await api.http.get(f"/api/v1/models/{catalog[0]['id']}", headers=op)).json()
         assert single["gain"] == catalog[0]["gain"]

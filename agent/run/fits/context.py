@@ -1,7 +1,7 @@
 """What a fitted model carries beside its parameters, for an MPC engineer: the units, the
-time to steady state and the coefficient count at the scan, the loops' modes it holds
-for, the response in words, the operating point, and for a cascade's primary the
-conversion to the secondary's set-point an MPC moves."""
+time to steady state and the coefficient count at the scan, the response in words, the
+operating point, and for a cascade's primary the conversion to the secondary's set-point
+an MPC moves (what it holds for: :mod:`agent.run.fits.conditions`)."""
 
 from __future__ import annotations
 
@@ -26,14 +26,13 @@ def add_context(
     good: pd.DataFrame,
 ) -> None:
     """What an MPC engineer needs beside the parameters: the units, the time to steady
-    state and the coefficient count at the scan, the loops' modes the model holds for,
-    and the operating point (the baseline's median PV, the MV before the first move)."""
+    state and the coefficient count at the scan, the response in words, and the
+    operating point (the baseline's median PV, the MV before the first move)."""
     pv, mv = model["pv"], model["mv"]
     model["units"] = {"pv": meta.get(pv, {}).get("units"), "mv": meta.get(mv, {}).get("units")}
     settle = path.model.settling_time_s()
     model["settling_time_s"] = settle
     model["coefficients"] = len(path.model.step_response(plan.scan_s, settle).coefficients)
-    model["conditions"] = dict(plan.wanted_modes())
     model["response"] = describe_response(path.model, pv, mv)
     base = good[good["phase"] == "baseline"] if "phase" in good else good.iloc[:0]
     source = "baseline"

@@ -29,6 +29,7 @@ from agent.run.fits.landing import held_over
 from agent.run.fits.planfit import PlanFit, fit_plan
 from agent.run.fits.sufficiency import Sufficiency, ToCome, periods_s, target_status
 from agent.run.kernel.relief import as_written
+from agent.run.record.conditions import RunConditions
 from agent.run.record.events import ReliefEvent, StateEvent
 from agent.run.record.journal import Journal
 from agent.run.record.recorder import Recorder
@@ -135,6 +136,7 @@ def fit_run(
         unusable=_by_hand(df, excluded),
         pvs=pvs,
         mvs=mvs,
+        held=RunConditions.of_run(rd),
     )
     reliefs = [e for e in events if isinstance(e, ReliefEvent)]
     if reliefs:
@@ -357,8 +359,20 @@ def fit_runs(
     run = {"id": "+".join(rd.path.name for rd in rds), "runs": [rd.path.name for rd in rds]}
     source = ", ".join(str(rd.data) for rd in rds)
     unusable = {"between two runs": between, **_by_hand(df, excluded)}
+    # The tuning at the first run's start, checked at the last one's end.
+    first, last = RunConditions.of_run(rds[0]), RunConditions.of_run(rds[-1])
+    held = RunConditions(first.start, last.end, "at the first run's start and the last one's end")
     fitted = fit_plan(
-        plan, df, meta, model, source=source, run=run, unusable=unusable, pvs=pvs, mvs=mvs
+        plan,
+        df,
+        meta,
+        model,
+        source=source,
+        run=run,
+        unusable=unusable,
+        pvs=pvs,
+        mvs=mvs,
+        held=held,
     )
     out.mkdir(parents=True, exist_ok=True)
     write_fit(out, plan, fitted, f"{plan.name} — {len(rds)} runs merged")

@@ -36,7 +36,9 @@ from agent.records import (
     frozen_rows,
     unused_slices,
 )
+from agent.run.fits.conditions import with_conditions
 from agent.run.fits.context import add_context
+from agent.run.record.conditions import RunConditions
 
 __all__ = ["DV_MOVED_NOISE_SDS", "MIN_SEGMENT_SCANS", "PlanFit", "dv_moved", "fit_plan"]
 
@@ -86,6 +88,7 @@ def fit_plan(
     pvs: Sequence[str] = (),
     mvs: Sequence[str] = (),
     warm: Mapping[str, FitResult] | None = None,
+    held: RunConditions | None = None,
 ) -> PlanFit:
     """Fit a plan's CVs against its moved MVs (and DVs) from records on the scan grid.
 
@@ -118,6 +121,9 @@ def fit_plan(
     warm
         ``{output: an earlier fit}`` of the same records' first part (a refit while the
         test runs): each output's fit starts from it (see :func:`agent.identify.fit`).
+    held
+        The tuning read for the records (a run's start and end): each model says what
+        it holds for (:func:`~agent.run.fits.conditions.with_conditions`).
 
     Raises
     ------
@@ -169,9 +175,10 @@ def fit_plan(
         m["input"] = "dv" if m["mv"] in dvs else "mv"  # a DV's model is feedforward
         if m["pv"] in chosen.controlled:
             m["expected_gain"] = 0.0
+    doc, held_results = with_conditions(doc, results, plan, held)
     return PlanFit(
         doc,
-        tuple(results),
+        held_results,
         df,
         tuple(r.pv for r in results),
         tuple(inputs_fitted),

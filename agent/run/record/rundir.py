@@ -3,7 +3,8 @@
 ``runs/<UTC start>-<plan slug>/`` under the data directory holds ``plan.json`` (the
 approved plan, validated content), ``approval.json`` (and ``spend.json``, the run's
 signed use of a service approval), ``precheck.json`` (the gate's
-report), ``tags.json`` (ranges and units of the recorded tags), ``schedule.json`` (the
+report), ``tags.json`` (ranges and units of the recorded tags), ``conditions.json`` (the
+tuning of the loops kept in AUTO, at the start and the end), ``schedule.json`` (the
 designed moves), ``journal.jsonl``, ``data.csv``, and at the end ``models.json``,
 ``step_responses.csv``, ``report.png`` and ``summary.txt``.
 
