@@ -9,10 +9,13 @@ import json
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pytest
 import yaml
 
+from agent.history.window import fit_history
 from agent.plan import Plan, parse_plan
+from agent.records import TimeSlice
 from agent.run import RunState
 from agent.service.catalog import conditions
 from agent.sim import Plant
@@ -126,3 +129,23 @@ async def test_a_dcs_without_tuning_nodes_says_not_exposed_and_the_run_completes
     m = _model(out.run_dir.path)
     assert m["tuning"] == {"FIC-602": dict.fromkeys(TUNING, "not exposed")}
     assert not [w for w in m["warnings"] if w["code"].startswith("tuning")]
+
+
+async def test_a_history_fit_says_the_tuning_it_read_and_that_it_was_not_checked(
+    tmp_path: Path,
+) -> None:
+    """``fit --history``: the tuning is read at the fit, not over the window, and each
+    model says so (``tuning-unchecked``) beside the values it read."""
+    plant = _plant()
+    start = plant.now
+    rng = np.random.default_rng(7)
+    for _ in range(240):  # the operator moving TIC-601's OP, as a test would
+        plant.write("TIC-601.OP", 50.0 + 3.0 * float(rng.choice([-1.0, 1.0])))
+        plant.advance(float(rng.choice([9.0, 30.0, 60.0])))
+    async with asyncio.timeout(120), rig(plant) as r:
+        doc = await fit_history(_plan(r), r.dcs, [TimeSlice(start, plant.now)], tmp_path / "fit")
+    m = next(m for m in doc["models"] if m["pv"] == "TIC-601.PV")
+    assert m["tuning"] == {"FIC-602": TUNING}
+    assert doc["run"]["tuning"]["read"] == "at the fit, not over the window"
+    (w,) = [w for w in m["warnings"] if w["code"] == "tuning-unchecked"]
+    assert "the tuning of FIC-602 was read at the fit, not over the window" in w["message"]

@@ -110,6 +110,11 @@ async def test_closed_loop_test_fits_pv_against_op_not_sp(tmp_path: Path) -> Non
     assert m["mv"] == "TIC-101.OP"
     assert m["gain"] == pytest.approx(2.0, rel=0.10)
     assert m["deadtime_s"] == pytest.approx(267.0, rel=0.10)
+    # TIC-101 in AUTO is the test's kind, not a condition: its conditions are an
+    # open-loop test's of the same process.
+    assert m["test"] == "closed-loop"
+    assert m["conditions"] == {"FIC-101": "CAS", "AIC-103": "MAN"}
+    assert m["tuning"] == {"FIC-101": {"KC": 0.8, "TI": 5.0, "TD": 0.0}}
     # In AUTO the OP moves every scan, and the cascade's conversion is still found: the
     # OP's 0-100 % onto FIC-101's 0-10 t/h is 0.1 t/h per %.
     sec = m["secondary"]
