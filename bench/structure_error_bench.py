@@ -18,6 +18,7 @@ import statistics
 import sys
 import time
 from pathlib import Path
+from typing import Any
 from unittest import mock
 
 import numpy as np
@@ -50,9 +51,9 @@ def _timed(pv: np.ndarray, op: np.ndarray, check: bool) -> tuple[FitResult, floa
     """The fit, its wall time and the check's own, s."""
     spent: list[float] = []
 
-    def timed(result: FitResult, choice: StructureChoice | None) -> FitResult:
+    def timed(result: FitResult, choice: StructureChoice | None, *record: Any) -> FitResult:
         t0 = time.perf_counter()
-        out = richer_checked(result, choice) if check else result
+        out = richer_checked(result, choice, *record) if check else result
         spent.append(time.perf_counter() - t0)
         return out
 

@@ -4,20 +4,23 @@ path), and a forced structure checked against the free choice."""
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import replace
 
 import numpy as np
 import numpy.typing as npt
 
 from agent.identify.band import draw_models, unit_steps
+from agent.identify.intervals import jacobian
 from agent.identify.models import ModelType, ProcessModel
 from agent.identify.options import FitOptions
 from agent.identify.problem import WHOLE, Layout, Separable
-from agent.identify.quality import grade
+from agent.identify.quality import grade, hac_covariance
 from agent.identify.results import FitResult, FitWarning, StructureChoice
 from agent.identify.search import Fitted, fit_structures
 from agent.identify.structures import Structure, structure
 from agent.identify.warnings import CAPPING
+from agent.lti import DISTINCT_LAGS
 
 __all__ = [
     "STRUCTURE_BIC_DECISIVE",
@@ -172,47 +175,103 @@ def structure_checked(result: FitResult, choice: StructureChoice) -> FitResult:
 RICHER: dict[str, ModelType] = {"fopdt": "sopdt"}
 
 
-def richer_checked(result: FitResult, choice: StructureChoice | None) -> FitResult:
+def _covariance(
+    other: ProcessModel,
+    y: FloatArray,
+    dus: list[FloatArray],
+    ts: float,
+    opts: FitOptions,
+    layout: Layout,
+) -> tuple[tuple[str, ...], FloatArray]:
+    """A single-path candidate's own parameters and their covariance (corrected for
+    coloured residuals) at its fitted dynamics, as the final fit's figures have them: one
+    Jacobian, no search."""
+    s = structure(other.type)
+    prob = Separable(y, dus, ts, [s], start=round(opts.burn_in_s / ts), layout=layout)
+    nat = np.array([other.deadtime_s, other.lag_s] + ([other.lag2_s] if s.kind == "sopdt" else []))
+    beta, x, slices = prob.solve([nat])
+    keep = prob.counted()
+    resid = prob.y[prob.rows][keep] - (x @ beta)[keep]
+    cov = hac_covariance(jacobian(prob, [nat], beta)[keep], resid)
+    k = len(nat) + slices[0].start
+    own = [*range(len(nat)), k] + ([k + 1] if s.kind == "sopdt" else [])
+    names = (*s.names, "gain") + (("gain_x_lead",) if s.kind == "sopdt" else ())
+    return names, cov[np.ix_(own, own)]
+
+
+def _band(
+    model: ProcessModel, names: Sequence[str], cov: FloatArray, times: FloatArray
+) -> tuple[FloatArray, FloatArray]:
+    """The step response's 95 % band (low, high) at ``times``, from ``cov``. A drawn
+    second order whose lags coincide is moved apart by twice the closed form's limit
+    (its response changed by at most about 2e-4 of K), so no draw is simulated step by
+    step."""
+    apart = 1.0 - 2.0 * DISTINCT_LAGS
+    drawn = [
+        replace(m, lag2_s=min(m.lag2_s, apart * m.lag_s)) if m.type == "sopdt" else m
+        for m in draw_models(model, names, cov)
+    ]
+    low, high = np.percentile(unit_steps(drawn, times), [2.5, 97.5], axis=0)
+    return low, high
+
+
+def richer_checked(
+    result: FitResult,
+    choice: StructureChoice | None,
+    y: FloatArray,
+    dus: list[FloatArray],
+    opts: FitOptions,
+    layout: Layout = WHOLE,
+) -> FitResult:
     """A chosen structure checked against the richer candidate fitted beside it (FOPDT
     against the second order with lead): when the record supports the richer one (its
-    AIC lower) and its step response leaves the chosen model's 95 % band, the band and
+    AIC lower) and its step response differs from the chosen's by more than the chosen
+    model's 95 % band *and* more than the richer estimate's own spread beyond it (a
+    Hausman comparison: of two estimates of one response, the richer one's variance
+    less the chosen's is what their difference has when the chosen structure is right),
     the intervals do not hold the structure's error — the grade is at most B and a
     ``structure-error`` warning gives the largest difference in % of the gain.
 
-    Costs no fit: the candidate is the one the choice already made, the band is drawn
-    from the path's own covariance (closed-form responses).
+    No search: the candidate is the one the choice already fitted; its covariance is
+    one Jacobian at it; the bands are drawn with closed-form responses.
     """
     if choice is None or len(result.paths) != 1:
         return result
     (path,) = result.paths
-    kind = RICHER.get(path.model.type)
-    other = choice.candidates.get(kind) if kind is not None else None
-    if kind is None or other is None or not path.parameters or path.model.gain == 0.0:
-        return result
-    if not choice.aic.get(kind, math.inf) < choice.aic.get(path.model.type, -math.inf):
-        return result
     pm = path.model
+    kind = RICHER.get(pm.type)
+    other = choice.candidates.get(kind) if kind is not None else None
+    if kind is None or other is None or not path.parameters or pm.gain == 0.0:
+        return result
+    if not choice.aic.get(kind, math.inf) < choice.aic.get(pm.type, -math.inf):
+        return result
     horizon = max(pm.settling_time_s(), other.settling_time_s())
     times = result.ts * np.arange(1, max(10, math.ceil(horizon / result.ts)) + 1, dtype=float)
-    drawn = draw_models(pm, path.parameters, np.asarray(path.covariance, dtype=float))
-    low, high = np.percentile(unit_steps(drawn, times), [2.5, 97.5], axis=0)
+    low, high = _band(pm, path.parameters, np.asarray(path.covariance, dtype=float), times)
     mine, richer = unit_steps([pm, other], times)
-    outside = np.maximum(richer - high, low - richer)
-    if not np.any(outside > 0.0):
-        return result
     apart = np.abs(richer - mine)
+    half = (high - low) / 2.0
+    if not np.any(apart > half):
+        return result
+    names, cov = _covariance(other, y, dus, result.ts, opts, layout)
+    r_low, r_high = _band(other, names, cov, times)
+    spread = np.sqrt(np.maximum(((r_high - r_low) / 2.0) ** 2 - half**2, 0.0))
+    beyond = apart - np.maximum(half, spread)
+    if not np.any(beyond > 0.0):
+        return result
     at = int(np.argmax(apart))
     pct = 100.0 * float(apart[at]) / abs(pm.gain)
-    beyond = 100.0 * float(outside.max()) / abs(pm.gain)
+    past = 100.0 * float(beyond.max()) / abs(pm.gain)
     warning = FitWarning(
         "structure-error",
         f"a {kind} fits the record better (AIC {choice.aic[kind]:.1f} against "
         f"{choice.aic[pm.type]:.1f}) and its step response differs from this {pm.type}'s by "
-        f"up to {pct:.1f} % of the gain (at {times[at]:g} s), {beyond:.1f} % beyond its 95 % "
-        "band: the structure's error is not in the intervals, so the grade is at most B",
+        f"up to {pct:.1f} % of the gain (at {times[at]:g} s), {past:.1f} % beyond both "
+        "estimates' bands: the structure's error is not in the intervals, so the grade is "
+        "at most B",
         {
             "difference_pct_of_gain": pct,
-            "beyond_band_pct_of_gain": beyond,
+            "beyond_bands_pct_of_gain": past,
             "at_s": float(times[at]),
             "aic_richer": choice.aic[kind],
             "aic_chosen": choice.aic[pm.type],

@@ -156,7 +156,7 @@ def fit(
         # could explain; coloured ones may (and the candidates cost several fits).
         result = structure_checked(result, choose(yy, dus, ts, opts, layout)[1])
     elif start is None:  # the structure chosen: checked against the richer one beside it
-        result = richer_checked(result, choice)
+        result = richer_checked(result, choice, yy, dus, opts, layout)
     return replace(
         result,
         u0=tuple(float(u[rec.spans[0][0]]) for u in rec.u_all),

@@ -41,8 +41,8 @@ def _closed_loop(true: ProcessModel, seed: int) -> tuple[np.ndarray, np.ndarray]
 def test_a_second_order_fitted_as_first_order_with_a_visible_structure_error_is_not_a() -> None:
     """A lead-lag process (K 1.6, θ 267 s, lags 186 s and 60 s, lead 75 s): BIC keeps the
     first order, but the second order the choice fitted beside it fits better by AIC and
-    its response leaves the first order's band — grade B, ``structure-error`` with the
-    difference in % of K."""
+    its response is further from the first order's than both bands — grade B,
+    ``structure-error`` with the difference in % of K."""
     pv, op = _closed_loop(ProcessModel("sopdt", 1.6, 267.0, 186.0, 60.0, 75.0), seed=1)
     result = fit(pv, {"op": op}, TS)
     (path,) = result.paths
@@ -51,7 +51,7 @@ def test_a_second_order_fitted_as_first_order_with_a_visible_structure_error_is_
     (w,) = [w for w in path.warnings if w.code == "structure-error"]
     assert "a sopdt fits the record better" in w.message
     assert 1.0 < w.numbers["difference_pct_of_gain"] < 10.0
-    assert w.numbers["beyond_band_pct_of_gain"] > 0.0
+    assert w.numbers["beyond_bands_pct_of_gain"] > 0.0
     assert w.numbers["aic_richer"] < w.numbers["aic_chosen"]
 
 
