@@ -70,7 +70,7 @@ def main() -> None:
     times = TS * np.arange(1, 400, dtype=float)
     print(
         "| process | seeds | chosen | A without the check | A with it | structure-error "
-        "| off K, % (mean) | fit s without | fit s with | the check, ms |"
+        "| off K, % (mean) | fit s without (median) | fit s with | the check, ms (mean, max) |"
     )
     print("| --- | ---: | --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: |")
     for label, true in CASES.items():
@@ -92,7 +92,8 @@ def main() -> None:
             f"| {100 * statistics.mean(r[4] for r in rows):.1f} "
             f"| {statistics.median(r[5] for r in rows):.2f} "
             f"| {statistics.median(r[6] for r in rows):.2f} "
-            f"| {1000 * statistics.median(r[7] for r in rows):.1f} |"
+            f"| {1000 * statistics.mean(r[7] for r in rows):.1f}, "
+            f"{1000 * max(r[7] for r in rows):.1f} |"
         )
 
 

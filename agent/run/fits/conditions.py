@@ -18,7 +18,7 @@ from typing import Any
 
 from agent.identify import FitResult, FitWarning
 from agent.plan import Plan
-from agent.run.record.conditions import RunConditions, TuningRead
+from agent.run.record.conditions import TUNING_PARAMS, RunConditions, TuningRead
 
 __all__ = ["kind_of_test", "tuning_changes", "with_conditions"]
 
@@ -53,40 +53,44 @@ def tuning_changes(start: TuningRead, end: TuningRead) -> dict[str, list[tuple[s
     return out
 
 
-def _ends(start: float, end: float) -> tuple[tuple[str, float], ...]:
-    return (("start", start), ("end", end))
+def _numbers(read: TuningRead | None, loop: str) -> set[str]:
+    """The parameters of ``loop`` that ``read`` has as numbers."""
+    params = read.loops.get(loop, {}) if read is not None else {}
+    return {p for p, v in params.items() if isinstance(v, float)}
+
+
+def _changed(loop: str, changes: Sequence[tuple[str, float, float]]) -> FitWarning:
+    said = ", ".join(f"{p} {a:g} -> {b:g}" for p, a, b in changes)
+    figures = {f"{loop}.{p}.start": a for p, a, _ in changes}
+    figures |= {f"{loop}.{p}.end": b for p, _, b in changes}
+    return FitWarning(
+        "tuning-changed",
+        f"{loop}'s tuning changed during the test ({said}): the model holds for neither "
+        "tuning alone — test again with it held",
+        figures,
+    )
 
 
 def _warnings(loops: Sequence[str], held: RunConditions) -> list[FitWarning]:
-    """A model's warnings on the tuning of ``loops`` (those it holds for)."""
-    start, end = held.start, held.end
-    if start is None:
+    """A model's warnings on the tuning of ``loops`` (those it holds for): each loop's
+    change, and the parameters read at the start but not checked at the end."""
+    if held.start is None:
         return []
-    numbers = [
-        lp for lp in loops if any(isinstance(v, float) for v in start.loops.get(lp, {}).values())
+    changed = tuning_changes(held.start, held.end) if held.end is not None else {}
+    out = [_changed(loop, changed[loop]) for loop in loops if loop in changed]
+    unchecked = [
+        f"{loop}.{p}"
+        for loop in loops
+        for p in TUNING_PARAMS
+        if p in _numbers(held.start, loop) - _numbers(held.end, loop)
     ]
-    if end is None:
-        if not numbers:
-            return []
-        return [
-            FitWarning(
-                "tuning-unchecked",
-                f"the tuning of {', '.join(numbers)} was read {held.read}: the model holds "
-                "for it only if nobody changed it over the record",
-            )
-        ]
-    changed = tuning_changes(start, end)
-    out: list[FitWarning] = []
-    for loop in loops:
-        if loop not in changed:
-            continue
-        said = ", ".join(f"{p} {a:g} -> {b:g}" for p, a, b in changed[loop])
+    if unchecked:
         out.append(
             FitWarning(
-                "tuning-changed",
-                f"{loop}'s tuning changed during the test ({said}): the model holds for "
-                "neither tuning alone — test again with it held",
-                {f"{loop}.{p}.{end}": v for p, a, b in changed[loop] for end, v in _ends(a, b)},
+                "tuning-unchecked",
+                f"the tuning of {', '.join(dict.fromkeys(u.rsplit('.', 1)[0] for u in unchecked))} "
+                f"was read {held.read} ({', '.join(unchecked)} not read again at the end): "
+                "the model holds for it only if nobody changed it over the record",
             )
         )
     return out
