@@ -16,7 +16,9 @@ read and the ``numbers`` it quotes; version 1 had ``"code: message"`` strings.
 A run's models also carry ``units``, ``settling_time_s``, ``coefficients``,
 ``conditions`` and ``operating_point`` (added by :func:`agent.run.fits.fitting.fit_run`, which
 knows the plan and the data), and a controlled PV ``expected_gain``. Each model has
-``gain_ci95_rel`` and ``dynamics_ci95_rel``, the grade's two terms. The ``run`` of a plan
+``gain_ci95_rel`` and ``dynamics_ci95_rel``, the grade's two terms, and ``covariance``
+(``parameters``, the fit's own, and their ``matrix``): what the step response's 95 % band
+is drawn from, so a catalog's model can draw its band without the run. The ``run`` of a plan
 with ``stop_when`` says how the test ``ended`` (``sufficient``, ``planned_end``,
 ``extended_end``) and ``stop_when`` (the target, whether the whole test's fit meets it,
 pair by pair); a test whose signal soft CV limits changed has ``signal_as_written``.

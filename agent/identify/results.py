@@ -324,6 +324,11 @@ class FitResult:
                     "dynamics_ci95_rel": finite_or_none(p.dynamics_ci95_rel),
                     "warnings": [w.to_dict() for w in (*p.warnings, *self.warnings)],
                     "alternative": p.alternative.to_dict() if p.alternative else None,
+                    # what the step response's band is drawn from, anywhere the entry goes
+                    "covariance": {
+                        "parameters": list(p.parameters),
+                        "matrix": [[finite_or_none(v) for v in row] for row in p.covariance],
+                    },
                     "method": self.method,
                     "fit": {
                         "r2": self.metrics.r2,

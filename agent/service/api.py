@@ -41,6 +41,7 @@ from agent.service.routes.approvals import add_approval_routes
 from agent.service.routes.deps import client_address
 from agent.service.routes.health import add_health_routes
 from agent.service.routes.lockouts import add_lockout_routes
+from agent.service.routes.matrix import add_matrix_routes
 from agent.service.routes.models import add_model_routes
 from agent.service.routes.page import add_page
 from agent.service.routes.plans import add_plan_routes
@@ -102,6 +103,7 @@ def create_app(
     add_approval_routes(api, service, gate)
     add_run_routes(api, service)
     add_model_routes(api, service)
+    add_matrix_routes(api, service)
     add_schedule_routes(api, service)
     add_lockout_routes(api, gate)
     add_user_routes(api)

@@ -16,6 +16,8 @@ from sqlalchemy.orm import Session
 
 from agent.plan import Plan
 from agent.run.runner import RunOutcome
+from agent.service.loop_compare import open_loop_checks
+from agent.service.model_use import use_fields
 from agent.service.schema import ModelRow, RunRow, iso
 
 __all__ = [
@@ -168,6 +170,7 @@ def model_dict(
         "instance": row.instance,
         "conditions": row.conditions,
         "fitted_at": iso(row.created_at),
+        **use_fields(row),
         "drift": drift,
         "unlike_previous": (
             {"previous_id": previous.id, "differs": differs}
@@ -211,20 +214,24 @@ def list_models(
     *,
     instance: str | None = None,
     conditions: Mapping[str, str] | None = None,
+    current: bool = False,
 ) -> list[dict[str, Any]]:
     """Models, newest first per pair, each with its drift from the newest earlier one
-    alike it (same instance, structure and conditions) and the id of the plan its run
-    tested (``plan``); narrowed to one model, a pair, an instance, or conditions
-    (``{loop: mode}``) when given."""
+    alike it (same instance, structure and conditions), the id of the plan its run
+    tested (``plan``) and, closed-loop, whether its intervals miss the open-loop model
+    of its pair (``open_loop``); narrowed to one model, a pair, an instance, conditions
+    (``{loop: mode}``) or each pair's current model (``current``) when given."""
     query = select(ModelRow).order_by(ModelRow.pv, ModelRow.mv, ModelRow.id)
     if pv is not None:
         query = query.where(ModelRow.pv == pv)
     if mv is not None:
         query = query.where(ModelRow.mv == mv)
     plans = {r.id: r.plan for r in session.execute(select(RunRow.id, RunRow.plan))}
-    entries = catalog_entries(session.scalars(query), instance=instance, conditions=conditions)
+    rows = list(session.scalars(query))
+    entries = catalog_entries(rows, instance=instance, conditions=conditions)
+    against = open_loop_checks(rows)
     return [
-        {**e, "plan": plans.get(e["run_id"])}
+        {**e, "plan": plans.get(e["run_id"]), "open_loop": against.get(e["id"])}
         for e in entries
-        if model_id is None or e["id"] == model_id
+        if (model_id is None or e["id"] == model_id) and (e["current"] or not current)
     ]

@@ -146,10 +146,16 @@ class RunRow(Base):
 
 
 class ModelRow(Base):
-    """One fitted model: what an MPC tool pulls, newest first per CV/MV pair."""
+    """One fitted model: what an MPC tool pulls, newest first per CV/MV pair; approved
+    for use by an engineer (who, when), and then its pair's current model until another
+    is approved or it is withdrawn (``current_pair``: the pair's digest while it is, so
+    the database itself keeps one current model per pair)."""
 
     __tablename__ = "models"
-    __table_args__ = (Index("ix_models_pair", "pv", "mv", "created_at"),)
+    __table_args__ = (
+        Index("ix_models_pair", "pv", "mv", "created_at"),
+        Index("ux_models_current_pair", "current_pair", unique=True),
+    )
 
     id: Mapped[int] = mapped_column(Integer, primary_key=True)
     run_id: Mapped[str] = mapped_column(ForeignKey("runs.id", ondelete="CASCADE"))
@@ -164,6 +170,11 @@ class ModelRow(Base):
     conditions: Mapped[dict[str, Any]] = mapped_column(JSON)
     doc: Mapped[dict[str, Any]] = mapped_column(JSON)  # the entry of models.json
     created_at: Mapped[datetime] = mapped_column(UtcDateTime)
+    approved_by: Mapped[str | None] = mapped_column(String(80), nullable=True)
+    approved_at: Mapped[datetime | None] = mapped_column(UtcDateTime, nullable=True)
+    withdrawn_by: Mapped[str | None] = mapped_column(String(80), nullable=True)
+    withdrawn_at: Mapped[datetime | None] = mapped_column(UtcDateTime, nullable=True)
+    current_pair: Mapped[str | None] = mapped_column(String(64), nullable=True)
 
 
 class LeaseRow(Base):
