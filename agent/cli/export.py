@@ -1,5 +1,6 @@
-"""``stepagent export``: one model matrix (CVs × MVs, then DVs) from run directories or
-``models.json`` files, as a DMCplus-style model file, CSV, MATLAB or python-control."""
+"""``stepagent export``: one model matrix (CVs × MVs, then DVs) from run directories,
+``models.json`` files or the model catalog (``--catalog --instance U``: each pair's model
+approved for use), as a DMCplus-style model file, CSV, MATLAB or python-control."""
 
 from __future__ import annotations
 
@@ -11,8 +12,10 @@ from agent.errors import ConfigError
 from agent.export.control import write_control
 from agent.export.dmc import write_dmc
 from agent.export.mat import write_mat
-from agent.export.matrix import build_matrix, load_source
+from agent.export.matrix import Source, build_matrix, load_source
 from agent.export.matrix_csv import write_matrix_csv
+from agent.service.catalog_source import catalog_sources
+from agent.service.db import Database, default_url
 from agent.settings import Settings
 
 __all__ = ["FORMATS", "add_parser", "command"]
@@ -34,10 +37,31 @@ def add_parser(sub: Subcommands) -> None:
     )
     p.add_argument(
         "sources",
-        nargs="+",
+        nargs="*",
         type=Path,
         metavar="SOURCE",
         help="run directory or models.json (per pair the newest run's model)",
+    )
+    p.add_argument(
+        "--catalog",
+        action="store_true",
+        help="the source is the service's model catalog (its database URL setting)",
+    )
+    p.add_argument(
+        "--instance", metavar="U", help="with --catalog: the instance whose models (required)"
+    )
+    p.add_argument(
+        "--approved",
+        default="current",
+        metavar="current|newest",
+        help="with --catalog: each pair's current approved model (default) or its newest approved",
+    )
+    p.add_argument(
+        "--condition",
+        action="append",
+        default=[],
+        metavar="LOOP=MODE",
+        help="with --catalog: only models fitted with the loop in this mode (repeatable)",
     )
     # Not `choices=`: an unknown format gets the one-line message of every bad input.
     p.add_argument("--format", required=True, metavar="|".join(FORMATS), help="file format")
@@ -72,9 +96,42 @@ def add_parser(sub: Subcommands) -> None:
     )
 
 
+def _from_catalog(args: argparse.Namespace, settings: Settings) -> list[Source]:
+    """The catalog's approved models of ``--instance``, each pair's as ``--approved``
+    says; what was chosen and what was left out printed."""
+    if args.sources:
+        raise ConfigError("command line", "SOURCE", str(args.sources[0]), "not with --catalog")
+    if not args.instance:
+        raise ConfigError("command line", "--instance", "", "--catalog needs the instance")
+    if args.approved not in ("current", "newest"):
+        raise ConfigError("command line", "--approved", args.approved, "not current or newest")
+    held: dict[str, str] = {}
+    for text in args.condition:
+        loop, sep, mode = str(text).partition("=")
+        if not sep or not loop.strip() or not mode.strip():
+            raise ConfigError("command line", "--condition", text, "not LOOP=MODE")
+        held[loop.strip()] = mode.strip()
+    url = settings.database_url.get_secret_value() if settings.database_url else None
+    db = Database(url or default_url(settings.data_dir))
+    try:
+        db.migrate()
+        with db.session() as session:
+            got = catalog_sources(session, args.instance, args.approved, held)
+    finally:
+        db.close()
+    for line in got.chosen:
+        print(f"used {line}")
+    for line in got.left_out:
+        print(f"left out {line}")
+    if not got.sources:
+        raise ConfigError(
+            "catalog", "--instance", args.instance, "no approved model of this instance"
+        )
+    return list(got.sources)
+
+
 def command(args: argparse.Namespace, settings: Settings) -> int:
     """Build the matrix from the sources and write it in the format asked."""
-    del settings  # the sources are files; nothing of the installation is read
     if args.format not in FORMATS:
         raise ConfigError("command line", "--format", args.format, f"not one of {FORMATS}")
     if args.interval is not None and not args.interval > 0:
@@ -85,7 +142,12 @@ def command(args: argparse.Namespace, settings: Settings) -> int:
         raise ConfigError("command line", "--pade", args.pade, "must be ≥ 1")
     if not args.out.parent.is_dir():
         raise ConfigError("command line", "--out", str(args.out), "its directory does not exist")
-    sources = [load_source(p) for p in args.sources]
+    if args.catalog:
+        sources = _from_catalog(args, settings)
+    elif not args.sources:
+        raise ConfigError("command line", "SOURCE", "", "give run directories or --catalog")
+    else:
+        sources = [load_source(p) for p in args.sources]
     matrix = build_matrix(
         sources,
         args.interval,
