@@ -3,10 +3,11 @@ intervals miss the open-loop model's values, the catalog says so (issue 27, item
 grade-A models of one process, the open-loop deadtime 274.3 s outside the closed-loop
 FOPDT's [257.5, 265.7] s, and nothing said).
 
-The test's kind is the model's ``test`` (``open-loop`` or ``closed-loop``) where it
-says, else the mode of the MV's own loop in its conditions (MAN: open loop; AUTO or
-CAS: closed loop). The gain and the deadtime are compared whatever the structures; the
-lag only between models of one structure (a second order's first lag is not an FOPDT's).
+The test's kind is the model's ``test`` (``open-loop`` or ``closed-loop``; ``open`` or
+``closed`` too) where it says, else the mode of the MV's own loop in its conditions
+(MAN: open loop; AUTO or CAS: closed loop). The gain and the deadtime are compared
+whatever the structures; the lag only between models of one structure (a second order's
+first lag is not an FOPDT's).
 """
 
 from __future__ import annotations
@@ -24,9 +25,10 @@ _OPEN, _CLOSED = "open-loop", "closed-loop"
 
 def kind_of_test(row: ModelRow) -> str | None:
     """``open-loop``, ``closed-loop`` or ``None`` (unknown) of a model's test."""
-    said = (row.doc or {}).get("test")
-    if said in (_OPEN, _CLOSED):
-        return str(said)
+    said = str((row.doc or {}).get("test") or "").lower()
+    for kind in (_OPEN, _CLOSED):
+        if said.startswith(kind.split("-")[0]):  # "open-loop", "open", "closed loop", ...
+            return kind
     loop = row.mv.rsplit(".", 1)[0]
     mode = (row.conditions or {}).get(loop)
     if mode == "MAN":

@@ -87,6 +87,16 @@ async def test_the_whole_job_over_http(tmp_path: Path, db_url: str) -> None:
         bad = await api.http.get("/api/v1/models", params={"condition": "AIC-103"}, headers=op)
         assert bad.status_code == 422, bad.text
         assert "LOOP=MODE" in bad.text, bad.text
+        # The run's model matrix: its fitted model's curve at the scan, with its band
+        # (from the covariance models.json carries), as the export writes it.
+        r = await api.http.get("/api/v1/matrix", params={"run": run_id}, headers=op)
+        assert r.status_code == 200, r.text
+        cell = next(c for c in r.json()["cells"] if c["independent"] == "TIC-101.OP")
+        assert cell["model_id"] == catalog[0]["id"]
+        assert cell["response"][-1] == pytest.approx(catalog[0]["gain"])
+        assert cell["low"] is not None
+        assert cell["low"][-1] < cell["response"][-1] < cell["high"][-1]
+        assert models["models"][0]["covariance"]["parameters"]
     assert plant.value("TIC-101.OP") == pytest.approx(op0)
 
 

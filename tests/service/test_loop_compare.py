@@ -89,6 +89,8 @@ def test_the_test_kind_is_the_models_own_word_before_the_mode() -> None:
     said = _model(6, "AUTO")
     said.doc = {**said.doc, "test": "open-loop"}
     assert kind_of_test(said) == "open-loop"
+    said.doc = {**said.doc, "test": "closed"}
+    assert kind_of_test(said) == "closed-loop"
     assert kind_of_test(_model(7, "CAS")) == "closed-loop"
     assert kind_of_test(_model(8, "IMAN")) is None
 
