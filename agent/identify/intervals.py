@@ -283,8 +283,12 @@ def slow_mode(
         pn[i] = np.array([sol.x[0], slow, slow * sol.x[1]])
         beta, _, slices = trial.solve(pn)
         gain = float(beta[slices[i].start])
+        if sse_min - sse < evidence:
+            # A slower mode held is nearer a ramp over the record: it fits no better than
+            # this one (the reaches are tried fastest first), so none is shown.
+            break
         beyond = gain > gain_ci[1] if gain_ci[1] > 0 else gain < gain_ci[0]
-        if sse_min - sse >= evidence and beyond:
+        if beyond:
             if within is None:
                 within = _within_record_sse(trial, nats, i, record_s)
             if sse - within <= as_well:

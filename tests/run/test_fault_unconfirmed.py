@@ -175,11 +175,11 @@ async def test_a_read_back_refused_by_status_is_in_flight(
         async def armed(n: int) -> None:
             state["armed"] = n == 1
 
-        async def read(tags: Any) -> Any:
+        async def read(tags: Any, **options: Any) -> Any:
             if state["armed"] and not state["done"] and list(tags) == ["TIC-101.OP"]:
                 state["done"] = True
                 raise PlantRejectedError("TIC-101.OP", "BadTooManyOperations", "read")
-            return await real(tags)
+            return await real(tags, **options)
 
         patch_ua_write(monkeypatch, armed)
         monkeypatch.setattr(r.dcs, "read", read)

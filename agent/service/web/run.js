@@ -1,5 +1,5 @@
 // A run's page: its state, progress, trends, STOP, the return and, at its end, the results.
-import { $, API, ApiError, OPERATE, api, can, conn, h, minutes, num, page, planName, sleep, title, when } from "./core.js";
+import { $, API, ApiError, OPERATE, api, can, conn, h, minutes, num, page, planName, site, sleep, title, when } from "./core.js";
 import { results } from "./results.js";
 import { Trends, plantTime } from "./trend.js";
 
@@ -39,7 +39,7 @@ function softText(t) {
 // What happens next, and what happened: plant time now, the start and by whom, the last
 // move and (while the test runs) the next, each in plant time with its zone.
 function nextLine(run, p, ended) {
-  const zone = p.zone || "UTC";
+  const zone = site.timezone || p.zone || "UTC"; // the site's zone, as every time is shown
   const move = (m) => `${m.node} to ${num(m.value, 5)} at ${plantTime(m.time, zone)}`;
   return h("p", { id: "run-next" },
     h("span", { id: "run-now" }, `Plant time ${plantTime(p.now, zone, true)}`), " · ",

@@ -7,7 +7,7 @@
 // at a modest rate: at most every 2 s, and no more often than five times what its last
 // read took (at most 30 s apart).
 import uPlot from "./vendor/uplot/uPlot.esm.js";
-import { api, h, num } from "./core.js";
+import { api, h, num, site } from "./core.js";
 
 const COLOURS = ["#0b5cad", "#b35900", "#2f7d32", "#7b3fa0"];
 const HEIGHT = 220;
@@ -184,6 +184,7 @@ export class Trends {
     let rows = 0;
     try {
       const trend = await api(`/runs/${this.id}/trend?width=${this.width()}`);
+      trend.zone = site.timezone || trend.zone; // shown in the site's zone, as every time is
       rows = trend.rows;
       if (asked === this.asked) this.draw(trend);
     } finally {
