@@ -13,7 +13,14 @@ from typing import TypeAlias
 from agent.errors import ConfigError, DataFileError
 from agent.settings import Settings
 
-__all__ = ["ProgressLine", "Subcommands", "check_options", "default_plant", "iso_time"]
+__all__ = [
+    "ProgressLine",
+    "Subcommands",
+    "check_options",
+    "default_plant",
+    "iso_time",
+    "iso_window",
+]
 
 #: The ``stepagent`` parser's subcommands, which each module adds its own to (a string:
 #: argparse's class is generic to type checkers only).
@@ -79,6 +86,21 @@ class ProgressLine:
         """End the line rewritten in place."""
         if self.tty:
             print(file=sys.stderr)
+
+
+def iso_window(start: str | None, end: str | None) -> tuple[datetime, datetime]:
+    """``--start`` and ``--end`` as times (:func:`iso_time`), the end after the start.
+
+    Raises
+    ------
+    DataFileError
+        Naming the flag and the value, when a time is not one or the end is not after
+        the start.
+    """
+    first, last = iso_time("--start", start), iso_time("--end", end)
+    if last <= first:
+        raise DataFileError("command line", "--end", end, "must be after --start")
+    return first, last
 
 
 def check_options(args: argparse.Namespace) -> None:

@@ -8,7 +8,7 @@ import json
 from pathlib import Path
 from typing import Any
 
-from agent.cli.arguments import ProgressLine, Subcommands, iso_time
+from agent.cli.arguments import ProgressLine, Subcommands, iso_window
 from agent.dcs.connect import dcs_client
 from agent.settings import Settings
 
@@ -38,13 +38,10 @@ def command(args: argparse.Namespace, settings: Settings) -> int:
 
 
 async def _discover(args: argparse.Namespace, settings: Settings) -> None:
-    from agent.errors import DataFileError
     from agent.history.discover import discover
     from agent.plan import load_plan
 
-    start, end = iso_time("--start", args.start), iso_time("--end", args.end)
-    if end <= start:
-        raise DataFileError("command line", "--end", args.end, "must be after --start")
+    start, end = iso_window(args.start, args.end)
     plan = load_plan(args.plan)
     out = args.out or settings.data_dir / "discover" / f"{plan.name}-{start:%Y%m%dT%H%M%SZ}"
     progress = ProgressLine("searching history")

@@ -6,7 +6,7 @@ import argparse
 import asyncio
 from pathlib import Path
 
-from agent.cli.arguments import ProgressLine, Subcommands, iso_time
+from agent.cli.arguments import ProgressLine, Subcommands, iso_window
 from agent.dcs.connect import dcs_client
 from agent.settings import Settings
 
@@ -130,17 +130,13 @@ def _run_fit(args: argparse.Namespace) -> None:
 async def _run_fit_history(args: argparse.Namespace, settings: Settings) -> None:
     import json
 
-    from agent.errors import DataFileError
     from agent.history.window import fit_history
     from agent.plan import load_plan
     from agent.records import TimeSlice, parse_slice
 
     windows: list[TimeSlice] = []
     if args.start is not None or args.end is not None or not args.window:
-        start, end = iso_time("--start", args.start), iso_time("--end", args.end)
-        if end <= start:
-            raise DataFileError("command line", "--end", args.end, "must be after --start")
-        windows.append(TimeSlice(start, end))
+        windows.append(TimeSlice(*iso_window(args.start, args.end)))
     windows += [parse_slice(v, "--window") for v in args.window]
     excluded = [parse_slice(v) for v in args.exclude]
     plan = load_plan(args.history)

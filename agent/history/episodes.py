@@ -298,6 +298,7 @@ class _Stretch:
     last: int  # row of the settle time's end (inclusive), clipped to the frame
     moves: tuple[Move, ...]
     cut: bool  # the frame ended before the settle time did
+    first_move: int  # row of its first move
 
 
 def _row(times: pd.DatetimeIndex, t: pd.Timestamp) -> int:
@@ -326,7 +327,11 @@ def _stretches(
         end = last_row + settle
         out.append(
             _Stretch(
-                max(first_row - settle, 0), min(end, len(times) - 1), tuple(g), end >= len(times)
+                max(first_row - settle, 0),
+                min(end, len(times) - 1),
+                tuple(g),
+                end >= len(times),
+                first_row,
             )
         )
     return out
@@ -376,7 +381,7 @@ def _judge(
     if np.ptp(pv[rows]) == 0.0:
         return refuse("frozen", f"{pair.pv} did not change at all from {start} to {stop}")
     sd = noise_sd(pv[rows])
-    first_move = _row(pd.DatetimeIndex(times), s.moves[0].time)
+    first_move = s.first_move
     before = pv[s.first : first_move]
     if before.size >= 3 and sd > 0:
         slope = np.polyfit(np.arange(before.size), before, 1)[0]
