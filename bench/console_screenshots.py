@@ -95,7 +95,7 @@ async def _scheduled_run(served: Served, http: httpx.AsyncClient, op: dict[str, 
         "approval_id": approval["id"],
     }
     made = (await http.post("/api/v1/schedules", json=schedule, headers=eng)).json()
-    run_id = await service.fire(made["id"])
+    run_id = await service.schedules.fire(made["id"])
     live = service.live.get(run_id) if run_id is not None else None
     if live is not None:  # STOP it: its last result then says ABORTED, its return done
         await http.post(f"/api/v1/runs/{live.id}/stop", headers=op)

@@ -76,6 +76,18 @@ class PlanEntry:
     file_sha256: str
     error: str = ""
 
+    def valid(self) -> Plan:
+        """The plan.
+
+        Raises
+        ------
+        ConfigError
+            When the file is not a valid plan (its one-line reason).
+        """
+        if self.plan is None:
+            raise ConfigError(str(self.path), "", self.id, self.error or "not a valid plan")
+        return self.plan
+
 
 class PlanBook:
     """The plan files of one directory, pointed at one DCS.

@@ -2,7 +2,7 @@
 service's own database (a table per instance: each instance fires only its own).
 
 The scheduler only says *when to look*; whether a test may start then is the service's
-decision (:meth:`agent.service.service.Service.fire`, against plant time): inside a
+decision (:meth:`agent.service.schedule_book.ScheduleBook.fire`, against plant time): inside a
 window, clear of blackouts, under the standing approval. A fire the scheduler missed
 (the service was down) is coalesced into one and dropped after a minute's grace, and
 even a late one is judged against its window, so no test starts late outside it.
@@ -29,7 +29,8 @@ __all__ = ["FireTarget", "Scheduling", "checked", "fire_job", "trigger_of"]
 
 class FireTarget(Protocol):
     """What the scheduler needs of the service: to be told a schedule fired
-    (:meth:`agent.service.service.Service.fire`; it decides whether a test starts)."""
+    (:meth:`agent.service.schedule_book.ScheduleBook.fire`; it decides whether a test
+    starts)."""
 
     async def fire(self, schedule_id: int, /) -> object:
         """A schedule's trigger came; what it returns the scheduler does not read."""

@@ -234,8 +234,8 @@ async def _built(
         scheduling = Scheduling(db.url, settings.instance)
         async with service.running():
             recovered = tuple(await service.recover_unfinished())  # before anything else
-            await service.schedule_all(scheduling)
-            scheduling.start(service)
+            await service.schedules.schedule_all(scheduling)
+            scheduling.start(service.schedules)
 
             watch = _health_watch(db, side)
             background: list[asyncio.Task[None]] = [service.spawn(watch.run(), "health")]

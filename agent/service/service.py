@@ -34,24 +34,23 @@ from agent.errors import (
 )
 from agent.logs import get_logger
 from agent.plan import Plan
-from agent.run.kernel.approval import Approval, ApprovalKeys
+from agent.run.kernel.approval import ApprovalKeys
 from agent.run.kernel.monitor import AbortCause
 from agent.run.record.clock import Clock
 from agent.run.record.rundir import RunDir
 from agent.run.record.runstate import RunState
 from agent.run.recovery import recover
 from agent.run.runner import RunOutcome, execute, lease_keys
-from agent.service.approvals import ApprovalLimits, Taken, runs_left, take
+from agent.service.approvals import ApprovalLimits, Taken, take
 from agent.service.audit import AuditLog
 from agent.service.catalog import finish_run, new_run, update_run
 from agent.service.db import Database
 from agent.service.gating import check_plan, gate_at_start, refuse_no_go, tag_names
 from agent.service.leases import DbLeases
 from agent.service.live import DbWriter, LiveRun
-from agent.service.plans import PlanBook, PlanEntry
-from agent.service.scheduler import Scheduling, checked
-from agent.service.schema import ApprovalRow, RunRow, ScheduleRow
-from agent.service.windows import ScheduleSpec, may_start
+from agent.service.plans import PlanBook
+from agent.service.schedule_book import ScheduleBook, ScheduleParts
+from agent.service.schema import RunRow
 
 __all__ = ["Service"]
 
@@ -134,7 +133,17 @@ class Service:
         self.last_checks: dict[str, dict[str, Any]] = {}  # plan id -> its last gate report
         self.writer = DbWriter(parts.db)  # the runs' catalog entries alone
         self.audit = AuditLog(parts.db, parts.instance)  # bounded, a thread of its own
-        self.scheduling: Scheduling | None = None
+        self.schedules = ScheduleBook(
+            ScheduleParts(
+                parts.db,
+                parts.instance,
+                parts.plans,
+                parts.keys,
+                parts.clock,
+                self.start_run,
+                self._audit,
+            )
+        )
         self._tg: asyncio.TaskGroup | None = None
         #: Runs whose return did not finish: run directory -> (lease keys, kept as).
         self._pending: dict[Path, tuple[list[str], str]] = {}
@@ -214,7 +223,7 @@ class Service:
         if self._tg is None:
             raise StepAgentError("the service is not running")
         entry = self.plans.get(plan_id)
-        plan = _valid(entry)
+        plan = entry.valid()
         if trigger == "manual":  # a schedule's run checks afresh at its start instead
             refuse_no_go(plan_id, self.last_checks.get(plan_id))  # before lease, approval
         run_id = uuid.uuid4().hex
@@ -315,7 +324,7 @@ class Service:
     async def check(self, plan_id: str) -> dict[str, Any]:
         """The pre-test gate of a plan, as ``stepagent check --json`` prints it (or
         UNAVAILABLE: :func:`~agent.service.gating.check_plan`)."""
-        plan = _valid(self.plans.get(plan_id))
+        plan = self.plans.get(plan_id).valid()
         async with self.parts.dcs(plan) as dcs:
             result = await check_plan(plan, dcs, self.clock)
         self.last_checks[plan_id] = result
@@ -326,143 +335,6 @@ class Service:
         report = gate_at_start(rd, self.clock.now())
         if report is not None:
             self.last_checks[plan_id] = report
-
-    # ------------------------------------------------------------------ schedules
-    async def fire(self, schedule_id: int) -> str | None:
-        """A schedule's trigger came: start its test if it may start now (inside its
-        window, clear of blackouts, under its standing approval); record what happened.
-        Never retried: the next fire comes as scheduled."""
-        row = await self.db.run(lambda s: s.get(ScheduleRow, schedule_id))
-        if row is None or row.instance != self.instance:
-            return None
-        if row.disabled_reason is not None:  # a job its store kept from before
-            if self.scheduling is not None:
-                self.scheduling.remove(schedule_id)
-            return None
-        spec = ScheduleSpec.model_validate(row.spec)
-        now = self.clock.now()
-        try:
-            plan = _valid(self.plans.get(spec.plan))
-            window = await self.db.run(lambda s: _standing(s, spec.approval_id, self.parts.keys))
-            decision = may_start(spec, now, plan.longest_duration_s(), window)
-            if not decision.go:
-                result = f"not started: {decision.reason}"
-                run_id = None
-            else:
-                run_id = await self.start_run(
-                    spec.plan,
-                    "scheduler",
-                    trigger=f"schedule {schedule_id}",
-                    approval_id=spec.approval_id,
-                )
-                result = f"started run {run_id}"
-        except (StepAgentError, KeyError) as exc:
-            run_id, result = None, f"not started: {exc}"
-        _log.info("schedule fired", schedule=schedule_id, result=result)
-        self._audit("scheduler", f"fire of schedule {schedule_id}", result)  # a run's rows too
-
-        def note(session: Session) -> None:
-            r = session.get(ScheduleRow, schedule_id)
-            if r is not None:
-                r.last_fire_at, r.last_result = now, result
-
-        await self.db.run(note)
-        return run_id
-
-    async def add_schedule(self, spec: ScheduleSpec, by: str) -> dict[str, Any]:
-        """Keep a schedule (its standing approval must exist, for this plan) and set its
-        trigger: validated first (:func:`~agent.service.scheduler.checked`: its trigger
-        fires at least once), and either both the row and its job are kept or neither.
-
-        Raises
-        ------
-        ConfigError
-            When its trigger never fires.
-        ApprovalError
-            When the standing approval is not one of this plan.
-        """
-        await asyncio.to_thread(checked, spec, datetime.now(UTC))
-
-        def keep(session: Session) -> int:
-            approval = session.get(ApprovalRow, spec.approval_id)
-            if approval is None or approval.kind != "standing" or approval.plan != spec.plan:
-                raise ApprovalError(
-                    f"approval {spec.approval_id} is not a standing approval of {spec.plan}"
-                )
-            row = ScheduleRow(
-                instance=self.instance,
-                plan=spec.plan,
-                spec=spec.model_dump(mode="json", by_alias=True),
-                created_by=by,
-                created_at=datetime.now(UTC),
-                last_result="",
-            )
-            session.add(row)
-            session.flush()
-            return row.id
-
-        schedule_id = await self.db.run(keep)
-        if self.scheduling is not None:
-            try:
-                self.scheduling.put(schedule_id, spec)
-            except Exception:  # its job store refused it: the row goes too, then it raises
-                await self.db.run(lambda s: _drop_schedule(s, schedule_id))
-                raise
-        return {
-            "id": schedule_id,
-            **spec.model_dump(mode="json", by_alias=True),
-            "next_fire_at": self.next_fire(schedule_id),
-            "disabled_reason": None,
-        }
-
-    async def remove_schedule(self, schedule_id: int) -> bool:
-        """Forget a schedule of this instance; False when there is none."""
-
-        def drop(session: Session) -> bool:
-            row = session.get(ScheduleRow, schedule_id)
-            if row is None or row.instance != self.instance:
-                return False
-            session.delete(row)
-            return True
-
-        gone = await self.db.run(drop)
-        if gone and self.scheduling is not None:
-            self.scheduling.remove(schedule_id)
-        return gone
-
-    def next_fire(self, schedule_id: int) -> str | None:
-        """When a schedule's trigger comes next, if the scheduler runs."""
-        return self.scheduling.next_fire(schedule_id) if self.scheduling is not None else None
-
-    async def schedule_all(self, scheduling: Scheduling) -> int:
-        """Give the scheduler every schedule of this instance that validates; returns how
-        many. One that does not (an older version's, or put in by SQL) is disabled with
-        its reason, shown by ``GET /schedules``: never fatal to the service's start."""
-        self.scheduling = scheduling
-        now = datetime.now(UTC)
-
-        def load(session: Session) -> list[tuple[int, Any, str | None]]:
-            query = select(ScheduleRow).where(ScheduleRow.instance == self.instance)
-            return [(r.id, r.spec, r.disabled_reason) for r in session.scalars(query)]
-
-        given = 0
-        for schedule_id, doc, disabled in await self.db.run(load):
-            if disabled is not None:
-                continue
-            try:
-                spec = await asyncio.to_thread(checked, doc, now)
-                scheduling.put(schedule_id, spec)
-            except Exception as exc:  # whatever it holds, the service starts without it
-                why = (
-                    str(exc) if isinstance(exc, StepAgentError) else f"{type(exc).__name__}: {exc}"
-                )
-                await self.db.run(partial(_disable, schedule_id=schedule_id, why=why))
-                _log.warning(
-                    "schedule disabled: it does not validate", schedule=schedule_id, why=why
-                )
-                continue
-            given += 1
-        return given
 
     # ------------------------------------------------------------------ pending returns
     def _hold_pending(self, run_dir: Path, plan: Plan, *, held_by: str | None = None) -> None:
@@ -560,35 +432,6 @@ class _Observer:
             self._gated(self._rd)
             self._rd = None
         self._live.state_changed(state, reason)
-
-
-def _valid(entry: PlanEntry) -> Plan:
-    if entry.plan is None:
-        raise ConfigError(str(entry.path), "", entry.id, entry.error or "not a valid plan")
-    return entry.plan
-
-
-def _drop_schedule(session: Session, schedule_id: int) -> None:
-    row = session.get(ScheduleRow, schedule_id)
-    if row is not None:
-        session.delete(row)
-
-
-def _disable(session: Session, schedule_id: int, why: str) -> None:
-    row = session.get(ScheduleRow, schedule_id)
-    if row is not None:
-        row.disabled_reason = why
-
-
-def _standing(
-    session: Session, approval_id: int, keys: ApprovalKeys
-) -> tuple[datetime, datetime, int] | None:
-    """A standing approval's window and runs left, as signed."""
-    row = session.get(ApprovalRow, approval_id)
-    if row is None or row.kind != "standing":
-        return None
-    signed = Approval.from_dict(row.doc)
-    return signed.begins_at, signed.expires_at, runs_left(row, keys)
 
 
 def _summary(outcome: RunOutcome) -> dict[str, Any]:

@@ -69,9 +69,9 @@ async def test_a_schedule_fires_inside_its_window_and_not_outside(
         )
         assert later.status_code == 201
 
-        run_id = await api.served.service.fire(inside.json()["id"])
+        run_id = await api.served.service.schedules.fire(inside.json()["id"])
         assert run_id is not None
-        assert await api.served.service.fire(later.json()["id"]) is None
+        assert await api.served.service.schedules.fire(later.json()["id"]) is None
 
         listed = {s["id"]: s for s in (await api.http.get("/api/v1/schedules", headers=eng)).json()}
         assert listed[inside.json()["id"]]["last_result"] == f"started run {run_id}"
@@ -164,8 +164,8 @@ async def test_a_schedule_that_cannot_fire_is_refused_and_nothing_is_kept(
         )
         assert r.status_code == 422, r.text
         assert (await api.http.get("/api/v1/schedules", headers=eng)).json() == []
-        assert api.served.service.scheduling is not None
-        assert api.served.service.scheduling.scheduler.get_jobs() == []
+        assert api.served.service.schedules.scheduling is not None
+        assert api.served.service.schedules.scheduling.scheduler.get_jobs() == []
 
 
 async def test_a_stored_schedule_that_no_longer_validates_is_disabled_at_start(
@@ -215,7 +215,7 @@ async def test_a_stored_schedule_that_no_longer_validates_is_disabled_at_start(
         assert by_id[4]["spec"] == ["not", "a", "schedule"]
         for schedule_id in (2, 3, 4):
             assert by_id[schedule_id]["next_fire_at"] is None
-            assert await api.served.service.fire(schedule_id) is None
+            assert await api.served.service.schedules.fire(schedule_id) is None
 
 
 async def test_a_schedule_fires_after_a_no_go_its_own_gate_decides(
@@ -241,6 +241,6 @@ async def test_a_schedule_fires_after_a_no_go_its_own_gate_decides(
         api.served.service.last_checks[PLAN] = stale
         manual = await api.http.post("/api/v1/runs", json={"plan": PLAN}, headers=op)
         assert manual.status_code == 409, manual.text
-        run_id = await api.served.service.fire(made.json()["id"])
+        run_id = await api.served.service.schedules.fire(made.json()["id"])
         assert run_id is not None
         await api.http.post(f"/api/v1/runs/{run_id}/stop", headers=op)

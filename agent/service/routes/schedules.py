@@ -49,7 +49,7 @@ def add_schedule_routes(api: APIRouter, service: Service) -> None:
     async def add_schedule(request: Request, body: ScheduleSpec, user: Engineer) -> dict[str, Any]:
         request.state.audit_detail = f"schedule of {body.plan} under approval {body.approval_id}"
         service.plans.get(body.plan)  # 404 for a plan not offered here
-        got = await service.add_schedule(body, user.name)
+        got = await service.schedules.add(body, user.name)
         request.state.audit_detail = (
             f"schedule {got.get('id')} of {body.plan} under approval {body.approval_id} "
             f"added by {user.name}"
@@ -59,7 +59,7 @@ def add_schedule_routes(api: APIRouter, service: Service) -> None:
     @api.delete("/schedules/{schedule_id}", status_code=204)
     async def remove_schedule(request: Request, schedule_id: Id, user: Engineer) -> Response:
         request.state.audit_detail = f"schedule {schedule_id} removed by {user.name}"
-        if not await service.remove_schedule(schedule_id):
+        if not await service.schedules.remove(schedule_id):
             raise HTTPException(status.HTTP_404_NOT_FOUND, f"no schedule {schedule_id}")
         return Response(status_code=204)
 
@@ -74,7 +74,7 @@ def _schedule_dict(row: ScheduleRow, service: Service) -> dict[str, Any]:
         "created_by": row.created_by,
         "last_fire_at": iso(row.last_fire_at),
         "last_result": row.last_result,
-        "next_fire_at": service.next_fire(row.id),
+        "next_fire_at": service.schedules.next_fire(row.id),
         "disabled_reason": row.disabled_reason,
     }
 

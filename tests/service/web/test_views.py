@@ -149,7 +149,7 @@ async def test_the_audit_view_and_a_schedule_from_pickers(tmp_path: Path, browse
         )
         await expect(row).to_contain_text("not fired yet")
         schedule_id = int(await row.get_attribute("data-schedule") or 0)
-        run_id = await api.served.service.fire(schedule_id)
+        run_id = await api.served.service.schedules.fire(schedule_id)
         assert run_id is not None
         await eng.reload()
         link = row.get_by_role("link", name=f"run {run_id[:8]}")
