@@ -42,6 +42,7 @@ from agent.service.plans import UnknownPlanError
 from agent.service.routes.approvals import add_approval_routes
 from agent.service.routes.audit import add_audit_routes
 from agent.service.routes.deps import client_address
+from agent.service.routes.discover import add_discover_routes
 from agent.service.routes.health import add_health_routes
 from agent.service.routes.lockouts import add_lockout_routes
 from agent.service.routes.matrix import add_matrix_routes
@@ -116,6 +117,7 @@ def create_app(
     add_model_routes(api, service)
     add_matrix_routes(api, service)
     add_schedule_routes(api, service)
+    add_discover_routes(api, service)
     add_lockout_routes(api, gate)
     add_user_routes(api)
     add_audit_routes(api, service)

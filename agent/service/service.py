@@ -45,6 +45,7 @@ from agent.service.approvals import ApprovalLimits, Taken, take
 from agent.service.audit import AuditLog
 from agent.service.catalog import finish_run, new_run, update_run
 from agent.service.db import Database
+from agent.service.discovery import Discoveries
 from agent.service.gating import check_plan, gate_at_start, refuse_no_go, tag_names
 from agent.service.leases import DbLeases
 from agent.service.live import DbWriter, LiveRun
@@ -133,6 +134,8 @@ class Service:
         self.last_checks: dict[str, dict[str, Any]] = {}  # plan id -> its last gate report
         self.writer = DbWriter(parts.db)  # the runs' catalog entries alone
         self.audit = AuditLog(parts.db, parts.instance)  # bounded, a thread of its own
+        #: Discoveries over the history (background jobs, threads of their own).
+        self.discoveries = Discoveries(parts.runs_dir.parent / "discoveries", parts.dcs)
         self.schedules = ScheduleBook(
             ScheduleParts(
                 parts.db,
@@ -162,6 +165,7 @@ class Service:
                 yield self
             finally:
                 await self.stop_all("the service is stopping")
+                self.discoveries.close()  # read-only: cancelled, never waited for
                 self.writer.close()
                 self.audit.close()
                 await writer
