@@ -51,6 +51,12 @@ def discovery_pairs(plan: Plan, pvs: Sequence[str] = (), mvs: Sequence[str] = ()
     narrowed to ``pvs`` and ``mvs`` when given; each with its settle time from its
     MV's prior (deadtime and four lags), a DV's from the longest prior's.
 
+    An MV the plan moves by its SP (a loop kept in AUTO) is still fitted by its OP, as a
+    closed-loop test is: its OP's moves are then its controller's, and the pair has the
+    loop's SP as ``feedback_of`` — an episode of it needs an external cause (a step of
+    that SP or of one of the PV's other inputs), never the controller's answer to the
+    PV's own noise.
+
     Raises
     ------
     DataFileError
@@ -68,8 +74,15 @@ def discovery_pairs(plan: Plan, pvs: Sequence[str] = (), mvs: Sequence[str] = ()
             )
     chosen_pvs = [p for p in outputs if not pvs or p in pvs]
     chosen_mvs = [m for m in inputs if not mvs or m in mvs]
+    under_control = {f"{mv.tag}.OP": f"{mv.tag}.SP" for mv in plan.mvs if mv.write == "SP"}
     return [
-        PairSpec(pv, mv, tuple(i for i in inputs if i != mv), settle.get(mv) or longest)
+        PairSpec(
+            pv,
+            mv,
+            tuple(i for i in inputs if i != mv),
+            settle.get(mv) or longest,
+            feedback_of=under_control.get(mv),
+        )
         for pv in chosen_pvs
         for mv in chosen_mvs
         if pv != mv

@@ -17,6 +17,7 @@ import yaml
 
 from agent.errors import DataFileError
 from agent.history.discover import DISCOVER_FILE, discover, discovery_pairs
+from agent.plan import load_plan
 from agent.sim import Mode
 
 from ..run.harness import ROOT, rig
@@ -164,3 +165,54 @@ async def test_stepagent_discover_on_the_command_line(
     assert wrong == 2
     assert "--end" in refused[-1]
     assert "must be after --start" in refused[-1]
+
+
+async def test_an_mv_moved_by_its_sp_is_fitted_by_its_op_under_feedback() -> None:
+    """A plan that moves TIC-101 by its SP (kept in AUTO) discovers TIC-101.PV against
+    TIC-101.OP with the SP as the feedback's cause; the open-loop plan's pair has none."""
+    closed = load_plan(ROOT / "config" / "plans" / "heater_tic101_closed_loop.yaml")
+    opened = load_plan(ROOT / "config" / "plans" / "heater_tic101_open_loop.yaml")
+    [pair] = discovery_pairs(closed, pvs=["TIC-101.PV"], mvs=["TIC-101.OP"])
+    assert pair.feedback_of == "TIC-101.SP"
+    [dv] = discovery_pairs(closed, pvs=["TIC-101.PV"], mvs=["FI-102.PV"])
+    assert dv.feedback_of is None
+    [free] = discovery_pairs(opened, pvs=["TIC-101.PV"], mvs=["TIC-101.OP"])
+    assert free.feedback_of is None
+
+
+async def test_sp_steps_in_auto_are_closed_loop_episodes_of_the_op(tmp_path: Path) -> None:
+    """The rig in AUTO, its SP stepped ±2 °C every half hour: each step an episode of
+    TIC-601.PV against TIC-601.OP (closed-loop, caused by the SP), the model of the OP's
+    answers within 5 % of the open-loop gain with its interval holding it; the OP's
+    moves are never taken as the operator's (no open-loop episode)."""
+    plant = rig_plant(4)
+    plant.set_mode_as_operator("TIC-601", Mode.AUTO)
+    plant.advance(600.0)
+    start = plant.now
+    plant.advance(600.0)
+    for k in range(4):
+        plant.write("TIC-601.SP", 62.0 if k % 2 == 0 else 58.0)
+        plant.advance(1800.0)
+    mv = {
+        "tag": "TIC-601",
+        "write": "SP",
+        "mode": "AUTO",
+        "low": 40.0,
+        "high": 80.0,
+        "max_move": 5.0,
+        "min_hold_s": 300.0,
+        "signal": {"kind": "steps", "amplitude": 2.0},
+        "prior": {"gain": 0.8, "deadtime_s": 22.0, "lag_s": 45.0, "noise_sd": 0.05},
+    }
+    async with asyncio.timeout(180), rig(plant) as r:
+        plan = r.plan(PLAN, mvs=[mv], required_modes={"TIC-601": "AUTO"})
+        doc = await discover(plan, r.dcs, start, plant.now, tmp_path)
+    [pair] = doc["pairs"]
+    assert (pair["pv"], pair["mv"]) == ("TIC-601.PV", "TIC-601.OP")
+    assert len(pair["kept"]) == 4, pair["refused"]
+    assert {e["kind"] for e in pair["kept"]} == {"closed-loop"}
+    assert all("TIC-601.SP" in e["with_inputs"] for e in pair["kept"])
+    m = pair["model"]
+    assert abs(m["gain"] / TRUE["gain"] - 1.0) < 0.05, m
+    lo, hi = m["ci95"]["gain"]
+    assert lo <= TRUE["gain"] <= hi
