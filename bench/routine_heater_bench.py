@@ -1,0 +1,149 @@
+"""``discover`` on the simulated fired heater in routine operation, against its truth.
+
+Run: ``python -m bench.routine_heater_bench [--days 30] [--seed 101] [--plans ...]`` (prints Markdown
+tables; the plant's days take about 8 s of simulation each, their history read over OPC UA
+HA and the fits the rest).
+
+The heater (``config/plants/fired_heater.yaml``) is given a routine (``agent/sim/routine.py``):
+TIC-101 mostly in AUTO with its SP moved, put in MAN twice a day for two to four hours
+with its OP moved, and the feed (FI-102) stepping three times a day. Its history is served
+over OPC UA Historical Access by the simulated server and discovered twice: with the
+open-loop plan (TIC-101 in MAN: its OP moved by the operators) and with the closed-loop
+plan (TIC-101 in AUTO: its OP moved by its controller, each SP move the cause). Each pair
+is compared with the plant's true model under the plan's conditions (AIC-103 in AUTO:
+TIC-101.PV/OP 1.6 °C/%, θ 267 s, τ 186 s; the feed −0.5 °C per m³/h, θ 120 s, τ 240 s),
+and each refusal is counted by its code.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import collections
+import resource
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from agent.dcs.client import DcsClient
+from agent.history.discover import discover
+from agent.logs import configure_logging
+from agent.plan import parse_plan
+from agent.sim import Plant, parse_plant
+from agent.sim.server import SimServer, free_loopback_port
+
+ROOT = Path(__file__).resolve().parents[1]
+ROUTINE = {
+    "moves": [
+        {"loop": "TIC-101", "per_day": 8, "op_step": [1.0, 4.0], "op_band": 10,
+         "sp_step": [2.0, 6.0], "sp_band": 12},
+    ],
+    "manual": [{"loop": "TIC-101", "per_day": 2, "hours": [2.0, 4.0]}],
+    "feeds": [{"disturbance": "feed_flow", "per_day": 3, "step": [4.0, 10.0], "band": 20}],
+}  # fmt: skip
+#: The truth under AIC-103 in AUTO (the plant file's true models, King Fig. 2.11).
+TRUE = {
+    ("TIC-101.PV", "TIC-101.OP"): {"gain": 1.6, "deadtime_s": 267.0, "lag_s": 186.0},
+    ("TIC-101.PV", "FI-102.PV"): {"gain": -0.5, "deadtime_s": 120.0, "lag_s": 240.0},
+}
+PLANS = ("heater_tic101_open_loop", "heater_tic101_closed_loop")
+
+
+def heater(seed: int) -> Plant:
+    """The fired heater with its routine, seeded."""
+    data = yaml.safe_load((ROOT / "config" / "plants" / "fired_heater.yaml").read_text())
+    data.update(seed=seed, routine=ROUTINE)
+    return Plant(parse_plant(data, "routine heater"))
+
+
+def _plan(name: str, endpoint: str) -> Any:
+    data = yaml.safe_load((ROOT / "config" / "plans" / f"{name}.yaml").read_text())
+    data["server"] = {"endpoint": endpoint, "policy": "None", "mode": "None", "username": None}
+    return parse_plan(data, name)
+
+
+def _num(value: Any) -> float:
+    """A figure of models.json (``None`` for an open bound or no estimate: NaN)."""
+    return float("nan") if value is None else float(value)
+
+
+def _row(plan: str, pair: dict[str, Any]) -> str:
+    codes = collections.Counter(r["code"] for r in pair["refused"])
+    refused = ", ".join(f"{c} {n}" for c, n in sorted(codes.items())) or "none"
+    m = pair.get("model")
+    truth = TRUE.get((pair["pv"], pair["mv"]))
+    if m is None:
+        why = pair.get("not_identifiable") or pair.get("fit", "")
+        cells = [plan, f"{pair['pv']} / {pair['mv']}", str(len(pair["kept"])), refused]
+        return "| " + " | ".join([*cells, "—", "—", "—", why]) + " |"
+    lo, hi = (_num(v) for v in m["ci95"]["gain"])
+    dlo, dhi = (_num(v) for v in m["ci95"]["deadtime_s"])
+    gain = f"{_num(m['gain']):.3f} [{lo:.3f}, {hi:.3f}]"
+    dead = f"{_num(m['deadtime_s']):.1f} [{dlo:.1f}, {dhi:.1f}]"
+    if truth is None:
+        vs = "no truth"
+    elif m["gain"] is None or m["deadtime_s"] is None:
+        vs = "no estimate: " + ", ".join(w["code"] for w in m.get("warnings", []))
+    else:
+        err = 100.0 * (m["gain"] / truth["gain"] - 1.0)
+        held = lo <= truth["gain"] <= hi and dlo <= truth["deadtime_s"] <= dhi
+        vs = (
+            f"gain {err:+.1f} %, θ {m['deadtime_s'] - truth['deadtime_s']:+.1f} s; "
+            f"{'held' if held else 'MISSED'}"
+        )
+    cells = [plan, f"{pair['pv']} / {pair['mv']}", str(len(pair["kept"])), refused]
+    return "| " + " | ".join([*cells, gain, dead, m["grade"], vs]) + " |"
+
+
+async def main(days: float, seed: int, plans: list[str]) -> None:
+    configure_logging(level="warning")
+    plant = heater(seed)
+    t0 = time.perf_counter()
+    start = plant.now
+    plant.advance(days * 86_400.0)
+    sim_s = time.perf_counter() - t0
+    kinds = collections.Counter(e.kind for e in plant.routine.log) if plant.routine else {}
+    print(f"## The heater in routine operation: {days:g} days, seed {seed}\n")
+    print(
+        f"Simulated in {sim_s:.0f} s; routine events: "
+        + ", ".join(f"{k} {n}" for k, n in sorted(kinds.items()))
+        + "\n"
+    )
+    heads = ["plan", "pair", "kept", "refused (by code)", "gain [95 %]", "deadtime s [95 %]"]
+    print("| " + " | ".join([*heads, "grade", "against the truth"]) + " |")
+    print("| --- | --- | ---: | --- | --- | --- | --- | --- |")
+    server = SimServer(plant, port=free_loopback_port(), lockstep=True, allow_insecure=True)
+    await server.start()
+    timing: list[str] = []
+    try:
+        for name in plans:
+            plan = _plan(name, server.endpoint)
+            dcs = DcsClient(
+                server.endpoint, "urn:stepagent:sim", policy="None", mode="None", node_ids=plan.tags
+            )
+            t1 = time.perf_counter()
+            async with dcs:
+                with tempfile.TemporaryDirectory() as out:
+                    doc = await discover(plan, dcs, start, plant.now, Path(out))
+            timing.append(f"{name}: {time.perf_counter() - t1:.0f} s")
+            for pair in doc["pairs"]:
+                print(_row(name, pair))
+    finally:
+        await server.stop()
+    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    print(f"\nDiscovery time: {'; '.join(timing)}; peak memory {peak:.0f} MB.")
+
+
+if __name__ == "__main__":
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--days", type=float, default=3.0)
+    ap.add_argument("--seed", type=int, default=101)
+    ap.add_argument("--plans", nargs="+", default=list(PLANS), choices=PLANS)
+    args = ap.parse_args()
+    asyncio.run(main(args.days, args.seed, args.plans))
