@@ -1,8 +1,8 @@
 """``discover`` on the simulated fired heater in routine operation, against its truth.
 
-Run: ``python -m bench.routine_heater_bench [--days 30] [--seed 101] [--plans ...]`` (prints Markdown
-tables; the plant's days take about 8 s of simulation each, their history read over OPC UA
-HA and the fits the rest).
+Run: ``python -m bench.routine_heater_bench [--days 30] [--seed 101] [--plans ...]``
+(prints Markdown tables; a day of the plant takes 15-40 s to simulate, its history read
+over OPC UA HA and the fits the rest).
 
 The heater (``config/plants/fired_heater.yaml``) is given a routine (``agent/sim/routine.py``):
 TIC-101 mostly in AUTO with its SP moved, put in MAN twice a day for two to four hours
