@@ -35,8 +35,10 @@ __all__ = [
     "first_order_response",
     "first_order_tf",
     "integrating_tf",
+    "lag_filter",
     "sample",
     "second_order_tf",
+    "split_deadtime",
 ]
 
 
@@ -210,6 +212,22 @@ def _split(theta_s: float, ts: float) -> tuple[int, float]:
     whole = math.floor(steps + 1e-12)
     eps = max(0.0, (steps - whole) * ts)
     return whole, 0.0 if eps < 1e-12 * ts else eps
+
+
+def split_deadtime(theta_s: float, ts: float) -> tuple[int, float]:
+    """A deadtime as whole sample intervals ``d`` and the fraction ``ε`` left, s
+    (``θ = d·ts + ε``, ``0 ≤ ε < ts``), as every sampled model here splits it."""
+    return _split(theta_s, ts)
+
+
+def lag_filter(pole: float, u: FloatArray) -> FloatArray:
+    """``g[k] = pole·g[k-1] + u[k]`` from rest, shape ``(N,)``: the recursion under
+    :func:`first_order_response`, whose output at ``k`` is ``(1 − e^{-(ts−ε)/τ})·g[k−d−1]
+    + (e^{-(ts−ε)/τ} − pole)·g[k−d−2]`` for ``pole = e^{-ts/τ}``; one filter serves
+    every deadtime."""
+    b, den = np.array([1.0]), np.array([1.0, -pole])
+    out: FloatArray = lfilter(b, den, u) if _c_filter is None else _c_filter(b, den, u, -1)
+    return out
 
 
 def first_order_tf(tau_s: float, theta_s: float, ts: float) -> tuple[FloatArray, FloatArray]:

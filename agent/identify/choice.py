@@ -17,7 +17,7 @@ from agent.identify.options import FitOptions
 from agent.identify.problem import WHOLE, Layout, Separable
 from agent.identify.quality import grade, hac_covariance
 from agent.identify.results import FitResult, FitWarning, StructureChoice
-from agent.identify.search import Fitted, fit_structures
+from agent.identify.search import Fitted, fit_structures, scanned
 from agent.identify.structures import Structure, structure
 from agent.identify.warnings import CAPPING
 from agent.lti import DISTINCT_LAGS
@@ -68,9 +68,12 @@ def choose(
     ts: float,
     opts: FitOptions,
     layout: Layout = WHOLE,
+    scan: bool = True,
 ) -> tuple[list[Structure], StructureChoice, Fitted | None]:
     """Fit the single-path candidates and choose by BIC, preferring the simpler on a tie
-    (AIC is reported beside it).
+    (AIC is reported beside it); with ``scan``, the chosen candidate's fit is returned
+    with its deadtime scanned (:func:`~agent.identify.search.scanned`: no fit made
+    twice), else ``None`` (only the choice is wanted).
 
     When another structure would win, the FOPDT candidate is fitted again in full
     (deadtime scan included; returned when it then wins): from the ARX start alone it
@@ -86,9 +89,15 @@ def choose(
     aic: dict[str, float] = {}
     bic: dict[str, float] = {}
     kinds: tuple[ModelType, ...] = ("fopdt", "integrating", "sopdt")
+    fits: dict[str, Fitted] = {}
 
-    def candidate(kind: ModelType, scan: bool) -> Fitted:
-        one = fit_structures(y, dus, ts, [structure(kind)], opts, scan=scan, layout=layout)
+    def candidate(kind: ModelType, one: Fitted | None = None) -> Fitted:
+        if one is None:
+            # The second order starts from the first order's fit, made first.
+            base = first[1] if kind == "sopdt" else None
+            s = [structure(kind)]
+            one = fit_structures(y, dus, ts, s, opts, scan=False, layout=layout, first_order=base)
+        fits[kind] = one
         prob, nats, sse, _ = one
         beta, _, slices = prob.solve(nats)
         fitted[kind] = prob.structs[0].model(nats[0], beta[slices[0]])
@@ -97,8 +106,9 @@ def choose(
         bic[kind] = _bic(sse, n, n_params, floor)
         return one
 
-    for kind in kinds:
-        candidate(kind, scan=False)
+    first = candidate("fopdt")
+    for kind in kinds[1:]:
+        candidate(kind)
 
     def choose() -> ModelType:
         # Lowest BIC, but a candidate earlier in (fopdt, integrating, sopdt) within 2 of
@@ -108,7 +118,7 @@ def choose(
 
     chosen, full = choose(), None
     if chosen != "fopdt":
-        full = candidate("fopdt", scan=True)
+        full = candidate("fopdt", scanned(first, opts))
         chosen = choose()
     model = fitted[chosen]
     others = ", ".join(f"{k} {v:.1f}" for k, v in bic.items() if k != chosen)
@@ -124,7 +134,10 @@ def choose(
         why = "self-regulating; a second lag or a lead does not improve the fit enough"
     reason = f"{why} (BIC {bic[chosen]:.1f}; {others})"
     choice = StructureChoice(chosen, reason, aic, bic, fitted)
-    return [structure(chosen)], choice, full if chosen == "fopdt" else None
+    # The fit returned is the chosen candidate's, scanned (the first order's scanned once).
+    if chosen == "fopdt" and full is not None:
+        return [structure(chosen)], choice, full
+    return [structure(chosen)], choice, scanned(fits[chosen], opts) if scan else None
 
 
 def structure_checked(result: FitResult, choice: StructureChoice) -> FitResult:

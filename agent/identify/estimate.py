@@ -154,7 +154,7 @@ def fit(
     if forced and start is None and result.metrics.residual_white_p < STRUCTURE_CHECK_WHITE_P:
         # Residuals the forced structure leaves white hold nothing another structure
         # could explain; coloured ones may (and the candidates cost several fits).
-        result = structure_checked(result, choose(yy, dus, ts, opts, layout)[1])
+        result = structure_checked(result, choose(yy, dus, ts, opts, layout, scan=False)[1])
     elif start is None:  # the structure chosen: checked against the richer one beside it
         result = richer_checked(result, choice, yy, dus, opts, layout)
     return replace(

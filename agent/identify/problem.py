@@ -169,17 +169,34 @@ class Separable:
             full = [np.concatenate(c) for c in zip(*pieces, strict=True)]
         every_row = (rows.start or 0) == 0 and rows.stop is None and (rows.step or 1) == 1
         response = full if every_row else [col[rows] for col in full]
+        part = (response, self.mode_columns(i, nat, rows))
+        self._cache[i] = (key, part)
+        return part
+
+    def mode_columns(self, i: int, nat: FloatArray, rows: slice) -> list[FloatArray]:
+        """Path ``i``'s free-response columns at ``rows`` for dynamics ``nat`` (one per
+        pole and segment), as :meth:`design` has them."""
+        every_row = (rows.start or 0) == 0 and rows.stop is None and (rows.step or 1) == 1
         k = self.k if every_row else self.k[rows]
         modes: list[FloatArray] = []
-        for p in s.modes(nat, self.ts):
+        for p in self.structs[i].modes(nat, self.ts):
             if p < 1.0 - 1e-9:
                 if len(self.starts) == 1:
                     modes.append(self._mode(p, k))
                 else:
                     modes.extend(self._per_segment(self._mode(p, k), rows))
-        part = (response, modes)
-        self._cache[i] = (key, part)
-        return part
+        return modes
+
+    def columns_but(self, i: int, nats: list[FloatArray], rows: slice) -> list[FloatArray]:
+        """Every column of :meth:`design` at ``rows`` that path ``i``'s dynamics leave
+        alone: the biases, the initial rates, the other paths' responses and modes."""
+        bias, ramp = self._fixed(rows)
+        cols = [*bias, *ramp]
+        for j, nat in enumerate(nats):
+            if j != i:
+                response, modes = self._columns(j, nat, rows)
+                cols += [*response, *modes]
+        return cols
 
     def _mode(self, p: float, k: FloatArray) -> FloatArray:
         """``p**k``, the free response of a pole ``p`` after ``k`` samples.

@@ -11,6 +11,7 @@ import numpy.typing as npt
 from scipy import optimize
 
 from agent.identify.brent import bounded_minimum
+from agent.identify.grid import first_order_profile
 from agent.identify.options import FitOptions, search_limits
 from agent.identify.problem import WHOLE, Layout, Separable
 from agent.identify.quality import residual_acf
@@ -25,6 +26,7 @@ __all__ = [
     "local_minima",
     "nls",
     "profile_point",
+    "scanned",
     "search_bounds",
 ]
 
@@ -127,6 +129,10 @@ def profile_point(
 SCAN_XATOL = 0.06
 
 
+#: How many of a first-order scan's lowest minima are evaluated by the fit itself.
+EXACT_MINIMA = 8
+
+
 @dataclass(frozen=True)
 class Scan:
     """A deadtime profile on the scan rows; ``reference`` is the fit's SSE on them."""
@@ -151,9 +157,22 @@ def _scan(
     cap = 100 if len(nats) == 1 else 60
     step = max(prob.ts, min(theta_max / max(points - 1, 1), lag / 2.0), theta_max / (cap - 1))
     thetas = np.arange(0.0, theta_max + 1e-9, step)
+    rows = prob.scan_rows
+    if prob.structs[i].kind == "fopdt":  # every deadtime at once, on a grid of lags
+        grid = first_order_profile(prob, nats, i, thetas, tau_max, rows)
+        at = [
+            [*nats[:i], np.array([float(t), float(tau)]), *nats[i + 1 :]]
+            for t, tau in zip(thetas, grid.lag_s, strict=True)
+        ]
+        # The lowest minima, which the refinement and the ambiguity read, are the fit's
+        # own SSE at the grid's lag (as the reference is: near an exact fit the grid's
+        # projections and the fit's solve differ by more than the residual).
+        sse = np.maximum(grid.sse, 0.0)
+        for j in sorted(local_minima(sse), key=lambda j: sse[j])[:EXACT_MINIMA]:
+            sse[j] = prob.sse(at[j], rows)
+        return Scan(thetas, sse, at, prob.sse(nats, rows))
     # Walk out from the fitted deadtime both ways, each point warm-started from its
     # neighbour with a narrow lag window (a profile is smooth between its minima).
-    rows = prob.scan_rows
     start = int(np.argmin(np.abs(thetas - float(nats[i][0]))))
     results: dict[int, tuple[float, list[FloatArray]]] = {}
     results[start] = profile_point(prob, nats, i, float(thetas[start]), tau_max, rows=rows)
@@ -193,17 +212,23 @@ def fit_structures(
     scan: bool,
     layout: Layout = WHOLE,
     start: list[FloatArray] | None = None,
-) -> tuple[Separable, list[FloatArray], float, list[Scan | None]]:
+    first_order: list[FloatArray] | None = None,
+) -> Fitted:
+    """Fit fixed structures: from ``start`` (warm) or the ARX start, then, with ``scan``,
+    the deadtime scan of each path and the refinement from its minima (:func:`scanned`).
+
+    ``first_order`` is the dynamics of the same record fitted with FOPDT in place of each
+    second-order path (as :func:`fit_structures` finds them without a scan), when that
+    fit is made already: a second-order search starts from it.
+    """
     # A deadtime or lag is identified within a segment: the longest one bounds them.
-    starts = layout.starts
-    longest = max(b - a for a, b in zip(starts, (*starts[1:], len(y)), strict=True))
-    theta_max, tau_max = search_limits(opts, longest * ts)
+    theta_max, tau_max = _limits(len(y), ts, opts, layout)
     prob = Separable(y, dus, ts, structs, start=round(opts.burn_in_s / ts), layout=layout)
     lo, hi = search_bounds(prob, theta_max, tau_max)
     if start is not None:  # warm: from a fit of (part of) the same record
         nats = nls(prob, start, lo, hi)
     elif any(s.kind == "sopdt" for s in structs):
-        nats = _initial_second_order(y, dus, ts, structs, opts, prob, lo, hi)
+        nats = _initial_second_order(y, dus, ts, structs, opts, prob, lo, hi, first_order)
     elif len(structs) > 1:
         # Single-path fits first (good when the MVs move independently); when that
         # leaves structure in the residuals, the joint ARX start too, the better kept.
@@ -214,29 +239,44 @@ def fit_structures(
             nats = min((nats, other), key=prob.sse)
     else:
         nats = nls(prob, initial_dynamics(y, dus, ts, structs, theta_max, layout), lo, hi)
-    sse = prob.sse(nats)
-    scans: list[Scan | None] = [None] * len(structs)
-    if scan:
-        for i in range(len(structs)):
-            sc = _scan(prob, nats, i, theta_max, tau_max, opts.scan_points)
-            # Refine from the three lowest minima of the profile: a grid point beside a
-            # narrow minimum can look worse than the fit the gradient found.
-            # Minima more than 1.5 times worse than the fit are not worth the refinement.
-            minima = sorted(local_minima(sc.sse), key=lambda j: sc.sse[j])[:3]
-            minima = [j for j in minima if sc.sse[j] < 1.5 * sc.reference]
-            improved = False
-            for j in minima:
-                if abs(float(sc.thetas[j]) - float(nats[i][0])) <= sc.thetas[1] - sc.thetas[0]:
-                    continue
-                better = nls(prob, sc.nats[j], lo, hi)
-                better_sse = prob.sse(better)
-                if better_sse < sse:
-                    nats, sse, improved = better, better_sse, True
-            # The profile warm-started from a worse fit; walk it again from the best one
-            # so the competitors reported are judged against the fit reported.
-            scans[i] = (
-                _scan(prob, nats, i, theta_max, tau_max, opts.scan_points) if improved else sc
-            )
+    fitted: Fitted = (prob, nats, prob.sse(nats), [None] * len(structs))
+    return scanned(fitted, opts) if scan else fitted
+
+
+def _limits(n: int, ts: float, opts: FitOptions, layout: Layout) -> tuple[float, float]:
+    """Largest deadtime and lag searched, s: a deadtime or lag is identified within a
+    segment, so the longest one bounds them."""
+    starts = layout.starts
+    longest = max(b - a for a, b in zip(starts, (*starts[1:], n), strict=True))
+    return search_limits(opts, longest * ts)
+
+
+def scanned(fitted: Fitted, opts: FitOptions) -> Fitted:
+    """A fit of fixed structures (as :func:`fit_structures` makes it without a scan) with
+    each path's deadtime scanned and refined from the scan's minima: what
+    ``fit_structures(..., scan=True)`` returns, without fitting the start again."""
+    prob, nats, sse, _ = fitted
+    theta_max, tau_max = _limits(prob.n, prob.ts, opts, prob.layout)
+    lo, hi = search_bounds(prob, theta_max, tau_max)
+    scans: list[Scan | None] = [None] * len(prob.structs)
+    for i in range(len(prob.structs)):
+        sc = _scan(prob, nats, i, theta_max, tau_max, opts.scan_points)
+        # Refine from the three lowest minima of the profile: a grid point beside a
+        # narrow minimum can look worse than the fit the gradient found.
+        # Minima more than 1.5 times worse than the fit are not worth the refinement.
+        minima = sorted(local_minima(sc.sse), key=lambda j: sc.sse[j])[:3]
+        minima = [j for j in minima if sc.sse[j] < 1.5 * sc.reference]
+        improved = False
+        for j in minima:
+            if abs(float(sc.thetas[j]) - float(nats[i][0])) <= sc.thetas[1] - sc.thetas[0]:
+                continue
+            better = nls(prob, sc.nats[j], lo, hi)
+            better_sse = prob.sse(better)
+            if better_sse < sse:
+                nats, sse, improved = better, better_sse, True
+        # The profile warm-started from a worse fit; walk it again from the best one
+        # so the competitors reported are judged against the fit reported.
+        scans[i] = _scan(prob, nats, i, theta_max, tau_max, opts.scan_points) if improved else sc
     return prob, nats, sse, scans
 
 
@@ -281,16 +321,21 @@ def _initial_second_order(
     prob: Separable,
     lo: list[float],
     hi: list[float],
+    first_order: list[FloatArray] | None = None,
 ) -> list[FloatArray]:
-    """Start second-order paths from a first-order fit and a few spread-out guesses.
+    """Start second-order paths from a first-order fit (``first_order``, when it is made
+    already) and a few spread-out guesses.
 
     An inverse response or a second lag shows in a first-order fit as extra deadtime, and
     a lead (overshoot) as a short lag, so the starts take fractions of that deadtime,
     multiples of that lag and several lag ratios; the best three by residual are refined
     and the best refinement kept.
     """
-    first = [structure("fopdt") if s.kind == "sopdt" else s for s in structs]
-    _, base, _, _ = fit_structures(y, dus, ts, first, opts, scan=False, layout=prob.layout)
+    if first_order is None:
+        first = [structure("fopdt") if s.kind == "sopdt" else s for s in structs]
+        _, base, _, _ = fit_structures(y, dus, ts, first, opts, scan=False, layout=prob.layout)
+    else:
+        base = first_order
     nats = [
         np.array([n[0], n[1], 0.3 * n[1]]) if s.kind == "sopdt" else n
         for s, n in zip(structs, base, strict=True)

@@ -63,6 +63,13 @@ def path_warnings(
             )
         )
     alternative = None
+    # A path the PV did not respond to has no deadtime to be ambiguous about: its scan
+    # is a profile of rounding error, whose minima are as near the fit as chance makes
+    # them — unless the record is met exactly (a PV that never moved), where every
+    # deadtime fits exactly as well and the ambiguity says so.
+    ignorable = scan is not None and scan.reference > 0.0
+    if ignorable and any(w.code == "no-response" for w in out):
+        scan = None
     if scan is not None:
         ambiguity = _ambiguity(prob, nats, i, s, pm, scan, opts)
         if ambiguity is not None:
