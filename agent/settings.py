@@ -114,6 +114,20 @@ class Settings(BaseSettings):
     standing_max_runs: int = Field(
         default=100, ge=1, le=10_000, description="The most runs a standing approval may cover."
     )
+    monitor_every_s: float = Field(
+        default=3600.0,
+        ge=0.0,
+        le=7 * 86_400.0,
+        description="Model-quality monitoring: each approved model judged on the last window "
+        "of routine history this often, s (the window as long); 0: not scheduled.",
+    )
+    monitor_windows: int = Field(
+        default=3,
+        ge=1,
+        le=1000,
+        description="Excited windows in a row that must differ from a model for `drifting` "
+        "(and a re-test proposed).",
+    )
     signin_max_failures: int = Field(
         default=5, ge=1, description="Failed sign-ins of one user name that lock it out."
     )

@@ -46,6 +46,7 @@ from agent.service.routes.health import add_health_routes
 from agent.service.routes.lockouts import add_lockout_routes
 from agent.service.routes.matrix import add_matrix_routes
 from agent.service.routes.models import add_model_routes
+from agent.service.routes.monitor import add_monitor_routes
 from agent.service.routes.page import add_page
 from agent.service.routes.plans import add_plan_routes
 from agent.service.routes.runs import add_run_routes
@@ -115,6 +116,7 @@ def create_app(
     add_run_routes(api, service, trends)
     add_model_routes(api, service)
     add_matrix_routes(api, service)
+    add_monitor_routes(api, service)
     add_schedule_routes(api, service)
     add_lockout_routes(api, gate)
     add_user_routes(api)

@@ -129,6 +129,23 @@ class Scheduling:
             replace_existing=True,
         )
 
+    def put_monitoring(self, every_s: float) -> None:
+        """The model-quality monitoring's job every ``every_s`` (wall-clock), s; none for 0
+        (:func:`agent.service.monitoring.monitor_job`)."""
+        job_id = "monitoring"
+        if every_s <= 0:
+            if self.scheduler.get_job(job_id) is not None:
+                self.scheduler.remove_job(job_id)
+            return
+        self.scheduler.add_job(
+            "agent.service.monitoring:monitor_job",
+            "interval",
+            seconds=every_s,
+            args=[self.instance],
+            id=job_id,
+            replace_existing=True,
+        )
+
     def remove(self, schedule_id: int) -> None:
         """Remove a schedule's job (quietly when it has none)."""
         job = self.scheduler.get_job(f"schedule-{schedule_id}")

@@ -22,6 +22,8 @@ __all__ = [
     "InstanceRow",
     "LeaseRow",
     "ModelRow",
+    "MonitorRow",
+    "RetestRow",
     "RunRow",
     "ScheduleRow",
     "SpendRow",
@@ -213,3 +215,36 @@ class AuditRow(Base):
     action: Mapped[str] = mapped_column(String(200))
     status: Mapped[int] = mapped_column(Integer)
     detail: Mapped[str] = mapped_column(Text, default="")
+
+
+class MonitorRow(Base):
+    """One window's judgement of a model in use (model-quality monitoring): the window,
+    the figures, and the pair's verdict after it (``state``: the rule's counters)."""
+
+    __tablename__ = "monitor_verdicts"
+    __table_args__ = (Index("ix_monitor_model", "model_id", "window_end"),)
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    instance: Mapped[str] = mapped_column(String(80))
+    model_id: Mapped[int] = mapped_column(ForeignKey("models.id", ondelete="CASCADE"))
+    window_start: Mapped[datetime] = mapped_column(UtcDateTime)
+    window_end: Mapped[datetime] = mapped_column(UtcDateTime)
+    checked_by: Mapped[str] = mapped_column(String(80))
+    verdict: Mapped[str] = mapped_column(String(16))
+    check: Mapped[dict[str, Any]] = mapped_column(JSON)
+    state: Mapped[dict[str, Any]] = mapped_column(JSON)
+
+
+class RetestRow(Base):
+    """A re-test the monitoring proposed: the plan file written for the drifting MVs
+    (approved and run as any plan is, never by itself), and why."""
+
+    __tablename__ = "retests"
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    instance: Mapped[str] = mapped_column(String(80))
+    plan_id: Mapped[str] = mapped_column(String(200))
+    source_plan: Mapped[str] = mapped_column(String(200))
+    model_ids: Mapped[list[int]] = mapped_column(JSON)
+    reason: Mapped[str] = mapped_column(Text)
+    proposed_at: Mapped[datetime] = mapped_column(UtcDateTime)

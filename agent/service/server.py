@@ -32,6 +32,7 @@ from agent.dcs.client import DcsClient
 from agent.dcs.connect import connection_timing, dcs_client
 from agent.dcs.simclock import simulation_advance
 from agent.errors import SettingsError
+from agent.history.verdicts import DriftRule
 from agent.logs import get_logger
 from agent.plan import Plan
 from agent.run.kernel.approval import ApprovalKeys
@@ -44,6 +45,7 @@ from agent.service.db import Database, default_url, private_dir
 from agent.service.health import HealthWatch
 from agent.service.heap import exit_stopped, settled_heap
 from agent.service.leases import BothLeases, DbLeases
+from agent.service.monitoring import Monitor
 from agent.service.plans import PlanBook, embedded_endpoint
 from agent.service.scheduler import Scheduling
 from agent.service.service import DcsFactory, Service, ServiceParts
@@ -235,6 +237,11 @@ async def _built(
         async with service.running():
             recovered = tuple(await service.recover_unfinished())  # before anything else
             await service.schedule_all(scheduling)
+            every = settings.monitor_every_s
+            Monitor(
+                service, every or 3600.0, DriftRule(windows=settings.monitor_windows)
+            ).register()
+            scheduling.put_monitoring(every)
             scheduling.start(service)
 
             watch = _health_watch(db, side)

@@ -165,7 +165,8 @@ async def test_a_schedule_that_cannot_fire_is_refused_and_nothing_is_kept(
         assert r.status_code == 422, r.text
         assert (await api.http.get("/api/v1/schedules", headers=eng)).json() == []
         assert api.served.service.scheduling is not None
-        assert api.served.service.scheduling.scheduler.get_jobs() == []
+        jobs = api.served.service.scheduling.scheduler.get_jobs()
+        assert [j for j in jobs if j.id != "monitoring"] == []  # the monitoring's own stays
 
 
 async def test_a_stored_schedule_that_no_longer_validates_is_disabled_at_start(

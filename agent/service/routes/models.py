@@ -16,6 +16,7 @@ from sqlalchemy.orm import Session
 from agent.service.catalog import list_models
 from agent.service.inputs import Id
 from agent.service.model_use import UseChange, approve_model, withdraw_model
+from agent.service.monitoring import latest_verdicts
 from agent.service.plans import titled
 from agent.service.routes.deps import Engineer, Reader
 from agent.service.service import Service
@@ -59,10 +60,13 @@ def add_model_routes(api: APIRouter, service: Service) -> None:
         current: bool = False,
     ) -> list[dict[str, Any]]:
         held = conditions_of(condition or [])
-        models = await db.run(
-            lambda s: list_models(s, pv, mv, instance=instance, conditions=held, current=current)
-        )
-        return titled(models, service.plans.titles())
+
+        def listed(s: Session) -> list[dict[str, Any]]:
+            found = list_models(s, pv, mv, instance=instance, conditions=held, current=current)
+            verdicts = latest_verdicts(s, [int(m["id"]) for m in found])
+            return [{**m, "monitor": verdicts.get(int(m["id"]))} for m in found]
+
+        return titled(await db.run(listed), service.plans.titles())
 
     async def one(model_id: int) -> dict[str, Any]:
         found = await db.run(lambda s: list_models(s, model_id=model_id))
