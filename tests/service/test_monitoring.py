@@ -67,9 +67,9 @@ async def test_a_drifting_model_is_flagged_and_a_retest_proposed(
 ) -> None:
     """Three hours with an OP move each, judged hour by hour through the API: the stale
     fuel model is ``drifting`` after the third (a gain about 0.8 times its own), the feed's
-    pair, never moved, ``not excited``; both in ``/monitor`` and in the catalog's
-    entries; the change audited; a re-test plan for TIC-101 alone, its prior the model in
-    use, offered as a plan and not started."""
+    pair, never moved, ``not excited``; both in ``/monitor``, in the catalog's entries
+    and in the model matrix's cells; the change audited; a re-test plan for TIC-101
+    alone, its prior the model in use, offered as a plan and not started."""
     plant = open_loop_plant(1200.0)
     assert plant.value("AIC-103.MODE") == int(Mode.AUTO)
     async with service(tmp_path, db_url, plant) as api:
@@ -109,6 +109,10 @@ async def test_a_drifting_model_is_flagged_and_a_retest_proposed(
         by_id = {m["id"]: m for m in catalog.json()}
         assert by_id[op_id]["monitor"]["verdict"] == "drifting"
         assert by_id[feed_id]["monitor"]["verdict"] == "not excited"
+        matrix = await api.http.get("/api/v1/matrix", params={"instance": "unit-a"}, headers=eng)
+        assert matrix.status_code == 200, matrix.text
+        cells = {c["model_id"]: c for c in matrix.json()["cells"]}
+        assert cells[op_id]["monitor"]["verdict"] == "drifting"
 
         await api.served.service.audit.flush()
         rows = await api.served.service.db.run(

@@ -16,6 +16,7 @@ from agent.export.matrix import build_matrix
 from agent.export.matrix_view import matrix_view
 from agent.service.catalog_source import catalog_sources, run_sources
 from agent.service.inputs import RefusedInput
+from agent.service.monitoring import latest_verdicts
 from agent.service.routes.deps import Reader
 from agent.service.routes.models import conditions_of
 from agent.service.service import Service
@@ -69,4 +70,9 @@ def add_matrix_routes(api: APIRouter, service: Service) -> None:
             return matrix_view(build_matrix(list(sources), interval), entries, ids)
 
         view = await asyncio.to_thread(built)
+        cells = view.get("cells", [])
+        ids_shown = [int(c["model_id"]) for c in cells if c.get("model_id") is not None]
+        verdicts = await db.run(lambda s: latest_verdicts(s, ids_shown))
+        for c in cells:  # the monitoring's latest verdict of each cell's model
+            c["monitor"] = verdicts.get(c["model_id"]) if c.get("model_id") is not None else None
         return {"source": source, "left_out": list(left_out), **view}

@@ -52,6 +52,13 @@ function cellView(cell, interval) {
     h("div", {}, `grade ${cell.grade}`),
   ];
   if (!cell.include) facts.push(h("div", { class: "cell-reason" }, `zeroed: ${cell.reason}`));
+  if (cell.monitor) {
+    // The model-quality monitoring's latest verdict: holds, drifting (with its figure), not excited.
+    const m = cell.monitor;
+    const said = m.verdict === "drifting" && m.figure ? `drifting: ${m.figure}` : m.verdict;
+    facts.push(h("div", { class: `cell-monitor monitor-${m.verdict.replace(" ", "-")}`,
+      title: `judged on ${m.window_start} .. ${m.window_end}` }, `monitor: ${said}`));
+  }
   const links = cell.model_id == null ? null : h("div", { class: "cell-links" },
     h("button", { type: "button", class: "link", onclick: () => showModel(cell.model_id) },
       `model ${cell.model_id}`),
