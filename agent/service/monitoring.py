@@ -33,10 +33,11 @@ from agent.history.monitor import DriftRule, PairState, PathModel, WindowCheck, 
 from agent.history.verdicts import next_state
 from agent.history.window import mode_rows, read_history
 from agent.logs import get_logger
-from agent.plan import Plan
+from agent.plan import Plan, parse_plan
 from agent.service.model_use import approved_models, pair_text
 from agent.service.schema import ModelRow, MonitorRow, RetestRow, RunRow, as_utc, iso
 from agent.service.service import Service
+from agent.signals.plan_design import design_plan
 
 __all__ = ["Judged", "Monitor", "latest_verdicts", "monitor_job", "monitor_of"]
 
@@ -181,15 +182,20 @@ class Monitor:
             by_plan.setdefault(plan_id, []).append((row, j))
         for plan_id, pairs in by_plan.items():
             entry = self.service.plans.get(plan_id)
-            proposal = retest_plan(
-                entry.path.read_text(), [(r.doc, j.after.figure) for r, j in pairs]
-            )
+            drifts = [(r.doc, j.after.figure) for r, j in pairs]
+            proposal = retest_plan(entry.path.read_text(), drifts)
             if proposal is None:
                 continue
-            doc, reason = proposal
             new_id = f"retest_{plan_id}_{end:%Y%m%dT%H%M}"
+            try:
+                doc, reason = await asyncio.to_thread(_designed, proposal, new_id)
+            except StepAgentError as exc:
+                self.service.audit.put(by, f"re-test of plan {plan_id} not proposed", 0, str(exc))
+                continue
             path = self.service.plans.directory / f"{new_id}.yaml"
-            path.write_text(yaml.safe_dump(doc, sort_keys=False))
+            part = path.with_suffix(".part")  # a whole file or none: the plan book lists *.yaml
+            part.write_text(yaml.safe_dump(doc, sort_keys=False))
+            part.replace(path)
             model_ids = [r.id for r, _ in pairs]
 
             def note(session: Session, new_id: str = new_id, model_ids: list[int] = model_ids,
@@ -200,6 +206,26 @@ class Monitor:
 
             await self.service.db.run(note)
             self.service.audit.put(by, f"re-test proposed: plan {new_id}", 0, reason)
+
+    def unregister(self) -> None:
+        """No longer the instance's monitor (the service stops)."""
+        if _MONITORS.get(self.service.instance) is self:
+            del _MONITORS[self.service.instance]
+
+
+def _designed(proposal: tuple[dict[str, Any], str], plan_id: str) -> tuple[dict[str, Any], str]:
+    """The proposed plan validated, and its reason with what its design predicts (each
+    MV's recommendation, :func:`agent.signals.plan_design.design_plan`).
+
+    Raises
+    ------
+    StepAgentError
+        The plan is not valid, or its signals cannot be designed inside its limits.
+    """
+    doc, reason = proposal
+    designs = design_plan(parse_plan(doc, plan_id))
+    said = "; ".join(f"{d.mv}: {d.recommendation}" for d in designs if d.recommendation)
+    return doc, f"{reason}. Design: {said}" if said else reason
 
 
 @dataclass(frozen=True)

@@ -238,9 +238,8 @@ async def _built(
             recovered = tuple(await service.recover_unfinished())  # before anything else
             await service.schedule_all(scheduling)
             every = settings.monitor_every_s
-            Monitor(
-                service, every or 3600.0, DriftRule(windows=settings.monitor_windows)
-            ).register()
+            monitor = Monitor(service, every or 3600.0, DriftRule(windows=settings.monitor_windows))
+            monitor.register()
             scheduling.put_monitoring(every)
             scheduling.start(service)
 
@@ -276,6 +275,7 @@ async def _built(
                     )
             finally:
                 scheduling.shutdown()
+                monitor.unregister()
                 app.state.signin.close()  # its checks answered 503 at once: none holds on
                 app.state.trends.close()
                 await service.stop_all("the service is stopping")

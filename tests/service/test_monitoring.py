@@ -97,7 +97,7 @@ async def test_a_drifting_model_is_flagged_and_a_retest_proposed(
         assert "waiting for an operator's approval" in retest["reason"]
         plans = await api.http.get("/api/v1/plans", headers=eng)
         offered = {p["id"]: p for p in plans.json()}
-        assert retest["plan"] in offered
+        assert offered[retest["plan"]]["valid"] is True
         path = Path(api.served.service.plans.directory) / f"{retest['plan']}.yaml"
         doc = yaml.safe_load(path.read_text())
         assert [m["tag"] for m in doc["mvs"]] == ["TIC-101"]
