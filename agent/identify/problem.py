@@ -41,6 +41,9 @@ class Layout:
 
 WHOLE = Layout()
 
+#: Segments from which :meth:`Separable._gram` sums the Gram matrix segment by segment.
+SEGMENTED_GRAM_FROM = 4
+
 
 class _Buffer:
     """The design a :class:`Separable` solved last: its rows, each path's column counts
@@ -238,18 +241,25 @@ class Separable:
         """Linear parameters for given dynamics, and the design at ``rows``."""
         rows = self.rows if rows is None else rows
         xs, slices = self.design(nats, rows)
-        beta, xs = self._linear(xs, rows)
+        beta, xs = self._linear(xs, rows, self._owners_if_many(nats, rows))
         return beta, xs, slices
 
-    def _linear(self, xs: FloatArray, rows: slice) -> tuple[FloatArray, FloatArray]:
-        """The linear parameters of design ``xs`` at ``rows``, and the design weighed."""
+    def _owners_if_many(self, nats: list[FloatArray], rows: slice) -> npt.NDArray[np.int_] | None:
+        many = len(self.starts) >= SEGMENTED_GRAM_FROM
+        return self._owners(nats, rows) if many else None
+
+    def _linear(
+        self, xs: FloatArray, rows: slice, owners: npt.NDArray[np.int_] | None = None
+    ) -> tuple[FloatArray, FloatArray]:
+        """The linear parameters of design ``xs`` at ``rows``, and the design weighed
+        (``owners``: each column's segment, for :meth:`_gram`)."""
         ys = self.y[rows]
         if self.weight is not None:
             xs = xs * self.weight[rows][:, None]  # ys is 0 where the weight is
         # Normal equations with the columns scaled to unit norm are several times faster
         # than an SVD for these thin problems; the SVD takes over when the columns are
         # nearly dependent.
-        g = xs.T @ xs
+        g = self._gram(xs, rows, owners)
         if g.shape[0] == 3:
             beta3 = scaled_solve_3(g, xs.T @ ys)
             if beta3 is not None:
@@ -264,6 +274,50 @@ class Separable:
             beta_s, *_ = np.linalg.lstsq(xs / scale, ys, rcond=None)
         beta: FloatArray = beta_s / scale
         return beta, xs
+
+    def _owners(self, nats: list[FloatArray], rows: slice) -> npt.NDArray[np.int_]:
+        """The segment each column of :meth:`design` belongs to (``-1``: shared): the
+        biases, each path's free responses and the initial rates are one column per
+        segment, in segment order (:meth:`_per_segment`), the responses shared."""
+        n = len(self.starts)
+        each = np.arange(n)
+        parts = [self._columns(i, nat, rows) for i, nat in enumerate(nats)]
+        owners = [each, np.full(sum(len(r) for r, _ in parts), -1)]
+        owners += [np.tile(each, len(modes) // n) for _, modes in parts]
+        if self.has_ramp:
+            owners.append(each)
+        return np.concatenate(owners)
+
+    def _gram(self, xs: FloatArray, rows: slice, owners: npt.NDArray[np.int_] | None) -> FloatArray:
+        """``xs.T @ xs``, segment by segment when there are many: a segment's own
+        columns (its bias, initial state and rate) are zero on every other segment's
+        rows, so its rows meet only the shared columns (the paths' responses) and its
+        own. Dense, the product grows with the square of the segments' count (20
+        segments: 60-80 columns); by segment, with their sum. The same matrix to
+        rounding.
+
+        Parameters
+        ----------
+        xs
+            The design at ``rows`` (weighed).
+        rows
+            Its rows.
+        owners
+            Each column's segment, ``-1`` for a shared one (:meth:`_owners`); ``None``:
+            the dense product.
+        """
+        if owners is None or len(self.starts) < SEGMENTED_GRAM_FROM:
+            g: FloatArray = xs.T @ xs
+            return g
+        seg = self.segment[rows]
+        bounds = np.flatnonzero(np.r_[True, seg[1:] != seg[:-1]])
+        shared = np.flatnonzero(owners < 0)
+        g = np.zeros((xs.shape[1], xs.shape[1]))
+        for a, b in zip(bounds, (*bounds[1:], len(seg)), strict=True):
+            cols = np.concatenate([shared, np.flatnonzero(owners == seg[a])])
+            block = xs[a:b][:, cols]
+            g[np.ix_(cols, cols)] += block.T @ block
+        return g
 
     def _reused_design(self, nats: list[FloatArray], rows: slice) -> FloatArray:
         """:meth:`design`'s matrix, in a buffer kept from the last call: only the columns
@@ -324,7 +378,8 @@ class Separable:
 
     def residual(self, nats: list[FloatArray], rows: slice | None = None) -> FloatArray:
         rows = self.rows if rows is None else rows
-        beta, x = self._linear(self._reused_design(nats, rows), rows)
+        x = self._reused_design(nats, rows)
+        beta, x = self._linear(x, rows, self._owners_if_many(nats, rows))
         r: FloatArray = self.y[rows] - x @ beta
         return r
 
