@@ -57,7 +57,9 @@ def add_discover_routes(api: APIRouter, service: Service) -> None:
     service
         The running service (its plans and its discoveries).
     """
-    jobs: Discoveries = service.discoveries
+
+    def jobs() -> Discoveries:  # at each request: the routes are added before it runs
+        return service.discoveries
 
     @api.post("/discover", status_code=202)
     async def start(request: Request, body: DiscoverRequest, user: Engineer) -> dict[str, Any]:
@@ -65,7 +67,7 @@ def add_discover_routes(api: APIRouter, service: Service) -> None:
         request.state.audit_detail = f"discovery of {body.plan} over {body.start} … {body.end}"
         plan = service.plans.get(body.plan).valid()  # 404 unknown, 422 not valid
         try:
-            job = jobs.submit(
+            job = jobs().submit(
                 body.plan, plan, body.start, body.end, user.name, pvs=body.pvs, mvs=body.mvs
             )
         except DiscoveryBusyError as exc:
@@ -78,24 +80,24 @@ def add_discover_routes(api: APIRouter, service: Service) -> None:
     @api.get("/discover")
     async def listed(_user: Reader) -> list[dict[str, Any]]:
         """Every discovery of this instance, the newest first."""
-        return [j.to_dict() for j in jobs.all()]
+        return [j.to_dict() for j in jobs().all()]
 
     @api.get("/discover/{job_id}")
     async def one(job_id: JobId, _user: Reader) -> dict[str, Any]:
         """A discovery, and its ``discover.json`` once it is done."""
-        job = _found(jobs, job_id)
+        job = _found(jobs(), job_id)
         doc = job.to_dict()
         if job.state == "done":
-            doc["result"] = await asyncio.to_thread(jobs.result, job_id)
+            doc["result"] = await asyncio.to_thread(jobs().result, job_id)
         return doc
 
     @api.post("/discover/{job_id}/cancel", status_code=202)
     async def cancel(request: Request, job_id: JobId, user: Engineer) -> dict[str, Any]:
         """Cancel a discovery that has not ended (the one running ends at its next read)."""
-        _found(jobs, job_id)
-        job = jobs.cancel(job_id)
+        _found(jobs(), job_id)
+        job = jobs().cancel(job_id)
         request.state.audit_detail = f"discovery {job_id} cancelled by {user.name}"
-        return _found(jobs, job_id).to_dict() if job is not None else {}
+        return _found(jobs(), job_id).to_dict() if job is not None else {}
 
 
 def _found(jobs: Discoveries, job_id: str) -> Job:
