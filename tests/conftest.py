@@ -6,7 +6,7 @@ import asyncio
 import os
 import shutil
 import tempfile
-from collections.abc import AsyncIterator
+from collections.abc import AsyncIterator, Iterator
 from pathlib import Path
 
 # One BLAS thread per process, set before NumPy loads: the suite runs a worker per core
@@ -15,6 +15,7 @@ from pathlib import Path
 # quiet machine, 4-7 s against 1.4 s with the other core busy). A value set outside wins.
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
+import fastapi.dependencies.models as fastapi_dependencies
 import pytest
 from argon2 import PasswordHasher
 from hypothesis import settings
@@ -76,3 +77,32 @@ def pytest_configure(config: pytest.Config) -> None:
     base = tempfile.mkdtemp(prefix="stepagent-tests-", dir=RAM_DISK)
     config.option.basetemp = base
     config.add_cleanup(lambda: shutil.rmtree(base, ignore_errors=True))
+
+
+#: FastAPI's caches of what kind of callable each dependency and endpoint is, kept per
+#: function object (4,096 of them): every service a test serves makes new endpoint
+#: closures, each holding its service and through it the simulated plant's OPC UA address
+#: space, 130,000 objects a service kept alive by the cache. Dozens of them made every full
+#: collection of a test worker slower (0.7 s a collection after one, 1.6 s after
+#: eighteen), and the service collects once at each start (agent/service/heap.py).
+_FASTAPI_CALLABLE_CACHES = (
+    "_is_gen_callable_cached",
+    "_is_async_gen_callable_cached",
+    "_is_coroutine_callable_cached",
+)
+
+
+def release_served_apps() -> None:
+    """Forget the endpoints of the apps served so far (a served app lives in one
+    process for good; a test worker serves hundreds, one after the other)."""
+    for name in _FASTAPI_CALLABLE_CACHES:
+        cached = getattr(fastapi_dependencies, name, None)
+        if cached is not None:  # another FastAPI may keep no such cache
+            cached.cache_clear()
+
+
+@pytest.fixture(autouse=True)
+def served_apps_released() -> Iterator[None]:
+    """After each test, the apps it served are not kept alive by FastAPI's caches."""
+    yield
+    release_served_apps()
