@@ -1,15 +1,31 @@
 """``discover`` over long windows of 1 s history: time and peak memory.
 
-Run: ``python -m bench.discover_bench [--days 1 7 30] [--tags 20]`` (prints a Markdown
-table; the 30-day row takes the longest).
+Run: ``python -m bench.discover_bench [--days 1 7 30] [--tags 20] [--opcua-hours 24]``
+(prints Markdown tables; the 30-day row takes the longest).
 
-The historian is a stand-in client (as in :mod:`bench.history_bench`) that hands out raw
-1 s readings a chunk at a time, as HistoryRead does: TIC-1.OP moved ±3 % every three
-hours or so (seeded) in MAN, TIC-1.PV its FOPDT response (0.8 %/%, 22.7 s, 45 s) with
-noise 0.05, and DVs that never move. :func:`agent.history.discover.discover` then reads
-the window a chunk at a time, searches it and fits each pair over its episodes. Memory is
-the process's peak resident size (``ru_maxrss``) after each window, in a fresh process
-per window so that one window's peak is not another's.
+1. **The pipeline over a stand-in historian.** A stand-in client (as in
+   :mod:`bench.history_bench`) hands out raw 1 s history a chunk at a time, as the real
+   client's ``history_chunks`` does: :class:`~agent.records.Samples` (times, values, good
+   flags as arrays), the chunk's values made by numpy. TIC-1.OP moved ±3 % every three
+   hours or so (seeded) in MAN, TIC-1.PV its FOPDT response (0.8 %/%, 22.7 s, 45 s) with
+   noise 0.05, and DVs that never move. :func:`agent.history.discover.discover` then
+   reads the window a chunk at a time, searches it, and fits each pair over its episodes
+   (the fit reads the episodes' windows again, as it does from a server). What the
+   stand-in leaves out, and the real client pays: OPC UA's encoding and decoding of each
+   DataValue, the network, the one conversion of DataValues to arrays
+   (:func:`agent.dcs.reading.samples_of`), the read of the value in force at the start.
+   Part 2 measures those. Memory is the process's peak resident size (``ru_maxrss``)
+   after each window, in a fresh process per window so that one window's peak is not
+   another's; ``fit`` is the part of the time spent fitting the pairs (and writing their
+   reports), the rest is reading and searching.
+2. **End to end over OPC UA Historical Access.** The pure-deadtime rig
+   (``config/plants/pure_deadtime.yaml``, 3 s scan, its four tags) simulated for
+   ``--opcua-hours`` with an OP move every hour, served by the simulated server
+   (:class:`agent.sim.SimServer`) on loopback in this same process, and discovered
+   through a real :class:`~agent.dcs.client.DcsClient`: the whole time per value read,
+   and the parts of it spent in asyncua's ``read_raw_history`` (the server's encoding,
+   loopback, the client's decoding: both ends in one process) and in the conversion of
+   its DataValues to arrays.
 """
 
 from __future__ import annotations
@@ -25,17 +41,25 @@ import sys
 import tempfile
 import time
 import zlib
-from collections.abc import AsyncIterator
+from collections.abc import AsyncIterator, Callable
 from datetime import datetime, timedelta
 from pathlib import Path
+from typing import Any
 
 import numpy as np
+import yaml
 
-from agent.dcs.client import CompressionInfo, Reading, TagMeta
+import agent.dcs.client as client_module
+import agent.history.discover as discovery
+from agent.dcs.client import CompressionInfo, DcsClient, TagMeta
 from agent.history.discover import discover
 from agent.logs import configure_logging
 from agent.plan import Plan, parse_plan
+from agent.records import Samples
+from agent.records.samples import as_datetime64
+from agent.sim import Plant, SimServer, free_loopback_port, load_plant_file
 
+ROOT = Path(__file__).resolve().parents[1]
 START = datetime.fromisoformat("2026-01-05T00:00:00+00:00")
 GAIN, DEADTIME_S, LAG_S, NOISE = 0.8, 22.7, 45.0, 0.05
 
@@ -86,7 +110,7 @@ class _Archive:
 
     async def history_chunks(
         self, tag: str, start: datetime, end: datetime, chunk_s: float
-    ) -> AsyncIterator[list[Reading]]:
+    ) -> AsyncIterator[Samples]:
         rng = np.random.default_rng([zlib.crc32(tag.encode()), int(start.timestamp())])
         t = start
         while t < end:
@@ -101,16 +125,10 @@ class _Archive:
                 values = np.zeros(n)
             else:
                 values = 50.0 + rng.normal(0.0, 0.1, n)
-            stamps = [t + timedelta(seconds=k) for k in range(n)]
+            stamps = as_datetime64(t) + np.arange(n) * np.timedelta64(1_000_000, "us")
             self.values_read += n
-            yield [Reading(float(v), "Good", True, s) for v, s in zip(values, stamps, strict=True)]
+            yield Samples(stamps, values, np.ones(n, dtype=bool))
             t = t1
-
-    async def history(self, tag: str, start: datetime, end: datetime) -> list[Reading]:
-        out: list[Reading] = []
-        async for chunk in self.history_chunks(tag, start, end, (end - start).total_seconds() + 1):
-            out += chunk
-        return out
 
     async def compression(self, tag: str) -> CompressionInfo:
         return CompressionInfo(False, 0.0, 0.0)
@@ -119,9 +137,36 @@ class _Archive:
         return TagMeta((0.0, 100.0), "%")
 
 
+class _Timed:
+    """Wraps an async or plain function and adds up the wall time spent in it."""
+
+    def __init__(self, fn: Callable[..., Any]) -> None:
+        self.fn, self.s, self.calls, self.values = fn, 0.0, 0, 0
+
+    async def acall(self, *args: Any, **kw: Any) -> Any:
+        t0 = time.perf_counter()
+        try:
+            return await self.fn(*args, **kw)
+        finally:
+            self.s += time.perf_counter() - t0
+            self.calls += 1
+
+    def call(self, *args: Any, **kw: Any) -> Any:
+        t0 = time.perf_counter()
+        try:
+            out = self.fn(*args, **kw)
+            self.values += len(out)
+            return out
+        finally:
+            self.s += time.perf_counter() - t0
+            self.calls += 1
+
+
 async def one(days: float, n_tags: int) -> dict[str, float]:
     archive = _Archive(days)
     plan = _plan(n_tags)
+    fits = _Timed(vars(discovery)["fit_history"])
+    vars(discovery)["fit_history"] = fits.acall  # timed, the same function
     with tempfile.TemporaryDirectory() as out:
         t0 = time.perf_counter()
         doc = await discover(plan, archive, START, START + timedelta(days=days), Path(out))  # type: ignore[arg-type]  # duck-typed
@@ -138,14 +183,89 @@ async def one(days: float, n_tags: int) -> dict[str, float]:
         "gain": m.get("gain", float("nan")),
         "deadtime_s": m.get("deadtime_s", float("nan")),
         "wall_s": wall,
+        "fit_s": fits.s,
         "peak_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
     }
+
+
+def _rig_plan(endpoint: str) -> Plan:
+    data = yaml.safe_load((ROOT / "config" / "plans" / "pure_deadtime_open_loop.yaml").read_text())
+    data["server"] = {"endpoint": endpoint, "policy": "None", "mode": "None", "username": None}
+    return parse_plan(data)
+
+
+async def opcua(hours: float) -> dict[str, float]:
+    """Discover over ``hours`` of the rig's archive served over OPC UA on loopback."""
+    plant = Plant(load_plant_file(ROOT / "config" / "plants" / "pure_deadtime.yaml"))
+    plant.advance(600.0)
+    start = plant.now
+    rng = np.random.default_rng(28)
+    t0 = time.perf_counter()
+    for k in range(max(int(hours), 1)):
+        plant.write("TIC-601.OP", 50.0 + float(rng.uniform(2.0, 4.0)) * (1 if k % 2 else -1))
+        plant.advance(min(3600.0, hours * 3600.0))
+    sim_wall = time.perf_counter() - t0
+    server = SimServer(plant, port=free_loopback_port(), lockstep=True, allow_insecure=True)
+    await server.start()
+    raw = _Timed(DcsClient._raw_history)
+    convert = _Timed(vars(client_module)["samples_of"])
+    try:
+        dcs = DcsClient(server.endpoint, "urn:stepagent:sim", policy="None", mode="None")
+        await dcs.connect()
+        try:
+            plan = _rig_plan(server.endpoint)
+            DcsClient._raw_history = raw.acall  # type: ignore[method-assign]  # timed, same method
+            vars(client_module)["samples_of"] = convert.call
+            with tempfile.TemporaryDirectory() as out:
+                t1 = time.perf_counter()
+                async with asyncio.timeout(1800):
+                    doc = await discover(plan, dcs, start, plant.now, Path(out))
+                wall = time.perf_counter() - t1
+        finally:
+            await dcs.close()
+    finally:
+        await server.stop()
+    pair = next(p for p in doc["pairs"] if p["mv"] == "TIC-601.OP")
+    return {
+        "hours": hours,
+        "tags": len(plan.recorded_tags()),
+        "values": convert.values,
+        "reads": raw.calls,
+        "kept": len(pair["kept"]),
+        "wall_s": wall,
+        "asyncua_s": raw.s - convert.s,
+        "convert_s": convert.s,
+        "sim_s": sim_wall,
+    }
+
+
+def _per_value_us(seconds: float, values: float) -> str:
+    return f"{1e6 * seconds / values:.2f} µs" if values else "—"
+
+
+def _print_opcua(r: dict[str, float]) -> None:
+    rest = r["wall_s"] - r["asyncua_s"] - r["convert_s"]
+    print("\n## 2. End to end over OPC UA Historical Access (simulated server, loopback)\n")
+    print("| window | tags | values read | history reads | episodes kept | time | "
+          "asyncua read_raw_history | DataValues to arrays | the rest (search, fit) |")  # fmt: skip
+    print("| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |")
+    v = r["values"]
+    print(
+        f"| {r['hours']:g} h at 3 s | {r['tags']} | {v:,} | {r['reads']} | {r['kept']} | "
+        f"{r['wall_s']:.1f} s | {r['asyncua_s']:.1f} s ({_per_value_us(r['asyncua_s'], v)}"
+        f"/value) | {r['convert_s']:.2f} s ({_per_value_us(r['convert_s'], v)}/value) | "
+        f"{rest:.1f} s |"
+    )
+    print(f"\n(simulating the {r['hours']:g} h took {r['sim_s']:.1f} s, not counted.)")
 
 
 def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(prog="python -m bench.discover_bench")
     ap.add_argument("--days", type=float, nargs="*", default=[1.0, 7.0, 30.0])
     ap.add_argument("--tags", type=int, default=20)
+    ap.add_argument(
+        "--opcua-hours", type=float, default=24.0, help="window read over OPC UA (0: none)"
+    )
     ap.add_argument("--one", action="store_true", help=argparse.SUPPRESS)  # a child's run
     args = ap.parse_args(argv)
     configure_logging("console", "warning")
@@ -153,9 +273,11 @@ def main(argv: list[str] | None = None) -> None:
     if args.one:
         print(json.dumps(asyncio.run(one(args.days[0], args.tags))))
         return
-    print("| window | tags | values read | OP moves | episodes kept | refused | gain | "
-          "deadtime | time | peak memory |")  # fmt: skip
-    print("| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |")
+    if args.days:
+        print("## 1. The pipeline over a stand-in historian (1 s history, arrays per chunk)\n")
+        print("| window | tags | values read | OP moves | episodes kept | refused | gain | "
+              "deadtime | time | of which fit | peak memory |")  # fmt: skip
+        print("| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |")
     for days in args.days:
         child = [sys.executable, "-m", "bench.discover_bench", "--one", "--days", str(days)]
         got = subprocess.run(
@@ -165,9 +287,11 @@ def main(argv: list[str] | None = None) -> None:
         print(
             f"| {r['days']:g} d | {r['tags']} | {r['values']:,} | {r['moves']} | {r['kept']} | "
             f"{r['refused']} | {r['gain']:.4f} | {r['deadtime_s']:.2f} s | {r['wall_s']:.1f} s | "
-            f"{r['peak_mb']:.0f} MB |",
+            f"{r['fit_s']:.1f} s | {r['peak_mb']:.0f} MB |",
             flush=True,
         )
+    if args.opcua_hours > 0:
+        _print_opcua(asyncio.run(opcua(args.opcua_hours)))
 
 
 if __name__ == "__main__":

@@ -46,11 +46,12 @@ from agent.dcs.history import in_force_at, windows
 from agent.dcs.meta import CompressionInfo, TagMeta, compression_info, tag_meta
 from agent.dcs.nodes import EXPLICIT_NODE_ID, node_id, node_identity
 from agent.dcs.pki import APP_URI, ServerTrust
-from agent.dcs.reading import NOT_A_NUMBER, Reading, reading_of
+from agent.dcs.reading import NOT_A_NUMBER, Reading, reading_of, samples_of
 from agent.dcs.security import ClientSecurity
 from agent.dcs.session import SessionInfo, reset
 from agent.errors import PlantRejectedError, TransportError
 from agent.logs import get_logger
+from agent.records.samples import Samples
 
 __all__ = [
     "EXPLICIT_NODE_ID",
@@ -388,21 +389,35 @@ class DcsClient:
         PlantRejectedError
             When the server refuses the history read (not historised, ...).
         """
+        return [reading_of(dv) for dv in await self._raw_history(tag, start, end)]
+
+    async def history_samples(self, tag: str, start: datetime, end: datetime) -> Samples:
+        """:meth:`history` as arrays (:class:`~agent.records.samples.Samples`): the
+        DataValues converted once, here, for the records pipeline.
+
+        Raises
+        ------
+        PlantRejectedError
+            When the server refuses the history read (not historised, ...).
+        """
+        return samples_of(await self._raw_history(tag, start, end))
+
+    async def _raw_history(self, tag: str, start: datetime, end: datetime) -> list[ua.DataValue]:
         client = self._require()
         node = client.get_node(self.node(tag))
         with self.translated("history read", tag):
             async with asyncio.timeout(self._timeout * 6):
-                values = await node.read_raw_history(start, end)
-        return [reading_of(dv) for dv in values]
+                values: list[ua.DataValue] = await node.read_raw_history(start, end)
+        return values
 
     async def history_chunks(
         self, tag: str, start: datetime, end: datetime, chunk_s: float
-    ) -> AsyncIterator[list[Reading]]:
+    ) -> AsyncIterator[Samples]:
         """Raw history of a tag in windows of ``chunk_s`` seconds, one read each, every
         read with both time bounds (some servers refuse an open-ended read): days of a
-        fast tag arrive a window at a time instead of all at once. The first window
-        begins with the value stored last before ``start`` (within
-        :data:`HISTORY_LOOKBACK_DAYS`), the one in force there.
+        fast tag arrive a window at a time instead of all at once, each as arrays
+        (:meth:`history_samples`). The first window begins with the value stored last
+        before ``start`` (within :data:`HISTORY_LOOKBACK_DAYS`), the one in force there.
 
         Parameters
         ----------
@@ -427,8 +442,8 @@ class DcsClient:
         with self.translated("history read", tag):
             before = await in_force_at(node, start, self._timeout * 6)
         for i, (t0, t1) in enumerate(windows(start, end, chunk_s)):
-            chunk = await self.history(tag, t0, t1)
-            yield before + chunk if i == 0 else chunk
+            chunk = await self.history_samples(tag, t0, t1)
+            yield Samples.joined([before, chunk]) if i == 0 else chunk
 
     async def compression(self, tag: str) -> CompressionInfo:
         """Compression settings from the HA Configuration and vendor properties, if any.

@@ -10,7 +10,8 @@ from datetime import datetime, timedelta
 
 from asyncua.common.node import Node
 
-from agent.dcs.reading import Reading, reading_of
+from agent.dcs.reading import samples_of
+from agent.records.samples import Samples
 
 __all__ = ["HISTORY_LOOKBACK_DAYS", "in_force_at", "windows"]
 
@@ -18,7 +19,7 @@ __all__ = ["HISTORY_LOOKBACK_DAYS", "in_force_at", "windows"]
 HISTORY_LOOKBACK_DAYS = 31
 
 
-async def in_force_at(node: Node, start: datetime, timeout_s: float) -> list[Reading]:
+async def in_force_at(node: Node, start: datetime, timeout_s: float) -> Samples:
     """The value in force at ``start``: the last one stored before it (within
     :data:`HISTORY_LOOKBACK_DAYS`), read backwards, one value, both bounds; none when
     nothing was stored then.
@@ -36,8 +37,7 @@ async def in_force_at(node: Node, start: datetime, timeout_s: float) -> list[Rea
         last = await node.read_raw_history(
             start, start - timedelta(days=HISTORY_LOOKBACK_DAYS), numvalues=1
         )
-    before = [reading_of(dv) for dv in last[:1]]
-    return [r for r in before if r.source_time is not None and r.source_time < start]
+    return samples_of(last[:1]).before(start)
 
 
 def windows(start: datetime, end: datetime, chunk_s: float) -> Iterator[tuple[datetime, datetime]]:

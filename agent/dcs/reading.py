@@ -1,15 +1,19 @@
 """One value as the server gave it (:class:`Reading`): value, status and source
-timestamp together, made from an OPC UA DataValue in one place (:func:`reading_of`)."""
+timestamp together, made from an OPC UA DataValue in one place (:func:`reading_of`); a
+history read's DataValues as arrays (:func:`samples_of`), by the same rules."""
 
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 from datetime import datetime
 
 from asyncua import ua
 
-__all__ = ["NOT_A_NUMBER", "UNKNOWN_NODE", "Reading", "reading_of"]
+from agent.records.samples import Samples
+
+__all__ = ["NOT_A_NUMBER", "UNKNOWN_NODE", "Reading", "reading_of", "samples_of"]
 
 #: The status of a reading whose status was Good but whose value is not a finite number.
 NOT_A_NUMBER = "GoodButNotANumber"
@@ -41,12 +45,11 @@ class Reading:
     source_time: datetime | None
 
 
-def reading_of(dv: ua.DataValue) -> Reading:
-    """A DataValue as a :class:`Reading`: a Good status without a finite number (null, a
-    string, NaN) is bad, :data:`NOT_A_NUMBER`, and never a value to judge on."""
+def _number(dv: ua.DataValue) -> tuple[float, bool, str]:
+    """A DataValue's value, whether it is good, and its status name: a Good status
+    without a finite number (null, a string, NaN) is bad, :data:`NOT_A_NUMBER`."""
     code = dv.StatusCode
     good = code is None or code.is_good()
-    name = "Good" if code is None else code.name
     raw = dv.Value.Value if dv.Value is not None else None
     try:
         value = float(raw) if good and raw is not None else math.nan
@@ -55,5 +58,25 @@ def reading_of(dv: ua.DataValue) -> Reading:
     if good and not math.isfinite(value):
         # Good status, but no number (null, a string, NaN): unusable, so bad — never a
         # value to judge a limit, a mode or a takeover on.
-        return Reading(math.nan, NOT_A_NUMBER, False, dv.SourceTimestamp)
+        return math.nan, False, NOT_A_NUMBER
+    return value, good, "Good" if code is None else code.name
+
+
+def reading_of(dv: ua.DataValue) -> Reading:
+    """A DataValue as a :class:`Reading`: a Good status without a finite number (null, a
+    string, NaN) is bad, :data:`NOT_A_NUMBER`, and never a value to judge on."""
+    value, good, name = _number(dv)
     return Reading(value, name, good, dv.SourceTimestamp)
+
+
+def samples_of(dvs: Sequence[ua.DataValue]) -> Samples:
+    """A history read's DataValues as :class:`~agent.records.samples.Samples`, by
+    :func:`reading_of`'s rules (the status names are not kept: a history read's
+    consumers take the good flags): the one pass in Python per value after asyncua's
+    own decoding, at the DCS edge."""
+    numbers = [_number(dv) for dv in dvs]
+    return Samples.of(
+        [dv.SourceTimestamp for dv in dvs],
+        [v for v, _, _ in numbers],
+        [g for _, g, _ in numbers],
+    )

@@ -225,15 +225,11 @@ def moves_of(x: FloatArray, times: pd.DatetimeIndex, options: EpisodeOptions) ->
     threshold = max(options.move_sd * sd, floor)
     big = np.abs(np.nan_to_num(change)) > threshold
     out: list[Move] = []
-    k = 0
-    n = len(x)
-    while k < n:
-        if not big[k]:
-            k += 1
-            continue
-        end = k
-        while end + 1 < n and big[end + 1]:
-            end += 1
+    # Each run of big rows, found on arrays (not a Python step per row).
+    edges = np.diff(np.r_[0, big.astype(np.int8), 0])
+    runs = zip(np.flatnonzero(edges == 1), np.flatnonzero(edges == -1) - 1, strict=True)
+    for first, final in runs:
+        k, end = int(first), int(final)
         # The level's medians see a step a row early (two of three rows after it are
         # new): the move is placed at the row whose own change is the largest, the first
         # row holding the new value.
@@ -242,7 +238,6 @@ def moves_of(x: FloatArray, times: pd.DatetimeIndex, options: EpisodeOptions) ->
         at = min(at, end)
         size = float(change[int(np.argmax(np.abs(np.nan_to_num(change[k : end + 1])))) + k])
         out.append(Move(times[at], size, abs(size) / sd if sd > 0 else float("inf")))
-        k = end + 1
     return tuple(out)
 
 

@@ -132,9 +132,9 @@ async def read_history(
     for tag in tags:
         points = 0
         spaced: str | None = None  # the first chunk whose stored points are far apart
-        async for readings in dcs.history_chunks(tag, start, end, chunk_s):
-            grid.add(tag, readings)
-            times = [(r.source_time - start).total_seconds() for r in readings if r.source_time]
+        async for samples in dcs.history_chunks(tag, start, end, chunk_s):
+            grid.add(tag, samples)
+            times = samples.seconds_from(start)[samples.stamped()]
             points += len(times)
             if spaced is None and len(times) > 1:
                 data = compression_from_data(tag, np.asarray(times), ts)
@@ -184,8 +184,10 @@ def mode_rows(plan: Plan, frame: pd.DataFrame) -> dict[str, BoolArray]:
         for node in loops.loop(tag).mode_nodes:
             if node not in frame:
                 continue
-            names = [loops.coding.name(v) for v in frame[node].to_numpy(dtype=float)]
-            wrong |= np.array([n != want for n in names], dtype=bool)
+            # One name per distinct value (a mode takes a few), not one per row.
+            values, row_of = np.unique(frame[node].to_numpy(dtype=float), return_inverse=True)
+            named = np.array([loops.coding.name(v) != want for v in values], dtype=bool)
+            wrong |= named[row_of.reshape(-1)]
         if wrong.any():
             out[f"{tag} not in {want}"] = wrong
     return out

@@ -6,6 +6,9 @@ One module turns what the plant gave into records, so the gate, a run's fit and
 - :func:`series` — readings as they came (history, scans): times from an origin, values
   (NaN where the status is bad), the good flags. The gate's checks take these: the
   compression test reads the spacing of the stored points itself.
+- :class:`Samples` — a tag's history readings as arrays (source times, values, good
+  flags), as the DCS client's history read hands them over: nothing after it spends
+  Python per reading.
 - :class:`Grid` — readings put on a regular grid at the scan, chunk by chunk (history
   of days is read a window at a time; memory is the grid's): row ``k`` holds the value
   in force at ``start + k·ts`` — the last reading stamped at or before half a scan after
@@ -18,6 +21,7 @@ One module turns what the plant gave into records, so the gate, a run's fit and
 """
 
 from agent.records.readings import Grid, Series, series
+from agent.records.samples import Samples
 from agent.records.segments import (
     MAX_SEGMENTS,
     STEADY_CHANCE,
@@ -35,6 +39,7 @@ __all__ = [
     "STEADY_CHANCE",
     "FitRows",
     "Grid",
+    "Samples",
     "Series",
     "TimeSlice",
     "Unused",

@@ -13,6 +13,8 @@ import numpy as np
 import numpy.typing as npt
 import pandas as pd
 
+from agent.records.samples import Samples
+
 if TYPE_CHECKING:  # only its shape: records must not pull asyncua in
     from agent.dcs.client import Reading
 
@@ -20,6 +22,7 @@ __all__ = ["Grid", "Series", "series"]
 
 FloatArray = npt.NDArray[np.float64]
 BoolArray = npt.NDArray[np.bool_]
+IntArray = npt.NDArray[np.int64]
 
 
 @dataclass(frozen=True)
@@ -92,43 +95,71 @@ class Grid:
         # Per column: the last reading's row, value and goodness (the hold across chunks).
         self._last: dict[str, tuple[int, float]] = {}
 
-    def add(self, name: str, readings: Sequence[Reading]) -> None:
+    def add(self, name: str, readings: Samples | Sequence[Reading]) -> None:
         """Put a chunk of a tag's readings (in time order, after any chunk before) on the
         grid. Rows up to the last reading's are final; later rows hold it until the next
-        chunk (or for :attr:`max_hold_s`)."""
+        chunk (or for :attr:`max_hold_s`).
+
+        On arrays throughout: each reading lands on its row, the last of a row wins, and
+        each row holds the value of the last reading at or before it (a forward fill)
+        unless that reading is more than :attr:`max_hold_s` older. A chunk whose times go
+        backwards is put in time order first (the later of equal stamps winning).
+
+        Parameters
+        ----------
+        name
+            The column (created on the first chunk).
+        readings
+            The chunk, as :class:`~agent.records.samples.Samples` (a history read's) or
+            as readings.
+        """
         col = self.columns.get(name)
         if col is None:
             col = self.columns[name] = np.full(self.rows, np.nan)
             self.kept[name] = np.zeros(self.rows, dtype=bool)
-        if not readings:
+        s = readings if isinstance(readings, Samples) else Samples.of_readings(readings)
+        if not len(s):
             return
-        s = series(readings, self.start)
+        t, values = s.seconds_from(self.start), s.values
+        if np.any(t[1:] < t[:-1]):
+            order = np.argsort(t, kind="stable")
+            t, values = t[order], values[order]
         # The row each reading lands on: the first instant at most half a scan before it.
-        at = np.ceil(s.time_s / self.ts - 0.5).astype(np.int64)
+        at = np.ceil(t / self.ts - 0.5).astype(np.int64)
         # A value stored before the grid's start (a server's bounding value) is the one
         # in force at row 0, if it is recent enough to hold.
         before = np.flatnonzero(at < 0)
         if before.size:
-            self.before[name] = float(s.values[before[-1]])
-            if -s.time_s[before[-1]] <= self.max_hold_s:
+            self.before[name] = float(values[before[-1]])
+            if -t[before[-1]] <= self.max_hold_s:
                 at[before[-1]] = 0
         keep = (at >= 0) & (at < self.rows)
         if not keep.any():
             return
-        at, values = at[keep], s.values[keep]
+        at, values = at[keep], values[keep]
         # The last reading of each row wins.
         last_of_row = np.r_[at[1:] != at[:-1], True]
         at, values = at[last_of_row], values[last_of_row]
         self.kept[name][at] = True
-        hold = max(1, math.floor(self.max_hold_s / self.ts + 1e-9))
         prev = self._last.get(name)
-        if prev is not None and prev[0] < at[0]:
+        if prev is not None and prev[0] < at[0]:  # the last chunk's last value holds on
             at = np.r_[prev[0], at]
             values = np.r_[prev[1], values]
-        for j, (row, value) in enumerate(zip(at, values, strict=True)):
-            nxt = int(at[j + 1]) if j + 1 < len(at) else self.rows
-            col[int(row) : min(nxt, int(row) + hold + 1)] = value
+        self._fill(col, at, values)
         self._last[name] = (int(at[-1]), float(values[-1]))
+
+    def _fill(self, col: FloatArray, at: IntArray, values: FloatArray) -> None:
+        """Each row from the first point's on holds the last point at or before it (rows
+        ``at``, strictly increasing), for at most the hold's scans; rows beyond it keep
+        what they had."""
+        hold = max(1, math.floor(self.max_hold_s / self.ts + 1e-9))
+        lo, hi = int(at[0]), min(self.rows, int(at[-1]) + hold + 1)
+        owner = np.zeros(hi - lo, dtype=np.int64)  # the point in force at each row
+        owner[at - lo] = np.arange(at.size)
+        owner = np.maximum.accumulate(owner)
+        held = np.arange(lo, hi) - at[owner] <= hold
+        part = col[lo:hi]
+        part[held] = values[owner[held]]
 
     def reconstructed(self, name: str, interpolate: bool) -> FloatArray:
         """The column as a compressed archive is read: from the points it kept, straight

@@ -18,7 +18,7 @@ import pytest
 
 from agent.errors import DataFileError
 from agent.history.window import HISTORY_CHUNK_ROWS, fit_history, read_history
-from agent.records import TimeSlice
+from agent.records import Samples, TimeSlice
 from agent.run import RunState
 from agent.run.fits.fitting import fit_runs
 from agent.run.record.rundir import RunDir
@@ -111,13 +111,13 @@ async def test_history_is_read_in_bounded_chunks(
         plan = r.plan(PLAN)
         whole = await read_history(plan, r.dcs, start, end)
         asked: list[tuple[datetime, datetime]] = []
-        history = r.dcs.history
+        history = r.dcs.history_samples
 
-        async def spy(tag: str, a: datetime, b: datetime) -> list[object]:
+        async def spy(tag: str, a: datetime, b: datetime) -> Samples:
             asked.append((a, b))
-            return await history(tag, a, b)  # type: ignore[return-value]
+            return await history(tag, a, b)
 
-        monkeypatch.setattr(r.dcs, "history", spy)
+        monkeypatch.setattr(r.dcs, "history_samples", spy)
         monkeypatch.setattr("agent.history.window.HISTORY_CHUNK_ROWS", 100)
         chunked = await read_history(plan, r.dcs, start, end)
     assert HISTORY_CHUNK_ROWS >= 10_000  # the default reads days at a time per tag
