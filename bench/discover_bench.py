@@ -207,14 +207,14 @@ async def opcua(hours: float) -> dict[str, float]:
     sim_wall = time.perf_counter() - t0
     server = SimServer(plant, port=free_loopback_port(), lockstep=True, allow_insecure=True)
     await server.start()
-    raw = _Timed(DcsClient._raw_history)
     convert = _Timed(vars(client_module)["samples_of"])
     try:
         dcs = DcsClient(server.endpoint, "urn:stepagent:sim", policy="None", mode="None")
         await dcs.connect()
         try:
             plan = _rig_plan(server.endpoint)
-            DcsClient._raw_history = raw.acall  # type: ignore[method-assign]  # timed, same method
+            raw = _Timed(dcs._raw_history)
+            vars(dcs)["_raw_history"] = raw.acall  # timed, the same method
             vars(client_module)["samples_of"] = convert.call
             with tempfile.TemporaryDirectory() as out:
                 t1 = time.perf_counter()
@@ -233,7 +233,7 @@ async def opcua(hours: float) -> dict[str, float]:
         "reads": raw.calls,
         "kept": len(pair["kept"]),
         "wall_s": wall,
-        "asyncua_s": raw.s - convert.s,
+        "asyncua_s": raw.s,
         "convert_s": convert.s,
         "sim_s": sim_wall,
     }

@@ -36,6 +36,7 @@ from typing import Literal
 import numpy as np
 import numpy.typing as npt
 import pandas as pd
+from numpy.lib.stride_tricks import sliding_window_view
 
 __all__ = [
     "Episode",
@@ -207,6 +208,17 @@ def noise_sd(x: FloatArray) -> float:
     return float(1.4826 * np.median(np.abs(d - np.median(d))) / np.sqrt(2.0))
 
 
+def _levels(x: FloatArray, w: int) -> tuple[FloatArray, FloatArray]:
+    """The medians of the ``w`` rows before each row and of the ``w`` rows from it on
+    (NaN where fewer, or where one is NaN): one median per window, shared by both."""
+    before, after = np.full(x.size, np.nan), np.full(x.size, np.nan)
+    if x.size >= w:
+        med = np.median(sliding_window_view(x, w), axis=1)  # med[i]: rows i .. i + w - 1
+        before[w:] = med[:-1]
+        after[: x.size - w + 1] = med
+    return before, after
+
+
 def moves_of(x: FloatArray, times: pd.DatetimeIndex, options: EpisodeOptions) -> tuple[Move, ...]:
     """The moves of one input: each run of rows where its level (the median of
     ``level_scans`` rows after against that of as many before) changed by more than
@@ -217,9 +229,7 @@ def moves_of(x: FloatArray, times: pd.DatetimeIndex, options: EpisodeOptions) ->
     (beyond 1e-9 of its size)."""
     w = options.level_scans
     sd = noise_sd(x)
-    series = pd.Series(x)
-    before = series.rolling(w, min_periods=w).median().shift(1).to_numpy()
-    after = series[::-1].rolling(w, min_periods=w).median()[::-1].to_numpy()
+    before, after = _levels(x, w)
     change = after - before
     floor = 1e-9 * max(float(np.nanmax(np.abs(x))) if np.isfinite(x).any() else 1.0, 1.0)
     threshold = max(options.move_sd * sd, floor)
