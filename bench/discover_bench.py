@@ -16,8 +16,10 @@ Run: ``python -m bench.discover_bench [--days 1 7 30] [--tags 20] [--opcua-hours
    (:func:`agent.dcs.reading.samples_of`), the read of the value in force at the start.
    Part 2 measures those. Memory is the process's peak resident size (``ru_maxrss``)
    after each window, in a fresh process per window so that one window's peak is not
-   another's; ``fit`` is the part of the time spent fitting the pairs (and writing their
-   reports), the rest is reading and searching.
+   another's; ``of which fit`` is the part of the wall time spent fitting the pairs (and
+   writing their reports), the rest is reading and searching; ``CPU time`` is the
+   process's (all its threads'), which a loaded machine does not stretch as it does the
+   wall time.
 2. **End to end over OPC UA Historical Access.** The pure-deadtime rig
    (``config/plants/pure_deadtime.yaml``, 3 s scan, its four tags) simulated for
    ``--opcua-hours`` with an OP move every hour, served by the simulated server
@@ -168,9 +170,9 @@ async def one(days: float, n_tags: int) -> dict[str, float]:
     fits = _Timed(vars(discovery)["fit_history"])
     vars(discovery)["fit_history"] = fits.acall  # timed, the same function
     with tempfile.TemporaryDirectory() as out:
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         doc = await discover(plan, archive, START, START + timedelta(days=days), Path(out))  # type: ignore[arg-type]  # duck-typed
-        wall = time.perf_counter() - t0
+        wall, cpu = time.perf_counter() - t0, time.process_time() - c0
     pair = next(p for p in doc["pairs"] if p["mv"] == "TIC-1.OP")
     m = pair.get("model") or {}
     return {
@@ -183,6 +185,7 @@ async def one(days: float, n_tags: int) -> dict[str, float]:
         "gain": m.get("gain", float("nan")),
         "deadtime_s": m.get("deadtime_s", float("nan")),
         "wall_s": wall,
+        "cpu_s": cpu,
         "fit_s": fits.s,
         "peak_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
     }
@@ -276,8 +279,8 @@ def main(argv: list[str] | None = None) -> None:
     if args.days:
         print("## 1. The pipeline over a stand-in historian (1 s history, arrays per chunk)\n")
         print("| window | tags | values read | OP moves | episodes kept | refused | gain | "
-              "deadtime | time | of which fit | peak memory |")  # fmt: skip
-        print("| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |")
+              "deadtime | time | of which fit | CPU time | peak memory |")  # fmt: skip
+        print("| --- " + "| ---: " * 11 + "|")
     for days in args.days:
         child = [sys.executable, "-m", "bench.discover_bench", "--one", "--days", str(days)]
         got = subprocess.run(
@@ -287,7 +290,7 @@ def main(argv: list[str] | None = None) -> None:
         print(
             f"| {r['days']:g} d | {r['tags']} | {r['values']:,} | {r['moves']} | {r['kept']} | "
             f"{r['refused']} | {r['gain']:.4f} | {r['deadtime_s']:.2f} s | {r['wall_s']:.1f} s | "
-            f"{r['fit_s']:.1f} s | {r['peak_mb']:.0f} MB |",
+            f"{r['fit_s']:.1f} s | {r['cpu_s']:.1f} s | {r['peak_mb']:.0f} MB |",
             flush=True,
         )
     if args.opcua_hours > 0:

@@ -36,9 +36,9 @@ from agent.history.excitation import excitation
 from agent.history.window import HISTORY_CHUNK_ROWS, Progress, fit_history, mode_rows, read_history
 from agent.logs import get_logger
 from agent.plan import Plan
-from agent.records import TimeSlice
+from agent.records import MAX_SEGMENTS, TimeSlice
 
-__all__ = ["DISCOVER_FILE", "discover", "discovery_pairs"]
+__all__ = ["DISCOVER_FILE", "discover", "discovery_pairs", "fitted_episodes"]
 
 _log = get_logger(__name__)
 
@@ -174,13 +174,31 @@ async def _fit_pairs(
         elif not kept:
             entry["not_identifiable"] = "every stretch where it moved was refused (see refused)"
         else:
-            entry["model"], entry["fit"] = await _fit_pair(plan, dcs, pair, kept, out)
+            fitted = fitted_episodes(kept)
+            if len(fitted) < len(kept):
+                entry["fitted_over"] = (
+                    f"the {len(fitted)} longest of its {len(kept)} episodes (one fit takes at "
+                    f"most {MAX_SEGMENTS} segments)"
+                )
+            entry["model"], entry["fit"] = await _fit_pair(plan, dcs, pair, fitted, out)
             if entry["model"] is not None:
                 entry["excitation"] = excitation(kept, entry["model"], plan.scan_s, plan_file)
         doc["pairs"].append(entry)
     await asyncio.to_thread(_write, out, doc)
     _log.info("discovered", plan=plan.name, pairs=len(pairs), episodes=len(found.kept))
     return doc
+
+
+def fitted_episodes(kept: Sequence[Episode]) -> list[Episode]:
+    """The episodes a pair's fit takes, in time order: all of them, or the
+    :data:`~agent.records.MAX_SEGMENTS` longest (the earlier of equal ones), the
+    segments the fit would keep of them all (each kept episode is one good stretch).
+    Only those are read again: the rest would be rows read, joined and carried through
+    every step of the fit for nothing."""
+    if len(kept) <= MAX_SEGMENTS:
+        return list(kept)
+    longest = sorted(kept, key=lambda e: -(e.stop - e.start))[:MAX_SEGMENTS]
+    return sorted(longest, key=lambda e: e.start)
 
 
 async def _fit_pair(

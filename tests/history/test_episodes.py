@@ -13,6 +13,7 @@ import pandas as pd
 import pytest
 import yaml
 
+from agent.history.discover import fitted_episodes
 from agent.history.episodes import (
     Episode,
     EpisodeOptions,
@@ -22,6 +23,7 @@ from agent.history.episodes import (
     moves_of,
     noise_sd,
 )
+from agent.records import MAX_SEGMENTS, fit_rows
 from agent.sim import Plant
 from agent.sim.pid import Mode
 from agent.sim.plantfile import parse_plant
@@ -220,3 +222,34 @@ def test_every_refusal_says_its_stretch(scripted: pd.DataFrame) -> None:
         assert r.start <= r.first_move <= r.stop
         assert "TIC-601" in r.why or "FI-1" in r.why
     assert all(isinstance(e, Episode) for e in found.kept)
+
+
+def test_a_pair_is_fitted_over_the_episodes_its_fit_would_keep() -> None:
+    """Of more episodes than one fit takes, those read again are the segments the fit
+    would keep of them all (the longest, the earlier of equal ones), in time order; of
+    fewer, all."""
+    rng = np.random.default_rng(28)
+    t0 = pd.Timestamp("2026-01-05T00:00:00Z")
+    starts = np.cumsum(rng.integers(2_000, 4_000, size=MAX_SEGMENTS + 9))
+    lengths = rng.choice([300, 400, 500], size=starts.size)  # rows, many equal
+    kept = [
+        Episode(
+            "TIC-1.PV",
+            "TIC-1.OP",
+            t0 + pd.Timedelta(seconds=int(a)),
+            t0 + pd.Timedelta(seconds=int(a + n - 1)),
+            (),
+            "open-loop",
+        )
+        for a, n in zip(starts, lengths, strict=True)
+    ]
+    good = np.zeros(int(starts[-1] + 600), dtype=bool)
+    for a, n in zip(starts, lengths, strict=True):
+        good[a : a + n] = True
+    blocked = np.zeros(good.size, dtype=bool)
+    want = fit_rows(good, blocked, lead_in_rows=0).segments
+    got = fitted_episodes(kept)
+    assert [(int((e.start - t0).total_seconds()), int((e.stop - t0).total_seconds()) + 1)
+            for e in got] == list(want)  # fmt: skip
+    assert len(got) == MAX_SEGMENTS
+    assert fitted_episodes(kept[:5]) == kept[:5]
