@@ -6,7 +6,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
-from datetime import datetime
+from datetime import UTC, datetime
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -45,7 +45,7 @@ class Series:
 
 
 def series(readings: Sequence[Reading], origin: datetime | None = None) -> Series:
-    """Readings as a :class:`Series`.
+    """Readings as a :class:`Series` (through :class:`~agent.records.samples.Samples`).
 
     Parameters
     ----------
@@ -54,17 +54,12 @@ def series(readings: Sequence[Reading], origin: datetime | None = None) -> Serie
     origin
         Time zero (UTC); default the first reading's timestamp.
     """
-    t0 = origin or next((r.source_time for r in readings if r.source_time is not None), None)
-    times = np.array(
-        [
-            (r.source_time - t0).total_seconds() if r.source_time is not None and t0 else 0.0
-            for r in readings
-        ],
-        dtype=float,
-    )
-    good = np.array([r.good for r in readings], dtype=bool)
-    values = np.array([r.value if r.good else math.nan for r in readings], dtype=float)
-    return Series(times, values, good)
+    s = Samples.of_readings(readings)
+    stamped = s.times[s.stamped()]
+    if origin is None and not stamped.size:
+        return Series(np.zeros(len(s)), s.values, s.good)
+    t0 = origin or stamped[0].astype(datetime).replace(tzinfo=UTC)
+    return Series(s.seconds_from(t0), s.values, s.good)
 
 
 class Grid:
