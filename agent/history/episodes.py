@@ -208,15 +208,27 @@ def noise_sd(x: FloatArray) -> float:
     return float(1.4826 * np.median(np.abs(d - np.median(d))) / np.sqrt(2.0))
 
 
-def _levels(x: FloatArray, w: int) -> tuple[FloatArray, FloatArray]:
-    """The medians of the ``w`` rows before each row and of the ``w`` rows from it on
-    (NaN where fewer, or where one is NaN): one median per window, shared by both."""
-    before, after = np.full(x.size, np.nan), np.full(x.size, np.nan)
-    if x.size >= w:
-        med = np.median(sliding_window_view(x, w), axis=1)  # med[i]: rows i .. i + w - 1
-        before[w:] = med[:-1]
-        after[: x.size - w + 1] = med
-    return before, after
+def _level_change(x: FloatArray, w: int, threshold: float) -> FloatArray:
+    """The change of ``x``'s level at each row, the median of the ``w`` rows from it on
+    against that of the ``w`` rows before, where it can exceed ``threshold``; NaN
+    elsewhere (and where fewer rows, or a NaN among them).
+
+    The medians are taken only at the rows whose windows' extremes allow such a change
+    (the after window's maximum against the before window's minimum, and the reverse): a
+    still, noisy input has a few in a hundred, and a median costs several times a
+    maximum."""
+    change = np.full(x.size, np.nan)
+    if x.size < 2 * w:
+        return change
+    windows = sliding_window_view(x, w)  # row i: x[i : i + w]
+    high, low = windows.max(axis=1), windows.min(axis=1)
+    k = np.arange(w, x.size - w + 1)  # rows with w rows before and w from them on
+    may = (high[k] - low[k - w] > threshold) | (high[k - w] - low[k] > threshold)
+    rows = k[may]
+    if rows.size:
+        after = np.median(windows[rows], axis=1)
+        change[rows] = after - np.median(windows[rows - w], axis=1)
+    return change
 
 
 def moves_of(x: FloatArray, times: pd.DatetimeIndex, options: EpisodeOptions) -> tuple[Move, ...]:
@@ -229,10 +241,9 @@ def moves_of(x: FloatArray, times: pd.DatetimeIndex, options: EpisodeOptions) ->
     (beyond 1e-9 of its size)."""
     w = options.level_scans
     sd = noise_sd(x)
-    before, after = _levels(x, w)
-    change = after - before
     floor = 1e-9 * max(float(np.nanmax(np.abs(x))) if np.isfinite(x).any() else 1.0, 1.0)
     threshold = max(options.move_sd * sd, floor)
+    change = _level_change(x, w, threshold)
     big = np.abs(np.nan_to_num(change)) > threshold
     out: list[Move] = []
     # Each run of big rows, found on arrays (not a Python step per row).

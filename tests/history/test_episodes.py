@@ -18,6 +18,7 @@ from agent.history.episodes import (
     Episode,
     EpisodeOptions,
     PairSpec,
+    _level_change,
     find_episodes,
     find_in_chunks,
     moves_of,
@@ -253,3 +254,35 @@ def test_a_pair_is_fitted_over_the_episodes_its_fit_would_keep() -> None:
             for e in got] == list(want)  # fmt: skip
     assert len(got) == MAX_SEGMENTS
     assert fitted_episodes(kept[:5]) == kept[:5]
+
+
+def _level_change_everywhere(x: np.ndarray, w: int) -> np.ndarray:
+    """The level change at every row as the search first took it: two rolling medians."""
+    s = pd.Series(x)
+    before = s.rolling(w, min_periods=w).median().shift(1).to_numpy()
+    after = s[::-1].rolling(w, min_periods=w).median()[::-1].to_numpy()
+    out: np.ndarray = after - before
+    return out
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_the_level_change_is_taken_only_where_it_can_be_a_move(seed: int) -> None:
+    """On noisy inputs with steps, ramps, bad values and still stretches, the change
+    taken where the windows' extremes allow a move is, wherever it is taken, the rolling
+    medians' change, and every row the rolling medians call a move is one of them."""
+    rng = np.random.default_rng(seed)
+    n = 5_000
+    x = 50.0 + rng.normal(0.0, 0.1, n) * rng.choice([0.0, 1.0])
+    for at in rng.integers(0, n, 8):
+        x[at:] += rng.choice([-1.0, 1.0]) * rng.uniform(0.05, 2.0)
+    x[rng.integers(0, n, 10)] = np.nan
+    x[1_000:1_300] += np.linspace(0.0, 1.5, 300)
+    w = EpisodeOptions().level_scans
+    threshold = 5.0 * max(noise_sd(x), 1e-9)
+    got = _level_change(x, w, threshold)
+    want = _level_change_everywhere(x, w)
+    taken = np.isfinite(got)
+    np.testing.assert_array_equal(got[taken], want[taken])
+    big = np.abs(np.nan_to_num(want)) > threshold
+    assert big.any()
+    assert (taken | ~big).all()
