@@ -4,7 +4,8 @@ Run: ``python -m bench.history_bench [--days 7] [--tags 20]`` (prints Markdown t
 about two minutes for the default week).
 
 1. The records pipeline alone (:func:`agent.history.window.read_history` with a stand-in
-   client that hands out raw readings a chunk at a time, as HistoryRead does): a week of
+   client that hands out raw readings a chunk at a time as arrays, as the client's
+   ``history_chunks`` does, without OPC UA's decoding): a week of
    1 s history for 20 tags by default — rows per second, and the process's peak memory
    against the grid's own size.
 2. OPC UA HistoryRead itself: one day of the pure-deadtime rig's archive (3 s scan)
@@ -24,10 +25,12 @@ from pathlib import Path
 
 import numpy as np
 
-from agent.dcs.client import CompressionInfo, DcsClient, Reading, TagMeta
+from agent.dcs.client import CompressionInfo, DcsClient, TagMeta
 from agent.history.window import read_history
 from agent.logs import configure_logging
 from agent.plan import Plan, parse_plan
+from agent.records import Samples
+from agent.records.samples import as_datetime64
 from agent.sim import Plant, SimServer, free_loopback_port, load_plant_file
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -69,18 +72,17 @@ class _Archive:
 
     async def history_chunks(
         self, tag: str, start: datetime, end: datetime, chunk_s: float
-    ) -> AsyncIterator[list[Reading]]:
+    ) -> AsyncIterator[Samples]:
         rng = np.random.default_rng(abs(hash(tag)) % 2**32)
         t = start
         while t < end:
             t1 = min(t + timedelta(seconds=chunk_s), end)
             n = int((t1 - t).total_seconds() / self.scan_s)
             values = 50.0 + rng.standard_normal(n)
-            stamps = [t + timedelta(seconds=self.scan_s * k) for k in range(n)]
-            pairs = zip(values, stamps, strict=True)
-            chunk = [Reading(float(v), "Good", True, s) for v, s in pairs]
+            step = np.timedelta64(round(self.scan_s * 1e6), "us")
+            stamps = as_datetime64(t) + np.arange(n) * step
             self.values_read += n
-            yield chunk
+            yield Samples(stamps, values, np.ones(n, dtype=bool))  # as the client's chunks
             t = t1
 
     async def compression(self, tag: str) -> CompressionInfo:
