@@ -36,6 +36,7 @@ from typing import Literal
 import numpy as np
 import numpy.typing as npt
 import pandas as pd
+from numpy.lib.stride_tricks import sliding_window_view
 
 __all__ = [
     "Episode",
@@ -207,6 +208,29 @@ def noise_sd(x: FloatArray) -> float:
     return float(1.4826 * np.median(np.abs(d - np.median(d))) / np.sqrt(2.0))
 
 
+def _level_change(x: FloatArray, w: int, threshold: float) -> FloatArray:
+    """The change of ``x``'s level at each row, the median of the ``w`` rows from it on
+    against that of the ``w`` rows before, where it can exceed ``threshold``; NaN
+    elsewhere (and where fewer rows, or a NaN among them).
+
+    The medians are taken only at the rows whose windows' extremes allow such a change
+    (the after window's maximum against the before window's minimum, and the reverse): a
+    still, noisy input has a few in a hundred, and a median costs several times a
+    maximum."""
+    change = np.full(x.size, np.nan)
+    if x.size < 2 * w:
+        return change
+    windows = sliding_window_view(x, w)  # row i: x[i : i + w]
+    high, low = windows.max(axis=1), windows.min(axis=1)
+    k = np.arange(w, x.size - w + 1)  # rows with w rows before and w from them on
+    may = (high[k] - low[k - w] > threshold) | (high[k - w] - low[k] > threshold)
+    rows = k[may]
+    if rows.size:
+        after = np.median(windows[rows], axis=1)
+        change[rows] = after - np.median(windows[rows - w], axis=1)
+    return change
+
+
 def moves_of(x: FloatArray, times: pd.DatetimeIndex, options: EpisodeOptions) -> tuple[Move, ...]:
     """The moves of one input: each run of rows where its level (the median of
     ``level_scans`` rows after against that of as many before) changed by more than
@@ -217,23 +241,16 @@ def moves_of(x: FloatArray, times: pd.DatetimeIndex, options: EpisodeOptions) ->
     (beyond 1e-9 of its size)."""
     w = options.level_scans
     sd = noise_sd(x)
-    series = pd.Series(x)
-    before = series.rolling(w, min_periods=w).median().shift(1).to_numpy()
-    after = series[::-1].rolling(w, min_periods=w).median()[::-1].to_numpy()
-    change = after - before
     floor = 1e-9 * max(float(np.nanmax(np.abs(x))) if np.isfinite(x).any() else 1.0, 1.0)
     threshold = max(options.move_sd * sd, floor)
+    change = _level_change(x, w, threshold)
     big = np.abs(np.nan_to_num(change)) > threshold
     out: list[Move] = []
-    k = 0
-    n = len(x)
-    while k < n:
-        if not big[k]:
-            k += 1
-            continue
-        end = k
-        while end + 1 < n and big[end + 1]:
-            end += 1
+    # Each run of big rows, found on arrays (not a Python step per row).
+    edges = np.diff(np.r_[0, big.astype(np.int8), 0])
+    runs = zip(np.flatnonzero(edges == 1), np.flatnonzero(edges == -1) - 1, strict=True)
+    for first, final in runs:
+        k, end = int(first), int(final)
         # The level's medians see a step a row early (two of three rows after it are
         # new): the move is placed at the row whose own change is the largest, the first
         # row holding the new value.
@@ -242,7 +259,6 @@ def moves_of(x: FloatArray, times: pd.DatetimeIndex, options: EpisodeOptions) ->
         at = min(at, end)
         size = float(change[int(np.argmax(np.abs(np.nan_to_num(change[k : end + 1])))) + k])
         out.append(Move(times[at], size, abs(size) / sd if sd > 0 else float("inf")))
-        k = end + 1
     return tuple(out)
 
 

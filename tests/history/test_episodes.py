@@ -13,15 +13,18 @@ import pandas as pd
 import pytest
 import yaml
 
+from agent.history.discover import fitted_episodes
 from agent.history.episodes import (
     Episode,
     EpisodeOptions,
     PairSpec,
+    _level_change,
     find_episodes,
     find_in_chunks,
     moves_of,
     noise_sd,
 )
+from agent.records import MAX_SEGMENTS, fit_rows
 from agent.sim import Plant
 from agent.sim.pid import Mode
 from agent.sim.plantfile import parse_plant
@@ -220,3 +223,66 @@ def test_every_refusal_says_its_stretch(scripted: pd.DataFrame) -> None:
         assert r.start <= r.first_move <= r.stop
         assert "TIC-601" in r.why or "FI-1" in r.why
     assert all(isinstance(e, Episode) for e in found.kept)
+
+
+def test_a_pair_is_fitted_over_the_episodes_its_fit_would_keep() -> None:
+    """Of more episodes than one fit takes, those read again are the segments the fit
+    would keep of them all (the longest, the earlier of equal ones), in time order; of
+    fewer, all."""
+    rng = np.random.default_rng(28)
+    t0 = pd.Timestamp("2026-01-05T00:00:00Z")
+    starts = np.cumsum(rng.integers(2_000, 4_000, size=MAX_SEGMENTS + 9))
+    lengths = rng.choice([300, 400, 500], size=starts.size)  # rows, many equal
+    kept = [
+        Episode(
+            "TIC-1.PV",
+            "TIC-1.OP",
+            t0 + pd.Timedelta(seconds=int(a)),
+            t0 + pd.Timedelta(seconds=int(a + n - 1)),
+            (),
+            "open-loop",
+        )
+        for a, n in zip(starts, lengths, strict=True)
+    ]
+    good = np.zeros(int(starts[-1] + 600), dtype=bool)
+    for a, n in zip(starts, lengths, strict=True):
+        good[a : a + n] = True
+    blocked = np.zeros(good.size, dtype=bool)
+    want = fit_rows(good, blocked, lead_in_rows=0).segments
+    got = fitted_episodes(kept)
+    assert [(int((e.start - t0).total_seconds()), int((e.stop - t0).total_seconds()) + 1)
+            for e in got] == list(want)  # fmt: skip
+    assert len(got) == MAX_SEGMENTS
+    assert fitted_episodes(kept[:5]) == kept[:5]
+
+
+def _level_change_everywhere(x: np.ndarray, w: int) -> np.ndarray:
+    """The level change at every row as the search first took it: two rolling medians."""
+    s = pd.Series(x)
+    before = s.rolling(w, min_periods=w).median().shift(1).to_numpy()
+    after = s[::-1].rolling(w, min_periods=w).median()[::-1].to_numpy()
+    out: np.ndarray = after - before
+    return out
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_the_level_change_is_taken_only_where_it_can_be_a_move(seed: int) -> None:
+    """On noisy inputs with steps, ramps, bad values and still stretches, the change
+    taken where the windows' extremes allow a move is, wherever it is taken, the rolling
+    medians' change, and every row the rolling medians call a move is one of them."""
+    rng = np.random.default_rng(seed)
+    n = 5_000
+    x = 50.0 + rng.normal(0.0, 0.1, n) * rng.choice([0.0, 1.0])
+    for at in rng.integers(0, n, 8):
+        x[at:] += rng.choice([-1.0, 1.0]) * rng.uniform(0.05, 2.0)
+    x[rng.integers(0, n, 10)] = np.nan
+    x[1_000:1_300] += np.linspace(0.0, 1.5, 300)
+    w = EpisodeOptions().level_scans
+    threshold = 5.0 * max(noise_sd(x), 1e-9)
+    got = _level_change(x, w, threshold)
+    want = _level_change_everywhere(x, w)
+    taken = np.isfinite(got)
+    np.testing.assert_array_equal(got[taken], want[taken])
+    big = np.abs(np.nan_to_num(want)) > threshold
+    assert big.any()
+    assert (taken | ~big).all()
