@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import asyncio
+import gc
+import itertools
 import os
 import shutil
 import tempfile
@@ -101,8 +103,33 @@ def release_served_apps() -> None:
             cached.cache_clear()
 
 
+#: Tests between two collections of the whole heap (one of 0.5-0.7 s).
+REFREEZE_EVERY = 50
+_tests_ended = itertools.count(1)  # in this worker
+
+
 @pytest.fixture(autouse=True)
-def served_apps_released() -> Iterator[None]:
-    """After each test, the apps it served are not kept alive by FastAPI's caches."""
+def heap_settled_between_tests() -> Iterator[None]:
+    """After each test: the apps it served are not kept alive by FastAPI's caches, its
+    garbage is collected, and what is still alive is frozen (:func:`gc.freeze`).
+
+    A full collection walks every object of the worker that is not frozen: the
+    libraries' ~700,000 of them, for each simulated server's 130,000 of garbage a test
+    leaves (0.5-0.7 s a collection; 18 % of a lockstep run test's CPU, 30 % of a service
+    test's). Frozen, the worker's long-lived heap is walked no more: a collection walks
+    what the running test made (a service keeps the heap as the worker froze it,
+    agent/service/heap.py). With the long-lived heap out of its count, a full collection
+    would come about ten times as often by the default thresholds; one in a hundred of
+    the middle generation's, not one in ten, keeps it to about one a test.
+
+    What a test leaves alive until the next one starts (pytest's hold on its fixtures
+    and reports, some 1,000 objects a test) would stay frozen once it is garbage, so
+    every :data:`REFREEZE_EVERY` tests the whole heap is unfrozen and collected first.
+    """
     yield
     release_served_apps()
+    if next(_tests_ended) % REFREEZE_EVERY == 0:
+        gc.unfreeze()
+    gc.collect()
+    gc.freeze()
+    gc.set_threshold(700, 10, 100)

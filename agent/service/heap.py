@@ -30,7 +30,15 @@ __all__ = ["exit_stopped", "settled_heap"]
 def settled_heap() -> Iterator[None]:
     """For the ``with`` block: the garbage of the start collected once, then the live
     heap frozen (full collections traverse only what was made since); unfrozen after
-    (a test process goes on as before)."""
+    (a test process goes on as before).
+
+    A process that froze its heap before (the test workers, between their tests:
+    ``tests/conftest.py``) keeps it as it is: it settles its heap itself, and an
+    unfreeze here would undo that for all its long-lived objects.
+    """
+    if gc.get_freeze_count():
+        yield
+        return
     gc.collect()
     gc.freeze()
     try:

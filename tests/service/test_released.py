@@ -20,8 +20,10 @@ pytestmark = [pytest.mark.asyncio, pytest.mark.integration]
 
 
 def _alive() -> int:
-    """The OPC UA address spaces alive, after the apps served so far are forgotten."""
+    """The OPC UA address spaces alive, after the apps served so far are forgotten
+    (frozen ones too: the tests' heap is frozen between tests, tests/conftest.py)."""
     release_served_apps()
+    gc.unfreeze()
     gc.collect()
     return sum(isinstance(o, AddressSpace) for o in gc.get_objects())
 
