@@ -28,7 +28,7 @@ from asyncua import ua
 from asyncua.server.address_space import AttributeValue, NodeData
 from asyncua.server.internal_server import InternalServer
 
-__all__ = ["use_shared_standard_nodes"]
+__all__ = ["release_nodes", "use_shared_standard_nodes"]
 
 _filled: dict[Any, NodeData] | None = None  # NodeId -> NodeData, as filled, never served
 _SHARED = (
@@ -81,3 +81,19 @@ def use_shared_standard_nodes(iserver: InternalServer) -> None:
             iserver.aspace._nodes = _copy(_filled)
 
     iserver.load_standard_address_space = load  # this server only
+
+
+def release_nodes(iserver: InternalServer) -> None:
+    """Let a stopped server's nodes go now: its ~130,000 objects (nodes, attributes,
+    references) hold no references to each other, so emptied out of the address space
+    they are freed at once, instead of with the server's cycles by a full collection of
+    the garbage collector (which walks each of them: a fifth of a second a server, in
+    every test process and in each restart of the embedded simulation).
+
+    Parameters
+    ----------
+    iserver
+        A stopped server's internal server; it is never started again (a restart builds
+        a new server).
+    """
+    iserver.aspace._nodes = {}

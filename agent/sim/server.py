@@ -51,7 +51,7 @@ from pydantic import SecretStr
 
 from agent.errors import SimulationError
 from agent.logs import get_logger
-from agent.sim.aspace import use_shared_standard_nodes
+from agent.sim.aspace import release_nodes, use_shared_standard_nodes
 from agent.sim.compression import CompressionSpec
 from agent.sim.haconfig import publish_compression, serve_history
 from agent.sim.pid import Mode
@@ -270,6 +270,7 @@ class SimServer:
             self._refuse_connections()
             await self._stop_status_clock()
             await self._server.stop()
+            release_nodes(self._server.iserver)
 
     async def _stop_status_clock(self) -> None:
         """End asyncua's ServerStatus clock (a loop writing CurrentTime every wall second)

@@ -1,15 +1,21 @@
 """The standard address space each simulated server starts from: the process's copy is
-the one asyncua fills, and servers made from it do not share a change."""
+the one asyncua fills, servers made from it do not share a change, and a stopped
+server's nodes go without the garbage collector."""
 
 from __future__ import annotations
 
 import asyncio
+import gc
 from typing import Any
 
 import pytest
 from asyncua import Server, ua
+from asyncua.server.address_space import NodeData
 
+from agent.sim import Plant, PlantFile, SimServer
 from agent.sim.aspace import use_shared_standard_nodes
+
+from ..conftest import free_port
 
 pytestmark = pytest.mark.asyncio
 
@@ -69,3 +75,28 @@ async def test_servers_made_from_the_copy_do_not_share_a_change() -> None:
     assert node.nodeid not in second.iserver.aspace._nodes
     objects = second.iserver.aspace._nodes[ua.NodeId(ua.ObjectIds.ObjectsFolder)]
     assert all(r.NodeId != node.nodeid for r in objects.references)
+
+
+def _nodes_alive() -> int:
+    return sum(isinstance(o, NodeData) for o in gc.get_objects())
+
+
+async def test_a_stopped_server_s_nodes_are_freed_without_a_collection(
+    heater_spec: PlantFile,
+) -> None:
+    """With the collector off, a simulated server started, stopped and dropped leaves
+    none of its nodes alive: they do not wait for a full collection to free them with
+    the server's cycles (one that walks each of them)."""
+    gc.collect()
+    before = _nodes_alive()
+    gc.disable()
+    try:
+        srv = SimServer(Plant(heater_spec), port=free_port(), lockstep=True, allow_insecure=True)
+        async with asyncio.timeout(60):
+            await srv.start()
+            assert _nodes_alive() > before + 5_000  # the standard nodes and the plant's
+            await srv.stop()
+        del srv
+        assert _nodes_alive() <= before
+    finally:
+        gc.enable()
