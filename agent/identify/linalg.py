@@ -40,6 +40,7 @@ def _trace_det(gram: FloatArray) -> tuple[float, float]:
 # lstsq gufunc); test_the_fit_solves_as_numpy_linalg_does holds them equal.
 _solve1: Callable[..., FloatArray] | None = None
 _lstsq_m: Callable[..., tuple[FloatArray, ...]] | None = None
+_svd_values: Callable[..., FloatArray] | None = None
 try:
     from numpy.linalg import _umath_linalg
 except ImportError:  # pragma: no cover - a NumPy that moved it
@@ -47,6 +48,7 @@ except ImportError:  # pragma: no cover - a NumPy that moved it
 else:
     _solve1 = getattr(_umath_linalg, "solve1", None)
     _lstsq_m = getattr(_umath_linalg, "lstsq", None)
+    _svd_values = getattr(_umath_linalg, "svd", None)
 
 
 def _probed(
@@ -75,6 +77,20 @@ def _probed(
     return solve1, (lstsq_m if same else None)
 
 
+def _probed_svd(svd: Callable[..., FloatArray] | None) -> Callable[..., FloatArray] | None:
+    """svd's gufunc of singular values, kept only when it gives on a probe what
+    ``numpy.linalg.svd(..., compute_uv=False)`` gives."""
+    x = np.array([[4.0, 1.0, 0.5, 0.2], [1.0, 3.0, 0.2, 0.1], [0.5, 0.2, 2.0, 0.3]])
+    gram = x.T @ x
+    try:
+        same = svd is not None and np.array_equal(
+            svd(gram, signature="d->d"), np.linalg.svd(gram, compute_uv=False)
+        )
+    except Exception:  # any failure of a private function means: not the one we know
+        same = False
+    return svd if same else None
+
+
 def gram_solve(gram: FloatArray, rhs: FloatArray) -> npt.NDArray[np.floating]:
     """``numpy.linalg.solve(gram, rhs)`` of a well-conditioned float64 matrix."""
     if _solve1 is None:  # a NumPy that moved it
@@ -96,6 +112,7 @@ def lstsq_errors() -> np.errstate:
 
 _EPS = float(np.finfo(np.float64).eps)
 _solve1, _lstsq_m = _probed(_solve1, _lstsq_m)
+_svd_values = _probed_svd(_svd_values)
 
 
 def lstsq(x: FloatArray, y: FloatArray) -> FloatArray:
@@ -125,7 +142,13 @@ def well_conditioned(gram: FloatArray) -> bool:
         trace, det = _trace_det(gram)
         if (det - 1e-12) * (0.1 * _MAX_COND) > trace**m:
             return True
-    sv = np.linalg.svd(gram, compute_uv=False)
+    # svd's own gufunc, without the wrapper's checks and error state (half of its cost on
+    # the five columns of a second-order path); a matrix it cannot decompose (a value not
+    # finite) goes to svd itself, which raises as it always did.
+    if _svd_values is None or not math.isfinite(float(gram.sum())):
+        sv = np.linalg.svd(gram, compute_uv=False)
+    else:
+        sv = _svd_values(gram, signature="d->d")
     low = float(sv[-1])
     return low > 0.0 and float(sv[0]) / low < _MAX_COND
 

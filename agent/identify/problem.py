@@ -4,6 +4,7 @@ gains, biases, initial states and initial rates are solved linearly inside every
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -11,6 +12,7 @@ import numpy.typing as npt
 
 from agent.identify.linalg import gram_solve, scaled_solve_3, well_conditioned
 from agent.identify.structures import Structure
+from agent.lti import first_order_response
 
 __all__ = ["MODE_FLOOR_LN", "WHOLE", "Layout", "Separable"]
 
@@ -43,6 +45,32 @@ WHOLE = Layout()
 
 #: Segments from which :meth:`Separable._gram` sums the Gram matrix segment by segment.
 SEGMENTED_GRAM_FROM = 4
+#: First-order responses and free responses a :class:`Separable` remembers, the newest.
+MEMO_SIZE = 8
+
+
+class _Memo:
+    """The newest values of a function, at most :data:`MEMO_SIZE` of them, by key.
+
+    A finite-difference Jacobian moves one parameter at a time: a step in one lag of a
+    second order leaves the other lag's first-order part and free response as they
+    were, and a step in a deadtime leaves every free response. The values are the
+    function's own, computed once (never written to after).
+    """
+
+    def __init__(self) -> None:
+        self.kept: dict[tuple[float | int | None, ...], FloatArray] = {}
+
+    def get(self, key: tuple[float | int | None, ...]) -> FloatArray | None:
+        return self.kept.get(key)
+
+    def put(self, key: tuple[float | int | None, ...], value: FloatArray) -> FloatArray:
+        if MEMO_SIZE <= 0:  # nothing remembered
+            return value
+        if len(self.kept) >= MEMO_SIZE:
+            del self.kept[next(iter(self.kept))]
+        self.kept[key] = value
+        return value
 
 
 class _Buffer:
@@ -91,6 +119,8 @@ class Separable:
         self._cache: dict[int, tuple[object, tuple[list[FloatArray], list[FloatArray]]]] = {}
         self._fixed_cache: dict[object, tuple[list[FloatArray], list[FloatArray]]] = {}
         self._buffer: _Buffer | None = None
+        self._responses = _Memo()
+        self._modes = _Memo()
         self.starts = starts
         self.spans = list(zip(starts, (*starts[1:], self.n), strict=True))
         segment = np.zeros(self.n, dtype=int)
@@ -165,16 +195,37 @@ class Separable:
         if hit is not None and hit[0] == key:
             return hit[1]
         s = self.structs[i]
-        if len(self.spans) == 1:
-            full = s.columns(nat, self.dus[i], self.ts)
-        else:
+        if s.kind != "sopdt":  # one first-order part, which every step of it moves
             pieces = [s.columns(nat, self.dus[i][a:b], self.ts) for a, b in self.spans]
+        else:
+            pieces = [
+                s.columns(nat, self.dus[i][a:b], self.ts, self._first_order(i, a))
+                for a, b in self.spans
+            ]
+        if len(pieces) == 1:
+            full = pieces[0]
+        else:
             full = [np.concatenate(c) for c in zip(*pieces, strict=True)]
         every_row = (rows.start or 0) == 0 and rows.stop is None and (rows.step or 1) == 1
         response = full if every_row else [col[rows] for col in full]
         part = (response, self.mode_columns(i, nat, rows))
         self._cache[i] = (key, part)
         return part
+
+    def _first_order(
+        self, i: int, a: int
+    ) -> Callable[[float, float, float, FloatArray], FloatArray]:
+        """:func:`agent.lti.first_order_response` of path ``i``'s segment from row ``a``,
+        remembered by lag and deadtime."""
+
+        def response(tau_s: float, theta_s: float, ts: float, u: FloatArray) -> FloatArray:
+            key = (i, a, tau_s, theta_s)
+            hit = self._responses.get(key)
+            if hit is None:
+                hit = self._responses.put(key, first_order_response(tau_s, theta_s, ts, u))
+            return hit
+
+        return response
 
     def mode_columns(self, i: int, nat: FloatArray, rows: slice) -> list[FloatArray]:
         """Path ``i``'s free-response columns at ``rows`` for dynamics ``nat`` (one per
@@ -184,10 +235,14 @@ class Separable:
         modes: list[FloatArray] = []
         for p in self.structs[i].modes(nat, self.ts):
             if p < 1.0 - 1e-9:
+                key = (p, rows.start, rows.stop, rows.step)
+                mode = self._modes.get(key)
+                if mode is None:
+                    mode = self._modes.put(key, self._mode(p, k))
                 if len(self.starts) == 1:
-                    modes.append(self._mode(p, k))
+                    modes.append(mode)
                 else:
-                    modes.extend(self._per_segment(self._mode(p, k), rows))
+                    modes.extend(self._per_segment(mode, rows))
         return modes
 
     def columns_but(self, i: int, nats: list[FloatArray], rows: slice) -> list[FloatArray]:

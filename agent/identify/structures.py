@@ -10,6 +10,7 @@ and ``τ1 ≥ τ2`` without label switching (``τ2 = r·τ1``, ``0 < r ≤ 1``).
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -24,9 +25,12 @@ from agent.lti import (
     sample,
 )
 
-__all__ = ["Structure", "structure"]
+__all__ = ["FirstOrder", "Structure", "structure"]
 
 FloatArray = npt.NDArray[np.float64]
+#: A first order's response ``(tau_s, theta_s, ts, u) -> y``, as
+#: :func:`agent.lti.first_order_response` gives it (or a memo of it).
+FirstOrder = Callable[[float, float, float, FloatArray], FloatArray]
 
 
 @dataclass(frozen=True)
@@ -74,11 +78,20 @@ class Structure:
             hi.append(1.0)
         return lo, hi
 
-    def columns(self, nat: FloatArray, du: FloatArray, ts: float) -> list[FloatArray]:
-        """Responses of the path for unit linear parameters."""
+    def columns(
+        self,
+        nat: FloatArray,
+        du: FloatArray,
+        ts: float,
+        first_order: FirstOrder = first_order_response,
+    ) -> list[FloatArray]:
+        """Responses of the path for unit linear parameters; ``first_order`` gives each
+        first-order part (:func:`agent.lti.first_order_response`, or the same values
+        remembered: a finite difference in one lag of a second order leaves the other
+        lag's part as it was)."""
         theta = float(nat[0])
         if self.kind == "fopdt":
-            return [first_order_response(float(nat[1]), theta, ts, du)]
+            return [first_order(float(nat[1]), theta, ts, du)]
         if self.kind == "integrating":
             return [_filter(integrating_tf(float(nat[1]), theta, ts), du)]
         t1, t2 = float(nat[1]), float(nat[2])
@@ -86,8 +99,8 @@ class Structure:
             # Partial fractions of two first orders, each sampled in closed form (exact
             # for a held input, and no matrix exponential in every residual):
             # 1/den = (τ1/(τ1s+1) − τ2/(τ2s+1))/(τ1−τ2), s/den = (1/(τ2s+1) − 1/(τ1s+1))/(τ1−τ2)
-            y1 = first_order_response(t1, theta, ts, du)
-            y2 = first_order_response(t2, theta, ts, du)
+            y1 = first_order(t1, theta, ts, du)
+            y2 = first_order(t2, theta, ts, du)
             return [(t1 * y1 - t2 * y2) / (t1 - t2), (y2 - y1) / (t1 - t2)]
         den = [t1 * t2, t1 + t2, 1.0]
         return [
