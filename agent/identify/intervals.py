@@ -9,11 +9,11 @@ from dataclasses import dataclass
 
 import numpy as np
 import numpy.typing as npt
-from scipy import optimize
 
 from agent.identify.problem import Separable
 from agent.identify.search import profile_point
 from agent.identify.structures import structure
+from agent.identify.trf import least_squares
 
 __all__ = [
     "SLOW_MODE_REACH",
@@ -152,9 +152,7 @@ def gain_profile(
 
         span = hi_a[free] - lo_a[free]
         start = np.clip(q0[free], lo_a[free] + 1e-9 * span, hi_a[free] - 1e-9 * span)
-        sol = optimize.least_squares(
-            resid, start, bounds=(lo_a[free], hi_a[free]), method="trf", max_nfev=60
-        )
+        sol = least_squares(resid, start, (lo_a[free], hi_a[free]), max_nfev=60)
         q[free] = sol.x
         r = prob.residual_q(q)
         return float(r @ r), q
@@ -272,11 +270,8 @@ def slow_mode(
             return trial.residual(pn)
 
         start = np.array([theta, min(max(tau / slow, 1e-6), 0.5)])
-        sol = optimize.least_squares(
-            resid,
-            start,
-            bounds=([0.0, 1e-6], [theta + max(theta, 10.0 * prob.ts), 0.5]),
-            max_nfev=60,
+        sol = least_squares(
+            resid, start, ([0.0, 1e-6], [theta + max(theta, 10.0 * prob.ts), 0.5]), max_nfev=60
         )
         sse = float(sol.fun @ sol.fun)
         pn = list(nats)
@@ -312,6 +307,6 @@ def _within_record_sse(trial: Separable, nats: list[FloatArray], i: int, record_
     best = math.inf
     for tau1, ratio in ((min(1.5 * tau, record_s), 0.3), (record_s, min(tau / record_s, 0.9))):
         start = np.clip(np.array([theta, tau1, ratio]), np.array(lo) + 1e-9, np.array(hi) - 1e-9)
-        sol = optimize.least_squares(resid, start, bounds=(lo, hi), max_nfev=80)
+        sol = least_squares(resid, start, (lo, hi), max_nfev=80)
         best = min(best, float(sol.fun @ sol.fun))
     return best

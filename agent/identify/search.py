@@ -8,7 +8,6 @@ from dataclasses import dataclass
 
 import numpy as np
 import numpy.typing as npt
-from scipy import optimize
 
 from agent.identify.brent import bounded_minimum
 from agent.identify.grid import first_order_profile
@@ -17,6 +16,7 @@ from agent.identify.problem import WHOLE, Layout, Separable
 from agent.identify.quality import residual_acf
 from agent.identify.start import initial_dynamics
 from agent.identify.structures import Structure, structure
+from agent.identify.trf import least_squares
 
 __all__ = [
     "SCAN_XATOL",
@@ -58,16 +58,14 @@ def nls(
     rows: slice | None = None,
 ) -> list[FloatArray]:
     q0 = np.concatenate([s.internal(n) for s, n in zip(prob.structs, nats, strict=True)])
-    sol = optimize.least_squares(
-        prob.residual_q,
+    sol = least_squares(
+        lambda q: prob.residual_q(q, rows),
         _clip(q0, lo, hi),
-        bounds=(lo, hi),
-        method="trf",
+        (lo, hi),
         ftol=1e-13,
         xtol=1e-13,
         gtol=1e-13,
         max_nfev=400,
-        kwargs={"rows": rows},
     )
     return [s.natural(qi) for s, qi in zip(prob.structs, prob.split(sol.x), strict=True)]
 
