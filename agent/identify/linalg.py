@@ -41,6 +41,7 @@ def _trace_det(gram: FloatArray) -> tuple[float, float]:
 _solve1: Callable[..., FloatArray] | None = None
 _lstsq_m: Callable[..., tuple[FloatArray, ...]] | None = None
 _svd_values: Callable[..., FloatArray] | None = None
+_det: Callable[..., FloatArray] | None = None
 try:
     from numpy.linalg import _umath_linalg
 except ImportError:  # pragma: no cover - a NumPy that moved it
@@ -49,6 +50,7 @@ else:
     _solve1 = getattr(_umath_linalg, "solve1", None)
     _lstsq_m = getattr(_umath_linalg, "lstsq", None)
     _svd_values = getattr(_umath_linalg, "svd", None)
+    _det = getattr(_umath_linalg, "det", None)
 
 
 def _probed(
@@ -77,18 +79,19 @@ def _probed(
     return solve1, (lstsq_m if same else None)
 
 
-def _probed_svd(svd: Callable[..., FloatArray] | None) -> Callable[..., FloatArray] | None:
-    """svd's gufunc of singular values, kept only when it gives on a probe what
-    ``numpy.linalg.svd(..., compute_uv=False)`` gives."""
+def _probed_gufunc(
+    gufunc: Callable[..., FloatArray] | None,
+    public: Callable[[FloatArray], npt.NDArray[np.floating]],
+) -> Callable[..., FloatArray] | None:
+    """A gufunc of one matrix (svd's singular values, det's determinant), kept only when
+    it gives on a probe what its public function gives."""
     x = np.array([[4.0, 1.0, 0.5, 0.2], [1.0, 3.0, 0.2, 0.1], [0.5, 0.2, 2.0, 0.3]])
     gram = x.T @ x
     try:
-        same = svd is not None and np.array_equal(
-            svd(gram, signature="d->d"), np.linalg.svd(gram, compute_uv=False)
-        )
+        same = gufunc is not None and np.array_equal(gufunc(gram, signature="d->d"), public(gram))
     except Exception:  # any failure of a private function means: not the one we know
         same = False
-    return svd if same else None
+    return gufunc if same else None
 
 
 def gram_solve(gram: FloatArray, rhs: FloatArray) -> npt.NDArray[np.floating]:
@@ -112,7 +115,8 @@ def lstsq_errors() -> np.errstate:
 
 _EPS = float(np.finfo(np.float64).eps)
 _solve1, _lstsq_m = _probed(_solve1, _lstsq_m)
-_svd_values = _probed_svd(_svd_values)
+_svd_values = _probed_gufunc(_svd_values, lambda g: np.linalg.svd(g, compute_uv=False))
+_det = _probed_gufunc(_det, np.linalg.det)
 
 
 def lstsq(x: FloatArray, y: FloatArray) -> FloatArray:
@@ -135,12 +139,21 @@ def well_conditioned(gram: FloatArray) -> bool:
     ``t``, so the largest is at most ``t`` and the smallest at least ``det/t^(m-1)``, and
     the condition number is at most ``t^m/det``. Where that bound is below a tenth of
     :data:`_MAX_COND` (with room for the determinant's rounding), the SVD would find the
-    same answer; elsewhere it decides.
+    same answer; elsewhere it decides. A larger one (a second order's five columns) is
+    tried against a sharper bound from its determinant (LAPACK's LU, a third of the
+    SVD's cost): the eigenvalues other than the smallest have a product at most that of
+    their mean, ``((t - λmin)/(m-1))^(m-1) < (t/(m-1))^(m-1)``, so the condition number
+    is at most ``t (t/(m-1))^(m-1)/det``.
     """
     m = gram.shape[0]
     if m <= 3:
         trace, det = _trace_det(gram)
         if (det - 1e-12) * (0.1 * _MAX_COND) > trace**m:
+            return True
+    elif _det is not None:
+        trace = float(gram.trace())
+        det = float(_det(gram, signature="d->d"))
+        if (det - 1e-12) * (0.1 * _MAX_COND) > trace * (trace / (m - 1)) ** (m - 1):
             return True
     # svd's own gufunc, without the wrapper's checks and error state (half of its cost on
     # the five columns of a second-order path); a matrix it cannot decompose (a value not

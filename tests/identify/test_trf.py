@@ -90,3 +90,39 @@ def test_a_fit_with_scipys_own_functions_is_the_same_to_the_last_bit(
     slow = fit(y, {"mv": u}, 1.0)
     assert slow.paths[0].model.type == "sopdt"
     assert repr(slow) == repr(fast)
+
+
+def test_a_wider_design_is_found_well_conditioned_as_the_svd_finds_it(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """Four to six scaled columns: wherever the determinant's bound finds the matrix
+    well conditioned, the SVD does too; matrices it leaves undecided go to the SVD, and
+    the SVD's gufunc gives numpy.linalg.svd's values to the last bit."""
+    from agent.identify import linalg
+
+    assert linalg._det is not None
+    assert linalg._svd_values is not None
+    rng = np.random.default_rng(21)
+    decided = undecided = 0
+    for trial in range(1500):
+        m = 4 + trial % 3
+        x = rng.normal(size=(60, m)) * rng.uniform(1e-3, 1e3, m)
+        if trial % 4 == 0:  # nearly dependent columns
+            x[:, -1] = x[:, 0] + rng.uniform(1e-7, 1e-1) * rng.normal(size=60)
+        g = x.T @ x
+        scale = np.sqrt(g.diagonal())
+        gram = g / (scale[:, None] * scale)
+        svd = np.linalg.svd(gram, compute_uv=False)
+        assert np.array_equal(linalg._svd_values(gram, signature="d->d"), svd)
+        by_svd = svd[-1] > 0.0 and svd[0] / svd[-1] < linalg._MAX_COND
+        assert linalg.well_conditioned(gram) == by_svd
+        with monkeypatch.context() as mp:
+            mp.setattr(linalg, "_svd_values", None)  # the SVD alone decides
+            assert linalg.well_conditioned(gram) == by_svd
+            mp.setattr(linalg, "_svd_values", lambda *a, **k: np.array([1.0, 0.0]))
+            bound = linalg.well_conditioned(gram)  # True only where the bound decides
+        decided += bound
+        undecided += not bound and by_svd
+        assert not bound or by_svd
+    assert decided > 500
+    assert undecided > 20
