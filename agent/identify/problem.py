@@ -435,8 +435,8 @@ class Separable:
         rows = self.rows if rows is None else rows
         x = self._reused_design(nats, rows)
         beta, x = self._linear(x, rows, self._owners_if_many(nats, rows))
-        r: FloatArray = self.y[rows] - x @ beta
-        return r
+        r: FloatArray = x @ beta
+        return np.subtract(self.y[rows], r, out=r)  # y − Xβ, in place
 
     def residual_q(self, q: FloatArray, rows: slice | None = None) -> FloatArray:
         nats = [s.natural(qi) for s, qi in zip(self.structs, self.split(q), strict=True)]

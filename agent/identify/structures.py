@@ -101,7 +101,15 @@ class Structure:
             # 1/den = (τ1/(τ1s+1) − τ2/(τ2s+1))/(τ1−τ2), s/den = (1/(τ2s+1) − 1/(τ1s+1))/(τ1−τ2)
             y1 = first_order(t1, theta, ts, du)
             y2 = first_order(t2, theta, ts, du)
-            return [(t1 * y1 - t2 * y2) / (t1 - t2), (y2 - y1) / (t1 - t2)]
+            # (t1·y1 − t2·y2)/(t1 − t2) and (y2 − y1)/(t1 − t2), each step in place (the
+            # same operations on the same values; a temporary per step was a tenth of a
+            # second-order residual on 100,000 rows)
+            gain = t1 * y1
+            gain -= t2 * y2
+            gain /= t1 - t2
+            lead = y2 - y1
+            lead /= t1 - t2
+            return [gain, lead]
         den = [t1 * t2, t1 + t2, 1.0]
         return [
             sample([1.0], den, theta, ts).filter(du),
