@@ -12,9 +12,71 @@ from agent.identify.linalg import lstsq, lstsq_errors
 from agent.identify.problem import WHOLE, Layout
 from agent.identify.structures import Structure
 
-__all__ = ["initial_dynamics"]
+__all__ = ["SCREEN_ROWS", "initial_dynamics"]
 
 FloatArray = npt.NDArray[np.float64]
+
+#: Records of one MV up to this many rows have their delays screened before the ARX
+#: regressions (:func:`_screened`).
+SCREEN_ROWS = 10_000
+#: A delay is regressed when its screened variance is within this fraction of the best
+#: one's, or within :data:`_SCREEN_ABS` of the target's variance of it.
+_SCREEN_REL = 1e-3
+_SCREEN_ABS = 1e-8
+#: Largest condition number of a scaled Gram matrix the screen scores (worse: regressed).
+_SCREEN_COND = 1e6
+
+
+def _screened(target: FloatArray, du: FloatArray, candidates: range) -> list[int]:
+    """The delays among ``candidates`` whose regression (one MV, one whole record, every
+    equation) can be the best: each scored first from its normal equations, a few dot
+    products, and kept when its residual variance is near the least of the scores.
+
+    The scores' rounding (a scaled Gram matrix conditioned below :data:`_SCREEN_COND`,
+    shifted to the target's mean) is far below the margins, so every delay whose own
+    regression (lstsq's, which decides as before) can be the least is kept: the near
+    ties, and every delay the normal equations do not score well. The scan then makes a
+    few regressions where it made one per delay (lstsq's SVD was three quarters of a
+    short record's ARX start).
+    """
+    n = len(target)
+    ds = [d for d in candidates if n - (d + 1) >= 10]
+    if len(ds) < 3:
+        return ds
+    t = target - float(np.mean(target))  # the intercept takes up a shift
+    grams = np.empty((len(ds), 4, 4))
+    rhs = np.empty((len(ds), 4))
+    yy = np.empty(len(ds))
+    rows = np.empty(len(ds))
+    x = np.empty((n, 4))
+    x[:, 3] = 1.0
+    for j, d in enumerate(ds):  # the rows and columns regress() builds for delay d
+        m = n - 2 - d
+        xs = x[:m]
+        xs[:, 0] = t[d + 1 : n - 1]
+        xs[:, 1] = du[1 : n - 1 - d]
+        xs[:, 2] = du[0 : n - 2 - d]
+        y = t[d + 2 : n]
+        grams[j] = xs.T @ xs
+        rhs[j] = xs.T @ y
+        yy[j] = y @ y
+        rows[j] = m
+    scale = np.sqrt(np.einsum("jkk->jk", grams))
+    scale[scale == 0.0] = 1.0
+    scaled = grams / (scale[:, :, None] * scale[:, None, :])
+    # Conditioned below _SCREEN_COND by the determinant's bound (well_conditioned's).
+    trace = np.einsum("jkk->j", scaled)
+    det = np.linalg.det(scaled)
+    scored = (det - 1e-12) * _SCREEN_COND > trace * (trace / 3.0) ** 3
+    if not scored.any():
+        return ds
+    beta = np.linalg.solve(scaled[scored], (rhs[scored] / scale[scored])[:, :, None])[:, :, 0]
+    sse = yy[scored] - np.einsum("jk,jk->j", beta, rhs[scored] / scale[scored])
+    var = np.full(len(ds), -np.inf)  # a delay not scored is kept
+    var[scored] = sse / rows[scored]
+    least = float(var[scored].min())
+    room = _SCREEN_REL * abs(least) + _SCREEN_ABS * yy / rows
+    return [d for d, v, r in zip(ds, var.tolist(), room.tolist(), strict=True) if v <= least + r]
 
 
 def _arx_init(
@@ -89,9 +151,12 @@ def _arx_init(
         e = nxt - x @ coef
         return float(e @ e) / len(nxt), np.asarray(coef, dtype=float)
 
+    # One MV over one whole record of every equation: the delays screened first.
+    screen = len(dus) == 1 and len(starts) == 1 and layout.counted is None and n <= SCREEN_ROWS
+
     def scan(candidates: range) -> None:
         nonlocal best
-        for d in candidates:
+        for d in _screened(target, dus[0], candidates) if screen else candidates:
             got = regress(d)
             if got is not None and (best is None or got[0] < best[0]):
                 best = (got[0], d, got[1])
