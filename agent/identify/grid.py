@@ -89,15 +89,18 @@ class _Columns:
         late = np.exp(-(ts - eps) / tau)
         r = np.take(g, idx1)
         r *= 1.0 - late
-        r += np.take(g, idx2) * (late - pole)
+        earlier = np.take(g, idx2)
+        earlier *= late - pole
+        r += earlier
         if self.weight is not None:
             r *= self.weight[:, None]
         # The path's free responses at this lag, orthogonal to the fixed columns.
         nat = np.array([float(nats[self.i][0]), tau])
-        modes = [self._weighed(c) for c in prob.mode_columns(self.i, nat, self.rows)]
-        q = _basis(modes, self.fixed)
+        own = prob.mode_columns(self.i, nat, self.rows, remember=False)  # a lag of its own
+        q = _basis([self._weighed(c) for c in own], self.fixed)
         q = np.column_stack([self.fixed, q])
-        y_perp = self.y - q[:, self.fixed.shape[1] :] @ (q[:, self.fixed.shape[1] :].T @ self.y)
+        q_own = q[:, self.fixed.shape[1] :]
+        y_perp = self.y - q_own @ (q_own.T @ self.y)
         yy = float(y_perp @ y_perp)
         qr = np.einsum("ik,ij->kj", q, r)
         ry = np.einsum("ij,i->j", r, y_perp)

@@ -227,18 +227,23 @@ class Separable:
 
         return response
 
-    def mode_columns(self, i: int, nat: FloatArray, rows: slice) -> list[FloatArray]:
+    def mode_columns(
+        self, i: int, nat: FloatArray, rows: slice, remember: bool = True
+    ) -> list[FloatArray]:
         """Path ``i``'s free-response columns at ``rows`` for dynamics ``nat`` (one per
-        pole and segment), as :meth:`design` has them."""
+        pole and segment), as :meth:`design` has them; remembered by pole unless
+        ``remember`` is false (a grid of lags meets each pole once)."""
         every_row = (rows.start or 0) == 0 and rows.stop is None and (rows.step or 1) == 1
         k = self.k if every_row else self.k[rows]
         modes: list[FloatArray] = []
         for p in self.structs[i].modes(nat, self.ts):
             if p < 1.0 - 1e-9:
                 key = (p, rows.start, rows.stop, rows.step)
-                mode = self._modes.get(key)
+                mode = self._modes.get(key) if remember else None
                 if mode is None:
-                    mode = self._modes.put(key, self._mode(p, k))
+                    mode = self._mode(p, k)
+                    if remember:
+                        self._modes.put(key, mode)
                 if len(self.starts) == 1:
                     modes.append(mode)
                 else:
