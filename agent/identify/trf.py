@@ -145,6 +145,44 @@ def _jacobian(
     return out
 
 
+def _scaling(
+    x: FloatArray, g: FloatArray, lb: FloatArray, ub: FloatArray
+) -> tuple[FloatArray, FloatArray, Any]:
+    """SciPy's ``CL_scaling_vector`` within finite bounds (``v`` the distance to the bound
+    the gradient points away from, ``dv`` its derivative) and the infinity norm of
+    ``g·v``: elementwise, so the same values on Python floats, without the masks."""
+    v: list[float] = []
+    dv: list[float] = []
+    for xi, gi, lo, hi in zip(x.tolist(), g.tolist(), lb.tolist(), ub.tolist(), strict=True):
+        if gi > 0:
+            v.append(xi - lo)
+            dv.append(1.0)
+        elif gi < 0:
+            v.append(hi - xi)
+            dv.append(-1.0)
+        else:  # 0 or NaN
+            v.append(1.0)
+            dv.append(0.0)
+    sizes = [abs(gi * vi) for gi, vi in zip(g.tolist(), v, strict=True)]
+    g_norm = np.float64(math.nan if any(a != a for a in sizes) else max(sizes))
+    return np.array(v), np.array(dv), g_norm
+
+
+def _feasible(x: FloatArray, lb: FloatArray, ub: FloatArray) -> FloatArray:
+    """SciPy's ``make_strictly_feasible(x, lb, ub, rstep=0)``: a value on or beyond a
+    bound moved to the next float inside it, one still outside to the middle."""
+    out: list[float] = []
+    for xi, lo, hi in zip(x.tolist(), lb.tolist(), ub.tolist(), strict=True):
+        if xi >= hi:
+            xi = math.nextafter(hi, lo)
+        elif xi <= lo:
+            xi = math.nextafter(lo, hi)
+        if xi < lo or xi > hi:
+            xi = 0.5 * (lo + hi)
+        out.append(xi)
+    return np.array(out)
+
+
 def least_squares(
     fun: Residual,
     x0: FloatArray,
@@ -225,8 +263,8 @@ def _trf_bounds(
     """SciPy's ``trf_bounds`` for a linear loss, unit scale and the exact solver."""
     # long: SciPy's loop, kept as one piece so that it reads against SciPy's line by line
     assert _H is not None
-    scaling, tr_solve, select_step = _H["scaling"], _H["tr_solve"], _H["select_step"]
-    feasible, tr_radius, termination = _H["feasible"], _H["tr_radius"], _H["termination"]
+    tr_solve, select_step = _H["tr_solve"], _H["select_step"]
+    tr_radius, termination = _H["tr_radius"], _H["termination"]
     norm = np.linalg.norm
     x = x0.copy()
     f = f0
@@ -236,12 +274,11 @@ def _trf_bounds(
     m, n = jac.shape
     cost = 0.5 * np.dot(f, f)
     g = jac.T.dot(f)
-    scale = np.resize(np.asarray(1.0), x0.shape)
-    scale_inv = 1 / scale
-    v, dv = scaling(x, g, lb, ub)
-    v[dv != 0] *= scale_inv[dv != 0]
+    # SciPy's scale is 1 for every parameter here: its products by the scale and by its
+    # inverse are exact and left out.
+    v, dv, g_norm = _scaling(x, g, lb, ub)
     # A NumPy float, as SciPy's is (a division by a zero radius warns, not raises).
-    delta: Any = norm(x0 * scale_inv / v**0.5)
+    delta: Any = norm(x0 / v**0.5)
     if delta == 0:
         delta = 1.0
     f_augmented = np.zeros(m + n)
@@ -251,15 +288,13 @@ def _trf_bounds(
     alpha = 0.0
     status: int | None = None
     while True:
-        v, dv = scaling(x, g, lb, ub)
-        g_norm = norm(g * v, ord=np.inf)
+        v, dv, g_norm = _scaling(x, g, lb, ub)
         if g_norm < gtol:
             status = 1
         if status is not None or nfev == max_nfev:
             break
-        v[dv != 0] *= scale_inv[dv != 0]
-        d = v**0.5 * scale
-        diag_h = g * dv * scale
+        d = v**0.5
+        diag_h = g * dv
         g_h = d * g
         f_augmented[:m] = f
         j_augmented[:m] = jac * d
@@ -276,7 +311,7 @@ def _trf_bounds(
             step, step_h, predicted_reduction = select_step(
                 x, j_h, diag_h, g_h, p, p_h, d, delta, lb, ub, theta
             )
-            x_new = feasible(x + step, lb, ub, rstep=0)
+            x_new = _feasible(x + step, lb, ub)
             f_new = np.atleast_1d(fun(x_new))
             nfev += 1
             step_h_norm = norm(step_h)
