@@ -47,13 +47,17 @@ WHOLE = Layout()
 SEGMENTED_GRAM_FROM = 4
 #: First-order responses and free responses a :class:`Separable` remembers, the newest.
 MEMO_SIZE = 8
+#: Records from which they are remembered: on a shorter one (250 to 1,000 samples) a
+#: response costs about what remembering it does (a finite difference in a lag moves
+#: both of a second order's parts but along the lag ratio), on 3,000 it saves 4 %.
+MEMO_FROM_ROWS = 2000
 
 
 class _Memo:
     """The newest values of a function, at most :data:`MEMO_SIZE` of them, by key.
 
-    A finite-difference Jacobian moves one parameter at a time: a step in one lag of a
-    second order leaves the other lag's first-order part and free response as they
+    A finite-difference Jacobian moves one parameter at a time: a step in a second
+    order's lag ratio leaves its first lag's first-order part and free response as they
     were, and a step in a deadtime leaves every free response. The values are the
     function's own, computed once (never written to after).
     """
@@ -121,6 +125,7 @@ class Separable:
         self._buffer: _Buffer | None = None
         self._responses = _Memo()
         self._modes = _Memo()
+        self._remember = len(y) >= MEMO_FROM_ROWS
         self.starts = starts
         self.spans = list(zip(starts, (*starts[1:], self.n), strict=True))
         segment = np.zeros(self.n, dtype=int)
@@ -195,7 +200,7 @@ class Separable:
         if hit is not None and hit[0] == key:
             return hit[1]
         s = self.structs[i]
-        if s.kind != "sopdt":  # one first-order part, which every step of it moves
+        if s.kind != "sopdt" or not self._remember:  # a first order: every step moves it
             pieces = [s.columns(nat, self.dus[i][a:b], self.ts) for a, b in self.spans]
         else:
             pieces = [
@@ -236,6 +241,7 @@ class Separable:
         every_row = (rows.start or 0) == 0 and rows.stop is None and (rows.step or 1) == 1
         k = self.k if every_row else self.k[rows]
         modes: list[FloatArray] = []
+        remember = remember and self._remember
         for p in self.structs[i].modes(nat, self.ts):
             if p < 1.0 - 1e-9:
                 key = (p, rows.start, rows.stop, rows.step)

@@ -265,7 +265,11 @@ def _trf_bounds(
     assert _H is not None
     tr_solve, select_step = _H["tr_solve"], _H["select_step"]
     tr_radius, termination = _H["tr_radius"], _H["termination"]
-    norm = np.linalg.norm
+
+    def norm(a: FloatArray) -> Any:
+        """``numpy.linalg.norm`` of a contiguous vector, as it computes it."""
+        return np.sqrt(a.dot(a))
+
     x = x0.copy()
     f = f0
     f_true = f.copy()

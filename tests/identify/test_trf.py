@@ -81,11 +81,13 @@ def test_a_fit_with_scipys_own_functions_is_the_same_to_the_last_bit(
     candidates) fits the same, to the last bit."""
     from agent.identify import linalg, problem, trf
 
-    u = prbs(250, 6, 1.0, nbits=7)
-    y = SECOND.simulate(u, 1.0) + np.random.default_rng(3).normal(0.0, 0.05, 250)
+    n = problem.MEMO_FROM_ROWS  # long enough to remember responses
+    u = prbs(n, 6, 1.0, nbits=7)
+    y = SECOND.simulate(u, 1.0) + np.random.default_rng(3).normal(0.0, 0.05, n)
     fast = fit(y, {"mv": u}, 1.0)
     monkeypatch.setattr(trf, "_H", None)
     monkeypatch.setattr(linalg, "_svd_values", None)
+    monkeypatch.setattr(linalg, "_det", None)
     monkeypatch.setattr(problem, "MEMO_SIZE", 0)
     slow = fit(y, {"mv": u}, 1.0)
     assert slow.paths[0].model.type == "sopdt"
