@@ -9,7 +9,14 @@ from collections.abc import Callable
 import numpy as np
 import numpy.typing as npt
 
-__all__ = ["gram_solve", "lstsq", "lstsq_errors", "scaled_solve_3", "well_conditioned"]
+__all__ = [
+    "gram_solve",
+    "lstsq",
+    "lstsq_errors",
+    "scaled_solve",
+    "scaled_solve_3",
+    "well_conditioned",
+]
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -188,5 +195,32 @@ def scaled_solve_3(g: FloatArray, xty: FloatArray) -> FloatArray | None:
         return None
     scale = np.array([s0, s1, s2])
     gram = np.array([[a, b, c], [b, e, f], [c, f, i]])
+    beta: FloatArray = gram_solve(gram, xty / scale) / scale
+    return beta
+
+
+def scaled_solve(g: FloatArray, xty: FloatArray) -> FloatArray | None:
+    """:meth:`Separable._linear`'s solve of a Gram matrix ``g`` of four to six columns (a
+    second-order path's five, an integrating path's four), when the determinant's bound
+    of :func:`well_conditioned` finds it well conditioned; ``None`` when the bound does
+    not decide (or NumPy's determinant gufunc is not there).
+
+    As :func:`scaled_solve_3`: the scale and the scaled matrix's entries ``g_ij/(s_i
+    s_j)`` on Python floats, the same operations on the same values as the general code
+    (``g`` is symmetric to the bit), the bound from the determinant, and NumPy's solve;
+    where the bound decides, the SVD would have found the matrix well conditioned too.
+    """
+    if _det is None:
+        return None
+    rows = g.tolist()
+    m = len(rows)
+    s = [math.sqrt(rows[j][j]) or 1.0 for j in range(m)]
+    scaled = [[rows[j][k] / (s[j] * s[k]) for k in range(m)] for j in range(m)]
+    trace = math.fsum(scaled[j][j] for j in range(m))
+    gram = np.array(scaled)
+    det = float(_det(gram, signature="d->d"))
+    if not (det - 1e-12) * (0.1 * _MAX_COND) > trace * (trace / (m - 1)) ** (m - 1):
+        return None
+    scale = np.array(s)
     beta: FloatArray = gram_solve(gram, xty / scale) / scale
     return beta

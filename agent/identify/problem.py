@@ -10,7 +10,7 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
-from agent.identify.linalg import gram_solve, scaled_solve_3, well_conditioned
+from agent.identify.linalg import gram_solve, scaled_solve, scaled_solve_3, well_conditioned
 from agent.identify.structures import Structure
 from agent.lti import first_order_response
 
@@ -330,6 +330,10 @@ class Separable:
             beta3 = scaled_solve_3(g, xs.T @ ys)
             if beta3 is not None:
                 return beta3, xs
+        elif 4 <= g.shape[0] <= 6:
+            beta_m = scaled_solve(g, xs.T @ ys)
+            if beta_m is not None:
+                return beta_m, xs
         scale = np.sqrt(g.diagonal())
         if not scale.all():
             scale[scale == 0.0] = 1.0

@@ -128,3 +128,31 @@ def test_a_wider_design_is_found_well_conditioned_as_the_svd_finds_it(
         assert not bound or by_svd
     assert decided > 500
     assert undecided > 20
+
+
+def test_a_wider_design_is_solved_as_the_general_code_solves_it() -> None:
+    """Four to six columns scaled on Python floats give the general code's (NumPy's)
+    coefficients to the last bit, zero columns included, and leave a matrix the bound
+    does not find well conditioned to the general code."""
+    from agent.identify.linalg import gram_solve, scaled_solve
+
+    rng = np.random.default_rng(22)
+    undecided = 0
+    for trial in range(1500):
+        m = 4 + trial % 3
+        x = rng.normal(size=(50, m)) * rng.uniform(1e-3, 1e3, m)
+        if trial % 7 == 0:
+            x[:, trial % m] = 0.0
+        if trial % 5 == 0:  # nearly dependent columns
+            x[:, -1] = x[:, 1] + rng.uniform(1e-9, 1e-3) * rng.normal(size=50)
+        y = rng.normal(size=50)
+        g = x.T @ x
+        scale = np.sqrt(g.diagonal())
+        scale[scale == 0.0] = 1.0
+        gram = g / (scale[:, None] * scale)
+        got = scaled_solve(g, x.T @ y)
+        if got is None:
+            undecided += 1
+            continue
+        assert np.array_equal(got, gram_solve(gram, (x.T @ y) / scale) / scale)
+    assert 0 < undecided < 1500
