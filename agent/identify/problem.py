@@ -4,15 +4,15 @@ gains, biases, initial states and initial rates are solved linearly inside every
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
 import numpy.typing as npt
 
+from agent.identify import memo
 from agent.identify.linalg import gram_solve, scaled_solve, scaled_solve_3, well_conditioned
+from agent.identify.memo import Memo
 from agent.identify.structures import Structure
-from agent.lti import first_order_response
 
 __all__ = ["MODE_FLOOR_LN", "WHOLE", "Layout", "Separable"]
 
@@ -45,36 +45,6 @@ WHOLE = Layout()
 
 #: Segments from which :meth:`Separable._gram` sums the Gram matrix segment by segment.
 SEGMENTED_GRAM_FROM = 4
-#: First-order responses and free responses a :class:`Separable` remembers, the newest.
-MEMO_SIZE = 8
-#: Records from which they are remembered: on a shorter one (250 to 1,000 samples) a
-#: response costs about what remembering it does (a finite difference in a lag moves
-#: both of a second order's parts but along the lag ratio), on 3,000 it saves 4 %.
-MEMO_FROM_ROWS = 2000
-
-
-class _Memo:
-    """The newest values of a function, at most :data:`MEMO_SIZE` of them, by key.
-
-    A finite-difference Jacobian moves one parameter at a time: a step in a second
-    order's lag ratio leaves its first lag's first-order part and free response as they
-    were, and a step in a deadtime leaves every free response. The values are the
-    function's own, computed once (never written to after).
-    """
-
-    def __init__(self) -> None:
-        self.kept: dict[tuple[float | int | None, ...], FloatArray] = {}
-
-    def get(self, key: tuple[float | int | None, ...]) -> FloatArray | None:
-        return self.kept.get(key)
-
-    def put(self, key: tuple[float | int | None, ...], value: FloatArray) -> FloatArray:
-        if MEMO_SIZE <= 0:  # nothing remembered
-            return value
-        if len(self.kept) >= MEMO_SIZE:
-            del self.kept[next(iter(self.kept))]
-        self.kept[key] = value
-        return value
 
 
 class _Buffer:
@@ -123,9 +93,9 @@ class Separable:
         self._cache: dict[int, tuple[object, tuple[list[FloatArray], list[FloatArray]]]] = {}
         self._fixed_cache: dict[object, tuple[list[FloatArray], list[FloatArray]]] = {}
         self._buffer: _Buffer | None = None
-        self._responses = _Memo()
-        self._modes = _Memo()
-        self._remember = len(y) >= MEMO_FROM_ROWS
+        self._responses = Memo()
+        self._modes = Memo()
+        self._remember = len(y) >= memo.MEMO_FROM_ROWS
         self.starts = starts
         self.spans = list(zip(starts, (*starts[1:], self.n), strict=True))
         segment = np.zeros(self.n, dtype=int)
@@ -204,7 +174,7 @@ class Separable:
             pieces = [s.columns(nat, self.dus[i][a:b], self.ts) for a, b in self.spans]
         else:
             pieces = [
-                s.columns(nat, self.dus[i][a:b], self.ts, self._first_order(i, a))
+                s.columns(nat, self.dus[i][a:b], self.ts, self._responses.first_order(i, a))
                 for a, b in self.spans
             ]
         if len(pieces) == 1:
@@ -216,21 +186,6 @@ class Separable:
         part = (response, self.mode_columns(i, nat, rows))
         self._cache[i] = (key, part)
         return part
-
-    def _first_order(
-        self, i: int, a: int
-    ) -> Callable[[float, float, float, FloatArray], FloatArray]:
-        """:func:`agent.lti.first_order_response` of path ``i``'s segment from row ``a``,
-        remembered by lag and deadtime."""
-
-        def response(tau_s: float, theta_s: float, ts: float, u: FloatArray) -> FloatArray:
-            key = (i, a, tau_s, theta_s)
-            hit = self._responses.get(key)
-            if hit is None:
-                hit = self._responses.put(key, first_order_response(tau_s, theta_s, ts, u))
-            return hit
-
-        return response
 
     def mode_columns(
         self, i: int, nat: FloatArray, rows: slice, remember: bool = True

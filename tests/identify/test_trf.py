@@ -79,16 +79,16 @@ def test_a_fit_with_scipys_own_functions_is_the_same_to_the_last_bit(
     """With SciPy's least_squares in place of the search's steps, NumPy's svd in place of
     its gufunc and nothing remembered, the automatic choice (a second order among its
     candidates) fits the same, to the last bit."""
-    from agent.identify import linalg, problem, trf
+    from agent.identify import linalg, memo, trf
 
-    n = problem.MEMO_FROM_ROWS  # long enough to remember responses
+    n = memo.MEMO_FROM_ROWS  # long enough to remember responses
     u = prbs(n, 6, 1.0, nbits=7)
     y = SECOND.simulate(u, 1.0) + np.random.default_rng(3).normal(0.0, 0.05, n)
     fast = fit(y, {"mv": u}, 1.0)
     monkeypatch.setattr(trf, "_H", None)
     monkeypatch.setattr(linalg, "_svd_values", None)
     monkeypatch.setattr(linalg, "_det", None)
-    monkeypatch.setattr(problem, "MEMO_SIZE", 0)
+    monkeypatch.setattr(memo, "MEMO_SIZE", 0)
     slow = fit(y, {"mv": u}, 1.0)
     assert slow.paths[0].model.type == "sopdt"
     assert repr(slow) == repr(fast)
