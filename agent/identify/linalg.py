@@ -9,7 +9,14 @@ from collections.abc import Callable
 import numpy as np
 import numpy.typing as npt
 
-__all__ = ["gram_solve", "lstsq", "lstsq_errors", "scaled_solve_3", "well_conditioned"]
+__all__ = [
+    "gram_solve",
+    "lstsq",
+    "lstsq_errors",
+    "scaled_solve",
+    "scaled_solve_3",
+    "well_conditioned",
+]
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -40,6 +47,8 @@ def _trace_det(gram: FloatArray) -> tuple[float, float]:
 # lstsq gufunc); test_the_fit_solves_as_numpy_linalg_does holds them equal.
 _solve1: Callable[..., FloatArray] | None = None
 _lstsq_m: Callable[..., tuple[FloatArray, ...]] | None = None
+_svd_values: Callable[..., FloatArray] | None = None
+_det: Callable[..., FloatArray] | None = None
 try:
     from numpy.linalg import _umath_linalg
 except ImportError:  # pragma: no cover - a NumPy that moved it
@@ -47,6 +56,8 @@ except ImportError:  # pragma: no cover - a NumPy that moved it
 else:
     _solve1 = getattr(_umath_linalg, "solve1", None)
     _lstsq_m = getattr(_umath_linalg, "lstsq", None)
+    _svd_values = getattr(_umath_linalg, "svd", None)
+    _det = getattr(_umath_linalg, "det", None)
 
 
 def _probed(
@@ -75,6 +86,21 @@ def _probed(
     return solve1, (lstsq_m if same else None)
 
 
+def _probed_gufunc(
+    gufunc: Callable[..., FloatArray] | None,
+    public: Callable[[FloatArray], npt.NDArray[np.floating]],
+) -> Callable[..., FloatArray] | None:
+    """A gufunc of one matrix (svd's singular values, det's determinant), kept only when
+    it gives on a probe what its public function gives."""
+    x = np.array([[4.0, 1.0, 0.5, 0.2], [1.0, 3.0, 0.2, 0.1], [0.5, 0.2, 2.0, 0.3]])
+    gram = x.T @ x
+    try:
+        same = gufunc is not None and np.array_equal(gufunc(gram, signature="d->d"), public(gram))
+    except Exception:  # any failure of a private function means: not the one we know
+        same = False
+    return gufunc if same else None
+
+
 def gram_solve(gram: FloatArray, rhs: FloatArray) -> npt.NDArray[np.floating]:
     """``numpy.linalg.solve(gram, rhs)`` of a well-conditioned float64 matrix."""
     if _solve1 is None:  # a NumPy that moved it
@@ -96,6 +122,8 @@ def lstsq_errors() -> np.errstate:
 
 _EPS = float(np.finfo(np.float64).eps)
 _solve1, _lstsq_m = _probed(_solve1, _lstsq_m)
+_svd_values = _probed_gufunc(_svd_values, lambda g: np.linalg.svd(g, compute_uv=False))
+_det = _probed_gufunc(_det, np.linalg.det)
 
 
 def lstsq(x: FloatArray, y: FloatArray) -> FloatArray:
@@ -118,14 +146,29 @@ def well_conditioned(gram: FloatArray) -> bool:
     ``t``, so the largest is at most ``t`` and the smallest at least ``det/t^(m-1)``, and
     the condition number is at most ``t^m/det``. Where that bound is below a tenth of
     :data:`_MAX_COND` (with room for the determinant's rounding), the SVD would find the
-    same answer; elsewhere it decides.
+    same answer; elsewhere it decides. A larger one (a second order's five columns) is
+    tried against a sharper bound from its determinant (LAPACK's LU, a third of the
+    SVD's cost): the eigenvalues other than the smallest have a product at most that of
+    their mean, ``((t - λmin)/(m-1))^(m-1) < (t/(m-1))^(m-1)``, so the condition number
+    is at most ``t (t/(m-1))^(m-1)/det``.
     """
     m = gram.shape[0]
     if m <= 3:
         trace, det = _trace_det(gram)
         if (det - 1e-12) * (0.1 * _MAX_COND) > trace**m:
             return True
-    sv = np.linalg.svd(gram, compute_uv=False)
+    elif _det is not None:
+        trace = float(gram.trace())
+        det = float(_det(gram, signature="d->d"))
+        if (det - 1e-12) * (0.1 * _MAX_COND) > trace * (trace / (m - 1)) ** (m - 1):
+            return True
+    # svd's own gufunc, without the wrapper's checks and error state (half of its cost on
+    # the five columns of a second-order path); a matrix it cannot decompose (a value not
+    # finite) goes to svd itself, which raises as it always did.
+    if _svd_values is None or not math.isfinite(float(gram.sum())):
+        sv = np.linalg.svd(gram, compute_uv=False)
+    else:
+        sv = _svd_values(gram, signature="d->d")
     low = float(sv[-1])
     return low > 0.0 and float(sv[0]) / low < _MAX_COND
 
@@ -152,5 +195,32 @@ def scaled_solve_3(g: FloatArray, xty: FloatArray) -> FloatArray | None:
         return None
     scale = np.array([s0, s1, s2])
     gram = np.array([[a, b, c], [b, e, f], [c, f, i]])
+    beta: FloatArray = gram_solve(gram, xty / scale) / scale
+    return beta
+
+
+def scaled_solve(g: FloatArray, xty: FloatArray) -> FloatArray | None:
+    """:meth:`Separable._linear`'s solve of a Gram matrix ``g`` of four to six columns (a
+    second-order path's five, an integrating path's four), when the determinant's bound
+    of :func:`well_conditioned` finds it well conditioned; ``None`` when the bound does
+    not decide (or NumPy's determinant gufunc is not there).
+
+    As :func:`scaled_solve_3`: the scale and the scaled matrix's entries ``g_ij/(s_i
+    s_j)`` on Python floats, the same operations on the same values as the general code
+    (``g`` is symmetric to the bit), the bound from the determinant, and NumPy's solve;
+    where the bound decides, the SVD would have found the matrix well conditioned too.
+    """
+    if _det is None:
+        return None
+    rows = g.tolist()
+    m = len(rows)
+    s = [math.sqrt(rows[j][j]) or 1.0 for j in range(m)]
+    scaled = [[rows[j][k] / (s[j] * s[k]) for k in range(m)] for j in range(m)]
+    trace = math.fsum(scaled[j][j] for j in range(m))
+    gram = np.array(scaled)
+    det = float(_det(gram, signature="d->d"))
+    if not (det - 1e-12) * (0.1 * _MAX_COND) > trace * (trace / (m - 1)) ** (m - 1):
+        return None
+    scale = np.array(s)
     beta: FloatArray = gram_solve(gram, xty / scale) / scale
     return beta

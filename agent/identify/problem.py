@@ -9,7 +9,9 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
-from agent.identify.linalg import gram_solve, scaled_solve_3, well_conditioned
+from agent.identify import memo
+from agent.identify.linalg import gram_solve, scaled_solve, scaled_solve_3, well_conditioned
+from agent.identify.memo import Memo
 from agent.identify.structures import Structure
 
 __all__ = ["MODE_FLOOR_LN", "WHOLE", "Layout", "Separable"]
@@ -91,6 +93,9 @@ class Separable:
         self._cache: dict[int, tuple[object, tuple[list[FloatArray], list[FloatArray]]]] = {}
         self._fixed_cache: dict[object, tuple[list[FloatArray], list[FloatArray]]] = {}
         self._buffer: _Buffer | None = None
+        self._responses = Memo()
+        self._modes = Memo()
+        self._remember = len(y) >= memo.MEMO_FROM_ROWS
         self.starts = starts
         self.spans = list(zip(starts, (*starts[1:], self.n), strict=True))
         segment = np.zeros(self.n, dtype=int)
@@ -165,10 +170,16 @@ class Separable:
         if hit is not None and hit[0] == key:
             return hit[1]
         s = self.structs[i]
-        if len(self.spans) == 1:
-            full = s.columns(nat, self.dus[i], self.ts)
-        else:
+        if s.kind != "sopdt" or not self._remember:  # a first order: every step moves it
             pieces = [s.columns(nat, self.dus[i][a:b], self.ts) for a, b in self.spans]
+        else:
+            pieces = [
+                s.columns(nat, self.dus[i][a:b], self.ts, self._responses.first_order(i, a))
+                for a, b in self.spans
+            ]
+        if len(pieces) == 1:
+            full = pieces[0]
+        else:
             full = [np.concatenate(c) for c in zip(*pieces, strict=True)]
         every_row = (rows.start or 0) == 0 and rows.stop is None and (rows.step or 1) == 1
         response = full if every_row else [col[rows] for col in full]
@@ -176,18 +187,28 @@ class Separable:
         self._cache[i] = (key, part)
         return part
 
-    def mode_columns(self, i: int, nat: FloatArray, rows: slice) -> list[FloatArray]:
+    def mode_columns(
+        self, i: int, nat: FloatArray, rows: slice, remember: bool = True
+    ) -> list[FloatArray]:
         """Path ``i``'s free-response columns at ``rows`` for dynamics ``nat`` (one per
-        pole and segment), as :meth:`design` has them."""
+        pole and segment), as :meth:`design` has them; remembered by pole unless
+        ``remember`` is false (a grid of lags meets each pole once)."""
         every_row = (rows.start or 0) == 0 and rows.stop is None and (rows.step or 1) == 1
         k = self.k if every_row else self.k[rows]
         modes: list[FloatArray] = []
+        remember = remember and self._remember
         for p in self.structs[i].modes(nat, self.ts):
             if p < 1.0 - 1e-9:
+                key = (p, rows.start, rows.stop, rows.step)
+                mode = self._modes.get(key) if remember else None
+                if mode is None:
+                    mode = self._mode(p, k)
+                    if remember:
+                        self._modes.put(key, mode)
                 if len(self.starts) == 1:
-                    modes.append(self._mode(p, k))
+                    modes.append(mode)
                 else:
-                    modes.extend(self._per_segment(self._mode(p, k), rows))
+                    modes.extend(self._per_segment(mode, rows))
         return modes
 
     def columns_but(self, i: int, nats: list[FloatArray], rows: slice) -> list[FloatArray]:
@@ -264,6 +285,10 @@ class Separable:
             beta3 = scaled_solve_3(g, xs.T @ ys)
             if beta3 is not None:
                 return beta3, xs
+        elif 4 <= g.shape[0] <= 6:
+            beta_m = scaled_solve(g, xs.T @ ys)
+            if beta_m is not None:
+                return beta_m, xs
         scale = np.sqrt(g.diagonal())
         if not scale.all():
             scale[scale == 0.0] = 1.0
@@ -380,8 +405,8 @@ class Separable:
         rows = self.rows if rows is None else rows
         x = self._reused_design(nats, rows)
         beta, x = self._linear(x, rows, self._owners_if_many(nats, rows))
-        r: FloatArray = self.y[rows] - x @ beta
-        return r
+        r: FloatArray = x @ beta
+        return np.subtract(self.y[rows], r, out=r)  # y − Xβ, in place
 
     def residual_q(self, q: FloatArray, rows: slice | None = None) -> FloatArray:
         nats = [s.natural(qi) for s, qi in zip(self.structs, self.split(q), strict=True)]
