@@ -33,7 +33,14 @@ from agent.history.episodes import (
     Refusal,
 )
 from agent.history.excitation import excitation
-from agent.history.window import HISTORY_CHUNK_ROWS, Progress, fit_history, mode_rows, read_history
+from agent.history.window import (
+    HISTORY_CHUNK_ROWS,
+    Progress,
+    TagFacts,
+    fit_history,
+    mode_rows,
+    read_history,
+)
 from agent.logs import get_logger
 from agent.plan import Plan
 from agent.records import MAX_SEGMENTS, TimeSlice
@@ -145,21 +152,24 @@ async def discover(
         for k in range(math.ceil((end - start).total_seconds() / step))
     ]
     search = EpisodeSearch(pairs, plan.scan_s, lambda f: mode_rows(plan, f), options)
+    facts = TagFacts(dcs)  # each tag's compression settings and units read once
     for k, a in enumerate(edges):  # one chunk in memory at a time
         b = min(a + timedelta(seconds=step - plan.scan_s), end)
-        part = await read_history(plan, dcs, a, b)
+        part = await read_history(plan, dcs, a, b, facts=facts)
         if part.compressed:
             tag, why = next(iter(part.compressed.items()))
             raise DataFileError("history", tag, None, f"{why}: no episode can be judged on it")
         search.feed(part.frame, last=k == len(edges) - 1)
         if progress is not None:
             progress((k + 1) / len(edges), "searching for episodes")
-    return await _fit_pairs(plan, dcs, pairs, search.result(), out, (start, end), plan_file)
+    found = search.result()
+    return await _fit_pairs(plan, dcs, facts, pairs, found, out, (start, end), plan_file)
 
 
 async def _fit_pairs(
     plan: Plan,
     dcs: DcsClient,
+    facts: TagFacts,
     pairs: Sequence[PairSpec],
     found: Episodes,
     out: Path,
@@ -193,9 +203,9 @@ async def _fit_pairs(
                     f"the {len(fitted)} longest of its {len(kept)} episodes (one fit takes at "
                     f"most {MAX_SEGMENTS} segments)"
                 )
-            entry["model"], entry["fit"] = await _fit_pair(plan, dcs, pair, fitted, out)
-            if entry["model"] is not None:
-                entry["excitation"] = excitation(kept, entry["model"], plan.scan_s, plan_file)
+            entry["model"], entry["fit"] = await _fit_pair(plan, dcs, facts, pair, fitted, out)
+            if entry["model"] is not None:  # of the episodes the fit took, as its intervals
+                entry["excitation"] = excitation(fitted, entry["model"], plan.scan_s, plan_file)
         doc["pairs"].append(entry)
     await asyncio.to_thread(_write, out, doc)
     _log.info("discovered", plan=plan.name, pairs=len(pairs), episodes=len(found.kept))
@@ -215,7 +225,12 @@ def fitted_episodes(kept: Sequence[Episode]) -> list[Episode]:
 
 
 async def _fit_pair(
-    plan: Plan, dcs: DcsClient, pair: PairSpec, kept: Sequence[Episode], out: Path
+    plan: Plan,
+    dcs: DcsClient,
+    facts: TagFacts,
+    pair: PairSpec,
+    kept: Sequence[Episode],
+    out: Path,
 ) -> tuple[dict[str, Any] | None, str]:
     """The pair fitted over its episodes (with the inputs that moved in them beside it):
     its model from ``models.json``, and the directory the fit wrote."""
@@ -225,14 +240,16 @@ async def _fit_pair(
     try:
         try:
             doc = await fit_history(
-                plan, dcs, windows, where, pvs=[pair.pv], mvs=[pair.mv, *beside]
+                plan, dcs, windows, where, pvs=[pair.pv], mvs=[pair.mv, *beside], facts=facts
             )
         except DataFileError as exc:
             if exc.field != "--mv" or not beside:
                 raise
             # An input seen to move beside it that the fit judges still over the episodes
             # (its own test of a DV's moves): the pair alone.
-            doc = await fit_history(plan, dcs, windows, where, pvs=[pair.pv], mvs=[pair.mv])
+            doc = await fit_history(
+                plan, dcs, windows, where, pvs=[pair.pv], mvs=[pair.mv], facts=facts
+            )
     except DataFileError as exc:
         return None, f"{where.name}: not fitted: {exc}"
     model = next((m for m in doc["models"] if m["pv"] == pair.pv and m["mv"] == pair.mv), None)

@@ -2,9 +2,12 @@
 Cramér-Rao bound of its episodes at the fitted model (issue 28: identifiability, said
 honestly).
 
-The bound is of the episodes as the fit took them, each a segment with its own bias and
-initial state, with the input rebuilt from its moves (held between them, as an OP is),
-at the fitted model and the fit's noise. A pair whose bound leaves the gain wider than
+The figures are of the episodes the fit took (at most
+:data:`~agent.records.MAX_SEGMENTS` of a pair's kept ones), the data its intervals are
+of: a bound over episodes the fit never saw would promise a precision its model does not
+have. The bound is of those episodes as the fit took them, each a segment with its own
+bias and initial state, with the input rebuilt from its moves (held between them, as an
+OP is), at the fitted model and the fit's noise. A pair whose bound leaves the gain wider than
 :data:`GAIN_TARGET_REL` says what it would need: more moves of the sizes seen, or larger
 ones, and the test that would give them (``stepagent design``).
 """
@@ -44,12 +47,12 @@ def _inputs(episodes: Sequence[Episode], ts: float) -> list[np.ndarray]:
 def excitation(
     episodes: Sequence[Episode], model: Mapping[str, Any], ts: float, plan_file: str
 ) -> dict[str, Any]:
-    """The excitation figures of a pair's kept episodes at its fitted model.
+    """The excitation figures of the episodes a pair was fitted over, at its model.
 
     Parameters
     ----------
     episodes
-        The pair's kept episodes.
+        The episodes its fit took (see :func:`agent.history.discover.fitted_episodes`).
     model
         Its model, as ``models.json`` has it (``type``, ``gain``, ``deadtime_s``, ``lag_s``,
         ``fit.noise_sd``).
@@ -61,15 +64,16 @@ def excitation(
     Returns
     -------
     dict
-        ``moves`` (their number), ``effect_sd`` (the median move's effect on the PV, in
-        its noise SDs: ``|K·Δu|/σ``), ``crb`` (the standard errors' bound of the gain,
-        deadtime and lag), ``gain_ci95_rel_bound`` (the narrowest 95 % half-width of the
-        gain, relative) and ``needs`` (what would identify the gain to
+        ``episodes`` and ``moves`` (their numbers), ``effect_sd`` (the median move's
+        effect on the PV, in its noise SDs: ``|K·Δu|/σ``), ``crb`` (the standard errors'
+        bound of the gain, deadtime and lag), ``gain_ci95_rel_bound`` (the narrowest 95 %
+        half-width of the gain, relative) and ``needs`` (what would identify the gain to
         :data:`GAIN_TARGET_REL`, or ``None``).
     """
     sizes = [abs(m.size) for e in episodes for m in e.moves]
     gain, noise = float(model["gain"]), float(model["fit"]["noise_sd"])
     out: dict[str, Any] = {
+        "episodes": len(episodes),
         "moves": len(sizes),
         "effect_sd": float(np.median([abs(gain) * s / noise for s in sizes]))
         if noise > 0

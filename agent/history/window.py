@@ -40,6 +40,7 @@ __all__ = [
     "HISTORY_CHUNK_ROWS",
     "HistoryRecords",
     "Progress",
+    "TagFacts",
     "fit_history",
     "mode_rows",
     "read_history",
@@ -79,6 +80,46 @@ class HistoryRecords:
     as_compressed: dict[str, npt.NDArray[np.float64]]
 
 
+class TagFacts:
+    """What the server says of each tag apart from its history — whether its properties
+    say it is compressed, its units and EU range — read once per tag and remembered, for
+    a reader that reads the same tags many times (a discovery: every chunk of the window,
+    then every pair's episodes).
+
+    Parameters
+    ----------
+    dcs
+        A connected client.
+    """
+
+    def __init__(self, dcs: DcsClient) -> None:
+        self._dcs = dcs
+        self._compressed: dict[str, str | None] = {}
+        self._meta: dict[str, dict[str, Any]] = {}
+
+    async def compressed(self, tag: str) -> str | None:
+        """Why the server's properties say ``tag``'s history is compressed now, or
+        ``None`` (the stored points' spacing is judged chunk by chunk as they are read)."""
+        if tag not in self._compressed:
+            info = await self._dcs.compression(tag)
+            why = None
+            if info.compressing is not None:
+                now = compression_from_properties(tag, info.compressing, info.comp_dev or 0.0)
+                why = now.message if now.status is Status.FAIL else None
+            self._compressed[tag] = why
+        return self._compressed[tag]
+
+    async def meta(self, tag: str) -> dict[str, Any]:
+        """``{"units", "eu_range"}`` of ``tag``, as a run's ``tags.json`` has them."""
+        if tag not in self._meta:
+            info = await self._dcs.meta(tag)
+            self._meta[tag] = {
+                "units": info.units,
+                "eu_range": list(info.eu_range) if info.eu_range else None,
+            }
+        return dict(self._meta[tag])
+
+
 async def read_history(
     plan: Plan,
     dcs: DcsClient,
@@ -87,6 +128,7 @@ async def read_history(
     *,
     max_hold_s: float | None = None,
     progress: Progress | None = None,
+    facts: TagFacts | None = None,
 ) -> HistoryRecords:
     """Read the plan's recorded tags over ``[start, end]`` and put them on the scan grid.
 
@@ -104,6 +146,9 @@ async def read_history(
         change).
     progress
         Called with the fraction read and the tag being read.
+    facts
+        The tags' compression settings and metadata, as read before (default: read
+        here, once per tag).
 
     Raises
     ------
@@ -128,6 +173,7 @@ async def read_history(
     loops = plan.loop_map()
     mode_nodes = {n for t in tags for n in loops.loop(t.rsplit(".", 1)[0]).mode_nodes}
     meta: dict[str, Any] = {}
+    facts = facts or TagFacts(dcs)
     done = 0
     for tag in tags:
         points = 0
@@ -144,16 +190,12 @@ async def read_history(
                 progress(done / (chunks * len(tags)), tag)
         if not points:
             raise DataFileError("history", tag, None, "the server holds no history in the window")
-        why = await _compression(dcs, tag) or spaced
+        why = await facts.compressed(tag) or spaced
         if why is not None and tag in mode_nodes:
             stepped.append(tag)  # a mode is a step signal: its stored changes are all of it
         elif why is not None:
             compressed[tag] = why
-        info = await dcs.meta(tag)
-        meta[tag] = {
-            "units": info.units,
-            "eu_range": list(info.eu_range) if info.eu_range else None,
-        }
+        meta[tag] = await facts.meta(tag)
     frame = pd.DataFrame(
         {"time": pd.date_range(start, periods=rows, freq=pd.Timedelta(seconds=ts)), **grid.columns}
     )
@@ -161,17 +203,6 @@ async def read_history(
         frame[tag] = grid.reconstructed(tag, interpolate=False)
     as_compressed = {t: grid.reconstructed(t, t.endswith(".PV")) for t in compressed}
     return HistoryRecords(frame, compressed, meta, as_compressed)
-
-
-async def _compression(dcs: DcsClient, tag: str) -> str | None:
-    """Why the server's properties say ``tag``'s history is compressed now, or ``None``
-    (the stored points' spacing is judged chunk by chunk as they are read)."""
-    info = await dcs.compression(tag)
-    if info.compressing is not None:
-        now = compression_from_properties(tag, info.compressing, info.comp_dev or 0.0)
-        if now.status is Status.FAIL:
-            return now.message
-    return None
 
 
 def mode_rows(plan: Plan, frame: pd.DataFrame) -> dict[str, BoolArray]:
@@ -212,6 +243,7 @@ async def fit_history(
     progress: Progress | None = None,
     pvs: Sequence[str] = (),
     mvs: Sequence[str] = (),
+    facts: TagFacts | None = None,
 ) -> dict[str, Any]:
     """Fit a plan's models from the historian over one or more windows and write the
     files a run's fit writes into ``out``.
@@ -242,6 +274,9 @@ async def fit_history(
         As for :func:`read_history` (the progress is per window).
     pvs, mvs
         Only these outputs and inputs (empty: all the plan's).
+    facts
+        The tags' compression settings and metadata, as read before (default: read
+        here, once per tag for all the windows).
 
     Returns
     -------
@@ -256,8 +291,11 @@ async def fit_history(
     """
     if not windows:
         raise DataFileError("history", "--start/--end", None, "give a window to fit")
+    facts = facts or TagFacts(dcs)
     parts = [
-        await read_history(plan, dcs, w.start, w.end, max_hold_s=max_hold_s, progress=progress)
+        await read_history(
+            plan, dcs, w.start, w.end, max_hold_s=max_hold_s, progress=progress, facts=facts
+        )
         for w in windows
     ]
     compressed = {tag: why for p in parts for tag, why in p.compressed.items()}
