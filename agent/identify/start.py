@@ -81,10 +81,18 @@ def _arx_init(
             for du, d in zip(dus, ds, strict=True):
                 cols.append(du[rows - d])
                 cols.append(du[rows - d - 1])
-            seg = segment[rows]
-            cols.extend((seg == j).astype(float) for j in np.unique(seg))
-            nxt = target[rows + 1]
-            x = np.column_stack(cols)
+            # Each segment's own constant, taken out by removing each segment's means
+            # (Frisch-Waugh-Lovell: the same coefficients and residuals as a column of
+            # ones per segment), so the matrix has the regressors' columns alone: twenty
+            # segments' columns made each solve ten times the cost and more.
+            _, seg, count = np.unique(segment[rows], return_inverse=True, return_counts=True)
+
+            def within(v: FloatArray) -> FloatArray:
+                out: FloatArray = v - (np.bincount(seg, weights=v) / count)[seg]
+                return out
+
+            nxt = within(target[rows + 1])
+            x = np.column_stack([within(c) for c in cols])
         coef = lstsq(x, nxt)
         e = nxt - x @ coef
         return float(e @ e) / len(nxt), np.asarray(coef, dtype=float)
