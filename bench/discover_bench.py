@@ -19,7 +19,7 @@ Run: ``python -m bench.discover_bench [--days 1 7 30] [--tags 20] [--opcua-hours
    another's; ``of which fit`` is the part of the wall time spent fitting the pairs (and
    writing their reports), the rest is reading and searching; ``CPU time`` is the
    process's (all its threads'), which a loaded machine does not stretch as it does the
-   wall time.
+   wall time. BLAS runs on one thread, as the ``stepagent`` command sets it.
 2. **End to end over OPC UA Historical Access.** The pure-deadtime rig
    (``config/plants/pure_deadtime.yaml``, 3 s scan, its four tags) simulated for
    ``--opcua-hours`` with an OP move every hour, served by the simulated server
@@ -37,6 +37,7 @@ import asyncio
 import json
 import logging
 import math
+import os
 import resource
 import subprocess
 import sys
@@ -47,6 +48,11 @@ from collections.abc import AsyncIterator, Callable
 from datetime import datetime, timedelta
 from pathlib import Path
 from typing import Any
+
+# One BLAS thread, as the ``stepagent`` command sets it before NumPy loads (a value set
+# outside wins): with OpenBLAS's own threads the fit's thin products contended with the
+# machine's other work, and the bench measured a slower discovery than the command's.
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 import numpy as np
 import yaml
@@ -102,9 +108,20 @@ class _Archive:
         return op
 
     def _pv(self, t: np.ndarray, rng: np.random.Generator) -> np.ndarray:
-        pv = np.full(t.shape, 60.0)
+        """The PV at ``t`` (in time order): each move's FOPDT response added in turn.
+
+        A move settled before ``t[0]`` by 40 lags adds exactly its gain's share (1 − e⁻⁴⁰
+        is 1.0 in float64) and one after ``t[-1]`` nothing, so only the others' are
+        computed: the same values, at a cost that does not grow with the window (a
+        month's 361 moves over every chunk were about 7 s of the 30-day row)."""
         steps = np.diff(np.concatenate([[50.0], self.move_op]))
-        for tm, du in zip(self.move_t, steps, strict=True):
+        settled = self.move_t + DEADTIME_S + 40.0 * LAG_S < t[0]
+        level = 60.0
+        for du in steps[settled]:  # in the order the whole sum adds them
+            level += GAIN * du
+        pv = np.full(t.shape, level)
+        active = ~settled & (self.move_t + DEADTIME_S < t[-1])
+        for tm, du in zip(self.move_t[active], steps[active], strict=True):
             late = t - tm - DEADTIME_S
             pv += np.where(late > 0, GAIN * du * (1.0 - np.exp(-np.maximum(late, 0) / LAG_S)), 0.0)
         noisy: np.ndarray = pv + rng.normal(0.0, NOISE, t.size)
