@@ -37,6 +37,7 @@ import numpy as np
 import numpy.typing as npt
 import pandas as pd
 from numpy.lib.stride_tricks import sliding_window_view
+from scipy.ndimage import maximum_filter1d, minimum_filter1d
 
 __all__ = [
     "Episode",
@@ -221,7 +222,10 @@ def _level_change(x: FloatArray, w: int, threshold: float) -> FloatArray:
     if x.size < 2 * w:
         return change
     windows = sliding_window_view(x, w)  # row i: x[i : i + w]
-    high, low = windows.max(axis=1), windows.min(axis=1)
+    # Each window's extremes by a running filter (half the cost of reducing the strided
+    # windows; a window with a NaN may then pass, and its medians are NaN: not a move).
+    high = maximum_filter1d(x, w, origin=-(w // 2))[: windows.shape[0]]
+    low = minimum_filter1d(x, w, origin=-(w // 2))[: windows.shape[0]]
     k = np.arange(w, x.size - w + 1)  # rows with w rows before and w from them on
     may = (high[k] - low[k - w] > threshold) | (high[k - w] - low[k] > threshold)
     rows = k[may]
