@@ -27,7 +27,8 @@ Run: ``python -m bench.discover_bench [--days 1 7 30] [--tags 20] [--opcua-hours
    through a real :class:`~agent.dcs.client.DcsClient`: the whole time per value read,
    and the parts of it spent in asyncua's ``read_raw_history`` (the server's encoding,
    loopback, the client's decoding: both ends in one process) and in the conversion of
-   its DataValues to arrays.
+   its DataValues to arrays; and the property reads beside the history (compression
+   settings, units and range: each tag's read once in a discovery).
 """
 
 from __future__ import annotations
@@ -235,6 +236,8 @@ async def opcua(hours: float) -> dict[str, float]:
             plan = _rig_plan(server.endpoint)
             raw = _Timed(dcs._raw_history)
             vars(dcs)["_raw_history"] = raw.acall  # timed, the same method
+            props = _Timed(dcs._property)
+            vars(dcs)["_property"] = props.acall  # counted: compression settings, units
             vars(client_module)["samples_of"] = convert.call
             with tempfile.TemporaryDirectory() as out:
                 t1 = time.perf_counter()
@@ -251,6 +254,7 @@ async def opcua(hours: float) -> dict[str, float]:
         "tags": len(plan.recorded_tags()),
         "values": convert.values,
         "reads": raw.calls,
+        "property_reads": props.calls,
         "kept": len(pair["kept"]),
         "wall_s": wall,
         "asyncua_s": raw.s,
@@ -266,12 +270,24 @@ def _per_value_us(seconds: float, values: float) -> str:
 def _print_opcua(r: dict[str, float]) -> None:
     rest = r["wall_s"] - r["asyncua_s"] - r["convert_s"]
     print("\n## 2. End to end over OPC UA Historical Access (simulated server, loopback)\n")
-    print("| window | tags | values read | history reads | episodes kept | time | "
-          "asyncua read_raw_history | DataValues to arrays | the rest (search, fit) |")  # fmt: skip
-    print("| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |")
+    heads = [
+        "window",
+        "tags",
+        "values read",
+        "history reads",
+        "property reads",
+        "episodes kept",
+        "time",
+        "asyncua read_raw_history",
+        "DataValues to arrays",
+        "the rest (search, fit)",
+    ]
+    print("| " + " | ".join(heads) + " |")
+    print("| --- " + "| ---: " * 9 + "|")
     v = r["values"]
     print(
-        f"| {r['hours']:g} h at 3 s | {r['tags']} | {v:,} | {r['reads']} | {r['kept']} | "
+        f"| {r['hours']:g} h at 3 s | {r['tags']} | {v:,} | {r['reads']} | "
+        f"{r['property_reads']} | {r['kept']} | "
         f"{r['wall_s']:.1f} s | {r['asyncua_s']:.1f} s ({_per_value_us(r['asyncua_s'], v)}"
         f"/value) | {r['convert_s']:.2f} s ({_per_value_us(r['convert_s'], v)}/value) | "
         f"{rest:.1f} s |"
