@@ -230,6 +230,18 @@ async def _held_now(plan: Plan, dcs: DcsClient) -> RunConditions:
     return RunConditions(now, None, "at the fit, not over the window")
 
 
+def _history_run(windows: Sequence[TimeSlice], excluded: Sequence[TimeSlice]) -> dict[str, Any]:
+    """What ``models.json`` says of the history a fit is of: its windows and exclusions."""
+    spans = [{"start": w.start.isoformat(), "end": w.end.isoformat()} for w in windows]
+    return {
+        "id": "history " + ", ".join(f"{w['start']} .. {w['end']}" for w in spans),
+        "state": None,
+        "source": "history",
+        "windows": spans,
+        "excluded": [{"start": e.start.isoformat(), "end": e.end.isoformat()} for e in excluded],
+    }
+
+
 async def fit_history(
     plan: Plan,
     dcs: DcsClient,
@@ -311,14 +323,7 @@ async def fit_history(
     if len(parts) > 1:
         unusable["between two windows"] = between
     unusable |= mode_rows(plan, frame)
-    spans = [{"start": w.start.isoformat(), "end": w.end.isoformat()} for w in windows]
-    run = {
-        "id": "history " + ", ".join(f"{w['start']} .. {w['end']}" for w in spans),
-        "state": None,
-        "source": "history",
-        "windows": spans,
-        "excluded": [{"start": e.start.isoformat(), "end": e.end.isoformat()} for e in excluded],
-    }
+    run = _history_run(windows, excluded)
     warnings = {
         tag: FitWarning(
             "compressed-history",
