@@ -205,7 +205,9 @@ async def _fit_pairs(
                 )
             entry["model"], entry["fit"] = await _fit_pair(plan, dcs, facts, pair, fitted, out)
             if entry["model"] is not None:  # of the episodes the fit took, as its intervals
-                entry["excitation"] = excitation(fitted, entry["model"], plan.scan_s, plan_file)
+                entry["excitation"] = excitation(
+                    fitted, entry["model"], plan.scan_s, plan_file, kept=len(kept)
+                )
         doc["pairs"].append(entry)
     await asyncio.to_thread(_write, out, doc)
     _log.info("discovered", plan=plan.name, pairs=len(pairs), episodes=len(found.kept))

@@ -45,7 +45,12 @@ def _inputs(episodes: Sequence[Episode], ts: float) -> list[np.ndarray]:
 
 
 def excitation(
-    episodes: Sequence[Episode], model: Mapping[str, Any], ts: float, plan_file: str
+    episodes: Sequence[Episode],
+    model: Mapping[str, Any],
+    ts: float,
+    plan_file: str,
+    *,
+    kept: int | None = None,
 ) -> dict[str, Any]:
     """The excitation figures of the episodes a pair was fitted over, at its model.
 
@@ -60,6 +65,9 @@ def excitation(
         The scan, s.
     plan_file
         The plan, for the command that would design a test.
+    kept
+        The pair's kept episodes in the window, when more than the fit took (``needs``
+        then says its figures are of the fit's, not of the window's).
 
     Returns
     -------
@@ -90,17 +98,20 @@ def excitation(
     out["crb"] = {"gain": bound.gain, "deadtime_s": bound.deadtime_s, "lag_s": bound.lag_s}
     out["gain_ci95_rel_bound"] = rel if math.isfinite(rel) else None
     if not math.isfinite(rel) or rel > GAIN_TARGET_REL:
-        out["needs"] = _needs(rel, len(sizes), float(np.median(sizes)), plan_file)
+        source = "this window"
+        if kept is not None and kept > len(episodes):
+            source = f"the {len(episodes)} of this window's {kept} episodes one fit takes"
+        out["needs"] = _needs(rel, len(sizes), float(np.median(sizes)), plan_file, source)
     return out
 
 
-def _needs(rel: float, moves: int, size: float, plan_file: str) -> str:
+def _needs(rel: float, moves: int, size: float, plan_file: str, source: str) -> str:
     design = f"a test designed for it: stepagent design {plan_file}"
     if not math.isfinite(rel):
-        return f"not identifiable from this window: the gain is not determined; it needs {design}"
+        return f"not identifiable from {source}: the gain is not determined; it needs {design}"
     factor = rel / GAIN_TARGET_REL
     return (
-        f"not identifiable from this window to ±{100 * GAIN_TARGET_REL:g} % in gain (at best "
+        f"not identifiable from {source} to ±{100 * GAIN_TARGET_REL:g} % in gain (at best "
         f"±{100 * rel:.3g} %): it needs about {math.ceil(moves * factor**2)} moves of "
         f"{size:.3g} (or moves {factor:.2g} times larger), or {design}"
     )

@@ -11,6 +11,7 @@ MAN; TIC-1.PV is its FOPDT response (gain 0.8, deadtime 22.7 s, lag 45 s) with n
 from __future__ import annotations
 
 import asyncio
+import math
 from collections import Counter
 from collections.abc import AsyncIterator
 from datetime import datetime, timedelta
@@ -18,15 +19,16 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import pandas as pd
 import pytest
 
 from agent.dcs.client import CompressionInfo, TagMeta
-from agent.history.discover import discover
+from agent.history.discover import discover, fitted_episodes
+from agent.history.episodes import Episode, Move
+from agent.history.excitation import excitation
 from agent.plan import Plan, parse_plan
 from agent.records import MAX_SEGMENTS, Samples
 from agent.records.samples import as_datetime64
-
-pytestmark = pytest.mark.asyncio
 
 START = datetime.fromisoformat("2026-01-05T00:00:00+00:00")
 GAIN, DEADTIME_S, LAG_S, NOISE = 0.8, 22.7, 45.0, 0.05
@@ -102,6 +104,7 @@ async def _discover(h: _Historian, seconds: int, out: Path, chunk_s: float) -> d
     return doc
 
 
+@pytest.mark.asyncio
 async def test_each_tags_settings_are_read_once_per_discovery(tmp_path: Path) -> None:
     """Four hours read in chunks of an hour, then its episodes read again for the fit:
     each tag's compression settings and units read once in all (they were read for
@@ -116,6 +119,7 @@ async def test_each_tags_settings_are_read_once_per_discovery(tmp_path: Path) ->
     assert dict(h.reads) == {(what, tag): 1 for what in ("compression", "meta") for tag in tags}
 
 
+@pytest.mark.asyncio
 async def test_the_excitation_figures_are_of_the_episodes_fitted(tmp_path: Path) -> None:
     """Forty episodes kept, one fit takes twenty: the excitation's moves and its
     Cramér-Rao bound are of those twenty, so the bound is the fit's own interval's
@@ -131,3 +135,27 @@ async def test_the_excitation_figures_are_of_the_episodes_fitted(tmp_path: Path)
     assert abs(m["gain"] / GAIN - 1.0) < 0.05
     ratio = x["gain_ci95_rel_bound"] / m["gain_ci95_rel"]
     assert 0.8 < ratio <= 1.2, ratio
+
+
+def test_what_a_pair_needs_says_its_figures_are_of_the_episodes_one_fit_takes() -> None:
+    """Thirty episodes of one OP move of 0.02 % (a PV effect of 0.3 noise SDs), twenty
+    fitted: short of ±10 % in gain, and the sentence says it is of those twenty of the
+    window's thirty, not of the window (with no more kept than fitted, of the window)."""
+    settle = pd.Timedelta(seconds=203)
+    starts = [pd.Timestamp(START) + k * pd.Timedelta(seconds=600) for k in range(30)]
+    kept = [
+        Episode("TIC-1.PV", "TIC-1.OP", t, t + 2 * settle, (Move(t + settle, 0.02, math.inf),),
+                "open-loop")
+        for t in starts
+    ]  # fmt: skip
+    model = {"type": "fopdt", "gain": GAIN, "deadtime_s": DEADTIME_S, "lag_s": LAG_S,
+             "fit": {"noise_sd": NOISE}}  # fmt: skip
+    fitted = fitted_episodes(kept)
+    x = excitation(fitted, model, 1.0, "p.yaml", kept=len(kept))
+    assert (x["episodes"], x["moves"]) == (MAX_SEGMENTS, MAX_SEGMENTS)
+    assert x["gain_ci95_rel_bound"] > 0.10
+    assert x["needs"].startswith(
+        f"not identifiable from the {MAX_SEGMENTS} of this window's 30 episodes one fit takes"
+    )
+    alone = excitation(fitted, model, 1.0, "p.yaml", kept=MAX_SEGMENTS)
+    assert alone["needs"].startswith("not identifiable from this window to ±10 % in gain")
