@@ -28,7 +28,9 @@ Run: ``python -m bench.discover_bench [--days 1 7 30] [--tags 20] [--opcua-hours
    and the parts of it spent in asyncua's ``read_raw_history`` (the server's encoding,
    loopback, the client's decoding: both ends in one process) and in the conversion of
    its DataValues to arrays; and the property reads beside the history (compression
-   settings, units and range: each tag's read once in a discovery).
+   settings, units and range: each tag's read once in a discovery). Then the client's
+   share alone (:func:`decode_cost`), which a real server's speed does not change:
+   asyncua decoding a HistoryData of 50,000 doubles, and its DataValues made arrays.
 """
 
 from __future__ import annotations
@@ -61,6 +63,7 @@ import yaml
 import agent.dcs.client as client_module
 import agent.history.discover as discovery
 from agent.dcs.client import CompressionInfo, DcsClient, TagMeta
+from agent.dcs.reading import samples_of
 from agent.history.discover import discover
 from agent.logs import configure_logging
 from agent.plan import Plan, parse_plan
@@ -263,6 +266,35 @@ async def opcua(hours: float) -> dict[str, float]:
     }
 
 
+def decode_cost(n: int = 50_000) -> dict[str, float]:
+    """asyncua's own binary decoding of one HistoryData of ``n`` doubles (source and
+    server timestamps, status good), CPU µs a value: the client's share of a history read
+    that no server, however fast, takes off it."""
+    from asyncua import ua
+    from asyncua.common.utils import Buffer
+    from asyncua.ua.ua_binary import struct_from_binary, struct_to_binary
+
+    t0 = START
+    values = [
+        ua.DataValue(
+            ua.Variant(50.0 + 1e-4 * i, ua.VariantType.Double),
+            ua.StatusCode(0),
+            SourceTimestamp=t0 + timedelta(seconds=i),
+            ServerTimestamp=t0 + timedelta(seconds=i),
+        )
+        for i in range(n)
+    ]
+    body = struct_to_binary(ua.HistoryData(DataValues=values))
+    c0 = time.process_time()
+    back = struct_from_binary(ua.HistoryData, Buffer(body))
+    decode = time.process_time() - c0
+    assert len(back.DataValues) == n
+    c0 = time.process_time()
+    samples_of(back.DataValues)
+    convert = time.process_time() - c0
+    return {"bytes": len(body) / n, "decode_us": 1e6 * decode / n, "convert_us": 1e6 * convert / n}
+
+
 def _per_value_us(seconds: float, values: float) -> str:
     return f"{1e6 * seconds / values:.2f} µs" if values else "—"
 
@@ -293,6 +325,15 @@ def _print_opcua(r: dict[str, float]) -> None:
         f"{rest:.1f} s |"
     )
     print(f"\n(simulating the {r['hours']:g} h took {r['sim_s']:.1f} s, not counted.)")
+    d = decode_cost()
+    month = 30 * 86400 * 20  # 30 days of 20 tags at 1 s
+    print(
+        f"\nThe client's share alone: asyncua decodes a HistoryData of 50,000 doubles "
+        f"({d['bytes']:.0f} bytes a value) in {d['decode_us']:.1f} µs CPU a value, and "
+        f"its DataValues become arrays in {d['convert_us']:.1f} µs: 30 days of 20 tags at "
+        f"1 s would spend {month * (d['decode_us'] + d['convert_us']) / 6e7:.1f} min in "
+        "them, whatever the server."
+    )
 
 
 def main(argv: list[str] | None = None) -> None:
