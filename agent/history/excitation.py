@@ -7,9 +7,9 @@ The figures are of the episodes the fit took (at most
 of: a bound over episodes the fit never saw would promise a precision its model does not
 have. The bound is of those episodes as the fit took them, each a segment with its own
 bias and initial state, with the input rebuilt from its moves (held between them, as an
-OP is), at the fitted model and the fit's noise. A pair whose bound leaves the gain wider than
-:data:`GAIN_TARGET_REL` says what it would need: more moves of the sizes seen, or larger
-ones, and the test that would give them (``stepagent design``).
+OP is), at the fitted model and the fit's noise. A pair whose bound leaves the gain
+wider than :data:`GAIN_TARGET_REL` says what it would need: more moves of the sizes
+seen, or larger ones, and the test that would give them (``stepagent design``).
 """
 
 from __future__ import annotations
