@@ -89,18 +89,23 @@ class TagArchive:
             self._append(pt, pv, self._last_good)
         self.spec = spec
 
-    def read(self, start_s: float, end_s: float) -> list[HistoryPoint]:
-        """Points with ``start_s <= t <= end_s``, in time order, snapshot included."""
+    def read(self, start_s: float, end_s: float, last: int | None = None) -> list[HistoryPoint]:
+        """Points with ``start_s <= t <= end_s``, in time order, snapshot included; only
+        the ``last`` latest of them when given (a backward read of a few values: the
+        value in force at an instant, read before every chunk, made a point of each
+        stored one back to the lookback's start)."""
         lo = bisect.bisect_left(self.times, start_s)
         hi = bisect.bisect_right(self.times, end_s)
+        if last is not None:  # the compressor's pending points are later than any stored
+            lo = max(lo, hi - last)
         out = [HistoryPoint(self.times[i], self.values[i], self.good[i]) for i in range(lo, hi)]
-        last = self.times[-1] if self.times else -math.inf
+        final = self.times[-1] if self.times else -math.inf
         out.extend(
             HistoryPoint(t, v, True)
             for t, v in self._compressor.pending
-            if start_s <= t <= end_s and t > last
+            if start_s <= t <= end_s and t > final
         )
-        return out
+        return out if last is None else out[max(len(out) - last, 0) :]
 
 
 class Historian:

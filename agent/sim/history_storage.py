@@ -81,12 +81,14 @@ class PlantHistoryStorage(HistoryStorageInterface):  # type: ignore[misc]  # asy
         hi = math.inf if t1 is None else t1
         if lo > hi:
             lo, hi = hi, lo
-        points = archive.read(lo, hi)
-        if reverse:
-            points.reverse()
         limit = self.max_history_data_response_size
         if nb_values:
             limit = min(limit, nb_values)
+        # Backwards, only the latest the answer can hold (and the one after them, for
+        # the continuation point).
+        points = archive.read(lo, hi, last=limit + 1 if reverse else None)
+        if reverse:
+            points.reverse()
         cont = None
         if len(points) > limit:
             cont = self._start + timedelta(seconds=points[limit].t_s)

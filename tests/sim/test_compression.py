@@ -7,6 +7,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from agent.sim.compression import CompressionSpec, compress
+from agent.sim.historian import TagArchive
 
 
 def max_error(points: list[tuple[float, float]], archived: list[tuple[float, float]]) -> float:
@@ -63,3 +64,28 @@ def test_exception_passes_the_value_before_a_step() -> None:
     archived = compress(points, CompressionSpec(True, 0.5, 0.1))
     assert (9.0, 0.0) in archived
     assert (10.0, 5.0) in archived
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    values=st.lists(st.floats(-10.0, 10.0, allow_nan=False), min_size=1, max_size=120),
+    comp_dev=st.sampled_from([0.0, 0.5, 3.0]),
+    bad=st.sets(st.integers(0, 119), max_size=5),
+    window=st.tuples(st.floats(-5.0, 125.0), st.floats(-5.0, 125.0)),
+    last=st.integers(1, 10),
+)
+def test_the_latest_points_of_a_range_are_its_last_ones(
+    values: list[float],
+    comp_dev: float,
+    bad: set[int],
+    window: tuple[float, float],
+    last: int,
+) -> None:
+    """A backward read's few latest points (stored ones, bad ones, and the compressor's
+    pending ones after them) are the last of the whole range's."""
+    archive = TagArchive(CompressionSpec(comp_dev > 0.0, 0.0, comp_dev))
+    for i, v in enumerate(values):
+        archive.record(float(i), v, i not in bad)
+    lo, hi = sorted(window)
+    whole = archive.read(lo, hi)
+    assert archive.read(lo, hi, last=last) == whole[max(len(whole) - last, 0) :]
