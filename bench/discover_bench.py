@@ -19,7 +19,7 @@ Run: ``python -m bench.discover_bench [--days 1 7 30] [--tags 20] [--opcua-hours
    another's; ``of which fit`` is the part of the wall time spent fitting the pairs (and
    writing their reports), the rest is reading and searching; ``CPU time`` is the
    process's (all its threads'), which a loaded machine does not stretch as it does the
-   wall time.
+   wall time. BLAS runs on one thread, as the ``stepagent`` command sets it.
 2. **End to end over OPC UA Historical Access.** The pure-deadtime rig
    (``config/plants/pure_deadtime.yaml``, 3 s scan, its four tags) simulated for
    ``--opcua-hours`` with an OP move every hour, served by the simulated server
@@ -27,7 +27,10 @@ Run: ``python -m bench.discover_bench [--days 1 7 30] [--tags 20] [--opcua-hours
    through a real :class:`~agent.dcs.client.DcsClient`: the whole time per value read,
    and the parts of it spent in asyncua's ``read_raw_history`` (the server's encoding,
    loopback, the client's decoding: both ends in one process) and in the conversion of
-   its DataValues to arrays.
+   its DataValues to arrays; and the property reads beside the history (compression
+   settings, units and range: each tag's read once in a discovery). Then the client's
+   share alone (:func:`decode_cost`), which a real server's speed does not change:
+   asyncua decoding a HistoryData of 50,000 doubles, and its DataValues made arrays.
 """
 
 from __future__ import annotations
@@ -37,6 +40,7 @@ import asyncio
 import json
 import logging
 import math
+import os
 import resource
 import subprocess
 import sys
@@ -48,12 +52,18 @@ from datetime import datetime, timedelta
 from pathlib import Path
 from typing import Any
 
+# One BLAS thread, as the ``stepagent`` command sets it before NumPy loads (a value set
+# outside wins): with OpenBLAS's own threads the fit's thin products contended with the
+# machine's other work, and the bench measured a slower discovery than the command's.
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
 import numpy as np
 import yaml
 
 import agent.dcs.client as client_module
 import agent.history.discover as discovery
 from agent.dcs.client import CompressionInfo, DcsClient, TagMeta
+from agent.dcs.reading import samples_of
 from agent.history.discover import discover
 from agent.logs import configure_logging
 from agent.plan import Plan, parse_plan
@@ -102,9 +112,20 @@ class _Archive:
         return op
 
     def _pv(self, t: np.ndarray, rng: np.random.Generator) -> np.ndarray:
-        pv = np.full(t.shape, 60.0)
+        """The PV at ``t`` (in time order): each move's FOPDT response added in turn.
+
+        A move settled before ``t[0]`` by 40 lags adds exactly its gain's share (1 − e⁻⁴⁰
+        is 1.0 in float64) and one after ``t[-1]`` nothing, so only the others' are
+        computed: the same values, at a cost that does not grow with the window (a
+        month's 361 moves over every chunk were about 7 s of the 30-day row)."""
         steps = np.diff(np.concatenate([[50.0], self.move_op]))
-        for tm, du in zip(self.move_t, steps, strict=True):
+        settled = self.move_t + DEADTIME_S + 40.0 * LAG_S < t[0]
+        level = 60.0
+        for du in steps[settled]:  # in the order the whole sum adds them
+            level += GAIN * du
+        pv = np.full(t.shape, level)
+        active = ~settled & (self.move_t + DEADTIME_S < t[-1])
+        for tm, du in zip(self.move_t[active], steps[active], strict=True):
             late = t - tm - DEADTIME_S
             pv += np.where(late > 0, GAIN * du * (1.0 - np.exp(-np.maximum(late, 0) / LAG_S)), 0.0)
         noisy: np.ndarray = pv + rng.normal(0.0, NOISE, t.size)
@@ -218,6 +239,8 @@ async def opcua(hours: float) -> dict[str, float]:
             plan = _rig_plan(server.endpoint)
             raw = _Timed(dcs._raw_history)
             vars(dcs)["_raw_history"] = raw.acall  # timed, the same method
+            props = _Timed(dcs._property)
+            vars(dcs)["_property"] = props.acall  # counted: compression settings, units
             vars(client_module)["samples_of"] = convert.call
             with tempfile.TemporaryDirectory() as out:
                 t1 = time.perf_counter()
@@ -234,12 +257,42 @@ async def opcua(hours: float) -> dict[str, float]:
         "tags": len(plan.recorded_tags()),
         "values": convert.values,
         "reads": raw.calls,
+        "property_reads": props.calls,
         "kept": len(pair["kept"]),
         "wall_s": wall,
         "asyncua_s": raw.s,
         "convert_s": convert.s,
         "sim_s": sim_wall,
     }
+
+
+def decode_cost(n: int = 50_000) -> dict[str, float]:
+    """asyncua's own binary decoding of one HistoryData of ``n`` doubles (source and
+    server timestamps, status good), CPU µs a value: the client's share of a history read
+    that no server, however fast, takes off it."""
+    from asyncua import ua
+    from asyncua.common.utils import Buffer
+    from asyncua.ua.ua_binary import struct_from_binary, struct_to_binary
+
+    t0 = START
+    values = [
+        ua.DataValue(
+            ua.Variant(50.0 + 1e-4 * i, ua.VariantType.Double),
+            ua.StatusCode(0),
+            SourceTimestamp=t0 + timedelta(seconds=i),
+            ServerTimestamp=t0 + timedelta(seconds=i),
+        )
+        for i in range(n)
+    ]
+    body = struct_to_binary(ua.HistoryData(DataValues=values))
+    c0 = time.process_time()
+    back = struct_from_binary(ua.HistoryData, Buffer(body))
+    decode = time.process_time() - c0
+    assert len(back.DataValues) == n
+    c0 = time.process_time()
+    samples_of(back.DataValues)
+    convert = time.process_time() - c0
+    return {"bytes": len(body) / n, "decode_us": 1e6 * decode / n, "convert_us": 1e6 * convert / n}
 
 
 def _per_value_us(seconds: float, values: float) -> str:
@@ -249,17 +302,38 @@ def _per_value_us(seconds: float, values: float) -> str:
 def _print_opcua(r: dict[str, float]) -> None:
     rest = r["wall_s"] - r["asyncua_s"] - r["convert_s"]
     print("\n## 2. End to end over OPC UA Historical Access (simulated server, loopback)\n")
-    print("| window | tags | values read | history reads | episodes kept | time | "
-          "asyncua read_raw_history | DataValues to arrays | the rest (search, fit) |")  # fmt: skip
-    print("| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |")
+    heads = [
+        "window",
+        "tags",
+        "values read",
+        "history reads",
+        "property reads",
+        "episodes kept",
+        "time",
+        "asyncua read_raw_history",
+        "DataValues to arrays",
+        "the rest (search, fit)",
+    ]
+    print("| " + " | ".join(heads) + " |")
+    print("| --- " + "| ---: " * 9 + "|")
     v = r["values"]
     print(
-        f"| {r['hours']:g} h at 3 s | {r['tags']} | {v:,} | {r['reads']} | {r['kept']} | "
+        f"| {r['hours']:g} h at 3 s | {r['tags']} | {v:,} | {r['reads']} | "
+        f"{r['property_reads']} | {r['kept']} | "
         f"{r['wall_s']:.1f} s | {r['asyncua_s']:.1f} s ({_per_value_us(r['asyncua_s'], v)}"
         f"/value) | {r['convert_s']:.2f} s ({_per_value_us(r['convert_s'], v)}/value) | "
         f"{rest:.1f} s |"
     )
     print(f"\n(simulating the {r['hours']:g} h took {r['sim_s']:.1f} s, not counted.)")
+    d = decode_cost()
+    month = 30 * 86400 * 20  # 30 days of 20 tags at 1 s
+    print(
+        f"\nThe client's share alone: asyncua decodes a HistoryData of 50,000 doubles "
+        f"({d['bytes']:.0f} bytes a value) in {d['decode_us']:.1f} µs CPU a value, and "
+        f"its DataValues become arrays in {d['convert_us']:.1f} µs: 30 days of 20 tags at "
+        f"1 s would spend {month * (d['decode_us'] + d['convert_us']) / 6e7:.1f} min in "
+        "them, whatever the server."
+    )
 
 
 def main(argv: list[str] | None = None) -> None:
