@@ -21,7 +21,7 @@ from agent.plan import load_plan
 from agent.sim import Mode
 
 from ..run.harness import ROOT, rig
-from .test_history_fit import PLAN, TRUE, rig_plant
+from .test_history_fit import PLAN, TRUE, half_hourly_moves, rig_plant
 
 pytestmark = [pytest.mark.asyncio, pytest.mark.integration]
 
@@ -129,12 +129,8 @@ async def test_stepagent_discover_on_the_command_line(
     from agent.cli import main
 
     plant = rig_plant(2)
-    start = plant.now
-    plant.advance(600.0)
-    for k in range(4):
-        plant.write("TIC-601.OP", 53.0 if k % 2 == 0 else 47.0)
-        plant.advance(1800.0)
-    end = plant.now
+    moved = half_hourly_moves(plant)
+    start, end = moved.start, moved.end
     async with asyncio.timeout(180), rig(plant) as r:
         plan = yaml.safe_load((ROOT / "config" / "plans" / PLAN).read_text())
         plan["server"] = {"endpoint": r.server.endpoint, "policy": "None", "mode": "None"}

@@ -53,6 +53,17 @@ def operate(plant: Plant, rng: np.random.Generator, moves: int) -> TimeSlice:
     return TimeSlice(start, plant.now)
 
 
+def half_hourly_moves(plant: Plant) -> TimeSlice:
+    """Ten quiet minutes, then the rig's OP moved ±3 % by an operator every half hour, four
+    times (a routine day's stretch); the window of those hours."""
+    start = plant.now
+    plant.advance(600.0)
+    for k in range(4):
+        plant.write("TIC-601.OP", 53.0 if k % 2 == 0 else 47.0)
+        plant.advance(1800.0)
+    return TimeSlice(start, plant.now)
+
+
 def driven_plant(moves: int = 400, seed: int = 1) -> tuple[Plant, datetime, datetime]:
     """The rig operated for ``moves`` moves; the window of the moves. (The plant's noise
     is seeded with ``seed`` too: over twelve seeds the fitted deadtime's 95 % interval

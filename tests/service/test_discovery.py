@@ -22,7 +22,7 @@ from agent.service.discovery import JOB_FILE, Job
 from agent.service.users import Role
 from agent.sim import Plant
 
-from ..history.test_history_fit import TRUE, rig_plant
+from ..history.test_history_fit import TRUE, half_hourly_moves, rig_plant
 from ..run.harness import ROOT, open_loop_plant
 from .harness import PLAN, Api, config_dir, service
 
@@ -44,14 +44,10 @@ def _operated_rig(tmp_path: Path) -> tuple[Plant, Path, datetime, datetime]:
     (the first after ten quiet minutes), and a config directory offering its plan; the
     window of those hours."""
     plant = rig_plant(2)
-    start = plant.now
-    plant.advance(600.0)
-    for k in range(4):
-        plant.write("TIC-601.OP", 53.0 if k % 2 == 0 else 47.0)
-        plant.advance(1800.0)
+    window = half_hourly_moves(plant)
     config = config_dir(tmp_path)
     shutil.copy(ROOT / "config" / "plans" / f"{RIG_PLAN}.yaml", config / "plans")
-    return plant, config, start, plant.now
+    return plant, config, window.start, window.end
 
 
 async def _ended(
