@@ -12,6 +12,7 @@ from scipy import optimize
 
 from agent.identify.brent import bounded_minimum
 from agent.identify.grid import first_order_profile
+from agent.identify.moving import alone_segments, moving_segments
 from agent.identify.options import FitOptions, search_limits
 from agent.identify.problem import WHOLE, Layout, Separable
 from agent.identify.quality import residual_acf
@@ -293,23 +294,66 @@ def _backfit(
     Two Gauss-Seidel sweeps, integrating paths first: path ``i`` is fitted alone to the
     PV less the other paths' current responses. ARX has one pole for every path and
     starts a joint fit badly; this start brings it to a handful of iterations.
+
+    Of a record in segments, each path is fitted over the segments it moves in
+    (:func:`~agent.identify.moving.moving_segments`), and in the first sweep over those
+    where it moves alone when it has any, those paths first: where two inputs move
+    together (a closed loop's OP answering a feed step), a path fitted there alone takes
+    the other's response for its own, and the joint fit from that start stopped in a
+    minimum of the two cancelling (the heater's routine: the OP's gain 6.2 against 1.6,
+    its SSE 294 against 226 at the truth).
     """
     m = len(dus)
     nats: list[FloatArray | None] = [None] * m
     responses = [np.zeros_like(y) for _ in range(m)]
-    # Integrating paths first: their ramps would otherwise be taken for a slow lag.
-    order = sorted(range(m), key=lambda i: structs[i].kind != "integrating")
-    for _ in range(2):
+    moving = moving_segments(dus, layout)
+    alone = alone_segments(moving)
+    # Paths with segments of their own first; integrating paths first among equals: their
+    # ramps would otherwise be taken for a slow lag.
+    order = sorted(range(m), key=lambda i: (not alone[i].any(), structs[i].kind != "integrating"))
+    segmented = len(layout.starts) > 1
+    for sweep in range(2):
         for i in order:
             target = y - sum((responses[j] for j in range(m) if j != i), np.zeros_like(y))
+            where = alone[i] if sweep == 0 and alone[i].any() else moving[i]
+            rows, part = _segments_of(layout, len(y), where)
+            # Of a record in segments, the first sweep's fits scan their deadtime (an ARX
+            # start from a few segments of a noisy DV can be far off: the feed over four
+            # steps, 1,044 s against 120 s, its SSE eight times the truth's), and the
+            # second sweep starts from them.
             prob, nat, _, _ = fit_structures(
-                target, [dus[i]], ts, [structs[i]], opts, scan=False, layout=layout
+                target[rows],
+                [dus[i][rows]],
+                ts,
+                [structs[i]],
+                opts,
+                scan=segmented and sweep == 0,
+                layout=part,
+                start=[found] if segmented and (found := nats[i]) is not None else None,
             )
+            # The response's gains from the rows it was fitted on (elsewhere they would
+            # take up what the other paths do there), over every row.
             beta, _, slices = prob.solve(nat, slice(None))
-            x, _ = prob.design(nat)
-            responses[i] = x[:, slices[0]] @ beta[slices[0]]
+            if prob.n != len(y):
+                prob = Separable(target, [dus[i]], ts, [structs[i]], layout=layout)
+            x, every = prob.design(nat)
+            responses[i] = x[:, every[0]] @ beta[slices[0]]
             nats[i] = nat[0]
     return [n for n in nats if n is not None]
+
+
+def _segments_of(
+    layout: Layout, n: int, chosen: npt.NDArray[np.bool_]
+) -> tuple[slice | npt.NDArray[np.int_], Layout]:
+    """The rows of the ``chosen`` segments and their layout (all of them: every row)."""
+    if chosen.all() or not chosen.any():
+        return slice(None), layout
+    spans = list(zip(layout.starts, (*layout.starts[1:], n), strict=True))
+    kept = [(a, b) for (a, b), c in zip(spans, chosen, strict=True) if c]
+    rows = np.concatenate([np.arange(a, b) for a, b in kept])
+    starts = tuple(int(v) for v in np.cumsum([0] + [b - a for a, b in kept[:-1]]))
+    counted = None if layout.counted is None else layout.counted[rows]
+    return rows, Layout(starts, counted)
 
 
 def _initial_second_order(

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import numpy.typing as npt
-from scipy.signal import max_len_seq
+from scipy.signal import lfilter, max_len_seq
 
 from agent.identify import ProcessModel
 
@@ -55,3 +55,34 @@ def closed_loop_pi(
         op[k] = (op[k - 1] if k else 0.0) + kc * ((e - e_prev) + ts / ti_s * e)
         e_prev = e
     return pv + (noise if noise is not None else 0.0), op
+
+
+def closed_loop_pi_dv(
+    model: ProcessModel,
+    dv_model: ProcessModel,
+    sp: FloatArray,
+    dv: FloatArray,
+    ts: float,
+    kc: float,
+    ti_s: float,
+    noise: FloatArray,
+) -> tuple[FloatArray, FloatArray]:
+    """As :func:`closed_loop_pi`, with a measured disturbance ``dv`` acting on the PV
+    through ``dv_model`` (open loop: the loop answers it through the PV only).
+
+    Returns deviations from the operating point: ``(pv, op)``, the PV with ``noise``.
+    """
+    b, a = model.discrete_tf(ts)
+    bd, ad = dv_model.discrete_tf(ts)
+    from_dv = lfilter(bd, ad, dv)
+    n = len(sp)
+    pv, op = np.zeros(n), np.zeros(n)
+    e_prev = 0.0
+    for k in range(n):
+        acc = sum(b[j] * op[k - j] for j in range(1, len(b)) if k - j >= 0)
+        acc -= sum(a[j] * pv[k - j] for j in range(1, len(a)) if k - j >= 0)
+        pv[k] = acc
+        e = sp[k] - (pv[k] + from_dv[k] + noise[k])
+        op[k] = (op[k - 1] if k else 0.0) + kc * ((e - e_prev) + ts / ti_s * e)
+        e_prev = e
+    return pv + from_dv + noise, op
