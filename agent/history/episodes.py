@@ -18,7 +18,8 @@ A stretch that looks like one and is not is **refused**, with a code and a sente
 ``frozen``     the PV did not change at all over the episode (a stuck transmitter)
 ``not-steady`` the PV was moving before the first move (by how much, against its noise)
 ``inseparable`` another input moved at the same time (which, when)
-``feedback``   an OP moved only by its controller: no SP or DV step explains it
+``feedback``   an OP moved only by its controller: no step of its SP (nor, against its
+               loop's own PV, of a DV) explains it
 ``cut-short``  the record ends (or a break comes) before the PV has settled
 ============== ==========================================================================
 
@@ -98,8 +99,10 @@ class PairSpec:
         four lags), s.
     feedback_of
         For an OP whose loop is in AUTO: the loop's SP column. Its moves are then the
-        controller's, and an episode needs an external cause (a step of the SP or of one
-        of ``others``, the PV's DVs) within it.
+        controller's, and an episode needs an external cause within it (see
+        :meth:`causes`).
+    feedback_pv
+        The PV that controller answers (its loop's PV column).
     """
 
     pv: str
@@ -107,6 +110,21 @@ class PairSpec:
     others: tuple[str, ...]
     settle_s: float
     feedback_of: str | None = None
+    feedback_pv: str | None = None
+
+    def causes(self) -> tuple[str, ...]:
+        """What moves an OP under feedback from outside its loop, so that an episode of
+        it can identify the pair: a step of its SP; and, when ``pv`` is the PV its
+        controller answers, a step of one of ``others`` (the controller answers its
+        effect on ``pv``, fitted beside it). Of another PV (the air damper's OP of the
+        O2 loop against the heater's temperature), the others' steps move the OP only
+        through that loop's own PV, by what they do to it beside ``pv``: only its SP
+        moves it apart from them. Empty for an input not under feedback."""
+        if self.feedback_of is None:
+            return ()
+        if self.feedback_pv is not None and self.pv != self.feedback_pv:
+            return (self.feedback_of,)
+        return (self.feedback_of, *self.others)
 
 
 @dataclass(frozen=True)
@@ -132,8 +150,12 @@ class Episode:
         ``open-loop`` (the input moved by an operator or a disturbance) or
         ``closed-loop`` (an OP moved by its controller after an external cause).
     with_inputs
-        Other inputs that moved in it at other times (to be fitted beside it); of a
-        closed-loop episode, the external causes (its SP, a DV) that moved in it.
+        The PV's other inputs that moved in it (at other times than its moves: fitted
+        beside it).
+    caused_by
+        Of a closed-loop episode, the external causes that moved in it (its SP, a DV
+        of its own PV); the SP is no input of the model (PV against OP), a DV is one
+        of ``with_inputs``.
     """
 
     pv: str
@@ -143,6 +165,7 @@ class Episode:
     moves: tuple[Move, ...]
     kind: Literal["open-loop", "closed-loop"]
     with_inputs: tuple[str, ...] = ()
+    caused_by: tuple[str, ...] = ()
 
 
 @dataclass(frozen=True)
@@ -190,10 +213,10 @@ def _unexcited(
         if p.feedback_of is None:
             why = f"{p.mv} never moved by more than {options.move_sd:g} noise SDs in the window"
         else:
-            causes = " or ".join([p.feedback_of, *p.others])
             why = (
                 f"{p.mv} moved only by its controller (its moves are its PV's noise fed "
-                f"back): no step of {causes} in the window to identify it from"
+                f"back): no step of {' or '.join(p.causes())} in the window to identify "
+                "it from"
             )
         out.append(Unexcited(p.pv, p.mv, why))
     return tuple(out)
@@ -357,8 +380,7 @@ def _causes(pair: PairSpec, moves: Mapping[str, tuple[Move, ...]]) -> tuple[Move
     """A controller's OP's moves and their possible external causes (its SP's steps and
     the PV's DVs'), in time order: one stretch holds a cause and the OP's answer."""
     assert pair.feedback_of is not None
-    found = [*moves[pair.mv], *moves.get(pair.feedback_of, ())]
-    found += [m for c in pair.others for m in moves.get(c, ())]
+    found = [*moves[pair.mv], *(m for c in pair.causes() for m in moves.get(c, ()))]
     return tuple(sorted(found, key=lambda m: m.time))
 
 
@@ -410,12 +432,12 @@ def _judge(
             )
     together = opts.together_s if opts.together_s is not None else 2.0 * scan_s
     others_moved: list[str] = []
-    causes = {pair.feedback_of, *pair.others} if pair.feedback_of else set()
+    causes = set(pair.causes())
     for other in pair.others:
         theirs = [m for m in moves.get(other, ()) if start <= m.time <= stop]
-        if not theirs or other in causes:
+        if not theirs:
             continue
-        for m in s.moves:
+        for m in s.moves if other not in causes else ():  # a cause's answer comes with it
             clash = [o for o in theirs if abs((o.time - m.time).total_seconds()) <= together]
             if clash:
                 return refuse(
@@ -425,15 +447,31 @@ def _judge(
                 )
         others_moved.append(other)
     if pair.feedback_of is not None:
-        caused = [c for c in causes if any(start <= m.time <= stop for m in moves.get(c, ()))]
+        caused = [
+            c for c in pair.causes() if any(start <= m.time <= stop for m in moves.get(c, ()))
+        ]
         if not caused:
+            answers = (
+                f" (it answers {pair.feedback_pv}, not {pair.pv})"
+                if pair.feedback_pv is not None and pair.feedback_pv != pair.pv
+                else ""
+            )
             return refuse(
                 "feedback",
-                f"{pair.mv} moved by its controller only from {start} "
-                f"to {stop}: no step of {' or '.join(sorted(causes))} to identify it from",
+                f"{pair.mv} moved by its controller only from {start} to {stop}{answers}: "
+                f"no step of {' or '.join(sorted(causes))} to identify it from",
             )
         own = tuple(m for m in moves[pair.mv] if start <= m.time <= stop)
-        return Episode(pair.pv, pair.mv, start, stop, own or s.moves, "closed-loop", tuple(caused))
+        return Episode(
+            pair.pv,
+            pair.mv,
+            start,
+            stop,
+            own or s.moves,
+            "closed-loop",
+            tuple(others_moved),
+            tuple(caused),
+        )
     return Episode(pair.pv, pair.mv, start, stop, s.moves, "open-loop", tuple(others_moved))
 
 

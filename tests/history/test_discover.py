@@ -211,7 +211,7 @@ async def test_sp_steps_in_auto_are_closed_loop_episodes_of_the_op(tmp_path: Pat
     assert (pair["pv"], pair["mv"]) == ("TIC-601.PV", "TIC-601.OP")
     assert len(pair["kept"]) == 4, pair["refused"]
     assert {e["kind"] for e in pair["kept"]} == {"closed-loop"}
-    assert all("TIC-601.SP" in e["with_inputs"] for e in pair["kept"])
+    assert all(e["caused_by"] == ["TIC-601.SP"] for e in pair["kept"])
     m = pair["model"]
     assert abs(m["gain"] / TRUE["gain"] - 1.0) < 0.05, m
     lo, hi = m["ci95"]["gain"]

@@ -5,18 +5,21 @@ the simulated rig's, scripted so that each stretch's truth is known."""
 from __future__ import annotations
 
 from collections.abc import Callable
+from dataclasses import replace
 from datetime import timedelta
 from pathlib import Path
+from typing import Literal
 
 import numpy as np
 import pandas as pd
 import pytest
 import yaml
 
-from agent.history.discover import fitted_episodes
+from agent.history.discover import _pinning, fit_windows, fitted_episodes
 from agent.history.episodes import (
     Episode,
     EpisodeOptions,
+    Move,
     PairSpec,
     _level_change,
     find_episodes,
@@ -34,6 +37,14 @@ SCAN_S = 3.0
 SETTLE_S = 22.7 + 4 * 45.0  # the rig's deadtime and four lags
 COLUMNS = ("TIC-601.PV", "TIC-601.OP", "TIC-601.SP", "TIC-601.MODE", "FI-1.PV")
 OP_PAIR = PairSpec("TIC-601.PV", "TIC-601.OP", ("FI-1.PV",), SETTLE_S)
+UNDER_CONTROL = PairSpec(
+    "TIC-601.PV",
+    "TIC-601.OP",
+    ("FI-1.PV",),
+    SETTLE_S,
+    feedback_of="TIC-601.SP",
+    feedback_pv="TIC-601.PV",
+)
 Script = dict[float, Callable[[Plant], object]]
 
 
@@ -194,10 +205,11 @@ def test_a_controller_s_op_needs_an_external_cause(sp_step: bool) -> None:
     plant.set_mode_as_operator("TIC-601", Mode.AUTO)
     step = {1.0: lambda p: p.write("TIC-601.SP", p.value("TIC-601.SP") + 2)}
     frame = history(plant, 4.0, step if sp_step else {})
-    pair = PairSpec("TIC-601.PV", "TIC-601.OP", ("FI-1.PV",), SETTLE_S, feedback_of="TIC-601.SP")
-    found = find_episodes(frame, [pair], SCAN_S)
+    found = find_episodes(frame, [UNDER_CONTROL], SCAN_S)
     if sp_step:
-        assert [(e.kind, e.with_inputs) for e in found.kept] == [("closed-loop", ("TIC-601.SP",))]
+        assert [(e.kind, e.with_inputs, e.caused_by) for e in found.kept] == [
+            ("closed-loop", (), ("TIC-601.SP",))
+        ]
         assert _near(found.kept[0].moves[0].time, frame, 1.0)
         assert found.unexcited == ()
     else:
@@ -205,6 +217,36 @@ def test_a_controller_s_op_needs_an_external_cause(sp_step: bool) -> None:
         [quiet] = found.unexcited
         assert "moved only by its controller" in quiet.why
         assert "TIC-601.SP or FI-1.PV" in quiet.why
+
+
+def test_a_feed_step_its_controller_answers_is_a_closed_loop_episode_with_the_feed() -> None:
+    """The loop in AUTO, its feed stepped: the OP's answer is a closed-loop episode caused
+    by the feed, with the feed to be fitted beside it (never the SP, which is no input of
+    PV against OP)."""
+    plant = rig()
+    plant.set_mode_as_operator("TIC-601", Mode.AUTO)
+    frame = history(plant, 4.0, {1.0: feed(2.0)})
+    found = find_episodes(frame, [UNDER_CONTROL], SCAN_S)
+    assert [(e.kind, e.with_inputs, e.caused_by) for e in found.kept] == [
+        ("closed-loop", ("FI-1.PV",), ("FI-1.PV",))
+    ]
+
+
+def test_an_op_that_answers_another_pv_needs_its_own_sp_step() -> None:
+    """The same OP taken as one whose controller answers another PV (``AIC-9.PV``, as an
+    O2 loop's damper answers the flue gas, not the heater's temperature): the feed's step
+    moves such an OP only through that loop's own PV, so the stretch is refused as
+    feedback, and says what the OP answers."""
+    plant = rig()
+    plant.set_mode_as_operator("TIC-601", Mode.AUTO)
+    frame = history(plant, 4.0, {1.0: feed(2.0)})
+    other = replace(UNDER_CONTROL, feedback_pv="AIC-9.PV")
+    assert other.causes() == ("TIC-601.SP",)
+    found = find_episodes(frame, [other], SCAN_S)
+    assert found.kept == ()
+    assert {r.code for r in found.refused} == {"feedback"}
+    assert "(it answers AIC-9.PV, not TIC-601.PV)" in found.refused[0].why
+    assert "no step of TIC-601.SP to identify it from" in found.refused[0].why
 
 
 def test_an_input_never_moved_is_said_so(scripted: pd.DataFrame) -> None:
@@ -254,6 +296,52 @@ def test_a_pair_is_fitted_over_the_episodes_its_fit_would_keep() -> None:
             for e in got] == list(want)  # fmt: skip
     assert len(got) == MAX_SEGMENTS
     assert fitted_episodes(kept[:5]) == kept[:5]
+
+
+def _episode(
+    mv: str,
+    start_min: float,
+    stop_min: float,
+    kind: Literal["open-loop", "closed-loop"] = "open-loop",
+) -> Episode:
+    """An episode of ``mv`` from ``start_min`` to ``stop_min`` minutes past 06:00."""
+    t0 = pd.Timestamp("2026-01-05T06:00:00Z")
+    at = pd.Timedelta(minutes=1)
+    move = Move(t0 + start_min * at, 1.0, 10.0)
+    return Episode(
+        "TIC-101.PV",
+        mv,
+        t0 + start_min * at,
+        t0 + stop_min * at,
+        (move,),
+        kind,
+    )
+
+
+def test_overlapping_episodes_are_read_as_one_window() -> None:
+    """An episode whose steady time began in the one before's settle time: the two read
+    as one window (no row fitted twice); one apart from them stays apart."""
+    windows = fit_windows([_episode("X", 30, 70), _episode("X", 0, 40), _episode("X", 80, 90)])
+    t0 = pd.Timestamp("2026-01-05T06:00:00Z")
+    assert [((w.start - t0).seconds // 60, (w.end - t0).seconds // 60) for w in windows] == [
+        (0, 70),
+        (80, 90),
+    ]
+
+
+def test_a_dv_is_fitted_with_the_sp_moved_episodes_of_the_op_that_answers_it() -> None:
+    """The feed's episodes with the OP under feedback beside it take that OP's
+    closed-loop episodes too (where its SP moved it); an OP pair takes none, nor a DV
+    pair whose episodes had no such OP beside them."""
+    op = replace(UNDER_CONTROL, pv="TIC-101.PV", mv="TIC-101.OP", others=("FI-102.PV",))
+    dv = PairSpec("TIC-101.PV", "FI-102.PV", ("TIC-101.OP",), SETTLE_S)
+    feed = replace(_episode("FI-102.PV", 100, 140), with_inputs=("TIC-101.OP",))
+    still = _episode("FI-102.PV", 200, 240)
+    by_sp = _episode("TIC-101.OP", 0, 40, "closed-loop")
+    found = [by_sp, feed, still]
+    assert _pinning(dv, [op, dv], [feed, still], found) == [by_sp]
+    assert _pinning(dv, [op, dv], [still], found) == []
+    assert _pinning(op, [op, dv], [by_sp], found) == []
 
 
 def _level_change_everywhere(x: np.ndarray, w: int) -> np.ndarray:
