@@ -33,12 +33,12 @@ from agent.history.episodes import (
     Refusal,
 )
 from agent.history.excitation import excitation
-from agent.history.window import HISTORY_CHUNK_ROWS, Progress, fit_history, mode_rows, read_history
+from agent.history.window import HISTORY_CHUNK_ROWS, History, Progress, ServedHistory, mode_rows
 from agent.logs import get_logger
 from agent.plan import Plan
 from agent.records import MAX_SEGMENTS, TimeSlice
 
-__all__ = ["DISCOVER_FILE", "discover", "discovery_pairs", "fitted_episodes"]
+__all__ = ["DISCOVER_FILE", "discover", "discovery_pairs", "fit_windows", "fitted_episodes"]
 
 _log = get_logger(__name__)
 
@@ -53,9 +53,10 @@ def discovery_pairs(plan: Plan, pvs: Sequence[str] = (), mvs: Sequence[str] = ()
 
     An MV the plan moves by its SP (a loop kept in AUTO) is still fitted by its OP, as a
     closed-loop test is: its OP's moves are then its controller's, and the pair has the
-    loop's SP as ``feedback_of`` — an episode of it needs an external cause (a step of
-    that SP or of one of the PV's other inputs), never the controller's answer to the
-    PV's own noise.
+    loop's SP as ``feedback_of`` and its PV as ``feedback_pv`` — an episode of it needs an
+    external cause (:meth:`~agent.history.episodes.PairSpec.causes`: a step of that SP,
+    or of one of the PV's other inputs when the PV is the loop's own), never the
+    controller's answer to the PV's own noise.
 
     Raises
     ------
@@ -74,14 +75,15 @@ def discovery_pairs(plan: Plan, pvs: Sequence[str] = (), mvs: Sequence[str] = ()
             )
     chosen_pvs = [p for p in outputs if not pvs or p in pvs]
     chosen_mvs = [m for m in inputs if not mvs or m in mvs]
-    under_control = {f"{mv.tag}.OP": f"{mv.tag}.SP" for mv in plan.mvs if mv.write == "SP"}
+    under_control = {f"{mv.tag}.OP": mv.tag for mv in plan.mvs if mv.write == "SP"}
     return [
         PairSpec(
             pv,
             mv,
             tuple(i for i in inputs if i != mv),
             settle.get(mv) or longest,
-            feedback_of=under_control.get(mv),
+            feedback_of=f"{under_control[mv]}.SP" if mv in under_control else None,
+            feedback_pv=f"{under_control[mv]}.PV" if mv in under_control else None,
         )
         for pv in chosen_pvs
         for mv in chosen_mvs
@@ -95,7 +97,7 @@ def _settle_s(prior: Any) -> float:
 
 async def discover(
     plan: Plan,
-    dcs: DcsClient,
+    dcs: DcsClient | None,
     start: datetime,
     end: datetime,
     out: Path,
@@ -106,6 +108,7 @@ async def discover(
     chunk_s: float | None = None,
     progress: Progress | None = None,
     plan_file: str = "PLAN",
+    history: History | None = None,
 ) -> dict[str, Any]:
     """Find the plan's identifiable episodes over ``[start, end]`` and fit each pair over
     its own, writing ``discover.json`` and one fit directory per pair into ``out``.
@@ -115,7 +118,7 @@ async def discover(
     plan
         The plan: its tags, loops, modes, scan and priors (it is not run).
     dcs
-        A connected client.
+        A connected client (``None`` with ``history``).
     start, end
         The window (UTC).
     out
@@ -130,6 +133,9 @@ async def discover(
         Called with the fraction of the window searched and what is being done.
     plan_file
         The plan's file, as the command that would design a test names it.
+    history
+        Where the history is read and fitted (default: the client's server,
+        :class:`~agent.history.window.ServedHistory`).
 
     Returns
     -------
@@ -138,6 +144,10 @@ async def discover(
     """
     if end <= start:
         raise DataFileError("history", "--end", end.isoformat(), "must be after --start")
+    if history is None:
+        if dcs is None:
+            raise ValueError("discover needs a client or a history")
+        history = ServedHistory(plan, dcs)
     pairs = discovery_pairs(plan, pvs, mvs)
     step = chunk_s or HISTORY_CHUNK_ROWS * plan.scan_s
     edges = [
@@ -147,19 +157,19 @@ async def discover(
     search = EpisodeSearch(pairs, plan.scan_s, lambda f: mode_rows(plan, f), options)
     for k, a in enumerate(edges):  # one chunk in memory at a time
         b = min(a + timedelta(seconds=step - plan.scan_s), end)
-        part = await read_history(plan, dcs, a, b)
+        part = await history.read(a, b)
         if part.compressed:
             tag, why = next(iter(part.compressed.items()))
             raise DataFileError("history", tag, None, f"{why}: no episode can be judged on it")
         search.feed(part.frame, last=k == len(edges) - 1)
         if progress is not None:
             progress((k + 1) / len(edges), "searching for episodes")
-    return await _fit_pairs(plan, dcs, pairs, search.result(), out, (start, end), plan_file)
+    return await _fit_pairs(plan, history, pairs, search.result(), out, (start, end), plan_file)
 
 
 async def _fit_pairs(
     plan: Plan,
-    dcs: DcsClient,
+    history: History,
     pairs: Sequence[PairSpec],
     found: Episodes,
     out: Path,
@@ -172,6 +182,7 @@ async def _fit_pairs(
         "source": "history",
         "pairs": [],
     }
+    done: _Fits = {}
     for pair in pairs:
         kept = [e for e in found.kept if (e.pv, e.mv) == (pair.pv, pair.mv)]
         refused = [r for r in found.refused if (r.pv, r.mv) == (pair.pv, pair.mv)]
@@ -187,13 +198,22 @@ async def _fit_pairs(
         elif not kept:
             entry["not_identifiable"] = "every stretch where it moved was refused (see refused)"
         else:
-            fitted = fitted_episodes(kept)
-            if len(fitted) < len(kept):
+            pins = _pinning(pair, pairs, kept, found.kept)
+            own = fitted_episodes(kept, MAX_SEGMENTS - min(len(pins), MAX_SEGMENTS // 2))
+            pinned = fitted_episodes(pins, MAX_SEGMENTS - len(own))
+            fitted = sorted([*own, *pinned], key=lambda e: e.start)
+            if len(own) < len(kept):
                 entry["fitted_over"] = (
-                    f"the {len(fitted)} longest of its {len(kept)} episodes (one fit takes at "
+                    f"the {len(own)} longest of its {len(kept)} episodes (one fit takes at "
                     f"most {MAX_SEGMENTS} segments)"
                 )
-            entry["model"], entry["fit"] = await _fit_pair(plan, dcs, pair, fitted, out)
+            if pinned:
+                entry["pinned_by"] = (
+                    f"{len(pinned)} closed-loop episodes of "
+                    f"{', '.join(sorted({e.mv for e in pinned}))}, moved by its SP there: "
+                    "they tell its path apart from this one's, which it answers"
+                )
+            entry["model"], entry["fit"] = await _fit_pair(history, pair, fitted, out, done)
             if entry["model"] is not None:
                 entry["excitation"] = excitation(kept, entry["model"], plan.scan_s, plan_file)
         doc["pairs"].append(entry)
@@ -202,41 +222,92 @@ async def _fit_pairs(
     return doc
 
 
-def fitted_episodes(kept: Sequence[Episode]) -> list[Episode]:
-    """The episodes a pair's fit takes, in time order: all of them, or the
-    :data:`~agent.records.MAX_SEGMENTS` longest (the earlier of equal ones), the
-    segments the fit would keep of them all (each kept episode is one good stretch).
+def _pinning(
+    pair: PairSpec, pairs: Sequence[PairSpec], kept: Sequence[Episode], found: Sequence[Episode]
+) -> list[Episode]:
+    """The closed-loop episodes of each OP under feedback that moved beside ``pair``'s
+    input (a DV whose steps the controller answers): in ``pair``'s own episodes the OP
+    moves only with the DV, so its path and the DV's are told apart by the episodes
+    where its SP moved it, fitted with them (the heater's feed alone: the OP's gain 7.2
+    [4.1, 10.3], the feed's -3.5 against -0.5)."""
+    if pair.feedback_of is not None:
+        return []
+    beside = {i for e in kept for i in e.with_inputs}
+    under = {p.mv for p in pairs if p.pv == pair.pv and p.feedback_of and p.mv in beside}
+    return [e for e in found if e.pv == pair.pv and e.mv in under and e not in kept]
+
+
+def fitted_episodes(kept: Sequence[Episode], limit: int = MAX_SEGMENTS) -> list[Episode]:
+    """The episodes a pair's fit takes, in time order: all of them, or the ``limit``
+    longest (the earlier of equal ones; by default :data:`~agent.records.MAX_SEGMENTS`,
+    the segments the fit would keep of them all: each kept episode is one good stretch).
     Only those are read again: the rest would be rows read, joined and carried through
     every step of the fit for nothing."""
-    if len(kept) <= MAX_SEGMENTS:
-        return list(kept)
-    longest = sorted(kept, key=lambda e: -(e.stop - e.start))[:MAX_SEGMENTS]
+    if len(kept) <= limit:
+        return sorted(kept, key=lambda e: e.start)
+    longest = sorted(kept, key=lambda e: -(e.stop - e.start))[:limit]
     return sorted(longest, key=lambda e: e.start)
 
 
+def fit_windows(episodes: Sequence[Episode]) -> list[TimeSlice]:
+    """The windows a pair's fit reads: its episodes' stretches in time order, those that
+    overlap (an episode's steady time is the settle time of the one before) joined into
+    one, so that no row is fitted twice (a row in two segments would count its noise
+    twice, and the intervals be narrower than the data allow)."""
+    out: list[TimeSlice] = []
+    for e in sorted(episodes, key=lambda e: e.start):
+        start, stop = e.start.to_pydatetime(), e.stop.to_pydatetime()
+        if out and start <= out[-1].end:
+            out[-1] = TimeSlice(out[-1].start, max(out[-1].end, stop))
+        else:
+            out.append(TimeSlice(start, stop))
+    return out
+
+
+#: The fits a discovery made: ``{(windows, PV, inputs): (models.json, its directory)}``.
+_Fits = dict[tuple[tuple[TimeSlice, ...], str, frozenset[str]], tuple[dict[str, Any], str]]
+
+
 async def _fit_pair(
-    plan: Plan, dcs: DcsClient, pair: PairSpec, kept: Sequence[Episode], out: Path
+    history: History, pair: PairSpec, kept: Sequence[Episode], out: Path, done: _Fits
 ) -> tuple[dict[str, Any] | None, str]:
     """The pair fitted over its episodes (with the inputs that moved in them beside it):
-    its model from ``models.json``, and the directory the fit wrote."""
+    its model from ``models.json``, and the directory the fit wrote. A fit another pair
+    made already, over the same windows and inputs (a DV and the OP that answers it, each
+    over the other's episodes too), is that pair's: the same fit, not made twice."""
     where = out / f"{pair.pv}-{pair.mv}".replace("/", "_")
-    windows = [TimeSlice(e.start.to_pydatetime(), e.stop.to_pydatetime()) for e in kept]
-    beside = sorted({i for e in kept for i in e.with_inputs} - {pair.mv})
+    windows = tuple(fit_windows(kept))
+    # The inputs that moved beside it (a closed-loop episode's SP is its cause, no input
+    # of the model: PV against OP); a pinning episode's own OP among them.
+    beside = sorted({i for e in kept for i in (*e.with_inputs, e.mv)} - {pair.mv, pair.feedback_of})
+    key = (windows, pair.pv, frozenset([pair.mv, *beside]))
     try:
-        try:
-            doc = await fit_history(
-                plan, dcs, windows, where, pvs=[pair.pv], mvs=[pair.mv, *beside]
-            )
-        except DataFileError as exc:
-            if exc.field != "--mv" or not beside:
-                raise
-            # An input seen to move beside it that the fit judges still over the episodes
-            # (its own test of a DV's moves): the pair alone.
-            doc = await fit_history(plan, dcs, windows, where, pvs=[pair.pv], mvs=[pair.mv])
+        if key in done:
+            doc, name = done[key]
+        else:
+            doc, name = await _fit(history, windows, where, pair, beside), where.name
+            done[key] = doc, name
     except DataFileError as exc:
         return None, f"{where.name}: not fitted: {exc}"
     model = next((m for m in doc["models"] if m["pv"] == pair.pv and m["mv"] == pair.mv), None)
-    return model, where.name
+    return model, name
+
+
+async def _fit(
+    history: History,
+    windows: Sequence[TimeSlice],
+    where: Path,
+    pair: PairSpec,
+    beside: Sequence[str],
+) -> dict[str, Any]:
+    try:
+        return await history.fit(windows, where, pvs=[pair.pv], mvs=[pair.mv, *beside])
+    except DataFileError as exc:
+        if exc.field != "--mv" or not beside:
+            raise
+        # An input seen to move beside it that the fit judges still over the episodes
+        # (its own test of a DV's moves): the pair alone.
+        return await history.fit(windows, where, pvs=[pair.pv], mvs=[pair.mv])
 
 
 def _write(out: Path, doc: dict[str, Any]) -> None:
@@ -251,6 +322,7 @@ def _episode(e: Episode) -> dict[str, Any]:
         "kind": e.kind,
         "moves": [_move(m) for m in e.moves],
         "with_inputs": list(e.with_inputs),
+        "caused_by": list(e.caused_by),
     }
 
 

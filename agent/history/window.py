@@ -18,7 +18,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from datetime import UTC, datetime
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
 import numpy.typing as npt
@@ -38,9 +38,13 @@ from agent.run.record.conditions import RunConditions, read_tuning
 
 __all__ = [
     "HISTORY_CHUNK_ROWS",
+    "History",
     "HistoryRecords",
     "Progress",
+    "RecordedHistory",
+    "ServedHistory",
     "fit_history",
+    "fit_records",
     "mode_rows",
     "read_history",
 ]
@@ -260,6 +264,39 @@ async def fit_history(
         await read_history(plan, dcs, w.start, w.end, max_hold_s=max_hold_s, progress=progress)
         for w in windows
     ]
+    held = await _held_now(plan, dcs)
+    # The fit is numerics for seconds or minutes: off the event loop, so the session's
+    # keep-alive goes on.
+    return await asyncio.to_thread(
+        fit_records,
+        plan,
+        parts,
+        windows,
+        out,
+        held=held,
+        model=model,
+        excluded=excluded,
+        allow_compressed=allow_compressed,
+        pvs=pvs,
+        mvs=mvs,
+    )
+
+
+def fit_records(
+    plan: Plan,
+    parts: Sequence[HistoryRecords],
+    windows: Sequence[TimeSlice],
+    out: Path,
+    *,
+    held: RunConditions,
+    model: ModelType | str = "auto",
+    excluded: Sequence[TimeSlice] = (),
+    allow_compressed: bool = False,
+    pvs: Sequence[str] = (),
+    mvs: Sequence[str] = (),
+) -> dict[str, Any]:
+    """:func:`fit_history` of windows already read (``parts``, one per window, as
+    :func:`read_history` returns them), with the tuning ``held`` read for them."""
     compressed = {tag: why for p in parts for tag, why in p.compressed.items()}
     if compressed and not allow_compressed:
         tag, why = next(iter(compressed.items()))
@@ -295,28 +332,77 @@ async def fit_history(
         + (f", {len(windows)} windows" if len(windows) > 1 else "")
     )
 
-    held = await _held_now(plan, dcs)
-
-    def fit_and_write() -> dict[str, Any]:
-        fitted = fit_plan(
-            plan,
-            frame,
-            meta,
-            model,
-            source="history",
-            run=run,
-            unusable=unusable,
-            tag_warnings=warnings,
-            pvs=pvs,
-            mvs=mvs,
-            held=held,
-        )
-        out.mkdir(parents=True, exist_ok=True)
-        write_fit(out, plan, fitted, title)
-        return fitted.doc
-
-    # The fit is numerics for seconds or minutes: off the event loop, so the session's
-    # keep-alive goes on.
-    doc = await asyncio.to_thread(fit_and_write)
+    fitted = fit_plan(
+        plan,
+        frame,
+        meta,
+        model,
+        source="history",
+        run=run,
+        unusable=unusable,
+        tag_warnings=warnings,
+        pvs=pvs,
+        mvs=mvs,
+        held=held,
+    )
+    out.mkdir(parents=True, exist_ok=True)
+    write_fit(out, plan, fitted, title)
     _log.info("fitted from history", plan=plan.name, out=str(out), rows=len(frame))
-    return doc
+    return fitted.doc
+
+
+class History(Protocol):
+    """Where a discovery reads a plan's history: a chunk of it on the scan grid, and a
+    fit over windows of it."""
+
+    async def read(self, start: datetime, end: datetime) -> HistoryRecords: ...
+
+    async def fit(
+        self, windows: Sequence[TimeSlice], out: Path, *, pvs: Sequence[str], mvs: Sequence[str]
+    ) -> dict[str, Any]: ...
+
+
+@dataclass(frozen=True)
+class ServedHistory:
+    """A plan's history as the DCS's server holds it (OPC UA Historical Access):
+    :func:`read_history` and :func:`fit_history`."""
+
+    plan: Plan
+    dcs: DcsClient
+
+    async def read(self, start: datetime, end: datetime) -> HistoryRecords:
+        """The plan's tags over ``[start, end]`` on the scan grid."""
+        return await read_history(self.plan, self.dcs, start, end)
+
+    async def fit(
+        self, windows: Sequence[TimeSlice], out: Path, *, pvs: Sequence[str], mvs: Sequence[str]
+    ) -> dict[str, Any]:
+        """The plan's pairs fitted over ``windows`` into ``out``."""
+        return await fit_history(self.plan, self.dcs, windows, out, pvs=pvs, mvs=mvs)
+
+
+@dataclass(frozen=True)
+class RecordedHistory:
+    """A plan's tags already on its scan grid (a frame recorded straight off a simulated
+    plant, or read from a file: ``time`` and one column per tag), read and fitted as the
+    served history is, with no tuning read for it."""
+
+    plan: Plan
+    frame: pd.DataFrame
+    meta: dict[str, Any]
+
+    async def read(self, start: datetime, end: datetime) -> HistoryRecords:
+        """The frame's rows over ``[start, end]``."""
+        times = self.frame["time"]
+        rows = self.frame[(times >= start) & (times <= end)].reset_index(drop=True)
+        return HistoryRecords(rows, {}, self.meta, {})
+
+    async def fit(
+        self, windows: Sequence[TimeSlice], out: Path, *, pvs: Sequence[str], mvs: Sequence[str]
+    ) -> dict[str, Any]:
+        """The plan's pairs fitted over ``windows`` into ``out``."""
+        parts = [await self.read(w.start, w.end) for w in windows]
+        held = RunConditions(None, None, "not read (history recorded before)")
+        return await asyncio.to_thread(
+            fit_records, self.plan, parts, windows, out, held=held, pvs=pvs, mvs=mvs
+        )
