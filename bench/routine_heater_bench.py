@@ -7,12 +7,14 @@ over OPC UA HA and the fits the rest).
 The heater (``config/plants/fired_heater.yaml``) is given a routine (``agent/sim/routine.py``):
 TIC-101 mostly in AUTO with its SP moved, put in MAN twice a day for two to four hours
 with its OP moved, and the feed (FI-102) stepping three times a day. Its history is served
-over OPC UA Historical Access by the simulated server and discovered twice: with the
-open-loop plan (TIC-101 in MAN: its OP moved by the operators) and with the closed-loop
-plan (TIC-101 in AUTO: its OP moved by its controller, each SP move the cause). Each pair
-is compared with the plant's true model under the plan's conditions (AIC-103 in AUTO:
-TIC-101.PV/OP 1.6 °C/%, θ 267 s, τ 186 s; the feed −0.5 °C per m³/h, θ 120 s, τ 240 s),
-and each refusal is counted by its code.
+over OPC UA Historical Access by the simulated server and discovered three times: with the
+open-loop plan (TIC-101 in MAN: its OP moved by the operators), with the closed-loop
+plan (TIC-101 in AUTO: its OP moved by its controller, each SP move or feed step the
+cause; the feed fitted beside it), and with the O2 loop's closed-loop plan for AIC-103's
+damper, which only its controller moves (refused: feedback). Each pair is compared with
+the plant's true model under the plan's conditions (AIC-103 in AUTO: TIC-101.PV/OP
+1.6 °C/%, θ 267 s, τ 186 s; the feed −0.5 °C per m³/h, θ 120 s, τ 240 s), and each
+refusal is counted by its code; one sentence of each code follows the table.
 """
 
 from __future__ import annotations
@@ -52,7 +54,10 @@ TRUE = {
     ("TIC-101.PV", "TIC-101.OP"): {"gain": 1.6, "deadtime_s": 267.0, "lag_s": 186.0},
     ("TIC-101.PV", "FI-102.PV"): {"gain": -0.5, "deadtime_s": 120.0, "lag_s": 240.0},
 }
-PLANS = ("heater_tic101_open_loop", "heater_tic101_closed_loop")
+PLANS = ("heater_tic101_open_loop", "heater_tic101_closed_loop", "heater_aic103_closed_loop")
+#: The inputs discovered per plan (all the plan's when absent): of the O2 loop's plan, its
+#: damper's OP, which in routine operation only its controller moves.
+MVS = {"heater_aic103_closed_loop": ["AIC-103.OP"]}
 
 
 def heater(seed: int) -> Plant:
@@ -101,6 +106,21 @@ def _row(plan: str, pair: dict[str, Any]) -> str:
     return "| " + " | ".join([*cells, gain, dead, m["grade"], vs]) + " |"
 
 
+def _words(plan: str, pair: dict[str, Any]) -> list[str]:
+    """A pair's refusals (the first of each code) and the episodes its fit took, in words."""
+    head = f"- {plan}, {pair['pv']} / {pair['mv']}: "
+    out = []
+    seen: set[str] = set()
+    for r in pair["refused"]:
+        if r["code"] not in seen:
+            seen.add(r["code"])
+            out.append(f"{head}refused `{r['code']}`: {r['why']}")
+    for key in ("not_identifiable", "fitted_over", "pinned_by"):
+        if key in pair:
+            out.append(f"{head}{key.replace('_', ' ')}: {pair[key]}")
+    return out
+
+
 async def main(days: float, seed: int, plans: list[str]) -> None:
     configure_logging(level="warning")
     plant = heater(seed)
@@ -121,6 +141,7 @@ async def main(days: float, seed: int, plans: list[str]) -> None:
     server = SimServer(plant, port=free_loopback_port(), lockstep=True, allow_insecure=True)
     await server.start()
     timing: list[str] = []
+    words: list[str] = []
     try:
         for name in plans:
             plan = _plan(name, server.endpoint)
@@ -130,14 +151,19 @@ async def main(days: float, seed: int, plans: list[str]) -> None:
             t1 = time.perf_counter()
             async with dcs:
                 with tempfile.TemporaryDirectory() as out:
-                    doc = await discover(plan, dcs, start, plant.now, Path(out))
+                    doc = await discover(
+                        plan, dcs, start, plant.now, Path(out), mvs=MVS.get(name, ())
+                    )
             timing.append(f"{name}: {time.perf_counter() - t1:.0f} s")
             for pair in doc["pairs"]:
                 print(_row(name, pair))
+                words.extend(_words(name, pair))
     finally:
         await server.stop()
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
-    print(f"\nDiscovery time: {'; '.join(timing)}; peak memory {peak:.0f} MB.")
+    print(f"\nDiscovery time: {'; '.join(timing)}; peak memory {peak:.0f} MB.\n")
+    print("What each pair says (one refusal of each code, the fit's episodes):\n")
+    print("\n".join(words))
 
 
 if __name__ == "__main__":
