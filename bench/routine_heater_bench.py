@@ -145,8 +145,15 @@ async def main(days: float, seed: int, plans: list[str]) -> None:
     try:
         for name in plans:
             plan = _plan(name, server.endpoint)
+            # Server and client share one process: on a loaded machine a chunk of 50,000
+            # readings took more than the default 10 s a request.
             dcs = DcsClient(
-                server.endpoint, "urn:stepagent:sim", policy="None", mode="None", node_ids=plan.tags
+                server.endpoint,
+                "urn:stepagent:sim",
+                policy="None",
+                mode="None",
+                node_ids=plan.tags,
+                timeout_s=120.0,
             )
             t1 = time.perf_counter()
             async with dcs:

@@ -447,32 +447,38 @@ def _judge(
                 )
         others_moved.append(other)
     if pair.feedback_of is not None:
-        caused = [
-            c for c in pair.causes() if any(start <= m.time <= stop for m in moves.get(c, ()))
-        ]
-        if not caused:
-            answers = (
-                f" (it answers {pair.feedback_pv}, not {pair.pv})"
-                if pair.feedback_pv is not None and pair.feedback_pv != pair.pv
-                else ""
-            )
-            return refuse(
-                "feedback",
-                f"{pair.mv} moved by its controller only from {start} to {stop}{answers}: "
-                f"no step of {' or '.join(sorted(causes))} to identify it from",
-            )
-        own = tuple(m for m in moves[pair.mv] if start <= m.time <= stop)
-        return Episode(
-            pair.pv,
-            pair.mv,
-            start,
-            stop,
-            own or s.moves,
-            "closed-loop",
-            tuple(others_moved),
-            tuple(caused),
-        )
+        return _closed_loop(pair, s, (start, stop), moves, tuple(others_moved), refuse)
     return Episode(pair.pv, pair.mv, start, stop, s.moves, "open-loop", tuple(others_moved))
+
+
+def _closed_loop(
+    pair: PairSpec,
+    s: _Stretch,
+    span: tuple[pd.Timestamp, pd.Timestamp],
+    moves: Mapping[str, tuple[Move, ...]],
+    beside: tuple[str, ...],
+    refuse: Callable[[Code, str], Refusal],
+) -> Episode | Refusal:
+    """A stretch of an OP under feedback: a closed-loop episode when one of its causes
+    (:meth:`PairSpec.causes`) moved in it, refused as ``feedback`` otherwise."""
+    start, stop = span
+    causes = pair.causes()
+    caused = [c for c in causes if any(start <= m.time <= stop for m in moves.get(c, ()))]
+    if not caused:
+        answers = (
+            f" (it answers {pair.feedback_pv}, not {pair.pv})"
+            if pair.feedback_pv is not None and pair.feedback_pv != pair.pv
+            else ""
+        )
+        return refuse(
+            "feedback",
+            f"{pair.mv} moved by its controller only from {start} to {stop}{answers}: "
+            f"no step of {' or '.join(sorted(causes))} to identify it from",
+        )
+    own = tuple(m for m in moves[pair.mv] if start <= m.time <= stop)
+    return Episode(
+        pair.pv, pair.mv, start, stop, own or s.moves, "closed-loop", beside, tuple(caused)
+    )
 
 
 def _first_move(found: Episode | Refusal) -> pd.Timestamp:
