@@ -53,6 +53,9 @@ ROUTINE = {
 TRUE = {
     ("TIC-101.PV", "TIC-101.OP"): {"gain": 1.6, "deadtime_s": 267.0, "lag_s": 186.0},
     ("TIC-101.PV", "FI-102.PV"): {"gain": -0.5, "deadtime_s": 120.0, "lag_s": 240.0},
+    # The flue gas's O2 against the damper: 0.08 % per % of air, after 20 s (its 30 s lag
+    # behind the air's 5 s and the positioner's 2 s).
+    ("AIC-103.PV", "AIC-103.OP"): {"gain": 0.08, "deadtime_s": 20.0, "lag_s": 37.0},
 }
 PLANS = ("heater_tic101_open_loop", "heater_tic101_closed_loop", "heater_aic103_closed_loop")
 #: The inputs discovered per plan (all the plan's when absent): of the O2 loop's plan, its
@@ -158,8 +161,17 @@ async def main(days: float, seed: int, plans: list[str]) -> None:
             t1 = time.perf_counter()
             async with dcs:
                 with tempfile.TemporaryDirectory() as out:
+                    # Searched 4 h at a time: the server stores every 1 s step, and a
+                    # chunk of 50,000 scans (3.5 days) asked of it at once kept the
+                    # shared event loop from the session's keep-alive (disconnected).
                     doc = await discover(
-                        plan, dcs, start, plant.now, Path(out), mvs=MVS.get(name, ())
+                        plan,
+                        dcs,
+                        start,
+                        plant.now,
+                        Path(out),
+                        mvs=MVS.get(name, ()),
+                        chunk_s=4 * 3600.0,
                     )
             timing.append(f"{name}: {time.perf_counter() - t1:.0f} s")
             for pair in doc["pairs"]:
