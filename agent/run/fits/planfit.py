@@ -286,7 +286,6 @@ def _fit_outputs(
     """Each output fitted against the inputs over the segments; one that cannot be fitted
     (its PV bad throughout, ...) does not cost the others their models."""
     inputs_fitted = found.moved + found.dvs
-    sampled = [*found.dvs, *(op for op in _moved_by_controller(plan) if op in found.moved)]
     u = df[inputs_fitted].to_numpy(dtype=float)
     moves = np.r_[False, np.any(u[1:] != u[:-1], axis=1) & np.all(np.isfinite(u[1:]), axis=1)]
     results: list[FitResult] = []
@@ -307,7 +306,7 @@ def _fit_outputs(
         try:
             result = fit(
                 y,
-                {u: input_record(df[u], u in sampled, found.rows.segments) for u in own},
+                {u: input_record(df[u], u in found.dvs, found.rows.segments) for u in own},
                 plan.scan_s,
                 model=model,  # type: ignore[arg-type]  # a name; fit validates it
                 pv=cv,
@@ -324,7 +323,7 @@ def _fit_outputs(
             result = _mark_controlled(result, loop, plan.required_modes[loop])
         if stuck.any():
             result = _with_frozen(result, stuck, df["time"])
-        result = with_sampling_time(result, sampled, plan.scan_s)
+        result = with_sampling_time(result, found.dvs, plan.scan_s)
         results.append(_with_tag_warnings(result, tag_warnings))
     return _Fitted(tuple(results), not_fitted)
 
@@ -443,14 +442,6 @@ def dv_moved(x: npt.NDArray[np.float64], window: int = 10) -> bool:
     smooth = pd.Series(v).rolling(window, center=True).median().dropna().to_numpy()
     spread = float(np.quantile(smooth, 0.99) - np.quantile(smooth, 0.01))
     return spread > DV_MOVED_NOISE_SDS * noise
-
-
-def _moved_by_controller(plan: Plan) -> list[str]:
-    """The OPs of the MVs a plan moves by their SP: their loops in AUTO, each OP is what
-    its controller made of its PV at every execution between two scans, read at the
-    scan like a DV, not a value written and held (as a held one, the TIC-101 loop's OP
-    on the heater in routine operation came out 2.5 s short in deadtime of 267 s)."""
-    return [f"{mv.tag}.OP" for mv in plan.mvs if mv.write == "SP"]
 
 
 def _controlled(plan: Plan) -> dict[str, str]:

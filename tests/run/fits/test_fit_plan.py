@@ -13,8 +13,6 @@ from agent.identify.models import ProcessModel
 from agent.plan import Plan, parse_plan
 from agent.run.fits.fitting import fit_plan
 
-from ...identify.signals import closed_loop_pi
-
 ROOT = Path(__file__).resolve().parents[3]
 TRUE = ProcessModel("fopdt", 0.8, 22.7, 45.0)
 
@@ -135,46 +133,4 @@ def test_a_sampled_dv_is_not_taken_as_held_so_its_deadtime_is_unbiased() -> None
         errors.append(models["FI-9.PV"]["deadtime_s"] - DV_PATH.deadtime_s)
         assert abs(models["TIC-601.OP"]["deadtime_s"] - TRUE.deadtime_s) < 0.25 * plan.scan_s
     assert max(abs(e) for e in errors) < 0.5 * plan.scan_s, errors
-    assert abs(float(np.mean(errors))) < 0.25 * plan.scan_s, errors
-
-
-def _closed_loop_records(seed: int, scan_s: float) -> pd.DataFrame:
-    """TIC-601 in AUTO, its PI (kc 1, ti 40 s) executing every second, its SP stepped ±2
-    at instants between the scans; PV, SP and OP read at each scan."""
-    rng = np.random.default_rng(seed)
-    n = 4 * 3600
-    sp = np.zeros(n)
-    for at in np.sort(rng.choice(np.arange(300, n - 600), 12, replace=False)):
-        sp[at:] = rng.choice([-2.0, 2.0])
-    noise = 0.05 * rng.standard_normal(n)
-    pv, op = closed_loop_pi(TRUE, sp, 1.0, kc=1.0, ti_s=40.0, noise=noise)
-    step = round(scan_s)
-    return pd.DataFrame(
-        {
-            "time": pd.date_range("2026-01-05T06:00:00Z", periods=n // step, freq=f"{step}s"),
-            "TIC-601.OP": 50.0 + op[::step],
-            "TIC-601.PV": 60.0 + pv[::step],
-            "TIC-601.SP": 60.0 + sp[::step],
-        }
-    )
-
-
-def test_an_op_its_controller_moves_is_read_as_sampled_so_its_deadtime_is_unbiased() -> None:
-    """A closed-loop plan (the SP written, the loop in AUTO): the OP is the controller's,
-    changed at each of its executions between two scans, not a value held over the scan.
-    Read at a 6 s scan, its deadtime over seeds is within a quarter scan of the truth
-    (taken as held, 2.1-3.0 s short on these seeds: the OP's mean over a scan is that of
-    its middle, not of its start)."""
-    data = yaml.safe_load((ROOT / "config" / "plans" / "pure_deadtime_open_loop.yaml").read_text())
-    data["server"] |= {"username": None, "policy": "None", "mode": "None"}
-    data["mvs"][0] |= {"write": "SP", "mode": "AUTO", "min_hold_s": 300.0, "max_move": 5.0}
-    data["mvs"][0]["signal"] = {"kind": "steps", "amplitude": 2.0}
-    data |= {"required_modes": {"TIC-601": "AUTO"}, "scan_s": 6.0}
-    plan = parse_plan(data)
-    errors = []
-    for seed in range(4):
-        fitted = fit_plan(plan, _closed_loop_records(seed, 6.0), {}, "fopdt", source="t", run={})
-        (m,) = fitted.doc["models"]
-        assert m["mv"] == "TIC-601.OP"
-        errors.append(m["deadtime_s"] - TRUE.deadtime_s)
     assert abs(float(np.mean(errors))) < 0.25 * plan.scan_s, errors
