@@ -34,11 +34,19 @@ from agent.history.episodes import (
 )
 from agent.history.excitation import excitation
 from agent.history.window import HISTORY_CHUNK_ROWS, History, Progress, ServedHistory, mode_rows
+from agent.identify import FitWarning
 from agent.logs import get_logger
 from agent.plan import Plan
 from agent.records import MAX_SEGMENTS, TimeSlice
 
-__all__ = ["DISCOVER_FILE", "discover", "discovery_pairs", "fit_windows", "fitted_episodes"]
+__all__ = [
+    "DISCOVER_FILE",
+    "discover",
+    "discovery_pairs",
+    "feedback_checked",
+    "fit_windows",
+    "fitted_episodes",
+]
 
 _log = get_logger(__name__)
 
@@ -213,13 +221,35 @@ async def _fit_pairs(
                     f"{', '.join(sorted({e.mv for e in pinned}))}, moved by its SP there: "
                     "they tell its path apart from this one's, which it answers"
                 )
-            entry["model"], entry["fit"] = await _fit_pair(history, pair, fitted, out, done)
+            model, entry["fit"] = await _fit_pair(history, pair, fitted, out, done)
+            entry["model"] = None if model is None else feedback_checked(model, pair, plan.scan_s)
             if entry["model"] is not None:
                 entry["excitation"] = excitation(kept, entry["model"], plan.scan_s, plan_file)
         doc["pairs"].append(entry)
     await asyncio.to_thread(_write, out, doc)
     _log.info("discovered", plan=plan.name, pairs=len(pairs), episodes=len(found.kept))
     return doc
+
+
+def feedback_checked(model: dict[str, Any], pair: PairSpec, scan_s: float) -> dict[str, Any]:
+    """A closed-loop pair's model (as ``models.json`` has it) whose deadtime is under a
+    scan, graded D with why: its controller answers the PV within the scan, and a fit
+    with no deadtime can take that answer (the OP moving with the PV it answers) for
+    the process. Seen on the heater's O2 loop, its damper's episodes caused by feed steps
+    that reach the O2 only through another loop's fuel: -0.185 %/% at 0 s, for 0.08 at
+    20 s, graded A. Any other model is returned as it is."""
+    theta = model.get("deadtime_s")
+    if pair.feedback_of is None or theta is None or float(theta) >= scan_s:
+        return model
+    warning = FitWarning(
+        "feedback-deadtime",
+        f"{pair.mv} is moved by its controller and the deadtime found is {float(theta):.3g} "
+        f"s, under the {scan_s:g} s scan: the fit may have taken the controller's answer "
+        f"to {pair.pv} for the process; a step of {pair.feedback_of}, or a test, would "
+        "tell them apart",
+        {"deadtime_s": float(theta), "scan_s": scan_s},
+    )
+    return {**model, "grade": "D", "warnings": [*model.get("warnings", []), warning.to_dict()]}
 
 
 def _pinning(

@@ -48,7 +48,8 @@ class FitWarning:
         ``short-data``, ``small-moves``, ``no-response``, ``mv-is-sp``,
         ``deadtime-ambiguity``, ``gain-undetermined``, ``structure-error``,
         ``correlated-mvs``, ``coloured-residuals``, ``no-confidence``, ``controlled-pv``,
-        ``compressed-history``.
+        ``compressed-history``, ``feedback-deadtime`` (discovery: an OP under feedback
+        fitted with no deadtime).
     message
         What it means and what to do, for the engineer.
     numbers

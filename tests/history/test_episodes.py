@@ -15,7 +15,7 @@ import pandas as pd
 import pytest
 import yaml
 
-from agent.history.discover import _pinning, fit_windows, fitted_episodes
+from agent.history.discover import _pinning, feedback_checked, fit_windows, fitted_episodes
 from agent.history.episodes import (
     Episode,
     EpisodeOptions,
@@ -342,6 +342,21 @@ def test_a_dv_is_fitted_with_the_sp_moved_episodes_of_the_op_that_answers_it() -
     assert _pinning(dv, [op, dv], [feed, still], found) == [by_sp]
     assert _pinning(dv, [op, dv], [still], found) == []
     assert _pinning(op, [op, dv], [by_sp], found) == []
+
+
+def test_a_closed_loop_model_with_no_deadtime_is_graded_d_and_says_why() -> None:
+    """An OP under feedback fitted with a deadtime under a scan (the controller's own
+    answer to its PV taken for the process): graded D, saying so; with a deadtime of
+    its own, or open-loop, the model is as fitted."""
+    model = {"gain": -0.185, "deadtime_s": 0.0, "grade": "A", "warnings": []}
+    checked = feedback_checked(model, UNDER_CONTROL, SCAN_S)
+    assert checked["grade"] == "D"
+    [warning] = checked["warnings"]
+    assert warning["code"] == "feedback-deadtime"
+    assert "controller's answer to TIC-601.PV" in warning["message"]
+    assert "a step of TIC-601.SP" in warning["message"]
+    assert feedback_checked({**model, "deadtime_s": 22.7}, UNDER_CONTROL, SCAN_S)["grade"] == "A"
+    assert feedback_checked(model, OP_PAIR, SCAN_S) == model
 
 
 def _level_change_everywhere(x: np.ndarray, w: int) -> np.ndarray:
