@@ -32,7 +32,7 @@ from agent.identify import FitWarning
 from agent.identify.models import ModelType
 from agent.logs import get_logger
 from agent.plan import Plan
-from agent.records import Grid, TimeSlice, excluded_rows, joined
+from agent.records import Grid, HeldMeans, TimeSlice, excluded_rows, held_column, joined
 from agent.run.fits.fitting import fit_plan, write_fit
 from agent.run.record.conditions import RunConditions, read_tuning
 
@@ -67,7 +67,10 @@ class HistoryRecords:
     Attributes
     ----------
     frame
-        ``time`` and one column per recorded tag, NaN where no good value.
+        ``time`` and one column per recorded tag (its reading at each scan's instant),
+        NaN where no good value; and each OP's mean over each scan
+        (:func:`~agent.records.held_column`: what the plant saw of it between scans, the
+        input a fit takes), where its history is not compressed.
     compressed
         ``{tag: why}`` of the tags whose history is compressed.
     meta
@@ -170,6 +173,7 @@ async def read_history(
         )
     hold = max_hold_s if max_hold_s is not None else 3.0 * ts
     grid = Grid(start, ts, rows, hold)
+    held = HeldMeans(start, ts, rows, hold)  # each OP as the plant saw it between scans
     chunk_s = HISTORY_CHUNK_ROWS * ts
     chunks = math.ceil((end - start).total_seconds() / chunk_s) or 1
     compressed: dict[str, str] = {}
@@ -184,6 +188,8 @@ async def read_history(
         spaced: str | None = None  # the first chunk whose stored points are far apart
         async for samples in dcs.history_chunks(tag, start, end, chunk_s):
             grid.add(tag, samples)
+            if tag.endswith(".OP"):
+                held.add(tag, samples)
             times = samples.seconds_from(start)[samples.stamped()]
             points += len(times)
             if spaced is None and len(times) > 1:
@@ -201,7 +207,11 @@ async def read_history(
             compressed[tag] = why
         meta[tag] = await facts.meta(tag)
     frame = pd.DataFrame(
-        {"time": pd.date_range(start, periods=rows, freq=pd.Timedelta(seconds=ts)), **grid.columns}
+        {
+            "time": pd.date_range(start, periods=rows, freq=pd.Timedelta(seconds=ts)),
+            **grid.columns,
+            **{held_column(t): c for t, c in held.columns.items() if t not in compressed},
+        }
     )
     for tag in stepped:
         frame[tag] = grid.reconstructed(tag, interpolate=False)

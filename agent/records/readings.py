@@ -87,18 +87,21 @@ class Grid:
         self.kept: dict[str, BoolArray] = {}
         # The value stored last before the grid's start (a server's bounding value).
         self.before: dict[str, float] = {}
-        # Per column: the last reading's row, value and goodness (the hold across chunks).
-        self._last: dict[str, tuple[int, float]] = {}
+        # Per column: the last point's row and value (the hold across chunks), and its
+        # reading's distance from that row's instant and time, s (which of two chunks'
+        # readings of one row is nearer it).
+        self._last: dict[str, tuple[int, float, float, float]] = {}
 
     def add(self, name: str, readings: Samples | Sequence[Reading]) -> None:
         """Put a chunk of a tag's readings (in time order, after any chunk before) on the
         grid. Rows up to the last reading's are final; later rows hold it until the next
         chunk (or for :attr:`max_hold_s`).
 
-        On arrays throughout: each reading lands on its row, the last of a row wins, and
-        each row holds the value of the last reading at or before it (a forward fill)
-        unless that reading is more than :attr:`max_hold_s` older. A chunk whose times go
-        backwards is put in time order first (the later of equal stamps winning).
+        On arrays throughout: each reading lands on its row, the one nearest the row's
+        instant wins, and each row holds the value of the last reading at or before it
+        (a forward fill) unless that reading is more than :attr:`max_hold_s` older. A
+        chunk whose times go backwards is put in time order first (the later of equal
+        stamps winning).
 
         Parameters
         ----------
@@ -131,17 +134,32 @@ class Grid:
         keep = (at >= 0) & (at < self.rows)
         if not keep.any():
             return
-        at, values = at[keep], values[keep]
-        # The last reading of each row wins.
-        last_of_row = np.r_[at[1:] != at[:-1], True]
-        at, values = at[last_of_row], values[last_of_row]
+        at, values, t = at[keep], values[keep], t[keep]
+        # The reading nearest each row's instant wins (the earlier of two as near): the
+        # value in force at ``t_k`` from a historian that stores faster than the scan,
+        # the one reading of the scan from one that stores each scan a little late or
+        # early. (The last of the row's half-scans either side would be the value half
+        # a scan after ``t_k``: every PV read that much late.)
+        off = np.abs(t - at * self.ts)
+        order = np.lexsort((-np.arange(at.size), t, off, at))  # of equal stamps the later
+        at, values, off, t = at[order], values[order], off[order], t[order]
+        first_of_row = np.r_[True, at[1:] != at[:-1]]
+        at, values, off, t = (
+            at[first_of_row],
+            values[first_of_row],
+            off[first_of_row],
+            t[first_of_row],
+        )
         self.kept[name][at] = True
         prev = self._last.get(name)
+        if prev is not None and prev[0] == at[0] and (prev[2], prev[3]) < (off[0], t[0]):
+            values[0] = prev[1]  # the last chunk's reading of this row was nearer its instant
+            off[0], t[0] = prev[2], prev[3]
         if prev is not None and prev[0] < at[0]:  # the last chunk's last value holds on
             at = np.r_[prev[0], at]
             values = np.r_[prev[1], values]
         self._fill(col, at, values)
-        self._last[name] = (int(at[-1]), float(values[-1]))
+        self._last[name] = (int(at[-1]), float(values[-1]), float(off[-1]), float(t[-1]))
 
     def _fill(self, col: FloatArray, at: IntArray, values: FloatArray) -> None:
         """Each row from the first point's on holds the last point at or before it (rows

@@ -9,12 +9,20 @@ import numpy as np
 import pandas as pd
 
 from agent.errors import SimulationError
+from agent.records import held_column
 from agent.sim.plant import Plant
 
 __all__ = ["record_scans"]
 
 
-def record_scans(plant: Plant, seconds: float, tags: Sequence[str], scan_s: float) -> pd.DataFrame:
+def record_scans(
+    plant: Plant,
+    seconds: float,
+    tags: Sequence[str],
+    scan_s: float,
+    *,
+    held: Sequence[str] = (),
+) -> pd.DataFrame:
     """Run ``plant`` for ``seconds`` and record ``tags`` every ``scan_s``.
 
     Parameters
@@ -28,11 +36,17 @@ def record_scans(plant: Plant, seconds: float, tags: Sequence[str], scan_s: floa
         while bad).
     scan_s
         The recording's scan, s (a whole number of the plant's steps).
+    held
+        Tags (OPs) also recorded as their mean over each scan's plant steps, in
+        :func:`~agent.records.held_column` (``TIC-101.OP.held``): what the plant saw of
+        them until the next scan, as a history read takes an OP stored each step (the
+        last row's, its scan not run, NaN).
 
     Returns
     -------
     pandas.DataFrame
-        A ``time`` column (UTC, the end of each scan) and one column per tag.
+        A ``time`` column (UTC, the end of each scan) and one column per tag (and per
+        ``held`` tag, its mean).
 
     Raises
     ------
@@ -44,12 +58,23 @@ def record_scans(plant: Plant, seconds: float, tags: Sequence[str], scan_s: floa
         raise SimulationError(f"scan_s = {scan_s!r}: not a whole number of {plant.dt_s} s steps")
     rows = round(seconds / scan_s)
     out = np.empty((rows, len(tags)))
+    means = np.full((rows, len(held)), np.nan)
     times = []
     for k in range(rows):
-        plant.advance(scan_s)
+        if held:  # the scan's steps, each value in force over its step (row k-1's scan)
+            seen = np.zeros(len(held))
+            for _ in range(round(steps)):
+                seen += [plant.value(t) if plant.is_good(t) else np.nan for t in held]
+                plant.advance(plant.dt_s)
+            if k:
+                means[k - 1] = seen / round(steps)
+        else:
+            plant.advance(scan_s)
         times.append(plant.now)
         for j, tag in enumerate(tags):
             out[k, j] = plant.value(tag) if plant.is_good(tag) else np.nan
     frame = pd.DataFrame(out, columns=list(tags))
+    for j, tag in enumerate(held):
+        frame[held_column(tag)] = means[:, j]
     frame.insert(0, "time", pd.DatetimeIndex(times))
     return frame

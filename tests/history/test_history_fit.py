@@ -112,6 +112,33 @@ async def test_the_pure_deadtime_plant_is_fitted_from_its_history(tmp_path: Path
     assert "TIC-601.PV against TIC-601.OP" in (tmp_path / "fit" / "summary.txt").read_text()
 
 
+async def test_moves_at_any_instant_stored_faster_than_the_scan_give_the_deadtime(
+    tmp_path: Path,
+) -> None:
+    """An operator's moves at any half second, the rig's historian storing every half
+    second, the plan's scan 3 s: the PV read at each scan's instant and the OP as its
+    mean over the scan give the rig's FOPDT, its deadtime to a tenth of a second and
+    every interval holding the truth. (The PV read as the last stored value within half
+    a scan after the instant, the OP as its reading there, as before: 21.5 s [21.4,
+    21.7], short by more than a third of a scan.)"""
+    spec = load_plant_file(ROOT / "config" / "plants" / "pure_deadtime.yaml")
+    plant = Plant(spec.model_copy(update={"seed": 7, "scan_s": 0.5}))
+    plant.advance(600.0)
+    rng = np.random.default_rng(7)
+    start = plant.now
+    for _ in range(300):
+        plant.write("TIC-601.OP", 50.0 + 3.0 * float(rng.choice([-1.0, 1.0])))
+        plant.advance(0.5 * float(rng.integers(18, 120)))
+    async with asyncio.timeout(120), rig(plant) as r:
+        window = [TimeSlice(start, plant.now)]
+        doc = await fit_history(r.plan(PLAN), r.dcs, window, tmp_path, model="fopdt")
+    m = model_of(doc)
+    assert abs(float(m["deadtime_s"]) - TRUE["deadtime_s"]) < 0.1, m["deadtime_s"]
+    for name, value in TRUE.items():
+        lo, hi = m["ci95"][name]
+        assert lo <= value <= hi, (name, lo, hi)
+
+
 async def test_history_is_read_in_bounded_chunks(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:

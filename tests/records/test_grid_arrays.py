@@ -27,23 +27,30 @@ def reference(
 ) -> tuple[list[float], list[bool], float | None]:
     """The grid as the rules say it, a row at a time: each reading lands on the first
     instant at most half a scan before it; of each chunk's readings before the start, the
-    last one is in force at row 0 if no older than the hold; the last reading of a row
-    wins; a row holds the value of the last point at or before it for at most the hold's
-    scans (at least one); a bad reading's value is NaN. Returns the column, the rows that
+    last one is in force at row 0 if no older than the hold; of a row's readings, the one
+    nearest its instant wins (of two as near the earlier, of equal stamps the later); a
+    row holds the value of the last point at or before it for at most the hold's scans
+    (at least one); a bad reading's value is NaN. Returns the column, the rows that
     hold a point, and the last value seen before the start."""
     points: dict[int, float] = {}
+    nearest: dict[int, tuple[float, float]] = {}  # row: (distance from its instant, time)
     before: float | None = None
+
+    def land(row: int, t: float, value: float) -> None:
+        if row not in nearest or (abs(t - row * ts), t) <= nearest[row]:
+            points[row], nearest[row] = value, (abs(t - row * ts), t)
+
     for chunk in chunks:
         early = [(t, v, g) for t, v, g in chunk if math.ceil(t / ts - 0.5) < 0]
         if early:
             t, v, g = early[-1]
             before = v if g else math.nan
             if -t <= max_hold_s:
-                points[0] = before
+                land(0, t, before)
         for t, v, g in chunk:
             row = math.ceil(t / ts - 0.5)
             if 0 <= row < rows:
-                points[row] = v if g else math.nan
+                land(row, t, v if g else math.nan)
     hold = max(1, math.floor(max_hold_s / ts + 1e-9))
     col = [math.nan] * rows
     for k in range(rows):

@@ -65,9 +65,11 @@ def _minutes(n: float) -> timedelta:
 async def test_a_drifting_model_is_flagged_and_a_retest_proposed(
     tmp_path: Path, db_url: str
 ) -> None:
-    """Three hours with an OP move each, judged hour by hour through the API: the stale
-    fuel model is ``drifting`` after the third (a gain about 0.8 times its own), the feed's
-    pair, never moved, ``not excited``; both in ``/monitor``, in the catalog's entries
+    """Four hours with an OP move each, judged hour by hour through the API: the stale
+    fuel model (2 °C/%, the plant's 1.6) is ``drifting`` after the fourth, the third hour
+    in a row to prefer a gain about 0.8-0.9 times its own (the first hour's one move
+    leaves it 1.85 ±0.05, not apart from 2 beyond both models' errors: ``holds``); the
+    feed's pair, never moved, ``not excited``; both in ``/monitor``, in the catalog's entries
     and in the model matrix's cells; the change audited; a re-test plan for TIC-101
     alone, its prior the model in use, offered as a plan and not started."""
     plant = open_loop_plant(1200.0)
@@ -78,12 +80,14 @@ async def test_a_drifting_model_is_flagged_and_a_retest_proposed(
         r = await api.http.post("/api/v1/monitor/check", headers=eng)
         assert r.status_code == 200, r.text
         seen = []
-        for move in (54.0, 47.0, 53.0):
+        for move in (54.0, 47.0, 53.0, 46.0):
             await _hour(api, move)
             r = await api.http.post("/api/v1/monitor/check", headers=eng)
             assert r.status_code == 200, r.text
             seen.append({m["model_id"]: m for m in r.json()["models"]})
-        assert [s[op_id]["verdict"] for s in seen] == ["not excited", "not excited", "drifting"]
+        verdicts = [s[op_id]["verdict"] for s in seen]
+        assert verdicts == ["holds", "holds", "holds", "drifting"], verdicts
+        assert [s[op_id]["check"]["differs"] for s in seen] == [False, True, True, True]
         assert all(s[op_id]["check"]["excited"] for s in seen)
         figure = seen[-1][op_id]["figure"]
         ratio = float(figure.split(" times")[0].rsplit(" ", 1)[1])
@@ -119,8 +123,9 @@ async def test_a_drifting_model_is_flagged_and_a_retest_proposed(
             lambda s: [(a.action, a.detail) for a in s.scalars(select(AuditRow))]
         )
         changes = [d for a, d in rows if a == f"model {op_id} verdict"]
-        assert len(changes) == 1
-        assert "not excited -> drifting" in changes[0]
+        assert len(changes) == 2
+        assert "not excited -> holds" in changes[0]
+        assert "holds -> drifting" in changes[1]
         assert any(a.startswith("re-test proposed") for a, _ in rows)
         again = await api.http.post("/api/v1/monitor/check", headers=eng)  # no new rows
         assert len(again.json()["retests"]) == 1

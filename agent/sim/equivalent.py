@@ -1,0 +1,103 @@
+"""The first-order model a simulated plant's response *is*: what an identifier that fits a
+FOPDT should find, to check it against.
+
+A plant file's true model names a path's own deadtime and lag; the response an MV gets
+through the loops around it is more than that path. The fired heater's TIC-101.OP acts
+through FIC-101's closed loop (seconds of lag), and with AIC-103 in AUTO through the O2
+trim, which answers each move of fuel with air that cools the heater: its step response
+starts at 2 °C/% and settles at 1.6 °C/%. No FOPDT has that shape; the one that fits it
+best has a deadtime of 269.5 s and a lag of 162 s (the path: 267 s, 186 s). A FOPDT fitted
+from the plant's records is right when it finds that one, and a check against the path's
+figures would hide an error of its own size (a recorder half a scan off, say).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass
+
+import numpy as np
+
+from agent.identify import ProcessModel, fit
+from agent.sim.pid import Mode
+from agent.sim.plant import Plant
+from agent.sim.plantfile import PlantFile
+
+__all__ = ["Equivalent", "first_order_equivalent"]
+
+
+@dataclass(frozen=True)
+class Equivalent:
+    """A plant's response to one step of an MV, and the FOPDT that fits it best.
+
+    Attributes
+    ----------
+    model
+        The FOPDT (gain in PV units per MV unit, deadtime and lag in s).
+    misfit
+        The standard deviation of what the FOPDT leaves of the response, PV units (0 for
+        a plant that is a FOPDT).
+    """
+
+    model: ProcessModel
+    misfit: float
+
+
+def first_order_equivalent(
+    spec: PlantFile,
+    pv: str,
+    mv: str,
+    modes: Mapping[str, str],
+    *,
+    step: float,
+    disturbance: str | None = None,
+    settle_s: float = 600.0,
+    horizon_s: float = 4000.0,
+) -> Equivalent:
+    """The FOPDT that best fits ``pv``'s noise-free answer to a step of ``mv``.
+
+    The plant runs without noise with its loops in ``modes``, settles, then ``mv`` is
+    stepped by ``step`` (or ``disturbance`` is, and ``mv`` is its indicator) and ``pv``
+    and ``mv`` recorded each plant step for ``horizon_s``; the FOPDT is fitted at the
+    plant's step against ``mv`` as recorded.
+
+    Parameters
+    ----------
+    spec
+        The plant file (its noise is removed here).
+    pv, mv
+        The response's tag and the written tag stepped (``TIC-101.PV``, ``TIC-101.OP``).
+    modes
+        ``{loop: MAN|AUTO|CAS}`` while the step is made.
+    step
+        The step's size, ``mv``'s units (the disturbance's).
+    disturbance
+        The disturbance stepped, ``mv`` being the indicator that measures it
+        (``feed_flow``, ``FI-102.PV``; its reading may show the step a plant step late,
+        and the model is against the reading).
+    settle_s, horizon_s
+        Plant time before the step and recorded after it, s.
+
+    Returns
+    -------
+    Equivalent
+        The FOPDT and what it leaves.
+    """
+    plant = Plant(spec.without_noise())
+    for loop, mode in modes.items():
+        plant.set_mode_as_operator(loop, Mode[mode])
+    plant.advance(settle_s)
+    before = round(60.0 / plant.dt_s)
+    rows = before + round(horizon_s / plant.dt_s)
+    y, u = np.empty(rows), np.empty(rows)
+    for k in range(rows):
+        if k == before and disturbance is not None:
+            plant.inject_disturbance(disturbance, step)
+        elif k == before:
+            plant.write(mv, plant.value(mv) + step)
+        y[k], u[k] = plant.value(pv), plant.value(mv)
+        plant.advance(plant.dt_s)
+    # A trace of noise far under the response: the fit's intervals need some.
+    y = y + np.random.default_rng(0).normal(0.0, 1e-6 * abs(step), rows)
+    found = fit(y, {mv: u}, plant.dt_s, model="fopdt", pv=pv)
+    return Equivalent(found.paths[0].model, float(found.metrics.noise_sd))

@@ -1,0 +1,82 @@
+"""The truth a FOPDT fit is checked against (:mod:`agent.sim.equivalent`), and a plant
+recorded at the scan with its OPs' means over each scan (:func:`record_scans`)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from agent.records import held_column
+from agent.sim import Mode, Plant, load_plant_file
+from agent.sim.equivalent import first_order_equivalent
+from agent.sim.recording import record_scans
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def test_a_plant_that_is_a_first_order_gives_its_own_model() -> None:
+    """The pure-deadtime rig is a FOPDT and nothing else: its own gain, deadtime and lag
+    (to its 0.5 s step), nothing left over."""
+    spec = load_plant_file(ROOT / "config" / "plants" / "pure_deadtime.yaml")
+    found = first_order_equivalent(spec, "TIC-601.PV", "TIC-601.OP", {"TIC-601": "MAN"}, step=5.0)
+    m = found.model
+    assert abs(m.gain - 0.8) < 1e-3
+    assert abs(m.deadtime_s - 22.7) < 0.25
+    assert abs(m.lag_s - 45.0) < 0.25
+    assert found.misfit < 1e-3
+
+
+def test_the_heater_under_its_o2_trim_is_no_first_order_and_gets_its_best_one() -> None:
+    """TIC-101.OP through FIC-101's loop and AIC-103's O2 trim: its best FOPDT has the
+    trim's steady gain (1.6 °C/%), a deadtime seconds longer than the fuel path's 267 s
+    and a lag shorter than its 186 s, and leaves a misfit the path's own FOPDT would
+    not; with AIC-103 in MAN, the path's gain (2 °C/%)."""
+    spec = load_plant_file(ROOT / "config" / "plants" / "fired_heater.yaml")
+    trimmed = first_order_equivalent(
+        spec, "TIC-101.PV", "TIC-101.OP", {"TIC-101": "MAN", "AIC-103": "AUTO"}, step=5.0
+    )
+    held = first_order_equivalent(
+        spec, "TIC-101.PV", "TIC-101.OP", {"TIC-101": "MAN", "AIC-103": "MAN"}, step=5.0
+    )
+    assert abs(trimmed.model.gain - 1.6) < 0.005
+    assert 268.0 < trimmed.model.deadtime_s < 272.0
+    assert trimmed.model.lag_s < 175.0
+    assert trimmed.misfit > 5.0 * held.misfit
+    assert abs(held.model.gain - 2.0) < 0.005
+    feed = first_order_equivalent(
+        spec,
+        "TIC-101.PV",
+        "FI-102.PV",
+        {"TIC-101": "MAN"},
+        step=5.0,
+        disturbance="feed_flow",
+    )
+    assert abs(feed.model.gain + 0.5) < 1e-3
+    # The feed's path is 120 s; FI-102 shows the feed's step one 1 s plant step late.
+    assert abs(feed.model.deadtime_s - 119.0) < 0.25
+
+
+def test_an_op_recorded_as_its_mean_over_each_scan() -> None:
+    """An OP its controller moves every plant step (the rig in AUTO after an SP step):
+    each row's mean is the mean of the OP's values at the plant steps from that row's
+    instant to the next row's (each in force over its step), as a twin plant stepped one
+    step at a time gives it; the last row's NaN."""
+    spec = load_plant_file(ROOT / "config" / "plants" / "pure_deadtime.yaml")
+    twins = [Plant(spec), Plant(spec)]
+    for plant in twins:
+        plant.set_mode_as_operator("TIC-601", Mode.AUTO)
+        plant.advance(60.0)
+        plant.write("TIC-601.SP", plant.value("TIC-601.SP") + 5.0)
+    frame = record_scans(twins[0], 30.0, ["TIC-601.OP"], 3.0, held=["TIC-601.OP"])
+    steps = []
+    for _ in range(round(33.0 / 0.5)):
+        twins[1].advance(0.5)
+        steps.append(twins[1].value("TIC-601.OP"))
+    ops = np.array(steps)  # at 0.5, 1.0, ... s: the rows are at 3, 6, ... s
+    want = [ops[6 * (k + 1) - 1 : 6 * (k + 2) - 1].mean() for k in range(9)]
+    col = held_column("TIC-601.OP")
+    np.testing.assert_allclose(frame[col].iloc[:9], want, rtol=1e-12)
+    assert np.ptp(ops[:30]) > 0.5  # the OP did move within the scans
+    assert frame["TIC-601.OP"].tolist() == [ops[6 * (k + 1) - 1] for k in range(10)]
+    assert np.isnan(frame[col].iloc[-1])
