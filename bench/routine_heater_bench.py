@@ -12,8 +12,11 @@ open-loop plan (TIC-101 in MAN: its OP moved by the operators), with the closed-
 plan (TIC-101 in AUTO: its OP moved by its controller, each SP move or feed step the
 cause; the feed fitted beside it), and with the O2 loop's closed-loop plan for AIC-103's
 damper, which only its controller moves (refused: feedback). Each pair is compared with
-the plant's true model under the plan's conditions (AIC-103 in AUTO: TIC-101.PV/OP
-1.6 °C/%, θ 267 s, τ 186 s; the feed −0.5 °C per m³/h, θ 120 s, τ 240 s), and each
+the plant's truth under the plan's conditions: an OP's, the FOPDT that best fits the
+plant's own noise-free step response (AIC-103 in AUTO: TIC-101.PV/OP 1.599 °C/%, θ 269.4
+s, τ 162.6 s, where its fuel path alone is 1.6 at 267 s and 186 s, King Fig. 2.11: the O2
+trim and FIC-101's loop make the response no first order's); the feed's, its path (−0.5
+°C per m³/h, θ 120 s, τ 240 s). Each
 refusal is counted by its code; one sentence of each code follows the table.
 """
 
@@ -38,6 +41,7 @@ from agent.history.discover import discover
 from agent.logs import configure_logging
 from agent.plan import parse_plan
 from agent.sim import Plant, parse_plant
+from agent.sim.equivalent import first_order_equivalent
 from agent.sim.server import SimServer, free_loopback_port
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -49,13 +53,16 @@ ROUTINE = {
     "manual": [{"loop": "TIC-101", "per_day": 2, "hours": [2.0, 4.0]}],
     "feeds": [{"disturbance": "feed_flow", "per_day": 3, "step": [4.0, 10.0], "band": 20}],
 }  # fmt: skip
-#: The truth under AIC-103 in AUTO (the plant file's true models, King Fig. 2.11).
-TRUE = {
-    ("TIC-101.PV", "TIC-101.OP"): {"gain": 1.6, "deadtime_s": 267.0, "lag_s": 186.0},
+#: The truth under AIC-103 in AUTO: each OP's pair, the FOPDT that fits the plant's own
+#: noise-free answer to a step best (``agent.sim.equivalent``, made in :func:`truths`);
+#: the feed's, its path (a first order with nothing else answering it).
+TRUE: dict[tuple[str, str], dict[str, float]] = {
     ("TIC-101.PV", "FI-102.PV"): {"gain": -0.5, "deadtime_s": 120.0, "lag_s": 240.0},
-    # The flue gas's O2 against the damper: 0.08 % per % of air, after 20 s (its 30 s lag
-    # behind the air's 5 s and the positioner's 2 s).
-    ("AIC-103.PV", "AIC-103.OP"): {"gain": 0.08, "deadtime_s": 20.0, "lag_s": 37.0},
+}
+#: The OPs' pairs, the loops' modes while each is stepped, and the step (%).
+STEPPED = {
+    ("TIC-101.PV", "TIC-101.OP"): ({"TIC-101": "MAN", "AIC-103": "AUTO"}, 5.0),
+    ("AIC-103.PV", "AIC-103.OP"): ({"AIC-103": "MAN"}, 5.0),
 }
 PLANS = ("heater_tic101_open_loop", "heater_tic101_closed_loop", "heater_aic103_closed_loop")
 #: The inputs discovered per plan (all the plan's when absent): of the O2 loop's plan, its
@@ -68,6 +75,20 @@ def heater(seed: int) -> Plant:
     data = yaml.safe_load((ROOT / "config" / "plants" / "fired_heater.yaml").read_text())
     data.update(seed=seed, routine=ROUTINE)
     return Plant(parse_plant(data, "routine heater"))
+
+
+def truths(plant: Plant) -> list[str]:
+    """Fill :data:`TRUE` with each OP's FOPDT equivalent; a line saying each against its
+    path's figures in the plant file."""
+    lines = []
+    for (pv, mv), (modes, step) in STEPPED.items():
+        found = first_order_equivalent(plant.spec, pv, mv, modes, step=step).model
+        TRUE[pv, mv] = {"gain": found.gain, "deadtime_s": found.deadtime_s, "lag_s": found.lag_s}
+        lines.append(
+            f"- {pv} / {mv}: gain {found.gain:.4g}, θ {found.deadtime_s:.1f} s, τ "
+            f"{found.lag_s:.1f} s (the best FOPDT of its step response, {modes})"
+        )
+    return lines
 
 
 def _plan(name: str, endpoint: str) -> Any:
@@ -138,6 +159,9 @@ async def main(days: float, seed: int, plans: list[str]) -> None:
         + ", ".join(f"{k} {n}" for k, n in sorted(kinds.items()))
         + "\n"
     )
+    print("The truth each pair is judged against:\n")
+    print("\n".join(truths(plant)))
+    print("- TIC-101.PV / FI-102.PV: gain -0.5, θ 120 s, τ 240 s (its path)\n")
     heads = ["plan", "pair", "kept", "refused (by code)", "gain [95 %]", "deadtime s [95 %]"]
     print("| " + " | ".join([*heads, "grade", "against the truth"]) + " |")
     print("| --- | --- | ---: | --- | --- | --- | --- | --- |")
