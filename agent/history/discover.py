@@ -329,6 +329,11 @@ async def _fit_pair(
     except DataFileError as exc:
         return None, f"{where.name}: not fitted: {exc}"
     model = next((m for m in doc["models"] if m["pv"] == pair.pv and m["mv"] == pair.mv), None)
+    if model is None:  # the fit was of the others (a DV alone, the pair's input still in it)
+        why = {n["pv"]: n["reason"] for n in doc["run"]["not_fitted"]}.get(
+            pair.pv, f"{pair.mv} did not move within a good stretch of its episodes"
+        )
+        return None, f"{name}: no model of {pair.pv} against {pair.mv}: {why}"
     return model, name
 
 

@@ -387,6 +387,7 @@ def fit_records(
         pvs=pvs,
         mvs=mvs,
         held=held,
+        dvs_alone=True,  # the feed stepping while the OPs stood still: its model
     )
     out.mkdir(parents=True, exist_ok=True)
     write_fit(out, plan, fitted, title)

@@ -23,6 +23,7 @@ import yaml
 from agent.history.discover import discover
 from agent.history.window import RecordedHistory
 from agent.plan import Plan, load_plan
+from agent.records import TimeSlice
 from agent.sim import Plant, parse_plant
 from agent.sim.recording import record_scans
 
@@ -160,3 +161,69 @@ async def test_two_small_moves_of_the_op_are_graded_d(tmp_path: Path) -> None:
     assert len(pair["kept"]) == 2
     assert pair["model"]["grade"] == "D"
     assert "not identifiable from this window" in pair["excitation"]["needs"]
+
+
+@pytest.fixture(scope="module")
+def feed_steps_in_man() -> pd.DataFrame:
+    """Four hours and a half of the heater with TIC-101 in MAN and its OP still, the feed
+    stepped by 8 m³/h and back, twice, an hour apart (4 °C on the outlet, its noise
+    0.25 °C): episodes of the feed alone, no MV moved. Each step falls half a scan after
+    the scan read before it, as a feed's step falls anywhere within its scan (one at a
+    scan's instant would be placed mid-scan by the DV's alignment, every deadtime then
+    half a scan long)."""
+    plant = _heater(3, {}, "MAN")
+    opened = _plan("heater_tic101_open_loop")
+    parts = [_record(plant, 0.4, [opened])]
+    for step in (8.0, -8.0, 8.0, -8.0):
+        plant.advance(SCAN_S / 2)
+        plant.inject_disturbance("feed_flow", step)
+        parts.append(record_scans(plant, SCAN_S / 2, opened.recorded_tags(), SCAN_S / 2))
+        parts.append(_record(plant, 1.0, [opened]))
+    return pd.concat(parts, ignore_index=True)
+
+
+async def test_a_history_fit_where_only_the_feed_moved_gives_the_feed_s_model(
+    feed_steps_in_man: pd.DataFrame, tmp_path: Path
+) -> None:
+    """A window of history in which only a DV moved (the feed, TIC-101 in MAN with its OP
+    still) is an identification experiment for the DV's model, the feedforward one an
+    MPC needs: fitted, within 5 % in gain and half a scan in deadtime, its intervals
+    holding the truth; the OP that stood still is no input.
+
+    Seeds 1-6: gain within 0.8 %, deadtime 115.2-127.3 s (mean 120.5) with intervals of
+    ±6-7 s, holding 120 on five (seed 1: 127.3 [121.4, 133.2])."""
+    frame = feed_steps_in_man
+    opened = _plan("heater_tic101_open_loop")
+    window = TimeSlice(
+        frame["time"].iloc[0].to_pydatetime(), frame["time"].iloc[-1].to_pydatetime()
+    )
+    history = RecordedHistory(opened, frame, {})
+    async with asyncio.timeout(120):
+        doc = await history.fit([window], tmp_path, pvs=["TIC-101.PV"], mvs=[])
+    assert doc["run"]["inputs"] == []
+    assert doc["run"]["dvs"] == ["FI-102.PV"]
+    [model] = doc["models"]
+    assert (model["mv"], model["input"]) == ("FI-102.PV", "dv")
+    _assert_found({"mv": "FI-102.PV", "model": model})
+    assert (tmp_path / "models.json").is_file()
+    assert (tmp_path / "report.png").is_file()
+
+
+async def test_discover_fits_an_episode_of_the_feed_alone(
+    feed_steps_in_man: pd.DataFrame, tmp_path: Path
+) -> None:
+    """``discover`` keeps the feed's steps in MAN as episodes of TIC-101.PV / FI-102.PV
+    and reports the feed's model from them, though no MV moved (the routine week's
+    open-loop plan said "not fitted: no MV moved during the recorded test"); the still
+    OP is not identifiable.
+
+    Fitted over the episodes alone (33 min each) the deadtime is less well determined
+    than over the whole window: 122.6 s [114.1, 131.0] here, 114.0-128.2 s on seeds 1-6,
+    the interval holding 120 on five."""
+    opened = _plan("heater_tic101_open_loop")
+    found = await _discover(opened, feed_steps_in_man, tmp_path, pvs=["TIC-101.PV"])
+    feed = found["FI-102.PV"]
+    assert "not fitted" not in feed["fit"], feed["fit"]
+    assert len(feed["kept"]) == 4, feed
+    _assert_found(feed, deadtime_scans=1.0)
+    assert "model" not in found["TIC-101.OP"]

@@ -3,7 +3,9 @@ rows, and what each model carries.
 
 The model is always PV against OP: in a closed-loop test (SP moved) the loop's recorded OP
 is the input, never the SP. A DV that moved during the test is an input too, fitted
-jointly with the MVs (its model is feedforward, ``"input": "dv"``). A loop the test keeps
+jointly with the MVs (its model is feedforward, ``"input": "dv"``); history in which
+only DVs moved is fitted for them alone (``dvs_alone``), a test's records never (a
+test is about its MVs). A loop the test keeps
 in AUTO (``required_modes``) whose PV is a CV has its OP fitted too (what an MPC needs of
 it); its PV's model is marked ungraded, its steady-state gain expected 0. Every stretch of
 the records with every needed value good (at least :data:`MIN_SEGMENT_SCANS` scans) is
@@ -90,6 +92,7 @@ def fit_plan(
     mvs: Sequence[str] = (),
     warm: Mapping[str, FitResult] | None = None,
     held: RunConditions | None = None,
+    dvs_alone: bool = False,
 ) -> PlanFit:
     """Fit a plan's CVs against its moved MVs (and DVs) from records on the scan grid.
 
@@ -125,18 +128,25 @@ def fit_plan(
     held
         The tuning read for the records (a run's start and end): each model says what
         it holds for (:func:`~agent.run.fits.conditions.with_conditions`).
+    dvs_alone
+        When no MV moved, fit the DVs that moved, alone: routine history in which the
+        feed stepped while every loop's OP stood still identifies the feed's
+        (feedforward) model, and the MVs that did not move are no inputs. A test's
+        records (``False``) are about its MVs: with none moved they raise, as a refit
+        early in a test relies on (:mod:`agent.run.fits.online`).
 
     Raises
     ------
     DataFileError
-        When no MV moved, or no stretch of good rows is long enough to fit.
+        When no MV moved (with ``dvs_alone``: no MV and no DV), or no stretch of good
+        rows is long enough to fit.
     """
     blocked = np.zeros(len(df), dtype=bool)
     for mask in (unusable or {}).values():
         blocked |= np.asarray(mask, dtype=bool)
-    chosen = _what_to_fit(plan, df[~blocked], pvs, mvs, source)
+    chosen = _what_to_fit(plan, df[~blocked], pvs, mvs, source, dvs_alone)
     df = _past_the_test_checked(df, plan)
-    found = _stretches(plan, df, blocked, chosen, source)
+    found = _stretches(plan, df, blocked, chosen, source, dvs_alone)
     segments, moved, dvs = list(found.rows.segments), found.moved, found.dvs
     inputs_fitted = moved + dvs
     used = np.zeros(len(df), dtype=bool)
@@ -201,13 +211,19 @@ class _Chosen:
 
 
 def _what_to_fit(
-    plan: Plan, open_rows: pd.DataFrame, pvs: Sequence[str], mvs: Sequence[str], source: str
+    plan: Plan,
+    open_rows: pd.DataFrame,
+    pvs: Sequence[str],
+    mvs: Sequence[str],
+    source: str,
+    dvs_alone: bool,
 ) -> _Chosen:
     """The inputs and outputs of the fit, from the rows no reason blocks, narrowed to
-    ``pvs`` and ``mvs`` when given."""
+    ``pvs`` and ``mvs`` when given; with ``dvs_alone`` the moved DVs alone when no MV
+    moved."""
     inputs = [f"{mv.tag}.OP" for mv in plan.mvs]
     moved = [c for c in inputs if c in open_rows and open_rows[c].dropna().nunique() > 1]
-    if not moved:
+    if not moved and not dvs_alone:
         raise DataFileError(source, "", inputs, "no MV moved during the recorded test")
     cvs = [cv.tag for cv in plan.cvs if cv.tag in open_rows]
     controlled = {pv: loop for pv, loop in _controlled(plan).items() if pv in cvs}
@@ -219,6 +235,8 @@ def _what_to_fit(
     # A DV that moved beyond its noise is fitted jointly with the MVs (a feedforward
     # model, and MV models not biased by it); one that stood still explains nothing.
     dvs = [d for d in plan.dvs if d in open_rows and dv_moved(open_rows[d].to_numpy(dtype=float))]
+    if not moved and not dvs:
+        raise DataFileError(source, "", [*inputs, *plan.dvs], "no MV and no DV moved")
     if pvs:
         outputs = _chosen(pvs, outputs, "--pv", source)
     if mvs:
@@ -239,13 +257,19 @@ class _Stretches:
 
 
 def _stretches(
-    plan: Plan, df: pd.DataFrame, blocked: npt.NDArray[np.bool_], chosen: _Chosen, source: str
+    plan: Plan,
+    df: pd.DataFrame,
+    blocked: npt.NDArray[np.bool_],
+    chosen: _Chosen,
+    source: str,
+    dvs_alone: bool,
 ) -> _Stretches:
     """The segments: where every input is known. A CV's bad value is only not fitted (the
     MVs go on driving its model), and a segment's first scans, whose PV still answers
     moves made before it, are not fitted either. An input that moves only outside every
     segment (between two runs, in a stretch too short) explains nothing there: dropped,
-    and the segments found again without it."""
+    and the segments found again without it. No MV left moving is no fit, unless
+    ``dvs_alone`` and a DV is."""
     inputs_fitted = chosen.moved + chosen.dvs
     for _ in range(2):
         finite = np.all(np.isfinite(df[inputs_fitted].to_numpy(dtype=float)), axis=1)
@@ -258,9 +282,12 @@ def _stretches(
     dvs = [d for d in chosen.dvs if d in inputs_fitted]
     if not rows.segments:
         raise DataFileError(source, "", 0, "too few good consecutive samples to fit")
-    if not moved:
+    if not moved and not (dvs_alone and dvs):
         inputs = [f"{mv.tag}.OP" for mv in plan.mvs]
-        raise DataFileError(source, "", inputs, "no MV moved within a good stretch of the data")
+        if dvs_alone:
+            inputs += plan.dvs
+        what = "no MV and no DV" if dvs_alone else "no MV"
+        raise DataFileError(source, "", inputs, f"{what} moved within a good stretch of the data")
     return _Stretches(rows, finite, moved, dvs)
 
 

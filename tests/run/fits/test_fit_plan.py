@@ -12,6 +12,7 @@ import yaml
 from agent.identify.models import ProcessModel
 from agent.plan import Plan, parse_plan
 from agent.run.fits.fitting import fit_plan
+from agent.run.fits.online import judge
 
 ROOT = Path(__file__).resolve().parents[3]
 TRUE = ProcessModel("fopdt", 0.8, 22.7, 45.0)
@@ -134,3 +135,20 @@ def test_a_sampled_dv_is_not_taken_as_held_so_its_deadtime_is_unbiased() -> None
         assert abs(models["TIC-601.OP"]["deadtime_s"] - TRUE.deadtime_s) < 0.25 * plan.scan_s
     assert max(abs(e) for e in errors) < 0.5 * plan.scan_s, errors
     assert abs(float(np.mean(errors))) < 0.25 * plan.scan_s, errors
+
+
+def test_a_test_in_which_only_a_dv_moved_has_nothing_to_fit_yet() -> None:
+    """A test is about its MVs: early in one, before its first move, the feed stepping
+    is no fit (history's DV-only episodes are fitted, a test's records never), and the
+    online refit says there is nothing to fit yet rather than ending the test on the
+    DV's model."""
+    plan = _plan()
+    assert isinstance(plan, Plan)
+    records = _sampled_dv_records(0)
+    records["TIC-601.OP"] = 50.0  # not moved yet
+    data = records.to_csv(index=False).encode()
+    end = records["time"].iloc[-1].to_pydatetime()
+    refit = judge(plan, data, {}, end, planned_s=3600.0, periods_s={})
+    assert refit.fitted is None
+    assert "no MV moved" in refit.verdict.reason
+    assert not refit.verdict.sufficient
