@@ -9,15 +9,22 @@ from __future__ import annotations
 
 import asyncio
 import json
+from collections.abc import Sequence
+from datetime import datetime
 from pathlib import Path
+from typing import Any
 
 import numpy as np
+import pandas as pd
 import pytest
 import yaml
 
 from agent.errors import DataFileError
-from agent.history.discover import DISCOVER_FILE, discover, discovery_pairs
+from agent.history.discover import DISCOVER_FILE, _fit_pair, discover, discovery_pairs
+from agent.history.episodes import Episode, PairSpec
+from agent.history.window import HistoryRecords
 from agent.plan import load_plan
+from agent.records import TimeSlice
 from agent.sim import Mode
 
 from ..run.harness import ROOT, rig
@@ -212,3 +219,29 @@ async def test_sp_steps_in_auto_are_closed_loop_episodes_of_the_op(tmp_path: Pat
     assert abs(m["gain"] / TRUE["gain"] - 1.0) < 0.05, m
     lo, hi = m["ci95"]["gain"]
     assert lo <= TRUE["gain"] <= hi
+
+
+async def test_a_pair_whose_input_the_fit_left_out_says_why(tmp_path: Path) -> None:
+    """A pair's fit that gives the other inputs' models but not its own (its input did
+    not move within a good stretch of its episodes, the DV beside it did: a history fit
+    of the DV alone) names the pair's missing model and why, not only the directory."""
+    pair = PairSpec("TIC-601.PV", "TIC-601.OP", ("FI-9.PV",), 600.0)
+    t = pd.Timestamp("2026-01-05T06:00:00Z")
+    kept = [Episode(pair.pv, pair.mv, t, t + pd.Timedelta(hours=1), (), "open-loop", ("FI-9.PV",))]
+
+    class OfTheDvAlone:
+        async def read(self, start: datetime, end: datetime) -> HistoryRecords:
+            raise AssertionError("not read")
+
+        async def fit(
+            self, windows: Sequence[TimeSlice], out: Path, *, pvs: Sequence[str], mvs: Sequence[str]
+        ) -> dict[str, Any]:
+            model = {"pv": "TIC-601.PV", "mv": "FI-9.PV", "gain": -0.5}
+            return {"run": {"inputs": [], "dvs": ["FI-9.PV"], "not_fitted": []}, "models": [model]}
+
+    model, fit = await _fit_pair(OfTheDvAlone(), pair, kept, tmp_path, {})
+    assert model is None
+    assert fit == (
+        "TIC-601.PV-TIC-601.OP: no model of TIC-601.PV against TIC-601.OP: TIC-601.OP did not "
+        "move within a good stretch of its episodes"
+    )
