@@ -68,9 +68,10 @@ class HistoryRecords:
     ----------
     frame
         ``time`` and one column per recorded tag (its reading at each scan's instant),
-        NaN where no good value; and each OP's mean over each scan
-        (:func:`~agent.records.held_column`: what the plant saw of it between scans, the
-        input a fit takes), where its history is not compressed.
+        NaN where no good value; and each OP's mean over each scan, and each DV's whose
+        history holds at least two points a scan (:func:`~agent.records.held_column`:
+        what the plant saw of it between scans, the input a fit takes), where its history
+        is not compressed.
     compressed
         ``{tag: why}`` of the tags whose history is compressed.
     meta
@@ -173,7 +174,12 @@ async def read_history(
         )
     hold = max_hold_s if max_hold_s is not None else 3.0 * ts
     grid = Grid(start, ts, rows, hold)
-    held = HeldMeans(start, ts, rows, hold)  # each OP as the plant saw it between scans
+    # Each input as the plant saw it between scans: every OP, and each DV whose points
+    # come at least twice a scan (one stored once a scan is sampled, not held: the fit
+    # places its changes mid-scan, agent/run/fits/sampled.py).
+    held = HeldMeans(start, ts, rows, hold)
+    dvs = set(plan.dvs)
+    sparse: set[str] = set()
     chunk_s = HISTORY_CHUNK_ROWS * ts
     chunks = math.ceil((end - start).total_seconds() / chunk_s) or 1
     compressed: dict[str, str] = {}
@@ -188,7 +194,7 @@ async def read_history(
         spaced: str | None = None  # the first chunk whose stored points are far apart
         async for samples in dcs.history_chunks(tag, start, end, chunk_s):
             grid.add(tag, samples)
-            if tag.endswith(".OP"):
+            if tag.endswith(".OP") or tag in dvs:
                 held.add(tag, samples)
             times = samples.seconds_from(start)[samples.stamped()]
             points += len(times)
@@ -200,6 +206,8 @@ async def read_history(
                 progress(done / (chunks * len(tags)), tag)
         if not points:
             raise DataFileError("history", tag, None, "the server holds no history in the window")
+        if tag in dvs and points < 2 * rows:
+            sparse.add(tag)
         why = await facts.compressed(tag) or spaced
         if why is not None and tag in mode_nodes:
             stepped.append(tag)  # a mode is a step signal: its stored changes are all of it
@@ -210,7 +218,11 @@ async def read_history(
         {
             "time": pd.date_range(start, periods=rows, freq=pd.Timedelta(seconds=ts)),
             **grid.columns,
-            **{held_column(t): c for t, c in held.columns.items() if t not in compressed},
+            **{
+                held_column(t): c
+                for t, c in held.columns.items()
+                if t not in compressed and t not in sparse
+            },
         }
     )
     for tag in stepped:
