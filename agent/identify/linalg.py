@@ -205,22 +205,23 @@ def scaled_solve(g: FloatArray, xty: FloatArray) -> FloatArray | None:
     of :func:`well_conditioned` finds it well conditioned; ``None`` when the bound does
     not decide (or NumPy's determinant gufunc is not there).
 
-    As :func:`scaled_solve_3`: the scale and the scaled matrix's entries ``g_ij/(s_i
-    s_j)`` on Python floats, the same operations on the same values as the general code
-    (``g`` is symmetric to the bit), the bound from the determinant, and NumPy's solve;
-    where the bound decides, the SVD would have found the matrix well conditioned too.
+    The scale and the scaled matrix's entries ``g_ij/(s_i s_j)`` as the general code
+    computes them (the same operations on the same values, elementwise), the bound from
+    the determinant, and NumPy's solve; where the bound decides, the SVD would have found
+    the matrix well conditioned too. (On Python floats, as :func:`scaled_solve_3` does
+    for three columns, it was a third slower for five: a second-order residual solves
+    one.)
     """
     if _det is None:
         return None
-    rows = g.tolist()
-    m = len(rows)
-    s = [math.sqrt(rows[j][j]) or 1.0 for j in range(m)]
-    scaled = [[rows[j][k] / (s[j] * s[k]) for k in range(m)] for j in range(m)]
-    trace = math.fsum(scaled[j][j] for j in range(m))
-    gram = np.array(scaled)
+    scale = np.sqrt(g.diagonal())
+    if not scale.all():
+        scale[scale == 0.0] = 1.0
+    gram = g / (scale[:, None] * scale)
+    m = len(scale)
+    trace = math.fsum(gram.diagonal().tolist())
     det = float(_det(gram, signature="d->d"))
     if not (det - 1e-12) * (0.1 * _MAX_COND) > trace * (trace / (m - 1)) ** (m - 1):
         return None
-    scale = np.array(s)
     beta: FloatArray = gram_solve(gram, xty / scale) / scale
     return beta
