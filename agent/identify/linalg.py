@@ -209,8 +209,7 @@ def scaled_solve(g: FloatArray, xty: FloatArray) -> FloatArray | None:
     computes them (the same operations on the same values, elementwise), the bound from
     the determinant, and NumPy's solve; where the bound decides, the SVD would have found
     the matrix well conditioned too. (On Python floats, as :func:`scaled_solve_3` does
-    for three columns, it was a third slower for five: a second-order residual solves
-    one.)
+    for three columns, five took 15 µs against 11: a second-order residual solves one.)
     """
     if _det is None:
         return None
