@@ -15,8 +15,9 @@ damper, which only its controller moves (refused: feedback). Each pair is compar
 the plant's truth under the plan's conditions: an OP's, the FOPDT that best fits the
 plant's own noise-free step response (AIC-103 in AUTO: TIC-101.PV/OP 1.599 °C/%, θ 269.4
 s, τ 162.6 s, where its fuel path alone is 1.6 at 267 s and 186 s, King Fig. 2.11: the O2
-trim and FIC-101's loop make the response no first order's); the feed's, its path (−0.5
-°C per m³/h, θ 120 s, τ 240 s). Each
+trim and FIC-101's loop make the response no first order's); the feed's likewise against
+FI-102.PV (−0.5 °C per m³/h at 119 s: its path's 120 s less the plant step by which the
+indicator shows a step). Each
 refusal is counted by its code; one sentence of each code follows the table.
 """
 
@@ -53,16 +54,15 @@ ROUTINE = {
     "manual": [{"loop": "TIC-101", "per_day": 2, "hours": [2.0, 4.0]}],
     "feeds": [{"disturbance": "feed_flow", "per_day": 3, "step": [4.0, 10.0], "band": 20}],
 }  # fmt: skip
-#: The truth under AIC-103 in AUTO: each OP's pair, the FOPDT that fits the plant's own
-#: noise-free answer to a step best (``agent.sim.equivalent``, made in :func:`truths`);
-#: the feed's, its path (a first order with nothing else answering it).
-TRUE: dict[tuple[str, str], dict[str, float]] = {
-    ("TIC-101.PV", "FI-102.PV"): {"gain": -0.5, "deadtime_s": 120.0, "lag_s": 240.0},
-}
-#: The OPs' pairs, the loops' modes while each is stepped, and the step (%).
-STEPPED = {
-    ("TIC-101.PV", "TIC-101.OP"): ({"TIC-101": "MAN", "AIC-103": "AUTO"}, 5.0),
-    ("AIC-103.PV", "AIC-103.OP"): ({"AIC-103": "MAN"}, 5.0),
+#: The truth under AIC-103 in AUTO: each pair's, the FOPDT that fits the plant's own
+#: noise-free answer to a step best (``agent.sim.equivalent``, made in :func:`truths`).
+TRUE: dict[tuple[str, str], dict[str, float]] = {}
+#: Each pair: the loops' modes while its input is stepped, the step, and the disturbance
+#: stepped when the input is the indicator that measures it.
+STEPPED: dict[tuple[str, str], tuple[dict[str, str], float, str | None]] = {
+    ("TIC-101.PV", "TIC-101.OP"): ({"TIC-101": "MAN", "AIC-103": "AUTO"}, 5.0, None),
+    ("TIC-101.PV", "FI-102.PV"): ({"TIC-101": "MAN", "AIC-103": "AUTO"}, 5.0, "feed_flow"),
+    ("AIC-103.PV", "AIC-103.OP"): ({"AIC-103": "MAN"}, 5.0, None),
 }
 PLANS = ("heater_tic101_open_loop", "heater_tic101_closed_loop", "heater_aic103_closed_loop")
 #: The inputs discovered per plan (all the plan's when absent): of the O2 loop's plan, its
@@ -78,11 +78,12 @@ def heater(seed: int) -> Plant:
 
 
 def truths(plant: Plant) -> list[str]:
-    """Fill :data:`TRUE` with each OP's FOPDT equivalent; a line saying each against its
-    path's figures in the plant file."""
+    """Fill :data:`TRUE` with each pair's FOPDT equivalent; a line for each."""
     lines = []
-    for (pv, mv), (modes, step) in STEPPED.items():
-        found = first_order_equivalent(plant.spec, pv, mv, modes, step=step).model
+    for (pv, mv), (modes, step, disturbance) in STEPPED.items():
+        found = first_order_equivalent(
+            plant.spec, pv, mv, modes, step=step, disturbance=disturbance
+        ).model
         TRUE[pv, mv] = {"gain": found.gain, "deadtime_s": found.deadtime_s, "lag_s": found.lag_s}
         lines.append(
             f"- {pv} / {mv}: gain {found.gain:.4g}, θ {found.deadtime_s:.1f} s, τ "
@@ -161,7 +162,7 @@ async def main(days: float, seed: int, plans: list[str]) -> None:
     )
     print("The truth each pair is judged against:\n")
     print("\n".join(truths(plant)))
-    print("- TIC-101.PV / FI-102.PV: gain -0.5, θ 120 s, τ 240 s (its path)\n")
+    print()
     heads = ["plan", "pair", "kept", "refused (by code)", "gain [95 %]", "deadtime s [95 %]"]
     print("| " + " | ".join([*heads, "grade", "against the truth"]) + " |")
     print("| --- | --- | ---: | --- | --- | --- | --- | --- |")
