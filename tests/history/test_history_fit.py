@@ -18,7 +18,7 @@ import pytest
 
 from agent.errors import DataFileError
 from agent.history.window import HISTORY_CHUNK_ROWS, fit_history, read_history
-from agent.records import Samples, TimeSlice
+from agent.records import Samples, TimeSlice, held_column
 from agent.run import RunState
 from agent.run.fits.fitting import fit_runs
 from agent.run.record.rundir import RunDir
@@ -137,6 +137,35 @@ async def test_moves_at_any_instant_stored_faster_than_the_scan_give_the_deadtim
     for name, value in TRUE.items():
         lo, hi = m["ci95"][name]
         assert lo <= value <= hi, (name, lo, hi)
+
+
+@pytest.mark.parametrize(("store_s", "dv_held"), [(1.0, True), (6.0, False)])
+async def test_each_op_and_each_densely_stored_dv_is_read_as_its_scan_mean(
+    store_s: float, dv_held: bool
+) -> None:
+    """The heater's history on its plan's 6 s scan: each OP has its mean over the scan
+    beside its reading, stored each second or each scan; the feed's indicator (a DV)
+    only when stored at least twice a scan: one stored once a scan stays sampled (the
+    fit places its changes mid-scan)."""
+    spec = load_plant_file(ROOT / "config" / "plants" / "fired_heater.yaml")
+    plant = Plant(spec.model_copy(update={"scan_s": store_s}))
+    plant.set_mode_as_operator("TIC-101", Mode.MAN)
+    plant.advance(600.0)
+    start = plant.now
+    plant.advance(40.0)
+    plant.write("TIC-101.OP", 55.0)  # 40 s in: two thirds into the scan from 36 s
+    plant.advance(200.0)
+    async with asyncio.timeout(120), rig(plant) as r:
+        plan = r.plan("heater_tic101_open_loop.yaml")
+        frame = (await read_history(plan, r.dcs, start, plant.now)).frame
+    op, mean = frame["TIC-101.OP"].to_numpy(), frame[held_column("TIC-101.OP")].to_numpy()
+    before = op[5]
+    assert list(op[5:8]) == [before, before, 55.0]  # the value in force at 30, 36, 42 s
+    assert mean[5] == pytest.approx(before)
+    # (the write stored at its instant either way, as a DCS historian stamps a change)
+    assert mean[6] == pytest.approx(before + (55.0 - before) * 2.0 / 6.0)
+    assert mean[7] == pytest.approx(55.0)
+    assert (held_column("FI-102.PV") in frame) is dv_held
 
 
 async def test_history_is_read_in_bounded_chunks(
