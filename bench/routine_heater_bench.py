@@ -62,7 +62,10 @@ TRUE: dict[tuple[str, str], dict[str, float]] = {}
 STEPPED: dict[tuple[str, str], tuple[dict[str, str], float, str | None]] = {
     ("TIC-101.PV", "TIC-101.OP"): ({"TIC-101": "MAN", "AIC-103": "AUTO"}, 5.0, None),
     ("TIC-101.PV", "FI-102.PV"): ({"TIC-101": "MAN", "AIC-103": "AUTO"}, 5.0, "feed_flow"),
-    ("AIC-103.PV", "AIC-103.OP"): ({"AIC-103": "MAN"}, 5.0, None),
+    # The O2 against its damper with the fuel held (TIC-101 in AUTO would answer the air's
+    # cooling with fuel, which lowers the O2: no first order's response, its best FOPDT
+    # -0.22 %/% at 144 s).
+    ("AIC-103.PV", "AIC-103.OP"): ({"AIC-103": "MAN", "TIC-101": "MAN"}, 5.0, None),
 }
 PLANS = ("heater_tic101_open_loop", "heater_tic101_closed_loop", "heater_aic103_closed_loop")
 #: The inputs discovered per plan (all the plan's when absent): of the O2 loop's plan, its
