@@ -154,14 +154,14 @@ async def test_sp_moves_and_feed_steps_in_auto_give_the_op_and_the_feed(tmp_path
     """Twelve hours in AUTO (the plant at a 1 s step), the operators moving TIC-101's SP
     and the feed stepping: the OP's answers (closed-loop, the feed fitted beside them)
     and the feed's effect (its episodes fitted with the SP-moved ones, which tell the
-    OP's path from it) found within 5 % in gain, the intervals holding the truth.
+    OP's path from it) found within 5 % in gain and half a scan in deadtime, the
+    intervals holding the truth.
 
-    The OP's deadtime is not within half a scan here: 271.5 s for 267 (its interval
-    ±8 s): under feedback the OP moves smoothly after each SP step and the deadtime is
-    less well determined than from an operator's steps (a day of the bench's routine at
-    the 1 s step: 266.7 s [258.7, 274.7]). Nor is the gain bounded above: 1.595
-    [1.587, open], a lag of 14.6 h with a gain of 2.31 fitting these twelve hours as
-    well (the model says so, ``gain-undetermined``)."""
+    The OP, moved by its controller every second, is fitted as its mean over each scan:
+    268.7 s [263.7, 273.6] for 269.4 (read at the scan and held, as before, 271.5 s for
+    the path's 267, and a day of the bench's routine a scan short: 260.9 s). The gain is
+    not bounded above: 1.599 [1.591, open], a lag of hours with a larger gain fitting
+    these twelve hours as well (the model says so, ``gain-undetermined``)."""
     routine = {
         "moves": [{"loop": "TIC-101", "per_day": 32, "sp_step": [2.0, 6.0], "sp_band": 12}],
         "feeds": [{"disturbance": "feed_flow", "per_day": 16, "step": [4.0, 10.0], "band": 20}],
@@ -172,7 +172,7 @@ async def test_sp_moves_and_feed_steps_in_auto_give_the_op_and_the_feed(tmp_path
     frame = _record(_heater(3, routine, dt_s=1.0), 12.0, [closed])
     found = await _discover(closed, frame, tmp_path)
     assert {e["kind"] for e in found["TIC-101.OP"]["kept"]} == {"closed-loop"}
-    _assert_found(found["TIC-101.OP"], 1.0, deadtime_scans=1.0)
+    _assert_found(found["TIC-101.OP"], 1.0)
     _assert_found(found["FI-102.PV"], 1.0)
     assert "pinned_by" in found["FI-102.PV"]
 
