@@ -40,6 +40,19 @@ def test_a_dv_moved_when_it_stepped_beyond_its_noise() -> None:
     assert not dv_moved(small)
 
 
+def test_a_noise_free_dv_moved_when_it_stepped_at_all() -> None:
+    """A DV with no noise (the heater's feed read off a noise-free indicator, or stored
+    by exception), stepping 4-10 m3/h within a band of 20: moved, though it never moved
+    by five of its smallest steps (the floor of a quantised one, which took the steps
+    for its quantum and left the feed out of every fit); held still: not moved."""
+    x = np.full(4800, 120.0)
+    for k, step in ((600, 8.0), (1500, -4.2), (2400, 9.5), (3300, -10.0), (4200, 6.0)):
+        x[k:] += step
+    assert dv_moved(x)
+    assert dv_moved(x[1000:2000])  # one step of 4.2 in an episode's window
+    assert not dv_moved(np.full(4800, 120.0))
+
+
 SCAN_S, FEED_DEADTIME_S = 6.0, 120.0
 
 

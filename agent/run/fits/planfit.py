@@ -41,7 +41,14 @@ from agent.run.fits.context import add_context
 from agent.run.fits.sampled import input_record, with_sampling_time
 from agent.run.record.conditions import RunConditions
 
-__all__ = ["DV_MOVED_NOISE_SDS", "MIN_SEGMENT_SCANS", "PlanFit", "dv_moved", "fit_plan"]
+__all__ = [
+    "DV_MOVED_NOISE_SDS",
+    "MIN_SEGMENT_SCANS",
+    "QUANTISED_CHANGES",
+    "PlanFit",
+    "dv_moved",
+    "fit_plan",
+]
 
 #: Shortest stretch of good scans fitted as a segment.
 MIN_SEGMENT_SCANS = 20
@@ -412,16 +419,24 @@ def _past_the_test_checked(df: pd.DataFrame, plan: Plan) -> pd.DataFrame:
 
 #: A DV moved when its smoothed range exceeds this many noise standard deviations.
 DV_MOVED_NOISE_SDS = 5.0
+#: A DV whose record changes in fewer than this fraction of its scans has no noise (each
+#: change is a step of it), and its smallest change is no quantum to floor the noise at.
+QUANTISED_CHANGES = 0.05
 
 
 def dv_moved(x: npt.NDArray[np.float64], window: int = 10) -> bool:
     """Whether a DV's record moved beyond its noise.
 
     The noise is estimated from the scan-to-scan differences (MAD, robust to the steps
-    themselves) and floored at the smallest change (a quantised instrument); the DV
-    moved when the 1-99 % range of its ``window``-scan moving median exceeds
-    :data:`DV_MOVED_NOISE_SDS` of them. A steady DV with noise has a smoothed range of
-    about two noise sds; a step of the feed does not.
+    themselves) and floored at the smallest change when the record changes often (a
+    quantised instrument, its noise flicking it by a quantum: in at least
+    :data:`QUANTISED_CHANGES` of its scans); the DV moved when the 1-99 % range of its
+    ``window``-scan moving median exceeds :data:`DV_MOVED_NOISE_SDS` of them. A steady
+    DV with noise has a smoothed range of about two noise sds; a step of the feed does
+    not. A record that changes rarely is noise-free, its changes its steps (a tag the
+    historian stores by exception, a simulated indicator without noise): floored at the
+    smallest change, the heater's feed stepping 4-10 m3/h within a band of 20 never
+    moved by five of its smallest steps, and was left out of every fit.
 
     Parameters
     ----------
@@ -438,7 +453,10 @@ def dv_moved(x: npt.NDArray[np.float64], window: int = 10) -> bool:
     if changes.size == 0:
         return False
     noise = 1.4826 * float(np.median(np.abs(d - np.median(d)))) / math.sqrt(2.0)
-    noise = max(noise, float(changes.min()))
+    if changes.size >= QUANTISED_CHANGES * d.size:
+        noise = max(noise, float(changes.min()))
+    # A noise-free record (no noise, no quantum): a change beyond rounding is a move.
+    noise = max(noise, 1e-9 * max(float(np.max(np.abs(v))), 1.0) / DV_MOVED_NOISE_SDS)
     smooth = pd.Series(v).rolling(window, center=True).median().dropna().to_numpy()
     spread = float(np.quantile(smooth, 0.99) - np.quantile(smooth, 0.01))
     return spread > DV_MOVED_NOISE_SDS * noise
