@@ -3,6 +3,7 @@ start, the deadtime scan, and the refinement from the scan's minima."""
 
 from __future__ import annotations
 
+import itertools
 import math
 from dataclasses import dataclass
 
@@ -236,10 +237,37 @@ def fit_structures(
         if np.max(np.abs(acf)) > 3.0 / math.sqrt(prob.n):
             other = nls(prob, initial_dynamics(y, dus, ts, structs, theta_max, layout), lo, hi)
             nats = min((nats, other), key=prob.sse)
+            if len(structs) == 2 and len(layout.starts) > 1:
+                grid = nls(prob, _grid_start(prob, theta_max, tau_max), lo, hi)
+                nats = min((nats, grid), key=prob.sse)
     else:
         nats = nls(prob, initial_dynamics(y, dus, ts, structs, theta_max, layout), lo, hi)
     fitted: Fitted = (prob, nats, prob.sse(nats), [None] * len(structs))
     return scanned(fitted, opts) if scan else fitted
+
+
+#: Deadtimes and lags per path on the joint grid of :func:`_grid_start`.
+GRID_DEADTIMES, GRID_LAGS = 8, 4
+
+
+def _grid_start(prob: Separable, theta_max: float, tau_max: float) -> list[FloatArray]:
+    """The best point of a coarse joint grid of every path's deadtime and lag (each path
+    FOPDT or integrating): :data:`GRID_DEADTIMES` deadtimes from 0 to ``theta_max`` by
+    :data:`GRID_LAGS` lags from five samples to ``tau_max`` (geometric), every path's
+    point against every other's (1,024 SSEs for two paths, a few tenths of a second
+    over an hour and a half of 6 s episodes; a path more would be 32 times that).
+
+    A start for two paths whose episodes are few and short, each input moving in every
+    one: the single-path fits then take the other's response for their own, and the
+    ARX start its one pole for both, and the joint fit from either stopped where the
+    paths cancel (the heater's feed beside its OP over three episodes of an 8 h
+    routine, seed 2: the feed's gain 3.61 at 424 s for -0.5 at 120 s, its SSE 66.3
+    against 38.2 from this start, which finds the truth's)."""
+    thetas = np.linspace(0.0, theta_max, GRID_DEADTIMES)
+    taus = np.geomspace(5.0 * prob.ts, tau_max, GRID_LAGS)
+    points = [np.array([theta, tau]) for theta in thetas for tau in taus]
+    combos = itertools.product(points, repeat=len(prob.structs))
+    return min((list(c) for c in combos), key=prob.sse)
 
 
 def _limits(n: int, ts: float, opts: FitOptions, layout: Layout) -> tuple[float, float]:

@@ -116,6 +116,30 @@ async def test_a_spell_in_man_gives_the_op_and_the_feed_and_refuses_the_o2_dampe
     assert "no step of AIC-103.SP to identify it from" in why
 
 
+async def test_three_short_episodes_of_the_feed_beside_the_op_give_the_feed(
+    tmp_path: Path,
+) -> None:
+    """The spell in MAN of seed 2: the feed's three episodes (one cut by the record's
+    start), the OP moving in each, fitted jointly. The single-path starts took each
+    input's response for the other's, and the fit stopped where the paths cancel: the
+    feed 3.61 at 424 s FOPDT, or integrating (0.003 at 236 s) by the structure's choice,
+    its residual SD 0.28-0.32 °C for the PV's noise of 0.25. From the joint grid's start:
+    -0.491 at 123 s, its residual SD 0.240.
+
+    A deadtime within a scan: with the plant's 3 s step under the 6 s scan, half the
+    feed's changes fall on a sample, which a DV read as sampled places half a scan early,
+    and the fit's deadtime on noise-free data is 121.5 s for 120."""
+    routine = {
+        "moves": [{"loop": "TIC-101", "per_day": 48, "op_step": [2.0, 5.0]}],
+        "feeds": [{"disturbance": "feed_flow", "per_day": 24, "step": [4.0, 10.0], "band": 20}],
+    }
+    opened = _plan("heater_tic101_open_loop")
+    frame = _record(_heater(2, routine, "MAN"), 8.0, [opened])
+    found = await _discover(opened, frame, tmp_path, pvs=["TIC-101.PV"], mvs=["FI-102.PV"])
+    assert found["FI-102.PV"]["model"]["type"] == "fopdt"
+    _assert_found(found["FI-102.PV"], deadtime_scans=1.0)
+
+
 async def test_sp_moves_and_feed_steps_in_auto_give_the_op_and_the_feed(tmp_path: Path) -> None:
     """Twelve hours in AUTO (the plant at a 1 s step), the operators moving TIC-101's SP
     and the feed stepping: the OP's answers (closed-loop, the feed fitted beside them)
