@@ -57,9 +57,9 @@ def first_order_equivalent(
     """The FOPDT that best fits ``pv``'s noise-free answer to a step of ``mv``.
 
     The plant runs without noise with its loops in ``modes``, settles, then ``mv`` is
-    stepped by ``step`` (or ``disturbance`` is, and ``mv`` is its indicator) and ``pv``
-    and ``mv`` recorded each plant step for ``horizon_s``; the FOPDT is fitted at the
-    plant's step against ``mv`` as recorded.
+    stepped by ``step`` (or ``disturbance`` is, ``mv`` being the indicator that reads
+    it) and ``pv`` and the input recorded each plant step for ``horizon_s``; the FOPDT
+    is fitted at the plant's step with the step's instant known.
 
     Parameters
     ----------
@@ -73,8 +73,10 @@ def first_order_equivalent(
         The step's size, ``mv``'s units (the disturbance's).
     disturbance
         The disturbance stepped, ``mv`` being the indicator that measures it
-        (``feed_flow``, ``FI-102.PV``; its reading may show the step a plant step late,
-        and the model is against the reading).
+        (``feed_flow``, ``FI-102.PV``): the model is against the disturbance itself, as
+        an indicator shows a step routine operation makes (in the plant step it is made;
+        one made between two plant steps, as a test's ``inject_disturbance`` does, its
+        indicator shows a step late).
     settle_s, horizon_s
         Plant time before the step and recorded after it, s.
 
@@ -95,7 +97,8 @@ def first_order_equivalent(
             plant.inject_disturbance(disturbance, step)
         elif k == before:
             plant.write(mv, plant.value(mv) + step)
-        y[k], u[k] = plant.value(pv), plant.value(mv)
+        y[k] = plant.value(pv)
+        u[k] = plant.disturbance(disturbance) if disturbance is not None else plant.value(mv)
         plant.advance(plant.dt_s)
     # A trace of noise far under the response: the fit's intervals need some.
     y = y + np.random.default_rng(0).normal(0.0, 1e-6 * abs(step), rows)

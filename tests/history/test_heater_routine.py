@@ -41,9 +41,9 @@ def _truth(dt_s: float) -> dict[str, tuple[float, float]]:
     that fits the plant's own answer to a step best, with AIC-103 in AUTO
     (:func:`~agent.sim.equivalent.first_order_equivalent`). The OP's: 1.599 °C/% at
     269.4 s at the 1 s step, 271.5 s at 3 s (its fuel path alone, 1.6 at 267 s, is not a
-    first order's response through FIC-101's loop and the O2 trim). The feed's, against
-    FI-102.PV: -0.5 at 119 s and 117 s (its path's 120 s less the step by which the
-    indicator shows it)."""
+    first order's response through FIC-101's loop and the O2 trim). The feed's: its path,
+    -0.5 at 120 s, FI-102 showing each step routine operation makes in the plant step it
+    is made."""
     spec = _heater(1, {}, "MAN", dt_s).spec
     modes = {"TIC-101": "MAN", "AIC-103": "AUTO"}
     op = first_order_equivalent(spec, "TIC-101.PV", "TIC-101.OP", modes, step=5.0).model
@@ -93,18 +93,19 @@ def _assert_found(
     dt_s: float,
     *,
     gain_interval: bool = True,
-    deadtime_interval: bool = True,
     deadtime_scans: float = 0.5,
+    late_s: float = 0.0,
 ) -> None:
     """Within 5 % in gain and ``deadtime_scans`` scans in deadtime of the truth at the
-    plant's ``dt_s`` step, the intervals (as asked) holding it."""
+    plant's ``dt_s`` step (shorter by ``late_s`` where its input is read that much late),
+    the deadtime's interval (and with ``gain_interval`` the gain's) holding it."""
     m = pair["model"]
     gain, theta = _truth(dt_s)[pair["mv"]]
+    theta -= late_s
     assert abs(m["gain"] / gain - 1.0) < 0.05, m
     assert abs(m["deadtime_s"] - theta) < deadtime_scans * SCAN_S, m
     held = [("gain", gain)] if gain_interval else []
-    held += [("deadtime_s", theta)] if deadtime_interval else []
-    for name, value in held:
+    for name, value in [*held, ("deadtime_s", theta)]:
         lo, hi = m["ci95"][name]  # None: open (the data do not bound it)
         assert lo is None or lo <= value, (pair["mv"], name, lo, hi)
         assert hi is None or value <= hi, (pair["mv"], name, lo, hi)
@@ -121,11 +122,12 @@ async def test_a_spell_in_man_gives_the_op_and_the_feed_and_refuses_the_o2_dampe
 
     The OP's gain comes out about 1 % low (seed 3: 1.584 [1.568, 1.600] for 1.599; seeds
     3-6: 1.583-1.592), its interval the noise's alone, not the structure's: the FOPDT
-    describes the plant's response to 0.3 % of its size. The feed's deadtime is long
-    here, its interval missing the truth: 121.8 s [117.7, 125.9] for 117 (seeds 3-6:
-    118-129 s), its gain 2 % low on every seed (-0.490 [-0.4998, -0.481] for -0.5); the
-    same feed steps with the OP still, or under TIC-101 in AUTO, give it within half a
-    scan (the tests below), so it is the joint fit with the OP's moves: not found yet."""
+    describes the plant's response to 0.3 % of its size. The feed: 121.8 s [117.7, 125.9]
+    for 120, its gain 2 % low (-0.490 [-0.4998, -0.481]). On this seed's windows the
+    noise-free plant gives -0.4943, and -0.5012 with AIC-103 in MAN: the OP's response,
+    no first order's under the O2 trim, leaks into the feed's path in their joint fit over
+    short episodes (on seed 6's windows, nine noise draws: -0.498 ±0.009, every interval
+    holding -0.5)."""
     routine = {
         "moves": [{"loop": "TIC-101", "per_day": 48, "op_step": [2.0, 5.0]}],
         "feeds": [{"disturbance": "feed_flow", "per_day": 24, "step": [4.0, 10.0], "band": 20}],
@@ -134,9 +136,7 @@ async def test_a_spell_in_man_gives_the_op_and_the_feed_and_refuses_the_o2_dampe
     frame = _record(_heater(3, routine, "MAN"), 8.0, [opened, o2])
     found = await _discover(opened, frame, tmp_path / "open", pvs=["TIC-101.PV"])
     _assert_found(found["TIC-101.OP"], 3.0, gain_interval=False)
-    # (The feed's intervals miss here: see the docstring.)
-    feed = found["FI-102.PV"]
-    _assert_found(feed, 3.0, gain_interval=False, deadtime_interval=False, deadtime_scans=1.0)
+    _assert_found(found["FI-102.PV"], 3.0, gain_interval=False)
     damper = (await _discover(o2, frame, tmp_path / "o2", pvs=["TIC-101.PV"], mvs=["AIC-103.OP"]))[
         "AIC-103.OP"
     ]
@@ -171,7 +171,7 @@ async def test_three_short_episodes_of_the_feed_beside_the_op_give_the_feed(
     frame = _record(_heater(2, routine, "MAN"), 8.0, [opened])
     found = await _discover(opened, frame, tmp_path, pvs=["TIC-101.PV"], mvs=["FI-102.PV"])
     assert found["FI-102.PV"]["model"]["type"] == "fopdt"
-    _assert_found(found["FI-102.PV"], deadtime_scans=1.0)
+    _assert_found(found["FI-102.PV"], 3.0, deadtime_scans=1.0)
 
 
 async def test_sp_moves_and_feed_steps_in_auto_give_the_op_and_the_feed(tmp_path: Path) -> None:
@@ -227,9 +227,10 @@ def feed_steps_in_man() -> pd.DataFrame:
     """Four hours and a half of the heater with TIC-101 in MAN and its OP still, the feed
     stepped by 8 m³/h and back, twice, an hour apart (4 °C on the outlet, its noise
     0.25 °C): episodes of the feed alone, no MV moved. Each step is made at a scan's
-    instant, after its reading: FI-102 shows it a plant step (3 s) later, mid-scan,
-    where the DV's alignment places a change seen between two scans (records joined
-    end to end have no mean over the scan of a part's last row: read at the scans)."""
+    instant, after its reading, between two plant steps: FI-102 shows it a plant step
+    (3 s) later, mid-scan, where the DV's alignment places a change seen between two
+    scans, and the feed's deadtime from its reading is 117 s (records joined end to end
+    have no mean over the scan of a part's last row: read at the scans)."""
     plant = _heater(3, {}, "MAN")
     opened = _plan("heater_tic101_open_loop")
     parts = [_record(plant, 0.4, [opened], held=False)]
@@ -248,7 +249,7 @@ async def test_a_history_fit_where_only_the_feed_moved_gives_the_feed_s_model(
     holding the truth; the OP that stood still is no input.
 
     Here -0.4999 [-0.503, -0.497] and 118.2 s [111.9, 124.6] for -0.5 at 117 s (the
-    feed's path, 120 s, less the plant step by which FI-102 shows it)."""
+    feed's path, 120 s, less the plant step by which FI-102 shows these steps)."""
     frame = feed_steps_in_man
     opened = _plan("heater_tic101_open_loop")
     window = TimeSlice(
@@ -261,7 +262,7 @@ async def test_a_history_fit_where_only_the_feed_moved_gives_the_feed_s_model(
     assert doc["run"]["dvs"] == ["FI-102.PV"]
     [model] = doc["models"]
     assert (model["mv"], model["input"]) == ("FI-102.PV", "dv")
-    _assert_found({"mv": "FI-102.PV", "model": model}, 3.0)
+    _assert_found({"mv": "FI-102.PV", "model": model}, 3.0, late_s=3.0)
     assert (tmp_path / "models.json").is_file()
     assert (tmp_path / "report.png").is_file()
 
@@ -281,5 +282,5 @@ async def test_discover_fits_an_episode_of_the_feed_alone(
     feed = found["FI-102.PV"]
     assert "not fitted" not in feed["fit"], feed["fit"]
     assert len(feed["kept"]) == 4, feed
-    _assert_found(feed, 3.0, deadtime_scans=1.0)
+    _assert_found(feed, 3.0, deadtime_scans=1.0, late_s=3.0)
     assert "model" not in found["TIC-101.OP"]

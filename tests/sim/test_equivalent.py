@@ -53,8 +53,7 @@ def test_the_heater_under_its_o2_trim_is_no_first_order_and_gets_its_best_one() 
         disturbance="feed_flow",
     )
     assert abs(feed.model.gain + 0.5) < 1e-3
-    # The feed's path is 120 s; FI-102 shows the feed's step one 1 s plant step late.
-    assert abs(feed.model.deadtime_s - 119.0) < 0.25
+    assert abs(feed.model.deadtime_s - 120.0) < 0.25  # the feed's path, nothing else
 
 
 def test_an_op_recorded_as_its_mean_over_each_scan() -> None:
