@@ -30,6 +30,7 @@ import resource
 import sys
 import tempfile
 import time
+from datetime import datetime
 from pathlib import Path
 from typing import Any
 
@@ -39,10 +40,12 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from agent.dcs.client import DcsClient
 from agent.history.discover import discover
+from agent.history.window import RecordedHistory
 from agent.logs import configure_logging
 from agent.plan import parse_plan
 from agent.sim import Plant, parse_plant
 from agent.sim.equivalent import first_order_equivalent
+from agent.sim.recording import record_scans
 from agent.sim.server import SimServer, free_loopback_port
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -149,15 +152,23 @@ def _words(plan: str, pair: dict[str, Any]) -> list[str]:
     return out
 
 
-async def main(days: float, seed: int, plans: list[str]) -> None:
+async def main(days: float, seed: int, plans: list[str], recorded: bool) -> None:
     configure_logging(level="warning")
     plant = heater(seed)
     t0 = time.perf_counter()
     start = plant.now
-    plant.advance(days * 86_400.0)
+    frame = None
+    if recorded:  # straight onto the plans' scan grid, each OP's and DV's scan mean beside
+        named = [_plan(name, "opc.tcp://127.0.0.1:4840") for name in plans]
+        tags = list(dict.fromkeys(t for p in named for t in p.recorded_tags()))
+        held = [t for t in tags if t.endswith(".OP") or any(t in p.dvs for p in named)]
+        frame = record_scans(plant, days * 86_400.0, tags, named[0].scan_s, held=held)
+    else:
+        plant.advance(days * 86_400.0)
     sim_s = time.perf_counter() - t0
     kinds = collections.Counter(e.kind for e in plant.routine.log) if plant.routine else {}
-    print(f"## The heater in routine operation: {days:g} days, seed {seed}\n")
+    how = "recorded straight off the plant" if recorded else "served over OPC UA HA"
+    print(f"## The heater in routine operation: {days:g} days, seed {seed}, {how}\n")
     print(
         f"Simulated in {sim_s:.0f} s; routine events: "
         + ", ".join(f"{k} {n}" for k, n in sorted(kinds.items()))
@@ -168,49 +179,56 @@ async def main(days: float, seed: int, plans: list[str]) -> None:
     print()
     heads = ["plan", "pair", "kept", "refused (by code)", "gain [95 %]", "deadtime s [95 %]"]
     print("| " + " | ".join([*heads, "grade", "against the truth"]) + " |")
-    print("| --- | --- | ---: | --- | --- | --- | --- | --- |")
-    server = SimServer(plant, port=free_loopback_port(), lockstep=True, allow_insecure=True)
-    await server.start()
+    print("| --- | --- | ---: | --- | --- | --- | --- | --- |", flush=True)
+    server = None
+    if frame is None:
+        server = SimServer(plant, port=free_loopback_port(), lockstep=True, allow_insecure=True)
+        await server.start()
     timing: list[str] = []
     words: list[str] = []
     try:
         for name in plans:
-            plan = _plan(name, server.endpoint)
-            # Server and client share one process: on a loaded machine a chunk of 50,000
-            # readings took more than the default 10 s a request.
-            dcs = DcsClient(
-                server.endpoint,
-                "urn:stepagent:sim",
-                policy="None",
-                mode="None",
-                node_ids=plan.tags,
-                timeout_s=120.0,
-            )
             t1 = time.perf_counter()
-            async with dcs:
-                with tempfile.TemporaryDirectory() as out:
-                    # Searched 4 h at a time: the server stores every 1 s step, and a
-                    # chunk of 50,000 scans (3.5 days) asked of it at once kept the
-                    # shared event loop from the session's keep-alive (disconnected).
+            with tempfile.TemporaryDirectory() as out:
+                if server is None:
+                    assert frame is not None
+                    plan = _plan(name, "opc.tcp://127.0.0.1:4840")
+                    history = RecordedHistory(plan, frame, {})
                     doc = await discover(
-                        plan,
-                        dcs,
-                        start,
-                        plant.now,
-                        Path(out),
-                        mvs=MVS.get(name, ()),
-                        chunk_s=4 * 3600.0,
-                    )
+                        plan, None, start, plant.now, Path(out), mvs=MVS.get(name, ()),
+                        history=history,
+                    )  # fmt: skip
+                else:
+                    doc = await _served(name, server.endpoint, start, plant.now, Path(out))
             timing.append(f"{name}: {time.perf_counter() - t1:.0f} s")
             for pair in doc["pairs"]:
-                print(_row(name, pair))
+                print(_row(name, pair), flush=True)
                 words.extend(_words(name, pair))
     finally:
-        await server.stop()
+        if server is not None:
+            await server.stop()
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     print(f"\nDiscovery time: {'; '.join(timing)}; peak memory {peak:.0f} MB.\n")
     print("What each pair says (one refusal of each code, the fit's episodes):\n")
     print("\n".join(words))
+
+
+async def _served(
+    name: str, endpoint: str, start: datetime, end: datetime, out: Path
+) -> dict[str, Any]:
+    """One plan discovered over the simulated server's history."""
+    plan = _plan(name, endpoint)
+    # Server and client share one process: on a loaded machine a chunk of 50,000
+    # readings took more than the default 10 s a request.
+    dcs = DcsClient(
+        endpoint, "urn:stepagent:sim", policy="None", mode="None", node_ids=plan.tags,
+        timeout_s=120.0,
+    )  # fmt: skip
+    async with dcs:
+        # Searched 4 h at a time: the server stores every 1 s step, and a chunk of
+        # 50,000 scans (3.5 days) asked of it at once kept the shared event loop from
+        # the session's keep-alive (disconnected).
+        return await discover(plan, dcs, start, end, out, mvs=MVS.get(name, ()), chunk_s=4 * 3600.0)
 
 
 if __name__ == "__main__":
@@ -218,5 +236,10 @@ if __name__ == "__main__":
     ap.add_argument("--days", type=float, default=3.0)
     ap.add_argument("--seed", type=int, default=101)
     ap.add_argument("--plans", nargs="+", default=list(PLANS), choices=PLANS)
+    ap.add_argument(
+        "--recorded",
+        action="store_true",
+        help="record the plant straight onto the scan grid (no OPC UA): a month in minutes",
+    )
     args = ap.parse_args()
-    asyncio.run(main(args.days, args.seed, args.plans))
+    asyncio.run(main(args.days, args.seed, args.plans, args.recorded))
