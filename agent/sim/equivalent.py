@@ -6,7 +6,7 @@ through the loops around it is more than that path. The fired heater's TIC-101.O
 through FIC-101's closed loop (seconds of lag), and with AIC-103 in AUTO through the O2
 trim, which answers each move of fuel with air that cools the heater: its step response
 starts at 2 °C/% and settles at 1.6 °C/%. No FOPDT has that shape; the one that fits it
-best has a deadtime of 269.5 s and a lag of 162 s (the path: 267 s, 186 s). A FOPDT fitted
+best has a deadtime of 269.4 s and a lag of 162.6 s (the path: 267 s, 186 s). A FOPDT fitted
 from the plant's records is right when it finds that one, and a check against the path's
 figures would hide an error of its own size (a recorder half a scan off, say).
 """
@@ -18,7 +18,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from agent.errors import SimulationError
 from agent.identify import ProcessModel, fit
+from agent.sim.outcome import WriteOutcome
 from agent.sim.pid import Mode
 from agent.sim.plant import Plant
 from agent.sim.plantfile import PlantFile
@@ -84,6 +86,11 @@ def first_order_equivalent(
     -------
     Equivalent
         The FOPDT and what it leaves.
+
+    Raises
+    ------
+    SimulationError
+        When ``mv`` cannot be written in ``modes`` (an OP of a loop in AUTO).
     """
     plant = Plant(spec.without_noise())
     for loop, mode in modes.items():
@@ -95,8 +102,8 @@ def first_order_equivalent(
     for k in range(rows):
         if k == before and disturbance is not None:
             plant.inject_disturbance(disturbance, step)
-        elif k == before:
-            plant.write(mv, plant.value(mv) + step)
+        elif k == before and plant.write(mv, plant.value(mv) + step) is not WriteOutcome.OK:
+            raise SimulationError(f"{mv} cannot be stepped in the modes {dict(modes)}")
         y[k] = plant.value(pv)
         u[k] = plant.disturbance(disturbance) if disturbance is not None else plant.value(mv)
         plant.advance(plant.dt_s)

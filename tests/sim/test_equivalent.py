@@ -6,7 +6,9 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
+import pytest
 
+from agent.errors import SimulationError
 from agent.records import held_column
 from agent.sim import Mode, Plant, load_plant_file
 from agent.sim.equivalent import first_order_equivalent
@@ -54,6 +56,14 @@ def test_the_heater_under_its_o2_trim_is_no_first_order_and_gets_its_best_one() 
     )
     assert abs(feed.model.gain + 0.5) < 1e-3
     assert abs(feed.model.deadtime_s - 120.0) < 0.25  # the feed's path, nothing else
+
+
+def test_an_op_its_loop_holds_in_auto_cannot_be_stepped() -> None:
+    """An OP written in AUTO is refused by the plant's mode rules: said, not a fit of
+    no step."""
+    spec = load_plant_file(ROOT / "config" / "plants" / "pure_deadtime.yaml")
+    with pytest.raises(SimulationError, match=r"TIC-601\.OP cannot be stepped"):
+        first_order_equivalent(spec, "TIC-601.PV", "TIC-601.OP", {"TIC-601": "AUTO"}, step=5.0)
 
 
 def test_an_op_recorded_as_its_mean_over_each_scan() -> None:
