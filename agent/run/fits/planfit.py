@@ -36,12 +36,11 @@ from agent.records import (
     Unused,
     fit_rows,
     frozen_rows,
-    held_column,
     unused_slices,
 )
 from agent.run.fits.conditions import with_conditions
 from agent.run.fits.context import add_context
-from agent.run.fits.sampled import input_record, with_sampling_time
+from agent.run.fits.sampled import fitted_input, input_column, with_sampling_time
 from agent.run.record.conditions import RunConditions
 
 __all__ = [
@@ -206,25 +205,6 @@ def fit_plan(
     )
 
 
-def _input(
-    df: pd.DataFrame, u: str, dv: bool, segments: Sequence[tuple[int, int]]
-) -> npt.NDArray[np.float64]:
-    """An input as the fit takes it: its mean over each scan where the records hold one
-    (history of an OP stored faster than the scan: :class:`~agent.records.HeldMeans`),
-    else its column as :func:`~agent.run.fits.sampled.input_record` takes it."""
-    taken = _input_column(df, u)
-    if taken != u:
-        return df[taken].to_numpy(dtype=float)
-    return input_record(df[u], dv, segments)
-
-
-def _input_column(df: pd.DataFrame, u: str) -> str:
-    """The column of ``df`` an input is fitted from: its mean over each scan where the
-    records hold one, else its own."""
-    held = held_column(u)
-    return held if held in df else u
-
-
 @dataclass(frozen=True)
 class _Chosen:
     """What a plan's records are fitted for: the moved MVs' OPs and the DVs that moved
@@ -299,7 +279,7 @@ def _stretches(
     ``dvs_alone`` and a DV is."""
     inputs_fitted = chosen.moved + chosen.dvs
     for _ in range(2):
-        taken = [_input_column(df, c) for c in inputs_fitted]  # a row any of them misses
+        taken = [input_column(df, c) for c in inputs_fitted]  # a row any of them misses
         finite = np.all(np.isfinite(df[taken].to_numpy(dtype=float)), axis=1)
         rows = fit_rows(finite, blocked, _lead_in_scans(plan), MIN_SEGMENT_SCANS)
         moving = [c for c in inputs_fitted if _moves_within(df[c], rows.segments, c in chosen.dvs)]
@@ -341,7 +321,7 @@ def _fit_outputs(
     """Each output fitted against the inputs over the segments; one that cannot be fitted
     (its PV bad throughout, ...) does not cost the others their models."""
     inputs_fitted = found.moved + found.dvs
-    u = df[[_input_column(df, c) for c in inputs_fitted]].to_numpy(dtype=float)
+    u = df[[input_column(df, c) for c in inputs_fitted]].to_numpy(dtype=float)
     moves = np.r_[False, np.any(u[1:] != u[:-1], axis=1) & np.all(np.isfinite(u[1:]), axis=1)]
     results: list[FitResult] = []
     not_fitted: list[dict[str, str]] = []
@@ -361,7 +341,7 @@ def _fit_outputs(
         try:
             result = fit(
                 y,
-                {u: _input(df, u, u in found.dvs, found.rows.segments) for u in own},
+                {u: fitted_input(df, u, u in found.dvs, found.rows.segments) for u in own},
                 plan.scan_s,
                 model=model,  # type: ignore[arg-type]  # a name; fit validates it
                 pv=cv,
@@ -379,7 +359,7 @@ def _fit_outputs(
         if stuck.any():
             result = _with_frozen(result, stuck, df["time"])
         # A DV's changes are known to the scan only where it is read at the scans.
-        sampled = [d for d in found.dvs if _input_column(df, d) == d]
+        sampled = [d for d in found.dvs if input_column(df, d) == d]
         result = with_sampling_time(result, sampled, plan.scan_s)
         results.append(_with_tag_warnings(result, tag_warnings))
     return _Fitted(tuple(results), not_fitted)

@@ -1,6 +1,8 @@
-"""A DV as the fit takes it: sampled (measured at the scan, not written), aligned so its
-deadtime is unbiased, and the deadtime's interval widened by what the samples leave
-unknown — when, within its scan, each change of it happened."""
+"""An input as the fit takes it: its mean over each scan where the records hold one
+(history stored faster than the scan); else a written MV held, and a DV sampled
+(measured at the scan, not written), aligned so its deadtime is unbiased, the deadtime's
+interval widened by what the samples leave unknown — when, within its scan, each change
+of it happened."""
 
 from __future__ import annotations
 
@@ -13,8 +15,15 @@ import numpy.typing as npt
 import pandas as pd
 
 from agent.identify import FitResult
+from agent.records import held_column
 
-__all__ = ["TIMING_SD_PER_SCAN", "input_record", "with_sampling_time"]
+__all__ = [
+    "TIMING_SD_PER_SCAN",
+    "fitted_input",
+    "input_column",
+    "input_record",
+    "with_sampling_time",
+]
 
 #: The standard deviation of a change's time within its scan, in scans: uniform over
 #: the scan, ``1/√12``.
@@ -56,6 +65,39 @@ def input_record(
         here, after = x[a : b - 1], x[a + 1 : b]
         out[a : b - 1] = np.where(np.isfinite(after), 0.5 * (here + after), here)
     return out
+
+
+def input_column(df: pd.DataFrame, u: str) -> str:
+    """The column of ``df`` an input is fitted from: its mean over each scan where the
+    records hold one (:func:`~agent.records.held_column`: history stored faster than the
+    scan, :class:`~agent.records.HeldMeans`), else its own."""
+    held = held_column(u)
+    return held if held in df else u
+
+
+def fitted_input(
+    df: pd.DataFrame, u: str, dv: bool, segments: Sequence[tuple[int, int]]
+) -> npt.NDArray[np.float64]:
+    """An input as the fit takes it: its mean over each scan where the records hold one
+    (:func:`input_column`), else its column as :func:`input_record` takes it (``dv``: a
+    DV, sampled).
+
+    Parameters
+    ----------
+    df
+        The records, one row per scan.
+    u
+        The input's tag.
+    dv
+        ``True`` for a DV.
+    segments
+        The fit's rows ``[start, stop)``.
+    """
+    taken = input_column(df, u)
+    if taken != u:
+        out: npt.NDArray[np.float64] = df[taken].to_numpy(dtype=float)
+        return out
+    return input_record(df[u], dv, segments)
 
 
 def with_sampling_time(result: FitResult, sampled: Collection[str], scan_s: float) -> FitResult:
