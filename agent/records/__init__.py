@@ -23,7 +23,7 @@ One module turns what the plant gave into records, so the gate, a run's fit and
   engineer excludes by hand (:func:`parse_slice`, :func:`excluded_rows`).
 """
 
-from agent.records.held import HELD_SUFFIX, HeldMeans, held_column
+from agent.records.held import HeldMeans, held_column
 from agent.records.readings import Grid, Series, series
 from agent.records.samples import Samples
 from agent.records.segments import (
@@ -39,7 +39,6 @@ from agent.records.segments import (
 from agent.records.slices import TimeSlice, excluded_rows, joined, parse_slice
 
 __all__ = [
-    "HELD_SUFFIX",
     "MAX_SEGMENTS",
     "STEADY_CHANCE",
     "FitRows",
