@@ -88,17 +88,18 @@ async def test_a_read_that_returns_scans_late_leaves_gap_rows_not_back_filled_on
         out = await execute(plan, approval, r.dcs, clock, tmp_path, keys=r.keys)
     assert out.state is RunState.DONE, out.reason
     df = Recorder.read(out.run_dir.data)
-    returned = {
-        pd.Timestamp(rd["TIC-601.PV"].source_time): at
-        for at, rd in reads.returned
-        if rd["TIC-601.PV"].source_time is not None
-    }
+    # Two reads may return the same source time (the plant had not stepped between
+    # them on the wall clock): a row holds one of them, so each is a candidate.
+    returned: dict[pd.Timestamp, list[datetime]] = {}
+    for at, rd in reads.returned:
+        if rd["TIC-601.PV"].source_time is not None:
+            returned.setdefault(pd.Timestamp(rd["TIC-601.PV"].source_time), []).append(at)
     interval = timedelta(seconds=SCAN_S * (1.0 + LATE_TOLERANCE))
     valued = df[df["TIC-601.PV.status"] == "Good"]
     assert len(valued) > 0.6 * len(df)
     for _, row in valued.iterrows():
-        at = returned[pd.Timestamp(row["TIC-601.PV.source_time"])]
-        assert row["time"] <= at < row["time"] + interval, (row["time"], at)
+        ats = returned[pd.Timestamp(row["TIC-601.PV.source_time"])]
+        assert any(row["time"] <= at < row["time"] + interval for at in ats), (row["time"], ats)
     status = df["TIC-601.PV.status"]
     late = df[status.str.contains("the read returned", regex=False)]
     # The blocked read among them (on a loaded machine another read may be late too).
