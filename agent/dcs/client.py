@@ -48,7 +48,7 @@ from agent.dcs.nodes import EXPLICIT_NODE_ID, node_id, node_identity
 from agent.dcs.pki import APP_URI, ServerTrust
 from agent.dcs.reading import NOT_A_NUMBER, Reading, reading_of, samples_of
 from agent.dcs.security import ClientSecurity
-from agent.dcs.session import SessionInfo, reset
+from agent.dcs.session import SessionInfo, no_stale_recreate, reset
 from agent.errors import PlantRejectedError, TransportError
 from agent.logs import get_logger
 from agent.records.samples import Samples
@@ -189,6 +189,7 @@ class DcsClient:
             raise TransportError(
                 f"{self.endpoint}: cannot connect ({exc or 'timed out'})"
             ) from None
+        no_stale_recreate(client)
         if trust is not None:
             await self._security.store(client, trust)
         self._client = client

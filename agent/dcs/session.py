@@ -1,5 +1,7 @@
-"""The session requests go out on (:class:`SessionInfo`), and the end of a connection
-known to be lost (:func:`reset`): its socket dropped at once, nothing more sent on it."""
+"""The session requests go out on (:class:`SessionInfo`), the end of a connection
+known to be lost (:func:`reset`): its socket dropped at once, nothing more sent on it,
+and asyncua's guess that a quiet subscription is dead turned off
+(:func:`no_stale_recreate`)."""
 
 from __future__ import annotations
 
@@ -11,7 +13,7 @@ from dataclasses import dataclass
 
 from asyncua import Client
 
-__all__ = ["SessionInfo", "reset"]
+__all__ = ["SessionInfo", "no_stale_recreate", "reset"]
 
 
 @dataclass(frozen=True)
@@ -49,3 +51,23 @@ def reset(client: Client) -> None:
         task = getattr(client, name, None)
         if isinstance(task, asyncio.Task) and not task.done():
             task.cancel()
+
+
+def no_stale_recreate(client: Client) -> None:
+    """Stop asyncua's stale-subscription watchdog on a connected ``client``.
+
+    asyncua (2.1) deletes and re-creates a subscription from which no publish came for
+    ``max(1.5 * requested interval * requested keep-alive count, 1 s)``. The watch of the
+    modes and MVs asks for a publishing interval of 0 (every change at once), which a
+    server may keep (asyncua's does): it then publishes on a change only and sends no
+    keep-alive, so every quiet second of the watched nodes reads as "stale" and the
+    subscription is torn down and rebuilt, an operator's change inside that gap is
+    lost, and a re-create the server refuses is taken for a lost connection (a test
+    ended ``connection_lost`` for nodes that only stood still). The watch knows when a
+    notification is due (a scan read newer than what it has seen) and bounds its wait
+    for it; a subscription the server ends is told by its status change, and a lost
+    session by the connection's own probe.
+    """
+    task = client._stale_watchdog_task  # asyncua's own; no public switch (2.1)
+    if task is not None:
+        task.cancel()
