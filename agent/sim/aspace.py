@@ -12,9 +12,16 @@ names and texts are shared: asyncua replaces those, never changes them. asyncua'
 cache for this (a ``shelve`` file) is not used: with the dbm module Python has here
 (``dbm.dumb``) it rebuilds on every start.
 
+Each browse asks for a reference type's subtypes, which asyncua finds by walking the
+type tree again every time (a third of building the plant's nodes, which browse the
+AnalogItemType and HistoricalDataConfigurationType they instantiate):
+:func:`remember_subtypes` keeps each answer for the server's life, as no server here
+adds a reference type after ``init()``.
+
 This reaches into asyncua's internals (``AddressSpace._nodes``, ``NodeData``,
-``AttributeValue``); ``tests/sim/test_aspace.py`` checks the copy against a fresh fill,
-so an asyncua upgrade that changes them fails there, not in a plant test.
+``AttributeValue``, ``ViewService._get_sub_ref``); ``tests/sim/test_aspace.py`` checks
+the copy against a fresh fill, so an asyncua upgrade that changes them fails there, not
+in a plant test.
 """
 
 from __future__ import annotations
@@ -22,13 +29,21 @@ from __future__ import annotations
 import copy
 import datetime
 import enum
+import gc
+from collections.abc import Iterator
+from contextlib import contextmanager
 from typing import Any
 
 from asyncua import ua
 from asyncua.server.address_space import AttributeValue, NodeData
 from asyncua.server.internal_server import InternalServer
 
-__all__ = ["release_nodes", "use_shared_standard_nodes"]
+__all__ = [
+    "paused_collection",
+    "release_nodes",
+    "remember_subtypes",
+    "use_shared_standard_nodes",
+]
 
 _filled: dict[Any, NodeData] | None = None  # NodeId -> NodeData, as filled, never served
 _SHARED = (
@@ -50,14 +65,32 @@ def _value(dv: ua.DataValue | None) -> ua.DataValue | None:
     return dv if isinstance(inner, _SHARED) else copy.deepcopy(dv)
 
 
+@contextmanager
+def paused_collection() -> Iterator[None]:
+    """The garbage collector paused (and resumed after, if it ran before): for building
+    an address space, ~100,000 new objects with no cycles that would otherwise set off
+    collections walking the whole heap of a test process (a copy of the standard nodes
+    0.2-0.65 s with it running, 0.17 s without)."""
+    collecting = gc.isenabled()
+    gc.disable()
+    try:
+        yield
+    finally:
+        if collecting:
+            gc.enable()
+
+
 def _copy(nodes: dict[Any, NodeData]) -> dict[Any, NodeData]:
     out: dict[Any, NodeData] = {}
-    for nodeid, data in nodes.items():
-        node = NodeData(nodeid)
-        node.attributes = {k: AttributeValue(_value(v.value)) for k, v in data.attributes.items()}
-        node.references = list(data.references)
-        node.call = data.call
-        out[nodeid] = node
+    with paused_collection():
+        for nodeid, data in nodes.items():
+            node = NodeData(nodeid)
+            node.attributes = {
+                k: AttributeValue(_value(v.value)) for k, v in data.attributes.items()
+            }
+            node.references = list(data.references)
+            node.call = data.call
+            out[nodeid] = node
     return out
 
 
@@ -75,12 +108,36 @@ def use_shared_standard_nodes(iserver: InternalServer) -> None:
     async def load(shelf_file: Any = None) -> None:
         global _filled
         if _filled is None:
-            await fill(shelf_file)
+            with paused_collection():  # asyncua adds ~100,000 objects, no cycles
+                await fill(shelf_file)
             _filled = _copy(iserver.aspace._nodes)  # before the server changes any
         else:
             iserver.aspace._nodes = _copy(_filled)
 
     iserver.load_standard_address_space = load  # this server only
+
+
+def remember_subtypes(iserver: InternalServer) -> None:
+    """Make ``iserver``'s browses find each reference type's subtypes once, not by a walk
+    of the type tree per reference compared (asyncua's ``ViewService._get_sub_ref``).
+
+    Parameters
+    ----------
+    iserver
+        A server's internal server, after ``Server.init()``; no reference type may be
+        added to it later (a subtype added then would not be found).
+    """
+    view = iserver.view_service
+    walk = view._get_sub_ref  # asyncua's generator, recursing through this attribute
+    found: dict[ua.NodeId, tuple[ua.NodeId, ...]] = {}
+
+    def subtypes(ref: ua.NodeId) -> Iterator[ua.NodeId]:
+        known = found.get(ref)
+        if known is None:
+            known = found[ref] = tuple(walk(ref))
+        return iter(known)
+
+    view._get_sub_ref = subtypes  # this server only
 
 
 def release_nodes(iserver: InternalServer) -> None:

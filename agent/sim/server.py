@@ -51,7 +51,12 @@ from pydantic import SecretStr
 
 from agent.errors import SimulationError
 from agent.logs import get_logger
-from agent.sim.aspace import release_nodes, use_shared_standard_nodes
+from agent.sim.aspace import (
+    paused_collection,
+    release_nodes,
+    remember_subtypes,
+    use_shared_standard_nodes,
+)
 from agent.sim.compression import CompressionSpec
 from agent.sim.haconfig import publish_compression, serve_history
 from agent.sim.pid import Mode
@@ -214,6 +219,7 @@ class SimServer:
         srv = self._server
         use_shared_standard_nodes(srv.iserver)
         await srv.init()
+        remember_subtypes(srv.iserver)
         srv.set_endpoint(self.endpoint)
         srv.set_server_name(f"stepagent simulated plant: {self.plant.spec.name}")
         await srv.set_application_uri(f"urn:stepagent:sim:{self.plant.spec.name}")
@@ -236,7 +242,8 @@ class SimServer:
         srv.set_security_policy(policies)
         srv.set_identity_tokens(tokens)
         self._ns = await srv.register_namespace(NAMESPACE_URI)
-        await self._build()
+        with paused_collection():  # the plant's nodes: many objects, no cycles
+            await self._build()
         iserver = srv.iserver
         install_sessions(iserver)
         iserver.attribute_service = PlantAttributeService(
