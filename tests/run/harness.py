@@ -7,6 +7,8 @@ scenario can act at exact plant times, and an outage of the server does not stop
 from __future__ import annotations
 
 import asyncio
+import copy
+import functools
 from collections.abc import AsyncIterator, Awaitable, Callable
 from contextlib import asynccontextmanager
 from dataclasses import dataclass, field
@@ -135,19 +137,28 @@ def run_dirs(runs: Path) -> list[Path]:
     return sorted(p for p in runs.iterdir() if p.is_dir() and (p / "plan.json").exists())
 
 
-def open_loop_plant(settle_s: float = 3600.0) -> Plant:
-    """The fired heater with TIC-101 in MAN, settled (ready for the open-loop plan)."""
+@functools.cache
+def _settled(mode: Mode | None, settle_s: float) -> Plant:
+    """The fired heater (TIC-101 put in ``mode``, or as shipped) settled for
+    ``settle_s``, once per test process: never served, only copied."""
     plant = Plant(load_plant_file(ROOT / "config" / "plants" / "fired_heater.yaml"))
-    plant.set_mode_as_operator("TIC-101", Mode.MAN)
+    if mode is not None:
+        plant.set_mode_as_operator("TIC-101", mode)
     plant.advance(settle_s)
     return plant
+
+
+def open_loop_plant(settle_s: float = 3600.0) -> Plant:
+    """The fired heater with TIC-101 in MAN, settled (ready for the open-loop plan): a
+    copy of the one settled first in this process, its noise's generator too, so it goes
+    on exactly as a plant settled anew would (0.04 s, against 0.3 s to settle)."""
+    return copy.deepcopy(_settled(Mode.MAN, settle_s))
 
 
 def closed_loop_plant(settle_s: float = 3600.0) -> Plant:
-    """The fired heater as shipped (TIC-101 in AUTO), settled."""
-    plant = Plant(load_plant_file(ROOT / "config" / "plants" / "fired_heater.yaml"))
-    plant.advance(settle_s)
-    return plant
+    """The fired heater as shipped (TIC-101 in AUTO), settled (a copy, as
+    :func:`open_loop_plant`)."""
+    return copy.deepcopy(_settled(None, settle_s))
 
 
 #: The pure-deadtime rig's true deadtime and lag at 1/32 of its time scale, s.
