@@ -62,6 +62,16 @@ def _n_params(prob: Separable, nats: list[FloatArray]) -> int:
     return int(x.shape[1]) + sum(prob.sizes)
 
 
+def resolvable_at(model: ProcessModel, ts: float) -> bool:
+    """Whether a second order's extra terms show at scan ``ts`` (s): a second lag and a
+    lead both under half a scan shape the response only inside a scan, so what they fit
+    is where in its scan the input moved, which the scan's readings cannot tell from the
+    deadtime (the pure-deadtime rig's history, moves at any half second read on a 3 s
+    scan: lag2 0.16 s, lead 1.34 s and a deadtime 1.1 s long, BIC 12.8 better than the
+    true FOPDT)."""
+    return max(model.lag2_s, abs(model.lead_s)) >= ts / 2.0
+
+
 def choose(
     y: FloatArray,
     dus: list[FloatArray],
@@ -110,11 +120,14 @@ def choose(
     for kind in kinds[1:]:
         candidate(kind)
 
+    def resolvable(kind: str) -> bool:
+        return kind != "sopdt" or resolvable_at(fitted[kind], ts)
+
     def choose() -> ModelType:
         # Lowest BIC, but a candidate earlier in (fopdt, integrating, sopdt) within 2 of
         # it wins: a more complex model must earn its parameters.
-        best = min(bic.values())
-        return next(k for k in kinds if bic[k] - best < 2.0)
+        best = min(v for k, v in bic.items() if resolvable(k))
+        return next(k for k in kinds if resolvable(k) and bic[k] - best < 2.0)
 
     chosen, full = choose(), None
     if chosen != "fopdt":
@@ -130,6 +143,12 @@ def choose(
         why = f"the PV overshoots its final value: lead {model.lead_s:.1f} s above the lag"
     elif chosen == "sopdt":
         why = "a second lag describes the response better than one"
+    elif not resolvable("sopdt"):
+        sub = fitted["sopdt"]
+        why = (
+            f"self-regulating; the second order's lag {sub.lag2_s:.2g} s and lead "
+            f"{sub.lead_s:.2g} s are both under half the {ts:g} s scan, not resolvable at it"
+        )
     else:
         why = "self-regulating; a second lag or a lead does not improve the fit enough"
     reason = f"{why} (BIC {bic[chosen]:.1f}; {others})"
@@ -256,6 +275,8 @@ def richer_checked(
     other = choice.candidates.get(kind) if kind is not None else None
     if kind is None or other is None or not path.parameters or pm.gain == 0.0:
         return result
+    if kind == "sopdt" and not resolvable_at(other, result.ts):
+        return result  # it differs only inside a scan
     if not choice.aic.get(kind, math.inf) < choice.aic.get(pm.type, -math.inf):
         return result
     horizon = max(pm.settling_time_s(), other.settling_time_s())

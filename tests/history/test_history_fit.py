@@ -112,15 +112,19 @@ async def test_the_pure_deadtime_plant_is_fitted_from_its_history(tmp_path: Path
     assert "TIC-601.PV against TIC-601.OP" in (tmp_path / "fit" / "summary.txt").read_text()
 
 
+@pytest.mark.parametrize("model", ["fopdt", "auto"])
 async def test_moves_at_any_instant_stored_faster_than_the_scan_give_the_deadtime(
-    tmp_path: Path,
+    tmp_path: Path, model: str
 ) -> None:
     """An operator's moves at any half second, the rig's historian storing every half
     second, the plan's scan 3 s: the PV read at each scan's instant and the OP as its
     mean over the scan give the rig's FOPDT, its deadtime to a tenth of a second and
     every interval holding the truth. (The PV read as the last stored value within half
     a scan after the instant, the OP as its reading there, as before: 21.5 s [21.4,
-    21.7], short by more than a third of a scan.)"""
+    21.7], short by more than a third of a scan.) Chosen freely, the structure is the
+    FOPDT too, graded A: a second order with a lag of 0.16 s and a lead of 1.3 s fits
+    the record better (BIC 12.8), with a deadtime of 23.8 s, but under half a scan
+    those terms only say where in its scan the OP moved."""
     spec = load_plant_file(ROOT / "config" / "plants" / "pure_deadtime.yaml")
     plant = Plant(spec.model_copy(update={"seed": 7, "scan_s": 0.5}))
     plant.advance(600.0)
@@ -131,12 +135,15 @@ async def test_moves_at_any_instant_stored_faster_than_the_scan_give_the_deadtim
         plant.advance(0.5 * float(rng.integers(18, 120)))
     async with asyncio.timeout(120), rig(plant) as r:
         window = [TimeSlice(start, plant.now)]
-        doc = await fit_history(r.plan(PLAN), r.dcs, window, tmp_path, model="fopdt")
+        doc = await fit_history(r.plan(PLAN), r.dcs, window, tmp_path, model=model)
     m = model_of(doc)
+    assert m["type"] == "fopdt"
     assert abs(float(m["deadtime_s"]) - TRUE["deadtime_s"]) < 0.1, m["deadtime_s"]
     for name, value in TRUE.items():
         lo, hi = m["ci95"][name]
         assert lo <= value <= hi, (name, lo, hi)
+    if model == "auto":
+        assert m["grade"] == "A", m["warnings"]
 
 
 @pytest.mark.parametrize(("store_s", "dv_held"), [(1.0, True), (6.0, False)])
