@@ -27,8 +27,6 @@ from ..run.harness import open_loop_plant
 pytestmark = [pytest.mark.integration, pytest.mark.asyncio]
 
 WATCHED = ["TIC-101.MODE", "TIC-101.OP"]
-#: asyncua's watchdog looks every 0.5 s (its ``_stale_check_interval``): two of them.
-TWO_CHECKS_S = 1.0
 
 
 @asynccontextmanager
@@ -48,8 +46,9 @@ async def _served() -> AsyncIterator[tuple[SimServer, DcsClient]]:
 
 async def test_a_quiet_subscription_is_kept_and_still_shows_the_next_change() -> None:
     """No publish for a minute (as asyncua's clock sees it): asyncua's rule calls the
-    subscription stale, yet after two of its checks it is the same subscription, never
-    re-created, and an operator's mode change after that arrives through it."""
+    subscription stale, but its watchdog, the one thing in asyncua that acts on that
+    rule (a session without auto-reconnect), is not running on the DCS's session; the
+    subscription is the one made, and an operator's mode change arrives through it."""
     async with asyncio.timeout(SERVER_TIMEOUT), _served() as (server, dcs):
         watch = Watch(dcs, WATCHED, timeout_s=2.0)
         read = await dcs.read(WATCHED)
@@ -58,16 +57,17 @@ async def test_a_quiet_subscription_is_kept_and_still_shows_the_next_change() ->
         await watch.changes(when, read)  # caught up: the first publish has come
         sub = watch._sub  # the watch's own subscription, looked at from outside
         assert sub is not None
-        assert sub.subscription_id is not None
         made = sub.subscription_id
         sub.last_publish_at = time.monotonic() - 60.0
         assert sub.is_stale(1.5)  # asyncua's rule, as its watchdog applies it
-        # asyncua's watchdog runs on the wall clock: let it look twice.
-        await asyncio.sleep(TWO_CHECKS_S)
-        assert sub.subscription_id == made
-        assert sub._recreate_count == 0
+        session = dcs._client  # the session's asyncua client, looked at from outside
+        assert session is not None
+        watchdog = session._stale_watchdog_task
+        assert watchdog is None or watchdog.done()
         await server.set_mode_as_operator("TIC-101", Mode.AUTO)
         read = await dcs.read(WATCHED)
         changes = await watch.changes(when, read)
+        assert sub.subscription_id == made
+        assert sub._recreate_count == 0
     modes = [c.reading.value for c in changes if c.tag == "TIC-101.MODE"]
     assert modes[-1:] == [float(Mode.AUTO)], changes
