@@ -62,11 +62,11 @@ def no_stale_recreate(client: Client) -> None:
     server may keep (asyncua's does): it then publishes on a change only and sends no
     keep-alive, so every quiet second of the watched nodes reads as "stale" and the
     subscription is torn down and rebuilt, an operator's change inside that gap is
-    lost, and a re-create the server refuses is taken for a lost connection (a test
-    ended ``connection_lost`` for nodes that only stood still). The watch knows when a
-    notification is due (a scan read newer than what it has seen) and bounds its wait
-    for it; a subscription the server ends is told by its status change, and a lost
-    session by the connection's own probe.
+    lost, and a re-create the server refused would be taken for a lost connection (a
+    test on the lost-connection path for nodes that only stood still). The watch knows
+    when a notification is due (a scan read newer than what it has seen) and bounds its
+    wait for it; a subscription the server ends is told by its status change, and a
+    lost session by the connection's own probe.
     """
     task = client._stale_watchdog_task  # asyncua's own; no public switch (2.1)
     if task is not None:

@@ -13,7 +13,7 @@ cache for this (a ``shelve`` file) is not used: with the dbm module Python has h
 (``dbm.dumb``) it rebuilds on every start.
 
 Each browse asks for a reference type's subtypes, which asyncua finds by walking the
-type tree again every time (a third of building the plant's nodes, which browse the
+type tree again every time (half of building the plant's nodes, which browse the
 AnalogItemType and HistoricalDataConfigurationType they instantiate):
 :func:`remember_subtypes` keeps each answer for the server's life, as no server here
 adds a reference type after ``init()``.
