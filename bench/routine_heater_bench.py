@@ -158,11 +158,13 @@ async def main(days: float, seed: int, plans: list[str], recorded: bool) -> None
     t0 = time.perf_counter()
     start = plant.now
     frame = None
+    named: dict[str, Any] = {}  # recorded: the plans, their endpoint never dialled
     if recorded:  # straight onto the plans' scan grid, each OP's and DV's scan mean beside
-        named = [_plan(name, "opc.tcp://127.0.0.1:4840") for name in plans]
-        tags = list(dict.fromkeys(t for p in named for t in p.recorded_tags()))
-        held = [t for t in tags if t.endswith(".OP") or any(t in p.dvs for p in named)]
-        frame = record_scans(plant, days * 86_400.0, tags, named[0].scan_s, held=held)
+        named = {name: _plan(name, "opc.tcp://127.0.0.1:4840") for name in plans}
+        both = list(named.values())
+        tags = list(dict.fromkeys(t for p in both for t in p.recorded_tags()))
+        held = [t for t in tags if t.endswith(".OP") or any(t in p.dvs for p in both)]
+        frame = record_scans(plant, days * 86_400.0, tags, both[0].scan_s, held=held)
     else:
         plant.advance(days * 86_400.0)
     sim_s = time.perf_counter() - t0
@@ -192,7 +194,7 @@ async def main(days: float, seed: int, plans: list[str], recorded: bool) -> None
             with tempfile.TemporaryDirectory() as out:
                 if server is None:
                     assert frame is not None
-                    plan = _plan(name, "opc.tcp://127.0.0.1:4840")
+                    plan = named[name]
                     history = RecordedHistory(plan, frame, {})
                     doc = await discover(
                         plan, None, start, plant.now, Path(out), mvs=MVS.get(name, ()),
