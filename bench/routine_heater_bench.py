@@ -44,7 +44,7 @@ from agent.history.window import RecordedHistory
 from agent.logs import configure_logging
 from agent.plan import parse_plan
 from agent.sim import Plant, parse_plant
-from agent.sim.equivalent import first_order_equivalent
+from agent.sim.equivalent import equivalent
 from agent.sim.recording import record_scans
 from agent.sim.server import SimServer, free_loopback_port
 
@@ -87,9 +87,7 @@ def truths(plant: Plant) -> list[str]:
     """Fill :data:`TRUE` with each pair's FOPDT equivalent; a line for each."""
     lines = []
     for (pv, mv), (modes, step, disturbance) in STEPPED.items():
-        found = first_order_equivalent(
-            plant.spec, pv, mv, modes, step=step, disturbance=disturbance
-        ).model
+        found = equivalent(plant.spec, pv, mv, modes, step=step, disturbance=disturbance).model
         TRUE[pv, mv] = {"gain": found.gain, "deadtime_s": found.deadtime_s, "lag_s": found.lag_s}
         lines.append(
             f"- {pv} / {mv}: gain {found.gain:.4g}, θ {found.deadtime_s:.1f} s, τ "

@@ -26,7 +26,7 @@ from agent.history.window import RecordedHistory
 from agent.plan import Plan, load_plan
 from agent.records import TimeSlice
 from agent.sim import Plant, parse_plant
-from agent.sim.equivalent import first_order_equivalent
+from agent.sim.equivalent import equivalent
 from agent.sim.recording import record_scans
 
 pytestmark = pytest.mark.asyncio
@@ -39,15 +39,15 @@ SCAN_S = 6.0
 def _truth(dt_s: float) -> dict[str, tuple[float, float]]:
     """Gain and deadtime of each input's truth, the plant at a ``dt_s`` step: the FOPDT
     that fits the plant's own answer to a step best, with AIC-103 in AUTO
-    (:func:`~agent.sim.equivalent.first_order_equivalent`). The OP's: 1.599 °C/% at
+    (:func:`~agent.sim.equivalent.equivalent`). The OP's: 1.599 °C/% at
     269.4 s at the 1 s step, 271.5 s at 3 s (its fuel path alone, 1.6 at 267 s, is not a
     first order's response through FIC-101's loop and the O2 trim). The feed's: its path,
     -0.5 at 120 s, FI-102 showing each step routine operation makes in the plant step it
     is made."""
     spec = _heater(1, {}, "MAN", dt_s).spec
     modes = {"TIC-101": "MAN", "AIC-103": "AUTO"}
-    op = first_order_equivalent(spec, "TIC-101.PV", "TIC-101.OP", modes, step=5.0).model
-    feed = first_order_equivalent(
+    op = equivalent(spec, "TIC-101.PV", "TIC-101.OP", modes, step=5.0).model
+    feed = equivalent(
         spec, "TIC-101.PV", "FI-102.PV", modes, step=5.0, disturbance="feed_flow"
     ).model
     return {"TIC-101.OP": (op.gain, op.deadtime_s), "FI-102.PV": (feed.gain, feed.deadtime_s)}

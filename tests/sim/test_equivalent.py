@@ -1,5 +1,6 @@
-"""The truth a FOPDT fit is checked against (:mod:`agent.sim.equivalent`), and a plant
-recorded at the scan with its OPs' means over each scan (:func:`record_scans`)."""
+"""The truth a FOPDT (or second-order) fit is checked against
+(:mod:`agent.sim.equivalent`), and a plant recorded at the scan with its OPs' means over
+each scan (:func:`record_scans`)."""
 
 from __future__ import annotations
 
@@ -7,11 +8,12 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import yaml
 
 from agent.errors import SimulationError
 from agent.records import held_column
-from agent.sim import Mode, Plant, load_plant_file
-from agent.sim.equivalent import first_order_equivalent
+from agent.sim import Mode, Plant, load_plant_file, parse_plant
+from agent.sim.equivalent import equivalent
 from agent.sim.recording import record_scans
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -21,7 +23,7 @@ def test_a_plant_that_is_a_first_order_gives_its_own_model() -> None:
     """The pure-deadtime rig is a FOPDT and nothing else: its own gain, deadtime and lag
     (to its 0.5 s step), nothing left over."""
     spec = load_plant_file(ROOT / "config" / "plants" / "pure_deadtime.yaml")
-    found = first_order_equivalent(spec, "TIC-601.PV", "TIC-601.OP", {"TIC-601": "MAN"}, step=5.0)
+    found = equivalent(spec, "TIC-601.PV", "TIC-601.OP", {"TIC-601": "MAN"}, step=5.0)
     m = found.model
     assert abs(m.gain - 0.8) < 1e-3
     assert abs(m.deadtime_s - 22.7) < 0.25
@@ -35,10 +37,10 @@ def test_the_heater_under_its_o2_trim_is_no_first_order_and_gets_its_best_one() 
     and a lag shorter than its 186 s, and leaves a misfit the path's own FOPDT would
     not; with AIC-103 in MAN, the path's gain (2 °C/%)."""
     spec = load_plant_file(ROOT / "config" / "plants" / "fired_heater.yaml")
-    trimmed = first_order_equivalent(
+    trimmed = equivalent(
         spec, "TIC-101.PV", "TIC-101.OP", {"TIC-101": "MAN", "AIC-103": "AUTO"}, step=5.0
     )
-    held = first_order_equivalent(
+    held = equivalent(
         spec, "TIC-101.PV", "TIC-101.OP", {"TIC-101": "MAN", "AIC-103": "MAN"}, step=5.0
     )
     assert abs(trimmed.model.gain - 1.6) < 0.005
@@ -46,7 +48,7 @@ def test_the_heater_under_its_o2_trim_is_no_first_order_and_gets_its_best_one() 
     assert trimmed.model.lag_s < 175.0
     assert trimmed.misfit > 5.0 * held.misfit
     assert abs(held.model.gain - 2.0) < 0.005
-    feed = first_order_equivalent(
+    feed = equivalent(
         spec,
         "TIC-101.PV",
         "FI-102.PV",
@@ -58,12 +60,40 @@ def test_the_heater_under_its_o2_trim_is_no_first_order_and_gets_its_best_one() 
     assert abs(feed.model.deadtime_s - 120.0) < 0.25  # the feed's path, nothing else
 
 
+def test_the_heater_under_its_o2_trim_is_a_second_order_with_lead() -> None:
+    """The same response fitted as a second order with lead: the trim's steady gain, and
+    under a seventh of the FOPDT's misfit (the fuel's 2 °C/% at first, the air's
+    -0.4 °C/% of it after the trim's own lag: a lead above a second lag)."""
+    spec = load_plant_file(ROOT / "config" / "plants" / "fired_heater.yaml")
+    modes = {"TIC-101": "MAN", "AIC-103": "AUTO"}
+    first = equivalent(spec, "TIC-101.PV", "TIC-101.OP", modes, step=5.0)
+    second = equivalent(spec, "TIC-101.PV", "TIC-101.OP", modes, step=5.0, model="sopdt")
+    m = second.model
+    assert m.type == "sopdt"
+    assert abs(m.gain - 1.6) < 0.005
+    assert m.lead_s > m.lag2_s > 30.0
+    assert second.misfit < first.misfit / 7.0
+
+
+def test_a_plant_in_routine_operation_is_stepped_with_its_operators_away() -> None:
+    """A plant file with a routine (its operators moving TIC-101.OP many times an hour)
+    gives the model of the plant without one: no routine move lands in the step."""
+    data = yaml.safe_load((ROOT / "config" / "plants" / "pure_deadtime.yaml").read_text())
+    quiet = parse_plant(data, "rig")
+    data["routine"] = {"moves": [{"loop": "TIC-601", "per_day": 1000, "op_step": [2.0, 5.0]}]}
+    busy = parse_plant(data, "rig with a routine")
+    modes = {"TIC-601": "MAN"}
+    want = equivalent(quiet, "TIC-601.PV", "TIC-601.OP", modes, step=5.0, horizon_s=600.0)
+    got = equivalent(busy, "TIC-601.PV", "TIC-601.OP", modes, step=5.0, horizon_s=600.0)
+    assert got == want
+
+
 def test_an_op_its_loop_holds_in_auto_cannot_be_stepped() -> None:
     """An OP written in AUTO is refused by the plant's mode rules: said, not a fit of
     no step."""
     spec = load_plant_file(ROOT / "config" / "plants" / "pure_deadtime.yaml")
     with pytest.raises(SimulationError, match=r"TIC-601\.OP cannot be stepped"):
-        first_order_equivalent(spec, "TIC-601.PV", "TIC-601.OP", {"TIC-601": "AUTO"}, step=5.0)
+        equivalent(spec, "TIC-601.PV", "TIC-601.OP", {"TIC-601": "AUTO"}, step=5.0)
 
 
 def test_an_op_recorded_as_its_mean_over_each_scan() -> None:
