@@ -149,13 +149,20 @@ class WriteUnconfirmedError(TransportError):
         The value read back (NaN when none could be read).
     reason
         What went wrong, in words.
+    timed_out
+        The server answered that it timed the request out (``BadTimeout``): it stopped
+        waiting, and the DCS may still make the write after a read on the same session
+        shows it not made.
     """
 
-    def __init__(self, node: str, value: float, read_back: float, reason: str) -> None:
+    def __init__(
+        self, node: str, value: float, read_back: float, reason: str, *, timed_out: bool = False
+    ) -> None:
         self.node = node
         self.value = value
         self.read_back = read_back
         self.reason = reason
+        self.timed_out = timed_out
         super().__init__(f"{node}: write of {value:g} not confirmed ({reason})")
 
 

@@ -11,7 +11,9 @@ timestamps, and is read back and compared at the node's own precision
 - no connection to send it on is :class:`~agent.errors.TransportError`: not sent;
 - a write sent whose reply was lost, whose read-back failed, or whose read-back differs
   by more than the node's precision is :class:`~agent.errors.WriteUnconfirmedError`:
-  in flight, the MV may hold either value (never a sign of an operator takeover).
+  in flight, the MV may hold either value (never a sign of an operator takeover); one
+  the server answered ``BadTimeout`` (it stopped waiting for the DCS) says so
+  (``timed_out``): it may still be made after a read shows it not made.
 
 An integer node is sent the value rounded to a whole number; :meth:`WriteGateway.held`
 says so beforehand, so the guard checks the value sent, not the one asked.
@@ -171,8 +173,10 @@ class WriteGateway:
         TransportError
             There is no connection to send it on: not sent.
         WriteUnconfirmedError
-            Sent, but the reply was lost, the read-back failed, or the value read back
-            differs from the one written by more than the node's precision.
+            Sent, but the reply was lost, the request was answered with a service fault
+            (``timed_out`` when the server timed it out: it may still be made), the
+            read-back failed, or the value read back differs from the one written by
+            more than the node's precision.
         """
         vtype = await self._vtype(node)
         cast = _cast(vtype, value)
@@ -186,9 +190,19 @@ class WriteGateway:
         try:
             async with asyncio.timeout(self._client._timeout):
                 (status,) = await client.uaclient.write(params)
+        except (uaerrors.BadTimeout, uaerrors.BadRequestTimeout) as exc:
+            # The server stopped waiting for the DCS, which may make the write later: a
+            # read on this session showing it not made proves nothing (the ledger's).
+            raise WriteUnconfirmedError(
+                node,
+                value,
+                math.nan,
+                f"sent, answered {type(exc).__name__}: it may still be made",
+                timed_out=True,
+            ) from None
         except uaerrors.UaStatusCodeError as exc:
-            # A service fault (BadServerHalted, BadSessionIdInvalid, BadTimeout, ...)
-            # answers the request, not the write: it may have been applied.
+            # A service fault (BadServerHalted, BadSessionIdInvalid, ...) answers the
+            # request, not the write: it may have been applied.
             raise WriteUnconfirmedError(
                 node, value, math.nan, f"sent, answered {type(exc).__name__}"
             ) from None

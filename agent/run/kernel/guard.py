@@ -13,9 +13,9 @@ the value replaced, the value asked, or the value read back. Every one of those 
 agent's own, never evidence of a takeover; the next read settles which it is. Only a
 value that is none of them — or a mode the agent never sets — is the operator's.
 
-**Writes delivered late.** A write read back as not landed, on a session other than the
-one it was sent on, may still land while that session lives: it is kept on the guard's
-:class:`~agent.run.kernel.writes.LateLedger` (the rules are told there), its value counts as
+**Writes delivered late.** A write read back as not landed on another session than its
+own (on any, when the server answered it ``BadTimeout``) may still land: it is kept on
+the :class:`~agent.run.kernel.writes.LateLedger` (the rules are told there), its value is
 the agent's (:meth:`Guard.owns`), no other designed move of that MV is sent, a landing
 is the agent's own (:meth:`Guard.observe`), and the return walks it back.
 
@@ -306,7 +306,7 @@ class Guard:
         self._seen_on[node] = self._gw.session().epoch
         self.trace.set(node, when, value)
         _log.warning(
-            "a write delayed by the network landed late: the agent's own, not the operator's",
+            "a write given up (held by the network or the DCS) landed late: the agent's own",
             node=node,
             value=value,
             sent=w.sent.isoformat(),
@@ -579,6 +579,8 @@ class Guard:
                     node, f"{node} read back {rb:g} after a write of {value:g} from {current:g}"
                 ) from None
             self.in_flight[node] = (current, value, *((rb,) if math.isfinite(rb) else ()))
+            if exc.timed_out:  # the DCS may make it after a read shows it not made
+                self.late.timed_out(node)
             # A read-back this write made is the move as the DCS made it; none: unknown.
             self.trace.set(node, sent, rb)
             _log.warning("write in flight", node=node, value=value, reason=exc.reason)

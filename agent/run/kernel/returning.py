@@ -376,7 +376,10 @@ class _Walk:
 
     @staticmethod
     def _landed(o: ReturnOutcome) -> ReturnOutcome:
-        why = f"{o.message} (a write delayed by the network landed late and was walked back)"
+        why = (
+            f"{o.message} (a write given up, held by the network or the DCS, landed late "
+            "and was walked back)"
+        )
         return ReturnOutcome(o.node, o.status, o.initial, o.final, why)
 
     async def _wait(self) -> None:

@@ -8,12 +8,16 @@ and bytes the network held (a retransmission once the route comes back) land the
 later. So a write in flight that its read-back resolves as *not* landed, on a session
 other than the one it was sent on, stays a :class:`LateWrite` until that session is
 provably gone (its timeout, as the server granted it, passed since the write was sent,
-with :data:`LATE_GRACE` to spare). Meanwhile the value it would leave counts as the
-agent's (:meth:`~agent.run.kernel.guard.Guard.owns`), no other designed move of that MV is
-sent (:class:`~agent.errors.WriteDeferredError`: a late landing then makes exactly the
-move the guard checked, from the value it replaced), a landing is recognised as the
-agent's own (:meth:`~agent.run.kernel.guard.Guard.observe`) and, after the return, walked
-back; the DCS watchdog stays armed till then (:mod:`agent.run.kernel.returning`).
+with :data:`LATE_GRACE` to spare). So does one the server answered ``BadTimeout``, on
+any session: a server in front of a DCS stops waiting for the controller and answers,
+and the controller may make the write after a read on the same session shows it not
+made (such a server is taken to have made or dropped it within the same bound).
+Meanwhile the value it would leave counts as the agent's
+(:meth:`~agent.run.kernel.guard.Guard.owns`), no other designed move of that MV is sent
+(:class:`~agent.errors.WriteDeferredError`: a late landing then makes exactly the move
+the guard checked, from the value it replaced), a landing is recognised as the agent's
+own (:meth:`~agent.run.kernel.guard.Guard.observe`) and, after the return, walked back;
+the DCS watchdog stays armed till then (:mod:`agent.run.kernel.returning`).
 """
 
 from __future__ import annotations
@@ -162,6 +166,8 @@ class LateLedger:
         self.writes: dict[str, list[LateWrite]] = {}
         # The session each write in flight went out on, and when (monotonic s).
         self._sent_on: dict[str, tuple[SessionInfo, float]] = {}
+        # Writes in flight the server answered "timed out": they may land on any session.
+        self._timed_out: set[str] = set()
         # Watchdog refreshes not confirmed: (their session's epoch, monotonic s by which
         # that session is gone).
         self._refreshes: list[tuple[int, float]] = []
@@ -169,10 +175,18 @@ class LateLedger:
     def sending(self, node: str, session: SessionInfo) -> None:
         """A write of ``node`` goes out now on ``session``."""
         self._sent_on[node] = (session, self._mono())
+        self._timed_out.discard(node)
+
+    def timed_out(self, node: str) -> None:
+        """The server answered the write of ``node`` "timed out" (``BadTimeout``): the DCS
+        may still make it, even after a read on its own session shows it not made."""
+        if node in self._sent_on:
+            self._timed_out.add(node)
 
     def answered(self, node: str) -> None:
         """The write of ``node`` is confirmed, refused or never sent: it cannot land later."""
         self._sent_on.pop(node, None)
+        self._timed_out.discard(node)
 
     def pending(self, node: str | None = None) -> list[LateWrite]:
         """The writes that may still land (of ``node``, or of every MV), those whose
@@ -207,13 +221,16 @@ class LateLedger:
     ) -> LateWrite | None:
         """A write of ``node`` settled: kept as a :class:`LateWrite` when it was read back
         as not landed (``landed`` false) on a session other than its own (``epoch`` is the
-        session's now). ``candidates`` are the values replaced and asked (and read back);
-        ``t`` is the run's clock. Returns the write kept, else ``None``."""
+        session's now), or on any when the server answered it "timed out".
+        ``candidates`` are the values replaced and asked (and read back); ``t`` is the
+        run's clock. Returns the write kept, else ``None``."""
         sent_on = self._sent_on.pop(node, None)
+        timed_out = node in self._timed_out
+        self._timed_out.discard(node)
         if sent_on is None or len(candidates) < 2:
             return None
         session, sent_mono = sent_on
-        if landed or epoch == session.epoch:
+        if landed or (epoch == session.epoch and not timed_out):
             return None  # landed, or answered on its own session (the server took it in order)
         asked = candidates[1]
         until = gone_by(session, sent_mono)
