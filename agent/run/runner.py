@@ -21,21 +21,22 @@ Before anything is read the run takes its leases (each MV, the watchdog) and ref
 MV that another unfinished run has not returned; before the first move it makes sure the
 DCS watchdog is not armed by someone else (:mod:`agent.run.admission`). Then its phases,
 each its own function: the gate, the design (baseline and setup), the running, and the
-way back. A return that cannot finish leaves the run
-RETURN_PENDING for ``stepagent recover``; a full disk ends the test and the return goes
-on without the journal; a DCS restart ends it as what it is, never as an operator
-takeover.
+way back. A STOP before the running (the gate reading a slow historian) ends the run at
+once, ABORTED: the reads given up, the DCS watchdog never armed, nothing written. A
+return that cannot finish leaves the run RETURN_PENDING for ``stepagent recover``; a
+full disk ends the test and the return goes on without the journal; a DCS restart ends
+it as what it is, never as an operator takeover.
 """
 
 from __future__ import annotations
 
 import asyncio
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Coroutine
 from dataclasses import dataclass, field
 from datetime import timedelta
 from pathlib import Path
-from typing import Any, Protocol
+from typing import Any, Protocol, TypeVar
 
 import structlog
 
@@ -83,6 +84,7 @@ __all__ = [
 ]
 
 _log = get_logger(__name__)
+T = TypeVar("T")
 
 
 class RunObserver(Protocol):
@@ -137,7 +139,8 @@ async def execute(
     keys
         The agent's approval key, which must have signed ``approval``.
     stop
-        Set it to abort the test (Ctrl-C, SIGTERM, the API).
+        Set it to abort the test (Ctrl-C, SIGTERM, the API); before the test runs (the
+        gate, the design), it ends the run at once, with nothing armed or written.
     progress
         Called after every scan with where the test is.
     fit
@@ -268,13 +271,13 @@ async def _execute(
     ctx = _Context(plan, dcs, clock, rd, sm, journal, guard, restarts)
     reached = _Reached()
     try:
-        refused = await _gate(ctx, approval, keys)
-        if refused is not None:
-            return refused
-        design = await _design(ctx, approval)
+        design = await _unless_stopped(_prepare(ctx, approval, keys), stop)
         if isinstance(design, RunOutcome):
             return design
-        await _running(ctx, design, stop, progress, reached)
+        if isinstance(design, Abort):  # nothing moved, nothing armed: ABORTED by finish()
+            reached.abort = design
+        else:
+            await _running(ctx, design, stop, progress, reached)
     except asyncio.CancelledError:
         reached.abort = abort_of(stop, "the run was cancelled")  # by whom, if its switch says
         raise
@@ -309,6 +312,33 @@ async def _execute(
     if reached.failure is not None and not isinstance(reached.failure, StepAgentError):
         raise reached.failure  # a bug: the MVs are back, now show its traceback
     return outcome
+
+
+async def _unless_stopped(work: Coroutine[Any, Any, T], stop: asyncio.Event) -> T | Abort:
+    """``work`` (the gate and the design: reads, nothing written), or the abort ``stop``
+    stands for as soon as it is set: ``work`` is then cancelled and awaited, so a STOP
+    never waits behind a slow read (a historian taking minutes over the gate's history)
+    and the DCS watchdog is never armed after it."""
+    job = asyncio.ensure_future(work)  # awaited to its end on every path below
+    stopped = asyncio.ensure_future(stop.wait())
+    try:
+        await asyncio.wait({job, stopped}, return_when=asyncio.FIRST_COMPLETED)
+    finally:  # done, or cut short: by the STOP, or by our own cancellation
+        job.cancel()
+        stopped.cancel()
+        await asyncio.wait({job, stopped})
+    if stop.is_set() and (job.cancelled() or job.exception() is None):
+        return abort_of(stop)  # even when the work was done: nothing is armed after a STOP
+    return job.result()
+
+
+async def _prepare(ctx: _Context, approval: Approval, keys: ApprovalKeys) -> _Design | RunOutcome:
+    """The gate, then the design: the run ABORTED (its outcome) with nothing moved, or
+    the test as designed."""
+    refused = await _gate(ctx, approval, keys)
+    if refused is not None:
+        return refused
+    return await _design(ctx, approval)
 
 
 async def _gate(ctx: _Context, approval: Approval, keys: ApprovalKeys) -> RunOutcome | None:

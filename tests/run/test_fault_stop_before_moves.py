@@ -1,0 +1,68 @@
+"""Fault: the operator's STOP while the run is still checking the plant, before any move.
+
+The gate reads every analog tag's history, and a slow historian can take minutes over
+it. A STOP then (Ctrl-C, ``POST .../stop``) must end the run there: nothing more read,
+the DCS watchdog never armed, nothing written.
+"""
+
+from __future__ import annotations
+
+import asyncio
+from datetime import datetime, timedelta
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from agent.run import AbortCause, Journal, RunState
+from agent.run.kernel.stopswitch import StopSwitch
+from agent.run.record.events import HeartbeatEvent, IntentEvent, StateEvent
+
+from .harness import open_loop_plant, rig
+
+pytestmark = [pytest.mark.asyncio, pytest.mark.integration]
+
+SLOW_READ_S = 600.0  # how long the historian takes over the first history read, s
+
+
+async def test_a_stop_during_the_gates_history_reads_ends_the_run_at_once(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The operator presses STOP while the gate's first history read is out to a slow
+    historian (ten minutes of plant time): the run ends ABORTED ``operator_abort`` at
+    once, saying who stopped it, the history read given up; no RUNNING, no watchdog
+    armed, no write. Before, the STOP waited for the gate and the design to finish,
+    then the agent armed the DCS watchdog — a write after the STOP — before ending."""
+    plant = open_loop_plant()
+    async with rig(plant) as r:
+        plan = r.plan("heater_tic101_open_loop.yaml")
+        stop = StopSwitch()
+        real = r.dcs.history
+        began: list[datetime] = []
+        answered: list[datetime] = []
+
+        async def history(tag: str, start: datetime, end: datetime) -> Any:
+            if not began:
+                began.append(r.clock.now())
+                stop.request(AbortCause.OPERATOR_ABORT, "STOP by the operator")
+                r.clock.join()  # the historian's own time: plant time goes on meanwhile
+                try:
+                    await r.clock.sleep_until(began[0] + timedelta(seconds=SLOW_READ_S))
+                finally:
+                    await r.clock.leave()
+                answered.append(r.clock.now())
+            return await real(tag, start, end)
+
+        monkeypatch.setattr(r.dcs, "history", history)
+        async with asyncio.timeout(60):
+            out = await r.execute(plan, tmp_path, stop=stop)
+    assert began, "the gate read no history: the fault did not come"
+    assert out.state is RunState.ABORTED, out.reason
+    assert out.abort is not None
+    assert out.abort.cause is AbortCause.OPERATOR_ABORT
+    assert "STOP by the operator" in out.reason
+    assert answered == [], "the slow history read was waited for"
+    events = Journal.read(out.run_dir.journal)
+    states = [e.state for e in events if isinstance(e, StateEvent)]
+    assert states == [RunState.PRECHECK, RunState.ABORTED]
+    assert not [e for e in events if isinstance(e, HeartbeatEvent | IntentEvent)]
