@@ -6,10 +6,12 @@ says not to ramp), every step through the guard — which refuses to write once 
 operator has taken over (the MV or the mode is no longer what the agent set). A lost
 connection is re-established first, with backoff; a write in flight is settled by
 reading the MV before the next step. A read the DCS cannot answer just now (the
-connection, or a Read it refuses while busy) is tried again like a lost connection;
-only a write the plant refuses gives the MV up (``failed``). The CVs are watched on the
-way: a CV that was inside its limits when the return began and is outside them now
-stops the walk (the return itself may be what pushes it), and the operator is told.
+connection, or a Read it refuses while busy) is tried again like a lost connection,
+after a wait in which the other MVs are walked: one MV that cannot be written now (its
+loop's mode read Bad) never holds another's way back. Only a write the plant refuses
+gives the MV up (``failed``). The CVs are watched on the way: a CV that was inside its
+limits when the return began and is outside them now stops the walk (the return itself
+may be what pushes it), and the operator is told.
 
 The walk is bounded in wall time (``deadline_s``): an MV not back by then is
 ``pending``, and the run stays recoverable. The caller also shields it from
@@ -272,11 +274,18 @@ async def return_mvs(
     walk = _Walk(
         guard, clock, reconnect, lost, watch, wall() + deadline_s, deadline_s, retry_s, pause
     )
-    out: list[ReturnOutcome] = []  # the CV watch starts at the first step, once connected
-    for mv in guard.plan.mvs:
-        if mv.node in guard.initial:
-            out.append(await walk.back(mv, wall))
-    return await walk.late(out, wall)
+    mvs = [mv for mv in guard.plan.mvs if mv.node in guard.initial]
+    done: dict[str, ReturnOutcome] = {}  # the CV watch starts at the first step, once connected
+    while True:
+        # Each MV walked as far as it goes now; one whose step cannot be taken (its mode
+        # Bad, a read refused) is tried again after the wait, never holding the others.
+        for mv in mvs:
+            if mv.node not in done and (o := await walk.attempt(mv, wall)):
+                done[mv.node] = o
+        if len(done) == len(mvs):
+            break
+        await walk._wait()
+    return await walk.late([done[mv.node] for mv in mvs], wall)
 
 
 @dataclass(frozen=True)
@@ -300,7 +309,16 @@ class _Walk:
         return ReturnOutcome(mv.node, status, self.guard.initial[mv.node], seen, msg)
 
     async def back(self, mv: MvPlan, wall: Callable[[], float]) -> ReturnOutcome:
-        """Walk one MV back, step by step, until it is back or cannot be."""
+        """Walk one MV back, step by step, until it is back or cannot be (a step not taken
+        now tried again after :meth:`_wait`)."""
+        while (done := await self.attempt(mv, wall)) is None:
+            await self._wait()
+        return done
+
+    async def attempt(self, mv: MvPlan, wall: Callable[[], float]) -> ReturnOutcome | None:
+        """Walk one MV back, step by step, as far as it goes now: its outcome, or ``None``
+        when a step cannot be taken now (the connection, a refused read, no good value),
+        to be tried again after :meth:`_wait` (the other MVs walked meanwhile)."""
         guard, node = self.guard, mv.node
         initial = guard.initial[node]
         while True:
@@ -334,7 +352,7 @@ class _Walk:
                 # service fault: busy) or no good value now: wait and try again (the
                 # deadline ends the attempts).
                 _log.warning("return step not taken; retrying", node=node, reason=str(exc))
-                await self._wait()
+                return None
 
     async def late(
         self, out: list[ReturnOutcome], wall: Callable[[], float]
