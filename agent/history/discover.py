@@ -277,15 +277,25 @@ def _pinning(
 
 
 def fitted_episodes(kept: Sequence[Episode], limit: int = MAX_SEGMENTS) -> list[Episode]:
-    """The episodes a pair's fit takes, in time order: all of them, or the ``limit``
-    longest (the earlier of equal ones; by default :data:`~agent.records.MAX_SEGMENTS`,
-    the segments the fit would keep of them all: each kept episode is one good stretch).
-    Only those are read again: the rest would be rows read, joined and carried through
-    every step of the fit for nothing."""
+    """The episodes a pair's fit takes, in time order: all of them, or ``limit`` of them
+    (by default :data:`~agent.records.MAX_SEGMENTS`, the segments the fit would keep of
+    them all: each kept episode is one good stretch): those in which no other input
+    moved first, then the longest (the earlier of equal ones). Only those are read
+    again: the rest would be rows read, joined and carried through every step of the fit
+    for nothing.
+
+    An episode where another input moved brings that input's path into the fit, to be
+    told from the few of them it moved in; so determined, it can take part of this
+    pair's response. The heater's month: of TIC-101.OP's twenty longest episodes, the
+    one where the feed stepped brought the feed in, its path (from that one step, its
+    lag at the search's bound of 5,388 s) took a slow part of the OP's, and the OP's gain
+    came out 1.561 [1.539, 1.584] for 1.599, graded A; from twenty without it, 1.587
+    [1.578, open] (a slow mode with a larger gain fits as well: graded D) and the
+    deadtime 270.1 s for 269.4, where it was 271.5 s."""
     if len(kept) <= limit:
         return sorted(kept, key=lambda e: e.start)
-    longest = sorted(kept, key=lambda e: -(e.stop - e.start))[:limit]
-    return sorted(longest, key=lambda e: e.start)
+    chosen = sorted(kept, key=lambda e: (bool(e.with_inputs), -(e.stop - e.start)))[:limit]
+    return sorted(chosen, key=lambda e: e.start)
 
 
 def fit_windows(episodes: Sequence[Episode]) -> list[TimeSlice]:

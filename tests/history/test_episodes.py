@@ -298,6 +298,23 @@ def test_a_pair_is_fitted_over_the_episodes_its_fit_would_keep() -> None:
     assert fitted_episodes(kept[:5]) == kept[:5]
 
 
+def test_the_fit_takes_the_episodes_no_other_input_moved_in_first() -> None:
+    """More episodes than one fit takes: those where no other input moved come first,
+    the longest of them, before a longer one that would bring another input's path in
+    (the heater's month: the feed's path from one step took part of the OP's response);
+    the others only to fill the fit."""
+    clean = [_episode("TIC-101.OP", 60 * k, 60 * k + 30) for k in range(MAX_SEGMENTS + 2)]
+    busy = replace(_episode("TIC-101.OP", 5000, 5050), with_inputs=("FI-102.PV",))
+    got = fitted_episodes([*clean, busy])
+    assert busy not in got
+    assert got == clean[:MAX_SEGMENTS]  # equal lengths: the earlier ones
+    some = fitted_episodes([*clean[:5], busy])
+    assert some == [*clean[:5], busy]  # fewer than a fit takes: every one
+    short = replace(_episode("TIC-101.OP", 6000, 6010), with_inputs=("FI-102.PV",))
+    filled = fitted_episodes([*clean[: MAX_SEGMENTS - 1], short, busy])
+    assert filled == [*clean[: MAX_SEGMENTS - 1], busy]  # the longer of the two to fill it
+
+
 def _episode(
     mv: str,
     start_min: float,
