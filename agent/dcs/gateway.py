@@ -12,8 +12,9 @@ timestamps, and is read back and compared at the node's own precision
 - a write sent whose reply was lost, whose read-back failed, or whose read-back differs
   by more than the node's precision is :class:`~agent.errors.WriteUnconfirmedError`:
   in flight, the MV may hold either value (never a sign of an operator takeover); one
-  the server answered ``BadTimeout`` (it stopped waiting for the DCS) says so
-  (``timed_out``): it may still be made after a read shows it not made.
+  the server answered ``BadTimeout`` (it stopped waiting for the DCS), as the request's
+  fault or as the write's own result (:data:`GAVE_UP`), says so (``timed_out``): it may
+  still be made after a read shows it not made.
 
 An integer node is sent the value rounded to a whole number; :meth:`WriteGateway.held`
 says so beforehand, so the guard checks the value sent, not the one asked.
@@ -40,7 +41,19 @@ from agent.errors import (
     WriteUnconfirmedError,
 )
 
-__all__ = ["WriteGateway"]
+__all__ = ["GAVE_UP", "WriteGateway"]
+
+#: A write's own results that say the server gave up waiting for the device, not that
+#: the write was refused: a gateway in front of a DCS answers so while its controller may
+#: still take the value (made later, it is the agent's, walked back on the way home).
+GAVE_UP = frozenset(
+    {
+        ua.StatusCodes.BadTimeout,
+        ua.StatusCodes.BadRequestTimeout,
+        ua.StatusCodes.BadWaitingForResponse,
+        ua.StatusCodes.BadCommunicationError,
+    }
+)
 
 _INTEGER_TYPES = frozenset(
     {
@@ -166,17 +179,18 @@ class WriteGateway:
         Raises
         ------
         WriteRejectedError
-            The write's own result was a bad status (mode forbids it, out of range, ...):
-            the write was not applied.
+            The write's own result was a bad status (mode forbids it, out of range, ...)
+            other than one of :data:`GAVE_UP`: the write was not applied.
         PlantRejectedError
             The node's type could not be read (before anything was sent).
         TransportError
             There is no connection to send it on: not sent.
         WriteUnconfirmedError
             Sent, but the reply was lost, the request was answered with a service fault
-            (``timed_out`` when the server timed it out: it may still be made), the
-            read-back failed, or the value read back differs from the one written by
-            more than the node's precision.
+            (``timed_out`` when the server timed it out: it may still be made), its own
+            result was one of :data:`GAVE_UP` (``timed_out``), the read-back failed, or
+            the value read back differs from the one written by more than the node's
+            precision.
         """
         vtype = await self._vtype(node)
         cast = _cast(vtype, value)
@@ -211,6 +225,14 @@ class WriteGateway:
             raise WriteUnconfirmedError(
                 node, value, math.nan, f"sent, no reply: {exc or 'timed out'}"
             ) from None
+        if status.value in GAVE_UP:  # the server stopped waiting: the DCS may still make it
+            raise WriteUnconfirmedError(
+                node,
+                value,
+                math.nan,
+                f"answered {status.name}: it may still be made",
+                timed_out=True,
+            )
         if not status.is_good():  # the write's own result: the DCS did not apply it
             raise WriteRejectedError(node, status.name, f"write {value:g}")
         try:
