@@ -332,7 +332,14 @@ class DcsClient:
                 params.NodesToRead.append(rv)
             with self.translated("read", nodes[start].to_string(), marks_lost=marks_lost):
                 async with asyncio.timeout(self._timeout):
-                    out.extend(await client.uaclient.read(params))
+                    got = await client.uaclient.read(params)
+            if len(got) != len(params.NodesToRead):  # a reply no value can be taken from
+                raise PlantRejectedError(
+                    nodes[start].to_string(),
+                    f"{len(got)} values for the {len(params.NodesToRead)} nodes read",
+                    "a malformed reply",
+                )
+            out.extend(got)
         return out
 
     async def read(self, tags: Sequence[str], *, marks_lost: bool = True) -> dict[str, Reading]:

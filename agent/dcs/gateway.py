@@ -203,7 +203,7 @@ class WriteGateway:
         client = self._client._require()
         try:
             async with asyncio.timeout(self._client._timeout):
-                (status,) = await client.uaclient.write(params)
+                results = await client.uaclient.write(params)
         except (uaerrors.BadTimeout, uaerrors.BadRequestTimeout) as exc:
             # The server stopped waiting for the DCS, which may make the write later: a
             # read on this session showing it not made proves nothing (the ledger's).
@@ -225,6 +225,11 @@ class WriteGateway:
             raise WriteUnconfirmedError(
                 node, value, math.nan, f"sent, no reply: {exc or 'timed out'}"
             ) from None
+        if len(results) != 1:  # a malformed reply: the write may or may not be made
+            raise WriteUnconfirmedError(
+                node, value, math.nan, f"sent, answered {len(results)} results for one write"
+            )
+        (status,) = results
         if status.value in GAVE_UP:  # the server stopped waiting: the DCS may still make it
             raise WriteUnconfirmedError(
                 node,
