@@ -394,7 +394,13 @@ def _initial_second_order(
     first_order: list[FloatArray] | None = None,
 ) -> list[FloatArray]:
     """Start second-order paths from a first-order fit (``first_order``, when it is made
-    already) and a few spread-out guesses.
+    already; else the first order fitted here, its deadtime scanned) and a few
+    spread-out guesses.
+
+    Without the scan, a first order's fit from the ARX start alone can stop far from its
+    best (the heater's O2 against its damper: a lag of 1,624 s for 31 s), every guess
+    made from it too, and the second order end worse than the first order nested in it
+    (a gain of -16.6 for 0.08, ten times the first order's misfit).
 
     An inverse response or a second lag shows in a first-order fit as extra deadtime, and
     a lead (overshoot) as a short lag, so the starts take fractions of that deadtime,
@@ -403,7 +409,7 @@ def _initial_second_order(
     """
     if first_order is None:
         first = [structure("fopdt") if s.kind == "sopdt" else s for s in structs]
-        _, base, _, _ = fit_structures(y, dus, ts, first, opts, scan=False, layout=prob.layout)
+        _, base, _, _ = fit_structures(y, dus, ts, first, opts, scan=True, layout=prob.layout)
     else:
         base = first_order
     nats = [

@@ -75,6 +75,22 @@ def test_the_heater_under_its_o2_trim_is_a_second_order_with_lead() -> None:
     assert second.misfit < first.misfit / 7.0
 
 
+def test_a_second_order_fits_a_nearly_first_order_response_no_worse_than_its_first_order() -> None:
+    """The O2 against its damper (the fuel held): 20 s of deadtime and a 30 s lag behind
+    the air's 5 s and the damper's 2 s. The second order fitted to it leaves less than
+    the first order nested in it, with the same gain. Before, its search started from
+    the first order's fit before its deadtime scan (a lag of 1,624 s, far from the 31 s
+    the scan finds) and ended at a gain of -16.6 with a lag at the search's bound,
+    leaving ten times the first order's misfit."""
+    spec = load_plant_file(ROOT / "config" / "plants" / "fired_heater.yaml")
+    modes = {"AIC-103": "MAN", "TIC-101": "MAN"}
+    first = equivalent(spec, "AIC-103.PV", "AIC-103.OP", modes, step=5.0)
+    second = equivalent(spec, "AIC-103.PV", "AIC-103.OP", modes, step=5.0, model="sopdt")
+    assert second.misfit <= first.misfit
+    assert abs(second.model.gain / first.model.gain - 1.0) < 0.01
+    assert 20.0 <= second.model.deadtime_s <= first.model.deadtime_s
+
+
 def test_a_plant_in_routine_operation_is_stepped_with_its_operators_away() -> None:
     """A plant file with a routine (its operators moving TIC-101.OP many times an hour)
     gives the model of the plant without one: no routine move lands in the step."""
