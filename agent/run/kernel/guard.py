@@ -421,9 +421,9 @@ class Guard:
         session, sent = self._gw.session(), self._mono()
         try:
             await self._gw.write(hb.node, float(count))
-        except WriteUnconfirmedError:
+        except WriteUnconfirmedError as exc:
             if count != 0:  # a refresh that may land late: it would re-arm a disarmed watchdog
-                self.late.refresh_given_up(session, sent)
+                self.late.refresh_given_up(session, sent, timed_out=exc.timed_out)
             raise
         self.watchdog.confirmed(count)  # only this one is shown now (0: disarmed)
 

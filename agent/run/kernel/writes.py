@@ -169,8 +169,8 @@ class LateLedger:
         # Writes in flight the server answered "timed out": they may land on any session.
         self._timed_out: set[str] = set()
         # Watchdog refreshes not confirmed: (their session's epoch, monotonic s by which
-        # that session is gone).
-        self._refreshes: list[tuple[int, float]] = []
+        # that session is gone, whether they may land on any session: timed out).
+        self._refreshes: list[tuple[int, float, bool]] = []
 
     def sending(self, node: str, session: SessionInfo) -> None:
         """A write of ``node`` goes out now on ``session``."""
@@ -261,16 +261,21 @@ class LateLedger:
             del self.writes[node]
         return landed[-1]
 
-    def refresh_given_up(self, session: SessionInfo, sent_mono: float) -> None:
-        """A watchdog refresh sent on ``session`` at ``sent_mono`` is unconfirmed."""
-        self._refreshes.append((session.epoch, gone_by(session, sent_mono)))
+    def refresh_given_up(
+        self, session: SessionInfo, sent_mono: float, *, timed_out: bool = False
+    ) -> None:
+        """A watchdog refresh sent on ``session`` at ``sent_mono`` is unconfirmed; with
+        ``timed_out`` the server answered it "timed out", and the DCS may make it even
+        after a write on the same session (the disarm)."""
+        self._refreshes.append((session.epoch, gone_by(session, sent_mono), timed_out))
 
     def refresh_until(self, epoch: int) -> float | None:
         """Monotonic time, s, by which no refresh given up on a session other than
-        ``epoch``'s (the one now) can land any more (``None``: none can)."""
+        ``epoch``'s (the one now), nor one timed out on any, can land any more (``None``:
+        none can)."""
         now = self._mono()
-        self._refreshes = [(e, u) for e, u in self._refreshes if u > now]
-        pending = [u for e, u in self._refreshes if e != epoch]
+        self._refreshes = [r for r in self._refreshes if r[1] > now]
+        pending = [u for e, u, anyhow in self._refreshes if anyhow or e != epoch]
         return max(pending) if pending else None
 
 

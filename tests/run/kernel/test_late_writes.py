@@ -17,6 +17,7 @@ from agent.errors import (
     WriteUnconfirmedError,
 )
 from agent.run import Guard, Journal
+from agent.run.kernel import returning
 from agent.run.kernel.returning import WatchdogFate, return_and_release
 from agent.run.record.events import LateEvent
 
@@ -156,7 +157,7 @@ async def test_an_mv_put_back_to_its_initial_value_across_a_reconnect_is_restore
 
 
 async def test_a_watchdog_refresh_given_up_holds_the_disarm_until_its_session_is_gone(
-    tmp_path: Path,
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     """A refresh given up at a reconnect would re-arm the watchdog if it landed after the
     disarm: the disarm waits until its session is gone (the walk's own wall clock)."""
@@ -180,9 +181,49 @@ async def test_a_watchdog_refresh_given_up_holds_the_disarm_until_its_session_is
         return wall.t
 
     guard.monotonic = moving
+    monkeypatch.setattr(returning, "LATE_POLL_S", 0.0)  # the wall moves a second a look
     report = await return_and_release(guard, FakeClock())
     assert report.watchdog is WatchdogFate.DISARMED
     assert wall.t >= 1000.0 + 1.5 * 60.0 + 2.0  # not before the refresh's session was gone
+    assert gw.heartbeats[-1] == 0.0
+
+
+async def test_a_watchdog_refresh_the_server_timed_out_holds_the_disarm_on_its_own_session(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A refresh the server answered "timed out" (``BadTimeout``: it stopped waiting for
+    the DCS, which may make it later) holds the disarm though no reconnect came: made
+    after the disarm, it would re-arm the watchdog on a state nobody watches, to trip a
+    timeout later and put the loops back over the operator's changes. Before, only a
+    refresh given up on another session held it: disarmed at once."""
+    wall = Wall()
+    gw = Network(50.0)
+    heartbeat = {"heartbeat": {"node": "WATCHDOG.COUNT", "interval_s": 10.0}}
+    guard = _guard(tmp_path, gw, wall, run=heartbeat)
+    await guard.start()
+    await guard.heartbeat(1)
+    real = gw.write
+
+    async def timed_out(node: str, value: float) -> float:
+        raise WriteUnconfirmedError(node, value, math.nan, "answered BadTimeout", timed_out=True)
+
+    gw.write = timed_out  # type: ignore[method-assign]  # the DCS's answer to this refresh
+    with pytest.raises(WriteUnconfirmedError):
+        await guard.heartbeat(2)
+    gw.write = real  # type: ignore[method-assign]
+    assert guard.late_refresh_until() == pytest.approx(1000.0 + 1.5 * 60.0 + 2.0)
+
+    ticks = iter(range(10_000))
+
+    def moving() -> float:
+        wall.t = 1000.0 + next(ticks)  # a second each look
+        return wall.t
+
+    guard.monotonic = moving
+    monkeypatch.setattr(returning, "LATE_POLL_S", 0.0)  # the wall moves a second a look
+    report = await return_and_release(guard, FakeClock())
+    assert report.watchdog is WatchdogFate.DISARMED
+    assert wall.t >= 1000.0 + 1.5 * 60.0 + 2.0  # not before the refresh could be made
     assert gw.heartbeats[-1] == 0.0
 
 
