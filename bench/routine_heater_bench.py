@@ -13,12 +13,14 @@ plan (TIC-101 in AUTO: its OP moved by its controller, each SP move or feed step
 cause; the feed fitted beside it), and with the O2 loop's closed-loop plan for AIC-103's
 damper, which only its controller moves (refused: feedback). Each pair is compared with
 the plant's truth under the plan's conditions: an OP's, the FOPDT that best fits the
-plant's own noise-free step response (AIC-103 in AUTO: TIC-101.PV/OP 1.599 °C/%, θ 269.4
+plant's own noise-free step response (a second order found, the second order that fits it
+best) (AIC-103 in AUTO: TIC-101.PV/OP 1.599 °C/%, θ 269.4
 s, τ 162.6 s, where its fuel path alone is 1.6 at 267 s and 186 s, King Fig. 2.11: the O2
 trim and FIC-101's loop make the response no first order's); the feed's likewise against
 FI-102.PV (−0.5 °C per m³/h at 119 s: its path's 120 s less the plant step by which the
-indicator shows a step). Each
-refusal is counted by its code; one sentence of each code follows the table.
+indicator shows a step). An interval open on a side (the data do not bound it) holds
+the truth on that side. Each refusal is counted by its code; one sentence of each code
+follows the table.
 """
 
 from __future__ import annotations
@@ -57,9 +59,11 @@ ROUTINE = {
     "manual": [{"loop": "TIC-101", "per_day": 2, "hours": [2.0, 4.0]}],
     "feeds": [{"disturbance": "feed_flow", "per_day": 3, "step": [4.0, 10.0], "band": 20}],
 }  # fmt: skip
-#: The truth under AIC-103 in AUTO: each pair's, the FOPDT that fits the plant's own
-#: noise-free answer to a step best (``agent.sim.equivalent``, made in :func:`truths`).
-TRUE: dict[tuple[str, str], dict[str, float]] = {}
+#: The truth under AIC-103 in AUTO: each pair's, by structure, the model of that structure
+#: that fits the plant's own noise-free answer to a step best (``agent.sim.equivalent``,
+#: made in :func:`truths`): a FOPDT fitted is judged against the FOPDT, a second order
+#: against the second order.
+TRUE: dict[tuple[str, str], dict[str, dict[str, float]]] = {}
 #: Each pair: the loops' modes while its input is stepped, the step, and the disturbance
 #: stepped when the input is the indicator that measures it.
 STEPPED: dict[tuple[str, str], tuple[dict[str, str], float, str | None]] = {
@@ -84,15 +88,23 @@ def heater(seed: int) -> Plant:
 
 
 def truths(plant: Plant) -> list[str]:
-    """Fill :data:`TRUE` with each pair's FOPDT equivalent; a line for each."""
+    """Fill :data:`TRUE` with each pair's FOPDT and second-order equivalents; a line for
+    each."""
     lines = []
     for (pv, mv), (modes, step, disturbance) in STEPPED.items():
-        found = equivalent(plant.spec, pv, mv, modes, step=step, disturbance=disturbance).model
-        TRUE[pv, mv] = {"gain": found.gain, "deadtime_s": found.deadtime_s, "lag_s": found.lag_s}
-        lines.append(
-            f"- {pv} / {mv}: gain {found.gain:.4g}, θ {found.deadtime_s:.1f} s, τ "
-            f"{found.lag_s:.1f} s (the best FOPDT of its step response, {modes})"
-        )
+        TRUE[pv, mv] = {}
+        for kind in ("fopdt", "sopdt"):
+            found = equivalent(
+                plant.spec, pv, mv, modes, step=step, disturbance=disturbance, model=kind
+            ).model
+            TRUE[pv, mv][kind] = {"gain": found.gain, "deadtime_s": found.deadtime_s}
+            shape = f"τ {found.lag_s:.1f} s"
+            if kind == "sopdt":
+                shape += f", τ2 {found.lag2_s:.1f} s, lead {found.lead_s:.1f} s"
+            lines.append(
+                f"- {pv} / {mv}, {kind}: gain {found.gain:.4g}, θ {found.deadtime_s:.1f} s, "
+                f"{shape} (the best {kind} of its step response, {modes})"
+            )
     return lines
 
 
@@ -107,15 +119,20 @@ def _num(value: Any) -> float:
     return float("nan") if value is None else float(value)
 
 
+def _holds(lo: float, hi: float, value: float) -> bool:
+    """Whether an interval holds ``value``; a NaN bound is open (the data do not bound it)."""
+    return not lo > value and not hi < value
+
+
 def _row(plan: str, pair: dict[str, Any]) -> str:
     codes = collections.Counter(r["code"] for r in pair["refused"])
     refused = ", ".join(f"{c} {n}" for c, n in sorted(codes.items())) or "none"
     m = pair.get("model")
-    truth = TRUE.get((pair["pv"], pair["mv"]))
+    truth = TRUE.get((pair["pv"], pair["mv"]), {}).get(m["type"] if m else "fopdt")
     if m is None:
         why = pair.get("not_identifiable") or pair.get("fit", "")
         cells = [plan, f"{pair['pv']} / {pair['mv']}", str(len(pair["kept"])), refused]
-        return "| " + " | ".join([*cells, "—", "—", "—", why]) + " |"
+        return "| " + " | ".join([*cells, "—", "—", "—", "—", why]) + " |"
     lo, hi = (_num(v) for v in m["ci95"]["gain"])
     dlo, dhi = (_num(v) for v in m["ci95"]["deadtime_s"])
     gain = f"{_num(m['gain']):.3f} [{lo:.3f}, {hi:.3f}]"
@@ -126,13 +143,13 @@ def _row(plan: str, pair: dict[str, Any]) -> str:
         vs = "no estimate: " + ", ".join(w["code"] for w in m.get("warnings", []))
     else:
         err = 100.0 * (m["gain"] / truth["gain"] - 1.0)
-        held = lo <= truth["gain"] <= hi and dlo <= truth["deadtime_s"] <= dhi
+        held = _holds(lo, hi, truth["gain"]) and _holds(dlo, dhi, truth["deadtime_s"])
         vs = (
             f"gain {err:+.1f} %, θ {m['deadtime_s'] - truth['deadtime_s']:+.1f} s; "
             f"{'held' if held else 'MISSED'}"
         )
     cells = [plan, f"{pair['pv']} / {pair['mv']}", str(len(pair["kept"])), refused]
-    return "| " + " | ".join([*cells, gain, dead, m["grade"], vs]) + " |"
+    return "| " + " | ".join([*cells, m["type"], gain, dead, m["grade"], vs]) + " |"
 
 
 def _words(plan: str, pair: dict[str, Any]) -> list[str]:
@@ -177,9 +194,9 @@ async def main(days: float, seed: int, plans: list[str], recorded: bool) -> None
     print("The truth each pair is judged against:\n")
     print("\n".join(truths(plant)))
     print()
-    heads = ["plan", "pair", "kept", "refused (by code)", "gain [95 %]", "deadtime s [95 %]"]
-    print("| " + " | ".join([*heads, "grade", "against the truth"]) + " |")
-    print("| --- | --- | ---: | --- | --- | --- | --- | --- |", flush=True)
+    heads = ["plan", "pair", "kept", "refused (by code)", "model", "gain [95 %]"]
+    print("| " + " | ".join([*heads, "deadtime s [95 %]", "grade", "against the truth"]) + " |")
+    print("| --- | --- | ---: | --- | --- | --- | --- | --- | --- |", flush=True)
     server = None
     if frame is None:
         server = SimServer(plant, port=free_loopback_port(), lockstep=True, allow_insecure=True)
