@@ -103,7 +103,8 @@ async def finish(
         reason = abort.message if abort else "ended before any write"
         refused = isinstance(failure, GuardRefusedError) or failure is None
         final = RunState.ABORTED if refused else RunState.FAILED
-        sm.to(final, reason, best_effort=True)
+        cause = {"cause": abort.cause.value} if abort else {}  # a STOP before the running
+        sm.to(final, reason, best_effort=True, **cause)
         return RunOutcome(rd, sm.state, sm.reason, abort)
     facts = {} if abort else dict(end_facts or {})
     complete = str(facts.pop("reason", "test complete"))
