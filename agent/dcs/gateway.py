@@ -186,9 +186,10 @@ class WriteGateway:
         TransportError
             There is no connection to send it on: not sent.
         WriteUnconfirmedError
-            Sent, but the reply was lost, the request was answered with a service fault
-            (``timed_out`` when the server timed it out: it may still be made), its own
-            result was one of :data:`GAVE_UP` (``timed_out``), the read-back failed, or
+            Sent, but the reply was lost or held no one result, the request was answered
+            with a service fault (``timed_out`` when the server timed it out: it may
+            still be made), its own result was one of :data:`GAVE_UP` (``timed_out``),
+            the read-back failed, or
             the value read back differs from the one written by more than the node's
             precision.
         """
