@@ -8,6 +8,7 @@ its fit is DONE with its data.
 from __future__ import annotations
 
 import asyncio
+import math
 from collections.abc import Awaitable, Callable
 from dataclasses import dataclass
 from datetime import timedelta
@@ -99,13 +100,17 @@ async def finish(
         abort = Abort(AbortCause.INTERNAL_ERROR, f"{type(failure).__name__}: {failure}")
     if sm.state is not RunState.RUNNING:
         # Nothing was moved: refused at the start (an MV outside its limits, the watchdog
-        # armed by another agent) is ABORTED, an agent failure FAILED.
+        # armed by another agent) or STOPped before the test is ABORTED, an agent failure
+        # FAILED; each MV is said unmoved, as a return that found it so says.
         reason = abort.message if abort else "ended before any write"
         refused = isinstance(failure, GuardRefusedError) or failure is None
         final = RunState.ABORTED if refused else RunState.FAILED
-        cause = {"cause": abort.cause.value} if abort else {}  # a STOP before the running
-        sm.to(final, reason, best_effort=True, **cause)
-        return RunOutcome(rd, sm.state, sm.reason, abort)
+        unmoved = tuple(_unmoved(guard, mv.node) for mv in plan.mvs)
+        said: dict[str, Any] = {"returns": [r.to_dict() for r in unmoved]}
+        if abort is not None:  # a STOP before the running, say
+            said["cause"] = abort.cause.value
+        sm.to(final, reason, best_effort=True, **said)
+        return RunOutcome(rd, sm.state, sm.reason, abort, unmoved)
     facts = {} if abort else dict(end_facts or {})
     complete = str(facts.pop("reason", "test complete"))
     sm.to(RunState.RETURNING, abort.message if abort else complete, best_effort=True, **facts)
@@ -179,6 +184,16 @@ async def _tuning_at_end(plan: Plan, dcs: DcsClient, clock: Clock, rd: RunDir) -
         rd.write_json(CONDITIONS_FILE, {**held, "end": end.to_dict()})
     except StepAgentError as exc:  # the models then say the tuning was not checked
         _log.warning("the tuning at the end not kept", error=str(exc))
+
+
+def _unmoved(guard: Guard, node: str) -> ReturnOutcome:
+    """An MV the run ended before moving: its value before the test and the last seen
+    (NaN when the run had not read them yet)."""
+    initial = guard.initial.get(node, math.nan)
+    last = guard.last.get(node, initial)
+    where = f" at {initial:g}" if math.isfinite(initial) else ""
+    msg = f"{node} not moved: the run ended before the test{where}"
+    return ReturnOutcome(node, ReturnStatus.UNMOVED, initial, last, msg)
 
 
 def _after_return(

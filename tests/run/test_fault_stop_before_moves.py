@@ -14,7 +14,7 @@ from typing import Any
 
 import pytest
 
-from agent.run import AbortCause, Journal, RunState
+from agent.run import AbortCause, Journal, ReturnStatus, RunState
 from agent.run.kernel.stopswitch import StopSwitch
 from agent.run.record.events import HeartbeatEvent, IntentEvent, StateEvent
 
@@ -31,8 +31,9 @@ async def test_a_stop_during_the_gates_history_reads_ends_the_run_at_once(
     """The operator presses STOP while the gate's first history read is out to a slow
     historian (ten minutes of plant time): the run ends ABORTED ``operator_abort`` at
     once, saying who stopped it, the history read given up; no RUNNING, no watchdog
-    armed, no write. Before, the STOP waited for the gate and the design to finish,
-    then the agent armed the DCS watchdog — a write after the STOP — before ending."""
+    armed, no write: the OP said unmoved. Before, the STOP waited for the gate and the
+    design to finish, then the agent armed the DCS watchdog — a write after the STOP —
+    before ending."""
     plant = open_loop_plant()
     async with rig(plant) as r:
         plan = r.plan("heater_tic101_open_loop.yaml")
@@ -62,6 +63,7 @@ async def test_a_stop_during_the_gates_history_reads_ends_the_run_at_once(
     assert out.abort.cause is AbortCause.OPERATOR_ABORT
     assert "STOP by the operator" in out.reason
     assert answered == [], "the slow history read was waited for"
+    assert [(x.node, x.status) for x in out.returns] == [("TIC-101.OP", ReturnStatus.UNMOVED)]
     events = Journal.read(out.run_dir.journal)
     states = [e.state for e in events if isinstance(e, StateEvent)]
     assert states == [RunState.PRECHECK, RunState.ABORTED]

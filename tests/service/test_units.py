@@ -30,7 +30,7 @@ def pg_url() -> Iterator[str]:
 async def test_two_units_share_one_catalog_and_never_one_lease(tmp_path: Path, pg_url: str) -> None:
     """unit-a and unit-b each start a test of their own heater; both runs appear in both
     instances' /runs; while unit-a's run holds TIC-101.OP of its DCS, unit-b cannot take
-    that lease; both stop, through their returns when they had begun moving."""
+    that lease; both stop through their returns."""
     async with (
         service(tmp_path / "a", pg_url, open_loop_plant(), instance="unit-a") as a,
         service(tmp_path / "b", pg_url, open_loop_plant(), instance="unit-b") as b,
@@ -55,9 +55,7 @@ async def test_two_units_share_one_catalog_and_never_one_lease(tmp_path: Path, p
             pass
         for api, who, run_id in ((a, op_a, run_a), (b, op_b, run_b)):
             ended = await api.stop(run_id, who)
-            # A STOP before the first move ends the run there: nothing to return.
-            returns = [r["status"] for r in ended["returns"]]
-            assert returns in ([], ["returned"], ["unmoved"]), ended
+            assert [r["status"] for r in ended["returns"]] in (["returned"], ["unmoved"]), ended
 
 
 async def test_one_process_per_instance_name(tmp_path: Path, db_url: str) -> None:
