@@ -4,7 +4,11 @@ An OPC UA server in front of a DCS (a gateway to its controllers) may give up on
 Write request after its timeout hint and answer ``BadTimeout``, while the controller
 takes the value a moment later: the answer says the server stopped waiting, not that
 the write will never be made. A read of the MV on the same session before it is made
-shows the old value, and proves nothing about a write that is still coming.
+shows the old value, and proves nothing about a write that is still coming. The answer
+comes as the request's service fault, or as the write's own result (``BadTimeout``,
+``BadWaitingForResponse``: a gateway answering each node for itself), which was taken
+for the plant's refusal (the test ended ``plant_refused``) and the landing after it for
+the operator's.
 """
 
 from __future__ import annotations
@@ -27,8 +31,9 @@ from .harness import Rig
 pytestmark = [pytest.mark.asyncio, pytest.mark.integration]
 
 
+@pytest.mark.parametrize("answer", ["request BadTimeout", "BadTimeout", "BadWaitingForResponse"])
 async def test_a_write_answered_bad_timeout_that_lands_after_its_settle_is_walked_back(
-    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, answer: str
 ) -> None:
     """The first OP move is answered BadTimeout without being made, and the operator
     presses STOP; the way back reads the OP at its old value (the value before the
@@ -45,9 +50,11 @@ async def test_a_write_answered_bad_timeout_that_lands_after_its_settle_is_walke
         if request.NodeId.Identifier == "TIC-101.OP" and not pending:
             pending.append(float(request.Value.Value.Value))
             stop.set()  # the operator's STOP while the write is out
-            raise uaerrors.BadTimeout()
-        answer: list[ua.StatusCode] = await original(self, params)
-        return answer
+            if answer.startswith("request"):
+                raise uaerrors.BadTimeout()
+            return [ua.StatusCode(getattr(ua.StatusCodes, answer))]  # the write's own
+        results: list[ua.StatusCode] = await original(self, params)
+        return results
 
     monkeypatch.setattr(UaClient, "write", write)
     landed: list[float] = []
