@@ -149,12 +149,27 @@ class DcsClient:
     async def connect(self) -> None:
         """Connect, check the server's certificate, log in, and learn the limits.
 
+        A connect that does not complete (refused, over its bound, cancelled by a STOP)
+        drops its TCP connection at once (:func:`~agent.dcs.session.reset`): asyncua
+        lets go of the socket only on an ``Exception`` (not on the cancellation of a
+        bound or a STOP), and a graceful close would wait on a server not answering.
+
         Raises
         ------
         TransportError
             Server unreachable, certificate not trusted, or the session refused.
         """
         client = Client(self.endpoint, timeout=self._timeout, watchdog_intervall=self._probe_s)
+        try:
+            await self._connect(client)
+        except BaseException:  # nothing of a connect that did not complete is kept
+            if self._client is client:
+                self._client = None
+            reset(client)
+            raise
+
+    async def _connect(self, client: Client) -> None:
+        """:meth:`connect` with its asyncua client made."""
         client.application_uri = APP_URI
         client.name = "stepagent"
         client.session_timeout = round(self._session_timeout_s * 1000.0)  # ms

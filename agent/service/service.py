@@ -35,7 +35,8 @@ from agent.errors import (
 from agent.logs import get_logger
 from agent.plan import Plan
 from agent.run.kernel.approval import ApprovalKeys
-from agent.run.kernel.monitor import AbortCause
+from agent.run.kernel.monitor import Abort, AbortCause
+from agent.run.kernel.stopswitch import abort_of
 from agent.run.record.clock import Clock
 from agent.run.record.rundir import RunDir
 from agent.run.record.runstate import RunState
@@ -270,20 +271,31 @@ class Service:
         reaches the service's other runs."""
         summary: dict[str, Any] = {}
         try:
-            async with self.parts.dcs(plan) as dcs:
-                outcome = await execute(
-                    plan,
-                    taken.approval,
-                    dcs,
-                    self.clock,
-                    self.parts.runs_dir,
-                    keys=self.parts.keys,
-                    stop=live.stop,
-                    progress=live.progress,
-                    leases=_Held(lease_keys(plan)),
-                    observer=_Observer(live, partial(self._gate_at_start, live.plan)),
-                    spend=taken.spend,
+            dcs = self.parts.dcs(plan)
+            try:
+                outcome = (
+                    await execute(
+                        plan,
+                        taken.approval,
+                        dcs,
+                        self.clock,
+                        self.parts.runs_dir,
+                        keys=self.parts.keys,
+                        stop=live.stop,
+                        progress=live.progress,
+                        leases=_Held(lease_keys(plan)),
+                        observer=_Observer(live, partial(self._gate_at_start, live.plan)),
+                        spend=taken.spend,
+                    )
+                    if await _connected(dcs, live.stop)
+                    else None
                 )
+            finally:
+                await dcs.close()  # nothing to close when it never connected
+            if outcome is None:  # stopped while it connected: nothing read, nothing moved
+                summary = _stopped_unconnected(abort_of(live.stop))
+                self.writer.put(lambda s: _ended_unconnected(s, live.id, summary))
+                return
             self.writer.put(lambda s: finish_run(s, live.id, outcome, plan))
             summary = _summary(outcome)
             if outcome.state is RunState.RETURN_PENDING:
@@ -436,6 +448,46 @@ class _Observer:
             self._gated(self._rd)
             self._rd = None
         self._live.state_changed(state, reason)
+
+
+async def _connected(dcs: DcsClient, stop: asyncio.Event) -> bool:
+    """``dcs`` connected, or ``False`` once ``stop`` is set first: the connect is then
+    given up (its connection dropped), so that a STOP never waits on a DCS that does not
+    answer for the connect's whole bound (twice the plan's request timeout).
+
+    Raises
+    ------
+    TransportError
+        The connect failed before any STOP.
+    """
+    connecting = asyncio.ensure_future(dcs.connect())  # awaited to its end on every path
+    stopped = asyncio.ensure_future(stop.wait())
+    try:
+        await asyncio.wait({connecting, stopped}, return_when=asyncio.FIRST_COMPLETED)
+    finally:  # done, or cut short: by the STOP, or by our own cancellation
+        connecting.cancel()
+        stopped.cancel()
+        await asyncio.wait({connecting, stopped})
+    if connecting.cancelled():
+        return False
+    connecting.result()  # its failure, when it failed
+    return True
+
+
+def _stopped_unconnected(abort: Abort) -> dict[str, Any]:
+    """The end of a run stopped before it connected: ABORTED with nothing returned, as a
+    run stopped in its gate (nothing was moved)."""
+    return {
+        "state": RunState.ABORTED.value,
+        "reason": abort.message,
+        "cause": abort.cause.value,
+        "returns": [],
+    }
+
+
+def _ended_unconnected(session: Session, run_id: str, summary: dict[str, Any]) -> None:
+    """A run stopped before it connected, into its catalog entry (it has no directory)."""
+    update_run(session, run_id, **summary, ended_at=datetime.now(UTC))
 
 
 def _summary(outcome: RunOutcome) -> dict[str, Any]:

@@ -93,6 +93,15 @@ class Api:
         assert kind == "end"
         return await self.run(run_id, who)
 
+    async def under_way(self, run_id: str, who: dict[str, str]) -> None:
+        """Wait until the run is RUNNING (connected, its journal begun: a STOP while it
+        still connects ends it with no run directory)."""
+        async with self.http.stream("GET", f"/api/v1/runs/{run_id}/events", headers=who) as r:
+            async for line in r.aiter_lines():
+                if line.startswith("data: ") and '"state": "RUNNING"' in line:
+                    return
+        raise AssertionError(f"run {run_id} ended before it was under way")
+
     async def events(self, run_id: str, who: dict[str, str]) -> list[tuple[str, dict[str, Any]]]:
         """Every event of a run's stream, until it ends."""
         out: list[tuple[str, dict[str, Any]]] = []

@@ -134,6 +134,7 @@ async def test_a_stop_says_who_in_the_run_and_the_audit(tmp_path: Path, db_url: 
         op = await api.user("op", Role.OPERATOR)
         await api.approve(op)
         run_id = (await api.start(op)).json()["id"]
+        await api.under_way(run_id, op)  # its journal begun, to say who stopped it
         run = await api.stop(run_id, op)
         assert (run["state"], run["cause"], run["reason"]) == (
             "ABORTED",

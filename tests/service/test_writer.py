@@ -119,6 +119,7 @@ async def test_a_stopped_run_is_final_in_the_catalog_when_its_stream_ends(
         op = await api.user("op", Role.OPERATOR)
         await api.approve(op)
         run_id = (await api.start(op)).json()["id"]
+        await api.under_way(run_id, op)  # in execute, whose end this is about
         run = await api.stop(run_id, op)
         assert (run["state"], run["cause"], run["live"]) == ("ABORTED", "operator_abort", False)
         assert [r["status"] for r in run["returns"]] in (["returned"], ["unmoved"]), run

@@ -1,0 +1,111 @@
+"""A STOP while a run is still connecting to the DCS ends it there, at once.
+
+A run's stop switch was first watched once the run had connected and passed its
+admission: a DCS that takes the connection but does not answer (a gateway hung, a
+firewall dropping the replies) held a STOP, answered 202, for the connect's whole bound
+(twice the plan's request timeout), and the run then ended FAILED "cannot connect", not
+ABORTED by the operator; a service stopping waited for it the same way."""
+
+from __future__ import annotations
+
+import asyncio
+import dataclasses
+import json
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from agent.dcs.client import DcsClient
+from agent.dcs.connect import connection_timing
+from agent.plan import Plan
+from agent.service.users import Role
+from agent.sim import NAMESPACE_URI
+
+from ..run.harness import open_loop_plant
+from .harness import Api, service
+
+pytestmark = [pytest.mark.asyncio, pytest.mark.integration]
+
+STOP_BOUND_S = 5.0  # wall time a STOP may take to end a connecting run (the connect's: 20 s)
+
+
+class _Silent:
+    """A TCP server that takes connections and never answers (reads until the peer
+    closes): an OPC UA server hung after its accept."""
+
+    def __init__(self) -> None:
+        self.accepted = asyncio.Event()
+        self.closed = asyncio.Event()  # the client let its connection go
+        self.server: asyncio.Server | None = None
+
+    async def _serve(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
+        self.accepted.set()
+        try:
+            while await reader.read(4096):
+                pass  # the Hello, unanswered
+        except ConnectionError:
+            pass  # a reset is the client letting go too
+        self.closed.set()
+        writer.close()
+
+    async def start(self) -> str:
+        self.server = await asyncio.start_server(self._serve, "127.0.0.1", 0)
+        port = self.server.sockets[0].getsockname()[1]
+        return f"opc.tcp://127.0.0.1:{port}"
+
+
+async def _stopped(api: Api, run_id: str, who: dict[str, str]) -> dict[str, Any]:
+    """The run's ``end`` event, on its stream opened before its STOP (as the page has it)."""
+    async with api.http.stream("GET", f"/api/v1/runs/{run_id}/events", headers=who) as r:
+        kind = ""
+        async for line in r.aiter_lines():
+            if line.startswith("event: "):
+                kind = line[7:]
+            elif line.startswith("data: ") and kind == "state":
+                assert json.loads(line[6:])["state"] == "STARTING", line
+                stop = await api.http.post(f"/api/v1/runs/{run_id}/stop", headers=who)
+                assert stop.status_code == 202, stop.text
+            elif line.startswith("data: ") and kind == "end":
+                got: dict[str, Any] = json.loads(line[6:])
+                return got
+    raise AssertionError("the stream ended without an end event")
+
+
+async def test_a_stop_while_the_run_connects_ends_it_at_once(tmp_path: Path, db_url: str) -> None:
+    """STOP while the DCS has not answered the connect: the run ends within seconds,
+    ABORTED by the operator, its connection let go, nothing moved."""
+    plant = open_loop_plant()
+    op0 = plant.value("TIC-101.OP")
+    silent = _Silent()
+    endpoint = await silent.start()
+    assert silent.server is not None
+    async with silent.server, service(tmp_path, db_url, plant) as api:
+        svc = api.served.service
+
+        def hung(plan: Plan) -> DcsClient:
+            return DcsClient(
+                endpoint,
+                NAMESPACE_URI,
+                policy="None",
+                mode="None",
+                node_ids=plan.tags,
+                **connection_timing(plan),
+            )
+
+        svc.parts = dataclasses.replace(svc.parts, dcs=hung)
+        op = await api.user("op", Role.OPERATOR)
+        await api.approve(op)
+        run_id = (await api.start(op)).json()["id"]
+        await asyncio.wait_for(silent.accepted.wait(), 10)  # connecting, not answered
+        end = await asyncio.wait_for(_stopped(api, run_id, op), STOP_BOUND_S)
+        assert end["state"] == "ABORTED", end
+        run = await api.run(run_id, op)
+        assert (run["state"], run["cause"], run["reason"]) == (
+            "ABORTED",
+            "operator_abort",
+            "STOP by op",
+        ), run
+        assert (run["returns"], run["run_dir"]) == ([], None), run  # as stopped in its gate
+        await asyncio.wait_for(silent.closed.wait(), STOP_BOUND_S)
+    assert plant.value("TIC-101.OP") == pytest.approx(op0)
