@@ -1,16 +1,23 @@
-"""A STOP while a run is still connecting to the DCS ends it there, at once.
+"""A run's STOP and its end, as the operator sees them, around the run's edges.
 
-A run's stop switch was first watched once the run had connected and passed its
-admission: a DCS that takes the connection but does not answer (a gateway hung, a
-firewall dropping the replies) held a STOP, answered 202, for the connect's whole bound
-(twice the plan's request timeout), and the run then ended FAILED "cannot connect", not
-ABORTED by the operator; a service stopping waited for it the same way."""
+A STOP while a run is still connecting to the DCS ends it there, at once. A run's stop
+switch was first watched once the run had connected and passed its admission: a DCS
+that takes the connection but does not answer (a gateway hung, a firewall dropping the
+replies) held a STOP, answered 202, for the connect's whole bound, and the run then
+ended FAILED "cannot connect", not ABORTED by the operator; a service stopping waited
+for it the same way.
+
+A run that ends while its catalog entry is read (a page subscribing to its events, or
+reloading it) is shown as it ended: the read began while it was live and answered after
+its end, and the stream's end said the state the read began with (RUNNING, no return).
+"""
 
 from __future__ import annotations
 
 import asyncio
 import dataclasses
 import json
+import threading
 from pathlib import Path
 from typing import Any
 
@@ -19,6 +26,8 @@ import pytest
 from agent.dcs.client import DcsClient
 from agent.dcs.connect import connection_timing
 from agent.plan import Plan
+from agent.service.catalog import run_dict
+from agent.service.schema import RunRow
 from agent.service.users import Role
 from agent.sim import NAMESPACE_URI
 
@@ -108,4 +117,49 @@ async def test_a_stop_while_the_run_connects_ends_it_at_once(tmp_path: Path, db_
         ), run
         assert (run["returns"], run["run_dir"]) == ([], None), run  # as stopped in its gate
         await asyncio.wait_for(silent.closed.wait(), STOP_BOUND_S)
+    assert plant.value("TIC-101.OP") == pytest.approx(op0)
+
+
+async def test_a_run_ending_while_its_entry_is_read_is_shown_as_it_ended(
+    tmp_path: Path, db_url: str, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A page subscribing (or reloading) as the run ends: the catalog read began while
+    the run was live and answered after it ended; the stream's end and the run's entry
+    say ABORTED with the return, not the state the read began with."""
+    plant = open_loop_plant()
+    op0 = plant.value("TIC-101.OP")
+    async with service(tmp_path, db_url, plant) as api:
+        op = await api.user("op", Role.OPERATOR)
+        await api.approve(op)
+        run_id = (await api.start(op)).json()["id"]
+        await api.under_way(run_id, op)
+        live = api.served.service.live[run_id]
+        read, release = threading.Event(), threading.Event()
+        real = run_dict  # as the runs' routes call it
+
+        def slow(row: RunRow) -> dict[str, Any]:
+            got = real(row)  # the row as read, the run still live
+            read.set()
+            release.wait(10)  # a busy database: the answer comes after the run's end
+            return got
+
+        monkeypatch.setattr("agent.service.routes.runs.run_dict", slow)
+        loop = asyncio.get_running_loop()
+        try:
+            async with asyncio.timeout(30):
+                stream = asyncio.ensure_future(api.events(run_id, op))
+                entry = asyncio.ensure_future(api.http.get(f"/api/v1/runs/{run_id}", headers=op))
+                assert await loop.run_in_executor(None, read.wait, 10)
+                r = await api.http.post(f"/api/v1/runs/{run_id}/stop", headers=op)
+                assert r.status_code == 202, r.text
+                await live.ended.wait()
+                release.set()
+                kind, end = (await stream)[-1]
+                got = (await entry).json()
+        finally:
+            release.set()
+        monkeypatch.setattr("agent.service.routes.runs.run_dict", real)
+        assert (kind, end["state"]) == ("end", "ABORTED"), end
+        assert [x["status"] for x in end["returns"]] in (["returned"], ["unmoved"]), end
+        assert (got["state"], got["live"], got["cause"]) == ("ABORTED", False, "operator_abort")
     assert plant.value("TIC-101.OP") == pytest.approx(op0)

@@ -21,6 +21,7 @@ from typing import Any
 from fastapi import APIRouter, HTTPException, Query, Request, status
 from fastapi.responses import StreamingResponse
 from pydantic import BaseModel, ConfigDict, Field
+from sqlalchemy.orm import Session
 
 from agent.errors import DataFileError
 from agent.records.downsample import MAX_WIDTH
@@ -87,7 +88,18 @@ def add_run_routes(api: APIRouter, service: Service, trends: TrendReader) -> Non
         return titled(runs, service.plans.titles())
 
     async def _run(run_id: str) -> dict[str, Any]:
-        got = await db.run(lambda s: (lambda r: run_dict(r) if r else None)(s.get(RunRow, run_id)))
+        """The run's catalog entry, with ``live`` (and a live run's state). A run that
+        ended while its entry was read is read again: its final entry is written before
+        it stops being live, and the first read may be from before its end."""
+
+        def entry(session: Session) -> dict[str, Any] | None:
+            row = session.get(RunRow, run_id)
+            return run_dict(row) if row is not None else None
+
+        was_live = run_id in service.live
+        got = await db.run(entry)
+        if was_live and run_id not in service.live:
+            got = await db.run(entry)
         if got is None:
             raise HTTPException(status.HTTP_404_NOT_FOUND, f"no run {run_id!r}")
         live = service.live.get(run_id)
