@@ -32,6 +32,7 @@ async def test_a_database_edit_of_the_run_count_revives_no_spent_approval(
         approval = (await api.approve(op)).json()
         first = await api.start(op)
         assert first.status_code == 202, first.text
+        await api.under_way(first.json()["id"], op)  # its run directory made
         run = await api.stop(first.json()["id"], op)
         assert (Path(run["run_dir"]) / "spend.json").is_file()
         db = api.served.service.db
