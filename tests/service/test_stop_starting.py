@@ -15,6 +15,7 @@ its end, and the stream's end said the state the read began with (RUNNING, no re
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import dataclasses
 import json
 import threading
@@ -27,6 +28,7 @@ from agent.dcs.client import DcsClient
 from agent.dcs.connect import connection_timing
 from agent.plan import Plan
 from agent.service.catalog import run_dict
+from agent.service.db import Database
 from agent.service.schema import RunRow
 from agent.service.users import Role
 from agent.sim import NAMESPACE_URI
@@ -64,6 +66,23 @@ class _Silent:
         return f"opc.tcp://127.0.0.1:{port}"
 
 
+def _runs_to(api: Api, endpoint: str) -> None:
+    """The service's runs connect to ``endpoint`` (its health watch, to its simulation)."""
+    svc = api.served.service
+
+    def dcs(plan: Plan) -> DcsClient:
+        return DcsClient(
+            endpoint,
+            NAMESPACE_URI,
+            policy="None",
+            mode="None",
+            node_ids=plan.tags,
+            **connection_timing(plan),
+        )
+
+    svc.parts = dataclasses.replace(svc.parts, dcs=dcs)
+
+
 async def _stopped(api: Api, run_id: str, who: dict[str, str]) -> dict[str, Any]:
     """The run's ``end`` event, on its stream opened before its STOP (as the page has it)."""
     async with api.http.stream("GET", f"/api/v1/runs/{run_id}/events", headers=who) as r:
@@ -90,19 +109,7 @@ async def test_a_stop_while_the_run_connects_ends_it_at_once(tmp_path: Path, db_
     endpoint = await silent.start()
     assert silent.server is not None
     async with silent.server, service(tmp_path, db_url, plant) as api:
-        svc = api.served.service
-
-        def hung(plan: Plan) -> DcsClient:
-            return DcsClient(
-                endpoint,
-                NAMESPACE_URI,
-                policy="None",
-                mode="None",
-                node_ids=plan.tags,
-                **connection_timing(plan),
-            )
-
-        svc.parts = dataclasses.replace(svc.parts, dcs=hung)
+        _runs_to(api, endpoint)
         op = await api.user("op", Role.OPERATOR)
         await api.approve(op)
         run_id = (await api.start(op)).json()["id"]
@@ -118,6 +125,33 @@ async def test_a_stop_while_the_run_connects_ends_it_at_once(tmp_path: Path, db_
         assert (run["returns"], run["run_dir"]) == ([], None), run  # as stopped in its gate
         await asyncio.wait_for(silent.closed.wait(), STOP_BOUND_S)
     assert plant.value("TIC-101.OP") == pytest.approx(op0)
+
+
+async def test_the_service_stopping_while_a_run_connects_ends_it_at_once(
+    tmp_path: Path, db_url: str
+) -> None:
+    """The service stopped while a run's DCS has not answered its connect: it stops within
+    seconds, the run ABORTED ``service_stopped`` in the catalog."""
+    silent = _Silent()
+    endpoint = await silent.start()
+    assert silent.server is not None
+    async with silent.server, contextlib.AsyncExitStack() as stack:
+        api = await stack.enter_async_context(service(tmp_path, db_url, open_loop_plant()))
+        _runs_to(api, endpoint)
+        op = await api.user("op", Role.OPERATOR)
+        await api.approve(op)
+        run_id = (await api.start(op)).json()["id"]
+        await asyncio.wait_for(silent.accepted.wait(), 10)
+        async with asyncio.timeout(STOP_BOUND_S):
+            await stack.aclose()  # the service stopped
+    again = Database(db_url)
+    try:
+        with again.session() as s:
+            row = s.get(RunRow, run_id)
+            assert row is not None
+            assert (row.state, row.cause) == ("ABORTED", "service_stopped"), row.reason
+    finally:
+        again.close()
 
 
 async def test_a_run_ending_while_its_entry_is_read_is_shown_as_it_ended(
