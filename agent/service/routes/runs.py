@@ -88,18 +88,7 @@ def add_run_routes(api: APIRouter, service: Service, trends: TrendReader) -> Non
         return titled(runs, service.plans.titles())
 
     async def _run(run_id: str) -> dict[str, Any]:
-        """The run's catalog entry, with ``live`` (and a live run's state). A run that
-        ended while its entry was read is read again: its final entry is written before
-        it stops being live, and the first read may be from before its end."""
-
-        def entry(session: Session) -> dict[str, Any] | None:
-            row = session.get(RunRow, run_id)
-            return run_dict(row) if row is not None else None
-
-        was_live = run_id in service.live
-        got = await db.run(entry)
-        if was_live and run_id not in service.live:
-            got = await db.run(entry)
+        got = await _entry(service, run_id)
         if got is None:
             raise HTTPException(status.HTTP_404_NOT_FOUND, f"no run {run_id!r}")
         live = service.live.get(run_id)
@@ -161,6 +150,23 @@ def add_run_routes(api: APIRouter, service: Service, trends: TrendReader) -> Non
         if fd is None:
             raise HTTPException(status.HTTP_404_NOT_FOUND, f"run {run_id} has no {name}")
         return _file_response(fd, name, f"{run_id}-{name}")
+
+
+async def _entry(service: Service, run_id: str) -> dict[str, Any] | None:
+    """A run's catalog entry (``None``: no such run). A run that ended while its entry was
+    read is read again: its final entry is written before it stops being live, and the
+    first read may be from before its end (a stream's end would say RUNNING, no return).
+    """
+
+    def read(session: Session) -> dict[str, Any] | None:
+        row = session.get(RunRow, run_id)
+        return run_dict(row) if row is not None else None
+
+    was_live = run_id in service.live
+    got = await service.db.run(read)
+    if was_live and run_id not in service.live:
+        got = await service.db.run(read)
+    return got
 
 
 def _add_trend_route(
