@@ -202,7 +202,7 @@ class DcsClient:
             raise TransportError(f"{self.endpoint}: session refused ({exc})") from None
         except TRANSPORT_FAILURES as exc:
             raise TransportError(
-                f"{self.endpoint}: cannot connect ({exc or 'timed out'})"
+                f"{self.endpoint}: cannot connect ({str(exc) or 'timed out'})"
             ) from None
         no_stale_recreate(client)
         if trust is not None:

@@ -101,7 +101,7 @@ class ClientSecurity:
                 endpoints = await probe.connect_and_get_server_endpoints()
         except (*TRANSPORT_FAILURES, uaerrors.UaError) as exc:
             raise TransportError(
-                f"{self.endpoint}: cannot connect ({exc or 'timed out'})"
+                f"{self.endpoint}: cannot connect ({str(exc) or 'timed out'})"
             ) from None
         uri = _POLICIES[self.policy].URI
         match = [

@@ -33,37 +33,13 @@ from agent.service.schema import RunRow
 from agent.service.users import Role
 from agent.sim import NAMESPACE_URI
 
+from ..dcs.silent import Silent
 from ..run.harness import open_loop_plant
-from .harness import Api, service
+from .harness import TIMEOUT_S, Api, service
 
 pytestmark = [pytest.mark.asyncio, pytest.mark.integration]
 
 STOP_BOUND_S = 5.0  # wall time a STOP may take to end a connecting run (the connect's: 20 s)
-
-
-class _Silent:
-    """A TCP server that takes connections and never answers (reads until the peer
-    closes): an OPC UA server hung after its accept."""
-
-    def __init__(self) -> None:
-        self.accepted = asyncio.Event()
-        self.closed = asyncio.Event()  # the client let its connection go
-        self.server: asyncio.Server | None = None
-
-    async def _serve(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
-        self.accepted.set()
-        try:
-            while await reader.read(4096):
-                pass  # the Hello, unanswered
-        except ConnectionError:
-            pass  # a reset is the client letting go too
-        self.closed.set()
-        writer.close()
-
-    async def start(self) -> str:
-        self.server = await asyncio.start_server(self._serve, "127.0.0.1", 0)
-        port = self.server.sockets[0].getsockname()[1]
-        return f"opc.tcp://127.0.0.1:{port}"
 
 
 def _runs_to(api: Api, endpoint: str) -> None:
@@ -105,11 +81,12 @@ async def test_a_stop_while_the_run_connects_ends_it_at_once(tmp_path: Path, db_
     ABORTED by the operator, its connection let go, nothing moved."""
     plant = open_loop_plant()
     op0 = plant.value("TIC-101.OP")
-    silent = _Silent()
-    endpoint = await silent.start()
-    assert silent.server is not None
-    async with silent.server, service(tmp_path, db_url, plant) as api:
-        _runs_to(api, endpoint)
+    async with (
+        asyncio.timeout(TIMEOUT_S),
+        Silent() as silent,
+        service(tmp_path, db_url, plant) as api,
+    ):
+        _runs_to(api, silent.endpoint)
         op = await api.user("op", Role.OPERATOR)
         await api.approve(op)
         run_id = (await api.start(op)).json()["id"]
@@ -132,12 +109,13 @@ async def test_the_service_stopping_while_a_run_connects_ends_it_at_once(
 ) -> None:
     """The service stopped while a run's DCS has not answered its connect: it stops within
     seconds, the run ABORTED ``service_stopped`` in the catalog."""
-    silent = _Silent()
-    endpoint = await silent.start()
-    assert silent.server is not None
-    async with silent.server, contextlib.AsyncExitStack() as stack:
+    async with (
+        asyncio.timeout(TIMEOUT_S),
+        Silent() as silent,
+        contextlib.AsyncExitStack() as stack,
+    ):
         api = await stack.enter_async_context(service(tmp_path, db_url, open_loop_plant()))
-        _runs_to(api, endpoint)
+        _runs_to(api, silent.endpoint)
         op = await api.user("op", Role.OPERATOR)
         await api.approve(op)
         run_id = (await api.start(op)).json()["id"]
