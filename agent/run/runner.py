@@ -32,11 +32,11 @@ from __future__ import annotations
 
 import asyncio
 import math
-from collections.abc import Callable, Coroutine
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from datetime import timedelta
 from pathlib import Path
-from typing import Any, Protocol, TypeVar
+from typing import Any, Protocol
 
 import structlog
 
@@ -59,7 +59,7 @@ from agent.run.kernel.lease import Leases, LeaseTable
 from agent.run.kernel.monitor import Abort, AbortCause
 from agent.run.kernel.plant import plant_guard
 from agent.run.kernel.state import RunState, StateMachine
-from agent.run.kernel.stopswitch import abort_of
+from agent.run.kernel.stopswitch import abort_of, unless_stopped
 from agent.run.parts.moves import Move, planned_moves
 from agent.run.parts.progress import Progress
 from agent.run.parts.shared import Online, Restarts, RunningTest
@@ -84,7 +84,6 @@ __all__ = [
 ]
 
 _log = get_logger(__name__)
-T = TypeVar("T")
 
 
 class RunObserver(Protocol):
@@ -271,11 +270,11 @@ async def _execute(
     ctx = _Context(plan, dcs, clock, rd, sm, journal, guard, restarts)
     reached = _Reached()
     try:
-        design = await _unless_stopped(_prepare(ctx, approval, keys), stop)
+        design = await unless_stopped(_prepare(ctx, approval, keys), stop)
         if isinstance(design, RunOutcome):
             return design
-        if isinstance(design, Abort):  # nothing moved, nothing armed: ABORTED by finish()
-            reached.abort = design
+        if design is False:  # STOPped: nothing moved, nothing armed; ABORTED by finish()
+            reached.abort = abort_of(stop)
         else:
             await _running(ctx, design, stop, progress, reached)
     except asyncio.CancelledError:
@@ -312,24 +311,6 @@ async def _execute(
     if reached.failure is not None and not isinstance(reached.failure, StepAgentError):
         raise reached.failure  # a bug: the MVs are back, now show its traceback
     return outcome
-
-
-async def _unless_stopped(work: Coroutine[Any, Any, T], stop: asyncio.Event) -> T | Abort:
-    """``work`` (the gate and the design: reads, nothing written), or the abort ``stop``
-    stands for as soon as it is set: ``work`` is then cancelled and awaited, so a STOP
-    never waits behind a slow read (a historian taking minutes over the gate's history)
-    and the DCS watchdog is never armed after it."""
-    job = asyncio.ensure_future(work)  # awaited to its end on every path below
-    stopped = asyncio.ensure_future(stop.wait())
-    try:
-        await asyncio.wait({job, stopped}, return_when=asyncio.FIRST_COMPLETED)
-    finally:  # done, or cut short: by the STOP, or by our own cancellation
-        job.cancel()
-        stopped.cancel()
-        await asyncio.wait({job, stopped})
-    if stop.is_set() and (job.cancelled() or job.exception() is None):
-        return abort_of(stop)  # even when the work was done: nothing is armed after a STOP
-    return job.result()
 
 
 async def _prepare(ctx: _Context, approval: Approval, keys: ApprovalKeys) -> _Design | RunOutcome:

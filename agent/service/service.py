@@ -11,6 +11,7 @@ runs of this instance are recovered before anything else happens.
 from __future__ import annotations
 
 import asyncio
+import math
 import uuid
 from collections.abc import AsyncIterator, Callable, Coroutine, Iterator, Sequence
 from contextlib import ExitStack, asynccontextmanager, contextmanager
@@ -36,7 +37,8 @@ from agent.logs import get_logger
 from agent.plan import Plan
 from agent.run.kernel.approval import ApprovalKeys
 from agent.run.kernel.monitor import Abort, AbortCause
-from agent.run.kernel.stopswitch import abort_of
+from agent.run.kernel.returning import ReturnOutcome, ReturnStatus
+from agent.run.kernel.stopswitch import abort_of, unless_stopped
 from agent.run.record.clock import Clock
 from agent.run.record.rundir import RunDir
 from agent.run.record.runstate import RunState
@@ -287,13 +289,13 @@ class Service:
                         observer=_Observer(live, partial(self._gate_at_start, live.plan)),
                         spend=taken.spend,
                     )
-                    if await _connected(dcs, live.stop)
+                    if await unless_stopped(dcs.connect(), live.stop) is not False
                     else None
                 )
             finally:
                 await dcs.close()  # nothing to close when it never connected
             if outcome is None:  # stopped while it connected: nothing read, nothing moved
-                summary = _stopped_unconnected(abort_of(live.stop))
+                summary = _stopped_unconnected(abort_of(live.stop), plan)
                 self.writer.put(lambda s: _ended_unconnected(s, live.id, summary))
                 return
             self.writer.put(lambda s: finish_run(s, live.id, outcome, plan))
@@ -450,38 +452,19 @@ class _Observer:
         self._live.state_changed(state, reason)
 
 
-async def _connected(dcs: DcsClient, stop: asyncio.Event) -> bool:
-    """``dcs`` connected, or ``False`` once ``stop`` is set first: the connect is then
-    given up (its connection dropped), so that a STOP never waits on a DCS that does not
-    answer for the connect's whole bound (twice the plan's request timeout).
-
-    Raises
-    ------
-    TransportError
-        The connect failed before any STOP.
-    """
-    connecting = asyncio.ensure_future(dcs.connect())  # awaited to its end on every path
-    stopped = asyncio.ensure_future(stop.wait())
-    try:
-        await asyncio.wait({connecting, stopped}, return_when=asyncio.FIRST_COMPLETED)
-    finally:  # done, or cut short: by the STOP, or by our own cancellation
-        connecting.cancel()
-        stopped.cancel()
-        await asyncio.wait({connecting, stopped})
-    if connecting.cancelled():
-        return False
-    connecting.result()  # its failure, when it failed
-    return True
-
-
-def _stopped_unconnected(abort: Abort) -> dict[str, Any]:
-    """The end of a run stopped before it connected: ABORTED with nothing returned, as a
-    run stopped in its gate (nothing was moved)."""
+def _stopped_unconnected(abort: Abort, plan: Plan) -> dict[str, Any]:
+    """The end of a run stopped before it connected: ABORTED, each MV unmoved, as a run
+    stopped in its gate says them (nothing was read or moved)."""
+    why = "not moved: the run was stopped before it connected"
+    unmoved = [
+        ReturnOutcome(mv.node, ReturnStatus.UNMOVED, math.nan, math.nan, f"{mv.node} {why}")
+        for mv in plan.mvs
+    ]
     return {
         "state": RunState.ABORTED.value,
         "reason": abort.message,
         "cause": abort.cause.value,
-        "returns": [],
+        "returns": [r.to_dict() for r in unmoved],
     }
 
 

@@ -104,7 +104,7 @@ async def test_a_return_left_pending_keeps_its_mv_from_every_instance_until_reco
         assert plant.value("TIC-101.OP") == pytest.approx(op0)
         again = await a.start(op)
         assert again.status_code == 202, again.text
-        await a.under_way(again.json()["id"], op)  # stopped before, it has no return to show
+        await a.under_way(again.json()["id"], op)  # stopped before, it ends with nothing moved
         ended = await a.stop(again.json()["id"], op)
         assert [r["status"] for r in ended["returns"]] in (["returned"], ["unmoved"]), ended
         assert not [k for k, holder, _ in DbLeases(svc.db, "unit-a").held() if "pending" in holder]

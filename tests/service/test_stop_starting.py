@@ -99,7 +99,8 @@ async def test_a_stop_while_the_run_connects_ends_it_at_once(tmp_path: Path, db_
             "operator_abort",
             "STOP by op",
         ), run
-        assert (run["returns"], run["run_dir"]) == ([], None), run  # as stopped in its gate
+        assert [(r["node"], r["status"]) for r in run["returns"]] == [("TIC-101.OP", "unmoved")]
+        assert run["run_dir"] is None, run  # nothing was read: no run directory
         await asyncio.wait_for(silent.closed.wait(), STOP_BOUND_S)
     assert plant.value("TIC-101.OP") == pytest.approx(op0)
 

@@ -54,7 +54,7 @@ async def test_two_units_share_one_catalog_and_never_one_lease(tmp_path: Path, p
         ):
             pass
         for api, who, run_id in ((a, op_a, run_a), (b, op_b, run_b)):
-            await api.under_way(run_id, who)  # stopped before, it has no return to show
+            await api.under_way(run_id, who)  # stopped before, it ends with nothing moved
             ended = await api.stop(run_id, who)
             assert [r["status"] for r in ended["returns"]] in (["returned"], ["unmoved"]), ended
 
