@@ -191,8 +191,8 @@ def _unmoved(guard: Guard, node: str) -> ReturnOutcome:
     (NaN when the run had not read them yet)."""
     initial = guard.initial.get(node, math.nan)
     last = guard.last.get(node, initial)
-    where = f" at {initial:g}" if math.isfinite(initial) else ""
-    msg = f"{node} not moved: the run ended before the test{where}"
+    where = f" (at {initial:g})" if math.isfinite(initial) else ""
+    msg = f"{node} not moved{where}: the run ended before the test"
     return ReturnOutcome(node, ReturnStatus.UNMOVED, initial, last, msg)
 
 
