@@ -156,24 +156,24 @@ async def test_an_mv_put_back_to_its_initial_value_across_a_reconnect_is_restore
         await guard.write("TIC-101.OP", 46.0)
 
 
-async def test_a_watchdog_refresh_given_up_holds_the_disarm_until_its_session_is_gone(
-    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
-) -> None:
-    """A refresh given up at a reconnect would re-arm the watchdog if it landed after the
-    disarm: the disarm waits until its session is gone (the walk's own wall clock)."""
+async def _refreshed(tmp_path: Path) -> tuple[Guard, Network, Wall]:
+    """A guard of a plan with a heartbeat, started, its watchdog refreshed once (count 1);
+    the network and the wall it runs on."""
     wall = Wall()
     gw = Network(50.0)
     heartbeat = {"heartbeat": {"node": "WATCHDOG.COUNT", "interval_s": 10.0}}
     guard = _guard(tmp_path, gw, wall, run=heartbeat)
     await guard.start()
     await guard.heartbeat(1)
-    gw.hold = True
-    with pytest.raises(WriteUnconfirmedError):
-        await guard.heartbeat(2)
-    gw.reconnect()
-    await guard.heartbeat(3)
-    assert guard.late_refresh_until() == pytest.approx(1000.0 + 1.5 * 60.0 + 2.0)
+    return guard, gw, wall
 
+
+async def _disarmed_once_it_cannot_land(
+    guard: Guard, gw: Network, wall: Wall, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The return and the release, the wall moving a second a look: the watchdog is
+    disarmed, and not before the refresh given up could land (1.5 session timeouts of
+    60 s and 2 s after it was sent at 1,000 s)."""
     ticks = iter(range(10_000))
 
     def moving() -> float:
@@ -184,8 +184,24 @@ async def test_a_watchdog_refresh_given_up_holds_the_disarm_until_its_session_is
     monkeypatch.setattr(returning, "LATE_POLL_S", 0.0)  # the wall moves a second a look
     report = await return_and_release(guard, FakeClock())
     assert report.watchdog is WatchdogFate.DISARMED
-    assert wall.t >= 1000.0 + 1.5 * 60.0 + 2.0  # not before the refresh's session was gone
+    assert wall.t >= 1000.0 + 1.5 * 60.0 + 2.0  # not before the refresh could land
     assert gw.heartbeats[-1] == 0.0
+
+
+async def test_a_watchdog_refresh_given_up_holds_the_disarm_until_its_session_is_gone(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A refresh given up at a reconnect would re-arm the watchdog if it landed after the
+    disarm: the disarm waits until its session is gone (the walk's own wall clock)."""
+    guard, gw, wall = await _refreshed(tmp_path)
+    gw.hold = True
+    with pytest.raises(WriteUnconfirmedError):
+        await guard.heartbeat(2)
+    gw.reconnect()
+    await guard.heartbeat(3)
+    assert guard.late_refresh_until() == pytest.approx(1000.0 + 1.5 * 60.0 + 2.0)
+
+    await _disarmed_once_it_cannot_land(guard, gw, wall, monkeypatch)
 
 
 async def test_a_watchdog_refresh_the_server_timed_out_holds_the_disarm_on_its_own_session(
@@ -196,12 +212,7 @@ async def test_a_watchdog_refresh_the_server_timed_out_holds_the_disarm_on_its_o
     after the disarm, it would re-arm the watchdog on a state nobody watches, to trip a
     timeout later and put the loops back over the operator's changes. Before, only a
     refresh given up on another session held it: disarmed at once."""
-    wall = Wall()
-    gw = Network(50.0)
-    heartbeat = {"heartbeat": {"node": "WATCHDOG.COUNT", "interval_s": 10.0}}
-    guard = _guard(tmp_path, gw, wall, run=heartbeat)
-    await guard.start()
-    await guard.heartbeat(1)
+    guard, gw, wall = await _refreshed(tmp_path)
     real = gw.write
 
     async def timed_out(node: str, value: float) -> float:
@@ -213,18 +224,7 @@ async def test_a_watchdog_refresh_the_server_timed_out_holds_the_disarm_on_its_o
     gw.write = real  # type: ignore[method-assign]
     assert guard.late_refresh_until() == pytest.approx(1000.0 + 1.5 * 60.0 + 2.0)
 
-    ticks = iter(range(10_000))
-
-    def moving() -> float:
-        wall.t = 1000.0 + next(ticks)  # a second each look
-        return wall.t
-
-    guard.monotonic = moving
-    monkeypatch.setattr(returning, "LATE_POLL_S", 0.0)  # the wall moves a second a look
-    report = await return_and_release(guard, FakeClock())
-    assert report.watchdog is WatchdogFate.DISARMED
-    assert wall.t >= 1000.0 + 1.5 * 60.0 + 2.0  # not before the refresh could be made
-    assert gw.heartbeats[-1] == 0.0
+    await _disarmed_once_it_cannot_land(guard, gw, wall, monkeypatch)
 
 
 async def test_a_write_that_may_still_land_is_journalled_with_when_its_session_is_gone(
