@@ -165,6 +165,7 @@ class LiveRun:
         self._last_write = -math.inf
         self._unwritten: dict[str, Any] | None = None  # the latest progress, not in the catalog
         self.ended = asyncio.Event()
+        self._end: dict[str, Any] | None = None  # the last event, once the run is over
 
     # ------------------------------------------------------------ the runner's observer
     def created(self, rd: RunDir) -> None:
@@ -203,14 +204,20 @@ class LiveRun:
             q.put_nowait(event)
 
     def finish(self, summary: dict[str, Any]) -> None:
-        """The run is over: the last event, then the end of every stream."""
-        self._send({"event": "end", **summary})
+        """The run is over: the last event, then the end of every stream (a stream that
+        subscribes later gets the last event alone)."""
+        self._end = {"event": "end", **summary}
+        self._send(self._end)
         for q in list(self._queues):
             q.put_nowait(None)
         self.ended.set()
 
     async def events(self) -> AsyncIterator[dict[str, Any]]:
-        """This run's events from now until it ends."""
+        """This run's events from now until it ends; its last event alone once it is over
+        (a stream the API opened while the run was live, and began after it ended)."""
+        if self._end is not None:
+            yield self._end
+            return
         q: asyncio.Queue[dict[str, Any] | None] = asyncio.Queue()
         self._queues.add(q)
         try:

@@ -138,3 +138,15 @@ async def test_a_new_subscriber_gets_the_state_with_its_summary() -> None:
             got.append(event)
             break
     assert got == [{"event": "state", "state": "RUNNING", "reason": "8 moves over 0.77 h"}]
+
+
+async def test_a_stream_begun_after_the_run_ended_gets_its_end_and_closes() -> None:
+    """The API takes the live run, then its stream begins: a run STOPped while it
+    connected can end in between. That stream gets the run's last event and ends (it
+    waited for an end already sent: the harness's STOP read timed out at 60 s)."""
+    live = LiveRun("r1", PLAN, _Writer())  # type: ignore[arg-type]  # put() alone is used
+    stream = live.events()  # taken while live, begun after the end
+    live.finish({"state": "ABORTED", "reason": "STOP by op", "returns": []})
+    async with asyncio.timeout(5):
+        got = [event async for event in stream]
+    assert got == [{"event": "end", "state": "ABORTED", "reason": "STOP by op", "returns": []}]
