@@ -31,7 +31,7 @@ import numpy as np
 from asyncua import ua
 from asyncua.ua import uaerrors
 
-from agent.dcs.client import TRANSPORT_FAILURES, DcsClient, SessionInfo
+from agent.dcs.client import SESSION_GONE, TRANSPORT_FAILURES, DcsClient, SessionInfo
 from agent.dcs.loops import LoopMap, ModeCheck
 from agent.errors import (
     DcsError,
@@ -217,7 +217,11 @@ class WriteGateway:
             ) from None
         except uaerrors.UaStatusCodeError as exc:
             # A service fault (BadServerHalted, BadSessionIdInvalid, ...) answers the
-            # request, not the write: it may have been applied.
+            # request, not the write: it may have been applied. One saying the session is
+            # gone marks the connection lost, as a read's does: the next try is made on a
+            # new session, not on the one the server has closed.
+            if isinstance(exc, SESSION_GONE):
+                self._client.lost.set()
             raise WriteUnconfirmedError(
                 node, value, math.nan, f"sent, answered {type(exc).__name__}"
             ) from None
