@@ -179,7 +179,9 @@ async def execute(
         spend.check(approval, keys)
     table = leases or LeaseTable(runs / ".leases")
     with table.hold(lease_keys(plan), f"a run of {plan.name!r}"):
-        await admit(plan, dcs, runs)
+        # Reads of a DCS that may be slow to answer: a STOP meanwhile cuts them short, and
+        # the run ends at its gate (it sees the STOP before it reads anything more).
+        await unless_stopped(admit(plan, dcs, runs), stop)
         rd = RunDir.create(runs, plan, clock.now())
         if observer is not None:
             observer.created(rd)
