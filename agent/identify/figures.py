@@ -313,12 +313,14 @@ def _wald(
     if second:
         est["lag2_s"] = pm.lag2_s
         se["lag2_s"] = se_all[idx_nat[2]]
-        k, kt = beta[sl.start], beta[sl.start + 1]
+        k, kt = float(beta[sl.start]), float(beta[sl.start + 1])
         i1, i2 = idx_k, idx_k + 1
-        grad = np.array([-kt / k**2, 1.0 / k])
-        sub = at.cov[np.ix_([i1, i2], [i1, i2])]
         est["lead_s"] = pm.lead_s
-        se["lead_s"] = float(math.sqrt(max(grad @ sub @ grad, 0.0)))
+        se["lead_s"] = math.inf  # a gain of exactly 0 (a flat PV): the lead is anything
+        if k != 0.0:
+            grad = np.array([-kt / k**2, 1.0 / k])
+            sub = at.cov[np.ix_([i1, i2], [i1, i2])]
+            se["lead_s"] = float(math.sqrt(max(grad @ sub @ grad, 0.0)))
     ci = {p: (est[p] - at.tq * se[p], est[p] + at.tq * se[p]) for p in est}
     for p in ("deadtime_s", "lag_s", "lag2_s"):
         if p in ci:
