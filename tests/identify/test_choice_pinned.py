@@ -6,10 +6,13 @@ estimates and every candidate's BIC are the values the search gave when they wer
 pinned. Each estimate is held to 1e-3 of its 95 % interval's half-width: rounding moves
 a well-determined estimate by some 1e-7 half-widths, and one along a flat direction (a
 two-lag model's near-zero lead, traded against its deadtime) by some 1e-4, far inside
-its interval. Each BIC is held to 1e-6, its SSE to about 1e-9: the same minimum (the
-choice weighs BIC differences of 2). The losing candidates' estimates are not pinned: a
-second order fitted to a first-order record lies in a flat valley (its lag ratio free to
-1e-4 at an SSE equal to 1e-11), where only its SSE, so its BIC, is the minimum's.
+its interval. The chosen structure's BIC is held to 1e-6, its SSE to about 1e-9: the same
+minimum. The losing candidates' estimates are not pinned: a second order fitted to a
+first-order record lies in a flat valley (its lag ratio free to 1e-4 at an SSE equal to
+1e-11), and an integrator fitted to a second order's record ends where another CPU's
+rounding leaves the search (its BIC 1.4e-3 to 4.4e-3 from the pin on an AMD EPYC whose
+vector kernels differ from the pinning machine's); their BICs are held to 0.01, two
+hundred times inside the difference of 2 the choice weighs.
 """
 
 from __future__ import annotations
@@ -177,8 +180,8 @@ def _record(name: str) -> tuple[FloatArray, FloatArray, float, list[tuple[int, i
 
 @pytest.mark.parametrize("name", list(PINNED))
 def test_the_automatic_choice_stays_where_it_was_pinned(name: str) -> None:
-    """The structure chosen, its estimates to 1e-3 of their 95 % half-widths and each
-    candidate's BIC to 1e-6."""
+    """The structure chosen, its estimates to 1e-3 of their 95 % half-widths, its BIC to
+    1e-6 and each other candidate's to 0.01."""
     y, u, ts, segments = _record(name)
     result = fit(y, {"mv": u}, ts, model="auto", segments=segments)
     chosen, estimates, bic = PINNED[name]
@@ -191,4 +194,5 @@ def test_the_automatic_choice_stays_where_it_was_pinned(name: str) -> None:
         assert abs(getattr(path.model, key) - estimates[key]) <= room, key
     assert set(result.choice.bic) == set(bic)
     for kind, value in bic.items():
-        assert result.choice.bic[kind] == pytest.approx(value, rel=0.0, abs=1e-6), kind
+        held = 1e-6 if kind == chosen else 0.01
+        assert result.choice.bic[kind] == pytest.approx(value, rel=0.0, abs=held), kind
