@@ -58,15 +58,18 @@ def nls(
     lo: list[float],
     hi: list[float],
     rows: slice | None = None,
+    tol: float = 1e-13,
 ) -> list[FloatArray]:
+    """The dynamics ``nats`` refined by bounded least squares (on ``rows``; ``tol``: the
+    cost's, the step's and the gradient's tolerance)."""
     q0 = np.concatenate([s.internal(n) for s, n in zip(prob.structs, nats, strict=True)])
     sol = least_squares(
         lambda q: prob.residual_q(q, rows),
         _clip(q0, lo, hi),
         (lo, hi),
-        ftol=1e-13,
-        xtol=1e-13,
-        gtol=1e-13,
+        ftol=tol,
+        xtol=tol,
+        gtol=tol,
         max_nfev=400,
     )
     return [s.natural(qi) for s, qi in zip(prob.structs, prob.split(sol.x), strict=True)]
@@ -405,7 +408,12 @@ def _initial_second_order(
     An inverse response or a second lag shows in a first-order fit as extra deadtime, and
     a lead (overshoot) as a short lag, so the starts take fractions of that deadtime,
     multiples of that lag and several lag ratios; the best three by residual are refined
-    and the best refinement kept.
+    to a tolerance of 1e-6 (enough to tell their basins apart) and the best of those
+    refined to 1e-8. Refining each of the three to 1e-13 crept along the flat valley of a
+    second order fitted to a first-order record for 2.3 s of a 100,000-sample fit's 4.4 s
+    (its SSE moving 1.3e-6 relative); the 1e-8 end is 4e-10 relative from that one, a
+    BIC 4e-5 away (``python -m bench.fit_speed_bench``: ``auto`` 2.3× / 2.6× / 4.0× the
+    FOPDT fit at 250 / 10,000 / 100,000 samples, from 3.5× / 3.0× / 9.6×).
     """
     if first_order is None:
         first = [structure("fopdt") if s.kind == "sopdt" else s for s in structs]
@@ -428,6 +436,6 @@ def _initial_second_order(
                     trial[i] = np.array([a * theta_f, b * tau_f, b * r * tau_f])
                     starts.append((prob.sse(trial), trial))
         starts.sort(key=lambda st: st[0])
-        refined = [nls(prob, st[1], lo, hi) for st in starts[:3]]
-        nats = min(refined, key=prob.sse)
+        refined = [nls(prob, st[1], lo, hi, tol=1e-6) for st in starts[:3]]
+        nats = nls(prob, min(refined, key=prob.sse), lo, hi, tol=1e-8)
     return nats
