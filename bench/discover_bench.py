@@ -25,12 +25,13 @@ Run: ``python -m bench.discover_bench [--days 1 7 30] [--tags 20] [--opcua-hours
    ``--opcua-hours`` with an OP move every hour, served by the simulated server
    (:class:`agent.sim.SimServer`) on loopback in this same process, and discovered
    through a real :class:`~agent.dcs.client.DcsClient`: the whole time per value read,
-   and the parts of it spent in asyncua's ``read_raw_history`` (the server's encoding,
-   loopback, the client's decoding: both ends in one process) and in the conversion of
-   its DataValues to arrays; and the property reads beside the history (compression
-   settings, units and range: each tag's read once in a discovery). Then the client's
-   share alone (:func:`decode_cost`), which a real server's speed does not change:
-   asyncua decoding a HistoryData of 50,000 doubles, and its DataValues made arrays.
+   and the parts of it spent in the history reads (the server's encoding, loopback, the
+   client's decoding: both ends in one process) and in the client's decoding of the
+   replies off the wire (:mod:`agent.dcs.historywire`); and the property reads beside
+   the history (compression settings, units and range: each tag's read once in a
+   discovery). Then the client's share alone (:func:`decode_cost`), which a real
+   server's speed does not change: a HistoryRead reply of 50,000 doubles decoded off the
+   wire into arrays, against asyncua's decoding and its DataValues made arrays.
 """
 
 from __future__ import annotations
@@ -61,6 +62,7 @@ import numpy as np
 import yaml
 
 import agent.dcs.client as client_module
+import agent.dcs.history as history_module
 import agent.history.discover as discovery
 from agent.dcs.client import CompressionInfo, DcsClient, TagMeta
 from agent.dcs.reading import samples_of
@@ -169,7 +171,9 @@ class _Timed:
     async def acall(self, *args: Any, **kw: Any) -> Any:
         t0 = time.perf_counter()
         try:
-            return await self.fn(*args, **kw)
+            out = await self.fn(*args, **kw)
+            self.values += len(out) if isinstance(out, Samples) else 0
+            return out
         finally:
             self.s += time.perf_counter() - t0
             self.calls += 1
@@ -231,17 +235,17 @@ async def opcua(hours: float) -> dict[str, float]:
     sim_wall = time.perf_counter() - t0
     server = SimServer(plant, port=free_loopback_port(), lockstep=True, allow_insecure=True)
     await server.start()
-    convert = _Timed(vars(client_module)["samples_of"])
+    raw = _Timed(vars(client_module)["raw_samples"])
+    wire = _Timed(vars(history_module)["decode"])
     try:
         dcs = DcsClient(server.endpoint, "urn:stepagent:sim", policy="None", mode="None")
         await dcs.connect()
         try:
             plan = _rig_plan(server.endpoint)
-            raw = _Timed(dcs._raw_history)
-            vars(dcs)["_raw_history"] = raw.acall  # timed, the same method
             props = _Timed(dcs._property)
             vars(dcs)["_property"] = props.acall  # counted: compression settings, units
-            vars(client_module)["samples_of"] = convert.call
+            vars(client_module)["raw_samples"] = raw.acall  # timed, the same function
+            vars(history_module)["decode"] = wire.call
             with tempfile.TemporaryDirectory() as out:
                 t1 = time.perf_counter()
                 async with asyncio.timeout(1800):
@@ -255,24 +259,28 @@ async def opcua(hours: float) -> dict[str, float]:
     return {
         "hours": hours,
         "tags": len(plan.recorded_tags()),
-        "values": convert.values,
+        "values": raw.values,
         "reads": raw.calls,
         "property_reads": props.calls,
         "kept": len(pair["kept"]),
         "wall_s": wall,
-        "asyncua_s": raw.s,
-        "convert_s": convert.s,
+        "read_s": raw.s,
+        "decode_s": wire.s,
         "sim_s": sim_wall,
     }
 
 
 def decode_cost(n: int = 50_000) -> dict[str, float]:
-    """asyncua's own binary decoding of one HistoryData of ``n`` doubles (source and
-    server timestamps, status good), CPU µs a value: the client's share of a history read
-    that no server, however fast, takes off it."""
+    """The client's decoding of one HistoryRead reply of ``n`` doubles (source and server
+    timestamps, status good), CPU µs a value: off the wire into arrays
+    (:func:`agent.dcs.historywire.decode`), and asyncua's decoding with its DataValues made
+    arrays (:func:`~agent.dcs.reading.samples_of`), as before; the client's share of a
+    history read that no server, however fast, takes off it."""
     from asyncua import ua
     from asyncua.common.utils import Buffer
     from asyncua.ua.ua_binary import struct_from_binary, struct_to_binary
+
+    from agent.dcs.historywire import decode
 
     t0 = START
     values = [
@@ -284,15 +292,28 @@ def decode_cost(n: int = 50_000) -> dict[str, float]:
         )
         for i in range(n)
     ]
-    body = struct_to_binary(ua.HistoryData(DataValues=values))
+    response = ua.HistoryReadResponse()
+    response.Results = [ua.HistoryReadResult(HistoryData=ua.HistoryData(DataValues=values))]
+    body = struct_to_binary(response)
     c0 = time.process_time()
-    back = struct_from_binary(ua.HistoryData, Buffer(body))
-    decode = time.process_time() - c0
-    assert len(back.DataValues) == n
+    back = struct_from_binary(ua.HistoryReadResponse, Buffer(body))
+    asyncua = time.process_time() - c0
+    assert len(back.Results[0].HistoryData.DataValues) == n
     c0 = time.process_time()
-    samples_of(back.DataValues)
+    samples_of(back.Results[0].HistoryData.DataValues)
     convert = time.process_time() - c0
-    return {"bytes": len(body) / n, "decode_us": 1e6 * decode / n, "convert_us": 1e6 * convert / n}
+    c0 = time.process_time()
+    for _ in range(10):
+        got = decode(body)
+    wire = (time.process_time() - c0) / 10
+    assert got is not None
+    assert len(got[1][0].samples) == n
+    return {
+        "bytes": len(body) / n,
+        "asyncua_us": 1e6 * asyncua / n,
+        "convert_us": 1e6 * convert / n,
+        "wire_us": 1e6 * wire / n,
+    }
 
 
 def _per_value_us(seconds: float, values: float) -> str:
@@ -300,7 +321,7 @@ def _per_value_us(seconds: float, values: float) -> str:
 
 
 def _print_opcua(r: dict[str, float]) -> None:
-    rest = r["wall_s"] - r["asyncua_s"] - r["convert_s"]
+    rest = r["wall_s"] - r["read_s"]
     print("\n## 2. End to end over OPC UA Historical Access (simulated server, loopback)\n")
     heads = [
         "window",
@@ -310,8 +331,8 @@ def _print_opcua(r: dict[str, float]) -> None:
         "property reads",
         "episodes kept",
         "time",
-        "asyncua read_raw_history",
-        "DataValues to arrays",
+        "history reads (server and client)",
+        "of which the client's decoding",
         "the rest (search, fit)",
     ]
     print("| " + " | ".join(heads) + " |")
@@ -320,19 +341,21 @@ def _print_opcua(r: dict[str, float]) -> None:
     print(
         f"| {r['hours']:g} h at 3 s | {r['tags']} | {v:,} | {r['reads']} | "
         f"{r['property_reads']} | {r['kept']} | "
-        f"{r['wall_s']:.1f} s | {r['asyncua_s']:.1f} s ({_per_value_us(r['asyncua_s'], v)}"
-        f"/value) | {r['convert_s']:.2f} s ({_per_value_us(r['convert_s'], v)}/value) | "
+        f"{r['wall_s']:.1f} s | {r['read_s']:.1f} s ({_per_value_us(r['read_s'], v)}"
+        f"/value) | {r['decode_s']:.2f} s ({_per_value_us(r['decode_s'], v)}/value) | "
         f"{rest:.1f} s |"
     )
     print(f"\n(simulating the {r['hours']:g} h took {r['sim_s']:.1f} s, not counted.)")
     d = decode_cost()
     month = 30 * 86400 * 20  # 30 days of 20 tags at 1 s
     print(
-        f"\nThe client's share alone: asyncua decodes a HistoryData of 50,000 doubles "
-        f"({d['bytes']:.0f} bytes a value) in {d['decode_us']:.1f} µs CPU a value, and "
-        f"its DataValues become arrays in {d['convert_us']:.1f} µs: 30 days of 20 tags at "
-        f"1 s would spend {month * (d['decode_us'] + d['convert_us']) / 6e7:.1f} min in "
-        "them, whatever the server."
+        f"\nThe client's share alone, a reply of 50,000 doubles ({d['bytes']:.0f} bytes a "
+        "value), CPU a value:\n\n"
+        "| decoding | µs a value | 30 days of 20 tags at 1 s |\n| --- | ---: | ---: |\n"
+        f"| off the wire into arrays (`agent.dcs.historywire`) | {d['wire_us']:.3f} | "
+        f"{month * d['wire_us'] / 1e6:.1f} s |\n"
+        f"| asyncua's, then its DataValues made arrays | {d['asyncua_us']:.1f} + "
+        f"{d['convert_us']:.1f} | {month * (d['asyncua_us'] + d['convert_us']) / 6e7:.1f} min |"
     )
 
 

@@ -42,11 +42,11 @@ from pydantic import SecretStr
 from agent.dcs import failures
 from agent.dcs.failures import SESSION_GONE, TRANSPORT_FAILURES
 from agent.dcs.history import HISTORY_LOOKBACK_DAYS as HISTORY_LOOKBACK_DAYS
-from agent.dcs.history import in_force_at, windows
+from agent.dcs.history import in_force_at, raw_samples, windows
 from agent.dcs.meta import CompressionInfo, TagMeta, compression_info, tag_meta
 from agent.dcs.nodes import EXPLICIT_NODE_ID, node_id, node_identity
 from agent.dcs.pki import APP_URI, ServerTrust
-from agent.dcs.reading import NOT_A_NUMBER, Reading, reading_of, samples_of
+from agent.dcs.reading import NOT_A_NUMBER, Reading, reading_of
 from agent.dcs.security import ClientSecurity
 from agent.dcs.session import SessionInfo, no_stale_recreate, reset
 from agent.errors import PlantRejectedError, TransportError
@@ -415,15 +415,21 @@ class DcsClient:
         return [reading_of(dv) for dv in await self._raw_history(tag, start, end)]
 
     async def history_samples(self, tag: str, start: datetime, end: datetime) -> Samples:
-        """:meth:`history` as arrays (:class:`~agent.records.samples.Samples`): the
-        DataValues converted once, here, for the records pipeline.
+        """:meth:`history` as arrays (:class:`~agent.records.samples.Samples`) for the
+        records pipeline: each reply decoded off the wire into them
+        (:func:`~agent.dcs.history.raw_samples`), no DataValue object made per value.
 
         Raises
         ------
         PlantRejectedError
             When the server refuses the history read (not historised, ...).
         """
-        return samples_of(await self._raw_history(tag, start, end))
+        client = self._require()
+        with self.translated("history read", tag):
+            async with asyncio.timeout(self._timeout * 6):
+                return await raw_samples(
+                    client.uaclient, client.get_node(self.node(tag)).nodeid, start, end
+                )
 
     async def _raw_history(self, tag: str, start: datetime, end: datetime) -> list[ua.DataValue]:
         client = self._require()
