@@ -85,13 +85,17 @@ def choose(
     with its deadtime scanned (:func:`~agent.identify.search.scanned`: no fit made
     twice), else ``None`` (only the choice is wanted).
 
-    When another structure would win, the FOPDT candidate is fitted again in full
-    (deadtime scan included; returned when it then wins): from the ARX start alone it
-    can stop in a poor minimum — on a slow process a 2 h deadtime with a 4 s lag, 500
-    BIC worse than the integrating model, where the scanned FOPDT is 19 better than it;
-    on the fired heater's two steps and their return, 1,700 BIC worse than a second
-    order model with a slow lead-lag pair (lag 2 h, gain undetermined), where the
-    scanned FOPDT is 17 better than it and holds the true process.
+    The FOPDT candidate is fitted in full, its deadtime scanned, before the others, and
+    the second order starts from it: from the ARX start alone it can stop in a poor
+    minimum — on a slow process a 2 h deadtime with a 4 s lag, 500 BIC worse than the
+    integrating model, where the scanned FOPDT is 19 better than it; on the fired
+    heater's two steps and their return, 1,700 BIC worse than a second order model with
+    a slow lead-lag pair (lag 2 h, gain undetermined), where the scanned FOPDT is 17
+    better than it and holds the true process. A second order started from that poor
+    first order stopped poorly too: on the heater's noise-free step response its BIC was
+    -46,597 against the first order's -79,920, and the first order was chosen (a misfit
+    of 0.007 °C); started from the scanned one, -113,801, the second order it is
+    (0.0009 °C), as the forced fit finds it.
     """
     n = _n_weighed(y, layout)
     floor = n * (1e-9 * max(float(np.std(y)), 1e-12)) ** 2
@@ -116,7 +120,8 @@ def choose(
         bic[kind] = _bic(sse, n, n_params, floor)
         return one
 
-    first = candidate("fopdt")
+    unscanned = fit_structures(y, dus, ts, [structure("fopdt")], opts, False, layout)
+    first = candidate("fopdt", scanned(unscanned, opts))
     for kind in kinds[1:]:
         candidate(kind)
 
@@ -129,10 +134,7 @@ def choose(
         best = min(v for k, v in bic.items() if resolvable(k))
         return next(k for k in kinds if resolvable(k) and bic[k] - best < 2.0)
 
-    chosen, full = choose(), None
-    if chosen != "fopdt":
-        full = candidate("fopdt", scanned(first, opts))
-        chosen = choose()
+    chosen = choose()
     model = fitted[chosen]
     others = ", ".join(f"{k} {v:.1f}" for k, v in bic.items() if k != chosen)
     if chosen == "integrating":
@@ -154,8 +156,8 @@ def choose(
     reason = f"{why} (BIC {bic[chosen]:.1f}; {others})"
     choice = StructureChoice(chosen, reason, aic, bic, fitted)
     # The fit returned is the chosen candidate's, scanned (the first order's scanned once).
-    if chosen == "fopdt" and full is not None:
-        return [structure(chosen)], choice, full
+    if chosen == "fopdt":
+        return [structure(chosen)], choice, first if scan else None
     return [structure(chosen)], choice, scanned(fits[chosen], opts) if scan else None
 
 
