@@ -26,6 +26,10 @@ from .harness import PLAN
 pytestmark = [pytest.mark.asyncio, pytest.mark.integration]
 DONE_STATES = {s.value for s in FINAL}
 POLL_S = 0.05  # how often the test asks the service (a poll, not a timing)
+#: How long one request to the service's process may take, s: a sign-in hashes at the
+#: service's own argon2 cost, which took over httpx's default 5 s on a machine at a load
+#: of 6 (the test's own timeout bounds the whole).
+HTTP_TIMEOUT_S = 30.0
 
 
 def plan_dir(tmp_path: Path, endpoint: str) -> Path:
@@ -83,7 +87,7 @@ class ServiceProcess:
                 stdout=log,
                 stderr=log,
             )
-        async with httpx.AsyncClient(base_url=self.url) as http:
+        async with httpx.AsyncClient(base_url=self.url, timeout=HTTP_TIMEOUT_S) as http:
             while True:
                 try:
                     if (await http.get("/api/v1/health")).status_code == 200:
@@ -100,7 +104,7 @@ class ServiceProcess:
             await self.proc.wait()
 
     async def token(self, name: str, password: str) -> dict[str, str]:
-        async with httpx.AsyncClient(base_url=self.url) as http:
+        async with httpx.AsyncClient(base_url=self.url, timeout=HTTP_TIMEOUT_S) as http:
             r = await http.post("/api/v1/token", data={"username": name, "password": password})
             assert r.status_code == 200, r.text
             return {"Authorization": f"Bearer {r.json()['access_token']}"}
@@ -130,7 +134,7 @@ async def test_a_service_killed_mid_test_recovers_the_run_first(
         assert added == 0
         await svc.start()
         op = await svc.token("op", "op's password")
-        async with httpx.AsyncClient(base_url=svc.url, headers=op) as http:
+        async with httpx.AsyncClient(base_url=svc.url, headers=op, timeout=HTTP_TIMEOUT_S) as http:
             approval = await http.post(
                 f"/api/v1/plans/{PLAN}/approvals",
                 json={"valid_for_h": 8, "password": "op's password"},
@@ -145,7 +149,7 @@ async def test_a_service_killed_mid_test_recovers_the_run_first(
         await svc.start()  # recovery comes first: health answers only after it
         assert plant.value("TIC-101.OP") == pytest.approx(op0)
         op = await svc.token("op", "op's password")
-        async with httpx.AsyncClient(base_url=svc.url, headers=op) as http:
+        async with httpx.AsyncClient(base_url=svc.url, headers=op, timeout=HTTP_TIMEOUT_S) as http:
             run = (await http.get(f"/api/v1/runs/{run_id}")).json()
         assert run["state"] == "ABORTED", run
         assert run["reason"] == "recovered on start"
@@ -168,7 +172,7 @@ async def test_sigterm_stops_a_running_test_through_its_return(tmp_path: Path, d
         )
         await svc.start()
         op = await svc.token("op", "a long passphrase")
-        async with httpx.AsyncClient(base_url=svc.url, headers=op) as http:
+        async with httpx.AsyncClient(base_url=svc.url, headers=op, timeout=HTTP_TIMEOUT_S) as http:
             signed = {"valid_for_h": 8, "password": "a long passphrase"}
             await http.post(f"/api/v1/plans/{PLAN}/approvals", json=signed)
             run_id = (await http.post("/api/v1/runs", json={"plan": PLAN})).json()["id"]
@@ -179,7 +183,7 @@ async def test_sigterm_stops_a_running_test_through_its_return(tmp_path: Path, d
         assert plant.value("TIC-101.OP") == pytest.approx(op0)
         await svc.start()
         op = await svc.token("op", "a long passphrase")
-        async with httpx.AsyncClient(base_url=svc.url, headers=op) as http:
+        async with httpx.AsyncClient(base_url=svc.url, headers=op, timeout=HTTP_TIMEOUT_S) as http:
             run = (await http.get(f"/api/v1/runs/{run_id}")).json()
         svc.proc.send_signal(signal.SIGTERM)
         await svc.proc.wait()
