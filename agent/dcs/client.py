@@ -67,6 +67,9 @@ __all__ = [
 ]
 
 _log = get_logger(__name__)
+#: How many times a chunked history read reconnects and reads a window again after its
+#: connection was lost during it (each reconnect itself tries five times, backing off).
+HISTORY_READ_AGAIN = 3
 
 
 class DcsClient:
@@ -461,6 +464,9 @@ class DcsClient:
         ------
         PlantRejectedError
             When the server refuses the history read.
+        TransportError
+            When a window's connection was lost and not restored (a window is read again
+            after a reconnect, :data:`HISTORY_READ_AGAIN` times).
         """
         if not chunk_s > 0:
             raise ValueError(f"chunk_s must be > 0, got {chunk_s!r}")
@@ -471,8 +477,25 @@ class DcsClient:
         with self.translated("history read", tag):
             before = await in_force_at(node, start, self._timeout * 6)
         for i, (t0, t1) in enumerate(windows(start, end, chunk_s)):
-            chunk = await self.history_samples(tag, t0, t1)
+            chunk = await self._window_read_again(tag, t0, t1)
             yield Samples.joined([before, chunk]) if i == 0 else chunk
+
+    async def _window_read_again(self, tag: str, start: datetime, end: datetime) -> Samples:
+        """One window of a chunked read; a connection lost during it is reconnected and
+        the window read again, up to :data:`HISTORY_READ_AGAIN` times: a month's read
+        lasts long enough for a link to drop, and reading a window twice costs nothing
+        (this client is the reader's own: a run never shares it)."""
+        for again in range(HISTORY_READ_AGAIN + 1):
+            try:
+                return await self.history_samples(tag, start, end)
+            except TransportError as exc:
+                if again == HISTORY_READ_AGAIN:
+                    raise
+                _log.warning(
+                    "history read lost its connection: reconnecting", tag=tag, why=str(exc)
+                )
+                await self.reconnect()
+        raise AssertionError("unreachable: the last try returns or raises")
 
     async def compression(self, tag: str) -> CompressionInfo:
         """Compression settings from the HA Configuration and vendor properties, if any.
