@@ -32,6 +32,7 @@ caller (the CLI, the service) can catch one type and print one clear message::
     ├── SignalDesignError           a test signal cannot be designed inside the limits
     ├── IdentificationError         the records cannot be fitted as asked (also a ValueError)
     ├── SimulationError             the simulated plant was asked something impossible
+    ├── ServiceStoppingError        the service is stopping: no run starts now
     └── SignInRefusedError          a sign-in not even checked: try again after a while
         ├── SignInLockedError       too many failed sign-ins of this name or address
         └── SignInBusyError         the password checks' pool is full
@@ -61,6 +62,7 @@ __all__ = [
     "RecordError",
     "RestoredError",
     "ServerCertificateError",
+    "ServiceStoppingError",
     "SettingsError",
     "SignInBusyError",
     "SignInLockedError",
@@ -294,6 +296,11 @@ class IdentificationError(StepAgentError, ValueError):
 
 class SimulationError(StepAgentError):
     """The simulated plant was asked for something it cannot do."""
+
+
+class ServiceStoppingError(StepAgentError):
+    """The service is stopping (SIGTERM): no run starts now, and nothing was spent; start
+    it again once the service is back."""
 
 
 class SignInRefusedError(StepAgentError):

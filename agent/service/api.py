@@ -11,7 +11,8 @@ read. No stack trace ever reaches a client; the log has it.
 
 Every password (a sign-in, an approval's signature) is checked through
 :class:`~agent.service.signin.SignIn`, never in the event loop's default thread pool:
-429 a sign-in locked out and 503 the password checks busy (both with ``Retry-After``).
+429 a sign-in locked out and 503 the password checks busy (both with ``Retry-After``);
+503 a start while the service is stopping.
 A STOP of a live run is answered from memory, without the database.
 """
 
@@ -32,6 +33,7 @@ from agent.errors import (
     ConfigError,
     GateRefusedError,
     LeaseError,
+    ServiceStoppingError,
     SignInLockedError,
     SignInRefusedError,
     StepAgentError,
@@ -202,6 +204,8 @@ async def _agent_error(request: Request, exc: StepAgentError) -> JSONResponse:
         if isinstance(exc, ApprovalError)
         else status.HTTP_422_UNPROCESSABLE_CONTENT
         if isinstance(exc, ConfigError)
+        else status.HTTP_503_SERVICE_UNAVAILABLE
+        if isinstance(exc, ServiceStoppingError)
         else status.HTTP_502_BAD_GATEWAY
     )
     if isinstance(exc, ConfigError):

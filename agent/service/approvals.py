@@ -13,8 +13,10 @@ Each run spends one with a signed record (run ``n`` of ``max_runs``, the same ke
 written in the same transaction as the run's catalog entry, one row per ``n``: two
 triggers never spend the same run of one approval, and what counts is the signed
 records, not the ``runs_used`` column (a copy for listing), so editing it revives
-nothing. An approval signed before runs were signed (no ``max_runs`` in its signature)
-is refused: approve the plan again.
+nothing. A run that ends before it connected (stopped while connecting, or the DCS not
+reached) touched nothing: the service gives its run back (:func:`give_back`). An
+approval signed before runs were signed (no ``max_runs`` in its signature) is refused:
+approve the plan again.
 """
 
 from __future__ import annotations
@@ -23,7 +25,7 @@ from dataclasses import dataclass
 from datetime import UTC, datetime, timedelta
 from typing import Any
 
-from sqlalchemy import select
+from sqlalchemy import func, select
 from sqlalchemy.orm import Session
 
 from agent.errors import ApprovalError
@@ -31,7 +33,15 @@ from agent.run.kernel.approval import Approval, ApprovalKeys, Spend, approve
 from agent.service.plans import PlanEntry
 from agent.service.schema import ApprovalRow, SpendRow
 
-__all__ = ["ApprovalLimits", "Taken", "approval_dict", "grant", "runs_left", "take"]
+__all__ = [
+    "ApprovalLimits",
+    "Taken",
+    "approval_dict",
+    "give_back",
+    "grant",
+    "runs_left",
+    "take",
+]
 
 
 @dataclass(frozen=True)
@@ -211,6 +221,30 @@ def take(
         return Taken(signed, spend)
     why = "; ".join(problems[:3]) or "there is none"
     raise ApprovalError(f"no valid approval of plan {entry.id}: {why}")
+
+
+def give_back(session: Session, run_id: str) -> int | None:
+    """The run of an approval spent by ``run_id`` given back: its spend record deleted,
+    the approval's ``runs_used`` copy set again. Only for a run that never connected
+    (nothing read or moved, no run directory holding the record): the service's own
+    decision, never an API's. Returns the approval's id (``None``: no spend by it).
+
+    Counting stays on the safe side: when a later run's record is above this one's, the
+    count stays at that record's ``n`` (this run is not given back, nothing is revived).
+    """
+    spent = session.scalar(select(SpendRow).where(SpendRow.run_id == run_id))
+    if spent is None:
+        return None
+    approval_id = spent.approval_id
+    session.delete(spent)
+    session.flush()
+    row = session.get(ApprovalRow, approval_id)
+    if row is not None:
+        highest = session.scalar(
+            select(func.max(SpendRow.n)).where(SpendRow.approval_id == approval_id)
+        )
+        row.runs_used = highest or 0
+    return approval_id
 
 
 def _used(row: ApprovalRow, signed: Approval, keys: ApprovalKeys) -> int:

@@ -31,6 +31,7 @@ from agent.errors import (
     DcsError,
     GuardRefusedError,
     LeaseError,
+    ServiceStoppingError,
     StepAgentError,
 )
 from agent.logs import get_logger
@@ -44,7 +45,7 @@ from agent.run.record.rundir import RunDir
 from agent.run.record.runstate import RunState
 from agent.run.recovery import recover
 from agent.run.runner import RunOutcome, execute, lease_keys
-from agent.service.approvals import ApprovalLimits, Taken, take
+from agent.service.approvals import ApprovalLimits, Taken, give_back, take
 from agent.service.audit import AuditLog
 from agent.service.catalog import finish_run, new_run, update_run
 from agent.service.db import Database
@@ -52,7 +53,7 @@ from agent.service.discovery import Discoveries
 from agent.service.gating import check_plan, gate_at_start, refuse_no_go, tag_names
 from agent.service.leases import DbLeases
 from agent.service.live import DbWriter, LiveRun
-from agent.service.plans import PlanBook
+from agent.service.plans import PlanBook, PlanEntry
 from agent.service.schedule_book import ScheduleBook, ScheduleParts
 from agent.service.schema import RunRow
 
@@ -153,6 +154,9 @@ class Service:
         self._tg: asyncio.TaskGroup | None = None
         #: Runs whose return did not finish: run directory -> (lease keys, kept as).
         self._pending: dict[Path, tuple[list[str], str]] = {}
+        self._stopping: str | None = None  # why, once stop_all began: no run starts after
+        #: Starts past their first check, not yet live or refused (stop_all waits for them).
+        self._starting: set[asyncio.Future[None]] = set()
 
     # ------------------------------------------------------------------ lifecycle
     @asynccontextmanager
@@ -183,14 +187,30 @@ class Service:
 
     async def stop_all(self, why: str) -> None:
         """Every run ended as ``service_stopped`` (each audited, by the service); returns
-        once each has ended (its MVs back)."""
-        for live in list(self.live.values()):
-            if live.stop.abort is None:  # not stopped already (by an operator, or before)
-                _log.warning("stopping run", run=live.id, reason=why)
-                live.stop.request(AbortCause.SERVICE_STOPPED, why)
-                self._audit("service", f"stop run {live.id}", f"{why}: service_stopped")
-        for live in list(self.live.values()):
-            await live.ended.wait()
+        once each has ended (its MVs back). From its call on no run starts: a start
+        still writing its approval's spend is waited for (refused, or live and stopped
+        at once), so none begins after it has returned."""
+        if self._stopping is None:
+            self._stopping = why
+        while self.live or self._starting:
+            for live in list(self.live.values()):
+                self._stop_one(live, why)
+            ends: list[asyncio.Future[Any]] = [
+                asyncio.ensure_future(live.ended.wait()) for live in self.live.values()
+            ]
+            try:
+                await asyncio.wait([*ends, *self._starting])  # starts are never cancelled here
+            finally:
+                for end in ends:
+                    end.cancel()
+
+    def _stop_one(self, live: LiveRun, why: str) -> None:
+        """``live`` stopped ``service_stopped``, unless stopped already (by an operator,
+        or before)."""
+        if live.stop.abort is None:
+            _log.warning("stopping run", run=live.id, reason=why)
+            live.stop.request(AbortCause.SERVICE_STOPPED, why)
+            self._audit("service", f"stop run {live.id}", f"{why}: service_stopped")
 
     def _audit(self, user: str, action: str, detail: str) -> None:
         """An audit row of the service's own (not an API request's), queued in the audit
@@ -223,16 +243,37 @@ class Service:
             An MV or the watchdog is held by another run (of any instance).
         ApprovalError
             No valid approval (none spent then).
+        ServiceStoppingError
+            The service is stopping (nothing taken).
         GateRefusedError
             A manual start after a NO-GO check (nothing taken); never a schedule's fire
             (unattended, nothing would check again: its run's gate at the start decides).
         """
         if self._tg is None:
             raise StepAgentError("the service is not running")
+        self._refuse_if_stopping()
         entry = self.plans.get(plan_id)
         plan = entry.valid()
         if trigger == "manual":  # a schedule's run checks afresh at its start instead
             refuse_no_go(plan_id, self.last_checks.get(plan_id))  # before lease, approval
+        starting = asyncio.get_running_loop().create_future()
+        self._starting.add(starting)
+        try:
+            return await self._start(entry, plan, by, trigger, approval_id)
+        finally:
+            self._starting.discard(starting)
+            starting.set_result(None)
+
+    def _refuse_if_stopping(self) -> None:
+        if self._stopping is not None:
+            raise ServiceStoppingError(f"no run starts now: {self._stopping}")
+
+    async def _start(
+        self, entry: PlanEntry, plan: Plan, by: str, trigger: str, approval_id: int | None
+    ) -> str:
+        """:meth:`start_run` past its checks: the leases, the spend and the catalog entry
+        (refused in its transaction when the service began to stop), then the run."""
+        plan_id = entry.id
         run_id = uuid.uuid4().hex
         self._release_recovered()
         held = ExitStack()
@@ -256,15 +297,22 @@ class Service:
                 new_run(
                     session, run_id, instance=self.instance, plan=plan_id, trigger=trigger, by=by
                 )
+                self._refuse_if_stopping()  # rolled back: nothing spent, no entry
                 return taken
 
             taken = await self.db.run(begin)
         except BaseException:
             held.close()
             raise
+        tg = self._tg  # still open: stop_all, before it closes, waits for this start
+        if tg is None:
+            held.close()
+            raise StepAgentError("the service is not running")
         live = LiveRun(run_id, plan_id, self.writer)
         self.live[run_id] = live
-        self._tg.create_task(self._run(live, plan, taken, held), name=f"run {run_id[:8]}")
+        if self._stopping is not None:  # began to stop as the spend committed: ends at once
+            self._stop_one(live, self._stopping)
+        tg.create_task(self._run(live, plan, taken, held), name=f"run {run_id[:8]}")
         _log.info("run started", run=run_id, plan=plan_id, by=by, trigger=trigger)
         return run_id
 
@@ -272,11 +320,14 @@ class Service:
         """One run, from the connection to its catalog entry; a failure of it never
         reaches the service's other runs."""
         summary: dict[str, Any] = {}
+        began = False  # execute called: from then on the run may have read or moved
         try:
             dcs = self.parts.dcs(plan)
             try:
-                outcome = (
-                    await execute(
+                outcome = None
+                if await unless_stopped(dcs.connect(), live.stop) is not False:
+                    began = True
+                    outcome = await execute(
                         plan,
                         taken.approval,
                         dcs,
@@ -289,9 +340,6 @@ class Service:
                         observer=_Observer(live, partial(self._gate_at_start, live.plan)),
                         spend=taken.spend,
                     )
-                    if await unless_stopped(dcs.connect(), live.stop) is not False
-                    else None
-                )
             finally:
                 await dcs.close()  # nothing to close when it never connected
             if outcome is None:  # stopped while it connected: nothing read, nothing moved
@@ -315,6 +363,8 @@ class Service:
             self._ended(live.id, "FAILED", summary["reason"])
         finally:
             held.close()
+            if not began:  # never connected: nothing read or moved, no record of the spend
+                self.writer.put(lambda s: _given_back(s, live.id))
             try:
                 # The catalog says how it ended before the stream does, and before the
                 # run stops being live: a reader that finds it not live reads the final
@@ -466,6 +516,13 @@ def _stopped_unconnected(abort: Abort, plan: Plan) -> dict[str, Any]:
         "cause": abort.cause.value,
         "returns": [r.to_dict() for r in unmoved],
     }
+
+
+def _given_back(session: Session, run_id: str) -> None:
+    """The approval's run spent by ``run_id``, which never connected, given back."""
+    approval = give_back(session, run_id)
+    if approval is not None:
+        _log.info("approval's run given back: never connected", run=run_id, approval=approval)
 
 
 def _ended_unconnected(session: Session, run_id: str, summary: dict[str, Any]) -> None:
