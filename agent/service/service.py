@@ -155,8 +155,6 @@ class Service:
         #: Runs whose return did not finish: run directory -> (lease keys, kept as).
         self._pending: dict[Path, tuple[list[str], str]] = {}
         self._stopping: str | None = None  # why, once stop_all began: no run starts after
-        #: Starts past their first check, not yet live or refused (stop_all waits for them).
-        self._starting: set[asyncio.Future[None]] = set()
 
     # ------------------------------------------------------------------ lifecycle
     @asynccontextmanager
@@ -187,22 +185,16 @@ class Service:
 
     async def stop_all(self, why: str) -> None:
         """Every run ended as ``service_stopped`` (each audited, by the service); returns
-        once each has ended (its MVs back). From its call on no run starts: a start
-        still writing its approval's spend is waited for (refused, or live and stopped
-        at once), so none begins after it has returned."""
+        once each has ended (its MVs back). From its call on no run starts; a start
+        still writing its approval's spend is live already: it is refused in its
+        transaction (nothing spent), or, committed, stopped before it connects."""
         if self._stopping is None:
             self._stopping = why
-        while self.live or self._starting:
+        while self.live:  # a start is live from before its spend commits
             for live in list(self.live.values()):
                 self._stop_one(live, why)
-            ends: list[asyncio.Future[Any]] = [
-                asyncio.ensure_future(live.ended.wait()) for live in self.live.values()
-            ]
-            try:
-                await asyncio.wait([*ends, *self._starting])  # starts are never cancelled here
-            finally:
-                for end in ends:
-                    end.cancel()
+            for live in list(self.live.values()):
+                await live.ended.wait()
 
     def _stop_one(self, live: LiveRun, why: str) -> None:
         """``live`` stopped ``service_stopped``, unless stopped already (by an operator,
@@ -256,13 +248,7 @@ class Service:
         plan = entry.valid()
         if trigger == "manual":  # a schedule's run checks afresh at its start instead
             refuse_no_go(plan_id, self.last_checks.get(plan_id))  # before lease, approval
-        starting = asyncio.get_running_loop().create_future()
-        self._starting.add(starting)
-        try:
-            return await self._start(entry, plan, by, trigger, approval_id)
-        finally:
-            self._starting.discard(starting)
-            starting.set_result(None)
+        return await self._start(entry, plan, by, trigger, approval_id)
 
     def _refuse_if_stopping(self) -> None:
         if self._stopping is not None:
@@ -272,7 +258,9 @@ class Service:
         self, entry: PlanEntry, plan: Plan, by: str, trigger: str, approval_id: int | None
     ) -> str:
         """:meth:`start_run` past its checks: the leases, the spend and the catalog entry
-        (refused in its transaction when the service began to stop), then the run."""
+        (refused in its transaction when the service began to stop), then the run. The
+        run is live before its entry is written, so that a STOP of it, or stop_all, finds
+        it as soon as its entry can be read (a STOP then ends it before it connects)."""
         plan_id = entry.id
         run_id = uuid.uuid4().hex
         self._release_recovered()
@@ -281,6 +269,8 @@ class Service:
             held.enter_context(self.parts.leases.hold(lease_keys(plan), f"run {run_id[:8]}"))
         except LeaseError as exc:
             raise tag_names(plan, exc) from None
+        live = LiveRun(run_id, plan_id, self.writer)
+        self.live[run_id] = live
         try:
 
             def begin(session: Session) -> Taken:
@@ -301,17 +291,14 @@ class Service:
                 return taken
 
             taken = await self.db.run(begin)
-        except BaseException:
+            tg = self._tg  # still open: stop_all, before it closes, waits for this live run
+            if tg is None:
+                raise StepAgentError("the service is not running")
+        except BaseException as exc:
             held.close()
+            self.live.pop(run_id, None)
+            live.finish({"state": "FAILED", "reason": f"not started: {exc}"})  # no entry
             raise
-        tg = self._tg  # still open: stop_all, before it closes, waits for this start
-        if tg is None:
-            held.close()
-            raise StepAgentError("the service is not running")
-        live = LiveRun(run_id, plan_id, self.writer)
-        self.live[run_id] = live
-        if self._stopping is not None:  # began to stop as the spend committed: ends at once
-            self._stop_one(live, self._stopping)
         tg.create_task(self._run(live, plan, taken, held), name=f"run {run_id[:8]}")
         _log.info("run started", run=run_id, plan=plan_id, by=by, trigger=trigger)
         return run_id

@@ -163,3 +163,44 @@ async def test_a_run_stopped_while_it_connects_gives_its_approvals_run_back(
         await api.under_way(again.json()["id"], op)
         await api.stop(again.json()["id"], op)
         assert await _left(svc) == [0]  # a run that connected keeps its spend
+
+
+async def test_a_stop_as_the_runs_entry_is_written_stops_the_run(
+    tmp_path: Path, db_url: str, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The run's catalog entry is written (a schedule's run shows in the list) and the
+    start has not yet come back from the database: the run reads live, and a STOP then is
+    answered 202 and ends it, not 409 "not running (STARTING)" while it goes on to start
+    (and the page, reading it not live, showed it ended STARTING)."""
+    plant = open_loop_plant()
+    op0 = plant.value("TIC-101.OP")
+    async with service(tmp_path, db_url, plant) as api:
+        svc = api.served.service
+        op = await api.user("op", Role.OPERATOR)
+        assert (await api.approve(op)).status_code == 201
+        real_run = svc.db.run
+        seen: dict[str, Any] = {}
+
+        async def run_then_stop(work: Callable[[Session], Any]) -> Any:
+            got = await real_run(work)
+            if getattr(work, "__name__", "") == "begin":  # committed, the start not back
+                (run_id,) = await real_run(lambda s: list(s.scalars(select(RunRow.id))))
+                seen["entry"] = await api.run(run_id, op)
+                seen["stop"] = await api.http.post(f"/api/v1/runs/{run_id}/stop", headers=op)
+            return got
+
+        monkeypatch.setattr(svc.db, "run", run_then_stop)
+        async with asyncio.timeout(30):
+            run_id = await svc.start_run(PLAN, "op")
+            monkeypatch.setattr(svc.db, "run", real_run)
+            end = await api.stop(run_id, op)  # its stream to the end, then its entry
+        assert seen["stop"].status_code == 202, seen["stop"].text
+        assert (seen["entry"]["state"], seen["entry"]["live"]) == ("STARTING", True)
+        assert (end["state"], end["cause"], end["reason"]) == (
+            "ABORTED",
+            "operator_abort",
+            "STOP by op",
+        ), end
+        assert [r["status"] for r in end["returns"]] == ["unmoved"], end
+        assert await _left(svc) == [1]
+    assert plant.value("TIC-101.OP") == pytest.approx(op0)
