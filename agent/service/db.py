@@ -7,6 +7,10 @@ file and its ``-wal``/``-shm`` 0600 (they hold password hashes, approvals, the a
 log); several instances (units, sites) share one PostgreSQL
 (``postgresql+psycopg://...``). SQLAlchemy's calls block: the service makes them from a
 worker thread (:meth:`Database.run`), so no scan of a running test waits on the disk.
+Those are :data:`DB_THREADS` threads of the database's own, never the event loop's
+default pool: a run's secure connect and reconnect (its way back's too) check their
+certificates there, and a slow database with a flood of requests (each reads its token's
+user, good or made up) held every thread of it.
 
 STOP's reads have a lane of their own (:meth:`Database.run_reserved`): their own worker
 thread and their own connection, so a STOP waits neither behind the worker threads every
@@ -33,10 +37,11 @@ from agent.errors import SettingsError
 from agent.logs import get_logger
 from agent.service.workers import Workers
 
-__all__ = ["Database", "default_url", "private_dir"]
+__all__ = ["DB_THREADS", "Database", "default_url", "private_dir"]
 
 _log = get_logger(__name__)
 _MIGRATIONS = Path(__file__).resolve().parent / "migrations"
+DB_THREADS = 8  # worker threads of Database.run (the engine's pool holds 5, 10 more on demand)
 T = TypeVar("T")
 
 
@@ -115,6 +120,7 @@ class Database:
         self._sessions = sessionmaker(self.engine, expire_on_commit=False)
         self._reserved_sessions = sessionmaker(self._reserved_engine, expire_on_commit=False)
         self._reserved = Workers(2, "stop-lane")
+        self._workers = Workers(DB_THREADS, "db")
 
     def migrate(self) -> None:
         """Bring the schema to the newest migration (on every start).
@@ -149,13 +155,14 @@ class Database:
             yield session
 
     async def run(self, work: Callable[[Session], T]) -> T:
-        """``work(session)`` in one transaction, in a worker thread."""
+        """``work(session)`` in one transaction, in one of the database's worker threads
+        (not the event loop's default pool)."""
 
         def call() -> T:
             with self.session() as session:
                 return work(session)
 
-        return await asyncio.to_thread(call)
+        return await asyncio.wrap_future(self._workers.submit(call))
 
     async def run_reserved(self, work: Callable[[Session], T], timeout_s: float) -> T:
         """``work(session)`` in one transaction on STOP's lane: its own worker threads and
@@ -194,5 +201,6 @@ class Database:
         """Close every pooled connection; STOP's lane lets a read it gave up on finish
         in its thread, unwaited."""
         self._reserved.shutdown()
+        self._workers.shutdown()
         self.engine.dispose()
         self._reserved_engine.dispose()
