@@ -207,6 +207,8 @@ class LiveRun:
         """The run is over: the last event, then the end of every stream (a stream that
         subscribes later gets the last event alone)."""
         self._end = {"event": "end", **summary}
+        self.state = summary.get("state", self.state)
+        self.reason = summary.get("reason", self.reason)
         self._send(self._end)
         for q in list(self._queues):
             q.put_nowait(None)
@@ -226,6 +228,12 @@ class LiveRun:
                 yield event
         finally:
             self._queues.discard(q)
+
+    @property
+    def end(self) -> dict[str, Any] | None:
+        """The run's end as its streams got it (``None`` while it runs): its state,
+        reason, cause and returns."""
+        return None if self._end is None else {k: v for k, v in self._end.items() if k != "event"}
 
     @property
     def over(self) -> bool:

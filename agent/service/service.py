@@ -61,6 +61,7 @@ __all__ = ["Service"]
 
 _log = get_logger(__name__)
 T = TypeVar("T")
+END_FLUSH_S = 5.0  # wall time a run's end waits for its catalog entry before it is sent, s
 DcsFactory = Callable[[Plan], DcsClient]
 
 
@@ -190,10 +191,10 @@ class Service:
         transaction (nothing spent), or, committed, stopped before it connects."""
         if self._stopping is None:
             self._stopping = why
-        while self.live:  # a start is live from before its spend commits
-            for live in list(self.live.values()):
+        while running := [live for live in self.live.values() if not live.ended.is_set()]:
+            for live in running:  # a start is live from before its spend commits
                 self._stop_one(live, why)
-            for live in list(self.live.values()):
+            for live in running:
                 await live.ended.wait()
 
     def _stop_one(self, live: LiveRun, why: str) -> None:
@@ -352,15 +353,31 @@ class Service:
             held.close()
             if not began:  # never connected: nothing read or moved, no record of the spend
                 self.writer.put(lambda s: _given_back(s, live.id))
+            await self._end(live, summary)
+
+    async def _end(self, live: LiveRun, summary: dict[str, Any]) -> None:
+        """A run's end: to its catalog entry, then its streams, then no longer live.
+
+        The catalog says how it ended before the stream does, and before the run stops
+        being live: a reader that finds it not live reads the final entry. A database
+        that does not answer within :data:`END_FLUSH_S` holds neither the streams nor
+        the service's stop: the end is sent then, and the run stays live (read as it
+        ended, from memory) until its entry is written. (Not gated on
+        Task.cancelling(): Python 3.11 leaves that count raised after the test's task
+        group ends on a child's abort.)
+        """
+        flushed = asyncio.ensure_future(self.writer.flush())
+        try:
             try:
-                # The catalog says how it ended before the stream does, and before the
-                # run stops being live: a reader that finds it not live reads the final
-                # entry. (Not gated on Task.cancelling(): Python 3.11 leaves that count
-                # raised after the test's task group ends on a child's abort.)
-                await self.writer.flush()
+                await asyncio.wait({flushed}, timeout=END_FLUSH_S)
             finally:
                 live.finish(summary)
-                self.live.pop(live.id, None)
+            if not flushed.done():
+                _log.warning("run's end sent before its catalog entry", run=live.id)
+            await flushed
+        finally:
+            flushed.cancel()
+            self.live.pop(live.id, None)
 
     def _ended(self, run_id: str, state: str, reason: str) -> None:
         now = datetime.now(UTC)

@@ -24,6 +24,7 @@ from sqlalchemy.orm import Session
 
 from agent.errors import ServiceStoppingError
 from agent.service.approvals import runs_left, take
+from agent.service.catalog import finish_run
 from agent.service.schema import ApprovalRow, RunRow
 from agent.service.service import Service
 from agent.service.users import Role
@@ -35,6 +36,7 @@ from .test_stop_starting import _runs_to, _stopped
 
 pytestmark = [pytest.mark.asyncio, pytest.mark.integration]
 WHY = "the service is stopping"
+END_BOUND_S = 20.0  # wall time from a STOP to its end on the stream, the catalog stuck
 
 
 async def _left(svc: Service) -> list[int]:
@@ -204,3 +206,43 @@ async def test_a_stop_as_the_runs_entry_is_written_stops_the_run(
         assert [r["status"] for r in end["returns"]] == ["unmoved"], end
         assert await _left(svc) == [1]
     assert plant.value("TIC-101.OP") == pytest.approx(op0)
+
+
+async def test_a_runs_end_reaches_its_stream_while_the_database_is_slow(
+    tmp_path: Path, db_url: str, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The catalog's write of a STOPped run's end does not answer (a database locked or
+    far away): the run's stream gets its end, and the run reads ended (its end's state,
+    cause and return), within seconds; the service's stop does not wait on the write's
+    backlog to return; the entry is final once the database answers."""
+    async with service(tmp_path, db_url, open_loop_plant()) as api:
+        svc = api.served.service
+        op = await api.user("op", Role.OPERATOR)
+        assert (await api.approve(op)).status_code == 201
+        run_id = (await api.start(op)).json()["id"]
+        await api.under_way(run_id, op)
+        release = threading.Event()
+
+        def slow_finish(*args: Any) -> None:
+            release.wait(60)  # the database does not answer
+            finish_run(*args)
+
+        monkeypatch.setattr("agent.service.service.finish_run", slow_finish)
+        try:
+            async with asyncio.timeout(END_BOUND_S):
+                stop = await api.http.post(f"/api/v1/runs/{run_id}/stop", headers=op)
+                assert stop.status_code == 202, stop.text
+                kind, end = (await api.events(run_id, op))[-1]
+                shown = await api.run(run_id, op)
+                await svc.stop_all(WHY)  # every run ended: it returns
+        finally:
+            release.set()
+        assert (kind, end["state"], end["cause"]) == ("end", "ABORTED", "operator_abort"), end
+        assert (shown["state"], shown["live"], shown["cause"]) == (
+            "ABORTED",
+            False,
+            "operator_abort",
+        ), shown
+        assert [r["status"] for r in shown["returns"]] in (["returned"], ["unmoved"]), shown
+        await asyncio.wait_for(svc.writer.flush(), 30)  # the database answers again
+        assert (await _states(svc)) == [("ABORTED", "operator_abort")]

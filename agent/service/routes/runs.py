@@ -95,6 +95,8 @@ def add_run_routes(api: APIRouter, service: Service, trends: TrendReader) -> Non
         got["live"] = live is not None
         if live is not None:
             got["state"] = live.state
+        if live is not None and live.end is not None:  # ended, its entry not yet written
+            got.update(live.end, live=False)
         return got
 
     @api.get("/runs/{run_id}")
