@@ -18,6 +18,8 @@ from collections.abc import Callable
 from concurrent.futures import Future
 from typing import Any, TypeVar
 
+from agent.errors import ServiceStoppingError
+
 __all__ = ["LOWEST_PRIORITY", "Workers", "lowest_priority"]
 
 T = TypeVar("T")
@@ -48,6 +50,8 @@ class Workers:
 
     def __init__(self, workers: int, name: str, *, lowest: bool = False) -> None:
         self._lowest = lowest
+        self._name = name
+        self._closed = False
         self._work: queue.SimpleQueue[tuple[Future[Any], Callable[[], Any]] | None] = (
             queue.SimpleQueue()
         )
@@ -71,13 +75,22 @@ class Workers:
                 future.set_exception(exc)
 
     def submit(self, work: Callable[[], T]) -> Future[T]:
-        """``work()`` in the next free thread; its future."""
+        """``work()`` in the next free thread; its future (failed at once with
+        :class:`~agent.errors.ServiceStoppingError` after :meth:`shutdown`: no thread is
+        left to run it, and it would never end)."""
         future: Future[T] = Future()
+        if self._closed:
+            future.set_exception(
+                ServiceStoppingError(f"the {self._name} threads are closed: the service stopped")
+            )
+            return future
         self._work.put((future, work))
         return future
 
     def shutdown(self) -> None:
-        """Waiting work cancelled, each thread ended after what it runs (not waited for)."""
+        """Waiting work cancelled, each thread ended after what it runs (not waited for);
+        no work taken after it."""
+        self._closed = True
         while True:
             try:
                 item = self._work.get_nowait()

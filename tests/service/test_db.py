@@ -3,6 +3,7 @@ and tokens, and leases that no two runs — of one instance or of two — share.
 
 from __future__ import annotations
 
+import asyncio
 import stat
 from pathlib import Path
 
@@ -11,7 +12,7 @@ from alembic import command
 from alembic.config import Config
 from sqlalchemy import inspect
 
-from agent.errors import ConfigError, LeaseError
+from agent.errors import ConfigError, LeaseError, ServiceStoppingError
 from agent.run.kernel.lease import LeaseTable, lease_key
 from agent.service.db import Database
 from agent.service.leases import BothLeases, DbLeases
@@ -133,3 +134,12 @@ def test_database_and_file_leases_are_held_together(database: Database, tmp_path
         pass
     with files.hold([KEY], "a CLI run"):
         pass
+
+
+@pytest.mark.asyncio
+async def test_a_read_after_the_database_closed_is_refused_at_once(database: Database) -> None:
+    """A read sent after the database closed (a schedule's fire finishing after the
+    service stopped) is refused at once: its threads are gone, and it waited forever."""
+    database.close()
+    with pytest.raises(ServiceStoppingError, match="the db threads are closed"):
+        await asyncio.wait_for(database.run(lambda s: 1), 5)
