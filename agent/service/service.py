@@ -385,9 +385,9 @@ class Service:
 
     def stop_run(self, run_id: str, by: str) -> bool:
         """An operator abort of one run by ``by`` (through its return; its journal and
-        catalog entry say who); False when it is not live."""
+        catalog entry say who); False when it is not live, or has ended."""
         live = self.live.get(run_id)
-        if live is None:
+        if live is None or live.end is not None:  # ended (its entry maybe not yet written)
             return False
         live.stop.request(AbortCause.OPERATOR_ABORT, f"STOP by {by}")
         return True

@@ -234,6 +234,7 @@ async def test_a_runs_end_reaches_its_stream_while_the_database_is_slow(
                 assert stop.status_code == 202, stop.text
                 kind, end = (await api.events(run_id, op))[-1]
                 shown = await api.run(run_id, op)
+                again = await api.http.post(f"/api/v1/runs/{run_id}/stop", headers=op)
                 await svc.stop_all(WHY)  # every run ended: it returns
         finally:
             release.set()
@@ -244,5 +245,7 @@ async def test_a_runs_end_reaches_its_stream_while_the_database_is_slow(
             "operator_abort",
         ), shown
         assert [r["status"] for r in shown["returns"]] in (["returned"], ["unmoved"]), shown
+        assert again.status_code == 409, again.text  # ended: not "stopping" again
+        assert "is not running (ABORTED)" in again.json()["detail"]
         await asyncio.wait_for(svc.writer.flush(), 30)  # the database answers again
         assert (await _states(svc)) == [("ABORTED", "operator_abort")]
