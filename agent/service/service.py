@@ -61,7 +61,7 @@ __all__ = ["Service"]
 
 _log = get_logger(__name__)
 T = TypeVar("T")
-END_FLUSH_S = 5.0  # wall time a run's end waits for its catalog entry before it is sent, s
+END_FLUSH_S = 10.0  # wall time a run's end waits for its catalog entry before it is sent, s
 DcsFactory = Callable[[Plan], DcsClient]
 
 

@@ -36,7 +36,7 @@ from .test_stop_starting import _runs_to, _stopped
 
 pytestmark = [pytest.mark.asyncio, pytest.mark.integration]
 WHY = "the service is stopping"
-END_BOUND_S = 20.0  # wall time from a STOP to its end on the stream, the catalog stuck
+END_BOUND_S = 30.0  # wall time from a STOP to its end on the stream, the catalog stuck
 
 
 async def _left(svc: Service) -> list[int]:
