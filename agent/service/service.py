@@ -31,6 +31,7 @@ from agent.errors import (
     DcsError,
     GuardRefusedError,
     LeaseError,
+    ServiceStoppingError,
     StepAgentError,
 )
 from agent.logs import get_logger
@@ -44,7 +45,7 @@ from agent.run.record.rundir import RunDir
 from agent.run.record.runstate import RunState
 from agent.run.recovery import recover
 from agent.run.runner import RunOutcome, execute, lease_keys
-from agent.service.approvals import ApprovalLimits, Taken, take
+from agent.service.approvals import ApprovalLimits, Taken, give_back, take
 from agent.service.audit import AuditLog
 from agent.service.catalog import finish_run, new_run, update_run
 from agent.service.db import Database
@@ -52,7 +53,7 @@ from agent.service.discovery import Discoveries
 from agent.service.gating import check_plan, gate_at_start, refuse_no_go, tag_names
 from agent.service.leases import DbLeases
 from agent.service.live import DbWriter, LiveRun
-from agent.service.plans import PlanBook
+from agent.service.plans import PlanBook, PlanEntry
 from agent.service.schedule_book import ScheduleBook, ScheduleParts
 from agent.service.schema import RunRow
 
@@ -60,6 +61,7 @@ __all__ = ["Service"]
 
 _log = get_logger(__name__)
 T = TypeVar("T")
+END_FLUSH_S = 10.0  # wall time a run's end waits for its catalog entry before it is sent, s
 DcsFactory = Callable[[Plan], DcsClient]
 
 
@@ -153,6 +155,7 @@ class Service:
         self._tg: asyncio.TaskGroup | None = None
         #: Runs whose return did not finish: run directory -> (lease keys, kept as).
         self._pending: dict[Path, tuple[list[str], str]] = {}
+        self._stopping: str | None = None  # why, once stop_all began: no run starts after
 
     # ------------------------------------------------------------------ lifecycle
     @asynccontextmanager
@@ -183,14 +186,24 @@ class Service:
 
     async def stop_all(self, why: str) -> None:
         """Every run ended as ``service_stopped`` (each audited, by the service); returns
-        once each has ended (its MVs back)."""
-        for live in list(self.live.values()):
-            if live.stop.abort is None:  # not stopped already (by an operator, or before)
-                _log.warning("stopping run", run=live.id, reason=why)
-                live.stop.request(AbortCause.SERVICE_STOPPED, why)
-                self._audit("service", f"stop run {live.id}", f"{why}: service_stopped")
-        for live in list(self.live.values()):
-            await live.ended.wait()
+        once each has ended (its MVs back). From its call on no run starts; a start
+        still writing its approval's spend is live already: it is refused in its
+        transaction (nothing spent), or, committed, stopped before it connects."""
+        if self._stopping is None:
+            self._stopping = why
+        while running := [live for live in self.live.values() if not live.ended.is_set()]:
+            for live in running:  # a start is live from before its spend commits
+                self._stop_one(live, why)
+            for live in running:
+                await live.ended.wait()
+
+    def _stop_one(self, live: LiveRun, why: str) -> None:
+        """``live`` stopped ``service_stopped``, unless stopped already (by an operator,
+        or before)."""
+        if live.stop.abort is None:
+            _log.warning("stopping run", run=live.id, reason=why)
+            live.stop.request(AbortCause.SERVICE_STOPPED, why)
+            self._audit("service", f"stop run {live.id}", f"{why}: service_stopped")
 
     def _audit(self, user: str, action: str, detail: str) -> None:
         """An audit row of the service's own (not an API request's), queued in the audit
@@ -223,16 +236,33 @@ class Service:
             An MV or the watchdog is held by another run (of any instance).
         ApprovalError
             No valid approval (none spent then).
+        ServiceStoppingError
+            The service is stopping (nothing taken).
         GateRefusedError
             A manual start after a NO-GO check (nothing taken); never a schedule's fire
             (unattended, nothing would check again: its run's gate at the start decides).
         """
         if self._tg is None:
             raise StepAgentError("the service is not running")
+        self._refuse_if_stopping()
         entry = self.plans.get(plan_id)
         plan = entry.valid()
         if trigger == "manual":  # a schedule's run checks afresh at its start instead
             refuse_no_go(plan_id, self.last_checks.get(plan_id))  # before lease, approval
+        return await self._start(entry, plan, by, trigger, approval_id)
+
+    def _refuse_if_stopping(self) -> None:
+        if self._stopping is not None:
+            raise ServiceStoppingError(f"no run starts now: {self._stopping}")
+
+    async def _start(
+        self, entry: PlanEntry, plan: Plan, by: str, trigger: str, approval_id: int | None
+    ) -> str:
+        """:meth:`start_run` past its checks: the leases, the spend and the catalog entry
+        (refused in its transaction when the service began to stop), then the run. The
+        run is live before its entry is written, so that a STOP of it, or stop_all, finds
+        it as soon as its entry can be read (a STOP then ends it before it connects)."""
+        plan_id = entry.id
         run_id = uuid.uuid4().hex
         self._release_recovered()
         held = ExitStack()
@@ -240,6 +270,8 @@ class Service:
             held.enter_context(self.parts.leases.hold(lease_keys(plan), f"run {run_id[:8]}"))
         except LeaseError as exc:
             raise tag_names(plan, exc) from None
+        live = LiveRun(run_id, plan_id, self.writer)
+        self.live[run_id] = live
         try:
 
             def begin(session: Session) -> Taken:
@@ -256,15 +288,19 @@ class Service:
                 new_run(
                     session, run_id, instance=self.instance, plan=plan_id, trigger=trigger, by=by
                 )
+                self._refuse_if_stopping()  # rolled back: nothing spent, no entry
                 return taken
 
             taken = await self.db.run(begin)
-        except BaseException:
+            tg = self._tg  # still open: stop_all, before it closes, waits for this live run
+            if tg is None:
+                raise StepAgentError("the service is not running")
+        except BaseException as exc:
             held.close()
+            self.live.pop(run_id, None)
+            live.finish({"state": "FAILED", "reason": f"not started: {exc}"})  # no entry
             raise
-        live = LiveRun(run_id, plan_id, self.writer)
-        self.live[run_id] = live
-        self._tg.create_task(self._run(live, plan, taken, held), name=f"run {run_id[:8]}")
+        tg.create_task(self._run(live, plan, taken, held), name=f"run {run_id[:8]}")
         _log.info("run started", run=run_id, plan=plan_id, by=by, trigger=trigger)
         return run_id
 
@@ -272,11 +308,14 @@ class Service:
         """One run, from the connection to its catalog entry; a failure of it never
         reaches the service's other runs."""
         summary: dict[str, Any] = {}
+        began = False  # execute called: from then on the run may have read or moved
         try:
             dcs = self.parts.dcs(plan)
             try:
-                outcome = (
-                    await execute(
+                outcome = None
+                if await unless_stopped(dcs.connect(), live.stop) is not False:
+                    began = True
+                    outcome = await execute(
                         plan,
                         taken.approval,
                         dcs,
@@ -289,9 +328,6 @@ class Service:
                         observer=_Observer(live, partial(self._gate_at_start, live.plan)),
                         spend=taken.spend,
                     )
-                    if await unless_stopped(dcs.connect(), live.stop) is not False
-                    else None
-                )
             finally:
                 await dcs.close()  # nothing to close when it never connected
             if outcome is None:  # stopped while it connected: nothing read, nothing moved
@@ -315,15 +351,33 @@ class Service:
             self._ended(live.id, "FAILED", summary["reason"])
         finally:
             held.close()
+            if not began:  # never connected: nothing read or moved, no record of the spend
+                self.writer.put(lambda s: _given_back(s, live.id))
+            await self._end(live, summary)
+
+    async def _end(self, live: LiveRun, summary: dict[str, Any]) -> None:
+        """A run's end: to its catalog entry, then its streams, then no longer live.
+
+        The catalog says how it ended before the stream does, and before the run stops
+        being live: a reader that finds it not live reads the final entry. A database
+        that does not answer within :data:`END_FLUSH_S` holds neither the streams nor
+        the service's stop: the end is sent then, and the run stays live (read as it
+        ended, from memory) until its entry is written. (Not gated on
+        Task.cancelling(): Python 3.11 leaves that count raised after the test's task
+        group ends on a child's abort.)
+        """
+        flushed = asyncio.ensure_future(self.writer.flush())
+        try:
             try:
-                # The catalog says how it ended before the stream does, and before the
-                # run stops being live: a reader that finds it not live reads the final
-                # entry. (Not gated on Task.cancelling(): Python 3.11 leaves that count
-                # raised after the test's task group ends on a child's abort.)
-                await self.writer.flush()
+                await asyncio.wait({flushed}, timeout=END_FLUSH_S)
             finally:
                 live.finish(summary)
-                self.live.pop(live.id, None)
+            if not flushed.done():
+                _log.warning("run's end sent before its catalog entry", run=live.id)
+            await flushed
+        finally:
+            flushed.cancel()
+            self.live.pop(live.id, None)
 
     def _ended(self, run_id: str, state: str, reason: str) -> None:
         now = datetime.now(UTC)
@@ -331,9 +385,9 @@ class Service:
 
     def stop_run(self, run_id: str, by: str) -> bool:
         """An operator abort of one run by ``by`` (through its return; its journal and
-        catalog entry say who); False when it is not live."""
+        catalog entry say who); False when it is not live, or has ended."""
         live = self.live.get(run_id)
-        if live is None:
+        if live is None or live.end is not None:  # ended (its entry maybe not yet written)
             return False
         live.stop.request(AbortCause.OPERATOR_ABORT, f"STOP by {by}")
         return True
@@ -466,6 +520,13 @@ def _stopped_unconnected(abort: Abort, plan: Plan) -> dict[str, Any]:
         "cause": abort.cause.value,
         "returns": [r.to_dict() for r in unmoved],
     }
+
+
+def _given_back(session: Session, run_id: str) -> None:
+    """The approval's run spent by ``run_id``, which never connected, given back."""
+    approval = give_back(session, run_id)
+    if approval is not None:
+        _log.info("approval's run given back: never connected", run=run_id, approval=approval)
 
 
 def _ended_unconnected(session: Session, run_id: str, summary: dict[str, Any]) -> None:
