@@ -5,6 +5,7 @@ and HistoryRead answered from the plant's historian."""
 
 from __future__ import annotations
 
+from datetime import timedelta
 from typing import Any
 
 from asyncua import Server, ua
@@ -109,14 +110,21 @@ async def publish_compression(server: Server, plant: Plant, nodes: ServedNodes, 
     )
 
 
-def serve_history(iserver: Any, plant: Plant, nodes: ServedNodes, history_page: int) -> None:
+def serve_history(
+    iserver: Any,
+    plant: Plant,
+    nodes: ServedNodes,
+    history_page: int,
+    clock_offset: timedelta = timedelta(0),
+) -> None:
     """Answer HistoryRead of the historised tags' nodes from the plant's historian,
-    ``history_page`` values a response before a continuation point."""
+    ``history_page`` values a response before a continuation point, stamped by the DCS's
+    clock (``clock_offset`` ahead of the plant's)."""
     iserver.history_manager.set_storage(
         PlantHistoryStorage(
             plant.historian,
             {nodes.nodes[n]: n for n, i in plant.tags.items() if i.historised and n in nodes.nodes},
-            plant.start,
+            plant.start + clock_offset,
             max_values=history_page,
         )
     )

@@ -131,6 +131,10 @@ class SimServer:
         (7.7.3) asks of a source timestamp, and a node is not written again while its
         value and status stand; measurements are stamped every plant step, as a DCS
         scans them. ``True``: every node restamped every step (some servers do).
+    clock_offset_s
+        How far the DCS's clock runs ahead of the plant's (and so of the agent's), s
+        (negative: behind): live source timestamps and the history's alike, as a DCS
+        whose clock is off stamps both by it.
     """
 
     def __init__(
@@ -150,6 +154,7 @@ class SimServer:
         omit: frozenset[str] | set[str] = frozenset(),
         history_page: int = 10_000,
         restamp_held: bool = False,
+        clock_offset_s: float = 0.0,
     ) -> None:
         if not (math.isfinite(speed) and speed > 0.0):
             raise SimulationError(f"speed must be > 0, got {speed!r}")
@@ -187,6 +192,8 @@ class SimServer:
         self._ns = 0
         self._served = ServedNodes()
         self._publisher = Publisher(self._server, plant, self._layout, self._served, restamp_held)
+        self._clock_offset = timedelta(seconds=clock_offset_s)
+        self._publisher.clock_offset = self._clock_offset
         self._lock = asyncio.Lock()
         self._started = False
 
@@ -249,7 +256,7 @@ class SimServer:
         iserver.attribute_service = PlantAttributeService(
             iserver.aspace, self._served.by_node, self._write_from_client, self._layout
         )
-        serve_history(iserver, self.plant, self._served, self._history_page)
+        serve_history(iserver, self.plant, self._served, self._history_page, self._clock_offset)
         await self._publisher.publish()
         await srv.start()
         self._started = True

@@ -10,13 +10,15 @@ empty (NaN) and names the status; a missed scan is written as a row whose status
 ``Gap`` with the reason, so a gap is visible in the data and not interpolated away.
 
 **A row holds only what was read within its own scan interval** ``[t_k, t_k+1)`` (to
-:data:`LATE_TOLERANCE` of a scan past its end): a read that returned after that (a slow
-link, a reconnect) is a gap row saying how late it returned, and a tag whose source
-timestamp lies after it is a gap cell saying so — never a value read later and stamped
-with the missed scan's time. A source time *before* ``t_k`` is kept: a server stamps a
-value when it changes, and a value unchanged since is the one in force. Scans whose
-interval was over before they could be read are gap rows (:meth:`Recorder.overdue`),
-never read late and back-filled.
+:data:`LATE_TOLERANCE` of a scan past its end), on the agent's clock: a read that
+returned after that (a slow link, a reconnect) is a gap row saying how late it returned
+— never a value read later and stamped with the missed scan's time. Scans whose interval
+was over before they could be read are gap rows (:meth:`Recorder.overdue`), never read
+late and back-filled. The scan grid is the agent's clock, the one its writes are timed
+by; a source timestamp is the DCS's (or the field device's) clock, kept as evidence and
+never judged against the agent's: a DCS whose clock is off by more than a scan is common
+(no NTP on the control network), and its values are still the ones read in the scan. A
+source time before ``t_k`` is the time a value unchanged since last changed.
 
 **The MVs the run writes** are recorded as the value *in force at the row's time*
 (design: time alignment), taken from the guard's writes
@@ -70,7 +72,6 @@ class _Row:
     readings: Mapping[str, Reading] | None
     gap: str = ""
     phase: str | None = None  # fixed when the row is taken, not when it is written
-    late: Mapping[str, str] | None = None  # tag -> why its value is not this scan's
 
 
 class Recorder:
@@ -116,6 +117,7 @@ class Recorder:
         self._test_starts = test_starts
         self._phase = phase
         self._pending: _Row | None = None
+        self._told_clock = False
         #: The time of the last row recorded (``None`` before the first).
         self.last_when: datetime | None = None
         new = not path.exists()
@@ -150,10 +152,6 @@ class Recorder:
                 out += [*in_force, "", f"Gap: {reason}", ""]
                 continue
             stamp = r.source_time.isoformat() if r.source_time is not None else ""
-            late = None if row.late is None else row.late.get(t)
-            if late is not None:
-                out += [*in_force, "", f"Gap: {late}", stamp]
-                continue
             value = _number(r.value) if r.good else ""
             out += [*in_force, value, r.status, stamp]
         return out
@@ -205,20 +203,21 @@ class Recorder:
             f"time, past its {self.scan_s:g} s interval"
         )
 
-    def _late_stamps(self, when: datetime, readings: Mapping[str, Reading]) -> dict[str, str]:
-        """The tags whose source timestamp lies after scan ``when``'s interval, and why."""
-        if self.scan_s <= 0.0:
-            return {}
-        ends = self._ends(when)
-        return {
-            tag: (
-                "not read within its scan: its source time is "
-                f"{(r.source_time - when).total_seconds():.3g} s after the scan's time, "
-                f"past its {self.scan_s:g} s interval"
+    def _note_clock(self, when: datetime, readings: Mapping[str, Reading]) -> None:
+        """Say once when the DCS's source times run ahead of the agent's clock by more
+        than a scan (its clock is off): the rows stay on the agent's."""
+        if self._told_clock or self.scan_s <= 0.0:
+            return
+        stamps = [r.source_time for r in readings.values() if r.source_time is not None]
+        ahead = (max(stamps) - when).total_seconds() if stamps else 0.0
+        if ahead >= self.scan_s * (1.0 + LATE_TOLERANCE):
+            _log.warning(
+                "the DCS's source timestamps run ahead of the agent's clock: its clock is "
+                "off; rows are on the agent's scan grid, source times kept as the DCS's",
+                ahead_s=round(ahead, 3),
+                scan_s=self.scan_s,
             )
-            for tag, r in readings.items()
-            if r.source_time is not None and r.source_time >= ends
-        }
+            self._told_clock = True
 
     def record(
         self,
@@ -237,15 +236,15 @@ class Recorder:
             What the scan's read returned.
         read_at
             When that read returned (the clock's time), UTC: a read that returned after
-            the scan's interval (:meth:`late`) makes the row a gap saying so. A tag whose
-            source timestamp lies after the interval is a gap in any case.
+            the scan's interval (:meth:`late`) makes the row a gap saying so. Source
+            timestamps are the DCS's clock, kept, never judged against ``when``.
         """
         why = "" if read_at is None else self.late(when, read_at)
         if why:
             self.gap(when, why)
             return
-        late = self._late_stamps(when, readings)
-        self._add(_Row(when, readings, phase=self._phase_at(when), late=late or None))
+        self._note_clock(when, readings)
+        self._add(_Row(when, readings, phase=self._phase_at(when)))
 
     def gap(self, when: datetime, reason: str) -> None:
         """A scan that could not be read (lost connection, ...)."""

@@ -117,7 +117,8 @@ def test_a_written_mv_is_recorded_as_the_value_in_force_over_each_scan(tmp_path:
 def test_a_row_holds_only_what_was_read_within_its_own_scan(tmp_path: Path) -> None:
     """A read that returned 36 s after its 6 s scan is a gap row saying so (the MV's
     value in force, known from the writes, stays); the scans that passed meanwhile are
-    gap rows; a source time after the interval is a gap cell, one before it is kept."""
+    gap rows; a source time before the interval or after it (the DCS's clock ahead of the
+    agent's) is kept beside the scan's value, never judged against the agent's clock."""
     trace = MvTrace()
     trace.set("TIC-101.OP", T0, 50.0)
     path = tmp_path / "data.csv"
@@ -155,13 +156,12 @@ def test_a_row_holds_only_what_was_read_within_its_own_scan(tmp_path: Path) -> N
     ]
     assert pv.iloc[6] == 386.0
     assert status.iloc[6] == "Good"
-    assert math.isnan(pv.iloc[7])
-    assert status.iloc[7] == (
-        "Gap: not read within its scan: its source time is 6.4 s after the scan's time, "
-        "past its 6 s interval"
-    )
-    assert df["TIC-101.PV.source_time"].iloc[7] == at(48.4).isoformat()  # the evidence
-    assert df["TIC-101.OP.read"].iloc[7] == 50.0  # the other tag of that read is kept
+    # A source time past the interval, the read within it: the DCS's clock runs ahead
+    # of the agent's. The value is the scan's (the read says so), its stamp the evidence.
+    assert pv.iloc[7] == 392.0
+    assert status.iloc[7] == "Good"
+    assert df["TIC-101.PV.source_time"].iloc[7] == at(48.4).isoformat()
+    assert df["TIC-101.OP.read"].iloc[7] == 50.0
 
 
 def test_a_change_inside_a_scan_interval_is_in_force_from_the_next_row() -> None:

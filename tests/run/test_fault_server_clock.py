@@ -1,0 +1,57 @@
+"""Fault: the DCS's clock is off from the agent's by more than a scan (no NTP on the
+DCS network, a server set by hand) — its source timestamps, live and in its history,
+run ahead of or behind the agent's scan grid all test long.
+
+The scan grid is the agent's clock: a row holds what was read within its scan on that
+clock, and the DCS's source times are kept beside it as evidence, never judged against
+the agent's clock (a one-scan shift between them would be a one-scan error in every
+deadtime). What the watched nodes did between scans is asked of the DCS in its own
+clock: from the source time the last scan read to the one this scan read.
+"""
+
+from __future__ import annotations
+
+import asyncio
+from pathlib import Path
+
+import pandas as pd
+import pytest
+
+from agent.run import AbortCause, ReturnStatus, RunState
+from agent.run.record.recorder import Recorder
+
+from .harness import open_loop_plant, rig
+
+pytestmark = [pytest.mark.asyncio, pytest.mark.integration]
+
+OFF_S = 30.0  # how far the DCS's clock is off, s: five 6 s scans
+
+
+async def test_a_dcs_clock_ahead_of_the_agents_leaves_no_gap_in_the_data(tmp_path: Path) -> None:
+    """The DCS's clock 30 s ahead of the agent's: every row holds its scan's values (no
+    ``Gap`` cell), the source times show the DCS's clock, the test runs to its stop and
+    the OP is walked back. Before, every PV cell was a gap ("its source time is 30 s
+    after the scan's time")."""
+    plant = open_loop_plant()
+    stop = asyncio.Event()
+    async with asyncio.timeout(120), rig(plant, clock_offset_s=OFF_S) as r:
+        plan = r.plan("heater_tic101_open_loop.yaml", run={"baseline_s": 60.0, "heartbeat": None})
+
+        async def end() -> None:
+            stop.set()
+
+        r.at(plant.t_s + 600.0, end)
+        op0 = plant.value("TIC-101.OP")
+        out = await r.execute(plan, tmp_path, stop=stop)
+        assert r.plant.value("TIC-101.OP") == pytest.approx(op0)
+    assert out.state is RunState.ABORTED, out.reason
+    assert out.abort is not None
+    assert out.abort.cause is AbortCause.OPERATOR_ABORT, out.abort.message
+    assert [x.status for x in out.returns] == [ReturnStatus.RETURNED]
+    df = Recorder.read(out.run_dir.data)
+    statuses = df[[c for c in df.columns if c.endswith(".status")]]
+    gaps = statuses.apply(lambda col: col.str.startswith("Gap")).to_numpy()
+    assert not gaps.any(), statuses[gaps.any(axis=1)].iloc[0].to_dict()
+    assert df["TIC-101.PV"].notna().all()
+    ahead = (pd.to_datetime(df["TIC-101.PV.source_time"], utc=True) - df["time"]).dt.total_seconds()
+    assert ahead.iloc[-1] == pytest.approx(OFF_S)  # the evidence: the DCS's own clock
