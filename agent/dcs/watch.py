@@ -8,8 +8,13 @@ scan is the one that shows a takeover), with its source timestamp; a change of t
 timestamp alone counts too, so the watch knows when it has caught up with a scan's read
 (:meth:`Watch.changes`). It is recreated on the new session after a reconnect. Where the
 server refuses it (CreateSubscription or CreateMonitoredItems answered Bad), the nodes'
-history for the last interval is read instead; where that is refused too, the log says
-once that changes between scans cannot be seen, and the scan reads alone judge the test.
+history is read instead, on the DCS's clock: for each node, from the last value its
+history showed (or the source time of the first scan's read) to the source time this
+scan read — never for the interval on the agent's clock, which a DCS clock off by more
+than a scan would shift past the change (ahead: the changes seen scans late; behind:
+the interval read before the DCS had stored it, never read again). Where that is
+refused too, the log says once that changes between scans cannot be seen, and the scan
+reads alone judge the test.
 
 Nothing here waits for long: a call is bounded by ``timeout_s`` and a failure leaves the
 changes of that interval unseen, never a scan, a write or the return held up.
@@ -99,6 +104,8 @@ class Watch:
         self._seen: list[Change] = []
         self._latest: dict[str, datetime] = {}
         self._since: datetime | None = None
+        #: Per tag, the DCS's time its history has been read up to (history mode).
+        self._until: dict[str, datetime] = {}
         #: ``subscription``, ``history`` (the server refused one), or ``none``.
         self.how: Literal["subscription", "history", "none"] = "subscription"
         self._told_late = False
@@ -202,8 +209,17 @@ class Watch:
         """Subscribe (before the first scan, read at ``when``): what the nodes do from
         now on is seen."""
         self._since = when
+        self._until.clear()
         if self.how == "subscription":
             await self._subscribe()
+
+    def first(self, readings: Mapping[str, Reading]) -> None:
+        """The first scan's read (after :meth:`start`): where the history is read instead
+        of a subscription, each node's starts from its source time there, the DCS's clock."""
+        for tag in self.tags:
+            r = readings.get(tag)
+            if r is not None and r.source_time is not None:
+                self._until.setdefault(tag, r.source_time)
 
     def stop(self) -> None:
         """Keep no more changes (the subscription is still the server's: :meth:`close`)."""
@@ -248,7 +264,7 @@ class Watch:
                 await self._catch_up(readings)
                 return self._up_to(readings)
         if self.how == "history" and since is not None:
-            return await self._history(since, when)
+            return await self._history(since, when, readings)
         return []
 
     def _up_to(self, readings: Mapping[str, Reading]) -> list[Change]:
@@ -293,12 +309,32 @@ class Watch:
                 self._note(event.data)
             self._drain()
 
-    async def _history(self, since: datetime, when: datetime) -> list[Change]:
+    def _window(
+        self, tag: str, since: datetime, when: datetime, readings: Mapping[str, Reading]
+    ) -> tuple[datetime, datetime] | None:
+        """The window of ``tag``'s history to read, ``(from, to]``: on the DCS's clock,
+        from where its history was read up to, to the source time this scan read; on
+        the agent's (the interval ``(since, when]``) for a node read without a source
+        time. ``None``: nothing new since (the node's stamp has not moved on)."""
+        r = readings.get(tag)
+        stamp = r.source_time if r is not None else None
+        if stamp is None:
+            return since, when
+        lo = self._until.get(tag, since)
+        return (lo, stamp) if lo < stamp else None
+
+    async def _history(
+        self, since: datetime, when: datetime, readings: Mapping[str, Reading]
+    ) -> list[Change]:
         out: list[Change] = []
         for tag in self.tags:
+            window = self._window(tag, since, when, readings)
+            if window is None:
+                continue
+            lo, hi = window
             try:
                 async with asyncio.timeout(self._timeout):
-                    values = await self._dcs.history(tag, since, when)
+                    values = await self._dcs.history(tag, lo, hi)
             except PlantRejectedError as exc:
                 _log.warning(
                     "changes between scans cannot be seen: the DCS offers neither a "
@@ -310,8 +346,12 @@ class Watch:
                 self.how = "none"
                 return []
             except (TransportError, TimeoutError):
-                continue  # that interval unseen; the scan reads still judge it
-            out += [
-                Change(tag, r) for r in values if r.source_time is None or since < r.source_time
-            ]
+                continue  # read again with the next scan's window: it starts where this did
+            new = [r for r in values if r.source_time is None or lo < r.source_time <= hi]
+            stamps = [r.source_time for r in new if r.source_time is not None]
+            if stamps and tag in readings and readings[tag].source_time is not None:
+                # From the last value the history showed: one the DCS had not stored yet
+                # when this window was read is in the next.
+                self._until[tag] = max(stamps)
+            out += [Change(tag, r) for r in new]
         return sorted(out, key=lambda c: c.reading.source_time or when)

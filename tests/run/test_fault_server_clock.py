@@ -12,6 +12,7 @@ clock: from the source time the last scan read to the one this scan read.
 from __future__ import annotations
 
 import asyncio
+from datetime import timedelta
 from pathlib import Path
 
 import pandas as pd
@@ -19,12 +20,14 @@ import pytest
 
 from agent.run import AbortCause, ReturnStatus, RunState
 from agent.run.record.recorder import Recorder
+from agent.sim import Mode
 
 from .harness import open_loop_plant, rig
 
 pytestmark = [pytest.mark.asyncio, pytest.mark.integration]
 
 OFF_S = 30.0  # how far the DCS's clock is off, s: five 6 s scans
+AWAY_S = 602.0  # plant time into the run of the operator's AUTO and back, s
 
 
 async def test_a_dcs_clock_ahead_of_the_agents_leaves_no_gap_in_the_data(tmp_path: Path) -> None:
@@ -55,3 +58,41 @@ async def test_a_dcs_clock_ahead_of_the_agents_leaves_no_gap_in_the_data(tmp_pat
     assert df["TIC-101.PV"].notna().all()
     ahead = (pd.to_datetime(df["TIC-101.PV.source_time"], utc=True) - df["time"]).dt.total_seconds()
     assert ahead.iloc[-1] == pytest.approx(OFF_S)  # the evidence: the DCS's own clock
+
+
+@pytest.mark.parametrize("off_s", [OFF_S, -OFF_S], ids=["ahead", "behind"])
+async def test_without_a_subscription_a_change_between_scans_is_seen_on_the_dcs_clock(
+    tmp_path: Path, off_s: float
+) -> None:
+    """A DCS that refuses subscriptions, its clock 30 s ahead of or behind the agent's:
+    TIC-101 in AUTO for one second between two scans that both read MAN still ends the
+    test ``mode_changed`` "and back" at the DCS's time of the change, the OP left to the
+    operator. Before, the history was read for the interval on the agent's clock: ahead,
+    the interval the DCS had stamped 30 s before (the OP the loop moved seen first:
+    ``mv_changed``); behind, an interval the DCS had not reached yet, so the change was
+    never read."""
+    plant = open_loop_plant()
+    stop = asyncio.Event()
+    async with asyncio.timeout(120), rig(plant, clock_offset_s=off_s) as r:
+        r.server.refuse_subscriptions()
+        plan = r.plan("heater_tic101_open_loop.yaml", run={"baseline_s": 60.0, "heartbeat": None})
+        start = plant.t_s
+
+        async def away() -> None:
+            await r.server.set_mode_as_operator("TIC-101", Mode.AUTO)
+
+        async def back() -> None:
+            await r.server.set_mode_as_operator("TIC-101", Mode.MAN)
+
+        async def end() -> None:
+            stop.set()
+
+        r.at(start + AWAY_S, away)
+        r.at(start + AWAY_S + 1.0, back)
+        r.at(start + 900.0, end)
+        out = await r.execute(plan, tmp_path, stop=stop)
+    away_at = plant.start + timedelta(seconds=start + AWAY_S + off_s)  # the DCS's stamp
+    assert out.abort is not None
+    assert out.abort.cause is AbortCause.MODE_CHANGED, out.abort.message
+    assert f"went to AUTO at {away_at:%H:%M:%S}.000 and back" in out.abort.message
+    assert [x.status for x in out.returns] == [ReturnStatus.OPERATOR]

@@ -57,6 +57,7 @@ class Scanner:
                 await self.test.guard.heartbeat(1)
             await self.test.watcher.start(self.test.t0)  # what the modes and MVs do from now on
             first = await self.test.dcs.read(self.test.recorder.tags)
+            self.test.watcher.first(first)  # a history's windows start on the DCS's clock
             _record(self.test.recorder.record, self.test.t0, first, read_at=self.test.clock.now())
             verdict = self.test.monitor.scan(self.test.t0, first)
         except TestEnds as exc:  # the first row could not be written
