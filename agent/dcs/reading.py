@@ -37,12 +37,18 @@ class Reading:
         The status is good.
     source_time
         Source timestamp (UTC), or ``None`` when the server sent none.
+    uncertain
+        The value an Uncertain status came with (``UncertainEngineeringUnitsExceeded``,
+        ``UncertainLastUsableValue``, ...), NaN otherwise: not good enough to record,
+        fit or judge a takeover on (``value`` is NaN), but the plant's best word on
+        where a CV is — one past its limit ends the test.
     """
 
     value: float
     status: str
     good: bool
     source_time: datetime | None
+    uncertain: float = math.nan
 
 
 def _number(dv: ua.DataValue) -> tuple[float, bool, str]:
@@ -62,11 +68,24 @@ def _number(dv: ua.DataValue) -> tuple[float, bool, str]:
     return value, good, "Good" if code is None else code.name
 
 
+def _uncertain(dv: ua.DataValue) -> float:
+    """The finite number an Uncertain status came with; NaN for any other."""
+    code = dv.StatusCode
+    if code is None or not code.is_uncertain() or dv.Value is None:
+        return math.nan
+    try:
+        value = float(dv.Value.Value)
+    except (TypeError, ValueError):
+        return math.nan
+    return value if math.isfinite(value) else math.nan
+
+
 def reading_of(dv: ua.DataValue) -> Reading:
     """A DataValue as a :class:`Reading`: a Good status without a finite number (null, a
-    string, NaN) is bad, :data:`NOT_A_NUMBER`, and never a value to judge on."""
+    string, NaN) is bad, :data:`NOT_A_NUMBER`, and never a value to judge on; an
+    Uncertain one is not good, its value kept apart (:attr:`Reading.uncertain`)."""
     value, good, name = _number(dv)
-    return Reading(value, name, good, dv.SourceTimestamp)
+    return Reading(value, name, good, dv.SourceTimestamp, _uncertain(dv))
 
 
 def samples_of(dvs: Sequence[ua.DataValue]) -> Samples:

@@ -130,10 +130,14 @@ class Monitor:
             return restarted
         for cv in self.plan.cvs:
             r = readings.get(cv.tag)
-            if r is not None and r.good and not cv.low <= r.value <= cv.high:
+            # An Uncertain value past the limit counts too: the plant's best word on it.
+            value = math.nan if r is None else r.value if r.good else r.uncertain
+            if math.isfinite(value) and not cv.low <= value <= cv.high:
+                assert r is not None  # a finite value came with a reading
+                flag = "" if r.good else f" (status {r.status})"
                 return Abort(
                     AbortCause.CV_LIMIT,
-                    f"CV {cv.tag} is {r.value:g}, outside its limits {cv.low:g} .. {cv.high:g}",
+                    f"CV {cv.tag} is {value:g}{flag}, outside its limits {cv.low:g} .. {cv.high:g}",
                     cv.tag,
                 )
         unjudged: list[str] = []

@@ -186,12 +186,14 @@ class CvWatch:
         self.stopped: str | None = None
 
     async def _values(self) -> dict[str, float] | None:
-        """Each CV read good now; ``None`` when the read failed."""
+        """Each CV read good (or Uncertain: its value, the plant's best word) now;
+        ``None`` when the read failed."""
         try:
             readings = await self._read([cv.tag for cv in self._cvs])
         except DcsError:
             return None  # no reading, no evidence: the return goes on
-        return {t: r.value for t, r in readings.items() if r.good and math.isfinite(r.value)}
+        values = {t: r.value if r.good else r.uncertain for t, r in readings.items()}
+        return {t: v for t, v in values.items() if math.isfinite(v)}
 
     async def start(self) -> None:
         """Note the CVs inside their limits now (tried again at the next check when the

@@ -22,10 +22,11 @@ pytestmark = pytest.mark.asyncio
 
 
 async def walk_back(
-    tmp_path: Path, high: float, *, first_read_fails: bool = False
+    tmp_path: Path, high: float, *, first_read_fails: bool = False, uncertain: bool = False
 ) -> tuple[FakeGateway, ReturnReport]:
     """The OP moved 40 -> 60 by the test; the CV follows it at once, 2.5 °C per % down
-    (its first read failing, when asked: a return begun with the connection lost)."""
+    (its first read failing, when asked: a return begun with the connection lost; read
+    Uncertain, when asked, the value kept apart as the DCS flags it)."""
     plan = one_mv_plan(
         30.0,
         70.0,
@@ -41,6 +42,9 @@ async def walk_back(
         if first_read_fails and reads[0] == 1:
             raise TransportError("read failed (connection lost)")
         pv = 330.0 + 2.5 * (60.0 - gw.value)
+        if uncertain:
+            flagged = Reading(math.nan, "UncertainEngineeringUnitsExceeded", False, None, pv)
+            return dict.fromkeys(tags, flagged)
         return {t: Reading(pv, "Good", True, None) for t in tags}
 
     guard = Guard(plan, gw, Journal(tmp_path / "j.jsonl"))
@@ -64,6 +68,19 @@ async def test_a_cv_crossing_its_limit_on_the_way_back_stops_the_walk(tmp_path: 
     assert gw.value == 45.0
     assert report.retryable
     assert report.watchdog is WatchdogFate.LEFT_ARMED
+
+
+async def test_a_cv_read_uncertain_crossing_its_limit_stops_the_walk_too(
+    tmp_path: Path,
+) -> None:
+    """The same CV read Uncertain all the way (its value sent, the status flagged): it
+    still stops the walk at 45 %. Before, an Uncertain CV was no reading at all and the
+    walk pushed it past 360 °C to the end."""
+    gw, report = await walk_back(tmp_path, high=360.0, uncertain=True)
+    (out,) = report.outcomes
+    assert out.status is ReturnStatus.STOPPED, out.message
+    assert "TIC-101.PV went to 367.5" in out.message
+    assert gw.value == 45.0
 
 
 async def test_a_cv_staying_inside_lets_the_walk_end_and_the_watchdog_go(
