@@ -5,7 +5,8 @@ timestamps, and is read back and compared at the node's own precision
 (:meth:`WriteGateway.precision`: its DataType — a Float node holds 24 bits — and its
 ``ValuePrecision`` property where the server has one). Outcomes are kept apart:
 
-- the server's refusal of the write becomes :class:`~agent.errors.WriteRejectedError`
+- the server's refusal of the write (a Bad result; an Uncertain one is no refusal)
+  becomes :class:`~agent.errors.WriteRejectedError`
   with the status name: the write was not applied (a refused *read* stays a plain
   :class:`~agent.errors.PlantRejectedError`: it says nothing of a write);
 - no connection to send it on is :class:`~agent.errors.TransportError`: not sent;
@@ -179,8 +180,9 @@ class WriteGateway:
         Raises
         ------
         WriteRejectedError
-            The write's own result was a bad status (mode forbids it, out of range, ...)
-            other than one of :data:`GAVE_UP`: the write was not applied.
+            The write's own result was a Bad status (mode forbids it, out of range, ...)
+            other than one of :data:`GAVE_UP`: the write was not applied (an Uncertain
+            result is no refusal: the read-back decides).
         PlantRejectedError
             The node's type could not be read (before anything was sent).
         TransportError
@@ -243,8 +245,12 @@ class WriteGateway:
                 f"answered {status.name}: it may still be made",
                 timed_out=True,
             )
-        if not status.is_good():  # the write's own result: the DCS did not apply it
+        if status.is_bad():  # the write's own result: the DCS did not apply it
             raise WriteRejectedError(node, status.name, f"write {value:g}")
+        # Good or Uncertain (a gateway's "taken, beyond the EU range", another stack's
+        # "accepted, not yet confirmed"): no refusal, so made or in flight — the
+        # read-back settles which; never the plant's refusal, or its landing would read
+        # as the operator's and be left where the agent put it.
         try:
             back = await self.current(node)
         except DcsError as exc:  # transport or a refused Read: the write did land
