@@ -155,7 +155,7 @@ async def run_gate(plan: Plan, dcs: DcsClient) -> GateReport:
         Naming every tag of the plan the server has no node for (a plan of another
         plant): nothing is judged.
     PlantRejectedError
-        When the server's live values carry no source timestamps.
+        When the server's live values carry neither source nor server timestamps.
     """
     window = _window(plan)
     tags = plan.recorded_tags()
@@ -163,9 +163,14 @@ async def run_gate(plan: Plan, dcs: DcsClient) -> GateReport:
     missing = [t for t, r in live.items() if r.status in UNKNOWN_NODE]
     if missing:
         raise UnknownNodeError(tuple(missing), live[missing[0]].status)
+    # The DCS's time now, by its own clock: the source timestamps', else (a server that
+    # stamps no source time) the server timestamps'.
     stamps = [r.source_time for r in live.values() if r.source_time is not None]
+    stamps = stamps or [r.server_time for r in live.values() if r.server_time is not None]
     if not stamps:
-        raise PlantRejectedError(plan.server.endpoint, "no source timestamps", "live read")
+        raise PlantRejectedError(
+            plan.server.endpoint, "no source or server timestamps", "live read"
+        )
     end = max(stamps)
     start = end - timedelta(seconds=window)
     loops = plan.loop_map()

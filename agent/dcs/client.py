@@ -340,6 +340,8 @@ class DcsClient:
         size = self._max_read or len(nodes) or 1
         for start in range(0, len(nodes), size):
             params = ua.ReadParameters()
+            # Both: a server that stamps no source time still says when it had the value.
+            params.TimestampsToReturn = ua.TimestampsToReturn.Both
             for nid in nodes[start : start + size]:
                 rv = ua.ReadValueId()
                 rv.NodeId = nid

@@ -1,5 +1,5 @@
-"""One value as the server gave it (:class:`Reading`): value, status and source
-timestamp together, made from an OPC UA DataValue in one place (:func:`reading_of`); a
+"""One value as the server gave it (:class:`Reading`): value, status and timestamps
+together, made from an OPC UA DataValue in one place (:func:`reading_of`); a
 history read's DataValues as arrays (:func:`samples_of`), by the same rules."""
 
 from __future__ import annotations
@@ -42,6 +42,9 @@ class Reading:
         ``UncertainLastUsableValue``, ...), NaN otherwise: not good enough to record,
         fit or judge a takeover on (``value`` is NaN), but the plant's best word on
         where a CV is — one past its limit ends the test.
+    server_time
+        Server timestamp (UTC): when the DCS's server last had the value, by its clock;
+        ``None`` when it sent none. Some servers send only this.
     """
 
     value: float
@@ -49,6 +52,7 @@ class Reading:
     good: bool
     source_time: datetime | None
     uncertain: float = math.nan
+    server_time: datetime | None = None
 
 
 def _number(dv: ua.DataValue) -> tuple[float, bool, str]:
@@ -85,7 +89,7 @@ def reading_of(dv: ua.DataValue) -> Reading:
     string, NaN) is bad, :data:`NOT_A_NUMBER`, and never a value to judge on; an
     Uncertain one is not good, its value kept apart (:attr:`Reading.uncertain`)."""
     value, good, name = _number(dv)
-    return Reading(value, name, good, dv.SourceTimestamp, _uncertain(dv))
+    return Reading(value, name, good, dv.SourceTimestamp, _uncertain(dv), dv.ServerTimestamp)
 
 
 def samples_of(dvs: Sequence[ua.DataValue]) -> Samples:
