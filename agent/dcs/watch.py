@@ -215,11 +215,12 @@ class Watch:
 
     def first(self, readings: Mapping[str, Reading]) -> None:
         """The first scan's read (after :meth:`start`): where the history is read instead
-        of a subscription, each node's starts from its source time there, the DCS's clock."""
+        of a subscription, each node's starts from its time there on the DCS's clock (its
+        source time, else its server time)."""
         for tag in self.tags:
-            r = readings.get(tag)
-            if r is not None and r.source_time is not None:
-                self._until.setdefault(tag, r.source_time)
+            stamp = _stamp(readings.get(tag))
+            if stamp is not None:
+                self._until.setdefault(tag, stamp)
 
     def stop(self) -> None:
         """Keep no more changes (the subscription is still the server's: :meth:`close`)."""
@@ -313,11 +314,11 @@ class Watch:
         self, tag: str, since: datetime, when: datetime, readings: Mapping[str, Reading]
     ) -> tuple[datetime, datetime] | None:
         """The window of ``tag``'s history to read, ``(from, to]``: on the DCS's clock,
-        from where its history was read up to, to the source time this scan read; on
-        the agent's (the interval ``(since, when]``) for a node read without a source
-        time. ``None``: nothing new since (the node's stamp has not moved on)."""
-        r = readings.get(tag)
-        stamp = r.source_time if r is not None else None
+        from where its history was read up to, to the source time this scan read (its
+        server time, from a server that stamps no source time); on the agent's (the
+        interval ``(since, when]``) for a node read with neither. ``None``: nothing new
+        since (the node's stamp has not moved on)."""
+        stamp = _stamp(readings.get(tag))
         if stamp is None:
             return since, when
         lo = self._until.get(tag, since)
@@ -349,9 +350,16 @@ class Watch:
                 continue  # read again with the next scan's window: it starts where this did
             new = [r for r in values if r.source_time is None or lo < r.source_time <= hi]
             stamps = [r.source_time for r in new if r.source_time is not None]
-            if stamps and tag in readings and readings[tag].source_time is not None:
+            if stamps and _stamp(readings.get(tag)) is not None:
                 # From the last value the history showed: one the DCS had not stored yet
                 # when this window was read is in the next.
                 self._until[tag] = max(stamps)
             out += [Change(tag, r) for r in new]
         return sorted(out, key=lambda c: c.reading.source_time or when)
+
+
+def _stamp(r: Reading | None) -> datetime | None:
+    """A reading's time on the DCS's clock: its source time, else its server time."""
+    if r is None:
+        return None
+    return r.source_time if r.source_time is not None else r.server_time

@@ -23,6 +23,7 @@ from agent.run.record.recorder import Recorder
 from agent.sim import Mode
 
 from .harness import open_loop_plant, rig
+from .test_fault_server_timestamp import stamps_dropped
 
 pytestmark = [pytest.mark.asyncio, pytest.mark.integration]
 
@@ -60,17 +61,24 @@ async def test_a_dcs_clock_ahead_of_the_agents_leaves_no_gap_in_the_data(tmp_pat
     assert ahead.iloc[-1] == pytest.approx(OFF_S)  # the evidence: the DCS's own clock
 
 
-@pytest.mark.parametrize("off_s", [OFF_S, -OFF_S], ids=["ahead", "behind"])
+@pytest.mark.parametrize(
+    ("off_s", "source_stamps"),
+    [(OFF_S, True), (-OFF_S, True), (-OFF_S, False)],
+    ids=["ahead", "behind", "behind-server-timestamps-only"],
+)
 async def test_without_a_subscription_a_change_between_scans_is_seen_on_the_dcs_clock(
-    tmp_path: Path, off_s: float
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, off_s: float, source_stamps: bool
 ) -> None:
-    """A DCS that refuses subscriptions, its clock 30 s ahead of or behind the agent's:
-    TIC-101 in AUTO for one second between two scans that both read MAN still ends the
-    test ``mode_changed`` "and back" at the DCS's time of the change, the OP left to the
+    """A DCS that refuses subscriptions, its clock 30 s ahead of or behind the agent's
+    (its live values with a source timestamp, or a server timestamp only): TIC-101 in
+    AUTO for one second between two scans that both read MAN still ends the test
+    ``mode_changed`` "and back" at the DCS's time of the change, the OP left to the
     operator. Before, the history was read for the interval on the agent's clock: ahead,
     the interval the DCS had stamped 30 s before (the OP the loop moved seen first:
     ``mv_changed``); behind, an interval the DCS had not reached yet, so the change was
     never read."""
+    if not source_stamps:
+        stamps_dropped(monkeypatch, server_too=False)
     plant = open_loop_plant()
     stop = asyncio.Event()
     async with asyncio.timeout(120), rig(plant, clock_offset_s=off_s) as r:
