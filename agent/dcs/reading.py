@@ -36,7 +36,8 @@ class Reading:
     good
         The status is good.
     source_time
-        Source timestamp (UTC), or ``None`` when the server sent none.
+        Source timestamp (UTC), or ``None`` when the server sent none (or a null one,
+        the DateTime 0: 1601-01-01).
     uncertain
         The value an Uncertain status came with (``UncertainEngineeringUnitsExceeded``,
         ``UncertainLastUsableValue``, ...), NaN otherwise: not good enough to record,
@@ -53,6 +54,16 @@ class Reading:
     source_time: datetime | None
     uncertain: float = math.nan
     server_time: datetime | None = None
+
+
+#: OPC UA's MinDateTime: a DateTime at or before it is none (Part 6, 5.2.2.5) — the
+#: DateTime 0 some stacks send for a value they have no time for.
+_NO_TIME = ua.get_win_epoch()
+
+
+def _time(t: datetime | None) -> datetime | None:
+    """A DataValue's timestamp, ``None`` when it is none or null (at or before 1601)."""
+    return None if t is None or t <= _NO_TIME else t
 
 
 def _number(dv: ua.DataValue) -> tuple[float, bool, str]:
@@ -89,7 +100,9 @@ def reading_of(dv: ua.DataValue) -> Reading:
     string, NaN) is bad, :data:`NOT_A_NUMBER`, and never a value to judge on; an
     Uncertain one is not good, its value kept apart (:attr:`Reading.uncertain`)."""
     value, good, name = _number(dv)
-    return Reading(value, name, good, dv.SourceTimestamp, _uncertain(dv), dv.ServerTimestamp)
+    return Reading(
+        value, name, good, _time(dv.SourceTimestamp), _uncertain(dv), _time(dv.ServerTimestamp)
+    )
 
 
 def samples_of(dvs: Sequence[ua.DataValue]) -> Samples:
@@ -99,7 +112,7 @@ def samples_of(dvs: Sequence[ua.DataValue]) -> Samples:
     own decoding, at the DCS edge."""
     numbers = [_number(dv) for dv in dvs]
     return Samples.of(
-        [dv.SourceTimestamp for dv in dvs],
+        [_time(dv.SourceTimestamp) for dv in dvs],
         [v for v, _, _ in numbers],
         [g for _, g, _ in numbers],
     )
