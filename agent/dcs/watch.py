@@ -12,9 +12,10 @@ history is read instead, on the DCS's clock: for each node, from the last value 
 history showed (or the source time of the first scan's read) to the source time this
 scan read — never for the interval on the agent's clock, which a DCS clock off by more
 than a scan would shift past the change (ahead: the changes seen scans late; behind:
-the interval read before the DCS had stored it, never read again). Where that is
-refused too, the log says once that changes between scans cannot be seen, and the scan
-reads alone judge the test.
+the interval read before the DCS had stored it, never read again). A window refused
+for a moment (busy) is read again with the next scan; where the DCS keeps no such
+history (:data:`NO_HISTORY`), the log says once that changes between scans cannot be
+seen, and the scan reads alone judge the test.
 
 Nothing here waits for long: a call is bounded by ``timeout_s`` and a failure leaves the
 changes of that interval unseen, never a scan, a write or the return held up.
@@ -44,12 +45,28 @@ from agent.dcs.reading import reading_of  # the one DataValue -> Reading
 from agent.errors import PlantRejectedError, TransportError
 from agent.logs import get_logger
 
-__all__ = ["QUEUE_SIZE", "Change", "Watch"]
+__all__ = ["NO_HISTORY", "QUEUE_SIZE", "Change", "Watch"]
 
 _log = get_logger(__name__)
 
 #: Notifications a server keeps per node between two publishes.
 QUEUE_SIZE = 64
+#: The statuses of a history read that say the DCS keeps no history of a node for this
+#: client (any other refusal, ``BadTooManyOperations`` and kin, is for a moment).
+NO_HISTORY = frozenset(
+    {
+        "BadHistoryOperationUnsupported",
+        "BadHistoryOperationInvalid",
+        "BadServiceUnsupported",
+        "BadNotSupported",
+        "BadNotImplemented",
+        "BadNotReadable",
+        "BadUserAccessDenied",
+        "BadNodeIdUnknown",
+        "BadNodeIdInvalid",
+        "BadAttributeIdInvalid",
+    }
+)
 #: Changes kept between two calls of :meth:`Watch.changes`, per node (a bound, not a
 #: limit a plant should reach: a mode changes a few times a shift).
 KEPT = 1000
@@ -109,6 +126,7 @@ class Watch:
         #: ``subscription``, ``history`` (the server refused one), or ``none``.
         self.how: Literal["subscription", "history", "none"] = "subscription"
         self._told_late = False
+        self._told_busy = False
 
     # ------------------------------------------------------------------ subscription
     def _drain(self) -> None:
@@ -337,6 +355,18 @@ class Watch:
                 async with asyncio.timeout(self._timeout):
                     values = await self._dcs.history(tag, lo, hi)
             except PlantRejectedError as exc:
+                if exc.status == "BadNoData":  # another stack's "nothing in that window"
+                    continue
+                if exc.status not in NO_HISTORY:  # busy, for a moment: read again
+                    if not self._told_busy:
+                        _log.info(
+                            "a history read of a watched node was refused; its window is "
+                            "read again with the next scan",
+                            tag=tag,
+                            reason=str(exc),
+                        )
+                        self._told_busy = True
+                    continue
                 _log.warning(
                     "changes between scans cannot be seen: the DCS offers neither a "
                     "subscription nor the history of the watched nodes; the scan reads "

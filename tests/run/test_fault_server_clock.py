@@ -17,6 +17,9 @@ from pathlib import Path
 
 import pandas as pd
 import pytest
+from asyncua import ua
+from asyncua.client.ua_session import UaSession
+from asyncua.ua import uaerrors
 
 from agent.run import AbortCause, ReturnStatus, RunState
 from agent.run.record.recorder import Recorder
@@ -103,4 +106,58 @@ async def test_without_a_subscription_a_change_between_scans_is_seen_on_the_dcs_
     assert out.abort is not None
     assert out.abort.cause is AbortCause.MODE_CHANGED, out.abort.message
     assert f"went to AUTO at {away_at:%H:%M:%S}.000 and back" in out.abort.message
+    assert [x.status for x in out.returns] == [ReturnStatus.OPERATOR]
+
+
+@pytest.mark.parametrize("answer", ["BadTooManyOperations", "BadNoData"])
+async def test_a_history_read_refused_once_leaves_the_watch_reading_history(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, answer: str
+) -> None:
+    """A DCS without subscriptions answers one of the watch's history reads
+    BadTooManyOperations (busy for a moment) or BadNoData (another stack's "nothing in
+    that window"): the watch reads that window again with the next scan, and TIC-101's
+    AUTO and back between two later scans still ends the test ``mode_changed``. Before,
+    any refused history read was taken for a DCS without history: changes between scans
+    went unseen for the rest of the test (``mv_changed`` on the OP the loop moved)."""
+    original = UaSession.history_read
+    armed = [False]
+
+    async def history_read(
+        session: UaSession, params: ua.HistoryReadParameters
+    ) -> list[ua.HistoryReadResult]:
+        if armed[0]:
+            armed[0] = False
+            raise getattr(uaerrors, answer)()
+        results: list[ua.HistoryReadResult] = await original(session, params)
+        return results
+
+    monkeypatch.setattr(UaSession, "history_read", history_read)
+    plant = open_loop_plant()
+    stop = asyncio.Event()
+    async with asyncio.timeout(120), rig(plant) as r:
+        r.server.refuse_subscriptions()
+        plan = r.plan("heater_tic101_open_loop.yaml", run={"baseline_s": 60.0, "heartbeat": None})
+        start = plant.t_s
+
+        async def arm() -> None:
+            armed[0] = True
+
+        async def away() -> None:
+            await r.server.set_mode_as_operator("TIC-101", Mode.AUTO)
+
+        async def back() -> None:
+            await r.server.set_mode_as_operator("TIC-101", Mode.MAN)
+
+        async def end() -> None:
+            stop.set()
+
+        r.at(start + 30.0, arm)  # the OP window of its first move, at 60 s
+        r.at(start + AWAY_S, away)
+        r.at(start + AWAY_S + 1.0, back)
+        r.at(start + 900.0, end)
+        out = await r.execute(plan, tmp_path, stop=stop)
+    assert not armed[0], "no history read was refused: the fault did not come"
+    assert out.abort is not None
+    assert out.abort.cause is AbortCause.MODE_CHANGED, out.abort.message
+    assert "went to AUTO at" in out.abort.message
     assert [x.status for x in out.returns] == [ReturnStatus.OPERATOR]
