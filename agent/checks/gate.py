@@ -119,24 +119,35 @@ async def _control_error(
     dcs: DcsClient,
     loop: str,
     tag: str,
-    pv: np.ndarray,
+    pv: tuple[np.ndarray, np.ndarray],
     eu_range: tuple[float, float] | None,
     history: Mapping[str, Series],
 ) -> tuple[np.ndarray | None, float | None]:
     """SP − PV of a loop in AUTO and Hägglund's IAE limit, for the second opinion.
+
+    ``pv`` is the PV's good samples, ``(time_s, values)`` from the window's start. The
+    SP is taken as held at each PV time (the last SP stored at or before it: a set point
+    is stored when it changes), PV samples before the first SP stored left out; none
+    stored in the window, no control error.
 
     Hägglund's limit is ``2a/ω_u`` with ``a`` one percent of the PV range and, the
     ultimate frequency being unknown, ``ω_u = 2π/Ti`` from the loop's integral time.
     """
     if not tag.endswith(".PV") or eu_range is None or f"{loop}.SP" not in history:
         return None, None
+    h = history[f"{loop}.SP"]
+    ok = np.isfinite(h.values)
+    sp_t, sp = h.time_s[ok], h.values[ok]
+    if not sp.size:
+        return None, None
     ti = (await dcs.read([f"{loop}.TI"]))[f"{loop}.TI"]
     if not ti.good or not ti.value > 0:
         return None, None
-    sp = history[f"{loop}.SP"].values
-    n = min(len(sp), len(pv))
+    pv_t, pv_x = pv
+    held = np.searchsorted(sp_t, pv_t, side="right") - 1
+    inside = held >= 0
     a = 0.01 * (eu_range[1] - eu_range[0])
-    return sp[-n:] - pv[-n:], 2.0 * a * ti.value / (2.0 * math.pi)
+    return sp[held[inside]] - pv_x[inside], 2.0 * a * ti.value / (2.0 * math.pi)
 
 
 async def run_gate(plan: Plan, dcs: DcsClient) -> GateReport:
@@ -178,7 +189,8 @@ async def run_gate(plan: Plan, dcs: DcsClient) -> GateReport:
     mode_nodes = {n for t in plan.wanted_modes() for n in loops.loop(t).mode_nodes}
     analog = [t for t in tags if t not in mode_nodes]
     # Each tag's history is read once; the checks of a loop share its PV and SP.
-    history = {tag: series(await dcs.history(tag, start, end)) for tag in analog}
+    # On one origin (the window's start): a loop's SP is held at its PV's times.
+    history = {tag: series(await dcs.history(tag, start, end), start) for tag in analog}
     for tag in analog:
         results += await _tag_checks(plan, dcs, tag, live[tag], history, (start, end))
     results += _room_checks(plan, live)
@@ -277,7 +289,7 @@ async def _tag_checks(
     if param not in ("PV", "OP", "SP"):
         return results
     loop = tag.rsplit(".", 1)[0]
-    error, iae = await _control_error(dcs, loop, tag, xs, meta.eu_range, history)
+    error, iae = await _control_error(dcs, loop, tag, (ts_, xs), meta.eu_range, history)
     osc = oscillation(tag, xs, dt, regularity_limit=c.regularity_limit, error=error, iae_limit=iae)
     results.append(osc)
     if param == "PV" and loop in {mv.tag for mv in plan.mvs}:

@@ -35,7 +35,9 @@ def quality(tag: str, good: Sequence[bool], max_bad_fraction: float = 0.0) -> Ch
             frac,
             max_bad_fraction,
             "",
-            f"{tag}: {bad} of {n} samples had a bad status",
+            f"{tag}: {bad} of {n} samples had a bad status"
+            if n
+            else f"{tag}: no samples stored in the window: its quality cannot be judged",
         )
     return CheckResult(
         "health-status", tag, Status.PASS, frac, max_bad_fraction, "", f"{tag}: status good"

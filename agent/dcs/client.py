@@ -432,7 +432,10 @@ class DcsClient:
         node = client.get_node(self.node(tag))
         with self.translated("history read", tag):
             async with asyncio.timeout(self._timeout * 6):
-                values: list[ua.DataValue] = await node.read_raw_history(start, end)
+                try:
+                    values: list[ua.DataValue] = await node.read_raw_history(start, end)
+                except uaerrors.BadNoData:  # several stacks' "nothing stored then"
+                    return []
         return values
 
     async def history_chunks(

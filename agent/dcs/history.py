@@ -9,6 +9,7 @@ from collections.abc import Iterator
 from datetime import datetime, timedelta
 
 from asyncua.common.node import Node
+from asyncua.ua import uaerrors
 
 from agent.dcs.reading import samples_of
 from agent.records.samples import Samples
@@ -22,7 +23,8 @@ HISTORY_LOOKBACK_DAYS = 31
 async def in_force_at(node: Node, start: datetime, timeout_s: float) -> Samples:
     """The value in force at ``start``: the last one stored before it (within
     :data:`HISTORY_LOOKBACK_DAYS`), read backwards, one value, both bounds; none when
-    nothing was stored then.
+    nothing was stored then (answered ``GoodNoData``, or ``BadNoData`` as several stacks
+    answer it).
 
     Parameters
     ----------
@@ -34,9 +36,12 @@ async def in_force_at(node: Node, start: datetime, timeout_s: float) -> Samples:
         How long the read may take, s.
     """
     async with asyncio.timeout(timeout_s):
-        last = await node.read_raw_history(
-            start, start - timedelta(days=HISTORY_LOOKBACK_DAYS), numvalues=1
-        )
+        try:
+            last = await node.read_raw_history(
+                start, start - timedelta(days=HISTORY_LOOKBACK_DAYS), numvalues=1
+            )
+        except uaerrors.BadNoData:  # several stacks' "nothing stored then" (not GoodNoData)
+            return Samples.empty()
     return samples_of(last[:1]).before(start)
 
 
