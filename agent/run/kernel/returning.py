@@ -68,6 +68,9 @@ __all__ = [
 _log = get_logger(__name__)
 WALL_BACKOFF_S = 1.0  # wall-clock wait between tries when the run's clock cannot move, s
 LATE_POLL_S = 0.5  # wall-clock interval of the watch for writes that may still land, s
+#: Reads of the DCS watchdog's count at its release before one not good leaves it armed.
+COUNT_READS = 5
+COUNT_POLL_S = 0.1  # wall-clock interval of those reads, s
 
 
 class ReturnStatus(enum.StrEnum):
@@ -494,7 +497,7 @@ async def return_and_release(
         fate = WatchdogFate.NONE
         if guard.plan.run.heartbeat is not None and guard.watchdog.armed:
             if await _refreshes_gone(guard, ends - guard.monotonic()):
-                fate = await _release(guard, out)
+                fate = await _release(guard, out, ends)
             else:
                 _log.warning("DCS watchdog left armed: a refresh given up may still land")
                 fate = WatchdogFate.LEFT_ARMED
@@ -516,8 +519,34 @@ async def _refreshes_gone(guard: Guard, deadline_s: float) -> bool:
     return True
 
 
-async def _release(guard: Guard, out: list[ReturnOutcome]) -> WatchdogFate:
+async def _count_reads_good(guard: Guard, ends: float) -> bool:
+    """The DCS watchdog's count reads good within a moment (:data:`COUNT_READS` reads,
+    :data:`COUNT_POLL_S` apart on the wall clock, inside the bound ``ends``): a read not
+    good — Bad or Uncertain for a moment, a busy server — is no sign that anyone else
+    wrote it."""
+    hb = guard.plan.run.heartbeat
+    assert hb is not None  # called only for a plan with a heartbeat
+    for attempt in range(COUNT_READS):
+        try:
+            shown = await guard.current(hb.node)
+        except DcsError:
+            shown = math.nan  # no answer: read again, as a value not good
+        if math.isfinite(shown):
+            return True
+        if attempt + 1 == COUNT_READS or guard.monotonic() + COUNT_POLL_S > ends:
+            return False
+        await asyncio.sleep(COUNT_POLL_S)
+    return False
+
+
+async def _release(guard: Guard, out: list[ReturnOutcome], ends: float) -> WatchdogFate:
     try:
+        if not await _count_reads_good(guard, ends):
+            _log.warning(
+                "DCS watchdog not disarmed: its count does not read good",
+                count=guard.watchdog.count,
+            )
+            return WatchdogFate.NOT_DISARMED
         if not await guard.watchdog_is_ours():
             _log.warning(
                 "DCS watchdog not this run's any more: not touched", count=guard.watchdog.count
