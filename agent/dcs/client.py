@@ -343,6 +343,8 @@ class DcsClient:
         size = self._max_read or len(nodes) or 1
         for start in range(0, len(nodes), size):
             params = ua.ReadParameters()
+            # Both: a server that stamps no source time still says when it had the value.
+            params.TimestampsToReturn = ua.TimestampsToReturn.Both
             for nid in nodes[start : start + size]:
                 rv = ua.ReadValueId()
                 rv.NodeId = nid
@@ -439,7 +441,10 @@ class DcsClient:
         node = client.get_node(self.node(tag))
         with self.translated("history read", tag):
             async with asyncio.timeout(self._timeout * 6):
-                values: list[ua.DataValue] = await node.read_raw_history(start, end)
+                try:
+                    values: list[ua.DataValue] = await node.read_raw_history(start, end)
+                except uaerrors.BadNoData:  # several stacks' "nothing stored then"
+                    return []
         return values
 
     async def history_chunks(

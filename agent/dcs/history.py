@@ -14,6 +14,7 @@ from typing import Any
 from asyncua import ua
 from asyncua.client.ua_client import UaClient
 from asyncua.common.node import Node
+from asyncua.ua import uaerrors
 from asyncua.ua.ua_binary import struct_from_binary
 
 from agent.dcs.historywire import decode
@@ -29,7 +30,8 @@ HISTORY_LOOKBACK_DAYS = 31
 async def in_force_at(node: Node, start: datetime, timeout_s: float) -> Samples:
     """The value in force at ``start``: the last one stored before it (within
     :data:`HISTORY_LOOKBACK_DAYS`), read backwards, one value, both bounds; none when
-    nothing was stored then.
+    nothing was stored then (answered ``GoodNoData``, or ``BadNoData`` as several stacks
+    answer it).
 
     Parameters
     ----------
@@ -41,9 +43,12 @@ async def in_force_at(node: Node, start: datetime, timeout_s: float) -> Samples:
         How long the read may take, s.
     """
     async with asyncio.timeout(timeout_s):
-        last = await node.read_raw_history(
-            start, start - timedelta(days=HISTORY_LOOKBACK_DAYS), numvalues=1
-        )
+        try:
+            last = await node.read_raw_history(
+                start, start - timedelta(days=HISTORY_LOOKBACK_DAYS), numvalues=1
+            )
+        except uaerrors.BadNoData:  # several stacks' "nothing stored then" (not GoodNoData)
+            return Samples.empty()
     return samples_of(last[:1]).before(start)
 
 
@@ -65,6 +70,9 @@ async def raw_samples(
     decoded straight into arrays (:func:`~agent.dcs.historywire.decode`: a month of 1 s
     values without an object per value), by asyncua where that declines.
 
+    A window answered ``BadNoData`` (several stacks' answer where the specification says
+    ``GoodNoData``) holds no values.
+
     Raises
     ------
     asyncua.ua.UaStatusCodeError
@@ -84,6 +92,8 @@ async def raw_samples(
         )
         data = await uaclient._send_request(ua.HistoryReadRequest(Parameters=params))
         status, samples, following = _reply(data)
+        if status == ua.StatusCodes.BadNoData:  # several stacks' "nothing stored then"
+            return Samples.joined(parts)
         ua.StatusCode(status).check()
         parts.append(samples)
         if not following or following == point:  # no more, or a server not moving on

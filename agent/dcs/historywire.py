@@ -265,12 +265,14 @@ def _samples(
     source: npt.NDArray[np.int64], values: npt.NDArray[np.float64], status: npt.NDArray[np.uint32]
 ) -> Samples:
     """Samples by :func:`~agent.dcs.reading.samples_of`'s rules: a Good status without a
-    finite number is bad; a source time (FILETIME ticks) as asyncua makes it (before the
-    epoch: the epoch; from year 10000: the end of 9999), NaT where none was sent
-    (:data:`_UNSENT`)."""
+    finite number is bad; a source time (FILETIME ticks) as asyncua makes it (from year
+    10000: the end of 9999), NaT where none was sent (:data:`_UNSENT`) or a null one (at
+    or before the epoch)."""
     good = ((status & _GOOD_MASK) == 0) & np.isfinite(values)
     ticks = np.clip(source, 0, None) // 10
     times = _EPOCH + ticks.astype("timedelta64[us]")
     times = np.where(source >= MAX_OPC_FILETIME, _LATEST, times)
-    times = np.where(source == _UNSENT, np.datetime64("NaT", "us"), times)
+    # None sent, or a null one (at or before 1601-01-01, the DateTime 0 some stacks send
+    # for a value they have no time for): no time, as samples_of has it.
+    times = np.where(ticks <= 0, np.datetime64("NaT", "us"), times)
     return Samples(times.astype(TIME_UNIT), np.where(good, values, np.nan), good)

@@ -1,5 +1,5 @@
-"""One value as the server gave it (:class:`Reading`): value, status and source
-timestamp together, made from an OPC UA DataValue in one place (:func:`reading_of`); a
+"""One value as the server gave it (:class:`Reading`): value, status and timestamps
+together, made from an OPC UA DataValue in one place (:func:`reading_of`); a
 history read's DataValues as arrays (:func:`samples_of`), by the same rules."""
 
 from __future__ import annotations
@@ -36,13 +36,34 @@ class Reading:
     good
         The status is good.
     source_time
-        Source timestamp (UTC), or ``None`` when the server sent none.
+        Source timestamp (UTC), or ``None`` when the server sent none (or a null one,
+        the DateTime 0: 1601-01-01).
+    uncertain
+        The value an Uncertain status came with (``UncertainEngineeringUnitsExceeded``,
+        ``UncertainLastUsableValue``, ...), NaN otherwise: not good enough to record,
+        fit or judge a takeover on (``value`` is NaN), but the plant's best word on
+        where a CV is — one past its limit ends the test.
+    server_time
+        Server timestamp (UTC): when the DCS's server last had the value, by its clock;
+        ``None`` when it sent none. Some servers send only this.
     """
 
     value: float
     status: str
     good: bool
     source_time: datetime | None
+    uncertain: float = math.nan
+    server_time: datetime | None = None
+
+
+#: OPC UA's MinDateTime: a DateTime at or before it is none (Part 6, 5.2.2.5) — the
+#: DateTime 0 some stacks send for a value they have no time for.
+_NO_TIME = ua.get_win_epoch()
+
+
+def _time(t: datetime | None) -> datetime | None:
+    """A DataValue's timestamp, ``None`` when it is none or null (at or before 1601)."""
+    return None if t is None or t <= _NO_TIME else t
 
 
 def _number(dv: ua.DataValue) -> tuple[float, bool, str]:
@@ -62,11 +83,26 @@ def _number(dv: ua.DataValue) -> tuple[float, bool, str]:
     return value, good, "Good" if code is None else code.name
 
 
+def _uncertain(dv: ua.DataValue) -> float:
+    """The finite number an Uncertain status came with; NaN for any other."""
+    code = dv.StatusCode
+    if code is None or not code.is_uncertain() or dv.Value is None:
+        return math.nan
+    try:
+        value = float(dv.Value.Value)
+    except (TypeError, ValueError):
+        return math.nan
+    return value if math.isfinite(value) else math.nan
+
+
 def reading_of(dv: ua.DataValue) -> Reading:
     """A DataValue as a :class:`Reading`: a Good status without a finite number (null, a
-    string, NaN) is bad, :data:`NOT_A_NUMBER`, and never a value to judge on."""
+    string, NaN) is bad, :data:`NOT_A_NUMBER`, and never a value to judge on; an
+    Uncertain one is not good, its value kept apart (:attr:`Reading.uncertain`)."""
     value, good, name = _number(dv)
-    return Reading(value, name, good, dv.SourceTimestamp)
+    return Reading(
+        value, name, good, _time(dv.SourceTimestamp), _uncertain(dv), _time(dv.ServerTimestamp)
+    )
 
 
 def samples_of(dvs: Sequence[ua.DataValue]) -> Samples:
@@ -76,7 +112,7 @@ def samples_of(dvs: Sequence[ua.DataValue]) -> Samples:
     own decoding, at the DCS edge."""
     numbers = [_number(dv) for dv in dvs]
     return Samples.of(
-        [dv.SourceTimestamp for dv in dvs],
+        [_time(dv.SourceTimestamp) for dv in dvs],
         [v for v, _, _ in numbers],
         [g for _, g, _ in numbers],
     )

@@ -23,6 +23,7 @@ from agent.dcs.reading import samples_of
 from agent.records.samples import Samples
 
 T0 = datetime(2026, 12, 1, tzinfo=UTC)
+NULL_TIME = datetime(1601, 1, 1, tzinfo=UTC)  # the DateTime 0: no time (samples_of: NaT)
 VT = VariantType
 
 #: A scalar of each numeric type, as a strategy of (value, type).
@@ -49,8 +50,9 @@ def data_values(
 ) -> ua.DataValue:
     """A DataValue with each part there or not."""
     v, vt = draw(value)
-    source = (
-        T0 + timedelta(microseconds=draw(st.integers(0, 10**12))) if draw(st.booleans()) else None
+    source = draw(
+        st.sampled_from([None, NULL_TIME])
+        | st.integers(0, 10**12).map(lambda us: T0 + timedelta(microseconds=us))
     )
     server = T0 if draw(st.booleans()) else None
     return ua.DataValue(
@@ -154,19 +156,20 @@ def test_several_results_each_with_its_continuation_point() -> None:
     assert [c.samples.values.tolist() for c in chunks] == [[1.5], [7.0, 7.0, 7.0]]
 
 
-def test_source_times_outside_a_datetime_are_clamped_as_asyncua_clamps_them() -> None:
-    """A FILETIME before 1601 is the epoch, one from year 10000 the end of 9999 (as
-    asyncua's datetimes; pandas cannot stamp those, so this is checked by itself)."""
-    body = bytearray(
-        _response([[ua.DataValue(ua.Variant(1.0, VT.Double), SourceTimestamp=T0)]], [None])
-    )
-    ticks = int((T0 - datetime(1601, 1, 1, tzinfo=UTC)).total_seconds()) * 10**7
+def test_source_times_outside_a_datetime_are_none_or_clamped_as_the_dcs_edge_has_them() -> None:
+    """A FILETIME at or before 1601 (the null DateTime, or less) is no time (NaT), one from
+    year 10000 the end of 9999 (as asyncua's datetimes; pandas cannot stamp those, so
+    this is checked by itself)."""
+    values = [ua.DataValue(ua.Variant(1.0, VT.Double), SourceTimestamp=T0)]
+    body = bytearray(_response([values], [None]))
+    ticks = int((T0 - NULL_TIME).total_seconds()) * 10**7
     at = bytes(body).index(ticks.to_bytes(8, "little", signed=True))
-    for raw, expected in ((-5, "1601-01-01T00:00:00"), (2**62, "9999-12-31T23:59:59")):
+    for raw, expected in ((-5, "NaT"), (0, "NaT"), (9, "NaT"), (2**62, "9999-12-31T23:59:59")):
         body[at : at + 8] = raw.to_bytes(8, "little", signed=True)
         got = decode(bytes(body))
         assert got is not None
-        assert got[1][0].samples.times.tolist() == [np.datetime64(expected, "us").item()]
+        times = got[1][0].samples.times
+        np.testing.assert_array_equal(times, np.array([expected], dtype="datetime64[us]"))
 
 
 @pytest.mark.parametrize(
