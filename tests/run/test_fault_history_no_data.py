@@ -11,10 +11,13 @@ from __future__ import annotations
 import asyncio
 from datetime import timedelta
 from pathlib import Path
+from typing import Any
 
 import pytest
 from asyncua import ua
-from asyncua.client.ua_session import UaSession
+from asyncua.client.ua_client import UaClient
+from asyncua.common.utils import Buffer
+from asyncua.ua.ua_binary import struct_to_binary
 
 from agent.run import RunState
 
@@ -26,22 +29,27 @@ QUIET = "TIC-101.SP"  # a held set point: nothing stored in the gate's window
 
 
 def no_data_for(monkeypatch: pytest.MonkeyPatch, tag: str) -> list[int]:
-    """Every history read of ``tag`` answered BadNoData; the count of them."""
-    original = UaSession.history_read
+    """Every history read of ``tag`` answered BadNoData; the count of them. Answered on
+    the wire (the request's reply), so that both decodings see it: asyncua's and the
+    one straight into arrays (:mod:`agent.dcs.historywire`)."""
+    original = UaClient._send_request
     answered = [0]
 
-    async def history_read(
-        session: UaSession, params: ua.HistoryReadParameters
-    ) -> list[ua.HistoryReadResult]:
-        if params.NodesToRead[0].NodeId.Identifier == tag:
+    async def send_request(client: UaClient, request: Any, *args: Any, **kwargs: Any) -> Buffer:
+        if (
+            isinstance(request, ua.HistoryReadRequest)
+            and request.Parameters.NodesToRead[0].NodeId.Identifier == tag
+        ):
             answered[0] += 1
             result = ua.HistoryReadResult()
             result.StatusCode = ua.StatusCode(ua.StatusCodes.BadNoData)
-            return [result]
-        results: list[ua.HistoryReadResult] = await original(session, params)
-        return results
+            response = ua.HistoryReadResponse()
+            response.Results = [result]
+            return Buffer(struct_to_binary(response))
+        reply: Buffer = await original(client, request, *args, **kwargs)
+        return reply
 
-    monkeypatch.setattr(UaSession, "history_read", history_read)
+    monkeypatch.setattr(UaClient, "_send_request", send_request)
     return answered
 
 
