@@ -103,9 +103,9 @@ def decode(data: bytes) -> tuple[ua.ResponseHeader, list[HistoryChunk]] | None:
         at, type_id = _nodeid(view, 0)
         if type_id != ua.ObjectIds.HistoryReadResponse_Encoding_DefaultBinary:
             return None
-        buf = Buffer(bytes(view[at:]))
+        buf = Buffer(bytes(data), at)
         header = struct_from_binary(ua.ResponseHeader, buf)
-        rest = memoryview(bytes(buf))  # after the header
+        rest = memoryview(bytes(buf))  # after the header (one copy of the reply)
         at, n_results = _int32(rest, 0)
         chunks = []
         for _ in range(max(n_results, 0)):
@@ -129,10 +129,10 @@ def _nodeid(view: memoryview, at: int) -> tuple[int, int]:
         return at + 2, int(view[at + 1])
     if kind == 1:  # four bytes: namespace (one byte), id (two)
         ns, ident = struct.unpack_from("<BH", view, at + 1)
-        return (at + 4, int(ident)) if ns == 0 else _refused("a type id of namespace {ns}")
+        return (at + 4, int(ident)) if ns == 0 else _refused(f"a type id of namespace {ns}")
     if kind == 2:  # numeric: namespace (two bytes), id (four)
         ns, ident = struct.unpack_from("<HI", view, at + 1)
-        return (at + 7, int(ident)) if ns == 0 else _refused("a type id of namespace {ns}")
+        return (at + 7, int(ident)) if ns == 0 else _refused(f"a type id of namespace {ns}")
     return _refused(f"a type id encoded as {kind}")
 
 
