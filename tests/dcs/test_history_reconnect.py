@@ -12,12 +12,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from agent.dcs.client import DcsClient
 from agent.records import Samples
-from agent.sim import Plant, SimServer, load_plant_file
+from agent.sim import Plant, load_plant_file
 
-from ..conftest import SERVER_TIMEOUT, free_port
-from ..faultproxy import FaultProxy
+from ..conftest import SERVER_TIMEOUT
+from ..run.harness import rig
 
 pytestmark = [pytest.mark.integration, pytest.mark.asyncio]
 
@@ -35,27 +34,18 @@ async def test_a_chunked_history_read_reconnects_when_its_link_drops_and_reads_o
         plant.write("TIC-601.OP", 50.0 + (3.0 if k % 2 else -3.0))
         plant.advance(900.0)
     end = start + timedelta(hours=2)
-    server = SimServer(plant, port=free_port(), lockstep=True, allow_insecure=True)
-    async with asyncio.timeout(SERVER_TIMEOUT):
-        await server.start()
-        try:
-            async with FaultProxy("127.0.0.1", server.port) as proxy:
-                dcs = DcsClient(
-                    proxy.endpoint, "urn:stepagent:sim", policy="None", mode="None", timeout_s=2.0
-                )
-                await dcs.connect()
-                try:
-                    undisturbed = [w async for w in dcs.history_chunks(TAG, start, end, 1800.0)]
-                    windows: list[Samples] = []
-                    async for window in dcs.history_chunks(TAG, start, end, 1800.0):
-                        windows.append(window)
-                        if len(windows) == 1:
-                            await proxy.links[0].reset()  # the link drops
-                    assert dcs.session().epoch == 2  # reconnected once
-                finally:
-                    await dcs.close()
-        finally:
-            await server.stop()
+    async with (
+        asyncio.timeout(SERVER_TIMEOUT),
+        rig(plant, proxied=True, timing={"timeout_s": 2.0}) as r,
+    ):
+        assert r.proxy is not None
+        undisturbed = [w async for w in r.dcs.history_chunks(TAG, start, end, 1800.0)]
+        windows: list[Samples] = []
+        async for window in r.dcs.history_chunks(TAG, start, end, 1800.0):
+            windows.append(window)
+            if len(windows) == 1:
+                await r.proxy.links[0].reset()  # the link drops
+        assert r.dcs.session().epoch == 2  # reconnected once
     assert len(windows) == len(undisturbed) == 4
     for got, expected in zip(windows, undisturbed, strict=True):
         np.testing.assert_array_equal(got.times, expected.times)

@@ -13,11 +13,11 @@ import pytest
 
 import agent.dcs.history as history
 from agent.dcs import historywire
-from agent.dcs.client import DcsClient
 from agent.dcs.reading import samples_of
-from agent.sim import Plant, SimServer, load_plant_file
+from agent.sim import Plant, load_plant_file
 
-from ..conftest import SERVER_TIMEOUT, free_port
+from ..conftest import SERVER_TIMEOUT
+from ..run.harness import rig
 
 pytestmark = [pytest.mark.integration, pytest.mark.asyncio]
 
@@ -46,25 +46,13 @@ async def test_a_served_history_is_decoded_off_the_wire_as_asyncua_decodes_it(
         return got
 
     monkeypatch.setattr(history, "decode", spy)
-    server = SimServer(
-        plant, port=free_port(), lockstep=True, allow_insecure=True, history_page=1_000
-    )
-    async with asyncio.timeout(SERVER_TIMEOUT):
-        await server.start()
-        try:
-            dcs = DcsClient(server.endpoint, "urn:stepagent:sim", policy="None", mode="None")
-            await dcs.connect()
-            try:
-                for tag in ("TIC-601.PV", "TIC-601.OP"):
-                    ours = await dcs.history_samples(tag, start, end)
-                    theirs = samples_of(await dcs._raw_history(tag, start, end))
-                    assert len(ours) >= 3_600
-                    np.testing.assert_array_equal(ours.times, theirs.times)
-                    np.testing.assert_array_equal(ours.values, theirs.values)
-                    np.testing.assert_array_equal(ours.good, theirs.good)
-            finally:
-                await dcs.close()
-        finally:
-            await server.stop()
+    async with asyncio.timeout(SERVER_TIMEOUT), rig(plant, history_page=1_000) as r:
+        for tag in ("TIC-601.PV", "TIC-601.OP"):
+            ours = await r.dcs.history_samples(tag, start, end)
+            theirs = samples_of(await r.dcs._raw_history(tag, start, end))
+            assert len(ours) >= 3_600
+            np.testing.assert_array_equal(ours.times, theirs.times)
+            np.testing.assert_array_equal(ours.values, theirs.values)
+            np.testing.assert_array_equal(ours.good, theirs.good)
     assert len(decoded) >= 8, decoded  # four pages a tag
     assert all(decoded), decoded  # none declined

@@ -12,13 +12,11 @@ import pytest
 from asyncua import ua
 from asyncua.client.ua_client import UaClient
 
-from agent.dcs.client import DcsClient
 from agent.dcs.gateway import WriteGateway
 from agent.errors import WriteUnconfirmedError
-from agent.sim import SimServer
 
-from ..conftest import SERVER_TIMEOUT, free_port
-from ..run.harness import open_loop_plant
+from ..conftest import SERVER_TIMEOUT
+from ..run.harness import open_loop_plant, rig
 
 pytestmark = [pytest.mark.integration, pytest.mark.asyncio]
 
@@ -33,26 +31,15 @@ async def test_a_write_answered_session_closed_marks_the_connection_lost(
     """The OP's write answered ``fault`` as the request's service result: unconfirmed
     (it may have been applied) either way; ``lost`` only when the fault says the session
     is gone (a refusal of the request by a working session keeps it)."""
-    plant = open_loop_plant(600.0)
-    server = SimServer(plant, port=free_port(), lockstep=True, allow_insecure=True)
 
     async def refused(self: UaClient, params: ua.WriteParameters) -> list[ua.StatusCode]:
         del self, params
         raise fault()
 
-    async with asyncio.timeout(SERVER_TIMEOUT):
-        await server.start()
-        try:
-            dcs = DcsClient(server.endpoint, "urn:stepagent:sim", policy="None", mode="None")
-            await dcs.connect()
-            try:
-                gw = WriteGateway(dcs)
-                before = await gw.current("TIC-101.OP")
-                monkeypatch.setattr(UaClient, "write", refused)
-                with pytest.raises(WriteUnconfirmedError, match=fault.__name__):
-                    await gw.write("TIC-101.OP", before + 1.0)
-                assert dcs.lost.is_set() is lost
-            finally:
-                await dcs.close()
-        finally:
-            await server.stop()
+    async with asyncio.timeout(SERVER_TIMEOUT), rig(open_loop_plant(600.0)) as r:
+        gw = WriteGateway(r.dcs)
+        before = await gw.current("TIC-101.OP")
+        monkeypatch.setattr(UaClient, "write", refused)
+        with pytest.raises(WriteUnconfirmedError, match=fault.__name__):
+            await gw.write("TIC-101.OP", before + 1.0)
+        assert r.dcs.lost.is_set() is lost
