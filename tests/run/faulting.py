@@ -13,6 +13,9 @@ from pathlib import Path
 from typing import Any
 
 import pandas as pd
+import pytest
+from asyncua import ua
+from asyncua.client.ua_client import UaClient
 
 from agent.run import AbortCause, Journal, RunOutcome, RunState
 from agent.run.record.events import Event, IntentEvent, StateEvent
@@ -98,3 +101,40 @@ def now(fn: Callable[[], object]) -> Action:
         fn()
 
     return act
+
+
+def answered_as(
+    monkeypatch: pytest.MonkeyPatch, node: str, answer: Callable[[ua.DataValue], ua.DataValue]
+) -> list[bool]:
+    """From the switch's ``True`` on (the list returned, ``False`` at first), every read
+    of ``node``'s value is answered ``answer(dv)``, ``dv`` the server's own answer."""
+    on = [False]
+    original = UaClient.read
+
+    async def read(client: UaClient, params: ua.ReadParameters) -> list[ua.DataValue]:
+        got: list[ua.DataValue] = await original(client, params)
+        if not on[0]:
+            return got
+        return [
+            answer(dv)
+            if rv.NodeId.Identifier == node and rv.AttributeId == ua.AttributeIds.Value
+            else dv
+            for rv, dv in zip(params.NodesToRead, got, strict=True)
+        ]
+
+    monkeypatch.setattr(UaClient, "read", read)
+    return on
+
+
+def switched_on_at_start(on: list[bool]) -> Callable[[Rig], list[tuple[float, Action]]]:
+    """The faults of :func:`run_with_faults`: the switch ``on`` set as the fault comes."""
+
+    def faults(r: Rig) -> list[tuple[float, Action]]:
+        del r
+
+        async def start() -> None:
+            on[0] = True
+
+        return [(0.0, start)]
+
+    return faults

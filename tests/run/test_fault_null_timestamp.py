@@ -12,13 +12,11 @@ from pathlib import Path
 
 import pytest
 from asyncua import ua
-from asyncua.client.ua_client import UaClient
 
 from agent.dcs.reading import reading_of
 from agent.run import AbortCause, ReturnStatus
 
-from .faulting import Action, run_with_faults
-from .harness import Rig
+from .faulting import answered_as, run_with_faults, switched_on_at_start
 
 pytestmark = [pytest.mark.integration]
 
@@ -46,32 +44,15 @@ async def test_a_bad_cv_stamped_with_a_null_datetime_is_bad_quality_not_a_restar
     """From 20 min into the test AIC-103.PV reads BadSensorFailure stamped with the
     DateTime 0: the test ends ``bad_quality`` after its Bad scans and the OP is walked
     back. Before, the 1601 stamp was a source time gone back: ``server_restarted``."""
-    on = [False]
-    original = UaClient.read
 
-    async def read(client: UaClient, params: ua.ReadParameters) -> list[ua.DataValue]:
-        answer: list[ua.DataValue] = await original(client, params)
-        if not on[0]:
-            return answer
-        out = []
-        for rv, dv in zip(params.NodesToRead, answer, strict=True):
-            if rv.NodeId.Identifier == CV and rv.AttributeId == ua.AttributeIds.Value:
-                dv = ua.DataValue(
-                    StatusCode=ua.StatusCode(ua.StatusCodes.BadSensorFailure),
-                    SourceTimestamp=ua.get_win_epoch(),
-                    ServerTimestamp=dv.ServerTimestamp,
-                )
-            out.append(dv)
-        return out
+    def answer(dv: ua.DataValue) -> ua.DataValue:
+        return ua.DataValue(
+            StatusCode=ua.StatusCode(ua.StatusCodes.BadSensorFailure),
+            SourceTimestamp=ua.get_win_epoch(),
+            ServerTimestamp=dv.ServerTimestamp,
+        )
 
-    monkeypatch.setattr(UaClient, "read", read)
-
-    def faults(r: Rig) -> list[tuple[float, Action]]:
-        async def start() -> None:
-            on[0] = True
-
-        return [(0.0, start)]
-
-    f = await run_with_faults(tmp_path, faults)
+    on = answered_as(monkeypatch, CV, answer)
+    f = await run_with_faults(tmp_path, switched_on_at_start(on))
     assert f.cause is AbortCause.BAD_QUALITY, f.out.reason
     assert [x.status for x in f.out.returns] == [ReturnStatus.RETURNED]

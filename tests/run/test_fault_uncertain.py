@@ -14,12 +14,10 @@ from pathlib import Path
 
 import pytest
 from asyncua import ua
-from asyncua.client.ua_client import UaClient
 
 from agent.run import AbortCause, ReturnStatus
 
-from .faulting import Action, run_with_faults
-from .harness import Rig
+from .faulting import answered_as, run_with_faults, switched_on_at_start
 
 pytestmark = [pytest.mark.asyncio, pytest.mark.integration]
 
@@ -30,27 +28,16 @@ PAST_S = 6.5  # the value the Uncertain status comes with: past the CV's high li
 def uncertain_cv(monkeypatch: pytest.MonkeyPatch) -> list[bool]:
     """From the switch's ``True`` on, every read of :data:`CV` answers Uncertain
     (EngineeringUnitsExceeded) with :data:`PAST_S`."""
-    on = [False]
-    original = UaClient.read
 
-    async def read(client: UaClient, params: ua.ReadParameters) -> list[ua.DataValue]:
-        answer: list[ua.DataValue] = await original(client, params)
-        if not on[0]:
-            return answer
-        out = []
-        for rv, dv in zip(params.NodesToRead, answer, strict=True):
-            if rv.NodeId.Identifier == CV and rv.AttributeId == ua.AttributeIds.Value:
-                dv = ua.DataValue(
-                    ua.Variant(PAST_S, ua.VariantType.Double),
-                    ua.StatusCode(ua.StatusCodes.UncertainEngineeringUnitsExceeded),
-                    SourceTimestamp=dv.SourceTimestamp,
-                    ServerTimestamp=dv.ServerTimestamp,
-                )
-            out.append(dv)
-        return out
+    def answer(dv: ua.DataValue) -> ua.DataValue:
+        return ua.DataValue(
+            ua.Variant(PAST_S, ua.VariantType.Double),
+            ua.StatusCode(ua.StatusCodes.UncertainEngineeringUnitsExceeded),
+            SourceTimestamp=dv.SourceTimestamp,
+            ServerTimestamp=dv.ServerTimestamp,
+        )
 
-    monkeypatch.setattr(UaClient, "read", read)
-    return on
+    return answered_as(monkeypatch, CV, answer)
 
 
 async def test_an_uncertain_cv_past_its_limit_ends_the_test_at_once(
@@ -61,14 +48,7 @@ async def test_an_uncertain_cv_past_its_limit_ends_the_test_at_once(
     walked back. Before, the value was dropped with the status and the test ended
     ``bad_quality`` three scans later."""
     on = uncertain_cv(monkeypatch)
-
-    def faults(r: Rig) -> list[tuple[float, Action]]:
-        async def start() -> None:
-            on[0] = True
-
-        return [(0.0, start)]
-
-    f = await run_with_faults(tmp_path, faults)
+    f = await run_with_faults(tmp_path, switched_on_at_start(on))
     assert f.cause is AbortCause.CV_LIMIT, f.out.reason
     assert "UncertainEngineeringUnitsExceeded" in f.out.reason
     assert f.last_row_s() < f.t + 3 * 6.0  # the first scan after it, and the return's
